@@ -1,0 +1,40 @@
+# Two commands set everything up on a fresh machine: `make serve` and `make test`.
+SHELL := /bin/bash
+VENV := .venv
+PORT ?= 8000
+# The first Python >= 3.11 on PATH.
+PYTHON ?= $(shell for p in python3.13 python3.12 python3.11 python3; do \
+	command -v $$p >/dev/null 2>&1 && $$p -c 'import sys; sys.exit(sys.version_info < (3, 11))' 2>/dev/null && { echo $$p; break; }; done)
+STAMP := $(VENV)/.installed
+BENCH_STAMP := $(VENV)/.installed-bench
+
+.PHONY: serve test bench study venv clean
+
+$(STAMP): pyproject.toml
+	@test -n "$(PYTHON)" || { echo "voxcast needs Python >= 3.11 on PATH" >&2; exit 1; }
+	test -x $(VENV)/bin/python || $(PYTHON) -m venv $(VENV)
+	$(VENV)/bin/python -m pip install --quiet --upgrade pip
+	$(VENV)/bin/python -m pip install --quiet -e '.[test]'
+	touch $(STAMP)
+
+venv: $(STAMP)
+
+serve: $(STAMP)
+	$(VENV)/bin/python -m uvicorn service.app:app --host 127.0.0.1 --port $(PORT)
+
+test: $(STAMP)
+	$(VENV)/bin/python -m pytest -q
+
+$(BENCH_STAMP): $(STAMP)
+	$(VENV)/bin/python -m pip install --quiet -e '.[test,bench]'
+	-$(VENV)/bin/python -m pip install --quiet open3d || echo "open3d could not be installed: the study reports it as unavailable"
+	touch $(BENCH_STAMP)
+
+bench: $(BENCH_STAMP)
+	$(VENV)/bin/python -m bench --quick
+
+study: $(BENCH_STAMP)
+	$(VENV)/bin/python -m bench --full
+
+clean:
+	rm -rf $(VENV) data .pytest_cache
