@@ -1,0 +1,106 @@
+"""The FastAPI application: ``uvicorn service.app:app``.
+
+:func:`create_app` assembles settings, the store, the cache pipeline, the
+routers and the error handlers; ``app`` is the instance built from the
+environment (``VOXCAST_*``). Tests build their own with other settings.
+"""
+
+from __future__ import annotations
+
+import logging
+from typing import Any
+
+from fastapi import FastAPI, Request
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import JSONResponse
+from starlette.exceptions import HTTPException as StarletteHTTPException
+
+from . import __version__
+from .cache import Pipeline
+from .routes import frames, health, meshes, stats
+from .settings import Settings
+from .store import MeshStore
+
+log = logging.getLogger("voxcast")
+
+DESCRIPTION = """
+Exact voxel ray casting as an HTTP service. Upload a mesh (or use a built-in
+sample such as `bunny`, `teapot`, `menger`), then GET rendered PNG frames
+through a dense array, a pointer octree or a compact k^3-tree, and GET their
+memory and traversal statistics.
+
+Every error is JSON `{"detail": "..."}` naming the offending field.
+When the server runs with `VOXCAST_TOKEN`, every route but `/health` needs
+`Authorization: Bearer <token>`.
+"""
+
+
+def _loc(loc: Any) -> str:
+    parts = [str(p) for p in loc if p not in ("query", "body", "path", "header")]
+    return ".".join(parts)
+
+
+def _validation_detail(errors: list[dict[str, Any]]) -> str:
+    msgs = []
+    for err in errors:
+        where = _loc(err.get("loc", ()))
+        msg = str(err.get("msg", "invalid"))
+        if msg.startswith("Value error, "):
+            msg = msg[len("Value error, "):]
+        if where and not msg.startswith(where):
+            msgs.append(f"{where}: {msg}")
+        else:
+            msgs.append(msg)
+    return "; ".join(msgs) or "invalid request"
+
+
+async def _on_validation_error(request: Request, exc: RequestValidationError) -> JSONResponse:
+    errs = [
+        {"loc": list(e.get("loc", ())), "msg": str(e.get("msg", "")), "type": str(e.get("type", ""))}
+        for e in exc.errors()
+    ]
+    return JSONResponse(status_code=422, content={"detail": _validation_detail(errs), "errors": errs})
+
+
+async def _on_value_error(request: Request, exc: ValueError) -> JSONResponse:
+    # MeshError, CameraError, StructureError and any other ValueError from the engine:
+    # the request asked for something that cannot be done; never a 500.
+    name = type(exc).__name__
+    prefix = {"CameraError": "camera", "StructureError": "structure", "MeshError": "mesh"}.get(name)
+    msg = str(exc) or name
+    detail = f"{prefix}: {msg}" if prefix and not msg.startswith(prefix) else msg
+    return JSONResponse(status_code=422, content={"detail": detail})
+
+
+async def _on_memory_error(request: Request, exc: MemoryError) -> JSONResponse:
+    log.error("out of memory serving %s", request.url.path)
+    return JSONResponse(
+        status_code=503,
+        content={"detail": "out of memory: try a lower resolution or a smaller frame"},
+    )
+
+
+async def _on_http_error(request: Request, exc: StarletteHTTPException) -> JSONResponse:
+    return JSONResponse(
+        status_code=exc.status_code,
+        content={"detail": exc.detail if isinstance(exc.detail, str) else str(exc.detail)},
+        headers=getattr(exc, "headers", None),
+    )
+
+
+def create_app(settings: Settings | None = None) -> FastAPI:
+    settings = settings or Settings()
+    app = FastAPI(title="voxcast", version=__version__, description=DESCRIPTION)
+    app.state.settings = settings
+    app.state.store = MeshStore(settings.data, settings.models, settings.max_upload_bytes)
+    app.state.pipeline = Pipeline(settings.data, settings.cache_bytes, settings.max_structure_bytes)
+    app.add_exception_handler(RequestValidationError, _on_validation_error)
+    app.add_exception_handler(StarletteHTTPException, _on_http_error)
+    app.add_exception_handler(ValueError, _on_value_error)
+    app.add_exception_handler(MemoryError, _on_memory_error)
+    for module in (health, meshes, frames, stats):
+        app.include_router(module.router)
+    return app
+
+
+app = create_app()

@@ -1,0 +1,269 @@
+"""In-memory LRU (by bytes) of meshes, voxel grids and structures, single-flight,
+with grids persisted on disk.
+
+Keys are content keys (the first 16 hex digits of a mesh's sha256), so a
+built-in and an upload of the same bytes share everything:
+
+    ("mesh", key)                       engine.Mesh
+    ("grid", key, resolution)           engine.VoxelGrid
+    ("structure", key, resolution, kind) built structure
+
+When many requests want the same missing key at the same moment, one of them
+builds it and the others wait for that result (a per-key future). A failed
+build is not cached: the error goes to every waiter and the next request
+tries again.
+
+Grids are also written to ``<data>/grids/<engine version>/<key>/r<resolution>.npz``
+(temp file + ``os.replace``) with a small JSON beside it that remembers how
+long the voxelization took, so a restarted server loads them instead of
+voxelizing again.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import logging
+import os
+import secrets
+import shutil
+import threading
+import time
+from collections import OrderedDict
+from concurrent.futures import Future
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable, Hashable
+
+import engine
+
+from .store import MeshRecord
+
+log = logging.getLogger("voxcast.cache")
+
+
+def _nbytes(value: Any) -> int:
+    n = getattr(value, "nbytes", None)
+    if n is None:
+        tri = getattr(value, "triangles", None)
+        n = getattr(tri, "nbytes", 0)
+    return int(n)
+
+
+class LRUCache:
+    """Thread-safe LRU bounded by the sum of the values' ``nbytes``, single-flight."""
+
+    def __init__(self, budget_bytes: int):
+        self.budget = int(budget_bytes)
+        self._items: OrderedDict[Hashable, tuple[Any, int]] = OrderedDict()
+        self._inflight: dict[Hashable, Future] = {}
+        self._lock = threading.Lock()
+        self.bytes = 0
+        self.hits = 0
+        self.misses = 0
+        self.builds = 0
+
+    def get_or_build(self, key: Hashable, build: Callable[[], Any]) -> tuple[Any, bool]:
+        """Return ``(value, hit)``; ``hit`` is False only for the caller that built it."""
+        with self._lock:
+            item = self._items.get(key)
+            if item is not None:
+                self._items.move_to_end(key)
+                self.hits += 1
+                return item[0], True
+            fut = self._inflight.get(key)
+            owner = fut is None
+            if owner:
+                fut = Future()
+                self._inflight[key] = fut
+                self.misses += 1
+        if not owner:
+            return fut.result(), True
+        try:
+            value = build()
+        except BaseException as e:
+            with self._lock:
+                self._inflight.pop(key, None)
+            fut.set_exception(e)
+            raise
+        with self._lock:
+            self._inflight.pop(key, None)
+            self.builds += 1
+            self._insert(key, value)
+        fut.set_result(value)
+        return value, False
+
+    def _insert(self, key: Hashable, value: Any) -> None:
+        size = _nbytes(value)
+        if size > self.budget:
+            return  # served once, never cached
+        old = self._items.pop(key, None)
+        if old is not None:
+            self.bytes -= old[1]
+        self._items[key] = (value, size)
+        self.bytes += size
+        while self.bytes > self.budget and len(self._items) > 1:
+            _, (_, s) = self._items.popitem(last=False)
+            self.bytes -= s
+
+    def peek(self, key: Hashable) -> bool:
+        with self._lock:
+            return key in self._items
+
+    def discard(self, predicate: Callable[[Hashable], bool]) -> int:
+        with self._lock:
+            doomed = [k for k in self._items if predicate(k)]
+            for k in doomed:
+                self.bytes -= self._items.pop(k)[1]
+        return len(doomed)
+
+    def info(self) -> dict[str, int]:
+        with self._lock:
+            return {
+                "entries": len(self._items),
+                "bytes": self.bytes,
+                "budget_bytes": self.budget,
+                "hits": self.hits,
+                "misses": self.misses,
+            }
+
+
+@dataclass(frozen=True)
+class GridInfo:
+    grid: Any
+    voxelize_ms: float | None
+    source: str  # "memory" | "disk" | "voxelized"
+
+
+@dataclass(frozen=True)
+class StructureInfo:
+    structure: Any
+    cached: bool
+    grid: GridInfo
+
+
+class Pipeline:
+    """mesh -> grid -> structure, each step cached and built once."""
+
+    def __init__(self, data_dir: Path, budget_bytes: int, max_structure_bytes: int):
+        self.cache = LRUCache(budget_bytes)
+        self.max_structure_bytes = max_structure_bytes
+        version = str(getattr(engine, "__version__", "0")).replace(os.sep, "_")
+        self.grid_root = Path(data_dir) / "grids" / f"engine-{version}"
+        self._grid_meta: dict[tuple[str, int], float | None] = {}
+        self._meta_lock = threading.Lock()
+
+    # -- mesh ----------------------------------------------------------------
+    def mesh(self, record: MeshRecord) -> Any:
+        mesh, _ = self.cache.get_or_build(("mesh", record.content_key), lambda: engine.load_mesh(record.path))
+        return mesh
+
+    # -- grid ----------------------------------------------------------------
+    def _grid_path(self, key: str, resolution: int) -> Path:
+        return self.grid_root / key / f"r{resolution}.npz"
+
+    def _load_grid(self, key: str, resolution: int) -> tuple[Any, float | None] | None:
+        path = self._grid_path(key, resolution)
+        if not path.exists():
+            return None
+        try:
+            grid = engine.VoxelGrid.load(path)
+        except Exception as e:  # a damaged file: voxelize again
+            log.warning("could not load %s (%s); voxelizing again", path, e)
+            with contextlib.suppress(OSError):
+                path.unlink()
+            return None
+        if int(grid.resolution) != resolution:
+            return None
+        voxelize_ms = None
+        with contextlib.suppress(OSError, ValueError, KeyError):
+            voxelize_ms = json.loads(path.with_suffix(".json").read_text())["voxelize_ms"]
+        return grid, voxelize_ms
+
+    def _save_grid(self, key: str, resolution: int, grid: Any, voxelize_ms: float) -> None:
+        path = self._grid_path(key, resolution)
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            token = f"{os.getpid()}-{secrets.token_hex(6)}"
+            meta_tmp = path.parent / f".tmp-{token}.json"
+            meta_tmp.write_text(json.dumps({"voxelize_ms": voxelize_ms, "resolution": resolution,
+                                            "voxels": int(len(grid.coords))}))
+            os.replace(meta_tmp, path.with_suffix(".json"))
+            grid_tmp = path.parent / f".tmp-{token}.npz"
+            grid.save(grid_tmp)
+            os.replace(grid_tmp, path)
+        except OSError as e:  # a full or read-only disk must not fail the request
+            log.warning("could not persist grid %s: %s", path, e)
+            for p in path.parent.glob(f".tmp-{token}.*"):
+                with contextlib.suppress(OSError):
+                    p.unlink()
+
+    def grid(self, record: MeshRecord, resolution: int) -> GridInfo:
+        key = record.content_key
+        built: dict[str, Any] = {}
+
+        def build() -> Any:
+            loaded = self._load_grid(key, resolution)
+            if loaded is not None:
+                grid, built["voxelize_ms"] = loaded
+                built["source"] = "disk"
+                return grid
+            mesh = self.mesh(record)
+            t0 = time.perf_counter()
+            grid = engine.voxelize(mesh, resolution)
+            ms = (time.perf_counter() - t0) * 1000.0
+            self._save_grid(key, resolution, grid, ms)
+            built["voxelize_ms"], built["source"] = ms, "voxelized"
+            return grid
+
+        grid, hit = self.cache.get_or_build(("grid", key, resolution), build)
+        with self._meta_lock:
+            if not hit:
+                self._grid_meta[(key, resolution)] = built["voxelize_ms"]
+            voxelize_ms = self._grid_meta.get((key, resolution))
+        return GridInfo(grid, voxelize_ms, "memory" if hit else built["source"])
+
+    # -- structure -------------------------------------------------------------
+    def precheck(self, resolution: int, kind: str) -> None:
+        """Refuse, before voxelizing, a structure whose empty-grid size already breaks the limit.
+
+        A dense array's size depends on the resolution alone, so this turns an
+        ``array`` at 2048 into a quick 422 instead of a long voxelization first.
+        """
+        try:
+            empty = engine.VoxelGrid.from_coords([], resolution)
+            need = int(engine.estimate_bytes(empty, kind))
+        except Exception:  # the engine may refuse an empty grid: skip the shortcut
+            return
+        if need > self.max_structure_bytes:
+            raise engine.StructureError(
+                f"structure={kind} at resolution={resolution} needs at least {need} bytes, "
+                f"over the limit of {self.max_structure_bytes} bytes (VOXCAST_MAX_STRUCTURE_BYTES); "
+                f"use a lower resolution or structure=octree|k3tree"
+            )
+
+    def structure(self, record: MeshRecord, resolution: int, kind: str) -> StructureInfo:
+        key = ("structure", record.content_key, resolution, kind)
+        if not self.cache.peek(key):
+            self.precheck(resolution, kind)
+        grid_info: list[GridInfo] = []
+
+        def build() -> Any:
+            g = self.grid(record, resolution)
+            grid_info.append(g)
+            return engine.build(g.grid, kind, max_bytes=self.max_structure_bytes)
+
+        s, hit = self.cache.get_or_build(key, build)
+        if grid_info:
+            g = grid_info[0]
+        else:  # the structure was cached: say where its grid came from without touching it
+            with self._meta_lock:
+                ms = self._grid_meta.get((record.content_key, resolution))
+            g = GridInfo(None, ms, "memory")
+        return StructureInfo(s, hit, g)
+
+    def forget(self, record: MeshRecord, remove_files: bool = True) -> None:
+        key = record.content_key
+        self.cache.discard(lambda k: len(k) > 1 and k[1] == key)
+        if remove_files:
+            shutil.rmtree(self.grid_root / key, ignore_errors=True)

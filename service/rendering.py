@@ -1,0 +1,69 @@
+"""Glue between a request's FrameParams and the engine: camera, structure, frame.
+
+No numerics here: the camera comes from ``engine.Camera`` / ``engine.Camera.framing``
+and every number in the answer is the engine's.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import engine
+
+from .cache import Pipeline, StructureInfo
+from .schemas import FrameParams
+from .store import MeshRecord
+
+
+def camera_for(record: MeshRecord, p: FrameParams) -> Any:
+    """The request's camera; parts left out come from the default framing camera."""
+    framing = engine.Camera.framing(record.bounds, width=p.width, height=p.height, fov=p.fov)
+    if p.eye is None and p.target is None and p.up is None:
+        return framing
+    return engine.Camera(
+        p.eye if p.eye is not None else framing.eye,
+        p.target if p.target is not None else framing.target,
+        up=p.up if p.up is not None else framing.up,
+        fov=p.fov,
+        width=p.width,
+        height=p.height,
+    )
+
+
+def camera_info(cam: Any) -> dict[str, Any]:
+    return {
+        "eye": [float(v) for v in cam.eye],
+        "target": [float(v) for v in cam.target],
+        "up": [float(v) for v in cam.up],
+        "fov": float(cam.fov),
+        "width": int(cam.width),
+        "height": int(cam.height),
+    }
+
+
+@dataclass
+class Rendered:
+    frame: Any
+    camera: Any
+    info: StructureInfo
+    total_ms: float
+
+
+def render(pipeline: Pipeline, record: MeshRecord, p: FrameParams, mode: str | None = None) -> Rendered:
+    t0 = time.perf_counter()
+    cam = camera_for(record, p)  # a bad camera fails before anything is built
+    info = pipeline.structure(record, p.resolution, p.structure)
+    frame = engine.render(info.structure, cam, mode=mode or p.mode)
+    return Rendered(frame, cam, info, (time.perf_counter() - t0) * 1000.0)
+
+
+def jump_stats(frame_stats: dict[str, Any]) -> dict[str, Any]:
+    rays = int(frame_stats["rays"])
+    return {
+        "mean": float(frame_stats["jumps_mean"]),
+        "max": int(frame_stats["jumps_max"]),
+        "p": float(frame_stats["aabb_rays"]) / rays if rays else 0.0,
+        "rays": rays,
+    }

@@ -1,0 +1,22 @@
+"""One router per resource; :func:`errors` documents the error answers a route can give."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from ..schemas import ErrorResponse
+
+_DESCRIPTIONS = {
+    400: "malformed request (e.g. a multipart body without a boundary, an empty name)",
+    401: "VOXCAST_TOKEN is set and the bearer token is missing or wrong",
+    403: "built-in samples cannot be deleted",
+    404: "no mesh with this id",
+    413: "the upload is over VOXCAST_MAX_UPLOAD_BYTES",
+    415: "unsupported Content-Type",
+    422: "a parameter is invalid (the detail names it), the file is not a usable mesh, "
+         "the camera is degenerate, or the structure would exceed VOXCAST_MAX_STRUCTURE_BYTES",
+}
+
+
+def errors(*codes: int) -> dict[int | str, dict[str, Any]]:
+    return {c: {"model": ErrorResponse, "description": _DESCRIPTIONS[c]} for c in codes}

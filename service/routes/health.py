@@ -1,0 +1,11 @@
+from fastapi import APIRouter
+
+from .. import __version__
+from ..schemas import Health
+
+router = APIRouter(tags=["health"])
+
+
+@router.get("/health", response_model=Health, summary="Liveness check (never needs a token)")
+def health() -> Health:
+    return Health(version=__version__)

@@ -1,0 +1,38 @@
+"""Service settings, read from ``VOXCAST_*`` environment variables."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from pydantic import Field
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+GiB = 1 << 30
+MiB = 1 << 20
+
+
+def _default_models_dir() -> Path:
+    # A checkout (or an editable install) keeps models/ beside service/.
+    here = Path(__file__).resolve().parent.parent / "models"
+    return here if here.is_dir() else Path("models")
+
+
+class Settings(BaseSettings):
+    """Everything the service reads from its environment.
+
+    ``VOXCAST_DATA``                 data directory (uploads, metadata, persisted grids), default ``./data``
+    ``VOXCAST_MODELS``               folder of built-in sample meshes, default the repository's ``models/``
+    ``VOXCAST_CACHE_BYTES``          in-memory LRU budget for grids and structures, default 2 GiB
+    ``VOXCAST_MAX_UPLOAD_BYTES``     largest accepted upload, default 64 MiB (413 above)
+    ``VOXCAST_MAX_STRUCTURE_BYTES``  largest structure the service will build, default 1 GiB (422 above)
+    ``VOXCAST_TOKEN``                when set, every route but ``/health`` needs ``Authorization: Bearer <token>``
+    """
+
+    model_config = SettingsConfigDict(env_prefix="VOXCAST_", extra="ignore")
+
+    data: Path = Field(default=Path("data"), description="data directory")
+    models: Path = Field(default_factory=_default_models_dir, description="built-in sample meshes")
+    cache_bytes: int = Field(default=2 * GiB, ge=0)
+    max_upload_bytes: int = Field(default=64 * MiB, ge=1)
+    max_structure_bytes: int = Field(default=1 * GiB, ge=1)
+    token: str | None = None

@@ -1,0 +1,241 @@
+"""Fast unit tests: routes through httpx's ASGI transport, the LRU cache, the store."""
+
+from __future__ import annotations
+
+import os
+import threading
+import time
+
+import httpx
+import pytest
+
+import engine
+from conftest import DATA, MODELS
+from service.app import create_app
+from service.cache import LRUCache
+from service.settings import Settings
+from service.store import MeshStore
+
+
+def make_app(tmp_path, **overrides):
+    settings = Settings(data=tmp_path / "data", models=MODELS, **overrides)
+    return create_app(settings)
+
+
+@pytest.fixture
+def app(tmp_path):
+    return make_app(tmp_path, max_upload_bytes=100_000)
+
+
+def aclient(app):
+    return httpx.AsyncClient(transport=httpx.ASGITransport(app=app), base_url="http://test", timeout=300)
+
+
+# -- settings -----------------------------------------------------------------
+
+def test_settings_from_environment(monkeypatch, tmp_path):
+    monkeypatch.setenv("VOXCAST_DATA", str(tmp_path))
+    monkeypatch.setenv("VOXCAST_CACHE_BYTES", "12345")
+    monkeypatch.setenv("VOXCAST_MAX_UPLOAD_BYTES", "999")
+    monkeypatch.setenv("VOXCAST_TOKEN", "t")
+    monkeypatch.setenv("VOXCAST_MAX_STRUCTURE_BYTES", "777")
+    s = Settings()
+    assert (s.data, s.cache_bytes, s.max_upload_bytes, s.token, s.max_structure_bytes) == (
+        tmp_path, 12345, 999, "t", 777)
+    for k in ("VOXCAST_DATA", "VOXCAST_CACHE_BYTES", "VOXCAST_MAX_UPLOAD_BYTES", "VOXCAST_TOKEN",
+              "VOXCAST_MAX_STRUCTURE_BYTES"):
+        monkeypatch.delenv(k)
+    s = Settings()
+    assert s.data.as_posix() == "data" and s.cache_bytes == 2 << 30 and s.max_upload_bytes == 64 << 20
+    assert s.token is None and s.models.is_dir()
+
+
+# -- routes through ASGI ------------------------------------------------------
+
+@pytest.mark.anyio
+async def test_openapi_documents_parameters_and_errors(app):
+    async with aclient(app) as c:
+        spec = (await c.get("/openapi.json")).json()
+        assert (await c.get("/docs")).status_code == 200
+    frame = spec["paths"]["/meshes/{mesh_id}/frame"]["get"]
+    names = {p["name"]: p for p in frame["parameters"]}
+    for n in ("mesh_id", "structure", "resolution", "width", "height", "eye", "target", "up", "fov", "mode"):
+        assert n in names and names[n].get("description"), n
+    assert {"401", "404", "422"} <= set(frame["responses"])
+    assert "image/png" in frame["responses"]["200"]["content"]
+    assert "X-Render-Ms" in frame["responses"]["200"]["headers"]
+    post = spec["paths"]["/meshes"]["post"]
+    assert {"400", "401", "413", "415", "422"} <= set(post["responses"])
+    assert {"multipart/form-data", "model/stl", "application/octet-stream"} <= set(post["requestBody"]["content"])
+    assert "403" in spec["paths"]["/meshes/{mesh_id}"]["delete"]["responses"]
+    stats = spec["paths"]["/meshes/{mesh_id}/stats"]["get"]
+    assert {"structure", "resolution", "eye"} <= {p["name"] for p in stats["parameters"]}
+
+
+@pytest.mark.anyio
+async def test_upload_limits_stream(app):
+    small = (DATA / "sphereWithHole.stl").read_bytes()
+    big = (DATA / "octagonal_pocket.stl").read_bytes()
+
+    async def chunks(data, size=8192):  # no Content-Length: the limit is enforced while streaming
+        for i in range(0, len(data), size):
+            yield data[i:i + size]
+
+    async with aclient(app) as c:
+        r = await c.post("/meshes", content=big, headers={"Content-Type": "model/stl"})
+        assert r.status_code == 413 and "limit" in r.json()["detail"]
+        r = await c.post("/meshes", content=chunks(big), headers={"Content-Type": "model/stl"})
+        assert r.status_code == 413, r.text
+        r = await c.post("/meshes", files={"file": ("big.stl", big)})
+        assert r.status_code == 413, r.text
+        r = await c.post("/meshes", content=chunks(small), headers={"Content-Type": "model/stl"})
+        assert r.status_code == 201, r.text
+        r = await c.post("/meshes", content=b"x", headers={"Content-Type": "model/stl", "Content-Length": "zz"})
+        assert r.status_code == 400
+    data = app.state.settings.data
+    assert not list((data / "tmp").iterdir())
+    assert len(list((data / "meshes").glob("*.json"))) == 1
+
+
+@pytest.mark.anyio
+async def test_multipart_name_and_format(app):
+    obj = b"v 0 0 0\nv 1 0 0\nv 0 1 0\nv 0 0 1\nf 1 2 3\nf 1 2 4\n"
+    async with aclient(app) as c:
+        r = await c.post("/meshes", files={"file": ("tri.obj", obj)}, data={"name": "my part"})
+        assert r.status_code == 201, r.text
+        info = r.json()
+        assert info["name"] == "my part" and info["format"] == "obj" and info["triangles"] == 2
+        r = await c.post("/meshes", content=(DATA / "Spider_binary.stl").read_bytes(),
+                         headers={"Content-Type": "application/octet-stream"}, params={"name": "spider.stl"})
+        assert r.status_code == 201 and r.json()["name"] == "spider.stl" and r.json()["format"] == "stl"
+        r = await c.post("/meshes", files={"file": ("sphere.stl", (DATA / "sphereWithHole.stl").read_bytes())})
+        assert r.json()["name"] == "sphere.stl"
+
+
+@pytest.mark.anyio
+async def test_token(tmp_path):
+    app = make_app(tmp_path, token="abc")
+    async with aclient(app) as c:
+        assert (await c.get("/health")).status_code == 200
+        r = await c.get("/meshes")
+        assert r.status_code == 401 and r.json() == {"detail": "Authorization: missing or wrong bearer token"}
+        assert (await c.get("/meshes", headers={"Authorization": "Bearer abd"})).status_code == 401
+        assert (await c.get("/meshes", headers={"Authorization": "Bearer abc"})).status_code == 200
+
+
+@pytest.mark.anyio
+async def test_validation_detail_is_readable(app):
+    async with aclient(app) as c:
+        r = await c.get("/meshes/teapot/frame", params={"resolution": 100, "fov": "abc"})
+    assert r.status_code == 422
+    body = r.json()
+    assert "resolution" in body["detail"] and "fov" in body["detail"]
+    assert {tuple(e["loc"]) for e in body["errors"]} == {("query", "resolution"), ("query", "fov")}
+
+
+@pytest.mark.anyio
+async def test_unexpected_engine_value_error_is_4xx(app, monkeypatch):
+    def boom(*a, **k):
+        raise ValueError("something the engine did not like")
+
+    monkeypatch.setattr(engine, "render", boom)
+    async with aclient(app) as c:
+        r = await c.get("/meshes/teapot/frame", params={"resolution": 16, "width": 8, "height": 8})
+    assert r.status_code == 422
+    assert r.json() == {"detail": "something the engine did not like"}
+
+
+@pytest.mark.anyio
+async def test_frame_and_cache_headers(app):
+    p = {"resolution": 16, "width": 24, "height": 16, "structure": "octree"}
+    async with aclient(app) as c:
+        r1 = await c.get("/meshes/teapot/frame", params=p)
+        r2 = await c.get("/meshes/teapot/frame", params=p)
+    assert r1.status_code == r2.status_code == 200
+    assert (r1.headers["x-cache"], r1.headers["x-grid-source"]) == ("miss", "voxelized")
+    assert r2.headers["x-cache"] == "hit"
+    assert r1.content == r2.content
+    grids = list((app.state.settings.data / "grids").rglob("r16.npz"))
+    assert len(grids) == 1
+
+
+# -- the LRU cache -------------------------------------------------------------
+
+class Blob:
+    def __init__(self, n):
+        self.nbytes = n
+
+
+def test_lru_evicts_by_bytes():
+    c = LRUCache(100)
+    for k in "abc":
+        c.get_or_build(k, lambda: Blob(40))
+    assert c.info()["entries"] == 2 and not c.peek("a") and c.peek("b") and c.peek("c")
+    c.get_or_build("b", lambda: pytest.fail("cached"))  # b becomes most recent
+    c.get_or_build("d", lambda: Blob(40))
+    assert c.peek("b") and c.peek("d") and not c.peek("c")
+    v, hit = c.get_or_build("huge", lambda: Blob(1000))  # larger than the budget: served, not cached
+    assert not hit and v.nbytes == 1000 and not c.peek("huge") and c.info()["bytes"] <= 100
+
+
+def test_lru_single_flight_and_errors():
+    c = LRUCache(1 << 20)
+    calls = []
+    gate = threading.Event()
+
+    def build():
+        calls.append(1)
+        gate.wait(5)
+        return Blob(1)
+
+    results = []
+    threads = [threading.Thread(target=lambda: results.append(c.get_or_build("k", build))) for _ in range(8)]
+    for t in threads:
+        t.start()
+    time.sleep(0.2)
+    gate.set()
+    for t in threads:
+        t.join(5)
+    assert len(calls) == 1 and len(results) == 8
+    assert len({id(v) for v, _ in results}) == 1
+    assert sorted(hit for _, hit in results) == [False] + [True] * 7
+
+    def fail():
+        raise engine.StructureError("too big")
+
+    for _ in range(2):  # errors are not cached: every try builds again
+        with pytest.raises(engine.StructureError):
+            c.get_or_build("bad", fail)
+    assert not c.peek("bad")
+
+
+# -- the store ------------------------------------------------------------------
+
+def test_store_removes_stale_temp_files(tmp_path):
+    data = tmp_path / "data"
+    (data / "tmp").mkdir(parents=True)
+    (data / "meshes").mkdir()
+    dead = 2**22 + 12345  # above the default pid_max: no such process
+    stale = data / "tmp" / f"upload-{dead}-abcd.stl"
+    stale.write_bytes(b"half an upload")
+    mine = data / "tmp" / f"upload-{os.getpid()}-abcd.stl"
+    mine.write_bytes(b"in progress")
+    store = MeshStore(data, MODELS, 1000)
+    assert [r.id for r in store.list()] == ["bunny", "menger", "teapot"]
+    assert not stale.exists() and mine.exists()
+
+
+def test_store_commit_and_delete(tmp_path):
+    store = MeshStore(tmp_path, tmp_path / "no-models", 1 << 20)
+    up = store.open_upload("stl")
+    up.write((DATA / "Spider_binary.stl").read_bytes())
+    rec, created = store.commit(up, "spider")
+    assert created and rec.triangles == 1368 and rec.degenerate_triangles == 56
+    assert not up.path.exists()
+    up = store.open_upload("stl")
+    up.write((DATA / "Spider_binary.stl").read_bytes())
+    rec2, created = store.commit(up, "other")
+    assert not created and rec2 == rec
+    assert [r.id for r in MeshStore(tmp_path, tmp_path / "no-models", 1).list()] == [rec.id]  # a fresh process
+    assert store.delete(rec.id) == rec and store.get(rec.id) is None and store.delete(rec.id) is None
+    assert store.get("../etc/passwd") is None
