@@ -1,0 +1,81 @@
+"""Numba options in one place, and the few intrinsics the kernels share.
+
+Every kernel in the engine is compiled with these options:
+- ``nogil``: the service renders from several threads at once;
+- ``cache``: a second process starts warm (compiled code lives in __pycache__);
+- ``error_model="numpy"``: division by zero gives IEEE infinities instead of raising,
+  which the traversal relies on for axes the ray never crosses.
+
+Concurrency: Numba's default ``workqueue`` threading layer is not safe when several
+threads launch parallel kernels at once. We ask for a thread-safe layer (OpenMP or TBB)
+unless the user chose one; if only workqueue is available, :func:`parallel_section`
+serialises parallel launches with a lock (each launch already uses every core, so
+serialising costs nothing in throughput).
+"""
+from __future__ import annotations
+
+import os
+import threading
+from contextlib import contextmanager
+
+import numba
+from llvmlite import ir
+from numba import types
+from numba.core import cgutils
+from numba.extending import intrinsic
+
+if "NUMBA_THREADING_LAYER" not in os.environ:
+    numba.config.THREADING_LAYER = "threadsafe"
+
+KERNEL_OPTIONS = dict(nogil=True, cache=True, error_model="numpy", fastmath=False)
+
+kernel = numba.njit(**KERNEL_OPTIONS)
+parallel_kernel = numba.njit(parallel=True, **KERNEL_OPTIONS)
+# Helpers called from kernels: plain njit functions, which LLVM inlines where it pays.
+# (Numba-level inline="always" multiplies compile time many times over.)
+inline = numba.njit(**KERNEL_OPTIONS)
+
+_launch_lock = threading.Lock()
+_layer_checked = False
+_layer_is_safe = True
+
+
+def _check_layer() -> None:
+    global _layer_checked, _layer_is_safe
+    if _layer_checked:
+        return
+    try:
+        layer = numba.threading_layer()
+    except ValueError:  # no parallel kernel has run yet: the layer is chosen at first launch
+        return
+    _layer_is_safe = layer in ("omp", "tbb")
+    _layer_checked = True
+
+
+@contextmanager
+def parallel_section():
+    """Wrap every call of a parallel kernel: serialises launches only on an unsafe layer."""
+    _check_layer()
+    if _layer_checked and _layer_is_safe:
+        yield
+        return
+    with _launch_lock:
+        yield
+    _check_layer()
+
+
+@intrinsic
+def popcount64(typingctx, x):
+    """Number of set bits of a 64-bit word (LLVM ctpop: one POPCNT instruction on x86-64).
+
+    Takes the word as int64: the bitvectors are stored as uint64 and handed to kernels as an
+    int64 view, which keeps Numba from promoting mixed uint64/int64 arithmetic to float.
+    """
+    sig = types.int64(types.int64)
+
+    def codegen(context, builder, signature, args):
+        fnty = ir.FunctionType(ir.IntType(64), [ir.IntType(64)])
+        fn = cgutils.get_or_insert_function(builder.module, fnty, "llvm.ctpop.i64")
+        return builder.call(fn, [args[0]])
+
+    return sig, codegen

@@ -1,0 +1,96 @@
+"""engine.cast: exact first-hit ray casting through any structure."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ._numba import parallel_section
+from .errors import RayError
+from .structures.base import Structure
+
+
+@dataclass
+class Hits:
+    """Per ray: ``t`` (inf on a miss), ``voxel`` (-1,-1,-1 on a miss), ``jumps`` (steps taken).
+
+    ``attribute`` is the hit voxel's index in the structure's normal array (-1 on a miss)
+    and ``face`` the axis of the face the ray entered the voxel through (-1 when the ray
+    started inside it).
+    """
+
+    t: np.ndarray
+    voxel: np.ndarray
+    jumps: np.ndarray
+    attribute: np.ndarray
+    face: np.ndarray
+
+    def __len__(self) -> int:
+        return int(self.t.shape[0])
+
+
+def _as_rays(a, what: str) -> np.ndarray:
+    try:
+        arr = np.asarray(a, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise RayError(f"{what} must be numbers") from None
+    if arr.ndim == 1 and arr.shape[0] == 3:
+        arr = arr[None, :]
+    if arr.ndim != 2 or arr.shape[1] != 3:
+        raise RayError(f"{what} must have shape (n, 3), got {arr.shape}")
+    return np.ascontiguousarray(arr)
+
+
+def check_rays(origins, directions) -> tuple[np.ndarray, np.ndarray]:
+    o = _as_rays(origins, "origins")
+    d = _as_rays(directions, "directions")
+    if o.shape != d.shape:
+        if o.shape[0] == 1:
+            o = np.ascontiguousarray(np.broadcast_to(o, d.shape))
+        else:
+            raise RayError(f"origins {o.shape} and directions {d.shape} differ in shape")
+    bad_o = ~np.isfinite(o).all(axis=1)
+    if bad_o.any():
+        raise RayError(f"ray {int(np.flatnonzero(bad_o)[0])} has a NaN or infinite origin")
+    bad_d = ~np.isfinite(d).all(axis=1)
+    if bad_d.any():
+        raise RayError(f"ray {int(np.flatnonzero(bad_d)[0])} has a NaN or infinite direction")
+    zero = ~d.any(axis=1)
+    if zero.any():
+        raise RayError(f"ray {int(np.flatnonzero(zero)[0])} has an all-zero direction")
+    return o, d
+
+
+def cast_grid_rays(s: Structure, org: np.ndarray, dirs: np.ndarray) -> Hits:
+    """Cast rays already in grid coordinates (no validation: callers made them)."""
+    m = org.shape[0]
+    hits = Hits(np.empty(m), np.empty((m, 3), np.int32), np.empty(m, np.int32),
+                np.empty(m, np.int64), np.empty(m, np.int8))
+    with parallel_section():
+        s._trace(org, dirs, (hits.t, hits.voxel, hits.jumps, hits.attribute, hits.face))
+    return hits
+
+
+def to_grid(s: Structure, origins: np.ndarray, directions: np.ndarray):
+    g = s.grid
+    if g.voxel_size == 1.0 and not g.origin.any():
+        return origins, directions
+    org = np.ascontiguousarray((origins - g.origin) / g.voxel_size)
+    dirs = np.ascontiguousarray(directions / g.voxel_size)
+    if not np.isfinite(org).all() or not dirs.any(axis=1).all() or not np.isfinite(dirs).all():
+        raise RayError("rays do not fit the grid's coordinates (overflow or underflow)")
+    return org, dirs
+
+
+def cast(s: Structure, origins, directions) -> Hits:
+    """First occupied cell along each ray ``o + t*d`` (world coordinates, t >= 0).
+
+    ``t`` is in units of the given direction (which need not be unit length); t = 0 when
+    the origin lies in an occupied cell. Every structure returns the same t and voxel.
+    Raises :class:`RayError` naming the first ray with a zero, NaN or infinite component.
+    """
+    if not isinstance(s, Structure):
+        raise RayError(f"cast needs a structure from engine.build, got {type(s).__name__}")
+    o, d = check_rays(origins, directions)
+    org, dirs = to_grid(s, o, d)
+    return cast_grid_rays(s, org, dirs)

@@ -1,0 +1,140 @@
+"""VoxelGrid: the voxel set every structure is built from.
+
+A grid is a sorted array of unique integer cells plus the map to world space: cell
+(i, j, k) is the box ``origin + voxel_size * [i, i+1) x [j, j+1) x [k, k+1)``. Cells are
+kept sorted by their linear key ``(i*N + j)*N + k`` so that equal sets compare equal and
+lookups are binary searches. Cost: 12 bytes a voxel for coords, 12 for normals.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .errors import GridError
+
+MAX_RESOLUTION = 4096
+
+
+def check_resolution(resolution) -> int:
+    try:
+        n = int(resolution)
+    except (TypeError, ValueError):
+        raise GridError(f"resolution must be a power of two, got {resolution!r}") from None
+    if n != resolution or n < 1 or n > MAX_RESOLUTION or n & (n - 1):
+        raise GridError(f"resolution must be a power of two between 1 and {MAX_RESOLUTION}, "
+                        f"got {resolution!r}")
+    return n
+
+
+def linear_keys(coords: np.ndarray, n: int) -> np.ndarray:
+    c = coords.astype(np.int64)
+    return (c[:, 0] * n + c[:, 1]) * n + c[:, 2]
+
+
+class VoxelGrid:
+    """Unique occupied cells of an N^3 grid (N a power of two) with per-voxel unit normals."""
+
+    def __init__(self, coords, resolution, origin=(0.0, 0.0, 0.0), voxel_size=1.0, normals=None,
+                 _sorted=False):
+        n = check_resolution(resolution)
+        coords = np.asarray(coords)
+        if coords.size == 0:
+            coords = np.zeros((0, 3), dtype=np.int32)
+        if coords.ndim != 2 or coords.shape[1] != 3:
+            raise GridError(f"coords must have shape (m, 3), got {coords.shape}")
+        if not np.issubdtype(coords.dtype, np.integer):
+            if not np.all(np.isfinite(coords)) or np.any(coords != np.round(coords)):
+                raise GridError("coords must be integers")
+        if coords.size and (coords.min() < 0 or coords.max() >= n):
+            raise GridError(f"coords must lie in [0, {n}), got values in "
+                            f"[{coords.min()}, {coords.max()}]")
+        coords = coords.astype(np.int32)
+        origin = np.asarray(origin, dtype=np.float64).reshape(3)
+        voxel_size = float(voxel_size)
+        if not np.all(np.isfinite(origin)) or not np.isfinite(voxel_size) or voxel_size <= 0:
+            raise GridError("origin must be finite and voxel_size finite and positive")
+        if normals is not None:
+            normals = np.asarray(normals, dtype=np.float32)
+            if normals.shape != coords.shape:
+                raise GridError(f"normals must have shape {coords.shape}, got {normals.shape}")
+        if not _sorted:
+            keys = linear_keys(coords, n)
+            keys, first = np.unique(keys, return_index=True)
+            coords = coords[first]
+            if normals is not None:
+                normals = normals[first]
+        if normals is None:
+            normals = np.zeros(coords.shape, dtype=np.float32)
+        self.coords = np.ascontiguousarray(coords)
+        self.normals = np.ascontiguousarray(normals)
+        self.resolution = n
+        self.origin = origin
+        self.voxel_size = voxel_size
+        self.voxelize_seconds = 0.0
+
+    @classmethod
+    def from_coords(cls, coords, resolution) -> "VoxelGrid":
+        """A grid in its own coordinates (origin 0, voxel_size 1) from integer cells."""
+        return cls(coords, resolution)
+
+    def __len__(self) -> int:
+        return int(self.coords.shape[0])
+
+    @property
+    def nbytes(self) -> int:
+        return int(self.coords.nbytes + self.normals.nbytes)
+
+    def keys(self) -> np.ndarray:
+        """Sorted linear keys of the cells."""
+        return linear_keys(self.coords, self.resolution)
+
+    def world_to_grid(self, points: np.ndarray) -> np.ndarray:
+        return (points - self.origin) / self.voxel_size
+
+    def node_counts(self, kbits: int = 1) -> list[int]:
+        """Non-empty nodes per depth of a k-ary tree (k = 2**kbits), root first, voxels last.
+
+        Cached. Cost: O(m log N) (one sort of Morton codes, then a pass per level).
+        """
+        cache = self.__dict__.setdefault("_node_counts", {})
+        if kbits not in cache:
+            from .structures.base import level_codes, morton_codes
+            from .structures.octree import tree_depth
+
+            depth = tree_depth(self.resolution, kbits)
+            codes = np.sort(morton_codes(self.coords, kbits, depth))
+            cache[kbits] = [len(c) for c in level_codes(codes, kbits, depth)]
+        return cache[kbits]
+
+    def dimensionality(self) -> list[float]:
+        """Laine & Karras dimensionality per level: D(l) = log2(N(l) / N(l+1)).
+
+        N(l) counts the non-empty nodes of side 2^l (l = 0 are the voxels), listed from the
+        voxels up. About 2 for surfaces, 3 for solids. Cost: that of node_counts.
+        """
+        if not len(self):
+            return []
+        counts = self.node_counts(1)[::-1]  # voxels first
+        return [float(np.log2(counts[l] / counts[l + 1])) for l in range(len(counts) - 1)]
+
+    def save(self, file) -> None:
+        """Write the grid to an .npz file (path or binary file object)."""
+        np.savez(file, coords=self.coords, normals=self.normals, resolution=self.resolution,
+                 origin=self.origin, voxel_size=self.voxel_size,
+                 voxelize_seconds=self.voxelize_seconds)
+
+    @classmethod
+    def load(cls, file) -> "VoxelGrid":
+        try:
+            with np.load(file) as z:
+                grid = cls(z["coords"], int(z["resolution"]), z["origin"], float(z["voxel_size"]),
+                           z["normals"], _sorted=True)
+                grid.voxelize_seconds = float(z["voxelize_seconds"])
+        except (OSError, KeyError, ValueError) as exc:
+            if isinstance(exc, GridError):
+                raise
+            raise GridError(f"not a saved voxel grid: {exc}") from None
+        return grid
+
+    def __repr__(self) -> str:
+        return (f"VoxelGrid(voxels={len(self)}, resolution={self.resolution}, "
+                f"origin={self.origin.tolist()}, voxel_size={self.voxel_size:g})")

@@ -1,0 +1,112 @@
+"""Dense occupancy array: one bit per cell, cell (x, y, z) at bit (x*N + y)*N + z.
+
+Space: N^3 / 8 bytes of occupancy whatever the scene (128 MiB at 1024^3), plus the
+attributes: normals in the grid's sorted order and the sorted linear keys (8 bytes a
+voxel) that map a hit cell to its normal by binary search (O(log m), once per hit ray).
+Traversal: Amanatides & Woo 3D-DDA, O(cells crossed) per ray, one bit test a cell.
+"""
+from __future__ import annotations
+
+import numpy as np
+from numba import prange
+
+from .._numba import inline, kernel, parallel_kernel
+from ..dda import enter_grid, exit_node, inside
+from .base import Structure
+
+
+@inline
+def _bit(words, lin):
+    return (words[lin >> 6] >> (lin & 63)) & 1
+
+
+@inline
+def _find(keys, key):
+    lo = 0
+    hi = keys.shape[0]
+    while lo < hi:
+        mid = (lo + hi) >> 1
+        if keys[mid] < key:
+            lo = mid + 1
+        else:
+            hi = mid
+    return lo
+
+
+@inline
+def trace_array(words, keys, n, ox, oy, oz, dx, dy, dz):
+    """(t, x, y, z, attribute index, jumps, face) of the first occupied cell; t = inf on a miss."""
+    ok, t, ix, iy, iz, face = enter_grid(ox, oy, oz, dx, dy, dz, n)
+    jumps = 0
+    if not ok:
+        return np.inf, -1, -1, -1, -1, jumps, -1
+    while True:
+        jumps += 1
+        lin = (np.int64(ix) * n + iy) * n + iz
+        if _bit(words, lin):
+            return t, ix, iy, iz, _find(keys, lin), jumps, face
+        t, ix, iy, iz, face = exit_node(ox, oy, oz, dx, dy, dz, ix, iy, iz, 1, n)
+        if not inside(ix, iy, iz, n):
+            return np.inf, -1, -1, -1, -1, jumps, -1
+
+
+@parallel_kernel
+def _cast_array(words, keys, n, org, dirs, out_t, out_v, out_j, out_a, out_f):
+    for r in prange(org.shape[0]):
+        t, x, y, z, a, j, f = trace_array(words, keys, n, org[r, 0], org[r, 1], org[r, 2],
+                                          dirs[r, 0], dirs[r, 1], dirs[r, 2])
+        out_t[r] = t
+        out_v[r, 0] = x; out_v[r, 1] = y; out_v[r, 2] = z
+        out_j[r] = j; out_a[r] = a; out_f[r] = f
+
+
+@kernel
+def _set_cells(words, keys):
+    for lin in keys:
+        words[lin >> 6] |= np.int64(1) << (lin & 63)
+
+
+@kernel
+def _contains_array(words, n, coords, out):
+    for i in range(coords.shape[0]):
+        lin = (coords[i, 0] * n + coords[i, 1]) * n + coords[i, 2]
+        out[i] = _bit(words, lin) == 1
+
+
+class DenseArray(Structure):
+    """Dense bit array over the N^3 grid (see module docstring for costs)."""
+
+    kind = "array"
+
+    def __init__(self, grid):
+        super().__init__(grid)
+        n = grid.resolution
+        self.words = np.zeros((n * n * n + 63) // 64, dtype=np.uint64)
+        self.keys = grid.keys()
+        self.normals = grid.normals
+        _set_cells(self.words.view(np.int64), self.keys)
+
+    @classmethod
+    def estimate_bytes(cls, grid, **options):
+        n = grid.resolution
+        return (n * n * n + 63) // 64 * 8 + len(grid) * (8 + 12)
+
+    def _memory_bytes(self):
+        return self.words.nbytes
+
+    def _attribute_bytes(self):
+        return self.normals.nbytes + self.keys.nbytes
+
+    def _internal_nodes(self):
+        return 0
+
+    def _levels(self):
+        return 1
+
+    def _contains(self, coords):
+        out = np.zeros(len(coords), dtype=bool)
+        _contains_array(self.words.view(np.int64), self.resolution, coords, out)
+        return out
+
+    def _trace(self, org, dirs, outs):
+        _cast_array(self.words.view(np.int64), self.keys, self.resolution, org, dirs, *outs)

@@ -1,0 +1,179 @@
+"""The k^3-tree (Ladra, Parama, Silva-Coira): a k-ary octree as two bitvectors plus rank.
+
+T holds the child bits of every internal level breadth first, L those of the last level
+(the voxels). Each non-empty node owns a group of k^3 bits, one per child (digit
+(x*k + y)*k + z); the children of the set bit at position p start at
+rank1(T, p + 1) * k^3 in the concatenation T|L, the root's group at 0. Normals live in an
+array indexed by the rank of the voxel's bit in L (the attributes-in-the-last-level
+layout the thesis left as future work).
+
+Space (k = 2): 8 bits per internal node in T|L, plus the rank directory over T (9.375 %
+of T, see engine.bitvector); memory_bytes counts T, its directory and L. The directory
+over L only serves attribute lookups and is counted in attribute_bytes with the normals.
+For k = 4 the grid is padded to the next power of 4 (one level fewer per two, 64 bits a
+group). Traversal: as the octree, with rank1 in place of the child pointer: O(1) per
+step, at most 4 POPCNTs.
+"""
+from __future__ import annotations
+
+import numpy as np
+from numba import prange
+
+from .._numba import inline, kernel, parallel_kernel
+from ..bitvector import BitVector, get_bit, rank1
+from ..dda import enter_grid, exit_node, inside
+from ..errors import StructureError
+from .base import Structure, level_codes, morton_codes
+from .octree import MAX_DEPTH, tree_depth
+
+
+@inline
+def _digit(ix, iy, iz, sh, kbits, mask):
+    return (((ix >> sh) & mask) << (2 * kbits)) | (((iy >> sh) & mask) << kbits) | ((iz >> sh) & mask)
+
+
+@inline
+def trace_k3(tw, ts, tb, lw, ls, lb, len_t, kbits, depth, n, ox, oy, oz, dx, dy, dz):
+    ok, t, ix, iy, iz, face = enter_grid(ox, oy, oz, dx, dy, dz, n)
+    jumps = 0
+    if not ok:
+        return np.inf, -1, -1, -1, -1, jumps, -1
+    group = np.int64(1) << (3 * kbits)
+    mask = (1 << kbits) - 1
+    stack = np.empty(MAX_DEPTH + 1, np.int64)
+    stack[0] = 0
+    dep = 0
+    px = ix; py = iy; pz = iz
+    while True:
+        jumps += 1
+        diff = (ix ^ px) | (iy ^ py) | (iz ^ pz)
+        while dep > 0 and (diff >> (kbits * (depth - dep))) != 0:
+            dep -= 1
+        px = ix; py = iy; pz = iz
+        while True:
+            sh = kbits * (depth - dep - 1)
+            p = stack[dep] + _digit(ix, iy, iz, sh, kbits, mask)
+            if dep == depth - 1:
+                q = p - len_t
+                if get_bit(lw, q):
+                    return t, ix, iy, iz, rank1(lw, ls, lb, q), jumps, face
+                break
+            if not get_bit(tw, p):
+                break
+            dep += 1
+            stack[dep] = rank1(tw, ts, tb, p + 1) * group
+        t, ix, iy, iz, face = exit_node(ox, oy, oz, dx, dy, dz, ix, iy, iz, 1 << sh, n)
+        if not inside(ix, iy, iz, n):
+            return np.inf, -1, -1, -1, -1, jumps, -1
+
+
+@parallel_kernel
+def _cast_k3(tw, ts, tb, lw, ls, lb, len_t, kbits, depth, n, org, dirs,
+             out_t, out_v, out_j, out_a, out_f):
+    for r in prange(org.shape[0]):
+        t, x, y, z, a, j, f = trace_k3(tw, ts, tb, lw, ls, lb, len_t, kbits, depth, n,
+                                       org[r, 0], org[r, 1], org[r, 2],
+                                       dirs[r, 0], dirs[r, 1], dirs[r, 2])
+        out_t[r] = t
+        out_v[r, 0] = x; out_v[r, 1] = y; out_v[r, 2] = z
+        out_j[r] = j; out_a[r] = a; out_f[r] = f
+
+
+@kernel
+def _contains_k3(tw, ts, tb, lw, len_t, kbits, depth, coords, out):
+    group = np.int64(1) << (3 * kbits)
+    mask = (1 << kbits) - 1
+    for i in range(coords.shape[0]):
+        x = coords[i, 0]; y = coords[i, 1]; z = coords[i, 2]
+        start = np.int64(0)
+        found = False
+        for dep in range(depth):
+            p = start + _digit(x, y, z, kbits * (depth - dep - 1), kbits, mask)
+            if dep == depth - 1:
+                found = get_bit(lw, p - len_t) == 1
+                break
+            if not get_bit(tw, p):
+                break
+            start = rank1(tw, ts, tb, p + 1) * group
+        out[i] = found
+
+
+class K3Tree(Structure):
+    """Compact k^3-tree, k = 2 (default) or 4 (see module docstring for costs)."""
+
+    kind = "k3tree"
+
+    @classmethod
+    def check_options(cls, k=2, **options):
+        if options:
+            raise StructureError(f"k3tree takes only the option k, got {sorted(options)}")
+        if k not in (2, 4):
+            raise StructureError(f"k3tree needs k = 2 or k = 4, got {k!r}")
+
+    def __init__(self, grid, k=2):
+        super().__init__(grid)
+        self.check_options(k=k)
+        self.k = k
+        self.kbits = 1 if k == 2 else 2
+        self.depth = tree_depth(grid.resolution, self.kbits)
+        if self.depth > MAX_DEPTH:
+            raise StructureError("resolution too large for the k3tree stack")
+        codes = morton_codes(grid.coords, self.kbits, self.depth)
+        order = np.argsort(codes, kind="stable")
+        codes = codes[order]
+        self.normals = np.ascontiguousarray(grid.normals[order])
+        levels = level_codes(codes, self.kbits, self.depth)
+        group = 1 << (3 * self.kbits)
+        t_pos, l_pos = [], None
+        offset = 0
+        for d in range(1, self.depth + 1):
+            child = levels[d]
+            parent = np.searchsorted(levels[d - 1], child >> (3 * self.kbits))
+            pos = parent.astype(np.int64) * group + (child & (group - 1))
+            if d < self.depth:
+                t_pos.append(pos + offset)
+                offset += len(levels[d - 1]) * group
+            else:
+                l_pos = pos
+                len_l = len(levels[d - 1]) * group
+        self.T = BitVector(offset, np.concatenate(t_pos) if t_pos else np.zeros(0, np.int64))
+        self.L = BitVector(len_l, l_pos)
+        self.groups = sum(len(c) for c in levels[:-1])
+
+    @classmethod
+    def estimate_bytes(cls, grid, k=2, **options):
+        kbits = 1 if k == 2 else 2
+        counts = grid.node_counts(kbits)
+        group = 1 << (3 * kbits)
+        t_bits = sum(counts[:-2]) * group
+        l_bits = counts[-2] * group
+        return int((t_bits + l_bits) / 8 * 1.1) + len(grid) * 12 + 64
+
+    def _memory_bytes(self):
+        return self.T.bits_bytes + self.T.directory_bytes + self.L.bits_bytes
+
+    def _attribute_bytes(self):
+        return self.normals.nbytes + self.L.directory_bytes
+
+    def _internal_nodes(self):
+        return self.groups
+
+    def _levels(self):
+        return self.depth + 1
+
+    def _extra_stats(self):
+        return {"k": self.k, "t_bits": self.T.length, "l_bits": self.L.length,
+                "rank_directory_bytes": self.T.directory_bytes}
+
+    def _args(self):
+        return (self.T.words_i64, self.T.super, self.T.block, self.L.words_i64, self.L.super,
+                self.L.block, self.T.length, self.kbits, self.depth)
+
+    def _contains(self, coords):
+        out = np.zeros(len(coords), dtype=bool)
+        _contains_k3(self.T.words_i64, self.T.super, self.T.block, self.L.words_i64,
+                     self.T.length, self.kbits, self.depth, coords, out)
+        return out
+
+    def _trace(self, org, dirs, outs):
+        _cast_k3(*self._args(), self.resolution, org, dirs, *outs)

@@ -1,0 +1,142 @@
+"""Pointer octree, flattened: ``children`` is an (internal nodes, 8) int32 table.
+
+Node 0 is the root; nodes are numbered breadth first. ``children[i, digit]`` (digit =
+x*4 + y*2 + z of the child octant) is the child's node index, or -1 for an empty child;
+in the last internal level (nodes of side 2) it is the voxel's index into ``normals``
+(voxels in Morton order), so the attributes live at the leaves.
+Space: 32 bytes per internal node (the thesis's C++ node took 88) + 12 bytes a voxel of
+normals. Build: O(m log m) from sorted Morton codes, vectorised per level.
+Traversal: the DDA skips each empty node in one step; the path from the root is kept on
+a fixed-size stack and only popped to the common ancestor of the next cell, so a step
+costs O(levels climbed) instead of a descent from the root (the thesis's restart).
+"""
+from __future__ import annotations
+
+import numpy as np
+from numba import prange
+
+from .._numba import inline, kernel, parallel_kernel
+from ..dda import enter_grid, exit_node, inside
+from .base import Structure, level_codes, morton_codes
+
+MAX_DEPTH = 16
+
+
+@inline
+def trace_octree(children, depth, n, ox, oy, oz, dx, dy, dz):
+    ok, t, ix, iy, iz, face = enter_grid(ox, oy, oz, dx, dy, dz, n)
+    jumps = 0
+    if not ok:
+        return np.inf, -1, -1, -1, -1, jumps, -1
+    stack = np.empty(MAX_DEPTH + 1, np.int64)
+    stack[0] = 0
+    dep = 0
+    px = ix; py = iy; pz = iz
+    while True:
+        jumps += 1
+        diff = (ix ^ px) | (iy ^ py) | (iz ^ pz)
+        while dep > 0 and (diff >> (depth - dep)) != 0:
+            dep -= 1
+        px = ix; py = iy; pz = iz
+        node = stack[dep]
+        while True:
+            sh = depth - dep - 1
+            digit = (((ix >> sh) & 1) << 2) | (((iy >> sh) & 1) << 1) | ((iz >> sh) & 1)
+            c = children[node, digit]
+            if c < 0:
+                break
+            if sh == 0:
+                return t, ix, iy, iz, np.int64(c), jumps, face
+            dep += 1
+            stack[dep] = c
+            node = c
+        t, ix, iy, iz, face = exit_node(ox, oy, oz, dx, dy, dz, ix, iy, iz, 1 << sh, n)
+        if not inside(ix, iy, iz, n):
+            return np.inf, -1, -1, -1, -1, jumps, -1
+
+
+@parallel_kernel
+def _cast_octree(children, depth, n, org, dirs, out_t, out_v, out_j, out_a, out_f):
+    for r in prange(org.shape[0]):
+        t, x, y, z, a, j, f = trace_octree(children, depth, n, org[r, 0], org[r, 1], org[r, 2],
+                                           dirs[r, 0], dirs[r, 1], dirs[r, 2])
+        out_t[r] = t
+        out_v[r, 0] = x; out_v[r, 1] = y; out_v[r, 2] = z
+        out_j[r] = j; out_a[r] = a; out_f[r] = f
+
+
+@kernel
+def _contains_octree(children, depth, coords, out):
+    for i in range(coords.shape[0]):
+        x = coords[i, 0]; y = coords[i, 1]; z = coords[i, 2]
+        node = np.int64(0)
+        found = False
+        for dep in range(depth):
+            sh = depth - dep - 1
+            digit = (((x >> sh) & 1) << 2) | (((y >> sh) & 1) << 1) | ((z >> sh) & 1)
+            c = children[node, digit]
+            if c < 0:
+                break
+            if sh == 0:
+                found = True
+                break
+            node = c
+        out[i] = found
+
+
+def tree_depth(n: int, kbits: int) -> int:
+    """Levels below the root so that k^depth >= n (at least 1)."""
+    bits = max(1, (n - 1).bit_length())
+    return max(1, -(-bits // kbits))
+
+
+class Octree(Structure):
+    """Flat pointer octree (see module docstring for costs)."""
+
+    kind = "octree"
+
+    def __init__(self, grid):
+        super().__init__(grid)
+        self.depth = tree_depth(grid.resolution, 1)
+        codes = morton_codes(grid.coords, 1, self.depth)
+        order = np.argsort(codes, kind="stable")
+        codes = codes[order]
+        self.normals = np.ascontiguousarray(grid.normals[order])
+        levels = level_codes(codes, 1, self.depth)
+        counts = [len(c) for c in levels[:-1]]
+        base = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+        children = np.full((int(base[-1]), 8), -1, dtype=np.int32)
+        for d in range(self.depth):
+            child = levels[d + 1]
+            parent = np.searchsorted(levels[d], child >> 3)
+            value = np.arange(len(child), dtype=np.int64)
+            if d + 1 < self.depth:
+                value += base[d + 1]
+            children[base[d] + parent, child & 7] = value
+        self.children = children
+        self.level_counts = counts
+
+    @classmethod
+    def estimate_bytes(cls, grid, **options):
+        internal = sum(grid.node_counts(1)[:-1])
+        return internal * 32 + len(grid) * 12
+
+    def _memory_bytes(self):
+        return self.children.nbytes
+
+    def _attribute_bytes(self):
+        return self.normals.nbytes
+
+    def _internal_nodes(self):
+        return self.children.shape[0]
+
+    def _levels(self):
+        return self.depth + 1
+
+    def _contains(self, coords):
+        out = np.zeros(len(coords), dtype=bool)
+        _contains_octree(self.children, self.depth, coords, out)
+        return out
+
+    def _trace(self, org, dirs, outs):
+        _cast_octree(self.children, self.depth, self.resolution, org, dirs, *outs)

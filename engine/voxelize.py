@@ -1,0 +1,310 @@
+"""Exact conservative voxelization: a cell is set iff its closed box meets a triangle.
+
+For every triangle we walk only the cells near its surface (a scanline over the two axes
+across its dominant normal: slab-clip the triangle to get the candidate range of the
+next axis, then the third), and decide each candidate with the 13-axis separating-axis
+test of Akenine-Moller (3 box normals, the triangle normal, 9 edge x axis cross products).
+Zero-area triangles work unchanged: their zero axes never separate, and the remaining
+axes are exactly those of the segment or point they collapse to.
+
+Rounding: the candidate ranges are widened by 1e-6 voxel so they can only over-include;
+the SAT only calls a pair separated when the gap exceeds a rounding bound of about
+1e-12 of the coordinates' size, so a rounding error can add a cell that touches a
+triangle within ~1e-9 voxel but can never drop one that meets it.
+
+Cost: O(T + C) per triangle set, C the candidate cells (about the surface area in
+voxels); two parallel passes (count, then fill) and one sort of the (cell, triangle)
+pairs, so memory is 12 bytes a pair. No dense N^3 array is ever allocated.
+"""
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+from numba import prange
+
+from ._numba import kernel, parallel_kernel, parallel_section
+from .errors import GridError
+from .grid import VoxelGrid, check_resolution
+from .mesh import Mesh
+
+_WIDEN = 1e-6
+
+
+@kernel
+def _tri_box_overlap(cx, cy, cz, tri):
+    """SAT test of a triangle (3,3) against the closed box of half-size 0.5 at (cx, cy, cz)."""
+    h = 0.5
+    v0x = tri[0, 0] - cx; v0y = tri[0, 1] - cy; v0z = tri[0, 2] - cz
+    v1x = tri[1, 0] - cx; v1y = tri[1, 1] - cy; v1z = tri[1, 2] - cz
+    v2x = tri[2, 0] - cx; v2y = tri[2, 1] - cy; v2z = tri[2, 2] - cz
+    m = max(abs(v0x), abs(v0y), abs(v0z), abs(v1x), abs(v1y), abs(v1z),
+            abs(v2x), abs(v2y), abs(v2z))
+    tol_scale = 1e-12 * (1.0 + m)
+    # box face normals
+    if min(v0x, v1x, v2x) > h + tol_scale or max(v0x, v1x, v2x) < -h - tol_scale:
+        return False
+    if min(v0y, v1y, v2y) > h + tol_scale or max(v0y, v1y, v2y) < -h - tol_scale:
+        return False
+    if min(v0z, v1z, v2z) > h + tol_scale or max(v0z, v1z, v2z) < -h - tol_scale:
+        return False
+    e0x = v1x - v0x; e0y = v1y - v0y; e0z = v1z - v0z
+    e1x = v2x - v1x; e1y = v2y - v1y; e1z = v2z - v1z
+    e2x = v0x - v2x; e2y = v0y - v2y; e2z = v0z - v2z
+    # 9 edge cross axes: a = e x unit_axis
+    for i in range(9):
+        e = i // 3
+        ax = i % 3
+        if e == 0:
+            ex = e0x; ey = e0y; ez = e0z
+        elif e == 1:
+            ex = e1x; ey = e1y; ez = e1z
+        else:
+            ex = e2x; ey = e2y; ez = e2z
+        if ax == 0:    # e x (1,0,0) = (0, ez, -ey)
+            a0 = 0.0; a1 = ez; a2 = -ey
+        elif ax == 1:  # e x (0,1,0) = (-ez, 0, ex)
+            a0 = -ez; a1 = 0.0; a2 = ex
+        else:          # e x (0,0,1) = (ey, -ex, 0)
+            a0 = ey; a1 = -ex; a2 = 0.0
+        p0 = a0 * v0x + a1 * v0y + a2 * v0z
+        p1 = a0 * v1x + a1 * v1y + a2 * v1z
+        p2 = a0 * v2x + a1 * v2y + a2 * v2z
+        an = abs(a0) + abs(a1) + abs(a2)
+        r = h * an
+        tol = an * tol_scale
+        if min(p0, p1, p2) > r + tol or max(p0, p1, p2) < -r - tol:
+            return False
+    # triangle plane
+    nx = e0y * e1z - e0z * e1y
+    ny = e0z * e1x - e0x * e1z
+    nz = e0x * e1y - e0y * e1x
+    an = abs(nx) + abs(ny) + abs(nz)
+    d = nx * v0x + ny * v0y + nz * v0z
+    if abs(d) > h * an + an * tol_scale * (1.0 + m):
+        return False
+    return True
+
+
+@kernel
+def _clip_range(tri, a, s0, s1, b, c, out):
+    """Ranges of coordinates b and c over the part of the triangle with s0 <= x_a <= s1.
+
+    Writes (bmin, bmax, cmin, cmax) to out; returns False if the part is empty.
+    """
+    bmin = np.inf; bmax = -np.inf; cmin = np.inf; cmax = -np.inf
+    for i in range(3):
+        p = tri[i]
+        if s0 <= p[a] <= s1:
+            bmin = min(bmin, p[b]); bmax = max(bmax, p[b])
+            cmin = min(cmin, p[c]); cmax = max(cmax, p[c])
+    for i in range(3):
+        p = tri[i]
+        q = tri[(i + 1) % 3]
+        pa = p[a]; qa = q[a]
+        if pa == qa:
+            continue
+        for s in (s0, s1):
+            if (pa - s) * (qa - s) <= 0.0:
+                t = (s - pa) / (qa - pa)
+                vb = p[b] + t * (q[b] - p[b])
+                vc = p[c] + t * (q[c] - p[c])
+                bmin = min(bmin, vb); bmax = max(bmax, vb)
+                cmin = min(cmin, vc); cmax = max(cmax, vc)
+    out[0] = bmin; out[1] = bmax; out[2] = cmin; out[3] = cmax
+    return bmin <= bmax
+
+
+@kernel
+def _cell_lo(x, n):
+    """First closed cell [i, i+1] that can touch coordinate x (widened)."""
+    i = math.ceil(x - _WIDEN) - 1
+    return max(0, min(n - 1, i))
+
+
+@kernel
+def _cell_hi(x, n):
+    i = math.floor(x + _WIDEN)
+    return max(0, min(n - 1, i))
+
+
+@kernel
+def _visit_triangle(tri, n, out_keys, out_tri, tri_index, start, write):
+    """Count (write=False) or emit (write=True) the cells the triangle meets."""
+    lo = np.empty(3, np.int64)
+    hi = np.empty(3, np.int64)
+    ext = np.empty(3)
+    for a in range(3):
+        mn = min(tri[0, a], tri[1, a], tri[2, a])
+        mx = max(tri[0, a], tri[1, a], tri[2, a])
+        if mx < -_WIDEN or mn > n + _WIDEN:
+            return 0
+        lo[a] = _cell_lo(mn, n)
+        hi[a] = _cell_hi(mx, n)
+        ext[a] = mx - mn
+    e0 = tri[1] - tri[0]
+    e1 = tri[2] - tri[0]
+    nrm = np.empty(3)
+    nrm[0] = e0[1] * e1[2] - e0[2] * e1[1]
+    nrm[1] = e0[2] * e1[0] - e0[0] * e1[2]
+    nrm[2] = e0[0] * e1[1] - e0[1] * e1[0]
+    # w: the axis the scan does not iterate by slabs (dominant normal, else smallest extent)
+    w = 0
+    if nrm[0] == 0.0 and nrm[1] == 0.0 and nrm[2] == 0.0:
+        for a in range(3):
+            if ext[a] < ext[w]:
+                w = a
+    else:
+        for a in range(3):
+            if abs(nrm[a]) > abs(nrm[w]):
+                w = a
+    u = (w + 1) % 3
+    v = (w + 2) % 3
+    plane = nrm[w] != 0.0
+    d = nrm[0] * tri[0, 0] + nrm[1] * tri[0, 1] + nrm[2] * tri[0, 2]
+    rng_u = np.empty(4)
+    rng_v = np.empty(4)
+    count = 0
+    cell = np.empty(3, np.int64)
+    for iu in range(lo[u], hi[u] + 1):
+        if not _clip_range(tri, u, iu - _WIDEN, iu + 1 + _WIDEN, v, w, rng_u):
+            continue
+        v0 = max(lo[v], _cell_lo(rng_u[0], n))
+        v1 = min(hi[v], _cell_hi(rng_u[1], n))
+        for iv in range(v0, v1 + 1):
+            if not _clip_range(tri, v, iv - _WIDEN, iv + 1 + _WIDEN, u, w, rng_v):
+                continue
+            wlo = max(rng_u[2], rng_v[2])
+            whi = min(rng_u[3], rng_v[3])
+            if plane:
+                # the plane's w over the column's square bounds the triangle's part in it
+                pmin = np.inf
+                pmax = -np.inf
+                for cu in (iu, iu + 1):
+                    for cv in (iv, iv + 1):
+                        pw = (d - nrm[u] * cu - nrm[v] * cv) / nrm[w]
+                        pmin = min(pmin, pw)
+                        pmax = max(pmax, pw)
+                wlo = max(wlo, pmin)
+                whi = min(whi, pmax)
+            w0 = max(lo[w], _cell_lo(wlo, n))
+            w1 = min(hi[w], _cell_hi(whi, n))
+            for iw in range(w0, w1 + 1):
+                cell[u] = iu
+                cell[v] = iv
+                cell[w] = iw
+                if _tri_box_overlap(cell[0] + 0.5, cell[1] + 0.5, cell[2] + 0.5, tri):
+                    if write:
+                        out_keys[start + count] = (cell[0] * n + cell[1]) * n + cell[2]
+                        out_tri[start + count] = tri_index
+                    count += 1
+    return count
+
+
+@parallel_kernel
+def _count_pass(tris, n, counts):
+    dummy_k = np.empty(0, np.int64)
+    dummy_t = np.empty(0, np.int32)
+    for i in prange(tris.shape[0]):
+        counts[i] = _visit_triangle(tris[i], n, dummy_k, dummy_t, i, 0, False)
+
+
+@parallel_kernel
+def _fill_pass(tris, n, offsets, keys, tri_ids):
+    for i in prange(tris.shape[0]):
+        _visit_triangle(tris[i], n, keys, tri_ids, i, offsets[i], True)
+
+
+@parallel_kernel
+def _group_normals(starts, order, tri_ids, tri_normals, tri_areas, out):
+    """Area-weighted mean normal per voxel, each triangle's sign aligned to the largest one's."""
+    for g in prange(starts.shape[0] - 1):
+        a = starts[g]
+        b = starts[g + 1]
+        best = order[a]
+        for j in range(a, b):
+            t = tri_ids[order[j]]
+            if tri_areas[t] > tri_areas[tri_ids[best]]:
+                best = order[j]
+        r = tri_normals[tri_ids[best]]
+        sx = 0.0; sy = 0.0; sz = 0.0
+        for j in range(a, b):
+            t = tri_ids[order[j]]
+            nn = tri_normals[t]
+            sgn = 1.0 if nn[0] * r[0] + nn[1] * r[1] + nn[2] * r[2] >= 0.0 else -1.0
+            w = tri_areas[t] * sgn
+            sx += w * nn[0]; sy += w * nn[1]; sz += w * nn[2]
+        norm = math.sqrt(sx * sx + sy * sy + sz * sz)
+        if norm > 1e-300:
+            out[g, 0] = sx / norm; out[g, 1] = sy / norm; out[g, 2] = sz / norm
+        else:  # vanished: shading falls back to the face the ray entered through
+            out[g, 0] = 0.0; out[g, 1] = 0.0; out[g, 2] = 0.0
+
+
+def voxelize_triangles(tris: np.ndarray, resolution: int):
+    """Voxelize triangles already in grid coordinates. Returns (sorted unique keys, normals)."""
+    n = check_resolution(resolution)
+    tris = np.ascontiguousarray(tris, dtype=np.float64)
+    counts = np.zeros(len(tris), dtype=np.int64)
+    with parallel_section():
+        _count_pass(tris, n, counts)
+    offsets = np.zeros(len(tris) + 1, dtype=np.int64)
+    np.cumsum(counts, out=offsets[1:])
+    total = int(offsets[-1])
+    keys = np.empty(total, dtype=np.int64)
+    tri_ids = np.empty(total, dtype=np.int32)
+    with parallel_section():
+        _fill_pass(tris, n, offsets, keys, tri_ids)
+    order = np.argsort(keys, kind="stable")
+    sorted_keys = keys[order]
+    if total:
+        boundary = np.flatnonzero(np.diff(sorted_keys)) + 1
+        starts = np.concatenate([[0], boundary, [total]]).astype(np.int64)
+    else:
+        starts = np.zeros(1, dtype=np.int64)
+    unique_keys = sorted_keys[starts[:-1]]
+    cross = np.cross(tris[:, 1] - tris[:, 0], tris[:, 2] - tris[:, 0])
+    area = np.linalg.norm(cross, axis=1)
+    unit = np.zeros_like(cross)
+    nz = area > 0
+    unit[nz] = cross[nz] / area[nz, None]
+    normals = np.zeros((len(unique_keys), 3), dtype=np.float32)
+    with parallel_section():
+        _group_normals(starts, order, tri_ids, unit, area, normals)
+    return unique_keys, normals
+
+
+def keys_to_coords(keys: np.ndarray, n: int) -> np.ndarray:
+    coords = np.empty((len(keys), 3), dtype=np.int32)
+    coords[:, 2] = keys % n
+    coords[:, 1] = (keys // n) % n
+    coords[:, 0] = keys // (n * n)
+    return coords
+
+
+def mesh_to_grid_transform(bounds: np.ndarray, resolution: int):
+    """(origin, voxel_size) that scale the mesh uniformly so its longest side spans the grid."""
+    lo, hi = np.asarray(bounds[0], float), np.asarray(bounds[1], float)
+    extent = float((hi - lo).max())
+    if not extent > 0 or not math.isfinite(extent):
+        raise GridError("the mesh has no extent to voxelize")
+    return lo.copy(), extent / resolution
+
+
+def voxelize(mesh: Mesh, resolution: int) -> VoxelGrid:
+    """Exact conservative voxelization of a mesh into an N^3 grid (N a power of two, 1..4096).
+
+    The mesh is scaled uniformly so its longest side spans the grid (a flat mesh is fine).
+    Each voxel gets the area-weighted, sign-aligned mean normal of the triangles touching it.
+    """
+    if not isinstance(mesh, Mesh):
+        raise GridError(f"voxelize needs an engine.Mesh, got {type(mesh).__name__}")
+    n = check_resolution(resolution)
+    t0 = time.perf_counter()
+    origin, voxel_size = mesh_to_grid_transform(mesh.bounds, n)
+    tris = (mesh.triangles - origin) * (n / float((mesh.bounds[1] - mesh.bounds[0]).max()))
+    keys, normals = voxelize_triangles(tris, n)
+    grid = VoxelGrid(keys_to_coords(keys, n), n, origin, voxel_size, normals, _sorted=True)
+    grid.voxelize_seconds = time.perf_counter() - t0
+    return grid
