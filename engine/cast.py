@@ -61,13 +61,19 @@ def check_rays(origins, directions) -> tuple[np.ndarray, np.ndarray]:
     return o, d
 
 
-def cast_grid_rays(s: Structure, org: np.ndarray, dirs: np.ndarray) -> Hits:
-    """Cast rays already in grid coordinates (no validation: callers made them)."""
+def cast_grid_rays(s: Structure, org: np.ndarray, dirs: np.ndarray, exclusive: bool = False,
+                   tmax=None) -> Hits:
+    """Cast rays already in grid coordinates (no validation: callers made them).
+
+    ``exclusive`` starts each ray just after its origin (secondary rays leaving a face);
+    ``tmax`` (scalar or per ray) reports only hits with t < tmax.
+    """
     m = org.shape[0]
+    tmax = np.atleast_1d(np.asarray(np.inf if tmax is None else tmax, dtype=np.float64))
     hits = Hits(np.empty(m), np.empty((m, 3), np.int32), np.empty(m, np.int32),
                 np.empty(m, np.int64), np.empty(m, np.int8))
     with parallel_section():
-        s._trace(org, dirs, (hits.t, hits.voxel, hits.jumps, hits.attribute, hits.face))
+        s._trace(org, dirs, bool(exclusive), tmax, (hits.t, hits.voxel, hits.jumps, hits.attribute, hits.face))
     return hits
 
 

@@ -125,9 +125,12 @@ def _entry_axis(o, d, n):
 
 
 @inline
-def enter_grid(ox, oy, oz, dx, dy, dz, n):
+def enter_grid(ox, oy, oz, dx, dy, dz, n, exclusive):
     """First cell of the grid [0, n)^3 the ray is in, at t >= 0.
 
+    ``exclusive`` starts the ray just after t = 0 instead of at it: a secondary ray whose
+    origin lies exactly on the face of the voxel it leaves then starts in the neighbour
+    across that face, never in the voxel itself.
     Returns (ok, t, ix, iy, iz, face); face = -1 when the origin is inside the grid.
     """
     okx, tx, negx = _entry_axis(ox, dx, n)
@@ -147,6 +150,8 @@ def enter_grid(ox, oy, oz, dx, dy, dz, n):
             face = 0
     # entering through the top plane n of an axis puts the ray inside only just after t
     inclusive = not ((negx and tx == t) or (negy and ty == t) or (negz and tz == t))
+    if exclusive and t == 0.0:
+        inclusive = False
     ix = _start_index(ox, dx, t, n, inclusive)
     iy = _start_index(oy, dy, t, n, inclusive)
     iz = _start_index(oz, dz, t, n, inclusive)

@@ -34,11 +34,11 @@ def _find(keys, key):
 
 
 @inline
-def trace_array(words, keys, n, ox, oy, oz, dx, dy, dz):
+def trace_array(words, keys, n, ox, oy, oz, dx, dy, dz, exclusive, tmax):
     """(t, x, y, z, attribute index, jumps, face) of the first occupied cell; t = inf on a miss."""
-    ok, t, ix, iy, iz, face = enter_grid(ox, oy, oz, dx, dy, dz, n)
+    ok, t, ix, iy, iz, face = enter_grid(ox, oy, oz, dx, dy, dz, n, exclusive)
     jumps = 0
-    if not ok:
+    if not ok or t >= tmax:
         return np.inf, -1, -1, -1, -1, jumps, -1
     while True:
         jumps += 1
@@ -46,15 +46,17 @@ def trace_array(words, keys, n, ox, oy, oz, dx, dy, dz):
         if _bit(words, lin):
             return t, ix, iy, iz, _find(keys, lin), jumps, face
         t, ix, iy, iz, face = exit_node(ox, oy, oz, dx, dy, dz, ix, iy, iz, 1, n)
-        if not inside(ix, iy, iz, n):
+        if t >= tmax or not inside(ix, iy, iz, n):
             return np.inf, -1, -1, -1, -1, jumps, -1
 
 
 @parallel_kernel
-def _cast_array(words, keys, n, org, dirs, out_t, out_v, out_j, out_a, out_f):
+def _cast_array(words, keys, n, org, dirs, exclusive, tmax, out_t, out_v, out_j, out_a, out_f):
+    per_ray = tmax.shape[0] > 1
     for r in prange(org.shape[0]):
+        tm = tmax[r] if per_ray else tmax[0]
         t, x, y, z, a, j, f = trace_array(words, keys, n, org[r, 0], org[r, 1], org[r, 2],
-                                          dirs[r, 0], dirs[r, 1], dirs[r, 2])
+                                          dirs[r, 0], dirs[r, 1], dirs[r, 2], exclusive, tm)
         out_t[r] = t
         out_v[r, 0] = x; out_v[r, 1] = y; out_v[r, 2] = z
         out_j[r] = j; out_a[r] = a; out_f[r] = f
@@ -108,5 +110,5 @@ class DenseArray(Structure):
         _contains_array(self.words.view(np.int64), self.resolution, coords, out)
         return out
 
-    def _trace(self, org, dirs, outs):
-        _cast_array(self.words.view(np.int64), self.keys, self.resolution, org, dirs, *outs)
+    def _trace(self, org, dirs, exclusive, tmax, outs):
+        _cast_array(self.words.view(np.int64), self.keys, self.resolution, org, dirs, exclusive, tmax, *outs)

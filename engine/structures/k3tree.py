@@ -33,10 +33,10 @@ def _digit(ix, iy, iz, sh, kbits, mask):
 
 
 @inline
-def trace_k3(tw, ts, tb, lw, ls, lb, len_t, kbits, depth, n, ox, oy, oz, dx, dy, dz):
-    ok, t, ix, iy, iz, face = enter_grid(ox, oy, oz, dx, dy, dz, n)
+def trace_k3(tw, ts, tb, lw, ls, lb, len_t, kbits, depth, n, ox, oy, oz, dx, dy, dz, exclusive, tmax):
+    ok, t, ix, iy, iz, face = enter_grid(ox, oy, oz, dx, dy, dz, n, exclusive)
     jumps = 0
-    if not ok:
+    if not ok or t >= tmax:
         return np.inf, -1, -1, -1, -1, jumps, -1
     group = np.int64(1) << (3 * kbits)
     mask = (1 << kbits) - 1
@@ -63,17 +63,19 @@ def trace_k3(tw, ts, tb, lw, ls, lb, len_t, kbits, depth, n, ox, oy, oz, dx, dy,
             dep += 1
             stack[dep] = rank1(tw, ts, tb, p + 1) * group
         t, ix, iy, iz, face = exit_node(ox, oy, oz, dx, dy, dz, ix, iy, iz, 1 << sh, n)
-        if not inside(ix, iy, iz, n):
+        if t >= tmax or not inside(ix, iy, iz, n):
             return np.inf, -1, -1, -1, -1, jumps, -1
 
 
 @parallel_kernel
-def _cast_k3(tw, ts, tb, lw, ls, lb, len_t, kbits, depth, n, org, dirs,
+def _cast_k3(tw, ts, tb, lw, ls, lb, len_t, kbits, depth, n, org, dirs, exclusive, tmax,
              out_t, out_v, out_j, out_a, out_f):
+    per_ray = tmax.shape[0] > 1
     for r in prange(org.shape[0]):
+        tm = tmax[r] if per_ray else tmax[0]
         t, x, y, z, a, j, f = trace_k3(tw, ts, tb, lw, ls, lb, len_t, kbits, depth, n,
                                        org[r, 0], org[r, 1], org[r, 2],
-                                       dirs[r, 0], dirs[r, 1], dirs[r, 2])
+                                       dirs[r, 0], dirs[r, 1], dirs[r, 2], exclusive, tm)
         out_t[r] = t
         out_v[r, 0] = x; out_v[r, 1] = y; out_v[r, 2] = z
         out_j[r] = j; out_a[r] = a; out_f[r] = f
@@ -175,5 +177,5 @@ class K3Tree(Structure):
                      self.T.length, self.kbits, self.depth, coords, out)
         return out
 
-    def _trace(self, org, dirs, outs):
-        _cast_k3(*self._args(), self.resolution, org, dirs, *outs)
+    def _trace(self, org, dirs, exclusive, tmax, outs):
+        _cast_k3(*self._args(), self.resolution, org, dirs, exclusive, tmax, *outs)

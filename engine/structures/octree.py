@@ -23,10 +23,10 @@ MAX_DEPTH = 16
 
 
 @inline
-def trace_octree(children, depth, n, ox, oy, oz, dx, dy, dz):
-    ok, t, ix, iy, iz, face = enter_grid(ox, oy, oz, dx, dy, dz, n)
+def trace_octree(children, depth, n, ox, oy, oz, dx, dy, dz, exclusive, tmax):
+    ok, t, ix, iy, iz, face = enter_grid(ox, oy, oz, dx, dy, dz, n, exclusive)
     jumps = 0
-    if not ok:
+    if not ok or t >= tmax:
         return np.inf, -1, -1, -1, -1, jumps, -1
     stack = np.empty(MAX_DEPTH + 1, np.int64)
     stack[0] = 0
@@ -51,15 +51,17 @@ def trace_octree(children, depth, n, ox, oy, oz, dx, dy, dz):
             stack[dep] = c
             node = c
         t, ix, iy, iz, face = exit_node(ox, oy, oz, dx, dy, dz, ix, iy, iz, 1 << sh, n)
-        if not inside(ix, iy, iz, n):
+        if t >= tmax or not inside(ix, iy, iz, n):
             return np.inf, -1, -1, -1, -1, jumps, -1
 
 
 @parallel_kernel
-def _cast_octree(children, depth, n, org, dirs, out_t, out_v, out_j, out_a, out_f):
+def _cast_octree(children, depth, n, org, dirs, exclusive, tmax, out_t, out_v, out_j, out_a, out_f):
+    per_ray = tmax.shape[0] > 1
     for r in prange(org.shape[0]):
+        tm = tmax[r] if per_ray else tmax[0]
         t, x, y, z, a, j, f = trace_octree(children, depth, n, org[r, 0], org[r, 1], org[r, 2],
-                                           dirs[r, 0], dirs[r, 1], dirs[r, 2])
+                                           dirs[r, 0], dirs[r, 1], dirs[r, 2], exclusive, tm)
         out_t[r] = t
         out_v[r, 0] = x; out_v[r, 1] = y; out_v[r, 2] = z
         out_j[r] = j; out_a[r] = a; out_f[r] = f
@@ -138,5 +140,5 @@ class Octree(Structure):
         _contains_octree(self.children, self.depth, coords, out)
         return out
 
-    def _trace(self, org, dirs, outs):
-        _cast_octree(self.children, self.depth, self.resolution, org, dirs, *outs)
+    def _trace(self, org, dirs, exclusive, tmax, outs):
+        _cast_octree(self.children, self.depth, self.resolution, org, dirs, exclusive, tmax, *outs)

@@ -1,0 +1,90 @@
+"""Pinhole camera: one primary ray per pixel through the pixel's centre."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .errors import CameraError
+
+MAX_SIDE = 16384
+
+
+def _vec3(v, what: str) -> np.ndarray:
+    try:
+        a = np.asarray(v, dtype=np.float64).reshape(3)
+    except (TypeError, ValueError):
+        raise CameraError(f"{what} must be three numbers, got {v!r}") from None
+    if not np.isfinite(a).all():
+        raise CameraError(f"{what} must be finite, got {a.tolist()}")
+    return a
+
+
+class Camera:
+    """Perspective camera at ``eye`` looking at ``target``; ``fov`` is the vertical field of view.
+
+    ``rays()`` gives (h*w, 3) origins and unit directions, row-major from the top-left pixel.
+    """
+
+    def __init__(self, eye, target, up=(0, 1, 0), fov=60.0, width=640, height=480):
+        self.eye = _vec3(eye, "eye")
+        self.target = _vec3(target, "target")
+        self.up = _vec3(up, "up")
+        try:
+            fov = float(fov)
+        except (TypeError, ValueError):
+            raise CameraError(f"fov must be a number of degrees, got {fov!r}") from None
+        if not (1.0 < fov < 179.0):
+            raise CameraError(f"fov must lie strictly between 1 and 179 degrees, got {fov}")
+        for name, v in (("width", width), ("height", height)):
+            if not isinstance(v, (int, np.integer)) or isinstance(v, bool) or not 1 <= v <= MAX_SIDE:
+                raise CameraError(f"{name} must be an integer in [1, {MAX_SIDE}], got {v!r}")
+        self.fov = fov
+        self.width = int(width)
+        self.height = int(height)
+        view = self.target - self.eye
+        dist = float(np.linalg.norm(view))
+        if not dist > 0.0 or not math.isfinite(dist):
+            raise CameraError("eye and target must differ")
+        self.forward = view / dist
+        upn = float(np.linalg.norm(self.up))
+        if not upn > 0:
+            raise CameraError("up must not be the zero vector")
+        right = np.cross(self.forward, self.up / upn)
+        rn = float(np.linalg.norm(right))
+        if rn < 1e-9:
+            raise CameraError("up must not be parallel to the view direction (target - eye)")
+        self.right = right / rn
+        self.true_up = np.cross(self.right, self.forward)
+
+    @classmethod
+    def framing(cls, bounds, width=640, height=480, fov=60.0, direction=(1.0, 0.8, 1.4)):
+        """A camera that sees the whole box ``bounds`` from a diagonal, looking at its centre."""
+        b = np.asarray(bounds, dtype=np.float64).reshape(2, 3)
+        if not np.isfinite(b).all():
+            raise CameraError("bounds must be finite")
+        center = b.mean(axis=0)
+        radius = 0.5 * float(np.linalg.norm(b[1] - b[0])) or 1.0
+        aspect = width / height
+        half = math.radians(float(fov)) / 2
+        half_min = min(half, math.atan(math.tan(half) * aspect))
+        dist = radius / math.sin(half_min) * 1.02
+        d = np.asarray(direction, dtype=np.float64)
+        eye = center + d / np.linalg.norm(d) * dist
+        return cls(eye, center, (0, 1, 0), fov, width, height)
+
+    def rays(self) -> tuple[np.ndarray, np.ndarray]:
+        h, w = self.height, self.width
+        tan_half = math.tan(math.radians(self.fov) / 2)
+        aspect = w / h
+        xs = (2.0 * (np.arange(w) + 0.5) / w - 1.0) * tan_half * aspect
+        ys = (1.0 - 2.0 * (np.arange(h) + 0.5) / h) * tan_half
+        d = (self.forward[None, None, :] + xs[None, :, None] * self.right[None, None, :]
+             + ys[:, None, None] * self.true_up[None, None, :]).reshape(-1, 3)
+        d /= np.linalg.norm(d, axis=1, keepdims=True)
+        o = np.broadcast_to(self.eye, d.shape).copy()
+        return o, np.ascontiguousarray(d)
+
+    def __repr__(self) -> str:
+        return (f"Camera(eye={self.eye.tolist()}, target={self.target.tolist()}, "
+                f"up={self.up.tolist()}, fov={self.fov}, width={self.width}, height={self.height})")

@@ -1,0 +1,121 @@
+"""Scenes: what a shaded frame simulates beyond its primary rays.
+
+Every effect is off unless the scene asks for it, and an effect that is off is never
+run: the renderer executes one pass per enabled effect (shadow rays, AO rays, fog...)
+and skips the others entirely, so there is no per-pixel test of disabled effects.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .errors import SceneError
+
+
+def _vec(v, what, n=3):
+    try:
+        a = np.asarray(v, dtype=np.float64).reshape(n)
+    except (TypeError, ValueError):
+        raise SceneError(f"{what} must be {n} numbers, got {v!r}") from None
+    if not np.isfinite(a).all():
+        raise SceneError(f"{what} must be finite")
+    return a
+
+
+def _rgb(v, what):
+    a = _vec(v, what)
+    if (a < 0).any() or (a > 255).any():
+        raise SceneError(f"{what} must be three values in 0..255, got {a.tolist()}")
+    return tuple(int(round(x)) for x in a)
+
+
+@dataclass(frozen=True)
+class Light:
+    """A directional light (``direction``: where its light travels) or a point light
+    (``position``). With neither it is a headlight along the camera's view."""
+
+    direction: tuple | None = None
+    position: tuple | None = None
+    intensity: float = 1.0
+    shadows: bool = False
+
+    def __post_init__(self):
+        if self.direction is not None and self.position is not None:
+            raise SceneError("a light has either a direction or a position, not both")
+        if self.direction is not None:
+            d = _vec(self.direction, "light direction")
+            if not np.linalg.norm(d) > 0:
+                raise SceneError("light direction must not be zero")
+            object.__setattr__(self, "direction", tuple(float(x) for x in d))
+        if self.position is not None:
+            object.__setattr__(self, "position", tuple(float(x) for x in _vec(self.position, "light position")))
+        if not (isinstance(self.intensity, (int, float)) and math.isfinite(self.intensity)
+                and self.intensity >= 0):
+            raise SceneError(f"light intensity must be a finite number >= 0, got {self.intensity!r}")
+        object.__setattr__(self, "shadows", bool(self.shadows))
+
+    @property
+    def is_headlight(self) -> bool:
+        return self.direction is None and self.position is None
+
+
+@dataclass(frozen=True)
+class Scene:
+    """Lights and effects of a shaded frame; see the module docstring."""
+
+    lights: tuple = field(default_factory=lambda: (Light(),))
+    ambient: float = 0.15
+    ao_samples: int = 0
+    ao_radius: float = 8.0
+    smooth_normals: bool = True
+    fog: tuple | None = None
+    background: tuple = (255, 255, 255)
+    color: tuple = (200, 200, 210)
+    seed: int = 0
+
+    def __post_init__(self):
+        lights = tuple(self.lights) if self.lights is not None else ()
+        for l in lights:
+            if not isinstance(l, Light):
+                raise SceneError(f"lights must be engine.Light objects, got {type(l).__name__}")
+        object.__setattr__(self, "lights", lights)
+        if not (isinstance(self.ambient, (int, float)) and 0 <= self.ambient <= 1):
+            raise SceneError(f"ambient must be in [0, 1], got {self.ambient!r}")
+        if (not isinstance(self.ao_samples, (int, np.integer)) or isinstance(self.ao_samples, bool)
+                or not 0 <= self.ao_samples <= 256):
+            raise SceneError(f"ao_samples must be an integer in [0, 256], got {self.ao_samples!r}")
+        if not (isinstance(self.ao_radius, (int, float)) and math.isfinite(self.ao_radius)
+                and self.ao_radius > 0):
+            raise SceneError(f"ao_radius must be a positive number of voxels, got {self.ao_radius!r}")
+        if self.fog is not None:
+            try:
+                density, fog_color = self.fog
+                density = float(density)
+            except (TypeError, ValueError):
+                raise SceneError("fog must be (density, (r, g, b))") from None
+            if not (math.isfinite(density) and density >= 0):
+                raise SceneError(f"fog density must be a finite number >= 0, got {density!r}")
+            object.__setattr__(self, "fog", (density, _rgb(fog_color, "fog colour")))
+        object.__setattr__(self, "background", _rgb(self.background, "background"))
+        object.__setattr__(self, "color", _rgb(self.color, "color"))
+        object.__setattr__(self, "smooth_normals", bool(self.smooth_normals))
+
+    def effects(self) -> list[str]:
+        """The effects a shaded frame of this scene runs, in order."""
+        out = []
+        if self.lights:
+            out.append("lambert")
+            if self.smooth_normals:
+                out.append("smooth_normals")
+            if any(l.shadows for l in self.lights):
+                out.append("shadows")
+        if self.ao_samples > 0 and self.ambient > 0:
+            out.append("ao")
+        if self.fog is not None and self.fog[0] > 0:
+            out.append("fog")
+        return out
+
+
+DEFAULT_SCENE = Scene()
