@@ -237,9 +237,9 @@ class Pipeline:
             return
         if need > self.max_structure_bytes:
             raise engine.StructureError(
-                f"structure={kind} at resolution={resolution} needs at least {need} bytes, "
-                f"over the limit of {self.max_structure_bytes} bytes (VOXCAST_MAX_STRUCTURE_BYTES); "
-                f"use a lower resolution or structure=octree|k3tree"
+                f"structure={kind} at resolution={resolution} would need at least {need} bytes "
+                f"({need / 2**20:.0f} MiB), over the limit of {self.max_structure_bytes} bytes "
+                f"(VOXCAST_MAX_STRUCTURE_BYTES); use a lower resolution or structure=octree|k3tree"
             )
 
     def structure(self, record: MeshRecord, resolution: int, kind: str) -> StructureInfo:

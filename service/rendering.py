@@ -59,8 +59,14 @@ def render(pipeline: Pipeline, record: MeshRecord, p: FrameParams, mode: str | N
     return Rendered(frame, cam, info, (time.perf_counter() - t0) * 1000.0)
 
 
+def primary_rays(frame_stats: dict[str, Any]) -> int:
+    """Camera rays cast: ``stats["rays"]`` is a count, or a dict of counts by kind of ray."""
+    rays = frame_stats["rays"]
+    return int(rays["primary"]) if isinstance(rays, dict) else int(rays)
+
+
 def jump_stats(frame_stats: dict[str, Any]) -> dict[str, Any]:
-    rays = int(frame_stats["rays"])
+    rays = primary_rays(frame_stats)
     return {
         "mean": float(frame_stats["jumps_mean"]),
         "max": int(frame_stats["jumps_max"]),

@@ -8,7 +8,7 @@ from fastapi import APIRouter, Depends, Response
 
 from ..cache import Pipeline
 from ..deps import frame_params, get_pipeline, mesh_record, require_token
-from ..rendering import render
+from ..rendering import primary_rays, render
 from ..schemas import FrameParams
 from ..store import MeshRecord
 from . import errors
@@ -49,7 +49,7 @@ def get_frame(
 ) -> Response:
     r = render(pipeline, record, params)
     st = r.frame.stats
-    rays = int(st["rays"])
+    rays = primary_rays(st)
     headers = {
         "X-Render-Ms": f"{float(st['seconds']) * 1000.0:.3f}",
         "X-Total-Ms": f"{r.total_ms:.3f}",

@@ -126,7 +126,7 @@ async def test_token(tmp_path):
 @pytest.mark.anyio
 async def test_validation_detail_is_readable(app):
     async with aclient(app) as c:
-        r = await c.get("/meshes/teapot/frame", params={"resolution": 100, "fov": "abc"})
+        r = await c.get("/meshes/teapot/frame", params={"resolution": 4096, "fov": "abc"})
     assert r.status_code == 422
     body = r.json()
     assert "resolution" in body["detail"] and "fov" in body["detail"]
