@@ -8,7 +8,9 @@ environment (``VOXCAST_*``). Tests build their own with other settings.
 from __future__ import annotations
 
 import logging
-from typing import Any
+import threading
+from contextlib import asynccontextmanager
+from typing import Any, AsyncIterator
 
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
@@ -17,6 +19,7 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from . import __version__
 from .cache import Pipeline
+from .rendering import warm_up
 from .routes import frames, health, meshes, stats
 from .settings import Settings
 from .store import MeshStore
@@ -93,9 +96,23 @@ async def _on_unexpected(request: Request, exc: Exception) -> JSONResponse:
     return JSONResponse(status_code=500, content={"detail": "internal server error"})
 
 
+def _warm_up_in_background() -> None:
+    try:
+        log.info("engine kernels warm in %.1f s", warm_up())
+    except Exception:  # a warm-up failure must never take the service down
+        log.exception("engine warm-up failed; the first requests will compile the kernels")
+
+
+@asynccontextmanager
+async def _lifespan(app: FastAPI) -> AsyncIterator[None]:
+    if app.state.settings.warmup:
+        threading.Thread(target=_warm_up_in_background, name="voxcast-warmup", daemon=True).start()
+    yield
+
+
 def create_app(settings: Settings | None = None) -> FastAPI:
     settings = settings or Settings()
-    app = FastAPI(title="voxcast", version=__version__, description=DESCRIPTION)
+    app = FastAPI(title="voxcast", version=__version__, description=DESCRIPTION, lifespan=_lifespan)
     app.state.settings = settings
     app.state.store = MeshStore(settings.data, settings.models, settings.max_upload_bytes)
     app.state.pipeline = Pipeline(settings.data, settings.cache_bytes, settings.max_structure_bytes)

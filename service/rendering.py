@@ -73,3 +73,24 @@ def jump_stats(frame_stats: dict[str, Any]) -> dict[str, Any]:
         "p": float(frame_stats["aabb_rays"]) / rays if rays else 0.0,
         "rays": rays,
     }
+
+
+def warm_up() -> float:
+    """Compile the engine's kernels (Numba) on a tiny grid, so the first real request is fast.
+
+    Kernels are cached on disk by the engine, so this costs seconds only the first
+    time on a machine. Returns the seconds it took.
+    """
+    t0 = time.perf_counter()
+    grid = engine.VoxelGrid.from_coords([[0, 0, 0], [1, 1, 1], [8, 8, 8]], 16)
+    cam = engine.Camera.framing([[0, 0, 0], [16, 16, 16]], width=4, height=4)
+    for kind in ("array", "octree", "k3tree"):
+        s = engine.build(grid, kind)
+        for mode in ("shaded", "depth", "normals", "jumps"):
+            engine.render(s, cam, mode=mode)
+    mesh = engine.load_mesh(
+        b"solid t\nfacet normal 0 0 1\nouter loop\nvertex 0 0 0\nvertex 1 0 0\nvertex 0 1 0\n"
+        b"endloop\nendfacet\nendsolid t\n"
+    )
+    engine.voxelize(mesh, 16)
+    return time.perf_counter() - t0
