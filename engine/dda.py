@@ -1,25 +1,33 @@
 """Exact ray stepping on the unit grid, shared by every structure.
 
-The one definition all structures follow: on an axis with direction d != 0, the ray
-crosses plane p at the computed time c(p) = (p - o) / d (always this formula, never an
-accumulated one, so every structure and the reference get bit-identical times). Cells
-are half-open, so at time t the ray is in cell i where
+The one definition all structures follow. A ray's direction is first scaled by a power
+of two so its largest component lies in [1, 2) (exact: only the exponent changes), and
+t is scaled back the same way at the end (exact). On an axis with direction d != 0 the
+ray crosses plane p at the computed time
+
+    c(p) = (p - o) * inv,    inv = 1 / d   (always this formula, never an accumulated one)
+
+so every structure, and the tests' brute-force reference, get bit-identical times.
+Cells are half-open, so at time t the ray is in cell i where
 
     d > 0:  c(i) <= t < c(i+1)
     d < 0:  c(i+1) < t <= c(i)     (a point on plane i belongs to the upper cell i)
 
-An axis with d == 0 (or -0.0) never crosses: its cell is floor(o) for ever (next
-crossing +inf). When planes of several axes are crossed at the same time, the cell *at*
-that time (positive axes already moved, negative ones not yet) is visited first, then
-the cell just after it; so no spurious side cell is ever visited at an edge or a corner,
-and cells of zero length (two planes crossed at the same rounded time) are skipped.
+An axis with d == 0 (or -0.0) never crosses a plane: its cell is floor(o) for ever and
+its next crossing is +inf. (A component so much smaller than the largest one that
+1/d would overflow, below 2**-1021 of it, is taken as zero.) When planes of several
+axes are crossed at the same time, the cell *at* that time (positive axes already
+moved, negative ones not yet) is visited first, then the cell just after it; so no
+spurious side cell is visited at an edge or a corner, and cells of zero length (two
+planes crossed at the same rounded time) are skipped.
 
 A traversal is a sequence of *exits*: from the current cell, leave the aligned empty
 node of side s containing it (s = 1 for the dense array, larger for empty tree nodes)
 through its first boundary plane, and compute the new cell at that time with
-:func:`index_at` (guess, then correct by comparing crossing times). With s = 1 this is
-exactly Amanatides & Woo's 3D-DDA; with larger s it skips the node's cells in one step,
-and lands in exactly the cell the unit DDA would have reached first after the node.
+:func:`index_at` (a guess, then corrected by comparing crossing times). With s = 1 this
+is Amanatides & Woo's 3D-DDA; with larger s it skips the node's cells in one step and
+lands in exactly the cell the unit DDA would have reached first after the node.
+Every loop is bounded by the node or the grid, so no ray can loop forever.
 """
 from __future__ import annotations
 
@@ -31,71 +39,94 @@ INF = math.inf
 
 
 @inline
-def index_at(o, d, t, i, lo, hi, inclusive):
+def prepare_direction(dx, dy, dz):
+    """(dx', dy', dz', inverse components, tscale) of the power-of-two scaled direction.
+
+    d' = d * tscale has its largest component in [1, 2); a time t' along d' is the time
+    t = t' * tscale along d (o + t d = o + t' d').
+    """
+    big = max(abs(dx), abs(dy), abs(dz))
+    _, e = math.frexp(big)           # big = f * 2**e, f in [0.5, 1)
+    tscale = math.ldexp(1.0, 1 - e)
+    sx = dx * tscale; sy = dy * tscale; sz = dz * tscale
+    if abs(sx) < 4.5e-308:
+        sx = 0.0
+    if abs(sy) < 4.5e-308:
+        sy = 0.0
+    if abs(sz) < 4.5e-308:
+        sz = 0.0
+    ix = 1.0 / sx if sx != 0.0 else 0.0
+    iy = 1.0 / sy if sy != 0.0 else 0.0
+    iz = 1.0 / sz if sz != 0.0 else 0.0
+    return sx, sy, sz, ix, iy, iz, tscale
+
+
+@inline
+def index_at(o, d, inv, t, i, lo, hi, inclusive):
     """Cell index on one axis at time t (inclusive: at t; else just after t).
 
-    ``i`` is a guess in [lo, hi]; the answer is searched in [lo, hi] (bounds make every
-    loop finite whatever the rounding).
+    ``i`` is a guess in [lo, hi]; the answer is searched in [lo, hi].
     """
     if d > 0.0:
-        while i < hi and (i + 1 - o) / d <= t:
+        while i < hi and (i + 1 - o) * inv <= t:
             i += 1
-        while i > lo and (i - o) / d > t:
+        while i > lo and (i - o) * inv > t:
             i -= 1
     elif inclusive:
-        while i > lo and (i - o) / d < t:
+        while i > lo and (i - o) * inv < t:
             i -= 1
-        while i < hi and (i + 1 - o) / d >= t:
+        while i < hi and (i + 1 - o) * inv >= t:
             i += 1
     else:
-        while i > lo and (i - o) / d <= t:
+        while i > lo and (i - o) * inv <= t:
             i -= 1
-        while i < hi and (i + 1 - o) / d > t:
+        while i < hi and (i + 1 - o) * inv > t:
             i += 1
     return i
 
 
 @inline
-def boundary_time(o, d, i, s):
+def boundary_time(o, d, inv, i, s):
     """Time the ray leaves, on this axis, the aligned interval of side s holding cell i."""
     if d > 0.0:
-        return ((i & ~(s - 1)) + s - o) / d
+        return ((i & ~(s - 1)) + s - o) * inv
     if d < 0.0:
-        return ((i & ~(s - 1)) - o) / d
+        return ((i & ~(s - 1)) - o) * inv
     return INF
 
 
 @inline
-def _axis_after_exit(o, d, i, s, tb, tx, inclusive, n):
+def _axis_after_exit(o, d, inv, i, s, tb, tx, inclusive, n):
     if d == 0.0:
         return i
     lo = i & ~(s - 1)
     if tb == tx:  # this axis leaves the node now
         if d > 0.0:
-            return index_at(o, d, tx, lo + s, lo + s, max(n, lo + s), True)
+            return index_at(o, d, inv, tx, lo + s, lo + s, max(n, lo + s), True)
         g = lo if inclusive else lo - 1
-        return index_at(o, d, tx, g, min(-1, g), lo, inclusive)
+        return index_at(o, d, inv, tx, g, min(-1, g), lo, inclusive)
     if s == 1:
         return i
     g = math.floor(o + tx * d)
     if d > 0.0:
         g = max(i, min(lo + s - 1, g))
-        return index_at(o, d, tx, g, i, lo + s - 1, inclusive)
+        return index_at(o, d, inv, tx, g, i, lo + s - 1, inclusive)
     g = max(lo, min(i, g))
-    return index_at(o, d, tx, g, lo, i, inclusive)
+    return index_at(o, d, inv, tx, g, lo, i, inclusive)
 
 
 @inline
-def exit_node(ox, oy, oz, dx, dy, dz, ix, iy, iz, s, n):
+def exit_node(ox, oy, oz, dx, dy, dz, vx, vy, vz, ix, iy, iz, s, n):
     """Leave the empty aligned node of side s holding cell (ix, iy, iz).
 
-    Returns (t, ix, iy, iz, face): the time of the exit, the next cell, and the axis of
-    the plane crossed (0, 1, 2; the face the new cell is entered through). Indices are
-    clamped to [-1, n], so a ray leaving the grid lands outside it and callers stop.
+    (vx, vy, vz) are the inverse direction components. Returns (t, ix, iy, iz, face): the
+    time of the exit, the next cell, and the axis of the plane crossed (the face the new
+    cell is entered through). Indices are clamped to [-1, n], so a ray leaving the grid
+    lands outside it and callers stop.
     """
-    tbx = boundary_time(ox, dx, ix, s)
-    tby = boundary_time(oy, dy, iy, s)
-    tbz = boundary_time(oz, dz, iz, s)
+    tbx = boundary_time(ox, dx, vx, ix, s)
+    tby = boundary_time(oy, dy, vy, iy, s)
+    tbz = boundary_time(oz, dz, vz, iz, s)
     tx = min(tbx, tby, tbz)
     face = 0
     if tby == tx:
@@ -106,26 +137,34 @@ def exit_node(ox, oy, oz, dx, dy, dz, ix, iy, iz, s, n):
         face = 0
     # the cell *at* tx is a new one iff a positive-direction axis leaves now
     inclusive = (tbx == tx and dx > 0.0) or (tby == tx and dy > 0.0) or (tbz == tx and dz > 0.0)
-    nx = _axis_after_exit(ox, dx, ix, s, tbx, tx, inclusive, n)
-    ny = _axis_after_exit(oy, dy, iy, s, tby, tx, inclusive, n)
-    nz = _axis_after_exit(oz, dz, iz, s, tbz, tx, inclusive, n)
+    nx = _axis_after_exit(ox, dx, vx, ix, s, tbx, tx, inclusive, n)
+    ny = _axis_after_exit(oy, dy, vy, iy, s, tby, tx, inclusive, n)
+    nz = _axis_after_exit(oz, dz, vz, iz, s, tbz, tx, inclusive, n)
     return tx, nx, ny, nz, face
 
 
 @inline
-def _entry_axis(o, d, n):
-    """(ok, t) at which this axis's coordinate enters [0, n); t = 0 if already inside."""
+def _entry_axis(o, d, inv, n):
+    """(ok, t, from_top) at which this axis's coordinate enters [0, n); t = 0 if inside."""
     if d == 0.0:
         return (0.0 <= o < n), 0.0, False
     if o < 0.0:
-        return d > 0.0, (0.0 - o) / d, False
+        return d > 0.0, (0.0 - o) * inv, False
     if o >= n:
-        return d < 0.0, (n - o) / d, True
+        return d < 0.0, (n - o) * inv, True
     return True, 0.0, False
 
 
 @inline
-def enter_grid(ox, oy, oz, dx, dy, dz, n, exclusive):
+def _start_index(o, d, inv, t, n, inclusive):
+    if d == 0.0:
+        return int(math.floor(o))
+    g = max(-1.0, min(float(n), math.floor(o + t * d)))
+    return index_at(o, d, inv, t, int(g), -1, n, inclusive)
+
+
+@inline
+def enter_grid(ox, oy, oz, dx, dy, dz, vx, vy, vz, n, exclusive):
     """First cell of the grid [0, n)^3 the ray is in, at t >= 0.
 
     ``exclusive`` starts the ray just after t = 0 instead of at it: a secondary ray whose
@@ -133,14 +172,14 @@ def enter_grid(ox, oy, oz, dx, dy, dz, n, exclusive):
     across that face, never in the voxel itself.
     Returns (ok, t, ix, iy, iz, face); face = -1 when the origin is inside the grid.
     """
-    okx, tx, negx = _entry_axis(ox, dx, n)
-    oky, ty, negy = _entry_axis(oy, dy, n)
-    okz, tz, negz = _entry_axis(oz, dz, n)
+    okx, tx, negx = _entry_axis(ox, dx, vx, n)
+    oky, ty, negy = _entry_axis(oy, dy, vy, n)
+    okz, tz, negz = _entry_axis(oz, dz, vz, n)
     if not (okx and oky and okz):
         return False, INF, -1, -1, -1, -1
     t = max(tx, ty, tz, 0.0)
     face = -1
-    if t > 0.0 or ((ox < 0.0 or ox >= n) or (oy < 0.0 or oy >= n) or (oz < 0.0 or oz >= n)):
+    if (ox < 0.0 or ox >= n) or (oy < 0.0 or oy >= n) or (oz < 0.0 or oz >= n):
         face = 0
         if ty == t:
             face = 1
@@ -152,21 +191,12 @@ def enter_grid(ox, oy, oz, dx, dy, dz, n, exclusive):
     inclusive = not ((negx and tx == t) or (negy and ty == t) or (negz and tz == t))
     if exclusive and t == 0.0:
         inclusive = False
-    ix = _start_index(ox, dx, t, n, inclusive)
-    iy = _start_index(oy, dy, t, n, inclusive)
-    iz = _start_index(oz, dz, t, n, inclusive)
+    ix = _start_index(ox, dx, vx, t, n, inclusive)
+    iy = _start_index(oy, dy, vy, t, n, inclusive)
+    iz = _start_index(oz, dz, vz, t, n, inclusive)
     if ix < 0 or ix >= n or iy < 0 or iy >= n or iz < 0 or iz >= n:
         return False, INF, -1, -1, -1, -1
     return True, t, ix, iy, iz, face
-
-
-@inline
-def _start_index(o, d, t, n, inclusive):
-    if d == 0.0:
-        return int(math.floor(o))
-    g = o + t * d
-    g = max(-1.0, min(float(n), math.floor(g)))
-    return index_at(o, d, t, int(g), -1, n, inclusive)
 
 
 @inline

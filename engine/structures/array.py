@@ -11,8 +11,8 @@ import numpy as np
 from numba import prange
 
 from .._numba import inline, kernel, parallel_kernel
-from ..dda import enter_grid, exit_node, inside
-from .base import Structure
+from ..dda import enter_grid, exit_node, inside, prepare_direction
+from .base import CHUNK, MAX_DEPTH, Structure
 
 
 @inline
@@ -34,9 +34,11 @@ def _find(keys, key):
 
 
 @inline
-def trace_array(words, keys, n, ox, oy, oz, dx, dy, dz, exclusive, tmax):
+def trace_array(words, keys, n, ox, oy, oz, dx, dy, dz, exclusive, tmax, stack):
     """(t, x, y, z, attribute index, jumps, face) of the first occupied cell; t = inf on a miss."""
-    ok, t, ix, iy, iz, face = enter_grid(ox, oy, oz, dx, dy, dz, n, exclusive)
+    dx, dy, dz, vx, vy, vz, tscale = prepare_direction(dx, dy, dz)
+    tmax = tmax / tscale
+    ok, t, ix, iy, iz, face = enter_grid(ox, oy, oz, dx, dy, dz, vx, vy, vz, n, exclusive)
     jumps = 0
     if not ok or t >= tmax:
         return np.inf, -1, -1, -1, -1, jumps, -1
@@ -44,8 +46,8 @@ def trace_array(words, keys, n, ox, oy, oz, dx, dy, dz, exclusive, tmax):
         jumps += 1
         lin = (np.int64(ix) * n + iy) * n + iz
         if _bit(words, lin):
-            return t, ix, iy, iz, _find(keys, lin), jumps, face
-        t, ix, iy, iz, face = exit_node(ox, oy, oz, dx, dy, dz, ix, iy, iz, 1, n)
+            return t * tscale, ix, iy, iz, _find(keys, lin), jumps, face
+        t, ix, iy, iz, face = exit_node(ox, oy, oz, dx, dy, dz, vx, vy, vz, ix, iy, iz, 1, n)
         if t >= tmax or not inside(ix, iy, iz, n):
             return np.inf, -1, -1, -1, -1, jumps, -1
 
@@ -53,13 +55,16 @@ def trace_array(words, keys, n, ox, oy, oz, dx, dy, dz, exclusive, tmax):
 @parallel_kernel
 def _cast_array(words, keys, n, org, dirs, exclusive, tmax, out_t, out_v, out_j, out_a, out_f):
     per_ray = tmax.shape[0] > 1
-    for r in prange(org.shape[0]):
-        tm = tmax[r] if per_ray else tmax[0]
-        t, x, y, z, a, j, f = trace_array(words, keys, n, org[r, 0], org[r, 1], org[r, 2],
-                                          dirs[r, 0], dirs[r, 1], dirs[r, 2], exclusive, tm)
-        out_t[r] = t
-        out_v[r, 0] = x; out_v[r, 1] = y; out_v[r, 2] = z
-        out_j[r] = j; out_a[r] = a; out_f[r] = f
+    m = org.shape[0]
+    for chunk in prange((m + CHUNK - 1) // CHUNK):
+        stack = np.empty(MAX_DEPTH + 1, np.int64)  # one fixed-size traversal stack per chunk
+        for r in range(chunk * CHUNK, min(m, (chunk + 1) * CHUNK)):
+            tm = tmax[r] if per_ray else tmax[0]
+            t, x, y, z, a, j, f = trace_array(words, keys, n, org[r, 0], org[r, 1], org[r, 2],
+                                              dirs[r, 0], dirs[r, 1], dirs[r, 2], exclusive, tm, stack)
+            out_t[r] = t
+            out_v[r, 0] = x; out_v[r, 1] = y; out_v[r, 2] = z
+            out_j[r] = j; out_a[r] = a; out_f[r] = f
 
 
 @kernel

@@ -7,6 +7,9 @@ from .._numba import kernel
 from ..errors import GridError, StructureError
 from ..grid import VoxelGrid
 
+MAX_DEPTH = 16   # deepest tree (k = 2 at 4096 needs 12): the fixed traversal stack's size
+CHUNK = 64       # rays per parallel work item; each item allocates one traversal stack
+
 
 @kernel
 def morton_codes(coords, kbits, depth):

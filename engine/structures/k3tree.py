@@ -21,10 +21,10 @@ from numba import prange
 
 from .._numba import inline, kernel, parallel_kernel
 from ..bitvector import BitVector, get_bit, rank1
-from ..dda import enter_grid, exit_node, inside
+from ..dda import enter_grid, exit_node, inside, prepare_direction
 from ..errors import StructureError
-from .base import Structure, level_codes, morton_codes
-from .octree import MAX_DEPTH, tree_depth
+from .base import CHUNK, MAX_DEPTH, Structure, level_codes, morton_codes
+from .octree import tree_depth
 
 
 @inline
@@ -33,14 +33,15 @@ def _digit(ix, iy, iz, sh, kbits, mask):
 
 
 @inline
-def trace_k3(tw, ts, tb, lw, ls, lb, len_t, kbits, depth, n, ox, oy, oz, dx, dy, dz, exclusive, tmax):
-    ok, t, ix, iy, iz, face = enter_grid(ox, oy, oz, dx, dy, dz, n, exclusive)
+def trace_k3(tw, ts, tb, lw, ls, lb, len_t, kbits, depth, n, ox, oy, oz, dx, dy, dz, exclusive, tmax, stack):
+    dx, dy, dz, vx, vy, vz, tscale = prepare_direction(dx, dy, dz)
+    tmax = tmax / tscale
+    ok, t, ix, iy, iz, face = enter_grid(ox, oy, oz, dx, dy, dz, vx, vy, vz, n, exclusive)
     jumps = 0
     if not ok or t >= tmax:
         return np.inf, -1, -1, -1, -1, jumps, -1
     group = np.int64(1) << (3 * kbits)
     mask = (1 << kbits) - 1
-    stack = np.empty(MAX_DEPTH + 1, np.int64)
     stack[0] = 0
     dep = 0
     px = ix; py = iy; pz = iz
@@ -56,13 +57,13 @@ def trace_k3(tw, ts, tb, lw, ls, lb, len_t, kbits, depth, n, ox, oy, oz, dx, dy,
             if dep == depth - 1:
                 q = p - len_t
                 if get_bit(lw, q):
-                    return t, ix, iy, iz, rank1(lw, ls, lb, q), jumps, face
+                    return t * tscale, ix, iy, iz, rank1(lw, ls, lb, q), jumps, face
                 break
             if not get_bit(tw, p):
                 break
             dep += 1
             stack[dep] = rank1(tw, ts, tb, p + 1) * group
-        t, ix, iy, iz, face = exit_node(ox, oy, oz, dx, dy, dz, ix, iy, iz, 1 << sh, n)
+        t, ix, iy, iz, face = exit_node(ox, oy, oz, dx, dy, dz, vx, vy, vz, ix, iy, iz, 1 << sh, n)
         if t >= tmax or not inside(ix, iy, iz, n):
             return np.inf, -1, -1, -1, -1, jumps, -1
 
@@ -71,14 +72,17 @@ def trace_k3(tw, ts, tb, lw, ls, lb, len_t, kbits, depth, n, ox, oy, oz, dx, dy,
 def _cast_k3(tw, ts, tb, lw, ls, lb, len_t, kbits, depth, n, org, dirs, exclusive, tmax,
              out_t, out_v, out_j, out_a, out_f):
     per_ray = tmax.shape[0] > 1
-    for r in prange(org.shape[0]):
-        tm = tmax[r] if per_ray else tmax[0]
-        t, x, y, z, a, j, f = trace_k3(tw, ts, tb, lw, ls, lb, len_t, kbits, depth, n,
-                                       org[r, 0], org[r, 1], org[r, 2],
-                                       dirs[r, 0], dirs[r, 1], dirs[r, 2], exclusive, tm)
-        out_t[r] = t
-        out_v[r, 0] = x; out_v[r, 1] = y; out_v[r, 2] = z
-        out_j[r] = j; out_a[r] = a; out_f[r] = f
+    m = org.shape[0]
+    for chunk in prange((m + CHUNK - 1) // CHUNK):
+        stack = np.empty(MAX_DEPTH + 1, np.int64)  # one fixed-size traversal stack per chunk
+        for r in range(chunk * CHUNK, min(m, (chunk + 1) * CHUNK)):
+            tm = tmax[r] if per_ray else tmax[0]
+            t, x, y, z, a, j, f = trace_k3(tw, ts, tb, lw, ls, lb, len_t, kbits, depth, n,
+                                           org[r, 0], org[r, 1], org[r, 2],
+                                           dirs[r, 0], dirs[r, 1], dirs[r, 2], exclusive, tm, stack)
+            out_t[r] = t
+            out_v[r, 0] = x; out_v[r, 1] = y; out_v[r, 2] = z
+            out_j[r] = j; out_a[r] = a; out_f[r] = f
 
 
 @kernel
