@@ -36,7 +36,10 @@ class MeshInfo(BaseModel):
     bytes: int = Field(description="size of the stored file")
     sha256: str
     builtin: bool
-    format: str = Field(description="file format as stored (stl, obj, ply, off, glb)")
+    format: str | None = Field(
+        description="file format named by the upload's file name or content type (stl, obj, ply, off, glb); "
+                    "null when the engine told it from the bytes"
+    )
     created: str | None = Field(default=None, description="upload time (UTC, ISO 8601); null for built-ins")
 
 

@@ -42,6 +42,8 @@ log = logging.getLogger("voxcast.store")
 MESH_EXTENSIONS = ("stl", "obj", "ply", "off", "glb")
 _ID_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,127}$")
 _NAME_MAX = 200
+#: Suffix of a stored file whose format nobody named: not one the engine knows, so it sniffs.
+_UNKNOWN_EXT = "mesh"
 
 
 class UploadTooLarge(Exception):
@@ -66,7 +68,7 @@ class MeshRecord:
     bytes: int
     sha256: str
     builtin: bool
-    format: str
+    format: str | None
     created: str | None = None
     path: Path = field(default=Path(), compare=False)
 
@@ -128,7 +130,7 @@ def _fsync_dir(directory: Path) -> None:
 class UploadWriter:
     """A temp file in the data dir that hashes and size-checks what is written to it."""
 
-    def __init__(self, path: Path, ext: str, limit: int):
+    def __init__(self, path: Path, ext: str | None, limit: int):
         self.path = path
         self.ext = ext
         self.limit = limit
@@ -193,9 +195,10 @@ class MeshStore:
 
     # -- uploads -------------------------------------------------------------
     def open_upload(self, ext: str | None) -> UploadWriter:
+        """A temp file for an upload; ``ext`` None lets the engine tell the format from the bytes."""
         self.ensure()
-        ext = ext if ext in MESH_EXTENSIONS else "stl"
-        path = self.tmp_dir / f"upload-{os.getpid()}-{secrets.token_hex(8)}.{ext}"
+        ext = ext if ext in MESH_EXTENSIONS else None
+        path = self.tmp_dir / f"upload-{os.getpid()}-{secrets.token_hex(8)}.{ext or _UNKNOWN_EXT}"
         return UploadWriter(path, ext, self.max_upload_bytes)
 
     def commit(self, up: UploadWriter, name: str | None) -> tuple[MeshRecord, bool]:
@@ -212,7 +215,7 @@ class MeshStore:
             if existing is not None:
                 return existing, False
             mesh = engine.load_mesh(up.path)
-            final = self.meshes_dir / f"{mid}.{up.ext}"
+            final = self.meshes_dir / f"{mid}.{up.ext or _UNKNOWN_EXT}"
             meta = {
                 "id": mid,
                 "name": clean_name(name) or mid,
@@ -258,7 +261,7 @@ class MeshStore:
             bytes=meta["bytes"],
             sha256=meta["sha256"],
             builtin=False,
-            format=meta.get("format", "stl"),
+            format=meta.get("format"),
             created=meta.get("created"),
             path=self.meshes_dir / meta["file"],
         )

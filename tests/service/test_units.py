@@ -110,6 +110,13 @@ async def test_multipart_name_and_format(app):
         assert r.status_code == 201 and r.json()["name"] == "spider.stl" and r.json()["format"] == "stl"
         r = await c.post("/meshes", files={"file": ("sphere.stl", (DATA / "sphereWithHole.stl").read_bytes())})
         assert r.json()["name"] == "sphere.stl"
+        # No name, a generic type: the engine tells the format from the bytes.
+        obj2 = obj + b"f 2 3 4\n"
+        r = await c.post("/meshes", content=obj2, headers={"Content-Type": "application/octet-stream"})
+        assert r.status_code == 201, r.text
+        assert r.json()["triangles"] == 3 and r.json()["format"] is None
+        r = await c.get(f"/meshes/{r.json()['id']}/frame", params={"resolution": 16, "width": 8, "height": 8})
+        assert r.status_code == 200
 
 
 @pytest.mark.anyio
