@@ -199,17 +199,19 @@ def test_concurrent_frames_match_sequential(client):
         s, m = job
         r = client.get(f"/meshes/{mid}/frame", params={**params, "structure": s, "mode": m})
         assert r.status_code == 200, r.text
-        return job, r.content, r.headers["x-cache"]
+        return job, r.content, r.headers["x-cache"], r.headers["x-grid-source"]
 
     with ThreadPoolExecutor(max_workers=len(jobs)) as pool:
         burst = list(pool.map(fetch, jobs))
     sequential = {job: fetch(job)[1] for job in set(jobs)}
-    for job, content, _ in burst:
+    for job, content, _, _ in burst:
         assert content == sequential[job], job
-    # Single flight: each structure was built by exactly one of the concurrent requests.
+    # Single flight: each structure was built by exactly one of the concurrent requests,
+    # and the grid they share was voxelized by exactly one.
     for s in STRUCTURES:
-        misses = [c for (st, _), _, c in burst if st == s and c == "miss"]
+        misses = [c for (st, _), _, c, _ in burst if st == s and c == "miss"]
         assert len(misses) == 1, (s, misses)
+    assert [g for *_, g in burst].count("voxelized") == 1
     # Every structure casts the same depth image.
     assert sequential[("array", "depth")] == sequential[("octree", "depth")] == sequential[("k3tree", "depth")]
 
