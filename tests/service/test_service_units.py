@@ -10,7 +10,7 @@ import httpx
 import pytest
 
 import engine
-from conftest import DATA, MODELS
+from service_support import DATA, MODELS
 from service.app import create_app
 from service.cache import LRUCache
 from service.settings import Settings

@@ -11,7 +11,7 @@ from concurrent.futures import ThreadPoolExecutor
 import pytest
 from PIL import Image
 
-from conftest import DATA, MODELS, SAMPLES
+from service_support import DATA, MODELS, SAMPLES
 
 STRUCTURES = ("array", "octree", "k3tree")
 MODES = ("shaded", "depth", "normals", "jumps")

@@ -7,7 +7,7 @@ import struct
 
 import pytest
 
-from conftest import DATA, Server
+from service_support import DATA, Server
 
 pytestmark = pytest.mark.usefixtures("check_alive")
 
