@@ -1,0 +1,326 @@
+"""Shared pieces of the study: machine facts, timing, models, the thesis's cameras.
+
+Timing rule (issue 4): a warm-up call first (JIT compiled, caches warm), then the median
+of ``repeats`` calls; every comparison is measured side by side in the same run
+(interleaved, so drift hits each contender alike).
+"""
+from __future__ import annotations
+
+import csv
+import math
+import os
+import platform
+import statistics
+import subprocess
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+import engine
+
+ROOT = Path(__file__).resolve().parent.parent
+THESIS_DIR = Path(__file__).resolve().parent / "thesis"
+MODELS_DIR = ROOT / "models"
+
+
+# ---------------------------------------------------------------- machine and timing
+
+def machine_info() -> dict:
+    cpu = platform.processor() or "unknown"
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    import numba
+    info = {
+        "nproc": os.cpu_count(),
+        "cpu": cpu,
+        "python": platform.python_version(),
+        "numpy": np.__version__,
+        "numba": numba.__version__,
+        "numba_threads": numba.config.NUMBA_NUM_THREADS,
+        "platform": platform.platform(),
+    }
+    try:
+        import trimesh
+        info["trimesh"] = trimesh.__version__
+    except ImportError:
+        info["trimesh"] = "not installed"
+    o3d = open3d_module()
+    info["open3d"] = o3d.__version__ if o3d is not None else f"unavailable ({OPEN3D_ERROR})"
+    try:
+        rev = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short", "HEAD"],
+                             capture_output=True, text=True, timeout=10).stdout.strip()
+        info["git"] = rev or "unknown"
+    except (OSError, subprocess.SubprocessError):
+        info["git"] = "unknown"
+    return info
+
+
+def timed(fn, *args, **kwargs):
+    t0 = time.perf_counter()
+    out = fn(*args, **kwargs)
+    return time.perf_counter() - t0, out
+
+
+def median(xs):
+    return float(statistics.median(xs)) if len(xs) else float("nan")
+
+
+def interleaved(contenders: dict, repeats: int) -> dict:
+    """Median seconds per contender: one warm-up call each, then ``repeats`` rounds in turn.
+
+    ``contenders`` maps a name to a zero-argument callable. Returns {name: (median, last)}.
+    """
+    last = {}
+    for name, fn in contenders.items():
+        last[name] = fn()  # warm-up (compile, caches)
+    times = {name: [] for name in contenders}
+    for _ in range(repeats):
+        for name, fn in contenders.items():
+            t0 = time.perf_counter()
+            last[name] = fn()
+            times[name].append(time.perf_counter() - t0)
+    return {name: (median(times[name]), last[name]) for name in contenders}
+
+
+# ---------------------------------------------------------------- peers
+
+OPEN3D_ERROR = ""
+_O3D = "unset"
+
+
+def open3d_module():
+    """open3d, or None (the reason is kept in OPEN3D_ERROR for the report)."""
+    global _O3D, OPEN3D_ERROR
+    if _O3D == "unset":
+        try:
+            import open3d  # noqa: F401
+            _O3D = open3d
+        except Exception as exc:  # ImportError, or a missing system library (OSError)
+            _O3D = None
+            OPEN3D_ERROR = f"{type(exc).__name__}: {exc}".splitlines()[0][:160]
+    return _O3D
+
+
+class MeshRaycaster:
+    """Exact ray-triangle first hits on the original mesh: Open3D's RaycastingScene when
+    installed, else trimesh's embree intersector, else trimesh's pure ray_triangle."""
+
+    def __init__(self, triangles: np.ndarray):
+        self.triangles = triangles
+        o3d = open3d_module()
+        self.backend = None
+        verts = triangles.reshape(-1, 3)
+        faces = np.arange(len(verts), dtype=np.uint32).reshape(-1, 3)
+        if o3d is not None:
+            self.scene = o3d.t.geometry.RaycastingScene()
+            self.scene.add_triangles(o3d.core.Tensor(verts.astype(np.float32)),
+                                     o3d.core.Tensor(faces))
+            self.backend = f"open3d {o3d.__version__} RaycastingScene"
+            return
+        import trimesh
+        mesh = trimesh.Trimesh(verts, faces.astype(np.int64), process=False)
+        try:
+            from trimesh.ray.ray_pyembree import RayMeshIntersector
+            self.inter = RayMeshIntersector(mesh)
+            self.backend = "trimesh + embree"
+        except Exception:
+            from trimesh.ray.ray_triangle import RayMeshIntersector
+            self.inter = RayMeshIntersector(mesh)
+            self.backend = "trimesh ray_triangle"
+
+    def cast(self, origins: np.ndarray, directions: np.ndarray) -> np.ndarray:
+        """t of the first hit (directions unit length), inf on a miss."""
+        if hasattr(self, "scene"):
+            import open3d as o3d
+            rays = o3d.core.Tensor(np.hstack([origins, directions]).astype(np.float32))
+            return self.scene.cast_rays(rays)["t_hit"].numpy().astype(np.float64)
+        loc, ray_idx, _ = self.inter.intersects_location(origins, directions, multiple_hits=False)
+        t = np.full(len(origins), np.inf)
+        if len(ray_idx):
+            t[ray_idx] = np.einsum("ij,ij->i", loc - origins[ray_idx], directions[ray_idx])
+        return t
+
+
+# ---------------------------------------------------------------- models
+
+def rotate_x_minus_90(tris: np.ndarray) -> np.ndarray:
+    """(x, y, z) -> (x, z, -y): the thesis's -90 degree turn about x (z-up models to y-up)."""
+    out = np.empty_like(tris)
+    out[..., 0] = tris[..., 0]
+    out[..., 1] = tris[..., 2]
+    out[..., 2] = -tris[..., 1]
+    return out
+
+
+def box_triangles(lo, hi) -> np.ndarray:
+    """12 outward triangles of the closed box [lo, hi]."""
+    x0, y0, z0 = lo
+    x1, y1, z1 = hi
+    v = np.array([[x0, y0, z0], [x1, y0, z0], [x1, y1, z0], [x0, y1, z0],
+                  [x0, y0, z1], [x1, y0, z1], [x1, y1, z1], [x0, y1, z1]], float)
+    f = [(0, 2, 1), (0, 3, 2), (4, 5, 6), (4, 6, 7), (0, 1, 5), (0, 5, 4),
+         (3, 7, 6), (3, 6, 2), (0, 4, 7), (0, 7, 3), (1, 2, 6), (1, 6, 5)]
+    return v[np.array(f)]
+
+
+def procedural_city(blocks: int = 24, seed: int = 7) -> np.ndarray:
+    """A city of boxes, y up: a ground slab, ``blocks``^2 lots with towers of log-normal
+    height, some with a second, narrower tier and a thin antenna. Deterministic (seeded).
+    Like the thesis's city it spreads through space and subdivides a lot."""
+    rng = np.random.default_rng(seed)
+    lot = 10.0
+    size = blocks * lot
+    boxes = [((0.0, -1.0, 0.0), (size, 0.0, size))]
+    for i in range(blocks):
+        for j in range(blocks):
+            if rng.random() < 0.12:
+                continue  # a park
+            w = rng.uniform(4.0, 8.5)
+            d = rng.uniform(4.0, 8.5)
+            h = float(np.clip(rng.lognormal(2.3, 0.7), 2.0, 120.0))
+            x0 = i * lot + (lot - w) / 2
+            z0 = j * lot + (lot - d) / 2
+            boxes.append(((x0, 0.0, z0), (x0 + w, h, z0 + d)))
+            if h > 25 and rng.random() < 0.6:
+                s = rng.uniform(0.4, 0.7)
+                cx, cz = x0 + w / 2, z0 + d / 2
+                h2 = h + rng.uniform(5, 25)
+                boxes.append(((cx - s * w / 2, h, cz - s * d / 2), (cx + s * w / 2, h2, cz + s * d / 2)))
+                if rng.random() < 0.5:
+                    boxes.append(((cx - 0.15, h2, cz - 0.15), (cx + 0.15, h2 + rng.uniform(4, 15), cz + 0.15)))
+    return np.concatenate([box_triangles(lo, hi) for lo, hi in boxes])
+
+
+@dataclass
+class Model:
+    name: str
+    mesh: "engine.Mesh"
+    path_file: str       # camera path (bench/thesis/camera_path_<name>.txt)
+    thesis_name: str     # dataset name in the thesis's output.csv, or "" if none
+    source: str
+
+
+def load_models(names: list[str], models_dir: str | None = None) -> list[Model]:
+    """The study's models. ``city`` is the procedural city; ``city-thesis`` is the thesis's
+    city.stl, found only in ``models_dir`` (never shipped)."""
+    out = []
+    for name in names:
+        if name == "bunny":
+            m = engine.load_mesh(MODELS_DIR / "bunny.stl")
+            out.append(Model("bunny", m, "bunny", "bunny", "models/bunny.stl"))
+        elif name == "teapot":
+            m = engine.load_mesh(MODELS_DIR / "teapot.stl")
+            m = engine.Mesh(rotate_x_minus_90(m.triangles), name="teapot")
+            out.append(Model("teapot", m, "teapot", "teapot", "models/teapot.stl, rotated -90 about x"))
+        elif name == "menger":
+            m = engine.load_mesh(MODELS_DIR / "menger.stl")
+            m = engine.Mesh(rotate_x_minus_90(m.triangles), name="menger")
+            out.append(Model("menger", m, "cube", "cube", "models/menger.stl (level 3), rotated -90 about x"))
+        elif name == "city":
+            m = engine.Mesh(procedural_city(), name="city")
+            out.append(Model("city", m, "city", "city", "procedural city of boxes (bench.common.procedural_city)"))
+        elif name == "city-thesis":
+            if not models_dir:
+                continue
+            p = Path(models_dir) / "city.stl"
+            if not p.exists():
+                continue
+            m = engine.load_mesh(p)
+            m = engine.Mesh(rotate_x_minus_90(m.triangles), name="city-thesis")
+            out.append(Model("city-thesis", m, "city", "city", f"{p} (the thesis's city.stl, not shipped), rotated -90 about x"))
+        else:
+            raise ValueError(f"unknown model {name!r}")
+    return out
+
+
+# ---------------------------------------------------------------- the thesis's cameras
+
+def read_path(name: str) -> np.ndarray:
+    """Waypoints (n, 5): x y z (fractions of the grid size), pitch, yaw (degrees)."""
+    return np.loadtxt(THESIS_DIR / f"camera_path_{name}.txt", ndmin=2)
+
+
+def path_poses(name: str, count: int) -> np.ndarray:
+    """``count`` poses spread evenly over the path's waypoint sequence: waypoints and points
+    linearly interpolated between neighbours (angles along the shorter arc)."""
+    wp = read_path(name)
+    out = []
+    for s in np.linspace(0, len(wp) - 1, count, endpoint=False):
+        i = int(math.floor(s))
+        f = s - i
+        a, b = wp[i], wp[min(i + 1, len(wp) - 1)]
+        p = a + f * (b - a)
+        for k in (3, 4):
+            delta = (b[k] - a[k] + 180.0) % 360.0 - 180.0
+            p[k] = a[k] + f * delta
+        out.append(p)
+    return np.array(out)
+
+
+def thesis_forward(pitch: float, yaw: float) -> np.ndarray:
+    """+z rotated by pitch about -x, then by yaw about -y."""
+    p, y = math.radians(pitch), math.radians(yaw)
+    f = np.array([0.0, math.sin(p), math.cos(p)])
+    # rotation by yaw about -y == rotation by -yaw about +y
+    x = f[0] * math.cos(y) - f[2] * math.sin(y)
+    z = f[0] * math.sin(y) + f[2] * math.cos(y)
+    return np.array([x, f[1], z])
+
+
+def pinhole_rays(eye, forward, width: int, height: int, fov: float = 60.0, up=(0.0, 1.0, 0.0)):
+    """(origins, directions) (h*w, 3), row-major from the top-left pixel, unit directions;
+    vertical field of view ``fov`` degrees (the convention of engine.Camera)."""
+    f = np.asarray(forward, float)
+    f = f / np.linalg.norm(f)
+    r = np.cross(f, up)
+    if np.linalg.norm(r) < 1e-9:
+        r = np.cross(f, (0.0, 0.0, 1.0))
+    r /= np.linalg.norm(r)
+    u = np.cross(r, f)
+    th = math.tan(math.radians(fov) / 2)
+    ys = (1.0 - (np.arange(height) + 0.5) * 2.0 / height) * th
+    xs = ((np.arange(width) + 0.5) * 2.0 / width - 1.0) * th * width / height
+    d = f[None, None, :] + xs[None, :, None] * r[None, None, :] + ys[:, None, None] * u[None, None, :]
+    d = d.reshape(-1, 3)
+    d /= np.linalg.norm(d, axis=1)[:, None]
+    o = np.ascontiguousarray(np.broadcast_to(np.asarray(eye, float), d.shape))
+    return o, np.ascontiguousarray(d)
+
+
+def pose_rays(grid, pose, width: int, height: int):
+    """World-space rays of a thesis pose for this grid (fractions of N -> world)."""
+    n = grid.resolution
+    eye = grid.origin + pose[:3] * n * grid.voxel_size
+    return pinhole_rays(eye, thesis_forward(pose[3], pose[4]), width, height)
+
+
+def thesis_rows() -> list[dict]:
+    with open(THESIS_DIR / "output.csv") as fh:
+        return list(csv.DictReader(fh))
+
+
+THESIS_KIND = {"array": "matrix", "octree": "octree", "k3tree-k2": "k3-tree"}
+
+
+def thesis_lookup():
+    rows = thesis_rows()
+    table = {}
+    for r in rows:
+        table[(r["dataset"], r["data_type"], int(r["size"]))] = r
+    return table
+
+
+def progress(iterable=None, **kw):
+    from tqdm import tqdm
+    kw.setdefault("file", sys.stderr)
+    kw.setdefault("leave", False)
+    kw.setdefault("dynamic_ncols", True)
+    return tqdm(iterable, **kw)

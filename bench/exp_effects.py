@@ -1,0 +1,89 @@
+"""Effect cost (issue 5): frame time per effect set, as a ratio to the primary-only frame.
+
+The bunny at the configured grids, each tree structure, 640x480, the thesis's bunny camera
+poses. Every effect set of one structure and grid is rendered interleaved with the others
+(warm-up, then the median of the repeats), so each ratio compares frames of the same run.
+Rows: ``engine.cast`` of the same primary rays (no frame at all), then primary only (flat
+albedo, no light), + lambert (faceted normals), + smooth normals, and on top of that each of
++ shadows, + AO 4, + AO 16, + fog.
+"""
+from __future__ import annotations
+
+import gc
+
+import numpy as np
+
+import engine
+
+from .common import interleaved, path_poses, pose_rays, progress, thesis_forward
+
+LIGHT = (-1.0, -2.0, -1.0)
+
+
+def effect_sets():
+    S, L = engine.Scene, engine.Light
+    lam = (L(direction=LIGHT, shadows=False),)
+    sh = (L(direction=LIGHT, shadows=True),)
+    return [
+        ("primary only", S(lights=(), ambient=1.0, smooth_normals=False)),
+        ("+ lambert", S(lights=lam, smooth_normals=False)),
+        ("+ smooth normals", S(lights=lam, smooth_normals=True)),
+        ("+ shadows", S(lights=sh, smooth_normals=True)),
+        ("+ AO 4", S(lights=lam, smooth_normals=True, ao_samples=4)),
+        ("+ AO 16", S(lights=lam, smooth_normals=True, ao_samples=16)),
+        ("+ fog", S(lights=lam, smooth_normals=True, fog=(0.002, (255, 255, 255)))),
+    ]
+
+
+def available() -> bool:
+    return all(hasattr(engine, a) for a in ("Scene", "Light", "render", "Camera"))
+
+
+def run(cfg, models, log) -> dict:
+    if not available():
+        return {"rows": [], "skipped": "engine.Scene / engine.render not in this engine yet"}
+    model = next(m for m in models if m.name == "bunny")
+    rows = []
+    sets = effect_sets()
+    cases = [(n, kind) for n in cfg["effect_grids"] for kind in ("octree", "k3tree-k2", "k3tree-k4")]
+    bar = progress(total=len(cases), desc="effects")
+    w, h = cfg["peer_resolution"]
+    grids = {}
+    for n, key in cases:
+        if n not in grids:
+            grids.clear()
+            gc.collect()
+            grids[n] = engine.voxelize(model.mesh, n)
+        grid = grids[n]
+        kind, kw = ("octree", {}) if key == "octree" else ("k3tree", {"k": int(key[-1])})
+        s = engine.build(grid, kind, **kw)
+        poses = path_poses(model.path_file, cfg["effect_poses"])
+        acc = {name: [] for name, _ in sets}
+        acc["engine.cast (no frame)"] = []
+        rays = {}
+        for pose in poses:
+            eye = grid.origin + pose[:3] * n * grid.voxel_size
+            fwd = thesis_forward(pose[3], pose[4])
+            cam = engine.Camera(eye, eye + fwd * grid.voxel_size * n, up=(0, 1, 0), fov=60, width=w, height=h)
+            o, d = cam.rays()
+            cont = {"engine.cast (no frame)": lambda o=o, d=d: engine.cast(s, o, d)}
+            for name, sc in sets:
+                cont[name] = (lambda sc=sc, cam=cam: engine.render(s, cam, mode="shaded", scene=sc))
+            res = interleaved(cont, cfg["repeats"])
+            for name in acc:
+                acc[name].append(res[name][0])
+            for name, _ in sets:
+                st = res[name][1].stats
+                rays[name] = st.get("rays")
+                rays[name + ":effects"] = st.get("effects")
+        base = float(np.mean(acc["primary only"]))
+        for name in acc:
+            ft = float(np.mean(acc[name]))
+            rows.append({"grid": n, "structure": key, "effects": name, "frame_ms": 1e3 * ft,
+                         "ratio_to_primary": ft / base,
+                         "rays": rays.get(name), "effects_run": rays.get(name + ":effects")})
+        log(f"effects {n} {key} done")
+        del s
+        bar.update(1)
+    bar.close()
+    return {"rows": rows}
