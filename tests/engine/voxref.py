@@ -99,12 +99,12 @@ def sat_gaps(tri, n):
         norm = np.linalg.norm(a)
         if norm < 1e-300:
             continue
-        a = a / norm
+        # project on the unnormalised axis (exact for dyadic inputs), then scale the gap
         p = tri @ a                       # (3,)
         c = centers @ a                   # (M,)
         r = 0.5 * np.abs(a).sum()
         g = np.maximum(p.min() - (c + r), (c - r) - p.max())
-        gap = np.maximum(gap, g)
+        gap = np.maximum(gap, np.where(g > 0, np.maximum(g / norm, 5e-324), np.minimum(g / norm, 0.0)))
     return gap.reshape(n, n, n)
 
 

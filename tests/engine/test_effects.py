@@ -1,0 +1,144 @@
+"""Scenes and effects: exact shadows, AO, fog, and zero cost when an effect is off."""
+import numpy as np
+import pytest
+
+import engine
+from voxref import first_hit
+
+TREES = [("octree", {}), ("k3tree", {"k": 2}), ("k3tree", {"k": 4}), ("array", {})]
+
+
+def floor_and_cube(n=16):
+    occ = np.zeros((n, n, n), bool)
+    occ[:, 0, :] = True          # floor slab, its top face at y = 1
+    occ[4:8, 8:12, 4:8] = True   # a cube floating above it
+    return engine.VoxelGrid.from_coords(np.argwhere(occ), n)
+
+
+def test_vertical_light_shadow_is_the_cube_footprint():
+    grid = floor_and_cube()
+    cam = engine.Camera((8.2, 30.0, 25.0), (8.0, 0.0, 8.0), width=120, height=90, fov=50)
+    scene = engine.Scene(lights=(engine.Light(direction=(0, -1, 0), shadows=True),), ambient=0.0,
+                         smooth_normals=False, color=(200, 200, 200))
+    o, d = cam.rays()
+    for kind, opts in TREES:
+        s = engine.build(grid, kind, **opts)
+        f = engine.render(s, cam, "shaded", scene)
+        h = engine.cast(s, o, d)
+        floor_top = (h.voxel[:, 1] == 0) & (h.face == 1)
+        assert floor_top.sum() > 1000
+        vx, vz = h.voxel[floor_top, 0], h.voxel[floor_top, 2]
+        under = (vx >= 4) & (vx < 8) & (vz >= 4) & (vz < 8)
+        lum = f.rgb.reshape(-1, 3)[floor_top, 0]
+        assert under.any() and (~under).any()
+        assert (lum[under] == 0).all(), kind
+        assert (lum[~under] == 200).all(), kind
+        assert f.stats["rays"]["shadow"] > 0 and "shadows" in f.stats["effects"]
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_shadow_rays_match_brute_force(seed):
+    rng = np.random.default_rng(seed)
+    n = 8
+    grid = engine.VoxelGrid.from_coords(np.argwhere(rng.random((n, n, n)) < 0.12), n)
+    toward = rng.normal(size=3)
+    toward /= np.linalg.norm(toward)
+    scene = engine.Scene(lights=(engine.Light(direction=tuple(-toward), shadows=True),),
+                         ambient=0.0, smooth_normals=False, color=(255, 255, 255))
+    cam = engine.Camera((-6.0, 12.0, 17.0), (4.0, 4.0, 4.0), width=80, height=60)
+    o, d = cam.rays()
+    s = engine.build(grid, "k3tree")
+    f = engine.render(s, cam, "shaded", scene)
+    h = engine.cast(s, o, d)
+    lum = f.rgb.reshape(-1, 3)[:, 0]
+    checked = 0
+    for i in np.flatnonzero(np.isfinite(h.t)):
+        a = h.face[i]
+        if a < 0:
+            continue
+        normal = np.zeros(3)
+        normal[a] = -np.sign(d[i, a])
+        lam = max(0.0, float(normal @ toward))
+        p = o[i] + h.t[i] * d[i]
+        p[a] = h.voxel[i, a] + (d[i, a] < 0)
+        if lam > 0:
+            t_block, _ = first_hit(grid.coords, p, toward, exclusive=True)
+            expect = 0 if np.isfinite(t_block) else int(np.clip(np.round(255 * lam), 0, 255))
+            checked += 1
+        else:
+            expect = 0
+        assert lum[i] == expect, (i, lum[i], expect)
+    assert checked > 50
+
+
+def test_point_light_below_the_floor_lights_nothing_on_top():
+    grid = floor_and_cube()
+    cam = engine.Camera((8.2, 30.0, 25.0), (8.0, 0.0, 8.0), width=60, height=45)
+    lights = (engine.Light(position=(8.0, -5.0, 8.0), shadows=True),)
+    s = engine.build(grid, "octree")
+    f = engine.render(s, cam, "shaded", engine.Scene(lights=lights, ambient=0.0))
+    h = engine.cast(s, *cam.rays())
+    top = (h.voxel[:, 1] == 0) & (h.face == 1)
+    assert (f.rgb.reshape(-1, 3)[top] == 0).all()
+
+
+def test_effects_that_are_off_cost_no_rays_in_any_mode():
+    grid = floor_and_cube()
+    s = engine.build(grid, "k3tree")
+    cam = engine.Camera((8.2, 30.0, 25.0), (8.0, 0.0, 8.0), width=40, height=30)
+    busy = engine.Scene(lights=(engine.Light(direction=(0, -1, 0), shadows=True),), ao_samples=4,
+                        fog=(1.0, (128, 128, 128)))
+    for mode in ["depth", "normals", "jumps"]:
+        f = engine.render(s, cam, mode, busy)
+        assert f.stats["rays"] == {"primary": 1200, "shadow": 0, "ao": 0}
+        assert f.stats["effects"] == []
+    plain = engine.render(s, cam, "shaded")
+    assert plain.stats["rays"]["shadow"] == plain.stats["rays"]["ao"] == 0
+    assert plain.stats["effects"] == ["lambert", "smooth_normals"]
+    f = engine.render(s, cam, "shaded", busy)
+    hits_with_face = f.stats["hit_rays"]
+    assert f.stats["rays"]["ao"] == 4 * hits_with_face
+    assert 0 < f.stats["rays"]["shadow"] <= hits_with_face
+    assert f.stats["effects"] == ["lambert", "smooth_normals", "shadows", "ao", "fog"]
+    assert f.stats["jumps_ao"] > 0 and f.stats["jumps_shadow"] > 0
+
+
+def test_ao_darkens_only_occluded_pixels():
+    n = 16
+    occ = np.zeros((n, n, n), bool)
+    occ[:, 0, :] = True
+    grid = engine.VoxelGrid.from_coords(np.argwhere(occ), n)
+    s = engine.build(grid, "octree")
+    cam = engine.Camera((8.2, 20.0, 20.0), (8.0, 0.0, 8.0), width=40, height=30)
+    base = engine.Scene(lights=(), ambient=1.0)
+    a = engine.render(s, cam, "shaded", base)
+    b = engine.render(s, cam, "shaded", engine.Scene(lights=(), ambient=1.0, ao_samples=8, ao_radius=4))
+    np.testing.assert_array_equal(a.rgb, b.rgb)  # nothing above an open floor
+    occ[6:10, 1:3, 6:10] = True
+    grid = engine.VoxelGrid.from_coords(np.argwhere(occ), n)
+    s = engine.build(grid, "octree")
+    c = engine.render(s, cam, "shaded", engine.Scene(lights=(), ambient=1.0, ao_samples=16, ao_radius=4))
+    d = engine.render(s, cam, "shaded", base)
+    assert (c.rgb <= d.rgb).all() and (c.rgb < d.rgb).any()
+
+
+def test_fog_pulls_far_pixels_to_the_fog_colour():
+    grid = floor_and_cube()
+    s = engine.build(grid, "octree")
+    cam = engine.Camera((8.2, 6.0, 40.0), (8.0, 0.0, 0.0), width=40, height=30)
+    scene = engine.Scene(lights=(), ambient=1.0, color=(255, 255, 255), fog=(3.0, (0, 0, 0)))
+    f = engine.render(s, cam, "shaded", scene)
+    hit = np.isfinite(f.depth)
+    lum = f.rgb[..., 0][hit].astype(float)
+    depth = f.depth[hit]
+    assert np.corrcoef(lum, depth)[0, 1] < -0.9
+
+
+@pytest.mark.parametrize("kwargs", [dict(ambient=2.0), dict(ao_samples=-1), dict(ao_radius=0),
+                                    dict(fog=(-1, (0, 0, 0))), dict(background=(0, 0, 300)),
+                                    dict(lights=("sun",))])
+def test_bad_scenes(kwargs):
+    with pytest.raises(engine.SceneError):
+        engine.Scene(**kwargs)
+    with pytest.raises(engine.SceneError):
+        engine.Light(direction=(0, 0, 0))
