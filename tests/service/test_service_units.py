@@ -246,3 +246,55 @@ def test_store_commit_and_delete(tmp_path):
     assert [r.id for r in MeshStore(tmp_path, tmp_path / "no-models", 1).list()] == [rec.id]  # a fresh process
     assert store.delete(rec.id) == rec and store.get(rec.id) is None and store.delete(rec.id) is None
     assert store.get("../etc/passwd") is None
+
+
+# -- fuzzing the frame query: a 200 or a 422 naming a field, never a 500 ---------
+
+import anyio  # noqa: E402
+from hypothesis import HealthCheck, event, given, settings, strategies as st  # noqa: E402
+
+_num = st.one_of(st.integers(-50, 50).map(str), st.floats(allow_nan=True, allow_infinity=True).map(repr),
+                 st.sampled_from(["", "nan", "inf", "-0", "1e400", "abc", "0x10", " 3 "]))
+_vec = st.one_of(st.lists(_num, min_size=0, max_size=4).map(",".join), st.text(max_size=12))
+_FIELDS = {
+    "structure": st.one_of(st.sampled_from(["array", "octree", "k3tree"]), st.text(max_size=8)),
+    "mode": st.one_of(st.sampled_from(["shaded", "depth", "normals", "jumps"]), st.text(max_size=8)),
+    "resolution": st.one_of(st.sampled_from(["16", "32", "8", "100", "4096", "0", "-16", "16.0", "abc", ""]), _num),
+    "width": st.one_of(st.sampled_from(["1", "8", "24", "0", "5000", "x"]), _num),
+    "height": st.one_of(st.sampled_from(["1", "8", "16", "0", "5000", ""]), _num),
+    "fov": st.one_of(st.sampled_from(["60", "1", "179", "1.5", "178.9"]), _num),
+    "eye": st.one_of(st.sampled_from(["40,30,50", "0,0,0", "5,5,5"]), _vec),
+    "target": st.one_of(st.sampled_from(["0,0,0", "5,5,5", "0,0,15"]), _vec),
+    "up": st.one_of(st.sampled_from(["0,1,0", "0,0,1", "0,0,0", "1,0,0"]), _vec),
+}
+
+
+@pytest.fixture(scope="module")
+def fuzz_app(tmp_path_factory):
+    return make_app(tmp_path_factory.mktemp("fuzz"), warmup=False)
+
+
+async def _both_routes(app, params):
+    async with aclient(app) as c:
+        return [(route, await c.get(f"/meshes/teapot/{route}", params=params)) for route in ("frame", "stats")]
+
+
+@settings(max_examples=80, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(st.fixed_dictionaries({}, optional=_FIELDS))
+def test_fuzz_frame_query(fuzz_app, params):
+    # Keep the frames that would render small, so the fuzz stays fast.
+    try:
+        if int(params.get("width", "8")) * int(params.get("height", "8")) > 64 * 64:
+            params["width"] = "bad"
+    except ValueError:
+        pass
+    params.setdefault("width", "8")
+    params.setdefault("height", "8")
+    params.setdefault("resolution", "16")
+    for route, r in anyio.run(_both_routes, fuzz_app, params):
+        event(f"{route} {r.status_code}")
+        assert r.status_code in (200, 422), (route, params, r.status_code, r.text)
+        if r.status_code == 422:
+            detail = r.json()["detail"]
+            assert isinstance(detail, str) and detail, r.text
+            assert any(f in detail for f in (*_FIELDS, "camera")), detail
