@@ -19,7 +19,7 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from . import __version__
 from .cache import Pipeline
-from .rendering import warm_up
+from .rendering import PixelBudget, warm_up
 from .routes import frames, health, meshes, stats
 from .settings import Settings
 from .store import MeshStore
@@ -116,6 +116,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.settings = settings
     app.state.store = MeshStore(settings.data, settings.models, settings.max_upload_bytes)
     app.state.pipeline = Pipeline(settings.data, settings.cache_bytes, settings.max_structure_bytes)
+    app.state.render_budget = PixelBudget(settings.render_pixels)
     app.add_exception_handler(RequestValidationError, _on_validation_error)
     app.add_exception_handler(StarletteHTTPException, _on_http_error)
     app.add_exception_handler(ValueError, _on_value_error)

@@ -11,6 +11,7 @@ from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from pydantic import ValidationError
 
 from .cache import Pipeline
+from .rendering import PixelBudget
 from .schemas import (
     DEFAULT_RESOLUTION,
     MAX_RESOLUTION,
@@ -34,6 +35,10 @@ def get_store(request: Request) -> MeshStore:
 
 def get_pipeline(request: Request) -> Pipeline:
     return request.app.state.pipeline
+
+
+def get_budget(request: Request) -> PixelBudget:
+    return request.app.state.render_budget
 
 
 _bearer = HTTPBearer(auto_error=False, description="needed only when the server runs with VOXCAST_TOKEN set")

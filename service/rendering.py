@@ -6,7 +6,9 @@ and every number in the answer is the engine's.
 
 from __future__ import annotations
 
+import threading
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import Any
 
@@ -51,11 +53,42 @@ class Rendered:
     total_ms: float
 
 
-def render(pipeline: Pipeline, record: MeshRecord, p: FrameParams, mode: str | None = None) -> Rendered:
+class PixelBudget:
+    """Bounds the pixels being rendered at once, so a burst of big frames cannot run out of memory.
+
+    A frame takes its width*height from the budget while it renders and waits while
+    the rest is in use; a frame larger than the whole budget renders alone.
+    """
+
+    def __init__(self, pixels: int):
+        self.pixels = max(1, int(pixels))
+        self.in_use = 0
+        self._cond = threading.Condition()
+
+    @contextmanager
+    def hold(self, n: int):
+        n = min(max(1, int(n)), self.pixels)
+        with self._cond:
+            self._cond.wait_for(lambda: self.in_use + n <= self.pixels)
+            self.in_use += n
+        try:
+            yield
+        finally:
+            with self._cond:
+                self.in_use -= n
+                self._cond.notify_all()
+
+
+def render(pipeline: Pipeline, record: MeshRecord, p: FrameParams, mode: str | None = None,
+           budget: PixelBudget | None = None) -> Rendered:
     t0 = time.perf_counter()
     cam = camera_for(record, p)  # a bad camera fails before anything is built
     info = pipeline.structure(record, p.resolution, p.structure)
-    frame = engine.render(info.structure, cam, mode=mode or p.mode)
+    if budget is None:
+        frame = engine.render(info.structure, cam, mode=mode or p.mode)
+    else:
+        with budget.hold(p.width * p.height):
+            frame = engine.render(info.structure, cam, mode=mode or p.mode)
     return Rendered(frame, cam, info, (time.perf_counter() - t0) * 1000.0)
 
 

@@ -7,8 +7,8 @@ from typing import Annotated
 from fastapi import APIRouter, Depends, Response
 
 from ..cache import Pipeline
-from ..deps import frame_params, get_pipeline, mesh_record, require_token
-from ..rendering import primary_rays, render
+from ..deps import frame_params, get_budget, get_pipeline, mesh_record, require_token
+from ..rendering import PixelBudget, primary_rays, render
 from ..schemas import FrameParams
 from ..store import MeshRecord
 from . import errors
@@ -46,8 +46,9 @@ def get_frame(
     record: Annotated[MeshRecord, Depends(mesh_record)],
     params: Annotated[FrameParams, Depends(frame_params)],
     pipeline: Annotated[Pipeline, Depends(get_pipeline)],
+    budget: Annotated[PixelBudget, Depends(get_budget)],
 ) -> Response:
-    r = render(pipeline, record, params)
+    r = render(pipeline, record, params, budget=budget)
     st = r.frame.stats
     rays = primary_rays(st)
     headers = {

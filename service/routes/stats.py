@@ -7,8 +7,8 @@ from typing import Annotated
 from fastapi import APIRouter, Depends, Request
 
 from ..cache import Pipeline
-from ..deps import frame_params, get_pipeline, mesh_record, require_token
-from ..rendering import camera_info, jump_stats, render
+from ..deps import frame_params, get_budget, get_pipeline, mesh_record, require_token
+from ..rendering import PixelBudget, camera_info, jump_stats, render
 from ..schemas import STRUCTURES, FrameParams, StatsResponse
 from ..store import MeshRecord
 from . import errors
@@ -33,6 +33,7 @@ def get_stats(
     record: Annotated[MeshRecord, Depends(mesh_record)],
     params: Annotated[FrameParams, Depends(frame_params)],
     pipeline: Annotated[Pipeline, Depends(get_pipeline)],
+    budget: Annotated[PixelBudget, Depends(get_budget)],
 ) -> StatsResponse:
     kinds = [params.structure] if "structure" in request.query_params else list(STRUCTURES)
     # Refuse up front what cannot be built, before spending time on the others.
@@ -41,7 +42,7 @@ def get_stats(
     structures = {}
     grid_source = voxelize_ms = camera = None
     for kind in kinds:
-        r = render(pipeline, record, params.model_copy(update={"structure": kind}), mode="jumps")
+        r = render(pipeline, record, params.model_copy(update={"structure": kind}), mode="jumps", budget=budget)
         stats = dict(r.info.structure.stats())
         build_s = stats.get("build_seconds")
         stats["build_ms"] = None if build_s is None else float(build_s) * 1000.0

@@ -216,6 +216,27 @@ def test_lru_single_flight_and_errors():
     assert not c.peek("bad")
 
 
+def test_pixel_budget_bounds_concurrent_pixels():
+    from service.rendering import PixelBudget
+
+    budget = PixelBudget(100)
+    peak = []
+    lock = threading.Lock()
+
+    def work(n):
+        with budget.hold(n):
+            with lock:
+                peak.append(budget.in_use)
+            time.sleep(0.05)
+
+    threads = [threading.Thread(target=work, args=(n,)) for n in (60, 60, 30, 500, 10)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(5)
+    assert len(peak) == 5 and max(peak) <= 100 and budget.in_use == 0
+
+
 # -- the store ------------------------------------------------------------------
 
 def test_store_removes_stale_temp_files(tmp_path):
