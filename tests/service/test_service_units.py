@@ -120,6 +120,19 @@ async def test_multipart_name_and_format(app):
 
 
 @pytest.mark.anyio
+async def test_multipart_edge_cases(app):
+    body = (DATA / "sphereWithHole.stl").read_bytes()
+    async with aclient(app) as c:
+        r = await c.post("/meshes", files=[("file", ("a.stl", body)), ("file", ("b.stl", body))])
+        assert r.status_code == 400 and "more than one" in r.json()["detail"]
+        r = await c.post("/meshes", files={"file": ("a.stl", body)}, data={"name": "n" * 5000})
+        assert r.status_code == 400 and r.json()["detail"].startswith("name:")
+        r = await c.post("/meshes", files={"file": ("a.stl", body)}, data={"name": "  ok\x00 name  ", "x": "y"})
+        assert r.status_code == 201 and r.json()["name"] == "ok name"
+    assert not list((app.state.settings.data / "tmp").iterdir())
+
+
+@pytest.mark.anyio
 async def test_token(tmp_path):
     app = make_app(tmp_path, token="abc")
     async with aclient(app) as c:
