@@ -4,7 +4,6 @@ from __future__ import annotations
 
 from typing import Annotated
 
-import engine
 from fastapi import APIRouter, Depends, HTTPException, Query, Request, Response
 from python_multipart.multipart import MultipartParser, parse_options_header
 from python_multipart.exceptions import MultipartParseError
@@ -199,7 +198,7 @@ async def upload_mesh(
             )
         try:
             record, created = await run_in_threadpool(store.commit, writer, display)
-        except engine.MeshError as e:
+        except ValueError as e:  # engine.MeshError, or any other complaint of the engine about the bytes
             raise HTTPException(422, f"file: not a usable mesh: {e}") from None
         writer = None
     except UploadTooLarge:
