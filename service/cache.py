@@ -37,7 +37,7 @@ from typing import Any, Callable, Hashable
 
 import engine
 
-from .store import MeshRecord
+from .store import MeshRecord, pid_alive
 
 log = logging.getLogger("voxcast.cache")
 
@@ -184,6 +184,11 @@ class Pipeline:
         path = self._grid_path(key, resolution)
         try:
             path.parent.mkdir(parents=True, exist_ok=True)
+            for stale in path.parent.glob(".tmp-*"):  # left by a process killed while saving
+                pid = stale.name.split("-")[1]
+                if pid.isdigit() and not pid_alive(int(pid)):
+                    with contextlib.suppress(OSError):
+                        stale.unlink()
             token = f"{os.getpid()}-{secrets.token_hex(6)}"
             meta_tmp = path.parent / f".tmp-{token}.json"
             meta_tmp.write_text(json.dumps({"voxelize_ms": voxelize_ms, "resolution": resolution,

@@ -20,6 +20,9 @@ MAX_PIXELS = 4 * 1024 * 1024  # "4 Mpixel": 2048x2048 is the largest square fram
 
 class ErrorResponse(BaseModel):
     detail: str = Field(description="what was wrong, naming the offending field")
+    errors: list[dict[str, Any]] | None = Field(
+        default=None, description="for parameter errors: each one with its `loc`, `msg` and `type`"
+    )
 
 
 class Health(BaseModel):

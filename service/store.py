@@ -97,7 +97,7 @@ def extension_of(filename: str | None) -> str | None:
     return ext if ext in MESH_EXTENSIONS else None
 
 
-def _pid_alive(pid: int) -> bool:
+def pid_alive(pid: int) -> bool:
     if pid == os.getpid():
         return True
     try:
@@ -187,7 +187,7 @@ class MeshStore:
             self.tmp_dir.mkdir(parents=True, exist_ok=True)
             for p in list(self.tmp_dir.iterdir()) + list(self.meshes_dir.glob(".meta-*")):
                 m = re.match(r"^(?:upload|\.meta)-(\d+)-", p.name)
-                if m is None or not _pid_alive(int(m.group(1))):
+                if m is None or not pid_alive(int(m.group(1))):
                     with contextlib.suppress(OSError):
                         p.unlink()
                         log.info("removed stale temp file %s", p)

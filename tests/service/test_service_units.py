@@ -177,6 +177,12 @@ async def test_frame_and_cache_headers(app):
     assert r1.content == r2.content
     grids = list((app.state.settings.data / "grids").rglob("r16.npz"))
     assert len(grids) == 1
+    # A temp file of a process killed while saving is removed at the next save there.
+    stale = grids[0].parent / f".tmp-{2**22 + 12345}-abc.npz"
+    stale.write_bytes(b"half")
+    async with aclient(app) as c:
+        r = await c.get("/meshes/teapot/frame", params={**p, "resolution": 32})
+    assert r.status_code == 200 and not stale.exists()
 
 
 # -- the LRU cache -------------------------------------------------------------
