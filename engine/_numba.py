@@ -31,9 +31,11 @@ KERNEL_OPTIONS = dict(nogil=True, cache=True, error_model="numpy", fastmath=Fals
 
 kernel = numba.njit(**KERNEL_OPTIONS)
 parallel_kernel = numba.njit(parallel=True, **KERNEL_OPTIONS)
-# Helpers called from kernels: plain njit functions, which LLVM inlines where it pays.
-# (Numba-level inline="always" multiplies compile time many times over.)
-inline = numba.njit(**KERNEL_OPTIONS)
+# Small helpers on the traversal's hot path are inlined at the Numba level: calls between
+# njit functions keep Numba's calling convention (tuples returned through memory, error
+# checks), which doubled the cost of a traversal step. Larger per-ray functions stay calls.
+inline = numba.njit(inline="always", **KERNEL_OPTIONS)
+helper = numba.njit(**KERNEL_OPTIONS)
 
 _launch_lock = threading.Lock()
 _layer_checked = False

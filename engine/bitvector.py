@@ -1,11 +1,13 @@
-"""Plain bitvectors as uint64 words with a two-level rank directory (constant-time rank1).
+"""Plain bitvectors as uint64 words with a constant-time rank1 directory.
 
 Layout: bit p lives in word p >> 6 at bit p & 63. The directory has
-- one uint64 absolute count per superblock of 2048 bits (32 words): 64/2048 = 3.125 %;
-- one uint16 count per block of 256 bits (4 words), relative to its superblock: 6.25 %.
-So the directory costs 9.375 % of the bits (sdsl's rank_support_v costs 25 %), and
-rank1(p) = super[p >> 11] + block[p >> 8] + popcount of at most 3 whole words + one masked
-word: O(1) time, at most 4 POPCNTs. One zero word of padding lets rank1(len) read safely.
+- one uint64 absolute count per superblock of 65536 bits (1024 words): 0.1 %;
+- one uint16 count per 64-bit word, relative to its superblock: 25 %.
+So the directory costs 25.1 % of the bits (as sdsl's rank_support_v), and
+rank1(p) = super[p >> 16] + word_rank[p >> 6] + popcount(word & mask): two table loads
+and one POPCNT, no loop. :func:`bit_rank` reads a bit and the rank just past it from a
+single word load, which is what a k^3-tree step needs. One zero word of padding lets
+rank1(length) read safely.
 """
 from __future__ import annotations
 
@@ -13,8 +15,8 @@ import numpy as np
 
 from ._numba import inline, kernel, popcount64
 
-SUPER_BITS = 2048
-BLOCK_BITS = 256
+SUPER_BITS = 65536
+SUPER_WORDS = SUPER_BITS // 64
 
 
 @kernel
@@ -24,28 +26,37 @@ def _set_bits(words, positions):
 
 
 @kernel
-def _build_directory(words, sup, blk):
+def _build_directory(words, sup, rel):
     total = 0
     for w in range(words.shape[0]):
-        if w % 32 == 0:
-            sup[w // 32] = total
-        if w % 4 == 0:
-            blk[w // 4] = total - sup[w // 32]
+        if w % SUPER_WORDS == 0:
+            sup[w // SUPER_WORDS] = total
+        rel[w] = total - sup[w // SUPER_WORDS]
         total += popcount64(words[w])
     return total
 
 
 @inline
-def rank1(words, sup, blk, p):
+def rank1(words, sup, rel, p):
     """Number of ones in bits [0, p)."""
     w = p >> 6
-    r = sup[p >> 11] + np.int64(blk[p >> 8])
-    for j in range((p >> 8) << 2, w):
-        r += popcount64(words[j])
+    r = sup[p >> 16] + np.int64(rel[w])
     off = p & 63
     if off != 0:
         r += popcount64(words[w] & ((np.int64(1) << off) - 1))
     return r
+
+
+@inline
+def bit_rank(words, sup, rel, p):
+    """(bit p, rank1(p + 1)) from one word load."""
+    w = p >> 6
+    word = words[w]
+    off = p & 63
+    bit = (word >> off) & 1
+    # bits 0..off inclusive; (2 << 63) wraps to 0 and 0 - 1 is all ones
+    r = sup[p >> 16] + np.int64(rel[w]) + popcount64(word & ((np.int64(2) << off) - 1))
+    return bit, r
 
 
 @inline
@@ -54,7 +65,7 @@ def get_bit(words, p):
 
 
 class BitVector:
-    """A read-only bitvector of ``length`` bits with rank1. Space: length bits + 9.375 %."""
+    """A read-only bitvector of ``length`` bits with rank1. Space: length bits + 25.1 %."""
 
     def __init__(self, length: int, positions: np.ndarray):
         self.length = int(length)
@@ -64,8 +75,8 @@ class BitVector:
         if pos.size:
             _set_bits(words.view(np.int64), pos)
         self.words = words
-        self.super = np.zeros(nwords // 32 + 1, dtype=np.int64)
-        self.block = np.zeros(nwords // 4 + 1, dtype=np.uint16)
+        self.super = np.zeros(nwords // SUPER_WORDS + 1, dtype=np.int64)
+        self.block = np.zeros(nwords, dtype=np.uint16)
         self.ones = int(_build_directory(self.words.view(np.int64), self.super, self.block))
 
     @property
@@ -99,6 +110,10 @@ def _rank_one(words, sup, blk, p):
 
 @kernel
 def rank_all(words, sup, blk, length, out):
-    """rank1 at every position 0..length (for tests and diagnostics)."""
+    """rank1 at every position 0..length, and bit_rank agreeing with it (tests, diagnostics)."""
     for p in range(length + 1):
         out[p] = rank1(words, sup, blk, p)
+        if p < length:
+            b, r = bit_rank(words, sup, blk, p)
+            if r != rank1(words, sup, blk, p + 1) or b != get_bit(words, p):
+                out[p] = -1

@@ -4,7 +4,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from numba import prange
 
+from ._numba import parallel_kernel
 from .errors import CameraError
 
 MAX_SIDE = 16384
@@ -73,18 +75,37 @@ class Camera:
         eye = center + d / np.linalg.norm(d) * dist
         return cls(eye, center, (0, 1, 0), fov, width, height)
 
+    def directions(self, scale: float = 1.0) -> np.ndarray:
+        """(h*w, 3) unit view directions, row-major from the top-left pixel, times ``scale``."""
+        out = np.empty((self.height * self.width, 3))
+        _pixel_directions(self.forward, self.right, self.true_up,
+                          math.tan(math.radians(self.fov) / 2), self.width, self.height,
+                          float(scale), out)
+        return out
+
     def rays(self) -> tuple[np.ndarray, np.ndarray]:
-        h, w = self.height, self.width
-        tan_half = math.tan(math.radians(self.fov) / 2)
-        aspect = w / h
-        xs = (2.0 * (np.arange(w) + 0.5) / w - 1.0) * tan_half * aspect
-        ys = (1.0 - 2.0 * (np.arange(h) + 0.5) / h) * tan_half
-        d = (self.forward[None, None, :] + xs[None, :, None] * self.right[None, None, :]
-             + ys[:, None, None] * self.true_up[None, None, :]).reshape(-1, 3)
-        d /= np.linalg.norm(d, axis=1, keepdims=True)
-        o = np.broadcast_to(self.eye, d.shape).copy()
-        return o, np.ascontiguousarray(d)
+        d = self.directions()
+        o = np.empty_like(d)
+        o[:] = self.eye
+        return o, d
 
     def __repr__(self) -> str:
         return (f"Camera(eye={self.eye.tolist()}, target={self.target.tolist()}, "
                 f"up={self.up.tolist()}, fov={self.fov}, width={self.width}, height={self.height})")
+
+
+@parallel_kernel
+def _pixel_directions(f, r, u, tan_half, w, h, scale, out):
+    aspect = w / h
+    for row in prange(h):
+        y = (1.0 - 2.0 * (row + 0.5) / h) * tan_half
+        for col in range(w):
+            x = (2.0 * (col + 0.5) / w - 1.0) * tan_half * aspect
+            dx = f[0] + x * r[0] + y * u[0]
+            dy = f[1] + x * r[1] + y * u[1]
+            dz = f[2] + x * r[2] + y * u[2]
+            k = scale / math.sqrt(dx * dx + dy * dy + dz * dz)
+            i = row * w + col
+            out[i, 0] = dx * k
+            out[i, 1] = dy * k
+            out[i, 2] = dz * k

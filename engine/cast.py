@@ -66,9 +66,10 @@ def cast_grid_rays(s: Structure, org: np.ndarray, dirs: np.ndarray, exclusive: b
     """Cast rays already in grid coordinates (no validation: callers made them).
 
     ``exclusive`` starts each ray just after its origin (secondary rays leaving a face);
-    ``tmax`` (scalar or per ray) reports only hits with t < tmax.
+    ``tmax`` (scalar or per ray) reports only hits with t < tmax. ``org`` may be a single
+    (1, 3) origin shared by every ray.
     """
-    m = org.shape[0]
+    m = dirs.shape[0]
     tmax = np.atleast_1d(np.asarray(np.inf if tmax is None else tmax, dtype=np.float64))
     hits = Hits(np.empty(m), np.empty((m, 3), np.int32), np.empty(m, np.int32),
                 np.empty(m, np.int64), np.empty(m, np.int8))

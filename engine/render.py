@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .camera import Camera
-from .cast import cast_grid_rays, to_grid
+from .cast import cast_grid_rays
 from .errors import CameraError, SceneError
 from .scene import DEFAULT_SCENE, Scene
 from .structures.base import Structure
@@ -91,6 +91,14 @@ def _colormap(v):
     return (_HEAT[i] * (1 - f) + _HEAT[i + 1] * f).round().astype(np.uint8)
 
 
+def camera_grid_rays(s: Structure, cam: Camera):
+    """The camera's primary rays in the structure's grid coordinates: one shared (1, 3)
+    origin and (h*w, 3) directions (unit in world space, so t is a world distance)."""
+    g = s.grid
+    org = ((cam.eye - g.origin) / g.voxel_size).reshape(1, 3)
+    return org, cam.directions(1.0 / g.voxel_size)
+
+
 def _check(s, cam, mode, scene):
     if not isinstance(s, Structure):
         raise SceneError(f"render needs a structure from engine.build, got {type(s).__name__}")
@@ -110,9 +118,9 @@ def render(s: Structure, cam: Camera, mode: str = "shaded", scene: Scene | None 
     scene = _check(s, cam, mode, scene)
     t0 = time.perf_counter()
     h, w = cam.height, cam.width
-    o, d = cam.rays()
-    org, dirs = to_grid(s, o, d)
+    org, dirs = camera_grid_rays(s, cam)
     hits = cast_grid_rays(s, org, dirs)
+    org = np.broadcast_to(org, dirs.shape)
     t_primary = time.perf_counter() - t0
     hit = np.isfinite(hits.t)
     idx = np.flatnonzero(hit)

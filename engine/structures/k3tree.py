@@ -7,7 +7,7 @@ rank1(T, p + 1) * k^3 in the concatenation T|L, the root's group at 0. Normals l
 array indexed by the rank of the voxel's bit in L (the attributes-in-the-last-level
 layout the thesis left as future work).
 
-Space (k = 2): 8 bits per internal node in T|L, plus the rank directory over T (9.375 %
+Space (k = 2): 8 bits per internal node in T|L, plus the rank directory over T (25.1 %
 of T, see engine.bitvector); memory_bytes counts T, its directory and L. The directory
 over L only serves attribute lookups and is counted in attribute_bytes with the normals.
 For k = 4 the grid is padded to the next power of 4 (one level fewer per two, 64 bits a
@@ -19,8 +19,8 @@ from __future__ import annotations
 import numpy as np
 from numba import prange
 
-from .._numba import inline, kernel, parallel_kernel
-from ..bitvector import BitVector, get_bit, rank1
+from .._numba import helper, inline, kernel, parallel_kernel
+from ..bitvector import BitVector, bit_rank, get_bit, rank1
 from ..dda import enter_grid, exit_node, inside, prepare_direction
 from ..errors import StructureError
 from .base import CHUNK, MAX_DEPTH, Structure, level_codes, morton_codes
@@ -32,7 +32,7 @@ def _digit(ix, iy, iz, sh, kbits, mask):
     return (((ix >> sh) & mask) << (2 * kbits)) | (((iy >> sh) & mask) << kbits) | ((iz >> sh) & mask)
 
 
-@inline
+@helper
 def trace_k3(tw, ts, tb, lw, ls, lb, len_t, kbits, depth, n, ox, oy, oz, dx, dy, dz, exclusive, tmax, stack):
     dx, dy, dz, vx, vy, vz, tscale = prepare_direction(dx, dy, dz)
     tmax = tmax / tscale
@@ -59,10 +59,11 @@ def trace_k3(tw, ts, tb, lw, ls, lb, len_t, kbits, depth, n, ox, oy, oz, dx, dy,
                 if get_bit(lw, q):
                     return t * tscale, ix, iy, iz, rank1(lw, ls, lb, q), jumps, face
                 break
-            if not get_bit(tw, p):
+            bit, rank = bit_rank(tw, ts, tb, p)
+            if not bit:
                 break
             dep += 1
-            stack[dep] = rank1(tw, ts, tb, p + 1) * group
+            stack[dep] = rank * group
         t, ix, iy, iz, face = exit_node(ox, oy, oz, dx, dy, dz, vx, vy, vz, ix, iy, iz, 1 << sh, n)
         if t >= tmax or not inside(ix, iy, iz, n):
             return np.inf, -1, -1, -1, -1, jumps, -1
@@ -72,13 +73,15 @@ def trace_k3(tw, ts, tb, lw, ls, lb, len_t, kbits, depth, n, ox, oy, oz, dx, dy,
 def _cast_k3(tw, ts, tb, lw, ls, lb, len_t, kbits, depth, n, org, dirs, exclusive, tmax,
              out_t, out_v, out_j, out_a, out_f):
     per_ray = tmax.shape[0] > 1
-    m = org.shape[0]
+    shared_origin = org.shape[0] == 1  # a camera's rays share one origin: pass it once
+    m = dirs.shape[0]
     for chunk in prange((m + CHUNK - 1) // CHUNK):
         stack = np.empty(MAX_DEPTH + 1, np.int64)  # one fixed-size traversal stack per chunk
         for r in range(chunk * CHUNK, min(m, (chunk + 1) * CHUNK)):
             tm = tmax[r] if per_ray else tmax[0]
+            q = 0 if shared_origin else r
             t, x, y, z, a, j, f = trace_k3(tw, ts, tb, lw, ls, lb, len_t, kbits, depth, n,
-                                           org[r, 0], org[r, 1], org[r, 2],
+                                           org[q, 0], org[q, 1], org[q, 2],
                                            dirs[r, 0], dirs[r, 1], dirs[r, 2], exclusive, tm, stack)
             out_t[r] = t
             out_v[r, 0] = x; out_v[r, 1] = y; out_v[r, 2] = z

@@ -15,13 +15,13 @@ from __future__ import annotations
 import numpy as np
 from numba import prange
 
-from .._numba import inline, kernel, parallel_kernel
+from .._numba import helper, inline, kernel, parallel_kernel
 from ..dda import enter_grid, exit_node, inside, prepare_direction
 from .base import CHUNK, MAX_DEPTH, Structure, level_codes, morton_codes
 
 
 
-@inline
+@helper
 def trace_octree(children, depth, n, ox, oy, oz, dx, dy, dz, exclusive, tmax, stack):
     dx, dy, dz, vx, vy, vz, tscale = prepare_direction(dx, dy, dz)
     tmax = tmax / tscale
@@ -58,12 +58,14 @@ def trace_octree(children, depth, n, ox, oy, oz, dx, dy, dz, exclusive, tmax, st
 @parallel_kernel
 def _cast_octree(children, depth, n, org, dirs, exclusive, tmax, out_t, out_v, out_j, out_a, out_f):
     per_ray = tmax.shape[0] > 1
-    m = org.shape[0]
+    shared_origin = org.shape[0] == 1  # a camera's rays share one origin: pass it once
+    m = dirs.shape[0]
     for chunk in prange((m + CHUNK - 1) // CHUNK):
         stack = np.empty(MAX_DEPTH + 1, np.int64)  # one fixed-size traversal stack per chunk
         for r in range(chunk * CHUNK, min(m, (chunk + 1) * CHUNK)):
             tm = tmax[r] if per_ray else tmax[0]
-            t, x, y, z, a, j, f = trace_octree(children, depth, n, org[r, 0], org[r, 1], org[r, 2],
+            q = 0 if shared_origin else r
+            t, x, y, z, a, j, f = trace_octree(children, depth, n, org[q, 0], org[q, 1], org[q, 2],
                                                dirs[r, 0], dirs[r, 1], dirs[r, 2], exclusive, tm, stack)
             out_t[r] = t
             out_v[r, 0] = x; out_v[r, 1] = y; out_v[r, 2] = z

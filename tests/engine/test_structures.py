@@ -19,7 +19,7 @@ def test_rank_at_every_position(length, density):
     np.testing.assert_array_equal(out, np.concatenate([[0], np.cumsum(bits)]))
     assert bv.ones == bits.sum()
     assert [bv[i] for i in range(min(length, 200))] == bits[:200].astype(int).tolist()
-    assert bv.directory_bytes <= 0.1 * bv.bits_bytes + 24
+    assert bv.directory_bytes <= 0.26 * bv.bits_bytes + 16
 
 
 @pytest.mark.parametrize("n", [1, 2, 4, 8, 16, 32])
