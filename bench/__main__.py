@@ -21,7 +21,7 @@ from . import common  # noqa: E402
 
 QUICK = {
     "mode": "quick",
-    "models": ["bunny", "menger", "city"],
+    "models": ["bunny", "city"],
     "grids": [64, 256],
     "array_max": 1024,
     "resolutions": [(256, 144), (640, 480)],
@@ -30,7 +30,7 @@ QUICK = {
     "repeats": 2,
     "traversal_models": ["bunny"],
     "traversal_grids": [256],
-    "vox_models": ["bunny", "menger", "cad-pocket"],
+    "vox_models": ["bunny", "cad-pocket"],
     "vox_grids": [256],
     "vox_repeats": 2,
     "vox_poses": 2,
@@ -41,7 +41,7 @@ QUICK = {
     "sample_densities": [1, 4, 16],
     "sample_max_points": 60_000_000,
     "fidelity_models": ["bunny"],
-    "fidelity_grids": [64, 128, 256, 512],
+    "fidelity_grids": [64, 256, 512],
     "effect_grids": [256],
     "effect_poses": 1,
 }
@@ -50,7 +50,7 @@ FULL = dict(QUICK, **{
     "mode": "full",
     "models": ["bunny", "teapot", "menger", "city", "city-thesis"],
     "grids": [64, 128, 256, 512, 1024],
-    "poses": 6,
+    "poses": 3,
     "repeats": 3,
     "traversal_models": ["bunny", "menger"],
     "traversal_grids": [256, 512],
@@ -62,7 +62,7 @@ FULL = dict(QUICK, **{
     "trimesh_timeout": 240,
     "fidelity_models": ["bunny", "teapot"],
     "fidelity_grids": [64, 128, 256, 512, 1024],
-    "effect_grids": [256, 1024],
+    "effect_grids": [256, 512, 1024],
     "effect_poses": 2,
 })
 
@@ -104,7 +104,8 @@ def main(argv=None) -> int:
     g = ap.add_mutually_exclusive_group()
     g.add_argument("--quick", action="store_true", help="a quick pass (make bench, < 5 min)")
     g.add_argument("--full", action="store_true", help="the full study (make study, < 1 h)")
-    ap.add_argument("--models-dir", default=None, help="folder with extra models (city.stl)")
+    ap.add_argument("--models-dir", default=os.environ.get("VOXCAST_MODELS_DIR") or None,
+                    help="folder with extra models (the thesis's city.stl); default $VOXCAST_MODELS_DIR")
     ap.add_argument("--out", default=str(common.ROOT / "docs"), help="report folder (default docs/)")
     ap.add_argument("--only", default=",".join(EXPERIMENTS),
                     help=f"comma-separated experiments to run, of {','.join(EXPERIMENTS)}")
@@ -117,6 +118,8 @@ def main(argv=None) -> int:
     img_dir = out / "img"
     only = [x for x in args.only.split(",") if x]
     command = "python -m bench " + " ".join(a for a in (argv if argv is not None else sys.argv[1:]))
+    if args.models_dir and "--models-dir" not in command:
+        command = f"VOXCAST_MODELS_DIR={args.models_dir} " + command
 
     from . import report
 
@@ -142,6 +145,7 @@ def main(argv=None) -> int:
             "config": cfg, "started": time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime(t_start))}
     results_dir.mkdir(parents=True, exist_ok=True)
     timings = {}
+    loads = {}
     from . import exp_effects, exp_fidelity, exp_thesis, exp_traversal, exp_voxelize
     mods = {"thesis": exp_thesis, "traversal": exp_traversal, "voxelize": exp_voxelize,
             "fidelity": exp_fidelity, "effects": exp_effects}
@@ -149,12 +153,14 @@ def main(argv=None) -> int:
         if name not in only:
             continue
         t0 = time.time()
+        load_before = os.getloadavg()[0]
         ecfg = dict(cfg)
         if name == "fidelity":
             ecfg["grids"] = cfg["fidelity_grids"]
         payload = mods[name].run(ecfg, models, log)
         timings[name] = time.time() - t0
-        log(f"{name}: {timings[name]:.0f}s")
+        loads[name] = (load_before, os.getloadavg()[0])
+        log(f"{name}: {timings[name]:.0f}s, load average {loads[name][0]:.1f} -> {loads[name][1]:.1f}")
         save_rows(results_dir, name, payload)
         if name == "voxelize" and payload.get("frames"):
             import numpy as np
@@ -162,6 +168,7 @@ def main(argv=None) -> int:
                                 **{k.replace("/", "_"): np.stack([v["depth"], v["leak"].astype(float)])
                                    for k, v in payload["frames"].items()})
     meta["seconds"] = timings
+    meta["loadavg"] = loads
     meta["total_seconds"] = time.time() - t_start
     meta["finished"] = time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime())
     prev = {}
@@ -169,6 +176,7 @@ def main(argv=None) -> int:
     if mp.exists() and set(only) != set(EXPERIMENTS):
         prev = json.loads(mp.read_text())
         meta["seconds"] = dict(prev.get("seconds", {}), **timings)
+        meta["loadavg"] = dict(prev.get("loadavg", {}), **loads)
     mp.write_text(json.dumps(_clean(meta), indent=1))
     (results_dir / "log.txt").write_text("\n".join(log_lines) + "\n")
     report.write(out, results_dir, img_dir)

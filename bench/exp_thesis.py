@@ -57,7 +57,7 @@ def run(cfg, models, log) -> dict:
                     cont = {}
                     for key, s in built.items():
                         cont[f"trav:{key}"] = (lambda s=s: cast_grid_rays(s, og, dg))
-                        if (w, h) == cfg["peer_resolution"]:
+                        if (w, h) == cfg["peer_resolution"] and key in ("octree", "k3tree-k2"):
                             cont[f"cast:{key}"] = (lambda s=s: engine.cast(s, o, d))
                     use_peer = peer is not None and (w, h) == cfg["peer_resolution"]
                     if use_peer:
