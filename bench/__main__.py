@@ -139,6 +139,9 @@ def main(argv=None) -> int:
     log(f"machine: {machine}")
     models = common.load_models(cfg["models"], args.models_dir)
     log("models: " + ", ".join(f"{m.name} ({len(m.mesh)} triangles)" for m in models))
+    t0 = time.time()
+    common.warm_up(models[0].mesh)
+    log(f"warm-up (JIT compile or cache load): {time.time() - t0:.1f}s")
     meta = {"command": command, "mode": cfg["mode"], "machine": machine,
             "models": [{"name": m.name, "triangles": len(m.mesh), "source": m.source,
                         "camera_path": f"bench/thesis/camera_path_{m.path_file}.txt"} for m in models],
@@ -154,7 +157,7 @@ def main(argv=None) -> int:
             continue
         t0 = time.time()
         load_before = os.getloadavg()[0]
-        ecfg = dict(cfg)
+        ecfg = dict(cfg, img_dir=str(img_dir))
         if name == "fidelity":
             ecfg["grids"] = cfg["fidelity_grids"]
         payload = mods[name].run(ecfg, models, log)

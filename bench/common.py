@@ -324,3 +324,15 @@ def progress(iterable=None, **kw):
     kw.setdefault("leave", False)
     kw.setdefault("dynamic_ncols", True)
     return tqdm(iterable, **kw)
+
+
+def warm_up(mesh) -> None:
+    """Compile every kernel the study times (voxelize, each build, cast, render) on a tiny grid,
+    so no first-use compile lands in a reported voxelize or build time."""
+    g = engine.voxelize(mesh, 16)
+    o = np.array([[-1.0, 8.0, 8.0]]) * g.voxel_size + g.origin
+    d = np.array([[1.0, 0.01, 0.02]])
+    for kind, kw in (("array", {}), ("octree", {}), ("k3tree", {"k": 2}), ("k3tree", {"k": 4})):
+        s = engine.build(g, kind, **kw)
+        engine.cast(s, o, d)
+        s.stats()

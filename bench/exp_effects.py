@@ -82,8 +82,28 @@ def run(cfg, models, log) -> dict:
             rows.append({"grid": n, "structure": key, "effects": name, "frame_ms": 1e3 * ft,
                          "ratio_to_primary": ft / base,
                          "rays": rays.get(name), "effects_run": rays.get(name + ":effects")})
+        if cfg.get("img_dir") and n == cfg["effect_grids"][0] and key == "k3tree-k2":
+            _pictures(s, grid, cam, sets, cfg["img_dir"])
         log(f"effects {n} {key} done")
         del s
         bar.update(1)
     bar.close()
     return {"rows": rows}
+
+
+def _pictures(s, grid, cam, sets, img_dir):
+    """The same view with each effect set, side by side (docs/img/effects.png)."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from pathlib import Path
+    pick = [x for x in sets if x[0] in ("primary only", "+ lambert", "+ smooth normals", "+ shadows", "+ AO 16", "+ fog")]
+    fig, axes = plt.subplots(1, len(pick), figsize=(2.6 * len(pick), 2.3))
+    for ax, (name, sc) in zip(axes, pick):
+        ax.imshow(engine.render(s, cam, mode="shaded", scene=sc).rgb)
+        ax.set_title(name, fontsize=8)
+        ax.axis("off")
+    fig.tight_layout()
+    Path(img_dir).mkdir(parents=True, exist_ok=True)
+    fig.savefig(Path(img_dir) / "effects.png", dpi=110)
+    plt.close(fig)

@@ -653,6 +653,25 @@ def write(out: Path, results_dir: Path, img: Path) -> None:
             tab.append(line)
         body.append(table(["effects"] + [f"{g}^3 {STRUCT_LABEL[k]}" for g, k in cols], tab))
         body.append("")
+        off = [(c, idx.get((c[0], c[1], "primary only")), idx.get((c[0], c[1], "engine.cast (no frame)"))) for c in cols]
+        off = [(c, a["frame_ms"] / b["frame_ms"]) for c, a, b in off if a and b]
+        if off:
+            mean_off = float(np.mean([x for _, x in off]))
+            targets.append(("effects that are off cost under 3 % (primary-only frame / bare engine.cast of the "
+                            "same rays, mean over the cases; single cases carry the machine's noise)",
+                            mean_off < 1.03, f"mean {mean_off:.3f}; " + ", ".join(f"{g}^3 {STRUCT_LABEL[k]} {x:.2f}" for (g, k), x in off)))
+            b512 = [(k, idx.get((512, k, "primary only"))) for k in ("k3tree-k2",)]
+            for k, r in b512:
+                if r:
+                    shows.append(f"A whole primary-only 640x480 frame of the bunny at 512 through the k3tree "
+                                 f"(engine.render) takes {r['frame_ms']:.0f} ms, {0.3072 / (r['frame_ms'] / 1e3):.2f} Mrays/s.")
+        for name in ("+ shadows", "+ AO 4", "+ AO 16", "+ fog"):
+            xs = [idx[(c[0], c[1], name)]["ratio_to_primary"] for c in cols if (c[0], c[1], name) in idx]
+            if xs:
+                shows.append(f"Effect cost: {name} makes a frame {min(xs):.2f}-{max(xs):.2f}x the primary-only frame.")
+        if (img / "effects.png").exists():
+            body.append("![effects](img/effects.png)")
+            body.append("")
         rays = [(r["effects"], r.get("rays"), r.get("effects_run")) for r in rows if r["grid"] == cols[0][0] and r["structure"] == cols[0][1]]
         body.append("Rays cast by kind and the effects that ran (first column's case): " +
                     "; ".join(f"{e}: {ry} {er}" for e, ry, er in rays if ry is not None) + ".")
