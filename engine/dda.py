@@ -144,6 +144,53 @@ def exit_node(ox, oy, oz, dx, dy, dz, vx, vy, vz, ix, iy, iz, s, n):
 
 
 @inline
+def cell_exit_time(o, d, inv, i):
+    """Time the ray leaves cell i on this axis (the s = 1 boundary): cached by traversals."""
+    if d > 0.0:
+        return (i + 1 - o) * inv
+    if d < 0.0:
+        return (i - o) * inv
+    return INF
+
+
+@inline
+def _step_axis(o, d, inv, i, tb, tx, inclusive, n):
+    """(index, exit time) of one axis after leaving a unit cell at time tx."""
+    if tb != tx:
+        return i, tb
+    if d > 0.0:
+        j = index_at(o, d, inv, tx, i + 1, i + 1, max(n, i + 1), True)
+        return j, (j + 1 - o) * inv
+    if not inclusive:
+        j = index_at(o, d, inv, tx, i - 1, min(-1, i - 1), i, False)
+        return j, (j - o) * inv
+    return i, tb  # a negative axis tied with a positive one moves just after tx
+
+
+@inline
+def exit_cell(ox, oy, oz, dx, dy, dz, vx, vy, vz, ix, iy, iz, tbx, tby, tbz, n):
+    """exit_node for s = 1 with the cell's exit times (tbx, tby, tbz) cached.
+
+    The cached times are the same formula's values, so the result is bit-identical to
+    exit_node(..., s=1); only the axes that move are recomputed. Returns
+    (t, ix, iy, iz, tbx, tby, tbz, face).
+    """
+    tx = min(tbx, tby, tbz)
+    face = 0
+    if tby == tx:
+        face = 1
+    if tbz == tx:
+        face = 2
+    if tbx == tx:
+        face = 0
+    inclusive = (tbx == tx and dx > 0.0) or (tby == tx and dy > 0.0) or (tbz == tx and dz > 0.0)
+    nx, tbx = _step_axis(ox, dx, vx, ix, tbx, tx, inclusive, n)
+    ny, tby = _step_axis(oy, dy, vy, iy, tby, tx, inclusive, n)
+    nz, tbz = _step_axis(oz, dz, vz, iz, tbz, tx, inclusive, n)
+    return tx, nx, ny, nz, tbx, tby, tbz, face
+
+
+@inline
 def _entry_axis(o, d, inv, n):
     """(ok, t, from_top) at which this axis's coordinate enters [0, n); t = 0 if inside."""
     if d == 0.0:

@@ -11,7 +11,7 @@ import numpy as np
 from numba import prange
 
 from .._numba import helper, inline, kernel, parallel_kernel
-from ..dda import enter_grid, exit_node, inside, prepare_direction
+from ..dda import cell_exit_time, enter_grid, exit_cell, exit_node, inside, prepare_direction
 from .base import CHUNK, MAX_DEPTH, Structure
 
 
@@ -42,12 +42,16 @@ def trace_array(words, keys, n, ox, oy, oz, dx, dy, dz, exclusive, tmax, stack):
     jumps = 0
     if not ok or t >= tmax:
         return np.inf, -1, -1, -1, -1, jumps, -1
+    tbx = cell_exit_time(ox, dx, vx, ix)
+    tby = cell_exit_time(oy, dy, vy, iy)
+    tbz = cell_exit_time(oz, dz, vz, iz)
     while True:
         jumps += 1
         lin = (np.int64(ix) * n + iy) * n + iz
         if _bit(words, lin):
             return t * tscale, ix, iy, iz, _find(keys, lin), jumps, face
-        t, ix, iy, iz, face = exit_node(ox, oy, oz, dx, dy, dz, vx, vy, vz, ix, iy, iz, 1, n)
+        t, ix, iy, iz, tbx, tby, tbz, face = exit_cell(ox, oy, oz, dx, dy, dz, vx, vy, vz,
+                                                       ix, iy, iz, tbx, tby, tbz, n)
         if t >= tmax or not inside(ix, iy, iz, n):
             return np.inf, -1, -1, -1, -1, jumps, -1
 

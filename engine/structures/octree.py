@@ -16,7 +16,7 @@ import numpy as np
 from numba import prange
 
 from .._numba import helper, inline, kernel, parallel_kernel
-from ..dda import enter_grid, exit_node, inside, prepare_direction
+from ..dda import cell_exit_time, enter_grid, exit_cell, exit_node, inside, prepare_direction
 from .base import CHUNK, MAX_DEPTH, Structure, level_codes, morton_codes
 
 
@@ -29,6 +29,9 @@ def trace_octree(children, depth, n, ox, oy, oz, dx, dy, dz, exclusive, tmax, st
     jumps = 0
     if not ok or t >= tmax:
         return np.inf, -1, -1, -1, -1, jumps, -1
+    tbx = cell_exit_time(ox, dx, vx, ix)
+    tby = cell_exit_time(oy, dy, vy, iy)
+    tbz = cell_exit_time(oz, dz, vz, iz)
     stack[0] = 0
     dep = 0
     px = ix; py = iy; pz = iz
@@ -50,7 +53,15 @@ def trace_octree(children, depth, n, ox, oy, oz, dx, dy, dz, exclusive, tmax, st
             dep += 1
             stack[dep] = c
             node = c
-        t, ix, iy, iz, face = exit_node(ox, oy, oz, dx, dy, dz, vx, vy, vz, ix, iy, iz, 1 << sh, n)
+        if sh == 0:
+            t, ix, iy, iz, tbx, tby, tbz, face = exit_cell(ox, oy, oz, dx, dy, dz, vx, vy, vz,
+                                                           ix, iy, iz, tbx, tby, tbz, n)
+        else:
+            t, ix, iy, iz, face = exit_node(ox, oy, oz, dx, dy, dz, vx, vy, vz, ix, iy, iz,
+                                            1 << sh, n)
+            tbx = cell_exit_time(ox, dx, vx, ix)
+            tby = cell_exit_time(oy, dy, vy, iy)
+            tbz = cell_exit_time(oz, dz, vz, iz)
         if t >= tmax or not inside(ix, iy, iz, n):
             return np.inf, -1, -1, -1, -1, jumps, -1
 
