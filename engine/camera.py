@@ -60,20 +60,33 @@ class Camera:
         self.true_up = np.cross(self.right, self.forward)
 
     @classmethod
-    def framing(cls, bounds, width=640, height=480, fov=60.0, direction=(1.0, 0.8, 1.4)):
-        """A camera that sees the whole box ``bounds`` from a diagonal, looking at its centre."""
+    def framing(cls, bounds, width=640, height=480, fov=60.0, direction=(1.0, 0.8, 1.4),
+                margin=0.05):
+        """A camera that sees the whole box ``bounds`` from a diagonal, looking at its centre.
+
+        The distance is the smallest at which all eight corners of the box project inside
+        the frame, less ``margin`` of it on each side.
+        """
         b = np.asarray(bounds, dtype=np.float64).reshape(2, 3)
         if not np.isfinite(b).all():
             raise CameraError("bounds must be finite")
         center = b.mean(axis=0)
-        radius = 0.5 * float(np.linalg.norm(b[1] - b[0])) or 1.0
-        aspect = width / height
-        half = math.radians(float(fov)) / 2
-        half_min = min(half, math.atan(math.tan(half) * aspect))
-        dist = radius / math.sin(half_min) * 1.02
         d = np.asarray(direction, dtype=np.float64)
-        eye = center + d / np.linalg.norm(d) * dist
-        return cls(eye, center, (0, 1, 0), fov, width, height)
+        d = d / np.linalg.norm(d)
+        probe = cls(center + d, center, (0, 1, 0), fov, width, height)
+        tan_v = math.tan(math.radians(float(fov)) / 2) * (1 - 2 * margin)
+        tan_h = tan_v * width / height
+        corners = np.array([[b[i, 0], b[j, 1], b[k, 2]] for i in (0, 1) for j in (0, 1)
+                            for k in (0, 1)]) - center
+        x = corners @ probe.right
+        y = corners @ probe.true_up
+        z = corners @ d  # towards the eye
+        dist = float(np.max(np.maximum(z + np.abs(x) / tan_h, z + np.abs(y) / tan_v)))
+        extent = float(np.linalg.norm(b[1] - b[0]))
+        if not dist > 0:
+            dist = extent or 1.0
+        dist = max(dist, 1e-3 * extent) if extent else dist
+        return cls(center + d * dist, center, (0, 1, 0), fov, width, height)
 
     def directions(self, scale: float = 1.0) -> np.ndarray:
         """(h*w, 3) unit view directions, row-major from the top-left pixel, times ``scale``."""
