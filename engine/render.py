@@ -20,7 +20,9 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
+from numba import prange
 
+from ._numba import parallel_kernel, parallel_section
 from .camera import Camera
 from .cast import cast_grid_rays
 from .errors import CameraError, SceneError
@@ -52,26 +54,45 @@ class Frame:
         return buf.getvalue()
 
 
-def _face_normals(face, dirs):
-    """Unit normal of the face each ray entered through (facing the ray's origin)."""
-    axis = face.astype(np.int64)
-    inside = axis < 0
-    if inside.any():  # started inside the voxel: the dominant axis of the ray
-        axis[inside] = np.argmax(np.abs(dirs[inside]), axis=1)
-    n = np.zeros_like(dirs)
-    rows = np.arange(len(dirs))
-    n[rows, axis] = -np.sign(dirs[rows, axis])
-    return n, axis
+@parallel_kernel
+def _hit_normals(normals, attr, face, dirs, idx, smooth, out_n, out_axis):
+    """Shading normal of each hit pixel idx[i], facing the viewer (two-sided lighting).
+
+    The stored per-voxel normal when ``smooth`` and it does not vanish; else the normal
+    of the face the ray entered through (the dominant axis if it started inside).
+    """
+    for i in prange(idx.shape[0]):
+        r = idx[i]
+        a = np.int64(face[r])
+        if a < 0:
+            a = 0
+            if abs(dirs[r, 1]) > abs(dirs[r, a]):
+                a = 1
+            if abs(dirs[r, 2]) > abs(dirs[r, a]):
+                a = 2
+        out_axis[i] = a
+        nx = 0.0; ny = 0.0; nz = 0.0
+        k = attr[r]
+        if smooth:
+            nx = np.float64(normals[k, 0]); ny = np.float64(normals[k, 1]); nz = np.float64(normals[k, 2])
+        if nx == 0.0 and ny == 0.0 and nz == 0.0:
+            v = -1.0 if dirs[r, a] > 0.0 else 1.0
+            if a == 0:
+                nx = v
+            elif a == 1:
+                ny = v
+            else:
+                nz = v
+        if nx * dirs[r, 0] + ny * dirs[r, 1] + nz * dirs[r, 2] > 0.0:
+            nx = -nx; ny = -ny; nz = -nz
+        out_n[i, 0] = nx; out_n[i, 1] = ny; out_n[i, 2] = nz
 
 
-def _normals(s, attr, face, dirs, smooth):
-    n, axis = _face_normals(face, dirs)
-    if smooth and len(attr):
-        stored = s.normals[attr].astype(np.float64)
-        ok = np.any(stored != 0, axis=1)
-        n[ok] = stored[ok]
-    flip = np.einsum("ij,ij->i", n, dirs) > 0  # two-sided: face the viewer
-    n[flip] = -n[flip]
+def _normals(s, hits, dirs, idx, smooth):
+    n = np.empty((idx.size, 3))
+    axis = np.empty(idx.size, np.int64)
+    with parallel_section():
+        _hit_normals(s.normals, hits.attribute, hits.face, dirs, idx, bool(smooth), n, axis)
     return n, axis
 
 
@@ -138,13 +159,13 @@ def render(s: Structure, cam: Camera, mode: str = "shaded", scene: Scene | None 
             rgb[idx] = np.round(g).astype(np.uint8)[:, None]
     elif mode == "normals":
         if idx.size:
-            n, _ = _normals(s, hits.attribute[idx], hits.face[idx], dirs[idx], True)
+            n, _ = _normals(s, hits, dirs, idx, True)
             rgb[idx] = np.round((n * 0.5 + 0.5) * 255).astype(np.uint8)
     elif mode == "jumps":
         jmax = max(1, int(hits.jumps.max()) if len(hits) else 1)
         rgb[:] = _colormap(hits.jumps / jmax)
     elif idx.size:
-        rgb[idx], effects = _shade(s, scene, cam, org[idx], dirs[idx], hits, idx, rays,
+        rgb[idx], effects = _shade(s, scene, cam, org[idx], dirs, hits, idx, rays,
                                    secondary_jumps)
     seconds = time.perf_counter() - t0
     jumps = hits.jumps
@@ -172,7 +193,8 @@ def _shade(s, scene, cam, org, dirs, hits, idx, rays, secondary_jumps):
     t = hits.t[idx]
     voxel = hits.voxel[idx]
     face = hits.face[idx]
-    n, axis = _normals(s, hits.attribute[idx], face, dirs, scene.smooth_normals)
+    n, axis = _normals(s, hits, dirs, idx, scene.smooth_normals)
+    dirs = dirs[idx]
     light = np.zeros(len(idx))
     grid = s.grid
     points = None
