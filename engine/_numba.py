@@ -27,6 +27,26 @@ from numba.extending import intrinsic
 if "NUMBA_THREADING_LAYER" not in os.environ:
     numba.config.THREADING_LAYER = "threadsafe"
 
+
+def _source_digest() -> str:
+    import hashlib
+    import pathlib
+
+    h = hashlib.sha256(numba.__version__.encode())
+    root = pathlib.Path(__file__).resolve().parent
+    for path in sorted(root.rglob("*.py")):
+        h.update(path.relative_to(root).as_posix().encode())
+        h.update(path.read_bytes())
+    return h.hexdigest()[:16]
+
+
+# Numba's cache is keyed by each kernel's own file, not by the helpers it inlines from
+# other modules (engine/dda.py...): an edit there would leave stale compiled kernels.
+# So the cache lives in a folder named after a digest of the whole engine's source.
+if "NUMBA_CACHE_DIR" not in os.environ:
+    numba.config.CACHE_DIR = os.path.join(os.path.dirname(os.path.abspath(__file__)),
+                                          "__pycache__", f"numba-{_source_digest()}")
+
 KERNEL_OPTIONS = dict(nogil=True, cache=True, error_model="numpy", fastmath=False)
 
 kernel = numba.njit(**KERNEL_OPTIONS)
