@@ -101,3 +101,17 @@ def popcount64(typingctx, x):
         return builder.call(fn, [args[0]])
 
     return sig, codegen
+
+
+@intrinsic
+def bit_length64(typingctx, x):
+    """Bits needed to write a non-negative int64 (0 for 0): 64 - LZCNT."""
+    sig = types.int64(types.int64)
+
+    def codegen(context, builder, signature, args):
+        fnty = ir.FunctionType(ir.IntType(64), [ir.IntType(64), ir.IntType(1)])
+        fn = cgutils.get_or_insert_function(builder.module, fnty, "llvm.ctlz.i64")
+        lz = builder.call(fn, [args[0], ir.Constant(ir.IntType(1), 0)])
+        return builder.sub(ir.Constant(ir.IntType(64), 64), lz)
+
+    return sig, codegen

@@ -19,7 +19,7 @@ from __future__ import annotations
 import numpy as np
 from numba import prange
 
-from .._numba import helper, inline, kernel, parallel_kernel
+from .._numba import bit_length64, helper, inline, kernel, parallel_kernel
 from ..bitvector import BitVector, bit_rank, get_bit, rank1
 from ..dda import cell_exit_time, enter_grid, exit_cell, exit_node, inside, prepare_direction
 from ..errors import StructureError
@@ -50,9 +50,9 @@ def trace_k3(tw, ts, tb, lw, ls, lb, len_t, kbits, depth, n, ox, oy, oz, dx, dy,
     px = ix; py = iy; pz = iz
     while True:
         jumps += 1
-        diff = (ix ^ px) | (iy ^ py) | (iz ^ pz)
-        while dep > 0 and (diff >> (kbits * (depth - dep))) != 0:
-            dep -= 1
+        # climb to the deepest node on the stack that also holds the new cell
+        hb = bit_length64((ix ^ px) | (iy ^ py) | (iz ^ pz))
+        dep = min(dep, depth - (hb + kbits - 1) // kbits)
         px = ix; py = iy; pz = iz
         while True:
             sh = kbits * (depth - dep - 1)

@@ -15,7 +15,7 @@ from __future__ import annotations
 import numpy as np
 from numba import prange
 
-from .._numba import helper, inline, kernel, parallel_kernel
+from .._numba import bit_length64, helper, inline, kernel, parallel_kernel
 from ..dda import cell_exit_time, enter_grid, exit_cell, exit_node, inside, prepare_direction
 from .base import CHUNK, MAX_DEPTH, Structure, level_codes, morton_codes
 
@@ -37,9 +37,8 @@ def trace_octree(children, depth, n, ox, oy, oz, dx, dy, dz, exclusive, tmax, st
     px = ix; py = iy; pz = iz
     while True:
         jumps += 1
-        diff = (ix ^ px) | (iy ^ py) | (iz ^ pz)
-        while dep > 0 and (diff >> (depth - dep)) != 0:
-            dep -= 1
+        # climb to the deepest node on the stack that also holds the new cell
+        dep = min(dep, depth - bit_length64((ix ^ px) | (iy ^ py) | (iz ^ pz)))
         px = ix; py = iy; pz = iz
         node = stack[dep]
         while True:
