@@ -43,11 +43,20 @@ def _loc(loc: Any) -> str:
     return ".".join(parts)
 
 
+#: Error types that are about the JSON body as a whole rather than one of its fields.
+_WHOLE_BODY = {"missing", "model_attributes_type", "model_type", "dict_type"}
+
+
 def _validation_detail(errors: list[dict[str, Any]]) -> str:
     msgs = []
     for err in errors:
-        where = _loc(err.get("loc", ()))
+        loc = tuple(err.get("loc", ()))
+        where = _loc(loc)
         msg = str(err.get("msg", "invalid"))
+        if err.get("type") == "json_invalid":  # loc is ("body", character position)
+            where, msg = "body", f"invalid JSON ({msg}, at character {loc[-1] if len(loc) > 1 else 0})"
+        elif not where and loc[:1] == ("body",) and err.get("type") in _WHOLE_BODY:
+            where = "body"  # the body as a whole: missing, or not an object
         if msg.startswith("Value error, "):
             msg = msg[len("Value error, "):]
         if where and not msg.startswith(where):
@@ -69,7 +78,8 @@ async def _on_value_error(request: Request, exc: ValueError) -> JSONResponse:
     # MeshError, CameraError, StructureError and any other ValueError from the engine:
     # the request asked for something that cannot be done; never a 500.
     name = type(exc).__name__
-    prefix = {"CameraError": "camera", "StructureError": "structure", "MeshError": "mesh"}.get(name)
+    prefix = {"CameraError": "camera", "StructureError": "structure", "MeshError": "mesh",
+              "SceneError": "scene"}.get(name)
     msg = str(exc) or name
     detail = f"{prefix}: {msg}" if prefix and not msg.startswith(prefix) else msg
     return JSONResponse(status_code=422, content={"detail": detail})

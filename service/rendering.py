@@ -15,7 +15,7 @@ from typing import Any
 import engine
 
 from .cache import Pipeline, StructureInfo
-from .schemas import FrameParams
+from .schemas import FrameParams, SceneParams
 from .store import MeshRecord
 
 
@@ -56,8 +56,9 @@ class Rendered:
 class PixelBudget:
     """Bounds the pixels being rendered at once, so a burst of big frames cannot run out of memory.
 
-    A frame takes its width*height from the budget while it renders and waits while
-    the rest is in use; a frame larger than the whole budget renders alone.
+    A frame takes its width*height from the budget while it renders (more when its scene
+    casts AO or shadow rays: see :func:`ray_units`) and waits while the rest is in use;
+    a frame larger than the whole budget renders alone.
     """
 
     def __init__(self, pixels: int):
@@ -79,17 +80,75 @@ class PixelBudget:
                 self._cond.notify_all()
 
 
+class FrameCostError(ValueError):
+    """A frame would cast more secondary rays than the service allows (a 422)."""
+
+
+def scene_for(sp: SceneParams | None) -> Any:
+    """The engine scene of a request's SceneParams (None: the engine's default scene)."""
+    if sp is None:
+        return None
+    if sp.lights is None:
+        lights = (engine.Light(),)  # the engine's default headlight
+    else:
+        lights = tuple(
+            engine.Light(direction=l.direction, position=l.position, intensity=l.intensity, shadows=l.shadows)
+            for l in sp.lights
+        )
+    return engine.Scene(
+        lights=lights,
+        ambient=sp.ambient,
+        ao_samples=sp.ao,
+        ao_radius=sp.ao_radius,
+        smooth_normals=sp.smooth,
+        fog=None if sp.fog is None else (sp.fog, sp.background),
+        background=sp.background,
+        color=sp.color,
+    )
+
+
+def ray_units(p: FrameParams, sp: SceneParams | None, mode: str) -> tuple[int, int]:
+    """(upper bound of the rays a frame keeps in memory at once, in pixels' worth; its AO rays).
+
+    Only ``shaded`` casts secondary rays. AO rays are all in flight together (``ao`` per hit
+    pixel); shadow rays are cast one light at a time, so they add one frame's worth at most.
+    """
+    pixels = p.width * p.height
+    if sp is None or mode != "shaded":
+        return pixels, 0
+    ao_rays = pixels * sp.ao if sp.ambient > 0 else 0
+    shadow = pixels if sp.shadow_lights() else 0
+    return pixels + ao_rays + shadow, ao_rays
+
+
 def render(pipeline: Pipeline, record: MeshRecord, p: FrameParams, mode: str | None = None,
-           budget: PixelBudget | None = None) -> Rendered:
+           budget: PixelBudget | None = None, scene: SceneParams | None = None,
+           max_ao_rays: int | None = None) -> Rendered:
     t0 = time.perf_counter()
+    mode = mode or p.mode
     cam = camera_for(record, p)  # a bad camera fails before anything is built
+    escene = scene_for(scene)
+    units, ao_rays = ray_units(p, scene, mode)
+    if max_ao_rays is not None and ao_rays > max_ao_rays:
+        raise FrameCostError(
+            f"ao: {p.width}x{p.height} pixels x {scene.ao} samples is up to {ao_rays} AO rays, "
+            f"over the limit of {max_ao_rays} (VOXCAST_MAX_AO_RAYS): use fewer samples or a smaller frame"
+        )
     info = pipeline.structure(record, p.resolution, p.structure)
     if budget is None:
-        frame = engine.render(info.structure, cam, mode=mode or p.mode)
+        frame = engine.render(info.structure, cam, mode=mode, scene=escene)
     else:
-        with budget.hold(p.width * p.height):
-            frame = engine.render(info.structure, cam, mode=mode or p.mode)
+        with budget.hold(units):
+            frame = engine.render(info.structure, cam, mode=mode, scene=escene)
     return Rendered(frame, cam, info, (time.perf_counter() - t0) * 1000.0)
+
+
+def ray_counts(frame_stats: dict[str, Any]) -> dict[str, int]:
+    """Rays cast by kind: ``{"primary", "shadow", "ao"}``."""
+    rays = frame_stats["rays"]
+    if not isinstance(rays, dict):
+        return {"primary": int(rays), "shadow": 0, "ao": 0}
+    return {k: int(rays.get(k, 0)) for k in ("primary", "shadow", "ao")}
 
 
 def primary_rays(frame_stats: dict[str, Any]) -> int:
@@ -117,10 +176,14 @@ def warm_up() -> float:
     t0 = time.perf_counter()
     grid = engine.VoxelGrid.from_coords([[0, 0, 0], [1, 1, 1], [8, 8, 8]], 16)
     cam = engine.Camera.framing([[0, 0, 0], [16, 16, 16]], width=4, height=4)
+    effects = engine.Scene(lights=(engine.Light(direction=(0, -1, 0), shadows=True),
+                                   engine.Light(position=(8, 20, 8), shadows=True)),
+                           ao_samples=1, fog=(1.0, (255, 255, 255)))
     for kind in ("array", "octree", "k3tree"):
         s = engine.build(grid, kind)
         for mode in ("shaded", "depth", "normals", "jumps"):
             engine.render(s, cam, mode=mode)
+        engine.render(s, cam, scene=effects)  # the secondary rays' paths
     mesh = engine.load_mesh(
         b"solid t\nfacet normal 0 0 1\nouter loop\nvertex 0 0 0\nvertex 1 0 0\nvertex 0 1 0\n"
         b"endloop\nendfacet\nendsolid t\n"

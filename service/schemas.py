@@ -5,7 +5,8 @@ from __future__ import annotations
 import math
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, field_validator, model_validator
+from pydantic import (AfterValidator, BaseModel, BeforeValidator, ConfigDict, Field, field_validator,
+                      model_validator)
 
 Structure = Literal["array", "octree", "k3tree"]
 Mode = Literal["shaded", "depth", "normals", "jumps"]
@@ -70,6 +71,42 @@ def parse_vec3(value: Any) -> Any:
 Vec3 = Annotated[tuple[float, float, float], BeforeValidator(parse_vec3)]
 
 
+def _nonzero(v: tuple[float, float, float]) -> tuple[float, float, float]:
+    if not any(v):
+        raise ValueError("must not be 0,0,0: a direction needs a length")
+    return v
+
+
+#: A direction ``x,y,z`` (need not be unit length, must not be zero).
+Direction = Annotated[tuple[float, float, float], BeforeValidator(parse_vec3), AfterValidator(_nonzero)]
+
+
+def parse_rgb(value: Any) -> Any:
+    """``"r,g,b"`` (or a sequence of three numbers) -> a tuple of three integers in 0..255."""
+    if value is None:
+        return None
+    msg = "expected r,g,b: three integers from 0 to 255"
+    if isinstance(value, str):
+        parts = [p.strip() for p in value.split(",")]
+    elif isinstance(value, (list, tuple)):
+        parts = list(value)
+    else:
+        raise ValueError(msg)
+    if len(parts) != 3 or any(isinstance(p, bool) for p in parts):
+        raise ValueError(f"{msg}, got {len(parts)} values" if len(parts) != 3 else msg)
+    try:
+        out = [float(p) for p in parts]
+    except (TypeError, ValueError):
+        raise ValueError(msg) from None
+    if not all(math.isfinite(v) and v.is_integer() and 0 <= v <= 255 for v in out):
+        raise ValueError(f"{msg}, got {','.join(str(p) for p in parts)}")
+    return tuple(int(v) for v in out)
+
+
+#: A colour ``r,g,b``, each an integer 0..255.
+RGB = Annotated[tuple[int, int, int], BeforeValidator(parse_rgb)]
+
+
 class FrameParams(BaseModel):
     """Everything that picks a frame: structure, grid resolution, camera and mode.
 
@@ -80,15 +117,32 @@ class FrameParams(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
-    structure: Structure = "k3tree"
-    resolution: int = DEFAULT_RESOLUTION
-    width: int = Field(default=640, ge=1, le=MAX_SIDE)
-    height: int = Field(default=480, ge=1, le=MAX_SIDE)
-    eye: Vec3 | None = None
-    target: Vec3 | None = None
-    up: Vec3 | None = None
-    fov: float = Field(default=60.0, gt=1.0, lt=179.0)
-    mode: Mode = "shaded"
+    structure: Structure = Field(default="k3tree", description="structure to cast through")
+    resolution: int = Field(
+        default=DEFAULT_RESOLUTION,
+        description=f"voxel grid resolution: a power of two from {MIN_RESOLUTION} to {MAX_RESOLUTION}",
+    )
+    width: int = Field(default=640, ge=1, le=MAX_SIDE,
+                       description="frame width in pixels (width*height at most 4 Mpixel)")
+    height: int = Field(default=480, ge=1, le=MAX_SIDE,
+                        description="frame height in pixels (width*height at most 4 Mpixel)")
+    eye: Vec3 | None = Field(
+        default=None,
+        description="camera position [x, y, z] in the mesh's own coordinates; default: a diagonal view "
+                    "framing the mesh",
+    )
+    target: Vec3 | None = Field(
+        default=None, description="point the camera looks at, [x, y, z]; default: the centre of the mesh's bounds"
+    )
+    up: Vec3 | None = Field(
+        default=None, description="camera up vector [x, y, z], not parallel to the view direction; default [0, 1, 0]"
+    )
+    fov: float = Field(default=60.0, gt=1.0, lt=179.0, description="vertical field of view in degrees, 1 < fov < 179")
+    mode: Mode = Field(
+        default="shaded",
+        description="`shaded` (the scene's lights and effects), `depth` (grey by distance), `normals` (normal as "
+                    "colour), `jumps` (heatmap of traversal steps per ray); only `shaded` casts secondary rays",
+    )
 
     @field_validator("resolution")
     @classmethod
@@ -107,6 +161,93 @@ class FrameParams(BaseModel):
                 f"at most {MAX_PIXELS} (4 Mpixel)"
             )
         return self
+
+
+MAX_AO_SAMPLES = 256
+MAX_LIGHTS = 16
+DEFAULT_AMBIENT = 0.15
+DEFAULT_AO_RADIUS = 8.0
+DEFAULT_BACKGROUND = (255, 255, 255)
+DEFAULT_COLOR = (200, 200, 210)
+
+
+class LightSpec(BaseModel):
+    """One light of a scene: directional (``direction``) or a point light (``position``)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    direction: Direction | None = Field(
+        default=None,
+        description="directional light: the direction its light travels, [x, y, z] in the mesh's coordinates "
+                    "(e.g. [0, -1, 0] shines straight down -y); any non-zero length",
+    )
+    position: Vec3 | None = Field(
+        default=None, description="point light: its position [x, y, z] in the mesh's own coordinates"
+    )
+    intensity: float = Field(default=1.0, ge=0.0, le=1e6, allow_inf_nan=False,
+                             description="scale of the light's Lambert term, >= 0")
+    shadows: bool = Field(default=False, description="cast a shadow ray per lit hit pixel towards this light")
+
+    @model_validator(mode="after")
+    def _one_kind(self) -> "LightSpec":
+        if self.direction is not None and self.position is not None:
+            raise ValueError("direction, position: a light has one or the other, not both")
+        return self
+
+
+class SceneParams(BaseModel):
+    """Lights and effects of a `shaded` frame. Every effect is off unless asked for."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    lights: list[LightSpec] | None = Field(
+        default=None, max_length=MAX_LIGHTS,
+        description=f"at most {MAX_LIGHTS} lights; null or left out: the engine's default headlight (a light "
+                    "along the view direction); []: no lights, ambient only. A light with neither `direction` "
+                    "nor `position` is a headlight",
+    )
+    ambient: float = Field(default=DEFAULT_AMBIENT, ge=0.0, le=1.0, allow_inf_nan=False,
+                           description="constant light term, 0..1")
+    ao: int = Field(default=0, ge=0, le=MAX_AO_SAMPLES,
+                    description=f"ambient-occlusion rays per hit pixel, 0..{MAX_AO_SAMPLES}; 0 = off "
+                                "(AO also needs ambient > 0)")
+    ao_radius: float = Field(default=DEFAULT_AO_RADIUS, gt=0.0, le=1e6, allow_inf_nan=False,
+                             description="how far an AO ray looks for an occluder, in voxels (> 0)")
+    smooth: bool = Field(default=True, description="true: stored per-voxel normals; false: the face the ray "
+                                                   "entered through (blocky look)")
+    fog: float | None = Field(default=None, ge=0.0, le=1e6, allow_inf_nan=False,
+                              description="fog density (>= 0): a hit at distance d keeps exp(-fog * d / grid size) of "
+                                          "its colour and fades to the background colour; null or left out = no fog")
+    background: RGB = Field(default=DEFAULT_BACKGROUND,
+                            description="colour [r, g, b] (0..255) of pixels that hit nothing, and of the fog")
+    color: RGB = Field(default=DEFAULT_COLOR, description="albedo [r, g, b] (0..255) of the model")
+
+    def shadow_lights(self) -> int:
+        return sum(1 for light in self.lights or () if light.shadows)
+
+
+class FrameRequest(SceneParams, FrameParams):
+    """The body of ``POST /meshes/{id}/frame``: the camera fields of the GET query (vectors as
+    lists of three numbers) and the scene, as one flat JSON object. Every field is optional."""
+
+    model_config = ConfigDict(
+        extra="forbid",
+        json_schema_extra={
+            "examples": [{
+                "structure": "k3tree", "resolution": 128, "width": 320, "height": 240,
+                "lights": [{"direction": [-1, -2, -1], "shadows": True},
+                           {"position": [0.3, 0.4, 0.3], "intensity": 0.5}],
+                "ambient": 0.2, "ao": 8, "ao_radius": 6, "smooth": True, "fog": 0.5,
+                "background": [255, 255, 255], "color": [200, 200, 210],
+            }]
+        },
+    )
+
+    def camera(self) -> FrameParams:
+        return FrameParams(**{k: getattr(self, k) for k in FrameParams.model_fields})
+
+    def scene(self) -> SceneParams:
+        return SceneParams(**{k: getattr(self, k) for k in SceneParams.model_fields})
 
 
 class CameraInfo(BaseModel):

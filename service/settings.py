@@ -26,7 +26,10 @@ class Settings(BaseSettings):
     ``VOXCAST_MAX_UPLOAD_BYTES``     largest accepted upload, default 64 MiB (413 above)
     ``VOXCAST_MAX_STRUCTURE_BYTES``  largest structure the service will build, default 1 GiB (422 above)
     ``VOXCAST_TOKEN``                when set, every route but ``/health`` needs ``Authorization: Bearer <token>``
-    ``VOXCAST_RENDER_PIXELS``        pixels rendered at once across requests (memory bound), default 16 Mi
+    ``VOXCAST_RENDER_PIXELS``        pixels rendered at once across requests (memory bound), default 16 Mi;
+                                     a frame with AO counts its AO rays too, one with shadows a second frame
+    ``VOXCAST_MAX_AO_RAYS``          most ambient-occlusion rays one frame may ask for (width*height*ao),
+                                     default 16 Mi (about 2 GB of working memory; 422 above)
     ``VOXCAST_WARMUP``               compile the engine's kernels in the background at startup, default true
     """
 
@@ -39,4 +42,5 @@ class Settings(BaseSettings):
     max_structure_bytes: int = Field(default=1 * GiB, ge=1)
     token: str | None = None
     render_pixels: int = Field(default=16 * MiB, ge=1)
+    max_ao_rays: int = Field(default=16 * MiB, ge=0)
     warmup: bool = True

@@ -12,9 +12,11 @@ _DESCRIPTIONS = {
     403: "built-in samples cannot be deleted",
     404: "no mesh with this id",
     413: "the upload is over VOXCAST_MAX_UPLOAD_BYTES",
-    415: "unsupported Content-Type",
-    422: "a parameter is invalid (the detail names it), the file is not a usable mesh, "
-         "the camera is degenerate, or the structure would exceed VOXCAST_MAX_STRUCTURE_BYTES",
+    415: "unsupported Content-Type (an upload that is not a mesh type; a frame body that is not JSON)",
+    422: "a parameter is invalid (the detail names it: a query parameter, or a body field such as "
+         "`lights.0.direction`), the file is not a usable mesh, the camera is degenerate, the structure "
+         "would exceed VOXCAST_MAX_STRUCTURE_BYTES, or the frame's AO rays (width*height*ao) would exceed "
+         "VOXCAST_MAX_AO_RAYS",
 }
 
 

@@ -1,0 +1,410 @@
+"""Scenes over HTTP (issue 5): lights, shadows, AO, smooth normals, fog and colours on
+``GET /meshes/{id}/frame`` (query) and ``POST /meshes/{id}/frame`` (JSON body).
+
+Most tests go through httpx's ASGI transport (fast); the last ones run against the live
+server fixture. Frames are small (64x48) at resolution 32 so that all of this stays quick.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+
+import anyio
+import httpx
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, event, given, settings, strategies as st
+from PIL import Image
+
+from service.app import create_app
+from service.rendering import ray_units
+from service.schemas import FrameParams, SceneParams
+from service.settings import Settings
+from service_support import MODELS
+
+MESH = "teapot"
+BASE = {"resolution": 32, "width": 64, "height": 48}
+SUN = "-1,-2,-1"  # travels down and towards -x/-z: the teapot shadows part of itself
+
+
+@pytest.fixture(scope="module")
+def app(tmp_path_factory):
+    settings = Settings(data=tmp_path_factory.mktemp("scenes") / "data", models=MODELS, warmup=False)
+    return create_app(settings)
+
+
+def run(app, *requests):
+    """Send (method, params-or-body) requests through the ASGI transport; the responses in order."""
+
+    async def go():
+        out = []
+        async with httpx.AsyncClient(transport=httpx.ASGITransport(app=app), base_url="http://test",
+                                     timeout=300) as c:
+            for method, arg in requests:
+                if method == "GET":
+                    out.append(await c.get(f"/meshes/{MESH}/frame", params=arg))
+                else:
+                    out.append(await c.post(f"/meshes/{MESH}/frame", json=arg))
+        return out
+
+    return anyio.run(go)
+
+
+def get(app, **params):
+    (r,) = run(app, ("GET", {**BASE, **params}))
+    return r
+
+
+def post(app, **body):
+    (r,) = run(app, ("POST", {**BASE, **body}))
+    return r
+
+
+def rays(r: httpx.Response) -> tuple[int, int, int]:
+    return int(r.headers["x-rays-primary"]), int(r.headers["x-rays-shadow"]), int(r.headers["x-rays-ao"])
+
+
+def hit_pixels(r: httpx.Response) -> int:
+    return round(float(r.headers["x-hit-ratio"]) * int(r.headers["x-rays-primary"]))
+
+
+def effects(r: httpx.Response) -> list[str]:
+    v = r.headers["x-effects"]
+    return v.split(",") if v else []
+
+
+def pixels(r: httpx.Response) -> np.ndarray:
+    return np.asarray(Image.open(io.BytesIO(r.content)).convert("RGB"))
+
+
+# -- effects and ray counts -------------------------------------------------------
+
+def test_default_scene_is_the_engine_default(app):
+    plain = get(app)
+    explicit = get(app, ambient=0.15, ao=0, smooth="true", background="255,255,255", color="200,200,210",
+                   shadows="false")
+    assert plain.status_code == explicit.status_code == 200, plain.text
+    assert plain.content == explicit.content
+    assert rays(plain) == (64 * 48, 0, 0)
+    assert effects(plain) == ["lambert", "smooth_normals"]
+
+
+def test_shadows_cast_rays_and_change_the_frame(app):
+    lit = get(app, light=SUN, shadows="false")
+    shadowed = get(app, light=SUN, shadows="true")
+    assert lit.status_code == shadowed.status_code == 200, shadowed.text
+    assert rays(lit)[1] == 0 and "shadows" not in effects(lit)
+    primary, shadow, ao = rays(shadowed)
+    assert primary == 64 * 48 and 0 < shadow <= hit_pixels(shadowed) and ao == 0
+    assert "shadows" in effects(shadowed)
+    assert shadowed.content != lit.content
+    # Shadows only darken: no pixel gets brighter.
+    assert (pixels(shadowed).astype(int) <= pixels(lit).astype(int)).all()
+
+
+def test_shadows_apply_to_every_light_given(app):
+    one = get(app, light=SUN, shadows="true")
+    two = get(app, light=[SUN, "1,-2,1"], shadows="true")
+    assert two.status_code == 200, two.text
+    assert rays(two)[1] > rays(one)[1] > 0
+    point = get(app, point_light="0,10,0", shadows="true")
+    assert point.status_code == 200 and rays(point)[1] > 0, point.text
+    # No light given: the default headlight casts the shadows.
+    head = get(app, shadows="true")
+    assert head.status_code == 200 and rays(head)[1] > 0 and "shadows" in effects(head)
+
+
+@pytest.mark.parametrize("mode", ["depth", "normals", "jumps"])
+def test_other_modes_cast_primary_rays_only(app, mode):
+    r = get(app, mode=mode, light=SUN, point_light="0,10,0", shadows="true", ao=8, fog=1)
+    assert r.status_code == 200, r.text
+    assert rays(r) == (64 * 48, 0, 0)
+    assert effects(r) == []
+
+
+def test_ao_rays_per_hit_pixel(app):
+    r = get(app, ao=4)
+    assert r.status_code == 200, r.text
+    primary, shadow, ao = rays(r)
+    assert shadow == 0 and ao > 0
+    assert ao == 4 * hit_pixels(r)
+    assert "ao" in effects(r)
+    assert r.content != get(app).content
+    # AO darkens the ambient term: with ambient 0 it has nothing to do and does not run.
+    assert rays(get(app, ao=4, ambient=0))[2] == 0
+
+
+def test_smooth_fog_background_color(app):
+    smooth, blocky = get(app, smooth="true"), get(app, smooth="false")
+    assert "smooth_normals" in effects(smooth) and "smooth_normals" not in effects(blocky)
+    assert smooth.content != blocky.content
+    fog = get(app, fog=3, background="0,0,64")
+    assert "fog" in effects(fog)
+    img = pixels(fog)
+    assert (img[0, 0] == [0, 0, 64]).all()  # a corner misses the teapot: background colour
+    hit = (img != [0, 0, 64]).any(axis=2)
+    assert hit.any() and (img[hit][:, 2] > 0).all()  # the fog (the background colour) tints the hits
+    red = pixels(get(app, color="255,0,0", ambient=1))
+    assert (red[(red != 255).any(axis=2)] == [255, 0, 0]).all()  # ambient 1: every hit is its albedo
+
+
+# -- POST with a JSON body ----------------------------------------------------------
+
+SAME = [
+    ({}, {}),
+    ({"light": SUN, "shadows": "true"}, {"lights": [{"direction": [-1, -2, -1], "shadows": True}]}),
+    ({"light": [SUN, "1,-1,0"], "point_light": "0,10,0", "shadows": "true", "ao": 4, "ao_radius": 5,
+      "smooth": "false", "fog": 0.5, "background": "10,20,30", "color": "250,200,100", "ambient": 0.3,
+      "eye": "40,30,50", "target": "0,5,0", "up": "0,1,0", "fov": 45, "structure": "octree"},
+     {"lights": [{"direction": [-1, -2, -1], "shadows": True}, {"direction": [1, -1, 0], "shadows": True},
+                 {"position": [0, 10, 0], "shadows": True}],
+      "ao": 4, "ao_radius": 5, "smooth": False, "fog": 0.5, "background": [10, 20, 30],
+      "color": [250, 200, 100], "ambient": 0.3, "eye": [40, 30, 50], "target": [0, 5, 0], "up": [0, 1, 0],
+      "fov": 45, "structure": "octree"}),
+    ({"mode": "depth", "ao": 8}, {"mode": "depth", "ao": 8}),
+]
+
+
+@pytest.mark.parametrize("query, body", SAME, ids=range(len(SAME)))
+def test_post_returns_the_get_frame(app, query, body):
+    g, p = run(app, ("GET", {**BASE, **query}), ("POST", {**BASE, **body}))
+    assert g.status_code == p.status_code == 200, (g.text, p.text)
+    assert p.headers["content-type"] == "image/png"
+    assert p.content == g.content
+    assert rays(p) == rays(g) and effects(p) == effects(g)
+
+
+def test_post_lights_options(app):
+    # A light with neither direction nor position is a headlight; [] is ambient only.
+    head = post(app, lights=[{"shadows": True}])
+    assert head.status_code == 200 and rays(head)[1] > 0, head.text
+    assert head.content == get(app, shadows="true").content
+    none = post(app, lights=[])
+    assert none.status_code == 200 and effects(none) == []
+    assert len(np.unique(pixels(none).reshape(-1, 3), axis=0)) <= 2  # background and one flat colour
+    dim = post(app, lights=[{"direction": [-1, -2, -1], "intensity": 0.25}])
+    assert dim.status_code == 200 and dim.content != get(app, light=SUN).content
+
+
+@pytest.mark.parametrize("ctype", [None, "text/plain", "application/x-www-form-urlencoded"])
+def test_post_needs_json(app, ctype):
+    async def go():
+        async with httpx.AsyncClient(transport=httpx.ASGITransport(app=app), base_url="http://test") as c:
+            headers = {"Content-Type": ctype} if ctype else {}
+            return await c.post(f"/meshes/{MESH}/frame", content=json.dumps(BASE), headers=headers)
+
+    r = anyio.run(go)
+    assert r.status_code == 415 and r.json()["detail"].startswith("Content-Type"), r.text
+
+
+# -- bad values: a 422 naming the field -------------------------------------------------
+
+BAD_QUERY = [
+    ({"light": "1,2"}, "light"),
+    ({"light": "0,0,0"}, "light"),
+    ({"light": "a,b,c"}, "light"),
+    ({"light": [SUN, "1,inf,0"]}, "light"),
+    ({"light": ["0,-1,0"] * 17}, "light"),
+    ({"point_light": "nan,0,0"}, "point_light"),
+    ({"point_light": "1,2,3,4"}, "point_light"),
+    ({"shadows": "maybe"}, "shadows"),
+    ({"ao": -1}, "ao"),
+    ({"ao": 1000}, "ao"),
+    ({"ao": 1.5}, "ao"),
+    ({"ao_radius": 0}, "ao_radius"),
+    ({"ao_radius": "inf"}, "ao_radius"),
+    ({"smooth": "maybe"}, "smooth"),
+    ({"fog": -1}, "fog"),
+    ({"fog": "nan"}, "fog"),
+    ({"background": "0,0"}, "background"),
+    ({"background": "0,0,-1"}, "background"),
+    ({"color": "300,0,0"}, "color"),
+    ({"color": "1.5,0,0"}, "color"),
+    ({"ambient": 2}, "ambient"),
+    ({"ambient": -0.1}, "ambient"),
+    ({"ambient": "nan"}, "ambient"),
+]
+
+BAD_BODY = [
+    ({"lights": [{"direction": [1, 2]}]}, "lights.0.direction"),
+    ({"lights": [{"direction": [0, 0, 0]}]}, "lights.0.direction"),
+    ({"lights": [{"direction": [0, -1, 0]}, {"position": ["nan", 0, 0]}]}, "lights.1.position"),
+    ({"lights": [{"direction": [0, -1, 0], "position": [0, 0, 0]}]}, "lights.0"),
+    ({"lights": [{"direction": [0, -1, 0], "intensity": -1}]}, "lights.0.intensity"),
+    ({"lights": [{"direction": [0, -1, 0], "colour": [1, 2, 3]}]}, "lights.0.colour"),
+    ({"lights": [{"direction": [0, -1, 0]}] * 17}, "lights"),
+    ({"lights": "0,-1,0"}, "lights"),
+    ({"ao": -1}, "ao"),
+    ({"ao": 1000}, "ao"),
+    ({"ao_radius": -3}, "ao_radius"),
+    ({"fog": -1}, "fog"),
+    ({"color": [300, 0, 0]}, "color"),
+    ({"background": [1, 2]}, "background"),
+    ({"ambient": 2}, "ambient"),
+    ({"smooth": "maybe"}, "smooth"),
+    ({"eye": [1, 2]}, "eye"),
+    ({"eye": [5, 5, 5], "target": [5, 5, 5]}, "camera"),
+    ({"resolution": 100}, "resolution"),
+    ({"width": 3000, "height": 3000}, "width"),
+    ({"mode": "xray"}, "mode"),
+    ({"shadows": True}, "shadows"),  # not a body field: shadows belong to each light
+]
+
+
+@pytest.mark.parametrize("params, field", BAD_QUERY, ids=[str(p)[:40] for p, _ in BAD_QUERY])
+def test_bad_scene_query_is_422(app, params, field):
+    r = get(app, **params)
+    assert r.status_code == 422, (params, r.status_code)
+    detail = r.json()["detail"]
+    assert detail.startswith(field), detail
+
+
+@pytest.mark.parametrize("body, field", BAD_BODY, ids=[str(b)[:40] for b, _ in BAD_BODY])
+def test_bad_body_is_422(app, body, field):
+    r = post(app, **body)
+    assert r.status_code == 422, (body, r.status_code)
+    detail = r.json()["detail"]
+    assert detail.startswith(field), detail
+
+
+def test_body_not_an_object_is_422(app):
+    async def go():
+        async with httpx.AsyncClient(transport=httpx.ASGITransport(app=app), base_url="http://test") as c:
+            h = {"Content-Type": "application/json"}
+            return [await c.post(f"/meshes/{MESH}/frame", content=b, headers=h) for b in (b"{bad", b"[1]", b"")]
+
+    for r in anyio.run(go):
+        assert r.status_code == 422 and r.json()["detail"].startswith("body"), r.text
+
+
+def test_ao_ray_limit(tmp_path):
+    app = create_app(Settings(data=tmp_path / "data", models=MODELS, warmup=False, max_ao_rays=64 * 48 * 8))
+    assert get(app, ao=8).status_code == 200
+    for r in (get(app, ao=9), post(app, ao=9)):
+        assert r.status_code == 422 and r.json()["detail"].startswith("ao:"), r.text
+        assert "VOXCAST_MAX_AO_RAYS" in r.json()["detail"]
+    assert get(app, ao=9, mode="depth").status_code == 200  # depth casts no AO rays
+
+
+def test_ray_units_bound_what_a_frame_holds():
+    p = FrameParams(width=10, height=10)
+    assert ray_units(p, None, "shaded") == (100, 0)
+    assert ray_units(p, SceneParams(ao=4), "shaded") == (500, 400)
+    assert ray_units(p, SceneParams(ao=4, ambient=0), "shaded") == (100, 0)
+    assert ray_units(p, SceneParams(lights=[{"direction": [0, 1, 0], "shadows": True}] * 3), "shaded") == (200, 0)
+    assert ray_units(p, SceneParams(ao=4, lights=[{"shadows": True}]), "depth") == (100, 0)
+
+
+def test_openapi_documents_the_scene(app):
+    async def go():
+        async with httpx.AsyncClient(transport=httpx.ASGITransport(app=app), base_url="http://test") as c:
+            return (await c.get("/openapi.json")).json()
+
+    spec = anyio.run(go)
+    path = spec["paths"]["/meshes/{mesh_id}/frame"]
+    names = {p["name"]: p for p in path["get"]["parameters"]}
+    for n in ("light", "point_light", "shadows", "ao", "ao_radius", "smooth", "fog", "background", "color",
+              "ambient"):
+        assert n in names and names[n].get("description"), n
+    assert names["light"]["schema"]["anyOf"][0]["type"] == "array"  # repeatable
+    assert names["ao"]["schema"]["maximum"] == 256
+    for method in ("get", "post"):
+        responses = path[method]["responses"]
+        assert {"200", "401", "404", "422"} <= set(responses)
+        assert "image/png" in responses["200"]["content"]
+        assert {"X-Rays-Primary", "X-Rays-Shadow", "X-Rays-AO", "X-Effects", "X-Render-Ms"} <= set(
+            responses["200"]["headers"])
+    assert "415" in path["post"]["responses"]
+    ref = path["post"]["requestBody"]["content"]["application/json"]["schema"]["$ref"].rsplit("/", 1)[1]
+    schemas = spec["components"]["schemas"]
+    props = schemas[ref]["properties"]
+    for n in ("structure", "resolution", "width", "height", "eye", "target", "up", "fov", "mode",
+              "lights", "ambient", "ao", "ao_radius", "smooth", "fog", "background", "color"):
+        assert props[n].get("description"), n
+    light = schemas["LightSpec"]["properties"]
+    for n in ("direction", "position", "intensity", "shadows"):
+        assert light[n].get("description"), n
+
+
+# -- fuzzing the scene query: a 200 or a 422 naming a field ---------------------------
+
+_num = st.one_of(st.integers(-300, 300).map(str), st.floats(allow_nan=True, allow_infinity=True).map(repr),
+                 st.sampled_from(["", "nan", "inf", "-0", "1e400", "abc", " 3 ", "0.5"]))
+_vec = st.one_of(st.lists(_num, min_size=0, max_size=4).map(",".join), st.text(max_size=10))
+_bool = st.sampled_from(["true", "false", "1", "0", "yes", "maybe", ""])
+_SCENE_FIELDS = {
+    "light": st.lists(st.one_of(st.sampled_from(["-1,-2,-1", "0,-1,0", "0,0,0"]), _vec), min_size=1, max_size=3),
+    "point_light": st.lists(st.one_of(st.sampled_from(["0,10,0", "5,5,5"]), _vec), min_size=1, max_size=2),
+    "shadows": _bool,
+    "ao": st.one_of(st.sampled_from(["0", "2", "-1", "257", "1.5"]), _num),
+    "ao_radius": st.one_of(st.sampled_from(["4", "0", "-1"]), _num),
+    "smooth": _bool,
+    "fog": st.one_of(st.sampled_from(["0", "1.5", "-1"]), _num),
+    "background": st.one_of(st.sampled_from(["0,0,0", "255,255,255", "256,0,0"]), _vec),
+    "color": st.one_of(st.sampled_from(["200,200,210", "0,0,-1"]), _vec),
+    "ambient": st.one_of(st.sampled_from(["0", "1", "0.3", "1.1"]), _num),
+    "mode": st.sampled_from(["shaded", "shaded", "depth"]),
+}
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(st.fixed_dictionaries({}, optional=_SCENE_FIELDS))
+def test_fuzz_scene_query(app, params):
+    if params.get("ao", "").strip().isdigit() and int(params["ao"]) > 8:
+        params["ao"] = "8"  # keep the frames that would render fast
+    r = get(app, resolution=16, width=16, height=12, **params)
+    event(str(r.status_code))
+    assert r.status_code in (200, 422), (params, r.status_code, r.text)
+    if r.status_code == 422:
+        detail = r.json()["detail"]
+        assert any(detail.startswith(f) for f in _SCENE_FIELDS), detail
+
+
+# -- against the live server ------------------------------------------------------------
+
+LIVE = {"resolution": 32, "width": 64, "height": 48}
+
+
+@pytest.mark.usefixtures("check_alive")
+def test_live_scene_frames(client, spider_id):
+    url = f"/meshes/{spider_id}/frame"
+    lit = client.get(url, params={**LIVE, "light": "0,-1,0.3", "shadows": "false"})
+    shadowed = client.get(url, params={**LIVE, "light": "0,-1,0.3", "shadows": "true"})
+    assert lit.status_code == shadowed.status_code == 200, shadowed.text
+    assert int(lit.headers["x-rays-shadow"]) == 0 < int(shadowed.headers["x-rays-shadow"])
+    assert lit.content != shadowed.content
+    ao = client.get(url, params={**LIVE, "ao": 4})
+    assert ao.status_code == 200 and int(ao.headers["x-rays-ao"]) == 4 * hit_pixels(ao)
+    depth = client.get(url, params={**LIVE, "mode": "depth", "light": "0,-1,0", "shadows": "true", "ao": 4})
+    assert depth.status_code == 200
+    h = depth.headers
+    assert (h["x-rays-shadow"], h["x-rays-ao"], h["x-effects"]) == ("0", "0", "")
+    body = {**LIVE, "lights": [{"direction": [0, -1, 0.3], "shadows": True}]}
+    p = client.post(url, json=body)
+    assert p.status_code == 200 and p.content == shadowed.content
+    assert p.headers["x-rays-shadow"] == shadowed.headers["x-rays-shadow"]
+
+
+LIVE_BAD = [
+    ("light", "1,2", {"lights": [{"direction": [1, 2]}]}, "lights.0.direction"),
+    ("light", "0,0,0", {"lights": [{"direction": [0, 0, 0]}]}, "lights.0.direction"),
+    ("ao", "-1", {"ao": -1}, "ao"),
+    ("ao", "1000", {"ao": 1000}, "ao"),
+    ("fog", "-1", {"fog": -1}, "fog"),
+    ("color", "300,0,0", {"color": [300, 0, 0]}, "color"),
+    ("ambient", "2", {"ambient": 2}, "ambient"),
+    ("smooth", "maybe", {"smooth": "maybe"}, "smooth"),
+    ("point_light", "nan,0,0", {"lights": [{"position": ["nan", 0, 0]}]}, "lights.0.position"),
+]
+
+
+@pytest.mark.usefixtures("check_alive")
+@pytest.mark.parametrize("field, value, body, body_field", LIVE_BAD, ids=[f"{f}={v}" for f, v, _, _ in LIVE_BAD])
+def test_live_bad_scene_values(client, spider_id, field, value, body, body_field):
+    r = client.get(f"/meshes/{spider_id}/frame", params={**LIVE, field: value})
+    assert r.status_code == 422, r.text
+    assert r.json()["detail"].startswith(field), r.json()
+    r = client.post(f"/meshes/{spider_id}/frame", json={**LIVE, **body})
+    assert r.status_code == 422, r.text
+    assert r.json()["detail"].startswith(body_field), r.json()
