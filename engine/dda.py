@@ -116,6 +116,25 @@ def _axis_after_exit(o, d, inv, i, s, tb, tx, inclusive, n):
 
 
 @inline
+def _first_exit(tbx, tby, tbz, dx, dy, dz):
+    """(time, axis, inclusive) of the first of three boundary crossings.
+
+    The axis is the face crossed (x wins ties, then z, then y); ``inclusive`` says the
+    cell *at* that time is a new one, i.e. a positive-direction axis leaves now.
+    """
+    tx = min(tbx, tby, tbz)
+    face = 0
+    if tby == tx:
+        face = 1
+    if tbz == tx:
+        face = 2
+    if tbx == tx:
+        face = 0
+    inclusive = (tbx == tx and dx > 0.0) or (tby == tx and dy > 0.0) or (tbz == tx and dz > 0.0)
+    return tx, face, inclusive
+
+
+@inline
 def exit_node(ox, oy, oz, dx, dy, dz, vx, vy, vz, ix, iy, iz, s, n):
     """Leave the empty aligned node of side s holding cell (ix, iy, iz).
 
@@ -127,16 +146,7 @@ def exit_node(ox, oy, oz, dx, dy, dz, vx, vy, vz, ix, iy, iz, s, n):
     tbx = boundary_time(ox, dx, vx, ix, s)
     tby = boundary_time(oy, dy, vy, iy, s)
     tbz = boundary_time(oz, dz, vz, iz, s)
-    tx = min(tbx, tby, tbz)
-    face = 0
-    if tby == tx:
-        face = 1
-    if tbz == tx:
-        face = 2
-    if tbx == tx:
-        face = 0
-    # the cell *at* tx is a new one iff a positive-direction axis leaves now
-    inclusive = (tbx == tx and dx > 0.0) or (tby == tx and dy > 0.0) or (tbz == tx and dz > 0.0)
+    tx, face, inclusive = _first_exit(tbx, tby, tbz, dx, dy, dz)
     nx = _axis_after_exit(ox, dx, vx, ix, s, tbx, tx, inclusive, n)
     ny = _axis_after_exit(oy, dy, vy, iy, s, tby, tx, inclusive, n)
     nz = _axis_after_exit(oz, dz, vz, iz, s, tbz, tx, inclusive, n)
@@ -175,15 +185,7 @@ def exit_cell(ox, oy, oz, dx, dy, dz, vx, vy, vz, ix, iy, iz, tbx, tby, tbz, n):
     exit_node(..., s=1); only the axes that move are recomputed. Returns
     (t, ix, iy, iz, tbx, tby, tbz, face).
     """
-    tx = min(tbx, tby, tbz)
-    face = 0
-    if tby == tx:
-        face = 1
-    if tbz == tx:
-        face = 2
-    if tbx == tx:
-        face = 0
-    inclusive = (tbx == tx and dx > 0.0) or (tby == tx and dy > 0.0) or (tbz == tx and dz > 0.0)
+    tx, face, inclusive = _first_exit(tbx, tby, tbz, dx, dy, dz)
     nx, tbx = _step_axis(ox, dx, vx, ix, tbx, tx, inclusive, n)
     ny, tby = _step_axis(oy, dy, vy, iy, tby, tx, inclusive, n)
     nz, tbz = _step_axis(oz, dz, vz, iz, tbz, tx, inclusive, n)
@@ -249,3 +251,31 @@ def enter_grid(ox, oy, oz, dx, dy, dz, vx, vy, vz, n, exclusive):
 @inline
 def inside(ix, iy, iz, n):
     return 0 <= ix < n and 0 <= iy < n and 0 <= iz < n
+
+
+@inline
+def start_ray(ox, oy, oz, dx, dy, dz, n, exclusive):
+    """Everything a traversal keeps per ray: the scaled direction and its inverse, the
+    time scale, the first cell and its per-axis exit times.
+
+    Returns (ok, t, ix, iy, iz, face, dx, dy, dz, vx, vy, vz, tscale, tbx, tby, tbz).
+    """
+    dx, dy, dz, vx, vy, vz, tscale = prepare_direction(dx, dy, dz)
+    ok, t, ix, iy, iz, face = enter_grid(ox, oy, oz, dx, dy, dz, vx, vy, vz, n, exclusive)
+    tbx = cell_exit_time(ox, dx, vx, ix)
+    tby = cell_exit_time(oy, dy, vy, iy)
+    tbz = cell_exit_time(oz, dz, vz, iz)
+    return ok, t, ix, iy, iz, face, dx, dy, dz, vx, vy, vz, tscale, tbx, tby, tbz
+
+
+@inline
+def leave_empty(ox, oy, oz, dx, dy, dz, vx, vy, vz, ix, iy, iz, tbx, tby, tbz, s, n):
+    """Leave the empty node of side s holding the cell; keeps the cell exit times current.
+
+    Returns (t, ix, iy, iz, tbx, tby, tbz, face).
+    """
+    if s == 1:
+        return exit_cell(ox, oy, oz, dx, dy, dz, vx, vy, vz, ix, iy, iz, tbx, tby, tbz, n)
+    t, ix, iy, iz, face = exit_node(ox, oy, oz, dx, dy, dz, vx, vy, vz, ix, iy, iz, s, n)
+    return (t, ix, iy, iz, cell_exit_time(ox, dx, vx, ix), cell_exit_time(oy, dy, vy, iy),
+            cell_exit_time(oz, dz, vz, iz), face)

@@ -11,7 +11,7 @@ import numpy as np
 from numba import prange
 
 from .._numba import helper, inline, kernel, parallel_kernel
-from ..dda import cell_exit_time, enter_grid, exit_cell, exit_node, inside, prepare_direction
+from ..dda import exit_cell, inside, start_ray
 from .base import CHUNK, MAX_DEPTH, Structure
 
 
@@ -36,15 +36,12 @@ def _find(keys, key):
 @helper
 def trace_array(words, keys, n, ox, oy, oz, dx, dy, dz, exclusive, tmax, stack):
     """(t, x, y, z, attribute index, jumps, face) of the first occupied cell; t = inf on a miss."""
-    dx, dy, dz, vx, vy, vz, tscale = prepare_direction(dx, dy, dz)
+    (ok, t, ix, iy, iz, face, dx, dy, dz, vx, vy, vz, tscale,
+     tbx, tby, tbz) = start_ray(ox, oy, oz, dx, dy, dz, n, exclusive)
     tmax = tmax / tscale
-    ok, t, ix, iy, iz, face = enter_grid(ox, oy, oz, dx, dy, dz, vx, vy, vz, n, exclusive)
     jumps = 0
     if not ok or t >= tmax:
         return np.inf, -1, -1, -1, -1, jumps, -1
-    tbx = cell_exit_time(ox, dx, vx, ix)
-    tby = cell_exit_time(oy, dy, vy, iy)
-    tbz = cell_exit_time(oz, dz, vz, iz)
     while True:
         jumps += 1
         lin = (np.int64(ix) * n + iy) * n + iz

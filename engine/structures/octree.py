@@ -16,22 +16,19 @@ import numpy as np
 from numba import prange
 
 from .._numba import bit_length64, helper, inline, kernel, parallel_kernel
-from ..dda import cell_exit_time, enter_grid, exit_cell, exit_node, inside, prepare_direction
+from ..dda import inside, leave_empty, start_ray
 from .base import CHUNK, MAX_DEPTH, Structure, level_codes, morton_codes
 
 
 
 @helper
 def trace_octree(children, depth, n, ox, oy, oz, dx, dy, dz, exclusive, tmax, stack):
-    dx, dy, dz, vx, vy, vz, tscale = prepare_direction(dx, dy, dz)
+    (ok, t, ix, iy, iz, face, dx, dy, dz, vx, vy, vz, tscale,
+     tbx, tby, tbz) = start_ray(ox, oy, oz, dx, dy, dz, n, exclusive)
     tmax = tmax / tscale
-    ok, t, ix, iy, iz, face = enter_grid(ox, oy, oz, dx, dy, dz, vx, vy, vz, n, exclusive)
     jumps = 0
     if not ok or t >= tmax:
         return np.inf, -1, -1, -1, -1, jumps, -1
-    tbx = cell_exit_time(ox, dx, vx, ix)
-    tby = cell_exit_time(oy, dy, vy, iy)
-    tbz = cell_exit_time(oz, dz, vz, iz)
     stack[0] = 0
     dep = 0
     px = ix; py = iy; pz = iz
@@ -52,15 +49,8 @@ def trace_octree(children, depth, n, ox, oy, oz, dx, dy, dz, exclusive, tmax, st
             dep += 1
             stack[dep] = c
             node = c
-        if sh == 0:
-            t, ix, iy, iz, tbx, tby, tbz, face = exit_cell(ox, oy, oz, dx, dy, dz, vx, vy, vz,
-                                                           ix, iy, iz, tbx, tby, tbz, n)
-        else:
-            t, ix, iy, iz, face = exit_node(ox, oy, oz, dx, dy, dz, vx, vy, vz, ix, iy, iz,
-                                            1 << sh, n)
-            tbx = cell_exit_time(ox, dx, vx, ix)
-            tby = cell_exit_time(oy, dy, vy, iy)
-            tbz = cell_exit_time(oz, dz, vz, iz)
+        t, ix, iy, iz, tbx, tby, tbz, face = leave_empty(ox, oy, oz, dx, dy, dz, vx, vy, vz,
+                                                         ix, iy, iz, tbx, tby, tbz, 1 << sh, n)
         if t >= tmax or not inside(ix, iy, iz, n):
             return np.inf, -1, -1, -1, -1, jumps, -1
 
