@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import io
 import json
+from concurrent.futures import ThreadPoolExecutor
 
 import anyio
 import httpx
@@ -408,3 +409,39 @@ def test_live_bad_scene_values(client, spider_id, field, value, body, body_field
     r = client.post(f"/meshes/{spider_id}/frame", json={**LIVE, **body})
     assert r.status_code == 422, r.text
     assert r.json()["detail"].startswith(body_field), r.json()
+
+
+@pytest.mark.usefixtures("check_alive")
+def test_live_concurrent_scenes_match_sequential(client, spider_id):
+    """A burst of scene frames (GET and POST, every structure) at once: the same bytes and ray
+    counts as one at a time, and the same frame through every structure (exact traversal)."""
+    scenes = {
+        "shadows": ({"light": "0,-1,0.3", "shadows": "true"},
+                    {"lights": [{"direction": [0, -1, 0.3], "shadows": True}]}),
+        "ao": ({"ao": 4, "ao_radius": 4}, {"ao": 4, "ao_radius": 4}),
+        "point": ({"point_light": "0,60,0", "shadows": "true", "fog": 1},
+                  {"lights": [{"position": [0, 60, 0], "shadows": True}], "fog": 1}),
+    }
+    jobs = [(s, name, method) for s in ("array", "octree", "k3tree") for name in scenes
+            for method in ("GET", "POST")]
+
+    def fetch(job):
+        s, name, method = job
+        query, body = scenes[name]
+        url = f"/meshes/{spider_id}/frame"
+        if method == "GET":
+            r = client.get(url, params={**LIVE, "structure": s, **query})
+        else:
+            r = client.post(url, json={**LIVE, "structure": s, **body})
+        assert r.status_code == 200, r.text
+        return r.content, rays(r)
+
+    with ThreadPoolExecutor(max_workers=len(jobs)) as pool:
+        burst = dict(zip(jobs, pool.map(fetch, jobs)))
+    for job in jobs:
+        assert burst[job] == fetch(job), job
+    for name in scenes:
+        frames = {burst[(s, name, m)] for s in ("array", "octree", "k3tree") for m in ("GET", "POST")}
+        assert len(frames) == 1, name
+    assert burst[("k3tree", "shadows", "GET")][1][1] > 0 and burst[("k3tree", "ao", "GET")][1][2] > 0
+    assert burst[("k3tree", "point", "GET")][1][1] > 0
