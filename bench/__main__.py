@@ -44,6 +44,9 @@ QUICK = {
     "fidelity_grids": [64, 256, 512],
     "effect_grids": [256],
     "effect_poses": 1,
+    "headline_grids": [256],
+    "headline_poses": 2,
+    "headline_repeats": 3,
 }
 
 FULL = dict(QUICK, **{
@@ -64,9 +67,12 @@ FULL = dict(QUICK, **{
     "fidelity_grids": [64, 128, 256, 512, 1024],
     "effect_grids": [256, 512, 1024],
     "effect_poses": 2,
+    "headline_grids": [256, 512, 1024],
+    "headline_poses": 4,
+    "headline_repeats": 5,
 })
 
-EXPERIMENTS = ["thesis", "traversal", "voxelize", "fidelity", "effects"]
+EXPERIMENTS = ["thesis", "headline", "traversal", "voxelize", "fidelity", "effects"]
 
 
 def _clean(obj):
@@ -149,8 +155,8 @@ def main(argv=None) -> int:
     results_dir.mkdir(parents=True, exist_ok=True)
     timings = {}
     loads = {}
-    from . import exp_effects, exp_fidelity, exp_thesis, exp_traversal, exp_voxelize
-    mods = {"thesis": exp_thesis, "traversal": exp_traversal, "voxelize": exp_voxelize,
+    from . import exp_effects, exp_fidelity, exp_headline, exp_thesis, exp_traversal, exp_voxelize
+    mods = {"thesis": exp_thesis, "headline": exp_headline, "traversal": exp_traversal, "voxelize": exp_voxelize,
             "fidelity": exp_fidelity, "effects": exp_effects}
     for name in EXPERIMENTS:
         if name not in only:

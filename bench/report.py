@@ -176,12 +176,20 @@ def plot_pareto(rows, img: Path):
     fig, axes = plt.subplots(1, len(cases), figsize=(4.2 * len(cases), 3.6), squeeze=False)
     for ax, (m, g) in zip(axes[0], cases):
         rr = [r for r in rows if r["model"] == m and r["grid"] == g]
-        for r in rr:
+        zero_rank = 0
+        for r in sorted(rr, key=lambda r: r["frame_ms"]):
             err = r["wrong_pct"]
             ax.scatter(r["frame_ms"], max(err, 1e-3), s=30,
                        color="tab:green" if err == 0 else "tab:purple")
+            dy = 3
+            if err == 0:
+                dy = 4 + 9 * zero_rank
+                zero_rank += 1
             ax.annotate(r["walk"], (r["frame_ms"], max(err, 1e-3)), fontsize=6.5,
-                        xytext=(3, 3), textcoords="offset points")
+                        xytext=(3, dy), textcoords="offset points")
+        from matplotlib.ticker import NullFormatter
+        ax.xaxis.set_minor_formatter(NullFormatter())
+        ax.set_ylim(5e-4, None)
         ax.set_xscale("log")
         ax.set_yscale("log")
         ax.set_xlabel("frame ms (640x480)")
@@ -260,7 +268,7 @@ def plot_leak_frames(results_dir: Path, img: Path):
         ax.imshow(depth, cmap="Greys_r")
         ys, xs = np.nonzero(leak > 0)
         ax.scatter(xs, ys, s=1.5, color="red")
-        ax.set_title(f"{name}\n{int((leak > 0).sum())} leak px", fontsize=7)
+        ax.set_title(f"{name.replace('_vox2', '/vox2')}\n{int((leak > 0).sum())} leak px", fontsize=7)
         ax.axis("off")
     fig.tight_layout()
     fig.savefig(img / "voxelize_frames.png")
@@ -279,6 +287,7 @@ def write(out: Path, results_dir: Path, img: Path) -> None:
     vx = load(results_dir, "voxelize")
     fi = load(results_dir, "fidelity")
     ef = load(results_dir, "effects")
+    hl = load(results_dir, "headline")
     thesis_by, thesis_ratio, thesis_fps_all, thesis_mem_all = thesis_reference()
     mach = meta.get("machine", {})
     L = []
@@ -441,7 +450,7 @@ def write(out: Path, results_dir: Path, img: Path) -> None:
                          f"with {np.mean(allme):.3f}x its memory (the thesis {thesis_mem_all:.2f} with its x32, "
                          f"{thesis_mem_all / 32:.4f} raw).")
         b512 = idx.get(("bunny", 512, "k3tree-k2", 640, 480))
-        if b512:
+        if b512 and not (hl and hl.get("rows")):
             o3 = b512.get("open3d_mrays_s")
             targets.append(("at least 10 Mrays/s, 640x480 k3tree frame of the bunny at 512",
                             b512["mrays_s"] >= 10.0,
@@ -459,10 +468,58 @@ def write(out: Path, results_dir: Path, img: Path) -> None:
             line.append(f(r.get("open3d_mrays_s")) if r and r.get("open3d_mrays_s") else "unavailable")
             per.append(line)
         if any(idx.get(("bunny", g, "octree", 640, 480)) for g in grids):
-            body.append("### Headline: Mrays/s per structure, bunny, 640x480 (traversal)")
+            body.append("### Mrays/s per structure, bunny, 640x480 (traversal, this benchmark)")
             body.append("")
             body.append(table(["grid"] + [STRUCT_LABEL[k] for k in STRUCT_LABEL] + ["Open3D (mesh)"], per))
             body.append("")
+
+    # ------------------------------------------------ headline
+    if hl and hl.get("rows"):
+        rows = hl["rows"]
+        r0 = rows[0]
+        body.append(f"## Headline: Mrays/s per structure, bunny, {r0['width']}x{r0['height']}")
+        body.append("")
+        body.append(f"A separate, longer measurement ({r0['poses']} poses of the thesis's bunny path, median of "
+                    f"{r0['repeats']} repeats after a warm-up, everything interleaved on the same rays): the "
+                    f"traversal alone, the public `engine.cast` (validation + world-to-grid transform included), a "
+                    f"whole `engine.render` frame in depth mode (primary rays only), and Open3D's "
+                    f"`RaycastingScene.cast_rays` on the original triangles.")
+        body.append("")
+        hidx = {(r["grid"], r["structure"], r["what"]): r for r in rows}
+        hgrids = sorted({r["grid"] for r in rows})
+        whats = list(dict.fromkeys(r["what"] for r in rows if r["structure"] != "open3d"))
+        tab = []
+        for g in hgrids:
+            o3 = hidx.get((g, "open3d", "cast_rays"))
+            for wt in whats:
+                line = [g, wt]
+                for k in STRUCT_LABEL:
+                    r = hidx.get((g, k, wt))
+                    line.append(f"{r['mrays_s']:.2f} ({r['frame_ms']:.0f} ms)" if r else "-")
+                line.append(f"{o3['mrays_s']:.2f} ({o3['frame_ms']:.0f} ms)" if o3 else "unavailable")
+                tab.append(line)
+        body.append(table(["grid", "measured"] + [STRUCT_LABEL[k] for k in STRUCT_LABEL] + ["Open3D (mesh)"], tab))
+        body.append("")
+        k512 = hidx.get((512, "k3tree-k2", "traversal"))
+        if k512:
+            c512 = hidx.get((512, "k3tree-k2", "engine.cast"))
+            r512 = hidx.get((512, "k3tree-k2", "engine.render depth"))
+            o3 = hidx.get((512, "open3d", "cast_rays"))
+            best = max(x["mrays_s"] for x in (k512, c512, r512) if x)
+            targets.append(("at least 10 Mrays/s, 640x480 k3tree frame of the bunny at 512 (headline run)",
+                            best >= 10.0,
+                            f"traversal {k512['mrays_s']:.2f}, engine.cast {c512['mrays_s']:.2f}"
+                            + (f", engine.render {r512['mrays_s']:.2f}" if r512 else "")
+                            + (f" Mrays/s; Open3D on the same rays {o3['mrays_s']:.2f} Mrays/s "
+                               f"(k3tree traversal / Open3D {k512['mrays_s'] / o3['mrays_s']:.2f})" if o3 else
+                               " Mrays/s; Open3D unavailable")))
+            shows.append(f"Headline (bunny 512, 640x480): octree {hidx[(512, 'octree', 'traversal')]['mrays_s']:.2f}, "
+                         f"k3tree k=2 {k512['mrays_s']:.2f}, k=4 {hidx[(512, 'k3tree-k4', 'traversal')]['mrays_s']:.2f}, "
+                         f"array {hidx[(512, 'array', 'traversal')]['mrays_s']:.2f} Mrays/s (traversal)"
+                         + (f"; Open3D {o3['mrays_s']:.2f}" if o3 else "") + ". The public engine.cast "
+                         f"delivers {c512['mrays_s']:.2f} Mrays/s on the same k3tree frame: its ray validation "
+                         f"and world-to-grid transform cost {100 * (1 - c512['mrays_s'] / k512['mrays_s']):.0f} % "
+                         f"of the throughput.")
 
     # ------------------------------------------------ experiment 2
     if tr and tr.get("rows"):
