@@ -15,6 +15,7 @@ services:
       VOXCAST_MAX_UPLOAD_BYTES: "67108864"
       VOXCAST_MAX_STRUCTURE_BYTES: "1073741824"
       VOXCAST_RENDER_PIXELS: "16777216"         # pixels rendered at once, per worker
+      VOXCAST_MAX_AO_RAYS: "16777216"           # largest width x height x ao of one frame
       # VOXCAST_TOKEN: change-me              # uncomment to require Authorization: Bearer change-me
     volumes:
       - voxcast-data:/data
