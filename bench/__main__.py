@@ -62,7 +62,7 @@ FULL = dict(QUICK, **{
     "vox_repeats": 3,
     "vox_poses": 3,
     "trimesh_max_grid": {"default": 256, "bunny": 1024, "cad-pocket": 1024},
-    "trimesh_timeout": 240,
+    "trimesh_timeout": 420,
     "fidelity_models": ["bunny", "teapot"],
     "fidelity_grids": [64, 128, 256, 512, 1024],
     "effect_grids": [256, 512, 1024],
@@ -186,6 +186,11 @@ def main(argv=None) -> int:
         prev = json.loads(mp.read_text())
         meta["seconds"] = dict(prev.get("seconds", {}), **timings)
         meta["loadavg"] = dict(prev.get("loadavg", {}), **loads)
+        # a partial run adds to the saved study: keep its command and say what was rerun
+        meta["extra_commands"] = prev.get("extra_commands", []) + [f"{command} (at {meta['started']})"]
+        meta["command"] = prev.get("command", command)
+        meta["started"] = prev.get("started", meta["started"])
+        meta["total_seconds"] = prev.get("total_seconds", 0) + meta["total_seconds"]
     mp.write_text(json.dumps(_clean(meta), indent=1))
     (results_dir / "log.txt").write_text("\n".join(log_lines) + "\n")
     report.write(out, results_dir, img_dir)

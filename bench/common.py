@@ -57,7 +57,9 @@ def machine_info() -> dict:
     try:
         rev = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short", "HEAD"],
                              capture_output=True, text=True, timeout=10).stdout.strip()
-        info["git"] = rev or "unknown"
+        dirty = subprocess.run(["git", "-C", str(ROOT), "status", "--porcelain", "--", "engine"],
+                               capture_output=True, text=True, timeout=10).stdout.strip()
+        info["git"] = (rev or "unknown") + (" (engine/ has uncommitted changes)" if dirty else "")
     except (OSError, subprocess.SubprocessError):
         info["git"] = "unknown"
     return info

@@ -299,6 +299,8 @@ def write(out: Path, results_dir: Path, img: Path) -> None:
     L.append(f"- **Command**: `{meta.get('command', '?')}` ({meta.get('mode', '?')} run), "
              f"started {meta.get('started', '?')}, {f(meta.get('total_seconds', 0) / 60, 1)} minutes in all "
              f"({', '.join(f'{k} {v / 60:.1f} min' for k, v in meta.get('seconds', {}).items())}).")
+    for extra in meta.get("extra_commands", []):
+        L.append(f"- **Also run, adding to the results above**: `{extra}`.")
     L.append(f"- **Machine**: {mach.get('nproc')} CPUs ({mach.get('cpu')}), Numba threads "
              f"{mach.get('numba_threads')}, Python {mach.get('python')}, NumPy {mach.get('numpy')}, "
              f"Numba {mach.get('numba')}, trimesh {mach.get('trimesh')}, Open3D {mach.get('open3d')}; "
@@ -386,7 +388,7 @@ def write(out: Path, results_dir: Path, img: Path) -> None:
             hdr = ["model", "grid", "structure", "Mrays/s", "frame ms"]
             if (w, h) == (640, 480):
                 hdr += ["engine.cast Mrays/s", "Open3D Mrays/s", "ours/Open3D"]
-            hdr += ["jumps avg", "jumps max", "memory MiB", "bits/voxel", "internal nodes", "voxels",
+            hdr += ["jumps avg", "jumps max", "ns/jump", "memory MiB", "bits/voxel", "internal nodes", "voxels",
                     "dim", "voxelize s", "build s"]
             if (w, h) == (256, 144):
                 hdr += ["thesis Mrays/s", "thesis jumps", "thesis memory MiB", "thesis internal", "thesis voxels"]
@@ -398,7 +400,8 @@ def write(out: Path, results_dir: Path, img: Path) -> None:
                     o3 = r.get("open3d_mrays_s")
                     line += [f(r.get("cast_mrays_s")), f(o3) if o3 else "unavailable",
                              f(r["mrays_s"] / o3) if o3 else "-"]
-                line += [f(r["jumps_mean_box"], 1), r["jumps_max"], mib(r["memory_bytes"]), f(r["bits_per_voxel"]),
+                nsj = r["frame_ms"] * 1e6 / max(1.0, r["rays"] * r["jumps_mean"])
+                line += [f(r["jumps_mean_box"], 1), r["jumps_max"], f(nsj, 1), mib(r["memory_bytes"]), f(r["bits_per_voxel"]),
                          f(r["internal_nodes"]), f(r["voxels"]), f(r["dimensionality"]), f(r["voxelize_s"]),
                          f(r["build_s"], 3)]
                 if (w, h) == (256, 144):
@@ -412,7 +415,8 @@ def write(out: Path, results_dir: Path, img: Path) -> None:
                 tab.append(line)
             body.append(table(hdr, tab))
             body.append("")
-        body.append("Jumps are averaged over the rays that enter the grid's box (the others take none). "
+        body.append("Jumps are averaged over the rays that enter the grid's box (the others take none); "
+                    "ns/jump = frame wall time / all jumps of the frame (2 threads). "
                     "Thesis columns come from `bench/thesis/output.csv` for the same dataset "
                     "(`menger` is its `cube`; our procedural `city` is a different mesh from the thesis's "
                     "`city`, shown for scale; `city-thesis` is its own city.stl when the run was pointed at "
@@ -449,6 +453,15 @@ def write(out: Path, results_dir: Path, img: Path) -> None:
                          f"average (range {min(allsp):.2f}-{max(allsp):.2f}; the thesis {thesis_fps_all:.2f}) "
                          f"with {np.mean(allme):.3f}x its memory (the thesis {thesis_mem_all:.2f} with its x32, "
                          f"{thesis_mem_all / 32:.4f} raw).")
+        nsj = lambda r: r["frame_ms"] * 1e6 / max(1.0, r["rays"] * r["jumps_mean"])
+        for kk in ("octree", "k3tree-k2"):
+            a, b = idx.get(("bunny", grids[0], kk, 640, 480)), idx.get(("bunny", grids[-1], kk, 640, 480))
+            if a and b and grids[-1] != grids[0]:
+                shows.append(f"Per-step cost grows with the grid: the bunny's {STRUCT_LABEL[kk]} takes "
+                             f"{a['jumps_mean_box']:.1f} jumps a ray at {grids[0]}^3 and {b['jumps_mean_box']:.1f} "
+                             f"at {grids[-1]}^3, but {nsj(a):.0f} vs {nsj(b):.0f} ns of frame time per jump "
+                             f"(memory: {a['memory_bytes'] / 2 ** 20:.2f} vs {b['memory_bytes'] / 2 ** 20:.1f} MiB), "
+                             f"so the time goes into deeper descents and cache misses, not into more steps.")
         b512 = idx.get(("bunny", 512, "k3tree-k2", 640, 480))
         if b512 and not (hl and hl.get("rows")):
             o3 = b512.get("open3d_mrays_s")
@@ -551,14 +564,14 @@ def write(out: Path, results_dir: Path, img: Path) -> None:
             if ex:
                 s = (f"{m} at {g}^3: the exact textbook DDA takes {ex['frame_ms']:.0f} ms a frame; ")
                 if cheaper:
-                    s += "only " + ", ".join(f"{r['walk']} ({r['frame_ms']:.0f} ms, {r['wrong_pct']:.2f} % wrong pixels, "
-                                             f"mean depth error {r['depth_err_mean_vox']:.2f} voxels)" for r in cheaper) + " is cheaper, "
-                    s += "and it pays for that in wrong pixels."
+                    s += "cheaper are " + ", ".join(f"{r['walk']} ({r['frame_ms']:.0f} ms, {r['wrong_pct']:.2f} % wrong pixels, "
+                                             f"mean depth error {r['depth_err_mean_vox']:.2f} voxels)" for r in cheaper) + ", "
+                    s += "each paying for it in wrong pixels and depth."
                 else:
                     s += "no approximate walk is cheaper."
-                fine = [r for k, r in rr.items() if k.startswith("march 0")]
+                fine = [r for k, r in rr.items() if not k.startswith(("exact", "engine")) and r["frame_ms"] >= ex["frame_ms"]]
                 if fine:
-                    s += (" Marching finer than a voxel costs more than the exact walk and is still wrong: "
+                    s += (" Costing more than the exact walk and still wrong: "
                           + ", ".join(f"{r['walk']} {r['frame_ms']:.0f} ms / {r['wrong_pct']:.2f} %" for r in fine) + ".")
                 ea = rr.get("engine array (exact)")
                 if ea:
@@ -579,9 +592,20 @@ def write(out: Path, results_dir: Path, img: Path) -> None:
                     f"trimesh runs in a child process with a time cap "
                     f"({meta.get('config', {}).get('trimesh_timeout', '?')} s); '-' = not run (capped or timed out).")
         body.append("")
+        cfgm = meta.get("config", {})
+
+        def status(r):
+            if r.get("seconds") is not None:
+                return f(r.get("seconds"), 3)
+            if r["method"].startswith("trimesh"):
+                cap = cfgm.get("trimesh_max_grid", {})
+                if r["grid"] > cap.get(r["model"], cap.get("default", 0)):
+                    return "not run (grid cap)"
+                return f"timed out (> {cfgm.get('trimesh_timeout', '?')} s)"
+            return f"not run (> {cfgm.get('sample_max_points', 0) / 1e6:.0f}M points)"
         tab = []
         for r in rows:
-            tab.append([r["model"], r["grid"], r["method"], f(r.get("seconds"), 3), f(r.get("time_vs_engine")),
+            tab.append([r["model"], r["grid"], r["method"], status(r), f(r.get("time_vs_engine")),
                         f(r.get("exact_cells")), f(r.get("cells")), f(r.get("missed_cells")), f(r.get("missed_pct"), 3),
                         f(r.get("added_cells")), f(r.get("pixels_differ_pct"), 3), f(r.get("leak_rays")),
                         f(r.get("leak_pct_of_mesh_hits"), 3)])
@@ -650,8 +674,9 @@ def write(out: Path, results_dir: Path, img: Path) -> None:
             a, b = q[0], q[-1]
             shows.append(f"{m}: from {a['grid']}^3 to {b['grid']}^3 the mean depth error falls from "
                          f"{a['depth_err_mean_pct_extent']:.2f} % to {b['depth_err_mean_pct_extent']:.3f} % of the "
-                         f"model's size (about {b['depth_err_mean_vox']:.1f} voxel at every grid, so it halves with "
-                         f"each doubling) and silhouette IoU rises from {a['silhouette_iou']:.3f} to "
+                         f"model's size ({a['depth_err_mean_vox']:.1f} voxels at {a['grid']}^3, "
+                         f"{b['depth_err_mean_vox']:.1f} at {b['grid']}^3: the conservative shell stops rays early, "
+                         f"most at grazing angles) and silhouette IoU rises from {a['silhouette_iou']:.3f} to "
                          f"{b['silhouette_iou']:.4f}, while the k3tree frame goes from {a['k3_frame_ms']:.0f} to "
                          f"{b['k3_frame_ms']:.0f} ms and its memory from {a['k3_memory_bytes'] / 1024:.0f} KiB to "
                          f"{b['k3_memory_bytes'] / 2 ** 20:.1f} MiB.")
