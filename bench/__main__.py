@@ -36,7 +36,7 @@ QUICK = {
     "vox_poses": 2,
     "vox_resolution": (320, 240),
     "vox_frame_model": "bunny",
-    "trimesh_max_grid": {"default": 256},
+    "trimesh_max_grid": {"default": 256, "cad-pocket": 0},
     "trimesh_timeout": 60,
     "sample_densities": [1, 4, 16],
     "sample_max_points": 60_000_000,
