@@ -75,15 +75,24 @@ def _check_layer() -> None:
 
 
 @contextmanager
-def parallel_section():
-    """Wrap every call of a parallel kernel: serialises launches only on an unsafe layer."""
+def parallel_section(chunksize: int = 0):
+    """Wrap every call of a parallel kernel: serialises launches only on an unsafe layer.
+
+    ``chunksize`` > 0 schedules the kernel's prange dynamically, that many iterations at
+    a time (set from Python: setting it inside a kernel would stop Numba caching it).
+    """
     _check_layer()
-    if _layer_checked and _layer_is_safe:
-        yield
-        return
-    with _launch_lock:
-        yield
-    _check_layer()
+    previous = numba.set_parallel_chunksize(chunksize) if chunksize else None
+    try:
+        if _layer_checked and _layer_is_safe:
+            yield
+        else:
+            with _launch_lock:
+                yield
+            _check_layer()
+    finally:
+        if previous is not None:
+            numba.set_parallel_chunksize(previous)
 
 
 @intrinsic
