@@ -12,7 +12,7 @@ from numba import prange
 
 from .._numba import helper, inline, kernel, parallel_kernel
 from ..dda import exit_cell, inside, start_ray
-from .base import CHUNK, MAX_DEPTH, Structure
+from .base import CHUNK, Structure, new_stack
 
 
 @inline
@@ -59,7 +59,7 @@ def _cast_array(words, keys, n, org, dirs, exclusive, tmax, out_t, out_v, out_j,
     shared_origin = org.shape[0] == 1  # a camera's rays share one origin: pass it once
     m = dirs.shape[0]
     for chunk in prange((m + CHUNK - 1) // CHUNK):
-        stack = np.empty(MAX_DEPTH + 1, np.int64)  # one fixed-size traversal stack per chunk
+        stack = new_stack()  # unused by the dense walk; keeps the kernels alike
         for r in range(chunk * CHUNK, min(m, (chunk + 1) * CHUNK)):
             tm = tmax[r] if per_ray else tmax[0]
             q = 0 if shared_origin else r

@@ -3,12 +3,46 @@ from __future__ import annotations
 
 import numpy as np
 
-from .._numba import kernel
+from .._numba import bit_length64, inline, kernel
 from ..errors import GridError, StructureError
 from ..grid import VoxelGrid
 
 MAX_DEPTH = 16   # deepest tree (k = 2 at 4096 needs 12): the fixed traversal stack's size
 CHUNK = 64       # rays per parallel work item; each item allocates one traversal stack
+
+
+@inline
+def new_stack():
+    """A traversal stack: node slots for every depth, then the saved entry of the last ray.
+
+    Consecutive rays of a chunk (neighbouring pixels, or the AO rays of one pixel) start
+    in the same or a neighbouring cell, so a ray resumes the previous ray's path from the
+    root instead of descending again: slots [-4:-1] keep the previous ray's first cell and
+    slot [-1] how deep the stack still holds that cell's path (-1: nothing kept).
+    """
+    stack = np.empty(MAX_DEPTH + 5, np.int64)
+    stack[0] = 0          # the root (node 0 / the group at bit 0)
+    stack[MAX_DEPTH + 4] = -1
+    return stack
+
+
+@inline
+def resume_depth(stack, ix, iy, iz, depth, kbits):
+    """Deepest stack level valid for a ray starting in cell (ix, iy, iz)."""
+    kept = stack[MAX_DEPTH + 4]
+    if kept < 0:
+        return 0
+    hb = bit_length64((ix ^ stack[MAX_DEPTH + 1]) | (iy ^ stack[MAX_DEPTH + 2])
+                      | (iz ^ stack[MAX_DEPTH + 3]))
+    return min(kept, depth - ((hb + kbits - 1) >> (kbits - 1)))  # kbits is 1 or 2
+
+
+@inline
+def keep_entry(stack, ix, iy, iz, valid_depth):
+    stack[MAX_DEPTH + 1] = ix
+    stack[MAX_DEPTH + 2] = iy
+    stack[MAX_DEPTH + 3] = iz
+    stack[MAX_DEPTH + 4] = valid_depth
 
 
 @kernel

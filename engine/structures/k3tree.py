@@ -23,7 +23,8 @@ from .._numba import bit_length64, helper, inline, kernel, parallel_kernel
 from ..bitvector import BitVector, bit_rank, get_bit, rank1
 from ..dda import inside, leave_empty, start_ray
 from ..errors import StructureError
-from .base import CHUNK, MAX_DEPTH, Structure, level_codes, morton_codes
+from .base import (CHUNK, MAX_DEPTH, Structure, keep_entry, level_codes, morton_codes,
+                   new_stack, resume_depth)
 from .octree import tree_depth
 
 
@@ -43,32 +44,45 @@ def trace_k3(tw, ts, tb, lw, ls, lb, len_t, kbits, depth, n, ox, oy, oz, dx, dy,
         return np.inf, -1, -1, -1, -1, jumps, -1
     group = np.int64(1) << (3 * kbits)
     mask = (1 << kbits) - 1
-    stack[0] = 0
-    dep = 0
+    dep = resume_depth(stack, ix, iy, iz, depth, kbits)
+    ex = ix; ey = iy; ez = iz
     px = ix; py = iy; pz = iz
+    low = depth
+    first = True
+    hit = False
+    q = np.int64(0)
     while True:
         jumps += 1
         # climb to the deepest node on the stack that also holds the new cell
         hb = bit_length64((ix ^ px) | (iy ^ py) | (iz ^ pz))
-        dep = min(dep, depth - (hb + kbits - 1) // kbits)
+        dep = min(dep, depth - ((hb + kbits - 1) >> (kbits - 1)))  # kbits is 1 or 2: no division
+        low = min(low, dep) if not first else low
         px = ix; py = iy; pz = iz
         while True:
             sh = kbits * (depth - dep - 1)
             p = stack[dep] + _digit(ix, iy, iz, sh, kbits, mask)
             if dep == depth - 1:
                 q = p - len_t
-                if get_bit(lw, q):
-                    return t * tscale, ix, iy, iz, rank1(lw, ls, lb, q), jumps, face
+                hit = get_bit(lw, q) == 1
                 break
             bit, rank = bit_rank(tw, ts, tb, p)
             if not bit:
                 break
             dep += 1
             stack[dep] = rank * group
+        if first:
+            low = dep
+            first = False
+        if hit:
+            break
         t, ix, iy, iz, tbx, tby, tbz, face = leave_empty(ox, oy, oz, dx, dy, dz, vx, vy, vz,
                                                          ix, iy, iz, tbx, tby, tbz, 1 << sh, n)
         if t >= tmax or not inside(ix, iy, iz, n):
-            return np.inf, -1, -1, -1, -1, jumps, -1
+            break
+    keep_entry(stack, ex, ey, ez, low)
+    if hit:
+        return t * tscale, ix, iy, iz, rank1(lw, ls, lb, q), jumps, face
+    return np.inf, -1, -1, -1, -1, jumps, -1
 
 
 @parallel_kernel
@@ -78,7 +92,7 @@ def _cast_k3(tw, ts, tb, lw, ls, lb, len_t, kbits, depth, n, org, dirs, exclusiv
     shared_origin = org.shape[0] == 1  # a camera's rays share one origin: pass it once
     m = dirs.shape[0]
     for chunk in prange((m + CHUNK - 1) // CHUNK):
-        stack = np.empty(MAX_DEPTH + 1, np.int64)  # one fixed-size traversal stack per chunk
+        stack = new_stack()  # one fixed-size traversal stack per chunk, reused ray to ray
         for r in range(chunk * CHUNK, min(m, (chunk + 1) * CHUNK)):
             tm = tmax[r] if per_ray else tmax[0]
             q = 0 if shared_origin else r

@@ -17,7 +17,8 @@ from numba import prange
 
 from .._numba import bit_length64, helper, inline, kernel, parallel_kernel
 from ..dda import inside, leave_empty, start_ray
-from .base import CHUNK, MAX_DEPTH, Structure, level_codes, morton_codes
+from .base import (CHUNK, Structure, keep_entry, level_codes, morton_codes, new_stack,
+                   resume_depth)
 
 
 
@@ -29,13 +30,18 @@ def trace_octree(children, depth, n, ox, oy, oz, dx, dy, dz, exclusive, tmax, st
     jumps = 0
     if not ok or t >= tmax:
         return np.inf, -1, -1, -1, -1, jumps, -1
-    stack[0] = 0
-    dep = 0
+    dep = resume_depth(stack, ix, iy, iz, depth, 1)
+    ex = ix; ey = iy; ez = iz
     px = ix; py = iy; pz = iz
+    low = depth
+    first = True
+    hit = False
+    c = np.int32(-1)
     while True:
         jumps += 1
         # climb to the deepest node on the stack that also holds the new cell
         dep = min(dep, depth - bit_length64((ix ^ px) | (iy ^ py) | (iz ^ pz)))
+        low = min(low, dep) if not first else low
         px = ix; py = iy; pz = iz
         node = stack[dep]
         while True:
@@ -45,14 +51,24 @@ def trace_octree(children, depth, n, ox, oy, oz, dx, dy, dz, exclusive, tmax, st
             if c < 0:
                 break
             if sh == 0:
-                return t * tscale, ix, iy, iz, np.int64(c), jumps, face
+                hit = True
+                break
             dep += 1
             stack[dep] = c
             node = c
+        if first:
+            low = dep
+            first = False
+        if hit:
+            break
         t, ix, iy, iz, tbx, tby, tbz, face = leave_empty(ox, oy, oz, dx, dy, dz, vx, vy, vz,
                                                          ix, iy, iz, tbx, tby, tbz, 1 << sh, n)
         if t >= tmax or not inside(ix, iy, iz, n):
-            return np.inf, -1, -1, -1, -1, jumps, -1
+            break
+    keep_entry(stack, ex, ey, ez, low)
+    if hit:
+        return t * tscale, ix, iy, iz, np.int64(c), jumps, face
+    return np.inf, -1, -1, -1, -1, jumps, -1
 
 
 @parallel_kernel
@@ -61,7 +77,7 @@ def _cast_octree(children, depth, n, org, dirs, exclusive, tmax, out_t, out_v, o
     shared_origin = org.shape[0] == 1  # a camera's rays share one origin: pass it once
     m = dirs.shape[0]
     for chunk in prange((m + CHUNK - 1) // CHUNK):
-        stack = np.empty(MAX_DEPTH + 1, np.int64)  # one fixed-size traversal stack per chunk
+        stack = new_stack()  # one fixed-size traversal stack per chunk, reused ray to ray
         for r in range(chunk * CHUNK, min(m, (chunk + 1) * CHUNK)):
             tm = tmax[r] if per_ray else tmax[0]
             q = 0 if shared_origin else r
