@@ -15,8 +15,11 @@ def test_camera_rays_row_major_unit():
     top_left, bottom_right = d[0], d[-1]
     assert top_left[0] < 0 and top_left[1] > 0      # left and up
     assert bottom_right[0] > 0 and bottom_right[1] < 0
-    np.testing.assert_allclose(d[[1, 2]].mean(axis=0) / np.linalg.norm(d[[1, 2]].mean(axis=0)),
-                               d[[5, 6]].mean(0) * 0 + d[[1, 2]].mean(0) / np.linalg.norm(d[[1, 2]].mean(0)))
+    # mirror symmetry about the view axis: left/right and top/bottom pixels
+    np.testing.assert_allclose(d[0] * [-1, 1, 1], d[3], atol=1e-15)
+    np.testing.assert_allclose(d[0] * [1, -1, 1], d[8], atol=1e-15)
+    # fov 90: the top edge of the frame is at 45 degrees (pixel centres just inside it)
+    assert 0.0 < np.degrees(np.arctan2(d[1, 1], -d[1, 2])) < 45.0
     centre = d[[4, 5, 6, 7]].mean(axis=0)  # middle row
     assert centre[2] < 0 and abs(centre[0]) < 1e-12
 
@@ -36,7 +39,7 @@ def test_camera_errors(kwargs, msg):
 
 
 @pytest.mark.parametrize("name,n", [("models/bunny.stl", 64), ("models/teapot.stl", 128),
-                                    ("tests/data/Spider_binary.stl", 64), ("models/menger.stl", 81 and 64)])
+                                    ("tests/data/Spider_binary.stl", 64), ("models/menger.stl", 64)])
 def test_structures_give_identical_frames(name, n):
     root = __import__("pathlib").Path(__file__).parents[2]
     mesh = engine.load_mesh(root / name)
