@@ -457,11 +457,14 @@ def write(out: Path, results_dir: Path, img: Path) -> None:
         for kk in ("octree", "k3tree-k2"):
             a, b = idx.get(("bunny", grids[0], kk, 640, 480)), idx.get(("bunny", grids[-1], kk, 640, 480))
             if a and b and grids[-1] != grids[0]:
-                shows.append(f"Per-step cost grows with the grid: the bunny's {STRUCT_LABEL[kk]} takes "
-                             f"{a['jumps_mean_box']:.1f} jumps a ray at {grids[0]}^3 and {b['jumps_mean_box']:.1f} "
-                             f"at {grids[-1]}^3, but {nsj(a):.0f} vs {nsj(b):.0f} ns of frame time per jump "
-                             f"(memory: {a['memory_bytes'] / 2 ** 20:.2f} vs {b['memory_bytes'] / 2 ** 20:.1f} MiB), "
-                             f"so the time goes into deeper descents and cache misses, not into more steps.")
+                grows = nsj(b) > 1.1 * nsj(a)
+                shows.append(f"The bunny's {STRUCT_LABEL[kk]} at 640x480 takes {a['jumps_mean_box']:.1f} jumps a ray "
+                             f"at {grids[0]}^3 and {b['jumps_mean_box']:.1f} at {grids[-1]}^3, at {nsj(a):.0f} and "
+                             f"{nsj(b):.0f} ns of frame time per jump (2 threads; memory "
+                             f"{a['memory_bytes'] / 2 ** 20:.2f} vs {b['memory_bytes'] / 2 ** 20:.1f} MiB): "
+                             + ("each step also gets dearer with the grid (likely deeper descents and cache misses)."
+                                if grows else "the frame gets slower because rays take more steps, not because a "
+                                "step gets dearer."))
         b512 = idx.get(("bunny", 512, "k3tree-k2", 640, 480))
         if b512 and not (hl and hl.get("rows")):
             o3 = b512.get("open3d_mrays_s")
@@ -674,9 +677,9 @@ def write(out: Path, results_dir: Path, img: Path) -> None:
             a, b = q[0], q[-1]
             shows.append(f"{m}: from {a['grid']}^3 to {b['grid']}^3 the mean depth error falls from "
                          f"{a['depth_err_mean_pct_extent']:.2f} % to {b['depth_err_mean_pct_extent']:.3f} % of the "
-                         f"model's size ({a['depth_err_mean_vox']:.1f} voxels at {a['grid']}^3, "
-                         f"{b['depth_err_mean_vox']:.1f} at {b['grid']}^3: the conservative shell stops rays early, "
-                         f"most at grazing angles) and silhouette IoU rises from {a['silhouette_iou']:.3f} to "
+                         f"model's size (in voxels: mean {a['depth_err_mean_vox']:.1f} and p95 "
+                         f"{a['depth_err_p95'] / a['voxel_size']:.1f} at {a['grid']}^3, mean {b['depth_err_mean_vox']:.1f} "
+                         f"and p95 {b['depth_err_p95'] / b['voxel_size']:.1f} at {b['grid']}^3) and silhouette IoU rises from {a['silhouette_iou']:.3f} to "
                          f"{b['silhouette_iou']:.4f}, while the k3tree frame goes from {a['k3_frame_ms']:.0f} to "
                          f"{b['k3_frame_ms']:.0f} ms and its memory from {a['k3_memory_bytes'] / 1024:.0f} KiB to "
                          f"{b['k3_memory_bytes'] / 2 ** 20:.1f} MiB.")
