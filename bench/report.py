@@ -635,9 +635,9 @@ def write(out: Path, results_dir: Path, img: Path) -> None:
                                 f"ours {ours['seconds']:.3f} s, trimesh {tm['seconds']:.2f} s ({sp:.1f}x); "
                                 f"ours missed {ours['missed_cells']} cells, trimesh missed {tm['missed_cells']:,} "
                                 f"({tm['missed_pct']:.2f} %), leak rays {tm['leak_rays']}"))
-            elif tm:
+            elif tm and not status(tm).startswith("not run"):
                 targets.append((f"voxelize at 256 at least 10x faster than trimesh ({m})", None,
-                                "trimesh did not finish within its cap"))
+                                f"trimesh {status(tm)}"))
         for r in rows:
             if r["method"].startswith("point") and r.get("leak_rays"):
                 shows.append(f"Point sampling at {r['method'].split()[-1]} leaks {r['leak_rays']} rays through "
