@@ -5,7 +5,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ._numba import parallel_section
+from numba import prange
+
+from ._numba import kernel, parallel_kernel, parallel_section
 from .errors import RayError
 from .structures.base import Structure
 
@@ -41,23 +43,36 @@ def _as_rays(a, what: str) -> np.ndarray:
     return np.ascontiguousarray(arr)
 
 
+@kernel
+def _first_bad_ray(o, d):
+    """(index, reason) of the first bad ray: 1 non-finite origin, 2 non-finite direction,
+    3 all-zero direction; (-1, 0) when every ray is fine. One pass, no temporaries."""
+    shared = o.shape[0] == 1
+    for r in range(d.shape[0]):
+        q = 0 if shared else r
+        if not (np.isfinite(o[q, 0]) and np.isfinite(o[q, 1]) and np.isfinite(o[q, 2])):
+            return r, 1
+        dx = d[r, 0]; dy = d[r, 1]; dz = d[r, 2]
+        if not (np.isfinite(dx) and np.isfinite(dy) and np.isfinite(dz)):
+            return r, 2
+        if dx == 0.0 and dy == 0.0 and dz == 0.0:
+            return r, 3
+    return -1, 0
+
+
+_BAD_RAY = {1: "a NaN or infinite origin", 2: "a NaN or infinite direction",
+            3: "an all-zero direction"}
+
+
 def check_rays(origins, directions) -> tuple[np.ndarray, np.ndarray]:
+    """Validated float64 (n, 3) rays; origins may be one (1, 3) origin shared by all."""
     o = _as_rays(origins, "origins")
     d = _as_rays(directions, "directions")
-    if o.shape != d.shape:
-        if o.shape[0] == 1:
-            o = np.ascontiguousarray(np.broadcast_to(o, d.shape))
-        else:
-            raise RayError(f"origins {o.shape} and directions {d.shape} differ in shape")
-    bad_o = ~np.isfinite(o).all(axis=1)
-    if bad_o.any():
-        raise RayError(f"ray {int(np.flatnonzero(bad_o)[0])} has a NaN or infinite origin")
-    bad_d = ~np.isfinite(d).all(axis=1)
-    if bad_d.any():
-        raise RayError(f"ray {int(np.flatnonzero(bad_d)[0])} has a NaN or infinite direction")
-    zero = ~d.any(axis=1)
-    if zero.any():
-        raise RayError(f"ray {int(np.flatnonzero(zero)[0])} has an all-zero direction")
+    if o.shape != d.shape and o.shape[0] != 1:
+        raise RayError(f"origins {o.shape} and directions {d.shape} differ in shape")
+    index, reason = _first_bad_ray(o, d)
+    if index >= 0:
+        raise RayError(f"ray {index} has {_BAD_RAY[reason]}")
     return o, d
 
 
@@ -79,14 +94,28 @@ def cast_grid_rays(s: Structure, org: np.ndarray, dirs: np.ndarray, exclusive: b
     return hits
 
 
+@parallel_kernel
+def _world_to_grid(o, d, origin, size, out_o, out_d):
+    for r in prange(d.shape[0]):
+        for a in range(3):
+            out_d[r, a] = d[r, a] / size
+    for r in prange(o.shape[0]):
+        for a in range(3):
+            out_o[r, a] = (o[r, a] - origin[a]) / size
+
+
 def to_grid(s: Structure, origins: np.ndarray, directions: np.ndarray):
+    """Rays in the structure's grid coordinates (same t: o + t d maps linearly)."""
     g = s.grid
     if g.voxel_size == 1.0 and not g.origin.any():
         return origins, directions
-    org = np.ascontiguousarray((origins - g.origin) / g.voxel_size)
-    dirs = np.ascontiguousarray(directions / g.voxel_size)
-    if not np.isfinite(org).all() or not dirs.any(axis=1).all() or not np.isfinite(dirs).all():
-        raise RayError("rays do not fit the grid's coordinates (overflow or underflow)")
+    org = np.empty_like(origins)
+    dirs = np.empty_like(directions)
+    with parallel_section():
+        _world_to_grid(origins, directions, g.origin, g.voxel_size, org, dirs)
+    index, _ = _first_bad_ray(org, dirs)
+    if index >= 0:
+        raise RayError(f"ray {index} does not fit the grid's coordinates (overflow or underflow)")
     return org, dirs
 
 
