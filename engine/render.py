@@ -190,10 +190,16 @@ def render(s: Structure, cam: Camera, mode: str = "shaded", scene: Scene | None 
 def _shade(s, scene, cam, org, dirs, hits, idx, rays, secondary_jumps):
     """Colour of the hit pixels under the scene's enabled effects (one pass per effect)."""
     effects = scene.effects()
+    if not effects:  # primary only: flat albedo times the ambient term, nothing else to compute
+        flat = np.asarray(scene.color, dtype=np.float64) * float(scene.ambient)
+        return np.broadcast_to(np.round(flat).astype(np.uint8), (len(idx), 3)), effects
     t = hits.t[idx]
     voxel = hits.voxel[idx]
     face = hits.face[idx]
-    n, axis = _normals(s, hits, dirs, idx, scene.smooth_normals)
+    if scene.lights:
+        n, axis = _normals(s, hits, dirs, idx, scene.smooth_normals)
+    else:  # AO or fog alone need no shading normal; AO only uses the entry face's axis
+        n, axis = None, np.maximum(face, 0).astype(np.int64)
     dirs = dirs[idx]
     light = np.zeros(len(idx))
     grid = s.grid
