@@ -123,15 +123,20 @@ def _first_exit(tbx, tby, tbz, dx, dy, dz):
     cell *at* that time is a new one, i.e. a positive-direction axis leaves now.
     """
     tx = min(tbx, tby, tbz)
-    face = 0
-    if tby == tx:
-        face = 1
-    if tbz == tx:
-        face = 2
-    if tbx == tx:
-        face = 0
     inclusive = (tbx == tx and dx > 0.0) or (tby == tx and dy > 0.0) or (tbz == tx and dz > 0.0)
-    return tx, face, inclusive
+    return tx, _tied_axis(tbx, tby, tbz, tx), inclusive
+
+
+@inline
+def _tied_axis(tx, ty, tz, t):
+    """The axis whose crossing time is t: x wins ties, then z, then y."""
+    if tx == t:
+        return 0
+    if tz == t:
+        return 2
+    if ty == t:
+        return 1
+    return 0
 
 
 @inline
@@ -229,13 +234,7 @@ def enter_grid(ox, oy, oz, dx, dy, dz, vx, vy, vz, n, exclusive):
     t = max(tx, ty, tz, 0.0)
     face = -1
     if (ox < 0.0 or ox >= n) or (oy < 0.0 or oy >= n) or (oz < 0.0 or oz >= n):
-        face = 0
-        if ty == t:
-            face = 1
-        if tz == t:
-            face = 2
-        if tx == t:
-            face = 0
+        face = _tied_axis(tx, ty, tz, t)
     # entering through the top plane n of an axis puts the ray inside only just after t
     inclusive = not ((negx and tx == t) or (negy and ty == t) or (negz and tz == t))
     if exclusive and t == 0.0:
