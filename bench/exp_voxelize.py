@@ -31,7 +31,7 @@ import numpy as np
 from numba import prange
 
 import engine
-from engine.voxelize import mesh_to_grid_transform
+from engine import grid_transform
 
 from .common import (ROOT, MeshRaycaster, Model, median, path_poses, pose_rays, progress,
                      rotate_x_minus_90)
@@ -149,7 +149,7 @@ def run(cfg, models, log) -> dict:
     for model, n in cases:
         bar.set_postfix_str(f"{model.name} {n}")
         mesh = model.mesh
-        origin, vs = mesh_to_grid_transform(mesh.bounds, n)
+        origin, vs = grid_transform(mesh.bounds, n)
         tris = np.ascontiguousarray((mesh.triangles - origin) / vs)
         # ours: warm-up, then median
         engine.voxelize(mesh, n)

@@ -1,20 +1,25 @@
-"""voxcast engine: exact voxelization, three voxel structures, exact ray casting, frames."""
+"""voxcast engine: exact voxelization, voxel structures, exact ray casting, frames."""
 from __future__ import annotations
 
 from . import _numba  # noqa: F401  (threading layer set before any parallel kernel)
 from .camera import Camera
-from .cast import Hits, cast
+from .cast import Hits, cast, cast_grid, grid_rays
+from .effects import PASSES, RAY_KINDS, RAY_TITLES, Pass
 from .errors import (CameraError, GridError, MeshError, RayError, SceneError, StructureError,
                      VoxcastError)
-from .grid import VoxelGrid
+from .grid import MAX_RESOLUTION, VoxelGrid
 from .mesh import Mesh, load_mesh
 from .render import MODES, Frame, render
-from .scene import Light, Scene
-from .structures import KINDS, build, estimate_bytes
-from .voxelize import voxelize
+from .scene import SCENE_PARAMS, Light, Scene
+from .structures import KINDS, Structure, Variant, build, estimate_bytes, register, variant, variants
+from .voxelize import voxelize, grid_transform
+from .warmup import warm_up
 
 __version__ = "0.1.0"
 
-__all__ = ["load_mesh", "Mesh", "voxelize", "VoxelGrid", "build", "estimate_bytes", "KINDS",
-           "cast", "Hits", "Camera", "render", "Frame", "MODES", "Scene", "Light", "MeshError", "GridError", "StructureError", "RayError",
-           "CameraError", "SceneError", "VoxcastError", "__version__"]
+__all__ = ["load_mesh", "Mesh", "voxelize", "grid_transform", "VoxelGrid", "MAX_RESOLUTION", "build",
+           "estimate_bytes", "KINDS", "Structure", "Variant", "variants", "variant", "register",
+           "cast", "cast_grid", "grid_rays", "Hits", "Camera", "render", "Frame", "MODES", "Scene", "Light",
+           "SCENE_PARAMS", "PASSES", "Pass", "RAY_KINDS", "RAY_TITLES", "warm_up",
+           "MeshError", "GridError", "StructureError", "RayError", "CameraError", "SceneError",
+           "VoxcastError", "__version__"]

@@ -7,19 +7,14 @@ import numpy as np
 from numba import prange
 
 from ._numba import parallel_kernel
+from ._validate import finite_vector
 from .errors import CameraError
 
 MAX_SIDE = 16384
 
 
 def _vec3(v, what: str) -> np.ndarray:
-    try:
-        a = np.asarray(v, dtype=np.float64).reshape(3)
-    except (TypeError, ValueError):
-        raise CameraError(f"{what} must be three numbers, got {v!r}") from None
-    if not np.isfinite(a).all():
-        raise CameraError(f"{what} must be finite, got {a.tolist()}")
-    return a
+    return finite_vector(v, what, CameraError)
 
 
 class Camera:

@@ -78,11 +78,11 @@ def check_rays(origins, directions) -> tuple[np.ndarray, np.ndarray]:
 
 def cast_grid_rays(s: Structure, org: np.ndarray, dirs: np.ndarray, exclusive: bool = False,
                    tmax=None) -> Hits:
-    """Cast rays already in grid coordinates (no validation: callers made them).
+    """Cast rays already in grid coordinates (no validation: the engine's own callers made them).
 
     ``exclusive`` starts each ray just after its origin (secondary rays leaving a face);
     ``tmax`` (scalar or per ray) reports only hits with t < tmax. ``org`` may be a single
-    (1, 3) origin shared by every ray.
+    (1, 3) origin shared by every ray. Cost: O(jumps) per ray, 33 bytes of output a ray.
     """
     m = dirs.shape[0]
     tmax = np.atleast_1d(np.asarray(np.inf if tmax is None else tmax, dtype=np.float64))
@@ -90,7 +90,7 @@ def cast_grid_rays(s: Structure, org: np.ndarray, dirs: np.ndarray, exclusive: b
                 np.empty(m, np.int64), np.empty(m, np.int8))
     # dynamic scheduling, 4 chunks of 64 rays at a time: a frame's work follows the image
     with parallel_section(chunksize=4):
-        s._trace(org, dirs, bool(exclusive), tmax, (hits.t, hits.voxel, hits.jumps, hits.attribute, hits.face))
+        s.trace(org, dirs, bool(exclusive), tmax, hits)
     return hits
 
 
@@ -119,6 +119,36 @@ def to_grid(s: Structure, origins: np.ndarray, directions: np.ndarray):
     return org, dirs
 
 
+def _check_structure(s) -> None:
+    if not isinstance(s, Structure):
+        raise RayError(f"cast needs a structure from engine.build, got {type(s).__name__}")
+
+
+def grid_rays(s: Structure, origins, directions) -> tuple[np.ndarray, np.ndarray]:
+    """World rays, validated, in the structure's grid coordinates (the same t along them).
+
+    The result can be cast many times with :func:`cast_grid` (a benchmark times the
+    traversal alone this way). ``origins`` may be one origin shared by every ray.
+    """
+    _check_structure(s)
+    o, d = check_rays(origins, directions)
+    return to_grid(s, o, d)
+
+
+def cast_grid(s: Structure, origins, directions, exclusive: bool = False, tmax=None,
+              validate: bool = True) -> Hits:
+    """First hits of rays given in grid coordinates (cell (i, j, k) is [i, i+1) x ...).
+
+    What :func:`cast` does after its world-to-grid transform; ``exclusive`` and ``tmax`` as
+    for secondary rays (see ``cast_grid_rays``). ``validate=False`` skips the one-pass ray
+    check for rays that came from :func:`grid_rays`.
+    """
+    _check_structure(s)
+    if validate:
+        origins, directions = check_rays(origins, directions)
+    return cast_grid_rays(s, origins, directions, exclusive, tmax)
+
+
 def cast(s: Structure, origins, directions) -> Hits:
     """First occupied cell along each ray ``o + t*d`` (world coordinates, t >= 0).
 
@@ -126,8 +156,5 @@ def cast(s: Structure, origins, directions) -> Hits:
     the origin lies in an occupied cell. Every structure returns the same t and voxel.
     Raises :class:`RayError` naming the first ray with a zero, NaN or infinite component.
     """
-    if not isinstance(s, Structure):
-        raise RayError(f"cast needs a structure from engine.build, got {type(s).__name__}")
-    o, d = check_rays(origins, directions)
-    org, dirs = to_grid(s, o, d)
+    org, dirs = grid_rays(s, origins, directions)
     return cast_grid_rays(s, org, dirs)

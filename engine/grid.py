@@ -10,6 +10,7 @@ from __future__ import annotations
 import numpy as np
 
 from .errors import GridError
+from .morton import level_codes, morton_codes, tree_depth
 
 MAX_RESOLUTION = 4096
 
@@ -25,6 +26,24 @@ def check_resolution(resolution) -> int:
     return n
 
 
+def as_cells(coords) -> np.ndarray:
+    """``coords`` as a C-contiguous int64 (m, 3) array of integer cells (one cell may be a (3,)).
+
+    Raises GridError for another shape or non-integer values; the range is the caller's check.
+    """
+    c = np.asarray(coords)
+    if c.size == 0:
+        return np.zeros((0, 3), dtype=np.int64)
+    if c.ndim == 1 and c.shape[0] == 3:
+        c = c[None, :]
+    if c.ndim != 2 or c.shape[1] != 3:
+        raise GridError(f"coords must have shape (m, 3), got {c.shape}")
+    if not np.issubdtype(c.dtype, np.integer):
+        if not np.issubdtype(c.dtype, np.number) or not np.all(np.isfinite(c)) or np.any(c != np.round(c)):
+            raise GridError("coords must be integers")
+    return np.ascontiguousarray(c, dtype=np.int64)
+
+
 def linear_keys(coords: np.ndarray, n: int) -> np.ndarray:
     c = coords.astype(np.int64)
     return (c[:, 0] * n + c[:, 1]) * n + c[:, 2]
@@ -37,13 +56,9 @@ class VoxelGrid:
                  _sorted=False):
         n = check_resolution(resolution)
         coords = np.asarray(coords)
-        if coords.size == 0:
-            coords = np.zeros((0, 3), dtype=np.int32)
-        if coords.ndim != 2 or coords.shape[1] != 3:
+        if coords.ndim != 2 and coords.size:  # a grid takes (m, 3) only, not one bare cell
             raise GridError(f"coords must have shape (m, 3), got {coords.shape}")
-        if not np.issubdtype(coords.dtype, np.integer):
-            if not np.all(np.isfinite(coords)) or np.any(coords != np.round(coords)):
-                raise GridError("coords must be integers")
+        coords = as_cells(coords)
         if coords.size and (coords.min() < 0 or coords.max() >= n):
             raise GridError(f"coords must lie in [0, {n}), got values in "
                             f"[{coords.min()}, {coords.max()}]")
@@ -97,9 +112,6 @@ class VoxelGrid:
         """
         cache = self.__dict__.setdefault("_node_counts", {})
         if kbits not in cache:
-            from .structures.base import level_codes, morton_codes
-            from .structures.octree import tree_depth
-
             depth = tree_depth(self.resolution, kbits)
             codes = np.sort(morton_codes(self.coords, kbits, depth))
             cache[kbits] = [len(c) for c in level_codes(codes, kbits, depth)]

@@ -1,8 +1,9 @@
 """Scenes: what a shaded frame simulates beyond its primary rays.
 
 Every effect is off unless the scene asks for it, and an effect that is off is never
-run: the renderer executes one pass per enabled effect (shadow rays, AO rays, fog...)
-and skips the others entirely, so there is no per-pixel test of disabled effects.
+run: the renderer executes one pass per enabled effect (``engine.effects.PASSES``:
+shadow rays, AO rays, fog...) and skips the others entirely, so there is no per-pixel
+test of disabled effects.
 """
 from __future__ import annotations
 
@@ -11,17 +12,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from . import effects as _effects
+from ._validate import finite_vector
 from .errors import SceneError
 
 
-def _vec(v, what, n=3):
-    try:
-        a = np.asarray(v, dtype=np.float64).reshape(n)
-    except (TypeError, ValueError):
-        raise SceneError(f"{what} must be {n} numbers, got {v!r}") from None
-    if not np.isfinite(a).all():
-        raise SceneError(f"{what} must be finite")
-    return a
+def _vec(v, what):
+    return finite_vector(v, what, SceneError)
 
 
 def _rgb(v, what):
@@ -91,7 +88,11 @@ class Scene:
             raise SceneError(f"ao_radius must be a positive number of voxels, got {self.ao_radius!r}")
         if self.fog is not None:
             try:
-                density, fog_color = self.fog
+                # a bare density fogs towards the background colour
+                if isinstance(self.fog, bool):
+                    raise TypeError
+                density, fog_color = ((self.fog, self.background) if isinstance(self.fog, (int, float))
+                                      else self.fog)
                 density = float(density)
             except (TypeError, ValueError):
                 raise SceneError("fog must be (density, (r, g, b))") from None
@@ -103,19 +104,26 @@ class Scene:
         object.__setattr__(self, "smooth_normals", bool(self.smooth_normals))
 
     def effects(self) -> list[str]:
-        """The effects a shaded frame of this scene runs, in order."""
-        out = []
-        if self.lights:
-            out.append("lambert")
-            if self.smooth_normals:
-                out.append("smooth_normals")
-            if any(l.shadows for l in self.lights):
-                out.append("shadows")
-        if self.ao_samples > 0 and self.ambient > 0:
-            out.append("ao")
-        if self.fog is not None and self.fog[0] > 0:
-            out.append("fog")
-        return out
+        """The effects (passes) a shaded frame of this scene runs, in order."""
+        return [p.name for p in _effects.enabled(self)]
+
+    def rays_per_hit(self) -> dict[str, int]:
+        """Upper bound of the secondary rays a shaded frame casts per hit pixel, by kind."""
+        return _effects.rays_per_hit(self)
+
+    @classmethod
+    def with_every_effect(cls) -> "Scene":
+        """A scene that runs every pass (warm-up compiles each pass's kernels with it)."""
+        return cls(lights=(Light(direction=(0, -1, 0), shadows=True), Light(), Light(position=(0.5, 2.0, 0.5),
+                                                                                     shadows=True)),
+                   ao_samples=1, fog=(1.0, (255, 255, 255)))
 
 
 DEFAULT_SCENE = Scene()
+
+#: a scene's request parameters (the service's names) -> the Scene field each sets: the
+#: scene-wide ones, then each pass's own (engine.effects.PASSES)
+SCENE_PARAMS: dict[str, str] = {"lights": "lights", "ambient": "ambient", "background": "background",
+                                "color": "color"}
+for _p in _effects.PASSES:
+    SCENE_PARAMS.update(_p.params)

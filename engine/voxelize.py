@@ -283,8 +283,10 @@ def keys_to_coords(keys: np.ndarray, n: int) -> np.ndarray:
     return coords
 
 
-def mesh_to_grid_transform(bounds: np.ndarray, resolution: int):
-    """(origin, voxel_size) that scale the mesh uniformly so its longest side spans the grid."""
+def grid_transform(bounds, resolution: int) -> tuple[np.ndarray, float]:
+    """(origin, voxel_size) of the grid ``voxelize`` lays over a mesh with these bounds: the
+    mesh scaled uniformly so its longest side spans the grid, its lower corner at cell 0."""
+    bounds = np.asarray(bounds, dtype=np.float64).reshape(2, 3)
     lo, hi = np.asarray(bounds[0], float), np.asarray(bounds[1], float)
     extent = float((hi - lo).max())
     if not extent > 0 or not math.isfinite(extent):
@@ -302,7 +304,7 @@ def voxelize(mesh: Mesh, resolution: int) -> VoxelGrid:
         raise GridError(f"voxelize needs an engine.Mesh, got {type(mesh).__name__}")
     n = check_resolution(resolution)
     t0 = time.perf_counter()
-    origin, voxel_size = mesh_to_grid_transform(mesh.bounds, n)
+    origin, voxel_size = grid_transform(mesh.bounds, n)
     tris = (mesh.triangles - origin) * (n / float((mesh.bounds[1] - mesh.bounds[0]).max()))
     keys, normals = voxelize_triangles(tris, n)
     grid = VoxelGrid(keys_to_coords(keys, n), n, origin, voxel_size, normals, _sorted=True)

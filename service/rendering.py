@@ -168,25 +168,9 @@ def jump_stats(frame_stats: dict[str, Any]) -> dict[str, Any]:
 
 
 def warm_up() -> float:
-    """Compile the engine's kernels (Numba) on a tiny grid, so the first real request is fast.
+    """Compile the engine's kernels (Numba) on tiny inputs, so the first real request is fast.
 
     Kernels are cached on disk by the engine, so this costs seconds only the first
     time on a machine. Returns the seconds it took.
     """
-    t0 = time.perf_counter()
-    grid = engine.VoxelGrid.from_coords([[0, 0, 0], [1, 1, 1], [8, 8, 8]], 16)
-    cam = engine.Camera.framing([[0, 0, 0], [16, 16, 16]], width=4, height=4)
-    effects = engine.Scene(lights=(engine.Light(direction=(0, -1, 0), shadows=True),
-                                   engine.Light(position=(8, 20, 8), shadows=True)),
-                           ao_samples=1, fog=(1.0, (255, 255, 255)))
-    for kind in ("array", "octree", "k3tree"):
-        s = engine.build(grid, kind)
-        for mode in ("shaded", "depth", "normals", "jumps"):
-            engine.render(s, cam, mode=mode)
-        engine.render(s, cam, scene=effects)  # the secondary rays' paths
-    mesh = engine.load_mesh(
-        b"solid t\nfacet normal 0 0 1\nouter loop\nvertex 0 0 0\nvertex 1 0 0\nvertex 0 1 0\n"
-        b"endloop\nendfacet\nendsolid t\n"
-    )
-    engine.voxelize(mesh, 16)
-    return time.perf_counter() - t0
+    return engine.warm_up()

@@ -1,8 +1,9 @@
-"""The three voxel structures, one module each, all exposing the same small protocol.
+"""The voxel structures, one module each, behind one protocol and one registry.
 
-``build(grid, kind, **options)`` returns a :class:`~engine.structures.base.Structure`:
-``stats()``, ``contains(coords)``, ``nbytes``, and the private ``_trace`` used by
-:func:`engine.cast`.
+``build(grid, kind, **options)`` returns a :class:`~engine.structures.base.Structure`.
+Each module registers its structure (``@register``); the import line below is the list of
+structures, in the order every listing shows them. A new structure is a new module plus
+its name on that line.
 """
 from __future__ import annotations
 
@@ -10,36 +11,29 @@ import time
 
 from ..errors import StructureError
 from ..grid import VoxelGrid
+from .base import KINDS, Structure, Variant, register, structure_class, unregister, variant, variants
+from . import array, octree, k3tree  # noqa: E402,F401  (the registry: each module registers itself)
 from .array import DenseArray
-from .base import Structure
 from .k3tree import K3Tree
 from .octree import Octree
-
-KINDS = {"array": DenseArray, "octree": Octree, "k3tree": K3Tree}
-
-
-def _cls(kind):
-    try:
-        return KINDS[kind]
-    except (KeyError, TypeError):
-        raise StructureError(f"unknown structure {kind!r}; choose one of "
-                             f"{', '.join(KINDS)}") from None
 
 
 def estimate_bytes(grid: VoxelGrid, kind: str, **options) -> int:
     """Bytes (occupancy + navigation + attributes) the structure would take. Cheap: O(m log N)."""
-    return int(_cls(kind).estimate_bytes(grid, **options))
+    cls = structure_class(kind)
+    cls.check_options(**options)
+    return int(cls.estimate_bytes(grid, **options))
 
 
 def build(grid: VoxelGrid, kind: str, max_bytes: int | None = None, **options) -> Structure:
-    """Build structure ``kind`` ("array", "octree", "k3tree") over the grid.
+    """Build structure ``kind`` (a name of ``KINDS``: "array", "octree", "k3tree") over the grid.
 
     ``max_bytes`` refuses, before allocating, a structure whose size would exceed it
     (for instance a dense array at 2048^3 is 1 GiB of bits). k3tree takes ``k`` = 2 or 4.
     """
     if not isinstance(grid, VoxelGrid):
         raise StructureError(f"build needs an engine.VoxelGrid, got {type(grid).__name__}")
-    cls = _cls(kind)
+    cls = structure_class(kind)
     cls.check_options(**options)
     if max_bytes is not None:
         need = cls.estimate_bytes(grid, **options)
@@ -53,4 +47,5 @@ def build(grid: VoxelGrid, kind: str, max_bytes: int | None = None, **options) -
     return s
 
 
-__all__ = ["build", "estimate_bytes", "Structure", "DenseArray", "Octree", "K3Tree", "KINDS"]
+__all__ = ["build", "estimate_bytes", "Structure", "Variant", "KINDS", "register", "unregister",
+           "structure_class", "variant", "variants", "DenseArray", "Octree", "K3Tree"]

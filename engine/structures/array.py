@@ -12,7 +12,7 @@ from numba import prange
 
 from .._numba import helper, inline, kernel, parallel_kernel
 from ..dda import exit_cell, inside, start_ray
-from .base import CHUNK, Structure, new_stack
+from .base import Structure, cast_chunks, register
 
 
 @inline
@@ -34,8 +34,12 @@ def _find(keys, key):
 
 
 @helper
-def trace_array(words, keys, n, ox, oy, oz, dx, dy, dz, exclusive, tmax, stack):
-    """(t, x, y, z, attribute index, jumps, face) of the first occupied cell; t = inf on a miss."""
+def trace_array(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmax, stack):
+    """(t, x, y, z, attribute index, jumps, face) of the first occupied cell; t = inf on a miss.
+
+    ``data`` = (words, keys); the walk keeps no stack.
+    """
+    words, keys = data
     (ok, t, ix, iy, iz, face, dx, dy, dz, vx, vy, vz, tscale,
      tbx, tby, tbz) = start_ray(ox, oy, oz, dx, dy, dz, n, exclusive)
     tmax = tmax / tscale
@@ -54,20 +58,8 @@ def trace_array(words, keys, n, ox, oy, oz, dx, dy, dz, exclusive, tmax, stack):
 
 
 @parallel_kernel
-def _cast_array(words, keys, n, org, dirs, exclusive, tmax, out_t, out_v, out_j, out_a, out_f):
-    per_ray = tmax.shape[0] > 1
-    shared_origin = org.shape[0] == 1  # a camera's rays share one origin: pass it once
-    m = dirs.shape[0]
-    for chunk in prange((m + CHUNK - 1) // CHUNK):
-        stack = new_stack()  # unused by the dense walk; keeps the kernels alike
-        for r in range(chunk * CHUNK, min(m, (chunk + 1) * CHUNK)):
-            tm = tmax[r] if per_ray else tmax[0]
-            q = 0 if shared_origin else r
-            t, x, y, z, a, j, f = trace_array(words, keys, n, org[q, 0], org[q, 1], org[q, 2],
-                                              dirs[r, 0], dirs[r, 1], dirs[r, 2], exclusive, tm, stack)
-            out_t[r] = t
-            out_v[r, 0] = x; out_v[r, 1] = y; out_v[r, 2] = z
-            out_j[r] = j; out_a[r] = a; out_f[r] = f
+def _cast_array(data, n, org, dirs, exclusive, tmax, out_t, out_v, out_j, out_a, out_f):
+    cast_chunks(trace_array, data, False, n, org, dirs, exclusive, tmax, out_t, out_v, out_j, out_a, out_f)
 
 
 @kernel
@@ -83,6 +75,7 @@ def _contains_array(words, n, coords, out):
         out[i] = _bit(words, lin) == 1
 
 
+@register
 class DenseArray(Structure):
     """Dense bit array over the N^3 grid (see module docstring for costs)."""
 
@@ -93,7 +86,7 @@ class DenseArray(Structure):
         n = grid.resolution
         self.words = np.zeros((n * n * n + 63) // 64, dtype=np.uint64)
         self.keys = grid.keys()
-        self.normals = grid.normals
+        self._normals = grid.normals
         _set_cells(self.words.view(np.int64), self.keys)
 
     @classmethod
@@ -101,11 +94,15 @@ class DenseArray(Structure):
         n = grid.resolution
         return (n * n * n + 63) // 64 * 8 + len(grid) * (8 + 12)
 
+    @property
+    def normals(self):
+        return self._normals
+
     def _memory_bytes(self):
         return self.words.nbytes
 
     def _attribute_bytes(self):
-        return self.normals.nbytes + self.keys.nbytes
+        return self._normals.nbytes + self.keys.nbytes
 
     def _internal_nodes(self):
         return 0
@@ -118,5 +115,6 @@ class DenseArray(Structure):
         _contains_array(self.words.view(np.int64), self.resolution, coords, out)
         return out
 
-    def _trace(self, org, dirs, exclusive, tmax, outs):
-        _cast_array(self.words.view(np.int64), self.keys, self.resolution, org, dirs, exclusive, tmax, *outs)
+    def trace(self, org, dirs, exclusive, tmax, hits):
+        _cast_array((self.words.view(np.int64), self.keys), self.resolution, org, dirs, exclusive, tmax,
+                    hits.t, hits.voxel, hits.jumps, hits.attribute, hits.face)

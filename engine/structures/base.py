@@ -1,15 +1,30 @@
-"""The protocol every structure follows, and helpers they share."""
+"""The protocol every structure follows, the registry of structures, and the ray loop they share.
+
+A structure is a few flat arrays with a small class around them. The class states what
+``cast``, ``render``, the service and the bench use (:class:`Structure`), and registers
+itself with :func:`register`; ``engine.build`` and every list of structures (the
+service's schema, the bench, the tests) read the registry. A new structure is its module
+plus its name in the import line of ``engine/structures/__init__.py``.
+"""
 from __future__ import annotations
 
-import numpy as np
+from abc import ABC, abstractmethod
+from dataclasses import dataclass, field
+from types import MappingProxyType
+from typing import ClassVar
 
-from .._numba import bit_length64, inline, kernel
-from ..errors import GridError, StructureError
-from ..grid import VoxelGrid
+import numpy as np
+from numba import prange
+
+from .._numba import bit_length64, inline
+from ..errors import StructureError
+from ..grid import VoxelGrid, as_cells
 
 MAX_DEPTH = 16   # deepest tree (k = 2 at 4096 needs 12): the fixed traversal stack's size
 CHUNK = 64       # rays per parallel work item; each item allocates one traversal stack
 
+
+# -- the ray loop every structure's cast kernel runs --------------------------------------
 
 @inline
 def new_stack():
@@ -24,6 +39,33 @@ def new_stack():
     stack[0] = 0          # the root (node 0 / the group at bit 0)
     stack[MAX_DEPTH + 4] = -1
     return stack
+
+
+@inline
+def cast_chunks(trace, data, uses_stack, n, org, dirs, exclusive, tmax,
+                out_t, out_v, out_j, out_a, out_f):
+    """The parallel loop of every cast kernel: chunks of CHUNK rays, one stack per chunk.
+
+    ``trace(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmax, stack)`` is the structure's
+    per-ray traversal and returns (t, x, y, z, attribute, jumps, face). Inlined into each
+    structure's own ``parallel_kernel`` so that kernel's signature is arrays and scalars
+    only (cacheable), while the loop is written once. ``org`` may be one (1, 3) origin
+    shared by all rays (a camera's), ``tmax`` one value or one per ray.
+    """
+    per_ray = tmax.shape[0] > 1
+    shared_origin = org.shape[0] == 1
+    m = dirs.shape[0]
+    for chunk in prange((m + CHUNK - 1) // CHUNK):
+        # a walk without a stack (the dense array) gets an empty one: nothing to allocate
+        stack = new_stack() if uses_stack else np.empty(0, np.int64)
+        for r in range(chunk * CHUNK, min(m, (chunk + 1) * CHUNK)):
+            tm = tmax[r] if per_ray else tmax[0]
+            q = 0 if shared_origin else r
+            t, x, y, z, a, j, f = trace(data, n, org[q, 0], org[q, 1], org[q, 2],
+                                        dirs[r, 0], dirs[r, 1], dirs[r, 2], exclusive, tm, stack)
+            out_t[r] = t
+            out_v[r, 0] = x; out_v[r, 1] = y; out_v[r, 2] = z
+            out_j[r] = j; out_a[r] = a; out_f[r] = f
 
 
 @inline
@@ -45,60 +87,29 @@ def keep_entry(stack, ix, iy, iz, valid_depth):
     stack[MAX_DEPTH + 4] = valid_depth
 
 
-@kernel
-def morton_codes(coords, kbits, depth):
-    """k-ary Morton codes (k = 2**kbits): per level the digit (x*k + y)*k + z, root first."""
-    m = coords.shape[0]
-    out = np.empty(m, np.int64)
-    mask = (1 << kbits) - 1
-    for i in range(m):
-        x = np.int64(coords[i, 0]); y = np.int64(coords[i, 1]); z = np.int64(coords[i, 2])
-        code = np.int64(0)
-        for lvl in range(depth - 1, -1, -1):
-            sh = lvl * kbits
-            digit = (((x >> sh) & mask) << (2 * kbits)) | (((y >> sh) & mask) << kbits) | ((z >> sh) & mask)
-            code = (code << (3 * kbits)) | digit
-        out[i] = code
-    return out
+# -- the protocol ----------------------------------------------------------------------------
 
+class Structure(ABC):
+    """What every structure provides, and what ``cast``, ``render`` and the bench use.
 
-def level_codes(codes: np.ndarray, kbits: int, depth: int) -> list[np.ndarray]:
-    """Sorted unique node codes per depth 0 (root) .. depth (voxels), from sorted voxel codes."""
-    levels = [None] * (depth + 1)
-    levels[depth] = codes
-    for d in range(depth - 1, -1, -1):
-        child = levels[d + 1] >> (3 * kbits)
-        if child.size:
-            keep = np.empty(child.size, dtype=bool)
-            keep[0] = True
-            np.not_equal(child[1:], child[:-1], out=keep[1:])
-            child = child[keep]
-        levels[d] = child
-    levels[0] = np.zeros(1, dtype=np.int64)  # the root exists even in an empty grid
-    return levels
+    A subclass sets ``kind`` (its name in ``engine.build``), optionally ``variants`` (named
+    option sets the bench and tests run, e.g. the k3tree with k = 4) and implements:
 
-
-def check_coords(coords, n: int) -> np.ndarray:
-    c = np.asarray(coords)
-    if c.ndim == 1 and c.shape[0] == 3:
-        c = c[None, :]
-    if c.ndim != 2 or c.shape[1] != 3:
-        raise GridError(f"coords must have shape (m, 3), got {c.shape}")
-    if c.size and not np.issubdtype(c.dtype, np.integer):
-        if not np.all(np.isfinite(c)) or np.any(c != np.round(c)):
-            raise GridError("coords must be integers")
-    return np.ascontiguousarray(c, dtype=np.int64)
-
-
-class Structure:
-    """Common protocol: ``stats()``, ``contains(coords)``, ``nbytes`` and ``_trace``.
-
-    Subclasses set ``kind`` and implement ``_memory_bytes``, ``_attribute_bytes``,
-    ``_internal_nodes``, ``_levels``, ``_contains`` (int64 (m,3) in range -> bool) and
-    ``_trace(origins, directions)`` on rays already in grid coordinates.
+    - ``estimate_bytes(grid, **options)`` (classmethod): the bytes a build would take,
+      without building (``build(max_bytes=)`` refuses with it before allocating);
+    - ``trace(org, dirs, exclusive, tmax, hits)``: first hits of rays already in grid
+      coordinates, written into ``hits`` (an ``engine.Hits``); ``org`` may be one shared
+      (1, 3) origin, ``tmax`` (1,) or one per ray, ``exclusive`` starts each ray just
+      after its origin. Must give the t and voxel of the exact DDA (``engine.dda``);
+    - ``normals``: (voxels, 3) float32 unit normals indexed by ``hits.attribute``;
+    - ``_memory_bytes`` (occupancy and navigation), ``_attribute_bytes`` (normals and what
+      maps a hit to them), ``_internal_nodes``, ``_levels`` and ``_contains`` (int64 (m, 3)
+      cells inside the grid -> bool) for ``stats()`` and ``contains()``.
     """
 
-    kind = "structure"
+    kind: ClassVar[str] = "structure"
+    #: variant name -> build options; None means one variant named ``kind`` with no options
+    variants: ClassVar[dict[str, dict] | None] = None
 
     def __init__(self, grid: VoxelGrid):
         self.grid = grid
@@ -106,9 +117,38 @@ class Structure:
         self.build_seconds = 0.0
 
     @classmethod
-    def check_options(cls, **options):
+    def check_options(cls, **options) -> None:
         if options:
             raise StructureError(f"{cls.kind} takes no options, got {sorted(options)}")
+
+    @classmethod
+    @abstractmethod
+    def estimate_bytes(cls, grid: VoxelGrid, **options) -> int:
+        """Bytes (occupancy + navigation + attributes) the structure would take."""
+
+    @abstractmethod
+    def trace(self, org: np.ndarray, dirs: np.ndarray, exclusive: bool, tmax: np.ndarray, hits) -> None:
+        """Fill ``hits`` with the first hit of each grid-space ray (see the class docstring)."""
+
+    @property
+    @abstractmethod
+    def normals(self) -> np.ndarray:
+        """(voxels, 3) float32 normals in the order of ``Hits.attribute``."""
+
+    @abstractmethod
+    def _memory_bytes(self) -> int: ...
+
+    @abstractmethod
+    def _attribute_bytes(self) -> int: ...
+
+    @abstractmethod
+    def _internal_nodes(self) -> int: ...
+
+    @abstractmethod
+    def _levels(self) -> int: ...
+
+    @abstractmethod
+    def _contains(self, coords: np.ndarray) -> np.ndarray: ...
 
     @property
     def voxels(self) -> int:
@@ -116,11 +156,12 @@ class Structure:
 
     @property
     def nbytes(self) -> int:
+        """Bytes of the structure's own arrays (memory + attributes), not the grid it keeps."""
         return int(self._memory_bytes() + self._attribute_bytes())
 
     def contains(self, coords) -> np.ndarray:
         """Membership of integer cells (cells outside [0, N) are simply not contained)."""
-        c = check_coords(coords, self.resolution)
+        c = as_cells(coords)
         n = self.resolution
         ok = np.all((c >= 0) & (c < n), axis=1)
         out = np.zeros(len(c), dtype=bool)
@@ -152,3 +193,70 @@ class Structure:
 
     def __repr__(self) -> str:
         return f"<{type(self).__name__} resolution={self.resolution} voxels={self.voxels}>"
+
+
+# -- the registry ----------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class Variant:
+    """A structure with fixed build options, as the bench, the tests and the docs list them."""
+
+    name: str            # e.g. "k3tree-k4"
+    kind: str            # the name engine.build takes, e.g. "k3tree"
+    options: dict = field(default_factory=dict)
+
+    def build(self, grid: VoxelGrid, **kw) -> Structure:
+        from . import build
+        return build(grid, self.kind, **self.options, **kw)
+
+
+_KINDS: dict[str, type[Structure]] = {}
+_VARIANTS: dict[str, Variant] = {}
+#: kind -> structure class, in registration order (read-only view of the registry)
+KINDS = MappingProxyType(_KINDS)
+
+
+def register(cls: type[Structure]) -> type[Structure]:
+    """Add a structure class to the registry (usable as a class decorator). O(1)."""
+    if not (isinstance(cls, type) and issubclass(cls, Structure)):
+        raise StructureError(f"register needs a Structure subclass, got {cls!r}")
+    kind = cls.kind
+    if not kind or kind == Structure.kind or not kind.isidentifier():
+        raise StructureError(f"a structure needs a kind that is a plain name, got {kind!r}")
+    if kind in _KINDS and _KINDS[kind] is not cls:
+        raise StructureError(f"a structure of kind {kind!r} is registered already")
+    variants = cls.variants if cls.variants is not None else {kind: {}}
+    for name, options in variants.items():
+        cls.check_options(**options)
+        if name in _VARIANTS and _VARIANTS[name].kind != kind:
+            raise StructureError(f"variant {name!r} is registered already")
+    _KINDS[kind] = cls
+    for name, options in variants.items():
+        _VARIANTS[name] = Variant(name, kind, dict(options))
+    return cls
+
+
+def unregister(kind: str) -> None:
+    """Remove a kind and its variants (tests that register a toy structure clean up)."""
+    _KINDS.pop(kind, None)
+    for name in [n for n, v in _VARIANTS.items() if v.kind == kind]:
+        del _VARIANTS[name]
+
+
+def structure_class(kind) -> type[Structure]:
+    try:
+        return _KINDS[kind]
+    except (KeyError, TypeError):
+        raise StructureError(f"unknown structure {kind!r}; choose one of {', '.join(_KINDS)}") from None
+
+
+def variants() -> tuple[Variant, ...]:
+    """Every registered variant, kinds in registration order (array, octree, k3tree, k3tree-k4)."""
+    return tuple(_VARIANTS.values())
+
+
+def variant(name: str) -> Variant:
+    try:
+        return _VARIANTS[name]
+    except (KeyError, TypeError):
+        raise StructureError(f"unknown structure variant {name!r}; choose one of {', '.join(_VARIANTS)}") from None

@@ -23,9 +23,8 @@ from .._numba import bit_length64, helper, inline, kernel, parallel_kernel
 from ..bitvector import BitVector, bit_rank, get_bit, rank1
 from ..dda import inside, leave_empty, start_ray
 from ..errors import StructureError
-from .base import (CHUNK, MAX_DEPTH, Structure, keep_entry, level_codes, morton_codes,
-                   new_stack, resume_depth)
-from .octree import tree_depth
+from ..morton import sorted_levels, tree_depth
+from .base import MAX_DEPTH, Structure, cast_chunks, keep_entry, register, resume_depth
 
 
 @inline
@@ -34,8 +33,10 @@ def _digit(ix, iy, iz, sh, kbits, mask):
 
 
 @helper
-def trace_k3(tw, ts, tb, lw, ls, lb, len_t, kbits, depth, n, ox, oy, oz, dx, dy, dz, exclusive, tmax,
-             stack):
+def trace_k3(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmax, stack):
+    """(t, x, y, z, attribute, jumps, face) of the first hit;
+    ``data`` = (T words, T super, T block, L words, L super, L block, len(T), kbits, depth)."""
+    tw, ts, tb, lw, ls, lb, len_t, kbits, depth = data
     (ok, t, ix, iy, iz, face, dx, dy, dz, vx, vy, vz, tscale,
      tbx, tby, tbz) = start_ray(ox, oy, oz, dx, dy, dz, n, exclusive)
     tmax = tmax / tscale
@@ -86,22 +87,8 @@ def trace_k3(tw, ts, tb, lw, ls, lb, len_t, kbits, depth, n, ox, oy, oz, dx, dy,
 
 
 @parallel_kernel
-def _cast_k3(tw, ts, tb, lw, ls, lb, len_t, kbits, depth, n, org, dirs, exclusive, tmax,
-             out_t, out_v, out_j, out_a, out_f):
-    per_ray = tmax.shape[0] > 1
-    shared_origin = org.shape[0] == 1  # a camera's rays share one origin: pass it once
-    m = dirs.shape[0]
-    for chunk in prange((m + CHUNK - 1) // CHUNK):
-        stack = new_stack()  # one fixed-size traversal stack per chunk, reused ray to ray
-        for r in range(chunk * CHUNK, min(m, (chunk + 1) * CHUNK)):
-            tm = tmax[r] if per_ray else tmax[0]
-            q = 0 if shared_origin else r
-            t, x, y, z, a, j, f = trace_k3(tw, ts, tb, lw, ls, lb, len_t, kbits, depth, n,
-                                           org[q, 0], org[q, 1], org[q, 2],
-                                           dirs[r, 0], dirs[r, 1], dirs[r, 2], exclusive, tm, stack)
-            out_t[r] = t
-            out_v[r, 0] = x; out_v[r, 1] = y; out_v[r, 2] = z
-            out_j[r] = j; out_a[r] = a; out_f[r] = f
+def _cast_k3(data, n, org, dirs, exclusive, tmax, out_t, out_v, out_j, out_a, out_f):
+    cast_chunks(trace_k3, data, True, n, org, dirs, exclusive, tmax, out_t, out_v, out_j, out_a, out_f)
 
 
 @kernel
@@ -123,10 +110,12 @@ def _contains_k3(tw, ts, tb, lw, len_t, kbits, depth, coords, out):
         out[i] = found
 
 
+@register
 class K3Tree(Structure):
     """Compact k^3-tree, k = 2 (default) or 4 (see module docstring for costs)."""
 
     kind = "k3tree"
+    variants = {"k3tree": {}, "k3tree-k4": {"k": 4}}
 
     @classmethod
     def check_options(cls, k=2, **options):
@@ -143,11 +132,8 @@ class K3Tree(Structure):
         self.depth = tree_depth(grid.resolution, self.kbits)
         if self.depth > MAX_DEPTH:
             raise StructureError("resolution too large for the k3tree stack")
-        codes = morton_codes(grid.coords, self.kbits, self.depth)
-        order = np.argsort(codes, kind="stable")
-        codes = codes[order]
-        self.normals = np.ascontiguousarray(grid.normals[order])
-        levels = level_codes(codes, self.kbits, self.depth)
+        order, levels = sorted_levels(grid.coords, self.kbits, self.depth)
+        self._normals = np.ascontiguousarray(grid.normals[order])
         group = 1 << (3 * self.kbits)
         t_pos, l_pos = [], None
         offset = 0
@@ -174,11 +160,15 @@ class K3Tree(Structure):
         l_bits = counts[-2] * group
         return int((t_bits + l_bits) / 8 * 1.1) + len(grid) * 12 + 64
 
+    @property
+    def normals(self):
+        return self._normals
+
     def _memory_bytes(self):
         return self.T.bits_bytes + self.T.directory_bytes + self.L.bits_bytes
 
     def _attribute_bytes(self):
-        return self.normals.nbytes + self.L.directory_bytes
+        return self._normals.nbytes + self.L.directory_bytes
 
     def _internal_nodes(self):
         return self.groups
@@ -200,5 +190,6 @@ class K3Tree(Structure):
                      self.T.length, self.kbits, self.depth, coords, out)
         return out
 
-    def _trace(self, org, dirs, exclusive, tmax, outs):
-        _cast_k3(*self._args(), self.resolution, org, dirs, exclusive, tmax, *outs)
+    def trace(self, org, dirs, exclusive, tmax, hits):
+        _cast_k3(self._args(), self.resolution, org, dirs, exclusive, tmax,
+                 hits.t, hits.voxel, hits.jumps, hits.attribute, hits.face)

@@ -15,15 +15,16 @@ from __future__ import annotations
 import numpy as np
 from numba import prange
 
-from .._numba import bit_length64, helper, inline, kernel, parallel_kernel
+from .._numba import bit_length64, helper, kernel, parallel_kernel
 from ..dda import inside, leave_empty, start_ray
-from .base import (CHUNK, Structure, keep_entry, level_codes, morton_codes, new_stack,
-                   resume_depth)
-
+from ..morton import sorted_levels, tree_depth
+from .base import Structure, cast_chunks, keep_entry, register, resume_depth
 
 
 @helper
-def trace_octree(children, depth, n, ox, oy, oz, dx, dy, dz, exclusive, tmax, stack):
+def trace_octree(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmax, stack):
+    """(t, x, y, z, attribute, jumps, face) of the first hit; ``data`` = (children, depth)."""
+    children, depth = data
     (ok, t, ix, iy, iz, face, dx, dy, dz, vx, vy, vz, tscale,
      tbx, tby, tbz) = start_ray(ox, oy, oz, dx, dy, dz, n, exclusive)
     tmax = tmax / tscale
@@ -72,20 +73,8 @@ def trace_octree(children, depth, n, ox, oy, oz, dx, dy, dz, exclusive, tmax, st
 
 
 @parallel_kernel
-def _cast_octree(children, depth, n, org, dirs, exclusive, tmax, out_t, out_v, out_j, out_a, out_f):
-    per_ray = tmax.shape[0] > 1
-    shared_origin = org.shape[0] == 1  # a camera's rays share one origin: pass it once
-    m = dirs.shape[0]
-    for chunk in prange((m + CHUNK - 1) // CHUNK):
-        stack = new_stack()  # one fixed-size traversal stack per chunk, reused ray to ray
-        for r in range(chunk * CHUNK, min(m, (chunk + 1) * CHUNK)):
-            tm = tmax[r] if per_ray else tmax[0]
-            q = 0 if shared_origin else r
-            t, x, y, z, a, j, f = trace_octree(children, depth, n, org[q, 0], org[q, 1], org[q, 2],
-                                               dirs[r, 0], dirs[r, 1], dirs[r, 2], exclusive, tm, stack)
-            out_t[r] = t
-            out_v[r, 0] = x; out_v[r, 1] = y; out_v[r, 2] = z
-            out_j[r] = j; out_a[r] = a; out_f[r] = f
+def _cast_octree(data, n, org, dirs, exclusive, tmax, out_t, out_v, out_j, out_a, out_f):
+    cast_chunks(trace_octree, data, True, n, org, dirs, exclusive, tmax, out_t, out_v, out_j, out_a, out_f)
 
 
 @kernel
@@ -107,12 +96,7 @@ def _contains_octree(children, depth, coords, out):
         out[i] = found
 
 
-def tree_depth(n: int, kbits: int) -> int:
-    """Levels below the root so that k^depth >= n (at least 1)."""
-    bits = max(1, (n - 1).bit_length())
-    return max(1, -(-bits // kbits))
-
-
+@register
 class Octree(Structure):
     """Flat pointer octree (see module docstring for costs)."""
 
@@ -121,11 +105,8 @@ class Octree(Structure):
     def __init__(self, grid):
         super().__init__(grid)
         self.depth = tree_depth(grid.resolution, 1)
-        codes = morton_codes(grid.coords, 1, self.depth)
-        order = np.argsort(codes, kind="stable")
-        codes = codes[order]
-        self.normals = np.ascontiguousarray(grid.normals[order])
-        levels = level_codes(codes, 1, self.depth)
+        order, levels = sorted_levels(grid.coords, 1, self.depth)
+        self._normals = np.ascontiguousarray(grid.normals[order])
         counts = [len(c) for c in levels[:-1]]
         base = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
         children = np.full((int(base[-1]), 8), -1, dtype=np.int32)
@@ -144,11 +125,15 @@ class Octree(Structure):
         internal = sum(grid.node_counts(1)[:-1])
         return internal * 32 + len(grid) * 12
 
+    @property
+    def normals(self):
+        return self._normals
+
     def _memory_bytes(self):
         return self.children.nbytes
 
     def _attribute_bytes(self):
-        return self.normals.nbytes
+        return self._normals.nbytes
 
     def _internal_nodes(self):
         return self.children.shape[0]
@@ -161,5 +146,6 @@ class Octree(Structure):
         _contains_octree(self.children, self.depth, coords, out)
         return out
 
-    def _trace(self, org, dirs, exclusive, tmax, outs):
-        _cast_octree(self.children, self.depth, self.resolution, org, dirs, exclusive, tmax, *outs)
+    def trace(self, org, dirs, exclusive, tmax, hits):
+        _cast_octree((self.children, self.depth), self.resolution, org, dirs, exclusive, tmax,
+                     hits.t, hits.voxel, hits.jumps, hits.attribute, hits.face)
