@@ -9,7 +9,7 @@ from .errors import (CameraError, GridError, MeshError, RayError, SceneError, St
                      VoxcastError)
 from .grid import MAX_RESOLUTION, VoxelGrid
 from .mesh import Mesh, load_mesh
-from .render import MODES, Frame, render
+from .render import MODES, Frame, cast_camera, render
 from .scene import SCENE_PARAMS, Light, Scene
 from .structures import KINDS, Structure, Variant, build, estimate_bytes, register, variant, variants
 from .voxelize import voxelize, grid_transform
@@ -19,7 +19,7 @@ __version__ = "0.1.0"
 
 __all__ = ["load_mesh", "Mesh", "voxelize", "grid_transform", "VoxelGrid", "MAX_RESOLUTION", "build",
            "estimate_bytes", "KINDS", "Structure", "Variant", "variants", "variant", "register",
-           "cast", "cast_grid", "grid_rays", "Hits", "Camera", "render", "Frame", "MODES", "Scene", "Light",
+           "cast", "cast_camera", "cast_grid", "grid_rays", "Hits", "Camera", "render", "Frame", "MODES", "Scene", "Light",
            "SCENE_PARAMS", "PASSES", "Pass", "RAY_KINDS", "RAY_TITLES", "warm_up",
            "MeshError", "GridError", "StructureError", "RayError", "CameraError", "SceneError",
            "VoxcastError", "__version__"]

@@ -9,7 +9,7 @@ from numba import prange
 
 from ._numba import kernel, parallel_kernel, parallel_section
 from .errors import RayError
-from .structures.base import Structure
+from .structures.base import NO_TILES, Structure
 
 
 @dataclass
@@ -77,12 +77,13 @@ def check_rays(origins, directions) -> tuple[np.ndarray, np.ndarray]:
 
 
 def cast_grid_rays(s: Structure, org: np.ndarray, dirs: np.ndarray, exclusive: bool = False,
-                   tmax=None) -> Hits:
+                   tmax=None, tiles=NO_TILES) -> Hits:
     """Cast rays already in grid coordinates (no validation: the engine's own callers made them).
 
     ``exclusive`` starts each ray just after its origin (secondary rays leaving a face);
     ``tmax`` (scalar or per ray) reports only hits with t < tmax. ``org`` may be a single
-    (1, 3) origin shared by every ray. Cost: O(jumps) per ray, 33 bytes of output a ray.
+    (1, 3) origin shared by every ray; ``tiles`` is a frame's coarse pass (``engine.coarse``).
+    Cost: O(jumps) per ray, 33 bytes of output a ray.
     """
     m = dirs.shape[0]
     tmax = np.atleast_1d(np.asarray(np.inf if tmax is None else tmax, dtype=np.float64))
@@ -90,7 +91,7 @@ def cast_grid_rays(s: Structure, org: np.ndarray, dirs: np.ndarray, exclusive: b
                 np.empty(m, np.int64), np.empty(m, np.int8))
     # dynamic scheduling, 4 chunks of 64 rays at a time: a frame's work follows the image
     with parallel_section(chunksize=4):
-        s.trace(org, dirs, bool(exclusive), tmax, hits)
+        s.trace(org, dirs, bool(exclusive), tmax, hits, tiles)
     return hits
 
 

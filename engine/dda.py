@@ -218,8 +218,12 @@ def _start_index(o, d, inv, t, n, inclusive):
 
 
 @inline
-def enter_grid(ox, oy, oz, dx, dy, dz, vx, vy, vz, n, exclusive):
-    """First cell of the grid [0, n)^3 the ray is in, at t >= 0.
+def enter_grid(ox, oy, oz, dx, dy, dz, vx, vy, vz, n, exclusive, tmin):
+    """First cell of the grid [0, n)^3 the ray is in, at t >= max(0, tmin).
+
+    ``tmin`` > 0 starts the ray later (a frame's coarse pass proved nothing is hit
+    before it); the cell *at* that time is the one the walk from t = 0 would be in then,
+    found by the same crossing comparisons, so the rest of the walk is the same.
 
     ``exclusive`` starts the ray just after t = 0 instead of at it: a secondary ray whose
     origin lies exactly on the face of the voxel it leaves then starts in the neighbour
@@ -231,9 +235,10 @@ def enter_grid(ox, oy, oz, dx, dy, dz, vx, vy, vz, n, exclusive):
     okz, tz, negz = _entry_axis(oz, dz, vz, n)
     if not (okx and oky and okz):
         return False, INF, -1, -1, -1, -1
-    t = max(tx, ty, tz, 0.0)
-    face = -1
-    if (ox < 0.0 or ox >= n) or (oy < 0.0 or oy >= n) or (oz < 0.0 or oz >= n):
+    entry = max(tx, ty, tz, 0.0)
+    t = max(entry, tmin)
+    face = -1  # inside from the start, or started late (inside the grid by then)
+    if ((ox < 0.0 or ox >= n) or (oy < 0.0 or oy >= n) or (oz < 0.0 or oz >= n)) and t == entry:
         face = _tied_axis(tx, ty, tz, t)
     # entering through the top plane n of an axis puts the ray inside only just after t
     inclusive = not ((negx and tx == t) or (negy and ty == t) or (negz and tz == t))
@@ -253,14 +258,16 @@ def inside(ix, iy, iz, n):
 
 
 @inline
-def start_ray(ox, oy, oz, dx, dy, dz, n, exclusive):
+def start_ray(ox, oy, oz, dx, dy, dz, n, exclusive, tmin):
     """Everything a traversal keeps per ray: the scaled direction and its inverse, the
-    time scale, the first cell and its per-axis exit times.
+    time scale, the first cell at t >= tmin (in units of the given direction) and its
+    per-axis exit times.
 
     Returns (ok, t, ix, iy, iz, face, dx, dy, dz, vx, vy, vz, tscale, tbx, tby, tbz).
     """
     dx, dy, dz, vx, vy, vz, tscale = prepare_direction(dx, dy, dz)
-    ok, t, ix, iy, iz, face = enter_grid(ox, oy, oz, dx, dy, dz, vx, vy, vz, n, exclusive)
+    # tscale is a power of two: the start time along the scaled direction is exact
+    ok, t, ix, iy, iz, face = enter_grid(ox, oy, oz, dx, dy, dz, vx, vy, vz, n, exclusive, tmin / tscale)
     tbx = cell_exit_time(ox, dx, vx, ix)
     tby = cell_exit_time(oy, dy, vy, iy)
     tbz = cell_exit_time(oz, dz, vz, iz)

@@ -17,11 +17,12 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .camera import Camera
-from .cast import cast_grid_rays
+from .cast import Hits, cast_grid_rays
+from .coarse import camera_tiles
 from .effects import RAY_KINDS, enabled, hit_normals, shade
 from .errors import CameraError, SceneError
 from .scene import DEFAULT_SCENE, Scene
-from .structures.base import Structure
+from .structures.base import NO_TILES, Structure
 
 MODES = ("shaded", "depth", "normals", "jumps")
 
@@ -63,6 +64,30 @@ def camera_grid_rays(s: Structure, cam: Camera):
     return org, cam.directions(1.0 / g.voxel_size)
 
 
+def _camera_hits(s: Structure, cam: Camera, coarse: bool):
+    """(hits, grid origin, grid directions, whether the coarse pass ran) of the primary rays."""
+    org, dirs = camera_grid_rays(s, cam)
+    use = bool(coarse) and s.skips_empty_space
+    tiles = camera_tiles(s, cam, org[0], s.grid.voxel_size) if use else NO_TILES
+    return cast_grid_rays(s, org, dirs, tiles=tiles), org, dirs, use
+
+
+def cast_camera(s: Structure, cam: Camera, coarse: bool = True) -> Hits:
+    """First hits of the camera's primary rays (row-major from the top-left pixel, t in world
+    units), as ``cast(s, *cam.rays())`` gives them, bit for bit.
+
+    ``coarse`` runs the frame's coarse pass first (``engine.coarse``): the same t, voxel,
+    attribute and face for every ray, in fewer jumps, so ``jumps`` counts differ (the
+    thesis's jump counts need ``coarse=False``). Structures that do not skip empty space
+    (the dense array, the thesis's baseline) never use it.
+    """
+    if not isinstance(s, Structure):
+        raise SceneError(f"cast_camera needs a structure from engine.build, got {type(s).__name__}")
+    if not isinstance(cam, Camera):
+        raise CameraError(f"cast_camera needs an engine.Camera, got {type(cam).__name__}")
+    return _camera_hits(s, cam, coarse)[0]
+
+
 def _check(s, cam, mode, scene):
     if not isinstance(s, Structure):
         raise SceneError(f"render needs a structure from engine.build, got {type(s).__name__}")
@@ -77,13 +102,17 @@ def _check(s, cam, mode, scene):
     return scene
 
 
-def render(s: Structure, cam: Camera, mode: str = "shaded", scene: Scene | None = None) -> Frame:
-    """Render a frame of structure ``s`` seen by ``cam``; see the module docstring."""
+def render(s: Structure, cam: Camera, mode: str = "shaded", scene: Scene | None = None,
+           coarse: bool = True) -> Frame:
+    """Render a frame of structure ``s`` seen by ``cam``; see the module docstring.
+
+    ``coarse`` as for :func:`cast_camera` (the same pixels either way; ``stats["coarse"]``
+    says whether it ran, and the jumps it saved show in ``jumps_mean``).
+    """
     scene = _check(s, cam, mode, scene)
     t0 = time.perf_counter()
     h, w = cam.height, cam.width
-    org, dirs = camera_grid_rays(s, cam)
-    hits = cast_grid_rays(s, org, dirs)
+    hits, org, dirs, used_coarse = _camera_hits(s, cam, coarse)
     t_primary = time.perf_counter() - t0
     hit = np.isfinite(hits.t)
     idx = np.flatnonzero(hit)
@@ -128,6 +157,7 @@ def render(s: Structure, cam: Camera, mode: str = "shaded", scene: Scene | None 
         "effects": effects,
         "mode": mode,
         "structure": s.kind,
+        "coarse": used_coarse,
         "primary_seconds": t_primary,
         "seconds": seconds,
     }

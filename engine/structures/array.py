@@ -12,7 +12,7 @@ from numba import prange
 
 from .._numba import helper, inline, kernel, parallel_kernel
 from ..dda import exit_cell, inside, start_ray
-from .base import Structure, cast_chunks, register
+from .base import NO_TILES, Structure, cast_chunks, register
 
 
 @inline
@@ -34,14 +34,14 @@ def _find(keys, key):
 
 
 @helper
-def trace_array(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmax, stack):
+def trace_array(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmin, tmax, stack):
     """(t, x, y, z, attribute index, jumps, face) of the first occupied cell; t = inf on a miss.
 
     ``data`` = (words, keys); the walk keeps no stack.
     """
     words, keys = data
     (ok, t, ix, iy, iz, face, dx, dy, dz, vx, vy, vz, tscale,
-     tbx, tby, tbz) = start_ray(ox, oy, oz, dx, dy, dz, n, exclusive)
+     tbx, tby, tbz) = start_ray(ox, oy, oz, dx, dy, dz, n, exclusive, tmin)
     tmax = tmax / tscale
     jumps = 0
     if not ok or t >= tmax:
@@ -58,8 +58,8 @@ def trace_array(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmax, stack):
 
 
 @parallel_kernel
-def _cast_array(data, n, org, dirs, exclusive, tmax, out_t, out_v, out_j, out_a, out_f):
-    cast_chunks(trace_array, data, False, n, org, dirs, exclusive, tmax, out_t, out_v, out_j, out_a, out_f)
+def _cast_array(data, n, org, dirs, exclusive, tmax, tiles, out_t, out_v, out_j, out_a, out_f):
+    cast_chunks(trace_array, data, False, n, org, dirs, exclusive, tmax, tiles, out_t, out_v, out_j, out_a, out_f)
 
 
 @kernel
@@ -80,6 +80,7 @@ class DenseArray(Structure):
     """Dense bit array over the N^3 grid (see module docstring for costs)."""
 
     kind = "array"
+    skips_empty_space = False  # the thesis's baseline: one bit per cell, every cell visited
 
     def __init__(self, grid):
         super().__init__(grid)
@@ -115,6 +116,6 @@ class DenseArray(Structure):
         _contains_array(self.words.view(np.int64), self.resolution, coords, out)
         return out
 
-    def trace(self, org, dirs, exclusive, tmax, hits):
-        _cast_array((self.words.view(np.int64), self.keys), self.resolution, org, dirs, exclusive, tmax,
+    def trace(self, org, dirs, exclusive, tmax, hits, tiles=NO_TILES):
+        _cast_array((self.words.view(np.int64), self.keys), self.resolution, org, dirs, exclusive, tmax, tiles,
                     hits.t, hits.voxel, hits.jumps, hits.attribute, hits.face)

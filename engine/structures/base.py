@@ -17,6 +17,7 @@ import numpy as np
 from numba import prange
 
 from .._numba import bit_length64, inline
+from ..coarse import occupied_blocks
 from ..errors import StructureError
 from ..grid import VoxelGrid, as_cells
 
@@ -41,28 +42,56 @@ def new_stack():
     return stack
 
 
-@inline
-def cast_chunks(trace, data, uses_stack, n, org, dirs, exclusive, tmax,
-                out_t, out_v, out_j, out_a, out_f):
-    """The parallel loop of every cast kernel: chunks of CHUNK rays, one stack per chunk.
+#: no tile order: rays in chunks of CHUNK in their own order, each from t = 0
+NO_TILES = (np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0, np.float64), np.zeros(0, np.float64))
 
-    ``trace(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmax, stack)`` is the structure's
-    per-ray traversal and returns (t, x, y, z, attribute, jumps, face). Inlined into each
-    structure's own ``parallel_kernel`` so that kernel's signature is arrays and scalars
-    only (cacheable), while the loop is written once. ``org`` may be one (1, 3) origin
-    shared by all rays (a camera's), ``tmax`` one value or one per ray.
+
+@inline
+def cast_chunks(trace, data, uses_stack, n, org, dirs, exclusive, tmax, tiles,
+                out_t, out_v, out_j, out_a, out_f):
+    """The parallel loop of every cast kernel: chunks of rays, one traversal stack per chunk.
+
+    ``trace(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmin, tmax, stack)`` is the
+    structure's per-ray traversal and returns (t, x, y, z, attribute, jumps, face). Inlined
+    into each structure's own ``parallel_kernel`` so that kernel's signature is arrays and
+    scalars only (cacheable), while the loop is written once. ``org`` may be one (1, 3)
+    origin shared by all rays (a camera's), ``tmax`` one value or one per ray.
+
+    ``tiles`` = (order, bounds, tmin, tfar) from a frame's coarse pass (``engine.coarse``):
+    chunk c is the rays order[bounds[c]:bounds[c+1]] (one tile of pixels), none of which can
+    hit anything before tmin[c] (inf: the whole tile misses, nothing is traced) nor after
+    tfar[c] (so a ray stops there). A ray started
+    late whose very first cell is a hit is traced again from 0, so a start that was not
+    conservative enough could never change an answer. ``NO_TILES``: CHUNK rays a chunk in
+    their own order, from t = 0.
     """
     per_ray = tmax.shape[0] > 1
     shared_origin = org.shape[0] == 1
+    order, bounds, chunk_tmin, chunk_tfar = tiles
+    tiled = bounds.shape[0] > 0
     m = dirs.shape[0]
-    for chunk in prange((m + CHUNK - 1) // CHUNK):
+    chunks = bounds.shape[0] - 1 if tiled else (m + CHUNK - 1) // CHUNK
+    for chunk in prange(chunks):
         # a walk without a stack (the dense array) gets an empty one: nothing to allocate
         stack = new_stack() if uses_stack else np.empty(0, np.int64)
-        for r in range(chunk * CHUNK, min(m, (chunk + 1) * CHUNK)):
-            tm = tmax[r] if per_ray else tmax[0]
+        lo = bounds[chunk] if tiled else chunk * CHUNK
+        hi = bounds[chunk + 1] if tiled else min(m, (chunk + 1) * CHUNK)
+        t0 = chunk_tmin[chunk] if tiled else 0.0
+        far = chunk_tfar[chunk] if tiled else np.inf
+        for k in range(lo, hi):
+            r = order[k] if tiled else k
+            if t0 == np.inf:  # the coarse pass found nothing in this tile
+                out_t[r] = np.inf
+                out_v[r, 0] = -1; out_v[r, 1] = -1; out_v[r, 2] = -1
+                out_j[r] = 0; out_a[r] = -1; out_f[r] = -1
+                continue
+            tm = min(tmax[r] if per_ray else tmax[0], far)
             q = 0 if shared_origin else r
             t, x, y, z, a, j, f = trace(data, n, org[q, 0], org[q, 1], org[q, 2],
-                                        dirs[r, 0], dirs[r, 1], dirs[r, 2], exclusive, tm, stack)
+                                        dirs[r, 0], dirs[r, 1], dirs[r, 2], exclusive, t0, tm, stack)
+            if t0 > 0.0 and j == 1 and t < np.inf:
+                t, x, y, z, a, j, f = trace(data, n, org[q, 0], org[q, 1], org[q, 2],
+                                            dirs[r, 0], dirs[r, 1], dirs[r, 2], exclusive, 0.0, tm, stack)
             out_t[r] = t
             out_v[r, 0] = x; out_v[r, 1] = y; out_v[r, 2] = z
             out_j[r] = j; out_a[r] = a; out_f[r] = f
@@ -97,10 +126,11 @@ class Structure(ABC):
 
     - ``estimate_bytes(grid, **options)`` (classmethod): the bytes a build would take,
       without building (``build(max_bytes=)`` refuses with it before allocating);
-    - ``trace(org, dirs, exclusive, tmax, hits)``: first hits of rays already in grid
+    - ``trace(org, dirs, exclusive, tmax, hits, tiles)``: first hits of rays already in grid
       coordinates, written into ``hits`` (an ``engine.Hits``); ``org`` may be one shared
       (1, 3) origin, ``tmax`` (1,) or one per ray, ``exclusive`` starts each ray just
-      after its origin. Must give the t and voxel of the exact DDA (``engine.dda``);
+      after its origin, ``tiles`` orders the rays by tile and starts them late (see
+      ``cast_chunks``). Must give the t and voxel of the exact DDA (``engine.dda``);
     - ``normals``: (voxels, 3) float32 unit normals indexed by ``hits.attribute``;
     - ``_memory_bytes`` (occupancy and navigation), ``_attribute_bytes`` (normals and what
       maps a hit to them), ``_internal_nodes``, ``_levels`` and ``_contains`` (int64 (m, 3)
@@ -108,6 +138,9 @@ class Structure(ABC):
     """
 
     kind: ClassVar[str] = "structure"
+    #: whether the structure skips empty space; a frame's coarse pass (start distances per
+    #: tile) is empty-space skipping, so a baseline without it (the dense array) opts out
+    skips_empty_space: ClassVar[bool] = True
     #: variant name -> build options; None means one variant named ``kind`` with no options
     variants: ClassVar[dict[str, dict] | None] = None
 
@@ -127,8 +160,10 @@ class Structure(ABC):
         """Bytes (occupancy + navigation + attributes) the structure would take."""
 
     @abstractmethod
-    def trace(self, org: np.ndarray, dirs: np.ndarray, exclusive: bool, tmax: np.ndarray, hits) -> None:
-        """Fill ``hits`` with the first hit of each grid-space ray (see the class docstring)."""
+    def trace(self, org: np.ndarray, dirs: np.ndarray, exclusive: bool, tmax: np.ndarray, hits,
+              tiles=NO_TILES) -> None:
+        """Fill ``hits`` with the first hit of each grid-space ray (see the class docstring);
+        ``tiles`` is a frame's coarse pass (see ``cast_chunks``)."""
 
     @property
     @abstractmethod
@@ -154,10 +189,20 @@ class Structure(ABC):
     def voxels(self) -> int:
         return len(self.grid)
 
+    def coarse_blocks(self):
+        """(occupied blocks of at most 64^3, log2 of their side): what a frame's coarse pass
+        projects (``engine.coarse``). Built on first use, O(voxels); 3 bytes a block."""
+        blocks = self.__dict__.get("_coarse")
+        if blocks is None:
+            blocks = self._coarse = occupied_blocks(self.grid)
+        return blocks
+
     @property
     def nbytes(self) -> int:
-        """Bytes of the structure's own arrays (memory + attributes), not the grid it keeps."""
-        return int(self._memory_bytes() + self._attribute_bytes())
+        """Bytes of the structure's own arrays (memory + attributes + the coarse pass's
+        blocks once built), not the grid it keeps."""
+        coarse = self.__dict__.get("_coarse")
+        return int(self._memory_bytes() + self._attribute_bytes() + (coarse[0].nbytes if coarse else 0))
 
     def contains(self, coords) -> np.ndarray:
         """Membership of integer cells (cells outside [0, N) are simply not contained)."""

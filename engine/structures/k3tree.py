@@ -24,7 +24,7 @@ from ..bitvector import BitVector, bit_rank, get_bit, rank1
 from ..dda import inside, leave_empty, start_ray
 from ..errors import StructureError
 from ..morton import sorted_levels, tree_depth
-from .base import MAX_DEPTH, Structure, cast_chunks, keep_entry, register, resume_depth
+from .base import NO_TILES, MAX_DEPTH, Structure, cast_chunks, keep_entry, register, resume_depth
 
 
 @inline
@@ -33,12 +33,12 @@ def _digit(ix, iy, iz, sh, kbits, mask):
 
 
 @helper
-def trace_k3(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmax, stack):
+def trace_k3(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmin, tmax, stack):
     """(t, x, y, z, attribute, jumps, face) of the first hit;
     ``data`` = (T words, T super, T block, L words, L super, L block, len(T), kbits, depth)."""
     tw, ts, tb, lw, ls, lb, len_t, kbits, depth = data
     (ok, t, ix, iy, iz, face, dx, dy, dz, vx, vy, vz, tscale,
-     tbx, tby, tbz) = start_ray(ox, oy, oz, dx, dy, dz, n, exclusive)
+     tbx, tby, tbz) = start_ray(ox, oy, oz, dx, dy, dz, n, exclusive, tmin)
     tmax = tmax / tscale
     jumps = 0
     if not ok or t >= tmax:
@@ -87,8 +87,8 @@ def trace_k3(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmax, stack):
 
 
 @parallel_kernel
-def _cast_k3(data, n, org, dirs, exclusive, tmax, out_t, out_v, out_j, out_a, out_f):
-    cast_chunks(trace_k3, data, True, n, org, dirs, exclusive, tmax, out_t, out_v, out_j, out_a, out_f)
+def _cast_k3(data, n, org, dirs, exclusive, tmax, tiles, out_t, out_v, out_j, out_a, out_f):
+    cast_chunks(trace_k3, data, True, n, org, dirs, exclusive, tmax, tiles, out_t, out_v, out_j, out_a, out_f)
 
 
 @kernel
@@ -190,6 +190,6 @@ class K3Tree(Structure):
                      self.T.length, self.kbits, self.depth, coords, out)
         return out
 
-    def trace(self, org, dirs, exclusive, tmax, hits):
-        _cast_k3(self._args(), self.resolution, org, dirs, exclusive, tmax,
+    def trace(self, org, dirs, exclusive, tmax, hits, tiles=NO_TILES):
+        _cast_k3(self._args(), self.resolution, org, dirs, exclusive, tmax, tiles,
                  hits.t, hits.voxel, hits.jumps, hits.attribute, hits.face)

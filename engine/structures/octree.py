@@ -18,15 +18,15 @@ from numba import prange
 from .._numba import bit_length64, helper, kernel, parallel_kernel
 from ..dda import inside, leave_empty, start_ray
 from ..morton import sorted_levels, tree_depth
-from .base import Structure, cast_chunks, keep_entry, register, resume_depth
+from .base import NO_TILES, Structure, cast_chunks, keep_entry, register, resume_depth
 
 
 @helper
-def trace_octree(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmax, stack):
+def trace_octree(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmin, tmax, stack):
     """(t, x, y, z, attribute, jumps, face) of the first hit; ``data`` = (children, depth)."""
     children, depth = data
     (ok, t, ix, iy, iz, face, dx, dy, dz, vx, vy, vz, tscale,
-     tbx, tby, tbz) = start_ray(ox, oy, oz, dx, dy, dz, n, exclusive)
+     tbx, tby, tbz) = start_ray(ox, oy, oz, dx, dy, dz, n, exclusive, tmin)
     tmax = tmax / tscale
     jumps = 0
     if not ok or t >= tmax:
@@ -73,8 +73,8 @@ def trace_octree(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmax, stack):
 
 
 @parallel_kernel
-def _cast_octree(data, n, org, dirs, exclusive, tmax, out_t, out_v, out_j, out_a, out_f):
-    cast_chunks(trace_octree, data, True, n, org, dirs, exclusive, tmax, out_t, out_v, out_j, out_a, out_f)
+def _cast_octree(data, n, org, dirs, exclusive, tmax, tiles, out_t, out_v, out_j, out_a, out_f):
+    cast_chunks(trace_octree, data, True, n, org, dirs, exclusive, tmax, tiles, out_t, out_v, out_j, out_a, out_f)
 
 
 @kernel
@@ -146,6 +146,6 @@ class Octree(Structure):
         _contains_octree(self.children, self.depth, coords, out)
         return out
 
-    def trace(self, org, dirs, exclusive, tmax, hits):
-        _cast_octree((self.children, self.depth), self.resolution, org, dirs, exclusive, tmax,
+    def trace(self, org, dirs, exclusive, tmax, hits, tiles=NO_TILES):
+        _cast_octree((self.children, self.depth), self.resolution, org, dirs, exclusive, tmax, tiles,
                      hits.t, hits.voxel, hits.jumps, hits.attribute, hits.face)

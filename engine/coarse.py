@@ -1,0 +1,163 @@
+"""A frame's coarse pass (ESVO's "beam optimisation", done exactly): per tile of pixels, a
+distance before which no ray of the tile can hit anything, and tiles with nothing in them.
+
+The structure's occupied cells, coarsened to at most 64^3 blocks, are projected onto the
+image: every block in front of the camera covers the tiles of its projected bounding box
+(one pixel wider on each side, for rounding), and gives those tiles its Euclidean distance
+from the eye as a lower bound of any hit inside it. A tile covered by no block cannot be
+hit; the others start their rays at the smallest bound of their blocks, less a margin far
+above rounding. ``cast_chunks`` re-traces from 0 any ray whose first cell at that start is a
+hit, so even a bound that were wrong could not change an answer: the pass only saves work.
+
+Cost: O(occupied blocks + tiles) a frame, 32 KiB of block bits a structure (built once,
+O(voxels)). Tiles are 8x8 pixels, one chunk of the parallel loop each, so the path resume
+between neighbouring rays and the caches work within a tile.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ._numba import inline, kernel
+
+TILE = 8           # tile side in pixels: one chunk of 64 rays
+MAX_BLOCKS = 64    # the coarse grid has at most 64^3 blocks
+MARGIN = 1e-6      # grid units taken off every bound, plus 1e-9 of the coordinates' size:
+                   # crossing times are rounded to ~1e-16 of that size
+
+
+def block_shift(resolution: int) -> int:
+    """log2 of the block side, in cells: blocks of side N / 64 (1 below 64^3)."""
+    return max(0, int(resolution).bit_length() - 1 - (MAX_BLOCKS.bit_length() - 1))
+
+
+@kernel
+def _mark_blocks(coords, shift, side, bits):
+    for i in range(coords.shape[0]):
+        b = ((np.int64(coords[i, 0]) >> shift) * side + (coords[i, 1] >> shift)) * side + (coords[i, 2] >> shift)
+        bits[b] = True
+
+
+def occupied_blocks(grid) -> tuple[np.ndarray, int]:
+    """(blocks (k, 3) uint8 in block units, shift): the occupied blocks of a grid. O(voxels)."""
+    shift = block_shift(grid.resolution)
+    side = max(1, grid.resolution >> shift)
+    bits = np.zeros(side ** 3, dtype=np.bool_)
+    _mark_blocks(grid.coords, shift, side, bits)
+    lin = np.flatnonzero(bits)
+    out = np.empty((lin.size, 3), np.uint8)  # block coordinates are < 64
+    out[:, 0] = lin // (side * side)
+    out[:, 1] = (lin // side) % side
+    out[:, 2] = lin % side
+    return out, shift
+
+
+@inline
+def _cover(px, py, pz, f, r, u, tan_h, tan_v, w, h, box):
+    """Grow box = [cmin, cmax, rmin, rmax] by the pixel position of camera-relative point p (z > 0)."""
+    z = px * f[0] + py * f[1] + pz * f[2]
+    x = (px * r[0] + py * r[1] + pz * r[2]) / (z * tan_h)
+    y = (px * u[0] + py * u[1] + pz * u[2]) / (z * tan_v)
+    col = (x + 1.0) * 0.5 * w - 0.5
+    row = (1.0 - y) * 0.5 * h - 0.5
+    box[0] = min(box[0], col); box[1] = max(box[1], col)
+    box[2] = min(box[2], row); box[3] = max(box[3], row)
+
+
+@kernel
+def _tile_bounds(blocks, size, eye, f, r, u, tan_h, tan_v, w, h, tiles_x, tiles_y, near, far):
+    """near[tile] / far[tile] = smallest / largest eye-to-block distance (nearest point /
+    farthest corner) over the blocks whose projection covers the tile.
+
+    A block is clipped by the plane z = dist / k in front of the eye (z along the view,
+    k = sqrt(1 + tan_h^2 + tan_v^2)): a point of the frame's view frustum closer to that
+    plane lies nearer than dist, so no point of the block there is seen. What is left has
+    z > 0 and projects to a bounded box: its corners beyond the plane and its edges'
+    crossings of it.
+    """
+    k = math.sqrt(1.0 + tan_h * tan_h + tan_v * tan_v)
+    box = np.empty(4)
+    cz = np.empty(8)
+    for b in range(blocks.shape[0]):
+        lo0 = blocks[b, 0] * size - eye[0]; lo1 = blocks[b, 1] * size - eye[1]; lo2 = blocks[b, 2] * size - eye[2]
+        # distance from the eye to the box (0 inside it): a lower bound of every hit in it
+        d0 = max(lo0, 0.0, -(lo0 + size))
+        d1 = max(lo1, 0.0, -(lo1 + size))
+        d2 = max(lo2, 0.0, -(lo2 + size))
+        dist = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+        e0 = max(abs(lo0), abs(lo0 + size))
+        e1 = max(abs(lo1), abs(lo1 + size))
+        e2 = max(abs(lo2), abs(lo2 + size))
+        reach = math.sqrt(e0 * e0 + e1 * e1 + e2 * e2)
+        if dist <= 0.0:  # the eye is in the block: every ray may hit it at once
+            c0 = 0; c1 = tiles_x - 1; r0 = 0; r1 = tiles_y - 1
+        else:
+            zcut = 0.999 * dist / k
+            box[0] = np.inf; box[1] = -np.inf; box[2] = np.inf; box[3] = -np.inf
+            for c in range(8):
+                cz[c] = ((lo0 + size * ((c >> 2) & 1)) * f[0] + (lo1 + size * ((c >> 1) & 1)) * f[1]
+                         + (lo2 + size * (c & 1)) * f[2])
+            for c in range(8):
+                px = lo0 + size * ((c >> 2) & 1); py = lo1 + size * ((c >> 1) & 1); pz = lo2 + size * (c & 1)
+                if cz[c] >= zcut:
+                    _cover(px, py, pz, f, r, u, tan_h, tan_v, w, h, box)
+                for bit in (1, 2, 4):  # the edges from this corner to a corner with a larger index
+                    c2 = c | bit
+                    if c2 == c or (cz[c] >= zcut) == (cz[c2] >= zcut):
+                        continue
+                    s_ = (zcut - cz[c]) / (cz[c2] - cz[c])
+                    qx = px + s_ * size * (bit == 4); qy = py + s_ * size * (bit == 2); qz = pz + s_ * size * (bit == 1)
+                    _cover(qx, qy, qz, f, r, u, tan_h, tan_v, w, h, box)
+            if box[0] > box[1]:
+                continue  # nothing of the block beyond the plane: no ray of the frame sees it
+            c0 = int(math.floor(max(box[0], -2.0))) - 1; c1 = int(math.ceil(min(box[1], w + 2.0))) + 1
+            r0 = int(math.floor(max(box[2], -2.0))) - 1; r1 = int(math.ceil(min(box[3], h + 2.0))) + 1
+            if c1 < 0 or r1 < 0 or c0 >= w or r0 >= h:
+                continue
+            c0 = max(c0, 0) // 8; c1 = min(c1, w - 1) // 8
+            r0 = max(r0, 0) // 8; r1 = min(r1, h - 1) // 8
+        for ty in range(r0, r1 + 1):
+            for tx in range(c0, c1 + 1):
+                t = ty * tiles_x + tx
+                near[t] = min(near[t], dist)
+                far[t] = max(far[t], reach)
+
+
+@kernel
+def _tile_order(w, h, tiles_x, tiles_y, order, bounds):
+    """Rays (row-major pixel indices) listed tile by tile, row-major within a tile."""
+    k = 0
+    for ty in range(tiles_y):
+        for tx in range(tiles_x):
+            t = ty * tiles_x + tx
+            bounds[t] = k
+            for row in range(ty * 8, min(h, ty * 8 + 8)):
+                for col in range(tx * 8, min(w, tx * 8 + 8)):
+                    order[k] = row * w + col
+                    k += 1
+    bounds[tiles_x * tiles_y] = k
+
+
+def camera_tiles(structure, cam, eye_grid: np.ndarray, voxel_size: float):
+    """(order, bounds, tmin, tfar) of ``cast_chunks`` for the camera's primary rays, t in world
+    units: a hit lies in a block, so between its nearest point and its farthest corner."""
+    assert TILE == 8  # the kernels above are written for 8x8 tiles
+    blocks, shift = structure.coarse_blocks()
+    w, h = cam.width, cam.height
+    tiles_x = (w + TILE - 1) // TILE
+    tiles_y = (h + TILE - 1) // TILE
+    order = np.empty(w * h, np.int64)
+    bounds = np.empty(tiles_x * tiles_y + 1, np.int64)
+    _tile_order(w, h, tiles_x, tiles_y, order, bounds)
+    near = np.full(tiles_x * tiles_y, np.inf)
+    far = np.zeros(tiles_x * tiles_y)
+    tan_v = math.tan(math.radians(cam.fov) / 2)
+    _tile_bounds(blocks, float(1 << shift), np.asarray(eye_grid, np.float64).reshape(3), cam.forward, cam.right,
+                 cam.true_up, tan_v * w / h, tan_v, w, h, tiles_x, tiles_y, near, far)
+    # grid units -> world distance (the rays' t), less the margin; a bound near 0 is no bound
+    margin = MARGIN + 1e-9 * (float(np.abs(eye_grid).max()) + structure.resolution)
+    covered = np.isfinite(near)
+    tmin = np.where(covered, np.maximum(near - margin, 0.0) * voxel_size, np.inf)
+    tfar = np.where(covered, (far + margin) * voxel_size, np.inf)
+    return order, bounds, tmin, tfar
