@@ -1,0 +1,186 @@
+"""What each subcommand does, on the public engine API only (``import engine``).
+
+The camera and scene are built exactly as the HTTP service builds them from a query
+string, so ``voxcast render`` and ``GET /meshes/{id}/frame`` with the same options give the
+same pixels.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+import engine
+
+from .progress import step
+
+#: File types the engine reads; a built-in sample is such a file in the models folder.
+MESH_SUFFIXES = (".stl", ".obj", ".ply", ".off", ".glb")
+
+
+class InputError(ValueError):
+    """Bad input the engine never saw (a missing file, an output folder that does not exist)."""
+
+
+def models_dir() -> Path:
+    """The built-in samples: ``VOXCAST_MODELS``, as for the service, else the checkout's ``models/``."""
+    configured = os.environ.get("VOXCAST_MODELS")
+    return Path(configured) if configured else Path(__file__).resolve().parent.parent / "models"
+
+
+def builtins() -> dict[str, Path]:
+    folder = models_dir()
+    if not folder.is_dir():
+        return {}
+    return {p.stem: p for p in sorted(folder.iterdir()) if p.suffix.lower() in MESH_SUFFIXES}
+
+
+def mesh_path(name: str) -> Path:
+    """A path to a mesh file, or the name of a built-in sample (a file wins over a sample)."""
+    path = Path(name)
+    if path.is_file():
+        return path
+    samples = builtins()
+    if name in samples:
+        return samples[name]
+    if path.exists():
+        raise InputError(f"{name}: not a file")
+    known = ", ".join(samples) or "none found"
+    raise InputError(f"{name}: no such file, and not a built-in sample (built-ins: {known})")
+
+
+def load(name: str) -> Any:
+    path = mesh_path(name)
+    with step(f"loading {path.name}"):
+        try:
+            return engine.load_mesh(path)
+        except engine.MeshError as e:  # the engine's message does not say which file it was
+            raise engine.MeshError(f"{name}: {e}") from None
+
+
+def check_writable(output: str | None) -> None:
+    """Refuse an output in a missing folder before minutes of voxelizing, not after."""
+    if output is not None:
+        folder = Path(output).parent
+        if not folder.is_dir():
+            raise InputError(f"{output}: cannot write there, folder {str(folder)!r} does not exist")
+
+
+def voxelized(mesh: Any, resolution: int) -> Any:
+    with step(f"voxelizing {mesh.name} at {resolution}^3"):
+        return engine.voxelize(mesh, resolution)
+
+
+def built(grid: Any, kind: str) -> Any:
+    with step(f"building the {kind} ({len(grid)} voxels)"):
+        return engine.build(grid, kind)
+
+
+def camera(mesh: Any, args: argparse.Namespace) -> Any:
+    """The service's camera: the default framing, with whichever of eye/target/up were given."""
+    framing = engine.Camera.framing(mesh.bounds, width=args.width, height=args.height, fov=args.fov)
+    if args.eye is None and args.target is None and args.up is None:
+        return framing
+    return engine.Camera(
+        args.eye if args.eye is not None else framing.eye,
+        args.target if args.target is not None else framing.target,
+        up=args.up if args.up is not None else framing.up,
+        fov=args.fov, width=args.width, height=args.height,
+    )
+
+
+def scene(args: argparse.Namespace) -> Any:
+    """The service's scene: ``--shadows`` applies to every light, or to the default headlight."""
+    lights = [engine.Light(direction=d, shadows=args.shadows) for d in args.light]
+    lights += [engine.Light(position=p, shadows=args.shadows) for p in args.point_light]
+    options: dict[str, Any] = {
+        "lights": tuple(lights) or (engine.Light(shadows=args.shadows),),
+        "ao_samples": args.ao,
+        "smooth_normals": not args.no_smooth,
+    }
+    for name, value in (("ambient", args.ambient), ("ao_radius", args.ao_radius),
+                        ("background", args.background), ("color", args.color)):
+        if value is not None:  # left out: the engine's default
+            options[name] = value
+    result = engine.Scene(**options)
+    if args.fog is not None:  # the fog fades to the background, whichever it turned out to be
+        result = dataclasses.replace(result, fog=(args.fog, result.background))
+    return result
+
+
+def save_npy(path: str, array: np.ndarray) -> None:
+    # Through a file object: np.save given a name would append ".npy" to one without it.
+    with open(path, "wb") as fh:
+        np.save(fh, array)
+
+
+def render(args: argparse.Namespace) -> None:
+    check_writable(args.output)
+    check_writable(args.jumps_out)
+    mesh = load(args.mesh)
+    cam = camera(mesh, args)  # a bad camera or scene fails before anything is built
+    frame_scene = scene(args)
+    structure = built(voxelized(mesh, args.resolution), args.structure)
+    with step(f"rendering {cam.width}x{cam.height} ({args.mode})"):
+        frame = engine.render(structure, cam, args.mode, frame_scene)
+    if Path(args.output).suffix.lower() == ".npy":
+        save_npy(args.output, frame.jumps if args.mode == "jumps" else frame.depth)
+    else:
+        Path(args.output).write_bytes(frame.to_png())
+    if args.jumps_out is not None:
+        save_npy(args.jumps_out, frame.jumps)
+
+
+def jumps_summary(frame_stats: dict[str, Any]) -> dict[str, Any]:
+    """Steps per camera ray, as ``GET /meshes/{id}/stats`` reports them (plus the hit ratio)."""
+    rays = int(frame_stats["rays"]["primary"])
+    return {
+        "mean": float(frame_stats["jumps_mean"]),
+        "max": int(frame_stats["jumps_max"]),
+        "p": int(frame_stats["aabb_rays"]) / rays if rays else 0.0,
+        "hit_ratio": int(frame_stats["hit_rays"]) / rays if rays else 0.0,
+        "rays": rays,
+    }
+
+
+def stats(args: argparse.Namespace) -> None:
+    mesh = load(args.mesh)
+    cam = camera(mesh, args)
+    grid = voxelized(mesh, args.resolution)
+    structures = {}
+    for kind in args.structure or engine.KINDS:
+        structure = built(grid, kind)
+        with step(f"casting {cam.width}x{cam.height} rays through the {kind}"):
+            frame = engine.render(structure, cam, "jumps")
+        structures[kind] = {**structure.stats(), "jumps": jumps_summary(frame.stats)}
+    report = {
+        "mesh": mesh.name,
+        "triangles": len(mesh),
+        "resolution": grid.resolution,
+        "voxels": len(grid),
+        "voxelize_seconds": grid.voxelize_seconds,
+        "camera": {"eye": cam.eye.tolist(), "target": cam.target.tolist(), "up": cam.up.tolist(),
+                   "fov": cam.fov, "width": cam.width, "height": cam.height},
+        "structures": structures,
+    }
+    print(json.dumps(report, indent=2))
+
+
+def voxelize(args: argparse.Namespace) -> None:
+    check_writable(args.output)
+    grid = voxelized(load(args.mesh), args.resolution)
+    # A file object for the same reason as save_npy: np.savez appends ".npz" to a bare name.
+    with open(args.output, "wb") as fh:
+        grid.save(fh)
+
+
+def serve(args: argparse.Namespace) -> None:
+    import uvicorn  # only this subcommand needs the server stack
+
+    uvicorn.run("service.app:app", host=args.host, port=args.port)
