@@ -20,7 +20,7 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 from . import __version__
 from .cache import Pipeline
 from .rendering import PixelBudget, warm_up
-from .routes import frames, health, meshes, stats
+from .routes import frames, health, meshes, stats, viewer
 from .settings import Settings
 from .store import MeshStore
 
@@ -132,7 +132,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.add_exception_handler(ValueError, _on_value_error)
     app.add_exception_handler(MemoryError, _on_memory_error)
     app.add_exception_handler(Exception, _on_unexpected)
-    for module in (health, meshes, frames, stats):
+    for module in (health, meshes, frames, stats, viewer):
         app.include_router(module.router)
     return app
 

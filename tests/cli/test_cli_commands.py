@@ -71,7 +71,7 @@ def test_progress_only_for_slow_steps_on_a_terminal():
     assert quick.text == ""
 
 
-def test_serve_answers_health(tmp_path):
+def test_serve_answers_health_and_the_viewer(tmp_path):
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
@@ -90,6 +90,7 @@ def test_serve_answers_health(tmp_path):
                 assert time.monotonic() < deadline, "voxcast serve did not answer in 60 s"
                 time.sleep(0.2)
         assert health.json()["status"] == "ok"
+        assert "<title>voxcast" in httpx.get(url + "/", timeout=10).text
     finally:
         proc.terminate()
         proc.wait(timeout=15)

@@ -1,0 +1,521 @@
+// voxcast viewer: drives the HTTP API from the browser. Plain JS, no dependencies, no build step.
+"use strict";
+
+const TOKEN_KEY = "voxcast.token";
+const COARSE = 4;                 // a frame requested while dragging is 1/4 the size each way
+const FULL_AFTER_WHEEL_MS = 250;  // the wheel has no "release": the full frame follows a pause
+const SLOW_HINT_MS = 4000;
+const STATS_SIZE = [160, 120];    // the camera rays the jump statistics cast (the default view)
+const DIAGONAL = [1, 0.8, 1.4];   // the server's default framing direction (engine.Camera.framing)
+const FRAMING_MARGIN = 0.05;
+const MAX_ELEVATION = 1.5;        // radians; the camera's up (0,1,0) must never be the view direction
+// What the API offered when this page was written; the live list comes from /openapi.json.
+const FALLBACK = {
+  structure: { enum: ["array", "octree", "k3tree"], default: "k3tree" },
+  mode: { enum: ["shaded", "depth", "normals", "jumps"], default: "shaded" },
+  resolution: { minimum: 16, maximum: 2048, default: 256 },
+};
+
+const $ = (selector) => document.querySelector(selector);
+const img = $("#frame img");
+
+// ---- vectors ---------------------------------------------------------------------------------
+const add = (a, b) => a.map((v, i) => v + b[i]);
+const sub = (a, b) => a.map((v, i) => v - b[i]);
+const scale = (a, s) => a.map((v) => v * s);
+const dot = (a, b) => a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
+const cross = (a, b) => [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]];
+const length = (a) => Math.sqrt(dot(a, a));
+const normalize = (a) => scale(a, 1 / length(a));
+const vec = (a, digits = 7) => a.map((v) => +v.toPrecision(digits)).join(",");
+
+// ---- the API -----------------------------------------------------------------------------------
+class ApiError extends Error {
+  constructor(status, detail) {
+    super(detail);
+    this.status = status;
+  }
+}
+
+async function api(path, options = {}) {
+  const headers = new Headers(options.headers || {});
+  const token = localStorage.getItem(TOKEN_KEY);
+  if (token) headers.set("Authorization", `Bearer ${token}`);
+  const response = await fetch(path, { ...options, headers });
+  if (response.ok) return response;
+  let detail = `${response.status} ${response.statusText}`;
+  try {
+    detail = (await response.json()).detail || detail;
+  } catch (_) { /* not JSON: keep the status line */ }
+  if (response.status === 401) $("#auth").hidden = false;
+  throw new ApiError(response.status, detail);
+}
+
+// The query parameter `name` of the frame route, as the live OpenAPI document describes it.
+async function frameParameters() {
+  try {
+    const doc = await (await fetch("/openapi.json")).json();
+    const params = doc.paths["/meshes/{mesh_id}/frame"].get.parameters;
+    return Object.fromEntries(params.map((p) => [p.name, p.schema || {}]));
+  } catch (_) {
+    return {};  // an older server, or a proxy that hides the schema: the fallbacks below
+  }
+}
+
+// ---- errors ------------------------------------------------------------------------------------
+let errorSource = null;
+
+function showError(source, error, context) {
+  errorSource = source;
+  $("#error-text").textContent = context ? `${context}: ${error.message}` : error.message;
+  $("#error").hidden = false;
+}
+
+function clearError(source) {
+  if (errorSource === source) {
+    $("#error").hidden = true;
+    errorSource = null;
+  }
+}
+
+// ---- state -------------------------------------------------------------------------------------
+const state = {
+  kinds: FALLBACK.structure.enum,
+  mesh: null,      // the MeshInfo shown
+  orbit: null,     // {target, distance, azimuth, elevation}: the camera around its target
+  statsDue: true,  // the statistics follow the first full frame of a mesh and resolution
+};
+
+function setOptions(select, values, chosen, label = (v) => v) {
+  select.replaceChildren(...values.map((v) => new Option(label(v), v, false, String(v) === String(chosen))));
+}
+
+function eyeOf(orbit) {
+  const { azimuth: az, elevation: el } = orbit;
+  const direction = [Math.cos(el) * Math.sin(az), Math.sin(el), Math.cos(el) * Math.cos(az)];
+  return add(orbit.target, scale(direction, orbit.distance));
+}
+
+function basis(orbit) {
+  const forward = normalize(sub(orbit.target, eyeOf(orbit)));
+  const right = normalize(cross(forward, [0, 1, 0]));
+  return { forward, right, up: cross(right, forward) };
+}
+
+function frameSize() {
+  const box = $("#frame");
+  return [Math.max(1, Math.round(box.clientWidth)), Math.max(1, Math.round(box.clientHeight))];
+}
+
+// The server's default camera (engine.Camera.framing): the nearest eye along DIAGONAL from
+// which every corner of the bounds projects inside the frame, less a margin.
+function framing(bounds, fovDegrees) {
+  const [width, height] = frameSize();
+  const [lo, hi] = bounds;
+  const target = scale(add(lo, hi), 0.5);
+  const d = normalize(DIAGONAL);
+  const right = normalize(cross(scale(d, -1), [0, 1, 0]));
+  const up = cross(right, scale(d, -1));
+  const tanV = Math.tan((fovDegrees * Math.PI) / 360) * (1 - 2 * FRAMING_MARGIN);
+  const tanH = (tanV * width) / height;
+  let distance = -Infinity;
+  for (const x of [lo[0], hi[0]]) for (const y of [lo[1], hi[1]]) for (const z of [lo[2], hi[2]]) {
+    const c = sub([x, y, z], target);
+    const along = dot(c, d);
+    distance = Math.max(distance, along + Math.abs(dot(c, right)) / tanH, along + Math.abs(dot(c, up)) / tanV);
+  }
+  const extent = length(sub(hi, lo));
+  if (!(distance > 0)) distance = extent || 1;
+  if (extent) distance = Math.max(distance, 1e-3 * extent);
+  return { target, distance, azimuth: Math.atan2(d[0], d[2]), elevation: Math.asin(d[1]) };
+}
+
+function sunDirection() {
+  const az = (+$("#sun-azimuth").value * Math.PI) / 180;
+  const el = (+$("#sun-elevation").value * Math.PI) / 180;
+  // the direction its light travels: from the sun towards the model
+  return [-Math.cos(el) * Math.sin(az), -Math.sin(el), -Math.cos(el) * Math.cos(az)];
+}
+
+function frameQuery(width, height) {
+  const q = new URLSearchParams({
+    structure: $("#structure").value,
+    resolution: $("#resolution").value,
+    mode: $("#mode").value,
+    width, height,
+    fov: $("#fov").value,
+    eye: vec(eyeOf(state.orbit)),
+    target: vec(state.orbit.target),
+    up: "0,1,0",
+  });
+  if ($("#mode").value !== "shaded") return q;  // the other modes cast camera rays only
+  if ($("#sun").checked) q.append("light", vec(sunDirection()));
+  if ($("#point").checked) q.append("point_light", $("#point-position").value.trim());
+  if ($("#shadows").checked) q.set("shadows", "true");
+  if (+$("#ao").value > 0) q.set("ao", $("#ao").value);
+  if (+$("#fog").value > 0) q.set("fog", $("#fog").value);
+  if (!$("#smooth").checked) q.set("smooth", "false");
+  return q;
+}
+
+// ---- frames ------------------------------------------------------------------------------------
+// At most one frame in flight while dragging (the newest camera goes next); a full frame
+// aborts whatever is in flight; a response older than the newest request is dropped.
+const frames = { seq: 0, inflight: null, again: false, slowTimer: 0 };
+
+function requestFrame(coarse = false) {
+  if (!state.mesh || !state.orbit) return;
+  if (coarse && frames.inflight) {
+    frames.again = true;
+    return;
+  }
+  if (frames.inflight) frames.inflight.abort();
+  frames.again = false;
+  const seq = ++frames.seq;
+  const controller = new AbortController();
+  frames.inflight = controller;
+  loadFrame(seq, controller.signal, coarse).finally(() => {
+    if (frames.inflight === controller) frames.inflight = null;
+    if (frames.again && !frames.inflight) requestFrame(true);
+  });
+}
+
+function setBusy(busy) {
+  $("#frame").dataset.state = busy ? "busy" : "idle";
+  clearTimeout(frames.slowTimer);
+  if (busy) {
+    frames.slowTimer = setTimeout(() => {
+      $("#frame-info").textContent = "a cold server compiles its kernels first; this can take a while";
+    }, SLOW_HINT_MS);
+  }
+}
+
+async function loadFrame(seq, signal, coarse) {
+  const [width, height] = frameSize();
+  const divisor = coarse ? COARSE : 1;
+  const query = frameQuery(Math.max(1, Math.round(width / divisor)), Math.max(1, Math.round(height / divisor)));
+  const url = `/meshes/${encodeURIComponent(state.mesh.id)}/frame?${query}`;
+  setBusy(true);
+  try {
+    const response = await api(url, { signal });
+    const blob = await response.blob();
+    if (seq !== frames.seq) return;  // aborted too late to stop the body: a newer frame is coming
+    showFrame(blob, url, coarse, response.headers);
+    clearError("frame");
+  } catch (error) {
+    if (error.name === "AbortError") return;
+    if (seq === frames.seq) showError("frame", error, "The frame could not be rendered");
+  } finally {
+    if (seq === frames.seq) setBusy(false);
+  }
+}
+
+function showFrame(blob, url, coarse, headers) {
+  const old = img.src;
+  img.src = URL.createObjectURL(blob);
+  if (old) URL.revokeObjectURL(old);
+  img.dataset.url = url;
+  img.classList.toggle("coarse", coarse);
+  const q = new URLSearchParams(url.split("?")[1]);
+  const ms = (name) => `${(+headers.get(name)).toFixed(1)} ms`;
+  $("#frame-info").textContent = `${q.get("width")}×${q.get("height")}${coarse ? " preview" : ""} · ` +
+    `render ${ms("X-Render-Ms")} · total ${ms("X-Total-Ms")} · ${headers.get("X-Cache") === "hit" ? "cached" : "built"} ${q.get("structure")}`;
+  if (coarse) return;
+  $("#frame-stats").textContent = `This frame: ${q.get("structure")} at ${q.get("resolution")}³, ` +
+    `${(+headers.get("X-Jumps-Mean")).toFixed(2)} jumps per camera ray (max ${headers.get("X-Jumps-Max")}), ` +
+    `hit ratio ${(100 * +headers.get("X-Hit-Ratio")).toFixed(1)} %, rays ${headers.get("X-Rays-Primary")} primary` +
+    ` + ${headers.get("X-Rays-Shadow")} shadow + ${headers.get("X-Rays-AO")} AO.`;
+  markCurrentStructure();
+  if (state.statsDue) {
+    state.statsDue = false;
+    loadStats();
+  }
+}
+
+// ---- statistics ----------------------------------------------------------------------------------
+const STAT_ROWS = [
+  ["occupancy memory", (s) => bytes(s.memory_bytes)],
+  ["attributes (normals)", (s) => bytes(s.attribute_bytes)],
+  ["bits per voxel", (s) => s.bits_per_voxel.toFixed(2)],
+  ["build", (s) => (s.build_ms == null ? "—" : `${s.build_ms.toFixed(0)} ms`)],
+  ["jumps per ray *", (s) => s.jumps.mean.toFixed(2)],
+];
+let statsSeq = 0;
+
+function bytes(n) {
+  const units = ["B", "KiB", "MiB", "GiB"];
+  let i = 0;
+  while (n >= 1024 && i < units.length - 1) { n /= 1024; i++; }
+  return `${i ? n.toFixed(1) : n} ${units[i]}`;
+}
+
+function cell(tag, text, kind) {
+  const element = document.createElement(tag);
+  element.textContent = text;
+  if (kind) element.dataset.kind = kind;
+  return element;
+}
+
+function statsTable() {
+  $("#stats-note").textContent =
+    `* mean traversal steps per camera ray of a ${STATS_SIZE[0]}×${STATS_SIZE[1]} frame from the default view.`;
+  $("#stats thead tr").replaceChildren(cell("th", ""), ...state.kinds.map((kind) => cell("th", kind, kind)));
+  $("#stats tbody").replaceChildren(...STAT_ROWS.map(([label]) => {
+    const row = document.createElement("tr");
+    row.append(cell("td", label), ...state.kinds.map((kind) => cell("td", "…", kind)));
+    return row;
+  }));
+}
+
+function markCurrentStructure() {
+  const kind = $("#structure").value;
+  document.querySelectorAll("#stats [data-kind]").forEach((cell) => {
+    cell.classList.toggle("current", cell.dataset.kind === kind);
+  });
+}
+
+async function loadStats() {
+  const seq = ++statsSeq;
+  const mesh = state.mesh;
+  const resolution = $("#resolution").value;
+  statsTable();
+  markCurrentStructure();
+  $("#stats-title").textContent = `Statistics: ${mesh.name} at ${resolution}³`;
+  await Promise.all(state.kinds.map(async (kind) => {
+    const q = new URLSearchParams({ structure: kind, resolution, width: STATS_SIZE[0], height: STATS_SIZE[1] });
+    const cells = [...document.querySelectorAll(`#stats tbody td[data-kind="${kind}"]`)];
+    try {
+      const report = await (await api(`/meshes/${encodeURIComponent(mesh.id)}/stats?${q}`)).json();
+      if (seq !== statsSeq) return;
+      const stats = report.structures[kind];
+      STAT_ROWS.forEach(([, value], i) => { cells[i].textContent = value(stats); });
+      $("#stats-title").textContent = `Statistics: ${mesh.name} at ${resolution}³, ${report.voxels.toLocaleString("en")} voxels`;
+    } catch (error) {
+      if (seq !== statsSeq) return;
+      cells.forEach((cell) => { cell.textContent = "—"; cell.title = error.message; });
+    }
+  }));
+}
+
+// ---- meshes ------------------------------------------------------------------------------------
+async function loadMeshes(select) {
+  try {
+    const meshes = await (await api("/meshes")).json();
+    clearError("meshes");
+    const list = $("#mesh-list");
+    list.replaceChildren(...meshes.map((m) => {
+      const li = document.createElement("li");
+      const button = document.createElement("button");
+      button.type = "button";
+      button.dataset.id = m.id;
+      button.setAttribute("aria-pressed", "false");
+      button.innerHTML = '<span class="name"></span><span class="meta"></span>';
+      button.querySelector(".name").textContent = m.name;
+      button.querySelector(".meta").textContent = `${m.triangles.toLocaleString("en")} tri${m.builtin ? " · sample" : ""}`;
+      button.addEventListener("click", () => selectMesh(m));
+      li.append(button);
+      return li;
+    }));
+    const chosen = meshes.find((m) => m.id === select) || meshes[0];
+    if (chosen) selectMesh(chosen);
+  } catch (error) {
+    showError("meshes", error, "The meshes could not be listed");
+  }
+}
+
+function selectMesh(mesh) {
+  state.mesh = mesh;
+  document.querySelectorAll("#mesh-list button").forEach((b) => {
+    b.setAttribute("aria-pressed", String(b.dataset.id === mesh.id));
+  });
+  const [lo, hi] = mesh.bounds;
+  const extent = sub(hi, lo);
+  // A point light above and in front of the model, a starting point the user can edit.
+  const above = [0.3 * extent[0], 0.9 * extent[1] + 0.2 * length(extent), 0.6 * extent[2]];
+  $("#point-position").value = vec(add(scale(add(lo, hi), 0.5), above), 3);
+  resetView();
+  state.statsDue = true;
+  remember();
+}
+
+function resetView() {
+  if (!state.mesh) return;
+  state.orbit = framing(state.mesh.bounds, +$("#fov").value);
+  requestFrame();
+}
+
+async function upload(file) {
+  const body = new FormData();
+  body.append("file", file, file.name);
+  $("#frame-info").textContent = `uploading ${file.name}…`;
+  try {
+    const info = await (await api("/meshes", { method: "POST", body })).json();
+    clearError("upload");
+    await loadMeshes(info.id);
+  } catch (error) {
+    showError("upload", error, `Upload of ${file.name} failed`);
+  }
+}
+
+// The chosen mesh, structure, resolution and mode live in the address, so a reload or a link keeps them.
+function remember() {
+  const q = new URLSearchParams(location.search);
+  if (state.mesh) q.set("mesh", state.mesh.id);
+  for (const name of ["structure", "resolution", "mode"]) q.set(name, $(`#${name}`).value);
+  history.replaceState(null, "", `?${q}`);
+}
+
+// ---- orbit, pan, zoom --------------------------------------------------------------------------
+const pointers = new Map();  // pointerId -> last {x, y}
+let wheelTimer = 0;
+
+function orbitBy(dx, dy) {
+  const o = state.orbit;
+  o.azimuth -= dx * 0.01;
+  o.elevation = Math.max(-MAX_ELEVATION, Math.min(MAX_ELEVATION, o.elevation + dy * 0.01));
+}
+
+function panBy(dx, dy) {
+  const o = state.orbit;
+  const { right, up } = basis(o);
+  const perPixel = (2 * o.distance * Math.tan((+$("#fov").value * Math.PI) / 360)) / frameSize()[1];
+  o.target = add(o.target, add(scale(right, -dx * perPixel), scale(up, dy * perPixel)));
+}
+
+function zoomBy(factor) {
+  state.orbit.distance *= factor;
+}
+
+function onPointerDown(event) {
+  if (!state.orbit) return;
+  event.preventDefault();
+  $("#frame").setPointerCapture(event.pointerId);
+  pointers.set(event.pointerId, { x: event.clientX, y: event.clientY });
+}
+
+function onPointerMove(event) {
+  const last = pointers.get(event.pointerId);
+  if (!last) return;
+  const now = { x: event.clientX, y: event.clientY };
+  const dx = now.x - last.x;
+  const dy = now.y - last.y;
+  if (pointers.size === 1) {
+    const pan = event.shiftKey || event.ctrlKey || (event.buttons & 6) !== 0;  // right or middle button
+    pan ? panBy(dx, dy) : orbitBy(dx, dy);
+  } else {
+    // two fingers: the other finger stays put for this event; the gap's ratio zooms, its midpoint pans
+    const other = [...pointers].find(([id]) => id !== event.pointerId)[1];
+    const before = Math.hypot(last.x - other.x, last.y - other.y);
+    const after = Math.hypot(now.x - other.x, now.y - other.y);
+    if (before > 0 && after > 0) zoomBy(before / after);
+    panBy(dx / 2, dy / 2);
+  }
+  pointers.set(event.pointerId, now);
+  if (dx || dy) requestFrame(true);
+}
+
+function onPointerUp(event) {
+  if (!pointers.delete(event.pointerId)) return;
+  if (pointers.size === 0) requestFrame();
+}
+
+function onWheel(event) {
+  if (!state.orbit) return;
+  event.preventDefault();
+  zoomBy(Math.exp(Math.max(-100, Math.min(100, event.deltaY)) * 0.002));
+  requestFrame(true);
+  clearTimeout(wheelTimer);
+  wheelTimer = setTimeout(() => requestFrame(), FULL_AFTER_WHEEL_MS);
+}
+
+// ---- drag and drop of files onto the page ------------------------------------------------------
+let dragDepth = 0;
+const carriesFiles = (event) => [...(event.dataTransfer?.types || [])].includes("Files");
+
+function wireDropTarget() {
+  document.addEventListener("dragenter", (e) => {
+    if (!carriesFiles(e)) return;
+    dragDepth++;
+    $("#drop-overlay").hidden = false;
+  });
+  document.addEventListener("dragleave", (e) => {
+    if (carriesFiles(e) && --dragDepth <= 0) $("#drop-overlay").hidden = true;
+  });
+  document.addEventListener("dragover", (e) => {
+    if (carriesFiles(e)) e.preventDefault();  // without it the browser would open the file
+  });
+  document.addEventListener("drop", (e) => {
+    if (!carriesFiles(e)) return;
+    e.preventDefault();
+    dragDepth = 0;
+    $("#drop-overlay").hidden = true;
+    const file = e.dataTransfer.files[0];
+    if (file) upload(file);
+  });
+}
+
+// ---- start -------------------------------------------------------------------------------------
+function wireControls() {
+  const frame = $("#frame");
+  frame.addEventListener("pointerdown", onPointerDown);
+  frame.addEventListener("pointermove", onPointerMove);
+  frame.addEventListener("pointerup", onPointerUp);
+  frame.addEventListener("pointercancel", onPointerUp);
+  frame.addEventListener("wheel", onWheel, { passive: false });
+  frame.addEventListener("contextmenu", (e) => e.preventDefault());  // right-drag pans
+
+  const outputs = {
+    fov: (v) => `${v}°`, "sun-azimuth": (v) => `${v}°`, "sun-elevation": (v) => `${v}°`,
+    ao: (v) => (+v ? v : "off"), fog: (v) => (+v ? v : "off"),
+  };
+  for (const [id, text] of Object.entries(outputs)) {
+    $(`#${id}`).addEventListener("input", (e) => { $(`#${id}-value`).textContent = text(e.target.value); });
+  }
+  for (const id of ["structure", "mode", "fov", "sun", "sun-azimuth", "sun-elevation", "point", "point-position",
+                    "shadows", "ao", "fog", "smooth"]) {
+    $(`#${id}`).addEventListener("change", () => { remember(); requestFrame(); });
+  }
+  $("#mode").addEventListener("change", () => $("#effects").classList.toggle("inactive", $("#mode").value !== "shaded"));
+  $("#resolution").addEventListener("change", () => { state.statsDue = true; remember(); requestFrame(); });
+  $("#reset-view").addEventListener("click", resetView);
+  $("#upload").addEventListener("change", (e) => {
+    if (e.target.files[0]) upload(e.target.files[0]);
+    e.target.value = "";  // the same file again is a new choice
+  });
+  $("#error-close").addEventListener("click", () => { $("#error").hidden = true; errorSource = null; });
+  $("#token").value = localStorage.getItem(TOKEN_KEY) || "";
+  $("#token-form").addEventListener("submit", (e) => {
+    e.preventDefault();
+    const token = $("#token").value.trim();
+    token ? localStorage.setItem(TOKEN_KEY, token) : localStorage.removeItem(TOKEN_KEY);
+    loadMeshes(state.mesh?.id || new URLSearchParams(location.search).get("mesh"));
+  });
+  let resizeTimer = 0;
+  new ResizeObserver(() => {
+    clearTimeout(resizeTimer);
+    resizeTimer = setTimeout(() => requestFrame(), 150);
+  }).observe(frame);
+  wireDropTarget();
+}
+
+async function start() {
+  const asked = new URLSearchParams(location.search);
+  const schema = await frameParameters();
+  const pick = (name) => (schema[name] && schema[name].enum ? schema[name] : FALLBACK[name]);
+  const structure = pick("structure");
+  const mode = pick("mode");
+  const res = schema.resolution && schema.resolution.maximum ? schema.resolution : FALLBACK.resolution;
+  const resolutions = [];
+  for (let r = res.minimum; r <= res.maximum; r *= 2) resolutions.push(r);
+  state.kinds = structure.enum;
+  setOptions($("#structure"), structure.enum, asked.get("structure") || structure.default);
+  setOptions($("#mode"), mode.enum, asked.get("mode") || mode.default);
+  setOptions($("#resolution"), resolutions, asked.get("resolution") || res.default, (r) => `${r}³`);
+  $("#effects").classList.toggle("inactive", $("#mode").value !== "shaded");
+  statsTable();
+  wireControls();
+  if (localStorage.getItem(TOKEN_KEY)) $("#auth").hidden = false;
+  await loadMeshes(asked.get("mesh"));
+}
+
+start();

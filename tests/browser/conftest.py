@@ -1,0 +1,69 @@
+"""Fixtures for the browser tests: one live server, and Debian's chromium driven by Playwright.
+
+They skip, saying why, where Playwright or /usr/bin/chromium is missing; ``.ci/run``
+installs both, so CI always runs them. Playwright never downloads a browser here.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import pytest
+
+# The live-server helper of the service tests, reused rather than copied.
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "service"))
+from service_support import Server  # noqa: E402
+
+CHROMIUM = Path("/usr/bin/chromium")
+#: Small enough for quick frames on two cores, large enough for the controls beside the frame.
+VIEWPORT = {"width": 900, "height": 600}
+
+
+# Module scope, not session: Playwright's sync API keeps an event loop running in this
+# thread, which would break the asyncio tests that run after this directory.
+@pytest.fixture(scope="module")
+def browser():
+    try:
+        from playwright.sync_api import sync_playwright
+    except ImportError:
+        pytest.skip("browser tests skipped: Playwright is not installed (pip install -e '.[test]')")
+    if not CHROMIUM.exists():
+        pytest.skip(f"browser tests skipped: no {CHROMIUM} (apt-get install --no-install-recommends chromium)")
+    with sync_playwright() as playwright:
+        chromium = playwright.chromium.launch(executable_path=str(CHROMIUM))
+        yield chromium
+        chromium.close()
+
+
+@pytest.fixture(scope="session")
+def server(tmp_path_factory):
+    base = tmp_path_factory.mktemp("voxcast-viewer")
+    srv = Server(base / "data", base / "server.log")
+    srv.start()
+    yield srv
+    srv.stop()
+
+
+@pytest.fixture
+def new_page(browser, server):
+    """Opens pages on the live server, each in its own context (storage, touch...); a script error fails the test."""
+    contexts = []
+    script_errors: list[str] = []
+
+    def open_page(**options):
+        context = browser.new_context(viewport=VIEWPORT, base_url=server.url, **options)
+        contexts.append(context)
+        page = context.new_page()
+        page.on("pageerror", lambda error: script_errors.append(str(error)))
+        return page
+
+    yield open_page
+    for context in contexts:
+        context.close()
+    assert not script_errors, script_errors
+
+
+@pytest.fixture
+def page(new_page):
+    return new_page()
