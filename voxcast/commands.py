@@ -29,9 +29,13 @@ class InputError(ValueError):
 
 
 def models_dir() -> Path:
-    """The built-in samples: ``VOXCAST_MODELS``, as for the service, else the checkout's ``models/``."""
+    """The built-in samples, found as the service finds them: ``VOXCAST_MODELS``, else the
+    checkout's ``models/`` (beside the package), else ``models/`` in the working directory."""
     configured = os.environ.get("VOXCAST_MODELS")
-    return Path(configured) if configured else Path(__file__).resolve().parent.parent / "models"
+    if configured:
+        return Path(configured)
+    beside = Path(__file__).resolve().parent.parent / "models"
+    return beside if beside.is_dir() else Path("models")
 
 
 def builtins() -> dict[str, Path]:
