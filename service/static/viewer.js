@@ -219,7 +219,8 @@ function showFrame(blob, url, coarse, headers) {
   const q = new URLSearchParams(url.split("?")[1]);
   const ms = (name) => `${(+headers.get(name)).toFixed(1)} ms`;
   $("#frame-info").textContent = `${q.get("width")}×${q.get("height")}${coarse ? " preview" : ""} · ` +
-    `render ${ms("X-Render-Ms")} · total ${ms("X-Total-Ms")} · ${headers.get("X-Cache") === "hit" ? "cached" : "built"} ${q.get("structure")}`;
+    `render ${ms("X-Render-Ms")} · total ${ms("X-Total-Ms")} · ${q.get("structure")} ` +
+    `${headers.get("X-Cache") === "hit" ? "from cache" : "built for this frame"}`;
   if (coarse) return;
   $("#frame-stats").textContent = `This frame: ${q.get("structure")} at ${q.get("resolution")}³, ` +
     `${(+headers.get("X-Jumps-Mean")).toFixed(2)} jumps per camera ray (max ${headers.get("X-Jumps-Max")}), ` +
