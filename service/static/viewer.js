@@ -96,10 +96,11 @@ function eyeOf(orbit) {
   return add(orbit.target, scale(direction, orbit.distance));
 }
 
-function basis(orbit) {
+// The frame's right and up directions in the mesh's coordinates, as the engine's camera has them.
+function screenAxes(orbit) {
   const forward = normalize(sub(orbit.target, eyeOf(orbit)));
   const right = normalize(cross(forward, [0, 1, 0]));
-  return { forward, right, up: cross(right, forward) };
+  return { right, up: cross(right, forward) };
 }
 
 function frameSize() {
@@ -378,7 +379,7 @@ function orbitBy(dx, dy) {
 
 function panBy(dx, dy) {
   const o = state.orbit;
-  const { right, up } = basis(o);
+  const { right, up } = screenAxes(o);
   const perPixel = (2 * o.distance * Math.tan((+$("#fov").value * Math.PI) / 360)) / frameSize()[1];
   o.target = add(o.target, add(scale(right, -dx * perPixel), scale(up, dy * perPixel)));
 }
