@@ -32,6 +32,20 @@ def _digit(ix, iy, iz, sh, kbits, mask):
     return (((ix >> sh) & mask) << (2 * kbits)) | (((iy >> sh) & mask) << kbits) | ((iz >> sh) & mask)
 
 
+@inline
+def _empty_side(words, p, sh, kbits):
+    """Side of the empty aligned block to leave, for the empty child at bit p (side 1 << sh).
+
+    For k = 4 a node's 64 child bits are one word (groups start at multiples of 64): when the
+    child's 2x2x2 quarter of the node (digit bits 16x + 4y + z with x, y, z halved: offset
+    digit & 42, pattern 0x330033) is empty too, the ray leaves that block of side 2 << sh in
+    one step instead of crossing its children one by one.
+    """
+    if kbits == 2 and (words[p >> 6] & (np.int64(0x330033) << ((p & 63) & 42))) == 0:
+        return 2 << sh
+    return 1 << sh
+
+
 @helper
 def trace_k3(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmin, tmax, stack):
     """(t, x, y, z, attribute, jumps, face) of the first hit;
@@ -52,6 +66,7 @@ def trace_k3(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmin, tmax, stack):
     first = True
     hit = False
     q = np.int64(0)
+    side = 1
     while True:
         jumps += 1
         # climb to the deepest node on the stack that also holds the new cell
@@ -65,9 +80,12 @@ def trace_k3(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmin, tmax, stack):
             if dep == depth - 1:
                 q = p - len_t
                 hit = get_bit(lw, q) == 1
+                if not hit:
+                    side = _empty_side(lw, q, sh, kbits)
                 break
             bit, rank = bit_rank(tw, ts, tb, p)
             if not bit:
+                side = _empty_side(tw, p, sh, kbits)
                 break
             dep += 1
             stack[dep] = rank * group
@@ -77,7 +95,7 @@ def trace_k3(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmin, tmax, stack):
         if hit:
             break
         t, ix, iy, iz, tbx, tby, tbz, face = leave_empty(ox, oy, oz, dx, dy, dz, vx, vy, vz,
-                                                         ix, iy, iz, tbx, tby, tbz, 1 << sh, n)
+                                                         ix, iy, iz, tbx, tby, tbz, side, n)
         if t >= tmax or not inside(ix, iy, iz, n):
             break
     keep_entry(stack, ex, ey, ez, low)
