@@ -18,7 +18,7 @@ from fastapi.responses import JSONResponse
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from . import __version__
-from .cache import Pipeline
+from .pipeline import Pipeline
 from .rendering import PixelBudget, warm_up
 from .routes import frames, health, meshes, stats
 from .settings import Settings

@@ -10,7 +10,7 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from pydantic import TypeAdapter, ValidationError
 
-from .cache import Pipeline
+from .pipeline import Pipeline
 from .rendering import PixelBudget
 from .schemas import (
     DEFAULT_AMBIENT,

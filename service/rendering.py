@@ -14,7 +14,7 @@ from typing import Any
 
 import engine
 
-from .cache import Pipeline, StructureInfo
+from .pipeline import Pipeline, StructureInfo
 from .schemas import FrameParams, SceneParams
 from .store import MeshRecord
 

@@ -5,7 +5,7 @@ Layout under the data directory::
     meshes/<id>.<ext>     the uploaded bytes, exactly as received
     meshes/<id>.json      its metadata (MeshInfo fields); this file is the commit marker
     tmp/                  uploads in progress (``upload-<pid>-<random>.<ext>``)
-    grids/...             voxel grids persisted by :mod:`service.cache`
+    grids/...             voxel grids persisted by :mod:`service.pipeline`
 
 An upload is streamed into ``tmp/`` while it is hashed and its size is
 checked, parsed by the engine, then moved into ``meshes/`` with

@@ -6,7 +6,7 @@ from typing import Annotated
 
 from fastapi import APIRouter, Body, Depends, Response
 
-from ..cache import Pipeline
+from ..pipeline import Pipeline
 from ..deps import (frame_params, get_budget, get_pipeline, get_settings, mesh_record, require_json,
                     require_token, scene_params)
 from ..rendering import PixelBudget, Rendered, primary_rays, ray_counts, render

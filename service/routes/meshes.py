@@ -9,7 +9,7 @@ from python_multipart.multipart import MultipartParser, parse_options_header
 from python_multipart.exceptions import MultipartParseError
 from starlette.concurrency import run_in_threadpool
 
-from ..cache import Pipeline
+from ..pipeline import Pipeline
 from ..deps import get_pipeline, get_store, mesh_record, require_token
 from ..schemas import MeshInfo
 from ..store import BuiltinMesh, MeshRecord, MeshStore, UploadTooLarge, UploadWriter, clean_name, extension_of

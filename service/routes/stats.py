@@ -6,7 +6,7 @@ from typing import Annotated
 
 from fastapi import APIRouter, Depends, Request
 
-from ..cache import Pipeline
+from ..pipeline import Pipeline
 from ..deps import frame_params, get_budget, get_pipeline, mesh_record, require_token
 from ..rendering import PixelBudget, camera_info, jump_stats, render
 from ..schemas import STRUCTURES, FrameParams, StatsResponse

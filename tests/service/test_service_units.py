@@ -12,7 +12,7 @@ import pytest
 import engine
 from service_support import DATA, MODELS
 from service.app import create_app
-from service.cache import LRUCache
+from service.lru import LRUCache
 from service.settings import Settings
 from service.store import MeshStore
 
