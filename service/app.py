@@ -17,6 +17,8 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
+import engine
+
 from . import __version__
 from .pipeline import Pipeline
 from .rendering import PixelBudget, warm_up
@@ -74,13 +76,24 @@ async def _on_validation_error(request: Request, exc: RequestValidationError) ->
     return JSONResponse(status_code=422, content={"detail": _validation_detail(errs), "errors": errs})
 
 
+#: engine error class -> the request field its 422 names (the first class along the error's MRO)
+ERROR_FIELDS: dict[type[Exception], str] = {
+    engine.CameraError: "camera",
+    engine.StructureError: "structure",
+    engine.MeshError: "mesh",
+    engine.SceneError: "scene",
+}
+
+
+def _error_field(exc: Exception) -> str | None:
+    return next((ERROR_FIELDS[cls] for cls in type(exc).__mro__ if cls in ERROR_FIELDS), None)
+
+
 async def _on_value_error(request: Request, exc: ValueError) -> JSONResponse:
-    # MeshError, CameraError, StructureError and any other ValueError from the engine:
-    # the request asked for something that cannot be done; never a 500.
-    name = type(exc).__name__
-    prefix = {"CameraError": "camera", "StructureError": "structure", "MeshError": "mesh",
-              "SceneError": "scene"}.get(name)
-    msg = str(exc) or name
+    # The engine's errors and any other ValueError: the request asked for something that
+    # cannot be done; never a 500.
+    prefix = _error_field(exc)
+    msg = str(exc) or type(exc).__name__
     detail = f"{prefix}: {msg}" if prefix and not msg.startswith(prefix) else msg
     return JSONResponse(status_code=422, content={"detail": detail})
 
