@@ -1,8 +1,9 @@
 """The FastAPI application: ``uvicorn service.app:app``.
 
-:func:`create_app` assembles settings, the store, the cache pipeline, the
-routers and the error handlers; ``app`` is the instance built from the
-environment (``VOXCAST_*``). Tests build their own with other settings.
+:func:`create_app` assembles settings, the store, the pipeline, the routers (their
+request models capped at the settings' resolution) and the error handlers; ``app`` is
+the instance built from the environment (``VOXCAST_*``). Tests build their own with
+other settings.
 """
 
 from __future__ import annotations
@@ -22,7 +23,8 @@ import engine
 from . import __version__
 from .pipeline import Pipeline
 from .rendering import PixelBudget, warm_up
-from .routes import frames, health, meshes, stats
+from .routes import routers
+from .schemas import FrameSchemas
 from .settings import Settings
 from .store import MeshStore
 
@@ -145,8 +147,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.add_exception_handler(ValueError, _on_value_error)
     app.add_exception_handler(MemoryError, _on_memory_error)
     app.add_exception_handler(Exception, _on_unexpected)
-    for module in (health, meshes, frames, stats):
-        app.include_router(module.router)
+    for router in routers(FrameSchemas.capped(settings.max_resolution)):
+        app.include_router(router)
     return app
 
 

@@ -6,6 +6,7 @@ and every number in the answer is the engine's.
 
 from __future__ import annotations
 
+import logging
 import threading
 import time
 from contextlib import contextmanager
@@ -17,6 +18,8 @@ import engine
 from .pipeline import Pipeline, StructureInfo
 from .schemas import FrameParams, SceneParams
 from .store import MeshRecord
+
+log = logging.getLogger("voxcast.rendering")
 
 
 def camera_for(record: MeshRecord, p: FrameParams) -> Any:
@@ -85,40 +88,34 @@ class FrameCostError(ValueError):
 
 
 def scene_for(sp: SceneParams | None) -> Any:
-    """The engine scene of a request's SceneParams (None: the engine's default scene)."""
+    """The engine scene of a request's scene (None: the engine's default scene).
+
+    Every request parameter of ``engine.SCENE_PARAMS`` sets its Scene field; one left
+    out (None) keeps the engine's default (no ``lights``: the headlight; no ``fog``: none).
+    """
     if sp is None:
         return None
-    if sp.lights is None:
-        lights = (engine.Light(),)  # the engine's default headlight
-    else:
-        lights = tuple(
-            engine.Light(direction=l.direction, position=l.position, intensity=l.intensity, shadows=l.shadows)
-            for l in sp.lights
-        )
-    return engine.Scene(
-        lights=lights,
-        ambient=sp.ambient,
-        ao_samples=sp.ao,
-        ao_radius=sp.ao_radius,
-        smooth_normals=sp.smooth,
-        fog=None if sp.fog is None else (sp.fog, sp.background),
-        background=sp.background,
-        color=sp.color,
-    )
+    fields = {}
+    for param, field in engine.SCENE_PARAMS.items():
+        value = getattr(sp, param)
+        if param == "lights" and value is not None:
+            value = tuple(engine.Light(**light.model_dump()) for light in value)
+        if value is not None:
+            fields[field] = value
+    return engine.Scene(**fields)
 
 
 def ray_units(p: FrameParams, sp: SceneParams | None, mode: str) -> tuple[int, int]:
-    """(upper bound of the rays a frame keeps in memory at once, in pixels' worth; its AO rays).
+    """(upper bound of the rays a frame casts, in pixels' worth; the bound of its AO rays).
 
-    Only ``shaded`` casts secondary rays. AO rays are all in flight together (``ao`` per hit
-    pixel); shadow rays are cast one light at a time, so they add one frame's worth at most.
+    Only ``shaded`` casts secondary rays: at most ``Scene.rays_per_hit()`` of each kind per
+    pixel. The budget holds that many, an upper bound of the rays in memory at once.
     """
     pixels = p.width * p.height
     if sp is None or mode != "shaded":
         return pixels, 0
-    ao_rays = pixels * sp.ao if sp.ambient > 0 else 0
-    shadow = pixels if sp.shadow_lights() else 0
-    return pixels + ao_rays + shadow, ao_rays
+    per_hit = scene_for(sp).rays_per_hit()
+    return pixels * (1 + sum(per_hit.values())), pixels * per_hit["ao"]
 
 
 def render(pipeline: Pipeline, record: MeshRecord, p: FrameParams, mode: str | None = None,
@@ -144,21 +141,12 @@ def render(pipeline: Pipeline, record: MeshRecord, p: FrameParams, mode: str | N
 
 
 def ray_counts(frame_stats: dict[str, Any]) -> dict[str, int]:
-    """Rays cast by kind: ``{"primary", "shadow", "ao"}``."""
-    rays = frame_stats["rays"]
-    if not isinstance(rays, dict):
-        return {"primary": int(rays), "shadow": 0, "ao": 0}
-    return {k: int(rays.get(k, 0)) for k in ("primary", "shadow", "ao")}
-
-
-def primary_rays(frame_stats: dict[str, Any]) -> int:
-    """Camera rays cast: ``stats["rays"]`` is a count, or a dict of counts by kind of ray."""
-    rays = frame_stats["rays"]
-    return int(rays["primary"]) if isinstance(rays, dict) else int(rays)
+    """Rays cast by kind, one entry per ``engine.RAY_KINDS`` (primary, shadow, ao)."""
+    return {kind: int(frame_stats["rays"][kind]) for kind in engine.RAY_KINDS}
 
 
 def jump_stats(frame_stats: dict[str, Any]) -> dict[str, Any]:
-    rays = primary_rays(frame_stats)
+    rays = int(frame_stats["rays"]["primary"])
     return {
         "mean": float(frame_stats["jumps_mean"]),
         "max": int(frame_stats["jumps_max"]),
@@ -168,9 +156,9 @@ def jump_stats(frame_stats: dict[str, Any]) -> dict[str, Any]:
 
 
 def warm_up() -> float:
-    """Compile the engine's kernels (Numba) on tiny inputs, so the first real request is fast.
-
-    Kernels are cached on disk by the engine, so this costs seconds only the first
-    time on a machine. Returns the seconds it took.
+    """Compile every kernel a request can need (``engine.warm_up``: every structure variant,
+    mode and effect pass) on tiny inputs, so the first real request is fast. Kernels are
+    cached on disk by the engine, so this costs seconds only the first time on a machine.
+    Returns the seconds it took.
     """
-    return engine.warm_up()
+    return engine.warm_up(log=lambda step, seconds: log.info("warm-up: %s in %.1f s", step, seconds))

@@ -1,23 +1,38 @@
-"""Pydantic models of the HTTP contract."""
+"""Pydantic models of the HTTP contract.
+
+What the engine owns is read from it: the structures (``engine.KINDS``), the modes
+(``engine.MODES``), the scene's defaults (``engine.Scene``) and the scene's request
+parameters (``engine.SCENE_PARAMS``, one field each in :class:`SceneFields` or
+:class:`SceneParams`). The service's own limits are constants here, except the
+resolution cap, a setting (``VOXCAST_MAX_RESOLUTION``) that :class:`FrameSchemas` applies
+to the models of one app.
+
+The GET routes read the same models from the query string
+(:func:`service.params.query_dependency`): one query parameter per field.
+"""
 
 from __future__ import annotations
 
-import math
-from typing import Annotated, Any, Literal
+import dataclasses
+from dataclasses import dataclass
+from typing import Any, Literal
 
-from pydantic import (AfterValidator, BaseModel, BeforeValidator, ConfigDict, Field, field_validator,
-                      model_validator)
+from pydantic import BaseModel, ConfigDict, Field, create_model, field_validator, model_validator
 
-Structure = Literal["array", "octree", "k3tree"]
-Mode = Literal["shaded", "depth", "normals", "jumps"]
-STRUCTURES: tuple[str, ...] = ("array", "octree", "k3tree")
+import engine
+
+from .fieldtypes import RGB, Direction, Vec3
+
+Structure = Literal[tuple(engine.KINDS)]
+Mode = Literal[engine.MODES]
 
 MIN_RESOLUTION = 16
-MAX_RESOLUTION = 2048
 DEFAULT_RESOLUTION = 256
 MAX_SIDE = 4096
 MAX_PIXELS = 4 * 1024 * 1024  # "4 Mpixel": 2048x2048 is the largest square frame
-
+# The engine refuses more than 256 AO samples (engine.Scene) but exports no constant for it.
+MAX_AO_SAMPLES = 256
+MAX_LIGHTS = 16
 
 class ErrorResponse(BaseModel):
     detail: str = Field(description="what was wrong, naming the offending field")
@@ -47,110 +62,64 @@ class MeshInfo(BaseModel):
     created: str | None = Field(default=None, description="upload time (UTC, ISO 8601); null for built-ins")
 
 
-def parse_vec3(value: Any) -> Any:
-    """``"x,y,z"`` (or a sequence of three numbers) -> a tuple of three finite floats."""
-    if value is None:
-        return None
-    if isinstance(value, str):
-        parts = [p.strip() for p in value.split(",")]
-    elif isinstance(value, (list, tuple)):
-        parts = list(value)
-    else:
-        raise ValueError("expected x,y,z: three comma-separated numbers")
-    if len(parts) != 3:
-        raise ValueError(f"expected x,y,z: three comma-separated numbers, got {len(parts)} values")
-    try:
-        out = tuple(float(p) for p in parts)
-    except (TypeError, ValueError):
-        raise ValueError("expected x,y,z: three comma-separated numbers") from None
-    if not all(math.isfinite(v) for v in out):
-        raise ValueError("coordinates must be finite numbers (no nan or inf)")
-    return out
+_SCENE_DEFAULTS = {f.name: f.default for f in dataclasses.fields(engine.Scene)}
 
 
-Vec3 = Annotated[tuple[float, float, float], BeforeValidator(parse_vec3)]
+def scene_default(param: str) -> Any:
+    """The engine's default for the Scene field that request parameter ``param`` sets."""
+    return _SCENE_DEFAULTS[engine.SCENE_PARAMS[param]]
 
 
-def _nonzero(v: tuple[float, float, float]) -> tuple[float, float, float]:
-    if not any(v):
-        raise ValueError("must not be 0,0,0: a direction needs a length")
-    return v
+def is_power_of_two(n: int) -> bool:
+    return n > 0 and not n & (n - 1)
 
 
-#: A direction ``x,y,z`` (need not be unit length, must not be zero).
-Direction = Annotated[tuple[float, float, float], BeforeValidator(parse_vec3), AfterValidator(_nonzero)]
-
-
-def parse_rgb(value: Any) -> Any:
-    """``"r,g,b"`` (or a sequence of three numbers) -> a tuple of three integers in 0..255."""
-    if value is None:
-        return None
-    msg = "expected r,g,b: three integers from 0 to 255"
-    if isinstance(value, str):
-        parts = [p.strip() for p in value.split(",")]
-    elif isinstance(value, (list, tuple)):
-        parts = list(value)
-    else:
-        raise ValueError(msg)
-    if len(parts) != 3 or any(isinstance(p, bool) for p in parts):
-        raise ValueError(f"{msg}, got {len(parts)} values" if len(parts) != 3 else msg)
-    try:
-        out = [float(p) for p in parts]
-    except (TypeError, ValueError):
-        raise ValueError(msg) from None
-    if not all(math.isfinite(v) and v.is_integer() and 0 <= v <= 255 for v in out):
-        raise ValueError(f"{msg}, got {','.join(str(p) for p in parts)}")
-    return tuple(int(v) for v in out)
-
-
-#: A colour ``r,g,b``, each an integer 0..255.
-RGB = Annotated[tuple[int, int, int], BeforeValidator(parse_rgb)]
+def resolution_field(max_resolution: int) -> Any:
+    return Field(
+        default=min(DEFAULT_RESOLUTION, max_resolution), ge=MIN_RESOLUTION, le=max_resolution,
+        description=f"voxel grid resolution: a power of two from {MIN_RESOLUTION} to {max_resolution}",
+    )
 
 
 class FrameParams(BaseModel):
-    """Everything that picks a frame: structure, grid resolution, camera and mode.
+    """Everything that picks a frame but its scene: structure, grid resolution, camera and mode.
 
-    The GET routes fill it from the query string (``service.deps.frame_params``);
-    a JSON body can be validated into it directly. Vectors accept ``"x,y,z"``
-    strings or lists of three numbers.
+    Vectors are ``"x,y,z"`` in a query string, lists of three numbers in a JSON body.
+    The resolution's upper limit here is the engine's; an app narrows it to its
+    ``VOXCAST_MAX_RESOLUTION`` (:class:`FrameSchemas`).
     """
 
     model_config = ConfigDict(extra="forbid")
 
     structure: Structure = Field(default="k3tree", description="structure to cast through")
-    resolution: int = Field(
-        default=DEFAULT_RESOLUTION,
-        description=f"voxel grid resolution: a power of two from {MIN_RESOLUTION} to {MAX_RESOLUTION}",
-    )
+    resolution: int = resolution_field(engine.MAX_RESOLUTION)
     width: int = Field(default=640, ge=1, le=MAX_SIDE,
                        description="frame width in pixels (width*height at most 4 Mpixel)")
     height: int = Field(default=480, ge=1, le=MAX_SIDE,
                         description="frame height in pixels (width*height at most 4 Mpixel)")
     eye: Vec3 | None = Field(
-        default=None,
-        description="camera position [x, y, z] in the mesh's own coordinates; default: a diagonal view "
-                    "framing the mesh",
+        default=None, examples=[(0.3, 0.2, 0.3)],
+        description="camera position in the mesh's own coordinates; default: a diagonal view framing the mesh",
     )
     target: Vec3 | None = Field(
-        default=None, description="point the camera looks at, [x, y, z]; default: the centre of the mesh's bounds"
+        default=None, description="point the camera looks at; default: the centre of the mesh's bounds"
     )
     up: Vec3 | None = Field(
-        default=None, description="camera up vector [x, y, z], not parallel to the view direction; default [0, 1, 0]"
+        default=None, description="camera up vector, not parallel to the view direction; default 0,1,0"
     )
     fov: float = Field(default=60.0, gt=1.0, lt=179.0, description="vertical field of view in degrees, 1 < fov < 179")
     mode: Mode = Field(
         default="shaded",
-        description="`shaded` (the scene's lights and effects), `depth` (grey by distance), `normals` (normal as "
-                    "colour), `jumps` (heatmap of traversal steps per ray); only `shaded` casts secondary rays",
+        description="`shaded` (the scene's lights and effects: Lambert headlight by default), `depth` (grey by "
+                    "distance), `normals` (normal as colour), `jumps` (heatmap of traversal steps per ray); "
+                    "only `shaded` casts secondary rays",
     )
 
     @field_validator("resolution")
     @classmethod
     def _power_of_two(cls, v: int) -> int:
-        if v < MIN_RESOLUTION or v > MAX_RESOLUTION or v & (v - 1):
-            raise ValueError(
-                f"must be a power of two from {MIN_RESOLUTION} to {MAX_RESOLUTION}, got {v}"
-            )
+        if not is_power_of_two(v):
+            raise ValueError(f"must be a power of two, got {v}")
         return v
 
     @model_validator(mode="after")
@@ -163,16 +132,11 @@ class FrameParams(BaseModel):
         return self
 
 
-MAX_AO_SAMPLES = 256
-MAX_LIGHTS = 16
-DEFAULT_AMBIENT = 0.15
-DEFAULT_AO_RADIUS = 8.0
-DEFAULT_BACKGROUND = (255, 255, 255)
-DEFAULT_COLOR = (200, 200, 210)
-
-
 class LightSpec(BaseModel):
-    """One light of a scene: directional (``direction``) or a point light (``position``)."""
+    """One light of a scene: directional (``direction``) or a point light (``position``).
+
+    The fields are ``engine.Light``'s, by name.
+    """
 
     model_config = ConfigDict(extra="forbid")
 
@@ -195,10 +159,37 @@ class LightSpec(BaseModel):
         return self
 
 
-class SceneParams(BaseModel):
-    """Lights and effects of a `shaded` frame. Every effect is off unless asked for."""
+class SceneFields(BaseModel):
+    """The scene's parameters that a query string and a JSON body write alike (all but the lights).
+
+    Every field is a key of ``engine.SCENE_PARAMS``, defaulting to the engine's default.
+    A new effect's parameter is one more field here.
+    """
 
     model_config = ConfigDict(extra="forbid")
+
+    ambient: float = Field(default=scene_default("ambient"), ge=0.0, le=1.0, allow_inf_nan=False,
+                           description="constant light term, 0..1")
+    ao: int = Field(default=scene_default("ao"), ge=0, le=MAX_AO_SAMPLES,
+                    description=f"ambient-occlusion rays per hit pixel, 0..{MAX_AO_SAMPLES}; 0 = off "
+                                "(AO also needs ambient > 0)")
+    ao_radius: float = Field(default=scene_default("ao_radius"), gt=0.0, le=1e6, allow_inf_nan=False,
+                             description="how far an AO ray looks for an occluder, in voxels (> 0)")
+    smooth: bool = Field(default=scene_default("smooth"),
+                         description="true: stored per-voxel normals; false: the face the ray entered through "
+                                     "(blocky look)")
+    fog: float | None = Field(default=scene_default("fog"), ge=0.0, le=1e6, allow_inf_nan=False,
+                              description="fog density (>= 0): a hit at distance d keeps exp(-fog * d / grid size) "
+                                          "of its colour and fades to the background colour; left out (or null) "
+                                          "= no fog")
+    background: RGB = Field(default=scene_default("background"), examples=[(255, 255, 255)],
+                            description="colour (integers 0..255) of pixels that hit nothing, and of the fog")
+    color: RGB = Field(default=scene_default("color"), examples=[(200, 200, 210)],
+                       description="albedo (integers 0..255) of the model")
+
+
+class SceneParams(SceneFields):
+    """Lights and effects of a `shaded` frame. Every effect is off unless asked for."""
 
     lights: list[LightSpec] | None = Field(
         default=None, max_length=MAX_LIGHTS,
@@ -206,24 +197,42 @@ class SceneParams(BaseModel):
                     "along the view direction); []: no lights, ambient only. A light with neither `direction` "
                     "nor `position` is a headlight",
     )
-    ambient: float = Field(default=DEFAULT_AMBIENT, ge=0.0, le=1.0, allow_inf_nan=False,
-                           description="constant light term, 0..1")
-    ao: int = Field(default=0, ge=0, le=MAX_AO_SAMPLES,
-                    description=f"ambient-occlusion rays per hit pixel, 0..{MAX_AO_SAMPLES}; 0 = off "
-                                "(AO also needs ambient > 0)")
-    ao_radius: float = Field(default=DEFAULT_AO_RADIUS, gt=0.0, le=1e6, allow_inf_nan=False,
-                             description="how far an AO ray looks for an occluder, in voxels (> 0)")
-    smooth: bool = Field(default=True, description="true: stored per-voxel normals; false: the face the ray "
-                                                   "entered through (blocky look)")
-    fog: float | None = Field(default=None, ge=0.0, le=1e6, allow_inf_nan=False,
-                              description="fog density (>= 0): a hit at distance d keeps exp(-fog * d / grid size) of "
-                                          "its colour and fades to the background colour; null or left out = no fog")
-    background: RGB = Field(default=DEFAULT_BACKGROUND,
-                            description="colour [r, g, b] (0..255) of pixels that hit nothing, and of the fog")
-    color: RGB = Field(default=DEFAULT_COLOR, description="albedo [r, g, b] (0..255) of the model")
 
-    def shadow_lights(self) -> int:
-        return sum(1 for light in self.lights or () if light.shadows)
+
+class SceneQuery(SceneFields):
+    """The scene as a query string writes it: the lights as repeatable ``light`` (directions) and
+    ``point_light`` (positions) parameters sharing one ``shadows`` switch."""
+
+    light: list[Direction] | None = Field(
+        default=None, max_length=MAX_LIGHTS, examples=[[(-1, -2, -1)]],
+        description="a directional light: the direction its light travels (not zero), in the mesh's own "
+                    "coordinates; repeat for several lights. With neither `light` nor `point_light`: the "
+                    "engine's default headlight (along the view direction)",
+    )
+    point_light: list[Vec3] | None = Field(
+        default=None, max_length=MAX_LIGHTS, examples=[[(0.3, 0.5, 0.3)]],
+        description=f"a point light's position in the mesh's own coordinates; repeatable (at most {MAX_LIGHTS} "
+                    "lights in all)",
+    )
+    shadows: bool = Field(default=False,
+                          description="`true`: every light given casts shadows (one shadow ray per lit hit pixel "
+                                      "and light); with no light given, the default headlight does")
+
+    @field_validator("point_light")
+    @classmethod
+    def _lights_in_all(cls, v: list | None, info: Any) -> list | None:
+        n = len(v or ()) + len(info.data.get("light") or ())
+        if n > MAX_LIGHTS:
+            raise ValueError(f"at most {MAX_LIGHTS} lights in all (light and point_light together), got {n}")
+        return v
+
+    def lights(self) -> list[LightSpec] | None:
+        """The lights as a JSON body gives them (None: the engine's default headlight)."""
+        lights = ([LightSpec(direction=d, shadows=self.shadows) for d in self.light or ()]
+                  + [LightSpec(position=p, shadows=self.shadows) for p in self.point_light or ()])
+        if not lights and self.shadows:
+            lights = [LightSpec(shadows=True)]  # the default headlight, with shadows
+        return lights or None
 
 
 class FrameRequest(SceneParams, FrameParams):
@@ -243,11 +252,34 @@ class FrameRequest(SceneParams, FrameParams):
         },
     )
 
-    def camera(self) -> FrameParams:
-        return FrameParams(**{k: getattr(self, k) for k in FrameParams.model_fields})
 
-    def scene(self) -> SceneParams:
-        return SceneParams(**{k: getattr(self, k) for k in SceneParams.model_fields})
+class FrameQuery(SceneQuery, FrameParams):
+    """The query string of ``GET /meshes/{id}/frame``: the POST body's fields, lights written apart."""
+
+    def request(self) -> FrameRequest:
+        """The same frame as a POST body asks for it."""
+        fields = {name: getattr(self, name) for name in FrameRequest.model_fields if name != "lights"}
+        return FrameRequest(**fields, lights=self.lights())
+
+
+@dataclass(frozen=True)
+class FrameSchemas:
+    """The frame models of one app, with its resolution cap (``VOXCAST_MAX_RESOLUTION``).
+
+    The OpenAPI schema is built from the models the routes name, so an app's cap must be
+    in its own model classes: each is a subclass whose ``resolution`` field stops at the cap.
+    """
+
+    params: type[FrameParams]    # GET /stats
+    query: type[FrameQuery]      # GET /frame
+    request: type[FrameRequest]  # POST /frame
+
+    @classmethod
+    def capped(cls, max_resolution: int) -> "FrameSchemas":
+        def cap(model):
+            return create_model(model.__name__, __base__=model, __module__=__name__,
+                                resolution=(int, resolution_field(max_resolution)))
+        return cls(cap(FrameParams), cap(FrameQuery), cap(FrameRequest))
 
 
 class CameraInfo(BaseModel):

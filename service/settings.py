@@ -4,8 +4,12 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from pydantic import Field
+from pydantic import Field, field_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
+
+import engine
+
+from .schemas import MIN_RESOLUTION, is_power_of_two
 
 GiB = 1 << 30
 MiB = 1 << 20
@@ -25,9 +29,12 @@ class Settings(BaseSettings):
     ``VOXCAST_CACHE_BYTES``          in-memory LRU budget for grids and structures, default 2 GiB
     ``VOXCAST_MAX_UPLOAD_BYTES``     largest accepted upload, default 64 MiB (413 above)
     ``VOXCAST_MAX_STRUCTURE_BYTES``  largest structure the service will build, default 1 GiB (422 above)
+    ``VOXCAST_MAX_RESOLUTION``       highest grid resolution a request may ask for, default 2048: a power
+                                     of two from 16 up to the engine's own limit (``engine.MAX_RESOLUTION``)
     ``VOXCAST_TOKEN``                when set, every route but ``/health`` needs ``Authorization: Bearer <token>``
     ``VOXCAST_RENDER_PIXELS``        pixels rendered at once across requests (memory bound), default 16 Mi;
-                                     a frame with AO counts its AO rays too, one with shadows a second frame
+                                     a shaded frame counts the secondary rays it may cast too (its AO and
+                                     shadow rays: width*height per ray a hit pixel may cast)
     ``VOXCAST_MAX_AO_RAYS``          most ambient-occlusion rays one frame may ask for (width*height*ao),
                                      default 16 Mi (about 2 GB of working memory; 422 above)
     ``VOXCAST_WARMUP``               compile the engine's kernels in the background at startup, default true
@@ -40,7 +47,16 @@ class Settings(BaseSettings):
     cache_bytes: int = Field(default=2 * GiB, ge=0)
     max_upload_bytes: int = Field(default=64 * MiB, ge=1)
     max_structure_bytes: int = Field(default=1 * GiB, ge=1)
+    max_resolution: int = 2048
     token: str | None = None
     render_pixels: int = Field(default=16 * MiB, ge=1)
     max_ao_rays: int = Field(default=16 * MiB, ge=0)
     warmup: bool = True
+
+    @field_validator("max_resolution")
+    @classmethod
+    def _resolution_the_engine_takes(cls, v: int) -> int:
+        if not (is_power_of_two(v) and MIN_RESOLUTION <= v <= engine.MAX_RESOLUTION):
+            raise ValueError(f"must be a power of two from {MIN_RESOLUTION} to {engine.MAX_RESOLUTION} "
+                             f"(engine.MAX_RESOLUTION), got {v}")
+        return v

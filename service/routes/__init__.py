@@ -1,24 +1,17 @@
-"""One router per resource; :func:`errors` documents the error answers a route can give."""
+"""One router per resource.
+
+A module whose routes read frame parameters builds its router from the app's
+:class:`~service.schemas.FrameSchemas` (``router(schemas)``); the others have a plain
+``router``. :func:`routers` lists them all, in the order the docs show them.
+"""
 
 from __future__ import annotations
 
-from typing import Any
+from fastapi import APIRouter
 
-from ..schemas import ErrorResponse
-
-_DESCRIPTIONS = {
-    400: "malformed request (e.g. a multipart body without a boundary, an empty name)",
-    401: "VOXCAST_TOKEN is set and the bearer token is missing or wrong",
-    403: "built-in samples cannot be deleted",
-    404: "no mesh with this id",
-    413: "the upload is over VOXCAST_MAX_UPLOAD_BYTES",
-    415: "unsupported Content-Type (an upload that is not a mesh type; a frame body that is not JSON)",
-    422: "a parameter is invalid (the detail names it: a query parameter, or a body field such as "
-         "`lights.0.direction`), the file is not a usable mesh, the camera is degenerate, the structure "
-         "would exceed VOXCAST_MAX_STRUCTURE_BYTES, or the frame's AO rays (width*height*ao) would exceed "
-         "VOXCAST_MAX_AO_RAYS",
-}
+from ..schemas import FrameSchemas
+from . import frames, health, meshes, stats
 
 
-def errors(*codes: int) -> dict[int | str, dict[str, Any]]:
-    return {c: {"model": ErrorResponse, "description": _DESCRIPTIONS[c]} for c in codes}
+def routers(schemas: FrameSchemas) -> list[APIRouter]:
+    return [health.router, meshes.router, frames.router(schemas), stats.router(schemas)]

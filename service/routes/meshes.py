@@ -13,7 +13,7 @@ from ..pipeline import Pipeline
 from ..deps import get_pipeline, get_store, mesh_record, require_token
 from ..schemas import MeshInfo
 from ..store import BuiltinMesh, MeshRecord, MeshStore, UploadTooLarge, UploadWriter, clean_name, extension_of
-from . import errors
+from .errors import errors
 
 router = APIRouter(tags=["meshes"], dependencies=[Depends(require_token)])
 

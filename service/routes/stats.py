@@ -1,41 +1,56 @@
-"""/meshes/{id}/stats: memory and jump statistics of the structures."""
+"""/meshes/{id}/stats: memory and jump statistics of the structures.
 
-from __future__ import annotations
+No ``from __future__ import annotations``: the route is defined inside :func:`router` and
+names that app's query dependency, a local that FastAPI could not resolve from a string.
+"""
 
 from typing import Annotated
 
 from fastapi import APIRouter, Depends, Request
 
+import engine
+
+from ..deps import get_budget, get_pipeline, mesh_record, require_token
+from ..params import query_dependency
 from ..pipeline import Pipeline
-from ..deps import frame_params, get_budget, get_pipeline, mesh_record, require_token
 from ..rendering import PixelBudget, camera_info, jump_stats, render
-from ..schemas import STRUCTURES, FrameParams, StatsResponse
+from ..schemas import FrameParams, FrameSchemas, StatsResponse
 from ..store import MeshRecord
-from . import errors
-
-router = APIRouter(tags=["stats"], dependencies=[Depends(require_token)])
+from .errors import errors
 
 
-@router.get(
-    "/meshes/{mesh_id}/stats",
-    response_model=StatsResponse,
-    summary="Memory and traversal statistics",
-    description=(
-        "For each structure (all three unless `?structure=` names one): the engine's `stats()` "
-        "(memory_bytes, attribute_bytes, internal_nodes, levels, dimensionality, bits_per_voxel, build_ms ...) "
-        "and `jumps` measured by casting the frame camera (the same query parameters and defaults as `/frame`; "
-        "`mode` is ignored) through it. `jumps.p` is the share of rays that enter the grid's bounding box."
-    ),
-    responses=errors(401, 404, 422),
-)
-def get_stats(
-    request: Request,
-    record: Annotated[MeshRecord, Depends(mesh_record)],
-    params: Annotated[FrameParams, Depends(frame_params)],
-    pipeline: Annotated[Pipeline, Depends(get_pipeline)],
-    budget: Annotated[PixelBudget, Depends(get_budget)],
-) -> StatsResponse:
-    kinds = [params.structure] if "structure" in request.query_params else list(STRUCTURES)
+def router(schemas: FrameSchemas) -> APIRouter:
+    """The stats route of an app whose request models are ``schemas``."""
+    router = APIRouter(tags=["stats"], dependencies=[Depends(require_token)])
+    frame_params = query_dependency(schemas.params)
+
+    @router.get(
+        "/meshes/{mesh_id}/stats",
+        response_model=StatsResponse,
+        summary="Memory and traversal statistics",
+        description=(
+            "For each structure (all of them unless `?structure=` names one): the engine's `stats()` "
+            "(memory_bytes, attribute_bytes, internal_nodes, levels, dimensionality, bits_per_voxel, build_ms ...) "
+            "and `jumps` measured by casting the frame camera (the same query parameters and defaults as `/frame`; "
+            "`mode` is ignored) through it. `jumps.p` is the share of rays that enter the grid's bounding box."
+        ),
+        responses=errors(401, 404, 422),
+    )
+    def get_stats(
+        request: Request,
+        record: Annotated[MeshRecord, Depends(mesh_record)],
+        params: Annotated[FrameParams, Depends(frame_params)],
+        pipeline: Annotated[Pipeline, Depends(get_pipeline)],
+        budget: Annotated[PixelBudget, Depends(get_budget)],
+    ) -> StatsResponse:
+        return _stats(request, record, params, pipeline, budget)
+
+    return router
+
+
+def _stats(request: Request, record: MeshRecord, params: FrameParams, pipeline: Pipeline,
+           budget: PixelBudget) -> StatsResponse:
+    kinds = [params.structure] if "structure" in request.query_params else list(engine.KINDS)
     # Refuse up front what cannot be built, before spending time on the others.
     for kind in kinds:
         pipeline.precheck(params.resolution, kind)

@@ -293,7 +293,9 @@ def test_ray_units_bound_what_a_frame_holds():
     assert ray_units(p, None, "shaded") == (100, 0)
     assert ray_units(p, SceneParams(ao=4), "shaded") == (500, 400)
     assert ray_units(p, SceneParams(ao=4, ambient=0), "shaded") == (100, 0)
-    assert ray_units(p, SceneParams(lights=[{"direction": [0, 1, 0], "shadows": True}] * 3), "shaded") == (200, 0)
+    # Every secondary ray the scene may cast counts (engine.Scene.rays_per_hit): a shadow ray per light.
+    assert ray_units(p, SceneParams(lights=[{"direction": [0, 1, 0], "shadows": True}] * 3), "shaded") == (400, 0)
+    assert ray_units(p, SceneParams(ao=4, lights=[{"shadows": True}]), "shaded") == (600, 400)
     assert ray_units(p, SceneParams(ao=4, lights=[{"shadows": True}]), "depth") == (100, 0)
 
 

@@ -8,6 +8,7 @@ import time
 
 import httpx
 import pytest
+from pydantic import ValidationError
 
 import engine
 from service_support import DATA, MODELS
@@ -51,6 +52,50 @@ def test_settings_from_environment(monkeypatch, tmp_path):
 
 
 # -- routes through ASGI ------------------------------------------------------
+
+def test_max_resolution_setting_is_a_power_of_two_the_engine_takes(monkeypatch):
+    assert Settings().max_resolution == 2048
+    monkeypatch.setenv("VOXCAST_MAX_RESOLUTION", "512")
+    assert Settings().max_resolution == 512
+    for bad in (1000, 8, engine.MAX_RESOLUTION * 2):
+        with pytest.raises(ValidationError, match="max_resolution"):
+            Settings(max_resolution=bad)
+
+
+@pytest.mark.anyio
+async def test_schemas_take_the_app_resolution_cap_and_the_engine_names(tmp_path):
+    app = make_app(tmp_path, max_resolution=32, warmup=False)
+    async with aclient(app) as c:
+        spec = (await c.get("/openapi.json")).json()
+        for route in ("frame", "stats"):
+            r = await c.get(f"/meshes/teapot/{route}", params={"resolution": 64, "width": 8, "height": 8})
+            assert r.status_code == 422 and [e["loc"] for e in r.json()["errors"]] == [["query", "resolution"]]
+        r = await c.post("/meshes/teapot/frame", json={"resolution": 64, "width": 8, "height": 8})
+        assert r.status_code == 422 and [e["loc"] for e in r.json()["errors"]] == [["body", "resolution"]]
+        r = await c.get("/meshes/teapot/frame", params={"resolution": 32, "width": 8, "height": 8})
+        assert r.status_code == 200, r.text
+    for route in ("frame", "stats"):
+        names = {p["name"]: p["schema"] for p in spec["paths"][f"/meshes/{{mesh_id}}/{route}"]["get"]["parameters"]}
+        assert names["resolution"]["maximum"] == 32
+        assert names["structure"]["enum"] == list(engine.KINDS)
+        assert names["mode"]["enum"] == list(engine.MODES)
+    assert spec["components"]["schemas"]["FrameRequest"]["properties"]["resolution"]["maximum"] == 32
+    default = (make_app(tmp_path / "default", warmup=False)).openapi()
+    assert default["components"]["schemas"]["FrameRequest"]["properties"]["resolution"]["maximum"] == 2048
+
+
+def test_scene_parameters_are_the_engines():
+    from service.schemas import FrameQuery, FrameRequest, SceneParams
+
+    assert set(SceneParams.model_fields) == set(engine.SCENE_PARAMS)
+    assert set(engine.SCENE_PARAMS) - {"lights"} <= set(FrameQuery.model_fields)
+    assert set(FrameRequest.model_fields) - {"lights"} <= set(FrameQuery.model_fields)
+    scene = engine.Scene()
+    for param, field in engine.SCENE_PARAMS.items():
+        if param != "lights":  # the request's default light is "left out": the engine's headlight
+            assert SceneParams.model_fields[param].default == getattr(scene, field), param
+
+
 
 @pytest.mark.anyio
 async def test_openapi_documents_parameters_and_errors(app):

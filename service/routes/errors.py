@@ -1,0 +1,24 @@
+"""The error answers a route can give, as its OpenAPI ``responses`` document them."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from ..schemas import ErrorResponse
+
+_DESCRIPTIONS = {
+    400: "malformed request (e.g. a multipart body without a boundary, an empty name)",
+    401: "VOXCAST_TOKEN is set and the bearer token is missing or wrong",
+    403: "built-in samples cannot be deleted",
+    404: "no mesh with this id",
+    413: "the upload is over VOXCAST_MAX_UPLOAD_BYTES",
+    415: "unsupported Content-Type (an upload that is not a mesh type; a frame body that is not JSON)",
+    422: "a parameter is invalid (the detail names it: a query parameter, or a body field such as "
+         "`lights.0.direction`), the file is not a usable mesh, the camera is degenerate, the structure "
+         "would exceed VOXCAST_MAX_STRUCTURE_BYTES, or the frame's AO rays (width*height*ao) would exceed "
+         "VOXCAST_MAX_AO_RAYS",
+}
+
+
+def errors(*codes: int) -> dict[int | str, dict[str, Any]]:
+    return {c: {"model": ErrorResponse, "description": _DESCRIPTIONS[c]} for c in codes}
