@@ -25,6 +25,7 @@ from .fieldtypes import RGB, Direction, Vec3
 
 Structure = Literal[tuple(engine.KINDS)]
 Mode = Literal[engine.MODES]
+Format = Literal["png", "npy"]
 
 MIN_RESOLUTION = 16
 DEFAULT_RESOLUTION = 256
@@ -235,9 +236,18 @@ class SceneQuery(SceneFields):
         return lights or None
 
 
-class FrameRequest(SceneParams, FrameParams):
+class FrameFormat(BaseModel):
+    format: Format = Field(
+        default="png",
+        description="`png`: the frame as an image; `npy`: the raw depth per pixel as a NumPy float32 array "
+                    "(world units along the unit view ray, inf where the ray hits nothing), or with "
+                    "`mode=jumps` the traversal steps per ray as int32. A raw frame casts camera rays only",
+    )
+
+
+class FrameRequest(FrameFormat, SceneParams, FrameParams):
     """The body of ``POST /meshes/{id}/frame``: the camera fields of the GET query (vectors as
-    lists of three numbers) and the scene, as one flat JSON object. Every field is optional."""
+    lists of three numbers), the scene and the format, as one flat JSON object. Every field is optional."""
 
     model_config = ConfigDict(
         extra="forbid",
@@ -253,7 +263,7 @@ class FrameRequest(SceneParams, FrameParams):
     )
 
 
-class FrameQuery(SceneQuery, FrameParams):
+class FrameQuery(FrameFormat, SceneQuery, FrameParams):
     """The query string of ``GET /meshes/{id}/frame``: the POST body's fields, lights written apart."""
 
     def request(self) -> FrameRequest:

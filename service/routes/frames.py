@@ -1,12 +1,14 @@
-"""/meshes/{id}/frame: a rendered PNG, from a query string (GET) or a JSON body (POST).
+"""/meshes/{id}/frame: a rendered PNG or a raw .npy, from a query string (GET) or a JSON body (POST).
 
 No ``from __future__ import annotations`` here: the routes are defined inside
 :func:`router` and name that app's body model, a local that FastAPI could not resolve
 from a string annotation.
 """
 
+import io
 from typing import Annotated
 
+import numpy as np
 from fastapi import APIRouter, Body, Depends, Response
 
 import engine
@@ -38,15 +40,22 @@ _HEADERS = {
     **{_ray_header(kind): _RAY_DOCS[kind] for kind in engine.RAY_KINDS},
     "X-Effects": "comma-separated effects that ran, in order, of "
                  f"{', '.join(f'`{p.name}`' for p in engine.PASSES)}; empty when none did (modes other than "
-                 "`shaded`)",
+                 "`shaded`, and `format=npy`)",
     "X-Cache": "`hit` when the structure was already built, `miss` when this request built it",
     "X-Grid-Source": "where the grid came from: `memory`, `disk` (persisted) or `voxelized`",
 }
 
+#: a raw frame (format=npy) is a download: NumPy's .npy format has no registered media type
+_NPY = "application/octet-stream"
+_BINARY = {"schema": {"type": "string", "format": "binary"}}
+
 _RESPONSES = {
     200: {
-        "content": {"image/png": {}},
-        "description": "the frame as PNG",
+        "content": {"image/png": _BINARY, _NPY: _BINARY},
+        "description": "the frame as PNG (`format=png`), or as a NumPy .npy file (`format=npy`, "
+                       "`Content-Disposition: attachment; filename=depth.npy`): the depth per pixel, float32 "
+                       "(h, w), world units along the unit view ray, inf where the ray hits nothing; with "
+                       "`mode=jumps`, `jumps.npy`: the traversal steps per camera ray, int32 (h, w)",
         "headers": {k: {"description": v, "schema": {"type": "string"}} for k, v in _HEADERS.items()},
     },
     **errors(401, 404, 422),
@@ -56,8 +65,8 @@ _SCENE_DOC = (
     " In `shaded` mode the scene decides what is simulated: lights (directional or point, each with "
     "or without shadow rays), ambient occlusion, smooth or blocky normals and fog; an effect that is "
     "not asked for is not run. `depth`, `normals` and `jumps` cast camera rays only, whatever the scene "
-    "says. Frames are not cached (the grid and the structure are); the `X-Rays-*` headers count the "
-    "rays actually cast, by kind."
+    "says, and so does `format=npy` (the depth is the same in every mode). Frames are not cached (the "
+    "grid and the structure are); the `X-Rays-*` headers count the rays actually cast, by kind."
 )
 
 
@@ -77,10 +86,24 @@ def _headers(r: Rendered) -> dict[str, str]:
     }
 
 
+def _raw_mode(mode: str) -> str:
+    """The mode a raw frame renders in: its depth is the same in every mode, so the scene's
+    effects need not run; ``jumps`` stays, for its raw answer is the jumps."""
+    return "jumps" if mode == "jumps" else "depth"
+
+
 def _frame(pipeline: Pipeline, record: MeshRecord, request: FrameRequest, budget: PixelBudget,
            settings: Settings) -> Response:
-    r = render(pipeline, record, request, budget=budget, scene=request, max_ao_rays=settings.max_ao_rays)
-    return Response(content=r.frame.to_png(), media_type="image/png", headers=_headers(r))
+    mode = request.mode if request.format == "png" else _raw_mode(request.mode)
+    r = render(pipeline, record, request, mode=mode, budget=budget, scene=request,
+               max_ao_rays=settings.max_ao_rays)
+    if request.format == "png":
+        return Response(content=r.frame.to_png(), media_type="image/png", headers=_headers(r))
+    name, raster = ("jumps", r.frame.jumps) if mode == "jumps" else ("depth", r.frame.depth)
+    buf = io.BytesIO()
+    np.save(buf, raster, allow_pickle=False)
+    return Response(content=buf.getvalue(), media_type=_NPY,
+                    headers={**_headers(r), "Content-Disposition": f'attachment; filename="{name}.npy"'})
 
 
 def router(schemas: FrameSchemas) -> APIRouter:
@@ -92,7 +115,8 @@ def router(schemas: FrameSchemas) -> APIRouter:
     @router.get(
         "/meshes/{mesh_id}/frame",
         summary="Render a frame",
-        description="Cast one ray per pixel through the chosen structure and return the frame as PNG. "
+        description="Cast one ray per pixel through the chosen structure and return the frame as PNG, or "
+                    "its raw depth (or jumps) as a NumPy .npy file with `format=npy`. "
                     "The grid and the structure are built on first use and cached." + _SCENE_DOC,
         response_class=Response,
         responses=_RESPONSES,

@@ -18,6 +18,8 @@ import pytest
 from hypothesis import HealthCheck, event, given, settings, strategies as st
 from PIL import Image
 
+import engine
+
 from service.app import create_app
 from service.rendering import ray_units
 from service.schemas import FrameParams, SceneParams
@@ -148,6 +150,43 @@ def test_smooth_fog_background_color(app):
     assert hit.any() and (img[hit][:, 2] > 0).all()  # the fog (the background colour) tints the hits
     red = pixels(get(app, color="255,0,0", ambient=1))
     assert (red[(red != 255).any(axis=2)] == [255, 0, 0]).all()  # ambient 1: every hit is its albedo
+
+
+# -- raw frames (format=npy) ---------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def engine_teapot():
+    """The teapot's k3tree at BASE's resolution, built by the engine directly."""
+    mesh = engine.load_mesh(MODELS / f"{MESH}.stl")
+    return mesh, engine.build(engine.voxelize(mesh, BASE["resolution"]), "k3tree")
+
+
+@pytest.mark.parametrize("mode, camera", [("depth", {}), ("shaded", {"eye": [40, 30, 50], "target": [0, 5, 0]}),
+                                          ("jumps", {}), ("jumps", {"eye": [40, 30, 50], "fov": 30})])
+def test_npy_is_the_engines_depth_or_jumps(app, engine_teapot, mode, camera):
+    mesh, structure = engine_teapot
+    framing = engine.Camera.framing(mesh.bounds, width=BASE["width"], height=BASE["height"],
+                                    fov=camera.get("fov", 60.0))
+    cam = engine.Camera(camera.get("eye", framing.eye), camera.get("target", framing.target), up=framing.up,
+                        fov=camera.get("fov", 60.0), width=BASE["width"], height=BASE["height"])
+    frame = engine.render(structure, cam, mode="depth")
+    name, want = ("jumps", frame.jumps) if mode == "jumps" else ("depth", frame.depth)
+    query = {k: ",".join(map(str, v)) if isinstance(v, list) else v for k, v in camera.items()}
+    # a scene with AO and shadows: a raw frame casts camera rays only, whatever the scene says
+    g, p = run(app, ("GET", {**BASE, **query, "mode": mode, "format": "npy", "ao": 4, "shadows": "true"}),
+               ("POST", {**BASE, **camera, "mode": mode, "format": "npy", "ao": 4,
+                         "lights": [{"shadows": True}]}))
+    for r in (g, p):
+        assert r.status_code == 200, r.text
+        assert r.headers["content-type"] == "application/octet-stream"
+        assert r.headers["content-disposition"] == f'attachment; filename="{name}.npy"'
+        got = np.load(io.BytesIO(r.content), allow_pickle=False)
+        assert got.dtype == (np.int32 if mode == "jumps" else np.float32) == want.dtype
+        np.testing.assert_array_equal(got, want)
+        assert rays(r) == (BASE["width"] * BASE["height"], 0, 0) and effects(r) == []
+    if mode != "jumps":
+        assert np.isinf(want).any() and np.isfinite(want).any()  # misses and hits both checked
+    assert get(app, format="tiff").json()["errors"][0]["loc"] == ["query", "format"]
 
 
 # -- POST with a JSON body ----------------------------------------------------------
@@ -312,10 +351,11 @@ def test_openapi_documents_the_scene(app):
         assert n in names and names[n].get("description"), n
     assert names["light"]["schema"]["anyOf"][0]["type"] == "array"  # repeatable
     assert names["ao"]["schema"]["maximum"] == 256
+    assert names["format"]["schema"]["enum"] == ["png", "npy"] and names["format"]["schema"]["default"] == "png"
     for method in ("get", "post"):
         responses = path[method]["responses"]
         assert {"200", "401", "404", "422"} <= set(responses)
-        assert "image/png" in responses["200"]["content"]
+        assert {"image/png", "application/octet-stream"} <= set(responses["200"]["content"])  # format=npy
         assert {"X-Rays-Primary", "X-Rays-Shadow", "X-Rays-AO", "X-Effects", "X-Render-Ms"} <= set(
             responses["200"]["headers"])
     assert "415" in path["post"]["responses"]
@@ -323,7 +363,7 @@ def test_openapi_documents_the_scene(app):
     schemas = spec["components"]["schemas"]
     props = schemas[ref]["properties"]
     for n in ("structure", "resolution", "width", "height", "eye", "target", "up", "fov", "mode",
-              "lights", "ambient", "ao", "ao_radius", "smooth", "fog", "background", "color"):
+              "lights", "ambient", "ao", "ao_radius", "smooth", "fog", "background", "color", "format"):
         assert props[n].get("description"), n
     light = schemas["LightSpec"]["properties"]
     for n in ("direction", "position", "intensity", "shadows"):
