@@ -13,14 +13,14 @@ from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from .pipeline import Pipeline
 from .rendering import PixelBudget
 from .settings import Settings
-from .store import MeshRecord, MeshStore
+from .store import MeshRecord, Store
 
 
 def get_settings(request: Request) -> Settings:
     return request.app.state.settings
 
 
-def get_store(request: Request) -> MeshStore:
+def get_store(request: Request) -> Store:
     return request.app.state.store
 
 
@@ -65,7 +65,7 @@ def require_json(request: Request) -> None:
 
 def mesh_record(
     mesh_id: Annotated[str, Path(description="mesh id: a built-in's file stem (e.g. `bunny`) or an upload's id")],
-    store: Annotated[MeshStore, Depends(get_store)],
+    store: Annotated[Store, Depends(get_store)],
 ) -> MeshRecord:
     record = store.get(mesh_id)
     if record is None:

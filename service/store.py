@@ -1,6 +1,11 @@
-"""Content-addressed mesh store on disk, plus the built-in samples.
+"""The mesh store: :class:`Store`, what the service needs of one, and :class:`MeshStore`,
+content-addressed on a local disk, plus the built-in samples.
 
-Layout under the data directory::
+The routes and the pipeline use a store only through :class:`Store`'s methods; another
+backend (S3, say) is a subclass of it in a module of its own, chosen in
+``service.app.create_app``.
+
+Layout of :class:`MeshStore` under the data directory::
 
     meshes/<id>.<ext>     the uploaded bytes, exactly as received
     meshes/<id>.json      its metadata (MeshInfo fields); this file is the commit marker
@@ -30,6 +35,7 @@ import os
 import re
 import secrets
 import threading
+from abc import ABC, abstractmethod
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -164,7 +170,39 @@ class UploadWriter:
             self.path.unlink()
 
 
-class MeshStore:
+class Store(ABC):
+    """What the service needs of a mesh store (see the module docstring)."""
+
+    max_upload_bytes: int  # the largest upload open_upload's writer accepts
+
+    @abstractmethod
+    def open_upload(self, ext: str | None) -> UploadWriter:
+        """A writer for an upload's bytes; ``ext`` None lets the engine tell the format from them."""
+
+    @abstractmethod
+    def commit(self, up: UploadWriter, name: str | None) -> tuple[MeshRecord, bool]:
+        """Store a finished upload: ``(record, created)``; ``engine.MeshError`` if it is not a mesh."""
+
+    @abstractmethod
+    def get(self, mesh_id: str) -> MeshRecord | None:
+        """A mesh (upload or built-in) by id, None when unknown."""
+
+    @abstractmethod
+    def list(self) -> list[MeshRecord]:
+        """Every mesh, built-in samples first."""
+
+    @abstractmethod
+    def delete(self, mesh_id: str) -> MeshRecord | None:
+        """Remove an upload; None when unknown, ``BuiltinMesh`` for a sample."""
+
+    @abstractmethod
+    def is_content_builtin(self, sha256: str) -> bool:
+        """Whether a built-in sample has these bytes (its grids are shared with the upload)."""
+
+
+class MeshStore(Store):
+    """Uploads in a local data directory, built-ins in a models folder (the module docstring's layout)."""
+
     def __init__(self, data_dir: Path, models_dir: Path, max_upload_bytes: int):
         self.data_dir = Path(data_dir)
         self.models_dir = Path(models_dir)
@@ -195,7 +233,6 @@ class MeshStore:
 
     # -- uploads -------------------------------------------------------------
     def open_upload(self, ext: str | None) -> UploadWriter:
-        """A temp file for an upload; ``ext`` None lets the engine tell the format from the bytes."""
         self.ensure()
         ext = ext if ext in MESH_EXTENSIONS else None
         path = self.tmp_dir / f"upload-{os.getpid()}-{secrets.token_hex(8)}.{ext or _UNKNOWN_EXT}"
@@ -340,7 +377,6 @@ class MeshStore:
         return out + uploads
 
     def delete(self, mesh_id: str) -> MeshRecord | None:
-        """Remove an upload; None when unknown, ``BuiltinMesh`` for a sample."""
         record = self.get(mesh_id)
         if record is None:
             return None

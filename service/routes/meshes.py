@@ -12,7 +12,7 @@ from starlette.concurrency import run_in_threadpool
 from ..pipeline import Pipeline
 from ..deps import get_pipeline, get_store, mesh_record, require_token
 from ..schemas import MeshInfo
-from ..store import BuiltinMesh, MeshRecord, MeshStore, UploadTooLarge, UploadWriter, clean_name, extension_of
+from ..store import BuiltinMesh, MeshRecord, Store, UploadTooLarge, UploadWriter, clean_name, extension_of
 from .errors import errors
 
 router = APIRouter(tags=["meshes"], dependencies=[Depends(require_token)])
@@ -38,7 +38,7 @@ _FIELD_MAX = 1024
 class _Multipart:
     """Streams a multipart body: the ``file`` part goes straight into an UploadWriter."""
 
-    def __init__(self, store: MeshStore, boundary: bytes):
+    def __init__(self, store: Store, boundary: bytes):
         self.store = store
         self.writer: UploadWriter | None = None
         self.fields: dict[str, str] = {}
@@ -154,7 +154,7 @@ _UPLOAD_BODY = {
 async def upload_mesh(
     request: Request,
     response: Response,
-    store: Annotated[MeshStore, Depends(get_store)],
+    store: Annotated[Store, Depends(get_store)],
     name: Annotated[str | None, Query(max_length=200, description="display name for a raw-body upload")] = None,
 ) -> MeshInfo:
     ctype_raw = request.headers.get("content-type")
@@ -213,7 +213,7 @@ async def upload_mesh(
 
 @router.get("/meshes", response_model=list[MeshInfo], summary="List meshes (built-in samples first)",
             responses=errors(401))
-def list_meshes(store: Annotated[MeshStore, Depends(get_store)]) -> list[MeshInfo]:
+def list_meshes(store: Annotated[Store, Depends(get_store)]) -> list[MeshInfo]:
     return [MeshInfo(**r.info()) for r in store.list()]
 
 
@@ -226,7 +226,7 @@ def get_mesh(record: Annotated[MeshRecord, Depends(mesh_record)]) -> MeshInfo:
                responses=errors(401, 403, 404))
 def delete_mesh(
     record: Annotated[MeshRecord, Depends(mesh_record)],
-    store: Annotated[MeshStore, Depends(get_store)],
+    store: Annotated[Store, Depends(get_store)],
     pipeline: Annotated[Pipeline, Depends(get_pipeline)],
 ) -> Response:
     try:
