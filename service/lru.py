@@ -13,16 +13,12 @@ from concurrent.futures import Future
 from typing import Any, Callable, Hashable
 
 
-def _nbytes(value: Any) -> int:
-    n = getattr(value, "nbytes", None)
-    if n is None:
-        tri = getattr(value, "triangles", None)
-        n = getattr(tri, "nbytes", 0)
-    return int(n)
+def own_nbytes(value: Any) -> int:
+    return int(value.nbytes)
 
 
 class LRUCache:
-    """Thread-safe LRU bounded by the sum of the values' ``nbytes``, single-flight."""
+    """Thread-safe LRU bounded by the sum of its entries' sizes, single-flight."""
 
     def __init__(self, budget_bytes: int):
         self.budget = int(budget_bytes)
@@ -33,9 +29,18 @@ class LRUCache:
         self.hits = 0
         self.misses = 0
         self.builds = 0
+        self.evictions = 0
 
-    def get_or_build(self, key: Hashable, build: Callable[[], Any]) -> tuple[Any, bool]:
-        """Return ``(value, hit)``; ``hit`` is False only for the caller that built it."""
+    def get_or_build(self, key: Hashable, build: Callable[[], Any],
+                     size: Callable[[Any], int] = own_nbytes,
+                     keep: Callable[[], bool] | None = None) -> tuple[Any, bool]:
+        """Return ``(value, hit)``; ``hit`` is False only for the caller that built it.
+
+        ``size(value)`` is the bytes the entry counts against the budget: the memory that
+        keeping the value alive costs. ``keep()``, asked under the cache's lock just before
+        a built value goes in, can refuse it (its source was deleted while it was built):
+        the value still goes to this request and its waiters, but is not cached.
+        """
         with self._lock:
             item = self._items.get(key)
             if item is not None:
@@ -52,6 +57,7 @@ class LRUCache:
             return fut.result(), True
         try:
             value = build()
+            nbytes = int(size(value))
         except BaseException as e:
             with self._lock:
                 self._inflight.pop(key, None)
@@ -60,12 +66,12 @@ class LRUCache:
         with self._lock:
             self._inflight.pop(key, None)
             self.builds += 1
-            self._insert(key, value)
+            if keep is None or keep():
+                self._insert(key, value, nbytes)
         fut.set_result(value)
         return value, False
 
-    def _insert(self, key: Hashable, value: Any) -> None:
-        size = _nbytes(value)
+    def _insert(self, key: Hashable, value: Any, size: int) -> None:
         if size > self.budget:
             return  # served once, never cached
         old = self._items.pop(key, None)
@@ -76,6 +82,7 @@ class LRUCache:
         while self.bytes > self.budget and len(self._items) > 1:
             _, (_, s) = self._items.popitem(last=False)
             self.bytes -= s
+            self.evictions += 1
 
     def peek(self, key: Hashable) -> bool:
         with self._lock:
@@ -96,4 +103,5 @@ class LRUCache:
                 "budget_bytes": self.budget,
                 "hits": self.hits,
                 "misses": self.misses,
+                "evictions": self.evictions,
             }

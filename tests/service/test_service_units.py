@@ -6,6 +6,7 @@ import os
 import threading
 import time
 
+import anyio
 import httpx
 import pytest
 from pydantic import ValidationError
@@ -280,6 +281,56 @@ def test_lru_single_flight_and_errors():
     assert not c.peek("bad")
 
 
+def _frame(app, mesh_id, **params):
+    async def go():
+        async with aclient(app) as c:
+            return await c.get(f"/meshes/{mesh_id}/frame", params={"width": 16, "height": 12, **params})
+    return anyio.run(go)
+
+
+def test_delete_during_a_build_keeps_nothing(tmp_path, monkeypatch):
+    """A DELETE while the mesh's grid is being voxelized: the frame asked before it is still
+    served, but neither its grid is written to disk nor anything of it cached."""
+    app = make_app(tmp_path, warmup=False)
+    pipeline = app.state.pipeline
+    started, release = threading.Event(), threading.Event()
+    voxelize = engine.voxelize
+
+    def voxelize_when_released(mesh, resolution):
+        started.set()
+        assert release.wait(60)
+        return voxelize(mesh, resolution)
+
+    monkeypatch.setattr(engine, "voxelize", voxelize_when_released)
+    body = (DATA / "sphereWithHole.stl").read_bytes()
+
+    async def upload():
+        async with aclient(app) as c:
+            r = await c.post("/meshes", content=body, headers={"Content-Type": "model/stl"})
+            assert r.status_code == 201, r.text
+            return r.json()["id"]
+
+    async def delete(mid):
+        async with aclient(app) as c:
+            return (await c.delete(f"/meshes/{mid}")).status_code
+
+    mid = anyio.run(upload)
+    answer = {}
+    frame = threading.Thread(target=lambda: answer.update(r=_frame(app, mid, resolution=16)))
+    frame.start()
+    assert started.wait(60)
+    assert anyio.run(delete, mid) == 204
+    release.set()
+    frame.join(120)
+    assert answer["r"].status_code == 200, answer["r"].text
+    assert not list(pipeline.grid_files.root.rglob("*.npz")) and not list(pipeline.grid_files.root.rglob("*.json"))
+    assert pipeline.cache.info()["entries"] == 0
+    # The same bytes again, nothing deleted: the grid is persisted and all three steps cached.
+    mid = anyio.run(upload)
+    assert _frame(app, mid, resolution=16).status_code == 200
+    assert pipeline.grid_files.path(mid, 16).exists() and pipeline.cache.info()["entries"] == 3
+
+
 def test_pixel_budget_bounds_concurrent_pixels():
     from service.rendering import PixelBudget
 
@@ -335,7 +386,6 @@ def test_store_commit_and_delete(tmp_path):
 
 # -- fuzzing the frame query: a 200 or a 422 naming a field, never a 500 ---------
 
-import anyio  # noqa: E402
 from hypothesis import HealthCheck, event, given, settings, strategies as st  # noqa: E402
 
 _num = st.one_of(st.integers(-50, 50).map(str), st.floats(allow_nan=True, allow_infinity=True).map(repr),

@@ -1,0 +1,79 @@
+"""Voxel grids persisted on disk, so a restarted server loads them instead of voxelizing again.
+
+Each grid is ``<data>/grids/engine-<version>/<content key>/r<resolution>.npz`` with a small
+JSON beside it that remembers how long the voxelization took. Both are written to temp
+files first and moved into place with ``os.replace``; temp files of a process killed
+while saving are removed at the next save in that folder.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import logging
+import os
+import secrets
+import shutil
+from pathlib import Path
+from typing import Any
+
+import engine
+
+from .store import pid_alive
+
+log = logging.getLogger("voxcast.grid_files")
+
+
+class GridFiles:
+    def __init__(self, data_dir: Path):
+        version = str(engine.__version__).replace(os.sep, "_")
+        self.root = Path(data_dir) / "grids" / f"engine-{version}"
+
+    def path(self, key: str, resolution: int) -> Path:
+        return self.root / key / f"r{resolution}.npz"
+
+    def load(self, key: str, resolution: int) -> tuple[Any, float | None] | None:
+        """(grid, voxelize_ms) when a usable grid is on disk, else None (a damaged file is removed)."""
+        path = self.path(key, resolution)
+        if not path.exists():
+            return None
+        try:
+            grid = engine.VoxelGrid.load(path)
+        except Exception as e:  # a damaged file: voxelize again
+            log.warning("could not load %s (%s); voxelizing again", path, e)
+            with contextlib.suppress(OSError):
+                path.unlink()
+            return None
+        if int(grid.resolution) != resolution:
+            return None
+        voxelize_ms = None
+        with contextlib.suppress(OSError, ValueError, KeyError):
+            voxelize_ms = json.loads(path.with_suffix(".json").read_text())["voxelize_ms"]
+        return grid, voxelize_ms
+
+    def save(self, key: str, resolution: int, grid: Any, voxelize_ms: float) -> None:
+        path = self.path(key, resolution)
+        token = f"{os.getpid()}-{secrets.token_hex(6)}"
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            for stale in path.parent.glob(".tmp-*"):  # left by a process killed while saving
+                pid = stale.name.split("-")[1]
+                if pid.isdigit() and not pid_alive(int(pid)):
+                    with contextlib.suppress(OSError):
+                        stale.unlink()
+            meta_tmp = path.parent / f".tmp-{token}.json"
+            meta_tmp.write_text(json.dumps({"voxelize_ms": voxelize_ms, "resolution": resolution,
+                                            "voxels": int(len(grid.coords))}))
+            os.replace(meta_tmp, path.with_suffix(".json"))
+            grid_tmp = path.parent / f".tmp-{token}.npz"
+            grid.save(grid_tmp)
+            os.replace(grid_tmp, path)
+        except OSError as e:  # a full or read-only disk must not fail the request
+            log.warning("could not persist grid %s: %s", path, e)
+            for p in path.parent.glob(f".tmp-{token}.*"):
+                with contextlib.suppress(OSError):
+                    p.unlink()
+
+    def remove(self, key: str) -> None:
+        """Every grid of a content key."""
+        shutil.rmtree(self.root / key, ignore_errors=True)
