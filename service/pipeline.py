@@ -33,6 +33,15 @@ def _mesh_bytes(mesh: Any) -> int:
     return int(mesh.triangles.nbytes)
 
 
+def _structure_bytes(structure: Any) -> int:
+    # A structure keeps its grid alive (structure.grid), and its nbytes leaves the grid out.
+    # Its entry counts the grid too, even while the grid has an entry of its own: the grid
+    # then counts twice, so the cache evicts a little early, but the grid's entry may be
+    # evicted first while the structure stays, and counting the grid with every structure
+    # is what keeps the memory the cached entries hold under the budget whatever the order.
+    return int(structure.nbytes + structure.grid.nbytes)
+
+
 @dataclass(frozen=True)
 class GridInfo:
     grid: Any
@@ -138,7 +147,7 @@ class Pipeline:
             grid_info.append(g)
             return engine.build(g.grid, kind, max_bytes=self.max_structure_bytes)
 
-        s, hit = self.cache.get_or_build(key, build, keep=self._still(content, generation))
+        s, hit = self.cache.get_or_build(key, build, size=_structure_bytes, keep=self._still(content, generation))
         if grid_info:
             g = grid_info[0]
         else:  # the structure was cached: say where its grid came from without touching it

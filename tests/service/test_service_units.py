@@ -331,6 +331,38 @@ def test_delete_during_a_build_keeps_nothing(tmp_path, monkeypatch):
     assert pipeline.grid_files.path(mid, 16).exists() and pipeline.cache.info()["entries"] == 3
 
 
+def test_cache_budget_counts_the_grid_a_structure_keeps(tmp_path):
+    """Real structures under a small VOXCAST_CACHE_BYTES: what the cached entries keep alive
+    (a structure keeps its grid, whether or not the grid's own entry is still cached) stays
+    within the budget, and entries are evicted to keep it so."""
+    mesh = engine.load_mesh(MODELS / "teapot.stl")
+    grids = {r: engine.voxelize(mesh, r) for r in (32, 64)}
+    own = {(r, kind): engine.build(grids[r], kind).nbytes for r in grids for kind in engine.KINDS}
+    # The k3tree at 32 is built, then asked again (a hit refreshes it, not its grid), then the
+    # array at 64 needs room: a cache counting structures without their grids would evict the
+    # grid at 32 alone and keep the k3tree, which still holds that grid, over the budget.
+    budget = (mesh.triangles.nbytes + own[32, "k3tree"] + grids[64].nbytes + own[64, "array"]
+              + grids[32].nbytes // 2)
+    app = make_app(tmp_path, cache_bytes=budget, warmup=False)
+    cache = app.state.pipeline.cache
+    key = app.state.store.get("teapot").content_key
+
+    def kept_alive() -> int:
+        n = mesh.triangles.nbytes if cache.peek(("mesh", key)) else 0
+        for r, grid in grids.items():
+            structures = [kind for kind in engine.KINDS if cache.peek(("structure", key, r, kind))]
+            n += sum(own[r, kind] for kind in structures)
+            if structures or cache.peek(("grid", key, r)):
+                n += grid.nbytes
+        return n
+
+    for r, kind in ((32, "k3tree"), (32, "k3tree"), (64, "array"), (64, "k3tree"), (32, "octree")):
+        assert _frame(app, "teapot", resolution=r, structure=kind).status_code == 200
+        assert cache.info()["bytes"] <= budget and kept_alive() <= budget, (r, kind, cache.info())
+    assert cache.info()["evictions"] > 0
+    assert any(cache.peek(("structure", key, r, kind)) for r in grids for kind in engine.KINDS)
+
+
 def test_pixel_budget_bounds_concurrent_pixels():
     from service.rendering import PixelBudget
 
