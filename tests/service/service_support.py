@@ -123,3 +123,51 @@ class Server:
         return httpx.Client(base_url=self.url, timeout=TIMEOUT, **kw)
 
 
+
+
+# -- what a 422 blames: the fuzzers check it is a field that could be wrong ----------------
+
+#: A 422 the engine gives (no `errors` list) names a group of fields, not one of them:
+#: a degenerate camera can come from any camera field, even each valid on its own.
+ENGINE_FIELDS = {"camera": {"eye", "target", "up", "fov", "width", "height"}}
+
+
+def blamed_fields(body: dict, where: str) -> list[str]:
+    """The top-level fields a 422 names, in its order: each error's ``loc`` (``[where, field, ...]``),
+    the fields a model-level error's message starts with (``"width, height: ..."``), or for an
+    engine error the detail's prefix (``"camera: ..."``)."""
+    if "errors" not in body:
+        return [body["detail"].split(":", 1)[0]]
+    names = []
+    for err in body["errors"]:
+        loc = err["loc"]
+        assert loc[0] == where, err
+        if len(loc) > 1:
+            names.append(str(loc[1]))
+        else:
+            msg = err["msg"].removeprefix("Value error, ")
+            assert ":" in msg, err
+            names += msg.split(":", 1)[0].split(", ")
+    return names
+
+
+def assert_blames_a_suspect(r, sent: dict[str, tuple[object, bool]], where: str) -> None:
+    """A 422 names only fields whose sent value was not known to be valid on its own (``sent``:
+    field -> (value, known good)), or an engine group one of whose fields was sent, and its
+    detail starts with the first of them, each error's dotted loc opening one of its parts."""
+    body = r.json()
+    detail = body["detail"]
+    names = blamed_fields(body, where)
+    assert names, body
+    suspects = {f for f, (_, good) in sent.items() if not good}
+    for name in names:
+        if name in ENGINE_FIELDS:
+            assert ENGINE_FIELDS[name] & set(sent), (name, sent, body)
+        else:
+            assert name in suspects, (name, sent, body)
+    assert detail.startswith(names[0]), body
+    parts = detail.split("; ")
+    for err in body.get("errors", ()):
+        if len(err["loc"]) > 1:
+            dotted = ".".join(str(p) for p in err["loc"][1:])
+            assert any(p.startswith(dotted) for p in parts), (dotted, body)

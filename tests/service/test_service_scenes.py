@@ -24,7 +24,7 @@ from service.app import create_app
 from service.rendering import ray_units
 from service.schemas import FrameParams, SceneParams
 from service.settings import Settings
-from service_support import MODELS
+from service_support import MODELS, assert_blames_a_suspect
 
 MESH = "teapot"
 BASE = {"resolution": 32, "width": 64, "height": 48}
@@ -370,38 +370,100 @@ def test_openapi_documents_the_scene(app):
         assert light[n].get("description"), n
 
 
-# -- fuzzing the scene query: a 200 or a 422 naming a field ---------------------------
+# -- fuzzing the scene query and the POST body: a 200 or a 422 naming a field that could be wrong --
+
+def tagged(good, other):
+    """(value, known good): values of ``good`` are valid on their own, ``other`` may be or not."""
+    return st.one_of(st.sampled_from(good).map(lambda v: (v, True)), other.map(lambda v: (v, False)))
+
+
+def _lists(item, **kw):
+    """A list of tagged items, itself tagged: known good when every item is."""
+    return st.lists(item, **kw).map(lambda items: ([v for v, _ in items], all(g for _, g in items)))
+
 
 _num = st.one_of(st.integers(-300, 300).map(str), st.floats(allow_nan=True, allow_infinity=True).map(repr),
                  st.sampled_from(["", "nan", "inf", "-0", "1e400", "abc", " 3 ", "0.5"]))
 _vec = st.one_of(st.lists(_num, min_size=0, max_size=4).map(",".join), st.text(max_size=10))
-_bool = st.sampled_from(["true", "false", "1", "0", "yes", "maybe", ""])
+_bool = tagged(["true", "false", "1", "0", "yes"], st.sampled_from(["maybe", "", "2"]))
 _SCENE_FIELDS = {
-    "light": st.lists(st.one_of(st.sampled_from(["-1,-2,-1", "0,-1,0", "0,0,0"]), _vec), min_size=1, max_size=3),
-    "point_light": st.lists(st.one_of(st.sampled_from(["0,10,0", "5,5,5"]), _vec), min_size=1, max_size=2),
+    "light": _lists(tagged(["-1,-2,-1", "0,-1,0"], st.one_of(st.just("0,0,0"), _vec)), min_size=1, max_size=3),
+    "point_light": _lists(tagged(["0,10,0", "5,5,5"], _vec), min_size=1, max_size=2),
     "shadows": _bool,
-    "ao": st.one_of(st.sampled_from(["0", "2", "-1", "257", "1.5"]), _num),
-    "ao_radius": st.one_of(st.sampled_from(["4", "0", "-1"]), _num),
+    "ao": tagged(["0", "2"], st.one_of(st.sampled_from(["-1", "257", "1.5"]), _num)),
+    "ao_radius": tagged(["4", "0.5"], st.one_of(st.sampled_from(["0", "-1"]), _num)),
     "smooth": _bool,
-    "fog": st.one_of(st.sampled_from(["0", "1.5", "-1"]), _num),
-    "background": st.one_of(st.sampled_from(["0,0,0", "255,255,255", "256,0,0"]), _vec),
-    "color": st.one_of(st.sampled_from(["200,200,210", "0,0,-1"]), _vec),
-    "ambient": st.one_of(st.sampled_from(["0", "1", "0.3", "1.1"]), _num),
-    "mode": st.sampled_from(["shaded", "shaded", "depth"]),
+    "fog": tagged(["0", "1.5"], st.one_of(st.just("-1"), _num)),
+    "background": tagged(["0,0,0", "255,255,255"], st.one_of(st.just("256,0,0"), _vec)),
+    "color": tagged(["200,200,210"], st.one_of(st.just("0,0,-1"), _vec)),
+    "ambient": tagged(["0", "1", "0.3"], st.one_of(st.just("1.1"), _num)),
+    "mode": st.sampled_from(["shaded", "shaded", "depth"]).map(lambda v: (v, True)),
 }
 
 
 @settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(st.fixed_dictionaries({}, optional=_SCENE_FIELDS))
-def test_fuzz_scene_query(app, params):
-    if params.get("ao", "").strip().isdigit() and int(params["ao"]) > 8:
-        params["ao"] = "8"  # keep the frames that would render fast
-    r = get(app, resolution=16, width=16, height=12, **params)
+def test_fuzz_scene_query(app, sent):
+    if sent.get("ao", ("",))[0].strip().isdigit() and int(sent["ao"][0]) > 8:
+        sent["ao"] = ("8", True)  # keep the frames that would render fast
+    r = get(app, resolution=16, width=16, height=12, **{name: value for name, (value, _) in sent.items()})
     event(str(r.status_code))
-    assert r.status_code in (200, 422), (params, r.status_code, r.text)
+    assert r.status_code in (200, 422), (sent, r.status_code, r.text)
     if r.status_code == 422:
-        detail = r.json()["detail"]
-        assert any(detail.startswith(f) for f in _SCENE_FIELDS), detail
+        assert_blames_a_suspect(r, sent, "query")
+
+
+_json_num = st.one_of(st.integers(-300, 300), st.floats(allow_nan=True, allow_infinity=True),
+                      st.sampled_from(["1", "x", None, True, [], {}]))
+_json_vec = st.one_of(st.lists(_json_num, min_size=0, max_size=4), st.text(max_size=8), _json_num)
+_good_vec = [[40, 30, 50], [5, 5, 5], [0, 0, 0], [-1, -2.5, 1e3]]
+_light = st.one_of(
+    st.fixed_dictionaries({"direction": st.sampled_from([[-1, -2, -1], [0, -1, 0]])},
+                          optional={"intensity": st.sampled_from([0, 0.5, 2]), "shadows": st.booleans()}),
+    st.fixed_dictionaries({"position": st.sampled_from([[0, 10, 0], [5, 5, 5]])},
+                          optional={"shadows": st.booleans()}),
+    st.just({}), st.just({"shadows": True}),
+).map(lambda light: (light, True))
+_any_light = st.one_of(_light, st.fixed_dictionaries({}, optional={
+    "direction": _json_vec, "position": _json_vec, "intensity": _json_num, "shadows": _json_num,
+    "colour": _json_vec}).map(lambda light: (light, False)), _json_num.map(lambda v: (v, False)))
+_BODY_FIELDS = {
+    "structure": tagged(list(engine.KINDS), st.one_of(st.text(max_size=8), _json_num)),
+    "resolution": tagged([16, 32], st.sampled_from([8, 100, 4096, 0, -16, 16.5, "16", None, "x", [16]])),
+    "width": tagged([1, 8, 16], st.sampled_from([0, -3, 5000, 8.5, "8", None, "x"])),
+    "height": tagged([1, 8, 12], st.sampled_from([0, -3, 5000, 8.5, "12", None])),
+    "fov": tagged([60, 1.5, 178.9], st.one_of(st.sampled_from([1, 179, 0]), _json_num)),
+    # each a valid point on its own; eye == target or up along the view is the camera's error
+    "eye": tagged(_good_vec, _json_vec),
+    "target": tagged(_good_vec, _json_vec),
+    "up": tagged([[0, 1, 0], [0, 0, 1], [1, 0, 0], [0, 0, 0]], _json_vec),
+    "mode": tagged(list(engine.MODES), st.one_of(st.text(max_size=8), _json_num)),
+    "format": tagged(["png", "npy"], st.one_of(st.text(max_size=5), _json_num)),
+    "lights": st.one_of(_lists(_light, max_size=3), st.just((None, True)),
+                        _lists(_any_light, min_size=1, max_size=3).map(lambda v: (v[0], False)),
+                        _json_vec.map(lambda v: (v, False))),
+    "ambient": tagged([0, 0.3, 1], _json_num),
+    "ao": tagged([0, 2], st.sampled_from([-1, 257, 1.5, "2", None, True])),
+    "ao_radius": tagged([4, 0.5], _json_num),
+    "smooth": tagged([True, False], st.sampled_from(["maybe", 2, None, "true", [True]])),
+    "fog": tagged([None, 0, 1.5], _json_num),
+    "background": tagged([[0, 0, 0], [255, 255, 255]], _json_vec),
+    "color": tagged([[200, 200, 210]], _json_vec),
+    "shadows": st.just((True, False)),  # not a body field (shadows belong to each light): a 422
+}
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(st.fixed_dictionaries({}, optional=_BODY_FIELDS))
+def test_fuzz_frame_body(app, sent):
+    sent.setdefault("width", (16, True))
+    sent.setdefault("height", (12, True))
+    sent.setdefault("resolution", (16, True))
+    (r,) = run(app, ("POST", {name: value for name, (value, _) in sent.items()}))
+    event(str(r.status_code))
+    assert r.status_code in (200, 422), (sent, r.status_code, r.text)
+    if r.status_code == 422:
+        assert_blames_a_suspect(r, sent, "body")
 
 
 # -- against the live server ------------------------------------------------------------

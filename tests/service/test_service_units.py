@@ -416,23 +416,33 @@ def test_store_commit_and_delete(tmp_path):
     assert store.get("../etc/passwd") is None
 
 
-# -- fuzzing the frame query: a 200 or a 422 naming a field, never a 500 ---------
+# -- fuzzing the frame query: a 200 or a 422 naming a field that could be wrong, never a 500 --
 
 from hypothesis import HealthCheck, event, given, settings, strategies as st  # noqa: E402
+from service_support import assert_blames_a_suspect  # noqa: E402
+
+
+def tagged(good, other):
+    """(value, known good): values of ``good`` are valid on their own, ``other`` may be or not."""
+    return st.one_of(st.sampled_from(good).map(lambda v: (v, True)), other.map(lambda v: (v, False)))
+
 
 _num = st.one_of(st.integers(-50, 50).map(str), st.floats(allow_nan=True, allow_infinity=True).map(repr),
                  st.sampled_from(["", "nan", "inf", "-0", "1e400", "abc", "0x10", " 3 "]))
 _vec = st.one_of(st.lists(_num, min_size=0, max_size=4).map(",".join), st.text(max_size=12))
 _FIELDS = {
-    "structure": st.one_of(st.sampled_from(["array", "octree", "k3tree"]), st.text(max_size=8)),
-    "mode": st.one_of(st.sampled_from(["shaded", "depth", "normals", "jumps"]), st.text(max_size=8)),
-    "resolution": st.one_of(st.sampled_from(["16", "32", "8", "100", "4096", "0", "-16", "16.0", "abc", ""]), _num),
-    "width": st.one_of(st.sampled_from(["1", "8", "24", "0", "5000", "x"]), _num),
-    "height": st.one_of(st.sampled_from(["1", "8", "16", "0", "5000", ""]), _num),
-    "fov": st.one_of(st.sampled_from(["60", "1", "179", "1.5", "178.9"]), _num),
-    "eye": st.one_of(st.sampled_from(["40,30,50", "0,0,0", "5,5,5"]), _vec),
-    "target": st.one_of(st.sampled_from(["0,0,0", "5,5,5", "0,0,15"]), _vec),
-    "up": st.one_of(st.sampled_from(["0,1,0", "0,0,1", "0,0,0", "1,0,0"]), _vec),
+    "structure": tagged(list(engine.KINDS), st.text(max_size=8)),
+    "mode": tagged(list(engine.MODES), st.text(max_size=8)),
+    "resolution": tagged(["16", "32"], st.one_of(st.sampled_from(["8", "100", "4096", "0", "-16", "16.0", "abc", ""]),
+                                                 _num)),
+    "width": tagged(["1", "8", "24"], st.one_of(st.sampled_from(["0", "5000", "x"]), _num)),
+    "height": tagged(["1", "8", "16"], st.one_of(st.sampled_from(["0", "5000", ""]), _num)),
+    "fov": tagged(["60", "1.5", "178.9"], st.one_of(st.sampled_from(["1", "179"]), _num)),
+    # each a valid point on its own; eye == target or up along the view is the camera's error
+    "eye": tagged(["40,30,50", "0,0,0", "5,5,5"], _vec),
+    "target": tagged(["0,0,0", "5,5,5", "0,0,15"], _vec),
+    "up": tagged(["0,1,0", "0,0,1", "0,0,0", "1,0,0"], _vec),
+    "format": tagged(["png", "npy"], st.text(max_size=5)),
 }
 
 
@@ -448,20 +458,21 @@ async def _both_routes(app, params):
 
 @settings(max_examples=80, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(st.fixed_dictionaries({}, optional=_FIELDS))
-def test_fuzz_frame_query(fuzz_app, params):
+def test_fuzz_frame_query(fuzz_app, sent):
+    sent.setdefault("width", ("8", True))
+    sent.setdefault("height", ("8", True))
+    sent.setdefault("resolution", ("16", True))
     # Keep the frames that would render small, so the fuzz stays fast.
     try:
-        if int(params.get("width", "8")) * int(params.get("height", "8")) > 64 * 64:
-            params["width"] = "bad"
+        if int(sent["width"][0]) * int(sent["height"][0]) > 64 * 64:
+            sent["width"] = ("bad", False)
     except ValueError:
         pass
-    params.setdefault("width", "8")
-    params.setdefault("height", "8")
-    params.setdefault("resolution", "16")
+    params = {name: value for name, (value, _) in sent.items()}
     for route, r in anyio.run(_both_routes, fuzz_app, params):
         event(f"{route} {r.status_code}")
         assert r.status_code in (200, 422), (route, params, r.status_code, r.text)
         if r.status_code == 422:
-            detail = r.json()["detail"]
-            assert isinstance(detail, str) and detail, r.text
-            assert any(f in detail for f in (*_FIELDS, "camera")), detail
+            # stats reads the camera fields only: the others are not its parameters
+            assert_blames_a_suspect(r, sent if route == "frame" else
+                                    {k: v for k, v in sent.items() if k != "format"}, "query")
