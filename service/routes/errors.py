@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from ..schemas import ErrorResponse
+from ..responses import ErrorResponse
 
 _DESCRIPTIONS = {
     400: "malformed request (e.g. a multipart body without a boundary, an empty name)",

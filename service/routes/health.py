@@ -1,7 +1,7 @@
 from fastapi import APIRouter
 
 from .. import __version__
-from ..schemas import Health
+from ..responses import Health
 
 router = APIRouter(tags=["health"])
 

@@ -11,7 +11,7 @@ from starlette.concurrency import run_in_threadpool
 
 from ..pipeline import Pipeline
 from ..deps import get_pipeline, get_store, mesh_record, require_token
-from ..schemas import MeshInfo
+from ..responses import MeshInfo
 from ..store import BuiltinMesh, MeshRecord, Store, UploadTooLarge, UploadWriter, clean_name, extension_of
 from .errors import errors
 

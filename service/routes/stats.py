@@ -14,7 +14,8 @@ from ..deps import get_budget, get_pipeline, mesh_record, require_token
 from ..params import query_dependency
 from ..pipeline import Pipeline
 from ..rendering import PixelBudget, camera_info, jump_stats, render
-from ..schemas import FrameParams, FrameSchemas, StatsResponse
+from ..responses import StatsResponse
+from ..schemas import FrameParams, FrameSchemas
 from ..store import MeshRecord
 from .errors import errors
 

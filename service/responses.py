@@ -1,0 +1,81 @@
+"""Pydantic models of the answers (the requests' are :mod:`service.schemas`)."""
+
+from __future__ import annotations
+
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+
+class ErrorResponse(BaseModel):
+    detail: str = Field(description="what was wrong, naming the offending field")
+    errors: list[dict[str, Any]] | None = Field(
+        default=None, description="for parameter errors: each one with its `loc`, `msg` and `type`"
+    )
+
+
+class Health(BaseModel):
+    status: Literal["ok"] = "ok"
+    version: str
+
+
+class MeshInfo(BaseModel):
+    id: str = Field(description="content hash prefix for uploads, file stem for built-ins")
+    name: str
+    triangles: int
+    degenerate_triangles: int = Field(description="zero-area triangles kept in the mesh")
+    bounds: list[list[float]] = Field(description="[[xmin,ymin,zmin],[xmax,ymax,zmax]] in the mesh's own coordinates")
+    bytes: int = Field(description="size of the stored file")
+    sha256: str
+    builtin: bool
+    format: str | None = Field(
+        description="file format named by the upload's file name or content type (stl, obj, ply, off, glb); "
+                    "null when the engine told it from the bytes"
+    )
+    created: str | None = Field(default=None, description="upload time (UTC, ISO 8601); null for built-ins")
+
+
+class CameraInfo(BaseModel):
+    eye: list[float]
+    target: list[float]
+    up: list[float]
+    fov: float
+    width: int
+    height: int
+
+
+class JumpStats(BaseModel):
+    mean: float = Field(description="mean traversal steps per ray")
+    max: int = Field(description="most traversal steps of one ray")
+    p: float = Field(description="share of the rays that enter the grid's bounding box (aabb_rays / rays)")
+    rays: int = Field(description="camera rays cast")
+
+
+class StructureStats(BaseModel):
+    model_config = ConfigDict(extra="allow")
+
+    structure: str
+    resolution: int
+    voxels: int
+    memory_bytes: int
+    attribute_bytes: int
+    internal_nodes: int
+    levels: int
+    dimensionality: list[float]
+    dimensionality_mean: float
+    bits_per_voxel: float
+    build_ms: float | None = Field(default=None, description="time the engine took to build it")
+    cached: bool = Field(description="true when the structure was already in memory")
+    jumps: JumpStats
+
+
+class StatsResponse(BaseModel):
+    mesh: str
+    resolution: int
+    voxels: int
+    voxelize_ms: float | None = Field(description="time the voxelization took when it was done")
+    grid_source: Literal["memory", "disk", "voxelized"] = Field(
+        description="where this request found the grid: in memory, persisted on disk, or voxelized now"
+    )
+    camera: CameraInfo
+    structures: dict[str, StructureStats]
