@@ -14,6 +14,7 @@ services:
       VOXCAST_CACHE_BYTES: "2147483648"       # per worker
       VOXCAST_MAX_UPLOAD_BYTES: "67108864"
       VOXCAST_MAX_STRUCTURE_BYTES: "1073741824"
+      VOXCAST_MAX_RESOLUTION: "2048"            # highest grid resolution a request may ask for
       VOXCAST_RENDER_PIXELS: "16777216"         # pixels rendered at once, per worker
       VOXCAST_MAX_AO_RAYS: "16777216"           # largest width x height x ao of one frame
       # VOXCAST_TOKEN: change-me              # uncomment to require Authorization: Bearer change-me

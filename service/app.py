@@ -32,9 +32,9 @@ log = logging.getLogger("voxcast")
 
 DESCRIPTION = """
 Exact voxel ray casting as an HTTP service. Upload a mesh (or use a built-in
-sample such as `bunny`, `teapot`, `menger`), then GET rendered PNG frames
-through a dense array, a pointer octree or a compact k^3-tree, and GET their
-memory and traversal statistics.
+sample such as `bunny`, `teapot`, `menger`), then GET rendered PNG frames (or
+their raw depth as .npy) through a dense array, a pointer octree or a compact
+k^3-tree, and GET their memory and traversal statistics.
 
 Every error is JSON `{"detail": "..."}` naming the offending field.
 When the server runs with `VOXCAST_TOKEN`, every route but `/health` needs
