@@ -74,7 +74,11 @@ class Pipeline:
         return self._generations.get(key, 0)
 
     def _still(self, key: str, generation: int) -> Callable[[], bool]:
-        """Whether nothing deleted the mesh since ``generation`` (the cache asks before it keeps a value)."""
+        """Whether nothing deleted the mesh since ``generation`` (the cache asks before it keeps a value).
+
+        Read without a lock: the cache asks holding its own, and forget() bumps the generation
+        before it discards, so a value kept just before the bump is discarded just after it.
+        """
         return lambda: self._generation(key) == generation
 
     # -- mesh ----------------------------------------------------------------

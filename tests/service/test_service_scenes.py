@@ -526,7 +526,7 @@ def test_live_concurrent_scenes_match_sequential(client, spider_id):
         "point": ({"point_light": "0,60,0", "shadows": "true", "fog": 1},
                   {"lights": [{"position": [0, 60, 0], "shadows": True}], "fog": 1}),
     }
-    jobs = [(s, name, method) for s in ("array", "octree", "k3tree") for name in scenes
+    jobs = [(s, name, method) for s in engine.KINDS for name in scenes
             for method in ("GET", "POST")]
 
     def fetch(job):
@@ -545,7 +545,7 @@ def test_live_concurrent_scenes_match_sequential(client, spider_id):
     for job in jobs:
         assert burst[job] == fetch(job), job
     for name in scenes:
-        frames = {burst[(s, name, m)] for s in ("array", "octree", "k3tree") for m in ("GET", "POST")}
+        frames = {burst[(s, name, m)] for s in engine.KINDS for m in ("GET", "POST")}
         assert len(frames) == 1, name
     assert burst[("k3tree", "shadows", "GET")][1][1] > 0 and burst[("k3tree", "ao", "GET")][1][2] > 0
     assert burst[("k3tree", "point", "GET")][1][1] > 0

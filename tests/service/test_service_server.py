@@ -11,10 +11,12 @@ from concurrent.futures import ThreadPoolExecutor
 import pytest
 from PIL import Image
 
+import engine
+
 from service_support import DATA, MODELS, SAMPLES
 
-STRUCTURES = ("array", "octree", "k3tree")
-MODES = ("shaded", "depth", "normals", "jumps")
+STRUCTURES = tuple(engine.KINDS)
+MODES = engine.MODES
 SMALL = {"resolution": 32, "width": 64, "height": 48}
 
 
@@ -134,7 +136,7 @@ def test_frame_defaults_and_explicit_camera(client, spider_id):
 def test_structures_render_identical_depth(client, spider_id):
     frames = {s: client.get(f"/meshes/{spider_id}/frame", params={**SMALL, "structure": s, "mode": "depth"}).content
               for s in STRUCTURES}
-    assert frames["array"] == frames["octree"] == frames["k3tree"]
+    assert len(set(frames.values())) == 1, "every structure casts the same depth image"
 
 
 def test_stats(client, spider_id):
@@ -159,7 +161,7 @@ def test_stats(client, spider_id):
     assert s["octree"]["internal_nodes"] == s["k3tree"]["internal_nodes"]
     assert s["k3tree"]["memory_bytes"] < s["octree"]["memory_bytes"]
     # The same camera sees the same share of the box through every structure.
-    assert s["array"]["jumps"]["p"] == s["octree"]["jumps"]["p"] == s["k3tree"]["jumps"]["p"]
+    assert len({st["jumps"]["p"] for st in s.values()}) == 1
 
     one = client.get(f"/meshes/{spider_id}/stats", params={**SMALL, "structure": "octree"})
     assert one.status_code == 200
@@ -213,7 +215,7 @@ def test_concurrent_frames_match_sequential(client):
         assert len(misses) == 1, (s, misses)
     assert [g for *_, g in burst].count("voxelized") == 1
     # Every structure casts the same depth image.
-    assert sequential[("array", "depth")] == sequential[("octree", "depth")] == sequential[("k3tree", "depth")]
+    assert len({sequential[(s, "depth")] for s in STRUCTURES}) == 1
 
 
 def test_kill_mid_upload_then_restart(server, client):
