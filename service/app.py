@@ -1,8 +1,9 @@
 """The FastAPI application: ``uvicorn service.app:app``.
 
-:func:`create_app` assembles settings, the store, the cache pipeline, the
-routers and the error handlers; ``app`` is the instance built from the
-environment (``VOXCAST_*``). Tests build their own with other settings.
+:func:`create_app` assembles settings, the store, the pipeline, the routers (their
+request models capped at the settings' resolution) and the error handlers; ``app`` is
+the instance built from the environment (``VOXCAST_*``). Tests build their own with
+other settings.
 """
 
 from __future__ import annotations
@@ -17,10 +18,13 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
+import engine
+
 from . import __version__
-from .cache import Pipeline
+from .pipeline import Pipeline
 from .rendering import PixelBudget, warm_up
-from .routes import frames, health, meshes, stats, viewer
+from .routes import routers
+from .schemas import FrameSchemas
 from .settings import Settings
 from .store import MeshStore
 
@@ -28,9 +32,9 @@ log = logging.getLogger("voxcast")
 
 DESCRIPTION = """
 Exact voxel ray casting as an HTTP service. Upload a mesh (or use a built-in
-sample such as `bunny`, `teapot`, `menger`), then GET rendered PNG frames
-through a dense array, a pointer octree or a compact k^3-tree, and GET their
-memory and traversal statistics.
+sample such as `bunny`, `teapot`, `menger`), then GET rendered PNG frames (or
+their raw depth as .npy) through a dense array, a pointer octree or a compact
+k^3-tree, and GET their memory and traversal statistics.
 
 Every error is JSON `{"detail": "..."}` naming the offending field.
 When the server runs with `VOXCAST_TOKEN`, every route but `/health` needs
@@ -74,13 +78,24 @@ async def _on_validation_error(request: Request, exc: RequestValidationError) ->
     return JSONResponse(status_code=422, content={"detail": _validation_detail(errs), "errors": errs})
 
 
+#: engine error class -> the request field its 422 names (the first class along the error's MRO)
+ERROR_FIELDS: dict[type[Exception], str] = {
+    engine.CameraError: "camera",
+    engine.StructureError: "structure",
+    engine.MeshError: "mesh",
+    engine.SceneError: "scene",
+}
+
+
+def _error_field(exc: Exception) -> str | None:
+    return next((ERROR_FIELDS[cls] for cls in type(exc).__mro__ if cls in ERROR_FIELDS), None)
+
+
 async def _on_value_error(request: Request, exc: ValueError) -> JSONResponse:
-    # MeshError, CameraError, StructureError and any other ValueError from the engine:
-    # the request asked for something that cannot be done; never a 500.
-    name = type(exc).__name__
-    prefix = {"CameraError": "camera", "StructureError": "structure", "MeshError": "mesh",
-              "SceneError": "scene"}.get(name)
-    msg = str(exc) or name
+    # The engine's errors and any other ValueError: the request asked for something that
+    # cannot be done; never a 500.
+    prefix = _error_field(exc)
+    msg = str(exc) or type(exc).__name__
     detail = f"{prefix}: {msg}" if prefix and not msg.startswith(prefix) else msg
     return JSONResponse(status_code=422, content={"detail": detail})
 
@@ -132,8 +147,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.add_exception_handler(ValueError, _on_value_error)
     app.add_exception_handler(MemoryError, _on_memory_error)
     app.add_exception_handler(Exception, _on_unexpected)
-    for module in (health, meshes, frames, stats, viewer):
-        app.include_router(module.router)
+    for router in routers(FrameSchemas.capped(settings.max_resolution)):
+        app.include_router(router)
     return app
 
 

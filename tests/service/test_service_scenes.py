@@ -18,11 +18,13 @@ import pytest
 from hypothesis import HealthCheck, event, given, settings, strategies as st
 from PIL import Image
 
+import engine
+
 from service.app import create_app
 from service.rendering import ray_units
 from service.schemas import FrameParams, SceneParams
 from service.settings import Settings
-from service_support import MODELS
+from service_support import MODELS, assert_blames_a_suspect
 
 MESH = "teapot"
 BASE = {"resolution": 32, "width": 64, "height": 48}
@@ -148,6 +150,43 @@ def test_smooth_fog_background_color(app):
     assert hit.any() and (img[hit][:, 2] > 0).all()  # the fog (the background colour) tints the hits
     red = pixels(get(app, color="255,0,0", ambient=1))
     assert (red[(red != 255).any(axis=2)] == [255, 0, 0]).all()  # ambient 1: every hit is its albedo
+
+
+# -- raw frames (format=npy) ---------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def engine_teapot():
+    """The teapot's k3tree at BASE's resolution, built by the engine directly."""
+    mesh = engine.load_mesh(MODELS / f"{MESH}.stl")
+    return mesh, engine.build(engine.voxelize(mesh, BASE["resolution"]), "k3tree")
+
+
+@pytest.mark.parametrize("mode, camera", [("depth", {}), ("shaded", {"eye": [40, 30, 50], "target": [0, 5, 0]}),
+                                          ("jumps", {}), ("jumps", {"eye": [40, 30, 50], "fov": 30})])
+def test_npy_is_the_engines_depth_or_jumps(app, engine_teapot, mode, camera):
+    mesh, structure = engine_teapot
+    framing = engine.Camera.framing(mesh.bounds, width=BASE["width"], height=BASE["height"],
+                                    fov=camera.get("fov", 60.0))
+    cam = engine.Camera(camera.get("eye", framing.eye), camera.get("target", framing.target), up=framing.up,
+                        fov=camera.get("fov", 60.0), width=BASE["width"], height=BASE["height"])
+    frame = engine.render(structure, cam, mode="depth")
+    name, want = ("jumps", frame.jumps) if mode == "jumps" else ("depth", frame.depth)
+    query = {k: ",".join(map(str, v)) if isinstance(v, list) else v for k, v in camera.items()}
+    # a scene with AO and shadows: a raw frame casts camera rays only, whatever the scene says
+    g, p = run(app, ("GET", {**BASE, **query, "mode": mode, "format": "npy", "ao": 4, "shadows": "true"}),
+               ("POST", {**BASE, **camera, "mode": mode, "format": "npy", "ao": 4,
+                         "lights": [{"shadows": True}]}))
+    for r in (g, p):
+        assert r.status_code == 200, r.text
+        assert r.headers["content-type"] == "application/octet-stream"
+        assert r.headers["content-disposition"] == f'attachment; filename="{name}.npy"'
+        got = np.load(io.BytesIO(r.content), allow_pickle=False)
+        assert got.dtype == (np.int32 if mode == "jumps" else np.float32) == want.dtype
+        np.testing.assert_array_equal(got, want)
+        assert rays(r) == (BASE["width"] * BASE["height"], 0, 0) and effects(r) == []
+    if mode != "jumps":
+        assert np.isinf(want).any() and np.isfinite(want).any()  # misses and hits both checked
+    assert get(app, format="tiff").json()["errors"][0]["loc"] == ["query", "format"]
 
 
 # -- POST with a JSON body ----------------------------------------------------------
@@ -293,7 +332,9 @@ def test_ray_units_bound_what_a_frame_holds():
     assert ray_units(p, None, "shaded") == (100, 0)
     assert ray_units(p, SceneParams(ao=4), "shaded") == (500, 400)
     assert ray_units(p, SceneParams(ao=4, ambient=0), "shaded") == (100, 0)
-    assert ray_units(p, SceneParams(lights=[{"direction": [0, 1, 0], "shadows": True}] * 3), "shaded") == (200, 0)
+    # Every secondary ray the scene may cast counts (engine.Scene.rays_per_hit): a shadow ray per light.
+    assert ray_units(p, SceneParams(lights=[{"direction": [0, 1, 0], "shadows": True}] * 3), "shaded") == (400, 0)
+    assert ray_units(p, SceneParams(ao=4, lights=[{"shadows": True}]), "shaded") == (600, 400)
     assert ray_units(p, SceneParams(ao=4, lights=[{"shadows": True}]), "depth") == (100, 0)
 
 
@@ -310,10 +351,11 @@ def test_openapi_documents_the_scene(app):
         assert n in names and names[n].get("description"), n
     assert names["light"]["schema"]["anyOf"][0]["type"] == "array"  # repeatable
     assert names["ao"]["schema"]["maximum"] == 256
+    assert names["format"]["schema"]["enum"] == ["png", "npy"] and names["format"]["schema"]["default"] == "png"
     for method in ("get", "post"):
         responses = path[method]["responses"]
         assert {"200", "401", "404", "422"} <= set(responses)
-        assert "image/png" in responses["200"]["content"]
+        assert {"image/png", "application/octet-stream"} <= set(responses["200"]["content"])  # format=npy
         assert {"X-Rays-Primary", "X-Rays-Shadow", "X-Rays-AO", "X-Effects", "X-Render-Ms"} <= set(
             responses["200"]["headers"])
     assert "415" in path["post"]["responses"]
@@ -321,45 +363,107 @@ def test_openapi_documents_the_scene(app):
     schemas = spec["components"]["schemas"]
     props = schemas[ref]["properties"]
     for n in ("structure", "resolution", "width", "height", "eye", "target", "up", "fov", "mode",
-              "lights", "ambient", "ao", "ao_radius", "smooth", "fog", "background", "color"):
+              "lights", "ambient", "ao", "ao_radius", "smooth", "fog", "background", "color", "format"):
         assert props[n].get("description"), n
     light = schemas["LightSpec"]["properties"]
     for n in ("direction", "position", "intensity", "shadows"):
         assert light[n].get("description"), n
 
 
-# -- fuzzing the scene query: a 200 or a 422 naming a field ---------------------------
+# -- fuzzing the scene query and the POST body: a 200 or a 422 naming a field that could be wrong --
+
+def tagged(good, other):
+    """(value, known good): values of ``good`` are valid on their own, ``other`` may be or not."""
+    return st.one_of(st.sampled_from(good).map(lambda v: (v, True)), other.map(lambda v: (v, False)))
+
+
+def _lists(item, **kw):
+    """A list of tagged items, itself tagged: known good when every item is."""
+    return st.lists(item, **kw).map(lambda items: ([v for v, _ in items], all(g for _, g in items)))
+
 
 _num = st.one_of(st.integers(-300, 300).map(str), st.floats(allow_nan=True, allow_infinity=True).map(repr),
                  st.sampled_from(["", "nan", "inf", "-0", "1e400", "abc", " 3 ", "0.5"]))
 _vec = st.one_of(st.lists(_num, min_size=0, max_size=4).map(",".join), st.text(max_size=10))
-_bool = st.sampled_from(["true", "false", "1", "0", "yes", "maybe", ""])
+_bool = tagged(["true", "false", "1", "0", "yes"], st.sampled_from(["maybe", "", "2"]))
 _SCENE_FIELDS = {
-    "light": st.lists(st.one_of(st.sampled_from(["-1,-2,-1", "0,-1,0", "0,0,0"]), _vec), min_size=1, max_size=3),
-    "point_light": st.lists(st.one_of(st.sampled_from(["0,10,0", "5,5,5"]), _vec), min_size=1, max_size=2),
+    "light": _lists(tagged(["-1,-2,-1", "0,-1,0"], st.one_of(st.just("0,0,0"), _vec)), min_size=1, max_size=3),
+    "point_light": _lists(tagged(["0,10,0", "5,5,5"], _vec), min_size=1, max_size=2),
     "shadows": _bool,
-    "ao": st.one_of(st.sampled_from(["0", "2", "-1", "257", "1.5"]), _num),
-    "ao_radius": st.one_of(st.sampled_from(["4", "0", "-1"]), _num),
+    "ao": tagged(["0", "2"], st.one_of(st.sampled_from(["-1", "257", "1.5"]), _num)),
+    "ao_radius": tagged(["4", "0.5"], st.one_of(st.sampled_from(["0", "-1"]), _num)),
     "smooth": _bool,
-    "fog": st.one_of(st.sampled_from(["0", "1.5", "-1"]), _num),
-    "background": st.one_of(st.sampled_from(["0,0,0", "255,255,255", "256,0,0"]), _vec),
-    "color": st.one_of(st.sampled_from(["200,200,210", "0,0,-1"]), _vec),
-    "ambient": st.one_of(st.sampled_from(["0", "1", "0.3", "1.1"]), _num),
-    "mode": st.sampled_from(["shaded", "shaded", "depth"]),
+    "fog": tagged(["0", "1.5"], st.one_of(st.just("-1"), _num)),
+    "background": tagged(["0,0,0", "255,255,255"], st.one_of(st.just("256,0,0"), _vec)),
+    "color": tagged(["200,200,210"], st.one_of(st.just("0,0,-1"), _vec)),
+    "ambient": tagged(["0", "1", "0.3"], st.one_of(st.just("1.1"), _num)),
+    "mode": st.sampled_from(["shaded", "shaded", "depth"]).map(lambda v: (v, True)),
 }
 
 
 @settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(st.fixed_dictionaries({}, optional=_SCENE_FIELDS))
-def test_fuzz_scene_query(app, params):
-    if params.get("ao", "").strip().isdigit() and int(params["ao"]) > 8:
-        params["ao"] = "8"  # keep the frames that would render fast
-    r = get(app, resolution=16, width=16, height=12, **params)
+def test_fuzz_scene_query(app, sent):
+    if sent.get("ao", ("",))[0].strip().isdigit() and int(sent["ao"][0]) > 8:
+        sent["ao"] = ("8", True)  # keep the frames that would render fast
+    r = get(app, resolution=16, width=16, height=12, **{name: value for name, (value, _) in sent.items()})
     event(str(r.status_code))
-    assert r.status_code in (200, 422), (params, r.status_code, r.text)
+    assert r.status_code in (200, 422), (sent, r.status_code, r.text)
     if r.status_code == 422:
-        detail = r.json()["detail"]
-        assert any(detail.startswith(f) for f in _SCENE_FIELDS), detail
+        assert_blames_a_suspect(r, sent, "query")
+
+
+_json_num = st.one_of(st.integers(-300, 300), st.floats(allow_nan=True, allow_infinity=True),
+                      st.sampled_from(["1", "x", None, True, [], {}]))
+_json_vec = st.one_of(st.lists(_json_num, min_size=0, max_size=4), st.text(max_size=8), _json_num)
+_good_vec = [[40, 30, 50], [5, 5, 5], [0, 0, 0], [-1, -2.5, 1e3]]
+_light = st.one_of(
+    st.fixed_dictionaries({"direction": st.sampled_from([[-1, -2, -1], [0, -1, 0]])},
+                          optional={"intensity": st.sampled_from([0, 0.5, 2]), "shadows": st.booleans()}),
+    st.fixed_dictionaries({"position": st.sampled_from([[0, 10, 0], [5, 5, 5]])},
+                          optional={"shadows": st.booleans()}),
+    st.just({}), st.just({"shadows": True}),
+).map(lambda light: (light, True))
+_any_light = st.one_of(_light, st.fixed_dictionaries({}, optional={
+    "direction": _json_vec, "position": _json_vec, "intensity": _json_num, "shadows": _json_num,
+    "colour": _json_vec}).map(lambda light: (light, False)), _json_num.map(lambda v: (v, False)))
+_BODY_FIELDS = {
+    "structure": tagged(list(engine.KINDS), st.one_of(st.text(max_size=8), _json_num)),
+    "resolution": tagged([16, 32], st.sampled_from([8, 100, 4096, 0, -16, 16.5, "16", None, "x", [16]])),
+    "width": tagged([1, 8, 16], st.sampled_from([0, -3, 5000, 8.5, "8", None, "x"])),
+    "height": tagged([1, 8, 12], st.sampled_from([0, -3, 5000, 8.5, "12", None])),
+    "fov": tagged([60, 1.5, 178.9], st.one_of(st.sampled_from([1, 179, 0]), _json_num)),
+    # each a valid point on its own; eye == target or up along the view is the camera's error
+    "eye": tagged(_good_vec, _json_vec),
+    "target": tagged(_good_vec, _json_vec),
+    "up": tagged([[0, 1, 0], [0, 0, 1], [1, 0, 0], [0, 0, 0]], _json_vec),
+    "mode": tagged(list(engine.MODES), st.one_of(st.text(max_size=8), _json_num)),
+    "format": tagged(["png", "npy"], st.one_of(st.text(max_size=5), _json_num)),
+    "lights": st.one_of(_lists(_light, max_size=3), st.just((None, True)),
+                        _lists(_any_light, min_size=1, max_size=3).map(lambda v: (v[0], False)),
+                        _json_vec.map(lambda v: (v, False))),
+    "ambient": tagged([0, 0.3, 1], _json_num),
+    "ao": tagged([0, 2], st.sampled_from([-1, 257, 1.5, "2", None, True])),
+    "ao_radius": tagged([4, 0.5], _json_num),
+    "smooth": tagged([True, False], st.sampled_from(["maybe", 2, None, "true", [True]])),
+    "fog": tagged([None, 0, 1.5], _json_num),
+    "background": tagged([[0, 0, 0], [255, 255, 255]], _json_vec),
+    "color": tagged([[200, 200, 210]], _json_vec),
+    "shadows": st.just((True, False)),  # not a body field (shadows belong to each light): a 422
+}
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(st.fixed_dictionaries({}, optional=_BODY_FIELDS))
+def test_fuzz_frame_body(app, sent):
+    sent.setdefault("width", (16, True))
+    sent.setdefault("height", (12, True))
+    sent.setdefault("resolution", (16, True))
+    (r,) = run(app, ("POST", {name: value for name, (value, _) in sent.items()}))
+    event(str(r.status_code))
+    assert r.status_code in (200, 422), (sent, r.status_code, r.text)
+    if r.status_code == 422:
+        assert_blames_a_suspect(r, sent, "body")
 
 
 # -- against the live server ------------------------------------------------------------
@@ -422,7 +526,7 @@ def test_live_concurrent_scenes_match_sequential(client, spider_id):
         "point": ({"point_light": "0,60,0", "shadows": "true", "fog": 1},
                   {"lights": [{"position": [0, 60, 0], "shadows": True}], "fog": 1}),
     }
-    jobs = [(s, name, method) for s in ("array", "octree", "k3tree") for name in scenes
+    jobs = [(s, name, method) for s in engine.KINDS for name in scenes
             for method in ("GET", "POST")]
 
     def fetch(job):
@@ -441,7 +545,7 @@ def test_live_concurrent_scenes_match_sequential(client, spider_id):
     for job in jobs:
         assert burst[job] == fetch(job), job
     for name in scenes:
-        frames = {burst[(s, name, m)] for s in ("array", "octree", "k3tree") for m in ("GET", "POST")}
+        frames = {burst[(s, name, m)] for s in engine.KINDS for m in ("GET", "POST")}
         assert len(frames) == 1, name
     assert burst[("k3tree", "shadows", "GET")][1][1] > 0 and burst[("k3tree", "ao", "GET")][1][2] > 0
     assert burst[("k3tree", "point", "GET")][1][1] > 0

@@ -6,13 +6,15 @@ import os
 import threading
 import time
 
+import anyio
 import httpx
 import pytest
+from pydantic import ValidationError
 
 import engine
 from service_support import DATA, MODELS
 from service.app import create_app
-from service.cache import LRUCache
+from service.lru import LRUCache
 from service.settings import Settings
 from service.store import MeshStore
 
@@ -51,6 +53,50 @@ def test_settings_from_environment(monkeypatch, tmp_path):
 
 
 # -- routes through ASGI ------------------------------------------------------
+
+def test_max_resolution_setting_is_a_power_of_two_the_engine_takes(monkeypatch):
+    assert Settings().max_resolution == 2048
+    monkeypatch.setenv("VOXCAST_MAX_RESOLUTION", "512")
+    assert Settings().max_resolution == 512
+    for bad in (1000, 8, engine.MAX_RESOLUTION * 2):
+        with pytest.raises(ValidationError, match="max_resolution"):
+            Settings(max_resolution=bad)
+
+
+@pytest.mark.anyio
+async def test_schemas_take_the_app_resolution_cap_and_the_engine_names(tmp_path):
+    app = make_app(tmp_path, max_resolution=32, warmup=False)
+    async with aclient(app) as c:
+        spec = (await c.get("/openapi.json")).json()
+        for route in ("frame", "stats"):
+            r = await c.get(f"/meshes/teapot/{route}", params={"resolution": 64, "width": 8, "height": 8})
+            assert r.status_code == 422 and [e["loc"] for e in r.json()["errors"]] == [["query", "resolution"]]
+        r = await c.post("/meshes/teapot/frame", json={"resolution": 64, "width": 8, "height": 8})
+        assert r.status_code == 422 and [e["loc"] for e in r.json()["errors"]] == [["body", "resolution"]]
+        r = await c.get("/meshes/teapot/frame", params={"resolution": 32, "width": 8, "height": 8})
+        assert r.status_code == 200, r.text
+    for route in ("frame", "stats"):
+        names = {p["name"]: p["schema"] for p in spec["paths"][f"/meshes/{{mesh_id}}/{route}"]["get"]["parameters"]}
+        assert names["resolution"]["maximum"] == 32
+        assert names["structure"]["enum"] == list(engine.KINDS)
+        assert names["mode"]["enum"] == list(engine.MODES)
+    assert spec["components"]["schemas"]["FrameRequest"]["properties"]["resolution"]["maximum"] == 32
+    default = (make_app(tmp_path / "default", warmup=False)).openapi()
+    assert default["components"]["schemas"]["FrameRequest"]["properties"]["resolution"]["maximum"] == 2048
+
+
+def test_scene_parameters_are_the_engines():
+    from service.schemas import FrameQuery, FrameRequest, SceneParams
+
+    assert set(SceneParams.model_fields) == set(engine.SCENE_PARAMS)
+    assert set(engine.SCENE_PARAMS) - {"lights"} <= set(FrameQuery.model_fields)
+    assert set(FrameRequest.model_fields) - {"lights"} <= set(FrameQuery.model_fields)
+    scene = engine.Scene()
+    for param, field in engine.SCENE_PARAMS.items():
+        if param != "lights":  # the request's default light is "left out": the engine's headlight
+            assert SceneParams.model_fields[param].default == getattr(scene, field), param
+
+
 
 @pytest.mark.anyio
 async def test_openapi_documents_parameters_and_errors(app):
@@ -235,6 +281,88 @@ def test_lru_single_flight_and_errors():
     assert not c.peek("bad")
 
 
+def _frame(app, mesh_id, **params):
+    async def go():
+        async with aclient(app) as c:
+            return await c.get(f"/meshes/{mesh_id}/frame", params={"width": 16, "height": 12, **params})
+    return anyio.run(go)
+
+
+def test_delete_during_a_build_keeps_nothing(tmp_path, monkeypatch):
+    """A DELETE while the mesh's grid is being voxelized: the frame asked before it is still
+    served, but neither its grid is written to disk nor anything of it cached."""
+    app = make_app(tmp_path, warmup=False)
+    pipeline = app.state.pipeline
+    started, release = threading.Event(), threading.Event()
+    voxelize = engine.voxelize
+
+    def voxelize_when_released(mesh, resolution):
+        started.set()
+        assert release.wait(60)
+        return voxelize(mesh, resolution)
+
+    monkeypatch.setattr(engine, "voxelize", voxelize_when_released)
+    body = (DATA / "sphereWithHole.stl").read_bytes()
+
+    async def upload():
+        async with aclient(app) as c:
+            r = await c.post("/meshes", content=body, headers={"Content-Type": "model/stl"})
+            assert r.status_code == 201, r.text
+            return r.json()["id"]
+
+    async def delete(mid):
+        async with aclient(app) as c:
+            return (await c.delete(f"/meshes/{mid}")).status_code
+
+    mid = anyio.run(upload)
+    answer = {}
+    frame = threading.Thread(target=lambda: answer.update(r=_frame(app, mid, resolution=16)))
+    frame.start()
+    assert started.wait(60)
+    assert anyio.run(delete, mid) == 204
+    release.set()
+    frame.join(120)
+    assert answer["r"].status_code == 200, answer["r"].text
+    assert not list(pipeline.grid_files.root.rglob("*.npz")) and not list(pipeline.grid_files.root.rglob("*.json"))
+    assert pipeline.cache.info()["entries"] == 0
+    # The same bytes again, nothing deleted: the grid is persisted and all three steps cached.
+    mid = anyio.run(upload)
+    assert _frame(app, mid, resolution=16).status_code == 200
+    assert pipeline.grid_files.path(mid, 16).exists() and pipeline.cache.info()["entries"] == 3
+
+
+def test_cache_budget_counts_the_grid_a_structure_keeps(tmp_path):
+    """Real structures under a small VOXCAST_CACHE_BYTES: what the cached entries keep alive
+    (a structure keeps its grid, whether or not the grid's own entry is still cached) stays
+    within the budget, and entries are evicted to keep it so."""
+    mesh = engine.load_mesh(MODELS / "teapot.stl")
+    grids = {r: engine.voxelize(mesh, r) for r in (32, 64)}
+    own = {(r, kind): engine.build(grids[r], kind).nbytes for r in grids for kind in engine.KINDS}
+    # The k3tree at 32 is built, then asked again (a hit refreshes it, not its grid), then the
+    # array at 64 needs room: a cache counting structures without their grids would evict the
+    # grid at 32 alone and keep the k3tree, which still holds that grid, over the budget.
+    budget = (mesh.triangles.nbytes + own[32, "k3tree"] + grids[64].nbytes + own[64, "array"]
+              + grids[32].nbytes // 2)
+    app = make_app(tmp_path, cache_bytes=budget, warmup=False)
+    cache = app.state.pipeline.cache
+    key = app.state.store.get("teapot").content_key
+
+    def kept_alive() -> int:
+        n = mesh.triangles.nbytes if cache.peek(("mesh", key)) else 0
+        for r, grid in grids.items():
+            structures = [kind for kind in engine.KINDS if cache.peek(("structure", key, r, kind))]
+            n += sum(own[r, kind] for kind in structures)
+            if structures or cache.peek(("grid", key, r)):
+                n += grid.nbytes
+        return n
+
+    for r, kind in ((32, "k3tree"), (32, "k3tree"), (64, "array"), (64, "k3tree"), (32, "octree")):
+        assert _frame(app, "teapot", resolution=r, structure=kind).status_code == 200
+        assert cache.info()["bytes"] <= budget and kept_alive() <= budget, (r, kind, cache.info())
+    assert cache.info()["evictions"] > 0
+    assert any(cache.peek(("structure", key, r, kind)) for r in grids for kind in engine.KINDS)
+
+
 def test_pixel_budget_bounds_concurrent_pixels():
     from service.rendering import PixelBudget
 
@@ -288,24 +416,33 @@ def test_store_commit_and_delete(tmp_path):
     assert store.get("../etc/passwd") is None
 
 
-# -- fuzzing the frame query: a 200 or a 422 naming a field, never a 500 ---------
+# -- fuzzing the frame query: a 200 or a 422 naming a field that could be wrong, never a 500 --
 
-import anyio  # noqa: E402
 from hypothesis import HealthCheck, event, given, settings, strategies as st  # noqa: E402
+from service_support import assert_blames_a_suspect  # noqa: E402
+
+
+def tagged(good, other):
+    """(value, known good): values of ``good`` are valid on their own, ``other`` may be or not."""
+    return st.one_of(st.sampled_from(good).map(lambda v: (v, True)), other.map(lambda v: (v, False)))
+
 
 _num = st.one_of(st.integers(-50, 50).map(str), st.floats(allow_nan=True, allow_infinity=True).map(repr),
                  st.sampled_from(["", "nan", "inf", "-0", "1e400", "abc", "0x10", " 3 "]))
 _vec = st.one_of(st.lists(_num, min_size=0, max_size=4).map(",".join), st.text(max_size=12))
 _FIELDS = {
-    "structure": st.one_of(st.sampled_from(["array", "octree", "k3tree"]), st.text(max_size=8)),
-    "mode": st.one_of(st.sampled_from(["shaded", "depth", "normals", "jumps"]), st.text(max_size=8)),
-    "resolution": st.one_of(st.sampled_from(["16", "32", "8", "100", "4096", "0", "-16", "16.0", "abc", ""]), _num),
-    "width": st.one_of(st.sampled_from(["1", "8", "24", "0", "5000", "x"]), _num),
-    "height": st.one_of(st.sampled_from(["1", "8", "16", "0", "5000", ""]), _num),
-    "fov": st.one_of(st.sampled_from(["60", "1", "179", "1.5", "178.9"]), _num),
-    "eye": st.one_of(st.sampled_from(["40,30,50", "0,0,0", "5,5,5"]), _vec),
-    "target": st.one_of(st.sampled_from(["0,0,0", "5,5,5", "0,0,15"]), _vec),
-    "up": st.one_of(st.sampled_from(["0,1,0", "0,0,1", "0,0,0", "1,0,0"]), _vec),
+    "structure": tagged(list(engine.KINDS), st.text(max_size=8)),
+    "mode": tagged(list(engine.MODES), st.text(max_size=8)),
+    "resolution": tagged(["16", "32"], st.one_of(st.sampled_from(["8", "100", "4096", "0", "-16", "16.0", "abc", ""]),
+                                                 _num)),
+    "width": tagged(["1", "8", "24"], st.one_of(st.sampled_from(["0", "5000", "x"]), _num)),
+    "height": tagged(["1", "8", "16"], st.one_of(st.sampled_from(["0", "5000", ""]), _num)),
+    "fov": tagged(["60", "1.5", "178.9"], st.one_of(st.sampled_from(["1", "179"]), _num)),
+    # each a valid point on its own; eye == target or up along the view is the camera's error
+    "eye": tagged(["40,30,50", "0,0,0", "5,5,5"], _vec),
+    "target": tagged(["0,0,0", "5,5,5", "0,0,15"], _vec),
+    "up": tagged(["0,1,0", "0,0,1", "0,0,0", "1,0,0"], _vec),
+    "format": tagged(["png", "npy"], st.text(max_size=5)),
 }
 
 
@@ -321,20 +458,21 @@ async def _both_routes(app, params):
 
 @settings(max_examples=80, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(st.fixed_dictionaries({}, optional=_FIELDS))
-def test_fuzz_frame_query(fuzz_app, params):
+def test_fuzz_frame_query(fuzz_app, sent):
+    sent.setdefault("width", ("8", True))
+    sent.setdefault("height", ("8", True))
+    sent.setdefault("resolution", ("16", True))
     # Keep the frames that would render small, so the fuzz stays fast.
     try:
-        if int(params.get("width", "8")) * int(params.get("height", "8")) > 64 * 64:
-            params["width"] = "bad"
+        if int(sent["width"][0]) * int(sent["height"][0]) > 64 * 64:
+            sent["width"] = ("bad", False)
     except ValueError:
         pass
-    params.setdefault("width", "8")
-    params.setdefault("height", "8")
-    params.setdefault("resolution", "16")
+    params = {name: value for name, (value, _) in sent.items()}
     for route, r in anyio.run(_both_routes, fuzz_app, params):
         event(f"{route} {r.status_code}")
         assert r.status_code in (200, 422), (route, params, r.status_code, r.text)
         if r.status_code == 422:
-            detail = r.json()["detail"]
-            assert isinstance(detail, str) and detail, r.text
-            assert any(f in detail for f in (*_FIELDS, "camera")), detail
+            # stats reads the camera fields only: the others are not its parameters
+            assert_blames_a_suspect(r, sent if route == "frame" else
+                                    {k: v for k, v in sent.items() if k != "format"}, "query")

@@ -1,0 +1,173 @@
+"""The pipeline mesh -> voxel grid -> structure: each step cached in memory (an
+:class:`~service.lru.LRUCache`), built once, and grids persisted on disk
+(:class:`~service.grid_files.GridFiles`).
+
+Keys are content keys (the first 16 hex digits of a mesh's sha256), so a
+built-in and an upload of the same bytes share everything:
+
+    ("mesh", key)                        engine.Mesh
+    ("grid", key, resolution)            engine.VoxelGrid
+    ("structure", key, resolution, kind) built structure
+
+Deleting a mesh (:meth:`Pipeline.forget`) bumps its content key's generation. A build
+that started before holds the old generation: it still answers its request, but
+neither writes its grid to disk nor caches what it built.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable
+
+import engine
+
+from .grid_files import GridFiles
+from .lru import LRUCache
+from .store import MeshRecord
+
+
+def _mesh_bytes(mesh: Any) -> int:
+    return int(mesh.triangles.nbytes)
+
+
+def _structure_bytes(structure: Any) -> int:
+    # A structure keeps its grid alive (structure.grid), and its nbytes leaves the grid out.
+    # Its entry counts the grid too, even while the grid has an entry of its own: the grid
+    # then counts twice, so the cache evicts a little early, but the grid's entry may be
+    # evicted first while the structure stays, and counting the grid with every structure
+    # is what keeps the memory the cached entries hold under the budget whatever the order.
+    return int(structure.nbytes + structure.grid.nbytes)
+
+
+@dataclass(frozen=True)
+class GridInfo:
+    grid: Any
+    voxelize_ms: float | None
+    source: str  # "memory" | "disk" | "voxelized"
+
+
+@dataclass(frozen=True)
+class StructureInfo:
+    structure: Any
+    cached: bool
+    grid: GridInfo
+
+
+class Pipeline:
+    """mesh -> grid -> structure, each step cached and built once (see the module docstring)."""
+
+    def __init__(self, data_dir: Path, budget_bytes: int, max_structure_bytes: int):
+        self.cache = LRUCache(budget_bytes)
+        self.max_structure_bytes = max_structure_bytes
+        self.grid_files = GridFiles(data_dir)
+        self._grid_meta: dict[tuple[str, int], float | None] = {}
+        self._meta_lock = threading.Lock()
+        self._generations: dict[str, int] = {}
+        # A grid's save and a mesh's removal, one at a time: a save checks the generation
+        # and writes, a removal bumps it and deletes, and neither can come between the other's two steps.
+        self._files_lock = threading.Lock()
+
+    def _generation(self, key: str) -> int:
+        return self._generations.get(key, 0)
+
+    def _still(self, key: str, generation: int) -> Callable[[], bool]:
+        """Whether nothing deleted the mesh since ``generation`` (the cache asks before it keeps a value).
+
+        Read without a lock: the cache asks holding its own, and forget() bumps the generation
+        before it discards, so a value kept just before the bump is discarded just after it.
+        """
+        return lambda: self._generation(key) == generation
+
+    # -- mesh ----------------------------------------------------------------
+    def _mesh(self, record: MeshRecord, generation: int) -> Any:
+        key = record.content_key
+        mesh, _ = self.cache.get_or_build(("mesh", key), lambda: engine.load_mesh(record.path),
+                                          size=_mesh_bytes, keep=self._still(key, generation))
+        return mesh
+
+    # -- grid ----------------------------------------------------------------
+    def _grid(self, record: MeshRecord, resolution: int, generation: int) -> GridInfo:
+        key = record.content_key
+        built: dict[str, Any] = {}
+
+        def build() -> Any:
+            loaded = self.grid_files.load(key, resolution)
+            if loaded is not None:
+                grid, built["voxelize_ms"] = loaded
+                built["source"] = "disk"
+                return grid
+            mesh = self._mesh(record, generation)
+            t0 = time.perf_counter()
+            grid = engine.voxelize(mesh, resolution)
+            ms = (time.perf_counter() - t0) * 1000.0
+            with self._files_lock:
+                if self._generation(key) == generation:
+                    self.grid_files.save(key, resolution, grid, ms)
+            built["voxelize_ms"], built["source"] = ms, "voxelized"
+            return grid
+
+        grid, hit = self.cache.get_or_build(("grid", key, resolution), build, keep=self._still(key, generation))
+        if hit:
+            with self._meta_lock:
+                voxelize_ms = self._grid_meta.get((key, resolution))
+            return GridInfo(grid, voxelize_ms, "memory")
+        with self._meta_lock:
+            if self._generation(key) == generation:
+                self._grid_meta[(key, resolution)] = built["voxelize_ms"]
+        return GridInfo(grid, built["voxelize_ms"], built["source"])
+
+    # -- structure -------------------------------------------------------------
+    def precheck(self, resolution: int, kind: str) -> None:
+        """Refuse, before voxelizing, a structure whose empty-grid size already breaks the limit.
+
+        A dense array's size depends on the resolution alone, so this turns an
+        ``array`` at 2048 into a quick 422 instead of a long voxelization first.
+        """
+        try:
+            empty = engine.VoxelGrid.from_coords([], resolution)
+            need = int(engine.estimate_bytes(empty, kind))
+        except Exception:  # the engine may refuse an empty grid: skip the shortcut
+            return
+        if need > self.max_structure_bytes:
+            raise engine.StructureError(
+                f"structure={kind} at resolution={resolution} would need at least {need} bytes "
+                f"({need / 2**20:.0f} MiB), over the limit of {self.max_structure_bytes} bytes "
+                f"(VOXCAST_MAX_STRUCTURE_BYTES); use a lower resolution or structure=octree|k3tree"
+            )
+
+    def structure(self, record: MeshRecord, resolution: int, kind: str) -> StructureInfo:
+        content = record.content_key
+        generation = self._generation(content)  # a delete from now on: nothing of this request is kept
+        key = ("structure", content, resolution, kind)
+        if not self.cache.peek(key):
+            self.precheck(resolution, kind)
+        grid_info: list[GridInfo] = []
+
+        def build() -> Any:
+            g = self._grid(record, resolution, generation)
+            grid_info.append(g)
+            return engine.build(g.grid, kind, max_bytes=self.max_structure_bytes)
+
+        s, hit = self.cache.get_or_build(key, build, size=_structure_bytes, keep=self._still(content, generation))
+        if grid_info:
+            g = grid_info[0]
+        else:  # the structure was cached: say where its grid came from without touching it
+            with self._meta_lock:
+                ms = self._grid_meta.get((content, resolution))
+            g = GridInfo(None, ms, "memory")
+        return StructureInfo(s, hit, g)
+
+    def forget(self, record: MeshRecord, remove_files: bool = True) -> None:
+        """Drop a deleted mesh's cached values (and its grid files), and any a build in flight would keep."""
+        key = record.content_key
+        with self._files_lock:
+            self._generations[key] = self._generation(key) + 1
+            if remove_files:
+                self.grid_files.remove(key)
+        self.cache.discard(lambda k: k[1] == key)
+        with self._meta_lock:
+            for k in [k for k in self._grid_meta if k[0] == key]:
+                del self._grid_meta[k]
