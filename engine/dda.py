@@ -183,13 +183,37 @@ def _step_axis(o, d, inv, i, tb, tx, inclusive, n):
 
 
 @inline
+def _step_one(o, d, inv, i, tb):
+    """(next cell, its exit time) along one axis when it alone leaves the cell at time tb."""
+    if d > 0.0:
+        return i + 1, (i + 2 - o) * inv
+    return i - 1, (i - 1 - o) * inv
+
+
+@inline
 def exit_cell(ox, oy, oz, dx, dy, dz, vx, vy, vz, ix, iy, iz, tbx, tby, tbz, n):
     """exit_node for s = 1 with the cell's exit times (tbx, tby, tbz) cached.
 
     The cached times are the same formula's values, so the result is bit-identical to
     exit_node(..., s=1); only the axes that move are recomputed. Returns
     (t, ix, iy, iz, tbx, tby, tbz, face).
+
+    The common step, one axis strictly first and the next cell of non-zero length, is
+    taken directly (the general path below would compute the same values with more
+    comparisons); ties and zero-length cells go the general way.
     """
+    if tbx < tby and tbx < tbz:
+        j, tn = _step_one(ox, dx, vx, ix, tbx)
+        if tn > tbx:
+            return tbx, j, iy, iz, tn, tby, tbz, 0
+    elif tby < tbx and tby < tbz:
+        j, tn = _step_one(oy, dy, vy, iy, tby)
+        if tn > tby:
+            return tby, ix, j, iz, tbx, tn, tbz, 1
+    elif tbz < tbx and tbz < tby:
+        j, tn = _step_one(oz, dz, vz, iz, tbz)
+        if tn > tbz:
+            return tbz, ix, iy, j, tbx, tby, tn, 2
     tx, face, inclusive = _first_exit(tbx, tby, tbz, dx, dy, dz)
     nx, tbx = _step_axis(ox, dx, vx, ix, tbx, tx, inclusive, n)
     ny, tby = _step_axis(oy, dy, vy, iy, tby, tx, inclusive, n)

@@ -149,7 +149,8 @@ def render(s: Structure, cam: Camera, mode: str = "shaded", scene: Scene | None 
     jumps = hits.jumps
     stats = {
         "rays": rays,
-        "aabb_rays": int(np.count_nonzero(jumps)),
+        "aabb_rays": int(np.count_nonzero(jumps)),  # rays that entered the grid (and, with the
+        # coarse pass, lay in a tile it did not cull): those that took a step
         "hit_rays": int(idx.size),
         "jumps_mean": float(jumps.mean()) if len(jumps) else 0.0,
         "jumps_max": int(jumps.max()) if len(jumps) else 0,

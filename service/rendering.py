@@ -120,7 +120,9 @@ def ray_units(p: FrameParams, sp: SceneParams | None, mode: str) -> tuple[int, i
 
 def render(pipeline: Pipeline, record: MeshRecord, p: FrameParams, mode: str | None = None,
            budget: PixelBudget | None = None, scene: SceneParams | None = None,
-           max_ao_rays: int | None = None) -> Rendered:
+           max_ao_rays: int | None = None, coarse: bool = True) -> Rendered:
+    """A frame of the request; ``coarse=False`` skips the engine's coarse pass (same pixels,
+    the thesis's jump counts: what the stats route reports)."""
     t0 = time.perf_counter()
     mode = mode or p.mode
     cam = camera_for(record, p)  # a bad camera fails before anything is built
@@ -133,10 +135,10 @@ def render(pipeline: Pipeline, record: MeshRecord, p: FrameParams, mode: str | N
         )
     info = pipeline.structure(record, p.resolution, p.structure)
     if budget is None:
-        frame = engine.render(info.structure, cam, mode=mode, scene=escene)
+        frame = engine.render(info.structure, cam, mode=mode, scene=escene, coarse=coarse)
     else:
         with budget.hold(units):
-            frame = engine.render(info.structure, cam, mode=mode, scene=escene)
+            frame = engine.render(info.structure, cam, mode=mode, scene=escene, coarse=coarse)
     return Rendered(frame, cam, info, (time.perf_counter() - t0) * 1000.0)
 
 

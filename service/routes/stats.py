@@ -58,7 +58,8 @@ def _stats(request: Request, record: MeshRecord, params: FrameParams, pipeline: 
     structures = {}
     grid_source = voxelize_ms = camera = None
     for kind in kinds:
-        r = render(pipeline, record, params.model_copy(update={"structure": kind}), mode="jumps", budget=budget)
+        r = render(pipeline, record, params.model_copy(update={"structure": kind}), mode="jumps", budget=budget,
+                   coarse=False)  # every structure's own jumps, as the thesis counts them
         stats = dict(r.info.structure.stats())
         build_s = stats.get("build_seconds")
         stats["build_ms"] = None if build_s is None else float(build_s) * 1000.0
