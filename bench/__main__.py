@@ -17,13 +17,14 @@ from pathlib import Path
 
 os.environ.setdefault("MPLBACKEND", "Agg")
 
+import engine  # noqa: E402
+
 from . import common  # noqa: E402
 
 QUICK = {
     "mode": "quick",
     "models": ["bunny", "city"],
     "grids": [64, 256],
-    "array_max": 1024,
     "resolutions": [(256, 144), (640, 480)],
     "peer_resolution": (640, 480),
     "poses": 2,
@@ -145,9 +146,8 @@ def main(argv=None) -> int:
     log(f"machine: {machine}")
     models = common.load_models(cfg["models"], args.models_dir)
     log("models: " + ", ".join(f"{m.name} ({len(m.mesh)} triangles)" for m in models))
-    t0 = time.time()
-    common.warm_up(models[0].mesh)
-    log(f"warm-up (JIT compile or cache load): {time.time() - t0:.1f}s")
+    # compile (or load from Numba's cache) every kernel first, so none lands in a timing
+    log(f"warm-up (JIT compile or cache load): {engine.warm_up():.1f}s")
     meta = {"command": command, "mode": cfg["mode"], "machine": machine,
             "models": [{"name": m.name, "triangles": len(m.mesh), "source": m.source,
                         "camera_path": f"bench/thesis/camera_path_{m.path_file}.txt"} for m in models],

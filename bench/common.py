@@ -65,12 +65,6 @@ def machine_info() -> dict:
     return info
 
 
-def timed(fn, *args, **kwargs):
-    t0 = time.perf_counter()
-    out = fn(*args, **kwargs)
-    return time.perf_counter() - t0, out
-
-
 def median(xs):
     return float(statistics.median(xs)) if len(xs) else float("nan")
 
@@ -206,7 +200,6 @@ class Model:
     name: str
     mesh: "engine.Mesh"
     path_file: str       # camera path (bench/thesis/camera_path_<name>.txt)
-    thesis_name: str     # dataset name in the thesis's output.csv, or "" if none
     source: str
 
 
@@ -217,18 +210,18 @@ def load_models(names: list[str], models_dir: str | None = None) -> list[Model]:
     for name in names:
         if name == "bunny":
             m = engine.load_mesh(MODELS_DIR / "bunny.stl")
-            out.append(Model("bunny", m, "bunny", "bunny", "models/bunny.stl"))
+            out.append(Model("bunny", m, "bunny", "models/bunny.stl"))
         elif name == "teapot":
             m = engine.load_mesh(MODELS_DIR / "teapot.stl")
             m = engine.Mesh(rotate_x_minus_90(m.triangles), name="teapot")
-            out.append(Model("teapot", m, "teapot", "teapot", "models/teapot.stl, rotated -90 about x"))
+            out.append(Model("teapot", m, "teapot", "models/teapot.stl, rotated -90 about x"))
         elif name == "menger":
             m = engine.load_mesh(MODELS_DIR / "menger.stl")
             m = engine.Mesh(rotate_x_minus_90(m.triangles), name="menger")
-            out.append(Model("menger", m, "cube", "cube", "models/menger.stl (level 3), rotated -90 about x"))
+            out.append(Model("menger", m, "cube", "models/menger.stl (level 3), rotated -90 about x"))
         elif name == "city":
             m = engine.Mesh(procedural_city(), name="city")
-            out.append(Model("city", m, "city", "city", "procedural city of boxes (bench.common.procedural_city)"))
+            out.append(Model("city", m, "city", "procedural city of boxes (bench.common.procedural_city)"))
         elif name == "city-thesis":
             if not models_dir:
                 continue
@@ -237,7 +230,7 @@ def load_models(names: list[str], models_dir: str | None = None) -> list[Model]:
                 continue
             m = engine.load_mesh(p)
             m = engine.Mesh(rotate_x_minus_90(m.triangles), name="city-thesis")
-            out.append(Model("city-thesis", m, "city", "city", f"{p} (the thesis's city.stl, not shipped), rotated -90 about x"))
+            out.append(Model("city-thesis", m, "city", f"{p} (the thesis's city.stl, not shipped), rotated -90 about x"))
         else:
             raise ValueError(f"unknown model {name!r}")
     return out
@@ -277,31 +270,13 @@ def thesis_forward(pitch: float, yaw: float) -> np.ndarray:
     return np.array([x, f[1], z])
 
 
-def pinhole_rays(eye, forward, width: int, height: int, fov: float = 60.0, up=(0.0, 1.0, 0.0)):
-    """(origins, directions) (h*w, 3), row-major from the top-left pixel, unit directions;
-    vertical field of view ``fov`` degrees (the convention of engine.Camera)."""
-    f = np.asarray(forward, float)
-    f = f / np.linalg.norm(f)
-    r = np.cross(f, up)
-    if np.linalg.norm(r) < 1e-9:
-        r = np.cross(f, (0.0, 0.0, 1.0))
-    r /= np.linalg.norm(r)
-    u = np.cross(r, f)
-    th = math.tan(math.radians(fov) / 2)
-    ys = (1.0 - (np.arange(height) + 0.5) * 2.0 / height) * th
-    xs = ((np.arange(width) + 0.5) * 2.0 / width - 1.0) * th * width / height
-    d = f[None, None, :] + xs[None, :, None] * r[None, None, :] + ys[:, None, None] * u[None, None, :]
-    d = d.reshape(-1, 3)
-    d /= np.linalg.norm(d, axis=1)[:, None]
-    o = np.ascontiguousarray(np.broadcast_to(np.asarray(eye, float), d.shape))
-    return o, np.ascontiguousarray(d)
-
-
-def pose_rays(grid, pose, width: int, height: int):
-    """World-space rays of a thesis pose for this grid (fractions of N -> world)."""
-    n = grid.resolution
-    eye = grid.origin + pose[:3] * n * grid.voxel_size
-    return pinhole_rays(eye, thesis_forward(pose[3], pose[4]), width, height)
+def pose_camera(grid, pose, width: int, height: int) -> "engine.Camera":
+    """The engine's camera at a thesis pose for this grid: the eye at the pose's fractions of
+    the grid's side, looking along :func:`thesis_forward`, up +y, vertical field of view 60."""
+    side = grid.resolution * grid.voxel_size
+    eye = grid.origin + pose[:3] * side
+    return engine.Camera(eye, eye + thesis_forward(pose[3], pose[4]) * side, up=(0.0, 1.0, 0.0),
+                         fov=60.0, width=width, height=height)
 
 
 def thesis_rows() -> list[dict]:
@@ -309,15 +284,10 @@ def thesis_rows() -> list[dict]:
         return list(csv.DictReader(fh))
 
 
-THESIS_KIND = {"array": "matrix", "octree": "octree", "k3tree-k2": "k3-tree"}
-
-
-def thesis_lookup():
-    rows = thesis_rows()
-    table = {}
-    for r in rows:
-        table[(r["dataset"], r["data_type"], int(r["size"]))] = r
-    return table
+def frame_variants() -> list:
+    """The structures whose whole frames (engine.render) the study times: every variant but
+    the dense array, which the study keeps as experiment 1's traversal baseline."""
+    return [v for v in engine.variants() if v.kind != "array"]
 
 
 def progress(iterable=None, **kw):
@@ -326,15 +296,3 @@ def progress(iterable=None, **kw):
     kw.setdefault("leave", False)
     kw.setdefault("dynamic_ncols", True)
     return tqdm(iterable, **kw)
-
-
-def warm_up(mesh) -> None:
-    """Compile every kernel the study times (voxelize, each build, cast, render) on a tiny grid,
-    so no first-use compile lands in a reported voxelize or build time."""
-    g = engine.voxelize(mesh, 16)
-    o = np.array([[-1.0, 8.0, 8.0]]) * g.voxel_size + g.origin
-    d = np.array([[1.0, 0.01, 0.02]])
-    for kind, kw in (("array", {}), ("octree", {}), ("k3tree", {"k": 2}), ("k3tree", {"k": 4})):
-        s = engine.build(g, kind, **kw)
-        engine.cast(s, o, d)
-        s.stats()

@@ -15,7 +15,7 @@ import numpy as np
 
 import engine
 
-from .common import interleaved, path_poses, pose_rays, progress, thesis_forward
+from .common import frame_variants, interleaved, path_poses, pose_camera, progress
 
 LIGHT = (-1.0, -2.0, -1.0)
 
@@ -35,36 +35,28 @@ def effect_sets():
     ]
 
 
-def available() -> bool:
-    return all(hasattr(engine, a) for a in ("Scene", "Light", "render", "Camera"))
-
-
 def run(cfg, models, log) -> dict:
-    if not available():
-        return {"rows": [], "skipped": "engine.Scene / engine.render not in this engine yet"}
     model = next(m for m in models if m.name == "bunny")
     rows = []
     sets = effect_sets()
-    cases = [(n, kind) for n in cfg["effect_grids"] for kind in ("octree", "k3tree-k2", "k3tree-k4")]
+    cases = [(n, v) for n in cfg["effect_grids"] for v in frame_variants()]
     bar = progress(total=len(cases), desc="effects")
     w, h = cfg["peer_resolution"]
     grids = {}
-    for n, key in cases:
+    for n, variant in cases:
         if n not in grids:
             grids.clear()
             gc.collect()
             grids[n] = engine.voxelize(model.mesh, n)
         grid = grids[n]
-        kind, kw = ("octree", {}) if key == "octree" else ("k3tree", {"k": int(key[-1])})
-        s = engine.build(grid, kind, **kw)
+        key = variant.name
+        s = variant.build(grid)
         poses = path_poses(model.path_file, cfg["effect_poses"])
         acc = {name: [] for name, _ in sets}
         acc["engine.cast (no frame)"] = []
         rays = {}
         for pose in poses:
-            eye = grid.origin + pose[:3] * n * grid.voxel_size
-            fwd = thesis_forward(pose[3], pose[4])
-            cam = engine.Camera(eye, eye + fwd * grid.voxel_size * n, up=(0, 1, 0), fov=60, width=w, height=h)
+            cam = pose_camera(grid, pose, w, h)
             o, d = cam.rays()
             cont = {"engine.cast (no frame)": lambda o=o, d=d: engine.cast(s, o, d)}
             for name, sc in sets:
@@ -82,8 +74,8 @@ def run(cfg, models, log) -> dict:
             rows.append({"grid": n, "structure": key, "effects": name, "frame_ms": 1e3 * ft,
                          "ratio_to_primary": ft / base,
                          "rays": rays.get(name), "effects_run": rays.get(name + ":effects")})
-        if cfg.get("img_dir") and n == cfg["effect_grids"][0] and key == "k3tree-k2":
-            _pictures(s, grid, cam, sets, cfg["img_dir"])
+        if cfg.get("img_dir") and n == cfg["effect_grids"][0] and key == "k3tree":
+            _pictures(s, cam, sets, cfg["img_dir"])
         log(f"effects {n} {key} done")
         del s
         bar.update(1)
@@ -91,7 +83,7 @@ def run(cfg, models, log) -> dict:
     return {"rows": rows}
 
 
-def _pictures(s, grid, cam, sets, img_dir):
+def _pictures(s, cam, sets, img_dir):
     """The same view with each effect set, side by side (docs/img/effects.png)."""
     import matplotlib
     matplotlib.use("Agg")

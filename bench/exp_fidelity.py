@@ -14,9 +14,8 @@ import gc
 import numpy as np
 
 import engine
-from engine.cast import cast_grid_rays, check_rays, to_grid
 
-from .common import MeshRaycaster, interleaved, open3d_module, path_poses, pose_rays, progress
+from .common import MeshRaycaster, interleaved, path_poses, pose_camera, progress
 
 
 def run(cfg, models, log) -> dict:
@@ -32,16 +31,16 @@ def run(cfg, models, log) -> dict:
         for n in cfg["grids"]:
             grid = engine.voxelize(model.mesh, n)
             oc = engine.build(grid, "octree")
-            k3 = engine.build(grid, "k3tree", k=2)
+            k3 = engine.build(grid, "k3tree")
             poses = path_poses(model.path_file, cfg["poses"])
             errs = []
             inter = union = 0
             t_k3, t_oc, t_gt = [], [], []
             for pose in poses:
-                o, d = pose_rays(grid, pose, w, h)
-                o2, d2 = check_rays(o, d)
-                og, dg = to_grid(k3, o2, d2)
-                cont = {"k3": lambda: cast_grid_rays(k3, og, dg), "oc": lambda: cast_grid_rays(oc, og, dg),
+                o, d = pose_camera(grid, pose, w, h).rays()
+                og, dg = engine.grid_rays(k3, o, d)
+                cont = {"k3": lambda: engine.cast_grid(k3, og, dg, validate=False),
+                        "oc": lambda: engine.cast_grid(oc, og, dg, validate=False),
                         "mesh": lambda: gt.cast(o, d)}
                 res = interleaved(cont, cfg["repeats"])
                 t_k3.append(res["k3"][0]); t_oc.append(res["oc"][0]); t_gt.append(res["mesh"][0])

@@ -11,41 +11,31 @@ import gc
 import numpy as np
 
 import engine
-from engine.cast import cast_grid_rays, check_rays, to_grid
 
-from .common import (MeshRaycaster, interleaved, open3d_module, path_poses, pose_rays, progress,
-                     thesis_forward)
-
-STRUCTURES = [("array", "array", {}), ("octree", "octree", {}),
-              ("k3tree-k2", "k3tree", {"k": 2}), ("k3tree-k4", "k3tree", {"k": 4})]
+from .common import MeshRaycaster, frame_variants, interleaved, open3d_module, path_poses, pose_camera, progress
 
 
 def run(cfg, models, log) -> dict:
     model = next(m for m in models if m.name == "bunny")
     peer = MeshRaycaster(model.mesh.triangles) if open3d_module() is not None else None
     w, h = cfg["peer_resolution"]
+    framed = {v.name for v in frame_variants()}
     rows = []
     bar = progress(total=len(cfg["headline_grids"]), desc="headline")
     for n in cfg["headline_grids"]:
         grid = engine.voxelize(model.mesh, n)
-        built = {key: engine.build(grid, kind, **kw) for key, kind, kw in STRUCTURES
-                 if not (kind == "array" and n > cfg["array_max"])}
+        built = {v.name: v.build(grid) for v in engine.variants()}
         poses = path_poses(model.path_file, cfg["headline_poses"])
         acc = {}
         for pose in poses:
-            o, d = pose_rays(grid, pose, w, h)
-            oc, dc = check_rays(o, d)
-            og, dg = to_grid(built["octree"], oc, dc)
-            eye = grid.origin + pose[:3] * n * grid.voxel_size
-            cam = None
-            if hasattr(engine, "Camera") and hasattr(engine, "render"):
-                cam = engine.Camera(eye, eye + thesis_forward(pose[3], pose[4]) * n * grid.voxel_size,
-                                    up=(0, 1, 0), fov=60, width=w, height=h)
+            cam = pose_camera(grid, pose, w, h)
+            o, d = cam.rays()
+            og, dg = engine.grid_rays(built["octree"], o, d)
             cont = {}
             for key, s in built.items():
-                cont[f"{key}|traversal"] = (lambda s=s: cast_grid_rays(s, og, dg))
+                cont[f"{key}|traversal"] = (lambda s=s: engine.cast_grid(s, og, dg, validate=False))
                 cont[f"{key}|engine.cast"] = (lambda s=s: engine.cast(s, o, d))
-                if cam is not None and key != "array":
+                if key in framed:
                     cont[f"{key}|engine.render depth"] = (lambda s=s: engine.render(s, cam, mode="depth"))
             if peer is not None:
                 cont["open3d|cast_rays"] = lambda: peer.cast(o, d)

@@ -7,23 +7,20 @@ the mean over the poses of those medians; Mrays/s = rays a frame / frame time (e
 the frame counts, as in the thesis).
 
 Two timings per structure: ``trav`` is the traversal alone (rays already in grid
-coordinates, engine.cast.cast_grid_rays: the thesis's work per frame) and ``cast`` is the
-public engine.cast (validation and the world-to-grid transform included).
+coordinates, engine.cast_grid: the thesis's work per frame) and ``cast`` is the public
+engine.cast (validation and the world-to-grid transform included).
 """
 from __future__ import annotations
 
 import gc
-import time
 
 import numpy as np
 
 import engine
-from engine.cast import cast_grid_rays, check_rays, to_grid
 
-from .common import MeshRaycaster, interleaved, open3d_module, path_poses, pose_rays, progress
+from .common import MeshRaycaster, interleaved, open3d_module, path_poses, pose_camera, progress
 
-STRUCTURES = [("array", "array", {}), ("octree", "octree", {}),
-              ("k3tree-k2", "k3tree", {"k": 2}), ("k3tree-k4", "k3tree", {"k": 4})]
+CAST_TIMED = ("octree", "k3tree")  # the structures whose public engine.cast is timed too
 
 
 def run(cfg, models, log) -> dict:
@@ -39,25 +36,20 @@ def run(cfg, models, log) -> dict:
             bar.set_postfix_str(f"{model.name} {n}")
             grid = engine.voxelize(model.mesh, n)
             vox_s = grid.voxelize_seconds
-            built = {}
-            for key, kind, kw in STRUCTURES:
-                if kind == "array" and n > cfg["array_max"]:
-                    continue
-                built[key] = engine.build(grid, kind, **kw)
+            built = {v.name: v.build(grid) for v in engine.variants()}
             poses = path_poses(model.path_file, cfg["poses"])
             for (w, h) in cfg["resolutions"]:
                 acc = {key: {"trav": [], "cast": [], "jumps_sum": 0, "jumps_max": 0, "box_rays": 0,
                              "hits": 0, "rays": 0} for key in built}
                 peer_t = []
                 for pose in poses:
-                    o, d = pose_rays(grid, pose, w, h)
-                    oc, dc = check_rays(o, d)
-                    anyk = next(iter(built.values()))
-                    og, dg = to_grid(anyk, oc, dc)
+                    o, d = pose_camera(grid, pose, w, h).rays()
+                    # every structure has the grid's transform: one set of grid rays serves all
+                    og, dg = engine.grid_rays(next(iter(built.values())), o, d)
                     cont = {}
                     for key, s in built.items():
-                        cont[f"trav:{key}"] = (lambda s=s: cast_grid_rays(s, og, dg))
-                        if (w, h) == cfg["peer_resolution"] and key in ("octree", "k3tree-k2"):
+                        cont[f"trav:{key}"] = (lambda s=s: engine.cast_grid(s, og, dg, validate=False))
+                        if (w, h) == cfg["peer_resolution"] and key in CAST_TIMED:
                             cont[f"cast:{key}"] = (lambda s=s: engine.cast(s, o, d))
                     use_peer = peer is not None and (w, h) == cfg["peer_resolution"]
                     if use_peer:

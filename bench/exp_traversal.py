@@ -15,10 +15,9 @@ import gc
 import numpy as np
 
 import engine
-from engine.cast import cast_grid_rays, check_rays, to_grid
 
 from .approx_walks import dense_occupancy, run_walk
-from .common import interleaved, path_poses, pose_rays, progress
+from .common import interleaved, path_poses, pose_camera, progress
 
 WALKS = [("exact DDA (bench)", "dda", 0.0), ("march 2 vox", "march", 2.0),
          ("march 1 vox", "march", 1.0), ("march 0.5 vox", "march", 0.5),
@@ -33,7 +32,7 @@ def run(cfg, models, log) -> dict:
         grid = engine.voxelize(model.mesh, n)
         occ = dense_occupancy(grid)
         arr = engine.build(grid, "array")
-        k3 = engine.build(grid, "k3tree", k=2)
+        k3 = engine.build(grid, "k3tree")
         w, h = cfg["peer_resolution"]
         poses = path_poses(model.path_file, cfg["poses"])
         acc = {name: {"t": [], "wrong_hit": 0, "wrong_miss": 0, "err_sum": 0.0, "err_max": 0.0,
@@ -41,14 +40,12 @@ def run(cfg, models, log) -> dict:
         acc["engine array (exact)"] = dict(acc[WALKS[0][0]], t=[])
         acc["engine k3tree (exact)"] = dict(acc[WALKS[0][0]], t=[])
         for pose in poses:
-            o, d = pose_rays(grid, pose, w, h)
-            oc, dc = check_rays(o, d)
-            og, dg = to_grid(arr, oc, dc)
+            og, dg = engine.grid_rays(arr, *pose_camera(grid, pose, w, h).rays())
             # unit directions in grid units: t in voxels
             dn = np.ascontiguousarray(dg / np.linalg.norm(dg, axis=1)[:, None])
             cont = {name: (lambda kind=kind, hh=hh: run_walk(kind, occ, og, dn, hh)) for name, kind, hh in WALKS}
-            cont["engine array (exact)"] = lambda: cast_grid_rays(arr, og, dn)
-            cont["engine k3tree (exact)"] = lambda: cast_grid_rays(k3, og, dn)
+            cont["engine array (exact)"] = lambda: engine.cast_grid(arr, og, dn, validate=False)
+            cont["engine k3tree (exact)"] = lambda: engine.cast_grid(k3, og, dn, validate=False)
             res = interleaved(cont, cfg["repeats"])
             exact = res["engine array (exact)"][1]
             te = exact.t

@@ -33,8 +33,7 @@ from numba import prange
 import engine
 from engine import grid_transform
 
-from .common import (ROOT, MeshRaycaster, Model, median, path_poses, pose_rays, progress,
-                     rotate_x_minus_90)
+from .common import ROOT, MeshRaycaster, Model, median, path_poses, pose_camera, progress
 
 _OPTS = dict(cache=True, nogil=True, error_model="numpy")
 
@@ -134,7 +133,7 @@ def _keys_to_grid(keys, n, origin, vs):
 
 def cad_model() -> Model:
     m = engine.load_mesh(ROOT / "tests" / "data" / "octagonal_pocket.stl")
-    return Model("cad-pocket", m, "orbital", "", "tests/data/octagonal_pocket.stl (closed CAD part)")
+    return Model("cad-pocket", m, "orbital", "tests/data/octagonal_pocket.stl (closed CAD part)")
 
 
 def run(cfg, models, log) -> dict:
@@ -180,7 +179,7 @@ def run(cfg, models, log) -> dict:
         gt = MeshRaycaster(mesh.triangles)
         poses = path_poses(model.path_file, cfg["vox_poses"])
         w, h = cfg["vox_resolution"]
-        rays = [pose_rays(g, p, w, h) for p in poses]
+        rays = [pose_camera(g, p, w, h).rays() for p in poses]
         truth = [gt.cast(o, d) for o, d in rays]
         ref_hits = None
         for name, sec, keys in methods:
@@ -193,7 +192,7 @@ def run(cfg, models, log) -> dict:
                 row["missed_cells"] = missed
                 row["missed_pct"] = 100.0 * missed / len(exact)
                 row["added_cells"] = added
-                s = engine.build(_keys_to_grid(keys, n, origin, vs), "k3tree", k=2)
+                s = engine.build(_keys_to_grid(keys, n, origin, vs), "k3tree")
                 hits = [engine.cast(s, o, d) for o, d in rays]
                 if ref_hits is None:
                     ref_hits = hits

@@ -7,18 +7,22 @@ from __future__ import annotations
 
 import json
 import math
-from collections import defaultdict
 from pathlib import Path
 
 import numpy as np
 
+import engine
+
 from .common import thesis_rows
 
-STRUCT_LABEL = {"array": "array (1 bit/cell)", "octree": "octree", "k3tree-k2": "k3tree k=2",
-                "k3tree-k4": "k3tree k=4"}
+# How the page names a structure variant (engine.variants(), in its order); any other
+# variant is shown by its name.
+LABEL = {"array": "array (1 bit/cell)", "k3tree": "k3tree k=2", "k3tree-k4": "k3tree k=4"}
+STRUCTURES = [v.name for v in engine.variants()]
+STRUCT_LABEL = {name: LABEL.get(name, name) for name in STRUCTURES}
 THESIS_DATASET = {"bunny": "bunny", "teapot": "teapot", "menger": "cube", "city": "city",
                   "city-thesis": "city"}
-THESIS_TYPE = {"array": "matrix", "octree": "octree", "k3tree-k2": "k3-tree"}
+THESIS_TYPE = {"array": "matrix", "octree": "octree", "k3tree": "k3-tree"}
 
 
 # ---------------------------------------------------------------- formatting
@@ -90,7 +94,7 @@ def _plt():
     return plt
 
 
-COLORS = {"array": "tab:gray", "octree": "tab:blue", "k3tree-k2": "tab:red", "k3tree-k4": "tab:orange"}
+COLORS = {"array": "tab:gray", "octree": "tab:blue", "k3tree": "tab:red", "k3tree-k4": "tab:orange"}
 
 
 def plot_thesis(rows, thesis_by, img: Path, res=(256, 144)):
@@ -102,14 +106,14 @@ def plot_thesis(rows, thesis_by, img: Path, res=(256, 144)):
             rr = sorted([r for r in rows if r["model"] == m and r["structure"] == key
                          and (r["width"], r["height"]) == tuple(res)], key=lambda r: r["grid"])
             if rr:
-                ax.plot([r["grid"] for r in rr], [r["mrays_s"] for r in rr], "o-", color=COLORS[key],
+                ax.plot([r["grid"] for r in rr], [r["mrays_s"] for r in rr], "o-", color=COLORS.get(key),
                         label=f"ours {STRUCT_LABEL[key]}")
             tk = THESIS_TYPE.get(key)
             if tk:
                 tr = [(g, thesis_by.get((THESIS_DATASET.get(m, m), tk, g))) for g in (64, 128, 256, 512, 1024)]
                 tr = [(g, float(t["Mrps"])) for g, t in tr if t]
                 if tr:
-                    ax.plot(*zip(*tr), "s--", color=COLORS[key], alpha=0.55, label=f"thesis {tk}")
+                    ax.plot(*zip(*tr), "s--", color=COLORS.get(key), alpha=0.55, label=f"thesis {tk}")
         ax.set_xscale("log", base=2)
         ax.set_yscale("log")
         ax.set_title(m)
@@ -129,13 +133,13 @@ def plot_memory(rows, thesis_by, img: Path):
     for key in STRUCT_LABEL:
         rr = [r for r in rows if r["structure"] == key and (r["width"], r["height"]) == (256, 144)]
         if rr:
-            ax.scatter([r["voxels"] for r in rr], [r["memory_bytes"] for r in rr], color=COLORS[key],
+            ax.scatter([r["voxels"] for r in rr], [r["memory_bytes"] for r in rr], color=COLORS.get(key),
                        label=f"ours {STRUCT_LABEL[key]}", s=18)
     for (ds, tk, g), t in thesis_by.items():
         key = {v: k for k, v in THESIS_TYPE.items()}[tk]
         lab = f"thesis {tk}" if tk not in seen else None
         seen.add(tk)
-        ax.scatter(float(t["voxel_count"]), float(t["memory_usage"]), marker="x", color=COLORS[key],
+        ax.scatter(float(t["voxel_count"]), float(t["memory_usage"]), marker="x", color=COLORS.get(key),
                    alpha=0.45, label=lab, s=14)
     ax.set_xscale("log")
     ax.set_yscale("log")
@@ -157,7 +161,7 @@ def plot_space_time(rows, img: Path, res=(640, 480)):
             continue
         for m in dict.fromkeys(r["model"] for r in rr):
             q = sorted([r for r in rr if r["model"] == m], key=lambda r: r["grid"])
-            ax.plot([r["memory_bytes"] for r in q], [r["frame_ms"] for r in q], "o-", color=COLORS[key],
+            ax.plot([r["memory_bytes"] for r in q], [r["frame_ms"] for r in q], "o-", color=COLORS.get(key),
                     alpha=0.7, ms=3, label=STRUCT_LABEL[key] if m == rr[0]["model"] else None)
     ax.set_xscale("log")
     ax.set_yscale("log")
@@ -354,7 +358,7 @@ def write(out: Path, results_dir: Path, img: Path) -> None:
         ratio_data = {}
         for (w, h) in res_list:
             for g in grids:
-                for kk in ("k3tree-k2", "k3tree-k4"):
+                for kk in ("k3tree", "k3tree-k4"):
                     sp, me, ka, ob = [], [], [], []
                     for m in mods:
                         a, b = idx.get((m, g, kk, w, h)), idx.get((m, g, "octree", w, h))
@@ -431,7 +435,7 @@ def write(out: Path, results_dir: Path, img: Path) -> None:
         body.append("")
         # targets 1 and 2
         for (w, h) in res_list:
-            k2 = [(g, ratio_data[(w, h, g, "k3tree-k2")]) for g in grids if (w, h, g, "k3tree-k2") in ratio_data]
+            k2 = [(g, ratio_data[(w, h, g, "k3tree")]) for g in grids if (w, h, g, "k3tree") in ratio_data]
             allsp = [x for _, (sp, _) in k2 for x in sp]
             allme = [x for _, (_, me) in k2 for x in me]
             sp_ok = all(x >= 1.0 for x in allsp)
@@ -454,7 +458,7 @@ def write(out: Path, results_dir: Path, img: Path) -> None:
                          f"with {np.mean(allme):.3f}x its memory (the thesis {thesis_mem_all:.2f} with its x32, "
                          f"{thesis_mem_all / 32:.4f} raw).")
         nsj = lambda r: r["frame_ms"] * 1e6 / max(1.0, r["rays"] * r["jumps_mean"])
-        for kk in ("octree", "k3tree-k2"):
+        for kk in ("octree", "k3tree"):
             a, b = idx.get(("bunny", grids[0], kk, 640, 480)), idx.get(("bunny", grids[-1], kk, 640, 480))
             if a and b and grids[-1] != grids[0]:
                 grows = nsj(b) > 1.1 * nsj(a)
@@ -465,7 +469,7 @@ def write(out: Path, results_dir: Path, img: Path) -> None:
                              + ("each step also gets dearer with the grid (likely deeper descents and cache misses)."
                                 if grows else "the frame gets slower because rays take more steps, not because a "
                                 "step gets dearer."))
-        b512 = idx.get(("bunny", 512, "k3tree-k2", 640, 480))
+        b512 = idx.get(("bunny", 512, "k3tree", 640, 480))
         if b512 and not (hl and hl.get("rows")):
             o3 = b512.get("open3d_mrays_s")
             targets.append(("at least 10 Mrays/s, 640x480 k3tree frame of the bunny at 512",
@@ -516,10 +520,10 @@ def write(out: Path, results_dir: Path, img: Path) -> None:
                 tab.append(line)
         body.append(table(["grid", "measured"] + [STRUCT_LABEL[k] for k in STRUCT_LABEL] + ["Open3D (mesh)"], tab))
         body.append("")
-        k512 = hidx.get((512, "k3tree-k2", "traversal"))
+        k512 = hidx.get((512, "k3tree", "traversal"))
         if k512:
-            c512 = hidx.get((512, "k3tree-k2", "engine.cast"))
-            r512 = hidx.get((512, "k3tree-k2", "engine.render depth"))
+            c512 = hidx.get((512, "k3tree", "engine.cast"))
+            r512 = hidx.get((512, "k3tree", "engine.render depth"))
             o3 = hidx.get((512, "open3d", "cast_rays"))
             best = max(x["mrays_s"] for x in (k512, c512, r512) if x)
             targets.append(("at least 10 Mrays/s, 640x480 k3tree frame of the bunny at 512 (headline run)",
@@ -745,7 +749,7 @@ def write(out: Path, results_dir: Path, img: Path) -> None:
             targets.append(("effects that are off cost under 3 % (primary-only frame / bare engine.cast of the "
                             "same rays, mean over the cases; single cases carry the machine's noise)",
                             mean_off < 1.03, f"mean {mean_off:.3f}; " + ", ".join(f"{g}^3 {STRUCT_LABEL[k]} {x:.2f}" for (g, k), x in off)))
-            b512 = [(k, idx.get((512, k, "primary only"))) for k in ("k3tree-k2",)]
+            b512 = [(k, idx.get((512, k, "primary only"))) for k in ("k3tree",)]
             for k, r in b512:
                 if r:
                     shows.append(f"A whole primary-only 640x480 frame of the bunny at 512 through the k3tree "
@@ -762,7 +766,7 @@ def write(out: Path, results_dir: Path, img: Path) -> None:
                     "; ".join(f"{e}: {ry} {er}" for e, ry, er in rays if ry is not None) + ".")
         body.append("")
     else:
-        body.append(f"Not measured in this run: {(ef or {}).get('skipped', 'the effects experiment did not run')}.")
+        body.append("Not measured in this run: the effects experiment did not run.")
         body.append("")
 
     # ------------------------------------------------ summary first
