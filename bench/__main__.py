@@ -3,6 +3,8 @@
 Writes docs/study.md (every table from the data, with the command and machine it came
 from), plots under docs/img/ and the raw results as JSON and CSV under docs/results/.
 ``--models-dir DIR`` adds models found there (the thesis's city.stl); never required.
+Each experiment (bench/experiments.py) brings its own configuration for the two runs;
+the runner only picks the models.
 """
 from __future__ import annotations
 
@@ -19,64 +21,15 @@ os.environ.setdefault("MPLBACKEND", "Agg")
 
 import engine  # noqa: E402
 
-from . import common  # noqa: E402
+from . import common, report  # noqa: E402
+from .experiments import EXPERIMENTS  # noqa: E402
 
-QUICK = {
-    "mode": "quick",
-    "models": ["bunny", "city"],
-    "grids": [64, 256],
-    "resolutions": [(256, 144), (640, 480)],
-    "peer_resolution": (640, 480),
-    "poses": 2,
-    "repeats": 2,
-    "traversal_models": ["bunny"],
-    "traversal_grids": [256],
-    "vox_models": ["bunny", "cad-pocket"],
-    "vox_grids": [256],
-    "vox_repeats": 2,
-    "vox_poses": 2,
-    "vox_resolution": (320, 240),
-    "vox_frame_model": "bunny",
-    "trimesh_max_grid": {"default": 256, "cad-pocket": 0},
-    "trimesh_timeout": 60,
-    "sample_densities": [1, 4, 16],
-    "sample_max_points": 60_000_000,
-    "fidelity_models": ["bunny"],
-    "fidelity_grids": [64, 256, 512],
-    "effect_grids": [256],
-    "effect_poses": 1,
-    "headline_grids": [256],
-    "headline_poses": 2,
-    "headline_repeats": 3,
-}
-
-FULL = dict(QUICK, **{
-    "mode": "full",
-    "models": ["bunny", "teapot", "menger", "city", "city-thesis"],
-    "grids": [64, 128, 256, 512, 1024],
-    "poses": 3,
-    "repeats": 3,
-    "traversal_models": ["bunny", "menger"],
-    "traversal_grids": [256, 512],
-    "vox_models": ["bunny", "menger", "cad-pocket"],
-    "vox_grids": [256, 1024],
-    "vox_repeats": 3,
-    "vox_poses": 3,
-    "trimesh_max_grid": {"default": 256, "bunny": 1024, "cad-pocket": 1024},
-    "trimesh_timeout": 420,
-    "fidelity_models": ["bunny", "teapot"],
-    "fidelity_grids": [64, 128, 256, 512, 1024],
-    "effect_grids": [256, 512, 1024],
-    "effect_poses": 2,
-    "headline_grids": [256, 512, 1024],
-    "headline_poses": 4,
-    "headline_repeats": 5,
-})
-
-EXPERIMENTS = ["thesis", "headline", "traversal", "voxelize", "fidelity", "effects"]
+# The models every experiment picks from (city-thesis only when --models-dir has it).
+MODELS = {"quick": ["bunny", "city"], "full": ["bunny", "teapot", "menger", "city", "city-thesis"]}
 
 
 def _clean(obj):
+    """JSON-ready: NumPy scalars as Python numbers, NaN and inf as null."""
     if isinstance(obj, float) and not math.isfinite(obj):
         return None
     if isinstance(obj, dict):
@@ -90,10 +43,10 @@ def _clean(obj):
     return obj
 
 
-def save_rows(results_dir: Path, name: str, payload: dict) -> None:
+def save_results(results_dir: Path, name: str, payload: dict) -> None:
+    """NAME.json (everything) and NAME.csv (the rows, every key any row has)."""
     results_dir.mkdir(parents=True, exist_ok=True)
-    data = {k: v for k, v in payload.items() if k != "frames"}
-    (results_dir / f"{name}.json").write_text(json.dumps(_clean(data), indent=1))
+    (results_dir / f"{name}.json").write_text(json.dumps(_clean(payload), indent=1))
     rows = payload.get("rows") or []
     if rows:
         keys = []
@@ -107,6 +60,7 @@ def save_rows(results_dir: Path, name: str, payload: dict) -> None:
 
 
 def main(argv=None) -> int:
+    names = [e.NAME for e in EXPERIMENTS]
     ap = argparse.ArgumentParser(prog="python -m bench", description=__doc__)
     g = ap.add_mutually_exclusive_group()
     g.add_argument("--quick", action="store_true", help="a quick pass (make bench, < 5 min)")
@@ -114,24 +68,23 @@ def main(argv=None) -> int:
     ap.add_argument("--models-dir", default=os.environ.get("VOXCAST_MODELS_DIR") or None,
                     help="folder with extra models (the thesis's city.stl); default $VOXCAST_MODELS_DIR")
     ap.add_argument("--out", default=str(common.ROOT / "docs"), help="report folder (default docs/)")
-    ap.add_argument("--only", default=",".join(EXPERIMENTS),
-                    help=f"comma-separated experiments to run, of {','.join(EXPERIMENTS)}")
+    ap.add_argument("--only", default=",".join(names),
+                    help=f"comma-separated experiments to run, of {','.join(names)}")
     ap.add_argument("--report-only", action="store_true",
                     help="rebuild study.md and the plots from the saved results")
     args = ap.parse_args(argv)
-    cfg = dict(FULL if args.full else QUICK)
-    out = Path(args.out)
-    results_dir = out / "results"
-    img_dir = out / "img"
+    mode = "full" if args.full else "quick"
+    folders = common.Folders(Path(args.out))
     only = [x for x in args.only.split(",") if x]
+    unknown = sorted(set(only) - set(names))
+    if unknown:
+        ap.error(f"unknown experiments {', '.join(unknown)}; choose from {', '.join(names)}")
     command = "python -m bench " + " ".join(a for a in (argv if argv is not None else sys.argv[1:]))
     if args.models_dir and "--models-dir" not in command:
         command = f"VOXCAST_MODELS_DIR={args.models_dir} " + command
 
-    from . import report
-
     if args.report_only:
-        report.write(out, results_dir, img_dir)
+        report.write(folders, EXPERIMENTS)
         return 0
 
     t_start = time.time()
@@ -144,45 +97,35 @@ def main(argv=None) -> int:
 
     machine = common.machine_info()
     log(f"machine: {machine}")
-    models = common.load_models(cfg["models"], args.models_dir)
+    models = common.load_models(MODELS[mode], args.models_dir)
     log("models: " + ", ".join(f"{m.name} ({len(m.mesh)} triangles)" for m in models))
     # compile (or load from Numba's cache) every kernel first, so none lands in a timing
     log(f"warm-up (JIT compile or cache load): {engine.warm_up():.1f}s")
-    meta = {"command": command, "mode": cfg["mode"], "machine": machine,
+    meta = {"command": command, "mode": mode, "machine": machine,
             "models": [{"name": m.name, "triangles": len(m.mesh), "source": m.source,
                         "camera_path": f"bench/thesis/camera_path_{m.path_file}.txt"} for m in models],
-            "config": cfg, "started": time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime(t_start))}
-    results_dir.mkdir(parents=True, exist_ok=True)
+            "started": time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime(t_start))}
+    folders.results.mkdir(parents=True, exist_ok=True)
     timings = {}
     loads = {}
-    from . import exp_effects, exp_fidelity, exp_headline, exp_thesis, exp_traversal, exp_voxelize
-    mods = {"thesis": exp_thesis, "headline": exp_headline, "traversal": exp_traversal, "voxelize": exp_voxelize,
-            "fidelity": exp_fidelity, "effects": exp_effects}
-    for name in EXPERIMENTS:
-        if name not in only:
+    for exp in EXPERIMENTS:
+        if exp.NAME not in only:
             continue
         t0 = time.time()
         load_before = os.getloadavg()[0]
-        ecfg = dict(cfg, img_dir=str(img_dir))
-        if name == "fidelity":
-            ecfg["grids"] = cfg["fidelity_grids"]
-        payload = mods[name].run(ecfg, models, log)
-        timings[name] = time.time() - t0
-        loads[name] = (load_before, os.getloadavg()[0])
-        log(f"{name}: {timings[name]:.0f}s, load average {loads[name][0]:.1f} -> {loads[name][1]:.1f}")
-        save_rows(results_dir, name, payload)
-        if name == "voxelize" and payload.get("frames"):
-            import numpy as np
-            np.savez_compressed(results_dir / "voxelize_frames.npz",
-                                **{k.replace("/", "_"): np.stack([v["depth"], v["leak"].astype(float)])
-                                   for k, v in payload["frames"].items()})
+        cfg = exp.CONFIG[mode]
+        payload = exp.run(cfg, models, log, folders)
+        timings[exp.NAME] = time.time() - t0
+        loads[exp.NAME] = (load_before, os.getloadavg()[0])
+        log(f"{exp.NAME}: {timings[exp.NAME]:.0f}s, load average {loads[exp.NAME][0]:.1f} -> {loads[exp.NAME][1]:.1f}")
+        # the configuration goes with the results: a partial rerun keeps each section's own
+        save_results(folders.results, exp.NAME, dict(payload, config=cfg))
     meta["seconds"] = timings
     meta["loadavg"] = loads
     meta["total_seconds"] = time.time() - t_start
     meta["finished"] = time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime())
-    prev = {}
-    mp = results_dir / "meta.json"
-    if mp.exists() and set(only) != set(EXPERIMENTS):
+    mp = folders.results / "meta.json"
+    if mp.exists() and set(only) != set(names):
         prev = json.loads(mp.read_text())
         meta["seconds"] = dict(prev.get("seconds", {}), **timings)
         meta["loadavg"] = dict(prev.get("loadavg", {}), **loads)
@@ -192,9 +135,9 @@ def main(argv=None) -> int:
         meta["started"] = prev.get("started", meta["started"])
         meta["total_seconds"] = prev.get("total_seconds", 0) + meta["total_seconds"]
     mp.write_text(json.dumps(_clean(meta), indent=1))
-    (results_dir / "log.txt").write_text("\n".join(log_lines) + "\n")
-    report.write(out, results_dir, img_dir)
-    log(f"wrote {out / 'study.md'} in {time.time() - t_start:.0f}s")
+    (folders.results / "log.txt").write_text("\n".join(log_lines) + "\n")
+    report.write(folders, EXPERIMENTS)
+    log(f"wrote {folders.out / 'study.md'} in {time.time() - t_start:.0f}s")
     return 0
 
 

@@ -1,4 +1,5 @@
-"""Shared pieces of the study: machine facts, timing, models, the thesis's cameras.
+"""Shared pieces of the study: where it writes, machine facts, timing, peers, models, the
+thesis's cameras.
 
 Timing rule (issue 4): a warm-up call first (JIT compiled, caches warm), then the median
 of ``repeats`` calls; every comparison is measured side by side in the same run
@@ -24,6 +25,21 @@ import engine
 ROOT = Path(__file__).resolve().parent.parent
 THESIS_DIR = Path(__file__).resolve().parent / "thesis"
 MODELS_DIR = ROOT / "models"
+
+
+@dataclass(frozen=True)
+class Folders:
+    """The report folder (docs/): study.md, the saved results and the figures under it."""
+
+    out: Path
+
+    @property
+    def results(self) -> Path:
+        return self.out / "results"
+
+    @property
+    def img(self) -> Path:
+        return self.out / "img"
 
 
 # ---------------------------------------------------------------- machine and timing

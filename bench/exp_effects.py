@@ -10,12 +10,20 @@ albedo, no light), + lambert (faceted normals), + smooth normals, and on top of 
 from __future__ import annotations
 
 import gc
+from pathlib import Path
 
 import numpy as np
 
 import engine
 
 from .common import frame_variants, interleaved, path_poses, pose_camera, progress
+from .report import label, pyplot, table
+
+NAME = "effects"
+_QUICK = {"grids": [256], "resolution": (640, 480), "poses": 1, "repeats": 2,
+          "picture_structure": "k3tree"}   # the structure of docs/img/effects.png, at the first grid
+CONFIG = {"quick": _QUICK, "full": dict(_QUICK, grids=[256, 512, 1024], poses=2, repeats=3)}
+PICTURE = "effects.png"
 
 LIGHT = (-1.0, -2.0, -1.0)
 
@@ -35,13 +43,13 @@ def effect_sets():
     ]
 
 
-def run(cfg, models, log) -> dict:
+def run(cfg, models, log, folders) -> dict:
     model = next(m for m in models if m.name == "bunny")
     rows = []
     sets = effect_sets()
-    cases = [(n, v) for n in cfg["effect_grids"] for v in frame_variants()]
+    cases = [(n, v) for n in cfg["grids"] for v in frame_variants()]
     bar = progress(total=len(cases), desc="effects")
-    w, h = cfg["peer_resolution"]
+    w, h = cfg["resolution"]
     grids = {}
     for n, variant in cases:
         if n not in grids:
@@ -51,7 +59,7 @@ def run(cfg, models, log) -> dict:
         grid = grids[n]
         key = variant.name
         s = variant.build(grid)
-        poses = path_poses(model.path_file, cfg["effect_poses"])
+        poses = path_poses(model.path_file, cfg["poses"])
         acc = {name: [] for name, _ in sets}
         acc["engine.cast (no frame)"] = []
         rays = {}
@@ -74,8 +82,8 @@ def run(cfg, models, log) -> dict:
             rows.append({"grid": n, "structure": key, "effects": name, "frame_ms": 1e3 * ft,
                          "ratio_to_primary": ft / base,
                          "rays": rays.get(name), "effects_run": rays.get(name + ":effects")})
-        if cfg.get("img_dir") and n == cfg["effect_grids"][0] and key == "k3tree":
-            _pictures(s, cam, sets, cfg["img_dir"])
+        if n == cfg["grids"][0] and key == cfg["picture_structure"]:
+            _pictures(s, cam, sets, folders.img)
         log(f"effects {n} {key} done")
         del s
         bar.update(1)
@@ -83,12 +91,9 @@ def run(cfg, models, log) -> dict:
     return {"rows": rows}
 
 
-def _pictures(s, cam, sets, img_dir):
+def _pictures(s, cam, sets, img: Path):
     """The same view with each effect set, side by side (docs/img/effects.png)."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    from pathlib import Path
+    plt = pyplot()
     pick = [x for x in sets if x[0] in ("primary only", "+ lambert", "+ smooth normals", "+ shadows", "+ AO 16", "+ fog")]
     fig, axes = plt.subplots(1, len(pick), figsize=(2.6 * len(pick), 2.3))
     for ax, (name, sc) in zip(axes, pick):
@@ -96,6 +101,55 @@ def _pictures(s, cam, sets, img_dir):
         ax.set_title(name, fontsize=8)
         ax.axis("off")
     fig.tight_layout()
-    Path(img_dir).mkdir(parents=True, exist_ok=True)
-    fig.savefig(Path(img_dir) / "effects.png", dpi=110)
+    img.mkdir(parents=True, exist_ok=True)
+    fig.savefig(img / PICTURE, dpi=110)
     plt.close(fig)
+
+
+def report(page, saved) -> None:
+    page.body.append("## 5. Effect cost (issue 5)")
+    page.body.append("")
+    if not (saved and saved.get("rows")):
+        page.body.append("Not measured in this run: the effects experiment did not run.")
+        page.body.append("")
+        return
+    rows = saved["rows"]
+    page.body.append("The bunny, 640x480, the thesis's bunny camera, `engine.render(mode='shaded', scene=...)`; "
+                     "every effect set of one structure and grid interleaved in the same loop; ratio to the "
+                     "primary-only frame (flat albedo, no light) of the same run. `+ shadows`, `+ AO`, `+ fog` each "
+                     "add one effect to lambert + smooth normals.")
+    page.body.append("")
+    sets = list(dict.fromkeys(r["effects"] for r in rows))
+    cols = list(dict.fromkeys((r["grid"], r["structure"]) for r in rows))
+    idx = {(r["grid"], r["structure"], r["effects"]): r for r in rows}
+    tab = []
+    for s in sets:
+        line = [s]
+        for c in cols:
+            r = idx.get((c[0], c[1], s))
+            line.append(f"{r['frame_ms']:.0f} ms / {r['ratio_to_primary']:.2f}" if r else "-")
+        tab.append(line)
+    page.body.append(table(["effects"] + [f"{g}^3 {label(k)}" for g, k in cols], tab))
+    page.body.append("")
+    off = [(c, idx.get((c[0], c[1], "primary only")), idx.get((c[0], c[1], "engine.cast (no frame)"))) for c in cols]
+    off = [(c, a["frame_ms"] / b["frame_ms"]) for c, a, b in off if a and b]
+    if off:
+        mean_off = float(np.mean([x for _, x in off]))
+        page.targets.append(("effects that are off cost under 3 % (primary-only frame / bare engine.cast of the "
+                             "same rays, mean over the cases; single cases carry the machine's noise)",
+                             mean_off < 1.03, f"mean {mean_off:.3f}; " + ", ".join(f"{g}^3 {label(k)} {x:.2f}" for (g, k), x in off)))
+        r = idx.get((512, "k3tree", "primary only"))
+        if r:
+            page.shows.append(f"A whole primary-only 640x480 frame of the bunny at 512 through the k3tree "
+                              f"(engine.render) takes {r['frame_ms']:.0f} ms, {0.3072 / (r['frame_ms'] / 1e3):.2f} Mrays/s.")
+    for name in ("+ shadows", "+ AO 4", "+ AO 16", "+ fog"):
+        xs = [idx[(c[0], c[1], name)]["ratio_to_primary"] for c in cols if (c[0], c[1], name) in idx]
+        if xs:
+            page.shows.append(f"Effect cost: {name} makes a frame {min(xs):.2f}-{max(xs):.2f}x the primary-only frame.")
+    if (page.folders.img / PICTURE).exists():
+        page.body.append("![effects](img/effects.png)")
+        page.body.append("")
+    rays = [(r["effects"], r.get("rays"), r.get("effects_run")) for r in rows if r["grid"] == cols[0][0] and r["structure"] == cols[0][1]]
+    page.body.append("Rays cast by kind and the effects that ran (first column's case): " +
+                     "; ".join(f"{e}: {ry} {er}" for e, ry, er in rays if ry is not None) + ".")
+    page.body.append("")

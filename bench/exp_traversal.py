@@ -11,6 +11,7 @@ error t_walk - t_exact in voxels (mean and max).
 from __future__ import annotations
 
 import gc
+from pathlib import Path
 
 import numpy as np
 
@@ -18,22 +19,27 @@ import engine
 
 from .approx_walks import dense_occupancy, run_walk
 from .common import interleaved, path_poses, pose_camera, progress
+from .report import f, pyplot, table
+
+NAME = "traversal"
+_QUICK = {"models": ["bunny"], "grids": [256], "resolution": (640, 480), "poses": 2, "repeats": 2}
+CONFIG = {"quick": _QUICK, "full": dict(_QUICK, models=["bunny", "menger"], grids=[256, 512], poses=3, repeats=3)}
 
 WALKS = [("exact DDA (bench)", "dda", 0.0), ("march 2 vox", "march", 2.0),
          ("march 1 vox", "march", 1.0), ("march 0.5 vox", "march", 0.5),
          ("march 0.25 vox", "march", 0.25), ("major-axis (Bresenham)", "major_axis", 0.0)]
 
 
-def run(cfg, models, log) -> dict:
+def run(cfg, models, log, folders) -> dict:
     rows = []
-    cases = [(m, n) for m in models if m.name in cfg["traversal_models"] for n in cfg["traversal_grids"]]
+    cases = [(m, n) for m in models if m.name in cfg["models"] for n in cfg["grids"]]
     bar = progress(total=len(cases), desc="exp2 traversal")
     for model, n in cases:
         grid = engine.voxelize(model.mesh, n)
         occ = dense_occupancy(grid)
         arr = engine.build(grid, "array")
         k3 = engine.build(grid, "k3tree")
-        w, h = cfg["peer_resolution"]
+        w, h = cfg["resolution"]
         poses = path_poses(model.path_file, cfg["poses"])
         acc = {name: {"t": [], "wrong_hit": 0, "wrong_miss": 0, "err_sum": 0.0, "err_max": 0.0,
                       "both": 0, "steps": 0, "rays": 0, "exact_hits": 0} for name, _, _ in WALKS}
@@ -90,3 +96,81 @@ def run(cfg, models, log) -> dict:
         bar.update(1)
     bar.close()
     return {"rows": rows}
+
+
+def report(page, saved) -> None:
+    if not (saved and saved.get("rows")):
+        return
+    rows = saved["rows"]
+    page.body.append("## 2. Traversal: accuracy vs time")
+    page.body.append("")
+    page.body.append("Same rays (thesis camera poses, 640x480) over a dense byte occupancy; the exact answer "
+                     "is `engine.cast` (the same in every structure). Wrong pixels: the walk hits where the "
+                     "exact walk misses, or misses where it hits. Depth error over pixels both hit, in voxels. "
+                     "`time vs engine array` is the frame time over the engine's exact dense-array walk, "
+                     "measured interleaved. The approximate walks are `bench/approx_walks.py` (marked "
+                     "approximate; the engine keeps the exact DDA).")
+    page.body.append("")
+    tab = []
+    for r in rows:
+        tab.append([r["model"], r["grid"], r["walk"], f(r["frame_ms"], 1), f(r["mrays_s"]), f(r["time_vs_engine_array"]),
+                    f(r["wrong_hit_pct"], 3), f(r["wrong_miss_pct"], 3), f(r["depth_err_mean_vox"], 3),
+                    f(r["depth_err_max_vox"], 2), f(r["steps_per_ray"], 1)])
+    page.body.append(table(["model", "grid", "walk", "frame ms", "Mrays/s", "time vs engine array", "wrong hit %",
+                            "wrong miss %", "depth err mean (vox)", "depth err max (vox)", "steps/ray"], tab))
+    page.body.append("")
+    plot_pareto(rows, page.folders.img)
+    page.body.append("![traversal pareto](img/traversal_pareto.png)")
+    page.body.append("")
+    for (m, g) in dict.fromkeys((r["model"], r["grid"]) for r in rows):
+        rr = {r["walk"]: r for r in rows if r["model"] == m and r["grid"] == g}
+        ex = rr.get("exact DDA (bench)")
+        cheaper = [r for k, r in rr.items() if not k.startswith(("exact", "engine")) and ex and r["frame_ms"] < ex["frame_ms"]]
+        if ex:
+            s = (f"{m} at {g}^3: the exact textbook DDA takes {ex['frame_ms']:.0f} ms a frame; ")
+            if cheaper:
+                s += "cheaper are " + ", ".join(f"{r['walk']} ({r['frame_ms']:.0f} ms, {r['wrong_pct']:.2f} % wrong pixels, "
+                                         f"mean depth error {r['depth_err_mean_vox']:.2f} voxels)" for r in cheaper) + ", "
+                s += "each paying for it in wrong pixels and depth."
+            else:
+                s += "no approximate walk is cheaper."
+            fine = [r for k, r in rr.items() if not k.startswith(("exact", "engine")) and r["frame_ms"] >= ex["frame_ms"]]
+            if fine:
+                s += (" Costing more than the exact walk and still wrong: "
+                      + ", ".join(f"{r['walk']} {r['frame_ms']:.0f} ms / {r['wrong_pct']:.2f} %" for r in fine) + ".")
+            ea = rr.get("engine array (exact)")
+            if ea:
+                s += (f" The engine's own exact dense walk takes {ea['frame_ms']:.0f} ms "
+                      f"({ea['frame_ms'] / ex['frame_ms']:.1f}x the textbook DDA on the same cells).")
+            page.shows.append(s)
+
+
+def plot_pareto(rows, img: Path):
+    plt = pyplot()
+    cases = list(dict.fromkeys((r["model"], r["grid"]) for r in rows))
+    fig, axes = plt.subplots(1, len(cases), figsize=(4.2 * len(cases), 3.6), squeeze=False)
+    for ax, (m, g) in zip(axes[0], cases):
+        rr = [r for r in rows if r["model"] == m and r["grid"] == g]
+        zero_rank = 0
+        for r in sorted(rr, key=lambda r: r["frame_ms"]):
+            err = r["wrong_pct"]
+            ax.scatter(r["frame_ms"], max(err, 1e-3), s=30,
+                       color="tab:green" if err == 0 else "tab:purple")
+            dy = 3
+            if err == 0:
+                dy = 4 + 9 * zero_rank
+                zero_rank += 1
+            ax.annotate(r["walk"], (r["frame_ms"], max(err, 1e-3)), fontsize=6.5,
+                        xytext=(3, dy), textcoords="offset points")
+        from matplotlib.ticker import NullFormatter
+        ax.xaxis.set_minor_formatter(NullFormatter())
+        ax.set_ylim(5e-4, None)
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        ax.set_xlabel("frame ms (640x480)")
+        ax.set_ylabel("wrong pixels % (0 drawn at 1e-3)")
+        ax.set_title(f"{m} {g}^3")
+    fig.suptitle("Traversal: error vs time (green: exact)")
+    fig.tight_layout()
+    fig.savefig(img / "traversal_pareto.png")
+    plt.close(fig)

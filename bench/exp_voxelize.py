@@ -8,13 +8,14 @@ Methods, all on the same triangles in grid coordinates (the unit cell):
 - ``point sampling d``: d random points per voxel^2 of triangle area (at least one per
   triangle), each marking its cell (bench kernel, parallel).
 
-Per method: seconds (median of ``vox_repeats`` after a warm-up for ours; one timed run for
+Per method: seconds (median of ``repeats`` after a warm-up for ours; one timed run for
 trimesh, whose cost is far above noise), cells missed and cells added relative to the exact
-set; and what a user sees, on the thesis's camera rays (640x480 poses): pixels whose hit
+set; and what a user sees, on the thesis's camera rays (``poses`` at ``resolution``): pixels whose hit
 (voxel or miss) differs from the exact voxelization's frame, and leak rays: rays the true
 mesh stops (exact ray-triangle, Open3D or trimesh) that pass through the method's voxels
 without a hit. The exact conservative set cannot leak: every point of the surface lies in
-a set cell.
+a set cell. The frames of ``frame_model``'s first pose are saved (voxelize_frames.npz) for
+the report's picture of the leaks.
 """
 from __future__ import annotations
 
@@ -25,6 +26,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from pathlib import Path
 
 import numba
 import numpy as np
@@ -34,6 +36,25 @@ import engine
 from engine import grid_transform
 
 from .common import ROOT, MeshRaycaster, Model, median, path_poses, pose_camera, progress
+from .report import f, pyplot, table
+
+NAME = "voxelize"
+_QUICK = {
+    "models": ["bunny", "cad-pocket"],
+    "grids": [256],
+    "repeats": 2,
+    "poses": 2,
+    "resolution": (320, 240),
+    "frame_model": "bunny",
+    "trimesh_max_grid": {"default": 256, "cad-pocket": 0},   # grids above this: trimesh not run
+    "trimesh_timeout": 60,
+    "sample_densities": [1, 4, 16],
+    "sample_max_points": 60_000_000,
+}
+CONFIG = {"quick": _QUICK,
+          "full": dict(_QUICK, models=["bunny", "menger", "cad-pocket"], grids=[256, 1024], repeats=3, poses=3,
+                       trimesh_max_grid={"default": 256, "bunny": 1024, "cad-pocket": 1024}, trimesh_timeout=420)}
+FRAMES = "voxelize_frames.npz"   # in the results folder: depth and leaks, method by method
 
 _OPTS = dict(cache=True, nogil=True, error_model="numpy")
 
@@ -131,19 +152,25 @@ def _keys_to_grid(keys, n, origin, vs):
     return engine.VoxelGrid(coords, n, origin, vs)
 
 
+def _trimesh_runs(cfg, model: str, n: int) -> bool:
+    """trimesh runs only up to a grid cap per model: it takes minutes where ours takes seconds."""
+    cap = cfg["trimesh_max_grid"]
+    return n <= cap.get(model, cap["default"])
+
+
 def cad_model() -> Model:
     m = engine.load_mesh(ROOT / "tests" / "data" / "octagonal_pocket.stl")
     return Model("cad-pocket", m, "orbital", "tests/data/octagonal_pocket.stl (closed CAD part)")
 
 
-def run(cfg, models, log) -> dict:
+def run(cfg, models, log, folders) -> dict:
     rows = []
     frames = {}
     backend = None
-    mods = [m for m in models if m.name in cfg["vox_models"]]
-    if "cad-pocket" in cfg["vox_models"]:
+    mods = [m for m in models if m.name in cfg["models"]]
+    if "cad-pocket" in cfg["models"]:
         mods.append(cad_model())
-    cases = [(m, n) for m in mods for n in cfg["vox_grids"]]
+    cases = [(m, n) for m in mods for n in cfg["grids"]]
     bar = progress(total=len(cases), desc="exp3 voxelize")
     for model, n in cases:
         bar.set_postfix_str(f"{model.name} {n}")
@@ -153,12 +180,12 @@ def run(cfg, models, log) -> dict:
         # ours: warm-up, then median
         engine.voxelize(mesh, n)
         ts = []
-        for _ in range(cfg["vox_repeats"]):
+        for _ in range(cfg["repeats"]):
             g = engine.voxelize(mesh, n)
             ts.append(g.voxelize_seconds)
         exact = g.keys()
         methods = [("engine (exact SAT)", median(ts), exact)]
-        if n <= cfg["trimesh_max_grid"].get(model.name, cfg["trimesh_max_grid"]["default"]):
+        if _trimesh_runs(cfg, model.name, n):
             sec, keys = trimesh_voxelize(tris, n, cfg["trimesh_timeout"])
             methods.append(("trimesh subdivide", sec, keys))
         else:
@@ -170,15 +197,15 @@ def run(cfg, models, log) -> dict:
                 continue
             sample_voxelize(tris, n, dens)  # warm-up (compile)
             st = []
-            for _ in range(cfg["vox_repeats"]):
+            for _ in range(cfg["repeats"]):
                 t0 = time.perf_counter()
                 keys = sample_voxelize(tris, n, dens)
                 st.append(time.perf_counter() - t0)
             methods.append((name, median(st), keys))
         # what a user sees: frames on the thesis's camera poses
         gt = MeshRaycaster(mesh.triangles)
-        poses = path_poses(model.path_file, cfg["vox_poses"])
-        w, h = cfg["vox_resolution"]
+        poses = path_poses(model.path_file, cfg["poses"])
+        w, h = cfg["resolution"]
         rays = [pose_camera(g, p, w, h).rays() for p in poses]
         truth = [gt.cast(o, d) for o, d in rays]
         ref_hits = None
@@ -207,9 +234,10 @@ def run(cfg, models, log) -> dict:
                 row["leak_rays"] = leak
                 row["leak_pct_of_mesh_hits"] = 100.0 * leak / max(1, truth_hits)
                 row["frame_rays"] = total
-                if model.name == cfg["vox_frame_model"] and n == cfg["vox_grids"][0]:
-                    frames[name] = {"depth": np.where(np.isfinite(hits[0].t), hits[0].t, np.nan).reshape(h, w),
-                                    "leak": (np.isfinite(truth[0]) & ~np.isfinite(hits[0].t)).reshape(h, w)}
+                if model.name == cfg["frame_model"] and n == cfg["grids"][0]:
+                    depth = np.where(np.isfinite(hits[0].t), hits[0].t, np.nan)
+                    leaks = np.isfinite(truth[0]) & ~np.isfinite(hits[0].t)
+                    frames[name.replace("/", "_")] = np.stack([depth, leaks.astype(float)]).reshape(2, h, w)
                 del s, hits
             rows.append(row)
         ours = rows[-len(methods)]["seconds"]
@@ -220,4 +248,148 @@ def run(cfg, models, log) -> dict:
         gc.collect()
         bar.update(1)
     bar.close()
-    return {"rows": rows, "frames": frames, "truth_backend": backend if cases else None}
+    if frames:
+        folders.results.mkdir(parents=True, exist_ok=True)
+        np.savez_compressed(folders.results / FRAMES, **frames)
+    return {"rows": rows, "truth_backend": backend if cases else None}
+
+
+# ---------------------------------------------------------------- the report
+
+def report(page, saved) -> None:
+    """Section 3, and the trimesh paragraph of the peers section."""
+    if not (saved and saved.get("rows")):
+        return
+    rows = saved["rows"]
+    cfg = saved["config"]
+    page.body.append("## 3. Voxelization: accuracy vs time")
+    page.body.append("")
+    page.body.append(f"Cells missed / added are relative to the exact conservative set (`engine.voxelize`). "
+                     f"Frames: the thesis's camera poses at {tuple(cfg['resolution'])} "
+                     f"through a k3tree of each method's cells; 'pixels differ' = hit cell (or miss) differs from "
+                     f"the exact set's frame; 'leak rays' = rays the true mesh stops (exact ray-triangle, "
+                     f"{saved.get('truth_backend')}) that pass through the method's voxels without a hit. "
+                     f"trimesh runs in a child process with a time cap "
+                     f"({cfg['trimesh_timeout']} s); '-' = not run (capped or timed out).")
+    page.body.append("")
+    tab = []
+    for r in rows:
+        tab.append([r["model"], r["grid"], r["method"], _seconds(r, cfg), f(r.get("time_vs_engine")),
+                    f(r.get("exact_cells")), f(r.get("cells")), f(r.get("missed_cells")), f(r.get("missed_pct"), 3),
+                    f(r.get("added_cells")), f(r.get("pixels_differ_pct"), 3), f(r.get("leak_rays")),
+                    f(r.get("leak_pct_of_mesh_hits"), 3)])
+    page.body.append(table(["model", "grid", "method", "seconds", "time vs ours", "exact cells", "cells", "missed",
+                            "missed %", "added", "pixels differ %", "leak rays", "leak % of mesh hits"], tab))
+    page.body.append("")
+    plot_voxelize(rows, page.folders.img)
+    page.body.append("![voxelize tradeoff](img/voxelize_tradeoff.png)")
+    page.body.append("")
+    if plot_leak_frames(page.folders):
+        page.body.append("First camera pose of the bunny at the smallest grid, depth through each method's voxels; "
+                         "red: rays the mesh stops that leak through the voxels.")
+        page.body.append("")
+        page.body.append("![voxelize frames](img/voxelize_frames.png)")
+        page.body.append("")
+    v256 = [r for r in rows if r["grid"] == 256]
+    for m in dict.fromkeys(r["model"] for r in v256):
+        ours = next(r for r in v256 if r["model"] == m and r["method"].startswith("engine"))
+        tm = next((r for r in v256 if r["model"] == m and r["method"].startswith("trimesh")), None)
+        if tm and tm.get("seconds"):
+            sp = tm["seconds"] / ours["seconds"]
+            page.targets.append((f"voxelize at 256 at least 10x faster than trimesh, zero missed cells ({m})",
+                                 sp >= 10 and ours["missed_cells"] == 0,
+                                 f"ours {ours['seconds']:.3f} s, trimesh {tm['seconds']:.2f} s ({sp:.1f}x); "
+                                 f"ours missed {ours['missed_cells']} cells, trimesh missed {tm['missed_cells']:,} "
+                                 f"({tm['missed_pct']:.2f} %), leak rays {tm['leak_rays']}"))
+        elif tm and not _seconds(tm, cfg).startswith("not run"):
+            page.targets.append((f"voxelize at 256 at least 10x faster than trimesh ({m})", None,
+                                 f"trimesh {_seconds(tm, cfg)}"))
+    for r in rows:
+        if r["method"].startswith("point") and r.get("leak_rays"):
+            page.shows.append(f"Point sampling at {r['method'].split()[-1]} leaks {r['leak_rays']} rays through "
+                              f"{r['model']} at {r['grid']}^3 ({r['missed_pct']:.1f} % cells missed); the exact "
+                              f"voxelizer leaks none.")
+            break
+    tms = [r for r in rows if r["method"].startswith("trimesh") and r.get("seconds")]
+    if tms:
+        page.shows.append("trimesh's subdivide voxelizer misses " + ", ".join(
+            f"{r['missed_pct']:.1f} % of the cells of {r['model']} at {r['grid']}^3 "
+            f"({r['time_vs_engine']:.0f}x our time)" for r in tms) + ".")
+    _trimesh_peer(page, rows)
+
+
+def _seconds(r, cfg) -> str:
+    """A method's seconds, or why it has none."""
+    if r.get("seconds") is not None:
+        return f(r.get("seconds"), 3)
+    if r["method"].startswith("trimesh"):
+        if not _trimesh_runs(cfg, r["model"], r["grid"]):
+            return "not run (grid cap)"
+        return f"timed out (> {cfg['trimesh_timeout']} s)"
+    return f"not run (> {cfg['sample_max_points'] / 1e6:.0f}M points)"
+
+
+def _trimesh_peer(page, rows) -> None:
+    """trimesh's voxelizer against ours, for the peers section."""
+    tms = [r for r in rows if r["method"].startswith("trimesh")]
+    ours = {(r["model"], r["grid"]): r for r in rows if r["method"].startswith("engine")}
+    tab = [[r["model"], r["grid"], f(ours[(r["model"], r["grid"])]["seconds"], 3), f(r.get("seconds"), 2),
+            f(r.get("time_vs_engine"), 1) if r.get("seconds") else "not run / timed out",
+            f(r.get("missed_pct"), 2)] for r in tms]
+    page.peers.append("trimesh `voxelized` (subdivide) vs `engine.voxelize` on the same triangles:")
+    page.peers.append("")
+    page.peers.append(table(["model", "grid", "ours s", "trimesh s", "trimesh / ours", "trimesh missed %"], tab))
+    page.peers.append("")
+
+
+# ---------------------------------------------------------------- plots
+
+def plot_voxelize(rows, img: Path):
+    plt = pyplot()
+    cases = list(dict.fromkeys((r["model"], r["grid"]) for r in rows))
+    fig, ax = plt.subplots(figsize=(6.4, 4.2))
+    marks = dict(zip(cases, "os^vD<>p*h"))
+    meths = list(dict.fromkeys(r["method"] for r in rows))
+    cmap = plt.get_cmap("tab10")
+    for r in rows:
+        if r.get("seconds") is None or r.get("missed_pct") is None:
+            continue
+        c = cmap(meths.index(r["method"]) % 10)
+        ax.scatter(r["seconds"], max(r["missed_pct"], 1e-3), marker=marks[(r["model"], r["grid"])],
+                   color=c, s=28)
+    for i, m in enumerate(meths):
+        ax.scatter([], [], color=cmap(i % 10), label=m)
+    for k, mk in marks.items():
+        ax.scatter([], [], marker=mk, color="k", label=f"{k[0]} {k[1]}^3")
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("seconds")
+    ax.set_ylabel("cells missed % (0 drawn at 1e-3)")
+    ax.set_title("Voxelization: missed cells vs time")
+    ax.legend(fontsize=6.5, ncol=2)
+    fig.tight_layout()
+    fig.savefig(img / "voxelize_tradeoff.png")
+    plt.close(fig)
+
+
+def plot_leak_frames(folders) -> bool:
+    """The saved frames of the first pose, leaks in red (docs/img/voxelize_frames.png)."""
+    p = folders.results / FRAMES
+    img = folders.img
+    if not p.exists():
+        return False
+    plt = pyplot()
+    z = np.load(p)
+    names = list(z.files)
+    fig, axes = plt.subplots(1, len(names), figsize=(2.6 * len(names), 2.4), squeeze=False)
+    for ax, name in zip(axes[0], names):
+        depth, leak = z[name]
+        ax.imshow(depth, cmap="Greys_r")
+        ys, xs = np.nonzero(leak > 0)
+        ax.scatter(xs, ys, s=1.5, color="red")
+        ax.set_title(f"{name.replace('_vox2', '/vox2')}\n{int((leak > 0).sum())} leak px", fontsize=7)
+        ax.axis("off")
+    fig.tight_layout()
+    fig.savefig(img / "voxelize_frames.png")
+    plt.close(fig)
+    return True
