@@ -1,4 +1,10 @@
-"""Pinhole camera: one primary ray per pixel through the pixel's centre."""
+"""Pinhole camera: primary rays through the pixel's centre, or through fixed sub-pixel points.
+
+Anti-aliasing casts several rays a pixel at the standard multisample positions of Vulkan
+and Direct3D (``SAMPLE_PATTERNS``: 4 is the rotated grid, so near-horizontal and
+near-vertical edges each get four distinct coverage levels); fixed, so every frame of a
+scene is the same.
+"""
 from __future__ import annotations
 
 import math
@@ -11,6 +17,19 @@ from ._validate import finite_vector
 from .errors import CameraError
 
 MAX_SIDE = 16384
+
+#: samples per pixel -> (x, y) positions inside the pixel, (0, 0) its top-left corner, y down
+SAMPLE_PATTERNS: dict[int, tuple[tuple[float, float], ...]] = {
+    1: ((0.5, 0.5),),
+    2: ((0.75, 0.75), (0.25, 0.25)),
+    4: ((0.375, 0.125), (0.875, 0.375), (0.125, 0.625), (0.625, 0.875)),
+    8: ((0.5625, 0.3125), (0.4375, 0.6875), (0.8125, 0.5625), (0.3125, 0.1875),
+        (0.1875, 0.8125), (0.0625, 0.4375), (0.6875, 0.9375), (0.9375, 0.0625)),
+    16: ((0.5625, 0.5625), (0.4375, 0.3125), (0.3125, 0.625), (0.75, 0.4375),
+         (0.1875, 0.375), (0.625, 0.8125), (0.8125, 0.6875), (0.6875, 0.1875),
+         (0.375, 0.875), (0.5, 0.0625), (0.25, 0.125), (0.125, 0.75),
+         (0.0, 0.5), (0.9375, 0.25), (0.875, 0.9375), (0.0625, 0.0)),
+}
 
 
 def _vec3(v, what: str) -> np.ndarray:
@@ -83,12 +102,19 @@ class Camera:
         dist = max(dist, 1e-3 * extent) if extent else dist
         return cls(center + d * dist, center, (0, 1, 0), fov, width, height)
 
-    def directions(self, scale: float = 1.0) -> np.ndarray:
-        """(h*w, 3) unit view directions, row-major from the top-left pixel, times ``scale``."""
-        out = np.empty((self.height * self.width, 3))
-        _pixel_directions(self.forward, self.right, self.true_up,
-                          math.tan(math.radians(self.fov) / 2), self.width, self.height,
-                          float(scale), out)
+    def directions(self, scale: float = 1.0, samples: int = 1) -> np.ndarray:
+        """(samples*h*w, 3) unit view directions times ``scale``: one row-major frame (from
+        the top-left pixel) per position of ``SAMPLE_PATTERNS[samples]``, in pattern order."""
+        try:
+            pattern = SAMPLE_PATTERNS[samples]
+        except (KeyError, TypeError):
+            raise CameraError(f"samples must be one of {sorted(SAMPLE_PATTERNS)}, got {samples!r}") from None
+        m = self.height * self.width
+        out = np.empty((len(pattern) * m, 3))
+        for i, (sx, sy) in enumerate(pattern):
+            _pixel_directions(self.forward, self.right, self.true_up,
+                              math.tan(math.radians(self.fov) / 2), self.width, self.height,
+                              float(scale), sx, sy, out[i * m:(i + 1) * m])
         return out
 
     def rays(self) -> tuple[np.ndarray, np.ndarray]:
@@ -103,12 +129,13 @@ class Camera:
 
 
 @parallel_kernel
-def _pixel_directions(f, r, u, tan_half, w, h, scale, out):
+def _pixel_directions(f, r, u, tan_half, w, h, scale, sx, sy, out):
+    """Rays through the point (sx, sy) of every pixel (0.5, 0.5: its centre)."""
     aspect = w / h
     for row in prange(h):
-        y = (1.0 - 2.0 * (row + 0.5) / h) * tan_half
+        y = (1.0 - 2.0 * (row + sy) / h) * tan_half
         for col in range(w):
-            x = (2.0 * (col + 0.5) / w - 1.0) * tan_half * aspect
+            x = (2.0 * (col + sx) / w - 1.0) * tan_half * aspect
             dx = f[0] + x * r[0] + y * u[0]
             dy = f[1] + x * r[1] + y * u[1]
             dz = f[2] + x * r[2] + y * u[2]

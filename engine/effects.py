@@ -8,29 +8,55 @@ of the table in order and nothing else; the service derives its parameter names,
 ``X-Rays-*`` headers and its ray budget from the same table. A new effect is a scene
 field, a pass function and a row here.
 
-Secondary rays leave the hit voxel exactly on the face the primary ray entered it
-through (that coordinate is set to the face plane, not computed), and start "just
-after" their origin (``exclusive``), so they can neither hit their own voxel nor skip the
-neighbour across the face: they are traversed by the same exact DDA as primary rays.
+Where secondary rays start (``Scene.secondary_origin``):
+
+- ``"face"``, the exact answer for the voxel geometry: on the face the primary ray entered
+  the hit voxel through (that coordinate set to the face plane, not computed), "just after"
+  it (``exclusive``), so a ray can neither hit its own voxel nor skip the neighbour across
+  the face; shadow rays only where that face looks at the light, AO rays over the face's
+  hemisphere. On a curved surface the voxel staircase really blocks many of them: dots of
+  shadow acne on lit surfaces and concentric AO bands, true of the voxels, not of the
+  surface they stand for.
+- ``"offset"`` (the default), a picture of that surface: rays start ``LIFT`` = 1 voxel off the
+  entry face along the bisector of the smooth normal and the face's normal (the bisector
+  always points out of the face; along the smooth normal alone, a lift around a sharp edge
+  wraps under the edge's own shadow), shadow rays wherever the Lambert term is lit, AO
+  rays over the smooth normal's hemisphere. That point is reached by a probe, an exact
+  walk of that 1 voxel from the face (the ``offset_origins`` pass, counter ``origin``);
+  where the probe hits a voxel the rays start on the face as in ``"face"`` instead. So the
+  light reaching a hit is checked along a polyline of exact walks, face -> lifted point
+  -> light, and a closed wall of voxels, one voxel thin or more, still blocks it: lifting
+  removes self-shadowing but cannot leak light.
+
+Both are deterministic and the same in every structure (they read only the hits, the
+normals and exact casts).
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Callable
 
 import numpy as np
 from numba import prange
 
-from ._numba import parallel_kernel, parallel_section
+from ._numba import inline, parallel_kernel, parallel_section
 from .cast import cast_grid_rays
+
+#: values of Scene.secondary_origin (see the module docstring), the default first
+SECONDARY_ORIGINS = ("offset", "face")
+#: how far the "offset" origins are lifted off the entry face, in voxels
+LIFT = 1.0
+#: largest AO blur radius (pixels): a (2r + 1)^2 window per hit pixel
+MAX_AO_BLUR = 8
 
 
 class Shading:
     """What the passes of one frame share: the hit pixels' G-buffer rows and the terms so far.
 
-    Rows are the hit pixels only (``idx`` into the frame). Normals and launch points are
-    computed on first use, so a frame whose passes never need them never computes them.
-    Counters: ``rays[kind]`` and ``jumps[kind]`` per secondary ray kind.
+    Rows are the hit primary rays only (``idx`` into the frame's rays). Normals and launch
+    points are computed on first use, so a frame whose passes never need them never
+    computes them. Counters: ``rays[kind]`` and ``jumps[kind]`` per secondary ray kind.
     """
 
     def __init__(self, structure, scene, cam, org, dirs_all, hits, idx):
@@ -52,13 +78,20 @@ class Shading:
         self.to_light: list[np.ndarray] = []      # per light: unit (directional) or to-light vectors
         self.occlusion = None                     # share of AO rays blocked, per hit
         self.rgb = None                           # float colours once the light terms are composed
+        self.lifted = None                        # per hit: its rays start at lifted_origins
+        self.lifted_origins = None                # set by the offset_origins pass
         self._normals = None
         self._axis = None
         self._points = None
+        self._face_normals = None
 
     @property
     def grid(self):
         return self.structure.grid
+
+    @property
+    def offset(self) -> bool:
+        return self.scene.secondary_origin == "offset"
 
     def normals(self):
         """(shading normal per hit, axis of the face the ray entered through); O(hits)."""
@@ -84,10 +117,31 @@ class Shading:
             self._points = p
         return self._points
 
-    def cast(self, kind, origins, directions, tmax):
-        """Secondary rays of counter ``kind`` (exclusive, from the launch points)."""
+    def face_normals(self):
+        """Unit normal of each hit's entry face, towards the side the primary ray came from."""
+        if self._face_normals is None:
+            rows = np.arange(len(self.t))
+            f = np.zeros((len(self.t), 3))
+            f[rows, self.axis] = np.where(self.dirs[rows, self.axis] > 0, -1.0, 1.0)
+            self._face_normals = f
+        return self._face_normals
+
+    def launches(self, rows):
+        """The hit rows ``rows`` as groups (rows, origins, exclusive) that start their rays alike:
+        the lifted ones at their lifted origins (from inside an empty cell: inclusive), the
+        others on their entry face (exclusive). Empty groups are left out."""
+        if self.lifted is None:
+            groups = [(rows, self.points()[rows], True)]
+        else:
+            up = self.lifted[rows]
+            groups = [(rows[up], self.lifted_origins[rows[up]], False),
+                      (rows[~up], self.points()[rows[~up]], True)]
+        return [g for g in groups if g[0].size]
+
+    def cast(self, kind, origins, directions, tmax, exclusive=True):
+        """Secondary rays of counter ``kind``; ``exclusive`` for rays leaving a face."""
         h = cast_grid_rays(self.structure, np.ascontiguousarray(origins), np.ascontiguousarray(directions),
-                           exclusive=True, tmax=tmax)
+                           exclusive=exclusive, tmax=tmax)
         self.rays[kind] += int(len(h))
         self.jumps[kind] += int(h.jumps.sum())
         return h
@@ -128,49 +182,102 @@ def _lambert(sh: Shading) -> None:
         sh.light_terms.append(np.clip(np.einsum("ij,ij->i", n, unit), 0.0, None) * lt.intensity)
 
 
+def _shadowed_lights(scene):
+    return [i for i, lt in enumerate(scene.lights) if lt.shadows]
+
+
+def _ao_runs(scene) -> bool:
+    return scene.ao_samples > 0 and scene.ambient > 0
+
+
+def _offset_runs(scene) -> bool:
+    return scene.secondary_origin == "offset" and (bool(_shadowed_lights(scene)) or _ao_runs(scene))
+
+
+def _offset_origins(sh: Shading) -> None:
+    """Lift the launch point of every hit that will cast secondary rays LIFT voxels off its
+    entry face along the bisector of the smooth and face normals, where a probe (an exact
+    walk of that segment, from the face) finds it free; see the module docstring."""
+    n, _ = sh.normals()
+    f = sh.face_normals()
+    b = n + f
+    length = np.linalg.norm(b, axis=1)
+    b = np.where(length[:, None] > 0, b / np.maximum(length, 1e-300)[:, None], f)  # n = -f: the face's
+    need = sh.has_face.copy()
+    if not _ao_runs(sh.scene):  # shadows only: where some shadowed light's term is lit
+        lit = np.zeros(len(sh.t), bool)
+        for i in _shadowed_lights(sh.scene):
+            lit |= sh.light_terms[i] > 0
+        need &= lit
+    rows = np.flatnonzero(need)
+    sh.lifted = np.zeros(len(sh.t), bool)
+    sh.lifted_origins = sh.points().copy()
+    if rows.size:
+        h = sh.cast("origin", sh.points()[rows], b[rows], LIFT)
+        up = rows[~np.isfinite(h.t)]
+        sh.lifted[up] = True
+        sh.lifted_origins[up] += LIFT * b[up]
+
+
 def _shadows(sh: Shading) -> None:
-    """A light's term is kept where it reaches the hit, 0 where a voxel blocks it (or the hit
-    voxel's entry face looks away from it); a ray that started inside a voxel stays lit."""
-    axis = sh.axis
-    rows = np.arange(len(sh.t))
-    points = sh.points()
-    for i, lt in enumerate(sh.scene.lights):
-        if not lt.shadows:
-            continue
+    """A light's term is kept where it reaches the hit, 0 where a voxel blocks it; a ray that
+    started inside a voxel stays lit. Rays are cast only where the term is lit (elsewhere
+    the answer is 0 either way) and, from the exact faces, only where the entry face looks
+    at the light (a face turned away is in its own voxel's shadow)."""
+    grid = sh.grid
+    rows_all = np.arange(len(sh.t))
+    for i in _shadowed_lights(sh.scene):
+        lt = sh.scene.lights[i]
         to_light = sh.to_light[i]
-        outward = to_light[rows, axis] * sh.dirs[rows, axis] < 0  # towards the side the ray came from
+        cast = sh.has_face & (sh.light_terms[i] > 0)
+        if not sh.offset:
+            axis = sh.axis
+            cast &= to_light[rows_all, axis] * sh.dirs[rows_all, axis] < 0  # towards the ray's side
         vis = np.where(sh.has_face, 0.0, 1.0)
-        cast_rows = np.flatnonzero(sh.has_face & outward)
-        if cast_rows.size:
-            h = sh.cast("shadow", points[cast_rows], to_light[cast_rows],
-                        1.0 if lt.position is not None else None)
-            vis[cast_rows] = ~np.isfinite(h.t)
+        for rows, origins, exclusive in sh.launches(np.flatnonzero(cast)):
+            if lt.position is not None:  # towards the light from where the ray starts, up to it
+                lpos = (np.asarray(lt.position) - grid.origin) / grid.voxel_size
+                h = sh.cast("shadow", origins, lpos[None, :] - origins, 1.0, exclusive)
+            else:
+                h = sh.cast("shadow", origins, to_light[rows], None, exclusive)
+            vis[rows] = ~np.isfinite(h.t)
         sh.light_terms[i] = sh.light_terms[i] * vis
 
 
 def _ambient_occlusion(sh: Shading) -> None:
-    """Share of cosine-weighted hemisphere rays (about the entry face) blocked within ao_radius."""
+    """Share of ao_samples cosine-weighted hemisphere rays blocked within ao_radius.
+
+    The hemisphere is the smooth normal's (offset origins) or the entry face's (exact
+    faces). Directions are a rank-1 lattice of the unit square (stratified in both
+    coordinates for any count) shifted per pixel by a hash of the ray's index and the
+    scene's seed (Cranley-Patterson rotation): converges faster than independent samples,
+    with no pattern repeated across the image, and the same in every structure and run.
+    """
     scene = sh.scene
     occ = np.zeros(len(sh.t))
-    rows = np.flatnonzero(sh.has_face)
     k = scene.ao_samples
-    if rows.size:
-        rng = np.random.default_rng([scene.seed, int(sh.idx[0]), len(sh.idx)])
-        u1 = rng.random((rows.size, k))
-        u2 = rng.random((rows.size, k))
-        r = np.sqrt(u1)
-        phi = 2.0 * np.pi * u2
-        a = sh.axis[rows]
-        sign = -np.sign(sh.dirs[rows, a])
-        d = np.empty((rows.size, k, 3))
-        sel = np.arange(rows.size)
-        d[sel, :, a] = (sign[:, None] * np.sqrt(1.0 - u1))
-        d[sel, :, (a + 1) % 3] = r * np.cos(phi)
-        d[sel, :, (a + 2) % 3] = r * np.sin(phi)
-        o = np.repeat(sh.points()[rows], k, axis=0)
-        h = sh.cast("ao", o, d.reshape(-1, 3), float(scene.ao_radius))
+    normals = sh.normals()[0] if sh.offset else sh.face_normals()
+    for rows, origins, exclusive in sh.launches(np.flatnonzero(sh.has_face)):
+        o = np.empty((rows.size * k, 3))
+        d = np.empty((rows.size * k, 3))
+        with parallel_section():
+            _ao_rays(origins, np.ascontiguousarray(normals[rows]), sh.idx[rows], k,
+                     np.uint64(scene.seed), o, d)
+        h = sh.cast("ao", o, d, float(scene.ao_radius), exclusive)
         occ[rows] = np.isfinite(h.t).reshape(rows.size, k).mean(axis=1)
     sh.occlusion = occ
+
+
+def _ao_blur(sh: Shading) -> None:
+    """Occlusion averaged over the pixel's neighbours on the same surface (see _blur_occlusion)."""
+    n, _ = sh.normals()
+    h, w = sh.cam.height, sh.cam.width
+    layer = np.full(len(sh.dirs_all), -1, np.int64)  # frame ray -> its hit row
+    layer[sh.idx] = np.arange(len(sh.idx))
+    out = np.empty(len(sh.t))
+    with parallel_section():
+        _blur_occlusion(sh.occlusion, sh.idx, layer, h, w, sh.points(), n, int(sh.scene.ao_blur), out)
+    sh.occlusion = out
 
 
 def _fog(sh: Shading) -> None:
@@ -183,24 +290,34 @@ def _fog(sh: Shading) -> None:
 PASSES: tuple[Pass, ...] = (
     Pass("lambert", lambda sc: bool(sc.lights), _lambert,
          doc="Lambert term of every light (directional, point or the headlight)"),
-    Pass("smooth_normals", lambda sc: bool(sc.lights) and sc.smooth_normals, None,
-         params={"smooth": "smooth_normals"},
-         doc="the lights read the stored per-voxel normals instead of the entry face's"),
-    Pass("shadows", lambda sc: any(l.shadows for l in sc.lights), _shadows,
-         rays="shadow", ray_title="Shadow",
-         rays_per_hit=lambda sc: sum(1 for l in sc.lights if l.shadows),
+    Pass("smooth_normals",
+         lambda sc: sc.smooth_normals and (bool(sc.lights) or (_ao_runs(sc) and sc.secondary_origin == "offset")),
+         None, params={"smooth": "smooth_normals"},
+         doc="the lights (and the AO hemisphere of offset origins) read the stored per-voxel normals "
+             "instead of the entry face's"),
+    Pass("offset_origins", _offset_runs, _offset_origins,
+         params={"secondary_origin": "secondary_origin"}, rays="origin", ray_title="Origin",
+         rays_per_hit=lambda sc: 1,
+         doc="one probe ray per hit pixel that casts secondary rays: lifts their origin 1 voxel "
+             "off the surface (secondary_origin=offset, the default)"),
+    Pass("shadows", lambda sc: bool(_shadowed_lights(sc)), _shadows,
+         params={"secondary_origin": "secondary_origin"}, rays="shadow", ray_title="Shadow",
+         rays_per_hit=lambda sc: len(_shadowed_lights(sc)),
          doc="one shadow ray per lit hit pixel and light with shadows"),
-    Pass("ao", lambda sc: sc.ao_samples > 0 and sc.ambient > 0, _ambient_occlusion,
-         params={"ao": "ao_samples", "ao_radius": "ao_radius"}, rays="ao", ray_title="AO",
+    Pass("ao", _ao_runs, _ambient_occlusion,
+         params={"ao": "ao_samples", "ao_radius": "ao_radius", "secondary_origin": "secondary_origin"},
+         rays="ao", ray_title="AO",
          rays_per_hit=lambda sc: sc.ao_samples if sc.ambient > 0 else 0,
          doc="ambient-occlusion rays: ao per hit pixel"),
+    Pass("ao_blur", lambda sc: _ao_runs(sc) and sc.ao_blur > 0, _ao_blur, params={"ao_blur": "ao_blur"},
+         doc="occlusion averaged over the neighbouring pixels of the same surface (depth and normal aware)"),
     Pass("fog", lambda sc: sc.fog is not None and sc.fog[0] > 0, _fog, params={"fog": "fog"},
          stage="post", doc="exponential fog towards the fog colour"),
 )
 
 #: ray counters of a frame: the camera's, then each pass's, in table order
 RAY_KINDS: tuple[str, ...] = ("primary",) + tuple(p.rays for p in PASSES if p.rays)
-#: the same counters as headers title them (X-Rays-Primary, X-Rays-Shadow, X-Rays-AO)
+#: the same counters as headers title them (X-Rays-Primary, X-Rays-Origin, X-Rays-Shadow, X-Rays-AO)
 RAY_TITLES: dict[str, str] = {"primary": "Primary", **{p.rays: p.ray_title for p in PASSES if p.rays}}
 
 
@@ -210,7 +327,7 @@ def enabled(scene) -> tuple[Pass, ...]:
 
 
 def rays_per_hit(scene) -> dict[str, int]:
-    """Upper bound of the secondary rays per hit pixel, by counter, of a shaded frame."""
+    """Upper bound of the secondary rays per hit primary ray, by counter, of a shaded frame."""
     out = {kind: 0 for kind in RAY_KINDS[1:]}
     for p in enabled(scene):
         if p.rays:
@@ -219,7 +336,7 @@ def rays_per_hit(scene) -> dict[str, int]:
 
 
 def shade(structure, scene, cam, org, dirs, hits, idx) -> tuple[np.ndarray, Shading]:
-    """Colours (hits, 3) uint8 of the hit pixels under the scene's enabled passes."""
+    """Float colours (hits, 3), unrounded, of the hit rays under the scene's enabled passes."""
     sh = Shading(structure, scene, cam, org, dirs, hits, idx)
     passes = enabled(scene)
     for p in passes:
@@ -236,7 +353,102 @@ def shade(structure, scene, cam, org, dirs, hits, idx) -> tuple[np.ndarray, Shad
     for p in passes:
         if p.stage == "post" and p.run is not None:
             p.run(sh)
-    return np.clip(np.round(sh.rgb), 0, 255).astype(np.uint8), sh
+    return sh.rgb, sh
+
+
+# -- AO directions and blur ------------------------------------------------------------------
+
+_GOLDEN = 0.6180339887498949  # (sqrt(5) - 1) / 2: the rank-1 lattice's second coordinate step
+
+
+@inline
+def _mix64(x):
+    """SplitMix64's finaliser: a uint64 hash with every input bit reaching every output bit."""
+    x = (x ^ (x >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
+    x = (x ^ (x >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
+    return x ^ (x >> np.uint64(31))
+
+
+@inline
+def _unit(x):
+    """The top 53 bits of a uint64 as a float64 in [0, 1)."""
+    return np.float64(x >> np.uint64(11)) * (1.0 / 9007199254740992.0)
+
+
+@parallel_kernel
+def _ao_rays(origins, normals, keys, k, seed, out_o, out_d):
+    """k cosine-weighted directions about normals[i] per row, from origins[i].
+
+    Sample j of a row is the lattice point ((j + 1/2)/k, j * golden) shifted by the row's
+    two hashed offsets (of keys[i], its ray index, and the seed), wrapped to [0, 1)^2 and
+    mapped to the hemisphere by Malley's method (uniform disc, lifted): the density is
+    cos(theta)/pi. The tangent frame is Duff et al.'s (2017) orthonormal basis (no
+    normalisation, no special case but the sign of n_z).
+    """
+    for i in prange(origins.shape[0]):
+        h = _mix64(np.uint64(keys[i]) * np.uint64(0x9E3779B97F4A7C15) + seed)
+        a = _unit(h)
+        b = _unit(_mix64(h + np.uint64(0x9E3779B97F4A7C15)))
+        nx = normals[i, 0]; ny = normals[i, 1]; nz = normals[i, 2]
+        sg = 1.0 if nz >= 0.0 else -1.0
+        c = -1.0 / (sg + nz)
+        e = nx * ny * c
+        t1x = 1.0 + sg * nx * nx * c; t1y = sg * e; t1z = -sg * nx
+        t2x = e; t2y = sg + ny * ny * c; t2z = -ny
+        for j in range(k):
+            u1 = (j + 0.5) / k + a
+            u1 -= math.floor(u1)
+            u2 = j * _GOLDEN + b
+            u2 -= math.floor(u2)
+            r = math.sqrt(u1)
+            phi = 2.0 * math.pi * u2
+            x = r * math.cos(phi)
+            y = r * math.sin(phi)
+            z = math.sqrt(max(0.0, 1.0 - u1))
+            q = i * k + j
+            out_d[q, 0] = x * t1x + y * t2x + z * nx
+            out_d[q, 1] = x * t1y + y * t2y + z * ny
+            out_d[q, 2] = x * t1z + y * t2z + z * nz
+            out_o[q, 0] = origins[i, 0]; out_o[q, 1] = origins[i, 1]; out_o[q, 2] = origins[i, 2]
+
+
+@parallel_kernel
+def _blur_occlusion(occ, idx, row_of, h, w, points, normals, radius, out):
+    """Joint bilateral filter of the occlusion over each hit's (2r+1)^2 pixel window.
+
+    A neighbour of the same frame layer (anti-aliased frames keep one layer per sample)
+    weighs by a Gaussian of its pixel distance (sigma = r/2), by how far it lies off the
+    hit's tangent plane (Gaussian, sigma = 1 voxel: across a depth step it vanishes) and
+    by the agreement of normals (cos^8, 0 when they face apart), so occlusion is shared
+    along a surface but not across its silhouettes and creases.
+    """
+    m = h * w
+    inv2s2 = 2.0 / (radius * radius)  # 1 / (2 sigma^2), sigma = r/2
+    for i in prange(idx.shape[0]):
+        r0 = idx[i]
+        base = (r0 // m) * m
+        y0 = (r0 - base) // w
+        x0 = (r0 - base) - y0 * w
+        px = points[i, 0]; py = points[i, 1]; pz = points[i, 2]
+        nx = normals[i, 0]; ny = normals[i, 1]; nz = normals[i, 2]
+        acc = 0.0
+        wsum = 0.0
+        for y in range(max(0, y0 - radius), min(h, y0 + radius + 1)):
+            for x in range(max(0, x0 - radius), min(w, x0 + radius + 1)):
+                j = row_of[base + y * w + x]
+                if j < 0:
+                    continue
+                c = nx * normals[j, 0] + ny * normals[j, 1] + nz * normals[j, 2]
+                if c <= 0.0:
+                    continue
+                c2 = c * c
+                c4 = c2 * c2
+                off = ((points[j, 0] - px) * nx + (points[j, 1] - py) * ny + (points[j, 2] - pz) * nz)
+                d2 = (y - y0) * (y - y0) + (x - x0) * (x - x0)
+                wt = math.exp(-d2 * inv2s2 - off * off * 0.5) * c4 * c4
+                acc += wt * occ[j]
+                wsum += wt
+        out[i] = acc / wsum  # the hit itself weighs exp(0) * 1 = 1: never empty
 
 
 # -- shading normals -------------------------------------------------------------------------

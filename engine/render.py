@@ -1,7 +1,8 @@
 """Frames: primary rays through a structure, then only the passes the mode and scene need.
 
-``render`` casts one primary ray per pixel (the structure's parallel kernel), keeping a
-small G-buffer (t, voxel, normal index, entry face, jumps). Each mode then colours it:
+``render`` casts one primary ray per pixel (the structure's parallel kernel), or in a
+shaded frame ``scene.samples`` rays a pixel on a fixed sub-pixel pattern (anti-aliasing),
+keeping a small G-buffer (t, voxel, normal index, entry face, jumps). Each mode then colours it:
 ``depth`` (grey by distance), ``normals`` (normal as colour), ``jumps`` (heatmap of steps
 per ray, the thesis's "subdivision texture") cast primary rays only, whatever the
 scene says; ``shaded`` runs the scene's enabled passes (``engine.effects.PASSES``: Lambert
@@ -55,12 +56,13 @@ def _colormap(v):
     return (_HEAT[i] * (1 - f) + _HEAT[i + 1] * f).round().astype(np.uint8)
 
 
-def camera_grid_rays(s: Structure, cam: Camera):
+def camera_grid_rays(s: Structure, cam: Camera, samples: int = 1):
     """The camera's primary rays in the structure's grid coordinates: one shared (1, 3)
-    origin and (h*w, 3) directions (unit in world space, so t is a world distance)."""
+    origin and (samples*h*w, 3) directions (unit in world space, so t is a world distance),
+    one frame of rays per sub-pixel position (``Camera.directions``)."""
     g = s.grid
     org = ((cam.eye - g.origin) / g.voxel_size).reshape(1, 3)
-    return org, cam.directions(1.0 / g.voxel_size)
+    return org, cam.directions(1.0 / g.voxel_size, samples)
 
 
 def _check(s, cam, mode, scene):
@@ -78,11 +80,18 @@ def _check(s, cam, mode, scene):
 
 
 def render(s: Structure, cam: Camera, mode: str = "shaded", scene: Scene | None = None) -> Frame:
-    """Render a frame of structure ``s`` seen by ``cam``; see the module docstring."""
+    """Render a frame of structure ``s`` seen by ``cam``; see the module docstring.
+
+    With ``scene.samples`` > 1 (shaded frames only) a pixel's colour is the mean of its
+    samples' colours (a missed sample adds the background), its depth the nearest of its
+    samples' and its jumps their sum (the traversal work spent on the pixel); the ray
+    counts and jump statistics count every primary ray.
+    """
     scene = _check(s, cam, mode, scene)
     t0 = time.perf_counter()
     h, w = cam.height, cam.width
-    org, dirs = camera_grid_rays(s, cam)
+    samples = scene.samples if mode == "shaded" else 1
+    org, dirs = camera_grid_rays(s, cam, samples)
     hits = cast_grid_rays(s, org, dirs)
     t_primary = time.perf_counter() - t0
     hit = np.isfinite(hits.t)
@@ -94,6 +103,7 @@ def render(s: Structure, cam: Camera, mode: str = "shaded", scene: Scene | None 
     bg = np.array(scene.background, dtype=np.uint8)
     rgb = np.empty((h * w, 3), dtype=np.uint8)
     rgb[:] = bg
+    depth, jumps = hits.t, hits.jumps  # per pixel: one ray a pixel, or its samples' (below)
     if mode == "depth":
         if idx.size:
             tt = hits.t[idx]
@@ -109,27 +119,34 @@ def render(s: Structure, cam: Camera, mode: str = "shaded", scene: Scene | None 
         rgb[:] = _colormap(hits.jumps / jmax)
     elif idx.size:
         effects = [p.name for p in enabled(scene)]
+        colours = np.empty((len(hits), 3))
+        colours[:] = bg
         if effects:
-            rgb[idx], sh = shade(s, scene, cam, org, dirs, hits, idx)
+            colours[idx], sh = shade(s, scene, cam, org, dirs, hits, idx)
             rays.update(sh.rays)
             secondary_jumps.update(sh.jumps)
         else:  # primary only: flat albedo times the ambient term, nothing else to compute
-            flat = np.asarray(scene.color, dtype=np.float64) * float(scene.ambient)
-            rgb[idx] = np.round(flat).astype(np.uint8)
+            colours[idx] = np.asarray(scene.color, dtype=np.float64) * float(scene.ambient)
+        if samples > 1:
+            colours = colours.reshape(samples, h * w, 3).mean(axis=0)
+        rgb[:] = np.clip(np.round(colours), 0, 255).astype(np.uint8)
+    if samples > 1:
+        depth = hits.t.reshape(samples, h * w).min(axis=0)
+        jumps = hits.jumps.reshape(samples, h * w).sum(axis=0, dtype=np.int32)
     seconds = time.perf_counter() - t0
-    jumps = hits.jumps
     stats = {
         "rays": rays,
-        "aabb_rays": int(np.count_nonzero(jumps)),
+        "aabb_rays": int(np.count_nonzero(hits.jumps)),
         "hit_rays": int(idx.size),
-        "jumps_mean": float(jumps.mean()) if len(jumps) else 0.0,
-        "jumps_max": int(jumps.max()) if len(jumps) else 0,
+        "jumps_mean": float(hits.jumps.mean()) if len(hits) else 0.0,
+        "jumps_max": int(hits.jumps.max()) if len(hits) else 0,
         **{f"jumps_{kind}": int(v) for kind, v in secondary_jumps.items()},
         "effects": effects,
+        "samples": samples,
         "mode": mode,
         "structure": s.kind,
         "primary_seconds": t_primary,
         "seconds": seconds,
     }
-    return Frame(rgb.reshape(h, w, 3), hits.t.astype(np.float32).reshape(h, w),
+    return Frame(rgb.reshape(h, w, 3), depth.astype(np.float32).reshape(h, w),
                  jumps.reshape(h, w).copy(), stats)

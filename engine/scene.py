@@ -4,6 +4,16 @@ Every effect is off unless the scene asks for it, and an effect that is off is n
 run: the renderer executes one pass per enabled effect (``engine.effects.PASSES``:
 shadow rays, AO rays, fog...) and skips the others entirely, so there is no per-pixel
 test of disabled effects.
+
+Secondary rays (shadow, AO) start, by default, one voxel off the surface
+(``secondary_origin="offset"``, see ``engine.effects``): the picture of the smooth surface
+the voxels stand for, without the acne and banding the voxel staircase casts on itself.
+``secondary_origin="face"`` starts them exactly on the hit voxel's entry face instead: the
+exact answer for the voxel geometry, which the study measures.
+
+Anti-aliasing (``samples`` > 1) casts that many primary rays a pixel on a fixed pattern
+(``engine.camera.SAMPLE_PATTERNS``) and averages their colours; it applies to shaded
+frames, the other modes cast one ray a pixel.
 """
 from __future__ import annotations
 
@@ -14,6 +24,7 @@ import numpy as np
 
 from . import effects as _effects
 from ._validate import finite_vector
+from .camera import SAMPLE_PATTERNS
 from .errors import SceneError
 
 
@@ -71,6 +82,9 @@ class Scene:
     background: tuple = (255, 255, 255)
     color: tuple = (200, 200, 210)
     seed: int = 0
+    secondary_origin: str = "offset"
+    ao_blur: int = 0
+    samples: int = 1
 
     def __post_init__(self):
         lights = tuple(self.lights) if self.lights is not None else ()
@@ -102,13 +116,29 @@ class Scene:
         object.__setattr__(self, "background", _rgb(self.background, "background"))
         object.__setattr__(self, "color", _rgb(self.color, "color"))
         object.__setattr__(self, "smooth_normals", bool(self.smooth_normals))
+        if self.secondary_origin not in _effects.SECONDARY_ORIGINS:
+            raise SceneError(f"secondary_origin must be one of {', '.join(_effects.SECONDARY_ORIGINS)}, "
+                             f"got {self.secondary_origin!r}")
+        if (not isinstance(self.ao_blur, (int, np.integer)) or isinstance(self.ao_blur, bool)
+                or not 0 <= self.ao_blur <= _effects.MAX_AO_BLUR):
+            raise SceneError(f"ao_blur must be an integer in [0, {_effects.MAX_AO_BLUR}] pixels, "
+                             f"got {self.ao_blur!r}")
+        if (not isinstance(self.samples, (int, np.integer)) or isinstance(self.samples, bool)
+                or int(self.samples) not in SAMPLE_PATTERNS):
+            raise SceneError(f"samples must be one of {sorted(SAMPLE_PATTERNS)}, got {self.samples!r}")
+        if not isinstance(self.seed, (int, np.integer)) or isinstance(self.seed, bool) or self.seed < 0:
+            raise SceneError(f"seed must be an integer >= 0, got {self.seed!r}")
+        object.__setattr__(self, "ao_blur", int(self.ao_blur))
+        object.__setattr__(self, "samples", int(self.samples))
+        object.__setattr__(self, "seed", int(self.seed))
 
     def effects(self) -> list[str]:
         """The effects (passes) a shaded frame of this scene runs, in order."""
         return [p.name for p in _effects.enabled(self)]
 
     def rays_per_hit(self) -> dict[str, int]:
-        """Upper bound of the secondary rays a shaded frame casts per hit pixel, by kind."""
+        """Upper bound of the secondary rays a shaded frame casts per hit primary ray, by kind
+        (a frame casts ``samples`` primary rays a pixel)."""
         return _effects.rays_per_hit(self)
 
     @classmethod
@@ -116,7 +146,7 @@ class Scene:
         """A scene that runs every pass (warm-up compiles each pass's kernels with it)."""
         return cls(lights=(Light(direction=(0, -1, 0), shadows=True), Light(), Light(position=(0.5, 2.0, 0.5),
                                                                                      shadows=True)),
-                   ao_samples=1, fog=(1.0, (255, 255, 255)))
+                   ao_samples=1, ao_blur=1, fog=(1.0, (255, 255, 255)), samples=4)
 
 
 DEFAULT_SCENE = Scene()
@@ -124,6 +154,6 @@ DEFAULT_SCENE = Scene()
 #: a scene's request parameters (the service's names) -> the Scene field each sets: the
 #: scene-wide ones, then each pass's own (engine.effects.PASSES)
 SCENE_PARAMS: dict[str, str] = {"lights": "lights", "ambient": "ambient", "background": "background",
-                                "color": "color"}
+                                "color": "color", "samples": "samples"}
 for _p in _effects.PASSES:
     SCENE_PARAMS.update(_p.params)

@@ -1,4 +1,7 @@
-"""Scenes and effects: exact shadows, AO, fog, and zero cost when an effect is off."""
+"""Scenes and effects: shadows from both secondary origins against brute force, AO, fog,
+anti-aliasing, and zero cost when an effect is off."""
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -15,11 +18,12 @@ def floor_and_cube(n=16):
     return engine.VoxelGrid.from_coords(np.argwhere(occ), n)
 
 
-def test_vertical_light_shadow_is_the_cube_footprint():
+@pytest.mark.parametrize("origin", ["offset", "face"])
+def test_vertical_light_shadow_is_the_cube_footprint(origin):
     grid = floor_and_cube()
     cam = engine.Camera((8.2, 30.0, 25.0), (8.0, 0.0, 8.0), width=120, height=90, fov=50)
     scene = engine.Scene(lights=(engine.Light(direction=(0, -1, 0), shadows=True),), ambient=0.0,
-                         smooth_normals=False, color=(200, 200, 200))
+                         smooth_normals=False, color=(200, 200, 200), secondary_origin=origin)
     o, d = cam.rays()
     for kind, opts in TREES:
         s = engine.build(grid, kind, **opts)
@@ -36,22 +40,26 @@ def test_vertical_light_shadow_is_the_cube_footprint():
         assert f.stats["rays"]["shadow"] > 0 and "shadows" in f.stats["effects"]
 
 
+@pytest.mark.parametrize("origin", ["offset", "face"])
 @pytest.mark.parametrize("seed", [0, 1, 2])
-def test_shadow_rays_match_brute_force(seed):
+def test_shadow_rays_match_brute_force(seed, origin):
+    """Face origins: from the entry face, exclusive, where the face looks at the light.
+    Offset origins (faceted normals, so the lift is along the face normal): from 1 voxel
+    off the face unless the probe there hits a voxel, from the face otherwise."""
     rng = np.random.default_rng(seed)
     n = 8
     grid = engine.VoxelGrid.from_coords(np.argwhere(rng.random((n, n, n)) < 0.12), n)
     toward = rng.normal(size=3)
     toward /= np.linalg.norm(toward)
     scene = engine.Scene(lights=(engine.Light(direction=tuple(-toward), shadows=True),),
-                         ambient=0.0, smooth_normals=False, color=(255, 255, 255))
+                         ambient=0.0, smooth_normals=False, color=(255, 255, 255), secondary_origin=origin)
     cam = engine.Camera((-6.0, 12.0, 17.0), (4.0, 4.0, 4.0), width=80, height=60)
     o, d = cam.rays()
     s = engine.build(grid, "k3tree")
     f = engine.render(s, cam, "shaded", scene)
     h = engine.cast(s, o, d)
     lum = f.rgb.reshape(-1, 3)[:, 0]
-    checked = 0
+    checked = lifted = 0
     for i in np.flatnonzero(np.isfinite(h.t)):
         a = h.face[i]
         if a < 0:
@@ -62,24 +70,35 @@ def test_shadow_rays_match_brute_force(seed):
         p = o[i] + h.t[i] * d[i]
         p[a] = h.voxel[i, a] + (d[i, a] < 0)
         if lam > 0:
-            t_block, _ = first_hit(grid.coords, p, toward, exclusive=True)
+            if origin == "offset" and not np.isfinite(first_hit(grid.coords, p, normal, exclusive=True, tmax=1.0)[0]):
+                t_block, _ = first_hit(grid.coords, p + normal, toward)
+                lifted += 1
+            else:
+                t_block, _ = first_hit(grid.coords, p, toward, exclusive=True)
             expect = 0 if np.isfinite(t_block) else int(np.clip(np.round(255 * lam), 0, 255))
             checked += 1
         else:
             expect = 0
         assert lum[i] == expect, (i, lum[i], expect)
     assert checked > 50
+    assert f.stats["rays"]["origin"] == (checked if origin == "offset" else 0)
+    assert (lifted > checked // 2) == (origin == "offset")
 
 
-def test_point_light_below_the_floor_lights_nothing_on_top():
+@pytest.mark.parametrize("origin", ["offset", "face"])
+def test_point_light_below_the_floor_lights_nothing_on_top(origin):
     grid = floor_and_cube()
     cam = engine.Camera((8.2, 30.0, 25.0), (8.0, 0.0, 8.0), width=60, height=45)
     lights = (engine.Light(position=(8.0, -5.0, 8.0), shadows=True),)
     s = engine.build(grid, "octree")
-    f = engine.render(s, cam, "shaded", engine.Scene(lights=lights, ambient=0.0))
+    f = engine.render(s, cam, "shaded", engine.Scene(lights=lights, ambient=0.0, secondary_origin=origin))
     h = engine.cast(s, *cam.rays())
     top = (h.voxel[:, 1] == 0) & (h.face == 1)
     assert (f.rgb.reshape(-1, 3)[top] == 0).all()
+    # the same light above the floor: the floor is lit around the cube's shadow
+    above = engine.Scene(lights=(engine.Light(position=(8.0, 30.0, 8.0), shadows=True),), ambient=0.0,
+                         secondary_origin=origin)
+    assert (engine.render(s, cam, "shaded", above).rgb.reshape(-1, 3)[top] > 0).mean() > 0.5
 
 
 def test_effects_that_are_off_cost_no_rays_in_any_mode():
@@ -88,19 +107,40 @@ def test_effects_that_are_off_cost_no_rays_in_any_mode():
     cam = engine.Camera((8.2, 30.0, 25.0), (8.0, 0.0, 8.0), width=40, height=30)
     busy = engine.Scene(lights=(engine.Light(direction=(0, -1, 0), shadows=True),), ao_samples=4,
                         fog=(1.0, (128, 128, 128)))
+    busy = dataclasses.replace(busy, ao_blur=2, samples=4)
     for mode in ["depth", "normals", "jumps"]:
         f = engine.render(s, cam, mode, busy)
-        assert f.stats["rays"] == {"primary": 1200, "shadow": 0, "ao": 0}
-        assert f.stats["effects"] == []
+        assert f.stats["rays"] == {"primary": 1200, "origin": 0, "shadow": 0, "ao": 0}
+        assert f.stats["effects"] == [] and f.stats["samples"] == 1
     plain = engine.render(s, cam, "shaded")
-    assert plain.stats["rays"]["shadow"] == plain.stats["rays"]["ao"] == 0
+    assert plain.stats["rays"] == {"primary": 1200, "origin": 0, "shadow": 0, "ao": 0}
     assert plain.stats["effects"] == ["lambert", "smooth_normals"]
-    f = engine.render(s, cam, "shaded", busy)
+    quiet = dataclasses.replace(busy, ao_blur=0, samples=1)
+    f = engine.render(s, cam, "shaded", quiet)
     hits_with_face = f.stats["hit_rays"]
     assert f.stats["rays"]["ao"] == 4 * hits_with_face
+    assert f.stats["rays"]["origin"] == hits_with_face  # one probe per hit: AO needs them all
     assert 0 < f.stats["rays"]["shadow"] <= hits_with_face
-    assert f.stats["effects"] == ["lambert", "smooth_normals", "shadows", "ao", "fog"]
-    assert f.stats["jumps_ao"] > 0 and f.stats["jumps_shadow"] > 0
+    assert f.stats["effects"] == ["lambert", "smooth_normals", "offset_origins", "shadows", "ao", "fog"]
+    assert f.stats["jumps_ao"] > 0 and f.stats["jumps_shadow"] > 0 and f.stats["jumps_origin"] > 0
+    # exact faces: no probe pass, no probe ray
+    face = engine.render(s, cam, "shaded", dataclasses.replace(quiet, secondary_origin="face"))
+    assert face.stats["rays"]["origin"] == 0 and face.stats["jumps_origin"] == 0
+    assert face.stats["effects"] == ["lambert", "smooth_normals", "shadows", "ao", "fog"]
+    assert face.stats["rays"]["ao"] == 4 * hits_with_face
+    # shadows only: probes only where a shadowed light's term is lit, one shadow ray each
+    sun = engine.render(s, cam, "shaded", engine.Scene(lights=busy.lights))
+    assert 0 < sun.stats["rays"]["origin"] == sun.stats["rays"]["shadow"] < sun.stats["hit_rays"]
+    # the blur casts nothing; anti-aliasing casts samples primary rays a pixel, and the
+    # secondary rays of each hit sample
+    blurred = engine.render(s, cam, "shaded", dataclasses.replace(quiet, ao_blur=2))
+    assert blurred.stats["rays"] == f.stats["rays"]
+    assert blurred.stats["effects"] == ["lambert", "smooth_normals", "offset_origins", "shadows", "ao",
+                                        "ao_blur", "fog"]
+    aa = engine.render(s, cam, "shaded", dataclasses.replace(quiet, samples=4))
+    assert aa.stats["rays"]["primary"] == 4 * 1200 and aa.stats["samples"] == 4
+    assert aa.stats["rays"]["ao"] == 4 * aa.stats["hit_rays"] and aa.stats["hit_rays"] > 3 * hits_with_face
+    assert aa.stats["effects"] == f.stats["effects"]
 
 
 def test_ao_darkens_only_occluded_pixels():
@@ -136,7 +176,9 @@ def test_fog_pulls_far_pixels_to_the_fog_colour():
 
 @pytest.mark.parametrize("kwargs", [dict(ambient=2.0), dict(ao_samples=-1), dict(ao_radius=0),
                                     dict(fog=(-1, (0, 0, 0))), dict(background=(0, 0, 300)),
-                                    dict(lights=("sun",))])
+                                    dict(lights=("sun",)), dict(secondary_origin="surface"),
+                                    dict(ao_blur=-1), dict(ao_blur=9), dict(ao_blur=True),
+                                    dict(samples=3), dict(samples=0), dict(samples=4.0), dict(seed=-1)])
 def test_bad_scenes(kwargs):
     with pytest.raises(engine.SceneError):
         engine.Scene(**kwargs)

@@ -1,0 +1,245 @@
+"""Pictures a user keeps (issue 13): no acne on lit curved surfaces, no light through closed
+walls, AO that converges without banding, anti-aliased edges; the same in every structure."""
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+import engine
+
+SUN = (-0.6, -1.0, -0.5)
+TOWARD = -np.asarray(SUN) / np.linalg.norm(SUN)
+
+
+def uv_sphere(rows=48, cols=96, radius=1.0):
+    """A closed triangulated sphere (latitude-longitude), outward winding."""
+    th = np.linspace(0.0, math.pi, rows + 1)
+    ph = np.linspace(0.0, 2.0 * math.pi, cols + 1)
+    v = np.stack([np.sin(th)[:, None] * np.cos(ph)[None, :], np.cos(th)[:, None] * np.ones_like(ph)[None, :],
+                  np.sin(th)[:, None] * np.sin(ph)[None, :]], axis=-1) * radius
+    a, b, c, d = v[:-1, :-1], v[:-1, 1:], v[1:, 1:], v[1:, :-1]
+    tris = np.concatenate([np.stack([a, c, b], -2).reshape(-1, 3, 3), np.stack([a, d, c], -2).reshape(-1, 3, 3)])
+    return engine.Mesh(tris[np.linalg.norm(np.cross(tris[:, 1] - tris[:, 0], tris[:, 2] - tris[:, 0]), axis=1) > 0])
+
+
+@pytest.fixture(scope="module")
+def sphere():
+    return uv_sphere()
+
+
+def sun_only(origin, shadows=True):
+    return engine.Scene(lights=(engine.Light(direction=SUN, shadows=shadows),), ambient=0.0,
+                        color=(255, 255, 255), secondary_origin=origin)
+
+
+@pytest.mark.parametrize("n", [64, 128, 256])
+def test_no_acne_on_the_lit_side_of_a_sphere(sphere, n):
+    """A convex sphere under a sun shadows nothing on itself: on its truly lit side (true
+    normal within 84 degrees of the light) no pixel that the sun lights may turn black when
+    shadows are on (an acne speck). The exact faces do show the voxel staircase's own shadow
+    there (the acne this default removes)."""
+    s = engine.build(engine.voxelize(sphere, n), "k3tree")
+    cam = engine.Camera.framing(sphere.bounds, 160, 120, fov=40, direction=(0.2, 0.35, 1.0))
+    o, d = cam.rays()
+    share = {}
+    for origin in ("offset", "face"):
+        f = engine.render(s, cam, "shaded", sun_only(origin))
+        unshadowed = engine.render(s, cam, "shaded", sun_only(origin, shadows=False))
+        t = f.depth.reshape(-1).astype(np.float64)
+        hit = np.isfinite(t)
+        p = o[hit] + t[hit, None] * d[hit]
+        lit = (p / np.linalg.norm(p, axis=1)[:, None]) @ TOWARD > 0.1
+        lit &= unshadowed.rgb.reshape(-1, 3)[hit, 0] > 0
+        speck = f.rgb.reshape(-1, 3)[hit, 0] == 0
+        assert lit.sum() > 3000
+        share[origin] = (speck & lit).sum() / lit.sum()
+    assert share["offset"] == 0.0, share
+    assert share["face"] > 0.02, share  # the test sees acne where there is some
+
+
+def test_no_light_inside_a_closed_sphere_shell(sphere):
+    """From inside a closed shell (about one voxel thin) no sunlight reaches any wall, from
+    either origin, though the sun faces half the walls seen."""
+    s = engine.build(engine.voxelize(sphere, 128), "k3tree")
+    cam = engine.Camera((0.1, 0.2, 0.3), (0.0, -1.0, 0.0), up=(0, 0, 1), fov=100, width=96, height=72)
+    unshadowed = engine.Scene(lights=(engine.Light(direction=SUN),), ambient=0.0, color=(255, 255, 255))
+    lit = engine.render(s, cam, "shaded", unshadowed).rgb[..., 0] > 0
+    assert lit.mean() > 0.3
+    for origin in ("offset", "face"):
+        f = engine.render(s, cam, "shaded", sun_only(origin))
+        assert np.isfinite(f.depth).all()
+        assert (f.rgb == 0).all(), origin
+
+
+def test_no_light_inside_the_menger_sponges_material(models_dir):
+    """The Menger sponge's surface is closed, so its voxels are a closed hollow shell: a camera
+    inside the material (the corner cube, looking along the tunnels of the corner block)
+    sees walls lit by nothing, though the sun faces many of them."""
+    mesh = engine.load_mesh(models_dir / "menger.stl")
+    s = engine.build(engine.voxelize(mesh, 128), "octree")
+    cam = engine.Camera((0.5, 0.5, 0.5), (3.0, 2.0, 2.5), fov=100, width=96, height=72)
+    light = engine.Light(direction=(1.0, -1.0, 0.8))
+    lit = engine.render(s, cam, "shaded", engine.Scene(lights=(light,), ambient=0.0)).rgb[..., 0] > 0
+    assert lit.mean() > 0.2
+    for origin in ("offset", "face"):
+        scene = engine.Scene(lights=(dataclasses.replace(light, shadows=True),), ambient=0.0,
+                             secondary_origin=origin)
+        f = engine.render(s, cam, "shaded", scene)
+        assert np.isfinite(f.depth).all()
+        assert (f.rgb == 0).all(), origin
+
+
+@pytest.mark.parametrize("gap", [1, 2])
+def test_a_one_voxel_plate_keeps_its_shadow(gap):
+    """A plate one voxel thick, ``gap`` empty cells above a floor, under a slanted sun: the
+    floor it shades is dark (the lift of 1 voxel reaches the plate's underside, or stops
+    short of it, but never passes it) and the floor beyond is lit."""
+    n = 32
+    occ = np.zeros((n, n, n), bool)
+    occ[:, 0, :] = True
+    y = 1 + gap
+    occ[8:24, y, 8:24] = True
+    s = engine.build(engine.VoxelGrid.from_coords(np.argwhere(occ), n), "k3tree")
+    toward = np.array([0.25, 1.0, 0.15])
+    cam = engine.Camera((-6.0, 4.0, 16.3), (16.0, 1.0, 15.8), fov=70, width=120, height=90)
+    o, d = cam.rays()
+    h = engine.cast(s, o, d)
+    floor = (h.voxel[:, 1] == 0) & (h.face == 1)
+    p = o[floor] + h.t[floor, None] * d[floor]
+    # where the sun's ray from the floor point crosses the plate's middle plane
+    q = p[:, [0, 2]] + (y + 0.5 - 1.0) / toward[1] * toward[[0, 2]]
+    under = ((q > 8 + 1) & (q < 24 - 1)).all(axis=1)
+    clear = ((q < 8 - 2) | (q > 24 + 2)).any(axis=1)
+    assert under.sum() > 150 and clear.sum() > 300
+    for origin in ("offset", "face"):
+        f = engine.render(s, cam, "shaded", engine.Scene(lights=(engine.Light(direction=tuple(-toward), shadows=True),),
+                                                        ambient=0.0, secondary_origin=origin))
+        lum = f.rgb.reshape(-1, 3)[floor, 0]
+        assert (lum[under] == 0).all(), origin
+        assert (lum[clear] > 0).all(), origin
+
+
+def ao_frame(s, cam, k, **kw):
+    return engine.render(s, cam, "shaded", engine.Scene(lights=(), ambient=1.0, ao_samples=k, **kw))
+
+
+@pytest.fixture(scope="module")
+def menger128(models_dir):
+    mesh = engine.load_mesh(models_dir / "menger.stl")
+    s = engine.build(engine.voxelize(mesh, 128), "k3tree")
+    return s, engine.Camera.framing(mesh.bounds, 160, 120, fov=40)
+
+
+def mad(a, b, where):
+    return float(np.abs(a.rgb.astype(float) - b.rgb.astype(float)).mean(axis=-1)[where].mean())
+
+
+def test_ao_at_16_samples_is_within_1_5_grey_levels_of_256(menger128):
+    """Mean absolute difference over the hit pixels, 0..255, on the Menger sponge at 128 (its
+    holes and tunnels are occluded at every scale, so AO changes most pixels): AO alone
+    (ambient 1, no light: each grey level is the AO estimate, the hardest case) with a
+    3-voxel radius, and the README's sponge scene (sun with shadows, ambient 0.3, the
+    radius of its 8 voxels at 256)."""
+    s, cam = menger128
+    light = (engine.Light(direction=(-0.5, -1.0, -0.8), shadows=True),)
+    for scene in (engine.Scene(lights=(), ambient=1.0, ao_radius=3.0, ao_samples=256),
+                  engine.Scene(lights=light, ambient=0.3, ao_radius=4.0, ao_samples=256)):
+        ref = engine.render(s, cam, "shaded", scene)
+        hit = np.isfinite(ref.depth)
+        assert mad(engine.render(s, cam, "shaded", dataclasses.replace(scene, ao_samples=0)), ref, hit) > 4
+        assert mad(engine.render(s, cam, "shaded", dataclasses.replace(scene, ao_samples=16)), ref, hit) < 1.5
+
+
+def test_ao_of_a_convex_sphere_is_almost_none(sphere):
+    """Nothing occludes a convex sphere: the true AO is 0. From the exact faces the staircase
+    occludes about a quarter of every hemisphere, in bands following the voxel layers."""
+    s = engine.build(engine.voxelize(sphere, 128), "octree")
+    cam = engine.Camera.framing(sphere.bounds, 120, 90, fov=40)
+    bare = ao_frame(s, cam, 0)
+    hit = np.isfinite(bare.depth)
+    assert mad(ao_frame(s, cam, 32, ao_radius=8.0), bare, hit) < 1.0
+    assert mad(ao_frame(s, cam, 32, ao_radius=8.0, secondary_origin="face"), bare, hit) > 20
+
+
+def test_ao_blur_averages_along_a_surface_not_across_depth():
+    """The blur lowers the noise of a few samples and keeps what a depth step separates: the
+    cube's top (nothing above it) stays unoccluded beside the occluded floor."""
+    n = 32
+    occ = np.zeros((n, n, n), bool)
+    occ[:, 0, :] = True
+    occ[12:20, 1:12, 12:20] = True
+    s = engine.build(engine.VoxelGrid.from_coords(np.argwhere(occ), n), "array")
+    cam = engine.Camera((16.2, 40.0, 44.0), (16.0, 0.0, 16.0), fov=45, width=120, height=90)
+    h = engine.cast(s, *cam.rays())
+    top = ((h.voxel[:, 1] == 11) & (h.face == 1)).reshape(90, 120)
+    hit = np.isfinite(h.t).reshape(90, 120)
+    assert top.sum() > 200
+    kw = dict(ao_radius=6.0)
+    ref, ref_blur = ao_frame(s, cam, 256, **kw), ao_frame(s, cam, 256, ao_blur=3, **kw)
+    noisy, blurred = ao_frame(s, cam, 4, **kw), ao_frame(s, cam, 4, ao_blur=3, **kw)
+    assert mad(blurred, ref_blur, hit) < 0.5 * mad(noisy, ref, hit)
+    assert mad(ref_blur, ref, hit) < 1.0  # little bias on a converged frame
+    bare = ao_frame(s, cam, 0)
+    np.testing.assert_array_equal(blurred.rgb[top], bare.rgb[top])
+    assert (blurred.rgb[hit & ~top] < bare.rgb[hit & ~top]).any()
+
+
+def coverage_reference(s, cam, m=16):
+    """Share of an m x m grid of sub-pixel rays per pixel that hit (the silhouette's area)."""
+    tan_v = math.tan(math.radians(cam.fov) / 2)
+    tan_h = tan_v * cam.width / cam.height
+    sub = (np.arange(m) + 0.5) / m
+    cov = np.zeros((cam.height, cam.width))
+    cols, rows = np.meshgrid(np.arange(cam.width), np.arange(cam.height))
+    for sy in sub:
+        for sx in sub:
+            x = (2.0 * (cols + sx) / cam.width - 1.0) * tan_h
+            y = (1.0 - 2.0 * (rows + sy) / cam.height) * tan_v
+            d = cam.forward + x[..., None] * cam.right + y[..., None] * cam.true_up
+            cov += np.isfinite(engine.cast(s, cam.eye, d.reshape(-1, 3)).t).reshape(cov.shape)
+    return cov / (m * m)
+
+
+def test_anti_aliasing_follows_the_silhouettes_area():
+    """A voxel block's edges: the coverage a frame shows (white on black, unlit) against the
+    silhouette's true area per pixel. 4 rotated-grid samples halve the edge error of one,
+    16 lower it again; pixels inside or outside the silhouette are untouched."""
+    n = 16
+    occ = np.zeros((n, n, n), bool)
+    occ[3:13, 2:9, 4:11] = True
+    s = engine.build(engine.VoxelGrid.from_coords(np.argwhere(occ), n), "octree")
+    cam = engine.Camera((30.0, 21.0, 26.0), (8.0, 5.0, 7.5), fov=30, width=64, height=48)
+    ref = coverage_reference(s, cam)
+    edge = (ref > 0.05) & (ref < 0.95)
+    assert edge.sum() > 60
+    err = {}
+    for k in (1, 4, 16):
+        f = engine.render(s, cam, "shaded", engine.Scene(lights=(), ambient=1.0, color=(255, 255, 255),
+                                                        background=(0, 0, 0), samples=k))
+        assert f.stats["rays"]["primary"] == k * 64 * 48
+        cov = f.rgb[..., 0] / 255.0
+        err[k] = float(np.abs(cov - ref)[edge].mean())
+        assert (cov[ref == 1.0] == 1.0).all() and (cov[ref == 0.0] == 0.0).all()
+    assert err[4] < 0.5 * err[1] and err[16] < err[4], err
+
+
+def test_every_structure_gives_the_same_effect_pixels(models_dir):
+    mesh = engine.load_mesh(models_dir / "bunny.stl")
+    grid = engine.voxelize(mesh, 64)
+    cam = engine.Camera.framing(mesh.bounds, 64, 48, fov=40)
+    lights = (engine.Light(direction=SUN, shadows=True), engine.Light(position=(0.0, 0.2, 0.1), shadows=True))
+    scenes = [engine.Scene(lights=lights, ambient=0.35, ao_samples=6, ao_blur=2, samples=4),
+              engine.Scene(lights=lights, ambient=0.35, ao_samples=6, secondary_origin="face")]
+    frames = {v.name: [engine.render(v.build(grid), cam, "shaded", sc) for sc in scenes] for v in engine.variants()}
+    base = frames.pop("array")
+    for name, fs in frames.items():
+        for f, b in zip(fs, base):
+            np.testing.assert_array_equal(f.rgb, b.rgb, err_msg=name)
+            np.testing.assert_array_equal(f.depth, b.depth, err_msg=name)
+            assert f.stats["rays"] == b.stats["rays"], name
+    # deterministic: the same frame again, and another seed gives other AO rays
+    s = engine.build(grid, "k3tree")
+    again = engine.render(s, cam, "shaded", scenes[0])
+    np.testing.assert_array_equal(again.rgb, base[0].rgb)
+    assert (engine.render(s, cam, "shaded", dataclasses.replace(scenes[0], seed=1)).rgb != again.rgb).any()
