@@ -139,9 +139,14 @@ def _tile_order(w, h, tiles_x, tiles_y, order, bounds):
     bounds[tiles_x * tiles_y] = k
 
 
-def camera_tiles(structure, cam, eye_grid: np.ndarray, voxel_size: float):
+def camera_tiles(structure, cam, eye_grid: np.ndarray, voxel_size: float, samples: int = 1):
     """(order, bounds, tmin, tfar) of ``cast_chunks`` for the camera's primary rays, t in world
-    units: a hit lies in a block, so between its nearest point and its farthest corner."""
+    units: a hit lies in a block, so between its nearest point and its farthest corner.
+
+    With ``samples`` > 1 the rays are that many frames one after the other (sub-pixel
+    positions less than half a pixel off the centres, inside the one-pixel margin): each
+    frame gets the same tiles.
+    """
     assert TILE == 8  # the kernels above are written for 8x8 tiles
     blocks, shift = structure.coarse_blocks()
     w, h = cam.width, cam.height
@@ -160,4 +165,11 @@ def camera_tiles(structure, cam, eye_grid: np.ndarray, voxel_size: float):
     covered = np.isfinite(near)
     tmin = np.where(covered, np.maximum(near - margin, 0.0) * voxel_size, np.inf)
     tfar = np.where(covered, (far + margin) * voxel_size, np.inf)
+    if samples > 1:
+        frame = w * h
+        order = (order[None, :] + frame * np.arange(samples)[:, None]).reshape(-1)
+        bounds = np.concatenate([bounds[:-1][None, :] + frame * np.arange(samples)[:, None],
+                                 [[frame * samples]]], axis=None)
+        tmin = np.tile(tmin, samples)
+        tfar = np.tile(tfar, samples)
     return order, bounds, tmin, tfar
