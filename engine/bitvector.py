@@ -64,12 +64,22 @@ def get_bit(words, p):
     return (words[p >> 6] >> (p & 63)) & 1
 
 
+def _words(length: int) -> int:
+    return (int(length) + 63) // 64 + 1  # +1: padding word for rank1(length)
+
+
+def sizes(length: int) -> tuple[int, int]:
+    """(bits_bytes, directory_bytes) a BitVector of ``length`` bits takes, without building it."""
+    nwords = _words(length)
+    return nwords * 8, (nwords // SUPER_WORDS + 1) * 8 + nwords * 2
+
+
 class BitVector:
     """A read-only bitvector of ``length`` bits with rank1. Space: length bits + 25.1 %."""
 
     def __init__(self, length: int, positions: np.ndarray):
         self.length = int(length)
-        nwords = (self.length + 63) // 64 + 1  # +1: padding word for rank1(length)
+        nwords = _words(self.length)
         words = np.zeros(nwords, dtype=np.uint64)
         pos = np.ascontiguousarray(positions, dtype=np.int64)
         if pos.size:

@@ -21,6 +21,7 @@ from numba import prange
 
 from .._numba import bit_length64, helper, inline, kernel, parallel_kernel
 from ..bitvector import BitVector, bit_rank, get_bit, rank1
+from ..bitvector import sizes as bitvector_sizes
 from ..dda import inside, leave_empty, start_ray
 from ..errors import StructureError
 from ..morton import sorted_levels, tree_depth
@@ -156,9 +157,9 @@ class K3Tree(Structure):
         kbits = 1 if k == 2 else 2
         counts = grid.node_counts(kbits)
         group = 1 << (3 * kbits)
-        t_bits = sum(counts[:-2]) * group
-        l_bits = counts[-2] * group
-        return int((t_bits + l_bits) / 8 * 1.1) + len(grid) * 12 + 64
+        t_bits, t_dir = bitvector_sizes(sum(counts[:-2]) * group)
+        l_bits, l_dir = bitvector_sizes(counts[-2] * group)
+        return t_bits + t_dir + l_bits + l_dir + len(grid) * 12  # what nbytes will count
 
     @property
     def normals(self):
