@@ -119,11 +119,17 @@ def _axis_after_exit(o, d, inv, i, s, tb, tx, inclusive, n):
 def _first_exit(tbx, tby, tbz, dx, dy, dz):
     """(time, axis, inclusive) of the first of three boundary crossings.
 
-    The axis is the face crossed (x wins ties, then z, then y); ``inclusive`` says the
-    cell *at* that time is a new one, i.e. a positive-direction axis leaves now.
+    ``inclusive`` says the cell *at* that time is a new one, i.e. a positive-direction
+    axis leaves now. The axis is the face the next cell is entered through (x wins ties,
+    then z, then y): when inclusive only the positive axes have moved into the cell at
+    that time (a tied negative axis is leaving it at that instant, not entering it), else
+    the tied axes are all negative.
     """
     tx = min(tbx, tby, tbz)
     inclusive = (tbx == tx and dx > 0.0) or (tby == tx and dy > 0.0) or (tbz == tx and dz > 0.0)
+    if inclusive:
+        return tx, _tied_axis(tbx if dx > 0.0 else INF, tby if dy > 0.0 else INF,
+                              tbz if dz > 0.0 else INF, tx), inclusive
     return tx, _tied_axis(tbx, tby, tbz, tx), inclusive
 
 
@@ -155,7 +161,22 @@ def exit_node(ox, oy, oz, dx, dy, dz, vx, vy, vz, ix, iy, iz, s, n):
     nx = _axis_after_exit(ox, dx, vx, ix, s, tbx, tx, inclusive, n)
     ny = _axis_after_exit(oy, dy, vy, iy, s, tby, tx, inclusive, n)
     nz = _axis_after_exit(oz, dz, vz, iz, s, tbz, tx, inclusive, n)
+    if s > 1:
+        # an axis that is not the node's boundary may cross a cell plane at the same time
+        # (the ray leaves the node through an edge or corner of the cells inside it): the
+        # face is the landing cell's, as the unit DDA would report it
+        face = _tied_axis(_entry_time(ox, dx, vx, nx, inclusive), _entry_time(oy, dy, vy, ny, inclusive),
+                          _entry_time(oz, dz, vz, nz, inclusive), tx)
     return tx, nx, ny, nz, face
+
+
+@inline
+def _entry_time(o, d, inv, i, inclusive):
+    """Time the ray crosses into cell i on this axis, if that crossing can be the entry of
+    a cell the ray is in *at* it (inclusive: d > 0) or just after it (d < 0); else inf."""
+    if inclusive:
+        return (i - o) * inv if d > 0.0 else INF
+    return (i + 1 - o) * inv if d < 0.0 else INF
 
 
 @inline
@@ -232,11 +253,9 @@ def enter_grid(ox, oy, oz, dx, dy, dz, vx, vy, vz, n, exclusive):
     if not (okx and oky and okz):
         return False, INF, -1, -1, -1, -1
     t = max(tx, ty, tz, 0.0)
-    face = -1
-    if (ox < 0.0 or ox >= n) or (oy < 0.0 or oy >= n) or (oz < 0.0 or oz >= n):
-        face = _tied_axis(tx, ty, tz, t)
     # entering through the top plane n of an axis puts the ray inside only just after t
     inclusive = not ((negx and tx == t) or (negy and ty == t) or (negz and tz == t))
+    at_t = inclusive
     if exclusive and t == 0.0:
         inclusive = False
     ix = _start_index(ox, dx, vx, t, n, inclusive)
@@ -244,6 +263,13 @@ def enter_grid(ox, oy, oz, dx, dy, dz, vx, vy, vz, n, exclusive):
     iz = _start_index(oz, dz, vz, t, n, inclusive)
     if ix < 0 or ix >= n or iy < 0 or iy >= n or iz < 0 or iz >= n:
         return False, INF, -1, -1, -1, -1
+    face = -1
+    if (ox < 0.0 or ox >= n) or (oy < 0.0 or oy >= n) or (oz < 0.0 or oz >= n):
+        # the face entered through: a plane crossed into the first cell at t (the grid's,
+        # or a cell plane of an axis already inside crossed at the same time), of an axis
+        # moving up when the ray is in the cell at t, down when it is in it only after t
+        face = _tied_axis(_entry_time(ox, dx, vx, ix, at_t), _entry_time(oy, dy, vy, iy, at_t),
+                          _entry_time(oz, dz, vz, iz, at_t), t)
     return True, t, ix, iy, iz, face
 
 
