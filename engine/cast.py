@@ -46,7 +46,8 @@ def _as_rays(a, what: str) -> np.ndarray:
 @kernel
 def _first_bad_ray(o, d):
     """(index, reason) of the first bad ray: 1 non-finite origin, 2 non-finite direction,
-    3 all-zero direction; (-1, 0) when every ray is fine. One pass, no temporaries."""
+    3 all-zero direction, 4 every component subnormal; (-1, 0) when every ray is fine.
+    One pass, no temporaries."""
     shared = o.shape[0] == 1
     for r in range(d.shape[0]):
         q = 0 if shared else r
@@ -57,11 +58,16 @@ def _first_bad_ray(o, d):
             return r, 2
         if dx == 0.0 and dy == 0.0 and dz == 0.0:
             return r, 3
+        if max(abs(dx), abs(dy), abs(dz)) < _TINY:
+            return r, 4
     return -1, 0
 
 
+# below the smallest normal double the power-of-two scale of engine.dda would overflow
+_TINY = 2.0 ** -1022
 _BAD_RAY = {1: "a NaN or infinite origin", 2: "a NaN or infinite direction",
-            3: "an all-zero direction"}
+            3: "an all-zero direction",
+            4: "a direction too small to trace (no component of magnitude 2**-1022 or more)"}
 
 
 def check_rays(origins, directions) -> tuple[np.ndarray, np.ndarray]:
@@ -154,7 +160,8 @@ def cast(s: Structure, origins, directions) -> Hits:
 
     ``t`` is in units of the given direction (which need not be unit length); t = 0 when
     the origin lies in an occupied cell. Every structure returns the same t and voxel.
-    Raises :class:`RayError` naming the first ray with a zero, NaN or infinite component.
+    Raises :class:`RayError` naming the first ray with a NaN or infinite component or a
+    direction that is zero (or so small that every component is subnormal).
     """
     org, dirs = grid_rays(s, origins, directions)
     return cast_grid_rays(s, org, dirs)
