@@ -50,7 +50,8 @@ def cast_chunks(trace, data, uses_stack, n, org, dirs, exclusive, tmax,
     per-ray traversal and returns (t, x, y, z, attribute, jumps, face). Inlined into each
     structure's own ``parallel_kernel`` so that kernel's signature is arrays and scalars
     only (cacheable), while the loop is written once. ``org`` may be one (1, 3) origin
-    shared by all rays (a camera's), ``tmax`` one value or one per ray.
+    shared by all rays (a camera's), ``tmax`` one value or one per ray. A hit whose time
+    overflows to inf (a tiny direction from far away) is written as the miss it looks like.
     """
     per_ray = tmax.shape[0] > 1
     shared_origin = org.shape[0] == 1
@@ -63,6 +64,8 @@ def cast_chunks(trace, data, uses_stack, n, org, dirs, exclusive, tmax,
             q = 0 if shared_origin else r
             t, x, y, z, a, j, f = trace(data, n, org[q, 0], org[q, 1], org[q, 2],
                                         dirs[r, 0], dirs[r, 1], dirs[r, 2], exclusive, tm, stack)
+            if t == np.inf:  # a hit too far for a double (tiny direction, far origin) is a miss
+                x = -1; y = -1; z = -1; a = -1; f = -1
             out_t[r] = t
             out_v[r, 0] = x; out_v[r, 1] = y; out_v[r, 2] = z
             out_j[r] = j; out_a[r] = a; out_f[r] = f
