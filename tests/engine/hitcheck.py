@@ -1,0 +1,75 @@
+"""Comparing a structure's hits with the brute-force reference (tests/engine/voxref.py)."""
+from __future__ import annotations
+
+import numpy as np
+
+import engine
+from voxref import first_hits
+
+
+def grid_with_normals(coords, n, seed=0, origin=(0.0, 0.0, 0.0), voxel_size=1.0):
+    """A grid of these cells with a distinct random unit normal per cell (so a hit's
+    attribute can be checked against the normal of the voxel it names)."""
+    coords = np.asarray(coords, dtype=np.int64).reshape(-1, 3)
+    normals = np.random.default_rng(seed).normal(size=coords.shape)
+    normals /= np.maximum(np.linalg.norm(normals, axis=1), 1e-12)[:, None]
+    return engine.VoxelGrid(coords, n, origin, voxel_size, normals)
+
+
+def random_grid(rng, n, fill):
+    return grid_with_normals(np.argwhere(rng.random((n, n, n)) < fill), n, int(rng.integers(2**31)))
+
+
+def reference(grid, origins, directions, **kw):
+    """(t, voxel, face) per ray by brute force over the grid's cells (rays in grid space)."""
+    return first_hits(grid.coords, origins, directions, n=grid.resolution, **kw)
+
+
+def cast(s, origins, directions, exclusive=False, tmax=None, world=False):
+    """Hits of grid-space rays: engine.cast_grid, or engine.cast when ``world`` (the grid
+    then has origin 0 and voxel size 1, so world and grid space are the same)."""
+    o = np.ascontiguousarray(origins, dtype=np.float64).reshape(-1, 3)
+    d = np.ascontiguousarray(directions, dtype=np.float64).reshape(-1, 3)
+    if world:
+        assert not exclusive and tmax is None
+        return engine.cast(s, o, d)
+    return engine.cast_grid(s, o, d, exclusive=exclusive, tmax=tmax)
+
+
+def assert_hits_equal(s, hits, ref, origins, directions, what=""):
+    """Every ray's t, voxel and entry face are the reference's, bit for bit; misses are
+    (inf, -1, -1, -1); a hit's attribute names the normal of the voxel it hit."""
+    ref_t, ref_v, ref_f = ref
+    o = np.broadcast_to(np.asarray(origins, dtype=np.float64).reshape(-1, 3), (len(ref_t), 3))
+    d = np.asarray(directions, dtype=np.float64).reshape(-1, 3)
+    assert len(hits) == len(ref_t)
+    bad = np.flatnonzero((hits.t != ref_t) | np.any(hits.voxel != ref_v, axis=1) | (hits.face != ref_f))
+    if bad.size:
+        i = bad[0]
+        raise AssertionError(
+            f"{what} {s.kind} ({bad.size} of {len(ref_t)} rays wrong): ray {i} o={o[i].tolist()} "
+            f"d={d[i].tolist()} got t={hits.t[i]!r} v={hits.voxel[i].tolist()} face={hits.face[i]} "
+            f"want t={ref_t[i]!r} v={ref_v[i].tolist()} face={ref_f[i]}")
+    miss = ~np.isfinite(hits.t)
+    assert np.all(hits.voxel[miss] == -1) and np.all(hits.attribute[miss] == -1)
+    assert np.all(hits.t[~miss] >= 0)
+    if (~miss).any():
+        grid = s.grid
+        n = grid.resolution
+        v = hits.voxel[~miss].astype(np.int64)
+        at = np.searchsorted(grid.keys(), (v[:, 0] * n + v[:, 1]) * n + v[:, 2])
+        np.testing.assert_array_equal(s.normals[hits.attribute[~miss]], grid.normals[at],
+                                      err_msg=f"{what} {s.kind}: a hit's attribute names another voxel")
+
+
+def check(variant, grid, origins, directions, ref=None, exclusive=False, tmax=None, what=""):
+    """Build ``variant`` over ``grid`` and compare its hits with the reference (computed
+    here unless given). Without exclusive and tmax the rays go through engine.cast."""
+    if ref is None:
+        kw = {"exclusive": exclusive, **({} if tmax is None else {"tmax": tmax})}
+        ref = reference(grid, origins, directions, **kw)
+    s = variant.build(grid)
+    plain = not exclusive and tmax is None and grid.voxel_size == 1.0 and not grid.origin.any()
+    h = cast(s, origins, directions, exclusive, tmax, world=plain)
+    assert_hits_equal(s, h, ref, origins, directions, what)
+    return s, h
