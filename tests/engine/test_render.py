@@ -1,10 +1,23 @@
-"""Cameras and frames: every structure renders the same pixels."""
+"""Cameras and frames: every structure's whole frames against the brute-force reference.
+
+Frames are checked pixel by pixel on grids placed away from the world's origin with a
+voxel size that is not 1 (or a power of two), so the world-to-grid mapping and the exact
+DDA of ``engine.dda``, which every structure shares, are both under test: the reference
+(tests/engine/voxref.py) traverses nothing.
+"""
+import functools
+import pathlib
+
 import numpy as np
 import pytest
 
 import engine
+from hitcheck import assert_hits_equal, grid_with_normals
+from voxref import first_hits, first_hits_bricked
 
-KINDS = [("array", {}), ("octree", {}), ("k3tree", {"k": 2}), ("k3tree", {"k": 4})]
+ROOT = pathlib.Path(__file__).resolve().parents[2]
+ORIGIN = np.array([-3.25, 1.5, 0.125])
+SIZE = 0.37
 
 
 def test_camera_rays_row_major_unit():
@@ -38,34 +51,82 @@ def test_camera_errors(kwargs, msg):
         engine.Camera(**kwargs)
 
 
-@pytest.mark.parametrize("name,n", [("models/bunny.stl", 64), ("models/teapot.stl", 128),
-                                    ("tests/data/Spider_binary.stl", 64), ("models/menger.stl", 64)])
-def test_structures_give_identical_frames(name, n):
-    root = __import__("pathlib").Path(__file__).parents[2]
-    mesh = engine.load_mesh(root / name)
-    grid = engine.voxelize(mesh, n)
-    cam = engine.Camera.framing(mesh.bounds, 96, 72)
+# -- whole frames against the reference -----------------------------------------------------
+
+def placed(coords, normals, n):
+    """The cells as a grid at ORIGIN with voxel size SIZE."""
+    return engine.VoxelGrid(coords, n, ORIGIN, SIZE, normals, _sorted=True)
+
+
+def world_box(grid):
+    return np.array([grid.origin, grid.origin + grid.voxel_size * grid.resolution])
+
+
+@functools.cache
+def frame_scene(name):
+    """(grid, camera, reference of engine.cast's rays, reference of render's rays)."""
+    if name == "sparse, camera inside the grid":
+        rng = np.random.default_rng(21)
+        n = 32
+        grid = grid_with_normals(rng.integers(0, n, (600, 3)), n, 21, ORIGIN, SIZE)
+        eye = ORIGIN + SIZE * np.array([13.3, 17.1, 15.6])
+        cam = engine.Camera(eye, eye + (1.0, -0.4, 0.7), width=48, height=36, fov=75)
+    else:
+        path, n = {"teapot": ("models/teapot.stl", 64), "spider": ("tests/data/Spider_binary.stl", 32)}[name]
+        g = engine.voxelize(engine.load_mesh(ROOT / path), n)
+        grid = placed(g.coords, g.normals, n)
+        lo, hi = grid.coords.min(axis=0), grid.coords.max(axis=0) + 1
+        cam = engine.Camera.framing(ORIGIN + SIZE * np.array([lo, hi]), 64, 48)
     o, d = cam.rays()
-    frames = []
-    for kind, opts in KINDS:
-        s = engine.build(grid, kind, **opts)
-        f = engine.render(s, cam, "depth")
-        h = engine.cast(s, o, d)
-        np.testing.assert_array_equal(f.depth.reshape(-1), h.t.astype(np.float32))
-        frames.append((f, engine.render(s, cam, "shaded"), engine.render(s, cam, "normals")))
-    base = frames[0]
-    assert np.isfinite(base[0].depth).mean() > 0.1
-    for f in frames[1:]:
-        np.testing.assert_array_equal(f[0].depth, base[0].depth)
-        np.testing.assert_array_equal(f[0].rgb, base[0].rgb)
-        np.testing.assert_array_equal(f[1].rgb, base[1].rgb)
-        np.testing.assert_array_equal(f[2].rgb, base[2].rgb)
+    # engine.cast maps world rays to the grid: (o - origin) / size and d / size (same t)
+    ref_cast = first_hits_bricked(grid.coords, (o - grid.origin) / grid.voxel_size, d / grid.voxel_size,
+                                  n=grid.resolution)
+    # render casts the camera's unit directions scaled to the grid from one shared origin
+    eye = ((cam.eye - grid.origin) / grid.voxel_size)[None]
+    dirs = cam.directions(1.0 / grid.voxel_size)
+    ref_render = first_hits_bricked(grid.coords, eye, dirs, n=grid.resolution)
+    return grid, cam, ref_cast, ref_render, dirs
 
 
-def test_modes_and_stats():
-    grid = engine.VoxelGrid.from_coords(np.argwhere(np.ones((4, 4, 4))), 8)
-    s = engine.build(grid, "k3tree")
+@pytest.mark.parametrize("name", ["teapot", "spider", "sparse, camera inside the grid"])
+def test_frames_match_the_reference_pixel_by_pixel(variant, name):
+    grid, cam, ref_cast, ref_render, dirs = frame_scene(name)
+    s = variant.build(grid)
+    o, d = cam.rays()
+    assert_hits_equal(s, engine.cast(s, o, d), ref_cast, o, d, f"{name}, engine.cast:")
+    f = engine.render(s, cam, "depth")
+    want = ref_render[0].astype(np.float32).reshape(cam.height, cam.width)
+    bad = np.argwhere(f.depth != want)
+    assert bad.size == 0, f"{name}: {len(bad)} depth pixels differ, e.g. {bad[0]}"
+    hit = np.isfinite(ref_render[0])
+    assert 0.05 < hit.mean() < 0.95  # the frame shows both the scene and the background
+    # normals mode: each hit pixel shows its voxel's stored normal turned towards the eye
+    # (or, where that normal vanished, the normal of the face the reference entered)
+    f = engine.render(s, cam, "normals")
+    v = ref_render[1][hit]
+    at = np.searchsorted(grid.keys(), (v[:, 0] * grid.resolution + v[:, 1]) * grid.resolution + v[:, 2])
+    nrm = grid.normals[at].astype(np.float64)
+    flat = ~nrm.any(axis=1)
+    face = ref_render[2][hit]
+    rows = np.flatnonzero(flat)
+    nrm[rows, face[rows]] = -np.sign(dirs[hit][rows, face[rows]])
+    nrm[np.einsum("ij,ij->i", nrm, dirs[hit]) > 0] *= -1
+    want = np.round((nrm * 0.5 + 0.5) * 255)
+    got = f.rgb.reshape(-1, 3)[hit].astype(np.float64)
+    assert np.abs(got - want).max() <= 1, name  # float32 normals, rounding at .5
+    assert (f.rgb.reshape(-1, 3)[~hit] == 255).all()
+
+
+def test_modes_and_stats(variant):
+    n = 8
+    grid = engine.VoxelGrid.from_coords(np.argwhere(np.ones((4, 4, 4))), n)
+    s = variant.build(grid)
     cam = engine.Camera((4, 4, 20), (4, 4, 0), width=32, height=24)
+    o, d = cam.rays()
+    ref_t, _, _ = first_hits(grid.coords, o, d, n=n)
+    # a ray takes steps iff it enters the grid: the grid as one cell of a 1^3 grid
+    enters = np.isfinite(first_hits([[0, 0, 0]], o / n, d, n=1)[0])
+    assert 0 < np.isfinite(ref_t).sum() < enters.sum() < len(o)
     for mode in engine.MODES:
         f = engine.render(s, cam, mode)
         assert f.rgb.shape == (24, 32, 3) and f.rgb.dtype == np.uint8
@@ -74,23 +135,23 @@ def test_modes_and_stats():
         st = f.stats
         for key in ["rays", "aabb_rays", "hit_rays", "jumps_mean", "jumps_max", "seconds", "effects"]:
             assert key in st
-        assert st["rays"]["primary"] == 32 * 24
-        assert st["hit_rays"] == np.isfinite(f.depth).sum() > 0
-        assert st["aabb_rays"] >= st["hit_rays"]
-        assert st["jumps_max"] == f.jumps.max()
-        miss = ~np.isfinite(f.depth)
-        assert miss.any()
+        assert st["rays"]["primary"] == 32 * 24 and st["structure"] == variant.kind
+        assert st["hit_rays"] == np.isfinite(ref_t).sum()
+        assert st["aabb_rays"] == enters.sum()
+        np.testing.assert_array_equal(f.jumps.reshape(-1) > 0, enters)
+        miss = ~np.isfinite(ref_t)
         if mode != "jumps":
-            assert (f.rgb[miss] == 255).all()
+            assert (f.rgb.reshape(-1, 3)[miss] == 255).all()
+            assert (f.rgb.reshape(-1, 3)[~miss] != 255).any(axis=1).all()
     png = f.to_png()
     assert png[:8] == b"\x89PNG\r\n\x1a\n"
     with pytest.raises(ValueError, match="mode"):
         engine.render(s, cam, "xray")
 
 
-def test_camera_inside_an_occupied_voxel():
+def test_camera_inside_an_occupied_voxel(variant):
     grid = engine.VoxelGrid.from_coords(np.argwhere(np.ones((4, 4, 4))), 4)
-    s = engine.build(grid, "octree")
+    s = variant.build(grid)
     cam = engine.Camera((2.5, 2.5, 2.5), (0, 0, 0), width=8, height=6)
     f = engine.render(s, cam, "shaded")
     assert (f.depth == 0).all()
