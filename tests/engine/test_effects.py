@@ -1,11 +1,13 @@
-"""Scenes and effects: exact shadows, AO, fog, and zero cost when an effect is off."""
+"""Scenes and effects: exact shadows (directional and point lights), AO, fog, and zero cost
+when an effect is off. Shadows are checked pixel by pixel against the brute-force
+reference, for every registered structure."""
+import functools
+
 import numpy as np
 import pytest
 
 import engine
-from voxref import first_hit
-
-TREES = [("octree", {}), ("k3tree", {"k": 2}), ("k3tree", {"k": 4}), ("array", {})]
+from voxref import first_hits_bricked
 
 
 def floor_and_cube(n=16):
@@ -15,71 +17,132 @@ def floor_and_cube(n=16):
     return engine.VoxelGrid.from_coords(np.argwhere(occ), n)
 
 
-def test_vertical_light_shadow_is_the_cube_footprint():
+def test_vertical_light_shadow_is_the_cube_footprint(variant):
     grid = floor_and_cube()
     cam = engine.Camera((8.2, 30.0, 25.0), (8.0, 0.0, 8.0), width=120, height=90, fov=50)
     scene = engine.Scene(lights=(engine.Light(direction=(0, -1, 0), shadows=True),), ambient=0.0,
                          smooth_normals=False, color=(200, 200, 200))
     o, d = cam.rays()
-    for kind, opts in TREES:
-        s = engine.build(grid, kind, **opts)
-        f = engine.render(s, cam, "shaded", scene)
-        h = engine.cast(s, o, d)
-        floor_top = (h.voxel[:, 1] == 0) & (h.face == 1)
-        assert floor_top.sum() > 1000
-        vx, vz = h.voxel[floor_top, 0], h.voxel[floor_top, 2]
-        under = (vx >= 4) & (vx < 8) & (vz >= 4) & (vz < 8)
-        lum = f.rgb.reshape(-1, 3)[floor_top, 0]
-        assert under.any() and (~under).any()
-        assert (lum[under] == 0).all(), kind
-        assert (lum[~under] == 200).all(), kind
-        assert f.stats["rays"]["shadow"] > 0 and "shadows" in f.stats["effects"]
+    s = variant.build(grid)
+    f = engine.render(s, cam, "shaded", scene)
+    h = engine.cast(s, o, d)
+    floor_top = (h.voxel[:, 1] == 0) & (h.face == 1)
+    assert floor_top.sum() > 1000
+    vx, vz = h.voxel[floor_top, 0], h.voxel[floor_top, 2]
+    under = (vx >= 4) & (vx < 8) & (vz >= 4) & (vz < 8)
+    lum = f.rgb.reshape(-1, 3)[floor_top, 0]
+    assert under.any() and (~under).any()
+    assert (lum[under] == 0).all()
+    assert (lum[~under] == 200).all()
+    assert f.stats["rays"]["shadow"] > 0 and "shadows" in f.stats["effects"]
 
 
-@pytest.mark.parametrize("seed", [0, 1, 2])
-def test_shadow_rays_match_brute_force(seed):
+def expected_shading(grid, cam, light, ref):
+    """(luminance, lambert, blocked, blocked_without_tmax) per pixel of a shaded frame with one
+    light with shadows, ambient 0, white, flat normals, from the reference alone.
+
+    ``ref`` are the reference's primary hits of render's rays. A hit's normal is that of the
+    face it entered, towards the eye; the shadow ray leaves from the hit point with the
+    face's coordinate set to the face's plane, just after it (exclusive), towards the light:
+    a direction (unbounded), or the light's position (tmax = 1 along the vector to it).
+    """
+    t, v, face = ref
+    eye = ((cam.eye - grid.origin) / grid.voxel_size)[None]
+    dirs = cam.directions(1.0 / grid.voxel_size)
+    m = len(t)
+    lum = np.zeros(m)
+    lam = np.zeros(m)
+    blocked = np.zeros(m, bool)
+    blocked_far = np.zeros(m, bool)
+    rows = np.flatnonzero(np.isfinite(t) & (face >= 0))
+    assert len(rows) == np.isfinite(t).sum()  # the camera is outside every voxel
+    a = face[rows]
+    p = eye + t[rows, None] * dirs[rows]
+    p[np.arange(len(rows)), a] = v[rows, a] + (dirs[rows, a] < 0)
+    normal = np.zeros((len(rows), 3))
+    normal[np.arange(len(rows)), a] = -np.sign(dirs[rows, a])
+    if light.position is not None:
+        to_light = (np.asarray(light.position) - grid.origin) / grid.voxel_size - p
+        tmax = 1.0
+    else:
+        to_light = np.broadcast_to(-np.asarray(light.direction) / np.linalg.norm(light.direction), p.shape)
+        tmax = np.inf
+    unit = to_light / np.linalg.norm(to_light, axis=1)[:, None]
+    lam[rows] = np.clip(np.einsum("ij,ij->i", normal, unit), 0.0, None) * light.intensity
+    lit = lam[rows] > 0
+    r = rows[lit]
+    blocked[r] = np.isfinite(first_hits_bricked(grid.coords, p[lit], to_light[lit], exclusive=True,
+                                                tmax=tmax)[0])
+    blocked_far[r] = np.isfinite(first_hits_bricked(grid.coords, p[lit], to_light[lit], exclusive=True)[0])
+    lum = np.where(blocked, 0.0, np.round(255 * np.clip(lam, 0.0, 1.0)))
+    return lum, lam, blocked, blocked_far
+
+
+def assert_shading(f, exp, what):
+    lum, lam, blocked, _ = exp
+    got = f.rgb.reshape(-1, 3)[:, 0].astype(np.float64)
+    hit = np.isfinite(f.depth.reshape(-1))
+    assert (got[hit & blocked] == 0).all(), f"{what}: a shadowed pixel is lit"
+    assert (got[hit & (lam == 0)] == 0).all(), f"{what}: a pixel facing away from the light is lit"
+    bad = np.flatnonzero(hit & ~blocked & (np.abs(got - lum) > 1))
+    assert bad.size == 0, f"{what}: pixel {bad[0]} got {got[bad[0]]}, want {lum[bad[0]]} (lit)"
+
+
+@functools.cache
+def directional_scene(seed):
     rng = np.random.default_rng(seed)
     n = 8
     grid = engine.VoxelGrid.from_coords(np.argwhere(rng.random((n, n, n)) < 0.12), n)
     toward = rng.normal(size=3)
     toward /= np.linalg.norm(toward)
-    scene = engine.Scene(lights=(engine.Light(direction=tuple(-toward), shadows=True),),
-                         ambient=0.0, smooth_normals=False, color=(255, 255, 255))
+    light = engine.Light(direction=tuple(-toward), shadows=True)
     cam = engine.Camera((-6.0, 12.0, 17.0), (4.0, 4.0, 4.0), width=80, height=60)
-    o, d = cam.rays()
-    s = engine.build(grid, "k3tree")
-    f = engine.render(s, cam, "shaded", scene)
-    h = engine.cast(s, o, d)
-    lum = f.rgb.reshape(-1, 3)[:, 0]
-    checked = 0
-    for i in np.flatnonzero(np.isfinite(h.t)):
-        a = h.face[i]
-        if a < 0:
-            continue
-        normal = np.zeros(3)
-        normal[a] = -np.sign(d[i, a])
-        lam = max(0.0, float(normal @ toward))
-        p = o[i] + h.t[i] * d[i]
-        p[a] = h.voxel[i, a] + (d[i, a] < 0)
-        if lam > 0:
-            t_block, _ = first_hit(grid.coords, p, toward, exclusive=True)
-            expect = 0 if np.isfinite(t_block) else int(np.clip(np.round(255 * lam), 0, 255))
-            checked += 1
-        else:
-            expect = 0
-        assert lum[i] == expect, (i, lum[i], expect)
-    assert checked > 50
+    ref = first_hits_bricked(grid.coords, ((cam.eye - grid.origin) / grid.voxel_size)[None],
+                             cam.directions(1.0 / grid.voxel_size), n=n)
+    return grid, light, cam, expected_shading(grid, cam, light, ref)
 
 
-def test_point_light_below_the_floor_lights_nothing_on_top():
-    grid = floor_and_cube()
-    cam = engine.Camera((8.2, 30.0, 25.0), (8.0, 0.0, 8.0), width=60, height=45)
-    lights = (engine.Light(position=(8.0, -5.0, 8.0), shadows=True),)
-    s = engine.build(grid, "octree")
-    f = engine.render(s, cam, "shaded", engine.Scene(lights=lights, ambient=0.0))
-    h = engine.cast(s, *cam.rays())
-    top = (h.voxel[:, 1] == 0) & (h.face == 1)
-    assert (f.rgb.reshape(-1, 3)[top] == 0).all()
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_directional_shadows_match_brute_force(variant, seed):
+    grid, light, cam, exp = directional_scene(seed)
+    scene = engine.Scene(lights=(light,), ambient=0.0, smooth_normals=False, color=(255, 255, 255))
+    f = engine.render(variant.build(grid), cam, "shaded", scene)
+    assert_shading(f, exp, f"seed {seed}")
+    assert (exp[1] > 0).sum() > 50 and exp[2].sum() > 10
+
+
+@functools.cache
+def point_light_scene():
+    """A floor, a block between it and a point light, and a ceiling beyond the light, on a
+    grid away from the world's origin with voxel size 0.37."""
+    n = 32
+    occ = np.zeros((n, n, n), bool)
+    occ[:, 0, :] = True              # the floor, its top face at y = 1
+    occ[12:16, 4:6, 12:16] = True    # a block below the light: it shadows the floor
+    occ[2:30, 13, 2:30] = True       # a ceiling above the light: beyond it, it shadows nothing
+    origin, size = np.array([-3.25, 1.5, 0.125]), 0.37
+    grid = engine.VoxelGrid(np.argwhere(occ), n, origin, size)
+    light = engine.Light(position=tuple(origin + size * np.array([14.3, 9.2, 14.7])), shadows=True)
+    cam = engine.Camera(origin + size * np.array([16.2, 10.1, 36.3]), origin + size * np.array([15.1, 0.0, 14.2]),
+                        width=96, height=72, fov=80)
+    ref = first_hits_bricked(grid.coords, ((cam.eye - grid.origin) / grid.voxel_size)[None],
+                             cam.directions(1.0 / grid.voxel_size), n=n)
+    return grid, light, cam, ref, expected_shading(grid, cam, light, ref)
+
+
+def test_point_light_shadows_stop_at_the_light(variant):
+    grid, light, cam, ref, exp = point_light_scene()
+    scene = engine.Scene(lights=(light,), ambient=0.0, smooth_normals=False, color=(255, 255, 255))
+    f = engine.render(variant.build(grid), cam, "shaded", scene)
+    np.testing.assert_array_equal(f.depth.reshape(-1), ref[0].astype(np.float32))
+    assert_shading(f, exp, "point light")
+    lum, lam, blocked, blocked_far = exp
+    floor = np.isfinite(ref[0]) & (ref[1][:, 1] == 0) & (ref[2] == 1)
+    # the block casts a shadow on the floor; the ceiling, beyond the light, casts none
+    assert (floor & blocked).sum() > 40
+    assert (floor & blocked_far & ~blocked).sum() > 500
+    assert (f.rgb.reshape(-1, 3)[floor & ~blocked, 0] > 0).all()
+    assert f.stats["rays"]["shadow"] > 0
 
 
 def test_effects_that_are_off_cost_no_rays_in_any_mode():
