@@ -1,11 +1,41 @@
-"""Structures: membership, rank, stats, and the memory accounting."""
+"""Structures: the registry, membership, rank, node counts, stats and memory accounting.
+
+Counts and sizes are checked against computations that share nothing with the builds:
+nodes are Python sets of ``coords // side``, sizes are the sums of the arrays a structure
+holds, found by walking its attributes.
+"""
+import functools
+import pathlib
+
 import numpy as np
 import pytest
 
 import engine
 from engine.bitvector import BitVector, rank_all
+from engine.structures.base import unregister
+from toy_structure import SortedKeys
 
-KINDS = [("array", {}), ("octree", {}), ("k3tree", {"k": 2}), ("k3tree", {"k": 4})]
+MODELS = pathlib.Path(__file__).resolve().parents[2] / "models"
+BUILTIN = ["array", "octree", "k3tree", "k3tree-k4"]
+
+
+def test_registry_lists_every_structure_and_the_toy():
+    names = [v.name for v in engine.variants()]
+    assert names[:4] == BUILTIN and "toy" in names
+    assert engine.variant("k3tree-k4").options == {"k": 4} and engine.KINDS["toy"] is SortedKeys
+    grid = engine.VoxelGrid.from_coords([[1, 2, 3]], 4)
+    assert isinstance(engine.build(grid, "toy"), SortedKeys)
+    unregister("toy")
+    try:
+        assert "toy" not in [v.name for v in engine.variants()] and "toy" not in engine.KINDS
+        with pytest.raises(engine.StructureError, match="unknown structure"):
+            engine.build(grid, "toy")
+    finally:
+        engine.register(SortedKeys)
+    with pytest.raises(engine.StructureError, match="registered already"):
+        engine.register(type("Other", (SortedKeys,), {}))  # same kind, another class
+    with pytest.raises(engine.StructureError, match="Structure subclass"):
+        engine.register(dict)
 
 
 @pytest.mark.parametrize("length", [0, 1, 63, 64, 65, 255, 256, 257, 2047, 2048, 2049, 70001])
@@ -23,53 +53,155 @@ def test_rank_at_every_position(length, density):
 
 
 @pytest.mark.parametrize("n", [1, 2, 4, 8, 16, 32])
-@pytest.mark.parametrize("kind,opts", KINDS)
-def test_contains_matches_coordinate_set(n, kind, opts):
+def test_contains_matches_coordinate_set(variant, n):
     rng = np.random.default_rng(n)
     occ = rng.random((n, n, n)) < 0.1
     grid = engine.VoxelGrid.from_coords(np.argwhere(occ), n)
-    s = engine.build(grid, kind, **opts)
+    s = variant.build(grid)
     every = np.argwhere(np.ones((n, n, n), bool))
     np.testing.assert_array_equal(s.contains(every), occ.reshape(-1))
     assert not s.contains([[-1, 0, 0], [n, 0, 0], [0, 0, 10 * n]]).any()
 
 
-def test_octree_and_k3tree_describe_the_same_tree():
+# -- node counts against brute force ---------------------------------------------------------
+
+def brute_force_levels(coords, n, k):
+    """Non-empty nodes per level of a k-ary tree over the n^3 grid, root first, voxels last:
+    the number of distinct ``coords // side`` for side = k^depth ... k, 1 (the root counts
+    even in an empty grid)."""
+    depth = 1
+    while k ** depth < n:
+        depth += 1
+    levels = [len({tuple(c) for c in (np.asarray(coords, np.int64) // k ** (depth - d)).tolist()})
+              for d in range(depth + 1)]
+    levels[0] = 1
+    return levels
+
+
+@functools.cache
+def count_grids():
     rng = np.random.default_rng(1)
-    for n in [2, 8, 64]:
-        grid = engine.VoxelGrid.from_coords(rng.integers(0, n, (500, 3)), n)
-        o = engine.build(grid, "octree").stats()
-        k = engine.build(grid, "k3tree").stats()
-        assert o["internal_nodes"] == k["internal_nodes"]
-        assert o["levels"] == k["levels"]
+    grids = [engine.VoxelGrid.from_coords(np.zeros((0, 3), int), 8),
+             engine.VoxelGrid.from_coords([[0, 0, 0]], 1)]
+    for n, m in [(2, 5), (8, 500), (64, 500), (128, 3000)]:
+        grids.append(engine.VoxelGrid.from_coords(rng.integers(0, n, (m, 3)), n))
+    mesh = engine.load_mesh(MODELS / "teapot.stl")
+    grids.append(engine.voxelize(mesh, 64))
+    return grids
 
 
-def test_stats_keys_and_exact_memory():
-    mesh = engine.load_mesh(__import__("pathlib").Path(__file__).parents[2] / "models" / "teapot.stl")
-    grid = engine.voxelize(mesh, 64)
-    keys = {"structure", "resolution", "voxels", "memory_bytes", "attribute_bytes", "internal_nodes",
-            "levels", "dimensionality", "dimensionality_mean", "bits_per_voxel", "build_seconds"}
-    for kind, opts in KINDS:
-        s = engine.build(grid, kind, **opts)
-        st = s.stats()
-        assert keys <= set(st), keys - set(st)
-        assert st["voxels"] == len(grid) and st["resolution"] == 64
-        assert st["bits_per_voxel"] == pytest.approx(8 * st["memory_bytes"] / len(grid))
-        assert 1.5 < st["dimensionality_mean"] < 3.0
-        if kind == "array":
-            assert st["memory_bytes"] == 64 ** 3 // 8
-        if kind == "octree":
-            assert st["memory_bytes"] == s.children.nbytes == 32 * st["internal_nodes"]
-        if kind == "k3tree":
-            assert st["memory_bytes"] == s.T.words.nbytes + s.T.super.nbytes + s.T.block.nbytes + s.L.words.nbytes
-            group = opts["k"] ** 3
-            assert s.T.length + s.L.length == group * st["internal_nodes"]
-        assert s.nbytes == st["memory_bytes"] + st["attribute_bytes"]
-        assert engine.estimate_bytes(grid, kind, **opts) >= 0.8 * s.nbytes
+@pytest.mark.parametrize("g", range(7))
+def test_node_and_level_counts_against_brute_force(g):
+    grid = count_grids()[g]
+    n = grid.resolution
+    for k, kbits in [(2, 1), (4, 2)]:
+        assert grid.node_counts(kbits) == brute_force_levels(grid.coords, n, k)
+    levels = brute_force_levels(grid.coords, n, 2)
+    o = engine.build(grid, "octree")
+    st = o.stats()
+    assert st["internal_nodes"] == sum(levels[:-1]) and st["levels"] == len(levels)
+    assert np.count_nonzero(o.children >= 0) == sum(levels[1:])  # one pointer per non-root node
+    for k in (2, 4):
+        levels = brute_force_levels(grid.coords, n, k)
+        t = engine.build(grid, "k3tree", k=k)
+        st = t.stats()
+        assert st["internal_nodes"] == sum(levels[:-1]) and st["levels"] == len(levels)
+        assert t.T.length == k ** 3 * sum(levels[:-2]) and t.L.length == k ** 3 * levels[-2]
+        assert t.T.ones == sum(levels[1:-1]) and t.L.ones == levels[-1] == len(grid)
+    st = engine.build(grid, "array").stats()
+    assert st["internal_nodes"] == 0 and st["levels"] == 1
+
+
+# -- stats and memory accounting --------------------------------------------------------------
+
+def held_arrays(s):
+    """The NumPy buffers a structure holds, found by walking its attributes (the grid it
+    keeps excluded, views counted once through the array they view)."""
+    found = {}
+
+    def visit(x, depth):
+        if isinstance(x, np.ndarray):
+            while isinstance(x.base, np.ndarray):
+                x = x.base
+            found[id(x)] = x
+        elif isinstance(x, engine.VoxelGrid) or depth > 4:
+            return
+        elif isinstance(x, (list, tuple)):
+            for y in x:
+                visit(y, depth + 1)
+        elif isinstance(x, dict):
+            for y in x.values():
+                visit(y, depth + 1)
+        elif hasattr(x, "__dict__") and not isinstance(x, type):
+            for y in vars(x).values():
+                visit(y, depth + 1)
+
+    visit(s, 0)
+    return list(found.values())
+
+
+STAT_KEYS = {"structure", "resolution", "voxels", "memory_bytes", "attribute_bytes", "internal_nodes",
+             "levels", "dimensionality", "dimensionality_mean", "bits_per_voxel", "build_seconds"}
+
+
+@functools.cache
+def teapot_grid():
+    return engine.voxelize(engine.load_mesh(MODELS / "teapot.stl"), 64)
+
+
+def test_stats_and_nbytes_are_the_arrays_held(variant):
+    grid = teapot_grid()
+    s = variant.build(grid)
+    st = s.stats()
+    assert STAT_KEYS <= set(st), STAT_KEYS - set(st)
+    assert st["structure"] == variant.kind and st["voxels"] == len(grid) and st["resolution"] == 64
+    assert st["bits_per_voxel"] == pytest.approx(8 * st["memory_bytes"] / len(grid))
+    assert 1.5 < st["dimensionality_mean"] < 3.0
+    assert st["build_seconds"] > 0
+    assert s.normals.shape == (len(grid), 3) and s.normals.dtype == np.float32
+    assert s.nbytes == st["memory_bytes"] + st["attribute_bytes"]
+    assert s.nbytes == sum(a.nbytes for a in held_arrays(s))
+    assert st["attribute_bytes"] >= s.normals.nbytes
+
+
+def test_memory_is_what_each_layout_documents():
+    """The documented sizes, from brute-force node counts (not from the builds' arrays)."""
+    grid = teapot_grid()
+    n, m = 64, len(grid)
+    assert engine.build(grid, "array").stats()["memory_bytes"] == -(-n ** 3 // 64) * 8
+    internal = sum(brute_force_levels(grid.coords, n, 2)[:-1])
+    assert engine.build(grid, "octree").stats()["memory_bytes"] == 32 * internal  # 8 int32 a node
+    for k in (2, 4):
+        levels = brute_force_levels(grid.coords, n, k)
+        t_bits, l_bits = k ** 3 * sum(levels[:-2]), k ** 3 * levels[-2]
+        st = engine.build(grid, "k3tree", k=k).stats()
+        # T and L, one bit a child, plus the rank directory over T (25.1 %), a padding word each
+        assert (t_bits + l_bits) / 8 + 16 <= st["memory_bytes"] <= 1.251 * t_bits / 8 + l_bits / 8 + 64
+        assert st["attribute_bytes"] >= 12 * m
+
+
+@functools.cache
+def estimate_grids():
+    rng = np.random.default_rng(4)
+    grids = [engine.VoxelGrid.from_coords(np.zeros((0, 3), int), 8),
+             engine.VoxelGrid.from_coords([[3, 1, 2]], 4),
+             engine.VoxelGrid.from_coords(rng.integers(0, 256, (2000, 3)), 256),
+             engine.VoxelGrid.from_coords(np.argwhere(rng.random((32, 32, 32)) < 0.5), 32),
+             teapot_grid()]
+    return grids
+
+
+def test_estimate_bytes_bounds_the_build(variant):
+    """estimate_bytes is what build(max_bytes=) refuses with: never below what the build then
+    takes (nbytes), and not far above it. Measured: every estimate is exact today."""
+    for grid in estimate_grids():
+        est = engine.estimate_bytes(grid, variant.kind, **variant.options)
+        s = variant.build(grid, max_bytes=est)
+        assert s.nbytes <= est <= 1.5 * s.nbytes + 256, (grid, est, s.nbytes)
 
 
 def test_k3tree_much_smaller_than_octree():
-    mesh = engine.load_mesh(__import__("pathlib").Path(__file__).parents[2] / "models" / "bunny.stl")
+    mesh = engine.load_mesh(MODELS / "bunny.stl")
     grid = engine.voxelize(mesh, 128)
     o = engine.build(grid, "octree").stats()["memory_bytes"]
     k = engine.build(grid, "k3tree").stats()["memory_bytes"]
