@@ -1,11 +1,15 @@
 """The voxelizer against a brute-force 13-axis SAT over every cell."""
+import functools
+import tracemalloc
+
 import numpy as np
 import pytest
 from hypothesis import given, strategies as st
 
 import engine
 from engine.voxelize import voxelize_triangles
-from voxref import sat_voxelize
+from hitcheck import assert_hits_equal
+from voxref import first_hits, sat_voxelize
 
 
 def cells(keys, n):
@@ -119,15 +123,58 @@ def test_thin_wall_normals_do_not_cancel():
     np.testing.assert_allclose(norms, 1.0, atol=1e-6)
 
 
-def test_every_power_of_two_and_no_dense_allocation():
-    mesh = engine.load_mesh(__import__("pathlib").Path(__file__).parents[1] / "data" / "Spider_binary.stl")
-    counts = []
-    for n in [2, 4, 8, 16, 32, 64, 128, 256, 512, 1024, 2048, 4096]:
-        grid = engine.voxelize(mesh, n)
-        assert grid.coords.min() >= 0 and grid.coords.max() < n
-        counts.append(len(grid))
-    assert all(b > a for a, b in zip(counts, counts[1:]))
-    assert counts[-1] < 4096 ** 2 * 4  # a surface: O(N^2) cells, not N^3
+# the main diagonal (a zero-area triangle): at resolution n it spans the grid, and the closed
+# cells it meets are exactly those whose coordinates differ by at most 1 (n + 6 (n - 1))
+DIAGONAL = engine.Mesh(np.array([[[0, 0, 0], [1, 1, 1], [1, 1, 1]]], float))
+POWERS = [2 ** e for e in range(13)]  # 1 .. 4096
+
+
+def traced_peak(fn):
+    """(fn(), the peak bytes NumPy and Python allocated while it ran)."""
+    tracemalloc.start()
+    try:
+        out = fn()
+        return out, tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+
+
+@functools.cache
+def diagonal_scene(n):
+    grid, peak = traced_peak(lambda: engine.voxelize(DIAGONAL, n))
+    rng = np.random.default_rng(n)
+    c = grid.coords.astype(np.int64)
+    targets = c[rng.integers(0, len(c), 24)] + rng.uniform(0, 1, (24, 3))
+    o = np.concatenate([[[-1.0, -1.0, -1.0], [n + 1.0] * 3], rng.uniform(-2, n + 2, (24, 3)),
+                        rng.uniform(-2, n + 2, (6, 3))])
+    d = np.concatenate([[[1.0, 1.0, 1.0], [-1.0, -1.0, -1.0]], targets - o[2:26],
+                        np.ones((6, 3)) + rng.choice([0.0, 1e-9, -0.25], (6, 3))])
+    return grid, peak, o, d, first_hits(grid.coords, o, d, n=n)
+
+
+def test_every_power_of_two_and_no_dense_allocation(variant):
+    """At every resolution 1 .. 4096: the voxelizer gives the exact cells of a known shape,
+    ``variant`` builds over them and agrees with the reference on its rays, and neither the
+    voxelizer nor a structure that is not dense by design allocates anything near N^3:
+    the peak of NumPy's allocations (tracemalloc) stays under 512 bytes a voxel + 1 MiB
+    (16 MiB at 4096, where N^3 / 8 is 8 GiB). The dense array is built up to 512 only and
+    shows the measure works: its peak is at least its N^3 / 8 bytes."""
+    for n in POWERS:
+        grid, voxelize_peak, o, d, ref = diagonal_scene(n)
+        c = grid.coords.astype(np.int64)
+        assert len(grid) == n + 6 * (n - 1) and np.all(c.max(axis=1) - c.min(axis=1) <= 1)
+        bound = 512 * len(grid) + 2**20
+        assert voxelize_peak <= bound, (n, voxelize_peak)
+        est = engine.estimate_bytes(grid, variant.kind, **variant.options)
+        dense = n >= 64 and est >= n ** 3 // 8
+        if dense and n > 512:
+            continue
+        s, peak = traced_peak(lambda: variant.build(grid))
+        assert_hits_equal(s, engine.cast_grid(s, o, d), ref, o, d, f"n={n}:")  # grid space
+        if dense:
+            assert peak >= n ** 3 // 8, (n, peak)
+        else:
+            assert peak <= bound, (n, peak, bound)
 
 
 def test_bad_resolution():
