@@ -63,7 +63,8 @@ def cast_chunks(trace, data, uses_stack, n, org, dirs, exclusive, tmax, tiles,
     tfar[c] (so a ray stops there). A ray started
     late whose very first cell is a hit is traced again from 0, so a start that was not
     conservative enough could never change an answer. ``NO_TILES``: CHUNK rays a chunk in
-    their own order, from t = 0.
+    their own order, from t = 0. A hit whose time overflows to inf (a tiny direction from
+    far away) is written as the miss it looks like.
     """
     per_ray = tmax.shape[0] > 1
     shared_origin = org.shape[0] == 1
@@ -92,6 +93,8 @@ def cast_chunks(trace, data, uses_stack, n, org, dirs, exclusive, tmax, tiles,
             if t0 > 0.0 and j == 1 and t < np.inf:
                 t, x, y, z, a, j, f = trace(data, n, org[q, 0], org[q, 1], org[q, 2],
                                             dirs[r, 0], dirs[r, 1], dirs[r, 2], exclusive, 0.0, tm, stack)
+            if t == np.inf:  # a hit too far for a double (tiny direction, far origin) is a miss
+                x = -1; y = -1; z = -1; a = -1; f = -1
             out_t[r] = t
             out_v[r, 0] = x; out_v[r, 1] = y; out_v[r, 2] = z
             out_j[r] = j; out_a[r] = a; out_f[r] = f
