@@ -117,14 +117,14 @@ class DenseArray(Structure):
 
     @classmethod
     def estimate_bytes(cls, grid, **options):
-        return (1 << (3 * _brick_shift(grid.resolution))) * 64 + len(grid) * (8 + 12)
+        return ((1 << (3 * _brick_shift(grid.resolution))) + 1) * 64 + len(grid) * (8 + 12)
 
     @property
     def normals(self):
         return self._normals
 
     def _memory_bytes(self):
-        return self.words.nbytes
+        return self.words.base.nbytes  # the allocation, with its alignment padding
 
     def _attribute_bytes(self):
         return self._normals.nbytes + self.keys.nbytes

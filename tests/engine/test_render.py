@@ -128,7 +128,14 @@ def test_modes_and_stats(variant):
     enters = np.isfinite(first_hits([[0, 0, 0]], o / n, d, n=1)[0])
     assert 0 < np.isfinite(ref_t).sum() < enters.sum() < len(o)
     for mode in engine.MODES:
-        f = engine.render(s, cam, mode)
+        f = engine.render(s, cam, mode, coarse=False)  # every ray walked: the thesis's jump counts
+        coarse = engine.render(s, cam, mode)
+        assert coarse.stats["coarse"] == engine.KINDS[variant.kind].skips_empty_space
+        assert not f.stats["coarse"]
+        np.testing.assert_array_equal(coarse.depth, f.depth)
+        if mode != "jumps":
+            np.testing.assert_array_equal(coarse.rgb, f.rgb)
+        assert (coarse.jumps <= f.jumps).all() and coarse.stats["hit_rays"] == f.stats["hit_rays"]
         assert f.rgb.shape == (24, 32, 3) and f.rgb.dtype == np.uint8
         assert f.depth.shape == (24, 32) and f.depth.dtype == np.float32
         assert f.jumps.shape == (24, 32) and f.jumps.dtype == np.int32

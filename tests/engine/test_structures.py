@@ -168,7 +168,9 @@ def test_memory_is_what_each_layout_documents():
     """The documented sizes, from brute-force node counts (not from the builds' arrays)."""
     grid = teapot_grid()
     n, m = 64, len(grid)
-    assert engine.build(grid, "array").stats()["memory_bytes"] == -(-n ** 3 // 64) * 8
+    # one bit a cell in 8^3 bricks of 64 bytes, plus 64 bytes of room to align them to a cache line
+    assert engine.build(grid, "array").stats()["memory_bytes"] == max(n, 8) ** 3 // 8 + 64
+    assert engine.build(engine.VoxelGrid.from_coords([[1, 2, 3]], 4), "array").stats()["memory_bytes"] == 128
     internal = sum(brute_force_levels(grid.coords, n, 2)[:-1])
     assert engine.build(grid, "octree").stats()["memory_bytes"] == 32 * internal  # 8 int32 a node
     for k in (2, 4):

@@ -20,7 +20,7 @@ from numba import prange  # noqa: F401  (cast_chunks, inlined below, runs a pran
 import engine
 from engine._numba import helper, inline, kernel, parallel_kernel
 from engine.dda import exit_cell, inside, start_ray
-from engine.structures.base import cast_chunks
+from engine.structures.base import NO_TILES, cast_chunks
 
 
 @inline
@@ -40,10 +40,10 @@ def _search(keys, key):
 
 
 @helper
-def trace_toy(keys, n, ox, oy, oz, dx, dy, dz, exclusive, tmax, stack):
+def trace_toy(keys, n, ox, oy, oz, dx, dy, dz, exclusive, tmin, tmax, stack):
     """(t, x, y, z, attribute, jumps, face) of the first key on the unit DDA's path."""
     (ok, t, ix, iy, iz, face, dx, dy, dz, vx, vy, vz, tscale,
-     tbx, tby, tbz) = start_ray(ox, oy, oz, dx, dy, dz, n, exclusive)
+     tbx, tby, tbz) = start_ray(ox, oy, oz, dx, dy, dz, n, exclusive, tmin)
     tmax = tmax / tscale
     jumps = 0
     if not ok or t >= tmax:
@@ -60,8 +60,8 @@ def trace_toy(keys, n, ox, oy, oz, dx, dy, dz, exclusive, tmax, stack):
 
 
 @parallel_kernel
-def _cast_toy(keys, n, org, dirs, exclusive, tmax, out_t, out_v, out_j, out_a, out_f):
-    cast_chunks(trace_toy, keys, False, n, org, dirs, exclusive, tmax, out_t, out_v, out_j, out_a, out_f)
+def _cast_toy(keys, n, org, dirs, exclusive, tmax, tiles, out_t, out_v, out_j, out_a, out_f):
+    cast_chunks(trace_toy, keys, False, n, org, dirs, exclusive, tmax, tiles, out_t, out_v, out_j, out_a, out_f)
 
 
 @kernel
@@ -87,8 +87,8 @@ class SortedKeys(engine.Structure):
     def estimate_bytes(cls, grid, **options):
         return len(grid) * (8 + 12)
 
-    def trace(self, org, dirs, exclusive, tmax, hits):
-        _cast_toy(self.keys, self.resolution, org, dirs, exclusive, tmax,
+    def trace(self, org, dirs, exclusive, tmax, hits, tiles=NO_TILES):
+        _cast_toy(self.keys, self.resolution, org, dirs, exclusive, tmax, tiles,
                   hits.t, hits.voxel, hits.jumps, hits.attribute, hits.face)
 
     @property
