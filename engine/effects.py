@@ -42,6 +42,7 @@ from numba import prange
 
 from ._numba import inline, parallel_kernel, parallel_section
 from .cast import cast_grid_rays
+from .normals import decode as decode_normal
 
 #: values of Scene.secondary_origin (see the module docstring), the default first
 SECONDARY_ORIGINS = ("offset", "face")
@@ -454,11 +455,12 @@ def _blur_occlusion(occ, idx, row_of, h, w, points, normals, radius, out):
 # -- shading normals -------------------------------------------------------------------------
 
 @parallel_kernel
-def _hit_normals(normals, attr, face, dirs, idx, smooth, out_n, out_axis):
+def _hit_normals(codes, attr, face, dirs, idx, smooth, out_n, out_axis):
     """Shading normal of each hit pixel idx[i], facing the viewer (two-sided lighting).
 
-    The stored per-voxel normal when ``smooth`` and it does not vanish; else the normal
-    of the face the ray entered through (the dominant axis if it started inside).
+    The stored per-voxel normal (decoded from its 32-bit code) when ``smooth`` and it does
+    not vanish; else the normal of the face the ray entered through (the dominant axis if
+    it started inside).
     """
     for i in prange(idx.shape[0]):
         r = idx[i]
@@ -473,7 +475,7 @@ def _hit_normals(normals, attr, face, dirs, idx, smooth, out_n, out_axis):
         nx = 0.0; ny = 0.0; nz = 0.0
         k = attr[r]
         if smooth:
-            nx = np.float64(normals[k, 0]); ny = np.float64(normals[k, 1]); nz = np.float64(normals[k, 2])
+            nx, ny, nz = decode_normal(codes[k])
         if nx == 0.0 and ny == 0.0 and nz == 0.0:
             v = -1.0 if dirs[r, a] > 0.0 else 1.0
             if a == 0:
@@ -491,7 +493,7 @@ def _normals(s, hits, dirs, idx, smooth):
     n = np.empty((idx.size, 3))
     axis = np.empty(idx.size, np.int64)
     with parallel_section():
-        _hit_normals(s.normals, hits.attribute, hits.face, dirs, idx, bool(smooth), n, axis)
+        _hit_normals(s.normal_codes, hits.attribute, hits.face, dirs, idx, bool(smooth), n, axis)
     return n, axis
 
 

@@ -7,7 +7,7 @@ almost every step along x or y (N^2 / 8 bytes apart). The thesis's baseline othe
 one bit per cell, no empty-space skipping.
 
 Space: N^3 / 8 bytes of occupancy whatever the scene (128 MiB at 1024^3; grids below 8^3
-take one brick), plus the attributes: normals in the grid's sorted order and the sorted
+take one brick), plus the attributes: encoded normals (4 bytes a voxel, ``engine.normals``) in the grid's sorted order and the sorted
 linear keys (8 bytes a voxel) that map a hit cell to its normal by binary search
 (O(log m), once per hit ray). Traversal: Amanatides & Woo 3D-DDA, O(cells crossed) per
 ray, one bit test a cell.
@@ -18,6 +18,7 @@ import numpy as np
 from numba import prange
 
 from .._numba import helper, inline, kernel, parallel_kernel
+from ..normals import encode as encode_normals
 from ..dda import exit_cell, inside, start_ray
 from .base import NO_TILES, Structure, cast_chunks, register
 
@@ -112,7 +113,7 @@ class DenseArray(Structure):
         bricks = 1 << (3 * self.bshift)
         self.words = _aligned_words(bricks * 8)
         self.keys = grid.keys()
-        self._normals = grid.normals
+        self._codes = encode_normals(grid.normals)  # the grid's order is the keys' order
         _set_cells(self.words.view(np.int64), grid.coords, self.bshift)
 
     @classmethod
@@ -120,14 +121,14 @@ class DenseArray(Structure):
         return ((1 << (3 * _brick_shift(grid.resolution))) + 1) * 64 + len(grid) * (8 + 12)
 
     @property
-    def normals(self):
-        return self._normals
+    def normal_codes(self):
+        return self._codes
 
     def _memory_bytes(self):
         return self.words.base.nbytes  # the allocation, with its alignment padding
 
     def _attribute_bytes(self):
-        return self._normals.nbytes + self.keys.nbytes
+        return self._codes.nbytes + self.keys.nbytes
 
     def _internal_nodes(self):
         return 0

@@ -18,6 +18,7 @@ from numba import prange
 
 from .._numba import bit_length64, inline
 from ..coarse import occupied_blocks
+from ..normals import decode_all
 from ..errors import StructureError
 from ..grid import VoxelGrid, as_cells
 
@@ -134,7 +135,8 @@ class Structure(ABC):
       (1, 3) origin, ``tmax`` (1,) or one per ray, ``exclusive`` starts each ray just
       after its origin, ``tiles`` orders the rays by tile and starts them late (see
       ``cast_chunks``). Must give the t and voxel of the exact DDA (``engine.dda``);
-    - ``normals``: (voxels, 3) float32 unit normals indexed by ``hits.attribute``;
+    - ``normal_codes``: (voxels,) uint32 unit normals (``engine.normals``: octahedral, 4 bytes
+      a voxel) indexed by ``hits.attribute``; ``normals`` decodes them all;
     - ``_memory_bytes`` (occupancy and navigation), ``_attribute_bytes`` (normals and what
       maps a hit to them), ``_internal_nodes``, ``_levels`` and ``_contains`` (int64 (m, 3)
       cells inside the grid -> bool) for ``stats()`` and ``contains()``.
@@ -170,8 +172,14 @@ class Structure(ABC):
 
     @property
     @abstractmethod
+    def normal_codes(self) -> np.ndarray:
+        """(voxels,) uint32 encoded normals (``engine.normals``) in the order of ``Hits.attribute``."""
+
+    @property
     def normals(self) -> np.ndarray:
-        """(voxels, 3) float32 normals in the order of ``Hits.attribute``."""
+        """(voxels, 3) float32 normals in the order of ``Hits.attribute``, decoded from
+        ``normal_codes`` on each call: O(voxels) time and 12 bytes a voxel."""
+        return decode_all(self.normal_codes)
 
     @abstractmethod
     def _memory_bytes(self) -> int: ...

@@ -9,7 +9,8 @@ layout the thesis left as future work).
 
 Space (k = 2): 8 bits per internal node in T|L, plus the rank directory over T (25.1 %
 of T, see engine.bitvector); memory_bytes counts T, its directory and L. The directory
-over L only serves attribute lookups and is counted in attribute_bytes with the normals.
+over L only serves attribute lookups and is counted in attribute_bytes with the normals
+(4 bytes a voxel, ``engine.normals``).
 For k = 4 the grid is padded to the next power of 4 (one level fewer per two, 64 bits a
 group). Traversal: as the octree, with rank1 in place of the child pointer: O(1) per
 step, at most 4 POPCNTs.
@@ -22,6 +23,7 @@ from numba import prange
 from .._numba import bit_length64, helper, inline, kernel, parallel_kernel
 from ..bitvector import BitVector, bit_rank, get_bit, rank1
 from ..bitvector import sizes as bitvector_sizes
+from ..normals import encode as encode_normals
 from ..dda import inside, leave_empty, start_ray
 from ..errors import StructureError
 from ..morton import sorted_levels, tree_depth
@@ -152,7 +154,7 @@ class K3Tree(Structure):
         if self.depth > MAX_DEPTH:
             raise StructureError("resolution too large for the k3tree stack")
         order, levels = sorted_levels(grid.coords, self.kbits, self.depth)
-        self._normals = np.ascontiguousarray(grid.normals[order])
+        self._codes = encode_normals(grid.normals[order])
         group = 1 << (3 * self.kbits)
         t_pos, l_pos = [], None
         offset = 0
@@ -180,14 +182,14 @@ class K3Tree(Structure):
         return t_bits + t_dir + l_bits + l_dir + len(grid) * 12  # what nbytes will count
 
     @property
-    def normals(self):
-        return self._normals
+    def normal_codes(self):
+        return self._codes
 
     def _memory_bytes(self):
         return self.T.bits_bytes + self.T.directory_bytes + self.L.bits_bytes
 
     def _attribute_bytes(self):
-        return self._normals.nbytes + self.L.directory_bytes
+        return self._codes.nbytes + self.L.directory_bytes
 
     def _internal_nodes(self):
         return self.groups

@@ -2,10 +2,10 @@
 
 Node 0 is the root; nodes are numbered breadth first. ``children[i, digit]`` (digit =
 x*4 + y*2 + z of the child octant) is the child's node index, or -1 for an empty child;
-in the last internal level (nodes of side 2) it is the voxel's index into ``normals``
+in the last internal level (nodes of side 2) it is the voxel's index into ``normal_codes``
 (voxels in Morton order), so the attributes live at the leaves.
-Space: 32 bytes per internal node (the thesis's C++ node took 88) + 12 bytes a voxel of
-normals. Build: O(m log m) from sorted Morton codes, vectorised per level.
+Space: 32 bytes per internal node (the thesis's C++ node took 88) + 4 bytes a voxel of
+encoded normals (``engine.normals``). Build: O(m log m) from sorted Morton codes, vectorised per level.
 Traversal: the DDA skips each empty node in one step; the path from the root is kept on
 a fixed-size stack and only popped to the common ancestor of the next cell, so a step
 costs O(levels climbed) instead of a descent from the root (the thesis's restart).
@@ -16,6 +16,7 @@ import numpy as np
 from numba import prange
 
 from .._numba import bit_length64, helper, kernel, parallel_kernel
+from ..normals import encode as encode_normals
 from ..dda import inside, leave_empty, start_ray
 from ..morton import sorted_levels, tree_depth
 from .base import NO_TILES, Structure, cast_chunks, keep_entry, register, resume_depth
@@ -106,7 +107,7 @@ class Octree(Structure):
         super().__init__(grid)
         self.depth = tree_depth(grid.resolution, 1)
         order, levels = sorted_levels(grid.coords, 1, self.depth)
-        self._normals = np.ascontiguousarray(grid.normals[order])
+        self._codes = encode_normals(grid.normals[order])
         counts = [len(c) for c in levels[:-1]]
         base = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
         children = np.full((int(base[-1]), 8), -1, dtype=np.int32)
@@ -126,14 +127,14 @@ class Octree(Structure):
         return internal * 32 + len(grid) * 12
 
     @property
-    def normals(self):
-        return self._normals
+    def normal_codes(self):
+        return self._codes
 
     def _memory_bytes(self):
         return self.children.nbytes
 
     def _attribute_bytes(self):
-        return self._normals.nbytes
+        return self._codes.nbytes
 
     def _internal_nodes(self):
         return self.children.shape[0]
