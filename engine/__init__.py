@@ -2,15 +2,15 @@
 from __future__ import annotations
 
 from . import _numba  # noqa: F401  (threading layer set before any parallel kernel)
-from .camera import Camera
+from .camera import SAMPLE_PATTERNS, Camera
 from .cast import Hits, cast, cast_grid, grid_rays
-from .effects import PASSES, RAY_KINDS, RAY_TITLES, Pass
+from .effects import MAX_AO_BLUR, PASSES, RAY_KINDS, RAY_TITLES, SECONDARY_ORIGINS, Pass
 from .errors import (CameraError, GridError, MeshError, RayError, SceneError, StructureError,
                      VoxcastError)
 from .grid import MAX_RESOLUTION, VoxelGrid
 from .mesh import Mesh, load_mesh
 from .render import MODES, Frame, cast_camera, render
-from .scene import SCENE_PARAMS, Light, Scene
+from .scene import MAX_AO_SAMPLES, SCENE_PARAMS, Light, Scene
 from .structures import KINDS, Structure, Variant, build, estimate_bytes, register, variant, variants
 from .voxelize import voxelize, grid_transform
 from .warmup import warm_up
@@ -20,6 +20,6 @@ __version__ = "0.1.0"
 __all__ = ["load_mesh", "Mesh", "voxelize", "grid_transform", "VoxelGrid", "MAX_RESOLUTION", "build",
            "estimate_bytes", "KINDS", "Structure", "Variant", "variants", "variant", "register",
            "cast", "cast_camera", "cast_grid", "grid_rays", "Hits", "Camera", "render", "Frame", "MODES", "Scene", "Light",
-           "SCENE_PARAMS", "PASSES", "Pass", "RAY_KINDS", "RAY_TITLES", "warm_up",
+           "SCENE_PARAMS", "MAX_AO_SAMPLES", "MAX_AO_BLUR", "SECONDARY_ORIGINS", "SAMPLE_PATTERNS", "PASSES", "Pass", "RAY_KINDS", "RAY_TITLES", "warm_up",
            "MeshError", "GridError", "StructureError", "RayError", "CameraError", "SceneError",
            "VoxcastError", "__version__"]

@@ -39,6 +39,9 @@ def _rgb(v, what):
     return tuple(int(round(x)) for x in a)
 
 
+MAX_AO_SAMPLES = 256  # AO rays a hit pixel may ask for
+
+
 @dataclass(frozen=True)
 class Light:
     """A directional light (``direction``: where its light travels) or a point light
@@ -95,8 +98,8 @@ class Scene:
         if not (isinstance(self.ambient, (int, float)) and 0 <= self.ambient <= 1):
             raise SceneError(f"ambient must be in [0, 1], got {self.ambient!r}")
         if (not isinstance(self.ao_samples, (int, np.integer)) or isinstance(self.ao_samples, bool)
-                or not 0 <= self.ao_samples <= 256):
-            raise SceneError(f"ao_samples must be an integer in [0, 256], got {self.ao_samples!r}")
+                or not 0 <= self.ao_samples <= MAX_AO_SAMPLES):
+            raise SceneError(f"ao_samples must be an integer in [0, {MAX_AO_SAMPLES}], got {self.ao_samples!r}")
         if not (isinstance(self.ao_radius, (int, float)) and math.isfinite(self.ao_radius)
                 and self.ao_radius > 0):
             raise SceneError(f"ao_radius must be a positive number of voxels, got {self.ao_radius!r}")

@@ -114,8 +114,10 @@ def ray_units(p: FrameParams, sp: SceneParams | None, mode: str) -> tuple[int, i
     pixels = p.width * p.height
     if sp is None or mode != "shaded":
         return pixels, 0
-    per_hit = scene_for(sp).rays_per_hit()
-    return pixels * (1 + sum(per_hit.values())), pixels * per_hit["ao"]
+    scene = scene_for(sp)
+    per_hit = scene.rays_per_hit()
+    primary = pixels * scene.samples  # every sample is a primary ray, with its own secondary rays
+    return primary * (1 + sum(per_hit.values())), primary * per_hit["ao"]
 
 
 def render(pipeline: Pipeline, record: MeshRecord, p: FrameParams, mode: str | None = None,
@@ -130,7 +132,8 @@ def render(pipeline: Pipeline, record: MeshRecord, p: FrameParams, mode: str | N
     units, ao_rays = ray_units(p, scene, mode)
     if max_ao_rays is not None and ao_rays > max_ao_rays:
         raise FrameCostError(
-            f"ao: {p.width}x{p.height} pixels x {scene.ao} samples is up to {ao_rays} AO rays, "
+            f"ao: {p.width}x{p.height} pixels x {scene.samples} rays a pixel x {scene.ao} samples is up to "
+            f"{ao_rays} AO rays, "
             f"over the limit of {max_ao_rays} (VOXCAST_MAX_AO_RAYS): use fewer samples or a smaller frame"
         )
     info = pipeline.structure(record, p.resolution, p.structure)

@@ -31,8 +31,9 @@ MIN_RESOLUTION = 16
 DEFAULT_RESOLUTION = 256
 MAX_SIDE = 4096
 MAX_PIXELS = 4 * 1024 * 1024  # "4 Mpixel": 2048x2048 is the largest square frame
-# The engine refuses more than 256 AO samples (engine.Scene) but exports no constant for it.
-MAX_AO_SAMPLES = 256
+MAX_AO_SAMPLES = engine.MAX_AO_SAMPLES
+SecondaryOrigin = Literal[engine.SECONDARY_ORIGINS]
+Samples = Literal[tuple(sorted(engine.SAMPLE_PATTERNS))]
 MAX_LIGHTS = 16
 
 
@@ -160,6 +161,18 @@ class SceneFields(BaseModel):
                             description="colour (integers 0..255) of pixels that hit nothing, and of the fog")
     color: RGB = Field(default=scene_default("color"), examples=[(200, 200, 210)],
                        description="albedo (integers 0..255) of the model")
+    secondary_origin: SecondaryOrigin = Field(
+        default=scene_default("secondary_origin"),
+        description="where shadow and AO rays start: `offset` (the default: 1 voxel off the surface, between the "
+                    "smooth and the face normal, unless an exact probe finds a voxel there; no shadow acne, no "
+                    "light through closed walls) or `face` (exactly on the hit voxel's entry face: the exact "
+                    "answer for the voxel geometry, with its acne on curved surfaces)")
+    ao_blur: int = Field(default=scene_default("ao_blur"), ge=0, le=engine.MAX_AO_BLUR,
+                         description=f"radius in pixels (0..{engine.MAX_AO_BLUR}) of a depth- and normal-aware blur "
+                                     "of the ambient occlusion; 0 = none")
+    samples: Samples = Field(default=scene_default("samples"),
+                             description="primary rays per pixel on a fixed multisample pattern (anti-aliasing, "
+                                         "`shaded` mode only); every one is cast and counted")
 
 
 class SceneParams(SceneFields):

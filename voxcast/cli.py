@@ -97,6 +97,13 @@ def _add_scene_options(p: argparse.ArgumentParser) -> None:
     g.add_argument("--background", type=rgb, metavar="R,G,B", help="background colour (default 255,255,255)")
     g.add_argument("--color", type=rgb, metavar="R,G,B", help="the model's colour (default 200,200,210)")
     g.add_argument("--ambient", type=float, help="constant light term, 0..1 (default 0.15)")
+    g.add_argument("--secondary-origin", choices=engine.SECONDARY_ORIGINS, default=engine.SECONDARY_ORIGINS[0],
+                   help="where shadow and AO rays start: offset (1 voxel off the surface, no acne; default) "
+                        "or face (exactly on the voxel face: the exact voxel answer)")
+    g.add_argument("--ao-blur", type=int, default=0, metavar="PIXELS",
+                   help=f"depth- and normal-aware blur of the AO, 0..{engine.MAX_AO_BLUR} pixels (default 0)")
+    g.add_argument("--samples", type=int, choices=sorted(engine.SAMPLE_PATTERNS), default=1,
+                   help="primary rays per pixel (anti-aliasing; default 1)")
 
 
 def build_parser() -> Parser:

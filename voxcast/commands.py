@@ -107,6 +107,9 @@ def scene(args: argparse.Namespace) -> Any:
         "lights": tuple(lights) or (engine.Light(shadows=args.shadows),),
         "ao_samples": args.ao,
         "smooth_normals": not args.no_smooth,
+        "secondary_origin": args.secondary_origin,
+        "ao_blur": args.ao_blur,
+        "samples": args.samples,
     }
     for name, value in (("ambient", args.ambient), ("ao_radius", args.ao_radius),
                         ("background", args.background), ("color", args.color)):

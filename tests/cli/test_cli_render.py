@@ -60,15 +60,17 @@ def test_scene_options_build_the_services_scene(tmp_path, teapot, teapot_grid):
     out = tmp_path / "lit.png"
     args = ["render", "teapot", *SMALL, "--light", "-1,-2,-1", "--point-light", "10,40,10", "--shadows",
             "--ao", "2", "--ao-radius", "4", "--fog", "0.5", "--background", "10,20,30", "--color", "250,0,0",
-            "--ambient", "0.3", "--no-smooth", "-o", str(out)]
+            "--ambient", "0.3", "--no-smooth", "--secondary-origin", "face", "--ao-blur", "1", "--samples", "2",
+            "-o", str(out)]
     assert main(args) == 0
     scene = engine.Scene(
         lights=(engine.Light(direction=(-1, -2, -1), shadows=True), engine.Light(position=(10, 40, 10), shadows=True)),
         ambient=0.3, ao_samples=2, ao_radius=4.0, smooth_normals=False, fog=(0.5, (10, 20, 30)),
-        background=(10, 20, 30), color=(250, 0, 0))
+        background=(10, 20, 30), color=(250, 0, 0), secondary_origin="face", ao_blur=1, samples=2)
     cam = engine.Camera.framing(teapot.bounds, width=48, height=36)
     expected = engine_frame(teapot_grid, "k3tree", cam, scene=scene)
-    assert expected.stats["effects"] == ["lambert", "shadows", "ao", "fog"]
+    assert expected.stats["effects"] == ["lambert", "shadows", "ao", "ao_blur", "fog"]
+    assert expected.stats["samples"] == 2
     assert np.array_equal(np.asarray(Image.open(out).convert("RGB")), expected.rgb)
 
 

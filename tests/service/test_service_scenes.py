@@ -330,12 +330,16 @@ def test_ao_ray_limit(tmp_path):
 def test_ray_units_bound_what_a_frame_holds():
     p = FrameParams(width=10, height=10)
     assert ray_units(p, None, "shaded") == (100, 0)
-    assert ray_units(p, SceneParams(ao=4), "shaded") == (500, 400)
+    # Every secondary ray the scene may cast counts (engine.Scene.rays_per_hit): with offset
+    # origins (the default) one probe ray per hit, then the AO rays and a shadow ray per light.
+    assert ray_units(p, SceneParams(ao=4), "shaded") == (600, 400)
+    assert ray_units(p, SceneParams(ao=4, secondary_origin="face"), "shaded") == (500, 400)
     assert ray_units(p, SceneParams(ao=4, ambient=0), "shaded") == (100, 0)
-    # Every secondary ray the scene may cast counts (engine.Scene.rays_per_hit): a shadow ray per light.
-    assert ray_units(p, SceneParams(lights=[{"direction": [0, 1, 0], "shadows": True}] * 3), "shaded") == (400, 0)
-    assert ray_units(p, SceneParams(ao=4, lights=[{"shadows": True}]), "shaded") == (600, 400)
+    assert ray_units(p, SceneParams(lights=[{"direction": [0, 1, 0], "shadows": True}] * 3), "shaded") == (500, 0)
+    assert ray_units(p, SceneParams(ao=4, lights=[{"shadows": True}]), "shaded") == (700, 400)
     assert ray_units(p, SceneParams(ao=4, lights=[{"shadows": True}]), "depth") == (100, 0)
+    # anti-aliasing: every sample is a primary ray with its own secondary rays
+    assert ray_units(p, SceneParams(ao=4, samples=4), "shaded") == (2400, 1600)
 
 
 def test_openapi_documents_the_scene(app):
