@@ -118,7 +118,7 @@ class DenseArray(Structure):
 
     @classmethod
     def estimate_bytes(cls, grid, **options):
-        return ((1 << (3 * _brick_shift(grid.resolution))) + 1) * 64 + len(grid) * (8 + 12)
+        return ((1 << (3 * _brick_shift(grid.resolution))) + 1) * 64 + len(grid) * (8 + 4)
 
     @property
     def normal_codes(self):

@@ -179,7 +179,7 @@ class K3Tree(Structure):
         group = 1 << (3 * kbits)
         t_bits, t_dir = bitvector_sizes(sum(counts[:-2]) * group)
         l_bits, l_dir = bitvector_sizes(counts[-2] * group)
-        return t_bits + t_dir + l_bits + l_dir + len(grid) * 12  # what nbytes will count
+        return t_bits + t_dir + l_bits + l_dir + len(grid) * 4  # what nbytes will count
 
     @property
     def normal_codes(self):

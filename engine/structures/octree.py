@@ -124,7 +124,7 @@ class Octree(Structure):
     @classmethod
     def estimate_bytes(cls, grid, **options):
         internal = sum(grid.node_counts(1)[:-1])
-        return internal * 32 + len(grid) * 12
+        return internal * 32 + len(grid) * 4
 
     @property
     def normal_codes(self):

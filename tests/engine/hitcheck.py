@@ -4,6 +4,7 @@ from __future__ import annotations
 import numpy as np
 
 import engine
+from engine.normals import encode as encode_normals
 from voxref import first_hits
 
 
@@ -58,7 +59,8 @@ def assert_hits_equal(s, hits, ref, origins, directions, what=""):
         n = grid.resolution
         v = hits.voxel[~miss].astype(np.int64)
         at = np.searchsorted(grid.keys(), (v[:, 0] * n + v[:, 1]) * n + v[:, 2])
-        np.testing.assert_array_equal(s.normals[hits.attribute[~miss]], grid.normals[at],
+        # codes compared exactly: a neighbour's normal rarely encodes to the same 32 bits
+        np.testing.assert_array_equal(s.normal_codes[hits.attribute[~miss]], encode_normals(grid.normals[at]),
                                       err_msg=f"{what} {s.kind}: a hit's attribute names another voxel")
 
 

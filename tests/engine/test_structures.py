@@ -161,7 +161,7 @@ def test_stats_and_nbytes_are_the_arrays_held(variant):
     assert s.normals.shape == (len(grid), 3) and s.normals.dtype == np.float32
     assert s.nbytes == st["memory_bytes"] + st["attribute_bytes"]
     assert s.nbytes == sum(a.nbytes for a in held_arrays(s))
-    assert st["attribute_bytes"] >= s.normals.nbytes
+    assert st["attribute_bytes"] >= s.normal_codes.nbytes == 4 * len(grid)
 
 
 def test_memory_is_what_each_layout_documents():
@@ -179,7 +179,7 @@ def test_memory_is_what_each_layout_documents():
         st = engine.build(grid, "k3tree", k=k).stats()
         # T and L, one bit a child, plus the rank directory over T (25.1 %), a padding word each
         assert (t_bits + l_bits) / 8 + 16 <= st["memory_bytes"] <= 1.251 * t_bits / 8 + l_bits / 8 + 64
-        assert st["attribute_bytes"] >= 12 * m
+        assert 4 * m <= st["attribute_bytes"] <= 4.5 * m  # 32-bit normals, the L directory
 
 
 @functools.cache

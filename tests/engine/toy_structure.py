@@ -5,8 +5,8 @@ subclassed or reused): occupancy is a binary search among the grid's sorted line
 ``(x*N + y)*N + z`` (O(log m) a cell), the walk is the unit DDA of ``engine.dda``
 (``start_ray`` then ``exit_cell``), and its cast kernel is the three lines every
 structure writes around ``cast_chunks``. The attribute of a hit is the key's index, so
-the normals are the grid's own, in the grid's order. 8 bytes a voxel of keys, 12 of
-normals, no navigation at all: the conftest registers it, and the shared structure
+the normals are the grid's own, in the grid's order (encoded, ``engine.normals``). 8 bytes a
+voxel of keys, 4 of normals, no navigation at all: the conftest registers it, and the shared structure
 tests, parametrized over ``engine.variants()``, run on it unchanged.
 
 It is not registered on import: ``conftest.toy_registered`` adds it to the registry and
@@ -20,6 +20,7 @@ from numba import prange  # noqa: F401  (cast_chunks, inlined below, runs a pran
 import engine
 from engine._numba import helper, inline, kernel, parallel_kernel
 from engine.dda import exit_cell, inside, start_ray
+from engine.normals import encode as encode_normals
 from engine.structures.base import NO_TILES, cast_chunks
 
 
@@ -80,26 +81,26 @@ class SortedKeys(engine.Structure):
         n = np.int64(grid.resolution)
         c = grid.coords.astype(np.int64)
         self.keys = np.ascontiguousarray((c[:, 0] * n + c[:, 1]) * n + c[:, 2])
-        self._normals = grid.normals  # the grid's order is the keys' order
+        self._codes = encode_normals(grid.normals)  # the grid's order is the keys' order
         assert np.all(self.keys[1:] > self.keys[:-1]), "a VoxelGrid keeps its cells sorted by key"
 
     @classmethod
     def estimate_bytes(cls, grid, **options):
-        return len(grid) * (8 + 12)
+        return len(grid) * (8 + 4)
 
     def trace(self, org, dirs, exclusive, tmax, hits, tiles=NO_TILES):
         _cast_toy(self.keys, self.resolution, org, dirs, exclusive, tmax, tiles,
                   hits.t, hits.voxel, hits.jumps, hits.attribute, hits.face)
 
     @property
-    def normals(self):
-        return self._normals
+    def normal_codes(self):
+        return self._codes
 
     def _memory_bytes(self):
         return self.keys.nbytes
 
     def _attribute_bytes(self):
-        return self._normals.nbytes
+        return self._codes.nbytes
 
     def _internal_nodes(self):
         return 0
