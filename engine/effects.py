@@ -60,7 +60,7 @@ class Shading:
     computes them. Counters: ``rays[kind]`` and ``jumps[kind]`` per secondary ray kind.
     """
 
-    def __init__(self, structure, scene, cam, org, dirs_all, hits, idx):
+    def __init__(self, structure, scene, cam, org, dirs_all, hits, idx, gather=True):
         self.structure = structure
         self.scene = scene
         self.cam = cam
@@ -68,11 +68,8 @@ class Shading:
         self.idx = idx
         self.dirs_all = dirs_all
         self.org = org
-        self.dirs = dirs_all[idx]
-        self.t = hits.t[idx]
-        self.voxel = hits.voxel[idx]
-        self.face = hits.face[idx]
-        self.has_face = self.face >= 0
+        if gather:
+            self.gather()
         self.rays = {kind: 0 for kind in RAY_KINDS[1:]}
         self.jumps = {kind: 0 for kind in RAY_KINDS[1:]}
         self.light_terms: list[np.ndarray] = []   # one Lambert term per light, shadows applied
@@ -85,6 +82,14 @@ class Shading:
         self._axis = None
         self._points = None
         self._face_normals = None
+
+    def gather(self):
+        """The hit rows of the G-buffer as arrays of their own (the passes index them)."""
+        self.dirs = self.dirs_all[self.idx]
+        self.t = self.hits.t[self.idx]
+        self.voxel = self.hits.voxel[self.idx]
+        self.face = self.hits.face[self.idx]
+        self.has_face = self.face >= 0
 
     @property
     def grid(self):
@@ -336,10 +341,24 @@ def rays_per_hit(scene) -> dict[str, int]:
     return out
 
 
-def shade(structure, scene, cam, org, dirs, hits, idx) -> tuple[np.ndarray, Shading]:
-    """Float colours (hits, 3), unrounded, of the hit rays under the scene's enabled passes."""
-    sh = Shading(structure, scene, cam, org, dirs, hits, idx)
+#: the passes the fused kernel below computes in one go (lights without shadows)
+_FUSED = {"lambert", "smooth_normals"}
+
+
+def shade(structure, scene, cam, org, dirs, hits, idx, fused: bool = True) -> tuple[np.ndarray, Shading]:
+    """Float colours (hits, 3), unrounded, of the hit rays under the scene's enabled passes.
+
+    A scene whose passes are only the lights' Lambert terms (the default headlight, any
+    lights without shadows) is shaded by one fused parallel kernel doing the same float64
+    operations in the same order as the passes, so the colours are bit-identical (the
+    tests compare both, ``fused=False``): no per-pass NumPy temporaries for the common frame.
+    """
+    sh = Shading(structure, scene, cam, org, dirs, hits, idx, gather=not fused)
     passes = enabled(scene)
+    if fused and {p.name for p in passes} <= _FUSED:
+        return _fused_lambert(sh), sh
+    if fused:
+        sh.gather()
     for p in passes:
         if p.stage == "light" and p.run is not None:
             p.run(sh)
@@ -452,40 +471,102 @@ def _blur_occlusion(occ, idx, row_of, h, w, points, normals, radius, out):
         out[i] = acc / wsum  # the hit itself weighs exp(0) * 1 = 1: never empty
 
 
-# -- shading normals -------------------------------------------------------------------------
+# -- the fused Lambert-only pass ------------------------------------------------------------
+
+def _fused_lambert(sh: Shading) -> np.ndarray:
+    """_lambert then the composition of ``shade``, for lights without shadows, in one kernel."""
+    scene, grid = sh.scene, sh.grid
+    lights = scene.lights
+    kinds = np.zeros(len(lights), np.int64)     # 0: a unit direction towards the light, 1: a position
+    vec = np.zeros((len(lights), 3))
+    power = np.zeros(len(lights))
+    for i, lt in enumerate(lights):
+        if lt.position is not None:
+            kinds[i] = 1
+            vec[i] = (np.asarray(lt.position) - grid.origin) / grid.voxel_size
+        else:
+            toward = -np.asarray(lt.direction if lt.direction is not None else sh.cam.forward, dtype=np.float64)
+            vec[i] = toward / np.linalg.norm(toward)
+        power[i] = lt.intensity
+    out = np.empty((sh.idx.size, 3))
+    with parallel_section():
+        _lambert_kernel(sh.structure.normal_codes, sh.hits.attribute, sh.hits.face, sh.hits.t, sh.hits.voxel,
+                        sh.dirs_all, sh.org.reshape(3), sh.idx, bool(scene.smooth_normals), kinds, vec, power,
+                        float(scene.ambient), np.asarray(scene.color, dtype=np.float64), out)
+    return out
+
 
 @parallel_kernel
-def _hit_normals(codes, attr, face, dirs, idx, smooth, out_n, out_axis):
-    """Shading normal of each hit pixel idx[i], facing the viewer (two-sided lighting).
+def _lambert_kernel(codes, attr, face, t, voxel, dirs, org, idx, smooth, kinds, vec, power, ambient, color,
+                    out):
+    for i in prange(idx.shape[0]):
+        r = idx[i]
+        nx, ny, nz, a = _shading_normal(codes, attr, face, dirs, r, smooth)
+        light = 0.0
+        for j in range(kinds.shape[0]):
+            if kinds[j] == 1:
+                # the launch point: the hit with the entry face's coordinate set to its plane
+                p0 = org[0] + t[r] * dirs[r, 0]
+                p1 = org[1] + t[r] * dirs[r, 1]
+                p2 = org[2] + t[r] * dirs[r, 2]
+                fp = voxel[r, a] + (1.0 if dirs[r, a] < 0 else 0.0)
+                if a == 0:
+                    p0 = fp
+                elif a == 1:
+                    p1 = fp
+                else:
+                    p2 = fp
+                ux = vec[j, 0] - p0; uy = vec[j, 1] - p1; uz = vec[j, 2] - p2
+                dist = max(math.sqrt(ux * ux + uy * uy + uz * uz), 1e-300)
+                ux = ux / dist; uy = uy / dist; uz = uz / dist
+            else:
+                ux = vec[j, 0]; uy = vec[j, 1]; uz = vec[j, 2]
+            lam = nx * ux + ny * uy + nz * uz
+            light += (lam if lam > 0.0 else 0.0) * power[j]
+        v = ambient + (1.0 - ambient) * light
+        v = min(max(v, 0.0), 1.0)
+        out[i, 0] = color[0] * v; out[i, 1] = color[1] * v; out[i, 2] = color[2] * v
+
+
+# -- shading normals -------------------------------------------------------------------------
+
+@inline
+def _shading_normal(codes, attr, face, dirs, r, smooth):
+    """(nx, ny, nz, entry axis) of hit ray r, facing the viewer (two-sided lighting).
 
     The stored per-voxel normal (decoded from its 32-bit code) when ``smooth`` and it does
     not vanish; else the normal of the face the ray entered through (the dominant axis if
     it started inside).
     """
+    a = np.int64(face[r])
+    if a < 0:
+        a = 0
+        if abs(dirs[r, 1]) > abs(dirs[r, a]):
+            a = 1
+        if abs(dirs[r, 2]) > abs(dirs[r, a]):
+            a = 2
+    nx = 0.0; ny = 0.0; nz = 0.0
+    if smooth:
+        nx, ny, nz = decode_normal(codes[attr[r]])
+    if nx == 0.0 and ny == 0.0 and nz == 0.0:
+        v = -1.0 if dirs[r, a] > 0.0 else 1.0
+        if a == 0:
+            nx = v
+        elif a == 1:
+            ny = v
+        else:
+            nz = v
+    if nx * dirs[r, 0] + ny * dirs[r, 1] + nz * dirs[r, 2] > 0.0:
+        nx = -nx; ny = -ny; nz = -nz
+    return nx, ny, nz, a
+
+
+@parallel_kernel
+def _hit_normals(codes, attr, face, dirs, idx, smooth, out_n, out_axis):
+    """Shading normal and entry axis of each hit pixel idx[i] (see _shading_normal)."""
     for i in prange(idx.shape[0]):
-        r = idx[i]
-        a = np.int64(face[r])
-        if a < 0:
-            a = 0
-            if abs(dirs[r, 1]) > abs(dirs[r, a]):
-                a = 1
-            if abs(dirs[r, 2]) > abs(dirs[r, a]):
-                a = 2
+        nx, ny, nz, a = _shading_normal(codes, attr, face, dirs, idx[i], smooth)
         out_axis[i] = a
-        nx = 0.0; ny = 0.0; nz = 0.0
-        k = attr[r]
-        if smooth:
-            nx, ny, nz = decode_normal(codes[k])
-        if nx == 0.0 and ny == 0.0 and nz == 0.0:
-            v = -1.0 if dirs[r, a] > 0.0 else 1.0
-            if a == 0:
-                nx = v
-            elif a == 1:
-                ny = v
-            else:
-                nz = v
-        if nx * dirs[r, 0] + ny * dirs[r, 1] + nz * dirs[r, 2] > 0.0:
-            nx = -nx; ny = -ny; nz = -nz
         out_n[i, 0] = nx; out_n[i, 1] = ny; out_n[i, 2] = nz
 
 

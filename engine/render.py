@@ -147,17 +147,19 @@ def render(s: Structure, cam: Camera, mode: str = "shaded", scene: Scene | None 
         rgb[:] = _colormap(hits.jumps / jmax)
     elif idx.size:
         effects = [p.name for p in enabled(scene)]
-        colours = np.empty((len(hits), 3))
-        colours[:] = bg
         if effects:
-            colours[idx], sh = shade(s, scene, cam, org, dirs, hits, idx)
+            lit, sh = shade(s, scene, cam, org, dirs, hits, idx)
             rays.update(sh.rays)
             secondary_jumps.update(sh.jumps)
         else:  # primary only: flat albedo times the ambient term, nothing else to compute
-            colours[idx] = np.asarray(scene.color, dtype=np.float64) * float(scene.ambient)
-        if samples > 1:
-            colours = colours.reshape(samples, h * w, 3).mean(axis=0)
-        rgb[:] = np.clip(np.round(colours), 0, 255).astype(np.uint8)
+            lit = np.broadcast_to(np.asarray(scene.color, dtype=np.float64) * float(scene.ambient), (idx.size, 3))
+        if samples > 1:  # a pixel is the mean of its samples' colours, the background for a miss
+            colours = np.empty((len(hits), 3))
+            colours[:] = bg
+            colours[idx] = lit
+            rgb[:] = np.clip(np.round(colours.reshape(samples, h * w, 3).mean(axis=0)), 0, 255).astype(np.uint8)
+        else:
+            rgb[idx] = np.clip(np.round(lit), 0, 255).astype(np.uint8)
     if samples > 1:
         depth = hits.t.reshape(samples, h * w).min(axis=0)
         jumps = hits.jumps.reshape(samples, h * w).sum(axis=0, dtype=np.int32)

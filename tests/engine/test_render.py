@@ -162,3 +162,32 @@ def test_camera_inside_an_occupied_voxel(variant):
     cam = engine.Camera((2.5, 2.5, 2.5), (0, 0, 0), width=8, height=6)
     f = engine.render(s, cam, "shaded")
     assert (f.depth == 0).all()
+
+
+def _lights_only_scenes(bounds):
+    c = np.asarray(bounds, float).mean(axis=0)
+    size = float(np.ptp(np.asarray(bounds, float), axis=0).max())
+    S, L = engine.Scene, engine.Light
+    return [S(), S(smooth_normals=False, ambient=0.0),
+            S(lights=(L(direction=(-1, -2, -1)), L(position=tuple(c + [0, size, 0]), intensity=0.5)), ambient=0.3),
+            S(lights=(L(position=tuple(c + [0.1 * size, 0.05 * size, 0.2 * size])), L()), color=(255, 10, 40))]
+
+
+def test_the_fused_lambert_kernel_is_the_passes_bit_for_bit(variant, monkeypatch):
+    """Scenes whose passes are only lights without shadows are shaded by one fused kernel;
+    its pixels must be exactly those of the passes run one by one."""
+    import sys
+
+    from engine import effects
+
+    mesh = engine.load_mesh(ROOT / "models" / "teapot.stl")
+    s = variant.build(engine.voxelize(mesh, 64))
+    cam = engine.Camera.framing(mesh.bounds, 96, 72)
+    scenes = _lights_only_scenes(mesh.bounds)
+    fused = [engine.render(s, cam, scene=sc) for sc in scenes]
+    # engine.render the attribute is the function; the module is in sys.modules
+    monkeypatch.setattr(sys.modules["engine.render"], "shade", lambda *a: effects.shade(*a, fused=False))
+    for sc, f in zip(scenes, fused):
+        g = engine.render(s, cam, scene=sc)
+        np.testing.assert_array_equal(f.rgb, g.rgb)
+        assert f.stats["effects"] == g.stats["effects"] and f.stats["rays"] == g.stats["rays"]
