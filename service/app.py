@@ -26,7 +26,7 @@ from .rendering import PixelBudget, warm_up
 from .routes import routers
 from .schemas import FrameSchemas
 from .settings import Settings
-from .store import MeshStore
+from .store import MeshStore, Store, StoreUnavailable
 
 log = logging.getLogger("voxcast")
 
@@ -116,6 +116,14 @@ async def _on_http_error(request: Request, exc: StarletteHTTPException) -> JSONR
     )
 
 
+async def _on_store_unavailable(request: Request, exc: StoreUnavailable) -> JSONResponse:
+    # The store's outage is temporary by nature: every request asks it again, so the
+    # service recovers by itself once it answers.
+    log.warning("store unavailable serving %s: %s", request.url.path, exc)
+    return JSONResponse(status_code=503, content={"detail": f"store unavailable: {exc}; retry shortly"},
+                        headers={"Retry-After": "1"})
+
+
 async def _on_unexpected(request: Request, exc: Exception) -> JSONResponse:
     log.exception("unexpected error serving %s", request.url.path, exc_info=exc)
     return JSONResponse(status_code=500, content={"detail": "internal server error"})
@@ -135,17 +143,26 @@ async def _lifespan(app: FastAPI) -> AsyncIterator[None]:
     yield
 
 
+def _open_store(settings: Settings) -> Store:
+    if settings.store:
+        from .store_s3 import S3Store  # boto3 is loaded only by a service that uses it
+
+        return S3Store(settings.store, settings.data, settings.models, settings.max_upload_bytes)
+    return MeshStore(settings.data, settings.models, settings.max_upload_bytes)
+
+
 def create_app(settings: Settings | None = None) -> FastAPI:
     settings = settings or Settings()
     app = FastAPI(title="voxcast", version=__version__, description=DESCRIPTION, lifespan=_lifespan)
     app.state.settings = settings
-    app.state.store = MeshStore(settings.data, settings.models, settings.max_upload_bytes)
-    app.state.pipeline = Pipeline(settings.data, settings.cache_bytes, settings.max_structure_bytes)
+    app.state.store = _open_store(settings)
+    app.state.pipeline = Pipeline(app.state.store, settings.cache_bytes, settings.max_structure_bytes)
     app.state.render_budget = PixelBudget(settings.render_pixels)
     app.add_exception_handler(RequestValidationError, _on_validation_error)
     app.add_exception_handler(StarletteHTTPException, _on_http_error)
     app.add_exception_handler(ValueError, _on_value_error)
     app.add_exception_handler(MemoryError, _on_memory_error)
+    app.add_exception_handler(StoreUnavailable, _on_store_unavailable)
     app.add_exception_handler(Exception, _on_unexpected)
     for router in routers(FrameSchemas.capped(settings.max_resolution)):
         app.include_router(router)

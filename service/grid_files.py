@@ -19,12 +19,14 @@ from typing import Any
 
 import engine
 
-from .store import pid_alive
+from .store import GridStore, pid_alive
 
 log = logging.getLogger("voxcast.grid_files")
 
 
-class GridFiles:
+class GridFiles(GridStore):
+    source = "disk"
+
     def __init__(self, data_dir: Path):
         version = str(engine.__version__).replace(os.sep, "_")
         self.root = Path(data_dir) / "grids" / f"engine-{version}"

@@ -1,6 +1,6 @@
 """The pipeline mesh -> voxel grid -> structure: each step cached in memory (an
-:class:`~service.lru.LRUCache`), built once, and grids persisted on disk
-(:class:`~service.grid_files.GridFiles`).
+:class:`~service.lru.LRUCache`), built once, and grids persisted in the store's
+:class:`~service.store.GridStore` (files on disk, or objects shared by every replica).
 
 Keys are content keys (the first 16 hex digits of a mesh's sha256), so a
 built-in and an upload of the same bytes share everything:
@@ -19,14 +19,12 @@ from __future__ import annotations
 import threading
 import time
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any, Callable
 
 import engine
 
-from .grid_files import GridFiles
 from .lru import LRUCache
-from .store import MeshRecord
+from .store import MeshRecord, Store
 
 
 def _mesh_bytes(mesh: Any) -> int:
@@ -46,7 +44,7 @@ def _structure_bytes(structure: Any) -> int:
 class GridInfo:
     grid: Any
     voxelize_ms: float | None
-    source: str  # "memory" | "disk" | "voxelized"
+    source: str  # "memory" | the GridStore's source ("disk" | "store") | "voxelized"
 
 
 @dataclass(frozen=True)
@@ -59,10 +57,11 @@ class StructureInfo:
 class Pipeline:
     """mesh -> grid -> structure, each step cached and built once (see the module docstring)."""
 
-    def __init__(self, data_dir: Path, budget_bytes: int, max_structure_bytes: int):
+    def __init__(self, store: Store, budget_bytes: int, max_structure_bytes: int):
         self.cache = LRUCache(budget_bytes)
         self.max_structure_bytes = max_structure_bytes
-        self.grid_files = GridFiles(data_dir)
+        self.store = store
+        self.grid_files = store.grids
         self._grid_meta: dict[tuple[str, int], float | None] = {}
         self._meta_lock = threading.Lock()
         self._generations: dict[str, int] = {}
@@ -84,7 +83,7 @@ class Pipeline:
     # -- mesh ----------------------------------------------------------------
     def _mesh(self, record: MeshRecord, generation: int) -> Any:
         key = record.content_key
-        mesh, _ = self.cache.get_or_build(("mesh", key), lambda: engine.load_mesh(record.path),
+        mesh, _ = self.cache.get_or_build(("mesh", key), lambda: engine.load_mesh(self.store.open_mesh(record)),
                                           size=_mesh_bytes, keep=self._still(key, generation))
         return mesh
 
@@ -97,7 +96,7 @@ class Pipeline:
             loaded = self.grid_files.load(key, resolution)
             if loaded is not None:
                 grid, built["voxelize_ms"] = loaded
-                built["source"] = "disk"
+                built["source"] = self.grid_files.source
                 return grid
             mesh = self._mesh(record, generation)
             t0 = time.perf_counter()

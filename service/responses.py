@@ -74,8 +74,9 @@ class StatsResponse(BaseModel):
     resolution: int
     voxels: int
     voxelize_ms: float | None = Field(description="time the voxelization took when it was done")
-    grid_source: Literal["memory", "disk", "voxelized"] = Field(
-        description="where this request found the grid: in memory, persisted on disk, or voxelized now"
+    grid_source: Literal["memory", "disk", "store", "voxelized"] = Field(
+        description="where this request found the grid: in memory, persisted on disk, in the shared "
+                    "object store (VOXCAST_STORE), or voxelized now"
     )
     camera: CameraInfo
     structures: dict[str, StructureStats]

@@ -25,6 +25,11 @@ class Settings(BaseSettings):
     """Everything the service reads from its environment.
 
     ``VOXCAST_DATA``                 data directory (uploads, metadata, persisted grids), default ``./data``
+    ``VOXCAST_STORE``                ``s3://bucket/prefix``: keep uploads, metadata and grids in that S3-compatible
+                                     bucket instead, shared by every replica (endpoint and credentials from
+                                     ``AWS_ENDPOINT_URL``, ``AWS_ACCESS_KEY_ID``, ``AWS_SECRET_ACCESS_KEY``,
+                                     ``AWS_DEFAULT_REGION``); ``VOXCAST_DATA`` then holds only uploads in progress.
+                                     Unset (the default): the local data directory is the store
     ``VOXCAST_MODELS``               folder of built-in sample meshes, default the repository's ``models/``
     ``VOXCAST_CACHE_BYTES``          in-memory LRU budget for grids and structures, default 2 GiB
     ``VOXCAST_MAX_UPLOAD_BYTES``     largest accepted upload, default 64 MiB (413 above)
@@ -43,6 +48,7 @@ class Settings(BaseSettings):
     model_config = SettingsConfigDict(env_prefix="VOXCAST_", extra="ignore")
 
     data: Path = Field(default=Path("data"), description="data directory")
+    store: str | None = Field(default=None, description="s3://bucket/prefix, or unset for the data directory")
     models: Path = Field(default_factory=_default_models_dir, description="built-in sample meshes")
     cache_bytes: int = Field(default=2 * GiB, ge=0)
     max_upload_bytes: int = Field(default=64 * MiB, ge=1)
@@ -52,6 +58,16 @@ class Settings(BaseSettings):
     render_pixels: int = Field(default=16 * MiB, ge=1)
     max_ao_rays: int = Field(default=16 * MiB, ge=0)
     warmup: bool = True
+
+    @field_validator("store")
+    @classmethod
+    def _an_s3_url(cls, v: str | None) -> str | None:
+        if v is None or not v.strip():
+            return None
+        bucket = v.removeprefix("s3://").split("/", 1)[0]
+        if not v.startswith("s3://") or not bucket:
+            raise ValueError(f"must be s3://bucket/prefix (or unset for the local data directory), got {v!r}")
+        return v
 
     @field_validator("max_resolution")
     @classmethod

@@ -1,16 +1,18 @@
 """The mesh store: :class:`Store`, what the service needs of one, and :class:`MeshStore`,
 content-addressed on a local disk, plus the built-in samples.
 
-The routes and the pipeline use a store only through :class:`Store`'s methods; another
-backend (S3, say) is a subclass of it in a module of its own, chosen in
-``service.app.create_app``.
+The routes and the pipeline use a store only through :class:`Store`'s methods and its
+``grids`` (a :class:`GridStore`); the other backend, :class:`service.store_s3.S3Store`
+(``VOXCAST_STORE=s3://bucket/prefix``), is a subclass in a module of its own, chosen in
+``service.app.create_app``. A backend that cannot reach its storage raises
+:class:`StoreUnavailable`, which the app answers with 503.
 
 Layout of :class:`MeshStore` under the data directory::
 
     meshes/<id>.<ext>     the uploaded bytes, exactly as received
     meshes/<id>.json      its metadata (MeshInfo fields); this file is the commit marker
     tmp/                  uploads in progress (``upload-<pid>-<random>.<ext>``)
-    grids/...             voxel grids persisted by :mod:`service.pipeline`
+    grids/...             voxel grids (:class:`service.grid_files.GridFiles`, this store's ``grids``)
 
 An upload is streamed into ``tmp/`` while it is hashed and its size is
 checked, parsed by the engine, then moved into ``meshes/`` with
@@ -62,6 +64,10 @@ class UploadTooLarge(Exception):
 
 class BuiltinMesh(Exception):
     """A built-in sample cannot be deleted."""
+
+
+class StoreUnavailable(Exception):
+    """The storage behind a store did not answer (or refused): the request cannot be served now."""
 
 
 @dataclass(frozen=True)
@@ -170,10 +176,30 @@ class UploadWriter:
             self.path.unlink()
 
 
+class GridStore(ABC):
+    """Where voxel grids persist between processes, keyed by content key and resolution."""
+
+    #: what ``X-Grid-Source`` says of a grid read from here
+    source: str
+
+    @abstractmethod
+    def load(self, key: str, resolution: int) -> tuple[Any, float | None] | None:
+        """``(grid, voxelize_ms)`` when a usable grid is stored, else None."""
+
+    @abstractmethod
+    def save(self, key: str, resolution: int, grid: Any, voxelize_ms: float) -> None:
+        """Persist a grid, best effort: a failure is logged, never raised (the request has its grid)."""
+
+    @abstractmethod
+    def remove(self, key: str) -> None:
+        """Every grid of a content key, best effort."""
+
+
 class Store(ABC):
     """What the service needs of a mesh store (see the module docstring)."""
 
     max_upload_bytes: int  # the largest upload open_upload's writer accepts
+    grids: GridStore  # the voxel grids of this store's meshes
 
     @abstractmethod
     def open_upload(self, ext: str | None) -> UploadWriter:
@@ -199,6 +225,10 @@ class Store(ABC):
     def is_content_builtin(self, sha256: str) -> bool:
         """Whether a built-in sample has these bytes (its grids are shared with the upload)."""
 
+    @abstractmethod
+    def open_mesh(self, record: MeshRecord) -> Any:
+        """The mesh's bytes as ``engine.load_mesh`` takes them (a path or a named binary file object)."""
+
 
 class MeshStore(Store):
     """Uploads in a local data directory, built-ins in a models folder (the module docstring's layout)."""
@@ -212,6 +242,8 @@ class MeshStore(Store):
         self._ready = False
         self._lock = threading.Lock()
         self._builtins: dict[Path, tuple[tuple[int, int], MeshRecord | None]] = {}
+        from .grid_files import GridFiles  # here, not at the top: grid_files imports pid_alive from this module
+        self.grids: GridStore = GridFiles(self.data_dir)
 
     # -- setup ---------------------------------------------------------------
     def ensure(self) -> None:
@@ -366,15 +398,12 @@ class MeshStore(Store):
     def list(self) -> list[MeshRecord]:
         self.ensure()
         out = [r for p in self._builtin_files().values() if (r := self._builtin_record(p)) is not None]
-        uploads = []
-        for meta_path in self.meshes_dir.glob("*.json"):
-            if meta_path.name.startswith("."):
-                continue
-            r = self._read_upload(meta_path.stem)
-            if r is not None:
-                uploads.append(r)
+        uploads = [r for mid in self._upload_ids() if (r := self._read_upload(mid)) is not None]
         uploads.sort(key=lambda r: (r.created or "", r.id))
         return out + uploads
+
+    def _upload_ids(self) -> list[str]:
+        return [p.stem for p in self.meshes_dir.glob("*.json") if not p.name.startswith(".")]
 
     def delete(self, mesh_id: str) -> MeshRecord | None:
         record = self.get(mesh_id)
@@ -394,3 +423,6 @@ class MeshStore(Store):
             r is not None and r.sha256 == sha256
             for r in (self._builtin_record(p) for p in self._builtin_files().values())
         )
+
+    def open_mesh(self, record: MeshRecord) -> Any:
+        return record.path

@@ -42,7 +42,8 @@ _HEADERS = {
                  f"{', '.join(f'`{p.name}`' for p in engine.PASSES)}; empty when none did (modes other than "
                  "`shaded`, and `format=npy`)",
     "X-Cache": "`hit` when the structure was already built, `miss` when this request built it",
-    "X-Grid-Source": "where the grid came from: `memory`, `disk` (persisted) or `voxelized`",
+    "X-Grid-Source": "where the grid came from: `memory`, `disk` (persisted locally), `store` (the shared "
+                     "object store of VOXCAST_STORE) or `voxelized`",
 }
 
 #: a raw frame (format=npy) is a download: NumPy's .npy format has no registered media type
