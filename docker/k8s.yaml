@@ -47,6 +47,8 @@ spec:
             limits: {cpu: "2", memory: 3Gi}
           volumeMounts:
             - {name: data, mountPath: /data}              # uploads in progress only
+          # /health does not ask the store: its outage is every pod's (answered 503 with a
+          # detail), and taking them all out of the Service would only turn that into refusals.
           readinessProbe:
             httpGet: {path: /health, port: http}
             periodSeconds: 5

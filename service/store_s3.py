@@ -25,10 +25,14 @@ request, so a mesh deleted through one replica answers 404 on all within that ti
 memory-cached grids and structures are keyed by content, not by id, so they cannot serve
 a deleted mesh (nothing reaches them but through its metadata) and are right again if
 the same bytes come back; the LRU evicts them like any other entry.
+A replica that was voxelizing a mesh while another deleted it may still write its grid
+afterwards: an orphan object, right for those bytes should they be uploaded again.
 
 Every call to the store that fails for want of it (unreachable, timing out, a 5xx, a
 missing bucket) raises :class:`~service.store.StoreUnavailable` (503). boto3 reconnects
-on each call, so the first request after the store returns succeeds.
+on each call, so the first request after the store returns succeeds. Built-in samples are
+local files, but their grids are in the store too: during an outage only what a replica
+holds in memory is served.
 """
 
 from __future__ import annotations

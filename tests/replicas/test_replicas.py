@@ -24,10 +24,26 @@ from moto.server import ThreadedMotoServer
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "service"))
 from service_support import DATA, Server, free_port  # noqa: E402
 
+from service.settings import Settings  # noqa: E402
+from service.store_s3 import parse_url  # noqa: E402
+
 BUCKET = "voxcast-test"
 PREFIX = "replicas"
 FRAME = {"resolution": 32, "width": 48, "height": 36, "structure": "k3tree"}
 AWS = {"AWS_ACCESS_KEY_ID": "test", "AWS_SECRET_ACCESS_KEY": "test", "AWS_DEFAULT_REGION": "us-east-1"}
+
+
+@pytest.mark.parametrize("url", ["bucket/prefix", "s3://", "s3:///prefix", "file:///data"])
+def test_voxcast_store_must_be_an_s3_url(url, monkeypatch):
+    monkeypatch.setenv("VOXCAST_STORE", url)
+    with pytest.raises(ValueError, match="s3://bucket/prefix"):
+        Settings()
+
+
+def test_an_s3_url_names_a_bucket_and_a_prefix():
+    assert parse_url("s3://b") == ("b", "")
+    assert parse_url("s3://b/") == ("b", "")
+    assert parse_url("s3://b/one/two/") == ("b", "one/two/")
 
 
 class S3Endpoint:
