@@ -24,19 +24,20 @@ default):
   structure), which isolates the sampling error from the voxelization's (a conservative
   voxelization grows the silhouette by up to a voxel); and the frame time.
 
-``run(cfg, models, log)`` returns {"rows", "aa_rows", "backend", "config"};
+``run(cfg, models, log, folders)`` returns {"rows", "aa_rows", "backend", "config"};
 ``report(results)`` turns that payload into the study's markdown section.
 """
 from __future__ import annotations
 
 import gc
 import math
-import statistics
 import time
 
 import numpy as np
 
 import engine
+
+from .common import interleaved
 
 NAME = "effects_mesh"
 TITLE = "Effects vs the mesh"
@@ -147,20 +148,6 @@ def coverage(first_t, cam, m):
     return cov / (m * m)
 
 
-# ---------------------------------------------------------------- timing
-
-def interleaved(contenders: dict, repeats: int) -> dict:
-    """{name: (median seconds, last result)}: a warm-up call each, then rounds in turn."""
-    last = {name: fn() for name, fn in contenders.items()}
-    times = {name: [] for name in contenders}
-    for _ in range(repeats):
-        for name, fn in contenders.items():
-            t0 = time.perf_counter()
-            last[name] = fn()
-            times[name].append(time.perf_counter() - t0)
-    return {name: (statistics.median(times[name]), last[name]) for name in contenders}
-
-
 # ---------------------------------------------------------------- the experiment
 
 def _scenes(origin, radius, ao_samples):
@@ -173,8 +160,7 @@ def _scenes(origin, radius, ao_samples):
     }
 
 
-def run(cfg, models, log) -> dict:
-    cfg = {**CONFIG["quick"], **cfg}
+def run(cfg, models, log, folders) -> dict:
     w, h = cfg["resolution"]
     toward = -np.asarray(SUN) / np.linalg.norm(SUN)
     rows, aa_rows = [], []
@@ -271,8 +257,12 @@ def _pct(x):
     return f"{100 * x:.2f}"
 
 
-def report(results) -> str:
-    """The study's markdown section from ``run``'s payload."""
+def report(page, saved) -> None:
+    """The study's section from ``run``'s saved payload."""
+    page.body.append(_section(saved))
+
+
+def _section(results) -> str:
     out = [f"## {TITLE}", ""]
     if not results or not results.get("rows"):
         return "\n".join(out + [f"Not run{': ' + results['skipped'] if results and results.get('skipped') else ''}.", ""])
