@@ -37,9 +37,13 @@ def effect_sets():
         ("+ lambert", S(lights=lam, smooth_normals=False)),
         ("+ smooth normals", S(lights=lam, smooth_normals=True)),
         ("+ shadows", S(lights=sh, smooth_normals=True)),
+        ("+ shadows (exact faces)", S(lights=sh, smooth_normals=True, secondary_origin="face")),
         ("+ AO 4", S(lights=lam, smooth_normals=True, ao_samples=4)),
         ("+ AO 16", S(lights=lam, smooth_normals=True, ao_samples=16)),
+        ("+ AO 16 (exact faces)", S(lights=lam, smooth_normals=True, ao_samples=16, secondary_origin="face")),
+        ("+ AO 16 blurred", S(lights=lam, smooth_normals=True, ao_samples=16, ao_blur=2)),
         ("+ fog", S(lights=lam, smooth_normals=True, fog=(0.002, (255, 255, 255)))),
+        ("+ AA 4", S(lights=lam, smooth_normals=True, samples=4)),
     ]
 
 
