@@ -102,6 +102,16 @@ class Camera:
         dist = max(dist, 1e-3 * extent) if extent else dist
         return cls(center + d * dist, center, (0, 1, 0), fov, width, height)
 
+    @classmethod
+    def framing_with(cls, bounds, eye=None, target=None, up=None, width=640, height=480, fov=60.0):
+        """The :meth:`framing` camera of ``bounds`` with whichever of eye, target, up are given
+        in place of its own (what the service and the command line do with a request)."""
+        framing = cls.framing(bounds, width=width, height=height, fov=fov)
+        if eye is None and target is None and up is None:
+            return framing
+        return cls(eye if eye is not None else framing.eye, target if target is not None else framing.target,
+                   up=up if up is not None else framing.up, fov=fov, width=width, height=height)
+
     def directions(self, scale: float = 1.0, samples: int = 1) -> np.ndarray:
         """(samples*h*w, 3) unit view directions times ``scale``: one row-major frame (from
         the top-left pixel) per position of ``SAMPLE_PATTERNS[samples]``, in pattern order."""

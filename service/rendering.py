@@ -24,17 +24,8 @@ log = logging.getLogger("voxcast.rendering")
 
 def camera_for(record: MeshRecord, p: FrameParams) -> Any:
     """The request's camera; parts left out come from the default framing camera."""
-    framing = engine.Camera.framing(record.bounds, width=p.width, height=p.height, fov=p.fov)
-    if p.eye is None and p.target is None and p.up is None:
-        return framing
-    return engine.Camera(
-        p.eye if p.eye is not None else framing.eye,
-        p.target if p.target is not None else framing.target,
-        up=p.up if p.up is not None else framing.up,
-        fov=p.fov,
-        width=p.width,
-        height=p.height,
-    )
+    return engine.Camera.framing_with(record.bounds, p.eye, p.target, p.up, width=p.width, height=p.height,
+                                      fov=p.fov)
 
 
 def camera_info(cam: Any) -> dict[str, Any]:

@@ -88,15 +88,8 @@ def built(grid: Any, kind: str) -> Any:
 
 def camera(mesh: Any, args: argparse.Namespace) -> Any:
     """The service's camera: the default framing, with whichever of eye/target/up were given."""
-    framing = engine.Camera.framing(mesh.bounds, width=args.width, height=args.height, fov=args.fov)
-    if args.eye is None and args.target is None and args.up is None:
-        return framing
-    return engine.Camera(
-        args.eye if args.eye is not None else framing.eye,
-        args.target if args.target is not None else framing.target,
-        up=args.up if args.up is not None else framing.up,
-        fov=args.fov, width=args.width, height=args.height,
-    )
+    return engine.Camera.framing_with(mesh.bounds, args.eye, args.target, args.up, width=args.width,
+                                      height=args.height, fov=args.fov)
 
 
 def scene(args: argparse.Namespace) -> Any:
