@@ -5,21 +5,21 @@ from . import _numba  # noqa: F401  (threading layer set before any parallel ker
 from .camera import SAMPLE_PATTERNS, Camera
 from .cast import Hits, cast, cast_grid, grid_rays
 from .effects import MAX_AO_BLUR, PASSES, RAY_KINDS, RAY_TITLES, SECONDARY_ORIGINS, Pass
-from .errors import (CameraError, GridError, MeshError, RayError, SceneError, StructureError,
+from .errors import (CameraError, GridError, MeshError, MeshTooLarge, RayError, SceneError, StructureError,
                      VoxcastError)
 from .grid import MAX_RESOLUTION, VoxelGrid
 from .mesh import Mesh, load_mesh
 from .render import MODES, Frame, cast_camera, render
 from .scene import MAX_AO_SAMPLES, SCENE_PARAMS, Light, Scene
 from .structures import KINDS, Structure, Variant, build, estimate_bytes, register, variant, variants
-from .voxelize import voxelize, grid_transform
+from .voxelize import estimate_pairs, estimate_voxelize_bytes, grid_transform, voxelize
 from .warmup import warm_up
 
 __version__ = "0.1.0"
 
-__all__ = ["load_mesh", "Mesh", "voxelize", "grid_transform", "VoxelGrid", "MAX_RESOLUTION", "build",
+__all__ = ["load_mesh", "Mesh", "voxelize", "estimate_pairs", "estimate_voxelize_bytes", "grid_transform", "VoxelGrid", "MAX_RESOLUTION", "build",
            "estimate_bytes", "KINDS", "Structure", "Variant", "variants", "variant", "register",
            "cast", "cast_camera", "cast_grid", "grid_rays", "Hits", "Camera", "render", "Frame", "MODES", "Scene", "Light",
            "SCENE_PARAMS", "MAX_AO_SAMPLES", "MAX_AO_BLUR", "SECONDARY_ORIGINS", "SAMPLE_PATTERNS", "PASSES", "Pass", "RAY_KINDS", "RAY_TITLES", "warm_up",
-           "MeshError", "GridError", "StructureError", "RayError", "CameraError", "SceneError",
+           "MeshError", "MeshTooLarge", "GridError", "StructureError", "RayError", "CameraError", "SceneError",
            "VoxcastError", "__version__"]

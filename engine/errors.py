@@ -27,3 +27,13 @@ class CameraError(VoxcastError):
 
 class SceneError(VoxcastError):
     """A scene (lights, effects) with values out of range."""
+
+
+class MeshTooLarge(MeshError):
+    """A mesh with more triangles than the caller allows (found before they are expanded)."""
+
+    def __init__(self, triangles: int, limit: int, how: str):
+        counted = f" ({how})" if how else ""
+        super().__init__(f"the mesh has {triangles} triangles{counted}, over the limit of {limit}")
+        self.triangles = triangles
+        self.limit = limit

@@ -8,12 +8,14 @@ that no triangle is merged or dropped: zero-area slivers are kept and counted.
 from __future__ import annotations
 
 import io
+import json
 import os
+import struct
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from .errors import MeshError
+from .errors import MeshError, MeshTooLarge
 
 _STL_RECORD = np.dtype([("normal", "<f4", 3), ("v", "<f4", (3, 3)), ("attr", "<u2")])
 _EXT_TYPES = {".stl": "stl", ".obj": "obj", ".ply": "ply", ".off": "off", ".glb": "glb",
@@ -116,6 +118,103 @@ def _parse_binary_stl(data: bytes) -> np.ndarray:
     return records["v"].astype(np.float64)
 
 
+def _gltf_json(data: bytes, ftype: str) -> dict | None:
+    """The JSON document of a GLB (its first chunk) or a glTF file; None when there is none to read."""
+    try:
+        if ftype == "glb":
+            length, kind = struct.unpack_from("<II", data, 12)
+            if kind != 0x4E4F534A:  # b"JSON"
+                return None
+            doc = json.loads(data[20:20 + length])
+        else:
+            doc = json.loads(data)
+    except (struct.error, ValueError, UnicodeDecodeError):
+        return None  # not readable as glTF: the parser says why
+    return doc if isinstance(doc, dict) else None
+
+
+def _gltf_triangles(doc: dict) -> int:
+    """Triangles of a glTF scene graph once every node's mesh is instanced, computed from the
+    accessors' counts without expanding anything: a node's triangles are its mesh's plus its
+    children's, memoised, so a graph of many nodes sharing one mesh costs O(nodes)."""
+    try:
+        accessors = doc.get("accessors", [])
+        mesh_tris = []
+        for mesh in doc.get("meshes", []):
+            total = 0
+            for prim in mesh.get("primitives", []):
+                index = prim.get("indices", prim.get("attributes", {}).get("POSITION"))
+                count = int(accessors[index]["count"]) if index is not None else 0
+                mode = prim.get("mode", 4)
+                total += count // 3 if mode == 4 else max(count - 2, 0) if mode in (5, 6) else 0
+            mesh_tris.append(total)
+        nodes = doc.get("nodes", [])
+        memo: dict[int, int] = {}
+        visiting: set[int] = set()
+
+        def node_tris(i: int) -> int:
+            if i in memo:
+                return memo[i]
+            if i in visiting:
+                raise MeshError("the glTF node graph has a cycle")
+            visiting.add(i)
+            node = nodes[i]
+            own = mesh_tris[node["mesh"]] if "mesh" in node else 0
+            memo[i] = own + sum(node_tris(c) for c in node.get("children", []))
+            visiting.discard(i)
+            return memo[i]
+
+        scenes = doc.get("scenes") or []
+        if scenes:
+            roots = [r for scene in scenes for r in scene.get("nodes", [])]
+        else:
+            children = {c for node in nodes for c in node.get("children", [])}
+            roots = [i for i in range(len(nodes)) if i not in children]
+        return sum(node_tris(r) for r in roots)
+    except (LookupError, TypeError, ValueError, AttributeError, RecursionError) as exc:
+        if isinstance(exc, MeshError):
+            raise
+        raise MeshError(f"malformed glTF document: {type(exc).__name__}: {exc}") from None
+
+
+def _obj_triangles(data: bytes) -> int:
+    """Triangles an OBJ's faces fan into: a face of k corners gives k - 2."""
+    total = 0
+    for line in data.splitlines():
+        if line[:2] in (b"f ", b"f\t"):
+            total += max(len(line.split()) - 3, 1)
+    return total
+
+
+def _declared_triangles(data: bytes, ftype: str) -> tuple[int, str]:
+    """(triangles the file declares before anything is expanded, how they were counted).
+
+    At least the triangles parsing gives for STL, OBJ and glTF; for PLY and OFF the
+    header's face count, a lower bound (a polygon fans into more), checked again after.
+    """
+    if ftype == "stl":
+        if _looks_ascii_stl(data):
+            return data.lower().count(b"endfacet"), "ASCII STL facets"
+        expected = _binary_stl_expected(data)
+        return ((expected - 84) // 50 if expected is not None else 0), "the binary STL header's count"
+    if ftype == "obj":
+        return _obj_triangles(data), "OBJ polygons fanned"
+    if ftype in ("glb", "gltf"):
+        doc = _gltf_json(data, ftype)
+        return (_gltf_triangles(doc) if doc is not None else 0), "glTF nodes instancing their meshes"
+    if ftype in ("ply", "off"):
+        head = data[:4096].decode("latin-1").split()
+        if ftype == "ply":
+            for i in range(len(head) - 2):
+                if head[i] == "element" and head[i + 1] == "face" and head[i + 2].isdigit():
+                    return int(head[i + 2]), "the PLY header's face count"
+        else:
+            nums = [t for t in head[1:4] if t.isdigit()]
+            if len(nums) >= 2:
+                return int(nums[1]), "the OFF header's face count"
+    return 0, ""
+
+
 def _parse_with_trimesh(data: bytes, ftype: str) -> np.ndarray:
     import trimesh
 
@@ -131,20 +230,31 @@ def _parse_with_trimesh(data: bytes, ftype: str) -> np.ndarray:
     faces = np.asarray(faces, dtype=np.int64)
     if faces.ndim != 2 or faces.shape[1] != 3:
         raise MeshError(f"the {ftype.upper()} file does not hold triangles")
+    if faces.min() < 0 or faces.max() >= len(vertices):
+        bad = int(faces.max()) if faces.max() >= len(vertices) else int(faces.min())
+        raise MeshError(f"the {ftype.upper()} file has a face with vertex index {bad}, "
+                        f"outside the {len(vertices)} vertices")
     return vertices[faces]
 
 
-def load_mesh(source, name: str | None = None) -> Mesh:
+def load_mesh(source, name: str | None = None, max_triangles: int | None = None) -> Mesh:
     """Load a triangle mesh from a path, bytes or a binary file object.
 
     Raises :class:`MeshError` for empty input, no triangles, truncated binary STL,
-    NaN/inf coordinates and meshes whose every triangle has zero area.
+    NaN/inf coordinates, face indices outside the vertices and meshes whose every
+    triangle has zero area; :class:`MeshTooLarge` for more than ``max_triangles``
+    triangles, counted before the file is expanded where its format allows (glTF
+    instancing, OBJ polygons, STL counts) and once more after.
     Cost: O(n) time and memory in the number of triangles.
     """
     data, ftype, stem = _read_source(source)
     if not data or not data.strip():
         raise MeshError("the mesh file is empty")
     ftype = ftype or _sniff_type(data)
+    if max_triangles is not None:
+        declared, how = _declared_triangles(data, ftype)
+        if declared > max_triangles:
+            raise MeshTooLarge(declared, max_triangles, how)
     if ftype == "stl":
         triangles = (_parse_with_trimesh(data, "stl") if _looks_ascii_stl(data)
                      else _parse_binary_stl(data))
@@ -152,6 +262,8 @@ def load_mesh(source, name: str | None = None) -> Mesh:
         triangles = _parse_with_trimesh(data, ftype)
     if triangles.shape[0] == 0:
         raise MeshError("the mesh has no triangles")
+    if max_triangles is not None and triangles.shape[0] > max_triangles:
+        raise MeshTooLarge(int(triangles.shape[0]), max_triangles, "")
     bad = ~np.isfinite(triangles).all(axis=(1, 2))
     if bad.any():
         first = int(np.flatnonzero(bad)[0])

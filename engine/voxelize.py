@@ -242,8 +242,12 @@ def _group_normals(starts, order, tri_ids, tri_normals, tri_areas, out):
             out[g, 0] = 0.0; out[g, 1] = 0.0; out[g, 2] = 0.0
 
 
-def voxelize_triangles(tris: np.ndarray, resolution: int):
-    """Voxelize triangles already in grid coordinates. Returns (sorted unique keys, normals)."""
+def voxelize_triangles(tris: np.ndarray, resolution: int, max_pairs: int | None = None):
+    """Voxelize triangles already in grid coordinates. Returns (sorted unique keys, normals).
+
+    ``max_pairs``: a :class:`GridError` when the count pass finds more (cell, triangle)
+    pairs, before the pairs' memory is allocated.
+    """
     n = check_resolution(resolution)
     tris = np.ascontiguousarray(tris, dtype=np.float64)
     counts = np.zeros(len(tris), dtype=np.int64)
@@ -252,6 +256,8 @@ def voxelize_triangles(tris: np.ndarray, resolution: int):
     offsets = np.zeros(len(tris) + 1, dtype=np.int64)
     np.cumsum(counts, out=offsets[1:])
     total = int(offsets[-1])
+    if max_pairs is not None and total > max_pairs:
+        raise GridError(f"voxelizing needs {total} (cell, triangle) pairs, over the limit of {max_pairs}")
     keys = np.empty(total, dtype=np.int64)
     tri_ids = np.empty(total, dtype=np.int32)
     with parallel_section():
@@ -294,19 +300,71 @@ def grid_transform(bounds, resolution: int) -> tuple[np.ndarray, float]:
     return lo.copy(), extent / resolution
 
 
-def voxelize(mesh: Mesh, resolution: int) -> VoxelGrid:
+def voxelize(mesh: Mesh, resolution: int, max_pairs: int | None = None) -> VoxelGrid:
     """Exact conservative voxelization of a mesh into an N^3 grid (N a power of two, 1..4096).
 
     The mesh is scaled uniformly so its longest side spans the grid (a flat mesh is fine).
     Each voxel gets the area-weighted, sign-aligned mean normal of the triangles touching it.
+    ``max_pairs`` bounds the pairs as :func:`voxelize_triangles` does; :func:`estimate_pairs`
+    tells beforehand, in O(T), about how many a voxelization will visit.
     """
     if not isinstance(mesh, Mesh):
         raise GridError(f"voxelize needs an engine.Mesh, got {type(mesh).__name__}")
     n = check_resolution(resolution)
     t0 = time.perf_counter()
     origin, voxel_size = grid_transform(mesh.bounds, n)
-    tris = (mesh.triangles - origin) * (n / float((mesh.bounds[1] - mesh.bounds[0]).max()))
-    keys, normals = voxelize_triangles(tris, n)
+    keys, normals = voxelize_triangles(_grid_triangles(mesh, n), n, max_pairs)
     grid = VoxelGrid(keys_to_coords(keys, n), n, origin, voxel_size, normals, _sorted=True)
     grid.voxelize_seconds = time.perf_counter() - t0
     return grid
+
+
+#: Bytes a (cell, triangle) pair costs while voxelizing: its key (int64) and triangle id
+#: (int32), then the sort's order (int64) and the sorted keys (int64).
+PAIR_BYTES = 28
+
+
+def _grid_triangles(mesh: Mesh, n: int) -> np.ndarray:
+    origin, _ = grid_transform(mesh.bounds, n)
+    return (mesh.triangles - origin) * (n / float((mesh.bounds[1] - mesh.bounds[0]).max()))
+
+
+def estimate_pairs_of(tris: np.ndarray, resolution: int) -> int:
+    """Upper estimate of the (cell, triangle) candidates ``voxelize_triangles`` visits.
+
+    From each triangle's box and normal alone, O(T) vectorised, nothing of size N^3 or C:
+    the scan walks the columns of the triangle's projection across its dominant normal
+    axis w (its projected area, plus the cells its edges cross, plus one), and in each
+    column the cells of the plane's slope across it (|n_u| + |n_v|) / |n_w| plus two; no
+    triangle counts more than the cells of its box clipped to the grid. A zero-area
+    triangle counts its box.
+    """
+    n = check_resolution(resolution)
+    tris = np.asarray(tris, dtype=np.float64).reshape(-1, 3, 3)
+    if not len(tris):
+        return 0
+    lo = np.clip(np.floor(tris.min(axis=1)) - 1, 0, n - 1)
+    hi = np.clip(np.floor(tris.max(axis=1)) + 1, 0, n - 1)
+    box = np.prod(hi - lo + 1, axis=1)
+    nrm = np.abs(np.cross(tris[:, 1] - tris[:, 0], tris[:, 2] - tris[:, 0]))
+    w = np.argmax(nrm, axis=1)
+    rows = np.arange(len(tris))
+    nw = nrm[rows, w]
+    edges = np.abs(np.roll(tris, -1, axis=1) - tris)  # (T, 3 edges, 3 axes)
+    cross_w = edges.sum(axis=(1, 2)) - edges[rows, :, w].sum(axis=1)  # L1 length in the u, v plane
+    with np.errstate(divide="ignore", invalid="ignore"):
+        columns = nw / 2.0 + cross_w + 1.0
+        depth = (nrm.sum(axis=1) - nw) / nw + 2.0
+        scan = np.where(nw > 0, columns * depth, np.inf)
+    return int(np.minimum(box, scan).sum())
+
+
+def estimate_pairs(mesh: Mesh, resolution: int) -> int:
+    """:func:`estimate_pairs_of` for ``mesh`` laid over the grid as :func:`voxelize` lays it."""
+    n = check_resolution(resolution)
+    return estimate_pairs_of(_grid_triangles(mesh, n), n)
+
+
+def estimate_voxelize_bytes(pairs: int) -> int:
+    """Working memory of a voxelization with ``pairs`` (cell, triangle) pairs, at most."""
+    return int(pairs) * PAIR_BYTES
