@@ -196,7 +196,9 @@ def _declared_triangles(data: bytes, ftype: str) -> tuple[int, str]:
         if _looks_ascii_stl(data):
             return data.lower().count(b"endfacet"), "ASCII STL facets"
         expected = _binary_stl_expected(data)
-        return ((expected - 84) // 50 if expected is not None else 0), "the binary STL header's count"
+        # a count the bytes cannot hold is a truncated file, which the parser reports as such
+        return (min(expected - 84, len(data) - 84) // 50 if expected is not None else 0), \
+            "the binary STL header's count"
     if ftype == "obj":
         return _obj_triangles(data), "OBJ polygons fanned"
     if ftype in ("glb", "gltf"):

@@ -21,11 +21,14 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 import engine
 
 from . import __version__
+from .admission import Busy, ClientGone, RenderGate, Slots
+from .bodylimit import BodyLimit
 from .pipeline import Pipeline
 from .rendering import PixelBudget, warm_up
 from .routes import routers
 from .schemas import FrameSchemas
 from .settings import Settings
+from .routes.meshes import MULTIPART_SLACK
 from .store import MeshStore
 
 log = logging.getLogger("voxcast")
@@ -116,6 +119,33 @@ async def _on_http_error(request: Request, exc: StarletteHTTPException) -> JSONR
     )
 
 
+async def _on_busy(request: Request, exc: Busy) -> JSONResponse:
+    return JSONResponse(status_code=503, content={"detail": str(exc)},
+                        headers={"Retry-After": str(exc.retry_after)})
+
+
+async def _on_client_gone(request: Request, exc: ClientGone) -> JSONResponse:
+    # Nobody reads this answer: the client left while its request waited for a render slot.
+    return JSONResponse(status_code=503, content={"detail": "the client disconnected before its render started"})
+
+
+async def _on_mesh_too_large(request: Request, exc: engine.MeshTooLarge) -> JSONResponse:
+    return JSONResponse(status_code=413, content={"detail": f"mesh: {exc} (VOXCAST_MAX_TRIANGLES)"})
+
+
+def _body_limits(settings: Settings):
+    upload = settings.max_upload_bytes + MULTIPART_SLACK
+    upload_detail = f"body: over the limit of {upload} bytes (VOXCAST_MAX_UPLOAD_BYTES plus {MULTIPART_SLACK} for a form)"
+    other_detail = f"body: over the limit of {settings.max_body_bytes} bytes (VOXCAST_MAX_BODY_BYTES)"
+
+    def limit_for(method: str, path: str) -> tuple[int, str]:
+        if method == "POST" and path.rstrip("/") == "/meshes":
+            return upload, upload_detail
+        return settings.max_body_bytes, other_detail
+
+    return limit_for
+
+
 async def _on_unexpected(request: Request, exc: Exception) -> JSONResponse:
     log.exception("unexpected error serving %s", request.url.path, exc_info=exc)
     return JSONResponse(status_code=500, content={"detail": "internal server error"})
@@ -140,12 +170,20 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app = FastAPI(title="voxcast", version=__version__, description=DESCRIPTION, lifespan=_lifespan)
     app.state.settings = settings
     app.state.store = MeshStore(settings.data, settings.models, settings.max_upload_bytes)
-    app.state.pipeline = Pipeline(settings.data, settings.cache_bytes, settings.max_structure_bytes)
+    builds = Slots("builds", settings.max_builds, settings.build_queue, settings.build_memory_bytes,
+                   "VOXCAST_BUILD_QUEUE")
+    app.state.pipeline = Pipeline(settings.data, settings.cache_bytes, settings.max_structure_bytes,
+                                  settings.max_triangles, settings.max_voxelize_pairs, builds)
     app.state.render_budget = PixelBudget(settings.render_pixels)
+    app.state.render_gate = RenderGate(settings.max_renders, settings.render_queue)
+    app.add_middleware(BodyLimit, limit_for=_body_limits(settings))
     app.add_exception_handler(RequestValidationError, _on_validation_error)
     app.add_exception_handler(StarletteHTTPException, _on_http_error)
     app.add_exception_handler(ValueError, _on_value_error)
     app.add_exception_handler(MemoryError, _on_memory_error)
+    app.add_exception_handler(Busy, _on_busy)
+    app.add_exception_handler(ClientGone, _on_client_gone)
+    app.add_exception_handler(engine.MeshTooLarge, _on_mesh_too_large)
     app.add_exception_handler(Exception, _on_unexpected)
     for router in routers(FrameSchemas.capped(settings.max_resolution)):
         app.include_router(router)

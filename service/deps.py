@@ -10,6 +10,7 @@ from typing import Annotated
 from fastapi import Depends, HTTPException, Path, Request
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 
+from .admission import RenderGate
 from .pipeline import Pipeline
 from .rendering import PixelBudget
 from .settings import Settings
@@ -30,6 +31,10 @@ def get_pipeline(request: Request) -> Pipeline:
 
 def get_budget(request: Request) -> PixelBudget:
     return request.app.state.render_budget
+
+
+def get_gate(request: Request) -> RenderGate:
+    return request.app.state.render_gate
 
 
 _bearer = HTTPBearer(auto_error=False, description="needed only when the server runs with VOXCAST_TOKEN set")

@@ -9,6 +9,11 @@ built-in and an upload of the same bytes share everything:
     ("grid", key, resolution)            engine.VoxelGrid
     ("structure", key, resolution, kind) built structure
 
+Every build is bounded before it starts: a mesh's triangles while it is parsed
+(``VOXCAST_MAX_TRIANGLES``), a voxelization's (cell, triangle) pairs from
+``engine.estimate_pairs`` (``VOXCAST_MAX_VOXELIZE_PAIRS``), and the memory of the builds in
+flight together (``VOXCAST_BUILD_MEMORY_BYTES``, held through :class:`~service.admission.Slots`).
+
 Deleting a mesh (:meth:`Pipeline.forget`) bumps its content key's generation. A build
 that started before holds the old generation: it still answers its request, but
 neither writes its grid to disk nor caches what it built.
@@ -24,6 +29,7 @@ from typing import Any, Callable
 
 import engine
 
+from .admission import Slots
 from .grid_files import GridFiles
 from .lru import LRUCache
 from .store import MeshRecord
@@ -56,12 +62,20 @@ class StructureInfo:
     grid: GridInfo
 
 
+class BuildCostError(ValueError):
+    """A build that the service's limits refuse before it starts (a 422)."""
+
+
 class Pipeline:
     """mesh -> grid -> structure, each step cached and built once (see the module docstring)."""
 
-    def __init__(self, data_dir: Path, budget_bytes: int, max_structure_bytes: int):
+    def __init__(self, data_dir: Path, budget_bytes: int, max_structure_bytes: int,
+                 max_triangles: int, max_pairs: int, builds: Slots):
         self.cache = LRUCache(budget_bytes)
         self.max_structure_bytes = max_structure_bytes
+        self.max_triangles = max_triangles
+        self.max_pairs = max_pairs
+        self.builds = builds
         self.grid_files = GridFiles(data_dir)
         self._grid_meta: dict[tuple[str, int], float | None] = {}
         self._meta_lock = threading.Lock()
@@ -82,11 +96,40 @@ class Pipeline:
         return lambda: self._generation(key) == generation
 
     # -- mesh ----------------------------------------------------------------
+    def parse(self, path: Path, content_key: str) -> Any:
+        """The mesh of an upload's bytes, parsed once: the store reads its numbers from it, and
+        the upload's first frame finds it in the cache."""
+        mesh, _ = self.cache.get_or_build(
+            ("mesh", content_key), lambda: engine.load_mesh(path, max_triangles=self.max_triangles),
+            size=_mesh_bytes, keep=self._still(content_key, self._generation(content_key)))
+        return mesh
+
     def _mesh(self, record: MeshRecord, generation: int) -> Any:
         key = record.content_key
-        mesh, _ = self.cache.get_or_build(("mesh", key), lambda: engine.load_mesh(record.path),
-                                          size=_mesh_bytes, keep=self._still(key, generation))
+        mesh, _ = self.cache.get_or_build(
+            ("mesh", key), lambda: engine.load_mesh(record.path, max_triangles=self.max_triangles),
+            size=_mesh_bytes, keep=self._still(key, generation))
         return mesh
+
+    def _fits_memory(self, need: int, what: str) -> None:
+        capacity = self.builds.capacity
+        if need > capacity:
+            raise BuildCostError(
+                f"{what} would need about {need} bytes ({need / 2**20:.0f} MiB) of working memory, over the "
+                f"limit of {capacity} bytes (VOXCAST_BUILD_MEMORY_BYTES); use a lower resolution")
+
+    def _voxelize(self, mesh: Any, resolution: int) -> Any:
+        """Refuse, in O(triangles) and before anything is allocated, a voxelization over the limits."""
+        pairs = int(engine.estimate_pairs(mesh, resolution))
+        if pairs > self.max_pairs:
+            raise BuildCostError(
+                f"resolution: voxelizing this mesh at resolution={resolution} would visit about {pairs} "
+                f"(cell, triangle) pairs, over the limit of {self.max_pairs} (VOXCAST_MAX_VOXELIZE_PAIRS); "
+                f"use a lower resolution")
+        need = int(engine.estimate_voxelize_bytes(pairs))
+        self._fits_memory(need, f"resolution: voxelizing at resolution={resolution}")
+        with self.builds.hold(need):
+            return engine.voxelize(mesh, resolution, max_pairs=self.max_pairs)
 
     # -- grid ----------------------------------------------------------------
     def _grid(self, record: MeshRecord, resolution: int, generation: int) -> GridInfo:
@@ -101,7 +144,7 @@ class Pipeline:
                 return grid
             mesh = self._mesh(record, generation)
             t0 = time.perf_counter()
-            grid = engine.voxelize(mesh, resolution)
+            grid = self._voxelize(mesh, resolution)
             ms = (time.perf_counter() - t0) * 1000.0
             with self._files_lock:
                 if self._generation(key) == generation:
@@ -149,7 +192,10 @@ class Pipeline:
         def build() -> Any:
             g = self._grid(record, resolution, generation)
             grid_info.append(g)
-            return engine.build(g.grid, kind, max_bytes=self.max_structure_bytes)
+            need = int(engine.estimate_bytes(g.grid, kind))
+            self._fits_memory(need, f"structure={kind} at resolution={resolution}")
+            with self.builds.hold(need):
+                return engine.build(g.grid, kind, max_bytes=self.max_structure_bytes)
 
         s, hit = self.cache.get_or_build(key, build, size=_structure_bytes, keep=self._still(content, generation))
         if grid_info:

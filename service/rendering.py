@@ -84,7 +84,7 @@ class PixelBudget:
 
 
 class FrameCostError(ValueError):
-    """A frame would cast more secondary rays than the service allows (a 422)."""
+    """A frame would cast more rays than the service allows (a 422)."""
 
 
 def scene_for(sp: SceneParams | None) -> Any:
@@ -122,7 +122,7 @@ def ray_units(p: FrameParams, sp: SceneParams | None, mode: str) -> tuple[int, i
 
 def render(pipeline: Pipeline, record: MeshRecord, p: FrameParams, mode: str | None = None,
            budget: PixelBudget | None = None, scene: SceneParams | None = None,
-           max_ao_rays: int | None = None, coarse: bool = True) -> Rendered:
+           max_rays: int | None = None, coarse: bool = True) -> Rendered:
     """A frame of the request; ``coarse=False`` skips the engine's coarse pass (same pixels,
     the thesis's jump counts: what the stats route reports)."""
     t0 = time.perf_counter()
@@ -130,11 +130,11 @@ def render(pipeline: Pipeline, record: MeshRecord, p: FrameParams, mode: str | N
     cam = camera_for(record, p)  # a bad camera fails before anything is built
     escene = scene_for(scene)
     units, ao_rays = ray_units(p, scene, mode)
-    if max_ao_rays is not None and ao_rays > max_ao_rays:
+    if max_rays is not None and units > max_rays:
         raise FrameCostError(
-            f"ao: {p.width}x{p.height} pixels x {scene.samples} rays a pixel x {scene.ao} samples is up to "
-            f"{ao_rays} AO rays, "
-            f"over the limit of {max_ao_rays} (VOXCAST_MAX_AO_RAYS): use fewer samples or a smaller frame"
+            f"rays: {p.width}x{p.height} pixels, their samples, shadow and AO rays are up to {units} rays "
+            f"({ao_rays} of them AO), over the limit of {max_rays} (VOXCAST_MAX_RAYS): use fewer samples, "
+            f"fewer AO samples or shadowed lights, or a smaller frame"
         )
     info = pipeline.structure(record, p.resolution, p.structure)
     if budget is None:

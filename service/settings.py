@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 from pydantic import Field, field_validator
@@ -31,12 +32,29 @@ class Settings(BaseSettings):
     ``VOXCAST_MAX_STRUCTURE_BYTES``  largest structure the service will build, default 1 GiB (422 above)
     ``VOXCAST_MAX_RESOLUTION``       highest grid resolution a request may ask for, default 2048: a power
                                      of two from 16 up to the engine's own limit (``engine.MAX_RESOLUTION``)
-    ``VOXCAST_TOKEN``                when set, every route but ``/health`` needs ``Authorization: Bearer <token>``
+    ``VOXCAST_TOKEN``                when set, every route but ``/health`` needs ``Authorization: Bearer <token>``;
+                                     set but empty is a startup error (it would silently turn auth off)
     ``VOXCAST_RENDER_PIXELS``        pixels rendered at once across requests (memory bound), default 16 Mi;
                                      a shaded frame counts the secondary rays it may cast too (its AO and
                                      shadow rays: width*height per ray a hit pixel may cast)
-    ``VOXCAST_MAX_AO_RAYS``          most ambient-occlusion rays one frame may ask for (width*height*ao),
-                                     default 16 Mi (about 2 GB of working memory; 422 above)
+    ``VOXCAST_MAX_RAYS``             most rays one frame may cast: primary, shadow and AO together, every
+                                     sample counted (``rendering.ray_units``), default 32 Mi (about 4 GB of
+                                     working memory at the engine's ~128 bytes a ray; 422 above)
+    ``VOXCAST_MAX_TRIANGLES``        most triangles a mesh may have, counted while parsing and before glTF
+                                     instancing or OBJ polygons are expanded, default 2 Mi (413 above)
+    ``VOXCAST_MAX_VOXELIZE_PAIRS``   most (cell, triangle) candidate pairs one voxelization may visit, as
+                                     ``engine.estimate_pairs`` tells before anything is allocated, default
+                                     256 Mi (the menger sample at 2048 needs 229 M; 422 above)
+    ``VOXCAST_BUILD_MEMORY_BYTES``   memory the builds in flight may hold together: each voxelization's
+                                     pairs (``engine.estimate_voxelize_bytes``) and structure
+                                     (``engine.estimate_bytes``), default 8 GiB; a build that alone needs more
+                                     is a 422, one that must wait for others past the queue a 503
+    ``VOXCAST_MAX_BUILDS``           voxelizations and structure builds running at once, default 2
+    ``VOXCAST_BUILD_QUEUE``          builds that may wait for a slot (or memory), default 8; beyond, 503
+    ``VOXCAST_MAX_RENDERS``          frames and stats rendering at once, default the CPU count
+    ``VOXCAST_RENDER_QUEUE``         renders that may wait for a slot, default 64; beyond, 503 with Retry-After
+    ``VOXCAST_MAX_BODY_BYTES``       largest request body of every route but the upload (the frame's JSON),
+                                     default 64 KiB, checked before the body is read (413 above)
     ``VOXCAST_WARMUP``               compile the engine's kernels in the background at startup, default true
     """
 
@@ -50,8 +68,23 @@ class Settings(BaseSettings):
     max_resolution: int = 2048
     token: str | None = None
     render_pixels: int = Field(default=16 * MiB, ge=1)
-    max_ao_rays: int = Field(default=16 * MiB, ge=0)
+    max_rays: int = Field(default=32 * MiB, ge=1)
+    max_triangles: int = Field(default=2 * MiB, ge=1)
+    max_voxelize_pairs: int = Field(default=256 * MiB, ge=1)
+    build_memory_bytes: int = Field(default=8 * GiB, ge=1)
+    max_builds: int = Field(default=2, ge=1)
+    build_queue: int = Field(default=8, ge=0)
+    max_renders: int = Field(default_factory=lambda: os.cpu_count() or 1, ge=1)
+    render_queue: int = Field(default=64, ge=0)
+    max_body_bytes: int = Field(default=64 * 1024, ge=1)
     warmup: bool = True
+
+    @field_validator("token")
+    @classmethod
+    def _token_not_empty(cls, v: str | None) -> str | None:
+        if v is not None and not v.strip():
+            raise ValueError("VOXCAST_TOKEN is set but empty: unset it to run without auth, or give a token")
+        return v
 
     @field_validator("max_resolution")
     @classmethod

@@ -117,10 +117,15 @@ def pid_alive(pid: int) -> bool:
 
 def _write_json_tmp(directory: Path, data: dict[str, Any]) -> Path:
     tmp = directory / f".meta-{os.getpid()}-{secrets.token_hex(8)}.json"
-    with open(tmp, "w", encoding="utf-8") as f:
-        json.dump(data, f, indent=1)
-        f.flush()
-        os.fsync(f.fileno())
+    try:
+        with open(tmp, "w", encoding="utf-8") as f:
+            json.dump(data, f, indent=1)
+            f.flush()
+            os.fsync(f.fileno())
+    except OSError:  # a full disk: no half-written file stays behind
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+        raise
     return tmp
 
 
@@ -180,8 +185,9 @@ class Store(ABC):
         """A writer for an upload's bytes; ``ext`` None lets the engine tell the format from them."""
 
     @abstractmethod
-    def commit(self, up: UploadWriter, name: str | None) -> tuple[MeshRecord, bool]:
-        """Store a finished upload: ``(record, created)``; ``engine.MeshError`` if it is not a mesh."""
+    def commit(self, up: UploadWriter, name: str | None, mesh: Any) -> tuple[MeshRecord, bool]:
+        """Store a finished upload whose bytes parse as ``mesh`` (an ``engine.Mesh``: the caller
+        parsed it once, with its limits): ``(record, created)``."""
 
     @abstractmethod
     def get(self, mesh_id: str) -> MeshRecord | None:
@@ -238,11 +244,11 @@ class MeshStore(Store):
         path = self.tmp_dir / f"upload-{os.getpid()}-{secrets.token_hex(8)}.{ext or _UNKNOWN_EXT}"
         return UploadWriter(path, ext, self.max_upload_bytes)
 
-    def commit(self, up: UploadWriter, name: str | None) -> tuple[MeshRecord, bool]:
-        """Parse the finished upload and move it into the store.
+    def commit(self, up: UploadWriter, name: str | None, mesh: Any) -> tuple[MeshRecord, bool]:
+        """Move the finished upload, whose bytes parse as ``mesh``, into the store.
 
-        Returns ``(record, created)``; raises ``engine.MeshError`` when the bytes
-        are not a usable mesh. The temp file is gone afterwards in every case.
+        Returns ``(record, created)``. The temp file is gone afterwards in every case; when
+        the disk fails (full) the OSError comes out and nothing of the upload is left.
         """
         try:
             up.close()
@@ -251,7 +257,6 @@ class MeshStore(Store):
             existing = self._read_upload(mid)
             if existing is not None:
                 return existing, False
-            mesh = engine.load_mesh(up.path)
             final = self.meshes_dir / f"{mid}.{up.ext or _UNKNOWN_EXT}"
             meta = {
                 "id": mid,
@@ -267,7 +272,14 @@ class MeshStore(Store):
                 "file": final.name,
             }
             os.replace(up.path, final)
-            tmp_meta = _write_json_tmp(self.meshes_dir, meta)
+            try:
+                tmp_meta = _write_json_tmp(self.meshes_dir, meta)
+            except OSError:
+                # not committed: the moved bytes go too, unless a commit of the same bytes owns them now
+                if not (self.meshes_dir / f"{mid}.json").exists():
+                    with contextlib.suppress(OSError):
+                        final.unlink()
+                raise
             try:
                 os.link(tmp_meta, self.meshes_dir / f"{mid}.json")
                 created = True

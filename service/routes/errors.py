@@ -11,12 +11,16 @@ _DESCRIPTIONS = {
     401: "VOXCAST_TOKEN is set and the bearer token is missing or wrong",
     403: "built-in samples cannot be deleted",
     404: "no mesh with this id",
-    413: "the upload is over VOXCAST_MAX_UPLOAD_BYTES",
+    413: "the body is over its limit (VOXCAST_MAX_UPLOAD_BYTES for an upload, VOXCAST_MAX_BODY_BYTES for "
+         "any other), or the mesh has more triangles than VOXCAST_MAX_TRIANGLES",
     415: "unsupported Content-Type (an upload that is not a mesh type; a frame body that is not JSON)",
     422: "a parameter is invalid (the detail names it: a query parameter, or a body field such as "
          "`lights.0.direction`), the file is not a usable mesh, the camera is degenerate, the structure "
-         "would exceed VOXCAST_MAX_STRUCTURE_BYTES, or the frame's AO rays (width*height*ao) would exceed "
-         "VOXCAST_MAX_AO_RAYS",
+         "would exceed VOXCAST_MAX_STRUCTURE_BYTES, the voxelization VOXCAST_MAX_VOXELIZE_PAIRS, a build "
+         "VOXCAST_BUILD_MEMORY_BYTES, or the frame's rays (primary, shadow and AO) VOXCAST_MAX_RAYS",
+    503: "busy: the renders' or builds' slots and queue are full (VOXCAST_RENDER_QUEUE, VOXCAST_BUILD_QUEUE); "
+         "retry after the Retry-After header's seconds",
+    507: "the data volume is full (or read-only): the upload was not stored, nothing was kept",
 }
 
 

@@ -9,11 +9,12 @@ import io
 from typing import Annotated
 
 import numpy as np
-from fastapi import APIRouter, Body, Depends, Response
+from fastapi import APIRouter, Body, Depends, Request, Response
 
 import engine
 
-from ..deps import get_budget, get_pipeline, get_settings, mesh_record, require_json, require_token
+from ..admission import RenderGate
+from ..deps import get_budget, get_gate, get_pipeline, get_settings, mesh_record, require_json, require_token
 from ..params import query_dependency
 from ..pipeline import Pipeline
 from ..rendering import PixelBudget, Rendered, ray_counts, render
@@ -58,7 +59,7 @@ _RESPONSES = {
                        "`mode=jumps`, `jumps.npy`: the traversal steps per camera ray, int32 (h, w)",
         "headers": {k: {"description": v, "schema": {"type": "string"}} for k, v in _HEADERS.items()},
     },
-    **errors(401, 404, 422),
+    **errors(401, 404, 413, 422, 503),
 }
 
 _SCENE_DOC = (
@@ -96,7 +97,7 @@ def _frame(pipeline: Pipeline, record: MeshRecord, request: FrameRequest, budget
            settings: Settings) -> Response:
     mode = request.mode if request.format == "png" else _raw_mode(request.mode)
     r = render(pipeline, record, request, mode=mode, budget=budget, scene=request,
-               max_ao_rays=settings.max_ao_rays)
+               max_rays=settings.max_rays)
     if request.format == "png":
         return Response(content=r.frame.to_png(), media_type="image/png", headers=_headers(r))
     name, raster = ("jumps", r.frame.jumps) if mode == "jumps" else ("depth", r.frame.depth)
@@ -111,7 +112,8 @@ def router(schemas: FrameSchemas) -> APIRouter:
     router = APIRouter(tags=["frames"], dependencies=[Depends(require_token)])
     frame_query = query_dependency(schemas.query)
 
-    # Plain `def`s: FastAPI runs them in the threadpool, so rendering never blocks the event loop.
+    # The frame renders on the render gate's threads (a bounded number, a bounded queue), never on
+    # the event loop nor on the threadpool the other routes share.
     @router.get(
         "/meshes/{mesh_id}/frame",
         summary="Render a frame",
@@ -121,14 +123,17 @@ def router(schemas: FrameSchemas) -> APIRouter:
         response_class=Response,
         responses=_RESPONSES,
     )
-    def get_frame(
+    async def get_frame(
+        request: Request,
         record: Annotated[MeshRecord, Depends(mesh_record)],
         query: Annotated[FrameQuery, Depends(frame_query)],
         pipeline: Annotated[Pipeline, Depends(get_pipeline)],
         budget: Annotated[PixelBudget, Depends(get_budget)],
         settings: Annotated[Settings, Depends(get_settings)],
+        gate: Annotated[RenderGate, Depends(get_gate)],
     ) -> Response:
-        return _frame(pipeline, record, query.request(), budget, settings)
+        frame = query.request()
+        return await gate.run(request, lambda: _frame(pipeline, record, frame, budget, settings))
 
     @router.post(
         "/meshes/{mesh_id}/frame",
@@ -140,14 +145,16 @@ def router(schemas: FrameSchemas) -> APIRouter:
         response_class=Response,
         responses={**_RESPONSES, **errors(415)},
     )
-    def post_frame(
+    async def post_frame(
+        request: Request,
         record: Annotated[MeshRecord, Depends(mesh_record)],
         _json: Annotated[None, Depends(require_json)],
         body: Annotated[schemas.request, Body(description="camera and scene of the frame")],
         pipeline: Annotated[Pipeline, Depends(get_pipeline)],
         budget: Annotated[PixelBudget, Depends(get_budget)],
         settings: Annotated[Settings, Depends(get_settings)],
+        gate: Annotated[RenderGate, Depends(get_gate)],
     ) -> Response:
-        return _frame(pipeline, record, body, budget, settings)
+        return await gate.run(request, lambda: _frame(pipeline, record, body, budget, settings))
 
     return router

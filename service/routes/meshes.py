@@ -9,6 +9,8 @@ from python_multipart.multipart import MultipartParser, parse_options_header
 from python_multipart.exceptions import MultipartParseError
 from starlette.concurrency import run_in_threadpool
 
+import engine
+
 from ..pipeline import Pipeline
 from ..deps import get_pipeline, get_store, mesh_record, require_token
 from ..responses import MeshInfo
@@ -118,6 +120,18 @@ def _too_large(limit: int) -> HTTPException:
     return HTTPException(413, f"file: upload exceeds the limit of {limit} bytes (VOXCAST_MAX_UPLOAD_BYTES)")
 
 
+def _no_storage(e: OSError) -> HTTPException:
+    # a full (or read-only) data volume: the upload's temp file is removed, nothing is stored
+    return HTTPException(507, f"storage: the upload could not be stored ({e.strerror or e}); nothing was kept")
+
+
+def _parse_and_commit(store: Store, pipeline: Pipeline, writer: UploadWriter,
+                      display: str | None) -> tuple[MeshRecord, bool]:
+    writer.close()
+    mesh = pipeline.parse(writer.path, writer.sha256[:16])
+    return store.commit(writer, display, mesh)
+
+
 _UPLOAD_BODY = {
     "required": True,
     "content": {
@@ -148,13 +162,14 @@ _UPLOAD_BODY = {
         "Any format the engine reads is accepted: binary or ASCII STL, OBJ, PLY, OFF, GLB."
     ),
     responses={200: {"model": MeshInfo, "description": "these bytes were already stored"},
-               **errors(400, 401, 413, 415, 422)},
+               **errors(400, 401, 413, 415, 422, 507)},
     openapi_extra={"requestBody": _UPLOAD_BODY},
 )
 async def upload_mesh(
     request: Request,
     response: Response,
     store: Annotated[Store, Depends(get_store)],
+    pipeline: Annotated[Pipeline, Depends(get_pipeline)],
     name: Annotated[str | None, Query(max_length=200, description="display name for a raw-body upload")] = None,
 ) -> MeshInfo:
     ctype_raw = request.headers.get("content-type")
@@ -197,12 +212,16 @@ async def upload_mesh(
                 f"or the raw file as model/stl, application/sla or application/octet-stream",
             )
         try:
-            record, created = await run_in_threadpool(store.commit, writer, display)
+            record, created = await run_in_threadpool(_parse_and_commit, store, pipeline, writer, display)
+        except engine.MeshTooLarge as e:
+            raise HTTPException(413, f"file: {e} (VOXCAST_MAX_TRIANGLES)") from None
         except ValueError as e:  # engine.MeshError, or any other complaint of the engine about the bytes
             raise HTTPException(422, f"file: not a usable mesh: {e}") from None
         writer = None
     except UploadTooLarge:
         raise _too_large(limit) from None
+    except OSError as e:
+        raise _no_storage(e) from None
     finally:
         if writer is not None:
             writer.discard()

@@ -10,7 +10,8 @@ from fastapi import APIRouter, Depends, Request
 
 import engine
 
-from ..deps import get_budget, get_pipeline, mesh_record, require_token
+from ..admission import RenderGate
+from ..deps import get_budget, get_gate, get_pipeline, mesh_record, require_token
 from ..params import query_dependency
 from ..pipeline import Pipeline
 from ..rendering import PixelBudget, camera_info, jump_stats, render
@@ -35,16 +36,18 @@ def router(schemas: FrameSchemas) -> APIRouter:
             "and `jumps` measured by casting the frame camera (the same query parameters and defaults as `/frame`; "
             "`mode` is ignored) through it. `jumps.p` is the share of rays that enter the grid's bounding box."
         ),
-        responses=errors(401, 404, 422),
+        responses=errors(401, 404, 413, 422, 503),
     )
-    def get_stats(
+    async def get_stats(
         request: Request,
         record: Annotated[MeshRecord, Depends(mesh_record)],
         params: Annotated[FrameParams, Depends(frame_params)],
         pipeline: Annotated[Pipeline, Depends(get_pipeline)],
         budget: Annotated[PixelBudget, Depends(get_budget)],
+        gate: Annotated[RenderGate, Depends(get_gate)],
     ) -> StatsResponse:
-        return _stats(request, record, params, pipeline, budget)
+        # on the render gate's threads, as a frame: it renders one per structure
+        return await gate.run(request, lambda: _stats(request, record, params, pipeline, budget))
 
     return router
 
