@@ -318,12 +318,13 @@ def test_body_not_an_object_is_422(app):
         assert r.status_code == 422 and r.json()["detail"].startswith("body"), r.text
 
 
-def test_ao_ray_limit(tmp_path):
-    app = create_app(Settings(data=tmp_path / "data", models=MODELS, warmup=False, max_ao_rays=64 * 48 * 8))
+def test_ray_limit_counts_primary_shadow_and_ao_rays(tmp_path):
+    # 64x48 pixels, each with one probe ray and its AO rays: ao=8 is 10 rays a pixel
+    app = create_app(Settings(data=tmp_path / "data", models=MODELS, warmup=False, max_rays=64 * 48 * 10))
     assert get(app, ao=8).status_code == 200
     for r in (get(app, ao=9), post(app, ao=9)):
-        assert r.status_code == 422 and r.json()["detail"].startswith("ao:"), r.text
-        assert "VOXCAST_MAX_AO_RAYS" in r.json()["detail"]
+        assert r.status_code == 422 and r.json()["detail"].startswith("rays:"), r.text
+        assert "VOXCAST_MAX_RAYS" in r.json()["detail"]
     assert get(app, ao=9, mode="depth").status_code == 200  # depth casts no AO rays
 
 

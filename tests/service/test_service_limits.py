@@ -1,0 +1,261 @@
+"""Issue 10: every request's cost bounded before its work starts, backpressure, and no 500
+for hostile inputs or a full disk. In-process (httpx's ASGI transport) unless said otherwise;
+every hostile file is written here."""
+
+from __future__ import annotations
+
+import asyncio
+import io
+import json
+import os
+import struct
+import subprocess
+import threading
+import time
+
+import anyio
+import httpx
+import numpy as np
+import pytest
+from pydantic import ValidationError
+
+import engine
+
+from service.admission import Busy, ClientGone, RenderGate, Slots
+from service.app import create_app
+from service.settings import Settings
+from service_support import MODELS
+
+TOKEN = "s3cret"
+AUTH = {"Authorization": f"Bearer {TOKEN}"}
+
+
+def _app(tmp_path, **kw):
+    return create_app(Settings(data=tmp_path / "data", models=MODELS, warmup=False, token=TOKEN, **kw))
+
+
+def _send(app, *requests):
+    """(method, url, kwargs) requests through the ASGI transport, one after another; the responses."""
+
+    async def go():
+        async with httpx.AsyncClient(transport=httpx.ASGITransport(app=app), base_url="http://test",
+                                     timeout=120) as c:
+            return [await c.request(m, url, **{"headers": AUTH, **kw}) for m, url, kw in requests]
+
+    return anyio.run(go)
+
+
+def slanted_stl(count: int = 1000) -> bytes:
+    """A binary STL of ``count`` copies of one large triangle slanted across all three axes."""
+    tri = np.array([[0, 0, 0], [1, 0, 1], [0, 1, 1]], np.float32)
+    rec = np.zeros(count, dtype=[("normal", "<f4", 3), ("v", "<f4", (3, 3)), ("attr", "<u2")])
+    rec["v"] = tri
+    return b"\0" * 80 + struct.pack("<I", count) + rec.tobytes()
+
+
+def instanced_glb(nodes: int = 500, triangles: int = 200) -> bytes:
+    """A GLB whose ``nodes`` nodes all instance one mesh of ``triangles`` triangles."""
+    verts = np.random.default_rng(0).random((triangles * 3, 3), dtype=np.float32)
+    blob = verts.tobytes()
+    doc = {"asset": {"version": "2.0"}, "scene": 0, "scenes": [{"nodes": list(range(nodes))}],
+           "nodes": [{"mesh": 0, "translation": [i, 0, 0]} for i in range(nodes)],
+           "meshes": [{"primitives": [{"attributes": {"POSITION": 0}}]}],
+           "accessors": [{"bufferView": 0, "componentType": 5126, "count": len(verts), "type": "VEC3",
+                          "min": verts.min(0).tolist(), "max": verts.max(0).tolist()}],
+           "bufferViews": [{"buffer": 0, "byteLength": len(blob)}], "buffers": [{"byteLength": len(blob)}]}
+    js = json.dumps(doc).encode()
+    js += b" " * (-len(js) % 4)
+    body = struct.pack("<II", len(js), 0x4E4F534A) + js + struct.pack("<II", len(blob), 0x004E4942) + blob
+    return struct.pack("<III", 0x46546C67, 2, 12 + len(body)) + body
+
+
+def polygon_obj(corners: int = 400_002) -> bytes:
+    """An OBJ of one polygon line with ``corners`` corners: corners - 2 triangles once fanned."""
+    verts = b"".join(b"v %d %d 0\n" % (i % 7, i // 7) for i in range(10))
+    return verts + b"f " + b" ".join(b"%d" % (1 + i % 10) for i in range(corners)) + b"\n"
+
+
+BAD_PLY = (b"ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\nproperty float z\n"
+           b"element face 1\nproperty list uchar int vertex_indices\nend_header\n0 0 0\n1 0 0\n0 1 0\n3 0 1 7\n")
+
+
+def _upload(body: bytes, ctype: str = "application/octet-stream", name: str | None = None):
+    return ("POST", "/meshes", {"content": body, "headers": {**AUTH, "Content-Type": ctype},
+                                "params": {"name": name} if name else {}})
+
+
+def test_the_slanted_triangles_at_2048_are_refused_in_under_a_second(tmp_path):
+    app = _app(tmp_path)
+    (up,) = _send(app, _upload(slanted_stl()))
+    assert up.status_code == 201, up.text
+    t0 = time.perf_counter()
+    (r,) = _send(app, ("GET", f"/meshes/{up.json()['id']}/frame", {"params": {"resolution": 2048}}))
+    assert time.perf_counter() - t0 < 1.0
+    assert r.status_code == 422, r.text
+    assert "VOXCAST_MAX_VOXELIZE_PAIRS" in r.json()["detail"] and "8421380000" in r.json()["detail"]
+
+
+def test_estimate_pairs_bounds_what_voxelizing_visits():
+    mesh = engine.load_mesh(MODELS / "teapot.stl")
+    for n in (16, 64):
+        grid = engine.voxelize(mesh, n)
+        assert engine.estimate_pairs(mesh, n) >= len(grid)  # every voxel is at least one pair
+    with pytest.raises(engine.GridError, match="over the limit of 10"):
+        engine.voxelize(mesh, 16, max_pairs=10)  # the exact count, before the pairs are allocated
+
+
+def test_a_build_over_the_memory_budget_is_refused(tmp_path):
+    app = _app(tmp_path, build_memory_bytes=1 << 20)
+    (r,) = _send(app, ("GET", "/meshes/teapot/frame", {"params": {"resolution": 256}}))
+    assert r.status_code == 422 and "VOXCAST_BUILD_MEMORY_BYTES" in r.json()["detail"], r.text
+
+
+@pytest.mark.parametrize("body, counted", [(instanced_glb(), "100000"), (polygon_obj(), "400000")])
+def test_triangles_are_counted_before_they_are_expanded(tmp_path, body, counted):
+    app = _app(tmp_path, max_triangles=50_000)
+    t0 = time.perf_counter()
+    (r,) = _send(app, _upload(body))
+    assert time.perf_counter() - t0 < 2.0
+    assert r.status_code == 413 and "VOXCAST_MAX_TRIANGLES" in r.json()["detail"], r.text
+    assert counted in r.json()["detail"]
+    assert not list((tmp_path / "data" / "tmp").iterdir())
+
+
+def test_bad_face_indices_are_422(tmp_path):
+    app = _app(tmp_path)
+    obj = b"v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 9\n"
+    for r in _send(app, _upload(BAD_PLY, "application/ply"), _upload(obj, "model/obj")):
+        assert r.status_code == 422, r.text
+        assert "index" in r.json()["detail"]
+
+
+def test_bodies_are_capped_before_auth_and_chunked_ones_too(tmp_path):
+    app = _app(tmp_path, max_upload_bytes=10_000)
+    big_json = json.dumps({"width": 64, "pad": "x" * 70_000})
+
+    async def chunks(n: int, size: int = 4096):  # no Content-Length: sent chunked
+        for _ in range(n):
+            yield b"\0" * size
+
+    no_auth = {"Content-Type": "application/json"}
+    answers = _send(
+        app,
+        ("POST", "/meshes/teapot/frame", {"content": big_json, "headers": no_auth}),  # before the token
+        ("POST", "/meshes/nope/frame", {"content": chunks(20), "headers": {**AUTH, **no_auth}}),  # chunked
+        ("POST", "/meshes", {"content": chunks(40), "headers": {**AUTH, "Content-Type": "model/stl"}}),
+        ("GET", "/meshes", {"content": b"x" * 70_000}),
+    )
+    for r in answers:
+        assert r.status_code == 413, r.text
+        assert "limit" in r.json()["detail"] and "VOXCAST_MAX_" in r.json()["detail"]
+    assert not list((tmp_path / "data" / "tmp").iterdir())
+
+
+def test_empty_token_is_a_startup_error(tmp_path, monkeypatch):
+    monkeypatch.setenv("VOXCAST_TOKEN", "")
+    with pytest.raises(ValidationError, match="VOXCAST_TOKEN"):
+        Settings()
+
+
+def test_slots_beyond_the_queue_are_busy():
+    slots = Slots("builds", 1, 1, 100, "VOXCAST_BUILD_QUEUE")
+    entered, release = threading.Event(), threading.Event()
+    waited = []
+
+    def holder():
+        with slots.hold(60):
+            entered.set()
+            release.wait(10)
+
+    def waiter():
+        with slots.hold(60):
+            waited.append(True)
+
+    threads = [threading.Thread(target=holder)]
+    threads[0].start()
+    entered.wait(10)
+    threads.append(threading.Thread(target=waiter))
+    threads[1].start()
+    deadline = time.monotonic() + 10
+    while slots.waiting == 0 and time.monotonic() < deadline:
+        time.sleep(0.01)
+    with pytest.raises(Busy, match="VOXCAST_BUILD_QUEUE"):
+        with slots.hold(1):
+            pass
+    release.set()
+    for t in threads:
+        t.join(10)
+    assert waited == [True] and slots.running == 0 and slots.units == 0
+
+
+def test_renders_past_the_queue_get_503_and_a_waiter_that_leaves_gives_up(tmp_path):
+    gate = RenderGate(1, 1)
+    release = threading.Event()
+
+    class Req:  # what the gate asks of a request: whether its client is still there
+        def __init__(self, gone: bool):
+            self.gone = gone
+
+        async def is_disconnected(self) -> bool:
+            return self.gone
+
+    async def go():
+        first = asyncio.create_task(gate.run(Req(False), lambda: release.wait(10)))
+        while gate.running == 0:
+            await asyncio.sleep(0.01)
+        leaving = asyncio.create_task(gate.run(Req(True), lambda: pytest.fail("ran for a client that left")))
+        while gate.waiting == 0:
+            await asyncio.sleep(0.01)
+        with pytest.raises(Busy) as busy:
+            await gate.run(Req(False), lambda: None)
+        assert busy.value.retry_after >= 1
+        with pytest.raises(ClientGone):
+            await leaving
+        release.set()
+        assert await first is True
+
+    anyio.run(go)
+    gate.close()
+
+
+def test_busy_is_a_503_with_retry_after(tmp_path):
+    app = _app(tmp_path, max_renders=1, render_queue=0)
+    params = {"resolution": 128, "width": 256, "height": 256}
+
+    async def go():
+        async with httpx.AsyncClient(transport=httpx.ASGITransport(app=app), base_url="http://test",
+                                     timeout=120, headers=AUTH) as c:
+            return await asyncio.gather(*(c.get("/meshes/menger/frame", params=params) for _ in range(3)))
+
+    answers = anyio.run(go)
+    codes = sorted(r.status_code for r in answers)
+    assert 200 in codes and 503 in codes, codes
+    busy = next(r for r in answers if r.status_code == 503)
+    assert int(busy.headers["retry-after"]) >= 1 and "VOXCAST_RENDER_QUEUE" in busy.json()["detail"]
+
+
+def _mount_tmpfs(path, size: str) -> bool:
+    path.mkdir(parents=True, exist_ok=True)
+    try:
+        return subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(path)],
+                              capture_output=True, timeout=10).returncode == 0
+    except (OSError, subprocess.TimeoutExpired):
+        return False
+
+
+def test_a_full_disk_is_507_and_leaves_nothing(tmp_path):
+    data = tmp_path / "data"
+    if os.geteuid() != 0 or not _mount_tmpfs(data, "256k"):
+        pytest.skip("mounting a small tmpfs needs root and a kernel that allows it here")
+    try:
+        app = _app(tmp_path)
+        big = (MODELS / "bunny.stl").read_bytes()  # 815 KB: does not fit
+        (r,) = _send(app, _upload(big, "model/stl"))
+        assert r.status_code == 507, r.text
+        assert "storage" in r.json()["detail"]
+        leftovers = [p for p in data.rglob("*") if p.is_file()]
+        assert leftovers == [], leftovers
+        (ok,) = _send(app, _upload((MODELS / "teapot.stl").read_bytes(), "model/stl"))  # 45 KB still fits
+        assert ok.status_code == 201, ok.text
+    finally:
+        subprocess.run(["umount", "-l", str(data)], capture_output=True, timeout=10)
