@@ -13,7 +13,7 @@ import numpy as np
 from numba import prange
 
 from ._numba import parallel_kernel
-from ._validate import finite_vector
+from ._validate import bounded_point, scaled_direction
 from .errors import CameraError
 
 MAX_SIDE = 16384
@@ -32,10 +32,6 @@ SAMPLE_PATTERNS: dict[int, tuple[tuple[float, float], ...]] = {
 }
 
 
-def _vec3(v, what: str) -> np.ndarray:
-    return finite_vector(v, what, CameraError)
-
-
 class Camera:
     """Perspective camera at ``eye`` looking at ``target``; ``fov`` is the vertical field of view.
 
@@ -43,9 +39,9 @@ class Camera:
     """
 
     def __init__(self, eye, target, up=(0, 1, 0), fov=60.0, width=640, height=480):
-        self.eye = _vec3(eye, "eye")
-        self.target = _vec3(target, "target")
-        self.up = _vec3(up, "up")
+        self.eye = bounded_point(eye, "eye", CameraError)
+        self.target = bounded_point(target, "target", CameraError)
+        self.up = scaled_direction(up, "up", CameraError)
         try:
             fov = float(fov)
         except (TypeError, ValueError):

@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import effects as _effects
-from ._validate import finite_vector
+from ._validate import bounded_point, finite_vector, scaled_direction
 from .camera import SAMPLE_PATTERNS
 from .errors import SceneError
 
@@ -55,13 +55,12 @@ class Light:
     def __post_init__(self):
         if self.direction is not None and self.position is not None:
             raise SceneError("a light has either a direction or a position, not both")
-        if self.direction is not None:
-            d = _vec(self.direction, "light direction")
-            if not np.linalg.norm(d) > 0:
-                raise SceneError("light direction must not be zero")
+        if self.direction is not None:  # kept scaled to a largest component of +-1 (_validate.scaled_direction)
+            d = scaled_direction(self.direction, "light direction", SceneError)
             object.__setattr__(self, "direction", tuple(float(x) for x in d))
         if self.position is not None:
-            object.__setattr__(self, "position", tuple(float(x) for x in _vec(self.position, "light position")))
+            p = bounded_point(self.position, "light position", SceneError)
+            object.__setattr__(self, "position", tuple(float(x) for x in p))
         if not (isinstance(self.intensity, (int, float)) and math.isfinite(self.intensity)
                 and self.intensity >= 0):
             raise SceneError(f"light intensity must be a finite number >= 0, got {self.intensity!r}")

@@ -7,5 +7,5 @@ router = APIRouter(tags=["health"])
 
 
 @router.get("/health", response_model=Health, summary="Liveness check (never needs a token)")
-def health() -> Health:
+async def health() -> Health:  # on the event loop: never queued behind renders
     return Health(version=__version__)

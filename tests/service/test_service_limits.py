@@ -259,3 +259,26 @@ def test_a_full_disk_is_507_and_leaves_nothing(tmp_path):
         assert ok.status_code == 201, ok.text
     finally:
         subprocess.run(["umount", "-l", str(data)], capture_output=True, timeout=10)
+
+
+def _pixels(r: httpx.Response) -> np.ndarray:
+    from PIL import Image
+
+    return np.asarray(Image.open(io.BytesIO(r.content)))
+
+
+def test_huge_vectors_give_422_or_the_image_they_mean(tmp_path):
+    app = _app(tmp_path)
+    base = {"resolution": 32, "width": 32, "height": 32, "mode": "shaded"}
+    url = "/meshes/teapot/frame"
+    far_light, far_eye, sun, huge_sun, huge_up = _send(
+        app, *(("GET", url, {"params": {**base, **q}}) for q in (
+            {"point_light": "1e308,1e308,1e308"}, {"eye": "1e150,1e150,1e150"},
+            {"light": "1,1,0"}, {"light": "1e300,1e300,0"}, {"up": "0,1e300,0"})))
+    assert far_light.status_code == 422 and "light position" in far_light.json()["detail"], far_light.text
+    assert far_eye.status_code == 422 and "eye" in far_eye.json()["detail"], far_eye.text
+    # a direction whose norm overflows is the same direction, not a light that does nothing
+    assert sun.status_code == huge_sun.status_code == huge_up.status_code == 200
+    assert np.array_equal(_pixels(sun), _pixels(huge_sun))
+    (plain,) = _send(app, ("GET", url, {"params": base}))
+    assert np.array_equal(_pixels(plain), _pixels(huge_up))
