@@ -136,15 +136,25 @@ class VoxelGrid:
 
     @classmethod
     def load(cls, file) -> "VoxelGrid":
+        """A grid saved by :meth:`save`, validated, never trusted: a :class:`GridError` for an
+        empty, truncated or corrupted file, wrong shapes or dtypes, cells that are not sorted
+        and unique (what ``_sorted`` assumes), or non-finite normals. Cost: O(m)."""
         try:
-            with np.load(file) as z:
-                grid = cls(z["coords"], int(z["resolution"]), z["origin"], float(z["voxel_size"]),
-                           z["normals"], _sorted=True)
+            with np.load(file, allow_pickle=False) as z:
+                coords, normals = z["coords"], z["normals"]
+                if coords.ndim != 2 or coords.shape[1:] != (3,) or not np.issubdtype(coords.dtype, np.integer):
+                    raise GridError(f"coords must be (m, 3) integers, got {coords.dtype} {coords.shape}")
+                if normals.shape != coords.shape or not np.isfinite(normals).all():
+                    raise GridError(f"normals must be {coords.shape} finite values")
+                grid = cls(coords, int(z["resolution"]), z["origin"], float(z["voxel_size"]), normals,
+                           _sorted=True)
                 grid.voxelize_seconds = float(z["voxelize_seconds"])
-        except (OSError, KeyError, ValueError) as exc:
-            if isinstance(exc, GridError):
-                raise
-            raise GridError(f"not a saved voxel grid: {exc}") from None
+        except GridError:
+            raise
+        except Exception as exc:  # zip, pickle and numpy errors of a damaged file are of many types
+            raise GridError(f"not a saved voxel grid: {type(exc).__name__}: {exc}") from None
+        if len(grid) > 1 and not (np.diff(grid.keys()) > 0).all():
+            raise GridError("the grid's cells are not sorted and unique")
         return grid
 
     def __repr__(self) -> str:

@@ -2,8 +2,10 @@
 
 Each grid is ``<data>/grids/engine-<version>/<content key>/r<resolution>.npz`` with a small
 JSON beside it that remembers how long the voxelization took. Both are written to temp
-files first and moved into place with ``os.replace``; temp files of a process killed
-while saving are removed at the next save in that folder.
+files first, locked by their writer (:mod:`service.tmpfiles`), and moved into place with
+``os.replace``; temp files nobody holds (their writer was killed) are removed at the next
+save in that folder. A file that does not load as a valid grid (``engine.VoxelGrid.load``
+validates it) is removed and the grid voxelized again.
 """
 
 from __future__ import annotations
@@ -19,7 +21,7 @@ from typing import Any
 
 import engine
 
-from .store import pid_alive
+from .tmpfiles import create_owned, remove_if_abandoned
 
 log = logging.getLogger("voxcast.grid_files")
 
@@ -53,22 +55,23 @@ class GridFiles:
 
     def save(self, key: str, resolution: int, grid: Any, voxelize_ms: float) -> None:
         path = self.path(key, resolution)
-        token = f"{os.getpid()}-{secrets.token_hex(6)}"
+        token = secrets.token_hex(6)
         try:
             path.parent.mkdir(parents=True, exist_ok=True)
             for stale in path.parent.glob(".tmp-*"):  # left by a process killed while saving
-                pid = stale.name.split("-")[1]
-                if pid.isdigit() and not pid_alive(int(pid)):
-                    with contextlib.suppress(OSError):
-                        stale.unlink()
+                remove_if_abandoned(stale)
             meta_tmp = path.parent / f".tmp-{token}.json"
-            meta_tmp.write_text(json.dumps({"voxelize_ms": voxelize_ms, "resolution": resolution,
-                                            "voxels": int(len(grid.coords))}))
-            os.replace(meta_tmp, path.with_suffix(".json"))
+            with create_owned(meta_tmp, "x") as f:
+                f.write(json.dumps({"voxelize_ms": voxelize_ms, "resolution": resolution,
+                                    "voxels": int(len(grid.coords))}))
+                f.flush()
+                os.replace(meta_tmp, path.with_suffix(".json"))
             grid_tmp = path.parent / f".tmp-{token}.npz"
-            grid.save(grid_tmp)
-            os.replace(grid_tmp, path)
-        except OSError as e:  # a full or read-only disk must not fail the request
+            with create_owned(grid_tmp) as f:
+                grid.save(f)
+                f.flush()
+                os.replace(grid_tmp, path)
+        except OSError as e:  # a full or read-only disk must not fail the request: it is served unsaved
             log.warning("could not persist grid %s: %s", path, e)
             for p in path.parent.glob(f".tmp-{token}.*"):
                 with contextlib.suppress(OSError):

@@ -9,7 +9,7 @@ Layout of :class:`MeshStore` under the data directory::
 
     meshes/<id>.<ext>     the uploaded bytes, exactly as received
     meshes/<id>.json      its metadata (MeshInfo fields); this file is the commit marker
-    tmp/                  uploads in progress (``upload-<pid>-<random>.<ext>``)
+    tmp/                  uploads in progress (``upload-<random>.<ext>``, locked by their writer)
     grids/...             voxel grids persisted by :mod:`service.pipeline`
 
 An upload is streamed into ``tmp/`` while it is hashed and its size is
@@ -17,8 +17,9 @@ checked, parsed by the engine, then moved into ``meshes/`` with
 ``os.replace`` and committed by hard-linking its metadata JSON into place
 (``os.link`` fails if another process committed the same bytes first, so
 201/200 is decided atomically even across uvicorn workers). A process killed
-at any point leaves either nothing in ``meshes/`` or a complete file; stale
-temp files of dead processes are removed when the store is next opened.
+at any point leaves either nothing in ``meshes/`` or a complete file; temp files
+whose writer is gone (no process holds their lock: :mod:`service.tmpfiles`) are
+removed when a store is next opened, by any process on the volume.
 
 Uploaded ids are the first 16 hex digits of the sha256 of the bytes. Built-in
 samples are the mesh files in the models folder; their id is the file stem.
@@ -41,6 +42,8 @@ from pathlib import Path
 from typing import Any
 
 import engine
+
+from .tmpfiles import create_owned, remove_if_abandoned
 
 log = logging.getLogger("voxcast.store")
 
@@ -103,22 +106,10 @@ def extension_of(filename: str | None) -> str | None:
     return ext if ext in MESH_EXTENSIONS else None
 
 
-def pid_alive(pid: int) -> bool:
-    if pid == os.getpid():
-        return True
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
-
-
 def _write_json_tmp(directory: Path, data: dict[str, Any]) -> Path:
-    tmp = directory / f".meta-{os.getpid()}-{secrets.token_hex(8)}.json"
+    tmp = directory / f".meta-{secrets.token_hex(8)}.json"
     try:
-        with open(tmp, "w", encoding="utf-8") as f:
+        with create_owned(tmp, "x") as f:
             json.dump(data, f, indent=1)
             f.flush()
             os.fsync(f.fileno())
@@ -147,7 +138,7 @@ class UploadWriter:
         self.limit = limit
         self.size = 0
         self._hash = hashlib.sha256()
-        self._file = open(path, "xb")
+        self._file = create_owned(path)  # locked until discard(): see service.tmpfiles
 
     def write(self, data: bytes) -> None:
         if not data:
@@ -163,16 +154,16 @@ class UploadWriter:
         return self._hash.hexdigest()
 
     def close(self) -> None:
+        """Every byte on disk; the file stays open, so its lock says it is still in use."""
         if not self._file.closed:
             self._file.flush()
             os.fsync(self._file.fileno())
-            self._file.close()
 
     def discard(self) -> None:
-        with contextlib.suppress(OSError):
-            self._file.close()
         with contextlib.suppress(FileNotFoundError):
             self.path.unlink()
+        with contextlib.suppress(OSError):  # last: the lock goes with it
+            self._file.close()
 
 
 class Store(ABC):
@@ -221,7 +212,7 @@ class MeshStore(Store):
 
     # -- setup ---------------------------------------------------------------
     def ensure(self) -> None:
-        """Create the folders and drop temp files left by dead processes (once)."""
+        """Create the folders and drop temp files nobody owns any more (once)."""
         if self._ready:
             return
         with self._lock:
@@ -230,18 +221,14 @@ class MeshStore(Store):
             self.meshes_dir.mkdir(parents=True, exist_ok=True)
             self.tmp_dir.mkdir(parents=True, exist_ok=True)
             for p in list(self.tmp_dir.iterdir()) + list(self.meshes_dir.glob(".meta-*")):
-                m = re.match(r"^(?:upload|\.meta)-(\d+)-", p.name)
-                if m is None or not pid_alive(int(m.group(1))):
-                    with contextlib.suppress(OSError):
-                        p.unlink()
-                        log.info("removed stale temp file %s", p)
+                remove_if_abandoned(p)
             self._ready = True
 
     # -- uploads -------------------------------------------------------------
     def open_upload(self, ext: str | None) -> UploadWriter:
         self.ensure()
         ext = ext if ext in MESH_EXTENSIONS else None
-        path = self.tmp_dir / f"upload-{os.getpid()}-{secrets.token_hex(8)}.{ext or _UNKNOWN_EXT}"
+        path = self.tmp_dir / f"upload-{secrets.token_hex(8)}.{ext or _UNKNOWN_EXT}"
         return UploadWriter(path, ext, self.max_upload_bytes)
 
     def commit(self, up: UploadWriter, name: str | None, mesh: Any) -> tuple[MeshRecord, bool]:

@@ -282,3 +282,37 @@ def test_huge_vectors_give_422_or_the_image_they_mean(tmp_path):
     assert np.array_equal(_pixels(sun), _pixels(huge_sun))
     (plain,) = _send(app, ("GET", url, {"params": base}))
     assert np.array_equal(_pixels(plain), _pixels(huge_up))
+
+
+def _tampered(path, how: str) -> None:
+    with np.load(path) as z:
+        arrays = {k: z[k] for k in z.files}
+    coords, normals = arrays["coords"], arrays["normals"]
+    if how == "unsorted":
+        arrays["coords"] = coords[::-1].copy()
+    elif how == "duplicate":
+        arrays["coords"] = np.concatenate([coords[:1], coords[:-1]])
+    elif how == "nan normals":
+        normals[0] = np.nan
+    elif how == "wrong shapes":
+        arrays["normals"] = normals[:-1]
+    np.savez(path, **arrays)
+
+
+@pytest.mark.parametrize("how", ["unsorted", "duplicate", "nan normals", "wrong shapes", "truncated", "empty"])
+def test_a_damaged_grid_file_is_rebuilt_not_trusted(tmp_path, how):
+    params = {"params": {"resolution": 32, "width": 48, "height": 32, "structure": "octree"}}
+    (first,) = _send(_app(tmp_path), ("GET", "/meshes/teapot/frame", params))
+    assert first.headers["x-grid-source"] == "voxelized"
+    (path,) = (tmp_path / "data" / "grids").rglob("r32.npz")
+    if how == "truncated":
+        path.write_bytes(path.read_bytes()[: path.stat().st_size // 2])
+    elif how == "empty":
+        path.write_bytes(b"")
+    else:
+        _tampered(path, how)
+    (again,) = _send(_app(tmp_path), ("GET", "/meshes/teapot/frame", params))  # a fresh process: no cache
+    assert again.status_code == 200 and again.headers["x-grid-source"] == "voxelized", how
+    assert again.content == first.content
+    (third,) = _send(_app(tmp_path), ("GET", "/meshes/teapot/frame", params))
+    assert third.headers["x-grid-source"] == "disk"  # the rebuilt grid was saved in its place

@@ -3,8 +3,11 @@
 from __future__ import annotations
 
 import os
+import subprocess
+import sys
 import threading
 import time
+from pathlib import Path
 
 import anyio
 import httpx
@@ -223,9 +226,10 @@ async def test_frame_and_cache_headers(app):
     assert r1.content == r2.content
     grids = list((app.state.settings.data / "grids").rglob("r16.npz"))
     assert len(grids) == 1
-    # A temp file of a process killed while saving is removed at the next save there.
-    stale = grids[0].parent / f".tmp-{2**22 + 12345}-abc.npz"
+    # A temp file of a process killed while saving (nobody holds its lock) is removed at the next save there.
+    stale = grids[0].parent / ".tmp-abc.npz"
     stale.write_bytes(b"half")
+    os.utime(stale, (time.time() - 3600,) * 2)
     async with aclient(app) as c:
         r = await c.get("/meshes/teapot/frame", params={**p, "resolution": 32})
     assert r.status_code == 200 and not stale.exists()
@@ -296,10 +300,10 @@ def test_delete_during_a_build_keeps_nothing(tmp_path, monkeypatch):
     started, release = threading.Event(), threading.Event()
     voxelize = engine.voxelize
 
-    def voxelize_when_released(mesh, resolution):
+    def voxelize_when_released(mesh, resolution, **limits):
         started.set()
         assert release.wait(60)
-        return voxelize(mesh, resolution)
+        return voxelize(mesh, resolution, **limits)
 
     monkeypatch.setattr(engine, "voxelize", voxelize_when_released)
     body = (DATA / "sphereWithHole.stl").read_bytes()
@@ -386,30 +390,44 @@ def test_pixel_budget_bounds_concurrent_pixels():
 
 # -- the store ------------------------------------------------------------------
 
-def test_store_removes_stale_temp_files(tmp_path):
+def test_store_removes_abandoned_temp_files_only(tmp_path):
+    """An unlocked temp file goes; one another live process holds (its lock) stays, whatever its
+    name or age: the rule of service.tmpfiles, which survives restarts and other containers."""
     data = tmp_path / "data"
     (data / "tmp").mkdir(parents=True)
     (data / "meshes").mkdir()
-    dead = 2**22 + 12345  # above the default pid_max: no such process
-    stale = data / "tmp" / f"upload-{dead}-abcd.stl"
+    stale = data / "tmp" / "upload-abcd.stl"
     stale.write_bytes(b"half an upload")
-    mine = data / "tmp" / f"upload-{os.getpid()}-abcd.stl"
-    mine.write_bytes(b"in progress")
-    store = MeshStore(data, MODELS, 1000)
-    assert [r.id for r in store.list()] == ["bunny", "menger", "teapot"]
-    assert not stale.exists() and mine.exists()
+    live = data / "tmp" / "upload-live.stl"
+    holder = subprocess.Popen(
+        [sys.executable, "-c", "import sys, time; from service.tmpfiles import create_owned; "
+         "f = create_owned(sys.argv[1]); print('locked', flush=True); time.sleep(60)", str(live)],
+        stdout=subprocess.PIPE, text=True, cwd=Path(__file__).resolve().parents[2])
+    try:
+        assert holder.stdout.readline().strip() == "locked"
+        old = time.time() - 3600
+        for p in (stale, live):
+            os.utime(p, (old, old))
+        store = MeshStore(data, MODELS, 1000)
+        assert [r.id for r in store.list()] == ["bunny", "menger", "teapot"]
+        assert not stale.exists() and live.exists()
+    finally:
+        holder.kill()
+        holder.wait(10)
 
 
 def test_store_commit_and_delete(tmp_path):
     store = MeshStore(tmp_path, tmp_path / "no-models", 1 << 20)
     up = store.open_upload("stl")
     up.write((DATA / "Spider_binary.stl").read_bytes())
-    rec, created = store.commit(up, "spider")
+    up.close()
+    rec, created = store.commit(up, "spider", engine.load_mesh(up.path))
     assert created and rec.triangles == 1368 and rec.degenerate_triangles == 56
     assert not up.path.exists()
     up = store.open_upload("stl")
     up.write((DATA / "Spider_binary.stl").read_bytes())
-    rec2, created = store.commit(up, "other")
+    up.close()
+    rec2, created = store.commit(up, "other", engine.load_mesh(up.path))
     assert not created and rec2 == rec
     assert [r.id for r in MeshStore(tmp_path, tmp_path / "no-models", 1).list()] == [rec.id]  # a fresh process
     assert store.delete(rec.id) == rec and store.get(rec.id) is None and store.delete(rec.id) is None
