@@ -8,7 +8,7 @@ PYTHON ?= $(shell for p in python3.13 python3.12 python3.11 python3; do \
 STAMP := $(VENV)/.installed
 BENCH_STAMP := $(VENV)/.installed-bench
 
-.PHONY: serve test bench study venv clean
+.PHONY: serve test load bench study venv clean
 
 $(STAMP): pyproject.toml
 	@test -n "$(PYTHON)" || { echo "voxcast needs Python >= 3.11 on PATH" >&2; exit 1; }
@@ -24,6 +24,11 @@ serve: $(STAMP)
 
 test: $(STAMP)
 	$(VENV)/bin/python -m pytest -q
+
+# A bounded loopback load test (its own uvicorn on 127.0.0.1): writes docs/load.md, fails on a 5xx,
+# a lost upload or /health p99 over 100 ms.
+load: $(STAMP)
+	$(VENV)/bin/python -m service.loadtest
 
 $(BENCH_STAMP): $(STAMP)
 	$(VENV)/bin/python -m pip install --quiet -e '.[test,bench]'

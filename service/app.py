@@ -9,6 +9,7 @@ other settings.
 from __future__ import annotations
 
 import logging
+import sys
 import threading
 from contextlib import asynccontextmanager
 from typing import Any, AsyncIterator
@@ -23,7 +24,7 @@ import engine
 from . import __version__
 from .admission import Busy, ClientGone, RenderGate, Slots
 from .bodylimit import BodyLimit
-from .pipeline import Pipeline
+from .pipeline import MeshGone, Pipeline
 from .rendering import PixelBudget, warm_up
 from .routes import routers
 from .schemas import FrameSchemas
@@ -32,6 +33,11 @@ from .routes.meshes import MULTIPART_SLACK
 from .store import MeshStore
 
 log = logging.getLogger("voxcast")
+
+# The event loop (and /health on it) needs the GIL between the render threads' Python steps:
+# hand it over every millisecond instead of every 5, so that a loop waiting behind several
+# busy threads waits a few milliseconds, not tens.
+sys.setswitchinterval(0.001)
 
 DESCRIPTION = """
 Exact voxel ray casting as an HTTP service. Upload a mesh (or use a built-in
@@ -129,6 +135,10 @@ async def _on_client_gone(request: Request, exc: ClientGone) -> JSONResponse:
     return JSONResponse(status_code=503, content={"detail": "the client disconnected before its render started"})
 
 
+async def _on_mesh_gone(request: Request, exc: MeshGone) -> JSONResponse:
+    return JSONResponse(status_code=404, content={"detail": f"mesh_id: mesh {exc.args[0]!r} was deleted"})
+
+
 async def _on_mesh_too_large(request: Request, exc: engine.MeshTooLarge) -> JSONResponse:
     return JSONResponse(status_code=413, content={"detail": f"mesh: {exc} (VOXCAST_MAX_TRIANGLES)"})
 
@@ -184,6 +194,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.add_exception_handler(Busy, _on_busy)
     app.add_exception_handler(ClientGone, _on_client_gone)
     app.add_exception_handler(engine.MeshTooLarge, _on_mesh_too_large)
+    app.add_exception_handler(MeshGone, _on_mesh_gone)
     app.add_exception_handler(Exception, _on_unexpected)
     for router in routers(FrameSchemas.capped(settings.max_resolution)):
         app.include_router(router)

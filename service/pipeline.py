@@ -62,6 +62,10 @@ class StructureInfo:
     grid: GridInfo
 
 
+class MeshGone(LookupError):
+    """The mesh was deleted while its request was under way (a 404)."""
+
+
 class BuildCostError(ValueError):
     """A build that the service's limits refuse before it starts (a 422)."""
 
@@ -106,9 +110,16 @@ class Pipeline:
 
     def _mesh(self, record: MeshRecord, generation: int) -> Any:
         key = record.content_key
-        mesh, _ = self.cache.get_or_build(
-            ("mesh", key), lambda: engine.load_mesh(record.path, max_triangles=self.max_triangles),
-            size=_mesh_bytes, keep=self._still(key, generation))
+
+        def load() -> Any:
+            try:
+                return engine.load_mesh(record.path, max_triangles=self.max_triangles)
+            except engine.MeshError:
+                if not record.path.exists():  # deleted since the request looked it up
+                    raise MeshGone(record.id) from None
+                raise
+
+        mesh, _ = self.cache.get_or_build(("mesh", key), load, size=_mesh_bytes, keep=self._still(key, generation))
         return mesh
 
     def _fits_memory(self, need: int, what: str) -> None:

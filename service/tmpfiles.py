@@ -22,7 +22,7 @@ log = logging.getLogger("voxcast.tmpfiles")
 
 #: A file this young is left alone even when unlocked: its writer may be between creating it
 #: and locking it (two system calls apart).
-GRACE_S = 5.0
+GRACE_S = 2.0
 
 
 def create_owned(path: Path, mode: str = "xb") -> IO:

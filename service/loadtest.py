@@ -1,0 +1,319 @@
+"""A bounded loopback load test: ``python -m service.loadtest`` (``make load``).
+
+It starts its own uvicorn on 127.0.0.1 (a free port, a temporary data directory, a
+token), sends a fixed number of requests from a few client threads, mixed and seeded
+(uploads, first frames at several resolutions and structures, cached frames, stats,
+deletes, and hostile inputs interleaved), while one more thread times ``/health``; it
+stops at the request count or the time limit, whichever comes first. Then it checks every
+upload that was not deleted is still there, byte for byte, and writes the throughput,
+p50/p95/p99 per route and the counts of answers to a Markdown report.
+
+It fails (exit status 1) on any 5xx, any answer a request did not expect, any lost or
+corrupted upload, or ``/health`` p99 over 100 ms.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import os
+import random
+import socket
+import struct
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from collections import defaultdict
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import httpx
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+HEALTH_P99_MS = 100.0
+TOKEN = "load-test-token"
+RESOLUTIONS = (32, 64, 128)
+STRUCTURES = ("array", "octree", "k3tree")
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _stl(tris: np.ndarray) -> bytes:
+    rec = np.zeros(len(tris), dtype=[("normal", "<f4", 3), ("v", "<f4", (3, 3)), ("attr", "<u2")])
+    rec["v"] = tris
+    return b"\0" * 80 + struct.pack("<I", len(tris)) + rec.tobytes()
+
+
+def _random_mesh(rng: random.Random) -> bytes:
+    """A small closed-ish random mesh: unique bytes for every upload."""
+    n = rng.randint(20, 200)
+    gen = np.random.default_rng(rng.getrandbits(32))
+    return _stl(gen.random((n, 3, 3)).astype(np.float32))
+
+
+#: (name, request kwargs, expected statuses): every hostile input of issue 10
+HOSTILE = [
+    ("slanted STL at 2048", None, {422}),
+    ("64 KiB+ JSON frame body", None, {413}),
+    ("PLY face index past the vertices", None, {422}),
+    ("point light at 1e308", None, {422}),
+    ("light direction 1e300,1e300,0", None, {200}),
+    ("unknown mesh", None, {404}),
+    ("no token", None, {401}),
+]
+
+
+def _hostile(name: str) -> tuple[str, str, dict]:
+    frame = {"resolution": 32, "width": 32, "height": 32}
+    if name == "slanted STL at 2048":
+        return "POST", "/meshes", {"content": _stl(np.tile(np.array([[0, 0, 0], [1, 0, 1], [0, 1, 1]], np.float32),
+                                                            (1000, 1, 1))),
+                                   "headers": {"Content-Type": "model/stl"}, "then_frame": {"resolution": 2048}}
+    if name == "64 KiB+ JSON frame body":
+        return "POST", "/meshes/teapot/frame", {"content": json.dumps({"pad": "x" * 70_000}),
+                                                "headers": {"Content-Type": "application/json"}}
+    if name == "PLY face index past the vertices":
+        ply = (b"ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\nproperty float z\n"
+               b"element face 1\nproperty list uchar int vertex_indices\nend_header\n0 0 0\n1 0 0\n0 1 0\n3 0 1 7\n")
+        return "POST", "/meshes", {"content": ply, "headers": {"Content-Type": "application/ply"}}
+    if name == "point light at 1e308":
+        return "GET", "/meshes/teapot/frame", {"params": {**frame, "point_light": "1e308,1e308,1e308"}}
+    if name == "light direction 1e300,1e300,0":
+        return "GET", "/meshes/teapot/frame", {"params": {**frame, "light": "1e300,1e300,0", "mode": "shaded"}}
+    if name == "unknown mesh":
+        return "GET", "/meshes/0123456789abcdef/frame", {"params": frame}
+    return "GET", "/meshes", {"headers": {"Authorization": ""}}
+
+
+@dataclass
+class Results:
+    times: dict[str, list[float]] = field(default_factory=lambda: defaultdict(list))
+    statuses: dict[str, dict[int, int]] = field(default_factory=lambda: defaultdict(lambda: defaultdict(int)))
+    unexpected: list[str] = field(default_factory=list)
+    lock: threading.Lock = field(default_factory=threading.Lock)
+
+    def add(self, route: str, ms: float, r: httpx.Response, expected: set[int]) -> None:
+        with self.lock:
+            self.times[route].append(ms)
+            self.statuses[route][r.status_code] += 1
+            if r.status_code >= 500 or r.status_code not in expected:
+                self.unexpected.append(f"{route} {r.url.path}?{r.url.query.decode()}: {r.status_code} "
+                                       f"(expected {sorted(expected)}) {r.text[:200]}")
+
+
+class Load:
+    def __init__(self, url: str, requests: int, concurrency: int, time_limit: float, seed: int):
+        self.url, self.total, self.concurrency = url, requests, concurrency
+        self.deadline = time.monotonic() + time_limit
+        self.rng = random.Random(seed)
+        self.results = Results()
+        self.uploads: dict[str, bytes] = {}  # id -> bytes, of the uploads not deleted
+        self.deleted: set[str] = set()
+        self.seen: set[tuple] = set()  # (mesh, resolution, structure) frames already asked for
+        self._lock = threading.Lock()
+        self._left = requests
+        self.stop_health = threading.Event()
+
+    def _take(self) -> bool:
+        with self._lock:
+            if self._left <= 0 or time.monotonic() > self.deadline:
+                return False
+            self._left -= 1
+            return True
+
+    def _timed(self, c: httpx.Client, route: str, expected: set[int], method: str, url: str, **kw) -> httpx.Response:
+        t0 = time.perf_counter()
+        r = c.request(method, url, **kw)
+        self.results.add(route, (time.perf_counter() - t0) * 1000.0, r, expected)
+        return r
+
+    def _one(self, c: httpx.Client, rng: random.Random) -> None:
+        kind = rng.choices(["upload", "first", "cached", "stats", "delete", "hostile", "list"],
+                           weights=[15, 25, 25, 10, 8, 12, 5])[0]
+        with self._lock:
+            ids = sorted(self.uploads)
+        mesh = rng.choice(ids + ["teapot", "bunny"]) if kind in ("first", "cached", "stats") else None
+        if kind == "upload":
+            body = _random_mesh(rng)
+            r = self._timed(c, "POST /meshes", {200, 201}, "POST", "/meshes", content=body,
+                            headers={"Content-Type": "model/stl"})
+            if r.status_code in (200, 201):
+                with self._lock:
+                    self.uploads[r.json()["id"]] = body
+        elif kind in ("first", "cached"):
+            with self._lock:
+                seen = [s for s in self.seen if s[0] in ids or s[0] in ("teapot", "bunny")]
+            if kind == "cached" and seen:
+                mesh, res, structure = rng.choice(seen)
+            else:
+                res, structure = rng.choice(RESOLUTIONS), rng.choice(STRUCTURES)
+            with self._lock:
+                self.seen.add((mesh, res, structure))
+            route = f"GET /meshes/{{id}}/frame ({kind})"
+            # a mesh deleted meanwhile by another thread is a 404
+            self._timed(c, route, {200, 404}, "GET", f"/meshes/{mesh}/frame",
+                        params={"resolution": res, "structure": structure, "width": 96, "height": 64})
+        elif kind == "stats":
+            self._timed(c, "GET /meshes/{id}/stats", {200, 404}, "GET", f"/meshes/{mesh}/stats",
+                        params={"resolution": 32, "width": 32, "height": 32})
+        elif kind == "delete" and ids:
+            victim = rng.choice(ids)
+            with self._lock:
+                self.uploads.pop(victim, None)
+                self.deleted.add(victim)
+            self._timed(c, "DELETE /meshes/{id}", {204, 404}, "DELETE", f"/meshes/{victim}")
+        elif kind == "hostile":
+            name, _, expected = rng.choice(HOSTILE)
+            method, url, kw = _hostile(name)
+            then = kw.pop("then_frame", None)
+            if then is None:
+                self._timed(c, f"hostile: {name}", expected, method, url, **kw)
+            else:  # upload the hostile mesh (it is a valid mesh), then ask for the frame that is refused
+                r = self._timed(c, "POST /meshes", {200, 201}, method, url, **kw)
+                if r.status_code in (200, 201):
+                    self._timed(c, f"hostile: {name}", expected, "GET", f"/meshes/{r.json()['id']}/frame",
+                                params=then)
+        else:
+            self._timed(c, "GET /meshes", {200}, "GET", "/meshes")
+
+    def _worker(self, index: int) -> None:
+        rng = random.Random(self.rng.random() + index)
+        with httpx.Client(base_url=self.url, timeout=120, headers={"Authorization": f"Bearer {TOKEN}"}) as c:
+            while self._take():
+                self._one(c, rng)
+
+    def _health(self) -> None:
+        with httpx.Client(base_url=self.url, timeout=10) as c:
+            while not self.stop_health.wait(0.05):
+                self._timed(c, "GET /health", {200}, "GET", "/health")
+
+    def run(self) -> float:
+        health = threading.Thread(target=self._health, daemon=True)
+        workers = [threading.Thread(target=self._worker, args=(i,), daemon=True) for i in range(self.concurrency)]
+        t0 = time.perf_counter()
+        health.start()
+        for w in workers:
+            w.start()
+        for w in workers:
+            w.join()
+        elapsed = time.perf_counter() - t0
+        self.stop_health.set()
+        health.join()
+        return elapsed
+
+    def check_uploads(self) -> list[str]:
+        """Every upload not deleted is still there with its bytes' hash: none lost or corrupted."""
+        bad = []
+        with httpx.Client(base_url=self.url, timeout=60, headers={"Authorization": f"Bearer {TOKEN}"}) as c:
+            for mid, body in sorted(self.uploads.items()):
+                r = c.get(f"/meshes/{mid}")
+                if r.status_code != 200 or r.json()["sha256"] != hashlib.sha256(body).hexdigest():
+                    bad.append(f"{mid}: {r.status_code}")
+        return bad
+
+
+def warm(url: str) -> None:
+    """One small frame of every structure and mode, and stats, untimed: the server loads its
+    kernels (compiled and cached on disk) before the timed run."""
+    with httpx.Client(base_url=url, timeout=600, headers={"Authorization": f"Bearer {TOKEN}"}) as c:
+        for structure in STRUCTURES:
+            for mode in ("shaded", "depth", "normals", "jumps"):
+                c.get("/meshes/teapot/frame", params={"resolution": 16, "width": 8, "height": 8,
+                                                      "structure": structure, "mode": mode})
+        c.get("/meshes/teapot/frame", params={"resolution": 16, "width": 8, "height": 8, "light": "1,1,0",
+                                              "mode": "shaded", "ao": 2})
+        c.get("/meshes/teapot/stats", params={"resolution": 16, "width": 8, "height": 8})
+
+
+def _pct(values: list[float], q: float) -> float:
+    return float(np.percentile(values, q)) if values else float("nan")
+
+
+def report(load: Load, elapsed: float, lost: list[str], settings: dict) -> tuple[str, list[str]]:
+    res = load.results
+    n = sum(len(v) for k, v in res.times.items() if k != "GET /health")
+    health = res.times.get("GET /health", [])
+    failures = list(res.unexpected)
+    failures += [f"upload lost or corrupted: {x}" for x in lost]
+    if _pct(health, 99) > HEALTH_P99_MS:
+        failures.append(f"/health p99 {_pct(health, 99):.1f} ms > {HEALTH_P99_MS:.0f} ms")
+    five = sum(c for st in res.statuses.values() for s, c in st.items() if s >= 500)
+    lines = [
+        "# Load test", "",
+        "`make load` (`python -m service.loadtest`): a loopback uvicorn started by the script, "
+        f"{settings['concurrency']} client threads plus one timing `/health` every 50 ms, seed {settings['seed']}, "
+        f"{settings['requests']} requests or {settings['time_limit']:.0f} s, whichever comes first, after an "
+        f"untimed warm-up (one small frame per structure and mode). Machine: {os.cpu_count()} CPUs.", "",
+        f"- requests: {n} in {elapsed:.1f} s, **{n / elapsed:.1f} requests/s** (besides {len(health)} health checks)",
+        f"- 5xx: **{five}**; answers a request did not expect: **{len(res.unexpected)}**",
+        f"- uploads checked after the run: {len(load.uploads)} kept, {len(load.deleted)} deleted, "
+        f"**{len(lost)} lost or corrupted**",
+        f"- `/health` p99: **{_pct(health, 99):.1f} ms** (limit {HEALTH_P99_MS:.0f} ms)", "",
+        "| route | requests | p50 ms | p95 ms | p99 ms | answers |",
+        "|---|---:|---:|---:|---:|---|",
+    ]
+    for route in sorted(res.times):
+        t = res.times[route]
+        answers = ", ".join(f"{s}: {c}" for s, c in sorted(res.statuses[route].items()))
+        lines.append(f"| {route} | {len(t)} | {_pct(t, 50):.1f} | {_pct(t, 95):.1f} | {_pct(t, 99):.1f} | {answers} |")
+    lines += ["", "Result: " + ("**pass**" if not failures else "**FAIL**: " + "; ".join(failures[:20])), ""]
+    return "\n".join(lines), failures
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--requests", type=int, default=600)
+    ap.add_argument("--concurrency", type=int, default=6)
+    ap.add_argument("--time-limit", type=float, default=240.0, help="seconds")
+    ap.add_argument("--seed", type=int, default=10)
+    ap.add_argument("--out", type=Path, default=ROOT / "docs" / "load.md")
+    args = ap.parse_args(argv)
+    port = _free_port()
+    with tempfile.TemporaryDirectory(prefix="voxcast-load-") as tmp:
+        env = {k: v for k, v in os.environ.items() if not k.startswith("VOXCAST_")}
+        # no background warm-up: its kernel loading would hold the GIL during the timed run;
+        # warm() loads the kernels first, untimed
+        env.update(VOXCAST_DATA=str(Path(tmp) / "data"), VOXCAST_TOKEN=TOKEN, VOXCAST_WARMUP="false",
+                   PYTHONUNBUFFERED="1")
+        log = open(Path(tmp) / "server.log", "wb")
+        server = subprocess.Popen([sys.executable, "-m", "uvicorn", "service.app:app", "--host", "127.0.0.1",
+                                   "--port", str(port), "--log-level", "warning"],
+                                  cwd=ROOT, env=env, stdout=log, stderr=subprocess.STDOUT)
+        url = f"http://127.0.0.1:{port}"
+        try:
+            deadline = time.monotonic() + 120
+            while True:
+                try:
+                    if httpx.get(url + "/health", timeout=2).status_code == 200:
+                        break
+                except httpx.HTTPError:
+                    pass
+                if server.poll() is not None or time.monotonic() > deadline:
+                    print((Path(tmp) / "server.log").read_text(errors="replace"), file=sys.stderr)
+                    return 1
+                time.sleep(0.1)
+            warm(url)
+            load = Load(url, args.requests, args.concurrency, args.time_limit, args.seed)
+            elapsed = load.run()
+            lost = load.check_uploads()
+        finally:
+            server.terminate()
+            server.wait(30)
+            log.close()
+        text, failures = report(load, elapsed, lost, vars(args))
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(text)
+    print(text)
+    return 1 if failures else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
