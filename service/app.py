@@ -18,6 +18,7 @@ from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from starlette.exceptions import HTTPException as StarletteHTTPException
+from starlette.routing import Match
 
 import engine
 
@@ -117,11 +118,24 @@ async def _on_memory_error(request: Request, exc: MemoryError) -> JSONResponse:
     )
 
 
+_METHODS = ("DELETE", "GET", "HEAD", "OPTIONS", "PATCH", "POST", "PUT")
+
+
+def _allowed_methods(request: Request) -> str:
+    """Every method some route of this path answers, asking the router itself: Starlette's own
+    405 names only the first route that matched the path, and GET and POST of one path are two."""
+    return ", ".join(m for m in _METHODS if any(
+        route.matches({**request.scope, "method": m})[0] == Match.FULL for route in request.app.router.routes))
+
+
 async def _on_http_error(request: Request, exc: StarletteHTTPException) -> JSONResponse:
+    headers = dict(getattr(exc, "headers", None) or {})
+    if exc.status_code == 405:
+        headers["Allow"] = _allowed_methods(request)
     return JSONResponse(
         status_code=exc.status_code,
         content={"detail": exc.detail if isinstance(exc.detail, str) else str(exc.detail)},
-        headers=getattr(exc, "headers", None),
+        headers=headers or None,
     )
 
 

@@ -15,11 +15,20 @@ from typing import Annotated, Any
 from pydantic import AfterValidator, BeforeValidator
 
 
+_NUMBER = r"\s*[-+]?(\d+(\.\d*)?|\.\d+)([eE][-+]?\d+)?\s*"
+_BYTE = r"\s*0*(25[0-5]|2[0-4]\d|1?\d?\d)(\.0*)?\s*"
+#: What the OpenAPI document says a query's ``x,y,z`` and ``r,g,b`` look like (the parsers below
+#: decide; the patterns describe them for clients: three finite numbers, three integers 0..255).
+VEC3_PATTERN = f"^{_NUMBER},{_NUMBER},{_NUMBER}$"
+RGB_PATTERN = f"^{_BYTE},{_BYTE},{_BYTE}$"
+
+
 @dataclass(frozen=True)
 class TextForm:
     """Metadata of a field type written as comma-separated text in a query string."""
 
     syntax: str  # as the parameter's description shows it, e.g. "x,y,z"
+    pattern: str  # the text's regular expression, as the OpenAPI document shows it
 
     @staticmethod
     def format(value: Any) -> str:
@@ -76,9 +85,9 @@ def _nonzero(v: tuple[float, float, float]) -> tuple[float, float, float]:
 
 
 #: A point or vector: three finite numbers.
-Vec3 = Annotated[tuple[float, float, float], BeforeValidator(parse_vec3), TextForm("x,y,z")]
+Vec3 = Annotated[tuple[float, float, float], BeforeValidator(parse_vec3), TextForm("x,y,z", VEC3_PATTERN)]
 #: A direction (need not be unit length, must not be zero).
 Direction = Annotated[tuple[float, float, float], BeforeValidator(parse_vec3), AfterValidator(_nonzero),
-                      TextForm("x,y,z")]
+                      TextForm("x,y,z", VEC3_PATTERN)]
 #: A colour, each component an integer 0..255.
-RGB = Annotated[tuple[int, int, int], BeforeValidator(parse_rgb), TextForm("r,g,b")]
+RGB = Annotated[tuple[int, int, int], BeforeValidator(parse_rgb), TextForm("r,g,b", RGB_PATTERN)]

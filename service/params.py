@@ -17,7 +17,7 @@ from typing import Annotated, Any, Callable, TypeVar, Union, get_args, get_origi
 from annotated_types import BaseMetadata
 from fastapi import Query
 from fastapi.exceptions import RequestValidationError
-from pydantic import BaseModel, ValidationError
+from pydantic import BaseModel, ValidationError, WithJsonSchema
 from pydantic.fields import FieldInfo
 
 from .fieldtypes import TextForm
@@ -47,7 +47,10 @@ def _query_type(tp: Any) -> Any:
     the rest kept (Optional, list). Metadata is dropped: the model validates the text."""
     if get_origin(tp) is Annotated:
         base, *meta = get_args(tp)
-        return str if any(isinstance(m, TextForm) for m in meta) else _query_type(base)
+        form = next((m for m in meta if isinstance(m, TextForm)), None)
+        if form is not None:  # the pattern documents the text; the model, not FastAPI, validates it
+            return Annotated[str, WithJsonSchema({"type": "string", "pattern": form.pattern})]
+        return _query_type(base)
     if get_origin(tp) in (Union, types.UnionType):
         return Union[tuple(_query_type(a) for a in get_args(tp))]
     if get_origin(tp) is list:

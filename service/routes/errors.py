@@ -7,7 +7,7 @@ from typing import Any
 from ..responses import ErrorResponse
 
 _DESCRIPTIONS = {
-    400: "malformed request (e.g. a multipart body without a boundary, an empty name)",
+    400: "malformed request (e.g. a multipart body without a boundary, an empty name, a body that cannot be read)",
     401: "VOXCAST_TOKEN is set and the bearer token is missing or wrong",
     403: "built-in samples cannot be deleted",
     404: "no mesh with this id",

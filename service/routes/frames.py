@@ -143,7 +143,7 @@ def router(schemas: FrameSchemas) -> APIRouter:
                     "`lights` is a list of objects. Every field is optional (the GET defaults); an unknown "
                     "field is a 422." + _SCENE_DOC,
         response_class=Response,
-        responses={**_RESPONSES, **errors(415)},
+        responses={**_RESPONSES, **errors(400, 415)},
     )
     async def post_frame(
         request: Request,

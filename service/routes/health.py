@@ -2,10 +2,12 @@ from fastapi import APIRouter
 
 from .. import __version__
 from ..responses import Health
+from .errors import errors
 
 router = APIRouter(tags=["health"])
 
 
-@router.get("/health", response_model=Health, summary="Liveness check (never needs a token)")
+@router.get("/health", response_model=Health, summary="Liveness check (never needs a token)",
+            responses=errors(413))
 async def health() -> Health:  # on the event loop: never queued behind renders
     return Health(version=__version__)

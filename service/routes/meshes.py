@@ -231,18 +231,18 @@ async def upload_mesh(
 
 
 @router.get("/meshes", response_model=list[MeshInfo], summary="List meshes (built-in samples first)",
-            responses=errors(401))
+            responses=errors(401, 413))
 def list_meshes(store: Annotated[Store, Depends(get_store)]) -> list[MeshInfo]:
     return [MeshInfo(**r.info()) for r in store.list()]
 
 
-@router.get("/meshes/{mesh_id}", response_model=MeshInfo, summary="One mesh", responses=errors(401, 404))
+@router.get("/meshes/{mesh_id}", response_model=MeshInfo, summary="One mesh", responses=errors(401, 404, 413))
 def get_mesh(record: Annotated[MeshRecord, Depends(mesh_record)]) -> MeshInfo:
     return MeshInfo(**record.info())
 
 
 @router.delete("/meshes/{mesh_id}", status_code=204, summary="Delete an uploaded mesh",
-               responses=errors(401, 403, 404))
+               responses=errors(401, 403, 404, 413))
 def delete_mesh(
     record: Annotated[MeshRecord, Depends(mesh_record)],
     store: Annotated[Store, Depends(get_store)],

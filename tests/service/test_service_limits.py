@@ -316,3 +316,31 @@ def test_a_damaged_grid_file_is_rebuilt_not_trusted(tmp_path, how):
     assert again.content == first.content
     (third,) = _send(_app(tmp_path), ("GET", "/meshes/teapot/frame", params))
     assert third.headers["x-grid-source"] == "disk"  # the rebuilt grid was saved in its place
+
+
+def test_openapi_documents_patterns_bearer_auth_and_every_status(tmp_path):
+    doc = _app(tmp_path).openapi()
+    assert doc["components"]["securitySchemes"]["HTTPBearer"] == {
+        **doc["components"]["securitySchemes"]["HTTPBearer"], "type": "http", "scheme": "bearer"}
+    frame = doc["paths"]["/meshes/{mesh_id}/frame"]
+    params = {p["name"]: p for p in frame["get"]["parameters"]}
+    assert "Authorization" not in params
+    for name in ("eye", "target", "up", "light", "point_light", "background", "color"):
+        assert '"pattern"' in json.dumps(params[name]["schema"]), name
+    assert {"400", "413", "503"} <= set(frame["post"]["responses"])
+    assert "507" in doc["paths"]["/meshes"]["post"]["responses"]
+    for path in doc["paths"].values():
+        for op in path.values():
+            assert "413" in op["responses"]
+            assert op["responses"]["413"]["content"]["application/json"]["schema"] == {
+                "$ref": "#/components/schemas/ErrorResponse"}
+
+
+def test_405_lists_every_method_of_the_path(tmp_path):
+    app = _app(tmp_path)
+    frame, mesh, meshes = _send(app, ("PUT", "/meshes/teapot/frame", {}), ("PATCH", "/meshes/teapot", {}),
+                                ("DELETE", "/meshes", {}))
+    assert frame.status_code == mesh.status_code == meshes.status_code == 405
+    assert frame.headers["allow"] == "GET, POST"  # FastAPI routes answer no HEAD: not listed
+    assert mesh.headers["allow"] == "DELETE, GET"
+    assert meshes.headers["allow"] == "GET, POST"
