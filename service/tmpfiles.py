@@ -6,6 +6,9 @@ dies, however it dies. A cleanup takes the lock without waiting: if it gets it, 
 the file and it goes; if not, its owner is alive. Unlike a pid in the name this holds across
 restarts (a new process may reuse a dead one's pid) and across containers sharing a volume
 (whose pids are not each other's).
+
+Creating and locking are two system calls: a cleanup that comes between them may remove the
+new file. The writer notices (once locked, the path is no longer its file) and creates it again.
 """
 
 from __future__ import annotations
@@ -14,44 +17,50 @@ import contextlib
 import fcntl
 import logging
 import os
-import time
 from pathlib import Path
 from typing import IO
 
 log = logging.getLogger("voxcast.tmpfiles")
 
-#: A file this young is left alone even when unlocked: its writer may be between creating it
-#: and locking it (two system calls apart).
-GRACE_S = 2.0
+#: Tries at creating a file that cleanups keep removing before it is locked: one is the rule.
+_TRIES = 5
+
+
+def _is_file_of(path: Path, fd: int) -> bool:
+    try:
+        return os.stat(path).st_ino == os.fstat(fd).st_ino
+    except FileNotFoundError:
+        return False
 
 
 def create_owned(path: Path, mode: str = "xb") -> IO:
     """A new file at ``path`` (it must not exist), open and locked by this process."""
-    f = open(path, mode)
-    try:
-        fcntl.flock(f.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
-    except OSError:
-        f.close()
-        raise
-    return f
+    for _ in range(_TRIES):
+        f = open(path, mode)
+        try:
+            fcntl.flock(f.fileno(), fcntl.LOCK_EX)  # waits only while a cleanup holds it, an instant
+            if _is_file_of(path, f.fileno()):
+                return f
+        except BaseException:
+            f.close()
+            raise
+        f.close()  # a cleanup removed it between its creation and the lock: create it again
+    raise OSError(f"could not create {path}: removed by cleanups {_TRIES} times before it was locked")
 
 
 def remove_if_abandoned(path: Path) -> bool:
-    """Remove ``path`` if no live process holds its lock (and it is older than GRACE_S)."""
+    """Remove ``path`` if no live process holds its lock."""
     try:
         fd = os.open(path, os.O_RDONLY)
     except OSError:
         return False
     try:
-        st = os.fstat(fd)
-        if time.time() - st.st_mtime < GRACE_S:
-            return False
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except OSError:
             return False  # its owner is alive
         with contextlib.suppress(OSError):
-            if os.stat(path).st_ino == st.st_ino:  # still the file we locked, not one moved there since
+            if _is_file_of(path, fd):  # still the file we locked, not one moved there since
                 os.unlink(path)
                 log.info("removed abandoned temp file %s", path)
                 return True

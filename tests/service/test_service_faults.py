@@ -3,7 +3,6 @@ grid's voxelization and save; after a restart nothing half-written is trusted or
 
 from __future__ import annotations
 
-import os
 import random
 import socket
 import time
@@ -21,13 +20,6 @@ def server(tmp_path):
     srv.start()
     yield srv
     srv.stop()
-
-
-def _age(paths) -> None:
-    """Older than service.tmpfiles.GRACE_S, as if the restart came a while after the crash."""
-    old = time.time() - 3600
-    for p in paths:
-        os.utime(p, (old, old))
 
 
 def test_kill_during_an_upload_leaves_nothing_after_a_restart(server):
@@ -48,7 +40,6 @@ def test_kill_during_an_upload_leaves_nothing_after_a_restart(server):
     finally:
         sock.close()
     assert all(p.exists() for p in left)
-    _age(left)
     server.start()
     with server.client() as c:
         assert [m["id"] for m in c.get("/meshes").json()] == ["bunny", "menger", "teapot"]
@@ -72,9 +63,7 @@ def test_kill_during_a_grid_build_or_save_never_leaves_a_bad_grid(server):
             except Exception:  # the timeout: the build is under way
                 pass
         server.kill()
-        grids = server.data_dir / "grids"
-        _age([p for p in grids.rglob(".tmp-*")])
-        for p in grids.rglob("*.npz"):  # what sits at a grid's name is whole, or absent
+        for p in (server.data_dir / "grids").rglob("*.npz"):  # what sits at a grid's name is whole, or absent
             assert len(engine.VoxelGrid.load(p)) > 0
         server.start()
     with server.client() as c:

@@ -344,3 +344,24 @@ def test_405_lists_every_method_of_the_path(tmp_path):
     assert frame.headers["allow"] == "GET, POST"  # FastAPI routes answer no HEAD: not listed
     assert mesh.headers["allow"] == "DELETE, GET"
     assert meshes.headers["allow"] == "GET, POST"
+
+
+def test_a_temp_file_removed_before_its_lock_is_created_again(tmp_path, monkeypatch):
+    from service import tmpfiles
+
+    path = tmp_path / "upload-x.stl"
+    real_flock = tmpfiles.fcntl.flock
+    raced = []
+
+    def flock_after_a_cleanup(fd, op):
+        if not raced:  # a cleanup comes between the writer's open and its lock
+            raced.append(None)
+            raced[0] = tmpfiles.remove_if_abandoned(path)
+        return real_flock(fd, op)
+
+    monkeypatch.setattr(tmpfiles.fcntl, "flock", flock_after_a_cleanup)
+    with tmpfiles.create_owned(path) as f:
+        f.write(b"mine")
+        f.flush()
+        assert raced == [True] and path.read_bytes() == b"mine"
+        assert not tmpfiles.remove_if_abandoned(path)  # locked: live

@@ -229,7 +229,6 @@ async def test_frame_and_cache_headers(app):
     # A temp file of a process killed while saving (nobody holds its lock) is removed at the next save there.
     stale = grids[0].parent / ".tmp-abc.npz"
     stale.write_bytes(b"half")
-    os.utime(stale, (time.time() - 3600,) * 2)
     async with aclient(app) as c:
         r = await c.get("/meshes/teapot/frame", params={**p, "resolution": 32})
     assert r.status_code == 200 and not stale.exists()
@@ -392,7 +391,7 @@ def test_pixel_budget_bounds_concurrent_pixels():
 
 def test_store_removes_abandoned_temp_files_only(tmp_path):
     """An unlocked temp file goes; one another live process holds (its lock) stays, whatever its
-    name or age: the rule of service.tmpfiles, which survives restarts and other containers."""
+    name: the rule of service.tmpfiles, which survives restarts and other containers."""
     data = tmp_path / "data"
     (data / "tmp").mkdir(parents=True)
     (data / "meshes").mkdir()
@@ -405,9 +404,6 @@ def test_store_removes_abandoned_temp_files_only(tmp_path):
         stdout=subprocess.PIPE, text=True, cwd=Path(__file__).resolve().parents[2])
     try:
         assert holder.stdout.readline().strip() == "locked"
-        old = time.time() - 3600
-        for p in (stale, live):
-            os.utime(p, (old, old))
         store = MeshStore(data, MODELS, 1000)
         assert [r.id for r in store.list()] == ["bunny", "menger", "teapot"]
         assert not stale.exists() and live.exists()
