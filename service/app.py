@@ -9,6 +9,7 @@ other settings.
 from __future__ import annotations
 
 import logging
+import sys
 import threading
 from contextlib import asynccontextmanager
 from typing import Any, AsyncIterator
@@ -17,18 +18,27 @@ from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from starlette.exceptions import HTTPException as StarletteHTTPException
+from starlette.routing import Match
 
 import engine
 
 from . import __version__
-from .pipeline import Pipeline
+from .admission import Busy, ClientGone, RenderGate, Slots
+from .bodylimit import BodyLimit
+from .pipeline import MeshGone, Pipeline
 from .rendering import PixelBudget, warm_up
 from .routes import routers
 from .schemas import FrameSchemas
 from .settings import Settings
+from .routes.meshes import MULTIPART_SLACK
 from .store import MeshStore, Store, StoreUnavailable
 
 log = logging.getLogger("voxcast")
+
+# The event loop (and /health on it) needs the GIL between the render threads' Python steps:
+# hand it over every millisecond instead of every 5, so that a loop waiting behind several
+# busy threads waits a few milliseconds, not tens.
+sys.setswitchinterval(0.001)
 
 DESCRIPTION = """
 Exact voxel ray casting as an HTTP service. Upload a mesh (or use a built-in
@@ -108,11 +118,24 @@ async def _on_memory_error(request: Request, exc: MemoryError) -> JSONResponse:
     )
 
 
+_METHODS = ("DELETE", "GET", "HEAD", "OPTIONS", "PATCH", "POST", "PUT")
+
+
+def _allowed_methods(request: Request) -> str:
+    """Every method some route of this path answers, asking the router itself: Starlette's own
+    405 names only the first route that matched the path, and GET and POST of one path are two."""
+    return ", ".join(m for m in _METHODS if any(
+        route.matches({**request.scope, "method": m})[0] == Match.FULL for route in request.app.router.routes))
+
+
 async def _on_http_error(request: Request, exc: StarletteHTTPException) -> JSONResponse:
+    headers = dict(getattr(exc, "headers", None) or {})
+    if exc.status_code == 405:
+        headers["Allow"] = _allowed_methods(request)
     return JSONResponse(
         status_code=exc.status_code,
         content={"detail": exc.detail if isinstance(exc.detail, str) else str(exc.detail)},
-        headers=getattr(exc, "headers", None),
+        headers=headers or None,
     )
 
 
@@ -122,6 +145,37 @@ async def _on_store_unavailable(request: Request, exc: StoreUnavailable) -> JSON
     log.warning("store unavailable serving %s: %s", request.url.path, exc)
     return JSONResponse(status_code=503, content={"detail": f"store unavailable: {exc}; retry shortly"},
                         headers={"Retry-After": "1"})
+
+
+async def _on_busy(request: Request, exc: Busy) -> JSONResponse:
+    return JSONResponse(status_code=503, content={"detail": str(exc)},
+                        headers={"Retry-After": str(exc.retry_after)})
+
+
+async def _on_client_gone(request: Request, exc: ClientGone) -> JSONResponse:
+    # Nobody reads this answer: the client left while its request waited for a render slot.
+    return JSONResponse(status_code=503, content={"detail": "the client disconnected before its render started"})
+
+
+async def _on_mesh_gone(request: Request, exc: MeshGone) -> JSONResponse:
+    return JSONResponse(status_code=404, content={"detail": f"mesh_id: mesh {exc.args[0]!r} was deleted"})
+
+
+async def _on_mesh_too_large(request: Request, exc: engine.MeshTooLarge) -> JSONResponse:
+    return JSONResponse(status_code=413, content={"detail": f"mesh: {exc} (VOXCAST_MAX_TRIANGLES)"})
+
+
+def _body_limits(settings: Settings):
+    upload = settings.max_upload_bytes + MULTIPART_SLACK
+    upload_detail = f"body: over the limit of {upload} bytes (VOXCAST_MAX_UPLOAD_BYTES plus {MULTIPART_SLACK} for a form)"
+    other_detail = f"body: over the limit of {settings.max_body_bytes} bytes (VOXCAST_MAX_BODY_BYTES)"
+
+    def limit_for(method: str, path: str) -> tuple[int, str]:
+        if method == "POST" and path.rstrip("/") == "/meshes":
+            return upload, upload_detail
+        return settings.max_body_bytes, other_detail
+
+    return limit_for
 
 
 async def _on_unexpected(request: Request, exc: Exception) -> JSONResponse:
@@ -156,13 +210,22 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app = FastAPI(title="voxcast", version=__version__, description=DESCRIPTION, lifespan=_lifespan)
     app.state.settings = settings
     app.state.store = _open_store(settings)
-    app.state.pipeline = Pipeline(app.state.store, settings.cache_bytes, settings.max_structure_bytes)
+    builds = Slots("builds", settings.max_builds, settings.build_queue, settings.build_memory_bytes,
+                   "VOXCAST_BUILD_QUEUE")
+    app.state.pipeline = Pipeline(app.state.store, settings.cache_bytes, settings.max_structure_bytes,
+                                  settings.max_triangles, settings.max_voxelize_pairs, builds)
     app.state.render_budget = PixelBudget(settings.render_pixels)
+    app.state.render_gate = RenderGate(settings.max_renders, settings.render_queue)
+    app.add_middleware(BodyLimit, limit_for=_body_limits(settings))
     app.add_exception_handler(RequestValidationError, _on_validation_error)
     app.add_exception_handler(StarletteHTTPException, _on_http_error)
     app.add_exception_handler(ValueError, _on_value_error)
     app.add_exception_handler(MemoryError, _on_memory_error)
     app.add_exception_handler(StoreUnavailable, _on_store_unavailable)
+    app.add_exception_handler(Busy, _on_busy)
+    app.add_exception_handler(ClientGone, _on_client_gone)
+    app.add_exception_handler(engine.MeshTooLarge, _on_mesh_too_large)
+    app.add_exception_handler(MeshGone, _on_mesh_gone)
     app.add_exception_handler(Exception, _on_unexpected)
     for router in routers(FrameSchemas.capped(settings.max_resolution)):
         app.include_router(router)

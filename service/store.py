@@ -11,7 +11,7 @@ Layout of :class:`MeshStore` under the data directory::
 
     meshes/<id>.<ext>     the uploaded bytes, exactly as received
     meshes/<id>.json      its metadata (MeshInfo fields); this file is the commit marker
-    tmp/                  uploads in progress (``upload-<pid>-<random>.<ext>``)
+    tmp/                  uploads in progress (``upload-<random>.<ext>``, locked by their writer)
     grids/...             voxel grids (:class:`service.grid_files.GridFiles`, this store's ``grids``)
 
 An upload is streamed into ``tmp/`` while it is hashed and its size is
@@ -19,8 +19,9 @@ checked, parsed by the engine, then moved into ``meshes/`` with
 ``os.replace`` and committed by hard-linking its metadata JSON into place
 (``os.link`` fails if another process committed the same bytes first, so
 201/200 is decided atomically even across uvicorn workers). A process killed
-at any point leaves either nothing in ``meshes/`` or a complete file; stale
-temp files of dead processes are removed when the store is next opened.
+at any point leaves either nothing in ``meshes/`` or a complete file; temp files
+whose writer is gone (no process holds their lock: :mod:`service.tmpfiles`) are
+removed when a store is next opened, by any process on the volume.
 
 Uploaded ids are the first 16 hex digits of the sha256 of the bytes. Built-in
 samples are the mesh files in the models folder; their id is the file stem.
@@ -43,6 +44,8 @@ from pathlib import Path
 from typing import Any
 
 import engine
+
+from .tmpfiles import create_owned, remove_if_abandoned
 
 log = logging.getLogger("voxcast.store")
 
@@ -109,24 +112,17 @@ def extension_of(filename: str | None) -> str | None:
     return ext if ext in MESH_EXTENSIONS else None
 
 
-def pid_alive(pid: int) -> bool:
-    if pid == os.getpid():
-        return True
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
-
-
 def _write_json_tmp(directory: Path, data: dict[str, Any]) -> Path:
-    tmp = directory / f".meta-{os.getpid()}-{secrets.token_hex(8)}.json"
-    with open(tmp, "w", encoding="utf-8") as f:
-        json.dump(data, f, indent=1)
-        f.flush()
-        os.fsync(f.fileno())
+    tmp = directory / f".meta-{secrets.token_hex(8)}.json"
+    try:
+        with create_owned(tmp, "x") as f:
+            json.dump(data, f, indent=1)
+            f.flush()
+            os.fsync(f.fileno())
+    except OSError:  # a full disk: no half-written file stays behind
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+        raise
     return tmp
 
 
@@ -148,7 +144,7 @@ class UploadWriter:
         self.limit = limit
         self.size = 0
         self._hash = hashlib.sha256()
-        self._file = open(path, "xb")
+        self._file = create_owned(path)  # locked until discard(): see service.tmpfiles
 
     def write(self, data: bytes) -> None:
         if not data:
@@ -164,16 +160,34 @@ class UploadWriter:
         return self._hash.hexdigest()
 
     def close(self) -> None:
+        """Every byte on disk; the file stays open, so its lock says it is still in use."""
         if not self._file.closed:
             self._file.flush()
             os.fsync(self._file.fileno())
-            self._file.close()
 
     def discard(self) -> None:
-        with contextlib.suppress(OSError):
-            self._file.close()
         with contextlib.suppress(FileNotFoundError):
             self.path.unlink()
+        with contextlib.suppress(OSError):  # last: the lock goes with it
+            self._file.close()
+
+
+def upload_meta(up: "UploadWriter", name: str | None, mesh: Any) -> dict[str, Any]:
+    """The metadata (MeshInfo fields) of a finished upload whose bytes parse as ``mesh``: what
+    every backend stores as the upload's commit marker."""
+    sha = up.sha256
+    return {
+        "id": sha[:16],
+        "name": clean_name(name) or sha[:16],
+        "triangles": int(len(mesh)),
+        "degenerate_triangles": int(mesh.degenerate_triangles),
+        "bounds": [[float(v) for v in row] for row in mesh.bounds],
+        "bytes": up.size,
+        "sha256": sha,
+        "builtin": False,
+        "format": up.ext,
+        "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+    }
 
 
 class GridStore(ABC):
@@ -206,8 +220,9 @@ class Store(ABC):
         """A writer for an upload's bytes; ``ext`` None lets the engine tell the format from them."""
 
     @abstractmethod
-    def commit(self, up: UploadWriter, name: str | None) -> tuple[MeshRecord, bool]:
-        """Store a finished upload: ``(record, created)``; ``engine.MeshError`` if it is not a mesh."""
+    def commit(self, up: UploadWriter, name: str | None, mesh: Any) -> tuple[MeshRecord, bool]:
+        """Store a finished upload whose bytes parse as ``mesh`` (an ``engine.Mesh``: the caller
+        parsed it once, with its limits): ``(record, created)``."""
 
     @abstractmethod
     def get(self, mesh_id: str) -> MeshRecord | None:
@@ -242,12 +257,12 @@ class MeshStore(Store):
         self._ready = False
         self._lock = threading.Lock()
         self._builtins: dict[Path, tuple[tuple[int, int], MeshRecord | None]] = {}
-        from .grid_files import GridFiles  # here, not at the top: grid_files imports pid_alive from this module
+        from .grid_files import GridFiles  # here, not at the top: grid_files imports GridStore from this module
         self.grids: GridStore = GridFiles(self.data_dir)
 
     # -- setup ---------------------------------------------------------------
     def ensure(self) -> None:
-        """Create the folders and drop temp files left by dead processes (once)."""
+        """Create the folders and drop temp files nobody owns any more (once)."""
         if self._ready:
             return
         with self._lock:
@@ -256,25 +271,21 @@ class MeshStore(Store):
             self.meshes_dir.mkdir(parents=True, exist_ok=True)
             self.tmp_dir.mkdir(parents=True, exist_ok=True)
             for p in list(self.tmp_dir.iterdir()) + list(self.meshes_dir.glob(".meta-*")):
-                m = re.match(r"^(?:upload|\.meta)-(\d+)-", p.name)
-                if m is None or not pid_alive(int(m.group(1))):
-                    with contextlib.suppress(OSError):
-                        p.unlink()
-                        log.info("removed stale temp file %s", p)
+                remove_if_abandoned(p)
             self._ready = True
 
     # -- uploads -------------------------------------------------------------
     def open_upload(self, ext: str | None) -> UploadWriter:
         self.ensure()
         ext = ext if ext in MESH_EXTENSIONS else None
-        path = self.tmp_dir / f"upload-{os.getpid()}-{secrets.token_hex(8)}.{ext or _UNKNOWN_EXT}"
+        path = self.tmp_dir / f"upload-{secrets.token_hex(8)}.{ext or _UNKNOWN_EXT}"
         return UploadWriter(path, ext, self.max_upload_bytes)
 
-    def commit(self, up: UploadWriter, name: str | None) -> tuple[MeshRecord, bool]:
-        """Parse the finished upload and move it into the store.
+    def commit(self, up: UploadWriter, name: str | None, mesh: Any) -> tuple[MeshRecord, bool]:
+        """Move the finished upload, whose bytes parse as ``mesh``, into the store.
 
-        Returns ``(record, created)``; raises ``engine.MeshError`` when the bytes
-        are not a usable mesh. The temp file is gone afterwards in every case.
+        Returns ``(record, created)``. The temp file is gone afterwards in every case; when
+        the disk fails (full) the OSError comes out and nothing of the upload is left.
         """
         try:
             up.close()
@@ -283,23 +294,17 @@ class MeshStore(Store):
             existing = self._read_upload(mid)
             if existing is not None:
                 return existing, False
-            mesh = engine.load_mesh(up.path)
             final = self.meshes_dir / f"{mid}.{up.ext or _UNKNOWN_EXT}"
-            meta = {
-                "id": mid,
-                "name": clean_name(name) or mid,
-                "triangles": int(len(mesh)),
-                "degenerate_triangles": int(mesh.degenerate_triangles),
-                "bounds": [[float(v) for v in row] for row in mesh.bounds],
-                "bytes": up.size,
-                "sha256": sha,
-                "builtin": False,
-                "format": up.ext,
-                "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
-                "file": final.name,
-            }
+            meta = dict(upload_meta(up, name, mesh), file=final.name)
             os.replace(up.path, final)
-            tmp_meta = _write_json_tmp(self.meshes_dir, meta)
+            try:
+                tmp_meta = _write_json_tmp(self.meshes_dir, meta)
+            except OSError:
+                # not committed: the moved bytes go too, unless a commit of the same bytes owns them now
+                if not (self.meshes_dir / f"{mid}.json").exists():
+                    with contextlib.suppress(OSError):
+                        final.unlink()
+                raise
             try:
                 os.link(tmp_meta, self.meshes_dir / f"{mid}.json")
                 created = True

@@ -37,7 +37,6 @@ holds in memory is served.
 
 from __future__ import annotations
 
-import datetime as _dt
 import io
 import json
 import logging
@@ -61,7 +60,7 @@ from .store import (
     MeshStore,
     StoreUnavailable,
     UploadWriter,
-    clean_name,
+    upload_meta,
 )
 
 log = logging.getLogger("voxcast.store_s3")
@@ -250,7 +249,7 @@ class S3Store(MeshStore):
             self._seen.clear()
         return super().list()
 
-    def commit(self, up: UploadWriter, name: str | None) -> tuple[MeshRecord, bool]:
+    def commit(self, up: UploadWriter, name: str | None, mesh: Any) -> tuple[MeshRecord, bool]:
         try:
             up.close()
             sha = up.sha256
@@ -258,19 +257,7 @@ class S3Store(MeshStore):
             existing = self._fetch(mid)
             if existing is not None:
                 return existing, False
-            mesh = engine.load_mesh(up.path)
-            meta = {
-                "id": mid,
-                "name": clean_name(name) or mid,
-                "triangles": int(len(mesh)),
-                "degenerate_triangles": int(mesh.degenerate_triangles),
-                "bounds": [[float(v) for v in row] for row in mesh.bounds],
-                "bytes": up.size,
-                "sha256": sha,
-                "builtin": False,
-                "format": up.ext,
-                "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
-            }
+            meta = upload_meta(up, name, mesh)
             # The blob is whole before the metadata names it: no reader finds a mesh without bytes.
             # Not exclusive: a concurrent writer of this key writes the very same bytes.
             with open(up.path, "rb") as f:
@@ -299,6 +286,8 @@ class S3Store(MeshStore):
         if record.builtin:
             return record.path
         got = self.bucket.get(f"blobs/{record.sha256}")
+        if got is None and self._fetch(record.id) is None:  # deleted since the request looked it up
+            raise FileNotFoundError(f"mesh {record.id} was deleted")
         if got is None:
             raise StoreUnavailable(f"{self.bucket.url} has metadata but no bytes for mesh {record.id} "
                                    "(deleted while it was read?)")

@@ -1,0 +1,156 @@
+"""The exact speed-ups, each against the plain walk and the brute-force reference:
+
+- a frame's coarse pass (``engine.coarse``: per-tile start/end distances, culled tiles,
+  tile-ordered chunks): cameras inside the grid, inside an occupied voxel, on the grid's
+  faces and on cell planes, edges and corners, looking along the axes (zero direction
+  components), grazing a face, from very far, odd frame sizes, several samples a pixel,
+  grids from 4 to 4096;
+- the k = 4 tree's skip of an empty quarter of a node;
+- the dense array's 8^3 bricks (cells on brick boundaries, grids below one brick).
+"""
+import functools
+
+import numpy as np
+import pytest
+
+import engine
+from hitcheck import assert_hits_equal, grid_with_normals
+from voxref import first_hits_bricked
+
+FIELDS = ("t", "voxel", "attribute", "face")
+
+
+def same_hits(a, b, what):
+    for f in FIELDS:
+        np.testing.assert_array_equal(getattr(a, f), getattr(b, f), err_msg=f"{what}: {f}")
+
+
+@functools.cache
+def shell_grid(n):
+    """A hollow sphere with a solid block inside and loose cells around: empty space at every
+    scale, ties on the block's faces, cells on the grid's faces."""
+    c = (np.indices((n, n, n)).reshape(3, -1).T + 0.5) / n - 0.5
+    r = np.linalg.norm(c, axis=1)
+    occ = np.abs(r - 0.35) < max(0.6 / n, 0.02)
+    occ |= np.all(np.abs(c - [0.05, -0.02, 0.03]) < 0.08, axis=1)
+    rng = np.random.default_rng(n)
+    cells = np.concatenate([np.argwhere(occ.reshape(n, n, n)), rng.integers(0, n, (20, 3)),
+                            [[0, 0, 0], [n - 1, n - 1, n - 1], [0, n - 1, n // 2]]])
+    return grid_with_normals(cells, n, seed=n)
+
+
+def cameras(n, w=45, h=29):
+    """(name, camera) in the grid's own units (origin 0, voxel size 1)."""
+    mid = n / 2
+    cams = [
+        ("outside, diagonal", engine.Camera((-0.7 * n, 1.3 * n, 1.9 * n), (mid, mid, mid), width=w, height=h)),
+        ("far away", engine.Camera((1e6, 2e5, -3e5), (mid, mid, mid), width=w, height=h, fov=2)),
+        ("inside the shell", engine.Camera((mid + 0.3, mid - 0.2, mid + 0.1 * n), (mid, mid, 0.0), width=w, height=h)),
+        ("in an occupied voxel", engine.Camera((mid + 0.5, mid, mid + 0.5), (0.0, 0.0, 0.0), width=w, height=h)),
+        ("on a grid face", engine.Camera((0.0, mid, mid), (n, mid + 0.25, mid), width=w, height=h, fov=100)),
+        # the centre pixel's ray of an odd frame runs along +z with two zero components,
+        # from a cell corner: planes, edges and corners at every step
+        ("along an axis from a corner", engine.Camera((float(n // 4), float(n // 4), -3.0),
+                                                      (float(n // 4), float(n // 4), 1.0), width=w, height=h)),
+        ("grazing the bottom face", engine.Camera((-n, 1e-9, mid), (n, 0.0, mid), width=w, height=h, fov=40)),
+    ]
+    return cams
+
+
+@functools.cache
+def shell_reference(n):
+    grid = shell_grid(n)
+    return {name: first_hits_bricked(grid.coords, cam.eye[None], cam.directions(), n=n) for name, cam in cameras(n)}
+
+
+@pytest.mark.parametrize("n", [4, 16, 64, 128])
+def test_coarse_pass_changes_no_hit(variant, n):
+    grid = shell_grid(n)
+    s = variant.build(grid)
+    for name, cam in cameras(n):
+        walk = engine.cast_camera(s, cam, coarse=False)
+        fast = engine.cast_camera(s, cam)
+        same_hits(walk, fast, f"{variant.name} {n} {name}")
+        assert (fast.jumps <= walk.jumps).all()
+        if n <= 64:  # and both are the brute force's answer
+            assert_hits_equal(s, fast, shell_reference(n)[name], cam.eye[None], cam.directions(), f"{name} {n}")
+
+
+def test_coarse_pass_saves_work_where_it_should():
+    grid = shell_grid(64)
+    s = engine.build(grid, "octree")
+    cam = engine.Camera((-40.0, 70.0, 120.0), (32.0, 32.0, 32.0), width=96, height=64)
+    walk, fast = engine.cast_camera(s, cam, coarse=False), engine.cast_camera(s, cam)
+    assert fast.jumps.sum() < 0.85 * walk.jumps.sum()
+    missed = ~np.isfinite(walk.t)
+    assert (fast.jumps[missed] == 0).mean() > 0.3  # whole tiles culled without a step
+
+
+def test_coarse_pass_on_a_4096_grid_and_with_samples():
+    n = 4096
+    rng = np.random.default_rng(3)
+    cells = np.concatenate([rng.integers(0, n, (400, 3)), [[0, 0, 0], [4095, 4095, 4095], [2048, 2048, 2048]]])
+    grid = engine.VoxelGrid.from_coords(cells, n)
+    for kind, opts in (("octree", {}), ("k3tree", {"k": 2}), ("k3tree", {"k": 4})):
+        s = engine.build(grid, kind, **opts)
+        cam = engine.Camera((2048.5, 2048.25, -100.0), (2048.0, 2048.0, 2048.0), width=33, height=17, fov=0.5 + 1.5)
+        same_hits(engine.cast_camera(s, cam, coarse=False), engine.cast_camera(s, cam), f"{kind}{opts} 4096")
+    # several primary rays a pixel: every sample keeps its tile's bounds
+    s = engine.build(shell_grid(64), "k3tree")
+    cam = engine.Camera((-40.0, 70.0, 120.0), (32.0, 32.0, 32.0), width=37, height=23)
+    scene = engine.Scene(samples=4, lights=())
+    a = engine.render(s, cam, scene=scene, coarse=False)
+    b = engine.render(s, cam, scene=scene)
+    np.testing.assert_array_equal(a.rgb, b.rgb)
+    np.testing.assert_array_equal(a.depth, b.depth)
+    assert b.stats["coarse"] and not a.stats["coarse"]
+
+
+def quarter_grid(n, seed):
+    """Cells each alone in its 4^3 node, in one 2^3 quarter of it: the k = 4 walk meets
+    empty quarters beside occupied ones in every node it enters."""
+    rng = np.random.default_rng(seed)
+    nodes = rng.integers(0, n // 4, (300, 3)) * 4
+    quarter = rng.integers(0, 2, (300, 3)) * 2
+    inner = rng.integers(0, 2, (300, 3))
+    return grid_with_normals(nodes + quarter + inner, n, seed=seed)
+
+
+@pytest.mark.parametrize("n", [16, 64, 256])
+def test_k4_quarter_skip_matches_the_reference(n):
+    grid = quarter_grid(n, n)
+    rng = np.random.default_rng(n + 1)
+    o = rng.uniform(-0.5 * n, 1.5 * n, (3000, 3))
+    # aim at the cells and at the quarters beside them, some along the node planes
+    aim = grid.coords[rng.integers(0, len(grid), 3000)] + rng.choice([0.0, 0.5, 1.0, 2.0, 3.0, -1.0], (3000, 3))
+    d = aim - o
+    d[rng.random((3000, 3)) < 0.1] = 0.0
+    d[np.abs(d).max(axis=1) == 0] = [1.0, 0.0, 0.0]
+    ref = first_hits_bricked(grid.coords, o, d, n=n)
+    k4 = engine.build(grid, "k3tree", k=4)
+    assert_hits_equal(k4, engine.cast_grid(k4, o, d), ref, o, d, f"k=4 {n}")
+    k2 = engine.build(grid, "k3tree")
+    assert engine.cast_grid(k4, o, d).jumps.sum() <= 1.1 * engine.cast_grid(k2, o, d).jumps.sum()
+
+
+@pytest.mark.parametrize("n", [1, 2, 4, 8, 16, 64])
+def test_array_bricks_on_their_boundaries(n):
+    """Cells on both sides of every brick plane (multiples of 8), rays along those planes and
+    across them, on grids smaller than one brick too."""
+    side = np.arange(n)
+    edge = side[(side % 8 == 0) | (side % 8 == 7)]
+    rng = np.random.default_rng(n)
+    cells = np.stack(np.meshgrid(edge, edge, edge, indexing="ij"), -1).reshape(-1, 3)
+    cells = cells[rng.random(len(cells)) < 0.3] if len(cells) > 8 else cells
+    grid = grid_with_normals(np.concatenate([cells, rng.integers(0, n, (10, 3))]), n, seed=n)
+    planes = np.arange(0, n + 1, 8, dtype=float)
+    o = rng.uniform(-2, n + 2, (2000, 3))
+    o[:, 0] = rng.choice(planes, 2000) if len(planes) else o[:, 0]
+    d = rng.normal(size=(2000, 3))
+    d[: 1000, 0] = 0.0  # in a brick plane
+    array = engine.build(grid, "array")
+    ref = first_hits_bricked(grid.coords, o, d, n=n)
+    assert_hits_equal(array, engine.cast_grid(array, o, d), ref, o, d, f"array {n}")
+    assert array.contains(grid.coords).all()
+    outside = np.argwhere(~np.isin(np.arange(n ** 3), grid.keys()).reshape(n, n, n))
+    assert not array.contains(outside).any()
