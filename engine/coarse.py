@@ -1,16 +1,22 @@
 """A frame's coarse pass (ESVO's "beam optimisation", done exactly): per tile of pixels, a
 distance before which no ray of the tile can hit anything, and tiles with nothing in them.
 
-The structure's occupied cells, coarsened to at most 64^3 blocks, are projected onto the
+The structure's occupied cells, coarsened to at most 128^3 blocks, are projected onto the
 image: every block in front of the camera covers the tiles of its projected bounding box
 (one pixel wider on each side, for rounding), and gives those tiles its Euclidean distance
 from the eye as a lower bound of any hit inside it. A tile covered by no block cannot be
 hit; the others start their rays at the smallest bound of their blocks, less a margin far
-above rounding. ``cast_chunks`` re-traces from 0 any ray whose first cell at that start is a
-hit, so even a bound that were wrong could not change an answer: the pass only saves work.
+above rounding, and stop them past the farthest corner of those blocks. The bounds are
+exact geometry (a hit lies in an occupied block); the margin covers the rounding of the
+crossing times. ``cast_chunks`` also re-traces from 0 any ray whose first cell at its start
+is a hit, so a start that lands inside the hit voxel itself still gives the walk's answer.
+The pass only saves work: tests compare every ray's t, voxel, attribute and face with and
+without it.
 
-Cost: O(occupied blocks + tiles) a frame, 32 KiB of block bits a structure (built once,
-O(voxels)). Tiles are 8x8 pixels, one chunk of the parallel loop each, so the path resume
+Cost: O(occupied blocks + tiles) a frame; 3 bytes an occupied block a structure (built once,
+O(voxels); the bunny's 55,000 blocks take 166 KB). 128^3 blocks against 64^3: 18 % fewer
+jumps and 7 % faster frames for the bunny at 512 and 1024 (5.5 -> 4.5 jumps a ray over 4
+poses). Tiles are 8x8 pixels, one chunk of the parallel loop each, so the path resume
 between neighbouring rays and the caches work within a tile.
 """
 from __future__ import annotations
@@ -22,13 +28,13 @@ import numpy as np
 from ._numba import inline, kernel
 
 TILE = 8           # tile side in pixels: one chunk of 64 rays
-MAX_BLOCKS = 64    # the coarse grid has at most 64^3 blocks
+MAX_BLOCKS = 128   # the coarse grid has at most 128^3 blocks (their coordinates fit a uint8)
 MARGIN = 1e-6      # grid units taken off every bound, plus 1e-9 of the coordinates' size:
                    # crossing times are rounded to ~1e-16 of that size
 
 
 def block_shift(resolution: int) -> int:
-    """log2 of the block side, in cells: blocks of side N / 64 (1 below 64^3)."""
+    """log2 of the block side, in cells: blocks of side N / MAX_BLOCKS (1 below MAX_BLOCKS^3)."""
     return max(0, int(resolution).bit_length() - 1 - (MAX_BLOCKS.bit_length() - 1))
 
 
@@ -43,10 +49,10 @@ def occupied_blocks(grid) -> tuple[np.ndarray, int]:
     """(blocks (k, 3) uint8 in block units, shift): the occupied blocks of a grid. O(voxels)."""
     shift = block_shift(grid.resolution)
     side = max(1, grid.resolution >> shift)
-    bits = np.zeros(side ** 3, dtype=np.bool_)
+    bits = np.zeros(side ** 3, dtype=np.bool_)  # 2 MiB at 128^3, only while building
     _mark_blocks(grid.coords, shift, side, bits)
     lin = np.flatnonzero(bits)
-    out = np.empty((lin.size, 3), np.uint8)  # block coordinates are < 64
+    out = np.empty((lin.size, 3), np.uint8)  # block coordinates are < MAX_BLOCKS <= 256
     out[:, 0] = lin // (side * side)
     out[:, 1] = (lin // side) % side
     out[:, 2] = lin % side

@@ -201,7 +201,7 @@ class Structure(ABC):
         return len(self.grid)
 
     def coarse_blocks(self):
-        """(occupied blocks of at most 64^3, log2 of their side): what a frame's coarse pass
+        """(occupied blocks of at most 128^3, log2 of their side): what a frame's coarse pass
         projects (``engine.coarse``). Built on first use, O(voxels); 3 bytes a block."""
         blocks = self.__dict__.get("_coarse")
         if blocks is None:
