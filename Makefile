@@ -33,6 +33,8 @@ load: $(STAMP)
 $(BENCH_STAMP): $(STAMP)
 	$(VENV)/bin/python -m pip install --quiet -e '.[test,bench]'
 	-$(VENV)/bin/python -m pip install --quiet open3d || echo "open3d could not be installed: the study reports it as unavailable"
+	@# Open3D's wheel links Debian's libusb; as root, install it when it is missing
+	-@ldconfig -p | grep -q libusb-1.0 || { [ "$$(id -u)" = 0 ] && DEBIAN_FRONTEND=noninteractive apt-get install -y --no-install-recommends libusb-1.0-0 >/dev/null; } || echo "libusb-1.0-0 is missing: Open3D will not load and the study says so"
 	touch $(BENCH_STAMP)
 
 bench: $(BENCH_STAMP)
