@@ -51,10 +51,16 @@ KERNEL_OPTIONS = dict(nogil=True, cache=True, error_model="numpy", fastmath=Fals
 
 kernel = numba.njit(**KERNEL_OPTIONS)
 parallel_kernel = numba.njit(parallel=True, **KERNEL_OPTIONS)
-# Small helpers on the traversal's hot path are inlined at the Numba level: calls between
-# njit functions keep Numba's calling convention (tuples returned through memory, error
-# checks), which doubled the cost of a traversal step. Larger per-ray functions stay calls.
-inline = numba.njit(inline="always", **KERNEL_OPTIONS)
+# Small helpers on the traversal's hot path are inlined: calls between njit functions keep
+# Numba's calling convention (tuples returned through memory, error checks), which doubled
+# the cost of a traversal step. They are inlined by LLVM (forceinline: alwaysinline), not
+# in Numba's IR (inline="always"): IR inlining re-types every nested helper at every call
+# site, and cost 60 s of compile per structure's trace (12 s with LLVM inlining for the
+# whole warm-up), for the same machine code. Larger per-ray functions stay calls.
+inline = numba.njit(forceinline=True, **KERNEL_OPTIONS)
+# The one helper that must be inlined in Numba's IR: the ray loop of the cast kernels, whose
+# prange only runs in parallel inside the parallel kernel itself.
+inline_loop = numba.njit(inline="always", **KERNEL_OPTIONS)
 helper = numba.njit(**KERNEL_OPTIONS)
 
 _launch_lock = threading.Lock()

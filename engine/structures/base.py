@@ -16,7 +16,7 @@ from typing import ClassVar
 import numpy as np
 from numba import prange
 
-from .._numba import bit_length64, inline
+from .._numba import bit_length64, inline, inline_loop
 from ..coarse import occupied_blocks
 from ..errors import StructureError
 from ..grid import VoxelGrid, as_cells
@@ -46,7 +46,7 @@ def new_stack():
 NO_TILES = (np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0, np.float64), np.zeros(0, np.float64))
 
 
-@inline
+@inline_loop
 def cast_chunks(trace, data, uses_stack, n, org, dirs, exclusive, tmax, tiles,
                 out_t, out_v, out_j, out_a, out_f):
     """The parallel loop of every cast kernel: chunks of rays, one traversal stack per chunk.
