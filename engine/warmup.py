@@ -8,33 +8,44 @@ from .grid import VoxelGrid
 from .mesh import load_mesh
 from .render import MODES, render
 from .scene import Scene
-from .structures import variants
+from .structures import variant, variants
 from .voxelize import voxelize
 
 _TRIANGLE = (b"solid t\nfacet normal 0 0 1\nouter loop\nvertex 0 0 0\nvertex 1 0 0\nvertex 0 1 0\n"
              b"endloop\nendfacet\nendsolid t\n")
 
+#: the variant of a request that names no structure (the service's default)
+FIRST_VARIANT = "k3tree"
+
 
 def warm_up(log=None) -> float:
-    """Run every registered structure variant through every mode and every effect pass, and
-    voxelize a triangle. Kernels are cached on disk (Numba's cache), so this costs seconds
+    """Voxelize a triangle and run every registered structure variant through every mode and
+    every effect pass. The kernels of a first request with the defaults (voxelize, then a
+    shaded frame through the k3-tree) compile first, so that request waits only for them;
+    the rest follows. Kernels are cached on disk (Numba's cache), so this costs seconds
     only the first time on a machine. ``log(step, seconds)`` hears of each step. Returns
     the seconds it took.
     """
     t0 = time.perf_counter()
+
+    def step(name, run):
+        t = time.perf_counter()
+        run()
+        if log:
+            log(name, time.perf_counter() - t)
+
     grid = VoxelGrid.from_coords([[0, 0, 0], [1, 1, 1], [8, 8, 8]], 16)
     cam = Camera.framing([[0, 0, 0], [16, 16, 16]], width=4, height=4)
     every = Scene.with_every_effect()
-    for v in variants():
-        t = time.perf_counter()
+    step("voxelize", lambda: voxelize(load_mesh(_TRIANGLE), 16))
+    step(f"{FIRST_VARIANT} shaded", lambda: render(variant(FIRST_VARIANT).build(grid), cam))
+
+    def every_path(v):
         s = v.build(grid)
         for mode in MODES:
             render(s, cam, mode=mode)
         render(s, cam, scene=every)  # the secondary rays' paths
-        if log:
-            log(v.name, time.perf_counter() - t)
-    t = time.perf_counter()
-    voxelize(load_mesh(_TRIANGLE), 16)
-    if log:
-        log("voxelize", time.perf_counter() - t)
+
+    for v in variants():
+        step(v.name, lambda: every_path(v))
     return time.perf_counter() - t0
