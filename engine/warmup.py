@@ -3,6 +3,8 @@ from __future__ import annotations
 
 import time
 
+import numpy as np
+
 from .camera import Camera
 from .grid import VoxelGrid
 from .mesh import load_mesh
@@ -34,7 +36,9 @@ def warm_up(log=None) -> float:
         if log:
             log(name, time.perf_counter() - t)
 
-    grid = VoxelGrid.from_coords([[0, 0, 0], [1, 1, 1], [8, 8, 8]], 16)
+    # a solid block in the middle, so that rays hit and every pass after the primary rays
+    # (normals, shading, shadow and AO rays) runs: a frame of misses compiles none of them
+    grid = VoxelGrid.from_coords(np.argwhere(np.ones((8, 8, 8), bool)) + 4, 16)
     cam = Camera.framing([[0, 0, 0], [16, 16, 16]], width=4, height=4)
     every = Scene.with_every_effect()
     step("voxelize", lambda: voxelize(load_mesh(_TRIANGLE), 16))
