@@ -207,13 +207,15 @@ def _count_pass(tris, n, counts):
     dummy_k = np.empty(0, np.int64)
     dummy_t = np.empty(0, np.int32)
     for i in prange(tris.shape[0]):
-        counts[i] = _visit_triangle(tris[i], n, dummy_k, dummy_t, i, 0, False)
+        # np.int64: the prange index is int64 when typed and uint64 in the parallel loop
+        # body; left as is, _visit_triangle compiles twice per pass
+        counts[i] = _visit_triangle(tris[i], n, dummy_k, dummy_t, np.int64(i), 0, False)
 
 
 @parallel_kernel
 def _fill_pass(tris, n, offsets, keys, tri_ids):
     for i in prange(tris.shape[0]):
-        _visit_triangle(tris[i], n, keys, tri_ids, i, offsets[i], True)
+        _visit_triangle(tris[i], n, keys, tri_ids, np.int64(i), offsets[i], True)
 
 
 @parallel_kernel
