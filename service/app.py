@@ -121,17 +121,29 @@ async def _on_unexpected(request: Request, exc: Exception) -> JSONResponse:
     return JSONResponse(status_code=500, content={"detail": "internal server error"})
 
 
-def _warm_up_in_background() -> None:
+#: uvicorn's own logger, which shows INFO by default: the warm-up belongs in the startup log
+startup_log = logging.getLogger("uvicorn.error")
+
+
+def _warm_up_in_background(state: Any) -> None:
+    startup_log.info("compiling the engine's kernels in the background (a default frame's first); "
+                     "/health says \"engine\": \"warming\" until they are ready")
     try:
-        log.info("engine kernels warm in %.1f s", warm_up())
+        seconds = warm_up(startup_log)
     except Exception:  # a warm-up failure must never take the service down
+        state.engine = "cold"
         log.exception("engine warm-up failed; the first requests will compile the kernels")
+        return
+    state.engine = "ready"
+    startup_log.info("engine kernels ready in %.1f s", seconds)
 
 
 @asynccontextmanager
 async def _lifespan(app: FastAPI) -> AsyncIterator[None]:
     if app.state.settings.warmup:
-        threading.Thread(target=_warm_up_in_background, name="voxcast-warmup", daemon=True).start()
+        app.state.engine = "warming"
+        threading.Thread(target=_warm_up_in_background, args=(app.state,), name="voxcast-warmup",
+                         daemon=True).start()
     yield
 
 
@@ -139,6 +151,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     settings = settings or Settings()
     app = FastAPI(title="voxcast", version=__version__, description=DESCRIPTION, lifespan=_lifespan)
     app.state.settings = settings
+    app.state.engine = "cold"  # no warm-up (yet): each kernel compiles at its first use
     app.state.store = MeshStore(settings.data, settings.models, settings.max_upload_bytes)
     app.state.pipeline = Pipeline(settings.data, settings.cache_bytes, settings.max_structure_bytes)
     app.state.render_budget = PixelBudget(settings.render_pixels)

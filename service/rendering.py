@@ -160,10 +160,10 @@ def jump_stats(frame_stats: dict[str, Any]) -> dict[str, Any]:
     }
 
 
-def warm_up() -> float:
-    """Compile every kernel a request can need (``engine.warm_up``: every structure variant,
-    mode and effect pass) on tiny inputs, so the first real request is fast. Kernels are
-    cached on disk by the engine, so this costs seconds only the first time on a machine.
-    Returns the seconds it took.
+def warm_up(log: logging.Logger) -> float:
+    """Compile every kernel a request can need (``engine.warm_up``: a default frame's first,
+    then every structure variant, mode and effect pass) on tiny inputs, so the first real
+    request is fast, telling ``log`` of each step. Kernels are cached on disk by the engine,
+    so this costs seconds only the first time on a machine. Returns the seconds it took.
     """
-    return engine.warm_up(log=lambda step, seconds: log.info("warm-up: %s in %.1f s", step, seconds))
+    return engine.warm_up(log=lambda step, seconds: log.info("engine warm-up: %s in %.1f s", step, seconds))

@@ -17,6 +17,10 @@ class ErrorResponse(BaseModel):
 class Health(BaseModel):
     status: Literal["ok"] = "ok"
     version: str
+    engine: Literal["warming", "ready", "cold"] = Field(
+        description="warming: the kernels compile in the background (the first requests may wait "
+                    "for them); ready: compiled; cold: no warm-up (VOXCAST_WARMUP=false), or it "
+                    "failed: each kernel compiles at its first use")
 
 
 class MeshInfo(BaseModel):

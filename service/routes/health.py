@@ -1,4 +1,4 @@
-from fastapi import APIRouter
+from fastapi import APIRouter, Request
 
 from .. import __version__
 from ..responses import Health
@@ -7,5 +7,5 @@ router = APIRouter(tags=["health"])
 
 
 @router.get("/health", response_model=Health, summary="Liveness check (never needs a token)")
-def health() -> Health:
-    return Health(version=__version__)
+def health(request: Request) -> Health:
+    return Health(version=__version__, engine=request.app.state.engine)
