@@ -40,7 +40,16 @@ def test_health(client):
     r = client.get("/health")
     assert r.status_code == 200
     body = r.json()
-    assert body["status"] == "ok" and body["version"]
+    assert body["status"] == "ok" and body["version"] and body["engine"] in ("warming", "ready")
+
+
+def test_health_says_ready_once_the_warm_up_is_done(client):
+    # the session's server warms up in the background (VOXCAST_WARMUP is on by default)
+    deadline = time.monotonic() + 300
+    while (state := client.get("/health").json()["engine"]) == "warming":
+        assert time.monotonic() < deadline, "the engine's warm-up never finished"
+        time.sleep(0.2)
+    assert state == "ready"
 
 
 @pytest.mark.parametrize("path, triangles, degenerate", SAMPLES, ids=[p.name for p, _, _ in SAMPLES])

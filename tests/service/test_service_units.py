@@ -13,6 +13,7 @@ from pydantic import ValidationError
 
 import engine
 from service_support import DATA, MODELS
+import service.app as service_app
 from service.app import create_app
 from service.lru import LRUCache
 from service.settings import Settings
@@ -96,6 +97,49 @@ def test_scene_parameters_are_the_engines():
         if param != "lights":  # the request's default light is "left out": the engine's headlight
             assert SceneParams.model_fields[param].default == getattr(scene, field), param
 
+
+
+@pytest.mark.anyio
+async def test_health_says_warming_during_the_warm_up_then_ready_and_logs_both(tmp_path, monkeypatch, caplog):
+    started, release = threading.Event(), threading.Event()
+
+    def slow_warm_up(log):  # stands in for engine.warm_up: holds the warm-up until released
+        started.set()
+        assert release.wait(30)
+        return 1.25
+
+    monkeypatch.setattr(service_app, "warm_up", slow_warm_up)
+    caplog.set_level("INFO", logger="uvicorn.error")
+    app = make_app(tmp_path)
+    async with aclient(app) as c:
+        assert (await c.get("/health")).json()["engine"] == "cold"  # before the lifespan starts it
+        async with app.router.lifespan_context(app):
+            assert started.wait(30)
+            body = (await c.get("/health")).json()
+            assert (body["status"], body["engine"]) == ("ok", "warming") and body["version"]
+            assert "compiling the engine's kernels" in caplog.text
+            release.set()
+            deadline = time.monotonic() + 30
+            while (await c.get("/health")).json()["engine"] != "ready":
+                assert time.monotonic() < deadline, "the warm-up finished but /health never said ready"
+                await anyio.sleep(0.01)
+    assert "engine kernels ready in 1.2 s" in caplog.text
+
+
+@pytest.mark.anyio
+async def test_health_says_cold_without_a_warm_up_or_after_a_failed_one(tmp_path, monkeypatch):
+    def failing_warm_up(log):
+        raise RuntimeError("no compiler today")
+
+    monkeypatch.setattr(service_app, "warm_up", failing_warm_up)
+    for warmup in (False, True):
+        app = make_app(tmp_path / str(warmup), warmup=warmup)
+        async with aclient(app) as c, app.router.lifespan_context(app):
+            deadline = time.monotonic() + 30
+            while (engine_state := (await c.get("/health")).json()["engine"]) == "warming":
+                assert time.monotonic() < deadline
+                await anyio.sleep(0.01)
+            assert engine_state == "cold"
 
 
 @pytest.mark.anyio
