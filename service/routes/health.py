@@ -1,4 +1,4 @@
-from fastapi import APIRouter
+from fastapi import APIRouter, Request
 
 from .. import __version__
 from ..responses import Health
@@ -9,5 +9,5 @@ router = APIRouter(tags=["health"])
 
 @router.get("/health", response_model=Health, summary="Liveness check (never needs a token)",
             responses=errors(413))
-async def health() -> Health:  # on the event loop: never queued behind renders
-    return Health(version=__version__)
+async def health(request: Request) -> Health:  # on the event loop: never queued behind renders
+    return Health(version=__version__, engine=request.app.state.engine)
