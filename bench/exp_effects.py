@@ -3,9 +3,10 @@
 The bunny at the configured grids, each tree structure, 640x480, the thesis's bunny camera
 poses. Every effect set of one structure and grid is rendered interleaved with the others
 (warm-up, then the median of the repeats), so each ratio compares frames of the same run.
-Rows: ``engine.cast`` of the same primary rays (no frame at all), then primary only (flat
-albedo, no light), + lambert (faceted normals), + smooth normals, and on top of that each of
-+ shadows, + AO 4, + AO 16, + fog.
+Rows: ``engine.cast_camera`` of the same primary rays with the same coarse pass (no frame at
+all), then primary only (flat albedo, no light), + lambert (faceted normals), + smooth
+normals, and on top of that each of + shadows (from offset origins, and from exact faces),
++ AO 4, + AO 16 (offset, exact faces, blurred), + fog, + AA 4 (4 primary rays a pixel).
 """
 from __future__ import annotations
 
@@ -65,12 +66,12 @@ def run(cfg, models, log, folders) -> dict:
         s = variant.build(grid)
         poses = path_poses(model.path_file, cfg["poses"])
         acc = {name: [] for name, _ in sets}
-        acc["engine.cast (no frame)"] = []
+        acc["engine.cast_camera (no frame)"] = []
         rays = {}
         for pose in poses:
             cam = pose_camera(grid, pose, w, h)
-            o, d = cam.rays()
-            cont = {"engine.cast (no frame)": lambda o=o, d=d: engine.cast(s, o, d)}
+            # the same primary rays as the frame, coarse pass included: what a frame adds is its colours
+            cont = {"engine.cast_camera (no frame)": lambda cam=cam: engine.cast_camera(s, cam)}
             for name, sc in sets:
                 cont[name] = (lambda sc=sc, cam=cam: engine.render(s, cam, mode="shaded", scene=sc))
             res = interleaved(cont, cfg["repeats"])
@@ -135,11 +136,11 @@ def report(page, saved) -> None:
         tab.append(line)
     page.body.append(table(["effects"] + [f"{g}^3 {label(k)}" for g, k in cols], tab))
     page.body.append("")
-    off = [(c, idx.get((c[0], c[1], "primary only")), idx.get((c[0], c[1], "engine.cast (no frame)"))) for c in cols]
+    off = [(c, idx.get((c[0], c[1], "primary only")), idx.get((c[0], c[1], "engine.cast_camera (no frame)"))) for c in cols]
     off = [(c, a["frame_ms"] / b["frame_ms"]) for c, a, b in off if a and b]
     if off:
         mean_off = float(np.mean([x for _, x in off]))
-        page.targets.append(("effects that are off cost under 3 % (primary-only frame / bare engine.cast of the "
+        page.targets.append(("effects that are off cost under 3 % (primary-only frame / bare engine.cast_camera of the "
                              "same rays, mean over the cases; single cases carry the machine's noise)",
                              mean_off < 1.03, f"mean {mean_off:.3f}; " + ", ".join(f"{g}^3 {label(k)} {x:.2f}" for (g, k), x in off)))
         r = idx.get((512, "k3tree", "primary only"))
