@@ -29,13 +29,19 @@ from ._numba import inline, kernel
 
 TILE = 8           # tile side in pixels: one chunk of 64 rays
 MAX_BLOCKS = 128   # the coarse grid has at most 128^3 blocks (their coordinates fit a uint8)
+#: coarse grids tried, finest first: a frame takes the finest whose blocks number at most a
+#: quarter of its pixels, and skips the pass when even the coarsest has more (projecting a
+#: block costs about what walking 4 rays saves: at 256x144 the 55,000 blocks of the bunny's
+#: 128^3 grid made frames 1.9x slower than no pass, at 640x480 they make them 1.6x faster)
+BLOCK_GRIDS = (128, 64, 32)
+PIXELS_PER_BLOCK = 4
 MARGIN = 1e-6      # grid units taken off every bound, plus 1e-9 of the coordinates' size:
                    # crossing times are rounded to ~1e-16 of that size
 
 
-def block_shift(resolution: int) -> int:
-    """log2 of the block side, in cells: blocks of side N / MAX_BLOCKS (1 below MAX_BLOCKS^3)."""
-    return max(0, int(resolution).bit_length() - 1 - (MAX_BLOCKS.bit_length() - 1))
+def block_shift(resolution: int, blocks: int = MAX_BLOCKS) -> int:
+    """log2 of the block side, in cells: blocks of side N / blocks (1 below blocks^3)."""
+    return max(0, int(resolution).bit_length() - 1 - (int(blocks).bit_length() - 1))
 
 
 @kernel
@@ -45,9 +51,11 @@ def _mark_blocks(coords, shift, side, bits):
         bits[b] = True
 
 
-def occupied_blocks(grid) -> tuple[np.ndarray, int]:
-    """(blocks (k, 3) uint8 in block units, shift): the occupied blocks of a grid. O(voxels)."""
-    shift = block_shift(grid.resolution)
+def occupied_blocks(grid, blocks: int = MAX_BLOCKS) -> tuple[np.ndarray, int]:
+    """(blocks (k, 3) uint8 in block units, shift): the occupied blocks of a grid of at most
+    ``blocks``^3 blocks. O(voxels)."""
+    assert blocks <= MAX_BLOCKS
+    shift = block_shift(grid.resolution, blocks)
     side = max(1, grid.resolution >> shift)
     bits = np.zeros(side ** 3, dtype=np.bool_)  # 2 MiB at 128^3, only while building
     _mark_blocks(grid.coords, shift, side, bits)
@@ -147,15 +155,21 @@ def _tile_order(w, h, tiles_x, tiles_y, order, bounds):
 
 def camera_tiles(structure, cam, eye_grid: np.ndarray, voxel_size: float, samples: int = 1):
     """(order, bounds, tmin, tfar) of ``cast_chunks`` for the camera's primary rays, t in world
-    units: a hit lies in a block, so between its nearest point and its farthest corner.
+    units: a hit lies in a block, so between its nearest point and its farthest corner. None
+    when the frame is too small for the pass to pay (see ``BLOCK_GRIDS``).
 
     With ``samples`` > 1 the rays are that many frames one after the other (sub-pixel
     positions less than half a pixel off the centres, inside the one-pixel margin): each
     frame gets the same tiles.
     """
     assert TILE == 8  # the kernels above are written for 8x8 tiles
-    blocks, shift = structure.coarse_blocks()
     w, h = cam.width, cam.height
+    for side in BLOCK_GRIDS:
+        blocks, shift = structure.coarse_blocks(side)
+        if len(blocks) * PIXELS_PER_BLOCK <= w * h:
+            break
+    else:
+        return None  # even the coarsest grid costs more than it can save on a frame this small
     tiles_x = (w + TILE - 1) // TILE
     tiles_y = (h + TILE - 1) // TILE
     order = np.empty(w * h, np.int64)

@@ -69,9 +69,8 @@ def camera_grid_rays(s: Structure, cam: Camera, samples: int = 1):
 def _camera_hits(s: Structure, cam: Camera, coarse: bool, samples: int = 1):
     """(hits, grid origin, grid directions, whether the coarse pass ran) of the primary rays."""
     org, dirs = camera_grid_rays(s, cam, samples)
-    use = bool(coarse) and s.skips_empty_space
-    tiles = camera_tiles(s, cam, org[0], s.grid.voxel_size, samples) if use else NO_TILES
-    return cast_grid_rays(s, org, dirs, tiles=tiles), org, dirs, use
+    tiles = camera_tiles(s, cam, org[0], s.grid.voxel_size, samples) if coarse and s.skips_empty_space else None
+    return cast_grid_rays(s, org, dirs, tiles=tiles or NO_TILES), org, dirs, tiles is not None
 
 
 def cast_camera(s: Structure, cam: Camera, coarse: bool = True) -> Hits:

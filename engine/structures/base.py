@@ -200,20 +200,21 @@ class Structure(ABC):
     def voxels(self) -> int:
         return len(self.grid)
 
-    def coarse_blocks(self):
-        """(occupied blocks of at most 128^3, log2 of their side): what a frame's coarse pass
-        projects (``engine.coarse``). Built on first use, O(voxels); 3 bytes a block."""
-        blocks = self.__dict__.get("_coarse")
-        if blocks is None:
-            blocks = self._coarse = occupied_blocks(self.grid)
-        return blocks
+    def coarse_blocks(self, side: int = 128):
+        """(occupied blocks of a grid of at most side^3 blocks, log2 of their side): what a
+        frame's coarse pass projects (``engine.coarse``). Built on first use of each side,
+        O(voxels); 3 bytes a block."""
+        built = self.__dict__.setdefault("_coarse", {})
+        if side not in built:
+            built[side] = occupied_blocks(self.grid, side)
+        return built[side]
 
     @property
     def nbytes(self) -> int:
         """Bytes of the structure's own arrays (memory + attributes + the coarse pass's
         blocks once built), not the grid it keeps."""
-        coarse = self.__dict__.get("_coarse")
-        return int(self._memory_bytes() + self._attribute_bytes() + (coarse[0].nbytes if coarse else 0))
+        coarse = sum(blocks.nbytes for blocks, _ in self.__dict__.get("_coarse", {}).values())
+        return int(self._memory_bytes() + self._attribute_bytes() + coarse)
 
     def contains(self, coords) -> np.ndarray:
         """Membership of integer cells (cells outside [0, N) are simply not contained)."""

@@ -20,6 +20,14 @@ from voxref import first_hits_bricked
 FIELDS = ("t", "voxel", "attribute", "face")
 
 
+@pytest.fixture
+def always_coarse(monkeypatch):
+    """The pass on every frame, however small (by default a frame with fewer than 4 pixels a
+    block skips it: these tests' frames are small so that the reference stays cheap)."""
+    from engine import coarse
+    monkeypatch.setattr(coarse, "PIXELS_PER_BLOCK", 0)
+
+
 def same_hits(a, b, what):
     for f in FIELDS:
         np.testing.assert_array_equal(getattr(a, f), getattr(b, f), err_msg=f"{what}: {f}")
@@ -64,7 +72,7 @@ def shell_reference(n):
 
 
 @pytest.mark.parametrize("n", [4, 16, 64, 128])
-def test_coarse_pass_changes_no_hit(variant, n):
+def test_coarse_pass_changes_no_hit(variant, n, always_coarse):
     grid = shell_grid(n)
     s = variant.build(grid)
     for name, cam in cameras(n):
@@ -76,7 +84,7 @@ def test_coarse_pass_changes_no_hit(variant, n):
             assert_hits_equal(s, fast, shell_reference(n)[name], cam.eye[None], cam.directions(), f"{name} {n}")
 
 
-def test_coarse_pass_saves_work_where_it_should():
+def test_coarse_pass_saves_work_where_it_should(always_coarse):
     grid = shell_grid(64)
     s = engine.build(grid, "octree")
     cam = engine.Camera((-40.0, 70.0, 120.0), (32.0, 32.0, 32.0), width=96, height=64)
@@ -86,7 +94,7 @@ def test_coarse_pass_saves_work_where_it_should():
     assert (fast.jumps[missed] == 0).mean() > 0.3  # whole tiles culled without a step
 
 
-def test_coarse_pass_on_a_4096_grid_and_with_samples():
+def test_coarse_pass_on_a_4096_grid_and_with_samples(always_coarse):
     n = 4096
     rng = np.random.default_rng(3)
     cells = np.concatenate([rng.integers(0, n, (400, 3)), [[0, 0, 0], [4095, 4095, 4095], [2048, 2048, 2048]]])
@@ -104,6 +112,20 @@ def test_coarse_pass_on_a_4096_grid_and_with_samples():
     np.testing.assert_array_equal(a.rgb, b.rgb)
     np.testing.assert_array_equal(a.depth, b.depth)
     assert b.stats["coarse"] and not a.stats["coarse"]
+
+
+def test_small_frames_skip_the_pass_and_large_ones_take_the_finest_grid_that_pays():
+    grid = shell_grid(128)
+    s = engine.build(grid, "octree")
+    eye, mid = (-200.0, 150.0, 260.0), (64.0, 64.0, 64.0)
+    blocks = {side: len(s.coarse_blocks(side)[0]) for side in (128, 64, 32)}
+    assert blocks[128] > blocks[64] > blocks[32]
+    tiny = engine.render(s, engine.Camera(eye, mid, width=8, height=8), mode="depth")
+    assert not tiny.stats["coarse"] and 4 * blocks[32] > 64  # fewer than 4 pixels a block
+    big = engine.render(s, engine.Camera(eye, mid, width=640, height=480), mode="depth")
+    assert big.stats["coarse"]
+    walk = engine.render(s, engine.Camera(eye, mid, width=640, height=480), mode="depth", coarse=False)
+    np.testing.assert_array_equal(big.depth, walk.depth)
 
 
 def quarter_grid(n, seed):
