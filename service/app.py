@@ -31,7 +31,7 @@ from .routes import routers
 from .schemas import FrameSchemas
 from .settings import Settings
 from .routes.meshes import MULTIPART_SLACK
-from .store import MeshStore, Store, StoreUnavailable
+from .store import MeshStore, StorageFull, Store, StoreUnavailable
 
 log = logging.getLogger("voxcast")
 
@@ -147,6 +147,11 @@ async def _on_store_unavailable(request: Request, exc: StoreUnavailable) -> JSON
                         headers={"Retry-After": "1"})
 
 
+async def _on_storage_full(request: Request, exc: StorageFull) -> JSONResponse:
+    log.error("data volume full serving %s: %s", request.url.path, exc)
+    return JSONResponse(status_code=507, content={"detail": str(exc)})
+
+
 async def _on_busy(request: Request, exc: Busy) -> JSONResponse:
     return JSONResponse(status_code=503, content={"detail": str(exc)},
                         headers={"Retry-After": str(exc.retry_after)})
@@ -235,6 +240,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.add_exception_handler(ValueError, _on_value_error)
     app.add_exception_handler(MemoryError, _on_memory_error)
     app.add_exception_handler(StoreUnavailable, _on_store_unavailable)
+    app.add_exception_handler(StorageFull, _on_storage_full)
     app.add_exception_handler(Busy, _on_busy)
     app.add_exception_handler(ClientGone, _on_client_gone)
     app.add_exception_handler(engine.MeshTooLarge, _on_mesh_too_large)

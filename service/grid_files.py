@@ -11,6 +11,7 @@ validates it) is removed and the grid voxelized again.
 from __future__ import annotations
 
 import contextlib
+import errno
 import json
 import logging
 import os
@@ -21,7 +22,7 @@ from typing import Any
 
 import engine
 
-from .store import GridStore
+from .store import GridStore, StorageFull
 from .tmpfiles import create_owned, remove_if_abandoned
 
 log = logging.getLogger("voxcast.grid_files")
@@ -63,22 +64,26 @@ class GridFiles(GridStore):
             path.parent.mkdir(parents=True, exist_ok=True)
             for stale in path.parent.glob(".tmp-*"):  # left by a process killed while saving
                 remove_if_abandoned(stale)
+            # the grid first: a volume that fills up leaves no metadata naming a grid that is not there
+            grid_tmp = path.parent / f".tmp-{token}.npz"
+            with create_owned(grid_tmp) as f:
+                grid.save(f)
+                f.flush()
+                os.replace(grid_tmp, path)
             meta_tmp = path.parent / f".tmp-{token}.json"
             with create_owned(meta_tmp, "x") as f:
                 f.write(json.dumps({"voxelize_ms": voxelize_ms, "resolution": resolution,
                                     "voxels": int(len(grid.coords))}))
                 f.flush()
                 os.replace(meta_tmp, path.with_suffix(".json"))
-            grid_tmp = path.parent / f".tmp-{token}.npz"
-            with create_owned(grid_tmp) as f:
-                grid.save(f)
-                f.flush()
-                os.replace(grid_tmp, path)
-        except OSError as e:  # a full or read-only disk must not fail the request: it is served unsaved
-            log.warning("could not persist grid %s: %s", path, e)
+        except OSError as e:
             for p in path.parent.glob(f".tmp-{token}.*"):
                 with contextlib.suppress(OSError):
                     p.unlink()
+            if e.errno in (errno.ENOSPC, errno.EDQUOT):  # a full volume: the request says so (507)
+                raise StorageFull(f"storage: the voxel grid could not be saved ({e.strerror or e}); "
+                                  "nothing was kept") from None
+            log.warning("could not persist grid %s: %s", path, e)  # e.g. read-only: served unsaved
 
     def remove(self, key: str) -> None:
         """Every grid of a content key."""

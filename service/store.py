@@ -190,6 +190,10 @@ def upload_meta(up: "UploadWriter", name: str | None, mesh: Any) -> dict[str, An
     }
 
 
+class StorageFull(OSError):
+    """The data volume is full: what was being written was removed, the request gets 507."""
+
+
 class GridStore(ABC):
     """Where voxel grids persist between processes, keyed by content key and resolution."""
 
@@ -202,7 +206,8 @@ class GridStore(ABC):
 
     @abstractmethod
     def save(self, key: str, resolution: int, grid: Any, voxelize_ms: float) -> None:
-        """Persist a grid, best effort: a failure is logged, never raised (the request has its grid)."""
+        """Persist a grid. A full volume raises :class:`StorageFull` (the request answers 507,
+        nothing half-written is left); any other failure is logged and the grid served unsaved."""
 
     @abstractmethod
     def remove(self, key: str) -> None:

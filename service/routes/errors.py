@@ -20,7 +20,8 @@ _DESCRIPTIONS = {
          "VOXCAST_BUILD_MEMORY_BYTES, or the frame's rays (primary, shadow and AO) VOXCAST_MAX_RAYS",
     503: "busy: the renders' or builds' slots and queue are full (VOXCAST_RENDER_QUEUE, VOXCAST_BUILD_QUEUE); "
          "retry after the Retry-After header's seconds",
-    507: "the data volume is full (or read-only): the upload was not stored, nothing was kept",
+    507: "the data volume is full (or read-only): the upload, or the voxel grid a frame needed, was not "
+         "stored, and nothing of it was kept",
 }
 
 

@@ -60,7 +60,7 @@ _RESPONSES = {
                        "`mode=jumps`, `jumps.npy`: the traversal steps per camera ray, int32 (h, w)",
         "headers": {k: {"description": v, "schema": {"type": "string"}} for k, v in _HEADERS.items()},
     },
-    **errors(401, 404, 413, 422, 503),
+    **errors(401, 404, 413, 422, 503, 507),
 }
 
 _SCENE_DOC = (

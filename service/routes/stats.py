@@ -36,7 +36,7 @@ def router(schemas: FrameSchemas) -> APIRouter:
             "and `jumps` measured by casting the frame camera (the same query parameters and defaults as `/frame`; "
             "`mode` is ignored) through it. `jumps.p` is the share of rays that enter the grid's bounding box."
         ),
-        responses=errors(401, 404, 413, 422, 503),
+        responses=errors(401, 404, 413, 422, 503, 507),
     )
     async def get_stats(
         request: Request,

@@ -262,6 +262,26 @@ def test_a_full_disk_is_507_and_leaves_nothing(tmp_path):
         subprocess.run(["umount", "-l", str(data)], capture_output=True, timeout=10)
 
 
+def test_a_full_disk_when_a_grid_is_saved_is_507_and_leaves_nothing(tmp_path):
+    data = tmp_path / "data"
+    if os.geteuid() != 0 or not _mount_tmpfs(data, "64k"):
+        pytest.skip("mounting a small tmpfs needs root and a kernel that allows it here")
+    try:
+        app = _app(tmp_path)
+        frame = ("GET", "/meshes/bunny/frame", {"params": {"resolution": 128, "width": 32, "height": 24}})
+        (r,) = _send(app, frame)  # the bunny's grid at 128 (~2 MB) cannot be saved in 64 KiB
+        assert r.status_code == 507, r.text
+        assert r.json()["detail"].startswith("storage: the voxel grid could not be saved")
+        leftovers = [p for p in data.rglob("*") if p.is_file() and p.stat().st_size]
+        assert leftovers == [], leftovers
+        (small,) = _send(app, ("GET", "/meshes/teapot/frame", {"params": {"resolution": 16, "width": 32,
+                                                                          "height": 24}}))
+        assert small.status_code == 200, small.text  # a grid that fits is saved and served
+        assert any(data.rglob("r16.npz"))
+    finally:
+        subprocess.run(["umount", "-l", str(data)], capture_output=True, timeout=10)
+
+
 def _pixels(r: httpx.Response) -> np.ndarray:
     from PIL import Image
 
