@@ -52,7 +52,7 @@ services:
       VOXCAST_MAX_STRUCTURE_BYTES: "1073741824"
       VOXCAST_MAX_RESOLUTION: "2048"
       VOXCAST_RENDER_PIXELS: "16777216"
-      VOXCAST_MAX_AO_RAYS: "16777216"
+      VOXCAST_MAX_RAYS: "33554432"                # primary + shadow + AO + probe rays of one request
       # VOXCAST_TOKEN: change-me              # the same token on every replica
     restart: unless-stopped
 
