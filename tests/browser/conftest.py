@@ -13,7 +13,7 @@ import pytest
 
 # The live-server helper of the service tests, reused rather than copied.
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "service"))
-from service_support import Server  # noqa: E402
+from service_support import Server, missing  # noqa: E402
 
 CHROMIUM = Path("/usr/bin/chromium")
 #: Small enough for quick frames on two cores, large enough for the controls beside the frame.
@@ -27,9 +27,9 @@ def browser():
     try:
         from playwright.sync_api import sync_playwright
     except ImportError:
-        pytest.skip("browser tests skipped: Playwright is not installed (pip install -e '.[test]')")
+        missing("Playwright (the Python package)", "pip install -e '.[test]'")
     if not CHROMIUM.exists():
-        pytest.skip(f"browser tests skipped: no {CHROMIUM} (apt-get install --no-install-recommends chromium)")
+        missing(f"Debian's chromium ({CHROMIUM})", "apt-get install --no-install-recommends chromium")
     with sync_playwright() as playwright:
         chromium = playwright.chromium.launch(executable_path=str(CHROMIUM))
         yield chromium

@@ -22,7 +22,7 @@ import pytest
 from moto.server import ThreadedMotoServer
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "service"))
-from service_support import DATA, Server, free_port  # noqa: E402
+from service_support import DATA, Server, free_port, missing  # noqa: E402
 
 from service.settings import Settings  # noqa: E402
 from service.store_s3 import parse_url  # noqa: E402
@@ -213,8 +213,9 @@ def test_the_store_s_outage_gives_503_and_the_service_recovers(replicas, s3):
 NGINX = shutil.which("nginx") or ("/usr/sbin/nginx" if Path("/usr/sbin/nginx").exists() else None)
 
 
-@pytest.mark.skipif(NGINX is None, reason="Debian's nginx is not installed (.ci/run installs it)")
 def test_through_nginx_every_replica_answers_the_same_bytes(replicas, tmp_path):
+    if NGINX is None:
+        missing("Debian's nginx", "apt-get install --no-install-recommends nginx")
     a, b = replicas
     port = free_port()
     conf = tmp_path / "nginx.conf"

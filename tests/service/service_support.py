@@ -15,10 +15,21 @@ import time
 from pathlib import Path
 
 import httpx
+import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
 DATA = ROOT / "tests" / "data"
 MODELS = ROOT / "models"
+
+def missing(what: str, install: str):
+    """Skip the test for want of ``what``, naming it and how to get it. Under CI (``CI`` set,
+    as ``.ci/run`` is run) that is a failure instead: ``.ci/run`` installs every such thing,
+    so a CI run that would skip has a broken install step, not a passing suite."""
+    message = f"{what} is missing: {install}"
+    if os.environ.get("CI"):
+        pytest.fail(f"{message} (.ci/run should have installed it)", pytrace=False)
+    pytest.skip(message)
+
 
 #: Generous: the first requests of a fresh checkout compile the engine's kernels.
 TIMEOUT = httpx.Timeout(300.0, connect=10.0)

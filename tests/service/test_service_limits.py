@@ -8,6 +8,7 @@ import asyncio
 import io
 import json
 import os
+import shutil
 import struct
 import subprocess
 import threading
@@ -24,7 +25,7 @@ import engine
 from service.admission import Busy, ClientGone, RenderGate, Slots
 from service.app import create_app
 from service.settings import Settings
-from service_support import MODELS
+from service_support import MODELS, missing
 
 TOKEN = "s3cret"
 AUTH = {"Authorization": f"Bearer {TOKEN}"}
@@ -235,19 +236,27 @@ def test_busy_is_a_503_with_retry_after(tmp_path):
     assert int(busy.headers["retry-after"]) >= 1 and "VOXCAST_RENDER_QUEUE" in busy.json()["detail"]
 
 
-def _mount_tmpfs(path, size: str) -> bool:
+def _small_tmpfs(path, size: str) -> None:
+    """Mount a tmpfs of ``size`` at ``path``, or skip naming what is missing (root, mount, or
+    a kernel that lets this sandbox mount one)."""
+    if os.geteuid() != 0:
+        missing("root (mounting a tmpfs needs it)", "run the suite as root, as .ci/run does")
+    if shutil.which("mount") is None:
+        missing("the mount command", "apt-get install --no-install-recommends mount")
     path.mkdir(parents=True, exist_ok=True)
     try:
-        return subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(path)],
-                              capture_output=True, timeout=10).returncode == 0
-    except (OSError, subprocess.TimeoutExpired):
-        return False
+        done = subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(path)],
+                              capture_output=True, timeout=10)
+    except subprocess.TimeoutExpired:
+        missing("a tmpfs mount (mount timed out)", "a machine whose kernel lets root mount tmpfs")
+    if done.returncode != 0:
+        missing(f"a tmpfs mount ({done.stderr.decode(errors='replace').strip()})",
+                "a machine whose kernel lets root mount tmpfs")
 
 
 def test_a_full_disk_is_507_and_leaves_nothing(tmp_path):
     data = tmp_path / "data"
-    if os.geteuid() != 0 or not _mount_tmpfs(data, "256k"):
-        pytest.skip("mounting a small tmpfs needs root and a kernel that allows it here")
+    _small_tmpfs(data, "256k")
     try:
         app = _app(tmp_path)
         big = (MODELS / "bunny.stl").read_bytes()  # 815 KB: does not fit
@@ -264,8 +273,7 @@ def test_a_full_disk_is_507_and_leaves_nothing(tmp_path):
 
 def test_a_full_disk_when_a_grid_is_saved_is_507_and_leaves_nothing(tmp_path):
     data = tmp_path / "data"
-    if os.geteuid() != 0 or not _mount_tmpfs(data, "64k"):
-        pytest.skip("mounting a small tmpfs needs root and a kernel that allows it here")
+    _small_tmpfs(data, "64k")
     try:
         app = _app(tmp_path)
         frame = ("GET", "/meshes/bunny/frame", {"params": {"resolution": 128, "width": 32, "height": 24}})

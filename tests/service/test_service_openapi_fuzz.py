@@ -8,12 +8,15 @@ camera inside out) are fine: their 4xx is documented, so `positive_data_acceptan
 one check left out.
 """
 import pytest
+from hypothesis import HealthCheck, Phase, given, settings
+from hypothesis import strategies as st
 
-schemathesis = pytest.importorskip("schemathesis")
-from hypothesis import HealthCheck, Phase, given, settings  # noqa: E402
-from hypothesis import strategies as st  # noqa: E402
+from service_support import Server, missing
 
-from service_support import Server  # noqa: E402
+try:
+    import schemathesis
+except ImportError:  # pragma: no cover - the test extra installs it
+    schemathesis = None
 
 TOKEN = "fuzz-token"
 EXAMPLES = 30  # per operation: ~10 operations, about 300 requests
@@ -40,6 +43,8 @@ def fuzz_server(tmp_path_factory):
 
 
 def test_every_answer_is_what_the_openapi_document_says(fuzz_server):
+    if schemathesis is None:
+        missing("schemathesis (the Python package)", "pip install -e '.[test]'")
     schema = schemathesis.openapi.from_url(fuzz_server.url + "/openapi.json")
     failures: dict[tuple[str, str], int] = {}
     statuses: set[tuple[str, int]] = set()
