@@ -279,6 +279,20 @@ def _other_sections(path: Path, text: str) -> str:
     return "".join("\n## " + sec.removeprefix("## ").rstrip() + "\n" for sec in kept)
 
 
+def wait_healthy(url: str, proc: subprocess.Popen, timeout: float) -> bool:
+    """Poll ``url``/health until it answers 200 (True), or ``proc`` exits or ``timeout`` seconds
+    pass (False): how everything that starts a server on loopback waits for it."""
+    deadline = time.monotonic() + timeout
+    while proc.poll() is None and time.monotonic() < deadline:
+        try:
+            if httpx.get(url + "/health", timeout=2.0).status_code == 200:
+                return True
+        except httpx.HTTPError:
+            pass
+        time.sleep(0.1)
+    return False
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--requests", type=int, default=600)
@@ -300,17 +314,9 @@ def main(argv: list[str] | None = None) -> int:
                                   cwd=ROOT, env=env, stdout=log, stderr=subprocess.STDOUT)
         url = f"http://127.0.0.1:{port}"
         try:
-            deadline = time.monotonic() + 120
-            while True:
-                try:
-                    if httpx.get(url + "/health", timeout=2).status_code == 200:
-                        break
-                except httpx.HTTPError:
-                    pass
-                if server.poll() is not None or time.monotonic() > deadline:
-                    print((Path(tmp) / "server.log").read_text(errors="replace"), file=sys.stderr)
-                    return 1
-                time.sleep(0.1)
+            if not wait_healthy(url, server, 120):
+                print((Path(tmp) / "server.log").read_text(errors="replace"), file=sys.stderr)
+                return 1
             warm(url)
             load = Load(url, args.requests, args.concurrency, args.time_limit, args.seed)
             elapsed = load.run()

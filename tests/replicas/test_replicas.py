@@ -22,6 +22,7 @@ import pytest
 from moto.server import ThreadedMotoServer
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "service"))
+from service.loadtest import wait_healthy  # noqa: E402
 from service_support import DATA, Server, free_port, missing  # noqa: E402
 
 from service.settings import Settings  # noqa: E402
@@ -247,15 +248,7 @@ http {{
     proc = subprocess.Popen([NGINX, "-p", str(tmp_path), "-c", str(conf)], stderr=subprocess.PIPE)
     try:
         url = f"http://127.0.0.1:{port}"
-        deadline = time.monotonic() + 10
-        while True:
-            try:
-                if httpx.get(url + "/health", timeout=2).status_code == 200:
-                    break
-            except httpx.HTTPError:
-                pass
-            assert time.monotonic() < deadline and proc.poll() is None, (tmp_path / "error.log").read_text()
-            time.sleep(0.1)
+        assert wait_healthy(url, proc, 10), (tmp_path / "error.log").read_text()
         r = _upload(url, _unique_stl("nginx"))
         assert r.status_code == 201, r.text + (tmp_path / "error.log").read_text()
         frames = [_frame(url, r.json()["id"]) for _ in range(4)]
