@@ -112,18 +112,15 @@ def _pictures(s, cam, sets, img: Path):
 
 
 def report(page, saved) -> None:
-    page.body.append("## 5. Effect cost (issue 5)")
-    page.body.append("")
+    page.add("## 5. Effect cost (issue 5)")
     if not (saved and saved.get("rows")):
-        page.body.append("Not measured in this run: the effects experiment did not run.")
-        page.body.append("")
+        page.add("Not measured in this run: the effects experiment did not run.")
         return
     rows = saved["rows"]
-    page.body.append("The bunny, 640x480, the thesis's bunny camera, `engine.render(mode='shaded', scene=...)`; "
-                     "every effect set of one structure and grid interleaved in the same loop; ratio to the "
-                     "primary-only frame (flat albedo, no light) of the same run. `+ shadows`, `+ AO`, `+ fog` each "
-                     "add one effect to lambert + smooth normals.")
-    page.body.append("")
+    page.add("The bunny, 640x480, the thesis's bunny camera, `engine.render(mode='shaded', scene=...)`; "
+             "every effect set of one structure and grid interleaved in the same loop; ratio to the "
+             "primary-only frame (flat albedo, no light) of the same run. `+ shadows`, `+ AO`, `+ fog` each "
+             "add one effect to lambert + smooth normals.")
     sets = list(dict.fromkeys(r["effects"] for r in rows))
     cols = list(dict.fromkeys((r["grid"], r["structure"]) for r in rows))
     idx = {(r["grid"], r["structure"], r["effects"]): r for r in rows}
@@ -134,8 +131,7 @@ def report(page, saved) -> None:
             r = idx.get((c[0], c[1], s))
             line.append(f"{r['frame_ms']:.0f} ms / {r['ratio_to_primary']:.2f}" if r else "-")
         tab.append(line)
-    page.body.append(table(["effects"] + [f"{g}^3 {label(k)}" for g, k in cols], tab))
-    page.body.append("")
+    page.add(table(["effects"] + [f"{g}^3 {label(k)}" for g, k in cols], tab))
     off = [(c, idx.get((c[0], c[1], "primary only")), idx.get((c[0], c[1], "engine.cast_camera (no frame)"))) for c in cols]
     off = [(c, a["frame_ms"] / b["frame_ms"]) for c, a, b in off if a and b]
     if off:
@@ -152,9 +148,7 @@ def report(page, saved) -> None:
         if xs:
             page.shows.append(f"Effect cost: {name} makes a frame {min(xs):.2f}-{max(xs):.2f}x the primary-only frame.")
     if (page.folders.img / PICTURE).exists():
-        page.body.append("![effects](img/effects.png)")
-        page.body.append("")
+        page.add("![effects](img/effects.png)")
     rays = [(r["effects"], r.get("rays"), r.get("effects_run")) for r in rows if r["grid"] == cols[0][0] and r["structure"] == cols[0][1]]
-    page.body.append("Rays cast by kind and the effects that ran (first column's case): " +
-                     "; ".join(f"{e}: {ry} {er}" for e, ry, er in rays if ry is not None) + ".")
-    page.body.append("")
+    page.add("Rays cast by kind and the effects that ran (first column's case): " +
+             "; ".join(f"{e}: {ry} {er}" for e, ry, er in rays if ry is not None) + ".")

@@ -92,25 +92,21 @@ def report(page, saved) -> None:
     if not (saved and saved.get("rows")):
         return
     rows = saved["rows"]
-    page.body.append("## 4. Grid resolution vs fidelity")
-    page.body.append("")
-    page.body.append(f"Against exact ray-triangle hits on the original mesh ({saved.get('truth_backend')}), the same "
-                     f"640x480 rays. Depth error |t_voxel - t_mesh| in mesh units over rays both hit; silhouette "
-                     f"IoU of the hit masks; frame times measured interleaved with the mesh ray caster.")
-    page.body.append("")
+    page.add("## 4. Grid resolution vs fidelity")
+    page.add(f"Against exact ray-triangle hits on the original mesh ({saved.get('truth_backend')}), the same "
+             f"640x480 rays. Depth error |t_voxel - t_mesh| in mesh units over rays both hit; silhouette "
+             f"IoU of the hit masks; frame times measured interleaved with the mesh ray caster.")
     tab = []
     for r in rows:
         tab.append([r["model"], r["grid"], f(r["voxels"]), f(r["depth_err_mean"], 5), f(r["depth_err_p95"], 5),
                     f(r["depth_err_mean_pct_extent"], 3), f(r["depth_err_mean_vox"]), f(r["silhouette_iou"], 4),
                     f(r["k3_frame_ms"], 1), f(r["octree_frame_ms"], 1), f(r["mesh_frame_ms"], 1),
                     mib(r["k3_memory_bytes"]), mib(r["octree_memory_bytes"]), mib(r["mesh_bytes"])])
-    page.body.append(table(["model", "grid", "voxels", "depth err mean", "p95", "mean % of size", "mean (voxels)",
-                            "silhouette IoU", "k3tree ms", "octree ms", "mesh ray cast ms", "k3tree MiB",
-                            "octree MiB", "mesh MiB (float32)"], tab))
-    page.body.append("")
+    page.add(table(["model", "grid", "voxels", "depth err mean", "p95", "mean % of size", "mean (voxels)",
+                    "silhouette IoU", "k3tree ms", "octree ms", "mesh ray cast ms", "k3tree MiB",
+                    "octree MiB", "mesh MiB (float32)"], tab))
     plot_fidelity(rows, page.folders.img)
-    page.body.append("![fidelity](img/fidelity.png)")
-    page.body.append("")
+    page.add("![fidelity](img/fidelity.png)")
     for m in dict.fromkeys(r["model"] for r in rows):
         q = sorted([r for r in rows if r["model"] == m], key=lambda r: r["grid"])
         a, b = q[0], q[-1]

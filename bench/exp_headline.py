@@ -67,14 +67,12 @@ def report(page, saved) -> None:
         return
     rows = saved["rows"]
     r0 = rows[0]
-    page.body.append(f"## Headline: Mrays/s per structure, bunny, {r0['width']}x{r0['height']}")
-    page.body.append("")
-    page.body.append(f"A separate, longer measurement ({r0['poses']} poses of the thesis's bunny path, median of "
-                     f"{r0['repeats']} repeats after a warm-up, everything interleaved on the same rays): the "
-                     f"traversal alone, the public `engine.cast` (validation + world-to-grid transform included), a "
-                     f"whole `engine.render` frame in depth mode (primary rays only), and Open3D's "
-                     f"`RaycastingScene.cast_rays` on the original triangles.")
-    page.body.append("")
+    page.add(f"## Headline: Mrays/s per structure, bunny, {r0['width']}x{r0['height']}")
+    page.add(f"A separate, longer measurement ({r0['poses']} poses of the thesis's bunny path, median of "
+             f"{r0['repeats']} repeats after a warm-up, everything interleaved on the same rays): the "
+             f"traversal alone, the public `engine.cast` (validation + world-to-grid transform included), a "
+             f"whole `engine.render` frame in depth mode (primary rays only), and Open3D's "
+             f"`RaycastingScene.cast_rays` on the original triangles.")
     hidx = {(r["grid"], r["structure"], r["what"]): r for r in rows}
     hgrids = sorted({r["grid"] for r in rows})
     whats = list(dict.fromkeys(r["what"] for r in rows if r["structure"] != "open3d"))
@@ -88,8 +86,7 @@ def report(page, saved) -> None:
                 line.append(f"{r['mrays_s']:.2f} ({r['frame_ms']:.0f} ms)" if r else "-")
             line.append(f"{o3['mrays_s']:.2f} ({o3['frame_ms']:.0f} ms)" if o3 else "unavailable")
             tab.append(line)
-    page.body.append(table(["grid", "measured"] + [label(k) for k in structures()] + ["Open3D (mesh)"], tab))
-    page.body.append("")
+    page.add(table(["grid", "measured"] + [label(k) for k in structures()] + ["Open3D (mesh)"], tab))
     k512 = hidx.get((512, "k3tree", "traversal"))
     if k512:
         c512 = hidx.get((512, "k3tree", "engine.cast"))

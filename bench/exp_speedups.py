@@ -83,16 +83,14 @@ def report(page, saved) -> None:
     grids = sorted({r["grid"] for r in rows})
     resolutions = sorted({(r["width"], r["height"]) for r in rows})
     trees = list(dict.fromkeys(r["structure"] for r in rows if r["structure"] not in ("array", "open3d")))
-    page.body.append("## What each speed-up buys: the coarse pass, fused shading, and Open3D beside them")
-    page.body.append("")
-    page.body.append(f"Bunny, {', '.join(f'{w}x{h}' for w, h in resolutions)}, the framing camera and the thesis's "
-                     "bunny path (mean over the poses). `walk`: `engine.cast_camera(coarse=False)`, every ray "
-                     "walked from the grid's entry (the thesis's jump counts); `coarse`: with the frame's coarse pass "
-                     "(per 8x8 tile a start and an end distance from the projected occupied 128^3 blocks, empty tiles "
-                     "culled: the same t, voxel and face for every ray); `shaded`: a whole default frame "
-                     "(`engine.render`). Mrays/s (jumps per ray). Peer: "
-                     f"{saved.get('peer') or 'not available'} on the same rays.")
-    page.body.append("")
+    page.add("## What each speed-up buys: the coarse pass, fused shading, and Open3D beside them")
+    page.add(f"Bunny, {', '.join(f'{w}x{h}' for w, h in resolutions)}, the framing camera and the thesis's "
+             "bunny path (mean over the poses). `walk`: `engine.cast_camera(coarse=False)`, every ray "
+             "walked from the grid's entry (the thesis's jump counts); `coarse`: with the frame's coarse pass "
+             "(per 8x8 tile a start and an end distance from the projected occupied 128^3 blocks, empty tiles "
+             "culled: the same t, voxel and face for every ray); `shaded`: a whole default frame "
+             "(`engine.render`). Mrays/s (jumps per ray). Peer: "
+             f"{saved.get('peer') or 'not available'} on the same rays.")
     head = ["grid", "rays", "camera"] + [f"{label(t)} {w}" for t in trees for w in ("walk", "coarse", "shaded")] + \
            ["array", "Open3D"]
     tab = []
@@ -113,8 +111,7 @@ def report(page, saved) -> None:
                 line.append(f(_mean(rows, grid=n, width=w, camera=cam, structure="array", what="walk")))
                 line.append(f(_mean(rows, grid=n, width=w, camera=cam, structure="open3d", what="cast_rays")))
                 tab.append(line)
-    page.body.append(table(head, tab))
-    page.body.append("")
+    page.add(table(head, tab))
     big = max(resolutions)
     for n in grids:
         peer = {cam: _mean(rows, grid=n, width=big[0], camera=cam, structure="open3d", what="cast_rays")

@@ -137,22 +137,19 @@ def report(page, saved) -> None:
     headline = page.results.get("headline")
     k3trees = [v.name for v in engine.variants() if v.kind == "k3tree"]
     thesis_by, thesis_ratio, thesis_fps_all, thesis_mem_all = thesis_reference()
-    page.body.append("## 1. The thesis's benchmark, redone")
-    page.body.append("")
-    page.body.append("Our frames run the same camera paths over the same kind of models, with 2 threads "
-                     "(the thesis: 1 thread, C++, i3-10105 at 3.8 GHz). `trav` is the traversal alone "
-                     "(rays already in grid coordinates: the thesis's work per frame); `engine.cast` adds the "
-                     "public call's validation and world-to-grid transform. Our memory is the exact bytes "
-                     "of occupancy + navigation (`memory_bytes`): 1 bit a cell for the array, 32 bytes an "
-                     "internal node for the octree, T + rank directory + L for the k3tree (normals are "
-                     "separate, `attribute_bytes`). The thesis's k3-tree memory is its x32 figure.")
-    page.body.append("")
+    page.add("## 1. The thesis's benchmark, redone")
+    page.add("Our frames run the same camera paths over the same kind of models, with 2 threads "
+             "(the thesis: 1 thread, C++, i3-10105 at 3.8 GHz). `trav` is the traversal alone "
+             "(rays already in grid coordinates: the thesis's work per frame); `engine.cast` adds the "
+             "public call's validation and world-to-grid transform. Our memory is the exact bytes "
+             "of occupancy + navigation (`memory_bytes`): 1 bit a cell for the array, 32 bytes an "
+             "internal node for the octree, T + rank directory + L for the k3tree (normals are "
+             "separate, `attribute_bytes`). The thesis's k3-tree memory is its x32 figure.")
     if saved.get("disagreements"):
         page.body.append(f"**Structures disagreed** on {len(saved['disagreements'])} cases: {saved['disagreements'][:5]}")
     else:
-        page.body.append("All structures returned identical `t` and `voxel` for every ray of every frame "
-                         "(checked in the run).")
-    page.body.append("")
+        page.add("All structures returned identical `t` and `voxel` for every ray of every frame "
+                 "(checked in the run).")
     # ratios per grid
     res_list = list(dict.fromkeys((r["width"], r["height"]) for r in rows))
     grids = sorted({r["grid"] for r in rows})
@@ -178,21 +175,17 @@ def report(page, saved) -> None:
                 ratio_rows.append([f"{w}x{h}", g, label(kk), f(np.mean(ka) / np.mean(ob)), f(min(sp)), f(max(sp)),
                                    f(np.mean(me), 3), f(max(me), 3), f(tf), f(tm, 3),
                                    f(tm / 32 if tm else None, 4)])
-    page.body.append("### k3tree / octree: time and memory ratios")
-    page.body.append("")
-    page.body.append(f"Speed ratio = mean k3tree Mrays/s over the models / mean octree Mrays/s (1.0 = as fast; "
-                     f"the thesis's FPS ratio, same convention, averaged {thesis_fps_all:.2f}), with the smallest and "
-                     f"largest ratio of one model; memory ratio = k3tree / octree `memory_bytes`, mean and largest "
-                     f"over the models (the thesis: {thesis_mem_all:.2f} with its x32, i.e. {thesis_mem_all / 32:.4f} "
-                     f"raw). Thesis columns: its 7 models at that grid.")
-    page.body.append("")
-    page.body.append(table(["rays", "grid", "structure", "speed ratio", "min", "max", "memory ratio",
-                            "max", "thesis speed", "thesis memory (x32)", "thesis memory raw"], ratio_rows))
-    page.body.append("")
+    page.add("### k3tree / octree: time and memory ratios")
+    page.add(f"Speed ratio = mean k3tree Mrays/s over the models / mean octree Mrays/s (1.0 = as fast; "
+             f"the thesis's FPS ratio, same convention, averaged {thesis_fps_all:.2f}), with the smallest and "
+             f"largest ratio of one model; memory ratio = k3tree / octree `memory_bytes`, mean and largest "
+             f"over the models (the thesis: {thesis_mem_all:.2f} with its x32, i.e. {thesis_mem_all / 32:.4f} "
+             f"raw). Thesis columns: its 7 models at that grid.")
+    page.add(table(["rays", "grid", "structure", "speed ratio", "min", "max", "memory ratio",
+                    "max", "thesis speed", "thesis memory (x32)", "thesis memory raw"], ratio_rows))
     # per-row table at thesis rays
     for (w, h) in res_list:
-        page.body.append(f"### Per model, grid and structure at {w}x{h} rays")
-        page.body.append("")
+        page.add(f"### Per model, grid and structure at {w}x{h} rays")
         hdr = ["model", "grid", "structure", "Mrays/s", "frame ms"]
         if (w, h) == (640, 480):
             hdr += ["engine.cast Mrays/s", "Open3D Mrays/s", "ours/Open3D"]
@@ -221,22 +214,18 @@ def report(page, saved) -> None:
                 else:
                     line += ["-"] * 5
             tab.append(line)
-        page.body.append(table(hdr, tab))
-        page.body.append("")
-    page.body.append("Jumps are averaged over the rays that enter the grid's box (the others take none); "
-                     "ns/jump = frame wall time / all jumps of the frame (2 threads). "
-                     "Thesis columns come from `bench/thesis/output.csv` for the same dataset "
-                     "(`menger` is its `cube`; our procedural `city` is a different mesh from the thesis's "
-                     "`city`, shown for scale; `city-thesis` is its own city.stl when the run was pointed at "
-                     "it).")
-    page.body.append("")
+        page.add(table(hdr, tab))
+    page.add("Jumps are averaged over the rays that enter the grid's box (the others take none); "
+             "ns/jump = frame wall time / all jumps of the frame (2 threads). "
+             "Thesis columns come from `bench/thesis/output.csv` for the same dataset "
+             "(`menger` is its `cube`; our procedural `city` is a different mesh from the thesis's "
+             "`city`, shown for scale; `city-thesis` is its own city.stl when the run was pointed at "
+             "it).")
     plot_thesis(rows, thesis_by, img)
     plot_memory(rows, thesis_by, img)
     plot_space_time(rows, img)
-    page.body.append("![Mrays/s vs grid](img/thesis_mrays_vs_grid.png)")
-    page.body.append("")
-    page.body.append("![memory vs voxels](img/memory_vs_voxels.png) ![space-time](img/space_time.png)")
-    page.body.append("")
+    page.add("![Mrays/s vs grid](img/thesis_mrays_vs_grid.png)")
+    page.add("![memory vs voxels](img/memory_vs_voxels.png) ![space-time](img/space_time.png)")
     # targets 1 and 2
     for (w, h) in res_list:
         k2 = [(g, ratio_data[(w, h, g, "k3tree")]) for g in grids if (w, h, g, "k3tree") in ratio_data]
@@ -292,10 +281,8 @@ def report(page, saved) -> None:
         line.append(f(r.get("open3d_mrays_s")) if r and r.get("open3d_mrays_s") else "unavailable")
         per.append(line)
     if any(idx.get(("bunny", g, "octree", 640, 480)) for g in grids):
-        page.body.append("### Mrays/s per structure, bunny, 640x480 (traversal, this benchmark)")
-        page.body.append("")
-        page.body.append(table(["grid"] + [label(k) for k in structures()] + ["Open3D (mesh)"], per))
-        page.body.append("")
+        page.add("### Mrays/s per structure, bunny, 640x480 (traversal, this benchmark)")
+        page.add(table(["grid"] + [label(k) for k in structures()] + ["Open3D (mesh)"], per))
     _open3d_peer(page, rows)
 
 

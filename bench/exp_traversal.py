@@ -102,26 +102,22 @@ def report(page, saved) -> None:
     if not (saved and saved.get("rows")):
         return
     rows = saved["rows"]
-    page.body.append("## 2. Traversal: accuracy vs time")
-    page.body.append("")
-    page.body.append("Same rays (thesis camera poses, 640x480) over a dense byte occupancy; the exact answer "
-                     "is `engine.cast` (the same in every structure). Wrong pixels: the walk hits where the "
-                     "exact walk misses, or misses where it hits. Depth error over pixels both hit, in voxels. "
-                     "`time vs engine array` is the frame time over the engine's exact dense-array walk, "
-                     "measured interleaved. The approximate walks are `bench/approx_walks.py` (marked "
-                     "approximate; the engine keeps the exact DDA).")
-    page.body.append("")
+    page.add("## 2. Traversal: accuracy vs time")
+    page.add("Same rays (thesis camera poses, 640x480) over a dense byte occupancy; the exact answer "
+             "is `engine.cast` (the same in every structure). Wrong pixels: the walk hits where the "
+             "exact walk misses, or misses where it hits. Depth error over pixels both hit, in voxels. "
+             "`time vs engine array` is the frame time over the engine's exact dense-array walk, "
+             "measured interleaved. The approximate walks are `bench/approx_walks.py` (marked "
+             "approximate; the engine keeps the exact DDA).")
     tab = []
     for r in rows:
         tab.append([r["model"], r["grid"], r["walk"], f(r["frame_ms"], 1), f(r["mrays_s"]), f(r["time_vs_engine_array"]),
                     f(r["wrong_hit_pct"], 3), f(r["wrong_miss_pct"], 3), f(r["depth_err_mean_vox"], 3),
                     f(r["depth_err_max_vox"], 2), f(r["steps_per_ray"], 1)])
-    page.body.append(table(["model", "grid", "walk", "frame ms", "Mrays/s", "time vs engine array", "wrong hit %",
-                            "wrong miss %", "depth err mean (vox)", "depth err max (vox)", "steps/ray"], tab))
-    page.body.append("")
+    page.add(table(["model", "grid", "walk", "frame ms", "Mrays/s", "time vs engine array", "wrong hit %",
+                    "wrong miss %", "depth err mean (vox)", "depth err max (vox)", "steps/ray"], tab))
     plot_pareto(rows, page.folders.img)
-    page.body.append("![traversal pareto](img/traversal_pareto.png)")
-    page.body.append("")
+    page.add("![traversal pareto](img/traversal_pareto.png)")
     for (m, g) in dict.fromkeys((r["model"], r["grid"]) for r in rows):
         rr = {r["walk"]: r for r in rows if r["model"] == m and r["grid"] == g}
         ex = rr.get("exact DDA (bench)")

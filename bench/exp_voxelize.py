@@ -262,34 +262,28 @@ def report(page, saved) -> None:
         return
     rows = saved["rows"]
     cfg = saved["config"]
-    page.body.append("## 3. Voxelization: accuracy vs time")
-    page.body.append("")
-    page.body.append(f"Cells missed / added are relative to the exact conservative set (`engine.voxelize`). "
-                     f"Frames: the thesis's camera poses at {tuple(cfg['resolution'])} "
-                     f"through a k3tree of each method's cells; 'pixels differ' = hit cell (or miss) differs from "
-                     f"the exact set's frame; 'leak rays' = rays the true mesh stops (exact ray-triangle, "
-                     f"{saved.get('truth_backend')}) that pass through the method's voxels without a hit. "
-                     f"trimesh runs in a child process with a time cap "
-                     f"({cfg['trimesh_timeout']} s); '-' = not run (capped or timed out).")
-    page.body.append("")
+    page.add("## 3. Voxelization: accuracy vs time")
+    page.add(f"Cells missed / added are relative to the exact conservative set (`engine.voxelize`). "
+             f"Frames: the thesis's camera poses at {tuple(cfg['resolution'])} "
+             f"through a k3tree of each method's cells; 'pixels differ' = hit cell (or miss) differs from "
+             f"the exact set's frame; 'leak rays' = rays the true mesh stops (exact ray-triangle, "
+             f"{saved.get('truth_backend')}) that pass through the method's voxels without a hit. "
+             f"trimesh runs in a child process with a time cap "
+             f"({cfg['trimesh_timeout']} s); '-' = not run (capped or timed out).")
     tab = []
     for r in rows:
         tab.append([r["model"], r["grid"], r["method"], _seconds(r, cfg), f(r.get("time_vs_engine")),
                     f(r.get("exact_cells")), f(r.get("cells")), f(r.get("missed_cells")), f(r.get("missed_pct"), 3),
                     f(r.get("added_cells")), f(r.get("pixels_differ_pct"), 3), f(r.get("leak_rays")),
                     f(r.get("leak_pct_of_mesh_hits"), 3)])
-    page.body.append(table(["model", "grid", "method", "seconds", "time vs ours", "exact cells", "cells", "missed",
-                            "missed %", "added", "pixels differ %", "leak rays", "leak % of mesh hits"], tab))
-    page.body.append("")
+    page.add(table(["model", "grid", "method", "seconds", "time vs ours", "exact cells", "cells", "missed",
+                    "missed %", "added", "pixels differ %", "leak rays", "leak % of mesh hits"], tab))
     plot_voxelize(rows, page.folders.img)
-    page.body.append("![voxelize tradeoff](img/voxelize_tradeoff.png)")
-    page.body.append("")
+    page.add("![voxelize tradeoff](img/voxelize_tradeoff.png)")
     if plot_leak_frames(page.folders):
-        page.body.append("First camera pose of the bunny at the smallest grid, depth through each method's voxels; "
-                         "red: rays the mesh stops that leak through the voxels.")
-        page.body.append("")
-        page.body.append("![voxelize frames](img/voxelize_frames.png)")
-        page.body.append("")
+        page.add("First camera pose of the bunny at the smallest grid, depth through each method's voxels; "
+                 "red: rays the mesh stops that leak through the voxels.")
+        page.add("![voxelize frames](img/voxelize_frames.png)")
     v256 = [r for r in rows if r["grid"] == 256]
     for m in dict.fromkeys(r["model"] for r in v256):
         ours = next(r for r in v256 if r["model"] == m and r["method"].startswith("engine"))

@@ -107,6 +107,12 @@ class Page:
     shows: list = field(default_factory=list)
     peers: list = field(default_factory=list)
 
+    def add(self, *blocks: str) -> None:
+        """Append blocks of markdown to the body (a heading, a paragraph, a table), each
+        followed by the blank line that ends it."""
+        for block in blocks:
+            self.body += [block, ""]
+
 
 def write(folders: Folders, experiments) -> None:
     folders.out.mkdir(parents=True, exist_ok=True)
