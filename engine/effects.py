@@ -102,8 +102,8 @@ class Shading:
     def normals(self):
         """(shading normal per hit, axis of the face the ray entered through); O(hits)."""
         if self._normals is None:
-            self._normals, self._axis = _normals(self.structure, self.hits, self.dirs_all, self.idx,
-                                                 self.scene.smooth_normals)
+            self._normals, self._axis = hit_normals(self.structure, self.hits, self.dirs_all, self.idx,
+                                                    self.scene.smooth_normals)
         return self._normals, self._axis
 
     @property
@@ -170,19 +170,24 @@ class Pass:
 
 # -- the passes ----------------------------------------------------------------------------
 
+def _light_in_grid(lt, sh: Shading) -> tuple[bool, np.ndarray]:
+    """(is a point light, its position in grid coordinates or the unit vector towards it)."""
+    if lt.position is not None:
+        return True, (np.asarray(lt.position) - sh.grid.origin) / sh.grid.voxel_size
+    toward = -np.asarray(lt.direction if lt.direction is not None else sh.cam.forward, dtype=np.float64)
+    return False, toward / np.linalg.norm(toward)
+
+
 def _lambert(sh: Shading) -> None:
     n, axis = sh.normals()
-    grid = sh.grid
     for lt in sh.scene.lights:
-        if lt.position is not None:
-            lpos = (np.asarray(lt.position) - grid.origin) / grid.voxel_size
-            to_light = lpos[None, :] - sh.points()
+        point, v = _light_in_grid(lt, sh)
+        if point:
+            to_light = v[None, :] - sh.points()
             dist = np.linalg.norm(to_light, axis=1)
             unit = to_light / np.maximum(dist, 1e-300)[:, None]
         else:
-            toward = -np.asarray(lt.direction if lt.direction is not None else sh.cam.forward,
-                                 dtype=np.float64)
-            unit = np.broadcast_to(toward / np.linalg.norm(toward), (len(sh.t), 3))
+            unit = np.broadcast_to(v, (len(sh.t), 3))
             to_light = unit
         sh.to_light.append(to_light)
         sh.light_terms.append(np.clip(np.einsum("ij,ij->i", n, unit), 0.0, None) * lt.intensity)
@@ -475,18 +480,14 @@ def _blur_occlusion(occ, idx, row_of, h, w, points, normals, radius, out):
 
 def _fused_lambert(sh: Shading) -> np.ndarray:
     """_lambert then the composition of ``shade``, for lights without shadows, in one kernel."""
-    scene, grid = sh.scene, sh.grid
+    scene = sh.scene
     lights = scene.lights
     kinds = np.zeros(len(lights), np.int64)     # 0: a unit direction towards the light, 1: a position
     vec = np.zeros((len(lights), 3))
     power = np.zeros(len(lights))
     for i, lt in enumerate(lights):
-        if lt.position is not None:
-            kinds[i] = 1
-            vec[i] = (np.asarray(lt.position) - grid.origin) / grid.voxel_size
-        else:
-            toward = -np.asarray(lt.direction if lt.direction is not None else sh.cam.forward, dtype=np.float64)
-            vec[i] = toward / np.linalg.norm(toward)
+        point, vec[i] = _light_in_grid(lt, sh)
+        kinds[i] = int(point)
         power[i] = lt.intensity
     out = np.empty((sh.idx.size, 3))
     with parallel_section():
@@ -570,14 +571,11 @@ def _hit_normals(codes, attr, face, dirs, idx, smooth, out_n, out_axis):
         out_n[i, 0] = nx; out_n[i, 1] = ny; out_n[i, 2] = nz
 
 
-def _normals(s, hits, dirs, idx, smooth):
+def hit_normals(s, hits, dirs, idx, smooth=True):
+    """(normals, entry axes) of hit pixels ``idx``: the shading passes and the ``normals`` mode."""
     n = np.empty((idx.size, 3))
     axis = np.empty(idx.size, np.int64)
     with parallel_section():
         _hit_normals(s.normal_codes, hits.attribute, hits.face, dirs, idx, bool(smooth), n, axis)
     return n, axis
 
-
-def hit_normals(s, hits, dirs, idx, smooth=True):
-    """(normals, entry axes) of hit pixels ``idx`` (the ``normals`` mode uses it)."""
-    return _normals(s, hits, dirs, idx, smooth)
