@@ -148,17 +148,31 @@ class MeshRaycaster:
             self.inter = RayMeshIntersector(mesh)
             self.backend = "trimesh ray_triangle"
 
-    def cast(self, origins: np.ndarray, directions: np.ndarray) -> np.ndarray:
-        """t of the first hit (directions unit length), inf on a miss."""
+    def hits(self, origins: np.ndarray, directions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(t, triangle index) of each ray's first hit (directions unit length), (inf, -1) on a miss."""
         if hasattr(self, "scene"):
             import open3d as o3d
             rays = o3d.core.Tensor(np.hstack([origins, directions]).astype(np.float32))
-            return self.scene.cast_rays(rays)["t_hit"].numpy().astype(np.float64)
-        loc, ray_idx, _ = self.inter.intersects_location(origins, directions, multiple_hits=False)
+            ans = self.scene.cast_rays(rays)
+            t = ans["t_hit"].numpy().astype(np.float64)
+            tri = ans["primitive_ids"].numpy().astype(np.int64)
+            tri[~np.isfinite(t)] = -1
+            return t, tri
+        loc, ray_idx, tri_idx = self.inter.intersects_location(origins, directions, multiple_hits=False)
         t = np.full(len(origins), np.inf)
+        tri = np.full(len(origins), -1, np.int64)
         if len(ray_idx):
             t[ray_idx] = np.einsum("ij,ij->i", loc - origins[ray_idx], directions[ray_idx])
-        return t
+            tri[ray_idx] = tri_idx
+        return t, tri
+
+    def cast(self, origins: np.ndarray, directions: np.ndarray) -> np.ndarray:
+        """t of the first hit (directions unit length), inf on a miss."""
+        if hasattr(self, "scene"):  # t alone: Open3D need not copy the triangle ids out
+            import open3d as o3d
+            rays = o3d.core.Tensor(np.hstack([origins, directions]).astype(np.float32))
+            return self.scene.cast_rays(rays)["t_hit"].numpy().astype(np.float64)
+        return self.hits(origins, directions)[0]
 
 
 # ---------------------------------------------------------------- models

@@ -1,8 +1,8 @@
 """Effects vs the mesh (issue 13): shadows, AO and anti-aliased edges of the voxel frames
 against the same pixels of the original triangles, for both secondary-ray origins.
 
-Ground truth: Open3D's RaycastingScene (Embree) on the original triangles, else trimesh's
-Embree intersector (embreex). Per model, one camera (``Camera.framing``) and a sun; per
+Ground truth: ``common.MeshRaycaster`` on the original triangles (Open3D's RaycastingScene,
+else trimesh's Embree intersector). Per model, one camera (``Camera.framing``) and a sun; per
 grid and origin (``secondary_origin`` "face": the exact voxel answer, "offset": the
 default):
 
@@ -37,7 +37,7 @@ import numpy as np
 
 import engine
 
-from .common import interleaved
+from .common import MeshRaycaster, interleaved
 
 NAME = "effects_mesh"
 TITLE = "Effects vs the mesh"
@@ -63,44 +63,15 @@ class MeshTruth:
     """First hits (t, unit normal facing the ray) and occlusion tests on the original triangles."""
 
     def __init__(self, triangles: np.ndarray):
-        verts = triangles.reshape(-1, 3)
-        faces = np.arange(len(verts), dtype=np.uint32).reshape(-1, 3)
         e1 = triangles[:, 1] - triangles[:, 0]
         e2 = triangles[:, 2] - triangles[:, 0]
         n = np.cross(e1, e2)
         self.normals = n / np.maximum(np.linalg.norm(n, axis=1), 1e-300)[:, None]
-        try:
-            import open3d as o3d
-            self._o3d = o3d
-            self.scene = o3d.t.geometry.RaycastingScene()
-            self.scene.add_triangles(o3d.core.Tensor(verts.astype(np.float32)), o3d.core.Tensor(faces))
-            self.backend = f"Open3D {o3d.__version__} RaycastingScene (Embree)"
-        except Exception:  # ImportError, or a missing system library (OSError)
-            import trimesh
-            from trimesh.ray.ray_pyembree import RayMeshIntersector
-            self._o3d = None
-            self.inter = RayMeshIntersector(trimesh.Trimesh(verts, faces.astype(np.int64), process=False))
-            self.backend = f"trimesh {trimesh.__version__} + embreex"
-
-    def _first(self, o, d):
-        """(t, triangle id) of the first hit of each ray, (inf, -1) on a miss; d unit length."""
-        if self._o3d is not None:
-            rays = self._o3d.core.Tensor(np.hstack([o, d]).astype(np.float32))
-            ans = self.scene.cast_rays(rays)
-            t = ans["t_hit"].numpy().astype(np.float64)
-            tri = ans["primitive_ids"].numpy().astype(np.int64)
-            tri[~np.isfinite(t)] = -1
-            return t, tri
-        t = np.full(len(o), np.inf)
-        tri = np.full(len(o), -1, np.int64)
-        loc, ray, ids = self.inter.intersects_location(o, d, multiple_hits=False)
-        if len(ray):
-            t[ray] = np.einsum("ij,ij->i", loc - o[ray], d[ray])
-            tri[ray] = ids
-        return t, tri
+        self.caster = MeshRaycaster(triangles)
+        self.backend = self.caster.backend
 
     def first_hits(self, o, d):
-        t, tri = self._first(o, d)
+        t, tri = self.caster.hits(o, d)
         n = np.zeros((len(t), 3))
         hit = tri >= 0
         n[hit] = self.normals[tri[hit]]
@@ -108,7 +79,7 @@ class MeshTruth:
         return t, n
 
     def blocked(self, o, d, tmax=np.inf):
-        t, _ = self._first(np.ascontiguousarray(o), np.ascontiguousarray(d))
+        t = self.caster.cast(np.ascontiguousarray(o), np.ascontiguousarray(d))
         return t < tmax
 
 
@@ -179,7 +150,7 @@ def run(cfg, models, log, folders) -> dict:
         faces_sun = hit_m & (lam_m > 0)
         shadow_m = np.zeros(len(t_m), bool)
         shadow_m[faces_sun] = truth.blocked(p_m[faces_sun], np.broadcast_to(toward, (faces_sun.sum(), 3)))
-        cov_m = coverage(lambda o, d: truth._first(o, d)[0], cam, cfg["coverage_grid"])
+        cov_m = coverage(truth.caster.cast, cam, cfg["coverage_grid"])
         edge = (cov_m > 0) & (cov_m < 1)
         occ_m = None
         for n in [g for g in cfg["grids"] if g <= cfg["max_grid"].get(model.name, g)]:
