@@ -32,15 +32,11 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests" / "service"))
 from service_support import MODELS, Server, free_port  # noqa: E402
 
+from service.loadtest import percentile  # noqa: E402
 from service.store_s3 import S3Grids, _Bucket  # noqa: E402
 
 BUCKET = "voxcast-load"
 AWS = {"AWS_ACCESS_KEY_ID": "load", "AWS_SECRET_ACCESS_KEY": "load", "AWS_DEFAULT_REGION": "us-east-1"}
-
-
-def _percentile(xs: list[float], q: float) -> float:
-    xs = sorted(xs)
-    return xs[min(len(xs) - 1, int(round(q * (len(xs) - 1))))]
 
 
 def drive(urls: list[str], frame: dict, mesh: str, clients: int, seconds: float) -> dict:
@@ -73,7 +69,7 @@ def drive(urls: list[str], frame: dict, mesh: str, clients: int, seconds: float)
         t.join()
     wall = time.monotonic() - t0
     return {"frames": len(latencies), "errors": errors, "fps": len(latencies) / wall,
-            "p50_ms": 1000 * _percentile(latencies, 0.5), "p99_ms": 1000 * _percentile(latencies, 0.99)}
+            "p50_ms": 1000 * percentile(latencies, 50), "p99_ms": 1000 * percentile(latencies, 99)}
 
 
 def grid_costs(s3_url: str, mesh_path: Path, resolutions: list[int], repeats: int) -> list[dict]:

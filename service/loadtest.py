@@ -233,7 +233,8 @@ def warm(url: str) -> None:
         c.get("/meshes/teapot/stats", params={"resolution": 16, "width": 8, "height": 8})
 
 
-def _pct(values: list[float], q: float) -> float:
+def percentile(values: list[float], q: float) -> float:
+    """The q-th percentile (0..100, linear between samples) of ``values``; nan when empty."""
     return float(np.percentile(values, q)) if values else float("nan")
 
 
@@ -243,8 +244,8 @@ def report(load: Load, elapsed: float, lost: list[str], settings: dict) -> tuple
     health = res.times.get("GET /health", [])
     failures = list(res.unexpected)
     failures += [f"upload lost or corrupted: {x}" for x in lost]
-    if _pct(health, 99) > HEALTH_P99_MS:
-        failures.append(f"/health p99 {_pct(health, 99):.1f} ms > {HEALTH_P99_MS:.0f} ms")
+    if percentile(health, 99) > HEALTH_P99_MS:
+        failures.append(f"/health p99 {percentile(health, 99):.1f} ms > {HEALTH_P99_MS:.0f} ms")
     five = sum(c for st in res.statuses.values() for s, c in st.items() if s >= 500)
     lines = [
         "# Load test", "",
@@ -256,14 +257,14 @@ def report(load: Load, elapsed: float, lost: list[str], settings: dict) -> tuple
         f"- 5xx: **{five}**; answers a request did not expect: **{len(res.unexpected)}**",
         f"- uploads checked after the run: {len(load.uploads)} kept, {len(load.deleted)} deleted, "
         f"**{len(lost)} lost or corrupted**",
-        f"- `/health` p99: **{_pct(health, 99):.1f} ms** (limit {HEALTH_P99_MS:.0f} ms)", "",
+        f"- `/health` p99: **{percentile(health, 99):.1f} ms** (limit {HEALTH_P99_MS:.0f} ms)", "",
         "| route | requests | p50 ms | p95 ms | p99 ms | answers |",
         "|---|---:|---:|---:|---:|---|",
     ]
     for route in sorted(res.times):
         t = res.times[route]
         answers = ", ".join(f"{s}: {c}" for s, c in sorted(res.statuses[route].items()))
-        lines.append(f"| {route} | {len(t)} | {_pct(t, 50):.1f} | {_pct(t, 95):.1f} | {_pct(t, 99):.1f} | {answers} |")
+        lines.append(f"| {route} | {len(t)} | {percentile(t, 50):.1f} | {percentile(t, 95):.1f} | {percentile(t, 99):.1f} | {answers} |")
     lines += ["", "Result: " + ("**pass**" if not failures else "**FAIL**: " + "; ".join(failures[:20])), ""]
     return "\n".join(lines), failures
 
