@@ -102,10 +102,13 @@ def ray_units(p: FrameParams, sp: SceneParams | None, mode: str) -> tuple[int, i
     Only ``shaded`` casts secondary rays: at most ``Scene.rays_per_hit()`` of each kind per
     pixel. The budget holds that many, an upper bound of the rays in memory at once.
     """
-    pixels = p.width * p.height
-    if sp is None or mode != "shaded":
+    return _scene_rays(p.width * p.height, scene_for(sp), mode)
+
+
+def _scene_rays(pixels: int, scene: Any, mode: str) -> tuple[int, int]:
+    """ray_units of an engine scene (None: the default one, primary rays only)."""
+    if scene is None or mode != "shaded":
         return pixels, 0
-    scene = scene_for(sp)
     per_hit = scene.rays_per_hit()
     primary = pixels * scene.samples  # every sample is a primary ray, with its own secondary rays
     return primary * (1 + sum(per_hit.values())), primary * per_hit["ao"]
@@ -120,7 +123,7 @@ def render(pipeline: Pipeline, record: MeshRecord, p: FrameParams, mode: str | N
     mode = mode or p.mode
     cam = camera_for(record, p)  # a bad camera fails before anything is built
     escene = scene_for(scene)
-    units, ao_rays = ray_units(p, scene, mode)
+    units, ao_rays = _scene_rays(p.width * p.height, escene, mode)
     if max_rays is not None and units > max_rays:
         raise FrameCostError(
             f"rays: {p.width}x{p.height} pixels, their samples, shadow and AO rays are up to {units} rays "
