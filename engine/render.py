@@ -82,18 +82,19 @@ def cast_camera(s: Structure, cam: Camera, coarse: bool = True) -> Hits:
     thesis's jump counts need ``coarse=False``). Structures that do not skip empty space
     (the dense array, the thesis's baseline) never use it.
     """
-    if not isinstance(s, Structure):
-        raise SceneError(f"cast_camera needs a structure from engine.build, got {type(s).__name__}")
-    if not isinstance(cam, Camera):
-        raise CameraError(f"cast_camera needs an engine.Camera, got {type(cam).__name__}")
+    _check_pair("cast_camera", s, cam)
     return _camera_hits(s, cam, coarse)[0]
 
 
-def _check(s, cam, mode, scene):
+def _check_pair(what, s, cam):
     if not isinstance(s, Structure):
-        raise SceneError(f"render needs a structure from engine.build, got {type(s).__name__}")
+        raise SceneError(f"{what} needs a structure from engine.build, got {type(s).__name__}")
     if not isinstance(cam, Camera):
-        raise CameraError(f"render needs an engine.Camera, got {type(cam).__name__}")
+        raise CameraError(f"{what} needs an engine.Camera, got {type(cam).__name__}")
+
+
+def _check(s, cam, mode, scene):
+    _check_pair("render", s, cam)
     if mode not in MODES:
         raise SceneError(f"mode must be one of {', '.join(MODES)}, got {mode!r}")
     if scene is None:
