@@ -42,6 +42,16 @@ class Frame:
     jumps: np.ndarray
     stats: dict = field(default_factory=dict)
 
+    def jump_summary(self) -> dict:
+        """Traversal steps per camera ray: mean, max, ``p`` (share of the rays that took a step:
+        entered the grid, and with the coarse pass lay in a tile it kept), ``hit_ratio`` and
+        ``rays`` (the camera rays), from ``stats``."""
+        st = self.stats
+        rays = int(st["rays"]["primary"])
+        return {"mean": float(st["jumps_mean"]), "max": int(st["jumps_max"]),
+                "p": int(st["aabb_rays"]) / rays if rays else 0.0,
+                "hit_ratio": int(st["hit_rays"]) / rays if rays else 0.0, "rays": rays}
+
     def to_png(self, compress_level: int = 1) -> bytes:
         from PIL import Image
 

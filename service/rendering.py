@@ -144,16 +144,6 @@ def ray_counts(frame_stats: dict[str, Any]) -> dict[str, int]:
     return {kind: int(frame_stats["rays"][kind]) for kind in engine.RAY_KINDS}
 
 
-def jump_stats(frame_stats: dict[str, Any]) -> dict[str, Any]:
-    rays = int(frame_stats["rays"]["primary"])
-    return {
-        "mean": float(frame_stats["jumps_mean"]),
-        "max": int(frame_stats["jumps_max"]),
-        "p": float(frame_stats["aabb_rays"]) / rays if rays else 0.0,
-        "rays": rays,
-    }
-
-
 def warm_up(log: logging.Logger) -> float:
     """Compile every kernel a request can need (``engine.warm_up``: a default frame's first,
     then every structure variant, mode and effect pass) on tiny inputs, so the first real

@@ -137,18 +137,6 @@ def render(args: argparse.Namespace) -> None:
         save_npy(args.jumps_out, frame.jumps)
 
 
-def jumps_summary(frame_stats: dict[str, Any]) -> dict[str, Any]:
-    """Steps per camera ray, as ``GET /meshes/{id}/stats`` reports them (plus the hit ratio)."""
-    rays = int(frame_stats["rays"]["primary"])
-    return {
-        "mean": float(frame_stats["jumps_mean"]),
-        "max": int(frame_stats["jumps_max"]),
-        "p": int(frame_stats["aabb_rays"]) / rays if rays else 0.0,
-        "hit_ratio": int(frame_stats["hit_rays"]) / rays if rays else 0.0,
-        "rays": rays,
-    }
-
-
 def stats(args: argparse.Namespace) -> None:
     mesh = load(args.mesh)
     cam = camera(mesh, args)
@@ -158,7 +146,7 @@ def stats(args: argparse.Namespace) -> None:
         structure = built(grid, kind)
         with step(f"casting {cam.width}x{cam.height} rays through the {kind}"):
             frame = engine.render(structure, cam, "jumps")
-        structures[kind] = {**structure.stats(), "jumps": jumps_summary(frame.stats)}
+        structures[kind] = {**structure.stats(), "jumps": frame.jump_summary()}
     report = {
         "mesh": mesh.name,
         "triangles": len(mesh),

@@ -14,7 +14,7 @@ from ..admission import RenderGate
 from ..deps import get_budget, get_gate, get_pipeline, mesh_record, require_token
 from ..params import query_dependency
 from ..pipeline import Pipeline
-from ..rendering import PixelBudget, camera_info, jump_stats, render
+from ..rendering import PixelBudget, camera_info, render
 from ..responses import StatsResponse
 from ..schemas import FrameParams, FrameSchemas
 from ..store import MeshRecord
@@ -67,7 +67,7 @@ def _stats(request: Request, record: MeshRecord, params: FrameParams, pipeline: 
         build_s = stats.get("build_seconds")
         stats["build_ms"] = None if build_s is None else float(build_s) * 1000.0
         stats["cached"] = r.info.cached
-        stats["jumps"] = jump_stats(r.frame.stats)
+        stats["jumps"] = r.frame.jump_summary()  # JumpStats keeps mean, max, p, rays
         structures[kind] = stats
         if grid_source is None:  # the first structure is where the grid was first needed
             grid_source, voxelize_ms = r.info.grid.source, r.info.grid.voxelize_ms
