@@ -324,14 +324,81 @@ def start_ray(ox, oy, oz, dx, dy, dz, n, exclusive, tmin):
     return ok, t, ix, iy, iz, face, dx, dy, dz, vx, vy, vz, tscale, tbx, tby, tbz
 
 
+#: side from which an axis that does not leave the node finds its cell by a guess from the
+#: position (``_axis_after_exit``) rather than by crossing the node's cells one by one
+_STEP_LIMIT = 16
+
+
+@inline
+def _advance(o, d, inv, i, tb, bnode, tx, inclusive, s, n):
+    """(cell, cell exit time) of one axis after the ray leaves the node of side s at tx.
+
+    ``tb`` is the exit time of cell i on this axis and ``bnode`` the node's boundary time.
+    The answer is the one cell the crossing comparisons of :func:`index_at` allow in the
+    same range, found by walking the crossings from the current cell (the axis leaving
+    the node starts from the node's boundary): the same values as ``exit_node`` followed
+    by ``cell_exit_time``, in fewer operations when the node is small.
+    """
+    if d == 0.0:
+        return i, tb
+    lo = i & ~(s - 1)
+    if bnode == tx:  # this axis leaves the node now
+        if d > 0.0:
+            i = lo + s - 1
+            tb = bnode
+            hi = max(n, lo + s)
+            while i < hi and tb <= tx:
+                i += 1
+                tb = (i + 1 - o) * inv
+            return i, tb
+        i = lo
+        tb = bnode
+        bottom = min(-1, lo - 1)
+        if inclusive:
+            while i > bottom and tb < tx:
+                i -= 1
+                tb = (i - o) * inv
+        else:
+            while i > bottom and tb <= tx:
+                i -= 1
+                tb = (i - o) * inv
+        return i, tb
+    if s >= _STEP_LIMIT:
+        j = _axis_after_exit(o, d, inv, i, s, bnode, tx, inclusive, n)
+        return j, cell_exit_time(o, d, inv, j)
+    if d > 0.0:
+        while i < lo + s - 1 and tb <= tx:
+            i += 1
+            tb = (i + 1 - o) * inv
+    elif inclusive:
+        while i > lo and tb < tx:
+            i -= 1
+            tb = (i - o) * inv
+    else:
+        while i > lo and tb <= tx:
+            i -= 1
+            tb = (i - o) * inv
+    return i, tb
+
+
 @inline
 def leave_empty(ox, oy, oz, dx, dy, dz, vx, vy, vz, ix, iy, iz, tbx, tby, tbz, s, n):
     """Leave the empty node of side s holding the cell; keeps the cell exit times current.
 
-    Returns (t, ix, iy, iz, tbx, tby, tbz, face).
+    Returns (t, ix, iy, iz, tbx, tby, tbz, face), the values of ``exit_node`` and the new
+    cell's ``cell_exit_time``s (the unit step of ``exit_cell`` for s = 1).
     """
     if s == 1:
         return exit_cell(ox, oy, oz, dx, dy, dz, vx, vy, vz, ix, iy, iz, tbx, tby, tbz, n)
-    t, ix, iy, iz, face = exit_node(ox, oy, oz, dx, dy, dz, vx, vy, vz, ix, iy, iz, s, n)
-    return (t, ix, iy, iz, cell_exit_time(ox, dx, vx, ix), cell_exit_time(oy, dy, vy, iy),
-            cell_exit_time(oz, dz, vz, iz), face)
+    bx = boundary_time(ox, dx, vx, ix, s)
+    by = boundary_time(oy, dy, vy, iy, s)
+    bz = boundary_time(oz, dz, vz, iz, s)
+    tx = min(bx, by, bz)
+    inclusive = (bx == tx and dx > 0.0) or (by == tx and dy > 0.0) or (bz == tx and dz > 0.0)
+    nx, tbx = _advance(ox, dx, vx, ix, tbx, bx, tx, inclusive, s, n)
+    ny, tby = _advance(oy, dy, vy, iy, tby, by, tx, inclusive, s, n)
+    nz, tbz = _advance(oz, dz, vz, iz, tbz, bz, tx, inclusive, s, n)
+    # the face is the landing cell's, as the unit DDA would report it (see exit_node)
+    face = _tied_axis(_entry_time(ox, dx, vx, nx, inclusive), _entry_time(oy, dy, vy, ny, inclusive),
+                      _entry_time(oz, dz, vz, nz, inclusive), tx)
+    return tx, nx, ny, nz, tbx, tby, tbz, face
