@@ -130,3 +130,25 @@ def bit_length64(typingctx, x):
         return builder.sub(ir.Constant(ir.IntType(64), 64), lz)
 
     return sig, codegen
+
+
+@intrinsic
+def float_bits(typingctx, x):
+    """The IEEE-754 bits of a float64 as an int64 (a bitcast: no rounding, no call)."""
+    sig = types.int64(types.float64)
+
+    def codegen(context, builder, signature, args):
+        return builder.bitcast(args[0], ir.IntType(64))
+
+    return sig, codegen
+
+
+@intrinsic
+def bits_float(typingctx, x):
+    """The float64 whose IEEE-754 bits are the int64 x (the inverse of :func:`float_bits`)."""
+    sig = types.float64(types.int64)
+
+    def codegen(context, builder, signature, args):
+        return builder.bitcast(args[0], ir.DoubleType())
+
+    return sig, codegen

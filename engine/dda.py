@@ -33,7 +33,9 @@ from __future__ import annotations
 
 import math
 
-from ._numba import inline
+import numpy as np
+
+from ._numba import bits_float, float_bits, inline
 
 INF = math.inf
 
@@ -46,8 +48,15 @@ def prepare_direction(dx, dy, dz):
     t = t' * tscale along d (o + t d = o + t' d').
     """
     big = max(abs(dx), abs(dy), abs(dz))
-    _, e = math.frexp(big)           # big = f * 2**e, f in [0.5, 1)
-    tscale = math.ldexp(1.0, 1 - e)
+    # big = f * 2**e with f in [0.5, 1) and tscale = 2**(1 - e), read off big's exponent
+    # field (biased exponent b = e + 1022 for a normal number): math.frexp and math.ldexp
+    # are library calls on every ray
+    b = (float_bits(big) >> 52) & 0x7FF
+    if 1 <= b <= 2045:
+        tscale = bits_float(np.int64(2046 - b) << 52)
+    else:  # a subnormal largest component, or one within a factor 2 of the largest double
+        _, e = math.frexp(big)
+        tscale = math.ldexp(1.0, 1 - e)
     sx = dx * tscale; sy = dy * tscale; sz = dz * tscale
     if abs(sx) < 4.5e-308:
         sx = 0.0
