@@ -395,7 +395,9 @@ def leave_empty(ox, oy, oz, dx, dy, dz, vx, vy, vz, ix, iy, iz, tbx, tby, tbz, s
     """Leave the empty node of side s holding the cell; keeps the cell exit times current.
 
     Returns (t, ix, iy, iz, tbx, tby, tbz, face), the values of ``exit_node`` and the new
-    cell's ``cell_exit_time``s (the unit step of ``exit_cell`` for s = 1).
+    cell's ``cell_exit_time``s (the unit step of ``exit_cell`` for s = 1), except that after
+    a node of side > 1 the face is a placeholder that :func:`entry_face` turns into
+    ``exit_node``'s face.
     """
     if s == 1:
         return exit_cell(ox, oy, oz, dx, dy, dz, vx, vy, vz, ix, iy, iz, tbx, tby, tbz, n)
@@ -407,7 +409,21 @@ def leave_empty(ox, oy, oz, dx, dy, dz, vx, vy, vz, ix, iy, iz, tbx, tby, tbz, s
     nx, tbx = _advance(ox, dx, vx, ix, tbx, bx, tx, inclusive, s, n)
     ny, tby = _advance(oy, dy, vy, iy, tby, by, tx, inclusive, s, n)
     nz, tbz = _advance(oz, dz, vz, iz, tbz, bz, tx, inclusive, s, n)
-    # the face is the landing cell's, as the unit DDA would report it (see exit_node)
-    face = _tied_axis(_entry_time(ox, dx, vx, nx, inclusive), _entry_time(oy, dy, vy, ny, inclusive),
-                      _entry_time(oz, dz, vz, nz, inclusive), tx)
-    return tx, nx, ny, nz, tbx, tby, tbz, face
+    # the face is the landing cell's, as the unit DDA would report it (see exit_node); only
+    # a hit needs it, so it is left to entry_face (PENDING_FACE - inclusive stands for it)
+    return tx, nx, ny, nz, tbx, tby, tbz, PENDING_FACE - np.int64(inclusive)
+
+
+#: ``leave_empty``'s face after leaving a node of side > 1: not yet known (``entry_face``)
+PENDING_FACE = -2
+
+
+@inline
+def entry_face(ox, oy, oz, dx, dy, dz, vx, vy, vz, ix, iy, iz, t, face):
+    """The face a hit cell was entered through, from ``leave_empty``'s face: computed here,
+    once a ray, when the last step left a node of side > 1 (three crossing times)."""
+    if face > PENDING_FACE:
+        return face
+    inclusive = face < PENDING_FACE
+    return _tied_axis(_entry_time(ox, dx, vx, ix, inclusive), _entry_time(oy, dy, vy, iy, inclusive),
+                      _entry_time(oz, dz, vz, iz, inclusive), t)

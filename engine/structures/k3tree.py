@@ -24,7 +24,7 @@ from .._numba import bit_length64, helper, inline, kernel, parallel_kernel
 from ..bitvector import BitVector, bit_rank, get_bit, rank1
 from ..bitvector import sizes as bitvector_sizes
 from ..normals import encode as encode_normals
-from ..dda import inside, leave_empty, start_ray
+from ..dda import entry_face, inside, leave_empty, start_ray
 from ..errors import StructureError
 from ..morton import sorted_levels, tree_depth
 from .base import NO_TILES, MAX_DEPTH, Structure, cast_chunks, keep_entry, register, resume_depth
@@ -103,6 +103,7 @@ def trace_k3(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmin, tmax, stack):
             break
     keep_entry(stack, ex, ey, ez, low)
     if hit:
+        face = entry_face(ox, oy, oz, dx, dy, dz, vx, vy, vz, ix, iy, iz, t, face)
         return t * tscale, ix, iy, iz, rank1(lw, ls, lb, q), jumps, face
     return np.inf, -1, -1, -1, -1, jumps, -1
 

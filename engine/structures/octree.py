@@ -17,7 +17,7 @@ from numba import prange
 
 from .._numba import bit_length64, helper, kernel, parallel_kernel
 from ..normals import encode as encode_normals
-from ..dda import inside, leave_empty, start_ray
+from ..dda import entry_face, inside, leave_empty, start_ray
 from ..morton import sorted_levels, tree_depth
 from .base import NO_TILES, Structure, cast_chunks, keep_entry, register, resume_depth
 
@@ -69,6 +69,7 @@ def trace_octree(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmin, tmax, stack):
             break
     keep_entry(stack, ex, ey, ez, low)
     if hit:
+        face = entry_face(ox, oy, oz, dx, dy, dz, vx, vy, vz, ix, iy, iz, t, face)
         return t * tscale, ix, iy, iz, np.int64(c), jumps, face
     return np.inf, -1, -1, -1, -1, jumps, -1
 
