@@ -25,9 +25,11 @@ import math
 
 import numpy as np
 
-from ._numba import inline, kernel
+from numba import get_num_threads, prange
 
-TILE = 8           # tile side in pixels: one chunk of 64 rays
+from ._numba import inline, kernel, parallel_kernel
+
+TILE = 4           # tile side in pixels: one chunk of 64 rays
 MAX_BLOCKS = 128   # the coarse grid has at most 128^3 blocks (their coordinates fit a uint8)
 #: coarse grids tried, finest first: a frame takes the finest whose blocks number at most a
 #: quarter of its pixels, and skips the pass when even the coarsest has more (projecting a
@@ -79,10 +81,11 @@ def _cover(px, py, pz, f, r, u, tan_h, tan_v, w, h, box):
     box[2] = min(box[2], row); box[3] = max(box[3], row)
 
 
-@kernel
+@parallel_kernel
 def _tile_bounds(blocks, size, eye, f, r, u, tan_h, tan_v, w, h, tiles_x, tiles_y, near, far):
-    """near[tile] / far[tile] = smallest / largest eye-to-block distance (nearest point /
-    farthest corner) over the blocks whose projection covers the tile.
+    """near[part, tile] / far[part, tile] = smallest / largest eye-to-block distance (nearest
+    point / farthest corner) over the blocks of part ``part`` whose projection covers the
+    tile (parts: equal runs of blocks, one per thread; the caller reduces over the parts).
 
     A block is clipped by the plane z = dist / k in front of the eye (z along the view,
     k = sqrt(1 + tan_h^2 + tan_v^2)): a point of the frame's view frustum closer to that
@@ -91,9 +94,18 @@ def _tile_bounds(blocks, size, eye, f, r, u, tan_h, tan_v, w, h, tiles_x, tiles_
     crossings of it.
     """
     k = math.sqrt(1.0 + tan_h * tan_h + tan_v * tan_v)
+    parts = near.shape[0]
+    m = blocks.shape[0]
+    for part in prange(parts):
+        _project_blocks(blocks, part * m // parts, (part + 1) * m // parts, size, eye, f, r, u, tan_h, tan_v,
+                        k, w, h, tiles_x, tiles_y, near[part], far[part])
+
+
+@inline
+def _project_blocks(blocks, b0, b1, size, eye, f, r, u, tan_h, tan_v, k, w, h, tiles_x, tiles_y, near, far):
     box = np.empty(4)
     cz = np.empty(8)
-    for b in range(blocks.shape[0]):
+    for b in range(b0, b1):
         lo0 = blocks[b, 0] * size - eye[0]; lo1 = blocks[b, 1] * size - eye[1]; lo2 = blocks[b, 2] * size - eye[2]
         # distance from the eye to the box (0 inside it): a lower bound of every hit in it
         d0 = max(lo0, 0.0, -(lo0 + size))
@@ -129,8 +141,8 @@ def _tile_bounds(blocks, size, eye, f, r, u, tan_h, tan_v, w, h, tiles_x, tiles_
             r0 = int(math.floor(max(box[2], -2.0))) - 1; r1 = int(math.ceil(min(box[3], h + 2.0))) + 1
             if c1 < 0 or r1 < 0 or c0 >= w or r0 >= h:
                 continue
-            c0 = max(c0, 0) // 8; c1 = min(c1, w - 1) // 8
-            r0 = max(r0, 0) // 8; r1 = min(r1, h - 1) // 8
+            c0 = max(c0, 0) // TILE; c1 = min(c1, w - 1) // TILE
+            r0 = max(r0, 0) // TILE; r1 = min(r1, h - 1) // TILE
         for ty in range(r0, r1 + 1):
             for tx in range(c0, c1 + 1):
                 t = ty * tiles_x + tx
@@ -139,17 +151,21 @@ def _tile_bounds(blocks, size, eye, f, r, u, tan_h, tan_v, w, h, tiles_x, tiles_
 
 
 @kernel
-def _tile_order(w, h, tiles_x, tiles_y, order, bounds):
-    """Rays (row-major pixel indices) listed tile by tile, row-major within a tile."""
+def _tile_order(w, h, tiles_x, tiles_y, order, bounds, seq):
+    """Rays (row-major pixel indices) listed tile by tile, tiles in 2x2 groups, row-major within."""
     k = 0
-    for ty in range(tiles_y):
-        for tx in range(tiles_x):
-            t = ty * tiles_x + tx
-            bounds[t] = k
-            for row in range(ty * 8, min(h, ty * 8 + 8)):
-                for col in range(tx * 8, min(w, tx * 8 + 8)):
-                    order[k] = row * w + col
-                    k += 1
+    s = 0
+    for gy in range(0, tiles_y, 2):
+        for gx in range(0, tiles_x, 2):
+            for ty in range(gy, min(gy + 2, tiles_y)):
+                for tx in range(gx, min(gx + 2, tiles_x)):
+                    seq[s] = ty * tiles_x + tx
+                    bounds[s] = k
+                    s += 1
+                    for row in range(ty * TILE, min(h, ty * TILE + TILE)):
+                        for col in range(tx * TILE, min(w, tx * TILE + TILE)):
+                            order[k] = row * w + col
+                            k += 1
     bounds[tiles_x * tiles_y] = k
 
 
@@ -162,7 +178,7 @@ def camera_tiles(structure, cam, eye_grid: np.ndarray, voxel_size: float, sample
     positions less than half a pixel off the centres, inside the one-pixel margin): each
     frame gets the same tiles.
     """
-    assert TILE == 8  # the kernels above are written for 8x8 tiles
+    
     w, h = cam.width, cam.height
     for side in BLOCK_GRIDS:
         blocks, shift = structure.coarse_blocks(side)
@@ -174,14 +190,20 @@ def camera_tiles(structure, cam, eye_grid: np.ndarray, voxel_size: float, sample
     tiles_y = (h + TILE - 1) // TILE
     order = np.empty(w * h, np.int64)
     bounds = np.empty(tiles_x * tiles_y + 1, np.int64)
-    _tile_order(w, h, tiles_x, tiles_y, order, bounds)
-    near = np.full(tiles_x * tiles_y, np.inf)
-    far = np.zeros(tiles_x * tiles_y)
+    seq = np.empty(tiles_x * tiles_y, np.int64)
+    _tile_order(w, h, tiles_x, tiles_y, order, bounds, seq)
+    # one row of bounds per thread (a part of the blocks each), reduced after
+    parts = max(1, min(get_num_threads(), len(blocks) // 4096))
+    near = np.full((parts, tiles_x * tiles_y), np.inf)
+    far = np.zeros((parts, tiles_x * tiles_y))
     tan_v = math.tan(math.radians(cam.fov) / 2)
     _tile_bounds(blocks, float(1 << shift), np.asarray(eye_grid, np.float64).reshape(3), cam.forward, cam.right,
                  cam.true_up, tan_v * w / h, tan_v, w, h, tiles_x, tiles_y, near, far)
+    near = near.min(axis=0)
+    far = far.max(axis=0)
     # grid units -> world distance (the rays' t), less the margin; a bound near 0 is no bound
     margin = MARGIN + 1e-9 * (float(np.abs(eye_grid).max()) + structure.resolution)
+    near = near[seq]; far = far[seq]
     covered = np.isfinite(near)
     tmin = np.where(covered, np.maximum(near - margin, 0.0) * voxel_size, np.inf)
     tfar = np.where(covered, (far + margin) * voxel_size, np.inf)

@@ -23,6 +23,7 @@ from ..errors import StructureError
 from ..grid import VoxelGrid, as_cells
 
 MAX_DEPTH = 16   # deepest tree (k = 2 at 4096 needs 12): the fixed traversal stack's size
+GROUP = 4
 CHUNK = 64       # rays per parallel work item; each item allocates one traversal stack
 
 
@@ -72,33 +73,37 @@ def cast_chunks(trace, data, uses_stack, n, org, dirs, exclusive, tmax, tiles,
     order, bounds, chunk_tmin, chunk_tfar = tiles
     tiled = bounds.shape[0] > 0
     m = dirs.shape[0]
-    chunks = bounds.shape[0] - 1 if tiled else (m + CHUNK - 1) // CHUNK
+    ntiles = bounds.shape[0] - 1
+    chunks = (ntiles + GROUP - 1) // GROUP if tiled else (m + CHUNK - 1) // CHUNK
     for chunk in prange(chunks):
         # a walk without a stack (the dense array) gets an empty one: nothing to allocate
         stack = new_stack() if uses_stack else np.empty(0, np.int64)
-        lo = bounds[chunk] if tiled else chunk * CHUNK
-        hi = bounds[chunk + 1] if tiled else min(m, (chunk + 1) * CHUNK)
-        t0 = chunk_tmin[chunk] if tiled else 0.0
-        far = chunk_tfar[chunk] if tiled else np.inf
-        for k in range(lo, hi):
-            r = order[k] if tiled else k
-            if t0 == np.inf:  # the coarse pass found nothing in this tile
-                out_t[r] = np.inf
-                out_v[r, 0] = -1; out_v[r, 1] = -1; out_v[r, 2] = -1
-                out_j[r] = 0; out_a[r] = -1; out_f[r] = -1
-                continue
-            tm = min(tmax[r] if per_ray else tmax[0], far)
-            q = 0 if shared_origin else r
-            t, x, y, z, a, j, f = trace(data, n, org[q, 0], org[q, 1], org[q, 2],
-                                        dirs[r, 0], dirs[r, 1], dirs[r, 2], exclusive, t0, tm, stack)
-            if t0 > 0.0 and j == 1 and t < np.inf:
+        g0 = chunk * GROUP if tiled else chunk
+        g1 = min(ntiles, g0 + GROUP) if tiled else chunk + 1
+        for g in range(g0, g1):
+            lo = bounds[g] if tiled else chunk * CHUNK
+            hi = bounds[g + 1] if tiled else min(m, (chunk + 1) * CHUNK)
+            t0 = chunk_tmin[g] if tiled else 0.0
+            far = chunk_tfar[g] if tiled else np.inf
+            for k in range(lo, hi):
+                r = order[k] if tiled else k
+                if t0 == np.inf:  # the coarse pass found nothing in this tile
+                    out_t[r] = np.inf
+                    out_v[r, 0] = -1; out_v[r, 1] = -1; out_v[r, 2] = -1
+                    out_j[r] = 0; out_a[r] = -1; out_f[r] = -1
+                    continue
+                tm = min(tmax[r] if per_ray else tmax[0], far)
+                q = 0 if shared_origin else r
                 t, x, y, z, a, j, f = trace(data, n, org[q, 0], org[q, 1], org[q, 2],
-                                            dirs[r, 0], dirs[r, 1], dirs[r, 2], exclusive, 0.0, tm, stack)
-            if t == np.inf:  # a hit too far for a double (tiny direction, far origin) is a miss
-                x = -1; y = -1; z = -1; a = -1; f = -1
-            out_t[r] = t
-            out_v[r, 0] = x; out_v[r, 1] = y; out_v[r, 2] = z
-            out_j[r] = j; out_a[r] = a; out_f[r] = f
+                                            dirs[r, 0], dirs[r, 1], dirs[r, 2], exclusive, t0, tm, stack)
+                if t0 > 0.0 and j == 1 and t < np.inf:
+                    t, x, y, z, a, j, f = trace(data, n, org[q, 0], org[q, 1], org[q, 2],
+                                                dirs[r, 0], dirs[r, 1], dirs[r, 2], exclusive, 0.0, tm, stack)
+                if t == np.inf:  # a hit too far for a double (tiny direction, far origin) is a miss
+                    x = -1; y = -1; z = -1; a = -1; f = -1
+                out_t[r] = t
+                out_v[r, 0] = x; out_v[r, 1] = y; out_v[r, 2] = z
+                out_j[r] = j; out_a[r] = a; out_f[r] = f
 
 
 @inline
