@@ -335,7 +335,7 @@ def start_ray(ox, oy, oz, dx, dy, dz, n, exclusive, tmin):
 
 #: side from which an axis that does not leave the node finds its cell by a guess from the
 #: position (``_axis_after_exit``) rather than by crossing the node's cells one by one
-_STEP_LIMIT = 16
+_STEP_LIMIT = 8
 
 
 @inline

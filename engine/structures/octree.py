@@ -15,14 +15,14 @@ from __future__ import annotations
 import numpy as np
 from numba import prange
 
-from .._numba import bit_length64, helper, kernel, parallel_kernel
+from .._numba import bit_length64, helper, inline, kernel, parallel_kernel
 from ..normals import encode as encode_normals
 from ..dda import entry_face, inside, leave_empty, start_ray
 from ..morton import sorted_levels, tree_depth
 from .base import NO_TILES, Structure, cast_chunks, keep_entry, register, resume_depth
 
 
-@helper
+@inline
 def trace_octree(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmin, tmax, stack):
     """(t, x, y, z, attribute, jumps, face) of the first hit; ``data`` = (children, depth)."""
     children, depth = data
