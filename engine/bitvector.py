@@ -39,8 +39,8 @@ def _build_directory(words, sup, rel):
 @inline
 def rank1(words, sup, rel, p):
     """Number of ones in bits [0, p)."""
-    w = p >> 6
-    r = sup[p >> 16] + np.int64(rel[w])
+    w = np.uint64(p >> 6)  # p >= 0: an unsigned index skips the negative-index wraparound
+    r = sup[np.uint64(p >> 16)] + np.int64(rel[w])
     off = p & 63
     if off != 0:
         r += popcount64(words[w] & ((np.int64(1) << off) - 1))
@@ -50,18 +50,18 @@ def rank1(words, sup, rel, p):
 @inline
 def bit_rank(words, sup, rel, p):
     """(bit p, rank1(p + 1)) from one word load."""
-    w = p >> 6
+    w = np.uint64(p >> 6)
     word = words[w]
     off = p & 63
     bit = (word >> off) & 1
     # bits 0..off inclusive; (2 << 63) wraps to 0 and 0 - 1 is all ones
-    r = sup[p >> 16] + np.int64(rel[w]) + popcount64(word & ((np.int64(2) << off) - 1))
+    r = sup[np.uint64(p >> 16)] + np.int64(rel[w]) + popcount64(word & ((np.int64(2) << off) - 1))
     return bit, r
 
 
 @inline
 def get_bit(words, p):
-    return (words[p >> 6] >> (p & 63)) & 1
+    return (words[np.uint64(p >> 6)] >> (p & 63)) & 1
 
 
 def _words(length: int) -> int:

@@ -24,7 +24,9 @@ from .base import NO_TILES, Structure, cast_chunks, keep_entry, register, resume
 
 @inline
 def trace_octree(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmin, tmax, stack):
-    """(t, x, y, z, attribute, jumps, face) of the first hit; ``data`` = (children, depth)."""
+    """(t, x, y, z, attribute, jumps, face) of the first hit; ``data`` = (children flattened
+    to one dimension, depth): node i's child of digit d is entry 8 i + d, read with an
+    unsigned index (no negative-index wraparound test on the hot path)."""
     children, depth = data
     (ok, t, ix, iy, iz, face, dx, dy, dz, vx, vy, vz, tscale,
      tbx, tby, tbz) = start_ray(ox, oy, oz, dx, dy, dz, n, exclusive, tmin)
@@ -49,7 +51,7 @@ def trace_octree(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmin, tmax, stack):
         while True:
             sh = depth - dep - 1
             digit = (((ix >> sh) & 1) << 2) | (((iy >> sh) & 1) << 1) | ((iz >> sh) & 1)
-            c = children[node, digit]
+            c = children[np.uint64((node << 3) | digit)]
             if c < 0:
                 break
             if sh == 0:
@@ -149,5 +151,5 @@ class Octree(Structure):
         return out
 
     def trace(self, org, dirs, exclusive, tmax, hits, tiles=NO_TILES):
-        _cast_octree((self.children, self.depth), self.resolution, org, dirs, exclusive, tmax, tiles,
+        _cast_octree((self.children.reshape(-1), self.depth), self.resolution, org, dirs, exclusive, tmax, tiles,
                      hits.t, hits.voxel, hits.jumps, hits.attribute, hits.face)
