@@ -70,13 +70,12 @@ def occupied_blocks(grid, blocks: int = MAX_BLOCKS) -> tuple[np.ndarray, int]:
 
 
 @inline
-def _cover(px, py, pz, f, r, u, tan_h, tan_v, w, h, box):
-    """Grow box = [cmin, cmax, rmin, rmax] by the pixel position of camera-relative point p (z > 0)."""
-    z = px * f[0] + py * f[1] + pz * f[2]
-    x = (px * r[0] + py * r[1] + pz * r[2]) / (z * tan_h)
-    y = (px * u[0] + py * u[1] + pz * u[2]) / (z * tan_v)
-    col = (x + 1.0) * 0.5 * w - 0.5
-    row = (1.0 - y) * 0.5 * h - 0.5
+def _cover(x, y, z, ax, bx, ay, by, box):
+    """Grow box = [cmin, cmax, rmin, rmax] by the pixel position of camera-space point (x, y, z), z > 0:
+    column x / z * ax + bx, row by - y / z * ay."""
+    q = 1.0 / z
+    col = x * q * ax + bx
+    row = by - y * q * ay
     box[0] = min(box[0], col); box[1] = max(box[1], col)
     box[2] = min(box[2], row); box[3] = max(box[3], row)
 
@@ -91,22 +90,44 @@ def _tile_bounds(blocks, size, eye, f, r, u, tan_h, tan_v, w, h, tiles_x, tiles_
     k = sqrt(1 + tan_h^2 + tan_v^2)): a point of the frame's view frustum closer to that
     plane lies nearer than dist, so no point of the block there is seen. What is left has
     z > 0 and projects to a bounded box: its corners beyond the plane and its edges'
-    crossings of it.
+    crossings of it. A block whose bounding sphere lies wholly outside one side plane of
+    the frustum (by far more than rounding) is seen by no ray of the frame and is skipped
+    before any of that. Cost: O(blocks + tiles covered), about 60 flops a block.
     """
     k = math.sqrt(1.0 + tan_h * tan_h + tan_v * tan_v)
     parts = near.shape[0]
     m = blocks.shape[0]
+    # camera-space images of the grid's axes times the block side: a block's corners are
+    # its first corner plus sums of these
+    axes = np.empty((3, 3))
+    for a in range(3):
+        axes[a, 0] = size * r[a]; axes[a, 1] = size * u[a]; axes[a, 2] = size * f[a]
     for part in prange(parts):
-        _project_blocks(blocks, part * m // parts, (part + 1) * m // parts, size, eye, f, r, u, tan_h, tan_v,
-                        k, w, h, tiles_x, tiles_y, near[part], far[part])
+        _project_blocks(blocks, part * m // parts, (part + 1) * m // parts, size, eye, f, r, u, axes,
+                        tan_h, tan_v, k, w, h, tiles_x, tiles_y, near[part], far[part])
 
 
 @inline
-def _project_blocks(blocks, b0, b1, size, eye, f, r, u, tan_h, tan_v, k, w, h, tiles_x, tiles_y, near, far):
+def _project_blocks(blocks, b0, b1, size, eye, f, r, u, axes, tan_h, tan_v, k, w, h, tiles_x, tiles_y,
+                    near, far):
     box = np.empty(4)
-    cz = np.empty(8)
+    cx = np.empty(8); cy = np.empty(8); cz = np.empty(8)
+    ax = 0.5 * w / tan_h; bx = 0.5 * w - 0.5
+    ay = 0.5 * h / tan_v; by = 0.5 * h - 0.5
+    nh = math.sqrt(1.0 + tan_h * tan_h); nv = math.sqrt(1.0 + tan_v * tan_v)
+    radius = 0.5 * size * math.sqrt(3.0)
     for b in range(b0, b1):
         lo0 = blocks[b, 0] * size - eye[0]; lo1 = blocks[b, 1] * size - eye[1]; lo2 = blocks[b, 2] * size - eye[2]
+        x0 = lo0 * r[0] + lo1 * r[1] + lo2 * r[2]
+        y0 = lo0 * u[0] + lo1 * u[1] + lo2 * u[2]
+        z0 = lo0 * f[0] + lo1 * f[1] + lo2 * f[2]
+        # the bounding sphere against the frustum's four side planes
+        xc = x0 + 0.5 * (axes[0, 0] + axes[1, 0] + axes[2, 0])
+        yc = y0 + 0.5 * (axes[0, 1] + axes[1, 1] + axes[2, 1])
+        zc = z0 + 0.5 * (axes[0, 2] + axes[1, 2] + axes[2, 2])
+        slack = radius + 1e-6 * (abs(zc) + abs(xc) + abs(yc) + radius)
+        if ((abs(xc) - zc * tan_h) > slack * nh) or ((abs(yc) - zc * tan_v) > slack * nv):
+            continue
         # distance from the eye to the box (0 inside it): a lower bound of every hit in it
         d0 = max(lo0, 0.0, -(lo0 + size))
         d1 = max(lo1, 0.0, -(lo1 + size))
@@ -122,19 +143,20 @@ def _project_blocks(blocks, b0, b1, size, eye, f, r, u, tan_h, tan_v, k, w, h, t
             zcut = 0.999 * dist / k
             box[0] = np.inf; box[1] = -np.inf; box[2] = np.inf; box[3] = -np.inf
             for c in range(8):
-                cz[c] = ((lo0 + size * ((c >> 2) & 1)) * f[0] + (lo1 + size * ((c >> 1) & 1)) * f[1]
-                         + (lo2 + size * (c & 1)) * f[2])
+                i = (c >> 2) & 1; j = (c >> 1) & 1; l = c & 1
+                cx[c] = x0 + i * axes[0, 0] + j * axes[1, 0] + l * axes[2, 0]
+                cy[c] = y0 + i * axes[0, 1] + j * axes[1, 1] + l * axes[2, 1]
+                cz[c] = z0 + i * axes[0, 2] + j * axes[1, 2] + l * axes[2, 2]
             for c in range(8):
-                px = lo0 + size * ((c >> 2) & 1); py = lo1 + size * ((c >> 1) & 1); pz = lo2 + size * (c & 1)
-                if cz[c] >= zcut:
-                    _cover(px, py, pz, f, r, u, tan_h, tan_v, w, h, box)
+                front = cz[c] >= zcut
+                if front:
+                    _cover(cx[c], cy[c], cz[c], ax, bx, ay, by, box)
                 for bit in (1, 2, 4):  # the edges from this corner to a corner with a larger index
                     c2 = c | bit
-                    if c2 == c or (cz[c] >= zcut) == (cz[c2] >= zcut):
+                    if c2 == c or front == (cz[c2] >= zcut):
                         continue
                     s_ = (zcut - cz[c]) / (cz[c2] - cz[c])
-                    qx = px + s_ * size * (bit == 4); qy = py + s_ * size * (bit == 2); qz = pz + s_ * size * (bit == 1)
-                    _cover(qx, qy, qz, f, r, u, tan_h, tan_v, w, h, box)
+                    _cover(cx[c] + s_ * (cx[c2] - cx[c]), cy[c] + s_ * (cy[c2] - cy[c]), zcut, ax, bx, ay, by, box)
             if box[0] > box[1]:
                 continue  # nothing of the block beyond the plane: no ray of the frame sees it
             c0 = int(math.floor(max(box[0], -2.0))) - 1; c1 = int(math.ceil(min(box[1], w + 2.0))) + 1
