@@ -478,17 +478,24 @@ def _blur_occlusion(occ, idx, row_of, h, w, points, normals, radius, out):
 
 # -- the fused Lambert-only pass ------------------------------------------------------------
 
-def _fused_lambert(sh: Shading) -> np.ndarray:
-    """_lambert then the composition of ``shade``, for lights without shadows, in one kernel."""
-    scene = sh.scene
-    lights = scene.lights
-    kinds = np.zeros(len(lights), np.int64)     # 0: a unit direction towards the light, 1: a position
+def _fused_lights(sh: Shading):
+    """(kinds, vectors, powers) of the scene's lights in grid space, for the fused kernels:
+    kind 0 is a unit direction towards the light, 1 a position."""
+    lights = sh.scene.lights
+    kinds = np.zeros(len(lights), np.int64)
     vec = np.zeros((len(lights), 3))
     power = np.zeros(len(lights))
     for i, lt in enumerate(lights):
         point, vec[i] = _light_in_grid(lt, sh)
         kinds[i] = int(point)
         power[i] = lt.intensity
+    return kinds, vec, power
+
+
+def _fused_lambert(sh: Shading) -> np.ndarray:
+    """_lambert then the composition of ``shade``, for lights without shadows, in one kernel."""
+    scene = sh.scene
+    kinds, vec, power = _fused_lights(sh)
     out = np.empty((sh.idx.size, 3))
     with parallel_section():
         _lambert_kernel(sh.structure.normal_codes, sh.hits.attribute, sh.hits.face, sh.hits.t, sh.hits.voxel,
@@ -497,36 +504,88 @@ def _fused_lambert(sh: Shading) -> np.ndarray:
     return out
 
 
+def shade_frame(structure, scene, cam, org, dirs, hits, background, rgb) -> bool:
+    """Shade a one-sample frame straight into ``rgb`` ((rays, 3) uint8): the background for a
+    miss, the rounded colour for a hit, when the scene's passes are the fused kernel's
+    (lights without shadows); else write nothing and return False.
+
+    The same bytes as ``shade`` followed by ``render``'s rounding and clipping (tests), with
+    no per-hit gather and no temporaries: one pass over the frame's rays.
+    """
+    if not {p.name for p in enabled(scene)} <= _FUSED:
+        return False
+    sh = Shading(structure, scene, cam, org, dirs, hits, np.zeros(0, np.int64), gather=False)
+    kinds, vec, power = _fused_lights(sh)
+    with parallel_section():
+        _lambert_frame_kernel(structure.normal_codes, hits.attribute, hits.face, hits.t, hits.voxel, dirs,
+                              org.reshape(3), bool(scene.smooth_normals), kinds, vec, power, float(scene.ambient),
+                              np.asarray(scene.color, dtype=np.float64),
+                              np.asarray(background, dtype=np.float64), rgb)
+    return True
+
+
+@inline
+def _lambert_shade(codes, attr, face, t, voxel, dirs, org, r, smooth, kinds, vec, power, ambient):
+    """The clipped shade (ambient + Lambert of every light) of hit ray r: the float64
+    operations of the Lambert pass and of ``shade``'s composition, in their order."""
+    nx, ny, nz, a = _shading_normal(codes, attr, face, dirs, r, smooth)
+    light = 0.0
+    for j in range(kinds.shape[0]):
+        if kinds[j] == 1:
+            # the launch point: the hit with the entry face's coordinate set to its plane
+            p0 = org[0] + t[r] * dirs[r, 0]
+            p1 = org[1] + t[r] * dirs[r, 1]
+            p2 = org[2] + t[r] * dirs[r, 2]
+            fp = voxel[r, a] + (1.0 if dirs[r, a] < 0 else 0.0)
+            if a == 0:
+                p0 = fp
+            elif a == 1:
+                p1 = fp
+            else:
+                p2 = fp
+            ux = vec[j, 0] - p0; uy = vec[j, 1] - p1; uz = vec[j, 2] - p2
+            dist = max(math.sqrt(ux * ux + uy * uy + uz * uz), 1e-300)
+            ux = ux / dist; uy = uy / dist; uz = uz / dist
+        else:
+            ux = vec[j, 0]; uy = vec[j, 1]; uz = vec[j, 2]
+        lam = nx * ux + ny * uy + nz * uz
+        light += (lam if lam > 0.0 else 0.0) * power[j]
+    v = ambient + (1.0 - ambient) * light
+    return min(max(v, 0.0), 1.0)
+
+
+@inline
+def _lambert_shade_of(codes, attr, face, t, voxel, dirs, org, r, smooth, kinds, vec, power, ambient):
+    """_lambert_shade with ``smooth`` a constant in each branch: compiled with the flag a
+    run-time value, the shading loop ran 4x slower (measured: 15.4 against 3.6 ms for
+    171,000 hits)."""
+    if smooth:
+        return _lambert_shade(codes, attr, face, t, voxel, dirs, org, r, True, kinds, vec, power, ambient)
+    return _lambert_shade(codes, attr, face, t, voxel, dirs, org, r, False, kinds, vec, power, ambient)
+
+
 @parallel_kernel
 def _lambert_kernel(codes, attr, face, t, voxel, dirs, org, idx, smooth, kinds, vec, power, ambient, color,
                     out):
     for i in prange(idx.shape[0]):
-        r = idx[i]
-        nx, ny, nz, a = _shading_normal(codes, attr, face, dirs, r, smooth)
-        light = 0.0
-        for j in range(kinds.shape[0]):
-            if kinds[j] == 1:
-                # the launch point: the hit with the entry face's coordinate set to its plane
-                p0 = org[0] + t[r] * dirs[r, 0]
-                p1 = org[1] + t[r] * dirs[r, 1]
-                p2 = org[2] + t[r] * dirs[r, 2]
-                fp = voxel[r, a] + (1.0 if dirs[r, a] < 0 else 0.0)
-                if a == 0:
-                    p0 = fp
-                elif a == 1:
-                    p1 = fp
-                else:
-                    p2 = fp
-                ux = vec[j, 0] - p0; uy = vec[j, 1] - p1; uz = vec[j, 2] - p2
-                dist = max(math.sqrt(ux * ux + uy * uy + uz * uz), 1e-300)
-                ux = ux / dist; uy = uy / dist; uz = uz / dist
-            else:
-                ux = vec[j, 0]; uy = vec[j, 1]; uz = vec[j, 2]
-            lam = nx * ux + ny * uy + nz * uz
-            light += (lam if lam > 0.0 else 0.0) * power[j]
-        v = ambient + (1.0 - ambient) * light
-        v = min(max(v, 0.0), 1.0)
+        v = _lambert_shade_of(codes, attr, face, t, voxel, dirs, org, idx[i], smooth, kinds, vec, power, ambient)
         out[i, 0] = color[0] * v; out[i, 1] = color[1] * v; out[i, 2] = color[2] * v
+
+
+@parallel_kernel
+def _lambert_frame_kernel(codes, attr, face, t, voxel, dirs, org, smooth, kinds, vec, power, ambient, color,
+                          background, out):
+    for r in prange(t.shape[0]):
+        if not np.isfinite(t[r]):
+            for c in range(3):
+                out[r, c] = np.uint8(background[c])
+            continue
+        v = _lambert_shade_of(codes, attr, face, t, voxel, dirs, org, r, smooth, kinds, vec, power, ambient)
+        for c in range(3):  # np.round (half to even), np.clip(0, 255), then uint8, as render does
+            x = min(max(color[c] * v, 0.0), 255.0)
+            # x + 2**52 rounds x to an integer, half to even (IEEE round to nearest): np.round's
+            # result for 0 <= x < 2**52, without a library call
+            out[r, c] = np.uint8(np.int64((x + 4503599627370496.0) - 4503599627370496.0))
 
 
 # -- shading normals -------------------------------------------------------------------------

@@ -20,7 +20,7 @@ import numpy as np
 from .camera import Camera
 from .cast import Hits, cast_grid_rays
 from .coarse import camera_tiles
-from .effects import RAY_KINDS, enabled, hit_normals, shade
+from .effects import RAY_KINDS, enabled, hit_normals, shade, shade_frame
 from .errors import CameraError, SceneError
 from .scene import DEFAULT_SCENE, Scene
 from .structures.base import NO_TILES, Structure
@@ -157,19 +157,22 @@ def render(s: Structure, cam: Camera, mode: str = "shaded", scene: Scene | None 
         rgb[:] = _colormap(hits.jumps / jmax)
     elif idx.size:
         effects = [p.name for p in enabled(scene)]
-        if effects:
-            lit, sh = shade(s, scene, cam, org, dirs, hits, idx)
-            rays.update(sh.rays)
-            secondary_jumps.update(sh.jumps)
-        else:  # primary only: flat albedo times the ambient term, nothing else to compute
-            lit = np.broadcast_to(np.asarray(scene.color, dtype=np.float64) * float(scene.ambient), (idx.size, 3))
-        if samples > 1:  # a pixel is the mean of its samples' colours, the background for a miss
-            colours = np.empty((len(hits), 3))
-            colours[:] = bg
-            colours[idx] = lit
-            rgb[:] = np.clip(np.round(colours.reshape(samples, h * w, 3).mean(axis=0)), 0, 255).astype(np.uint8)
-        else:
-            rgb[idx] = np.clip(np.round(lit), 0, 255).astype(np.uint8)
+        # the common frame (one sample, lights without shadows): shaded in one pass over the rays
+        if not (samples == 1 and effects and shade_frame(s, scene, cam, org, dirs, hits, bg, rgb)):
+            if effects:
+                lit, sh = shade(s, scene, cam, org, dirs, hits, idx)
+                rays.update(sh.rays)
+                secondary_jumps.update(sh.jumps)
+            else:  # primary only: flat albedo times the ambient term, nothing else to compute
+                lit = np.broadcast_to(np.asarray(scene.color, dtype=np.float64) * float(scene.ambient),
+                                      (idx.size, 3))
+            if samples > 1:  # a pixel is the mean of its samples' colours, the background for a miss
+                colours = np.empty((len(hits), 3))
+                colours[:] = bg
+                colours[idx] = lit
+                rgb[:] = np.clip(np.round(colours.reshape(samples, h * w, 3).mean(axis=0)), 0, 255).astype(np.uint8)
+            else:
+                rgb[idx] = np.clip(np.round(lit), 0, 255).astype(np.uint8)
     if samples > 1:
         depth = hits.t.reshape(samples, h * w).min(axis=0)
         jumps = hits.jumps.reshape(samples, h * w).sum(axis=0, dtype=np.int32)

@@ -184,10 +184,17 @@ def test_the_fused_lambert_kernel_is_the_passes_bit_for_bit(variant, monkeypatch
     s = variant.build(engine.voxelize(mesh, 64))
     cam = engine.Camera.framing(mesh.bounds, 96, 72)
     scenes = _lights_only_scenes(mesh.bounds)
-    fused = [engine.render(s, cam, scene=sc) for sc in scenes]
+    # the whole frame in one kernel (effects.shade_frame), then the fused kernel over the hits
+    # only (render's rounding after it), then the passes one by one
+    framed = [engine.render(s, cam, scene=sc) for sc in scenes]
     # engine.render the attribute is the function; the module is in sys.modules
-    monkeypatch.setattr(sys.modules["engine.render"], "shade", lambda *a: effects.shade(*a, fused=False))
-    for sc, f in zip(scenes, fused):
+    render_module = sys.modules["engine.render"]
+    monkeypatch.setattr(render_module, "shade_frame", lambda *a: False)
+    fused = [engine.render(s, cam, scene=sc) for sc in scenes]
+    monkeypatch.setattr(render_module, "shade", lambda *a: effects.shade(*a, fused=False))
+    for sc, e, f in zip(scenes, framed, fused):
         g = engine.render(s, cam, scene=sc)
+        np.testing.assert_array_equal(e.rgb, g.rgb)
         np.testing.assert_array_equal(f.rgb, g.rgb)
-        assert f.stats["effects"] == g.stats["effects"] and f.stats["rays"] == g.stats["rays"]
+        assert e.stats["effects"] == f.stats["effects"] == g.stats["effects"]
+        assert e.stats["rays"] == f.stats["rays"] == g.stats["rays"]
