@@ -95,8 +95,10 @@ def main(argv=None) -> int:
         log_lines.append(line)
         print(line, file=sys.stderr, flush=True)
 
+    # as the service runs: a frame's arrays reuse the last frame's pages (engine.memory)
+    retained = engine.retain_freed_memory()
     machine = common.machine_info()
-    log(f"machine: {machine}")
+    log(f"machine: {machine}; freed memory retained for reuse: {retained}")
     models = common.load_models(MODELS[mode], args.models_dir)
     log("models: " + ", ".join(f"{m.name} ({len(m.mesh)} triangles)" for m in models))
     # compile (or load from Numba's cache) every kernel first, so none lands in a timing

@@ -8,6 +8,7 @@ from .effects import MAX_AO_BLUR, PASSES, RAY_KINDS, RAY_TITLES, SECONDARY_ORIGI
 from .errors import (CameraError, GridError, MeshError, MeshTooLarge, RayError, SceneError, StructureError,
                      VoxcastError)
 from .grid import MAX_RESOLUTION, VoxelGrid
+from .memory import retain_freed_memory
 from .mesh import Mesh, load_mesh
 from .render import MODES, Frame, cast_camera, render
 from .scene import MAX_AO_SAMPLES, SCENE_PARAMS, Light, Scene
@@ -20,6 +21,6 @@ __version__ = "0.1.0"
 __all__ = ["load_mesh", "Mesh", "voxelize", "estimate_pairs", "estimate_voxelize_bytes", "grid_transform", "VoxelGrid", "MAX_RESOLUTION", "build",
            "estimate_bytes", "KINDS", "Structure", "Variant", "variants", "variant", "register",
            "cast", "cast_camera", "cast_grid", "grid_rays", "Hits", "Camera", "render", "Frame", "MODES", "Scene", "Light",
-           "SCENE_PARAMS", "MAX_AO_SAMPLES", "MAX_AO_BLUR", "SECONDARY_ORIGINS", "SAMPLE_PATTERNS", "PASSES", "Pass", "RAY_KINDS", "RAY_TITLES", "warm_up",
+           "SCENE_PARAMS", "MAX_AO_SAMPLES", "MAX_AO_BLUR", "SECONDARY_ORIGINS", "SAMPLE_PATTERNS", "PASSES", "Pass", "RAY_KINDS", "RAY_TITLES", "warm_up", "retain_freed_memory",
            "MeshError", "MeshTooLarge", "GridError", "StructureError", "RayError", "CameraError", "SceneError",
            "VoxcastError", "__version__"]

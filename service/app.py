@@ -224,6 +224,7 @@ def _open_store(settings: Settings) -> Store:
 
 def create_app(settings: Settings | None = None) -> FastAPI:
     settings = settings or Settings()
+    engine.retain_freed_memory()  # a frame's arrays reuse the last frame's pages (engine.memory)
     app = FastAPI(title="voxcast", version=__version__, description=DESCRIPTION, lifespan=_lifespan)
     app.state.settings = settings
     app.state.engine = "cold"  # no warm-up (yet): each kernel compiles at its first use

@@ -185,6 +185,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except SystemExit as done:  # --help, --version, or a command-line error already printed
         return int(done.code or 0)
     run: Callable[[argparse.Namespace], None] = args.run
+    engine.retain_freed_memory()  # a frame's arrays reuse the last frame's pages (engine.memory)
     try:
         run(args)
     except ValueError as e:  # the engine's errors (MeshError, CameraError, ...) and InputError
