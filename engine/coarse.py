@@ -16,8 +16,19 @@ without it.
 Cost: O(occupied blocks + tiles) a frame; 3 bytes an occupied block a structure (built once,
 O(voxels); the bunny's 55,000 blocks take 166 KB). 128^3 blocks against 64^3: 18 % fewer
 jumps and 7 % faster frames for the bunny at 512 and 1024 (5.5 -> 4.5 jumps a ray over 4
-poses). Tiles are 8x8 pixels, one chunk of the parallel loop each, so the path resume
-between neighbouring rays and the caches work within a tile.
+poses). Tiles are 4x4 pixels (against 8x8: 7 % fewer jumps a ray, 10-15 % faster casts on
+the thesis's bunny poses), listed in 2x2 groups that make one 8x8-pixel chunk of the
+parallel loop, so the path resume between neighbouring rays and the caches work across a
+chunk while each tile keeps its own bounds. The blocks are projected in parallel (a part
+of them a thread, each into its own row of bounds, reduced after).
+
+Measured and dropped (bunny 512^3, 640x480, one thread): per-ray starts from the same
+blocks, either from a list of each tile's candidate blocks (a slab test a candidate: 20-116
+candidates a tile, slower overall) or from a per-pixel pass (one slab test a (block, pixel)
+pair of the projected boxes: 20 % fewer jumps, no faster casts, 2-3 ms more a frame). An
+oracle that starts every ray at the entry of its own hit's block would make casts 2-2.7x
+faster: the bound that matters is where the ray meets the block it hits, not the first
+occupied block on its way.
 """
 from __future__ import annotations
 
@@ -29,7 +40,7 @@ from numba import get_num_threads, prange
 
 from ._numba import inline, kernel, parallel_kernel
 
-TILE = 4           # tile side in pixels: one chunk of 64 rays
+TILE = 4           # tile side in pixels (a 2x2 group of tiles is one chunk of 64 rays)
 MAX_BLOCKS = 128   # the coarse grid has at most 128^3 blocks (their coordinates fit a uint8)
 #: coarse grids tried, finest first: a frame takes the finest whose blocks number at most a
 #: quarter of its pixels, and skips the pass when even the coarsest has more (projecting a

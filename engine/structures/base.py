@@ -23,7 +23,7 @@ from ..errors import StructureError
 from ..grid import VoxelGrid, as_cells
 
 MAX_DEPTH = 16   # deepest tree (k = 2 at 4096 needs 12): the fixed traversal stack's size
-GROUP = 4
+GROUP = 4        # tiles of a frame's coarse pass per parallel work item (2x2 tiles of 4x4 pixels)
 CHUNK = 64       # rays per parallel work item; each item allocates one traversal stack
 
 
@@ -60,9 +60,9 @@ def cast_chunks(trace, data, uses_stack, n, org, dirs, exclusive, tmax, tiles,
     origin shared by all rays (a camera's), ``tmax`` one value or one per ray.
 
     ``tiles`` = (order, bounds, tmin, tfar) from a frame's coarse pass (``engine.coarse``):
-    chunk c is the rays order[bounds[c]:bounds[c+1]] (one tile of pixels), none of which can
-    hit anything before tmin[c] (inf: the whole tile misses, nothing is traced) nor after
-    tfar[c] (so a ray stops there). A ray started
+    tile c is the rays order[bounds[c]:bounds[c+1]], none of which can hit anything before
+    tmin[c] (inf: the whole tile misses, nothing is traced) nor after tfar[c] (so a ray
+    stops there); GROUP consecutive tiles make one chunk (one stack). A ray started
     late whose very first cell is a hit is traced again from 0, so a start that was not
     conservative enough could never change an answer. ``NO_TILES``: CHUNK rays a chunk in
     their own order, from t = 0. A hit whose time overflows to inf (a tiny direction from
@@ -94,11 +94,13 @@ def cast_chunks(trace, data, uses_stack, n, org, dirs, exclusive, tmax, tiles,
                     continue
                 tm = min(tmax[r] if per_ray else tmax[0], far)
                 q = 0 if shared_origin else r
-                t, x, y, z, a, j, f = trace(data, n, org[q, 0], org[q, 1], org[q, 2],
-                                            dirs[r, 0], dirs[r, 1], dirs[r, 2], exclusive, t0, tm, stack)
-                if t0 > 0.0 and j == 1 and t < np.inf:
+                start = t0
+                while True:  # one call site: the trace is inlined, a second would double its code
                     t, x, y, z, a, j, f = trace(data, n, org[q, 0], org[q, 1], org[q, 2],
-                                                dirs[r, 0], dirs[r, 1], dirs[r, 2], exclusive, 0.0, tm, stack)
+                                                dirs[r, 0], dirs[r, 1], dirs[r, 2], exclusive, start, tm, stack)
+                    if not (start > 0.0 and j == 1 and t < np.inf):
+                        break
+                    start = 0.0  # started late in the very voxel it hits: trace it again from 0
                 if t == np.inf:  # a hit too far for a double (tiny direction, far origin) is a miss
                     x = -1; y = -1; z = -1; a = -1; f = -1
                 out_t[r] = t

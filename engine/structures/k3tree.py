@@ -49,7 +49,7 @@ def _empty_side(words, p, sh, kbits):
     return 1 << sh
 
 
-@inline
+@helper
 def trace_k3(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmin, tmax, stack):
     """(t, x, y, z, attribute, jumps, face) of the first hit;
     ``data`` = (T words, T super, T block, L words, L super, L block, len(T), kbits, depth)."""

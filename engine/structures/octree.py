@@ -22,7 +22,7 @@ from ..morton import sorted_levels, tree_depth
 from .base import NO_TILES, Structure, cast_chunks, keep_entry, register, resume_depth
 
 
-@inline
+@helper
 def trace_octree(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmin, tmax, stack):
     """(t, x, y, z, attribute, jumps, face) of the first hit; ``data`` = (children flattened
     to one dimension, depth): node i's child of digit d is entry 8 i + d, read with an
