@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ._numba import kernel
 from .camera import Camera
 from .cast import Hits, cast_grid_rays
 from .coarse import camera_tiles
@@ -58,6 +59,37 @@ class Frame:
         buf = io.BytesIO()
         Image.fromarray(self.rgb, "RGB").save(buf, format="PNG", compress_level=compress_level)
         return buf.getvalue()
+
+
+def _hit_indices(hits) -> np.ndarray:
+    """Indices of the rays that hit, for the modes and passes that work on hits only."""
+    return np.flatnonzero(np.isfinite(hits.t))
+
+
+@kernel
+def _flat_frame(t, colour, background, out):
+    """out[ray] = colour where the ray hit, else the background (a frame without effects)."""
+    for r in range(t.shape[0]):
+        c = colour if np.isfinite(t[r]) else background
+        out[r, 0] = c[0]; out[r, 1] = c[1]; out[r, 2] = c[2]
+
+
+@kernel
+def _summary(t, jumps):
+    """(hit rays, rays that took a step, total jumps, most jumps) of a frame's rays: one pass."""
+    hit = 0
+    stepped = 0
+    total = 0
+    most = 0
+    for r in range(t.shape[0]):
+        if np.isfinite(t[r]):
+            hit += 1
+        j = jumps[r]
+        if j != 0:
+            stepped += 1
+        total += j
+        most = max(most, j)
+    return hit, stepped, total, most
 
 
 def _colormap(v):
@@ -132,8 +164,7 @@ def render(s: Structure, cam: Camera, mode: str = "shaded", scene: Scene | None 
     samples = scene.samples if mode == "shaded" else 1
     hits, org, dirs, used_coarse = _camera_hits(s, cam, coarse, samples)
     t_primary = time.perf_counter() - t0
-    hit = np.isfinite(hits.t)
-    idx = np.flatnonzero(hit)
+    hit_rays, stepped, jump_sum, jump_max = _summary(hits.t, hits.jumps)
     rays = dict.fromkeys(RAY_KINDS, 0)
     rays["primary"] = int(len(hits))
     secondary_jumps = dict.fromkeys(RAY_KINDS[1:], 0)
@@ -143,22 +174,29 @@ def render(s: Structure, cam: Camera, mode: str = "shaded", scene: Scene | None 
     rgb[:] = bg
     depth, jumps = hits.t, hits.jumps  # per pixel: one ray a pixel, or its samples' (below)
     if mode == "depth":
-        if idx.size:
+        if hit_rays:
+            idx = _hit_indices(hits)
             tt = hits.t[idx]
             lo, hi = tt.min(), tt.max()
             g = 40.0 + 180.0 * ((tt - lo) / (hi - lo) if hi > lo else np.zeros_like(tt))
             rgb[idx] = np.round(g).astype(np.uint8)[:, None]
     elif mode == "normals":
-        if idx.size:
+        if hit_rays:
+            idx = _hit_indices(hits)
             n, _ = hit_normals(s, hits, dirs, idx, True)
             rgb[idx] = np.round((n * 0.5 + 0.5) * 255).astype(np.uint8)
     elif mode == "jumps":
         jmax = max(1, int(hits.jumps.max()) if len(hits) else 1)
         rgb[:] = _colormap(hits.jumps / jmax)
-    elif idx.size:
+    elif hit_rays:
         effects = [p.name for p in enabled(scene)]
-        # the common frame (one sample, lights without shadows): shaded in one pass over the rays
-        if not (samples == 1 and effects and shade_frame(s, scene, cam, org, dirs, hits, bg, rgb)):
+        # the common frames (one sample; lights without shadows, or no effect at all): shaded
+        # in one pass over the rays
+        if samples == 1 and not effects:
+            flat = np.clip(np.round(np.asarray(scene.color, dtype=np.float64) * float(scene.ambient)), 0, 255)
+            _flat_frame(hits.t, flat.astype(np.uint8), bg, rgb)
+        elif not (samples == 1 and effects and shade_frame(s, scene, cam, org, dirs, hits, bg, rgb)):
+            idx = _hit_indices(hits)
             if effects:
                 lit, sh = shade(s, scene, cam, org, dirs, hits, idx)
                 rays.update(sh.rays)
@@ -179,11 +217,11 @@ def render(s: Structure, cam: Camera, mode: str = "shaded", scene: Scene | None 
     seconds = time.perf_counter() - t0
     stats = {
         "rays": rays,
-        "aabb_rays": int(np.count_nonzero(hits.jumps)),  # rays that entered the grid (and, with
-        # the coarse pass, lay in a tile it did not cull): those that took a step
-        "hit_rays": int(idx.size),
-        "jumps_mean": float(hits.jumps.mean()) if len(hits) else 0.0,
-        "jumps_max": int(hits.jumps.max()) if len(hits) else 0,
+        "aabb_rays": int(stepped),  # rays that entered the grid (and, with the coarse pass,
+        # lay in a tile it did not cull): those that took a step
+        "hit_rays": int(hit_rays),
+        "jumps_mean": float(jump_sum / len(hits)) if len(hits) else 0.0,
+        "jumps_max": int(jump_max),
         **{f"jumps_{kind}": int(v) for kind, v in secondary_jumps.items()},
         "effects": effects,
         "samples": samples,

@@ -198,3 +198,18 @@ def test_the_fused_lambert_kernel_is_the_passes_bit_for_bit(variant, monkeypatch
         np.testing.assert_array_equal(f.rgb, g.rgb)
         assert e.stats["effects"] == f.stats["effects"] == g.stats["effects"]
         assert e.stats["rays"] == f.stats["rays"] == g.stats["rays"]
+
+
+def test_a_frame_without_effects_is_flat_albedo_times_ambient(variant):
+    """No effect enabled: every hit pixel is round(colour * ambient), every miss the background,
+    whatever path render takes to write them (a one-pass kernel for one sample)."""
+    mesh = engine.load_mesh(ROOT / "models" / "teapot.stl")
+    s = variant.build(engine.voxelize(mesh, 32))
+    cam = engine.Camera.framing(mesh.bounds, 61, 37)
+    scene = engine.Scene(lights=(), ambient=0.37, color=(255, 121, 3), background=(9, 200, 77))
+    frame = engine.render(s, cam, scene=scene)
+    assert frame.stats["effects"] == []
+    hit = np.isfinite(engine.cast_camera(s, cam).t).reshape(cam.height, cam.width)
+    assert 0 < hit.sum() < hit.size
+    want = np.where(hit[..., None], np.round(np.array([255, 121, 3]) * 0.37), [9, 200, 77]).astype(np.uint8)
+    np.testing.assert_array_equal(frame.rgb, want)
