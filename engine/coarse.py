@@ -32,6 +32,7 @@ occupied block on its way.
 """
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -202,6 +203,20 @@ def _tile_order(w, h, tiles_x, tiles_y, order, bounds, seq):
     bounds[tiles_x * tiles_y] = k
 
 
+@functools.lru_cache(maxsize=8)
+def tile_order(w: int, h: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(order, bounds, seq) of a w x h frame's tiles (see ``_tile_order``), kept for the next
+    frames of that size (8 bytes a pixel; a few sizes at once). Shared: callers never write
+    them (they stay writeable arrays so the cast kernels keep one signature)."""
+    tiles_x = (w + TILE - 1) // TILE
+    tiles_y = (h + TILE - 1) // TILE
+    order = np.empty(w * h, np.int64)
+    bounds = np.empty(tiles_x * tiles_y + 1, np.int64)
+    seq = np.empty(tiles_x * tiles_y, np.int64)
+    _tile_order(w, h, tiles_x, tiles_y, order, bounds, seq)
+    return order, bounds, seq
+
+
 def camera_tiles(structure, cam, eye_grid: np.ndarray, voxel_size: float, samples: int = 1):
     """(order, bounds, tmin, tfar) of ``cast_chunks`` for the camera's primary rays, t in world
     units: a hit lies in a block, so between its nearest point and its farthest corner. None
@@ -221,10 +236,7 @@ def camera_tiles(structure, cam, eye_grid: np.ndarray, voxel_size: float, sample
         return None  # even the coarsest grid costs more than it can save on a frame this small
     tiles_x = (w + TILE - 1) // TILE
     tiles_y = (h + TILE - 1) // TILE
-    order = np.empty(w * h, np.int64)
-    bounds = np.empty(tiles_x * tiles_y + 1, np.int64)
-    seq = np.empty(tiles_x * tiles_y, np.int64)
-    _tile_order(w, h, tiles_x, tiles_y, order, bounds, seq)
+    order, bounds, seq = tile_order(w, h)
     # one row of bounds per thread (a part of the blocks each), reduced after
     parts = max(1, min(get_num_threads(), len(blocks) // 4096))
     near = np.full((parts, tiles_x * tiles_y), np.inf)
