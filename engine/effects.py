@@ -554,21 +554,11 @@ def _lambert_shade(codes, attr, face, t, voxel, dirs, org, r, smooth, kinds, vec
     return min(max(v, 0.0), 1.0)
 
 
-@inline
-def _lambert_shade_of(codes, attr, face, t, voxel, dirs, org, r, smooth, kinds, vec, power, ambient):
-    """_lambert_shade with ``smooth`` a constant in each branch: compiled with the flag a
-    run-time value, the shading loop ran 4x slower (measured: 15.4 against 3.6 ms for
-    171,000 hits)."""
-    if smooth:
-        return _lambert_shade(codes, attr, face, t, voxel, dirs, org, r, True, kinds, vec, power, ambient)
-    return _lambert_shade(codes, attr, face, t, voxel, dirs, org, r, False, kinds, vec, power, ambient)
-
-
 @parallel_kernel
 def _lambert_kernel(codes, attr, face, t, voxel, dirs, org, idx, smooth, kinds, vec, power, ambient, color,
                     out):
     for i in prange(idx.shape[0]):
-        v = _lambert_shade_of(codes, attr, face, t, voxel, dirs, org, idx[i], smooth, kinds, vec, power, ambient)
+        v = _lambert_shade(codes, attr, face, t, voxel, dirs, org, idx[i], smooth, kinds, vec, power, ambient)
         out[i, 0] = color[0] * v; out[i, 1] = color[1] * v; out[i, 2] = color[2] * v
 
 
@@ -580,7 +570,7 @@ def _lambert_frame_kernel(codes, attr, face, t, voxel, dirs, org, smooth, kinds,
             for c in range(3):
                 out[r, c] = np.uint8(background[c])
             continue
-        v = _lambert_shade_of(codes, attr, face, t, voxel, dirs, org, r, smooth, kinds, vec, power, ambient)
+        v = _lambert_shade(codes, attr, face, t, voxel, dirs, org, r, smooth, kinds, vec, power, ambient)
         for c in range(3):  # np.round (half to even), np.clip(0, 255), then uint8, as render does
             x = min(max(color[c] * v, 0.0), 255.0)
             # x + 2**52 rounds x to an integer, half to even (IEEE round to nearest): np.round's
@@ -605,20 +595,24 @@ def _shading_normal(codes, attr, face, dirs, r, smooth):
             a = 1
         if abs(dirs[r, 2]) > abs(dirs[r, a]):
             a = 2
-    nx = 0.0; ny = 0.0; nz = 0.0
+    # written as two branches that each assign the normal once: with one "start at zero,
+    # then maybe decode" path the shading loop ran 2.5-3.5x slower (smooth a run-time flag)
     if smooth:
         nx, ny, nz = decode_normal(codes[attr[r]])
-    if nx == 0.0 and ny == 0.0 and nz == 0.0:
-        v = -1.0 if dirs[r, a] > 0.0 else 1.0
-        if a == 0:
-            nx = v
-        elif a == 1:
-            ny = v
-        else:
-            nz = v
+        if nx == 0.0 and ny == 0.0 and nz == 0.0:
+            nx, ny, nz = _face_normal(dirs, r, a)
+    else:
+        nx, ny, nz = _face_normal(dirs, r, a)
     if nx * dirs[r, 0] + ny * dirs[r, 1] + nz * dirs[r, 2] > 0.0:
         nx = -nx; ny = -ny; nz = -nz
     return nx, ny, nz, a
+
+
+@inline
+def _face_normal(dirs, r, a):
+    """Unit normal of the face of axis a that ray r meets (against its direction)."""
+    v = -1.0 if dirs[r, a] > 0.0 else 1.0
+    return (v if a == 0 else 0.0), (v if a == 1 else 0.0), (v if a == 2 else 0.0)
 
 
 @parallel_kernel
