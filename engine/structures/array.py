@@ -11,8 +11,27 @@ take one brick), plus the attributes: encoded normals (4 bytes a voxel, ``engine
 linear keys (8 bytes a voxel) that map a hit cell to its normal by binary search
 (O(log m), once per hit ray). Traversal: Amanatides & Woo 3D-DDA, O(cells crossed) per
 ray, one bit test a cell.
+
+The walk is the unit step of ``engine.dda.exit_cell`` specialised for the array (1.35x
+the rays a second of the shared step on the bunny at 512^3 and 1024^3, one thread), with
+bit-identical results and jump counts:
+- the two per-step bound checks (t >= tmax, the cell inside the grid) are folded into one
+  integer compare of the moved axis: per ray and axis, the index at which the walk must
+  stop (the grid's edge, or the cell entered through the first plane crossed at t >= tmax)
+  is found once (:func:`_stop_index`, with the same crossing formula);
+- the next plane of each axis is kept as a float and stepped by +-1.0 (exact), so a step
+  is one subtraction and one multiplication, the same (p - o) * inv, with no integer to
+  float conversion;
+- the cell's bit index is kept as three per-axis bit fields, a step recomputing only the
+  moved axis's.
+Ties, cells of zero length and the first cell still go through ``engine.dda`` unchanged.
+Tried and dropped: a branch-free step (axis chosen with selects, all three next times
+computed) ran at 0.76x the shared step: the selects put the compares on the loop-carried
+chain, where predicted branches let the next step start early.
 """
 from __future__ import annotations
+
+import math
 
 import numpy as np
 from numba import prange
@@ -24,10 +43,29 @@ from .base import NO_TILES, Structure, cast_chunks, register
 
 
 @inline
+def _x_bits(ix, bshift):
+    """Axis x's part of a cell's bit index (the three parts are disjoint bit fields)."""
+    return (np.int64(ix >> 3) << (2 * bshift + 9)) | ((ix & 7) << 6)
+
+
+@inline
+def _y_bits(iy, bshift):
+    return (np.int64(iy >> 3) << (bshift + 9)) | ((iy & 7) << 3)
+
+
+@inline
+def _z_bits(iz, bshift):
+    return (np.int64(iz >> 3) << 9) | (iz & 7)
+
+
+@inline
 def _brick_bit(ix, iy, iz, bshift):
-    """Bit index of cell (ix, iy, iz); bshift = log2(N / 8), bricks per axis = 1 << bshift."""
-    brick = ((np.int64(ix >> 3) << bshift | (iy >> 3)) << bshift) | (iz >> 3)
-    return (brick << 9) | ((ix & 7) << 6) | ((iy & 7) << 3) | (iz & 7)
+    """Bit index of cell (ix, iy, iz); bshift = log2(N / 8), bricks per axis = 1 << bshift.
+
+    = (brick << 9) | ((ix & 7) << 6) | ((iy & 7) << 3) | (iz & 7), brick = ((ix >> 3) * B +
+    (iy >> 3)) * B + (iz >> 3).
+    """
+    return _x_bits(ix, bshift) | _y_bits(iy, bshift) | _z_bits(iz, bshift)
 
 
 @inline
@@ -48,11 +86,51 @@ def _find(keys, key):
     return lo
 
 
+@inline
+def _stop_index(o, d, inv, i, n, tmax):
+    """The index at which a unit walk along this axis from cell i must stop.
+
+    The walk stops after crossing plane p at c(p) = (p - o) * inv when c(p) >= tmax or the
+    cell entered is outside the grid. Rounding keeps c monotonic in p (non-decreasing for
+    d > 0, non-increasing for d < 0), so the planes that stop the walk are all those from
+    one on: the first is found here by a guess and a correction with the same formula, and
+    the cell entered through it (or the first cell outside the grid, n or -1, if sooner)
+    is returned. Every index the walk reaches before it lies strictly between i and it,
+    whatever the steps (a step of several cells, through a zero-length cell, ends at a
+    plane crossed at t < tmax, so short of it). An axis the ray never crosses gets -2, which
+    no walk reaches. O(1) per ray: the guess is off by a rounding, a step or two.
+    """
+    if d > 0.0:
+        if tmax == np.inf:
+            return n
+        g = int(max(float(i + 1), min(float(n), math.ceil(o + tmax * d))))
+        while g > i + 1 and (g - 1 - o) * inv >= tmax:
+            g -= 1
+        while g < n and (g - o) * inv < tmax:
+            g += 1
+        return g  # the cell entered through plane g is g
+    if d < 0.0:
+        if tmax == np.inf:
+            return -1
+        g = int(max(0.0, min(float(i), math.floor(o + tmax * d))))
+        while g < i and (g + 1 - o) * inv >= tmax:
+            g += 1
+        while g > 0 and (g - o) * inv < tmax:
+            g -= 1
+        return g - 1  # the cell entered through plane g is g - 1
+    return -2
+
+
 @helper
 def trace_array(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmin, tmax, stack):
     """(t, x, y, z, attribute index, jumps, face) of the first occupied cell; t = inf on a miss.
 
-    ``data`` = (words, keys, bshift); the walk keeps no stack.
+    ``data`` = (words, keys, bshift); the walk keeps no stack. The walk of
+    ``engine.dda.exit_cell`` step for step (see the module docstring): a step where one axis
+    alone leaves the cell into a cell of non-zero length is taken here, with one float
+    subtraction and multiplication for the new cell's exit time, one integer compare for
+    both bounds, and the moved axis's bit field; every other step (ties, zero-length
+    cells) goes through exit_cell and the exact bound checks.
     """
     words, keys, bshift = data
     (ok, t, ix, iy, iz, face, dx, dy, dz, vx, vy, vz, tscale,
@@ -61,14 +139,78 @@ def trace_array(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmin, tmax, stack):
     jumps = 0
     if not ok or t >= tmax:
         return np.inf, -1, -1, -1, -1, jumps, -1
+    lx = _stop_index(ox, dx, vx, ix, n, tmax)
+    ly = _stop_index(oy, dy, vy, iy, n, tmax)
+    lz = _stop_index(oz, dz, vz, iz, n, tmax)
+    # an axis with d == 0 never takes a direct step (its exit time is inf, never the least)
+    sx = 1 if dx > 0.0 else -1
+    sy = 1 if dy > 0.0 else -1
+    sz = 1 if dz > 0.0 else -1
+    ux = 1 if dx > 0.0 else 0  # the exit plane of cell i is i + u
+    uy = 1 if dy > 0.0 else 0
+    uz = 1 if dz > 0.0 else 0
+    # exit plane of the next cell along each axis, kept as a float: integers stay exact,
+    # and (p - o) * inv is then the formula's value with no conversion a step
+    px = float(ix + sx + ux)
+    py = float(iy + sy + uy)
+    pz = float(iz + sz + uz)
+    gx = float(sx)
+    gy = float(sy)
+    gz = float(sz)
+    bx = _x_bits(ix, bshift)
+    by = _y_bits(iy, bshift)
+    bz = _z_bits(iz, bshift)
     while True:
         jumps += 1
-        if _bit(words, _brick_bit(ix, iy, iz, bshift)):
+        b = bx | by | bz
+        if (words[b >> 6] >> (b & 63)) & 1:
             return t * tscale, ix, iy, iz, _find(keys, (np.int64(ix) * n + iy) * n + iz), jumps, face
+        if tbx < tby and tbx < tbz:
+            tn = (px - ox) * vx
+            if tn > tbx:  # else the next cell has zero length: the general step skips it
+                ix += sx
+                if ix == lx:
+                    return np.inf, -1, -1, -1, -1, jumps, -1
+                t = tbx
+                tbx = tn
+                px += gx
+                face = 0
+                bx = _x_bits(ix, bshift)
+                continue
+        elif tby < tbx and tby < tbz:
+            tn = (py - oy) * vy
+            if tn > tby:
+                iy += sy
+                if iy == ly:
+                    return np.inf, -1, -1, -1, -1, jumps, -1
+                t = tby
+                tby = tn
+                py += gy
+                face = 1
+                by = _y_bits(iy, bshift)
+                continue
+        elif tbz < tbx and tbz < tby:
+            tn = (pz - oz) * vz
+            if tn > tbz:
+                iz += sz
+                if iz == lz:
+                    return np.inf, -1, -1, -1, -1, jumps, -1
+                t = tbz
+                tbz = tn
+                pz += gz
+                face = 2
+                bz = _z_bits(iz, bshift)
+                continue
         t, ix, iy, iz, tbx, tby, tbz, face = exit_cell(ox, oy, oz, dx, dy, dz, vx, vy, vz,
                                                        ix, iy, iz, tbx, tby, tbz, n)
         if t >= tmax or not inside(ix, iy, iz, n):
             return np.inf, -1, -1, -1, -1, jumps, -1
+        px = float(ix + sx + ux)
+        py = float(iy + sy + uy)
+        pz = float(iz + sz + uz)
+        bx = _x_bits(ix, bshift)
+        by = _y_bits(iy, bshift)
+        bz = _z_bits(iz, bshift)
 
 
 @parallel_kernel
