@@ -12,8 +12,8 @@ linear keys (8 bytes a voxel) that map a hit cell to its normal by binary search
 (O(log m), once per hit ray). Traversal: Amanatides & Woo 3D-DDA, O(cells crossed) per
 ray, one bit test a cell.
 
-The walk is the unit step of ``engine.dda.exit_cell`` specialised for the array (1.35x
-the rays a second of the shared step on the bunny at 512^3 and 1024^3, one thread), with
+The walk is the unit step of ``engine.dda.exit_cell`` specialised for the array (about
+1.4x the rays a second of the shared step on the bunny at 512^3 and 1024^3), with
 bit-identical results and jump counts:
 - the two per-step bound checks (t >= tmax, the cell inside the grid) are folded into one
   integer compare of the moved axis: per ray and axis, the index at which the walk must
@@ -23,11 +23,14 @@ bit-identical results and jump counts:
   is one subtraction and one multiplication, the same (p - o) * inv, with no integer to
   float conversion;
 - the cell's bit index is kept as three per-axis bit fields, a step recomputing only the
-  moved axis's.
+  moved axis's, and the word is read with an unsigned index (no negative-index test).
 Ties, cells of zero length and the first cell still go through ``engine.dda`` unchanged.
-Tried and dropped: a branch-free step (axis chosen with selects, all three next times
-computed) ran at 0.76x the shared step: the selects put the compares on the loop-carried
-chain, where predicted branches let the next step start early.
+Tried and dropped (bunny 512^3, one thread, rays a second): a branch-free step (axis
+chosen with selects, all three next times computed) ran at 0.76x the shared step, and
+still at 0.57x this walk with float planes: the selects put the compares on the
+loop-carried chain, where predicted branches let the next step start early. Per-axis
+lookup tables for the bit fields (one load instead of four integer operations): 0.98x.
+Choosing the axis with one min (tbx < min(tby, tbz), then tby < tbz): no measurable change.
 """
 from __future__ import annotations
 
@@ -163,7 +166,9 @@ def trace_array(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmin, tmax, stack):
     while True:
         jumps += 1
         b = bx | by | bz
-        if (words[b >> 6] >> (b & 63)) & 1:
+        # an unsigned index: Numba then drops its wrap-around test for negative indices
+        # (b >= 0 always), which cost 6% of the walk
+        if (words[np.uint64(b >> 6)] >> (b & 63)) & 1:
             return t * tscale, ix, iy, iz, _find(keys, (np.int64(ix) * n + iy) * n + iz), jumps, face
         if tbx < tby and tbx < tbz:
             tn = (px - ox) * vx
