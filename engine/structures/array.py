@@ -106,7 +106,8 @@ def _stop_index(o, d, inv, i, n, tmax):
     if d > 0.0:
         if tmax == np.inf:
             return n
-        g = int(max(float(i + 1), min(float(n), math.ceil(o + tmax * d))))
+        # clamped before rounding: a huge tmax must not overflow the integer conversion
+        g = int(math.ceil(max(float(i + 1), min(float(n), o + tmax * d))))
         while g > i + 1 and (g - 1 - o) * inv >= tmax:
             g -= 1
         while g < n and (g - o) * inv < tmax:
@@ -115,7 +116,7 @@ def _stop_index(o, d, inv, i, n, tmax):
     if d < 0.0:
         if tmax == np.inf:
             return -1
-        g = int(max(0.0, min(float(i), math.floor(o + tmax * d))))
+        g = int(math.floor(max(0.0, min(float(i), o + tmax * d))))
         while g < i and (g + 1 - o) * inv >= tmax:
             g += 1
         while g > 0 and (g - o) * inv < tmax:

@@ -128,7 +128,7 @@ def test_direct_step_walks_as_the_unit_step(n, fill):
     array = engine.build(grid, "array")
     o, d = awkward_rays(n, rng, 6000)
     for exclusive in (False, True):
-        for tmax in (None, rng.uniform(0, 2 * n, len(o)), plane_times(o, d, n, rng), 0.0):
+        for tmax in (None, rng.uniform(0, 2 * n, len(o)), plane_times(o, d, n, rng), 0.0, 1e300):
             assert_same_walk(array, o, d, exclusive, tmax, f"n={n} fill={fill} exclusive={exclusive}")
 
 
@@ -206,6 +206,7 @@ def test_stop_index_is_the_first_plane_at_or_after_tmax():
     c = (rng.integers(0, n + 1, m) - o) * inv
     tmax[on] = np.abs(c[on])
     tmax[rng.random(m) < 0.1] = np.inf
+    tmax[rng.random(m) < 0.05] = 1e300  # o + tmax * d far beyond any integer
     tmax = np.where(rng.random(m) < 0.2, np.nextafter(tmax, 0), tmax)
     out = np.empty(m, np.int64)
     _stop_indices(o, d, inv, i, n, tmax, out)
