@@ -12,8 +12,9 @@ linear keys (8 bytes a voxel) that map a hit cell to its normal by binary search
 (O(log m), once per hit ray). Traversal: Amanatides & Woo 3D-DDA, O(cells crossed) per
 ray, one bit test a cell.
 
-The walk is the unit step of ``engine.dda.exit_cell`` specialised for the array (about
-1.4x the rays a second of the shared step on the bunny at 512^3 and 1024^3), with
+The walk is the unit step of ``engine.dda.exit_cell`` specialised for the array (1.5x
+the rays a second of the shared step on the bunny at 512^3 and 1024^3, 640x480, one or two
+threads), with
 bit-identical results and jump counts:
 - the two per-step bound checks (t >= tmax, the cell inside the grid) are folded into one
   integer compare of the moved axis: per ray and axis, the index at which the walk must
