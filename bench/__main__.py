@@ -127,8 +127,13 @@ def main(argv=None) -> int:
     meta["total_seconds"] = time.time() - t_start
     meta["finished"] = time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime())
     mp = folders.results / "meta.json"
+    meta["section_machines"] = {name: machine["cpu"] for name in timings}
     if mp.exists() and set(only) != set(names):
         prev = json.loads(mp.read_text())
+        # which machine measured each section: a partial rerun elsewhere must not relabel the rest
+        before = prev.get("section_machines") or {k: prev.get("machine", {}).get("cpu", "?")
+                                                  for k in prev.get("seconds", {})}
+        meta["section_machines"] = dict(before, **meta["section_machines"])
         meta["seconds"] = dict(prev.get("seconds", {}), **timings)
         meta["loadavg"] = dict(prev.get("loadavg", {}), **loads)
         # a partial run adds to the saved study: keep its command and say what was rerun

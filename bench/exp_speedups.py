@@ -87,7 +87,7 @@ def report(page, saved) -> None:
     page.add(f"Bunny, {', '.join(f'{w}x{h}' for w, h in resolutions)}, the framing camera and the thesis's "
              "bunny path (mean over the poses). `walk`: `engine.cast_camera(coarse=False)`, every ray "
              "walked from the grid's entry (the thesis's jump counts); `coarse`: with the frame's coarse pass "
-             "(per 8x8 tile a start and an end distance from the projected occupied 128^3 blocks, empty tiles "
+             "(per 4x4 tile a start and an end distance from the projected occupied 128^3 blocks, empty tiles "
              "culled: the same t, voxel and face for every ray); `shaded`: a whole default frame "
              "(`engine.render`). Mrays/s (jumps per ray). Peer: "
              f"{saved.get('peer') or 'not available'} on the same rays.")

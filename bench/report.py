@@ -142,6 +142,14 @@ def _header(meta: dict) -> list[str]:
              f"{mach.get('numba_threads')}, Python {mach.get('python')}, NumPy {mach.get('numpy')}, "
              f"Numba {mach.get('numba')}, trimesh {mach.get('trimesh')}, Open3D {mach.get('open3d')}; "
              f"{mach.get('platform')}; git {mach.get('git')}.")
+    where = meta.get("section_machines", {})
+    if len(set(where.values())) > 1:  # sections measured on different machines: say which where
+        by = {}
+        for name, cpu in where.items():
+            by.setdefault(cpu, []).append(name)
+        L.append("- **Sections by machine** (a partial rerun ran on another machine; the Machine line "
+                 "is the latest run's): " + "; ".join(f"{cpu}: {', '.join(names)}" for cpu, names in by.items())
+                 + ".")
     if meta.get("loadavg"):
         L.append("- **Load** (1-minute load average before -> after each experiment; 2 means both cores "
                  "busy; other sessions share this machine): "
