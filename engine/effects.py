@@ -347,7 +347,7 @@ def rays_per_hit(scene) -> dict[str, int]:
 
 
 #: the passes the fused kernel below computes in one go (lights without shadows)
-_FUSED = {"lambert", "smooth_normals"}
+FUSED_PASSES = frozenset({"lambert", "smooth_normals"})
 
 
 def shade(structure, scene, cam, org, dirs, hits, idx, fused: bool = True) -> tuple[np.ndarray, Shading]:
@@ -360,7 +360,7 @@ def shade(structure, scene, cam, org, dirs, hits, idx, fused: bool = True) -> tu
     """
     sh = Shading(structure, scene, cam, org, dirs, hits, idx, gather=not fused)
     passes = enabled(scene)
-    if fused and {p.name for p in passes} <= _FUSED:
+    if fused and {p.name for p in passes} <= FUSED_PASSES:
         return _fused_lambert(sh), sh
     if fused:
         sh.gather()
@@ -512,7 +512,7 @@ def shade_frame(structure, scene, cam, org, dirs, hits, background, rgb) -> bool
     The same bytes as ``shade`` followed by ``render``'s rounding and clipping (tests), with
     no per-hit gather and no temporaries: one pass over the frame's rays.
     """
-    if not {p.name for p in enabled(scene)} <= _FUSED:
+    if not {p.name for p in enabled(scene)} <= FUSED_PASSES:
         return False
     sh = Shading(structure, scene, cam, org, dirs, hits, np.zeros(0, np.int64), gather=False)
     kinds, vec, power = _fused_lights(sh)

@@ -21,7 +21,7 @@ from ._numba import kernel
 from .camera import Camera
 from .cast import Hits, cast_grid_rays
 from .coarse import camera_tiles
-from .effects import RAY_KINDS, enabled, hit_normals, shade, shade_frame
+from .effects import FUSED_PASSES, RAY_KINDS, enabled, hit_normals, shade, shade_frame
 from .errors import CameraError, SceneError
 from .scene import DEFAULT_SCENE, Scene
 from .structures.base import NO_TILES, Structure
@@ -59,6 +59,13 @@ class Frame:
         buf = io.BytesIO()
         Image.fromarray(self.rgb, "RGB").save(buf, format="PNG", compress_level=compress_level)
         return buf.getvalue()
+
+
+def _one_pass(scene) -> bool:
+    """Whether a one-sample shaded frame of the scene is written whole by one kernel (no effect
+    at all, or the fused Lambert kernel's passes only)."""
+    names = {p.name for p in enabled(scene)}
+    return not names or names <= FUSED_PASSES
 
 
 def _hit_indices(hits) -> np.ndarray:
@@ -171,7 +178,11 @@ def render(s: Structure, cam: Camera, mode: str = "shaded", scene: Scene | None 
     effects: list[str] = []
     bg = np.array(scene.background, dtype=np.uint8)
     rgb = np.empty((h * w, 3), dtype=np.uint8)
-    rgb[:] = bg
+    # the one-pass kernels below write every pixel; the other paths start from the background
+    # (a broadcast fill of 3-byte pixels costs ~1.5 ms a 640x480 frame: only where needed)
+    filled = not (mode == "shaded" and samples == 1 and hit_rays and _one_pass(scene))
+    if filled:
+        rgb[:] = bg
     depth, jumps = hits.t, hits.jumps  # per pixel: one ray a pixel, or its samples' (below)
     if mode == "depth":
         if hit_rays:
@@ -196,6 +207,8 @@ def render(s: Structure, cam: Camera, mode: str = "shaded", scene: Scene | None 
             flat = np.clip(np.round(np.asarray(scene.color, dtype=np.float64) * float(scene.ambient)), 0, 255)
             _flat_frame(hits.t, flat.astype(np.uint8), bg, rgb)
         elif not (samples == 1 and effects and shade_frame(s, scene, cam, org, dirs, hits, bg, rgb)):
+            if not filled:
+                rgb[:] = bg
             idx = _hit_indices(hits)
             if effects:
                 lit, sh = shade(s, scene, cam, org, dirs, hits, idx)
