@@ -64,6 +64,8 @@ def test_kill_during_a_grid_build_or_save_never_leaves_a_bad_grid(server):
                 pass
         server.kill()
         for p in (server.data_dir / "grids").rglob("*.npz"):  # what sits at a grid's name is whole, or absent
+            if p.name.startswith(".tmp-"):
+                continue  # a killed save's temp file, not at a grid's name (removed by the next save, below)
             assert len(engine.VoxelGrid.load(p)) > 0
         server.start()
     with server.client() as c:
