@@ -203,11 +203,27 @@ def _tile_order(w, h, tiles_x, tiles_y, order, bounds, seq):
     bounds[tiles_x * tiles_y] = k
 
 
-@functools.lru_cache(maxsize=8)
+#: frames of at most this many pixels keep their tile order (``tile_order``): with 4 sizes
+#: kept, at most 4 x 8 bytes x 2 Mi = 64 MiB stay allocated between frames
+KEPT_ORDER_PIXELS = 1 << 21
+
+
 def tile_order(w: int, h: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(order, bounds, seq) of a w x h frame's tiles (see ``_tile_order``), kept for the next
-    frames of that size (8 bytes a pixel; a few sizes at once). Shared: callers never write
-    them (they stay writeable arrays so the cast kernels keep one signature)."""
+    """(order, bounds, seq) of a w x h frame's tiles (see ``_tile_order``): 8 bytes a pixel,
+    O(pixels) to build. Kept for the next frames of that size when the frame has at most
+    ``KEPT_ORDER_PIXELS`` pixels (the last 4 sizes). Shared: callers never write them (they
+    stay writeable arrays so the cast kernels keep one signature)."""
+    if w * h <= KEPT_ORDER_PIXELS:
+        return _kept_tile_order(w, h)
+    return _build_tile_order(w, h)
+
+
+@functools.lru_cache(maxsize=4)
+def _kept_tile_order(w: int, h: int):
+    return _build_tile_order(w, h)
+
+
+def _build_tile_order(w: int, h: int):
     tiles_x = (w + TILE - 1) // TILE
     tiles_y = (h + TILE - 1) // TILE
     order = np.empty(w * h, np.int64)
