@@ -7,8 +7,10 @@ pages from the kernel and gives them back on free, so each frame pays a page fau
 zeroing of every 4 KiB page it writes: measured on this project's 2-core machine, 6.8 ms a
 frame's worth of arrays against 0.8 ms when the memory is kept, a sixth of a 512^3 bunny
 frame's time. :func:`retain_freed_memory` raises both thresholds so that blocks under 64 MiB
-come from the heap and up to 256 MiB of freed heap stays mapped for reuse. Structures and
-grids (usually larger) are still mapped and unmapped on their own.
+come from the heap and up to 64 MiB of freed heap stays mapped for reuse, per malloc arena
+(glibc gives each thread that allocates one, up to 8 per core: a service rendering on N
+threads keeps at most about N x 64 MiB that it does not use). Structures and grids (usually
+larger) are still mapped and unmapped on their own.
 
 It changes the whole process's allocator, so the engine never calls it by itself: the
 service, the command line and the bench call it at start-up; a script rendering many frames
@@ -23,7 +25,7 @@ _M_TRIM_THRESHOLD = -1
 _M_MMAP_THRESHOLD = -3
 
 MMAP_THRESHOLD = 64 << 20   # allocations below this come from the heap, not fresh pages
-TRIM_THRESHOLD = 256 << 20  # freed heap kept mapped for reuse, at most this much
+TRIM_THRESHOLD = 64 << 20   # freed heap kept mapped for reuse, at most this much an arena
 
 
 def retain_freed_memory(mmap_threshold: int = MMAP_THRESHOLD, trim_threshold: int = TRIM_THRESHOLD) -> bool:
