@@ -339,6 +339,22 @@ _STEP_LIMIT = 8
 
 
 @inline
+def _cross(o, d, inv, i, tb, tx, inclusive, low, high):
+    """(cell, cell exit time) of one axis at tx, walking its crossings from cell i (exit time
+    tb) within [low, high]: the comparisons of :func:`index_at` (a negative axis crosses a
+    plane at tx only when no positive axis leaves its cell then, ``inclusive`` false)."""
+    if d > 0.0:
+        while i < high and tb <= tx:
+            i += 1
+            tb = (i + 1 - o) * inv
+    else:
+        while i > low and (tb < tx or (tb == tx and not inclusive)):
+            i -= 1
+            tb = (i - o) * inv
+    return i, tb
+
+
+@inline
 def _advance(o, d, inv, i, tb, bnode, tx, inclusive, s, n):
     """(cell, cell exit time) of one axis after the ray leaves the node of side s at tx.
 
@@ -351,43 +367,14 @@ def _advance(o, d, inv, i, tb, bnode, tx, inclusive, s, n):
     if d == 0.0:
         return i, tb
     lo = i & ~(s - 1)
-    if bnode == tx:  # this axis leaves the node now
+    if bnode == tx:  # this axis leaves the node now: from the boundary cell, out of the node
         if d > 0.0:
-            i = lo + s - 1
-            tb = bnode
-            hi = max(n, lo + s)
-            while i < hi and tb <= tx:
-                i += 1
-                tb = (i + 1 - o) * inv
-            return i, tb
-        i = lo
-        tb = bnode
-        bottom = min(-1, lo - 1)
-        if inclusive:
-            while i > bottom and tb < tx:
-                i -= 1
-                tb = (i - o) * inv
-        else:
-            while i > bottom and tb <= tx:
-                i -= 1
-                tb = (i - o) * inv
-        return i, tb
+            return _cross(o, d, inv, lo + s - 1, bnode, tx, inclusive, lo, max(n, lo + s))
+        return _cross(o, d, inv, lo, bnode, tx, inclusive, min(-1, lo - 1), lo)
     if s >= _STEP_LIMIT:
         j = _axis_after_exit(o, d, inv, i, s, bnode, tx, inclusive, n)
         return j, cell_exit_time(o, d, inv, j)
-    if d > 0.0:
-        while i < lo + s - 1 and tb <= tx:
-            i += 1
-            tb = (i + 1 - o) * inv
-    elif inclusive:
-        while i > lo and tb < tx:
-            i -= 1
-            tb = (i - o) * inv
-    else:
-        while i > lo and tb <= tx:
-            i -= 1
-            tb = (i - o) * inv
-    return i, tb
+    return _cross(o, d, inv, i, tb, tx, inclusive, lo, lo + s - 1)
 
 
 @inline
