@@ -61,13 +61,6 @@ class Frame:
         return buf.getvalue()
 
 
-def _one_pass(scene) -> bool:
-    """Whether a one-sample shaded frame of the scene is written whole by one kernel (no effect
-    at all, or the fused Lambert kernel's passes only)."""
-    names = {p.name for p in enabled(scene)}
-    return not names or names <= FUSED_PASSES
-
-
 def _hit_indices(hits) -> np.ndarray:
     """Indices of the rays that hit, for the modes and passes that work on hits only."""
     return np.flatnonzero(np.isfinite(hits.t))
@@ -178,10 +171,12 @@ def render(s: Structure, cam: Camera, mode: str = "shaded", scene: Scene | None 
     effects: list[str] = []
     bg = np.array(scene.background, dtype=np.uint8)
     rgb = np.empty((h * w, 3), dtype=np.uint8)
-    # the one-pass kernels below write every pixel; the other paths start from the background
-    # (a broadcast fill of 3-byte pixels costs ~1.5 ms a 640x480 frame: only where needed)
-    filled = not (mode == "shaded" and samples == 1 and hit_rays and _one_pass(scene))
-    if filled:
+    passes = [p.name for p in enabled(scene)] if mode == "shaded" else []
+    # a one-sample frame of no effect, or of the fused Lambert kernel's passes only, is written
+    # whole by one kernel; the other paths start from the background (a broadcast fill of
+    # 3-byte pixels costs ~1.5 ms a 640x480 frame: only where needed)
+    one_pass = mode == "shaded" and samples == 1 and bool(hit_rays) and set(passes) <= FUSED_PASSES
+    if not one_pass:
         rgb[:] = bg
     depth, jumps = hits.t, hits.jumps  # per pixel: one ray a pixel, or its samples' (below)
     if mode == "depth":
@@ -200,14 +195,12 @@ def render(s: Structure, cam: Camera, mode: str = "shaded", scene: Scene | None 
         jmax = max(1, int(hits.jumps.max()) if len(hits) else 1)
         rgb[:] = _colormap(hits.jumps / jmax)
     elif hit_rays:
-        effects = [p.name for p in enabled(scene)]
-        # the common frames (one sample; lights without shadows, or no effect at all): shaded
-        # in one pass over the rays
-        if samples == 1 and not effects:
+        effects = passes
+        if one_pass and not effects:
             flat = np.clip(np.round(np.asarray(scene.color, dtype=np.float64) * float(scene.ambient)), 0, 255)
             _flat_frame(hits.t, flat.astype(np.uint8), bg, rgb)
-        elif not (samples == 1 and effects and shade_frame(s, scene, cam, org, dirs, hits, bg, rgb)):
-            if not filled:
+        elif not (one_pass and shade_frame(s, scene, cam, org, dirs, hits, bg, rgb)):
+            if one_pass:  # the fused kernel declined after all: start from the background
                 rgb[:] = bg
             idx = _hit_indices(hits)
             if effects:
