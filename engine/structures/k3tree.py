@@ -13,20 +13,23 @@ over L only serves attribute lookups and is counted in attribute_bytes with the 
 (4 bytes a voxel, ``engine.normals``).
 For k = 4 the grid is padded to the next power of 4 (one level fewer per two, 64 bits a
 group). Traversal: as the octree, with rank1 in place of the child pointer: O(1) per
-step, at most 4 POPCNTs.
+step, at most 4 POPCNTs. A node of side 4 is walked cell by cell from its 64 bits as one
+word (``engine.structures.bricks``): for k = 4 its leaf group, for k = 2 its child byte
+in T and its children's bytes in L, gathered once on entry (no extra space).
 """
 from __future__ import annotations
 
 import numpy as np
 from numba import prange
 
-from .._numba import bit_length64, helper, inline, kernel, parallel_kernel
+from .._numba import bit_length64, helper, inline, kernel, parallel_kernel, popcount64
 from ..bitvector import BitVector, bit_rank, get_bit, rank1
 from ..bitvector import sizes as bitvector_sizes
 from ..normals import encode as encode_normals
 from ..dda import entry_face, inside, leave_empty, start_ray
 from ..errors import StructureError
 from ..morton import sorted_levels, tree_depth
+from .bricks import BRICK_SHIFT, occupied_octants, walk_brick
 from .base import NO_TILES, MAX_DEPTH, Structure, cast_chunks, keep_entry, register, resume_depth
 
 
@@ -49,6 +52,40 @@ def _empty_side(words, p, sh, kbits):
     return 1 << sh
 
 
+@inline
+def _brick(tw, ts, tb, lw, len_t, g, kbits):
+    """(word, occupied octants, L bit of the first child group) of the node of side 4 whose
+    group starts at bit g of T|L (``engine.structures.bricks``).
+
+    k = 4: the node is a leaf group, its word as stored. k = 2: its 8 child bits in T (a byte:
+    groups start at multiples of 8) say which children exist; their groups are consecutive
+    bytes of L from the child of the first set bit, rank1(T, g + 1) ... as in any descent;
+    the word puts child j's byte at byte j. O(1): one rank, two word loads, a loop over the
+    children.
+    """
+    if kbits == 2:
+        q0 = g - len_t
+        word = lw[np.uint64(q0 >> 6)]
+        return word, occupied_octants(word, False), q0
+    children = (tw[np.uint64(g >> 6)] >> (g & 63)) & 0xFF
+    q0 = (rank1(tw, ts, tb, g) + 1) * 8 - len_t
+    byte = q0 >> 3
+    w = byte >> 3
+    off = (byte & 7) * 8
+    packed = lw[np.uint64(w)]
+    if off:  # the children's bytes straddle two words (the padding word keeps w + 1 in range)
+        packed = ((packed >> off) & ((np.int64(1) << (64 - off)) - 1)) | (lw[np.uint64(w + 1)] << (64 - off))
+    word = np.int64(0)
+    rest = children
+    k = 0
+    while rest:
+        lowest = rest & -rest
+        word |= ((packed >> (8 * k)) & 0xFF) << (8 * (bit_length64(lowest) - 1))
+        k += 1
+        rest ^= lowest
+    return word, children, q0
+
+
 @helper
 def trace_k3(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmin, tmax, stack):
     """(t, x, y, z, attribute, jumps, face) of the first hit;
@@ -62,6 +99,8 @@ def trace_k3(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmin, tmax, stack):
         return np.inf, -1, -1, -1, -1, jumps, -1
     group = np.int64(1) << (3 * kbits)
     mask = (1 << kbits) - 1
+    # the depth of the nodes of side 4, walked from their bricks (< 0: a grid of side 2)
+    level4 = depth - (BRICK_SHIFT >> (kbits - 1))
     dep = resume_depth(stack, ix, iy, iz, depth, kbits)
     ex = ix; ey = iy; ez = iz
     px = ix; py = iy; pz = iz
@@ -77,14 +116,12 @@ def trace_k3(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmin, tmax, stack):
         dep = min(dep, depth - ((hb + kbits - 1) >> (kbits - 1)))  # kbits is 1 or 2: no division
         low = min(low, dep) if not first else low
         px = ix; py = iy; pz = iz
-        while True:
+        while dep != level4:
             sh = kbits * (depth - dep - 1)
             p = stack[dep] + _digit(ix, iy, iz, sh, kbits, mask)
-            if dep == depth - 1:
+            if dep == depth - 1:  # a grid of side 2: its root's children are the voxels
                 q = p - len_t
                 hit = get_bit(lw, q) == 1
-                if not hit:
-                    side = _empty_side(lw, q, sh, kbits)
                 break
             bit, rank = bit_rank(tw, ts, tb, p)
             if not bit:
@@ -97,6 +134,21 @@ def trace_k3(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmin, tmax, stack):
             first = False
         if hit:
             break
+        if dep == level4:
+            word, octants, q0 = _brick(tw, ts, tb, lw, len_t, stack[dep], kbits)
+            state, t, ix, iy, iz, tbx, tby, tbz, face, px, py, pz, bit, jumps = walk_brick(
+                word, octants, kbits == 1, ox, oy, oz, dx, dy, dz, vx, vy, vz,
+                ix, iy, iz, tbx, tby, tbz, t, face, tmax, n, jumps)
+            if state == 1:
+                hit = True
+                if kbits == 2:
+                    q = q0 + bit
+                else:  # the hit child's group: after those of the node's children before it
+                    q = q0 + 8 * popcount64(octants & ((np.int64(1) << (bit >> 3)) - 1)) + (bit & 7)
+                break
+            if state < 0:
+                break
+            continue
         t, ix, iy, iz, tbx, tby, tbz, face = leave_empty(ox, oy, oz, dx, dy, dz, vx, vy, vz,
                                                          ix, iy, iz, tbx, tby, tbz, side, n)
         if t >= tmax or not inside(ix, iy, iz, n):

@@ -4,11 +4,16 @@ Node 0 is the root; nodes are numbered breadth first. ``children[i, digit]`` (di
 x*4 + y*2 + z of the child octant) is the child's node index, or -1 for an empty child;
 in the last internal level (nodes of side 2) it is the voxel's index into ``normal_codes``
 (voxels in Morton order), so the attributes live at the leaves.
-Space: 32 bytes per internal node (the thesis's C++ node took 88) + 4 bytes a voxel of
-encoded normals (``engine.normals``). Build: O(m log m) from sorted Morton codes, vectorised per level.
+Each node of side 4 also keeps its 64 cells' occupancy as one word (``bricks``, derived
+from the children table), which the walk steps through cell by cell
+(``engine.structures.bricks``).
+Space: 32 bytes per internal node (the thesis's C++ node took 88) + 8 bytes per node of
+side 4 + 4 bytes a voxel of encoded normals (``engine.normals``). Build: O(m log m) from
+sorted Morton codes, vectorised per level.
 Traversal: the DDA skips each empty node in one step; the path from the root is kept on
 a fixed-size stack and only popped to the common ancestor of the next cell, so a step
-costs O(levels climbed) instead of a descent from the root (the thesis's restart).
+costs O(levels climbed) instead of a descent from the root (the thesis's restart). In a
+node of side 4 the walk takes unit steps with one bit test a cell: no climb, no descent.
 """
 from __future__ import annotations
 
@@ -19,15 +24,17 @@ from .._numba import bit_length64, helper, inline, kernel, parallel_kernel
 from ..normals import encode as encode_normals
 from ..dda import entry_face, inside, leave_empty, start_ray
 from ..morton import sorted_levels, tree_depth
+from .bricks import BRICK_SHIFT, occupied_octants, walk_brick
 from .base import NO_TILES, Structure, cast_chunks, keep_entry, register, resume_depth
 
 
 @helper
 def trace_octree(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmin, tmax, stack):
     """(t, x, y, z, attribute, jumps, face) of the first hit; ``data`` = (children flattened
-    to one dimension, depth): node i's child of digit d is entry 8 i + d, read with an
-    unsigned index (no negative-index wraparound test on the hot path)."""
-    children, depth = data
+    to one dimension, depth, bricks, first node of side 4): node i's child of digit d is
+    entry 8 i + d, read with an unsigned index (no negative-index wraparound test on the
+    hot path); node i of side 4 is walked from its brick ``bricks[i - first]``."""
+    children, depth, bricks, brick_base = data
     (ok, t, ix, iy, iz, face, dx, dy, dz, vx, vy, vz, tscale,
      tbx, tby, tbz) = start_ray(ox, oy, oz, dx, dy, dz, n, exclusive, tmin)
     tmax = tmax / tscale
@@ -35,6 +42,7 @@ def trace_octree(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmin, tmax, stack):
     if not ok or t >= tmax:
         return np.inf, -1, -1, -1, -1, jumps, -1
     dep = resume_depth(stack, ix, iy, iz, depth, 1)
+    level4 = depth - BRICK_SHIFT  # the depth of the nodes of side 4 (< 0: none)
     ex = ix; ey = iy; ez = iz
     px = ix; py = iy; pz = iz
     low = depth
@@ -48,13 +56,14 @@ def trace_octree(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmin, tmax, stack):
         low = min(low, dep) if not first else low
         px = ix; py = iy; pz = iz
         node = stack[dep]
-        while True:
+        sh = 0
+        while dep != level4:
             sh = depth - dep - 1
             digit = (((ix >> sh) & 1) << 2) | (((iy >> sh) & 1) << 1) | ((iz >> sh) & 1)
             c = children[np.uint64((node << 3) | digit)]
             if c < 0:
                 break
-            if sh == 0:
+            if sh == 0:  # a grid of side 2: no node of side 4
                 hit = True
                 break
             dep += 1
@@ -65,6 +74,19 @@ def trace_octree(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmin, tmax, stack):
             first = False
         if hit:
             break
+        if dep == level4:
+            word = bricks[np.uint64(node - brick_base)]
+            state, t, ix, iy, iz, tbx, tby, tbz, face, px, py, pz, bit, jumps = walk_brick(
+                word, occupied_octants(word, True), True, ox, oy, oz, dx, dy, dz, vx, vy, vz,
+                ix, iy, iz, tbx, tby, tbz, t, face, tmax, n, jumps)
+            if state == 1:
+                child = children[np.uint64((node << 3) | (bit >> 3))]
+                c = children[np.uint64((np.int64(child) << 3) | (bit & 7))]
+                hit = True
+                break
+            if state < 0:
+                break
+            continue
         t, ix, iy, iz, tbx, tby, tbz, face = leave_empty(ox, oy, oz, dx, dy, dz, vx, vy, vz,
                                                          ix, iy, iz, tbx, tby, tbz, 1 << sh, n)
         if t >= tmax or not inside(ix, iy, iz, n):
@@ -100,6 +122,25 @@ def _contains_octree(children, depth, coords, out):
         out[i] = found
 
 
+def _bricks(children, base, depth):
+    """(bricks, index of the first node of side 4): per node of side 4 its 64-bit occupancy
+    word in the Morton layout of ``engine.structures.bricks`` (byte j = which cells of its
+    side-2 child j are occupied), as int64. O(nodes of side 4 and 2), vectorised."""
+    level4 = depth - BRICK_SHIFT
+    if level4 < 0 or base[-1] == 0:
+        return np.zeros(0, np.int64), 0
+    first4, first2, end2 = int(base[level4]), int(base[level4 + 1]), int(base[level4 + 2])
+    # each node of side 2: its eight voxels' bits as one byte
+    cells = (children[first2:end2] >= 0).astype(np.uint64) @ (np.uint64(1) << np.arange(8, dtype=np.uint64))
+    nodes = children[first4:first2]
+    bricks = np.zeros(len(nodes), np.uint64)
+    for digit in range(8):
+        child = nodes[:, digit]
+        has = child >= 0
+        bricks[has] |= cells[child[has] - first2] << np.uint64(8 * digit)
+    return bricks.view(np.int64), first4
+
+
 @register
 class Octree(Structure):
     """Flat pointer octree (see module docstring for costs)."""
@@ -123,18 +164,21 @@ class Octree(Structure):
             children[base[d] + parent, child & 7] = value
         self.children = children
         self.level_counts = counts
+        self.bricks, self.brick_base = _bricks(children, base, self.depth)
 
     @classmethod
     def estimate_bytes(cls, grid, **options):
-        internal = sum(grid.node_counts(1)[:-1])
-        return internal * 32 + len(grid) * 4
+        counts = grid.node_counts(1)
+        internal = sum(counts[:-1])
+        side4 = counts[-1 - BRICK_SHIFT] if len(counts) > BRICK_SHIFT else 0  # nodes of side 4
+        return internal * 32 + side4 * 8 + len(grid) * 4
 
     @property
     def normal_codes(self):
         return self._codes
 
     def _memory_bytes(self):
-        return self.children.nbytes
+        return self.children.nbytes + self.bricks.nbytes
 
     def _attribute_bytes(self):
         return self._codes.nbytes
@@ -151,5 +195,5 @@ class Octree(Structure):
         return out
 
     def trace(self, org, dirs, exclusive, tmax, hits, tiles=NO_TILES):
-        _cast_octree((self.children.reshape(-1), self.depth), self.resolution, org, dirs, exclusive, tmax, tiles,
+        _cast_octree((self.children.reshape(-1), self.depth, self.bricks, self.brick_base), self.resolution, org, dirs, exclusive, tmax, tiles,
                      hits.t, hits.voxel, hits.jumps, hits.attribute, hits.face)

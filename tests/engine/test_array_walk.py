@@ -14,8 +14,7 @@ from engine._numba import helper, kernel
 from engine.dda import exit_cell, inside, start_ray
 from engine.structures.array import _brick_bit, _find, _stop_index
 from engine.structures.base import NO_TILES, cast_chunks
-from hitcheck import assert_hits_equal, grid_with_normals, reference
-from voxref import scaled_directions
+from hitcheck import assert_hits_equal, awkward_rays, grid_with_normals, plane_times, reference
 
 
 @helper
@@ -73,51 +72,6 @@ def assert_same_walk(array, o, d, exclusive=False, tmax=None, what=""):
         assert not len(bad), (f"{what}: {field} differs on {len(bad)} rays, first o={o[bad[0]].tolist()} "
                               f"d={d[bad[0]].tolist()}: {a[bad[0]]} vs {b[bad[0]]}")
     return new
-
-
-def awkward_rays(n, rng, m):
-    """Origins on cell planes, grid faces, cell centres and outside the grid; directions
-    with +-0 components, diagonal (ties at every step), tiny components (grazing), and rays
-    aimed at lattice points (through edges and corners)."""
-    o = rng.uniform(-2, n + 2, (m, 3))
-    k = rng.integers(0, 6, (m, 3))
-    o = np.where(k == 0, np.round(o), o)
-    o = np.where(k == 1, rng.choice([0.0, float(n)], (m, 3)), o)
-    o = np.where(k == 2, np.floor(o) + 0.5, o)
-    d = rng.normal(size=(m, 3))
-    kd = rng.integers(0, 8, (m, 3))
-    d = np.where(kd == 0, 0.0, d)
-    d = np.where(kd == 1, -0.0, d)
-    d = np.where(kd == 2, np.sign(d), d)
-    d = np.where(kd == 3, np.sign(d) * 0.5, d)
-    d = np.where(kd == 4, d * 1e-9, d)
-    d[np.all(d == 0, axis=1), 0] = 1.0
-    aim = rng.integers(0, n + 1, (m, 3)).astype(float)
-    sel = rng.random(m) < 0.2
-    d[sel] = aim[sel] - o[sel]
-    d[np.all(d == 0, axis=1), 1] = -1.0
-    # origins so far away (|o| > 2**53) that crossing times round together: cells of zero
-    # length, which the walk must skip as the unit step does
-    far = np.flatnonzero(rng.random(m) < 0.1)
-    axis = rng.integers(0, 3, len(far))
-    sign = rng.choice([1.0, -1.0], len(far))
-    dist = 10.0 ** rng.uniform(15.5, 17, len(far))
-    o[far] = rng.uniform(0, n, (len(far), 3))
-    d[far] = rng.uniform(-1, 1, (len(far), 3)) * (n / dist)[:, None]
-    o[far, axis] = -sign * dist
-    d[far, axis] = sign * rng.uniform(0.5, 2, len(far))
-    return o, d
-
-
-def plane_times(o, d, n, rng):
-    """Per ray the time it crosses a random plane of a random axis (inf if not ahead): a tmax
-    ending a walk exactly on a crossing."""
-    ds, inv, ts = scaled_directions(d)
-    r = np.arange(len(o))
-    ax = rng.integers(0, 3, len(o))
-    p = rng.integers(0, n + 1, len(o)).astype(float)
-    c = (p - o[r, ax]) * inv[r, ax] * ts
-    return np.where((c > 0) & (ds[r, ax] != 0), c, np.inf)
 
 
 @pytest.mark.parametrize("n", [1, 2, 4, 8, 16, 32, 64])

@@ -1,0 +1,300 @@
+"""The trees' leaf bricks (engine/structures/bricks.py) against what they replace.
+
+In a node of side 4 the octree and the k^3-trees step cell by cell through one 64-bit word
+of the node's occupancy. The walk must be the tree walk it replaces: the same t, voxel,
+attribute, face and jump count on every ray, bit for bit. The reference is the octree's
+walk before the bricks, kept here verbatim; the words are checked against ``contains``.
+"""
+import numpy as np
+import pytest
+
+import engine
+from engine._numba import bit_length64, helper, kernel
+from engine.bitvector import bit_rank
+from engine.dda import entry_face, inside, leave_empty, start_ray
+from engine.structures.base import NO_TILES, cast_chunks, keep_entry, resume_depth
+from engine.structures.bricks import brick_bit, occupied_octants
+from engine.structures.k3tree import _brick, _digit
+from hitcheck import assert_hits_equal, awkward_rays, grid_with_normals, plane_times, reference
+
+TREES = ("octree", "k3tree", "k3tree-k4")
+
+
+@helper
+def _tree_walk(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmin, tmax, stack):
+    """The octree's walk before its bricks: every node, down to the voxels, from the table."""
+    children, depth = data
+    (ok, t, ix, iy, iz, face, dx, dy, dz, vx, vy, vz, tscale,
+     tbx, tby, tbz) = start_ray(ox, oy, oz, dx, dy, dz, n, exclusive, tmin)
+    tmax = tmax / tscale
+    jumps = 0
+    if not ok or t >= tmax:
+        return np.inf, -1, -1, -1, -1, jumps, -1
+    dep = resume_depth(stack, ix, iy, iz, depth, 1)
+    ex = ix; ey = iy; ez = iz
+    px = ix; py = iy; pz = iz
+    low = depth
+    first = True
+    hit = False
+    c = np.int32(-1)
+    while True:
+        jumps += 1
+        dep = min(dep, depth - bit_length64((ix ^ px) | (iy ^ py) | (iz ^ pz)))
+        low = min(low, dep) if not first else low
+        px = ix; py = iy; pz = iz
+        node = stack[dep]
+        while True:
+            sh = depth - dep - 1
+            digit = (((ix >> sh) & 1) << 2) | (((iy >> sh) & 1) << 1) | ((iz >> sh) & 1)
+            c = children[np.uint64((node << 3) | digit)]
+            if c < 0:
+                break
+            if sh == 0:
+                hit = True
+                break
+            dep += 1
+            stack[dep] = c
+            node = c
+        if first:
+            low = dep
+            first = False
+        if hit:
+            break
+        t, ix, iy, iz, tbx, tby, tbz, face = leave_empty(ox, oy, oz, dx, dy, dz, vx, vy, vz,
+                                                         ix, iy, iz, tbx, tby, tbz, 1 << sh, n)
+        if t >= tmax or not inside(ix, iy, iz, n):
+            break
+    keep_entry(stack, ex, ey, ez, low)
+    if hit:
+        face = entry_face(ox, oy, oz, dx, dy, dz, vx, vy, vz, ix, iy, iz, t, face)
+        return t * tscale, ix, iy, iz, np.int64(c), jumps, face
+    return np.inf, -1, -1, -1, -1, jumps, -1
+
+
+@kernel
+def _tree_walk_cast(data, n, org, dirs, exclusive, tmax, tiles, out_t, out_v, out_j, out_a, out_f):
+    cast_chunks(_tree_walk, data, True, n, org, dirs, exclusive, tmax, tiles, out_t, out_v, out_j, out_a, out_f)
+
+
+def tree_walk_hits(octree, o, d, exclusive=False, tmax=None):
+    o = np.ascontiguousarray(np.broadcast_to(o, d.shape), dtype=np.float64)
+    m = len(d)
+    hits = engine.Hits(np.empty(m), np.empty((m, 3), np.int32), np.empty(m, np.int32),
+                       np.empty(m, np.int64), np.empty(m, np.int8))
+    tmax = np.atleast_1d(np.asarray(np.inf if tmax is None else tmax, dtype=np.float64))
+    _tree_walk_cast((octree.children.reshape(-1), octree.depth), octree.resolution, o,
+                    np.ascontiguousarray(d, dtype=np.float64), exclusive, tmax, NO_TILES,
+                    hits.t, hits.voxel, hits.jumps, hits.attribute, hits.face)
+    return hits
+
+
+def normal_codes_of(s, hits):
+    """The encoded normal each hit names (0 for a miss): attributes index each structure's
+    own voxel order, so trees are compared by what they name."""
+    codes = np.zeros(len(hits), np.uint32)
+    hit = hits.attribute >= 0
+    codes[hit] = s.normal_codes[hits.attribute[hit]]
+    return codes
+
+
+def assert_walks_as_the_tree(grid, o, d, exclusive=False, tmax=None, what=""):
+    """Every tree's walk (with bricks) against the octree's walk without them."""
+    octree = engine.build(grid, "octree")
+    old = tree_walk_hits(octree, o, d, exclusive, tmax)
+    old_codes = normal_codes_of(octree, old)
+    for name in TREES:
+        s = engine.variant(name).build(grid)
+        new = engine.cast_grid(s, o, d, exclusive=exclusive, tmax=tmax)
+        codes = normal_codes_of(s, new)
+        fields = [("t", new.t, old.t), ("voxel", new.voxel, old.voxel), ("face", new.face, old.face),
+                  ("normal", codes, old_codes), ("miss", new.attribute < 0, old.attribute < 0)]
+        # k = 4 pads a grid of side 2, 8, 32... to a power of 4: when the grid is empty its
+        # root's empty quarter (the whole grid) is left in one jump, where the octree's root,
+        # the grid itself, is never left as a node; else both trees leave the same nodes
+        if len(grid) or name != "k3tree-k4" or (grid.resolution.bit_length() - 1) % 2 == 0:
+            fields.append(("jumps", new.jumps, old.jumps))
+        for field, a, b in fields:
+            same = (a == b) if a.ndim == 1 else (a == b).all(axis=1)
+            bad = np.flatnonzero(~same)
+            assert not len(bad), (f"{what} {name}: {field} differs on {len(bad)} rays, first o={o[bad[0]].tolist()} "
+                                  f"d={d[bad[0]].tolist()}: {a[bad[0]]} vs {b[bad[0]]}")
+    return old
+
+
+# -- the words ----------------------------------------------------------------------------
+
+@kernel
+def _bits_and_octants(words, morton, bits, octants):
+    for w in range(words.shape[0]):
+        octants[w] = occupied_octants(words[w], morton)
+    for c in range(64):
+        bits[c] = brick_bit(c >> 4, (c >> 2) & 3, c & 3, morton)
+
+
+@pytest.mark.parametrize("morton", [True, False])
+def test_brick_bits_and_occupied_octants_against_brute_force(morton):
+    rng = np.random.default_rng(2)
+    words = rng.integers(-2**63, 2**63, 4000, dtype=np.int64)
+    # sparse words (one or two cells), and words with whole octants empty
+    words[:1000] = np.int64(1) << rng.integers(0, 64, 1000)
+    words[1000:2000] &= rng.integers(-2**63, 2**63, 1000, dtype=np.int64)
+    words[2000:2500] = 0
+    words[2500] = -1
+    bits = np.empty(64, np.int64)
+    octants = np.empty(len(words), np.int64)
+    _bits_and_octants(words, morton, bits, octants)
+    assert sorted(bits) == list(range(64))  # one bit a cell
+    for c in range(64):
+        x, y, z = c >> 4, (c >> 2) & 3, c & 3
+        octant = ((x >> 1) << 2) | ((y >> 1) << 1) | (z >> 1)
+        within = ((x & 1) << 2) | ((y & 1) << 1) | (z & 1)
+        # both layouts are the trees' digit order: Morton bytes, or k = 4's (x * 4 + y) * 4 + z
+        assert bits[c] == (octant * 8 + within if morton else (x * 4 + y) * 4 + z)
+    u = words.view(np.uint64)
+    for w in range(len(words)):
+        want = 0
+        for c in range(64):
+            if (int(u[w]) >> int(bits[c])) & 1:
+                x, y, z = c >> 4, (c >> 2) & 3, c & 3
+                want |= 1 << (((x >> 1) << 2) | ((y >> 1) << 1) | (z >> 1))
+        assert octants[w] == want, (w, hex(int(u[w])))
+
+
+@kernel
+def _octree_words(children, depth, bricks, base, corners, out):
+    for i in range(corners.shape[0]):
+        node = np.int64(0)
+        for dep in range(depth - 2):
+            sh = depth - dep - 1
+            x = corners[i, 0]; y = corners[i, 1]; z = corners[i, 2]
+            node = children[node, (((x >> sh) & 1) << 2) | (((y >> sh) & 1) << 1) | ((z >> sh) & 1)]
+        out[i] = bricks[node - base]
+
+
+@kernel
+def _k3_words(tw, ts, tb, lw, len_t, kbits, depth, corners, out, octs):
+    group = np.int64(1) << (3 * kbits)
+    mask = (1 << kbits) - 1
+    level4 = depth - (2 >> (kbits - 1))
+    for i in range(corners.shape[0]):
+        g = np.int64(0)
+        for dep in range(level4):
+            p = g + _digit(corners[i, 0], corners[i, 1], corners[i, 2], kbits * (depth - dep - 1), kbits, mask)
+            bit, rank = bit_rank(tw, ts, tb, p)
+            g = rank * group
+        out[i], octs[i], _ = _brick(tw, ts, tb, lw, len_t, g, kbits)
+
+
+def brick_words(s, corners):
+    out = np.empty(len(corners), np.int64)
+    if s.kind == "octree":
+        _octree_words(s.children, s.depth, s.bricks, s.brick_base, corners, out)
+        return out, None
+    octs = np.empty(len(corners), np.int64)
+    _k3_words(s.T.words_i64, s.T.super, s.T.block, s.L.words_i64, s.T.length, s.kbits, s.depth, corners, out, octs)
+    return out, octs
+
+
+@pytest.mark.parametrize("n, fill", [(4, 0.5), (8, 0.1), (16, 0.02), (32, 0.3), (64, 0.004)])
+def test_each_brick_word_is_its_nodes_cells(n, fill):
+    """For every occupied node of side 4, each of its 64 bits says whether its cell is a voxel
+    (k^3-tree with k = 2: a word gathered from T and L, whose children's bytes may straddle
+    two words of L)."""
+    rng = np.random.default_rng(n)
+    grid = grid_with_normals(np.argwhere(rng.random((n, n, n)) < fill), n, seed=n)
+    occupied = set(map(tuple, grid.coords.tolist()))
+    corners = np.unique(grid.coords >> 2, axis=0) << 2
+    for name in TREES:
+        s = engine.variant(name).build(grid)
+        words, octs = brick_words(s, corners)
+        morton = name != "k3tree-k4"
+        u = words.view(np.uint64)
+        for i, corner in enumerate(corners.tolist()):
+            for c in range(64):
+                x, y, z = c >> 4, (c >> 2) & 3, c & 3
+                if morton:
+                    bit = ((((x >> 1) << 2) | ((y >> 1) << 1) | (z >> 1)) << 3) | ((x & 1) << 2) | ((y & 1) << 1) | (z & 1)
+                else:
+                    bit = (x << 4) | (y << 2) | z
+                cell = (corner[0] + x, corner[1] + y, corner[2] + z)
+                assert ((int(u[i]) >> bit) & 1) == (cell in occupied), (name, corner, cell)
+        if octs is not None:
+            want = np.empty(len(words), np.int64)
+            _bits_and_octants(words, morton, np.empty(64, np.int64), want)
+            np.testing.assert_array_equal(octs, want)
+
+
+# -- the walks ----------------------------------------------------------------------------
+
+@pytest.mark.parametrize("n", [1, 2, 4, 8, 16, 64])
+@pytest.mark.parametrize("fill", [0.0, 0.003, 0.05, 0.4])
+def test_brick_walk_is_the_tree_walk(n, fill):
+    rng = np.random.default_rng(100 * n + int(fill * 1000))
+    grid = grid_with_normals(np.argwhere(rng.random((n, n, n)) < fill), n, seed=n + 1)
+    o, d = awkward_rays(n, rng, 4000)
+    for exclusive in (False, True):
+        for tmax in (None, rng.uniform(0, 2 * n, len(o)), plane_times(o, d, n, rng), 0.0):
+            assert_walks_as_the_tree(grid, o, d, exclusive, tmax, f"n={n} fill={fill} exclusive={exclusive}")
+
+
+def brick_plane_rays(n, rng, m):
+    """Rays along the bricks' planes (multiples of 4), edges and corners: origins on them,
+    directions along axes and diagonals, aimed at brick corners."""
+    lattice = rng.integers(-1, n // 4 + 2, (m, 3)) * 4.0
+    o = lattice + rng.choice([0.0, 0.0, 0.5, 1.0, 2.0, 3.0, 4.0, -1e-9], (m, 3))
+    d = rng.choice([-1.0, 0.0, 1.0, 0.5, -2.0], (m, 3))
+    d[np.all(d == 0, axis=1)] = (1.0, 1.0, 1.0)
+    aim = rng.integers(0, n // 4 + 1, (m, 3)) * 4.0
+    sel = rng.random(m) < 0.4
+    d[sel] = aim[sel] - o[sel]
+    d[np.all(d == 0, axis=1)] = (-1.0, 1.0, 0.0)
+    graze = rng.random(m) < 0.1
+    d[graze] += rng.normal(size=(graze.sum(), 3)) * 1e-12
+    return o, d
+
+
+@pytest.mark.parametrize("n", [8, 32])
+def test_rays_on_brick_planes_edges_and_corners(n):
+    rng = np.random.default_rng(n + 3)
+    # solid bricks, empty bricks and single cells at brick corners
+    cells = np.argwhere(rng.random((n, n, n)) < 0.03)
+    solid = np.argwhere(np.ones((4, 4, 4), bool)) + 4 * rng.integers(0, n // 4, 3)
+    corners = (rng.integers(0, n // 4, (20, 3)) * 4 + rng.choice([0, 3], (20, 3)))
+    grid = grid_with_normals(np.unique(np.vstack([cells, solid, corners]), axis=0), n, seed=n)
+    o, d = brick_plane_rays(n, rng, 6000)
+    for exclusive in (False, True):
+        assert_walks_as_the_tree(grid, o, d, exclusive, None, f"brick planes n={n}")
+        for name in TREES:
+            s = engine.variant(name).build(grid)
+            hits = engine.cast_grid(s, o, d, exclusive=exclusive)
+            assert_hits_equal(s, hits, reference(grid, o, d, exclusive=exclusive), o, d, f"brick planes n={n}")
+
+
+def test_origins_inside_occupied_bricks():
+    n = 16
+    rng = np.random.default_rng(8)
+    cells = np.argwhere(rng.random((n, n, n)) < 0.25)
+    grid = grid_with_normals(cells, n, seed=8)
+    pick = cells[rng.integers(0, len(cells), 3000)].astype(float)
+    o = pick + rng.choice([0.0, 0.5, 1.0, 0.25], (3000, 3))
+    d = rng.normal(size=(3000, 3))
+    d[rng.random((3000, 3)) < 0.3] = 0.0
+    d[np.all(d == 0, axis=1), 1] = 1.0
+    for exclusive in (False, True):
+        assert_walks_as_the_tree(grid, o, d, exclusive, None, f"inside, exclusive={exclusive}")
+
+
+def test_huge_sparse_grid():
+    """4096^3 with voxels at corners and edges of bricks far apart: long walks through big
+    empty nodes into bricks, against the brute force."""
+    n = 4096
+    rng = np.random.default_rng(9)
+    cells = np.vstack([rng.integers(0, n // 4, (300, 3)) * 4 + rng.choice([0, 3], (300, 3)),
+                       [[0, 0, 0], [n - 1, n - 1, n - 1], [2048, 2047, 2048]]])
+    grid = grid_with_normals(np.unique(cells, axis=0), n, seed=9)
+    o = rng.uniform(-10, n + 10, (3000, 3))
+    d = cells[rng.integers(0, len(cells), 3000)] + rng.choice([0.0, 0.5, 1.0], (3000, 3)) - o
+    old = assert_walks_as_the_tree(grid, o, d, what="4096")
+    assert np.isfinite(old.t).mean() > 0.5
+    s = engine.build(grid, "k3tree")
+    assert_hits_equal(s, engine.cast_grid(s, o, d), reference(grid, o, d), o, d, "4096")
