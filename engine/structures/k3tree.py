@@ -86,7 +86,7 @@ def _brick(tw, ts, tb, lw, len_t, g, kbits):
     return word, children, q0
 
 
-@helper
+@inline
 def trace_k3(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmin, tmax, stack):
     """(t, x, y, z, attribute, jumps, face) of the first hit;
     ``data`` = (T words, T super, T block, L words, L super, L block, len(T), kbits, depth)."""

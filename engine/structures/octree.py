@@ -28,7 +28,7 @@ from .bricks import BRICK_SHIFT, occupied_octants, walk_brick
 from .base import NO_TILES, Structure, cast_chunks, keep_entry, register, resume_depth
 
 
-@helper
+@inline
 def trace_octree(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmin, tmax, stack):
     """(t, x, y, z, attribute, jumps, face) of the first hit; ``data`` = (children flattened
     to one dimension, depth, bricks, first node of side 4): node i's child of digit d is
