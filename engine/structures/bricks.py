@@ -1,4 +1,4 @@
-"""Leaf bricks: a tree's nodes of side 4 walked cell by cell from one 64-bit occupancy word.
+"""Leaf bricks: a binary tree's nodes of side 4 walked cell by cell from one 64-bit word.
 
 Near a surface most of a tree walk's jumps are in its last levels: a jump there climbs a
 level or two, descends again (a child pointer or a rank a level) and leaves a node of side
@@ -10,20 +10,20 @@ walk counts them: one for each cell of an occupied octant (side-2 child) entered
 each empty octant entered (the tree leaves it in one jump), none for the other cells of an
 empty octant. So the thesis's jump counts are unchanged.
 
-The word has one of two layouts (``morton``):
-- True (binary trees: the octree, the k^3-tree with k = 2): bit (octant << 3) | cell, the
-  octant digit from (x >> 1, y >> 1, z >> 1) and the cell digit from (x & 1, y & 1, z & 1):
-  byte j is the occupancy of the node's child j, as the trees store their children;
-- False (the k^3-tree with k = 4): bit x * 16 + y * 4 + z, its leaf group as stored.
-In both the digit is (x * k + y) * k + z, as everywhere in the trees. Cost: a cell step is
-the unit step and one shift; entering a node costs what the structure pays to build its
-word (the octree keeps it, 8 bytes a node of side 4; the k^3-tree reads it from its bits).
+The word's bit (octant << 3) | cell has the octant digit from (x >> 1, y >> 1, z >> 1) and
+the cell digit from (x & 1, y & 1, z & 1), digits (x * 2 + y) * 2 + z as in the trees: byte j
+is the occupancy of the node's child j, as the trees store their children. The octree
+keeps each node's word (8 bytes a node of side 4); the k^3-tree (k = 2) reads a child's
+byte from L when the ray enters that child. Cost: a cell step is the unit step and a shift.
+Measured (bunny 512^3, 640x480, one thread, both walks inlined in one process): 2-6 %
+faster casts for the octree and 2-7 % for the k^3-tree; for the k = 4 tree, whose leaf
+groups are already one bit a cell, 1-6 % slower, so it keeps its walk.
 """
 from __future__ import annotations
 
 import numpy as np
 
-from .._numba import inline
+from .._numba import inline, popcount64
 from ..dda import exit_cell, inside
 
 #: log2 of a brick's side, in cells
@@ -31,12 +31,10 @@ BRICK_SHIFT = 2
 
 
 @inline
-def brick_bit(ix, iy, iz, morton):
+def brick_bit(ix, iy, iz):
     """Bit of cell (ix, iy, iz) in its brick's word (see the module docstring)."""
     x = ix & 3; y = iy & 3; z = iz & 3
-    if morton:
-        return ((x & 2) << 4) | ((y & 2) << 3) | ((z & 2) << 2) | ((x & 1) << 2) | ((y & 1) << 1) | (z & 1)
-    return (x << 4) | (y << 2) | z
+    return ((x & 2) << 4) | ((y & 2) << 3) | ((z & 2) << 2) | ((x & 1) << 2) | ((y & 1) << 1) | (z & 1)
 
 
 @inline
@@ -45,41 +43,42 @@ def _octant(ix, iy, iz):
 
 
 @inline
-def occupied_octants(word, morton):
-    """8 bits, bit j set when octant j (side-2 child j) of the brick has an occupied cell.
+def occupied_octants(word):
+    """8 bits, bit j set when byte j of the word (octant j) is not zero.
 
-    Branch-free: the bits of each octant are or-ed into one position, and the eight
-    positions gathered into a byte (for the Morton layout by one multiplication: the
-    products' bits are all distinct, so no carry reaches the byte read).
+    Branch-free: each byte's bits are or-ed into its lowest, and the eight gathered into a
+    byte by one multiplication (the products' bits are all distinct: no carry reaches it).
     """
-    if morton:
-        t = word | (word >> 4)
-        t |= t >> 2
-        t |= t >> 1
-        t &= np.int64(0x0101010101010101)
-        return ((t * np.int64(0x0102040810204080)) >> 56) & 0xFF
-    t = word | (word >> 1)      # z pairs
-    t |= t >> 4                 # y pairs
-    t |= t >> 16                # x pairs: octant (a, b, c) at bit 32a + 8b + 2c
-    return ((t & 1) | ((t >> 1) & 2) | ((t >> 6) & 4) | ((t >> 7) & 8)
-            | ((t >> 28) & 16) | ((t >> 29) & 32) | ((t >> 34) & 64) | ((t >> 35) & 128))
+    t = word | (word >> 4)
+    t |= t >> 2
+    t |= t >> 1
+    t &= np.int64(0x0101010101010101)
+    return ((t * np.int64(0x0102040810204080)) >> 56) & 0xFF
 
 
 @inline
-def walk_brick(word, octants, morton, ox, oy, oz, dx, dy, dz, vx, vy, vz, ix, iy, iz,
-               tbx, tby, tbz, t, face, tmax, n, jumps):
+def walk_brick(word, octants, lbytes, lbyte0, fetched, ox, oy, oz, dx, dy, dz, vx, vy, vz,
+               ix, iy, iz, tbx, tby, tbz, t, face, tmax, n, jumps):
     """Walk the brick holding cell (ix, iy, iz) (the tree walk has counted that cell's jump).
 
+    ``word`` holds the bytes of the octants whose bit is set in ``fetched`` (the octree: all);
+    the byte of an occupied octant not fetched yet (the k^3-tree passes 0 and none) is read
+    when the ray enters it: ``lbytes[lbyte0 + occupied octants before it]``, the way its
+    children lie in L. Gathering all eight on entry took 20 ns a brick, and a ray sees two or
+    three octants of it.
     Returns (state, t, ix, iy, iz, tbx, tby, tbz, face, px, py, pz, bit, jumps): state 1 a
     hit at (ix, iy, iz), brick bit ``bit``; 0 the ray left the brick into cell (ix, iy, iz)
     from (px, py, pz), the last cell in it; -1 the ray is done (t >= tmax or out of the
     grid). O(cells crossed), at most 10.
     """
     px = ix; py = iy; pz = iz
-    bit = brick_bit(ix, iy, iz, morton)
+    oc = _octant(ix, iy, iz)
+    bit = brick_bit(ix, iy, iz)
+    if not (fetched >> oc) & 1 and (octants >> oc) & 1:
+        word |= np.int64(lbytes[lbyte0 + popcount64(octants & ((1 << oc) - 1))]) << (8 * oc)
+        fetched |= 1 << oc
     if (word >> bit) & 1:
         return 1, t, ix, iy, iz, tbx, tby, tbz, face, px, py, pz, bit, jumps
-    oc = _octant(ix, iy, iz)
     while True:
         px = ix; py = iy; pz = iz
         t, ix, iy, iz, tbx, tby, tbz, face = exit_cell(ox, oy, oz, dx, dy, dz, vx, vy, vz,
@@ -91,7 +90,10 @@ def walk_brick(word, octants, morton, ox, oy, oz, dx, dy, dz, vx, vy, vz, ix, iy
         nc = _octant(ix, iy, iz)
         if (octants >> nc) & 1:
             jumps += 1
-            bit = brick_bit(ix, iy, iz, morton)
+            if not (fetched >> nc) & 1:
+                word |= np.int64(lbytes[lbyte0 + popcount64(octants & ((1 << nc) - 1))]) << (8 * nc)
+                fetched |= 1 << nc
+            bit = brick_bit(ix, iy, iz)
             if (word >> bit) & 1:
                 return 1, t, ix, iy, iz, tbx, tby, tbz, face, px, py, pz, bit, jumps
         elif nc != oc:

@@ -13,9 +13,9 @@ over L only serves attribute lookups and is counted in attribute_bytes with the 
 (4 bytes a voxel, ``engine.normals``).
 For k = 4 the grid is padded to the next power of 4 (one level fewer per two, 64 bits a
 group). Traversal: as the octree, with rank1 in place of the child pointer: O(1) per
-step, at most 4 POPCNTs. A node of side 4 is walked cell by cell from its 64 bits as one
-word (``engine.structures.bricks``): for k = 4 its leaf group, for k = 2 its child byte
-in T and its children's bytes in L, gathered once on entry (no extra space).
+step, at most 4 POPCNTs. For k = 2 a node of side 4 is walked cell by cell as a brick
+(``engine.structures.bricks``): its child byte in T says which octants are occupied, and
+each child's byte in L is read when the ray enters that child (no extra space).
 """
 from __future__ import annotations
 
@@ -29,7 +29,7 @@ from ..normals import encode as encode_normals
 from ..dda import entry_face, inside, leave_empty, start_ray
 from ..errors import StructureError
 from ..morton import sorted_levels, tree_depth
-from .bricks import BRICK_SHIFT, occupied_octants, walk_brick
+from .bricks import BRICK_SHIFT, walk_brick
 from .base import NO_TILES, MAX_DEPTH, Structure, cast_chunks, keep_entry, register, resume_depth
 
 
@@ -53,44 +53,22 @@ def _empty_side(words, p, sh, kbits):
 
 
 @inline
-def _brick(tw, ts, tb, lw, len_t, g, kbits):
-    """(word, occupied octants, L bit of the first child group) of the node of side 4 whose
-    group starts at bit g of T|L (``engine.structures.bricks``).
-
-    k = 4: the node is a leaf group, its word as stored. k = 2: its 8 child bits in T (a byte:
-    groups start at multiples of 8) say which children exist; their groups are consecutive
-    bytes of L from the child of the first set bit, rank1(T, g + 1) ... as in any descent;
-    the word puts child j's byte at byte j. O(1): one rank, two word loads, a loop over the
-    children.
+def _brick(tw, ts, tb, len_t, g):
+    """(occupied octants, L bit of the first child group) of the node of side 4 (k = 2) whose
+    group starts at bit g of T (``engine.structures.bricks``): its 8 child bits (a byte:
+    groups start at multiples of 8) are the occupied octants, and their groups are
+    consecutive bytes of L from the child of the first set bit, rank1(T, g + 1) ... as in
+    any descent; the walk reads a child's byte when the ray enters it. O(1): one rank.
     """
-    if kbits == 2:
-        q0 = g - len_t
-        word = lw[np.uint64(q0 >> 6)]
-        return word, occupied_octants(word, False), q0
-    children = (tw[np.uint64(g >> 6)] >> (g & 63)) & 0xFF
-    q0 = (rank1(tw, ts, tb, g) + 1) * 8 - len_t
-    byte = q0 >> 3
-    w = byte >> 3
-    off = (byte & 7) * 8
-    packed = lw[np.uint64(w)]
-    if off:  # the children's bytes straddle two words (the padding word keeps w + 1 in range)
-        packed = ((packed >> off) & ((np.int64(1) << (64 - off)) - 1)) | (lw[np.uint64(w + 1)] << (64 - off))
-    word = np.int64(0)
-    rest = children
-    k = 0
-    while rest:
-        lowest = rest & -rest
-        word |= ((packed >> (8 * k)) & 0xFF) << (8 * (bit_length64(lowest) - 1))
-        k += 1
-        rest ^= lowest
-    return word, children, q0
+    return (tw[np.uint64(g >> 6)] >> (g & 63)) & 0xFF, (rank1(tw, ts, tb, g) + 1) * 8 - len_t
 
 
 @inline
 def trace_k3(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmin, tmax, stack):
     """(t, x, y, z, attribute, jumps, face) of the first hit;
-    ``data`` = (T words, T super, T block, L words, L super, L block, len(T), kbits, depth)."""
-    tw, ts, tb, lw, ls, lb, len_t, kbits, depth = data
+    ``data`` = (T words, T super, T block, L words, L super, L block, len(T), kbits, depth,
+    L as bytes)."""
+    tw, ts, tb, lw, ls, lb, len_t, kbits, depth, lbytes = data
     (ok, t, ix, iy, iz, face, dx, dy, dz, vx, vy, vz, tscale,
      tbx, tby, tbz) = start_ray(ox, oy, oz, dx, dy, dz, n, exclusive, tmin)
     tmax = tmax / tscale
@@ -99,8 +77,9 @@ def trace_k3(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmin, tmax, stack):
         return np.inf, -1, -1, -1, -1, jumps, -1
     group = np.int64(1) << (3 * kbits)
     mask = (1 << kbits) - 1
-    # the depth of the nodes of side 4, walked from their bricks (< 0: a grid of side 2)
-    level4 = depth - (BRICK_SHIFT >> (kbits - 1))
+    # the depth of the nodes of side 4 walked as bricks (k = 2; < 0: none). k = 4 walks its
+    # leaf groups as the other levels: one bit a cell already, the bricks were 4 % slower
+    level4 = depth - BRICK_SHIFT if kbits == 1 else -1
     dep = resume_depth(stack, ix, iy, iz, depth, kbits)
     ex = ix; ey = iy; ez = iz
     px = ix; py = iy; pz = iz
@@ -119,9 +98,11 @@ def trace_k3(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmin, tmax, stack):
         while dep != level4:
             sh = kbits * (depth - dep - 1)
             p = stack[dep] + _digit(ix, iy, iz, sh, kbits, mask)
-            if dep == depth - 1:  # a grid of side 2: its root's children are the voxels
+            if dep == depth - 1:  # the voxels (k = 4, or k = 2 in a grid of side 2)
                 q = p - len_t
                 hit = get_bit(lw, q) == 1
+                if not hit:
+                    side = _empty_side(lw, q, sh, kbits)
                 break
             bit, rank = bit_rank(tw, ts, tb, p)
             if not bit:
@@ -135,16 +116,14 @@ def trace_k3(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmin, tmax, stack):
         if hit:
             break
         if dep == level4:
-            word, octants, q0 = _brick(tw, ts, tb, lw, len_t, stack[dep], kbits)
+            octants, q0 = _brick(tw, ts, tb, len_t, stack[dep])
             state, t, ix, iy, iz, tbx, tby, tbz, face, px, py, pz, bit, jumps = walk_brick(
-                word, octants, kbits == 1, ox, oy, oz, dx, dy, dz, vx, vy, vz,
+                np.int64(0), octants, lbytes, q0 >> 3, 0, ox, oy, oz, dx, dy, dz, vx, vy, vz,
                 ix, iy, iz, tbx, tby, tbz, t, face, tmax, n, jumps)
             if state == 1:
                 hit = True
-                if kbits == 2:
-                    q = q0 + bit
-                else:  # the hit child's group: after those of the node's children before it
-                    q = q0 + 8 * popcount64(octants & ((np.int64(1) << (bit >> 3)) - 1)) + (bit & 7)
+                # the hit child's group: after those of the node's children before it
+                q = q0 + 8 * popcount64(octants & ((np.int64(1) << (bit >> 3)) - 1)) + (bit & 7)
                 break
             if state < 0:
                 break
@@ -256,7 +235,7 @@ class K3Tree(Structure):
 
     def _args(self):
         return (self.T.words_i64, self.T.super, self.T.block, self.L.words_i64, self.L.super,
-                self.L.block, self.T.length, self.kbits, self.depth)
+                self.L.block, self.T.length, self.kbits, self.depth, self.L.words.view(np.uint8))
 
     def _contains(self, coords):
         out = np.zeros(len(coords), dtype=bool)

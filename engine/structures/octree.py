@@ -77,8 +77,8 @@ def trace_octree(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmin, tmax, stack):
         if dep == level4:
             word = bricks[np.uint64(node - brick_base)]
             state, t, ix, iy, iz, tbx, tby, tbz, face, px, py, pz, bit, jumps = walk_brick(
-                word, occupied_octants(word, True), True, ox, oy, oz, dx, dy, dz, vx, vy, vz,
-                ix, iy, iz, tbx, tby, tbz, t, face, tmax, n, jumps)
+                word, occupied_octants(word), bricks, 0, 0xFF, ox, oy, oz, dx, dy, dz,
+                vx, vy, vz, ix, iy, iz, tbx, tby, tbz, t, face, tmax, n, jumps)
             if state == 1:
                 child = children[np.uint64((node << 3) | (bit >> 3))]
                 c = children[np.uint64((np.int64(child) << 3) | (bit & 7))]

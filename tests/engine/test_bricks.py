@@ -1,7 +1,7 @@
 """The trees' leaf bricks (engine/structures/bricks.py) against what they replace.
 
-In a node of side 4 the octree and the k^3-trees step cell by cell through one 64-bit word
-of the node's occupancy. The walk must be the tree walk it replaces: the same t, voxel,
+In a node of side 4 the octree and the k^3-tree (k = 2) step cell by cell through one 64-bit
+word of the node's occupancy (the k = 4 tree keeps its walk, compared here too). The walk must be the tree walk it replaces: the same t, voxel,
 attribute, face and jump count on every ray, bit for bit. The reference is the octree's
 walk before the bricks, kept here verbatim; the words are checked against ``contains``.
 """
@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 import engine
-from engine._numba import bit_length64, helper, kernel
+from engine._numba import bit_length64, helper, kernel, popcount64
 from engine.bitvector import bit_rank
 from engine.dda import entry_face, inside, leave_empty, start_ray
 from engine.structures.base import NO_TILES, cast_chunks, keep_entry, resume_depth
@@ -124,15 +124,14 @@ def assert_walks_as_the_tree(grid, o, d, exclusive=False, tmax=None, what=""):
 # -- the words ----------------------------------------------------------------------------
 
 @kernel
-def _bits_and_octants(words, morton, bits, octants):
+def _bits_and_octants(words, bits, octants):
     for w in range(words.shape[0]):
-        octants[w] = occupied_octants(words[w], morton)
+        octants[w] = occupied_octants(words[w])
     for c in range(64):
-        bits[c] = brick_bit(c >> 4, (c >> 2) & 3, c & 3, morton)
+        bits[c] = brick_bit(c >> 4, (c >> 2) & 3, c & 3)
 
 
-@pytest.mark.parametrize("morton", [True, False])
-def test_brick_bits_and_occupied_octants_against_brute_force(morton):
+def test_brick_bits_and_occupied_octants_against_brute_force():
     rng = np.random.default_rng(2)
     words = rng.integers(-2**63, 2**63, 4000, dtype=np.int64)
     # sparse words (one or two cells), and words with whole octants empty
@@ -142,21 +141,14 @@ def test_brick_bits_and_occupied_octants_against_brute_force(morton):
     words[2500] = -1
     bits = np.empty(64, np.int64)
     octants = np.empty(len(words), np.int64)
-    _bits_and_octants(words, morton, bits, octants)
-    assert sorted(bits) == list(range(64))  # one bit a cell
-    for c in range(64):
+    _bits_and_octants(words, bits, octants)
+    for c in range(64):  # the trees' digit order: octant (x >> 1, y >> 1, z >> 1), then the cell
         x, y, z = c >> 4, (c >> 2) & 3, c & 3
         octant = ((x >> 1) << 2) | ((y >> 1) << 1) | (z >> 1)
-        within = ((x & 1) << 2) | ((y & 1) << 1) | (z & 1)
-        # both layouts are the trees' digit order: Morton bytes, or k = 4's (x * 4 + y) * 4 + z
-        assert bits[c] == (octant * 8 + within if morton else (x * 4 + y) * 4 + z)
+        assert bits[c] == octant * 8 + (((x & 1) << 2) | ((y & 1) << 1) | (z & 1))
     u = words.view(np.uint64)
     for w in range(len(words)):
-        want = 0
-        for c in range(64):
-            if (int(u[w]) >> int(bits[c])) & 1:
-                x, y, z = c >> 4, (c >> 2) & 3, c & 3
-                want |= 1 << (((x >> 1) << 2) | ((y >> 1) << 1) | (z >> 1))
+        want = sum(1 << j for j in range(8) if (int(u[w]) >> (8 * j)) & 0xFF)
         assert octants[w] == want, (w, hex(int(u[w])))
 
 
@@ -172,17 +164,20 @@ def _octree_words(children, depth, bricks, base, corners, out):
 
 
 @kernel
-def _k3_words(tw, ts, tb, lw, len_t, kbits, depth, corners, out, octs):
-    group = np.int64(1) << (3 * kbits)
-    mask = (1 << kbits) - 1
-    level4 = depth - (2 >> (kbits - 1))
+def _k3_words(tw, ts, tb, len_t, depth, lbytes, corners, out, octs):
     for i in range(corners.shape[0]):
         g = np.int64(0)
-        for dep in range(level4):
-            p = g + _digit(corners[i, 0], corners[i, 1], corners[i, 2], kbits * (depth - dep - 1), kbits, mask)
+        for dep in range(depth - 2):
+            p = g + _digit(corners[i, 0], corners[i, 1], corners[i, 2], depth - dep - 1, 1, 1)
             bit, rank = bit_rank(tw, ts, tb, p)
-            g = rank * group
-        out[i], octs[i], _ = _brick(tw, ts, tb, lw, len_t, g, kbits)
+            g = rank * 8
+        octants, q0 = _brick(tw, ts, tb, len_t, g)
+        word = np.int64(0)
+        for j in range(8):  # the bytes the walk reads as the ray enters each octant
+            if (octants >> j) & 1:
+                word |= np.int64(lbytes[(q0 >> 3) + popcount64(octants & ((1 << j) - 1))]) << (8 * j)
+        out[i] = word
+        octs[i] = octants
 
 
 def brick_words(s, corners):
@@ -191,36 +186,32 @@ def brick_words(s, corners):
         _octree_words(s.children, s.depth, s.bricks, s.brick_base, corners, out)
         return out, None
     octs = np.empty(len(corners), np.int64)
-    _k3_words(s.T.words_i64, s.T.super, s.T.block, s.L.words_i64, s.T.length, s.kbits, s.depth, corners, out, octs)
+    _k3_words(s.T.words_i64, s.T.super, s.T.block, s.T.length, s.depth, s.L.words.view(np.uint8),
+              corners, out, octs)
     return out, octs
 
 
 @pytest.mark.parametrize("n, fill", [(4, 0.5), (8, 0.1), (16, 0.02), (32, 0.3), (64, 0.004)])
 def test_each_brick_word_is_its_nodes_cells(n, fill):
     """For every occupied node of side 4, each of its 64 bits says whether its cell is a voxel
-    (k^3-tree with k = 2: a word gathered from T and L, whose children's bytes may straddle
-    two words of L)."""
+    (the k^3-tree: the bytes the walk reads from L, one an occupied octant)."""
     rng = np.random.default_rng(n)
     grid = grid_with_normals(np.argwhere(rng.random((n, n, n)) < fill), n, seed=n)
     occupied = set(map(tuple, grid.coords.tolist()))
     corners = np.unique(grid.coords >> 2, axis=0) << 2
-    for name in TREES:
+    for name in ("octree", "k3tree"):
         s = engine.variant(name).build(grid)
         words, octs = brick_words(s, corners)
-        morton = name != "k3tree-k4"
         u = words.view(np.uint64)
         for i, corner in enumerate(corners.tolist()):
             for c in range(64):
                 x, y, z = c >> 4, (c >> 2) & 3, c & 3
-                if morton:
-                    bit = ((((x >> 1) << 2) | ((y >> 1) << 1) | (z >> 1)) << 3) | ((x & 1) << 2) | ((y & 1) << 1) | (z & 1)
-                else:
-                    bit = (x << 4) | (y << 2) | z
+                bit = ((((x >> 1) << 2) | ((y >> 1) << 1) | (z >> 1)) << 3) | ((x & 1) << 2) | ((y & 1) << 1) | (z & 1)
                 cell = (corner[0] + x, corner[1] + y, corner[2] + z)
                 assert ((int(u[i]) >> bit) & 1) == (cell in occupied), (name, corner, cell)
         if octs is not None:
             want = np.empty(len(words), np.int64)
-            _bits_and_octants(words, morton, np.empty(64, np.int64), want)
+            _bits_and_octants(words, np.empty(64, np.int64), want)
             np.testing.assert_array_equal(octs, want)
 
 
