@@ -13,6 +13,14 @@ is a hit, so a start that lands inside the hit voxel itself still gives the walk
 The pass only saves work: tests compare every ray's t, voxel, attribute and face with and
 without it.
 
+Each ray of a tile then skips on from the tile's start to the first occupied block it
+meets (``skip_empty_blocks``, in the trees' traces: the unit step in block units over one
+bit a block, 256 KiB at 128^3), so it walks the tree only from there; a ray that meets no
+occupied block before its tile's far bound is not walked at all. Measured side by side
+(bunny 512^3, 640x480, the framing camera and 3 thesis poses, one thread): casts 1.05-1.28x
+faster on the octree, 1.01-1.22x on the k^3-tree; least where the tile's bound is already
+tight.
+
 Cost: O(occupied blocks + tiles) a frame; 3 bytes an occupied block a structure (built once,
 O(voxels); the bunny's 55,000 blocks take 166 KB). 128^3 blocks against 64^3: 18 % fewer
 jumps and 7 % faster frames for the bunny at 512 and 1024 (5.5 -> 4.5 jumps a ray over 4
@@ -40,6 +48,7 @@ import numpy as np
 from numba import get_num_threads, prange
 
 from ._numba import inline, kernel, parallel_kernel
+from .dda import PENDING_FACE, boundary_time, cell_exit_time, inside, start_index
 
 TILE = 4           # tile side in pixels (a 2x2 group of tiles is one chunk of 64 rays)
 MAX_BLOCKS = 128   # the coarse grid has at most 128^3 blocks (their coordinates fit a uint8)
@@ -59,26 +68,113 @@ def block_shift(resolution: int, blocks: int = MAX_BLOCKS) -> int:
 
 
 @kernel
-def _mark_blocks(coords, shift, side, bits):
+def _mark_blocks(coords, shift, side, words):
     for i in range(coords.shape[0]):
         b = ((np.int64(coords[i, 0]) >> shift) * side + (coords[i, 1] >> shift)) * side + (coords[i, 2] >> shift)
-        bits[b] = True
+        words[b >> 6] |= np.int64(1) << (b & 63)
 
 
-def occupied_blocks(grid, blocks: int = MAX_BLOCKS) -> tuple[np.ndarray, int]:
-    """(blocks (k, 3) uint8 in block units, shift): the occupied blocks of a grid of at most
-    ``blocks``^3 blocks. O(voxels)."""
+def occupied_blocks(grid, blocks: int = MAX_BLOCKS) -> tuple[np.ndarray, int, np.ndarray]:
+    """(blocks (k, 3) uint8 in block units, shift, occupancy): the occupied blocks of a grid of
+    at most ``blocks``^3 blocks, and one bit a block (bit (x * side + y) * side + z of the
+    int64 words, side = N >> shift) for the rays' skip of empty blocks (``skip_empty_blocks``).
+    O(voxels); 3 bytes an occupied block and side^3 / 8 bytes (256 KiB at 128^3)."""
     assert blocks <= MAX_BLOCKS
     shift = block_shift(grid.resolution, blocks)
     side = max(1, grid.resolution >> shift)
-    bits = np.zeros(side ** 3, dtype=np.bool_)  # 2 MiB at 128^3, only while building
-    _mark_blocks(grid.coords, shift, side, bits)
-    lin = np.flatnonzero(bits)
+    words = np.zeros((side ** 3 + 63) // 64, dtype=np.int64)
+    _mark_blocks(grid.coords, shift, side, words)
+    lin = np.flatnonzero(np.unpackbits(words.view(np.uint8), bitorder="little")[:side ** 3])
     out = np.empty((lin.size, 3), np.uint8)  # block coordinates are < MAX_BLOCKS <= 256
     out[:, 0] = lin // (side * side)
     out[:, 1] = (lin // side) % side
     out[:, 2] = lin % side
-    return out, shift
+    return out, shift, words
+
+
+@inline
+def _block_occupied(words, bx, by, bz, side):
+    b = (bx * side + by) * side + bz
+    return (words[np.uint64(b >> 6)] >> (b & 63)) & 1
+
+
+@inline
+def skip_empty_blocks(words, shift, side, ox, oy, oz, dx, dy, dz, vx, vy, vz, n, t, ix, iy, iz,
+                      tbx, tby, tbz, face, tmax):
+    """Move a ray in cell (ix, iy, iz) at time t on to the first occupied block of the frame's
+    coarse grid (blocks of side 2**shift, one bit each in ``words``; none: no skip).
+
+    The per-ray part of the coarse pass: a tile's start bound is the nearest block of the
+    tile, a ray's the first block it meets. The blocks are walked by the unit step in block
+    units (the crossing formula on block planes, which are cell planes: the same times as
+    the cells' walk), while each block the ray is in is empty; at a tie of two axes, or a
+    block of zero length, the skip stops at that time, so it never passes a block the
+    walk would enter. The cell at the new time is found as ``enter_grid`` finds a late
+    start (the walk from 0 is in it then), its face left to ``entry_face``.
+    Returns (ok, t, ix, iy, iz, tbx, tby, tbz, face); ok False: no occupied block before
+    tmax or the grid's edge, a miss. O(blocks crossed); one bit test when the ray starts in
+    an occupied block.
+    """
+    if words.shape[0] == 0:
+        return True, t, ix, iy, iz, tbx, tby, tbz, face
+    bx = ix >> shift; by = iy >> shift; bz = iz >> shift
+    if _block_occupied(words, bx, by, bz, side):
+        return True, t, ix, iy, iz, tbx, tby, tbz, face
+    start = t
+    size = 1 << shift
+    cx = boundary_time(ox, dx, vx, ix, size)
+    cy = boundary_time(oy, dy, vy, iy, size)
+    cz = boundary_time(oz, dz, vz, iz, size)
+    # an axis with d == 0 never moves (its exit time is inf, never the least)
+    sx = 1 if dx > 0.0 else -1
+    sy = 1 if dy > 0.0 else -1
+    sz = 1 if dz > 0.0 else -1
+    # the exit plane of the next block along each axis, kept as a float (an integer: exact)
+    fx = float((bx + 2) * size if dx > 0.0 else (bx - 1) * size)
+    fy = float((by + 2) * size if dy > 0.0 else (by - 1) * size)
+    fz = float((bz + 2) * size if dz > 0.0 else (bz - 1) * size)
+    gx = float(sx * size); gy = float(sy * size); gz = float(sz * size)
+    while True:
+        if cx < cy and cx < cz:
+            tn = (fx - ox) * vx
+            if tn <= cx:  # the next block has zero length: the walk takes it from cx
+                t = cx
+                break
+            t = cx; cx = tn; fx += gx; bx += sx
+            if bx < 0 or bx >= side or t >= tmax:
+                return False, t, ix, iy, iz, tbx, tby, tbz, face
+        elif cy < cx and cy < cz:
+            tn = (fy - oy) * vy
+            if tn <= cy:
+                t = cy
+                break
+            t = cy; cy = tn; fy += gy; by += sy
+            if by < 0 or by >= side or t >= tmax:
+                return False, t, ix, iy, iz, tbx, tby, tbz, face
+        elif cz < cx and cz < cy:
+            tn = (fz - oz) * vz
+            if tn <= cz:
+                t = cz
+                break
+            t = cz; cz = tn; fz += gz; bz += sz
+            if bz < 0 or bz >= side or t >= tmax:
+                return False, t, ix, iy, iz, tbx, tby, tbz, face
+        else:  # two or three axes leave the block at once: the walk takes the tie from there
+            t = min(cx, cy, cz)
+            break
+        if _block_occupied(words, bx, by, bz, side):
+            break
+    if t >= tmax:
+        return False, t, ix, iy, iz, tbx, tby, tbz, face
+    if t == start:  # no time skipped: the ray goes on from its own cell (say, a grid entry)
+        return True, t, ix, iy, iz, tbx, tby, tbz, face
+    ix = start_index(ox, dx, vx, t, n, True)
+    iy = start_index(oy, dy, vy, t, n, True)
+    iz = start_index(oz, dz, vz, t, n, True)
+    if not inside(ix, iy, iz, n):
+        return False, t, ix, iy, iz, tbx, tby, tbz, face
+    return (True, t, ix, iy, iz, cell_exit_time(ox, dx, vx, ix), cell_exit_time(oy, dy, vy, iy),
+            cell_exit_time(oz, dz, vz, iz), PENDING_FACE - 1)
 
 
 @inline
@@ -234,9 +330,10 @@ def _build_tile_order(w: int, h: int):
 
 
 def camera_tiles(structure, cam, eye_grid: np.ndarray, voxel_size: float, samples: int = 1):
-    """(order, bounds, tmin, tfar) of ``cast_chunks`` for the camera's primary rays, t in world
-    units: a hit lies in a block, so between its nearest point and its farthest corner. None
-    when the frame is too small for the pass to pay (see ``BLOCK_GRIDS``).
+    """(order, bounds, tmin, tfar, occupancy, shift, side) of ``cast_chunks`` for the camera's
+    primary rays, t in world units: a hit lies in a block, so between its nearest point and
+    its farthest corner; the blocks' bits for the rays' skip. None when the frame is too
+    small for the pass to pay (see ``BLOCK_GRIDS``).
 
     With ``samples`` > 1 the rays are that many frames one after the other (sub-pixel
     positions less than half a pixel off the centres, inside the one-pixel margin): each
@@ -245,7 +342,7 @@ def camera_tiles(structure, cam, eye_grid: np.ndarray, voxel_size: float, sample
     
     w, h = cam.width, cam.height
     for side in BLOCK_GRIDS:
-        blocks, shift = structure.coarse_blocks(side)
+        blocks, shift, occupancy = structure.coarse_blocks(side)
         if len(blocks) * PIXELS_PER_BLOCK <= w * h:
             break
     else:
@@ -275,4 +372,4 @@ def camera_tiles(structure, cam, eye_grid: np.ndarray, voxel_size: float, sample
                                  [[frame * samples]]], axis=None)
         tmin = np.tile(tmin, samples)
         tfar = np.tile(tfar, samples)
-    return order, bounds, tmin, tfar
+    return order, bounds, tmin, tfar, occupancy, shift, max(1, structure.resolution >> shift)

@@ -264,7 +264,8 @@ def _entry_axis(o, d, inv, n):
 
 
 @inline
-def _start_index(o, d, inv, t, n, inclusive):
+def start_index(o, d, inv, t, n, inclusive):
+    """Cell index on one axis at time t of a walk started there (``enter_grid``)."""
     if d == 0.0:
         return int(math.floor(o))
     g = max(-1.0, min(float(n), math.floor(o + t * d)))
@@ -296,9 +297,9 @@ def enter_grid(ox, oy, oz, dx, dy, dz, vx, vy, vz, n, exclusive, tmin):
     at_t = inclusive
     if exclusive and t == 0.0:
         inclusive = False
-    ix = _start_index(ox, dx, vx, t, n, inclusive)
-    iy = _start_index(oy, dy, vy, t, n, inclusive)
-    iz = _start_index(oz, dz, vz, t, n, inclusive)
+    ix = start_index(ox, dx, vx, t, n, inclusive)
+    iy = start_index(oy, dy, vy, t, n, inclusive)
+    iz = start_index(oz, dz, vz, t, n, inclusive)
     if ix < 0 or ix >= n or iy < 0 or iy >= n or iz < 0 or iz >= n:
         return False, INF, -1, -1, -1, -1
     face = -1  # inside from the start, or started late (inside the grid by then)

@@ -44,8 +44,10 @@ def new_stack():
     return stack
 
 
-#: no tile order: rays in chunks of CHUNK in their own order, each from t = 0
-NO_TILES = (np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0, np.float64), np.zeros(0, np.float64))
+#: no tile order: rays in chunks of CHUNK in their own order, each from t = 0, no skip of
+#: empty blocks (an empty occupancy)
+NO_TILES = (np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0, np.float64), np.zeros(0, np.float64),
+            np.zeros(0, np.int64), 0, 0)
 
 
 @inline_loop
@@ -59,18 +61,21 @@ def cast_chunks(trace, data, uses_stack, n, org, dirs, exclusive, tmax, tiles,
     scalars only (cacheable), while the loop is written once. ``org`` may be one (1, 3)
     origin shared by all rays (a camera's), ``tmax`` one value or one per ray.
 
-    ``tiles`` = (order, bounds, tmin, tfar) from a frame's coarse pass (``engine.coarse``):
-    tile c is the rays order[bounds[c]:bounds[c+1]], none of which can hit anything before
-    tmin[c] (inf: the whole tile misses, nothing is traced) nor after tfar[c] (so a ray
-    stops there); GROUP consecutive tiles make one chunk (one stack). A ray started
-    late whose very first cell is a hit is traced again from 0, so a start that was not
-    conservative enough could never change an answer. ``NO_TILES``: CHUNK rays a chunk in
+    ``tiles`` = (order, bounds, tmin, tfar, occupancy, shift, side) from a frame's coarse
+    pass (``engine.coarse``): tile c is the rays order[bounds[c]:bounds[c+1]], none of
+    which can hit anything before tmin[c] (inf: the whole tile misses, nothing is traced)
+    nor after tfar[c] (so a ray stops there); GROUP consecutive tiles make one chunk (one
+    stack). The last three are the coarse grid's blocks, one bit each, which the trees'
+    traces use to skip each ray on to its first occupied block (``skip_empty_blocks``). A
+    ray started late whose very first cell is a hit, with its entry face unknown (-1), is
+    traced again from 0, so a start that was not conservative enough could never change an
+    answer. ``NO_TILES``: CHUNK rays a chunk in
     their own order, from t = 0. A hit whose time overflows to inf (a tiny direction from
     far away) is written as the miss it looks like.
     """
     per_ray = tmax.shape[0] > 1
     shared_origin = org.shape[0] == 1
-    order, bounds, chunk_tmin, chunk_tfar = tiles
+    order, bounds, chunk_tmin, chunk_tfar = tiles[0], tiles[1], tiles[2], tiles[3]
     tiled = bounds.shape[0] > 0
     m = dirs.shape[0]
     ntiles = bounds.shape[0] - 1
@@ -98,7 +103,7 @@ def cast_chunks(trace, data, uses_stack, n, org, dirs, exclusive, tmax, tiles,
                 while True:  # one call site: the trace is inlined, a second would double its code
                     t, x, y, z, a, j, f = trace(data, n, org[q, 0], org[q, 1], org[q, 2],
                                                 dirs[r, 0], dirs[r, 1], dirs[r, 2], exclusive, start, tm, stack)
-                    if not (start > 0.0 and j == 1 and t < np.inf):
+                    if not (start > 0.0 and f == -1 and t < np.inf):
                         break
                     start = 0.0  # started late in the very voxel it hits: trace it again from 0
                 if t == np.inf:  # a hit too far for a double (tiny direction, far origin) is a miss
@@ -208,9 +213,10 @@ class Structure(ABC):
         return len(self.grid)
 
     def coarse_blocks(self, side: int = 128):
-        """(occupied blocks of a grid of at most side^3 blocks, log2 of their side): what a
-        frame's coarse pass projects (``engine.coarse``). Built on first use of each side,
-        O(voxels); 3 bytes a block."""
+        """(occupied blocks of a grid of at most side^3 blocks, log2 of their side, one bit a
+        block): what a frame's coarse pass projects and the rays skip through
+        (``engine.coarse``). Built on first use of each side, O(voxels); 3 bytes an occupied
+        block and one bit a block (256 KiB at 128^3)."""
         built = self.__dict__.setdefault("_coarse", {})
         if side not in built:
             built[side] = occupied_blocks(self.grid, side)
@@ -220,7 +226,7 @@ class Structure(ABC):
     def nbytes(self) -> int:
         """Bytes of the structure's own arrays (memory + attributes + the coarse pass's
         blocks once built), not the grid it keeps."""
-        coarse = sum(blocks.nbytes for blocks, _ in self.__dict__.get("_coarse", {}).values())
+        coarse = sum(blocks.nbytes + bits.nbytes for blocks, _, bits in self.__dict__.get("_coarse", {}).values())
         return int(self._memory_bytes() + self._attribute_bytes() + coarse)
 
     def contains(self, coords) -> np.ndarray:

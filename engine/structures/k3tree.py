@@ -26,6 +26,7 @@ from .._numba import bit_length64, helper, inline, kernel, parallel_kernel, popc
 from ..bitvector import BitVector, bit_rank, get_bit, rank1
 from ..bitvector import sizes as bitvector_sizes
 from ..normals import encode as encode_normals
+from ..coarse import skip_empty_blocks
 from ..dda import entry_face, inside, leave_empty, start_ray
 from ..errors import StructureError
 from ..morton import sorted_levels, tree_depth
@@ -67,13 +68,17 @@ def _brick(tw, ts, tb, len_t, g):
 def trace_k3(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmin, tmax, stack):
     """(t, x, y, z, attribute, jumps, face) of the first hit;
     ``data`` = (T words, T super, T block, L words, L super, L block, len(T), kbits, depth,
-    L as bytes)."""
-    tw, ts, tb, lw, ls, lb, len_t, kbits, depth, lbytes = data
+    L as bytes, the frame's coarse occupancy, its shift and side)."""
+    tw, ts, tb, lw, ls, lb, len_t, kbits, depth, lbytes, occupancy, shift, side = data
     (ok, t, ix, iy, iz, face, dx, dy, dz, vx, vy, vz, tscale,
      tbx, tby, tbz) = start_ray(ox, oy, oz, dx, dy, dz, n, exclusive, tmin)
     tmax = tmax / tscale
     jumps = 0
     if not ok or t >= tmax:
+        return np.inf, -1, -1, -1, -1, jumps, -1
+    ok, t, ix, iy, iz, tbx, tby, tbz, face = skip_empty_blocks(occupancy, shift, side, ox, oy, oz, dx, dy, dz,
+                                                              vx, vy, vz, n, t, ix, iy, iz, tbx, tby, tbz, face, tmax)
+    if not ok:
         return np.inf, -1, -1, -1, -1, jumps, -1
     group = np.int64(1) << (3 * kbits)
     mask = (1 << kbits) - 1
@@ -244,5 +249,5 @@ class K3Tree(Structure):
         return out
 
     def trace(self, org, dirs, exclusive, tmax, hits, tiles=NO_TILES):
-        _cast_k3(self._args(), self.resolution, org, dirs, exclusive, tmax, tiles,
+        _cast_k3(self._args() + tiles[4:], self.resolution, org, dirs, exclusive, tmax, tiles,
                  hits.t, hits.voxel, hits.jumps, hits.attribute, hits.face)

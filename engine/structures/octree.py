@@ -22,6 +22,7 @@ from numba import prange
 
 from .._numba import bit_length64, helper, inline, kernel, parallel_kernel
 from ..normals import encode as encode_normals
+from ..coarse import skip_empty_blocks
 from ..dda import entry_face, inside, leave_empty, start_ray
 from ..morton import sorted_levels, tree_depth
 from .bricks import BRICK_SHIFT, occupied_octants, walk_brick
@@ -31,15 +32,20 @@ from .base import NO_TILES, Structure, cast_chunks, keep_entry, register, resume
 @inline
 def trace_octree(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmin, tmax, stack):
     """(t, x, y, z, attribute, jumps, face) of the first hit; ``data`` = (children flattened
-    to one dimension, depth, bricks, first node of side 4): node i's child of digit d is
-    entry 8 i + d, read with an unsigned index (no negative-index wraparound test on the
-    hot path); node i of side 4 is walked from its brick ``bricks[i - first]``."""
-    children, depth, bricks, brick_base = data
+    to one dimension, depth, bricks, first node of side 4, the frame's coarse occupancy,
+    its shift and side): node i's child of digit d is entry 8 i + d, read with an unsigned
+    index (no negative-index wraparound test on the hot path); node i of side 4 is walked
+    from its brick ``bricks[i - first]``."""
+    children, depth, bricks, brick_base, occupancy, shift, side = data
     (ok, t, ix, iy, iz, face, dx, dy, dz, vx, vy, vz, tscale,
      tbx, tby, tbz) = start_ray(ox, oy, oz, dx, dy, dz, n, exclusive, tmin)
     tmax = tmax / tscale
     jumps = 0
     if not ok or t >= tmax:
+        return np.inf, -1, -1, -1, -1, jumps, -1
+    ok, t, ix, iy, iz, tbx, tby, tbz, face = skip_empty_blocks(occupancy, shift, side, ox, oy, oz, dx, dy, dz,
+                                                              vx, vy, vz, n, t, ix, iy, iz, tbx, tby, tbz, face, tmax)
+    if not ok:
         return np.inf, -1, -1, -1, -1, jumps, -1
     dep = resume_depth(stack, ix, iy, iz, depth, 1)
     level4 = depth - BRICK_SHIFT  # the depth of the nodes of side 4 (< 0: none)
@@ -195,5 +201,5 @@ class Octree(Structure):
         return out
 
     def trace(self, org, dirs, exclusive, tmax, hits, tiles=NO_TILES):
-        _cast_octree((self.children.reshape(-1), self.depth, self.bricks, self.brick_base), self.resolution, org, dirs, exclusive, tmax, tiles,
+        _cast_octree((self.children.reshape(-1), self.depth, self.bricks, self.brick_base) + tiles[4:], self.resolution, org, dirs, exclusive, tmax, tiles,
                      hits.t, hits.voxel, hits.jumps, hits.attribute, hits.face)

@@ -1,0 +1,136 @@
+"""The rays' skip of empty blocks (``engine.coarse.skip_empty_blocks``) against the plain walk.
+
+With a frame's coarse pass each tree moves a ray on to the first occupied block of the
+coarse grid before it walks. Here the skip runs on rays made to hit its special cases
+(origins on block planes, along axes, through block edges and corners, grazing, from far
+away, tmax on a block plane) for blocks of side 1 to 32, with tiles starting at 0 and at
+conservative late starts: every ray's t, voxel, attribute and face must be the plain walk's
+and the brute force's.
+"""
+import numpy as np
+import pytest
+
+import engine
+from engine.cast import cast_grid_rays
+from engine.coarse import occupied_blocks
+from hitcheck import assert_hits_equal, awkward_rays, grid_with_normals, plane_times, reference
+
+FIELDS = ("t", "voxel", "attribute", "face")
+TREES = ("octree", "k3tree", "k3tree-k4")
+
+
+def skip_tiles(grid, blocks, m, tmin, tile=16):
+    """Tiles of ``tile`` consecutive rays starting at ``tmin`` (one per tile), stopping at
+    inf, with the coarse occupancy of at most ``blocks``^3 blocks."""
+    _, shift, words = occupied_blocks(grid, blocks)
+    bounds = np.append(np.arange(0, m, tile), m).astype(np.int64)
+    far = np.full(len(bounds) - 1, np.inf)
+    return (np.arange(m, dtype=np.int64), bounds, np.ascontiguousarray(tmin, dtype=np.float64), far,
+            words, shift, max(1, grid.resolution >> shift))
+
+
+def late_starts(plain, m, tile=16):
+    """Per tile a start no ray of it can hit before: just under its nearest hit (0 when a ray
+    of the tile starts inside a voxel or hits at 0)."""
+    t = np.where(np.isfinite(plain.t), plain.t, np.inf)
+    starts = np.array([t[i:i + tile].min() for i in range(0, m, tile)])
+    return np.where(np.isfinite(starts), np.maximum(starts * (1 - 1e-9) - 1e-9, 0.0), 0.0)
+
+
+def assert_skip_changes_no_hit(grid, o, d, tmax=None, what=""):
+    m = len(d)
+    o = np.ascontiguousarray(np.broadcast_to(o, d.shape), dtype=np.float64)
+    tm = None if tmax is None else np.asarray(tmax, dtype=np.float64)
+    for name in TREES:
+        s = engine.variant(name).build(grid)
+        plain = cast_grid_rays(s, o, d, tmax=tm)
+        for blocks in (128, 16, 4, 2):
+            for tmin in (np.zeros((m + 15) // 16), late_starts(plain, m)):
+                skip = cast_grid_rays(s, o, d, tmax=tm, tiles=skip_tiles(grid, blocks, m, tmin))
+                for f in FIELDS:
+                    a, b = getattr(skip, f), getattr(plain, f)
+                    same = (a == b) if a.ndim == 1 else (a == b).all(axis=1)
+                    bad = np.flatnonzero(~same)
+                    assert not len(bad), (f"{what} {name} blocks={blocks}: {f} differs on {len(bad)} rays, first "
+                                          f"o={o[bad[0]].tolist()} d={d[bad[0]].tolist()}: {a[bad[0]]} vs {b[bad[0]]}")
+    return plain
+
+
+def block_plane_rays(n, size, rng, m):
+    """Origins on the planes, edges and corners of blocks of this side; directions along the
+    axes, diagonal, aimed at block corners, grazing."""
+    lattice = rng.integers(-1, n // size + 2, (m, 3)) * float(size)
+    o = lattice + rng.choice([0.0, 0.0, 0.5, 1.0, size / 2, -1e-9, 1e-9], (m, 3))
+    d = rng.choice([-1.0, 0.0, 1.0, 0.5, -2.0], (m, 3))
+    d[np.all(d == 0, axis=1)] = (1.0, 1.0, 1.0)
+    aim = rng.integers(0, n // size + 1, (m, 3)) * float(size)
+    sel = rng.random(m) < 0.5
+    d[sel] = aim[sel] - o[sel]
+    d[np.all(d == 0, axis=1)] = (-1.0, 1.0, 0.0)
+    graze = rng.random(m) < 0.15
+    d[graze] += rng.normal(size=(graze.sum(), 3)) * 1e-12
+    return o, d
+
+
+@pytest.mark.parametrize("n, fill", [(1, 0.5), (4, 0.1), (16, 0.004), (32, 0.02), (64, 0.001)])
+def test_skip_on_awkward_rays(n, fill):
+    rng = np.random.default_rng(300 + n)
+    grid = grid_with_normals(np.argwhere(rng.random((n, n, n)) < fill), n, seed=n)
+    o, d = awkward_rays(n, rng, 3000)
+    assert_skip_changes_no_hit(grid, o, d, what=f"n={n}")
+    assert_skip_changes_no_hit(grid, o, d, plane_times(o, d, n, rng), what=f"n={n} tmax on planes")
+
+
+@pytest.mark.parametrize("size", [2, 8])
+def test_skip_along_block_planes_edges_and_corners(size):
+    n = 32
+    rng = np.random.default_rng(size)
+    # voxels at block corners and edges, a solid block, loose cells
+    corners = rng.integers(0, n // size, (40, 3)) * size + rng.choice([0, size - 1], (40, 3))
+    solid = np.argwhere(np.ones((size, size, size), bool)) + size * rng.integers(0, n // size, 3)
+    cells = np.argwhere(rng.random((n, n, n)) < 0.002)
+    grid = grid_with_normals(np.unique(np.vstack([corners, solid, cells]), axis=0), n, seed=size)
+    o, d = block_plane_rays(n, size, rng, 4000)
+    assert_skip_changes_no_hit(grid, o, d, what=f"block planes {size}")
+    s = engine.build(grid, "octree")
+    assert_hits_equal(s, cast_grid_rays(s, o, d), reference(grid, o, d), o, d, "plain walk")
+    # a tmax exactly on a block plane crossing
+    tmax = plane_times(o, d, n, rng)
+    assert_skip_changes_no_hit(grid, o, d, tmax, what=f"block planes {size}, tmax")
+
+
+def test_skip_through_a_4096_grid():
+    """Blocks of side 32 (128^3 of them), voxels on block corners far apart; rays from outside
+    and inside the grid, and from so far that crossing times round together."""
+    n = 4096
+    rng = np.random.default_rng(41)
+    cells = np.unique(np.vstack([rng.integers(0, n // 32, (200, 3)) * 32 + rng.choice([0, 31], (200, 3)),
+                                 [[0, 0, 0], [n - 1, n - 1, n - 1]]]), axis=0)
+    grid = grid_with_normals(cells, n, seed=41)
+    o = rng.uniform(-20, n + 20, (3000, 3))
+    target = cells[rng.integers(0, len(cells), 3000)] + rng.choice([0.0, 0.5, 1.0], (3000, 3))
+    d = target - o
+    far = rng.random(3000) < 0.1
+    o[far] = target[far] - d[far] * 1e12
+    assert_skip_changes_no_hit(grid, o, d, what="4096")
+    s = engine.build(grid, "octree")
+    plain = cast_grid_rays(s, o, d)
+    assert np.isfinite(plain.t).mean() > 0.5
+    assert_hits_equal(s, plain, reference(grid, o, d), o, d, "4096 plain walk")
+
+
+def test_skip_saves_jumps_and_culls_misses():
+    """The skip does what it is for: rays through empty blocks take fewer jumps, and a ray
+    that meets no occupied block is not walked at all."""
+    n = 64
+    grid = grid_with_normals(np.argwhere(np.ones((4, 4, 4), bool)) + 40, n, seed=2)
+    rng = np.random.default_rng(2)
+    o = np.tile([[-5.0, 42.0, 42.0]], (512, 1))
+    d = np.column_stack([np.ones(512), rng.uniform(-0.6, 0.6, (512, 2))])
+    s = engine.build(grid, "octree")
+    plain = cast_grid_rays(s, o, d)
+    skip = cast_grid_rays(s, o, d, tiles=skip_tiles(grid, 16, 512, np.zeros(32)))
+    hit = np.isfinite(plain.t)
+    assert hit.any() and (~hit).any()
+    assert (skip.jumps[~hit] == 0).all() and (plain.jumps[~hit] > 0).all()
+    assert skip.jumps[hit].sum() < plain.jumps[hit].sum()
