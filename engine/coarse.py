@@ -14,29 +14,15 @@ The pass only saves work: tests compare every ray's t, voxel, attribute and face
 without it.
 
 Each ray of a tile then skips on from the tile's start to the first occupied block it
-meets (``skip_empty_blocks``, in the trees' traces: the unit step in block units over one
-bit a block, 256 KiB at 128^3), so it walks the tree only from there; a ray that meets no
-occupied block before its tile's far bound is not walked at all. Measured side by side
-(bunny 512^3, 640x480, the framing camera and 3 thesis poses, one thread): casts 1.05-1.28x
-faster on the octree, 1.01-1.22x on the k^3-tree; least where the tile's bound is already
-tight.
-
-Cost: O(occupied blocks + tiles) a frame; 3 bytes an occupied block a structure (built once,
-O(voxels); the bunny's 55,000 blocks take 166 KB). 128^3 blocks against 64^3: 18 % fewer
-jumps and 7 % faster frames for the bunny at 512 and 1024 (5.5 -> 4.5 jumps a ray over 4
-poses). Tiles are 4x4 pixels (against 8x8: 7 % fewer jumps a ray, 10-15 % faster casts on
-the thesis's bunny poses), listed in 2x2 groups that make one 8x8-pixel chunk of the
-parallel loop, so the path resume between neighbouring rays and the caches work across a
-chunk while each tile keeps its own bounds. The blocks are projected in parallel (a part
-of them a thread, each into its own row of bounds, reduced after).
-
-Measured and dropped (bunny 512^3, 640x480, one thread): per-ray starts from the same
-blocks, either from a list of each tile's candidate blocks (a slab test a candidate: 20-116
-candidates a tile, slower overall) or from a per-pixel pass (one slab test a (block, pixel)
-pair of the projected boxes: 20 % fewer jumps, no faster casts, 2-3 ms more a frame). An
-oracle that starts every ray at the entry of its own hit's block would make casts 2-2.7x
-faster: the bound that matters is where the ray meets the block it hits, not the first
-occupied block on its way.
+meets (``skip_empty_blocks``, in the trees' traces), so it walks the tree only from there,
+and a ray that meets no occupied block before its tile's far bound is not walked at all.
+It skips through a two-level grid of bits (``skip_map``): 64^3 top blocks, and for each
+occupied one a word of its 4^3 sub-blocks (side 2 at 512^3, 4 at 1024^3; the bunny's map
+takes 176 KB at either). Measured side by side (bunny, 640x480, the framing camera and 3
+thesis poses, one thread): against no skip, casts 1.05-1.28x faster on the octree and
+1.01-1.22x on the k^3-tree at 512^3; the two levels against one bit a block of side 4
+(128^3 blocks, 256 KiB): 1.00-1.08x (octree) and 1.03-1.15x (k^3-tree) at 512^3,
+1.04-1.12x and 1.06-1.18x at 1024^3.
 """
 from __future__ import annotations
 
@@ -47,7 +33,7 @@ import numpy as np
 
 from numba import get_num_threads, prange
 
-from ._numba import inline, kernel, parallel_kernel
+from ._numba import inline, kernel, parallel_kernel, popcount64
 from .dda import PENDING_FACE, boundary_time, cell_exit_time, inside, start_index
 
 TILE = 4           # tile side in pixels (a 2x2 group of tiles is one chunk of 64 rays)
@@ -68,102 +54,230 @@ def block_shift(resolution: int, blocks: int = MAX_BLOCKS) -> int:
 
 
 @kernel
-def _mark_blocks(coords, shift, side, words):
+def _mark_blocks(coords, shift, side, bits):
     for i in range(coords.shape[0]):
         b = ((np.int64(coords[i, 0]) >> shift) * side + (coords[i, 1] >> shift)) * side + (coords[i, 2] >> shift)
-        words[b >> 6] |= np.int64(1) << (b & 63)
+        bits[b] = True
 
 
-def occupied_blocks(grid, blocks: int = MAX_BLOCKS) -> tuple[np.ndarray, int, np.ndarray]:
-    """(blocks (k, 3) uint8 in block units, shift, occupancy): the occupied blocks of a grid of
-    at most ``blocks``^3 blocks, and one bit a block (bit (x * side + y) * side + z of the
-    int64 words, side = N >> shift) for the rays' skip of empty blocks (``skip_empty_blocks``).
-    O(voxels); 3 bytes an occupied block and side^3 / 8 bytes (256 KiB at 128^3)."""
+def occupied_blocks(grid, blocks: int = MAX_BLOCKS) -> tuple[np.ndarray, int]:
+    """(blocks (k, 3) uint8 in block units, shift): the occupied blocks of a grid of at most
+    ``blocks``^3 blocks. O(voxels)."""
     assert blocks <= MAX_BLOCKS
     shift = block_shift(grid.resolution, blocks)
     side = max(1, grid.resolution >> shift)
-    words = np.zeros((side ** 3 + 63) // 64, dtype=np.int64)
-    _mark_blocks(grid.coords, shift, side, words)
-    lin = np.flatnonzero(np.unpackbits(words.view(np.uint8), bitorder="little")[:side ** 3])
+    bits = np.zeros(side ** 3, dtype=np.bool_)  # 2 MiB at 128^3, only while building
+    _mark_blocks(grid.coords, shift, side, bits)
+    lin = np.flatnonzero(bits)
     out = np.empty((lin.size, 3), np.uint8)  # block coordinates are < MAX_BLOCKS <= 256
     out[:, 0] = lin // (side * side)
     out[:, 1] = (lin // side) % side
     out[:, 2] = lin % side
-    return out, shift, words
+    return out, shift
+
+
+# -- the rays' skip of empty blocks ------------------------------------------------------
+
+#: the skip's top grid has at most this many blocks a side (one bit each: 32 KiB)
+SKIP_TOP = 64
+
+
+@kernel
+def _mark_sub_blocks(coords, top_shift, top_side, top_bits, sub):
+    """top_bits[top block] = occupied; sub[top block] |= the bit of the occupied sub-block."""
+    sub_shift = top_shift - 2
+    for i in range(coords.shape[0]):
+        x = np.int64(coords[i, 0]); y = np.int64(coords[i, 1]); z = np.int64(coords[i, 2])
+        b = ((x >> top_shift) * top_side + (y >> top_shift)) * top_side + (z >> top_shift)
+        top_bits[b] = True
+        digit = (((x >> sub_shift) & 3) << 4) | (((y >> sub_shift) & 3) << 2) | ((z >> sub_shift) & 3)
+        sub[b] |= np.int64(1) << digit
+
+
+def skip_map(grid, top: int = SKIP_TOP):
+    """(top words, top rank, sub words, top shift, top side): the occupancy the rays skip
+    through (``skip_empty_blocks``), a two-level grid of bits.
+
+    Top blocks of side T = 2**shift >= 4 (at most ``top``^3 of them: T = N / 64 from 256^3
+    up), one bit each (bit (x * side + y) * side + z of the int64 top words); each occupied
+    top block has one word of its 4^3 sub-blocks of side T / 4, bit (x * 4 + y) * 4 + z,
+    stored in the order of the top blocks and found by rank (``top rank``: the ones before
+    each top word). So the skip resolves blocks of side 2 at 512^3 and 4 at 1024^3 in
+    about 8 bytes an occupied top block (bunny 512^3: 220 KB), where one bit a block of
+    side 2 would take 2 MiB. O(voxels) to build.
+    """
+    n = grid.resolution
+    top_shift = max(2, (n - 1).bit_length() - (int(top).bit_length() - 1))
+    side = max(1, n >> top_shift)
+    bits = np.zeros(side ** 3, dtype=np.bool_)
+    sub = np.zeros(side ** 3, dtype=np.int64)
+    _mark_sub_blocks(grid.coords, top_shift, side, bits, sub)
+    words = np.packbits(bits, bitorder="little")
+    words = np.concatenate([words, np.zeros((-len(words)) % 8 + 8, np.uint8)]).view(np.int64)
+    counts = np.bitwise_count(words.view(np.uint64)).astype(np.int64)
+    rank = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.int64)
+    return words, rank, np.ascontiguousarray(sub[bits]), top_shift, side
 
 
 @inline
-def _block_occupied(words, bx, by, bz, side):
-    b = (bx * side + by) * side + bz
-    return (words[np.uint64(b >> 6)] >> (b & 63)) & 1
+def _top_rank(words, rank, b):
+    """(occupied, index among the occupied top blocks) of top block b."""
+    w = np.uint64(b >> 6)
+    word = words[w]
+    off = b & 63
+    return (word >> off) & 1, rank[w] + popcount64(word & ((np.int64(1) << off) - 1))
 
 
 @inline
-def skip_empty_blocks(words, shift, side, ox, oy, oz, dx, dy, dz, vx, vy, vz, n, t, ix, iy, iz,
-                      tbx, tby, tbz, face, tmax):
-    """Move a ray in cell (ix, iy, iz) at time t on to the first occupied block of the frame's
-    coarse grid (blocks of side 2**shift, one bit each in ``words``; none: no skip).
+def _sub_at(o, d, inv, t, n, sub_shift, u):
+    """Sub-block on this axis of the cell the walk is in at time t (``enter_grid``'s late start)."""
+    if d == 0.0:
+        return u
+    return start_index(o, d, inv, t, n, True) >> sub_shift
+
+
+@inline
+def _next_plane(d, u, size):
+    """The exit plane of the block after block u (of this side) along the axis, as a float."""
+    return float((u + 2) * size) if d > 0.0 else float((u - 1) * size)
+
+
+@inline
+def skip_empty_blocks(words, rank, sub, top_shift, side, ox, oy, oz, dx, dy, dz, vx, vy, vz, n, t,
+                      ix, iy, iz, tbx, tby, tbz, face, tmax):
+    """Move a ray in cell (ix, iy, iz) at time t on to the first occupied block of the skip map
+    (``skip_map``; an empty map: no skip).
 
     The per-ray part of the coarse pass: a tile's start bound is the nearest block of the
-    tile, a ray's the first block it meets. The blocks are walked by the unit step in block
-    units (the crossing formula on block planes, which are cell planes: the same times as
-    the cells' walk), while each block the ray is in is empty; at a tie of two axes, or a
-    block of zero length, the skip stops at that time, so it never passes a block the
-    walk would enter. The cell at the new time is found as ``enter_grid`` finds a late
-    start (the walk from 0 is in it then), its face left to ``entry_face``.
-    Returns (ok, t, ix, iy, iz, tbx, tby, tbz, face); ok False: no occupied block before
-    tmax or the grid's edge, a miss. O(blocks crossed); one bit test when the ray starts in
-    an occupied block.
+    tile, a ray's the first block it meets. Blocks are left by the unit step in block units
+    (the crossing formula on block planes, which are cell planes: the same times as the
+    cells' walk; the next plane kept as a float, exact): empty top blocks whole, and in an
+    occupied one its sub-blocks, until an occupied sub-block. A step moves one axis and
+    keeps the others, as the unit step does; entering an occupied top block, the other
+    axes' sub-blocks at that time are found as a late start finds its cell. At a tie of
+    two axes, or a block of zero length, the skip stops at that time, so it never passes a
+    block the walk would enter. The cell at the new time is found as ``enter_grid`` finds a
+    late start (the walk from 0 is in it then), its face left to ``entry_face``. Returns
+    (ok, t, ix, iy, iz, tbx, tby, tbz, face); ok False: no occupied block before tmax or the
+    grid's edge, a miss. O(blocks crossed); one bit test and a rank when the ray starts in
+    an occupied sub-block.
     """
     if words.shape[0] == 0:
         return True, t, ix, iy, iz, tbx, tby, tbz, face
-    bx = ix >> shift; by = iy >> shift; bz = iz >> shift
-    if _block_occupied(words, bx, by, bz, side):
-        return True, t, ix, iy, iz, tbx, tby, tbz, face
     start = t
-    size = 1 << shift
-    cx = boundary_time(ox, dx, vx, ix, size)
-    cy = boundary_time(oy, dy, vy, iy, size)
-    cz = boundary_time(oz, dz, vz, iz, size)
-    # an axis with d == 0 never moves (its exit time is inf, never the least)
+    sub_shift = top_shift - 2
+    limit = max(1, n >> sub_shift)  # sub-blocks a side inside the grid
     sx = 1 if dx > 0.0 else -1
     sy = 1 if dy > 0.0 else -1
     sz = 1 if dz > 0.0 else -1
-    # the exit plane of the next block along each axis, kept as a float (an integer: exact)
-    fx = float((bx + 2) * size if dx > 0.0 else (bx - 1) * size)
-    fy = float((by + 2) * size if dy > 0.0 else (by - 1) * size)
-    fz = float((bz + 2) * size if dz > 0.0 else (bz - 1) * size)
-    gx = float(sx * size); gy = float(sy * size); gz = float(sz * size)
+    ux = ix >> sub_shift; uy = iy >> sub_shift; uz = iz >> sub_shift
     while True:
-        if cx < cy and cx < cz:
-            tn = (fx - ox) * vx
-            if tn <= cx:  # the next block has zero length: the walk takes it from cx
-                t = cx
+        occupied, slot = _top_rank(words, rank, ((ux >> 2) * side + (uy >> 2)) * side + (uz >> 2))
+        if occupied:  # its sub-blocks, while empty; on into the next top block while occupied
+            word = sub[np.uint64(slot)]
+            if (word >> (((ux & 3) << 4) | ((uy & 3) << 2) | (uz & 3))) & 1:
                 break
-            t = cx; cx = tn; fx += gx; bx += sx
-            if bx < 0 or bx >= side or t >= tmax:
-                return False, t, ix, iy, iz, tbx, tby, tbz, face
-        elif cy < cx and cy < cz:
-            tn = (fy - oy) * vy
-            if tn <= cy:
-                t = cy
+            size = np.int64(1) << sub_shift
+            cx = boundary_time(ox, dx, vx, ux << sub_shift, size)
+            cy = boundary_time(oy, dy, vy, uy << sub_shift, size)
+            cz = boundary_time(oz, dz, vz, uz << sub_shift, size)
+            fx = _next_plane(dx, ux, size); fy = _next_plane(dy, uy, size); fz = _next_plane(dz, uz, size)
+            gx = float(sx * size); gy = float(sy * size); gz = float(sz * size)
+            stop = False
+            while True:
+                wx = ux; wy = uy; wz = uz
+                if cx < cy and cx < cz:
+                    tn = (fx - ox) * vx
+                    if tn <= cx:  # a block of zero length: the walk takes it from cx
+                        t = cx; stop = True
+                        break
+                    t = cx; cx = tn; fx += gx; ux += sx
+                elif cy < cx and cy < cz:
+                    tn = (fy - oy) * vy
+                    if tn <= cy:
+                        t = cy; stop = True
+                        break
+                    t = cy; cy = tn; fy += gy; uy += sy
+                elif cz < cx and cz < cy:
+                    tn = (fz - oz) * vz
+                    if tn <= cz:
+                        t = cz; stop = True
+                        break
+                    t = cz; cz = tn; fz += gz; uz += sz
+                else:  # a tie: the walk takes it from there
+                    t = min(cx, cy, cz); stop = True
+                    break
+                if t >= tmax or ux < 0 or ux >= limit or uy < 0 or uy >= limit or uz < 0 or uz >= limit:
+                    return False, t, ix, iy, iz, tbx, tby, tbz, face
+                if ((ux ^ wx) | (uy ^ wy) | (uz ^ wz)) >= 4:  # into the next top block
+                    occupied, slot = _top_rank(words, rank, ((ux >> 2) * side + (uy >> 2)) * side + (uz >> 2))
+                    if not occupied:
+                        break
+                    word = sub[np.uint64(slot)]
+                if (word >> (((ux & 3) << 4) | ((uy & 3) << 2) | (uz & 3))) & 1:
+                    stop = True
+                    break
+            if stop:
                 break
-            t = cy; cy = tn; fy += gy; by += sy
-            if by < 0 or by >= side or t >= tmax:
-                return False, t, ix, iy, iz, tbx, tby, tbz, face
-        elif cz < cx and cz < cy:
-            tn = (fz - oz) * vz
-            if tn <= cz:
-                t = cz
+        # an empty top block: leave empty top blocks until an occupied one
+        size = np.int64(1) << top_shift
+        ax = ux >> 2; ay = uy >> 2; az = uz >> 2
+        cx = boundary_time(ox, dx, vx, ux << sub_shift, size)
+        cy = boundary_time(oy, dy, vy, uy << sub_shift, size)
+        cz = boundary_time(oz, dz, vz, uz << sub_shift, size)
+        fx = _next_plane(dx, ax, size); fy = _next_plane(dy, ay, size); fz = _next_plane(dz, az, size)
+        gx = float(sx * size); gy = float(sy * size); gz = float(sz * size)
+        axis = -1
+        while True:
+            if cx < cy and cx < cz:
+                tn = (fx - ox) * vx
+                if tn <= cx:
+                    t = cx
+                    break
+                t = cx; cx = tn; fx += gx; ax += sx; axis = 0
+                if ax < 0 or ax >= side:
+                    return False, t, ix, iy, iz, tbx, tby, tbz, face
+            elif cy < cx and cy < cz:
+                tn = (fy - oy) * vy
+                if tn <= cy:
+                    t = cy
+                    break
+                t = cy; cy = tn; fy += gy; ay += sy; axis = 1
+                if ay < 0 or ay >= side:
+                    return False, t, ix, iy, iz, tbx, tby, tbz, face
+            elif cz < cx and cz < cy:
+                tn = (fz - oz) * vz
+                if tn <= cz:
+                    t = cz
+                    break
+                t = cz; cz = tn; fz += gz; az += sz; axis = 2
+                if az < 0 or az >= side:
+                    return False, t, ix, iy, iz, tbx, tby, tbz, face
+            else:
+                t = min(cx, cy, cz)
                 break
-            t = cz; cz = tn; fz += gz; bz += sz
-            if bz < 0 or bz >= side or t >= tmax:
+            if t >= tmax:
                 return False, t, ix, iy, iz, tbx, tby, tbz, face
-        else:  # two or three axes leave the block at once: the walk takes the tie from there
-            t = min(cx, cy, cz)
+            if _top_rank(words, rank, (ax * side + ay) * side + az)[0]:
+                break
+            axis = -1
+        if axis < 0:  # stopped at a tie or a block of zero length
             break
-        if _block_occupied(words, bx, by, bz, side):
-            break
+        # entered an occupied top block through one axis at t: the others' sub-blocks then
+        if axis == 0:
+            ux = (ax << 2) + (0 if sx > 0 else 3)
+            uy = _sub_at(oy, dy, vy, t, n, sub_shift, uy)
+            uz = _sub_at(oz, dz, vz, t, n, sub_shift, uz)
+        elif axis == 1:
+            uy = (ay << 2) + (0 if sy > 0 else 3)
+            ux = _sub_at(ox, dx, vx, t, n, sub_shift, ux)
+            uz = _sub_at(oz, dz, vz, t, n, sub_shift, uz)
+        else:
+            uz = (az << 2) + (0 if sz > 0 else 3)
+            ux = _sub_at(ox, dx, vx, t, n, sub_shift, ux)
+            uy = _sub_at(oy, dy, vy, t, n, sub_shift, uy)
+        if (ux >> 2) != ax or (uy >> 2) != ay or (uz >> 2) != az:
+            break  # the other axes should not have left their top blocks: stop here
     if t >= tmax:
         return False, t, ix, iy, iz, tbx, tby, tbz, face
     if t == start:  # no time skipped: the ray goes on from its own cell (say, a grid entry)
@@ -330,9 +444,9 @@ def _build_tile_order(w: int, h: int):
 
 
 def camera_tiles(structure, cam, eye_grid: np.ndarray, voxel_size: float, samples: int = 1):
-    """(order, bounds, tmin, tfar, occupancy, shift, side) of ``cast_chunks`` for the camera's
-    primary rays, t in world units: a hit lies in a block, so between its nearest point and
-    its farthest corner; the blocks' bits for the rays' skip. None when the frame is too
+    """(order, bounds, tmin, tfar, *skip map) of ``cast_chunks`` for the camera's primary rays,
+    t in world units: a hit lies in a block, so between its nearest point and its farthest
+    corner; the structure's ``skip_map`` for the rays' skip. None when the frame is too
     small for the pass to pay (see ``BLOCK_GRIDS``).
 
     With ``samples`` > 1 the rays are that many frames one after the other (sub-pixel
@@ -342,7 +456,7 @@ def camera_tiles(structure, cam, eye_grid: np.ndarray, voxel_size: float, sample
     
     w, h = cam.width, cam.height
     for side in BLOCK_GRIDS:
-        blocks, shift, occupancy = structure.coarse_blocks(side)
+        blocks, shift = structure.coarse_blocks(side)
         if len(blocks) * PIXELS_PER_BLOCK <= w * h:
             break
     else:
@@ -372,4 +486,4 @@ def camera_tiles(structure, cam, eye_grid: np.ndarray, voxel_size: float, sample
                                  [[frame * samples]]], axis=None)
         tmin = np.tile(tmin, samples)
         tfar = np.tile(tfar, samples)
-    return order, bounds, tmin, tfar, occupancy, shift, max(1, structure.resolution >> shift)
+    return (order, bounds, tmin, tfar) + structure.skip_map

@@ -17,7 +17,7 @@ import numpy as np
 from numba import prange
 
 from .._numba import bit_length64, inline, inline_loop
-from ..coarse import occupied_blocks
+from ..coarse import occupied_blocks, skip_map
 from ..normals import decode_all
 from ..errors import StructureError
 from ..grid import VoxelGrid, as_cells
@@ -47,7 +47,7 @@ def new_stack():
 #: no tile order: rays in chunks of CHUNK in their own order, each from t = 0, no skip of
 #: empty blocks (an empty occupancy)
 NO_TILES = (np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0, np.float64), np.zeros(0, np.float64),
-            np.zeros(0, np.int64), 0, 0)
+            np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0, np.int64), 2, 0)
 
 
 @inline_loop
@@ -61,12 +61,12 @@ def cast_chunks(trace, data, uses_stack, n, org, dirs, exclusive, tmax, tiles,
     scalars only (cacheable), while the loop is written once. ``org`` may be one (1, 3)
     origin shared by all rays (a camera's), ``tmax`` one value or one per ray.
 
-    ``tiles`` = (order, bounds, tmin, tfar, occupancy, shift, side) from a frame's coarse
-    pass (``engine.coarse``): tile c is the rays order[bounds[c]:bounds[c+1]], none of
+    ``tiles`` = (order, bounds, tmin, tfar, *skip map) from a frame's coarse pass
+    (``engine.coarse``): tile c is the rays order[bounds[c]:bounds[c+1]], none of
     which can hit anything before tmin[c] (inf: the whole tile misses, nothing is traced)
     nor after tfar[c] (so a ray stops there); GROUP consecutive tiles make one chunk (one
-    stack). The last three are the coarse grid's blocks, one bit each, which the trees'
-    traces use to skip each ray on to its first occupied block (``skip_empty_blocks``). A
+    stack). The skip map (``engine.coarse.skip_map``) is what the trees' traces use to
+    skip each ray on to its first occupied block (``skip_empty_blocks``). A
     ray started late whose very first cell is a hit, with its entry face unknown (-1), is
     traced again from 0, so a start that was not conservative enough could never change an
     answer. ``NO_TILES``: CHUNK rays a chunk in
@@ -213,20 +213,28 @@ class Structure(ABC):
         return len(self.grid)
 
     def coarse_blocks(self, side: int = 128):
-        """(occupied blocks of a grid of at most side^3 blocks, log2 of their side, one bit a
-        block): what a frame's coarse pass projects and the rays skip through
-        (``engine.coarse``). Built on first use of each side, O(voxels); 3 bytes an occupied
-        block and one bit a block (256 KiB at 128^3)."""
+        """(occupied blocks of a grid of at most side^3 blocks, log2 of their side): what a
+        frame's coarse pass projects (``engine.coarse``). Built on first use of each side,
+        O(voxels); 3 bytes a block."""
         built = self.__dict__.setdefault("_coarse", {})
         if side not in built:
             built[side] = occupied_blocks(self.grid, side)
         return built[side]
 
     @property
+    def skip_map(self):
+        """The two-level occupancy each ray of a frame skips through (``engine.coarse.skip_map``),
+        built on first use, O(voxels); 8 bytes an occupied top block and one bit a top block."""
+        if "_skip" not in self.__dict__:
+            self.__dict__["_skip"] = skip_map(self.grid)
+        return self.__dict__["_skip"]
+
+    @property
     def nbytes(self) -> int:
         """Bytes of the structure's own arrays (memory + attributes + the coarse pass's
-        blocks once built), not the grid it keeps."""
-        coarse = sum(blocks.nbytes + bits.nbytes for blocks, _, bits in self.__dict__.get("_coarse", {}).values())
+        blocks and skip map once built), not the grid it keeps."""
+        coarse = sum(blocks.nbytes for blocks, _ in self.__dict__.get("_coarse", {}).values())
+        coarse += sum(a.nbytes for a in self.__dict__.get("_skip", ())[:3])
         return int(self._memory_bytes() + self._attribute_bytes() + coarse)
 
     def contains(self, coords) -> np.ndarray:

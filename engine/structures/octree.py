@@ -32,19 +32,19 @@ from .base import NO_TILES, Structure, cast_chunks, keep_entry, register, resume
 @inline
 def trace_octree(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmin, tmax, stack):
     """(t, x, y, z, attribute, jumps, face) of the first hit; ``data`` = (children flattened
-    to one dimension, depth, bricks, first node of side 4, the frame's coarse occupancy,
-    its shift and side): node i's child of digit d is entry 8 i + d, read with an unsigned
+    to one dimension, depth, bricks, first node of side 4, the frame's skip map
+    (``engine.coarse.skip_map``)): node i's child of digit d is entry 8 i + d, read with an unsigned
     index (no negative-index wraparound test on the hot path); node i of side 4 is walked
     from its brick ``bricks[i - first]``."""
-    children, depth, bricks, brick_base, occupancy, shift, side = data
+    children, depth, bricks, brick_base, top, rank, sub, top_shift, side = data
     (ok, t, ix, iy, iz, face, dx, dy, dz, vx, vy, vz, tscale,
      tbx, tby, tbz) = start_ray(ox, oy, oz, dx, dy, dz, n, exclusive, tmin)
     tmax = tmax / tscale
     jumps = 0
     if not ok or t >= tmax:
         return np.inf, -1, -1, -1, -1, jumps, -1
-    ok, t, ix, iy, iz, tbx, tby, tbz, face = skip_empty_blocks(occupancy, shift, side, ox, oy, oz, dx, dy, dz,
-                                                              vx, vy, vz, n, t, ix, iy, iz, tbx, tby, tbz, face, tmax)
+    ok, t, ix, iy, iz, tbx, tby, tbz, face = skip_empty_blocks(top, rank, sub, top_shift, side, ox, oy, oz, dx, dy,
+                                                              dz, vx, vy, vz, n, t, ix, iy, iz, tbx, tby, tbz, face, tmax)
     if not ok:
         return np.inf, -1, -1, -1, -1, jumps, -1
     dep = resume_depth(stack, ix, iy, iz, depth, 1)

@@ -1,9 +1,9 @@
 """The rays' skip of empty blocks (``engine.coarse.skip_empty_blocks``) against the plain walk.
 
-With a frame's coarse pass each tree moves a ray on to the first occupied block of the
-coarse grid before it walks. Here the skip runs on rays made to hit its special cases
+With a frame's coarse pass each tree moves a ray on to the first occupied block of a
+two-level grid (``engine.coarse.skip_map``) before it walks. Here the skip runs on rays made to hit its special cases
 (origins on block planes, along axes, through block edges and corners, grazing, from far
-away, tmax on a block plane) for blocks of side 1 to 32, with tiles starting at 0 and at
+away, tmax on a block plane) for top blocks of side 4 to 4096 (sub-blocks of 1 to 1024), with tiles starting at 0 and at
 conservative late starts: every ray's t, voxel, attribute and face must be the plain walk's
 and the brute force's.
 """
@@ -12,21 +12,19 @@ import pytest
 
 import engine
 from engine.cast import cast_grid_rays
-from engine.coarse import occupied_blocks
+from engine.coarse import skip_map
 from hitcheck import assert_hits_equal, awkward_rays, grid_with_normals, plane_times, reference
 
 FIELDS = ("t", "voxel", "attribute", "face")
 TREES = ("octree", "k3tree", "k3tree-k4")
 
 
-def skip_tiles(grid, blocks, m, tmin, tile=16):
+def skip_tiles(grid, top, m, tmin, tile=16):
     """Tiles of ``tile`` consecutive rays starting at ``tmin`` (one per tile), stopping at
-    inf, with the coarse occupancy of at most ``blocks``^3 blocks."""
-    _, shift, words = occupied_blocks(grid, blocks)
+    inf, with the skip map of at most ``top``^3 top blocks."""
     bounds = np.append(np.arange(0, m, tile), m).astype(np.int64)
     far = np.full(len(bounds) - 1, np.inf)
-    return (np.arange(m, dtype=np.int64), bounds, np.ascontiguousarray(tmin, dtype=np.float64), far,
-            words, shift, max(1, grid.resolution >> shift))
+    return (np.arange(m, dtype=np.int64), bounds, np.ascontiguousarray(tmin, dtype=np.float64), far) + skip_map(grid, top)
 
 
 def late_starts(plain, m, tile=16):
@@ -44,14 +42,14 @@ def assert_skip_changes_no_hit(grid, o, d, tmax=None, what=""):
     for name in TREES:
         s = engine.variant(name).build(grid)
         plain = cast_grid_rays(s, o, d, tmax=tm)
-        for blocks in (128, 16, 4, 2):
+        for top in (64, 8, 2, 1):  # top blocks of side 4 and more, sub-blocks of 1 and more
             for tmin in (np.zeros((m + 15) // 16), late_starts(plain, m)):
-                skip = cast_grid_rays(s, o, d, tmax=tm, tiles=skip_tiles(grid, blocks, m, tmin))
+                skip = cast_grid_rays(s, o, d, tmax=tm, tiles=skip_tiles(grid, top, m, tmin))
                 for f in FIELDS:
                     a, b = getattr(skip, f), getattr(plain, f)
                     same = (a == b) if a.ndim == 1 else (a == b).all(axis=1)
                     bad = np.flatnonzero(~same)
-                    assert not len(bad), (f"{what} {name} blocks={blocks}: {f} differs on {len(bad)} rays, first "
+                    assert not len(bad), (f"{what} {name} top={top}: {f} differs on {len(bad)} rays, first "
                                           f"o={o[bad[0]].tolist()} d={d[bad[0]].tolist()}: {a[bad[0]]} vs {b[bad[0]]}")
     return plain
 
