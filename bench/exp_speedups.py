@@ -7,8 +7,9 @@ thesis's jump counts), and a whole shaded frame (``engine.render``, default head
 smooth normals: the fused Lambert kernel); the dense array's walk (8^3-cell bricks, no
 empty-space skipping); Open3D's RaycastingScene on the original triangles. All on the same
 rays, interleaved; Mrays/s count every ray of the frame. The techniques without a switch
-(bricks, the k = 4 quarter-node skip, the direct unit step, 32-bit normals) are measured
-against the previous engine in the closing notes of issue 9, not here.
+(the array's bricks, the trees' leaf bricks, the k = 4 quarter-node skip, the direct unit
+step, the traces inlined into the cast kernels, 32-bit normals) are measured against the
+previous engine in the closing notes of issue 9, not here.
 """
 from __future__ import annotations
 
@@ -88,7 +89,8 @@ def report(page, saved) -> None:
              "bunny path (mean over the poses). `walk`: `engine.cast_camera(coarse=False)`, every ray "
              "walked from the grid's entry (the thesis's jump counts); `coarse`: with the frame's coarse pass "
              "(per 4x4 tile a start and an end distance from the projected occupied 128^3 blocks, empty tiles "
-             "culled: the same t, voxel and face for every ray); `shaded`: a whole default frame "
+             "culled, then each ray skipped on to its first occupied block of a two-level grid of bits: the same "
+             "t, voxel and face for every ray); `shaded`: a whole default frame "
              "(`engine.render`). Mrays/s (jumps per ray). Peer: "
              f"{saved.get('peer') or 'not available'} on the same rays.")
     head = ["grid", "rays", "camera"] + [f"{label(t)} {w}" for t in trees for w in ("walk", "coarse", "shaded")] + \

@@ -45,7 +45,7 @@ def new_stack():
 
 
 #: no tile order: rays in chunks of CHUNK in their own order, each from t = 0, no skip of
-#: empty blocks (an empty occupancy)
+#: empty blocks (an empty skip map)
 NO_TILES = (np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0, np.float64), np.zeros(0, np.float64),
             np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0, np.int64), 2, 0)
 

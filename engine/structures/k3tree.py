@@ -22,7 +22,7 @@ from __future__ import annotations
 import numpy as np
 from numba import prange
 
-from .._numba import bit_length64, helper, inline, kernel, parallel_kernel, popcount64
+from .._numba import bit_length64, inline, kernel, parallel_kernel, popcount64
 from ..bitvector import BitVector, bit_rank, get_bit, rank1
 from ..bitvector import sizes as bitvector_sizes
 from ..normals import encode as encode_normals
@@ -69,15 +69,16 @@ def trace_k3(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmin, tmax, stack):
     """(t, x, y, z, attribute, jumps, face) of the first hit;
     ``data`` = (T words, T super, T block, L words, L super, L block, len(T), kbits, depth,
     L as bytes, the frame's skip map)."""
-    tw, ts, tb, lw, ls, lb, len_t, kbits, depth, lbytes, top, rank, sub, top_shift, side = data
+    tw, ts, tb, lw, ls, lb, len_t, kbits, depth, lbytes, skip_top, skip_rank, skip_sub, skip_shift, skip_side = data
     (ok, t, ix, iy, iz, face, dx, dy, dz, vx, vy, vz, tscale,
      tbx, tby, tbz) = start_ray(ox, oy, oz, dx, dy, dz, n, exclusive, tmin)
     tmax = tmax / tscale
     jumps = 0
     if not ok or t >= tmax:
         return np.inf, -1, -1, -1, -1, jumps, -1
-    ok, t, ix, iy, iz, tbx, tby, tbz, face = skip_empty_blocks(top, rank, sub, top_shift, side, ox, oy, oz, dx, dy,
-                                                              dz, vx, vy, vz, n, t, ix, iy, iz, tbx, tby, tbz, face, tmax)
+    ok, t, ix, iy, iz, tbx, tby, tbz, face = skip_empty_blocks(
+        skip_top, skip_rank, skip_sub, skip_shift, skip_side, ox, oy, oz, dx, dy, dz, vx, vy, vz, n, t,
+        ix, iy, iz, tbx, tby, tbz, face, tmax)
     if not ok:
         return np.inf, -1, -1, -1, -1, jumps, -1
     group = np.int64(1) << (3 * kbits)

@@ -20,7 +20,7 @@ from __future__ import annotations
 import numpy as np
 from numba import prange
 
-from .._numba import bit_length64, helper, inline, kernel, parallel_kernel
+from .._numba import bit_length64, inline, kernel, parallel_kernel
 from ..normals import encode as encode_normals
 from ..coarse import skip_empty_blocks
 from ..dda import entry_face, inside, leave_empty, start_ray
@@ -36,15 +36,16 @@ def trace_octree(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmin, tmax, stack):
     (``engine.coarse.skip_map``)): node i's child of digit d is entry 8 i + d, read with an unsigned
     index (no negative-index wraparound test on the hot path); node i of side 4 is walked
     from its brick ``bricks[i - first]``."""
-    children, depth, bricks, brick_base, top, rank, sub, top_shift, side = data
+    children, depth, bricks, brick_base, skip_top, skip_rank, skip_sub, skip_shift, skip_side = data
     (ok, t, ix, iy, iz, face, dx, dy, dz, vx, vy, vz, tscale,
      tbx, tby, tbz) = start_ray(ox, oy, oz, dx, dy, dz, n, exclusive, tmin)
     tmax = tmax / tscale
     jumps = 0
     if not ok or t >= tmax:
         return np.inf, -1, -1, -1, -1, jumps, -1
-    ok, t, ix, iy, iz, tbx, tby, tbz, face = skip_empty_blocks(top, rank, sub, top_shift, side, ox, oy, oz, dx, dy,
-                                                              dz, vx, vy, vz, n, t, ix, iy, iz, tbx, tby, tbz, face, tmax)
+    ok, t, ix, iy, iz, tbx, tby, tbz, face = skip_empty_blocks(
+        skip_top, skip_rank, skip_sub, skip_shift, skip_side, ox, oy, oz, dx, dy, dz, vx, vy, vz, n, t,
+        ix, iy, iz, tbx, tby, tbz, face, tmax)
     if not ok:
         return np.inf, -1, -1, -1, -1, jumps, -1
     dep = resume_depth(stack, ix, iy, iz, depth, 1)
@@ -201,5 +202,6 @@ class Octree(Structure):
         return out
 
     def trace(self, org, dirs, exclusive, tmax, hits, tiles=NO_TILES):
-        _cast_octree((self.children.reshape(-1), self.depth, self.bricks, self.brick_base) + tiles[4:], self.resolution, org, dirs, exclusive, tmax, tiles,
+        data = (self.children.reshape(-1), self.depth, self.bricks, self.brick_base) + tiles[4:]
+        _cast_octree(data, self.resolution, org, dirs, exclusive, tmax, tiles,
                      hits.t, hits.voxel, hits.jumps, hits.attribute, hits.face)
