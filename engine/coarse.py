@@ -102,9 +102,9 @@ def skip_map(grid, top: int = SKIP_TOP):
     up), one bit each (bit (x * side + y) * side + z of the int64 top words); each occupied
     top block has one word of its 4^3 sub-blocks of side T / 4, bit (x * 4 + y) * 4 + z,
     stored in the order of the top blocks and found by rank (``top rank``: the ones before
-    each top word). So the skip resolves blocks of side 2 at 512^3 and 4 at 1024^3 in
-    about 8 bytes an occupied top block (bunny 512^3: 220 KB), where one bit a block of
-    side 2 would take 2 MiB. O(voxels) to build.
+    each top word). So the skip resolves blocks of side 2 at 512^3 and 4 at 1024^3 in about
+    8 bytes an occupied top block (the bunny: 176 KB at 512^3 and at 1024^3), where one bit
+    a block of side 2 would take 2 MiB. O(voxels) to build.
     """
     n = grid.resolution
     top_shift = max(2, (n - 1).bit_length() - (int(top).bit_length() - 1))
