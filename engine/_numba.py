@@ -57,7 +57,7 @@ parallel_kernel = numba.njit(parallel=True, **KERNEL_OPTIONS)
 # in Numba's IR (inline="always"): IR inlining re-types every nested helper at every call
 # site, and cost 60 s of compile per structure's trace (12 s with LLVM inlining for the
 # whole warm-up), for the same machine code. The trees' per-ray traces are inlined into
-# their cast kernels too (10-15 % faster casts with the leaf bricks, measured side by side,
+# their cast kernels too (5-12 % faster casts with the leaf bricks, measured side by side,
 # for +7 s of cold compile); other per-ray functions stay calls.
 inline = numba.njit(forceinline=True, **KERNEL_OPTIONS)
 # The one helper that must be inlined in Numba's IR: the ray loop of the cast kernels, whose

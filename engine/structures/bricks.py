@@ -15,9 +15,10 @@ the cell digit from (x & 1, y & 1, z & 1), digits (x * 2 + y) * 2 + z as in the 
 is the occupancy of the node's child j, as the trees store their children. The octree
 keeps each node's word (8 bytes a node of side 4); the k^3-tree (k = 2) reads a child's
 byte from L when the ray enters that child. Cost: a cell step is the unit step and a shift.
-Measured (bunny 512^3, 640x480, one thread, both walks inlined in one process): 2-6 %
-faster casts for the octree and 2-7 % for the k^3-tree; for the k = 4 tree, whose leaf
-groups are already one bit a cell, 1-6 % slower, so it keeps its walk.
+Measured (bunny 512^3, 640x480, one thread pinned to a core, both walks inlined in one
+process, best of 31 calls each; noise about 2 %): casts 0-7 % faster for the octree and
+0-3 % for the k^3-tree; for the k = 4 tree, whose leaf groups are already one bit a cell,
+1-6 % slower, so it keeps its walk.
 """
 from __future__ import annotations
 
