@@ -143,6 +143,41 @@ def _next_plane(d, u, size):
 
 
 @inline
+def _block_planes(ox, oy, oz, dx, dy, dz, vx, vy, vz, cellx, celly, cellz, bx, by, bz, size):
+    """(cx, cy, cz, fx, fy, fz, gx, gy, gz) to walk blocks of this side from block (bx, by, bz),
+    which holds cell (cellx, celly, cellz): its exit times, the next blocks' exit planes as
+    floats, and their step along each axis."""
+    return (boundary_time(ox, dx, vx, cellx, size), boundary_time(oy, dy, vy, celly, size),
+            boundary_time(oz, dz, vz, cellz, size), _next_plane(dx, bx, size), _next_plane(dy, by, size),
+            _next_plane(dz, bz, size), float(size) if dx > 0.0 else -float(size),
+            float(size) if dy > 0.0 else -float(size), float(size) if dz > 0.0 else -float(size))
+
+
+@inline
+def _block_step(ox, oy, oz, vx, vy, vz, cx, cy, cz, fx, fy, fz, gx, gy, gz):
+    """One step of a block walk: (axis, t, cx, cy, cz, fx, fy, fz) after the one axis that
+    leaves the block first crosses into the next block at t. Axis -1 when no axis does so
+    alone, or the next block has zero length: t is then the time the exact walk must take
+    the ray from (the tie, or the zero-length block's plane)."""
+    if cx < cy and cx < cz:
+        tn = (fx - ox) * vx
+        if tn > cx:
+            return 0, cx, tn, cy, cz, fx + gx, fy, fz
+        return -1, cx, cx, cy, cz, fx, fy, fz
+    if cy < cx and cy < cz:
+        tn = (fy - oy) * vy
+        if tn > cy:
+            return 1, cy, cx, tn, cz, fx, fy + gy, fz
+        return -1, cy, cx, cy, cz, fx, fy, fz
+    if cz < cx and cz < cy:
+        tn = (fz - oz) * vz
+        if tn > cz:
+            return 2, cz, cx, cy, tn, fx, fy, fz + gz
+        return -1, cz, cx, cy, cz, fx, fy, fz
+    return -1, min(cx, cy, cz), cx, cy, cz, fx, fy, fz
+
+
+@inline
 def skip_empty_blocks(words, rank, sub, top_shift, side, ox, oy, oz, dx, dy, dz, vx, vy, vz, n, t,
                       ix, iy, iz, tbx, tby, tbz, face, tmax):
     """Move a ray in cell (ix, iy, iz) at time t on to the first occupied block of the skip map
@@ -177,35 +212,22 @@ def skip_empty_blocks(words, rank, sub, top_shift, side, ox, oy, oz, dx, dy, dz,
             word = sub[np.uint64(slot)]
             if (word >> (((ux & 3) << 4) | ((uy & 3) << 2) | (uz & 3))) & 1:
                 break
-            size = np.int64(1) << sub_shift
-            cx = boundary_time(ox, dx, vx, ux << sub_shift, size)
-            cy = boundary_time(oy, dy, vy, uy << sub_shift, size)
-            cz = boundary_time(oz, dz, vz, uz << sub_shift, size)
-            fx = _next_plane(dx, ux, size); fy = _next_plane(dy, uy, size); fz = _next_plane(dz, uz, size)
-            gx = float(sx * size); gy = float(sy * size); gz = float(sz * size)
+            cx, cy, cz, fx, fy, fz, gx, gy, gz = _block_planes(
+                ox, oy, oz, dx, dy, dz, vx, vy, vz, ux << sub_shift, uy << sub_shift, uz << sub_shift,
+                ux, uy, uz, np.int64(1) << sub_shift)
             stop = False
             while True:
                 wx = ux; wy = uy; wz = uz
-                if cx < cy and cx < cz:
-                    tn = (fx - ox) * vx
-                    if tn <= cx:  # a block of zero length: the walk takes it from cx
-                        t = cx; stop = True
-                        break
-                    t = cx; cx = tn; fx += gx; ux += sx
-                elif cy < cx and cy < cz:
-                    tn = (fy - oy) * vy
-                    if tn <= cy:
-                        t = cy; stop = True
-                        break
-                    t = cy; cy = tn; fy += gy; uy += sy
-                elif cz < cx and cz < cy:
-                    tn = (fz - oz) * vz
-                    if tn <= cz:
-                        t = cz; stop = True
-                        break
-                    t = cz; cz = tn; fz += gz; uz += sz
-                else:  # a tie: the walk takes it from there
-                    t = min(cx, cy, cz); stop = True
+                axis, t, cx, cy, cz, fx, fy, fz = _block_step(ox, oy, oz, vx, vy, vz, cx, cy, cz,
+                                                              fx, fy, fz, gx, gy, gz)
+                if axis == 0:
+                    ux += sx
+                elif axis == 1:
+                    uy += sy
+                elif axis == 2:
+                    uz += sz
+                else:  # a tie or a block of zero length: the walk takes it from t
+                    stop = True
                     break
                 if t >= tmax or ux < 0 or ux >= limit or uy < 0 or uy >= limit or uz < 0 or uz >= limit:
                     return False, t, ix, iy, iz, tbx, tby, tbz, face
@@ -220,47 +242,25 @@ def skip_empty_blocks(words, rank, sub, top_shift, side, ox, oy, oz, dx, dy, dz,
             if stop:
                 break
         # an empty top block: leave empty top blocks until an occupied one
-        size = np.int64(1) << top_shift
         ax = ux >> 2; ay = uy >> 2; az = uz >> 2
-        cx = boundary_time(ox, dx, vx, ux << sub_shift, size)
-        cy = boundary_time(oy, dy, vy, uy << sub_shift, size)
-        cz = boundary_time(oz, dz, vz, uz << sub_shift, size)
-        fx = _next_plane(dx, ax, size); fy = _next_plane(dy, ay, size); fz = _next_plane(dz, az, size)
-        gx = float(sx * size); gy = float(sy * size); gz = float(sz * size)
-        axis = -1
+        cx, cy, cz, fx, fy, fz, gx, gy, gz = _block_planes(
+            ox, oy, oz, dx, dy, dz, vx, vy, vz, ux << sub_shift, uy << sub_shift, uz << sub_shift,
+            ax, ay, az, np.int64(1) << top_shift)
         while True:
-            if cx < cy and cx < cz:
-                tn = (fx - ox) * vx
-                if tn <= cx:
-                    t = cx
-                    break
-                t = cx; cx = tn; fx += gx; ax += sx; axis = 0
-                if ax < 0 or ax >= side:
-                    return False, t, ix, iy, iz, tbx, tby, tbz, face
-            elif cy < cx and cy < cz:
-                tn = (fy - oy) * vy
-                if tn <= cy:
-                    t = cy
-                    break
-                t = cy; cy = tn; fy += gy; ay += sy; axis = 1
-                if ay < 0 or ay >= side:
-                    return False, t, ix, iy, iz, tbx, tby, tbz, face
-            elif cz < cx and cz < cy:
-                tn = (fz - oz) * vz
-                if tn <= cz:
-                    t = cz
-                    break
-                t = cz; cz = tn; fz += gz; az += sz; axis = 2
-                if az < 0 or az >= side:
-                    return False, t, ix, iy, iz, tbx, tby, tbz, face
-            else:
-                t = min(cx, cy, cz)
+            axis, t, cx, cy, cz, fx, fy, fz = _block_step(ox, oy, oz, vx, vy, vz, cx, cy, cz,
+                                                          fx, fy, fz, gx, gy, gz)
+            if axis == 0:
+                ax += sx
+            elif axis == 1:
+                ay += sy
+            elif axis == 2:
+                az += sz
+            else:  # a tie or a block of zero length
                 break
-            if t >= tmax:
+            if ax < 0 or ax >= side or ay < 0 or ay >= side or az < 0 or az >= side or t >= tmax:
                 return False, t, ix, iy, iz, tbx, tby, tbz, face
             if _top_rank(words, rank, (ax * side + ay) * side + az)[0]:
                 break
-            axis = -1
         if axis < 0:  # stopped at a tie or a block of zero length
             break
         # entered an occupied top block through one axis at t: the others' sub-blocks then
