@@ -120,3 +120,38 @@ def plane_times(o, d, n, rng):
     p = rng.integers(0, n + 1, len(o)).astype(float)
     c = (p - o[r, ax]) * inv[r, ax] * ts
     return np.where((c > 0) & (ds[r, ax] != 0), c, np.inf)
+
+
+def assert_same(pairs, origins, directions, what=""):
+    """Every ray's value is the same in both arrays of each (name, new, old) pair, bit for bit
+    (rows of 2-D arrays whole); the first ray that differs is named with its origin and
+    direction."""
+    o = np.broadcast_to(np.asarray(origins, dtype=np.float64).reshape(-1, 3), np.shape(directions))
+    d = np.asarray(directions)
+    for name, a, b in pairs:
+        same = (a == b) if a.ndim == 1 else (a == b).all(axis=1)
+        bad = np.flatnonzero(~same)
+        assert not len(bad), (f"{what}: {name} differs on {len(bad)} rays, first o={o[bad[0]].tolist()} "
+                              f"d={d[bad[0]].tolist()}: {a[bad[0]]} vs {b[bad[0]]}")
+
+
+def hit_fields(new, old, fields):
+    """(name, new, old) pairs of these ``engine.Hits`` fields, for :func:`assert_same`."""
+    return [(f, getattr(new, f), getattr(old, f)) for f in fields]
+
+
+def block_plane_rays(n, size, rng, m):
+    """Origins on the planes, edges and corners of blocks of this side (and on the cell planes
+    inside them, or a hair off); directions along the axes, diagonal, aimed at block corners,
+    grazing."""
+    lattice = rng.integers(-1, n // size + 2, (m, 3)) * float(size)
+    o = lattice + rng.choice([0.0, 0.0, 0.5, 1.0, 2.0, 3.0, size / 2, float(size), -1e-9, 1e-9], (m, 3))
+    d = rng.choice([-1.0, 0.0, 1.0, 0.5, -2.0], (m, 3))
+    d[np.all(d == 0, axis=1)] = (1.0, 1.0, 1.0)
+    aim = rng.integers(0, n // size + 1, (m, 3)) * float(size)
+    sel = rng.random(m) < 0.5
+    d[sel] = aim[sel] - o[sel]
+    d[np.all(d == 0, axis=1)] = (-1.0, 1.0, 0.0)
+    graze = rng.random(m) < 0.15
+    d[graze] += rng.normal(size=(graze.sum(), 3)) * 1e-12
+    return o, d

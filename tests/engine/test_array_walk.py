@@ -14,7 +14,8 @@ from engine._numba import helper, kernel
 from engine.dda import exit_cell, inside, start_ray
 from engine.structures.array import _brick_bit, _find, _stop_index
 from engine.structures.base import NO_TILES, cast_chunks
-from hitcheck import assert_hits_equal, awkward_rays, grid_with_normals, plane_times, reference
+from hitcheck import (assert_hits_equal, assert_same, awkward_rays, grid_with_normals, hit_fields,
+                      plane_times, reference)
 
 
 @helper
@@ -65,12 +66,7 @@ def unit_step_hits(array, o, d, exclusive=False, tmax=np.inf):
 def assert_same_walk(array, o, d, exclusive=False, tmax=None, what=""):
     new = engine.cast_grid(array, o, d, exclusive=exclusive, tmax=tmax)
     old = unit_step_hits(array, o, d, exclusive, np.inf if tmax is None else tmax)
-    for field in ("t", "voxel", "jumps", "attribute", "face"):
-        a, b = getattr(new, field), getattr(old, field)
-        same = (a == b) if a.ndim == 1 else (a == b).all(axis=1)
-        bad = np.flatnonzero(~same)
-        assert not len(bad), (f"{what}: {field} differs on {len(bad)} rays, first o={o[bad[0]].tolist()} "
-                              f"d={d[bad[0]].tolist()}: {a[bad[0]]} vs {b[bad[0]]}")
+    assert_same(hit_fields(new, old, ("t", "voxel", "jumps", "attribute", "face")), o, d, what)
     return new
 
 

@@ -15,7 +15,8 @@ from engine.dda import entry_face, inside, leave_empty, start_ray
 from engine.structures.base import NO_TILES, cast_chunks, keep_entry, resume_depth
 from engine.structures.bricks import brick_bit, occupied_octants
 from engine.structures.k3tree import _brick, _digit
-from hitcheck import assert_hits_equal, awkward_rays, grid_with_normals, plane_times, reference
+from hitcheck import (assert_hits_equal, assert_same, awkward_rays, block_plane_rays, grid_with_normals,
+                      plane_times, reference)
 
 TREES = ("octree", "k3tree", "k3tree-k4")
 
@@ -113,11 +114,7 @@ def assert_walks_as_the_tree(grid, o, d, exclusive=False, tmax=None, what=""):
         # the grid itself, is never left as a node; else both trees leave the same nodes
         if len(grid) or name != "k3tree-k4" or (grid.resolution.bit_length() - 1) % 2 == 0:
             fields.append(("jumps", new.jumps, old.jumps))
-        for field, a, b in fields:
-            same = (a == b) if a.ndim == 1 else (a == b).all(axis=1)
-            bad = np.flatnonzero(~same)
-            assert not len(bad), (f"{what} {name}: {field} differs on {len(bad)} rays, first o={o[bad[0]].tolist()} "
-                                  f"d={d[bad[0]].tolist()}: {a[bad[0]]} vs {b[bad[0]]}")
+        assert_same(fields, o, d, f"{what} {name}")
     return old
 
 
@@ -228,22 +225,6 @@ def test_brick_walk_is_the_tree_walk(n, fill):
             assert_walks_as_the_tree(grid, o, d, exclusive, tmax, f"n={n} fill={fill} exclusive={exclusive}")
 
 
-def brick_plane_rays(n, rng, m):
-    """Rays along the bricks' planes (multiples of 4), edges and corners: origins on them,
-    directions along axes and diagonals, aimed at brick corners."""
-    lattice = rng.integers(-1, n // 4 + 2, (m, 3)) * 4.0
-    o = lattice + rng.choice([0.0, 0.0, 0.5, 1.0, 2.0, 3.0, 4.0, -1e-9], (m, 3))
-    d = rng.choice([-1.0, 0.0, 1.0, 0.5, -2.0], (m, 3))
-    d[np.all(d == 0, axis=1)] = (1.0, 1.0, 1.0)
-    aim = rng.integers(0, n // 4 + 1, (m, 3)) * 4.0
-    sel = rng.random(m) < 0.4
-    d[sel] = aim[sel] - o[sel]
-    d[np.all(d == 0, axis=1)] = (-1.0, 1.0, 0.0)
-    graze = rng.random(m) < 0.1
-    d[graze] += rng.normal(size=(graze.sum(), 3)) * 1e-12
-    return o, d
-
-
 @pytest.mark.parametrize("n", [8, 32])
 def test_rays_on_brick_planes_edges_and_corners(n):
     rng = np.random.default_rng(n + 3)
@@ -252,7 +233,7 @@ def test_rays_on_brick_planes_edges_and_corners(n):
     solid = np.argwhere(np.ones((4, 4, 4), bool)) + 4 * rng.integers(0, n // 4, 3)
     corners = (rng.integers(0, n // 4, (20, 3)) * 4 + rng.choice([0, 3], (20, 3)))
     grid = grid_with_normals(np.unique(np.vstack([cells, solid, corners]), axis=0), n, seed=n)
-    o, d = brick_plane_rays(n, rng, 6000)
+    o, d = block_plane_rays(n, 4, rng, 6000)
     for exclusive in (False, True):
         assert_walks_as_the_tree(grid, o, d, exclusive, None, f"brick planes n={n}")
         for name in TREES:

@@ -13,7 +13,8 @@ import pytest
 import engine
 from engine.cast import cast_grid_rays
 from engine.coarse import skip_map
-from hitcheck import assert_hits_equal, awkward_rays, grid_with_normals, plane_times, reference
+from hitcheck import (assert_hits_equal, assert_same, awkward_rays, block_plane_rays, grid_with_normals,
+                      hit_fields, plane_times, reference)
 
 FIELDS = ("t", "voxel", "attribute", "face")
 TREES = ("octree", "k3tree", "k3tree-k4")
@@ -45,29 +46,8 @@ def assert_skip_changes_no_hit(grid, o, d, tmax=None, what=""):
         for top in (64, 8, 2, 1):  # top blocks of side 4 and more, sub-blocks of 1 and more
             for tmin in (np.zeros((m + 15) // 16), late_starts(plain, m)):
                 skip = cast_grid_rays(s, o, d, tmax=tm, tiles=skip_tiles(grid, top, m, tmin))
-                for f in FIELDS:
-                    a, b = getattr(skip, f), getattr(plain, f)
-                    same = (a == b) if a.ndim == 1 else (a == b).all(axis=1)
-                    bad = np.flatnonzero(~same)
-                    assert not len(bad), (f"{what} {name} top={top}: {f} differs on {len(bad)} rays, first "
-                                          f"o={o[bad[0]].tolist()} d={d[bad[0]].tolist()}: {a[bad[0]]} vs {b[bad[0]]}")
+                assert_same(hit_fields(skip, plain, FIELDS), o, d, f"{what} {name} top={top}")
     return plain
-
-
-def block_plane_rays(n, size, rng, m):
-    """Origins on the planes, edges and corners of blocks of this side; directions along the
-    axes, diagonal, aimed at block corners, grazing."""
-    lattice = rng.integers(-1, n // size + 2, (m, 3)) * float(size)
-    o = lattice + rng.choice([0.0, 0.0, 0.5, 1.0, size / 2, -1e-9, 1e-9], (m, 3))
-    d = rng.choice([-1.0, 0.0, 1.0, 0.5, -2.0], (m, 3))
-    d[np.all(d == 0, axis=1)] = (1.0, 1.0, 1.0)
-    aim = rng.integers(0, n // size + 1, (m, 3)) * float(size)
-    sel = rng.random(m) < 0.5
-    d[sel] = aim[sel] - o[sel]
-    d[np.all(d == 0, axis=1)] = (-1.0, 1.0, 0.0)
-    graze = rng.random(m) < 0.15
-    d[graze] += rng.normal(size=(graze.sum(), 3)) * 1e-12
-    return o, d
 
 
 @pytest.mark.parametrize("n, fill", [(1, 0.5), (4, 0.1), (16, 0.004), (32, 0.02), (64, 0.001)])
