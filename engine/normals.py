@@ -16,7 +16,7 @@ import math
 import numpy as np
 from numba import prange
 
-from ._numba import inline, parallel_kernel
+from ._numba import inline, parallel_kernel, parallel_section
 
 SCALE = 32767.0
 NONE = np.uint32(0x80008000)  # both halves -32768: never produced by an encoding
@@ -46,7 +46,8 @@ def encode(normals: np.ndarray) -> np.ndarray:
     n = np.ascontiguousarray(normals, dtype=np.float32).reshape(-1, 3)
     out = np.empty(len(n), np.uint32)
     if len(n):
-        _encode(n, out)
+        with parallel_section():
+            _encode(n, out)
     return out
 
 
@@ -84,5 +85,6 @@ def decode_all(codes: np.ndarray) -> np.ndarray:
     """(m, 3) float32 normals of (m,) codes. O(m) time and 12 bytes a code."""
     out = np.empty((len(codes), 3), np.float32)
     if len(codes):
-        _decode_all(np.ascontiguousarray(codes, dtype=np.uint32), out)
+        with parallel_section():
+            _decode_all(np.ascontiguousarray(codes, dtype=np.uint32), out)
     return out
