@@ -33,7 +33,7 @@ import numpy as np
 
 from numba import get_num_threads, prange
 
-from ._numba import inline, kernel, parallel_kernel, popcount64
+from ._numba import inline, kernel, parallel_kernel, parallel_section, popcount64
 from .dda import PENDING_FACE, boundary_time, cell_exit_time, inside, start_index
 
 TILE = 4           # tile side in pixels (a 2x2 group of tiles is one chunk of 64 rays)
@@ -292,12 +292,17 @@ def skip_empty_blocks(words, rank, sub, top_shift, side, ox, oy, oz, dx, dy, dz,
 
 
 @inline
-def _cover(x, y, z, ax, bx, ay, by, box):
-    """Grow box = [cmin, cmax, rmin, rmax] by the pixel position of camera-space point (x, y, z), z > 0:
-    column x / z * ax + bx, row by - y / z * ay."""
+def _image(x, y, z, ax, bx, ay, by):
+    """(column, row) pixel position of camera-space point (x, y, z), z > 0: column
+    x / z * ax + bx, row by - y / z * ay."""
     q = 1.0 / z
-    col = x * q * ax + bx
-    row = by - y * q * ay
+    return x * q * ax + bx, by - y * q * ay
+
+
+@inline
+def _cover(x, y, z, ax, bx, ay, by, box):
+    """Grow box = [cmin, cmax, rmin, rmax] by the pixel position of camera-space point (x, y, z), z > 0."""
+    col, row = _image(x, y, z, ax, bx, ay, by)
     box[0] = min(box[0], col); box[1] = max(box[1], col)
     box[2] = min(box[2], row); box[3] = max(box[3], row)
 
@@ -363,26 +368,39 @@ def _project_blocks(blocks, b0, b1, size, eye, f, r, u, axes, tan_h, tan_v, k, w
             c0 = 0; c1 = tiles_x - 1; r0 = 0; r1 = tiles_y - 1
         else:
             zcut = 0.999 * dist / k
-            box[0] = np.inf; box[1] = -np.inf; box[2] = np.inf; box[3] = -np.inf
+            crossed = False  # some corner lies before the plane
             for c in range(8):
                 i = (c >> 2) & 1; j = (c >> 1) & 1; l = c & 1
                 cx[c] = x0 + i * axes[0, 0] + j * axes[1, 0] + l * axes[2, 0]
                 cy[c] = y0 + i * axes[0, 1] + j * axes[1, 1] + l * axes[2, 1]
                 cz[c] = z0 + i * axes[0, 2] + j * axes[1, 2] + l * axes[2, 2]
-            for c in range(8):
-                front = cz[c] >= zcut
-                if front:
-                    _cover(cx[c], cy[c], cz[c], ax, bx, ay, by, box)
-                for bit in (1, 2, 4):  # the edges from this corner to a corner with a larger index
-                    c2 = c | bit
-                    if c2 == c or front == (cz[c2] >= zcut):
-                        continue
-                    s_ = (zcut - cz[c]) / (cz[c2] - cz[c])
-                    _cover(cx[c] + s_ * (cx[c2] - cx[c]), cy[c] + s_ * (cy[c2] - cy[c]), zcut, ax, bx, ay, by, box)
-            if box[0] > box[1]:
-                continue  # nothing of the block beyond the plane: no ray of the frame sees it
-            c0 = int(math.floor(max(box[0], -2.0))) - 1; c1 = int(math.ceil(min(box[1], w + 2.0))) + 1
-            r0 = int(math.floor(max(box[2], -2.0))) - 1; r1 = int(math.ceil(min(box[3], h + 2.0))) + 1
+                crossed = crossed or cz[c] < zcut
+            if not crossed:
+                # the usual case: the box of the 8 corners' images, kept in registers (the
+                # same values as the general case below, which would find no edge crossing)
+                cmin = np.inf; cmax = -np.inf; rmin = np.inf; rmax = -np.inf
+                for c in range(8):
+                    col, row = _image(cx[c], cy[c], cz[c], ax, bx, ay, by)
+                    cmin = min(cmin, col); cmax = max(cmax, col)
+                    rmin = min(rmin, row); rmax = max(rmax, row)
+            else:
+                box[0] = np.inf; box[1] = -np.inf; box[2] = np.inf; box[3] = -np.inf
+                for c in range(8):
+                    front = cz[c] >= zcut
+                    if front:
+                        _cover(cx[c], cy[c], cz[c], ax, bx, ay, by, box)
+                    for bit in (1, 2, 4):  # the edges from this corner to a corner with a larger index
+                        c2 = c | bit
+                        if c2 == c or front == (cz[c2] >= zcut):
+                            continue
+                        s_ = (zcut - cz[c]) / (cz[c2] - cz[c])
+                        _cover(cx[c] + s_ * (cx[c2] - cx[c]), cy[c] + s_ * (cy[c2] - cy[c]), zcut,
+                               ax, bx, ay, by, box)
+                cmin = box[0]; cmax = box[1]; rmin = box[2]; rmax = box[3]
+                if cmin > cmax:
+                    continue  # nothing of the block beyond the plane: no ray of the frame sees it
+            c0 = int(math.floor(max(cmin, -2.0))) - 1; c1 = int(math.ceil(min(cmax, w + 2.0))) + 1
+            r0 = int(math.floor(max(rmin, -2.0))) - 1; r1 = int(math.ceil(min(rmax, h + 2.0))) + 1
             if c1 < 0 or r1 < 0 or c0 >= w or r0 >= h:
                 continue
             c0 = max(c0, 0) // TILE; c1 = min(c1, w - 1) // TILE
@@ -392,6 +410,26 @@ def _project_blocks(blocks, b0, b1, size, eye, f, r, u, axes, tan_h, tan_v, k, w
                 t = ty * tiles_x + tx
                 near[t] = min(near[t], dist)
                 far[t] = max(far[t], reach)
+
+
+@kernel
+def _tile_limits(near, far, seq, margin, voxel_size, tmin, tfar):
+    """tmin[s] / tfar[s] of tile seq[s] in world units: the parts' smallest near bound less the
+    margin (not below 0) and largest far bound plus it, times the voxel size; inf for a tile
+    no block covers. O(tiles x parts), one pass."""
+    for s in range(seq.shape[0]):
+        t = seq[s]
+        lo = np.inf
+        hi = 0.0
+        for part in range(near.shape[0]):
+            lo = min(lo, near[part, t])
+            hi = max(hi, far[part, t])
+        if lo < np.inf:
+            tmin[s] = max(lo - margin, 0.0) * voxel_size
+            tfar[s] = (hi + margin) * voxel_size
+        else:
+            tmin[s] = np.inf
+            tfar[s] = np.inf
 
 
 @kernel
@@ -469,16 +507,14 @@ def camera_tiles(structure, cam, eye_grid: np.ndarray, voxel_size: float, sample
     near = np.full((parts, tiles_x * tiles_y), np.inf)
     far = np.zeros((parts, tiles_x * tiles_y))
     tan_v = math.tan(math.radians(cam.fov) / 2)
-    _tile_bounds(blocks, float(1 << shift), np.asarray(eye_grid, np.float64).reshape(3), cam.forward, cam.right,
-                 cam.true_up, tan_v * w / h, tan_v, w, h, tiles_x, tiles_y, near, far)
-    near = near.min(axis=0)
-    far = far.max(axis=0)
+    with parallel_section():
+        _tile_bounds(blocks, float(1 << shift), np.asarray(eye_grid, np.float64).reshape(3), cam.forward, cam.right,
+                     cam.true_up, tan_v * w / h, tan_v, w, h, tiles_x, tiles_y, near, far)
     # grid units -> world distance (the rays' t), less the margin; a bound near 0 is no bound
     margin = MARGIN + 1e-9 * (float(np.abs(eye_grid).max()) + structure.resolution)
-    near = near[seq]; far = far[seq]
-    covered = np.isfinite(near)
-    tmin = np.where(covered, np.maximum(near - margin, 0.0) * voxel_size, np.inf)
-    tfar = np.where(covered, (far + margin) * voxel_size, np.inf)
+    tmin = np.empty(len(seq))
+    tfar = np.empty(len(seq))
+    _tile_limits(near, far, seq, margin, float(voxel_size), tmin, tfar)
     if samples > 1:
         frame = w * h
         order = (order[None, :] + frame * np.arange(samples)[:, None]).reshape(-1)

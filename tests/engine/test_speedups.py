@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 
 import engine
+from engine.coarse import camera_tiles
 from hitcheck import assert_hits_equal, grid_with_normals
 from voxref import first_hits_bricked
 
@@ -126,6 +127,60 @@ def test_small_frames_skip_the_pass_and_large_ones_take_the_finest_grid_that_pay
     assert big.stats["coarse"]
     walk = engine.render(s, engine.Camera(eye, mid, width=640, height=480), mode="depth", coarse=False)
     np.testing.assert_array_equal(big.depth, walk.depth)
+
+
+def _slab(eye, dirs, lo, hi):
+    """(entry, exit) times of unit rays eye + t d through the boxes [lo, hi): (rays, boxes)."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        inv = 1.0 / dirs[:, None, :]
+        a = (lo[None] - eye) * inv
+        b = (hi[None] - eye) * inv
+    near = np.where(np.isnan(a), -np.inf, np.minimum(a, b)).max(axis=2)
+    far = np.where(np.isnan(b), np.inf, np.maximum(a, b)).min(axis=2)
+    return near, far
+
+
+@pytest.mark.parametrize("samples", [1, 4])
+def test_tile_bounds_hold_for_every_block_a_ray_crosses(samples, always_coarse):
+    """The coarse pass's own promise, checked directly rather than through the walk (which a
+    missed block could agree with by luck): every ray that crosses an occupied block lies in
+    a kept tile whose start is no later than the block's entry and whose end no earlier
+    than its exit. Cells apart from each other, seen from 0.55 to 3 cells from their
+    centres (and from inside one, and from a cell corner) with wide views: blocks project
+    large, a single corner of one bounds its image, and blocks cross the plane in front of
+    the eye. Each of three mutations of the projection (a corner left out, the edges'
+    crossings of that plane left out, the far bound short) fails it."""
+    n = 32
+    rng = np.random.default_rng(11)
+    cells = rng.integers(2, n - 2, (24, 3)) // 3 * 3  # no two cells touch
+    s = engine.build(grid_with_normals(cells, n, seed=5), "octree")
+    blocks, shift = s.coarse_blocks(128)
+    assert shift == 0  # the blocks are the cells: the test sees each one
+    lo = blocks.astype(np.float64)
+    hi = lo + 1.0
+    eyes, targets = [], []
+    for c in cells[:20]:  # 0.55 to 3 cells from a cell's centre, looking anywhere
+        offset = rng.normal(size=3)
+        eyes.append(c + 0.5 + offset / np.linalg.norm(offset) * rng.uniform(0.55, 3.0))
+        targets.append(eyes[-1] + rng.normal(size=3))
+    eyes += [cells[0] + 0.5, cells[1].astype(np.float64)]  # inside a cell, on a cell corner
+    targets += [cells[2] + 0.5, cells[3] + 0.5]
+    checked = 0
+    for k, (eye, target) in enumerate(zip(eyes, targets)):
+        cam = engine.Camera(eye, target, width=40 + k % 3, height=30, fov=(100.0, 140.0, 160.0)[k % 3])
+        order, bounds, tmin, tfar = camera_tiles(s, cam, cam.eye, 1.0, samples)[:4]
+        dirs = cam.directions(1.0, samples)
+        tile = np.empty(len(dirs), np.int64)
+        tile[order] = np.repeat(np.arange(len(bounds) - 1), np.diff(bounds))
+        t0, t1 = _slab(cam.eye, dirs, lo, hi)
+        ray, blk = np.nonzero(t1 > np.maximum(t0, 0.0) + 1e-7)  # crosses the block ahead
+        enter = np.maximum(t0[ray, blk], 0.0)
+        where = f"eye {cam.eye}, target {target}"
+        assert np.isfinite(tmin[tile[ray]]).all(), f"{where}: a crossed block's ray in a culled tile"
+        assert not (tmin[tile[ray]] > enter + 1e-9).any(), f"{where}: a tile starts after a crossed block's entry"
+        assert not (tfar[tile[ray]] < t1[ray, blk] - 1e-9).any(), f"{where}: a tile ends before a block's exit"
+        checked += len(ray)
+    assert checked > 2000  # ray-block crossings checked
 
 
 def quarter_grid(n, seed):
