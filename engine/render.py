@@ -17,7 +17,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ._numba import kernel
+from numba import prange
+
+from ._numba import parallel_kernel, parallel_section
 from .camera import Camera
 from .cast import Hits, cast_grid_rays
 from .coarse import camera_tiles
@@ -66,29 +68,48 @@ def _hit_indices(hits) -> np.ndarray:
     return np.flatnonzero(np.isfinite(hits.t))
 
 
-@kernel
+@parallel_kernel
 def _flat_frame(t, colour, background, out):
     """out[ray] = colour where the ray hit, else the background (a frame without effects)."""
-    for r in range(t.shape[0]):
+    for r in prange(t.shape[0]):
         c = colour if np.isfinite(t[r]) else background
         out[r, 0] = c[0]; out[r, 1] = c[1]; out[r, 2] = c[2]
 
 
-@kernel
-def _summary(t, jumps):
-    """(hit rays, rays that took a step, total jumps, most jumps) of a frame's rays: one pass."""
+_SUMMARY_CHUNK = 16384
+
+
+@parallel_kernel
+def _summary(t, jumps, depth):
+    """(hit rays, rays that took a step, total jumps, most jumps) of a frame's rays, and
+    ``depth`` = t as float32 when it has a slot a ray (one sample a pixel): one parallel
+    pass, O(rays)."""
+    m = t.shape[0]
+    chunks = (m + _SUMMARY_CHUNK - 1) // _SUMMARY_CHUNK
+    part = np.zeros((chunks, 4), np.int64)
+    write_depth = depth.shape[0] == m
+    for c in prange(chunks):
+        hit = 0
+        stepped = 0
+        total = 0
+        most = 0
+        for r in range(c * _SUMMARY_CHUNK, min(m, (c + 1) * _SUMMARY_CHUNK)):
+            if np.isfinite(t[r]):
+                hit += 1
+            j = jumps[r]
+            if j != 0:
+                stepped += 1
+            total += j
+            most = max(most, j)
+            if write_depth:
+                depth[r] = t[r]
+        part[c, 0] = hit; part[c, 1] = stepped; part[c, 2] = total; part[c, 3] = most
     hit = 0
     stepped = 0
     total = 0
     most = 0
-    for r in range(t.shape[0]):
-        if np.isfinite(t[r]):
-            hit += 1
-        j = jumps[r]
-        if j != 0:
-            stepped += 1
-        total += j
-        most = max(most, j)
+    for c in range(chunks):
+        hit += part[c, 0]; stepped += part[c, 1]; total += part[c, 2]; most = max(most, part[c, 3])
     return hit, stepped, total, most
 
 
@@ -164,7 +185,10 @@ def render(s: Structure, cam: Camera, mode: str = "shaded", scene: Scene | None 
     samples = scene.samples if mode == "shaded" else 1
     hits, org, dirs, used_coarse = _camera_hits(s, cam, coarse, samples)
     t_primary = time.perf_counter() - t0
-    hit_rays, stepped, jump_sum, jump_max = _summary(hits.t, hits.jumps)
+    # one sample a pixel: the depth image is the rays' t as float32, written by the same pass
+    depth = np.empty(len(hits) if samples == 1 else 0, np.float32)
+    with parallel_section():
+        hit_rays, stepped, jump_sum, jump_max = _summary(hits.t, hits.jumps, depth)
     rays = dict.fromkeys(RAY_KINDS, 0)
     rays["primary"] = int(len(hits))
     secondary_jumps = dict.fromkeys(RAY_KINDS[1:], 0)
@@ -178,7 +202,7 @@ def render(s: Structure, cam: Camera, mode: str = "shaded", scene: Scene | None 
     one_pass = mode == "shaded" and samples == 1 and bool(hit_rays) and set(passes) <= FUSED_PASSES
     if not one_pass:
         rgb[:] = bg
-    depth, jumps = hits.t, hits.jumps  # per pixel: one ray a pixel, or its samples' (below)
+    jumps = hits.jumps  # per pixel: one ray a pixel, or its samples' (below)
     if mode == "depth":
         if hit_rays:
             idx = _hit_indices(hits)
@@ -198,7 +222,8 @@ def render(s: Structure, cam: Camera, mode: str = "shaded", scene: Scene | None 
         effects = passes
         if one_pass and not effects:
             flat = np.clip(np.round(np.asarray(scene.color, dtype=np.float64) * float(scene.ambient)), 0, 255)
-            _flat_frame(hits.t, flat.astype(np.uint8), bg, rgb)
+            with parallel_section():
+                _flat_frame(hits.t, flat.astype(np.uint8), bg, rgb)
         elif not (one_pass and shade_frame(s, scene, cam, org, dirs, hits, bg, rgb)):
             if one_pass:  # the fused kernel declined after all: start from the background
                 rgb[:] = bg
@@ -218,7 +243,7 @@ def render(s: Structure, cam: Camera, mode: str = "shaded", scene: Scene | None 
             else:
                 rgb[idx] = np.clip(np.round(lit), 0, 255).astype(np.uint8)
     if samples > 1:
-        depth = hits.t.reshape(samples, h * w).min(axis=0)
+        depth = hits.t.reshape(samples, h * w).min(axis=0).astype(np.float32)
         jumps = hits.jumps.reshape(samples, h * w).sum(axis=0, dtype=np.int32)
     seconds = time.perf_counter() - t0
     stats = {
@@ -237,5 +262,4 @@ def render(s: Structure, cam: Camera, mode: str = "shaded", scene: Scene | None 
         "primary_seconds": t_primary,
         "seconds": seconds,
     }
-    return Frame(rgb.reshape(h, w, 3), depth.astype(np.float32).reshape(h, w),
-                 jumps.reshape(h, w).copy(), stats)
+    return Frame(rgb.reshape(h, w, 3), depth.reshape(h, w), jumps.reshape(h, w), stats)
