@@ -16,13 +16,14 @@ without it.
 Each ray of a tile then skips on from the tile's start to the first occupied block it
 meets (``skip_empty_blocks``, in the trees' traces), so it walks the tree only from there,
 and a ray that meets no occupied block before its tile's far bound is not walked at all.
-It skips through a two-level grid of bits (``skip_map``): 64^3 top blocks, and for each
-occupied one a word of its 4^3 sub-blocks (side 2 at 512^3, 4 at 1024^3; the bunny's map
-takes 176 KB at either). Measured side by side (bunny, 640x480, the framing camera and 3
-thesis poses, one thread): against no skip, casts 1.05-1.28x faster on the octree and
-1.01-1.22x on the k^3-tree at 512^3; the two levels against one bit a block of side 4
-(128^3 blocks, 256 KiB): 1.00-1.08x (octree) and 1.03-1.15x (k^3-tree) at 512^3,
-1.04-1.12x and 1.06-1.18x at 1024^3.
+It skips through a two-level grid of bits (``skip_map``): 64^3 top blocks (128^3 from
+1024^3), and for each occupied one a word of its 4^3 sub-blocks (side 2 at 512^3 and
+1024^3; the bunny's map takes 160 KB at 512^3, 0.84 MB at 1024^3). Measured side by side
+(bunny, 640x480, the framing camera and 3 thesis poses, one thread): against no skip, casts
+1.05-1.28x faster on the octree and 1.01-1.22x on the k^3-tree at 512^3; the two levels
+against one bit a block of side 4 (128^3 blocks, 256 KiB): 1.00-1.08x (octree) and
+1.03-1.15x (k^3-tree) at 512^3, 1.04-1.12x and 1.06-1.18x at 1024^3 (where the sub-blocks
+were then of side 4; side 2, see ``SKIP_TOP``, added 1.01-1.12x).
 """
 from __future__ import annotations
 
@@ -78,8 +79,19 @@ def occupied_blocks(grid, blocks: int = MAX_BLOCKS) -> tuple[np.ndarray, int]:
 
 # -- the rays' skip of empty blocks ------------------------------------------------------
 
-#: the skip's top grid has at most this many blocks a side (one bit each: 32 KiB)
+#: the skip's top grid has at most this many blocks a side (one bit each): 64 (32 KiB) up to
+#: 512^3, where the top blocks are 8 cells wide and their sub-blocks 2; 128 (256 KiB) from
+#: 1024^3, so that there too the sub-blocks are 2 cells wide, not 4. Measured at 1024^3
+#: (bunny, 640x480, framing and 3 thesis poses, two threads, both maps interleaved in one
+#: process, two runs): casts 1.01-1.09x faster on the octree and 1.02-1.12x on the k^3-tree,
+#: for a map of 0.84 MB instead of 0.16 MB (2048^3 and 4096^3 were not measured).
 SKIP_TOP = 64
+SKIP_TOP_LARGE = 128
+
+
+def skip_top(resolution: int) -> int:
+    """The top grid's most blocks a side for a grid of this side (see ``SKIP_TOP``)."""
+    return SKIP_TOP if resolution <= 512 else SKIP_TOP_LARGE
 
 
 @kernel
@@ -94,19 +106,22 @@ def _mark_sub_blocks(coords, top_shift, top_side, top_bits, sub):
         sub[b] |= np.int64(1) << digit
 
 
-def skip_map(grid, top: int = SKIP_TOP):
+def skip_map(grid, top: int | None = None):
     """(top words, top rank, sub words, top shift, top side): the occupancy the rays skip
     through (``skip_empty_blocks``), a two-level grid of bits.
 
-    Top blocks of side T = 2**shift >= 4 (at most ``top``^3 of them: T = N / 64 from 256^3
-    up), one bit each (bit (x * side + y) * side + z of the int64 top words); each occupied
-    top block has one word of its 4^3 sub-blocks of side T / 4, bit (x * 4 + y) * 4 + z,
-    stored in the order of the top blocks and found by rank (``top rank``: the ones before
-    each top word). So the skip resolves blocks of side 2 at 512^3 and 4 at 1024^3 in about
-    8 bytes an occupied top block (the bunny: 176 KB at 512^3 and at 1024^3), where one bit
-    a block of side 2 would take 2 MiB. O(voxels) to build.
+    Top blocks of side T = 2**shift >= 4 (at most ``top``^3 of them, by default
+    ``skip_top(N)``: T = 4 up to 256^3, 8 at 512^3 and 1024^3, N / 128 above), one bit each
+    (bit (x * side + y) * side + z of the int64 top words); each occupied top block has one
+    word of its 4^3 sub-blocks of side T / 4, bit (x * 4 + y) * 4 + z, stored in the order
+    of the top blocks and found by rank (``top rank``, int32: the ones before each top
+    word). So the skip resolves blocks of side 2 at 512^3 and 1024^3 in about 8 bytes an
+    occupied top block plus 12 bytes a top word (the bunny: 160 KB at 512^3, 0.84 MB at
+    1024^3), where one bit a block of side 2 would take 2 MiB at 512^3 and 16 MiB at 1024^3.
+    O(voxels) to build.
     """
     n = grid.resolution
+    top = skip_top(n) if top is None else top
     top_shift = max(2, (n - 1).bit_length() - (int(top).bit_length() - 1))
     side = max(1, n >> top_shift)
     bits = np.zeros(side ** 3, dtype=np.bool_)
@@ -115,7 +130,7 @@ def skip_map(grid, top: int = SKIP_TOP):
     words = np.packbits(bits, bitorder="little")
     words = np.concatenate([words, np.zeros((-len(words)) % 8 + 8, np.uint8)]).view(np.int64)
     counts = np.bitwise_count(words.view(np.uint64)).astype(np.int64)
-    rank = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.int64)
+    rank = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.int32)  # < top blocks <= 2^31
     return words, rank, np.ascontiguousarray(sub[bits]), top_shift, side
 
 

@@ -47,7 +47,7 @@ def new_stack():
 #: no tile order: rays in chunks of CHUNK in their own order, each from t = 0, no skip of
 #: empty blocks (an empty skip map)
 NO_TILES = (np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0, np.float64), np.zeros(0, np.float64),
-            np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0, np.int64), 2, 0)
+            np.zeros(0, np.int64), np.zeros(0, np.int32), np.zeros(0, np.int64), 2, 0)
 
 
 @inline_loop
@@ -224,7 +224,7 @@ class Structure(ABC):
     @property
     def skip_map(self):
         """The two-level occupancy each ray of a frame skips through (``engine.coarse.skip_map``),
-        built on first use, O(voxels); 8 bytes an occupied top block and one bit a top block."""
+        built on first use, O(voxels); 8 bytes an occupied top block and 1.5 bits a top block."""
         if "_skip" not in self.__dict__:
             self.__dict__["_skip"] = skip_map(self.grid)
         return self.__dict__["_skip"]

@@ -43,7 +43,7 @@ def assert_skip_changes_no_hit(grid, o, d, tmax=None, what=""):
     for name in TREES:
         s = engine.variant(name).build(grid)
         plain = cast_grid_rays(s, o, d, tmax=tm)
-        for top in (64, 8, 2, 1):  # top blocks of side 4 and more, sub-blocks of 1 and more
+        for top in (128, 64, 8, 2, 1):  # top blocks of side 4 and more, sub-blocks of 1 and more
             for tmin in (np.zeros((m + 15) // 16), late_starts(plain, m)):
                 skip = cast_grid_rays(s, o, d, tmax=tm, tiles=skip_tiles(grid, top, m, tmin))
                 assert_same(hit_fields(skip, plain, FIELDS), o, d, f"{what} {name} top={top}")
@@ -95,6 +95,23 @@ def test_skip_through_a_4096_grid():
     plain = cast_grid_rays(s, o, d)
     assert np.isfinite(plain.t).mean() > 0.5
     assert_hits_equal(s, plain, reference(grid, o, d), o, d, "4096 plain walk")
+
+
+@pytest.mark.parametrize("n, shift, side", [(64, 2, 16), (256, 2, 64), (512, 3, 64), (1024, 3, 128),
+                                            (2048, 4, 128), (4096, 5, 128)])
+def test_default_map_keeps_sub_blocks_of_two_cells_at_512_and_1024(n, shift, side):
+    """Top blocks of 4 cells up to 256^3, of 8 at 512^3 and 1024^3 (sub-blocks of 2), then
+    at most 128 a side; the map's bits are where the voxels are."""
+    cells = np.array([[0, 0, 0], [n - 1, n // 2, 3], [n // 3, n - 1, n - 1]])
+    grid = grid_with_normals(cells, n)
+    words, rank, sub, top_shift, top_side = skip_map(grid)
+    assert (top_shift, top_side) == (shift, side) and rank.dtype == np.int32
+    bits = np.unpackbits(words.view(np.uint8), bitorder="little")[:side ** 3].astype(bool)
+    top = cells >> shift
+    want = np.zeros(side ** 3, bool)
+    want[(top[:, 0] * side + top[:, 1]) * side + top[:, 2]] = True
+    np.testing.assert_array_equal(bits, want)
+    assert len(sub) == want.sum() == rank[-1] + np.bitwise_count(words[-1].view(np.uint64))
 
 
 def test_skip_saves_jumps_and_culls_misses():
