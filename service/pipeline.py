@@ -205,7 +205,9 @@ class Pipeline:
             need = int(engine.estimate_bytes(g.grid, kind))
             self._fits_memory(need, f"structure={kind} at resolution={resolution}")
             with self.builds.hold(need):
-                return engine.build(g.grid, kind, max_bytes=self.max_structure_bytes)
+                # what its frames would build on first use is built now, so the cache entry's
+                # size (taken when it is stored) counts it
+                return engine.build(g.grid, kind, max_bytes=self.max_structure_bytes).prepare_frames()
 
         s, hit = self.cache.get_or_build(key, build, size=_structure_bytes, keep=self._still(content, generation))
         if grid_info:

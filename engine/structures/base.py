@@ -17,7 +17,7 @@ import numpy as np
 from numba import prange
 
 from .._numba import bit_length64, inline, inline_loop
-from ..coarse import occupied_blocks, skip_map
+from ..coarse import BLOCK_GRIDS, occupied_blocks, skip_map
 from ..normals import decode_all
 from ..errors import StructureError
 from ..grid import VoxelGrid, as_cells
@@ -220,6 +220,19 @@ class Structure(ABC):
         if side not in built:
             built[side] = occupied_blocks(self.grid, side)
         return built[side]
+
+    def prepare_frames(self) -> "Structure":
+        """Build now what a frame's coarse pass builds on first use: the occupied blocks of
+        every grid in ``engine.coarse.BLOCK_GRIDS`` and the skip map, so that ``nbytes``
+        counts them from here on (a cache sizes an entry when it stores it). O(voxels) time;
+        3 bytes an occupied block of each grid plus the map (the bunny: 0.38 MB at 512^3,
+        1.05 MB at 1024^3); nothing for a structure that does not skip empty space (the dense
+        array). Returns the structure."""
+        if self.skips_empty_space:
+            for side in BLOCK_GRIDS:
+                self.coarse_blocks(side)
+            self.skip_map  # noqa: B018  (built on first use)
+        return self
 
     @property
     def skip_map(self):

@@ -164,6 +164,27 @@ def test_stats_and_nbytes_are_the_arrays_held(variant):
     assert st["attribute_bytes"] >= s.normal_codes.nbytes == 4 * len(grid)
 
 
+def test_prepare_frames_builds_what_frames_would_and_nbytes_counts_it(variant):
+    """After prepare_frames, nbytes holds the coarse blocks and the skip map too, and no frame
+    adds to it afterwards (a cache that sized the entry then stays right)."""
+    from engine.coarse import BLOCK_GRIDS
+
+    grid = teapot_grid()
+    s = variant.build(grid)
+    own = s.nbytes
+    assert s.prepare_frames() is s
+    prepared = s.nbytes  # before the lookups below, which would build what is missing
+    if not s.skips_empty_space:  # the dense array: no coarse pass, nothing built
+        assert prepared == own
+        return
+    extra = sum(s.coarse_blocks(side)[0].nbytes for side in BLOCK_GRIDS) + sum(a.nbytes for a in s.skip_map[:3])
+    assert extra > 0 and prepared == s.nbytes == own + extra
+    bounds = (grid.origin, grid.origin + grid.voxel_size * grid.resolution)
+    for w, h in ((640, 480), (40, 30), (8, 8)):
+        engine.render(s, engine.Camera.framing(bounds, w, h))
+    assert s.nbytes == own + extra
+
+
 def test_memory_is_what_each_layout_documents():
     """The documented sizes, from brute-force node counts (not from the builds' arrays)."""
     grid = teapot_grid()

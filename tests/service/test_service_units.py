@@ -409,6 +409,23 @@ def test_cache_budget_counts_the_grid_a_structure_keeps(tmp_path):
     assert any(cache.peek(("structure", key, r, kind)) for r in grids for kind in engine.KINDS)
 
 
+def test_a_cached_structure_is_sized_with_what_its_frames_build(tmp_path):
+    """The cache sizes an entry once, when it stores it: a tree's coarse blocks and skip map
+    (built by its first frame otherwise) are built before that, so every entry's size is
+    still the memory it holds after any number of frames."""
+    app = make_app(tmp_path, warmup=False)
+    cache = app.state.pipeline.cache
+    key = app.state.store.get("teapot").content_key
+    for kind in ("k3tree", "octree", "array"):
+        assert _frame(app, "teapot", resolution=32, structure=kind).status_code == 200
+        s, size = cache._items[("structure", key, 32, kind)]
+        assert size == s.nbytes + s.grid.nbytes
+        assert ("_skip" in s.__dict__) == s.skips_empty_space
+        for w, h in ((640, 480), (40, 30)):  # frames large and small: every block grid
+            assert _frame(app, "teapot", resolution=32, structure=kind, width=w, height=h).status_code == 200
+        assert s.nbytes + s.grid.nbytes == size, kind
+
+
 def test_pixel_budget_bounds_concurrent_pixels():
     from service.rendering import PixelBudget
 
