@@ -17,7 +17,7 @@ import numpy as np
 from numba import prange
 
 from .._numba import bit_length64, inline, inline_loop
-from ..coarse import BLOCK_GRIDS, occupied_blocks, skip_map
+from ..coarse import BLOCK_GRIDS, block_shift, occupied_blocks, skip_map
 from ..normals import decode_all
 from ..errors import StructureError
 from ..grid import VoxelGrid, as_cells
@@ -214,12 +214,14 @@ class Structure(ABC):
 
     def coarse_blocks(self, side: int = 128):
         """(occupied blocks of a grid of at most side^3 blocks, log2 of their side): what a
-        frame's coarse pass projects (``engine.coarse``). Built on first use of each side,
-        O(voxels); 3 bytes a block."""
+        frame's coarse pass projects (``engine.coarse``). Built on first use of each block
+        size (sides that give the same block size, as every side >= N does, share one
+        array), O(voxels); 3 bytes a block."""
         built = self.__dict__.setdefault("_coarse", {})
-        if side not in built:
-            built[side] = occupied_blocks(self.grid, side)
-        return built[side]
+        shift = block_shift(self.resolution, side)
+        if shift not in built:
+            built[shift] = occupied_blocks(self.grid, side)
+        return built[shift]
 
     def prepare_frames(self) -> "Structure":
         """Build now what a frame's coarse pass builds on first use: the occupied blocks of

@@ -167,7 +167,7 @@ def test_stats_and_nbytes_are_the_arrays_held(variant):
 def test_prepare_frames_builds_what_frames_would_and_nbytes_counts_it(variant):
     """After prepare_frames, nbytes holds the coarse blocks and the skip map too, and no frame
     adds to it afterwards (a cache that sized the entry then stays right)."""
-    from engine.coarse import BLOCK_GRIDS
+    from engine.coarse import BLOCK_GRIDS, block_shift
 
     grid = teapot_grid()
     s = variant.build(grid)
@@ -177,7 +177,10 @@ def test_prepare_frames_builds_what_frames_would_and_nbytes_counts_it(variant):
     if not s.skips_empty_space:  # the dense array: no coarse pass, nothing built
         assert prepared == own
         return
-    extra = sum(s.coarse_blocks(side)[0].nbytes for side in BLOCK_GRIDS) + sum(a.nbytes for a in s.skip_map[:3])
+    # grids whose blocks have the same size share one array (at 64^3: the 128 and 64 grids, one cell a block)
+    blocks = {shift: b for b, shift in (s.coarse_blocks(side) for side in BLOCK_GRIDS)}
+    assert len(blocks) == len({block_shift(grid.resolution, side) for side in BLOCK_GRIDS})
+    extra = sum(b.nbytes for b in blocks.values()) + sum(a.nbytes for a in s.skip_map[:3])
     assert extra > 0 and prepared == s.nbytes == own + extra
     bounds = (grid.origin, grid.origin + grid.voxel_size * grid.resolution)
     for w, h in ((640, 480), (40, 30), (8, 8)):
