@@ -41,6 +41,7 @@ def server(tmp_path_factory):
     base = tmp_path_factory.mktemp("voxcast-viewer")
     srv = Server(base / "data", base / "server.log")
     srv.start()
+    srv.wait_warm()  # the tests wait 30 s for a frame: not while the kernels still compile
     yield srv
     srv.stop()
 

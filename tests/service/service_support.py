@@ -11,6 +11,7 @@ import signal
 import socket
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import httpx
@@ -90,6 +91,17 @@ class Server:
         if self.proc.poll() is not None:
             raise RuntimeError(f"server exited with {self.proc.returncode}:\n{self.log()}")
         raise RuntimeError(f"server did not answer /health within {timeout}s:\n{self.log()}")
+
+    def wait_warm(self, timeout: float = 600.0) -> None:
+        """Wait until /health no longer says the engine is "warming": the background warm-up
+        compiles the kernels (about a minute from a cold cache) and holds Numba's compiler
+        while it does, so a test that times a frame must not start before it ends."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if httpx.get(self.url + "/health", timeout=10.0).json().get("engine") != "warming":
+                return
+            time.sleep(0.5)
+        raise RuntimeError(f"the engine was still warming up after {timeout}s:\n{self.log()}")
 
     def kill(self) -> None:
         """SIGKILL, as a crash would: nothing gets to clean up."""
