@@ -22,6 +22,7 @@ import numba
 from llvmlite import ir
 from numba import types
 from numba.core import cgutils
+from numba.core.errors import TypingError
 from numba.extending import intrinsic
 
 if "NUMBA_THREADING_LAYER" not in os.environ:
@@ -154,3 +155,65 @@ def bits_float(typingctx, x):
         return builder.bitcast(args[0], ir.DoubleType())
 
     return sig, codegen
+
+
+def _borrowed(t):
+    """The type ``borrow`` gives a value of type t (see ``borrow``)."""
+    if isinstance(t, types.Array):
+        if t.ndim != 1 or t.layout != "C":
+            raise TypingError(f"borrow takes 1-D C-contiguous arrays, not {t}")
+        return types.CPointer(t.dtype)
+    if isinstance(t, (types.Number, types.Boolean)):
+        return t
+    raise TypingError(f"borrow takes arrays and numbers, not {t}")
+
+
+@intrinsic
+def borrow(typingctx, value):
+    """``value`` (an array, or a tuple of arrays and numbers) with each array replaced by a raw
+    pointer to its first element (``types.CPointer``): indexed as the array is (``p[i]``,
+    with no bounds, shape or wraparound of negative indices), but never reference-counted.
+
+    Why: Numba counts the references of every array a function receives, an atomic
+    increment where it gets it and an atomic decrement after its last use, and its pass
+    that removes such pairs gives up on a function with loops. The trees' per-ray traces
+    and the skip in them are such functions, inlined into the ray loop: 9 pairs of atomic
+    operations a ray in the octree's trace (more in the k^3-tree's), on cache lines that
+    every thread shares. Through pointers there are none. The pointers are valid while the
+    arrays live (the cast kernels' arguments do, for the whole call). Only 1-D C-contiguous
+    arrays: a pointer has no shape or strides (an array's length, where a walk needs it,
+    travels as a number beside it). O(1), no copy.
+    """
+    if isinstance(value, types.BaseTuple):
+        out = types.Tuple([_borrowed(t) for t in value.types])
+    else:
+        out = _borrowed(value)
+
+    def codegen(context, builder, signature, args):
+        def one(ty, val):
+            if isinstance(ty, types.Array):
+                return context.make_array(ty)(context, builder, value=val).data
+            return val
+
+        if isinstance(value, types.BaseTuple):
+            vals = [one(t, builder.extract_value(args[0], i)) for i, t in enumerate(value.types)]
+            return context.make_tuple(builder, signature.return_type, vals)
+        return one(value, args[0])
+
+    return out(value), codegen
+
+
+@intrinsic
+def local_buffer(typingctx, count):
+    """A pointer to ``count`` (a constant) uninitialised int64 slots on the native stack of the
+    function it is lowered in: a traversal stack with no heap allocation and no reference
+    count. Valid until that function returns; lowered inside a kernel's prange, that is the
+    parallel loop's body, one buffer per thread. O(1)."""
+    if not isinstance(count, types.IntegerLiteral):
+        raise TypingError("local_buffer needs a constant slot count")
+    slots = int(count.literal_value)
+
+    def codegen(context, builder, signature, args):
+        return cgutils.alloca_once(builder, ir.IntType(64), size=slots, name="local_buffer")
+
+    return types.CPointer(types.int64)(count), codegen

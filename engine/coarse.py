@@ -212,7 +212,7 @@ def skip_empty_blocks(words, rank, sub, top_shift, side, ox, oy, oz, dx, dy, dz,
     grid's edge, a miss. O(blocks crossed); one bit test and a rank when the ray starts in
     an occupied sub-block.
     """
-    if words.shape[0] == 0:
+    if side == 0:  # the empty map (``NO_TILES``)
         return True, t, ix, iy, iz, tbx, tby, tbz, face
     start = t
     sub_shift = top_shift - 2

@@ -78,9 +78,10 @@ def _bit(words, b):
 
 
 @inline
-def _find(keys, key):
+def _find(keys, count, key):
+    """Index of the first of the ``count`` sorted ``keys`` not below ``key``. O(log count)."""
     lo = 0
-    hi = keys.shape[0]
+    hi = count
     while lo < hi:
         mid = (lo + hi) >> 1
         if keys[mid] < key:
@@ -130,14 +131,14 @@ def _stop_index(o, d, inv, i, n, tmax):
 def trace_array(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmin, tmax, stack):
     """(t, x, y, z, attribute index, jumps, face) of the first occupied cell; t = inf on a miss.
 
-    ``data`` = (words, keys, bshift); the walk keeps no stack. The walk of
+    ``data`` = (words, keys, number of keys, bshift); the walk keeps no stack. The walk of
     ``engine.dda.exit_cell`` step for step (see the module docstring): a step where one axis
     alone leaves the cell into a cell of non-zero length is taken here, with one float
     subtraction and multiplication for the new cell's exit time, one integer compare for
     both bounds, and the moved axis's bit field; every other step (ties, zero-length
     cells) goes through exit_cell and the exact bound checks.
     """
-    words, keys, bshift = data
+    words, keys, count, bshift = data
     (ok, t, ix, iy, iz, face, dx, dy, dz, vx, vy, vz, tscale,
      tbx, tby, tbz) = start_ray(ox, oy, oz, dx, dy, dz, n, exclusive, tmin)
     tmax = tmax / tscale
@@ -171,7 +172,7 @@ def trace_array(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmin, tmax, stack):
         # an unsigned index: Numba then drops its wrap-around test for negative indices
         # (b >= 0 always), which cost 6% of the walk
         if (words[np.uint64(b >> 6)] >> (b & 63)) & 1:
-            return t * tscale, ix, iy, iz, _find(keys, (np.int64(ix) * n + iy) * n + iz), jumps, face
+            return t * tscale, ix, iy, iz, _find(keys, count, (np.int64(ix) * n + iy) * n + iz), jumps, face
         if tbx < tby and tbx < tbz:
             tn = (px - ox) * vx
             if tn > tbx:  # else the next cell has zero length: the general step skips it
@@ -222,7 +223,7 @@ def trace_array(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmin, tmax, stack):
 
 @parallel_kernel
 def _cast_array(data, n, org, dirs, exclusive, tmax, tiles, out_t, out_v, out_j, out_a, out_f):
-    cast_chunks(trace_array, data, False, n, org, dirs, exclusive, tmax, tiles, out_t, out_v, out_j, out_a, out_f)
+    cast_chunks(trace_array, data, n, org, dirs, exclusive, tmax, tiles, out_t, out_v, out_j, out_a, out_f)
 
 
 @kernel
@@ -291,5 +292,5 @@ class DenseArray(Structure):
         return out
 
     def trace(self, org, dirs, exclusive, tmax, hits, tiles=NO_TILES):
-        _cast_array((self.words.view(np.int64), self.keys, np.int64(self.bshift)), self.resolution, org, dirs, exclusive, tmax, tiles,
+        _cast_array((self.words.view(np.int64), self.keys, np.int64(len(self.keys)), np.int64(self.bshift)), self.resolution, org, dirs, exclusive, tmax, tiles,
                     hits.t, hits.voxel, hits.jumps, hits.attribute, hits.face)

@@ -16,7 +16,7 @@ from typing import ClassVar
 import numpy as np
 from numba import prange
 
-from .._numba import bit_length64, inline, inline_loop
+from .._numba import bit_length64, borrow, inline, inline_loop, local_buffer
 from ..coarse import BLOCK_GRIDS, block_shift, occupied_blocks, skip_map
 from ..normals import decode_all
 from ..errors import StructureError
@@ -24,24 +24,27 @@ from ..grid import VoxelGrid, as_cells
 
 MAX_DEPTH = 16   # deepest tree (k = 2 at 4096 needs 12): the fixed traversal stack's size
 GROUP = 4        # tiles of a frame's coarse pass per parallel work item (2x2 tiles of 4x4 pixels)
-CHUNK = 64       # rays per parallel work item; each item allocates one traversal stack
+CHUNK = 64       # rays per parallel work item; each item starts one traversal stack
 
 
 # -- the ray loop every structure's cast kernel runs --------------------------------------
 
+#: slots of a traversal stack: one node a depth, then the saved entry of the last ray
+STACK_SLOTS = MAX_DEPTH + 5
+
+
 @inline
-def new_stack():
-    """A traversal stack: node slots for every depth, then the saved entry of the last ray.
+def start_stack(stack):
+    """Make ``stack`` (STACK_SLOTS int64, ``engine._numba.local_buffer``) a fresh traversal
+    stack: node slots for every depth, then the saved entry of the last ray.
 
     Consecutive rays of a chunk (neighbouring pixels, or the AO rays of one pixel) start
     in the same or a neighbouring cell, so a ray resumes the previous ray's path from the
     root instead of descending again: slots [-4:-1] keep the previous ray's first cell and
     slot [-1] how deep the stack still holds that cell's path (-1: nothing kept).
     """
-    stack = np.empty(MAX_DEPTH + 5, np.int64)
     stack[0] = 0          # the root (node 0 / the group at bit 0)
     stack[MAX_DEPTH + 4] = -1
-    return stack
 
 
 #: no tile order: rays in chunks of CHUNK in their own order, each from t = 0, no skip of
@@ -51,12 +54,15 @@ NO_TILES = (np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0, np.float64
 
 
 @inline_loop
-def cast_chunks(trace, data, uses_stack, n, org, dirs, exclusive, tmax, tiles,
+def cast_chunks(trace, data, n, org, dirs, exclusive, tmax, tiles,
                 out_t, out_v, out_j, out_a, out_f):
     """The parallel loop of every cast kernel: chunks of rays, one traversal stack per chunk.
 
     ``trace(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmin, tmax, stack)`` is the
-    structure's per-ray traversal and returns (t, x, y, z, attribute, jumps, face). Inlined
+    structure's per-ray traversal and returns (t, x, y, z, attribute, jumps, face). It gets
+    ``data`` through ``engine._numba.borrow`` (each array a raw pointer: no reference
+    counting a ray, see there) and the chunk's stack as a pointer to STACK_SLOTS int64 on
+    the native stack (``start_stack``). Inlined
     into each structure's own ``parallel_kernel`` so that kernel's signature is arrays and
     scalars only (cacheable), while the loop is written once. ``org`` may be one (1, 3)
     origin shared by all rays (a camera's), ``tmax`` one value or one per ray.
@@ -81,8 +87,9 @@ def cast_chunks(trace, data, uses_stack, n, org, dirs, exclusive, tmax, tiles,
     ntiles = bounds.shape[0] - 1
     chunks = (ntiles + GROUP - 1) // GROUP if tiled else (m + CHUNK - 1) // CHUNK
     for chunk in prange(chunks):
-        # a walk without a stack (the dense array) gets an empty one: nothing to allocate
-        stack = new_stack() if uses_stack else np.empty(0, np.int64)
+        view = borrow(data)
+        stack = local_buffer(STACK_SLOTS)  # a walk without a stack (the dense array) ignores it
+        start_stack(stack)
         g0 = chunk * GROUP if tiled else chunk
         g1 = min(ntiles, g0 + GROUP) if tiled else chunk + 1
         for g in range(g0, g1):
@@ -101,7 +108,7 @@ def cast_chunks(trace, data, uses_stack, n, org, dirs, exclusive, tmax, tiles,
                 q = 0 if shared_origin else r
                 start = t0
                 while True:  # one call site: the trace is inlined, a second would double its code
-                    t, x, y, z, a, j, f = trace(data, n, org[q, 0], org[q, 1], org[q, 2],
+                    t, x, y, z, a, j, f = trace(view, n, org[q, 0], org[q, 1], org[q, 2],
                                                 dirs[r, 0], dirs[r, 1], dirs[r, 2], exclusive, start, tm, stack)
                     if not (start > 0.0 and f == -1 and t < np.inf):
                         break

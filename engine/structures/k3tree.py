@@ -147,7 +147,7 @@ def trace_k3(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmin, tmax, stack):
 
 @parallel_kernel
 def _cast_k3(data, n, org, dirs, exclusive, tmax, tiles, out_t, out_v, out_j, out_a, out_f):
-    cast_chunks(trace_k3, data, True, n, org, dirs, exclusive, tmax, tiles, out_t, out_v, out_j, out_a, out_f)
+    cast_chunks(trace_k3, data, n, org, dirs, exclusive, tmax, tiles, out_t, out_v, out_j, out_a, out_f)
 
 
 @kernel

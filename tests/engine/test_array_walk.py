@@ -21,7 +21,7 @@ from hitcheck import (assert_hits_equal, assert_same, awkward_rays, grid_with_no
 @helper
 def _unit_step_trace(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmin, tmax, stack):
     """The array's walk before its direct step: exit_cell, then t >= tmax and inside, a cell."""
-    words, keys, bshift = data
+    words, keys, count, bshift = data
     (ok, t, ix, iy, iz, face, dx, dy, dz, vx, vy, vz, tscale,
      tbx, tby, tbz) = start_ray(ox, oy, oz, dx, dy, dz, n, exclusive, tmin)
     tmax = tmax / tscale
@@ -32,7 +32,7 @@ def _unit_step_trace(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmin, tmax, sta
         jumps += 1
         b = _brick_bit(ix, iy, iz, bshift)
         if (words[b >> 6] >> (b & 63)) & 1:
-            return t * tscale, ix, iy, iz, _find(keys, (np.int64(ix) * n + iy) * n + iz), jumps, face
+            return t * tscale, ix, iy, iz, _find(keys, count, (np.int64(ix) * n + iy) * n + iz), jumps, face
         t, ix, iy, iz, tbx, tby, tbz, face = exit_cell(ox, oy, oz, dx, dy, dz, vx, vy, vz,
                                                        ix, iy, iz, tbx, tby, tbz, n)
         if t >= tmax or not inside(ix, iy, iz, n):
@@ -41,7 +41,7 @@ def _unit_step_trace(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmin, tmax, sta
 
 @kernel
 def _unit_step_cast(data, n, org, dirs, exclusive, tmax, tiles, out_t, out_v, out_j, out_a, out_f):
-    cast_chunks(_unit_step_trace, data, False, n, org, dirs, exclusive, tmax, tiles,
+    cast_chunks(_unit_step_trace, data, n, org, dirs, exclusive, tmax, tiles,
                 out_t, out_v, out_j, out_a, out_f)
 
 
@@ -57,7 +57,7 @@ def unit_step_hits(array, o, d, exclusive=False, tmax=np.inf):
     hits = engine.Hits(np.empty(m), np.empty((m, 3), np.int32), np.empty(m, np.int32),
                        np.empty(m, np.int64), np.empty(m, np.int8))
     tmax = np.atleast_1d(np.asarray(tmax, dtype=np.float64))
-    _unit_step_cast((array.words.view(np.int64), array.keys, np.int64(array.bshift)), array.resolution,
+    _unit_step_cast((array.words.view(np.int64), array.keys, np.int64(len(array.keys)), np.int64(array.bshift)), array.resolution,
                     o, np.ascontiguousarray(d, dtype=np.float64), exclusive, tmax, NO_TILES,
                     hits.t, hits.voxel, hits.jumps, hits.attribute, hits.face)
     return hits

@@ -74,7 +74,7 @@ def _tree_walk(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmin, tmax, stack):
 
 @kernel
 def _tree_walk_cast(data, n, org, dirs, exclusive, tmax, tiles, out_t, out_v, out_j, out_a, out_f):
-    cast_chunks(_tree_walk, data, True, n, org, dirs, exclusive, tmax, tiles, out_t, out_v, out_j, out_a, out_f)
+    cast_chunks(_tree_walk, data, n, org, dirs, exclusive, tmax, tiles, out_t, out_v, out_j, out_a, out_f)
 
 
 def tree_walk_hits(octree, o, d, exclusive=False, tmax=None):

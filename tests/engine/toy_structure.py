@@ -25,24 +25,26 @@ from engine.structures.base import NO_TILES, cast_chunks
 
 
 @inline
-def _search(keys, key):
-    """Index of ``key`` in the sorted ``keys``, or -1."""
+def _search(keys, count, key):
+    """Index of ``key`` among the ``count`` sorted ``keys``, or -1."""
     lo = 0
-    hi = keys.shape[0]
+    hi = count
     while lo < hi:
         mid = (lo + hi) >> 1
         if keys[mid] < key:
             lo = mid + 1
         else:
             hi = mid
-    if lo < keys.shape[0] and keys[lo] == key:
+    if lo < count and keys[lo] == key:
         return lo
     return -1
 
 
 @helper
-def trace_toy(keys, n, ox, oy, oz, dx, dy, dz, exclusive, tmin, tmax, stack):
-    """(t, x, y, z, attribute, jumps, face) of the first key on the unit DDA's path."""
+def trace_toy(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmin, tmax, stack):
+    """(t, x, y, z, attribute, jumps, face) of the first key on the unit DDA's path;
+    ``data`` = (keys, number of keys)."""
+    keys, count = data
     (ok, t, ix, iy, iz, face, dx, dy, dz, vx, vy, vz, tscale,
      tbx, tby, tbz) = start_ray(ox, oy, oz, dx, dy, dz, n, exclusive, tmin)
     tmax = tmax / tscale
@@ -51,7 +53,7 @@ def trace_toy(keys, n, ox, oy, oz, dx, dy, dz, exclusive, tmin, tmax, stack):
         return np.inf, -1, -1, -1, -1, jumps, -1
     while True:
         jumps += 1
-        at = _search(keys, (np.int64(ix) * n + iy) * n + iz)
+        at = _search(keys, count, (np.int64(ix) * n + iy) * n + iz)
         if at >= 0:
             return t * tscale, ix, iy, iz, np.int64(at), jumps, face
         t, ix, iy, iz, tbx, tby, tbz, face = exit_cell(ox, oy, oz, dx, dy, dz, vx, vy, vz,
@@ -61,14 +63,14 @@ def trace_toy(keys, n, ox, oy, oz, dx, dy, dz, exclusive, tmin, tmax, stack):
 
 
 @parallel_kernel
-def _cast_toy(keys, n, org, dirs, exclusive, tmax, tiles, out_t, out_v, out_j, out_a, out_f):
-    cast_chunks(trace_toy, keys, False, n, org, dirs, exclusive, tmax, tiles, out_t, out_v, out_j, out_a, out_f)
+def _cast_toy(data, n, org, dirs, exclusive, tmax, tiles, out_t, out_v, out_j, out_a, out_f):
+    cast_chunks(trace_toy, data, n, org, dirs, exclusive, tmax, tiles, out_t, out_v, out_j, out_a, out_f)
 
 
 @kernel
 def _contains_toy(keys, n, coords, out):
     for i in range(coords.shape[0]):
-        out[i] = _search(keys, (coords[i, 0] * n + coords[i, 1]) * n + coords[i, 2]) >= 0
+        out[i] = _search(keys, keys.shape[0], (coords[i, 0] * n + coords[i, 1]) * n + coords[i, 2]) >= 0
 
 
 class SortedKeys(engine.Structure):
@@ -89,7 +91,7 @@ class SortedKeys(engine.Structure):
         return len(grid) * (8 + 4)
 
     def trace(self, org, dirs, exclusive, tmax, hits, tiles=NO_TILES):
-        _cast_toy(self.keys, self.resolution, org, dirs, exclusive, tmax, tiles,
+        _cast_toy((self.keys, np.int64(len(self.keys))), self.resolution, org, dirs, exclusive, tmax, tiles,
                   hits.t, hits.voxel, hits.jumps, hits.attribute, hits.face)
 
     @property

@@ -1,0 +1,137 @@
+"""The kernels' Numba intrinsics: ``borrow`` (arrays as raw pointers) and ``local_buffer``."""
+from __future__ import annotations
+
+import re
+
+import numba
+import numpy as np
+import pytest
+from numba import prange
+from numba.core.errors import TypingError
+
+from engine._numba import borrow, inline, kernel, local_buffer, parallel_kernel
+
+
+@kernel
+def _read_and_write_through(data, out_i, out_f, out_b):
+    words, scale, values, small = borrow(data)
+    for i in range(out_i.shape[0]):
+        out_i[i] = words[i]
+    for i in range(out_f.shape[0]):
+        out_f[i] = values[np.uint64(i)] * scale
+    for i in range(out_b.shape[0]):
+        out_b[i] = small[i]
+    words[0] = -7  # a write through the pointer is a write to the array
+
+
+def test_borrow_reads_and_writes_the_arrays_themselves():
+    rng = np.random.default_rng(5)
+    words = rng.integers(-2**62, 2**62, 37)
+    values = rng.random(11)
+    small = rng.integers(0, 256, 13).astype(np.uint8)
+    out_i, out_f, out_b = np.zeros(37, np.int64), np.zeros(11), np.zeros(13, np.uint8)
+    expected = words.copy()
+    _read_and_write_through((words, 2.0, values, small), out_i, out_f, out_b)
+    assert np.array_equal(out_i, expected)
+    assert np.array_equal(out_f, values * 2.0)
+    assert np.array_equal(out_b, small)
+    assert words[0] == -7 and np.array_equal(words[1:], expected[1:])
+
+
+def test_borrow_takes_only_flat_contiguous_arrays_and_numbers():
+    @numba.njit
+    def first(data):
+        return borrow(data)[0][0]
+
+    assert first((np.arange(4.0), 1)) == 0.0
+    for bad in [(np.zeros((2, 2)), 1), (np.arange(8.0)[::2], 1), (np.arange(3.0), "x")]:
+        with pytest.raises(TypingError, match="borrow takes"):
+            first(bad)
+
+
+@inline
+def _scan(words, m, steps):
+    """A helper with a loop and two exits that reads an array, as the walks are."""
+    s = 0
+    i = 0
+    while True:
+        v = words[(i * 7) % m]
+        if v == steps:
+            return s, i
+        s += v
+        i += 1
+        if i > steps:
+            return -s, i
+
+
+@inline
+def _trace(data, steps, stack):
+    """A per-ray function as the traces are: a tuple of data, a stack, loops over a helper."""
+    words, m = data
+    a, i = _scan(words, m, steps)
+    while i < steps:
+        stack[i % 3] = a
+        a, i = _scan(words, m, i + 1)
+        if a < 0:
+            return a
+    return a + stack[0]
+
+
+def _with_arrays(words, out):
+    stack = np.zeros(3, np.int64)
+    for r in range(out.shape[0]):
+        out[r] = _trace((words, words.shape[0]), r, stack)
+
+
+def _with_pointers(words, out):
+    stack = np.zeros(3, np.int64)
+    held = borrow(stack)
+    for r in range(out.shape[0]):
+        out[r] = _trace(borrow((words, words.shape[0])), r, held)
+    stack[0] = 0  # a use after the loop: the stack lives until then
+
+
+def test_pointers_keep_reference_counts_out_of_the_ray_loop():
+    """The reason for ``borrow``: arrays handed to a per-ray function like the traces have
+    their reference counts incremented and decremented around every call (atomics that
+    Numba's pruning leaves in); through raw pointers only the kernel's own two arguments
+    are counted, once a call. Compiled here without a cache, so its code can be read."""
+    counts = {}
+    results = {}
+    words = np.arange(50, dtype=np.int64)
+    for name, body in (("arrays", _with_arrays), ("pointers", _with_pointers)):
+        f = numba.njit(body)
+        results[name] = np.zeros(40, np.int64)
+        f(words, results[name])
+        counts[name] = len(re.findall(r"call void @NRT_incref", f.inspect_llvm(f.signatures[0])))
+    assert np.array_equal(results["arrays"], results["pointers"])
+    assert counts["pointers"] <= 2 < counts["arrays"], counts
+
+
+@parallel_kernel
+def _per_thread_buffers(iterations, out):
+    for i in prange(iterations):
+        buf = local_buffer(21)
+        for k in range(21):
+            buf[k] = i * 100 + k
+        s = 0
+        for _ in range(200):  # give another thread time to write its own buffer
+            for k in range(21):
+                s += buf[k]
+        out[i] = s
+
+
+def test_local_buffer_is_one_per_parallel_iteration():
+    out = np.zeros(64, np.int64)
+    _per_thread_buffers(64, out)
+    expected = np.array([200 * sum(i * 100 + k for k in range(21)) for i in range(64)])
+    assert np.array_equal(out, expected)
+
+
+def test_local_buffer_needs_a_constant_size():
+    @numba.njit
+    def make(m):
+        return local_buffer(m)[0]
+
+    with pytest.raises(TypingError, match="constant"):
+        make(3)
