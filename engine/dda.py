@@ -74,24 +74,33 @@ def prepare_direction(dx, dy, dz):
 def index_at(o, d, inv, t, i, lo, hi, inclusive):
     """Cell index on one axis at time t (inclusive: at t; else just after t).
 
-    ``i`` is a guess in [lo, hi]; the answer is searched in [lo, hi].
+    ``i`` is a guess in [lo, hi]; the answer is searched in [lo, hi] (``index_at_float``).
     """
+    return int(index_at_float(o, d, inv, t, float(i), float(lo), float(hi), inclusive))
+
+
+@inline
+def index_at_float(o, d, inv, t, g, lo, hi, inclusive):
+    """:func:`index_at` with the index, its guess g and the bounds as floats (exact integers):
+    the crossing times (g + 1 - o) * inv and (g - o) * inv, with no integer-to-float
+    conversion a comparison. The answer is the one cell in [lo, hi] the comparisons allow,
+    whatever the guess: the loops only move towards it."""
     if d > 0.0:
-        while i < hi and (i + 1 - o) * inv <= t:
-            i += 1
-        while i > lo and (i - o) * inv > t:
-            i -= 1
+        while g < hi and (g + 1.0 - o) * inv <= t:
+            g += 1.0
+        while g > lo and (g - o) * inv > t:
+            g -= 1.0
     elif inclusive:
-        while i > lo and (i - o) * inv < t:
-            i -= 1
-        while i < hi and (i + 1 - o) * inv >= t:
-            i += 1
+        while g > lo and (g - o) * inv < t:
+            g -= 1.0
+        while g < hi and (g + 1.0 - o) * inv >= t:
+            g += 1.0
     else:
-        while i > lo and (i - o) * inv <= t:
-            i -= 1
-        while i < hi and (i + 1 - o) * inv > t:
-            i += 1
-    return i
+        while g > lo and (g - o) * inv <= t:
+            g -= 1.0
+        while g < hi and (g + 1.0 - o) * inv > t:
+            g += 1.0
+    return g
 
 
 @inline
@@ -264,35 +273,12 @@ def _entry_axis(o, d, inv, n):
 
 
 @inline
-def _index_at_float(o, d, inv, t, g, lo, hi, inclusive):
-    """:func:`index_at` with the index kept as a float (an exact integer): the same crossing
-    times, (g + 1 - o) * inv and (g - o) * inv, with no integer-to-float conversion on
-    each comparison."""
-    if d > 0.0:
-        while g < hi and (g + 1.0 - o) * inv <= t:
-            g += 1.0
-        while g > lo and (g - o) * inv > t:
-            g -= 1.0
-    elif inclusive:
-        while g > lo and (g - o) * inv < t:
-            g -= 1.0
-        while g < hi and (g + 1.0 - o) * inv >= t:
-            g += 1.0
-    else:
-        while g > lo and (g - o) * inv <= t:
-            g -= 1.0
-        while g < hi and (g + 1.0 - o) * inv > t:
-            g += 1.0
-    return g
-
-
-@inline
 def start_index(o, d, inv, t, n, inclusive):
     """Cell index on one axis at time t of a walk started there (``enter_grid``).
 
-    The search of :func:`index_at` from the position's floor, in floats: its answer is the
-    one cell the crossing comparisons allow, whatever the guess in [-1, n], so the guess
-    costs one floor and two clamps and no conversion (measured on a frame's late starts,
+    The search of :func:`index_at_float` from the position's floor: its answer does not
+    depend on the guess in [-1, n], so the guess costs one floor and two clamps and no
+    conversion (measured on a frame's late starts,
     bunny 512^3, one thread: ``enter_grid`` 13-15 % faster than with integer indices)."""
     if d == 0.0:
         return int(math.floor(o))
@@ -302,7 +288,7 @@ def start_index(o, d, inv, t, n, inclusive):
         g = -1.0
     elif g > top:
         g = top
-    return int(_index_at_float(o, d, inv, t, g, -1.0, top, inclusive))
+    return int(index_at_float(o, d, inv, t, g, -1.0, top, inclusive))
 
 
 @inline
