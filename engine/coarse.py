@@ -4,7 +4,9 @@ distance before which no ray of the tile can hit anything, and tiles with nothin
 The structure's occupied cells, coarsened to at most 128^3 blocks, are projected onto the
 image: every block in front of the camera covers the tiles of its projected bounding box
 (one pixel wider on each side, for rounding), and gives those tiles its Euclidean distance
-from the eye as a lower bound of any hit inside it. A tile covered by no block cannot be
+from the eye as a lower bound of any hit inside it (a block that covers many tiles, near
+the eye, does so as its occupied half-side children: later starts for the rays that pass
+its near corner by). A tile covered by no block cannot be
 hit; the others start their rays at the smallest bound of their blocks, less a margin far
 above rounding, and stop them past the farthest corner of those blocks. The bounds are
 exact geometry (a hit lies in an occupied block); the margin covers the rounding of the
@@ -55,25 +57,34 @@ def block_shift(resolution: int, blocks: int = MAX_BLOCKS) -> int:
 
 
 @kernel
-def _mark_blocks(coords, shift, side, bits):
+def _mark_blocks(coords, shift, side, bits, children):
+    """bits[block] = occupied; children[block] |= the bit of its occupied half-side child
+    (digit (x*2 + y)*2 + z; none when the blocks are cells)."""
     for i in range(coords.shape[0]):
         b = ((np.int64(coords[i, 0]) >> shift) * side + (coords[i, 1] >> shift)) * side + (coords[i, 2] >> shift)
         bits[b] = True
+        if shift > 0:
+            h = shift - 1
+            children[b] |= np.uint8(1 << ((((coords[i, 0] >> h) & 1) << 2) | (((coords[i, 1] >> h) & 1) << 1)
+                                          | ((coords[i, 2] >> h) & 1)))
 
 
 def occupied_blocks(grid, blocks: int = MAX_BLOCKS) -> tuple[np.ndarray, int]:
-    """(blocks (k, 3) uint8 in block units, shift): the occupied blocks of a grid of at most
-    ``blocks``^3 blocks. O(voxels)."""
+    """(blocks (k, 4) uint8, shift): the occupied blocks of a grid of at most ``blocks``^3
+    blocks, in block units (columns 0-2), and which of their eight half-side children hold
+    a voxel (column 3: bit (x*2 + y)*2 + z; 0 for blocks of one cell). O(voxels)."""
     assert blocks <= MAX_BLOCKS
     shift = block_shift(grid.resolution, blocks)
     side = max(1, grid.resolution >> shift)
     bits = np.zeros(side ** 3, dtype=np.bool_)  # 2 MiB at 128^3, only while building
-    _mark_blocks(grid.coords, shift, side, bits)
+    children = np.zeros(side ** 3, dtype=np.uint8)  # 2 MiB at 128^3, only while building
+    _mark_blocks(grid.coords, shift, side, bits, children)
     lin = np.flatnonzero(bits)
-    out = np.empty((lin.size, 3), np.uint8)  # block coordinates are < MAX_BLOCKS <= 256
+    out = np.empty((lin.size, 4), np.uint8)  # block coordinates are < MAX_BLOCKS <= 256
     out[:, 0] = lin // (side * side)
     out[:, 1] = (lin // side) % side
     out[:, 2] = lin % side
+    out[:, 3] = children[lin]
     return out, shift
 
 
@@ -334,7 +345,11 @@ def _tile_bounds(blocks, size, eye, f, r, u, tan_h, tan_v, w, h, tiles_x, tiles_
     z > 0 and projects to a bounded box: its corners beyond the plane and its edges'
     crossings of it. A block whose bounding sphere lies wholly outside one side plane of
     the frustum (by far more than rounding) is seen by no ray of the frame and is skipped
-    before any of that. Cost: O(blocks + tiles covered), about 60 flops a block.
+    before any of that. A block that covers at least REFINE_TILES tiles (one near the eye)
+    is projected as its occupied half-side children instead (``blocks[:, 3]``, see
+    ``occupied_blocks``): every occupied cell lies in one of them, so their bounds hold too,
+    and they start the block's tiles later where the rays pass the block's near corner by.
+    Cost: O(blocks + tiles covered), about 60 flops a block and 8 times that for a refined one.
     """
     k = math.sqrt(1.0 + tan_h * tan_h + tan_v * tan_v)
     parts = near.shape[0]
@@ -342,89 +357,127 @@ def _tile_bounds(blocks, size, eye, f, r, u, tan_h, tan_v, w, h, tiles_x, tiles_
     # camera-space images of the grid's axes times the block side: a block's corners are
     # its first corner plus sums of these
     axes = np.empty((3, 3))
+    halves = np.empty((3, 3))
     for a in range(3):
         axes[a, 0] = size * r[a]; axes[a, 1] = size * u[a]; axes[a, 2] = size * f[a]
+        halves[a, 0] = 0.5 * size * r[a]; halves[a, 1] = 0.5 * size * u[a]; halves[a, 2] = 0.5 * size * f[a]
     for part in prange(parts):
-        _project_blocks(blocks, part * m // parts, (part + 1) * m // parts, size, eye, f, r, u, axes,
+        _project_blocks(blocks, part * m // parts, (part + 1) * m // parts, size, eye, f, r, u, axes, halves,
                         tan_h, tan_v, k, w, h, tiles_x, tiles_y, near[part], far[part])
 
 
+#: a block whose image covers at least this many tiles (a block near the eye) is projected as
+#: its occupied children. Measured (bunny 1024^3, 640x480, 3 thesis poses, 2 threads, same
+#: process): at 64, casts 1.00-1.14x faster for 0.1-0.6 ms more projection, the most where
+#: the eye is among the blocks; at 16, 1.02-1.14x for 1.4-3.0 ms more, which ate the gain
+REFINE_TILES = 64
+
+
 @inline
-def _project_blocks(blocks, b0, b1, size, eye, f, r, u, axes, tan_h, tan_v, k, w, h, tiles_x, tiles_y,
+def _project_blocks(blocks, b0, b1, size, eye, f, r, u, axes, halves, tan_h, tan_v, k, w, h, tiles_x, tiles_y,
                     near, far):
     box = np.empty(4)
     cx = np.empty(8); cy = np.empty(8); cz = np.empty(8)
-    ax = 0.5 * w / tan_h; bx = 0.5 * w - 0.5
-    ay = 0.5 * h / tan_v; by = 0.5 * h - 0.5
-    nh = math.sqrt(1.0 + tan_h * tan_h); nv = math.sqrt(1.0 + tan_v * tan_v)
+    # the image's scale and offset (``_image``), the frustum's side-plane norms, the blocks' radii
+    lens = np.array([0.5 * w / tan_h, 0.5 * w - 0.5, 0.5 * h / tan_v, 0.5 * h - 0.5,
+                     math.sqrt(1.0 + tan_h * tan_h), math.sqrt(1.0 + tan_v * tan_v)])
     radius = 0.5 * size * math.sqrt(3.0)
     for b in range(b0, b1):
         lo0 = blocks[b, 0] * size - eye[0]; lo1 = blocks[b, 1] * size - eye[1]; lo2 = blocks[b, 2] * size - eye[2]
-        x0 = lo0 * r[0] + lo1 * r[1] + lo2 * r[2]
-        y0 = lo0 * u[0] + lo1 * u[1] + lo2 * u[2]
-        z0 = lo0 * f[0] + lo1 * f[1] + lo2 * f[2]
-        # the bounding sphere against the frustum's four side planes
-        xc = x0 + 0.5 * (axes[0, 0] + axes[1, 0] + axes[2, 0])
-        yc = y0 + 0.5 * (axes[0, 1] + axes[1, 1] + axes[2, 1])
-        zc = z0 + 0.5 * (axes[0, 2] + axes[1, 2] + axes[2, 2])
-        slack = radius + 1e-6 * (abs(zc) + abs(xc) + abs(yc) + radius)
-        if ((abs(xc) - zc * tan_h) > slack * nh) or ((abs(yc) - zc * tan_v) > slack * nv):
+        ok, dist, reach, c0, c1, r0, r1 = _block_tiles(lo0, lo1, lo2, size, radius, f, r, u, axes, lens, tan_h,
+                                                       tan_v, k, w, h, tiles_x, tiles_y, box, cx, cy, cz)
+        if not ok:
             continue
-        # distance from the eye to the box (0 inside it): a lower bound of every hit in it
-        d0 = max(lo0, 0.0, -(lo0 + size))
-        d1 = max(lo1, 0.0, -(lo1 + size))
-        d2 = max(lo2, 0.0, -(lo2 + size))
-        dist = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
-        e0 = max(abs(lo0), abs(lo0 + size))
-        e1 = max(abs(lo1), abs(lo1 + size))
-        e2 = max(abs(lo2), abs(lo2 + size))
-        reach = math.sqrt(e0 * e0 + e1 * e1 + e2 * e2)
-        if dist <= 0.0:  # the eye is in the block: every ray may hit it at once
-            c0 = 0; c1 = tiles_x - 1; r0 = 0; r1 = tiles_y - 1
-        else:
-            zcut = 0.999 * dist / k
-            crossed = False  # some corner lies before the plane
-            for c in range(8):
-                i = (c >> 2) & 1; j = (c >> 1) & 1; l = c & 1
-                cx[c] = x0 + i * axes[0, 0] + j * axes[1, 0] + l * axes[2, 0]
-                cy[c] = y0 + i * axes[0, 1] + j * axes[1, 1] + l * axes[2, 1]
-                cz[c] = z0 + i * axes[0, 2] + j * axes[1, 2] + l * axes[2, 2]
-                crossed = crossed or cz[c] < zcut
-            if not crossed:
-                # the usual case: the box of the 8 corners' images, kept in registers (the
-                # same values as the general case below, which would find no edge crossing)
-                cmin = np.inf; cmax = -np.inf; rmin = np.inf; rmax = -np.inf
-                for c in range(8):
-                    col, row = _image(cx[c], cy[c], cz[c], ax, bx, ay, by)
-                    cmin = min(cmin, col); cmax = max(cmax, col)
-                    rmin = min(rmin, row); rmax = max(rmax, row)
-            else:
-                box[0] = np.inf; box[1] = -np.inf; box[2] = np.inf; box[3] = -np.inf
-                for c in range(8):
-                    front = cz[c] >= zcut
-                    if front:
-                        _cover(cx[c], cy[c], cz[c], ax, bx, ay, by, box)
-                    for bit in (1, 2, 4):  # the edges from this corner to a corner with a larger index
-                        c2 = c | bit
-                        if c2 == c or front == (cz[c2] >= zcut):
-                            continue
-                        s_ = (zcut - cz[c]) / (cz[c2] - cz[c])
-                        _cover(cx[c] + s_ * (cx[c2] - cx[c]), cy[c] + s_ * (cy[c2] - cy[c]), zcut,
-                               ax, bx, ay, by, box)
-                cmin = box[0]; cmax = box[1]; rmin = box[2]; rmax = box[3]
-                if cmin > cmax:
-                    continue  # nothing of the block beyond the plane: no ray of the frame sees it
-            c0 = int(math.floor(max(cmin, -2.0))) - 1; c1 = int(math.ceil(min(cmax, w + 2.0))) + 1
-            r0 = int(math.floor(max(rmin, -2.0))) - 1; r1 = int(math.ceil(min(rmax, h + 2.0))) + 1
-            if c1 < 0 or r1 < 0 or c0 >= w or r0 >= h:
+        children = np.int64(blocks[b, 3])
+        if children == 0 or dist <= 0.0 or (c1 - c0 + 1) * (r1 - r0 + 1) < REFINE_TILES:
+            _cover_tiles(c0, c1, r0, r1, tiles_x, dist, reach, near, far)
+            continue
+        half = 0.5 * size
+        for j in range(8):
+            if not (children >> j) & 1:
                 continue
-            c0 = max(c0, 0) // TILE; c1 = min(c1, w - 1) // TILE
-            r0 = max(r0, 0) // TILE; r1 = min(r1, h - 1) // TILE
-        for ty in range(r0, r1 + 1):
-            for tx in range(c0, c1 + 1):
-                t = ty * tiles_x + tx
-                near[t] = min(near[t], dist)
-                far[t] = max(far[t], reach)
+            ok, dist, reach, c0, c1, r0, r1 = _block_tiles(
+                lo0 + ((j >> 2) & 1) * half, lo1 + ((j >> 1) & 1) * half, lo2 + (j & 1) * half, half,
+                0.5 * radius, f, r, u, halves, lens, tan_h, tan_v, k, w, h, tiles_x, tiles_y, box, cx, cy, cz)
+            if ok:
+                _cover_tiles(c0, c1, r0, r1, tiles_x, dist, reach, near, far)
+
+
+@inline
+def _cover_tiles(c0, c1, r0, r1, tiles_x, dist, reach, near, far):
+    for ty in range(r0, r1 + 1):
+        for tx in range(c0, c1 + 1):
+            t = ty * tiles_x + tx
+            near[t] = min(near[t], dist)
+            far[t] = max(far[t], reach)
+
+
+@inline
+def _block_tiles(lo0, lo1, lo2, size, radius, f, r, u, axes, lens, tan_h, tan_v, k, w, h, tiles_x, tiles_y,
+                 box, cx, cy, cz):
+    """(seen, dist, reach, c0, c1, r0, r1) of the block of this side (and this bounding radius)
+    whose first corner lies at (lo0, lo1, lo2) from the eye: its nearest and farthest distance
+    and the tiles its image covers (``_tile_bounds``); ``axes`` are the grid's axes times the
+    side in camera space, ``lens`` the image's scale and offset and the side planes' norms."""
+    ax = lens[0]; bx = lens[1]; ay = lens[2]; by = lens[3]; nh = lens[4]; nv = lens[5]
+    x0 = lo0 * r[0] + lo1 * r[1] + lo2 * r[2]
+    y0 = lo0 * u[0] + lo1 * u[1] + lo2 * u[2]
+    z0 = lo0 * f[0] + lo1 * f[1] + lo2 * f[2]
+    # the bounding sphere against the frustum's four side planes
+    xc = x0 + 0.5 * (axes[0, 0] + axes[1, 0] + axes[2, 0])
+    yc = y0 + 0.5 * (axes[0, 1] + axes[1, 1] + axes[2, 1])
+    zc = z0 + 0.5 * (axes[0, 2] + axes[1, 2] + axes[2, 2])
+    slack = radius + 1e-6 * (abs(zc) + abs(xc) + abs(yc) + radius)
+    if ((abs(xc) - zc * tan_h) > slack * nh) or ((abs(yc) - zc * tan_v) > slack * nv):
+        return False, 0.0, 0.0, 0, 0, 0, 0
+    # distance from the eye to the box (0 inside it): a lower bound of every hit in it
+    d0 = max(lo0, 0.0, -(lo0 + size))
+    d1 = max(lo1, 0.0, -(lo1 + size))
+    d2 = max(lo2, 0.0, -(lo2 + size))
+    dist = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+    e0 = max(abs(lo0), abs(lo0 + size))
+    e1 = max(abs(lo1), abs(lo1 + size))
+    e2 = max(abs(lo2), abs(lo2 + size))
+    reach = math.sqrt(e0 * e0 + e1 * e1 + e2 * e2)
+    if dist <= 0.0:  # the eye is in the block: every ray may hit it at once
+        return True, dist, reach, 0, tiles_x - 1, 0, tiles_y - 1
+    zcut = 0.999 * dist / k
+    crossed = False  # some corner lies before the plane
+    for c in range(8):
+        i = (c >> 2) & 1; j = (c >> 1) & 1; l = c & 1
+        cx[c] = x0 + i * axes[0, 0] + j * axes[1, 0] + l * axes[2, 0]
+        cy[c] = y0 + i * axes[0, 1] + j * axes[1, 1] + l * axes[2, 1]
+        cz[c] = z0 + i * axes[0, 2] + j * axes[1, 2] + l * axes[2, 2]
+        crossed = crossed or cz[c] < zcut
+    if not crossed:
+        # the usual case: the box of the 8 corners' images, kept in registers (the
+        # same values as the general case below, which would find no edge crossing)
+        cmin = np.inf; cmax = -np.inf; rmin = np.inf; rmax = -np.inf
+        for c in range(8):
+            col, row = _image(cx[c], cy[c], cz[c], ax, bx, ay, by)
+            cmin = min(cmin, col); cmax = max(cmax, col)
+            rmin = min(rmin, row); rmax = max(rmax, row)
+    else:
+        box[0] = np.inf; box[1] = -np.inf; box[2] = np.inf; box[3] = -np.inf
+        for c in range(8):
+            front = cz[c] >= zcut
+            if front:
+                _cover(cx[c], cy[c], cz[c], ax, bx, ay, by, box)
+            for bit in (1, 2, 4):  # the edges from this corner to a corner with a larger index
+                c2 = c | bit
+                if c2 == c or front == (cz[c2] >= zcut):
+                    continue
+                s_ = (zcut - cz[c]) / (cz[c2] - cz[c])
+                _cover(cx[c] + s_ * (cx[c2] - cx[c]), cy[c] + s_ * (cy[c2] - cy[c]), zcut,
+                       ax, bx, ay, by, box)
+        cmin = box[0]; cmax = box[1]; rmin = box[2]; rmax = box[3]
+        if cmin > cmax:
+            return False, 0.0, 0.0, 0, 0, 0, 0  # nothing of the block beyond the plane: unseen
+    c0 = int(math.floor(max(cmin, -2.0))) - 1; c1 = int(math.ceil(min(cmax, w + 2.0))) + 1
+    r0 = int(math.floor(max(rmin, -2.0))) - 1; r1 = int(math.ceil(min(rmax, h + 2.0))) + 1
+    if c1 < 0 or r1 < 0 or c0 >= w or r0 >= h:
+        return False, 0.0, 0.0, 0, 0, 0, 0
+    return True, dist, reach, max(c0, 0) // TILE, min(c1, w - 1) // TILE, max(r0, 0) // TILE, min(r1, h - 1) // TILE
 
 
 @kernel

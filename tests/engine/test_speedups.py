@@ -156,7 +156,7 @@ def test_tile_bounds_hold_for_every_block_a_ray_crosses(samples, always_coarse):
     s = engine.build(grid_with_normals(cells, n, seed=5), "octree")
     blocks, shift = s.coarse_blocks(128)
     assert shift == 0  # the blocks are the cells: the test sees each one
-    lo = blocks.astype(np.float64)
+    lo = blocks[:, :3].astype(np.float64)
     hi = lo + 1.0
     eyes, targets = [], []
     for c in cells[:20]:  # 0.55 to 3 cells from a cell's centre, looking anywhere
@@ -181,6 +181,52 @@ def test_tile_bounds_hold_for_every_block_a_ray_crosses(samples, always_coarse):
         assert not (tfar[tile[ray]] < t1[ray, blk] - 1e-9).any(), f"{where}: a tile ends before a block's exit"
         checked += len(ray)
     assert checked > 2000  # ray-block crossings checked
+
+
+@pytest.mark.parametrize("samples", [1, 4])
+def test_tile_bounds_hold_for_every_cell_of_refined_blocks(samples, always_coarse):
+    """The same promise where blocks are two cells wide (n = 256) and those near the eye are
+    projected as their occupied children (``REFINE_TILES``): every ray that crosses an
+    occupied cell lies in a kept tile that starts no later than the cell's entry and ends
+    no earlier than its exit. A cell per block, at a random child of it, seen from 0.6 to 4
+    cells away with wide views on 20 x 15 tiles: the nearest blocks cover most of the frame
+    and are refined.
+    The refined bounds must also be tighter somewhere than the blocks' own."""
+    n = 256
+    rng = np.random.default_rng(12)
+    blocks = rng.integers(2, n // 2 - 2, (30, 3)) // 4 * 4  # no two blocks touch
+    cells = 2 * blocks + rng.integers(0, 2, (30, 3))
+    s = engine.build(grid_with_normals(cells, n, seed=6), "octree")
+    coarse_blocks, shift = s.coarse_blocks(128)
+    assert shift == 1 and len(coarse_blocks) == len(cells)
+    lo_cells = cells.astype(np.float64)
+    lo_blocks = coarse_blocks[:, :3].astype(np.float64) * 2.0
+    tighter = 0
+    checked = 0
+    for k, c in enumerate(cells[:24]):
+        offset = rng.normal(size=3)
+        eye = c + 0.5 + offset / np.linalg.norm(offset) * rng.uniform(0.6, 4.0)
+        cam = engine.Camera(eye, c + 0.5 + rng.normal(size=3), width=80 + k % 3, height=60,
+                            fov=(100.0, 140.0, 160.0)[k % 3])
+        order, bounds, tmin, tfar = camera_tiles(s, cam, cam.eye, 1.0, samples)[:4]
+        dirs = cam.directions(1.0, samples)
+        tile = np.empty(len(dirs), np.int64)
+        tile[order] = np.repeat(np.arange(len(bounds) - 1), np.diff(bounds))
+        t0, t1 = _slab(cam.eye, dirs, lo_cells, lo_cells + 1.0)
+        ray, cell = np.nonzero(t1 > np.maximum(t0, 0.0) + 1e-7)  # crosses the cell ahead
+        enter = np.maximum(t0[ray, cell], 0.0)
+        where = f"eye {cam.eye}"
+        assert np.isfinite(tmin[tile[ray]]).all(), f"{where}: a crossed cell's ray in a culled tile"
+        assert not (tmin[tile[ray]] > enter + 1e-9).any(), f"{where}: a tile starts after a crossed cell's entry"
+        assert not (tfar[tile[ray]] < t1[ray, cell] - 1e-9).any(), f"{where}: a tile ends before a cell's exit"
+        checked += len(ray)
+        # a tile's start against the nearest block distance of the blocks its rays cross
+        b0, b1 = _slab(cam.eye, dirs, lo_blocks, lo_blocks + 2.0)
+        near_block = np.linalg.norm(np.maximum(np.maximum(lo_blocks - cam.eye, 0.0), cam.eye - lo_blocks - 2.0), axis=1)
+        bray, bblk = np.nonzero(b1 > np.maximum(b0, 0.0) + 1e-7)
+        tighter += int((tmin[tile[bray]] > near_block[bblk] + 1e-6).sum())
+    assert checked > 2000  # ray-cell crossings checked
+    assert tighter > 100  # rays whose tile starts past the near corner of a block they cross
 
 
 def quarter_grid(n, seed):
