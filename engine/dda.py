@@ -74,17 +74,36 @@ def prepare_direction(dx, dy, dz):
 def index_at(o, d, inv, t, i, lo, hi, inclusive):
     """Cell index on one axis at time t (inclusive: at t; else just after t).
 
-    ``i`` is a guess in [lo, hi]; the answer is searched in [lo, hi] (``index_at_float``).
+    ``i`` is a guess in [lo, hi]; the answer is searched in [lo, hi]. The answer is the one
+    cell in [lo, hi] the comparisons allow, whatever the guess: the loops only move towards
+    it. (``index_at_float`` is the same search on float indices, for ``start_index``, whose
+    guess is a float; the walks' exits, whose indices are integers, keep this one: written
+    as a wrapper converting to floats, it made the octree's and the k^3-tree's walks 6-11 %
+    slower at 1024^3.)
     """
-    return int(index_at_float(o, d, inv, t, float(i), float(lo), float(hi), inclusive))
+    if d > 0.0:
+        while i < hi and (i + 1 - o) * inv <= t:
+            i += 1
+        while i > lo and (i - o) * inv > t:
+            i -= 1
+    elif inclusive:
+        while i > lo and (i - o) * inv < t:
+            i -= 1
+        while i < hi and (i + 1 - o) * inv >= t:
+            i += 1
+    else:
+        while i > lo and (i - o) * inv <= t:
+            i -= 1
+        while i < hi and (i + 1 - o) * inv > t:
+            i += 1
+    return i
 
 
 @inline
 def index_at_float(o, d, inv, t, g, lo, hi, inclusive):
     """:func:`index_at` with the index, its guess g and the bounds as floats (exact integers):
-    the crossing times (g + 1 - o) * inv and (g - o) * inv, with no integer-to-float
-    conversion a comparison. The answer is the one cell in [lo, hi] the comparisons allow,
-    whatever the guess: the loops only move towards it."""
+    the same crossing times, (g + 1 - o) * inv and (g - o) * inv, with no integer-to-float
+    conversion a comparison."""
     if d > 0.0:
         while g < hi and (g + 1.0 - o) * inv <= t:
             g += 1.0

@@ -140,6 +140,26 @@ def _slab(eye, dirs, lo, hi):
     return near, far
 
 
+def _tiles_and_crossings(s, cam, samples, lo, side):
+    """(tmin, tfar, tile of each ray, crossing rays, crossed boxes, entries, exits) of the
+    camera's coarse pass and of the boxes [lo, lo + side) its rays cross ahead of the eye."""
+    order, bounds, tmin, tfar = camera_tiles(s, cam, cam.eye, 1.0, samples)[:4]
+    dirs = cam.directions(1.0, samples)
+    tile = np.empty(len(dirs), np.int64)
+    tile[order] = np.repeat(np.arange(len(bounds) - 1), np.diff(bounds))
+    t0, t1 = _slab(cam.eye, dirs, lo, lo + side)
+    ray, box = np.nonzero(t1 > np.maximum(t0, 0.0) + 1e-7)
+    return tmin, tfar, tile, ray, box, np.maximum(t0[ray, box], 0.0), t1[ray, box]
+
+
+def _assert_tiles_hold(tmin, tfar, tile, ray, enter, leave, what):
+    """Every crossing ray lies in a kept tile that starts no later than the crossing's entry
+    and ends no earlier than its exit."""
+    assert np.isfinite(tmin[tile[ray]]).all(), f"{what}: a crossing ray in a culled tile"
+    assert not (tmin[tile[ray]] > enter + 1e-9).any(), f"{what}: a tile starts after a crossing's entry"
+    assert not (tfar[tile[ray]] < leave - 1e-9).any(), f"{what}: a tile ends before a crossing's exit"
+
+
 @pytest.mark.parametrize("samples", [1, 4])
 def test_tile_bounds_hold_for_every_block_a_ray_crosses(samples, always_coarse):
     """The coarse pass's own promise, checked directly rather than through the walk (which a
@@ -157,7 +177,6 @@ def test_tile_bounds_hold_for_every_block_a_ray_crosses(samples, always_coarse):
     blocks, shift = s.coarse_blocks(128)
     assert shift == 0  # the blocks are the cells: the test sees each one
     lo = blocks[:, :3].astype(np.float64)
-    hi = lo + 1.0
     eyes, targets = [], []
     for c in cells[:20]:  # 0.55 to 3 cells from a cell's centre, looking anywhere
         offset = rng.normal(size=3)
@@ -168,17 +187,8 @@ def test_tile_bounds_hold_for_every_block_a_ray_crosses(samples, always_coarse):
     checked = 0
     for k, (eye, target) in enumerate(zip(eyes, targets)):
         cam = engine.Camera(eye, target, width=40 + k % 3, height=30, fov=(100.0, 140.0, 160.0)[k % 3])
-        order, bounds, tmin, tfar = camera_tiles(s, cam, cam.eye, 1.0, samples)[:4]
-        dirs = cam.directions(1.0, samples)
-        tile = np.empty(len(dirs), np.int64)
-        tile[order] = np.repeat(np.arange(len(bounds) - 1), np.diff(bounds))
-        t0, t1 = _slab(cam.eye, dirs, lo, hi)
-        ray, blk = np.nonzero(t1 > np.maximum(t0, 0.0) + 1e-7)  # crosses the block ahead
-        enter = np.maximum(t0[ray, blk], 0.0)
-        where = f"eye {cam.eye}, target {target}"
-        assert np.isfinite(tmin[tile[ray]]).all(), f"{where}: a crossed block's ray in a culled tile"
-        assert not (tmin[tile[ray]] > enter + 1e-9).any(), f"{where}: a tile starts after a crossed block's entry"
-        assert not (tfar[tile[ray]] < t1[ray, blk] - 1e-9).any(), f"{where}: a tile ends before a block's exit"
+        tmin, tfar, tile, ray, _, enter, leave = _tiles_and_crossings(s, cam, samples, lo, 1.0)
+        _assert_tiles_hold(tmin, tfar, tile, ray, enter, leave, f"blocks, eye {cam.eye}, target {target}")
         checked += len(ray)
     assert checked > 2000  # ray-block crossings checked
 
@@ -208,22 +218,12 @@ def test_tile_bounds_hold_for_every_cell_of_refined_blocks(samples, always_coars
         eye = c + 0.5 + offset / np.linalg.norm(offset) * rng.uniform(0.6, 4.0)
         cam = engine.Camera(eye, c + 0.5 + rng.normal(size=3), width=80 + k % 3, height=60,
                             fov=(100.0, 140.0, 160.0)[k % 3])
-        order, bounds, tmin, tfar = camera_tiles(s, cam, cam.eye, 1.0, samples)[:4]
-        dirs = cam.directions(1.0, samples)
-        tile = np.empty(len(dirs), np.int64)
-        tile[order] = np.repeat(np.arange(len(bounds) - 1), np.diff(bounds))
-        t0, t1 = _slab(cam.eye, dirs, lo_cells, lo_cells + 1.0)
-        ray, cell = np.nonzero(t1 > np.maximum(t0, 0.0) + 1e-7)  # crosses the cell ahead
-        enter = np.maximum(t0[ray, cell], 0.0)
-        where = f"eye {cam.eye}"
-        assert np.isfinite(tmin[tile[ray]]).all(), f"{where}: a crossed cell's ray in a culled tile"
-        assert not (tmin[tile[ray]] > enter + 1e-9).any(), f"{where}: a tile starts after a crossed cell's entry"
-        assert not (tfar[tile[ray]] < t1[ray, cell] - 1e-9).any(), f"{where}: a tile ends before a cell's exit"
+        tmin, tfar, tile, ray, _, enter, leave = _tiles_and_crossings(s, cam, samples, lo_cells, 1.0)
+        _assert_tiles_hold(tmin, tfar, tile, ray, enter, leave, f"cells, eye {cam.eye}")
         checked += len(ray)
-        # a tile's start against the nearest block distance of the blocks its rays cross
-        b0, b1 = _slab(cam.eye, dirs, lo_blocks, lo_blocks + 2.0)
+        # a tile's start against the nearest point of each block its rays cross
+        _, _, _, bray, bblk, _, _ = _tiles_and_crossings(s, cam, samples, lo_blocks, 2.0)
         near_block = np.linalg.norm(np.maximum(np.maximum(lo_blocks - cam.eye, 0.0), cam.eye - lo_blocks - 2.0), axis=1)
-        bray, bblk = np.nonzero(b1 > np.maximum(b0, 0.0) + 1e-7)
         tighter += int((tmin[tile[bray]] > near_block[bblk] + 1e-6).sum())
     assert checked > 2000  # ray-cell crossings checked
     assert tighter > 100  # rays whose tile starts past the near corner of a block they cross
