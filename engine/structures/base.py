@@ -234,8 +234,8 @@ class Structure(ABC):
         """Build now what a frame's coarse pass builds on first use: the occupied blocks of
         every grid in ``engine.coarse.BLOCK_GRIDS`` and the skip map, so that ``nbytes``
         counts them from here on (a cache sizes an entry when it stores it). O(voxels) time;
-        4 bytes an occupied block of each grid plus the map (the bunny: 0.38 MB at 512^3,
-        1.05 MB at 1024^3); nothing for a structure that does not skip empty space (the dense
+        4 bytes an occupied block of each grid plus the map (the bunny: 0.45 MB at 512^3,
+        1.13 MB at 1024^3); nothing for a structure that does not skip empty space (the dense
         array). Returns the structure."""
         if self.skips_empty_space:
             for side in BLOCK_GRIDS:
