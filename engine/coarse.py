@@ -357,10 +357,9 @@ def _tile_bounds(blocks, size, eye, f, r, u, tan_h, tan_v, w, h, tiles_x, tiles_
     # camera-space images of the grid's axes times the block side: a block's corners are
     # its first corner plus sums of these
     axes = np.empty((3, 3))
-    halves = np.empty((3, 3))
     for a in range(3):
         axes[a, 0] = size * r[a]; axes[a, 1] = size * u[a]; axes[a, 2] = size * f[a]
-        halves[a, 0] = 0.5 * size * r[a]; halves[a, 1] = 0.5 * size * u[a]; halves[a, 2] = 0.5 * size * f[a]
+    halves = 0.5 * axes  # a refined block's children (exact: a power of two)
     for part in prange(parts):
         _project_blocks(blocks, part * m // parts, (part + 1) * m // parts, size, eye, f, r, u, axes, halves,
                         tan_h, tan_v, k, w, h, tiles_x, tiles_y, near[part], far[part])

@@ -297,8 +297,8 @@ def start_index(o, d, inv, t, n, inclusive):
 
     The search of :func:`index_at_float` from the position's floor: its answer does not
     depend on the guess in [-1, n], so the guess costs one floor and two clamps and no
-    conversion (measured on a frame's late starts,
-    bunny 512^3, one thread: ``enter_grid`` 13-15 % faster than with integer indices)."""
+    conversion (measured on a frame's late starts, bunny 512^3, one thread: ``enter_grid``
+    13-15 % faster than with integer indices)."""
     if d == 0.0:
         return int(math.floor(o))
     top = float(n)
