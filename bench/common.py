@@ -85,10 +85,12 @@ def median(xs):
     return float(statistics.median(xs)) if len(xs) else float("nan")
 
 
-def interleaved(contenders: dict, repeats: int) -> dict:
-    """Median seconds per contender: one warm-up call each, then ``repeats`` rounds in turn.
+def interleaved_rounds(contenders: dict, repeats: int) -> dict:
+    """Seconds of every round per contender: one warm-up call each, then ``repeats`` rounds,
+    each calling every contender once in turn (so round r's times were taken side by side,
+    and a ratio of two contenders within one round cancels what drifts between rounds).
 
-    ``contenders`` maps a name to a zero-argument callable. Returns {name: (median, last)}.
+    ``contenders`` maps a name to a zero-argument callable. Returns {name: (seconds a round, last)}.
     """
     last = {}
     for name, fn in contenders.items():
@@ -99,7 +101,12 @@ def interleaved(contenders: dict, repeats: int) -> dict:
             t0 = time.perf_counter()
             last[name] = fn()
             times[name].append(time.perf_counter() - t0)
-    return {name: (median(times[name]), last[name]) for name in contenders}
+    return {name: (times[name], last[name]) for name in contenders}
+
+
+def interleaved(contenders: dict, repeats: int) -> dict:
+    """Median seconds per contender of ``interleaved_rounds``: {name: (median, last)}."""
+    return {name: (median(ts), last) for name, (ts, last) in interleaved_rounds(contenders, repeats).items()}
 
 
 # ---------------------------------------------------------------- peers

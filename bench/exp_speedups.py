@@ -19,7 +19,8 @@ import numpy as np
 
 import engine
 
-from .common import MeshRaycaster, frame_variants, interleaved, open3d_module, path_poses, pose_camera, progress
+from .common import (MeshRaycaster, frame_variants, interleaved_rounds, median, open3d_module, path_poses,
+                     pose_camera, progress)
 from .report import f, label, table
 
 NAME = "speedups"
@@ -56,13 +57,15 @@ def run(cfg, models, log, folders) -> dict:
                 if peer is not None:
                     o, d = cam.rays()
                     cont["open3d|cast_rays"] = lambda o=o, d=d: peer.cast(o, d)
-                res = interleaved(cont, cfg["repeats"])
-                for k, (sec, last) in res.items():
+                res = interleaved_rounds(cont, cfg["repeats"])
+                for k, (rounds, last) in res.items():
                     key, what = k.split("|")
+                    sec = median(rounds)
                     j = getattr(last, "jumps", None)  # Hits and Frame have them, Open3D's t does not
                     rows.append({"grid": n, "width": w, "height": h, "camera": "framing" if cam_name == "framing"
                                  else "path", "pose": cam_name, "structure": key, "what": what,
                                  "frame_ms": 1e3 * sec, "mrays_s": w * h / sec / 1e6,
+                                 "round_ms": [1e3 * x for x in rounds],
                                  "jumps_mean": float(np.mean(j)) if j is not None else None})
             bar.update(1)
         log(f"speedups bunny {n} done")
@@ -75,6 +78,27 @@ def run(cfg, models, log, folders) -> dict:
 def _mean(rows, **sel):
     xs = [r["mrays_s"] for r in rows if all(r[k] == v for k, v in sel.items())]
     return float(np.mean(xs)) if xs else None
+
+
+def _round_ratios(rows, top: dict, bottom: dict, **sel):
+    """Per round, the mean Mrays/s of the rows ``top`` selects over that of the rows
+    ``bottom`` selects (both within ``sel``), from that round's times: the contenders of a
+    frame ran side by side in each round, so the spread over rounds is the noise of the
+    ratio itself. [] without per-round times (results saved before they were kept)."""
+    def per_round(extra):
+        picked = [r for r in rows if all(r.get(k) == v for k, v in dict(sel, **extra).items())]
+        if not picked or any(not r.get("round_ms") for r in picked):
+            return None
+        return np.mean([[r["width"] * r["height"] / (ms / 1e3) / 1e6 for ms in r["round_ms"]] for r in picked], axis=0)
+    a, b = per_round(top), per_round(bottom)
+    if a is None or b is None or len(a) != len(b):
+        return []
+    return list(a / b)
+
+
+def _spread(ratios) -> str:
+    """' (rounds lo-hi)' of paired per-round ratios, '' when there are none."""
+    return f" (rounds {f(min(ratios))}-{f(max(ratios))})" if ratios else ""
 
 
 def report(page, saved) -> None:
@@ -123,21 +147,29 @@ def report(page, saved) -> None:
         for t in ("octree", "k3tree"):
             ratios = {cam: (_mean(rows, grid=n, width=big[0], camera=cam, structure=t, what="coarse") or 0) / peer[cam]
                       for cam in peer}
+            rounds = {cam: _round_ratios(rows, dict(structure=t, what="coarse"),
+                                         dict(structure="open3d", what="cast_rays"), grid=n, width=big[0], camera=cam)
+                      for cam in peer}
             if n >= 512:
                 page.targets.append((f"{label(t)} at least 1.0x Open3D on the same rays, bunny {n}^3, "
                                      f"{big[0]}x{big[1]}, both cameras", all(r >= 1.0 for r in ratios.values()),
-                                     ", ".join(f"{cam} {f(r)}x" for cam, r in ratios.items())))
+                                     ", ".join(f"{cam} {f(r)}x{_spread(rounds[cam])}" for cam, r in ratios.items())))
     for n in grids:
         k2 = _mean(rows, grid=n, width=big[0], structure="k3tree", what="coarse")
         k4 = _mean(rows, grid=n, width=big[0], structure="k3tree-k4", what="coarse")
         oc = _mean(rows, grid=n, width=big[0], structure="octree", what="coarse")
         if k2 and k4 and oc:
+            k4_rounds = _round_ratios(rows, dict(structure="k3tree-k4"), dict(structure="k3tree"),
+                                      grid=n, width=big[0], what="coarse")
             page.targets.append((f"k3tree k=4 no slower than k=2 (coarse frames, bunny {n}^3)", k4 >= k2,
-                                 f"k=4/k=2 {f(k4 / k2)}; k3tree/octree {f(k2 / oc)}"))
+                                 f"k=4/k=2 {f(k4 / k2)}{_spread(k4_rounds)}; k3tree/octree {f(k2 / oc)}"))
         shaded = [(_mean(rows, grid=n, width=big[0], structure=t, what="shaded") or 0) /
                   (_mean(rows, grid=n, width=big[0], structure=t, what="coarse") or 1) for t in trees]
+        shaded_rounds = [_round_ratios(rows, dict(what="shaded"), dict(what="coarse"), grid=n, width=big[0],
+                                       structure=t) for t in trees]
         page.targets.append((f"a whole shaded frame at >= 0.85 of the traversal's rate (bunny {n}^3)",
-                             min(shaded) >= 0.85, ", ".join(f"{label(t)} {f(s)}" for t, s in zip(trees, shaded))))
+                             min(shaded) >= 0.85, ", ".join(f"{label(t)} {f(s)}{_spread(sr)}"
+                                                            for t, s, sr in zip(trees, shaded, shaded_rounds))))
         arr = _mean(rows, grid=n, width=big[0], structure="array", what="walk")
         need = {512: 2.0, 1024: 1.0}.get(n)
         if arr is not None and need:

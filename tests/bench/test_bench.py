@@ -43,3 +43,27 @@ def test_the_thesis_experiment_runs_on_a_tiny_grid_and_writes_its_section(tmp_pa
     assert page.body[0] == "## 1. The thesis's benchmark, redone"
     assert (folders.img / "thesis_mrays_vs_grid.png").exists()
     assert page.targets and page.shows and page.peers
+
+
+def test_interleaved_rounds_call_every_contender_once_a_round_in_turn():
+    calls = []
+    res = common.interleaved_rounds({"a": lambda: calls.append("a") or 1, "b": lambda: calls.append("b") or 2}, 3)
+    assert calls == ["a", "b"] * 4  # the warm-up, then 3 rounds
+    assert {k: (len(ts), last) for k, (ts, last) in res.items()} == {"a": (3, 1), "b": (3, 2)}
+    assert common.interleaved({"a": lambda: 0}, 3)["a"][1] == 0
+
+
+def test_paired_round_ratios_divide_within_each_round():
+    from bench.exp_speedups import _round_ratios, _spread
+
+    def row(structure, pose, ms):
+        return {"grid": 512, "width": 100, "height": 10, "camera": "path", "pose": pose,
+                "structure": structure, "what": "coarse", "round_ms": ms}
+    # one pose twice as slow in round 2 for both contenders: the drift cancels in the ratio
+    rows = [row("a", 0, [1.0, 2.0]), row("b", 0, [2.0, 4.0]), row("a", 1, [1.0, 1.0]), row("b", 1, [1.0, 1.0])]
+    ratios = _round_ratios(rows, {"structure": "a"}, {"structure": "b"}, grid=512, what="coarse")
+    # round 1: mean(1.0, 1.0) / mean(0.5, 1.0) Mrays/s; round 2: mean(0.5, 1.0) / mean(0.25, 1.0)
+    assert ratios == [1.0 / 0.75, 0.75 / 0.625]
+    assert _spread(ratios) == " (rounds 1.20-1.33)"
+    del rows[0]["round_ms"]  # results saved before rounds were kept: no spread, no error
+    assert _round_ratios(rows, {"structure": "a"}, {"structure": "b"}, grid=512) == [] and _spread([]) == ""
