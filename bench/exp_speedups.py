@@ -26,7 +26,7 @@ from .report import f, label, table
 NAME = "speedups"
 _QUICK = {"grids": [256, 512], "resolutions": [(640, 480)], "poses": 1, "repeats": 3}
 CONFIG = {"quick": _QUICK,
-          "full": dict(_QUICK, grids=[256, 512, 1024], resolutions=[(256, 144), (640, 480)], poses=3, repeats=5)}
+          "full": dict(_QUICK, grids=[256, 512, 1024], resolutions=[(256, 144), (640, 480)], poses=3, repeats=9)}
 
 
 def _cameras(model, grid, cfg, w, h):
