@@ -116,7 +116,10 @@ def report(page, saved) -> None:
              "culled, then each ray skipped on to its first occupied block of a two-level grid of bits: the same "
              "t, voxel and face for every ray); `shaded`: a whole default frame "
              "(`engine.render`). Mrays/s (jumps per ray). Peer: "
-             f"{saved.get('peer') or 'not available'} on the same rays.")
+             f"{saved.get('peer') or 'not available'} on the same rays. In the targets drawn from this "
+             "table, `(rounds lo-hi)` beside a ratio of medians is the range over the rounds of the same "
+             "ratio taken within each round (its contenders ran side by side in every round): the noise "
+             "of the ratio itself on this shared machine.")
     head = ["grid", "rays", "camera"] + [f"{label(t)} {w}" for t in trees for w in ("walk", "coarse", "shaded")] + \
            ["array", "Open3D"]
     tab = []
