@@ -59,7 +59,7 @@ def test_paired_round_ratios_divide_within_each_round():
     def row(structure, pose, ms):
         return {"grid": 512, "width": 100, "height": 10, "camera": "path", "pose": pose,
                 "structure": structure, "what": "coarse", "round_ms": ms}
-    # one pose twice as slow in round 2 for both contenders: the drift cancels in the ratio
+    # pose 0 twice as slow in round 2 for both contenders: each round divides that round's own times
     rows = [row("a", 0, [1.0, 2.0]), row("b", 0, [2.0, 4.0]), row("a", 1, [1.0, 1.0]), row("b", 1, [1.0, 1.0])]
     ratios = _round_ratios(rows, {"structure": "a"}, {"structure": "b"}, grid=512, what="coarse")
     # round 1: mean(1.0, 1.0) / mean(0.5, 1.0) Mrays/s; round 2: mean(0.5, 1.0) / mean(0.25, 1.0)
