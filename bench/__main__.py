@@ -110,20 +110,25 @@ def main(argv=None) -> int:
     folders.results.mkdir(parents=True, exist_ok=True)
     timings = {}
     loads = {}
+    probes = {}
     for exp in EXPERIMENTS:
         if exp.NAME not in only:
             continue
+        probe_before = common.host_probe()
         t0 = time.time()
         load_before = os.getloadavg()[0]
         cfg = exp.CONFIG[mode]
         payload = exp.run(cfg, models, log, folders)
         timings[exp.NAME] = time.time() - t0
         loads[exp.NAME] = (load_before, os.getloadavg()[0])
-        log(f"{exp.NAME}: {timings[exp.NAME]:.0f}s, load average {loads[exp.NAME][0]:.1f} -> {loads[exp.NAME][1]:.1f}")
+        probes[exp.NAME] = (probe_before, common.host_probe())
+        log(f"{exp.NAME}: {timings[exp.NAME]:.0f}s, load average {loads[exp.NAME][0]:.1f} -> {loads[exp.NAME][1]:.1f}, "
+            f"host probe {probes[exp.NAME][0]:.1f} -> {probes[exp.NAME][1]:.1f} ms")
         # the configuration goes with the results: a partial rerun keeps each section's own
         save_results(folders.results, exp.NAME, dict(payload, config=cfg))
     meta["seconds"] = timings
     meta["loadavg"] = loads
+    meta["probe_ms"] = probes
     meta["total_seconds"] = time.time() - t_start
     meta["finished"] = time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime())
     mp = folders.results / "meta.json"
@@ -136,6 +141,7 @@ def main(argv=None) -> int:
         meta["section_machines"] = dict(before, **meta["section_machines"])
         meta["seconds"] = dict(prev.get("seconds", {}), **timings)
         meta["loadavg"] = dict(prev.get("loadavg", {}), **loads)
+        meta["probe_ms"] = dict(prev.get("probe_ms", {}), **probes)
         # a partial run adds to the saved study: keep its command and say what was rerun
         meta["extra_commands"] = prev.get("extra_commands", []) + [f"{command} (at {meta['started']})"]
         meta["command"] = prev.get("command", command)

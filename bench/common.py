@@ -19,8 +19,10 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from numba import prange
 
 import engine
+from engine._numba import parallel_kernel
 
 ROOT = Path(__file__).resolve().parent.parent
 THESIS_DIR = Path(__file__).resolve().parent / "thesis"
@@ -43,6 +45,42 @@ class Folders:
 
 
 # ---------------------------------------------------------------- machine and timing
+
+PROBE_WORDS = 1 << 20  # 8 MiB: past the caches, as a large grid's arrays are
+
+
+@parallel_kernel
+def _probe_kernel(table, steps, out):
+    """Two chains of dependent, data-driven loads and branches through ``table``, one a thread:
+    fixed work whose time rises only when something else shares the cores or the memory."""
+    for chain in prange(2):
+        x = np.int64(chain * 7919 + 1)
+        acc = np.int64(0)
+        for _ in range(steps):
+            x = (x * 6364136223846793005 + 1442695040888963407) & 0x7FFFFFFFFFFFFFFF
+            v = table[(x >> 20) & (table.shape[0] - 1)]
+            if v & 1:
+                acc += v
+            else:
+                acc ^= v >> 3
+        out[chain] = acc
+
+
+def host_probe(repeats: int = 5, steps: int = 4_000_000) -> float:
+    """Median milliseconds of a fixed two-thread workload (``_probe_kernel``, about 20 ms on
+    this VM when quiet): the same figure on a quiet host each time; higher when other
+    machines' work shares this VM's cores or memory, which the load average inside it does
+    not see. The study records it before and after each experiment."""
+    table = np.arange(PROBE_WORDS, dtype=np.int64) * 2654435761
+    out = np.zeros(2, np.int64)
+    _probe_kernel(table, steps, out)  # compile or load from the cache, start the threads
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        _probe_kernel(table, steps, out)
+        times.append(time.perf_counter() - t0)
+    return 1e3 * median(times)
+
 
 def machine_info() -> dict:
     cpu = platform.processor() or "unknown"

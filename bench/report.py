@@ -154,6 +154,11 @@ def _header(meta: dict) -> list[str]:
         L.append("- **Load** (1-minute load average before -> after each experiment; 2 means both cores "
                  "busy; other sessions share this machine): "
                  + ", ".join(f"{k} {a:.1f} -> {b:.1f}" for k, (a, b) in meta["loadavg"].items()) + ".")
+    if meta.get("probe_ms"):
+        L.append("- **Host probe** (ms of a fixed two-thread loop, `bench.common.host_probe`, before -> after "
+                 "each experiment, recorded since 2026-12-18: alike on a quiet host, higher when other machines' "
+                 "work shares these cores or memory, which the load average does not see): "
+                 + ", ".join(f"{k} {a:.1f} -> {b:.1f}" for k, (a, b) in meta["probe_ms"].items()) + ".")
     L.append("- **Method**: each timing is the median of the repeats after one warm-up call (JIT "
              "compiled, caches warm); contenders of one comparison run interleaved in the same loop "
              "on the same rays, so every ratio is measured side by side. A frame's time is the mean "

@@ -67,3 +67,10 @@ def test_paired_round_ratios_divide_within_each_round():
     assert _spread(ratios) == " (rounds 1.20-1.33)"
     del rows[0]["round_ms"]  # results saved before rounds were kept: no spread, no error
     assert _round_ratios(rows, {"structure": "a"}, {"structure": "b"}, grid=512) == [] and _spread([]) == ""
+
+
+def test_the_host_probe_is_timed_and_the_page_prints_it():
+    assert common.host_probe(repeats=1, steps=10_000) > 0
+    header = "\n".join(report._header({"probe_ms": {"speedups": (20.04, 31.26)}}))
+    assert "**Host probe**" in header and "speedups 20.0 -> 31.3" in header
+    assert "Host probe" not in "\n".join(report._header({}))  # results saved before it was recorded
