@@ -337,7 +337,10 @@ def _cover(x, y, z, ax, bx, ay, by, box):
 def _tile_bounds(blocks, size, eye, f, r, u, tan_h, tan_v, w, h, tiles_x, tiles_y, near, far):
     """near[part, tile] / far[part, tile] = smallest / largest eye-to-block distance (nearest
     point / farthest corner) over the blocks of part ``part`` whose projection covers the
-    tile (parts: equal runs of blocks, one per thread; the caller reduces over the parts).
+    tile (parts: one per thread, part p taking every parts-th block from block p, so that no
+    part is the near half of the model; the caller reduces over the parts: the same bounds in
+    any split. Measured against halves, 2 threads, bunny 640x480: 1.75 -> 1.37 ms at 1024^3
+    for thesis pose 1, where the halves' work was uneven; the same on the other cameras).
 
     A block is clipped by the plane z = dist / k in front of the eye (z along the view,
     k = sqrt(1 + tan_h^2 + tan_v^2)): a point of the frame's view frustum closer to that
@@ -361,7 +364,7 @@ def _tile_bounds(blocks, size, eye, f, r, u, tan_h, tan_v, w, h, tiles_x, tiles_
         axes[a, 0] = size * r[a]; axes[a, 1] = size * u[a]; axes[a, 2] = size * f[a]
     halves = 0.5 * axes  # a refined block's children (exact: a power of two)
     for part in prange(parts):
-        _project_blocks(blocks, part * m // parts, (part + 1) * m // parts, size, eye, f, r, u, axes, halves,
+        _project_blocks(blocks, part, m, parts, size, eye, f, r, u, axes, halves,
                         tan_h, tan_v, k, w, h, tiles_x, tiles_y, near[part], far[part])
 
 
@@ -373,7 +376,7 @@ REFINE_TILES = 64
 
 
 @inline
-def _project_blocks(blocks, b0, b1, size, eye, f, r, u, axes, halves, tan_h, tan_v, k, w, h, tiles_x, tiles_y,
+def _project_blocks(blocks, b0, b1, step, size, eye, f, r, u, axes, halves, tan_h, tan_v, k, w, h, tiles_x, tiles_y,
                     near, far):
     box = np.empty(4)
     cx = np.empty(8); cy = np.empty(8); cz = np.empty(8)
@@ -381,7 +384,7 @@ def _project_blocks(blocks, b0, b1, size, eye, f, r, u, axes, halves, tan_h, tan
     lens = np.array([0.5 * w / tan_h, 0.5 * w - 0.5, 0.5 * h / tan_v, 0.5 * h - 0.5,
                      math.sqrt(1.0 + tan_h * tan_h), math.sqrt(1.0 + tan_v * tan_v)])
     radius = 0.5 * size * math.sqrt(3.0)
-    for b in range(b0, b1):
+    for b in range(b0, b1, step):
         lo0 = blocks[b, 0] * size - eye[0]; lo1 = blocks[b, 1] * size - eye[1]; lo2 = blocks[b, 2] * size - eye[2]
         ok, dist, reach, c0, c1, r0, r1 = _block_tiles(lo0, lo1, lo2, size, radius, f, r, u, axes, lens, tan_h,
                                                        tan_v, k, w, h, tiles_x, tiles_y, box, cx, cy, cz)
