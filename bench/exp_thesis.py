@@ -19,8 +19,8 @@ import numpy as np
 
 import engine
 
-from .common import (MeshRaycaster, interleaved, open3d_module, path_poses, pose_camera, progress,
-                     thesis_rows)
+from .common import (MeshRaycaster, interleaved_rounds, median, open3d_module, path_poses, pose_camera,
+                     progress, thesis_rows)
 from .report import color, f, label, mib, pyplot, structures, table
 
 NAME = "thesis"
@@ -57,7 +57,7 @@ def run(cfg, models, log, folders) -> dict:
             built = {v.name: v.build(grid) for v in engine.variants()}
             poses = path_poses(model.path_file, cfg["poses"])
             for (w, h) in cfg["resolutions"]:
-                acc = {key: {"trav": [], "cast": [], "jumps_sum": 0, "jumps_max": 0, "box_rays": 0,
+                acc = {key: {"trav": [], "rounds": [], "cast": [], "jumps_sum": 0, "jumps_max": 0, "box_rays": 0,
                              "hits": 0, "rays": 0} for key in built}
                 peer_t = []
                 for pose in poses:
@@ -72,12 +72,14 @@ def run(cfg, models, log, folders) -> dict:
                     use_peer = peer is not None and (w, h) == cfg["peer_resolution"]
                     if use_peer:
                         cont["open3d"] = lambda: peer.cast(o, d)
-                    res = interleaved(cont, cfg["repeats"])
+                    rounds = interleaved_rounds(cont, cfg["repeats"])
+                    res = {name: (median(ts), last) for name, (ts, last) in rounds.items()}
                     ref = None
                     for key in built:
                         hits = res[f"trav:{key}"][1]
                         a = acc[key]
                         a["trav"].append(res[f"trav:{key}"][0])
+                        a["rounds"].append(rounds[f"trav:{key}"][0])
                         if f"cast:{key}" in res:
                             a["cast"].append(res[f"cast:{key}"][0])
                         a["jumps_sum"] += int(hits.jumps.sum())
@@ -102,6 +104,8 @@ def run(cfg, models, log, folders) -> dict:
                         "model": model.name, "grid": n, "structure": key, "width": w, "height": h,
                         "rays": rays, "poses": len(poses),
                         "frame_ms": 1e3 * frame_trav, "mrays_s": rays / frame_trav / 1e6,
+                        # round r's frame time: the mean over the poses of their round-r times
+                        "round_ms": [1e3 * float(x) for x in np.mean(a["rounds"], axis=0)],
                         "cast_frame_ms": 1e3 * frame_cast, "cast_mrays_s": rays / frame_cast / 1e6,
                         "jumps_mean": a["jumps_sum"] / a["rays"],
                         "jumps_mean_box": a["jumps_sum"] / max(1, a["box_rays"]),
@@ -127,6 +131,18 @@ def run(cfg, models, log, folders) -> dict:
 
 
 # ---------------------------------------------------------------- the report
+
+def _round_ratios(pairs):
+    """(table's, target's) speed ratio per round from (k3tree round_ms, octree round_ms) a model:
+    the mean over the models of the k3tree's Mrays/s over that of the octree's (the table's
+    convention), and the mean over the models of their ratios (the target's), each from one
+    round's times. ([], []) when a row has no rounds (results saved before they were kept)."""
+    if not pairs or any(not a or not b or len(a) != len(b) for a, b in pairs):
+        return [], []
+    k3 = 1.0 / np.array([a for a, _ in pairs])  # per model and round; rays cancel in the ratios
+    oc = 1.0 / np.array([b for _, b in pairs])
+    return list(k3.mean(axis=0) / oc.mean(axis=0)), list((k3 / oc).mean(axis=0))
+
 
 def report(page, saved) -> None:
     """Section 1, and the Open3D paragraph of the peers section."""
@@ -160,7 +176,7 @@ def report(page, saved) -> None:
     for (w, h) in res_list:
         for g in grids:
             for kk in k3trees:
-                sp, me, ka, ob = [], [], [], []
+                sp, me, ka, ob, pairs = [], [], [], [], []
                 for m in mods:
                     a, b = idx.get((m, g, kk, w, h)), idx.get((m, g, "octree", w, h))
                     if a and b:
@@ -168,20 +184,25 @@ def report(page, saved) -> None:
                         me.append(a["memory_bytes"] / b["memory_bytes"])
                         ka.append(a["mrays_s"])
                         ob.append(b["mrays_s"])
+                        pairs.append((a.get("round_ms"), b.get("round_ms")))
                 if not sp:
                     continue
-                ratio_data[(w, h, g, kk)] = (sp, me)
+                table_rounds, target_rounds = _round_ratios(pairs)
+                ratio_data[(w, h, g, kk)] = (sp, me, target_rounds)
                 tf, tm = thesis_ratio.get(g, (None, None))
-                ratio_rows.append([f"{w}x{h}", g, label(kk), f(np.mean(ka) / np.mean(ob)), f(min(sp)), f(max(sp)),
-                                   f(np.mean(me), 3), f(max(me), 3), f(tf), f(tm, 3),
+                ratio_rows.append([f"{w}x{h}", g, label(kk), f(np.mean(ka) / np.mean(ob)),
+                                   f"{f(min(table_rounds))}-{f(max(table_rounds))}" if table_rounds else "-",
+                                   f(min(sp)), f(max(sp)), f(np.mean(me), 3), f(max(me), 3), f(tf), f(tm, 3),
                                    f(tm / 32 if tm else None, 4)])
     page.add("### k3tree / octree: time and memory ratios")
     page.add(f"Speed ratio = mean k3tree Mrays/s over the models / mean octree Mrays/s (1.0 = as fast; "
              f"the thesis's FPS ratio, same convention, averaged {thesis_fps_all:.2f}), with the smallest and "
-             f"largest ratio of one model; memory ratio = k3tree / octree `memory_bytes`, mean and largest "
+             f"largest ratio of one model; rounds = the range over the repeats of the speed ratio taken "
+             f"within each round (every structure of a frame ran side by side in each), the ratio's own "
+             f"noise; memory ratio = k3tree / octree `memory_bytes`, mean and largest "
              f"over the models (the thesis: {thesis_mem_all:.2f} with its x32, i.e. {thesis_mem_all / 32:.4f} "
              f"raw). Thesis columns: its 7 models at that grid.")
-    page.add(table(["rays", "grid", "structure", "speed ratio", "min", "max", "memory ratio",
+    page.add(table(["rays", "grid", "structure", "speed ratio", "rounds", "min", "max", "memory ratio",
                     "max", "thesis speed", "thesis memory (x32)", "thesis memory raw"], ratio_rows))
     # per-row table at thesis rays
     for (w, h) in res_list:
@@ -229,12 +250,13 @@ def report(page, saved) -> None:
     # targets 1 and 2
     for (w, h) in res_list:
         k2 = [(g, ratio_data[(w, h, g, "k3tree")]) for g in grids if (w, h, g, "k3tree") in ratio_data]
-        allsp = [x for _, (sp, _) in k2 for x in sp]
-        allme = [x for _, (_, me) in k2 for x in me]
+        allsp = [x for _, (sp, _, _) in k2 for x in sp]
+        allme = [x for _, (_, me, _) in k2 for x in me]
         sp_ok = all(x >= 1.0 for x in allsp)
         me_ok = all(x <= 0.10 for x in allme)
-        grid_sp = ", ".join(f"{g}: {np.mean(sp):.2f}" for g, (sp, _) in k2)
-        grid_me = ", ".join(f"{g}: {np.mean(me):.3f}" for g, (_, me) in k2)
+        grid_sp = ", ".join(f"{g}: {np.mean(sp):.2f}" + (f" (rounds {min(rr):.2f}-{max(rr):.2f})" if rr else "")
+                            for g, (sp, _, rr) in k2)
+        grid_me = ", ".join(f"{g}: {np.mean(me):.3f}" for g, (_, me, _) in k2)
         page.targets.append((f"k3tree (k=2) at least as fast as the octree at every grid ({w}x{h})",
                              sp_ok, f"speed ratio per grid (mean over models) {grid_sp}; "
                                     f"{sum(x >= 1 for x in allsp)}/{len(allsp)} model-grid cases >= 1.0; "

@@ -74,3 +74,13 @@ def test_the_host_probe_is_timed_and_the_page_prints_it():
     header = "\n".join(report._header({"probe_ms": {"speedups": (20.04, 31.26)}}))
     assert "**Host probe**" in header and "speedups 20.0 -> 31.3" in header
     assert "Host probe" not in "\n".join(report._header({}))  # results saved before it was recorded
+
+
+def test_the_thesis_ratio_per_round_follows_the_table_and_the_target():
+    # two models, two rounds: (k3tree round_ms, octree round_ms) each
+    pairs = [([1.0, 2.0], [2.0, 2.0]), ([4.0, 1.0], [4.0, 2.0])]
+    table_rounds, target_rounds = exp_thesis._round_ratios(pairs)
+    # table: mean of Mrays/s over mean of Mrays/s; target: mean of the models' ratios
+    assert table_rounds == [(1.0 + 0.25) / (0.5 + 0.25), (0.5 + 1.0) / (0.5 + 0.5)]
+    assert target_rounds == [(2.0 + 1.0) / 2, (1.0 + 2.0) / 2]
+    assert exp_thesis._round_ratios([([1.0], None)]) == ([], [])
