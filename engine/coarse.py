@@ -551,6 +551,24 @@ def _build_tile_order(w: int, h: int):
     return order, bounds, seq
 
 
+def project_blocks(blocks, shift, cam, eye_grid, parts: int):
+    """(near, far), each (parts, tiles): ``_tile_bounds`` of the camera's w x h frame for these
+    occupied blocks (``occupied_blocks``, of side 2**shift) seen from ``eye_grid`` (grid
+    units), the blocks split between ``parts`` threads; the bounds are the min over the
+    parts of ``near`` and the max of ``far``, the same for any ``parts``. O(blocks + tiles
+    covered) time, 16 bytes a tile a part."""
+    w, h = cam.width, cam.height
+    tiles_x = (w + TILE - 1) // TILE
+    tiles_y = (h + TILE - 1) // TILE
+    near = np.full((parts, tiles_x * tiles_y), np.inf)
+    far = np.zeros((parts, tiles_x * tiles_y))
+    tan_v = math.tan(math.radians(cam.fov) / 2)
+    with parallel_section():
+        _tile_bounds(blocks, float(1 << shift), np.asarray(eye_grid, np.float64).reshape(3), cam.forward, cam.right,
+                     cam.true_up, tan_v * w / h, tan_v, w, h, tiles_x, tiles_y, near, far)
+    return near, far
+
+
 def camera_tiles(structure, cam, eye_grid: np.ndarray, voxel_size: float, samples: int = 1):
     """(order, bounds, tmin, tfar, *skip map) of ``cast_chunks`` for the camera's primary rays,
     t in world units: a hit lies in a block, so between its nearest point and its farthest
@@ -569,17 +587,9 @@ def camera_tiles(structure, cam, eye_grid: np.ndarray, voxel_size: float, sample
             break
     else:
         return None  # even the coarsest grid costs more than it can save on a frame this small
-    tiles_x = (w + TILE - 1) // TILE
-    tiles_y = (h + TILE - 1) // TILE
     order, bounds, seq = tile_order(w, h)
     # one row of bounds per thread (a part of the blocks each), reduced after
-    parts = max(1, min(get_num_threads(), len(blocks) // 4096))
-    near = np.full((parts, tiles_x * tiles_y), np.inf)
-    far = np.zeros((parts, tiles_x * tiles_y))
-    tan_v = math.tan(math.radians(cam.fov) / 2)
-    with parallel_section():
-        _tile_bounds(blocks, float(1 << shift), np.asarray(eye_grid, np.float64).reshape(3), cam.forward, cam.right,
-                     cam.true_up, tan_v * w / h, tan_v, w, h, tiles_x, tiles_y, near, far)
+    near, far = project_blocks(blocks, shift, cam, eye_grid, max(1, min(get_num_threads(), len(blocks) // 4096)))
     # grid units -> world distance (the rays' t), less the margin; a bound near 0 is no bound
     margin = MARGIN + 1e-9 * (float(np.abs(eye_grid).max()) + structure.resolution)
     tmin = np.empty(len(seq))

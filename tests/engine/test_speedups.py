@@ -284,27 +284,15 @@ def test_tile_bounds_are_the_same_however_the_blocks_are_split_between_threads(p
     """``_tile_bounds`` gives each part (thread) every parts-th block and the caller reduces
     the parts' rows by min and max: any split must give the single part's bounds bit for bit
     (a block a wrong stride drops changes them)."""
-    import math
-
-    from engine.coarse import TILE, _tile_bounds
+    from engine.coarse import project_blocks
 
     n = 64
     rng = np.random.default_rng(13)
     s = engine.build(grid_with_normals(np.argwhere(rng.random((n, n, n)) < 0.02), n, seed=13), "octree")
     blocks, shift = s.coarse_blocks(128)
     cam = engine.Camera((-20.0, 30.0, 75.0), (32.0, 32.0, 32.0), width=96, height=64, fov=70.0)
-    tiles_x, tiles_y = (96 + TILE - 1) // TILE, (64 + TILE - 1) // TILE
-    tan_v = math.tan(math.radians(cam.fov) / 2)
-
-    def bounds(k):
-        near = np.full((k, tiles_x * tiles_y), np.inf)
-        far = np.zeros((k, tiles_x * tiles_y))
-        _tile_bounds(blocks, float(1 << shift), np.asarray(cam.eye, np.float64), cam.forward, cam.right,
-                     cam.true_up, tan_v * 96 / 64, tan_v, 96, 64, tiles_x, tiles_y, near, far)
-        return near.min(axis=0), far.max(axis=0)
-
-    one_near, one_far = bounds(1)
+    one_near, one_far = project_blocks(blocks, shift, cam, cam.eye, 1)
     assert np.isfinite(one_near).mean() > 0.3  # the blocks cover much of the frame
-    split_near, split_far = bounds(parts)
-    np.testing.assert_array_equal(split_near, one_near)
-    np.testing.assert_array_equal(split_far, one_far)
+    split_near, split_far = project_blocks(blocks, shift, cam, cam.eye, parts)
+    np.testing.assert_array_equal(split_near.min(axis=0), one_near[0])
+    np.testing.assert_array_equal(split_far.max(axis=0), one_far[0])
