@@ -142,9 +142,14 @@ def interleaved_rounds(contenders: dict, repeats: int) -> dict:
     return {name: (times[name], last[name]) for name in contenders}
 
 
+def medians(rounds: dict) -> dict:
+    """{name: (median seconds, last)} of ``interleaved_rounds``' {name: (seconds a round, last)}."""
+    return {name: (median(ts), last) for name, (ts, last) in rounds.items()}
+
+
 def interleaved(contenders: dict, repeats: int) -> dict:
     """Median seconds per contender of ``interleaved_rounds``: {name: (median, last)}."""
-    return {name: (median(ts), last) for name, (ts, last) in interleaved_rounds(contenders, repeats).items()}
+    return medians(interleaved_rounds(contenders, repeats))
 
 
 # ---------------------------------------------------------------- peers

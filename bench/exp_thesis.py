@@ -19,7 +19,7 @@ import numpy as np
 
 import engine
 
-from .common import (MeshRaycaster, interleaved_rounds, median, open3d_module, path_poses, pose_camera,
+from .common import (MeshRaycaster, interleaved_rounds, medians, open3d_module, path_poses, pose_camera,
                      progress, thesis_rows)
 from .report import color, f, label, mib, pyplot, structures, table
 
@@ -73,7 +73,7 @@ def run(cfg, models, log, folders) -> dict:
                     if use_peer:
                         cont["open3d"] = lambda: peer.cast(o, d)
                     rounds = interleaved_rounds(cont, cfg["repeats"])
-                    res = {name: (median(ts), last) for name, (ts, last) in rounds.items()}
+                    res = medians(rounds)
                     ref = None
                     for key in built:
                         hits = res[f"trav:{key}"][1]
