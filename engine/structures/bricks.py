@@ -18,10 +18,10 @@ byte from L when the ray enters that child. Cost: a cell step is the unit step a
 Measured (bunny 512^3, 640x480, one thread pinned to a core, both walks inlined in one
 process, best of 31 calls each; noise about 2 %): casts 0-7 % faster for the octree and
 0-3 % for the k^3-tree; for the k = 4 tree, whose leaf groups are already one bit a cell,
-1-6 % slower, so it keeps its walk. Measured again after the
-reference-count fix (``engine._numba.borrow``), each 64-bit leaf group reordered into a brick
-word by three swaps of index bits: the same jumps, and casts at 0.95-1.04x the speed of the
-walk it keeps with the coarse pass, 0.98-1.03x without (bunny 128^3 to 1024^3).
+1-6 % slower, so it keeps its walk. Measured again after the reference-count fix
+(``engine._numba.borrow``), each 64-bit leaf group reordered into a brick word by three
+swaps of index bits: the same jumps, and casts at 0.95-1.04x the speed of the walk it keeps
+with the coarse pass, 0.98-1.03x without (bunny 128^3 to 1024^3).
 """
 from __future__ import annotations
 
