@@ -4,9 +4,9 @@ distance before which no ray of the tile can hit anything, and tiles with nothin
 The structure's occupied cells, coarsened to at most 128^3 blocks, are projected onto the
 image: every block in front of the camera covers the tiles of its projected bounding box
 (one pixel wider on each side, for rounding), and gives those tiles its Euclidean distance
-from the eye as a lower bound of any hit inside it (a block that covers many tiles, near
-the eye, does so as its occupied half-side children: later starts for the rays that pass
-its near corner by). A tile covered by no block cannot be
+from the eye as a lower bound of any hit inside it (a block whose image covers many tiles
+for the children it holds does so as its occupied half-side children, and such a child as
+its own: later starts for the rays that pass them by). A tile covered by no block cannot be
 hit; the others start their rays at the smallest bound of their blocks, less a margin far
 above rounding, and stop them past the farthest corner of those blocks. The bounds are
 exact geometry (a hit lies in an occupied block); the margin covers the rounding of the
@@ -57,34 +57,44 @@ def block_shift(resolution: int, blocks: int = MAX_BLOCKS) -> int:
 
 
 @kernel
-def _mark_blocks(coords, shift, side, bits, children):
+def _mark_blocks(coords, shift, side, bits, children, grand):
     """bits[block] = occupied; children[block] |= the bit of its occupied half-side child
-    (digit (x*2 + y)*2 + z; none when the blocks are cells)."""
+    (digit (x*2 + y)*2 + z; none when the blocks are cells); grand[block, child] |= the bit
+    of that child's occupied half-side child (none when the children are cells)."""
     for i in range(coords.shape[0]):
         b = ((np.int64(coords[i, 0]) >> shift) * side + (coords[i, 1] >> shift)) * side + (coords[i, 2] >> shift)
         bits[b] = True
         if shift > 0:
             h = shift - 1
-            children[b] |= np.uint8(1 << ((((coords[i, 0] >> h) & 1) << 2) | (((coords[i, 1] >> h) & 1) << 1)
-                                          | ((coords[i, 2] >> h) & 1)))
+            j = (((coords[i, 0] >> h) & 1) << 2) | (((coords[i, 1] >> h) & 1) << 1) | ((coords[i, 2] >> h) & 1)
+            children[b] |= np.uint8(1 << j)
+            if shift > 1:
+                g = shift - 2
+                grand[b, j] |= np.uint8(1 << ((((coords[i, 0] >> g) & 1) << 2) | (((coords[i, 1] >> g) & 1) << 1)
+                                               | ((coords[i, 2] >> g) & 1)))
 
 
 def occupied_blocks(grid, blocks: int = MAX_BLOCKS) -> tuple[np.ndarray, int]:
-    """(blocks (k, 4) uint8, shift): the occupied blocks of a grid of at most ``blocks``^3
-    blocks, in block units (columns 0-2), and which of their eight half-side children hold
-    a voxel (column 3: bit (x*2 + y)*2 + z; 0 for blocks of one cell). O(voxels)."""
+    """(blocks (k, 12) uint8, shift): the occupied blocks of a grid of at most ``blocks``^3
+    blocks, in block units (columns 0-2), which of their eight half-side children hold a
+    voxel (column 3: bit (x*2 + y)*2 + z; 0 for blocks of one cell), and for each child j
+    which of its own eight half-side children do (column 4 + j, the same digits; 0 for
+    children of one cell). 12 bytes a block; O(voxels) time, 18 MiB while building at
+    128^3 blocks."""
     assert blocks <= MAX_BLOCKS
     shift = block_shift(grid.resolution, blocks)
     side = max(1, grid.resolution >> shift)
     bits = np.zeros(side ** 3, dtype=np.bool_)  # 2 MiB at 128^3, only while building
     children = np.zeros(side ** 3, dtype=np.uint8)  # 2 MiB at 128^3, only while building
-    _mark_blocks(grid.coords, shift, side, bits, children)
+    grand = np.zeros((side ** 3, 8), dtype=np.uint8)  # 16 MiB at 128^3, only while building
+    _mark_blocks(grid.coords, shift, side, bits, children, grand)
     lin = np.flatnonzero(bits)
-    out = np.empty((lin.size, 4), np.uint8)  # block coordinates are < MAX_BLOCKS <= 256
+    out = np.empty((lin.size, 12), np.uint8)  # block coordinates are < MAX_BLOCKS <= 256
     out[:, 0] = lin // (side * side)
     out[:, 1] = (lin // side) % side
     out[:, 2] = lin % side
     out[:, 3] = children[lin]
+    out[:, 4:] = grand[lin]
     return out, shift
 
 
@@ -334,7 +344,7 @@ def _cover(x, y, z, ax, bx, ay, by, box):
 
 
 @parallel_kernel
-def _tile_bounds(blocks, size, eye, f, r, u, tan_h, tan_v, w, h, tiles_x, tiles_y, near, far):
+def _tile_bounds(blocks, size, eye, f, r, u, tan_h, tan_v, w, h, tiles_x, tiles_y, near, far, refine, refine2):
     """near[part, tile] / far[part, tile] = smallest / largest eye-to-block distance (nearest
     point / farthest corner) over the blocks of part ``part`` whose projection covers the
     tile (parts: one per thread, part p taking every parts-th block from block p, so that no
@@ -348,11 +358,16 @@ def _tile_bounds(blocks, size, eye, f, r, u, tan_h, tan_v, w, h, tiles_x, tiles_
     z > 0 and projects to a bounded box: its corners beyond the plane and its edges'
     crossings of it. A block whose bounding sphere lies wholly outside one side plane of
     the frustum (by far more than rounding) is seen by no ray of the frame and is skipped
-    before any of that. A block that covers at least REFINE_TILES tiles (one near the eye)
-    is projected as its occupied half-side children instead (``blocks[:, 3]``, see
-    ``occupied_blocks``): every occupied cell lies in one of them, so their bounds hold too,
-    and they start the block's tiles later where the rays pass the block's near corner by.
-    Cost: O(blocks + tiles covered), about 60 flops a block and 8 times that for a refined one.
+    before any of that. A block whose box covers at least ``refine`` tiles for each of its
+    occupied half-side children (``blocks[:, 3]``, see ``occupied_blocks``) is projected as
+    those children instead, and a child whose box covers at least ``refine2`` tiles for each
+    of its own occupied children (``blocks[:, 4 + child]``) as those: every occupied cell lies
+    in one of them, so their bounds hold too, and they start the block's tiles later where
+    the rays pass its empty parts by (a block near the eye, or a thin sheet of surface
+    crossing a block that projects large). The rule weighs what a refinement costs (one
+    projection a child) against the tiles it can tighten.
+    Cost: O(blocks + tiles covered), about 60 flops a block and as much again a child or
+    grandchild projected.
     """
     k = math.sqrt(1.0 + tan_h * tan_h + tan_v * tan_v)
     parts = near.shape[0]
@@ -363,21 +378,31 @@ def _tile_bounds(blocks, size, eye, f, r, u, tan_h, tan_v, w, h, tiles_x, tiles_
     for a in range(3):
         axes[a, 0] = size * r[a]; axes[a, 1] = size * u[a]; axes[a, 2] = size * f[a]
     halves = 0.5 * axes  # a refined block's children (exact: a power of two)
+    quarters = 0.25 * axes  # and their children
     for part in prange(parts):
-        _project_blocks(blocks, part, m, parts, size, eye, f, r, u, axes, halves,
-                        tan_h, tan_v, k, w, h, tiles_x, tiles_y, near[part], far[part])
+        _project_blocks(blocks, part, m, parts, size, eye, f, r, u, axes, halves, quarters,
+                        tan_h, tan_v, k, w, h, tiles_x, tiles_y, near[part], far[part], refine, refine2)
 
 
-#: a block whose image covers at least this many tiles (a block near the eye) is projected as
-#: its occupied children. Measured (bunny 1024^3, 640x480, 3 thesis poses, 2 threads, same
-#: process): at 64, casts 1.00-1.14x faster for 0.1-0.6 ms more projection, the most where
-#: the eye is among the blocks; at 16, 1.02-1.14x for 1.4-3.0 ms more, which ate the gain
-REFINE_TILES = 64
+#: a block whose image box covers at least this many tiles for each occupied child it has is
+#: projected as those children (``_tile_bounds``); REFINE2_TILES the same for a child and its
+#: own children. Measured first as one level and a fixed count (bunny 1024^3, 640x480, 3
+#: thesis poses, 2 threads, same process): at 64 tiles, casts 1.00-1.14x faster for 0.1-0.6
+#: ms more projection; at 16, 1.02-1.14x for 1.4-3.0 ms more, which ate the gain. The count
+#: per child, two levels, against 64 tiles and one level (the bunny, the framing camera and 3
+#: thesis poses, both in one process): whole casts 0.99-1.11x (octree) and 0.99-1.06x
+#: (k^3-tree) at 1024^3, 0.99-1.22x and 0.98-1.15x at 512^3, 1.00-1.03x and 0.96-1.02x at
+#: 256^3 (one level there: the children are cells), the most on the pose whose tiles start
+#: in front of thin sheets of surface; projection 0.04-0.6 ms more. 4 tiles a child, or the
+#: convex hull of the corners' images in place of their box, made starts later still but
+#: cost 2-7 ms more projection a frame for 0.5-4 ms less tracing.
+REFINE_TILES = 8
+REFINE2_TILES = 8
 
 
 @inline
-def _project_blocks(blocks, b0, b1, step, size, eye, f, r, u, axes, halves, tan_h, tan_v, k, w, h, tiles_x, tiles_y,
-                    near, far):
+def _project_blocks(blocks, b0, b1, step, size, eye, f, r, u, axes, halves, quarters, tan_h, tan_v, k, w, h,
+                    tiles_x, tiles_y, near, far, refine, refine2):
     box = np.empty(4)
     cx = np.empty(8); cy = np.empty(8); cz = np.empty(8)
     # the image's scale and offset (``_image``), the frustum's side-plane norms, the blocks' radii
@@ -391,18 +416,32 @@ def _project_blocks(blocks, b0, b1, step, size, eye, f, r, u, axes, halves, tan_
         if not ok:
             continue
         children = np.int64(blocks[b, 3])
-        if children == 0 or dist <= 0.0 or (c1 - c0 + 1) * (r1 - r0 + 1) < REFINE_TILES:
+        if children == 0 or dist <= 0.0 or (c1 - c0 + 1) * (r1 - r0 + 1) < refine * popcount64(children):
             _cover_tiles(c0, c1, r0, r1, tiles_x, dist, reach, near, far)
             continue
         half = 0.5 * size
         for j in range(8):
             if not (children >> j) & 1:
                 continue
+            l0 = lo0 + ((j >> 2) & 1) * half; l1 = lo1 + ((j >> 1) & 1) * half; l2 = lo2 + (j & 1) * half
             ok, dist, reach, c0, c1, r0, r1 = _block_tiles(
-                lo0 + ((j >> 2) & 1) * half, lo1 + ((j >> 1) & 1) * half, lo2 + (j & 1) * half, half,
-                0.5 * radius, f, r, u, halves, lens, tan_h, tan_v, k, w, h, tiles_x, tiles_y, box, cx, cy, cz)
-            if ok:
+                l0, l1, l2, half, 0.5 * radius, f, r, u, halves, lens, tan_h, tan_v, k, w, h, tiles_x, tiles_y,
+                box, cx, cy, cz)
+            if not ok:
+                continue
+            gc = np.int64(blocks[b, 4 + j])
+            if gc == 0 or dist <= 0.0 or (c1 - c0 + 1) * (r1 - r0 + 1) < refine2 * popcount64(gc):
                 _cover_tiles(c0, c1, r0, r1, tiles_x, dist, reach, near, far)
+                continue
+            quarter = 0.25 * size
+            for i in range(8):
+                if not (gc >> i) & 1:
+                    continue
+                ok, dist, reach, c0, c1, r0, r1 = _block_tiles(
+                    l0 + ((i >> 2) & 1) * quarter, l1 + ((i >> 1) & 1) * quarter, l2 + (i & 1) * quarter, quarter,
+                    0.25 * radius, f, r, u, quarters, lens, tan_h, tan_v, k, w, h, tiles_x, tiles_y, box, cx, cy, cz)
+                if ok:
+                    _cover_tiles(c0, c1, r0, r1, tiles_x, dist, reach, near, far)
 
 
 @inline
@@ -565,7 +604,7 @@ def project_blocks(blocks, shift, cam, eye_grid, parts: int):
     tan_v = math.tan(math.radians(cam.fov) / 2)
     with parallel_section():
         _tile_bounds(blocks, float(1 << shift), np.asarray(eye_grid, np.float64).reshape(3), cam.forward, cam.right,
-                     cam.true_up, tan_v * w / h, tan_v, w, h, tiles_x, tiles_y, near, far)
+                     cam.true_up, tan_v * w / h, tan_v, w, h, tiles_x, tiles_y, near, far, REFINE_TILES, REFINE2_TILES)
     return near, far
 
 

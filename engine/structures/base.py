@@ -223,7 +223,8 @@ class Structure(ABC):
         """(occupied blocks of a grid of at most side^3 blocks, log2 of their side): what a
         frame's coarse pass projects (``engine.coarse``). Built on first use of each block
         size (sides that give the same block size, as every side >= N does, share one
-        array), O(voxels); 4 bytes a block (its coordinates and occupied children)."""
+        array), O(voxels); 12 bytes a block (its coordinates, its occupied children and
+        theirs)."""
         built = self.__dict__.setdefault("_coarse", {})
         shift = block_shift(self.resolution, side)
         if shift not in built:
@@ -234,8 +235,8 @@ class Structure(ABC):
         """Build now what a frame's coarse pass builds on first use: the occupied blocks of
         every grid in ``engine.coarse.BLOCK_GRIDS`` and the skip map, so that ``nbytes``
         counts them from here on (a cache sizes an entry when it stores it). O(voxels) time;
-        4 bytes an occupied block of each grid plus the map (the bunny: 0.45 MB at 512^3,
-        1.13 MB at 1024^3); nothing for a structure that does not skip empty space (the dense
+        12 bytes an occupied block of each grid plus the map (the bunny: 1.03 MB at 512^3,
+        1.71 MB at 1024^3); nothing for a structure that does not skip empty space (the dense
         array). Returns the structure."""
         if self.skips_empty_space:
             for side in BLOCK_GRIDS:

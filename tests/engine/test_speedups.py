@@ -229,6 +229,44 @@ def test_tile_bounds_hold_for_every_cell_of_refined_blocks(samples, always_coars
     assert tighter > 100  # rays whose tile starts past the near corner of a block they cross
 
 
+@pytest.mark.parametrize("samples", [1, 4])
+def test_tile_bounds_hold_for_every_cell_of_twice_refined_blocks(samples, always_coarse):
+    """The same promise two levels down: blocks four cells wide (n = 512) whose image covers
+    many tiles are projected as their occupied children (side 2), and those children as
+    their occupied cells (``occupied_blocks``'s column 4 + child). A cell per block, at a
+    random cell of a random child, seen from 0.6 to 6 cells away with wide views on 20 x 15
+    tiles: every ray that crosses an occupied cell lies in a kept tile that starts no later
+    than the cell's entry and ends no earlier than its exit.
+    The twice-refined bounds must also be tighter somewhere than the children's own: tiles
+    that start past the near corner of a child their rays cross, which projecting the
+    children whole (``REFINE2_TILES`` out of reach) never gives."""
+    n = 512
+    rng = np.random.default_rng(14)
+    blocks = rng.integers(2, n // 4 - 2, (30, 3)) // 4 * 4  # no two blocks touch
+    cells = 4 * blocks + rng.integers(0, 4, (30, 3))
+    s = engine.build(grid_with_normals(cells, n, seed=7), "octree")
+    coarse_blocks, shift = s.coarse_blocks(128)
+    assert shift == 2 and len(coarse_blocks) == len(cells)
+    lo_cells = cells.astype(np.float64)
+    lo_children = (cells // 2 * 2).astype(np.float64)
+    tighter = 0
+    checked = 0
+    for k, c in enumerate(cells[:24]):
+        offset = rng.normal(size=3)
+        eye = c + 0.5 + offset / np.linalg.norm(offset) * rng.uniform(0.6, 6.0)
+        cam = engine.Camera(eye, c + 0.5 + rng.normal(size=3), width=80 + k % 3, height=60,
+                            fov=(100.0, 140.0, 160.0)[k % 3])
+        tmin, tfar, tile, ray, _, enter, leave = _tiles_and_crossings(s, cam, samples, lo_cells, 1.0)
+        _assert_tiles_hold(tmin, tfar, tile, ray, enter, leave, f"cells, eye {cam.eye}")
+        checked += len(ray)
+        _, _, _, cray, cbox, _, _ = _tiles_and_crossings(s, cam, samples, lo_children, 2.0)
+        near_child = np.linalg.norm(np.maximum(np.maximum(lo_children - cam.eye, 0.0), cam.eye - lo_children - 2.0),
+                                    axis=1)
+        tighter += int((tmin[tile[cray]] > near_child[cbox] + 1e-6).sum())
+    assert checked > 2000  # ray-cell crossings checked
+    assert tighter > 100  # rays whose tile starts past the near corner of a child they cross
+
+
 def quarter_grid(n, seed):
     """Cells each alone in its 4^3 node, in one 2^3 quarter of it: the k = 4 walk meets
     empty quarters beside occupied ones in every node it enters."""
