@@ -84,24 +84,20 @@ def _check_layer() -> None:
 
 
 @contextmanager
-def parallel_section(chunksize: int = 0):
+def parallel_section():
     """Wrap every call of a parallel kernel: serialises launches only on an unsafe layer.
 
-    ``chunksize`` > 0 schedules the kernel's prange dynamically, that many iterations at
-    a time (set from Python: setting it inside a kernel would stop Numba caching it).
+    (Numba's ``set_parallel_chunksize`` is not used: on the omp and workqueue layers its
+    chunks are still handed out as static halves, measured; a kernel whose iterations cost
+    unevenly shares its work out itself, as ``engine.structures.base.cast_chunks`` does.)
     """
     _check_layer()
-    previous = numba.set_parallel_chunksize(chunksize) if chunksize else None
-    try:
-        if _layer_checked and _layer_is_safe:
+    if _layer_checked and _layer_is_safe:
+        yield
+    else:
+        with _launch_lock:
             yield
-        else:
-            with _launch_lock:
-                yield
-            _check_layer()
-    finally:
-        if previous is not None:
-            numba.set_parallel_chunksize(previous)
+        _check_layer()
 
 
 @intrinsic
@@ -117,6 +113,22 @@ def popcount64(typingctx, x):
         fnty = ir.FunctionType(ir.IntType(64), [ir.IntType(64)])
         fn = cgutils.get_or_insert_function(builder.module, fnty, "llvm.ctpop.i64")
         return builder.call(fn, [args[0]])
+
+    return sig, codegen
+
+
+@intrinsic
+def fetch_add(typingctx, counter, value):
+    """Atomically add ``value`` to ``counter[0]`` (a 1-D int64 array) and return what it held
+    before: the threads of a parallel loop share work through it (``cast_chunks``). One
+    LOCK XADD; monotonic order (only the counter itself is shared through it)."""
+    if not (isinstance(counter, types.Array) and counter.dtype == types.int64 and counter.ndim == 1):
+        raise TypingError(f"fetch_add takes a 1-D int64 array, not {counter}")
+    sig = types.int64(counter, types.int64)
+
+    def codegen(context, builder, signature, args):
+        ary = context.make_array(signature.args[0])(context, builder, value=args[0])
+        return builder.atomic_rmw("add", ary.data, args[1], "monotonic")
 
     return sig, codegen
 

@@ -95,8 +95,7 @@ def cast_grid_rays(s: Structure, org: np.ndarray, dirs: np.ndarray, exclusive: b
     tmax = np.atleast_1d(np.asarray(np.inf if tmax is None else tmax, dtype=np.float64))
     hits = Hits(np.empty(m), np.empty((m, 3), np.int32), np.empty(m, np.int32),
                 np.empty(m, np.int64), np.empty(m, np.int8))
-    # dynamic scheduling, 4 chunks of 64 rays at a time: a frame's work follows the image
-    with parallel_section(chunksize=4):
+    with parallel_section():  # the kernel shares out its work itself (``cast_chunks``)
         s.trace(org, dirs, bool(exclusive), tmax, hits, tiles)
     return hits
 

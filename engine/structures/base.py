@@ -16,7 +16,7 @@ from typing import ClassVar
 import numpy as np
 from numba import prange
 
-from .._numba import bit_length64, borrow, inline, inline_loop, local_buffer
+from .._numba import bit_length64, borrow, fetch_add, inline, inline_loop, local_buffer
 from ..coarse import BLOCK_GRIDS, block_shift, occupied_blocks, skip_map
 from ..normals import decode_all
 from ..errors import StructureError
@@ -25,6 +25,9 @@ from ..grid import VoxelGrid, as_cells
 MAX_DEPTH = 16   # deepest tree (k = 2 at 4096 needs 12): the fixed traversal stack's size
 GROUP = 4        # tiles of a frame's coarse pass per parallel work item (2x2 tiles of 4x4 pixels)
 CHUNK = 64       # rays per parallel work item; each item starts one traversal stack
+TAKE = 4         # the fewest work items a thread takes at a time (``cast_chunks``)
+GUIDE = 16       # and otherwise 1 / GUIDE of those left
+LANES = 256      # lanes that share the work out: at least the threads (each more costs an atomic add)
 
 
 # -- the ray loop every structure's cast kernel runs --------------------------------------
@@ -78,6 +81,22 @@ def cast_chunks(trace, data, n, org, dirs, exclusive, tmax, tiles,
     answer. ``NO_TILES``: CHUNK rays a chunk in
     their own order, from t = 0. A hit whose time overflows to inf (a tiny direction from
     far away) is written as the miss it looks like.
+
+    Work sharing: the threads take the chunks from one atomic counter (``fetch_add``), the
+    next max(TAKE, left / GUIDE) chunks at a time, in image order, over LANES lanes (the
+    prange gives each thread a run of lanes; a lane that finds nothing left ends at once).
+    So a thread works on runs of neighbouring chunks, whose data stays in its own cache,
+    and the runs shorten towards the end, so that no thread waits for another. The prange's
+    own split is static halves of its range on this machine's layers (omp, workqueue),
+    ``numba.set_parallel_chunksize`` notwithstanding: a frame whose costly rays lie in one
+    half ran at 1.5-1.7x one thread's speed on two. Measured against it (bunny, 640x480,
+    the framing camera and 3 thesis poses, 2 threads, both in one process): casts 1.08-1.23x
+    faster for the framing camera and 1.10-1.12x for the pose with its costly rays in one
+    half, 0.95-1.08x on the two balanced poses, at 256^3-1024^3; walks (no coarse pass)
+    1.01-1.28x at 128^3 and 512^3. Shares of 1 / 4, 1 / 8 or 1 / 32 of what is left took
+    2-5 % longer over all those casts, 1 / 64 7 %, and 4 chunks at a time throughout (no
+    runs: the threads on neighbouring chunks and cache lines) was slower than the halves. Results do not depend on who
+    takes a chunk: each has its own stack.
     """
     per_ray = tmax.shape[0] > 1
     shared_origin = org.shape[0] == 1
@@ -86,38 +105,45 @@ def cast_chunks(trace, data, n, org, dirs, exclusive, tmax, tiles,
     m = dirs.shape[0]
     ntiles = bounds.shape[0] - 1
     chunks = (ntiles + GROUP - 1) // GROUP if tiled else (m + CHUNK - 1) // CHUNK
-    for chunk in prange(chunks):
-        view = borrow(data)
-        stack = local_buffer(STACK_SLOTS)  # a walk without a stack (the dense array) ignores it
-        start_stack(stack)
-        g0 = chunk * GROUP if tiled else chunk
-        g1 = min(ntiles, g0 + GROUP) if tiled else chunk + 1
-        for g in range(g0, g1):
-            lo = bounds[g] if tiled else chunk * CHUNK
-            hi = bounds[g + 1] if tiled else min(m, (chunk + 1) * CHUNK)
-            t0 = chunk_tmin[g] if tiled else 0.0
-            far = chunk_tfar[g] if tiled else np.inf
-            for k in range(lo, hi):
-                r = order[k] if tiled else k
-                if t0 == np.inf:  # the coarse pass found nothing in this tile
-                    out_t[r] = np.inf
-                    out_v[r, 0] = -1; out_v[r, 1] = -1; out_v[r, 2] = -1
-                    out_j[r] = 0; out_a[r] = -1; out_f[r] = -1
-                    continue
-                tm = min(tmax[r] if per_ray else tmax[0], far)
-                q = 0 if shared_origin else r
-                start = t0
-                while True:  # one call site: the trace is inlined, a second would double its code
-                    t, x, y, z, a, j, f = trace(view, n, org[q, 0], org[q, 1], org[q, 2],
-                                                dirs[r, 0], dirs[r, 1], dirs[r, 2], exclusive, start, tm, stack)
-                    if not (start > 0.0 and f == -1 and t < np.inf):
-                        break
-                    start = 0.0  # started late in the very voxel it hits: trace it again from 0
-                if t == np.inf:  # a hit too far for a double (tiny direction, far origin) is a miss
-                    x = -1; y = -1; z = -1; a = -1; f = -1
-                out_t[r] = t
-                out_v[r, 0] = x; out_v[r, 1] = y; out_v[r, 2] = z
-                out_j[r] = j; out_a[r] = a; out_f[r] = f
+    taken = np.zeros(1, np.int64)  # chunks handed out so far
+    for lane in prange(LANES):
+        while True:
+            size = max(TAKE, (chunks - taken[0]) // GUIDE)
+            first = fetch_add(taken, np.int64(size))
+            if first >= chunks:
+                break
+            for chunk in range(first, min(chunks, first + size)):
+                view = borrow(data)
+                stack = local_buffer(STACK_SLOTS)  # a walk without a stack (the dense array) ignores it
+                start_stack(stack)
+                g0 = chunk * GROUP if tiled else chunk
+                g1 = min(ntiles, g0 + GROUP) if tiled else chunk + 1
+                for g in range(g0, g1):
+                    lo = bounds[g] if tiled else chunk * CHUNK
+                    hi = bounds[g + 1] if tiled else min(m, (chunk + 1) * CHUNK)
+                    t0 = chunk_tmin[g] if tiled else 0.0
+                    far = chunk_tfar[g] if tiled else np.inf
+                    for k in range(lo, hi):
+                        r = order[k] if tiled else k
+                        if t0 == np.inf:  # the coarse pass found nothing in this tile
+                            out_t[r] = np.inf
+                            out_v[r, 0] = -1; out_v[r, 1] = -1; out_v[r, 2] = -1
+                            out_j[r] = 0; out_a[r] = -1; out_f[r] = -1
+                            continue
+                        tm = min(tmax[r] if per_ray else tmax[0], far)
+                        q = 0 if shared_origin else r
+                        start = t0
+                        while True:  # one call site: the trace is inlined, a second would double its code
+                            t, x, y, z, a, j, f = trace(view, n, org[q, 0], org[q, 1], org[q, 2],
+                                                        dirs[r, 0], dirs[r, 1], dirs[r, 2], exclusive, start, tm, stack)
+                            if not (start > 0.0 and f == -1 and t < np.inf):
+                                break
+                            start = 0.0  # started late in the very voxel it hits: trace it again from 0
+                        if t == np.inf:  # a hit too far for a double (tiny direction, far origin) is a miss
+                            x = -1; y = -1; z = -1; a = -1; f = -1
+                        out_t[r] = t
+                        out_v[r, 0] = x; out_v[r, 1] = y; out_v[r, 2] = z
+                        out_j[r] = j; out_a[r] = a; out_f[r] = f
 
 
 @inline

@@ -1,4 +1,5 @@
-"""The kernels' Numba intrinsics: ``borrow`` (arrays as raw pointers) and ``local_buffer``."""
+"""The kernels' Numba intrinsics: ``borrow`` (arrays as raw pointers), ``local_buffer`` and
+``fetch_add`` (the atomic counter the cast kernels share their work through)."""
 from __future__ import annotations
 
 import re
@@ -9,7 +10,7 @@ import pytest
 from numba import prange
 from numba.core.errors import TypingError
 
-from engine._numba import borrow, inline, kernel, local_buffer, parallel_kernel
+from engine._numba import borrow, fetch_add, inline, kernel, local_buffer, parallel_kernel
 
 
 @kernel
@@ -135,3 +136,53 @@ def test_local_buffer_needs_a_constant_size():
 
     with pytest.raises(TypingError, match="constant"):
         make(3)
+
+
+@parallel_kernel
+def _share_out(items, lanes, take, claims, owner):
+    """Every lane takes ``take`` items at a time from one shared counter until none are left
+    (``cast_chunks``'s loop): claims[item] counts how often an item was taken."""
+    taken = np.zeros(1, np.int64)
+    for lane in prange(lanes):
+        while True:
+            first = fetch_add(taken, np.int64(take))
+            if first >= items:
+                break
+            for item in range(first, min(items, first + take)):
+                claims[item] += 1
+                owner[item] = lane
+                s = 0.0
+                for k in range(2000):  # some work, so that the lanes' turns interleave
+                    s += np.sqrt(k + item)
+                if s < 0.0:
+                    claims[item] += 1
+
+
+@pytest.mark.parametrize("items, lanes, take", [(1000, 64, 4), (7, 64, 4), (1000, 3, 1), (0, 8, 4)])
+def test_fetch_add_hands_every_item_to_exactly_one_lane(items, lanes, take):
+    claims = np.zeros(items, np.int64)
+    owner = np.full(items, -1, np.int64)
+    _share_out(items, lanes, take, claims, owner)
+    assert (claims == 1).all()
+    assert ((owner >= 0) & (owner < lanes)).all()
+
+
+def test_fetch_add_returns_the_value_before_the_add():
+    @numba.njit
+    def twice(counter):
+        a = fetch_add(counter, np.int64(5))
+        b = fetch_add(counter, np.int64(-2))
+        return a, b
+
+    counter = np.array([10], np.int64)
+    assert twice(counter) == (10, 15)
+    assert counter[0] == 13
+
+
+def test_fetch_add_takes_only_a_flat_int64_array():
+    @numba.njit
+    def add(counter):
+        return fetch_add(counter, np.int64(1))
+
+    with pytest.raises(TypingError, match="int64 array"):
+        add(np.zeros(1, np.int32))

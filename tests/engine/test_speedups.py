@@ -85,6 +85,29 @@ def test_coarse_pass_changes_no_hit(variant, n, always_coarse):
             assert_hits_equal(s, fast, shell_reference(n)[name], cam.eye[None], cam.directions(), f"{name} {n}")
 
 
+@pytest.mark.parametrize("size", [(8, 8), (45, 29), (160, 96)])
+def test_casts_are_the_same_on_one_thread_and_on_all(variant, size, always_coarse):
+    """The cast kernels share their chunks of rays out through one atomic counter
+    (``cast_chunks``): whichever thread takes a chunk, and in whatever order, every ray is
+    traced once with its chunk's own stack, so t, voxel, attribute, face and jumps are the
+    same bit for bit on one thread and on all, with the coarse pass and without; from one
+    chunk (8 x 8 pixels) to many more than the lanes that share them."""
+    import numba
+
+    s = variant.build(shell_grid(64))
+    cam = engine.Camera((-40.0, 70.0, 120.0), (32.0, 32.0, 32.0), width=size[0], height=size[1])
+    threads = numba.get_num_threads()
+    try:
+        numba.set_num_threads(1)
+        one = [engine.cast_camera(s, cam, coarse=c) for c in (True, False)]
+    finally:
+        numba.set_num_threads(threads)
+    for c, a in zip((True, False), one):
+        b = engine.cast_camera(s, cam, coarse=c)
+        same_hits(a, b, f"{variant.name} {size} coarse={c}")
+        np.testing.assert_array_equal(a.jumps, b.jumps)
+
+
 def test_coarse_pass_saves_work_where_it_should(always_coarse):
     grid = shell_grid(64)
     s = engine.build(grid, "octree")
