@@ -19,6 +19,7 @@ import threading
 from contextlib import contextmanager
 
 import numba
+import numpy as np
 from llvmlite import ir
 from numba import types
 from numba.core import cgutils
@@ -131,6 +132,26 @@ def fetch_add(typingctx, counter, value):
         return builder.atomic_rmw("add", ary.data, args[1], "monotonic")
 
     return sig, codegen
+
+
+#: lanes of a parallel loop that shares its work out through ``take_run``: at least the
+#: threads (each lane more costs one atomic add); and the share of what is left a lane takes
+SHARE_LANES = 256
+SHARE_PART = 16
+
+
+@inline
+def take_run(taken, items, fewest, part):
+    """(first, end) of the next run of ``items`` work items a parallel lane takes from the
+    counter ``taken`` (``fetch_add``): max(fewest, what is left / part) of them, the empty
+    run (first >= items) when none are left. Lanes that loop on it until then share the
+    items out in order: long runs first (a thread stays on neighbouring items and their
+    data), shorter ones towards the end (no thread waits long for another). The size is
+    read from a racy load of the counter: it only sets how many to take, the add decides
+    which. O(1), one atomic add."""
+    size = max(fewest, (items - taken[0]) // part)
+    first = fetch_add(taken, np.int64(size))
+    return first, min(items, first + size)
 
 
 @intrinsic

@@ -40,7 +40,7 @@ from typing import Callable
 import numpy as np
 from numba import prange
 
-from ._numba import inline, parallel_kernel, parallel_section
+from ._numba import SHARE_LANES, SHARE_PART, inline, parallel_kernel, parallel_section, take_run
 from .cast import cast_grid_rays
 from .normals import decode as decode_normal
 
@@ -562,20 +562,38 @@ def _lambert_kernel(codes, attr, face, t, voxel, dirs, org, idx, smooth, kinds, 
         out[i, 0] = color[0] * v; out[i, 1] = color[1] * v; out[i, 2] = color[2] * v
 
 
+#: pixels a work item of the fused frame kernel (it takes runs of at least 4 of them)
+SHADE_BLOCK = 256
+
+
 @parallel_kernel
 def _lambert_frame_kernel(codes, attr, face, t, voxel, dirs, org, smooth, kinds, vec, power, ambient, color,
                           background, out):
-    for r in prange(t.shape[0]):
-        if not np.isfinite(t[r]):
-            for c in range(3):
-                out[r, c] = np.uint8(background[c])
-            continue
-        v = _lambert_shade(codes, attr, face, t, voxel, dirs, org, r, smooth, kinds, vec, power, ambient)
-        for c in range(3):  # np.round (half to even), np.clip(0, 255), then uint8, as render does
-            x = min(max(color[c] * v, 0.0), 255.0)
-            # x + 2**52 rounds x to an integer, half to even (IEEE round to nearest): np.round's
-            # result for 0 <= x < 2**52, without a library call
-            out[r, c] = np.uint8(np.int64((x + 4503599627370496.0) - 4503599627370496.0))
+    """The whole frame's pixels: the background where the ray missed, else the Lambert shade.
+    The threads share the pixels out in blocks (``take_run``): a hit costs several times a
+    miss, and the prange's own static halves kept one thread waiting while the other shaded
+    the half with more of the model. Measured (bunny 512^3, 640x480, the framing camera and 3
+    thesis poses): a frame's time beyond its cast was 1.46-1.84x shorter on two threads than
+    on one with the halves, 1.62-1.93x with the shared blocks (1.60-3.36 ms a frame)."""
+    m = t.shape[0]
+    blocks = (m + SHADE_BLOCK - 1) // SHADE_BLOCK
+    taken = np.zeros(1, np.int64)
+    for lane in prange(SHARE_LANES):
+        while True:
+            first, end = take_run(taken, blocks, 4, SHARE_PART)
+            if first >= blocks:
+                break
+            for r in range(first * SHADE_BLOCK, min(m, end * SHADE_BLOCK)):
+                if not np.isfinite(t[r]):
+                    for c in range(3):
+                        out[r, c] = np.uint8(background[c])
+                    continue
+                v = _lambert_shade(codes, attr, face, t, voxel, dirs, org, r, smooth, kinds, vec, power, ambient)
+                for c in range(3):  # np.round (half to even), np.clip(0, 255), then uint8, as render does
+                    x = min(max(color[c] * v, 0.0), 255.0)
+                    # x + 2**52 rounds x to an integer, half to even (IEEE round to nearest): np.round's
+                    # result for 0 <= x < 2**52, without a library call
+                    out[r, c] = np.uint8(np.int64((x + 4503599627370496.0) - 4503599627370496.0))
 
 
 # -- shading normals -------------------------------------------------------------------------

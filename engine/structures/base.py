@@ -16,7 +16,7 @@ from typing import ClassVar
 import numpy as np
 from numba import prange
 
-from .._numba import bit_length64, borrow, fetch_add, inline, inline_loop, local_buffer
+from .._numba import SHARE_LANES, SHARE_PART, bit_length64, borrow, inline, inline_loop, local_buffer, take_run
 from ..coarse import BLOCK_GRIDS, block_shift, occupied_blocks, skip_map
 from ..normals import decode_all
 from ..errors import StructureError
@@ -26,8 +26,6 @@ MAX_DEPTH = 16   # deepest tree (k = 2 at 4096 needs 12): the fixed traversal st
 GROUP = 4        # tiles of a frame's coarse pass per parallel work item (2x2 tiles of 4x4 pixels)
 CHUNK = 64       # rays per parallel work item; each item starts one traversal stack
 TAKE = 4         # the fewest work items a thread takes at a time (``cast_chunks``)
-GUIDE = 16       # and otherwise 1 / GUIDE of those left
-LANES = 256      # lanes that share the work out: at least the threads (each more costs an atomic add)
 
 
 # -- the ray loop every structure's cast kernel runs --------------------------------------
@@ -82,8 +80,8 @@ def cast_chunks(trace, data, n, org, dirs, exclusive, tmax, tiles,
     their own order, from t = 0. A hit whose time overflows to inf (a tiny direction from
     far away) is written as the miss it looks like.
 
-    Work sharing: the threads take the chunks from one atomic counter (``fetch_add``), the
-    next max(TAKE, left / GUIDE) chunks at a time, in image order, over LANES lanes (the
+    Work sharing: the threads take the chunks from one atomic counter (``take_run``), the
+    next max(TAKE, left / SHARE_PART) chunks at a time, in image order, over SHARE_LANES lanes (the
     prange gives each thread a run of lanes; a lane that finds nothing left ends at once).
     So a thread works on runs of neighbouring chunks, whose data stays in its own cache,
     and the runs shorten towards the end, so that no thread waits for another. The prange's
@@ -106,13 +104,12 @@ def cast_chunks(trace, data, n, org, dirs, exclusive, tmax, tiles,
     ntiles = bounds.shape[0] - 1
     chunks = (ntiles + GROUP - 1) // GROUP if tiled else (m + CHUNK - 1) // CHUNK
     taken = np.zeros(1, np.int64)  # chunks handed out so far
-    for lane in prange(LANES):
+    for lane in prange(SHARE_LANES):
         while True:
-            size = max(TAKE, (chunks - taken[0]) // GUIDE)
-            first = fetch_add(taken, np.int64(size))
+            first, end = take_run(taken, chunks, TAKE, SHARE_PART)
             if first >= chunks:
                 break
-            for chunk in range(first, min(chunks, first + size)):
+            for chunk in range(first, end):
                 view = borrow(data)
                 stack = local_buffer(STACK_SLOTS)  # a walk without a stack (the dense array) ignores it
                 start_stack(stack)
