@@ -1,5 +1,5 @@
 """The kernels' Numba intrinsics: ``borrow`` (arrays as raw pointers), ``local_buffer`` and
-``fetch_add`` (the atomic counter the cast kernels share their work through)."""
+``fetch_add`` and ``take_run`` (the atomic counter the cast kernels share their work through)."""
 from __future__ import annotations
 
 import re
@@ -10,7 +10,7 @@ import pytest
 from numba import prange
 from numba.core.errors import TypingError
 
-from engine._numba import borrow, fetch_add, inline, kernel, local_buffer, parallel_kernel
+from engine._numba import borrow, fetch_add, inline, kernel, local_buffer, parallel_kernel, take_run
 
 
 @kernel
@@ -139,16 +139,16 @@ def test_local_buffer_needs_a_constant_size():
 
 
 @parallel_kernel
-def _share_out(items, lanes, take, claims, owner):
-    """Every lane takes ``take`` items at a time from one shared counter until none are left
-    (``cast_chunks``'s loop): claims[item] counts how often an item was taken."""
+def _share_out(items, lanes, take, part, claims, owner):
+    """Every lane takes runs of items from one shared counter until none are left
+    (``take_run``, as ``cast_chunks`` does): claims[item] counts how often an item was taken."""
     taken = np.zeros(1, np.int64)
     for lane in prange(lanes):
         while True:
-            first = fetch_add(taken, np.int64(take))
+            first, end = take_run(taken, items, take, part)
             if first >= items:
                 break
-            for item in range(first, min(items, first + take)):
+            for item in range(first, end):
                 claims[item] += 1
                 owner[item] = lane
                 s = 0.0
@@ -158,11 +158,12 @@ def _share_out(items, lanes, take, claims, owner):
                     claims[item] += 1
 
 
-@pytest.mark.parametrize("items, lanes, take", [(1000, 64, 4), (7, 64, 4), (1000, 3, 1), (0, 8, 4)])
-def test_fetch_add_hands_every_item_to_exactly_one_lane(items, lanes, take):
+@pytest.mark.parametrize("items, lanes, take, part", [(1000, 64, 4, 16), (7, 256, 4, 16), (1000, 3, 1, 1),
+                                                      (5000, 8, 1, 2), (0, 8, 4, 16)])
+def test_take_run_hands_every_item_to_exactly_one_lane(items, lanes, take, part):
     claims = np.zeros(items, np.int64)
     owner = np.full(items, -1, np.int64)
-    _share_out(items, lanes, take, claims, owner)
+    _share_out(items, lanes, take, part, claims, owner)
     assert (claims == 1).all()
     assert ((owner >= 0) & (owner < lanes)).all()
 
