@@ -232,24 +232,33 @@ def test_tile_bounds_hold_for_every_cell_of_refined_blocks(samples, always_coars
     s = engine.build(grid_with_normals(cells, n, seed=6), "octree")
     coarse_blocks, shift = s.coarse_blocks(128)
     assert shift == 1 and len(coarse_blocks) == len(cells)
+    checked, tighter = _refined_bounds_hold(s, cells, rng, samples, coarse_blocks[:, :3].astype(np.int64) * 2, 2.0, 4.0)
+    assert checked > 2000  # ray-cell crossings checked
+    assert tighter > 100  # rays whose tile starts past the near corner of a block they cross
+
+
+def _refined_bounds_hold(s, cells, rng, samples, outer, side, reach):
+    """(ray-cell crossings checked, crossings of the boxes [outer, outer + side) whose tile
+    starts past the box's near corner) over 24 cameras 0.6 to ``reach`` cells from a cell,
+    with wide views on 20 x 15 tiles; every crossing of a cell must lie in a kept tile that
+    starts no later than its entry and ends no earlier than its exit."""
     lo_cells = cells.astype(np.float64)
-    lo_blocks = coarse_blocks[:, :3].astype(np.float64) * 2.0
-    tighter = 0
+    lo_outer = np.asarray(outer, np.float64)
     checked = 0
+    tighter = 0
     for k, c in enumerate(cells[:24]):
         offset = rng.normal(size=3)
-        eye = c + 0.5 + offset / np.linalg.norm(offset) * rng.uniform(0.6, 4.0)
+        eye = c + 0.5 + offset / np.linalg.norm(offset) * rng.uniform(0.6, reach)
         cam = engine.Camera(eye, c + 0.5 + rng.normal(size=3), width=80 + k % 3, height=60,
                             fov=(100.0, 140.0, 160.0)[k % 3])
         tmin, tfar, tile, ray, _, enter, leave = _tiles_and_crossings(s, cam, samples, lo_cells, 1.0)
         _assert_tiles_hold(tmin, tfar, tile, ray, enter, leave, f"cells, eye {cam.eye}")
         checked += len(ray)
-        # a tile's start against the nearest point of each block its rays cross
-        _, _, _, bray, bblk, _, _ = _tiles_and_crossings(s, cam, samples, lo_blocks, 2.0)
-        near_block = np.linalg.norm(np.maximum(np.maximum(lo_blocks - cam.eye, 0.0), cam.eye - lo_blocks - 2.0), axis=1)
-        tighter += int((tmin[tile[bray]] > near_block[bblk] + 1e-6).sum())
-    assert checked > 2000  # ray-cell crossings checked
-    assert tighter > 100  # rays whose tile starts past the near corner of a block they cross
+        # a tile's start against the nearest point of each outer box its rays cross
+        _, _, _, oray, obox, _, _ = _tiles_and_crossings(s, cam, samples, lo_outer, side)
+        near_box = np.linalg.norm(np.maximum(np.maximum(lo_outer - cam.eye, 0.0), cam.eye - lo_outer - side), axis=1)
+        tighter += int((tmin[tile[oray]] > near_box[obox] + 1e-6).sum())
+    return checked, tighter
 
 
 @pytest.mark.parametrize("samples", [1, 4])
@@ -270,22 +279,7 @@ def test_tile_bounds_hold_for_every_cell_of_twice_refined_blocks(samples, always
     s = engine.build(grid_with_normals(cells, n, seed=7), "octree")
     coarse_blocks, shift = s.coarse_blocks(128)
     assert shift == 2 and len(coarse_blocks) == len(cells)
-    lo_cells = cells.astype(np.float64)
-    lo_children = (cells // 2 * 2).astype(np.float64)
-    tighter = 0
-    checked = 0
-    for k, c in enumerate(cells[:24]):
-        offset = rng.normal(size=3)
-        eye = c + 0.5 + offset / np.linalg.norm(offset) * rng.uniform(0.6, 6.0)
-        cam = engine.Camera(eye, c + 0.5 + rng.normal(size=3), width=80 + k % 3, height=60,
-                            fov=(100.0, 140.0, 160.0)[k % 3])
-        tmin, tfar, tile, ray, _, enter, leave = _tiles_and_crossings(s, cam, samples, lo_cells, 1.0)
-        _assert_tiles_hold(tmin, tfar, tile, ray, enter, leave, f"cells, eye {cam.eye}")
-        checked += len(ray)
-        _, _, _, cray, cbox, _, _ = _tiles_and_crossings(s, cam, samples, lo_children, 2.0)
-        near_child = np.linalg.norm(np.maximum(np.maximum(lo_children - cam.eye, 0.0), cam.eye - lo_children - 2.0),
-                                    axis=1)
-        tighter += int((tmin[tile[cray]] > near_child[cbox] + 1e-6).sum())
+    checked, tighter = _refined_bounds_hold(s, cells, rng, samples, cells // 2 * 2, 2.0, 6.0)
     assert checked > 2000  # ray-cell crossings checked
     assert tighter > 100  # rays whose tile starts past the near corner of a child they cross
 
