@@ -121,7 +121,7 @@ def popcount64(typingctx, x):
 @intrinsic
 def fetch_add(typingctx, counter, value):
     """Atomically add ``value`` to ``counter[0]`` (a 1-D int64 array) and return what it held
-    before: the threads of a parallel loop share work through it (``cast_chunks``). One
+    before: the threads of a parallel loop share work through it (``take_run``). One
     LOCK XADD; monotonic order (only the counter itself is shared through it)."""
     if not (isinstance(counter, types.Array) and counter.dtype == types.int64 and counter.ndim == 1):
         raise TypingError(f"fetch_add takes a 1-D int64 array, not {counter}")
@@ -141,15 +141,16 @@ SHARE_PART = 16
 
 
 @inline
-def take_run(taken, items, fewest, part):
+def take_run(taken, items, fewest, part, seen):
     """(first, end) of the next run of ``items`` work items a parallel lane takes from the
-    counter ``taken`` (``fetch_add``): max(fewest, what is left / part) of them, the empty
+    counter ``taken`` (``fetch_add``): max(fewest, what was left / part) of them, the empty
     run (first >= items) when none are left. Lanes that loop on it until then share the
     items out in order: long runs first (a thread stays on neighbouring items and their
-    data), shorter ones towards the end (no thread waits long for another). The size is
-    read from a racy load of the counter: it only sets how many to take, the add decides
-    which. O(1), one atomic add."""
-    size = max(fewest, (items - taken[0]) // part)
+    data), shorter ones towards the end (no thread waits long for another). ``seen`` is
+    where the lane's last run ended (0 before its first): what is left is judged from it,
+    an overestimate when other lanes have taken runs since, so no load of the counter
+    races with their adds. O(1), one atomic add."""
+    size = max(fewest, (items - seen) // part)
     first = fetch_add(taken, np.int64(size))
     return first, min(items, first + size)
 

@@ -81,20 +81,20 @@ def cast_chunks(trace, data, n, org, dirs, exclusive, tmax, tiles,
     far away) is written as the miss it looks like.
 
     Work sharing: the threads take the chunks from one atomic counter (``take_run``), the
-    next max(TAKE, left / SHARE_PART) chunks at a time, in image order, over SHARE_LANES lanes (the
-    prange gives each thread a run of lanes; a lane that finds nothing left ends at once).
-    So a thread works on runs of neighbouring chunks, whose data stays in its own cache,
-    and the runs shorten towards the end, so that no thread waits for another. The prange's
-    own split is static halves of its range on this machine's layers (omp, workqueue),
-    ``numba.set_parallel_chunksize`` notwithstanding: a frame whose costly rays lie in one
-    half ran at 1.5-1.7x one thread's speed on two. Measured against it (bunny, 640x480,
-    the framing camera and 3 thesis poses, 2 threads, both in one process): casts 1.08-1.23x
-    faster for the framing camera and 1.10-1.12x for the pose with its costly rays in one
-    half, 0.95-1.08x on the two balanced poses, at 256^3-1024^3; walks (no coarse pass)
-    1.01-1.28x at 128^3 and 512^3. Shares of 1 / 4, 1 / 8 or 1 / 32 of what is left took
-    2-5 % longer over all those casts, 1 / 64 7 %, and 4 chunks at a time throughout (no
-    runs: the threads on neighbouring chunks and cache lines) was slower than the halves. Results do not depend on who
-    takes a chunk: each has its own stack.
+    next max(TAKE, left / SHARE_PART) chunks at a time, in image order, over SHARE_LANES
+    lanes (the prange gives each thread a run of lanes; a lane that finds nothing left ends
+    at once). So a thread works on runs of neighbouring chunks, whose data stays in its own
+    cache, and the runs shorten towards the end, so that no thread waits for another. The
+    prange's own split is static halves of its range on this machine's layers (omp,
+    workqueue), ``numba.set_parallel_chunksize`` notwithstanding: a frame whose costly rays
+    lie in one half ran at 1.5-1.7x one thread's speed on two. Measured against it (bunny,
+    640x480, the framing camera and 3 thesis poses, 2 threads, both in one process): casts
+    1.08-1.23x faster for the framing camera and 1.10-1.12x for the pose with its costly
+    rays in one half, 0.95-1.08x on the two balanced poses, at 256^3-1024^3; walks (no
+    coarse pass) 1.01-1.28x at 128^3 and 512^3. Shares of 1 / 4, 1 / 8 or 1 / 32 of what is
+    left took 2-5 % longer over all those casts, 1 / 64 7 %, and 4 chunks at a time
+    throughout (no runs: the threads on neighbouring chunks and cache lines) was slower
+    than the halves. Results do not depend on who takes a chunk: each has its own stack.
     """
     per_ray = tmax.shape[0] > 1
     shared_origin = org.shape[0] == 1
@@ -105,10 +105,12 @@ def cast_chunks(trace, data, n, org, dirs, exclusive, tmax, tiles,
     chunks = (ntiles + GROUP - 1) // GROUP if tiled else (m + CHUNK - 1) // CHUNK
     taken = np.zeros(1, np.int64)  # chunks handed out so far
     for lane in prange(SHARE_LANES):
+        seen = 0
         while True:
-            first, end = take_run(taken, chunks, TAKE, SHARE_PART)
+            first, end = take_run(taken, chunks, TAKE, SHARE_PART, seen)
             if first >= chunks:
                 break
+            seen = end
             for chunk in range(first, end):
                 view = borrow(data)
                 stack = local_buffer(STACK_SLOTS)  # a walk without a stack (the dense array) ignores it
