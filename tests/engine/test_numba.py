@@ -1,5 +1,5 @@
-"""The kernels' Numba intrinsics: ``borrow`` (arrays as raw pointers), ``local_buffer`` and
-``fetch_add`` and ``take_run`` (the atomic counter the cast kernels share their work through)."""
+"""The kernels' Numba intrinsics: ``borrow`` (arrays as raw pointers), ``local_buffer``, and
+``fetch_add`` with ``take_run`` (the atomic counter the cast kernels share their work through)."""
 from __future__ import annotations
 
 import re
