@@ -143,13 +143,13 @@ SHARE_PART = 16
 @inline
 def take_run(taken, items, fewest, part, seen):
     """(first, end) of the next run of ``items`` work items a parallel lane takes from the
-    counter ``taken`` (``fetch_add``): max(fewest, what was left / part) of them, the empty
-    run (first >= items) when none are left. Lanes that loop on it until then share the
+    counter ``taken`` (``fetch_add``): max(fewest >= 1, what was left / part) of them, an empty
+    run (first >= end) when none are left. Lanes that loop on it until then share the
     items out in order: long runs first (a thread stays on neighbouring items and their
     data), shorter ones towards the end (no thread waits long for another). ``seen`` is
-    where the lane's last run ended (0 before its first): what is left is judged from it,
-    an overestimate when other lanes have taken runs since, so no load of the counter
-    races with their adds. O(1), one atomic add."""
+    where the lane's last run ended (its ``end``; 0 before its first): what is left is
+    judged from it, an overestimate when other lanes have taken runs since, so no load of
+    the counter races with their adds. O(1), one atomic add."""
     size = max(fewest, (items - seen) // part)
     first = fetch_add(taken, np.int64(size))
     return first, min(items, first + size)

@@ -579,12 +579,11 @@ def _lambert_frame_kernel(codes, attr, face, t, voxel, dirs, org, smooth, kinds,
     blocks = (m + SHADE_BLOCK - 1) // SHADE_BLOCK
     taken = np.zeros(1, np.int64)
     for lane in prange(SHARE_LANES):
-        seen = 0
+        end = 0  # where this lane's last run ended
         while True:
-            first, end = take_run(taken, blocks, 4, SHARE_PART, seen)
-            if first >= blocks:
+            first, end = take_run(taken, blocks, 4, SHARE_PART, end)
+            if first >= end:  # none left
                 break
-            seen = end
             for r in range(first * SHADE_BLOCK, min(m, end * SHADE_BLOCK)):
                 if not np.isfinite(t[r]):
                     for c in range(3):

@@ -105,12 +105,11 @@ def cast_chunks(trace, data, n, org, dirs, exclusive, tmax, tiles,
     chunks = (ntiles + GROUP - 1) // GROUP if tiled else (m + CHUNK - 1) // CHUNK
     taken = np.zeros(1, np.int64)  # chunks handed out so far
     for lane in prange(SHARE_LANES):
-        seen = 0
+        end = 0  # where this lane's last run ended
         while True:
-            first, end = take_run(taken, chunks, TAKE, SHARE_PART, seen)
-            if first >= chunks:
+            first, end = take_run(taken, chunks, TAKE, SHARE_PART, end)
+            if first >= end:  # none left
                 break
-            seen = end
             for chunk in range(first, end):
                 view = borrow(data)
                 stack = local_buffer(STACK_SLOTS)  # a walk without a stack (the dense array) ignores it

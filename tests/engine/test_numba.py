@@ -144,12 +144,11 @@ def _share_out(items, lanes, take, part, claims, owner):
     (``take_run``, as ``cast_chunks`` does): claims[item] counts how often an item was taken."""
     taken = np.zeros(1, np.int64)
     for lane in prange(lanes):
-        seen = 0
+        end = 0  # where this lane's last run ended
         while True:
-            first, end = take_run(taken, items, take, part, seen)
-            if first >= items:
+            first, end = take_run(taken, items, take, part, end)
+            if first >= end:  # none left
                 break
-            seen = end
             for item in range(first, end):
                 claims[item] += 1
                 owner[item] = lane
