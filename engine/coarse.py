@@ -38,6 +38,7 @@ from numba import get_num_threads, prange
 
 from ._numba import inline, kernel, parallel_kernel, parallel_section, popcount64
 from .dda import PENDING_FACE, boundary_time, cell_exit_time, inside, start_index
+from .morton import octant
 
 TILE = 4           # tile side in pixels (a 2x2 group of tiles is one chunk of 64 rays)
 MAX_BLOCKS = 128   # the coarse grid has at most 128^3 blocks (their coordinates fit a uint8)
@@ -65,13 +66,10 @@ def _mark_blocks(coords, shift, side, bits, children, grand):
         b = ((np.int64(coords[i, 0]) >> shift) * side + (coords[i, 1] >> shift)) * side + (coords[i, 2] >> shift)
         bits[b] = True
         if shift > 0:
-            h = shift - 1
-            j = (((coords[i, 0] >> h) & 1) << 2) | (((coords[i, 1] >> h) & 1) << 1) | ((coords[i, 2] >> h) & 1)
+            j = octant(coords[i, 0], coords[i, 1], coords[i, 2], shift - 1)
             children[b] |= np.uint8(1 << j)
             if shift > 1:
-                g = shift - 2
-                grand[b, j] |= np.uint8(1 << ((((coords[i, 0] >> g) & 1) << 2) | (((coords[i, 1] >> g) & 1) << 1)
-                                               | ((coords[i, 2] >> g) & 1)))
+                grand[b, j] |= np.uint8(1 << octant(coords[i, 0], coords[i, 1], coords[i, 2], shift - 2))
 
 
 def occupied_blocks(grid, blocks: int = MAX_BLOCKS) -> tuple[np.ndarray, int]:

@@ -7,13 +7,20 @@ from __future__ import annotations
 
 import numpy as np
 
-from ._numba import kernel
+from ._numba import inline, kernel
 
 
 def tree_depth(n: int, kbits: int) -> int:
     """Levels below the root so that k^depth >= n (at least 1). O(1)."""
     bits = max(1, (n - 1).bit_length())
     return max(1, -(-bits // kbits))
+
+
+@inline
+def octant(x, y, z, h):
+    """The binary digit (x*2 + y)*2 + z of cell (x, y, z) at bit h: which half-side child of
+    its node of side 2**(h + 1) holds it."""
+    return (((x >> h) & 1) << 2) | (((y >> h) & 1) << 1) | ((z >> h) & 1)
 
 
 @kernel
