@@ -417,6 +417,8 @@ def _project_blocks(blocks, b0, b1, step, size, eye, f, r, u, axes, halves, quar
         if children == 0 or dist <= 0.0 or (c1 - c0 + 1) * (r1 - r0 + 1) < refine * popcount64(children):
             _cover_tiles(c0, c1, r0, r1, tiles_x, dist, reach, near, far)
             continue
+        # the two levels are written out: one loop over a stack of pieces (one _block_tiles
+        # site) compiled 1 s faster but projected 0.1-0.2 ms slower a frame (bunny 1024^3)
         half = 0.5 * size
         for j in range(8):
             if not (children >> j) & 1:
