@@ -76,41 +76,68 @@ def _flat_frame(t, colour, background, out):
         out[r, 0] = c[0]; out[r, 1] = c[1]; out[r, 2] = c[2]
 
 
+@parallel_kernel
+def _depth_frame(t, lo, hi, background, out):
+    """out[ray] = the depth mode's grey of the ray's t (40 at the nearest hit ``lo``, 220 at
+    the farthest ``hi``, rounded half to even as ``np.round``), else the background: the
+    depth image in one parallel pass, O(rays), no temporary arrays. The same formula as
+    the arrays' version it replaced, in the same order, so the same bytes."""
+    span = hi - lo
+    for r in prange(t.shape[0]):
+        x = t[r]
+        if np.isfinite(x):
+            g = 40.0 + 180.0 * ((x - lo) / span) if span > 0.0 else 40.0
+            v = np.uint8(np.rint(g))
+            out[r, 0] = v; out[r, 1] = v; out[r, 2] = v
+        else:
+            out[r, 0] = background[0]; out[r, 1] = background[1]; out[r, 2] = background[2]
+
+
 _SUMMARY_CHUNK = 16384
 
 
 @parallel_kernel
 def _summary(t, jumps, depth):
-    """(hit rays, rays that took a step, total jumps, most jumps) of a frame's rays, and
-    ``depth`` = t as float32 when it has a slot a ray (one sample a pixel): one parallel
-    pass, O(rays)."""
+    """(hit rays, rays that took a step, total jumps, most jumps, nearest hit t, farthest hit
+    t) of a frame's rays (inf and -inf without a hit), and ``depth`` = t as float32 when it
+    has a slot a ray (one sample a pixel): one parallel pass, O(rays)."""
     m = t.shape[0]
     chunks = (m + _SUMMARY_CHUNK - 1) // _SUMMARY_CHUNK
     part = np.zeros((chunks, 4), np.int64)
+    span = np.empty((chunks, 2))
     write_depth = depth.shape[0] == m
     for c in prange(chunks):
         hit = 0
         stepped = 0
         total = 0
         most = 0
+        near = np.inf
+        far = -np.inf
         for r in range(c * _SUMMARY_CHUNK, min(m, (c + 1) * _SUMMARY_CHUNK)):
-            if np.isfinite(t[r]):
+            x = t[r]
+            if np.isfinite(x):
                 hit += 1
+                near = min(near, x)
+                far = max(far, x)
             j = jumps[r]
             if j != 0:
                 stepped += 1
             total += j
             most = max(most, j)
             if write_depth:
-                depth[r] = t[r]
+                depth[r] = x
         part[c, 0] = hit; part[c, 1] = stepped; part[c, 2] = total; part[c, 3] = most
+        span[c, 0] = near; span[c, 1] = far
     hit = 0
     stepped = 0
     total = 0
     most = 0
+    near = np.inf
+    far = -np.inf
     for c in range(chunks):
         hit += part[c, 0]; stepped += part[c, 1]; total += part[c, 2]; most = max(most, part[c, 3])
-    return hit, stepped, total, most
+        near = min(near, span[c, 0]); far = max(far, span[c, 1])
+    return hit, stepped, total, most, near, far
 
 
 def _colormap(v):
@@ -188,7 +215,7 @@ def render(s: Structure, cam: Camera, mode: str = "shaded", scene: Scene | None 
     # one sample a pixel: the depth image is the rays' t as float32, written by the same pass
     depth = np.empty(len(hits) if samples == 1 else 0, np.float32)
     with parallel_section():
-        hit_rays, stepped, jump_sum, jump_max = _summary(hits.t, hits.jumps, depth)
+        hit_rays, stepped, jump_sum, jump_max, t_near, t_far = _summary(hits.t, hits.jumps, depth)
     rays = dict.fromkeys(RAY_KINDS, 0)
     rays["primary"] = int(len(hits))
     secondary_jumps = dict.fromkeys(RAY_KINDS[1:], 0)
@@ -196,20 +223,17 @@ def render(s: Structure, cam: Camera, mode: str = "shaded", scene: Scene | None 
     bg = np.array(scene.background, dtype=np.uint8)
     rgb = np.empty((h * w, 3), dtype=np.uint8)
     passes = [p.name for p in enabled(scene)] if mode == "shaded" else []
-    # a one-sample frame of no effect, or of the fused Lambert kernel's passes only, is written
-    # whole by one kernel; the other paths start from the background (a broadcast fill of
-    # 3-byte pixels costs ~1.5 ms a 640x480 frame: only where needed)
-    one_pass = mode == "shaded" and samples == 1 and bool(hit_rays) and set(passes) <= FUSED_PASSES
+    # a depth frame, and a one-sample frame of no effect or of the fused Lambert kernel's
+    # passes only, is written whole by one kernel; the other paths start from the background
+    # (a broadcast fill of 3-byte pixels costs ~1.5 ms a 640x480 frame: only where needed)
+    one_pass = (mode == "shaded" and samples == 1 and bool(hit_rays) and set(passes) <= FUSED_PASSES
+                or mode == "depth")
     if not one_pass:
         rgb[:] = bg
     jumps = hits.jumps  # per pixel: one ray a pixel, or its samples' (below)
     if mode == "depth":
-        if hit_rays:
-            idx = _hit_indices(hits)
-            tt = hits.t[idx]
-            lo, hi = tt.min(), tt.max()
-            g = 40.0 + 180.0 * ((tt - lo) / (hi - lo) if hi > lo else np.zeros_like(tt))
-            rgb[idx] = np.round(g).astype(np.uint8)[:, None]
+        with parallel_section():
+            _depth_frame(hits.t, t_near, t_far, bg, rgb)
     elif mode == "normals":
         if hit_rays:
             idx = _hit_indices(hits)

@@ -100,6 +100,7 @@ def test_frames_match_the_reference_pixel_by_pixel(variant, name):
     assert bad.size == 0, f"{name}: {len(bad)} depth pixels differ, e.g. {bad[0]}"
     hit = np.isfinite(ref_render[0])
     assert 0.05 < hit.mean() < 0.95  # the frame shows both the scene and the background
+    np.testing.assert_array_equal(f.rgb.reshape(-1, 3), depth_greys(ref_render[0], 255), err_msg=name)
     # normals mode: each hit pixel shows its voxel's stored normal turned towards the eye
     # (or, where that normal vanished, the normal of the face the reference entered)
     f = engine.render(s, cam, "normals")
@@ -115,6 +116,36 @@ def test_frames_match_the_reference_pixel_by_pixel(variant, name):
     got = f.rgb.reshape(-1, 3)[hit].astype(np.float64)
     assert np.abs(got - want).max() <= 1, name  # float32 normals, rounding at .5
     assert (f.rgb.reshape(-1, 3)[~hit] == 255).all()
+
+
+def depth_greys(t, background):
+    """The depth mode's pixels by the obvious arrays: the hits' t scaled from 40 (nearest) to
+    220 (farthest), rounded half to even; the background elsewhere."""
+    out = np.full((len(t), 3), background, np.uint8)
+    hit = np.isfinite(t)
+    if hit.any():
+        lo, hi = t[hit].min(), t[hit].max()
+        g = 40.0 + 180.0 * ((t[hit] - lo) / (hi - lo) if hi > lo else np.zeros(hit.sum()))
+        out[hit] = np.round(g).astype(np.uint8)[:, None]
+    return out
+
+
+@pytest.mark.parametrize("t", [
+    [0.0, 0.5, 1.5, 2.5, 180.0, np.inf],       # greys 40.5, 41.5, 42.5: halves round to even
+    [3.0, np.inf, 3.0, 3.0],                    # one distance: every hit is 40
+    [np.inf, np.inf],                           # no hit: the background
+    [7.25],
+    list(np.random.default_rng(5).uniform(0.0, 1e6, 999)) + [np.inf] * 7,
+])
+def test_depth_frame_kernel_gives_the_greys_of_the_arrays_formula(t):
+    from engine.render import _depth_frame, _summary
+
+    t = np.array(t, dtype=np.float64)
+    _, _, _, _, lo, hi = _summary(t, np.zeros(len(t), np.int32), np.empty(len(t), np.float32))
+    bg = np.array([12, 34, 56], np.uint8)
+    out = np.empty((len(t), 3), np.uint8)
+    _depth_frame(t, lo, hi, bg, out)
+    np.testing.assert_array_equal(out, depth_greys(t, bg))
 
 
 def test_modes_and_stats(variant):
