@@ -93,6 +93,32 @@ def _depth_frame(t, lo, hi, background, out):
             out[r, 0] = background[0]; out[r, 1] = background[1]; out[r, 2] = background[2]
 
 
+@parallel_kernel
+def _heat_frame(jumps, most, heat, out):
+    """out[ray] = the jumps mode's colour of the ray's jumps / most on the ``heat`` ramp,
+    linearly between its anchors, rounded half to even, in one parallel pass with no
+    temporary arrays (the arrays' version it replaced did the same operations in the same
+    order: the same bytes). O(rays)."""
+    top = heat.shape[0] - 1
+    for r in prange(jumps.shape[0]):
+        v = min(max(jumps[r] / most, 0.0), 1.0) * top
+        i = min(np.int64(v), top - 1)
+        f = v - i
+        g = 1.0 - f
+        for c in range(3):
+            out[r, c] = np.uint8(np.rint(heat[i, c] * g + heat[i + 1, c] * f))
+
+
+@parallel_kernel
+def _normal_colours(idx, n, out):
+    """out[idx[k]] = normal n[k] as a colour, round((n * 0.5 + 0.5) * 255) per channel (half to
+    even): the normals mode's pixels in one parallel pass. O(hits)."""
+    for k in prange(idx.shape[0]):
+        r = idx[k]
+        for c in range(3):
+            out[r, c] = np.uint8(np.rint((n[k, c] * 0.5 + 0.5) * 255))
+
+
 _SUMMARY_CHUNK = 16384
 
 
@@ -138,13 +164,6 @@ def _summary(t, jumps, depth):
         hit += part[c, 0]; stepped += part[c, 1]; total += part[c, 2]; most = max(most, part[c, 3])
         near = min(near, span[c, 0]); far = max(far, span[c, 1])
     return hit, stepped, total, most, near, far
-
-
-def _colormap(v):
-    v = np.clip(v, 0.0, 1.0) * (len(_HEAT) - 1)
-    i = np.minimum(v.astype(np.int64), len(_HEAT) - 2)
-    f = (v - i)[..., None]
-    return (_HEAT[i] * (1 - f) + _HEAT[i + 1] * f).round().astype(np.uint8)
 
 
 def camera_grid_rays(s: Structure, cam: Camera, samples: int = 1):
@@ -223,11 +242,11 @@ def render(s: Structure, cam: Camera, mode: str = "shaded", scene: Scene | None 
     bg = np.array(scene.background, dtype=np.uint8)
     rgb = np.empty((h * w, 3), dtype=np.uint8)
     passes = [p.name for p in enabled(scene)] if mode == "shaded" else []
-    # a depth frame, and a one-sample frame of no effect or of the fused Lambert kernel's
-    # passes only, is written whole by one kernel; the other paths start from the background
+    # a depth or jumps frame, and a one-sample frame of no effect or of the fused Lambert
+    # kernel's passes only, is written whole by one kernel; the other paths start from the background
     # (a broadcast fill of 3-byte pixels costs ~1.5 ms a 640x480 frame: only where needed)
     one_pass = (mode == "shaded" and samples == 1 and bool(hit_rays) and set(passes) <= FUSED_PASSES
-                or mode == "depth")
+                or mode in ("depth", "jumps"))
     if not one_pass:
         rgb[:] = bg
     jumps = hits.jumps  # per pixel: one ray a pixel, or its samples' (below)
@@ -238,10 +257,11 @@ def render(s: Structure, cam: Camera, mode: str = "shaded", scene: Scene | None 
         if hit_rays:
             idx = _hit_indices(hits)
             n, _ = hit_normals(s, hits, dirs, idx, True)
-            rgb[idx] = np.round((n * 0.5 + 0.5) * 255).astype(np.uint8)
+            with parallel_section():
+                _normal_colours(idx, n, rgb)
     elif mode == "jumps":
-        jmax = max(1, int(hits.jumps.max()) if len(hits) else 1)
-        rgb[:] = _colormap(hits.jumps / jmax)
+        with parallel_section():
+            _heat_frame(hits.jumps, float(max(1, jump_max)), _HEAT, rgb)
     elif hit_rays:
         effects = passes
         if one_pass and not effects:

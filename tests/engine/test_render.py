@@ -148,6 +148,45 @@ def test_depth_frame_kernel_gives_the_greys_of_the_arrays_formula(t):
     np.testing.assert_array_equal(out, depth_greys(t, bg))
 
 
+HEAT = np.array([[0, 0, 4], [40, 11, 84], [101, 21, 110], [159, 42, 99], [212, 72, 66],
+                 [245, 125, 21], [250, 193, 39], [252, 255, 164]], dtype=np.float64)
+
+
+def heat_colours(jumps):
+    """The jumps mode's pixels by the obvious arrays: jumps over the frame's most, on the
+    inferno-like ramp, linearly between its anchors, rounded half to even."""
+    v = np.clip(jumps / max(1, int(jumps.max())), 0.0, 1.0) * (len(HEAT) - 1)
+    i = np.minimum(v.astype(np.int64), len(HEAT) - 2)
+    f = (v - i)[..., None]
+    return (HEAT[i] * (1 - f) + HEAT[i + 1] * f).round().astype(np.uint8)
+
+
+@pytest.mark.parametrize("name", ["teapot", "sparse, camera inside the grid"])
+def test_mode_images_are_the_arrays_formulas_of_the_frames_own_rays(name):
+    """depth, jumps and normals frames colour their rays as the arrays' formulas do, byte for
+    byte, with and without the coarse pass (whose jumps differ, and so do their colours)."""
+    from engine.effects import hit_normals
+    from engine.render import _camera_hits
+    from engine.scene import DEFAULT_SCENE
+
+    grid, cam, _, _, _ = frame_scene(name)
+    s = engine.build(grid, "octree")
+    bg = np.array(DEFAULT_SCENE.background, np.uint8)
+    for coarse in (False, True):
+        hits, org, dirs, _ = _camera_hits(s, cam, coarse)
+        hit = np.isfinite(hits.t)
+        assert hit.any() and (~hit).any() and len(np.unique(hits.jumps)) > 3
+        f = engine.render(s, cam, "depth", coarse=coarse)
+        np.testing.assert_array_equal(f.rgb.reshape(-1, 3), depth_greys(hits.t, bg))
+        f = engine.render(s, cam, "jumps", coarse=coarse)
+        np.testing.assert_array_equal(f.rgb.reshape(-1, 3), heat_colours(hits.jumps))
+        f = engine.render(s, cam, "normals", coarse=coarse)
+        idx = np.flatnonzero(hit)
+        want = np.full((len(hits), 3), bg, np.uint8)
+        want[idx] = np.round((hit_normals(s, hits, dirs, idx, True)[0] * 0.5 + 0.5) * 255).astype(np.uint8)
+        np.testing.assert_array_equal(f.rgb.reshape(-1, 3), want)
+
+
 def test_modes_and_stats(variant):
     n = 8
     grid = engine.VoxelGrid.from_coords(np.argwhere(np.ones((4, 4, 4))), n)
