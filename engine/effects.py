@@ -643,8 +643,31 @@ def _hit_normals(codes, attr, face, dirs, idx, smooth, out_n, out_axis):
         out_n[i, 0] = nx; out_n[i, 1] = ny; out_n[i, 2] = nz
 
 
+@parallel_kernel
+def _normals_frame(codes, attr, face, t, dirs, background, out):
+    """out[ray] = the hit's smooth shading normal as a colour, round((n * 0.5 + 0.5) * 255) per
+    channel (half to even), else the background: the normals mode's image in one parallel
+    pass (the normal ``hit_normals`` gives). O(rays)."""
+    for r in prange(t.shape[0]):
+        if np.isfinite(t[r]):
+            nx, ny, nz, _ = _shading_normal(codes, attr, face, dirs, r, True)
+            out[r, 0] = np.uint8(np.rint((nx * 0.5 + 0.5) * 255))
+            out[r, 1] = np.uint8(np.rint((ny * 0.5 + 0.5) * 255))
+            out[r, 2] = np.uint8(np.rint((nz * 0.5 + 0.5) * 255))
+        else:
+            out[r, 0] = background[0]; out[r, 1] = background[1]; out[r, 2] = background[2]
+
+
+def normals_frame(s, hits, dirs, background, out) -> None:
+    """The ``normals`` mode's pixels of a frame's rays into ``out`` (rays, 3) uint8: each hit's
+    smooth normal as a colour, the background elsewhere. O(rays), one parallel pass."""
+    with parallel_section():
+        _normals_frame(s.normal_codes, hits.attribute, hits.face, hits.t, dirs, background, out)
+
+
 def hit_normals(s, hits, dirs, idx, smooth=True):
-    """(normals, entry axes) of hit pixels ``idx``: the shading passes and the ``normals`` mode."""
+    """(normals, entry axes) of hit pixels ``idx``: the shading passes (the ``normals`` mode writes
+    its pixels from the same normals directly: ``normals_frame``)."""
     n = np.empty((idx.size, 3))
     axis = np.empty(idx.size, np.int64)
     with parallel_section():

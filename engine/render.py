@@ -23,7 +23,7 @@ from ._numba import parallel_kernel, parallel_section
 from .camera import Camera
 from .cast import Hits, cast_grid_rays
 from .coarse import camera_tiles
-from .effects import FUSED_PASSES, RAY_KINDS, enabled, hit_normals, shade, shade_frame
+from .effects import FUSED_PASSES, RAY_KINDS, enabled, normals_frame, shade, shade_frame
 from .errors import CameraError, SceneError
 from .scene import DEFAULT_SCENE, Scene
 from .structures.base import NO_TILES, Structure
@@ -107,16 +107,6 @@ def _heat_frame(jumps, most, heat, out):
         g = 1.0 - f
         for c in range(3):
             out[r, c] = np.uint8(np.rint(heat[i, c] * g + heat[i + 1, c] * f))
-
-
-@parallel_kernel
-def _normal_colours(idx, n, out):
-    """out[idx[k]] = normal n[k] as a colour, round((n * 0.5 + 0.5) * 255) per channel (half to
-    even): the normals mode's pixels in one parallel pass. O(hits)."""
-    for k in prange(idx.shape[0]):
-        r = idx[k]
-        for c in range(3):
-            out[r, c] = np.uint8(np.rint((n[k, c] * 0.5 + 0.5) * 255))
 
 
 _SUMMARY_CHUNK = 16384
@@ -242,11 +232,11 @@ def render(s: Structure, cam: Camera, mode: str = "shaded", scene: Scene | None 
     bg = np.array(scene.background, dtype=np.uint8)
     rgb = np.empty((h * w, 3), dtype=np.uint8)
     passes = [p.name for p in enabled(scene)] if mode == "shaded" else []
-    # a depth or jumps frame, and a one-sample frame of no effect or of the fused Lambert
-    # kernel's passes only, is written whole by one kernel; the other paths start from the background
+    # a depth, normals or jumps frame, and a one-sample frame of no effect or of the fused
+    # Lambert kernel's passes only, is written whole by one kernel; the other paths start from the background
     # (a broadcast fill of 3-byte pixels costs ~1.5 ms a 640x480 frame: only where needed)
     one_pass = (mode == "shaded" and samples == 1 and bool(hit_rays) and set(passes) <= FUSED_PASSES
-                or mode in ("depth", "jumps"))
+                or mode in ("depth", "normals", "jumps"))
     if not one_pass:
         rgb[:] = bg
     jumps = hits.jumps  # per pixel: one ray a pixel, or its samples' (below)
@@ -254,11 +244,7 @@ def render(s: Structure, cam: Camera, mode: str = "shaded", scene: Scene | None 
         with parallel_section():
             _depth_frame(hits.t, t_near, t_far, bg, rgb)
     elif mode == "normals":
-        if hit_rays:
-            idx = _hit_indices(hits)
-            n, _ = hit_normals(s, hits, dirs, idx, True)
-            with parallel_section():
-                _normal_colours(idx, n, rgb)
+        normals_frame(s, hits, dirs, bg, rgb)
     elif mode == "jumps":
         with parallel_section():
             _heat_frame(hits.jumps, float(max(1, jump_max)), _HEAT, rgb)
