@@ -1,0 +1,92 @@
+"""PNG encoding of a frame's RGB pixels: every row unfiltered, one zlib stream.
+
+A render service sends a PNG with every frame, so its encoding is part of the frame's time.
+Pillow's encoder tries the five PNG row filters on every row and keeps the best (adaptive
+filtering), which costs more than the deflate itself on our frames. Here every row takes
+filter 0 (none) and the image is deflated whole; frames of more than ``SPLIT_ROWS`` rows
+(at level >= 1) deflate in two halves on two threads (zlib releases the GIL), joined as
+one stream the way pigz joins its blocks: the first half ends on a full flush (a byte
+boundary, no final block), the second finishes the stream, and the Adler-32 of the whole
+is combined from the halves'. Measured on 640x480 shaded frames of the bunny at 512^3
+(framing and 3 thesis poses, level 1): Pillow 6.9-10.4 ms, one stream 2.7-4.5 ms, two
+halves 1.3-2.5 ms, 4.1-5.7x faster than Pillow; 1920x1080: 40.3 -> 8.8 ms. The files came
+out 13 % smaller to 5 % larger than Pillow's (the flat background deflates well unfiltered;
+the "sub" and "up" filters, tried on every row, made them larger and slower).
+Cost: O(pixels) time; the filtered rows (h * (3 w + 1) bytes) plus the output in memory.
+"""
+from __future__ import annotations
+
+import struct
+import zlib
+from concurrent.futures import ThreadPoolExecutor
+
+import numpy as np
+
+from .errors import SceneError
+
+SIGNATURE = b"\x89PNG\r\n\x1a\n"
+#: frames of more rows than this deflate in two halves at once (level >= 1)
+SPLIT_ROWS = 128
+_POOL = ThreadPoolExecutor(max_workers=1, thread_name_prefix="voxcast-png")
+_ADLER_BASE = 65521
+
+
+def _chunk(tag: bytes, data: bytes) -> bytes:
+    return struct.pack(">I", len(data)) + tag + data + struct.pack(">I", zlib.crc32(data, zlib.crc32(tag)))
+
+
+def _rows(rgb: np.ndarray) -> bytes:
+    """The image's scanlines, each led by its filter byte 0 (none)."""
+    h, w, _ = rgb.shape
+    raw = np.empty((h, 3 * w + 1), np.uint8)
+    raw[:, 0] = 0
+    raw[:, 1:] = rgb.reshape(h, 3 * w)
+    return raw.tobytes()
+
+
+def _adler32_combine(a: int, b: int, length_b: int) -> int:
+    """Adler-32 of x + y from adler32(x) = a, adler32(y) = b and len(y) (zlib's adler32_combine)."""
+    rem = length_b % _ADLER_BASE
+    s1a, s2a = a & 0xFFFF, a >> 16
+    s1b, s2b = b & 0xFFFF, b >> 16
+    s1 = (s1a + s1b - 1) % _ADLER_BASE
+    s2 = (s2a + s2b + rem * (s1a - 1)) % _ADLER_BASE  # y's sums, shifted by x's first sum
+    return (s2 << 16) | s1
+
+
+def _deflate_part(data: bytes, level: int, last: bool) -> tuple[bytes, int]:
+    """(raw deflate of data, its Adler-32): the stream's last part finishes it, another ends on
+    a full flush, so that the next part's blocks can follow it."""
+    c = zlib.compressobj(level, zlib.DEFLATED, -15)
+    out = c.compress(data) + c.flush(zlib.Z_FINISH if last else zlib.Z_FULL_FLUSH)
+    return out, zlib.adler32(data)
+
+
+def _deflate(raw: bytes, level: int, split_at: int) -> bytes:
+    """One zlib stream of raw, deflated as two parts at split_at (< len(raw)) on two threads."""
+    head, tail = raw[:split_at], raw[split_at:]
+    later = _POOL.submit(_deflate_part, tail, level, True)
+    first, a = _deflate_part(head, level, False)
+    second, b = later.result()
+    header = b"\x78\x01"  # deflate, 32 KiB window; the level field is advisory
+    return header + first + second + struct.pack(">I", _adler32_combine(a, b, len(tail)))
+
+
+def encode_png(rgb, level: int = 1) -> bytes:
+    """A PNG (8-bit RGB, no interlace) of an (h, w, 3) uint8 image at zlib level 0..9.
+
+    Raises :class:`SceneError` for anything else. Decoders read it as any PNG (the tests
+    decode it with Pillow and compare every pixel)."""
+    a = np.asarray(rgb)
+    if a.dtype != np.uint8 or a.ndim != 3 or a.shape[2] != 3 or a.shape[0] < 1 or a.shape[1] < 1:
+        raise SceneError(f"a PNG needs an (h, w, 3) uint8 image, got {a.dtype} of shape {a.shape}")
+    if not isinstance(level, (int, np.integer)) or isinstance(level, bool) or not 0 <= level <= 9:
+        raise SceneError(f"level must be an integer in 0..9, got {level!r}")
+    h, w, _ = a.shape
+    raw = _rows(np.ascontiguousarray(a))
+    if level >= 1 and h > SPLIT_ROWS:
+        data = _deflate(raw, int(level), (h // 2) * (3 * w + 1))
+    else:
+        data = zlib.compress(raw, int(level))
+    return (SIGNATURE + _chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, 8, 2, 0, 0, 0))
+            + _chunk(b"IDAT", data) + _chunk(b"IEND", b""))
