@@ -6,6 +6,7 @@ from a string annotation.
 """
 
 import io
+import time
 from typing import Annotated
 
 import numpy as np
@@ -34,7 +35,9 @@ def _ray_header(kind: str) -> str:
 
 _HEADERS = {
     "X-Render-Ms": "time the engine spent casting and shading the frame (ms)",
-    "X-Total-Ms": "time of the whole request in the server, voxelizing and building included (ms)",
+    "X-Total-Ms": "time of the whole request in the server, voxelizing, building and encoding the answer "
+                  "included (ms)",
+    "X-Encode-Ms": "time spent encoding the answer (the PNG or the .npy), part of X-Total-Ms (ms)",
     "X-Jumps-Mean": "mean traversal steps per camera ray",
     "X-Jumps-Max": "most traversal steps of one camera ray",
     "X-Hit-Ratio": "share of camera rays that hit a voxel (hit_rays / rays)",
@@ -72,12 +75,13 @@ _SCENE_DOC = (
 )
 
 
-def _headers(r: Rendered) -> dict[str, str]:
+def _headers(r: Rendered, encode_ms: float) -> dict[str, str]:
     st = r.frame.stats
     rays = ray_counts(st)
     return {
         "X-Render-Ms": f"{float(st['seconds']) * 1000.0:.3f}",
-        "X-Total-Ms": f"{r.total_ms:.3f}",
+        "X-Total-Ms": f"{r.total_ms + encode_ms:.3f}",
+        "X-Encode-Ms": f"{encode_ms:.3f}",
         "X-Jumps-Mean": f"{float(st['jumps_mean']):.4f}",
         "X-Jumps-Max": str(int(st["jumps_max"])),
         "X-Hit-Ratio": f"{(int(st['hit_rays']) / rays['primary'] if rays['primary'] else 0.0):.6f}",
@@ -99,13 +103,20 @@ def _frame(pipeline: Pipeline, record: MeshRecord, request: FrameRequest, budget
     mode = request.mode if request.format == "png" else _raw_mode(request.mode)
     r = render(pipeline, record, request, mode=mode, budget=budget, scene=request,
                max_rays=settings.max_rays)
+    t0 = time.perf_counter()
     if request.format == "png":
-        return Response(content=r.frame.to_png(), media_type="image/png", headers=_headers(r))
+        body = r.frame.to_png()
+        return Response(content=body, media_type="image/png", headers=_headers(r, _ms_since(t0)))
     name, raster = ("jumps", r.frame.jumps) if mode == "jumps" else ("depth", r.frame.depth)
     buf = io.BytesIO()
     np.save(buf, raster, allow_pickle=False)
-    return Response(content=buf.getvalue(), media_type=_NPY,
-                    headers={**_headers(r), "Content-Disposition": f'attachment; filename="{name}.npy"'})
+    body = buf.getvalue()
+    return Response(content=body, media_type=_NPY, headers={
+        **_headers(r, _ms_since(t0)), "Content-Disposition": f'attachment; filename="{name}.npy"'})
+
+
+def _ms_since(t0: float) -> float:
+    return (time.perf_counter() - t0) * 1000.0
 
 
 def router(schemas: FrameSchemas) -> APIRouter:

@@ -361,7 +361,7 @@ def test_openapi_documents_the_scene(app):
         responses = path[method]["responses"]
         assert {"200", "401", "404", "422"} <= set(responses)
         assert {"image/png", "application/octet-stream"} <= set(responses["200"]["content"])  # format=npy
-        assert {"X-Rays-Primary", "X-Rays-Shadow", "X-Rays-AO", "X-Effects", "X-Render-Ms"} <= set(
+        assert {"X-Rays-Primary", "X-Rays-Shadow", "X-Rays-AO", "X-Effects", "X-Render-Ms", "X-Encode-Ms"} <= set(
             responses["200"]["headers"])
     assert "415" in path["post"]["responses"]
     ref = path["post"]["requestBody"]["content"]["application/json"]["schema"]["$ref"].rsplit("/", 1)[1]

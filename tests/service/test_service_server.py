@@ -110,6 +110,9 @@ def test_frame_every_structure_and_mode(client, spider_id, structure, mode):
     assert png_size(r.content) == (64, 48)
     for h in ("x-render-ms", "x-jumps-mean", "x-jumps-max", "x-hit-ratio"):
         assert h in r.headers
+    # the whole request's time holds the frame's render and its encoding
+    render_ms, encode_ms = float(r.headers["x-render-ms"]), float(r.headers["x-encode-ms"])
+    assert 0.0 < encode_ms and float(r.headers["x-total-ms"]) >= render_ms + encode_ms
     assert 0.0 < float(r.headers["x-hit-ratio"]) <= 1.0
     assert int(r.headers["x-jumps-max"]) >= float(r.headers["x-jumps-mean"]) > 0
 
