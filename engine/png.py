@@ -16,6 +16,7 @@ Cost: O(pixels) time; the filtered rows (h * (3 w + 1) bytes) plus the output in
 """
 from __future__ import annotations
 
+import os
 import struct
 import zlib
 from concurrent.futures import ThreadPoolExecutor
@@ -27,7 +28,7 @@ from .errors import SceneError
 SIGNATURE = b"\x89PNG\r\n\x1a\n"
 #: frames of more rows than this deflate in two halves at once (level >= 1)
 SPLIT_ROWS = 128
-_POOL = ThreadPoolExecutor(max_workers=1, thread_name_prefix="voxcast-png")
+_POOL: list = []  # [(pid, the thread that deflates second halves)], made on first use in each process
 _ADLER_BASE = 65521
 
 
@@ -62,10 +63,18 @@ def _deflate_part(data: bytes, level: int, last: bool) -> tuple[bytes, int]:
     return out, zlib.adler32(data)
 
 
+def _pool() -> ThreadPoolExecutor:
+    """This process's deflating thread: a fork's child makes its own (a pool's threads do not
+    survive a fork, and one inherited would never run what it is given)."""
+    if not _POOL or _POOL[0][0] != os.getpid():
+        _POOL[:] = [(os.getpid(), ThreadPoolExecutor(max_workers=1, thread_name_prefix="voxcast-png"))]
+    return _POOL[0][1]
+
+
 def _deflate(raw: bytes, level: int, split_at: int) -> bytes:
     """One zlib stream of raw, deflated as two parts at split_at (< len(raw)) on two threads."""
     head, tail = raw[:split_at], raw[split_at:]
-    later = _POOL.submit(_deflate_part, tail, level, True)
+    later = _pool().submit(_deflate_part, tail, level, True)
     first, a = _deflate_part(head, level, False)
     second, b = later.result()
     header = b"\x78\x01"  # deflate, 32 KiB window; the level field is advisory

@@ -78,3 +78,18 @@ def test_a_frame_is_its_png():
 def test_what_is_not_an_rgb_image_or_a_level_is_refused(rgb, level):
     with pytest.raises(SceneError):
         encode_png(rgb, level)
+
+
+def test_a_forked_child_encodes_with_its_own_thread():
+    """A pool inherited through a fork has no thread left to run the second half: the child
+    must make its own, or its first big frame would hang."""
+    import os
+    rgb = image(SPLIT_ROWS + 10, 20, 9)
+    want = encode_png(rgb)  # the parent's pool now has a thread
+    pid = os.fork()
+    if pid == 0:  # the child: exit 0 only if the frame comes out whole, within the alarm
+        import signal
+        signal.alarm(20)
+        os._exit(0 if encode_png(rgb) == want else 1)
+    _, status = os.waitpid(pid, 0)
+    assert os.waitstatus_to_exitcode(status) == 0
