@@ -36,13 +36,13 @@ def _chunk(tag: bytes, data: bytes) -> bytes:
     return struct.pack(">I", len(data)) + tag + data + struct.pack(">I", zlib.crc32(data, zlib.crc32(tag)))
 
 
-def _rows(rgb: np.ndarray) -> bytes:
-    """The image's scanlines, each led by its filter byte 0 (none)."""
+def _rows(rgb: np.ndarray) -> memoryview:
+    """The image's scanlines, each led by its filter byte 0 (none), as bytes zlib reads in place."""
     h, w, _ = rgb.shape
     raw = np.empty((h, 3 * w + 1), np.uint8)
     raw[:, 0] = 0
     raw[:, 1:] = rgb.reshape(h, 3 * w)
-    return raw.tobytes()
+    return memoryview(raw.reshape(-1))
 
 
 def _adler32_combine(a: int, b: int, length_b: int) -> int:
@@ -55,7 +55,7 @@ def _adler32_combine(a: int, b: int, length_b: int) -> int:
     return (s2 << 16) | s1
 
 
-def _deflate_part(data: bytes, level: int, last: bool) -> tuple[bytes, int]:
+def _deflate_part(data: memoryview, level: int, last: bool) -> tuple[bytes, int]:
     """(raw deflate of data, its Adler-32): the stream's last part finishes it, another ends on
     a full flush, so that the next part's blocks can follow it."""
     c = zlib.compressobj(level, zlib.DEFLATED, -15)
@@ -71,7 +71,7 @@ def _pool() -> ThreadPoolExecutor:
     return _POOL[0][1]
 
 
-def _deflate(raw: bytes, level: int, split_at: int) -> bytes:
+def _deflate(raw: memoryview, level: int, split_at: int) -> bytes:
     """One zlib stream of raw, deflated as two parts at split_at (< len(raw)) on two threads."""
     head, tail = raw[:split_at], raw[split_at:]
     later = _pool().submit(_deflate_part, tail, level, True)

@@ -231,8 +231,8 @@ def render(s: Structure, cam: Camera, mode: str = "shaded", scene: Scene | None 
     rgb = np.empty((h * w, 3), dtype=np.uint8)
     passes = [p.name for p in enabled(scene)] if mode == "shaded" else []
     # a depth, normals or jumps frame, and a one-sample frame of no effect or of the fused
-    # Lambert kernel's passes only, is written whole by one kernel; the other paths start from the background
-    # (a broadcast fill of 3-byte pixels costs ~1.5 ms a 640x480 frame: only where needed)
+    # Lambert kernel's passes only, is written whole by one kernel; the other paths start
+    # from the background (a broadcast fill of 3-byte pixels costs ~1.5 ms a 640x480 frame)
     one_pass = (mode == "shaded" and samples == 1 and bool(hit_rays) and set(passes) <= FUSED_PASSES
                 or mode in ("depth", "normals", "jumps"))
     if not one_pass:
