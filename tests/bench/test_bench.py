@@ -84,3 +84,31 @@ def test_the_thesis_ratio_per_round_follows_the_table_and_the_target():
     assert table_rounds == [(1.0 + 0.25) / (0.5 + 0.25), (0.5 + 1.0) / (0.5 + 0.5)]
     assert target_rounds == [(2.0 + 1.0) / 2, (1.0 + 2.0) / 2]
     assert exp_thesis._round_ratios([([1.0], None)]) == ([], [])
+
+
+def _http_row(structure, camera, total):
+    return {"structure": structure, "camera": camera, "mode": "shaded", "grid": 512, "width": 640, "height": 480,
+            "cache": "hit", "png_bytes": 60000, "total_ms": total, "render_ms": [t - 3 for t in total],
+            "encode_ms": [2.0] * len(total), "wall_ms": [t + 5 for t in total]}
+
+
+def test_the_http_target_reads_the_default_cameras_median_frame():
+    """The HTTP section's target holds when every structure's median X-Total-Ms of the default
+    camera is within the bound; a slow path pose is reported beside it, not judged."""
+    from bench import exp_http
+
+    ok = {"rows": [_http_row("octree", "framing", [12.0, 40.0, 13.0]), _http_row("k3tree", "framing", [14.0] * 3),
+                   _http_row("k3tree", "path 0", [35.0] * 3)]}
+    page = report.Page({"http": ok}, {}, None)
+    exp_http.report(page, ok)
+    (name, met, figures), = page.targets
+    assert met and "octree 13.0 ms" in figures and "35.0" in figures and "30 ms" in name
+    slow = {"rows": [_http_row("octree", "framing", [12.0] * 3), _http_row("k3tree", "framing", [29.0, 31.0, 31.0])]}
+    page = report.Page({"http": slow}, {}, None)
+    exp_http.report(page, slow)
+    assert page.targets[0][1] is False
+    # a quick run's grid is not the target's: the section, but no verdict
+    quick = {"rows": [dict(_http_row("k3tree", "framing", [9.0] * 3), grid=256)]}
+    page = report.Page({"http": quick}, {}, None)
+    exp_http.report(page, quick)
+    assert page.body and not page.targets
