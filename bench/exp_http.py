@@ -5,9 +5,9 @@ waits for its engine warm-up, then asks for 640x480 frames of the built-in bunny
 configured grid: per structure, mode and camera (the default framing camera and poses of
 the thesis's bunny path, passed as eye / target / up / fov), one request that builds or
 loads the structure, then ``frames`` more. Each frame's server-side time is its
-``X-Total-Ms`` (the whole request in the server: the render, and the PNG encoding since
-issue 9's seventh session), beside ``X-Render-Ms``, ``X-Encode-Ms`` and the client's wall
-time (loopback HTTP included). Medians; a frame's requests run one after another.
+``X-Total-Ms`` (the whole request in the server, the render and the PNG's encoding
+included), beside ``X-Render-Ms``, ``X-Encode-Ms`` and the client's wall time (loopback
+HTTP included). Medians; a frame's requests run one after another.
 """
 from __future__ import annotations
 
