@@ -6,8 +6,14 @@ in the last internal level (nodes of side 2) it is the voxel's index into ``norm
 (voxels in Morton order), so the attributes live at the leaves.
 Each node of side 4 also keeps its 64 cells' occupancy as one word (``bricks``, derived
 from the children table), which the walk steps through cell by cell
-(``engine.structures.bricks``).
-Space: 32 bytes per internal node (the thesis's C++ node took 88) + 8 bytes per node of
+(``engine.structures.bricks``), and the number of voxels in the nodes of side 4 before it
+(``brick_rank``): its word's bits are its cells in Morton order, so a hit's voxel index is
+that number plus the set bits below the hit's, and the walk never reads the big last
+level of the children table. Against reading it (bunny, 640x480, the framing camera and
+3 thesis poses, both in one process): casts 1.01-1.24x faster at 1024^3 (1.24x framing),
+1.00-1.05x at 512^3, 0.99-1.01x at 256^3, where that level is in cache; walks
+(``coarse=False``) 1.01-1.13x at 1024^3.
+Space: 32 bytes per internal node (the thesis's C++ node took 88) + 12 bytes per node of
 side 4 + 4 bytes a voxel of encoded normals (``engine.normals``). Build: O(m log m) from
 sorted Morton codes, vectorised per level.
 Traversal: the DDA skips each empty node in one step; the path from the root is kept on
@@ -20,7 +26,7 @@ from __future__ import annotations
 import numpy as np
 from numba import prange
 
-from .._numba import bit_length64, inline, kernel, parallel_kernel
+from .._numba import bit_length64, inline, kernel, parallel_kernel, popcount64
 from ..normals import encode as encode_normals
 from ..coarse import skip_empty_blocks
 from ..dda import entry_face, inside, leave_empty, start_ray
@@ -32,11 +38,12 @@ from .base import NO_TILES, Structure, cast_chunks, keep_entry, register, resume
 @inline
 def trace_octree(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmin, tmax, stack):
     """(t, x, y, z, attribute, jumps, face) of the first hit; ``data`` = (children flattened
-    to one dimension, depth, bricks, first node of side 4, the frame's skip map
-    (``engine.coarse.skip_map``)): node i's child of digit d is entry 8 i + d, read with an unsigned
-    index (no negative-index wraparound test on the hot path); node i of side 4 is walked
-    from its brick ``bricks[i - first]``."""
-    children, depth, bricks, brick_base, skip_top, skip_rank, skip_sub, skip_shift, skip_side = data
+    to one dimension, depth, bricks, first node of side 4, the voxels before each node of
+    side 4, the frame's skip map (``engine.coarse.skip_map``)): node i's child of digit d is
+    entry 8 i + d, read with an unsigned index (no negative-index wraparound test on the hot
+    path); node i of side 4 is walked from its brick ``bricks[i - first]``, and a hit in it is
+    voxel ``brick_rank[i - first]`` + the brick's set bits below the hit's."""
+    children, depth, bricks, brick_base, brick_rank, skip_top, skip_rank, skip_sub, skip_shift, skip_side = data
     (ok, t, ix, iy, iz, face, dx, dy, dz, vx, vy, vz, tscale,
      tbx, tby, tbz) = start_ray(ox, oy, oz, dx, dy, dz, n, exclusive, tmin)
     tmax = tmax / tscale
@@ -55,7 +62,7 @@ def trace_octree(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmin, tmax, stack):
     low = depth
     first = True
     hit = False
-    c = np.int32(-1)
+    c = np.int64(-1)
     while True:
         jumps += 1
         # climb to the deepest node on the stack that also holds the new cell
@@ -86,9 +93,8 @@ def trace_octree(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmin, tmax, stack):
             state, t, ix, iy, iz, tbx, tby, tbz, face, px, py, pz, bit, jumps = walk_brick(
                 word, occupied_octants(word), bricks, 0, 0xFF, ox, oy, oz, dx, dy, dz,
                 vx, vy, vz, ix, iy, iz, tbx, tby, tbz, t, face, tmax, n, jumps)
-            if state == 1:
-                child = children[np.uint64((node << 3) | (bit >> 3))]
-                c = children[np.uint64((np.int64(child) << 3) | (bit & 7))]
+            if state == 1:  # the voxels before this node's, then its own before the hit
+                c = np.int64(brick_rank[np.uint64(node - brick_base)]) + popcount64(word & ((np.int64(1) << bit) - 1))
                 hit = True
                 break
             if state < 0:
@@ -148,6 +154,13 @@ def _bricks(children, base, depth):
     return bricks.view(np.int64), first4
 
 
+def _brick_ranks(bricks):
+    """The voxels in the nodes of side 4 before each one (int32, as the children table's voxel
+    indices): the exclusive prefix sum of the bricks' set bits. O(nodes of side 4)."""
+    counts = np.bitwise_count(bricks.view(np.uint64)).astype(np.int64)
+    return np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.int32) if len(bricks) else np.zeros(0, np.int32)
+
+
 @register
 class Octree(Structure):
     """Flat pointer octree (see module docstring for costs)."""
@@ -172,20 +185,21 @@ class Octree(Structure):
         self.children = children
         self.level_counts = counts
         self.bricks, self.brick_base = _bricks(children, base, self.depth)
+        self.brick_rank = _brick_ranks(self.bricks)
 
     @classmethod
     def estimate_bytes(cls, grid, **options):
         counts = grid.node_counts(1)
         internal = sum(counts[:-1])
         side4 = counts[-1 - BRICK_SHIFT] if len(counts) > BRICK_SHIFT else 0  # nodes of side 4
-        return internal * 32 + side4 * 8 + len(grid) * 4
+        return internal * 32 + side4 * 12 + len(grid) * 4
 
     @property
     def normal_codes(self):
         return self._codes
 
     def _memory_bytes(self):
-        return self.children.nbytes + self.bricks.nbytes
+        return self.children.nbytes + self.bricks.nbytes + self.brick_rank.nbytes
 
     def _attribute_bytes(self):
         return self._codes.nbytes
@@ -202,6 +216,6 @@ class Octree(Structure):
         return out
 
     def trace(self, org, dirs, exclusive, tmax, hits, tiles=NO_TILES):
-        data = (self.children.reshape(-1), self.depth, self.bricks, self.brick_base) + tiles[4:]
+        data = (self.children.reshape(-1), self.depth, self.bricks, self.brick_base, self.brick_rank) + tiles[4:]
         _cast_octree(data, self.resolution, org, dirs, exclusive, tmax, tiles,
                      hits.t, hits.voxel, hits.jumps, hits.attribute, hits.face)

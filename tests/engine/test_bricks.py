@@ -212,6 +212,28 @@ def test_each_brick_word_is_its_nodes_cells(n, fill):
             np.testing.assert_array_equal(octs, want)
 
 
+@pytest.mark.parametrize("n, fill", [(4, 0.5), (8, 0.1), (16, 0.02), (32, 0.3), (64, 0.004), (128, 0.001)])
+def test_each_octree_brick_rank_and_bit_name_the_voxel_the_children_table_holds(n, fill):
+    """The octree names a brick's hit voxel by rank (``brick_rank`` + the set bits below the
+    hit's), never reading the children table's last level: at every set bit of every brick
+    that index must be the one that level stores."""
+    rng = np.random.default_rng(7 * n)
+    grid = grid_with_normals(np.argwhere(rng.random((n, n, n)) < fill), n, seed=n)
+    s = engine.build(grid, "octree")
+    first, ranks, words = s.brick_base, s.brick_rank, s.bricks.view(np.uint64)
+    assert ranks.dtype == np.int32 and len(ranks) == len(words)
+    checked = 0
+    for i, word in enumerate(words.tolist()):
+        for bit in range(64):
+            if not (word >> bit) & 1:
+                continue
+            child = s.children[first + i, bit >> 3]
+            below = bin(word & ((1 << bit) - 1)).count("1")
+            assert int(s.children[child, bit & 7]) == int(ranks[i]) + below, (n, i, bit)
+            checked += 1
+    assert checked == len(grid)  # every voxel lies in a brick, once
+
+
 # -- the walks ----------------------------------------------------------------------------
 
 @pytest.mark.parametrize("n", [1, 2, 4, 8, 16, 64])

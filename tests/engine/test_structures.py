@@ -196,8 +196,8 @@ def test_memory_is_what_each_layout_documents():
     assert engine.build(grid, "array").stats()["memory_bytes"] == max(n, 8) ** 3 // 8 + 64
     assert engine.build(engine.VoxelGrid.from_coords([[1, 2, 3]], 4), "array").stats()["memory_bytes"] == 128
     levels = brute_force_levels(grid.coords, n, 2)
-    # 8 int32 a node, and a 64-bit brick (its cells' bits) a node of side 4
-    assert engine.build(grid, "octree").stats()["memory_bytes"] == 32 * sum(levels[:-1]) + 8 * levels[-3]
+    # 8 int32 a node, and a node of side 4 a 64-bit brick (its cells' bits) and an int32 rank
+    assert engine.build(grid, "octree").stats()["memory_bytes"] == 32 * sum(levels[:-1]) + 12 * levels[-3]
     for k in (2, 4):
         levels = brute_force_levels(grid.coords, n, k)
         t_bits, l_bits = k ** 3 * sum(levels[:-2]), k ** 3 * levels[-2]
