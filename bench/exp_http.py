@@ -17,8 +17,6 @@ import tempfile
 import time
 from pathlib import Path
 
-import httpx
-
 import engine
 
 from .common import ROOT, path_poses, pose_camera, progress
@@ -55,6 +53,8 @@ def _cameras(model, cfg) -> list[tuple[str, dict]]:
 
 
 def run(cfg, models, log, folders) -> dict:
+    import httpx  # a test extra, as the launcher is: only this run needs them
+
     model = next(m for m in models if m.name == "bunny")
     cams = _cameras(model, cfg)
     rows = []
