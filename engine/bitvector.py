@@ -19,6 +19,14 @@ SUPER_BITS = 65536
 SUPER_WORDS = SUPER_BITS // 64
 
 
+def ones_before(words: np.ndarray) -> np.ndarray:
+    """The set bits in the 64-bit words before each one, as int32 (the counts must stay below
+    2^31): a one-level rank directory, word by word (the skip map's top words, the octree's
+    bricks). O(words)."""
+    counts = np.bitwise_count(np.ascontiguousarray(words).view(np.uint64)).astype(np.int64)
+    return (np.cumsum(counts) - counts).astype(np.int32)
+
+
 @kernel
 def _set_bits(words, positions):
     for p in positions:

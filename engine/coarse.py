@@ -37,6 +37,7 @@ import numpy as np
 from numba import get_num_threads, prange
 
 from ._numba import inline, kernel, parallel_kernel, parallel_section, popcount64
+from .bitvector import ones_before
 from .dda import PENDING_FACE, boundary_time, cell_exit_time, inside, start_index
 from .morton import octant
 
@@ -148,8 +149,7 @@ def skip_map(grid, top: int | None = None):
     _mark_sub_blocks(grid.coords, top_shift, side, bits, sub)
     words = np.packbits(bits, bitorder="little")
     words = np.concatenate([words, np.zeros((-len(words)) % 8 + 8, np.uint8)]).view(np.int64)
-    counts = np.bitwise_count(words.view(np.uint64)).astype(np.int64)
-    rank = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.int32)  # < top blocks <= 2^31
+    rank = ones_before(words)  # < top blocks <= 2^31
     return words, rank, np.ascontiguousarray(sub[bits]), top_shift, side
 
 

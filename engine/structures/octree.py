@@ -27,6 +27,7 @@ import numpy as np
 from numba import prange
 
 from .._numba import bit_length64, inline, kernel, parallel_kernel, popcount64
+from ..bitvector import ones_before
 from ..normals import encode as encode_normals
 from ..coarse import skip_empty_blocks
 from ..dda import entry_face, inside, leave_empty, start_ray
@@ -154,13 +155,6 @@ def _bricks(children, base, depth):
     return bricks.view(np.int64), first4
 
 
-def _brick_ranks(bricks):
-    """The voxels in the nodes of side 4 before each one (int32, as the children table's voxel
-    indices): the exclusive prefix sum of the bricks' set bits. O(nodes of side 4)."""
-    counts = np.bitwise_count(bricks.view(np.uint64)).astype(np.int64)
-    return np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.int32) if len(bricks) else np.zeros(0, np.int32)
-
-
 @register
 class Octree(Structure):
     """Flat pointer octree (see module docstring for costs)."""
@@ -185,7 +179,7 @@ class Octree(Structure):
         self.children = children
         self.level_counts = counts
         self.bricks, self.brick_base = _bricks(children, base, self.depth)
-        self.brick_rank = _brick_ranks(self.bricks)
+        self.brick_rank = ones_before(self.bricks)  # int32, as the children table's voxel indices
 
     @classmethod
     def estimate_bytes(cls, grid, **options):

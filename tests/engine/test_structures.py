@@ -52,6 +52,25 @@ def test_rank_at_every_position(length, density):
     assert bv.directory_bytes <= 0.26 * bv.bits_bytes + 16
 
 
+@pytest.mark.parametrize("words", [0, 1, 5, 300])
+def test_ones_before_each_word_by_counting_its_bits(words):
+    """``ones_before`` (the skip map's and the octree's bricks' one-level rank) against Python
+    counting the set bits of every word before, words with the sign bit set among them."""
+    from engine.bitvector import ones_before
+
+    rng = np.random.default_rng(words)
+    w = rng.integers(-2 ** 63, 2 ** 63, words, dtype=np.int64)
+    w[::7] = -1  # all 64 bits
+    w[1::5] = 0
+    got = ones_before(w)
+    assert got.dtype == np.int32 and len(got) == words
+    want, total = [], 0
+    for x in w.tolist():
+        want.append(total)
+        total += bin(x & (2 ** 64 - 1)).count("1")
+    assert got.tolist() == want
+
+
 @pytest.mark.parametrize("n", [1, 2, 4, 8, 16, 32])
 def test_contains_matches_coordinate_set(variant, n):
     rng = np.random.default_rng(n)
