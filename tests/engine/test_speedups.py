@@ -216,27 +216,6 @@ def test_tile_bounds_hold_for_every_block_a_ray_crosses(samples, always_coarse):
     assert checked > 2000  # ray-block crossings checked
 
 
-@pytest.mark.parametrize("samples", [1, 4])
-def test_tile_bounds_hold_for_every_cell_of_refined_blocks(samples, always_coarse):
-    """The same promise where blocks are two cells wide (n = 256) and those near the eye are
-    projected as their occupied children (``REFINE_TILES``): every ray that crosses an
-    occupied cell lies in a kept tile that starts no later than the cell's entry and ends
-    no earlier than its exit. A cell per block, at a random child of it, seen from 0.6 to 4
-    cells away with wide views on 20 x 15 tiles: the nearest blocks cover most of the frame
-    and are refined.
-    The refined bounds must also be tighter somewhere than the blocks' own."""
-    n = 256
-    rng = np.random.default_rng(12)
-    blocks = rng.integers(2, n // 2 - 2, (30, 3)) // 4 * 4  # no two blocks touch
-    cells = 2 * blocks + rng.integers(0, 2, (30, 3))
-    s = engine.build(grid_with_normals(cells, n, seed=6), "octree")
-    coarse_blocks, shift = s.coarse_blocks(128)
-    assert shift == 1 and len(coarse_blocks) == len(cells)
-    checked, tighter = _refined_bounds_hold(s, cells, rng, samples, coarse_blocks[:, :3].astype(np.int64) * 2, 2.0, 4.0)
-    assert checked > 2000  # ray-cell crossings checked
-    assert tighter > 100  # rays whose tile starts past the near corner of a block they cross
-
-
 def _refined_bounds_hold(s, cells, rng, samples, outer, side, reach):
     """(ray-cell crossings checked, crossings of the boxes [outer, outer + side) whose tile
     starts past the box's near corner) over 24 cameras 0.6 to ``reach`` cells from a cell,
@@ -262,26 +241,30 @@ def _refined_bounds_hold(s, cells, rng, samples, outer, side, reach):
 
 
 @pytest.mark.parametrize("samples", [1, 4])
-def test_tile_bounds_hold_for_every_cell_of_twice_refined_blocks(samples, always_coarse):
-    """The same promise two levels down: blocks four cells wide (n = 512) whose image covers
-    many tiles are projected as their occupied children (side 2), and those children as
-    their occupied cells (``occupied_blocks``'s column 4 + child). A cell per block, at a
-    random cell of a random child, seen from 0.6 to 6 cells away with wide views on 20 x 15
+@pytest.mark.parametrize("levels, reach, seed", [(1, 4.0, 12), (2, 6.0, 14)])
+def test_tile_bounds_hold_for_every_cell_of_refined_blocks(samples, levels, reach, seed, always_coarse):
+    """The same promise where blocks are 2**levels cells wide and those whose image covers
+    many tiles are projected as their occupied children (``REFINE_TILES``), and at two
+    levels (blocks of 4 cells, n = 512) those children as their occupied cells
+    (``REFINE2_TILES``, ``occupied_blocks``'s column 4 + child). A cell per block, at a
+    random cell of it, seen from 0.6 to ``reach`` cells away with wide views on 20 x 15
     tiles: every ray that crosses an occupied cell lies in a kept tile that starts no later
     than the cell's entry and ends no earlier than its exit.
-    The twice-refined bounds must also be tighter somewhere than the children's own: tiles
-    that start past the near corner of a child their rays cross, which projecting the
-    children whole (``REFINE2_TILES`` out of reach) never gives."""
-    n = 512
-    rng = np.random.default_rng(14)
-    blocks = rng.integers(2, n // 4 - 2, (30, 3)) // 4 * 4  # no two blocks touch
-    cells = 4 * blocks + rng.integers(0, 4, (30, 3))
-    s = engine.build(grid_with_normals(cells, n, seed=7), "octree")
+    The refined bounds must also be tighter somewhere than those of the boxes of side 2
+    that hold the cells (at one level the blocks, at two the children): tiles that start
+    past the near corner of such a box their rays cross, which projecting those boxes whole
+    (``REFINE2_TILES`` out of reach, at two levels) never gives."""
+    scale = 2 ** levels
+    n = 128 * scale  # blocks of ``scale`` cells: the coarse grid's 128^3
+    rng = np.random.default_rng(seed)
+    blocks = rng.integers(2, n // scale - 2, (30, 3)) // 4 * 4  # no two blocks touch
+    cells = scale * blocks + rng.integers(0, scale, (30, 3))
+    s = engine.build(grid_with_normals(cells, n, seed=5 + levels), "octree")
     coarse_blocks, shift = s.coarse_blocks(128)
-    assert shift == 2 and len(coarse_blocks) == len(cells)
-    checked, tighter = _refined_bounds_hold(s, cells, rng, samples, cells // 2 * 2, 2.0, 6.0)
+    assert shift == levels and len(coarse_blocks) == len(cells)
+    checked, tighter = _refined_bounds_hold(s, cells, rng, samples, cells // 2 * 2, 2.0, reach)
     assert checked > 2000  # ray-cell crossings checked
-    assert tighter > 100  # rays whose tile starts past the near corner of a child they cross
+    assert tighter > 100  # rays whose tile starts past the near corner of a box of side 2 they cross
 
 
 def quarter_grid(n, seed):
