@@ -31,7 +31,7 @@ from ..bitvector import ones_before
 from ..normals import encode as encode_normals
 from ..coarse import skip_empty_blocks
 from ..dda import entry_face, inside, leave_empty, start_ray
-from ..morton import sorted_levels, tree_depth
+from ..morton import octant, sorted_levels, tree_depth
 from .bricks import BRICK_SHIFT, occupied_octants, walk_brick
 from .base import NO_TILES, Structure, cast_chunks, keep_entry, register, resume_depth
 
@@ -74,7 +74,7 @@ def trace_octree(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmin, tmax, stack):
         sh = 0
         while dep != level4:
             sh = depth - dep - 1
-            digit = (((ix >> sh) & 1) << 2) | (((iy >> sh) & 1) << 1) | ((iz >> sh) & 1)
+            digit = octant(ix, iy, iz, sh)
             c = children[np.uint64((node << 3) | digit)]
             if c < 0:
                 break
@@ -125,7 +125,7 @@ def _contains_octree(children, depth, coords, out):
         found = False
         for dep in range(depth):
             sh = depth - dep - 1
-            digit = (((x >> sh) & 1) << 2) | (((y >> sh) & 1) << 1) | ((z >> sh) & 1)
+            digit = octant(x, y, z, sh)
             c = children[node, digit]
             if c < 0:
                 break
