@@ -8,14 +8,30 @@ array indexed by the rank of the voxel's bit in L (the attributes-in-the-last-le
 layout the thesis left as future work).
 
 Space (k = 2): 8 bits per internal node in T|L, plus the rank directory over T (25.1 %
-of T, see engine.bitvector); memory_bytes counts T, its directory and L. The directory
+of T, see engine.bitvector) and 4 bytes a node of side 4 (``brick_lbyte``, below);
+memory_bytes counts T, its directory, L and those. The directory
 over L only serves attribute lookups and is counted in attribute_bytes with the normals
 (4 bytes a voxel, ``engine.normals``).
 For k = 4 the grid is padded to the next power of 4 (one level fewer per two, 64 bits a
 group). Traversal: as the octree, with rank1 in place of the child pointer: O(1) per
 step, at most 4 POPCNTs. For k = 2 a node of side 4 is walked cell by cell as a brick
 (``engine.structures.bricks``): its child byte in T says which octants are occupied, and
-each child's byte in L is read when the ray enters that child (no extra space).
+each child's byte in L is read when the ray enters that child, from the L byte of the
+node's first child group, which ``brick_lbyte`` keeps for every node of side 4: a rank of
+T sampled where the walk needs one, as the octree keeps its bricks' ranks. It costs 4
+bytes a node of side 4, counted in memory_bytes: 52-71 % more than T, L and T's directory
+(bunny, menger, city at 64^3-1024^3), k3tree/octree memory 0.031 -> 0.047-0.053. It
+replaces a rank of T (three loads and a POPCNT) on the walk's path into each brick.
+Sampling it per 32 nodes instead (an int32 each, plus a byte a node: +20 %) bought
+nothing over the rank.
+Each k has its own kernel (``trace_k2``, ``trace_k4``), so that the compiler folds every
+test of k; the k = 4 quarter test (``_empty_side``) alone reads k from the tree at run
+time, as folding it made k = 4 walks 4-8 % slower.
+Measured side by side (walks, no coarse pass: bunny, menger and city at 128^3 and 512^3, 3
+thesis poses, 256x144 and 640x480, all in one process, against one kernel for both k and
+the rank on each brick entry): k = 2 walks 1.05-1.11x faster (three runs: 1.053-1.065x
+over all), of which the kernel of its own alone gave 1.01-1.04x; k = 4 1.01-1.05x. Coarse
+frames (bunny, 256^3-1024^3, framing and 3 thesis poses): 1.01-1.04x for both.
 """
 from __future__ import annotations
 
@@ -54,22 +70,36 @@ def _empty_side(words, p, sh, kbits):
 
 
 @inline
-def _brick(tw, ts, tb, len_t, g):
-    """(occupied octants, L bit of the first child group) of the node of side 4 (k = 2) whose
-    group starts at bit g of T (``engine.structures.bricks``): its 8 child bits (a byte:
-    groups start at multiples of 8) are the occupied octants, and their groups are
-    consecutive bytes of L from the child of the first set bit, rank1(T, g + 1) ... as in
-    any descent; the walk reads a child's byte when the ray enters it. O(1): one rank.
+def _brick(tw, brick_lbyte, brick_t0, g):
+    """(occupied octants, L byte of the first child group) of the node of side 4 (k = 2)
+    whose group starts at bit g of T (``engine.structures.bricks``): its 8 child bits (a
+    byte: groups start at multiples of 8) are the occupied octants, and their groups are
+    consecutive bytes of L from the child of the first set bit, whose byte the node's entry
+    in ``brick_lbyte`` holds (``_brick_lbytes``); the walk reads a child's byte when the ray
+    enters it. O(1): two loads.
     """
-    return (tw[np.uint64(g >> 6)] >> (g & 63)) & 0xFF, (rank1(tw, ts, tb, g) + 1) * 8 - len_t
+    return (tw[np.uint64(g >> 6)] >> (g & 63)) & 0xFF, np.int64(brick_lbyte[np.uint64((g - brick_t0) >> 3)])
+
+
+@kernel
+def _brick_lbytes(tw, ts, tb, len_t, t0, out):
+    """out[i] = the L byte of the first child group of the i-th node of side 4 (k = 2), whose
+    group starts at bit t0 + 8 i of T: the children of its first set bit p start at
+    rank1(T, p + 1) = rank1(T, t0 + 8 i) + 1 groups into T|L, as in any descent. O(nodes)."""
+    for i in range(out.shape[0]):
+        out[i] = (rank1(tw, ts, tb, t0 + 8 * i) + 1) - (len_t >> 3)
 
 
 @inline
-def trace_k3(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmin, tmax, stack):
+def trace_k3(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmin, tmax, stack, kbits):
     """(t, x, y, z, attribute, jumps, face) of the first hit;
     ``data`` = (T words, T super, T block, L words, L super, L block, len(T), kbits, depth,
-    L as bytes, the frame's skip map)."""
-    tw, ts, tb, lw, ls, lb, len_t, kbits, depth, lbytes, skip_top, skip_rank, skip_sub, skip_shift, skip_side = data
+    L as bytes, each node of side 4's first L byte, the T bit of their first group, the
+    frame's skip map). ``kbits`` (log2 k) is a constant of each caller (``trace_k2``,
+    ``trace_k4``), the same as the tree's ``tree_kbits``, which only the quarter test reads
+    (see the module docstring)."""
+    (tw, ts, tb, lw, ls, lb, len_t, tree_kbits, depth, lbytes, brick_lbyte, brick_t0,
+     skip_top, skip_rank, skip_sub, skip_shift, skip_side) = data
     (ok, t, ix, iy, iz, face, dx, dy, dz, vx, vy, vz, tscale,
      tbx, tby, tbz) = start_ray(ox, oy, oz, dx, dy, dz, n, exclusive, tmin)
     tmax = tmax / tscale
@@ -108,11 +138,11 @@ def trace_k3(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmin, tmax, stack):
                 q = p - len_t
                 hit = get_bit(lw, q) == 1
                 if not hit:
-                    side = _empty_side(lw, q, sh, kbits)
+                    side = _empty_side(lw, q, sh, tree_kbits)
                 break
             bit, rank = bit_rank(tw, ts, tb, p)
             if not bit:
-                side = _empty_side(tw, p, sh, kbits)
+                side = _empty_side(tw, p, sh, tree_kbits)
                 break
             dep += 1
             stack[dep] = rank * group
@@ -122,14 +152,14 @@ def trace_k3(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmin, tmax, stack):
         if hit:
             break
         if dep == level4:
-            octants, q0 = _brick(tw, ts, tb, len_t, stack[dep])
+            octants, lbyte0 = _brick(tw, brick_lbyte, brick_t0, stack[dep])
             state, t, ix, iy, iz, tbx, tby, tbz, face, px, py, pz, bit, jumps = walk_brick(
-                np.int64(0), octants, lbytes, q0 >> 3, 0, ox, oy, oz, dx, dy, dz, vx, vy, vz,
+                np.int64(0), octants, lbytes, lbyte0, 0, ox, oy, oz, dx, dy, dz, vx, vy, vz,
                 ix, iy, iz, tbx, tby, tbz, t, face, tmax, n, jumps)
             if state == 1:
                 hit = True
                 # the hit child's group: after those of the node's children before it
-                q = q0 + 8 * popcount64(octants & ((np.int64(1) << (bit >> 3)) - 1)) + (bit & 7)
+                q = 8 * (lbyte0 + popcount64(octants & ((np.int64(1) << (bit >> 3)) - 1))) + (bit & 7)
                 break
             if state < 0:
                 break
@@ -145,9 +175,24 @@ def trace_k3(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmin, tmax, stack):
     return np.inf, -1, -1, -1, -1, jumps, -1
 
 
+@inline
+def trace_k2(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmin, tmax, stack):
+    return trace_k3(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmin, tmax, stack, 1)
+
+
+@inline
+def trace_k4(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmin, tmax, stack):
+    return trace_k3(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmin, tmax, stack, 2)
+
+
 @parallel_kernel
-def _cast_k3(data, n, org, dirs, exclusive, tmax, tiles, out_t, out_v, out_j, out_a, out_f):
-    cast_chunks(trace_k3, data, n, org, dirs, exclusive, tmax, tiles, out_t, out_v, out_j, out_a, out_f)
+def _cast_k2(data, n, org, dirs, exclusive, tmax, tiles, out_t, out_v, out_j, out_a, out_f):
+    cast_chunks(trace_k2, data, n, org, dirs, exclusive, tmax, tiles, out_t, out_v, out_j, out_a, out_f)
+
+
+@parallel_kernel
+def _cast_k4(data, n, org, dirs, exclusive, tmax, tiles, out_t, out_v, out_j, out_a, out_f):
+    cast_chunks(trace_k4, data, n, org, dirs, exclusive, tmax, tiles, out_t, out_v, out_j, out_a, out_f)
 
 
 @kernel
@@ -209,6 +254,13 @@ class K3Tree(Structure):
         self.T = BitVector(offset, np.concatenate(t_pos) if t_pos else np.zeros(0, np.int64))
         self.L = BitVector(len_l, l_pos)
         self.groups = sum(len(c) for c in levels[:-1])
+        # the nodes of side 4 (k = 2), walked as bricks: their groups lie in T from brick_t0
+        level4 = self.depth - BRICK_SHIFT
+        bricks = len(levels[level4]) if self.kbits == 1 and level4 >= 0 else 0
+        self.brick_t0 = sum(len(levels[d]) for d in range(level4)) * group if bricks else 0
+        self.brick_lbyte = np.empty(bricks, np.int32)  # L bytes number the side-2 nodes: < 2^31
+        _brick_lbytes(self.T.words_i64, self.T.super, self.T.block, self.T.length, self.brick_t0,
+                      self.brick_lbyte)
 
     @classmethod
     def estimate_bytes(cls, grid, k=2, **options):
@@ -217,14 +269,15 @@ class K3Tree(Structure):
         group = 1 << (3 * kbits)
         t_bits, t_dir = bitvector_sizes(sum(counts[:-2]) * group)
         l_bits, l_dir = bitvector_sizes(counts[-2] * group)
-        return t_bits + t_dir + l_bits + l_dir + len(grid) * 4  # what nbytes will count
+        bricks = counts[-1 - BRICK_SHIFT] if kbits == 1 and len(counts) > BRICK_SHIFT else 0
+        return t_bits + t_dir + l_bits + l_dir + bricks * 4 + len(grid) * 4  # what nbytes will count
 
     @property
     def normal_codes(self):
         return self._codes
 
     def _memory_bytes(self):
-        return self.T.bits_bytes + self.T.directory_bytes + self.L.bits_bytes
+        return self.T.bits_bytes + self.T.directory_bytes + self.L.bits_bytes + self.brick_lbyte.nbytes
 
     def _attribute_bytes(self):
         return self._codes.nbytes + self.L.directory_bytes
@@ -241,7 +294,8 @@ class K3Tree(Structure):
 
     def _args(self):
         return (self.T.words_i64, self.T.super, self.T.block, self.L.words_i64, self.L.super,
-                self.L.block, self.T.length, self.kbits, self.depth, self.L.words.view(np.uint8))
+                self.L.block, self.T.length, self.kbits, self.depth, self.L.words.view(np.uint8),
+                self.brick_lbyte, self.brick_t0)
 
     def _contains(self, coords):
         out = np.zeros(len(coords), dtype=bool)
@@ -250,5 +304,6 @@ class K3Tree(Structure):
         return out
 
     def trace(self, org, dirs, exclusive, tmax, hits, tiles=NO_TILES):
-        _cast_k3(self._args() + tiles[4:], self.resolution, org, dirs, exclusive, tmax, tiles,
+        cast = _cast_k2 if self.kbits == 1 else _cast_k4
+        cast(self._args() + tiles[4:], self.resolution, org, dirs, exclusive, tmax, tiles,
                  hits.t, hits.voxel, hits.jumps, hits.attribute, hits.face)

@@ -161,18 +161,18 @@ def _octree_words(children, depth, bricks, base, corners, out):
 
 
 @kernel
-def _k3_words(tw, ts, tb, len_t, depth, lbytes, corners, out, octs):
+def _k3_words(tw, ts, tb, brick_lbyte, brick_t0, depth, lbytes, corners, out, octs):
     for i in range(corners.shape[0]):
         g = np.int64(0)
         for dep in range(depth - 2):
             p = g + _digit(corners[i, 0], corners[i, 1], corners[i, 2], depth - dep - 1, 1, 1)
             bit, rank = bit_rank(tw, ts, tb, p)
             g = rank * 8
-        octants, q0 = _brick(tw, ts, tb, len_t, g)
+        octants, lbyte0 = _brick(tw, brick_lbyte, brick_t0, g)
         word = np.int64(0)
         for j in range(8):  # the bytes the walk reads as the ray enters each octant
             if (octants >> j) & 1:
-                word |= np.int64(lbytes[(q0 >> 3) + popcount64(octants & ((1 << j) - 1))]) << (8 * j)
+                word |= np.int64(lbytes[lbyte0 + popcount64(octants & ((1 << j) - 1))]) << (8 * j)
         out[i] = word
         octs[i] = octants
 
@@ -183,7 +183,7 @@ def brick_words(s, corners):
         _octree_words(s.children, s.depth, s.bricks, s.brick_base, corners, out)
         return out, None
     octs = np.empty(len(corners), np.int64)
-    _k3_words(s.T.words_i64, s.T.super, s.T.block, s.T.length, s.depth, s.L.words.view(np.uint8),
+    _k3_words(s.T.words_i64, s.T.super, s.T.block, s.brick_lbyte, s.brick_t0, s.depth, s.L.words.view(np.uint8),
               corners, out, octs)
     return out, octs
 

@@ -221,8 +221,10 @@ def test_memory_is_what_each_layout_documents():
         levels = brute_force_levels(grid.coords, n, k)
         t_bits, l_bits = k ** 3 * sum(levels[:-2]), k ** 3 * levels[-2]
         st = engine.build(grid, "k3tree", k=k).stats()
-        # T and L, one bit a child, plus the rank directory over T (25.1 %), a padding word each
-        assert (t_bits + l_bits) / 8 + 16 <= st["memory_bytes"] <= 1.251 * t_bits / 8 + l_bits / 8 + 64
+        # T and L, one bit a child, plus the rank directory over T (25.1 %), a padding word
+        # each, and for k = 2 an int32 a node of side 4 (its first child's L byte)
+        bricks = 4 * levels[-3] if k == 2 else 0
+        assert (t_bits + l_bits) / 8 + 16 + bricks <= st["memory_bytes"] <= 1.251 * t_bits / 8 + l_bits / 8 + 64 + bricks
         assert 4 * m <= st["attribute_bytes"] <= 4.5 * m  # 32-bit normals, the L directory
 
 
