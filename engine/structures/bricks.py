@@ -14,14 +14,20 @@ The word's bit (octant << 3) | cell has the octant digit from (x >> 1, y >> 1, z
 the cell digit from (x & 1, y & 1, z & 1), digits (x * 2 + y) * 2 + z as in the trees: byte j
 is the occupancy of the node's child j, as the trees store their children. The octree
 keeps each node's word (8 bytes a node of side 4); the k^3-tree (k = 2) reads a child's
-byte from L when the ray enters that child. Cost: a cell step is the unit step and a shift.
+byte from L when the ray enters that child. The k = 4 tree's leaf groups are such words
+already, in its own digit order (layout 1: bit (x * 4 + y) * 4 + z, its 2x2x2 parts from
+``occupied_quarters``), and are walked as they lie in L, with the parts counted as the
+tree leaves them (an empty quarter in one jump). Cost: a cell step is the unit step and a
+shift.
 Measured (bunny 512^3, 640x480, one thread pinned to a core, both walks inlined in one
 process, best of 31 calls each; noise about 2 %): casts 0-7 % faster for the octree and
-0-3 % for the k^3-tree; for the k = 4 tree, whose leaf groups are already one bit a cell,
-1-6 % slower, so it keeps its walk. Measured again after the reference-count fix
-(``engine._numba.borrow``), each 64-bit leaf group reordered into a brick word by three
-swaps of index bits: the same jumps, and casts at 0.95-1.04x the speed of the walk it keeps
-with the coarse pass, 0.98-1.03x without (bunny 128^3 to 1024^3).
+0-3 % for the k^3-tree (k = 2). For k = 4, each leaf group reordered into this layout by
+three swaps of index bits was 0.95-1.04x its tree walk; walked in its own layout, and its
+first cell tested before the walk starts (most rays that reach a leaf group hit there,
+and gathering its parts costs 11 operations), k = 4 walks (no coarse pass; bunny, menger,
+city at 128^3 and 512^3, 3 thesis poses, both ray counts, side by side) ran 1.02-1.07x
+faster (1.034x over all) and coarse frames (bunny, 256^3-1024^3, framing and 3 thesis
+poses) 1.00-1.08x (1.021x); without that first test, 0.97-0.99x on one of the poses.
 """
 from __future__ import annotations
 
@@ -47,6 +53,39 @@ def _octant(ix, iy, iz):
 
 
 @inline
+def cell_bit(ix, iy, iz, layout):
+    """The cell's bit in its brick's word: ``brick_bit`` (layout 0), or the k = 4 tree's
+    own digit (x * 4 + y) * 4 + z (layout 1: a leaf group of L is the word)."""
+    if layout == 0:
+        return brick_bit(ix, iy, iz)
+    return ((ix & 3) << 4) | ((iy & 3) << 2) | (iz & 3)
+
+
+@inline
+def part(ix, iy, iz, layout):
+    """Which of the brick's eight 2x2x2 parts holds the cell: the octant digit (layout 0), or
+    qx + 2 qz + 4 qy (layout 1: the order ``occupied_quarters`` gathers them in)."""
+    if layout == 0:
+        return _octant(ix, iy, iz)
+    return ((ix >> 1) & 1) | (((iz >> 1) & 1) << 1) | (((iy >> 1) & 1) << 2)
+
+
+@inline
+def occupied_quarters(word):
+    """8 bits, bit ``part(x, y, z, 1)`` set when that 2x2x2 part of a k = 4 leaf word is not
+    empty. Part (qx, qy, qz) has the bits 32 qx + 8 qy + 2 qz + {0, 1, 4, 5, 16, 17, 20, 21}:
+    three or-shifts gather each part's bits into its lowest, and two fold the eight lowest
+    (bits 0, 2, 8, 10, 32, 34, 40, 42) into a byte. Branch-free, 11 operations."""
+    t = word | (word >> 1)
+    t |= t >> 4
+    t |= t >> 16
+    t &= np.int64(0x0000050500000505)
+    t |= t >> 31
+    t |= t >> 4
+    return t & 0xFF
+
+
+@inline
 def occupied_octants(word):
     """8 bits, bit j set when byte j of the word (octant j) is not zero.
 
@@ -62,7 +101,7 @@ def occupied_octants(word):
 
 @inline
 def walk_brick(word, octants, lbytes, lbyte0, fetched, ox, oy, oz, dx, dy, dz, vx, vy, vz,
-               ix, iy, iz, tbx, tby, tbz, t, face, tmax, n, jumps):
+               ix, iy, iz, tbx, tby, tbz, t, face, tmax, n, jumps, layout=0):
     """Walk the brick holding cell (ix, iy, iz) (the tree walk has counted that cell's jump).
 
     ``word`` holds the bytes of the octants whose bit is set in ``fetched`` (the octree: all);
@@ -76,8 +115,8 @@ def walk_brick(word, octants, lbytes, lbyte0, fetched, ox, oy, oz, dx, dy, dz, v
     grid). O(cells crossed), at most 10.
     """
     px = ix; py = iy; pz = iz
-    oc = _octant(ix, iy, iz)
-    bit = brick_bit(ix, iy, iz)
+    oc = part(ix, iy, iz, layout)
+    bit = cell_bit(ix, iy, iz, layout)
     if not (fetched >> oc) & 1 and (octants >> oc) & 1:
         word |= np.int64(lbytes[lbyte0 + popcount64(octants & ((1 << oc) - 1))]) << (8 * oc)
         fetched |= 1 << oc
@@ -91,13 +130,13 @@ def walk_brick(word, octants, lbytes, lbyte0, fetched, ox, oy, oz, dx, dy, dz, v
             return -1, t, ix, iy, iz, tbx, tby, tbz, face, px, py, pz, bit, jumps
         if ((ix ^ px) | (iy ^ py) | (iz ^ pz)) >> BRICK_SHIFT:
             return 0, t, ix, iy, iz, tbx, tby, tbz, face, px, py, pz, bit, jumps
-        nc = _octant(ix, iy, iz)
+        nc = part(ix, iy, iz, layout)
         if (octants >> nc) & 1:
             jumps += 1
             if not (fetched >> nc) & 1:
                 word |= np.int64(lbytes[lbyte0 + popcount64(octants & ((1 << nc) - 1))]) << (8 * nc)
                 fetched |= 1 << nc
-            bit = brick_bit(ix, iy, iz)
+            bit = cell_bit(ix, iy, iz, layout)
             if (word >> bit) & 1:
                 return 1, t, ix, iy, iz, tbx, tby, tbz, face, px, py, pz, bit, jumps
         elif nc != oc:

@@ -24,6 +24,8 @@ bytes a node of side 4, counted in memory_bytes: 52-71 % more than T, L and T's 
 replaces a rank of T (three loads and a POPCNT) on the walk's path into each brick.
 Sampling it per 32 nodes instead (an int32 each, plus a byte a node: +20 %) bought
 nothing over the rank.
+For k = 4 the leaf groups are the nodes of side 4, one word of L each, and are walked as
+bricks in their own bit order (``engine.structures.bricks``, layout 1).
 Each k has its own kernel (``trace_k2``, ``trace_k4``), so that the compiler folds every
 test of k; the k = 4 quarter test (``_empty_side``) alone reads k from the tree at run
 time, as folding it made k = 4 walks 4-8 % slower.
@@ -46,7 +48,7 @@ from ..coarse import skip_empty_blocks
 from ..dda import entry_face, inside, leave_empty, start_ray
 from ..errors import StructureError
 from ..morton import sorted_levels, tree_depth
-from .bricks import BRICK_SHIFT, walk_brick
+from .bricks import BRICK_SHIFT, cell_bit, occupied_quarters, walk_brick
 from .base import NO_TILES, MAX_DEPTH, Structure, cast_chunks, keep_entry, register, resume_depth
 
 
@@ -113,9 +115,9 @@ def trace_k3(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmin, tmax, stack, kbit
         return np.inf, -1, -1, -1, -1, jumps, -1
     group = np.int64(1) << (3 * kbits)
     mask = (1 << kbits) - 1
-    # the depth of the nodes of side 4 walked as bricks (k = 2; < 0: none). k = 4 walks its
-    # leaf groups as the other levels: one bit a cell already, the bricks were 4 % slower
-    level4 = depth - BRICK_SHIFT if kbits == 1 else -1
+    # the depth of the nodes of side 4, walked as bricks (< 0: none): for k = 2 their child
+    # bytes lie in L, for k = 4 they are the leaf groups, one word of L each
+    level4 = depth - BRICK_SHIFT if kbits == 1 else depth - 1
     dep = resume_depth(stack, ix, iy, iz, depth, kbits)
     ex = ix; ey = iy; ez = iz
     px = ix; py = iy; pz = iz
@@ -134,7 +136,7 @@ def trace_k3(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmin, tmax, stack, kbit
         while dep != level4:
             sh = kbits * (depth - dep - 1)
             p = stack[dep] + _digit(ix, iy, iz, sh, kbits, mask)
-            if dep == depth - 1:  # the voxels (k = 4, or k = 2 in a grid of side 2)
+            if dep == depth - 1:  # the voxels (k = 2 in a grid of side 2: no node of side 4)
                 q = p - len_t
                 hit = get_bit(lw, q) == 1
                 if not hit:
@@ -151,6 +153,24 @@ def trace_k3(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmin, tmax, stack, kbit
             first = False
         if hit:
             break
+        if dep == level4 and kbits == 2:
+            lq = stack[dep] - len_t
+            word = lw[np.uint64(lq >> 6)]
+            bit = cell_bit(ix, iy, iz, 1)
+            if (word >> bit) & 1:  # the cell itself: most rays that reach a leaf group hit there
+                hit = True
+                q = lq + bit
+                break
+            state, t, ix, iy, iz, tbx, tby, tbz, face, px, py, pz, bit, jumps = walk_brick(
+                word, occupied_quarters(word), lbytes, 0, 0xFF, ox, oy, oz, dx, dy, dz, vx, vy, vz,
+                ix, iy, iz, tbx, tby, tbz, t, face, tmax, n, jumps, 1)
+            if state == 1:
+                hit = True
+                q = lq + bit
+                break
+            if state < 0:
+                break
+            continue
         if dep == level4:
             octants, lbyte0 = _brick(tw, brick_lbyte, brick_t0, stack[dep])
             state, t, ix, iy, iz, tbx, tby, tbz, face, px, py, pz, bit, jumps = walk_brick(

@@ -1,7 +1,8 @@
 """The trees' leaf bricks (engine/structures/bricks.py) against what they replace.
 
-In a node of side 4 the octree and the k^3-tree (k = 2) step cell by cell through one 64-bit
-word of the node's occupancy (the k = 4 tree keeps its walk, compared here too). The walk must be the tree walk it replaces: the same t, voxel,
+In a node of side 4 the trees step cell by cell through one 64-bit word of the node's
+occupancy (the octree's brick, the k^3-tree's child bytes in L for k = 2, its leaf group for
+k = 4). The walk must be the tree walk it replaces: the same t, voxel,
 attribute, face and jump count on every ray, bit for bit. The reference is the octree's
 walk before the bricks, kept here verbatim; the words are checked against ``contains``.
 """
@@ -13,7 +14,7 @@ from engine._numba import bit_length64, helper, kernel, popcount64
 from engine.bitvector import bit_rank
 from engine.dda import entry_face, inside, leave_empty, start_ray
 from engine.structures.base import NO_TILES, cast_chunks, keep_entry, resume_depth
-from engine.structures.bricks import brick_bit, occupied_octants
+from engine.structures.bricks import brick_bit, cell_bit, occupied_octants, occupied_quarters, part
 from engine.structures.k3tree import _brick, _digit
 from hitcheck import (assert_hits_equal, assert_same, awkward_rays, block_plane_rays, grid_with_normals,
                       plane_times, reference)
@@ -232,6 +233,41 @@ def test_each_octree_brick_rank_and_bit_name_the_voxel_the_children_table_holds(
             assert int(s.children[child, bit & 7]) == int(ranks[i]) + below, (n, i, bit)
             checked += 1
     assert checked == len(grid)  # every voxel lies in a brick, once
+
+
+@kernel
+def _quarters_and_parts(words, quarters, bits, parts, digits):
+    for w in range(words.shape[0]):
+        quarters[w] = occupied_quarters(words[w])
+    for c in range(64):
+        x = c >> 4; y = (c >> 2) & 3; z = c & 3
+        bits[c] = cell_bit(x, y, z, 1)
+        parts[c] = part(x, y, z, 1)
+        digits[c] = _digit(x, y, z, 0, 2, 3)  # the k = 4 tree's own digit at the leaf level
+
+
+def test_k4_leaf_words_cells_and_occupied_quarters_against_brute_force():
+    """A k = 4 leaf group is the brick word as it lies in L: each cell's bit is its digit there,
+    and bit part(cell) of occupied_quarters says whether the cell's 2x2x2 quarter holds a voxel."""
+    rng = np.random.default_rng(4)
+    words = rng.integers(-2**63, 2**63, 4000, dtype=np.int64)
+    words[:1000] = np.int64(1) << rng.integers(0, 64, 1000)  # one cell (the sign bit too)
+    words[1000:2000] &= rng.integers(-2**63, 2**63, 1000, dtype=np.int64)
+    words[2000:2064] = np.int64(1) << np.arange(64)  # every cell alone
+    words[2064:2500] = 0
+    words[2500] = -1
+    quarters = np.empty(len(words), np.int64)
+    bits, parts, digits = (np.empty(64, np.int64) for _ in range(3))
+    _quarters_and_parts(words, quarters, bits, parts, digits)
+    assert np.array_equal(bits, digits) and np.array_equal(bits, np.arange(64))
+    u = words.view(np.uint64)
+    for w in range(len(words)):
+        cells = [c for c in range(64) if (int(u[w]) >> c) & 1]
+        # the parts: (x >> 1, y >> 1, z >> 1) as qx + 2 qz + 4 qy
+        want = sum({1 << ((c >> 5) | (((c & 3) >> 1) << 1) | ((((c >> 2) & 3) >> 1) << 2)) for c in cells})
+        assert quarters[w] == want, (w, hex(int(u[w])))
+    for c in range(64):
+        assert parts[c] == (c >> 5) | (((c & 3) >> 1) << 1) | ((((c >> 2) & 3) >> 1) << 2)
 
 
 # -- the walks ----------------------------------------------------------------------------
