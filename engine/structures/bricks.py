@@ -109,6 +109,8 @@ def walk_brick(word, octants, lbytes, lbyte0, fetched, ox, oy, oz, dx, dy, dz, v
     when the ray enters it: ``lbytes[lbyte0 + occupied octants before it]``, the way its
     children lie in L. Gathering all eight on entry took 20 ns a brick, and a ray sees two or
     three octants of it.
+    ``layout`` (a constant) is the word's bit order: 0 the bricks' (``brick_bit``, octants),
+    1 the k = 4 leaf groups' (``cell_bit``, 2x2x2 parts in ``part`` order).
     Returns (state, t, ix, iy, iz, tbx, tby, tbz, face, px, py, pz, bit, jumps): state 1 a
     hit at (ix, iy, iz), brick bit ``bit``; 0 the ray left the brick into cell (ix, iy, iz)
     from (px, py, pz), the last cell in it; -1 the ray is done (t >= tmax or out of the

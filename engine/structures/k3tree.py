@@ -32,8 +32,9 @@ time, as folding it made k = 4 walks 4-8 % slower.
 Measured side by side (walks, no coarse pass: bunny, menger and city at 128^3 and 512^3, 3
 thesis poses, 256x144 and 640x480, all in one process, against one kernel for both k and
 the rank on each brick entry): k = 2 walks 1.05-1.11x faster (three runs: 1.053-1.065x
-over all), of which the kernel of its own alone gave 1.01-1.04x; k = 4 1.01-1.05x. Coarse
-frames (bunny, 256^3-1024^3, framing and 3 thesis poses): 1.01-1.04x for both.
+over all), of which the kernel of its own alone gave 1.01-1.04x; k = 4 1.01-1.05x (before
+its leaf bricks, measured in ``engine.structures.bricks``). Coarse frames (bunny,
+256^3-1024^3, framing and 3 thesis poses): 1.01-1.04x for both.
 """
 from __future__ import annotations
 
