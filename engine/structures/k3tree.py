@@ -154,33 +154,29 @@ def trace_k3(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmin, tmax, stack, kbit
             first = False
         if hit:
             break
-        if dep == level4 and kbits == 2:
-            lq = stack[dep] - len_t
-            word = lw[np.uint64(lq >> 6)]
-            bit = cell_bit(ix, iy, iz, 1)
-            if (word >> bit) & 1:  # the cell itself: most rays that reach a leaf group hit there
-                hit = True
-                q = lq + bit
-                break
-            state, t, ix, iy, iz, tbx, tby, tbz, face, px, py, pz, bit, jumps = walk_brick(
-                word, occupied_quarters(word), lbytes, 0, 0xFF, ox, oy, oz, dx, dy, dz, vx, vy, vz,
-                ix, iy, iz, tbx, tby, tbz, t, face, tmax, n, jumps, 1)
-            if state == 1:
-                hit = True
-                q = lq + bit
-                break
-            if state < 0:
-                break
-            continue
         if dep == level4:
-            octants, lbyte0 = _brick(tw, brick_lbyte, brick_t0, stack[dep])
+            if kbits == 2:  # the leaf group is the brick's word, in the tree's own bit order
+                lq = stack[dep] - len_t
+                word = lw[np.uint64(lq >> 6)]
+                bit = cell_bit(ix, iy, iz, 1)
+                if (word >> bit) & 1:  # the cell itself: most rays that reach a leaf group hit there
+                    hit = True
+                    q = lq + bit
+                    break
+                octants, lbyte0, fetched = occupied_quarters(word), 0, 0xFF  # L is not read
+            else:  # the children's bytes lie in L, read as the ray enters each
+                word = np.int64(0)
+                octants, lbyte0 = _brick(tw, brick_lbyte, brick_t0, stack[dep])
+                fetched = 0
             state, t, ix, iy, iz, tbx, tby, tbz, face, px, py, pz, bit, jumps = walk_brick(
-                np.int64(0), octants, lbytes, lbyte0, 0, ox, oy, oz, dx, dy, dz, vx, vy, vz,
-                ix, iy, iz, tbx, tby, tbz, t, face, tmax, n, jumps)
+                word, octants, lbytes, lbyte0, fetched, ox, oy, oz, dx, dy, dz, vx, vy, vz,
+                ix, iy, iz, tbx, tby, tbz, t, face, tmax, n, jumps, kbits - 1)
             if state == 1:
                 hit = True
-                # the hit child's group: after those of the node's children before it
-                q = 8 * (lbyte0 + popcount64(octants & ((np.int64(1) << (bit >> 3)) - 1))) + (bit & 7)
+                if kbits == 2:
+                    q = stack[dep] - len_t + bit
+                else:  # the hit child's group: after those of the node's children before it
+                    q = 8 * (lbyte0 + popcount64(octants & ((np.int64(1) << (bit >> 3)) - 1))) + (bit & 7)
                 break
             if state < 0:
                 break
