@@ -8,8 +8,9 @@ array indexed by the rank of the voxel's bit in L (the attributes-in-the-last-le
 layout the thesis left as future work).
 
 Space (k = 2): 8 bits per internal node in T|L, plus the rank directory over T (25.1 %
-of T, see engine.bitvector) and 4 bytes a node of side 4 (``brick_lbyte``, below);
-memory_bytes counts T, its directory, L and those. The directory
+of T, see engine.bitvector), 4 bytes a node of side 4 (``brick_lbyte``, below) and, for
+either k, the top table (at most half as much again, below); memory_bytes counts T, its
+directory, L and those. The directory
 over L only serves attribute lookups and is counted in attribute_bytes with the normals
 (4 bytes a voxel, ``engine.normals``).
 For k = 4 the grid is padded to the next power of 4 (one level fewer per two, 64 bits a
@@ -23,9 +24,33 @@ bytes a node of side 4, counted in memory_bytes: 52-71 % more than T, L and T's 
 (bunny, menger, city at 64^3-1024^3), k3tree/octree memory 0.031 -> 0.047-0.053. It
 replaces a rank of T (three loads and a POPCNT) on the walk's path into each brick.
 Sampling it per 32 nodes instead (an int32 each, plus a byte a node: +20 %) bought
-nothing over the rank.
+nothing over the rank. Keeping as well each node of side 4's whole word, as the octree
+does (its children's L bytes by octant, 8 more bytes a node, none read lazily), made
+walks 0.98-1.08x (bunny, menger at 64^3, 128^3, 512^3, 640x480, 3 thesis poses; mean
+k3tree/octree 0.959 -> 0.988) for k3tree/octree memory 0.053 -> 0.079-0.097: not taken,
+as it nearly doubles the tree's memory for a few per cent, and 128^3 stayed at
+0.92-0.95 of the octree. Without the attribute's rank on L at a hit (the voxel's index
+in L returned instead, a bound, not a method) walks were 0.97-1.06x (two runs), mean 1.00x.
 For k = 4 the leaf groups are the nodes of side 4, one word of L each, and are walked as
 bricks in their own bit order (``engine.structures.bricks``, layout 1).
+
+Top table (both k). For one depth D, whose nodes are blocks of side S >= 8 cells (16
+for k = 4), an int32 for every block of side S of the grid: the T position of that block's node
+(what a walk's stack holds at depth D), or, where the block has no node, -bit_length(s) of
+the empty block of side s that the descent from the root meets there (``_top_entries``). A
+walk that climbs above D reads the entry of its new cell's block instead of descending to D
+with a rank a level; below D, and in its jumps, it is the walk without the table. The
+k^2-tree's hybrid forms spend memory on their first levels for the same reason (a larger k
+there); this is one level of k = N / S, as pointers. D is the deepest depth whose table
+takes at most ``TOP_TABLE_SHARE`` (half) of the tree's own bytes (``_top_layout``); counted
+in memory_bytes: k3tree/octree memory (k = 2) 0.047-0.053 -> 0.050-0.079, k = 4 0.033-0.064
+(bunny, teapot, menger, both cities at 64^3-1024^3). Measured side by side (walks, no
+coarse pass, 3 thesis poses, against the tree without it): k = 2 at 640x480 0.99-1.20x as
+fast (bunny, menger, city at 64^3, 128^3, 512^3; mean k3tree/octree 0.942 -> 1.001), at
+256x144 0.99-1.07x (bunny, menger, city, teapot; 9 rounds where frames are short); k = 4
+mean k3tree/octree 1.007 -> 1.019 (bunny, menger); coarse frames at 1024^3 0.98-1.00x, as
+their rays start next to the surface, mostly below D. Half the tree's bytes against 0.85 of
+them: the same speed within this machine's noise.
 Each k has its own kernel (``trace_k2``, ``trace_k4``), so that the compiler folds every
 test of k; the k = 4 quarter test (``_empty_side``) alone reads k from the tree at run
 time, as folding it made k = 4 walks 4-8 % slower.
@@ -84,6 +109,48 @@ def _brick(tw, brick_lbyte, brick_t0, g):
     return (tw[np.uint64(g >> 6)] >> (g & 63)) & 0xFF, np.int64(brick_lbyte[np.uint64((g - brick_t0) >> 3)])
 
 
+#: the top table takes at most this share of the tree's own bytes (see ``_top_layout``)
+TOP_TABLE_SHARE = 0.5
+
+
+def _top_layout(n, kbits, depth, tree_bytes, t_bits):
+    """(level, shift) of the top table (the module docstring): the deepest depth >= 1 whose
+    nodes are at least 8 cells wide (16 for k = 4; side 2^shift) and whose table, 4 bytes a
+    node of that side in the grid, costs at most ``TOP_TABLE_SHARE`` of the tree's own bytes;
+    (0, 0) for none (a grid too small, or T too long for int32 positions)."""
+    least = 3 if kbits == 1 else 4
+    if t_bits >= 2 ** 31:
+        return 0, 0
+    for level in range(depth - least // kbits, 0, -1):
+        shift = kbits * (depth - level)
+        if (n >> shift) >= 2 and 4 * (n >> shift) ** 3 <= TOP_TABLE_SHARE * tree_bytes:
+            return level, shift
+    return 0, 0
+
+
+@kernel
+def _top_entries(tw, ts, tb, kbits, depth, top_level, top_shift, top_side, out):
+    """out[(x * side + y) * side + z] for the grid's block (x, y, z) of side 2^top_shift: the
+    T position of the group of the node at depth ``top_level`` that is the block, as the
+    descent from the root finds it (the walk's ``stack[top_level]``), or, when that descent
+    meets an empty child first, -bit_length(side of the empty block the walk then leaves,
+    ``_empty_side``). O(blocks x top_level)."""
+    group = np.int64(1) << (3 * kbits)
+    mask = (1 << kbits) - 1
+    for bx in range(top_side):
+        for by in range(top_side):
+            for bz in range(top_side):
+                x = bx << top_shift; y = by << top_shift; z = bz << top_shift
+                entry = np.int64(0)
+                for dep in range(top_level):
+                    p = entry + _digit(x, y, z, kbits * (depth - dep - 1), kbits, mask)
+                    if not get_bit(tw, p):
+                        entry = -bit_length64(_empty_side(tw, p, kbits * (depth - dep - 1), kbits))
+                        break
+                    entry = rank1(tw, ts, tb, p + 1) * group
+                out[(bx * top_side + by) * top_side + bz] = entry
+
+
 @kernel
 def _brick_lbytes(tw, ts, tb, len_t, t0, out):
     """out[i] = the L byte of the first child group of the i-th node of side 4 (k = 2), whose
@@ -97,11 +164,13 @@ def _brick_lbytes(tw, ts, tb, len_t, t0, out):
 def trace_k3(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmin, tmax, stack, kbits):
     """(t, x, y, z, attribute, jumps, face) of the first hit;
     ``data`` = (T words, T super, T block, L words, L super, L block, len(T), kbits, depth,
-    L as bytes, each node of side 4's first L byte, the T bit of their first group, the
+    L as bytes, each node of side 4's first L byte, the T bit of their first group, the top
+    table, its depth (0: none), log2 of its blocks' side and their number a side, the
     frame's skip map). ``kbits`` (log2 k) is a constant of each caller (``trace_k2``,
     ``trace_k4``), the same as the tree's ``tree_kbits``, which only the quarter test reads
     (see the module docstring)."""
     (tw, ts, tb, lw, ls, lb, len_t, tree_kbits, depth, lbytes, brick_lbyte, brick_t0,
+     top_table, top_level, top_shift, top_side,
      skip_top, skip_rank, skip_sub, skip_shift, skip_side) = data
     (ok, t, ix, iy, iz, face, dx, dy, dz, vx, vy, vz, tscale,
      tbx, tby, tbz) = start_ray(ox, oy, oz, dx, dy, dz, n, exclusive, tmin)
@@ -134,7 +203,15 @@ def trace_k3(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmin, tmax, stack, kbit
         dep = min(dep, depth - ((hb + kbits - 1) >> (kbits - 1)))  # kbits is 1 or 2: no division
         low = min(low, dep) if not first else low
         px = ix; py = iy; pz = iz
-        while dep != level4:
+        if dep < top_level:  # above the top table's depth: the cell's block's entry, not a descent
+            e = np.int64(top_table[np.uint64(((ix >> top_shift) * top_side + (iy >> top_shift)) * top_side
+                                             + (iz >> top_shift))])
+            if e >= 0:
+                dep = top_level
+                stack[dep] = e
+            else:  # the empty block the descent would have found (dep stays above the table)
+                side = np.int64(1) << (-e - 1)
+        while dep >= top_level and dep != level4:
             sh = kbits * (depth - dep - 1)
             p = stack[dep] + _digit(ix, iy, iz, sh, kbits, mask)
             if dep == depth - 1:  # the voxels (k = 2 in a grid of side 2: no node of side 4)
@@ -278,6 +355,13 @@ class K3Tree(Structure):
         self.brick_lbyte = np.empty(bricks, np.int32)  # L bytes number the side-2 nodes: < 2^31
         _brick_lbytes(self.T.words_i64, self.T.super, self.T.block, self.T.length, self.brick_t0,
                       self.brick_lbyte)
+        # the top table (module docstring): none is an empty array and depth 0, never read
+        self.top_level, self.top_shift = _top_layout(grid.resolution, self.kbits, self.depth,
+                                                     self._tree_bytes(), self.T.length)
+        self.top_side = grid.resolution >> self.top_shift if self.top_level else 0
+        self.top_table = np.zeros(self.top_side ** 3, np.int32)
+        _top_entries(self.T.words_i64, self.T.super, self.T.block, self.kbits, self.depth, self.top_level,
+                     self.top_shift, self.top_side, self.top_table)
 
     @classmethod
     def estimate_bytes(cls, grid, k=2, **options):
@@ -287,14 +371,22 @@ class K3Tree(Structure):
         t_bits, t_dir = bitvector_sizes(sum(counts[:-2]) * group)
         l_bits, l_dir = bitvector_sizes(counts[-2] * group)
         bricks = counts[-1 - BRICK_SHIFT] if kbits == 1 and len(counts) > BRICK_SHIFT else 0
-        return t_bits + t_dir + l_bits + l_dir + bricks * 4 + len(grid) * 4  # what nbytes will count
+        tree = t_bits + t_dir + l_bits + bricks * 4
+        level, shift = _top_layout(grid.resolution, kbits, tree_depth(grid.resolution, kbits), tree,
+                                   sum(counts[:-2]) * group)
+        table = 4 * (grid.resolution >> shift) ** 3 if level else 0
+        return tree + table + l_dir + len(grid) * 4  # what nbytes will count
 
     @property
     def normal_codes(self):
         return self._codes
 
-    def _memory_bytes(self):
+    def _tree_bytes(self):
+        """T, its directory, L and ``brick_lbyte``: what the top table is sized against."""
         return self.T.bits_bytes + self.T.directory_bytes + self.L.bits_bytes + self.brick_lbyte.nbytes
+
+    def _memory_bytes(self):
+        return self._tree_bytes() + self.top_table.nbytes
 
     def _attribute_bytes(self):
         return self._codes.nbytes + self.L.directory_bytes
@@ -307,12 +399,13 @@ class K3Tree(Structure):
 
     def _extra_stats(self):
         return {"k": self.k, "t_bits": self.T.length, "l_bits": self.L.length,
-                "rank_directory_bytes": self.T.directory_bytes}
+                "rank_directory_bytes": self.T.directory_bytes, "top_table_depth": self.top_level,
+                "top_table_bytes": int(self.top_table.nbytes)}
 
     def _args(self):
         return (self.T.words_i64, self.T.super, self.T.block, self.L.words_i64, self.L.super,
                 self.L.block, self.T.length, self.kbits, self.depth, self.L.words.view(np.uint8),
-                self.brick_lbyte, self.brick_t0)
+                self.brick_lbyte, self.brick_t0, self.top_table, self.top_level, self.top_shift, self.top_side)
 
     def _contains(self, coords):
         out = np.zeros(len(coords), dtype=bool)

@@ -224,7 +224,12 @@ def test_memory_is_what_each_layout_documents():
         # T and L, one bit a child, plus the rank directory over T (25.1 %), a padding word
         # each, and for k = 2 an int32 a node of side 4 (its first child's L byte)
         bricks = 4 * levels[-3] if k == 2 else 0
-        assert (t_bits + l_bits) / 8 + 16 + bricks <= st["memory_bytes"] <= 1.251 * t_bits / 8 + l_bits / 8 + 64 + bricks
+        # and the top table, 4 bytes a block of its side (its rule: tests/engine/test_top_table.py)
+        table = st["top_table_bytes"]
+        side = 2 ** ((1 if k == 2 else 2) * (len(levels) - 1 - st["top_table_depth"]))
+        assert table == 4 * (n // side) ** 3 > 0  # the teapot at 64^3 has one for either k
+        assert ((t_bits + l_bits) / 8 + 16 + bricks + table <= st["memory_bytes"]
+                <= 1.251 * t_bits / 8 + l_bits / 8 + 64 + bricks + table)
         assert 4 * m <= st["attribute_bytes"] <= 4.5 * m  # 32-bit normals, the L directory
 
 
