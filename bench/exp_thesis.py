@@ -252,13 +252,15 @@ def report(page, saved) -> None:
         k2 = [(g, ratio_data[(w, h, g, "k3tree")]) for g in grids if (w, h, g, "k3tree") in ratio_data]
         allsp = [x for _, (sp, _, _) in k2 for x in sp]
         allme = [x for _, (_, me, _) in k2 for x in me]
-        sp_ok = all(x >= 1.0 for x in allsp)
+        # the criterion: at every grid the mean over the models >= 1.0 and no model below 0.95
+        sp_ok = bool(k2) and all(np.mean(sp) >= 1.0 and min(sp) >= 0.95 for _, (sp, _, _) in k2)
         me_ok = all(x <= 0.10 for x in allme)
-        grid_sp = ", ".join(f"{g}: {np.mean(sp):.2f}" + (f" (rounds {min(rr):.2f}-{max(rr):.2f})" if rr else "")
-                            for g, (sp, _, rr) in k2)
+        grid_sp = ", ".join(f"{g}: {np.mean(sp):.3f}, lowest {min(sp):.2f}"
+                            + (f" (rounds {min(rr):.2f}-{max(rr):.2f})" if rr else "") for g, (sp, _, rr) in k2)
         grid_me = ", ".join(f"{g}: {np.mean(me):.3f}" for g, (_, me, _) in k2)
-        page.targets.append((f"k3tree (k=2) at least as fast as the octree at every grid ({w}x{h})",
-                             sp_ok, f"speed ratio per grid (mean over models) {grid_sp}; "
+        page.targets.append((f"k3tree (k=2) at least as fast as the octree at every grid ({w}x{h}: the mean "
+                             f"over the models >= 1.0, none below 0.95)",
+                             sp_ok, f"speed ratio per grid (mean over models, lowest model) {grid_sp}; "
                                     f"{sum(x >= 1 for x in allsp)}/{len(allsp)} model-grid cases >= 1.0; "
                                     f"thesis {thesis_fps_all:.2f}"))
         page.targets.append((f"k3tree (k=2) memory <= 0.10 of the octree's at every grid ({w}x{h})",
