@@ -44,13 +44,13 @@ k^2-tree's hybrid forms spend memory on their first levels for the same reason (
 there); this is one level of k = N / S, as pointers. D is the deepest depth whose table
 takes at most ``TOP_TABLE_SHARE`` (half) of the tree's own bytes (``_top_layout``); counted
 in memory_bytes: k3tree/octree memory (k = 2) 0.047-0.053 -> 0.050-0.079, k = 4 0.033-0.064
-(bunny, teapot, menger, both cities at 64^3-1024^3). Measured side by side (walks, no
-coarse pass, 3 thesis poses, against the tree without it): k = 2 at 640x480 0.99-1.20x as
-fast (bunny, menger, city at 64^3, 128^3, 512^3; mean k3tree/octree 0.942 -> 1.001), at
-256x144 0.99-1.07x (bunny, menger, city, teapot; 9 rounds where frames are short); k = 4
-mean k3tree/octree 1.007 -> 1.019 (bunny, menger); coarse frames at 1024^3 0.98-1.00x, as
-their rays start next to the surface, mostly below D. Half the tree's bytes against 0.85 of
-them: the same speed within this machine's noise.
+(bunny, teapot, menger, both cities at 64^3-1024^3). Measured side by side against the tree
+without it (3 thesis poses): walks (no coarse pass) k = 2 at 640x480 0.99-1.20x as fast
+(bunny, menger, city at 64^3, 128^3, 512^3; mean k3tree/octree 0.942 -> 1.001), at 256x144
+0.99-1.09x (bunny, menger, city, teapot; 5-9 rounds, as frames are short); k = 4 mean
+k3tree/octree 1.007 -> 1.019 (bunny, menger); coarse frames (512^3, 1024^3, either k)
+0.95-1.14x over four runs, noise: their rays start next to the surface, mostly below D.
+Half the tree's bytes against 0.85 of them: the same speed within this machine's noise.
 Each k has its own kernel (``trace_k2``, ``trace_k4``), so that the compiler folds every
 test of k; the k = 4 quarter test (``_empty_side``) alone reads k from the tree at run
 time, as folding it made k = 4 walks 4-8 % slower.
