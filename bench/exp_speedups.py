@@ -7,9 +7,9 @@ thesis's jump counts), and a whole shaded frame (``engine.render``, default head
 smooth normals: the fused Lambert kernel); the dense array's walk (8^3-cell bricks, no
 empty-space skipping); Open3D's RaycastingScene on the original triangles. All on the same
 rays, interleaved; Mrays/s count every ray of the frame. The techniques without a switch
-(the array's bricks, the trees' leaf bricks, the k = 4 quarter-node skip, the direct unit
-step, the traces inlined into the cast kernels, 32-bit normals) are measured against the
-previous engine in the closing notes of issue 9, not here.
+(the array's bricks, the trees' leaf bricks, the k = 4 quarter-node skip, the k^3-tree's top
+table, the direct unit step, the traces inlined into the cast kernels, 32-bit normals) are
+measured against the previous engine in the closing notes of issue 9, not here.
 """
 from __future__ import annotations
 
