@@ -335,6 +335,15 @@ def skip_empty_blocks(words, rank, sub, top_shift, side, ox, oy, oz, dx, dy, dz,
 
 
 @inline
+def _corner(x0, y0, z0, a, c):
+    """Camera-space corner c (bits i j l: + i, j, l times the axes) of the block whose first
+    corner is (x0, y0, z0); ``a`` the nine axis components (a[3 * axis + coordinate])."""
+    i = (c >> 2) & 1; j = (c >> 1) & 1; l = c & 1
+    return (x0 + i * a[0] + j * a[3] + l * a[6], y0 + i * a[1] + j * a[4] + l * a[7],
+            z0 + i * a[2] + j * a[5] + l * a[8])
+
+
+@inline
 def _image(x, y, z, ax, bx, ay, by):
     """(column, row) pixel position of camera-space point (x, y, z), z > 0: column
     x / z * ax + bx, row by - y / z * ay."""
@@ -470,20 +479,18 @@ def _block_tiles(lo0, lo1, lo2, size, radius, f, r, u, axes, lens, tan_h, tan_v,
     and the tiles its image covers (``_tile_bounds``); ``axes`` are the grid's axes times the
     side in camera space, ``lens`` the image's scale and offset and the side planes' norms."""
     ax = lens[0]; bx = lens[1]; ay = lens[2]; by = lens[3]; nh = lens[4]; nv = lens[5]
-    # the axes as scalars, read once, and the usual case's corners in registers: with the
+    # the axes read once into scalars (``_corner``), the usual case's corners in registers: with the
     # corners stored in arrays, every read of ``axes`` was a reload after each store (the
     # compiler cannot tell the arrays apart). Projection 1.02-1.08x faster, the same bounds
     # bit for bit (bunny 1024^3, 640x480, the framing camera and 3 thesis poses, 1 and 2 threads)
-    a00 = axes[0, 0]; a01 = axes[0, 1]; a02 = axes[0, 2]
-    a10 = axes[1, 0]; a11 = axes[1, 1]; a12 = axes[1, 2]
-    a20 = axes[2, 0]; a21 = axes[2, 1]; a22 = axes[2, 2]
+    a = (axes[0, 0], axes[0, 1], axes[0, 2], axes[1, 0], axes[1, 1], axes[1, 2], axes[2, 0], axes[2, 1], axes[2, 2])
     x0 = lo0 * r[0] + lo1 * r[1] + lo2 * r[2]
     y0 = lo0 * u[0] + lo1 * u[1] + lo2 * u[2]
     z0 = lo0 * f[0] + lo1 * f[1] + lo2 * f[2]
     # the bounding sphere against the frustum's four side planes
-    xc = x0 + 0.5 * (a00 + a10 + a20)
-    yc = y0 + 0.5 * (a01 + a11 + a21)
-    zc = z0 + 0.5 * (a02 + a12 + a22)
+    xc = x0 + 0.5 * (a[0] + a[3] + a[6])
+    yc = y0 + 0.5 * (a[1] + a[4] + a[7])
+    zc = z0 + 0.5 * (a[2] + a[5] + a[8])
     slack = radius + 1e-6 * (abs(zc) + abs(xc) + abs(yc) + radius)
     if ((abs(xc) - zc * tan_h) > slack * nh) or ((abs(yc) - zc * tan_v) > slack * nv):
         return False, 0.0, 0.0, 0, 0, 0, 0
@@ -501,24 +508,19 @@ def _block_tiles(lo0, lo1, lo2, size, radius, f, r, u, axes, lens, tan_h, tan_v,
     zcut = 0.999 * dist / k
     crossed = False  # some corner lies before the plane
     for c in range(8):
-        i = (c >> 2) & 1; j = (c >> 1) & 1; l = c & 1
-        crossed = crossed or z0 + i * a02 + j * a12 + l * a22 < zcut
+        crossed = crossed or _corner(x0, y0, z0, a, c)[2] < zcut
     if not crossed:
         # the usual case: the box of the 8 corners' images, in registers (the same values
         # as the general case below, which would find no edge crossing)
         cmin = np.inf; cmax = -np.inf; rmin = np.inf; rmax = -np.inf
         for c in range(8):
-            i = (c >> 2) & 1; j = (c >> 1) & 1; l = c & 1
-            col, row = _image(x0 + i * a00 + j * a10 + l * a20, y0 + i * a01 + j * a11 + l * a21,
-                              z0 + i * a02 + j * a12 + l * a22, ax, bx, ay, by)
+            x, y, z = _corner(x0, y0, z0, a, c)
+            col, row = _image(x, y, z, ax, bx, ay, by)
             cmin = min(cmin, col); cmax = max(cmax, col)
             rmin = min(rmin, row); rmax = max(rmax, row)
     else:
         for c in range(8):
-            i = (c >> 2) & 1; j = (c >> 1) & 1; l = c & 1
-            cx[c] = x0 + i * a00 + j * a10 + l * a20
-            cy[c] = y0 + i * a01 + j * a11 + l * a21
-            cz[c] = z0 + i * a02 + j * a12 + l * a22
+            cx[c], cy[c], cz[c] = _corner(x0, y0, z0, a, c)
         box[0] = np.inf; box[1] = -np.inf; box[2] = np.inf; box[3] = -np.inf
         for c in range(8):
             front = cz[c] >= zcut
