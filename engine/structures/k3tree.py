@@ -143,9 +143,10 @@ def _top_entries(tw, ts, tb, kbits, depth, top_level, top_shift, top_side, out):
                 x = bx << top_shift; y = by << top_shift; z = bz << top_shift
                 entry = np.int64(0)
                 for dep in range(top_level):
-                    p = entry + _digit(x, y, z, kbits * (depth - dep - 1), kbits, mask)
+                    sh = kbits * (depth - dep - 1)
+                    p = entry + _digit(x, y, z, sh, kbits, mask)
                     if not get_bit(tw, p):
-                        entry = -bit_length64(_empty_side(tw, p, kbits * (depth - dep - 1), kbits))
+                        entry = -bit_length64(_empty_side(tw, p, sh, kbits))
                         break
                     entry = rank1(tw, ts, tb, p + 1) * group
                 out[(bx * top_side + by) * top_side + bz] = entry
