@@ -352,11 +352,11 @@ def _image(x, y, z, ax, bx, ay, by):
 
 
 @inline
-def _cover(x, y, z, ax, bx, ay, by, box):
-    """Grow box = [cmin, cmax, rmin, rmax] by the pixel position of camera-space point (x, y, z), z > 0."""
+def _grow(cmin, cmax, rmin, rmax, x, y, z, ax, bx, ay, by):
+    """The image box (cmin, cmax, rmin, rmax) grown by the pixel position of camera-space
+    point (x, y, z), z > 0 (``_image``)."""
     col, row = _image(x, y, z, ax, bx, ay, by)
-    box[0] = min(box[0], col); box[1] = max(box[1], col)
-    box[2] = min(box[2], row); box[3] = max(box[3], row)
+    return min(cmin, col), max(cmax, col), min(rmin, row), max(rmax, row)
 
 
 @parallel_kernel
@@ -419,8 +419,6 @@ REFINE2_TILES = 8
 @inline
 def _project_blocks(blocks, b0, b1, step, size, eye, f, r, u, axes, halves, quarters, tan_h, tan_v, k, w, h,
                     tiles_x, tiles_y, near, far, refine, refine2):
-    box = np.empty(4)
-    cx = np.empty(8); cy = np.empty(8); cz = np.empty(8)
     # the image's scale and offset (``_image``), the frustum's side-plane norms, the blocks' radii
     lens = np.array([0.5 * w / tan_h, 0.5 * w - 0.5, 0.5 * h / tan_v, 0.5 * h - 0.5,
                      math.sqrt(1.0 + tan_h * tan_h), math.sqrt(1.0 + tan_v * tan_v)])
@@ -428,7 +426,7 @@ def _project_blocks(blocks, b0, b1, step, size, eye, f, r, u, axes, halves, quar
     for b in range(b0, b1, step):
         lo0 = blocks[b, 0] * size - eye[0]; lo1 = blocks[b, 1] * size - eye[1]; lo2 = blocks[b, 2] * size - eye[2]
         ok, dist, reach, c0, c1, r0, r1 = _block_tiles(lo0, lo1, lo2, size, radius, f, r, u, axes, lens, tan_h,
-                                                       tan_v, k, w, h, tiles_x, tiles_y, box, cx, cy, cz)
+                                                       tan_v, k, w, h, tiles_x, tiles_y)
         if not ok:
             continue
         children = np.int64(blocks[b, 3])
@@ -443,8 +441,7 @@ def _project_blocks(blocks, b0, b1, step, size, eye, f, r, u, axes, halves, quar
                 continue
             l0 = lo0 + ((j >> 2) & 1) * half; l1 = lo1 + ((j >> 1) & 1) * half; l2 = lo2 + (j & 1) * half
             ok, dist, reach, c0, c1, r0, r1 = _block_tiles(
-                l0, l1, l2, half, 0.5 * radius, f, r, u, halves, lens, tan_h, tan_v, k, w, h, tiles_x, tiles_y,
-                box, cx, cy, cz)
+                l0, l1, l2, half, 0.5 * radius, f, r, u, halves, lens, tan_h, tan_v, k, w, h, tiles_x, tiles_y)
             if not ok:
                 continue
             gc = np.int64(blocks[b, 4 + j])
@@ -457,7 +454,7 @@ def _project_blocks(blocks, b0, b1, step, size, eye, f, r, u, axes, halves, quar
                     continue
                 ok, dist, reach, c0, c1, r0, r1 = _block_tiles(
                     l0 + ((i >> 2) & 1) * quarter, l1 + ((i >> 1) & 1) * quarter, l2 + (i & 1) * quarter, quarter,
-                    0.25 * radius, f, r, u, quarters, lens, tan_h, tan_v, k, w, h, tiles_x, tiles_y, box, cx, cy, cz)
+                    0.25 * radius, f, r, u, quarters, lens, tan_h, tan_v, k, w, h, tiles_x, tiles_y)
                 if ok:
                     _cover_tiles(c0, c1, r0, r1, tiles_x, dist, reach, near, far)
 
@@ -472,17 +469,19 @@ def _cover_tiles(c0, c1, r0, r1, tiles_x, dist, reach, near, far):
 
 
 @inline
-def _block_tiles(lo0, lo1, lo2, size, radius, f, r, u, axes, lens, tan_h, tan_v, k, w, h, tiles_x, tiles_y,
-                 box, cx, cy, cz):
+def _block_tiles(lo0, lo1, lo2, size, radius, f, r, u, axes, lens, tan_h, tan_v, k, w, h, tiles_x, tiles_y):
     """(seen, dist, reach, c0, c1, r0, r1) of the block of this side (and this bounding radius)
     whose first corner lies at (lo0, lo1, lo2) from the eye: its nearest and farthest distance
     and the tiles its image covers (``_tile_bounds``); ``axes`` are the grid's axes times the
     side in camera space, ``lens`` the image's scale and offset and the side planes' norms."""
     ax = lens[0]; bx = lens[1]; ay = lens[2]; by = lens[3]; nh = lens[4]; nv = lens[5]
-    # the axes read once into scalars (``_corner``), the usual case's corners in registers: with the
-    # corners stored in arrays, every read of ``axes`` was a reload after each store (the
-    # compiler cannot tell the arrays apart). Projection 1.02-1.08x faster, the same bounds
-    # bit for bit (bunny 1024^3, 640x480, the framing camera and 3 thesis poses, 1 and 2 threads)
+    # the axes read once into scalars (``_corner``) and every corner and box in registers: with
+    # the corners and the box stored in arrays, every read of ``axes`` was a reload after each
+    # store (the compiler cannot tell the arrays apart), and the mere presence of the general
+    # case's stores slowed the usual case down too. Measured side by side (bunny 1024^3,
+    # 640x480, the framing camera and 3 thesis poses, the same bounds bit for bit): the usual
+    # case's corners in registers, projection 1.02-1.08x faster; then the general case's too,
+    # 1.4-2.3x faster again (2 threads: 1.7-2.0 -> 0.9-1.4 ms a frame, 1 thread 3.4-3.9 -> 1.6-2.6)
     a = (axes[0, 0], axes[0, 1], axes[0, 2], axes[1, 0], axes[1, 1], axes[1, 2], axes[2, 0], axes[2, 1], axes[2, 2])
     x0 = lo0 * r[0] + lo1 * r[1] + lo2 * r[2]
     y0 = lo0 * u[0] + lo1 * u[1] + lo2 * u[2]
@@ -515,25 +514,24 @@ def _block_tiles(lo0, lo1, lo2, size, radius, f, r, u, axes, lens, tan_h, tan_v,
         cmin = np.inf; cmax = -np.inf; rmin = np.inf; rmax = -np.inf
         for c in range(8):
             x, y, z = _corner(x0, y0, z0, a, c)
-            col, row = _image(x, y, z, ax, bx, ay, by)
-            cmin = min(cmin, col); cmax = max(cmax, col)
-            rmin = min(rmin, row); rmax = max(rmax, row)
-    else:
+            cmin, cmax, rmin, rmax = _grow(cmin, cmax, rmin, rmax, x, y, z, ax, bx, ay, by)
+    else:  # the corners beyond the plane and the edges' crossings of it
+        cmin = np.inf; cmax = -np.inf; rmin = np.inf; rmax = -np.inf
         for c in range(8):
-            cx[c], cy[c], cz[c] = _corner(x0, y0, z0, a, c)
-        box[0] = np.inf; box[1] = -np.inf; box[2] = np.inf; box[3] = -np.inf
-        for c in range(8):
-            front = cz[c] >= zcut
+            x, y, z = _corner(x0, y0, z0, a, c)
+            front = z >= zcut
             if front:
-                _cover(cx[c], cy[c], cz[c], ax, bx, ay, by, box)
+                cmin, cmax, rmin, rmax = _grow(cmin, cmax, rmin, rmax, x, y, z, ax, bx, ay, by)
             for bit in (1, 2, 4):  # the edges from this corner to a corner with a larger index
                 c2 = c | bit
-                if c2 == c or front == (cz[c2] >= zcut):
+                if c2 == c:
                     continue
-                s_ = (zcut - cz[c]) / (cz[c2] - cz[c])
-                _cover(cx[c] + s_ * (cx[c2] - cx[c]), cy[c] + s_ * (cy[c2] - cy[c]), zcut,
-                       ax, bx, ay, by, box)
-        cmin = box[0]; cmax = box[1]; rmin = box[2]; rmax = box[3]
+                x2, y2, z2 = _corner(x0, y0, z0, a, c2)
+                if front == (z2 >= zcut):
+                    continue
+                s_ = (zcut - z) / (z2 - z)
+                cmin, cmax, rmin, rmax = _grow(cmin, cmax, rmin, rmax, x + s_ * (x2 - x), y + s_ * (y2 - y), zcut,
+                                               ax, bx, ay, by)
         if cmin > cmax:
             return False, 0.0, 0.0, 0, 0, 0, 0  # nothing of the block beyond the plane: unseen
     c0 = int(math.floor(max(cmin, -2.0))) - 1; c1 = int(math.ceil(min(cmax, w + 2.0))) + 1
