@@ -82,15 +82,38 @@ def host_probe(repeats: int = 5, steps: int = 4_000_000) -> float:
     return 1e3 * median(times)
 
 
-def machine_info() -> dict:
-    cpu = platform.processor() or "unknown"
+def cpu_name() -> str:
+    """The CPU's model name, with its family, model and last-level cache where Linux tells
+    them: hosts of one name ("AMD EPYC") differ by generation, and the study's ratios to
+    Open3D moved with them (issue 9's 1024^3 path: 0.95 on one such host, 1.08 on another)."""
+    name = platform.processor() or "unknown"
+    fields = {}
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
+            key, _, value = line.partition(":")
+            key = key.strip()
+            if key in ("model name", "cpu family", "model") and key not in fields:
+                fields[key] = value.strip()
+            if not line.strip() and fields:  # the first processor's block is enough
                 break
     except OSError:
         pass
+    name = fields.get("model name", name)
+    extra = []
+    if "cpu family" in fields and "model" in fields:
+        extra.append(f"family {fields['cpu family']} model {fields['model']}")
+    caches = sorted(Path("/sys/devices/system/cpu/cpu0/cache").glob("index*"))
+    if caches:
+        try:
+            last = max(caches, key=lambda c: int((c / "level").read_text()))
+            extra.append(f"L{(last / 'level').read_text().strip()} {(last / 'size').read_text().strip()}")
+        except (OSError, ValueError):
+            pass
+    return f"{name} ({', '.join(extra)})" if extra else name
+
+
+def machine_info() -> dict:
+    cpu = cpu_name()
     import numba
     info = {
         "nproc": os.cpu_count(),

@@ -41,13 +41,19 @@ from .bitvector import ones_before
 from .dda import PENDING_FACE, boundary_time, cell_exit_time, inside, start_index
 from .morton import octant
 
-TILE = 4           # tile side in pixels (a 2x2 group of tiles is one chunk of 64 rays)
+#: tile side in pixels (a 2x2 group of tiles is one chunk of 64 rays). Once the projection
+#: had its corners in registers (``_block_tiles``), tiles of 2 and 8 pixels were measured
+#: against 4 (bunny 1024^3, 640x480, the framing camera and 3 thesis poses, 2 threads, one
+#: process): casts 0.91-0.95x and 0.95-1.00x as fast
+TILE = 4
 MAX_BLOCKS = 128   # the coarse grid has at most 128^3 blocks (their coordinates fit a uint8)
 #: coarse grids tried, finest first: a frame takes the finest whose blocks number at most a
 #: quarter of its pixels, and skips the pass when even the coarsest has more (projecting a
 #: block costs about what walking 4 rays saves: at 256x144 the 55,000 blocks of the bunny's
 #: 128^3 grid made frames 1.9x slower than no pass, at 640x480 they make them 1.6x faster)
 BLOCK_GRIDS = (128, 64, 32)
+#: (with the cheaper projection, 2 and 1 pixels a block at 256x144, bunny 512^3, gave casts
+#: 0.94-1.06x as fast as 4, by camera: no gain over all)
 PIXELS_PER_BLOCK = 4
 MARGIN = 1e-6      # grid units taken off every bound, plus 1e-9 of the coordinates' size:
                    # crossing times are rounded to ~1e-16 of that size
@@ -411,7 +417,9 @@ def _tile_bounds(blocks, size, eye, f, r, u, tan_h, tan_v, w, h, tiles_x, tiles_
 #: 256^3 (one level there: the children are cells), the most on the pose whose tiles start
 #: in front of thin sheets of surface; projection 0.04-0.6 ms more. 4 tiles a child, or the
 #: convex hull of the corners' images in place of their box, made starts later still but
-#: cost 2-7 ms more projection a frame for 0.5-4 ms less tracing.
+#: cost 2-7 ms more projection a frame for 0.5-4 ms less tracing. With the cheaper projection
+#: (general case in registers), (4, 4), (4, 8), (8, 4) and (16, 16) against (8, 8) at 1024^3:
+#: framing 1.01-1.08x (the most with the least refining), the 3 poses 0.97-1.01x; kept.
 REFINE_TILES = 8
 REFINE2_TILES = 8
 
