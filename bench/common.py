@@ -85,7 +85,8 @@ def host_probe(repeats: int = 5, steps: int = 4_000_000) -> float:
 def cpu_name() -> str:
     """The CPU's model name, with its family, model and last-level cache where Linux tells
     them: hosts of one name ("AMD EPYC") differ by generation, and the study's ratios to
-    Open3D moved with them (issue 9's 1024^3 path: 0.95 on one such host, 1.08 on another)."""
+    Open3D moved with them (issue 9's 1024^3 path at ffa95dd: 0.95x on one such host,
+    1.06x on another)."""
     name = platform.processor() or "unknown"
     fields = {}
     try:
