@@ -171,7 +171,8 @@ def report(page, saved) -> None:
         shaded_rounds = [_round_ratios(rows, dict(what="shaded"), dict(what="coarse"), grid=n, width=big[0],
                                        structure=t) for t in trees]
         page.targets.append((f"a whole shaded frame at >= 0.85 of the traversal's rate (bunny {n}^3)",
-                             min(shaded) >= 0.85, ", ".join(f"{label(t)} {f(s)}{_spread(sr)}"
+                             # three decimals: a ratio that prints as 0.85 may be just under the target
+                             min(shaded) >= 0.85, ", ".join(f"{label(t)} {f(s, 3)}{_spread(sr)}"
                                                             for t, s, sr in zip(trees, shaded, shaded_rounds))))
         arr = _mean(rows, grid=n, width=big[0], structure="array", what="walk")
         need = {512: 2.0, 1024: 1.0}.get(n)
