@@ -516,15 +516,14 @@ def _block_tiles(lo0, lo1, lo2, size, radius, f, r, u, axes, lens, tan_h, tan_v,
     crossed = False  # some corner lies before the plane
     for c in range(8):
         crossed = crossed or _corner(x0, y0, z0, a, c)[2] < zcut
+    cmin = np.inf; cmax = -np.inf; rmin = np.inf; rmax = -np.inf  # the image box, grown below
     if not crossed:
-        # the usual case: the box of the 8 corners' images, in registers (the same values
-        # as the general case below, which would find no edge crossing)
-        cmin = np.inf; cmax = -np.inf; rmin = np.inf; rmax = -np.inf
+        # the usual case: the box of the 8 corners' images (the same values as the general
+        # case below, which would find no edge crossing)
         for c in range(8):
             x, y, z = _corner(x0, y0, z0, a, c)
             cmin, cmax, rmin, rmax = _grow(cmin, cmax, rmin, rmax, x, y, z, ax, bx, ay, by)
     else:  # the corners beyond the plane and the edges' crossings of it
-        cmin = np.inf; cmax = -np.inf; rmin = np.inf; rmax = -np.inf
         for c in range(8):
             x, y, z = _corner(x0, y0, z0, a, c)
             front = z >= zcut
