@@ -115,16 +115,16 @@ def test_the_http_target_reads_the_default_cameras_median_frame():
 
 
 def test_the_machine_line_names_the_cpus_generation_where_linux_tells_it():
+    import platform
     from pathlib import Path
 
-    import pytest
-
     info = Path("/proc/cpuinfo")
-    if not info.exists():
-        pytest.skip("no /proc/cpuinfo on this system")
+    name = common.cpu_name()
+    if not info.exists():  # not Linux: the platform's own name, with nothing Linux would tell
+        assert name.startswith(platform.processor() or "unknown")
+        return
     fields = dict(line.split(":", 1) for line in info.read_text().splitlines() if ":" in line)
     fields = {k.strip(): v.strip() for k, v in fields.items()}
-    name = common.cpu_name()
     assert name.startswith(fields.get("model name", ""))
     if "cpu family" in fields and "model" in fields:
         assert f"family {fields['cpu family']} model {fields['model']}" in name
