@@ -243,11 +243,25 @@ def local_buffer(typingctx, count):
     function it is lowered in: a traversal stack with no heap allocation and no reference
     count. Valid until that function returns; lowered inside a kernel's prange, that is the
     parallel loop's body, one buffer per thread. O(1)."""
+    return _stack_slots(count, "local_buffer", ir.IntType(64), types.int64)
+
+
+@intrinsic
+def local_floats(typingctx, count):
+    """As :func:`local_buffer`, ``count`` float64 slots. A kernel's per-block scratch (the
+    shading normals of a block of pixels) lives there rather than in a heap array because
+    LLVM knows a stack slot aliases none of the kernel's arguments: with heap scratch it
+    needs a run-time overlap check per pair of arrays and gives up vectorising the loops
+    that write it. O(1)."""
+    return _stack_slots(count, "local_floats", ir.DoubleType(), types.float64)
+
+
+def _stack_slots(count, name, llvm_type, numba_type):
     if not isinstance(count, types.IntegerLiteral):
-        raise TypingError("local_buffer needs a constant slot count")
+        raise TypingError(f"{name} needs a constant slot count")
     slots = int(count.literal_value)
 
     def codegen(context, builder, signature, args):
-        return cgutils.alloca_once(builder, ir.IntType(64), size=slots, name="local_buffer")
+        return cgutils.alloca_once(builder, llvm_type, size=slots, name=name)
 
-    return types.CPointer(types.int64)(count), codegen
+    return types.CPointer(numba_type)(count), codegen

@@ -40,9 +40,10 @@ from typing import Callable
 import numpy as np
 from numba import prange
 
-from ._numba import SHARE_LANES, SHARE_PART, inline, parallel_kernel, parallel_section, take_run
+from ._numba import (SHARE_LANES, SHARE_PART, inline, local_buffer, local_floats, parallel_kernel,
+                     parallel_section, take_run)
 from .cast import cast_grid_rays
-from .normals import decode as decode_normal
+from .normals import NONE, decode as decode_normal
 
 #: values of Scene.secondary_origin (see the module docstring), the default first
 SECONDARY_ORIGINS = ("offset", "face")
@@ -498,7 +499,7 @@ def _fused_lambert(sh: Shading) -> np.ndarray:
     kinds, vec, power = _fused_lights(sh)
     out = np.empty((sh.idx.size, 3))
     with parallel_section():
-        _lambert_kernel(sh.structure.normal_codes, sh.hits.attribute, sh.hits.face, sh.hits.t, sh.hits.voxel,
+        _lambert_kernel(_codes(sh.structure), sh.hits.attribute, sh.hits.face, sh.hits.t, sh.hits.voxel,
                         sh.dirs_all, sh.org.reshape(3), sh.idx, bool(scene.smooth_normals), kinds, vec, power,
                         float(scene.ambient), np.asarray(scene.color, dtype=np.float64), out)
     return out
@@ -517,152 +518,18 @@ def shade_frame(structure, scene, cam, org, dirs, hits, background, rgb) -> bool
     sh = Shading(structure, scene, cam, org, dirs, hits, np.zeros(0, np.int64), gather=False)
     kinds, vec, power = _fused_lights(sh)
     with parallel_section():
-        _lambert_frame_kernel(structure.normal_codes, hits.attribute, hits.face, hits.t, hits.voxel, dirs,
+        _lambert_frame_kernel(_codes(structure), hits.attribute, hits.face, hits.t, hits.voxel, dirs,
                               org.reshape(3), bool(scene.smooth_normals), kinds, vec, power, float(scene.ambient),
                               np.asarray(scene.color, dtype=np.float64),
                               np.asarray(background, dtype=np.float64), rgb)
     return True
 
 
-@inline
-def _lambert_shade(codes, attr, face, t, voxel, dirs, org, r, smooth, kinds, vec, power, ambient):
-    """The clipped shade (ambient + Lambert of every light) of hit ray r: the float64
-    operations of the Lambert pass and of ``shade``'s composition, in their order."""
-    nx, ny, nz, a = _shading_normal(codes, attr, face, dirs, r, smooth)
-    light = 0.0
-    for j in range(kinds.shape[0]):
-        if kinds[j] == 1:
-            # the launch point: the hit with the entry face's coordinate set to its plane
-            p0 = org[0] + t[r] * dirs[r, 0]
-            p1 = org[1] + t[r] * dirs[r, 1]
-            p2 = org[2] + t[r] * dirs[r, 2]
-            fp = voxel[r, a] + (1.0 if dirs[r, a] < 0 else 0.0)
-            if a == 0:
-                p0 = fp
-            elif a == 1:
-                p1 = fp
-            else:
-                p2 = fp
-            ux = vec[j, 0] - p0; uy = vec[j, 1] - p1; uz = vec[j, 2] - p2
-            dist = max(math.sqrt(ux * ux + uy * uy + uz * uz), 1e-300)
-            ux = ux / dist; uy = uy / dist; uz = uz / dist
-        else:
-            ux = vec[j, 0]; uy = vec[j, 1]; uz = vec[j, 2]
-        lam = nx * ux + ny * uy + nz * uz
-        light += (lam if lam > 0.0 else 0.0) * power[j]
-    v = ambient + (1.0 - ambient) * light
-    return min(max(v, 0.0), 1.0)
-
-
-@parallel_kernel
-def _lambert_kernel(codes, attr, face, t, voxel, dirs, org, idx, smooth, kinds, vec, power, ambient, color,
-                    out):
-    for i in prange(idx.shape[0]):
-        v = _lambert_shade(codes, attr, face, t, voxel, dirs, org, idx[i], smooth, kinds, vec, power, ambient)
-        out[i, 0] = color[0] * v; out[i, 1] = color[1] * v; out[i, 2] = color[2] * v
-
-
-#: pixels a work item of the fused frame kernel (it takes runs of at least 4 of them)
-SHADE_BLOCK = 256
-
-
-@parallel_kernel
-def _lambert_frame_kernel(codes, attr, face, t, voxel, dirs, org, smooth, kinds, vec, power, ambient, color,
-                          background, out):
-    """The whole frame's pixels: the background where the ray missed, else the Lambert shade.
-    The threads share the pixels out in blocks (``take_run``): a hit costs several times a
-    miss, and the prange's own static halves kept one thread waiting while the other shaded
-    the half with more of the model. Measured (bunny 512^3, 640x480, the framing camera and 3
-    thesis poses): a frame's time beyond its cast was 1.46-1.84x shorter on two threads than
-    on one with the halves, 1.62-1.93x with the shared blocks (1.60-3.36 ms a frame)."""
-    m = t.shape[0]
-    blocks = (m + SHADE_BLOCK - 1) // SHADE_BLOCK
-    taken = np.zeros(1, np.int64)
-    for lane in prange(SHARE_LANES):
-        end = 0  # where this lane's last run ended
-        while True:
-            first, end = take_run(taken, blocks, 4, SHARE_PART, end)
-            if first >= end:  # none left
-                break
-            for r in range(first * SHADE_BLOCK, min(m, end * SHADE_BLOCK)):
-                if not np.isfinite(t[r]):
-                    for c in range(3):
-                        out[r, c] = np.uint8(background[c])
-                    continue
-                v = _lambert_shade(codes, attr, face, t, voxel, dirs, org, r, smooth, kinds, vec, power, ambient)
-                for c in range(3):  # np.round (half to even), np.clip(0, 255), then uint8, as render does
-                    x = min(max(color[c] * v, 0.0), 255.0)
-                    # x + 2**52 rounds x to an integer, half to even (IEEE round to nearest): np.round's
-                    # result for 0 <= x < 2**52, without a library call
-                    out[r, c] = np.uint8(np.int64((x + 4503599627370496.0) - 4503599627370496.0))
-
-
-# -- shading normals -------------------------------------------------------------------------
-
-@inline
-def _shading_normal(codes, attr, face, dirs, r, smooth):
-    """(nx, ny, nz, entry axis) of hit ray r, facing the viewer (two-sided lighting).
-
-    The stored per-voxel normal (decoded from its 32-bit code) when ``smooth`` and it does
-    not vanish; else the normal of the face the ray entered through (the dominant axis if
-    it started inside).
-    """
-    a = np.int64(face[r])
-    if a < 0:
-        a = 0
-        if abs(dirs[r, 1]) > abs(dirs[r, a]):
-            a = 1
-        if abs(dirs[r, 2]) > abs(dirs[r, a]):
-            a = 2
-    # written as two branches that each assign the normal once: with one "start at zero,
-    # then maybe decode" path the shading loop ran 2.5-3.5x slower (smooth a run-time flag)
-    if smooth:
-        nx, ny, nz = decode_normal(codes[attr[r]])
-        if nx == 0.0 and ny == 0.0 and nz == 0.0:
-            nx, ny, nz = _face_normal(dirs, r, a)
-    else:
-        nx, ny, nz = _face_normal(dirs, r, a)
-    if nx * dirs[r, 0] + ny * dirs[r, 1] + nz * dirs[r, 2] > 0.0:
-        nx = -nx; ny = -ny; nz = -nz
-    return nx, ny, nz, a
-
-
-@inline
-def _face_normal(dirs, r, a):
-    """Unit normal of the face of axis a that ray r meets (against its direction)."""
-    v = -1.0 if dirs[r, a] > 0.0 else 1.0
-    return (v if a == 0 else 0.0), (v if a == 1 else 0.0), (v if a == 2 else 0.0)
-
-
-@parallel_kernel
-def _hit_normals(codes, attr, face, dirs, idx, smooth, out_n, out_axis):
-    """Shading normal and entry axis of each hit pixel idx[i] (see _shading_normal)."""
-    for i in prange(idx.shape[0]):
-        nx, ny, nz, a = _shading_normal(codes, attr, face, dirs, idx[i], smooth)
-        out_axis[i] = a
-        out_n[i, 0] = nx; out_n[i, 1] = ny; out_n[i, 2] = nz
-
-
-@parallel_kernel
-def _normals_frame(codes, attr, face, t, dirs, background, out):
-    """out[ray] = the hit's smooth shading normal as a colour, round((n * 0.5 + 0.5) * 255) per
-    channel (half to even), else the background: the normals mode's image in one parallel
-    pass (the normal ``hit_normals`` gives). O(rays)."""
-    for r in prange(t.shape[0]):
-        if np.isfinite(t[r]):
-            nx, ny, nz, _ = _shading_normal(codes, attr, face, dirs, r, True)
-            out[r, 0] = np.uint8(np.rint((nx * 0.5 + 0.5) * 255))
-            out[r, 1] = np.uint8(np.rint((ny * 0.5 + 0.5) * 255))
-            out[r, 2] = np.uint8(np.rint((nz * 0.5 + 0.5) * 255))
-        else:
-            out[r, 0] = background[0]; out[r, 1] = background[1]; out[r, 2] = background[2]
-
-
 def normals_frame(s, hits, dirs, background, out) -> None:
     """The ``normals`` mode's pixels of a frame's rays into ``out`` (rays, 3) uint8: each hit's
     smooth normal as a colour, the background elsewhere. O(rays), one parallel pass."""
     with parallel_section():
-        _normals_frame(s.normal_codes, hits.attribute, hits.face, hits.t, dirs, background, out)
+        _normals_frame(_codes(s), hits.attribute, hits.face, hits.t, dirs, background, out)
 
 
 def hit_normals(s, hits, dirs, idx, smooth=True):
@@ -671,6 +538,260 @@ def hit_normals(s, hits, dirs, idx, smooth=True):
     n = np.empty((idx.size, 3))
     axis = np.empty(idx.size, np.int64)
     with parallel_section():
-        _hit_normals(s.normal_codes, hits.attribute, hits.face, dirs, idx, bool(smooth), n, axis)
+        _hit_normals(_codes(s), hits.attribute, hits.face, dirs, idx, bool(smooth), n, axis)
     return n, axis
 
+
+_NO_CODES = np.full(1, NONE, np.uint32)
+
+
+def _codes(structure) -> np.ndarray:
+    """The structure's normal codes, or one NONE code when it has no voxel: the kernels read a
+    code for every ray of a block, misses too (then drop it)."""
+    codes = structure.normal_codes
+    return codes if codes.size else _NO_CODES
+
+
+# -- the shading kernels ---------------------------------------------------------------------
+#
+# Every kernel that needs shading normals works through its rays in blocks of SHADE_BLOCK:
+# first a loop that gathers the block's rows and normal codes (``_block_rows``; with that
+# gather inside it, the loop after it stays scalar), then loops with no branches over the
+# block (``_block_normals``, ``_block_lights``) that LLVM vectorises (AVX-512 here: 8 rays an
+# instruction), their scratch on the stack (``local_floats``: LLVM knows it aliases no
+# argument). Measured (bunny 512^3, 640x480, a thesis pose, 78 % of the pixels hits, two
+# threads): the Lambert frame 1.78 -> 0.88 ms against a scalar loop per ray; shading the
+# misses too, uncompacted, 1.10-1.17 ms whatever the share of hits (0.44 -> 1.1 ms on the
+# framing camera's 13 %).
+#
+# The threads share the blocks out (``take_run``): a hit costs several times a miss, and a
+# prange's static halves kept one thread waiting while the other shaded the half with more
+# of the model. Measured (same frames, the framing camera and 3 thesis poses, the scalar
+# loop): a frame's time beyond its cast was 1.46-1.84x shorter on two threads than on one
+# with the halves, 1.62-1.93x with the shared blocks.
+
+#: rays a block of the shading kernels (the length of their vectorised loops); a lane takes
+#: runs of at least 4 blocks
+SHADE_BLOCK = 256
+
+
+@inline
+def _block_rows(codes, attr, t, idx, indexed, lo, hi, row, code):
+    """The block's rays into ``row`` and their voxels' normal codes into ``code``; returns
+    their count. ``indexed``: the rays idx[lo:hi] (hits, all kept); else the frame's rays
+    lo..hi, its hits only (compacted: a miss is written, then overwritten)."""
+    count = 0
+    for k in range(lo, hi):
+        r = idx[k] if indexed else k
+        ai = attr[r]
+        row[count] = r
+        code[count] = np.int64(codes[ai if ai >= 0 else 0])  # a miss's attribute is -1
+        count += 1 if indexed else (1 if np.isfinite(t[r]) else 0)
+    return count
+
+
+@inline
+def _block_normals(dirs, face, row, code, count, smooth, nx, ny, nz, axis):
+    """Shading normal and entry axis of the block's rays (``_shading_normal_of``)."""
+    for i in range(count):
+        r = row[i]
+        x, y, z, a = _shading_normal_of(dirs[r, 0], dirs[r, 1], dirs[r, 2], face[r], code[i], smooth)
+        nx[i] = x; ny[i] = y; nz[i] = z; axis[i] = a
+
+
+@inline
+def _block_lights(t, voxel, dirs, org, kinds, vec, power, row, count, nx, ny, nz, axis, light):
+    """light[i] = the sum of the lights' Lambert terms of the block's ray i, in light order."""
+    for i in range(count):
+        light[i] = 0.0
+    for j in range(kinds.shape[0]):
+        pw = power[j]
+        if kinds[j] == 1:  # two loops, each with a constant ``point``
+            for i in range(count):
+                r = row[i]
+                light[i] += _light_term(nx[i], ny[i], nz[i], axis[i], t[r], dirs[r, 0], dirs[r, 1], dirs[r, 2],
+                                        voxel[r, 0], voxel[r, 1], voxel[r, 2], org, vec, j, True, pw)
+        else:
+            for i in range(count):
+                light[i] += _light_term(nx[i], ny[i], nz[i], 0, 0.0, 0.0, 0.0, 0.0, 0, 0, 0, org, vec, j, False, pw)
+
+
+@inline
+def _light_term(nx, ny, nz, a, t, d0, d1, d2, v0, v1, v2, org, vec, j, point, power):
+    """Lambert term of light j (``point``: a position, else a unit direction towards it) at the
+    hit of a ray (direction d, distance t, voxel v, entry axis a) with shading normal n: the
+    float64 operations of the Lambert pass, in its order. Selects, no branches but ``point``."""
+    if point:
+        # the launch point: the hit with the entry face's coordinate set to its plane
+        p0 = org[0] + t * d0
+        p1 = org[1] + t * d1
+        p2 = org[2] + t * d2
+        da = d0 if a == 0 else (d1 if a == 1 else d2)
+        va = v0 if a == 0 else (v1 if a == 1 else v2)
+        fp = va + (1.0 if da < 0 else 0.0)
+        p0 = fp if a == 0 else p0
+        p1 = fp if a == 1 else p1
+        p2 = fp if a == 2 else p2
+        ux = vec[j, 0] - p0; uy = vec[j, 1] - p1; uz = vec[j, 2] - p2
+        dist = max(math.sqrt(ux * ux + uy * uy + uz * uz), 1e-300)
+        ux = ux / dist; uy = uy / dist; uz = uz / dist
+    else:
+        ux = vec[j, 0]; uy = vec[j, 1]; uz = vec[j, 2]
+    lam = nx * ux + ny * uy + nz * uz
+    return (lam if lam > 0.0 else 0.0) * power
+
+
+@inline
+def _clipped_shade(ambient, light):
+    """``shade``'s composition of the ambient term and the lights' sum, clipped to [0, 1]."""
+    v = ambient + (1.0 - ambient) * light
+    return min(max(v, 0.0), 1.0)
+
+
+@inline
+def _background(background, lo, hi, out):
+    for r in range(lo, hi):
+        for c in range(3):
+            out[r, c] = np.uint8(background[c])
+
+
+@parallel_kernel
+def _lambert_frame_kernel(codes, attr, face, t, voxel, dirs, org, smooth, kinds, vec, power, ambient, color,
+                          background, out):
+    """The whole frame's pixels: the background where the ray missed, else the Lambert shade
+    rounded as ``render`` rounds. O(rays)."""
+    m = t.shape[0]
+    blocks = (m + SHADE_BLOCK - 1) // SHADE_BLOCK
+    taken = np.zeros(1, np.int64)
+    no_idx = np.zeros(0, np.int64)
+    for lane in prange(SHARE_LANES):
+        row = local_buffer(SHADE_BLOCK); code = local_buffer(SHADE_BLOCK); axis = local_buffer(SHADE_BLOCK)
+        nx = local_floats(SHADE_BLOCK); ny = local_floats(SHADE_BLOCK); nz = local_floats(SHADE_BLOCK)
+        light = local_floats(SHADE_BLOCK)
+        end = 0  # where this lane's last run ended
+        while True:
+            first, end = take_run(taken, blocks, 4, SHARE_PART, end)
+            if first >= end:  # none left
+                break
+            for b in range(first, end):
+                lo = b * SHADE_BLOCK
+                hi = min(m, lo + SHADE_BLOCK)
+                count = _block_rows(codes, attr, t, no_idx, False, lo, hi, row, code)
+                _block_normals(dirs, face, row, code, count, smooth, nx, ny, nz, axis)
+                _block_lights(t, voxel, dirs, org, kinds, vec, power, row, count, nx, ny, nz, axis, light)
+                _background(background, lo, hi, out)
+                for i in range(count):
+                    r = row[i]
+                    v = _clipped_shade(ambient, light[i])
+                    for c in range(3):  # np.round (half to even), np.clip(0, 255), then uint8, as render does
+                        x = min(max(color[c] * v, 0.0), 255.0)
+                        # x + 2**52 rounds x to an integer, half to even (IEEE round to nearest): np.round's
+                        # result for 0 <= x < 2**52, without a library call
+                        out[r, c] = np.uint8(np.int64((x + 4503599627370496.0) - 4503599627370496.0))
+
+
+@parallel_kernel
+def _lambert_kernel(codes, attr, face, t, voxel, dirs, org, idx, smooth, kinds, vec, power, ambient, color,
+                    out):
+    """out[i] = the unrounded Lambert colour of hit ray idx[i]. O(len(idx))."""
+    m = idx.shape[0]
+    blocks = (m + SHADE_BLOCK - 1) // SHADE_BLOCK
+    taken = np.zeros(1, np.int64)
+    for lane in prange(SHARE_LANES):
+        row = local_buffer(SHADE_BLOCK); code = local_buffer(SHADE_BLOCK); axis = local_buffer(SHADE_BLOCK)
+        nx = local_floats(SHADE_BLOCK); ny = local_floats(SHADE_BLOCK); nz = local_floats(SHADE_BLOCK)
+        light = local_floats(SHADE_BLOCK)
+        end = 0
+        while True:
+            first, end = take_run(taken, blocks, 4, SHARE_PART, end)
+            if first >= end:
+                break
+            for b in range(first, end):
+                lo = b * SHADE_BLOCK
+                hi = min(m, lo + SHADE_BLOCK)
+                count = _block_rows(codes, attr, t, idx, True, lo, hi, row, code)
+                _block_normals(dirs, face, row, code, count, smooth, nx, ny, nz, axis)
+                _block_lights(t, voxel, dirs, org, kinds, vec, power, row, count, nx, ny, nz, axis, light)
+                for i in range(count):
+                    v = _clipped_shade(ambient, light[i])
+                    out[lo + i, 0] = color[0] * v; out[lo + i, 1] = color[1] * v; out[lo + i, 2] = color[2] * v
+
+
+@parallel_kernel
+def _hit_normals(codes, attr, face, dirs, idx, smooth, out_n, out_axis):
+    """Shading normal and entry axis of each hit pixel idx[i] (``_shading_normal_of``)."""
+    m = idx.shape[0]
+    blocks = (m + SHADE_BLOCK - 1) // SHADE_BLOCK
+    taken = np.zeros(1, np.int64)
+    no_t = np.zeros(0)
+    for lane in prange(SHARE_LANES):
+        row = local_buffer(SHADE_BLOCK); code = local_buffer(SHADE_BLOCK); axis = local_buffer(SHADE_BLOCK)
+        nx = local_floats(SHADE_BLOCK); ny = local_floats(SHADE_BLOCK); nz = local_floats(SHADE_BLOCK)
+        end = 0
+        while True:
+            first, end = take_run(taken, blocks, 4, SHARE_PART, end)
+            if first >= end:
+                break
+            for b in range(first, end):
+                lo = b * SHADE_BLOCK
+                hi = min(m, lo + SHADE_BLOCK)
+                count = _block_rows(codes, attr, no_t, idx, True, lo, hi, row, code)
+                _block_normals(dirs, face, row, code, count, smooth, nx, ny, nz, axis)
+                for i in range(count):
+                    out_n[lo + i, 0] = nx[i]; out_n[lo + i, 1] = ny[i]; out_n[lo + i, 2] = nz[i]
+                    out_axis[lo + i] = axis[i]
+
+
+@parallel_kernel
+def _normals_frame(codes, attr, face, t, dirs, background, out):
+    """out[ray] = the hit's smooth shading normal as a colour, round((n * 0.5 + 0.5) * 255) per
+    channel (half to even), else the background: the normals mode's image in one parallel
+    pass (the normal ``hit_normals`` gives). O(rays)."""
+    m = t.shape[0]
+    blocks = (m + SHADE_BLOCK - 1) // SHADE_BLOCK
+    taken = np.zeros(1, np.int64)
+    no_idx = np.zeros(0, np.int64)
+    for lane in prange(SHARE_LANES):
+        row = local_buffer(SHADE_BLOCK); code = local_buffer(SHADE_BLOCK); axis = local_buffer(SHADE_BLOCK)
+        nx = local_floats(SHADE_BLOCK); ny = local_floats(SHADE_BLOCK); nz = local_floats(SHADE_BLOCK)
+        end = 0
+        while True:
+            first, end = take_run(taken, blocks, 4, SHARE_PART, end)
+            if first >= end:
+                break
+            for b in range(first, end):
+                lo = b * SHADE_BLOCK
+                hi = min(m, lo + SHADE_BLOCK)
+                count = _block_rows(codes, attr, t, no_idx, False, lo, hi, row, code)
+                _block_normals(dirs, face, row, code, count, True, nx, ny, nz, axis)
+                _background(background, lo, hi, out)
+                for i in range(count):
+                    r = row[i]
+                    out[r, 0] = np.uint8(np.rint((nx[i] * 0.5 + 0.5) * 255))
+                    out[r, 1] = np.uint8(np.rint((ny[i] * 0.5 + 0.5) * 255))
+                    out[r, 2] = np.uint8(np.rint((nz[i] * 0.5 + 0.5) * 255))
+
+
+@inline
+def _shading_normal_of(d0, d1, d2, face, code, smooth):
+    """(nx, ny, nz, entry axis) of a hit of a ray of direction d that entered its voxel
+    through the face of axis ``face`` (-1: it started inside), facing the viewer (two-sided
+    lighting).
+
+    The voxel's normal (decoded from its 32-bit ``code``) when ``smooth`` and it does not
+    vanish; else the normal of the face the ray entered through (the dominant axis if it
+    started inside). Selects only, no branches, so that the loops over a block vectorise.
+    """
+    a = np.int64(face)
+    dom = np.int64(1) if abs(d1) > abs(d0) else np.int64(0)
+    dom = np.int64(2) if abs(d2) > abs(d1 if dom == 1 else d0) else dom
+    a = dom if a < 0 else a
+    # the entry face's normal, against the ray
+    f = -1.0 if (d0 if a == 0 else (d1 if a == 1 else d2)) > 0.0 else 1.0
+    nx, ny, nz = decode_normal(code)
+    stored = smooth & ((nx != 0.0) | (ny != 0.0) | (nz != 0.0))  # & and |, not and/or: no branches
+    nx = nx if stored else (f if a == 0 else 0.0)
+    ny = ny if stored else (f if a == 1 else 0.0)
+    nz = nz if stored else (f if a == 2 else 0.0)
+    flip = nx * d0 + ny * d1 + nz * d2 > 0.0
+    return (-nx if flip else nx), (-ny if flip else ny), (-nz if flip else nz), a

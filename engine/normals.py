@@ -53,25 +53,28 @@ def encode(normals: np.ndarray) -> np.ndarray:
 
 @inline
 def decode(code):
-    """(x, y, z) unit normal of a code; (0, 0, 0) for NONE."""
+    """(x, y, z) unit normal of a code; (0, 0, 0) for NONE.
+
+    Selects only, no branches (NONE decodes as a finite vector, then is replaced), so that a
+    loop over codes vectorises: the frame's shading loop (``engine.effects``) runs 4 or 8
+    pixels an instruction. The same float64 operations as the branching form it replaced."""
     c = np.int64(code)
     a = (c >> 16) & 0xFFFF
     b = c & 0xFFFF
-    if a == 0x8000 and b == 0x8000:
-        return 0.0, 0.0, 0.0
-    if a >= 0x8000:
-        a -= 0x10000
-    if b >= 0x8000:
-        b -= 0x10000
+    none = (a == 0x8000) & (b == 0x8000)
+    a = a - 0x10000 if a >= 0x8000 else a
+    b = b - 0x10000 if b >= 0x8000 else b
     u = a / SCALE
     v = b / SCALE
     z = 1.0 - abs(u) - abs(v)
-    if z < 0.0:
-        fu = (1.0 - abs(v)) * (1.0 if u >= 0.0 else -1.0)
-        v = (1.0 - abs(u)) * (1.0 if v >= 0.0 else -1.0)
-        u = fu
+    # the lower half was folded over the upper: unfold it
+    low = z < 0.0
+    fu = (1.0 - abs(v)) * (1.0 if u >= 0.0 else -1.0)
+    fv = (1.0 - abs(u)) * (1.0 if v >= 0.0 else -1.0)
+    u = fu if low else u
+    v = fv if low else v
     k = 1.0 / math.sqrt(u * u + v * v + z * z)
-    return u * k, v * k, z * k
+    return (0.0 if none else u * k), (0.0 if none else v * k), (0.0 if none else z * k)
 
 
 @parallel_kernel

@@ -49,3 +49,37 @@ def test_every_structure_hits_read_their_voxels_normal(variant):
     assert nonzero.mean() > 0.99
     assert angles_deg(got[nonzero], want[nonzero]).max() < 0.04
     assert s.stats()["attribute_bytes"] <= (12.5 if variant.kind == "array" else 4.5) * len(grid)
+
+
+def _reference_decode(codes):
+    """The octahedral decode written the obvious way, one code at a time in Python floats
+    (IEEE float64, as the kernels): the branch-free kernel must give the same bits."""
+    out = np.zeros((len(codes), 3))
+    for i, c in enumerate(int(x) for x in codes):
+        a, b = (c >> 16) & 0xFFFF, c & 0xFFFF
+        if a == 0x8000 and b == 0x8000:
+            continue
+        a, b = (a - 0x10000 if a >= 0x8000 else a), (b - 0x10000 if b >= 0x8000 else b)
+        u, v = a / 32767.0, b / 32767.0
+        z = 1.0 - abs(u) - abs(v)
+        if z < 0.0:
+            u, v = (1.0 - abs(v)) * (1.0 if u >= 0.0 else -1.0), (1.0 - abs(u)) * (1.0 if v >= 0.0 else -1.0)
+        k = 1.0 / np.sqrt(u * u + v * v + z * z)
+        out[i] = u * k, v * k, z * k
+    return out
+
+
+def test_the_branch_free_decode_is_the_branching_formula_bit_for_bit():
+    from engine.normals import _decode_all
+
+    rng = np.random.default_rng(11)
+    halves = np.array([0, 1, 2, 0x7FFE, 0x7FFF, 0x8000, 0x8001, 0x8002, 0xFFFE, 0xFFFF, 16383, 16384, 49152],
+                      np.uint32)
+    edges = (halves[:, None] << np.uint32(16)) | halves[None, :]  # every pair: seams, folds, NONE
+    codes = np.concatenate([edges.ravel(), rng.integers(0, 2**32, 20_000, dtype=np.uint64).astype(np.uint32),
+                            encode(rng.normal(size=(5_000, 3)))])
+    got = np.empty((len(codes), 3))
+    _decode_all(codes, got)
+    want = _reference_decode(codes)
+    assert np.array_equal(got.view(np.int64), want.view(np.int64))  # the same bits, signed zeros too
+    assert (codes == NONE).any() and not got[codes == NONE].any()

@@ -243,31 +243,128 @@ def _lights_only_scenes(bounds):
             S(lights=(L(position=tuple(c + [0.1 * size, 0.05 * size, 0.2 * size])), L()), color=(255, 10, 40))]
 
 
-def test_the_fused_lambert_kernel_is_the_passes_bit_for_bit(variant, monkeypatch):
-    """Scenes whose passes are only lights without shadows are shaded by one fused kernel;
-    its pixels must be exactly those of the passes run one by one."""
+def _assert_fused_frames_are_the_passes(s, cam, scenes, monkeypatch):
+    """The whole frame in one kernel (effects.shade_frame), then the fused kernel over the hits
+    only (render's rounding after it), then the passes one by one: the same pixels."""
     import sys
 
     from engine import effects
 
-    mesh = engine.load_mesh(ROOT / "models" / "teapot.stl")
-    s = variant.build(engine.voxelize(mesh, 64))
-    cam = engine.Camera.framing(mesh.bounds, 96, 72)
-    scenes = _lights_only_scenes(mesh.bounds)
-    # the whole frame in one kernel (effects.shade_frame), then the fused kernel over the hits
-    # only (render's rounding after it), then the passes one by one
     framed = [engine.render(s, cam, scene=sc) for sc in scenes]
     # engine.render the attribute is the function; the module is in sys.modules
     render_module = sys.modules["engine.render"]
-    monkeypatch.setattr(render_module, "shade_frame", lambda *a: False)
-    fused = [engine.render(s, cam, scene=sc) for sc in scenes]
-    monkeypatch.setattr(render_module, "shade", lambda *a: effects.shade(*a, fused=False))
-    for sc, e, f in zip(scenes, framed, fused):
-        g = engine.render(s, cam, scene=sc)
-        np.testing.assert_array_equal(e.rgb, g.rgb)
-        np.testing.assert_array_equal(f.rgb, g.rgb)
-        assert e.stats["effects"] == f.stats["effects"] == g.stats["effects"]
-        assert e.stats["rays"] == f.stats["rays"] == g.stats["rays"]
+    with monkeypatch.context() as patch:
+        patch.setattr(render_module, "shade_frame", lambda *a: False)
+        fused = [engine.render(s, cam, scene=sc) for sc in scenes]
+        patch.setattr(render_module, "shade", lambda *a: effects.shade(*a, fused=False))
+        for sc, e, f in zip(scenes, framed, fused):
+            g = engine.render(s, cam, scene=sc)
+            np.testing.assert_array_equal(e.rgb, g.rgb)
+            np.testing.assert_array_equal(f.rgb, g.rgb)
+            assert e.stats["effects"] == f.stats["effects"] == g.stats["effects"]
+            assert e.stats["rays"] == f.stats["rays"] == g.stats["rays"]
+
+
+def test_the_fused_lambert_kernel_is_the_passes_bit_for_bit(variant, monkeypatch):
+    """Scenes whose passes are only lights without shadows are shaded by one fused kernel;
+    its pixels must be exactly those of the passes run one by one."""
+    mesh = engine.load_mesh(ROOT / "models" / "teapot.stl")
+    s = variant.build(engine.voxelize(mesh, 64))
+    cam = engine.Camera.framing(mesh.bounds, 96, 72)
+    _assert_fused_frames_are_the_passes(s, cam, _lights_only_scenes(mesh.bounds), monkeypatch)
+
+
+def _hostile_normals_grid(n=16, seed=5):
+    """Random cells whose normals are the decoder's hard cases: none (the zero vector, shaded
+    by the entry face), the axes, the octahedron's equator and seams, near-poles, random."""
+    rng = np.random.default_rng(seed)
+    coords = np.argwhere(rng.random((n, n, n)) < 0.2)
+    special = np.array([[0, 0, 0], [1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1],
+                        [1, 1, 0], [-1, 1, 0], [1, -1, 0], [-1, -1, 0], [1, 0, -1e-9], [0, -1, -1e-12],
+                        [1e-9, 1e-9, -1], [1, 1, 1], [-1, -1, -1], [0.5, -0.5, 1e-12], [0, 0, 0]], float)
+    normals = rng.normal(size=coords.shape)
+    pick = rng.random(len(coords)) < 0.6
+    normals[pick] = special[rng.integers(0, len(special), pick.sum())]
+    return engine.VoxelGrid(coords, n, ORIGIN, SIZE, normals)
+
+
+@pytest.mark.parametrize("where", ["outside", "inside a voxel", "on cell planes"])
+def test_the_fused_frame_kernel_is_the_passes_on_hostile_normals_and_rays(variant, where, monkeypatch):
+    """The frame kernel's branch-free, vectorised shading against the passes: normals that are
+    none, axes, seams and folds of the octahedral code; rays that start inside a voxel (no
+    entry face), that run along cell planes, that graze; point lights on and off the hit
+    planes; with and without smooth normals. Frames of 97x61 pixels: blocks of the kernel
+    that are partly hits, all hits and all misses."""
+    grid = _hostile_normals_grid()
+    s = variant.build(grid)
+    lo, hi = ORIGIN, ORIGIN + SIZE * grid.resolution
+    centre = (lo + hi) / 2
+    cam = _hostile_cameras(grid)[where]
+    S, L = engine.Scene, engine.Light
+    on_plane = tuple(ORIGIN + SIZE * np.array([8.0, 17.0, 8.0]))
+    scenes = [S(), S(smooth_normals=False), S(ambient=0.0, color=(255, 255, 255)),
+              S(lights=(L(position=on_plane), L(direction=(0, 0, 1), intensity=0.7),
+                        L(position=tuple(centre), intensity=0.4)), ambient=0.15, color=(200, 90, 255)),
+              S(lights=(L(position=tuple(lo)), L(position=tuple(hi))), smooth_normals=False)]
+    hits = engine.cast_camera(s, cam)
+    hit = np.isfinite(hits.t)
+    assert 0.05 < hit.mean() <= 1.0
+    if where == "inside a voxel":
+        assert (hits.face[hit] < 0).any()
+    _assert_fused_frames_are_the_passes(s, cam, scenes, monkeypatch)
+
+
+def _hostile_cameras(grid):
+    """Cameras of the hostile-normals grid: outside it (blocks of all misses, some hits and
+    all hits), inside one of its voxels (no entry face), and on a corner of cells looking
+    along an axis (the middle row and column of rays lie on cell planes)."""
+    lo, hi = ORIGIN, ORIGIN + SIZE * grid.resolution
+    centre = (lo + hi) / 2
+    eye_in = ORIGIN + SIZE * (grid.coords[len(grid.coords) // 2] + 0.5)
+    eye_plane = ORIGIN + SIZE * np.array([8.0, 8.0, -4.0])
+    return {"outside": engine.Camera(centre + [0.3, 2.1, 9.0], centre, width=97, height=61, fov=70),
+            "inside a voxel": engine.Camera(eye_in, eye_in + [1.0, 0.25, -0.5], width=97, height=61, fov=100),
+            "on cell planes": engine.Camera(eye_plane, eye_plane + [0.0, 0.0, 1.0], width=97, height=61, fov=80)}
+
+
+@pytest.mark.parametrize("where", ["outside", "inside a voxel", "on cell planes"])
+@pytest.mark.parametrize("smooth", [True, False])
+def test_shading_normals_are_the_obvious_formula(variant, where, smooth):
+    """The branch-free shading normal every Lambert path shares (``effects.hit_normals``)
+    against NumPy written the obvious way: the voxel's decoded normal when smooth and it has
+    one, else the entry face's (the dominant axis for a ray that started inside), turned
+    towards the viewer."""
+    import sys
+
+    from engine import effects
+    from engine.normals import _decode_all
+
+    grid = _hostile_normals_grid()
+    s = variant.build(grid)
+    cam = _hostile_cameras(grid)[where]
+    _, d = sys.modules["engine.render"].camera_grid_rays(s, cam)
+    hits = engine.cast_camera(s, cam)
+    idx = np.flatnonzero(np.isfinite(hits.t))
+    got, axis = effects.hit_normals(s, hits, d, idx, smooth)
+    d = d[idx]
+    rows = np.arange(idx.size)
+    face = hits.face[idx].astype(np.int64)
+    want_axis = np.where(face >= 0, face, np.argmax(np.abs(d), axis=1))  # argmax: the first on ties
+    stored = np.empty((idx.size, 3))
+    _decode_all(s.normal_codes[hits.attribute[idx]], stored)
+    face_normal = np.zeros((idx.size, 3))
+    face_normal[rows, want_axis] = np.where(d[rows, want_axis] > 0.0, -1.0, 1.0)
+    use = smooth & stored.any(axis=1)
+    want = np.where(use[:, None], stored, face_normal)
+    away = want[:, 0] * d[:, 0] + want[:, 1] * d[:, 1] + want[:, 2] * d[:, 2] > 0.0
+    want[away] = -want[away]
+    np.testing.assert_array_equal(axis, want_axis)
+    np.testing.assert_array_equal(got, want)
+    assert use.any() == smooth
+    if where == "inside a voxel":  # every ray hits the eye's voxel
+        assert (face < 0).all()
+    else:  # both kinds of normal are under test
+        assert not use.all()
 
 
 def test_a_frame_without_effects_is_flat_albedo_times_ambient(variant):
