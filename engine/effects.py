@@ -498,10 +498,8 @@ def _fused_lambert(sh: Shading) -> np.ndarray:
     scene = sh.scene
     kinds, vec, power = _fused_lights(sh)
     out = np.empty((sh.idx.size, 3))
-    with parallel_section():
-        _lambert_kernel(_codes(sh.structure), sh.hits.attribute, sh.hits.face, sh.hits.t, sh.hits.voxel,
-                        sh.dirs_all, sh.org.reshape(3), sh.idx, bool(scene.smooth_normals), kinds, vec, power,
-                        float(scene.ambient), np.asarray(scene.color, dtype=np.float64), out)
+    _shade(LAMBERT_HITS, sh.structure, sh.hits, sh.dirs_all, sh.org, sh.idx, scene.smooth_normals,
+           (kinds, vec, power, float(scene.ambient), np.asarray(scene.color, dtype=np.float64)), colours=out)
     return out
 
 
@@ -517,19 +515,16 @@ def shade_frame(structure, scene, cam, org, dirs, hits, background, rgb) -> bool
         return False
     sh = Shading(structure, scene, cam, org, dirs, hits, np.zeros(0, np.int64), gather=False)
     kinds, vec, power = _fused_lights(sh)
-    with parallel_section():
-        _lambert_frame_kernel(_codes(structure), hits.attribute, hits.face, hits.t, hits.voxel, dirs,
-                              org.reshape(3), bool(scene.smooth_normals), kinds, vec, power, float(scene.ambient),
-                              np.asarray(scene.color, dtype=np.float64),
-                              np.asarray(background, dtype=np.float64), rgb)
+    _shade(LAMBERT_FRAME, structure, hits, dirs, org, _NO_ROWS, scene.smooth_normals,
+           (kinds, vec, power, float(scene.ambient), np.asarray(scene.color, dtype=np.float64)),
+           background=background, rgb=rgb)
     return True
 
 
 def normals_frame(s, hits, dirs, background, out) -> None:
     """The ``normals`` mode's pixels of a frame's rays into ``out`` (rays, 3) uint8: each hit's
     smooth normal as a colour, the background elsewhere. O(rays), one parallel pass."""
-    with parallel_section():
-        _normals_frame(_codes(s), hits.attribute, hits.face, hits.t, dirs, background, out)
+    _shade(NORMALS_FRAME, s, hits, dirs, _NO_ORIGIN, _NO_ROWS, True, _NO_LIGHTS, background=background, rgb=out)
 
 
 def hit_normals(s, hits, dirs, idx, smooth=True):
@@ -537,32 +532,64 @@ def hit_normals(s, hits, dirs, idx, smooth=True):
     its pixels from the same normals directly: ``normals_frame``)."""
     n = np.empty((idx.size, 3))
     axis = np.empty(idx.size, np.int64)
-    with parallel_section():
-        _hit_normals(_codes(s), hits.attribute, hits.face, dirs, idx, bool(smooth), n, axis)
+    _shade(NORMALS_HITS, s, hits, dirs, _NO_ORIGIN, idx, smooth, _NO_LIGHTS, normals=n, axes=axis)
     return n, axis
 
 
+#: what a call of ``_shade_blocks`` computes: the colours of a whole frame's pixels (``rgb``,
+#: the background for a miss) by the Lambert terms or as the normals mode's colours, or for
+#: the hit rays ``idx`` their unrounded Lambert colours (``colours``) or their shading
+#: normals and entry axes (``normals``, ``axes``)
+LAMBERT_FRAME, NORMALS_FRAME, LAMBERT_HITS, NORMALS_HITS = 0, 1, 2, 3
+
+# what a call leaves empty
 _NO_CODES = np.full(1, NONE, np.uint32)
+_NO_ROWS = np.zeros(0, np.int64)
+_NO_ORIGIN = np.zeros(3)
+_NO_LIGHTS = (np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros(0), 0.0, np.zeros(3))
+_NO_BYTES = np.zeros((0, 3), np.uint8)
+_NO_FLOATS = np.zeros((0, 3))
+_NO_AXES = np.zeros(0, np.int64)
 
 
-def _codes(structure) -> np.ndarray:
-    """The structure's normal codes, or one NONE code when it has no voxel: the kernels read a
-    code for every ray of a block, misses too (then drop it)."""
-    codes = structure.normal_codes
-    return codes if codes.size else _NO_CODES
+def _shade(what, structure, hits, dirs, org, idx, smooth, lights, background=(0, 0, 0), rgb=_NO_BYTES,
+           colours=_NO_FLOATS, normals=_NO_FLOATS, axes=_NO_AXES):
+    """Run ``_shade_blocks`` (its outputs as keywords, the others left empty). ``lights``:
+    (kinds, vectors, powers) from ``_fused_lights``, the ambient term and the colour. The
+    kernel reads a normal code for every ray of a block, misses too (then drops it): a
+    structure without voxels lends it one NONE code."""
+    codes = structure.normal_codes if structure.normal_codes.size else _NO_CODES
+    kinds, vec, power, ambient, color = lights
+    with parallel_section():
+        _shade_blocks(what, codes, hits.attribute, hits.face, hits.t, hits.voxel, dirs, np.asarray(org).reshape(3),
+                      idx, bool(smooth), kinds, vec, power, ambient, color,
+                      np.asarray(background, dtype=np.float64), rgb, colours, normals, axes)
 
 
-# -- the shading kernels ---------------------------------------------------------------------
+# -- the shading kernel ----------------------------------------------------------------------
 #
-# Every kernel that needs shading normals works through its rays in blocks of SHADE_BLOCK:
-# first a loop that gathers the block's rows and normal codes (``_block_rows``; with that
-# gather inside it, the loop after it stays scalar), then loops with no branches over the
-# block (``_block_normals``, ``_block_lights``) that LLVM vectorises (AVX-512 here: 8 rays an
-# instruction), their scratch on the stack (``local_floats``: LLVM knows it aliases no
-# argument). Measured (bunny 512^3, 640x480, a thesis pose, 78 % of the pixels hits, two
-# threads): the Lambert frame 1.78 -> 0.88 ms against a scalar loop per ray; shading the
-# misses too, uncompacted, 1.10-1.17 ms whatever the share of hits (0.44 -> 1.1 ms on the
-# framing camera's 13 %).
+# ``_shade_blocks`` works through its rays in blocks of SHADE_BLOCK: first a loop that gathers
+# the block's rows and normal codes (``_block_rows``; with that gather inside it, the loop
+# after it stays scalar), then loops with no branches over the block (``_block_normals``,
+# ``_block_lights``) that LLVM vectorises (AVX-512 here: 8 rays an instruction), their scratch
+# on the stack (``local_floats``: LLVM knows it aliases no argument). Measured against the
+# scalar loop per ray it replaced, the same bytes (bunny 512^3, k3tree, two threads, a thesis
+# pose with 78 % of the pixels hits, and the framing camera with 13 %):
+# - the Lambert frame, 640x480: 1.78 -> 0.88 ms, framing 0.44 -> 0.31 ms; 1920x1080 (out of
+#   the 32 MiB cache): 11.9 -> 8.3 ms (one run of four 10.9), framing 2.5 -> 2.3 ms;
+# - the normals mode, 640x480: 1.34 -> 0.73 ms, framing the same; 1920x1080: 8.9 -> 7.2 ms
+#   (one run of four 9.6), framing 1.9 -> 2.0 ms;
+# - the Lambert colours of the hits (anti-aliased frames): 1.16 -> 0.80 ms; with 4 samples a
+#   pixel (1.2 M rays, out of the cache) 4.7 -> 5.0-5.1 ms; the hits' normals of the passes
+#   (shadows, AO): 0.72 -> 0.78 ms, with 4 samples 3.0 -> 5.2-5.5 ms: the scalar loop's loads
+#   overlap its arithmetic, the blocks' loops do one and then the other. Whole frames with 4
+#   samples, Lambert or shadowed: 0.98-1.00x; shadowed with 1 sample 0.92-1.07x over four
+#   runs (the contenders' order swapped: 0.92, 0.91, 1.07, 1.03);
+# - shading the misses too, not compacted: 1.10-1.17 ms whatever the share of hits
+#   (framing 1.1 ms); blocks of 64 or 1024 rays: 0.98-1.0x and 0.8-1.0x of 256; software
+#   prefetch of the next block: 0.85-0.98x at 1920x1080; the four kinds in four kernels of
+#   their own instead of ``what`` tested per block: the same, but the hits' normals 1.1-1.2x
+#   faster.
 #
 # The threads share the blocks out (``take_run``): a hit costs several times a miss, and a
 # prange's static halves kept one thread waiting while the other shaded the half with more
@@ -648,22 +675,17 @@ def _clipped_shade(ambient, light):
     return min(max(v, 0.0), 1.0)
 
 
-@inline
-def _background(background, lo, hi, out):
-    for r in range(lo, hi):
-        for c in range(3):
-            out[r, c] = np.uint8(background[c])
-
-
 @parallel_kernel
-def _lambert_frame_kernel(codes, attr, face, t, voxel, dirs, org, smooth, kinds, vec, power, ambient, color,
-                          background, out):
-    """The whole frame's pixels: the background where the ray missed, else the Lambert shade
-    rounded as ``render`` rounds. O(rays)."""
-    m = t.shape[0]
+def _shade_blocks(what, codes, attr, face, t, voxel, dirs, org, idx, smooth, kinds, vec, power, ambient, color,
+                  background, rgb, colours, normals, axes):
+    """What ``what`` says (``LAMBERT_FRAME``...), by blocks of rays: the frame's rays for the
+    frame kinds, those of ``idx`` for the hit kinds. Frame bytes are rounded as ``render``
+    rounds. O(rays) or O(len(idx)); stack scratch only."""
+    indexed = what == LAMBERT_HITS or what == NORMALS_HITS
+    lit = what == LAMBERT_FRAME or what == LAMBERT_HITS
+    m = idx.shape[0] if indexed else t.shape[0]
     blocks = (m + SHADE_BLOCK - 1) // SHADE_BLOCK
     taken = np.zeros(1, np.int64)
-    no_idx = np.zeros(0, np.int64)
     for lane in prange(SHARE_LANES):
         row = local_buffer(SHADE_BLOCK); code = local_buffer(SHADE_BLOCK); axis = local_buffer(SHADE_BLOCK)
         nx = local_floats(SHADE_BLOCK); ny = local_floats(SHADE_BLOCK); nz = local_floats(SHADE_BLOCK)
@@ -676,100 +698,37 @@ def _lambert_frame_kernel(codes, attr, face, t, voxel, dirs, org, smooth, kinds,
             for b in range(first, end):
                 lo = b * SHADE_BLOCK
                 hi = min(m, lo + SHADE_BLOCK)
-                count = _block_rows(codes, attr, t, no_idx, False, lo, hi, row, code)
+                count = _block_rows(codes, attr, t, idx, indexed, lo, hi, row, code)
                 _block_normals(dirs, face, row, code, count, smooth, nx, ny, nz, axis)
-                _block_lights(t, voxel, dirs, org, kinds, vec, power, row, count, nx, ny, nz, axis, light)
-                _background(background, lo, hi, out)
-                for i in range(count):
-                    r = row[i]
-                    v = _clipped_shade(ambient, light[i])
-                    for c in range(3):  # np.round (half to even), np.clip(0, 255), then uint8, as render does
-                        x = min(max(color[c] * v, 0.0), 255.0)
-                        # x + 2**52 rounds x to an integer, half to even (IEEE round to nearest): np.round's
-                        # result for 0 <= x < 2**52, without a library call
-                        out[r, c] = np.uint8(np.int64((x + 4503599627370496.0) - 4503599627370496.0))
-
-
-@parallel_kernel
-def _lambert_kernel(codes, attr, face, t, voxel, dirs, org, idx, smooth, kinds, vec, power, ambient, color,
-                    out):
-    """out[i] = the unrounded Lambert colour of hit ray idx[i]. O(len(idx))."""
-    m = idx.shape[0]
-    blocks = (m + SHADE_BLOCK - 1) // SHADE_BLOCK
-    taken = np.zeros(1, np.int64)
-    for lane in prange(SHARE_LANES):
-        row = local_buffer(SHADE_BLOCK); code = local_buffer(SHADE_BLOCK); axis = local_buffer(SHADE_BLOCK)
-        nx = local_floats(SHADE_BLOCK); ny = local_floats(SHADE_BLOCK); nz = local_floats(SHADE_BLOCK)
-        light = local_floats(SHADE_BLOCK)
-        end = 0
-        while True:
-            first, end = take_run(taken, blocks, 4, SHARE_PART, end)
-            if first >= end:
-                break
-            for b in range(first, end):
-                lo = b * SHADE_BLOCK
-                hi = min(m, lo + SHADE_BLOCK)
-                count = _block_rows(codes, attr, t, idx, True, lo, hi, row, code)
-                _block_normals(dirs, face, row, code, count, smooth, nx, ny, nz, axis)
-                _block_lights(t, voxel, dirs, org, kinds, vec, power, row, count, nx, ny, nz, axis, light)
-                for i in range(count):
-                    v = _clipped_shade(ambient, light[i])
-                    out[lo + i, 0] = color[0] * v; out[lo + i, 1] = color[1] * v; out[lo + i, 2] = color[2] * v
-
-
-@parallel_kernel
-def _hit_normals(codes, attr, face, dirs, idx, smooth, out_n, out_axis):
-    """Shading normal and entry axis of each hit pixel idx[i] (``_shading_normal_of``)."""
-    m = idx.shape[0]
-    blocks = (m + SHADE_BLOCK - 1) // SHADE_BLOCK
-    taken = np.zeros(1, np.int64)
-    no_t = np.zeros(0)
-    for lane in prange(SHARE_LANES):
-        row = local_buffer(SHADE_BLOCK); code = local_buffer(SHADE_BLOCK); axis = local_buffer(SHADE_BLOCK)
-        nx = local_floats(SHADE_BLOCK); ny = local_floats(SHADE_BLOCK); nz = local_floats(SHADE_BLOCK)
-        end = 0
-        while True:
-            first, end = take_run(taken, blocks, 4, SHARE_PART, end)
-            if first >= end:
-                break
-            for b in range(first, end):
-                lo = b * SHADE_BLOCK
-                hi = min(m, lo + SHADE_BLOCK)
-                count = _block_rows(codes, attr, no_t, idx, True, lo, hi, row, code)
-                _block_normals(dirs, face, row, code, count, smooth, nx, ny, nz, axis)
-                for i in range(count):
-                    out_n[lo + i, 0] = nx[i]; out_n[lo + i, 1] = ny[i]; out_n[lo + i, 2] = nz[i]
-                    out_axis[lo + i] = axis[i]
-
-
-@parallel_kernel
-def _normals_frame(codes, attr, face, t, dirs, background, out):
-    """out[ray] = the hit's smooth shading normal as a colour, round((n * 0.5 + 0.5) * 255) per
-    channel (half to even), else the background: the normals mode's image in one parallel
-    pass (the normal ``hit_normals`` gives). O(rays)."""
-    m = t.shape[0]
-    blocks = (m + SHADE_BLOCK - 1) // SHADE_BLOCK
-    taken = np.zeros(1, np.int64)
-    no_idx = np.zeros(0, np.int64)
-    for lane in prange(SHARE_LANES):
-        row = local_buffer(SHADE_BLOCK); code = local_buffer(SHADE_BLOCK); axis = local_buffer(SHADE_BLOCK)
-        nx = local_floats(SHADE_BLOCK); ny = local_floats(SHADE_BLOCK); nz = local_floats(SHADE_BLOCK)
-        end = 0
-        while True:
-            first, end = take_run(taken, blocks, 4, SHARE_PART, end)
-            if first >= end:
-                break
-            for b in range(first, end):
-                lo = b * SHADE_BLOCK
-                hi = min(m, lo + SHADE_BLOCK)
-                count = _block_rows(codes, attr, t, no_idx, False, lo, hi, row, code)
-                _block_normals(dirs, face, row, code, count, True, nx, ny, nz, axis)
-                _background(background, lo, hi, out)
-                for i in range(count):
-                    r = row[i]
-                    out[r, 0] = np.uint8(np.rint((nx[i] * 0.5 + 0.5) * 255))
-                    out[r, 1] = np.uint8(np.rint((ny[i] * 0.5 + 0.5) * 255))
-                    out[r, 2] = np.uint8(np.rint((nz[i] * 0.5 + 0.5) * 255))
+                if lit:
+                    _block_lights(t, voxel, dirs, org, kinds, vec, power, row, count, nx, ny, nz, axis, light)
+                if not indexed:
+                    for r in range(lo, hi):
+                        for c in range(3):
+                            rgb[r, c] = np.uint8(background[c])
+                if what == LAMBERT_FRAME:
+                    for i in range(count):
+                        v = _clipped_shade(ambient, light[i])
+                        for c in range(3):  # np.round (half to even), np.clip(0, 255), then uint8, as render does
+                            x = min(max(color[c] * v, 0.0), 255.0)
+                            # x + 2**52 rounds x to an integer, half to even (IEEE round to nearest):
+                            # np.round's result for 0 <= x < 2**52, without a library call
+                            rgb[row[i], c] = np.uint8(np.int64((x + 4503599627370496.0) - 4503599627370496.0))
+                elif what == NORMALS_FRAME:
+                    for i in range(count):
+                        r = row[i]
+                        rgb[r, 0] = np.uint8(np.rint((nx[i] * 0.5 + 0.5) * 255))
+                        rgb[r, 1] = np.uint8(np.rint((ny[i] * 0.5 + 0.5) * 255))
+                        rgb[r, 2] = np.uint8(np.rint((nz[i] * 0.5 + 0.5) * 255))
+                elif what == LAMBERT_HITS:
+                    for i in range(count):
+                        v = _clipped_shade(ambient, light[i])
+                        for c in range(3):
+                            colours[lo + i, c] = color[c] * v
+                else:
+                    for i in range(count):
+                        normals[lo + i, 0] = nx[i]; normals[lo + i, 1] = ny[i]; normals[lo + i, 2] = nz[i]
+                        axes[lo + i] = axis[i]
 
 
 @inline
