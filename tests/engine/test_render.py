@@ -292,8 +292,8 @@ def _hostile_normals_grid(n=16, seed=5):
 def test_the_fused_frame_kernel_is_the_passes_on_hostile_normals_and_rays(variant, where, monkeypatch):
     """The frame kernel's branch-free, vectorised shading against the passes: normals that are
     none, axes, seams and folds of the octahedral code; rays that start inside a voxel (no
-    entry face), that run along cell planes, that graze; point lights on and off the hit
-    planes; with and without smooth normals. Frames of 97x61 pixels: blocks of the kernel
+    entry face) and that run along cell planes; point lights on and off the hit planes; with
+    and without smooth normals. Frames of 97x61 pixels: blocks of the kernel
     that are partly hits, all hits and all misses."""
     grid = _hostile_normals_grid()
     s = variant.build(grid)
