@@ -480,8 +480,8 @@ def _blur_occlusion(occ, idx, row_of, h, w, points, normals, radius, out):
 # -- the fused Lambert-only pass ------------------------------------------------------------
 
 def _fused_lights(sh: Shading):
-    """(kinds, vectors, powers) of the scene's lights in grid space, for the fused kernels:
-    kind 0 is a unit direction towards the light, 1 a position."""
+    """(kinds, vectors, powers, ambient, colour) of the scene, its lights in grid space, as
+    ``_shade`` takes them: kind 0 is a unit direction towards the light, 1 a position."""
     lights = sh.scene.lights
     kinds = np.zeros(len(lights), np.int64)
     vec = np.zeros((len(lights), 3))
@@ -490,16 +490,14 @@ def _fused_lights(sh: Shading):
         point, vec[i] = _light_in_grid(lt, sh)
         kinds[i] = int(point)
         power[i] = lt.intensity
-    return kinds, vec, power
+    return kinds, vec, power, float(sh.scene.ambient), np.asarray(sh.scene.color, dtype=np.float64)
 
 
 def _fused_lambert(sh: Shading) -> np.ndarray:
     """_lambert then the composition of ``shade``, for lights without shadows, in one kernel."""
-    scene = sh.scene
-    kinds, vec, power = _fused_lights(sh)
     out = np.empty((sh.idx.size, 3))
-    _shade(LAMBERT_HITS, sh.structure, sh.hits, sh.dirs_all, sh.org, sh.idx, scene.smooth_normals,
-           (kinds, vec, power, float(scene.ambient), np.asarray(scene.color, dtype=np.float64)), colours=out)
+    _shade(LAMBERT_HITS, sh.structure, sh.hits, sh.dirs_all, sh.org, sh.idx, sh.scene.smooth_normals,
+           _fused_lights(sh), colours=out)
     return out
 
 
@@ -514,9 +512,7 @@ def shade_frame(structure, scene, cam, org, dirs, hits, background, rgb) -> bool
     if not {p.name for p in enabled(scene)} <= FUSED_PASSES:
         return False
     sh = Shading(structure, scene, cam, org, dirs, hits, np.zeros(0, np.int64), gather=False)
-    kinds, vec, power = _fused_lights(sh)
-    _shade(LAMBERT_FRAME, structure, hits, dirs, org, _NO_ROWS, scene.smooth_normals,
-           (kinds, vec, power, float(scene.ambient), np.asarray(scene.color, dtype=np.float64)),
+    _shade(LAMBERT_FRAME, structure, hits, dirs, org, _NO_ROWS, scene.smooth_normals, _fused_lights(sh),
            background=background, rgb=rgb)
     return True
 
@@ -555,7 +551,7 @@ _NO_AXES = np.zeros(0, np.int64)
 def _shade(what, structure, hits, dirs, org, idx, smooth, lights, background=(0, 0, 0), rgb=_NO_BYTES,
            colours=_NO_FLOATS, normals=_NO_FLOATS, axes=_NO_AXES):
     """Run ``_shade_blocks`` (its outputs as keywords, the others left empty). ``lights``:
-    (kinds, vectors, powers) from ``_fused_lights``, the ambient term and the colour. The
+    (kinds, vectors, powers, ambient, colour), from ``_fused_lights``. The
     kernel reads a normal code for every ray of a block, misses too (then drops it): a
     structure without voxels lends it one NONE code."""
     codes = structure.normal_codes if structure.normal_codes.size else _NO_CODES
