@@ -244,8 +244,9 @@ def report(load: Load, elapsed: float, lost: list[str], settings: dict) -> tuple
     health = res.times.get("GET /health", [])
     failures = list(res.unexpected)
     failures += [f"upload lost or corrupted: {x}" for x in lost]
-    if percentile(health, 99) > HEALTH_P99_MS:
-        failures.append(f"/health p99 {percentile(health, 99):.1f} ms > {HEALTH_P99_MS:.0f} ms")
+    limit = settings.get("health_p99_ms", HEALTH_P99_MS)
+    if limit is not None and percentile(health, 99) > limit:
+        failures.append(f"/health p99 {percentile(health, 99):.1f} ms > {limit:.0f} ms")
     five = sum(c for st in res.statuses.values() for s, c in st.items() if s >= 500)
     lines = [
         "# Load test", "",
@@ -257,7 +258,8 @@ def report(load: Load, elapsed: float, lost: list[str], settings: dict) -> tuple
         f"- 5xx: **{five}**; answers a request did not expect: **{len(res.unexpected)}**",
         f"- uploads checked after the run: {len(load.uploads)} kept, {len(load.deleted)} deleted, "
         f"**{len(lost)} lost or corrupted**",
-        f"- `/health` p99: **{percentile(health, 99):.1f} ms** (limit {HEALTH_P99_MS:.0f} ms)", "",
+        f"- `/health` p99: **{percentile(health, 99):.1f} ms** "
+        + (f"(limit {limit:.0f} ms)" if limit is not None else "(no limit: a correctness run)"), "",
         "| route | requests | p50 ms | p95 ms | p99 ms | answers |",
         "|---|---:|---:|---:|---:|---|",
     ]
@@ -301,6 +303,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--time-limit", type=float, default=240.0, help="seconds")
     ap.add_argument("--seed", type=int, default=10)
     ap.add_argument("--out", type=Path, default=ROOT / "docs" / "load.md")
+    # the suite's run checks answers only: a latency limit is a benchmark's target, and a timed
+    # assertion fails on a loaded machine (it did at 107 ms with other work on both cores)
+    ap.add_argument("--no-latency-limit", dest="health_p99_ms", action="store_const", const=None,
+                    default=HEALTH_P99_MS, help="do not fail on /health p99 (a correctness run)")
     args = ap.parse_args(argv)
     port = _free_port()
     with tempfile.TemporaryDirectory(prefix="voxcast-load-") as tmp:

@@ -1,6 +1,7 @@
 """The load test of ``make load`` (service.loadtest), small: its own loopback server, a fixed
-number of requests and a time limit; it fails on a 5xx, an unexpected answer, a lost or
-corrupted upload or /health p99 over 100 ms."""
+number of requests and a time limit; it fails on a 5xx, an unexpected answer, or a lost or
+corrupted upload. Its latency is not asserted (a timed test fails on a loaded machine): the
+/health p99 limit is ``make load``'s, checked by :func:`test_the_latency_limit_fails_a_slow_health`."""
 
 from __future__ import annotations
 
@@ -10,7 +11,20 @@ from service import loadtest
 def test_small_load_run(tmp_path):
     out = tmp_path / "load.md"
     rc = loadtest.main(["--requests", "120", "--concurrency", "4", "--time-limit", "20", "--seed", "3",
-                        "--out", str(out)])
+                        "--out", str(out), "--no-latency-limit"])
     text = out.read_text()
     assert rc == 0, text
     assert "**0**" in text and "**pass**" in text
+
+
+def test_the_latency_limit_fails_a_slow_health():
+    """``make load``'s /health p99 limit, without a server: a report with a tenth of its health checks slow
+    fails, one without the limit does not (what the suite's run above relies on)."""
+    load = loadtest.Load("http://127.0.0.1:9", requests=1, concurrency=1, time_limit=1.0, seed=0)  # never run
+    load.results.times["GET /health"] = [1.0] * 90 + [loadtest.HEALTH_P99_MS * 3] * 10
+    load.results.statuses["GET /health"] = {200: 100}
+    settings = {"concurrency": 1, "seed": 0, "requests": 1, "time_limit": 1.0}
+    _, failures = loadtest.report(load, 1.0, [], {**settings, "health_p99_ms": loadtest.HEALTH_P99_MS})
+    assert any("/health p99" in f for f in failures)
+    _, failures = loadtest.report(load, 1.0, [], {**settings, "health_p99_ms": None})
+    assert failures == []
