@@ -27,7 +27,9 @@ def _encode(normals, out):
     for i in prange(normals.shape[0]):
         x = np.float64(normals[i, 0]); y = np.float64(normals[i, 1]); z = np.float64(normals[i, 2])
         s = abs(x) + abs(y) + abs(z)
-        if not s > 0.0:
+        # a zero, NaN or infinite length has no direction (inf / inf would round as a NaN to
+        # an arbitrary code: (inf, 0, 0) came out as -x)
+        if not (s > 0.0 and s < np.inf):
             out[i] = 0x80008000
             continue
         u = x / s
@@ -42,8 +44,10 @@ def _encode(normals, out):
 
 
 def encode(normals: np.ndarray) -> np.ndarray:
-    """(m,) uint32 codes of (m, 3) normals (any length; zero rows get NONE). O(m)."""
-    n = np.ascontiguousarray(normals, dtype=np.float32).reshape(-1, 3)
+    """(m,) uint32 codes of (m, 3) normals (any length; rows of zero or non-finite length, as
+    float32 (a float64 beyond float32's range is infinite there), get NONE). O(m)."""
+    with np.errstate(over="ignore"):  # such a row becomes inf, and NONE below
+        n = np.ascontiguousarray(normals, dtype=np.float32).reshape(-1, 3)
     out = np.empty(len(n), np.uint32)
     if len(n):
         with parallel_section():

@@ -5,6 +5,7 @@ import pytest
 
 import engine
 from engine.normals import NONE, decode_all, encode
+from voxref import decode_normals
 
 
 def angles_deg(a, b):
@@ -31,6 +32,17 @@ def test_zero_and_non_finite_length_mean_no_normal():
     codes = encode(np.array([[0.0, 0.0, 0.0], [0.0, 0.0, 2.0]]))
     assert codes[0] == NONE and codes[1] != NONE
     np.testing.assert_array_equal(decode_all(codes)[0], 0.0)
+    # a NaN or infinite component, or a float64 beyond float32's range (infinite once stored):
+    # no direction, so no normal (not an arbitrary code: (inf, 0, 0) used to decode as -x)
+    nan, inf = np.nan, np.inf
+    bad = np.array([[nan, 0, 0], [0, nan, 1], [0, 0, nan], [inf, 0, 0], [0, -inf, 0], [0, 0, -inf], [inf, inf, 0],
+                    [-inf, nan, 1], [1e300, 0, 0], [0, 1e39, 1], [-1e-46, 0, 0]])
+    codes = encode(bad)
+    assert (codes == NONE).all(), [hex(c) for c in codes]
+    np.testing.assert_array_equal(decode_all(codes), 0.0)
+    # the largest float32 components keep their direction; so do the smallest normal ones
+    big = np.array([[3e38, 0, 0], [0, -3e38, 3e38], [3e38, 3e38, -3e38], [1e-37, 0, 0], [0, 0, -1e-37]])
+    assert angles_deg(decode_all(encode(big)), big).max() < 0.04
     # the code of a direction does not depend on its length
     assert encode(np.array([[0.0, 0.0, 2.0]]))[0] == encode(np.array([[0.0, 0.0, 1.0]]))[0]
 
@@ -51,24 +63,6 @@ def test_every_structure_hits_read_their_voxels_normal(variant):
     assert s.stats()["attribute_bytes"] <= (12.5 if variant.kind == "array" else 4.5) * len(grid)
 
 
-def _reference_decode(codes):
-    """The octahedral decode written the obvious way, one code at a time in Python floats
-    (IEEE float64, as the kernels): the branch-free kernel must give the same bits."""
-    out = np.zeros((len(codes), 3))
-    for i, c in enumerate(int(x) for x in codes):
-        a, b = (c >> 16) & 0xFFFF, c & 0xFFFF
-        if a == 0x8000 and b == 0x8000:
-            continue
-        a, b = (a - 0x10000 if a >= 0x8000 else a), (b - 0x10000 if b >= 0x8000 else b)
-        u, v = a / 32767.0, b / 32767.0
-        z = 1.0 - abs(u) - abs(v)
-        if z < 0.0:
-            u, v = (1.0 - abs(v)) * (1.0 if u >= 0.0 else -1.0), (1.0 - abs(u)) * (1.0 if v >= 0.0 else -1.0)
-        k = 1.0 / np.sqrt(u * u + v * v + z * z)
-        out[i] = u * k, v * k, z * k
-    return out
-
-
 def test_the_branch_free_decode_is_the_branching_formula_bit_for_bit():
     from engine.normals import _decode_all
 
@@ -80,6 +74,6 @@ def test_the_branch_free_decode_is_the_branching_formula_bit_for_bit():
                             encode(rng.normal(size=(5_000, 3)))])
     got = np.empty((len(codes), 3))
     _decode_all(codes, got)
-    want = _reference_decode(codes)
+    want = decode_normals(codes)
     assert np.array_equal(got.view(np.int64), want.view(np.int64))  # the same bits, signed zeros too
     assert (codes == NONE).any() and not got[codes == NONE].any()

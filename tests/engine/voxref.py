@@ -8,7 +8,8 @@ They restate the engine's documented definitions directly, with no traversal at 
   neighbouring rays meets (the same answer, much faster);
 - voxelization is the 13-axis separating-axis test of every triangle against every
   cell of the grid;
-- rank is a cumulative sum.
+- rank is a cumulative sum;
+- a normal's 32-bit octahedral code is decoded one code at a time in Python floats.
 """
 from __future__ import annotations
 
@@ -197,3 +198,22 @@ def sat_voxelize(tris, n, margin=0.0):
         sure |= g <= -margin
         maybe |= g <= margin
     return np.argwhere(sure), np.argwhere(maybe)
+
+
+def decode_normals(codes):
+    """(m, 3) float64 normals of 32-bit octahedral codes (engine.normals), the decode written the
+    obvious way, one code at a time in Python floats (IEEE float64, as the kernels): the
+    branch-free kernel must give the same bits; NONE decodes as the zero vector."""
+    out = np.zeros((len(codes), 3))
+    for i, c in enumerate(int(x) for x in codes):
+        a, b = (c >> 16) & 0xFFFF, c & 0xFFFF
+        if a == 0x8000 and b == 0x8000:
+            continue
+        a, b = (a - 0x10000 if a >= 0x8000 else a), (b - 0x10000 if b >= 0x8000 else b)
+        u, v = a / 32767.0, b / 32767.0
+        z = 1.0 - abs(u) - abs(v)
+        if z < 0.0:
+            u, v = (1.0 - abs(v)) * (1.0 if u >= 0.0 else -1.0), (1.0 - abs(u)) * (1.0 if v >= 0.0 else -1.0)
+        k = 1.0 / np.sqrt(u * u + v * v + z * z)
+        out[i] = u * k, v * k, z * k
+    return out
