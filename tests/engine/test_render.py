@@ -3,7 +3,10 @@
 Frames are checked pixel by pixel on grids placed away from the world's origin with a
 voxel size that is not 1 (or a power of two), so the world-to-grid mapping and the exact
 DDA of ``engine.dda``, which every structure shares, are both under test: the reference
-(tests/engine/voxref.py) traverses nothing.
+(tests/engine/voxref.py) traverses nothing. The whole-frame test forces the frame's coarse
+pass (``engine.coarse``) on these grids, one smaller and one larger than 1 a voxel: its
+per-tile distances are computed in grid units and scaled to world units, and a scale
+missing or wrong on either bound moves a tile's start past a hit or its end before one.
 """
 import functools
 import pathlib
@@ -18,6 +21,17 @@ from voxref import first_hits, first_hits_bricked
 ROOT = pathlib.Path(__file__).resolve().parents[2]
 ORIGIN = np.array([-3.25, 1.5, 0.125])
 SIZE = 0.37
+# a second placement, voxels larger than 1 (the coarse pass's end bound errs only there)
+FAR_ORIGIN = np.array([41.5, -17.25, 3.0])
+BIG_SIZE = 2.75
+
+
+@pytest.fixture
+def always_coarse(monkeypatch):
+    """The coarse pass on every frame, however small (by default a frame with fewer than 4
+    pixels a coarse block skips it, and these frames are small to keep the reference cheap)."""
+    from engine import coarse
+    monkeypatch.setattr(coarse, "PIXELS_PER_BLOCK", 0)
 
 
 def test_camera_rays_row_major_unit():
@@ -53,9 +67,9 @@ def test_camera_errors(kwargs, msg):
 
 # -- whole frames against the reference -----------------------------------------------------
 
-def placed(coords, normals, n):
-    """The cells as a grid at ORIGIN with voxel size SIZE."""
-    return engine.VoxelGrid(coords, n, ORIGIN, SIZE, normals, _sorted=True)
+def placed(coords, normals, n, origin=ORIGIN, size=SIZE):
+    """The cells as a grid at ``origin`` with voxel size ``size``."""
+    return engine.VoxelGrid(coords, n, origin, size, normals, _sorted=True)
 
 
 def world_box(grid):
@@ -72,11 +86,14 @@ def frame_scene(name):
         eye = ORIGIN + SIZE * np.array([13.3, 17.1, 15.6])
         cam = engine.Camera(eye, eye + (1.0, -0.4, 0.7), width=48, height=36, fov=75)
     else:
-        path, n = {"teapot": ("models/teapot.stl", 64), "spider": ("tests/data/Spider_binary.stl", 32)}[name]
+        path, n, origin, size = {"teapot": ("models/teapot.stl", 64, ORIGIN, SIZE),
+                                 "spider": ("tests/data/Spider_binary.stl", 32, ORIGIN, SIZE),
+                                 "spider, voxels of 2.75": ("tests/data/Spider_binary.stl", 32, FAR_ORIGIN,
+                                                            BIG_SIZE)}[name]
         g = engine.voxelize(engine.load_mesh(ROOT / path), n)
-        grid = placed(g.coords, g.normals, n)
+        grid = placed(g.coords, g.normals, n, origin, size)
         lo, hi = grid.coords.min(axis=0), grid.coords.max(axis=0) + 1
-        cam = engine.Camera.framing(ORIGIN + SIZE * np.array([lo, hi]), 64, 48)
+        cam = engine.Camera.framing(origin + size * np.array([lo, hi]), 64, 48)
     o, d = cam.rays()
     # engine.cast maps world rays to the grid: (o - origin) / size and d / size (same t)
     ref_cast = first_hits_bricked(grid.coords, (o - grid.origin) / grid.voxel_size, d / grid.voxel_size,
@@ -88,13 +105,16 @@ def frame_scene(name):
     return grid, cam, ref_cast, ref_render, dirs
 
 
-@pytest.mark.parametrize("name", ["teapot", "spider", "sparse, camera inside the grid"])
-def test_frames_match_the_reference_pixel_by_pixel(variant, name):
+@pytest.mark.parametrize("name", ["teapot", "spider", "spider, voxels of 2.75", "sparse, camera inside the grid"])
+def test_frames_match_the_reference_pixel_by_pixel(variant, name, always_coarse):
+    """engine.cast's rays, then the depth frame through the coarse pass (forced: these frames
+    are too small for it by default) and the normals frame without it."""
     grid, cam, ref_cast, ref_render, dirs = frame_scene(name)
     s = variant.build(grid)
     o, d = cam.rays()
     assert_hits_equal(s, engine.cast(s, o, d), ref_cast, o, d, f"{name}, engine.cast:")
     f = engine.render(s, cam, "depth")
+    assert f.stats["coarse"] == s.skips_empty_space, name  # the pass ran, where the structure has it
     want = ref_render[0].astype(np.float32).reshape(cam.height, cam.width)
     bad = np.argwhere(f.depth != want)
     assert bad.size == 0, f"{name}: {len(bad)} depth pixels differ, e.g. {bad[0]}"
@@ -103,7 +123,8 @@ def test_frames_match_the_reference_pixel_by_pixel(variant, name):
     np.testing.assert_array_equal(f.rgb.reshape(-1, 3), depth_greys(ref_render[0], 255), err_msg=name)
     # normals mode: each hit pixel shows its voxel's stored normal turned towards the eye
     # (or, where that normal vanished, the normal of the face the reference entered)
-    f = engine.render(s, cam, "normals")
+    f = engine.render(s, cam, "normals", coarse=False)
+    assert not f.stats["coarse"]
     v = ref_render[1][hit]
     at = np.searchsorted(grid.keys(), (v[:, 0] * grid.resolution + v[:, 1]) * grid.resolution + v[:, 2])
     nrm = grid.normals[at].astype(np.float64)
