@@ -59,14 +59,11 @@ def smooth_scene():
     return grid, cam, scene, offset_reference(grid, cam, scene)
 
 
-def offset_reference(grid, cam, scene):
-    """Pixels of a shaded frame with shadows from offset origins (no AO), by the documented
-    definitions alone: the brute-force first hits of render's rays; the hit's normal is its
-    voxel's stored one (the octahedral code decoded the obvious way) or, where it has none,
-    its entry face's, turned towards the eye; each lit light's ray starts LIFT = 1 voxel off
-    the entry face along the bisector of that normal and the face's, where a walk of that
-    segment from the face meets no voxel (inclusive), else on the face (exclusive), towards
-    a direction or up to a point light. Returns (rgb, facts) with counts of what it saw."""
+def hit_geometry(grid, cam):
+    """The brute-force first hits of render's rays and, per hit (in pixel order), its point on
+    the entry face's plane, the face's normal and its shading normal: the voxel's stored one
+    (the octahedral code decoded the obvious way) or, where it has none, the face's, turned
+    towards the eye. Returns (t, rows, p, f, nrm, has a stored normal)."""
     eye = ((cam.eye - grid.origin) / grid.voxel_size)[None]
     dirs = cam.directions(1.0 / grid.voxel_size)
     t, v, face = first_hits_bricked(grid.coords, eye, dirs, n=grid.resolution)
@@ -86,6 +83,30 @@ def offset_reference(grid, cam, scene):
     has = stored.any(axis=1)
     nrm = np.where(has[:, None], stored, f)
     nrm[np.einsum("ij,ij->i", nrm, d) > 0] *= -1
+    return t, rows, p, f, nrm, has
+
+
+def lifts(grid, p, f, nrm, need):
+    """(bisector, lifted) per hit: the unit bisector of the shading and face normals, and
+    whether the hit needs rays and a walk of 1 voxel along it from the face meets no voxel."""
+    b = nrm + f
+    length = np.linalg.norm(b, axis=1)
+    assert (length > 0).all()  # n = -f cannot happen here: both face the eye
+    b = b / length[:, None]
+    probe = first_hits_bricked(grid.coords, p[need], b[need], exclusive=True, tmax=1.0)[0]
+    lifted = np.zeros(len(p), bool)
+    lifted[np.flatnonzero(need)[~np.isfinite(probe)]] = True
+    return b, lifted
+
+
+def offset_reference(grid, cam, scene):
+    """Pixels of a shaded frame with shadows from offset origins (no AO), by the documented
+    definitions alone (``hit_geometry``): each lit light's ray starts LIFT = 1 voxel off the
+    entry face along the bisector of the shading normal and the face's, where a walk of that
+    segment from the face meets no voxel (inclusive), else on the face (exclusive), towards
+    a direction or up to a point light. Returns (rgb, facts) with counts of what it saw."""
+    t, rows, p, f, nrm, has = hit_geometry(grid, cam)
+    m = len(rows)
     # Lambert terms, as documented (a point light's vector from the face point)
     lam, to = [], []
     for lt in scene.lights:
@@ -100,13 +121,7 @@ def offset_reference(grid, cam, scene):
     need = np.zeros(m, bool)
     for term in lam:
         need |= term > 0
-    b = nrm + f
-    length = np.linalg.norm(b, axis=1)
-    assert (length > 0).all()  # n = -f cannot happen here: both face the eye
-    b = b / length[:, None]
-    probe = first_hits_bricked(grid.coords, p[need], b[need], exclusive=True, tmax=1.0)[0]
-    lifted = np.zeros(m, bool)
-    lifted[np.flatnonzero(need)[~np.isfinite(probe)]] = True
+    b, lifted = lifts(grid, p, f, nrm, need)
     start = np.where(lifted[:, None], p + b, p)
     light = np.zeros(m)
     shadow_rays = 0
@@ -152,6 +167,46 @@ def test_offset_shadows_with_smooth_normals_and_a_point_light_match_brute_force(
     assert facts["lifted"] > 0.5 * facts["probes"] and facts["probes"] - facts["lifted"] > 10, facts
     assert min(facts["blocked"]) > 50, facts
     assert f.stats["rays"]["origin"] == facts["probes"] and f.stats["rays"]["shadow"] == facts["shadow_rays"]
+
+
+@pytest.mark.parametrize("origin", ["offset", "face"])
+def test_the_ao_pass_casts_about_the_right_normal_from_the_right_point(origin, monkeypatch):
+    """What the AO pass hands the direction kernel, per hit, against the reference geometry:
+    from offset origins the smooth normal and the lifted point (the face point where the
+    probe met a voxel), from the exact faces the face's normal and the face point; the
+    keys are the hits' ray indices (what makes the directions the same in every structure),
+    and each row's k rays go out with the flag of its start (inclusive when lifted)."""
+    grid, cam, _, _ = smooth_scene()
+    t, rows, p, f, nrm, _ = hit_geometry(grid, cam)
+    k = 3
+    scene = engine.Scene(lights=(), ambient=1.0, ao_samples=k, ao_radius=2.0, secondary_origin=origin)
+    seen, casts = [], []
+    real_rays, real_cast = effects._ao_rays, effects.Shading.cast
+
+    def rays(origins, normals, keys, k_, seed, o, d):
+        seen.append((origins.copy(), normals.copy(), keys.copy()))
+        return real_rays(origins, normals, keys, k_, seed, o, d)
+
+    def cast(self, kind, origins, directions, tmax, exclusive=True):
+        if kind == "ao":
+            casts.append((len(origins), tmax, exclusive))
+        return real_cast(self, kind, origins, directions, tmax, exclusive)
+
+    monkeypatch.setattr(effects, "_ao_rays", rays)
+    monkeypatch.setattr(effects.Shading, "cast", cast)
+    engine.render(engine.build(grid, "octree"), cam, "shaded", scene)
+    if origin == "offset":
+        b, lifted = lifts(grid, p, f, nrm, np.ones(len(rows), bool))
+        groups = [(lifted, p + b, nrm, False), (~lifted, p, nrm, True)]
+        assert 0 < lifted.sum() < len(rows)
+    else:
+        groups = [(np.ones(len(rows), bool), p, f, True)]
+    assert len(seen) == len(casts) == len(groups)
+    for (sel, start, normal, exclusive), (o, nr, keys), (count, tmax, excl) in zip(groups, seen, casts):
+        np.testing.assert_array_equal(keys, rows[sel])
+        np.testing.assert_array_equal(nr, normal[sel])
+        np.testing.assert_array_equal(o, start[sel])
+        assert (count, tmax, excl) == (k * sel.sum(), 2.0, exclusive)
 
 
 def test_the_lift_falls_back_to_the_face_normal_where_the_smooth_normal_opposes_it():
