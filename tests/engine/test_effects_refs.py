@@ -1,6 +1,6 @@
 """Effects against independent references (issue 31, item 2): offset-origin shadows with smooth
 normals and point lights against a brute-force walk, the lift's fallback, AO directions
-against the cosine law, the AO blur's weights, fog's formula, the anti-aliasing patterns
+against the cosine law and the AO pass's normals and starts, the AO blur's weights, fog's formula, the anti-aliasing patterns
 against a straight edge's true coverage, and an empty structure in every mode.
 
 The references restate the documented definitions with NumPy and ``voxref`` (no traversal);
@@ -491,7 +491,8 @@ def edge_coverage(cam, p0, p1, inside):
     def px(p):
         v = np.asarray(p, float) - cam.eye
         z = v @ cam.forward
-        return np.array([(v @ cam.right / z / tan_h + 1) * cam.width / 2, (1 - v @ cam.true_up / z / tan_v) * cam.height / 2])
+        return np.array([(v @ cam.right / z / tan_h + 1) * cam.width / 2,
+                         (1 - v @ cam.true_up / z / tan_v) * cam.height / 2])
 
     a, b, q = px(p0), px(p1), px(inside)
     vertical = abs(b[1] - a[1]) > abs(b[0] - a[0])
