@@ -22,6 +22,8 @@ from service.loadtest import wait_healthy
 ROOT = Path(__file__).resolve().parents[2]
 DATA = ROOT / "tests" / "data"
 MODELS = ROOT / "models"
+#: How :class:`Server` runs uvicorn: on a listening socket it inherits (see :class:`HeldPort`).
+SERVE_ON_FD = Path(__file__).with_name("serve_on_fd.py")
 
 def missing(what: str, install: str):
     """Skip the test for want of ``what``, naming it and how to get it. Under CI (``CI`` set,
@@ -50,9 +52,48 @@ SAMPLES = [
 
 
 def free_port() -> int:
+    """A loopback port free when this returns. Its socket is closed: another process may bind
+    the port before the caller does. A server a test starts (or restarts) on one port takes a
+    :class:`HeldPort` instead."""
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
+
+
+class HeldPort:
+    """A loopback port reserved from creation to :meth:`close`, with no window in which another
+    process can take it, even while no server listens on it (between a kill and a restart).
+
+    A socket bound to the port with ``SO_REUSEPORT``, never listening, holds it: Linux gives a
+    bound port to no ``bind(0)`` and no outgoing connection, and refuses an explicit bind of it
+    without ``SO_REUSEPORT`` from the same user. Each server start gets a fresh listening socket
+    (:meth:`listener`) bound beside the holder (``SO_REUSEPORT``, same user), handed to the
+    server process and closed here: once that process dies nothing listens, so connections
+    are refused as by a server that is down, and the holder still keeps the port.
+    """
+
+    def __init__(self) -> None:
+        self._holder = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        self._holder.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEPORT, 1)
+        self._holder.bind(("127.0.0.1", 0))
+        self.port: int = self._holder.getsockname()[1]
+
+    def listener(self, backlog: int = 128) -> socket.socket:
+        """A new socket listening on the port; the caller hands it over and closes its copy."""
+        s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        try:
+            # SO_REUSEADDR for the previous server's connections in TIME_WAIT on this port
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEPORT, 1)
+            s.bind(("127.0.0.1", self.port))
+            s.listen(backlog)
+        except BaseException:
+            s.close()
+            raise
+        return s
+
+    def close(self) -> None:
+        self._holder.close()
 
 
 class Server:
@@ -62,7 +103,8 @@ class Server:
         self.data_dir = data_dir
         self.log_path = log_path
         self.extra_env = dict(env or {})
-        self.port = free_port()
+        self._held = HeldPort()  # the same port across restarts, never free for another to take
+        self.port = self._held.port
         self.proc: subprocess.Popen | None = None
 
     @property
@@ -81,11 +123,14 @@ class Server:
         )
         env.update(self.extra_env)
         self._log = open(self.log_path, "ab")
-        self.proc = subprocess.Popen(
-            [sys.executable, "-m", "uvicorn", "service.app:app", "--host", "127.0.0.1",
-             "--port", str(self.port), "--log-level", "warning"],
-            cwd=ROOT, env=env, stdout=self._log, stderr=subprocess.STDOUT,
-        )
+        listener = self._held.listener()
+        try:
+            self.proc = subprocess.Popen(
+                [sys.executable, str(SERVE_ON_FD), str(listener.fileno()), "warning"],
+                cwd=ROOT, env=env, stdout=self._log, stderr=subprocess.STDOUT, pass_fds=(listener.fileno(),),
+            )
+        finally:
+            listener.close()  # the server's now: when it dies, nothing listens on the port
         if wait_healthy(self.url, self.proc, timeout):
             return
         if self.proc.poll() is not None:
