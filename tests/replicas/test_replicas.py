@@ -3,30 +3,40 @@
 moto's server mode is the S3 endpoint (in this process, on 127.0.0.1: stopping it and
 starting it again keeps its objects, as a real store's outage would), two uvicorn
 replicas each with its own empty data directory, and Debian's nginx in front of them
-where it is installed. Every wait is bounded.
+where it is installed. Every wait is bounded, and waits on a condition, not a guessed time.
+Every server keeps its port for the whole module (``service_support.HeldPort``): one
+restarted on it never races another process for it.
 """
 
 from __future__ import annotations
 
 import hashlib
+import io
 import shutil
 import subprocess
 import sys
 import threading
 import time
 from pathlib import Path
+from typing import Callable
 
 import boto3
 import httpx
+import numpy as np
 import pytest
-from moto.server import ThreadedMotoServer
+from moto.core import DEFAULT_ACCOUNT_ID
+from moto.moto_server.werkzeug_app import DomainDispatcherApplication, MotoRequestHandler, create_backend_app
+from moto.s3.models import s3_backends
+from werkzeug.serving import ThreadedWSGIServer
+
+import engine
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "service"))
 from service.loadtest import wait_healthy  # noqa: E402
-from service_support import DATA, Server, free_port, missing  # noqa: E402
+from service_support import DATA, MODELS, HeldPort, Server, missing  # noqa: E402
 
 from service.settings import Settings  # noqa: E402
-from service.store_s3 import parse_url  # noqa: E402
+from service.store_s3 import S3Store, parse_url  # noqa: E402
 
 BUCKET = "voxcast-test"
 PREFIX = "replicas"
@@ -48,19 +58,42 @@ def test_an_s3_url_names_a_bucket_and_a_prefix():
 
 
 class S3Endpoint:
+    """moto's S3 app served by werkzeug (as moto's ThreadedMotoServer does, which binds its port
+    anew at each start) on a listening socket of this module's held port. Werkzeug closes every
+    connection after its answer, so a stopped endpoint leaves none open to answer a replica."""
+
     def __init__(self):
-        self.port = free_port()
+        self._port = HeldPort()
+        self.port = self._port.port
         self.url = f"http://127.0.0.1:{self.port}"
-        self._server: ThreadedMotoServer | None = None
+        self._server: ThreadedWSGIServer | None = None
+        self._thread: threading.Thread | None = None
 
     def start(self) -> None:
-        self._server = ThreadedMotoServer(ip_address="127.0.0.1", port=self.port, verbose=False)
-        self._server.start()
+        listener = self._port.listener()
+        try:  # werkzeug keeps a duplicate of the descriptor
+            self._server = ThreadedWSGIServer("127.0.0.1", self.port, DomainDispatcherApplication(create_backend_app),
+                                              MotoRequestHandler, fd=listener.fileno())
+        finally:
+            listener.close()
+        self._thread = threading.Thread(target=self._server.serve_forever, daemon=True)
+        self._thread.start()
 
     def stop(self) -> None:
-        if self._server is not None:
-            self._server.stop()
-            self._server = None
+        """Down: its accept loop ends and closes the listening socket; connections are refused."""
+        if self._server is None:
+            return
+        self._server.shutdown()
+        self._thread.join(30)
+        self._server = None
+
+    def close(self) -> None:
+        self.stop()
+        self._port.close()
+
+    def keys(self, bucket: str = BUCKET, prefix: str = PREFIX) -> list[str]:
+        pages = self.client.get_paginator("list_objects_v2").paginate(Bucket=bucket, Prefix=prefix)
+        return [o["Key"] for page in pages for o in page.get("Contents", [])]
 
 
 @pytest.fixture(scope="module")
@@ -73,7 +106,7 @@ def s3():
     client.create_bucket(Bucket=BUCKET)
     endpoint.client = client
     yield endpoint
-    endpoint.stop()
+    endpoint.close()
 
 
 def _replica(tmp: Path, name: str, s3: S3Endpoint) -> Server:
@@ -144,71 +177,176 @@ def test_the_same_upload_to_both_at_once_is_created_once(replicas):
     assert len({r.json()["id"] for r in answers}) == 1
 
 
-def test_a_delete_through_one_replica_is_honoured_by_the_other_within_a_second(replicas):
+def _poll(send: Callable[[], httpx.Response], done: Callable[[httpx.Response], bool], since: float,
+          within: float) -> httpx.Response:
+    """Send until an answer is ``done``, or until a request sent more than ``within`` seconds
+    after ``since`` (``time.monotonic()``) has been answered: that answer is returned, and the
+    caller's assertion on it holds however slow the machine (each request is judged by when it
+    was sent, which is before the server read it)."""
+    while True:
+        sent = time.monotonic()
+        r = send()
+        if done(r) or sent - since > within:
+            return r
+        time.sleep(0.02)  # the poll's interval, not a guess at when it is done
+
+
+def _bucket_objects(s3: S3Endpoint, mid: str) -> list[str]:
+    """The bucket's keys that belong to an upload: its blob (the full sha256, which starts with
+    the id), its metadata and its grids (under the content key, the id again)."""
+    return [k for k in s3.keys() if mid in k]
+
+
+def _grid_key(mid: str, resolution: int) -> str:
+    return f"{PREFIX}/grids/engine-{engine.__version__}/{mid}/r{resolution}.npz"
+
+
+def test_a_delete_through_one_replica_is_honoured_by_the_other_within_a_second(replicas, s3):
     a, b = replicas
-    mid = _upload(a.url, _unique_stl("deleted")).json()["id"]
+    body = _unique_stl("deleted")
+    mid = _upload(a.url, body).json()["id"]
     assert _frame(a.url, mid).status_code == 200  # A has its metadata, grid and structure in memory
     assert httpx.get(f"{a.url}/meshes/{mid}").status_code == 200
+    sha = hashlib.sha256(body).hexdigest()
+    stored = {f"{PREFIX}/blobs/{sha}", f"{PREFIX}/meshes/{mid}.json", _grid_key(mid, FRAME["resolution"])}
+    assert set(_bucket_objects(s3, mid)) == stored  # what the delete has to remove
+    # A's listing reads every mesh's metadata afresh: the delete comes just after A's last look,
+    # the latest it can then notice it
+    assert mid in [m["id"] for m in httpx.get(a.url + "/meshes").json()]
     assert httpx.delete(f"{b.url}/meshes/{mid}").status_code == 204
     deleted = time.monotonic()
-    while True:
-        got = httpx.get(f"{a.url}/meshes/{mid}/frame", params=FRAME).status_code
-        if got == 404 or time.monotonic() - deleted > 1.0:
-            break
-        time.sleep(0.02)
-    assert got == 404, f"replica A still served the deleted mesh {time.monotonic() - deleted:.2f} s later"
+    # the blob and the grids go with the metadata: no orphan left for the bucket's owner to pay for
+    assert _bucket_objects(s3, mid) == []
+    r = _poll(lambda: httpx.get(f"{a.url}/meshes/{mid}/frame", params=FRAME), lambda r: r.status_code == 404,
+              since=deleted, within=1.0)
+    assert r.status_code == 404, f"replica A still served the deleted mesh to a request sent 1 s after the delete"
     assert httpx.get(f"{a.url}/meshes/{mid}").status_code == 404
+    assert _bucket_objects(s3, mid) == []  # and A, asked meanwhile, wrote nothing back
 
 
 def test_a_replica_killed_mid_upload_leaves_nothing_visible(replicas, s3):
     a, b = replicas
-    body = _unique_stl("killed")
-    sent_half = threading.Event()
+    mesh = (MODELS / "bunny.stl").read_bytes()  # 0.8 MB: the half sent is far more than a write buffer
+    body = b"killed".ljust(80, b" ") + mesh[80:]
+    half = len(body) // 2
+    release = threading.Event()
+    outcome: list[object] = []
 
-    def slow_body():
-        yield body[: len(body) // 2]
-        sent_half.set()
-        time.sleep(30)  # A is killed meanwhile
-        yield body[len(body) // 2:]
+    def stalled_body():
+        yield body[:half]
+        release.wait(60)  # the rest only once A is dead
+        yield body[half:]
 
     def send() -> None:
         try:
-            httpx.post(a.url + "/meshes", content=slow_body(), headers={"Content-Type": "model/stl"}, timeout=40)
-        except httpx.HTTPError:
-            pass
+            outcome.append(httpx.post(a.url + "/meshes", content=stalled_body(),
+                                      headers={"Content-Type": "model/stl"}, timeout=60))
+        except httpx.HTTPError as e:
+            outcome.append(e)
+
+    tmp = a.data_dir / "tmp"
+
+    def received() -> int:
+        return max((p.stat().st_size for p in tmp.glob("upload-*")), default=0) if tmp.is_dir() else 0
 
     t = threading.Thread(target=send, daemon=True)
     t.start()
-    assert sent_half.wait(30)
-    time.sleep(0.3)  # the half reaches A's temp file
-    a.kill()
     try:
+        deadline = time.monotonic() + 30
+        # A's temp file holds the first half (but for its write buffer): the upload is in flight,
+        # and cannot be finished, its second half not being sent yet
+        while received() < half - 64 * 1024 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert received() >= half - 64 * 1024, (received(), half, a.log())
+        a.kill()
+    finally:
+        release.set()
+    t.join(60)
+    try:
+        assert outcome and isinstance(outcome[0], httpx.HTTPError), outcome  # A never answered it
+        assert received() >= half - 64 * 1024  # killed with the upload in flight: its temp file not even removed
         mid = hashlib.sha256(body).hexdigest()[:16]
         assert httpx.get(f"{b.url}/meshes/{mid}").status_code == 404
         assert mid not in [m["id"] for m in httpx.get(b.url + "/meshes").json()]
-        keys = [o["Key"] for o in s3.client.list_objects_v2(Bucket=BUCKET, Prefix=PREFIX).get("Contents", [])]
+        keys = s3.keys()
         assert not [k for k in keys if mid in k], keys  # neither its blob (the full sha256) nor its metadata
     finally:
         a.start()
 
 
+def _unavailable(r: httpx.Response) -> None:
+    assert r.status_code == 503, r.text
+    assert r.json()["detail"].startswith("store unavailable: "), r.text
+    assert r.headers.get("Retry-After") == "1", r.headers  # a client is told when to try again
+
+
 def test_the_store_s_outage_gives_503_and_the_service_recovers(replicas, s3):
     a, b = replicas
     mid = _upload(a.url, _unique_stl("outage")).json()["id"]
+    for url in (a.url, b.url):  # a listing reads every mesh's metadata afresh: both hold it, just read
+        assert mid in [m["id"] for m in httpx.get(url + "/meshes").json()]
     s3.stop()
+    stopped = time.monotonic()
     try:
-        time.sleep(0.3)  # past the replicas' revalidation of the metadata they hold
         for url in (a.url, b.url):
-            r = httpx.get(f"{url}/meshes/{mid}/frame", params=FRAME, timeout=30)
-            assert r.status_code == 503, r.text
-            assert r.json()["detail"].startswith("store unavailable: "), r.text
-        r = _upload(b.url, _unique_stl("during outage"))
-        assert r.status_code == 503 and "store unavailable" in r.json()["detail"], r.text
+            # a replica trusts the metadata it read REVALIDATE_S (0.25 s), then asks the store again
+            r = _poll(lambda: httpx.get(f"{url}/meshes/{mid}", timeout=30), lambda r: r.status_code != 200,
+                      since=stopped, within=1.0)
+            _unavailable(r)
+            _unavailable(httpx.get(f"{url}/meshes/{mid}/frame", params=FRAME, timeout=30))
+        _unavailable(_upload(b.url, _unique_stl("during outage")))
     finally:
         s3.start()
     for url in (a.url, b.url):
         r = _frame(url, mid)
         assert r.status_code == 200, r.text
+
+
+def test_a_damaged_grid_object_is_voxelized_again_and_replaced(replicas, s3):
+    a, b = replicas
+    mid = _upload(a.url, _unique_stl("damaged grid")).json()["id"]
+    fa = _frame(a.url, mid)
+    assert fa.status_code == 200 and fa.headers["X-Grid-Source"] == "voxelized", fa.text
+    key = _grid_key(mid, FRAME["resolution"])
+    good = s3.client.get_object(Bucket=BUCKET, Key=key)["Body"].read()
+    # cut short, as a broken disk or a bad copy leaves it; its metadata (voxelize-ms) kept
+    s3.client.put_object(Bucket=BUCKET, Key=key, Body=good[: len(good) // 2], Metadata={"voxelize-ms": "1.0"})
+    fb = _frame(b.url, mid)  # B has nothing of this mesh in memory: it reads the store's grid
+    assert fb.status_code == 200, fb.text
+    assert fb.headers["X-Grid-Source"] == "voxelized"
+    assert fb.content == fa.content
+    repaired = engine.VoxelGrid.load(io.BytesIO(s3.client.get_object(Bucket=BUCKET, Key=key)["Body"].read()))
+    original = engine.VoxelGrid.load(io.BytesIO(good))
+    assert np.array_equal(repaired.coords, original.coords) and np.array_equal(repaired.normals, original.normals)
+
+
+def test_the_mesh_listing_reads_every_page_past_1000_objects(s3, tmp_path):
+    """S3 answers a listing 1,000 keys a page at most: the store follows the continuation
+    token to the end. The objects are put in moto's backend directly (its API is this
+    process's): a thousand PUTs over HTTP would cost a minute on a 2-core machine."""
+    bucket = "voxcast-listing"
+    s3.client.create_bucket(Bucket=bucket)
+    backend = s3_backends[DEFAULT_ACCOUNT_ID]["global"]
+    ids = sorted(f"{i:016x}" for i in range(1005))
+    for mid in ids:
+        backend.put_object(bucket, f"many/meshes/{mid}.json", b"{}")
+    backend.put_object(bucket, "many/meshes/notes.txt", b"")  # not metadata
+    backend.put_object(bucket, "other/meshes/0123456789abcdef.json", b"{}")  # another prefix
+
+    pages: list[tuple[int, bool]] = []
+
+    class Counting:  # the bucket's client, counting the pages it is answered
+        def __getattr__(self, name):
+            return getattr(s3.client, name)
+
+        def list_objects_v2(self, **kw):
+            page = s3.client.list_objects_v2(**kw)
+            pages.append((len(page.get("Contents", [])), bool(page.get("IsTruncated"))))
+            return page
+
+    store = S3Store(f"s3://{bucket}/many", tmp_path / "data", MODELS, 1 << 20, client=Counting())
+    assert sorted(store._upload_ids()) == ids
+    assert pages == [(1000, True), (6, False)]  # the listing did need its second page
 
 
 NGINX = shutil.which("nginx") or ("/usr/sbin/nginx" if Path("/usr/sbin/nginx").exists() else None)
@@ -218,7 +356,8 @@ def test_through_nginx_every_replica_answers_the_same_bytes(replicas, tmp_path):
     if NGINX is None:
         missing("Debian's nginx", "apt-get install --no-install-recommends nginx")
     a, b = replicas
-    port = free_port()
+    held = HeldPort()  # nginx binds it beside the holder (reuseport): no window for another process
+    port = held.port
     conf = tmp_path / "nginx.conf"
     conf.write_text(f"""
 daemon off;
@@ -235,7 +374,7 @@ http {{
     scgi_temp_path {tmp_path}/scgi;
     upstream voxcast {{ server 127.0.0.1:{a.port}; server 127.0.0.1:{b.port}; }}
     server {{
-        listen 127.0.0.1:{port};
+        listen 127.0.0.1:{port} reuseport;
         client_max_body_size 64m;
         # Streamed both ways, as the service streams uploads: no temp files for nginx's
         # worker (nobody, when the tests run as root) to write in this private folder.
@@ -258,3 +397,4 @@ http {{
     finally:
         proc.terminate()
         proc.wait(10)
+        held.close()
