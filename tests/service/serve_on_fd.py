@@ -7,16 +7,18 @@ as a Unix socket, and asyncio then leaves Nagle's algorithm on for every TCP con
 
 Fault injection, for the kill tests only: with ``VOXCAST_TEST_STOP_MID_SAVE=<marker path>`` in
 the environment, every voxel grid save writes the first half of its bytes to the file it was
-given, flushes them, writes that file's path into the marker, and stops this whole process
-(SIGSTOP): the test then knows a save is under way, and what its file holds, when it kills it.
+given, flushes them, writes that file's path and that count into the marker, and waits
+forever: the test then knows a save is under way, and what its file holds, when it kills the
+process. (Not SIGSTOP: a stopped process can be continued by a SIGCONT it does not control,
+and a save held so went on to the end once in three runs here.)
 """
 
 from __future__ import annotations
 
 import os
-import signal
 import socket
 import sys
+import threading
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -39,7 +41,7 @@ def _stop_mid_save(marker: Path) -> None:
         tmp = marker.with_name(marker.name + ".tmp")
         tmp.write_text(f"{getattr(file, 'name', '')}\n{len(data) // 2}")
         os.replace(tmp, marker)  # whole when it appears
-        os.kill(os.getpid(), signal.SIGSTOP)
+        threading.Event().wait()  # never set: this save goes no further until the process is killed
         file.write(data[len(data) // 2:])
 
     engine.VoxelGrid.save = half_then_stop
