@@ -210,8 +210,8 @@ def test_a_delete_through_one_replica_is_honoured_by_the_other_within_a_second(r
     sha = hashlib.sha256(body).hexdigest()
     stored = {f"{PREFIX}/blobs/{sha}", f"{PREFIX}/meshes/{mid}.json", _grid_key(mid, FRAME["resolution"])}
     assert set(_bucket_objects(s3, mid)) == stored  # what the delete has to remove
-    # A's listing reads every mesh's metadata afresh: the delete comes just after A's last look,
-    # the latest it can then notice it
+    # A's listing reads every mesh's metadata afresh: the delete comes just after A's last look
+    # at it, with A's whole span of trust in what it read still to run
     assert mid in [m["id"] for m in httpx.get(a.url + "/meshes").json()]
     assert httpx.delete(f"{b.url}/meshes/{mid}").status_code == 204
     deleted = time.monotonic()
@@ -219,7 +219,7 @@ def test_a_delete_through_one_replica_is_honoured_by_the_other_within_a_second(r
     assert _bucket_objects(s3, mid) == []
     r = _poll(lambda: httpx.get(f"{a.url}/meshes/{mid}/frame", params=FRAME), lambda r: r.status_code == 404,
               since=deleted, within=1.0)
-    assert r.status_code == 404, f"replica A still served the deleted mesh to a request sent 1 s after the delete"
+    assert r.status_code == 404, "replica A still served the deleted mesh to a request sent 1 s after the delete"
     assert httpx.get(f"{a.url}/meshes/{mid}").status_code == 404
     assert _bucket_objects(s3, mid) == []  # and A, asked meanwhile, wrote nothing back
 
