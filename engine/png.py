@@ -1,4 +1,4 @@
-"""PNG encoding of a frame's RGB pixels: every row unfiltered, one zlib stream.
+"""PNG encoding of a frame's RGB or RGBA pixels (one zlib stream); JPEG and WebP through Pillow.
 
 A render service sends a PNG with every frame, so its encoding is part of the frame's time.
 Pillow's encoder tries the five PNG row filters on every row and keeps the best (adaptive
@@ -16,6 +16,7 @@ Cost: O(pixels) time; the filtered rows (h * (3 w + 1) bytes) plus the output in
 """
 from __future__ import annotations
 
+import io
 import os
 import struct
 import zlib
@@ -38,10 +39,10 @@ def _chunk(tag: bytes, data: bytes) -> bytes:
 
 def _rows(rgb: np.ndarray) -> memoryview:
     """The image's scanlines, each led by its filter byte 0 (none), as bytes zlib reads in place."""
-    h, w, _ = rgb.shape
-    raw = np.empty((h, 3 * w + 1), np.uint8)
+    h, w, c = rgb.shape
+    raw = np.empty((h, c * w + 1), np.uint8)
     raw[:, 0] = 0
-    raw[:, 1:] = rgb.reshape(h, 3 * w)
+    raw[:, 1:] = rgb.reshape(h, c * w)
     return memoryview(raw.reshape(-1))
 
 
@@ -82,20 +83,60 @@ def _deflate(raw: memoryview, level: int, split_at: int) -> bytes:
 
 
 def encode_png(rgb, level: int = 1) -> bytes:
-    """A PNG (8-bit RGB, no interlace) of an (h, w, 3) uint8 image at zlib level 0..9.
+    """A PNG (8-bit RGB, or RGBA for an (h, w, 4) image, no interlace) of an (h, w, 3) uint8
+    image at zlib level 0..9.
 
     Raises :class:`SceneError` for anything else. Decoders read it as any PNG (the tests
     decode it with Pillow and compare every pixel)."""
     a = np.asarray(rgb)
-    if a.dtype != np.uint8 or a.ndim != 3 or a.shape[2] != 3 or a.shape[0] < 1 or a.shape[1] < 1:
-        raise SceneError(f"a PNG needs an (h, w, 3) uint8 image, got {a.dtype} of shape {a.shape}")
+    if a.dtype != np.uint8 or a.ndim != 3 or a.shape[2] not in (3, 4) or a.shape[0] < 1 or a.shape[1] < 1:
+        raise SceneError(f"a PNG needs an (h, w, 3) or (h, w, 4) uint8 image, got {a.dtype} of shape {a.shape}")
     if not isinstance(level, (int, np.integer)) or isinstance(level, bool) or not 0 <= level <= 9:
         raise SceneError(f"level must be an integer in 0..9, got {level!r}")
-    h, w, _ = a.shape
+    h, w, c = a.shape
     raw = _rows(np.ascontiguousarray(a))
     if level >= 1 and h > SPLIT_ROWS:
-        data = _deflate(raw, int(level), (h // 2) * (3 * w + 1))
+        data = _deflate(raw, int(level), (h // 2) * (c * w + 1))
     else:
         data = zlib.compress(raw, int(level))
-    return (SIGNATURE + _chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, 8, 2, 0, 0, 0))
+    colour_type = 2 if c == 3 else 6  # truecolour, truecolour with alpha (straight, not premultiplied)
+    return (SIGNATURE + _chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, 8, colour_type, 0, 0, 0))
             + _chunk(b"IDAT", data) + _chunk(b"IEND", b""))
+
+
+#: lossy formats written through Pillow (imported on first use: PNG needs no Pillow)
+LOSSY_FORMATS = ("jpeg", "webp")
+DEFAULT_QUALITY = 90
+
+
+def encode_lossy(pixels, fmt: str, quality: int = DEFAULT_QUALITY) -> bytes:
+    """A JPEG or WebP of an (h, w, 3) uint8 image, or for WebP an (h, w, 4) one (its alpha kept
+    losslessly), at ``quality`` 1..100, through Pillow. JPEG has no alpha: an RGBA image is a
+    :class:`SceneError`. Cost: O(pixels); Pillow's encoder (libjpeg, libwebp) sets the time."""
+    if fmt not in LOSSY_FORMATS:
+        raise SceneError(f"format must be one of {', '.join(LOSSY_FORMATS)}, got {fmt!r}")
+    if not isinstance(quality, (int, np.integer)) or isinstance(quality, bool) or not 1 <= quality <= 100:
+        raise SceneError(f"quality must be an integer in 1..100, got {quality!r}")
+    a = np.asarray(pixels)
+    if a.dtype != np.uint8 or a.ndim != 3 or a.shape[2] not in (3, 4) or a.shape[0] < 1 or a.shape[1] < 1:
+        raise SceneError(f"an image needs an (h, w, 3) or (h, w, 4) uint8 array, got {a.dtype} of shape {a.shape}")
+    if fmt == "jpeg" and a.shape[2] == 4:
+        raise SceneError("JPEG has no alpha channel: a transparent frame needs png or webp")
+    from PIL import Image
+
+    out = io.BytesIO()
+    image = Image.fromarray(np.ascontiguousarray(a), "RGB" if a.shape[2] == 3 else "RGBA")
+    if fmt == "jpeg":
+        image.save(out, "JPEG", quality=int(quality))
+    else:  # method 4 is libwebp's default speed/size trade-off; alpha stays lossless (alpha_quality 100)
+        image.save(out, "WEBP", quality=int(quality), method=4, alpha_quality=100)
+    return out.getvalue()
+
+
+def pillow_version() -> str:
+    """Pillow's version (its encoders' bytes can change between versions), or "" without Pillow."""
+    try:
+        import PIL
+    except ImportError:
+        return ""
+    return str(PIL.__version__)

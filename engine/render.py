@@ -24,7 +24,7 @@ from .cast import Hits, cast_grid_rays
 from .coarse import camera_tiles
 from .effects import FUSED_PASSES, RAY_KINDS, enabled, normals_frame, shade, shade_frame
 from .errors import CameraError, SceneError
-from .png import encode_png
+from .png import DEFAULT_QUALITY, encode_lossy, encode_png
 from .scene import DEFAULT_SCENE, Scene
 from .structures.base import NO_TILES, Structure
 
@@ -44,6 +44,9 @@ class Frame:
     depth: np.ndarray
     jumps: np.ndarray
     stats: dict = field(default_factory=dict)
+    #: (h, w) uint8 coverage when rendered with ``alpha=True``: 255 * (samples that hit) /
+    #: samples, rounded to nearest; None otherwise
+    alpha: np.ndarray | None = None
 
     def jump_summary(self) -> dict:
         """Traversal steps per camera ray: mean, max, ``p`` (share of the rays that took a step:
@@ -58,7 +61,24 @@ class Frame:
     def to_png(self, compress_level: int = 1) -> bytes:
         """The frame's pixels as a PNG at this zlib level (``engine.png.encode_png``: 1.3-2.5 ms
         a 640x480 frame of the bunny, 4-6x faster than Pillow's encoder)."""
-        return encode_png(self.rgb, compress_level)
+        return encode_png(self.rgba() if self.alpha is not None else self.rgb, compress_level)
+
+    def rgba(self) -> np.ndarray:
+        """(h, w, 4) uint8: the colours and the coverage as straight (not premultiplied) alpha;
+        without ``alpha`` every pixel is opaque. O(pixels)."""
+        h, w, _ = self.rgb.shape
+        out = np.empty((h, w, 4), np.uint8)
+        out[..., :3] = self.rgb
+        out[..., 3] = 255 if self.alpha is None else self.alpha
+        return out
+
+    def encode(self, fmt: str = "png", quality: int = DEFAULT_QUALITY, compress_level: int = 1) -> bytes:
+        """The frame as ``png`` (:meth:`to_png`), ``jpeg`` or ``webp`` (``engine.png.encode_lossy``,
+        through Pillow, at ``quality`` 1..100); with ``alpha`` PNG and WebP carry it, JPEG cannot
+        (a :class:`SceneError`)."""
+        if fmt == "png":
+            return self.to_png(compress_level)
+        return encode_lossy(self.rgba() if self.alpha is not None else self.rgb, fmt, quality)
 
 
 def _hit_indices(hits) -> np.ndarray:
@@ -202,7 +222,7 @@ def _check(s, cam, mode, scene):
 
 
 def render(s: Structure, cam: Camera, mode: str = "shaded", scene: Scene | None = None,
-           coarse: bool = True) -> Frame:
+           coarse: bool = True, alpha: bool = False) -> Frame:
     """Render a frame of structure ``s`` seen by ``cam``; see the module docstring.
 
     ``coarse`` as for :func:`cast_camera` (the same pixels either way; ``stats["coarse"]``
@@ -212,6 +232,11 @@ def render(s: Structure, cam: Camera, mode: str = "shaded", scene: Scene | None 
     samples' colours (a missed sample adds the background), its depth the nearest of its
     samples' and its jumps their sum (the traversal work spent on the pixel); the ray
     counts and jump statistics count every primary ray.
+
+    ``alpha=True`` also gives ``Frame.alpha``, the pixel's coverage (the share of its samples
+    that hit, 0 or 255 with one sample), and a partly covered pixel's colour is then the mean
+    of the samples that hit only (straight alpha, for compositing; a fully covered or missed
+    pixel keeps the same bytes as without it). Cost: O(rays) more.
     """
     scene = _check(s, cam, mode, scene)
     t0 = time.perf_counter()
@@ -268,11 +293,14 @@ def render(s: Structure, cam: Camera, mode: str = "shaded", scene: Scene | None 
                 colours[:] = bg
                 colours[idx] = lit
                 rgb[:] = np.clip(np.round(colours.reshape(samples, h * w, 3).mean(axis=0)), 0, 255).astype(np.uint8)
+                if alpha:
+                    _straight_colours(hits.t, colours, samples, rgb)
             else:
                 rgb[idx] = np.clip(np.round(lit), 0, 255).astype(np.uint8)
     if samples > 1:
         depth = hits.t.reshape(samples, h * w).min(axis=0).astype(np.float32)
         jumps = hits.jumps.reshape(samples, h * w).sum(axis=0, dtype=np.int32)
+    coverage = _coverage(hits.t, samples, h * w).reshape(h, w) if alpha else None
     seconds = time.perf_counter() - t0
     stats = {
         "rays": rays,
@@ -290,4 +318,23 @@ def render(s: Structure, cam: Camera, mode: str = "shaded", scene: Scene | None 
         "primary_seconds": t_primary,
         "seconds": seconds,
     }
-    return Frame(rgb.reshape(h, w, 3), depth.reshape(h, w), jumps.reshape(h, w), stats)
+    return Frame(rgb.reshape(h, w, 3), depth.reshape(h, w), jumps.reshape(h, w), stats, coverage)
+
+
+def _coverage(t: np.ndarray, samples: int, pixels: int) -> np.ndarray:
+    """(pixels,) uint8: 255 * (the pixel's samples that hit) / samples, rounded half up."""
+    hit = np.isfinite(t).reshape(samples, pixels).sum(axis=0, dtype=np.int64)
+    return ((510 * hit + samples) // (2 * samples)).astype(np.uint8)
+
+
+def _straight_colours(t: np.ndarray, colours: np.ndarray, samples: int, rgb: np.ndarray) -> None:
+    """rgb of each partly covered pixel = the mean of its hit samples' colours only, rounded
+    as the full mean is (the background a missed sample adds would halo a composited edge)."""
+    pixels = rgb.shape[0]
+    hit = np.isfinite(t).reshape(samples, pixels)
+    k = hit.sum(axis=0)
+    part = np.flatnonzero((k > 0) & (k < samples))
+    if part.size:
+        c = colours.reshape(samples, pixels, 3)[:, part]
+        sums = np.where(hit[:, part, None], c, 0.0).sum(axis=0)
+        rgb[part] = np.clip(np.round(sums / k[part, None]), 0, 255).astype(np.uint8)
