@@ -10,6 +10,7 @@ from .errors import (CameraError, GridError, MeshError, MeshTooLarge, RayError, 
 from .grid import MAX_RESOLUTION, VoxelGrid
 from .memory import retain_freed_memory
 from .mesh import Mesh, load_mesh
+from .png import DEFAULT_QUALITY, LOSSY_FORMATS
 from .render import MODES, Frame, cast_camera, render
 from .scene import MAX_AO_SAMPLES, SCENE_PARAMS, Light, Scene
 from .structures import KINDS, Structure, Variant, build, estimate_bytes, register, variant, variants
@@ -23,4 +24,4 @@ __all__ = ["load_mesh", "Mesh", "voxelize", "estimate_pairs", "estimate_voxelize
            "cast", "cast_camera", "cast_grid", "grid_rays", "Hits", "Camera", "render", "Frame", "MODES", "Scene", "Light",
            "SCENE_PARAMS", "MAX_AO_SAMPLES", "MAX_AO_BLUR", "SECONDARY_ORIGINS", "SAMPLE_PATTERNS", "PASSES", "Pass", "RAY_KINDS", "RAY_TITLES", "warm_up", "retain_freed_memory",
            "MeshError", "MeshTooLarge", "GridError", "StructureError", "RayError", "CameraError", "SceneError",
-           "VoxcastError", "__version__"]
+           "VoxcastError", "__version__", "DEFAULT_QUALITY", "LOSSY_FORMATS"]

@@ -25,6 +25,7 @@ import engine
 from . import __version__
 from .admission import Busy, ClientGone, RenderGate, Slots
 from .bodylimit import BodyLimit
+from .caching import Counter, NoStoreErrors
 from .pipeline import MeshGone, Pipeline
 from .rendering import PixelBudget, warm_up
 from .routes import routers
@@ -236,6 +237,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.render_budget = PixelBudget(settings.render_pixels)
     app.state.render_gate = RenderGate(settings.max_renders, settings.render_queue)
     app.add_middleware(BodyLimit, limit_for=_body_limits(settings))
+    app.add_middleware(NoStoreErrors)  # outside BodyLimit: its 413s are errors too
+    app.state.frames_rendered = Counter()
     app.add_exception_handler(RequestValidationError, _on_validation_error)
     app.add_exception_handler(StarletteHTTPException, _on_http_error)
     app.add_exception_handler(ValueError, _on_value_error)

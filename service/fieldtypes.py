@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Annotated, Any
+from typing import Annotated, Any, Literal
 
 from pydantic import AfterValidator, BeforeValidator
 
@@ -91,3 +91,19 @@ Direction = Annotated[tuple[float, float, float], BeforeValidator(parse_vec3), A
                       TextForm("x,y,z", VEC3_PATTERN)]
 #: A colour, each component an integer 0..255.
 RGB = Annotated[tuple[int, int, int], BeforeValidator(parse_rgb), TextForm("r,g,b", RGB_PATTERN)]
+
+#: The background's word for "no background": the frame gets an alpha channel (its coverage).
+TRANSPARENT = "transparent"
+BACKGROUND_PATTERN = f"^({TRANSPARENT}|{RGB_PATTERN[1:-1]})$"
+
+
+def parse_background(value: Any) -> Any:
+    """``"transparent"`` as itself, anything else as :func:`parse_rgb` reads a colour."""
+    if value == TRANSPARENT:  # exactly, as BACKGROUND_PATTERN says
+        return TRANSPARENT
+    return parse_rgb(value)
+
+
+#: A background: a colour, or ``transparent``.
+Background = Annotated[tuple[int, int, int] | Literal["transparent"], BeforeValidator(parse_background),
+                       TextForm("r,g,b or transparent", BACKGROUND_PATTERN)]

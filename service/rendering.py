@@ -91,6 +91,8 @@ def scene_for(sp: SceneParams | None) -> Any:
         value = getattr(sp, param)
         if param == "lights" and value is not None:
             value = tuple(engine.Light(**light.model_dump()) for light in value)
+        if param == "background" and isinstance(value, str):  # transparent: the engine's colour behind it
+            value = None
         if value is not None:
             fields[field] = value
     return engine.Scene(**fields)
@@ -116,9 +118,10 @@ def _scene_rays(pixels: int, scene: Any, mode: str) -> tuple[int, int]:
 
 def render(pipeline: Pipeline, record: MeshRecord, p: FrameParams, mode: str | None = None,
            budget: PixelBudget | None = None, scene: SceneParams | None = None,
-           max_rays: int | None = None, coarse: bool = True) -> Rendered:
+           max_rays: int | None = None, coarse: bool = True, alpha: bool = False) -> Rendered:
     """A frame of the request; ``coarse=False`` skips the engine's coarse pass (same pixels,
-    the thesis's jump counts: what the stats route reports)."""
+    the thesis's jump counts: what the stats route reports); ``alpha`` gives the frame its
+    coverage (``engine.render``'s)."""
     t0 = time.perf_counter()
     mode = mode or p.mode
     cam = camera_for(record, p)  # a bad camera fails before anything is built
@@ -132,10 +135,10 @@ def render(pipeline: Pipeline, record: MeshRecord, p: FrameParams, mode: str | N
         )
     info = pipeline.structure(record, p.resolution, p.structure)
     if budget is None:
-        frame = engine.render(info.structure, cam, mode=mode, scene=escene, coarse=coarse)
+        frame = engine.render(info.structure, cam, mode=mode, scene=escene, coarse=coarse, alpha=alpha)
     else:
         with budget.hold(units):
-            frame = engine.render(info.structure, cam, mode=mode, scene=escene, coarse=coarse)
+            frame = engine.render(info.structure, cam, mode=mode, scene=escene, coarse=coarse, alpha=alpha)
     return Rendered(frame, cam, info, (time.perf_counter() - t0) * 1000.0)
 
 

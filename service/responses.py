@@ -21,6 +21,8 @@ class Health(BaseModel):
         description="warming: the kernels compile in the background (the first requests may wait "
                     "for them); ready: compiled; cold: no warm-up (VOXCAST_WARMUP=false), or it "
                     "failed: each kernel compiles at its first use")
+    frames_rendered: int = Field(default=0, description="frames this server process has rendered since it "
+                                 "started (a conditional request answered 304 renders none)")
 
 
 class MeshInfo(BaseModel):

@@ -21,11 +21,11 @@ from pydantic import BaseModel, ConfigDict, Field, create_model, field_validator
 
 import engine
 
-from .fieldtypes import RGB, Direction, Vec3
+from .fieldtypes import RGB, TRANSPARENT, Background, Direction, Vec3
 
 Structure = Literal[tuple(engine.KINDS)]
 Mode = Literal[engine.MODES]
-Format = Literal["png", "npy"]
+Format = Literal["png", "npy", "jpeg", "webp"]
 
 MIN_RESOLUTION = 16
 DEFAULT_RESOLUTION = 256
@@ -157,8 +157,11 @@ class SceneFields(BaseModel):
                               description="fog density (>= 0): a hit at distance d keeps exp(-fog * d / grid size) "
                                           "of its colour and fades to the background colour; left out (or null) "
                                           "= no fog")
-    background: RGB = Field(default=scene_default("background"), examples=[(255, 255, 255)],
-                            description="colour (integers 0..255) of pixels that hit nothing, and of the fog")
+    background: Background = Field(default=scene_default("background"), examples=[(255, 255, 255)],
+                                   description="colour (integers 0..255) of pixels that hit nothing, and of the "
+                                               "fog; `transparent`: an image with an alpha channel, the pixel's "
+                                               "coverage (with `samples` > 1 the share of its samples that hit), "
+                                               "png or webp only (the fog then fades to the default colour)")
     color: RGB = Field(default=scene_default("color"), examples=[(200, 200, 210)],
                        description="albedo (integers 0..255) of the model")
     secondary_origin: SecondaryOrigin = Field(
@@ -227,8 +230,23 @@ class FrameFormat(BaseModel):
         default="png",
         description="`png`: the frame as an image; `npy`: the raw depth per pixel as a NumPy float32 array "
                     "(world units along the unit view ray, inf where the ray hits nothing), or with "
-                    "`mode=jumps` the traversal steps per ray as int32. A raw frame casts camera rays only",
+                    "`mode=jumps` the traversal steps per ray as int32. A raw frame casts camera rays only; `jpeg` and "
+                    "`webp`: the image, lossy at `quality` (webp keeps a transparent frame's alpha exactly)",
     )
+    quality: int = Field(default=engine.DEFAULT_QUALITY, ge=1, le=100,
+                         description="quality of a `jpeg` or `webp` frame, 1..100 (higher: larger and closer to "
+                                     "the png); ignored by png and npy")
+
+    @model_validator(mode="after")
+    def _alpha_format(self) -> "FrameFormat":
+        if self.format == "jpeg" and getattr(self, "background", None) == TRANSPARENT:
+            raise ValueError("background, format: JPEG has no alpha channel; a transparent frame is png or webp")
+        return self
+
+    @property
+    def transparent(self) -> bool:
+        """Whether the frame has an alpha channel (``background=transparent``)."""
+        return getattr(self, "background", None) == TRANSPARENT
 
 
 class FrameRequest(FrameFormat, SceneParams, FrameParams):

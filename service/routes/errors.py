@@ -11,6 +11,7 @@ _DESCRIPTIONS = {
     401: "VOXCAST_TOKEN is set and the bearer token is missing or wrong",
     403: "built-in samples cannot be deleted",
     404: "no mesh with this id",
+    412: "If-None-Match matched the frame's ETag (a POST; a GET answers 304): nothing was rendered",
     413: "the body is over its limit (VOXCAST_MAX_UPLOAD_BYTES for an upload, VOXCAST_MAX_BODY_BYTES for "
          "any other), or the mesh has more triangles than VOXCAST_MAX_TRIANGLES",
     415: "unsupported Content-Type (an upload that is not a mesh type; a frame body that is not JSON)",

@@ -10,11 +10,13 @@ import time
 from typing import Annotated
 
 import numpy as np
-from fastapi import APIRouter, Body, Depends, Request, Response
+from fastapi import APIRouter, Body, Depends, Header, Request, Response
+from fastapi.responses import JSONResponse
 
 import engine
 
 from ..admission import RenderGate
+from ..caching import cache_control, frame_etag, none_match
 from ..deps import get_budget, get_gate, get_pipeline, get_settings, mesh_record, require_json, require_token
 from ..params import query_dependency
 from ..pipeline import Pipeline
@@ -48,21 +50,32 @@ _HEADERS = {
     "X-Cache": "`hit` when the structure was already built, `miss` when this request built it",
     "X-Grid-Source": "where the grid came from: `memory`, `disk` (persisted locally), `store` (the shared "
                      "object store of VOXCAST_STORE) or `voxelized`",
+    "ETag": "strong entity tag of the answer: a hash of the mesh's SHA-256, the engine's (and for jpeg and "
+            "webp Pillow's) version and the request with its defaults filled in (a GET and a POST of the "
+            "same frame share it)",
+    "Cache-Control": "`public, max-age=31536000, immutable` (`private, ...` when the server needs a token): a "
+                     "frame is a pure function of the mesh's bytes and the request",
 }
 
 #: a raw frame (format=npy) is a download: NumPy's .npy format has no registered media type
 _NPY = "application/octet-stream"
 _BINARY = {"schema": {"type": "string", "format": "binary"}}
 
+_MEDIA = {"png": "image/png", "jpeg": "image/jpeg", "webp": "image/webp"}
+
 _RESPONSES = {
     200: {
-        "content": {"image/png": _BINARY, _NPY: _BINARY},
-        "description": "the frame as PNG (`format=png`), or as a NumPy .npy file (`format=npy`, "
+        "content": {**{m: _BINARY for m in _MEDIA.values()}, _NPY: _BINARY},
+        "description": "the frame as PNG (`format=png`; RGBA with `background=transparent`), JPEG or WebP "
+                       "(`format=jpeg|webp`, at `quality`), or as a NumPy .npy file (`format=npy`, "
                        "`Content-Disposition: attachment; filename=depth.npy`): the depth per pixel, float32 "
                        "(h, w), world units along the unit view ray, inf where the ray hits nothing; with "
                        "`mode=jumps`, `jumps.npy`: the traversal steps per camera ray, int32 (h, w)",
         "headers": {k: {"description": v, "schema": {"type": "string"}} for k, v in _HEADERS.items()},
     },
+    304: {"description": "`If-None-Match` matched the frame's ETag (or was `*`): not rendered, no body",
+          "headers": {k: {"description": _HEADERS[k], "schema": {"type": "string"}}
+                      for k in ("ETag", "Cache-Control")}},
     **errors(401, 404, 413, 422, 503, 507),
 }
 
@@ -70,8 +83,10 @@ _SCENE_DOC = (
     " In `shaded` mode the scene decides what is simulated: lights (directional or point, each with "
     "or without shadow rays), ambient occlusion, smooth or blocky normals and fog; an effect that is "
     "not asked for is not run. `depth`, `normals` and `jumps` cast camera rays only, whatever the scene "
-    "says, and so does `format=npy` (the depth is the same in every mode). Frames are not cached (the "
-    "grid and the structure are); the `X-Rays-*` headers count the rays actually cast, by kind."
+    "says, and so does `format=npy` (the depth is the same in every mode). The server keeps no frames (the "
+    "grid and the structure it keeps); an answer carries a strong `ETag` and `Cache-Control: public, "
+    "max-age=31536000, immutable` for HTTP caches, and `If-None-Match` with its ETag answers 304 unrendered; "
+    "the `X-Rays-*` headers count the rays actually cast, by kind."
 )
 
 
@@ -99,20 +114,41 @@ def _raw_mode(mode: str) -> str:
 
 
 def _frame(pipeline: Pipeline, record: MeshRecord, request: FrameRequest, budget: PixelBudget,
-           settings: Settings) -> Response:
-    mode = request.mode if request.format == "png" else _raw_mode(request.mode)
+           settings: Settings, cached: dict[str, str], counter) -> Response:
+    image = request.format in _MEDIA
+    mode = request.mode if image else _raw_mode(request.mode)
     r = render(pipeline, record, request, mode=mode, budget=budget, scene=request,
-               max_rays=settings.max_rays)
+               max_rays=settings.max_rays, alpha=image and request.transparent)
+    counter.add()
     t0 = time.perf_counter()
-    if request.format == "png":
-        body = r.frame.to_png()
-        return Response(content=body, media_type="image/png", headers=_headers(r, _ms_since(t0)))
+    if image:
+        body = r.frame.encode(request.format, request.quality)
+        return Response(content=body, media_type=_MEDIA[request.format],
+                        headers={**_headers(r, _ms_since(t0)), **cached})
     name, raster = ("jumps", r.frame.jumps) if mode == "jumps" else ("depth", r.frame.depth)
     buf = io.BytesIO()
     np.save(buf, raster, allow_pickle=False)
     body = buf.getvalue()
     return Response(content=body, media_type=_NPY, headers={
-        **_headers(r, _ms_since(t0)), "Content-Disposition": f'attachment; filename="{name}.npy"'})
+        **_headers(r, _ms_since(t0)), **cached, "Content-Disposition": f'attachment; filename="{name}.npy"'})
+
+
+def _not_modified(record: MeshRecord, request: FrameRequest, settings: Settings, if_none_match: str | None,
+                  method: str) -> tuple[Response | None, dict[str, str]]:
+    """(the answer to a request whose If-None-Match matched, else None; the caching headers).
+
+    Checked after the mesh was found (a deleted mesh is a 404, never a stale 304) and the
+    request validated, before anything is rendered. A GET gets 304; any other method 412
+    (RFC 9110, 13.1.2)."""
+    etag = frame_etag(record.sha256, request)
+    cached = {"ETag": etag, "Cache-Control": cache_control(bool(settings.token))}
+    if not none_match(if_none_match, etag):
+        return None, cached
+    if method == "GET":
+        return Response(status_code=304, headers=cached), cached
+    return JSONResponse(status_code=412, headers={"ETag": etag},
+                        content={"detail": "If-None-Match: the frame's ETag matched (a POST answers 412, "
+                                           "not 304); the frame was not rendered"}), cached
 
 
 def _ms_since(t0: float) -> float:
@@ -143,9 +179,15 @@ def router(schemas: FrameSchemas) -> APIRouter:
         budget: Annotated[PixelBudget, Depends(get_budget)],
         settings: Annotated[Settings, Depends(get_settings)],
         gate: Annotated[RenderGate, Depends(get_gate)],
+        if_none_match: Annotated[str | None, Header(
+            description="entity tags of frames the client holds (or `*`): a match answers 304 unrendered")] = None,
     ) -> Response:
         frame = query.request()
-        return await gate.run(request, lambda: _frame(pipeline, record, frame, budget, settings))
+        done, cached = _not_modified(record, frame, settings, if_none_match, "GET")
+        if done is not None:
+            return done
+        counter = request.app.state.frames_rendered
+        return await gate.run(request, lambda: _frame(pipeline, record, frame, budget, settings, cached, counter))
 
     @router.post(
         "/meshes/{mesh_id}/frame",
@@ -155,7 +197,7 @@ def router(schemas: FrameSchemas) -> APIRouter:
                     "`lights` is a list of objects. Every field is optional (the GET defaults); an unknown "
                     "field is a 422." + _SCENE_DOC,
         response_class=Response,
-        responses={**_RESPONSES, **errors(400, 415)},
+        responses={**{k: v for k, v in _RESPONSES.items() if k != 304}, **errors(400, 412, 415)},
     )
     async def post_frame(
         request: Request,
@@ -166,7 +208,14 @@ def router(schemas: FrameSchemas) -> APIRouter:
         budget: Annotated[PixelBudget, Depends(get_budget)],
         settings: Annotated[Settings, Depends(get_settings)],
         gate: Annotated[RenderGate, Depends(get_gate)],
+        if_none_match: Annotated[str | None, Header(
+            description="entity tags of frames the client holds (or `*`): a match answers 412 unrendered "
+                        "(a POST; RFC 9110)")] = None,
     ) -> Response:
-        return await gate.run(request, lambda: _frame(pipeline, record, body, budget, settings))
+        done, cached = _not_modified(record, body, settings, if_none_match, "POST")
+        if done is not None:
+            return done
+        counter = request.app.state.frames_rendered
+        return await gate.run(request, lambda: _frame(pipeline, record, body, budget, settings, cached, counter))
 
     return router

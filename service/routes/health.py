@@ -10,4 +10,5 @@ router = APIRouter(tags=["health"])
 @router.get("/health", response_model=Health, summary="Liveness check (never needs a token)",
             responses=errors(413))
 async def health(request: Request) -> Health:  # on the event loop: never queued behind renders
-    return Health(version=__version__, engine=request.app.state.engine)
+    return Health(version=__version__, engine=request.app.state.engine,
+                  frames_rendered=request.app.state.frames_rendered.value)
