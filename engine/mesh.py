@@ -3,15 +3,24 @@
 Binary STL is parsed here with NumPy (it is the common case and the one whose damage we
 must diagnose: a count field that disagrees with the length). ASCII STL and every other
 format trimesh reads (OBJ, PLY, OFF, GLB...) go through trimesh with ``process=False`` so
-that no triangle is merged or dropped: zero-area slivers are kept and counted.
+that no triangle is merged or dropped: zero-area slivers are kept and counted. A ZIP (told
+by its magic bytes, or ``.3mf`` / ``.zip``) is a 3MF when it has a ``.model`` part, else a
+multi-part glTF (one ``.gltf`` and the buffers it names); its unpacked size is bounded
+(``MAX_UNZIPPED_BYTES``) from its directory before anything is inflated, and its triangles
+are counted from the model XML or the glTF accessors before trimesh builds the mesh.
 """
 from __future__ import annotations
 
 import io
 import json
 import os
+import posixpath
 import struct
+import zipfile
+import zlib
 from dataclasses import dataclass, field
+from urllib.parse import unquote
+from xml.etree import ElementTree
 
 import numpy as np
 
@@ -19,7 +28,11 @@ from .errors import MeshError, MeshTooLarge
 
 _STL_RECORD = np.dtype([("normal", "<f4", 3), ("v", "<f4", (3, 3)), ("attr", "<u2")])
 _EXT_TYPES = {".stl": "stl", ".obj": "obj", ".ply": "ply", ".off": "off", ".glb": "glb",
-              ".gltf": "gltf"}
+              ".gltf": "gltf", ".3mf": "3mf", ".zip": "zip"}
+#: ZIP archives (a 3MF, a zipped .gltf + .bin) may unpack to at most this many bytes in all,
+#: checked on the archive's directory before a byte is inflated (a zip bomb is refused unread)
+MAX_UNZIPPED_BYTES = 256 << 20
+_ZIP_MAGIC = b"PK\x03\x04"
 
 
 @dataclass(frozen=True)
@@ -87,6 +100,8 @@ def _looks_ascii_stl(data: bytes) -> bool:
 
 
 def _sniff_type(data: bytes) -> str:
+    if data[:4] == _ZIP_MAGIC:  # a 3MF or a zipped glTF: _zip_kind tells which from its entries
+        return "zip"
     head = data[:512].lstrip()
     low = head.lower()
     if low.startswith(b"solid"):
@@ -177,6 +192,136 @@ def _gltf_triangles(doc: dict) -> int:
         raise MeshError(f"malformed glTF document: {type(exc).__name__}: {exc}") from None
 
 
+def _open_zip(data: bytes) -> zipfile.ZipFile:
+    """The archive, its directory read and its unpacked size checked against MAX_UNZIPPED_BYTES
+    (ZipFile reads an entry up to its directory's size at most, so the check bounds the inflating)."""
+    try:
+        zf = zipfile.ZipFile(io.BytesIO(data))
+        infos = zf.infolist()
+    except (zipfile.BadZipFile, zipfile.LargeZipFile, ValueError, EOFError, OSError) as exc:
+        raise MeshError(f"not a readable ZIP archive (a 3MF or a zipped glTF is one): {exc}") from None
+    total = sum(i.file_size for i in infos)
+    if total > MAX_UNZIPPED_BYTES:
+        raise MeshError(f"the ZIP archive unpacks to {total} bytes, over the limit of {MAX_UNZIPPED_BYTES}; "
+                        "nothing of it was unpacked")
+    return zf
+
+
+def _zip_read(zf: zipfile.ZipFile, name: str) -> bytes:
+    try:
+        return zf.read(name)
+    except KeyError:
+        raise MeshError(f"the ZIP archive has no entry {name!r}") from None
+    except (zipfile.BadZipFile, zlib.error, ValueError, EOFError, OSError, NotImplementedError) as exc:
+        raise MeshError(f"corrupt ZIP entry {name!r}: {exc}") from None
+
+
+def _zip_kind(zf: zipfile.ZipFile) -> str:
+    """``3mf`` for an archive with a 3D model part, ``gltf`` for one with a single .gltf file."""
+    names = [n for n in zf.namelist() if not n.endswith("/")]
+    if any(n.lower().endswith(".model") for n in names):
+        return "3mf"
+    gltfs = [n for n in names if n.lower().endswith(".gltf")]
+    if len(gltfs) == 1:
+        return "gltf"
+    if gltfs:
+        raise MeshError(f"the ZIP archive holds {len(gltfs)} .gltf files, expected one: {', '.join(gltfs[:5])}")
+    raise MeshError("the ZIP archive holds neither a 3MF model (a .model part) nor a .gltf file")
+
+
+def _3mf_models(zf: zipfile.ZipFile) -> list[str]:
+    """The archive's model parts, the root one (3D/3dmodel.model by convention) first."""
+    models = [n for n in zf.namelist() if n.lower().endswith(".model")]
+    models.sort(key=lambda n: (n.lstrip("/").lower() != "3d/3dmodel.model", n))
+    return models
+
+
+def _3mf_triangles(zf: zipfile.ZipFile) -> int:
+    """Triangles of a 3MF once its build items and components are instanced, read from the
+    model XML (streamed, each element dropped once read) without building any mesh: an
+    object's triangles are its mesh's plus its components', memoised (O(objects + items))."""
+    own: dict[str, int] = {}
+    parts: dict[str, list[str]] = {}
+    items: list[str] = []
+    for k, name in enumerate(_3mf_models(zf)):
+        try:
+            with zf.open(name) as fh:
+                obj = None
+                for event, el in ElementTree.iterparse(fh, events=("start", "end")):
+                    tag = el.tag.rsplit("}", 1)[-1]
+                    if event == "start":
+                        if tag == "object":
+                            obj = el.get("id")
+                            own.setdefault(obj, 0)
+                            parts.setdefault(obj, [])
+                        continue
+                    if tag == "triangle" and obj is not None:
+                        own[obj] += 1
+                    elif tag == "component" and obj is not None:
+                        parts[obj].append(el.get("objectid"))
+                    elif tag == "item" and k == 0:
+                        items.append(el.get("objectid"))
+                    elif tag == "object":
+                        obj = None
+                    el.clear()
+        except ElementTree.ParseError as exc:
+            raise MeshError(f"malformed 3MF model XML in {name!r}: {exc}") from None
+        except (zipfile.BadZipFile, zlib.error, EOFError, OSError) as exc:
+            raise MeshError(f"corrupt ZIP entry {name!r}: {exc}") from None
+    memo: dict[str, int] = {}
+    visiting: set[str] = set()
+
+    def total(i: str) -> int:
+        if i in memo:
+            return memo[i]
+        if i not in own:
+            raise MeshError(f"the 3MF refers to object {i!r}, which it does not define")
+        if i in visiting:
+            raise MeshError("the 3MF's components form a cycle")
+        visiting.add(i)
+        memo[i] = own[i] + sum(total(c) for c in parts[i])
+        visiting.discard(i)
+        return memo[i]
+
+    return sum(total(i) for i in (items or own))
+
+
+def _gltf_zip(zf: zipfile.ZipFile, read: bool = True) -> tuple[bytes, dict, dict[str, bytes]]:
+    """(the .gltf file, its JSON, every other entry by its path relative to the .gltf's folder,
+    unread: {} without ``read``). Every buffer the document names must be in the archive (or a
+    data: URI)."""
+    gltf = next(n for n in zf.namelist() if n.lower().endswith(".gltf"))
+    text = _zip_read(zf, gltf)
+    doc = _gltf_json(text, "gltf")
+    if doc is None:
+        raise MeshError(f"{gltf!r} in the ZIP archive is not a glTF JSON document")
+    base = posixpath.dirname(gltf)
+    names = {posixpath.normpath(posixpath.relpath(n, base or ".")): n
+             for n in zf.namelist() if n != gltf and not n.endswith("/")}
+    for i, buf in enumerate(doc.get("buffers") or []):
+        uri = buf.get("uri") if isinstance(buf, dict) else None
+        if not isinstance(uri, str) or uri.startswith("data:"):
+            continue
+        if posixpath.normpath(unquote(uri)) not in names:
+            raise MeshError(f"the glTF's buffer {i} ({uri!r}) is missing from the ZIP archive")
+    return text, doc, {rel: _zip_read(zf, n) for rel, n in names.items()} if read else {}
+
+
+def _parse_zip(data: bytes) -> np.ndarray:
+    import trimesh
+
+    zf = _open_zip(data)
+    if _zip_kind(zf) == "3mf":
+        return _parse_with_trimesh(data, "3mf")
+    text, _, files = _gltf_zip(zf)
+    try:
+        loaded = trimesh.load(io.BytesIO(text), file_type="gltf", process=False, force="mesh",
+                              resolver=trimesh.resolvers.ZipResolver(files))
+    except Exception as exc:  # trimesh raises many types for bad input
+        raise MeshError(f"could not parse the zipped glTF: {type(exc).__name__}: {exc}") from None
+    return _trimesh_triangles(loaded, "glTF")
+
+
 def _obj_triangles(data: bytes) -> int:
     """Triangles an OBJ's faces fan into: a face of k corners gives k - 2."""
     total = 0
@@ -201,6 +346,11 @@ def _declared_triangles(data: bytes, ftype: str) -> tuple[int, str]:
             "the binary STL header's count"
     if ftype == "obj":
         return _obj_triangles(data), "OBJ polygons fanned"
+    if ftype in ("3mf", "zip"):
+        zf = _open_zip(data)
+        if _zip_kind(zf) == "3mf":
+            return _3mf_triangles(zf), "3MF build items instancing their objects"
+        return _gltf_triangles(_gltf_zip(zf, read=False)[1]), "glTF nodes instancing their meshes"
     if ftype in ("glb", "gltf"):
         doc = _gltf_json(data, ftype)
         return (_gltf_triangles(doc) if doc is not None else 0), "glTF nodes instancing their meshes"
@@ -224,17 +374,23 @@ def _parse_with_trimesh(data: bytes, ftype: str) -> np.ndarray:
         loaded = trimesh.load(io.BytesIO(data), file_type=ftype, process=False, force="mesh")
     except Exception as exc:  # trimesh raises many types for bad input
         raise MeshError(f"could not parse the file as {ftype.upper()}: {exc}") from None
+    return _trimesh_triangles(loaded, ftype.upper())
+
+
+def _trimesh_triangles(loaded, what: str) -> np.ndarray:
+    """(n, 3, 3) float64 triangles of what trimesh loaded, its faces checked."""
+    ftype = what
     faces = getattr(loaded, "faces", None)
     vertices = getattr(loaded, "vertices", None)
     if faces is None or vertices is None or len(faces) == 0:
-        raise MeshError(f"the {ftype.upper()} file has no triangles")
+        raise MeshError(f"the {ftype} file has no triangles")
     vertices = np.asarray(vertices, dtype=np.float64)
     faces = np.asarray(faces, dtype=np.int64)
     if faces.ndim != 2 or faces.shape[1] != 3:
-        raise MeshError(f"the {ftype.upper()} file does not hold triangles")
+        raise MeshError(f"the {ftype} file does not hold triangles")
     if faces.min() < 0 or faces.max() >= len(vertices):
         bad = int(faces.max()) if faces.max() >= len(vertices) else int(faces.min())
-        raise MeshError(f"the {ftype.upper()} file has a face with vertex index {bad}, "
+        raise MeshError(f"the {ftype} file has a face with vertex index {bad}, "
                         f"outside the {len(vertices)} vertices")
     return vertices[faces]
 
@@ -257,7 +413,14 @@ def load_mesh(source, name: str | None = None, max_triangles: int | None = None)
         declared, how = _declared_triangles(data, ftype)
         if declared > max_triangles:
             raise MeshTooLarge(declared, max_triangles, how)
-    if ftype == "stl":
+    if ftype in ("3mf", "zip"):
+        if max_triangles is None:  # the archive's size and the model's triangles, before trimesh builds it
+            declared, _ = _declared_triangles(data, ftype)
+        if declared == 0:
+            raise MeshError(f"the {'3MF' if _zip_kind(_open_zip(data)) == '3mf' else 'zipped glTF'} "
+                            "file has no triangles")
+        triangles = _parse_zip(data)
+    elif ftype == "stl":
         triangles = (_parse_with_trimesh(data, "stl") if _looks_ascii_stl(data)
                      else _parse_binary_stl(data))
     else:

@@ -35,7 +35,7 @@ class MeshInfo(BaseModel):
     sha256: str
     builtin: bool
     format: str | None = Field(
-        description="file format named by the upload's file name or content type (stl, obj, ply, off, glb); "
+        description="file format named by the upload's file name or content type (stl, obj, ply, off, glb, 3mf, zip); "
                     "null when the engine told it from the bytes"
     )
     created: str | None = Field(default=None, description="upload time (UTC, ISO 8601); null for built-ins")

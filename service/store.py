@@ -50,7 +50,7 @@ from .tmpfiles import create_owned, remove_if_abandoned
 log = logging.getLogger("voxcast.store")
 
 #: File extensions the store keeps (and that built-ins may have): what the engine reads.
-MESH_EXTENSIONS = ("stl", "obj", "ply", "off", "glb")
+MESH_EXTENSIONS = ("stl", "obj", "ply", "off", "glb", "3mf", "zip")  # zip: a .gltf with its .bin files
 _ID_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,127}$")
 _NAME_MAX = 200
 #: Suffix of a stored file whose format nobody named: not one the engine knows, so it sniffs.

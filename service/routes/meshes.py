@@ -31,6 +31,9 @@ RAW_TYPES: dict[str, str | None] = {
     "model/gltf-binary": "glb",
     "application/ply": "ply",
     "model/ply": "ply",
+    "model/3mf": "3mf",
+    "application/vnd.ms-package.3dmanufacturing-3dmodel+xml": "3mf",
+    "application/zip": "zip",  # a .gltf with its .bin files (or a 3MF: the engine tells from the entries)
 }
 #: Room for multipart boundaries and part headers above the file's own limit.
 MULTIPART_SLACK = 64 * 1024
@@ -140,7 +143,7 @@ _UPLOAD_BODY = {
                 "type": "object",
                 "required": ["file"],
                 "properties": {
-                    "file": {"type": "string", "format": "binary", "description": "the mesh file (STL, OBJ, PLY, OFF, GLB)"},
+                    "file": {"type": "string", "format": "binary", "description": "the mesh file (STL, OBJ, PLY, OFF, GLB, 3MF, or a ZIP of a .gltf and its .bin)"},
                     "name": {"type": "string", "description": "display name (default: the file name)"},
                 },
             }
@@ -159,7 +162,8 @@ _UPLOAD_BODY = {
         "Upload a mesh as multipart form field `file` (optional field `name`), or as the raw body with "
         "`Content-Type: model/stl`, `application/sla` or `application/octet-stream` (optional `?name=`). "
         "Answers 201 with the new mesh, or 200 when the same bytes are already stored. "
-        "Any format the engine reads is accepted: binary or ASCII STL, OBJ, PLY, OFF, GLB."
+        "Any format the engine reads is accepted: binary or ASCII STL, OBJ, PLY, OFF, GLB, 3MF, and a "
+        "multi-part glTF (`.gltf` + `.bin`) as a ZIP."
     ),
     responses={200: {"model": MeshInfo, "description": "these bytes were already stored"},
                **errors(400, 401, 413, 415, 422, 507)},
