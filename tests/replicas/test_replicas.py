@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import hashlib
 import io
+import os
 import shutil
 import subprocess
 import sys
@@ -394,6 +395,80 @@ http {{
         assert all(f.status_code == 200 for f in frames), [f.text for f in frames]
         assert {f.headers["X-Upstream"] for f in frames} == {f"127.0.0.1:{a.port}", f"127.0.0.1:{b.port}"}
         assert len({f.content for f in frames}) == 1
+    finally:
+        proc.terminate()
+        proc.wait(10)
+        held.close()
+
+
+def test_behind_nginx_s_proxy_cache_a_frame_is_served_from_the_cache(replicas, tmp_path):
+    """The frames' Cache-Control and ETag as a real HTTP cache reads them: the second GET is a HIT
+    that neither replica rendered, a conditional GET is answered 304 by the cache, and errors
+    (no-store) are never cached."""
+    if NGINX is None:
+        missing("Debian's nginx", "apt-get install --no-install-recommends nginx")
+    a, b = replicas
+    held = HeldPort()
+    port = held.port
+    conf = tmp_path / "nginx.conf"
+    # the cache's files are written by the worker: as root (the tests' user in CI) it must stay
+    # root, for nobody cannot reach the test's private folder
+    user = "user root;" if os.geteuid() == 0 else ""
+    conf.write_text(f"""
+daemon off;
+{user}
+worker_processes 1;
+pid {tmp_path}/nginx.pid;
+error_log {tmp_path}/error.log warn;
+events {{ worker_connections 64; }}
+http {{
+    access_log off;
+    client_body_temp_path {tmp_path}/body;
+    proxy_temp_path {tmp_path}/proxy;
+    fastcgi_temp_path {tmp_path}/fastcgi;
+    uwsgi_temp_path {tmp_path}/uwsgi;
+    scgi_temp_path {tmp_path}/scgi;
+    proxy_cache_path {tmp_path}/cache levels=1:2 keys_zone=frames:1m max_size=32m inactive=10m use_temp_path=off;
+    upstream voxcast {{ server 127.0.0.1:{a.port}; server 127.0.0.1:{b.port}; }}
+    server {{
+        listen 127.0.0.1:{port} reuseport;
+        client_max_body_size 64m;
+        proxy_request_buffering off;
+        location / {{
+            proxy_pass http://voxcast;
+            proxy_cache frames;  # what the upstream's Cache-Control allows, nothing else
+            add_header X-Cache-Status $upstream_cache_status always;
+            add_header X-Upstream $upstream_addr always;
+        }}
+    }}
+}}
+""")
+    proc = subprocess.Popen([NGINX, "-p", str(tmp_path), "-c", str(conf)], stderr=subprocess.PIPE)
+
+    def rendered() -> int:
+        return sum(httpx.get(s.url + "/health", timeout=30).json()["frames_rendered"] for s in (a, b))
+
+    try:
+        url = f"http://127.0.0.1:{port}"
+        assert wait_healthy(url, proc, 10), (tmp_path / "error.log").read_text()
+        r = _upload(url, _unique_stl("nginx-cache"))
+        assert r.status_code == 201, r.text + (tmp_path / "error.log").read_text()
+        mid = r.json()["id"]
+        first = _frame(url, mid)
+        assert first.status_code == 200, first.text
+        assert first.headers["X-Cache-Status"] == "MISS"
+        before = rendered()
+        again = _frame(url, mid)
+        assert again.headers["X-Cache-Status"] == "HIT", (tmp_path / "error.log").read_text()
+        assert again.content == first.content and again.headers["ETag"] == first.headers["ETag"]
+        conditional = httpx.get(f"{url}/meshes/{mid}/frame", params=FRAME, timeout=300,
+                                headers={"If-None-Match": first.headers["ETag"]})
+        assert conditional.status_code == 304 and conditional.headers["X-Cache-Status"] == "HIT"
+        assert rendered() == before
+        assert httpx.delete(f"{url}/meshes/{mid}", timeout=60).status_code in (200, 204)
+        gone = [httpx.get(f"{url}/meshes/{mid}/frame", params={**FRAME, "width": 40}, timeout=60) for _ in range(2)]
+        assert [g.status_code for g in gone] == [404, 404]
+        assert [g.headers["X-Cache-Status"] for g in gone] == ["MISS", "MISS"]  # no-store: never cached
     finally:
         proc.terminate()
         proc.wait(10)
