@@ -93,11 +93,13 @@ def test_jpeg_and_webp_at_a_quality(client):
     ({"background": "clear"}, "background"),
 ])
 def test_bad_image_parameters_are_422_naming_them(client, params, blamed):
+    before = client.get("/health").json()["frames_rendered"]
     for r in (client.get("/meshes/menger/frame", params={**FRAME, **params}),
               client.post("/meshes/menger/frame", json={**FRAME, **params})):
         assert r.status_code == 422, r.text
         assert blamed in r.json()["detail"]
         assert r.headers["cache-control"] == "no-store"
+    assert client.get("/health").json()["frames_rendered"] == before  # refused before rendering
 
 
 def test_the_openapi_document_lists_the_image_types_and_parameters(client):

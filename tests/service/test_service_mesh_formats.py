@@ -39,7 +39,7 @@ def test_a_3mf_upload_is_read_and_renders(client, ctype, name):
     assert r.status_code in (200, 201), r.text
     info = r.json()
     assert info["triangles"] == 12
-    assert info["format"] in (None, "3mf")
+    assert info["format"] == (None if ctype == "application/octet-stream" and name is None else "3mf")
     f = client.get(f"/meshes/{info['id']}/frame", params={"width": 16, "height": 12, "resolution": 16})
     assert f.status_code == 200 and f.headers["content-type"] == "image/png"
     assert float(f.headers["x-hit-ratio"]) > 0.1
