@@ -71,7 +71,7 @@ def test_a_frame_is_its_png():
 
 
 @pytest.mark.parametrize("rgb, level", [
-    (np.zeros((4, 4, 3), np.float64), 1), (np.zeros((4, 4), np.uint8), 1), (np.zeros((4, 4, 4), np.uint8), 1),
+    (np.zeros((4, 4, 3), np.float64), 1), (np.zeros((4, 4), np.uint8), 1), (np.zeros((4, 4, 2), np.uint8), 1),
     (np.zeros((0, 4, 3), np.uint8), 1), (np.zeros((4, 4, 3), np.uint8), 10), (np.zeros((4, 4, 3), np.uint8), -1),
     (np.zeros((4, 4, 3), np.uint8), 1.5), (np.zeros((4, 4, 3), np.uint8), True),
 ])
