@@ -46,14 +46,29 @@ def server(tmp_path_factory):
     srv.stop()
 
 
+@pytest.fixture(scope="module")
+def token_server(tmp_path_factory):
+    """A second live server, started with ``VOXCAST_TOKEN`` (its ``token``): the viewer's auth
+    flow against the server's own check. Module scope: only the module with the token tests
+    pays for it (a few seconds once the session's server has filled Numba's cache)."""
+    base = tmp_path_factory.mktemp("voxcast-viewer-token")
+    srv = Server(base / "data", base / "server.log", env={"VOXCAST_TOKEN": "viewer-s3cret"})
+    srv.token = srv.extra_env["VOXCAST_TOKEN"]
+    srv.start()
+    srv.wait_warm()
+    yield srv
+    srv.stop()
+
+
 @pytest.fixture
 def new_page(browser, server):
-    """Opens pages on the live server, each in its own context (storage, touch...); a script error fails the test."""
+    """Opens pages on the live server (or ``base_url=`` another), each in its own context (storage,
+    touch, viewport...); a script error fails the test."""
     contexts = []
     script_errors: list[str] = []
 
     def open_page(**options):
-        context = browser.new_context(viewport=VIEWPORT, base_url=server.url, **options)
+        context = browser.new_context(**{"viewport": VIEWPORT, "base_url": server.url, **options})
         contexts.append(context)
         page = context.new_page()
         page.on("pageerror", lambda error: script_errors.append(str(error)))

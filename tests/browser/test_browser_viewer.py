@@ -2,12 +2,16 @@
 
 from __future__ import annotations
 
+import base64
+import io
+import math
 import random
 from urllib.parse import parse_qs, urlsplit
 
 import httpx
 import numpy as np
 import pytest
+from PIL import Image
 
 import engine
 
@@ -16,6 +20,8 @@ from service_support import DATA
 START = "/?mesh=teapot&resolution=64"
 #: The first frame of a fresh checkout waits for the server to compile the engine's kernels.
 FIRST_FRAME_MS = 300_000
+#: A window for a small frame (about 460 x 270 pixels beside the controls): cheap AO frames.
+SMALL = {"width": 760, "height": 500}
 
 NEW_FULL_FRAME = """(previous) => {
   const img = document.querySelector('#frame img');
@@ -36,6 +42,70 @@ def open_viewer(page, path: str = START) -> dict[str, str]:
     page.goto(path)
     page.wait_for_function(NEW_FULL_FRAME, arg=None, timeout=FIRST_FRAME_MS)
     return frame_query(page)
+
+
+#: The <img>'s pixels as drawn (read back through a canvas once its source is decoded) and the
+#: PNG it was drawn from (the bytes of the response, kept by the page as a blob).
+DRAWN = """async () => {
+  const img = document.querySelector('#frame img');
+  const src = img.src;
+  await img.decode();
+  const png = new Uint8Array(await (await fetch(src)).arrayBuffer());
+  const canvas = document.createElement('canvas');
+  canvas.width = img.naturalWidth;
+  canvas.height = img.naturalHeight;
+  const g = canvas.getContext('2d');
+  g.drawImage(img, 0, 0);
+  const rgba = g.getImageData(0, 0, canvas.width, canvas.height).data;
+  const base64 = (bytes) => {
+    let text = '';
+    for (let i = 0; i < bytes.length; i += 0x8000) text += String.fromCharCode.apply(null, bytes.subarray(i, i + 0x8000));
+    return btoa(text);
+  };
+  return [canvas.width, canvas.height, base64(rgba), base64(png)];
+}"""
+
+
+def query_of(url: str) -> dict[str, str]:
+    return {k: v[0] for k, v in parse_qs(urlsplit(url).query).items()}
+
+
+def changed(before: dict[str, str], after: dict[str, str]) -> dict[str, str | None]:
+    """The parameters of ``after`` that differ from ``before`` (None: no longer sent)."""
+    return {k: after.get(k) for k in before.keys() | after.keys() if before.get(k) != after.get(k)}
+
+
+class Frames:
+    """The frames a page asks for and draws, from the requests chromium really sends (Playwright
+    does not intercept them: they reach the server, auth headers and all, as a person's would)."""
+
+    def __init__(self, page):
+        self.page = page
+        self.sent = []
+        page.on("request", lambda r: "/frame?" in r.url and self.sent.append(r))
+
+    def next(self, action=None, timeout: float = 30_000, previous: str | None = "shown"
+             ) -> tuple[dict[str, str], np.ndarray, dict[str, str]]:
+        """Does ``action`` (a person's input) and waits for the full frame it leads to (another
+        than ``previous``, by default the one shown): its query as sent, its pixels as drawn
+        (checked to be the PNG the server answered) and the answer's headers."""
+        if previous == "shown":
+            previous = self.page.get_attribute("#frame img", "data-url")
+        if action is not None:
+            action()
+        self.page.wait_for_function(NEW_FULL_FRAME, arg=previous, timeout=timeout)
+        url = self.page.get_attribute("#frame img", "data-url")
+        sent = [r for r in self.sent if r.url.endswith(url)]
+        assert sent, f"the frame drawn, {url}, was never requested: {[r.url for r in self.sent]}"
+        response = sent[-1].response()
+        assert response.status == 200 and response.headers["content-type"] == "image/png"
+        width, height, rgba, png = self.page.evaluate(DRAWN)
+        png = base64.b64decode(png)
+        assert len(png) == int(response.headers["content-length"])
+        drawn = np.frombuffer(base64.b64decode(rgba), np.uint8).reshape(height, width, 4)[..., :3]
+        assert np.array_equal(drawn, np.asarray(Image.open(io.BytesIO(png)).convert("RGB"))), \
+            "the page drew another picture than the PNG it was sent"
+        return query_of(url), drawn, response.headers
 
 
 def test_the_page_shows_a_frame_from_the_servers_default_camera(page, server):
@@ -155,31 +225,175 @@ def test_a_bad_file_dropped_on_the_page_shows_the_apis_detail(page, server):
     assert page.is_hidden("#drop-overlay")
 
 
-def test_a_token_is_asked_for_kept_and_sent(page):
-    token = "s3cret"
-    seen: list[str | None] = []
+def test_a_token_is_asked_for_kept_and_sent(new_page, token_server):
+    """Against a server started with VOXCAST_TOKEN: the page asks for the token on the server's
+    own 401, refuses a wrong one, sends the right one on every call, keeps it over a reload, and
+    forgets it when cleared."""
+    token, url = token_server.token, token_server.url
+    refused = httpx.get(url + "/meshes")
+    assert refused.status_code == 401  # the server itself checks: the page's 401s below are real
+    assert httpx.get(url + "/meshes", headers={"Authorization": f"Bearer {token}"}).status_code == 200
+    page = new_page(base_url=url, viewport=SMALL)
+    frames = Frames(page)
+    answers = []  # every call of the API chromium made, and its answer
+    page.on("response", lambda r: urlsplit(r.url).path.startswith("/meshes") and answers.append(r))
+    listing = lambda r: urlsplit(r.url).path == "/meshes"  # noqa: E731
 
-    def guard(route):  # the server's own check, as it answers with VOXCAST_TOKEN set
-        seen.append(route.request.headers.get("authorization"))
-        if seen[-1] != f"Bearer {token}":
-            route.fulfill(status=401, json={"detail": "Authorization: missing or wrong bearer token"})
-        else:
-            route.continue_()
+    def sent_token(response) -> str | None:
+        return response.request.header_value("authorization")
 
-    page.route("**/meshes**", guard)
-    page.goto(START)
+    with page.expect_response(listing) as first:
+        page.goto(START)
+    assert first.value.status == 401 and sent_token(first.value) is None
     page.locator("#auth").wait_for(state="visible")
-    assert "Authorization: missing or wrong bearer token" in page.inner_text("#error")
-    page.fill("#token", token)
-    page.click("#token-form button")
-    page.locator("#mesh-list button").first.wait_for()  # within the default timeout: the token got through
-    page.wait_for_function(NEW_FULL_FRAME, arg=None, timeout=FIRST_FRAME_MS)
-    assert page.is_hidden("#error")
+    assert refused.json()["detail"] in page.inner_text("#error")
+    assert page.get_attribute("#frame img", "src") is None and page.locator("#mesh-list button").count() == 0
+
+    with page.expect_response(listing) as wrong:
+        page.fill("#token", "not-" + token)
+        page.click("#token-form button")
+    assert wrong.value.status == 401 and sent_token(wrong.value) == f"Bearer not-{token}"
+    assert page.is_visible("#error") and page.locator("#mesh-list button").count() == 0
+
+    def use_token():
+        page.fill("#token", token)
+        page.click("#token-form button")
+
+    seen = len(answers)
+    query, drawn, _ = frames.next(use_token, timeout=FIRST_FRAME_MS)
+    assert urlsplit(frames.sent[-1].url).path == "/meshes/teapot/frame"
+    assert page.is_hidden("#error") and page.locator("#mesh-list button").count() >= 3
     assert page.evaluate("localStorage.getItem('voxcast.token')") == token
-    assert seen[0] is None and seen[-1] == f"Bearer {token}"
+    assert [(r.status, sent_token(r)) for r in answers[seen:]] == [(200, f"Bearer {token}")] * (len(answers) - seen)
+
+    seen = len(answers)
+    again, redrawn, _ = frames.next(page.reload, previous=None)  # kept: no prompt, no 401
+    assert (again, redrawn.tobytes()) == (query, drawn.tobytes())
+    assert [(r.status, sent_token(r)) for r in answers[seen:]] == [(200, f"Bearer {token}")] * (len(answers) - seen)
+    assert page.input_value("#token") == token  # offered to change
+
+    with page.expect_response(listing) as cleared:
+        page.fill("#token", "")
+        page.click("#token-form button")
+    assert cleared.value.status == 401 and sent_token(cleared.value) is None
+    assert page.evaluate("localStorage.getItem('voxcast.token')") is None
 
 
 @pytest.mark.parametrize("path", ["/static/viewer.js", "/static/viewer.css"])
 def test_static_files_are_served_and_nothing_else(server, path):
     assert httpx.get(server.url + path).status_code == 200
     assert httpx.get(server.url + "/static/..%2Fapp.py").status_code == 404
+
+
+# ---- the scene controls, pan and reset-view, each seen in the request and in the picture ----------
+
+EFFECTS = {"light", "point_light", "shadows", "ao", "fog", "smooth"}
+
+
+def sun(azimuth: float, elevation: float) -> np.ndarray:
+    """The direction a sun's light travels for the viewer's sliders (degrees): down from the
+    sun, which stands ``elevation`` above the horizon, ``azimuth`` from +z towards +x."""
+    az, el = math.radians(azimuth), math.radians(elevation)
+    return -np.array([math.cos(el) * math.sin(az), math.sin(el), math.cos(el) * math.cos(az)])
+
+
+def test_each_effect_control_changes_the_frame_asked_for_and_drawn(new_page, server):
+    page = new_page(viewport=SMALL)
+    frames = Frames(page)
+    page.goto(START)
+    before, pixels, _ = frames.next(timeout=FIRST_FRAME_MS)
+    assert not EFFECTS & before.keys()  # the headlight, no effects: nothing but the camera is sent
+    background = pixels[0, 0].astype(int)  # a corner the teapot does not cover
+    top = httpx.get(server.url + "/meshes/teapot").json()["bounds"][1][1]
+
+    def step(action, *sent: str):
+        """The frame after ``action``: only the parameters ``sent`` changed, and the picture too."""
+        nonlocal before, pixels
+        query, drawn, headers = frames.next(action)
+        assert set(changed(before, query)) == set(sent), changed(before, query)
+        assert (drawn != pixels).any(), f"{sent} changed the request, not the picture"
+        old, before, pixels = pixels.astype(int), query, drawn
+        return query, drawn.astype(int), old, headers
+
+    q, *_ = step(lambda: page.check("#sun"), "light")
+    assert np.allclose(vector(q["light"]), sun(35, 50), atol=1e-6)  # the sliders' first position
+    q, *_ = step(lambda: page.fill("#sun-azimuth", "200"), "light")
+    assert np.allclose(vector(q["light"]), sun(200, 50), atol=1e-6)
+
+    q, new, old, headers = step(lambda: page.check("#shadows"), "shadows")
+    assert q["shadows"] == "true" and int(headers["x-rays-shadow"]) > 0
+    assert (new <= old).all()  # a shadow only takes light away
+
+    q, *_ = step(lambda: page.check("#point"), "point_light")
+    assert q["point_light"] == page.input_value("#point-position") and vector(q["point_light"])[1] > top  # above it
+    q, *_ = step(lambda: (page.fill("#point-position", "0,30,60"), page.press("#point-position", "Enter")),
+                 "point_light")
+    assert vector(q["point_light"]).tolist() == [0, 30, 60]
+
+    q, new, old, headers = step(lambda: page.fill("#ao", "6"), "ao")
+    assert q["ao"] == "6" and int(headers["x-rays-ao"]) > 0
+    assert (new <= old).all()  # occlusion only darkens
+
+    q, new, old, headers = step(lambda: page.fill("#fog", "1.5"), "fog")
+    assert q["fog"] == "1.5" and "fog" in headers["x-effects"].split(",")
+    assert (np.abs(new - background) <= np.abs(old - background)).all()  # every pixel nearer the fog colour
+
+    assert "smooth_normals" in headers["x-effects"].split(",")
+    q, new, old, headers = step(lambda: page.uncheck("#smooth"), "smooth")
+    assert q["smooth"] == "false" and "smooth_normals" not in headers["x-effects"].split(",")
+
+    q, *_ = step(lambda: page.select_option("#mode", "normals"), "mode", *EFFECTS)
+    assert q["mode"] == "normals" and not EFFECTS & q.keys()  # the other modes cast camera rays only
+
+
+def test_panning_moves_the_model_with_the_pointer_and_reset_view_restores_the_first_frame(new_page):
+    page = new_page(viewport=SMALL)
+    frames = Frames(page)
+    page.goto(START)
+    first, first_pixels, _ = frames.next(timeout=FIRST_FRAME_MS)
+    box = page.locator("#frame").bounding_box()
+    x, y = box["x"] + box["width"] / 2, box["y"] + box["height"] / 2
+
+    def drag(dx: float, dy: float, button: str = "left", shift: bool = False):
+        page.mouse.move(x, y)
+        if shift:
+            page.keyboard.down("Shift")
+        page.mouse.down(button=button)
+        page.mouse.move(x + dx, y + dy, steps=4)
+        page.mouse.up(button=button)
+        if shift:
+            page.keyboard.up("Shift")
+
+    def centre(image: np.ndarray) -> np.ndarray:
+        """The centre of the model's pixels (all but the background's colour), (x, y)."""
+        ys, xs = np.nonzero((image != image[0, 0]).any(axis=2))
+        return np.array([xs.mean(), ys.mean()])
+
+    before, pixels = first, first_pixels
+    for dx, dy, how in [(30, 20, dict(button="right")), (-25, 15, dict(shift=True))]:
+        query, drawn, _ = frames.next(lambda: drag(dx, dy, **how))
+        assert set(changed(before, query)) == {"eye", "target"}, (how, changed(before, query))
+        eye, target = vector(before["eye"]), vector(before["target"])
+        shift = vector(query["target"]) - target
+        assert np.allclose(vector(query["eye"]) - eye, shift, atol=1e-3)  # the view turns not
+        # in the frame's plane, by the pointer's travel at the target's distance (a grab)
+        forward = (target - eye) / np.linalg.norm(target - eye)
+        right = np.cross(forward, [0, 1, 0])
+        right /= np.linalg.norm(right)
+        up = np.cross(right, forward)
+        per_pixel = 2 * np.linalg.norm(target - eye) * math.tan(math.radians(float(query["fov"])) / 2) / int(
+            query["height"])
+        assert np.allclose([shift @ right, shift @ up, shift @ forward], [-dx * per_pixel, dy * per_pixel, 0],
+                           atol=1e-3), how
+        # and the picture: the model follows the pointer (parallax only, about a pixel here)
+        assert np.allclose(centre(drawn) - centre(pixels), [dx, dy], atol=3), (how, centre(drawn) - centre(pixels))
+        before, pixels = query, drawn
+
+    for name, move in [("orbit", lambda: drag(60, 0)), ("zoom", lambda: page.mouse.wheel(0, -200))]:
+        query, drawn, _ = frames.next(move)
+        assert set(changed(before, query)) == {"eye"} and not np.array_equal(drawn, pixels), name
+        before, pixels = query, drawn
+
+    query, drawn, _ = frames.next(lambda: page.click("#reset-view"))
+    assert query == first, changed(first, query)  # the same request, so the same picture
+    assert np.array_equal(drawn, first_pixels)
