@@ -59,7 +59,8 @@ DRAWN = """async () => {
   const rgba = g.getImageData(0, 0, canvas.width, canvas.height).data;
   const base64 = (bytes) => {
     let text = '';
-    for (let i = 0; i < bytes.length; i += 0x8000) text += String.fromCharCode.apply(null, bytes.subarray(i, i + 0x8000));
+    for (let i = 0; i < bytes.length; i += 0x8000)
+      text += String.fromCharCode.apply(null, bytes.subarray(i, i + 0x8000));
     return btoa(text);
   };
   return [canvas.width, canvas.height, base64(rgba), base64(png)];
