@@ -47,15 +47,15 @@ def server(tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
-def token_server(tmp_path_factory):
+def token_server(server, tmp_path_factory):
     """A second live server, started with ``VOXCAST_TOKEN`` (its ``token``): the viewer's auth
-    flow against the server's own check. Module scope: only the module with the token tests
-    pays for it (a few seconds once the session's server has filled Numba's cache)."""
+    flow against the server's own check. Module scope: only the module with the token test pays
+    for it. Without the background warm-up (2-3 s less on two cores): ``server``, started first,
+    has filled Numba's cache, so the kernels a frame needs load from it when it needs them."""
     base = tmp_path_factory.mktemp("voxcast-viewer-token")
-    srv = Server(base / "data", base / "server.log", env={"VOXCAST_TOKEN": "viewer-s3cret"})
+    srv = Server(base / "data", base / "server.log", env={"VOXCAST_TOKEN": "viewer-s3cret", "VOXCAST_WARMUP": "false"})
     srv.token = srv.extra_env["VOXCAST_TOKEN"]
     srv.start()
-    srv.wait_warm()
     yield srv
     srv.stop()
 

@@ -1,4 +1,6 @@
-"""The viewer at ``/`` in a real headless chromium: frames, orbiting, uploads, errors, the token."""
+"""The viewer at ``/`` in a real headless chromium: frames, orbiting, uploads, errors, the token
+(against a server that needs one), and each scene control, pan and reset-view seen both in the
+request chromium sends and in the pixels it draws."""
 
 from __future__ import annotations
 
