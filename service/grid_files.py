@@ -22,7 +22,7 @@ from typing import Any
 
 import engine
 
-from .store import GridStore, StorageFull
+from .grid_store import GridStore, StorageFull
 from .tmpfiles import create_owned, remove_if_abandoned
 
 log = logging.getLogger("voxcast.grid_files")

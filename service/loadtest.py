@@ -33,11 +33,15 @@ from pathlib import Path
 import httpx
 import numpy as np
 
+import engine
+
 ROOT = Path(__file__).resolve().parent.parent
 HEALTH_P99_MS = 100.0
 TOKEN = "load-test-token"
 RESOLUTIONS = (32, 64, 128)
-STRUCTURES = ("array", "octree", "k3tree")
+#: the engine's structures and modes, read from it: one it adds is loaded (and warmed) too
+STRUCTURES = tuple(engine.KINDS)
+MODES = tuple(engine.MODES)
 
 
 def _free_port() -> int:
@@ -225,7 +229,7 @@ def warm(url: str) -> None:
     kernels (compiled and cached on disk) before the timed run."""
     with httpx.Client(base_url=url, timeout=600, headers={"Authorization": f"Bearer {TOKEN}"}) as c:
         for structure in STRUCTURES:
-            for mode in ("shaded", "depth", "normals", "jumps"):
+            for mode in MODES:
                 c.get("/meshes/teapot/frame", params={"resolution": 16, "width": 8, "height": 8,
                                                       "structure": structure, "mode": mode})
         c.get("/meshes/teapot/frame", params={"resolution": 16, "width": 8, "height": 8, "light": "1,1,0",

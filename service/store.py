@@ -2,7 +2,7 @@
 content-addressed on a local disk, plus the built-in samples.
 
 The routes and the pipeline use a store only through :class:`Store`'s methods and its
-``grids`` (a :class:`GridStore`); the other backend, :class:`service.store_s3.S3Store`
+``grids`` (a :class:`~service.grid_store.GridStore`); the other backend, :class:`service.store_s3.S3Store`
 (``VOXCAST_STORE=s3://bucket/prefix``), is a subclass in a module of its own, chosen in
 ``service.app.create_app``. A backend that cannot reach its storage raises
 :class:`StoreUnavailable`, which the app answers with 503.
@@ -45,6 +45,8 @@ from typing import Any
 
 import engine
 
+from .grid_files import GridFiles
+from .grid_store import GridStore, StorageFull  # noqa: F401  (re-exported: their old home)
 from .tmpfiles import create_owned, remove_if_abandoned
 
 log = logging.getLogger("voxcast.store")
@@ -190,30 +192,6 @@ def upload_meta(up: "UploadWriter", name: str | None, mesh: Any) -> dict[str, An
     }
 
 
-class StorageFull(OSError):
-    """The data volume is full: what was being written was removed, the request gets 507."""
-
-
-class GridStore(ABC):
-    """Where voxel grids persist between processes, keyed by content key and resolution."""
-
-    #: what ``X-Grid-Source`` says of a grid read from here
-    source: str
-
-    @abstractmethod
-    def load(self, key: str, resolution: int) -> tuple[Any, float | None] | None:
-        """``(grid, voxelize_ms)`` when a usable grid is stored, else None."""
-
-    @abstractmethod
-    def save(self, key: str, resolution: int, grid: Any, voxelize_ms: float) -> None:
-        """Persist a grid. A full volume raises :class:`StorageFull` (the request answers 507,
-        nothing half-written is left); any other failure is logged and the grid served unsaved."""
-
-    @abstractmethod
-    def remove(self, key: str) -> None:
-        """Every grid of a content key, best effort."""
-
-
 class Store(ABC):
     """What the service needs of a mesh store (see the module docstring)."""
 
@@ -262,7 +240,6 @@ class MeshStore(Store):
         self._ready = False
         self._lock = threading.Lock()
         self._builtins: dict[Path, tuple[tuple[int, int], MeshRecord | None]] = {}
-        from .grid_files import GridFiles  # here, not at the top: grid_files imports GridStore from this module
         self.grids: GridStore = GridFiles(self.data_dir)
 
     # -- setup ---------------------------------------------------------------

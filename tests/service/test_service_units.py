@@ -550,3 +550,83 @@ def test_fuzz_frame_query(fuzz_app, sent):
             # stats reads the camera fields only: the others are not its parameters
             assert_blames_a_suspect(r, sent if route == "frame" else
                                     {k: v for k, v in sent.items() if k != "format"}, "query")
+
+
+# -- seams: the load test reads the engine's names; the service's modules import without a cycle --
+
+def test_loadtest_runs_every_structure_and_mode_the_engine_registers():
+    """A structure the engine registers is one the load test asks for and warms: the script
+    reads ``engine.KINDS`` and ``engine.MODES`` when it is loaded, it does not spell them."""
+    import importlib
+
+    from engine.structures.base import unregister
+    from service import loadtest
+
+    toy = type("LoadToy", (engine.Structure,), {"kind": "loadtoy"})
+    engine.register(toy)
+    try:
+        fresh = importlib.reload(loadtest)
+        assert fresh.STRUCTURES == tuple(engine.KINDS) and fresh.STRUCTURES[-1] == "loadtoy"
+        assert fresh.MODES == tuple(engine.MODES)
+    finally:
+        unregister("loadtoy")
+        importlib.reload(loadtest)
+    assert "loadtoy" not in loadtest.STRUCTURES
+
+
+def _service_imports() -> dict[str, set[str]]:
+    """module -> the service modules it imports anywhere in its text (a function's import too:
+    a cycle hidden in a function is still one), from the source, without importing anything."""
+    import ast
+
+    root = Path(__file__).resolve().parents[2]
+    files = {".".join(p.relative_to(root).with_suffix("").parts).removesuffix(".__init__"): p
+             for p in (root / "service").rglob("*.py")}
+    graph: dict[str, set[str]] = {}
+    for mod, path in files.items():
+        package = mod if path.name == "__init__.py" else mod.rpartition(".")[0]
+        edges = set()
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.Import):
+                names = [a.name for a in node.names]
+            elif isinstance(node, ast.ImportFrom):
+                base = package.split(".")
+                base = base[:len(base) - node.level + 1] if node.level else []
+                target = ".".join(base + ([node.module] if node.module else []))
+                # "from . import meshes" names a module; "from .store import X" names the module itself
+                names = [f"{target}.{a.name}" if f"{target}.{a.name}" in files else target for a in node.names]
+            else:
+                continue
+            edges |= {n for n in names if n in files and n != mod}
+        graph[mod] = edges
+    return graph
+
+
+def test_the_service_modules_import_each_other_without_a_cycle():
+    graph = _service_imports()
+    # the parser sees relative imports of modules and of names, from a package and from a module
+    assert {"service.store", "service.routes"} <= graph["service.app"]
+    assert {"service.routes.meshes", "service.schemas"} <= graph["service.routes"]
+    state: dict[str, int] = {}  # 1: on the current path, 2: done
+
+    def visit(mod: str, path: list[str]) -> None:
+        state[mod] = 1
+        for dep in sorted(graph[mod]):
+            assert state.get(dep) != 1, "import cycle: " + " -> ".join(path[path.index(dep):] + [dep])
+            if dep not in state:
+                visit(dep, path + [dep])
+        state[mod] = 2
+
+    for mod in sorted(graph):
+        if mod not in state:
+            visit(mod, [mod])
+
+
+def test_the_shared_grid_names_have_one_home_and_keep_their_old_one():
+    """``GridStore`` and ``StorageFull`` live in ``service.grid_store``; ``service.store``
+    still offers them (the S3 backend and the app import them from there)."""
+    from service import grid_files, grid_store, store
+
+    assert store.GridStore is grid_files.GridStore is grid_store.GridStore
+    assert store.StorageFull is grid_files.StorageFull is grid_store.StorageFull
+    assert isinstance(MeshStore(Path("unused"), Path("unused"), 1).grids, grid_store.GridStore)

@@ -1,0 +1,36 @@
+"""What every grid backend shares: :class:`GridStore`, the interface, and :class:`StorageFull`.
+
+A module of its own so that the store (``service.store``) and a backend (``service.grid_files``)
+both import it and neither imports the other's importer: the mesh store builds its
+:class:`~service.grid_files.GridFiles`, and the backends need only these names.
+``service.store`` re-exports both under their old names.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from typing import Any
+
+
+class StorageFull(OSError):
+    """The data volume is full: what was being written was removed, the request gets 507."""
+
+
+class GridStore(ABC):
+    """Where voxel grids persist between processes, keyed by content key and resolution."""
+
+    #: what ``X-Grid-Source`` says of a grid read from here
+    source: str
+
+    @abstractmethod
+    def load(self, key: str, resolution: int) -> tuple[Any, float | None] | None:
+        """``(grid, voxelize_ms)`` when a usable grid is stored, else None."""
+
+    @abstractmethod
+    def save(self, key: str, resolution: int, grid: Any, voxelize_ms: float) -> None:
+        """Persist a grid. A full volume raises :class:`StorageFull` (the request answers 507,
+        nothing half-written is left); any other failure is logged and the grid served unsaved."""
+
+    @abstractmethod
+    def remove(self, key: str) -> None:
+        """Every grid of a content key, best effort."""
