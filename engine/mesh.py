@@ -18,6 +18,8 @@ import numpy as np
 from .errors import MeshError, MeshTooLarge
 
 _STL_RECORD = np.dtype([("normal", "<f4", 3), ("v", "<f4", (3, 3)), ("attr", "<u2")])
+#: How far into a PLY or OFF file its header's face count is looked for (beyond, parsing counts).
+_HEADER_MAX = 1 << 16
 _EXT_TYPES = {".stl": "stl", ".obj": "obj", ".ply": "ply", ".off": "off", ".glb": "glb",
               ".gltf": "gltf"}
 
@@ -189,12 +191,17 @@ def _obj_triangles(data: bytes) -> int:
 def _declared_triangles(data: bytes, ftype: str) -> tuple[int, str]:
     """(triangles the file declares before anything is expanded, how they were counted).
 
-    At least the triangles parsing gives for STL, OBJ and glTF; for PLY and OFF the
-    header's face count, a lower bound (a polygon fans into more), checked again after.
+    At least the triangles parsing gives for binary STL, OBJ and glTF; for ASCII STL its
+    facets or its vertices in threes, whichever is more (a vertex line holding more than
+    three numbers parses into more); for PLY and OFF the header's face count (a polygon
+    fans into more). Where parsing can give more, the count is checked again after.
+    Cost: O(bytes) for STL and OBJ, O(header) for PLY and OFF, O(nodes) for glTF.
     """
     if ftype == "stl":
         if _looks_ascii_stl(data):
-            return data.lower().count(b"endfacet"), "ASCII STL facets"
+            low = data.lower()
+            # the parser reads vertices, not facets: facets missing their keywords still count
+            return max(low.count(b"endfacet"), low.count(b"vertex") // 3), "ASCII STL facets"
         expected = _binary_stl_expected(data)
         # a count the bytes cannot hold is a truncated file, which the parser reports as such
         return (min(expected - 84, len(data) - 84) // 50 if expected is not None else 0), \
@@ -204,16 +211,23 @@ def _declared_triangles(data: bytes, ftype: str) -> tuple[int, str]:
     if ftype in ("glb", "gltf"):
         doc = _gltf_json(data, ftype)
         return (_gltf_triangles(doc) if doc is not None else 0), "glTF nodes instancing their meshes"
-    if ftype in ("ply", "off"):
-        head = data[:4096].decode("latin-1").split()
-        if ftype == "ply":
-            for i in range(len(head) - 2):
-                if head[i] == "element" and head[i + 1] == "face" and head[i + 2].isdigit():
-                    return int(head[i + 2]), "the PLY header's face count"
-        else:
-            nums = [t for t in head[1:4] if t.isdigit()]
-            if len(nums) >= 2:
-                return int(nums[1]), "the OFF header's face count"
+    if ftype == "ply":
+        end = data.find(b"end_header", 0, _HEADER_MAX)
+        # one "element face N" line; a comment line that says so is not one
+        for line in data[:end if end >= 0 else _HEADER_MAX].splitlines():
+            parts = line.split()
+            if len(parts) >= 3 and parts[:2] == [b"element", b"face"] and parts[2].isdigit():
+                return int(parts[2]), "the PLY header's face count"
+    if ftype == "off":
+        # the keyword, then the vertex and face counts, on its line or the next; the parser
+        # skips comments ('#' to the end of the line) anywhere, so this count does too
+        tokens: list[bytes] = []
+        for line in data[:_HEADER_MAX].splitlines():
+            tokens += line.split(b"#", 1)[0].split()
+            if len(tokens) >= 3:
+                break
+        if len(tokens) >= 3 and tokens[1].isdigit() and tokens[2].isdigit():
+            return int(tokens[2]), "the OFF header's face count"
     return 0, ""
 
 

@@ -4,12 +4,15 @@ expanded, indices outside the vertices, damaged grid files, huge vectors, pair e
 from __future__ import annotations
 
 import io
+import json
+import struct
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 import engine
+import engine.mesh
 
 
 def _obj_polygon(corners: int) -> bytes:
@@ -31,6 +34,123 @@ def test_max_triangles_counts_stl_before_parsing():
         engine.load_mesh(data, max_triangles=49)
     assert (e.value.triangles, e.value.limit) == (50, 49)
     assert len(engine.load_mesh(data, max_triangles=50)) == 50
+
+
+# -- every format's count at its boundary: refused at count - 1 before parsing, loaded at count --
+
+def _polygon_corners(corners: int) -> str:
+    return "".join(f"{np.cos(2 * np.pi * i / corners):.6f} {np.sin(2 * np.pi * i / corners):.6f} {i % 2}\n"
+                   for i in range(corners))
+
+
+def ascii_stl(facets: int, keywords: bool = True) -> bytes:
+    """``facets`` distinct triangles; without ``keywords`` only their vertex lines (no facet,
+    outer loop, endloop, endfacet), which the parser reads all the same."""
+    out = ["solid t\n"]
+    for i in range(facets):
+        verts = [f"  vertex {i} 0 0\n", f"  vertex {i + 1} 0 {i}\n", f"  vertex {i} 1 0\n"]
+        out += (["facet normal 0 0 1\n outer loop\n", *verts, " endloop\nendfacet\n"] if keywords else verts)
+    return ("".join(out) + "endsolid t\n").encode()
+
+
+def ply(faces: int, corners: int = 3, comments: str = "") -> bytes:
+    """``faces`` polygons of ``corners`` corners (``corners - 2`` triangles each)."""
+    return (f"ply\nformat ascii 1.0\n{comments}element vertex {corners}\nproperty float x\nproperty float y\n"
+            f"property float z\nelement face {faces}\nproperty list uchar int vertex_indices\nend_header\n"
+            + _polygon_corners(corners)
+            + "".join(f"{corners} " + " ".join(map(str, range(corners))) + "\n" for _ in range(faces))).encode()
+
+
+def off(faces: int, corners: int = 3, after_keyword: str = "\n") -> bytes:
+    """``faces`` polygons of ``corners`` corners on ``corners`` vertices (a count unlike ``faces``)."""
+    return (f"OFF{after_keyword}{corners} {faces} 0\n" + _polygon_corners(corners)
+            + "".join(f"{corners} " + " ".join(map(str, range(corners))) + "\n" for _ in range(faces))).encode()
+
+
+def glb(nodes: list[dict], roots: list[int] | None, triangles: int = 4) -> bytes:
+    """A GLB of one mesh of ``triangles`` triangles instanced by ``nodes`` (scene roots
+    ``roots``; None: no scenes, the nodes no node names as a child are the roots)."""
+    verts = np.random.default_rng(1).random((triangles * 3, 3), dtype=np.float32)
+    blob = verts.tobytes()
+    doc = {"asset": {"version": "2.0"}, "nodes": nodes,
+           "meshes": [{"primitives": [{"attributes": {"POSITION": 0}}]}],
+           "accessors": [{"bufferView": 0, "componentType": 5126, "count": len(verts), "type": "VEC3",
+                          "min": verts.min(0).tolist(), "max": verts.max(0).tolist()}],
+           "bufferViews": [{"buffer": 0, "byteLength": len(blob)}], "buffers": [{"byteLength": len(blob)}]}
+    if roots is not None:
+        doc.update(scene=0, scenes=[{"nodes": roots}])
+    js = json.dumps(doc).encode()
+    js += b" " * (-len(js) % 4)
+    body = struct.pack("<II", len(js), 0x4E4F534A) + js + struct.pack("<II", len(blob), 0x004E4942) + blob
+    return struct.pack("<III", 0x46546C67, 2, 12 + len(body)) + body
+
+
+#: a root instancing the mesh with two children that do too, one of them twice over: 4 instances
+_INSTANCED = [{"mesh": 0, "children": [1, 2]}, {"mesh": 0, "translation": [2, 0, 0]},
+              {"children": [3, 4], "translation": [0, 2, 0]}, {"mesh": 0}, {"mesh": 0, "translation": [0, 0, 2]}]
+
+COUNTED = {  # name: (bytes, triangles, how the header or the text counts them)
+    "ascii stl": (ascii_stl(7), 7, "ASCII STL facets"),
+    "ascii stl, vertex lines only": (ascii_stl(7, keywords=False), 7, "ASCII STL facets"),
+    "ply": (ply(6, comments="comment element face 99\n"), 6, "the PLY header's face count"),
+    "ply, a long header": (ply(6, comments="comment padding\n" * 400), 6, "the PLY header's face count"),
+    "off": (off(6), 6, "the OFF header's face count"),
+    "off, counts on the keyword's line": (off(6, after_keyword=" "), 6, "the OFF header's face count"),
+    "off, a comment before the counts": (off(6, after_keyword="\n# made by hand: 1 2 3\n"), 6,
+                                         "the OFF header's face count"),
+    "glb, nested instances": (glb(_INSTANCED, [0]), 16, "glTF nodes instancing their meshes"),
+}
+
+
+@pytest.mark.parametrize("name", list(COUNTED))
+def test_max_triangles_counts_each_format_before_parsing_at_the_boundary(monkeypatch, name):
+    data, triangles, how = COUNTED[name]
+    assert len(engine.load_mesh(data, max_triangles=triangles)) == triangles  # the count is exact
+    assert len(engine.load_mesh(data)) == triangles
+    monkeypatch.setattr(engine.mesh, "_parse_with_trimesh", lambda *a: pytest.fail("parsed before counting"))
+    with pytest.raises(engine.MeshTooLarge, match=f"{triangles} triangles .{how}., over the limit of") as e:
+        engine.load_mesh(data, max_triangles=triangles - 1)
+    assert (e.value.triangles, e.value.limit) == (triangles, triangles - 1)
+
+
+def _packed_ascii_stl() -> bytes:
+    """One facet whose three vertex lines hold three vertices each: 9 vertices, 3 triangles,
+    where the text has one facet and three vertex keywords."""
+    lines = [" ".join(f"{v}" for v in np.random.default_rng(i).integers(0, 9, 9)) for i in range(3)]
+    return ("solid p\nfacet normal 0 0 1\n outer loop\n" + "".join(f"  vertex {l}\n" for l in lines)
+            + " endloop\nendfacet\nendsolid p\n").encode()
+
+
+GROWN = {  # name: (bytes, triangles the text declares, triangles parsing gives)
+    "ply quads": (ply(3, corners=4), 3, 6),
+    "ply hexagons": (ply(2, corners=6), 2, 8),
+    "off quads": (off(3, corners=4), 3, 6),
+    "ascii stl, vertex lines of 9 numbers": (_packed_ascii_stl(), 1, 3),
+}
+
+
+@pytest.mark.parametrize("name", list(GROWN))
+def test_max_triangles_checks_again_what_parsing_gives(name):
+    """Where a file's own count is a lower bound (polygons fan into more triangles, a vertex
+    line holds more vertices), the triangles parsed are checked against the limit once more."""
+    data, declared, parsed = GROWN[name]
+    assert engine.mesh._declared_triangles(data, engine.mesh._sniff_type(data))[0] == declared
+    assert len(engine.load_mesh(data, max_triangles=parsed)) == parsed
+    with pytest.raises(engine.MeshTooLarge) as e:
+        engine.load_mesh(data, max_triangles=parsed - 1)  # over what the file declares: counted after
+    assert (e.value.triangles, e.value.limit) == (parsed, parsed - 1) and "(" not in str(e.value)
+
+
+@pytest.mark.parametrize("nodes, roots", [
+    ([{"mesh": 0, "children": [0]}], [0]),                                          # its own child
+    ([{"mesh": 0, "children": [1]}, {"mesh": 0, "children": [0]}], [0]),            # two nodes
+    ([{"mesh": 0, "children": [1]}, {"children": [2]}, {"mesh": 0, "children": [1]}], [0]),  # below a root
+    ([{"children": [1]}, {"mesh": 0, "children": [2]}, {"children": [1]}], None),   # no scene
+], ids=["self", "pair", "below a root", "no scene"])
+def test_a_gltf_node_cycle_is_a_mesh_error_naming_it(nodes, roots):
+    with pytest.raises(engine.MeshError, match="the glTF node graph has a cycle") as e:
+        engine.load_mesh(glb(nodes, roots), max_triangles=1000)
+    assert not isinstance(e.value, engine.MeshTooLarge)
 
 
 def test_face_index_outside_the_vertices_is_a_mesh_error():
