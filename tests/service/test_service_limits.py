@@ -5,10 +5,12 @@ every hostile file is written here."""
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import io
 import json
 import os
 import shutil
+import socket
 import struct
 import subprocess
 import threading
@@ -18,12 +20,14 @@ import anyio
 import httpx
 import numpy as np
 import pytest
+import uvicorn
 from pydantic import ValidationError
 
 import engine
 
 from service.admission import Busy, ClientGone, RenderGate, Slots
 from service.app import create_app
+from service.routes.meshes import MULTIPART_SLACK
 from service.settings import Settings
 from service_support import MODELS, missing
 
@@ -54,12 +58,16 @@ def slanted_stl(count: int = 1000) -> bytes:
     return b"\0" * 80 + struct.pack("<I", count) + rec.tobytes()
 
 
-def instanced_glb(nodes: int = 500, triangles: int = 200) -> bytes:
-    """A GLB whose ``nodes`` nodes all instance one mesh of ``triangles`` triangles."""
+def instanced_glb(nodes: int = 500, triangles: int = 200, cycle: bool = False) -> bytes:
+    """A GLB whose ``nodes`` nodes all instance one mesh of ``triangles`` triangles (with
+    ``cycle``, the last node is the first's child and the first the last's)."""
     verts = np.random.default_rng(0).random((triangles * 3, 3), dtype=np.float32)
     blob = verts.tobytes()
-    doc = {"asset": {"version": "2.0"}, "scene": 0, "scenes": [{"nodes": list(range(nodes))}],
-           "nodes": [{"mesh": 0, "translation": [i, 0, 0]} for i in range(nodes)],
+    graph = [{"mesh": 0, "translation": [i, 0, 0]} for i in range(nodes)]
+    if cycle:
+        graph[0]["children"], graph[-1]["children"] = [nodes - 1], [0]
+    doc = {"asset": {"version": "2.0"}, "scene": 0, "scenes": [{"nodes": [0] if cycle else list(range(nodes))}],
+           "nodes": graph,
            "meshes": [{"primitives": [{"attributes": {"POSITION": 0}}]}],
            "accessors": [{"bufferView": 0, "componentType": 5126, "count": len(verts), "type": "VEC3",
                           "min": verts.min(0).tolist(), "max": verts.max(0).tolist()}],
@@ -151,6 +159,186 @@ def test_bodies_are_capped_before_auth_and_chunked_ones_too(tmp_path):
         assert r.status_code == 413, r.text
         assert "limit" in r.json()["detail"] and "VOXCAST_MAX_" in r.json()["detail"]
     assert not list((tmp_path / "data" / "tmp").iterdir())
+
+
+def test_a_gltf_node_cycle_is_a_422_naming_it(tmp_path):
+    (r,) = _send(_app(tmp_path), _upload(instanced_glb(3, 4, cycle=True), "model/gltf-binary"))
+    assert r.status_code == 422 and "the glTF node graph has a cycle" in r.json()["detail"], r.text
+    assert not list((tmp_path / "data" / "tmp").iterdir())
+
+
+async def _chunked(body: bytes, size: int = 1000):
+    """``body`` in pieces, without a Content-Length: the caps count what arrives."""
+    for i in range(0, len(body), size):
+        yield body[i:i + size]
+
+
+def _sized(body: bytes, size: int, filler: bytes = b" ") -> bytes:
+    assert len(body) <= size
+    return body + filler * (size - len(body))
+
+
+def test_the_body_cap_at_its_limit_minus_one_the_limit_and_plus_one(tmp_path):
+    """A frame's JSON body of VOXCAST_MAX_BODY_BYTES - 1 and VOXCAST_MAX_BODY_BYTES bytes is
+    read and served, one more byte is a 413, with a Content-Length and sent chunked."""
+    limit = 300
+    app = _app(tmp_path, max_body_bytes=limit)
+    frame = json.dumps({"resolution": 16, "width": 8, "height": 8})
+    json_type = {**AUTH, "Content-Type": "application/json"}
+    sizes = (limit - 1, limit, limit + 1)
+    answers = _send(app, *(("POST", "/meshes/teapot/frame", {"content": content, "headers": json_type})
+                           for size in sizes for body in [_sized(frame.encode(), size)]
+                           for content in (body, _chunked(body, 128))))
+    for (size, chunked), r in zip([(n, c) for n in sizes for c in (False, True)], answers):
+        if size <= limit:
+            assert r.status_code == 200 and r.headers["content-type"] == "image/png", (size, chunked, r.text)
+        else:
+            assert r.status_code == 413, (size, chunked, r.text)
+            assert r.json()["detail"] == f"body: over the limit of {limit} bytes (VOXCAST_MAX_BODY_BYTES)"
+
+
+def _stl_of_size(size: int, tag: int) -> bytes:
+    """A binary STL of 2 triangles (its header tagged: every body its own id), zero-padded to
+    ``size`` bytes: the parser reads the triangles the header counts and ignores the rest."""
+    tri = np.array([[[0, 0, 0], [1, 0, 0], [0, 1, 0]], [[0, 0, 0], [0, 1, 0], [0, 0, 1]]], np.float32)
+    rec = np.zeros(2, dtype=[("normal", "<f4", 3), ("v", "<f4", (3, 3)), ("attr", "<u2")])
+    rec["v"] = tri
+    return _sized((b"tag %d" % tag).ljust(80, b"\0") + struct.pack("<I", 2) + rec.tobytes(), size, b"\0")
+
+
+def _form(parts: list[tuple[str, bytes]], boundary: str = "voxcast-test-boundary") -> tuple[bytes, dict]:
+    """A multipart body of (Content-Disposition parameters, data) parts, and its headers."""
+    body = b"".join(f"--{boundary}\r\nContent-Disposition: form-data{params}\r\n\r\n".encode() + data + b"\r\n"
+                    for params, data in parts) + f"--{boundary}--\r\n".encode()
+    return body, {**AUTH, "Content-Type": f"multipart/form-data; boundary={boundary}"}
+
+
+def test_the_upload_cap_at_its_limit_minus_one_the_limit_and_plus_one(tmp_path):
+    """An upload of VOXCAST_MAX_UPLOAD_BYTES - 1 and VOXCAST_MAX_UPLOAD_BYTES bytes is stored,
+    one more byte is a 413: as a raw body with a Content-Length, chunked, and as a form's file."""
+    limit = 2000
+    app = _app(tmp_path, max_upload_bytes=limit)
+    cases, requests = [], []
+    for size in (limit - 1, limit, limit + 1):
+        for how in ("raw", "chunked", "form"):
+            body = _stl_of_size(size, len(cases))
+            if how == "form":
+                content, headers = _form([('; name="file"; filename="m.stl"', body)])
+            else:
+                content, headers = (body if how == "raw" else _chunked(body, 512)), {**AUTH, "Content-Type": "model/stl"}
+            cases.append((size, how, body))
+            requests.append(("POST", "/meshes", {"content": content, "headers": headers}))
+    for (size, how, body), r in zip(cases, _send(app, *requests)):
+        if size <= limit:
+            assert r.status_code == 201, (size, how, r.text)
+            assert (r.json()["bytes"], r.json()["triangles"]) == (size, 2), (size, how)
+        else:
+            assert r.status_code == 413, (size, how, r.text)
+            assert r.json()["detail"] == f"file: upload exceeds the limit of {limit} bytes (VOXCAST_MAX_UPLOAD_BYTES)"
+    assert len(list((tmp_path / "data" / "meshes").glob("*.json"))) == 6
+    assert not list((tmp_path / "data" / "tmp").iterdir())
+
+
+def test_the_upload_routes_body_cap_is_the_upload_limit_plus_the_form_slack(tmp_path):
+    """The whole body of an upload may be VOXCAST_MAX_UPLOAD_BYTES plus MULTIPART_SLACK bytes
+    (a small file and a large part the route skips), not one byte more, with a Content-Length
+    (refused unread) and chunked (counted as it arrives)."""
+    limit = 2000
+    app = _app(tmp_path, max_upload_bytes=limit)
+    cap = limit + MULTIPART_SLACK
+    stl = _stl_of_size(200, 0)
+    overhead = len(_form([('; name="file"; filename="m.stl"', stl), ("", b"")])[0])
+    cases, requests = [], []
+    for size in (cap - 1, cap, cap + 1):
+        for chunked in (False, True):
+            body, headers = _form([('; name="file"; filename="m.stl"', _stl_of_size(200, len(cases))),
+                                   ("", b"x" * (size - overhead))])  # a part without a name: skipped
+            assert len(body) == size
+            cases.append((size, chunked))
+            requests.append(("POST", "/meshes", {"content": _chunked(body, 8192) if chunked else body,
+                                                 "headers": headers}))
+    for (size, chunked), r in zip(cases, _send(app, *requests)):
+        if size <= cap:
+            assert r.status_code == 201 and r.json()["bytes"] == 200, (size, chunked, r.text)
+        else:
+            assert r.status_code == 413, (size, chunked, r.text)
+            assert r.json()["detail"].startswith(f"body: over the limit of {cap} bytes"), r.text
+    assert not list((tmp_path / "data" / "tmp").iterdir())
+
+
+@contextlib.contextmanager
+def _loopback(app):
+    """``app`` served by uvicorn on a loopback port bound here (held from bind to close: no
+    window for another process to take it), in a thread of this process; its base URL."""
+    sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    sock.bind(("127.0.0.1", 0))
+    server = uvicorn.Server(uvicorn.Config(app, log_level="warning"))
+    thread = threading.Thread(target=server.run, kwargs={"sockets": [sock]}, daemon=True)
+    thread.start()
+    try:
+        deadline = time.monotonic() + 60
+        while not server.started:
+            assert thread.is_alive() and time.monotonic() < deadline, "the loopback server did not start"
+            time.sleep(0.01)
+        yield f"http://127.0.0.1:{sock.getsockname()[1]}"
+    finally:
+        server.should_exit = True
+        thread.join(30)
+        sock.close()
+
+
+def test_a_build_past_the_build_queue_is_a_503_with_retry_after_over_http(tmp_path, monkeypatch):
+    """VOXCAST_MAX_BUILDS=1, VOXCAST_BUILD_QUEUE=0, over a real loopback connection: while one
+    voxelization runs (held here), a frame needing another build is answered 503 with
+    Retry-After at once, the first is served, and then the same frame is served too."""
+    app = _app(tmp_path, max_builds=1, build_queue=0, max_renders=2)
+    builds = app.state.pipeline.builds
+    started, release = threading.Event(), threading.Event()
+    voxelize, calls = engine.voxelize, []
+
+    def held_voxelize(mesh, resolution, **limits):
+        calls.append(resolution)
+        if len(calls) == 1:
+            started.set()
+            assert release.wait(60)
+        return voxelize(mesh, resolution, **limits)
+
+    monkeypatch.setattr(engine, "voxelize", held_voxelize)
+    answers: dict[str, httpx.Response] = {}
+
+    def get(name: str, resolution: int) -> threading.Thread:
+        def go():
+            with httpx.Client(base_url=url, headers=AUTH, timeout=120) as c:
+                answers[name] = c.get("/meshes/teapot/frame",
+                                      params={"resolution": resolution, "width": 8, "height": 8})
+        t = threading.Thread(target=go)
+        t.start()
+        return t
+
+    with _loopback(app) as url:
+        first = get("first", 16)
+        assert started.wait(60)
+        try:
+            second = get("second", 32)  # another grid: a build of its own, past the slot and the queue
+            deadline = time.monotonic() + 60  # until it is answered, or waits, or builds: each ends the wait
+            while second.is_alive() and builds.waiting == 0 and len(calls) == 1:
+                assert time.monotonic() < deadline
+                time.sleep(0.01)
+            answered_while_held, seen = not second.is_alive(), (builds.waiting, list(calls))
+        finally:
+            release.set()
+        for t in (first, second):
+            t.join(120)
+        assert answered_while_held, ("waiting, voxelized:", seen)
+        busy = answers["second"]
+        assert busy.status_code == 503, (busy.status_code, busy.headers.get("content-type"))
+        assert busy.headers["retry-after"] == "1" and busy.headers["content-type"] == "application/json"
+        assert busy.json()["detail"] == "busy: 0 builds already waiting, the limit of 0 (VOXCAST_BUILD_QUEUE); retry later"
+        assert answers["first"].status_code == 200, answers["first"].text
+        get("again", 32).join(120)  # the slot is free again: the build the 503 refused runs now
+        assert answers["again"].status_code == 200 and calls == [16, 32], answers["again"].text
+    assert builds.running == builds.waiting == builds.units == 0
 
 
 def test_empty_token_is_a_startup_error(tmp_path, monkeypatch):
