@@ -426,25 +426,95 @@ def test_a_cached_structure_is_sized_with_what_its_frames_build(tmp_path):
         assert s.nbytes + s.grid.nbytes == size, kind
 
 
-def test_pixel_budget_bounds_concurrent_pixels():
+class _WatchedCondition(threading.Condition):
+    """A Condition that counts the threads, other than the one that made it, that have waited
+    on it: a holder blocked inside the budget, seen without guessing how long it takes to get there."""
+
+    def __init__(self):
+        super().__init__()
+        self._watcher = threading.get_ident()
+        self._waited: set[int] = set()
+        self.waits = 0
+
+    def wait(self, timeout=None):
+        me = threading.get_ident()
+        if me != self._watcher and me not in self._waited:  # under the condition's lock, as wait() is
+            self._waited.add(me)
+            self.waits = len(self._waited)
+            self.notify_all()  # wakes the watcher's wait_for (once a thread: no ping-pong of waiters)
+        return super().wait(timeout)
+
+
+def test_pixel_budget_blocks_what_does_not_fit_and_lets_in_what_does():
     from service.rendering import PixelBudget
 
     budget = PixelBudget(100)
-    peak = []
-    lock = threading.Lock()
+    cond = budget._cond = _WatchedCondition()
+    release = {name: threading.Event() for name in ("a", "b", "c", "huge")}
+    inside: dict[str, int] = {}
 
-    def work(n):
-        with budget.hold(n):
-            with lock:
-                peak.append(budget.in_use)
-            time.sleep(0.05)
-
-    threads = [threading.Thread(target=work, args=(n,)) for n in (60, 60, 30, 500, 10)]
-    for t in threads:
+    def hold(name: str, n: int) -> threading.Thread:
+        def go():
+            with budget.hold(n):
+                with cond:
+                    inside[name] = budget.in_use
+                    cond.notify_all()
+                assert release[name].wait(30)
+        t = threading.Thread(target=go, daemon=True)
         t.start()
-    for t in threads:
-        t.join(5)
-    assert len(peak) == 5 and max(peak) <= 100 and budget.in_use == 0
+        return t
+
+    def wait_until(predicate) -> None:
+        with cond:
+            assert cond.wait_for(predicate, timeout=30), (inside, budget.in_use, cond.waits)
+
+    a = hold("a", 60)
+    wait_until(lambda: "a" in inside)
+    waits = cond.waits
+    b = hold("b", 60)  # 60 + 60 > 100: must wait for a
+    wait_until(lambda: cond.waits > waits or "b" in inside)
+    assert "b" not in inside and budget.in_use == 60
+    c = hold("c", 30)  # 60 + 30 fits beside a: does not queue behind b
+    wait_until(lambda: "c" in inside)
+    assert inside["c"] == 90 and "b" not in inside
+    release["a"].set()
+    wait_until(lambda: "b" in inside)  # a's 60 freed: b's 60 fits beside c's 30
+    assert inside["b"] == 90
+    for name in ("b", "c"):
+        release[name].set()
+    for t in (a, b, c):
+        t.join(30)
+    assert budget.in_use == 0
+    huge = hold("huge", 500)  # more than the whole budget: held alone, as the whole budget
+    wait_until(lambda: "huge" in inside)
+    assert inside["huge"] == 100
+    release["huge"].set()
+    huge.join(30)
+    assert budget.in_use == 0 and not any(t.is_alive() for t in (a, b, c, huge))
+
+
+def test_a_frame_waits_for_the_apps_pixel_budget(tmp_path):
+    """The frame route renders inside VOXCAST_RENDER_PIXELS, taking its width*height from it:
+    with all but that many pixels less one held here, the frame's render waits for them, and
+    is served once they are given back."""
+    app = make_app(tmp_path, render_pixels=1000, warmup=False)
+    budget = app.state.render_budget
+    cond = budget._cond = _WatchedCondition()
+    answer: dict[str, httpx.Response] = {}
+
+    def frame() -> None:
+        answer["r"] = _frame(app, "teapot", resolution=16)  # 16 x 12 pixels, the default scene
+        with cond:
+            cond.notify_all()
+
+    with budget.hold(1000 - 16 * 12 + 1):
+        thread = threading.Thread(target=frame)
+        thread.start()
+        with cond:  # the voxelization and build come first: allow for a kernel compile
+            assert cond.wait_for(lambda: cond.waits or "r" in answer, timeout=300)
+        assert "r" not in answer, f"rendered outside the budget: {answer['r'].status_code}"
+    thread.join(120)
+    assert answer["r"].status_code == 200 and budget.in_use == 0, answer["r"].text
 
 
 # -- the store ------------------------------------------------------------------
