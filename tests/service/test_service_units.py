@@ -426,25 +426,95 @@ def test_a_cached_structure_is_sized_with_what_its_frames_build(tmp_path):
         assert s.nbytes + s.grid.nbytes == size, kind
 
 
-def test_pixel_budget_bounds_concurrent_pixels():
+class _WatchedCondition(threading.Condition):
+    """A Condition that counts the threads, other than the one that made it, that have waited
+    on it: a holder blocked inside the budget, seen without guessing how long it takes to get there."""
+
+    def __init__(self):
+        super().__init__()
+        self._watcher = threading.get_ident()
+        self._waited: set[int] = set()
+        self.waits = 0
+
+    def wait(self, timeout=None):
+        me = threading.get_ident()
+        if me != self._watcher and me not in self._waited:  # under the condition's lock, as wait() is
+            self._waited.add(me)
+            self.waits = len(self._waited)
+            self.notify_all()  # wakes the watcher's wait_for (once a thread: no ping-pong of waiters)
+        return super().wait(timeout)
+
+
+def test_pixel_budget_blocks_what_does_not_fit_and_lets_in_what_does():
     from service.rendering import PixelBudget
 
     budget = PixelBudget(100)
-    peak = []
-    lock = threading.Lock()
+    cond = budget._cond = _WatchedCondition()
+    release = {name: threading.Event() for name in ("a", "b", "c", "huge")}
+    inside: dict[str, int] = {}
 
-    def work(n):
-        with budget.hold(n):
-            with lock:
-                peak.append(budget.in_use)
-            time.sleep(0.05)
-
-    threads = [threading.Thread(target=work, args=(n,)) for n in (60, 60, 30, 500, 10)]
-    for t in threads:
+    def hold(name: str, n: int) -> threading.Thread:
+        def go():
+            with budget.hold(n):
+                with cond:
+                    inside[name] = budget.in_use
+                    cond.notify_all()
+                assert release[name].wait(30)
+        t = threading.Thread(target=go, daemon=True)
         t.start()
-    for t in threads:
-        t.join(5)
-    assert len(peak) == 5 and max(peak) <= 100 and budget.in_use == 0
+        return t
+
+    def wait_until(predicate) -> None:
+        with cond:
+            assert cond.wait_for(predicate, timeout=30), (inside, budget.in_use, cond.waits)
+
+    a = hold("a", 60)
+    wait_until(lambda: "a" in inside)
+    waits = cond.waits
+    b = hold("b", 60)  # 60 + 60 > 100: must wait for a
+    wait_until(lambda: cond.waits > waits or "b" in inside)
+    assert "b" not in inside and budget.in_use == 60
+    c = hold("c", 30)  # 60 + 30 fits beside a: does not queue behind b
+    wait_until(lambda: "c" in inside)
+    assert inside["c"] == 90 and "b" not in inside
+    release["a"].set()
+    wait_until(lambda: "b" in inside)  # a's 60 freed: b's 60 fits beside c's 30
+    assert inside["b"] == 90
+    for name in ("b", "c"):
+        release[name].set()
+    for t in (a, b, c):
+        t.join(30)
+    assert budget.in_use == 0
+    huge = hold("huge", 500)  # more than the whole budget: held alone, as the whole budget
+    wait_until(lambda: "huge" in inside)
+    assert inside["huge"] == 100
+    release["huge"].set()
+    huge.join(30)
+    assert budget.in_use == 0 and not any(t.is_alive() for t in (a, b, c, huge))
+
+
+def test_a_frame_waits_for_the_apps_pixel_budget(tmp_path):
+    """The frame route renders inside VOXCAST_RENDER_PIXELS, taking its width*height from it:
+    with all but that many pixels less one held here, the frame's render waits for them, and
+    is served once they are given back."""
+    app = make_app(tmp_path, render_pixels=1000, warmup=False)
+    budget = app.state.render_budget
+    cond = budget._cond = _WatchedCondition()
+    answer: dict[str, httpx.Response] = {}
+
+    def frame() -> None:
+        answer["r"] = _frame(app, "teapot", resolution=16)  # 16 x 12 pixels, the default scene
+        with cond:
+            cond.notify_all()
+
+    with budget.hold(1000 - 16 * 12 + 1):
+        thread = threading.Thread(target=frame)
+        thread.start()
+        with cond:  # the voxelization and build come first: allow for a kernel compile
+            assert cond.wait_for(lambda: cond.waits or "r" in answer, timeout=300)
+        assert "r" not in answer, f"rendered outside the budget: {answer['r'].status_code}"
+    thread.join(120)
+    assert answer["r"].status_code == 200 and budget.in_use == 0, answer["r"].text
 
 
 # -- the store ------------------------------------------------------------------
@@ -550,3 +620,83 @@ def test_fuzz_frame_query(fuzz_app, sent):
             # stats reads the camera fields only: the others are not its parameters
             assert_blames_a_suspect(r, sent if route == "frame" else
                                     {k: v for k, v in sent.items() if k != "format"}, "query")
+
+
+# -- seams: the load test reads the engine's names; the service's modules import without a cycle --
+
+def test_loadtest_runs_every_structure_and_mode_the_engine_registers():
+    """A structure the engine registers is one the load test asks for and warms: the script
+    reads ``engine.KINDS`` and ``engine.MODES`` when it is loaded, it does not spell them."""
+    import importlib
+
+    from engine.structures.base import unregister
+    from service import loadtest
+
+    toy = type("LoadToy", (engine.Structure,), {"kind": "loadtoy"})
+    engine.register(toy)
+    try:
+        fresh = importlib.reload(loadtest)
+        assert fresh.STRUCTURES == tuple(engine.KINDS) and fresh.STRUCTURES[-1] == "loadtoy"
+        assert fresh.MODES == tuple(engine.MODES)
+    finally:
+        unregister("loadtoy")
+        importlib.reload(loadtest)
+    assert "loadtoy" not in loadtest.STRUCTURES
+
+
+def _service_imports() -> dict[str, set[str]]:
+    """module -> the service modules it imports anywhere in its text (a function's import too:
+    a cycle hidden in a function is still one), from the source, without importing anything."""
+    import ast
+
+    root = Path(__file__).resolve().parents[2]
+    files = {".".join(p.relative_to(root).with_suffix("").parts).removesuffix(".__init__"): p
+             for p in (root / "service").rglob("*.py")}
+    graph: dict[str, set[str]] = {}
+    for mod, path in files.items():
+        package = mod if path.name == "__init__.py" else mod.rpartition(".")[0]
+        edges = set()
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.Import):
+                names = [a.name for a in node.names]
+            elif isinstance(node, ast.ImportFrom):
+                base = package.split(".")
+                base = base[:len(base) - node.level + 1] if node.level else []
+                target = ".".join(base + ([node.module] if node.module else []))
+                # "from . import meshes" names a module; "from .store import X" names the module itself
+                names = [f"{target}.{a.name}" if f"{target}.{a.name}" in files else target for a in node.names]
+            else:
+                continue
+            edges |= {n for n in names if n in files and n != mod}
+        graph[mod] = edges
+    return graph
+
+
+def test_the_service_modules_import_each_other_without_a_cycle():
+    graph = _service_imports()
+    # the parser sees relative imports of modules and of names, from a package and from a module
+    assert {"service.store", "service.routes"} <= graph["service.app"]
+    assert {"service.routes.meshes", "service.schemas"} <= graph["service.routes"]
+    state: dict[str, int] = {}  # 1: on the current path, 2: done
+
+    def visit(mod: str, path: list[str]) -> None:
+        state[mod] = 1
+        for dep in sorted(graph[mod]):
+            assert state.get(dep) != 1, "import cycle: " + " -> ".join(path[path.index(dep):] + [dep])
+            if dep not in state:
+                visit(dep, path + [dep])
+        state[mod] = 2
+
+    for mod in sorted(graph):
+        if mod not in state:
+            visit(mod, [mod])
+
+
+def test_the_shared_grid_names_have_one_home_and_keep_their_old_one():
+    """``GridStore`` and ``StorageFull`` live in ``service.grid_store``; ``service.store``
+    still offers them (the S3 backend and the app import them from there)."""
+    from service import grid_files, grid_store, store
+
+    assert store.GridStore is grid_files.GridStore is grid_store.GridStore
+    assert store.StorageFull is grid_files.StorageFull is grid_store.StorageFull
+    assert isinstance(MeshStore(Path("unused"), Path("unused"), 1).grids, grid_store.GridStore)
