@@ -306,11 +306,32 @@ def test_lru_single_flight_and_errors():
         gate.wait(5)
         return Blob(1)
 
+    # every thread must have taken its decision (owner or waiter) under the cache's lock before the
+    # build may finish; a sleep would only hope so, and a late thread would find the value cached
+    # and pass without testing the single flight
+    passed = threading.Condition()
+    entered = [0]
+
+    class CountingLock:
+        def __init__(self, lock):
+            self.lock = lock
+
+        def __enter__(self):
+            self.lock.acquire()
+
+        def __exit__(self, *exc):
+            self.lock.release()
+            with passed:
+                entered[0] += 1
+                passed.notify_all()
+
+    c._lock = CountingLock(c._lock)
     results = []
     threads = [threading.Thread(target=lambda: results.append(c.get_or_build("k", build))) for _ in range(8)]
     for t in threads:
         t.start()
-    time.sleep(0.2)
+    with passed:
+        assert passed.wait_for(lambda: entered[0] >= 8 and calls, timeout=10), "the threads never all asked"
     gate.set()
     for t in threads:
         t.join(5)
