@@ -1,4 +1,11 @@
-"""Pinhole camera: primary rays through the pixel's centre, or through fixed sub-pixel points.
+"""Cameras: a pinhole (perspective) camera or an orthographic one, primary rays through the
+pixel's centre, or through fixed sub-pixel points; auto-framed and named views of a box.
+
+A perspective camera's rays share one origin, the eye. An orthographic camera's rays are
+parallel, all along ``forward``, each from its own point on the image plane through the
+eye (perpendicular to ``forward``): the plane spans ``ortho_height`` world units vertically
+and ``ortho_height * width / height`` horizontally, pixel centres as for the perspective
+camera. Its depth (the rays' t) is the distance along the unit ray from that point.
 
 Anti-aliasing casts several rays a pixel at the standard multisample positions of Vulkan
 and Direct3D (``SAMPLE_PATTERNS``: 4 is the rotated grid, so near-horizontal and
@@ -13,10 +20,46 @@ import numpy as np
 from numba import prange
 
 from ._numba import parallel_kernel, parallel_section
-from ._validate import bounded_point, scaled_direction
+from ._validate import MAX_COORDINATE, bounded_point, scaled_direction
 from .errors import CameraError
 
 MAX_SIDE = 16384
+
+PROJECTIONS = ("perspective", "orthographic")
+
+#: named views, for a world whose up is +y (the Stanford bunny's, glTF's and the default
+#: framing camera's): view -> (direction from the box's centre towards the eye, up). front
+#: looks along -z with +y up (+x to the right); back along +z; right (eye at +x) along -x,
+#: so the front is on the left, as in a third-angle drawing; left along +x; top looks down
+#: (-y) with -z up, so the front is at the bottom of the image and +x to the right;
+#: bottom looks up (+y) with +z up, +x to the right; iso from (1, 1, 1), +y up.
+#: ``up_axis="z"`` (CAD parts, the Utah teapot) turns the table by 90 degrees about x
+#: (y -> z, z -> -y): front then looks along +y with +z up, top down -z with +y up, iso from
+#: (1, -1, 1).
+VIEWS: dict[str, tuple[tuple[float, float, float], tuple[float, float, float]]] = {
+    "iso": ((1.0, 1.0, 1.0), (0.0, 1.0, 0.0)),
+    "front": ((0.0, 0.0, 1.0), (0.0, 1.0, 0.0)),
+    "back": ((0.0, 0.0, -1.0), (0.0, 1.0, 0.0)),
+    "right": ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0)),
+    "left": ((-1.0, 0.0, 0.0), (0.0, 1.0, 0.0)),
+    "top": ((0.0, 1.0, 0.0), (0.0, 0.0, -1.0)),
+    "bottom": ((0.0, -1.0, 0.0), (0.0, 0.0, 1.0)),
+}
+UP_AXES = ("y", "z")
+
+
+def view_vectors(name: str, up_axis: str = "y") -> tuple[np.ndarray, np.ndarray]:
+    """(direction from the box's centre towards the eye, up) of named view ``name``
+    (``VIEWS``) for a world whose up is ``up_axis``; CameraError for an unknown name."""
+    if name not in VIEWS:
+        raise CameraError(f"view must be one of {', '.join(VIEWS)}, got {name!r}")
+    if up_axis not in UP_AXES:
+        raise CameraError(f"up_axis must be one of {', '.join(UP_AXES)}, got {up_axis!r}")
+    d, up = (np.array(v, dtype=np.float64) for v in VIEWS[name])
+    if up_axis == "z":  # (x, y, z) -> (x, -z, y): +y becomes +z, +z becomes -y
+        d = np.array([d[0], -d[2], d[1]]) + 0.0  # + 0.0: no negative zeros
+        up = np.array([up[0], -up[2], up[1]]) + 0.0
+    return d, up
 
 #: samples per pixel -> (x, y) positions inside the pixel, (0, 0) its top-left corner, y down
 SAMPLE_PATTERNS: dict[int, tuple[tuple[float, float], ...]] = {
@@ -33,12 +76,19 @@ SAMPLE_PATTERNS: dict[int, tuple[tuple[float, float], ...]] = {
 
 
 class Camera:
-    """Perspective camera at ``eye`` looking at ``target``; ``fov`` is the vertical field of view.
+    """Camera at ``eye`` looking at ``target``: ``projection`` "perspective" (``fov`` is the
+    vertical field of view) or "orthographic" (parallel rays along the view direction from
+    the image plane through ``eye``, ``ortho_height`` world units high; by default the
+    height of the perspective view at the target, 2 |target - eye| tan(fov / 2)).
 
     ``rays()`` gives (h*w, 3) origins and unit directions, row-major from the top-left pixel.
     """
 
-    def __init__(self, eye, target, up=(0, 1, 0), fov=60.0, width=640, height=480):
+    def __init__(self, eye, target, up=(0, 1, 0), fov=60.0, width=640, height=480,
+                 projection="perspective", ortho_height=None):
+        if projection not in PROJECTIONS:
+            raise CameraError(f"projection must be one of {', '.join(PROJECTIONS)}, got {projection!r}")
+        self.projection = projection
         self.eye = bounded_point(eye, "eye", CameraError)
         self.target = bounded_point(target, "target", CameraError)
         self.up = scaled_direction(up, "up", CameraError)
@@ -68,55 +118,114 @@ class Camera:
             raise CameraError("up must not be parallel to the view direction (target - eye)")
         self.right = right / rn
         self.true_up = np.cross(self.right, self.forward)
+        self.ortho_height = None
+        if projection == "orthographic":
+            if ortho_height is None:
+                ortho_height = 2.0 * dist * math.tan(math.radians(fov) / 2)
+            try:
+                ortho_height = float(ortho_height)
+            except (TypeError, ValueError):
+                raise CameraError(f"ortho_height must be a number of world units, got {ortho_height!r}") from None
+            # the image plane's half-extents stay far inside float64 (as the eye's coordinates)
+            if not (math.isfinite(ortho_height) and 0.0 < ortho_height <= MAX_COORDINATE):
+                raise CameraError(f"ortho_height must be finite, > 0 and at most {MAX_COORDINATE:g}, "
+                                  f"got {ortho_height!r}")
+            self.ortho_height = ortho_height
+        elif ortho_height is not None:
+            raise CameraError("ortho_height applies to orthographic cameras only (projection='orthographic')")
+
+    @property
+    def orthographic(self) -> bool:
+        return self.projection == "orthographic"
+
+    def half_extents(self) -> tuple[float, float]:
+        """(half width, half height) of an orthographic camera's image plane, world units."""
+        half_h = 0.5 * self.ortho_height
+        return half_h * self.width / self.height, half_h
 
     @classmethod
     def framing(cls, bounds, width=640, height=480, fov=60.0, direction=(1.0, 0.8, 1.4),
-                margin=0.05):
-        """A camera that sees the whole box ``bounds`` from a diagonal, looking at its centre.
+                margin=0.05, projection="perspective", view=None, up=(0, 1, 0), up_axis="y"):
+        """A camera that sees the whole box ``bounds`` from ``direction`` (from the box's
+        centre towards the eye), looking at its centre, ``up`` up; ``view`` (a name of
+        ``VIEWS``) sets both for a world whose up is ``up_axis``.
 
-        The distance is the smallest at which all eight corners of the box project inside
-        the frame, less ``margin`` of it on each side.
+        Perspective: the distance is the smallest at which all eight corners of the box
+        project inside the frame, less ``margin`` of it on each side. Orthographic: the
+        smallest ``ortho_height`` that holds the eight corners' images inside the frame less
+        that margin, the eye (the image plane) half the box's diagonal in front of its
+        nearest corner. O(1).
         """
+        if projection not in PROJECTIONS:
+            raise CameraError(f"projection must be one of {', '.join(PROJECTIONS)}, got {projection!r}")
+        if view is not None:
+            direction, up = view_vectors(view, up_axis)
         b = np.asarray(bounds, dtype=np.float64).reshape(2, 3)
         if not np.isfinite(b).all():
             raise CameraError("bounds must be finite")
         center = b.mean(axis=0)
         d = np.asarray(direction, dtype=np.float64)
         d = d / np.linalg.norm(d)
-        probe = cls(center + d, center, (0, 1, 0), fov, width, height)
-        tan_v = math.tan(math.radians(float(fov)) / 2) * (1 - 2 * margin)
-        tan_h = tan_v * width / height
+        probe = cls(center + d, center, up, fov, width, height)
         corners = np.array([[b[i, 0], b[j, 1], b[k, 2]] for i in (0, 1) for j in (0, 1)
                             for k in (0, 1)]) - center
         x = corners @ probe.right
         y = corners @ probe.true_up
         z = corners @ d  # towards the eye
-        dist = float(np.max(np.maximum(z + np.abs(x) / tan_h, z + np.abs(y) / tan_v)))
         extent = float(np.linalg.norm(b[1] - b[0]))
+        if projection == "orthographic":
+            half = max(float(np.max(np.abs(y))), float(np.max(np.abs(x))) * height / width) / (1 - 2 * margin)
+            size = extent or 1.0
+            ortho_height = 2.0 * half if half > 0 else size
+            dist = float(np.max(z)) + 0.5 * size
+            return cls(center + d * dist, center, up, fov, width, height, projection, ortho_height)
+        tan_v = math.tan(math.radians(float(fov)) / 2) * (1 - 2 * margin)
+        tan_h = tan_v * width / height
+        dist = float(np.max(np.maximum(z + np.abs(x) / tan_h, z + np.abs(y) / tan_v)))
         if not dist > 0:
             dist = extent or 1.0
         dist = max(dist, 1e-3 * extent) if extent else dist
-        return cls(center + d * dist, center, (0, 1, 0), fov, width, height)
+        return cls(center + d * dist, center, up, fov, width, height)
 
     @classmethod
-    def framing_with(cls, bounds, eye=None, target=None, up=None, width=640, height=480, fov=60.0):
-        """The :meth:`framing` camera of ``bounds`` with whichever of eye, target, up are given
-        in place of its own (what the service and the command line do with a request)."""
-        framing = cls.framing(bounds, width=width, height=height, fov=fov)
-        if eye is None and target is None and up is None:
+    def view(cls, bounds, name, width=640, height=480, projection="perspective", margin=0.05, fov=60.0,
+             up_axis="y"):
+        """The named view ``name`` of box ``bounds`` (``VIEWS``: iso, front, back, left,
+        right, top, bottom), framed as :meth:`framing` frames a box."""
+        return cls.framing(bounds, width=width, height=height, fov=fov, margin=margin, projection=projection,
+                           view=name, up_axis=up_axis)
+
+    @classmethod
+    def framing_with(cls, bounds, eye=None, target=None, up=None, width=640, height=480, fov=60.0,
+                     projection="perspective", ortho_height=None, view=None, up_axis="y"):
+        """The :meth:`framing` camera of ``bounds`` (of named view ``view`` if given) with
+        whichever of eye, target, up and ortho_height are given in place of its own (what
+        the service and the command line do with a request)."""
+        framing = cls.framing(bounds, width=width, height=height, fov=fov, projection=projection, view=view,
+                              up_axis=up_axis)
+        if eye is None and target is None and up is None and ortho_height is None:
             return framing
         return cls(eye if eye is not None else framing.eye, target if target is not None else framing.target,
-                   up=up if up is not None else framing.up, fov=fov, width=width, height=height)
+                   up=up if up is not None else framing.up, fov=fov, width=width, height=height,
+                   projection=projection,
+                   ortho_height=ortho_height if ortho_height is not None else framing.ortho_height)
+
+    def _pattern(self, samples):
+        try:
+            return SAMPLE_PATTERNS[samples]
+        except (KeyError, TypeError):
+            raise CameraError(f"samples must be one of {sorted(SAMPLE_PATTERNS)}, got {samples!r}") from None
 
     def directions(self, scale: float = 1.0, samples: int = 1) -> np.ndarray:
         """(samples*h*w, 3) unit view directions times ``scale``: one row-major frame (from
-        the top-left pixel) per position of ``SAMPLE_PATTERNS[samples]``, in pattern order."""
-        try:
-            pattern = SAMPLE_PATTERNS[samples]
-        except (KeyError, TypeError):
-            raise CameraError(f"samples must be one of {sorted(SAMPLE_PATTERNS)}, got {samples!r}") from None
+        the top-left pixel) per position of ``SAMPLE_PATTERNS[samples]``, in pattern order.
+        Orthographic: ``forward * scale`` in every row."""
+        pattern = self._pattern(samples)
         m = self.height * self.width
         out = np.empty((len(pattern) * m, 3))
+        if self.orthographic:
+            out[:] = self.forward * float(scale)
+            return out
         for i, (sx, sy) in enumerate(pattern):
             with parallel_section():
                 _pixel_directions(self.forward, self.right, self.true_up,
@@ -124,15 +233,36 @@ class Camera:
                                   float(scale), sx, sy, out[i * m:(i + 1) * m])
         return out
 
+    def origins(self, offset=(0.0, 0.0, 0.0), size: float = 1.0, samples: int = 1) -> np.ndarray:
+        """(samples*h*w, 3) ray origins of an orthographic camera, in the rows of
+        :meth:`directions`: each pixel's point (sub-pixel position) p on the image plane,
+        as (p - offset) / size (a grid's origin and voxel size: grid coordinates, exactly
+        what ``engine.cast`` makes of the world point p). O(rays), 24 bytes a ray."""
+        if not self.orthographic:
+            raise CameraError("origins are per ray for orthographic cameras only: a perspective camera's is its eye")
+        pattern = self._pattern(samples)
+        m = self.height * self.width
+        out = np.empty((len(pattern) * m, 3))
+        half_w, half_h = self.half_extents()
+        offset = np.asarray(offset, dtype=np.float64).reshape(3)
+        for i, (sx, sy) in enumerate(pattern):
+            with parallel_section():
+                _pixel_origins(self.eye, self.right, self.true_up, half_w, half_h, self.width, self.height,
+                               sx, sy, offset, float(size), out[i * m:(i + 1) * m])
+        return out
+
     def rays(self) -> tuple[np.ndarray, np.ndarray]:
         d = self.directions()
+        if self.orthographic:
+            return self.origins(), d
         o = np.empty_like(d)
         o[:] = self.eye
         return o, d
 
     def __repr__(self) -> str:
+        ortho = (f", projection='orthographic', ortho_height={self.ortho_height}" if self.orthographic else "")
         return (f"Camera(eye={self.eye.tolist()}, target={self.target.tolist()}, "
-                f"up={self.up.tolist()}, fov={self.fov}, width={self.width}, height={self.height})")
+                f"up={self.up.tolist()}, fov={self.fov}, width={self.width}, height={self.height}{ortho})")
 
 
 @parallel_kernel
@@ -160,3 +290,17 @@ def _pixel_directions(f, r, u, tan_half, w, h, scale, sx, sy, out):
         base = row * w
         for col in range(w):
             out[base + col, 0] = ox[col]; out[base + col, 1] = oy[col]; out[base + col, 2] = oz[col]
+
+
+@parallel_kernel
+def _pixel_origins(eye, r, u, half_w, half_h, w, h, sx, sy, offset, size, out):
+    """out = ((eye + x r + y u) - offset) / size for the point (sx, sy) of every pixel, x and
+    y its position on the image plane (the perspective rays' formula with the plane's
+    half-extents in place of the tangents). O(pixels)."""
+    for row in prange(h):
+        y = (1.0 - 2.0 * (row + sy) / h) * half_h
+        base = row * w
+        for col in range(w):
+            x = (2.0 * (col + sx) / w - 1.0) * half_w
+            for a in range(3):
+                out[base + col, a] = ((eye[a] + x * r[a] + y * u[a]) - offset[a]) / size

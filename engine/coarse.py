@@ -548,6 +548,111 @@ def _block_tiles(lo0, lo1, lo2, size, radius, f, r, u, axes, lens, tan_h, tan_v,
     return True, dist, reach, max(c0, 0) // TILE, min(c1, w - 1) // TILE, max(r0, 0) // TILE, min(r1, h - 1) // TILE
 
 
+# -- the parallel (orthographic) projection ---------------------------------------------
+#
+# The same bounds for parallel rays: every ray runs along ``f`` from its own point of the
+# image plane through ``origin`` (perpendicular to f), the point at (x, y) on the plane's
+# axes r, u landing on pixel column x * sx + bx and row by - y * sy. A point p lies on the
+# ray of its image at t = (p - origin) . f from the plane, so the hits in a block lie
+# between the smallest and largest z = (p - origin) . f of its corners (0 at the least: a
+# ray starts on the plane), and the block covers the tiles of its corners' image box, one
+# pixel wider on each side: no divide by depth, no clipping plane, no frustum. Used by
+# orthographic cameras, and written to take any plane: a directional light's shadow rays
+# are parallel too.
+
+@inline
+def _block_tiles_parallel(lo0, lo1, lo2, axes, f, r, u, lens, w, h, tiles_x, tiles_y):
+    """(seen, near, reach, c0, c1, r0, r1) of the block whose first corner lies at
+    (lo0, lo1, lo2) from the plane's origin under the parallel projection: the smallest
+    (not below 0) and largest depth of its corners along f and the tiles its corners'
+    image box covers, one pixel wider on each side. Unseen: wholly behind the plane (by
+    far more than rounding), or off the frame. ``axes`` the grid's axes times the block
+    side in plane coordinates (x, y, z), ``lens`` (sx, bx, sy, by) the pixels a unit and
+    the offsets."""
+    sx = lens[0]; bx = lens[1]; sy = lens[2]; by = lens[3]
+    a = (axes[0, 0], axes[0, 1], axes[0, 2], axes[1, 0], axes[1, 1], axes[1, 2], axes[2, 0], axes[2, 1], axes[2, 2])
+    x0 = lo0 * r[0] + lo1 * r[1] + lo2 * r[2]
+    y0 = lo0 * u[0] + lo1 * u[1] + lo2 * u[2]
+    z0 = lo0 * f[0] + lo1 * f[1] + lo2 * f[2]
+    cmin = np.inf; cmax = -np.inf; rmin = np.inf; rmax = -np.inf
+    zmin = np.inf; zmax = -np.inf
+    for c in range(8):
+        x, y, z = _corner(x0, y0, z0, a, c)
+        col = x * sx + bx
+        row = by - y * sy
+        cmin = min(cmin, col); cmax = max(cmax, col); rmin = min(rmin, row); rmax = max(rmax, row)
+        zmin = min(zmin, z); zmax = max(zmax, z)
+    if zmax < -1e-6 * (1.0 + abs(x0) + abs(y0) + abs(z0) + abs(a[0]) + abs(a[1]) + abs(a[2])):
+        return False, 0.0, 0.0, 0, 0, 0, 0  # behind the plane: no ray reaches it
+    c0 = int(math.floor(max(cmin, -2.0))) - 1; c1 = int(math.ceil(min(cmax, w + 2.0))) + 1
+    r0 = int(math.floor(max(rmin, -2.0))) - 1; r1 = int(math.ceil(min(rmax, h + 2.0))) + 1
+    if c1 < 0 or r1 < 0 or c0 >= w or r0 >= h:
+        return False, 0.0, 0.0, 0, 0, 0, 0
+    return (True, max(zmin, 0.0), max(zmax, 0.0), max(c0, 0) // TILE, min(c1, w - 1) // TILE,
+            max(r0, 0) // TILE, min(r1, h - 1) // TILE)
+
+
+@inline
+def _project_blocks_parallel(blocks, b0, b1, step, size, origin, f, r, u, axes, halves, quarters, lens, w, h,
+                             tiles_x, tiles_y, near, far, refine, refine2):
+    """``_project_blocks`` under the parallel projection (``_block_tiles_parallel``): the same
+    refinement of blocks into children and grandchildren by the tiles they cover."""
+    for b in range(b0, b1, step):
+        lo0 = blocks[b, 0] * size - origin[0]; lo1 = blocks[b, 1] * size - origin[1]
+        lo2 = blocks[b, 2] * size - origin[2]
+        ok, dist, reach, c0, c1, r0, r1 = _block_tiles_parallel(lo0, lo1, lo2, axes, f, r, u, lens, w, h,
+                                                                tiles_x, tiles_y)
+        if not ok:
+            continue
+        children = np.int64(blocks[b, 3])
+        if children == 0 or (c1 - c0 + 1) * (r1 - r0 + 1) < refine * popcount64(children):
+            _cover_tiles(c0, c1, r0, r1, tiles_x, dist, reach, near, far)
+            continue
+        half = 0.5 * size
+        for j in range(8):
+            if not (children >> j) & 1:
+                continue
+            l0 = lo0 + ((j >> 2) & 1) * half; l1 = lo1 + ((j >> 1) & 1) * half; l2 = lo2 + (j & 1) * half
+            ok, dist, reach, c0, c1, r0, r1 = _block_tiles_parallel(l0, l1, l2, halves, f, r, u, lens, w, h,
+                                                                    tiles_x, tiles_y)
+            if not ok:
+                continue
+            gc = np.int64(blocks[b, 4 + j])
+            if gc == 0 or (c1 - c0 + 1) * (r1 - r0 + 1) < refine2 * popcount64(gc):
+                _cover_tiles(c0, c1, r0, r1, tiles_x, dist, reach, near, far)
+                continue
+            quarter = 0.25 * size
+            for i in range(8):
+                if not (gc >> i) & 1:
+                    continue
+                ok, dist, reach, c0, c1, r0, r1 = _block_tiles_parallel(
+                    l0 + ((i >> 2) & 1) * quarter, l1 + ((i >> 1) & 1) * quarter, l2 + (i & 1) * quarter,
+                    quarters, f, r, u, lens, w, h, tiles_x, tiles_y)
+                if ok:
+                    _cover_tiles(c0, c1, r0, r1, tiles_x, dist, reach, near, far)
+
+
+@parallel_kernel
+def _tile_bounds_parallel(blocks, size, origin, f, r, u, half_w, half_h, w, h, tiles_x, tiles_y, near, far,
+                          refine, refine2):
+    """``_tile_bounds`` for parallel rays along f from the plane through ``origin`` spanned
+    by r and u (half-extents half_w, half_h: the frame's edges): near / far = the smallest
+    / largest depth along f of the blocks covering a tile. Cost: O(blocks + tiles covered),
+    about 40 flops a block projected."""
+    parts = near.shape[0]
+    m = blocks.shape[0]
+    axes = np.empty((3, 3))
+    for a in range(3):
+        axes[a, 0] = size * r[a]; axes[a, 1] = size * u[a]; axes[a, 2] = size * f[a]
+    halves = 0.5 * axes
+    quarters = 0.25 * axes
+    # pixel position (column, row) of plane point (x, y): pixel centres at integers, as the rays
+    lens = np.array([0.5 * w / half_w, 0.5 * w - 0.5, 0.5 * h / half_h, 0.5 * h - 0.5])
+    for part in prange(parts):
+        _project_blocks_parallel(blocks, part, m, parts, size, origin, f, r, u, axes, halves, quarters, lens, w, h,
+                                 tiles_x, tiles_y, near[part], far[part], refine, refine2)
+
+
 @kernel
 def _tile_limits(near, far, seq, margin, voxel_size, tmin, tfar):
     """tmin[s] / tfar[s] of tile seq[s] in world units: the parts' smallest near bound less the
@@ -617,12 +722,18 @@ def _build_tile_order(w: int, h: int):
     return order, bounds, seq
 
 
-def project_blocks(blocks, shift, cam, eye_grid, parts: int):
+def project_blocks(blocks, shift, cam, eye_grid, parts: int, voxel_size: float = 1.0):
     """(near, far), each (parts, tiles): ``_tile_bounds`` of the camera's w x h frame for these
     occupied blocks (``occupied_blocks``, of side 2**shift) seen from ``eye_grid`` (grid
     units), the blocks split between ``parts`` threads; the bounds are the min over the
-    parts of ``near`` and the max of ``far``, the same for any ``parts``. O(blocks + tiles
-    covered) time, 16 bytes a tile a part."""
+    parts of ``near`` and the max of ``far``, the same for any ``parts``. An orthographic
+    camera's are its parallel projection's (``project_blocks_parallel``, its image plane's
+    extents divided by ``voxel_size`` into grid units). O(blocks + tiles covered) time,
+    16 bytes a tile a part."""
+    if cam.orthographic:
+        half_w, half_h = cam.half_extents()
+        return project_blocks_parallel(blocks, shift, eye_grid, cam.forward, cam.right, cam.true_up,
+                                       half_w / voxel_size, half_h / voxel_size, cam.width, cam.height, parts)
     w, h = cam.width, cam.height
     tiles_x = (w + TILE - 1) // TILE
     tiles_y = (h + TILE - 1) // TILE
@@ -633,6 +744,32 @@ def project_blocks(blocks, shift, cam, eye_grid, parts: int):
         _tile_bounds(blocks, float(1 << shift), np.asarray(eye_grid, np.float64).reshape(3), cam.forward, cam.right,
                      cam.true_up, tan_v * w / h, tan_v, w, h, tiles_x, tiles_y, near, far, REFINE_TILES, REFINE2_TILES)
     return near, far
+
+
+def project_blocks_parallel(blocks, shift, origin, forward, right, up, half_w, half_h, w: int, h: int, parts: int):
+    """(near, far), each (parts, tiles): per TILE x TILE tile of a w x h frame of parallel
+    rays along unit ``forward``, each from its pixel's point of the plane through ``origin``
+    spanned by the unit ``right`` and ``up`` (pixel centres as ``Camera.origins`` places
+    them, the frame ``2 half_w`` by ``2 half_h``), the smallest / largest depth along
+    ``forward`` from that plane of the blocks whose image covers the tile (inf / 0: none),
+    all in grid units (``_tile_bounds_parallel``). An orthographic camera's coarse pass;
+    a directional light's view of the grid the same way. The same bounds for any
+    ``parts``; O(blocks + tiles covered) time, 16 bytes a tile a part."""
+    tiles_x = (w + TILE - 1) // TILE
+    tiles_y = (h + TILE - 1) // TILE
+    near = np.full((parts, tiles_x * tiles_y), np.inf)
+    far = np.zeros((parts, tiles_x * tiles_y))
+    vec = [np.ascontiguousarray(v, dtype=np.float64).reshape(3) for v in (origin, forward, right, up)]
+    with parallel_section():
+        _tile_bounds_parallel(blocks, float(1 << shift), *vec, float(half_w), float(half_h), w, h, tiles_x, tiles_y,
+                              near, far, REFINE_TILES, REFINE2_TILES)
+    return near, far
+
+
+#: an orthographic frame whose pixels are narrower than this share of its coordinates' size
+#: skips the coarse pass: the rays' origins are rounded to ~1e-16 of that size, and the
+#: tiles' one-pixel margin must cover that rounding many times over
+ORTHO_MIN_PIXEL = 1e-9
 
 
 def camera_tiles(structure, cam, eye_grid: np.ndarray, voxel_size: float, samples: int = 1):
@@ -653,11 +790,19 @@ def camera_tiles(structure, cam, eye_grid: np.ndarray, voxel_size: float, sample
             break
     else:
         return None  # even the coarsest grid costs more than it can save on a frame this small
+    eye_grid = np.asarray(eye_grid, np.float64).reshape(3)
+    size = float(np.abs(eye_grid).max()) + structure.resolution  # the coordinates' size
+    if cam.orthographic:
+        half_w, half_h = cam.half_extents()
+        size += (half_w + half_h) / voxel_size  # the rays' origins reach this far from the eye
+        if 2.0 * half_h / voxel_size / h < ORTHO_MIN_PIXEL * size:
+            return None  # pixels too fine for the bounds' rounding margin (see ORTHO_MIN_PIXEL)
     order, bounds, seq = tile_order(w, h)
     # one row of bounds per thread (a part of the blocks each), reduced after
-    near, far = project_blocks(blocks, shift, cam, eye_grid, max(1, min(get_num_threads(), len(blocks) // 4096)))
+    near, far = project_blocks(blocks, shift, cam, eye_grid, max(1, min(get_num_threads(), len(blocks) // 4096)),
+                               voxel_size)
     # grid units -> world distance (the rays' t), less the margin; a bound near 0 is no bound
-    margin = MARGIN + 1e-9 * (float(np.abs(eye_grid).max()) + structure.resolution)
+    margin = MARGIN + 1e-9 * size
     tmin = np.empty(len(seq))
     tfar = np.empty(len(seq))
     _tile_limits(near, far, seq, margin, float(voxel_size), tmin, tfar)

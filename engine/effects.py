@@ -68,7 +68,7 @@ class Shading:
         self.hits = hits
         self.idx = idx
         self.dirs_all = dirs_all
-        self.org = org
+        self.org = org  # (1, 3): the camera's eye; (rays, 3): each ray's own (orthographic)
         if gather:
             self.gather()
         self.rays = {kind: 0 for kind in RAY_KINDS[1:]}
@@ -87,6 +87,7 @@ class Shading:
     def gather(self):
         """The hit rows of the G-buffer as arrays of their own (the passes index them)."""
         self.dirs = self.dirs_all[self.idx]
+        self.origins = self.org if self.org.shape[0] == 1 else self.org[self.idx]  # the hits' ray origins
         self.t = self.hits.t[self.idx]
         self.voxel = self.hits.voxel[self.idx]
         self.face = self.hits.face[self.idx]
@@ -117,7 +118,7 @@ class Shading:
         """Hit points with the face coordinate set exactly to the entry face's plane."""
         if self._points is None:
             axis = self.axis
-            p = self.org + self.t[:, None] * self.dirs
+            p = self.origins + self.t[:, None] * self.dirs
             rows = np.arange(len(self.t))
             neg = self.dirs[rows, axis] < 0
             p[rows, axis] = self.voxel[rows, axis] + neg  # lower face if entered moving +, upper if -
@@ -541,7 +542,7 @@ LAMBERT_FRAME, NORMALS_FRAME, LAMBERT_HITS, NORMALS_HITS = 0, 1, 2, 3
 # what a call leaves empty
 _NO_CODES = np.full(1, NONE, np.uint32)
 _NO_ROWS = np.zeros(0, np.int64)
-_NO_ORIGIN = np.zeros(3)
+_NO_ORIGIN = np.zeros((1, 3))
 _NO_LIGHTS = (np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros(0), 0.0, np.zeros(3))
 _NO_BYTES = np.zeros((0, 3), np.uint8)
 _NO_FLOATS = np.zeros((0, 3))
@@ -557,7 +558,8 @@ def _shade(what, structure, hits, dirs, org, idx, smooth, lights, background=(0,
     codes = structure.normal_codes if structure.normal_codes.size else _NO_CODES
     kinds, vec, power, ambient, color = lights
     with parallel_section():
-        _shade_blocks(what, codes, hits.attribute, hits.face, hits.t, hits.voxel, dirs, np.asarray(org).reshape(3),
+        _shade_blocks(what, codes, hits.attribute, hits.face, hits.t, hits.voxel, dirs,
+                      np.ascontiguousarray(org, dtype=np.float64).reshape(-1, 3),
                       idx, bool(smooth), kinds, vec, power, ambient, color,
                       np.asarray(background, dtype=np.float64), rgb, colours, normals, axes)
 
@@ -624,31 +626,37 @@ def _block_normals(dirs, face, row, code, count, smooth, nx, ny, nz, axis):
 
 @inline
 def _block_lights(t, voxel, dirs, org, kinds, vec, power, row, count, nx, ny, nz, axis, light):
-    """light[i] = the sum of the lights' Lambert terms of the block's ray i, in light order."""
+    """light[i] = the sum of the lights' Lambert terms of the block's ray i, in light order;
+    ``org`` the rays' one shared origin (1, 3) or one a ray (an orthographic frame's)."""
     for i in range(count):
         light[i] = 0.0
+    per_ray = org.shape[0] > 1
     for j in range(kinds.shape[0]):
         pw = power[j]
         if kinds[j] == 1:  # two loops, each with a constant ``point``
             for i in range(count):
                 r = row[i]
+                q = r if per_ray else 0
                 light[i] += _light_term(nx[i], ny[i], nz[i], axis[i], t[r], dirs[r, 0], dirs[r, 1], dirs[r, 2],
-                                        voxel[r, 0], voxel[r, 1], voxel[r, 2], org, vec, j, True, pw)
+                                        voxel[r, 0], voxel[r, 1], voxel[r, 2], org[q, 0], org[q, 1], org[q, 2],
+                                        vec, j, True, pw)
         else:
             for i in range(count):
-                light[i] += _light_term(nx[i], ny[i], nz[i], 0, 0.0, 0.0, 0.0, 0.0, 0, 0, 0, org, vec, j, False, pw)
+                light[i] += _light_term(nx[i], ny[i], nz[i], 0, 0.0, 0.0, 0.0, 0.0, 0, 0, 0, 0.0, 0.0, 0.0, vec, j,
+                                        False, pw)
 
 
 @inline
-def _light_term(nx, ny, nz, a, t, d0, d1, d2, v0, v1, v2, org, vec, j, point, power):
+def _light_term(nx, ny, nz, a, t, d0, d1, d2, v0, v1, v2, o0, o1, o2, vec, j, point, power):
     """Lambert term of light j (``point``: a position, else a unit direction towards it) at the
-    hit of a ray (direction d, distance t, voxel v, entry axis a) with shading normal n: the
-    float64 operations of the Lambert pass, in its order. Selects, no branches but ``point``."""
+    hit of a ray (origin o, direction d, distance t, voxel v, entry axis a) with shading
+    normal n: the float64 operations of the Lambert pass, in its order. Selects, no branches
+    but ``point``."""
     if point:
         # the launch point: the hit with the entry face's coordinate set to its plane
-        p0 = org[0] + t * d0
-        p1 = org[1] + t * d1
-        p2 = org[2] + t * d2
+        p0 = o0 + t * d0
+        p1 = o1 + t * d1
+        p2 = o2 + t * d2
         da = d0 if a == 0 else (d1 if a == 1 else d2)
         va = v0 if a == 0 else (v1 if a == 1 else v2)
         fp = va + (1.0 if da < 0 else 0.0)

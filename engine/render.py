@@ -155,18 +155,26 @@ def _summary(t, jumps, depth):
 
 
 def camera_grid_rays(s: Structure, cam: Camera, samples: int = 1):
-    """The camera's primary rays in the structure's grid coordinates: one shared (1, 3)
-    origin and (samples*h*w, 3) directions (unit in world space, so t is a world distance),
-    one frame of rays per sub-pixel position (``Camera.directions``)."""
+    """The camera's primary rays in the structure's grid coordinates: origins and
+    (samples*h*w, 3) directions (unit in world space, so t is a world distance), one frame
+    of rays per sub-pixel position (``Camera.directions``). A perspective camera's origins
+    are one shared (1, 3) row, its eye; an orthographic camera's one row a ray (its point
+    on the image plane) and its directions ``forward / voxel_size`` in every row, both
+    exactly what ``engine.cast`` makes of ``cam.rays()``."""
     g = s.grid
+    if cam.orthographic:
+        dirs = np.empty((samples * cam.height * cam.width, 3))
+        dirs[:] = cam.forward / g.voxel_size
+        return cam.origins(g.origin, g.voxel_size, samples), dirs
     org = ((cam.eye - g.origin) / g.voxel_size).reshape(1, 3)
     return org, cam.directions(1.0 / g.voxel_size, samples)
 
 
 def _camera_hits(s: Structure, cam: Camera, coarse: bool, samples: int = 1):
-    """(hits, grid origin, grid directions, whether the coarse pass ran) of the primary rays."""
+    """(hits, grid origins, grid directions, whether the coarse pass ran) of the primary rays."""
     org, dirs = camera_grid_rays(s, cam, samples)
-    tiles = camera_tiles(s, cam, org[0], s.grid.voxel_size, samples) if coarse and s.skips_empty_space else None
+    eye = (cam.eye - s.grid.origin) / s.grid.voxel_size
+    tiles = camera_tiles(s, cam, eye, s.grid.voxel_size, samples) if coarse and s.skips_empty_space else None
     return cast_grid_rays(s, org, dirs, tiles=tiles or NO_TILES), org, dirs, tiles is not None
 
 
