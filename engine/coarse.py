@@ -13,7 +13,9 @@ exact geometry (a hit lies in an occupied block); the margin covers the rounding
 crossing times. ``cast_chunks`` also re-traces from 0 any ray whose first cell at its start
 is a hit, so a start that lands inside the hit voxel itself still gives the walk's answer.
 The pass only saves work: tests compare every ray's t, voxel, attribute and face with and
-without it.
+without it. An orthographic camera's parallel rays get the same pass with the blocks
+projected in parallel (``project_blocks_parallel``: no divide by depth, no clipping plane;
+a tile's bounds are its blocks' nearest and farthest depth from the image plane).
 
 Each ray of a tile then skips on from the tile's start to the first occupied block it
 meets (``skip_empty_blocks``, in the trees' traces), so it walks the tree only from there,
@@ -777,6 +779,11 @@ def camera_tiles(structure, cam, eye_grid: np.ndarray, voxel_size: float, sample
     t in world units: a hit lies in a block, so between its nearest point and its farthest
     corner; the structure's ``skip_map`` for the rays' skip. None when the frame is too
     small for the pass to pay (see ``BLOCK_GRIDS``).
+
+    An orthographic camera's rays are parallel, each from its pixel's point of the image
+    plane through the eye: its blocks are projected in parallel (``project_blocks_parallel``)
+    and t is measured from that plane; a frame whose pixels are too fine for the bounds'
+    rounding margin skips the pass (``ORTHO_MIN_PIXEL``).
 
     With ``samples`` > 1 the rays are that many frames one after the other (sub-pixel
     positions less than half a pixel off the centres, inside the one-pixel margin): each

@@ -38,7 +38,8 @@ _HEAT = np.array([[0, 0, 4], [40, 11, 84], [101, 21, 110], [159, 42, 99], [212, 
 @dataclass
 class Frame:
     """A rendered frame: ``rgb`` (h, w, 3) uint8, ``depth`` (h, w) float32 (inf on a miss,
-    world units along the unit view ray), ``jumps`` (h, w) int32, and ``stats``."""
+    world units along the unit view ray from its origin: the eye, or for an orthographic
+    camera the pixel's point of the image plane), ``jumps`` (h, w) int32, and ``stats``."""
 
     rgb: np.ndarray
     depth: np.ndarray
