@@ -38,7 +38,8 @@ _HEAT = np.array([[0, 0, 4], [40, 11, 84], [101, 21, 110], [159, 42, 99], [212, 
 @dataclass
 class Frame:
     """A rendered frame: ``rgb`` (h, w, 3) uint8, ``depth`` (h, w) float32 (inf on a miss,
-    world units along the unit view ray), ``jumps`` (h, w) int32, and ``stats``."""
+    world units along the unit view ray from its origin: the eye, or for an orthographic
+    camera the pixel's point of the image plane), ``jumps`` (h, w) int32, and ``stats``."""
 
     rgb: np.ndarray
     depth: np.ndarray
@@ -155,18 +156,26 @@ def _summary(t, jumps, depth):
 
 
 def camera_grid_rays(s: Structure, cam: Camera, samples: int = 1):
-    """The camera's primary rays in the structure's grid coordinates: one shared (1, 3)
-    origin and (samples*h*w, 3) directions (unit in world space, so t is a world distance),
-    one frame of rays per sub-pixel position (``Camera.directions``)."""
+    """The camera's primary rays in the structure's grid coordinates: origins and
+    (samples*h*w, 3) directions (unit in world space, so t is a world distance), one frame
+    of rays per sub-pixel position (``Camera.directions``). A perspective camera's origins
+    are one shared (1, 3) row, its eye; an orthographic camera's one row a ray (its point
+    on the image plane) and its directions ``forward / voxel_size`` in every row, both
+    exactly what ``engine.cast`` makes of ``cam.rays()``."""
     g = s.grid
+    if cam.orthographic:
+        dirs = np.empty((samples * cam.height * cam.width, 3))
+        dirs[:] = cam.forward / g.voxel_size
+        return cam.origins(g.origin, g.voxel_size, samples), dirs
     org = ((cam.eye - g.origin) / g.voxel_size).reshape(1, 3)
     return org, cam.directions(1.0 / g.voxel_size, samples)
 
 
 def _camera_hits(s: Structure, cam: Camera, coarse: bool, samples: int = 1):
-    """(hits, grid origin, grid directions, whether the coarse pass ran) of the primary rays."""
+    """(hits, grid origins, grid directions, whether the coarse pass ran) of the primary rays."""
     org, dirs = camera_grid_rays(s, cam, samples)
-    tiles = camera_tiles(s, cam, org[0], s.grid.voxel_size, samples) if coarse and s.skips_empty_space else None
+    eye = (cam.eye - s.grid.origin) / s.grid.voxel_size
+    tiles = camera_tiles(s, cam, eye, s.grid.voxel_size, samples) if coarse and s.skips_empty_space else None
     return cast_grid_rays(s, org, dirs, tiles=tiles or NO_TILES), org, dirs, tiles is not None
 
 
