@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import inspect
 import types
-from typing import Annotated, Any, Callable, TypeVar, Union, get_args, get_origin
+from typing import Annotated, Any, Callable, Literal, TypeVar, Union, get_args, get_origin
 
 from annotated_types import BaseMetadata
 from fastapi import Query
@@ -58,6 +58,15 @@ def _query_type(tp: Any) -> Any:
     return tp
 
 
+def _int_literal(tp: Any) -> tuple[int, ...] | None:
+    """The values of ``Literal[1, 2, ...]`` (integers only), else None."""
+    if get_origin(tp) is Literal:
+        values = get_args(tp)
+        if values and all(type(v) is int for v in values):
+            return values
+    return None
+
+
 def _as_query_text(value: Any, form: TextForm | None, is_list: bool) -> Any:
     if value is None or form is None:
         return value
@@ -74,7 +83,12 @@ def _parameter(name: str, field: FieldInfo) -> inspect.Parameter:
         description += f"; written `{form.syntax}`" + (", once per parameter" if is_list else "")
     query = Query(description=description,
                   examples=[_as_query_text(e, form, is_list) for e in field.examples or ()] or None)
-    if form is None:
+    values = _int_literal(field.annotation)
+    if values is not None:
+        # A query's text is never the integer a Literal of integers holds ("4" is not 4): read it
+        # as an int, documented as the Literal's enum; the model then checks it is one of them.
+        annotation = Annotated[int, WithJsonSchema({"type": "integer", "enum": list(values)}), query]
+    elif form is None:
         annotation = Annotated[(field.annotation, *field.metadata, query)]
     else:  # declared as text, with the field's limits only (a list's length): the model parses the text
         limits = [m for m in field.metadata if isinstance(m, BaseMetadata)]
