@@ -20,7 +20,7 @@ from fastapi.exceptions import RequestValidationError
 from pydantic import BaseModel, ValidationError, WithJsonSchema
 from pydantic.fields import FieldInfo
 
-from .fieldtypes import TextForm
+from .fieldtypes import TEXT_CONTEXT, TextForm
 
 Model = TypeVar("Model", bound=BaseModel)
 
@@ -49,7 +49,7 @@ def _query_type(tp: Any) -> Any:
         base, *meta = get_args(tp)
         form = next((m for m in meta if isinstance(m, TextForm)), None)
         if form is not None:  # the pattern documents the text; the model, not FastAPI, validates it
-            return Annotated[str, WithJsonSchema({"type": "string", "pattern": form.pattern})]
+            return Annotated[str, WithJsonSchema(form.schema())]
         return _query_type(base)
     if get_origin(tp) in (Union, types.UnionType):
         return Union[tuple(_query_type(a) for a in get_args(tp))]
@@ -82,7 +82,8 @@ def _parameter(name: str, field: FieldInfo) -> inspect.Parameter:
     if form is not None:
         description += f"; written `{form.syntax}`" + (", once per parameter" if is_list else "")
     query = Query(description=description,
-                  examples=[_as_query_text(e, form, is_list) for e in field.examples or ()] or None)
+                  examples=[_as_query_text(e, form, is_list) for e in field.examples or ()] or None,
+                  json_schema_extra=field.json_schema_extra)
     values = _int_literal(field.annotation)
     if values is not None:
         # A query's text is never the integer a Literal of integers holds ("4" is not 4): read it
@@ -102,7 +103,7 @@ def query_dependency(model: type[Model]) -> Callable[..., Model]:
 
     def from_query(**values: Any) -> Model:
         try:
-            return model.model_validate(values)
+            return model.model_validate(values, context=TEXT_CONTEXT)
         except ValidationError as e:
             raise validation_error(e, "query") from None
 

@@ -21,7 +21,7 @@ from pydantic import BaseModel, ConfigDict, Field, create_model, field_validator
 
 import engine
 
-from .fieldtypes import RGB, Direction, Vec3
+from .fieldtypes import RGB, Direction, Int, Up, Vec3
 
 Structure = Literal[tuple(engine.KINDS)]
 Mode = Literal[engine.MODES]
@@ -34,7 +34,10 @@ MAX_PIXELS = 4 * 1024 * 1024  # "4 Mpixel": 2048x2048 is the largest square fram
 MAX_AO_SAMPLES = engine.MAX_AO_SAMPLES
 SecondaryOrigin = Literal[engine.SECONDARY_ORIGINS]
 Samples = Literal[tuple(sorted(engine.SAMPLE_PATTERNS))]
-MAX_LIGHTS = 16
+#: A frame's lights: a body's ``lights``; a query's ``light`` and ``point_light`` take half as many
+#: each, so that together they are never more (a limit on each list is one the document can state).
+MAX_LIGHTS = 32
+MAX_QUERY_LIGHTS = MAX_LIGHTS // 2
 
 
 _SCENE_DEFAULTS = {f.name: f.default for f in dataclasses.fields(engine.Scene)}
@@ -50,8 +53,12 @@ def is_power_of_two(n: int) -> bool:
 
 
 def resolution_field(max_resolution: int) -> Any:
+    # the enum is the document's way to say "a power of two" (the validator below checks it)
+    powers = [1 << e for e in range(MIN_RESOLUTION.bit_length() - 1, max_resolution.bit_length())
+              if MIN_RESOLUTION <= 1 << e <= max_resolution]
     return Field(
         default=min(DEFAULT_RESOLUTION, max_resolution), ge=MIN_RESOLUTION, le=max_resolution,
+        json_schema_extra={"enum": powers},
         description=f"voxel grid resolution: a power of two from {MIN_RESOLUTION} to {max_resolution}",
     )
 
@@ -61,16 +68,18 @@ class FrameParams(BaseModel):
 
     Vectors are ``"x,y,z"`` in a query string, lists of three numbers in a JSON body.
     The resolution's upper limit here is the engine's; an app narrows it to its
-    ``VOXCAST_MAX_RESOLUTION`` (:class:`FrameSchemas`).
+    ``VOXCAST_MAX_RESOLUTION`` (:class:`FrameSchemas`). Strict, as every request model here:
+    a JSON ``"64"`` or ``true`` is not a number, as the document says (a query's text is
+    converted by FastAPI, per parameter, before the model sees it).
     """
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", strict=True)
 
     structure: Structure = Field(default="k3tree", description="structure to cast through")
-    resolution: int = resolution_field(engine.MAX_RESOLUTION)
-    width: int = Field(default=640, ge=1, le=MAX_SIDE,
+    resolution: Int = resolution_field(engine.MAX_RESOLUTION)
+    width: Int = Field(default=640, ge=1, le=MAX_SIDE,
                        description="frame width in pixels (width*height at most 4 Mpixel)")
-    height: int = Field(default=480, ge=1, le=MAX_SIDE,
+    height: Int = Field(default=480, ge=1, le=MAX_SIDE,
                         description="frame height in pixels (width*height at most 4 Mpixel)")
     eye: Vec3 | None = Field(
         default=None, examples=[(0.3, 0.2, 0.3)],
@@ -79,8 +88,8 @@ class FrameParams(BaseModel):
     target: Vec3 | None = Field(
         default=None, description="point the camera looks at; default: the centre of the mesh's bounds"
     )
-    up: Vec3 | None = Field(
-        default=None, description="camera up vector, not parallel to the view direction; default 0,1,0"
+    up: Up | None = Field(
+        default=None, description="camera up vector, not zero nor parallel to the view direction; default 0,1,0"
     )
     fov: float = Field(default=60.0, gt=1.0, lt=179.0, description="vertical field of view in degrees, 1 < fov < 179")
     mode: Mode = Field(
@@ -113,7 +122,12 @@ class LightSpec(BaseModel):
     The fields are ``engine.Light``'s, by name.
     """
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(
+        extra="forbid", strict=True,
+        # what _one_kind checks, in the document's words: not both a direction and a position
+        json_schema_extra={"not": {"required": ["direction", "position"],
+                                   "properties": {"direction": {"type": "array"}, "position": {"type": "array"}}}},
+    )
 
     direction: Direction | None = Field(
         default=None,
@@ -141,11 +155,11 @@ class SceneFields(BaseModel):
     A new effect's parameter is one more field here.
     """
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", strict=True)
 
     ambient: float = Field(default=scene_default("ambient"), ge=0.0, le=1.0, allow_inf_nan=False,
                            description="constant light term, 0..1")
-    ao: int = Field(default=scene_default("ao"), ge=0, le=MAX_AO_SAMPLES,
+    ao: Int = Field(default=scene_default("ao"), ge=0, le=MAX_AO_SAMPLES,
                     description=f"ambient-occlusion rays per hit pixel, 0..{MAX_AO_SAMPLES}; 0 = off "
                                 "(AO also needs ambient > 0)")
     ao_radius: float = Field(default=scene_default("ao_radius"), gt=0.0, le=1e6, allow_inf_nan=False,
@@ -167,7 +181,7 @@ class SceneFields(BaseModel):
                     "smooth and the face normal, unless an exact probe finds a voxel there; no shadow acne, no "
                     "light through closed walls) or `face` (exactly on the hit voxel's entry face: the exact "
                     "answer for the voxel geometry, with its acne on curved surfaces)")
-    ao_blur: int = Field(default=scene_default("ao_blur"), ge=0, le=engine.MAX_AO_BLUR,
+    ao_blur: Int = Field(default=scene_default("ao_blur"), ge=0, le=engine.MAX_AO_BLUR,
                          description=f"radius in pixels (0..{engine.MAX_AO_BLUR}) of a depth- and normal-aware blur "
                                      "of the ambient occlusion; 0 = none")
     samples: Samples = Field(default=scene_default("samples"),
@@ -191,27 +205,19 @@ class SceneQuery(SceneFields):
     ``point_light`` (positions) parameters sharing one ``shadows`` switch."""
 
     light: list[Direction] | None = Field(
-        default=None, max_length=MAX_LIGHTS, examples=[[(-1, -2, -1)]],
-        description="a directional light: the direction its light travels (not zero), in the mesh's own "
-                    "coordinates; repeat for several lights. With neither `light` nor `point_light`: the "
+        default=None, max_length=MAX_QUERY_LIGHTS, examples=[[(-1, -2, -1)]],
+        description=f"a directional light: the direction its light travels (not zero), in the mesh's own "
+                    f"coordinates; repeat for several lights (at most {MAX_QUERY_LIGHTS}). With neither `light` nor `point_light`: the "
                     "engine's default headlight (along the view direction)",
     )
     point_light: list[Vec3] | None = Field(
-        default=None, max_length=MAX_LIGHTS, examples=[[(0.3, 0.5, 0.3)]],
-        description=f"a point light's position in the mesh's own coordinates; repeatable (at most {MAX_LIGHTS} "
-                    "lights in all)",
+        default=None, max_length=MAX_QUERY_LIGHTS, examples=[[(0.3, 0.5, 0.3)]],
+        description=f"a point light's position in the mesh's own coordinates; repeatable (at most "
+                    f"{MAX_QUERY_LIGHTS})",
     )
     shadows: bool = Field(default=False,
                           description="`true`: every light given casts shadows (one shadow ray per lit hit pixel "
                                       "and light); with no light given, the default headlight does")
-
-    @field_validator("point_light")
-    @classmethod
-    def _lights_in_all(cls, v: list | None, info: Any) -> list | None:
-        n = len(v or ()) + len(info.data.get("light") or ())
-        if n > MAX_LIGHTS:
-            raise ValueError(f"at most {MAX_LIGHTS} lights in all (light and point_light together), got {n}")
-        return v
 
     def lights(self) -> list[LightSpec] | None:
         """The lights as a JSON body gives them (None: the engine's default headlight)."""
@@ -223,6 +229,8 @@ class SceneQuery(SceneFields):
 
 
 class FrameFormat(BaseModel):
+    model_config = ConfigDict(extra="forbid", strict=True)
+
     format: Format = Field(
         default="png",
         description="`png`: the frame as an image; `npy`: the raw depth per pixel as a NumPy float32 array "
@@ -274,5 +282,5 @@ class FrameSchemas:
     def capped(cls, max_resolution: int) -> "FrameSchemas":
         def cap(model):
             return create_model(model.__name__, __base__=model, __module__=__name__,
-                                resolution=(int, resolution_field(max_resolution)))
+                                resolution=(Int, resolution_field(max_resolution)))
         return cls(cap(FrameParams), cap(FrameQuery), cap(FrameRequest))

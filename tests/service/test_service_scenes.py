@@ -203,6 +203,12 @@ SAME = [
       "color": [250, 200, 100], "ambient": 0.3, "eye": [40, 30, 50], "target": [0, 5, 0], "up": [0, 1, 0],
       "fov": 45, "structure": "octree"}),
     ({"mode": "depth", "ao": 8}, {"mode": "depth", "ao": 8}),
+    # anti-aliasing, the AO blur and the secondary rays' origin, each with what it acts on
+    ({"samples": 4, "light": SUN, "shadows": "true"},
+     {"samples": 4, "lights": [{"direction": [-1, -2, -1], "shadows": True}]}),
+    ({"ao": 4, "ao_blur": 2}, {"ao": 4, "ao_blur": 2}),
+    ({"ao": 2, "secondary_origin": "face", "point_light": "0,40,15", "shadows": "true", "samples": 2},
+     {"ao": 2, "secondary_origin": "face", "lights": [{"position": [0, 40, 15], "shadows": True}], "samples": 2}),
 ]
 
 
@@ -213,6 +219,9 @@ def test_post_returns_the_get_frame(app, query, body):
     assert p.headers["content-type"] == "image/png"
     assert p.content == g.content
     assert rays(p) == rays(g) and effects(p) == effects(g)
+    if query:  # the parameters reach the frame: not the default one
+        (plain,) = run(app, ("GET", BASE))
+        assert g.content != plain.content
 
 
 def test_post_lights_options(app):
@@ -264,6 +273,25 @@ BAD_QUERY = [
     ({"ambient": 2}, "ambient"),
     ({"ambient": -0.1}, "ambient"),
     ({"ambient": "nan"}, "ambient"),
+    ({"samples": 3}, "samples"),
+    ({"samples": 0}, "samples"),
+    ({"samples": 32}, "samples"),
+    ({"samples": "x"}, "samples"),
+    ({"ao_blur": -1}, "ao_blur"),
+    ({"ao_blur": 9}, "ao_blur"),
+    ({"ao_blur": 1.5}, "ao_blur"),
+    ({"secondary_origin": "edge"}, "secondary_origin"),
+    ({"secondary_origin": ""}, "secondary_origin"),
+    # the document's grammar of a query vector, no more: finite, a point within 1e100
+    ({"eye": "8e876953540,0,0"}, "eye"),
+    ({"eye": "1_0,0,0"}, "eye"),
+    ({"target": "0x10,0,0"}, "target"),
+    ({"point_light": "1e101,0,0"}, "point_light"),
+    ({"light": "1e309,0,0"}, "light"),
+    ({"color": "2.55e2,0,0"}, "color"),
+    ({"color": "+5,0,0"}, "color"),
+    ({"background": "\u0661,0,0"}, "background"),  # an Arabic-Indic digit: float() takes it, the grammar not
+    ({"resolution": 48}, "resolution"),
 ]
 
 BAD_BODY = [
@@ -273,7 +301,7 @@ BAD_BODY = [
     ({"lights": [{"direction": [0, -1, 0], "position": [0, 0, 0]}]}, "lights.0"),
     ({"lights": [{"direction": [0, -1, 0], "intensity": -1}]}, "lights.0.intensity"),
     ({"lights": [{"direction": [0, -1, 0], "colour": [1, 2, 3]}]}, "lights.0.colour"),
-    ({"lights": [{"direction": [0, -1, 0]}] * 17}, "lights"),
+    ({"lights": [{"direction": [0, -1, 0]}] * 33}, "lights"),
     ({"lights": "0,-1,0"}, "lights"),
     ({"ao": -1}, "ao"),
     ({"ao": 1000}, "ao"),
@@ -289,6 +317,24 @@ BAD_BODY = [
     ({"width": 3000, "height": 3000}, "width"),
     ({"mode": "xray"}, "mode"),
     ({"shadows": True}, "shadows"),  # not a body field: shadows belong to each light
+    ({"samples": 3}, "samples"),
+    ({"samples": "4"}, "samples"),
+    ({"ao_blur": 9}, "ao_blur"),
+    ({"ao_blur": -1}, "ao_blur"),
+    ({"secondary_origin": "edge"}, "secondary_origin"),
+    # a JSON body's numbers are JSON numbers, as the document says: no strings, no booleans
+    ({"ao": "2"}, "ao"),
+    ({"ao": True}, "ao"),
+    ({"ambient": "0.5"}, "ambient"),
+    ({"smooth": 1}, "smooth"),
+    ({"eye": "40,30,50"}, "eye"),
+    ({"eye": ["40", 30, 50]}, "eye"),
+    ({"up": [True, 0, 0]}, "up"),
+    ({"color": "250,200,100"}, "color"),
+    ({"color": [250, 200, 100.5]}, "color"),
+    ({"lights": [{"direction": [0, -1, 0], "intensity": "1"}]}, "lights.0.intensity"),
+    ({"lights": [{"direction": [0, -1, 0], "shadows": "true"}]}, "lights.0.shadows"),
+    ({"resolution": 48}, "resolution"),
 ]
 
 
@@ -352,8 +398,10 @@ def test_openapi_documents_the_scene(app):
     path = spec["paths"]["/meshes/{mesh_id}/frame"]
     names = {p["name"]: p for p in path["get"]["parameters"]}
     for n in ("light", "point_light", "shadows", "ao", "ao_radius", "smooth", "fog", "background", "color",
-              "ambient"):
+              "ambient", "samples", "ao_blur", "secondary_origin"):
         assert n in names and names[n].get("description"), n
+    assert names["samples"]["schema"]["enum"] == sorted(engine.SAMPLE_PATTERNS)
+    assert names["secondary_origin"]["schema"]["enum"] == list(engine.SECONDARY_ORIGINS)
     assert names["light"]["schema"]["anyOf"][0]["type"] == "array"  # repeatable
     assert names["ao"]["schema"]["maximum"] == 256
     assert names["format"]["schema"]["enum"] == ["png", "npy"] and names["format"]["schema"]["default"] == "png"
@@ -368,7 +416,8 @@ def test_openapi_documents_the_scene(app):
     schemas = spec["components"]["schemas"]
     props = schemas[ref]["properties"]
     for n in ("structure", "resolution", "width", "height", "eye", "target", "up", "fov", "mode",
-              "lights", "ambient", "ao", "ao_radius", "smooth", "fog", "background", "color", "format"):
+              "lights", "ambient", "ao", "ao_radius", "smooth", "fog", "background", "color", "format",
+              "samples", "ao_blur", "secondary_origin"):
         assert props[n].get("description"), n
     light = schemas["LightSpec"]["properties"]
     for n in ("direction", "position", "intensity", "shadows"):
@@ -403,6 +452,9 @@ _SCENE_FIELDS = {
     "color": tagged(["200,200,210"], st.one_of(st.just("0,0,-1"), _vec)),
     "ambient": tagged(["0", "1", "0.3"], st.one_of(st.just("1.1"), _num)),
     "mode": st.sampled_from(["shaded", "shaded", "depth"]).map(lambda v: (v, True)),
+    "samples": tagged(["1", "2", "4"], st.one_of(st.sampled_from(["3", "0", "32", "1.5"]), _num)),
+    "ao_blur": tagged(["0", "2"], st.one_of(st.sampled_from(["-1", "9", "1.5"]), _num)),
+    "secondary_origin": tagged(list(engine.SECONDARY_ORIGINS), st.text(max_size=8)),
 }
 
 
@@ -418,7 +470,8 @@ def test_fuzz_scene_query(app, sent):
         assert_blames_a_suspect(r, sent, "query")
 
 
-_json_num = st.one_of(st.integers(-300, 300), st.floats(allow_nan=True, allow_infinity=True),
+# JSON has no nan or inf (httpx refuses to send them): finite floats, of every size
+_json_num = st.one_of(st.integers(-300, 300), st.floats(allow_nan=False, allow_infinity=False),
                       st.sampled_from(["1", "x", None, True, [], {}]))
 _json_vec = st.one_of(st.lists(_json_num, min_size=0, max_size=4), st.text(max_size=8), _json_num)
 _good_vec = [[40, 30, 50], [5, 5, 5], [0, 0, 0], [-1, -2.5, 1e3]]
@@ -455,6 +508,9 @@ _BODY_FIELDS = {
     "background": tagged([[0, 0, 0], [255, 255, 255]], _json_vec),
     "color": tagged([[200, 200, 210]], _json_vec),
     "shadows": st.just((True, False)),  # not a body field (shadows belong to each light): a 422
+    "samples": tagged([1, 2, 4], st.one_of(st.sampled_from([3, 0, 32, "4", None, True]), _json_num)),
+    "ao_blur": tagged([0, 2], st.one_of(st.sampled_from([-1, 9, 1.5, "2", None, True]), _json_num)),
+    "secondary_origin": tagged(list(engine.SECONDARY_ORIGINS), st.one_of(st.text(max_size=8), _json_num)),
 }
 
 
