@@ -2,32 +2,52 @@
 (schemathesis, seeded) and sends them to a live loopback server that has a token set.
 
 Every answer must be what the document says: no 5xx, a documented status code, a documented
-content type and headers, a body matching the documented schema. Requests the document
-allows but that the service rejects on their meaning (an upload whose bytes are no mesh, a
-camera inside out) are fine: their 4xx is documented, so `positive_data_acceptance` is the
-one check left out.
+content type and headers, a body matching the documented schema; a request the document
+forbids is refused (negative data, ``negative_data_rejection``) and one it allows is
+accepted (``positive_data_acceptance``, issue 31), with two exceptions:
+
+* an upload's bytes the document cannot judge (a body that is no mesh): the upload runs
+  without ``positive_data_acceptance``;
+* the 422s the document states in words because no JSON schema can (they relate several
+  fields): a degenerate camera (eye at the target, up along the view), width*height over
+  4 Mpixel, a frame over VOXCAST_MAX_RAYS. Each is let through only when this module's own
+  arithmetic on the request agrees it is that case; any other 422 of a schema-valid request
+  fails the test.
 """
+import httpx
+import numpy as np
 import pytest
 from hypothesis import HealthCheck, Phase, given, settings
 from hypothesis import strategies as st
 
+import engine
+
+from service.schemas import MAX_PIXELS
 from service_support import Server, missing
 
 try:
     import schemathesis
+    from schemathesis import GenerationMode
 except ImportError:  # pragma: no cover - the test extra installs it
     schemathesis = None
 
 TOKEN = "fuzz-token"
-EXAMPLES = 30  # per operation: ~10 operations, about 300 requests
+EXAMPLES = 30  # per operation and mode (schema-valid, schema-invalid): ~8 operations, about 480 requests
 #: mesh ids the generated requests use half of the time: random ids only ever meet a 404,
 #: these reach the frames and stats (the built-ins; deletes of them are a documented 403)
 MESH_IDS = ("teapot", "bunny", "menger")
+#: small, so that the big frames a generator draws are refused (a "rays" 422) rather than rendered
+MAX_RAYS = 1 << 21
+UPLOAD = "POST /meshes"
 
 
 def _with_known_mesh(case_and_pick):
     case, pick = case_and_pick
-    if pick is not None and case.path_parameters and "mesh_id" in case.path_parameters:
+    meta = case.meta
+    path_is_valid = meta is None or all(
+        info.mode == GenerationMode.POSITIVE for loc, info in meta.components.items()
+        if getattr(loc, "value", loc) == "path")
+    if pick is not None and path_is_valid and case.path_parameters and "mesh_id" in case.path_parameters:
         case.path_parameters["mesh_id"] = pick
     return case
 
@@ -36,41 +56,129 @@ def _with_known_mesh(case_and_pick):
 def fuzz_server(tmp_path_factory):
     d = tmp_path_factory.mktemp("fuzz")
     srv = Server(d / "data", d / "server.log", env={"VOXCAST_TOKEN": TOKEN, "VOXCAST_WARMUP": "false",
-                                                     "VOXCAST_MAX_RESOLUTION": "64"})
+                                                     "VOXCAST_MAX_RESOLUTION": "64",
+                                                     "VOXCAST_MAX_RAYS": str(MAX_RAYS)})
     srv.start()
     yield srv
     srv.stop()
+
+
+# -- the 422s the document states in words: checked here by arithmetic on the request ---------
+
+def _sent(case) -> dict:
+    return dict(case.query or {}) if case.method.upper() == "GET" else dict(case.body or {})
+
+
+def _vec(v) -> np.ndarray | None:
+    if v is None:
+        return None
+    return np.array([float(p) for p in (v.split(",") if isinstance(v, str) else v)])
+
+
+def _flag(v) -> bool:
+    return v is True or str(v).lower() in ("true", "1", "yes", "on")
+
+
+def _over_pixels(sent: dict) -> bool:
+    return int(sent.get("width", 640)) * int(sent.get("height", 480)) > MAX_PIXELS
+
+
+def _over_rays(sent: dict, method: str) -> bool:
+    """An upper bound of the frame's rays over the limit: every sample a primary ray, and per hit
+    at most a probe ray, the AO rays (with ambient > 0) and a shadow ray per shadowed light."""
+    if sent.get("mode", "shaded") != "shaded" or sent.get("format", "png") != "png":
+        return False
+    ao = int(sent.get("ao", 0)) if float(sent.get("ambient", 0.15)) > 0 else 0
+    if method == "GET":
+        lights = len(sent.get("light") or ()) + len(sent.get("point_light") or ())
+        shadowed = (lights or 1) if _flag(sent.get("shadows", False)) else 0
+    else:
+        shadowed = sum(1 for light in sent.get("lights") or () if light.get("shadows"))
+    per_sample = 1 + 1 + ao + shadowed
+    pixels = int(sent.get("width", 640)) * int(sent.get("height", 480))
+    return pixels * int(sent.get("samples", 1)) * per_sample > MAX_RAYS
+
+
+def _degenerate_camera(sent: dict, bounds) -> bool:
+    """Eye at the target, or up along the view, once the defaults fill what was not sent."""
+    if not {"eye", "target", "up"} & set(sent):
+        return False  # the default camera is a good one
+    framing = engine.Camera.framing(bounds, fov=float(sent.get("fov", 60.0)))
+    eye, target = _vec(sent.get("eye")), _vec(sent.get("target"))
+    eye = framing.eye if eye is None else eye
+    target = framing.target if target is None else target
+    up = _vec(sent.get("up"))
+    up = np.array([0.0, 1.0, 0.0]) if up is None else up
+    view = target - eye
+    if not np.linalg.norm(view) > 0:
+        return True
+    f = view / np.linalg.norm(view)
+    u = up / np.abs(up).max()
+    return float(np.linalg.norm(np.cross(f, u / np.linalg.norm(u)))) < 1e-6
+
+
+def _documented_rejection(case, response, bounds_of) -> str | None:
+    """The group of a schema-valid request's 422 that the document states in words, when this
+    module's arithmetic agrees the request is such a case; else None."""
+    if response.status_code != 422 or case.meta is None or case.meta.generation.mode != GenerationMode.POSITIVE:
+        return None
+    group = response.json().get("detail", "").split(":", 1)[0]
+    sent = _sent(case)
+    checks = {"width, height": lambda: _over_pixels(sent),
+              "rays": lambda: _over_rays(sent, case.method.upper()),
+              "camera": lambda: _degenerate_camera(sent, bounds_of(case.path_parameters["mesh_id"]))}
+    return group if group in checks and checks[group]() else None
 
 
 def test_every_answer_is_what_the_openapi_document_says(fuzz_server):
     if schemathesis is None:
         missing("schemathesis (the Python package)", "pip install -e '.[test]'")
     schema = schemathesis.openapi.from_url(fuzz_server.url + "/openapi.json")
+    auth = {"Authorization": f"Bearer {TOKEN}"}
+    bounds: dict[str, list] = {}
+
+    def bounds_of(mesh_id: str) -> list:
+        if mesh_id not in bounds:
+            r = httpx.get(f"{fuzz_server.url}/meshes/{mesh_id}", headers=auth, timeout=60)
+            bounds[mesh_id] = r.json()["bounds"]
+        return bounds[mesh_id]
+
     failures: dict[tuple[str, str], int] = {}
     statuses: set[tuple[str, int]] = set()
-    cases = 0
+    documented: dict[str, int] = {}
+    cases = {mode: 0 for mode in GenerationMode}
+    accept = schemathesis.checks.positive_data_acceptance
     for result in schema.get_all_operations():
         op = result.ok()
+        modes = st.one_of(op.as_strategy(GenerationMode.POSITIVE), op.as_strategy(GenerationMode.NEGATIVE))
 
-        @settings(max_examples=EXAMPLES, deadline=None, derandomize=True, database=None,
+        @settings(max_examples=2 * EXAMPLES, deadline=None, derandomize=True, database=None,
                   suppress_health_check=list(HealthCheck), phases=[Phase.generate])
-        @given(st.tuples(op.as_strategy(), st.one_of(st.none(), st.sampled_from(MESH_IDS))).map(_with_known_mesh))
+        @given(st.tuples(modes, st.one_of(st.none(), st.sampled_from(MESH_IDS))).map(_with_known_mesh))
         def run(case):
-            nonlocal cases
-            cases += 1
+            if case.meta is not None:
+                cases[case.meta.generation.mode] += 1
+            r = None
             try:
-                r = case.call_and_validate(headers={"Authorization": f"Bearer {TOKEN}"}, timeout=60,
-                                           excluded_checks=[schemathesis.checks.positive_data_acceptance])
+                r = case.call(headers=auth, timeout=60)
                 statuses.add((op.label, r.status_code))
+                group = None if op.label == UPLOAD else _documented_rejection(case, r, bounds_of)
+                if group is not None:
+                    documented[group] = documented.get(group, 0) + 1
+                excluded = [accept] if op.label == UPLOAD or group is not None else []
+                case.validate_response(r, headers=auth, excluded_checks=excluded)
             except BaseException as e:  # noqa: BLE001  (a failure group: count each kind once)
+                answer = "" if r is None else f" ({r.status_code} {r.text[:100]})"
                 for sub in getattr(e, "exceptions", [e]):
-                    key = (op.label, str(sub).strip().splitlines()[0][:200])
+                    key = (op.label, str(sub).strip().splitlines()[0][:200] + answer)
                     failures[key] = failures.get(key, 0) + 1
 
         run()
-    assert cases >= 5 * EXAMPLES
+    print(f"schemathesis: {dict((m.value, n) for m, n in cases.items())} cases, the 422s stated in words: {documented}")
+    assert cases[GenerationMode.POSITIVE] >= 5 * EXAMPLES and cases[GenerationMode.NEGATIVE] >= 3 * EXAMPLES, cases
     # the fuzz reached the work, not only the front door
     for answered in (("GET /meshes/{mesh_id}/frame", 200), ("GET /meshes/{mesh_id}/frame", 422),
-                     ("GET /meshes/{mesh_id}/stats", 200), ("POST /meshes/{mesh_id}/frame", 422)):
+                     ("GET /meshes/{mesh_id}/stats", 200), ("POST /meshes/{mesh_id}/frame", 200),
+                     ("POST /meshes/{mesh_id}/frame", 422)):
         assert answered in statuses, (answered, sorted(statuses))
     assert not failures, "\n".join(f"{n}x {label}: {what}" for (label, what), n in failures.items())

@@ -1,0 +1,102 @@
+"""A query's vectors and colours: the OpenAPI document's schema of each parameter (its pattern,
+its ``not``) decides, and the service agrees (issue 31, item 8).
+
+The document is read from the app and judged by jsonschema_rs (the Rust validator schemathesis
+uses, an ECMA regex engine: not Python's ``re``, which the service parses with); the texts are
+drawn from the pattern itself and from near misses (numbers too big for the engine, exponents
+of three digits, underscores, hex, non-ASCII digits and spaces, nan, a part short). A text the
+schema admits is a 200, one it refuses a 422 naming the parameter: a grammar wider than the
+parser (a number that overflows, an Arabic-Indic digit) or narrower fails here.
+"""
+
+from __future__ import annotations
+
+import anyio
+import httpx
+import pytest
+from hypothesis import HealthCheck, event, given, settings, strategies as st
+
+from service.app import create_app
+from service.settings import Settings
+from service_support import MODELS, missing
+
+try:
+    import jsonschema_rs
+except ImportError:  # pragma: no cover - schemathesis (the test extra) brings it
+    jsonschema_rs = None
+
+#: the vector and colour parameters of GET /frame, and the mode that reads each
+PARAMS = {"eye": "depth", "target": "depth", "up": "depth", "light": "shaded", "point_light": "shaded",
+          "background": "depth", "color": "shaded"}
+BASE = {"resolution": 16, "width": 4, "height": 3}
+#: with an eye or a target drawn (a far one is almost along an axis): an up along no axis
+ODD_UP = {"up": "0.3,0.9,-0.2"}
+
+
+@pytest.fixture(scope="module")
+def app(tmp_path_factory):
+    return create_app(Settings(data=tmp_path_factory.mktemp("grammar") / "data", models=MODELS, warmup=False))
+
+
+@pytest.fixture(scope="module")
+def schemas(app):
+    if jsonschema_rs is None:
+        missing("jsonschema_rs (the Python package)", "pip install -e '.[test]'")
+
+    async def go():
+        async with httpx.AsyncClient(transport=httpx.ASGITransport(app=app), base_url="http://test") as c:
+            return (await c.get("/openapi.json")).json()
+
+    spec = anyio.run(go)
+    out = {}
+    for p in spec["paths"]["/meshes/{mesh_id}/frame"]["get"]["parameters"]:
+        if p["name"] in PARAMS:
+            text = next(s for s in p["schema"].get("anyOf", [p["schema"]]) if s.get("type") != "null")
+            out[p["name"]] = text.get("items", text) if text.get("type") == "array" else text
+    assert set(out) == set(PARAMS)
+    return out
+
+
+_near = st.sampled_from([
+    "1e100", "9.9e99", "1e101", "1e150", "1e307", "1e308", "1e309", "2e308", "1e-99", "1e-100", "1e-400",
+    "1" + "0" * 100, "9" * 100, "9" * 101, "0." + "0" * 99 + "1", "1_0", "0x10", "\u0661", "\u00a03", "\x1c3",
+    "nan", "inf", "-inf", "", " ", "+5", "-0", ".5", "5.", ".", "e5", "1e", "1.5e+07", "255", "256", "255.0",
+    "2.55e2", "-1", "1.5", "007", "0255", " 4 ", "\t4\n", "abc",
+])
+_number = st.one_of(_near, st.integers(-10**6, 10**6).map(str), st.floats(allow_nan=True).map(repr),
+                    st.from_regex(r"[-+]?[0-9]{0,4}(\.[0-9]{0,3})?([eE][-+]?[0-9]{1,4})?", fullmatch=True))
+_near_miss = st.one_of(st.lists(_number, min_size=1, max_size=4).map(",".join),
+                       st.tuples(_number, _number, _number).map(",".join))
+
+
+def _texts(draw_schema):
+    return st.one_of(st.from_regex(draw_schema["pattern"], fullmatch=True), _near_miss)
+
+
+@pytest.mark.parametrize("name", list(PARAMS))
+def test_query_vector_is_what_its_schema_admits(app, schemas, name):
+    schema = schemas[name]
+    valid = jsonschema_rs.validator_for(schema).is_valid
+
+    @settings(max_examples=40, deadline=None, derandomize=True, database=None,
+              suppress_health_check=list(HealthCheck))
+    @given(_texts(schema))
+    def check(text):
+        async def go():
+            async with httpx.AsyncClient(transport=httpx.ASGITransport(app=app), base_url="http://test",
+                                         timeout=300) as c:
+                return await c.get("/meshes/teapot/frame", params={**BASE, **(ODD_UP if name in ("eye", "target") else {}),
+                                                                    "mode": PARAMS[name], name: text})
+
+        r = anyio.run(go)
+        ok = valid(text)
+        event(f"schema {'admits' if ok else 'refuses'}")
+        if ok:
+            assert r.status_code == 200, (name, text, r.text)
+        else:
+            assert r.status_code == 422, (name, text, r.status_code)
+            detail = r.json()["detail"]
+            # a zero up is the camera's 422 (as one along the view is), the schema's `not` says it
+            assert detail.startswith(name) or (name == "up" and detail.startswith("camera: up")), (name, text, detail)
+
+    check()
