@@ -176,7 +176,8 @@ Up = Annotated[tuple[float, float, float], BeforeValidator(_vec3_parser(_DIRECTI
                _DIRECTION_FORM, WithJsonSchema(_array({"type": "number"}, **_NOT_ZERO))]
 #: A direction (need not be unit length, must not be zero).
 Direction = Annotated[tuple[float, float, float], BeforeValidator(_vec3_parser(_DIRECTION_FORM, _DIRECTION_MSG)),
-                      AfterValidator(_nonzero), _DIRECTION_FORM, WithJsonSchema(_array({"type": "number"}, **_NOT_ZERO))]
+                      AfterValidator(_nonzero), _DIRECTION_FORM,
+                      WithJsonSchema(_array({"type": "number"}, **_NOT_ZERO))]
 #: A colour, each component an integer 0..255.
 RGB = Annotated[tuple[int, int, int], BeforeValidator(parse_rgb), _RGB_FORM,
                 WithJsonSchema(_array({"type": "integer", "minimum": 0, "maximum": 255}))]

@@ -207,8 +207,8 @@ class SceneQuery(SceneFields):
     light: list[Direction] | None = Field(
         default=None, max_length=MAX_QUERY_LIGHTS, examples=[[(-1, -2, -1)]],
         description=f"a directional light: the direction its light travels (not zero), in the mesh's own "
-                    f"coordinates; repeat for several lights (at most {MAX_QUERY_LIGHTS}). With neither `light` nor `point_light`: the "
-                    "engine's default headlight (along the view direction)",
+                    f"coordinates; repeat for several lights (at most {MAX_QUERY_LIGHTS}). With neither `light` "
+                    "nor `point_light`: the engine's default headlight (along the view direction)",
     )
     point_light: list[Vec3] | None = Field(
         default=None, max_length=MAX_QUERY_LIGHTS, examples=[[(0.3, 0.5, 0.3)]],

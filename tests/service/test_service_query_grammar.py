@@ -69,6 +69,14 @@ _near_miss = st.one_of(st.lists(_number, min_size=1, max_size=4).map(",".join),
                        st.tuples(_number, _number, _number).map(",".join))
 
 
+#: every text here, for every parameter, before the drawn ones: each grammar's bounds, and
+#: just past them (a point's 1e100, a direction's float64 limit, a zero, foreign characters)
+EDGES = [f"{x},0,0" for x in (
+    "1e100", "1e101", "9.9e99", "9" * 100, "9" * 101, "1" + "0" * 100, "9" * 300, "9" * 309, "1e307", "1e308",
+    "1e309", "2e308", "1e-99", "1e-100", "1e-400", "0", "1_0", "0x10", "\u0661", "\u00a03", "\x1c3", "nan",
+    "255", "256", "2.55e2", "+5")] + ["0,0,0", "-0,0.0,.0e5", "0,1e300,0", "1e300,1e300,0", "1,2", "1,2,3,4", ""]
+
+
 def _texts(draw_schema):
     return st.one_of(st.from_regex(draw_schema["pattern"], fullmatch=True), _near_miss)
 
@@ -78,25 +86,30 @@ def test_query_vector_is_what_its_schema_admits(app, schemas, name):
     schema = schemas[name]
     valid = jsonschema_rs.validator_for(schema).is_valid
 
+    def answer(text):
+        async def go():
+            async with httpx.AsyncClient(transport=httpx.ASGITransport(app=app), base_url="http://test",
+                                         timeout=300) as c:
+                params = {**BASE, **(ODD_UP if name in ("eye", "target") else {}), "mode": PARAMS[name], name: text}
+                return await c.get("/meshes/teapot/frame", params=params)
+
+        r = anyio.run(go)
+        if valid(text):
+            assert r.status_code == 200, (name, text, r.text)
+            return "admits"
+        assert r.status_code == 422, (name, text, r.status_code)
+        detail = r.json()["detail"]
+        # a zero up is the camera's 422 (as one along the view is), the schema's `not` says it
+        assert detail.startswith(name) or (name == "up" and detail.startswith("camera: up")), (name, text, detail)
+        return "refuses"
+
+    verdicts = {text: answer(text) for text in EDGES}
+    assert "admits" in verdicts.values() and "refuses" in verdicts.values(), verdicts
+
     @settings(max_examples=40, deadline=None, derandomize=True, database=None,
               suppress_health_check=list(HealthCheck))
     @given(_texts(schema))
     def check(text):
-        async def go():
-            async with httpx.AsyncClient(transport=httpx.ASGITransport(app=app), base_url="http://test",
-                                         timeout=300) as c:
-                return await c.get("/meshes/teapot/frame", params={**BASE, **(ODD_UP if name in ("eye", "target") else {}),
-                                                                    "mode": PARAMS[name], name: text})
-
-        r = anyio.run(go)
-        ok = valid(text)
-        event(f"schema {'admits' if ok else 'refuses'}")
-        if ok:
-            assert r.status_code == 200, (name, text, r.text)
-        else:
-            assert r.status_code == 422, (name, text, r.status_code)
-            detail = r.json()["detail"]
-            # a zero up is the camera's 422 (as one along the view is), the schema's `not` says it
-            assert detail.startswith(name) or (name == "up" and detail.startswith("camera: up")), (name, text, detail)
+        event(f"schema {answer(text)}")
 
     check()
