@@ -1,5 +1,5 @@
-"""A query's vectors and colours: the OpenAPI document's schema of each parameter (its pattern,
-its ``not``) decides, and the service agrees (issue 31, item 8).
+"""A query's vectors and colours, and a JSON body's fields: the OpenAPI document's schema (a
+pattern, a ``not``, a bound, a type) decides, and the service agrees (issue 31, item 8).
 
 The document is read from the app and judged by jsonschema_rs (the Rust validator schemathesis
 uses, an ECMA regex engine: not Python's ``re``, which the service parses with); the texts are
@@ -39,7 +39,7 @@ def app(tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
-def schemas(app):
+def spec(app):
     if jsonschema_rs is None:
         missing("jsonschema_rs (the Python package)", "pip install -e '.[test]'")
 
@@ -47,7 +47,11 @@ def schemas(app):
         async with httpx.AsyncClient(transport=httpx.ASGITransport(app=app), base_url="http://test") as c:
             return (await c.get("/openapi.json")).json()
 
-    spec = anyio.run(go)
+    return anyio.run(go)
+
+
+@pytest.fixture(scope="module")
+def schemas(spec):
     out = {}
     for p in spec["paths"]["/meshes/{mesh_id}/frame"]["get"]["parameters"]:
         if p["name"] in PARAMS:
@@ -74,7 +78,8 @@ _near_miss = st.one_of(st.lists(_number, min_size=1, max_size=4).map(",".join),
 EDGES = [f"{x},0,0" for x in (
     "1e100", "1e101", "9.9e99", "9" * 100, "9" * 101, "1" + "0" * 100, "9" * 300, "9" * 309, "1e307", "1e308",
     "1e309", "2e308", "1e-99", "1e-100", "1e-400", "0", "1_0", "0x10", "\u0661", "\u00a03", "\x1c3", "nan",
-    "255", "256", "2.55e2", "+5")] + ["0,0,0", "-0,0.0,.0e5", "0,1e300,0", "1e300,1e300,0", "1,2", "1,2,3,4", ""]
+    "255", "256", "2.55e2", "+5", "\x853", "\ufeff3")] + [
+    "0,0,0", "-0,0.0,.0e5", "0,1e300,0", "1e300,1e300,0", "1,2", "1,2,3,4", ""]
 
 
 def _texts(draw_schema):
@@ -113,3 +118,54 @@ def test_query_vector_is_what_its_schema_admits(app, schemas, name):
         event(f"schema {answer(text)}")
 
     check()
+
+
+#: JSON bodies on the edges of what the document says (each field's type, bound, enum, `not`),
+#: over a 4x3 frame at resolution 16; none of them a degenerate camera
+BODIES = [
+    {"ao": 2}, {"ao": 2.0}, {"ao": "2"}, {"ao": True}, {"ao": 2.5}, {"ao_blur": 8}, {"ao_blur": 9},
+    {"ambient": 1}, {"ambient": "0.5"}, {"smooth": False}, {"smooth": 0}, {"smooth": "false"},
+    {"samples": 4}, {"samples": 4.0}, {"samples": "4"}, {"samples": 3}, {"resolution": 32}, {"resolution": 32.0},
+    {"resolution": 48}, {"resolution": "32"}, {"width": 4.0}, {"fov": 45}, {"fov": "45"}, {"fog": None}, {"fog": 0},
+    {"secondary_origin": "face"}, {"secondary_origin": 1}, {"format": "npy"}, {"structure": "octree"},
+    {"color": [255, 0, 0]}, {"color": [256, 0, 0]}, {"color": [255.0, 0, 0]}, {"color": [254.5, 0, 0]},
+    {"color": "255,0,0"}, {"color": [True, 0, 0]}, {"background": [0, 0]},
+    {"eye": [1e100, 1, 1]}, {"eye": [1.0000000000000002e100, 1, 1]}, {"eye": ["40", 30, 50]},
+    {"eye": "40,30,50"}, {"target": [0, 5, 0]}, {"up": [0, 0, 1e300]}, {"up": [0, 0, 0]}, {"up": [0, -0.0, 0]},
+    {"lights": []}, {"lights": None}, {"lights": [{}]}, {"lights": [{"direction": [0, -1, 0], "position": None}]},
+    {"lights": [{"direction": [0, -1, 0], "position": [0, 40, 0]}]}, {"lights": [{"direction": [0, 0, 0]}]},
+    {"lights": [{"direction": [1e300, 1e300, 0]}]}, {"lights": [{"position": [0, 40, 1e100]}]},
+    {"lights": [{"position": [0, 40, 2e100]}]}, {"lights": [{"direction": [0, -1, 0], "intensity": "1"}]},
+    {"lights": [{"direction": [0, -1, 0], "shadows": 1}]}, {"lights": [{"position": [0, 40, 0]}] * 32},
+    {"lights": [{"position": [0, 40, 0]}] * 33}, {"lights": [{"colour": [1, 2, 3]}]}, {"shadows": True},
+]
+
+
+_ENGINE_WORDS = {"eye": "eye", "target": "target", "up": "up", "lights": "light position"}
+
+
+def test_frame_body_is_what_its_schema_admits(app, spec):
+    """Each body on the document's edges: the schema (jsonschema_rs, with the document's
+    components for its $refs) admits it iff the service renders it."""
+    post = spec["paths"]["/meshes/{mesh_id}/frame"]["post"]
+    ref = post["requestBody"]["content"]["application/json"]["schema"]["$ref"]
+    valid = jsonschema_rs.validator_for({"$ref": ref, "components": spec["components"]}).is_valid
+
+    async def go():
+        async with httpx.AsyncClient(transport=httpx.ASGITransport(app=app), base_url="http://test",
+                                     timeout=300) as c:
+            return [await c.post("/meshes/teapot/frame", json={**BASE, **body}) for body in BODIES]
+
+    verdicts = []
+    for body, r in zip(BODIES, anyio.run(go)):
+        full = {**BASE, **body}
+        if valid(full):
+            assert r.status_code == 200, (body, r.text)
+        else:
+            assert r.status_code == 422, (body, r.status_code)
+            detail, field = r.json()["detail"], next(iter(body))
+            # the engine's own checks (a zero up, a point past 1e100) name their group and the field
+            engine_says = detail.startswith(("camera: ", "scene: ")) and _ENGINE_WORDS.get(field, field) in detail
+            assert detail.startswith(field) or engine_says, (body, detail)
+        verdicts.append(r.status_code)
+    assert 200 in verdicts and 422 in verdicts
