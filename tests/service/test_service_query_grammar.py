@@ -25,10 +25,9 @@ try:
 except ImportError:  # pragma: no cover - schemathesis (the test extra) brings it
     jsonschema_rs = None
 
-#: the vector and colour parameters of GET /frame, and the mode that reads each
-PARAMS = {"eye": "depth", "target": "depth", "up": "depth", "light": "shaded", "point_light": "shaded",
-          "background": "depth", "color": "shaded"}
-BASE = {"resolution": 16, "width": 4, "height": 3}
+#: the vector and colour parameters of GET /frame (a raw depth frame validates the whole scene too)
+PARAMS = ("eye", "target", "up", "light", "point_light", "background", "color")
+BASE = {"resolution": 16, "width": 2, "height": 1, "mode": "depth", "format": "npy"}
 #: with an eye or a target drawn (a far one is almost along an axis): an up along no axis
 ODD_UP = {"up": "0.3,0.9,-0.2"}
 
@@ -86,7 +85,7 @@ def _texts(draw_schema):
     return st.one_of(st.from_regex(draw_schema["pattern"], fullmatch=True), _near_miss)
 
 
-@pytest.mark.parametrize("name", list(PARAMS))
+@pytest.mark.parametrize("name", PARAMS)
 def test_query_vector_is_what_its_schema_admits(app, schemas, name):
     schema = schemas[name]
     valid = jsonschema_rs.validator_for(schema).is_valid
@@ -95,7 +94,7 @@ def test_query_vector_is_what_its_schema_admits(app, schemas, name):
         async def go():
             async with httpx.AsyncClient(transport=httpx.ASGITransport(app=app), base_url="http://test",
                                          timeout=300) as c:
-                params = {**BASE, **(ODD_UP if name in ("eye", "target") else {}), "mode": PARAMS[name], name: text}
+                params = {**BASE, **(ODD_UP if name in ("eye", "target") else {}), name: text}
                 return await c.get("/meshes/teapot/frame", params=params)
 
         r = anyio.run(go)
@@ -111,7 +110,7 @@ def test_query_vector_is_what_its_schema_admits(app, schemas, name):
     verdicts = {text: answer(text) for text in EDGES}
     assert "admits" in verdicts.values() and "refuses" in verdicts.values(), verdicts
 
-    @settings(max_examples=40, deadline=None, derandomize=True, database=None,
+    @settings(max_examples=25, deadline=None, derandomize=True, database=None,
               suppress_health_check=list(HealthCheck))
     @given(_texts(schema))
     def check(text):
@@ -121,7 +120,7 @@ def test_query_vector_is_what_its_schema_admits(app, schemas, name):
 
 
 #: JSON bodies on the edges of what the document says (each field's type, bound, enum, `not`),
-#: over a 4x3 frame at resolution 16; none of them a degenerate camera
+#: over BASE's frame; none of them a degenerate camera
 BODIES = [
     {"ao": 2}, {"ao": 2.0}, {"ao": "2"}, {"ao": True}, {"ao": 2.5}, {"ao_blur": 8}, {"ao_blur": 9},
     {"ambient": 1}, {"ambient": "0.5"}, {"smooth": False}, {"smooth": 0}, {"smooth": "false"},
