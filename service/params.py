@@ -4,8 +4,11 @@
 parameter per field, taking from the field its type, limits, default, description and
 examples, so adding a field to the model is the only edit a new parameter needs. A list
 field is a repeatable parameter (``?light=..&light=..``); a type written as text
-(:class:`~service.fieldtypes.TextForm`, e.g. ``x,y,z``) is declared as a string and
-parsed by the model. A 422 names each bad field by its ``loc`` (``query.light.0``).
+(:class:`~service.fieldtypes.TextForm`, e.g. ``x,y,z``) is declared as a string (its
+schema the TextForm's exact grammar) and parsed by the model, validated with
+``TEXT_CONTEXT`` (only a query's text may be a vector; a JSON string may not). A Literal of
+integers (``samples``) is declared as an int with the Literal's enum. A 422 names each bad
+field by its ``loc`` (``query.light.0``).
 """
 
 from __future__ import annotations
