@@ -4,15 +4,18 @@
 parameter per field, taking from the field its type, limits, default, description and
 examples, so adding a field to the model is the only edit a new parameter needs. A list
 field is a repeatable parameter (``?light=..&light=..``); a type written as text
-(:class:`~service.fieldtypes.TextForm`, e.g. ``x,y,z``) is declared as a string and
-parsed by the model. A 422 names each bad field by its ``loc`` (``query.light.0``).
+(:class:`~service.fieldtypes.TextForm`, e.g. ``x,y,z``) is declared as a string (its
+schema the TextForm's exact grammar) and parsed by the model, validated with
+``TEXT_CONTEXT`` (only a query's text may be a vector; a JSON string may not). A Literal of
+integers (``samples``) is declared as an int with the Literal's enum. A 422 names each bad
+field by its ``loc`` (``query.light.0``).
 """
 
 from __future__ import annotations
 
 import inspect
 import types
-from typing import Annotated, Any, Callable, TypeVar, Union, get_args, get_origin
+from typing import Annotated, Any, Callable, Literal, TypeVar, Union, get_args, get_origin
 
 from annotated_types import BaseMetadata
 from fastapi import Query
@@ -20,7 +23,7 @@ from fastapi.exceptions import RequestValidationError
 from pydantic import BaseModel, ValidationError, WithJsonSchema
 from pydantic.fields import FieldInfo
 
-from .fieldtypes import TextForm
+from .fieldtypes import TEXT_CONTEXT, TextForm
 
 Model = TypeVar("Model", bound=BaseModel)
 
@@ -49,13 +52,22 @@ def _query_type(tp: Any) -> Any:
         base, *meta = get_args(tp)
         form = next((m for m in meta if isinstance(m, TextForm)), None)
         if form is not None:  # the pattern documents the text; the model, not FastAPI, validates it
-            return Annotated[str, WithJsonSchema({"type": "string", "pattern": form.pattern})]
+            return Annotated[str, WithJsonSchema(form.schema())]
         return _query_type(base)
     if get_origin(tp) in (Union, types.UnionType):
         return Union[tuple(_query_type(a) for a in get_args(tp))]
     if get_origin(tp) is list:
         return list[_query_type(get_args(tp)[0])]
     return tp
+
+
+def _int_literal(tp: Any) -> tuple[int, ...] | None:
+    """The values of ``Literal[1, 2, ...]`` (integers only), else None."""
+    if get_origin(tp) is Literal:
+        values = get_args(tp)
+        if values and all(type(v) is int for v in values):
+            return values
+    return None
 
 
 def _as_query_text(value: Any, form: TextForm | None, is_list: bool) -> Any:
@@ -73,8 +85,14 @@ def _parameter(name: str, field: FieldInfo) -> inspect.Parameter:
     if form is not None:
         description += f"; written `{form.syntax}`" + (", once per parameter" if is_list else "")
     query = Query(description=description,
-                  examples=[_as_query_text(e, form, is_list) for e in field.examples or ()] or None)
-    if form is None:
+                  examples=[_as_query_text(e, form, is_list) for e in field.examples or ()] or None,
+                  json_schema_extra=field.json_schema_extra)
+    values = _int_literal(field.annotation)
+    if values is not None:
+        # A query's text is never the integer a Literal of integers holds ("4" is not 4): read it
+        # as an int, documented as the Literal's enum; the model then checks it is one of them.
+        annotation = Annotated[int, WithJsonSchema({"type": "integer", "enum": list(values)}), query]
+    elif form is None:
         annotation = Annotated[(field.annotation, *field.metadata, query)]
     else:  # declared as text, with the field's limits only (a list's length): the model parses the text
         limits = [m for m in field.metadata if isinstance(m, BaseMetadata)]
@@ -88,7 +106,7 @@ def query_dependency(model: type[Model]) -> Callable[..., Model]:
 
     def from_query(**values: Any) -> Model:
         try:
-            return model.model_validate(values)
+            return model.model_validate(values, context=TEXT_CONTEXT)
         except ValidationError as e:
             raise validation_error(e, "query") from None
 

@@ -7,6 +7,7 @@ lossy formats against the PNG of the same frame.
 from __future__ import annotations
 
 import io
+import re
 
 import numpy as np
 import pytest
@@ -110,4 +111,6 @@ def test_the_openapi_document_lists_the_image_types_and_parameters(client):
     params = {p["name"]: p["schema"] for p in get["parameters"]}
     assert params["quality"]["minimum"] == 1 and params["quality"]["maximum"] == 100
     assert {"jpeg", "webp", "png", "npy"} <= set(params["format"]["enum"])
-    assert params["background"]["pattern"].startswith("^(transparent|")
+    pattern = re.compile(params["background"]["pattern"])
+    assert pattern.fullmatch("transparent") and pattern.fullmatch("1,2,3")
+    assert not pattern.fullmatch("clear") and not pattern.fullmatch("Transparent")
