@@ -404,7 +404,8 @@ def test_openapi_documents_the_scene(app):
     assert names["secondary_origin"]["schema"]["enum"] == list(engine.SECONDARY_ORIGINS)
     assert names["light"]["schema"]["anyOf"][0]["type"] == "array"  # repeatable
     assert names["ao"]["schema"]["maximum"] == 256
-    assert names["format"]["schema"]["enum"] == ["png", "npy"] and names["format"]["schema"]["default"] == "png"
+    assert names["format"]["schema"]["enum"] == ["png", "npy", *engine.png.LOSSY_FORMATS]
+    assert names["format"]["schema"]["default"] == "png"
     for method in ("get", "post"):
         responses = path[method]["responses"]
         assert {"200", "401", "404", "422"} <= set(responses)
@@ -496,7 +497,7 @@ _BODY_FIELDS = {
     "target": tagged(_good_vec, _json_vec),
     "up": tagged([[0, 1, 0], [0, 0, 1], [1, 0, 0], [0, 0, 0]], _json_vec),
     "mode": tagged(list(engine.MODES), st.one_of(st.text(max_size=8), _json_num)),
-    "format": tagged(["png", "npy"], st.one_of(st.text(max_size=5), _json_num)),
+    "format": tagged(["png", "npy", *engine.png.LOSSY_FORMATS], st.one_of(st.text(max_size=5), _json_num)),
     "lights": st.one_of(_lists(_light, max_size=3), st.just((None, True)),
                         _lists(_any_light, min_size=1, max_size=3).map(lambda v: (v[0], False)),
                         _json_vec.map(lambda v: (v, False))),
