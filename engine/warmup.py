@@ -22,11 +22,11 @@ FIRST_VARIANT = "k3tree"
 
 def warm_up(log=None) -> float:
     """Voxelize a triangle and run every registered structure variant through every mode and
-    every effect pass. The kernels of a first request with the defaults (voxelize, then a
-    shaded frame through the k3-tree) compile first, so that request waits only for them;
-    the rest follows. Kernels are cached on disk (Numba's cache), so this costs seconds
-    only the first time on a machine. ``log(step, seconds)`` hears of each step. Returns
-    the seconds it took.
+    every effect pass, on a frame too small for the coarse pass and on one that runs it. The
+    kernels of a first request with the defaults (voxelize, then a shaded frame through the
+    k3-tree) compile first, so that request waits only for them; the rest follows. Kernels
+    are cached on disk (Numba's cache), so this costs seconds only the first time on a
+    machine. ``log(step, seconds)`` hears of each step. Returns the seconds it took.
     """
     t0 = time.perf_counter()
 
@@ -39,16 +39,24 @@ def warm_up(log=None) -> float:
     # a solid block in the middle, so that rays hit and every pass after the primary rays
     # (normals, shading, shadow and AO rays) runs: a frame of misses compiles none of them
     grid = VoxelGrid.from_coords(np.argwhere(np.ones((8, 8, 8), bool)) + 4, 16)
-    cam = Camera.framing([[0, 0, 0], [16, 16, 16]], width=4, height=4)
+    # Two frame sizes, because a frame's primary rays take one of two paths: a frame with
+    # fewer than PIXELS_PER_BLOCK pixels per occupied coarse block casts without the coarse
+    # pass (4x4 here), a larger one runs engine.coarse first and casts from its tiles (48x48:
+    # the block's 512 coarse blocks need 2048 pixels). A service's default frame takes the
+    # second path: warming only the first left a fresh container's first frame compiling
+    # engine.coarse (20-30 s on 2 cores).
+    bounds = [[0, 0, 0], [16, 16, 16]]
+    cams = (Camera.framing(bounds, width=4, height=4), Camera.framing(bounds, width=48, height=48))
     every = Scene.with_every_effect()
     step("voxelize", lambda: voxelize(load_mesh(_TRIANGLE), 16))
-    step(f"{FIRST_VARIANT} shaded", lambda: render(variant(FIRST_VARIANT).build(grid), cam))
+    step(f"{FIRST_VARIANT} shaded", lambda: [render(variant(FIRST_VARIANT).build(grid), cam) for cam in cams[::-1]])
 
     def every_path(v):
         s = v.build(grid)
-        for mode in MODES:
-            render(s, cam, mode=mode)
-        render(s, cam, scene=every)  # the secondary rays' paths
+        for cam in cams:
+            for mode in MODES:
+                render(s, cam, mode=mode)
+            render(s, cam, scene=every)  # the secondary rays' paths
 
     for v in variants():
         step(v.name, lambda: every_path(v))

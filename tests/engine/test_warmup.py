@@ -1,0 +1,31 @@
+"""engine.warm_up runs both paths a frame's primary rays can take, for every structure.
+
+A container's image compiles its kernels with warm_up at build time (docker/Dockerfile), so a
+path it misses compiles in the first request that takes it (tests/docker checks that on the
+image itself; this is the fast check of the same thing, with no container).
+"""
+from __future__ import annotations
+
+import importlib
+
+import engine
+from engine.structures import variants
+
+render_module = importlib.import_module("engine.render")  # the module; engine.render is its function
+
+
+def test_warm_up_casts_every_variant_with_and_without_the_coarse_pass(monkeypatch):
+    seen: dict[str, set[bool]] = {}
+    real = render_module.camera_tiles
+
+    def recording(structure, *args, **kw):
+        tiles = real(structure, *args, **kw)
+        seen.setdefault(type(structure).__name__ + str(getattr(structure, "k", "")), set()).add(tiles is not None)
+        return tiles
+
+    monkeypatch.setattr(render_module, "camera_tiles", recording)
+    engine.warm_up()
+    skipping = {type(s).__name__ + str(getattr(s, "k", "")) for s in
+                (v.build(engine.VoxelGrid.from_coords([[0, 0, 0]], 2)) for v in variants()) if s.skips_empty_space}
+    assert skipping  # the octree and the k^3-trees
+    assert {name: seen.get(name) for name in skipping} == {name: {True, False} for name in skipping}
