@@ -2,13 +2,15 @@
 #   docker build -f docker/Dockerfile -t voxcast .          (from the repository root)
 #   docker run -p 8000:8000 -v voxcast-data:/data voxcast
 # or: docker compose -f docker/compose.yaml up
-FROM python:3.11-slim
+# BASE: any Debian-based image with Python >= 3.11 and pip (tests/docker builds on a local one).
+ARG BASE=python:3.11-slim
+FROM ${BASE}
 
 # libgomp1: Numba's OpenMP threading layer, which the engine uses because it is safe
 # for parallel kernels launched from several request threads at once.
 RUN apt-get update \
     && apt-get install -y --no-install-recommends libgomp1 \
-    && rm -rf /var/lib/apt/lists/*
+    && apt-get clean && rm -rf /var/lib/apt/lists/*
 
 ENV PYTHONDONTWRITEBYTECODE=1 \
     PYTHONUNBUFFERED=1 \
@@ -17,17 +19,20 @@ ENV PYTHONDONTWRITEBYTECODE=1 \
     VOXCAST_DATA=/data \
     VOXCAST_MODELS=/app/models \
     NUMBA_CACHE_DIR=/app/numba-cache \
-    VOXCAST_WORKERS=4 \
+    VOXCAST_WORKERS=1 \
     PORT=8000
 
 WORKDIR /app
 
 # The same install as the Makefile (pip install of this project from pyproject.toml),
-# without the test extra and not editable.
-COPY pyproject.toml README.md ./
-COPY engine ./engine
-COPY service ./service
-RUN python -m pip install --upgrade pip && python -m pip install .
+# without the test extra and not editable, in one layer that keeps no build tree or cache.
+# The sources (600 kB) go to /src, not /app: the server and the CLI then import the
+# installed packages, the code the build's warm-up compiled, not a copy in the working directory.
+COPY pyproject.toml README.md /src/
+COPY engine /src/engine
+COPY service /src/service
+COPY voxcast /src/voxcast
+RUN python -m pip install --no-cache-dir /src && rm -rf /src /root/.cache
 
 # Built-in samples: every mesh file in models/ is served with its stem as id.
 COPY models ./models
@@ -37,12 +42,11 @@ RUN useradd --system --uid 1000 --home-dir /app voxcast \
     && chown -R voxcast /data /app/numba-cache
 USER voxcast
 
-# Compile the engine's kernels once into NUMBA_CACHE_DIR so workers start warm
-# (best effort: a failure here only means the first requests compile).
-RUN python -c "import engine; m = engine.load_mesh('models/teapot.stl'); g = engine.voxelize(m, 16); \
-cam = engine.Camera.framing(m.bounds, width=8, height=8); \
-[engine.render(engine.build(g, k), cam, mode=md) for k in ('array', 'octree', 'k3tree') for md in ('shaded', 'depth', 'normals', 'jumps')]" \
-    || echo "kernel warm-up skipped"
+# Compile every kernel the service uses into NUMBA_CACHE_DIR, by the same warm-up the server
+# runs at startup (every structure variant, mode and effect pass), so a container's first frame
+# does not compile. Numba keys cached code by the CPU it was compiled for: on a host of another
+# CPU model the workers compile at startup instead (the log says "engine kernels ready in N s").
+RUN python -c "import engine; print('engine kernels compiled in %.1f s' % engine.warm_up())"
 
 VOLUME ["/data"]
 EXPOSE 8000
@@ -50,6 +54,9 @@ EXPOSE 8000
 HEALTHCHECK --interval=30s --timeout=5s --start-period=60s --retries=3 \
     CMD python -c "import os, urllib.request; urllib.request.urlopen('http://127.0.0.1:%s/health' % os.environ.get('PORT', '8000'), timeout=4)"
 
-# Several worker processes share the data volume (the store's writes are atomic
-# and content-addressed); each worker keeps its own in-memory cache.
+# One worker by default: each request's kernels already run on every core, and each worker
+# would keep its own memory cache (VOXCAST_CACHE_BYTES each) and voxelize a mesh again. It also
+# starts fastest: on 2 cores a fresh container's first frame came 0.7 s after /health with one
+# worker, 3.7-4.3 s with four loading their kernels at once. Several workers may share the data
+# volume (the store's writes are atomic and content-addressed); scale by containers instead.
 CMD ["sh", "-c", "exec python -m uvicorn service.app:app --host 0.0.0.0 --port \"$PORT\" --workers \"$VOXCAST_WORKERS\""]

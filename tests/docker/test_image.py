@@ -1,0 +1,128 @@
+"""docker/Dockerfile, built and run: what a user's ``docker run`` of the image gets.
+
+One container of the image as it is configured (its own CMD, workers and volume; only PORT
+is the test's) serves the whole module; every request is bounded. The image's warm-up must
+have compiled every kernel these requests use: the container's own layer (``podman diff``)
+must gain no Numba cache file, which a kernel compiled at run time would write.
+"""
+from __future__ import annotations
+
+import io
+import json
+import time
+
+import httpx
+import pytest
+from PIL import Image
+
+from docker_support import MEASURED, Container
+from service_support import DATA
+
+FRAME = {"resolution": 64, "width": 64, "height": 48}
+#: packages of the test and bench extras: none may be in the image
+NOT_IN_IMAGE = ("pytest", "hypothesis", "playwright", "schemathesis", "moto", "matplotlib", "PIL", "httpx",
+                "tqdm", "scipy")
+
+
+@pytest.fixture(scope="module")
+def served(podman, voxcast_image):
+    c = Container(podman, voxcast_image, tag="image")
+    t0 = time.monotonic()
+    c.start()
+    try:
+        healthy = c.wait_health(timeout=120)
+        first = httpx.get(c.url + "/meshes/teapot/frame", timeout=120)  # the service's default frame
+        MEASURED["container start to /health s"] = healthy - t0
+        MEASURED["first frame after /health s"] = time.monotonic() - healthy
+        yield c, first
+    finally:
+        c.remove()
+
+
+def _compiled(c: Container) -> list[str]:
+    """Numba cache files the container wrote: kernels its image's warm-up had not compiled."""
+    return [p for p in c.changed() if p.startswith("/app/numba-cache/") and p.endswith((".nbi", ".nbc"))]
+
+
+def _png(body: bytes) -> Image.Image:
+    assert body[:8] == b"\x89PNG\r\n\x1a\n"
+    return Image.open(io.BytesIO(body))
+
+
+def test_a_fresh_container_serves_health_and_a_first_frame_without_compiling(served):
+    c, first = served
+    assert httpx.get(c.url + "/health", timeout=10).json()["status"] == "ok"
+    assert first.status_code == 200, first.text
+    img = _png(first.content)
+    assert img.size == (640, 480)
+    assert len(set(img.convert("RGB").tobytes()[i:i + 3] for i in range(0, 640 * 480 * 3, 3))) > 2  # the teapot, shaded, on the background
+    assert _compiled(c) == [], c.logs()
+
+
+def test_an_upload_and_its_frame_go_to_the_data_volume(served, podman):
+    c, _ = served
+    body = (DATA / "octagonal_pocket.stl").read_bytes()
+    r = httpx.post(c.url + "/meshes", content=body, headers={"Content-Type": "model/stl"}, timeout=120)
+    assert r.status_code in (200, 201), r.text
+    mid = r.json()["id"]
+    f = httpx.get(f"{c.url}/meshes/{mid}/frame", params=FRAME, timeout=120)
+    assert f.status_code == 200, f.text
+    assert _png(f.content).size == (64, 48)
+    # the upload is in the named volume mounted at /data, not in the container's own layer
+    mountpoint = podman.out("volume", "inspect", "--format", "{{.Mountpoint}}", c.volume).strip()
+    from pathlib import Path
+    stored = Path(mountpoint) / "meshes" / f"{mid}.stl"
+    assert stored.read_bytes() == body
+    assert not [p for p in c.changed() if p.startswith("/data")]
+    assert "/data" in json.loads(podman.out("image", "inspect", "--format", "{{json .Config.Volumes}}",
+                                            c.image))
+    assert _compiled(c) == [], c.logs()
+
+
+def test_the_cli_inside_the_image_renders_the_services_bytes(served):
+    c, _ = served
+    help_ = c.exec("voxcast", "--help")
+    assert help_.returncode == 0, help_.stderr.decode()
+    assert b"render" in help_.stdout
+    out = c.exec("voxcast", "render", "teapot", "-o", "/tmp/teapot.png", "-r", str(FRAME["resolution"]),
+                 "--width", str(FRAME["width"]), "--height", str(FRAME["height"]))
+    assert out.returncode == 0, out.stderr.decode()
+    png = c.exec("cat", "/tmp/teapot.png").stdout
+    http = httpx.get(c.url + "/meshes/teapot/frame", params=FRAME, timeout=120)
+    assert http.status_code == 200
+    assert png == http.content
+    assert _compiled(c) == [], c.logs()
+
+
+def test_every_process_runs_as_the_non_root_user_and_owns_data(served, podman):
+    c, _ = served
+    assert podman.out("image", "inspect", "--format", "{{.Config.User}}", c.image).strip() == "voxcast"
+    users = podman.out("top", c.name, "user", "args").splitlines()[1:]
+    assert users and all(line.split()[0] == "voxcast" for line in users), users
+    ident = c.exec("sh", "-c", "id -u; stat -c %U /data; test -w /data && echo writable")
+    assert ident.stdout.decode().split() == ["1000", "voxcast", "writable"], ident
+
+
+def test_the_images_healthcheck_passes(served, podman):
+    c, _ = served
+    health = podman.run("healthcheck", "run", c.name, check=False, timeout=60)
+    assert health.returncode == 0, (health.stdout + health.stderr).decode()
+
+
+def test_the_image_holds_no_test_extra_build_tree_or_cache_and_installs_in_one_layer(podman, voxcast_image):
+    found = podman.run("run", "--rm", "--user", "root", voxcast_image, "python", "-c",
+                       "import importlib.util as u, os, sys; "
+                       f"print([m for m in {NOT_IN_IMAGE!r} if u.find_spec(m)]); "
+                       "print([p for p in ('/src', '/root/.cache', '/app/build', '/tmp/pip') if os.path.exists(p)]); "
+                       "print(sorted(os.listdir('/var/lib/apt/lists')) if os.path.isdir('/var/lib/apt/lists') else []); "
+                       "print(len([f for f in os.listdir('/app/numba-cache/' + os.listdir('/app/numba-cache')[0])]))",
+                       timeout=120).stdout.decode().splitlines()
+    assert found[:3] == ["[]", "[]", "[]"] or found[2] in ("[]", "['lock', 'partial']", "['partial']"), found
+    assert found[0] == "[]" and found[1] == "[]", found
+    assert int(found[3]) > 0  # the warm-up's kernels are in the image
+    history = podman.out("history", "--no-trunc", "--format", "{{.CreatedBy}}", voxcast_image).splitlines()
+    assert len([h for h in history if "pip install" in h]) == 1, history
+    size = podman.size(voxcast_image)
+    base = podman.size(podman.base())
+    MEASURED["image MB"] = size / 1e6
+    MEASURED["image beyond its base MB"] = (size - base) / 1e6
