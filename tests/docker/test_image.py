@@ -55,7 +55,7 @@ def test_a_fresh_container_serves_health_and_a_first_frame_without_compiling(ser
     assert first.status_code == 200, first.text
     img = _png(first.content)
     assert img.size == (640, 480)
-    assert len(set(img.convert("RGB").tobytes()[i:i + 3] for i in range(0, 640 * 480 * 3, 3))) > 2  # the teapot, shaded, on the background
+    assert len(img.convert("RGB").getcolors(640 * 480)) > 2  # the teapot, shaded, on the background
     assert _compiled(c) == [], c.logs()
 
 
