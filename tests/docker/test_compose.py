@@ -169,7 +169,10 @@ def stack(podman, voxcast_image, tmp_path_factory):
         yield s
     finally:
         t1 = time.monotonic()
+        anonymous = _anonymous_volumes(s)  # none once test_down_leaves_nothing_behind has run
         s.down = s.compose("down", "-v", check=False, timeout=300)
+        if anonymous:
+            podman.run("volume", "rm", "-f", *anonymous, check=False)
         MEASURED["compose down -v s"] = time.monotonic() - t1
         for c in s.containers():  # should be none (test_down_leaves_nothing checks); never leave one
             podman.run("rm", "-f", c, check=False)
