@@ -9,19 +9,30 @@ from __future__ import annotations
 
 import io
 import json
+import re
 import time
+import tomllib
 
 import httpx
 import pytest
 from PIL import Image
 
-from docker_support import MEASURED, Container
+from docker_support import MEASURED, ROOT, Container
 from service_support import DATA
 
 FRAME = {"resolution": 64, "width": 64, "height": 48}
-#: packages of the test and bench extras: none may be in the image
-NOT_IN_IMAGE = ("pytest", "hypothesis", "playwright", "schemathesis", "moto", "matplotlib", "PIL", "httpx",
-                "tqdm", "scipy")
+
+
+def _extras_only() -> list[str]:
+    """Distributions of the test and bench extras that are not dependencies: none may be in the image."""
+    project = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]
+    name = lambda req: re.split(r"[\[<>=!~ ;]", req, maxsplit=1)[0].lower()  # noqa: E731
+    deps = {name(r) for r in project["dependencies"]}
+    extras = {name(r) for group in ("test", "bench") for r in project["optional-dependencies"][group]}
+    return sorted(extras - deps)
+
+
+NOT_IN_IMAGE = _extras_only()
 
 
 @pytest.fixture(scope="module")
@@ -111,8 +122,8 @@ def test_the_images_healthcheck_passes(served, podman):
 
 def test_the_image_holds_no_test_extra_build_tree_or_cache_and_installs_in_one_layer(podman, voxcast_image):
     found = podman.run("run", "--rm", "--user", "root", voxcast_image, "python", "-c",
-                       "import importlib.util as u, os, sys; "
-                       f"print([m for m in {NOT_IN_IMAGE!r} if u.find_spec(m)]); "
+                       "import importlib.metadata as m, os, sys; "
+                       f"print([d for d in {NOT_IN_IMAGE!r} if d in {{x.metadata['Name'].lower() for x in m.distributions()}}]); "
                        "print([p for p in ('/src', '/root/.cache', '/app/build', '/tmp/pip') if os.path.exists(p)]); "
                        "print(sorted(os.listdir('/var/lib/apt/lists')) if os.path.isdir('/var/lib/apt/lists') else []); "
                        "print(len([f for f in os.listdir('/app/numba-cache/' + os.listdir('/app/numba-cache')[0])]))",
