@@ -29,3 +29,19 @@ def test_warm_up_casts_every_variant_with_and_without_the_coarse_pass(monkeypatc
                 (v.build(engine.VoxelGrid.from_coords([[0, 0, 0]], 2)) for v in variants()) if s.skips_empty_space}
     assert skipping  # the octree and the k^3-trees
     assert {name: seen.get(name) for name in skipping} == {name: {True, False} for name in skipping}
+
+
+def test_warm_up_renders_an_orthographic_frame_through_the_coarse_pass(monkeypatch):
+    """The orthographic camera's kernels (pixel origins, the parallel block projection) are
+    compiled by the warm-up too, or a service's first orthographic frame would compile them."""
+    seen = []
+    real = render_module.camera_tiles
+
+    def recording(structure, camera, *args, **kw):
+        tiles = real(structure, camera, *args, **kw)
+        seen.append((camera.orthographic, tiles is not None))
+        return tiles
+
+    monkeypatch.setattr(render_module, "camera_tiles", recording)
+    engine.warm_up()
+    assert (True, True) in seen
