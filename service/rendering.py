@@ -23,9 +23,11 @@ log = logging.getLogger("voxcast.rendering")
 
 
 def camera_for(record: MeshRecord, p: FrameParams) -> Any:
-    """The request's camera; parts left out come from the default framing camera."""
+    """The request's camera; parts left out come from the default framing camera (of the named
+    view when ``view`` is given: an explicit eye, target or up overrides the view's own)."""
     return engine.Camera.framing_with(record.bounds, p.eye, p.target, p.up, width=p.width, height=p.height,
-                                      fov=p.fov)
+                                      fov=p.fov, projection=p.projection, ortho_height=p.ortho_height,
+                                      view=p.view)
 
 
 def camera_info(cam: Any) -> dict[str, Any]:

@@ -26,6 +26,8 @@ from .fieldtypes import RGB, Direction, Int, Up, Vec3
 Structure = Literal[tuple(engine.KINDS)]
 Mode = Literal[engine.MODES]
 Format = Literal["png", "npy"]
+View = Literal[tuple(engine.camera.VIEWS)]
+Projection = Literal[engine.camera.PROJECTIONS]
 
 MIN_RESOLUTION = 16
 DEFAULT_RESOLUTION = 256
@@ -98,6 +100,23 @@ class FrameParams(BaseModel):
                     "distance), `normals` (normal as colour), `jumps` (heatmap of traversal steps per ray); "
                     "only `shaded` casts secondary rays",
     )
+    view: View | None = Field(
+        default=None,
+        description="a named view, auto-framed (the whole mesh in the frame, a small margin, any aspect ratio): "
+                    "`iso` from (1,1,1), `front` along -z, `back`, `left`, `right`, `top` (down -y) or `bottom`, "
+                    "for a world whose up is +y; `eye`, `target` and `up` given as well override the view's own; "
+                    "left out: the default diagonal framing",
+    )
+    projection: Projection = Field(
+        default="perspective",
+        description="`perspective` (a pinhole camera, `fov`) or `orthographic` (parallel rays along the view "
+                    "direction, `ortho_height` world units high; left out, auto-framed like the view)",
+    )
+    ortho_height: float | None = Field(
+        default=None, gt=0.0, le=engine.camera.MAX_COORDINATE, allow_inf_nan=False,
+        description="height in world units of an orthographic frame (`projection=orthographic` only); left out: "
+                    "the height that frames the mesh",
+    )
 
     @field_validator("resolution")
     @classmethod
@@ -113,6 +132,12 @@ class FrameParams(BaseModel):
                 f"width, height: {self.width}x{self.height} is {self.width * self.height} pixels, "
                 f"at most {MAX_PIXELS} (4 Mpixel)"
             )
+        return self
+
+    @model_validator(mode="after")
+    def _ortho_height(self) -> "FrameParams":
+        if self.ortho_height is not None and self.projection != "orthographic":
+            raise ValueError("ortho_height: applies to orthographic frames only (projection=orthographic)")
         return self
 
 

@@ -23,6 +23,7 @@ examples:
   voxcast render bunny -o bunny.png
   voxcast render bunny -o bunny.png -r 512 --light -0.6,-1,-0.5 --shadows --ao 16
   voxcast render part.stl -o depth.npy --width 320 --height 240     # float32, inf on a miss
+  voxcast render part.stl -o top.png --view top --projection orthographic
   voxcast render teapot -o jumps.png --mode jumps --jumps-out jumps.npy --structure octree
   voxcast stats menger -r 128 > menger.json
   voxcast voxelize bunny -r 512 -o bunny512.npz
@@ -79,6 +80,12 @@ def _camera_options() -> argparse.ArgumentParser:
     g.add_argument("--target", type=vec3, metavar="X,Y,Z", help="point looked at (default: the bounds' centre)")
     g.add_argument("--up", type=vec3, metavar="X,Y,Z", help="up vector (default 0,1,0)")
     g.add_argument("--fov", type=float, default=60.0, help="vertical field of view in degrees (default 60)")
+    g.add_argument("--view", choices=list(engine.camera.VIEWS),
+                   help="a named view, auto-framed (--eye, --target, --up given as well override its own)")
+    g.add_argument("--projection", choices=engine.camera.PROJECTIONS, default="perspective",
+                   help="perspective (default) or orthographic (parallel rays)")
+    g.add_argument("--ortho-height", type=float, metavar="UNITS",
+                   help="height of an orthographic frame in world units (default: auto-framed)")
     return p
 
 

@@ -87,9 +87,11 @@ def built(grid: Any, kind: str) -> Any:
 
 
 def camera(mesh: Any, args: argparse.Namespace) -> Any:
-    """The service's camera: the default framing, with whichever of eye/target/up were given."""
+    """The service's camera: the default framing (of ``--view`` if given), with whichever of
+    eye/target/up were given."""
     return engine.Camera.framing_with(mesh.bounds, args.eye, args.target, args.up, width=args.width,
-                                      height=args.height, fov=args.fov)
+                                      height=args.height, fov=args.fov, projection=args.projection,
+                                      ortho_height=args.ortho_height, view=args.view)
 
 
 def scene(args: argparse.Namespace) -> Any:

@@ -192,7 +192,8 @@ class Server:
 
 #: A 422 the engine gives (no `errors` list) names a group of fields, not one of them:
 #: a degenerate camera can come from any camera field, even each valid on its own.
-ENGINE_FIELDS = {"camera": {"eye", "target", "up", "fov", "width", "height"}}
+ENGINE_FIELDS = {"camera": {"eye", "target", "up", "fov", "width", "height", "view", "projection",
+                             "ortho_height"}}
 
 
 def blamed_fields(body: dict, where: str) -> list[str]:

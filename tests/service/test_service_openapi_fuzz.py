@@ -10,7 +10,7 @@ accepted (``positive_data_acceptance``, issue 31), with two exceptions:
   without ``positive_data_acceptance``;
 * the 422s the document states in words because no JSON schema can (they relate several
   fields): a degenerate camera (eye at the target, up along the view), width*height over
-  4 Mpixel, a frame over VOXCAST_MAX_RAYS. Each is let through only when this module's own
+  4 Mpixel, a frame over VOXCAST_MAX_RAYS, an ortho_height without projection=orthographic. Each is let through only when this module's own
   arithmetic on the request agrees it is that case; any other 422 of a schema-valid request
   fails the test.
 """
@@ -102,13 +102,14 @@ def _over_rays(sent: dict, method: str) -> bool:
 def _degenerate_camera(sent: dict, bounds) -> bool:
     """Eye at the target, or up along the view, once the defaults fill what was not sent."""
     if not {"eye", "target", "up"} & set(sent):
-        return False  # the default camera is a good one
-    framing = engine.Camera.framing(bounds, fov=float(sent.get("fov", 60.0)))
+        return False  # the default camera is a good one, of every view
+    framing = engine.Camera.framing(bounds, fov=float(sent.get("fov", 60.0)), view=sent.get("view"),
+                                    projection=sent.get("projection", "perspective"))
     eye, target = _vec(sent.get("eye")), _vec(sent.get("target"))
     eye = framing.eye if eye is None else eye
     target = framing.target if target is None else target
     up = _vec(sent.get("up"))
-    up = np.array([0.0, 1.0, 0.0]) if up is None else up
+    up = framing.up if up is None else up  # the view's own up (0,1,0 but for top and bottom)
     view = target - eye
     if not np.linalg.norm(view) > 0:
         return True
@@ -126,7 +127,9 @@ def _documented_rejection(case, response, bounds_of) -> str | None:
     sent = _sent(case)
     checks = {"width, height": lambda: _over_pixels(sent),
               "rays": lambda: _over_rays(sent, case.method.upper()),
-              "camera": lambda: _degenerate_camera(sent, bounds_of(case.path_parameters["mesh_id"]))}
+              "camera": lambda: _degenerate_camera(sent, bounds_of(case.path_parameters["mesh_id"])),
+              "ortho_height": lambda: sent.get("ortho_height") is not None
+              and sent.get("projection", "perspective") != "orthographic"}
     return group if group in checks and checks[group]() else None
 
 

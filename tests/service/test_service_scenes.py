@@ -455,6 +455,10 @@ _SCENE_FIELDS = {
     "samples": tagged(["1", "2", "4"], st.one_of(st.sampled_from(["3", "0", "32", "1.5"]), _num)),
     "ao_blur": tagged(["0", "2"], st.one_of(st.sampled_from(["-1", "9", "1.5"]), _num)),
     "secondary_origin": tagged(list(engine.SECONDARY_ORIGINS), st.text(max_size=8)),
+    # views and projections (issue 30); an ortho_height is good only with projection=orthographic
+    "view": tagged(list(engine.camera.VIEWS), st.text(max_size=6)),
+    "projection": tagged(list(engine.camera.PROJECTIONS), st.text(max_size=6)),
+    "ortho_height": st.one_of(st.sampled_from(["40", "0.5", "0", "-1", "nan", "inf"]), _num).map(lambda v: (v, False)),
 }
 
 
@@ -511,6 +515,9 @@ _BODY_FIELDS = {
     "samples": tagged([1, 2, 4], st.one_of(st.sampled_from([3, 0, 32, "4", None, True]), _json_num)),
     "ao_blur": tagged([0, 2], st.one_of(st.sampled_from([-1, 9, 1.5, "2", None, True]), _json_num)),
     "secondary_origin": tagged(list(engine.SECONDARY_ORIGINS), st.one_of(st.text(max_size=8), _json_num)),
+    "view": tagged(list(engine.camera.VIEWS), st.one_of(st.text(max_size=6), _json_num)),
+    "projection": tagged(list(engine.camera.PROJECTIONS), st.one_of(st.text(max_size=6), _json_num)),
+    "ortho_height": st.one_of(st.sampled_from([40, 0.5, 0, -1, "40"]), _json_num).map(lambda v: (v, False)),
 }
 
 

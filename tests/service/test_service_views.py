@@ -1,0 +1,173 @@
+"""Named views and projections over HTTP (issue 30): ``view``, ``projection`` and ``ortho_height``
+on ``GET`` and ``POST /meshes/{id}/frame``; thumbnails and turntables.
+
+Every frame is compared pixel for pixel with ``engine.render`` of the camera the engine's own
+``Camera.view`` / ``Camera.framing_with`` make for the same request, on the teapot at 32^3
+through the ASGI transport (small frames: a few milliseconds each once compiled).
+"""
+
+from __future__ import annotations
+
+import io
+
+import anyio
+import httpx
+import numpy as np
+import pytest
+from PIL import Image
+
+import engine
+
+from service.app import create_app
+from service.settings import Settings
+from service_support import MODELS
+
+MESH = "teapot"
+RES = 32
+W, H = 40, 30
+BASE = {"resolution": RES, "width": W, "height": H}
+
+
+@pytest.fixture(scope="module")
+def app(tmp_path_factory):
+    settings = Settings(data=tmp_path_factory.mktemp("views") / "data", models=MODELS, warmup=False)
+    return create_app(settings)
+
+
+@pytest.fixture(scope="module")
+def teapot():
+    mesh = engine.load_mesh(MODELS / f"{MESH}.stl")
+    return mesh, engine.build(engine.voxelize(mesh, RES), "k3tree")
+
+
+def send(app, *requests):
+    """(method, path, params-or-body) through the ASGI transport; the responses in order."""
+
+    async def go():
+        out = []
+        async with httpx.AsyncClient(transport=httpx.ASGITransport(app=app), base_url="http://test",
+                                     timeout=300) as c:
+            for method, path, arg in requests:
+                if method == "GET":
+                    out.append(await c.get(path, params=arg))
+                else:
+                    out.append(await c.post(path, json=arg))
+        return out
+
+    return anyio.run(go)
+
+
+def frame(app, **params):
+    (r,) = send(app, ("GET", f"/meshes/{MESH}/frame", {**BASE, **params}))
+    return r
+
+
+def rgb(r: httpx.Response) -> np.ndarray:
+    assert r.status_code == 200, r.text
+    return np.asarray(Image.open(io.BytesIO(r.content)).convert("RGB"))
+
+
+# -- views and projections on /frame ------------------------------------------------------
+
+@pytest.mark.parametrize("view, projection", [("iso", "perspective"), ("front", "orthographic"),
+                                              ("top", "perspective"), ("left", "orthographic"),
+                                              ("bottom", "orthographic")])
+def test_view_frame_is_the_engines_view(app, teapot, view, projection):
+    mesh, structure = teapot
+    want = engine.render(structure, engine.Camera.view(mesh.bounds, view, W, H, projection=projection))
+    got = rgb(frame(app, view=view, projection=projection))
+    assert got.shape == (H, W, 3)
+    assert np.array_equal(got, want.rgb)
+    assert (got != 255).any() and (got == 255).any()  # the teapot and the background both in it
+
+
+def test_views_differ_from_each_other_and_from_the_default(app):
+    frames = [rgb(frame(app, **p)).tobytes() for p in
+              ({}, {"view": "front"}, {"view": "back"}, {"view": "top"}, {"view": "front", "projection": "orthographic"})]
+    assert len(set(frames)) == len(frames)
+
+
+def test_explicit_eye_and_up_override_the_view(app, teapot):
+    # the view's target (the centre) and its framing stay; the given eye and up replace its own
+    mesh, structure = teapot
+    eye, up = (60.0, 20.0, 40.0), (0.0, 0.0, 1.0)
+    cam = engine.Camera.framing_with(mesh.bounds, eye=eye, up=up, width=W, height=H, view="top")
+    assert np.allclose(cam.target, engine.Camera.view(mesh.bounds, "top", W, H).target)
+    want = engine.render(structure, cam).rgb
+    got = rgb(frame(app, view="top", eye="60,20,40", up="0,0,1"))
+    assert np.array_equal(got, want)
+    assert not np.array_equal(got, rgb(frame(app, view="top")))
+
+
+def test_ortho_height_sets_the_frames_height(app, teapot):
+    mesh, structure = teapot
+    cam = engine.Camera.framing_with(mesh.bounds, width=W, height=H, projection="orthographic", ortho_height=80.0,
+                                     view="front")
+    assert cam.ortho_height == 80.0
+    got = rgb(frame(app, view="front", projection="orthographic", ortho_height=80))
+    assert np.array_equal(got, engine.render(structure, cam).rgb)
+    # twice the height: the teapot covers fewer pixels
+    auto = rgb(frame(app, view="front", projection="orthographic"))
+    assert (got != 255).any(axis=2).sum() < (auto != 255).any(axis=2).sum()
+
+
+def test_depth_of_an_orthographic_view_is_the_engines(app, teapot):
+    mesh, structure = teapot
+    cam = engine.Camera.view(mesh.bounds, "right", W, H, projection="orthographic")
+    r = frame(app, view="right", projection="orthographic", format="npy")
+    assert r.status_code == 200, r.text
+    np.testing.assert_array_equal(np.load(io.BytesIO(r.content)), engine.render(structure, cam, "depth").depth)
+
+
+@pytest.mark.parametrize("extra", [{"view": "iso"}, {"view": "right", "projection": "orthographic"},
+                                   {"view": "top", "projection": "orthographic", "ortho_height": 50.5},
+                                   {"projection": "orthographic", "eye": [40, 30, 50]}])
+def test_post_is_the_get_frame(app, extra):
+    query = {k: ",".join(map(str, v)) if isinstance(v, list) else v for k, v in extra.items()}
+    g, p = send(app, ("GET", f"/meshes/{MESH}/frame", {**BASE, **query}),
+                ("POST", f"/meshes/{MESH}/frame", {**BASE, **extra}))
+    assert g.status_code == p.status_code == 200, (g.text, p.text)
+    assert g.content == p.content
+
+
+BAD = [
+    ({"view": "diagonal"}, "view"),
+    ({"view": "ISO"}, "view"),
+    ({"projection": "fisheye"}, "projection"),
+    ({"projection": "orthographic", "ortho_height": 0}, "ortho_height"),
+    ({"projection": "orthographic", "ortho_height": -2}, "ortho_height"),
+    ({"projection": "orthographic", "ortho_height": "nan"}, "ortho_height"),
+    ({"projection": "orthographic", "ortho_height": "inf"}, "ortho_height"),
+    ({"ortho_height": 10}, "ortho_height"),  # a perspective frame has no height
+    ({"view": "top", "up": [0, 1, 0]}, "camera"),  # up along the top view's direction
+]
+
+
+@pytest.mark.parametrize("params, field", BAD, ids=[str(p) for p, _ in BAD])
+def test_bad_view_values_are_422(app, params, field):
+    r = frame(app, **{k: ",".join(map(str, v)) if isinstance(v, list) else v for k, v in params.items()})
+    assert r.status_code == 422, r.text
+    assert r.json()["detail"].startswith(field), r.json()
+    if not any(isinstance(v, str) and v in ("nan", "inf") for v in params.values()):  # JSON has no nan
+        (p,) = send(app, ("POST", f"/meshes/{MESH}/frame", {**BASE, **params}))
+        assert p.status_code == 422 and p.json()["detail"].startswith(field), p.json()
+
+
+def test_openapi_takes_the_views_and_projections_from_the_engine(app):
+    (r,) = send(app, ("GET", "/openapi.json", None))
+    doc = r.json()
+    params = {p["name"]: p for p in doc["paths"]["/meshes/{mesh_id}/frame"]["get"]["parameters"]}
+    body = doc["components"]["schemas"]["FrameRequest"]["properties"]
+
+    def enum(schema):
+        return next(s["enum"] for s in schema.get("anyOf", [schema]) if "enum" in s)
+
+    for where in (params["view"]["schema"], body["view"]):
+        assert enum(where) == list(engine.camera.VIEWS)
+    for where in (params["projection"]["schema"], body["projection"]):
+        assert enum(where) == list(engine.camera.PROJECTIONS)
+    for where in (params["ortho_height"]["schema"], body["ortho_height"]):
+        number = next(s for s in where["anyOf"] if s.get("type") == "number")
+        assert number["exclusiveMinimum"] == 0 and number["maximum"] == engine.camera.MAX_COORDINATE
+    stats = {p["name"] for p in doc["paths"]["/meshes/{mesh_id}/stats"]["get"]["parameters"]}
+    assert {"view", "projection", "ortho_height"} <= stats
