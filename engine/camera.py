@@ -210,6 +210,33 @@ class Camera:
                    projection=projection,
                    ortho_height=ortho_height if ortho_height is not None else framing.ortho_height)
 
+    @classmethod
+    def orbit(cls, bounds, frames, width=256, height=256, fov=60.0, view="iso", up_axis="y", margin=0.05):
+        """``frames`` perspective cameras on one circle about the up axis (``up_axis``) through
+        the centre of box ``bounds``: camera i looks from named view ``view``'s direction turned
+        by 360 i / frames degrees about that axis (counter-clockwise seen from above), all at the
+        one distance, the largest of :meth:`framing`'s over the frames, so that the box stays
+        whole in every frame and does not zoom as it turns. A turntable's cameras. O(frames).
+        """
+        if not isinstance(frames, (int, np.integer)) or isinstance(frames, bool) or frames < 1:
+            raise CameraError(f"frames must be an integer >= 1, got {frames!r}")
+        d0, up = view_vectors(view, up_axis)
+        axis = 1 if up_axis == "y" else 2
+        # the plane's two other axes, ordered so that a positive angle turns counter-clockwise
+        # seen from +axis: (z, x) about y, (x, y) about z
+        a, b = (2, 0) if axis == 1 else (0, 1)
+        dirs = []
+        for i in range(int(frames)):
+            theta = 2.0 * math.pi * i / frames
+            c, s = math.cos(theta), math.sin(theta)
+            d = d0.copy()
+            d[a], d[b] = c * d0[a] - s * d0[b], s * d0[a] + c * d0[b]
+            dirs.append(d / np.linalg.norm(d))
+        framings = [cls.framing(bounds, width=width, height=height, fov=fov, direction=d, up=up, margin=margin)
+                    for d in dirs]
+        dist = max(float(np.linalg.norm(f.eye - f.target)) for f in framings)
+        return [cls(f.target + d * dist, f.target, up, fov, width, height) for f, d in zip(framings, dirs)]
+
     def _pattern(self, samples):
         try:
             return SAMPLE_PATTERNS[samples]

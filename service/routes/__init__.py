@@ -10,8 +10,9 @@ from __future__ import annotations
 from fastapi import APIRouter
 
 from ..schemas import FrameSchemas
-from . import frames, health, meshes, stats, viewer
+from . import frames, health, meshes, stats, viewer, views
 
 
 def routers(schemas: FrameSchemas) -> list[APIRouter]:
-    return [health.router, meshes.router, frames.router(schemas), stats.router(schemas), viewer.router]
+    return [health.router, meshes.router, frames.router(schemas), stats.router(schemas), views.router(),
+            viewer.router]

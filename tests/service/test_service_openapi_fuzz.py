@@ -125,8 +125,10 @@ def _documented_rejection(case, response, bounds_of) -> str | None:
         return None
     group = response.json().get("detail", "").split(":", 1)[0]
     sent = _sent(case)
+    turntable = case.path.endswith("/turntable")  # its rays: frames x size^2, the whole animation's
     checks = {"width, height": lambda: _over_pixels(sent),
-              "rays": lambda: _over_rays(sent, case.method.upper()),
+              "rays": lambda: (int(sent.get("frames", 36)) * int(sent.get("size", 256)) ** 2 > MAX_RAYS
+                               if turntable else _over_rays(sent, case.method.upper())),
               "camera": lambda: _degenerate_camera(sent, bounds_of(case.path_parameters["mesh_id"])),
               "ortho_height": lambda: sent.get("ortho_height") is not None
               and sent.get("projection", "perspective") != "orthographic"}

@@ -171,3 +171,129 @@ def test_openapi_takes_the_views_and_projections_from_the_engine(app):
         assert number["exclusiveMinimum"] == 0 and number["maximum"] == engine.camera.MAX_COORDINATE
     stats = {p["name"] for p in doc["paths"]["/meshes/{mesh_id}/stats"]["get"]["parameters"]}
     assert {"view", "projection", "ortho_height"} <= stats
+
+
+# -- thumbnails ----------------------------------------------------------------------------
+
+def test_resolution_for_the_size():
+    from service.routes.views import resolution_for
+
+    assert [resolution_for(s, 2048) for s in (1, 16, 17, 24, 256, 257, 1000)] == [16, 16, 32, 32, 256, 512, 512]
+    assert resolution_for(256, 64) == 64  # never over the app's VOXCAST_MAX_RESOLUTION
+
+
+@pytest.mark.parametrize("query, res, view, projection", [
+    ({"size": 24}, 32, "iso", "perspective"),
+    ({"size": 20, "view": "front", "projection": "orthographic", "structure": "octree"}, 32, "front", "orthographic"),
+])
+def test_thumbnail_is_the_engines_view_at_the_resolution_for_its_size(app, teapot, query, res, view, projection):
+    mesh, _ = teapot
+    size = query["size"]
+    structure = engine.build(engine.voxelize(mesh, res), query.get("structure", "k3tree"))
+    want = engine.render(structure, engine.Camera.view(mesh.bounds, view, size, size, projection=projection)).rgb
+    first, again = send(app, ("GET", f"/meshes/{MESH}/thumbnail", query), ("GET", f"/meshes/{MESH}/thumbnail", query))
+    for r in (first, again):
+        assert r.headers["content-type"] == "image/png" and r.headers["x-resolution"] == str(res)
+        assert np.array_equal(rgb(r), want)
+    assert again.headers["x-cache"] == "hit"  # the second comes from the cached structure
+
+
+def test_thumbnail_default_is_a_256_square_at_256(app, teapot):
+    mesh, _ = teapot
+    (r,) = send(app, ("GET", f"/meshes/{MESH}/thumbnail", None))
+    assert r.headers["x-resolution"] == "256"
+    assert rgb(r).shape == (256, 256, 3)
+
+
+@pytest.mark.parametrize("query, field", [({"size": 0}, "size"), ({"size": 1025}, "size"), ({"size": "x"}, "size"),
+                                          ({"view": "diagonal"}, "view"), ({"projection": "x"}, "projection"),
+                                          ({"size": "1.5"}, "size")])
+def test_bad_thumbnail_query_is_422(app, query, field):
+    (r,) = send(app, ("GET", f"/meshes/{MESH}/thumbnail", query))
+    assert r.status_code == 422 and r.json()["detail"].startswith(field), r.status_code
+
+
+def test_thumbnail_of_no_mesh_is_404(app):
+    (r,) = send(app, ("GET", "/meshes/nosuchmesh/thumbnail", {"size": 16}))
+    assert r.status_code == 404 and r.json()["detail"].startswith("mesh_id"), r.text
+
+
+# -- turntables ----------------------------------------------------------------------------
+
+def test_orbit_cameras_turn_about_y_at_one_distance(teapot):
+    mesh, _ = teapot
+    b = np.asarray(mesh.bounds, dtype=np.float64).reshape(2, 3)
+    centre = b.mean(axis=0)
+    cams = engine.Camera.orbit(mesh.bounds, 8, 30, 20)
+    offsets = np.array([c.eye - centre for c in cams])
+    assert len(cams) == 8 and all(np.allclose(c.target, centre) for c in cams)
+    dist = np.linalg.norm(offsets, axis=1)
+    assert np.allclose(dist, dist[0]) and np.allclose(offsets[:, 1], offsets[0, 1])  # a circle about +y
+    assert np.allclose(offsets[0] / dist[0], np.ones(3) / np.sqrt(3))  # starts at the iso view
+    angles = np.degrees(np.arctan2(offsets[:, 0], offsets[:, 2]))  # counter-clockwise seen from +y
+    assert np.allclose(np.diff(np.unwrap(np.radians(angles))), np.radians(45.0))
+    # the whole box in every frame: every corner projects inside the image
+    corners = np.array([[b[i, 0], b[j, 1], b[k, 2]] for i in (0, 1) for j in (0, 1) for k in (0, 1)])
+    for c in cams:
+        v = corners - c.eye
+        z = v @ c.forward
+        tan_v = np.tan(np.radians(c.fov) / 2)
+        assert (np.abs(v @ c.true_up / z) <= tan_v + 1e-12).all()
+        assert (np.abs(v @ c.right / z) <= tan_v * 30 / 20 + 1e-12).all()
+    # and no farther than it must: some frame's corner touches its margin
+    assert any(np.isclose(np.max(np.abs(np.c_[(corners - c.eye) @ c.right / 1.5, (corners - c.eye) @ c.true_up]
+                                        / ((corners - c.eye) @ c.forward)[:, None])),
+                          np.tan(np.radians(c.fov) / 2) * 0.9) for c in cams)
+
+
+def turntable(app, **query):
+    (r,) = send(app, ("GET", f"/meshes/{MESH}/turntable", query))
+    return r
+
+
+def decoded(r: httpx.Response) -> list[np.ndarray]:
+    im = Image.open(io.BytesIO(r.content))
+    out = []
+    for i in range(getattr(im, "n_frames", 1)):
+        im.seek(i)
+        out.append(np.asarray(im.convert("RGB")))
+    return out
+
+
+def test_apng_turntable_frames_are_the_engines_orbit(app, teapot):
+    mesh, structure = teapot  # 24 pixels: the grid at 32, the fixture's
+    r = turntable(app, frames=5, size=24, format="apng")
+    assert r.status_code == 200, r.text
+    assert r.headers["content-type"] == "image/apng" and r.headers["x-frames"] == "5"
+    assert r.headers["x-resolution"] == "32"
+    frames = decoded(r)
+    assert len(frames) == 5
+    for got, cam in zip(frames, engine.Camera.orbit(mesh.bounds, 5, 24, 24)):
+        assert np.array_equal(got, engine.render(structure, cam).rgb)
+    assert len({f.tobytes() for f in frames}) == 5  # it turns
+
+
+@pytest.mark.parametrize("fmt, media", [("gif", "image/gif"), ("webp", "image/webp")])
+def test_gif_and_webp_turntables_have_every_frame(app, fmt, media):
+    r = turntable(app, frames=4, size=20, format=fmt, fps=10)
+    assert r.status_code == 200, r.text
+    assert r.headers["content-type"] == media
+    im = Image.open(io.BytesIO(r.content))
+    assert im.format == fmt.upper() and im.size == (20, 20) and im.n_frames == 4
+
+
+def test_turntable_rays_are_bounded_before_rendering(tmp_path):
+    small = create_app(Settings(data=tmp_path / "data", models=MODELS, warmup=False, max_rays=1000))
+    over = turntable(small, frames=2, size=24, format="gif")  # 1152 rays
+    assert over.status_code == 422 and over.json()["detail"].startswith("rays"), over.text
+    assert "VOXCAST_MAX_RAYS" in over.json()["detail"]
+    assert not list((tmp_path / "data").rglob("*.npz"))  # refused before any grid was voxelized or kept
+    assert turntable(small, frames=1, size=24, format="gif").status_code == 200  # 576 rays
+
+
+@pytest.mark.parametrize("query, field", [({"frames": 0}, "frames"), ({"frames": 121}, "frames"),
+                                          ({"size": 513}, "size"), ({"format": "tiff"}, "format"),
+                                          ({"fps": 0}, "fps"), ({"view": "x"}, "view")])
+def test_bad_turntable_query_is_422(app, query, field):
+    r = turntable(app, **query)
+    assert r.status_code == 422 and r.json()["detail"].startswith(field), r.status_code

@@ -1,0 +1,185 @@
+"""/meshes/{id}/thumbnail and /meshes/{id}/turntable: auto-framed pictures of a whole mesh.
+
+A thumbnail is one square frame of a named view (iso by default); a turntable an animated
+image of ``frames`` square frames orbiting the mesh (``engine.Camera.orbit``), all rendered in
+one pass through the one cached structure. Both pick the grid's resolution from the picture's
+size (:func:`resolution_for`). No numerics here: the cameras are the engine's.
+
+Thumbnails are opaque (the frame's background colour) until the engine writes an alpha channel.
+
+No ``from __future__ import annotations``: the routes are defined inside :func:`router` and
+name that app's query models, locals that FastAPI could not resolve from a string annotation.
+"""
+
+import time
+from typing import Annotated, Literal
+
+from fastapi import APIRouter, Depends, Request, Response
+from pydantic import BaseModel, ConfigDict, Field
+
+import engine
+from engine.animation import ANIMATION_FORMATS, MAX_PICTURE_RESOLUTION, MEDIA_TYPES, encode_animation, picture_resolution
+
+from ..admission import RenderGate
+from ..deps import get_budget, get_gate, get_pipeline, get_settings, mesh_record, require_token
+from ..params import query_dependency
+from ..pipeline import Pipeline
+from ..rendering import FrameCostError, PixelBudget, render
+from ..schemas import FrameRequest, Projection, Structure, View
+from ..settings import Settings
+from ..store import MeshRecord
+from ..fieldtypes import Int
+from .errors import errors
+
+MAX_THUMBNAIL_SIZE = 1024
+MAX_TURNTABLE_SIZE = 512
+MAX_TURNTABLE_FRAMES = 120
+
+
+def resolution_for(size: int, max_resolution: int) -> int:
+    """The grid resolution of a ``size``-pixel picture (``engine.animation.picture_resolution``),
+    at most the app's VOXCAST_MAX_RESOLUTION."""
+    return picture_resolution(size, max_resolution)
+
+
+class ThumbnailQuery(BaseModel):
+    model_config = ConfigDict(extra="forbid", strict=True)
+
+    size: Int = Field(default=256, ge=1, le=MAX_THUMBNAIL_SIZE,
+                      description=f"width and height in pixels, 1..{MAX_THUMBNAIL_SIZE}; the grid's resolution is "
+                                  f"the next power of two >= size, from 16 to "
+                                  f"{MAX_PICTURE_RESOLUTION} (and VOXCAST_MAX_RESOLUTION)")
+    view: View = Field(default="iso", description="the named view (as `/frame`'s `view`)")
+    projection: Projection = Field(default="perspective", description="`perspective` or `orthographic`")
+    structure: Structure = Field(default="k3tree", description="structure to cast through (the same pixels)")
+
+
+class TurntableQuery(BaseModel):
+    model_config = ConfigDict(extra="forbid", strict=True)
+
+    frames: Int = Field(default=36, ge=1, le=MAX_TURNTABLE_FRAMES,
+                        description=f"frames of one full turn, 1..{MAX_TURNTABLE_FRAMES}")
+    size: Int = Field(default=256, ge=1, le=MAX_TURNTABLE_SIZE,
+                      description=f"width and height of each frame in pixels, 1..{MAX_TURNTABLE_SIZE}; the grid's "
+                                  "resolution as a thumbnail's")
+    format: Literal[ANIMATION_FORMATS] = Field(
+        default="webp", description="`webp` (lossy), `apng` (lossless: every frame's pixels exact) or `gif` "
+                                    "(256 colours)")
+    fps: Int = Field(default=12, ge=1, le=50, description="frames a second, 1..50")
+    view: View = Field(default="iso", description="the view the turn starts from; the camera turns about +y")
+    structure: Structure = Field(default="k3tree", description="structure to cast through (the same pixels)")
+
+
+def _picture(record: MeshRecord, settings: Settings, size: int, structure: str, **camera) -> FrameRequest:
+    return FrameRequest(structure=structure, resolution=resolution_for(size, settings.max_resolution),
+                        width=size, height=size, **camera)
+
+
+def _thumbnail(pipeline: Pipeline, record: MeshRecord, q: ThumbnailQuery, budget: PixelBudget,
+               settings: Settings) -> Response:
+    request = _picture(record, settings, q.size, q.structure, view=q.view, projection=q.projection)
+    r = render(pipeline, record, request, budget=budget, scene=request, max_rays=settings.max_rays)
+    return Response(content=r.frame.to_png(), media_type="image/png", headers={
+        "X-Resolution": str(request.resolution), "X-Render-Ms": f"{float(r.frame.stats['seconds']) * 1000.0:.3f}",
+        "X-Cache": "hit" if r.info.cached else "miss"})
+
+
+def turntable_rays(frames: int, size: int) -> int:
+    """Camera rays of a turntable (the default scene casts no others)."""
+    return frames * size * size
+
+
+def _turntable(pipeline: Pipeline, record: MeshRecord, q: TurntableQuery, budget: PixelBudget,
+               settings: Settings) -> Response:
+    t0 = time.perf_counter()
+    rays = turntable_rays(q.frames, q.size)
+    if rays > settings.max_rays:  # the whole animation's rays, before anything is built
+        raise FrameCostError(f"rays: {q.frames} frames of {q.size}x{q.size} pixels are {rays} rays, over the limit "
+                             f"of {settings.max_rays} (VOXCAST_MAX_RAYS): fewer frames or a smaller size")
+    request = _picture(record, settings, q.size, q.structure)
+    cams = engine.Camera.orbit(record.bounds, q.frames, q.size, q.size, view=q.view)
+    info = pipeline.structure(record, request.resolution, request.structure)
+    rgbs, render_s = [], 0.0
+    for cam in cams:  # one structure, one frame at a time in the pixel budget
+        with budget.hold(q.size * q.size):
+            frame = engine.render(info.structure, cam, "shaded")
+        rgbs.append(frame.rgb)
+        render_s += float(frame.stats["seconds"])
+    t1 = time.perf_counter()
+    body = encode_animation(rgbs, q.format, fps=q.fps)
+    return Response(content=body, media_type=MEDIA_TYPES[q.format], headers={
+        "X-Resolution": str(request.resolution), "X-Frames": str(len(rgbs)),
+        "X-Render-Ms": f"{render_s * 1000.0:.3f}", "X-Encode-Ms": f"{(time.perf_counter() - t1) * 1000.0:.3f}",
+        "X-Total-Ms": f"{(time.perf_counter() - t0) * 1000.0:.3f}", "X-Cache": "hit" if info.cached else "miss"})
+
+
+_PNG = {"image/png": {"schema": {"type": "string", "format": "binary"}}}
+_ANIMATED = {t: {"schema": {"type": "string", "format": "binary"}} for t in MEDIA_TYPES.values()}
+
+
+def _header_docs(names: dict[str, str]) -> dict[str, dict]:
+    return {k: {"description": v, "schema": {"type": "string"}} for k, v in names.items()}
+
+
+_COMMON_HEADERS = {
+    "X-Resolution": "the voxel grid resolution the picture was rendered at (chosen from the size)",
+    "X-Render-Ms": "time the engine spent casting and shading (ms; a turntable's: all its frames)",
+    "X-Cache": "`hit` when the structure was already built, `miss` when this request built it",
+}
+
+
+def router() -> APIRouter:
+    router = APIRouter(tags=["views"], dependencies=[Depends(require_token)])
+    thumbnail_query = query_dependency(ThumbnailQuery)
+    turntable_query = query_dependency(TurntableQuery)
+
+    @router.get(
+        "/meshes/{mesh_id}/thumbnail",
+        summary="A square thumbnail",
+        description="The whole mesh from a named view (iso by default), auto-framed in a `size` x `size` PNG, "
+                    "rendered at a grid resolution chosen for the size (the structure is built on first use and "
+                    "cached). Opaque: the background is the default white.",
+        response_class=Response,
+        responses={200: {"content": _PNG, "description": "the thumbnail as PNG",
+                         "headers": _header_docs(_COMMON_HEADERS)},
+                   **errors(401, 404, 413, 422, 503, 507)},
+    )
+    async def get_thumbnail(
+        request: Request,
+        record: Annotated[MeshRecord, Depends(mesh_record)],
+        query: Annotated[ThumbnailQuery, Depends(thumbnail_query)],
+        pipeline: Annotated[Pipeline, Depends(get_pipeline)],
+        budget: Annotated[PixelBudget, Depends(get_budget)],
+        settings: Annotated[Settings, Depends(get_settings)],
+        gate: Annotated[RenderGate, Depends(get_gate)],
+    ) -> Response:
+        return await gate.run(request, lambda: _thumbnail(pipeline, record, query, budget, settings))
+
+    @router.get(
+        "/meshes/{mesh_id}/turntable",
+        summary="An animated turntable",
+        description="`frames` square frames of one full turn of the camera about the mesh's +y axis through its "
+                    "centre, starting from a named view (iso by default), at one distance that keeps the whole "
+                    "mesh in every frame (`engine.Camera.orbit`), as one looping animated WebP, APNG or GIF. "
+                    "Every frame is rendered through the one cached structure; the rays of the whole animation "
+                    "(frames x size^2) are checked against VOXCAST_MAX_RAYS before anything is built (a 422).",
+        response_class=Response,
+        responses={200: {"content": _ANIMATED, "description": "the animation",
+                         "headers": _header_docs({**_COMMON_HEADERS,
+                                                  "X-Frames": "frames rendered",
+                                                  "X-Encode-Ms": "time spent encoding the animation (ms)",
+                                                  "X-Total-Ms": "time of the whole request in the server (ms)"})},
+                   **errors(401, 404, 413, 422, 503, 507)},
+    )
+    async def get_turntable(
+        request: Request,
+        record: Annotated[MeshRecord, Depends(mesh_record)],
+        query: Annotated[TurntableQuery, Depends(turntable_query)],
+        pipeline: Annotated[Pipeline, Depends(get_pipeline)],
+        budget: Annotated[PixelBudget, Depends(get_budget)],
+        settings: Annotated[Settings, Depends(get_settings)],
+        gate: Annotated[RenderGate, Depends(get_gate)],
+    ) -> Response:
+        return await gate.run(request, lambda: _turntable(pipeline, record, query, budget, settings))
+
+    return router
