@@ -26,6 +26,8 @@ examples:
   voxcast render part.stl -o top.png --view top --projection orthographic
   voxcast render teapot -o jumps.png --mode jumps --jumps-out jumps.npy --structure octree
   voxcast stats menger -r 128 > menger.json
+  voxcast turntable bunny -o spin.webp --frames 36 --size 256
+  voxcast thumbnails models/ parts/*.stl -o thumbs --size 256
   voxcast voxelize bunny -r 512 -o bunny512.npz
   voxcast serve --port 8000
 """
@@ -140,6 +142,37 @@ def build_parser() -> Parser:
     stats.add_argument("--structure", choices=kinds, action="append",
                        help="only this structure; repeatable (default: all three)")
     stats.set_defaults(run=commands.stats)
+
+    spin = sub.add_parser("turntable", help="an animated turntable of the mesh: .webp, .png (APNG) or .gif",
+                          epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
+    spin.add_argument("mesh", metavar="MESH", help="mesh file, or a built-in sample name")
+    spin.add_argument("-o", "--output", required=True, metavar="FILE",
+                      help="spin.webp, spin.png or spin.apng (lossless APNG), or spin.gif: the format is the "
+                           "extension's")
+    spin.add_argument("--frames", type=int, default=36, help="frames of one full turn (default 36)")
+    spin.add_argument("--size", type=int, default=256, help="width and height of each frame (default 256)")
+    spin.add_argument("--fps", type=float, default=12.0, help="frames a second (default 12)")
+    spin.add_argument("-r", "--resolution", type=int,
+                      help="voxel grid resolution (default: the next power of two >= size, at most 512)")
+    spin.add_argument("--view", choices=list(engine.camera.VIEWS), default="iso",
+                      help="the view the turn starts from (default iso); the camera turns about +y")
+    spin.add_argument("--structure", choices=kinds, default="k3tree", help="structure to cast through (default k3tree)")
+    spin.set_defaults(run=commands.turntable)
+
+    thumbs = sub.add_parser("thumbnails", help="a square PNG thumbnail of every mesh in folders or files",
+                            epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
+    thumbs.add_argument("inputs", nargs="+", metavar="DIR_OR_FILE",
+                        help="mesh files, built-in sample names, or folders (their mesh files, not recursing)")
+    thumbs.add_argument("-o", "--output", required=True, metavar="OUTDIR",
+                        help="folder to write NAME.png into (made if missing)")
+    thumbs.add_argument("--size", type=int, default=256, help="width and height in pixels (default 256)")
+    thumbs.add_argument("-r", "--resolution", type=int,
+                        help="voxel grid resolution (default: the next power of two >= size, at most 512)")
+    thumbs.add_argument("--view", choices=list(engine.camera.VIEWS), default="iso", help="the view (default iso)")
+    thumbs.add_argument("--projection", choices=engine.camera.PROJECTIONS, default="perspective",
+                        help="perspective (default) or orthographic")
+    thumbs.add_argument("--structure", choices=kinds, default="k3tree", help="structure to cast through (default k3tree)")
+    thumbs.set_defaults(run=commands.thumbnails)
 
     vox = sub.add_parser("voxelize", help="voxelize a mesh into a grid file (.npz)",
                          parents=[_mesh_options("voxel grid resolution, a power of two (default 256)")],

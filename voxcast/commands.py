@@ -11,6 +11,7 @@ import argparse
 import dataclasses
 import json
 import os
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -160,6 +161,84 @@ def stats(args: argparse.Namespace) -> None:
         "structures": structures,
     }
     print(json.dumps(report, indent=2))
+
+
+#: an animation's format by the output's extension
+ANIMATION_SUFFIXES = {".webp": "webp", ".png": "apng", ".apng": "apng", ".gif": "gif"}
+
+
+def _picture_resolution(args: argparse.Namespace) -> int:
+    from engine.animation import picture_resolution
+
+    return args.resolution if args.resolution is not None else picture_resolution(args.size)
+
+
+def turntable(args: argparse.Namespace) -> None:
+    """The service's turntable: ``engine.Camera.orbit``'s frames through one structure."""
+    from engine.animation import encode_animation
+
+    fmt = ANIMATION_SUFFIXES.get(Path(args.output).suffix.lower())
+    if fmt is None:
+        raise InputError(f"{args.output}: the extension must be one of {', '.join(ANIMATION_SUFFIXES)}")
+    if not 1 <= args.frames <= 3600:
+        raise InputError(f"--frames must be from 1 to 3600, got {args.frames}")
+    if not args.fps > 0:
+        raise InputError(f"--fps must be > 0, got {args.fps}")
+    check_writable(args.output)
+    mesh = load(args.mesh)
+    cams = engine.Camera.orbit(mesh.bounds, args.frames, args.size, args.size, view=args.view)
+    structure = built(voxelized(mesh, _picture_resolution(args)), args.structure)
+    rgbs = []
+    with step(f"rendering {args.frames} frames of {args.size}x{args.size}"):
+        for cam in cams:
+            rgbs.append(engine.render(structure, cam, "shaded").rgb)
+    Path(args.output).write_bytes(encode_animation(rgbs, fmt, fps=args.fps))
+
+
+def _thumbnail_inputs(inputs: list[str]) -> list[str]:
+    """Every mesh named: a folder's mesh files (sorted), a file, or a built-in's name; a name
+    that is none of these is kept, to fail on its own."""
+    out = []
+    for name in inputs:
+        path = Path(name)
+        if path.is_dir():
+            out += [str(p) for p in sorted(path.iterdir()) if p.is_file() and p.suffix.lower() in MESH_SUFFIXES]
+        else:
+            out.append(name)
+    return out
+
+
+def thumbnails(args: argparse.Namespace) -> None:
+    """One ``OUTDIR/<stem>.png`` per mesh (the service's thumbnail); a mesh that fails is one
+    ``voxcast: error:`` line and the rest go on; InputError at the end if any failed."""
+    engine.Camera.view(((0, 0, 0), (1, 1, 1)), args.view, args.size, args.size)  # a bad --size fails once
+    names = _thumbnail_inputs(args.inputs)
+    if not names:
+        raise InputError("no mesh files found in " + ", ".join(args.inputs))
+    out = Path(args.output)
+    out.mkdir(parents=True, exist_ok=True)
+    failed = []
+    bar = sys.stderr.isatty()
+    for i, name in enumerate(names, 1):
+        if bar:
+            done = 30 * (i - 1) // len(names)
+            sys.stderr.write(f"\rvoxcast: [{'#' * done}{'.' * (30 - done)}] {i - 1}/{len(names)} {Path(name).name}")
+            sys.stderr.flush()
+        try:
+            mesh = load(name)
+            cam = engine.Camera.view(mesh.bounds, args.view, args.size, args.size, projection=args.projection)
+            structure = engine.build(engine.voxelize(mesh, _picture_resolution(args)), args.structure)
+            (out / f"{Path(name).stem}.png").write_bytes(engine.render(structure, cam, "shaded").to_png())
+        except (ValueError, OSError, MemoryError) as e:
+            failed.append(name)
+            if bar:
+                sys.stderr.write("\n")
+            msg = str(e) or type(e).__name__
+            print(f"voxcast: error: {msg if msg.startswith(name) else f'{name}: {msg}'}", file=sys.stderr)
+    if bar:
+        sys.stderr.write(f"\rvoxcast: [{'#' * 30}] {len(names)}/{len(names)}\n")
+    if failed:
+        raise InputError(f"{len(failed)} of {len(names)} meshes failed: {', '.join(failed)}")
 
 
 def voxelize(args: argparse.Namespace) -> None:

@@ -1,0 +1,81 @@
+"""``voxcast turntable`` and ``voxcast thumbnails`` (issue 30): the engine's orbit and views, pixel for pixel."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from PIL import Image
+
+import engine
+from voxcast.cli import main
+
+from cli_support import RESOLUTION, ROOT, TEAPOT
+
+
+def frames_of(path) -> list[np.ndarray]:
+    im = Image.open(path)
+    out = []
+    for i in range(getattr(im, "n_frames", 1)):
+        im.seek(i)
+        out.append(np.asarray(im.convert("RGB")))
+    return out
+
+
+def test_apng_turntable_is_the_engines_orbit(tmp_path, teapot, teapot_grid):
+    out = tmp_path / "spin.png"
+    assert main(["turntable", "teapot", "-o", str(out), "--frames", "4", "--size", "20",
+                 "-r", str(RESOLUTION)]) == 0
+    got = frames_of(out)
+    structure = engine.build(teapot_grid, "k3tree")
+    cams = engine.Camera.orbit(teapot.bounds, 4, 20, 20)
+    assert len(got) == 4
+    for frame, cam in zip(got, cams):
+        assert np.array_equal(frame, engine.render(structure, cam).rgb)
+
+
+@pytest.mark.parametrize("suffix, fmt", [(".webp", "WEBP"), (".gif", "GIF")])
+def test_webp_and_gif_turntables_have_every_frame(tmp_path, suffix, fmt):
+    out = tmp_path / f"spin{suffix}"
+    assert main(["turntable", "teapot", "-o", str(out), "--frames", "3", "--size", "16", "-r", "16"]) == 0
+    im = Image.open(out)
+    assert im.format == fmt and im.size == (16, 16) and im.n_frames == 3
+
+
+@pytest.mark.parametrize("args, words", [(["-o", "spin.tiff"], "extension"), (["-o", "s.gif", "--frames", "0"], "--frames"),
+                                         (["-o", "s.gif", "--size", "0"], "width")])
+def test_bad_turntable_options_are_one_error_line(tmp_path, capsys, monkeypatch, args, words):
+    monkeypatch.chdir(tmp_path)
+    assert main(["turntable", "teapot", "-r", "16", *args]) != 0
+    err = capsys.readouterr().err
+    assert err.startswith("voxcast: error:") and words in err and len(err.splitlines()) == 1, err
+    assert not list(tmp_path.iterdir())
+
+
+def test_thumbnails_of_a_folder_and_files_go_past_a_bad_file(tmp_path, capsys, teapot, teapot_grid):
+    meshes = tmp_path / "meshes"
+    meshes.mkdir()
+    (meshes / "teapot.stl").write_bytes(TEAPOT.read_bytes())
+    (meshes / "broken.stl").write_bytes(b"solid nothing\nthis is no mesh\n")
+    (meshes / "notes.txt").write_text("not a mesh file: skipped")
+    sphere = ROOT / "tests" / "data" / "sphereWithHole.stl"
+    out = tmp_path / "thumbs"
+    status = main(["thumbnails", str(meshes), str(sphere), "-o", str(out), "--size", "24", "-r", str(RESOLUTION),
+                   "--view", "front"])
+    err = capsys.readouterr().err
+    assert status == 1
+    lines = err.splitlines()
+    assert len(lines) == 2 and "broken.stl" in lines[0] and "1 of 3 meshes failed" in lines[1], err
+    assert sorted(p.name for p in out.iterdir()) == ["sphereWithHole.png", "teapot.png"]
+    want = engine.render(engine.build(teapot_grid, "k3tree"), engine.Camera.view(teapot.bounds, "front", 24, 24)).rgb
+    assert np.array_equal(np.asarray(Image.open(out / "teapot.png").convert("RGB")), want)
+    sphere_mesh = engine.load_mesh(sphere)
+    want = engine.render(engine.build(engine.voxelize(sphere_mesh, RESOLUTION), "k3tree"),
+                         engine.Camera.view(sphere_mesh.bounds, "front", 24, 24)).rgb
+    assert np.array_equal(np.asarray(Image.open(out / "sphereWithHole.png").convert("RGB")), want)
+
+
+def test_thumbnails_default_resolution_follows_the_size(tmp_path, teapot):
+    assert main(["thumbnails", "teapot", "-o", str(tmp_path), "--size", "20"]) == 0  # 20 px: a 32^3 grid
+    want = engine.render(engine.build(engine.voxelize(teapot, 32), "k3tree"),
+                         engine.Camera.view(teapot.bounds, "iso", 20, 20)).rgb
+    assert np.array_equal(np.asarray(Image.open(tmp_path / "teapot.png").convert("RGB")), want)
