@@ -25,6 +25,7 @@ def test_apng_turntable_is_the_engines_orbit(tmp_path, teapot, teapot_grid):
     out = tmp_path / "spin.png"
     assert main(["turntable", "teapot", "-o", str(out), "--frames", "4", "--size", "20",
                  "-r", str(RESOLUTION)]) == 0
+    assert Image.open(out).format == "PNG"  # an APNG: lossless, whatever the colours
     got = frames_of(out)
     structure = engine.build(teapot_grid, "k3tree")
     cams = engine.Camera.orbit(teapot.bounds, 4, 20, 20)

@@ -266,6 +266,7 @@ def test_apng_turntable_frames_are_the_engines_orbit(app, teapot):
     assert r.status_code == 200, r.text
     assert r.headers["content-type"] == "image/apng" and r.headers["x-frames"] == "5"
     assert r.headers["x-resolution"] == "32"
+    assert Image.open(io.BytesIO(r.content)).format == "PNG"
     frames = decoded(r)
     assert len(frames) == 5
     for got, cam in zip(frames, engine.Camera.orbit(mesh.bounds, 5, 24, 24)):
