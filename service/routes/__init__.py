@@ -15,4 +15,4 @@ from . import frames, health, meshes, stats, viewer, views
 
 def routers(schemas: FrameSchemas) -> list[APIRouter]:
     return [health.router, meshes.router, frames.router(schemas), stats.router(schemas), views.router(),
-            viewer.router]
+            views.batch_router(schemas), viewer.router]

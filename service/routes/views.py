@@ -1,5 +1,6 @@
 """/meshes/{id}/thumbnail and /meshes/{id}/turntable: auto-framed pictures of a whole mesh.
 
+``POST /meshes/{id}/frames`` renders a batch of frames (a ZIP, or one contact sheet).
 A thumbnail is one square frame of a named view (iso by default); a turntable an animated
 image of ``frames`` square frames orbiting the mesh (``engine.Camera.orbit``), all rendered in
 one pass through the one cached structure. Both pick the grid's resolution from the picture's
@@ -11,21 +12,25 @@ No ``from __future__ import annotations``: the routes are defined inside :func:`
 name that app's query models, locals that FastAPI could not resolve from a string annotation.
 """
 
+import io
+import math
 import time
+import zipfile
 from typing import Annotated, Literal
 
-from fastapi import APIRouter, Depends, Request, Response
-from pydantic import BaseModel, ConfigDict, Field
+import numpy as np
+from fastapi import APIRouter, Body, Depends, Request, Response
+from pydantic import BaseModel, ConfigDict, Field, create_model
 
 import engine
 from engine.animation import ANIMATION_FORMATS, MAX_PICTURE_RESOLUTION, MEDIA_TYPES, encode_animation, picture_resolution
 
 from ..admission import RenderGate
-from ..deps import get_budget, get_gate, get_pipeline, get_settings, mesh_record, require_token
+from ..deps import get_budget, get_gate, get_pipeline, get_settings, mesh_record, require_json, require_token
 from ..params import query_dependency
 from ..pipeline import Pipeline
-from ..rendering import FrameCostError, PixelBudget, render
-from ..schemas import FrameRequest, Projection, Structure, View
+from ..rendering import FrameCostError, PixelBudget, ray_units, render
+from ..schemas import FrameRequest, FrameSchemas, Projection, Structure, View
 from ..settings import Settings
 from ..store import MeshRecord
 from ..fieldtypes import Int
@@ -181,5 +186,126 @@ def router() -> APIRouter:
         gate: Annotated[RenderGate, Depends(get_gate)],
     ) -> Response:
         return await gate.run(request, lambda: _turntable(pipeline, record, query, budget, settings))
+
+    return router
+
+
+# -- batches -------------------------------------------------------------------------------
+
+MAX_BATCH_FRAMES = 64
+#: the answer's media types by layout
+_BATCH_MEDIA = {"zip": "application/zip", "sheet": "image/png"}
+
+
+def batch_model(request_model: type[FrameRequest]) -> type[BaseModel]:
+    """The body of ``POST /meshes/{id}/frames`` for an app whose frame body is ``request_model``."""
+    return create_model(
+        "FrameBatch", __config__=ConfigDict(extra="forbid", strict=True), __module__=__name__,
+        frames=(list[request_model], Field(min_length=1, max_length=MAX_BATCH_FRAMES,
+                                           description=f"1..{MAX_BATCH_FRAMES} frames, each a `POST /frame` body "
+                                                       "(a view, a camera, a scene, a format)")),
+        layout=(Literal["zip", "sheet"], Field(default="zip", description=(
+            "`zip`: one file a frame, `000.png`, `001.npy`, ... in the order given; `sheet`: one PNG contact "
+            "sheet, the frames row by row in cells of the largest frame's size (every frame `format=png`)"))),
+        columns=(Int, Field(default=0, ge=0, le=MAX_BATCH_FRAMES,
+                            description="cells a row of the sheet; 0 (the default): ceil(sqrt(frames))")),
+    )
+
+
+def batch_rays(frames: list[FrameRequest]) -> int:
+    """Upper bound of the rays of a batch: the sum of its frames' (``ray_units``)."""
+    return sum(ray_units(f, f, f.mode if f.format == "png" else "depth")[0] for f in frames)
+
+
+def _batch(pipeline: Pipeline, record: MeshRecord, batch, budget: PixelBudget, settings: Settings) -> Response:
+    frames = batch.frames
+    if batch.layout == "sheet" and any(f.format != "png" for f in frames):
+        raise ValueError("layout: a sheet is made of images: every frame must be format=png")
+    if batch.layout == "sheet":
+        _sheet_layout([(f.height, f.width) for f in frames], batch.columns)  # too big: refused before rendering
+    rays = batch_rays(frames)
+    if rays > settings.max_rays:  # the whole batch's rays, before anything is built
+        raise FrameCostError(f"rays: the {len(frames)} frames are up to {rays} rays, over the limit of "
+                             f"{settings.max_rays} (VOXCAST_MAX_RAYS) for the whole batch: fewer or smaller frames")
+    rendered = []
+    for f in frames:
+        mode = f.mode if f.format == "png" else ("jumps" if f.mode == "jumps" else "depth")
+        rendered.append((f, mode, render(pipeline, record, f, mode=mode, budget=budget, scene=f,
+                                         max_rays=settings.max_rays).frame))
+    if batch.layout == "sheet":
+        body = _sheet([fr.rgb for _, _, fr in rendered], batch.columns)
+    else:
+        buf = io.BytesIO()
+        with zipfile.ZipFile(buf, "w", zipfile.ZIP_STORED) as z:  # PNGs are compressed already
+            for i, (f, mode, fr) in enumerate(rendered):
+                if f.format == "png":
+                    z.writestr(f"{i:03d}.png", fr.to_png())
+                else:
+                    raw = io.BytesIO()
+                    np.save(raw, fr.jumps if mode == "jumps" else fr.depth, allow_pickle=False)
+                    z.writestr(f"{i:03d}.npy", raw.getvalue())
+        body = buf.getvalue()
+    return Response(content=body, media_type=_BATCH_MEDIA[batch.layout],
+                    headers={"X-Frames": str(len(rendered)), **({"Content-Disposition": 'attachment; filename="frames.zip"'}
+                                                                if batch.layout == "zip" else {})})
+
+
+def _sheet(rgbs: list[np.ndarray], columns: int | None) -> bytes:
+    """The frames row by row on a white sheet, each at the top-left of a cell of the largest size."""
+    from PIL import Image
+
+    cols, rows, ch, cw = _sheet_layout([f.shape[:2] for f in rgbs], columns)
+    sheet = np.full((rows * ch, cols * cw, 3), 255, dtype=np.uint8)
+    for i, f in enumerate(rgbs):
+        r, c = divmod(i, cols)
+        sheet[r * ch:r * ch + f.shape[0], c * cw:c * cw + f.shape[1]] = f
+    buf = io.BytesIO()
+    Image.fromarray(sheet, "RGB").save(buf, format="PNG")
+    return buf.getvalue()
+
+
+MAX_SHEET_PIXELS = 64 * 1024 * 1024
+
+
+def _sheet_layout(shapes: list[tuple[int, int]], columns: int | None) -> tuple[int, int, int, int]:
+    """(columns, rows, cell height, cell width) of a sheet of frames of (height, width) ``shapes``."""
+    cols = columns or math.ceil(math.sqrt(len(shapes)))
+    rows = math.ceil(len(shapes) / cols)
+    ch, cw = max(h for h, _ in shapes), max(w for _, w in shapes)
+    if rows * ch * cols * cw > MAX_SHEET_PIXELS:
+        raise ValueError(f"layout: a sheet of {cols}x{rows} cells of {cw}x{ch} pixels is over {MAX_SHEET_PIXELS} "
+                         "pixels: smaller frames, fewer columns or a zip")
+    return cols, rows, ch, cw
+
+
+def batch_router(schemas: FrameSchemas) -> APIRouter:
+    router = APIRouter(tags=["views"], dependencies=[Depends(require_token)])
+    Batch = batch_model(schemas.request)
+
+    @router.post(
+        "/meshes/{mesh_id}/frames",
+        summary="Render a batch of frames",
+        description=f"Up to {MAX_BATCH_FRAMES} frames of one mesh in one request, each a `POST /frame` body (a named "
+                    "view, a camera, a scene), answered as a ZIP of their files or one PNG contact sheet "
+                    "(`layout=sheet`). The rays of the whole batch are checked against VOXCAST_MAX_RAYS before "
+                    "anything is built (a 422); each frame's grid and structure are built once and cached.",
+        response_class=Response,
+        responses={200: {"content": {t: {"schema": {"type": "string", "format": "binary"}}
+                                     for t in _BATCH_MEDIA.values()},
+                         "description": "the frames as a ZIP, or the contact sheet as PNG",
+                         "headers": _header_docs({"X-Frames": "frames rendered"})},
+                   **errors(400, 401, 404, 413, 415, 422, 503, 507)},
+    )
+    async def post_frames(
+        request: Request,
+        record: Annotated[MeshRecord, Depends(mesh_record)],
+        _json: Annotated[None, Depends(require_json)],
+        body: Annotated[Batch, Body(description="the frames and the layout")],
+        pipeline: Annotated[Pipeline, Depends(get_pipeline)],
+        budget: Annotated[PixelBudget, Depends(get_budget)],
+        settings: Annotated[Settings, Depends(get_settings)],
+        gate: Annotated[RenderGate, Depends(get_gate)],
+    ) -> Response:
+        return await gate.run(request, lambda: _batch(pipeline, record, body, budget, settings))
 
     return router

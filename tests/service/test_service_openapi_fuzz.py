@@ -14,6 +14,8 @@ accepted (``positive_data_acceptance``, issue 31), with two exceptions:
   arithmetic on the request agrees it is that case; any other 422 of a schema-valid request
   fails the test.
 """
+import math
+
 import httpx
 import numpy as np
 import pytest
@@ -22,6 +24,7 @@ from hypothesis import strategies as st
 
 import engine
 
+from service.routes.views import MAX_SHEET_PIXELS
 from service.schemas import MAX_PIXELS
 from service_support import Server, missing
 
@@ -86,8 +89,13 @@ def _over_pixels(sent: dict) -> bool:
 def _over_rays(sent: dict, method: str) -> bool:
     """An upper bound of the frame's rays over the limit: every sample a primary ray, and per hit
     at most a probe ray, the AO rays (with ambient > 0) and a shadow ray per shadowed light."""
+    return _rays(sent, method) > MAX_RAYS
+
+
+def _rays(sent: dict, method: str) -> int:
+    """The upper bound of a frame's rays that _over_rays compares with the limit."""
     if sent.get("mode", "shaded") != "shaded" or sent.get("format", "png") != "png":
-        return False
+        return int(sent.get("width", 640)) * int(sent.get("height", 480))
     ao = int(sent.get("ao", 0)) if float(sent.get("ambient", 0.15)) > 0 else 0
     if method == "GET":
         lights = len(sent.get("light") or ()) + len(sent.get("point_light") or ())
@@ -96,7 +104,7 @@ def _over_rays(sent: dict, method: str) -> bool:
         shadowed = sum(1 for light in sent.get("lights") or () if light.get("shadows"))
     per_sample = 1 + 1 + ao + shadowed
     pixels = int(sent.get("width", 640)) * int(sent.get("height", 480))
-    return pixels * int(sent.get("samples", 1)) * per_sample > MAX_RAYS
+    return pixels * int(sent.get("samples", 1)) * per_sample
 
 
 def _degenerate_camera(sent: dict, bounds) -> bool:
@@ -125,6 +133,8 @@ def _documented_rejection(case, response, bounds_of) -> str | None:
         return None
     group = response.json().get("detail", "").split(":", 1)[0]
     sent = _sent(case)
+    if case.path.endswith("/frames"):  # a batch: its frames' own 422s, the whole batch's rays, a sheet of npy
+        return _batch_rejection(group, response.json()["detail"], sent, bounds_of(case.path_parameters["mesh_id"]))
     turntable = case.path.endswith("/turntable")  # its rays: frames x size^2, the whole animation's
     checks = {"width, height": lambda: _over_pixels(sent),
               "rays": lambda: (int(sent.get("frames", 36)) * int(sent.get("size", 256)) ** 2 > MAX_RAYS
@@ -132,6 +142,30 @@ def _documented_rejection(case, response, bounds_of) -> str | None:
               "camera": lambda: _degenerate_camera(sent, bounds_of(case.path_parameters["mesh_id"])),
               "ortho_height": lambda: sent.get("ortho_height") is not None
               and sent.get("projection", "perspective") != "orthographic"}
+    return group if group in checks and checks[group]() else None
+
+
+def _sheet_pixels(sent: dict) -> int:
+    frames = sent["frames"]
+    cols = sent.get("columns") or math.ceil(math.sqrt(len(frames)))
+    rows = math.ceil(len(frames) / cols)
+    return (rows * max(int(f.get("height", 480)) for f in frames)
+            * cols * max(int(f.get("width", 640)) for f in frames))
+
+
+def _batch_rejection(group: str, detail: str, sent: dict, bounds) -> str | None:
+    frames = sent.get("frames") or []
+    if group.startswith("frames.") and group.split(".")[1].isdigit():  # "frames.3: width, height: ..."
+        frame = frames[int(group.split(".")[1])]
+        inner = detail.split(":", 2)[1].strip()
+        ok = {"width, height": lambda: _over_pixels(frame),
+              "ortho_height": lambda: frame.get("ortho_height") is not None
+              and frame.get("projection", "perspective") != "orthographic"}
+        return group if inner in ok and ok[inner]() else None
+    checks = {"rays": lambda: sum(_rays(f, "POST") for f in frames) > MAX_RAYS,
+              "layout": lambda: sent.get("layout") == "sheet" and (
+                  any(f.get("format", "png") != "png" for f in frames) or _sheet_pixels(sent) > MAX_SHEET_PIXELS),
+              "camera": lambda: any(_degenerate_camera(f, bounds) for f in frames)}
     return group if group in checks and checks[group]() else None
 
 

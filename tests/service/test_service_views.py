@@ -1,5 +1,5 @@
 """Named views and projections over HTTP (issue 30): ``view``, ``projection`` and ``ortho_height``
-on ``GET`` and ``POST /meshes/{id}/frame``; thumbnails and turntables.
+on ``GET`` and ``POST /meshes/{id}/frame``; thumbnails, turntables and batches (``POST /frames``).
 
 Every frame is compared pixel for pixel with ``engine.render`` of the camera the engine's own
 ``Camera.view`` / ``Camera.framing_with`` make for the same request, on the teapot at 32^3
@@ -290,6 +290,7 @@ def test_turntable_rays_are_bounded_before_rendering(tmp_path):
     assert "VOXCAST_MAX_RAYS" in over.json()["detail"]
     assert not list((tmp_path / "data").rglob("*.npz"))  # refused before any grid was voxelized or kept
     assert turntable(small, frames=1, size=24, format="gif").status_code == 200  # 576 rays
+    assert list((tmp_path / "data").rglob("*.npz"))  # which did voxelize and keep its grid
 
 
 @pytest.mark.parametrize("query, field", [({"frames": 0}, "frames"), ({"frames": 121}, "frames"),
@@ -298,3 +299,86 @@ def test_turntable_rays_are_bounded_before_rendering(tmp_path):
 def test_bad_turntable_query_is_422(app, query, field):
     r = turntable(app, **query)
     assert r.status_code == 422 and r.json()["detail"].startswith(field), r.status_code
+
+
+# -- batches -------------------------------------------------------------------------------
+
+BATCH = [{**BASE, "view": "iso"}, {**BASE, "view": "front", "projection": "orthographic"},
+         {**BASE, "eye": [60, 20, 40], "width": 24, "height": 20, "mode": "normals"},
+         {**BASE, "view": "top", "format": "npy"}]
+
+
+def batch(app, mesh=MESH, **body):
+    (r,) = send(app, ("POST", f"/meshes/{mesh}/frames", body))
+    return r
+
+
+def test_batch_zip_holds_each_frame_as_post_frame_renders_it(app, teapot):
+    import zipfile
+
+    r = batch(app, frames=BATCH)
+    assert r.status_code == 200, r.text
+    assert r.headers["content-type"] == "application/zip" and r.headers["x-frames"] == "4"
+    z = zipfile.ZipFile(io.BytesIO(r.content))
+    assert z.namelist() == ["000.png", "001.png", "002.png", "003.npy"]
+    singles = send(app, *[("POST", f"/meshes/{MESH}/frame", f) for f in BATCH])
+    for name, single in zip(z.namelist(), singles):
+        assert single.status_code == 200 and z.read(name) == single.content, name
+    mesh, structure = teapot  # and the first straight from the engine
+    want = engine.render(structure, engine.Camera.view(mesh.bounds, "iso", W, H)).rgb
+    assert np.array_equal(np.asarray(Image.open(io.BytesIO(z.read("000.png"))).convert("RGB")), want)
+
+
+def test_batch_sheet_places_the_frames_row_by_row(app):
+    frames = BATCH[:3]
+    r = batch(app, frames=frames, layout="sheet")
+    assert r.status_code == 200 and r.headers["content-type"] == "image/png", r.text
+    sheet = rgb(r)
+    assert sheet.shape == (2 * H, 2 * W, 3)  # ceil(sqrt(3)) = 2 columns, cells of the largest frame
+    singles = [rgb(s) for s in send(app, *[("POST", f"/meshes/{MESH}/frame", f) for f in frames])]
+    assert np.array_equal(sheet[:H, :W], singles[0]) and np.array_equal(sheet[:H, W:], singles[1])
+    assert np.array_equal(sheet[H:H + 20, :24], singles[2])
+    assert (sheet[H + 20:, :] == 255).all() and (sheet[H:, W:] == 255).all()  # the rest is white
+    one_row = rgb(batch(app, frames=frames, layout="sheet", columns=3))
+    assert one_row.shape == (H, 3 * W, 3) and np.array_equal(one_row[:, 2 * W:2 * W + 24][:20], singles[2])
+
+
+def test_batch_rays_are_bounded_for_the_whole_batch(tmp_path):
+    small = create_app(Settings(data=tmp_path / "data", models=MODELS, warmup=False, max_rays=2000))
+    frame = {"resolution": RES, "width": 30, "height": 30}  # 900 rays: each alone is under the limit
+    over = batch(small, frames=[frame] * 3)
+    assert over.status_code == 422 and over.json()["detail"].startswith("rays"), over.text
+    assert "whole batch" in over.json()["detail"]
+    assert not list((tmp_path / "data").rglob("*.npz"))  # refused before any grid was made
+    assert batch(small, frames=[frame] * 2).status_code == 200
+    assert list((tmp_path / "data").rglob("*.npz"))
+
+
+@pytest.mark.parametrize("body, field", [
+    ({"frames": []}, "frames"),
+    ({"frames": [{"width": 8, "height": 8, "resolution": RES}] * 65}, "frames"),
+    ({"frames": [{"view": "diagonal"}]}, "frames.0.view"),
+    ({"frames": [{**BASE, "format": "npy"}], "layout": "sheet"}, "layout"),
+    ({"frames": [BASE], "layout": "gallery"}, "layout"),
+    ({"frames": [BASE], "columns": -1}, "columns"),
+    ({"frames": [BASE], "columns": 65}, "columns"),
+    ({"frames": [BASE], "extra": 1}, "extra"),
+])
+def test_bad_batch_is_422(app, body, field):
+    r = batch(app, **body)
+    assert r.status_code == 422 and r.json()["detail"].startswith(field), r.text
+
+
+def test_batch_of_no_mesh_is_404(app):
+    assert batch(app, mesh="nosuchmesh", frames=[BASE]).status_code == 404
+
+
+def test_batch_sheet_over_its_pixels_is_refused_before_rendering(tmp_path):
+    from service.routes.views import MAX_SHEET_PIXELS
+
+    fresh = create_app(Settings(data=tmp_path / "data", models=MODELS, warmup=False))
+    big = {"resolution": RES, "width": 4096, "height": 1024, "mode": "depth"}  # 4 Mpixel
+    n = MAX_SHEET_PIXELS // (4096 * 1024) + 1  # cells of 4 Mpixel in one row: over the sheet's pixels
+    r = batch(fresh, frames=[big] + [{**BASE, "mode": "depth"}] * (n - 1), layout="sheet", columns=n)
+    assert r.status_code == 422 and r.json()["detail"].startswith("layout"), r.text
+    assert not list((tmp_path / "data").rglob("*.npz"))  # nothing voxelized
