@@ -18,7 +18,7 @@ from __future__ import annotations
 import math
 import re
 from dataclasses import dataclass, field
-from typing import Annotated, Any
+from typing import Annotated, Any, Literal
 
 from pydantic import AfterValidator, BeforeValidator, ValidationInfo, WithJsonSchema
 
@@ -183,3 +183,23 @@ RGB = Annotated[tuple[int, int, int], BeforeValidator(parse_rgb), _RGB_FORM,
                 WithJsonSchema(_array({"type": "integer", "minimum": 0, "maximum": 255}))]
 #: An integer field of a JSON body: ``2.0`` is 2 (JSON Schema's integer), ``"2"`` or ``true`` is not.
 Int = Annotated[int, BeforeValidator(_integral)]
+
+#: The background's word for "no background": the frame gets an alpha channel (its coverage).
+TRANSPARENT = "transparent"
+BACKGROUND_PATTERN = f"^(?:{TRANSPARENT}|{RGB_PATTERN[1:-1]})$"
+_BACKGROUND_FORM = TextForm("r,g,b or transparent", BACKGROUND_PATTERN)
+
+
+def parse_background(value: Any, info: ValidationInfo) -> Any:
+    """``"transparent"`` (in a query or a JSON body) as itself, anything else as :func:`parse_rgb`
+    reads a colour."""
+    if value == TRANSPARENT:  # exactly, as BACKGROUND_PATTERN says
+        return TRANSPARENT
+    return parse_rgb(value, info)
+
+
+#: A background: a colour, or ``transparent``.
+Background = Annotated[tuple[int, int, int] | Literal["transparent"], BeforeValidator(parse_background),
+                       _BACKGROUND_FORM,
+                       WithJsonSchema({"anyOf": [_array({"type": "integer", "minimum": 0, "maximum": 255}),
+                                                 {"const": TRANSPARENT}]})]

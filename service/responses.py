@@ -21,6 +21,8 @@ class Health(BaseModel):
         description="warming: the kernels compile in the background (the first requests may wait "
                     "for them); ready: compiled; cold: no warm-up (VOXCAST_WARMUP=false), or it "
                     "failed: each kernel compiles at its first use")
+    frames_rendered: int = Field(default=0, description="frames this server process has rendered since it "
+                                 "started (a conditional request answered 304 renders none)")
 
 
 class MeshInfo(BaseModel):
@@ -33,7 +35,7 @@ class MeshInfo(BaseModel):
     sha256: str
     builtin: bool
     format: str | None = Field(
-        description="file format named by the upload's file name or content type (stl, obj, ply, off, glb); "
+        description="file format named by the upload's file name or content type (stl, obj, ply, off, glb, 3mf, zip); "
                     "null when the engine told it from the bytes"
     )
     created: str | None = Field(default=None, description="upload time (UTC, ISO 8601); null for built-ins")

@@ -94,7 +94,7 @@ def _over_rays(sent: dict, method: str) -> bool:
 
 def _rays(sent: dict, method: str) -> int:
     """The upper bound of a frame's rays that _over_rays compares with the limit."""
-    if sent.get("mode", "shaded") != "shaded" or sent.get("format", "png") != "png":
+    if sent.get("mode", "shaded") != "shaded" or sent.get("format", "png") not in ("png", "jpeg", "webp"):
         return int(sent.get("width", 640)) * int(sent.get("height", 480))
     ao = int(sent.get("ao", 0)) if float(sent.get("ambient", 0.15)) > 0 else 0
     if method == "GET":
