@@ -6,7 +6,7 @@ image of ``frames`` square frames orbiting the mesh (``engine.Camera.orbit``), a
 one pass through the one cached structure. Both pick the grid's resolution from the picture's
 size (:func:`resolution_for`). No numerics here: the cameras are the engine's.
 
-Thumbnails are opaque (the frame's background colour) until the engine writes an alpha channel.
+Thumbnails are transparent by default (an RGBA PNG, the alpha each pixel's coverage).
 
 No ``from __future__ import annotations``: the routes are defined inside :func:`router` and
 name that app's query models, locals that FastAPI could not resolve from a string annotation.
@@ -57,6 +57,8 @@ class ThumbnailQuery(BaseModel):
     view: View = Field(default="iso", description="the named view (as `/frame`'s `view`)")
     projection: Projection = Field(default="perspective", description="`perspective` or `orthographic`")
     structure: Structure = Field(default="k3tree", description="structure to cast through (the same pixels)")
+    transparent: bool = Field(default=True, description="`true`: an RGBA PNG, the alpha the pixel's coverage (as "
+                                                        "`/frame`'s `background=transparent`); `false`: opaque, white")
 
 
 class TurntableQuery(BaseModel):
@@ -83,7 +85,8 @@ def _picture(record: MeshRecord, settings: Settings, size: int, structure: str, 
 def _thumbnail(pipeline: Pipeline, record: MeshRecord, q: ThumbnailQuery, budget: PixelBudget,
                settings: Settings) -> Response:
     request = _picture(record, settings, q.size, q.structure, view=q.view, projection=q.projection)
-    r = render(pipeline, record, request, budget=budget, scene=request, max_rays=settings.max_rays)
+    r = render(pipeline, record, request, budget=budget, scene=request, max_rays=settings.max_rays,
+               alpha=q.transparent)
     return Response(content=r.frame.to_png(), media_type="image/png", headers={
         "X-Resolution": str(request.resolution), "X-Render-Ms": f"{float(r.frame.stats['seconds']) * 1000.0:.3f}",
         "X-Cache": "hit" if r.info.cached else "miss"})
@@ -143,7 +146,7 @@ def router() -> APIRouter:
         summary="A square thumbnail",
         description="The whole mesh from a named view (iso by default), auto-framed in a `size` x `size` PNG, "
                     "rendered at a grid resolution chosen for the size (the structure is built on first use and "
-                    "cached). Opaque: the background is the default white.",
+                    "cached). Transparent by default (RGBA, the alpha the pixel's coverage).",
         response_class=Response,
         responses={200: {"content": _PNG, "description": "the thumbnail as PNG",
                          "headers": _header_docs(_COMMON_HEADERS)},
@@ -193,6 +196,8 @@ def router() -> APIRouter:
 # -- batches -------------------------------------------------------------------------------
 
 MAX_BATCH_FRAMES = 64
+#: a batch's image formats -> their files' extension in the ZIP
+_IMAGE_EXT = {"png": "png", "jpeg": "jpg", "webp": "webp"}
 #: the answer's media types by layout
 _BATCH_MEDIA = {"zip": "application/zip", "sheet": "image/png"}
 
@@ -205,8 +210,9 @@ def batch_model(request_model: type[FrameRequest]) -> type[BaseModel]:
                                            description=f"1..{MAX_BATCH_FRAMES} frames, each a `POST /frame` body "
                                                        "(a view, a camera, a scene, a format)")),
         layout=(Literal["zip", "sheet"], Field(default="zip", description=(
-            "`zip`: one file a frame, `000.png`, `001.npy`, ... in the order given; `sheet`: one PNG contact "
-            "sheet, the frames row by row in cells of the largest frame's size (every frame `format=png`)"))),
+            "`zip`: one file a frame, `000.png`, `001.npy`, `002.jpg`, ... in the order given; `sheet`: one "
+            "opaque PNG contact sheet, the frames row by row in cells of the largest frame's size (every frame "
+            "`format=png`; a transparent one is drawn on its background's white)"))),
         columns=(Int, Field(default=0, ge=0, le=MAX_BATCH_FRAMES,
                             description="cells a row of the sheet; 0 (the default): ceil(sqrt(frames))")),
     )
@@ -214,7 +220,7 @@ def batch_model(request_model: type[FrameRequest]) -> type[BaseModel]:
 
 def batch_rays(frames: list[FrameRequest]) -> int:
     """Upper bound of the rays of a batch: the sum of its frames' (``ray_units``)."""
-    return sum(ray_units(f, f, f.mode if f.format == "png" else "depth")[0] for f in frames)
+    return sum(ray_units(f, f, f.mode if f.format in _IMAGE_EXT else "depth")[0] for f in frames)
 
 
 def _batch(pipeline: Pipeline, record: MeshRecord, batch, budget: PixelBudget, settings: Settings) -> Response:
@@ -229,17 +235,19 @@ def _batch(pipeline: Pipeline, record: MeshRecord, batch, budget: PixelBudget, s
                              f"{settings.max_rays} (VOXCAST_MAX_RAYS) for the whole batch: fewer or smaller frames")
     rendered = []
     for f in frames:
-        mode = f.mode if f.format == "png" else ("jumps" if f.mode == "jumps" else "depth")
+        image = f.format in _IMAGE_EXT
+        mode = f.mode if image else ("jumps" if f.mode == "jumps" else "depth")
+        alpha = image and f.transparent and batch.layout == "zip"  # a sheet is opaque
         rendered.append((f, mode, render(pipeline, record, f, mode=mode, budget=budget, scene=f,
-                                         max_rays=settings.max_rays).frame))
+                                         max_rays=settings.max_rays, alpha=alpha).frame))
     if batch.layout == "sheet":
         body = _sheet([fr.rgb for _, _, fr in rendered], batch.columns)
     else:
         buf = io.BytesIO()
         with zipfile.ZipFile(buf, "w", zipfile.ZIP_STORED) as z:  # PNGs are compressed already
             for i, (f, mode, fr) in enumerate(rendered):
-                if f.format == "png":
-                    z.writestr(f"{i:03d}.png", fr.to_png())
+                if f.format in _IMAGE_EXT:
+                    z.writestr(f"{i:03d}.{_IMAGE_EXT[f.format]}", fr.encode(f.format, f.quality))
                 else:
                     raw = io.BytesIO()
                     np.save(raw, fr.jumps if mode == "jumps" else fr.depth, allow_pickle=False)

@@ -185,16 +185,24 @@ def test_resolution_for_the_size():
 @pytest.mark.parametrize("query, res, view, projection", [
     ({"size": 24}, 32, "iso", "perspective"),
     ({"size": 20, "view": "front", "projection": "orthographic", "structure": "octree"}, 32, "front", "orthographic"),
+    ({"size": 20, "transparent": "false"}, 32, "iso", "perspective"),
 ])
 def test_thumbnail_is_the_engines_view_at_the_resolution_for_its_size(app, teapot, query, res, view, projection):
     mesh, _ = teapot
     size = query["size"]
+    transparent = query.get("transparent") != "false"  # transparent by default
     structure = engine.build(engine.voxelize(mesh, res), query.get("structure", "k3tree"))
-    want = engine.render(structure, engine.Camera.view(mesh.bounds, view, size, size, projection=projection)).rgb
+    frame = engine.render(structure, engine.Camera.view(mesh.bounds, view, size, size, projection=projection),
+                          alpha=transparent)
+    want = frame.rgba() if transparent else frame.rgb
     first, again = send(app, ("GET", f"/meshes/{MESH}/thumbnail", query), ("GET", f"/meshes/{MESH}/thumbnail", query))
     for r in (first, again):
         assert r.headers["content-type"] == "image/png" and r.headers["x-resolution"] == str(res)
-        assert np.array_equal(rgb(r), want)
+        im = Image.open(io.BytesIO(r.content))
+        assert im.mode == ("RGBA" if transparent else "RGB")
+        assert np.array_equal(np.asarray(im), want)
+    if transparent:
+        assert (want[..., 3] == 0).any() and (want[..., 3] == 255).any()  # misses clear, hits opaque
     assert again.headers["x-cache"] == "hit"  # the second comes from the cached structure
 
 
@@ -202,7 +210,7 @@ def test_thumbnail_default_is_a_256_square_at_256(app, teapot):
     mesh, _ = teapot
     (r,) = send(app, ("GET", f"/meshes/{MESH}/thumbnail", None))
     assert r.headers["x-resolution"] == "256"
-    assert rgb(r).shape == (256, 256, 3)
+    assert np.asarray(Image.open(io.BytesIO(r.content))).shape == (256, 256, 4)
 
 
 @pytest.mark.parametrize("query, field", [({"size": 0}, "size"), ({"size": 1025}, "size"), ({"size": "x"}, "size"),
@@ -305,7 +313,9 @@ def test_bad_turntable_query_is_422(app, query, field):
 
 BATCH = [{**BASE, "view": "iso"}, {**BASE, "view": "front", "projection": "orthographic"},
          {**BASE, "eye": [60, 20, 40], "width": 24, "height": 20, "mode": "normals"},
-         {**BASE, "view": "top", "format": "npy"}]
+         {**BASE, "view": "top", "format": "npy"},
+         {**BASE, "view": "left", "format": "webp", "background": "transparent", "quality": 50},
+         {**BASE, "view": "right", "format": "jpeg"}]
 
 
 def batch(app, mesh=MESH, **body):
@@ -318,9 +328,9 @@ def test_batch_zip_holds_each_frame_as_post_frame_renders_it(app, teapot):
 
     r = batch(app, frames=BATCH)
     assert r.status_code == 200, r.text
-    assert r.headers["content-type"] == "application/zip" and r.headers["x-frames"] == "4"
+    assert r.headers["content-type"] == "application/zip" and r.headers["x-frames"] == "6"
     z = zipfile.ZipFile(io.BytesIO(r.content))
-    assert z.namelist() == ["000.png", "001.png", "002.png", "003.npy"]
+    assert z.namelist() == ["000.png", "001.png", "002.png", "003.npy", "004.webp", "005.jpg"]
     singles = send(app, *[("POST", f"/meshes/{MESH}/frame", f) for f in BATCH])
     for name, single in zip(z.namelist(), singles):
         assert single.status_code == 200 and z.read(name) == single.content, name
