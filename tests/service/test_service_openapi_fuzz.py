@@ -207,7 +207,8 @@ def test_every_answer_is_what_the_openapi_document_says(fuzz_server):
                 excluded = [accept] if op.label == UPLOAD or group is not None else []
                 case.validate_response(r, headers=auth, excluded_checks=excluded)
             except BaseException as e:  # noqa: BLE001  (a failure group: count each kind once)
-                answer = "" if r is None else f" ({r.status_code} {r.text[:100]})"
+                # an image's bytes are no text: show the start of a body only when it decodes
+                answer = "" if r is None else f" ({r.status_code} {r.content[:100].decode('utf-8', 'replace')})"
                 for sub in getattr(e, "exceptions", [e]):
                     key = (op.label, str(sub).strip().splitlines()[0][:200] + answer)
                     failures[key] = failures.get(key, 0) + 1
