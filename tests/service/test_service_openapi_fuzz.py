@@ -10,10 +10,12 @@ accepted (``positive_data_acceptance``, issue 31), with two exceptions:
   without ``positive_data_acceptance``;
 * the 422s the document states in words because no JSON schema can (they relate several
   fields): a degenerate camera (eye at the target, up along the view), width*height over
-  4 Mpixel, a frame over VOXCAST_MAX_RAYS. Each is let through only when this module's own
+  4 Mpixel, a frame over VOXCAST_MAX_RAYS, an ortho_height without projection=orthographic. Each is let through only when this module's own
   arithmetic on the request agrees it is that case; any other 422 of a schema-valid request
   fails the test.
 """
+import math
+
 import httpx
 import numpy as np
 import pytest
@@ -22,6 +24,7 @@ from hypothesis import strategies as st
 
 import engine
 
+from service.routes.views import MAX_SHEET_PIXELS
 from service.schemas import MAX_PIXELS
 from service_support import Server, missing
 
@@ -86,8 +89,13 @@ def _over_pixels(sent: dict) -> bool:
 def _over_rays(sent: dict, method: str) -> bool:
     """An upper bound of the frame's rays over the limit: every sample a primary ray, and per hit
     at most a probe ray, the AO rays (with ambient > 0) and a shadow ray per shadowed light."""
+    return _rays(sent, method) > MAX_RAYS
+
+
+def _rays(sent: dict, method: str) -> int:
+    """The upper bound of a frame's rays that _over_rays compares with the limit."""
     if sent.get("mode", "shaded") != "shaded" or sent.get("format", "png") not in ("png", "jpeg", "webp"):
-        return False
+        return int(sent.get("width", 640)) * int(sent.get("height", 480))
     ao = int(sent.get("ao", 0)) if float(sent.get("ambient", 0.15)) > 0 else 0
     if method == "GET":
         lights = len(sent.get("light") or ()) + len(sent.get("point_light") or ())
@@ -96,19 +104,20 @@ def _over_rays(sent: dict, method: str) -> bool:
         shadowed = sum(1 for light in sent.get("lights") or () if light.get("shadows"))
     per_sample = 1 + 1 + ao + shadowed
     pixels = int(sent.get("width", 640)) * int(sent.get("height", 480))
-    return pixels * int(sent.get("samples", 1)) * per_sample > MAX_RAYS
+    return pixels * int(sent.get("samples", 1)) * per_sample
 
 
 def _degenerate_camera(sent: dict, bounds) -> bool:
     """Eye at the target, or up along the view, once the defaults fill what was not sent."""
     if not {"eye", "target", "up"} & set(sent):
-        return False  # the default camera is a good one
-    framing = engine.Camera.framing(bounds, fov=float(sent.get("fov", 60.0)))
+        return False  # the default camera is a good one, of every view
+    framing = engine.Camera.framing(bounds, fov=float(sent.get("fov", 60.0)), view=sent.get("view"),
+                                    projection=sent.get("projection", "perspective"))
     eye, target = _vec(sent.get("eye")), _vec(sent.get("target"))
     eye = framing.eye if eye is None else eye
     target = framing.target if target is None else target
     up = _vec(sent.get("up"))
-    up = np.array([0.0, 1.0, 0.0]) if up is None else up
+    up = framing.up if up is None else up  # the view's own up (0,1,0 but for top and bottom)
     view = target - eye
     if not np.linalg.norm(view) > 0:
         return True
@@ -124,9 +133,39 @@ def _documented_rejection(case, response, bounds_of) -> str | None:
         return None
     group = response.json().get("detail", "").split(":", 1)[0]
     sent = _sent(case)
+    if case.path.endswith("/frames"):  # a batch: its frames' own 422s, the whole batch's rays, a sheet of npy
+        return _batch_rejection(group, response.json()["detail"], sent, bounds_of(case.path_parameters["mesh_id"]))
+    turntable = case.path.endswith("/turntable")  # its rays: frames x size^2, the whole animation's
     checks = {"width, height": lambda: _over_pixels(sent),
-              "rays": lambda: _over_rays(sent, case.method.upper()),
-              "camera": lambda: _degenerate_camera(sent, bounds_of(case.path_parameters["mesh_id"]))}
+              "rays": lambda: (int(sent.get("frames", 36)) * int(sent.get("size", 256)) ** 2 > MAX_RAYS
+                               if turntable else _over_rays(sent, case.method.upper())),
+              "camera": lambda: _degenerate_camera(sent, bounds_of(case.path_parameters["mesh_id"])),
+              "ortho_height": lambda: sent.get("ortho_height") is not None
+              and sent.get("projection", "perspective") != "orthographic"}
+    return group if group in checks and checks[group]() else None
+
+
+def _sheet_pixels(sent: dict) -> int:
+    frames = sent["frames"]
+    cols = sent.get("columns") or math.ceil(math.sqrt(len(frames)))
+    rows = math.ceil(len(frames) / cols)
+    return (rows * max(int(f.get("height", 480)) for f in frames)
+            * cols * max(int(f.get("width", 640)) for f in frames))
+
+
+def _batch_rejection(group: str, detail: str, sent: dict, bounds) -> str | None:
+    frames = sent.get("frames") or []
+    if group.startswith("frames.") and group.split(".")[1].isdigit():  # "frames.3: width, height: ..."
+        frame = frames[int(group.split(".")[1])]
+        inner = detail.split(":", 2)[1].strip()
+        ok = {"width, height": lambda: _over_pixels(frame),
+              "ortho_height": lambda: frame.get("ortho_height") is not None
+              and frame.get("projection", "perspective") != "orthographic"}
+        return group if inner in ok and ok[inner]() else None
+    checks = {"rays": lambda: sum(_rays(f, "POST") for f in frames) > MAX_RAYS,
+              "layout": lambda: sent.get("layout") == "sheet" and (
+                  any(f.get("format", "png") != "png" for f in frames) or _sheet_pixels(sent) > MAX_SHEET_PIXELS),
+              "camera": lambda: any(_degenerate_camera(f, bounds) for f in frames)}
     return group if group in checks and checks[group]() else None
 
 
@@ -168,7 +207,8 @@ def test_every_answer_is_what_the_openapi_document_says(fuzz_server):
                 excluded = [accept] if op.label == UPLOAD or group is not None else []
                 case.validate_response(r, headers=auth, excluded_checks=excluded)
             except BaseException as e:  # noqa: BLE001  (a failure group: count each kind once)
-                answer = "" if r is None else f" ({r.status_code} {r.text[:100]})"
+                # an image's bytes are no text: show the start of a body only when it decodes
+                answer = "" if r is None else f" ({r.status_code} {r.content[:100].decode('utf-8', 'replace')})"
                 for sub in getattr(e, "exceptions", [e]):
                     key = (op.label, str(sub).strip().splitlines()[0][:200] + answer)
                     failures[key] = failures.get(key, 0) + 1
