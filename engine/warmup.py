@@ -60,4 +60,8 @@ def warm_up(log=None) -> float:
 
     for v in variants():
         step(v.name, lambda: every_path(v))
+    # an orthographic camera's own kernels (its pixel origins, the coarse pass's parallel
+    # projection); the casts and passes after them are the perspective frames' kernels
+    ortho = Camera.framing(bounds, width=48, height=48, projection="orthographic")
+    step("orthographic", lambda: render(variant(FIRST_VARIANT).build(grid), ortho, scene=every))
     return time.perf_counter() - t0
