@@ -12,7 +12,10 @@ accepted (``positive_data_acceptance``, issue 31), with two exceptions:
   fields): a degenerate camera (eye at the target, up along the view), width*height over
   4 Mpixel, a frame over VOXCAST_MAX_RAYS, an ortho_height without projection=orthographic. Each is let through only when this module's own
   arithmetic on the request agrees it is that case; any other 422 of a schema-valid request
-  fails the test.
+  fails the test;
+* a schema-invalid request whose query holds a parameter the document does not name: the
+  service ignores unknown query parameters (no OpenAPI query can forbid them), so such a case
+  is not held to ``negative_data_rejection``.
 """
 import math
 
@@ -189,6 +192,7 @@ def test_every_answer_is_what_the_openapi_document_says(fuzz_server):
     accept = schemathesis.checks.positive_data_acceptance
     for result in schema.get_all_operations():
         op = result.ok()
+        declared = {p.name for p in op.query}
         modes = st.one_of(op.as_strategy(GenerationMode.POSITIVE), op.as_strategy(GenerationMode.NEGATIVE))
 
         @settings(max_examples=2 * EXAMPLES, deadline=None, derandomize=True, database=None,
@@ -205,6 +209,12 @@ def test_every_answer_is_what_the_openapi_document_says(fuzz_server):
                 if group is not None:
                     documented[group] = documented.get(group, 0) + 1
                 excluded = [accept] if op.label == UPLOAD or group is not None else []
+                if r.status_code < 400 and set(case.query or {}) - declared:
+                    # a query parameter the document does not name is ignored, as HTTP services do
+                    # (an OpenAPI query cannot be closed like a JSON object): only its presence made
+                    # the case schema-invalid, so the answer it gets says nothing about the document
+                    excluded.append(schemathesis.checks.negative_data_rejection)
+                    documented["unknown query parameter"] = documented.get("unknown query parameter", 0) + 1
                 case.validate_response(r, headers=auth, excluded_checks=excluded)
             except BaseException as e:  # noqa: BLE001  (a failure group: count each kind once)
                 # an image's bytes are no text: show the start of a body only when it decodes
