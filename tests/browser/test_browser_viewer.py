@@ -245,6 +245,11 @@ def test_a_token_is_asked_for_kept_and_sent(new_page, token_server):
     def sent_token(response) -> str | None:
         return response.request.header_value("authorization")
 
+    def all_sent_the_token(got) -> bool:
+        # one slice, compared with itself: chromium's answers keep arriving while the test reads
+        # them (a count taken after the slice once saw one more)
+        return bool(got) and all((r.status, sent_token(r)) == (200, f"Bearer {token}") for r in got)
+
     with page.expect_response(listing) as first:
         page.goto(START)
     assert first.value.status == 401 and sent_token(first.value) is None
@@ -267,12 +272,12 @@ def test_a_token_is_asked_for_kept_and_sent(new_page, token_server):
     assert urlsplit(frames.sent[-1].url).path == "/meshes/teapot/frame"
     assert page.is_hidden("#error") and page.locator("#mesh-list button").count() >= 3
     assert page.evaluate("localStorage.getItem('voxcast.token')") == token
-    assert [(r.status, sent_token(r)) for r in answers[seen:]] == [(200, f"Bearer {token}")] * (len(answers) - seen)
+    assert all_sent_the_token(answers[seen:])
 
     seen = len(answers)
     again, redrawn, _ = frames.next(page.reload, previous=None)  # kept: no prompt, no 401
     assert (again, redrawn.tobytes()) == (query, drawn.tobytes())
-    assert [(r.status, sent_token(r)) for r in answers[seen:]] == [(200, f"Bearer {token}")] * (len(answers) - seen)
+    assert all_sent_the_token(answers[seen:])
     assert page.input_value("#token") == token  # offered to change
 
     with page.expect_response(listing) as cleared:

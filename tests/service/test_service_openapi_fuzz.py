@@ -10,7 +10,8 @@ accepted (``positive_data_acceptance``, issue 31), with two exceptions:
   without ``positive_data_acceptance``;
 * the 422s the document states in words because no JSON schema can (they relate several
   fields): a degenerate camera (eye at the target, up along the view), width*height over
-  4 Mpixel, a frame over VOXCAST_MAX_RAYS, an ortho_height without projection=orthographic. Each is let through only when this module's own
+  4 Mpixel, a frame over VOXCAST_MAX_RAYS, an ortho_height without projection=orthographic, a
+  transparent background asked of a JPEG. Each is let through only when this module's own
   arithmetic on the request agrees it is that case; any other 422 of a schema-valid request
   fails the test;
 * a schema-invalid request whose query holds a parameter the document does not name: the
@@ -144,8 +145,14 @@ def _documented_rejection(case, response, bounds_of) -> str | None:
                                if turntable else _over_rays(sent, case.method.upper())),
               "camera": lambda: _degenerate_camera(sent, bounds_of(case.path_parameters["mesh_id"])),
               "ortho_height": lambda: sent.get("ortho_height") is not None
-              and sent.get("projection", "perspective") != "orthographic"}
+              and sent.get("projection", "perspective") != "orthographic",
+              "background, format": lambda: _transparent_jpeg(sent)}
     return group if group in checks and checks[group]() else None
+
+
+def _transparent_jpeg(sent: dict) -> bool:
+    """A transparent background asked of a JPEG, which has no alpha channel."""
+    return sent.get("format", "png") == "jpeg" and sent.get("background") == "transparent"
 
 
 def _sheet_pixels(sent: dict) -> int:
@@ -163,7 +170,8 @@ def _batch_rejection(group: str, detail: str, sent: dict, bounds) -> str | None:
         inner = detail.split(":", 2)[1].strip()
         ok = {"width, height": lambda: _over_pixels(frame),
               "ortho_height": lambda: frame.get("ortho_height") is not None
-              and frame.get("projection", "perspective") != "orthographic"}
+              and frame.get("projection", "perspective") != "orthographic",
+              "background, format": lambda: _transparent_jpeg(frame)}
         return group if inner in ok and ok[inner]() else None
     checks = {"rays": lambda: sum(_rays(f, "POST") for f in frames) > MAX_RAYS,
               "layout": lambda: sent.get("layout") == "sheet" and (
