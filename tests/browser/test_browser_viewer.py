@@ -50,9 +50,13 @@ def open_viewer(page, path: str = START) -> dict[str, str]:
 #: PNG it was drawn from (the bytes of the response, kept by the page as a blob).
 DRAWN = """async () => {
   const img = document.querySelector('#frame img');
-  const src = img.src;
-  await img.decode();
-  const png = new Uint8Array(await (await fetch(src)).arrayBuffer());
+  const src = img.src, url = img.getAttribute('data-url');
+  // null when the page swaps in a newer frame (revoking this one's blob) while it is read
+  try { await img.decode(); } catch (e) { if (img.src !== src) return null; throw e; }
+  let png;
+  try { png = new Uint8Array(await (await fetch(src)).arrayBuffer()); }
+  catch (e) { if (img.src !== src) return null; throw e; }
+  if (img.src !== src) return null;
   const canvas = document.createElement('canvas');
   canvas.width = img.naturalWidth;
   canvas.height = img.naturalHeight;
@@ -65,7 +69,8 @@ DRAWN = """async () => {
       text += String.fromCharCode.apply(null, bytes.subarray(i, i + 0x8000));
     return btoa(text);
   };
-  return [canvas.width, canvas.height, base64(rgba), base64(png)];
+  if (img.src !== src) return null;
+  return [canvas.width, canvas.height, base64(rgba), base64(png), url];
 }"""
 
 
@@ -97,12 +102,19 @@ class Frames:
         if action is not None:
             action()
         self.page.wait_for_function(NEW_FULL_FRAME, arg=previous, timeout=timeout)
-        url = self.page.get_attribute("#frame img", "data-url")
+        for _ in range(10):
+            drawn = self.page.evaluate(DRAWN)
+            if drawn is not None:
+                break
+            # a newer frame replaced the one being read (the first frames of a page can follow each
+            # other closely): read the full frame shown once the page settles on one
+            self.page.wait_for_function(NEW_FULL_FRAME, arg=None, timeout=timeout)
+        assert drawn is not None, "the page never kept one frame long enough to be read"
+        width, height, rgba, png, url = drawn
         sent = [r for r in self.sent if r.url.endswith(url)]
         assert sent, f"the frame drawn, {url}, was never requested: {[r.url for r in self.sent]}"
         response = sent[-1].response()
         assert response.status == 200 and response.headers["content-type"] == "image/png"
-        width, height, rgba, png = self.page.evaluate(DRAWN)
         png = base64.b64decode(png)
         assert len(png) == int(response.headers["content-length"])
         drawn = np.frombuffer(base64.b64decode(rgba), np.uint8).reshape(height, width, 4)[..., :3]
