@@ -155,3 +155,12 @@ def block_plane_rays(n, size, rng, m):
     graze = rng.random(m) < 0.15
     d[graze] += rng.normal(size=(graze.sum(), 3)) * 1e-12
     return o, d
+
+
+def assert_tiles_hold(tmin, tfar, tile, ray, enter, leave, what):
+    """The coarse pass's promise for its tiles (perspective or parallel projection): every
+    crossing ray lies in a kept tile that starts no later than the crossing's entry and ends no
+    earlier than its exit."""
+    assert np.isfinite(tmin[tile[ray]]).all(), f"{what}: a crossing ray in a culled tile"
+    assert not (tmin[tile[ray]] > enter + 1e-9).any(), f"{what}: a tile starts after a crossing's entry"
+    assert not (tfar[tile[ray]] < leave - 1e-9).any(), f"{what}: a tile ends before a crossing's exit"

@@ -21,7 +21,7 @@ import pytest
 import engine
 from engine.camera import VIEWS
 from engine.coarse import camera_tiles
-from hitcheck import assert_hits_equal, grid_with_normals
+from hitcheck import assert_hits_equal, assert_tiles_hold, grid_with_normals
 from voxref import first_hits, first_hits_bricked
 
 
@@ -340,14 +340,6 @@ def _crossings(s, cam, samples, lo, side):
     return tmin, tfar, tile, ray, box, np.maximum(t0[ray, box], 0.0), t1[ray, box]
 
 
-def _assert_tiles_hold(tmin, tfar, tile, ray, enter, leave, what):
-    """Every crossing ray lies in a kept tile that starts no later than the crossing's entry
-    and ends no earlier than its exit."""
-    assert np.isfinite(tmin[tile[ray]]).all(), f"{what}: a crossing ray in a culled tile"
-    assert not (tmin[tile[ray]] > enter + 1e-9).any(), f"{what}: a tile starts after a crossing's entry"
-    assert not (tfar[tile[ray]] < leave - 1e-9).any(), f"{what}: a tile ends before a crossing's exit"
-
-
 @pytest.mark.parametrize("samples", [1, 4])
 def test_parallel_tile_bounds_hold_for_every_cell_a_ray_crosses(samples, always_coarse):
     """``project_blocks_parallel``'s promise checked directly (not through the walk, which a
@@ -372,7 +364,7 @@ def test_parallel_tile_bounds_hold_for_every_cell_a_ray_crosses(samples, always_
                             width=40 + k % 3, height=30, projection="orthographic",
                             ortho_height=(2.5, 9.0, 40.0)[k % 3])
         tmin, tfar, tile, ray, _, enter, leave = _crossings(s, cam, samples, lo, 1.0)
-        _assert_tiles_hold(tmin, tfar, tile, ray, enter, leave, f"eye {eye}, view {view}")
+        assert_tiles_hold(tmin, tfar, tile, ray, enter, leave, f"eye {eye}, view {view}")
         checked += len(ray)
         culled += np.isinf(tmin).mean()
     assert checked > 1500
@@ -403,7 +395,7 @@ def test_parallel_tile_bounds_hold_for_refined_blocks(levels, seed, always_coars
         cam = engine.Camera(eye, eye + view, (0, 1, 0) if abs(view[1]) < 0.9 else (1, 0, 0), width=80, height=60,
                             projection="orthographic", ortho_height=1.5 * scale)
         tmin, tfar, tile, ray, _, enter, leave = _crossings(s, cam, 1, cells.astype(np.float64), 1.0)
-        _assert_tiles_hold(tmin, tfar, tile, ray, enter, leave, f"cells, eye {eye}")
+        assert_tiles_hold(tmin, tfar, tile, ray, enter, leave, f"cells, eye {eye}")
         checked += len(ray)
         # the tiles' starts against the near side of each whole block the rays cross
         tmin, _, tile, ray, _, enter, _ = _crossings(s, cam, 1, (blocks * scale).astype(np.float64), float(scale))

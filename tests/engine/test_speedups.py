@@ -15,7 +15,7 @@ import pytest
 
 import engine
 from engine.coarse import camera_tiles
-from hitcheck import assert_hits_equal, grid_with_normals
+from hitcheck import assert_hits_equal, assert_tiles_hold, grid_with_normals
 from voxref import first_hits_bricked
 
 FIELDS = ("t", "voxel", "attribute", "face")
@@ -175,14 +175,6 @@ def _tiles_and_crossings(s, cam, samples, lo, side):
     return tmin, tfar, tile, ray, box, np.maximum(t0[ray, box], 0.0), t1[ray, box]
 
 
-def _assert_tiles_hold(tmin, tfar, tile, ray, enter, leave, what):
-    """Every crossing ray lies in a kept tile that starts no later than the crossing's entry
-    and ends no earlier than its exit."""
-    assert np.isfinite(tmin[tile[ray]]).all(), f"{what}: a crossing ray in a culled tile"
-    assert not (tmin[tile[ray]] > enter + 1e-9).any(), f"{what}: a tile starts after a crossing's entry"
-    assert not (tfar[tile[ray]] < leave - 1e-9).any(), f"{what}: a tile ends before a crossing's exit"
-
-
 @pytest.mark.parametrize("samples", [1, 4])
 def test_tile_bounds_hold_for_every_block_a_ray_crosses(samples, always_coarse):
     """The coarse pass's own promise, checked directly rather than through the walk (which a
@@ -211,7 +203,7 @@ def test_tile_bounds_hold_for_every_block_a_ray_crosses(samples, always_coarse):
     for k, (eye, target) in enumerate(zip(eyes, targets)):
         cam = engine.Camera(eye, target, width=40 + k % 3, height=30, fov=(100.0, 140.0, 160.0)[k % 3])
         tmin, tfar, tile, ray, _, enter, leave = _tiles_and_crossings(s, cam, samples, lo, 1.0)
-        _assert_tiles_hold(tmin, tfar, tile, ray, enter, leave, f"blocks, eye {cam.eye}, target {target}")
+        assert_tiles_hold(tmin, tfar, tile, ray, enter, leave, f"blocks, eye {cam.eye}, target {target}")
         checked += len(ray)
     assert checked > 2000  # ray-block crossings checked
 
@@ -231,7 +223,7 @@ def _refined_bounds_hold(s, cells, rng, samples, outer, side, reach):
         cam = engine.Camera(eye, c + 0.5 + rng.normal(size=3), width=80 + k % 3, height=60,
                             fov=(100.0, 140.0, 160.0)[k % 3])
         tmin, tfar, tile, ray, _, enter, leave = _tiles_and_crossings(s, cam, samples, lo_cells, 1.0)
-        _assert_tiles_hold(tmin, tfar, tile, ray, enter, leave, f"cells, eye {cam.eye}")
+        assert_tiles_hold(tmin, tfar, tile, ray, enter, leave, f"cells, eye {cam.eye}")
         checked += len(ray)
         # a tile's start against the nearest point of each outer box its rays cross
         _, _, _, oray, obox, _, _ = _tiles_and_crossings(s, cam, samples, lo_outer, side)
