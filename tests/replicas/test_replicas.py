@@ -353,15 +353,16 @@ def test_the_mesh_listing_reads_every_page_past_1000_objects(s3, tmp_path):
 NGINX = shutil.which("nginx") or ("/usr/sbin/nginx" if Path("/usr/sbin/nginx").exists() else None)
 
 
-def test_through_nginx_every_replica_answers_the_same_bytes(replicas, tmp_path):
-    if NGINX is None:
-        missing("Debian's nginx", "apt-get install --no-install-recommends nginx")
+
+def _start_nginx(tmp_path, replicas, port: int, location: str, top: str = "", http: str = ""):
+    """nginx in the foreground on 127.0.0.1:``port`` (reuseport: beside the test's HeldPort)
+    before the replicas, its files in ``tmp_path``; ``location``: the server block's body after
+    its listen and body-size lines, ``top`` and ``http``: lines of the main and http contexts."""
     a, b = replicas
-    held = HeldPort()  # nginx binds it beside the holder (reuseport): no window for another process
-    port = held.port
     conf = tmp_path / "nginx.conf"
     conf.write_text(f"""
 daemon off;
+{top}
 worker_processes 1;
 pid {tmp_path}/nginx.pid;
 error_log {tmp_path}/error.log warn;
@@ -373,19 +374,28 @@ http {{
     fastcgi_temp_path {tmp_path}/fastcgi;
     uwsgi_temp_path {tmp_path}/uwsgi;
     scgi_temp_path {tmp_path}/scgi;
+    {http}
     upstream voxcast {{ server 127.0.0.1:{a.port}; server 127.0.0.1:{b.port}; }}
     server {{
         listen 127.0.0.1:{port} reuseport;
-        client_max_body_size 64m;
+        client_max_body_size 64m;{location}
+    }}
+}}
+""")
+    return subprocess.Popen([NGINX, "-p", str(tmp_path), "-c", str(conf)], stderr=subprocess.PIPE)
+
+def test_through_nginx_every_replica_answers_the_same_bytes(replicas, tmp_path):
+    if NGINX is None:
+        missing("Debian's nginx", "apt-get install --no-install-recommends nginx")
+    a, b = replicas
+    held = HeldPort()  # nginx binds it beside the holder (reuseport): no window for another process
+    port = held.port
+    proc = _start_nginx(tmp_path, replicas, port, f"""
         # Streamed both ways, as the service streams uploads: no temp files for nginx's
         # worker (nobody, when the tests run as root) to write in this private folder.
         proxy_request_buffering off;
         proxy_buffering off;
-        location / {{ proxy_pass http://voxcast; add_header X-Upstream $upstream_addr always; }}
-    }}
-}}
-""")
-    proc = subprocess.Popen([NGINX, "-p", str(tmp_path), "-c", str(conf)], stderr=subprocess.PIPE)
+        location / {{ proxy_pass http://voxcast; add_header X-Upstream $upstream_addr always; }}""")
     try:
         url = f"http://127.0.0.1:{port}"
         assert wait_healthy(url, proc, 10), (tmp_path / "error.log").read_text()
@@ -410,40 +420,19 @@ def test_behind_nginx_s_proxy_cache_a_frame_is_served_from_the_cache(replicas, t
     a, b = replicas
     held = HeldPort()
     port = held.port
-    conf = tmp_path / "nginx.conf"
     # the cache's files are written by the worker: as root (the tests' user in CI) it must stay
     # root, for nobody cannot reach the test's private folder
     user = "user root;" if os.geteuid() == 0 else ""
-    conf.write_text(f"""
-daemon off;
-{user}
-worker_processes 1;
-pid {tmp_path}/nginx.pid;
-error_log {tmp_path}/error.log warn;
-events {{ worker_connections 64; }}
-http {{
-    access_log off;
-    client_body_temp_path {tmp_path}/body;
-    proxy_temp_path {tmp_path}/proxy;
-    fastcgi_temp_path {tmp_path}/fastcgi;
-    uwsgi_temp_path {tmp_path}/uwsgi;
-    scgi_temp_path {tmp_path}/scgi;
-    proxy_cache_path {tmp_path}/cache levels=1:2 keys_zone=frames:1m max_size=32m inactive=10m use_temp_path=off;
-    upstream voxcast {{ server 127.0.0.1:{a.port}; server 127.0.0.1:{b.port}; }}
-    server {{
-        listen 127.0.0.1:{port} reuseport;
-        client_max_body_size 64m;
+    cache = (f"proxy_cache_path {tmp_path}/cache levels=1:2 keys_zone=frames:1m max_size=32m inactive=10m "
+             "use_temp_path=off;")
+    proc = _start_nginx(tmp_path, replicas, port, """
         proxy_request_buffering off;
-        location / {{
+        location / {
             proxy_pass http://voxcast;
             proxy_cache frames;  # what the upstream's Cache-Control allows, nothing else
             add_header X-Cache-Status $upstream_cache_status always;
             add_header X-Upstream $upstream_addr always;
-        }}
-    }}
-}}
-""")
-    proc = subprocess.Popen([NGINX, "-p", str(tmp_path), "-c", str(conf)], stderr=subprocess.PIPE)
+        }""", top=user, http=cache)
 
     def rendered() -> int:
         return sum(httpx.get(s.url + "/health", timeout=30).json()["frames_rendered"] for s in (a, b))
