@@ -3,7 +3,8 @@
 A grid is a sorted array of unique integer cells plus the map to world space: cell
 (i, j, k) is the box ``origin + voxel_size * [i, i+1) x [j, j+1) x [k, k+1)``. Cells are
 kept sorted by their linear key ``(i*N + j)*N + k`` so that equal sets compare equal and
-lookups are binary searches. Cost: 12 bytes a voxel for coords, 12 for normals.
+lookups are binary searches. Cost: 12 bytes a voxel for coords, 12 for normals, and 2 for
+the optional contours (``engine.contour``).
 """
 from __future__ import annotations
 
@@ -53,7 +54,7 @@ class VoxelGrid:
     """Unique occupied cells of an N^3 grid (N a power of two) with per-voxel unit normals."""
 
     def __init__(self, coords, resolution, origin=(0.0, 0.0, 0.0), voxel_size=1.0, normals=None,
-                 _sorted=False):
+                 _sorted=False, contours=None):
         n = check_resolution(resolution)
         coords = np.asarray(coords)
         if coords.ndim != 2 and coords.size:  # a grid takes (m, 3) only, not one bare cell
@@ -71,16 +72,22 @@ class VoxelGrid:
             normals = np.asarray(normals, dtype=np.float32)
             if normals.shape != coords.shape:
                 raise GridError(f"normals must have shape {coords.shape}, got {normals.shape}")
+        if contours is not None:  # (m, 2) uint8, valid for these normals (engine.contour)
+            from .contour import check_contours
+            contours = check_contours(contours, len(coords))
         if not _sorted:
             keys = linear_keys(coords, n)
             keys, first = np.unique(keys, return_index=True)
             coords = coords[first]
             if normals is not None:
                 normals = normals[first]
+            if contours is not None:
+                contours = contours[first]
         if normals is None:
             normals = np.zeros(coords.shape, dtype=np.float32)
         self.coords = np.ascontiguousarray(coords)
         self.normals = np.ascontiguousarray(normals)
+        self.contours = None if contours is None else np.ascontiguousarray(contours)
         self.resolution = n
         self.origin = origin
         self.voxel_size = voxel_size
@@ -96,7 +103,8 @@ class VoxelGrid:
 
     @property
     def nbytes(self) -> int:
-        return int(self.coords.nbytes + self.normals.nbytes)
+        return int(self.coords.nbytes + self.normals.nbytes
+                   + (0 if self.contours is None else self.contours.nbytes))
 
     def keys(self) -> np.ndarray:
         """Sorted linear keys of the cells."""
@@ -129,16 +137,24 @@ class VoxelGrid:
         return [float(np.log2(counts[l] / counts[l + 1])) for l in range(len(counts) - 1)]
 
     def save(self, file) -> None:
-        """Write the grid to an .npz file (path or binary file object)."""
+        """Write the grid to an .npz file (path or binary file object); contours, when the grid
+        has them, under the versioned key ``engine.contour.NPZ_KEY``."""
+        from .contour import NPZ_KEY
+
+        extra = {} if self.contours is None else {NPZ_KEY: self.contours}
         np.savez(file, coords=self.coords, normals=self.normals, resolution=self.resolution,
                  origin=self.origin, voxel_size=self.voxel_size,
-                 voxelize_seconds=self.voxelize_seconds)
+                 voxelize_seconds=self.voxelize_seconds, **extra)
 
     @classmethod
     def load(cls, file) -> "VoxelGrid":
         """A grid saved by :meth:`save`, validated, never trusted: a :class:`GridError` for an
         empty, truncated or corrupted file, wrong shapes or dtypes, cells that are not sorted
-        and unique (what ``_sorted`` assumes), or non-finite normals. Cost: O(m)."""
+        and unique (what ``_sorted`` assumes), or non-finite normals. A file without contours
+        (saved before them, or by a grid without) loads with ``contours`` None: absent, not
+        computed (that needs the mesh: ``voxelize(mesh, n, contours=True)``). Cost: O(m)."""
+        from .contour import NPZ_KEY
+
         try:
             with np.load(file, allow_pickle=False) as z:
                 coords, normals = z["coords"], z["normals"]
@@ -146,8 +162,9 @@ class VoxelGrid:
                     raise GridError(f"coords must be (m, 3) integers, got {coords.dtype} {coords.shape}")
                 if normals.shape != coords.shape or not np.isfinite(normals).all():
                     raise GridError(f"normals must be {coords.shape} finite values")
+                contours = z[NPZ_KEY] if NPZ_KEY in z.files else None
                 grid = cls(coords, int(z["resolution"]), z["origin"], float(z["voxel_size"]), normals,
-                           _sorted=True)
+                           _sorted=True, contours=contours)
                 grid.voxelize_seconds = float(z["voxelize_seconds"])
         except GridError:
             raise

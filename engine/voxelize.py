@@ -244,13 +244,28 @@ def _group_normals(starts, order, tri_ids, tri_normals, tri_areas, out):
             out[g, 0] = 0.0; out[g, 1] = 0.0; out[g, 2] = 0.0
 
 
-def voxelize_triangles(tris: np.ndarray, resolution: int, max_pairs: int | None = None):
-    """Voxelize triangles already in grid coordinates. Returns (sorted unique keys, normals).
+def voxelize_triangles(tris: np.ndarray, resolution: int, max_pairs: int | None = None,
+                       contours: bool = False):
+    """Voxelize triangles already in grid coordinates. Returns (sorted unique keys, normals),
+    and with ``contours=True`` (keys, normals, contours): each voxel's conservative contour
+    (``engine.contour``, (m, 2) uint8) from the same (cell, triangle) pairs, O(pairs) more.
 
     ``max_pairs``: a :class:`GridError` when the count pass finds more (cell, triangle)
     pairs, before the pairs' memory is allocated.
     """
     n = check_resolution(resolution)
+    tris, unique_keys, starts, order, tri_ids, normals = voxel_pairs(tris, n, max_pairs)
+    if not contours:
+        return unique_keys, normals
+    from .contour import _contours
+
+    return unique_keys, normals, _contours(tris, n, unique_keys, starts, order, tri_ids, normals)
+
+
+def voxel_pairs(tris: np.ndarray, n: int, max_pairs: int | None = None):
+    """The voxelization's pieces: (tris as float64, the m sorted unique keys, starts (m + 1,),
+    order, tri_ids, normals (m, 3) float32); voxel g's triangles are
+    ``tri_ids[order[starts[g]:starts[g + 1]]]`` (the pairs sorted by key). Cost: see the module."""
     tris = np.ascontiguousarray(tris, dtype=np.float64)
     counts = np.zeros(len(tris), dtype=np.int64)
     with parallel_section():
@@ -280,7 +295,7 @@ def voxelize_triangles(tris: np.ndarray, resolution: int, max_pairs: int | None 
     normals = np.zeros((len(unique_keys), 3), dtype=np.float32)
     with parallel_section():
         _group_normals(starts, order, tri_ids, unit, area, normals)
-    return unique_keys, normals
+    return tris, unique_keys, starts, order, tri_ids, normals
 
 
 def keys_to_coords(keys: np.ndarray, n: int) -> np.ndarray:
@@ -302,21 +317,25 @@ def grid_transform(bounds, resolution: int) -> tuple[np.ndarray, float]:
     return lo.copy(), extent / resolution
 
 
-def voxelize(mesh: Mesh, resolution: int, max_pairs: int | None = None) -> VoxelGrid:
+def voxelize(mesh: Mesh, resolution: int, max_pairs: int | None = None, contours: bool = False) -> VoxelGrid:
     """Exact conservative voxelization of a mesh into an N^3 grid (N a power of two, 1..4096).
 
     The mesh is scaled uniformly so its longest side spans the grid (a flat mesh is fine).
     Each voxel gets the area-weighted, sign-aligned mean normal of the triangles touching it.
     ``max_pairs`` bounds the pairs as :func:`voxelize_triangles` does; :func:`estimate_pairs`
-    tells beforehand, in O(T), about how many a voxelization will visit.
+    tells beforehand, in O(T), about how many a voxelization will visit. ``contours=True``:
+    the grid carries each voxel's conservative contour too (``engine.contour``; 2 bytes a
+    voxel, from the same pairs).
     """
     if not isinstance(mesh, Mesh):
         raise GridError(f"voxelize needs an engine.Mesh, got {type(mesh).__name__}")
     n = check_resolution(resolution)
     t0 = time.perf_counter()
     origin, voxel_size = grid_transform(mesh.bounds, n)
-    keys, normals = voxelize_triangles(_grid_triangles(mesh, n), n, max_pairs)
-    grid = VoxelGrid(keys_to_coords(keys, n), n, origin, voxel_size, normals, _sorted=True)
+    out = voxelize_triangles(_grid_triangles(mesh, n), n, max_pairs, contours=contours)
+    keys, normals = out[0], out[1]
+    grid = VoxelGrid(keys_to_coords(keys, n), n, origin, voxel_size, normals, _sorted=True,
+                     contours=out[2] if contours else None)
     grid.voxelize_seconds = time.perf_counter() - t0
     return grid
 

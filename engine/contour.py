@@ -1,0 +1,283 @@
+"""Conservative contours: per occupied voxel, a slab of two parallel planes around its surface.
+
+ESVO's contours (Laine and Karras 2010), made conservative. Voxel (i, j, k) of a grid from
+``engine.voxelize`` carries a direction n, its stored normal *exactly as decoded*
+(``engine.normals.decode`` of ``engine.normals.encode(grid.normals)``: the bits the shading
+uses), and two offsets lo <= hi such that every point x of the mesh inside the voxel's closed
+box satisfies ``lo <= n . (x - (i, j, k)) <= hi`` (grid coordinates: the box is
+[i, i+1] x [j, j+1] x [k, k+1]). A ray hits the voxel's surface where it enters box ∩ slab.
+
+How: for each (cell, triangle) pair the voxelizer formed (its sorted pairs, not a second
+voxelization), the triangle is clipped to the cell's box (Sutherland-Hodgman against the six
+planes, float64) and the extremes of n . x over the clipped polygon are at its vertices.
+
+Rounding only widens. The triangle is moved to the cell's corner and clipped against the box
+widened by tau = 2^-36 (1 + m) (m: the largest local coordinate), which bounds the six
+stages' rounding (each moves a vertex by a few ulp of m: about 2^-50 m) with room to spare;
+the extremes are then widened by tau |n|_1 plus a bound on the dot product's own rounding.
+So every point of the exact triangle in the exact box is within the slab: a point of the box
+the clipped polygon lost to rounding is within tau of one it kept. At N = 4096 tau is
+6e-8 voxel, far below the quantization step (1/255 of the box's extent along n).
+
+Storage: 2 bytes a voxel, uint8 (qlo, qhi), fractions of the box's extent along n: the box's
+n . (x - corner) runs over [emin, emin + e], emin = sum of the negative components of n and
+e = |n|_1, and the slab is [emin + qlo e / 255, emin + qhi e / 255], rounded outward (floor
+lo, ceil hi, then checked against the very float operations :func:`slab` dequantizes with);
+qlo = 0 and qhi = 255 leave that side open (the box bounds it: ``slab`` gives -inf and inf,
+so no rounding of the box's own extremes can cut a mesh point off). A voxel whose normal is
+NONE (``engine.normals``: no direction) gets (0, 255), the whole box; so does a voxel none
+of whose triangles keeps a point in its box (the voxelizer adds a cell a triangle touches
+within about 1e-9 voxel: nothing of the mesh is inside, any slab holds).
+
+Cost: O(pairs) (each pair one clip of at most 9 vertices against 6 planes), parallel over
+voxels; no memory beyond the (m, 2) result (and (m, 2) float64 when the float slabs are
+asked for).
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import prange
+
+from ._numba import inline, kernel, local_floats, parallel_kernel, parallel_section
+from .errors import GridError
+from .normals import decode, encode
+
+#: quantization levels of an offset (uint8): the slab's ends are multiples of extent / LEVELS
+LEVELS = 255
+#: the open ends: qlo == OPEN_LO and qhi == OPEN_HI leave that side to the box
+OPEN_LO = 0
+OPEN_HI = LEVELS
+#: the numpy key of a grid's contours in an ``.npz`` (``VoxelGrid.save``); a later layout takes
+#: a new key, and a file with neither loads without contours
+NPZ_KEY = "contours_v1"
+#: bytes a voxel the contours add
+BYTES_PER_VOXEL = 2
+
+_TAU = 2.0 ** -36   # clip widening, relative to 1 + the largest local coordinate
+_DOT = 2.0 ** -40   # the dot product's rounding (|n . x| <= 2 inside the widened box): ~1e-15
+_MAXV = 12          # a triangle clipped by 6 planes has at most 9 vertices
+
+
+@inline
+def slab(code, qlo, qhi):
+    """(nx, ny, nz, lo, hi) of a voxel's contour: its decoded normal and the slab's offsets
+    along it from the voxel's lower corner (grid units); lo = -inf for qlo == 0 and hi = inf
+    for qhi == 255 (that side bounded by the box only). The float operations every user of a
+    contour must dequantize with (the quantizer checks its rounding against them). O(1)."""
+    nx, ny, nz = decode(code)
+    emin = min(nx, 0.0) + min(ny, 0.0) + min(nz, 0.0)
+    step = (abs(nx) + abs(ny) + abs(nz)) / LEVELS
+    lo = -np.inf if qlo == OPEN_LO else emin + qlo * step
+    hi = np.inf if qhi == OPEN_HI else emin + qhi * step
+    return nx, ny, nz, lo, hi
+
+
+@kernel
+def _clip_extent(tri, c0, c1, c2, nx, ny, nz):
+    """(min, max) of n . (x - c) over the triangle clipped to the closed box [c, c + 1]^3
+    (widened by tau, see the module), widened for rounding; (inf, -inf) when nothing is left."""
+    buf = local_floats(72)  # two polygons of _MAXV vertices, x y z each
+    m = 0.0
+    for i in range(3):
+        x = tri[i, 0] - c0; y = tri[i, 1] - c1; z = tri[i, 2] - c2
+        buf[3 * i] = x; buf[3 * i + 1] = y; buf[3 * i + 2] = z
+        m = max(m, abs(x), abs(y), abs(z))
+    tau = _TAU * (1.0 + m)
+    count = 3
+    src = 0
+    dst = 3 * _MAXV
+    # all three vertices inside: no clip (the common case of fine triangles)
+    inside = True
+    for i in range(9):
+        if not (-tau <= buf[i] <= 1.0 + tau):
+            inside = False
+    if not inside:
+        for plane in range(6):
+            a = plane >> 1
+            upper = (plane & 1) == 1
+            s = 1.0 + tau if upper else -tau
+            out = 0
+            for i in range(count):
+                p = src + 3 * ((i + count - 1) % count)
+                q = src + 3 * i
+                pa = buf[p + a]; qa = buf[q + a]
+                p_in = pa <= s if upper else pa >= s
+                q_in = qa <= s if upper else qa >= s
+                if p_in != q_in:  # the edge crosses the plane: its point there, a snapped to s
+                    t = (s - pa) / (qa - pa)
+                    o = dst + 3 * out
+                    for b in range(3):
+                        buf[o + b] = buf[p + b] + t * (buf[q + b] - buf[p + b])
+                    buf[o + a] = s
+                    out += 1
+                if q_in:
+                    o = dst + 3 * out
+                    buf[o] = buf[q]; buf[o + 1] = buf[q + 1]; buf[o + 2] = buf[q + 2]
+                    out += 1
+            count = out
+            src, dst = dst, src
+            if count == 0:
+                return np.inf, -np.inf
+    fmin = np.inf
+    fmax = -np.inf
+    for i in range(count):
+        o = src + 3 * i
+        f = nx * buf[o] + ny * buf[o + 1] + nz * buf[o + 2]
+        fmin = min(fmin, f)
+        fmax = max(fmax, f)
+    widen = tau * (abs(nx) + abs(ny) + abs(nz)) + _DOT
+    return fmin - widen, fmax + widen
+
+
+@kernel
+def _quantize(code, lo, hi):
+    """(qlo, qhi): the smallest quantized slab whose :func:`slab` holds [lo, hi]."""
+    nx, ny, nz = decode(code)
+    ext = abs(nx) + abs(ny) + abs(nz)
+    if not (ext > 0.0) or not (lo <= hi):
+        return OPEN_LO, OPEN_HI
+    emin = min(nx, 0.0) + min(ny, 0.0) + min(nz, 0.0)
+    step = ext / LEVELS
+    qlo = int(min(max(math.floor((lo - emin) / step), OPEN_LO), OPEN_HI))
+    qhi = int(min(max(math.ceil((hi - emin) / step), OPEN_LO), OPEN_HI))
+    # the division above rounds: step to the first level the dequantized slab really holds
+    while qlo > OPEN_LO and slab(code, qlo, OPEN_HI)[3] > lo:
+        qlo -= 1
+    while qhi < OPEN_HI and slab(code, OPEN_LO, qhi)[4] < hi:
+        qhi += 1
+    return qlo, qhi
+
+
+@parallel_kernel
+def _group_contours(tris, n, keys, starts, order, tri_ids, codes, out, slabs, want_slabs):
+    for g in prange(starts.shape[0] - 1):
+        key = keys[g]
+        c2 = key % n
+        c1 = (key // n) % n
+        c0 = key // (n * n)
+        nx, ny, nz = decode(codes[g])
+        lo = np.inf
+        hi = -np.inf
+        if nx != 0.0 or ny != 0.0 or nz != 0.0:
+            for j in range(starts[g], starts[g + 1]):
+                fmin, fmax = _clip_extent(tris[tri_ids[order[j]]], np.float64(c0), np.float64(c1),
+                                          np.float64(c2), nx, ny, nz)
+                lo = min(lo, fmin)
+                hi = max(hi, fmax)
+        qlo, qhi = _quantize(codes[g], lo, hi)
+        out[g, 0] = qlo
+        out[g, 1] = qhi
+        if want_slabs:
+            slabs[g, 0] = lo
+            slabs[g, 1] = hi
+
+
+def contours_from_pairs(tris, resolution, keys, starts, order, tri_ids, normals, slabs=False):
+    """(m, 2) uint8 contours (qlo, qhi) of the m voxels of a voxelization, from its pairs.
+
+    ``tris`` (T, 3, 3) the triangles in grid coordinates; ``keys`` the m sorted unique cell
+    keys; the voxelizer's pairs sorted by key: voxel g's triangles are
+    ``tri_ids[order[starts[g]:starts[g + 1]]]``; ``normals`` (m, 3) the voxels' normals (as
+    the grid stores them: encoded and decoded here as every structure does). With
+    ``slabs=True`` also the float slabs (m, 2) float64 (lo, hi) before quantization (inf, -inf
+    where the voxel has no normal or no point of a triangle in its box). Validated: a
+    :class:`GridError` for shapes, ranges or an order that does not fit. Cost: O(pairs).
+    """
+    from .grid import check_resolution
+
+    n = check_resolution(resolution)
+    tris = np.ascontiguousarray(tris, dtype=np.float64)
+    keys = np.ascontiguousarray(keys, dtype=np.int64)
+    starts = np.ascontiguousarray(starts, dtype=np.int64)
+    order = np.ascontiguousarray(order, dtype=np.int64)
+    tri_ids = np.asarray(tri_ids)
+    m = len(keys)
+    if tris.ndim != 3 or tris.shape[1:] != (3, 3) or not np.isfinite(tris).all():
+        raise GridError(f"triangles must be finite (T, 3, 3), got {tris.shape}")
+    if keys.ndim != 1 or (m and (keys.min() < 0 or keys.max() >= n ** 3)):
+        raise GridError(f"keys must be cells of the {n}^3 grid")
+    if starts.shape != (m + 1,) or starts[0] != 0 or (m and not (np.diff(starts) > 0).all()):
+        raise GridError("starts must run from 0 up, one more than the keys")
+    pairs = int(starts[-1])
+    if order.shape != (pairs,) or tri_ids.shape != (pairs,):
+        raise GridError(f"order and tri_ids must have the {pairs} pairs of starts")
+    if pairs and (order.min() < 0 or order.max() >= pairs or tri_ids.min() < 0 or tri_ids.max() >= len(tris)):
+        raise GridError("order or tri_ids out of range")
+    normals = np.asarray(normals)
+    if normals.shape != (m, 3):
+        raise GridError(f"normals must have shape ({m}, 3), got {normals.shape}")
+    return _contours(tris, n, keys, starts, order, tri_ids.astype(np.int32), normals, slabs)
+
+
+def _contours(tris, n, keys, starts, order, tri_ids, normals, slabs=False):
+    """:func:`contours_from_pairs` on arguments known good (the voxelizer's own): no checks."""
+    codes = encode(normals)
+    m = len(keys)
+    out = np.empty((m, 2), np.uint8)
+    floats = np.empty((m if slabs else 0, 2), np.float64)
+    if m:
+        with parallel_section():
+            _group_contours(tris, n, keys, starts, order, tri_ids, codes, out, floats, slabs)
+    return (out, floats) if slabs else out
+
+
+@parallel_kernel
+def _dequantize_all(codes, contours, normals, lo, hi):
+    for i in prange(codes.shape[0]):
+        nx, ny, nz, a, b = slab(codes[i], contours[i, 0], contours[i, 1])
+        normals[i, 0] = nx; normals[i, 1] = ny; normals[i, 2] = nz
+        lo[i] = a; hi[i] = b
+
+
+def check_contours(contours, m: int) -> np.ndarray:
+    """``contours`` as a C-contiguous (m, 2) uint8 array with qlo <= qhi, else a GridError."""
+    c = np.asarray(contours)
+    if c.shape != (m, 2) or c.dtype != np.uint8:
+        raise GridError(f"contours must be ({m}, 2) uint8, got {c.dtype} {c.shape}")
+    if m and not (c[:, 0] <= c[:, 1]).all():
+        raise GridError("a contour's lo must not exceed its hi")
+    return np.ascontiguousarray(c)
+
+
+def dequantize(normals, contours):
+    """(n (m, 3) float64, lo (m,), hi (m,)) of m voxels' contours: :func:`slab` for each (the
+    normals decoded from ``engine.normals.encode(normals)``; -inf and inf at open ends). O(m)."""
+    codes = encode(np.asarray(normals).reshape(-1, 3))
+    contours = check_contours(contours, len(codes))
+    m = len(codes)
+    out_n = np.empty((m, 3)); lo = np.empty(m); hi = np.empty(m)
+    if m:
+        with parallel_section():
+            _dequantize_all(codes, contours, out_n, lo, hi)
+    return out_n, lo, hi
+
+
+def slab_widths(normals, contours):
+    """(width (m,), extent (m,)): each voxel's slab width along its decoded normal (open ends
+    at the box's own extremes) and the box's extent along it (|n|_1; 0 without a normal), in
+    voxels. Their ratio is the share of the voxel's depth a contour keeps. O(m)."""
+    nrm, lo, hi = dequantize(normals, contours)
+    ext = np.abs(nrm).sum(axis=1)
+    emin = np.minimum(nrm, 0.0).sum(axis=1)
+    lo = np.where(np.isinf(lo), emin, lo)
+    hi = np.where(np.isinf(hi), emin + ext, hi)
+    return hi - lo, ext
+
+
+def voxel_slabs(tris, resolution):
+    """(keys, normals, contours, slabs) of triangles in grid coordinates: the voxelization
+    (``engine.voxelize.voxelize_triangles``) with each voxel's quantized contour and its float
+    slab (lo, hi) before quantization (:func:`contours_from_pairs`). For tests and studies;
+    ``voxelize(mesh, n, contours=True)`` keeps only the contours. Cost: a voxelization."""
+    from .grid import check_resolution
+    from .voxelize import voxel_pairs
+
+    n = check_resolution(resolution)
+    tris = np.asarray(tris, dtype=np.float64)
+    if tris.ndim != 3 or tris.shape[1:] != (3, 3) or not np.isfinite(tris).all():
+        raise GridError(f"triangles must be finite (T, 3, 3), got {tris.shape}")
+    tris, keys, starts, order, tri_ids, normals = voxel_pairs(tris, n)
+    contours, slabs = _contours(tris, n, keys, starts, order, tri_ids, normals, slabs=True)
+    return keys, normals, contours, slabs
