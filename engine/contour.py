@@ -9,7 +9,9 @@ box satisfies ``lo <= n . (x - (i, j, k)) <= hi`` (grid coordinates: the box is
 
 How: for each (cell, triangle) pair the voxelizer formed (its sorted pairs, not a second
 voxelization), the triangle is clipped to the cell's box (Sutherland-Hodgman against the six
-planes, float64) and the extremes of n . x over the clipped polygon are at its vertices.
+planes, float64) and the extremes of n . x over the clipped polygon are at its vertices. A
+triangle whose own three vertices span at most 2^-12 voxel along n skips the clip (that span
+holds its clipped part's; 1/16 of a quantization step at most looser).
 
 Rounding only widens. The triangle is moved to the cell's corner and clipped against the box
 widened by tau = 2^-36 (1 + m) (m: the largest local coordinate), which bounds the six
@@ -31,7 +33,7 @@ within about 1e-9 voxel: nothing of the mesh is inside, any slab holds).
 
 Cost: O(pairs) (each pair one clip of at most 9 vertices against 6 planes), parallel over
 voxels; no memory beyond the (m, 2) result (and (m, 2) float64 when the float slabs are
-asked for).
+asked for). Measured: about +45 % of a voxelization's time (bunny at 512^3: 1.25 M pairs).
 """
 from __future__ import annotations
 
@@ -57,6 +59,10 @@ BYTES_PER_VOXEL = 2
 
 _TAU = 2.0 ** -36   # clip widening, relative to 1 + the largest local coordinate
 _DOT = 2.0 ** -40   # the dot product's rounding (|n . x| <= 2 inside the widened box): ~1e-15
+#: a triangle whose three vertices' n . x span at most this (voxels) keeps that span unclipped
+#: (it holds the clipped part's): at most 1/16 of a quantization step looser than the clip,
+#: and 29 % of the bunny's (cell, triangle) pairs at 512^3 skip their clip
+_FLAT = 2.0 ** -12
 _MAXV = 12          # a triangle clipped by 6 planes has at most 9 vertices
 
 
@@ -74,60 +80,95 @@ def slab(code, qlo, qhi):
     return nx, ny, nz, lo, hi
 
 
+@inline
+def _clip_stage(k, a, b, f, src, dst, count, s, upper, carry_a, carry_b):
+    """One Sutherland-Hodgman step: the polygon at ``src`` (``count`` vertices; coordinate k,
+    the others a and b where still needed, and f = n . x) clipped to k <= s (``upper``) or
+    k >= s, written at ``dst``; the crossing points interpolate every carried value along
+    their edge, k snapped to s. Returns (count, src, dst) of the result: unchanged, with no
+    copy, when no vertex is outside."""
+    crossed = False
+    for i in range(count):
+        x = k[src + i]
+        crossed = crossed | ((x > s) if upper else (x < s))
+    if not crossed:
+        return count, src, dst
+    out = 0
+    p = src + count - 1  # each edge (p, q), q the vertex, p the one before it
+    for i in range(count):
+        q = src + i
+        pk = k[p]; qk = k[q]
+        p_in = pk <= s if upper else pk >= s
+        q_in = qk <= s if upper else qk >= s
+        if p_in != q_in:  # the edge crosses the plane (so pk != qk)
+            t = (s - pk) / (qk - pk)
+            o = dst + out
+            k[o] = s
+            if carry_a:
+                a[o] = a[p] + t * (a[q] - a[p])
+            if carry_b:
+                b[o] = b[p] + t * (b[q] - b[p])
+            f[o] = f[p] + t * (f[q] - f[p])
+            out += 1
+        if q_in:
+            o = dst + out
+            k[o] = qk
+            if carry_a:
+                a[o] = a[q]
+            if carry_b:
+                b[o] = b[q]
+            f[o] = f[q]
+            out += 1
+        p = q
+    return out, dst, src
+
+
 @kernel
-def _clip_extent(tri, c0, c1, c2, nx, ny, nz):
-    """(min, max) of n . (x - c) over the triangle clipped to the closed box [c, c + 1]^3
-    (widened by tau, see the module), widened for rounding; (inf, -inf) when nothing is left."""
-    buf = local_floats(72)  # two polygons of _MAXV vertices, x y z each
+def _clip_extent(ax, ay, az, bx, by, bz, cx, cy, cz, c0, c1, c2, nx, ny, nz):
+    """(min, max) of n . (x - c) over the triangle (a, b, c) clipped to the closed box
+    [c, c + 1]^3 (widened by tau, see the module), widened for rounding; (inf, -inf) when
+    nothing is left. Scalars only: an array argument costs two atomic reference counts a
+    call on a line every thread shares (``engine._numba.borrow``), 4x the clip itself.
+
+    f = n . x rides along as a fourth coordinate (linear, so interpolating it along an edge
+    is exact but for rounding: a few ulp of |f| <= |n|_1 m a stage, far inside tau |n|_1), and
+    a coordinate is dropped once its two planes are done: the last stages move only z and f.
+    """
+    x = local_floats(24)  # two polygons of _MAXV vertices: x, y, z and f
+    y = local_floats(24)
+    z = local_floats(24)
+    f = local_floats(24)
+    x[0] = ax - c0; y[0] = ay - c1; z[0] = az - c2
+    x[1] = bx - c0; y[1] = by - c1; z[1] = bz - c2
+    x[2] = cx - c0; y[2] = cy - c1; z[2] = cz - c2
     m = 0.0
     for i in range(3):
-        x = tri[i, 0] - c0; y = tri[i, 1] - c1; z = tri[i, 2] - c2
-        buf[3 * i] = x; buf[3 * i + 1] = y; buf[3 * i + 2] = z
-        m = max(m, abs(x), abs(y), abs(z))
+        m = max(m, abs(x[i]), abs(y[i]), abs(z[i]))
+        f[i] = nx * x[i] + ny * y[i] + nz * z[i]
     tau = _TAU * (1.0 + m)
+    widen = tau * (abs(nx) + abs(ny) + abs(nz)) + _DOT * (1.0 + m)
+    fmin = min(f[0], f[1], f[2])
+    fmax = max(f[0], f[1], f[2])
+    if fmax - fmin <= _FLAT:  # the whole triangle's span holds its clipped part's: no clip
+        return fmin - widen, fmax + widen
+    lo = -tau
+    hi = 1.0 + tau
     count = 3
     src = 0
-    dst = 3 * _MAXV
-    # all three vertices inside: no clip (the common case of fine triangles)
-    inside = True
-    for i in range(9):
-        if not (-tau <= buf[i] <= 1.0 + tau):
-            inside = False
-    if not inside:
-        for plane in range(6):
-            a = plane >> 1
-            upper = (plane & 1) == 1
-            s = 1.0 + tau if upper else -tau
-            out = 0
-            for i in range(count):
-                p = src + 3 * ((i + count - 1) % count)
-                q = src + 3 * i
-                pa = buf[p + a]; qa = buf[q + a]
-                p_in = pa <= s if upper else pa >= s
-                q_in = qa <= s if upper else qa >= s
-                if p_in != q_in:  # the edge crosses the plane: its point there, a snapped to s
-                    t = (s - pa) / (qa - pa)
-                    o = dst + 3 * out
-                    for b in range(3):
-                        buf[o + b] = buf[p + b] + t * (buf[q + b] - buf[p + b])
-                    buf[o + a] = s
-                    out += 1
-                if q_in:
-                    o = dst + 3 * out
-                    buf[o] = buf[q]; buf[o + 1] = buf[q + 1]; buf[o + 2] = buf[q + 2]
-                    out += 1
-            count = out
-            src, dst = dst, src
-            if count == 0:
-                return np.inf, -np.inf
+    dst = _MAXV
+    count, src, dst = _clip_stage(x, y, z, f, src, dst, count, lo, False, True, True)
+    count, src, dst = _clip_stage(x, y, z, f, src, dst, count, hi, True, True, True)
+    count, src, dst = _clip_stage(y, z, x, f, src, dst, count, lo, False, True, False)
+    count, src, dst = _clip_stage(y, z, x, f, src, dst, count, hi, True, True, False)
+    count, src, dst = _clip_stage(z, x, y, f, src, dst, count, lo, False, False, False)
+    count, src, dst = _clip_stage(z, x, y, f, src, dst, count, hi, True, False, False)
+    if count == 0:
+        return np.inf, -np.inf
     fmin = np.inf
     fmax = -np.inf
     for i in range(count):
-        o = src + 3 * i
-        f = nx * buf[o] + ny * buf[o + 1] + nz * buf[o + 2]
-        fmin = min(fmin, f)
-        fmax = max(fmax, f)
-    widen = tau * (abs(nx) + abs(ny) + abs(nz)) + _DOT
+        fmin = min(fmin, f[src + i])
+        fmax = max(fmax, f[src + i])
     return fmin - widen, fmax + widen
 
 
@@ -162,8 +203,11 @@ def _group_contours(tris, n, keys, starts, order, tri_ids, codes, out, slabs, wa
         hi = -np.inf
         if nx != 0.0 or ny != 0.0 or nz != 0.0:
             for j in range(starts[g], starts[g + 1]):
-                fmin, fmax = _clip_extent(tris[tri_ids[order[j]]], np.float64(c0), np.float64(c1),
-                                          np.float64(c2), nx, ny, nz)
+                t = tri_ids[order[j]]
+                fmin, fmax = _clip_extent(tris[t, 0, 0], tris[t, 0, 1], tris[t, 0, 2],
+                                          tris[t, 1, 0], tris[t, 1, 1], tris[t, 1, 2],
+                                          tris[t, 2, 0], tris[t, 2, 1], tris[t, 2, 2],
+                                          np.float64(c0), np.float64(c1), np.float64(c2), nx, ny, nz)
                 lo = min(lo, fmin)
                 hi = max(hi, fmax)
         qlo, qhi = _quantize(codes[g], lo, hi)
