@@ -1,0 +1,325 @@
+"""Conservative contours (engine.contour) against an exact reference written in rationals.
+
+The reference does not clip: the vertices of a triangle T cut by a closed box B are among
+T's vertices inside B, T's edges crossing B's face planes inside B, and B's edges crossing T's
+plane (or B's corners) inside T; each is found with ``fractions.Fraction`` (the float64 data
+are exact rationals), so its extremes of n . (x - corner) are exact, and every triangle is
+tried against every cell its bounds come near (not the voxelizer's pairs). A second reference
+samples exact rational points of every triangle and finds the closed boxes holding each. Each
+voxel's dequantized slab must hold the exact extremes (conservative) and be no wider than the
+float slab plus a quantization step at each end (tight), with n the stored normal decoded.
+"""
+import importlib
+import io
+import math
+from fractions import Fraction
+
+import numpy as np
+import pytest
+
+import engine
+from engine import contour
+from engine.errors import GridError
+from engine.normals import encode
+from voxref import decode_normals
+
+vz = importlib.import_module("engine.voxelize")
+
+#: how much looser than the exact extremes the float slab may be: the clip's widening (about
+#: 1e-10 voxel here) and the unclipped span of a flat triangle (contour._FLAT)
+FLOAT_SLACK = 2.0 ** -12 + 1e-9
+
+
+def F(x):
+    return Fraction(float(x))
+
+
+def exact_extent(tri, cell, nvec):
+    """(min, max) of n . (x - cell) over triangle ∩ closed box of ``cell``, exactly; None if
+    they do not meet."""
+    P = [tuple(F(v) for v in p) for p in tri]
+    c = [Fraction(int(v)) for v in cell]
+    n = [F(v) for v in nvec]
+
+    def inside(x):
+        return all(c[a] <= x[a] <= c[a] + 1 for a in range(3))
+
+    cands = [p for p in P if inside(p)]
+    for i in range(3):  # edges across the box's face planes
+        p, q = P[i], P[(i + 1) % 3]
+        for a in range(3):
+            if p[a] == q[a]:
+                continue
+            for s in (c[a], c[a] + 1):
+                t = (s - p[a]) / (q[a] - p[a])
+                if 0 <= t <= 1:
+                    x = tuple(p[b] + t * (q[b] - p[b]) for b in range(3))
+                    if inside(x):
+                        cands.append(x)
+    e0 = [P[1][a] - P[0][a] for a in range(3)]
+    e1 = [P[2][a] - P[0][a] for a in range(3)]
+    N = (e0[1] * e1[2] - e0[2] * e1[1], e0[2] * e1[0] - e0[0] * e1[2], e0[0] * e1[1] - e0[1] * e1[0])
+    if any(N):  # the box's edges (and corners) against the triangle's plane
+        def in_tri(x):
+            for i in range(3):
+                a, b = P[i], P[(i + 1) % 3]
+                e = [b[k] - a[k] for k in range(3)]
+                d = [x[k] - a[k] for k in range(3)]
+                cr = (e[1] * d[2] - e[2] * d[1], e[2] * d[0] - e[0] * d[2], e[0] * d[1] - e[1] * d[0])
+                if cr[0] * N[0] + cr[1] * N[1] + cr[2] * N[2] < 0:
+                    return False
+            return True
+
+        def on_plane(x):
+            return sum(N[k] * (x[k] - P[0][k]) for k in range(3))
+
+        for corner in range(8):
+            k = tuple(c[a] + ((corner >> a) & 1) for a in range(3))
+            if on_plane(k) == 0 and in_tri(k):
+                cands.append(k)
+            for a in range(3):
+                if (corner >> a) & 1 or N[a] == 0:
+                    continue
+                t = -on_plane(k) / N[a]
+                if 0 <= t <= 1:
+                    x = tuple(k[b] + (t if b == a else 0) for b in range(3))
+                    if in_tri(x):
+                        cands.append(x)
+    if not cands:
+        return None
+    fs = [sum(n[a] * (x[a] - c[a]) for a in range(3)) for x in cands]
+    return min(fs), max(fs)
+
+
+def reference(tris, coords, nrm):
+    """Per voxel the exact (min, max) over every triangle meeting its box, or None."""
+    tris = np.asarray(tris, float)
+    lo_b = tris.min(axis=1) - 1e-6
+    hi_b = tris.max(axis=1) + 1e-6
+    out = []
+    for cell, nv in zip(coords, nrm):
+        near = np.flatnonzero(((lo_b <= cell + 1) & (hi_b >= cell)).all(axis=1))
+        ext = [e for e in (exact_extent(tris[t], cell, nv) for t in near) if e is not None]
+        out.append((min(e[0] for e in ext), max(e[1] for e in ext)) if ext else None)
+    return out
+
+
+def check(tris, n, cells=None):
+    """The contours of ``tris`` (grid coordinates) at n^3 against the exact reference (on the
+    voxels ``cells`` picks, all by default); returns what the checks saw."""
+    tris = np.asarray(tris, float)
+    keys, normals, q, fl = contour.voxel_slabs(tris, n)
+    coords = vz.keys_to_coords(keys, n)
+    nrm, lo, hi = contour.dequantize(normals, q)
+    # the direction is the stored normal exactly as the shading decodes it
+    assert np.array_equal(nrm, decode_normals(encode(normals)))
+    assert q.dtype == np.uint8 and q.shape == (len(keys), 2) and (q[:, 0] <= q[:, 1]).all()
+    none = ~nrm.any(axis=1)
+    assert (q[none] == [0, 255]).all(), "a voxel without a normal has the whole box"
+    pick = np.arange(len(keys)) if cells is None else cells
+    ref = reference(tris, coords[pick], nrm[pick])
+    ext = np.abs(nrm).sum(axis=1)
+    emin = np.minimum(nrm, 0).sum(axis=1)
+    step = ext / contour.LEVELS
+    seen = {"checked": 0, "none": int(none.sum()), "open": 0}
+    for i, r in zip(pick, ref):
+        if none[i] or r is None:
+            continue
+        seen["checked"] += 1
+        rlo, rhi = r
+        # conservative: float slab and dequantized slab hold every mesh point in the box
+        assert F(fl[i, 0]) <= rlo and F(fl[i, 1]) >= rhi, (i, coords[i], fl[i], float(rlo), float(rhi))
+        assert lo[i] == -np.inf or F(lo[i]) <= rlo, (i, coords[i], lo[i], float(rlo))
+        assert hi[i] == np.inf or F(hi[i]) >= rhi, (i, coords[i], hi[i], float(rhi))
+        assert lo[i] <= fl[i, 0] and hi[i] >= fl[i, 1]
+        # tight: the float slab within FLOAT_SLACK of the exact one, the quantized one within
+        # a step of the float one at each end (an open end: the float one within a step of it)
+        assert float(rlo) - fl[i, 0] <= FLOAT_SLACK and fl[i, 1] - float(rhi) <= FLOAT_SLACK, (i, fl[i], r)
+        slack = step[i] * (1 + 1e-9)
+        qlo = emin[i] if lo[i] == -np.inf else lo[i]
+        qhi = emin[i] + ext[i] if hi[i] == np.inf else hi[i]
+        assert fl[i, 0] - qlo <= slack and qhi - fl[i, 1] <= slack, (i, q[i], fl[i], qlo, qhi, step[i])
+        seen["open"] += int(lo[i] == -np.inf or hi[i] == np.inf)
+    return seen, keys, normals, q
+
+
+def test_random_triangles():
+    rng = np.random.default_rng(28)
+    tris = rng.uniform(0.0, 8.0, (12, 3, 3))
+    seen, *_ = check(tris, 8)
+    assert seen["checked"] > 200
+
+
+def test_triangles_on_cell_planes_and_the_grids_upper_faces():
+    n = 4
+    tris = [
+        [[0.5, 0.5, 2.0], [3.5, 0.7, 2.0], [1.0, 3.5, 2.0]],   # in the plane z = 2: two layers
+        [[0.0, 0.0, 4.0], [4.0, 0.0, 4.0], [0.0, 4.0, 4.0]],   # on the cube's top face
+        [[4.0, 0.0, 0.0], [4.0, 4.0, 0.0], [4.0, 0.0, 4.0]],   # on x = N
+        [[1.0, 1.0, 0.0], [1.0, 3.0, 0.0], [1.0, 1.0, 3.0]],   # on x = 1, edges on cell lines
+        [[0.0, 2.0, 2.0], [4.0, 2.0, 2.0], [2.0, 2.0, 4.0]],   # on y = 2, a vertex on a corner
+    ]
+    seen, keys, normals, q = check(tris, n)
+    assert seen["checked"] == len(keys)
+    # a face on a cell plane is flat along its normal: the slab is one quantization level
+    coords = vz.keys_to_coords(keys, n)
+    nrm, lo, hi = contour.dequantize(normals, q)
+    axis_aligned = (np.abs(nrm) == 1).any(axis=1)
+    assert axis_aligned.sum() > 10
+    assert (q[axis_aligned, 1] - q[axis_aligned, 0] <= 1).all()
+
+
+def test_slivers_and_degenerate_triangles():
+    n = 8
+    tris = [
+        [[0.1, 0.2, 0.3], [7.9, 7.7, 7.8], [7.9, 7.7, 7.8 + 1e-9]],  # a needle across the cube
+        [[0.5, 4.0, 1.0], [7.5, 4.0 + 1e-7, 1.0], [4.0, 4.0 - 1e-7, 1.0 + 1e-12]],  # a sliver
+        [[1.0, 1.0, 1.0], [2.0, 3.0, 1.5], [3.0, 5.0, 2.0]],          # collinear: zero area
+        [[6.5, 1.5, 6.5], [6.5, 1.5, 6.5], [6.5, 1.5, 6.5]],         # a point
+        [[2.0, 6.0, 6.0], [2.0, 6.0, 6.0], [4.0, 6.0, 6.0]],         # a segment on cell lines
+    ]
+    seen, keys, normals, q = check(tris, n)
+    assert seen["none"] > 0, "the degenerate triangles alone leave voxels with no normal"
+    assert seen["checked"] > 10
+
+
+def box_mesh(lo, hi):
+    """The 12 triangles of an axis-aligned box's surface."""
+    lo = np.asarray(lo, float); hi = np.asarray(hi, float)
+    c = np.array([[lo[0] if i & 1 == 0 else hi[0], lo[1] if i & 2 == 0 else hi[1],
+                   lo[2] if i & 4 == 0 else hi[2]] for i in range(8)])
+    quads = [(0, 1, 3, 2), (4, 6, 7, 5), (0, 4, 5, 1), (2, 3, 7, 6), (0, 2, 6, 4), (1, 5, 7, 3)]
+    return np.array([t for a, b, cc, d in quads for t in ((c[a], c[b], c[cc]), (c[a], c[cc], c[d]))])
+
+
+@pytest.mark.parametrize("z0,z1", [(2.0, 3.0), (2.3, 2.8)], ids=["on-planes", "inside-a-layer"])
+def test_thin_plate_one_voxel_thick_is_a_wide_slab_seen_edge_on(z0, z1):
+    """A plate one voxel thick (on the cell planes, and inside one layer): a voxel holding
+    both sheets gets a slab from one to the other along the plate's normal."""
+    n = 8
+    tris = box_mesh([1.0, 1.0, z0], [7.0, 7.0, z1])
+    seen, keys, normals, q = check(tris, n)
+    nrm, lo, hi = contour.dequantize(normals, q)
+    coords = vz.keys_to_coords(keys, n)
+    width, ext = contour.slab_widths(normals, q)
+    both = (coords[:, 2] == 2) & (coords[:, 0] >= 2) & (coords[:, 0] <= 5) & (coords[:, 1] >= 2) & (coords[:, 1] <= 5)
+    assert both.sum() == 16
+    assert (np.abs(nrm[both, 2]) == 1).all()
+    assert np.allclose(width[both], z1 - z0, atol=2 / 255)
+    assert (width[both] >= z1 - z0).all()
+
+
+def test_broken_mesh_exact_on_a_sample_of_voxels():
+    """The bunny with a third of its triangles dropped and another third flipped, at 16^3: a
+    seeded sample of voxels against the exact reference."""
+    mesh = engine.load_mesh(engine_models() / "bunny.stl")
+    rng = np.random.default_rng(2010)
+    keep = rng.random(len(mesh)) > 1 / 3
+    tri = mesh.triangles[keep].copy()
+    flip = rng.random(len(tri)) < 0.5
+    tri[flip] = tri[flip][:, ::-1]
+    broken = engine.Mesh(tri)
+    n = 16
+    tris = vz._grid_triangles(broken, n)
+    keys, *_ = contour.voxel_slabs(tris, n)
+    cells = np.sort(rng.choice(len(keys), 40, replace=False))
+    seen, *_ = check(tris, n, cells)
+    assert seen["checked"] == 40
+
+
+def engine_models():
+    import pathlib
+    return pathlib.Path(engine.__file__).resolve().parents[1] / "models"
+
+
+def test_sampled_mesh_points_lie_in_their_voxels_slabs():
+    """Independent of the vertex enumeration: exact rational points of every triangle (a
+    barycentric lattice, vertices and edges included), each checked in every closed box that
+    holds it."""
+    n = 8
+    rng = np.random.default_rng(5)
+    tris = np.concatenate([rng.uniform(0, 8, (4, 3, 3)), box_mesh([1, 1, 2.3], [7, 7, 2.8])[:4],
+                           np.array([[[0.0, 0.0, 8.0], [8.0, 0.0, 8.0], [0.0, 8.0, 8.0]]])])
+    keys, normals, q, fl = contour.voxel_slabs(tris, n)
+    nrm, lo, hi = contour.dequantize(normals, q)
+    index = {int(k): i for i, k in enumerate(keys)}
+    k = 10
+    checked = 0
+    for tri in tris:
+        P = [[F(v) for v in p] for p in tri]
+        for i in range(k + 1):
+            for j in range(k + 1 - i):
+                w = (Fraction(i, k), Fraction(j, k), Fraction(k - i - j, k))
+                x = [w[0] * P[0][a] + w[1] * P[1][a] + w[2] * P[2][a] for a in range(3)]
+                ranges = []
+                for a in range(3):
+                    f = math.floor(x[a])  # exact (Fraction.__floor__)
+                    cs = {f - 1, f} if Fraction(f) == x[a] else {f}
+                    ranges.append([c for c in cs if 0 <= c < n])
+                for c0 in ranges[0]:
+                    for c1 in ranges[1]:
+                        for c2 in ranges[2]:
+                            g = index[(c0 * n + c1) * n + c2]  # a KeyError: a mesh point in no voxel
+                            fx = sum(F(nrm[g, a]) * (x[a] - (c0, c1, c2)[a]) for a in range(3))
+                            assert lo[g] == -np.inf or F(lo[g]) <= fx, ((c0, c1, c2), lo[g], float(fx))
+                            assert hi[g] == np.inf or F(hi[g]) >= fx, ((c0, c1, c2), hi[g], float(fx))
+                            checked += 1
+    assert checked > 500
+
+
+def test_voxelize_contours_same_voxels_and_normals_saved_and_loaded(tmp_path):
+    mesh = engine.load_mesh(engine_models() / "teapot.stl")
+    n = 16
+    plain = engine.voxelize(mesh, n)
+    grid = engine.voxelize(mesh, n, contours=True)
+    assert plain.contours is None
+    assert np.array_equal(grid.coords, plain.coords) and np.array_equal(grid.normals, plain.normals)
+    _, _, q, _ = contour.voxel_slabs(vz._grid_triangles(mesh, n), n)
+    assert np.array_equal(grid.contours, q)
+    assert grid.nbytes == plain.nbytes + contour.BYTES_PER_VOXEL * len(grid)
+    buf = io.BytesIO()
+    grid.save(buf)
+    buf.seek(0)
+    back = engine.VoxelGrid.load(buf)
+    assert np.array_equal(back.contours, grid.contours) and np.array_equal(back.coords, grid.coords)
+    # a file without the key (saved before contours, or by a grid without) loads without them
+    old = io.BytesIO()
+    plain.save(old)
+    old.seek(0)
+    with np.load(old) as z:
+        assert contour.NPZ_KEY not in z.files
+    old.seek(0)
+    assert engine.VoxelGrid.load(old).contours is None
+    # damaged contours are refused
+    for bad in (grid.contours[:-1], grid.contours.astype(np.int16), grid.contours[:, ::-1].copy()):
+        f = io.BytesIO()
+        np.savez(f, coords=grid.coords, normals=grid.normals, resolution=n, origin=grid.origin,
+                 voxel_size=grid.voxel_size, voxelize_seconds=0.0, **{contour.NPZ_KEY: bad})
+        f.seek(0)
+        with pytest.raises(GridError):
+            engine.VoxelGrid.load(f)
+
+
+def test_grid_keeps_contours_with_their_cells():
+    """An unsorted grid sorts its contours with its cells."""
+    coords = np.array([[3, 0, 0], [0, 1, 0], [0, 0, 2]])
+    c = np.array([[1, 2], [3, 4], [5, 6]], np.uint8)
+    g = engine.VoxelGrid(coords, 4, contours=c)
+    assert np.array_equal(g.coords, coords[[2, 1, 0]]) and np.array_equal(g.contours, c[[2, 1, 0]])
+    with pytest.raises(GridError):
+        engine.VoxelGrid(coords, 4, contours=c[:2])
+
+
+def test_contours_from_pairs_validates():
+    tris = np.array([[[0.2, 0.3, 0.5], [3.7, 0.4, 0.6], [0.3, 3.5, 2.5]]])
+    t, keys, starts, order, tri_ids, normals = vz.voxel_pairs(tris, 4)
+    good = contour.contours_from_pairs(t, 4, keys, starts, order, tri_ids, normals)
+    assert np.array_equal(good, contour.voxel_slabs(tris, 4)[2])
+    bad = [dict(tris=tris[:, :2]), dict(keys=keys + 64), dict(starts=starts[:-1]),
+           dict(order=order[:-1]), dict(tri_ids=tri_ids + 1), dict(normals=normals[:-1])]
+    for b in bad:
+        args = dict(tris=t, resolution=4, keys=keys, starts=starts, order=order, tri_ids=tri_ids,
+                    normals=normals)
+        args.update(b)
+        with pytest.raises(GridError):
+            contour.contours_from_pairs(**args)
