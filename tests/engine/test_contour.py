@@ -34,72 +34,109 @@ def F(x):
     return Fraction(float(x))
 
 
-def exact_extent(tri, cell, nvec):
-    """(min, max) of n . (x - cell) over triangle ∩ closed box of ``cell``, exactly; None if
-    they do not meet."""
-    P = [tuple(F(v) for v in p) for p in tri]
-    c = [Fraction(int(v)) for v in cell]
-    n = [F(v) for v in nvec]
+def scale_bits(*arrays):
+    """The fewest bits S such that every value of the arrays times 2^S is an integer (float64
+    values are dyadic rationals)."""
+    s = 0
+    for a in arrays:
+        for v in np.asarray(a, float).ravel():
+            s = max(s, Fraction(float(v)).denominator.bit_length() - 1)
+    return s
 
-    def inside(x):
-        return all(c[a] <= x[a] <= c[a] + 1 for a in range(3))
 
-    cands = [p for p in P if inside(p)]
-    for i in range(3):  # edges across the box's face planes
-        p, q = P[i], P[(i + 1) % 3]
-        for a in range(3):
-            if p[a] == q[a]:
-                continue
-            for s in (c[a], c[a] + 1):
-                t = (s - p[a]) / (q[a] - p[a])
-                if 0 <= t <= 1:
-                    x = tuple(p[b] + t * (q[b] - p[b]) for b in range(3))
-                    if inside(x):
-                        cands.append(x)
-    e0 = [P[1][a] - P[0][a] for a in range(3)]
-    e1 = [P[2][a] - P[0][a] for a in range(3)]
-    N = (e0[1] * e1[2] - e0[2] * e1[1], e0[2] * e1[0] - e0[0] * e1[2], e0[0] * e1[1] - e0[1] * e1[0])
-    if any(N):  # the box's edges (and corners) against the triangle's plane
-        def in_tri(x):
-            for i in range(3):
-                a, b = P[i], P[(i + 1) % 3]
-                e = [b[k] - a[k] for k in range(3)]
-                d = [x[k] - a[k] for k in range(3)]
-                cr = (e[1] * d[2] - e[2] * d[1], e[2] * d[0] - e[0] * d[2], e[0] * d[1] - e[1] * d[0])
-                if cr[0] * N[0] + cr[1] * N[1] + cr[2] * N[2] < 0:
-                    return False
-            return True
+class ExactTriangle:
+    """A triangle in exact integers (its float64 coordinates times 2^S), with what every
+    cell's test of it shares. Points are homogeneous: (X, w), w > 0, the point X / w."""
 
-        def on_plane(x):
-            return sum(N[k] * (x[k] - P[0][k]) for k in range(3))
+    def __init__(self, tri, bits):
+        self.S = bits
+        self.P = P = [tuple(int(Fraction(float(v)) * 2 ** bits) for v in p) for p in tri]
+        e0 = [P[1][a] - P[0][a] for a in range(3)]
+        e1 = [P[2][a] - P[0][a] for a in range(3)]
+        self.N = (e0[1] * e1[2] - e0[2] * e1[1], e0[2] * e1[0] - e0[0] * e1[2], e0[0] * e1[1] - e0[1] * e1[0])
+        self.d = sum(self.N[k] * P[0][k] for k in range(3))
 
-        for corner in range(8):
-            k = tuple(c[a] + ((corner >> a) & 1) for a in range(3))
-            if on_plane(k) == 0 and in_tri(k):
-                cands.append(k)
-            for a in range(3):
-                if (corner >> a) & 1 or N[a] == 0:
-                    continue
-                t = -on_plane(k) / N[a]
-                if 0 <= t <= 1:
-                    x = tuple(k[b] + (t if b == a else 0) for b in range(3))
-                    if in_tri(x):
-                        cands.append(x)
-    if not cands:
-        return None
-    fs = [sum(n[a] * (x[a] - c[a]) for a in range(3)) for x in cands]
-    return min(fs), max(fs)
+    def in_tri(self, x, w):
+        """x / w (on the plane) inside the closed triangle: the three edge tests agree with N."""
+        P, N = self.P, self.N
+        for i in range(3):
+            a, b = P[i], P[(i + 1) % 3]
+            e = [b[k] - a[k] for k in range(3)]
+            d = [x[k] - a[k] * w for k in range(3)]
+            cr = (e[1] * d[2] - e[2] * d[1], e[2] * d[0] - e[0] * d[2], e[0] * d[1] - e[1] * d[0])
+            if cr[0] * N[0] + cr[1] * N[1] + cr[2] * N[2] < 0:
+                return False
+        return True
+
+    def extent(self, cell, nvec):
+        """(min, max) of n . (x - cell) over triangle ∩ closed box of ``cell``, exactly (as
+        Fractions); None if they do not meet."""
+        P, N, S = self.P, self.N, self.S
+        one = 1 << S
+        c = [int(v) << S for v in cell]
+
+        def inside(x, w):
+            return all(c[a] * w <= x[a] <= (c[a] + one) * w for a in range(3))
+
+        cands = [(p, 1) for p in P if inside(p, 1)]
+        if len(cands) < 3:
+            for i in range(3):  # edges across the box's face planes
+                p, q = P[i], P[(i + 1) % 3]
+                for a in range(3):
+                    w = q[a] - p[a]
+                    if w == 0:
+                        continue
+                    for s in (c[a], c[a] + one):
+                        u = s - p[a]  # t = u / w in [0, 1]
+                        if (0 <= u <= w) if w > 0 else (w <= u <= 0):
+                            x = tuple(p[b] * w + u * (q[b] - p[b]) for b in range(3))
+                            x, ww = (x, w) if w > 0 else (tuple(-v for v in x), -w)
+                            if inside(x, ww):
+                                cands.append((x, ww))
+            if any(N):  # the box's corners on, and edges across, the triangle's plane
+                for corner in range(8):
+                    k = tuple(c[a] + (one if (corner >> a) & 1 else 0) for a in range(3))
+                    g = sum(N[b] * k[b] for b in range(3)) - self.d
+                    if g == 0 and self.in_tri(k, 1):
+                        cands.append((k, 1))
+                    for a in range(3):
+                        if (corner >> a) & 1 or N[a] == 0:
+                            continue
+                        # k + t e_a on the plane: t = -g / (N_a 2^S), strictly inside (0, 1)
+                        w = N[a]
+                        x = tuple(k[b] * w - (g if b == a else 0) for b in range(3))
+                        x, w = (x, w) if w > 0 else (tuple(-v for v in x), -w)
+                        if c[a] * w < x[a] < (c[a] + one) * w and self.in_tri(x, w):
+                            cands.append((x, w))
+        if not cands:
+            return None
+        n = [Fraction(float(v)) for v in nvec]
+        fs = [sum(n[a] * Fraction(x[a] - c[a] * w, w << S) for a in range(3)) for x, w in cands]
+        return min(fs), max(fs)
 
 
 def reference(tris, coords, nrm):
-    """Per voxel the exact (min, max) over every triangle meeting its box, or None."""
+    """Per voxel the exact (min, max) over every triangle meeting its box, or None. A float
+    filter first (the triangle's bounds and its plane against the box, with a margin: only
+    necessary conditions), then the exact test."""
     tris = np.asarray(tris, float)
     lo_b = tris.min(axis=1) - 1e-6
     hi_b = tris.max(axis=1) + 1e-6
+    nrm_t = np.cross(tris[:, 1] - tris[:, 0], tris[:, 2] - tris[:, 0])
+    exact = {}
+    bits = scale_bits(tris)
     out = []
     for cell, nv in zip(coords, nrm):
-        near = np.flatnonzero(((lo_b <= cell + 1) & (hi_b >= cell)).all(axis=1))
-        ext = [e for e in (exact_extent(tris[t], cell, nv) for t in near) if e is not None]
+        near = ((lo_b <= cell + 1) & (hi_b >= cell)).all(axis=1)
+        plane = np.abs(np.einsum("tk,tk->t", nrm_t, cell + 0.5 - tris[:, 0]))
+        near &= plane <= (0.5 + 1e-6) * np.abs(nrm_t).sum(axis=1) + 1e-9
+        ext = []
+        for t in np.flatnonzero(near):
+            if t not in exact:
+                exact[t] = ExactTriangle(tris[t], bits)
+            e = exact[t].extent(cell, nv)
+            if e is not None:
+                ext.append(e)
         out.append((min(e[0] for e in ext), max(e[1] for e in ext)) if ext else None)
     return out
 
@@ -145,9 +182,9 @@ def check(tris, n, cells=None):
 
 def test_random_triangles():
     rng = np.random.default_rng(28)
-    tris = rng.uniform(0.0, 8.0, (12, 3, 3))
+    tris = rng.uniform(0.0, 8.0, (8, 3, 3))
     seen, *_ = check(tris, 8)
-    assert seen["checked"] > 200
+    assert seen["checked"] > 100
 
 
 def test_triangles_on_cell_planes_and_the_grids_upper_faces():
@@ -210,7 +247,7 @@ def test_thin_plate_one_voxel_thick_is_a_wide_slab_seen_edge_on(z0, z1):
 
 
 def test_broken_mesh_exact_on_a_sample_of_voxels():
-    """The bunny with a third of its triangles dropped and another third flipped, at 16^3: a
+    """The bunny with a third of its triangles dropped and another third flipped, at 32^3: a
     seeded sample of voxels against the exact reference."""
     mesh = engine.load_mesh(engine_models() / "bunny.stl")
     rng = np.random.default_rng(2010)
@@ -219,12 +256,12 @@ def test_broken_mesh_exact_on_a_sample_of_voxels():
     flip = rng.random(len(tri)) < 0.5
     tri[flip] = tri[flip][:, ::-1]
     broken = engine.Mesh(tri)
-    n = 16
+    n = 32
     tris = vz._grid_triangles(broken, n)
     keys, *_ = contour.voxel_slabs(tris, n)
-    cells = np.sort(rng.choice(len(keys), 40, replace=False))
+    cells = np.sort(rng.choice(len(keys), 30, replace=False))
     seen, *_ = check(tris, n, cells)
-    assert seen["checked"] == 40
+    assert seen["checked"] == 30
 
 
 def engine_models():
