@@ -58,7 +58,7 @@ NPZ_KEY = "contours_v1"
 BYTES_PER_VOXEL = 2
 
 _TAU = 2.0 ** -36   # clip widening, relative to 1 + the largest local coordinate
-_DOT = 2.0 ** -40   # the dot product's rounding (|n . x| <= 2 inside the widened box): ~1e-15
+_DOT = 2.0 ** -40   # f's own rounding (the dot product, its interpolation), relative to 1 + m
 #: a triangle whose three vertices' n . x span at most this (voxels) keeps that span unclipped
 #: (it holds the clipped part's): at most 1/16 of a quantization step looser than the clip,
 #: and 29 % of the bunny's (cell, triangle) pairs at 512^3 skip their clip

@@ -164,6 +164,7 @@ def check(tris, n, cells=None):
             continue
         seen["checked"] += 1
         rlo, rhi = r
+        assert np.isfinite(fl[i]).all(), (i, coords[i], "the float slab is empty where the mesh is not")
         # conservative: float slab and dequantized slab hold every mesh point in the box
         assert F(fl[i, 0]) <= rlo and F(fl[i, 1]) >= rhi, (i, coords[i], fl[i], float(rlo), float(rhi))
         assert lo[i] == -np.inf or F(lo[i]) <= rlo, (i, coords[i], lo[i], float(rlo))
@@ -360,3 +361,24 @@ def test_contours_from_pairs_validates():
         args.update(b)
         with pytest.raises(GridError):
             contour.contours_from_pairs(**args)
+
+
+def test_quantization_rounds_outward_at_level_boundaries():
+    """The quantizer's outward rounding checked against :func:`contour.slab`'s own float
+    operations: an offset one ulp inside a level's dequantized value (where the division in
+    floor/ceil can round onto that level) still gets a slab that holds it; and no wider than
+    the level below / above."""
+    rng = np.random.default_rng(255)
+    v = rng.normal(size=(64, 3))
+    codes = encode(v)
+    boundary = 0
+    for code in codes:
+        for q in range(1, contour.LEVELS):
+            at = contour.slab(code, q, q)[3]
+            for lo in (np.nextafter(at, -np.inf), at, np.nextafter(at, np.inf)):
+                qlo, qhi = contour._quantize(code, lo, lo)
+                s = contour.slab(code, qlo, qhi)
+                assert s[3] <= lo <= s[4], (code, q, lo, qlo, qhi, s)
+                assert qlo >= q - 1 and qhi <= q + 1
+                boundary += int(qlo == q - 1 and lo < at)
+    assert boundary > 0
