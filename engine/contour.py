@@ -10,8 +10,8 @@ box satisfies ``lo <= n . (x - (i, j, k)) <= hi`` (grid coordinates: the box is
 How: for each (cell, triangle) pair the voxelizer formed (its sorted pairs, not a second
 voxelization), the triangle is clipped to the cell's box (Sutherland-Hodgman against the six
 planes, float64) and the extremes of n . x over the clipped polygon are at its vertices. A
-triangle whose own three vertices span at most 2^-12 voxel along n skips the clip (that span
-holds its clipped part's; 1/16 of a quantization step at most looser).
+voxel whose triangles' own vertices already span one quantization level along n skips the
+clips (they cannot narrow a level; the same slab).
 
 Rounding only widens. The triangle is moved to the cell's corner and clipped against the box
 widened by tau = 2^-36 (1 + m) (m: the largest local coordinate), which bounds the six
@@ -59,10 +59,6 @@ BYTES_PER_VOXEL = 2
 
 _TAU = 2.0 ** -36   # clip widening, relative to 1 + the largest local coordinate
 _DOT = 2.0 ** -40   # f's own rounding (the dot product, its interpolation), relative to 1 + m
-#: a triangle whose three vertices' n . x span at most this (voxels) keeps that span unclipped
-#: (it holds the clipped part's): at most 1/16 of a quantization step looser than the clip,
-#: and 29 % of the bunny's (cell, triangle) pairs at 512^3 skip their clip
-_FLAT = 2.0 ** -12
 _MAXV = 12          # a triangle clipped by 6 planes has at most 9 vertices
 
 
@@ -124,10 +120,11 @@ def _clip_stage(k, a, b, f, src, dst, count, s, upper, carry_a, carry_b):
 
 
 @kernel
-def _clip_extent(ax, ay, az, bx, by, bz, cx, cy, cz, c0, c1, c2, nx, ny, nz):
+def _clip_extent(ax, ay, az, bx, by, bz, cx, cy, cz, c0, c1, c2, nx, ny, nz, clip):
     """(min, max) of n . (x - c) over the triangle (a, b, c) clipped to the closed box
     [c, c + 1]^3 (widened by tau, see the module), widened for rounding; (inf, -inf) when
-    nothing is left. Scalars only: an array argument costs two atomic reference counts a
+    nothing is left. ``clip=False``: over the whole triangle (its three vertices), widened
+    alike, which holds the clipped part's. Scalars only: an array argument costs two atomic reference counts a
     call on a line every thread shares (``engine._numba.borrow``), 4x the clip itself.
 
     f = n . x rides along as a fourth coordinate (linear, so interpolating it along an edge
@@ -147,10 +144,8 @@ def _clip_extent(ax, ay, az, bx, by, bz, cx, cy, cz, c0, c1, c2, nx, ny, nz):
         f[i] = nx * x[i] + ny * y[i] + nz * z[i]
     tau = _TAU * (1.0 + m)
     widen = tau * (abs(nx) + abs(ny) + abs(nz)) + _DOT * (1.0 + m)
-    fmin = min(f[0], f[1], f[2])
-    fmax = max(f[0], f[1], f[2])
-    if fmax - fmin <= _FLAT:  # the whole triangle's span holds its clipped part's: no clip
-        return fmin - widen, fmax + widen
+    if not clip:
+        return min(f[0], f[1], f[2]) - widen, max(f[0], f[1], f[2]) + widen
     lo = -tau
     hi = 1.0 + tau
     count = 3
@@ -201,16 +196,27 @@ def _group_contours(tris, n, keys, starts, order, tri_ids, codes, out, slabs, wa
         nx, ny, nz = decode(codes[g])
         lo = np.inf
         hi = -np.inf
-        if nx != 0.0 or ny != 0.0 or nz != 0.0:
+        qlo, qhi = OPEN_LO, OPEN_HI
+        # first the triangles' own spans along n: where they quantize to one level the clip
+        # cannot narrow it (its span lies inside theirs and takes a level at least), and the
+        # clip is skipped: 45 % of the bunny's pairs at 512^3, 66 % of the teapot's
+        clip = False
+        while nx != 0.0 or ny != 0.0 or nz != 0.0:
             for j in range(starts[g], starts[g + 1]):
                 t = tri_ids[order[j]]
                 fmin, fmax = _clip_extent(tris[t, 0, 0], tris[t, 0, 1], tris[t, 0, 2],
                                           tris[t, 1, 0], tris[t, 1, 1], tris[t, 1, 2],
                                           tris[t, 2, 0], tris[t, 2, 1], tris[t, 2, 2],
-                                          np.float64(c0), np.float64(c1), np.float64(c2), nx, ny, nz)
+                                          np.float64(c0), np.float64(c1), np.float64(c2), nx, ny, nz,
+                                          clip)
                 lo = min(lo, fmin)
                 hi = max(hi, fmax)
-        qlo, qhi = _quantize(codes[g], lo, hi)
+            qlo, qhi = _quantize(codes[g], lo, hi)
+            if clip or qhi - qlo <= 1:
+                break
+            clip = True
+            lo = np.inf
+            hi = -np.inf
         out[g, 0] = qlo
         out[g, 1] = qhi
         if want_slabs:
@@ -225,8 +231,10 @@ def contours_from_pairs(tris, resolution, keys, starts, order, tri_ids, normals,
     keys; the voxelizer's pairs sorted by key: voxel g's triangles are
     ``tri_ids[order[starts[g]:starts[g + 1]]]``; ``normals`` (m, 3) the voxels' normals (as
     the grid stores them: encoded and decoded here as every structure does). With
-    ``slabs=True`` also the float slabs (m, 2) float64 (lo, hi) before quantization (inf, -inf
-    where the voxel has no normal or no point of a triangle in its box). Validated: a
+    ``slabs=True`` also the float slabs (m, 2) float64 (lo, hi) the quantization was made
+    from: the clipped triangles' extremes, or their whole vertices' where those already
+    quantize to one level (inf, -inf where the voxel has no normal or no point of a triangle
+    in its box). Validated: a
     :class:`GridError` for shapes, ranges or an order that does not fit. Cost: O(pairs).
     """
     from .grid import check_resolution

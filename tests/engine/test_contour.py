@@ -25,9 +25,8 @@ from voxref import decode_normals
 
 vz = importlib.import_module("engine.voxelize")
 
-#: how much looser than the exact extremes the float slab may be: the clip's widening (about
-#: 1e-10 voxel here) and the unclipped span of a flat triangle (contour._FLAT)
-FLOAT_SLACK = 2.0 ** -12 + 1e-9
+#: how much looser than the exact extremes the clip may be: its widening (about 1e-10 voxel)
+FLOAT_SLACK = 1e-9
 
 
 def F(x):
@@ -170,13 +169,17 @@ def check(tris, n, cells=None):
         assert lo[i] == -np.inf or F(lo[i]) <= rlo, (i, coords[i], lo[i], float(rlo))
         assert hi[i] == np.inf or F(hi[i]) >= rhi, (i, coords[i], hi[i], float(rhi))
         assert lo[i] <= fl[i, 0] and hi[i] >= fl[i, 1]
-        # tight: the float slab within FLOAT_SLACK of the exact one, the quantized one within
-        # a step of the float one at each end (an open end: the float one within a step of it)
-        assert float(rlo) - fl[i, 0] <= FLOAT_SLACK and fl[i, 1] - float(rhi) <= FLOAT_SLACK, (i, fl[i], r)
-        slack = step[i] * (1 + 1e-9)
+        # tight: the quantized slab within a step of the exact extremes at each end (an open
+        # end at the box's extreme: the exact one within a step of it); the float slab (the
+        # triangles' whole span where that quantizes to one level, else the clip's) within
+        # FLOAT_SLACK of exact where it is the clip's
+        slack = step[i] * (1 + 1e-9) + FLOAT_SLACK
         qlo = emin[i] if lo[i] == -np.inf else lo[i]
         qhi = emin[i] + ext[i] if hi[i] == np.inf else hi[i]
-        assert fl[i, 0] - qlo <= slack and qhi - fl[i, 1] <= slack, (i, q[i], fl[i], qlo, qhi, step[i])
+        assert float(rlo) - qlo <= slack and qhi - float(rhi) <= slack, \
+            (i, q[i], fl[i], float(rlo), float(rhi), qlo, qhi, step[i])
+        if q[i, 1] - q[i, 0] > 1:
+            assert float(rlo) - fl[i, 0] <= FLOAT_SLACK and fl[i, 1] - float(rhi) <= FLOAT_SLACK, (i, fl[i], r)
         seen["open"] += int(lo[i] == -np.inf or hi[i] == np.inf)
     return seen, keys, normals, q
 
