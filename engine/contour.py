@@ -69,11 +69,18 @@ def slab(code, qlo, qhi):
     for qhi == 255 (that side bounded by the box only). The float operations every user of a
     contour must dequantize with (the quantizer checks its rounding against them). O(1)."""
     nx, ny, nz = decode(code)
+    lo, hi = levels(nx, ny, nz, qlo, qhi)
+    return nx, ny, nz, lo, hi
+
+
+@inline
+def levels(nx, ny, nz, qlo, qhi):
+    """(lo, hi) of :func:`slab` for a normal already decoded."""
     emin = min(nx, 0.0) + min(ny, 0.0) + min(nz, 0.0)
     step = (abs(nx) + abs(ny) + abs(nz)) / LEVELS
     lo = -np.inf if qlo == OPEN_LO else emin + qlo * step
     hi = np.inf if qhi == OPEN_HI else emin + qhi * step
-    return nx, ny, nz, lo, hi
+    return lo, hi
 
 
 @inline
@@ -168,9 +175,9 @@ def _clip_extent(ax, ay, az, bx, by, bz, cx, cy, cz, c0, c1, c2, nx, ny, nz, cli
 
 
 @kernel
-def _quantize(code, lo, hi):
-    """(qlo, qhi): the smallest quantized slab whose :func:`slab` holds [lo, hi]."""
-    nx, ny, nz = decode(code)
+def _quantize(nx, ny, nz, lo, hi):
+    """(qlo, qhi): the smallest quantized slab whose :func:`slab` (for the decoded normal n)
+    holds [lo, hi]."""
     ext = abs(nx) + abs(ny) + abs(nz)
     if not (ext > 0.0) or not (lo <= hi):
         return OPEN_LO, OPEN_HI
@@ -179,9 +186,9 @@ def _quantize(code, lo, hi):
     qlo = int(min(max(math.floor((lo - emin) / step), OPEN_LO), OPEN_HI))
     qhi = int(min(max(math.ceil((hi - emin) / step), OPEN_LO), OPEN_HI))
     # the division above rounds: step to the first level the dequantized slab really holds
-    while qlo > OPEN_LO and slab(code, qlo, OPEN_HI)[3] > lo:
+    while qlo > OPEN_LO and levels(nx, ny, nz, qlo, OPEN_HI)[0] > lo:
         qlo -= 1
-    while qhi < OPEN_HI and slab(code, OPEN_LO, qhi)[4] < hi:
+    while qhi < OPEN_HI and levels(nx, ny, nz, OPEN_LO, qhi)[1] < hi:
         qhi += 1
     return qlo, qhi
 
@@ -211,7 +218,7 @@ def _group_contours(tris, n, keys, starts, order, tri_ids, codes, out, slabs, wa
                                           clip)
                 lo = min(lo, fmin)
                 hi = max(hi, fmax)
-            qlo, qhi = _quantize(codes[g], lo, hi)
+            qlo, qhi = _quantize(nx, ny, nz, lo, hi)
             if clip or qhi - qlo <= 1:
                 break
             clip = True

@@ -379,7 +379,7 @@ def test_quantization_rounds_outward_at_level_boundaries():
         for q in range(1, contour.LEVELS):
             at = contour.slab(code, q, q)[3]
             for lo in (np.nextafter(at, -np.inf), at, np.nextafter(at, np.inf)):
-                qlo, qhi = contour._quantize(code, lo, lo)
+                qlo, qhi = contour._quantize(*contour.slab(code, 0, 255)[:3], lo, lo)
                 s = contour.slab(code, qlo, qhi)
                 assert s[3] <= lo <= s[4], (code, q, lo, qlo, qhi, s)
                 assert qlo >= q - 1 and qhi <= q + 1
