@@ -33,7 +33,8 @@ within about 1e-9 voxel: nothing of the mesh is inside, any slab holds).
 
 Cost: O(pairs) (each pair one clip of at most 9 vertices against 6 planes), parallel over
 voxels; no memory beyond the (m, 2) result (and (m, 2) float64 when the float slabs are
-asked for). Measured: about +45 % of a voxelization's time (bunny at 512^3: 1.25 M pairs).
+asked for). Measured (min of 7, 2 shared cores): a voxelization with contours takes
+1.25-1.5x the time of one without (bunny and teapot at 256^3 and 512^3, wall and CPU time).
 """
 from __future__ import annotations
 
@@ -282,9 +283,9 @@ def _contours(tris, n, keys, starts, order, tri_ids, normals, slabs=False):
     return (out, floats) if slabs else out
 
 
-@parallel_kernel
+@kernel  # serial: a parallel kernel costs a second of compile more, for a loop of a few ns a voxel
 def _dequantize_all(codes, contours, normals, lo, hi):
-    for i in prange(codes.shape[0]):
+    for i in range(codes.shape[0]):
         nx, ny, nz, a, b = slab(codes[i], contours[i, 0], contours[i, 1])
         normals[i, 0] = nx; normals[i, 1] = ny; normals[i, 2] = nz
         lo[i] = a; hi[i] = b
@@ -308,8 +309,7 @@ def dequantize(normals, contours):
     m = len(codes)
     out_n = np.empty((m, 3)); lo = np.empty(m); hi = np.empty(m)
     if m:
-        with parallel_section():
-            _dequantize_all(codes, contours, out_n, lo, hi)
+        _dequantize_all(codes, contours, out_n, lo, hi)
     return out_n, lo, hi
 
 

@@ -203,8 +203,7 @@ def test_triangles_on_cell_planes_and_the_grids_upper_faces():
     seen, keys, normals, q = check(tris, n)
     assert seen["checked"] == len(keys)
     # a face on a cell plane is flat along its normal: the slab is one quantization level
-    coords = vz.keys_to_coords(keys, n)
-    nrm, lo, hi = contour.dequantize(normals, q)
+    nrm, _, _ = contour.dequantize(normals, q)
     axis_aligned = (np.abs(nrm) == 1).any(axis=1)
     assert axis_aligned.sum() > 10
     assert (q[axis_aligned, 1] - q[axis_aligned, 0] <= 1).all()
@@ -240,7 +239,7 @@ def test_thin_plate_one_voxel_thick_is_a_wide_slab_seen_edge_on(z0, z1):
     n = 8
     tris = box_mesh([1.0, 1.0, z0], [7.0, 7.0, z1])
     seen, keys, normals, q = check(tris, n)
-    nrm, lo, hi = contour.dequantize(normals, q)
+    nrm, _, _ = contour.dequantize(normals, q)
     coords = vz.keys_to_coords(keys, n)
     width, ext = contour.slab_widths(normals, q)
     both = (coords[:, 2] == 2) & (coords[:, 0] >= 2) & (coords[:, 0] <= 5) & (coords[:, 1] >= 2) & (coords[:, 1] <= 5)
