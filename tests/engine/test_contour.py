@@ -384,3 +384,7 @@ def test_quantization_rounds_outward_at_level_boundaries():
                 assert qlo >= q - 1 and qhi <= q + 1
                 boundary += int(qlo == q - 1 and lo < at)
     assert boundary > 0
+    # nothing to bound (no point of a triangle kept, or no normal): the whole box
+    nx, ny, nz = contour.slab(codes[0], 0, 255)[:3]
+    assert contour._quantize(nx, ny, nz, np.inf, -np.inf) == (0, 255)
+    assert contour._quantize(0.0, 0.0, 0.0, 0.25, 0.5) == (0, 255)
