@@ -3,12 +3,27 @@
 A grid is a sorted array of unique integer cells plus the map to world space: cell
 (i, j, k) is the box ``origin + voxel_size * [i, i+1) x [j, j+1) x [k, k+1)``. Cells are
 kept sorted by their linear key ``(i*N + j)*N + k`` so that equal sets compare equal and
-lookups are binary searches. Cost: 12 bytes a voxel for coords, 12 for normals.
+lookups are binary searches. Cost: 12 bytes a voxel for coords, 12 for normals, and, in a
+grid that keeps its triangle sets (``voxelize(..., keep_pairs=True)``), 4 bytes a (cell,
+triangle) pair, 8 a cell and 32 a triangle for them.
+
+Levels. ``voxelize`` lays every resolution of a mesh over the same cube and a parent's
+closed box meets a triangle iff one of its children's does, so the cells at N / 2^s are the
+cells at N shifted right by s, and the triangles meeting a coarse cell are the union of its
+children's. A voxel's normal is the area-weighted mean over the *distinct* triangles meeting
+it, so the coarse normals cannot come from the children's normals (a triangle across
+children would count once a child); :meth:`VoxelGrid.coarsen` takes them from the pairs, in
+the order a voxelization sums them, so a coarsened grid is byte for byte
+``voxelize(mesh, r)``. (A triangle's unit normal and its area at N are those at r times an
+exact power of two: the mesh is scaled by r / extent, a power of two times 1 / extent.)
 """
 from __future__ import annotations
 
+import time
+
 import numpy as np
 
+from ._numba import kernel
 from .errors import GridError
 from .morton import level_codes, morton_codes, tree_depth
 
@@ -49,6 +64,65 @@ def linear_keys(coords: np.ndarray, n: int) -> np.ndarray:
     return (c[:, 0] * n + c[:, 1]) * n + c[:, 2]
 
 
+class TrianglePairs:
+    """The triangles meeting each cell of a grid: cell g's are ``tri_ids[starts[g]:starts[g+1]]``,
+    ascending, each once; ``tri_unit`` (T, 3) and ``tri_area`` (T,) float64 are every
+    triangle's unit normal and area in the grid's coordinates (what the normals are
+    computed from). Read-only once made. Cost: 8 bytes a cell, 4 a pair, 32 a triangle."""
+
+    def __init__(self, starts, tri_ids, tri_unit, tri_area):
+        self.starts = np.ascontiguousarray(starts, dtype=np.int64)
+        self.tri_ids = np.ascontiguousarray(tri_ids, dtype=np.int32)
+        self.tri_unit = np.ascontiguousarray(tri_unit, dtype=np.float64)
+        self.tri_area = np.ascontiguousarray(tri_area, dtype=np.float64)
+        for a in (self.starts, self.tri_ids, self.tri_unit, self.tri_area):
+            a.flags.writeable = False
+
+    @property
+    def nbytes(self) -> int:
+        return int(self.starts.nbytes + self.tri_ids.nbytes + self.tri_unit.nbytes + self.tri_area.nbytes)
+
+    def check(self, cells: int) -> None:
+        """A :class:`GridError` unless these are well-formed pairs of ``cells`` cells. O(pairs)."""
+        s, t, u, a = self.starts, self.tri_ids, self.tri_unit, self.tri_area
+        tris = len(a)
+        if s.shape != (cells + 1,) or s[0] != 0 or s[-1] != len(t) or t.ndim != 1 or np.any(np.diff(s) < 1):
+            raise GridError("the grid's triangle pairs do not match its cells")
+        if u.shape != (tris, 3) or a.shape != (tris,) or not (np.isfinite(u).all() and np.isfinite(a).all()):
+            raise GridError(f"the grid's triangle normals and areas must be ({tris}, 3) and ({tris},) finite values")
+        if len(t) and (t.min() < 0 or t.max() >= tris):
+            raise GridError("the grid's triangle pairs name triangles it does not have")
+        rising = np.diff(t.astype(np.int64)) > 0
+        rising[s[1:-1] - 1] = True  # a new cell may start lower
+        if not rising.all():
+            raise GridError("each cell's triangles must be ascending and distinct")
+
+
+@kernel
+def _merge_children(order, groups, starts, tri_ids, out_starts, out_ids):
+    """Coarse cell c's triangles: the sorted union of its children's, the children being the
+    fine cells ``order[groups[c]:groups[c+1]]``. ``out_starts[c]`` is where c's part of
+    ``out_ids`` begins (the children's pair count before c: an upper bound); returns the
+    distinct counts per coarse cell. O(pairs log(pairs of a cell))."""
+    counts = np.zeros(groups.shape[0] - 1, np.int64)
+    for c in range(groups.shape[0] - 1):
+        at = out_starts[c]
+        k = at
+        for j in range(groups[c], groups[c + 1]):
+            g = order[j]
+            for p in range(starts[g], starts[g + 1]):
+                out_ids[k] = tri_ids[p]
+                k += 1
+        part = np.sort(out_ids[at:k])
+        w = at
+        for i in range(part.shape[0]):
+            if i == 0 or part[i] != part[i - 1]:
+                out_ids[w] = part[i]
+                w += 1
+        counts[c] = w - at
+    return counts
+
+
 class VoxelGrid:
     """Unique occupied cells of an N^3 grid (N a power of two) with per-voxel unit normals."""
 
@@ -85,6 +159,8 @@ class VoxelGrid:
         self.origin = origin
         self.voxel_size = voxel_size
         self.voxelize_seconds = 0.0
+        #: each cell's triangles (:class:`TrianglePairs`) when voxelize kept them, else None
+        self.pairs: TrianglePairs | None = None
 
     @classmethod
     def from_coords(cls, coords, resolution) -> "VoxelGrid":
@@ -96,7 +172,63 @@ class VoxelGrid:
 
     @property
     def nbytes(self) -> int:
-        return int(self.coords.nbytes + self.normals.nbytes)
+        """Bytes of the arrays the grid holds: cells, normals and, when kept, its triangle pairs."""
+        pairs = self.pairs.nbytes if self.pairs is not None else 0
+        return int(self.coords.nbytes + self.normals.nbytes + pairs)
+
+    def coarsen(self, resolution: int, keep_pairs: bool = False) -> "VoxelGrid":
+        """The grid at ``resolution`` r (a power of two, at most this one's) over the same cube:
+        cell for cell, normal for normal what ``voxelize(mesh, r)`` gives, with no new
+        voxelization (see the module docstring). Needs the grid's triangle pairs
+        (``voxelize(..., keep_pairs=True)``); r equal to this resolution is this grid.
+        ``keep_pairs`` gives the coarse grid its own pairs (it then shares this grid's triangle
+        normals and areas, read-only); without it, the coarse grid shares no array with this one.
+
+        Cost: O(m log m) for the sort of the m cells by coarse key plus O(P log p) for the
+        P pairs merged (p a coarse cell's), one pass of the normals over them; memory about
+        16 bytes a cell and 8 a pair while it runs. Measured (one process, 2 cores), bunny
+        512^3 -> 256^3: about a fifth of ``voxelize(mesh, 256)``; see tests/engine/test_levels.py.
+        """
+        try:
+            r = check_resolution(resolution)
+        except GridError:
+            raise GridError(f"coarsen needs a power of two between 1 and {self.resolution}, got {resolution!r}") from None
+        n = self.resolution
+        if r > n:
+            raise GridError(f"coarsen needs a resolution at most the grid's {n}, got {r}")
+        if r == n:
+            return self
+        if self.pairs is None:
+            raise GridError("this grid keeps no triangle pairs to coarsen from: voxelize it with keep_pairs=True")
+        from .voxelize import keys_to_coords, pair_normals  # voxelize imports this module
+        shift = (n // r).bit_length() - 1
+        t0 = time.perf_counter()
+        coarse_keys = linear_keys(self.coords >> shift, r)
+        order = np.argsort(coarse_keys, kind="stable")
+        sorted_keys = coarse_keys[order]
+        m = len(sorted_keys)
+        first = np.ones(m, dtype=bool)
+        if m:
+            np.not_equal(sorted_keys[1:], sorted_keys[:-1], out=first[1:])
+        heads = np.flatnonzero(first)
+        groups = np.append(heads, m).astype(np.int64)
+        p = self.pairs
+        child_pairs = np.diff(p.starts)[order]
+        bound = np.zeros(len(heads) + 1, dtype=np.int64)
+        np.cumsum(np.add.reduceat(child_pairs, heads) if m else child_pairs, out=bound[1:])
+        merged = np.empty(int(bound[-1]), dtype=np.int32)
+        counts = _merge_children(order, groups, p.starts, p.tri_ids, bound, merged)
+        starts = np.zeros(len(heads) + 1, dtype=np.int64)
+        np.cumsum(counts, out=starts[1:])
+        keep = np.repeat(bound[:-1] - starts[:-1], counts) + np.arange(int(starts[-1]))
+        tri_ids = merged[keep]
+        normals = pair_normals(starts, tri_ids, p.tri_unit, p.tri_area)
+        grid = VoxelGrid(keys_to_coords(sorted_keys[heads], r), r, self.origin,
+                         self.voxel_size * (n // r), normals, _sorted=True)
+        if keep_pairs:
+            grid.pairs = TrianglePairs(starts, tri_ids, p.tri_unit, p.tri_area)
+        grid.voxelize_seconds = time.perf_counter() - t0
+        return grid
 
     def keys(self) -> np.ndarray:
         """Sorted linear keys of the cells."""
@@ -130,15 +262,20 @@ class VoxelGrid:
 
     def save(self, file) -> None:
         """Write the grid to an .npz file (path or binary file object)."""
+        pairs = {}
+        if self.pairs is not None:  # what coarsen needs, so a stored grid serves every coarser one
+            pairs = dict(pair_starts=self.pairs.starts, pair_tris=self.pairs.tri_ids,
+                         tri_unit=self.pairs.tri_unit, tri_area=self.pairs.tri_area)
         np.savez(file, coords=self.coords, normals=self.normals, resolution=self.resolution,
                  origin=self.origin, voxel_size=self.voxel_size,
-                 voxelize_seconds=self.voxelize_seconds)
+                 voxelize_seconds=self.voxelize_seconds, **pairs)
 
     @classmethod
     def load(cls, file) -> "VoxelGrid":
         """A grid saved by :meth:`save`, validated, never trusted: a :class:`GridError` for an
         empty, truncated or corrupted file, wrong shapes or dtypes, cells that are not sorted
-        and unique (what ``_sorted`` assumes), or non-finite normals. Cost: O(m)."""
+        and unique (what ``_sorted`` assumes), non-finite normals, or triangle pairs that do
+        not fit the cells (:meth:`TrianglePairs.check`). Cost: O(m + pairs)."""
         try:
             with np.load(file, allow_pickle=False) as z:
                 coords, normals = z["coords"], z["normals"]
@@ -149,6 +286,10 @@ class VoxelGrid:
                 grid = cls(coords, int(z["resolution"]), z["origin"], float(z["voxel_size"]), normals,
                            _sorted=True)
                 grid.voxelize_seconds = float(z["voxelize_seconds"])
+                if "pair_starts" in z.files:
+                    pairs = TrianglePairs(z["pair_starts"], z["pair_tris"], z["tri_unit"], z["tri_area"])
+                    pairs.check(len(grid))
+                    grid.pairs = pairs
         except GridError:
             raise
         except Exception as exc:  # zip, pickle and numpy errors of a damaged file are of many types

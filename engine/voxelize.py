@@ -26,7 +26,7 @@ from numba import prange
 
 from ._numba import kernel, parallel_kernel, parallel_section
 from .errors import GridError
-from .grid import VoxelGrid, check_resolution
+from .grid import TrianglePairs, VoxelGrid, check_resolution
 from .mesh import Mesh
 
 _WIDEN = 1e-6
@@ -244,8 +244,12 @@ def _group_normals(starts, order, tri_ids, tri_normals, tri_areas, out):
             out[g, 0] = 0.0; out[g, 1] = 0.0; out[g, 2] = 0.0
 
 
-def voxelize_triangles(tris: np.ndarray, resolution: int, max_pairs: int | None = None):
-    """Voxelize triangles already in grid coordinates. Returns (sorted unique keys, normals).
+def voxelize_triangles(tris: np.ndarray, resolution: int, max_pairs: int | None = None,
+                       keep_pairs: bool = False):
+    """Voxelize triangles already in grid coordinates. Returns (sorted unique keys, normals),
+    and with ``keep_pairs`` a third value, the :class:`~engine.grid.TrianglePairs` of the cells
+    (what :meth:`VoxelGrid.coarsen` needs for exact coarse normals: 4 bytes a pair, 8 a
+    cell, 32 a triangle, from arrays the voxelization has anyway but for one gather).
 
     ``max_pairs``: a :class:`GridError` when the count pass finds more (cell, triangle)
     pairs, before the pairs' memory is allocated.
@@ -280,7 +284,23 @@ def voxelize_triangles(tris: np.ndarray, resolution: int, max_pairs: int | None 
     normals = np.zeros((len(unique_keys), 3), dtype=np.float32)
     with parallel_section():
         _group_normals(starts, order, tri_ids, unit, area, normals)
+    if keep_pairs:
+        # the stable sort leaves each cell's triangles in ascending order, each once
+        return unique_keys, normals, TrianglePairs(starts, tri_ids[order], unit, area)
     return unique_keys, normals
+
+
+def pair_normals(starts: np.ndarray, tri_ids: np.ndarray, tri_unit: np.ndarray,
+                 tri_area: np.ndarray) -> np.ndarray:
+    """(cells, 3) float32 normals of cells whose triangles are ``tri_ids[starts[g]:starts[g+1]]``
+    (ascending, each once): the same area-weighted, sign-aligned mean, summed in the same
+    order, as a voxelization computes. O(pairs), parallel."""
+    out = np.zeros((len(starts) - 1, 3), dtype=np.float32)
+    order = np.arange(len(tri_ids), dtype=np.int64)
+    with parallel_section():
+        _group_normals(np.ascontiguousarray(starts, dtype=np.int64), order,
+                       np.ascontiguousarray(tri_ids, dtype=np.int32), tri_unit, tri_area, out)
+    return out
 
 
 def keys_to_coords(keys: np.ndarray, n: int) -> np.ndarray:
@@ -302,21 +322,26 @@ def grid_transform(bounds, resolution: int) -> tuple[np.ndarray, float]:
     return lo.copy(), extent / resolution
 
 
-def voxelize(mesh: Mesh, resolution: int, max_pairs: int | None = None) -> VoxelGrid:
+def voxelize(mesh: Mesh, resolution: int, max_pairs: int | None = None,
+             keep_pairs: bool = False) -> VoxelGrid:
     """Exact conservative voxelization of a mesh into an N^3 grid (N a power of two, 1..4096).
 
     The mesh is scaled uniformly so its longest side spans the grid (a flat mesh is fine).
     Each voxel gets the area-weighted, sign-aligned mean normal of the triangles touching it.
     ``max_pairs`` bounds the pairs as :func:`voxelize_triangles` does; :func:`estimate_pairs`
-    tells beforehand, in O(T), about how many a voxelization will visit.
+    tells beforehand, in O(T), about how many a voxelization will visit. ``keep_pairs``
+    keeps each cell's triangles in the grid (``grid.pairs``: 4 bytes a (cell, triangle) pair,
+    8 a cell, 32 a triangle), so that :meth:`VoxelGrid.coarsen` gives every coarser grid
+    with its exact normals and no new voxelization.
     """
     if not isinstance(mesh, Mesh):
         raise GridError(f"voxelize needs an engine.Mesh, got {type(mesh).__name__}")
     n = check_resolution(resolution)
     t0 = time.perf_counter()
     origin, voxel_size = grid_transform(mesh.bounds, n)
-    keys, normals = voxelize_triangles(_grid_triangles(mesh, n), n, max_pairs)
+    keys, normals, *pairs = voxelize_triangles(_grid_triangles(mesh, n), n, max_pairs, keep_pairs)
     grid = VoxelGrid(keys_to_coords(keys, n), n, origin, voxel_size, normals, _sorted=True)
+    grid.pairs = pairs[0] if pairs else None
     grid.voxelize_seconds = time.perf_counter() - t0
     return grid
 
