@@ -316,6 +316,30 @@ class Structure(ABC):
     def _extra_stats(self) -> dict:
         return {}
 
+    def build_options(self) -> dict:
+        """The options ``engine.build`` took for this structure (k3tree: ``k``)."""
+        return {}
+
+    def level(self, resolution: int, max_bytes: int | None = None) -> "Structure":
+        """This structure at the coarser ``resolution`` r (a power of two, at most this one's):
+        the tree cut at the depth of r, its nodes there the leaves, with the exact normals of
+        the coarse cells, from this structure's grid (``VoxelGrid.coarsen``: it needs the
+        grid's triangle pairs) and no new voxelization. Frame for frame (t, voxel, face) the
+        structure a fresh ``build(voxelize(mesh, r))`` gives, through the same trace kernel;
+        r equal to this resolution is this structure. ``max_bytes`` as in ``engine.build``.
+
+        The level shares no array with this structure (nor its grid with this grid): its
+        leaves' bits, rank directories, bricks and top table are those of the cut, new, and
+        only a tree's upper bits could have been shared (a k^3-tree's T up to the cut), for
+        a build that takes milliseconds at the resolutions a level serves. So each keeps
+        and counts (``nbytes``) only its own memory. Cost: ``coarsen`` plus a build at r,
+        O(m log m) in this grid's m cells.
+        """
+        from . import build  # the registry's build: options checked, max_bytes, build_seconds
+        if int(resolution) == self.resolution and resolution == self.resolution:
+            return self
+        return build(self.grid.coarsen(resolution), self.kind, max_bytes=max_bytes, **self.build_options())
+
     def __repr__(self) -> str:
         return f"<{type(self).__name__} resolution={self.resolution} voxels={self.voxels}>"
 

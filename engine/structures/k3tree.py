@@ -398,6 +398,9 @@ class K3Tree(Structure):
     def _levels(self):
         return self.depth + 1
 
+    def build_options(self):
+        return {"k": self.k}
+
     def _extra_stats(self):
         return {"k": self.k, "t_bits": self.T.length, "l_bits": self.L.length,
                 "rank_directory_bytes": self.T.directory_bytes, "top_table_depth": self.top_level,
