@@ -22,7 +22,7 @@ from typing import Any
 
 import engine
 
-from .grid_store import GridStore, StorageFull
+from .grid_store import GridStore, StorageFull, stored_resolutions
 from .tmpfiles import create_owned, remove_if_abandoned
 
 log = logging.getLogger("voxcast.grid_files")
@@ -84,6 +84,12 @@ class GridFiles(GridStore):
                 raise StorageFull(f"storage: the voxel grid could not be saved ({e.strerror or e}); "
                                   "nothing was kept") from None
             log.warning("could not persist grid %s: %s", path, e)  # e.g. read-only: served unsaved
+
+    def resolutions(self, key: str) -> list[int]:
+        try:
+            return stored_resolutions(os.listdir(self.root / key))
+        except OSError:
+            return []
 
     def remove(self, key: str) -> None:
         """Every grid of a content key."""

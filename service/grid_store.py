@@ -34,3 +34,18 @@ class GridStore(ABC):
     @abstractmethod
     def remove(self, key: str) -> None:
         """Every grid of a content key, best effort."""
+
+    def resolutions(self, key: str) -> list[int]:
+        """The resolutions stored for a content key, ascending, best effort (a backend that
+        cannot list says none): where the pipeline looks for a finer grid to coarsen."""
+        return []
+
+
+def stored_resolutions(names) -> list[int]:
+    """The resolutions in file or object names ``.../r<resolution>.npz``, ascending."""
+    out = set()
+    for name in names:
+        stem = str(name).rsplit("/", 1)[-1]
+        if stem.startswith("r") and stem.endswith(".npz") and stem[1:-4].isdigit():
+            out.add(int(stem[1:-4]))
+    return sorted(out)

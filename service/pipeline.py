@@ -9,6 +9,16 @@ built-in and an upload of the same bytes share everything:
     ("grid", key, resolution)            engine.VoxelGrid
     ("structure", key, resolution, kind) built structure
 
+Levels. A grid the service voxelizes keeps each cell's triangles (``keep_pairs``), and is
+stored with them, so a grid at a coarser resolution r is ``VoxelGrid.coarsen(r)`` of a finer
+one, exact and without voxelizing: a grid missing from memory and from the store at r is
+coarsened from the nearest finer grid of the mesh found in memory (a grid's entry, or the
+grid of a cached structure), else in the store (loaded into the cache first), and only
+voxelized when there is none (``GridInfo.source`` "level"). A level is not stored: the finer
+grid is. Memory: a level shares no array with the grid it came from (``coarsen`` and
+``Structure.level`` make their own), so each entry counts exactly the arrays it keeps alive;
+a grid's entry counts its triangle pairs (``VoxelGrid.nbytes``).
+
 Every build is bounded before it starts: a mesh's triangles while it is parsed
 (``VOXCAST_MAX_TRIANGLES``), a voxelization's (cell, triangle) pairs from
 ``engine.estimate_pairs`` (``VOXCAST_MAX_VOXELIZE_PAIRS``), and the memory of the builds in
@@ -50,7 +60,7 @@ def _structure_bytes(structure: Any) -> int:
 class GridInfo:
     grid: Any
     voxelize_ms: float | None
-    source: str  # "memory" | the GridStore's source ("disk" | "store") | "voxelized"
+    source: str  # "memory" | the GridStore's source ("disk" | "store") | "level" | "voxelized"
 
 
 @dataclass(frozen=True)
@@ -58,6 +68,10 @@ class StructureInfo:
     structure: Any
     cached: bool
     grid: GridInfo
+
+
+class _Absent(LookupError):
+    """What a probe of the cache or the store raises where it finds nothing (never leaves here)."""
 
 
 class MeshGone(LookupError):
@@ -139,10 +153,54 @@ class Pipeline:
         need = int(engine.estimate_voxelize_bytes(pairs))
         self._fits_memory(need, f"resolution: voxelizing at resolution={resolution}")
         with self.builds.hold(need):
-            return engine.voxelize(mesh, resolution, max_pairs=self.max_pairs)
+            # the pairs kept: every coarser grid of the mesh is then a level of this one
+            return engine.voxelize(mesh, resolution, max_pairs=self.max_pairs, keep_pairs=True)
 
     # -- grid ----------------------------------------------------------------
+    def _cached(self, key: tuple) -> Any:
+        """The cached value of ``key``, else _Absent (nothing is built)."""
+        if not self.cache.peek(key):
+            raise _Absent(key)
+
+        def absent() -> Any:  # evicted since the peek
+            raise _Absent(key)
+
+        return self.cache.get_or_build(key, absent)[0]
+
+    def _finer(self, record: MeshRecord, resolution: int, generation: int) -> Any:
+        """The nearest finer grid of the mesh that can be coarsened to ``resolution`` (it keeps
+        its triangle pairs): in memory, else in the store; None when there is none."""
+        key = record.content_key
+        finer = [resolution << s for s in range(1, 16) if resolution << s <= engine.MAX_RESOLUTION]
+        for r in finer:
+            for k in [("grid", key, r)] + [("structure", key, r, kind) for kind in engine.KINDS]:
+                try:
+                    value = self._cached(k)
+                except _Absent:
+                    continue
+                grid = value if k[0] == "grid" else value.grid
+                if grid.pairs is not None:
+                    return grid
+        for r in self.grid_files.resolutions(key):
+            if r <= resolution:
+                continue
+            loaded = self.grid_files.load(key, r)
+            if loaded is None or loaded[0].pairs is None:  # gone, or stored without its pairs
+                continue
+            stored, ms = loaded
+            # kept in memory: the next coarser request finds it there (another request that
+            # loaded it meanwhile has its own in the cache, the same grid)
+            grid, hit = self.cache.get_or_build(("grid", key, r), lambda: stored,
+                                                keep=self._still(key, generation))
+            if not hit:
+                with self._meta_lock:
+                    if self._generation(key) == generation:
+                        self._grid_meta[(key, r)] = ms
+            return grid
+        return None
+
     def _grid(self, record: MeshRecord, resolution: int, generation: int) -> GridInfo:
+        """The grid at ``resolution``: cached, stored, a level of a finer one, or voxelized."""
         key = record.content_key
         built: dict[str, Any] = {}
 
@@ -151,6 +209,12 @@ class Pipeline:
             if loaded is not None:
                 grid, built["voxelize_ms"] = loaded
                 built["source"] = self.grid_files.source
+                return grid
+            finer = self._finer(record, resolution, generation)
+            if finer is not None:
+                t0 = time.perf_counter()
+                grid = finer.coarsen(resolution)
+                built["voxelize_ms"], built["source"] = (time.perf_counter() - t0) * 1000.0, "level"
                 return grid
             mesh = self._mesh(record, generation)
             t0 = time.perf_counter()

@@ -75,14 +75,30 @@ class StructureStats(BaseModel):
     jumps: JumpStats
 
 
+GridSource = Literal["memory", "disk", "store", "level", "voxelized"]
+
+
+class LevelStats(BaseModel):
+    resolution: int
+    voxels: int
+    grid_source: GridSource = Field(description="where the level's grid came from (as `grid_source`)")
+    structures: dict[str, StructureStats]
+
+
 class StatsResponse(BaseModel):
     mesh: str
     resolution: int
     voxels: int
-    voxelize_ms: float | None = Field(description="time the voxelization took when it was done")
-    grid_source: Literal["memory", "disk", "store", "voxelized"] = Field(
+    voxelize_ms: float | None = Field(description="time the voxelization took when it was done (for a grid that "
+                                                  "is a level of a finer one: the coarsening)")
+    grid_source: GridSource = Field(
         description="where this request found the grid: in memory, persisted on disk, in the shared "
-                    "object store (VOXCAST_STORE), or voxelized now"
+                    "object store (VOXCAST_STORE), coarsened from a finer grid of the mesh (`level`: exact, "
+                    "no voxelization), or voxelized now"
     )
     camera: CameraInfo
     structures: dict[str, StructureStats]
+    levels: list[LevelStats] | None = Field(
+        default=None, description="with `levels=true`: every level of the one build at `resolution`, from "
+                                  "`resolution / 2` down to the least resolution (16), each structure's stats and jumps through the same "
+                                  "camera (the thesis's table from one structure); null otherwise")

@@ -310,6 +310,16 @@ class FrameQuery(FrameFormat, SceneQuery, FrameParams):
         return FrameRequest(**fields, lights=self.lights())
 
 
+class StatsQuery(BaseModel):
+    """What ``GET /meshes/{id}/stats`` takes besides a frame's parameters."""
+
+    model_config = ConfigDict(extra="forbid", strict=True)
+
+    levels: bool = Field(default=False, description="`true`: also every level of the build at `resolution` "
+                                                    f"(resolution / 2 down to {MIN_RESOLUTION}), each coarsened "
+                                                    "from that one grid (exact, not voxelized again), in `levels`")
+
+
 @dataclass(frozen=True)
 class FrameSchemas:
     """The frame models of one app, with its resolution cap (``VOXCAST_MAX_RESOLUTION``).

@@ -52,6 +52,7 @@ from botocore.exceptions import BotoCoreError, ClientError
 
 import engine
 
+from .grid_store import stored_resolutions
 from .store import (
     _UNKNOWN_EXT,
     BuiltinMesh,
@@ -189,6 +190,13 @@ class S3Grids(GridStore):
                             metadata={"voxelize-ms": f"{voxelize_ms:.3f}"})
         except StoreUnavailable as e:  # the request has its grid; a later one saves it
             log.warning("could not persist grid %s/%s: %s", key, resolution, e)
+
+    def resolutions(self, key: str) -> list[int]:
+        try:
+            return stored_resolutions(self.bucket.keys(f"{self.root}{key}/"))
+        except StoreUnavailable as e:  # then the grid is voxelized, as without a store
+            log.warning("could not list the grids of %s: %s", key, e)
+            return []
 
     def remove(self, key: str) -> None:
         try:

@@ -49,7 +49,8 @@ _HEADERS = {
                  "`shaded`, and `format=npy`)",
     "X-Cache": "`hit` when the structure was already built, `miss` when this request built it",
     "X-Grid-Source": "where the grid came from: `memory`, `disk` (persisted locally), `store` (the shared "
-                     "object store of VOXCAST_STORE) or `voxelized`",
+                     "object store of VOXCAST_STORE), `level` (coarsened from a finer grid of the mesh in memory "
+                     "or stored: exact, not voxelized again) or `voxelized`",
     "ETag": "strong entity tag of the answer: a hash of the mesh's SHA-256, the engine's (and for jpeg and "
             "webp Pillow's) version and the request with its defaults filled in (a GET and a POST of the "
             "same frame share it)",
