@@ -91,9 +91,11 @@ def test_coarsen_is_the_voxelization_on_hostile_meshes(seed):
 
 def test_coarsen_refuses_what_is_not_a_coarser_power_of_two(models):
     fine = engine.voxelize(models["teapot"], 16, keep_pairs=True)
-    for bad in (3, 0, -8, 32, 4096 * 2, 2.5, "8", None):
-        with pytest.raises(GridError):
+    for bad in (3, 0, -8, 4096 * 2, 2.5, "8", None):
+        with pytest.raises(GridError, match="power of two"):
             fine.coarsen(bad)
+    with pytest.raises(GridError, match="at most the grid's 16"):
+        fine.coarsen(32)
     with pytest.raises(GridError, match="keep_pairs"):
         engine.voxelize(models["teapot"], 16).coarsen(8)
     s = engine.build(fine, "octree")
