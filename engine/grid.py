@@ -23,7 +23,9 @@ import time
 
 import numpy as np
 
-from ._numba import kernel
+from numba import prange
+
+from ._numba import kernel, parallel_kernel, parallel_section
 from .errors import GridError
 from .morton import level_codes, morton_codes, tree_depth
 
@@ -98,14 +100,14 @@ class TrianglePairs:
             raise GridError("each cell's triangles must be ascending and distinct")
 
 
-@kernel
-def _merge_children(order, groups, starts, tri_ids, out_starts, out_ids):
+@parallel_kernel
+def _merge_children(order, groups, starts, tri_ids, out_starts, out_ids, counts):
     """Coarse cell c's triangles: the sorted union of its children's, the children being the
-    fine cells ``order[groups[c]:groups[c+1]]``. ``out_starts[c]`` is where c's part of
-    ``out_ids`` begins (the children's pair count before c: an upper bound); returns the
-    distinct counts per coarse cell. O(pairs log(pairs of a cell))."""
-    counts = np.zeros(groups.shape[0] - 1, np.int64)
-    for c in range(groups.shape[0] - 1):
+    fine cells ``order[groups[c]:groups[c+1]]``, written from ``out_starts[c]`` (the children's
+    pair count before c: an upper bound), their distinct count in ``counts[c]``. Coarse cells
+    in parallel; a cell's few triangles sorted in place (insertion), many by ``np.sort``.
+    O(pairs log(pairs of a cell))."""
+    for c in prange(groups.shape[0] - 1):
         at = out_starts[c]
         k = at
         for j in range(groups[c], groups[c + 1]):
@@ -113,14 +115,37 @@ def _merge_children(order, groups, starts, tri_ids, out_starts, out_ids):
             for p in range(starts[g], starts[g + 1]):
                 out_ids[k] = tri_ids[p]
                 k += 1
-        part = np.sort(out_ids[at:k])
+        if k - at > 32:
+            out_ids[at:k] = np.sort(out_ids[at:k])
+        else:
+            for i in range(at + 1, k):
+                v = out_ids[i]
+                q = i - 1
+                while q >= at and out_ids[q] > v:
+                    out_ids[q + 1] = out_ids[q]
+                    q -= 1
+                out_ids[q + 1] = v
         w = at
-        for i in range(part.shape[0]):
-            if i == 0 or part[i] != part[i - 1]:
-                out_ids[w] = part[i]
+        for i in range(at, k):
+            if i == at or out_ids[i] != out_ids[i - 1]:
+                out_ids[w] = out_ids[i]
                 w += 1
         counts[c] = w - at
-    return counts
+
+
+@kernel
+def _bucket_order(keys, cells):
+    """The stable order that sorts ``keys`` (each in [0, cells)): a counting sort, O(m + cells)."""
+    first = np.zeros(cells + 1, np.int64)
+    for i in range(keys.shape[0]):
+        first[keys[i] + 1] += 1
+    for c in range(cells):
+        first[c + 1] += first[c]
+    order = np.empty(keys.shape[0], np.int64)
+    for i in range(keys.shape[0]):
+        order[first[keys[i]]] = i
+        first[keys[i]] += 1
+    return order
 
 
 class VoxelGrid:
@@ -181,13 +206,19 @@ class VoxelGrid:
         cell for cell, normal for normal what ``voxelize(mesh, r)`` gives, with no new
         voxelization (see the module docstring). Needs the grid's triangle pairs
         (``voxelize(..., keep_pairs=True)``); r equal to this resolution is this grid.
-        ``keep_pairs`` gives the coarse grid its own pairs (it then shares this grid's triangle
-        normals and areas, read-only); without it, the coarse grid shares no array with this one.
+        ``keep_pairs`` gives the coarse grid pairs of its own (with a copy of the triangles'
+        normals and areas, 32 bytes a triangle), so that it can be coarsened in turn, at the
+        cost of its cells rather than this grid's. Either way the coarse grid shares no array
+        with this one, so each one's ``nbytes`` is exactly the memory it keeps alive.
 
-        Cost: O(m log m) for the sort of the m cells by coarse key plus O(P log p) for the
-        P pairs merged (p a coarse cell's), one pass of the normals over them; memory about
-        16 bytes a cell and 8 a pair while it runs. Measured (one process, 2 cores), bunny
-        512^3 -> 256^3: about a fifth of ``voxelize(mesh, 256)``; see tests/engine/test_levels.py.
+        Cost: O(m) to order the m cells by coarse key (a counting sort where the coarse grid
+        has at most about 2m cells, else O(m log m), a sort) plus O(P log p) for the P pairs
+        merged (p a coarse cell's, in parallel), one pass of the normals over them; memory
+        about 24 bytes a cell and 8 a pair while it runs. So it costs this grid's size, not
+        r's: measured (2 shared cores, best of 3), bunny 512^3 -> 256^3 116 ms against 255 ms
+        for ``voxelize(mesh, 256)``, menger 256^3 -> 128^3 147 ms against 419 ms, but about
+        110 ms (bunny) and 250 ms (menger) to any r down to 16, where a voxelization at r takes
+        70-160 ms: coarsen from the nearest finer grid that keeps its pairs.
         """
         try:
             r = check_resolution(resolution)
@@ -204,9 +235,12 @@ class VoxelGrid:
         shift = (n // r).bit_length() - 1
         t0 = time.perf_counter()
         coarse_keys = linear_keys(self.coords >> shift, r)
-        order = np.argsort(coarse_keys, kind="stable")
+        m = len(coarse_keys)
+        if r ** 3 <= 2 * m + 4096:  # a coarse grid no larger than its cells: counted, not sorted
+            order = _bucket_order(coarse_keys, r ** 3)
+        else:
+            order = np.argsort(coarse_keys, kind="stable")
         sorted_keys = coarse_keys[order]
-        m = len(sorted_keys)
         first = np.ones(m, dtype=bool)
         if m:
             np.not_equal(sorted_keys[1:], sorted_keys[:-1], out=first[1:])
@@ -217,7 +251,9 @@ class VoxelGrid:
         bound = np.zeros(len(heads) + 1, dtype=np.int64)
         np.cumsum(np.add.reduceat(child_pairs, heads) if m else child_pairs, out=bound[1:])
         merged = np.empty(int(bound[-1]), dtype=np.int32)
-        counts = _merge_children(order, groups, p.starts, p.tri_ids, bound, merged)
+        counts = np.zeros(len(heads), dtype=np.int64)
+        with parallel_section():
+            _merge_children(order, groups, p.starts, p.tri_ids, bound, merged, counts)
         starts = np.zeros(len(heads) + 1, dtype=np.int64)
         np.cumsum(counts, out=starts[1:])
         keep = np.repeat(bound[:-1] - starts[:-1], counts) + np.arange(int(starts[-1]))
@@ -226,7 +262,7 @@ class VoxelGrid:
         grid = VoxelGrid(keys_to_coords(sorted_keys[heads], r), r, self.origin,
                          self.voxel_size * (n // r), normals, _sorted=True)
         if keep_pairs:
-            grid.pairs = TrianglePairs(starts, tri_ids, p.tri_unit, p.tri_area)
+            grid.pairs = TrianglePairs(starts, tri_ids, p.tri_unit.copy(), p.tri_area.copy())
         grid.voxelize_seconds = time.perf_counter() - t0
         return grid
 

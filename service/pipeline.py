@@ -14,8 +14,10 @@ stored with them, so a grid at a coarser resolution r is ``VoxelGrid.coarsen(r)`
 one, exact and without voxelizing: a grid missing from memory and from the store at r is
 coarsened from the nearest finer grid of the mesh found in memory (a grid's entry, or the
 grid of a cached structure), else in the store (loaded into the cache first), and only
-voxelized when there is none (``GridInfo.source`` "level"). A level is not stored: the finer
-grid is. Memory: a level shares no array with the grid it came from (``coarsen`` and
+voxelized when there is none (``GridInfo.source`` "level"). A level keeps pairs of its own
+(so the next coarser one costs its cells, not the finest grid's) unless their copy of the
+triangles' normals and areas (32 bytes a triangle) would outweigh its cells and normals. A
+level is not stored: the finer grid is. Memory: a level shares no array with the grid it came from (``coarsen`` and
 ``Structure.level`` make their own), so each entry counts exactly the arrays it keeps alive;
 a grid's entry counts its triangle pairs (``VoxelGrid.nbytes``).
 
@@ -213,7 +215,10 @@ class Pipeline:
             finer = self._finer(record, resolution, generation)
             if finer is not None:
                 t0 = time.perf_counter()
-                grid = finer.coarsen(resolution)
+                grid = finer.coarsen(resolution, keep_pairs=True)
+                pairs = grid.pairs
+                if pairs.tri_unit.nbytes + pairs.tri_area.nbytes > grid.coords.nbytes + grid.normals.nbytes:
+                    grid.pairs = None  # a copy of the triangles larger than the level: coarser ones come from above
                 built["voxelize_ms"], built["source"] = (time.perf_counter() - t0) * 1000.0, "level"
                 return grid
             mesh = self._mesh(record, generation)

@@ -105,7 +105,7 @@ def test_coarsen_refuses_what_is_not_a_coarser_power_of_two(models):
     assert isinstance(GridError("x"), ValueError)
 
 
-def test_coarsened_grid_keeps_pairs_on_request_and_is_none_of_its_parents_arrays(models):
+def test_coarsened_grid_keeps_pairs_on_request_and_shares_no_array_with_its_parent(models):
     mesh = models["bunny"]
     fine = engine.voxelize(mesh, 32, keep_pairs=True)
     mid = fine.coarsen(8, keep_pairs=True)
@@ -113,8 +113,9 @@ def test_coarsened_grid_keeps_pairs_on_request_and_is_none_of_its_parents_arrays
     assert lone.pairs is None and mid.pairs is not None
     assert lone.nbytes == lone.coords.nbytes + lone.normals.nbytes
     assert mid.nbytes == lone.nbytes + mid.pairs.nbytes
-    for a in (lone.coords, lone.normals):
-        assert not any(np.shares_memory(a, b) for b in (fine.coords, fine.normals, fine.pairs.tri_ids))
+    parents = (fine.coords, fine.normals, *vars(fine.pairs).values())
+    for a in (lone.coords, lone.normals, mid.coords, mid.normals, *vars(mid.pairs).values()):
+        assert not any(np.shares_memory(a, b) for b in parents)
     _same_grid(mid.coarsen(2), engine.voxelize(mesh, 2))
 
 

@@ -144,27 +144,29 @@ def test_a_stored_finer_grid_serves_a_fresh_process(tmp_path):
 def test_cache_counts_each_level_once_and_exactly(tmp_path):
     app = _app(tmp_path / "data")
     params = {**FRAME, "resolution": 64}
-    _get(app, *[(TEAPOT_FRAME, {**params, "resolution": r, "structure": kind})
-                for r in (64, 32, 16) for kind in ("octree", "k3tree")])
+    answers = _get(app, *[(f"/meshes/{name}/frame", {**params, "resolution": r, "structure": kind})
+                          for name in ("teapot", "bunny") for r in (64, 32, 16) for kind in ("octree", "k3tree")])
+    assert [a.headers["X-Grid-Source"] for a in answers] == ["voxelized", "memory", "level", "memory",
+                                                             "level", "memory"] * 2
     cache = app.state.pipeline.cache
     entries = dict(cache._items)  # (value, counted bytes) per key
-    grids = {k[2]: v for k, (v, _) in entries.items() if k[0] == "grid"}
-    assert sorted(grids) == [16, 32, 64] and grids[64].pairs is not None
-    counted = {k[2]: n for k, (_, n) in entries.items() if k[0] == "grid"}
-    for r, grid in grids.items():
-        pairs = grid.pairs
-        own = grid.coords.nbytes + grid.normals.nbytes
-        if pairs is not None:
-            own += pairs.starts.nbytes + pairs.tri_ids.nbytes + pairs.tri_unit.nbytes + pairs.tri_area.nbytes
-        assert counted[r] == own, r
-        if r < 64:  # a level: none of its arrays is its parent's
-            assert pairs is None
-            parent = grids[64]
-            for a in (grid.coords, grid.normals):
-                for b in (parent.coords, parent.normals, parent.pairs.tri_ids, parent.pairs.starts):
-                    assert not np.shares_memory(a, b)
-    for k, (s, counted) in entries.items():
-        if k[0] == "structure":
-            assert s.grid is grids[k[2]]
-            assert counted == s.nbytes + s.grid.nbytes  # the pipeline's rule: a structure counts its grid
-    assert cache.bytes == sum(counted for _, counted in entries.values())
+    for mesh, keeps in (("teapot", {64, 32}), ("bunny", {64})):
+        record = app.state.store.get(mesh)
+        grids = {k[2]: v for k, (v, _) in entries.items() if k[:2] == ("grid", record.content_key)}
+        counted = {k[2]: n for k, (_, n) in entries.items() if k[:2] == ("grid", record.content_key)}
+        assert sorted(grids) == [16, 32, 64]
+        # a level keeps pairs where the copy of the triangles' normals and areas is no larger than it
+        # (the teapot's 894 triangles at 32^3; none of the bunny's 16301 below 64^3, whose 16^3 then
+        # comes from 64^3, not from the level at 32^3 that cannot be coarsened)
+        assert {r for r, g in grids.items() if g.pairs is not None} == keeps, mesh
+        for r, grid in grids.items():
+            own = [grid.coords, grid.normals, *(vars(grid.pairs).values() if grid.pairs is not None else ())]
+            assert counted[r] == sum(a.nbytes for a in own), (mesh, r)
+            for other, g in grids.items():  # no level shares an array with another grid
+                theirs = [g.coords, g.normals, *(vars(g.pairs).values() if g.pairs is not None else ())]
+                assert other == r or not any(np.shares_memory(a, b) for a in own for b in theirs), (mesh, r, other)
+        for k, (s, n) in entries.items():
+            if k[:2] == ("structure", record.content_key):
+                assert s.grid is grids[k[2]]
+                assert n == s.nbytes + s.grid.nbytes  # the pipeline's rule: a structure counts its grid
+    assert cache.bytes == sum(n for _, n in entries.values())
