@@ -57,11 +57,13 @@ def _unit_cube_mesh(tris) -> engine.Mesh:
 
 
 def _hostile_triangles(rng: np.random.Generator) -> np.ndarray:
-    # two triangles of exactly equal area facing opposite ways, in no fine cell together but in
-    # coarse ones: a coarse normal is +z only if the first triangle (by index) is the reference
-    # its sign is aligned to, as a voxelization takes it
+    # pairs of triangles of exactly equal area facing opposite ways, in no fine cell together but
+    # in coarse ones: a coarse normal is +z only if the first (by index) is the reference for
+    # its triangles, as a voxelization takes it (a large pair and one inside a cell at 32^3 each)
     tris = [np.array([[[0.1, 0.1, 0.5], [0.4, 0.1, 0.5], [0.1, 0.4, 0.5]],
-                      [[0.1, 0.1, 0.25], [0.1, 0.4, 0.25], [0.4, 0.1, 0.25]]])]
+                      [[0.1, 0.1, 0.25], [0.1, 0.4, 0.25], [0.4, 0.1, 0.25]],
+                      [[0.3, 0.3, 0.504], [0.305, 0.3, 0.504], [0.3, 0.305, 0.504]],
+                      [[0.3, 0.3, 0.52], [0.3, 0.305, 0.52], [0.305, 0.3, 0.52]]])]
     # vertices on lattices of 4, 16 and 64 cells: on the cell planes of many levels at once
     for side in (4, 16, 64):
         tris.append(rng.integers(0, side + 1, size=(12, 3, 3)) / side)
