@@ -57,13 +57,7 @@ def _unit_cube_mesh(tris) -> engine.Mesh:
 
 
 def _hostile_triangles(rng: np.random.Generator) -> np.ndarray:
-    # pairs of triangles of exactly equal area facing opposite ways, in no fine cell together but
-    # in coarse ones: a coarse normal is +z only if the first (by index) is the reference for
-    # its triangles, as a voxelization takes it (a large pair and one inside a cell at 32^3 each)
-    tris = [np.array([[[0.1, 0.1, 0.5], [0.4, 0.1, 0.5], [0.1, 0.4, 0.5]],
-                      [[0.1, 0.1, 0.25], [0.1, 0.4, 0.25], [0.4, 0.1, 0.25]],
-                      [[0.3, 0.3, 0.504], [0.305, 0.3, 0.504], [0.3, 0.305, 0.504]],
-                      [[0.3, 0.3, 0.52], [0.3, 0.305, 0.52], [0.305, 0.3, 0.52]]])]
+    tris = []
     # vertices on lattices of 4, 16 and 64 cells: on the cell planes of many levels at once
     for side in (4, 16, 64):
         tris.append(rng.integers(0, side + 1, size=(12, 3, 3)) / side)
@@ -88,6 +82,20 @@ def _hostile_triangles(rng: np.random.Generator) -> np.ndarray:
     tris.append(np.array([[[0.5, 0.25, 0.75], [0.5, 0.25, 0.75], [0.75, 0.25, 0.75]],
                           [[1, 1, 0], [1, 1, 1], [1, 1, 0.5]]]))
     return np.clip(np.concatenate([t.reshape(-1, 3, 3) for t in tris]), 0.0, 1.0)
+
+
+def test_coarse_normals_align_to_the_first_of_equal_triangles():
+    """Pairs of triangles of exactly equal area facing opposite ways, in no fine cell together
+    but in coarse ones, alone in them: a coarse normal is +z only if the first of the pair (by
+    index) is the reference the others' signs are aligned to, as a voxelization takes it. One
+    pair is large (its coarse cells gather many pairs), one inside a cell at 32^3 (a few)."""
+    tris = np.array([[[0.1, 0.1, 0.5], [0.4, 0.1, 0.5], [0.1, 0.4, 0.5]],
+                     [[0.1, 0.1, 0.25], [0.1, 0.4, 0.25], [0.4, 0.1, 0.25]],
+                     [[0.6, 0.6, 0.504], [0.605, 0.6, 0.504], [0.6, 0.605, 0.504]],
+                     [[0.6, 0.6, 0.52], [0.6, 0.605, 0.52], [0.605, 0.6, 0.52]]])
+    mesh = _unit_cube_mesh(tris)
+    assert engine.voxelize(mesh, 32).normals[:, 2].max() == 1.0  # +z where a pair meets
+    _coarsen_all(mesh, N)
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
