@@ -8,6 +8,9 @@ it. Such an answer never goes stale: ``Cache-Control: public, max-age=<1 year>,
 immutable``, ``private`` instead when the server needs a token (a shared cache must not
 hand a protected frame to anyone who asks). Error answers are never stored
 (:class:`NoStoreErrors`). Cost: one SHA-256 of a few hundred bytes a request.
+
+Thumbnails, turntables and batches (``service.routes.views``) are tagged the same way, each
+with its own ``kind`` (a thumbnail and a frame of the same pixels are different answers).
 """
 
 from __future__ import annotations
@@ -17,6 +20,9 @@ import json
 import re
 import threading
 from typing import Any, Awaitable, Callable
+
+from fastapi import Response
+from fastapi.responses import JSONResponse
 
 import engine
 from engine.png import pillow_version
@@ -29,14 +35,29 @@ MAX_AGE = 365 * 24 * 3600
 _ENTITY_TAG = re.compile(r'\s*(W/)?"([\x21\x23-\x7e\x80-\xff]*)"\s*(?:,|$)')
 
 
-def frame_etag(sha256: str, request: Any, kind: str = "frame") -> str:
-    """The strong ETag (quoted) of the ``kind`` answer of a request model for the mesh of this hash."""
-    fields = request.model_dump(mode="json")
+def _normalised(fields: dict) -> dict:
+    """A frame request's fields with ``quality`` dropped where its format ignores it."""
     if fields.get("format") not in engine.LOSSY_FORMATS:
         fields.pop("quality", None)
+    return fields
+
+
+def frame_etag(sha256: str, request: Any, kind: str = "frame", extra: dict | None = None,
+               pillow: bool = False) -> str:
+    """The strong ETag (quoted) of the ``kind`` answer of a request model for the mesh of this hash.
+
+    ``extra``: what else decides the answer's bytes that the model does not hold (a thumbnail's
+    resolution, chosen from its size and the server's cap). ``pillow``: Pillow encodes the answer
+    whatever its ``format`` says (an animation, a contact sheet), so its version is part of the tag;
+    a batch's ``frames`` are normalised one by one, and Pillow's version counts when one is lossy."""
+    fields = _normalised(request.model_dump(mode="json"))
+    frames = fields.get("frames")
+    if isinstance(frames, list):
+        fields["frames"] = [_normalised(f) for f in frames]
+        pillow = pillow or any(f.get("format") in engine.LOSSY_FORMATS for f in frames)
+    pillow = pillow or fields.get("format") in engine.LOSSY_FORMATS
     key = {"kind": kind, "mesh": sha256, "engine": engine.__version__, "service": __version__,
-           "pillow": pillow_version() if fields.get("format") in engine.LOSSY_FORMATS else "",
-           "request": fields}
+           "pillow": pillow_version() if pillow else "", "request": fields, **({"extra": extra} if extra else {})}
     digest = hashlib.sha256(json.dumps(key, sort_keys=True, separators=(",", ":")).encode()).hexdigest()
     return f'"{digest[:32]}"'
 
@@ -64,6 +85,24 @@ def none_match(header: str | None, etag: str) -> bool:
         found = found or m.group(2) == opaque
         pos = m.end()
     return found
+
+
+def not_modified(etag: str, token: bool, if_none_match: str | None, method: str,
+                 what: str = "frame") -> tuple[Response | None, dict[str, str]]:
+    """(the answer to a request whose If-None-Match matched ``etag``, else None; the caching
+    headers of its full answer).
+
+    The caller checks it after the mesh was found (a deleted mesh is a 404, never a stale 304)
+    and the request validated, before anything is rendered. A GET gets 304; any other method
+    412 (RFC 9110, 13.1.2), a JSON ``detail`` naming ``what`` was not rendered."""
+    cached = {"ETag": etag, "Cache-Control": cache_control(token)}
+    if not none_match(if_none_match, etag):
+        return None, cached
+    if method == "GET":
+        return Response(status_code=304, headers=cached), cached
+    return JSONResponse(status_code=412, headers={"ETag": etag},
+                        content={"detail": f"If-None-Match: the {what}'s ETag matched (a POST answers 412, "
+                                           f"not 304); the {what} was not rendered"}), cached
 
 
 class Counter:

@@ -11,12 +11,11 @@ from typing import Annotated
 
 import numpy as np
 from fastapi import APIRouter, Body, Depends, Header, Request, Response
-from fastapi.responses import JSONResponse
 
 import engine
 
 from ..admission import RenderGate
-from ..caching import cache_control, frame_etag, none_match
+from ..caching import frame_etag, not_modified
 from ..deps import get_budget, get_gate, get_pipeline, get_settings, mesh_record, require_json, require_token
 from ..params import query_dependency
 from ..pipeline import Pipeline
@@ -135,20 +134,9 @@ def _frame(pipeline: Pipeline, record: MeshRecord, request: FrameRequest, budget
 
 def _not_modified(record: MeshRecord, request: FrameRequest, settings: Settings, if_none_match: str | None,
                   method: str) -> tuple[Response | None, dict[str, str]]:
-    """(the answer to a request whose If-None-Match matched, else None; the caching headers).
-
-    Checked after the mesh was found (a deleted mesh is a 404, never a stale 304) and the
-    request validated, before anything is rendered. A GET gets 304; any other method 412
-    (RFC 9110, 13.1.2)."""
-    etag = frame_etag(record.sha256, request)
-    cached = {"ETag": etag, "Cache-Control": cache_control(bool(settings.token))}
-    if not none_match(if_none_match, etag):
-        return None, cached
-    if method == "GET":
-        return Response(status_code=304, headers=cached), cached
-    return JSONResponse(status_code=412, headers={"ETag": etag},
-                        content={"detail": "If-None-Match: the frame's ETag matched (a POST answers 412, "
-                                           "not 304); the frame was not rendered"}), cached
+    """(the answer to a request whose If-None-Match matched, else None; the caching headers):
+    :func:`service.caching.not_modified` of the frame's ETag."""
+    return not_modified(frame_etag(record.sha256, request), bool(settings.token), if_none_match, method)
 
 
 def _ms_since(t0: float) -> float:

@@ -8,6 +8,10 @@ size (:func:`resolution_for`). No numerics here: the cameras are the engine's.
 
 Thumbnails are transparent by default (an RGBA PNG, the alpha each pixel's coverage).
 
+Every answer is a pure function of the mesh's bytes and the request, cached like a frame
+(``service.caching``): a strong ETag, ``Cache-Control`` for a CDN, and ``If-None-Match``
+answered 304 (412 for the batch's POST) before anything is rendered; a deleted mesh is a 404.
+
 No ``from __future__ import annotations``: the routes are defined inside :func:`router` and
 name that app's query models, locals that FastAPI could not resolve from a string annotation.
 """
@@ -19,13 +23,14 @@ import zipfile
 from typing import Annotated, Literal
 
 import numpy as np
-from fastapi import APIRouter, Body, Depends, Request, Response
+from fastapi import APIRouter, Body, Depends, Header, Request, Response
 from pydantic import BaseModel, ConfigDict, Field, create_model
 
 import engine
 from engine.animation import ANIMATION_FORMATS, MAX_PICTURE_RESOLUTION, MEDIA_TYPES, encode_animation, picture_resolution
 
 from ..admission import RenderGate
+from ..caching import Counter, frame_etag, not_modified
 from ..deps import get_budget, get_gate, get_pipeline, get_settings, mesh_record, require_json, require_token
 from ..params import query_dependency
 from ..pipeline import Pipeline
@@ -83,13 +88,14 @@ def _picture(record: MeshRecord, settings: Settings, size: int, structure: str, 
 
 
 def _thumbnail(pipeline: Pipeline, record: MeshRecord, q: ThumbnailQuery, budget: PixelBudget,
-               settings: Settings) -> Response:
+               settings: Settings, cached: dict[str, str], counter: Counter) -> Response:
     request = _picture(record, settings, q.size, q.structure, view=q.view, projection=q.projection)
     r = render(pipeline, record, request, budget=budget, scene=request, max_rays=settings.max_rays,
                alpha=q.transparent)
+    counter.add()
     return Response(content=r.frame.to_png(), media_type="image/png", headers={
         "X-Resolution": str(request.resolution), "X-Render-Ms": f"{float(r.frame.stats['seconds']) * 1000.0:.3f}",
-        "X-Cache": "hit" if r.info.cached else "miss"})
+        "X-Cache": "hit" if r.info.cached else "miss", **cached})
 
 
 def turntable_rays(frames: int, size: int) -> int:
@@ -98,7 +104,7 @@ def turntable_rays(frames: int, size: int) -> int:
 
 
 def _turntable(pipeline: Pipeline, record: MeshRecord, q: TurntableQuery, budget: PixelBudget,
-               settings: Settings) -> Response:
+               settings: Settings, cached: dict[str, str], counter: Counter) -> Response:
     t0 = time.perf_counter()
     rays = turntable_rays(q.frames, q.size)
     if rays > settings.max_rays:  # the whole animation's rays, before anything is built
@@ -111,6 +117,7 @@ def _turntable(pipeline: Pipeline, record: MeshRecord, q: TurntableQuery, budget
     for cam in cams:  # one structure, one frame at a time in the pixel budget
         with budget.hold(q.size * q.size):
             frame = engine.render(info.structure, cam, "shaded")
+        counter.add()
         rgbs.append(frame.rgb)
         render_s += float(frame.stats["seconds"])
     t1 = time.perf_counter()
@@ -118,7 +125,8 @@ def _turntable(pipeline: Pipeline, record: MeshRecord, q: TurntableQuery, budget
     return Response(content=body, media_type=MEDIA_TYPES[q.format], headers={
         "X-Resolution": str(request.resolution), "X-Frames": str(len(rgbs)),
         "X-Render-Ms": f"{render_s * 1000.0:.3f}", "X-Encode-Ms": f"{(time.perf_counter() - t1) * 1000.0:.3f}",
-        "X-Total-Ms": f"{(time.perf_counter() - t0) * 1000.0:.3f}", "X-Cache": "hit" if info.cached else "miss"})
+        "X-Total-Ms": f"{(time.perf_counter() - t0) * 1000.0:.3f}", "X-Cache": "hit" if info.cached else "miss",
+        **cached})
 
 
 _PNG = {"image/png": {"schema": {"type": "string", "format": "binary"}}}
@@ -129,11 +137,33 @@ def _header_docs(names: dict[str, str]) -> dict[str, dict]:
     return {k: {"description": v, "schema": {"type": "string"}} for k, v in names.items()}
 
 
+_CACHING_HEADERS = {
+    "ETag": "strong entity tag of the answer: a hash of the mesh's SHA-256, the engine's, the service's (and, "
+            "where Pillow encodes the answer, Pillow's) version, the kind of answer and the query with its "
+            "defaults filled in (and the grid resolution chosen for it)",
+    "Cache-Control": "`public, max-age=31536000, immutable` (`private, ...` when the server needs a token): the "
+                     "answer is a pure function of the mesh's bytes and the request",
+}
+
 _COMMON_HEADERS = {
     "X-Resolution": "the voxel grid resolution the picture was rendered at (chosen from the size)",
     "X-Render-Ms": "time the engine spent casting and shading (ms; a turntable's: all its frames)",
     "X-Cache": "`hit` when the structure was already built, `miss` when this request built it",
+    **_CACHING_HEADERS,
 }
+
+_NOT_MODIFIED = {304: {"description": "`If-None-Match` matched the answer's ETag (or was `*`): not rendered, no body",
+                       "headers": _header_docs(_CACHING_HEADERS)}}
+
+
+def _if_none_match(answer: str) -> object:
+    return Header(description=f"entity tags of {answer} the client holds (or `*`): a match answers 304 unrendered")
+
+
+def _resolution_extra(size: int, settings: Settings) -> dict[str, int]:
+    """What decides a picture's bytes beside its query: the grid resolution chosen for its size,
+    which the server's VOXCAST_MAX_RESOLUTION caps."""
+    return {"resolution": resolution_for(size, settings.max_resolution)}
 
 
 def router() -> APIRouter:
@@ -150,7 +180,7 @@ def router() -> APIRouter:
         response_class=Response,
         responses={200: {"content": _PNG, "description": "the thumbnail as PNG",
                          "headers": _header_docs(_COMMON_HEADERS)},
-                   **errors(401, 404, 413, 422, 503, 507)},
+                   **_NOT_MODIFIED, **errors(401, 404, 413, 422, 503, 507)},
     )
     async def get_thumbnail(
         request: Request,
@@ -160,8 +190,14 @@ def router() -> APIRouter:
         budget: Annotated[PixelBudget, Depends(get_budget)],
         settings: Annotated[Settings, Depends(get_settings)],
         gate: Annotated[RenderGate, Depends(get_gate)],
+        if_none_match: Annotated[str | None, _if_none_match("thumbnails")] = None,
     ) -> Response:
-        return await gate.run(request, lambda: _thumbnail(pipeline, record, query, budget, settings))
+        etag = frame_etag(record.sha256, query, "thumbnail", extra=_resolution_extra(query.size, settings))
+        done, cached = not_modified(etag, bool(settings.token), if_none_match, "GET")
+        if done is not None:
+            return done
+        counter = request.app.state.frames_rendered
+        return await gate.run(request, lambda: _thumbnail(pipeline, record, query, budget, settings, cached, counter))
 
     @router.get(
         "/meshes/{mesh_id}/turntable",
@@ -177,7 +213,7 @@ def router() -> APIRouter:
                                                   "X-Frames": "frames rendered",
                                                   "X-Encode-Ms": "time spent encoding the animation (ms)",
                                                   "X-Total-Ms": "time of the whole request in the server (ms)"})},
-                   **errors(401, 404, 413, 422, 503, 507)},
+                   **_NOT_MODIFIED, **errors(401, 404, 413, 422, 503, 507)},
     )
     async def get_turntable(
         request: Request,
@@ -187,8 +223,16 @@ def router() -> APIRouter:
         budget: Annotated[PixelBudget, Depends(get_budget)],
         settings: Annotated[Settings, Depends(get_settings)],
         gate: Annotated[RenderGate, Depends(get_gate)],
+        if_none_match: Annotated[str | None, _if_none_match("turntables")] = None,
     ) -> Response:
-        return await gate.run(request, lambda: _turntable(pipeline, record, query, budget, settings))
+        # Pillow encodes every animation format (its version decides the bytes of each)
+        etag = frame_etag(record.sha256, query, "turntable", extra=_resolution_extra(query.size, settings),
+                          pillow=True)
+        done, cached = not_modified(etag, bool(settings.token), if_none_match, "GET")
+        if done is not None:
+            return done
+        counter = request.app.state.frames_rendered
+        return await gate.run(request, lambda: _turntable(pipeline, record, query, budget, settings, cached, counter))
 
     return router
 
@@ -223,7 +267,12 @@ def batch_rays(frames: list[FrameRequest]) -> int:
     return sum(ray_units(f, f, f.mode if f.format in _IMAGE_EXT else "depth")[0] for f in frames)
 
 
-def _batch(pipeline: Pipeline, record: MeshRecord, batch, budget: PixelBudget, settings: Settings) -> Response:
+#: a ZIP entry's timestamp: fixed, so that the same batch is the same bytes (its ETag is strong)
+_ZIP_TIME = (1980, 1, 1, 0, 0, 0)
+
+
+def _batch(pipeline: Pipeline, record: MeshRecord, batch, budget: PixelBudget, settings: Settings,
+           cached: dict[str, str], counter: Counter) -> Response:
     frames = batch.frames
     if batch.layout == "sheet" and any(f.format != "png" for f in frames):
         raise ValueError("layout: a sheet is made of images: every frame must be format=png")
@@ -240,6 +289,7 @@ def _batch(pipeline: Pipeline, record: MeshRecord, batch, budget: PixelBudget, s
         alpha = image and f.transparent and batch.layout == "zip"  # a sheet is opaque
         rendered.append((f, mode, render(pipeline, record, f, mode=mode, budget=budget, scene=f,
                                          max_rays=settings.max_rays, alpha=alpha).frame))
+        counter.add()
     if batch.layout == "sheet":
         body = _sheet([fr.rgb for _, _, fr in rendered], batch.columns)
     else:
@@ -247,15 +297,17 @@ def _batch(pipeline: Pipeline, record: MeshRecord, batch, budget: PixelBudget, s
         with zipfile.ZipFile(buf, "w", zipfile.ZIP_STORED) as z:  # PNGs are compressed already
             for i, (f, mode, fr) in enumerate(rendered):
                 if f.format in _IMAGE_EXT:
-                    z.writestr(f"{i:03d}.{_IMAGE_EXT[f.format]}", fr.encode(f.format, f.quality))
+                    name, data = f"{i:03d}.{_IMAGE_EXT[f.format]}", fr.encode(f.format, f.quality)
                 else:
                     raw = io.BytesIO()
                     np.save(raw, fr.jumps if mode == "jumps" else fr.depth, allow_pickle=False)
-                    z.writestr(f"{i:03d}.npy", raw.getvalue())
+                    name, data = f"{i:03d}.npy", raw.getvalue()
+                z.writestr(zipfile.ZipInfo(name, date_time=_ZIP_TIME), data)
         body = buf.getvalue()
     return Response(content=body, media_type=_BATCH_MEDIA[batch.layout],
-                    headers={"X-Frames": str(len(rendered)), **({"Content-Disposition": 'attachment; filename="frames.zip"'}
-                                                                if batch.layout == "zip" else {})})
+                    headers={"X-Frames": str(len(rendered)), **cached,
+                             **({"Content-Disposition": 'attachment; filename="frames.zip"'}
+                                if batch.layout == "zip" else {})})
 
 
 def _sheet(rgbs: list[np.ndarray], columns: int | None) -> bytes:
@@ -301,8 +353,8 @@ def batch_router(schemas: FrameSchemas) -> APIRouter:
         responses={200: {"content": {t: {"schema": {"type": "string", "format": "binary"}}
                                      for t in _BATCH_MEDIA.values()},
                          "description": "the frames as a ZIP, or the contact sheet as PNG",
-                         "headers": _header_docs({"X-Frames": "frames rendered"})},
-                   **errors(400, 401, 404, 413, 415, 422, 503, 507)},
+                         "headers": _header_docs({"X-Frames": "frames rendered", **_CACHING_HEADERS})},
+                   **errors(400, 401, 404, 412, 413, 415, 422, 503, 507)},
     )
     async def post_frames(
         request: Request,
@@ -313,7 +365,17 @@ def batch_router(schemas: FrameSchemas) -> APIRouter:
         budget: Annotated[PixelBudget, Depends(get_budget)],
         settings: Annotated[Settings, Depends(get_settings)],
         gate: Annotated[RenderGate, Depends(get_gate)],
+        if_none_match: Annotated[str | None, Header(
+            description="entity tags of batches the client holds (or `*`): a match answers 412 unrendered "
+                        "(a POST; RFC 9110)")] = None,
     ) -> Response:
-        return await gate.run(request, lambda: _batch(pipeline, record, body, budget, settings))
+        # the sheet is a PNG Pillow writes (its version decides the bytes); a ZIP's entries are the engine's
+        # PNGs and .npy files, or Pillow's where one is jpeg or webp (frame_etag sees those)
+        etag = frame_etag(record.sha256, body, "frames", pillow=body.layout == "sheet")
+        done, cached = not_modified(etag, bool(settings.token), if_none_match, "POST", what="batch")
+        if done is not None:
+            return done
+        counter = request.app.state.frames_rendered
+        return await gate.run(request, lambda: _batch(pipeline, record, body, budget, settings, cached, counter))
 
     return router
