@@ -9,16 +9,19 @@ through the ASGI transport (small frames: a few milliseconds each once compiled)
 from __future__ import annotations
 
 import io
+import re
 
 import anyio
 import httpx
 import numpy as np
 import pytest
 from PIL import Image
+import trimesh
 
 import engine
 
 from service.app import create_app
+from service.caching import MAX_AGE
 from service.settings import Settings
 from service_support import MODELS
 
@@ -41,17 +44,21 @@ def teapot():
 
 
 def send(app, *requests):
-    """(method, path, params-or-body) through the ASGI transport; the responses in order."""
+    """(method, path, params-or-body[, headers]) through the ASGI transport; the responses in order.
+    A GET's third item is its query, a POST's its JSON body (raw bytes: the body as it is)."""
 
     async def go():
         out = []
         async with httpx.AsyncClient(transport=httpx.ASGITransport(app=app), base_url="http://test",
                                      timeout=300) as c:
-            for method, path, arg in requests:
-                if method == "GET":
-                    out.append(await c.get(path, params=arg))
+            for method, path, arg, *headers in requests:
+                h = headers[0] if headers else None
+                if method in ("GET", "DELETE"):
+                    out.append(await c.request(method, path, params=arg, headers=h))
+                elif isinstance(arg, bytes):
+                    out.append(await c.post(path, content=arg, headers=h))
                 else:
-                    out.append(await c.post(path, json=arg))
+                    out.append(await c.post(path, json=arg, headers=h))
         return out
 
     return anyio.run(go)
@@ -392,3 +399,144 @@ def test_batch_sheet_over_its_pixels_is_refused_before_rendering(tmp_path):
     r = batch(fresh, frames=[big] + [{**BASE, "mode": "depth"}] * (n - 1), layout="sheet", columns=n)
     assert r.status_code == 422 and r.json()["detail"].startswith("layout"), r.text
     assert not list((tmp_path / "data").rglob("*.npz"))  # nothing voxelized
+
+
+# -- HTTP caching of thumbnails, turntables and batches --------------------------------------
+# "Unrendered" is read from the app's own count of frames rendered (/health), not from a time.
+
+SMALL = {"resolution": 16, "width": 12, "height": 10}
+#: (method, path, query or body, the frames one answer renders)
+VIEWS = {
+    "thumbnail": ("GET", f"/meshes/{MESH}/thumbnail", {"size": 16}, 1),
+    "turntable": ("GET", f"/meshes/{MESH}/turntable", {"frames": 3, "size": 16, "format": "apng"}, 3),
+    "batch": ("POST", f"/meshes/{MESH}/frames", {"frames": [SMALL, {**SMALL, "view": "front"}]}, 2),
+}
+
+
+def rendered(app) -> int:
+    (r,) = send(app, ("GET", "/health", None))
+    return r.json()["frames_rendered"]
+
+
+def etag_of(r: httpx.Response) -> str:
+    assert r.status_code == 200, r.text
+    tag = r.headers["etag"]
+    assert re.fullmatch(r'"[0-9a-f]{32}"', tag), tag  # strong: no W/
+    return tag
+
+
+def call(app, view: str, arg=None, headers=None, path=None) -> httpx.Response:
+    method, default_path, default_arg, _ = VIEWS[view]
+    (r,) = send(app, (method, path or default_path, default_arg if arg is None else arg, headers))
+    return r
+
+
+@pytest.mark.parametrize("view", VIEWS)
+def test_views_carry_a_strong_etag_and_are_cacheable_for_ever(app, view):
+    n = VIEWS[view][3]
+    before = rendered(app)
+    first, again = call(app, view), call(app, view)
+    assert etag_of(first) == etag_of(again) and first.content == again.content  # strong: the same bytes
+    cc = [p.strip() for p in first.headers["cache-control"].split(",")]
+    assert "public" in cc and "immutable" in cc and f"max-age={MAX_AGE}" in cc
+    assert rendered(app) == before + 2 * n  # /health counts every frame of the answers
+
+
+@pytest.mark.parametrize("view", VIEWS)
+@pytest.mark.parametrize("header", ["{etag}", 'W/{etag}', '"0000", {etag}', "*"])
+def test_a_matching_if_none_match_is_answered_unrendered(app, view, header):
+    etag = etag_of(call(app, view))
+    before = rendered(app)
+    r = call(app, view, headers={"If-None-Match": header.format(etag=etag)})
+    if VIEWS[view][0] == "GET":
+        assert r.status_code == 304 and r.content == b"", r.text
+        assert r.headers["etag"] == etag and "immutable" in r.headers["cache-control"]
+    else:  # a POST: 412 (RFC 9110), like POST /frame's
+        assert r.status_code == 412 and "If-None-Match" in r.json()["detail"], r.text
+        assert r.headers["etag"] == etag and r.headers["cache-control"] == "no-store"
+    assert rendered(app) == before
+
+
+@pytest.mark.parametrize("view", VIEWS)
+def test_a_non_matching_if_none_match_renders(app, view):
+    etag = etag_of(call(app, view))
+    before = rendered(app)
+    r = call(app, view, headers={"If-None-Match": f'"0000", W/{etag}x'})
+    assert etag_of(r) == etag
+    assert rendered(app) == before + VIEWS[view][3]
+
+
+def test_the_same_answer_has_the_same_etag_and_another_answer_another(app):
+    thumb = etag_of(call(app, "thumbnail"))
+    same = [call(app, "thumbnail", {"size": 16, "view": "iso", "transparent": "true", "structure": "k3tree"}),
+            call(app, "thumbnail", {"projection": "perspective", "size": 16})]
+    assert [etag_of(r) for r in same] == [thumb] * 2
+    others = [
+        call(app, "thumbnail", {"size": 17}),
+        call(app, "thumbnail", {"size": 16, "transparent": "false"}),
+        call(app, "thumbnail", {"size": 16, "view": "front"}),
+        call(app, "thumbnail", {"size": 16, "structure": "octree"}),  # the same pixels, another request
+        call(app, "turntable"),
+        call(app, "turntable", {**VIEWS["turntable"][2], "format": "gif"}),
+        call(app, "turntable", {**VIEWS["turntable"][2], "fps": 5}),
+        call(app, "batch"),
+        call(app, "batch", {**VIEWS["batch"][2], "layout": "sheet"}),
+        call(app, "batch", {"frames": [SMALL]}),
+        call(app, "thumbnail", path="/meshes/menger/thumbnail"),
+    ]
+    tags = [etag_of(r) for r in others]
+    assert thumb not in tags and len(set(tags)) == len(tags)
+    # a batch's png frames ignore quality, as a frame's ETag does; a batch of one frame is no frame
+    png = {"frames": [{**SMALL, "quality": 7}, {**SMALL, "view": "front"}]}
+    assert etag_of(call(app, "batch", png)) == etag_of(call(app, "batch"))
+    (single,) = send(app, ("POST", f"/meshes/{MESH}/frame", SMALL))
+    assert etag_of(single) != tags[-2]
+
+
+def test_a_thumbnail_s_etag_follows_the_resolution_the_server_chooses(app, tmp_path):
+    capped = create_app(Settings(data=tmp_path / "data", models=MODELS, warmup=False, max_resolution=16))
+    mine, theirs = call(app, "thumbnail", {"size": 24}), call(capped, "thumbnail", {"size": 24})
+    assert (mine.headers["x-resolution"], theirs.headers["x-resolution"]) == ("32", "16")
+    assert mine.content != theirs.content and etag_of(mine) != etag_of(theirs)
+
+
+@pytest.mark.parametrize("view, layout", [("turntable", None), ("batch", "sheet"), ("thumbnail", None)])
+def test_an_etag_follows_pillow_where_pillow_encodes_the_answer(app, monkeypatch, view, layout):
+    import service.caching
+
+    arg = {**VIEWS[view][2], "layout": layout} if layout else None
+    before = etag_of(call(app, view, arg))
+    monkeypatch.setattr(service.caching, "pillow_version", lambda: "another Pillow")
+    after = etag_of(call(app, view, arg))
+    assert (after != before) == (view != "thumbnail")  # a thumbnail is the engine's own PNG
+
+
+def test_a_batch_zip_is_the_same_bytes_whatever_the_clock(app, monkeypatch):
+    import time
+    import types
+    import zipfile
+
+    first = call(app, "batch")
+    later = types.SimpleNamespace(time=lambda: time.time() + 3 * 86400, localtime=time.localtime)
+    monkeypatch.setattr(zipfile, "time", later)  # zipfile stamps an entry with its clock unless told a time
+    again = call(app, "batch")
+    assert etag_of(first) == etag_of(again) and first.content == again.content
+
+
+def test_a_deleted_mesh_s_views_are_404_not_a_stale_304(app):
+    box = trimesh.creation.box(extents=(1.0, 1.5, 2.0)).export(file_type="stl")
+    body = b"test_service_views delete".ljust(80, b" ") + box[80:]
+    (up,) = send(app, ("POST", "/meshes", body, {"Content-Type": "model/stl"}))
+    assert up.status_code in (200, 201), up.text
+    mid = up.json()["id"]
+    paths = {view: VIEWS[view][1].replace(MESH, mid) for view in VIEWS}
+    etags = {view: etag_of(call(app, view, path=paths[view])) for view in VIEWS}
+    (gone,) = send(app, ("DELETE", f"/meshes/{mid}", None))
+    assert gone.status_code in (200, 204), gone.text
+    before = rendered(app)
+    for view in VIEWS:
+        for header in (etags[view], "*"):
+            r = call(app, view, headers={"If-None-Match": header}, path=paths[view])
+            assert r.status_code == 404, (view, r.status_code)
+            assert r.headers["cache-control"] == "no-store" and "etag" not in r.headers
+    assert rendered(app) == before
