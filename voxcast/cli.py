@@ -172,6 +172,9 @@ def build_parser() -> Parser:
     thumbs.add_argument("--projection", choices=engine.camera.PROJECTIONS, default="perspective",
                         help="perspective (default) or orthographic")
     thumbs.add_argument("--structure", choices=kinds, default="k3tree", help="structure to cast through (default k3tree)")
+    thumbs.add_argument("--transparent", action=argparse.BooleanOptionalAction, default=True,
+                        help="an RGBA PNG whose alpha is each pixel's coverage (the default, as GET "
+                             "/meshes/{id}/thumbnail's); --no-transparent: an opaque RGB PNG on the white background")
     thumbs.set_defaults(run=commands.thumbnails)
 
     vox = sub.add_parser("voxelize", help="voxelize a mesh into a grid file (.npz)",

@@ -209,8 +209,9 @@ def _thumbnail_inputs(inputs: list[str]) -> list[str]:
 
 
 def thumbnails(args: argparse.Namespace) -> None:
-    """One ``OUTDIR/<stem>.png`` per mesh (the service's thumbnail); a mesh that fails is one
-    ``voxcast: error:`` line and the rest go on; InputError at the end if any failed."""
+    """One ``OUTDIR/<stem>.png`` per mesh (the service's thumbnail: RGBA, the alpha the
+    coverage, unless ``--no-transparent``); a mesh that fails is one ``voxcast: error:`` line
+    and the rest go on; InputError at the end if any failed."""
     engine.Camera.view(((0, 0, 0), (1, 1, 1)), args.view, args.size, args.size)  # a bad --size fails once
     names = _thumbnail_inputs(args.inputs)
     if not names:
@@ -228,7 +229,8 @@ def thumbnails(args: argparse.Namespace) -> None:
             mesh = load(name)
             cam = engine.Camera.view(mesh.bounds, args.view, args.size, args.size, projection=args.projection)
             structure = engine.build(engine.voxelize(mesh, _picture_resolution(args)), args.structure)
-            (out / f"{Path(name).stem}.png").write_bytes(engine.render(structure, cam, "shaded").to_png())
+            frame = engine.render(structure, cam, "shaded", alpha=args.transparent)
+            (out / f"{Path(name).stem}.png").write_bytes(frame.to_png())
         except (ValueError, OSError, MemoryError) as e:
             failed.append(name)
             if bar:

@@ -80,3 +80,21 @@ def test_thumbnails_default_resolution_follows_the_size(tmp_path, teapot):
     want = engine.render(engine.build(engine.voxelize(teapot, 32), "k3tree"),
                          engine.Camera.view(teapot.bounds, "iso", 20, 20)).rgb
     assert np.array_equal(np.asarray(Image.open(tmp_path / "teapot.png").convert("RGB")), want)
+
+
+@pytest.mark.parametrize("flag, transparent", [([], True), (["--transparent"], True), (["--no-transparent"], False)])
+def test_thumbnails_are_transparent_by_default_as_the_route(tmp_path, teapot, teapot_grid, flag, transparent):
+    assert main(["thumbnails", "teapot", "-o", str(tmp_path), "--size", "20", "-r", str(RESOLUTION), *flag]) == 0
+    im = Image.open(tmp_path / "teapot.png")
+    frame = engine.render(engine.build(teapot_grid, "k3tree"), engine.Camera.view(teapot.bounds, "iso", 20, 20),
+                          alpha=transparent)
+    assert im.mode == ("RGBA" if transparent else "RGB")
+    assert np.array_equal(np.asarray(im), frame.rgba() if transparent else frame.rgb)
+    if transparent:  # misses clear, covered pixels opaque: the alpha is there to be seen
+        assert (frame.alpha == 0).any() and (frame.alpha == 255).any()
+
+
+def test_thumbnails_help_says_the_default_is_transparent(capsys):
+    assert main(["thumbnails", "--help"]) == 0
+    out = " ".join(capsys.readouterr().out.split())
+    assert "--transparent, --no-transparent" in out and "(the default, as GET /meshes/{id}/thumbnail's)" in out
