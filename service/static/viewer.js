@@ -14,6 +14,14 @@ const FALLBACK = {
   structure: { enum: ["array", "octree", "k3tree"], default: "k3tree" },
   mode: { enum: ["shaded", "depth", "normals", "jumps"], default: "shaded" },
   resolution: { minimum: 16, maximum: 2048, default: 256 },
+  view: { enum: ["iso", "front", "back", "right", "left", "top", "bottom"] },
+};
+// The named views (engine.camera.VIEWS): the direction from the mesh's centre towards the eye,
+// and the view's up (top and bottom look along y, so their up is along z).
+const VIEWS = {
+  iso: [[1, 1, 1], [0, 1, 0]], front: [[0, 0, 1], [0, 1, 0]], back: [[0, 0, -1], [0, 1, 0]],
+  right: [[1, 0, 0], [0, 1, 0]], left: [[-1, 0, 0], [0, 1, 0]], top: [[0, 1, 0], [0, 0, -1]],
+  bottom: [[0, -1, 0], [0, 0, 1]],
 };
 
 const $ = (selector) => document.querySelector(selector);
@@ -83,6 +91,7 @@ const state = {
   kinds: FALLBACK.structure.enum,
   mesh: null,      // the MeshInfo shown
   orbit: null,     // {target, distance, azimuth, elevation}: the camera around its target
+  view: null,      // a named view the frame shows (asked of the server by name) until the camera moves
   statsDue: true,  // the statistics follow the first full frame of a mesh and resolution
 };
 
@@ -108,27 +117,72 @@ function frameSize() {
   return [Math.max(1, Math.round(box.clientWidth)), Math.max(1, Math.round(box.clientHeight))];
 }
 
-// The server's default camera (engine.Camera.framing): the nearest eye along DIAGONAL from
-// which every corner of the bounds projects inside the frame, less a margin.
-function framing(bounds, fovDegrees) {
+const orthographic = () => $("#orthographic").checked;
+const tanHalfFov = () => Math.tan((+$("#fov").value * Math.PI) / 360);
+
+// The server's camera of engine.Camera.framing as an orbit: looking at the centre of the bounds
+// from `direction` (DIAGONAL: the default camera; a named view's), `upHint` up. Perspective: the
+// nearest eye from which every corner projects inside the frame, less a margin. Orthographic: the
+// smallest ortho_height that holds the corners so, as the distance whose perspective frame is that
+// high at the target (orthoHeight), so that a zoom or a pan scales alike in both projections.
+// The elevation stops short of the poles (MAX_ELEVATION), the orbit's up being +y: a top or bottom
+// view's orbit is the nearest one, its up the view's (az 0: -z up from above, +z from below).
+function framing(bounds, fovDegrees, direction = DIAGONAL, upHint = [0, 1, 0]) {
   const [width, height] = frameSize();
   const [lo, hi] = bounds;
   const target = scale(add(lo, hi), 0.5);
-  const d = normalize(DIAGONAL);
-  const right = normalize(cross(scale(d, -1), [0, 1, 0]));
+  const d = normalize(direction);
+  const right = normalize(cross(scale(d, -1), upHint));
   const up = cross(right, scale(d, -1));
-  const tanV = Math.tan((fovDegrees * Math.PI) / 360) * (1 - 2 * FRAMING_MARGIN);
-  const tanH = (tanV * width) / height;
-  let distance = -Infinity;
+  const extent = length(sub(hi, lo));
+  const corners = [];
   for (const x of [lo[0], hi[0]]) for (const y of [lo[1], hi[1]]) for (const z of [lo[2], hi[2]]) {
     const c = sub([x, y, z], target);
-    const along = dot(c, d);
-    distance = Math.max(distance, along + Math.abs(dot(c, right)) / tanH, along + Math.abs(dot(c, up)) / tanV);
+    corners.push([dot(c, right), dot(c, up), dot(c, d)]);
   }
-  const extent = length(sub(hi, lo));
-  if (!(distance > 0)) distance = extent || 1;
-  if (extent) distance = Math.max(distance, 1e-3 * extent);
-  return { target, distance, azimuth: Math.atan2(d[0], d[2]), elevation: Math.asin(d[1]) };
+  let distance;
+  if (orthographic()) {
+    const half = Math.max(...corners.map(([x, y]) => Math.max(Math.abs(y), (Math.abs(x) * height) / width)))
+      / (1 - 2 * FRAMING_MARGIN);
+    distance = (half > 0 ? 2 * half : extent || 1) / (2 * Math.tan((fovDegrees * Math.PI) / 360));
+  } else {
+    const tanV = Math.tan((fovDegrees * Math.PI) / 360) * (1 - 2 * FRAMING_MARGIN);
+    const tanH = (tanV * width) / height;
+    distance = Math.max(...corners.map(([x, y, z]) => Math.max(z + Math.abs(x) / tanH, z + Math.abs(y) / tanV)));
+    if (!(distance > 0)) distance = extent || 1;
+    if (extent) distance = Math.max(distance, 1e-3 * extent);
+  }
+  const elevation = Math.max(-MAX_ELEVATION, Math.min(MAX_ELEVATION, Math.asin(d[1])));
+  return { target, distance, azimuth: Math.atan2(d[0], d[2]), elevation };
+}
+
+// An orthographic frame's height: the perspective frame's at the target, so toggling keeps the size.
+const orthoHeight = (orbit) => 2 * orbit.distance * tanHalfFov();
+
+function viewOrbit(name) {
+  return framing(state.mesh.bounds, +$("#fov").value, ...VIEWS[name]);
+}
+
+// The camera moves off a named view: from here on the page sends its own eye, from the view's orbit.
+function leaveView() {
+  if (!state.view) return;
+  state.orbit = viewOrbit(state.view);
+  state.view = null;
+  markView();
+}
+
+function markView() {
+  document.querySelectorAll("#views button").forEach((b) => {
+    b.setAttribute("aria-pressed", String(b.dataset.view === state.view));
+  });
+}
+
+function showView(name) {
+  if (!state.mesh) return;
+  state.view = name;
+  state.orbit = viewOrbit(name);  // where a drag continues from
+  markView();
+  requestFrame();
 }
 
 function sunDirection() {
@@ -145,10 +199,23 @@ function frameQuery(width, height) {
     mode: $("#mode").value,
     width, height,
     fov: $("#fov").value,
-    eye: vec(eyeOf(state.orbit)),
-    target: vec(state.orbit.target),
-    up: "0,1,0",
   });
+  if (state.view) {
+    q.set("view", state.view);  // by name: the server frames it (the same frame as GET /frame?view=...)
+  } else {
+    const orbit = state.orbit;
+    // an orthographic eye is the image plane: kept a mesh's size behind the orbit's, so a zoom
+    // (a smaller ortho_height) never cuts the mesh
+    const back = orthographic() ? length(sub(...state.mesh.bounds)) : 0;
+    q.set("eye", vec(eyeOf({ ...orbit, distance: orbit.distance + back })));
+    q.set("target", vec(orbit.target));
+    q.set("up", "0,1,0");
+  }
+  if (orthographic()) {
+    q.set("projection", "orthographic");
+    if (!state.view) q.set("ortho_height", vec([orthoHeight(state.orbit)]));
+  }
+  if ($("#transparent").checked) q.set("background", "transparent");  // every image mode has an alpha
   if ($("#mode").value !== "shaded") return q;  // the other modes cast camera rays only
   if ($("#sun").checked) q.append("light", vec(sunDirection()));
   if ($("#point").checked) q.append("point_light", $("#point-position").value.trim());
@@ -218,6 +285,8 @@ function showFrame(blob, url, coarse, headers) {
   img.dataset.url = url;
   img.classList.toggle("coarse", coarse);
   const q = new URLSearchParams(url.split("?")[1]);
+  // the checkerboard shows through exactly the frames that have an alpha channel
+  $("#frame").classList.toggle("transparent", q.get("background") === "transparent");
   const ms = (name) => `${(+headers.get(name)).toFixed(1)} ms`;
   $("#frame-info").textContent = `${q.get("width")}×${q.get("height")}${coarse ? " preview" : ""} · ` +
     `render ${ms("X-Render-Ms")} · total ${ms("X-Total-Ms")} · ${q.get("structure")} ` +
@@ -342,6 +411,8 @@ function selectMesh(mesh) {
 
 function resetView() {
   if (!state.mesh) return;
+  state.view = null;
+  markView();
   state.orbit = framing(state.mesh.bounds, +$("#fov").value);
   requestFrame();
 }
@@ -401,6 +472,7 @@ function onPointerMove(event) {
   const now = { x: event.clientX, y: event.clientY };
   const dx = now.x - last.x;
   const dy = now.y - last.y;
+  if (dx || dy) leaveView();
   if (pointers.size === 1) {
     const pan = event.shiftKey || event.ctrlKey || (event.buttons & 6) !== 0;  // right or middle button
     pan ? panBy(dx, dy) : orbitBy(dx, dy);
@@ -424,6 +496,7 @@ function onPointerUp(event) {
 function onWheel(event) {
   if (!state.orbit) return;
   event.preventDefault();
+  leaveView();
   zoomBy(Math.exp(Math.max(-100, Math.min(100, event.deltaY)) * 0.002));
   requestFrame(true);
   clearTimeout(wheelTimer);
@@ -474,12 +547,18 @@ function wireControls() {
     $(`#${id}`).addEventListener("input", (e) => { $(`#${id}-value`).textContent = text(e.target.value); });
   }
   for (const id of ["structure", "mode", "fov", "sun", "sun-azimuth", "sun-elevation", "point", "point-position",
-                    "shadows", "ao", "fog", "smooth"]) {
+                    "shadows", "ao", "fog", "smooth", "transparent"]) {
     $(`#${id}`).addEventListener("change", () => { remember(); requestFrame(); });
   }
   $("#mode").addEventListener("change", () => $("#effects").classList.toggle("inactive", $("#mode").value !== "shaded"));
   $("#resolution").addEventListener("change", () => { state.statsDue = true; remember(); requestFrame(); });
   $("#reset-view").addEventListener("click", resetView);
+  $("#orthographic").addEventListener("change", () => {
+    // a named view stays one (the server frames it in the new projection); an orbit keeps its
+    // camera, its distance giving the orthographic frame's height (orthoHeight)
+    if (state.view) state.orbit = viewOrbit(state.view);
+    requestFrame();
+  });
   $("#upload").addEventListener("change", (e) => {
     if (e.target.files[0]) upload(e.target.files[0]);
     e.target.value = "";  // the same file again is a new choice
@@ -513,6 +592,16 @@ async function start() {
   setOptions($("#structure"), structure.enum, asked.get("structure") || structure.default);
   setOptions($("#mode"), mode.enum, asked.get("mode") || mode.default);
   setOptions($("#resolution"), resolutions, asked.get("resolution") || res.default, (r) => `${r}³`);
+  const views = (schema.view?.anyOf || []).find((s) => s.enum)?.enum || FALLBACK.view.enum;
+  $("#views").replaceChildren(...views.filter((v) => v in VIEWS).map((v) => {
+    const button = document.createElement("button");
+    button.type = "button";
+    button.textContent = v;
+    button.dataset.view = v;
+    button.setAttribute("aria-pressed", "false");
+    button.addEventListener("click", () => showView(v));
+    return button;
+  }));
   $("#effects").classList.toggle("inactive", $("#mode").value !== "shaded");
   statsTable();
   wireControls();

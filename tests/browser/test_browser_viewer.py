@@ -96,7 +96,8 @@ class Frames:
              ) -> tuple[dict[str, str], np.ndarray, dict[str, str]]:
         """Does ``action`` (a person's input) and waits for the full frame it leads to (another
         than ``previous``, by default the one shown): its query as sent, its pixels as drawn
-        (checked to be the PNG the server answered) and the answer's headers."""
+        (checked to be the PNG the server answered: RGB, or RGBA where the frame has see-through
+        pixels, whose colour a canvas does not keep) and the answer's headers."""
         if previous == "shown":
             previous = self.page.get_attribute("#frame img", "data-url")
         if action is not None:
@@ -117,10 +118,12 @@ class Frames:
         assert response.status == 200 and response.headers["content-type"] == "image/png"
         png = base64.b64decode(png)
         assert len(png) == int(response.headers["content-length"])
-        drawn = np.frombuffer(base64.b64decode(rgba), np.uint8).reshape(height, width, 4)[..., :3]
-        assert np.array_equal(drawn, np.asarray(Image.open(io.BytesIO(png)).convert("RGB"))), \
+        drawn = np.frombuffer(base64.b64decode(rgba), np.uint8).reshape(height, width, 4)
+        sent_rgba = np.asarray(Image.open(io.BytesIO(png)).convert("RGBA"))
+        opaque = sent_rgba[..., 3] == 255  # a canvas keeps no colour under alpha 0
+        assert np.array_equal(drawn[..., 3], sent_rgba[..., 3]) and np.array_equal(drawn[opaque], sent_rgba[opaque]), \
             "the page drew another picture than the PNG it was sent"
-        return query_of(url), drawn, response.headers
+        return query_of(url), (drawn[..., :3] if opaque.all() else sent_rgba), response.headers
 
 
 def test_the_page_shows_a_frame_from_the_servers_default_camera(page, server):
@@ -417,3 +420,122 @@ def test_panning_moves_the_model_with_the_pointer_and_reset_view_restores_the_fi
     query, drawn, _ = frames.next(lambda: page.click("#reset-view"))
     assert query == first, changed(first, query)  # the same request, so the same picture
     assert np.array_equal(drawn, first_pixels)
+
+
+# ---- named views, the projection toggle, a transparent background ---------------------------------
+
+def served(server, **query) -> np.ndarray:
+    """GET /meshes/teapot/frame of ``query`` (made here, not read from the page), decoded."""
+    r = httpx.get(server.url + "/meshes/teapot/frame", params=query, timeout=60)
+    assert r.status_code == 200, r.text
+    return np.asarray(Image.open(io.BytesIO(r.content)))
+
+
+def click_view(page, name: str):
+    return lambda: page.click(f'#views button[data-view="{name}"]')
+
+
+def test_a_view_button_shows_the_named_view_and_a_drag_turns_on_from_it(new_page, server):
+    page = new_page(viewport=SMALL)
+    frames = Frames(page)
+    page.goto(START)
+    first, _, _ = frames.next(timeout=FIRST_FRAME_MS)
+    assert page.eval_on_selector_all("#views button", "bs => bs.map(b => b.dataset.view)") == list(engine.camera.VIEWS)
+    size = {"width": first["width"], "height": first["height"], "resolution": "64"}
+    shown = {}
+    for name in ("front", "top", "iso"):
+        query, drawn, _ = frames.next(click_view(page, name))
+        assert query["view"] == name and not {"eye", "target", "up"} & query.keys(), query
+        assert np.array_equal(drawn, served(server, view=name, **size)), name
+        assert page.eval_on_selector_all('#views button[aria-pressed="true"]', "bs => bs.map(b => b.dataset.view)") \
+            == [name]
+        shown[name] = drawn
+    assert len({d.tobytes() for d in shown.values()}) == 3
+
+    # a drag from the front view turns the front view's camera about its target by the drag
+    frames.next(click_view(page, "front"))
+    box = page.locator("#frame").bounding_box()
+    x, y = box["x"] + box["width"] / 2, box["y"] + box["height"] / 2
+
+    def drag():
+        page.mouse.move(x, y)
+        page.mouse.down()
+        page.mouse.move(x + 50, y, steps=5)
+        page.mouse.up()
+
+    query, drawn, _ = frames.next(drag)
+    bounds = httpx.get(server.url + "/meshes/teapot").json()["bounds"]
+    front = engine.Camera.view(bounds, "front", int(query["width"]), int(query["height"]))
+    eye, target = vector(query["eye"]), vector(query["target"])
+    assert "view" not in query and np.allclose(target, front.target, rtol=1e-5)
+    start, now = front.eye - front.target, eye - target
+    assert np.isclose(np.linalg.norm(now), np.linalg.norm(start), rtol=1e-5) and np.isclose(now[1], start[1], atol=1e-4)
+    turned = math.atan2(np.cross(start, now)[1], start @ now)  # about +y, by 0.01 rad a pixel
+    assert math.isclose(abs(turned), 0.5, abs_tol=1e-3), turned
+    assert page.locator('#views button[aria-pressed="true"]').count() == 0
+    assert not np.array_equal(drawn, shown["front"])
+
+
+def test_the_projection_toggle_gives_the_orthographic_frame(new_page, server):
+    page = new_page(viewport=SMALL)
+    frames = Frames(page)
+    page.goto(START)
+    first, perspective, _ = frames.next(timeout=FIRST_FRAME_MS)
+    size = {"width": first["width"], "height": first["height"], "resolution": "64"}
+    # the default camera, orthographic: the same target, the frame as high as the perspective one at it
+    query, drawn, _ = frames.next(lambda: page.check("#orthographic"))
+    assert set(changed(first, query)) == {"projection", "ortho_height", "eye"}, changed(first, query)
+    assert query["projection"] == "orthographic"
+    distance = np.linalg.norm(vector(first["eye"]) - vector(first["target"]))
+    assert math.isclose(float(query["ortho_height"]), 2 * distance * math.tan(math.radians(60) / 2), rel_tol=1e-5)
+    along = vector(query["eye"]) - vector(query["target"])  # the image plane moved back along the same line
+    assert np.allclose(np.cross(along, vector(first["eye"]) - vector(first["target"])), 0, atol=1e-3 * distance ** 2)
+    assert not np.array_equal(drawn, perspective)
+
+    # a named view in orthographic: the server's own framing of it
+    query, drawn, _ = frames.next(click_view(page, "front"))
+    assert (query["view"], query["projection"]) == ("front", "orthographic") and "ortho_height" not in query
+    assert np.array_equal(drawn, served(server, view="front", projection="orthographic", **size))
+    # a zoom from it starts at the server's ortho_height and shrinks it
+    bounds = httpx.get(server.url + "/meshes/teapot").json()["bounds"]
+    framed = engine.Camera.view(bounds, "front", int(first["width"]), int(first["height"]), projection="orthographic")
+    page.mouse.move(400, 200)
+    query, zoomed, _ = frames.next(lambda: page.mouse.wheel(0, -100))
+    assert "view" not in query and query["projection"] == "orthographic"
+    assert math.isclose(float(query["ortho_height"]), framed.ortho_height * math.exp(-0.2), rel_tol=1e-5)
+    assert np.allclose(vector(query["target"]), framed.target, rtol=1e-5)
+
+    # and back: perspective, the same orbit
+    query, drawn, _ = frames.next(lambda: page.uncheck("#orthographic"))
+    assert "projection" not in query and "ortho_height" not in query
+    assert np.array_equal(drawn, served(server, **query))
+
+
+def test_a_transparent_background_shows_the_pages_checkerboard(new_page):
+    page = new_page(viewport=SMALL)
+    frames = Frames(page)
+    page.goto(START)
+    first, opaque, _ = frames.next(timeout=FIRST_FRAME_MS)
+    box = page.locator("#frame").bounding_box()
+
+    def screen() -> np.ndarray:
+        clip = {"x": box["x"], "y": box["y"], "width": box["width"], "height": box["height"]}
+        return np.asarray(Image.open(io.BytesIO(page.screenshot(clip=clip))).convert("RGB")).astype(int)
+
+    corners = [(4, 4), (20, 4), (4, 20), (20, 20)]  # (x, y): one in each square of the first 32x32 tile
+    assert all((screen()[y, x] == 255).all() for x, y in corners)  # the opaque frame's white background
+    query, rgba, _ = frames.next(lambda: page.check("#transparent"))
+    assert changed(first, query) == {"background": "transparent"}
+    assert rgba.shape[2] == 4 and all(rgba[y, x, 3] == 0 for x, y in corners)  # see-through there
+    assert "conic-gradient" in page.eval_on_selector("#frame", "e => getComputedStyle(e).backgroundImage")
+    shot = screen()
+    seen = {tuple(shot[y, x]) for x, y in corners}
+    assert seen == {(205, 210, 218), (240, 241, 244)}, seen  # the checkerboard's two greys, through the frame
+    assert tuple(shot[4, 4]) != tuple(shot[4, 20]) and tuple(shot[4, 4]) == tuple(shot[20, 20])
+    covered = rgba[..., 3] == 255  # and the mesh where the frame covers it
+    h, w = rgba.shape[:2]
+    assert covered.any() and np.abs(shot[:h, :w][covered] - rgba[..., :3][covered]).max() <= 1
+    # opaque again: the frame's own white hides the checkerboard
+    query, drawn, _ = frames.next(lambda: page.uncheck("#transparent"))
+    assert query == first and np.array_equal(drawn, opaque)
+    assert all((screen()[y, x] == 255).all() for x, y in corners)
