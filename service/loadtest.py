@@ -8,6 +8,13 @@ stops at the request count or the time limit, whichever comes first. Then it che
 upload that was not deleted is still there, byte for byte, and writes the throughput,
 p50/p95/p99 per route and the counts of answers to a Markdown report.
 
+A second phase, after the first, times thumbnails (``GET /meshes/{id}/thumbnail``) from as
+many client threads: each uploads a fresh copy of the teapot (its own bytes, so its own
+grid) and asks for its thumbnail three times: cold (the first for the mesh: voxelizing,
+building and rendering), again (the grid and structure cached in the server; the frame,
+which the server does not keep, rendered again) and with the ETag of the first
+(``If-None-Match``: a 304, nothing rendered), a fixed number of meshes or a time limit.
+
 It fails (exit status 1) on any 5xx, any answer a request did not expect, any lost or
 corrupted upload, or ``/health`` p99 over 100 ms.
 """
@@ -38,6 +45,9 @@ import engine
 ROOT = Path(__file__).resolve().parent.parent
 HEALTH_P99_MS = 100.0
 TOKEN = "load-test-token"
+THUMBNAIL_MESH = ROOT / "models" / "teapot.stl"
+#: the thumbnail phase's routes, in the order each client asks them of one fresh mesh
+THUMBNAIL_ROUTES = ("cold", "structure cached", "If-None-Match")
 RESOLUTIONS = (32, 64, 128)
 #: the engine's structures and modes, read from it: one it adds is loaded (and warmed) too
 STRUCTURES = tuple(engine.KINDS)
@@ -224,6 +234,76 @@ class Load:
         return bad
 
 
+class Thumbnails:
+    """The thumbnail phase: ``count`` fresh uploads of the teapot (a unique 80-byte STL header
+    each), shared by ``concurrency`` client threads; each mesh's thumbnail asked cold, again
+    and with its ETag (``THUMBNAIL_ROUTES``). An answer whose status, ``X-Cache`` or ETag is
+    not what its step expects is one of the run's failures."""
+
+    def __init__(self, url: str, count: int, concurrency: int, size: int, time_limit: float, seed: int):
+        self.url, self.concurrency, self.size = url, concurrency, size
+        self.deadline = time.monotonic() + time_limit
+        self.teapot = THUMBNAIL_MESH.read_bytes()
+        self.seed = seed
+        self.results = Results()
+        self.uploads: dict[str, bytes] = {}
+        self._left = count
+        self._lock = threading.Lock()
+
+    def _take(self) -> int | None:
+        with self._lock:
+            if self._left <= 0 or time.monotonic() > self.deadline:
+                return None
+            self._left -= 1
+            return self._left
+
+    def _timed(self, c: httpx.Client, route: str, expected: set[int], url: str, cache: str | None = None,
+               **kw) -> httpx.Response:
+        t0 = time.perf_counter()
+        r = c.get(url, **kw)
+        self.results.add(route, (time.perf_counter() - t0) * 1000.0, r, expected)
+        if cache is not None and r.status_code == 200 and r.headers.get("x-cache") != cache:
+            with self.results.lock:  # the step would be timed under the wrong name
+                self.results.unexpected.append(f"{route} {url}: X-Cache {r.headers.get('x-cache')!r}, "
+                                               f"expected {cache!r}")
+        return r
+
+    def _one(self, c: httpx.Client, n: int) -> None:
+        body = f"voxcast load test thumbnail {self.seed} {n}".encode().ljust(80, b" ") + self.teapot[80:]
+        r = c.post("/meshes", content=body, headers={"Content-Type": "model/stl"})
+        if r.status_code not in (200, 201):
+            with self.results.lock:
+                self.results.unexpected.append(f"thumbnail phase upload: {r.status_code} {r.text[:200]}")
+            return
+        mid = r.json()["id"]
+        with self._lock:
+            self.uploads[mid] = body
+        url, params = f"/meshes/{mid}/thumbnail", {"size": self.size}
+        cold, again, revalidated = (f"GET /meshes/{{id}}/thumbnail ({step})" for step in THUMBNAIL_ROUTES)
+        first = self._timed(c, cold, {200}, url, cache="miss", params=params)
+        second = self._timed(c, again, {200}, url, cache="hit", params=params)
+        etag = first.headers.get("etag")
+        if etag is None or second.headers.get("etag") != etag:
+            with self.results.lock:
+                self.results.unexpected.append(f"{url}: ETags {etag!r} then {second.headers.get('etag')!r}")
+            return
+        self._timed(c, revalidated, {304}, url, params=params, headers={"If-None-Match": etag})
+
+    def _worker(self) -> None:
+        with httpx.Client(base_url=self.url, timeout=300, headers={"Authorization": f"Bearer {TOKEN}"}) as c:
+            while (n := self._take()) is not None:
+                self._one(c, n)
+
+    def run(self) -> float:
+        workers = [threading.Thread(target=self._worker, daemon=True) for _ in range(self.concurrency)]
+        t0 = time.perf_counter()
+        for w in workers:
+            w.start()
+        for w in workers:
+            w.join()
+        return time.perf_counter() - t0
+
+
 def warm(url: str) -> None:
     """One small frame of every structure and mode, and stats, untimed: the server loads its
     kernels (compiled and cached on disk) before the timed run."""
@@ -235,6 +315,7 @@ def warm(url: str) -> None:
         c.get("/meshes/teapot/frame", params={"resolution": 16, "width": 8, "height": 8, "light": "1,1,0",
                                               "mode": "shaded", "ao": 2})
         c.get("/meshes/teapot/stats", params={"resolution": 16, "width": 8, "height": 8})
+        c.get("/meshes/teapot/thumbnail", params={"size": 8})  # its transparent frame's coverage kernels
 
 
 def percentile(values: list[float], q: float) -> float:
@@ -242,16 +323,45 @@ def percentile(values: list[float], q: float) -> float:
     return float(np.percentile(values, q)) if values else float("nan")
 
 
-def report(load: Load, elapsed: float, lost: list[str], settings: dict) -> tuple[str, list[str]]:
+def _route_row(route: str, t: list[float], statuses: dict[int, int]) -> str:
+    answers = ", ".join(f"{s}: {c}" for s, c in sorted(statuses.items()))
+    return f"| {route} | {len(t)} | {percentile(t, 50):.1f} | {percentile(t, 95):.1f} | {percentile(t, 99):.1f} | {answers} |"
+
+
+def thumbnail_section(thumbs: Thumbnails, elapsed: float) -> list[str]:
+    res = thumbs.results
+    routes = [f"GET /meshes/{{id}}/thumbnail ({step})" for step in THUMBNAIL_ROUTES]
+    return [
+        "## Thumbnails", "",
+        f"The second phase: {thumbs.concurrency} client threads, {len(thumbs.uploads)} fresh uploads of the "
+        f"teapot ({THUMBNAIL_MESH.stat().st_size:,} bytes of STL, each with its own header and so its own grid) "
+        f"in {elapsed:.1f} s; for each, `GET /meshes/{{id}}/thumbnail?size={thumbs.size}` (iso, transparent, "
+        f"k3tree at the grid resolution the size gives) three times, the threads' requests interleaved:",
+        "",
+        "- **cold**: the first for the mesh: reading it, voxelizing, building the k3-tree, rendering, encoding;",
+        "- **structure cached**: the same URL again, no `If-None-Match`: the grid and the structure come from "
+        "the server's cache (`X-Cache: hit`), the frame is rendered and encoded again (the server keeps no frames);",
+        "- **If-None-Match**: the same URL with the first answer's ETag, as a browser or CDN revalidates: 304, "
+        "nothing rendered.", "",
+        "| thumbnail | requests | p50 ms | p95 ms | p99 ms | answers |",
+        "|---|---:|---:|---:|---:|---|",
+        *[_route_row(r.split("(")[1].rstrip(")"), res.times.get(r, []), res.statuses.get(r, {})) for r in routes],
+        "",
+    ]
+
+
+def report(load: Load, elapsed: float, lost: list[str], settings: dict,
+           thumbnails: tuple[Thumbnails, float] | None = None) -> tuple[str, list[str]]:
     res = load.results
     n = sum(len(v) for k, v in res.times.items() if k != "GET /health")
     health = res.times.get("GET /health", [])
-    failures = list(res.unexpected)
+    failures = list(res.unexpected) + (list(thumbnails[0].results.unexpected) if thumbnails else [])
     failures += [f"upload lost or corrupted: {x}" for x in lost]
     limit = settings.get("health_p99_ms", HEALTH_P99_MS)
     if limit is not None and percentile(health, 99) > limit:
         failures.append(f"/health p99 {percentile(health, 99):.1f} ms > {limit:.0f} ms")
-    five = sum(c for st in res.statuses.values() for s, c in st.items() if s >= 500)
+    five = sum(c for r in [res] + ([thumbnails[0].results] if thumbnails else [])
+               for st in r.statuses.values() for s, c in st.items() if s >= 500)
     lines = [
         "# Load test", "",
         "`make load` (`python -m service.loadtest`): a loopback uvicorn started by the script, "
@@ -268,10 +378,11 @@ def report(load: Load, elapsed: float, lost: list[str], settings: dict) -> tuple
         "|---|---:|---:|---:|---:|---|",
     ]
     for route in sorted(res.times):
-        t = res.times[route]
-        answers = ", ".join(f"{s}: {c}" for s, c in sorted(res.statuses[route].items()))
-        lines.append(f"| {route} | {len(t)} | {percentile(t, 50):.1f} | {percentile(t, 95):.1f} | {percentile(t, 99):.1f} | {answers} |")
-    lines += ["", "Result: " + ("**pass**" if not failures else "**FAIL**: " + "; ".join(failures[:20])), ""]
+        lines.append(_route_row(route, res.times[route], res.statuses[route]))
+    lines += [""]
+    if thumbnails is not None:
+        lines += thumbnail_section(*thumbnails)
+    lines += ["Result: " + ("**pass**" if not failures else "**FAIL**: " + "; ".join(failures[:20])), ""]
     return "\n".join(lines), failures
 
 
@@ -307,6 +418,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--time-limit", type=float, default=240.0, help="seconds")
     ap.add_argument("--seed", type=int, default=10)
     ap.add_argument("--out", type=Path, default=ROOT / "docs" / "load.md")
+    ap.add_argument("--thumbnails", type=int, default=30, help="fresh meshes of the thumbnail phase (0: none)")
+    ap.add_argument("--thumbnail-size", type=int, default=256)
+    ap.add_argument("--thumbnail-time-limit", type=float, default=180.0, help="seconds")
     # the suite's run checks answers only: a latency limit is a benchmark's target, and a timed
     # assertion fails on a loaded machine (it did at 107 ms with other work on both cores)
     ap.add_argument("--no-latency-limit", dest="health_p99_ms", action="store_const", const=None,
@@ -331,12 +445,18 @@ def main(argv: list[str] | None = None) -> int:
             warm(url)
             load = Load(url, args.requests, args.concurrency, args.time_limit, args.seed)
             elapsed = load.run()
+            thumbnails = None
+            if args.thumbnails > 0:
+                thumbs = Thumbnails(url, args.thumbnails, args.concurrency, args.thumbnail_size,
+                                    args.thumbnail_time_limit, args.seed)
+                thumbnails = (thumbs, thumbs.run())
+                load.uploads.update(thumbs.uploads)  # checked with the rest
             lost = load.check_uploads()
         finally:
             server.terminate()
             server.wait(30)
             log.close()
-        text, failures = report(load, elapsed, lost, vars(args))
+        text, failures = report(load, elapsed, lost, vars(args), thumbnails)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(text + _other_sections(args.out, text))
     print(text)

@@ -11,10 +11,15 @@ from service import loadtest
 def test_small_load_run(tmp_path):
     out = tmp_path / "load.md"
     rc = loadtest.main(["--requests", "120", "--concurrency", "4", "--time-limit", "20", "--seed", "3",
-                        "--out", str(out), "--no-latency-limit"])
+                        "--out", str(out), "--no-latency-limit",
+                        "--thumbnails", "2", "--thumbnail-size", "16", "--thumbnail-time-limit", "20"])
     text = out.read_text()
     assert rc == 0, text
     assert "**0**" in text and "**pass**" in text
+    # the thumbnail phase, tiny here: each step answered as it must be (its X-Cache and ETag checked by the run)
+    rows = {line.split("|")[1].strip(): line.split("|")[-2].strip() for line in text.split("## Thumbnails")[1].splitlines()
+            if line.startswith("| ") and "requests" not in line}
+    assert rows == {"cold": "200: 2", "structure cached": "200: 2", "If-None-Match": "304: 2"}, rows
 
 
 def test_the_latency_limit_fails_a_slow_health():
