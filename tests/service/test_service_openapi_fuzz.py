@@ -17,6 +17,10 @@ accepted (``positive_data_acceptance``, issue 31), with two exceptions:
 * a schema-invalid request whose query holds a parameter the document does not name: the
   service ignores unknown query parameters (no OpenAPI query can forbid them), so such a case
   is not held to ``negative_data_rejection``.
+
+Every answer that carries an ETag (frames, thumbnails, turntables, batches) is sent again with
+that ETag in ``If-None-Match``, which a generated header never matches: a GET must answer 304
+and a POST 412, each as the document says.
 """
 import math
 
@@ -198,6 +202,24 @@ def test_every_answer_is_what_the_openapi_document_says(fuzz_server):
     documented: dict[str, int] = {}
     cases = {mode: 0 for mode in GenerationMode}
     accept = schemathesis.checks.positive_data_acceptance
+
+    def revalidate(case, r) -> None:
+        """An answer with an ETag asked again with it in If-None-Match (the header the generator
+        never matches by chance): a GET's 304, a POST's 412, each as the document says, unrendered."""
+        etag = (r.headers.get("etag") or [None])[0] if r.status_code == 200 else None  # a header's values
+        if etag is None:
+            return
+        # the case's own headers (a generated If-None-Match among them) with the ETag in its place
+        case.headers = {**{k: v for k, v in (case.headers or {}).items() if k.lower() != "if-none-match"},
+                        "If-None-Match": etag}
+        again = case.call(headers=auth, timeout=60)
+        statuses.add((case.operation.label, again.status_code))
+        want = 304 if case.method.upper() == "GET" else 412
+        assert again.status_code == want, f"If-None-Match: its ETag answered {again.status_code}, not {want}"
+        # the answer's form only: whether the request was one to accept was the first answer's question
+        case.validate_response(again, headers=auth,
+                               excluded_checks=[accept, schemathesis.checks.negative_data_rejection])
+
     for result in schema.get_all_operations():
         op = result.ok()
         declared = {p.name for p in op.query}
@@ -224,6 +246,7 @@ def test_every_answer_is_what_the_openapi_document_says(fuzz_server):
                     excluded.append(schemathesis.checks.negative_data_rejection)
                     documented["unknown query parameter"] = documented.get("unknown query parameter", 0) + 1
                 case.validate_response(r, headers=auth, excluded_checks=excluded)
+                revalidate(case, r)
             except BaseException as e:  # noqa: BLE001  (a failure group: count each kind once)
                 # an image's bytes are no text: show the start of a body only when it decodes
                 answer = "" if r is None else f" ({r.status_code} {r.content[:100].decode('utf-8', 'replace')})"
@@ -237,6 +260,9 @@ def test_every_answer_is_what_the_openapi_document_says(fuzz_server):
     # the fuzz reached the work, not only the front door
     for answered in (("GET /meshes/{mesh_id}/frame", 200), ("GET /meshes/{mesh_id}/frame", 422),
                      ("GET /meshes/{mesh_id}/stats", 200), ("POST /meshes/{mesh_id}/frame", 200),
-                     ("POST /meshes/{mesh_id}/frame", 422)):
+                     ("POST /meshes/{mesh_id}/frame", 422), ("GET /meshes/{mesh_id}/frame", 304),
+                     ("POST /meshes/{mesh_id}/frame", 412), *((f"GET /meshes/{{mesh_id}}/{route}", status)
+                                                              for route in ("thumbnail", "turntable")
+                                                              for status in (200, 304, 422))):
         assert answered in statuses, (answered, sorted(statuses))
     assert not failures, "\n".join(f"{n}x {label}: {what}" for (label, what), n in failures.items())
