@@ -367,7 +367,9 @@ def report(load: Load, elapsed: float, lost: list[str], settings: dict,
         "`make load` (`python -m service.loadtest`): a loopback uvicorn started by the script, "
         f"{settings['concurrency']} client threads plus one timing `/health` every 50 ms, seed {settings['seed']}, "
         f"{settings['requests']} requests or {settings['time_limit']:.0f} s, whichever comes first, after an "
-        f"untimed warm-up (one small frame per structure and mode). Machine: {os.cpu_count()} CPUs.", "",
+        f"untimed warm-up (one small frame per structure and mode). Machine: {os.cpu_count()} CPUs, "
+        f"load average {settings.get('load_average', float('nan')):.1f} before the run (other work on them "
+        "slows every figure here).", "",
         f"- requests: {n} in {elapsed:.1f} s, **{n / elapsed:.1f} requests/s** (besides {len(health)} health checks)",
         f"- 5xx: **{five}**; answers a request did not expect: **{len(res.unexpected)}**",
         f"- uploads checked after the run: {len(load.uploads)} kept, {len(load.deleted)} deleted, "
@@ -418,7 +420,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--time-limit", type=float, default=240.0, help="seconds")
     ap.add_argument("--seed", type=int, default=10)
     ap.add_argument("--out", type=Path, default=ROOT / "docs" / "load.md")
-    ap.add_argument("--thumbnails", type=int, default=30, help="fresh meshes of the thumbnail phase (0: none)")
+    ap.add_argument("--thumbnails", type=int, default=60, help="fresh meshes of the thumbnail phase (0: none)")
     ap.add_argument("--thumbnail-size", type=int, default=256)
     ap.add_argument("--thumbnail-time-limit", type=float, default=180.0, help="seconds")
     # the suite's run checks answers only: a latency limit is a benchmark's target, and a timed
@@ -426,6 +428,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--no-latency-limit", dest="health_p99_ms", action="store_const", const=None,
                     default=HEALTH_P99_MS, help="do not fail on /health p99 (a correctness run)")
     args = ap.parse_args(argv)
+    args.load_average = os.getloadavg()[0]  # the one-minute load before the server starts
     port = _free_port()
     with tempfile.TemporaryDirectory(prefix="voxcast-load-") as tmp:
         env = {k: v for k, v in os.environ.items() if not k.startswith("VOXCAST_")}
