@@ -454,6 +454,15 @@ def test_behind_nginx_s_proxy_cache_a_frame_is_served_from_the_cache(replicas, t
                                 headers={"If-None-Match": first.headers["ETag"]})
         assert conditional.status_code == 304 and conditional.headers["X-Cache-Status"] == "HIT"
         assert rendered() == before
+        # a thumbnail and a turntable are cached by the same rule: a MISS rendered once, then HITs
+        for path in ("thumbnail?size=16", "turntable?frames=2&size=16"):
+            views = [httpx.get(f"{url}/meshes/{mid}/{path}", timeout=300) for _ in range(2)]
+            assert [v.status_code for v in views] == [200, 200], views[0].text
+            assert [v.headers["X-Cache-Status"] for v in views] == ["MISS", "HIT"], path
+            assert views[1].content == views[0].content
+        before = rendered()
+        assert httpx.get(f"{url}/meshes/{mid}/thumbnail?size=16", timeout=60).headers["X-Cache-Status"] == "HIT"
+        assert rendered() == before
         assert httpx.delete(f"{url}/meshes/{mid}", timeout=60).status_code in (200, 204)
         gone = [httpx.get(f"{url}/meshes/{mid}/frame", params={**FRAME, "width": 40}, timeout=60) for _ in range(2)]
         assert [g.status_code for g in gone] == [404, 404]
