@@ -8,8 +8,8 @@ A new experiment is its module plus its line here.
 """
 from __future__ import annotations
 
-from . import (exp_effects, exp_effects_mesh, exp_fidelity, exp_headline, exp_http, exp_speedups, exp_thesis,
-               exp_traversal, exp_voxelize)
+from . import (exp_effects, exp_effects_mesh, exp_fidelity, exp_headline, exp_http, exp_secondary, exp_speedups,
+               exp_thesis, exp_traversal, exp_voxelize)
 
 EXPERIMENTS = (exp_thesis, exp_headline, exp_speedups, exp_traversal, exp_voxelize, exp_fidelity, exp_effects, exp_effects_mesh,
-               exp_http)
+               exp_secondary, exp_http)

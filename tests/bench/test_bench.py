@@ -2,6 +2,8 @@
 experiment has the shape the runner relies on, and one experiment runs end to end."""
 import shutil
 
+import numpy as np
+
 from bench import common, exp_thesis, report
 from bench.__main__ import save_results
 from bench.experiments import EXPERIMENTS
@@ -128,3 +130,118 @@ def test_the_machine_line_names_the_cpus_generation_where_linux_tells_it():
     assert name.startswith(fields.get("model name", ""))
     if "cpu family" in fields and "model" in fields:
         assert f"family {fields['cpu family']} model {fields['model']}" in name
+
+
+# ---------------------------------------------------------------- the secondary-ray experiment (issue 27)
+
+def _tiny_bunny(n=32, w=48, h=36):
+    from bench import exp_secondary
+    mesh = common.load_models(["bunny"])[0].mesh
+    s = engine.build(engine.voxelize(mesh, n), "k3tree")
+    return exp_secondary, mesh, s, engine.Camera.framing(mesh.bounds, w, h)
+
+
+def test_the_recorded_secondary_rays_recast_to_the_frames_own_answers():
+    """The rays the experiment times alone are the frame's: recast through engine.cast_grid,
+    as many hit as the frame's pixels say were blocked (shadows: lit without them, black with
+    them at ambient 0; AO: 16 rays a hit, the grey of ambient 1 is 255 * (1 - blocked / 16))."""
+    E, mesh, s, cam = _tiny_bunny()
+    white = (255, 255, 255)
+    # a huge intensity: a pixel is white wherever the sun's Lambert term is above 0 at all
+    sun = engine.Light(direction=E.SUN, intensity=1e9)
+    lit = engine.render(s, cam, "shaded", engine.Scene(lights=(sun,), ambient=0.0, color=white)).rgb[..., 0] > 0
+    sc = engine.Scene(lights=(engine.Light(direction=E.SUN, intensity=1e9, shadows=True),), ambient=0.0,
+                      color=white)
+    casts, rays = E.frame_casts(s, cam, sc)
+    dark = engine.render(s, cam, "shaded", sc).rgb[..., 0] == 0
+    assert set(casts) == {"origin", "shadow"} and rays["shadow"] > 100
+    assert E.recast(s, casts["shadow"]) == int((lit & dark).sum()) > 0
+    sc = engine.Scene(lights=(), ambient=1.0, color=white, ao_samples=16)
+    casts, rays = E.frame_casts(s, cam, sc)
+    grey = engine.render(s, cam, "shaded", sc)
+    hit = np.isfinite(grey.depth)
+    blocked = np.rint((1.0 - grey.rgb[..., 0][hit] / 255.0) * 16).astype(int).sum()
+    assert rays["ao"] == 16 * rays["origin"] and E.recast(s, casts["ao"]) == blocked > 0
+
+
+def test_embree_casts_the_mesh_renderers_rays_from_its_own_hits():
+    """Embree's secondary rays: one towards the sun a hit whose triangle faces it, one ending
+    at the point light a hit that faces it, 16 AO rays a hit within the radius, all from just
+    off the triangle's camera side (through common.MeshRaycaster: Open3D, else trimesh)."""
+    E, mesh, s, cam = _tiny_bunny()
+    from bench.exp_effects_mesh import MeshTruth
+    truth = MeshTruth(mesh.triangles)
+    diag = float(np.linalg.norm(mesh.bounds[1] - mesh.bounds[0]))
+    light = E.point_light(mesh)
+    rays = E.embree_rays(truth, diag, cam, light, 0.25, 16)
+    o, d = cam.rays()
+    t, n = truth.first_hits(o, d)
+    hit = np.isfinite(t)
+    toward = -np.asarray(E.SUN) / np.linalg.norm(E.SUN)
+    assert rays["primary"][0].shape == (48 * 36, 3) and rays["primary"][2] == np.inf
+    so, sd, tfar = rays["shadow"]
+    assert tfar == np.inf and len(so) == int((n[hit] @ toward > 0).sum()) < hit.sum()
+    assert np.allclose(sd, toward)
+    po, pd, tfar = rays["point"]
+    assert tfar == 1.0 and np.allclose(po + pd, light) and 0 < len(po) < hit.sum()
+    ao, ad, tfar = rays["ao"]
+    assert tfar == 0.25 and len(ao) == 16 * hit.sum() and np.allclose(np.linalg.norm(ad, axis=1), 1.0)
+    # the origins lie off the surface on the camera's side: a ray back to the eye is free
+    surf = o[hit] + t[hit, None] * d[hit]
+    assert np.allclose(np.linalg.norm(ao[::16] - surf, axis=1), 1e-4 * diag)
+    assert (np.einsum("ij,ij->i", ao[::16] - surf, d[hit]) < 0).all()
+
+
+def _secondary_rows(ours: dict, theirs: dict, grid=512):
+    """Saved rows of one model and grid: per (camera, frame) voxcast's ms (k3tree) and Embree's."""
+    rows = []
+    for cam in ("framing", "path"):
+        for frame in ("shadows", "ao", "depth"):
+            for who, ms in (("k3tree", ours[cam, frame]), ("embree", theirs[cam, frame])):
+                rows.append({"model": "bunny", "grid": grid, "width": 640, "height": 480, "camera": cam,
+                             "pose": cam, "structure": who, "what": f"frame:{frame}", "frame_ms": ms,
+                             "round_ms": [ms, ms], "rays": {}})
+    return rows
+
+
+def test_the_secondary_targets_are_embrees_time_over_voxcasts_at_least_one_and_a_half():
+    from bench import exp_secondary as E
+    theirs = {(c, fr): 30.0 for c in ("framing", "path") for fr in ("shadows", "ao", "depth")}
+    ours = {k: 20.0 for k in theirs}  # exactly 1.5x Embree everywhere: met
+    page = report.Page({}, {}, None)
+    E._targets(page, _secondary_rows(ours, theirs), ["bunny"], [512], ["k3tree"], "640x480")
+    assert [(name.split(" at least")[0], met) for name, met, _ in page.targets] == [
+        ("a frame with sun shadows", True), ("a frame with 16 AO rays a pixel", True), ("a depth frame", True)]
+    assert "bunny path k3tree k=2 1.50x (20.0 vs 30.0 ms)" in page.targets[0][2]
+    ours["path", "ao"] = 20.5  # one camera of one frame kind short of it: that target alone is not met
+    page = report.Page({}, {}, None)
+    E._targets(page, _secondary_rows(ours, theirs), ["bunny"], [512], ["k3tree"], "640x480")
+    assert [met for _, met, _ in page.targets] == [True, False, True]
+    # the depth target holds at 512^3 and 1024^3 only; the others at every grid
+    page = report.Page({}, {}, None)
+    E._targets(page, _secondary_rows(ours, theirs, grid=256), ["bunny"], [256], ["k3tree"], "640x480")
+    assert [name.split(" at least")[0] for name, _, _ in page.targets] == [
+        "a frame with sun shadows", "a frame with 16 AO rays a pixel"]
+
+
+def test_the_secondary_experiment_runs_on_a_tiny_grid_and_writes_its_section(tmp_path):
+    from bench import exp_secondary as E
+    cfg = dict(E.CONFIG["quick"], models=["bunny"], grids=[16], resolution=(32, 24), poses=1, repeats=1)
+    saved = E.run(cfg, common.load_models(["bunny"]), lambda msg: None, common.Folders(tmp_path))
+    whats = {f"frame:{fr}" for fr in E.FRAMES} | {f"kind:{k}" for k in E.KINDS}
+    for t in ("octree", "k3tree"):
+        for cam in ("framing", "path"):
+            assert {r["what"] for r in saved["rows"] if (r["structure"], r["camera"]) == (t, cam)} == whats
+    embree = [r for r in saved["rows"] if r["structure"] == "embree"]
+    if common.open3d_module() is not None:
+        assert {r["what"] for r in embree} == {f"frame:{fr}" for fr in E.FRAMES} | {
+            f"kind:{k}" for k in E.KINDS if k != "probe"}
+    else:  # no Open3D (the test extras leave it out): voxcast's side alone
+        assert embree == []
+    save_results(tmp_path / "results", E.NAME, dict(saved, config=cfg))
+    saved = report.load(tmp_path / "results", E.NAME)
+    page = report.Page({E.NAME: saved}, {}, common.Folders(tmp_path))
+    E.report(page, saved)
+    assert page.body[0].startswith("## Secondary rays against Embree")
+    assert len([b for b in page.body if b.startswith("| model | grid | camera | structure |")]) == 2
+    assert bool(page.targets) == (common.open3d_module() is not None)
