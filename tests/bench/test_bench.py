@@ -150,12 +150,14 @@ def test_the_recorded_secondary_rays_recast_to_the_frames_own_answers():
     # a huge intensity: a pixel is white wherever the sun's Lambert term is above 0 at all
     sun = engine.Light(direction=E.SUN, intensity=1e9)
     lit = engine.render(s, cam, "shaded", engine.Scene(lights=(sun,), ambient=0.0, color=white)).rgb[..., 0] > 0
-    sc = engine.Scene(lights=(engine.Light(direction=E.SUN, intensity=1e9, shadows=True),), ambient=0.0,
-                      color=white)
-    casts, rays = E.frame_casts(s, cam, sc)
-    dark = engine.render(s, cam, "shaded", sc).rgb[..., 0] == 0
-    assert set(casts) == {"origin", "shadow"} and rays["shadow"] > 100
-    assert E.recast(s, casts["shadow"]) == int((lit & dark).sum()) > 0
+    # the frames' default origins (mostly lifted), and rays that all leave a face (exclusive)
+    for origin, kinds in (("offset", {"origin", "shadow"}), ("face", {"shadow"})):
+        sc = engine.Scene(lights=(engine.Light(direction=E.SUN, intensity=1e9, shadows=True),), ambient=0.0,
+                          color=white, secondary_origin=origin)
+        casts, rays = E.frame_casts(s, cam, sc)
+        dark = engine.render(s, cam, "shaded", sc).rgb[..., 0] == 0
+        assert set(casts) == kinds and rays["shadow"] > 100
+        assert E.recast(s, casts["shadow"]) == int((lit & dark).sum()) > 0
     sc = engine.Scene(lights=(), ambient=1.0, color=white, ao_samples=16)
     casts, rays = E.frame_casts(s, cam, sc)
     grey = engine.render(s, cam, "shaded", sc)
