@@ -47,11 +47,11 @@ from .exp_effects_mesh import MeshTruth, cosine_directions
 from .report import f, label, table
 
 NAME = "secondary"
-_QUICK = {"models": ["bunny", "menger"], "grids": [256, 512], "max_grid": {"menger": 256},
-          "structures": ["octree", "k3tree"], "resolution": (640, 480), "poses": 1, "repeats": 3,
-          "ao_samples": 16}
+# quick (make bench): the bunny at 256^3 only; full (make study): both models at every grid
+_QUICK = {"models": ["bunny"], "grids": [256], "max_grid": {}, "structures": ["octree", "k3tree"],
+          "resolution": (640, 480), "poses": 1, "repeats": 2, "ao_samples": 16}
 CONFIG = {"quick": _QUICK,
-          "full": dict(_QUICK, grids=[256, 512, 1024], max_grid={}, poses=2, repeats=5)}
+          "full": dict(_QUICK, models=["bunny", "menger"], grids=[256, 512, 1024], repeats=3)}
 
 SUN = (-0.6, -1.0, -0.5)  # where the sun's light travels (exp_effects_mesh's sun)
 POINT_DISTANCE = 0.75     # the point light: this many model diagonals from its centre, towards the sun
@@ -316,7 +316,8 @@ def report(page, saved) -> None:
              f"{POINT_DISTANCE:g} model diagonals from the centre towards the sun, AO radius "
              f"{f(saved.get('scene', {}).get('ao_radius_voxels'), 1)} voxels; median of "
              f"{cfg.get('repeats', '?')} interleaved rounds after a warm-up, every contender of a camera in the "
-             "same rounds. voxcast: whole `engine.render` frames (`shaded`, or `depth`). Embree doing the same "
+             "same rounds. voxcast: whole `engine.render` frames (`shaded`, or `depth`), its secondary rays "
+             "from its own hits (the default offset origins: 1 voxel off the surface, probed). Embree doing the same "
              f"work: {backend or 'unavailable (Open3D did not load)'} on the original triangles, its casts only "
              "on rays prepared beforehand: `cast_rays` for the camera rays, then, from its own primary hits "
              f"({EPS:g} of the diagonal off the triangle), `test_occlusions` (any hit) for one ray a hit towards "
