@@ -312,7 +312,7 @@ def report(page, saved) -> None:
     trees = [t for t in dict.fromkeys(r["structure"] for r in rows) if t != "embree"]
     backend = saved.get("backend")
     page.add(f"{', '.join(models)}, {r0['width']}x{r0['height']}, `Camera.framing` and "
-             f"{cfg.get('poses', '?')} pose(s) of the thesis's path (mean over them), sun {SUN}, a point light "
+             f"{cfg.get('poses', '?')} pose{'' if cfg.get('poses') == 1 else 's'} of the thesis's path (mean over them), sun {SUN}, a point light "
              f"{POINT_DISTANCE:g} model diagonals from the centre towards the sun, AO radius "
              f"{f(saved.get('scene', {}).get('ao_radius_voxels'), 1)} voxels; median of "
              f"{cfg.get('repeats', '?')} interleaved rounds after a warm-up, every contender of a camera in the "
@@ -324,7 +324,7 @@ def report(page, saved) -> None:
              "the sun (where the triangle faces it), one towards the point light (tfar at the light), or 16 "
              "cosine-weighted rays a hit with tfar the same AO radius; its frame is the sum of its casts, round "
              "by round. A cell: Embree's time over voxcast's (above 1: voxcast faster), voxcast's and Embree's "
-             "ms.")
+             "ms." + _probe_note(page.meta))
     head = ["model", "grid", "camera", "structure"] + [FRAME_TITLES[fr] for fr in FRAMES]
     tab = []
     for m in models:
@@ -364,6 +364,15 @@ def report(page, saved) -> None:
                     tab.append(line)
     page.add(table(head, tab))
     _targets(page, rows, models, grids, trees, f"{r0['width']}x{r0['height']}")
+
+
+def _probe_note(meta) -> str:
+    """The host probe around this section's run (the page's header has every section's)."""
+    probe = (meta or {}).get("probe_ms", {}).get(NAME)
+    if not probe:
+        return ""
+    return (f" The host probe read {f(probe[0], 1)} -> {f(probe[1], 1)} ms around this run (about 5 ms on a quiet "
+            "host): figures from a busier host are not a quiet host's.")
 
 
 def _targets(page, rows, models, grids, trees, size) -> None:
