@@ -144,6 +144,9 @@ def main(argv=None) -> int:
         meta["probe_ms"] = dict(prev.get("probe_ms", {}), **probes)
         # a partial run adds to the saved study: keep its command and say what was rerun
         meta["extra_commands"] = prev.get("extra_commands", []) + [f"{command} (at {meta['started']})"]
+        # the models the kept sections measured stay named (a rerun without --models-dir loads no city-thesis)
+        names = {m["name"] for m in meta["models"]}
+        meta["models"] = meta["models"] + [m for m in prev.get("models", []) if m["name"] not in names]
         meta["command"] = prev.get("command", command)
         meta["started"] = prev.get("started", meta["started"])
         meta["total_seconds"] = prev.get("total_seconds", 0) + meta["total_seconds"]

@@ -247,3 +247,29 @@ def test_the_secondary_experiment_runs_on_a_tiny_grid_and_writes_its_section(tmp
     assert page.body[0].startswith("## Secondary rays against Embree")
     assert len([b for b in page.body if b.startswith("| model | grid | camera | structure |")]) == 2
     assert bool(page.targets) == (common.open3d_module() is not None)
+
+
+def test_a_partial_rerun_keeps_the_models_the_kept_sections_measured(tmp_path, monkeypatch):
+    """``--only`` reruns some sections into the saved study: the header still names the models
+    of the others (a rerun without --models-dir loads no city-thesis, which the thesis's kept
+    section measured)."""
+    import json
+    import types
+
+    import bench.__main__ as runner
+
+    def fake(name):
+        return types.SimpleNamespace(NAME=name, CONFIG={"quick": {}, "full": {}},
+                                     run=lambda cfg, models, log, folders: {"rows": []},
+                                     report=lambda page, saved: None)
+    monkeypatch.setattr(runner, "EXPERIMENTS", (fake("kept"), fake("rerun")))
+    monkeypatch.setattr(runner.engine, "warm_up", lambda: 0.0)  # no kernel is timed here
+    monkeypatch.setattr(runner.common, "host_probe", lambda: 1.0)
+    (tmp_path / "results").mkdir()
+    before = {"command": "python -m bench --full", "seconds": {"kept": 1.0},
+              "models": [{"name": "city-thesis", "triangles": 3, "source": "elsewhere", "camera_path": "p"}]}
+    (tmp_path / "results" / "meta.json").write_text(json.dumps(before))
+    assert runner.main(["--quick", "--only", "rerun", "--out", str(tmp_path)]) == 0
+    meta = json.loads((tmp_path / "results" / "meta.json").read_text())
+    assert [m["name"] for m in meta["models"]] == runner.MODELS["quick"] + ["city-thesis"]
+    assert meta["command"] == before["command"] and set(meta["seconds"]) == {"kept", "rerun"}
