@@ -3,12 +3,29 @@
 A grid is a sorted array of unique integer cells plus the map to world space: cell
 (i, j, k) is the box ``origin + voxel_size * [i, i+1) x [j, j+1) x [k, k+1)``. Cells are
 kept sorted by their linear key ``(i*N + j)*N + k`` so that equal sets compare equal and
-lookups are binary searches. Cost: 12 bytes a voxel for coords, 12 for normals.
+lookups are binary searches. Cost: 12 bytes a voxel for coords, 12 for normals, and, in a
+grid that keeps its triangle sets (``voxelize(..., keep_pairs=True)``), 4 bytes a (cell,
+triangle) pair, 8 a cell and 32 a triangle for them.
+
+Levels. ``voxelize`` lays every resolution of a mesh over the same cube and a parent's
+closed box meets a triangle iff one of its children's does, so the cells at N / 2^s are the
+cells at N shifted right by s, and the triangles meeting a coarse cell are the union of its
+children's. A voxel's normal is the area-weighted mean over the *distinct* triangles meeting
+it, so the coarse normals cannot come from the children's normals (a triangle across
+children would count once a child); :meth:`VoxelGrid.coarsen` takes them from the pairs, in
+the order a voxelization sums them, so a coarsened grid is byte for byte
+``voxelize(mesh, r)``. (A triangle's unit normal and its area at N are those at r times an
+exact power of two: the mesh is scaled by r / extent, a power of two times 1 / extent.)
 """
 from __future__ import annotations
 
+import time
+
 import numpy as np
 
+from numba import prange
+
+from ._numba import kernel, parallel_kernel, parallel_section
 from .errors import GridError
 from .morton import level_codes, morton_codes, tree_depth
 
@@ -49,6 +66,88 @@ def linear_keys(coords: np.ndarray, n: int) -> np.ndarray:
     return (c[:, 0] * n + c[:, 1]) * n + c[:, 2]
 
 
+class TrianglePairs:
+    """The triangles meeting each cell of a grid: cell g's are ``tri_ids[starts[g]:starts[g+1]]``,
+    ascending, each once; ``tri_unit`` (T, 3) and ``tri_area`` (T,) float64 are every
+    triangle's unit normal and area in the grid's coordinates (what the normals are
+    computed from). Read-only once made. Cost: 8 bytes a cell, 4 a pair, 32 a triangle."""
+
+    def __init__(self, starts, tri_ids, tri_unit, tri_area):
+        self.starts = np.ascontiguousarray(starts, dtype=np.int64)
+        self.tri_ids = np.ascontiguousarray(tri_ids, dtype=np.int32)
+        self.tri_unit = np.ascontiguousarray(tri_unit, dtype=np.float64)
+        self.tri_area = np.ascontiguousarray(tri_area, dtype=np.float64)
+        for a in (self.starts, self.tri_ids, self.tri_unit, self.tri_area):
+            a.flags.writeable = False
+
+    @property
+    def nbytes(self) -> int:
+        return int(self.starts.nbytes + self.tri_ids.nbytes + self.tri_unit.nbytes + self.tri_area.nbytes)
+
+    def check(self, cells: int) -> None:
+        """A :class:`GridError` unless these are well-formed pairs of ``cells`` cells. O(pairs)."""
+        s, t, u, a = self.starts, self.tri_ids, self.tri_unit, self.tri_area
+        tris = len(a)
+        if s.shape != (cells + 1,) or s[0] != 0 or s[-1] != len(t) or t.ndim != 1 or np.any(np.diff(s) < 1):
+            raise GridError("the grid's triangle pairs do not match its cells")
+        if u.shape != (tris, 3) or a.shape != (tris,) or not (np.isfinite(u).all() and np.isfinite(a).all()):
+            raise GridError(f"the grid's triangle normals and areas must be ({tris}, 3) and ({tris},) finite values")
+        if len(t) and (t.min() < 0 or t.max() >= tris):
+            raise GridError("the grid's triangle pairs name triangles it does not have")
+        rising = np.diff(t.astype(np.int64)) > 0
+        rising[s[1:-1] - 1] = True  # a new cell may start lower
+        if not rising.all():
+            raise GridError("each cell's triangles must be ascending and distinct")
+
+
+@parallel_kernel
+def _merge_children(order, groups, starts, tri_ids, out_starts, out_ids, counts):
+    """Coarse cell c's triangles: the sorted union of its children's, the children being the
+    fine cells ``order[groups[c]:groups[c+1]]``, written from ``out_starts[c]`` (the children's
+    pair count before c: an upper bound), their distinct count in ``counts[c]``. Coarse cells
+    in parallel; a cell's few triangles sorted in place (insertion), many by ``np.sort``.
+    O(pairs log(pairs of a cell))."""
+    for c in prange(groups.shape[0] - 1):
+        at = out_starts[c]
+        k = at
+        for j in range(groups[c], groups[c + 1]):
+            g = order[j]
+            for p in range(starts[g], starts[g + 1]):
+                out_ids[k] = tri_ids[p]
+                k += 1
+        if k - at > 32:
+            out_ids[at:k] = np.sort(out_ids[at:k])
+        else:
+            for i in range(at + 1, k):
+                v = out_ids[i]
+                q = i - 1
+                while q >= at and out_ids[q] > v:
+                    out_ids[q + 1] = out_ids[q]
+                    q -= 1
+                out_ids[q + 1] = v
+        w = at
+        for i in range(at, k):
+            if i == at or out_ids[i] != out_ids[i - 1]:
+                out_ids[w] = out_ids[i]
+                w += 1
+        counts[c] = w - at
+
+
+@kernel
+def _bucket_order(keys, cells):
+    """The stable order that sorts ``keys`` (each in [0, cells)): a counting sort, O(m + cells)."""
+    first = np.zeros(cells + 1, np.int64)
+    for i in range(keys.shape[0]):
+        first[keys[i] + 1] += 1
+    for c in range(cells):
+        first[c + 1] += first[c]
+    order = np.empty(keys.shape[0], np.int64)
+    for i in range(keys.shape[0]):
+        order[first[keys[i]]] = i
+        first[keys[i]] += 1
+    return order
+
+
 class VoxelGrid:
     """Unique occupied cells of an N^3 grid (N a power of two) with per-voxel unit normals."""
 
@@ -85,6 +184,8 @@ class VoxelGrid:
         self.origin = origin
         self.voxel_size = voxel_size
         self.voxelize_seconds = 0.0
+        #: each cell's triangles (:class:`TrianglePairs`) when voxelize kept them, else None
+        self.pairs: TrianglePairs | None = None
 
     @classmethod
     def from_coords(cls, coords, resolution) -> "VoxelGrid":
@@ -96,7 +197,74 @@ class VoxelGrid:
 
     @property
     def nbytes(self) -> int:
-        return int(self.coords.nbytes + self.normals.nbytes)
+        """Bytes of the arrays the grid holds: cells, normals and, when kept, its triangle pairs."""
+        pairs = self.pairs.nbytes if self.pairs is not None else 0
+        return int(self.coords.nbytes + self.normals.nbytes + pairs)
+
+    def coarsen(self, resolution: int, keep_pairs: bool = False) -> "VoxelGrid":
+        """The grid at ``resolution`` r (a power of two, at most this one's) over the same cube:
+        cell for cell, normal for normal what ``voxelize(mesh, r)`` gives, with no new
+        voxelization (see the module docstring). Needs the grid's triangle pairs
+        (``voxelize(..., keep_pairs=True)``); r equal to this resolution is this grid.
+        ``keep_pairs`` gives the coarse grid pairs of its own (with a copy of the triangles'
+        normals and areas, 32 bytes a triangle), so that it can be coarsened in turn, at the
+        cost of its cells rather than this grid's. Either way the coarse grid shares no array
+        with this one, so each one's ``nbytes`` is exactly the memory it keeps alive.
+
+        Cost: O(m) to order the m cells by coarse key (a counting sort where the coarse grid
+        has at most about 2m cells, else O(m log m), a sort) plus O(P log p) for the P pairs
+        merged (p a coarse cell's, in parallel), one pass of the normals over them; memory
+        about 24 bytes a cell and 8 a pair while it runs. So it costs this grid's size, not
+        r's: measured (2 shared cores, best of 3), bunny 512^3 -> 256^3 116 ms against 255 ms
+        for ``voxelize(mesh, 256)``, menger 256^3 -> 128^3 147 ms against 419 ms, but about
+        110 ms (bunny) and 250 ms (menger) to any r down to 16, where a voxelization at r takes
+        70-160 ms: coarsen from the nearest finer grid that keeps its pairs.
+        """
+        try:
+            r = check_resolution(resolution)
+        except GridError:
+            raise GridError(f"coarsen needs a power of two between 1 and {self.resolution}, got {resolution!r}") from None
+        n = self.resolution
+        if r > n:
+            raise GridError(f"coarsen needs a resolution at most the grid's {n}, got {r}")
+        if r == n:
+            return self
+        if self.pairs is None:
+            raise GridError("this grid keeps no triangle pairs to coarsen from: voxelize it with keep_pairs=True")
+        from .voxelize import keys_to_coords, pair_normals  # voxelize imports this module
+        shift = (n // r).bit_length() - 1
+        t0 = time.perf_counter()
+        coarse_keys = linear_keys(self.coords >> shift, r)
+        m = len(coarse_keys)
+        if r ** 3 <= 2 * m + 4096:  # a coarse grid no larger than its cells: counted, not sorted
+            order = _bucket_order(coarse_keys, r ** 3)
+        else:
+            order = np.argsort(coarse_keys, kind="stable")
+        sorted_keys = coarse_keys[order]
+        first = np.ones(m, dtype=bool)
+        if m:
+            np.not_equal(sorted_keys[1:], sorted_keys[:-1], out=first[1:])
+        heads = np.flatnonzero(first)
+        groups = np.append(heads, m).astype(np.int64)
+        p = self.pairs
+        child_pairs = np.diff(p.starts)[order]
+        bound = np.zeros(len(heads) + 1, dtype=np.int64)
+        np.cumsum(np.add.reduceat(child_pairs, heads) if m else child_pairs, out=bound[1:])
+        merged = np.empty(int(bound[-1]), dtype=np.int32)
+        counts = np.zeros(len(heads), dtype=np.int64)
+        with parallel_section():
+            _merge_children(order, groups, p.starts, p.tri_ids, bound, merged, counts)
+        starts = np.zeros(len(heads) + 1, dtype=np.int64)
+        np.cumsum(counts, out=starts[1:])
+        keep = np.repeat(bound[:-1] - starts[:-1], counts) + np.arange(int(starts[-1]))
+        tri_ids = merged[keep]
+        normals = pair_normals(starts, tri_ids, p.tri_unit, p.tri_area)
+        grid = VoxelGrid(keys_to_coords(sorted_keys[heads], r), r, self.origin,
+                         self.voxel_size * (n // r), normals, _sorted=True)
+        if keep_pairs:
+            grid.pairs = TrianglePairs(starts, tri_ids, p.tri_unit.copy(), p.tri_area.copy())
+        grid.voxelize_seconds = time.perf_counter() - t0
+        return grid
 
     def keys(self) -> np.ndarray:
         """Sorted linear keys of the cells."""
@@ -130,15 +298,20 @@ class VoxelGrid:
 
     def save(self, file) -> None:
         """Write the grid to an .npz file (path or binary file object)."""
+        pairs = {}
+        if self.pairs is not None:  # what coarsen needs, so a stored grid serves every coarser one
+            pairs = dict(pair_starts=self.pairs.starts, pair_tris=self.pairs.tri_ids,
+                         tri_unit=self.pairs.tri_unit, tri_area=self.pairs.tri_area)
         np.savez(file, coords=self.coords, normals=self.normals, resolution=self.resolution,
                  origin=self.origin, voxel_size=self.voxel_size,
-                 voxelize_seconds=self.voxelize_seconds)
+                 voxelize_seconds=self.voxelize_seconds, **pairs)
 
     @classmethod
     def load(cls, file) -> "VoxelGrid":
         """A grid saved by :meth:`save`, validated, never trusted: a :class:`GridError` for an
         empty, truncated or corrupted file, wrong shapes or dtypes, cells that are not sorted
-        and unique (what ``_sorted`` assumes), or non-finite normals. Cost: O(m)."""
+        and unique (what ``_sorted`` assumes), non-finite normals, or triangle pairs that do
+        not fit the cells (:meth:`TrianglePairs.check`). Cost: O(m + pairs)."""
         try:
             with np.load(file, allow_pickle=False) as z:
                 coords, normals = z["coords"], z["normals"]
@@ -149,6 +322,10 @@ class VoxelGrid:
                 grid = cls(coords, int(z["resolution"]), z["origin"], float(z["voxel_size"]), normals,
                            _sorted=True)
                 grid.voxelize_seconds = float(z["voxelize_seconds"])
+                if "pair_starts" in z.files:
+                    pairs = TrianglePairs(z["pair_starts"], z["pair_tris"], z["tri_unit"], z["tri_area"])
+                    pairs.check(len(grid))
+                    grid.pairs = pairs
         except GridError:
             raise
         except Exception as exc:  # zip, pickle and numpy errors of a damaged file are of many types
