@@ -337,6 +337,6 @@ def voxel_slabs(tris, resolution):
     tris = np.asarray(tris, dtype=np.float64)
     if tris.ndim != 3 or tris.shape[1:] != (3, 3) or not np.isfinite(tris).all():
         raise GridError(f"triangles must be finite (T, 3, 3), got {tris.shape}")
-    tris, keys, starts, order, tri_ids, normals = voxel_pairs(tris, n)
+    tris, keys, starts, order, tri_ids, normals, _, _ = voxel_pairs(tris, n)
     contours, slabs = _contours(tris, n, keys, starts, order, tri_ids, normals, slabs=True)
     return keys, normals, contours, slabs

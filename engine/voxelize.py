@@ -26,7 +26,7 @@ from numba import prange
 
 from ._numba import kernel, parallel_kernel, parallel_section
 from .errors import GridError
-from .grid import VoxelGrid, check_resolution
+from .grid import TrianglePairs, VoxelGrid, check_resolution
 from .mesh import Mesh
 
 _WIDEN = 1e-6
@@ -245,26 +245,34 @@ def _group_normals(starts, order, tri_ids, tri_normals, tri_areas, out):
 
 
 def voxelize_triangles(tris: np.ndarray, resolution: int, max_pairs: int | None = None,
-                       contours: bool = False):
+                       keep_pairs: bool = False, contours: bool = False):
     """Voxelize triangles already in grid coordinates. Returns (sorted unique keys, normals),
-    and with ``contours=True`` (keys, normals, contours): each voxel's conservative contour
-    (``engine.contour``, (m, 2) uint8) from the same (cell, triangle) pairs, O(pairs) more.
+    then with ``keep_pairs`` the :class:`~engine.grid.TrianglePairs` of the cells
+    (what :meth:`VoxelGrid.coarsen` needs for exact coarse normals: 4 bytes a pair, 8 a
+    cell, 32 a triangle, from arrays the voxelization has anyway but for one gather), then
+    with ``contours=True`` each voxel's conservative contour (``engine.contour``, (m, 2)
+    uint8) from the same (cell, triangle) pairs, O(pairs) more.
 
     ``max_pairs``: a :class:`GridError` when the count pass finds more (cell, triangle)
     pairs, before the pairs' memory is allocated.
     """
     n = check_resolution(resolution)
-    tris, unique_keys, starts, order, tri_ids, normals = voxel_pairs(tris, n, max_pairs)
-    if not contours:
-        return unique_keys, normals
-    from .contour import _contours
+    tris, unique_keys, starts, order, tri_ids, normals, unit, area = voxel_pairs(tris, n, max_pairs)
+    out = [unique_keys, normals]
+    if keep_pairs:
+        # the stable sort leaves each cell's triangles in ascending order, each once
+        out.append(TrianglePairs(starts, tri_ids[order], unit, area))
+    if contours:
+        from .contour import _contours
 
-    return unique_keys, normals, _contours(tris, n, unique_keys, starts, order, tri_ids, normals)
+        out.append(_contours(tris, n, unique_keys, starts, order, tri_ids, normals))
+    return tuple(out)
 
 
 def voxel_pairs(tris: np.ndarray, n: int, max_pairs: int | None = None):
     """The voxelization's pieces: (tris as float64, the m sorted unique keys, starts (m + 1,),
-    order, tri_ids, normals (m, 3) float32); voxel g's triangles are
+    order, tri_ids, normals (m, 3) float32, the triangles' unit normals and areas); voxel g's
+    triangles are
     ``tri_ids[order[starts[g]:starts[g + 1]]]`` (the pairs sorted by key). Cost: see the module."""
     tris = np.ascontiguousarray(tris, dtype=np.float64)
     counts = np.zeros(len(tris), dtype=np.int64)
@@ -295,7 +303,20 @@ def voxel_pairs(tris: np.ndarray, n: int, max_pairs: int | None = None):
     normals = np.zeros((len(unique_keys), 3), dtype=np.float32)
     with parallel_section():
         _group_normals(starts, order, tri_ids, unit, area, normals)
-    return tris, unique_keys, starts, order, tri_ids, normals
+    return tris, unique_keys, starts, order, tri_ids, normals, unit, area
+
+
+def pair_normals(starts: np.ndarray, tri_ids: np.ndarray, tri_unit: np.ndarray,
+                 tri_area: np.ndarray) -> np.ndarray:
+    """(cells, 3) float32 normals of cells whose triangles are ``tri_ids[starts[g]:starts[g+1]]``
+    (ascending, each once): the same area-weighted, sign-aligned mean, summed in the same
+    order, as a voxelization computes. O(pairs), parallel."""
+    out = np.zeros((len(starts) - 1, 3), dtype=np.float32)
+    order = np.arange(len(tri_ids), dtype=np.int64)
+    with parallel_section():
+        _group_normals(np.ascontiguousarray(starts, dtype=np.int64), order,
+                       np.ascontiguousarray(tri_ids, dtype=np.int32), tri_unit, tri_area, out)
+    return out
 
 
 def keys_to_coords(keys: np.ndarray, n: int) -> np.ndarray:
@@ -317,25 +338,30 @@ def grid_transform(bounds, resolution: int) -> tuple[np.ndarray, float]:
     return lo.copy(), extent / resolution
 
 
-def voxelize(mesh: Mesh, resolution: int, max_pairs: int | None = None, contours: bool = False) -> VoxelGrid:
+def voxelize(mesh: Mesh, resolution: int, max_pairs: int | None = None,
+             keep_pairs: bool = False, contours: bool = False) -> VoxelGrid:
     """Exact conservative voxelization of a mesh into an N^3 grid (N a power of two, 1..4096).
 
     The mesh is scaled uniformly so its longest side spans the grid (a flat mesh is fine).
     Each voxel gets the area-weighted, sign-aligned mean normal of the triangles touching it.
     ``max_pairs`` bounds the pairs as :func:`voxelize_triangles` does; :func:`estimate_pairs`
-    tells beforehand, in O(T), about how many a voxelization will visit. ``contours=True``:
-    the grid carries each voxel's conservative contour too (``engine.contour``; 2 bytes a
-    voxel, from the same pairs).
+    tells beforehand, in O(T), about how many a voxelization will visit. ``keep_pairs``
+    keeps each cell's triangles in the grid (``grid.pairs``: 4 bytes a (cell, triangle) pair,
+    8 a cell, 32 a triangle), so that :meth:`VoxelGrid.coarsen` gives every coarser grid
+    with its exact normals and no new voxelization. ``contours=True``: the grid carries each
+    voxel's conservative contour too (``engine.contour``; 2 bytes a voxel, from the same
+    pairs; a coarsened grid has none).
     """
     if not isinstance(mesh, Mesh):
         raise GridError(f"voxelize needs an engine.Mesh, got {type(mesh).__name__}")
     n = check_resolution(resolution)
     t0 = time.perf_counter()
     origin, voxel_size = grid_transform(mesh.bounds, n)
-    out = voxelize_triangles(_grid_triangles(mesh, n), n, max_pairs, contours=contours)
-    keys, normals = out[0], out[1]
+    keys, normals, *rest = voxelize_triangles(_grid_triangles(mesh, n), n, max_pairs, keep_pairs,
+                                              contours=contours)
     grid = VoxelGrid(keys_to_coords(keys, n), n, origin, voxel_size, normals, _sorted=True,
-                     contours=out[2] if contours else None)
+                     contours=rest[-1] if contours else None)
+    grid.pairs = rest[0] if keep_pairs else None
     grid.voxelize_seconds = time.perf_counter() - t0
     return grid
 

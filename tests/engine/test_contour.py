@@ -322,6 +322,15 @@ def test_voxelize_contours_same_voxels_and_normals_saved_and_loaded(tmp_path):
     buf.seek(0)
     back = engine.VoxelGrid.load(buf)
     assert np.array_equal(back.contours, grid.contours) and np.array_equal(back.coords, grid.coords)
+    # beside the kept triangle pairs (coarsen's): both kept, saved and loaded
+    both = engine.voxelize(mesh, n, keep_pairs=True, contours=True)
+    assert np.array_equal(both.contours, q) and both.pairs is not None
+    assert both.nbytes == plain.nbytes + both.pairs.nbytes + contour.BYTES_PER_VOXEL * len(grid)
+    f = io.BytesIO()
+    both.save(f)
+    f.seek(0)
+    back = engine.VoxelGrid.load(f)
+    assert np.array_equal(back.contours, q) and np.array_equal(back.pairs.tri_ids, both.pairs.tri_ids)
     # a file without the key (saved before contours, or by a grid without) loads without them
     old = io.BytesIO()
     plain.save(old)
@@ -352,7 +361,7 @@ def test_grid_keeps_contours_with_their_cells():
 
 def test_contours_from_pairs_validates():
     tris = np.array([[[0.2, 0.3, 0.5], [3.7, 0.4, 0.6], [0.3, 3.5, 2.5]]])
-    t, keys, starts, order, tri_ids, normals = vz.voxel_pairs(tris, 4)
+    t, keys, starts, order, tri_ids, normals, _, _ = vz.voxel_pairs(tris, 4)
     good = contour.contours_from_pairs(t, 4, keys, starts, order, tri_ids, normals)
     assert np.array_equal(good, contour.voxel_slabs(tris, 4)[2])
     bad = [dict(tris=tris[:, :2]), dict(keys=keys + 64), dict(starts=starts[:-1]),
