@@ -245,16 +245,35 @@ def _group_normals(starts, order, tri_ids, tri_normals, tri_areas, out):
 
 
 def voxelize_triangles(tris: np.ndarray, resolution: int, max_pairs: int | None = None,
-                       keep_pairs: bool = False):
+                       keep_pairs: bool = False, contours: bool = False):
     """Voxelize triangles already in grid coordinates. Returns (sorted unique keys, normals),
-    and with ``keep_pairs`` a third value, the :class:`~engine.grid.TrianglePairs` of the cells
+    then with ``keep_pairs`` the :class:`~engine.grid.TrianglePairs` of the cells
     (what :meth:`VoxelGrid.coarsen` needs for exact coarse normals: 4 bytes a pair, 8 a
-    cell, 32 a triangle, from arrays the voxelization has anyway but for one gather).
+    cell, 32 a triangle, from arrays the voxelization has anyway but for one gather), then
+    with ``contours=True`` each voxel's conservative contour (``engine.contour``, (m, 2)
+    uint8) from the same (cell, triangle) pairs, O(pairs) more.
 
     ``max_pairs``: a :class:`GridError` when the count pass finds more (cell, triangle)
     pairs, before the pairs' memory is allocated.
     """
     n = check_resolution(resolution)
+    tris, unique_keys, starts, order, tri_ids, normals, unit, area = voxel_pairs(tris, n, max_pairs)
+    out = [unique_keys, normals]
+    if keep_pairs:
+        # the stable sort leaves each cell's triangles in ascending order, each once
+        out.append(TrianglePairs(starts, tri_ids[order], unit, area))
+    if contours:
+        from .contour import _contours
+
+        out.append(_contours(tris, n, unique_keys, starts, order, tri_ids, normals))
+    return tuple(out)
+
+
+def voxel_pairs(tris: np.ndarray, n: int, max_pairs: int | None = None):
+    """The voxelization's pieces: (tris as float64, the m sorted unique keys, starts (m + 1,),
+    order, tri_ids, normals (m, 3) float32, the triangles' unit normals and areas); voxel g's
+    triangles are
+    ``tri_ids[order[starts[g]:starts[g + 1]]]`` (the pairs sorted by key). Cost: see the module."""
     tris = np.ascontiguousarray(tris, dtype=np.float64)
     counts = np.zeros(len(tris), dtype=np.int64)
     with parallel_section():
@@ -284,10 +303,7 @@ def voxelize_triangles(tris: np.ndarray, resolution: int, max_pairs: int | None 
     normals = np.zeros((len(unique_keys), 3), dtype=np.float32)
     with parallel_section():
         _group_normals(starts, order, tri_ids, unit, area, normals)
-    if keep_pairs:
-        # the stable sort leaves each cell's triangles in ascending order, each once
-        return unique_keys, normals, TrianglePairs(starts, tri_ids[order], unit, area)
-    return unique_keys, normals
+    return tris, unique_keys, starts, order, tri_ids, normals, unit, area
 
 
 def pair_normals(starts: np.ndarray, tri_ids: np.ndarray, tri_unit: np.ndarray,
@@ -323,7 +339,7 @@ def grid_transform(bounds, resolution: int) -> tuple[np.ndarray, float]:
 
 
 def voxelize(mesh: Mesh, resolution: int, max_pairs: int | None = None,
-             keep_pairs: bool = False) -> VoxelGrid:
+             keep_pairs: bool = False, contours: bool = False) -> VoxelGrid:
     """Exact conservative voxelization of a mesh into an N^3 grid (N a power of two, 1..4096).
 
     The mesh is scaled uniformly so its longest side spans the grid (a flat mesh is fine).
@@ -332,16 +348,20 @@ def voxelize(mesh: Mesh, resolution: int, max_pairs: int | None = None,
     tells beforehand, in O(T), about how many a voxelization will visit. ``keep_pairs``
     keeps each cell's triangles in the grid (``grid.pairs``: 4 bytes a (cell, triangle) pair,
     8 a cell, 32 a triangle), so that :meth:`VoxelGrid.coarsen` gives every coarser grid
-    with its exact normals and no new voxelization.
+    with its exact normals and no new voxelization. ``contours=True``: the grid carries each
+    voxel's conservative contour too (``engine.contour``; 2 bytes a voxel, from the same
+    pairs; a coarsened grid has none).
     """
     if not isinstance(mesh, Mesh):
         raise GridError(f"voxelize needs an engine.Mesh, got {type(mesh).__name__}")
     n = check_resolution(resolution)
     t0 = time.perf_counter()
     origin, voxel_size = grid_transform(mesh.bounds, n)
-    keys, normals, *pairs = voxelize_triangles(_grid_triangles(mesh, n), n, max_pairs, keep_pairs)
-    grid = VoxelGrid(keys_to_coords(keys, n), n, origin, voxel_size, normals, _sorted=True)
-    grid.pairs = pairs[0] if pairs else None
+    keys, normals, *rest = voxelize_triangles(_grid_triangles(mesh, n), n, max_pairs, keep_pairs,
+                                              contours=contours)
+    grid = VoxelGrid(keys_to_coords(keys, n), n, origin, voxel_size, normals, _sorted=True,
+                     contours=rest[-1] if contours else None)
+    grid.pairs = rest[0] if keep_pairs else None
     grid.voxelize_seconds = time.perf_counter() - t0
     return grid
 
