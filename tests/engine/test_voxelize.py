@@ -159,6 +159,9 @@ def test_every_power_of_two_and_no_dense_allocation(variant):
     the peak of NumPy's allocations (tracemalloc) stays under 512 bytes a voxel + 1 MiB
     (16 MiB at 4096, where N^3 / 8 is 8 GiB). The dense array is built up to 512 only and
     shows the measure works: its peak is at least its N^3 / 8 bytes."""
+    # the kernels load first, untraced: loading them (from Numba's cache, or compiling) allocates
+    # tens of MB, which a process that had not run them yet would count as the first n's peak
+    variant.build(engine.voxelize(DIAGONAL, 2))
     for n in POWERS:
         grid, voxelize_peak, o, d, ref = diagonal_scene(n)
         c = grid.coords.astype(np.int64)
