@@ -24,15 +24,22 @@ ENV PYTHONDONTWRITEBYTECODE=1 \
 
 WORKDIR /app
 
-# The same install as the Makefile (pip install of this project from pyproject.toml),
-# without the test extra and not editable, in one layer that keeps no build tree or cache.
-# The sources (600 kB) go to /src, not /app: the server and the CLI then import the
+# The same install as the Makefile (pip install of this project from pyproject.toml), without
+# the test extra and not editable, in two layers that keep no build tree or cache. First the
+# dependencies (and the build backend), read from pyproject.toml alone: the layer cache keeps
+# this layer (400 MB, minutes to install) until pyproject.toml changes, so a change to the
+# sources rebuilds only what follows. Then the sources with --no-deps (nothing to resolve or
+# download). The sources (600 kB) go to /src, not /app: the server and the CLI then import the
 # installed packages, the code the build's warm-up compiled, not a copy in the working directory.
-COPY pyproject.toml README.md /src/
+COPY pyproject.toml /src/
+RUN python -c "import tomllib; p = tomllib.load(open('/src/pyproject.toml', 'rb')); print('\n'.join(p['project']['dependencies'] + p['build-system']['requires']))" > /tmp/requirements.txt \
+    && python -m pip install --no-cache-dir -r /tmp/requirements.txt \
+    && rm -rf /tmp/requirements.txt /root/.cache
+COPY README.md /src/
 COPY engine /src/engine
 COPY service /src/service
 COPY voxcast /src/voxcast
-RUN python -m pip install --no-cache-dir /src && rm -rf /src /root/.cache
+RUN python -m pip install --no-cache-dir --no-deps --no-build-isolation /src && rm -rf /src /root/.cache
 
 # Built-in samples: every mesh file in models/ is served with its stem as id.
 COPY models ./models

@@ -120,7 +120,7 @@ def test_the_images_healthcheck_passes(served, podman):
     assert health.returncode == 0, (health.stdout + health.stderr).decode()
 
 
-def test_the_image_holds_no_test_extra_build_tree_or_cache_and_installs_in_one_layer(podman, voxcast_image):
+def test_the_image_holds_no_test_extra_build_tree_or_cache(podman, voxcast_image):
     found = podman.run("run", "--rm", "--user", "root", voxcast_image, "python", "-c",
                        "import importlib.metadata as m, os, sys; "
                        f"print([d for d in {NOT_IN_IMAGE!r} if d in {{x.metadata['Name'].lower() for x in m.distributions()}}]); "
@@ -131,9 +131,25 @@ def test_the_image_holds_no_test_extra_build_tree_or_cache_and_installs_in_one_l
     assert found[:3] == ["[]", "[]", "[]"] or found[2] in ("[]", "['lock', 'partial']", "['partial']"), found
     assert found[0] == "[]" and found[1] == "[]", found
     assert int(found[3]) > 0  # the warm-up's kernels are in the image
-    history = podman.out("history", "--no-trunc", "--format", "{{.CreatedBy}}", voxcast_image).splitlines()
-    assert len([h for h in history if "pip install" in h]) == 1, history
     size = podman.size(voxcast_image)
     base = podman.size(podman.base())
     MEASURED["image MB"] = size / 1e6
     MEASURED["image beyond its base MB"] = (size - base) / 1e6
+
+
+def test_the_dependencies_layer_comes_before_the_sources_and_satisfies_them(podman, voxcast_image):
+    """A change to the sources must not re-install the dependencies: their layer is built from
+    pyproject.toml alone, below every COPY of the sources, and the sources go in with --no-deps,
+    so ``pip check`` is what shows that layer installed every dependency they declare."""
+    history = podman.out("history", "--no-trunc", "--format", "{{.CreatedBy}}", voxcast_image).splitlines()[::-1]
+    installs = [i for i, h in enumerate(history) if "pip install" in h]
+    assert len(installs) == 2, history
+    deps, sources = installs
+    to_src = [i for i, h in enumerate(history) if "COPY" in h and " in /src/" in h]
+    before = [history[i] for i in to_src if i < deps]
+    # one file (pyproject.toml) under the dependencies; engine, service and voxcast above them
+    assert len(before) == 1 and "COPY file:" in before[0], history
+    assert len([i for i in to_src if deps < i < sources and "COPY dir:" in history[i]]) == 3, history
+    assert "--no-deps" in history[sources] and "--no-deps" not in history[deps], history
+    check = podman.run("run", "--rm", voxcast_image, "python", "-m", "pip", "check", check=False, timeout=120)
+    assert check.returncode == 0, (check.stdout + check.stderr).decode()
