@@ -6,6 +6,9 @@ PORT ?= 8000
 PYTHON ?= $(shell for p in python3.13 python3.12 python3.11 python3; do \
 	command -v $$p >/dev/null 2>&1 && $$p -c 'import sys; sys.exit(sys.version_info < (3, 11))' 2>/dev/null && { echo $$p; break; }; done)
 STAMP := $(VENV)/.installed
+# The engine's kernels compiled into Numba's on-disk cache (engine/__pycache__/numba-<digest of
+# the engine's sources>), redone when an engine source changes.
+WARM_STAMP := $(VENV)/.warmed
 BENCH_STAMP := $(VENV)/.installed-bench
 
 .PHONY: serve test load bench study venv clean
@@ -17,9 +20,16 @@ $(STAMP): pyproject.toml
 	$(VENV)/bin/python -m pip install --quiet -e '.[test]'
 	touch $(STAMP)
 
-venv: $(STAMP)
+# Whatever engine.warm_up compiles (every structure variant, mode and effect pass), compiled
+# here rather than by the server at startup: on a fresh clone the server's background warm-up
+# then only loads the cached kernels, and its first frame does not wait for the compiler.
+$(WARM_STAMP): $(STAMP) $(shell find engine -name '*.py')
+	$(VENV)/bin/python -c "import engine; print('engine kernels compiled in %.1f s' % engine.warm_up())"
+	touch $(WARM_STAMP)
 
-serve: $(STAMP)
+venv: $(WARM_STAMP)
+
+serve: $(WARM_STAMP)
 	$(VENV)/bin/python -m uvicorn service.app:app --host 127.0.0.1 --port $(PORT)
 
 test: $(STAMP)
