@@ -149,7 +149,12 @@ class Podman:
         return self.run("image", "exists", image, check=False).returncode == 0
 
     def drop_other_tags(self, repo: str, keep: str) -> None:
-        """Remove this helper's images of ``repo`` but ``keep`` (built from older sources)."""
+        """Remove this helper's images of ``repo`` but ``keep`` (built from older sources).
+
+        ``rmi`` also prunes the removed image's own intermediate layers, but not those it shares
+        with ``keep`` (they have a child): the dependencies' layer of docker/Dockerfile stays in
+        the layer cache for the next source change (checked: removing a rebuilt image's tag
+        removed its 13 own layers and kept the dependencies' layer)."""
         for line in self.out("images", "--format", "{{.Repository}}:{{.Tag}}", repo).split():
             if line != keep and line.startswith(PREFIX):
                 self.run("rmi", "-f", line, check=False)
@@ -206,10 +211,14 @@ class Podman:
             MEASURED[f"{name} build s (cached)"] = 0.0
             return tag
         t0 = time.perf_counter()
-        self.run("build", "--isolation=chroot", "--pull=never", "--format", "docker",
-                 "--build-arg", f"BASE={base}", "-f", str(dockerfile), "-t", tag, str(context),
-                 timeout=timeout, cwd=context)
+        out = self.run("build", "--isolation=chroot", "--pull=never", "--format", "docker",
+                       "--build-arg", f"BASE={base}", "-f", str(dockerfile), "-t", tag, str(context),
+                       timeout=timeout, cwd=context)
         MEASURED[f"{name} build s"] = time.perf_counter() - t0
+        # podman's layer cache (--layers, its default): a source change must find the
+        # dependencies' layer there (docker/Dockerfile), which this count shows
+        log = (out.stdout + out.stderr).decode(errors="replace")
+        MEASURED[f"{name} build steps from the layer cache"] = f"{log.count('--> Using cache')} of {log.count('STEP ')}"
         self.drop_other_tags(f"{PREFIX}-{name}", tag)
         return tag
 
