@@ -39,7 +39,9 @@ except ImportError:  # pragma: no cover - the test extra installs it
     schemathesis = None
 
 TOKEN = "fuzz-token"
-EXAMPLES = 30  # per operation and mode (schema-valid, schema-invalid): ~8 operations, about 480 requests
+EXAMPLES = 15  # per operation and mode (schema-valid, schema-invalid): 10 operations, about 300 requests
+# (30 drew 605 in 130 s of a loaded 2-core machine; the routes' own bad-input and query-grammar tests
+# and test_service_units' frame-query fuzz cover the parameters one by one)
 #: mesh ids the generated requests use half of the time: random ids only ever meet a 404,
 #: these reach the frames and stats (the built-ins; deletes of them are a documented 403)
 MESH_IDS = ("teapot", "bunny", "menger")
