@@ -232,8 +232,10 @@ def _refined_bounds_hold(s, cells, rng, samples, outer, side, reach):
     return checked, tighter
 
 
-@pytest.mark.parametrize("samples", [1, 4])
-@pytest.mark.parametrize("levels, reach, seed", [(1, 4.0, 12), (2, 6.0, 14)])
+# Samples and levels paired, not crossed: the samples' footprint is camera_tiles' own (checked
+# at 1 and 4 on the plain blocks above), the refinement is the projection's, and each pairing
+# runs both (the 2 x 2 cross cost twice the time for the same paths).
+@pytest.mark.parametrize("samples, levels, reach, seed", [(4, 1, 4.0, 12), (1, 2, 6.0, 14)])
 def test_tile_bounds_hold_for_every_cell_of_refined_blocks(samples, levels, reach, seed, always_coarse):
     """The same promise where blocks are 2**levels cells wide and those whose image covers
     many tiles are projected as their occupied children (``REFINE_TILES``), and at two
