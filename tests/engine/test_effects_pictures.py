@@ -190,15 +190,17 @@ def coverage_reference(s, cam, m=16):
     tan_v = math.tan(math.radians(cam.fov) / 2)
     tan_h = tan_v * cam.width / cam.height
     sub = (np.arange(m) + 0.5) / m
-    cov = np.zeros((cam.height, cam.width))
     cols, rows = np.meshgrid(np.arange(cam.width), np.arange(cam.height))
+    dirs = []
     for sy in sub:
         for sx in sub:
             x = (2.0 * (cols + sx) / cam.width - 1.0) * tan_h
             y = (1.0 - 2.0 * (rows + sy) / cam.height) * tan_v
-            d = cam.forward + x[..., None] * cam.right + y[..., None] * cam.true_up
-            cov += np.isfinite(engine.cast(s, cam.eye, d.reshape(-1, 3)).t).reshape(cov.shape)
-    return cov / (m * m)
+            dirs.append((cam.forward + x[..., None] * cam.right + y[..., None] * cam.true_up).reshape(-1, 3))
+    # one cast of all m * m sub-pixel rays (the same rays; a cast per sub-pixel position paid the
+    # call's fixed cost 256 times)
+    hit = np.isfinite(engine.cast(s, cam.eye, np.concatenate(dirs)).t)
+    return hit.reshape(m * m, cam.height, cam.width).sum(axis=0) / (m * m)
 
 
 def test_anti_aliasing_follows_the_silhouettes_area():
