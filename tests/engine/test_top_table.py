@@ -121,26 +121,17 @@ def test_walks_through_the_table_at_every_depth(k, n, monkeypatch):
              rng.integers(0, n // 8, (30, 3)) * 8 + rng.choice([0, 7], (30, 3))]
     grid = grid_with_normals(np.unique(np.vstack(cells), axis=0), n, seed=n)
     plain = _build(grid, k, (0, 0), monkeypatch)
-    # The awkward rays (and their tmax on crossings) are the same at every depth, so their
-    # brute-force answers are computed once; the rays on the table's block planes are each
-    # depth's own. (Drawn afresh at every depth, the awkward rays' reference was half the
-    # test's time: 5 depths x 4 references at n = 256.)
-    o1, d1 = awkward_rays(n, rng, 2500)
-    t1 = plane_times(o1, d1, n, rng)
-    ref1 = {(exclusive, tm is None): reference(grid, o1, d1, exclusive=exclusive, **({} if tm is None else {"tmax": tm}))
-            for exclusive in (False, True) for tm in (None, t1)}
     for level, shift in _depths(n, k):
         s = _build(grid, k, (level, shift), monkeypatch)
+        o1, d1 = awkward_rays(n, rng, 2500)
         o2, d2 = block_plane_rays(n, 1 << shift, rng, 2500)
-        t2 = plane_times(o2, d2, n, rng)
         o, d = np.vstack([o1, o2]), np.vstack([d1, d2])
         what = f"k={k} n={n} table depth {level}"
         for exclusive in (False, True):
-            for tmax, t_2 in ((None, None), (np.concatenate([t1, t2]), t2)):
+            for tmax in (None, plane_times(o, d, n, rng)):
                 hits = engine.cast_grid(s, o, d, exclusive=exclusive, tmax=tmax)
-                ref2 = reference(grid, o2, d2, exclusive=exclusive, **({} if t_2 is None else {"tmax": t_2}))
-                ref = tuple(np.concatenate([a, b]) for a, b in zip(ref1[exclusive, tmax is None], ref2))
-                assert_hits_equal(s, hits, ref, o, d, what)
+                kw = {"exclusive": exclusive, **({} if tmax is None else {"tmax": tmax})}
+                assert_hits_equal(s, hits, reference(grid, o, d, **kw), o, d, what)
                 old = engine.cast_grid(plain, o, d, exclusive=exclusive, tmax=tmax)
                 assert_same(hit_fields(hits, old, ("t", "voxel", "face", "attribute", "jumps")), o, d, what)
 
