@@ -821,3 +821,83 @@ def camera_tiles(structure, cam, eye_grid: np.ndarray, voxel_size: float, sample
         tmin = np.tile(tmin, samples)
         tfar = np.tile(tfar, samples)
     return (order, bounds, tmin, tfar) + structure.skip_map
+
+
+# -- a directional light's view: an end for every shadow ray ------------------------------
+#
+# A directional light's shadow rays are parallel (each along the unit vector L towards the
+# light), so the blocks are projected once in the light's own orthographic view
+# (``project_blocks_parallel``, rays along f = -L from a plane in front of the grid): per
+# tile, the smallest depth along f of the blocks covering it. A shadow ray from o lands on
+# the pixel of o's image (all its points share it) and moves towards smaller depth, one
+# unit a unit of t; a voxel it hits lies in a block covering that pixel's tile, so the hit
+# is at depth >= that tile's near bound, i.e. at t <= depth(o) - near. The ray is cast with
+# that end (plus a margin far above rounding) as its tmax: a tmax past the hit changes no
+# answer (t, voxel, attribute, face), it only stops the rays that reach the light early,
+# where before they walked on to the grid's edge; a tile no block covers gives an end below 0, a
+# miss without a walk. The view costs O(blocks + tiles covered), once a light a frame.
+
+#: pixels of the light's view a block side (its tiles are TILE pixels): see ``light_view``
+LIGHT_PIXELS_PER_BLOCK = 2
+
+
+class LightView:
+    """The blocks of a structure seen from a directional light (unit ``toward``, grid space):
+    the plane's origin and axes, the raster, and per tile the nearest block depth (inf: none).
+    ``side``: the coarse grid's blocks a side (``Structure.coarse_blocks``). O(blocks +
+    tiles covered), about 3 ms for the bunny's 55,000 blocks at 512^3 (one thread); 8 bytes
+    a tile, (2 N sqrt(3) / block side)^2 / 16 tiles."""
+
+    def __init__(self, structure, toward, side: int = MAX_BLOCKS):
+        n = structure.resolution
+        blocks, shift = structure.coarse_blocks(side)
+        f = -np.asarray(toward, np.float64).reshape(3)
+        f = f / np.linalg.norm(f)
+        # any unit vector off f's axis, then two orthonormal ones across f
+        helper = np.zeros(3)
+        helper[int(np.argmin(np.abs(f)))] = 1.0
+        r = np.cross(f, helper)
+        r /= np.linalg.norm(r)
+        u = np.cross(r, f)
+        radius = 0.5 * math.sqrt(3.0) * n + 2.0  # the grid's bounding sphere, and a margin
+        centre = np.full(3, 0.5 * n)
+        self.origin = centre - radius * f
+        self.f, self.r, self.u = f, r, u
+        pixel = (1 << shift) / LIGHT_PIXELS_PER_BLOCK
+        self.w = self.h = max(TILE, int(math.ceil(2.0 * radius / pixel)))
+        half = 0.5 * self.w * pixel  # the raster covers the sphere's image, square pixels
+        self.lens = np.array([0.5 * self.w / half, 0.5 * self.w - 0.5, 0.5 * self.h / half, 0.5 * self.h - 0.5])
+        self.tiles_x = (self.w + TILE - 1) // TILE
+        parts = max(1, min(get_num_threads(), len(blocks) // 4096))
+        near, _ = project_blocks_parallel(blocks, shift, self.origin, f, r, u, half, half, self.w, self.h, parts)
+        self.near = near.min(axis=0)
+        self.margin = MARGIN + 1e-9 * (n + 2.0 * radius)
+
+    def ends(self, origins, out=None):
+        """Per ray from ``origins`` (grid space) along ``-f``: a t past any hit it can have,
+        below 0 where none can be (see above). O(rays), one parallel pass; 8 bytes a ray."""
+        o = np.ascontiguousarray(origins, np.float64)
+        out = np.empty(o.shape[0]) if out is None else out
+        with parallel_section():
+            _light_ends(o, self.origin, self.f, self.r, self.u, self.lens, self.w, self.h, self.tiles_x,
+                        self.near, self.margin, out)
+        return out
+
+
+@parallel_kernel
+def _light_ends(o, origin, f, r, u, lens, w, h, tiles_x, near, margin, out):
+    """out[i] = depth(o[i]) - near[tile of o[i]'s pixel] + margin, -1 where no block covers the
+    tile, inf where o[i]'s pixel lies off the raster (no bound)."""
+    sx = lens[0]; bx = lens[1]; sy = lens[2]; by = lens[3]
+    for i in prange(o.shape[0]):
+        p0 = o[i, 0] - origin[0]; p1 = o[i, 1] - origin[1]; p2 = o[i, 2] - origin[2]
+        x = p0 * r[0] + p1 * r[1] + p2 * r[2]
+        y = p0 * u[0] + p1 * u[1] + p2 * u[2]
+        z = p0 * f[0] + p1 * f[1] + p2 * f[2]
+        col = math.floor(x * sx + bx + 0.5)  # the nearest pixel centre
+        row = math.floor(by - y * sy + 0.5)
+        if not (0.0 <= col < w and 0.0 <= row < h):
+            out[i] = np.inf
+            continue
+        nr = near[(np.int64(row) // TILE) * tiles_x + np.int64(col) // TILE]
+        out[i] = z - nr + margin if nr < np.inf else -1.0

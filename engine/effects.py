@@ -43,6 +43,7 @@ from numba import prange
 from ._numba import (SHARE_LANES, SHARE_PART, inline, local_buffer, local_floats, parallel_kernel,
                      parallel_section, take_run)
 from .cast import cast_grid_rays
+from .coarse import LightView
 from .normals import NONE, decode as decode_normal
 
 #: values of Scene.secondary_origin (see the module docstring), the default first
@@ -51,6 +52,10 @@ SECONDARY_ORIGINS = ("offset", "face")
 LIFT = 1.0
 #: largest AO blur radius (pixels): a (2r + 1)^2 window per hit pixel
 MAX_AO_BLUR = 8
+#: the secondary rays' speed-ups, each a switch that changes no answer, only the work (the
+#: tests and the study's ablation turn them off): ``light_view``, a directional light's
+#: shadow rays end past the nearest block of their tile of the light's view (``LightView``)
+SECONDARY_SPEEDUPS = {"light_view": True}
 
 
 class Shading:
@@ -247,12 +252,17 @@ def _shadows(sh: Shading) -> None:
             axis = sh.axis
             cast &= to_light[rows_all, axis] * sh.dirs[rows_all, axis] < 0  # towards the ray's side
         vis = np.where(sh.has_face, 0.0, 1.0)
+        view = None
+        if (lt.position is None and SECONDARY_SPEEDUPS["light_view"] and sh.structure.skips_empty_space
+                and cast.any()):
+            view = LightView(sh.structure, _light_in_grid(lt, sh)[1])
         for rows, origins, exclusive in sh.launches(np.flatnonzero(cast)):
             if lt.position is not None:  # towards the light from where the ray starts, up to it
                 lpos = (np.asarray(lt.position) - grid.origin) / grid.voxel_size
                 h = sh.cast("shadow", origins, lpos[None, :] - origins, 1.0, exclusive)
-            else:
-                h = sh.cast("shadow", origins, to_light[rows], None, exclusive)
+            else:  # to the grid's edge, or past the nearest block of the ray's tile of the light's view
+                h = sh.cast("shadow", origins, to_light[rows], None if view is None else view.ends(origins),
+                            exclusive)
             vis[rows] = ~np.isfinite(h.t)
         sh.light_terms[i] = sh.light_terms[i] * vis
 
