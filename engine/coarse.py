@@ -837,16 +837,20 @@ def camera_tiles(structure, cam, eye_grid: np.ndarray, voxel_size: float, sample
 # where before they walked on to the grid's edge; a tile no block covers gives an end below 0, a
 # miss without a walk. The view costs O(blocks + tiles covered), once a light a frame.
 
-#: pixels of the light's view a block side (its tiles are TILE pixels): see ``light_view``
-LIGHT_PIXELS_PER_BLOCK = 2
+#: pixels of the light's view a block side (its tiles are TILE pixels). Measured on the
+#: bunny's shadow rays (512^3, 640x480, Camera.framing, sun (-0.6, -1, -0.5), k3tree, one
+#: thread, the view's build included): the plain walk 19.1-20.8 ms (515,318 jumps); blocks of
+#: 128^3 at 1, 2, 4, 8 pixels a block 17.8, 16.5, 15.4-15.9, 16.7 ms (308k, 268k, 232k, 193k
+#: jumps); the coarser 64^3 blocks at 1, 2, 4: 17.5, 16.9, 16.7 ms
+LIGHT_PIXELS_PER_BLOCK = 4
 
 
 class LightView:
     """The blocks of a structure seen from a directional light (unit ``toward``, grid space):
     the plane's origin and axes, the raster, and per tile the nearest block depth (inf: none).
     ``side``: the coarse grid's blocks a side (``Structure.coarse_blocks``). O(blocks +
-    tiles covered), about 3 ms for the bunny's 55,000 blocks at 512^3 (one thread); 8 bytes
-    a tile, (2 N sqrt(3) / block side)^2 / 16 tiles."""
+    tiles covered), about 4 ms for the bunny's 55,000 blocks at 512^3 (one thread); 8 bytes
+    a tile, (sqrt(3) N LIGHT_PIXELS_PER_BLOCK / block side)^2 / TILE^2 tiles (49,000: 0.4 MB)."""
 
     def __init__(self, structure, toward, side: int = MAX_BLOCKS):
         n = structure.resolution
