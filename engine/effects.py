@@ -54,8 +54,10 @@ LIFT = 1.0
 MAX_AO_BLUR = 8
 #: the secondary rays' speed-ups, each a switch that changes no answer, only the work (the
 #: tests and the study's ablation turn them off): ``light_view``, a directional light's
-#: shadow rays end past the nearest block of their tile of the light's view (``LightView``)
-SECONDARY_SPEEDUPS = {"light_view": True}
+#: shadow rays end past the nearest block of their tile of the light's view (``LightView``);
+#: ``fused_launch``, the offset origins' launch points, face normals and lift directions in
+#: one parallel pass (``_launch_rows``) instead of NumPy's temporaries, the same bits
+SECONDARY_SPEEDUPS = {"light_view": True, "fused_launch": True}
 
 
 class Shading:
@@ -217,10 +219,10 @@ def _offset_origins(sh: Shading) -> None:
     entry face along the bisector of the smooth and face normals, where a probe (an exact
     walk of that segment, from the face) finds it free; see the module docstring."""
     n, _ = sh.normals()
-    f = sh.face_normals()
-    b = n + f
-    length = np.linalg.norm(b, axis=1)
-    b = np.where(length[:, None] > 0, b / np.maximum(length, 1e-300)[:, None], f)  # n = -f: the face's
+    if SECONDARY_SPEEDUPS["fused_launch"] and sh._points is None and sh._face_normals is None:
+        b = _launch(sh, n)
+    else:
+        b = _bisectors(n, sh.face_normals())
     need = sh.has_face.copy()
     if not _ao_runs(sh.scene):  # shadows only: where some shadowed light's term is lit
         lit = np.zeros(len(sh.t), bool)
@@ -235,6 +237,64 @@ def _offset_origins(sh: Shading) -> None:
         up = rows[~np.isfinite(h.t)]
         sh.lifted[up] = True
         sh.lifted_origins[up] += LIFT * b[up]
+
+
+def _bisectors(n, f):
+    """Unit bisectors of the smooth normals n and the face normals f (f where n = -f)."""
+    b = n + f
+    length = np.linalg.norm(b, axis=1)
+    return np.where(length[:, None] > 0, b / np.maximum(length, 1e-300)[:, None], f)  # n = -f: the face's
+
+
+def _launch(sh: Shading, n) -> np.ndarray:
+    """The hits' launch points and face normals (``Shading.points``, ``face_normals``, set on
+    ``sh``) and their lift bisectors (returned), by ``_launch_rows``: the same float64
+    operations as those methods and ``_bisectors``, one pass, no temporaries. O(hits)."""
+    m = len(sh.t)
+    points = np.empty((m, 3))
+    faces = np.empty((m, 3))
+    b = np.empty((m, 3))
+    with parallel_section():
+        _launch_rows(np.ascontiguousarray(sh.origins), sh.t, sh.dirs, sh.voxel, sh.axis, n, points, faces, b)
+    sh._points = points
+    sh._face_normals = faces
+    return b
+
+
+@parallel_kernel
+def _launch_rows(origins, t, dirs, voxel, axis, n, points, faces, b):
+    """Per hit i: points[i] = origin + t d with the entry axis's coordinate set to its face
+    plane (``Shading.points``), faces[i] its face normal against the ray
+    (``Shading.face_normals``), b[i] the unit bisector of n[i] and that normal
+    (``_bisectors``): NumPy's operations in NumPy's order (n + f, the norm's squares summed
+    left to right, the division by max(norm, 1e-300); the face normal where the norm is 0).
+    ``origins`` one (1, 3) shared origin or one a hit."""
+    shared = origins.shape[0] == 1
+    for i in prange(t.shape[0]):
+        q = np.int64(0) if shared else np.int64(i)  # (an int literal and the loop's index unify to float)
+        a = axis[i]
+        ti = t[i]
+        d0 = dirs[i, 0]; d1 = dirs[i, 1]; d2 = dirs[i, 2]
+        p0 = origins[q, 0] + ti * d0
+        p1 = origins[q, 1] + ti * d1
+        p2 = origins[q, 2] + ti * d2
+        da = d0 if a == 0 else (d1 if a == 1 else d2)
+        plane = np.float64(np.int64(voxel[i, a]) + (1 if da < 0 else 0))  # lower face if entered moving +
+        fa = -1.0 if da > 0 else 1.0
+        f0 = fa if a == 0 else 0.0
+        f1 = fa if a == 1 else 0.0
+        f2 = fa if a == 2 else 0.0
+        points[i, 0] = plane if a == 0 else p0
+        points[i, 1] = plane if a == 1 else p1
+        points[i, 2] = plane if a == 2 else p2
+        faces[i, 0] = f0; faces[i, 1] = f1; faces[i, 2] = f2
+        b0 = n[i, 0] + f0; b1 = n[i, 1] + f1; b2 = n[i, 2] + f2
+        length = math.sqrt(b0 * b0 + b1 * b1 + b2 * b2)
+        if length > 0:
+            den = max(length, 1e-300)
+            b[i, 0] = b0 / den; b[i, 1] = b1 / den; b[i, 2] = b2 / den
+        else:
+            b[i, 0] = f0; b[i, 1] = f1; b[i, 2] = f2
 
 
 def _shadows(sh: Shading) -> None:

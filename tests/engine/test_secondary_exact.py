@@ -156,3 +156,44 @@ def test_light_view_frames_keep_their_bytes(variant, origin):
         assert on.stats["jumps_shadow"] <= off.stats["jumps_shadow"]
         fewer += on.stats["jumps_shadow"] < off.stats["jumps_shadow"]
     assert fewer == 0 if not s.skips_empty_space else fewer > 0  # the dense array's walk opts out
+
+
+def _shading(s, cam, scene):
+    """(colours, Shading) of a frame's hits through ``effects.shade`` (the passes unfused)."""
+    from engine.render import _camera_hits
+    hits, org, dirs, _ = _camera_hits(s, cam, True)
+    idx = np.flatnonzero(np.isfinite(hits.t))
+    return effects.shade(s, scene, cam, org, dirs, hits, idx, fused=False)
+
+
+@pytest.mark.parametrize("projection", ["perspective", "orthographic"])
+def test_fused_launch_gives_numpys_bits(projection):
+    """The offset origins' launch points, face normals, lift bisectors and lifted origins from
+    ``_launch_rows`` equal NumPy's bit for bit (random voxel normals: every bisector; smooth
+    normals off: the face's), and so do the colours, for shadows only, AO only, both, and a
+    point light first (whose Lambert pass computes the points by NumPy), from one eye or,
+    orthographic, one origin a ray."""
+    grid = scene_grid()
+    s = engine.build(grid, "octree")
+    cam = engine.Camera((40.0, 36.0, 44.0), (14.0, 6.0, 14.0), width=64, height=48, fov=55, projection=projection)
+    sun = engine.Light(direction=(-0.6, -1.0, -0.5), shadows=True)
+    point = engine.Light(position=(10.0, 20.0, 30.0), shadows=True)
+    scenes = [engine.Scene(lights=(sun,)), engine.Scene(ao_samples=3, ao_radius=5.0),
+              engine.Scene(lights=(sun,), ao_samples=2, smooth_normals=False),
+              engine.Scene(lights=(point, sun))]
+    lifted = 0
+    for scene in scenes:
+        out = {}
+        for on in (False, True):
+            effects.SECONDARY_SPEEDUPS["fused_launch"] = on
+            try:
+                out[on] = _shading(s, cam, scene)
+            finally:
+                effects.SECONDARY_SPEEDUPS["fused_launch"] = True
+        (c0, a), (c1, b) = out[False], out[True]
+        for name in ("points", "face_normals"):
+            assert getattr(a, name)().tobytes() == getattr(b, name)().tobytes(), f"{scene}: {name}"
+        assert a.lifted_origins.tobytes() == b.lifted_origins.tobytes() and (a.lifted == b.lifted).all()
+        assert c0.tobytes() == c1.tobytes(), f"{scene}: the colours changed"
+        lifted += int(a.lifted.sum())
+    assert lifted > 0
