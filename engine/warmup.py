@@ -9,7 +9,7 @@ from .camera import Camera
 from .grid import VoxelGrid
 from .mesh import load_mesh
 from .render import MODES, render
-from .scene import Scene
+from .scene import Light, Scene
 from .structures import variant, variants
 from .voxelize import voxelize
 
@@ -64,4 +64,9 @@ def warm_up(log=None) -> float:
     # projection); the casts and passes after them are the perspective frames' kernels
     ortho = Camera.framing(bounds, width=48, height=48, projection="orthographic")
     step("orthographic", lambda: render(variant(FIRST_VARIANT).build(grid), ortho, scene=every))
+    # a sun's shadows alone: the every-effect scene's point light computes the launch points
+    # in its Lambert pass, so only a frame without one takes the fused launch kernel
+    # (engine.effects._launch_rows) and the light's view (engine.coarse.LightView)
+    sun = Scene(lights=(Light(direction=(-1, -2, -1), shadows=True),))
+    step("sun shadows", lambda: render(variant(FIRST_VARIANT).build(grid), cams[1], scene=sun))
     return time.perf_counter() - t0

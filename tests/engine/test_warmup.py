@@ -45,3 +45,21 @@ def test_warm_up_renders_an_orthographic_frame_through_the_coarse_pass(monkeypat
     monkeypatch.setattr(render_module, "camera_tiles", recording)
     engine.warm_up()
     assert (True, True) in seen
+
+
+def test_warm_up_compiles_the_secondary_rays_speed_ups(monkeypatch):
+    """A sun's shadow frame's own kernels (the fused launch points, the light's view and its
+    ends) run in the warm-up, or a service's first shadowed frame would compile them."""
+    effects = importlib.import_module("engine.effects")
+    coarse = importlib.import_module("engine.coarse")
+    ran = set()
+    for module, name in ((effects, "_launch_rows"), (coarse, "_light_ends")):
+        real = getattr(module, name)
+
+        def recording(*args, _real=real, _name=name):
+            ran.add(_name)
+            return _real(*args)
+
+        monkeypatch.setattr(module, name, recording)
+    engine.warm_up()
+    assert ran == {"_launch_rows", "_light_ends"}
