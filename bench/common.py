@@ -197,7 +197,9 @@ def open3d_module():
 
 class MeshRaycaster:
     """Exact ray-triangle first hits on the original mesh: Open3D's RaycastingScene when
-    installed, else trimesh's embree intersector, else trimesh's pure ray_triangle."""
+    installed, else trimesh's embree intersector, else trimesh's pure ray_triangle (which
+    needs rtree), else a brute-force Moller-Trumbore in NumPy (O(rays x triangles): for the
+    tests' tiny frames on a machine with neither, as CI's test extra installs)."""
 
     def __init__(self, triangles: np.ndarray):
         self.triangles = triangles
@@ -218,9 +220,13 @@ class MeshRaycaster:
             self.inter = RayMeshIntersector(mesh)
             self.backend = "trimesh + embree"
         except Exception:
-            from trimesh.ray.ray_triangle import RayMeshIntersector
-            self.inter = RayMeshIntersector(mesh)
-            self.backend = "trimesh ray_triangle"
+            try:
+                import rtree  # noqa: F401  (trimesh's ray_triangle needs it, at its first cast)
+                from trimesh.ray.ray_triangle import RayMeshIntersector
+                self.inter = RayMeshIntersector(mesh)
+                self.backend = "trimesh ray_triangle"
+            except ImportError:
+                self.backend = "numpy brute force"
 
     def hits(self, origins: np.ndarray, directions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(t, triangle index) of each ray's first hit (directions unit length), (inf, -1) on a miss."""
@@ -232,6 +238,8 @@ class MeshRaycaster:
             tri = ans["primitive_ids"].numpy().astype(np.int64)
             tri[~np.isfinite(t)] = -1
             return t, tri
+        if not hasattr(self, "inter"):
+            return _brute_force_hits(self.triangles, origins, directions)
         loc, ray_idx, tri_idx = self.inter.intersects_location(origins, directions, multiple_hits=False)
         t = np.full(len(origins), np.inf)
         tri = np.full(len(origins), -1, np.int64)
@@ -247,6 +255,36 @@ class MeshRaycaster:
             rays = o3d.core.Tensor(np.hstack([origins, directions]).astype(np.float32))
             return self.scene.cast_rays(rays)["t_hit"].numpy().astype(np.float64)
         return self.hits(origins, directions)[0]
+
+
+def _brute_force_hits(triangles: np.ndarray, origins: np.ndarray, directions: np.ndarray,
+                      chunk: int = 64) -> tuple[np.ndarray, np.ndarray]:
+    """(t, triangle index) of each ray's first hit by Moller-Trumbore against every triangle,
+    (inf, -1) on a miss; edges and vertices count as hits. Cost: rays x triangles."""
+    v0 = triangles[:, 0]
+    e1 = triangles[:, 1] - v0
+    e2 = triangles[:, 2] - v0
+    t_out = np.full(len(origins), np.inf)
+    tri_out = np.full(len(origins), -1, np.int64)
+    for a in range(0, len(origins), chunk):
+        o = origins[a:a + chunk, None, :]
+        d = directions[a:a + chunk, None, :]
+        p = np.cross(d, e2)
+        det = np.einsum("rtk,tk->rt", p, e1)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            inv = 1.0 / det
+            s = o - v0
+            u = np.einsum("rtk,rtk->rt", s, p) * inv
+            q = np.cross(s, e1)
+            v = np.einsum("rtk,rtk->rt", np.broadcast_to(d, q.shape), q) * inv
+            t = np.einsum("tk,rtk->rt", e2, q) * inv
+        ok = (det != 0) & (u >= 0) & (v >= 0) & (u + v <= 1) & (t > 0)
+        t = np.where(ok, t, np.inf)
+        best = np.argmin(t, axis=1)
+        tb = t[np.arange(len(t)), best]
+        t_out[a:a + chunk] = tb
+        tri_out[a:a + chunk] = np.where(np.isfinite(tb), best, -1)
+    return t_out, tri_out
 
 
 # ---------------------------------------------------------------- models

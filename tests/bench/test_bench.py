@@ -273,3 +273,21 @@ def test_a_partial_rerun_keeps_the_models_the_kept_sections_measured(tmp_path, m
     meta = json.loads((tmp_path / "results" / "meta.json").read_text())
     assert [m["name"] for m in meta["models"]] == runner.MODELS["quick"] + ["city-thesis"]
     assert meta["command"] == before["command"] and set(meta["seconds"]) == {"kept", "rerun"}
+
+
+def test_the_brute_force_mesh_caster_hits_a_square_where_it_is():
+    """The last fallback of common.MeshRaycaster (no Open3D, no rtree: CI's test extra): a
+    square of two triangles at z = 2 is hit at t = 2 inside it and on its edges and shared
+    diagonal, missed outside it and by rays along its plane or turned away, first hits first."""
+    sq = np.array([[[0, 0, 2], [1, 0, 2], [1, 1, 2]], [[0, 0, 2], [1, 1, 2], [0, 1, 2]]], float)
+    far = sq + [0, 0, 3]  # a second square behind the first
+    tris = np.concatenate([far, sq])
+    xy = np.array([[0.25, 0.1], [0.5, 0.5], [1.0, 0.5], [0.0, 0.0], [0.7, 0.3], [1.5, 0.5], [-0.01, 0.5]])
+    o = np.column_stack([xy, np.zeros(len(xy))])
+    d = np.tile([0.0, 0.0, 1.0], (len(xy), 1))
+    t, tri = common._brute_force_hits(tris, o, d, chunk=3)
+    assert t.tolist() == [2.0] * 5 + [np.inf] * 2
+    assert set(tri[:5].tolist()) <= {2, 3} and tri[5:].tolist() == [-1, -1]
+    away = common._brute_force_hits(tris, o[:2], -d[:2])
+    along = common._brute_force_hits(tris, np.array([[-1.0, 0.5, 2.0]]), np.array([[1.0, 0.0, 0.0]]))
+    assert away[0].tolist() == [np.inf, np.inf] and along[0].tolist() == [np.inf]
