@@ -48,7 +48,9 @@ def warm_up(log=None) -> float:
     bounds = [[0, 0, 0], [16, 16, 16]]
     cams = (Camera.framing(bounds, width=4, height=4), Camera.framing(bounds, width=48, height=48))
     every = Scene.with_every_effect()
-    step("voxelize", lambda: voxelize(load_mesh(_TRIANGLE), 16))
+    # the service voxelizes keeping each cell's triangles (another signature of the normals'
+    # kernel) and serves coarser resolutions as levels of that grid (VoxelGrid.coarsen)
+    step("voxelize", lambda: voxelize(load_mesh(_TRIANGLE), 16, keep_pairs=True).coarsen(8, keep_pairs=True))
     step(f"{FIRST_VARIANT} shaded", lambda: [render(variant(FIRST_VARIANT).build(grid), cam) for cam in cams[::-1]])
 
     def every_path(v):
@@ -69,4 +71,9 @@ def warm_up(log=None) -> float:
     # (engine.effects._launch_rows) and the light's view (engine.coarse.LightView)
     sun = Scene(lights=(Light(direction=(-1, -2, -1), shadows=True),))
     step("sun shadows", lambda: render(variant(FIRST_VARIANT).build(grid), cams[1], scene=sun))
+    def levels():  # the engine's own default: a grid without its triangles; a level keeping none
+        voxelize(load_mesh(_TRIANGLE), 16)
+        voxelize(load_mesh(_TRIANGLE), 16, keep_pairs=True).coarsen(4)
+
+    step("levels", levels)
     return time.perf_counter() - t0

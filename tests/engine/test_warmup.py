@@ -63,3 +63,32 @@ def test_warm_up_compiles_the_secondary_rays_speed_ups(monkeypatch):
         monkeypatch.setattr(module, name, recording)
     engine.warm_up()
     assert ran == {"_launch_rows", "_light_ends"}
+
+
+def _signatures() -> dict[str, int]:
+    """Compiled signatures of every Numba kernel in the engine's modules, by name."""
+    import sys
+    from numba.core.registry import CPUDispatcher
+    out = {}
+    for name, module in list(sys.modules.items()):
+        if name == "engine" or name.startswith("engine."):
+            for attr, obj in vars(module).items():
+                if isinstance(obj, CPUDispatcher):
+                    out[f"{name}.{attr}"] = len(obj.signatures)
+    return out
+
+
+def test_after_the_warm_up_the_services_levels_compile_nothing():
+    """The service voxelizes keeping each cell's triangles and serves coarser resolutions as
+    levels (service/pipeline.py): after warm_up, those calls, and the engine's own defaults,
+    add no signature to any kernel (a fresh container's first level compiled two otherwise)."""
+    engine.warm_up()
+    before = _signatures()
+    mesh = engine.load_mesh(b"solid t\nfacet normal 0 0 1\nouter loop\nvertex 0 0 0\nvertex 3 1 0\n"
+                            b"vertex 0 2 1\nendloop\nendfacet\nendsolid t\n")
+    fine = engine.voxelize(mesh, 32, keep_pairs=True)
+    fine.coarsen(16, keep_pairs=True).coarsen(4)
+    fine.coarsen(8)
+    engine.voxelize(mesh, 32)
+    after = _signatures()
+    assert {k: v for k, v in after.items() if v != before.get(k)} == {}
