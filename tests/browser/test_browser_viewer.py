@@ -324,7 +324,7 @@ def test_each_effect_control_changes_the_frame_asked_for_and_drawn(new_page, ser
     page = new_page(viewport=SMALL)
     frames = Frames(page)
     page.goto(START)
-    before, pixels, _ = frames.next(timeout=FIRST_FRAME_MS)
+    before, pixels, _ = frames.next(timeout=FIRST_FRAME_MS, previous=None)  # the first: maybe drawn already
     assert not EFFECTS & before.keys()  # the headlight, no effects: nothing but the camera is sent
     background = pixels[0, 0].astype(int)  # a corner the teapot does not cover
     top = httpx.get(server.url + "/meshes/teapot").json()["bounds"][1][1]
@@ -373,7 +373,7 @@ def test_panning_moves_the_model_with_the_pointer_and_reset_view_restores_the_fi
     page = new_page(viewport=SMALL)
     frames = Frames(page)
     page.goto(START)
-    first, first_pixels, _ = frames.next(timeout=FIRST_FRAME_MS)
+    first, first_pixels, _ = frames.next(timeout=FIRST_FRAME_MS, previous=None)  # the first: maybe drawn already
     box = page.locator("#frame").bounding_box()
     x, y = box["x"] + box["width"] / 2, box["y"] + box["height"] / 2
 
@@ -439,7 +439,7 @@ def test_a_view_button_shows_the_named_view_and_a_drag_turns_on_from_it(new_page
     page = new_page(viewport=SMALL)
     frames = Frames(page)
     page.goto(START)
-    first, _, _ = frames.next(timeout=FIRST_FRAME_MS)
+    first, _, _ = frames.next(timeout=FIRST_FRAME_MS, previous=None)  # the first: maybe drawn already
     assert page.eval_on_selector_all("#views button", "bs => bs.map(b => b.dataset.view)") == list(engine.camera.VIEWS)
     size = {"width": first["width"], "height": first["height"], "resolution": "64"}
     shown = {}
@@ -480,7 +480,7 @@ def test_the_projection_toggle_gives_the_orthographic_frame(new_page, server):
     page = new_page(viewport=SMALL)
     frames = Frames(page)
     page.goto(START)
-    first, perspective, _ = frames.next(timeout=FIRST_FRAME_MS)
+    first, perspective, _ = frames.next(timeout=FIRST_FRAME_MS, previous=None)  # the first: maybe drawn already
     size = {"width": first["width"], "height": first["height"], "resolution": "64"}
     # the default camera, orthographic: the same target, the frame as high as the perspective one at it
     query, drawn, _ = frames.next(lambda: page.check("#orthographic"))
@@ -515,7 +515,7 @@ def test_a_transparent_background_shows_the_pages_checkerboard(new_page):
     page = new_page(viewport=SMALL)
     frames = Frames(page)
     page.goto(START)
-    first, opaque, _ = frames.next(timeout=FIRST_FRAME_MS)
+    first, opaque, _ = frames.next(timeout=FIRST_FRAME_MS, previous=None)  # the first: maybe drawn already
     box = page.locator("#frame").bounding_box()
 
     def screen() -> np.ndarray:
