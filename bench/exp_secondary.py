@@ -327,18 +327,13 @@ def report(page, saved) -> None:
              "ms." + _probe_note(page.meta))
     head = ["model", "grid", "camera", "structure"] + [FRAME_TITLES[fr] for fr in FRAMES]
     tab = []
-    for m in models:
-        for n in grids:
-            for cam in ("framing", "path"):
-                for t in trees:
-                    if not _pick(rows, model=m, grid=n, camera=cam, structure=t):
-                        continue
-                    line = [m, f"{n}^3", cam, label(t)]
-                    for fr in FRAMES:
-                        sp = speed(rows, fr, model=m, grid=n, camera=cam, structure=t)
-                        ours = _ms(rows, model=m, grid=n, camera=cam, structure=t, what=f"frame:{fr}")
-                        line.append(f"**{f(sp[0])}x** ({f(sp[1])} / {f(sp[2])} ms)" if sp else f"{f(ours)} ms")
-                    tab.append(line)
+    for m, n, cam, t in _cases(rows, models, grids, trees):
+        line = [m, f"{n}^3", cam, label(t)]
+        for fr in FRAMES:
+            sp = speed(rows, fr, model=m, grid=n, camera=cam, structure=t)
+            ours = _ms(rows, model=m, grid=n, camera=cam, structure=t, what=f"frame:{fr}")
+            line.append(f"**{f(sp[0])}x** ({f(sp[1])} / {f(sp[2])} ms)" if sp else f"{f(ours)} ms")
+        tab.append(line)
     page.add(table(head, tab))
     page.add("Each ray kind alone, Mrays/s (rays a frame in brackets), voxcast beside Embree on the rays "
              "of the same camera: `primary` is `engine.cast_camera` (the frame's coarse pass included) / "
@@ -347,23 +342,28 @@ def report(page, saved) -> None:
              "through `engine.cast_grid` / `test_occlusions`.")
     head = ["model", "grid", "camera", "structure"] + [KIND_TITLES[k] for k in KINDS]
     tab = []
+    for m, n, cam, t in _cases(rows, models, grids, trees):
+        line = [m, f"{n}^3", cam, label(t)]
+        for k in KINDS:
+            cell = []
+            for who in (t, "embree"):
+                sel = dict(model=m, grid=n, camera=cam, structure=who, what=f"kind:{k}")
+                ms, ry = _ms(rows, **sel), _rays(rows, **sel)
+                cell.append(f"{f(ry / ms / 1e3)} ({f(int(round(ry)))})" if ms and ry else "-")
+            line.append(" / ".join(cell))
+        tab.append(line)
+    page.add(table(head, tab))
+    _targets(page, rows, models, grids, trees, f"{r0['width']}x{r0['height']}")
+
+
+def _cases(rows, models, grids, trees):
+    """(model, grid, camera, tree) of every case the rows measured, in the tables' order."""
     for m in models:
         for n in grids:
             for cam in ("framing", "path"):
                 for t in trees:
-                    if not _pick(rows, model=m, grid=n, camera=cam, structure=t):
-                        continue
-                    line = [m, f"{n}^3", cam, label(t)]
-                    for k in KINDS:
-                        cell = []
-                        for who in (t, "embree"):
-                            sel = dict(model=m, grid=n, camera=cam, structure=who, what=f"kind:{k}")
-                            ms, ry = _ms(rows, **sel), _rays(rows, **sel)
-                            cell.append(f"{f(ry / ms / 1e3)} ({f(int(round(ry)))})" if ms and ry else "-")
-                        line.append(" / ".join(cell))
-                    tab.append(line)
-    page.add(table(head, tab))
-    _targets(page, rows, models, grids, trees, f"{r0['width']}x{r0['height']}")
+                    if _pick(rows, model=m, grid=n, camera=cam, structure=t):
+                        yield m, n, cam, t
 
 
 def _probe_note(meta) -> str:

@@ -126,6 +126,16 @@ class Frames:
         return query_of(url), (drawn[..., :3] if opaque.all() else sent_rgba), response.headers
 
 
+def open_frames(new_page):
+    """A new page (SMALL) on the viewer's START with its Frames, and the page's first full frame
+    (``Frames.next``'s triple). The first frame may be drawn before the wait begins, so the wait
+    takes any full frame, not one after the frame shown."""
+    page = new_page(viewport=SMALL)
+    frames = Frames(page)
+    page.goto(START)
+    return page, frames, frames.next(timeout=FIRST_FRAME_MS, previous=None)
+
+
 def test_the_page_shows_a_frame_from_the_servers_default_camera(page, server):
     q = open_viewer(page)
     assert page.evaluate("document.querySelector('#frame img').naturalWidth") == int(q["width"])
@@ -321,10 +331,7 @@ def sun(azimuth: float, elevation: float) -> np.ndarray:
 
 
 def test_each_effect_control_changes_the_frame_asked_for_and_drawn(new_page, server):
-    page = new_page(viewport=SMALL)
-    frames = Frames(page)
-    page.goto(START)
-    before, pixels, _ = frames.next(timeout=FIRST_FRAME_MS, previous=None)  # the first: maybe drawn already
+    page, frames, (before, pixels, _) = open_frames(new_page)
     assert not EFFECTS & before.keys()  # the headlight, no effects: nothing but the camera is sent
     background = pixels[0, 0].astype(int)  # a corner the teapot does not cover
     top = httpx.get(server.url + "/meshes/teapot").json()["bounds"][1][1]
@@ -370,10 +377,7 @@ def test_each_effect_control_changes_the_frame_asked_for_and_drawn(new_page, ser
 
 
 def test_panning_moves_the_model_with_the_pointer_and_reset_view_restores_the_first_frame(new_page):
-    page = new_page(viewport=SMALL)
-    frames = Frames(page)
-    page.goto(START)
-    first, first_pixels, _ = frames.next(timeout=FIRST_FRAME_MS, previous=None)  # the first: maybe drawn already
+    page, frames, (first, first_pixels, _) = open_frames(new_page)
     box = page.locator("#frame").bounding_box()
     x, y = box["x"] + box["width"] / 2, box["y"] + box["height"] / 2
 
@@ -436,10 +440,7 @@ def click_view(page, name: str):
 
 
 def test_a_view_button_shows_the_named_view_and_a_drag_turns_on_from_it(new_page, server):
-    page = new_page(viewport=SMALL)
-    frames = Frames(page)
-    page.goto(START)
-    first, _, _ = frames.next(timeout=FIRST_FRAME_MS, previous=None)  # the first: maybe drawn already
+    page, frames, (first, _, _) = open_frames(new_page)
     assert page.eval_on_selector_all("#views button", "bs => bs.map(b => b.dataset.view)") == list(engine.camera.VIEWS)
     size = {"width": first["width"], "height": first["height"], "resolution": "64"}
     shown = {}
@@ -477,10 +478,7 @@ def test_a_view_button_shows_the_named_view_and_a_drag_turns_on_from_it(new_page
 
 
 def test_the_projection_toggle_gives_the_orthographic_frame(new_page, server):
-    page = new_page(viewport=SMALL)
-    frames = Frames(page)
-    page.goto(START)
-    first, perspective, _ = frames.next(timeout=FIRST_FRAME_MS, previous=None)  # the first: maybe drawn already
+    page, frames, (first, perspective, _) = open_frames(new_page)
     size = {"width": first["width"], "height": first["height"], "resolution": "64"}
     # the default camera, orthographic: the same target, the frame as high as the perspective one at it
     query, drawn, _ = frames.next(lambda: page.check("#orthographic"))
@@ -512,10 +510,7 @@ def test_the_projection_toggle_gives_the_orthographic_frame(new_page, server):
 
 
 def test_a_transparent_background_shows_the_pages_checkerboard(new_page):
-    page = new_page(viewport=SMALL)
-    frames = Frames(page)
-    page.goto(START)
-    first, opaque, _ = frames.next(timeout=FIRST_FRAME_MS, previous=None)  # the first: maybe drawn already
+    page, frames, (first, opaque, _) = open_frames(new_page)
     box = page.locator("#frame").bounding_box()
 
     def screen() -> np.ndarray:
