@@ -305,9 +305,23 @@ class VoxelGrid:
         counts = self.node_counts(1)[::-1]  # voxels first
         return [float(np.log2(counts[l] / counts[l + 1])) for l in range(len(counts) - 1)]
 
-    def save(self, file) -> None:
-        """Write the grid to an .npz file (path or binary file object); contours, when the grid
-        has them, under the versioned key ``engine.contour.NPZ_KEY``."""
+    def save(self, file, version: int = 2) -> None:
+        """Write the grid to an .npz file (path or binary file object).
+
+        ``version`` 2 (the default): the compact, versioned layout of :mod:`engine.gridfile`
+        (``format`` = ``voxcast-grid-v2``): cells as key steps, the triangle pairs packed, the
+        normals left out when they are the pairs' own, each array zlib'd; about 2-5 bytes a
+        voxel for a grid with its pairs where v1 takes 37-42 (docs/load.md, "Replicas").
+        Cost O(m + pairs): one pass of the normals over the pairs, to check they may be left
+        out, plus zlib at level 1. ``version`` 1: the raw arrays as before, contours under the
+        versioned key ``engine.contour.NPZ_KEY``; what engines before v2 read."""
+        if version == 2:
+            from .gridfile import encode
+
+            np.savez(file, **encode(self))
+            return
+        if version != 1:
+            raise GridError(f"grid files are version 1 or 2, got {version!r}")
         from .contour import NPZ_KEY
 
         pairs = {}
@@ -322,16 +336,21 @@ class VoxelGrid:
 
     @classmethod
     def load(cls, file) -> "VoxelGrid":
-        """A grid saved by :meth:`save`, validated, never trusted: a :class:`GridError` for an
-        empty, truncated or corrupted file, wrong shapes or dtypes, cells that are not sorted
-        and unique (what ``_sorted`` assumes), non-finite normals, or triangle pairs that do
-        not fit the cells (:meth:`TrianglePairs.check`). A file without contours (saved before
-        them, or by a grid without) loads with ``contours`` None: absent, not computed (that
-        needs the mesh: ``voxelize(mesh, n, contours=True)``). Cost: O(m + pairs)."""
+        """A grid saved by :meth:`save`, either version (a v2 file says so in its ``format``
+        key), validated, never trusted: a :class:`GridError` for an empty, truncated or
+        corrupted file, wrong shapes or dtypes, cells that are not sorted and unique (what
+        ``_sorted`` assumes), non-finite normals, or triangle pairs that do not fit the cells
+        (:meth:`TrianglePairs.check`); v2's own checks in :mod:`engine.gridfile`. A file without
+        contours (saved before them, or by a grid without) loads with ``contours`` None:
+        absent, not computed (that needs the mesh: ``voxelize(mesh, n, contours=True)``).
+        Cost: O(m + pairs)."""
         from .contour import NPZ_KEY
+        from .gridfile import decode
 
         try:
             with np.load(file, allow_pickle=False) as z:
+                if "format" in z.files:
+                    return decode(z, cls)
                 coords, normals = z["coords"], z["normals"]
                 if coords.ndim != 2 or coords.shape[1:] != (3,) or not np.issubdtype(coords.dtype, np.integer):
                     raise GridError(f"coords must be (m, 3) integers, got {coords.dtype} {coords.shape}")
