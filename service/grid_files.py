@@ -1,7 +1,9 @@
 """Voxel grids persisted on disk, so a restarted server loads them instead of voxelizing again.
 
-Each grid is ``<data>/grids/engine-<version>/<content key>/r<resolution>.npz`` with a small
-JSON beside it that remembers how long the voxelization took. Both are written to temp
+Each grid is ``<data>/grids/engine-<version>/<content key>/r<resolution>.v2.npz`` (the compact
+``voxcast-grid-v2`` of :mod:`engine.gridfile`; a ``r<resolution>.npz`` of the raw arrays an
+earlier release wrote is still read when there is no v2 file) with a small JSON,
+``r<resolution>.json``, beside it that remembers how long the voxelization took. Both are written to temp
 files first, locked by their writer (:mod:`service.tmpfiles`), and moved into place with
 ``os.replace``; temp files nobody holds (their writer was killed) are removed at the next
 save in that folder. A file that does not load as a valid grid (``engine.VoxelGrid.load``
@@ -22,7 +24,7 @@ from typing import Any
 
 import engine
 
-from .grid_store import GridStore, StorageFull, stored_resolutions
+from .grid_store import GridStore, StorageFull, grid_names, stored_resolutions
 from .tmpfiles import create_owned, remove_if_abandoned
 
 log = logging.getLogger("voxcast.grid_files")
@@ -36,26 +38,33 @@ class GridFiles(GridStore):
         self.root = Path(data_dir) / "grids" / f"engine-{version}"
 
     def path(self, key: str, resolution: int) -> Path:
-        return self.root / key / f"r{resolution}.npz"
+        """Where a save writes the grid (the newest layout, v2)."""
+        return self.root / key / grid_names(resolution)[0]
+
+    def _meta(self, key: str, resolution: int) -> Path:
+        return self.root / key / f"r{resolution}.json"
 
     def load(self, key: str, resolution: int) -> tuple[Any, float | None] | None:
-        """(grid, voxelize_ms) when a usable grid is on disk, else None (a damaged file is removed)."""
-        path = self.path(key, resolution)
-        if not path.exists():
-            return None
-        try:
-            grid = engine.VoxelGrid.load(path)
-        except Exception as e:  # a damaged file: voxelize again
-            log.warning("could not load %s (%s); voxelizing again", path, e)
-            with contextlib.suppress(OSError):
-                path.unlink()
-            return None
-        if int(grid.resolution) != resolution:
-            return None
-        voxelize_ms = None
-        with contextlib.suppress(OSError, ValueError, KeyError):
-            voxelize_ms = json.loads(path.with_suffix(".json").read_text())["voxelize_ms"]
-        return grid, voxelize_ms
+        """(grid, voxelize_ms) when a usable grid is on disk (v2, else v1), else None (a damaged
+        file is removed)."""
+        for name in grid_names(resolution):
+            path = self.root / key / name
+            if not path.exists():
+                continue
+            try:
+                grid = engine.VoxelGrid.load(path)
+            except Exception as e:  # a damaged file: the next layout's, else voxelize again
+                log.warning("could not load %s (%s); voxelizing again", path, e)
+                with contextlib.suppress(OSError):
+                    path.unlink()
+                continue
+            if int(grid.resolution) != resolution:
+                continue
+            voxelize_ms = None
+            with contextlib.suppress(OSError, ValueError, KeyError):
+                voxelize_ms = json.loads(self._meta(key, resolution).read_text())["voxelize_ms"]
+            return grid, voxelize_ms
+        return None
 
     def save(self, key: str, resolution: int, grid: Any, voxelize_ms: float) -> None:
         path = self.path(key, resolution)
@@ -75,7 +84,7 @@ class GridFiles(GridStore):
                 f.write(json.dumps({"voxelize_ms": voxelize_ms, "resolution": resolution,
                                     "voxels": int(len(grid.coords))}))
                 f.flush()
-                os.replace(meta_tmp, path.with_suffix(".json"))
+                os.replace(meta_tmp, self._meta(key, resolution))
         except OSError as e:
             for p in path.parent.glob(f".tmp-{token}.*"):
                 with contextlib.suppress(OSError):

@@ -41,11 +41,26 @@ class GridStore(ABC):
         return []
 
 
+#: The layouts of a stored grid (``engine.gridfile``), newest first, by what ends its file or
+#: object name: v2 (the compact ``voxcast-grid-v2``) is what a save writes; v1 (the ``.npz``
+#: of raw arrays, 24-42 bytes a voxel) is still read, so a store written before keeps
+#: serving, and a replica of an older release, which knows only v1's name, never reads a v2.
+GRID_SUFFIXES = (".v2.npz", ".npz")
+
+
+def grid_names(resolution: int) -> list[str]:
+    """The names a grid of this resolution may be stored under, newest layout first."""
+    return [f"r{int(resolution)}{suffix}" for suffix in GRID_SUFFIXES]
+
+
 def stored_resolutions(names) -> list[int]:
-    """The resolutions in file or object names ``.../r<resolution>.npz``, ascending."""
+    """The resolutions in file or object names ``.../r<resolution>.npz`` or
+    ``.../r<resolution>.v2.npz``, ascending."""
     out = set()
     for name in names:
         stem = str(name).rsplit("/", 1)[-1]
-        if stem.startswith("r") and stem.endswith(".npz") and stem[1:-4].isdigit():
-            out.add(int(stem[1:-4]))
+        for suffix in GRID_SUFFIXES:
+            if stem.startswith("r") and stem.endswith(suffix) and stem[1:-len(suffix)].isdigit():
+                out.add(int(stem[1:-len(suffix)]))
+                break
     return sorted(out)

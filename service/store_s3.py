@@ -7,7 +7,10 @@ boto3 finds the endpoint and credentials itself, in the standard variables
 
     blobs/<sha256>                              an upload's bytes, exactly as received
     meshes/<id>.json                            its metadata; this object is the commit marker
-    grids/engine-<version>/<key>/r<res>.npz     a voxel grid (x-amz-meta-voxelize-ms: its cost)
+    grids/engine-<version>/<key>/r<res>.v2.npz  a voxel grid, ``voxcast-grid-v2`` (engine.gridfile;
+                                                x-amz-meta-voxelize-ms: its cost, x-amz-meta-format:
+                                                the layout); ``r<res>.npz``, the raw arrays an
+                                                earlier release wrote, is still read
 
 Everything is content-addressed: ids and grid keys are the first 16 hex digits of the
 bytes' sha256, so whatever two replicas write under one key is the same thing. An S3 PUT
@@ -51,8 +54,9 @@ from botocore.config import Config
 from botocore.exceptions import BotoCoreError, ClientError
 
 import engine
+from engine.gridfile import FORMAT as GRID_FORMAT
 
-from .grid_store import stored_resolutions
+from .grid_store import grid_names, stored_resolutions
 from .store import (
     _UNKNOWN_EXT,
     BuiltinMesh,
@@ -154,7 +158,9 @@ class _Bucket:
 
 
 class S3Grids(GridStore):
-    """Voxel grids as ``.npz`` objects: one replica voxelizes, every other reads."""
+    """Voxel grids as ``.npz`` objects: one replica voxelizes, every other reads. Written as v2
+    (``r<res>.v2.npz``), read as v2, else v1 (``r<res>.npz``): one GET more for a grid stored by
+    an earlier release, or not stored at all."""
 
     source = "store"
 
@@ -162,24 +168,26 @@ class S3Grids(GridStore):
         self.bucket = bucket
         self.root = f"grids/engine-{engine.__version__}/"
 
-    def _key(self, key: str, resolution: int) -> str:
-        return f"{self.root}{key}/r{resolution}.npz"
+    def _key(self, key: str, resolution: int, name: str | None = None) -> str:
+        return f"{self.root}{key}/{name or grid_names(resolution)[0]}"
 
     def load(self, key: str, resolution: int) -> tuple[Any, float | None] | None:
-        got = self.bucket.get(self._key(key, resolution))
-        if got is None:
-            return None
-        data, meta = got
-        try:
-            grid = engine.VoxelGrid.load(io.BytesIO(data))
-        except Exception as e:  # a damaged object: voxelize again (and write a good one)
-            log.warning("could not load grid %s/%s (%s); voxelizing again", key, resolution, e)
-            self.bucket.delete(self._key(key, resolution))
-            return None
-        if int(grid.resolution) != resolution:
-            return None
-        ms = meta.get("voxelize-ms")
-        return grid, float(ms) if ms else None
+        for name in grid_names(resolution):
+            got = self.bucket.get(self._key(key, resolution, name))
+            if got is None:
+                continue
+            data, meta = got
+            try:
+                grid = engine.VoxelGrid.load(io.BytesIO(data))
+            except Exception as e:  # a damaged object: the next layout's, else voxelize again (and write a good one)
+                log.warning("could not load grid %s/%s (%s); voxelizing again", key, name, e)
+                self.bucket.delete(self._key(key, resolution, name))
+                continue
+            if int(grid.resolution) != resolution:
+                continue
+            ms = meta.get("voxelize-ms")
+            return grid, float(ms) if ms else None
+        return None
 
     def save(self, key: str, resolution: int, grid: Any, voxelize_ms: float) -> None:
         buf = io.BytesIO()
@@ -187,7 +195,7 @@ class S3Grids(GridStore):
         try:
             # First writer wins: any other replica's grid of this key is the same grid.
             self.bucket.put(self._key(key, resolution), buf.getvalue(), exclusive=True,
-                            metadata={"voxelize-ms": f"{voxelize_ms:.3f}"})
+                            metadata={"voxelize-ms": f"{voxelize_ms:.3f}", "format": GRID_FORMAT})
         except StoreUnavailable as e:  # the request has its grid; a later one saves it
             log.warning("could not persist grid %s/%s: %s", key, resolution, e)
 

@@ -164,7 +164,7 @@ def test_face_index_outside_the_vertices_is_a_mesh_error():
 def test_voxelgrid_load_refuses_a_damaged_file(tmp_path, damage):
     grid = engine.VoxelGrid.from_coords([[0, 0, 0], [0, 0, 1], [1, 2, 3]], 16)
     path = tmp_path / "g.npz"
-    grid.save(path)
+    grid.save(path, version=1)  # v1's raw arrays, damaged one by one (v2's own: tests/engine/test_gridfile.py)
     with np.load(path) as z:
         arrays = {k: z[k] for k in z.files}
     if damage == "unsorted":

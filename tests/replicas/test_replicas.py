@@ -199,7 +199,7 @@ def _bucket_objects(s3: S3Endpoint, mid: str) -> list[str]:
 
 
 def _grid_key(mid: str, resolution: int) -> str:
-    return f"{PREFIX}/grids/engine-{engine.__version__}/{mid}/r{resolution}.npz"
+    return f"{PREFIX}/grids/engine-{engine.__version__}/{mid}/r{resolution}.v2.npz"
 
 
 def test_a_delete_through_one_replica_is_honoured_by_the_other_within_a_second(replicas, s3):

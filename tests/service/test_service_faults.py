@@ -97,7 +97,7 @@ def test_a_kill_in_the_middle_of_a_grid_save_never_leaves_a_bad_grid(tmp_path):
             if p.suffix == ".npz":
                 assert len(engine.VoxelGrid.load(p)) > 0
             elif p.suffix == ".json":
-                assert p.with_suffix(".npz").exists(), p
+                assert p.with_name(p.stem + ".v2.npz").exists(), p
         del server.extra_env["VOXCAST_TEST_STOP_MID_SAVE"]
         server.start()
         with server.client() as c:

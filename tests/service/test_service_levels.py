@@ -120,7 +120,7 @@ def test_a_stored_finer_grid_serves_a_fresh_process(tmp_path):
     p = {**FRAME, "resolution": 64}
     (first,) = _get(_app(data), (TEAPOT_FRAME, p))
     assert first.headers["X-Grid-Source"] == "voxelized"
-    (stored,) = (data / "grids").rglob("r64.npz")
+    (stored,) = (data / "grids").rglob("r64.v2.npz")
     assert engine.VoxelGrid.load(stored).pairs is not None  # stored with what coarsen needs
     app = _app(data)  # a fresh process: nothing in memory
     level, fine, fresh_fine = _get(app, (TEAPOT_FRAME, {**p, "resolution": 16}), (TEAPOT_FRAME, p),
@@ -128,14 +128,16 @@ def test_a_stored_finer_grid_serves_a_fresh_process(tmp_path):
     assert level.status_code == 200 and level.headers["X-Grid-Source"] == "level", level.text
     assert fine.headers["X-Grid-Source"] == "memory"  # loaded into the cache to be coarsened
     assert fresh_fine.content == _get(_app(data), (TEAPOT_FRAME, {**p, "structure": "k3tree"}))[0].content
-    assert sorted(f.name for f in stored.parent.glob("*.npz")) == ["r64.npz"]  # a level is not stored
+    assert sorted(f.name for f in stored.parent.glob("*.npz")) == ["r64.v2.npz"]  # a level is not stored
     (want,) = _get(_app(tmp_path / "other"), (TEAPOT_FRAME, {**p, "resolution": 16}))
     assert want.headers["X-Grid-Source"] == "voxelized" and level.content == want.content
 
-    # a grid stored without its pairs (an older file) still serves its own resolution, not levels
+    # a grid stored without its pairs (an older file: v1, the raw arrays, in the v2 file's place)
+    # still serves its own resolution, not levels
     g = engine.VoxelGrid.load(stored)
     g.pairs = None
-    g.save(stored)
+    stored.unlink()
+    g.save(stored.with_name("r64.npz"), version=1)
     app = _app(data)
     old, own = _get(app, (TEAPOT_FRAME, {**p, "resolution": 32}), (TEAPOT_FRAME, p))
     assert old.headers["X-Grid-Source"] == "voxelized" and own.headers["X-Grid-Source"] == "disk"

@@ -473,7 +473,7 @@ def test_a_full_disk_when_a_grid_is_saved_is_507_and_leaves_nothing(tmp_path):
         (small,) = _send(app, ("GET", "/meshes/teapot/frame", {"params": {"resolution": 16, "width": 32,
                                                                           "height": 24}}))
         assert small.status_code == 200, small.text  # a grid that fits is saved and served
-        assert any(data.rglob("r16.npz"))
+        assert any(data.rglob("r16.v2.npz"))
     finally:
         subprocess.run(["umount", "-l", str(data)], capture_output=True, timeout=10)
 
@@ -502,6 +502,22 @@ def test_huge_vectors_give_422_or_the_image_they_mean(tmp_path):
 
 
 def _tampered(path, how: str) -> None:
+    """Damage the stored grid ``path`` (a v2 file), as a bad disk or copy would: the v2 file
+    itself, or a v1 file (an earlier release's raw arrays) put in its place and damaged."""
+    if how == "v2 flipped byte":  # inside a blob: the zip's CRC-32 no longer matches
+        data = bytearray(path.read_bytes())
+        data[len(data) // 2] ^= 0x40
+        path.write_bytes(bytes(data))
+        return
+    if how == "v2 miscounted":  # one voxel more than its cells' blob holds
+        with np.load(path) as z:
+            arrays = {k: z[k] for k in z.files}
+        arrays["voxels"] = arrays["voxels"] + 1
+        np.savez(path, **arrays)
+        return
+    engine.VoxelGrid.load(path).save(path.with_name(path.name.replace(".v2.npz", ".npz")), version=1)
+    path.unlink()
+    path = path.with_name(path.name.replace(".v2.npz", ".npz"))
     with np.load(path) as z:
         arrays = {k: z[k] for k in z.files}
     coords, normals = arrays["coords"], arrays["normals"]
@@ -516,12 +532,13 @@ def _tampered(path, how: str) -> None:
     np.savez(path, **arrays)
 
 
-@pytest.mark.parametrize("how", ["unsorted", "duplicate", "nan normals", "wrong shapes", "truncated", "empty"])
+@pytest.mark.parametrize("how", ["unsorted", "duplicate", "nan normals", "wrong shapes", "truncated", "empty",
+                                 "v2 flipped byte", "v2 miscounted"])
 def test_a_damaged_grid_file_is_rebuilt_not_trusted(tmp_path, how):
     params = {"params": {"resolution": 32, "width": 48, "height": 32, "structure": "octree"}}
     (first,) = _send(_app(tmp_path), ("GET", "/meshes/teapot/frame", params))
     assert first.headers["x-grid-source"] == "voxelized"
-    (path,) = (tmp_path / "data" / "grids").rglob("r32.npz")
+    (path,) = (tmp_path / "data" / "grids").rglob("r32.v2.npz")
     if how == "truncated":
         path.write_bytes(path.read_bytes()[: path.stat().st_size // 2])
     elif how == "empty":
@@ -531,8 +548,10 @@ def test_a_damaged_grid_file_is_rebuilt_not_trusted(tmp_path, how):
     (again,) = _send(_app(tmp_path), ("GET", "/meshes/teapot/frame", params))  # a fresh process: no cache
     assert again.status_code == 200 and again.headers["x-grid-source"] == "voxelized", how
     assert again.content == first.content
+    assert not path.with_name("r32.npz").exists()  # a damaged v1 file is removed, as a v2 one
     (third,) = _send(_app(tmp_path), ("GET", "/meshes/teapot/frame", params))
     assert third.headers["x-grid-source"] == "disk"  # the rebuilt grid was saved in its place
+    assert path.exists()
 
 
 def test_openapi_documents_patterns_bearer_auth_and_every_status(tmp_path):

@@ -267,7 +267,7 @@ async def test_frame_and_cache_headers(app):
     assert (r1.headers["x-cache"], r1.headers["x-grid-source"]) == ("miss", "voxelized")
     assert r2.headers["x-cache"] == "hit"
     assert r1.content == r2.content
-    grids = list((app.state.settings.data / "grids").rglob("r16.npz"))
+    grids = list((app.state.settings.data / "grids").rglob("r16.v2.npz"))
     assert len(grids) == 1
     # A temp file of a process killed while saving (nobody holds its lock) is removed at the next save there.
     stale = grids[0].parent / ".tmp-abc.npz"
