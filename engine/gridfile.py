@@ -94,9 +94,10 @@ def _unblob(z, name: str, count: int, kind: str, widths=(1, 2, 4, 8)) -> np.ndar
         raise GridError(f"the grid file's {name!r} does not hold {count} values of {width} bytes")
     a = np.frombuffer(raw, dtype=np.uint8)
     if shuffled and width > 1:
-        a = np.ascontiguousarray(a.reshape(width, count).T).reshape(-1)
-    else:  # writable, as every array a grid is made with: a read-only one types a kernel anew
-        a = a.copy()
+        a = a.reshape(width, count).T
+    # a copy, C-contiguous and writable, as every array a grid is made with (a read-only one
+    # would type a kernel anew); for a shuffled blob it is the transposing copy itself
+    a = np.array(a, order="C").reshape(-1)
     dtype = _WIDTHS[width] if kind == "u" else {4: np.float32, 8: np.float64}[width]
     return a.view(dtype)
 
@@ -171,8 +172,11 @@ def decode(z, cls):
         total = _count(z, "pairs", 2**40)
         tris = _count(z, "triangles", 2**31 - 1)
         counts = _unblob(z, "pair_counts", m, "u")
+        # bounded first, as the cells' steps: no int64 sum below can wrap round to the total
+        if m and (int(counts.max()) > total or float(counts.sum(dtype=np.float64)) > 2.0**62):
+            raise GridError("the grid's triangle pairs do not match its cells")
         starts = np.zeros(m + 1, dtype=np.int64)
-        np.cumsum(counts, out=starts[1:], dtype=np.int64)  # a count past 2^63 is negative: refused below
+        np.cumsum(counts.astype(np.int64), out=starts[1:])
         ids = _unblob(z, "pair_tris", total, "u", widths=(1, 2, 4))
         if total and int(ids.max()) >= tris:  # then each fits int32
             raise GridError("the grid's triangle pairs name triangles it does not have")
