@@ -465,7 +465,7 @@ def test_a_full_disk_when_a_grid_is_saved_is_507_and_leaves_nothing(tmp_path):
     try:
         app = _app(tmp_path)
         frame = ("GET", "/meshes/bunny/frame", {"params": {"resolution": 128, "width": 32, "height": 24}})
-        (r,) = _send(app, frame)  # the bunny's grid at 128 (~2 MB) cannot be saved in 64 KiB
+        (r,) = _send(app, frame)  # the bunny's grid at 128 (0.68 MB as v2, 2.9 MB as v1) cannot be saved in 64 KiB
         assert r.status_code == 507, r.text
         assert r.json()["detail"].startswith("storage: the voxel grid could not be saved")
         leftovers = [p for p in data.rglob("*") if p.is_file() and p.stat().st_size]
