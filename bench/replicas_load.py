@@ -5,8 +5,10 @@ it (``VOXCAST_STORE``, each with its own empty data directory), uploads a sample
 frame looks its metadata up through the store, revalidated every 0.25 s, as a user's mesh
 would) and drives its frames from ``--clients`` closed-loop clients for ``--seconds``, spread round
 robin over the replicas by the client itself (no balancer in the measurement): frames/s
-and latency percentiles. Then, in this process, a grid read from the store against a
-fresh voxelization of the same mesh. Prints a Markdown section.
+and latency percentiles. Then, in this process, the stored grids (``--grids``) as v1 and v2:
+bytes a voxel, write and read times (a local file, the store) against voxelizing and building
+the k3tree, and what storing the built k3tree would give (``grid_costs``); ``--grids-only``
+measures only those. Prints a Markdown section.
 """
 
 from __future__ import annotations
@@ -15,6 +17,7 @@ import argparse
 import io
 import itertools
 import os
+import pickle
 import statistics
 import sys
 import tempfile
@@ -33,7 +36,8 @@ sys.path.insert(0, str(ROOT / "tests" / "service"))
 from service_support import MODELS, Server, free_port  # noqa: E402
 
 from service.loadtest import percentile  # noqa: E402
-from service.store_s3 import S3Grids, _Bucket  # noqa: E402
+from service.grid_files import GridFiles  # noqa: E402
+from service.store_s3 import _Bucket  # noqa: E402
 
 BUCKET = "voxcast-load"
 AWS = {"AWS_ACCESS_KEY_ID": "load", "AWS_SECRET_ACCESS_KEY": "load", "AWS_DEFAULT_REGION": "us-east-1"}
@@ -72,31 +76,92 @@ def drive(urls: list[str], frame: dict, mesh: str, clients: int, seconds: float)
             "p50_ms": 1000 * percentile(latencies, 50), "p99_ms": 1000 * percentile(latencies, 99)}
 
 
-def grid_costs(s3_url: str, mesh_path: Path, resolutions: list[int], repeats: int) -> list[dict]:
+def _median_ms(samples: list[float]) -> float:
+    return 1000 * statistics.median(samples)
+
+
+def grid_costs(s3_url: str, cases: list[tuple[str, int]], repeats: int) -> list[dict]:
+    """Per (model, resolution): the grid as the service keeps it (``keep_pairs=True``) stored as
+    v1 and v2 (engine.gridfile), its bytes, write time (``VoxelGrid.save`` into memory), read
+    time from a local file (``GridFiles.load``) and from the store (a GET of the object and its
+    parse), against voxelizing it and building its k3tree (with the frames' coarse blocks and
+    skip map, as the service does); and what storing the built k3tree's arrays would give: its
+    bytes and a GET of them plus unpickling (a measurement only, nothing the store keeps: see
+    docs/load.md). Medians of ``repeats``, v1 and v2 measured in turn within each repeat."""
     client = boto3.client("s3", endpoint_url=s3_url, aws_access_key_id=AWS["AWS_ACCESS_KEY_ID"],
                           aws_secret_access_key=AWS["AWS_SECRET_ACCESS_KEY"], region_name=AWS["AWS_DEFAULT_REGION"])
-    grids = S3Grids(_Bucket(client, BUCKET, "grid-cost/"))
-    mesh = engine.load_mesh(mesh_path)
-    engine.voxelize(mesh, 16)  # compiled before anything is timed
+    bucket = _Bucket(client, BUCKET, "grid-cost/")
     rows = []
-    for res in resolutions:
-        vox = []
-        for _ in range(repeats):
-            t0 = time.perf_counter()
-            grid = engine.voxelize(mesh, res)
-            vox.append(time.perf_counter() - t0)
-        grids.save("cost", res, grid, 1000 * vox[0])
-        reads = []
-        for _ in range(repeats):
-            t0 = time.perf_counter()
-            loaded = grids.load("cost", res)
-            reads.append(time.perf_counter() - t0)
-            assert loaded is not None and len(loaded[0].coords) == len(grid.coords)
-        buf = io.BytesIO()
-        grid.save(buf)
-        rows.append({"resolution": res, "voxels": len(grid.coords), "object_mib": len(buf.getvalue()) / 2**20,
-                     "voxelize_ms": 1000 * statistics.median(vox), "read_ms": 1000 * statistics.median(reads)})
+    with tempfile.TemporaryDirectory() as tmp:
+        files = GridFiles(Path(tmp))
+        for name, res in cases:
+            mesh = engine.load_mesh(MODELS / f"{name}.stl")
+            engine.voxelize(mesh, 16, keep_pairs=True).coarsen(8)  # compiled before anything is timed
+            t = {k: [] for k in ("voxelize", "k3_build", "k3_read", "w1", "w2", "f1", "f2", "s1", "s2")}
+            for _ in range(repeats):
+                t0 = time.perf_counter()
+                grid = engine.voxelize(mesh, res, keep_pairs=True)
+                t["voxelize"].append(time.perf_counter() - t0)
+            blobs = {}
+            for i in range(repeats):
+                for v in (1, 2):
+                    buf = io.BytesIO()
+                    t0 = time.perf_counter()
+                    grid.save(buf, version=v)
+                    t[f"w{v}"].append(time.perf_counter() - t0)
+                    blobs[v] = buf.getvalue()
+                    if i == 0:
+                        path = files.root / f"{name}-v{v}" / f"r{res}{'.v2' if v == 2 else ''}.npz"
+                        path.parent.mkdir(parents=True, exist_ok=True)
+                        path.write_bytes(blobs[v])
+                        bucket.put(f"{name}/r{res}.v{v}", blobs[v], exclusive=False)
+            for _ in range(repeats):
+                for v in (1, 2):
+                    t0 = time.perf_counter()
+                    loaded = files.load(f"{name}-v{v}", res)
+                    t[f"f{v}"].append(time.perf_counter() - t0)
+                    assert loaded is not None and len(loaded[0]) == len(grid)
+                    t0 = time.perf_counter()
+                    data, _ = bucket.get(f"{name}/r{res}.v{v}")
+                    back = engine.VoxelGrid.load(io.BytesIO(data))
+                    t[f"s{v}"].append(time.perf_counter() - t0)
+                    assert back.normals.tobytes() == grid.normals.tobytes()
+            for _ in range(repeats):
+                t0 = time.perf_counter()
+                k3 = engine.build(grid, "k3tree").prepare_frames()
+                t["k3_build"].append(time.perf_counter() - t0)
+            arrays = pickle.dumps({k: v for k, v in k3.__dict__.items() if k != "grid"}, protocol=5)
+            bucket.put(f"{name}/r{res}.k3", arrays, exclusive=False)
+            for _ in range(repeats):
+                t0 = time.perf_counter()
+                again = object.__new__(type(k3))
+                again.__dict__.update(pickle.loads(bucket.get(f"{name}/r{res}.k3")[0]), grid=grid)
+                t["k3_read"].append(time.perf_counter() - t0)
+            m = len(grid)
+            rows.append({"model": name, "resolution": res, "voxels": m, "pairs": len(grid.pairs.tri_ids),
+                         "v1_bpv": len(blobs[1]) / m, "v2_bpv": len(blobs[2]) / m, "k3_bpv": len(arrays) / m,
+                         "v1_mib": len(blobs[1]) / 2**20, "v2_mib": len(blobs[2]) / 2**20,
+                         **{f"{k}_ms": _median_ms(v) for k, v in t.items()}})
+            print(f"grid costs {name} {res}: {rows[-1]}", file=sys.stderr)
     return rows
+
+
+def grid_table(rows: list[dict], repeats: int) -> str:
+    out = [f"| grid | voxels | bytes a voxel v1 -> v2 | object MiB v1 -> v2 | write ms v1 / v2 | "
+           "file read ms v1 / v2 | store read ms v1 / v2 | voxelize ms | k3tree build ms |",
+           "|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
+    for c in rows:
+        out.append(f"| {c['model']} {c['resolution']}^3 | {c['voxels']:,} | {c['v1_bpv']:.1f} -> **{c['v2_bpv']:.2f}** | "
+                   f"{c['v1_mib']:.1f} -> {c['v2_mib']:.2f} | {c['w1_ms']:.0f} / {c['w2_ms']:.0f} | "
+                   f"{c['f1_ms']:.0f} / {c['f2_ms']:.0f} | {c['s1_ms']:.0f} / **{c['s2_ms']:.0f}** | "
+                   f"{c['voxelize_ms']:.0f} | {c['k3_build_ms']:.0f} |")
+    out.append("")
+    out.append("| grid | k3tree arrays, bytes a voxel | their GET + unpickle ms | k3tree build ms |")
+    out.append("|---|---:|---:|---:|")
+    for c in rows:
+        out.append(f"| {c['model']} {c['resolution']}^3 | {c['k3_bpv']:.1f} | {c['k3_read_ms']:.0f} | "
+                   f"{c['k3_build_ms']:.0f} |")
+    return "\n".join(out)
 
 
 def main() -> None:
@@ -106,10 +171,14 @@ def main() -> None:
     ap.add_argument("--size", default="320x240", help="frame WIDTHxHEIGHT")
     ap.add_argument("--clients", type=int, default=4)
     ap.add_argument("--seconds", type=float, default=15.0)
-    ap.add_argument("--grid-resolutions", default="256,512")
+    ap.add_argument("--grids", default="bunny:256,bunny:512,menger:256",
+                    help="MODEL:RESOLUTION,... whose stored grids are measured")
+    ap.add_argument("--repeats", type=int, default=5, help="of each grid measurement (medians)")
+    ap.add_argument("--grids-only", action="store_true", help="only the grids' table, no replicas")
     args = ap.parse_args()
     w, h = (int(v) for v in args.size.split("x"))
     frame = {"resolution": args.resolution, "width": w, "height": h, "structure": "k3tree"}
+    cases = [(c.split(":")[0], int(c.split(":")[1])) for c in args.grids.split(",")]
 
     port = free_port()
     s3_url = f"http://127.0.0.1:{port}"
@@ -123,7 +192,7 @@ def main() -> None:
         servers = [Server(Path(tmp) / f"r{i}", Path(tmp) / f"r{i}.log", env=env) for i in range(2)]
         try:
             mesh_id = None
-            for n in (1, 2):
+            for n in () if args.grids_only else (1, 2):
                 for srv in servers[:n]:
                     if not srv.alive():
                         srv.start()
@@ -141,23 +210,21 @@ def main() -> None:
         finally:
             for srv in servers:
                 srv.stop()
-    costs = grid_costs(s3_url, MODELS / f"{args.mesh}.stl", [int(r) for r in args.grid_resolutions.split(",")], 3)
+    costs = grid_costs(s3_url, cases, args.repeats)
     moto.stop()
 
     print("## Replicas\n")
-    print(f"`python -m bench.replicas_load` on this machine ({os.cpu_count()} cores, shared), moto's S3 server "
-          f"on loopback as the store. Frames: `{args.mesh}` uploaded, k3tree at {args.resolution}^3, {w}x{h}, shaded, "
-          f"{args.clients} closed-loop clients for {args.seconds:.0f} s, round robin over the replicas, "
-          "every grid and structure already in each replica's memory.\n")
-    print("| replicas | frames | errors | frames/s | p50 ms | p99 ms |\n|---|---|---|---|---|---|")
-    for n, r in results.items():
-        print(f"| {n} | {r['frames']} | {r['errors']} | {r['fps']:.1f} | {r['p50_ms']:.0f} | {r['p99_ms']:.0f} |")
-    print(f"\nA grid of `{args.mesh}`: read from the store (GET of its .npz and parse) against a fresh "
-          "voxelization (median of 3 each):\n")
-    print("| resolution | voxels | object MiB | voxelize ms | store read ms | ratio |\n|---|---|---|---|---|---|")
-    for c in costs:
-        print(f"| {c['resolution']} | {c['voxels']:,} | {c['object_mib']:.1f} | {c['voxelize_ms']:.0f} | "
-              f"{c['read_ms']:.0f} | {c['voxelize_ms'] / c['read_ms']:.1f}x |")
+    if results:
+        print(f"`python -m bench.replicas_load` on this machine ({os.cpu_count()} cores, shared), moto's S3 server "
+              f"on loopback as the store. Frames: `{args.mesh}` uploaded, k3tree at {args.resolution}^3, {w}x{h}, "
+              f"shaded, {args.clients} closed-loop clients for {args.seconds:.0f} s, round robin over the replicas, "
+              "every grid and structure already in each replica's memory.\n")
+        print("| replicas | frames | errors | frames/s | p50 ms | p99 ms |\n|---|---|---|---|---|---|")
+        for n, r in results.items():
+            print(f"| {n} | {r['frames']} | {r['errors']} | {r['fps']:.1f} | {r['p50_ms']:.0f} | {r['p99_ms']:.0f} |")
+    print(f"\nGrids as the service keeps them (with their triangle pairs), stored as v1 (raw arrays) and v2 "
+          f"(engine.gridfile), median of {args.repeats}:\n")
+    print(grid_table(costs, args.repeats))
 
 
 if __name__ == "__main__":

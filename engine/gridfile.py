@@ -9,8 +9,11 @@ transposed (all first bytes, then all second bytes, ...), the rest zlib (:data:`
 each blob holds, chosen from measurements (docs/load.md, "Replicas"):
 
 - ``cells``: the sorted linear keys ``(i*N + j)*N + k`` as differences (the first key itself,
-  then each step, at least 1), in the narrowest unsigned width, shuffled: a surface's steps
-  are mostly 1 and under N, about 0.3-0.5 bytes a voxel against 12 of int32 cells;
+  then each step, at least 1), *escaped*: each step as a byte, 255 standing for "at least
+  255, in ``cells_big``", where those steps are in order, in the narrowest unsigned width,
+  shuffled. A surface's steps are mostly 1 and under N (82-99.9 % of them under 255 on the
+  built-in models): about 0.4 bytes a voxel against 12 of int32 cells, and inflating a byte a
+  step took 40 % less time than the plain uint32 steps of the bunny at 512^3 (measured);
 - ``normals``: the float32 normals, shuffled, *only when they are not the pairs' own*: a grid
   that keeps its triangle pairs (every grid the service stores) has the normals
   ``voxelize`` computed from them, so :func:`engine.voxelize.pair_normals` gives them again
@@ -18,7 +21,7 @@ each blob holds, chosen from measurements (docs/load.md, "Replicas"):
   :meth:`VoxelGrid.coarsen`); the writer checks that they are, and stores none. 0 bytes a
   voxel instead of 12, for one pass over the pairs on reading (as fast as inflating them:
   measured);
-- ``pair_counts`` (each cell's triangle count, narrowest width) and ``pair_tris`` (the
+- ``pair_counts`` (each cell's triangle count, escaped as the steps, ``pair_counts_big``) and ``pair_tris`` (the
   triangle ids, narrowest width, not shuffled: smaller so), ``tri_unit`` and ``tri_area``
   (float64, shuffled): the pairs exactly, as :class:`~engine.grid.TrianglePairs` has them;
 - ``contours`` (``engine.contour``): the (m, 2) uint8 as they are, inflated.
@@ -49,6 +52,8 @@ FORMAT = "voxcast-grid-v2"
 LEVEL = 1
 #: flag in a blob's first byte: its bytes are shuffled (transposed by byte position)
 SHUFFLED = 0x80
+#: an escaped array's byte that says "this value is in the ``_big`` blob"
+ESCAPE = 255
 _WIDTHS = {1: np.uint8, 2: np.uint16, 4: np.uint32, 8: np.uint64}
 
 
@@ -70,6 +75,24 @@ def _blob(values: np.ndarray, shuffle: bool) -> np.ndarray:
         raw = np.ascontiguousarray(raw.reshape(-1, width).T)
     head = width | (SHUFFLED if shuffle else 0)
     return np.frombuffer(bytes([head]) + zlib.compress(raw.tobytes(), LEVEL), dtype=np.uint8)
+
+
+def _escaped(values: np.ndarray, name: str) -> dict[str, np.ndarray]:
+    """Non-negative integers as blob ``name`` of bytes (``ESCAPE`` for any value >= ESCAPE) and
+    blob ``name_big`` of those values, in order, narrowest width, shuffled."""
+    big = values >= ESCAPE
+    return {name: _blob(np.minimum(values, ESCAPE).astype(np.uint8), shuffle=False),
+            f"{name}_big": _blob(_narrow(values[big]), shuffle=True)}
+
+
+def _unescaped(z, name: str, count: int) -> np.ndarray:
+    """The ``count`` uint64 values of :func:`_escaped`'s two blobs; a GridError if they do not fit."""
+    values = _unblob(z, name, count, "u", widths=(1,)).astype(np.uint64)
+    big = values == ESCAPE
+    values[big] = _unblob(z, f"{name}_big", int(big.sum()), "u")
+    if big.any() and values[big].min() < ESCAPE:
+        raise GridError(f"the grid file's {name!r} escapes a value under {ESCAPE}")
+    return values
 
 
 def _unblob(z, name: str, count: int, kind: str, widths=(1, 2, 4, 8)) -> np.ndarray:
@@ -128,12 +151,12 @@ def encode(grid) -> dict[str, np.ndarray]:
     steps = np.diff(keys, prepend=np.int64(0))
     out = dict(format=np.array(FORMAT), resolution=np.int64(grid.resolution), origin=grid.origin,
                voxel_size=np.float64(grid.voxel_size), voxelize_seconds=np.float64(grid.voxelize_seconds),
-               voxels=np.int64(m), cells=_blob(_narrow(steps), shuffle=True))
+               voxels=np.int64(m), **_escaped(steps, "cells"))
     p = grid.pairs
     derived = False
     if p is not None:
         out.update(pairs=np.int64(len(p.tri_ids)), triangles=np.int64(len(p.tri_area)),
-                   pair_counts=_blob(_narrow(np.diff(p.starts)), shuffle=True),
+                   **_escaped(np.diff(p.starts), "pair_counts"),
                    pair_tris=_blob(_narrow(p.tri_ids), shuffle=False),
                    tri_unit=_blob(p.tri_unit, shuffle=True), tri_area=_blob(p.tri_area, shuffle=True))
         # the pairs' own normals (what voxelize and coarsen give) are not stored: the same bits again
@@ -156,7 +179,7 @@ def decode(z, cls):
     n = check_resolution(int(z["resolution"]))
     cube = n ** 3
     m = _count(z, "voxels", cube)
-    steps = _unblob(z, "cells", m, "u")
+    steps = _unescaped(z, "cells", m)
     if m:
         # the float sum bounds the exact one: no step list can wrap the uint64 sum below past this
         if steps.max() >= cube or float(steps.sum(dtype=np.float64)) >= cube or (m > 1 and steps[1:].min() < 1):
@@ -171,7 +194,7 @@ def decode(z, cls):
     if "pairs" in z.files:
         total = _count(z, "pairs", 2**40)
         tris = _count(z, "triangles", 2**31 - 1)
-        counts = _unblob(z, "pair_counts", m, "u")
+        counts = _unescaped(z, "pair_counts", m)
         # bounded first, as the cells' steps: no int64 sum below can wrap round to the total
         if m and (int(counts.max()) > total or float(counts.sum(dtype=np.float64)) > 2.0**62):
             raise GridError("the grid's triangle pairs do not match its cells")

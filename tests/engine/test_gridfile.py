@@ -163,29 +163,36 @@ def _blob(values, shuffle=True):
     return gridfile._blob(np.asarray(values), shuffle)
 
 
+def _escaped(values, name):
+    return gridfile._escaped(np.asarray(values).astype(np.uint64), name)
+
+
 def _raw_blob(head: int, payload: bytes) -> np.ndarray:
     return np.frombuffer(bytes([head]) + payload, np.uint8)
 
 
 @pytest.fixture(scope="module")
 def stored(models_dir):
-    grid = engine.voxelize(engine.load_mesh(models_dir / "teapot.stl"), 16, keep_pairs=True, contours=True)
+    grid = engine.voxelize(engine.load_mesh(models_dir / "teapot.stl"), 32, keep_pairs=True, contours=True)
     arrays = _v2_arrays(grid)
     return grid, arrays, _damages(grid, arrays)
 
 
 def _damages(grid, z) -> dict[str, dict]:
     """Each damage: the arrays it replaces (None: removes) in the grid's v2 file ``z``."""
-    m, p = len(grid), grid.pairs
+    m, p, cube = len(grid), grid.pairs, grid.resolution ** 3
     steps = np.diff(grid.keys(), prepend=0).astype(np.uint16)
+    low = int(np.flatnonzero(steps < 255)[0])  # escaped below: a step under 255 in the big ones
+    escaped = (steps >= 255) | (np.arange(m) == low)
+    assert escaped.sum() > 1
     cells = z["cells"]
     zero_step = steps.copy()
     zero_step[5] = 0
     counts = np.diff(p.starts).astype(np.uint64)
     no_count = counts.copy()
     no_count[3] = 0
-    wraps = counts.copy()  # four counts of 2^62 wrap an int64 sum back to where it was
-    wraps[:4] = 2**62
+    wraps = counts.copy()  # four counts of 2^62 more wrap the sums round to the right total
+    wraps[:4] += np.uint64(2**62)
     unit = p.tri_unit.copy()
     unit[2, 1] = np.nan
     swapped = p.tri_ids.copy()
@@ -198,23 +205,27 @@ def _damages(grid, z) -> dict[str, dict]:
         "one voxel more": dict(voxels=np.int64(m + 1)),
         "one voxel less": dict(voxels=np.int64(m - 1)),
         "voxels negative": dict(voxels=np.int64(-1)),
-        "voxels past N^3": dict(voxels=np.int64(16**3 + 1)),
+        "voxels past N^3": dict(voxels=np.int64(cube + 1)),
         "cells cut short": dict(cells=cells[:-3]),
         "cells and more": dict(cells=np.concatenate([cells, cells[1:]])),
         "cells not zlib": dict(cells=_raw_blob(cells[0], b"not zlib at all")),
         "cells width 3": dict(cells=_raw_blob(3, zlib.compress(bytes(3 * m)))),
-        "cells duplicated": dict(cells=_blob(zero_step)),
-        "cells past the grid": dict(cells=_blob(np.append(steps[:-1], np.uint16(16**3)))),
-        "cells sum past the grid": dict(cells=_blob(np.append(steps[:-1], np.uint16(16**3 - 1)))),
-        "cells huge steps": dict(cells=_blob(np.full(m, 2**63 + 1, np.uint64))),
+        "cells duplicated": _escaped(zero_step, "cells"),
+        "cells past the grid": _escaped(np.append(steps[:-1], np.uint16(cube)), "cells"),
+        "cells sum past the grid": _escaped(np.append(steps[:-1], np.uint16(cube - 1)), "cells"),
+        "cells huge steps": _escaped(np.full(m, 2**63 + 1, np.uint64), "cells"),
+        "cells escapes missing": dict(cells_big=None),
+        "cells escapes one short": dict(cells_big=_blob(np.zeros(int((steps >= 255).sum()) - 1, np.uint16))),
+        "cells escape under 255": dict(cells=_blob(np.where(escaped, 255, steps).astype(np.uint8), False),
+                                       cells_big=_blob(steps[escaped])),
         "cells 2-d": dict(cells=cells.reshape(1, -1)),
         "cells int8": dict(cells=cells.view(np.int8)),
         "cells missing": dict(cells=None),
         "normals and pairs missing": dict(pairs=None, pair_counts=None, pair_tris=None),
         "normals NaN": dict(normals=_blob(np.where(np.arange(3 * m) == 4, np.nan, 0.0).astype(np.float32))),
         "normals float64": dict(normals=_blob(np.zeros(3 * m))),
-        "pair count 0": dict(pair_counts=_blob(no_count)),
-        "pair counts wrap": dict(pair_counts=_blob(wraps)),
+        "pair count 0": _escaped(no_count, "pair_counts"),
+        "pair counts wrap": _escaped(wraps, "pair_counts"),
         "pairs one more": dict(pairs=np.int64(len(p.tri_ids) + 1)),
         "pair tris outside": dict(pair_tris=_blob(np.append(p.tri_ids[:-1], len(p.tri_area)).astype(np.uint16),
                                                   shuffle=False)),
@@ -237,7 +248,8 @@ def _damages(grid, z) -> dict[str, dict]:
 
 DAMAGES = ["format", "format not a string", "one voxel more", "one voxel less", "voxels negative",
            "voxels past N^3", "cells cut short", "cells and more", "cells not zlib", "cells width 3",
-           "cells duplicated", "cells past the grid", "cells sum past the grid", "cells huge steps", "cells 2-d",
+           "cells duplicated", "cells past the grid", "cells sum past the grid", "cells huge steps",
+           "cells escapes missing", "cells escapes one short", "cells escape under 255", "cells 2-d",
            "cells int8", "cells missing", "normals and pairs missing", "normals NaN", "normals float64",
            "pair count 0", "pair counts wrap", "pairs one more", "pair tris outside", "pair tris not ascending",
            "pair tris 64-bit", "pair tris missing", "tri unit NaN", "tri unit float32", "tri area short",
