@@ -301,3 +301,29 @@ def test_loading_a_stored_level_compiles_no_kernel_the_warm_up_does_not(models_d
     _round_trip(fine)
     _round_trip(fine.coarsen(8, keep_pairs=True))
     assert {k: v for k, v in _signatures().items() if v != before.get(k)} == {}
+
+
+def test_a_blob_that_inflates_past_its_count_is_refused_before_it_is_inflated(stored):
+    """The 16 MiB the bomb would inflate to are never allocated: an inflate bounded by what the
+    counts allow (Python's allocations, where zlib's output lives, traced)."""
+    import tracemalloc
+
+    _, arrays, damages = stored
+    data = _saved({**arrays, **damages["contours a zip bomb"]})
+    tracemalloc.start()
+    try:
+        with pytest.raises(GridError, match="does not hold"):
+            engine.VoxelGrid.load(data)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert peak < 4 * 2**20, peak
+
+
+def test_pair_counts_whose_sum_wraps_are_refused_by_their_bound(stored):
+    """Counts 2^62 too large, four of them: their int64 sums wrap round to the right total and
+    every difference is positive, so only the bound on the counts themselves names the fault
+    (the pairs' own check would stumble on an index, by luck)."""
+    _, arrays, damages = stored
+    with pytest.raises(GridError, match="do not match its cells"):
+        engine.VoxelGrid.load(_saved({**arrays, **damages["pair counts wrap"]}))
