@@ -146,12 +146,13 @@ def grid_costs(s3_url: str, cases: list[tuple[str, int]], repeats: int) -> list[
     return rows
 
 
-def grid_table(rows: list[dict], repeats: int) -> str:
+def grid_table(rows: list[dict]) -> str:
     out = [f"| grid | voxels | bytes a voxel v1 -> v2 | object MiB v1 -> v2 | write ms v1 / v2 | "
            "file read ms v1 / v2 | store read ms v1 / v2 | voxelize ms | k3tree build ms |",
            "|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
     for c in rows:
-        out.append(f"| {c['model']} {c['resolution']}^3 | {c['voxels']:,} | {c['v1_bpv']:.1f} -> **{c['v2_bpv']:.2f}** | "
+        out.append(f"| {c['model']} {c['resolution']}^3 | {c['voxels']:,} | "
+                   f"{c['v1_bpv']:.1f} -> **{c['v2_bpv']:.2f}** | "
                    f"{c['v1_mib']:.1f} -> {c['v2_mib']:.2f} | {c['w1_ms']:.0f} / {c['w2_ms']:.0f} | "
                    f"{c['f1_ms']:.0f} / {c['f2_ms']:.0f} | {c['s1_ms']:.0f} / **{c['s2_ms']:.0f}** | "
                    f"{c['voxelize_ms']:.0f} | {c['k3_build_ms']:.0f} |")
@@ -224,7 +225,7 @@ def main() -> None:
             print(f"| {n} | {r['frames']} | {r['errors']} | {r['fps']:.1f} | {r['p50_ms']:.0f} | {r['p99_ms']:.0f} |")
     print(f"\nGrids as the service keeps them (with their triangle pairs), stored as v1 (raw arrays) and v2 "
           f"(engine.gridfile), median of {args.repeats}:\n")
-    print(grid_table(costs, args.repeats))
+    print(grid_table(costs))
 
 
 if __name__ == "__main__":

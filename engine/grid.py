@@ -310,8 +310,9 @@ class VoxelGrid:
 
         ``version`` 2 (the default): the compact, versioned layout of :mod:`engine.gridfile`
         (``format`` = ``voxcast-grid-v2``): cells as key steps, the triangle pairs packed, the
-        normals left out when they are the pairs' own, each array zlib'd; about 2-5 bytes a
-        voxel for a grid with its pairs where v1 takes 37-42 (docs/load.md, "Replicas").
+        normals left out when they are the pairs' own, each array zlib'd; 0.7-4.4 bytes a
+        voxel for the built-in models' grids with their pairs where v1 takes 38-42
+        (docs/load.md, "Replicas").
         Cost O(m + pairs): one pass of the normals over the pairs, to check they may be left
         out, plus zlib at level 1. ``version`` 1: the raw arrays as before, contours under the
         versioned key ``engine.contour.NPZ_KEY``; what engines before v2 read."""

@@ -19,12 +19,13 @@ each blob holds, chosen from measurements (docs/load.md, "Replicas"):
   ``voxelize`` computed from them, so :func:`engine.voxelize.pair_normals` gives them again
   bit for bit (the same kernel over the same triangles in the same order: see
   :meth:`VoxelGrid.coarsen`); the writer checks that they are, and stores none. 0 bytes a
-  voxel instead of 12, for one pass over the pairs on reading (as fast as inflating them:
-  measured);
-- ``pair_counts`` (each cell's triangle count, escaped as the steps, ``pair_counts_big``) and ``pair_tris`` (the
-  triangle ids, narrowest width, not shuffled: smaller so), ``tri_unit`` and ``tri_area``
+  voxel instead of 12, for one pass over the pairs on reading (41-90 ms for the bunny at
+  512^3, against 30-66 to inflate its stored normals: no faster, and 3-5.7 bytes a voxel
+  more; measured on the shared 2-core machine);
+- ``pair_counts`` (each cell's triangle count, escaped as the steps, ``pair_counts_big``),
+  ``pair_tris`` (the triangle ids, narrowest width, not shuffled: smaller so), ``tri_unit`` and ``tri_area``
   (float64, shuffled): the pairs exactly, as :class:`~engine.grid.TrianglePairs` has them;
-- ``contours`` (``engine.contour``): the (m, 2) uint8 as they are, inflated.
+- ``contours`` (``engine.contour``): the (m, 2) uint8 as they are, zlib'd.
 
 Every value decoded is every value saved: a loaded grid equals the saved one array for array
 (cells, normals, pairs, contours, transform), so its frames are the same bytes. Reading
@@ -34,8 +35,9 @@ N^3: sorted and unique), then :meth:`TrianglePairs.check` *before* the normals a
 from the pairs. Anything else is a :class:`~engine.errors.GridError`.
 
 Cost: writing O(m + pairs), one pass of the normals over the pairs to check them plus zlib;
-reading O(m + pairs), zlib's inflate plus that pass. Memory while reading: the arrays
-themselves plus one inflated blob at a time.
+reading O(m + pairs), zlib's inflate plus that pass, more CPU than v1's raw arrays (which
+it beats where its bytes travel: docs/load.md). Memory while reading: the arrays themselves
+plus one inflated blob at a time.
 """
 from __future__ import annotations
 
@@ -47,8 +49,9 @@ from .errors import GridError
 
 #: the ``format`` key's value: a later layout takes a new one, and v1 files have none
 FORMAT = "voxcast-grid-v2"
-#: zlib's level for every blob: 1 writes 2-3x faster than 6 for about 15 % more bytes
-#: (measured on the bunny at 512^3: 2.4 against 2.1 bytes a voxel), and inflates as fast
+#: zlib's level for every blob: 1 wrote 2-3x faster than 6 for about 20 % more bytes
+#: (the bunny at 512^3, measured before the steps were escaped: 2.2 against 1.8 bytes a
+#: voxel), and inflated as fast
 LEVEL = 1
 #: flag in a blob's first byte: its bytes are shuffled (transposed by byte position)
 SHUFFLED = 0x80

@@ -26,7 +26,8 @@ KEY = "0123456789abcdef"
 def grids():
     """The teapot at 16 (with its pairs, as the service keeps it), another grid at 16, one at 8."""
     teapot = engine.voxelize(engine.load_mesh(MODELS / "teapot.stl"), 16, keep_pairs=True)
-    return teapot, engine.VoxelGrid.from_coords([[1, 2, 3], [15, 15, 15]], 16), engine.VoxelGrid.from_coords([[7, 0, 7]], 8)
+    other, eight = engine.VoxelGrid.from_coords([[1, 2, 3], [15, 15, 15]], 16), engine.VoxelGrid.from_coords([[7, 0, 7]], 8)
+    return teapot, other, eight
 
 
 def _same(a, b) -> None:
