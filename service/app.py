@@ -26,6 +26,7 @@ from . import __version__
 from .admission import Busy, ClientGone, RenderGate, Slots
 from .bodylimit import BodyLimit
 from .caching import Counter, NoStoreErrors
+from .costmodel import CostModel
 from .pipeline import MeshGone, Pipeline
 from .rendering import PixelBudget, warm_up
 from .routes import routers
@@ -239,6 +240,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.add_middleware(BodyLimit, limit_for=_body_limits(settings))
     app.add_middleware(NoStoreErrors)  # outside BodyLimit: its 413s are errors too
     app.state.frames_rendered = Counter()
+    app.state.cost_model = CostModel()  # deadline_ms's, fitted from the frames this process measures
     app.add_exception_handler(RequestValidationError, _on_validation_error)
     app.add_exception_handler(StarletteHTTPException, _on_http_error)
     app.add_exception_handler(ValueError, _on_value_error)

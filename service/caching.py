@@ -35,10 +35,19 @@ MAX_AGE = 365 * 24 * 3600
 _ENTITY_TAG = re.compile(r'\s*(W/)?"([\x21\x23-\x7e\x80-\xff]*)"\s*(?:,|$)')
 
 
+#: a frame request's fields that tag its answer only when set (a request without them has the
+#: tag it had before they existed): the deadline's, which pick the frame rather than make it
+_UNSET_UNTAGGED = {"deadline_ms": None, "deadline_effects": False}
+
+
 def _normalised(fields: dict) -> dict:
-    """A frame request's fields with ``quality`` dropped where its format ignores it."""
+    """A frame request's fields with ``quality`` dropped where its format ignores it, and the
+    deadline's dropped where unset."""
     if fields.get("format") not in engine.LOSSY_FORMATS:
         fields.pop("quality", None)
+    for name, unset in _UNSET_UNTAGGED.items():
+        if name in fields and fields[name] == unset:
+            del fields[name]
     return fields
 
 
@@ -64,6 +73,13 @@ def frame_etag(sha256: str, request: Any, kind: str = "frame", extra: dict | Non
 
 def cache_control(token: bool) -> str:
     return f"{'private' if token else 'public'}, max-age={MAX_AGE}, immutable"
+
+
+def deadline_cache_control(token: bool) -> str:
+    """A frame answered under a deadline: stored, but revalidated (``no-cache``) each time, since
+    the same request may get a finer frame once the server has built or measured more; its
+    ETag is the frame's, so an unchanged choice revalidates as 304."""
+    return f"{'private' if token else 'public'}, no-cache"
 
 
 def none_match(header: str | None, etag: str) -> bool:

@@ -287,6 +287,33 @@ class Pipeline:
             g = GridInfo(None, ms, "memory")
         return StructureInfo(s, hit, g)
 
+    def holdings(self, record: MeshRecord, kind: str, resolutions: list[int]) -> dict[int, str]:
+        """How the ``kind`` structure at each of ``resolutions`` would come now, without building or
+        touching anything: ``built`` (cached), ``grid`` (its grid in memory: the structure to build),
+        ``stored`` (its grid in the store), ``level`` (a finer grid in memory or stored: coarsened;
+        whether that one kept its triangle pairs is not checked here) or ``voxelize`` (what
+        ``costmodel.HOWS`` names). Cost: a few cache probes a resolution, and one listing of the
+        store's grids only where memory holds nothing as fine as the finest of ``resolutions``."""
+        key = record.content_key
+        all_res = [1 << e for e in range(4, engine.MAX_RESOLUTION.bit_length())]
+        held = {r for r in all_res if self.cache.peek(("grid", key, r))
+                or any(self.cache.peek(("structure", key, r, k)) for k in engine.KINDS)}
+        top = max(resolutions)
+        stored = set() if any(r >= top for r in held) else set(self.grid_files.resolutions(key))
+        out = {}
+        for r in resolutions:
+            if self.cache.peek(("structure", key, r, kind)):
+                out[r] = "built"
+            elif r in held:
+                out[r] = "grid"
+            elif r in stored:
+                out[r] = "stored"
+            elif any(h > r for h in held | stored):
+                out[r] = "level"
+            else:
+                out[r] = "voxelize"
+        return out
+
     def forget(self, record: MeshRecord, remove_files: bool = True) -> None:
         """Drop a deleted mesh's cached values (and its grid files), and any a build in flight would keep."""
         key = record.content_key

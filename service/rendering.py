@@ -15,8 +15,9 @@ from typing import Any
 
 import engine
 
+from . import costmodel
 from .pipeline import Pipeline, StructureInfo
-from .schemas import FrameParams, SceneParams
+from .schemas import MIN_RESOLUTION, FrameParams, FrameRequest, SceneParams
 from .store import MeshRecord
 
 log = logging.getLogger("voxcast.rendering")
@@ -47,6 +48,7 @@ class Rendered:
     camera: Any
     info: StructureInfo
     total_ms: float
+    build_ms: float = 0.0  # part of total_ms: getting the structure (cached, built, voxelized)
 
 
 class PixelBudget:
@@ -118,6 +120,81 @@ def _scene_rays(pixels: int, scene: Any, mode: str) -> tuple[int, int]:
     return primary * (1 + sum(per_hit.values())), primary * per_hit["ao"]
 
 
+def check_rays(p: FrameParams, escene: Any, mode: str, max_rays: int | None) -> int:
+    """The frame's ray units (:func:`ray_units`), a FrameCostError over ``max_rays``."""
+    units, ao_rays = _scene_rays(p.width * p.height, escene, mode)
+    if max_rays is not None and units > max_rays:
+        raise FrameCostError(
+            f"rays: {p.width}x{p.height} pixels, their samples, shadow and AO rays are up to {units} rays "
+            f"({ao_rays} of them AO), over the limit of {max_rays} (VOXCAST_MAX_RAYS): use fewer samples, "
+            f"fewer AO samples or shadowed lights, or a smaller frame"
+        )
+    return units
+
+
+# -- deadlines: the glue between a request and service.costmodel ----------------------------
+
+def frame_key(record: MeshRecord, p: FrameRequest, mode: str, escene: Any) -> tuple:
+    """The cost model's key of a frame: what changes its cost per ray besides the resolution
+    and the ray counts (the mesh, the structure, the mode, the format's encoder, the alpha,
+    and in ``shaded`` mode the scene's passes and its shadow rays a hit)."""
+    passes: tuple = ()
+    if mode == "shaded" and escene is not None:
+        passes = (tuple(sorted(pa.name for pa in engine.effects.enabled(escene))),
+                  escene.rays_per_hit()["shadow"], escene.ao_blur)
+    return (record.content_key, p.structure, mode, p.format, p.transparent, passes)
+
+
+def build_key(record: MeshRecord, p: FrameParams) -> tuple:
+    """The cost model's key of a structure's builds: the mesh and the structure."""
+    return (record.content_key, p.structure)
+
+
+def frame_work(p: FrameParams, escene: Any, mode: str) -> costmodel.Work:
+    """The rays a frame asks for, in the cost model's terms (pixels, samples, secondary rays a hit)."""
+    if escene is None or mode != "shaded":
+        return costmodel.Work(p.width * p.height, 1, 0)
+    return costmodel.Work(p.width * p.height, escene.samples, sum(escene.rays_per_hit().values()))
+
+
+def deadline_variants(p: FrameRequest) -> list[dict[str, int]]:
+    """The effects a deadline frame may render with, the request's first: with
+    ``deadline_effects`` then 1 sample and the AO rays halved down to 1 (never off), at most 6."""
+    ao, samples = p.ao, p.samples
+    out = [{"ao": ao, "samples": samples}]
+    if p.deadline_effects:
+        aos = sorted({ao, *(max(1, ao >> k) for k in (1, 2, 3)), 1}, reverse=True) if ao > 0 else [0]
+        out += [{"ao": a, "samples": 1} for a in aos if (a, 1) != (ao, samples)]
+    return out
+
+
+@dataclass(frozen=True)
+class DeadlinePlan:
+    request: FrameRequest    # the frame to render: the chosen resolution and effects, no deadline
+    choice: costmodel.Choice
+    how: str                 # how its structure comes, as the pipeline holds it now (costmodel.HOWS)
+
+
+def plan_deadline(model: costmodel.CostModel, pipeline: Pipeline, record: MeshRecord, p: FrameRequest,
+                  mode: str, remaining_ms: float) -> DeadlinePlan:
+    """The frame a deadline request gets: ``model.choose`` over the levels ``p.resolution`` down
+    to the coarsest and the request's effect variants. Cost: O(levels) probes of the pipeline."""
+    levels = []
+    r = p.resolution
+    while r >= MIN_RESOLUTION:
+        levels.append(r)
+        r //= 2
+    how = pipeline.holdings(record, p.structure, levels)
+    variants = deadline_variants(p)
+    requests = [p.model_copy(update={**v, "deadline_ms": None, "deadline_effects": False}) for v in variants]
+    scenes = [scene_for(q) for q in requests]
+    key = frame_key(record, p, mode, scenes[0])
+    works = [frame_work(q, sc, mode) for q, sc in zip(requests, scenes)]
+    choice = model.choose(key, build_key(record, p), [(r, how[r]) for r in levels], works, remaining_ms)
+    chosen = requests[choice.variant].model_copy(update={"resolution": choice.resolution})
+    return DeadlinePlan(chosen, choice, how[choice.resolution])
+
+
 def render(pipeline: Pipeline, record: MeshRecord, p: FrameParams, mode: str | None = None,
            budget: PixelBudget | None = None, scene: SceneParams | None = None,
            max_rays: int | None = None, coarse: bool = True, alpha: bool = False) -> Rendered:
@@ -128,20 +205,16 @@ def render(pipeline: Pipeline, record: MeshRecord, p: FrameParams, mode: str | N
     mode = mode or p.mode
     cam = camera_for(record, p)  # a bad camera fails before anything is built
     escene = scene_for(scene)
-    units, ao_rays = _scene_rays(p.width * p.height, escene, mode)
-    if max_rays is not None and units > max_rays:
-        raise FrameCostError(
-            f"rays: {p.width}x{p.height} pixels, their samples, shadow and AO rays are up to {units} rays "
-            f"({ao_rays} of them AO), over the limit of {max_rays} (VOXCAST_MAX_RAYS): use fewer samples, "
-            f"fewer AO samples or shadowed lights, or a smaller frame"
-        )
+    units = check_rays(p, escene, mode, max_rays)
+    t_build = time.perf_counter()
     info = pipeline.structure(record, p.resolution, p.structure)
+    build_ms = (time.perf_counter() - t_build) * 1000.0
     if budget is None:
         frame = engine.render(info.structure, cam, mode=mode, scene=escene, coarse=coarse, alpha=alpha)
     else:
         with budget.hold(units):
             frame = engine.render(info.structure, cam, mode=mode, scene=escene, coarse=coarse, alpha=alpha)
-    return Rendered(frame, cam, info, (time.perf_counter() - t0) * 1000.0)
+    return Rendered(frame, cam, info, (time.perf_counter() - t0) * 1000.0, build_ms)
 
 
 def ray_counts(frame_stats: dict[str, Any]) -> dict[str, int]:

@@ -15,13 +15,14 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, create_model, field_validator, model_validator
+from annotated_types import Ge, Le
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, create_model, field_validator, model_validator
 
 import engine
 
-from .fieldtypes import RGB, TRANSPARENT, Background, Direction, Int, Up, Vec3
+from .fieldtypes import RGB, TRANSPARENT, Background, Direction, Int, Up, Vec3, _integral
 
 Structure = Literal[tuple(engine.KINDS)]
 Mode = Literal[engine.MODES]
@@ -40,6 +41,9 @@ Samples = Literal[tuple(sorted(engine.SAMPLE_PATTERNS))]
 #: each, so that together they are never more (a limit on each list is one the document can state).
 MAX_LIGHTS = 32
 MAX_QUERY_LIGHTS = MAX_LIGHTS // 2
+#: ``deadline_ms``'s bounds: a millisecond up to a minute (a longer one is no deadline)
+MIN_DEADLINE_MS = 1
+MAX_DEADLINE_MS = 60_000
 
 
 _SCENE_DEFAULTS = {f.name: f.default for f in dataclasses.fields(engine.Scene)}
@@ -283,7 +287,37 @@ class FrameFormat(BaseModel):
         return getattr(self, "background", None) == TRANSPARENT
 
 
-class FrameRequest(FrameFormat, SceneParams, FrameParams):
+class FrameDeadline(BaseModel):
+    """A frame's deadline: what the server may lower to answer within it (``service.costmodel``)."""
+
+    model_config = ConfigDict(extra="forbid", strict=True)
+
+    # the bounds on the integer itself: on the Optional, the document would not state them
+    deadline_ms: Annotated[int, Ge(MIN_DEADLINE_MS), Le(MAX_DEADLINE_MS), BeforeValidator(_integral)] | None = Field(
+        default=None,
+        description=f"answer within this many milliseconds ({MIN_DEADLINE_MS}..{MAX_DEADLINE_MS}) of the server's "
+                    "time, the wait for a render slot included: the server renders the finest level "
+                    "(`resolution`, `resolution`/2, ... down to " f"{MIN_RESOLUTION}" ") of the mesh's finest grid "
+                    "that its cost model, fitted from the frames it measured, predicts within what is left of the "
+                    "deadline (the coarsest before it has measured any such frame), and says what it gave in "
+                    "`X-Resolution`, `X-Deadline-Met` and the other `X-Deadline-*` headers; the bytes are those of "
+                    "the same request without a deadline at that resolution (and its ETag theirs), but the "
+                    "answer is `no-cache`: the next may be finer. Left out: the frame asked for, however long it "
+                    "takes")
+    deadline_effects: bool = Field(
+        default=False,
+        description="with `deadline_ms`: the server may also lower `samples` to 1 and `ao` (down to 1 ray, never "
+                    "off) at a level before it takes a coarser one (`X-Samples`, `X-AO-Rays` say what it used); "
+                    "false (the default): only the resolution is lowered")
+
+    @model_validator(mode="after")
+    def _deadline(self) -> "FrameDeadline":
+        if self.deadline_effects and self.deadline_ms is None:
+            raise ValueError("deadline_effects: applies under a deadline only (deadline_ms)")
+        return self
+
+
+class FrameRequest(FrameDeadline, FrameFormat, SceneParams, FrameParams):
     """The body of ``POST /meshes/{id}/frame``: the camera fields of the GET query (vectors as
     lists of three numbers), the scene and the format, as one flat JSON object. Every field is optional."""
 
@@ -301,7 +335,7 @@ class FrameRequest(FrameFormat, SceneParams, FrameParams):
     )
 
 
-class FrameQuery(FrameFormat, SceneQuery, FrameParams):
+class FrameQuery(FrameDeadline, FrameFormat, SceneQuery, FrameParams):
     """The query string of ``GET /meshes/{id}/frame``: the POST body's fields, lights written apart."""
 
     def request(self) -> FrameRequest:

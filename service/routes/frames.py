@@ -15,11 +15,13 @@ from fastapi import APIRouter, Body, Depends, Header, Request, Response
 import engine
 
 from ..admission import RenderGate
-from ..caching import frame_etag, not_modified
+from ..caching import deadline_cache_control, frame_etag, not_modified
+from ..costmodel import CostModel
 from ..deps import get_budget, get_gate, get_pipeline, get_settings, mesh_record, require_json, require_token
 from ..params import query_dependency
 from ..pipeline import Pipeline
-from ..rendering import PixelBudget, Rendered, ray_counts, render
+from ..rendering import (PixelBudget, Rendered, build_key, frame_key, frame_work, plan_deadline, ray_counts, render,
+                         scene_for)
 from ..schemas import FrameQuery, FrameRequest, FrameSchemas
 from ..settings import Settings
 from ..store import MeshRecord
@@ -34,10 +36,26 @@ def _ray_header(kind: str) -> str:
     return f"X-Rays-{engine.RAY_TITLES[kind]}"
 
 
+#: the headers of a frame answered under ``deadline_ms`` (only those)
+DEADLINE_HEADERS = {
+    "X-Deadline-Ms": "with `deadline_ms`: the deadline asked for (ms)",
+    "X-Deadline-Met": "with `deadline_ms`: `true` when the server's own measured time for the frame, from the "
+                      "request reaching the route to the encoded answer (`X-Queue-Ms` + `X-Total-Ms`), was within "
+                      "the deadline, else `false`",
+    "X-Queue-Ms": "with `deadline_ms`: time the frame waited for a render slot, part of its deadline (ms)",
+    "X-Deadline-Choice": "with `deadline_ms`: how the level was chosen: `model` (the finest the cost model "
+                         "predicted within what was left of the deadline), `prior` (no frame of this mesh, "
+                         "structure, mode and scene measured yet: the coarsest level) or `fallback` (none "
+                         "predicted within it: the coarsest level)",
+    "X-AO-Rays": "with `deadline_ms`: the AO rays a hit pixel was given (`ao`, or fewer with `deadline_effects`)",
+    "X-Samples": "with `deadline_ms`: the primary rays a pixel was given (`samples`, or 1 with "
+                 "`deadline_effects`)",
+}
+
 _HEADERS = {
     "X-Render-Ms": "time the engine spent casting and shading the frame (ms)",
     "X-Total-Ms": "time of the whole request in the server, voxelizing, building and encoding the answer "
-                  "included (ms)",
+                  "included (ms); under `deadline_ms` from its render slot on (the wait before: `X-Queue-Ms`)",
     "X-Encode-Ms": "time spent encoding the answer (the PNG or the .npy), part of X-Total-Ms (ms)",
     "X-Jumps-Mean": "mean traversal steps per camera ray",
     "X-Jumps-Max": "most traversal steps of one camera ray",
@@ -50,11 +68,16 @@ _HEADERS = {
     "X-Grid-Source": "where the grid came from: `memory`, `disk` (persisted locally), `store` (the shared "
                      "object store of VOXCAST_STORE), `level` (coarsened from a finer grid of the mesh in memory "
                      "or stored: exact, not voxelized again) or `voxelized`",
+    "X-Resolution": "the grid resolution the frame was rendered at: `resolution`, or under `deadline_ms` the "
+                    "level the server chose",
+    **DEADLINE_HEADERS,
     "ETag": "strong entity tag of the answer: a hash of the mesh's SHA-256, the engine's (and for jpeg and "
             "webp Pillow's) version and the request with its defaults filled in (a GET and a POST of the "
-            "same frame share it)",
+            "same frame share it); under `deadline_ms`, the tag of the frame it gave (the same request at "
+            "`X-Resolution`, `X-AO-Rays` and `X-Samples`, without a deadline: the same bytes)",
     "Cache-Control": "`public, max-age=31536000, immutable` (`private, ...` when the server needs a token): a "
-                     "frame is a pure function of the mesh's bytes and the request",
+                     "frame is a pure function of the mesh's bytes and the request; under `deadline_ms` "
+                     "`public, no-cache` (or `private, no-cache`): the next answer may be finer",
 }
 
 #: a raw frame (format=npy) is a download: NumPy's .npy format has no registered media type
@@ -75,7 +98,8 @@ _RESPONSES = {
     },
     304: {"description": "`If-None-Match` matched the frame's ETag (or was `*`): not rendered, no body",
           "headers": {k: {"description": _HEADERS[k], "schema": {"type": "string"}}
-                      for k in ("ETag", "Cache-Control")}},
+                      for k in ("ETag", "Cache-Control", "X-Resolution", "X-Deadline-Ms", "X-Deadline-Choice",
+                                "X-AO-Rays", "X-Samples")}},
     **errors(401, 404, 413, 422, 503, 507),
 }
 
@@ -90,7 +114,7 @@ _SCENE_DOC = (
 )
 
 
-def _headers(r: Rendered, encode_ms: float) -> dict[str, str]:
+def _headers(r: Rendered, encode_ms: float, resolution: int) -> dict[str, str]:
     st = r.frame.stats
     rays = ray_counts(st)
     return {
@@ -104,6 +128,7 @@ def _headers(r: Rendered, encode_ms: float) -> dict[str, str]:
         "X-Effects": ",".join(str(e) for e in st["effects"]),
         "X-Cache": "hit" if r.info.cached else "miss",
         "X-Grid-Source": r.info.grid.source,
+        "X-Resolution": str(resolution),
     }
 
 
@@ -113,24 +138,84 @@ def _raw_mode(mode: str) -> str:
     return "jumps" if mode == "jumps" else "depth"
 
 
-def _frame(pipeline: Pipeline, record: MeshRecord, request: FrameRequest, budget: PixelBudget,
-           settings: Settings, cached: dict[str, str], counter) -> Response:
-    image = request.format in _MEDIA
-    mode = request.mode if image else _raw_mode(request.mode)
-    r = render(pipeline, record, request, mode=mode, budget=budget, scene=request,
-               max_rays=settings.max_rays, alpha=image and request.transparent)
-    counter.add()
+def _encode(r: Rendered, request: FrameRequest, mode: str) -> tuple[bytes, str, dict[str, str], float]:
+    """(the answer's body, media type, its download headers, ms spent encoding)."""
     t0 = time.perf_counter()
-    if image:
-        body = r.frame.encode(request.format, request.quality)
-        return Response(content=body, media_type=_MEDIA[request.format],
-                        headers={**_headers(r, _ms_since(t0)), **cached})
+    if request.format in _MEDIA:
+        return r.frame.encode(request.format, request.quality), _MEDIA[request.format], {}, _ms_since(t0)
     name, raster = ("jumps", r.frame.jumps) if mode == "jumps" else ("depth", r.frame.depth)
     buf = io.BytesIO()
     np.save(buf, raster, allow_pickle=False)
-    body = buf.getvalue()
-    return Response(content=body, media_type=_NPY, headers={
-        **_headers(r, _ms_since(t0)), **cached, "Content-Disposition": f'attachment; filename="{name}.npy"'})
+    return buf.getvalue(), _NPY, {"Content-Disposition": f'attachment; filename="{name}.npy"'}, _ms_since(t0)
+
+
+def _mode(request: FrameRequest) -> str:
+    return request.mode if request.format in _MEDIA else _raw_mode(request.mode)
+
+
+#: X-Grid-Source -> how the structure came, in the cost model's words (costmodel.HOWS)
+_HOW = {"memory": "grid", "disk": "stored", "store": "stored", "level": "level", "voxelized": "voxelize"}
+
+
+def _observe(model: CostModel, record: MeshRecord, frame: FrameRequest, mode: str, r: Rendered,
+             total_ms: float) -> None:
+    """Every frame rendered teaches the cost model (a frame asked without a deadline too: the
+    viewer's full frame after a drag is the measurement of the resolution it asked for)."""
+    escene = scene_for(frame)
+    st = r.frame.stats
+    engine_ms, primary_ms = float(st["seconds"]) * 1000.0, float(st["primary_seconds"]) * 1000.0
+    rays = ray_counts(st)
+    if not r.info.cached:
+        model.observe_build(build_key(record, frame), _HOW.get(r.info.grid.source, "voxelize"),
+                            frame.resolution, r.build_ms)
+    model.observe(frame_key(record, frame, mode, escene), frame.resolution, frame_work(frame, escene, mode),
+                  primary_ms, engine_ms - primary_ms, total_ms - r.build_ms - engine_ms,
+                  rays["shadow"] + rays["ao"])
+
+
+def _frame(pipeline: Pipeline, record: MeshRecord, request: FrameRequest, budget: PixelBudget,
+           settings: Settings, cached: dict[str, str], counter, model: CostModel) -> Response:
+    mode = _mode(request)
+    r = render(pipeline, record, request, mode=mode, budget=budget, scene=request,
+               max_rays=settings.max_rays, alpha=request.format in _MEDIA and request.transparent)
+    counter.add()
+    body, media, download, encode_ms = _encode(r, request, mode)
+    _observe(model, record, request, mode, r, r.total_ms + encode_ms)
+    return Response(content=body, media_type=media,
+                    headers={**_headers(r, encode_ms, request.resolution), **cached, **download})
+
+
+def _deadline_frame(pipeline: Pipeline, record: MeshRecord, request: FrameRequest, budget: PixelBudget,
+                    settings: Settings, counter, model: CostModel, arrived: float, if_none_match: str | None,
+                    method: str) -> Response:
+    """A frame under ``deadline_ms``, on a render thread: the wait for the slot is spent, so the
+    choice (``rendering.plan_deadline``) gets what is left; the frame rendered is then measured
+    into the model. Its ETag is the chosen frame's (the same bytes), checked here since the
+    choice decides it; ``no-cache`` because the same request may be answered finer next time."""
+    started = time.perf_counter()
+    queue_ms = (started - arrived) * 1000.0
+    mode = _mode(request)
+    plan = plan_deadline(model, pipeline, record, request, mode, request.deadline_ms - queue_ms)
+    frame = plan.request
+    done, cached = not_modified(frame_etag(record.sha256, frame), bool(settings.token), if_none_match, method)
+    cached["Cache-Control"] = deadline_cache_control(bool(settings.token))
+    chosen = {"X-Resolution": str(frame.resolution), "X-Deadline-Ms": str(request.deadline_ms),
+              "X-Deadline-Choice": plan.choice.basis, "X-AO-Rays": str(frame.ao), "X-Samples": str(frame.samples)}
+    if done is not None:
+        if done.status_code == 304:
+            done.headers["Cache-Control"] = cached["Cache-Control"]
+        done.headers.update(chosen)
+        return done
+    r = render(pipeline, record, frame, mode=mode, budget=budget, scene=frame, max_rays=settings.max_rays,
+               alpha=request.format in _MEDIA and request.transparent)
+    counter.add()
+    body, media, download, encode_ms = _encode(r, frame, mode)
+    total_ms = _ms_since(started)
+    _observe(model, record, frame, mode, r, total_ms)
+    met = queue_ms + total_ms <= request.deadline_ms
+    return Response(content=body, media_type=media, headers={
+        **_headers(r, encode_ms, frame.resolution), "X-Total-Ms": f"{total_ms:.3f}", **cached, **download,
+        **chosen, "X-Queue-Ms": f"{queue_ms:.3f}", "X-Deadline-Met": "true" if met else "false"})
 
 
 def _not_modified(record: MeshRecord, request: FrameRequest, settings: Settings, if_none_match: str | None,
@@ -142,6 +227,23 @@ def _not_modified(record: MeshRecord, request: FrameRequest, settings: Settings,
 
 def _ms_since(t0: float) -> float:
     return (time.perf_counter() - t0) * 1000.0
+
+
+async def _answer(request: Request, record: MeshRecord, frame: FrameRequest, pipeline: Pipeline,
+                  budget: PixelBudget, settings: Settings, gate: RenderGate, if_none_match: str | None,
+                  method: str) -> Response:
+    counter = request.app.state.frames_rendered
+    if frame.deadline_ms is not None:
+        arrived = time.perf_counter()  # the deadline's clock: the wait for a render slot counts
+        model = request.app.state.cost_model
+        return await gate.run(request, lambda: _deadline_frame(pipeline, record, frame, budget, settings, counter,
+                                                               model, arrived, if_none_match, method))
+    done, cached = _not_modified(record, frame, settings, if_none_match, method)
+    if done is not None:
+        return done
+    model = request.app.state.cost_model
+    return await gate.run(request, lambda: _frame(pipeline, record, frame, budget, settings, cached, counter,
+                                                  model))
 
 
 def router(schemas: FrameSchemas) -> APIRouter:
@@ -171,12 +273,8 @@ def router(schemas: FrameSchemas) -> APIRouter:
         if_none_match: Annotated[str | None, Header(
             description="entity tags of frames the client holds (or `*`): a match answers 304 unrendered")] = None,
     ) -> Response:
-        frame = query.request()
-        done, cached = _not_modified(record, frame, settings, if_none_match, "GET")
-        if done is not None:
-            return done
-        counter = request.app.state.frames_rendered
-        return await gate.run(request, lambda: _frame(pipeline, record, frame, budget, settings, cached, counter))
+        return await _answer(request, record, query.request(), pipeline, budget, settings, gate, if_none_match,
+                             "GET")
 
     @router.post(
         "/meshes/{mesh_id}/frame",
@@ -201,10 +299,6 @@ def router(schemas: FrameSchemas) -> APIRouter:
             description="entity tags of frames the client holds (or `*`): a match answers 412 unrendered "
                         "(a POST; RFC 9110)")] = None,
     ) -> Response:
-        done, cached = _not_modified(record, body, settings, if_none_match, "POST")
-        if done is not None:
-            return done
-        counter = request.app.state.frames_rendered
-        return await gate.run(request, lambda: _frame(pipeline, record, body, budget, settings, cached, counter))
+        return await _answer(request, record, body, pipeline, budget, settings, gate, if_none_match, "POST")
 
     return router

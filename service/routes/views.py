@@ -278,6 +278,10 @@ def _batch(pipeline: Pipeline, record: MeshRecord, batch, budget: PixelBudget, s
         raise ValueError("layout: a sheet is made of images: every frame must be format=png")
     if batch.layout == "sheet":
         _sheet_layout([(f.height, f.width) for f in frames], batch.columns)  # too big: refused before rendering
+    for i, f in enumerate(frames):  # a batch is its frames as asked: the deadline is /frame's alone
+        if f.deadline_ms is not None:
+            raise ValueError(f"frames.{i}.deadline_ms: a batch renders every frame as asked; a deadline is for "
+                             "GET or POST /meshes/{id}/frame")
     rays = batch_rays(frames)
     if rays > settings.max_rays:  # the whole batch's rays, before anything is built
         raise FrameCostError(f"rays: the {len(frames)} frames are up to {rays} rays, over the limit of "

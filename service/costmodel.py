@@ -1,0 +1,234 @@
+"""The cost model behind ``deadline_ms``: what a frame at each level will cost, fitted from
+the frames the server has measured, and the choice of the finest level within a deadline.
+
+No HTTP and no engine here: keys, resolutions, ray counts and milliseconds in, predictions
+and a :class:`Choice` out (``service.rendering.plan_deadline`` is the glue).
+
+**Render.** A frame's key is what changes its cost per ray besides the resolution and the
+ray counts: the mesh, the structure, the mode and the scene's passes (``frame_key``). For
+each key and resolution r the model keeps the last ``WINDOW`` frames' rates: engine
+milliseconds per primary ray, per secondary ray (shadow and AO), the share of the upper
+bound of secondary rays that were cast (the hit share), and the rest (camera, shading
+glue, encoding) per pixel. A frame of ``Work`` at r is predicted as
+
+    primary_rays * primary(r) + primary_rays * per_hit * share(r) * secondary(r) + pixels * other(r)
+
+each rate the ``QUANTILE`` of its window. A resolution not measured takes the nearest
+measured one's rates, the per-ray ones scaled by (r / r0)^e: e fitted (least squares of
+log rate over log r) once two resolutions are measured, clamped to [0, 2]; before that
+the prior ``PRIOR_UP`` (1: per-ray cost proportional to r, conservative going finer) or
+``PRIOR_DOWN`` (0.5: less saving than proportional, conservative going coarser).
+
+**Build.** A level that is not built costs its build too, kept per (mesh, structure, how
+it would come: ``HOWS``, cheapest first) and scaled across resolutions the same way (prior
+exponents 2 up, 1 down: a grid's cells grow as the surface, r^2). A way never measured
+takes the measurements of a costlier way of the same mesh and structure (a voxelization
+measured bounds a level's coarsening), else is unknown: a level whose cost is unknown is
+not predicted within any deadline.
+
+**Choice.** The levels are tried finest first, each with the request's effects and then
+its lowered variants (``Choice.variants``); the first whose prediction times ``HEADROOM``
+fits the time left is chosen (``basis`` "model"). With no render measured for the key the
+coarsest level and the last variant are chosen (``basis`` "prior"), as when none fits
+(``basis`` "fallback"). Cost: O(levels x variants), variants at most 6.
+
+Memory: at most ``MAX_KEYS`` keys of each table (least recently used dropped), each at most
+one entry a resolution (16..2048: 8) of ``WINDOW`` floats a rate. Thread-safe.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+from collections import OrderedDict, deque
+from dataclasses import dataclass
+from typing import Hashable, Sequence
+
+WINDOW = 16
+QUANTILE = 0.75
+HEADROOM = 1.25
+MAX_KEYS = 512
+PRIOR_UP = 1.0
+PRIOR_DOWN = 0.5
+BUILD_PRIOR_UP = 2.0
+BUILD_PRIOR_DOWN = 1.0
+EXPONENT_RANGE = (0.0, 2.0)
+#: how a level's structure comes, cheapest first: built (cached: free), from its grid held in
+#: memory, its grid read from the store, coarsened from a finer grid held or stored, voxelized
+HOWS = ("built", "grid", "stored", "level", "voxelize")
+
+
+@dataclass(frozen=True)
+class Work:
+    """What a frame asks of the engine, known before it renders."""
+
+    pixels: int    # width * height
+    samples: int   # primary rays a pixel
+    per_hit: int   # secondary rays a hit primary ray may cast (shadowed lights + AO rays)
+
+    @property
+    def primary(self) -> int:
+        return self.pixels * self.samples
+
+
+@dataclass(frozen=True)
+class Choice:
+    resolution: int
+    variant: int          # index into the variants given to choose()
+    predicted_ms: float | None
+    basis: str            # "model" | "prior" | "fallback"
+
+
+def _quantile(values: Sequence[float], q: float = QUANTILE) -> float:
+    s = sorted(values)
+    if not s:
+        raise ValueError("no values")
+    pos = q * (len(s) - 1)
+    lo = int(math.floor(pos))
+    hi = min(lo + 1, len(s) - 1)
+    return s[lo] + (s[hi] - s[lo]) * (pos - lo)
+
+
+def fitted_exponent(points: Sequence[tuple[int, float]]) -> float | None:
+    """Least-squares slope of log(rate) against log(resolution) over (resolution, rate) points
+    of at least two resolutions, clamped to ``EXPONENT_RANGE``; None with fewer."""
+    pts = [(math.log(r), math.log(v)) for r, v in points if v > 0]
+    if len({x for x, _ in pts}) < 2:
+        return None
+    mx = sum(x for x, _ in pts) / len(pts)
+    my = sum(y for _, y in pts) / len(pts)
+    sxx = sum((x - mx) ** 2 for x, _ in pts)
+    slope = sum((x - mx) * (y - my) for x, y in pts) / sxx
+    return min(max(slope, EXPONENT_RANGE[0]), EXPONENT_RANGE[1])
+
+
+def _nearest(measured: Sequence[int], r: int) -> int:
+    """The measured resolution nearest r on a log scale (the finer of two as near)."""
+    return min(measured, key=lambda m: (abs(math.log2(m / r)), -m))
+
+
+class _Rates:
+    """Windows of one rate per resolution, for one key."""
+
+    def __init__(self) -> None:
+        self.by_res: dict[int, deque] = {}
+
+    def add(self, r: int, value: float) -> None:
+        self.by_res.setdefault(r, deque(maxlen=WINDOW)).append(float(value))
+
+    def at(self, r: int, up: float, down: float, scale: bool = True) -> float | None:
+        if not self.by_res:
+            return None
+        if r in self.by_res:
+            return _quantile(self.by_res[r])
+        r0 = _nearest(list(self.by_res), r)
+        base = _quantile(self.by_res[r0])
+        if not scale:
+            return base
+        e = fitted_exponent([(m, _quantile(w)) for m, w in self.by_res.items()])
+        if e is None:
+            e = up if r > r0 else down
+        return base * (r / r0) ** e
+
+
+class _Frames:
+    def __init__(self) -> None:
+        self.primary, self.secondary, self.share, self.other = _Rates(), _Rates(), _Rates(), _Rates()
+
+
+class CostModel:
+    """See the module docstring."""
+
+    def __init__(self, max_keys: int = MAX_KEYS):
+        self.max_keys = max_keys
+        self._frames: OrderedDict[Hashable, _Frames] = OrderedDict()
+        self._builds: OrderedDict[Hashable, _Rates] = OrderedDict()
+        self._lock = threading.Lock()
+
+    def _entry(self, table: OrderedDict, key: Hashable, make):
+        value = table.get(key)
+        if value is None:
+            value = table[key] = make()
+            while len(table) > self.max_keys:
+                table.popitem(last=False)
+        table.move_to_end(key)
+        return value
+
+    # -- measurements --------------------------------------------------------------------
+    def observe(self, key: Hashable, resolution: int, work: Work, primary_ms: float, secondary_ms: float,
+                other_ms: float, secondary_rays: int) -> None:
+        """One frame rendered at ``resolution``: its engine time for the primary rays and for the
+        secondary ones (``secondary_rays`` of them), and the rest of its time in the server."""
+        with self._lock:
+            f = self._entry(self._frames, key, _Frames)
+            if work.primary > 0:
+                f.primary.add(resolution, max(primary_ms, 0.0) / work.primary)
+                if work.per_hit > 0:
+                    f.share.add(resolution, secondary_rays / (work.primary * work.per_hit))
+            if secondary_rays > 0:
+                f.secondary.add(resolution, max(secondary_ms, 0.0) / secondary_rays)
+            if work.pixels > 0:
+                f.other.add(resolution, max(other_ms, 0.0) / work.pixels)
+
+    def observe_build(self, key: Hashable, how: str, resolution: int, ms: float) -> None:
+        """A structure built at ``resolution`` the way ``how`` (one of ``HOWS``) in ``ms``."""
+        with self._lock:
+            self._entry(self._builds, (key, how), _Rates).add(resolution, max(ms, 0.0))
+
+    def measured(self, key: Hashable) -> bool:
+        """Whether a frame of ``key`` was measured (else the prior rules)."""
+        with self._lock:
+            f = self._frames.get(key)
+            return f is not None and bool(f.primary.by_res)
+
+    # -- predictions ---------------------------------------------------------------------
+    def predict(self, key: Hashable, resolution: int, work: Work) -> float | None:
+        """Milliseconds a frame of ``work`` at ``resolution`` will take once built; None before any
+        frame of ``key`` was measured."""
+        with self._lock:
+            f = self._frames.get(key)
+            if f is None or not f.primary.by_res:
+                return None
+            primary = f.primary.at(resolution, PRIOR_UP, PRIOR_DOWN)
+            other = f.other.at(resolution, 0.0, 0.0, scale=False) or 0.0
+            ms = work.primary * primary + work.pixels * other
+            if work.per_hit > 0:
+                share = f.share.at(resolution, 0.0, 0.0, scale=False)
+                share = 1.0 if share is None else share  # never measured: every hit casts them all
+                secondary = f.secondary.at(resolution, PRIOR_UP, PRIOR_DOWN)
+                secondary = primary if secondary is None else secondary
+                ms += work.primary * work.per_hit * share * secondary
+            return ms
+
+    def predict_build(self, key: Hashable, how: str, resolution: int) -> float | None:
+        """Milliseconds to build the structure of ``key`` at ``resolution`` the way ``how``: 0 for
+        ``built``; from this way's measurements, else a costlier way's; None when none was measured."""
+        if how == "built":
+            return 0.0
+        with self._lock:
+            for way in HOWS[HOWS.index(how):]:
+                rates = self._builds.get((key, way))
+                if rates is not None and rates.by_res:
+                    return rates.at(resolution, BUILD_PRIOR_UP, BUILD_PRIOR_DOWN)
+        return None
+
+    # -- the choice ----------------------------------------------------------------------
+    def choose(self, key: Hashable, build_key: Hashable, levels: Sequence[tuple[int, str]],
+               variants: Sequence[Work], remaining_ms: float) -> Choice:
+        """The finest of ``levels`` ((resolution, how), finest first) and the first of
+        ``variants`` (the request's work first, then its lowered ones) predicted within
+        ``remaining_ms`` (times ``HEADROOM``); see the module docstring."""
+        coarsest, last = levels[-1][0], len(variants) - 1
+        if not self.measured(key):
+            return Choice(coarsest, last, None, "prior")
+        for r, how in levels:
+            build = self.predict_build(build_key, how, r)
+            if build is None:
+                continue
+            for i, work in enumerate(variants):
+                render = self.predict(key, r, work)
+                if render is not None and (build + render) * HEADROOM <= remaining_ms:
+                    return Choice(r, i, build + render, "model")
+        build = self.predict_build(build_key, levels[-1][1], coarsest)
+        render = self.predict(key, coarsest, variants[last])
+        return Choice(coarsest, last, None if build is None or render is None else build + render, "fallback")
