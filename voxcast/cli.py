@@ -25,6 +25,7 @@ examples:
   voxcast render part.stl -o depth.npy --width 320 --height 240     # float32, inf on a miss
   voxcast render part.stl -o top.png --view top --projection orthographic
   voxcast render teapot -o jumps.png --mode jumps --jumps-out jumps.npy --structure octree
+  voxcast render bunny -o quick.png -r 512 --deadline-ms 300      # the finest level within 300 ms
   voxcast stats menger -r 128 > menger.json
   voxcast turntable bunny -o spin.webp --frames 36 --size 256
   voxcast thumbnails models/ parts/*.stl -o thumbs --size 256
@@ -64,6 +65,19 @@ def rgb(text: str) -> tuple[int, int, int]:
     if len(values) != 3 or not all(0 <= v <= 255 for v in values):
         raise argparse.ArgumentTypeError(f"expected r,g,b (three integers from 0 to 255), got {text!r}")
     return values  # type: ignore[return-value]
+
+
+def deadline_ms(text: str) -> int:
+    from service.schemas import MAX_DEADLINE_MS, MIN_DEADLINE_MS  # the service's bounds
+
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if not MIN_DEADLINE_MS <= value <= MAX_DEADLINE_MS:
+        raise argparse.ArgumentTypeError(f"expected an integer from {MIN_DEADLINE_MS} to {MAX_DEADLINE_MS} "
+                                         f"(milliseconds), got {text!r}")
+    return value
 
 
 def _mesh_options(resolution_help: str) -> argparse.ArgumentParser:
@@ -133,6 +147,10 @@ def build_parser() -> Parser:
     render.add_argument("--structure", choices=kinds, default="k3tree", help="structure to cast through (default k3tree)")
     render.add_argument("--mode", choices=engine.MODES, default="shaded", help="what the pixels show (default shaded)")
     render.add_argument("--jumps-out", metavar="FILE.npy", help="also write the traversal steps per ray, int32 .npy")
+    render.add_argument("--deadline-ms", type=deadline_ms, metavar="N",
+                        help="the finest level (16, 32, ... up to -r) rendered within N ms of the mesh being "
+                             "loaded, as the service's deadline_ms chooses it; prints the resolution given, the "
+                             "time and 'met' or 'missed' on stderr")
     _add_scene_options(render)
     render.set_defaults(run=commands.render)
 

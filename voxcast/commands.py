@@ -129,15 +129,65 @@ def render(args: argparse.Namespace) -> None:
     mesh = load(args.mesh)
     cam = camera(mesh, args)  # a bad camera or scene fails before anything is built
     frame_scene = scene(args)
-    structure = built(voxelized(mesh, args.resolution), args.structure)
-    with step(f"rendering {cam.width}x{cam.height} ({args.mode})"):
-        frame = engine.render(structure, cam, args.mode, frame_scene)
+    if getattr(args, "deadline_ms", None) is not None:
+        frame = deadline_frame(mesh, cam, frame_scene, args)
+    else:
+        structure = built(voxelized(mesh, args.resolution), args.structure)
+        with step(f"rendering {cam.width}x{cam.height} ({args.mode})"):
+            frame = engine.render(structure, cam, args.mode, frame_scene)
     if Path(args.output).suffix.lower() == ".npy":
         save_npy(args.output, frame.jumps if args.mode == "jumps" else frame.depth)
     else:
         Path(args.output).write_bytes(frame.to_png())
     if args.jumps_out is not None:
         save_npy(args.jumps_out, frame.jumps)
+
+
+#: the coarsest level a deadline frame starts from (the service's lowest resolution)
+DEADLINE_START = 16
+
+
+def deadline_frame(mesh: Any, cam: Any, frame_scene: Any, args: argparse.Namespace) -> Any:
+    """The finest frame within ``args.deadline_ms`` of the mesh being loaded: the coarsest level
+    first (voxelized, built, rendered and measured), then each next finer one while the service's
+    cost model (``service.costmodel``, fitted from the levels measured so far) predicts it within
+    what is left, up to ``args.resolution``. Writes one line to stderr: the resolution given,
+    the time taken and whether it was within the deadline. Cost: the levels' voxelizations
+    and renders, each about a quarter of the next."""
+    import time
+
+    from service.costmodel import HEADROOM, CostModel, Work
+
+    t0 = time.perf_counter()
+    deadline = float(args.deadline_ms)
+    model, key = CostModel(), "frame"
+    samples = frame_scene.samples if args.mode == "shaded" else 1
+    per_hit = sum(frame_scene.rays_per_hit().values()) if args.mode == "shaded" else 0
+    work = Work(cam.width * cam.height, samples, per_hit)
+    r = min(DEADLINE_START, args.resolution)
+    frame = None
+    while True:
+        t_build = time.perf_counter()
+        structure = engine.build(engine.voxelize(mesh, r), args.structure)
+        t_render = time.perf_counter()
+        frame = engine.render(structure, cam, args.mode, frame_scene)
+        done = time.perf_counter()
+        st, rays = frame.stats, frame.stats["rays"]
+        engine_ms, primary_ms = st["seconds"] * 1000.0, st["primary_seconds"] * 1000.0
+        model.observe_build(key, "voxelize", r, (t_render - t_build) * 1000.0)
+        model.observe(key, r, work, primary_ms, engine_ms - primary_ms, (done - t_render) * 1000.0 - engine_ms,
+                      rays["shadow"] + rays["ao"])
+        given, elapsed = r, (done - t0) * 1000.0
+        if r * 2 > args.resolution:
+            break
+        predicted = model.predict_build(key, "voxelize", r * 2) + model.predict(key, r * 2, work)
+        if elapsed + predicted * HEADROOM > deadline:
+            break
+        r *= 2
+    verdict = "met" if elapsed <= deadline else "missed"
+    print(f"voxcast: deadline {args.deadline_ms} ms: resolution {given} (asked {args.resolution}), "
+          f"{elapsed:.1f} ms, {verdict}", file=sys.stderr)
+    return frame
 
 
 def stats(args: argparse.Namespace) -> None:
