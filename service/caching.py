@@ -45,6 +45,8 @@ def _normalised(fields: dict) -> dict:
     deadline's dropped where unset."""
     if fields.get("format") not in engine.LOSSY_FORMATS:
         fields.pop("quality", None)
+    if fields.get("deadline_ms") is None:  # deadline_effects is ignored without one
+        fields.pop("deadline_effects", None)
     for name, unset in _UNSET_UNTAGGED.items():
         if name in fields and fields[name] == unset:
             del fields[name]

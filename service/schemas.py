@@ -308,31 +308,31 @@ class FrameDeadline(BaseModel):
         default=False,
         description="with `deadline_ms`: the server may also lower `samples` to 1 and `ao` (down to 1 ray, never "
                     "off) at a level before it takes a coarser one (`X-Samples`, `X-AO-Rays` say what it used); "
-                    "false (the default): only the resolution is lowered")
+                    "false (the default): only the resolution is lowered; without `deadline_ms`, ignored")
 
-    @model_validator(mode="after")
-    def _deadline(self) -> "FrameDeadline":
-        if self.deadline_effects and self.deadline_ms is None:
-            raise ValueError("deadline_effects: applies under a deadline only (deadline_ms)")
-        return self
+
+#: the example of a frame's JSON body
+_FRAME_EXAMPLE = {
+    "structure": "k3tree", "resolution": 128, "width": 320, "height": 240,
+    "lights": [{"direction": [-1, -2, -1], "shadows": True},
+               {"position": [0.3, 0.4, 0.3], "intensity": 0.5}],
+    "ambient": 0.2, "ao": 8, "ao_radius": 6, "smooth": True, "fog": 0.5,
+    "background": [255, 255, 255], "color": [200, 200, 210],
+}
+
+
+class BatchFrame(FrameFormat, SceneParams, FrameParams):
+    """One frame of ``POST /meshes/{id}/frames``: a ``POST /frame`` body but its deadline (a batch
+    renders every frame as asked)."""
+
+    model_config = ConfigDict(extra="forbid", json_schema_extra={"examples": [_FRAME_EXAMPLE]})
 
 
 class FrameRequest(FrameDeadline, FrameFormat, SceneParams, FrameParams):
     """The body of ``POST /meshes/{id}/frame``: the camera fields of the GET query (vectors as
     lists of three numbers), the scene and the format, as one flat JSON object. Every field is optional."""
 
-    model_config = ConfigDict(
-        extra="forbid",
-        json_schema_extra={
-            "examples": [{
-                "structure": "k3tree", "resolution": 128, "width": 320, "height": 240,
-                "lights": [{"direction": [-1, -2, -1], "shadows": True},
-                           {"position": [0.3, 0.4, 0.3], "intensity": 0.5}],
-                "ambient": 0.2, "ao": 8, "ao_radius": 6, "smooth": True, "fog": 0.5,
-                "background": [255, 255, 255], "color": [200, 200, 210],
-            }]
-        },
-    )
+    model_config = ConfigDict(extra="forbid", json_schema_extra={"examples": [_FRAME_EXAMPLE]})
 
 
 class FrameQuery(FrameDeadline, FrameFormat, SceneQuery, FrameParams):
@@ -365,10 +365,11 @@ class FrameSchemas:
     params: type[FrameParams]    # GET /stats
     query: type[FrameQuery]      # GET /frame
     request: type[FrameRequest]  # POST /frame
+    batch: type[BatchFrame]      # each frame of POST /frames
 
     @classmethod
     def capped(cls, max_resolution: int) -> "FrameSchemas":
         def cap(model):
             return create_model(model.__name__, __base__=model, __module__=__name__,
                                 resolution=(Int, resolution_field(max_resolution)))
-        return cls(cap(FrameParams), cap(FrameQuery), cap(FrameRequest))
+        return cls(cap(FrameParams), cap(FrameQuery), cap(FrameRequest), cap(BatchFrame))

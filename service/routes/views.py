@@ -35,7 +35,7 @@ from ..deps import get_budget, get_gate, get_pipeline, get_settings, mesh_record
 from ..params import query_dependency
 from ..pipeline import Pipeline
 from ..rendering import FrameCostError, PixelBudget, ray_units, render
-from ..schemas import FrameRequest, FrameSchemas, Projection, Structure, View
+from ..schemas import BatchFrame, FrameRequest, FrameSchemas, Projection, Structure, View
 from ..settings import Settings
 from ..store import MeshRecord
 from ..fieldtypes import Int
@@ -246,7 +246,7 @@ _IMAGE_EXT = {"png": "png", "jpeg": "jpg", "webp": "webp"}
 _BATCH_MEDIA = {"zip": "application/zip", "sheet": "image/png"}
 
 
-def batch_model(request_model: type[FrameRequest]) -> type[BaseModel]:
+def batch_model(request_model: type[BatchFrame]) -> type[BaseModel]:
     """The body of ``POST /meshes/{id}/frames`` for an app whose frame body is ``request_model``."""
     return create_model(
         "FrameBatch", __config__=ConfigDict(extra="forbid", strict=True), __module__=__name__,
@@ -278,10 +278,6 @@ def _batch(pipeline: Pipeline, record: MeshRecord, batch, budget: PixelBudget, s
         raise ValueError("layout: a sheet is made of images: every frame must be format=png")
     if batch.layout == "sheet":
         _sheet_layout([(f.height, f.width) for f in frames], batch.columns)  # too big: refused before rendering
-    for i, f in enumerate(frames):  # a batch is its frames as asked: the deadline is /frame's alone
-        if f.deadline_ms is not None:
-            raise ValueError(f"frames.{i}.deadline_ms: a batch renders every frame as asked; a deadline is for "
-                             "GET or POST /meshes/{id}/frame")
     rays = batch_rays(frames)
     if rays > settings.max_rays:  # the whole batch's rays, before anything is built
         raise FrameCostError(f"rays: the {len(frames)} frames are up to {rays} rays, over the limit of "
@@ -344,7 +340,7 @@ def _sheet_layout(shapes: list[tuple[int, int]], columns: int | None) -> tuple[i
 
 def batch_router(schemas: FrameSchemas) -> APIRouter:
     router = APIRouter(tags=["views"], dependencies=[Depends(require_token)])
-    Batch = batch_model(schemas.request)
+    Batch = batch_model(schemas.batch)
 
     @router.post(
         "/meshes/{mesh_id}/frames",

@@ -132,11 +132,11 @@ def test_bad_deadlines_are_422s(client, bad):
     assert r.status_code == 422 and r.json()["detail"].startswith("deadline_ms"), r.text
 
 
-def test_deadline_effects_need_a_deadline_and_batches_take_none(client):
-    r = client.get("/meshes/teapot/frame", params={**FRAME, "deadline_effects": "true"})
-    assert r.status_code == 422 and r.json()["detail"].startswith("deadline_effects"), r.text
-    r = client.post("/meshes/teapot/frame", json={**FRAME, "deadline_effects": True})
-    assert r.status_code == 422 and r.json()["detail"].startswith("deadline_effects"), r.text
+def test_deadline_effects_alone_change_nothing_and_batches_take_no_deadline(client):
+    mid = _upload(client, "alone")
+    plain, alone = _get(client, mid), _get(client, mid, deadline_effects="true")
+    assert alone.content == plain.content and alone.headers["ETag"] == plain.headers["ETag"]
+    assert not [k for k in DEADLINE_HEADERS if k in alone.headers]
     r = client.post("/meshes/teapot/frames", json={"frames": [FRAME, {**FRAME, "deadline_ms": 50}]})
     assert r.status_code == 422 and r.json()["detail"].startswith("frames.1.deadline_ms"), r.text
 
@@ -156,6 +156,10 @@ def test_the_openapi_document_lists_the_deadline(client):
         assert {"X-Resolution", *DEADLINE_HEADERS} <= set(headers), method
         assert all(headers[h]["description"] for h in ("X-Resolution", *DEADLINE_HEADERS))
     assert "X-Resolution" in path["get"]["responses"]["304"]["headers"]
+    batch = doc["paths"]["/meshes/{mesh_id}/frames"]["post"]["requestBody"]["content"]["application/json"]["schema"]
+    frame = doc["components"]["schemas"][batch["$ref"].rsplit("/", 1)[1]]["properties"]["frames"]["items"]
+    assert not {"deadline_ms", "deadline_effects"} & set(doc["components"]["schemas"][frame["$ref"].rsplit("/", 1)[1]]
+                                                         ["properties"])
 
 
 # -- the model on synthetic measurements ------------------------------------------------------

@@ -217,7 +217,11 @@ def test_every_answer_is_what_the_openapi_document_says(fuzz_server):
         again = case.call(headers=auth, timeout=60)
         statuses.add((case.operation.label, again.status_code))
         want = 304 if case.method.upper() == "GET" else 412
-        assert again.status_code == want, f"If-None-Match: its ETag answered {again.status_code}, not {want}"
+        if r.headers.get("x-deadline-ms") and again.status_code == 200:
+            # under deadline_ms the server chooses again (no-cache): a 200 must then be another frame
+            assert (again.headers.get("etag") or [None])[0] != etag, "If-None-Match: the same frame sent again"
+        else:
+            assert again.status_code == want, f"If-None-Match: its ETag answered {again.status_code}, not {want}"
         # the answer's form only: whether the request was one to accept was the first answer's question
         case.validate_response(again, headers=auth,
                                excluded_checks=[accept, schemathesis.checks.negative_data_rejection])
