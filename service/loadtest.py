@@ -15,8 +15,17 @@ building and rendering), again (the grid and structure cached in the server; the
 which the server does not keep, rendered again) and with the ETag of the first
 (``If-None-Match``: a 304, nothing rendered), a fixed number of meshes or a time limit.
 
+A third phase times frames under a deadline (``Deadlines``): the viewer's default scene, a
+shaded 640x480 frame of the bunny through the k3-tree at 256, with ``deadline_ms=100``, the
+camera orbiting as while dragging, from 1, 2, 4 and 8 closed-loop clients in turn, a fixed
+number of frames or a time limit for each; it reports the share of frames within the
+deadline by the server's own measure (``X-Queue-Ms`` + ``X-Total-Ms``) and end to end, the
+overshoot p99 (p99 latency over the deadline), the resolutions given and a histogram of
+the latencies, against issue 29's targets (99 % within, overshoot p99 <= 1.2x).
+
 It fails (exit status 1) on any 5xx, any answer a request did not expect, any lost or
-corrupted upload, or ``/health`` p99 over 100 ms.
+corrupted upload, or ``/health`` p99 over 100 ms, or a deadline target missed (the latency
+limits only without ``--no-latency-limit``).
 """
 
 from __future__ import annotations
@@ -304,6 +313,161 @@ class Thumbnails:
         return time.perf_counter() - t0
 
 
+#: the deadline phase: the viewer's default scene (its first mesh, the k3-tree at 256, a shaded
+#: 640x480 frame, the headlight) asked under a deadline while the camera orbits, as while dragging
+DEADLINE_MESH = "bunny"
+DEADLINE_FRAME = {"width": 640, "height": 480, "resolution": 256, "structure": "k3tree", "mode": "shaded"}
+DEADLINE_MS = 100
+DEADLINE_CLIENTS = (1, 2, 4, 8)
+#: the targets of issue 29: this share of frames within the deadline, overshoot p99 at most this
+DEADLINE_SHARE = 0.99
+DEADLINE_OVERSHOOT = 1.2
+#: the histogram's buckets, as ratios of the deadline (the last one open)
+DEADLINE_BUCKETS = (0.25, 0.5, 0.75, 1.0, 1.2, 1.5, 2.0)
+
+
+@dataclass
+class DeadlineFrame:
+    clients: int
+    status: int
+    latency_ms: float         # the client's, end to end
+    server_ms: float | None   # X-Queue-Ms + X-Total-Ms: the server's own measure
+    met: str | None           # X-Deadline-Met
+    resolution: int | None    # X-Resolution
+
+
+class Deadlines:
+    """The deadline phase: for each count of ``clients`` closed-loop client threads, ``frames``
+    frames of the viewer's default scene with ``deadline_ms``, each client orbiting the mesh
+    (its own start angle, a few degrees a frame, seeded), at most ``time_limit`` seconds a count.
+    One untimed frame without a deadline first, as the viewer's first full frame (it builds the
+    structure at 256 and is the model's first measurement)."""
+
+    def __init__(self, url: str, frames: int, clients: tuple[int, ...], deadline_ms: int, time_limit: float,
+                 seed: int):
+        self.url, self.frames, self.clients, self.deadline_ms = url, frames, clients, deadline_ms
+        self.time_limit, self.seed = time_limit, seed
+        self.results: list[DeadlineFrame] = []
+        self.unexpected: list[str] = []
+        self._lock = threading.Lock()
+
+    def _eye(self, bounds, angle: float) -> str:
+        lo, hi = np.asarray(bounds[0], float), np.asarray(bounds[1], float)
+        centre, size = (lo + hi) / 2, float(np.linalg.norm(hi - lo))
+        eye = centre + size * np.array([np.sin(angle), 0.35, np.cos(angle)])
+        return ",".join(f"{v:.6g}" for v in eye)
+
+    def _client(self, c: httpx.Client, clients: int, index: int, bounds, left: list, stop: float) -> None:
+        rng = random.Random(self.seed * 1000 + clients * 10 + index)
+        angle = rng.uniform(0, 2 * np.pi)
+        while True:
+            with self._lock:
+                if left[0] <= 0 or time.monotonic() > stop:
+                    return
+                left[0] -= 1
+            angle += np.radians(rng.uniform(2, 6))
+            params = {**DEADLINE_FRAME, "deadline_ms": self.deadline_ms, "eye": self._eye(bounds, angle)}
+            t0 = time.perf_counter()
+            r = c.get(f"/meshes/{DEADLINE_MESH}/frame", params=params)
+            ms = (time.perf_counter() - t0) * 1000.0
+            h = r.headers
+            server = (float(h["X-Queue-Ms"]) + float(h["X-Total-Ms"])) if "X-Queue-Ms" in h else None
+            frame = DeadlineFrame(clients, r.status_code, ms, server, h.get("X-Deadline-Met"),
+                                  int(h["X-Resolution"]) if "X-Resolution" in h else None)
+            with self._lock:
+                self.results.append(frame)
+                if r.status_code != 200 or server is None:
+                    self.unexpected.append(f"deadline phase: {r.status_code} {r.text[:200]}")
+
+    def run(self) -> float:
+        t0 = time.perf_counter()
+        auth = {"Authorization": f"Bearer {TOKEN}"}
+        with httpx.Client(base_url=self.url, timeout=120, headers=auth) as c:
+            bounds = c.get(f"/meshes/{DEADLINE_MESH}").json()["bounds"]
+            c.get(f"/meshes/{DEADLINE_MESH}/frame", params=DEADLINE_FRAME)  # the viewer's first full frame
+        for clients in self.clients:
+            left, stop = [self.frames], time.monotonic() + self.time_limit
+            conns = [httpx.Client(base_url=self.url, timeout=120, headers=auth) for _ in range(clients)]
+            threads = [threading.Thread(target=self._client, args=(conns[i], clients, i, bounds, left, stop),
+                                        daemon=True) for i in range(clients)]
+            for t in threads:
+                t.start()
+            for t in threads:
+                t.join()
+            for conn in conns:
+                conn.close()
+        return time.perf_counter() - t0
+
+    def summary(self, clients: int) -> dict:
+        frames = [f for f in self.results if f.clients == clients and f.server_ms is not None]
+        d = float(self.deadline_ms)
+        lat = [f.latency_ms for f in frames]
+        res = sorted({f.resolution for f in frames})
+        return {
+            "frames": len(frames),
+            "server_within": sum(f.server_ms <= d for f in frames) / len(frames) if frames else float("nan"),
+            "met_header": sum(f.met == "true" for f in frames) / len(frames) if frames else float("nan"),
+            "e2e_within": sum(x <= d for x in lat) / len(lat) if lat else float("nan"),
+            "p50": percentile(lat, 50), "p99": percentile(lat, 99),
+            "server_p99": percentile([f.server_ms for f in frames], 99),
+            "overshoot_p99": percentile(lat, 99) / d, "server_overshoot_p99": percentile(
+                [f.server_ms for f in frames], 99) / d,
+            "resolutions": {r: sum(f.resolution == r for f in frames) for r in res},
+        }
+
+    def failures(self) -> list[str]:
+        """The targets missed, at any count of clients (the server's measure and the client's)."""
+        out = []
+        for n in self.clients:
+            s = self.summary(n)
+            if not s["frames"]:
+                continue
+            if s["server_within"] < DEADLINE_SHARE or s["e2e_within"] < DEADLINE_SHARE:
+                out.append(f"deadline phase, {n} clients: {100 * s['server_within']:.1f} % (server) and "
+                           f"{100 * s['e2e_within']:.1f} % (end to end) within {self.deadline_ms} ms, under "
+                           f"{100 * DEADLINE_SHARE:.0f} %")
+            if s["overshoot_p99"] > DEADLINE_OVERSHOOT:
+                out.append(f"deadline phase, {n} clients: overshoot p99 {s['overshoot_p99']:.2f}x > "
+                           f"{DEADLINE_OVERSHOOT}x")
+        return out
+
+
+def deadline_section(dl: Deadlines, elapsed: float) -> list[str]:
+    d = dl.deadline_ms
+    edges = [b * d for b in DEADLINE_BUCKETS]
+    names = [f"<= {edges[0]:.0f}"] + [f"{a:.0f}-{b:.0f}" for a, b in zip(edges, edges[1:])] + [f"> {edges[-1]:.0f}"]
+    lines = [
+        "## Deadlines", "",
+        f"The third phase ({elapsed:.1f} s): `GET /meshes/{DEADLINE_MESH}/frame` with `deadline_ms={d}`, the viewer's "
+        f"default scene (the k3-tree at {DEADLINE_FRAME['resolution']}, shaded, headlight, "
+        f"{DEADLINE_FRAME['width']}x{DEADLINE_FRAME['height']}), each client orbiting the mesh a few degrees a "
+        f"frame, closed loop; {dl.frames} frames (or {dl.time_limit:.0f} s) for each count of clients, after "
+        "one untimed full frame without a deadline (the viewer's first: the structure at 256 built, the cost "
+        "model's first measurement). *Server*: `X-Queue-Ms` + `X-Total-Ms`, the server's own measure from the "
+        "request reaching the route (its wait for a render slot included) to the encoded answer; "
+        "*end to end*: the client's, connection and transfer included. Overshoot p99: the p99 latency over "
+        f"the deadline. Targets: {100 * DEADLINE_SHARE:.0f} % within, overshoot p99 <= {DEADLINE_OVERSHOOT}x.", "",
+        "| clients | frames | within (server) | within (end to end) | p50 ms | p99 ms | overshoot p99 "
+        "(server) | overshoot p99 (end to end) | resolutions given |",
+        "|---:|---:|---:|---:|---:|---:|---:|---:|---|",
+    ]
+    for n in dl.clients:
+        s = dl.summary(n)
+        res = ", ".join(f"{r}: {c}" for r, c in s["resolutions"].items())
+        lines.append(f"| {n} | {s['frames']} | {100 * s['server_within']:.1f} % | {100 * s['e2e_within']:.1f} % | "
+                     f"{s['p50']:.1f} | {s['p99']:.1f} | {s['server_overshoot_p99']:.2f}x | "
+                     f"{s['overshoot_p99']:.2f}x | {res} |")
+    lines += ["", "End-to-end latency, frames per bucket (ms):", "",
+              "| clients | " + " | ".join(names) + " |", "|---:|" + "---:|" * len(names)]
+    for n in dl.clients:
+        lat = [f.latency_ms for f in dl.results if f.clients == n and f.server_ms is not None]
+        counts = np.histogram(lat, bins=[0.0, *edges, float("inf")])[0] if lat else [0] * len(names)
+        lines.append(f"| {n} | " + " | ".join(str(int(c)) for c in counts) + " |")
+    fails = dl.failures()
+    lines += ["", "Targets: " + ("**met**" if not fails else "**missed**: " + "; ".join(fails)), ""]
+    return lines
+
+
 def warm(url: str) -> None:
     """One small frame of every structure and mode, and stats, untimed: the server loads its
     kernels (compiled and cached on disk) before the timed run."""
@@ -351,7 +515,8 @@ def thumbnail_section(thumbs: Thumbnails, elapsed: float) -> list[str]:
 
 
 def report(load: Load, elapsed: float, lost: list[str], settings: dict,
-           thumbnails: tuple[Thumbnails, float] | None = None) -> tuple[str, list[str]]:
+           thumbnails: tuple[Thumbnails, float] | None = None,
+           deadlines: tuple[Deadlines, float] | None = None) -> tuple[str, list[str]]:
     res = load.results
     n = sum(len(v) for k, v in res.times.items() if k != "GET /health")
     health = res.times.get("GET /health", [])
@@ -360,6 +525,10 @@ def report(load: Load, elapsed: float, lost: list[str], settings: dict,
     limit = settings.get("health_p99_ms", HEALTH_P99_MS)
     if limit is not None and percentile(health, 99) > limit:
         failures.append(f"/health p99 {percentile(health, 99):.1f} ms > {limit:.0f} ms")
+    if deadlines is not None:
+        failures += deadlines[0].unexpected
+        if limit is not None:  # the latency targets, as the /health limit: not in a correctness run
+            failures += deadlines[0].failures()
     five = sum(c for r in [res] + ([thumbnails[0].results] if thumbnails else [])
                for st in r.statuses.values() for s, c in st.items() if s >= 500)
     lines = [
@@ -384,6 +553,8 @@ def report(load: Load, elapsed: float, lost: list[str], settings: dict,
     lines += [""]
     if thumbnails is not None:
         lines += thumbnail_section(*thumbnails)
+    if deadlines is not None:
+        lines += deadline_section(*deadlines)
     lines += ["Result: " + ("**pass**" if not failures else "**FAIL**: " + "; ".join(failures[:20])), ""]
     return "\n".join(lines), failures
 
@@ -423,6 +594,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--thumbnails", type=int, default=60, help="fresh meshes of the thumbnail phase (0: none)")
     ap.add_argument("--thumbnail-size", type=int, default=256)
     ap.add_argument("--thumbnail-time-limit", type=float, default=180.0, help="seconds")
+    ap.add_argument("--deadline-frames", type=int, default=300,
+                    help="frames of the deadline phase for each count of clients (0: no phase)")
+    ap.add_argument("--deadline-clients", default=",".join(map(str, DEADLINE_CLIENTS)),
+                    help="the counts of concurrent clients, comma-separated")
+    ap.add_argument("--deadline-ms", type=int, default=DEADLINE_MS)
+    ap.add_argument("--deadline-time-limit", type=float, default=60.0, help="seconds for each count of clients")
     # the suite's run checks answers only: a latency limit is a benchmark's target, and a timed
     # assertion fails on a loaded machine (it did at 107 ms with other work on both cores)
     ap.add_argument("--no-latency-limit", dest="health_p99_ms", action="store_const", const=None,
@@ -454,12 +631,17 @@ def main(argv: list[str] | None = None) -> int:
                                     args.thumbnail_time_limit, args.seed)
                 thumbnails = (thumbs, thumbs.run())
                 load.uploads.update(thumbs.uploads)  # checked with the rest
+            deadlines = None
+            if args.deadline_frames > 0:
+                dl = Deadlines(url, args.deadline_frames, tuple(int(n) for n in args.deadline_clients.split(",")),
+                               args.deadline_ms, args.deadline_time_limit, args.seed)
+                deadlines = (dl, dl.run())
             lost = load.check_uploads()
         finally:
             server.terminate()
             server.wait(30)
             log.close()
-        text, failures = report(load, elapsed, lost, vars(args), thumbnails)
+        text, failures = report(load, elapsed, lost, vars(args), thumbnails, deadlines)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(text + _other_sections(args.out, text))
     print(text)

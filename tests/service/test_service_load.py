@@ -12,14 +12,22 @@ def test_small_load_run(tmp_path):
     out = tmp_path / "load.md"
     rc = loadtest.main(["--requests", "120", "--concurrency", "4", "--time-limit", "20", "--seed", "3",
                         "--out", str(out), "--no-latency-limit",
-                        "--thumbnails", "2", "--thumbnail-size", "16", "--thumbnail-time-limit", "20"])
+                        "--thumbnails", "2", "--thumbnail-size", "16", "--thumbnail-time-limit", "20",
+                        "--deadline-frames", "3", "--deadline-clients", "1,2", "--deadline-time-limit", "20"])
     text = out.read_text()
     assert rc == 0, text
     assert "**0**" in text and "**pass**" in text
     # the thumbnail phase, tiny here: each step answered as it must be (its X-Cache and ETag checked by the run)
-    rows = {line.split("|")[1].strip(): line.split("|")[-2].strip() for line in text.split("## Thumbnails")[1].splitlines()
+    thumbnails = text.split("## Thumbnails")[1].split("## Deadlines")[0]
+    rows = {line.split("|")[1].strip(): line.split("|")[-2].strip() for line in thumbnails.splitlines()
             if line.startswith("| ") and "requests" not in line}
     assert rows == {"cold": "200: 2", "structure cached": "200: 2", "If-None-Match": "304: 2"}, rows
+    # the deadline phase, tiny here: every frame a 200 with its deadline headers (checked by the run), a row
+    # per count of clients with the frames it asked for, and the histogram's rows counting them all
+    deadlines = text.split("## Deadlines")[1]
+    rows = [line.split("|")[1:-1] for line in deadlines.splitlines() if line.startswith("| ") and "clients" not in line]
+    assert [(r[0].strip(), r[1].strip()) for r in rows[:2]] == [("1", "3"), ("2", "3")], rows
+    assert [sum(int(c) for c in r[1:]) for r in rows[2:]] == [3, 3], rows
 
 
 def test_the_latency_limit_fails_a_slow_health():
