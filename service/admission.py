@@ -15,9 +15,10 @@ from __future__ import annotations
 
 import asyncio
 import threading
+import time
 from concurrent.futures import ThreadPoolExecutor
 from contextlib import asynccontextmanager, contextmanager
-from typing import AsyncIterator, Callable, Iterator, TypeVar
+from typing import Any, AsyncIterator, Callable, Iterator, TypeVar
 
 from starlette.requests import Request
 
@@ -122,3 +123,26 @@ class RenderGate:
 
     def close(self) -> None:
         self._executor.shutdown(wait=False, cancel_futures=True)
+
+
+#: where :class:`ArrivalClock` keeps a request's arrival (``request.state``)
+ARRIVED = "voxcast_arrived"
+
+
+class ArrivalClock:
+    """ASGI middleware: the ``time.perf_counter()`` at which a request reached the app, in
+    ``request.state`` (:data:`ARRIVED`), so a deadline counts the time the request waited for
+    the event loop and was parsed and validated, not only its time in the route."""
+
+    def __init__(self, app: Any):
+        self.app = app
+
+    async def __call__(self, scope: dict, receive: Any, send: Any) -> None:
+        if scope["type"] == "http":
+            scope.setdefault("state", {})[ARRIVED] = time.perf_counter()
+        await self.app(scope, receive, send)
+
+
+def arrived(request: Request) -> float:
+    """When the request reached the app (:class:`ArrivalClock`), else now."""
+    return getattr(request.state, ARRIVED, None) or time.perf_counter()

@@ -23,7 +23,7 @@ from starlette.routing import Match
 import engine
 
 from . import __version__
-from .admission import Busy, ClientGone, RenderGate, Slots
+from .admission import ArrivalClock, Busy, ClientGone, RenderGate, Slots
 from .bodylimit import BodyLimit
 from .caching import Counter, NoStoreErrors
 from .costmodel import CostModel
@@ -239,6 +239,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.render_gate = RenderGate(settings.max_renders, settings.render_queue)
     app.add_middleware(BodyLimit, limit_for=_body_limits(settings))
     app.add_middleware(NoStoreErrors)  # outside BodyLimit: its 413s are errors too
+    app.add_middleware(ArrivalClock)  # outermost: a deadline counts from here
     app.state.frames_rendered = Counter()
     app.state.cost_model = CostModel()  # deadline_ms's, fitted from the frames this process measures
     app.add_exception_handler(RequestValidationError, _on_validation_error)

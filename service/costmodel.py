@@ -13,8 +13,10 @@ glue, encoding) per pixel. A frame of ``Work`` at r is predicted as
 
     primary_rays * primary(r) + primary_rays * per_hit * share(r) * secondary(r) + pixels * other(r)
 
-each rate the ``QUANTILE`` of its window. A resolution not measured takes the nearest
-measured one's rates, the per-ray ones scaled by (r / r0)^e: e fitted (least squares of
+each rate the ``QUANTILE`` of its window. A resolution measured more than ``STALE`` frames of
+the key ago counts as not measured (under another load, its rates say little of now): the
+levels not chosen any more are predicted from the one chosen. A resolution not measured
+takes the nearest measured one's rates, the per-ray ones scaled by (r / r0)^e: e fitted (least squares of
 log rate over log r) once two resolutions are measured, clamped to [0, 2]; before that
 the prior ``PRIOR_UP`` (1: per-ray cost proportional to r, conservative going finer) or
 ``PRIOR_DOWN`` (0.5: less saving than proportional, conservative going coarser).
@@ -45,6 +47,8 @@ from dataclasses import dataclass
 from typing import Hashable, Sequence
 
 WINDOW = 16
+#: a resolution's rates older than this many frames of its key, with fresher ones, are not used
+STALE = 4 * WINDOW
 QUANTILE = 0.75
 HEADROOM = 1.25
 MAX_KEYS = 512
@@ -108,24 +112,30 @@ def _nearest(measured: Sequence[int], r: int) -> int:
 
 
 class _Rates:
-    """Windows of one rate per resolution, for one key."""
+    """Windows of one rate per resolution, for one key, each with the tick (the key's count of
+    measurements) of its last one: a window more than ``STALE`` ticks old counts as not measured
+    (the load it was measured under has passed) while a fresher one exists."""
 
     def __init__(self) -> None:
         self.by_res: dict[int, deque] = {}
+        self.last: dict[int, int] = {}
 
-    def add(self, r: int, value: float) -> None:
+    def add(self, r: int, value: float, tick: int = 0) -> None:
         self.by_res.setdefault(r, deque(maxlen=WINDOW)).append(float(value))
+        self.last[r] = tick
 
     def at(self, r: int, up: float, down: float, scale: bool = True) -> float | None:
         if not self.by_res:
             return None
-        if r in self.by_res:
-            return _quantile(self.by_res[r])
-        r0 = _nearest(list(self.by_res), r)
-        base = _quantile(self.by_res[r0])
+        newest = max(self.last.values())
+        fresh = {m: w for m, w in self.by_res.items() if newest - self.last[m] <= STALE}
+        if r in fresh:
+            return _quantile(fresh[r])
+        r0 = _nearest(list(fresh), r)
+        base = _quantile(fresh[r0])
         if not scale:
             return base
-        e = fitted_exponent([(m, _quantile(w)) for m, w in self.by_res.items()])
+        e = fitted_exponent([(m, _quantile(w)) for m, w in fresh.items()])
         if e is None:
             e = up if r > r0 else down
         return base * (r / r0) ** e
@@ -134,6 +144,7 @@ class _Rates:
 class _Frames:
     def __init__(self) -> None:
         self.primary, self.secondary, self.share, self.other = _Rates(), _Rates(), _Rates(), _Rates()
+        self.tick = 0
 
 
 class CostModel:
@@ -161,19 +172,21 @@ class CostModel:
         secondary ones (``secondary_rays`` of them), and the rest of its time in the server."""
         with self._lock:
             f = self._entry(self._frames, key, _Frames)
+            f.tick += 1
+            t = f.tick
             if work.primary > 0:
-                f.primary.add(resolution, max(primary_ms, 0.0) / work.primary)
+                f.primary.add(resolution, max(primary_ms, 0.0) / work.primary, t)
                 if work.per_hit > 0:
-                    f.share.add(resolution, secondary_rays / (work.primary * work.per_hit))
+                    f.share.add(resolution, secondary_rays / (work.primary * work.per_hit), t)
             if secondary_rays > 0:
-                f.secondary.add(resolution, max(secondary_ms, 0.0) / secondary_rays)
+                f.secondary.add(resolution, max(secondary_ms, 0.0) / secondary_rays, t)
             if work.pixels > 0:
-                f.other.add(resolution, max(other_ms, 0.0) / work.pixels)
+                f.other.add(resolution, max(other_ms, 0.0) / work.pixels, t)
 
     def observe_build(self, key: Hashable, how: str, resolution: int, ms: float) -> None:
         """A structure built at ``resolution`` the way ``how`` (one of ``HOWS``) in ``ms``."""
         with self._lock:
-            self._entry(self._builds, (key, how), _Rates).add(resolution, max(ms, 0.0))
+            self._entry(self._builds, (key, how), _Rates).add(resolution, max(ms, 0.0))  # builds never stale
 
     def measured(self, key: Hashable) -> bool:
         """Whether a frame of ``key`` was measured (else the prior rules)."""

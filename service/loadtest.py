@@ -444,7 +444,8 @@ def deadline_section(dl: Deadlines, elapsed: float) -> list[str]:
         f"frame, closed loop; {dl.frames} frames (or {dl.time_limit:.0f} s) for each count of clients, after "
         "one untimed full frame without a deadline (the viewer's first: the structure at 256 built, the cost "
         "model's first measurement). *Server*: `X-Queue-Ms` + `X-Total-Ms`, the server's own measure from the "
-        "request reaching the route (its wait for a render slot included) to the encoded answer; "
+        "request reaching the server's app (its wait for the event loop and for a render slot included) to "
+        "the encoded answer; "
         "*end to end*: the client's, connection and transfer included. Overshoot p99: the p99 latency over "
         f"the deadline. Targets: {100 * DEADLINE_SHARE:.0f} % within, overshoot p99 <= {DEADLINE_OVERSHOOT}x.", "",
         "| clients | frames | within (server) | within (end to end) | p50 ms | p99 ms | overshoot p99 "

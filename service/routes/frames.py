@@ -14,7 +14,7 @@ from fastapi import APIRouter, Body, Depends, Header, Request, Response
 
 import engine
 
-from ..admission import RenderGate
+from ..admission import RenderGate, arrived
 from ..caching import deadline_cache_control, frame_etag, not_modified
 from ..costmodel import CostModel
 from ..deps import get_budget, get_gate, get_pipeline, get_settings, mesh_record, require_json, require_token
@@ -40,9 +40,10 @@ def _ray_header(kind: str) -> str:
 DEADLINE_HEADERS = {
     "X-Deadline-Ms": "with `deadline_ms`: the deadline asked for (ms)",
     "X-Deadline-Met": "with `deadline_ms`: `true` when the server's own measured time for the frame, from the "
-                      "request reaching the route to the encoded answer (`X-Queue-Ms` + `X-Total-Ms`), was within "
-                      "the deadline, else `false`",
-    "X-Queue-Ms": "with `deadline_ms`: time the frame waited for a render slot, part of its deadline (ms)",
+                      "request reaching the server's app to the encoded answer (`X-Queue-Ms` + `X-Total-Ms`), was "
+                      "within the deadline, else `false`",
+    "X-Queue-Ms": "with `deadline_ms`: time from the request reaching the server's app to its render slot (the "
+                  "event loop, parsing and validating, the wait for the slot), part of its deadline (ms)",
     "X-Deadline-Choice": "with `deadline_ms`: how the level was chosen: `model` (the finest the cost model "
                          "predicted within what was left of the deadline), `prior` (no frame of this mesh, "
                          "structure, mode and scene measured yet: the coarsest level) or `fallback` (none "
@@ -186,14 +187,14 @@ def _frame(pipeline: Pipeline, record: MeshRecord, request: FrameRequest, budget
 
 
 def _deadline_frame(pipeline: Pipeline, record: MeshRecord, request: FrameRequest, budget: PixelBudget,
-                    settings: Settings, counter, model: CostModel, arrived: float, if_none_match: str | None,
+                    settings: Settings, counter, model: CostModel, t_arrived: float, if_none_match: str | None,
                     method: str) -> Response:
     """A frame under ``deadline_ms``, on a render thread: the wait for the slot is spent, so the
     choice (``rendering.plan_deadline``) gets what is left; the frame rendered is then measured
     into the model. Its ETag is the chosen frame's (the same bytes), checked here since the
     choice decides it; ``no-cache`` because the same request may be answered finer next time."""
     started = time.perf_counter()
-    queue_ms = (started - arrived) * 1000.0
+    queue_ms = (started - t_arrived) * 1000.0
     mode = _mode(request)
     plan = plan_deadline(model, pipeline, record, request, mode, request.deadline_ms - queue_ms)
     frame = plan.request
@@ -234,10 +235,12 @@ async def _answer(request: Request, record: MeshRecord, frame: FrameRequest, pip
                   method: str) -> Response:
     counter = request.app.state.frames_rendered
     if frame.deadline_ms is not None:
-        arrived = time.perf_counter()  # the deadline's clock: the wait for a render slot counts
+        # the deadline's clock: from the request reaching the app (service.app.ArrivalClock), so the
+        # wait for the event loop, the parsing and the wait for a render slot all count
+        start = arrived(request)
         model = request.app.state.cost_model
         return await gate.run(request, lambda: _deadline_frame(pipeline, record, frame, budget, settings, counter,
-                                                               model, arrived, if_none_match, method))
+                                                               model, start, if_none_match, method))
     done, cached = _not_modified(record, frame, settings, if_none_match, method)
     if done is not None:
         return done

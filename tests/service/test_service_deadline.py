@@ -207,6 +207,16 @@ def test_unmeasured_levels_are_extrapolated_conservatively_then_by_the_fitted_ex
     assert model.predict(KEY, 16, WORK) == pytest.approx(0.625)
 
 
+def test_a_level_not_measured_for_a_while_is_predicted_from_the_fresh_one():
+    model = CostModel()
+    _measured(model, {64: 10.0, 256: 40.0})
+    assert model.predict(KEY, 256, WORK) == pytest.approx(40.0)
+    _measured(model, {64: 20.0}, times=costmodel.STALE)  # the machine got busier: 64 only, twice the cost
+    assert model.predict(KEY, 256, WORK) == pytest.approx(40.0)  # 256 still fresh: its own window
+    _measured(model, {64: 20.0}, times=1)
+    assert model.predict(KEY, 256, WORK) == pytest.approx(80.0)  # stale: 64's rate, the prior up
+
+
 def test_secondary_rays_are_predicted_from_their_rate_and_the_hit_share():
     model = CostModel()
     work = Work(pixels=1000, samples=1, per_hit=8)  # AO 8: up to 8000 secondary rays
