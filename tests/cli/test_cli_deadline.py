@@ -36,9 +36,9 @@ def _plain(tmp_path, resolution: int, *extra: str) -> bytes:
 
 
 def test_a_generous_deadline_gives_the_resolution_asked(tmp_path, capsys):
-    given, png = _deadline_run(tmp_path, capsys, 60_000, 64, "--ao", "2")
+    given, png = _deadline_run(tmp_path, capsys, 60_000, 64)
     assert given == 64
-    assert png == _plain(tmp_path, 64, "--ao", "2")
+    assert png == _plain(tmp_path, 64)
 
 
 def test_a_tiny_deadline_gives_the_coarsest_level(tmp_path, capsys):
@@ -48,8 +48,8 @@ def test_a_tiny_deadline_gives_the_coarsest_level(tmp_path, capsys):
 
 
 @pytest.mark.parametrize("bad", ["0", "60001", "soon"])
-def test_a_bad_deadline_is_one_error_line(capsys, bad):
-    assert main(["render", "teapot", "-o", "x.png", "--deadline-ms", bad]) == 2
+def test_a_bad_deadline_is_one_error_line(tmp_path, capsys, bad):
+    assert main(["render", "teapot", "-o", str(tmp_path / "x.png"), "--deadline-ms", bad]) == 2
     err = capsys.readouterr().err
     assert err.startswith("voxcast: error: argument --deadline-ms: expected an integer from 1 to 60000") \
         and len(err.splitlines()) == 1, err

@@ -24,11 +24,13 @@ from service_support import MODELS
 TEAPOT = engine.load_mesh(MODELS / "teapot.stl")
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _warm(server):
-    """The model measures every frame: one timed while the session's warm-up still compiles
-    kernels would teach it a cost a hundred times the real one."""
+@pytest.fixture
+def warm(server, client):
+    """The session's client once the server's warm-up is over: the model measures every frame,
+    and one timed while the warm-up still compiles kernels would teach it a cost a hundred
+    times the real one."""
     server.wait_warm()
+    return client
 FRAME = {"width": 48, "height": 36, "structure": "octree", "resolution": 64}
 DEADLINE_HEADERS = ("X-Deadline-Ms", "X-Deadline-Met", "X-Deadline-Choice", "X-Queue-Ms", "X-AO-Rays", "X-Samples")
 
@@ -73,7 +75,8 @@ def _truthful(client, mid: str, answer, **asked) -> None:
     assert want.headers["Cache-Control"].endswith("immutable")
 
 
-def test_a_frame_without_a_deadline_says_its_resolution_and_nothing_else(client):
+def test_a_frame_without_a_deadline_says_its_resolution_and_nothing_else(warm):
+    client = warm
     mid = _upload(client, "plain")
     for r in (_get(client, mid), _post(client, mid)):
         assert r.headers["X-Resolution"] == "64"
@@ -83,7 +86,8 @@ def test_a_frame_without_a_deadline_says_its_resolution_and_nothing_else(client)
     assert r.status_code == 200 and r.headers["X-Resolution"] == "32"
 
 
-def test_the_first_frame_takes_the_coarsest_level_then_the_model_the_asked_one(client):
+def test_the_first_frame_takes_the_coarsest_level_then_the_model_the_asked_one(warm):
+    client = warm
     mid = _upload(client, "generous")
     generous = {"deadline_ms": MAX_DEADLINE_MS}
     first = _get(client, mid, **generous)  # nothing measured: the prior, whatever the deadline
@@ -96,7 +100,8 @@ def test_the_first_frame_takes_the_coarsest_level_then_the_model_the_asked_one(c
         _truthful(client, mid, answer, **generous)
 
 
-def test_a_tiny_deadline_gives_a_coarser_level(client):
+def test_a_tiny_deadline_gives_a_coarser_level(warm):
+    client = warm
     mid = _upload(client, "tiny")
     big = {"width": 160, "height": 120}
     _get(client, mid, **big)  # 64 built and cached; a frame of the key measured at 16 next
@@ -112,7 +117,8 @@ def test_a_tiny_deadline_gives_a_coarser_level(client):
     assert again.headers["Cache-Control"] == "public, no-cache"
 
 
-def test_deadline_effects_lower_ao_and_samples_only_when_allowed(client):
+def test_deadline_effects_lower_ao_and_samples_only_when_allowed(warm):
+    client = warm
     mid = _upload(client, "effects")
     scene = {"ao": 8, "samples": 4, "light": "-1,-2,-1", "shadows": "true"}
     kept = _get(client, mid, **scene, deadline_ms=MIN_DEADLINE_MS)
@@ -132,7 +138,8 @@ def test_bad_deadlines_are_422s(client, bad):
     assert r.status_code == 422 and r.json()["detail"].startswith("deadline_ms"), r.text
 
 
-def test_deadline_effects_alone_change_nothing_and_batches_take_no_deadline(client):
+def test_deadline_effects_alone_change_nothing_and_batches_take_no_deadline(warm):
+    client = warm
     mid = _upload(client, "alone")
     plain, alone = _get(client, mid), _get(client, mid, deadline_effects="true")
     assert alone.content == plain.content and alone.headers["ETag"] == plain.headers["ETag"]
