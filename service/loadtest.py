@@ -447,7 +447,10 @@ def deadline_section(dl: Deadlines, elapsed: float) -> list[str]:
         "request reaching the server's app (its wait for the event loop and for a render slot included) to "
         "the encoded answer; "
         "*end to end*: the client's, connection and transfer included. Overshoot p99: the p99 latency over "
-        f"the deadline. Targets: {100 * DEADLINE_SHARE:.0f} % within, overshoot p99 <= {DEADLINE_OVERSHOOT}x.", "",
+        f"the deadline. Targets: {100 * DEADLINE_SHARE:.0f} % within, overshoot p99 <= {DEADLINE_OVERSHOOT}x. "
+        "The admission's waits count against the deadline: the server chooses the level on the render thread "
+        "with what the event loop, the parsing and the render-slot queue left of it (a frame that waited past "
+        "it gets the coarsest level, `X-Deadline-Met: false`; a full queue is still a 503).", "",
         "| clients | frames | within (server) | within (end to end) | p50 ms | p99 ms | overshoot p99 "
         "(server) | overshoot p99 (end to end) | resolutions given |",
         "|---:|---:|---:|---:|---:|---:|---:|---:|---|",
