@@ -20,8 +20,8 @@ from ..costmodel import CostModel
 from ..deps import get_budget, get_gate, get_pipeline, get_settings, mesh_record, require_json, require_token
 from ..params import query_dependency
 from ..pipeline import Pipeline
-from ..rendering import (PixelBudget, Rendered, build_key, frame_key, frame_work, plan_deadline, ray_counts, render,
-                         scene_for)
+from ..rendering import (PixelBudget, Rendered, build_key, check_rays, frame_key, frame_work, plan_deadline,
+                         ray_counts, render, scene_for)
 from ..schemas import FrameQuery, FrameRequest, FrameSchemas
 from ..settings import Settings
 from ..store import MeshRecord
@@ -196,6 +196,8 @@ def _deadline_frame(pipeline: Pipeline, record: MeshRecord, request: FrameReques
     started = time.perf_counter()
     queue_ms = (started - t_arrived) * 1000.0
     mode = _mode(request)
+    # the frame as asked is held to the ray limit, as without a deadline (fewer effects would not excuse it)
+    check_rays(request, scene_for(request), mode, settings.max_rays)
     plan = plan_deadline(model, pipeline, record, request, mode, request.deadline_ms - queue_ms)
     frame = plan.request
     done, cached = not_modified(frame_etag(record.sha256, frame), bool(settings.token), if_none_match, method)
@@ -235,7 +237,7 @@ async def _answer(request: Request, record: MeshRecord, frame: FrameRequest, pip
                   method: str) -> Response:
     counter = request.app.state.frames_rendered
     if frame.deadline_ms is not None:
-        # the deadline's clock: from the request reaching the app (service.app.ArrivalClock), so the
+        # the deadline's clock: from the request reaching the app (admission.ArrivalClock), so the
         # wait for the event loop, the parsing and the wait for a render slot all count
         start = arrived(request)
         model = request.app.state.cost_model

@@ -148,6 +148,14 @@ def test_deadline_effects_alone_change_nothing_and_batches_take_no_deadline(warm
     assert r.status_code == 422 and r.json()["detail"].startswith("frames.1.deadline_ms"), r.text
 
 
+def test_a_frame_over_the_ray_limit_is_refused_whatever_its_deadline_allows(client):
+    # 2048x2048 pixels, 4 samples, 256 AO rays: over VOXCAST_MAX_RAYS, even if the deadline would lower them
+    body = {**FRAME, "width": 2048, "height": 2048, "samples": 4, "ao": 256, "deadline_ms": 50,
+            "deadline_effects": True}
+    r = client.post("/meshes/teapot/frame", json=body)
+    assert r.status_code == 422 and r.json()["detail"].startswith("rays"), r.text
+
+
 def test_the_openapi_document_lists_the_deadline(client):
     doc = client.get("/openapi.json").json()
     path = doc["paths"]["/meshes/{mesh_id}/frame"]
