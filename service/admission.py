@@ -9,6 +9,9 @@ unbounded work or memory.
 there, not in a thread, so while it waits it holds no thread and it notices its client
 leaving (it then gives up its place); it then runs on the gate's own threads, never on
 the threadpool the other routes (and ``/health``) share.
+
+:class:`ArrivalClock` stamps each request as it reaches the app: a frame's ``deadline_ms``
+counts from there, so every wait above is part of it.
 """
 
 from __future__ import annotations

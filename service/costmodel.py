@@ -16,9 +16,9 @@ glue, encoding) per pixel. A frame of ``Work`` at r is predicted as
 each rate the ``QUANTILE`` of its window. A resolution measured more than ``STALE`` frames of
 the key ago counts as not measured (under another load, its rates say little of now): the
 levels not chosen any more are predicted from the one chosen. A resolution not measured
-takes the nearest measured one's rates, the per-ray ones scaled by (r / r0)^e: e fitted (least squares of
-log rate over log r) once two resolutions are measured, clamped to [0, 2]; before that
-the prior ``PRIOR_UP`` (1: per-ray cost proportional to r, conservative going finer) or
+takes the nearest measured one's rates, the per-ray ones scaled by (r / r0)^e: e fitted
+(least squares of log rate over log r) once two resolutions are measured, clamped to
+[0, 2]; before that the prior ``PRIOR_UP`` (1: per-ray cost proportional to r, conservative going finer) or
 ``PRIOR_DOWN`` (0.5: less saving than proportional, conservative going coarser).
 
 **Build.** A level that is not built costs its build too, kept per (mesh, structure, how
@@ -29,7 +29,7 @@ measured bounds a level's coarsening), else is unknown: a level whose cost is un
 not predicted within any deadline.
 
 **Choice.** The levels are tried finest first, each with the request's effects and then
-its lowered variants (``Choice.variants``); the first whose prediction times ``HEADROOM``
+its lowered variants (``rendering.deadline_variants``); the first whose prediction times ``HEADROOM``
 fits the time left is chosen (``basis`` "model"). With no render measured for the key the
 coarsest level and the last variant are chosen (``basis`` "prior"), as when none fits
 (``basis`` "fallback"). Cost: O(levels x variants), variants at most 6.
