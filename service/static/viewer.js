@@ -2,8 +2,20 @@
 "use strict";
 
 const TOKEN_KEY = "voxcast.token";
-const COARSE = 4;                 // a frame requested while dragging is 1/4 the size each way
-const FULL_AFTER_WHEEL_MS = 250;  // the wheel has no "release": the full frame follows a pause
+// While dragging (orbit, pan, zoom, pinch) every frame is full-size, asked with this deadline: the
+// server renders the finest level of the grid its cost model predicts within it and says which
+// (X-Resolution). One frame is in flight at a time, so the frame rate is about 1000 / (deadline +
+// the answer's transfer and decode, a few ms on a LAN): 60 ms keeps some 15 frames a second, enough
+// for the model to follow the pointer, and leaves a shaded frame of a few hundred thousand pixels a
+// useful level on two cores; a shorter deadline buys mostly coarser levels, a longer one a drag
+// that visibly stutters.
+const DRAG_DEADLINE_MS = 60;
+// A freshly uploaded mesh is shown at this resolution first, then at each finer power of two up to
+// the one chosen, each frame replacing the last: the first voxelization of a big scan costs mostly
+// per triangle at 64³ (the grid's cells are few), so its frame comes quickly, and the finer ones
+// follow in the order a person would want them.
+const FIRST_RESOLUTION = 64;
+const FULL_AFTER_WHEEL_MS = 250;  // the wheel has no "release": the final frame follows a pause
 const SLOW_HINT_MS = 4000;
 const STATS_SIZE = [160, 120];    // the camera rays the jump statistics cast (the default view)
 const DIAGONAL = [1, 0.8, 1.4];   // the server's default framing direction (engine.Camera.framing)
@@ -192,14 +204,17 @@ function sunDirection() {
   return [-Math.cos(el) * Math.sin(az), -Math.sin(el), -Math.cos(el) * Math.cos(az)];
 }
 
-function frameQuery(width, height) {
+// The frame's query: the controls' scene and camera at `resolution` (the one chosen unless given),
+// with `deadline` (ms) when the server may pick a coarser level to keep it.
+function frameQuery(width, height, resolution = $("#resolution").value, deadline = 0) {
   const q = new URLSearchParams({
     structure: $("#structure").value,
-    resolution: $("#resolution").value,
+    resolution,
     mode: $("#mode").value,
     width, height,
     fov: $("#fov").value,
   });
+  if (deadline) q.set("deadline_ms", deadline);
   if (state.view) {
     q.set("view", state.view);  // by name: the server frames it (the same frame as GET /frame?view=...)
   } else {
@@ -227,23 +242,74 @@ function frameQuery(width, height) {
 }
 
 // ---- frames ------------------------------------------------------------------------------------
-// At most one frame in flight while dragging (the newest camera goes next); a full frame
-// aborts whatever is in flight; a response older than the newest request is dropped.
-const frames = { seq: 0, inflight: null, again: false, slowTimer: 0 };
+// Three kinds of frame, all the frame's full size: "drag" (while the camera moves: the requested
+// resolution as a ceiling, under DRAG_DEADLINE_MS), "step" (a coarser resolution on the way to the
+// chosen one, after an upload) and "final" (the chosen resolution, no deadline). At most one frame
+// in flight while dragging (the newest camera goes next); any other frame aborts whatever is in
+// flight; a response older than the newest request is dropped.
+const frames = { seq: 0, inflight: null, again: false, slowTimer: 0, progression: null };
 
-function requestFrame(coarse = false) {
+function requestFrame(drag = false) {
   if (!state.mesh || !state.orbit) return;
-  if (coarse && frames.inflight) {
+  endProgression();  // a new camera or scene: its own frames from here on
+  if (drag && frames.inflight) {
     frames.again = true;
     return;
   }
-  if (frames.inflight) frames.inflight.abort();
   frames.again = false;
+  send(drag ? { kind: "drag", deadline: DRAG_DEADLINE_MS } : { kind: "final" });
+}
+
+// A fresh mesh's first frames: FIRST_RESOLUTION, then each finer power of two up to the chosen
+// one, each sent once the one before is shown; `next` is the index of the one on its way.
+function requestProgressively() {
+  if (!state.mesh || !state.orbit) return;
+  const chosen = +$("#resolution").value;
+  const ladder = [];
+  for (let r = Math.min(FIRST_RESOLUTION, chosen); r < chosen; r *= 2) ladder.push(r);
+  ladder.push(chosen);
+  frames.again = false;
+  frames.progression = { ladder, next: 0 };
+  sendStep(frames.progression);
+}
+
+function sendStep(progression) {
+  const { ladder, next } = progression;
+  showProgress(progression);
+  const last = next === ladder.length - 1;
+  send(last ? { kind: "final" } : { kind: "step", resolution: ladder[next] }, () => {
+    if (frames.progression !== progression) return;  // it ended while this frame was on its way
+    progression.next++;
+    last ? showProgress(progression) : sendStep(progression);
+  });
+}
+
+function endProgression() {
+  frames.progression = null;
+  $("#frame-progress").hidden = true;
+}
+
+// The progression's resolutions, each "done", "current" (on its way) or "due"; all done stays shown
+// until the next frame of another kind.
+function showProgress({ ladder, next }) {
+  const box = $("#frame-progress");
+  box.replaceChildren(...ladder.flatMap((r, i) => {
+    const step = cell("span", `${r}³`);
+    step.dataset.state = i < next ? "done" : i === next ? "current" : "due";
+    return i ? [" → ", step] : [step];
+  }));
+  box.hidden = false;
+}
+
+// Sends one frame; `shown` runs once it is on the page (not if it failed or was overtaken).
+function send(options, shown = () => {}) {
+  if (frames.inflight) frames.inflight.abort();
   const seq = ++frames.seq;
   const controller = new AbortController();
   frames.inflight = controller;
-  loadFrame(seq, controller.signal, coarse).finally(() => {
+  loadFrame(seq, controller.signal, options).then((ok) => {
     if (frames.inflight === controller) frames.inflight = null;
+    if (ok) shown();
     if (frames.again && !frames.inflight) requestFrame(true);
   });
 }
@@ -258,41 +324,49 @@ function setBusy(busy) {
   }
 }
 
-async function loadFrame(seq, signal, coarse) {
+// True once the frame is shown.
+async function loadFrame(seq, signal, { kind, resolution, deadline }) {
   const [width, height] = frameSize();
-  const divisor = coarse ? COARSE : 1;
-  const query = frameQuery(Math.max(1, Math.round(width / divisor)), Math.max(1, Math.round(height / divisor)));
-  const url = `/meshes/${encodeURIComponent(state.mesh.id)}/frame?${query}`;
+  const url = `/meshes/${encodeURIComponent(state.mesh.id)}/frame?${frameQuery(width, height, resolution, deadline)}`;
   setBusy(true);
   try {
     const response = await api(url, { signal });
     const blob = await response.blob();
-    if (seq !== frames.seq) return;  // aborted too late to stop the body: a newer frame is coming
-    showFrame(blob, url, coarse, response.headers);
+    if (seq !== frames.seq) return false;  // aborted too late to stop the body: a newer frame is coming
+    showFrame(blob, url, kind, response.headers);
     clearError("frame");
+    return true;
   } catch (error) {
-    if (error.name === "AbortError") return;
-    if (seq === frames.seq) showError("frame", error, "The frame could not be rendered");
+    if (error.name !== "AbortError" && seq === frames.seq) showError("frame", error, "The frame could not be rendered");
+    return false;
   } finally {
     if (seq === frames.seq) setBusy(false);
   }
 }
 
-function showFrame(blob, url, coarse, headers) {
+function showFrame(blob, url, kind, headers) {
   const old = img.src;
   img.src = URL.createObjectURL(blob);
   if (old) URL.revokeObjectURL(old);
   img.dataset.url = url;
-  img.classList.toggle("coarse", coarse);
+  img.dataset.kind = kind;
   const q = new URLSearchParams(url.split("?")[1]);
+  // the grid the server rendered: under a deadline, a level it chose at or below the one asked for
+  const got = headers.get("X-Resolution") || q.get("resolution");
+  img.dataset.resolution = got;
   // the checkerboard shows through exactly the frames that have an alpha channel
   $("#frame").classList.toggle("transparent", q.get("background") === "transparent");
   const ms = (name) => `${(+headers.get(name)).toFixed(1)} ms`;
-  $("#frame-info").textContent = `${q.get("width")}×${q.get("height")}${coarse ? " preview" : ""} · ` +
+  const deadline = headers.get("X-Deadline-Ms");
+  const grid = kind === "drag"
+    ? `${got}³ of ${$("#resolution").value}³` +
+      (deadline ? ` in ${deadline} ms${headers.get("X-Deadline-Met") === "false" ? " (missed)" : ""}` : "")
+    : kind === "step" ? `${got}³, finer to come` : `${got}³`;
+  $("#frame-info").textContent = `${q.get("width")}×${q.get("height")} · ${grid} · ` +
     `render ${ms("X-Render-Ms")} · total ${ms("X-Total-Ms")} · ${q.get("structure")} ` +
     `${headers.get("X-Cache") === "hit" ? "from cache" : "built for this frame"}`;
-  if (coarse) return;
-  $("#frame-stats").textContent = `This frame: ${q.get("structure")} at ${q.get("resolution")}³, ` +
+  if (kind !== "final") return;
+  $("#frame-stats").textContent = `This frame: ${q.get("structure")} at ${got}³, ` +
     `${(+headers.get("X-Jumps-Mean")).toFixed(2)} jumps per camera ray (max ${headers.get("X-Jumps-Max")}), ` +
     `hit ratio ${(100 * +headers.get("X-Hit-Ratio")).toFixed(1)} %, rays ${headers.get("X-Rays-Primary")} primary` +
     ` + ${headers.get("X-Rays-Shadow")} shadow + ${headers.get("X-Rays-AO")} AO.`;
@@ -369,7 +443,8 @@ async function loadStats() {
 }
 
 // ---- meshes ------------------------------------------------------------------------------------
-async function loadMeshes(select) {
+// Lists the meshes; selects `select` (else the first) unless `choose` is false (the one shown stays).
+async function loadMeshes(select, choose = true) {
   try {
     const meshes = await (await api("/meshes")).json();
     clearError("meshes");
@@ -388,32 +463,43 @@ async function loadMeshes(select) {
       return li;
     }));
     const chosen = meshes.find((m) => m.id === select) || meshes[0];
-    if (chosen) selectMesh(chosen);
+    if (!choose) markMesh();
+    else if (chosen) selectMesh(chosen);
   } catch (error) {
     showError("meshes", error, "The meshes could not be listed");
   }
 }
 
-function selectMesh(mesh) {
-  state.mesh = mesh;
+function markMesh() {
   document.querySelectorAll("#mesh-list button").forEach((b) => {
-    b.setAttribute("aria-pressed", String(b.dataset.id === mesh.id));
+    b.setAttribute("aria-pressed", String(b.dataset.id === state.mesh?.id));
   });
+}
+
+// Shows `mesh` from the default camera; `fresh` (just uploaded): its first frames progressively.
+function selectMesh(mesh, fresh = false) {
+  state.mesh = mesh;
+  markMesh();
   const [lo, hi] = mesh.bounds;
   const extent = sub(hi, lo);
   // A point light above and in front of the model, a starting point the user can edit.
   const above = [0.3 * extent[0], 0.9 * extent[1] + 0.2 * length(extent), 0.6 * extent[2]];
   $("#point-position").value = vec(add(scale(add(lo, hi), 0.5), above), 3);
-  resetView();
   state.statsDue = true;
+  frameMesh();
+  fresh ? requestProgressively() : requestFrame();
   remember();
+}
+
+function frameMesh() {
+  state.view = null;
+  markView();
+  state.orbit = framing(state.mesh.bounds, +$("#fov").value);
 }
 
 function resetView() {
   if (!state.mesh) return;
-  state.view = null;
-  markView();
-  state.orbit = framing(state.mesh.bounds, +$("#fov").value);
+  frameMesh();
   requestFrame();
 }
 
@@ -424,7 +510,9 @@ async function upload(file) {
   try {
     const info = await (await api("/meshes", { method: "POST", body })).json();
     clearError("upload");
-    await loadMeshes(info.id);
+    // the answer is the mesh's MeshInfo: shown at once, the list refreshed beside its first frame
+    selectMesh(info, true);
+    await loadMeshes(info.id, false);
   } catch (error) {
     showError("upload", error, `Upload of ${file.name} failed`);
   }
