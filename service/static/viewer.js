@@ -10,10 +10,12 @@ const TOKEN_KEY = "voxcast.token";
 // useful level on two cores; a shorter deadline buys mostly coarser levels, a longer one a drag
 // that visibly stutters.
 const DRAG_DEADLINE_MS = 60;
-// A freshly uploaded mesh is shown at this resolution first, then at each finer power of two up to
-// the one chosen, each frame replacing the last: the first voxelization of a big scan costs mostly
-// per triangle at 64³ (the grid's cells are few), so its frame comes quickly, and the finer ones
-// follow in the order a person would want them.
+// A freshly uploaded mesh is shown at this resolution first, then at the one chosen, which replaces
+// it. Each new resolution is a new voxelization (a coarser one is a level of a finer one, not the
+// other way), whose cost at these sizes is mostly per triangle: for a 278k-triangle scan on a loaded
+// 2-core machine 1.1 s at 64³, 1.4 s at 128³, 2.3 s at 256³, 4.1 s at 512³. So 64³ gives the first
+// frame nearly as soon as any grid could, and steps in between would each cost about as much again:
+// with 128³ and 256³ on the way, the 512³ frame came 9.8 s after the upload instead of 7.7 s.
 const FIRST_RESOLUTION = 64;
 const FULL_AFTER_WHEEL_MS = 250;  // the wheel has no "release": the final frame follows a pause
 const SLOW_HINT_MS = 4000;
@@ -260,14 +262,12 @@ function requestFrame(drag = false) {
   send(drag ? { kind: "drag", deadline: DRAG_DEADLINE_MS } : { kind: "final" });
 }
 
-// A fresh mesh's first frames: FIRST_RESOLUTION, then each finer power of two up to the chosen
-// one, each sent once the one before is shown; `next` is the index of the one on its way.
+// A fresh mesh's first frames, coarse to fine (FIRST_RESOLUTION, then the chosen resolution), each
+// sent once the one before is shown; `next` is the index of the one on its way.
 function requestProgressively() {
   if (!state.mesh || !state.orbit) return;
   const chosen = +$("#resolution").value;
-  const ladder = [];
-  for (let r = Math.min(FIRST_RESOLUTION, chosen); r < chosen; r *= 2) ladder.push(r);
-  ladder.push(chosen);
+  const ladder = FIRST_RESOLUTION < chosen ? [FIRST_RESOLUTION, chosen] : [chosen];
   frames.again = false;
   frames.progression = { ladder, next: 0 };
   sendStep(frames.progression);

@@ -8,6 +8,7 @@ import base64
 import io
 import math
 import random
+import time
 from urllib.parse import parse_qs, urlsplit
 
 import httpx
@@ -27,7 +28,24 @@ SMALL = {"width": 760, "height": 500}
 
 NEW_FULL_FRAME = """(previous) => {
   const img = document.querySelector('#frame img');
-  return img.naturalWidth > 0 && img.dataset.url !== previous && !img.classList.contains('coarse');
+  return img.naturalWidth > 0 && img.dataset.url !== previous && img.dataset.kind === 'final';
+}"""
+
+#: Records, from now on, each frame the page shows ({url, kind, info: the status line}; read in the
+#: same task as the page sets them, so they belong together) and each state of the first frames'
+#: progress ({text, states}), in window.shownFrames and window.progressShown.
+RECORD = """() => {
+  window.shownFrames = [];
+  window.progressShown = [];
+  const img = document.querySelector('#frame img');
+  new MutationObserver(() => window.shownFrames.push(
+    {url: img.dataset.url, kind: img.dataset.kind, info: document.querySelector('#frame-info').textContent}
+  )).observe(img, {attributes: true, attributeFilter: ['data-url']});
+  const progress = document.querySelector('#frame-progress');
+  new MutationObserver(() => window.progressShown.push({
+    text: progress.hidden ? null : progress.textContent,
+    states: [...progress.querySelectorAll('[data-state]')].map((s) => s.dataset.state).join(','),
+  })).observe(progress, {childList: true, subtree: true, attributes: true});
 }"""
 
 
@@ -175,24 +193,67 @@ def test_statistics_of_the_three_structures(page, server):
     assert "hit ratio" in page.inner_text("#frame-stats")
 
 
-def test_dragging_orbits_with_coarse_frames_then_a_full_one(page):
-    first = open_viewer(page)
-    asked: list[dict[str, str]] = []
-    page.on("request", lambda r: "/frame?" in r.url and asked.append(
-        {k: v[0] for k, v in parse_qs(urlsplit(r.url).query).items()}))
+def test_dragging_asks_full_size_frames_under_a_deadline_one_at_a_time_then_the_final_one(new_page, server):
+    """While the pointer drags: full-size frames with deadline_ms, the next one only once the one in
+    flight is shown (and then with the newest camera), each status line naming the grid the answer
+    says it rendered (X-Resolution); on release one frame without a deadline at the chosen
+    resolution, the route's own pixels for that camera."""
+    page, frames, (first, _, _) = open_frames(new_page)
+    canvas = page.evaluate("(() => { const f = document.querySelector('#frame'); "
+                           "return [f.clientWidth, f.clientHeight]; })()")
+    assert [int(first["width"]), int(first["height"])] == canvas
+    page.evaluate(RECORD)
+    # The drag's first frame is held here until the test lets it go, so that the moves after it
+    # happen while it is in flight; each drag frame is asked of the server at 16³ (its coarsest),
+    # so the level it answers (X-Resolution: 16) differs from the page's ceiling (64) and the
+    # status line can show it only from the answer.
+    held = []
+
+    def deadline_frame(route):
+        coarsest = route.request.url.replace("resolution=64", "resolution=16")
+        if held:
+            route.continue_(url=coarsest)
+        else:
+            held.append((route, coarsest))
+
+    page.route(lambda url: "/frame?" in url and "deadline_ms=" in url, deadline_frame)
+    sent_before = len(frames.sent)
     box = page.locator("#frame").bounding_box()
     x, y = box["x"] + box["width"] / 2, box["y"] + box["height"] / 2
     page.mouse.move(x, y)
     page.mouse.down()
-    page.mouse.move(x + 120, y + 40, steps=8)
-    page.mouse.up()
-    page.wait_for_function(NEW_FULL_FRAME, arg=page.get_attribute("#frame img", "data-url"))
-    last = frame_query(page)
-    assert not np.allclose(vector(last["eye"]), vector(first["eye"]))
-    assert last["target"] == first["target"]  # orbiting turns the eye around the same target
-    assert (last["width"], last["height"]) == (first["width"], first["height"])
-    coarse = [q for q in asked if int(q["width"]) == round(int(first["width"]) / 4)]
-    assert coarse, f"no quarter-size frame while dragging: {asked}"
+    for i in (1, 2, 3, 4):  # the first sends a frame; the others come while it is in flight
+        page.mouse.move(x + 15 * i, y + 5 * i)
+    deadline = time.monotonic() + 30
+    while not held:  # Playwright delivers the route's event while it answers a call
+        assert time.monotonic() < deadline, "the drag sent no frame with a deadline"
+        page.evaluate("0")
+    route, coarsest = held[0]
+    route.continue_(url=coarsest)
+    page.wait_for_function("window.shownFrames.filter((f) => f.kind === 'drag').length === 2", timeout=30_000)
+    query, drawn, headers = frames.next(page.mouse.up)
+
+    during = frames.sent[sent_before:]
+    dragged = [query_of(r.url) for r in during[:-1]]
+    final = query_of(during[-1].url)
+    assert len(dragged) == 2 and all("deadline_ms" in q for q in dragged), dragged  # the three moves
+    # made while the first was in flight became one request
+    for q in dragged:
+        assert [int(q["width"]), int(q["height"])] == canvas and q["resolution"] == "64"
+        assert 0 < int(q["deadline_ms"]) <= 100, q["deadline_ms"]
+    assert dragged[0]["eye"] != dragged[1]["eye"] and dragged[1]["eye"] == query["eye"]  # the newest camera
+    shown = page.evaluate("window.shownFrames")
+    drags = [f for f in shown if f["kind"] == "drag"]
+    assert [f["url"] for f in drags] == [r.url.removeprefix(server.url) for r in during[:2]]
+    for frame, request in zip(drags, during):
+        assert request.response().headers["x-resolution"] == "16"
+        assert "16³ of 64³" in frame["info"], frame["info"]
+
+    assert final == query and "deadline_ms" not in query and query["resolution"] == "64"
+    assert [int(query["width"]), int(query["height"])] == canvas
+    assert headers["x-resolution"] == "64" and " 64³ · " in page.inner_text("#frame-info")
+    assert np.array_equal(drawn, served(server, **query))
+    assert query["eye"] != first["eye"] and query["target"] == first["target"]  # an orbit about the target
 
 
 def test_the_wheel_zooms_towards_the_target(page):
@@ -226,15 +287,34 @@ def test_pinching_zooms_in_on_a_touch_screen(new_page):
     assert np.linalg.norm(vector(last["eye"]) - target) < np.linalg.norm(vector(first["eye"]) - target) / 2
 
 
-def test_an_uploaded_mesh_is_listed_and_shown(page, server):
-    open_viewer(page)
-    page.set_input_files("#upload", str(DATA / "octagonal_pocket.stl"))
+def test_an_uploaded_mesh_is_listed_and_shown_coarse_first_then_at_the_chosen_resolution(new_page, server):
+    """A fresh upload's first frame is a coarse one (64³), then the chosen resolution's (128³)
+    replaces it, the progress showing each step; the last is the route's own frame."""
+    page = new_page(viewport=SMALL)
+    frames = Frames(page)
+    page.goto("/?mesh=teapot&resolution=128")
+    frames.next(timeout=FIRST_FRAME_MS, previous=None)
+    page.evaluate(RECORD)
+    sent_before = len(frames.sent)
+    query, drawn, _ = frames.next(lambda: page.set_input_files("#upload", str(DATA / "octagonal_pocket.stl")))
     chosen = page.locator('#mesh-list button[aria-pressed="true"]')
     chosen.locator(".name", has_text="octagonal_pocket").wait_for()
     mesh_id = chosen.get_attribute("data-id")
     assert any(m["id"] == mesh_id for m in httpx.get(server.url + "/meshes").json())
-    page.wait_for_function("(id) => (document.querySelector('#frame img').dataset.url || '').includes(`/meshes/${id}/`)",
-                           arg=mesh_id)
+
+    asked = frames.sent[sent_before:]
+    assert {urlsplit(r.url).path for r in asked} == {f"/meshes/{mesh_id}/frame"}
+    asked = [query_of(r.url) for r in asked]
+    assert [q["resolution"] for q in asked] == ["64", "128"] and not any("deadline_ms" in q for q in asked), asked
+    assert asked[-1] == query and all(changed(asked[0], q).keys() == {"resolution"} for q in asked[1:])
+    shown = page.evaluate("window.shownFrames")
+    assert [(f["kind"], query_of(f["url"])["resolution"]) for f in shown] == [("step", "64"), ("final", "128")]
+    assert "64³, finer to come" in shown[0]["info"] and " 128³ · " in shown[1]["info"], shown
+    progress = [p for p in page.evaluate("window.progressShown") if p["text"] is not None]
+    assert {p["text"] for p in progress} == {"64³ → 128³"}, progress
+    states = [p["states"] for i, p in enumerate(progress) if not i or p["states"] != progress[i - 1]["states"]]
+    assert states == ["current,due", "done,current", "done,done"], states
+    assert np.array_equal(drawn, served(server, mesh_id, **query))
 
 
 def test_a_bad_file_dropped_on_the_page_shows_the_apis_detail(page, server):
@@ -428,9 +508,9 @@ def test_panning_moves_the_model_with_the_pointer_and_reset_view_restores_the_fi
 
 # ---- named views, the projection toggle, a transparent background ---------------------------------
 
-def served(server, **query) -> np.ndarray:
-    """GET /meshes/teapot/frame of ``query`` (made here, not read from the page), decoded."""
-    r = httpx.get(server.url + "/meshes/teapot/frame", params=query, timeout=60)
+def served(server, mesh: str = "teapot", **query) -> np.ndarray:
+    """GET /meshes/{mesh}/frame of ``query`` (made here, not read from the page), decoded."""
+    r = httpx.get(f"{server.url}/meshes/{mesh}/frame", params=query, timeout=60)
     assert r.status_code == 200, r.text
     return np.asarray(Image.open(io.BytesIO(r.content)))
 
