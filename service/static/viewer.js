@@ -207,7 +207,8 @@ function sunDirection() {
 }
 
 // The frame's query: the controls' scene and camera at `resolution` (the one chosen unless given),
-// with `deadline` (ms) when the server may pick a coarser level to keep it.
+// with `deadline` (ms) when the server may pick a coarser level to keep it (and, with ambient
+// occlusion on, fewer AO rays first: a moving frame shows the shape; the final one has them all).
 function frameQuery(width, height, resolution = $("#resolution").value, deadline = 0) {
   const q = new URLSearchParams({
     structure: $("#structure").value,
@@ -238,6 +239,7 @@ function frameQuery(width, height, resolution = $("#resolution").value, deadline
   if ($("#point").checked) q.append("point_light", $("#point-position").value.trim());
   if ($("#shadows").checked) q.set("shadows", "true");
   if (+$("#ao").value > 0) q.set("ao", $("#ao").value);
+  if (deadline && +$("#ao").value > 0) q.set("deadline_effects", "true");
   if (+$("#fog").value > 0) q.set("fog", $("#fog").value);
   if (!$("#smooth").checked) q.set("smooth", "false");
   return q;
@@ -358,9 +360,11 @@ function showFrame(blob, url, kind, headers) {
   $("#frame").classList.toggle("transparent", q.get("background") === "transparent");
   const ms = (name) => `${(+headers.get(name)).toFixed(1)} ms`;
   const deadline = headers.get("X-Deadline-Ms");
+  const ao = headers.get("X-AO-Rays");
   const grid = kind === "drag"
-    ? `${got}³ of ${$("#resolution").value}³` +
-      (deadline ? ` in ${deadline} ms${headers.get("X-Deadline-Met") === "false" ? " (missed)" : ""}` : "")
+    ? `${got}³ of ${q.get("resolution")}³` +
+      (deadline ? ` in ${deadline} ms${headers.get("X-Deadline-Met") === "false" ? " (missed)" : ""}` : "") +
+      (ao && q.has("ao") && +ao < +q.get("ao") ? `, AO ${ao} of ${q.get("ao")} rays` : "")
     : kind === "step" ? `${got}³, finer to come` : `${got}³`;
   $("#frame-info").textContent = `${q.get("width")}×${q.get("height")} · ${grid} · ` +
     `render ${ms("X-Render-Ms")} · total ${ms("X-Total-Ms")} · ${q.get("structure")} ` +

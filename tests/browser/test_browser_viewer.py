@@ -194,27 +194,31 @@ def test_statistics_of_the_three_structures(page, server):
 
 
 def test_dragging_asks_full_size_frames_under_a_deadline_one_at_a_time_then_the_final_one(new_page, server):
-    """While the pointer drags: full-size frames with deadline_ms, the next one only once the one in
-    flight is shown (and then with the newest camera), each status line naming the grid the answer
-    says it rendered (X-Resolution); on release one frame without a deadline at the chosen
-    resolution, the route's own pixels for that camera."""
-    page, frames, (first, _, _) = open_frames(new_page)
+    """While the pointer drags: full-size frames with deadline_ms (AO on: deadline_effects, the
+    server may lower it), the next one only once the one in flight is shown (and then with the
+    newest camera), each status line naming the grid the answer says it rendered (X-Resolution); on
+    release one frame without a deadline at the chosen resolution, the route's own pixels for that
+    camera."""
+    page, frames, _ = open_frames(new_page)
+    first, _, _ = frames.next(lambda: page.fill("#ao", "2"))
     canvas = page.evaluate("(() => { const f = document.querySelector('#frame'); "
                            "return [f.clientWidth, f.clientHeight]; })()")
     assert [int(first["width"]), int(first["height"])] == canvas
     page.evaluate(RECORD)
     # The drag's first frame is held here until the test lets it go, so that the moves after it
-    # happen while it is in flight; each drag frame is asked of the server at 16³ (its coarsest),
-    # so the level it answers (X-Resolution: 16) differs from the page's ceiling (64) and the
-    # status line can show it only from the answer.
+    # happen while it is in flight; the page gets for each drag frame the server's answer to it at
+    # 16³ (its coarsest), so the level answered (X-Resolution: 16) differs from the page's ceiling
+    # (64) and the status line can show it only from the answer.
     held = []
 
+    def answer(route):
+        route.fulfill(response=route.fetch(url=route.request.url.replace("resolution=64", "resolution=16")))
+
     def deadline_frame(route):
-        coarsest = route.request.url.replace("resolution=64", "resolution=16")
         if held:
-            route.continue_(url=coarsest)
+            answer(route)
         else:
-            held.append((route, coarsest))
+            held.append(route)
 
     page.route(lambda url: "/frame?" in url and "deadline_ms=" in url, deadline_frame)
     sent_before = len(frames.sent)
@@ -228,8 +232,7 @@ def test_dragging_asks_full_size_frames_under_a_deadline_one_at_a_time_then_the_
     while not held:  # Playwright delivers the route's event while it answers a call
         assert time.monotonic() < deadline, "the drag sent no frame with a deadline"
         page.evaluate("0")
-    route, coarsest = held[0]
-    route.continue_(url=coarsest)
+    answer(held[0])
     page.wait_for_function("window.shownFrames.filter((f) => f.kind === 'drag').length === 2", timeout=30_000)
     query, drawn, headers = frames.next(page.mouse.up)
 
@@ -241,6 +244,7 @@ def test_dragging_asks_full_size_frames_under_a_deadline_one_at_a_time_then_the_
     for q in dragged:
         assert [int(q["width"]), int(q["height"])] == canvas and q["resolution"] == "64"
         assert 0 < int(q["deadline_ms"]) <= 100, q["deadline_ms"]
+        assert (q["ao"], q["deadline_effects"]) == ("2", "true")
     assert dragged[0]["eye"] != dragged[1]["eye"] and dragged[1]["eye"] == query["eye"]  # the newest camera
     shown = page.evaluate("window.shownFrames")
     drags = [f for f in shown if f["kind"] == "drag"]
@@ -249,7 +253,8 @@ def test_dragging_asks_full_size_frames_under_a_deadline_one_at_a_time_then_the_
         assert request.response().headers["x-resolution"] == "16"
         assert "16³ of 64³" in frame["info"], frame["info"]
 
-    assert final == query and "deadline_ms" not in query and query["resolution"] == "64"
+    assert final == query and query["resolution"] == "64" and query["ao"] == "2"
+    assert not {"deadline_ms", "deadline_effects"} & query.keys()
     assert [int(query["width"]), int(query["height"])] == canvas
     assert headers["x-resolution"] == "64" and " 64³ · " in page.inner_text("#frame-info")
     assert np.array_equal(drawn, served(server, **query))
