@@ -466,9 +466,9 @@ async function loadMeshes(select, choose = true) {
       li.append(button);
       return li;
     }));
+    if (!choose) return markMesh();
     const chosen = meshes.find((m) => m.id === select) || meshes[0];
-    if (!choose) markMesh();
-    else if (chosen) selectMesh(chosen);
+    if (chosen) selectMesh(chosen);
   } catch (error) {
     showError("meshes", error, "The meshes could not be listed");
   }
