@@ -4,18 +4,18 @@
 const TOKEN_KEY = "voxcast.token";
 // While dragging (orbit, pan, zoom, pinch) every frame is full-size, asked with this deadline: the
 // server renders the finest level of the grid its cost model predicts within it and says which
-// (X-Resolution). One frame is in flight at a time, so the frame rate is about 1000 / (deadline +
-// the answer's transfer and decode, a few ms on a LAN): 60 ms keeps some 15 frames a second, enough
-// for the model to follow the pointer, and leaves a shaded frame of a few hundred thousand pixels a
-// useful level on two cores; a shorter deadline buys mostly coarser levels, a longer one a drag
-// that visibly stutters.
+// (X-Resolution). One frame is in flight at a time, so they come about 1000 / (deadline + the
+// answer's transfer and decode) a second: 60 ms gives some 15, about what a drag needs to stay with
+// the pointer; a shorter deadline mostly buys a coarser level (the transfer, the decode and the
+// server's fixed costs stay), a longer one fewer frames.
 const DRAG_DEADLINE_MS = 60;
 // A freshly uploaded mesh is shown at this resolution first, then at the one chosen, which replaces
-// it. Each new resolution is a new voxelization (a coarser one is a level of a finer one, not the
-// other way), whose cost at these sizes is mostly per triangle: for a 278k-triangle scan on a loaded
-// 2-core machine 1.1 s at 64³, 1.4 s at 128³, 2.3 s at 256³, 4.1 s at 512³. So 64³ gives the first
-// frame nearly as soon as any grid could, and steps in between would each cost about as much again:
-// with 128³ and 256³ on the way, the 512³ frame came 9.8 s after the upload instead of 7.7 s.
+// it. Each new resolution is a new voxelization (a coarser grid is a level of a finer one, not the
+// other way round), at these sizes mostly a cost per triangle: a 278k-triangle scan's first frame
+// (460x273) cost the server 0.8 s of CPU at 64³, 0.8 s at 128³, 1.2 s at 256³, 1.9 s at 512³. So
+// 64³ is about as soon as any first frame can come, and steps in between would each cost about as
+// much again: with 128³ and 256³ on the way, the 512³ frame came 9.8 s after the upload, not 7.7 s
+// (2 cores shared with other work, load 7-9).
 const FIRST_RESOLUTION = 64;
 const FULL_AFTER_WHEEL_MS = 250;  // the wheel has no "release": the final frame follows a pause
 const SLOW_HINT_MS = 4000;
