@@ -18,6 +18,10 @@ accepted (``positive_data_acceptance``, issue 31), with two exceptions:
   service ignores unknown query parameters (no OpenAPI query can forbid them), so such a case
   is not held to ``negative_data_rejection``.
 
+Before an operation's generated requests, the few schema-valid ``SEEDS`` go through the same
+checks: the routes whose 200 a draw reaches only by luck (a drawn turntable is mostly over
+MAX_RAYS), so the coverage asserted at the end stays true whatever the draw.
+
 Every answer that carries an ETag (frames, thumbnails, turntables, batches) is sent again with
 that ETag in ``If-None-Match``, which a generated header never matches: a GET must answer 304
 and a POST 412, each as the document says.
@@ -52,6 +56,18 @@ MESH_IDS = ("teapot", "bunny", "menger")
 #: small, so that the big frames a generator draws are refused (a "rays" 422) rather than rendered
 MAX_RAYS = 1 << 21
 UPLOAD = "POST /meshes"
+#: schema-valid requests sent before the generated ones, through the same checks: the routes whose
+#: 200 (and so the 304 or 412 of its ETag) the coverage asserted at the end needs: a draw reaches
+#: them only by luck (most drawn turntables are over MAX_RAYS, half the drawn ids are unknown, a
+#: drawn deadline frame has no 304), and the draws differ from run to run of the whole test
+SEEDS = {"GET /meshes/{mesh_id}/turntable": [dict(path_parameters={"mesh_id": "teapot"},
+                                                  query={"frames": 2, "size": 32, "format": "gif"})],
+         "GET /meshes/{mesh_id}/thumbnail": [dict(path_parameters={"mesh_id": "bunny"}, query={"size": 32})],
+         "GET /meshes/{mesh_id}/frame": [dict(path_parameters={"mesh_id": "menger"},
+                                              query={"width": 32, "height": 24})],
+         "POST /meshes/{mesh_id}/frame": [dict(path_parameters={"mesh_id": "teapot"},
+                                               body={"width": 32, "height": 24}, media_type="application/json")],
+         "GET /meshes/{mesh_id}/stats": [dict(path_parameters={"mesh_id": "bunny"})]}
 
 
 def _with_known_mesh(case_and_pick):
@@ -231,12 +247,7 @@ def test_every_answer_is_what_the_openapi_document_says(fuzz_server):
         declared = {p.name for p in op.query}
         modes = st.one_of(op.as_strategy(GenerationMode.POSITIVE), op.as_strategy(GenerationMode.NEGATIVE))
 
-        @settings(max_examples=2 * EXAMPLES, deadline=None, derandomize=True, database=None,
-                  suppress_health_check=list(HealthCheck), phases=[Phase.generate])
-        @given(st.tuples(modes, st.one_of(st.none(), st.sampled_from(MESH_IDS))).map(_with_known_mesh))
-        def run(case):
-            if case.meta is not None:
-                cases[case.meta.generation.mode] += 1
+        def check(case):
             r = None
             try:
                 r = case.call(headers=auth, timeout=60)
@@ -260,6 +271,16 @@ def test_every_answer_is_what_the_openapi_document_says(fuzz_server):
                     key = (op.label, str(sub).strip().splitlines()[0][:200] + answer)
                     failures[key] = failures.get(key, 0) + 1
 
+        @settings(max_examples=2 * EXAMPLES, deadline=None, derandomize=True, database=None,
+                  suppress_health_check=list(HealthCheck), phases=[Phase.generate])
+        @given(st.tuples(modes, st.one_of(st.none(), st.sampled_from(MESH_IDS))).map(_with_known_mesh))
+        def run(case):
+            if case.meta is not None:
+                cases[case.meta.generation.mode] += 1
+            check(case)
+
+        for seed in SEEDS.get(op.label, []):
+            check(op.Case(**seed))
         run()
     print(f"schemathesis: {dict((m.value, n) for m, n in cases.items())} cases, the 422s stated in words: {documented}")
     assert cases[GenerationMode.POSITIVE] >= 5 * EXAMPLES and cases[GenerationMode.NEGATIVE] >= 3 * EXAMPLES, cases
