@@ -8,7 +8,8 @@ import numpy as np
 from numba import prange
 
 from ._numba import kernel, parallel_kernel, parallel_section
-from .errors import RayError
+from .contour import check_surface
+from .errors import RayError, SurfaceError
 from .structures.base import NO_TILES, Structure
 
 
@@ -18,7 +19,9 @@ class Hits:
 
     ``attribute`` is the hit voxel's index in the structure's normal array (-1 on a miss)
     and ``face`` the axis of the face the ray entered the voxel through (-1 when the ray
-    started inside it).
+    started inside it). With ``surface="contour"`` a hit whose t is its entry into the voxel's
+    slab, after the box's, has face ``engine.contour.CONTOUR_FACE`` + that box face (3..6);
+    a hit at the box's entry (the ray already in the slab) keeps the box's face (-1..2).
     """
 
     t: np.ndarray
@@ -82,21 +85,40 @@ def check_rays(origins, directions) -> tuple[np.ndarray, np.ndarray]:
     return o, d
 
 
+def check_contours_for(s: Structure, surface) -> bool:
+    """Whether ``surface`` (a name of ``engine.SURFACES``) is the contour surface; a
+    SurfaceError for an unknown name or the contour surface of a structure without contours."""
+    if check_surface(surface) == "voxel":
+        return False
+    if s.contours is None:
+        raise SurfaceError(f"surface='contour' needs a structure built from a grid with contours "
+                           f"(engine.voxelize(mesh, n, contours=True)); this {s.kind} has none")
+    return True
+
+
 def cast_grid_rays(s: Structure, org: np.ndarray, dirs: np.ndarray, exclusive: bool = False,
-                   tmax=None, tiles=NO_TILES) -> Hits:
-    """Cast rays already in grid coordinates (no validation: the engine's own callers made them).
+                   tmax=None, tiles=NO_TILES, surface: str = "voxel") -> Hits:
+    """Cast rays already in grid coordinates (no validation of the rays: the engine's own
+    callers made them).
 
     ``exclusive`` starts each ray just after its origin (secondary rays leaving a face);
     ``tmax`` (scalar or per ray) reports only hits with t < tmax. ``org`` may be a single
     (1, 3) origin shared by every ray; ``tiles`` is a frame's coarse pass (``engine.coarse``).
-    Cost: O(jumps) per ray, 33 bytes of output a ray.
+    ``surface`` "voxel" (the first occupied cell) or "contour" (the first entry into an
+    occupied cell's box ∩ slab, ``engine.contour``: the structure needs contours, else a
+    SurfaceError). Cost: O(jumps) per ray (with contours, O(1) more an occupied cell met),
+    33 bytes of output a ray.
     """
+    contour = check_contours_for(s, surface)
     m = dirs.shape[0]
     tmax = np.atleast_1d(np.asarray(np.inf if tmax is None else tmax, dtype=np.float64))
     hits = Hits(np.empty(m), np.empty((m, 3), np.int32), np.empty(m, np.int32),
                 np.empty(m, np.int64), np.empty(m, np.int8))
     with parallel_section():  # the kernel shares out its work itself (``cast_chunks``)
-        s.trace(org, dirs, bool(exclusive), tmax, hits, tiles)
+        if contour:
+            s.trace(org, dirs, bool(exclusive), tmax, hits, tiles, contour=True)
+        else:  # a structure written before contours (the tests' toy) takes no contour argument
+            s.trace(org, dirs, bool(exclusive), tmax, hits, tiles)
     return hits
 
 
@@ -142,26 +164,33 @@ def grid_rays(s: Structure, origins, directions) -> tuple[np.ndarray, np.ndarray
 
 
 def cast_grid(s: Structure, origins, directions, exclusive: bool = False, tmax=None,
-              validate: bool = True) -> Hits:
+              validate: bool = True, surface: str = "voxel") -> Hits:
     """First hits of rays given in grid coordinates (cell (i, j, k) is [i, i+1) x ...).
 
     What :func:`cast` does after its world-to-grid transform; ``exclusive`` and ``tmax`` as
     for secondary rays (see ``cast_grid_rays``). ``validate=False`` skips the one-pass ray
-    check for rays that came from :func:`grid_rays`.
+    check for rays that came from :func:`grid_rays`. ``surface`` as for :func:`cast`.
     """
     _check_structure(s)
     if validate:
         origins, directions = check_rays(origins, directions)
-    return cast_grid_rays(s, origins, directions, exclusive, tmax)
+    return cast_grid_rays(s, origins, directions, exclusive, tmax, surface=surface)
 
 
-def cast(s: Structure, origins, directions) -> Hits:
+def cast(s: Structure, origins, directions, surface: str = "voxel") -> Hits:
     """First occupied cell along each ray ``o + t*d`` (world coordinates, t >= 0).
 
     ``t`` is in units of the given direction (which need not be unit length); t = 0 when
     the origin lies in an occupied cell. Every structure returns the same t and voxel.
     Raises :class:`RayError` naming the first ray with a NaN or infinite component or a
     direction that is zero (or so small that every component is subnormal).
+
+    ``surface="contour"`` (a structure built from a grid with contours, else a SurfaceError):
+    the first point where a ray enters an occupied voxel's box ∩ slab (``engine.contour``),
+    a ray that crosses a box but misses its slab going on to the next cell; t is then never
+    later than the mesh's own first hit along the ray, nor before the voxel answer's.
     """
+    _check_structure(s)
+    check_surface(surface)
     org, dirs = grid_rays(s, origins, directions)
-    return cast_grid_rays(s, org, dirs)
+    return cast_grid_rays(s, org, dirs, surface=surface)

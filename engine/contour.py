@@ -57,6 +57,14 @@ OPEN_HI = LEVELS
 NPZ_KEY = "contours_v1"
 #: bytes a voxel the contours add
 BYTES_PER_VOXEL = 2
+#: the surfaces a cast or frame can ask for (``engine.render(surface=...)``): "voxel", the exact
+#: voxel answer (the first occupied cell's box), and "contour", the first box ∩ slab
+SURFACES = ("voxel", "contour")
+#: a hit's ``face`` when the ray entered the voxel's slab after its box: CONTOUR_FACE + the
+#: box's entry face (3: the ray started inside the voxel; 4, 5, 6: it entered the box through
+#: the face of axis x, y, z), so ``face >= CONTOUR_FACE - 1`` reads "on the contour plane" and
+#: ``face - CONTOUR_FACE`` is the box's face the voxel answer gives for the same voxel
+CONTOUR_FACE = 4
 
 _TAU = 2.0 ** -36   # clip widening, relative to 1 + the largest local coordinate
 _DOT = 2.0 ** -40   # f's own rounding (the dot product, its interpolation), relative to 1 + m
@@ -82,6 +90,44 @@ def levels(nx, ny, nz, qlo, qhi):
     lo = -np.inf if qlo == OPEN_LO else emin + qlo * step
     hi = np.inf if qhi == OPEN_HI else emin + qhi * step
     return lo, hi
+
+
+@inline
+def contour_entry(code, qlo, qhi, ox, oy, oz, dx, dy, dz, ix, iy, iz, t_in, t_out):
+    """(hit, t, later): where the ray o + t d, in voxel (ix, iy, iz) from t_in to t_out (its
+    box's entry and exit, the DDA's times), enters the voxel's slab (:func:`slab` of the code
+    and the contour (qlo, qhi)). The ray is in the slab where lo <= w + t s <= hi, w = n . (o -
+    corner), s = n . d: for s != 0 between (lo - w) / s and (hi - w) / s (an open end, lo = -inf
+    or hi = inf, gives an infinite bound: no special case); for s == 0 (the ray parallel to the
+    planes, n . d computed exactly zero) for ever if lo <= w <= hi, else never. t = max(t_in,
+    slab entry); a hit when t <= min(t_out, slab exit) (closed: a slab of no width, or one
+    touched at the box's exit, still holds a point); ``later`` when t is the slab's entry, after
+    the box's. float64 throughout, one formula shared by every structure (so they all return
+    the same t). O(1): a decode and two divisions."""
+    nx, ny, nz, lo, hi = slab(code, qlo, qhi)
+    w = nx * (ox - ix) + ny * (oy - iy) + nz * (oz - iz)
+    s = nx * dx + ny * dy + nz * dz
+    if s > 0.0:
+        a = (lo - w) / s
+        b = (hi - w) / s
+    elif s < 0.0:
+        a = (hi - w) / s
+        b = (lo - w) / s
+    elif lo <= w and w <= hi:
+        a = -np.inf
+        b = np.inf
+    else:
+        return False, t_in, False
+    t = max(t_in, a)
+    return t <= min(t_out, b), t, a > t_in
+
+
+def check_surface(surface) -> str:
+    """``surface`` if it names one of :data:`SURFACES`, else a SurfaceError."""
+    from .errors import SurfaceError
+    if not isinstance(surface, str) or surface not in SURFACES:
+        raise SurfaceError(f"surface must be one of {', '.join(SURFACES)}, got {surface!r}")
+    return surface
 
 
 @inline

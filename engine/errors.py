@@ -17,6 +17,10 @@ class StructureError(VoxcastError):
     """Unknown structure, bad option, or a structure that would exceed the memory limit."""
 
 
+class SurfaceError(VoxcastError):
+    """An unknown surface, or ``surface="contour"`` of a structure whose grid has no contours."""
+
+
 class RayError(VoxcastError):
     """A ray with a zero, NaN or infinite direction, or a non-finite origin."""
 

@@ -8,6 +8,14 @@ per ray, the thesis's "subdivision texture") cast primary rays only, whatever th
 scene says; ``shaded`` runs the scene's enabled passes (``engine.effects.PASSES``: Lambert
 per light, shadow rays, ambient-occlusion rays, fog). A disabled effect's pass never
 runs, so a frame without it costs what it would if the effect had never been written.
+
+``surface`` picks what a primary ray hits (``engine.SURFACES``): "voxel", the first occupied
+cell's box, or "contour", the first entry into an occupied cell's box ∩ slab
+(``engine.contour``; the structure needs a grid voxelized with ``contours=True``). The depth
+(``Frame.depth``, ``mode="depth"``) is the surface's t. For now the passes after the primary
+rays take the voxel answer's rules from a contour hit: its shading normal is the voxel's
+(smooth) normal or its box's entry face, and shadow and AO rays leave from that face (the
+contour hit's point set onto the face's plane, as a voxel hit's is), not from the contour.
 """
 from __future__ import annotations
 
@@ -22,6 +30,7 @@ from ._numba import parallel_kernel, parallel_section
 from .camera import Camera
 from .cast import Hits, cast_grid_rays
 from .coarse import camera_tiles
+from .contour import CONTOUR_FACE, check_surface
 from .effects import FUSED_PASSES, RAY_KINDS, enabled, normals_frame, shade, shade_frame
 from .errors import CameraError, SceneError
 from .png import DEFAULT_QUALITY, encode_lossy, encode_png
@@ -191,25 +200,38 @@ def camera_grid_rays(s: Structure, cam: Camera, samples: int = 1):
     return org, cam.directions(1.0 / g.voxel_size, samples)
 
 
-def _camera_hits(s: Structure, cam: Camera, coarse: bool, samples: int = 1):
+def _camera_hits(s: Structure, cam: Camera, coarse: bool, samples: int = 1, surface: str = "voxel"):
     """(hits, grid origins, grid directions, whether the coarse pass ran) of the primary rays."""
     org, dirs = camera_grid_rays(s, cam, samples)
     eye = (cam.eye - s.grid.origin) / s.grid.voxel_size
     tiles = camera_tiles(s, cam, eye, s.grid.voxel_size, samples) if coarse and s.skips_empty_space else None
-    return cast_grid_rays(s, org, dirs, tiles=tiles or NO_TILES), org, dirs, tiles is not None
+    return cast_grid_rays(s, org, dirs, tiles=tiles or NO_TILES, surface=surface), org, dirs, tiles is not None
 
 
-def cast_camera(s: Structure, cam: Camera, coarse: bool = True) -> Hits:
+def box_faces(hits: Hits) -> Hits:
+    """``hits`` with each contour-plane face (``CONTOUR_FACE`` + the box's face, see ``Hits``)
+    replaced by the box's face, the other arrays shared: the voxel answer's faces, which the
+    passes after the primary rays (shading normals, launch points) read. ``hits`` itself when
+    no face is a contour plane's. O(rays)."""
+    plane = hits.face >= CONTOUR_FACE - 1
+    if not plane.any():
+        return hits
+    face = np.where(plane, hits.face - CONTOUR_FACE, hits.face).astype(np.int8)
+    return Hits(hits.t, hits.voxel, hits.jumps, hits.attribute, face)
+
+
+def cast_camera(s: Structure, cam: Camera, coarse: bool = True, surface: str = "voxel") -> Hits:
     """First hits of the camera's primary rays (row-major from the top-left pixel, t in world
-    units), as ``cast(s, *cam.rays())`` gives them, bit for bit.
+    units), as ``cast(s, *cam.rays(), surface=surface)`` gives them, bit for bit.
 
     ``coarse`` runs the frame's coarse pass first (``engine.coarse``): the same t, voxel,
     attribute and face for every ray, in fewer jumps, so ``jumps`` counts differ (the
     thesis's jump counts need ``coarse=False``). Structures that do not skip empty space
-    (the dense array, the thesis's baseline) never use it.
+    (the dense array, the thesis's baseline) never use it. ``surface`` as for ``render``.
     """
     _check_pair("cast_camera", s, cam)
-    return _camera_hits(s, cam, coarse)[0]
+    check_surface(surface)
+    return _camera_hits(s, cam, coarse, surface=surface)[0]
 
 
 def _check_pair(what, s, cam):
@@ -231,7 +253,7 @@ def _check(s, cam, mode, scene):
 
 
 def render(s: Structure, cam: Camera, mode: str = "shaded", scene: Scene | None = None,
-           coarse: bool = True, alpha: bool = False) -> Frame:
+           coarse: bool = True, alpha: bool = False, surface: str = "voxel") -> Frame:
     """Render a frame of structure ``s`` seen by ``cam``; see the module docstring.
 
     ``coarse`` as for :func:`cast_camera` (the same pixels either way; ``stats["coarse"]``
@@ -246,13 +268,19 @@ def render(s: Structure, cam: Camera, mode: str = "shaded", scene: Scene | None 
     that hit, 0 or 255 with one sample), and a partly covered pixel's colour is then the mean
     of the samples that hit only (straight alpha, for compositing; a fully covered or missed
     pixel keeps the same bytes as without it). Cost: O(rays) more.
+
+    ``surface`` "voxel" (the default) or "contour" (see the module docstring; a structure
+    without contours refuses it with a ``SurfaceError``); ``stats["surface"]`` says which.
     """
     scene = _check(s, cam, mode, scene)
+    check_surface(surface)
     t0 = time.perf_counter()
     h, w = cam.height, cam.width
     samples = scene.samples if mode == "shaded" else 1
-    hits, org, dirs, used_coarse = _camera_hits(s, cam, coarse, samples)
+    hits, org, dirs, used_coarse = _camera_hits(s, cam, coarse, samples, surface)
     t_primary = time.perf_counter() - t0
+    if surface != "voxel":  # the passes after the primary rays take the voxel answer's faces
+        hits = box_faces(hits)
     # one sample a pixel: the depth image is the rays' t as float32, written by the same pass
     depth = np.empty(len(hits) if samples == 1 else 0, np.float32)
     with parallel_section():
@@ -323,6 +351,7 @@ def render(s: Structure, cam: Camera, mode: str = "shaded", scene: Scene | None 
         "samples": samples,
         "mode": mode,
         "structure": s.kind,
+        "surface": surface,
         "coarse": used_coarse,
         "primary_seconds": t_primary,
         "seconds": seconds,

@@ -43,7 +43,7 @@ from numba import prange
 from .._numba import helper, inline, kernel, parallel_kernel
 from ..normals import encode as encode_normals
 from ..dda import exit_cell, inside, start_ray
-from .base import NO_TILES, Structure, cast_chunks, register
+from .base import NO_TILES, Structure, cast_chunks, contour_bytes, contour_face, register, surface_hit
 
 
 @inline
@@ -131,14 +131,16 @@ def _stop_index(o, d, inv, i, n, tmax):
 def trace_array(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmin, tmax, stack):
     """(t, x, y, z, attribute index, jumps, face) of the first occupied cell; t = inf on a miss.
 
-    ``data`` = (words, keys, number of keys, bshift); the walk keeps no stack. The walk of
+    ``data`` = (words, keys, number of keys, bshift, normal codes, contours, contour); the walk
+    keeps no stack. With ``contour`` an occupied cell is a hit where the ray enters its slab
+    (``surface_hit``), else the walk goes on from it as from an empty cell. The walk of
     ``engine.dda.exit_cell`` step for step (see the module docstring): a step where one axis
     alone leaves the cell into a cell of non-zero length is taken here, with one float
     subtraction and multiplication for the new cell's exit time, one integer compare for
     both bounds, and the moved axis's bit field; every other step (ties, zero-length
     cells) goes through exit_cell and the exact bound checks.
     """
-    words, keys, count, bshift = data
+    words, keys, count, bshift, codes, qs, contour = data
     (ok, t, ix, iy, iz, face, dx, dy, dz, vx, vy, vz, tscale,
      tbx, tby, tbz) = start_ray(ox, oy, oz, dx, dy, dz, n, exclusive, tmin)
     tmax = tmax / tscale
@@ -172,7 +174,11 @@ def trace_array(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmin, tmax, stack):
         # an unsigned index: Numba then drops its wrap-around test for negative indices
         # (b >= 0 always), which cost 6% of the walk
         if (words[np.uint64(b >> 6)] >> (b & 63)) & 1:
-            return t * tscale, ix, iy, iz, _find(keys, count, (np.int64(ix) * n + iy) * n + iz), jumps, face
+            a = _find(keys, count, (np.int64(ix) * n + iy) * n + iz)
+            hit, tc, later = surface_hit(contour, codes, qs, a, ox, oy, oz, dx, dy, dz, ix, iy, iz,
+                                         t, tbx, tby, tbz, face, tmin, tmax)
+            if hit:
+                return tc * tscale, ix, iy, iz, a, jumps, contour_face(face, later)
         if tbx < tby and tbx < tbz:
             tn = (px - ox) * vx
             if tn > tbx:  # else the next cell has zero length: the general step skips it
@@ -264,11 +270,12 @@ class DenseArray(Structure):
         self.words = _aligned_words(bricks * 8)
         self.keys = grid.keys()
         self._codes = encode_normals(grid.normals)  # the grid's order is the keys' order
+        self._keep_contours()
         _set_cells(self.words.view(np.int64), grid.coords, self.bshift)
 
     @classmethod
     def estimate_bytes(cls, grid, **options):
-        return ((1 << (3 * _brick_shift(grid.resolution))) + 1) * 64 + len(grid) * (8 + 4)
+        return ((1 << (3 * _brick_shift(grid.resolution))) + 1) * 64 + len(grid) * (8 + 4) + contour_bytes(grid)
 
     @property
     def normal_codes(self):
@@ -278,7 +285,7 @@ class DenseArray(Structure):
         return self.words.base.nbytes  # the allocation, with its alignment padding
 
     def _attribute_bytes(self):
-        return self._codes.nbytes + self.keys.nbytes
+        return self._codes.nbytes + self.keys.nbytes + self._contour_bytes()
 
     def _internal_nodes(self):
         return 0
@@ -291,6 +298,7 @@ class DenseArray(Structure):
         _contains_array(self.words.view(np.int64), self.bshift, coords, out)
         return out
 
-    def trace(self, org, dirs, exclusive, tmax, hits, tiles=NO_TILES):
-        _cast_array((self.words.view(np.int64), self.keys, np.int64(len(self.keys)), np.int64(self.bshift)), self.resolution, org, dirs, exclusive, tmax, tiles,
+    def trace(self, org, dirs, exclusive, tmax, hits, tiles=NO_TILES, contour=False):
+        _cast_array((self.words.view(np.int64), self.keys, np.int64(len(self.keys)), np.int64(self.bshift))
+                    + self._surface_args(contour), self.resolution, org, dirs, exclusive, tmax, tiles,
                     hits.t, hits.voxel, hits.jumps, hits.attribute, hits.face)

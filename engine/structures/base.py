@@ -18,6 +18,7 @@ from numba import prange
 
 from .._numba import SHARE_LANES, SHARE_PART, bit_length64, borrow, inline, inline_loop, local_buffer, take_run
 from ..coarse import BLOCK_GRIDS, block_shift, occupied_blocks, skip_map
+from ..contour import BYTES_PER_VOXEL, CONTOUR_FACE, contour_entry
 from ..normals import decode_all
 from ..errors import StructureError
 from ..grid import VoxelGrid, as_cells
@@ -47,6 +48,9 @@ def start_stack(stack):
     stack[0] = 0          # the root (node 0 / the group at bit 0)
     stack[MAX_DEPTH + 4] = -1
 
+
+#: the contours a trace gets for the voxel surface (never read)
+_NO_CONTOURS = np.zeros(0, np.uint8)
 
 #: no tile order: rays in chunks of CHUNK in their own order, each from t = 0, no skip of
 #: empty blocks (an empty skip map)
@@ -145,6 +149,33 @@ def cast_chunks(trace, data, n, org, dirs, exclusive, tmax, tiles,
 
 
 @inline
+def surface_hit(contour, codes, qs, a, ox, oy, oz, dx, dy, dz, ix, iy, iz, t, tbx, tby, tbz, face, tmin, tmax):
+    """(hit, t, later) at occupied voxel (ix, iy, iz), attribute ``a``, entered at t (scaled
+    units, the cell's exit times tbx, tby, tbz): what every structure's trace asks where it
+    finds an occupied cell. ``contour`` False (the voxel surface): a hit at t, always.
+    ``contour`` True: the ray hits where it enters box ∩ slab (``engine.contour.contour_entry``
+    on the voxel's code ``codes[a]`` and contour ``qs[2 a], qs[2 a + 1]``), at that time if it is
+    before ``tmax``; ``later`` says it is after the box's entry (the face is then the contour
+    plane's, ``CONTOUR_FACE`` + the box's). A miss (False): the walk goes on to the next cell.
+
+    A ray started late (``tmin`` > 0, a frame's coarse pass) in this very voxel (face -1) is a
+    hit at t whatever its slab, so that ``cast_chunks`` traces it again from 0: the late start
+    may have cut off the part of the voxel where its slab was. O(1)."""
+    if not contour or (face == -1 and tmin > 0.0):
+        return True, t, False
+    ok, tc, later = contour_entry(codes[a], qs[2 * a], qs[2 * a + 1], ox, oy, oz, dx, dy, dz,
+                                  ix, iy, iz, t, min(tbx, tby, tbz))
+    return ok and tc < tmax, tc, later
+
+
+@inline
+def contour_face(face, later):
+    """The face a hit reports: the box's (-1..2), or ``CONTOUR_FACE`` + the box's when the
+    ray entered the voxel's contour slab after its box (``surface_hit``'s ``later``)."""
+    return face + CONTOUR_FACE if later else face
+
+
+@inline
 def resume_depth(stack, ix, iy, iz, depth, kbits):
     """Deepest stack level valid for a ray starting in cell (ix, iy, iz)."""
     kept = stack[MAX_DEPTH + 4]
@@ -163,6 +194,11 @@ def keep_entry(stack, ix, iy, iz, valid_depth):
     stack[MAX_DEPTH + 4] = valid_depth
 
 
+def contour_bytes(grid: VoxelGrid) -> int:
+    """Bytes a structure built from ``grid`` keeps for its contours (``estimate_bytes``)."""
+    return BYTES_PER_VOXEL * len(grid) if grid.contours is not None else 0
+
+
 # -- the protocol ----------------------------------------------------------------------------
 
 class Structure(ABC):
@@ -179,7 +215,9 @@ class Structure(ABC):
       after its origin, ``tiles`` orders the rays by tile and starts them late (see
       ``cast_chunks``). Must give the t and voxel of the exact DDA (``engine.dda``);
     - ``normal_codes``: (voxels,) uint32 unit normals (``engine.normals``: octahedral, 4 bytes
-      a voxel) indexed by ``hits.attribute``; ``normals`` decodes them all;
+      a voxel) indexed by ``hits.attribute``; ``normals`` decodes them all; the grid's
+      contours, when it has them, in the same order (``_keep_contours``, ``contours``), which
+      a trace with ``contour=True`` tests at each occupied cell (``surface_hit``);
     - ``_memory_bytes`` (occupancy and navigation), ``_attribute_bytes`` (normals and what
       maps a hit to them), ``_internal_nodes``, ``_levels`` and ``_contains`` (int64 (m, 3)
       cells inside the grid -> bool) for ``stats()`` and ``contains()``.
@@ -209,14 +247,41 @@ class Structure(ABC):
 
     @abstractmethod
     def trace(self, org: np.ndarray, dirs: np.ndarray, exclusive: bool, tmax: np.ndarray, hits,
-              tiles=NO_TILES) -> None:
+              tiles=NO_TILES, contour: bool = False) -> None:
         """Fill ``hits`` with the first hit of each grid-space ray (see the class docstring);
-        ``tiles`` is a frame's coarse pass (see ``cast_chunks``)."""
+        ``tiles`` is a frame's coarse pass (see ``cast_chunks``); ``contour`` the contour
+        surface (``surface_hit``; only asked of a structure with ``contours``)."""
 
     @property
     @abstractmethod
     def normal_codes(self) -> np.ndarray:
         """(voxels,) uint32 encoded normals (``engine.normals``) in the order of ``Hits.attribute``."""
+
+    @property
+    def contours(self) -> np.ndarray | None:
+        """(voxels, 2) uint8 contours (``engine.contour``) in the order of ``Hits.attribute``, the
+        order of ``normal_codes`` (2 bytes a voxel, counted in ``attribute_bytes``), or None for a
+        structure built from a grid without them (``surface="contour"`` then refuses)."""
+        return self.__dict__.get("_contours")
+
+    def _contour_bytes(self) -> int:
+        c = self.contours
+        return 0 if c is None else int(c.nbytes)
+
+    def _keep_contours(self, order=None) -> None:
+        """Keep the grid's contours (if any) in the attribute order: the grid's own, or
+        ``grid.contours[order]`` where the normals are ``grid.normals[order]``. O(voxels)."""
+        c = self.grid.contours
+        self._contours = None if c is None else np.ascontiguousarray(c if order is None else c[order])
+
+    def _surface_args(self, contour: bool):
+        """(codes, contours as one flat uint8 array, contour) for a trace's data: the surface's
+        arrays a trace reads at each occupied cell (``surface_hit``); without ``contour`` an empty
+        contour array, never read (one kernel signature for both surfaces)."""
+        c = self.contours
+        if not contour or c is None:
+            return self.normal_codes, _NO_CONTOURS, False
+        return self.normal_codes, c.reshape(-1), True
 
     @property
     def normals(self) -> np.ndarray:

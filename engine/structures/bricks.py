@@ -101,7 +101,7 @@ def occupied_octants(word):
 
 @inline
 def walk_brick(word, octants, lbytes, lbyte0, fetched, ox, oy, oz, dx, dy, dz, vx, vy, vz,
-               ix, iy, iz, tbx, tby, tbz, t, face, tmax, n, jumps, layout=0):
+               ix, iy, iz, tbx, tby, tbz, t, face, tmax, n, jumps, layout=0, skip=False):
     """Walk the brick holding cell (ix, iy, iz) (the tree walk has counted that cell's jump).
 
     ``word`` holds the bytes of the octants whose bit is set in ``fetched`` (the octree: all);
@@ -114,7 +114,9 @@ def walk_brick(word, octants, lbytes, lbyte0, fetched, ox, oy, oz, dx, dy, dz, v
     Returns (state, t, ix, iy, iz, tbx, tby, tbz, face, px, py, pz, bit, jumps): state 1 a
     hit at (ix, iy, iz), brick bit ``bit``; 0 the ray left the brick into cell (ix, iy, iz)
     from (px, py, pz), the last cell in it; -1 the ray is done (t >= tmax or out of the
-    grid). O(cells crossed), at most 10.
+    grid). O(cells crossed), at most 10. ``skip``: the cell (ix, iy, iz) is not a hit whatever
+    its bit (an occupied cell whose contour the ray missed, ``surface_hit``): the walk goes on
+    from it (a caller passes the word it first passed: bytes read lazily are read again).
     """
     px = ix; py = iy; pz = iz
     oc = part(ix, iy, iz, layout)
@@ -122,7 +124,7 @@ def walk_brick(word, octants, lbytes, lbyte0, fetched, ox, oy, oz, dx, dy, dz, v
     if not (fetched >> oc) & 1 and (octants >> oc) & 1:
         word |= np.int64(lbytes[lbyte0 + popcount64(octants & ((1 << oc) - 1))]) << (8 * oc)
         fetched |= 1 << oc
-    if (word >> bit) & 1:
+    if not skip and (word >> bit) & 1:
         return 1, t, ix, iy, iz, tbx, tby, tbz, face, px, py, pz, bit, jumps
     while True:
         px = ix; py = iy; pz = iz

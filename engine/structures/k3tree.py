@@ -75,7 +75,8 @@ from ..dda import entry_face, inside, leave_empty, start_ray
 from ..errors import StructureError
 from ..morton import sorted_levels, tree_depth
 from .bricks import BRICK_SHIFT, cell_bit, occupied_quarters, walk_brick
-from .base import NO_TILES, MAX_DEPTH, Structure, cast_chunks, keep_entry, register, resume_depth
+from .base import (NO_TILES, MAX_DEPTH, Structure, cast_chunks, contour_bytes, contour_face, keep_entry,
+                   register, resume_depth, surface_hit)
 
 
 @inline
@@ -167,11 +168,12 @@ def trace_k3(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmin, tmax, stack, kbit
     ``data`` = (T words, T super, T block, L words, L super, L block, len(T), kbits, depth,
     L as bytes, each node of side 4's first L byte, the T bit of their first group, the top
     table, its depth (0: none), log2 of its blocks' side and their number a side, the
-    frame's skip map). ``kbits`` (log2 k) is a constant of each caller (``trace_k2``,
+    normal codes, the contours and whether to test them (``surface_hit``: a voxel whose
+    contour the ray misses is left as an empty cell is), the frame's skip map). ``kbits`` (log2 k) is a constant of each caller (``trace_k2``,
     ``trace_k4``), the same as the tree's ``tree_kbits``, which only the quarter test reads
     (see the module docstring)."""
     (tw, ts, tb, lw, ls, lb, len_t, tree_kbits, depth, lbytes, brick_lbyte, brick_t0,
-     top_table, top_level, top_shift, top_side,
+     top_table, top_level, top_shift, top_side, codes, qs, contour,
      skip_top, skip_rank, skip_sub, skip_shift, skip_side) = data
     (ok, t, ix, iy, iz, face, dx, dy, dz, vx, vy, vz, tscale,
      tbx, tby, tbz) = start_ray(ox, oy, oz, dx, dy, dz, n, exclusive, tmin)
@@ -195,7 +197,9 @@ def trace_k3(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmin, tmax, stack, kbit
     low = depth
     first = True
     hit = False
-    q = np.int64(0)
+    later = False
+    tc = t
+    attr = np.int64(-1)
     side = 1
     while True:
         jumps += 1
@@ -217,8 +221,12 @@ def trace_k3(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmin, tmax, stack, kbit
             p = stack[dep] + _digit(ix, iy, iz, sh, kbits, mask)
             if dep == depth - 1:  # the voxels (k = 2 in a grid of side 2: no node of side 4)
                 q = p - len_t
-                hit = get_bit(lw, q) == 1
-                if not hit:
+                side = 1  # a contour missed: the cell is left as an empty node of side 1
+                if get_bit(lw, q) == 1:
+                    attr = rank1(lw, ls, lb, q)
+                    hit, tc, later = surface_hit(contour, codes, qs, attr, ox, oy, oz, dx, dy, dz, ix, iy, iz,
+                                                 t, tbx, tby, tbz, face, tmin, tmax)
+                else:
                     side = _empty_side(lw, q, sh, tree_kbits)
                 break
             bit, rank = bit_rank(tw, ts, tb, p)
@@ -233,30 +241,40 @@ def trace_k3(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmin, tmax, stack, kbit
         if hit:
             break
         if dep == level4:
+            skip = False
             if kbits == 2:  # the leaf group is the brick's word, in the tree's own bit order
                 lq = stack[dep] - len_t
                 word = lw[np.uint64(lq >> 6)]
                 bit = cell_bit(ix, iy, iz, 1)
                 if (word >> bit) & 1:  # the cell itself: most rays that reach a leaf group hit there
-                    hit = True
-                    q = lq + bit
-                    break
+                    attr = rank1(lw, ls, lb, lq + bit)
+                    hit, tc, later = surface_hit(contour, codes, qs, attr, ox, oy, oz, dx, dy, dz, ix, iy, iz,
+                                                 t, tbx, tby, tbz, face, tmin, tmax)
+                    if hit:
+                        break
+                    skip = True  # its contour missed: the walk goes on from it
                 octants, lbyte0, fetched = occupied_quarters(word), 0, 0xFF  # L is not read
             else:  # the children's bytes lie in L, read as the ray enters each
                 word = np.int64(0)
                 octants, lbyte0 = _brick(tw, brick_lbyte, brick_t0, stack[dep])
                 fetched = 0
-            state, t, ix, iy, iz, tbx, tby, tbz, face, px, py, pz, bit, jumps = walk_brick(
-                word, octants, lbytes, lbyte0, fetched, ox, oy, oz, dx, dy, dz, vx, vy, vz,
-                ix, iy, iz, tbx, tby, tbz, t, face, tmax, n, jumps, kbits - 1)
-            if state == 1:
-                hit = True
+            while True:  # one call of the brick's walk; again from a voxel whose contour was missed
+                state, t, ix, iy, iz, tbx, tby, tbz, face, px, py, pz, bit, jumps = walk_brick(
+                    word, octants, lbytes, lbyte0, fetched, ox, oy, oz, dx, dy, dz, vx, vy, vz,
+                    ix, iy, iz, tbx, tby, tbz, t, face, tmax, n, jumps, kbits - 1, skip)
+                if state != 1:
+                    break
                 if kbits == 2:
                     q = stack[dep] - len_t + bit
                 else:  # the hit child's group: after those of the node's children before it
                     q = 8 * (lbyte0 + popcount64(octants & ((np.int64(1) << (bit >> 3)) - 1))) + (bit & 7)
-                break
-            if state < 0:
+                attr = rank1(lw, ls, lb, q)
+                hit, tc, later = surface_hit(contour, codes, qs, attr, ox, oy, oz, dx, dy, dz, ix, iy, iz,
+                                             t, tbx, tby, tbz, face, tmin, tmax)
+                if hit:
+                    break
+                skip = True
+            if hit or state < 0:
                 break
             continue
         t, ix, iy, iz, tbx, tby, tbz, face = leave_empty(ox, oy, oz, dx, dy, dz, vx, vy, vz,
@@ -266,7 +284,7 @@ def trace_k3(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmin, tmax, stack, kbit
     keep_entry(stack, ex, ey, ez, low)
     if hit:
         face = entry_face(ox, oy, oz, dx, dy, dz, vx, vy, vz, ix, iy, iz, t, face)
-        return t * tscale, ix, iy, iz, rank1(lw, ls, lb, q), jumps, face
+        return tc * tscale, ix, iy, iz, attr, jumps, contour_face(face, later)
     return np.inf, -1, -1, -1, -1, jumps, -1
 
 
@@ -333,6 +351,7 @@ class K3Tree(Structure):
             raise StructureError("resolution too large for the k3tree stack")
         order, levels = sorted_levels(grid.coords, self.kbits, self.depth)
         self._codes = encode_normals(grid.normals[order])
+        self._keep_contours(order)
         group = 1 << (3 * self.kbits)
         t_pos, l_pos = [], None
         offset = 0
@@ -376,7 +395,7 @@ class K3Tree(Structure):
         level, shift = _top_layout(grid.resolution, kbits, tree_depth(grid.resolution, kbits), tree,
                                    sum(counts[:-2]) * group)
         table = 4 * (grid.resolution >> shift) ** 3 if level else 0
-        return tree + table + l_dir + len(grid) * 4  # what nbytes will count
+        return tree + table + l_dir + len(grid) * 4 + contour_bytes(grid)  # what nbytes will count
 
     @property
     def normal_codes(self):
@@ -390,7 +409,7 @@ class K3Tree(Structure):
         return self._tree_bytes() + self.top_table.nbytes
 
     def _attribute_bytes(self):
-        return self._codes.nbytes + self.L.directory_bytes
+        return self._codes.nbytes + self.L.directory_bytes + self._contour_bytes()
 
     def _internal_nodes(self):
         return self.groups
@@ -417,7 +436,7 @@ class K3Tree(Structure):
                      self.T.length, self.kbits, self.depth, coords, out)
         return out
 
-    def trace(self, org, dirs, exclusive, tmax, hits, tiles=NO_TILES):
+    def trace(self, org, dirs, exclusive, tmax, hits, tiles=NO_TILES, contour=False):
         cast = _cast_k2 if self.kbits == 1 else _cast_k4
-        cast(self._args() + tiles[4:], self.resolution, org, dirs, exclusive, tmax, tiles,
+        cast(self._args() + self._surface_args(contour) + tiles[4:], self.resolution, org, dirs, exclusive, tmax, tiles,
                  hits.t, hits.voxel, hits.jumps, hits.attribute, hits.face)

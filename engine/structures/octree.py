@@ -33,18 +33,22 @@ from ..coarse import skip_empty_blocks
 from ..dda import entry_face, inside, leave_empty, start_ray
 from ..morton import octant, sorted_levels, tree_depth
 from .bricks import BRICK_SHIFT, occupied_octants, walk_brick
-from .base import NO_TILES, Structure, cast_chunks, keep_entry, register, resume_depth
+from .base import (NO_TILES, Structure, cast_chunks, contour_bytes, contour_face, keep_entry, register,
+                   resume_depth, surface_hit)
 
 
 @inline
 def trace_octree(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmin, tmax, stack):
     """(t, x, y, z, attribute, jumps, face) of the first hit; ``data`` = (children flattened
     to one dimension, depth, bricks, first node of side 4, the voxels before each node of
-    side 4, the frame's skip map (``engine.coarse.skip_map``)): node i's child of digit d is
+    side 4, the normal codes, the contours and whether to test them (``surface_hit``), the
+    frame's skip map (``engine.coarse.skip_map``)): node i's child of digit d is
     entry 8 i + d, read with an unsigned index (no negative-index wraparound test on the hot
     path); node i of side 4 is walked from its brick ``bricks[i - first]``, and a hit in it is
-    voxel ``brick_rank[i - first]`` + the brick's set bits below the hit's."""
-    children, depth, bricks, brick_base, brick_rank, skip_top, skip_rank, skip_sub, skip_shift, skip_side = data
+    voxel ``brick_rank[i - first]`` + the brick's set bits below the hit's. A voxel whose
+    contour the ray misses is left as an empty cell is (its brick's walk goes on from it)."""
+    (children, depth, bricks, brick_base, brick_rank, codes, qs, contour,
+     skip_top, skip_rank, skip_sub, skip_shift, skip_side) = data
     (ok, t, ix, iy, iz, face, dx, dy, dz, vx, vy, vz, tscale,
      tbx, tby, tbz) = start_ray(ox, oy, oz, dx, dy, dz, n, exclusive, tmin)
     tmax = tmax / tscale
@@ -63,6 +67,8 @@ def trace_octree(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmin, tmax, stack):
     low = depth
     first = True
     hit = False
+    later = False
+    tc = t
     c = np.int64(-1)
     while True:
         jumps += 1
@@ -79,8 +85,9 @@ def trace_octree(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmin, tmax, stack):
             if c < 0:
                 break
             if sh == 0:  # a grid of side 2: no node of side 4
-                hit = True
-                break
+                hit, tc, later = surface_hit(contour, codes, qs, c, ox, oy, oz, dx, dy, dz, ix, iy, iz,
+                                             t, tbx, tby, tbz, face, tmin, tmax)
+                break  # a contour missed: the cell is left as an empty node of side 1 (sh = 0)
             dep += 1
             stack[dep] = c
             node = c
@@ -91,14 +98,21 @@ def trace_octree(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmin, tmax, stack):
             break
         if dep == level4:
             word = bricks[np.uint64(node - brick_base)]
-            state, t, ix, iy, iz, tbx, tby, tbz, face, px, py, pz, bit, jumps = walk_brick(
-                word, occupied_octants(word), bricks, 0, 0xFF, ox, oy, oz, dx, dy, dz,
-                vx, vy, vz, ix, iy, iz, tbx, tby, tbz, t, face, tmax, n, jumps)
-            if state == 1:  # the voxels before this node's, then its own before the hit
+            skip = False
+            while True:  # one call of the brick's walk; again from a voxel whose contour was missed
+                state, t, ix, iy, iz, tbx, tby, tbz, face, px, py, pz, bit, jumps = walk_brick(
+                    word, occupied_octants(word), bricks, 0, 0xFF, ox, oy, oz, dx, dy, dz,
+                    vx, vy, vz, ix, iy, iz, tbx, tby, tbz, t, face, tmax, n, jumps, 0, skip)
+                if state != 1:
+                    break
+                # the voxels before this node's, then its own before the hit
                 c = np.int64(brick_rank[np.uint64(node - brick_base)]) + popcount64(word & ((np.int64(1) << bit) - 1))
-                hit = True
-                break
-            if state < 0:
+                hit, tc, later = surface_hit(contour, codes, qs, c, ox, oy, oz, dx, dy, dz, ix, iy, iz,
+                                             t, tbx, tby, tbz, face, tmin, tmax)
+                if hit:
+                    break
+                skip = True
+            if hit or state < 0:
                 break
             continue
         t, ix, iy, iz, tbx, tby, tbz, face = leave_empty(ox, oy, oz, dx, dy, dz, vx, vy, vz,
@@ -108,7 +122,7 @@ def trace_octree(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmin, tmax, stack):
     keep_entry(stack, ex, ey, ez, low)
     if hit:
         face = entry_face(ox, oy, oz, dx, dy, dz, vx, vy, vz, ix, iy, iz, t, face)
-        return t * tscale, ix, iy, iz, np.int64(c), jumps, face
+        return tc * tscale, ix, iy, iz, np.int64(c), jumps, contour_face(face, later)
     return np.inf, -1, -1, -1, -1, jumps, -1
 
 
@@ -166,6 +180,7 @@ class Octree(Structure):
         self.depth = tree_depth(grid.resolution, 1)
         order, levels = sorted_levels(grid.coords, 1, self.depth)
         self._codes = encode_normals(grid.normals[order])
+        self._keep_contours(order)
         counts = [len(c) for c in levels[:-1]]
         base = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
         children = np.full((int(base[-1]), 8), -1, dtype=np.int32)
@@ -186,7 +201,7 @@ class Octree(Structure):
         counts = grid.node_counts(1)
         internal = sum(counts[:-1])
         side4 = counts[-1 - BRICK_SHIFT] if len(counts) > BRICK_SHIFT else 0  # nodes of side 4
-        return internal * 32 + side4 * 12 + len(grid) * 4
+        return internal * 32 + side4 * 12 + len(grid) * 4 + contour_bytes(grid)
 
     @property
     def normal_codes(self):
@@ -196,7 +211,7 @@ class Octree(Structure):
         return self.children.nbytes + self.bricks.nbytes + self.brick_rank.nbytes
 
     def _attribute_bytes(self):
-        return self._codes.nbytes
+        return self._codes.nbytes + self._contour_bytes()
 
     def _internal_nodes(self):
         return self.children.shape[0]
@@ -209,7 +224,8 @@ class Octree(Structure):
         _contains_octree(self.children, self.depth, coords, out)
         return out
 
-    def trace(self, org, dirs, exclusive, tmax, hits, tiles=NO_TILES):
-        data = (self.children.reshape(-1), self.depth, self.bricks, self.brick_base, self.brick_rank) + tiles[4:]
+    def trace(self, org, dirs, exclusive, tmax, hits, tiles=NO_TILES, contour=False):
+        data = ((self.children.reshape(-1), self.depth, self.bricks, self.brick_base, self.brick_rank)
+                + self._surface_args(contour) + tiles[4:])
         _cast_octree(data, self.resolution, org, dirs, exclusive, tmax, tiles,
                      hits.t, hits.voxel, hits.jumps, hits.attribute, hits.face)
