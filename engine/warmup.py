@@ -76,4 +76,20 @@ def warm_up(log=None) -> float:
         voxelize(load_mesh(_TRIANGLE), 16, keep_pairs=True).coarsen(4)
 
     step("levels", levels)
+
+    def contours():  # the voxelizer's contour kernel, and contour frames down both paths: the
+        # cast kernels are the voxel surface's (the surface is a flag of their data), so these
+        # compile only what a contour frame adds around them
+        voxelize(load_mesh(_TRIANGLE), 16, keep_pairs=True, contours=True)
+        voxelize(load_mesh(_TRIANGLE), 16, contours=True)
+        normals = np.tile([0.36, 0.48, 0.8], (len(grid), 1))
+        sheets = VoxelGrid(grid.coords, 16, normals=normals, _sorted=True,
+                           contours=np.tile(np.array([64, 192], np.uint8), (len(grid), 1)))
+        s = variant(FIRST_VARIANT).build(sheets)
+        for cam in cams:
+            render(s, cam, surface="contour")
+            render(s, cam, mode="depth", surface="contour")
+            render(s, cam, scene=every, surface="contour")
+
+    step("contours", contours)
     return time.perf_counter() - t0

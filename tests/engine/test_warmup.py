@@ -92,3 +92,27 @@ def test_after_the_warm_up_the_services_levels_compile_nothing():
     engine.voxelize(mesh, 32)
     after = _signatures()
     assert {k: v for k, v in after.items() if v != before.get(k)} == {}
+
+
+def test_after_the_warm_up_a_contour_frame_compiles_nothing():
+    """A first contour frame (voxelized with contours, through every variant, both paths of
+    the primary rays, shaded with every effect and as depth) adds no signature to any kernel:
+    the contour surface runs the voxel surface's cast kernels (a flag in their data)."""
+    engine.warm_up()
+    before = _signatures()
+    mesh = engine.load_mesh(b"solid t\nfacet normal 0 0 1\nouter loop\nvertex 0 0 0\nvertex 3 1 0\n"
+                            b"vertex 0 2 1\nendloop\nendfacet\nendsolid t\n")
+    grid = engine.voxelize(mesh, 32, keep_pairs=True, contours=True)
+    cams = [engine.Camera.framing(mesh.bounds, width=w, height=w) for w in (4, 64)]
+    for v in variants():
+        if v.kind == "toy":  # the tests' toy structure keeps no contours
+            continue
+        s = v.build(grid)
+        for cam in cams:
+            engine.render(s, cam, surface="contour")
+            engine.render(s, cam, mode="depth", surface="contour")
+            engine.render(s, cam, scene=engine.Scene.with_every_effect(), surface="contour")
+            engine.cast_camera(s, cam, surface="contour")
+    engine.voxelize(mesh, 32, contours=True)
+    after = _signatures()
+    assert {k: v for k, v in after.items() if v != before.get(k)} == {}
