@@ -426,3 +426,37 @@ def test_the_passes_after_a_contour_hit_read_the_box_face():
     h = engine.Hits(np.zeros(6), np.zeros((6, 3), np.int32), np.zeros(6, np.int32), np.zeros(6, np.int64),
                     np.array([-1, 0, 2, 3, 4, 6], np.int8))
     assert box_faces(h).face.tolist() == [-1, 0, 2, -1, 0, 2]
+
+
+def test_a_late_start_inside_the_first_voxel_changes_no_contour_answer():
+    """``cast_chunks``' rule: a ray started late (a tile's tmin, the coarse pass) in the very
+    voxel it then finds occupied is traced again from 0. Its contour may lie before the late
+    start, so the slab is not tested there: each ray here starts a quarter of the way into the
+    first voxel it hits, and every structure must still give the answer of the walk from 0."""
+    from engine.cast import cast_grid_rays
+    from engine.structures.base import NO_TILES
+    rng = np.random.default_rng(7)
+    n = 16
+    grid = _random_contour_grid(rng, n, 0.08)
+    o = rng.uniform(-4, n + 4, (600, 3))
+    o[:, rng.integers(0, 3)] = -3.0
+    d = rng.uniform(0, n, (600, 3)) - o
+    for v in VARIANTS:
+        s = v.build(grid)
+        vox = engine.cast_grid(s, o, d)
+        want = engine.cast_grid(s, o, d, surface="contour")
+        hit = np.flatnonzero(np.isfinite(vox.t))
+        cell = vox.voxel[hit].astype(float)
+        with np.errstate(divide="ignore"):
+            leave = np.where(d[hit] > 0, (cell + 1 - o[hit]) / d[hit], (cell - o[hit]) / d[hit])
+        leave = np.where(d[hit] == 0, np.inf, leave).min(axis=1)
+        t0 = vox.t[hit] + 0.25 * (leave - vox.t[hit])
+        m = len(hit)
+        tiles = (np.arange(m), np.arange(m + 1), t0, np.full(m, np.inf)) + (
+            s.skip_map if s.skips_empty_space else NO_TILES[4:])
+        og, dg = np.ascontiguousarray(o[hit]), np.ascontiguousarray(d[hit])
+        late = cast_grid_rays(s, og, dg, tiles=tiles, surface="contour")
+        assert np.array_equal(late.t, want.t[hit]) and np.array_equal(late.voxel, want.voxel[hit]), v.name
+        assert np.array_equal(late.face, want.face[hit]), v.name
+        # the rule matters: these rays' slabs are entered before the late start, or left before it
+        assert np.any(want.t[hit] < t0), v.name
