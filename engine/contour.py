@@ -31,6 +31,26 @@ NONE (``engine.normals``: no direction) gets (0, 255), the whole box; so does a 
 of whose triangles keeps a point in its box (the voxelizer adds a cell a triangle touches
 within about 1e-9 voxel: nothing of the mesh is inside, any slab holds).
 
+Traversal (``surface="contour"``: ``engine.render``, ``cast_camera``, ``cast``, ``cast_grid``): a
+ray hits the first occupied voxel v where it enters box(v) ∩ slab(v), at t = max(the box's
+entry, the slab's entry) (:func:`contour_entry`, the one function every structure's trace calls,
+through ``engine.structures.base.surface_hit``); a ray that crosses a box but misses its slab
+goes on to the next cell within the same walk (the dense array's unit step, a brick's walk
+resumed past the cell, a tree's exit of a node of side 1), so every structure returns the same
+(t, voxel, attribute, face). A hit's ``face`` is the box's (-1..2, as the voxel answer's) when t
+is the box's entry, ``CONTOUR_FACE`` + the box's (3..6) when it is the slab's.
+What "conservative" buys: every point of the mesh lies in an occupied voxel's closed box and in
+its slab, so a ray that meets the mesh at t_m meets that voxel's box ∩ slab at or before t_m: the
+contour hit is never a miss and never later than the mesh (no ray passes through the surface),
+and never before the voxel answer. The one exception is a ray lying in the grid's upper boundary
+plane of an axis (o = N and d = 0 on it): cells are half-open, so it is in no cell and misses what
+of the mesh lies in that plane (as the voxel answer does). What it does not buy: the slab is as
+wide as the surface inside the box, rounded out to a level (1 / 255 of the box's extent along n),
+so a silhouette can still stand out by the slab and a hit can come up to a slab's width (along
+the ray: more at grazing angles) before the mesh's.
+Cost of the traversal: at each occupied cell a ray meets, a decode, two dot products and two
+divisions; the voxel surface runs the same compiled kernels, its flag off (one branch a hit).
+
 Cost: O(pairs) (each pair one clip of at most 9 vertices against 6 planes), parallel over
 voxels; no memory beyond the (m, 2) result (and (m, 2) float64 when the float slabs are
 asked for). Measured (min of 7, 2 shared cores): a voxelization with contours takes

@@ -80,7 +80,8 @@ def cast_chunks(trace, data, n, org, dirs, exclusive, tmax, tiles,
     skip each ray on to its first occupied block (``skip_empty_blocks``). A
     ray started late whose very first cell is a hit, with its entry face unknown (-1), is
     traced again from 0, so a start that was not conservative enough could never change an
-    answer. ``NO_TILES``: CHUNK rays a chunk in
+    answer (with contours a late start's first occupied cell is such a hit whatever its slab,
+    which may lie before the start: ``surface_hit``). ``NO_TILES``: CHUNK rays a chunk in
     their own order, from t = 0. A hit whose time overflows to inf (a tiny direction from
     far away) is written as the miss it looks like.
 
