@@ -8,8 +8,9 @@ Methods, all on the same triangles in grid coordinates (the unit cell):
 - ``point sampling d``: d random points per voxel^2 of triangle area (at least one per
   triangle), each marking its cell (bench kernel, parallel).
 
-Per method: seconds (median of ``repeats`` after a warm-up for ours; one timed run for
-trimesh, whose cost is far above noise), cells missed and cells added relative to the exact
+Per method: seconds (median of ``repeats`` after a warm-up for ours, and for ours with
+contours, ``voxelize(contours=True)``, interleaved with it: the ratio is each repeat's own; one
+timed run for trimesh, whose cost is far above noise), cells missed and cells added relative to the exact
 set; and what a user sees, on the thesis's camera rays (``poses`` at ``resolution``): pixels whose hit
 (voxel or miss) differs from the exact voxelization's frame, and leak rays: rays the true
 mesh stops (exact ray-triangle, Open3D or trimesh) that pass through the method's voxels
@@ -54,6 +55,7 @@ _QUICK = {
 CONFIG = {"quick": _QUICK,
           "full": dict(_QUICK, models=["bunny", "menger", "cad-pocket"], grids=[256, 1024], repeats=3, poses=3,
                        trimesh_max_grid={"default": 256, "bunny": 1024, "cad-pocket": 1024}, trimesh_timeout=420)}
+CONTOURS_RATIO = 1.5  # issue 28's target: a voxelization with contours against one without
 FRAMES = "voxelize_frames.npz"   # in the results folder: depth and leaks, method by method
 
 _OPTS = dict(cache=True, nogil=True, error_model="numpy")
@@ -177,14 +179,18 @@ def run(cfg, models, log, folders) -> dict:
         mesh = model.mesh
         origin, vs = grid_transform(mesh.bounds, n)
         tris = np.ascontiguousarray((mesh.triangles - origin) / vs)
-        # ours: warm-up, then median
+        # ours: warm-up, then median; with contours (issue 28) interleaved, each repeat's ratio
+        # taken within the repeat
         engine.voxelize(mesh, n)
-        ts = []
+        engine.voxelize(mesh, n, contours=True)
+        ts, tc = [], []
         for _ in range(cfg["repeats"]):
             g = engine.voxelize(mesh, n)
             ts.append(g.voxelize_seconds)
+            tc.append(engine.voxelize(mesh, n, contours=True).voxelize_seconds)
         exact = g.keys()
         methods = [("engine (exact SAT)", median(ts), exact)]
+        with_contours = {"seconds_contours": median(tc), "contours_ratio": median([c / s for c, s in zip(tc, ts)])}
         if _trimesh_runs(cfg, model.name, n):
             sec, keys = trimesh_voxelize(tris, n, cfg["trimesh_timeout"])
             methods.append(("trimesh subdivide", sec, keys))
@@ -239,6 +245,8 @@ def run(cfg, models, log, folders) -> dict:
                     leaks = np.isfinite(truth[0]) & ~np.isfinite(hits[0].t)
                     frames[name.replace("/", "_")] = np.stack([depth, leaks.astype(float)]).reshape(2, h, w)
                 del s, hits
+            if name.startswith("engine"):
+                row.update(with_contours)
             rows.append(row)
         ours = rows[-len(methods)]["seconds"]
         for r in rows[-len(methods):]:
@@ -273,17 +281,20 @@ def report(page, saved) -> None:
     tab = []
     for r in rows:
         tab.append([r["model"], r["grid"], r["method"], _seconds(r, cfg), f(r.get("time_vs_engine")),
+                    f(r.get("seconds_contours"), 3)
+                    + (f" ({r['contours_ratio']:.2f}x)" if r.get("contours_ratio") else ""),
                     f(r.get("exact_cells")), f(r.get("cells")), f(r.get("missed_cells")), f(r.get("missed_pct"), 3),
                     f(r.get("added_cells")), f(r.get("pixels_differ_pct"), 3), f(r.get("leak_rays")),
                     f(r.get("leak_pct_of_mesh_hits"), 3)])
-    page.add(table(["model", "grid", "method", "seconds", "time vs ours", "exact cells", "cells", "missed",
-                    "missed %", "added", "pixels differ %", "leak rays", "leak % of mesh hits"], tab))
+    page.add(table(["model", "grid", "method", "seconds", "time vs ours", "with contours s (x)", "exact cells",
+                    "cells", "missed", "missed %", "added", "pixels differ %", "leak rays", "leak % of mesh hits"], tab))
     plot_voxelize(rows, page.folders.img)
     page.add("![voxelize tradeoff](img/voxelize_tradeoff.png)")
     if plot_leak_frames(page.folders):
         page.add("First camera pose of the bunny at the smallest grid, depth through each method's voxels; "
                  "red: rays the mesh stops that leak through the voxels.")
         page.add("![voxelize frames](img/voxelize_frames.png)")
+    _contour_target(page, rows)
     v256 = [r for r in rows if r["grid"] == 256]
     for m in dict.fromkeys(r["model"] for r in v256):
         ours = next(r for r in v256 if r["model"] == m and r["method"].startswith("engine"))
@@ -310,6 +321,19 @@ def report(page, saved) -> None:
             f"{r['missed_pct']:.1f} % of the cells of {r['model']} at {r['grid']}^3 "
             f"({r['time_vs_engine']:.0f}x our time)" for r in tms) + ".")
     _trimesh_peer(page, rows)
+
+
+def _contour_target(page, rows) -> None:
+    """Issue 28: a voxelization with contours takes at most 1.5x the time of one without, in
+    every case measured (the ratio of each repeat's two interleaved runs, median over repeats)."""
+    ours = [r for r in rows if r["method"].startswith("engine") and r.get("contours_ratio") is not None]
+    if not ours:
+        return  # results saved before the contours were timed
+    worst = max(ours, key=lambda r: r["contours_ratio"])
+    page.targets.append((f"voxelization with contours <= {CONTOURS_RATIO}x the time without (every model and grid)",
+                         worst["contours_ratio"] <= CONTOURS_RATIO,
+                         ", ".join(f"{r['model']} {r['grid']}^3 {r['contours_ratio']:.2f}x ({r['seconds_contours']:.3f} "
+                                   f"vs {r['seconds']:.3f} s)" for r in ours)))
 
 
 def _seconds(r, cfg) -> str:

@@ -291,3 +291,100 @@ def test_the_brute_force_mesh_caster_hits_a_square_where_it_is():
     away = common._brute_force_hits(tris, o[:2], -d[:2])
     along = common._brute_force_hits(tris, np.array([[-1.0, 0.5, 2.0]]), np.array([[1.0, 0.0, 0.0]]))
     assert away[0].tolist() == [np.inf, np.inf] and along[0].tolist() == [np.inf]
+
+
+def test_the_fidelity_experiment_measures_both_surfaces_on_a_tiny_grid_and_writes_its_section(tmp_path):
+    """Both cameras, both surfaces: the contour rows are the contour surface's (nearer the mesh
+    than the voxels', a silhouette at least as tight, 2 bytes a voxel more), the edge rows
+    both surfaces', and the section prints them with the contour targets and the sentence."""
+    from bench import exp_fidelity as E
+    cfg = dict(E.CONFIG["quick"], grids=[16], resolution=(32, 24), poses=1, repeats=1, edge_grids=[16],
+               coverage_grid=2)
+    folders = common.Folders(tmp_path)
+    saved = E.run(cfg, common.load_models(["bunny"]), lambda msg: None, folders)
+    rows = {(r["camera"], r["surface"]): r for r in saved["rows"]}
+    assert set(rows) == {(c, s) for c in ("framing", "path") for s in engine.SURFACES}
+    for cam in ("framing", "path"):
+        v, c = rows[cam, "voxel"], rows[cam, "contour"]
+        assert v["structures_agree"] and c["structures_agree"]
+        assert c["depth_err_mean_vox"] < v["depth_err_mean_vox"] / 2, cam
+        assert c["depth_err_p95_vox"] < v["depth_err_p95_vox"], cam
+        assert c["silhouette_iou"] >= v["silhouette_iou"], cam
+        assert c["voxels"] == v["voxels"] and c["k3_memory_bytes"] == v["k3_memory_bytes"]
+        for key in E.STRUCTURES:
+            assert c[f"{key}_bytes_per_voxel_more"] == 2.0
+            assert c[f"{key}_total_bytes"] - v[f"{key}_total_bytes"] == 2 * c["voxels"]
+            assert c[f"{key}_frame_ratio"] > 0 and c[f"{key}_cast_ratio"] > 0
+            assert f"{key}_frame_ratio" not in v
+    edges = {e["surface"]: e for e in saved["edge_rows"]}
+    assert set(edges) == set(engine.SURFACES)
+    assert edges["contour"]["edge_error"] < edges["voxel"]["edge_error"]
+    save_results(folders.results, E.NAME, dict(saved, config=cfg))
+    saved = report.load(folders.results, E.NAME)
+    page = report.Page({E.NAME: saved}, {}, folders)
+    folders.img.mkdir()
+    E.report(page, saved)
+    assert page.body[0] == "## 4. Grid resolution vs fidelity"
+    assert any(b.startswith("| model | grid | camera | surface |") for b in page.body)
+    assert any(b.startswith("| model | grid | samples | surface |") for b in page.body)
+    assert (folders.img / "fidelity.png").exists()
+    names = [t for t, _, _ in page.targets]
+    assert len(names) == 6 and names[0].startswith("contour depth error mean")
+    assert any(s.startswith("bunny (path camera): contours at 16^3 reach") for s in page.shows)
+
+
+def _fidelity_row(model, grid, surface, err_vox, iou=0.99, camera="path", p95_vox=None, frame_ratio=1.1,
+                  total=None, ms=10.0):
+    vs = 1.0 / grid
+    row = {"model": model, "grid": grid, "camera": camera, "surface": surface, "voxels": 100, "voxel_size": vs,
+           "extent": 1.0, "depth_err_mean": err_vox * vs, "depth_err_mean_vox": err_vox,
+           "depth_err_p95": (p95_vox or 2 * err_vox) * vs, "depth_err_p95_vox": p95_vox or 2 * err_vox,
+           "silhouette_iou": iou, "k3_total_bytes": total or grid ** 2, "k3_render_ms": ms}
+    if surface == "contour":
+        row.update(k3_frame_ratio=frame_ratio, octree_frame_ratio=frame_ratio, k3_cast_ratio=frame_ratio,
+                   octree_cast_ratio=frame_ratio, k3_bytes_per_voxel_more=2.0, octree_bytes_per_voxel_more=2.0)
+    return row
+
+
+def test_the_fidelity_targets_and_sentence_read_the_rows():
+    """The contour targets: met at their bounds exactly, not met past them, n/a where the grids
+    were not run; the sentence names the contour grid that reaches the finest voxel grid's
+    depth error, with the memory and speed ratios of those two rows."""
+    from bench import exp_fidelity as E
+    voxels = [_fidelity_row("bunny", g, "voxel", 2.0, iou=0.9 + g / 1e4, ms=g / 8) for g in (64, 256, 1024)]
+    # contours: 0.25 voxel at every grid (the bound), IoU at 256 equal to the voxels' at 1024
+    contours = [_fidelity_row("bunny", g, "contour", 0.25, iou=0.9 + 1024 / 1e4 if g == 256 else 0.5, p95_vox=1.0,
+                              frame_ratio=1.25, total=3 * g ** 2) for g in (64, 256, 1024)]
+    edges = [{"model": "bunny", "grid": 512, "samples": 4, "surface": s, "edge_error": x, "edge_pixels": 9}
+             for s, x in (("voxel", 0.4), ("contour", 0.12))]
+    page = report.Page({}, {}, None)
+    E.targets(page, voxels + contours, edges)
+    assert [ok for _, ok, _ in page.targets] == [True] * 6
+    assert "bunny 0.120 (voxels 0.400)" in page.targets[3][2]
+    # a hair past each bound: that target alone is not met
+    for i, key, x in ((0, "depth_err_mean_vox", 0.2501), (1, "depth_err_p95_vox", 1.001),
+                      (2, "silhouette_iou", 0.9 + 1024 / 1e4 - 1e-6), (4, "k3_frame_ratio", 1.2501),
+                      (5, "octree_bytes_per_voxel_more", 2.001)):
+        rows = voxels + [dict(contours[0]), dict(contours[1]), contours[2]]
+        rows[4][key] = x
+        page = report.Page({}, {}, None)
+        E.targets(page, rows, edges)
+        assert [ok for _, ok, _ in page.targets] == [j != i for j in range(6)], key
+    page = report.Page({}, {}, None)
+    E.targets(page, voxels + contours, [dict(edges[1], edge_error=0.1201)])
+    assert [ok for _, ok, _ in page.targets] == [True, True, True, False, True, True]
+    # no 1024^3 voxel row, no edge rows: those two are n/a
+    page = report.Page({}, {}, None)
+    E.targets(page, voxels[:2] + contours, [])
+    assert [ok for _, ok, _ in page.targets] == [True, True, None, None, True, True]
+    # contours at 64^3 (0.25/64) beat voxels at 256^3 (2/256), not at 1024^3 (2/1024); at 256^3 they
+    # reach 1024^3: the sentence takes 256 and 1024; voxels falling as 1/N meet 0.25/256 at 2048^3
+    (s,) = E.actionable(voxels + contours)
+    assert s.startswith("bunny (path camera): contours at 256^3 reach the mean depth error of voxels at 1024^3 "
+                        "(the finest grid measured)")
+    assert "in 1/5 of the k3tree's memory" in s  # 1024^2 / (3 x 256^2) = 5.3
+    assert "at 12.8 times the speed" in s  # 1024 / 8 ms against 10 ms
+    assert "voxels would need about 2,048^3 to match contours at 256^3" in s
+    worse = [dict(r, depth_err_mean=1.0) for r in contours]
+    assert E.actionable(voxels + worse) == ["bunny (path camera): contours at no grid measured reach the mean depth "
+                                            "error of voxels at the same or a finer grid."]
