@@ -297,7 +297,7 @@ def actionable(rows) -> list[str]:
         N = max(N for N, _ in pairs)
         c = min(c for n, c in pairs if n == N)
         v, k = V[N], C[c]
-        finest = " (the finest grid measured)" if N == max(V) else ""
+        finest = ", the finest grid measured," if N == max(V) else ""
         mem = v["k3_total_bytes"] / k["k3_total_bytes"]
         speed = v["k3_render_ms"] / k["k3_render_ms"]
         s = (f"{m} ({cam} camera): contours at {c}^3 reach the mean depth error of voxels at {N}^3{finest} "

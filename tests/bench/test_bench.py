@@ -380,11 +380,32 @@ def test_the_fidelity_targets_and_sentence_read_the_rows():
     # contours at 64^3 (0.25/64) beat voxels at 256^3 (2/256), not at 1024^3 (2/1024); at 256^3 they
     # reach 1024^3: the sentence takes 256 and 1024; voxels falling as 1/N meet 0.25/256 at 2048^3
     (s,) = E.actionable(voxels + contours)
-    assert s.startswith("bunny (path camera): contours at 256^3 reach the mean depth error of voxels at 1024^3 "
-                        "(the finest grid measured)")
+    assert s.startswith("bunny (path camera): contours at 256^3 reach the mean depth error of voxels at 1024^3"
+                        ", the finest grid measured, (0.00098 against 0.002 mesh units")
     assert "in 1/5 of the k3tree's memory" in s  # 1024^2 / (3 x 256^2) = 5.3
     assert "at 12.8 times the speed" in s  # 1024 / 8 ms against 10 ms
     assert "voxels would need about 2,048^3 to match contours at 256^3" in s
     worse = [dict(r, depth_err_mean=1.0) for r in contours]
     assert E.actionable(voxels + worse) == ["bunny (path camera): contours at no grid measured reach the mean depth "
                                             "error of voxels at the same or a finer grid."]
+
+
+def test_the_voxelization_contour_target_is_the_worst_ratio_of_the_engine_rows():
+    from bench import exp_voxelize as E
+
+    def row(model, grid, ratio, method="engine (exact SAT)"):
+        return {"model": model, "grid": grid, "method": method, "seconds": 1.0, "seconds_contours": ratio,
+                "contours_ratio": ratio}
+    rows = [row("bunny", 256, 1.2), row("bunny", 1024, 1.5), row("bunny", 256, 9.0, "point sampling 1/vox2")]
+    page = report.Page({}, {}, None)
+    E._contour_target(page, rows)
+    ((name, ok, figures),) = page.targets
+    assert ok and name.startswith("voxelization with contours <= 1.5x")
+    assert figures == "bunny 256^3 1.20x (1.200 vs 1.000 s), bunny 1024^3 1.50x (1.500 vs 1.000 s)"
+    rows[0]["contours_ratio"] = 1.51  # one case past the bound
+    page = report.Page({}, {}, None)
+    E._contour_target(page, rows)
+    assert [ok for _, ok, _ in page.targets] == [False]
+    page = report.Page({}, {}, None)  # results saved before the contours were timed: no target
+    E._contour_target(page, [{k: v for k, v in r.items() if "contours" not in k} for r in rows])
+    assert page.targets == []
