@@ -184,7 +184,10 @@ def run(cfg, models, log, folders) -> dict:
                                           "edge_error": float(np.abs(cov - cov_m)[edge].mean()),
                                           "edge_bias": float((cov - cov_m)[edge].mean())})
             log(f"exp4 {model.name} {n}: " + ", ".join(
-                f"{r['camera']} {r['surface']} {r['depth_err_mean_vox']:.3f} vox" for r in rows[-2 * len(per_cam):]))
+                f"{r['camera']} {r['surface']} mean {r['depth_err_mean_vox']:.3f} p95 {r['depth_err_p95_vox']:.3f} vox "
+                f"IoU {r['silhouette_iou']:.4f}" for r in rows[-2 * len(per_cam):])
+                + "".join(f", edge {e['surface']} {e['samples']} {e['edge_error']:.3f}" for e in edge_rows
+                          if (e["model"], e["grid"]) == (model.name, n)))
             del grids, grid, built
             gc.collect()
             bar.update(1)
