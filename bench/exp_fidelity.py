@@ -8,8 +8,10 @@ structures, the voxel rows) and with (``voxelize(contours=True)``, the contour r
 ``surface="contour"``); per surface:
 
 - depth error |t_surface - t_mesh| over the rays both hit: mean and 95th percentile in mesh
-  units and in voxels (and the mean as a share of the model's largest side), and the rays
-  the mesh stops that the surface misses (none by construction: both are conservative);
+  units and in voxels (and the mean as a share of the model's largest side), the median and
+  the share of rays more than 3 voxels off in voxels (the few that carry the mean: a ray beside
+  a silhouette, or through a hole in the mesh, meets a box or slab long before the mesh behind
+  it), and the rays the mesh stops that the surface misses (none: both are conservative);
 - silhouette IoU of the hit masks;
 - time: the frame's primary rays cast through the k3tree and the octree (``cast_grid``) and
   the whole shaded frame (``render``, the default scene), both surfaces' of both structures
@@ -148,6 +150,10 @@ def run(cfg, models, log, folders) -> dict:
                         "depth_err_mean_pct_extent": 100.0 * float(err.mean()) / extent if err.size else None,
                         "depth_err_mean_vox": float(err.mean()) / g.voxel_size if err.size else None,
                         "depth_err_p95_vox": float(np.percentile(err, 95)) / g.voxel_size if err.size else None,
+                        "depth_err_median_vox": float(np.median(err)) / g.voxel_size if err.size else None,
+                        # the rays the mean is carried by: a ray beside a silhouette, or through a hole
+                        # smaller than the voxels, can meet a box or slab far before the mesh behind it
+                        "depth_err_over_3vox_pct": 100.0 * float((err > 3 * g.voxel_size).mean()) if err.size else None,
                         "rays_compared": int(err.size), "mesh_hits_missed": a["missed"],
                         "silhouette_iou": a["inter"] / a["union"] if a["union"] else None,
                         "structures_agree": agree,
@@ -223,7 +229,9 @@ def report(page, saved) -> None:
              + (" Surface `voxel`: the first occupied cell's box (a grid voxelized without contours, today's "
                 "structures); `contour`: the first entry into an occupied cell's box ∩ slab (`voxelize(contours="
                 "True)`, `surface=\"contour\"`). Cameras: `framing` (`Camera.framing`, the effects-vs-mesh "
-                "section's view) and `path` (the thesis's poses). Cast ms: the frame's primary rays "
+                "section's view) and `path` (the thesis's poses). Median and rays > 3 voxels off: the few rays "
+                "the mean is carried by (beside a silhouette, or through a hole in the mesh, a ray meets a box "
+                "or slab long before the mesh behind it). Cast ms: the frame's primary rays "
                 "(`cast_grid`); frame ms: the shaded frame (`render`, default scene); in brackets the "
                 "contour / voxel ratio (median of the rounds' ratios). MiB: occupancy, and occupancy + "
                 "attributes (normals, and the contours' 2 bytes a voxel)." if contours else ""))
@@ -233,13 +241,14 @@ def report(page, saved) -> None:
             ms = f(r.get(key), 1)
             return ms + (f" ({r[ratio]:.2f}x)" if r.get(ratio) is not None else "")
         tab.append([r["model"], r["grid"], _camera(r), _surface(r), f(r["voxels"]), f(r["depth_err_mean"], 5),
-                    f(r["depth_err_p95"], 5), f(r["depth_err_mean_vox"]), f(_p95_vox(r)), f(r["silhouette_iou"], 4),
+                    f(r["depth_err_p95"], 5), f(r["depth_err_mean_vox"]), f(_p95_vox(r)),
+                    f(r.get("depth_err_median_vox"), 3), f(r.get("depth_err_over_3vox_pct"), 3), f(r["silhouette_iou"], 4),
                     timed("k3_frame_ms", "k3_cast_ratio"), timed("octree_frame_ms", "octree_cast_ratio"),
                     f(r["mesh_frame_ms"], 1), timed("k3_render_ms", "k3_frame_ratio"),
                     timed("octree_render_ms", "octree_frame_ratio"), mib(r["k3_memory_bytes"]),
                     mib(r.get("k3_total_bytes")), mib(r.get("octree_total_bytes")), mib(r["mesh_bytes"])])
     page.add(table(["model", "grid", "camera", "surface", "voxels", "depth err mean", "p95", "mean (voxels)",
-                    "p95 (voxels)", "silhouette IoU", "k3tree cast ms", "octree cast ms", "mesh ray cast ms",
+                    "p95 (voxels)", "median (voxels)", "rays > 3 voxels off %", "silhouette IoU", "k3tree cast ms", "octree cast ms", "mesh ray cast ms",
                     "k3tree frame ms", "octree frame ms", "k3tree MiB", "k3tree MiB + attributes",
                     "octree MiB + attributes", "mesh MiB (float32)"], tab))
     edges = saved.get("edge_rows") or []

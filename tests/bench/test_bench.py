@@ -309,6 +309,8 @@ def test_the_fidelity_experiment_measures_both_surfaces_on_a_tiny_grid_and_write
         assert v["structures_agree"] and c["structures_agree"]
         assert c["depth_err_mean_vox"] < v["depth_err_mean_vox"] / 2, cam
         assert c["depth_err_p95_vox"] < v["depth_err_p95_vox"], cam
+        assert c["depth_err_median_vox"] < v["depth_err_median_vox"] < v["depth_err_mean_vox"] * 2, cam
+        assert v["depth_err_over_3vox_pct"] > c["depth_err_over_3vox_pct"], cam
         assert c["silhouette_iou"] >= v["silhouette_iou"], cam
         assert c["voxels"] == v["voxels"] and c["k3_memory_bytes"] == v["k3_memory_bytes"]
         for key in E.STRUCTURES:
