@@ -288,14 +288,12 @@ def _by(rows, surface, camera=None):
 
 
 def actionable(rows) -> list[str]:
-    """Per model, on the thesis's path (else the first camera measured): the smallest contour
-    grid whose mean depth error (mesh units) is at most the voxels' at the finest grid it
-    reaches, with the memory and frame-time ratios of the two, and where the voxels' error
-    would meet the contours' at IOU_GRID^3 if it kept falling as 1/N from their finest grid."""
+    """Per model and camera: the smallest contour grid whose mean depth error (mesh units) is at
+    most the voxels' at the finest grid it reaches, with the memory and frame-time ratios of
+    the two, and where the voxels' error would meet the contours' at IOU_GRID^3 if it kept
+    falling as 1/N from their finest grid."""
     out = []
-    for m in dict.fromkeys(r["model"] for r in rows):
-        cams = list(dict.fromkeys(_camera(r) for r in rows if r["model"] == m))
-        cam = "path" if "path" in cams else cams[0]
+    for m, cam in dict.fromkeys((r["model"], _camera(r)) for r in rows):
         V = {g: r for (mm, _, g), r in _by(rows, "voxel", cam).items() if mm == m}
         C = {g: r for (mm, _, g), r in _by(rows, "contour", cam).items() if mm == m}
         if not V or not C:
@@ -314,14 +312,17 @@ def actionable(rows) -> list[str]:
         speed = v["k3_render_ms"] / k["k3_render_ms"]
         s = (f"{m} ({cam} camera): contours at {c}^3 reach the mean depth error of voxels at {N}^3{finest} "
              f"({k['depth_err_mean']:.2g} against {v['depth_err_mean']:.2g} mesh units: "
-             f"{k['depth_err_mean_vox']:.2f} of their voxels against {v['depth_err_mean_vox']:.2f} of theirs) "
+             f"{k['depth_err_mean_vox']:.2f} of their voxels against {v['depth_err_mean_vox']:.2f} of theirs"
+             + (f"; medians {k['depth_err_median_vox']:.3f} and {v['depth_err_median_vox']:.2f}"
+                if k.get("depth_err_median_vox") is not None and v.get("depth_err_median_vox") is not None else "")
+             + ") "
              f"in 1/{mem:.0f} of the k3tree's memory ({k['k3_total_bytes'] / 2 ** 20:.2f} against "
              f"{v['k3_total_bytes'] / 2 ** 20:.2f} MiB with attributes) at {speed:.1f} times the speed of its "
              f"shaded frame ({k['k3_render_ms']:.0f} against {v['k3_render_ms']:.0f} ms)")
         top = V[max(V)]
-        if IOU_GRID in C:
-            # the voxels' error in voxels is about constant over the grids: in mesh units it falls as 1/N
-            need = max(V) * top["depth_err_mean"] / C[IOU_GRID]["depth_err_mean"]
+        # the voxels' error in voxels is about constant over the grids: in mesh units it falls as 1/N
+        need = max(V) * top["depth_err_mean"] / C[IOU_GRID]["depth_err_mean"] if IOU_GRID in C else 0
+        if need > max(V):  # else the measured pair above already says more
             s += (f"; if the voxels' error kept falling as 1/N from {max(V)}^3, voxels would need about "
                   f"{need:,.0f}^3 to match contours at {IOU_GRID}^3")
         out.append(s + ".")

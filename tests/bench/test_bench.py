@@ -340,6 +340,7 @@ def _fidelity_row(model, grid, surface, err_vox, iou=0.99, camera="path", p95_vo
     vs = 1.0 / grid
     row = {"model": model, "grid": grid, "camera": camera, "surface": surface, "voxels": 100, "voxel_size": vs,
            "extent": 1.0, "depth_err_mean": err_vox * vs, "depth_err_mean_vox": err_vox,
+           "depth_err_median_vox": err_vox / 2,
            "depth_err_p95": (p95_vox or 2 * err_vox) * vs, "depth_err_p95_vox": p95_vox or 2 * err_vox,
            "silhouette_iou": iou, "k3_total_bytes": total or grid ** 2, "k3_render_ms": ms}
     if surface == "contour":
@@ -384,9 +385,14 @@ def test_the_fidelity_targets_and_sentence_read_the_rows():
     (s,) = E.actionable(voxels + contours)
     assert s.startswith("bunny (path camera): contours at 256^3 reach the mean depth error of voxels at 1024^3"
                         ", the finest grid measured, (0.00098 against 0.002 mesh units")
+    assert "0.25 of their voxels against 2.00 of theirs; medians 0.125 and 1.00)" in s
     assert "in 1/5 of the k3tree's memory" in s  # 1024^2 / (3 x 256^2) = 5.3
     assert "at 12.8 times the speed" in s  # 1024 / 8 ms against 10 ms
     assert "voxels would need about 2,048^3 to match contours at 256^3" in s
+    # contours at 256^3 0.6 voxel off (1/N from 1024^3 would meet them at 853^3): no extrapolation
+    (s,) = E.actionable(voxels + [contours[0], dict(contours[1], depth_err_mean=0.6 / 256), contours[2]])
+    assert s.startswith("bunny (path camera): contours at 1024^3 reach the mean depth error of voxels at 1024^3")
+    assert "would need" not in s
     worse = [dict(r, depth_err_mean=1.0) for r in contours]
     assert E.actionable(voxels + worse) == ["bunny (path camera): contours at no grid measured reach the mean depth "
                                             "error of voxels at the same or a finer grid."]
