@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import functools
 import math
+import threading
 
 import numpy as np
 
@@ -845,6 +846,31 @@ def camera_tiles(structure, cam, eye_grid: np.ndarray, voxel_size: float, sample
 LIGHT_PIXELS_PER_BLOCK = 4
 
 
+#: light views a structure keeps (``light_view``): the most recent, per direction and block size
+LIGHT_VIEWS_KEPT = 2
+_views_lock = threading.Lock()
+
+
+def light_view(structure, toward, side: int = MAX_BLOCKS) -> "LightView":
+    """The structure's ``LightView`` for a light ``toward`` (unit, grid space), built on first
+    use and kept on the structure (the LIGHT_VIEWS_KEPT most recent directions): the same
+    view a fresh build gives (it depends on the structure's blocks and the direction only),
+    without its O(blocks) projection on every frame of the same sun (4-5 ms a frame of the
+    bunny, one thread). 8 bytes a tile a view kept (0.4 MB at the default side)."""
+    key = (np.asarray(toward, np.float64).reshape(3).tobytes(), int(side))
+    kept = structure.__dict__.setdefault("_light_views", {})
+    with _views_lock:  # frames of one structure render on several threads
+        view = kept.get(key)
+    if view is None:  # built outside the lock: two threads may both build it, the same view
+        view = LightView(structure, toward, side)
+    with _views_lock:
+        kept.pop(key, None)
+        kept[key] = view  # last in the dict: the most recent
+        while len(kept) > LIGHT_VIEWS_KEPT:
+            kept.pop(next(iter(kept)))
+    return view
+
+
 class LightView:
     """The blocks of a structure seen from a directional light (unit ``toward``, grid space):
     the plane's origin and axes, the raster, and per tile the nearest block depth (inf: none).
@@ -890,18 +916,23 @@ class LightView:
 
 @parallel_kernel
 def _light_ends(o, origin, f, r, u, lens, w, h, tiles_x, near, margin, out):
-    """out[i] = depth(o[i]) - near[tile of o[i]'s pixel] + margin, -1 where no block covers the
-    tile, inf where o[i]'s pixel lies off the raster (no bound)."""
-    sx = lens[0]; bx = lens[1]; sy = lens[2]; by = lens[3]
+    """out[i] = ``light_end`` of o[i]: depth(o[i]) - near[tile of o[i]'s pixel] + margin, -1
+    where no block covers the tile, inf where o[i]'s pixel lies off the raster (no bound)."""
     for i in prange(o.shape[0]):
-        p0 = o[i, 0] - origin[0]; p1 = o[i, 1] - origin[1]; p2 = o[i, 2] - origin[2]
-        x = p0 * r[0] + p1 * r[1] + p2 * r[2]
-        y = p0 * u[0] + p1 * u[1] + p2 * u[2]
-        z = p0 * f[0] + p1 * f[1] + p2 * f[2]
-        col = math.floor(x * sx + bx + 0.5)  # the nearest pixel centre
-        row = math.floor(by - y * sy + 0.5)
-        if not (0.0 <= col < w and 0.0 <= row < h):
-            out[i] = np.inf
-            continue
-        nr = near[(np.int64(row) // TILE) * tiles_x + np.int64(col) // TILE]
-        out[i] = z - nr + margin if nr < np.inf else -1.0
+        out[i] = light_end(o[i, 0], o[i, 1], o[i, 2], origin, f, r, u, lens, w, h, tiles_x, near, margin)
+
+
+@inline
+def light_end(o0, o1, o2, origin, f, r, u, lens, w, h, tiles_x, near, margin):
+    """The end of one shadow ray from (o0, o1, o2) in a light's view (``LightView.ends``'s
+    value for it), for kernels that make the rays and their ends in one pass. O(1)."""
+    p0 = o0 - origin[0]; p1 = o1 - origin[1]; p2 = o2 - origin[2]
+    x = p0 * r[0] + p1 * r[1] + p2 * r[2]
+    y = p0 * u[0] + p1 * u[1] + p2 * u[2]
+    z = p0 * f[0] + p1 * f[1] + p2 * f[2]
+    col = math.floor(x * lens[0] + lens[1] + 0.5)  # the nearest pixel centre
+    row = math.floor(lens[3] - y * lens[2] + 0.5)
+    if not (0.0 <= col < w and 0.0 <= row < h):
+        return np.inf
+    nr = near[(np.int64(row) // TILE) * tiles_x + np.int64(col) // TILE]
+    return z - nr + margin if nr < np.inf else -1.0

@@ -43,7 +43,7 @@ from numba import prange
 from ._numba import (SHARE_LANES, SHARE_PART, inline, local_buffer, local_floats, parallel_kernel,
                      parallel_section, take_run)
 from .cast import cast_grid_rays
-from .coarse import LightView
+from .coarse import LightView, light_end, light_view
 from .normals import NONE, decode as decode_normal
 
 #: values of Scene.secondary_origin (see the module docstring), the default first
@@ -56,8 +56,18 @@ MAX_AO_BLUR = 8
 #: tests and the study's ablation turn them off): ``light_view``, a directional light's
 #: shadow rays end past the nearest block of their tile of the light's view (``LightView``);
 #: ``fused_launch``, the offset origins' launch points, face normals and lift directions in
-#: one parallel pass (``_launch_rows``) instead of NumPy's temporaries, the same bits
-SECONDARY_SPEEDUPS = {"light_view": True, "fused_launch": True}
+#: one parallel pass (``_launch_rows``) instead of NumPy's temporaries, the same bits;
+#: ``view_cache``, that light view kept on the structure across frames (``coarse.light_view``)
+#: instead of projecting its blocks again every frame; ``fused_rays``, the hits' G-buffer
+#: rows, the probe, shadow and AO rays' origins, directions and ends, and what their hits
+#: say, gathered and scattered by kernels that index the rows themselves (``_gather_hits``,
+#: ``_probe_rays``, ``_lift_rows``, ``_shadow_rays``, ``_ao_rays``, ``_ao_share``) instead of
+#: NumPy's fancy indexing of (rows, 3) arrays and a copy a launch group; ``fused_compose``, a
+#: one-sample frame's ambient, occlusion and light terms composed and rounded straight into
+#: the frame's bytes, misses' background included (``_compose_frame``), instead of NumPy's
+#: temporaries, a fill of the frame and a scatter of the rounded hits
+SECONDARY_SPEEDUPS = {"light_view": True, "fused_launch": True, "view_cache": True, "fused_rays": True,
+                      "fused_compose": True}
 
 
 class Shading:
@@ -92,7 +102,22 @@ class Shading:
         self._face_normals = None
 
     def gather(self):
-        """The hit rows of the G-buffer as arrays of their own (the passes index them)."""
+        """The hit rows of the G-buffer as arrays of their own (the passes index them); with
+        ``fused_rays`` in one parallel pass (``_gather_hits``), the same values. O(hits)."""
+        if SECONDARY_SPEEDUPS["fused_rays"]:
+            m = self.idx.size
+            shared = self.org.shape[0] == 1
+            self.dirs = np.empty((m, 3))
+            self.origins = self.org if shared else np.empty((m, 3))
+            self.t = np.empty(m)
+            self.voxel = np.empty((m, 3), self.hits.voxel.dtype)
+            self.face = np.empty(m, self.hits.face.dtype)
+            with parallel_section():
+                _gather_hits(self.idx, np.ascontiguousarray(self.dirs_all), np.ascontiguousarray(self.org),
+                             self.hits.t, self.hits.voxel, self.hits.face, self.dirs,
+                             _NO_FLOATS if shared else self.origins, self.t, self.voxel, self.face)
+            self.has_face = self.face >= 0
+            return
         self.dirs = self.dirs_all[self.idx]
         self.origins = self.org if self.org.shape[0] == 1 else self.org[self.idx]  # the hits' ray origins
         self.t = self.hits.t[self.idx]
@@ -151,6 +176,17 @@ class Shading:
             up = self.lifted[rows]
             groups = [(rows[up], self.lifted_origins[rows[up]], False),
                       (rows[~up], self.points()[rows[~up]], True)]
+        return [g for g in groups if g[0].size]
+
+    def launch_rows(self, mask):
+        """``launches`` of the hit rows where ``mask`` is set, for the kernels that index their
+        rows themselves (``fused_rays``): groups (rows, origins of every hit, exclusive), the
+        same rows in the same order."""
+        if self.lifted is None:
+            groups = [(np.flatnonzero(mask), self.points(), True)]
+        else:
+            groups = [(np.flatnonzero(mask & self.lifted), self.lifted_origins, False),
+                      (np.flatnonzero(mask & ~self.lifted), self.points(), True)]
         return [g for g in groups if g[0].size]
 
     def cast(self, kind, origins, directions, tmax, exclusive=True):
@@ -231,6 +267,19 @@ def _offset_origins(sh: Shading) -> None:
         need &= lit
     rows = np.flatnonzero(need)
     sh.lifted = np.zeros(len(sh.t), bool)
+    if SECONDARY_SPEEDUPS["fused_rays"]:
+        points = sh.points()
+        o = np.empty((rows.size, 3))
+        d = np.empty((rows.size, 3))
+        t = np.zeros(0)
+        if rows.size:
+            with parallel_section():
+                _probe_rays(rows, points, b, o, d)
+            t = sh.cast("origin", o, d, LIFT).t
+        sh.lifted_origins = np.empty_like(points)
+        with parallel_section():
+            _lift_rows(rows, t, points, b, LIFT, sh.lifted, sh.lifted_origins)
+        return
     sh.lifted_origins = sh.points().copy()
     if rows.size:
         h = sh.cast("origin", sh.points()[rows], b[rows], LIFT)
@@ -315,7 +364,23 @@ def _shadows(sh: Shading) -> None:
         view = None
         if (lt.position is None and SECONDARY_SPEEDUPS["light_view"] and sh.structure.skips_empty_space
                 and cast.any()):
-            view = LightView(sh.structure, _light_in_grid(lt, sh)[1])
+            toward = _light_in_grid(lt, sh)[1]
+            view = (light_view(sh.structure, toward) if SECONDARY_SPEEDUPS["view_cache"]
+                    else LightView(sh.structure, toward))
+        if SECONDARY_SPEEDUPS["fused_rays"]:
+            point, vec = _light_in_grid(lt, sh)
+            for rows, src, exclusive in sh.launch_rows(cast):
+                o = np.empty((rows.size, 3))
+                d = np.empty((rows.size, 3))
+                ends = np.empty(rows.size if view is not None else 0)
+                v = view if view is not None else _NO_VIEW
+                with parallel_section():
+                    _shadow_rays(rows, src, point, vec, view is not None, v.origin, v.f, v.r, v.u, v.lens, v.w, v.h,
+                                 v.tiles_x, v.near, v.margin, o, d, ends)
+                tmax = 1.0 if point else (ends if view is not None else None)
+                vis[rows] = ~np.isfinite(sh.cast("shadow", o, d, tmax, exclusive).t)
+            sh.light_terms[i] = sh.light_terms[i] * vis
+            continue
         for rows, origins, exclusive in sh.launches(np.flatnonzero(cast)):
             if lt.position is not None:  # towards the light from where the ray starts, up to it
                 lpos = (np.asarray(lt.position) - grid.origin) / grid.voxel_size
@@ -340,11 +405,23 @@ def _ambient_occlusion(sh: Shading) -> None:
     occ = np.zeros(len(sh.t))
     k = scene.ao_samples
     normals = sh.normals()[0] if sh.offset else sh.face_normals()
+    if SECONDARY_SPEEDUPS["fused_rays"]:
+        for rows, src, exclusive in sh.launch_rows(sh.has_face):
+            o = np.empty((rows.size * k, 3))
+            d = np.empty((rows.size * k, 3))
+            with parallel_section():
+                _ao_rays(src, normals, rows, sh.idx, k, np.uint64(scene.seed), o, d)
+            h = sh.cast("ao", o, d, float(scene.ao_radius), exclusive)
+            with parallel_section():
+                _ao_share(h.t, rows, k, occ)
+        sh.occlusion = occ
+        return
     for rows, origins, exclusive in sh.launches(np.flatnonzero(sh.has_face)):
         o = np.empty((rows.size * k, 3))
         d = np.empty((rows.size * k, 3))
+        keys = sh.idx[rows]
         with parallel_section():
-            _ao_rays(origins, np.ascontiguousarray(normals[rows]), sh.idx[rows], k,
+            _ao_rays(origins, np.ascontiguousarray(normals[rows]), np.arange(rows.size), keys, k,
                      np.uint64(scene.seed), o, d)
         h = sh.cast("ao", o, d, float(scene.ao_radius), exclusive)
         occ[rows] = np.isfinite(h.t).reshape(rows.size, k).mean(axis=1)
@@ -422,8 +499,22 @@ def rays_per_hit(scene) -> dict[str, int]:
 FUSED_PASSES = frozenset({"lambert", "smooth_normals"})
 
 
-def shade(structure, scene, cam, org, dirs, hits, idx, fused: bool = True) -> tuple[np.ndarray, Shading]:
+def composes_frame(scene) -> bool:
+    """Whether ``shade`` writes a one-sample frame of ``scene`` itself when given the frame
+    (``fused_compose``): scenes with secondary passes (the fused Lambert kernel writes the
+    others, ``shade_frame``) and no post pass (fog)."""
+    names = {p.name for p in enabled(scene)}
+    return (SECONDARY_SPEEDUPS["fused_compose"] and not names <= FUSED_PASSES
+            and not any(p.stage == "post" for p in enabled(scene)))
+
+
+def shade(structure, scene, cam, org, dirs, hits, idx, frame=None,
+          fused: bool = True) -> tuple[np.ndarray | None, Shading]:
     """Float colours (hits, 3), unrounded, of the hit rays under the scene's enabled passes.
+
+    ``frame`` = (background, rgb), for a one-sample frame whose scene ``composes_frame``:
+    the colours are then rounded straight into ``rgb`` ((rays, 3) uint8, every pixel: the
+    background for a miss) as ``render`` rounds them, and None is returned for them.
 
     A scene whose passes are only the lights' Lambert terms (the default headlight, any
     lights without shadows) is shaded by one fused parallel kernel doing the same float64
@@ -439,6 +530,14 @@ def shade(structure, scene, cam, org, dirs, hits, idx, fused: bool = True) -> tu
     for p in passes:
         if p.stage == "light" and p.run is not None:
             p.run(sh)
+    if frame is not None and composes_frame(scene):
+        background, rgb = frame
+        terms = np.stack(sh.light_terms) if sh.light_terms else np.zeros((0, len(sh.t)))
+        with parallel_section():
+            _compose_frame(sh.idx, terms, _NO_SHARE if sh.occlusion is None else sh.occlusion,
+                           float(scene.ambient), np.asarray(scene.color, dtype=np.float64),
+                           np.asarray(background, dtype=np.uint8), rgb)
+        return None, sh
     ambient = np.full(len(sh.t), float(scene.ambient))
     if sh.occlusion is not None:
         ambient *= 1.0 - sh.occlusion
@@ -451,6 +550,114 @@ def shade(structure, scene, cam, org, dirs, hits, idx, fused: bool = True) -> tu
         if p.stage == "post" and p.run is not None:
             p.run(sh)
     return sh.rgb, sh
+
+
+# -- the glue's kernels (``fused_rays``, ``fused_compose``) -----------------------------------
+#
+# Each does what the NumPy lines of the switched-off path do, the same float64 operations in
+# the same order, in one parallel pass over the rows it is given, reading the full arrays
+# through the rows itself: no (rows, 3) temporary a fancy index makes, no copy a launch group.
+
+_NO_SHARE = np.zeros(0)
+
+
+class _NoView:
+    """What ``_shadow_rays`` reads of a light view when there is none (never read)."""
+    origin = f = r = u = np.zeros(3)
+    lens = np.zeros(4)
+    w = h = tiles_x = 0
+    near = np.zeros(0)
+    margin = 0.0
+
+
+_NO_VIEW = _NoView()
+
+
+@parallel_kernel
+def _gather_hits(idx, dirs_all, org_all, t_all, voxel_all, face_all, dirs, origins, t, voxel, face):
+    """The rows idx of the frame's G-buffer (``Shading.gather``): dirs, t, voxel, face and, when
+    ``origins`` has rows (an orthographic frame's), the origins. O(hits)."""
+    per_ray = origins.shape[0] > 0
+    for i in prange(idx.shape[0]):
+        r = idx[i]
+        dirs[i, 0] = dirs_all[r, 0]; dirs[i, 1] = dirs_all[r, 1]; dirs[i, 2] = dirs_all[r, 2]
+        t[i] = t_all[r]
+        voxel[i, 0] = voxel_all[r, 0]; voxel[i, 1] = voxel_all[r, 1]; voxel[i, 2] = voxel_all[r, 2]
+        face[i] = face_all[r]
+        if per_ray:
+            origins[i, 0] = org_all[r, 0]; origins[i, 1] = org_all[r, 1]; origins[i, 2] = org_all[r, 2]
+
+
+@parallel_kernel
+def _probe_rays(rows, points, b, o, d):
+    """The probes of hits ``rows``: from their launch points along their bisectors. O(rows)."""
+    for j in prange(rows.shape[0]):
+        r = rows[j]
+        for c in range(3):
+            o[j, c] = points[r, c]
+            d[j, c] = b[r, c]
+
+
+@parallel_kernel
+def _lift_rows(rows, t, points, b, lift, lifted, out):
+    """out = the launch points, each probe of ``rows`` that hit nothing (t[j] = inf) lifted by
+    ``lift`` along its bisector (out[r] = points[r] + lift b[r], lifted[r] set). O(hits)."""
+    for i in prange(points.shape[0]):
+        out[i, 0] = points[i, 0]; out[i, 1] = points[i, 1]; out[i, 2] = points[i, 2]
+    for j in prange(rows.shape[0]):
+        if not np.isfinite(t[j]):
+            r = rows[j]
+            lifted[r] = True
+            for c in range(3):
+                out[r, c] = points[r, c] + lift * b[r, c]
+
+
+@parallel_kernel
+def _shadow_rays(rows, src, point, vec, has_view, origin, f, r, u, lens, w, h, tiles_x, near, margin, o, d, ends):
+    """The shadow rays of hits ``rows`` from src[row]: towards the light position ``vec`` (up
+    to it: d = vec - o) for a point light, else along the unit ``vec``, with their ends in the
+    light's view (``coarse.light_end``) when ``has_view``. O(rows)."""
+    for j in prange(rows.shape[0]):
+        q = rows[j]
+        o0 = src[q, 0]; o1 = src[q, 1]; o2 = src[q, 2]
+        o[j, 0] = o0; o[j, 1] = o1; o[j, 2] = o2
+        if point:
+            d[j, 0] = vec[0] - o0; d[j, 1] = vec[1] - o1; d[j, 2] = vec[2] - o2
+        else:
+            d[j, 0] = vec[0]; d[j, 1] = vec[1]; d[j, 2] = vec[2]
+            if has_view:
+                ends[j] = light_end(o0, o1, o2, origin, f, r, u, lens, w, h, tiles_x, near, margin)
+
+
+@parallel_kernel
+def _ao_share(t, rows, k, occ):
+    """occ[rows[i]] = the share of AO rays i k .. i k + k - 1 that hit (t finite). O(rays)."""
+    for i in prange(rows.shape[0]):
+        hit = 0
+        for j in range(i * k, i * k + k):
+            hit += 1 if np.isfinite(t[j]) else 0
+        occ[rows[i]] = np.float64(hit) / k
+
+
+@parallel_kernel
+def _compose_frame(idx, terms, occ, ambient, color, background, rgb):
+    """A one-sample frame's bytes: the background, then each hit idx[i]'s colour, ``shade``'s
+    composition (ambient times 1 - occlusion, plus 1 - ambient times the lights' terms summed
+    in light order, clipped to [0, 1], times the colour) rounded as ``render`` rounds (half
+    to even, clipped to 0..255). O(rays)."""
+    for p in prange(rgb.shape[0]):
+        rgb[p, 0] = background[0]; rgb[p, 1] = background[1]; rgb[p, 2] = background[2]
+    occluded = occ.shape[0] > 0
+    for i in prange(idx.shape[0]):
+        a = ambient * (1.0 - occ[i]) if occluded else ambient
+        light = 0.0
+        for j in range(terms.shape[0]):
+            light += terms[j, i]
+        v = min(max(a + (1.0 - ambient) * light, 0.0), 1.0)
+        for c in range(3):
+            # x + 2**52 rounds x to an integer, half to even: np.round's result for 0 <= x < 2**52
+            x = (color[c] * v + 4503599627370496.0) - 4503599627370496.0
+            rgb[idx[i], c] = np.uint8(min(max(x, 0.0), 255.0))
 
 
 # -- AO directions and blur ------------------------------------------------------------------
@@ -473,8 +680,9 @@ def _unit(x):
 
 
 @parallel_kernel
-def _ao_rays(origins, normals, keys, k, seed, out_o, out_d):
-    """k cosine-weighted directions about normals[i] per row, from origins[i].
+def _ao_rays(origins, normals, rows, keys, k, seed, out_o, out_d):
+    """k cosine-weighted directions about normals[r] for each r = rows[i], from origins[r],
+    as rays i k .. i k + k - 1.
 
     Sample j of a row is the lattice point ((j + 1/2)/k, j * golden) shifted by the row's
     two hashed offsets (of keys[i], its ray index, and the seed), wrapped to [0, 1)^2 and
@@ -482,11 +690,12 @@ def _ao_rays(origins, normals, keys, k, seed, out_o, out_d):
     cos(theta)/pi. The tangent frame is Duff et al.'s (2017) orthonormal basis (no
     normalisation, no special case but the sign of n_z).
     """
-    for i in prange(origins.shape[0]):
-        h = _mix64(np.uint64(keys[i]) * np.uint64(0x9E3779B97F4A7C15) + seed)
+    for i in prange(rows.shape[0]):
+        row = rows[i]
+        h = _mix64(np.uint64(keys[row]) * np.uint64(0x9E3779B97F4A7C15) + seed)
         a = _unit(h)
         b = _unit(_mix64(h + np.uint64(0x9E3779B97F4A7C15)))
-        nx = normals[i, 0]; ny = normals[i, 1]; nz = normals[i, 2]
+        nx = normals[row, 0]; ny = normals[row, 1]; nz = normals[row, 2]
         sg = 1.0 if nz >= 0.0 else -1.0
         c = -1.0 / (sg + nz)
         e = nx * ny * c
@@ -506,7 +715,7 @@ def _ao_rays(origins, normals, keys, k, seed, out_o, out_d):
             out_d[q, 0] = x * t1x + y * t2x + z * nx
             out_d[q, 1] = x * t1y + y * t2y + z * ny
             out_d[q, 2] = x * t1z + y * t2z + z * nz
-            out_o[q, 0] = origins[i, 0]; out_o[q, 1] = origins[i, 1]; out_o[q, 2] = origins[i, 2]
+            out_o[q, 0] = origins[row, 0]; out_o[q, 1] = origins[row, 1]; out_o[q, 2] = origins[row, 2]
 
 
 @parallel_kernel

@@ -22,7 +22,7 @@ from ._numba import parallel_kernel, parallel_section
 from .camera import Camera
 from .cast import Hits, cast_grid_rays
 from .coarse import camera_tiles
-from .effects import FUSED_PASSES, RAY_KINDS, enabled, normals_frame, shade, shade_frame
+from .effects import FUSED_PASSES, RAY_KINDS, composes_frame, enabled, normals_frame, shade, shade_frame
 from .errors import CameraError, SceneError
 from .png import DEFAULT_QUALITY, encode_lossy, encode_png
 from .scene import DEFAULT_SCENE, Scene
@@ -267,8 +267,10 @@ def render(s: Structure, cam: Camera, mode: str = "shaded", scene: Scene | None 
     # a depth, normals or jumps frame, and a one-sample frame of no effect or of the fused
     # Lambert kernel's passes only, is written whole by one kernel; the other paths start
     # from the background (a broadcast fill of 3-byte pixels costs ~1.5 ms a 640x480 frame)
+    # (a one-sample frame of secondary passes is written whole by ``shade``: composes_frame)
+    composed = mode == "shaded" and samples == 1 and bool(hit_rays) and composes_frame(scene)
     one_pass = (mode == "shaded" and samples == 1 and bool(hit_rays) and set(passes) <= FUSED_PASSES
-                or mode in ("depth", "normals", "jumps"))
+                or mode in ("depth", "normals", "jumps") or composed)
     if not one_pass:
         rgb[:] = bg
     jumps = hits.jumps  # per pixel: one ray a pixel, or its samples' (below)
@@ -287,11 +289,11 @@ def render(s: Structure, cam: Camera, mode: str = "shaded", scene: Scene | None 
             with parallel_section():
                 _flat_frame(hits.t, flat.astype(np.uint8), bg, rgb)
         elif not (one_pass and shade_frame(s, scene, cam, org, dirs, hits, bg, rgb)):
-            if one_pass:  # the fused kernel declined after all: start from the background
+            if one_pass and not composed:  # the fused kernel declined after all: start from the background
                 rgb[:] = bg
             idx = _hit_indices(hits)
             if effects:
-                lit, sh = shade(s, scene, cam, org, dirs, hits, idx)
+                lit, sh = shade(s, scene, cam, org, dirs, hits, idx, (bg, rgb) if composed else None)
                 rays.update(sh.rays)
                 secondary_jumps.update(sh.jumps)
             else:  # primary only: flat albedo times the ambient term, nothing else to compute
@@ -304,7 +306,7 @@ def render(s: Structure, cam: Camera, mode: str = "shaded", scene: Scene | None 
                 rgb[:] = np.clip(np.round(colours.reshape(samples, h * w, 3).mean(axis=0)), 0, 255).astype(np.uint8)
                 if alpha:
                     _straight_colours(hits.t, colours, samples, rgb)
-            else:
+            elif lit is not None:  # (None: shade wrote the frame)
                 rgb[idx] = np.clip(np.round(lit), 0, 255).astype(np.uint8)
     if samples > 1:
         depth = hits.t.reshape(samples, h * w).min(axis=0).astype(np.float32)
