@@ -49,9 +49,9 @@ from .report import f, label, table
 NAME = "secondary"
 # quick (make bench): the bunny at 256^3 only; full (make study): both models at every grid
 _QUICK = {"models": ["bunny"], "grids": [256], "max_grid": {}, "structures": ["octree", "k3tree"],
-          "resolution": (640, 480), "poses": 1, "repeats": 2, "ao_samples": 16}
+          "resolution": (640, 480), "poses": 1, "repeats": 2, "ao_samples": 16, "ablation_grids": [256]}
 CONFIG = {"quick": _QUICK,
-          "full": dict(_QUICK, models=["bunny", "menger"], grids=[256, 512, 1024], repeats=3)}
+          "full": dict(_QUICK, models=["bunny", "menger"], grids=[256, 512, 1024], repeats=3, ablation_grids=[512])}
 
 SUN = (-0.6, -1.0, -0.5)  # where the sun's light travels (exp_effects_mesh's sun)
 POINT_DISTANCE = 0.75     # the point light: this many model diagonals from its centre, towards the sun
@@ -67,6 +67,8 @@ KIND_TITLES = {"primary": "primary", "probe": "probe", "shadow": "sun shadow", "
 #: Embree's casts each of its frames sums
 EMBREE_FRAME = {"lambert": ("primary",), "shadows": ("primary", "shadow"), "ao": ("primary", "ao"),
                 "both": ("primary", "shadow", "ao"), "point": ("primary", "point"), "depth": ("primary",)}
+#: the frames the ablation renders with each of ``engine.effects.SECONDARY_SPEEDUPS`` off alone
+ABLATION_FRAMES = ("shadows", "ao")
 #: (frame kind, speed over Embree it must reach, grids it applies to: None for every grid)
 TARGETS = (("shadows", 1.5, None), ("ao", 1.5, None), ("depth", 1.5, (512, 1024)))
 TARGET_NAMES = {"shadows": "frame with sun shadows", "ao": "frame with 16 AO rays a pixel", "depth": "depth frame"}
@@ -116,6 +118,17 @@ def frame_casts(s, cam, scene) -> tuple[dict, dict]:
     if got != counted:
         raise RuntimeError(f"recorded secondary rays {got} differ from the frame's counts {counted}")
     return by, frame.stats["rays"]
+
+
+def switched_off(switch: str, fn):
+    """``fn`` run with the secondary speed-up ``switch`` off (on again after it)."""
+    def run():
+        _effects.SECONDARY_SPEEDUPS[switch] = False
+        try:
+            return fn()
+        finally:
+            _effects.SECONDARY_SPEEDUPS[switch] = True
+    return run
 
 
 def recast(s, casts) -> int:
@@ -225,6 +238,11 @@ def run(cfg, models, log, folders) -> dict:
                             cont[f"{key}|frame:{frame}"] = lambda s=s, scene=sc[frame]: engine.render(s, cam, "shaded", scene)
                     kind_casts = {"probe": casts["ao"].get("origin", []), "shadow": casts["shadows"].get("shadow", []),
                                   "point": casts["point"].get("shadow", []), "ao": casts["ao"].get("ao", [])}
+                    if n in cfg.get("ablation_grids", ()):  # each speed-up off alone, in the same rounds
+                        for switch in _effects.SECONDARY_SPEEDUPS:
+                            for frame in ABLATION_FRAMES:
+                                cont[f"{key}|off:{switch}:{frame}"] = switched_off(
+                                    switch, lambda s=s, scene=sc[frame]: engine.render(s, cam, "shaded", scene))
                     cont[f"{key}|kind:primary"] = lambda s=s: engine.cast_camera(s, cam)
                     rays[f"{key}|kind:primary"] = w * h
                     for kind, cl in kind_casts.items():
@@ -243,7 +261,7 @@ def run(cfg, models, log, folders) -> dict:
                     key, what = k.split("|")
                     row = dict(base, structure=key, what=what, frame_ms=1e3 * median(rounds),
                                round_ms=[1e3 * x for x in rounds])
-                    if what.startswith("frame:"):
+                    if what.startswith(("frame:", "off:")):
                         row["rays"] = last.stats["rays"]
                     else:
                         row["rays"] = rays[k]
@@ -353,7 +371,37 @@ def report(page, saved) -> None:
             line.append(" / ".join(cell))
         tab.append(line)
     page.add(table(head, tab))
+    _ablation(page, rows, models, grids, trees)
     _targets(page, rows, models, grids, trees, f"{r0['width']}x{r0['height']}")
+
+
+def _ablation(page, rows, models, grids, trees) -> None:
+    """The table of what each secondary speed-up buys: a frame's time with the speed-up off
+    alone over its time with every one on (the frame rows), per frame kind."""
+    switches = list(dict.fromkeys(r["what"].split(":")[1] for r in rows if r["what"].startswith("off:")))
+    if not switches:
+        return
+    page.add("What each secondary speed-up buys (`engine.effects.SECONDARY_SPEEDUPS`, each a switch that "
+             "changes no byte of any frame): a frame's time with that one off over its time with every one on "
+             "(above 1: the speed-up saves that share), for the sun-shadow and the AO frame, same rounds as above. "
+             "`light_view`: a sun's shadow rays end past their light-view tile's nearest block; `view_cache`: that "
+             "view kept on the structure across frames; `fused_launch`: the offset origins' launch points in one "
+             "pass; `fused_rays`: the hits' rows and the probe, shadow and AO rays gathered by kernels; "
+             "`fused_compose`: the frame composed and rounded straight into its bytes.")
+    head = ["model", "grid", "camera", "structure"] + [f"{sw} ({FRAME_TITLES[fr].lstrip('+ ')})"
+                                                       for sw in switches for fr in ABLATION_FRAMES]
+    tab = []
+    for m, n, cam, t in _cases(rows, models, grids, trees):
+        sel = dict(model=m, grid=n, camera=cam, structure=t)
+        if not _pick(rows, what=f"off:{switches[0]}:{ABLATION_FRAMES[0]}", **sel):
+            continue
+        line = [m, f"{n}^3", cam, label(t)]
+        for sw in switches:
+            for fr in ABLATION_FRAMES:
+                on, off = _ms(rows, what=f"frame:{fr}", **sel), _ms(rows, what=f"off:{sw}:{fr}", **sel)
+                line.append(f"{f(off / on)}x ({f(off)} ms)" if on and off else "-")
+        tab.append(line)
+    page.add(table(head, tab))
 
 
 def _cases(rows, models, grids, trees):

@@ -231,6 +231,7 @@ def test_the_secondary_experiment_runs_on_a_tiny_grid_and_writes_its_section(tmp
     cfg = dict(E.CONFIG["quick"], models=["bunny"], grids=[16], resolution=(32, 24), poses=1, repeats=1)
     saved = E.run(cfg, common.load_models(["bunny"]), lambda msg: None, common.Folders(tmp_path))
     whats = {f"frame:{fr}" for fr in E.FRAMES} | {f"kind:{k}" for k in E.KINDS}
+    assert 16 not in cfg["ablation_grids"]  # no ablation rows at this grid
     for t in ("octree", "k3tree"):
         for cam in ("framing", "path"):
             assert {r["what"] for r in saved["rows"] if (r["structure"], r["camera"]) == (t, cam)} == whats
@@ -247,6 +248,40 @@ def test_the_secondary_experiment_runs_on_a_tiny_grid_and_writes_its_section(tmp
     assert page.body[0].startswith("## Secondary rays against Embree")
     assert len([b for b in page.body if b.startswith("| model | grid | camera | structure |")]) == 2
     assert bool(page.targets) == (common.open3d_module() is not None)
+
+
+def test_the_secondary_ablation_turns_each_speed_up_off_alone_and_tables_it(tmp_path):
+    """At an ablation grid every speed-up of engine.effects.SECONDARY_SPEEDUPS gets a shadow and
+    an AO frame row with it off alone (and only it: the switches are all on around each), and
+    the section's third table gives each its frame time over the all-on frame's."""
+    from bench import exp_secondary as E
+    from engine import effects
+    seen = []
+    real = engine.render
+
+    def recording(*a, **k):
+        seen.append(dict(effects.SECONDARY_SPEEDUPS))
+        return real(*a, **k)
+
+    cfg = dict(E.CONFIG["quick"], models=["bunny"], grids=[16], resolution=(32, 24), poses=0, repeats=1,
+               ablation_grids=[16], structures=["k3tree"])
+    E.engine.render = recording
+    try:
+        saved = E.run(cfg, common.load_models(["bunny"]), lambda msg: None, common.Folders(tmp_path))
+    finally:
+        E.engine.render = real
+    offs = {r["what"] for r in saved["rows"] if r["what"].startswith("off:")}
+    assert offs == {f"off:{sw}:{fr}" for sw in effects.SECONDARY_SPEEDUPS for fr in E.ABLATION_FRAMES}
+    assert all(effects.SECONDARY_SPEEDUPS.values())
+    assert {tuple(k for k, on in sw.items() if not on) for sw in seen} == {()} | {(k,) for k in effects.SECONDARY_SPEEDUPS}
+    rows = [dict(r, frame_ms=10.0) if r["what"] == "frame:shadows" else r for r in saved["rows"]]
+    rows = [dict(r, frame_ms=15.0) if r["what"] == "off:view_cache:shadows" else r for r in rows]
+    page = report.Page({}, {}, None)
+    E._ablation(page, rows, ["bunny"], [16], ["k3tree"])
+    assert page.body[0].startswith("What each secondary speed-up buys")
+    head, _, line = page.body[1].splitlines()[:3]
+    cells = dict(zip([c.strip() for c in head.split("|")], [c.strip() for c in line.split("|")]))
+    assert cells["view_cache (sun shadows)"] == "1.50x (15.0 ms)"
 
 
 def test_a_partial_rerun_keeps_the_models_the_kept_sections_measured(tmp_path, monkeypatch):

@@ -48,12 +48,15 @@ def test_warm_up_renders_an_orthographic_frame_through_the_coarse_pass(monkeypat
 
 
 def test_warm_up_compiles_the_secondary_rays_speed_ups(monkeypatch):
-    """A sun's shadow frame's own kernels (the fused launch points, the light's view and its
-    ends) run in the warm-up, or a service's first shadowed frame would compile them."""
+    """A sun's shadow frame's own kernels (the fused launch points, the glue's kernels: the
+    hits' rows, the probes, the lift, the shadow rays with their ends in the light's view, the
+    AO rays and their share, the composed frame) run in the warm-up, or a service's first
+    shadowed frame would compile them."""
     effects = importlib.import_module("engine.effects")
-    coarse = importlib.import_module("engine.coarse")
     ran = set()
-    for module, name in ((effects, "_launch_rows"), (coarse, "_light_ends")):
+    glue = ("_launch_rows", "_gather_hits", "_probe_rays", "_lift_rows", "_shadow_rays", "_ao_rays", "_ao_share",
+            "_compose_frame")
+    for module, name in [(effects, g) for g in glue]:
         real = getattr(module, name)
 
         def recording(*args, _real=real, _name=name):
@@ -62,7 +65,7 @@ def test_warm_up_compiles_the_secondary_rays_speed_ups(monkeypatch):
 
         monkeypatch.setattr(module, name, recording)
     engine.warm_up()
-    assert ran == {"_launch_rows", "_light_ends"}
+    assert ran == set(glue)
 
 
 def _signatures() -> dict[str, int]:
