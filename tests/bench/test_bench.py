@@ -279,7 +279,7 @@ def test_the_secondary_ablation_turns_each_speed_up_off_alone_and_tables_it(tmp_
     page = report.Page({}, {}, None)
     E._ablation(page, rows, ["bunny"], [16], ["k3tree"])
     assert page.body[0].startswith("What each secondary speed-up buys")
-    head, _, line = page.body[1].splitlines()[:3]
+    head, _, line = page.body[2].splitlines()[:3]
     cells = dict(zip([c.strip() for c in head.split("|")], [c.strip() for c in line.split("|")]))
     assert cells["view_cache (sun shadows)"] == "1.50x (15.0 ms)"
 
