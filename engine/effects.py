@@ -40,7 +40,7 @@ from typing import Callable
 import numpy as np
 from numba import prange
 
-from ._numba import (SHARE_LANES, SHARE_PART, inline, local_buffer, local_floats, parallel_kernel,
+from ._numba import (SHARE_LANES, SHARE_PART, inline, kernel, local_buffer, local_floats, parallel_kernel,
                      parallel_section, take_run)
 from .cast import cast_grid_rays
 from .coarse import LightView, light_end, light_view
@@ -112,10 +112,9 @@ class Shading:
             self.t = np.empty(m)
             self.voxel = np.empty((m, 3), self.hits.voxel.dtype)
             self.face = np.empty(m, self.hits.face.dtype)
-            with parallel_section():
-                _gather_hits(self.idx, np.ascontiguousarray(self.dirs_all), np.ascontiguousarray(self.org),
-                             self.hits.t, self.hits.voxel, self.hits.face, self.dirs,
-                             _NO_FLOATS if shared else self.origins, self.t, self.voxel, self.face)
+            _gather_hits(self.idx, np.ascontiguousarray(self.dirs_all), np.ascontiguousarray(self.org),
+                         self.hits.t, self.hits.voxel, self.hits.face, self.dirs,
+                         _NO_FLOATS if shared else self.origins, self.t, self.voxel, self.face)
             self.has_face = self.face >= 0
             return
         self.dirs = self.dirs_all[self.idx]
@@ -273,12 +272,10 @@ def _offset_origins(sh: Shading) -> None:
         d = np.empty((rows.size, 3))
         t = np.zeros(0)
         if rows.size:
-            with parallel_section():
-                _probe_rays(rows, points, b, o, d)
+            _probe_rays(rows, points, b, o, d)
             t = sh.cast("origin", o, d, LIFT).t
         sh.lifted_origins = np.empty_like(points)
-        with parallel_section():
-            _lift_rows(rows, t, points, b, LIFT, sh.lifted, sh.lifted_origins)
+        _lift_rows(rows, t, points, b, LIFT, sh.lifted, sh.lifted_origins)
         return
     sh.lifted_origins = sh.points().copy()
     if rows.size:
@@ -374,9 +371,8 @@ def _shadows(sh: Shading) -> None:
                 d = np.empty((rows.size, 3))
                 ends = np.empty(rows.size if view is not None else 0)
                 v = view if view is not None else _NO_VIEW
-                with parallel_section():
-                    _shadow_rays(rows, src, point, vec, view is not None, v.origin, v.f, v.r, v.u, v.lens, v.w, v.h,
-                                 v.tiles_x, v.near, v.margin, o, d, ends)
+                _shadow_rays(rows, src, point, vec, view is not None, v.origin, v.f, v.r, v.u, v.lens, v.w, v.h,
+                             v.tiles_x, v.near, v.margin, o, d, ends)
                 tmax = 1.0 if point else (ends if view is not None else None)
                 vis[rows] = ~np.isfinite(sh.cast("shadow", o, d, tmax, exclusive).t)
             sh.light_terms[i] = sh.light_terms[i] * vis
@@ -412,8 +408,7 @@ def _ambient_occlusion(sh: Shading) -> None:
             with parallel_section():
                 _ao_rays(src, normals, rows, sh.idx, k, np.uint64(scene.seed), o, d)
             h = sh.cast("ao", o, d, float(scene.ao_radius), exclusive)
-            with parallel_section():
-                _ao_share(h.t, rows, k, occ)
+            _ao_share(h.t, rows, k, occ)
         sh.occlusion = occ
         return
     for rows, origins, exclusive in sh.launches(np.flatnonzero(sh.has_face)):
@@ -533,10 +528,9 @@ def shade(structure, scene, cam, org, dirs, hits, idx, frame=None,
     if frame is not None and composes_frame(scene):
         background, rgb = frame
         terms = np.stack(sh.light_terms) if sh.light_terms else np.zeros((0, len(sh.t)))
-        with parallel_section():
-            _compose_frame(sh.idx, terms, _NO_SHARE if sh.occlusion is None else sh.occlusion,
-                           float(scene.ambient), np.asarray(scene.color, dtype=np.float64),
-                           np.asarray(background, dtype=np.uint8), rgb)
+        _compose_frame(sh.idx, terms, _NO_SHARE if sh.occlusion is None else sh.occlusion,
+                       float(scene.ambient), np.asarray(scene.color, dtype=np.float64),
+                       np.asarray(background, dtype=np.uint8), rgb)
         return None, sh
     ambient = np.full(len(sh.t), float(scene.ambient))
     if sh.occlusion is not None:
@@ -555,8 +549,11 @@ def shade(structure, scene, cam, org, dirs, hits, idx, frame=None,
 # -- the glue's kernels (``fused_rays``, ``fused_compose``) -----------------------------------
 #
 # Each does what the NumPy lines of the switched-off path do, the same float64 operations in
-# the same order, in one parallel pass over the rows it is given, reading the full arrays
-# through the rows itself: no (rows, 3) temporary a fancy index makes, no copy a launch group.
+# the same order, in one pass over the rows it is given, reading the full arrays through the
+# rows itself: no (rows, 3) temporary a fancy index makes, no copy a launch group. They are
+# serial kernels: a few hundred microseconds a frame of memory-bound work each (bunny, 640x480,
+# one thread: 0.2-0.8 ms), while their parallel versions cost 4.5 s more of cold compile
+# (6.9 s against 2.4 s of CPU for the six, measured) and a thread launch each.
 
 _NO_SHARE = np.zeros(0)
 
@@ -573,12 +570,12 @@ class _NoView:
 _NO_VIEW = _NoView()
 
 
-@parallel_kernel
+@kernel
 def _gather_hits(idx, dirs_all, org_all, t_all, voxel_all, face_all, dirs, origins, t, voxel, face):
     """The rows idx of the frame's G-buffer (``Shading.gather``): dirs, t, voxel, face and, when
     ``origins`` has rows (an orthographic frame's), the origins. O(hits)."""
     per_ray = origins.shape[0] > 0
-    for i in prange(idx.shape[0]):
+    for i in range(idx.shape[0]):
         r = idx[i]
         dirs[i, 0] = dirs_all[r, 0]; dirs[i, 1] = dirs_all[r, 1]; dirs[i, 2] = dirs_all[r, 2]
         t[i] = t_all[r]
@@ -588,23 +585,23 @@ def _gather_hits(idx, dirs_all, org_all, t_all, voxel_all, face_all, dirs, origi
             origins[i, 0] = org_all[r, 0]; origins[i, 1] = org_all[r, 1]; origins[i, 2] = org_all[r, 2]
 
 
-@parallel_kernel
+@kernel
 def _probe_rays(rows, points, b, o, d):
     """The probes of hits ``rows``: from their launch points along their bisectors. O(rows)."""
-    for j in prange(rows.shape[0]):
+    for j in range(rows.shape[0]):
         r = rows[j]
         for c in range(3):
             o[j, c] = points[r, c]
             d[j, c] = b[r, c]
 
 
-@parallel_kernel
+@kernel
 def _lift_rows(rows, t, points, b, lift, lifted, out):
     """out = the launch points, each probe of ``rows`` that hit nothing (t[j] = inf) lifted by
     ``lift`` along its bisector (out[r] = points[r] + lift b[r], lifted[r] set). O(hits)."""
-    for i in prange(points.shape[0]):
+    for i in range(points.shape[0]):
         out[i, 0] = points[i, 0]; out[i, 1] = points[i, 1]; out[i, 2] = points[i, 2]
-    for j in prange(rows.shape[0]):
+    for j in range(rows.shape[0]):
         if not np.isfinite(t[j]):
             r = rows[j]
             lifted[r] = True
@@ -612,12 +609,12 @@ def _lift_rows(rows, t, points, b, lift, lifted, out):
                 out[r, c] = points[r, c] + lift * b[r, c]
 
 
-@parallel_kernel
+@kernel
 def _shadow_rays(rows, src, point, vec, has_view, origin, f, r, u, lens, w, h, tiles_x, near, margin, o, d, ends):
     """The shadow rays of hits ``rows`` from src[row]: towards the light position ``vec`` (up
     to it: d = vec - o) for a point light, else along the unit ``vec``, with their ends in the
     light's view (``coarse.light_end``) when ``has_view``. O(rows)."""
-    for j in prange(rows.shape[0]):
+    for j in range(rows.shape[0]):
         q = rows[j]
         o0 = src[q, 0]; o1 = src[q, 1]; o2 = src[q, 2]
         o[j, 0] = o0; o[j, 1] = o1; o[j, 2] = o2
@@ -629,26 +626,26 @@ def _shadow_rays(rows, src, point, vec, has_view, origin, f, r, u, lens, w, h, t
                 ends[j] = light_end(o0, o1, o2, origin, f, r, u, lens, w, h, tiles_x, near, margin)
 
 
-@parallel_kernel
+@kernel
 def _ao_share(t, rows, k, occ):
     """occ[rows[i]] = the share of AO rays i k .. i k + k - 1 that hit (t finite). O(rays)."""
-    for i in prange(rows.shape[0]):
+    for i in range(rows.shape[0]):
         hit = 0
         for j in range(i * k, i * k + k):
             hit += 1 if np.isfinite(t[j]) else 0
         occ[rows[i]] = np.float64(hit) / k
 
 
-@parallel_kernel
+@kernel
 def _compose_frame(idx, terms, occ, ambient, color, background, rgb):
     """A one-sample frame's bytes: the background, then each hit idx[i]'s colour, ``shade``'s
     composition (ambient times 1 - occlusion, plus 1 - ambient times the lights' terms summed
     in light order, clipped to [0, 1], times the colour) rounded as ``render`` rounds (half
     to even, clipped to 0..255). O(rays)."""
-    for p in prange(rgb.shape[0]):
+    for p in range(rgb.shape[0]):
         rgb[p, 0] = background[0]; rgb[p, 1] = background[1]; rgb[p, 2] = background[2]
     occluded = occ.shape[0] > 0
-    for i in prange(idx.shape[0]):
+    for i in range(idx.shape[0]):
         a = ambient * (1.0 - occ[i]) if occluded else ambient
         light = 0.0
         for j in range(terms.shape[0]):
