@@ -871,6 +871,30 @@ def light_view(structure, toward, side: int = MAX_BLOCKS) -> "LightView":
     return view
 
 
+def light_views_bytes(structure, side: int = MAX_BLOCKS) -> int:
+    """The most bytes the light views ``light_view`` keeps on ``structure`` can hold: LIGHT_VIEWS_KEPT
+    views, each 8 bytes a tile of a raster whose size depends on the grid and the block size
+    only, not on the direction (``LightView``); 0 for a structure that skips no empty space (it
+    keeps none). What a cache that sizes an entry once (the service's) must count for them
+    up front. O(1) once the structure's blocks of that side are built."""
+    if not structure.skips_empty_space:
+        return 0
+    return LIGHT_VIEWS_KEPT * (8 * _view_tiles(structure.resolution, structure.coarse_blocks(side)[1])
+                               + _VIEW_VECTORS_BYTES)
+
+
+_VIEW_VECTORS_BYTES = 4 * 3 * 8 + 4 * 8  # a view's origin, f, r, u and lens (``LightView.nbytes``)
+
+
+def _view_tiles(n: int, shift: int) -> int:
+    """Tiles of a light view's raster over a grid of side n with blocks of side 2^shift."""
+    radius = 0.5 * math.sqrt(3.0) * n + 2.0  # the grid's bounding sphere, and a margin
+    pixel = (1 << shift) / LIGHT_PIXELS_PER_BLOCK
+    w = max(TILE, int(math.ceil(2.0 * radius / pixel)))
+    tiles_x = (w + TILE - 1) // TILE
+    return tiles_x * tiles_x
+
+
 class LightView:
     """The blocks of a structure seen from a directional light (unit ``toward``, grid space):
     the plane's origin and axes, the raster, and per tile the nearest block depth (inf: none).
@@ -902,6 +926,12 @@ class LightView:
         near, _ = project_blocks_parallel(blocks, shift, self.origin, f, r, u, half, half, self.w, self.h, parts)
         self.near = near.min(axis=0)
         self.margin = MARGIN + 1e-9 * (n + 2.0 * radius)
+
+    @property
+    def nbytes(self) -> int:
+        """Bytes of the view's arrays: 8 a tile (``near``) and its few vectors."""
+        return int(self.near.nbytes + self.origin.nbytes + self.f.nbytes + self.r.nbytes + self.u.nbytes
+                   + self.lens.nbytes)
 
     def ends(self, origins, out=None):
         """Per ray from ``origins`` (grid space) along ``-f``: a t past any hit it can have,

@@ -55,7 +55,9 @@ def _structure_bytes(structure: Any) -> int:
     # then counts twice, so the cache evicts a little early, but the grid's entry may be
     # evicted first while the structure stays, and counting the grid with every structure
     # is what keeps the memory the cached entries hold under the budget whatever the order.
-    return int(structure.nbytes + structure.grid.nbytes)
+    # It also counts, up front, the light views a sun's shadows will keep on it (a few hundred
+    # KB at most, engine.coarse.light_views_bytes): the entry is sized once, when it is stored.
+    return int(structure.nbytes + structure.grid.nbytes + engine.light_views_bytes(structure))
 
 
 @dataclass(frozen=True)

@@ -345,9 +345,11 @@ class Structure(ABC):
     @property
     def nbytes(self) -> int:
         """Bytes of the structure's own arrays (memory + attributes + the coarse pass's
-        blocks and skip map once built), not the grid it keeps."""
+        blocks and skip map once built, and the light views a sun's shadows keep on it:
+        ``engine.coarse.light_views_bytes`` bounds those), not the grid it keeps."""
         coarse = sum(blocks.nbytes for blocks, _ in self.__dict__.get("_coarse", {}).values())
         coarse += sum(a.nbytes for a in self.__dict__.get("_skip", ())[:3])
+        coarse += sum(view.nbytes for view in list(self.__dict__.get("_light_views", {}).values()))
         return int(self._memory_bytes() + self._attribute_bytes() + coarse)
 
     def contains(self, coords) -> np.ndarray:

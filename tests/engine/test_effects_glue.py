@@ -155,3 +155,22 @@ def test_a_suns_view_is_kept_and_is_a_fresh_builds(monkeypatch):
     assert len(built) == 3
     engine.render(s, cam, "shaded", suns[0])
     assert len(built) == 4 and len(s.__dict__["_light_views"]) == coarse.LIGHT_VIEWS_KEPT
+
+
+@pytest.mark.parametrize("resolution", [32, 64])
+def test_the_kept_views_are_counted_and_never_exceed_what_a_cache_reserves(resolution):
+    """Structure.nbytes counts the light views kept on it, and engine.light_views_bytes (what the
+    service's cache counts for them when it stores a structure, before any exist) is exactly what
+    LIGHT_VIEWS_KEPT views hold, whatever their directions: a cache sized once stays exact."""
+    coords = glue_grid().coords
+    grid = engine.VoxelGrid.from_coords(coords * (resolution // 32), resolution)
+    s = engine.build(grid, "octree").prepare_frames()
+    reserve = engine.light_views_bytes(s)
+    before = s.nbytes
+    towards = [np.array(t) / np.linalg.norm(t) for t in ((0.6, 1.0, 0.5), (0.0, 1.0, 0.0), (-0.3, 0.9, 0.2))]
+    for v in towards:
+        coarse.light_view(s, v)
+        held = sum(view.nbytes for view in s.__dict__["_light_views"].values())
+        assert s.nbytes - before == held <= reserve
+    assert held == reserve  # two kept: the reserve is their exact size, not a guess
+    assert engine.light_views_bytes(engine.build(grid, "array")) == 0  # a dense array keeps none

@@ -170,5 +170,6 @@ def test_cache_counts_each_level_once_and_exactly(tmp_path):
         for k, (s, n) in entries.items():
             if k[:2] == ("structure", record.content_key):
                 assert s.grid is grids[k[2]]
-                assert n == s.nbytes + s.grid.nbytes  # the pipeline's rule: a structure counts its grid
+                # the pipeline's rule: a structure counts its grid and the light views it may keep
+                assert n == s.nbytes + s.grid.nbytes + engine.light_views_bytes(s)
     assert cache.bytes == sum(n for _, n in entries.values())

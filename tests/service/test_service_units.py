@@ -432,18 +432,25 @@ def test_cache_budget_counts_the_grid_a_structure_keeps(tmp_path):
 
 def test_a_cached_structure_is_sized_with_what_its_frames_build(tmp_path):
     """The cache sizes an entry once, when it stores it: a tree's coarse blocks and skip map
-    (built by its first frame otherwise) are built before that, so every entry's size is
-    still the memory it holds after any number of frames."""
+    (built by its first frame otherwise) are built before that, and the light views a sun's
+    shadows keep on it are counted at their most (engine.light_views_bytes), so every entry's
+    size still bounds the memory it holds after any number of frames, and is that memory once
+    as many suns as it keeps have been seen."""
     app = make_app(tmp_path, warmup=False)
     cache = app.state.pipeline.cache
     key = app.state.store.get("teapot").content_key
+    suns = ("-1,-2,-1", "1,-2,0.5", "0,-1,0")
     for kind in ("k3tree", "octree", "array"):
         assert _frame(app, "teapot", resolution=32, structure=kind).status_code == 200
         s, size = cache._items[("structure", key, 32, kind)]
-        assert size == s.nbytes + s.grid.nbytes
+        assert size == s.nbytes + s.grid.nbytes + engine.light_views_bytes(s)
         assert ("_skip" in s.__dict__) == s.skips_empty_space
         for w, h in ((640, 480), (40, 30)):  # frames large and small: every block grid
             assert _frame(app, "teapot", resolution=32, structure=kind, width=w, height=h).status_code == 200
+        for sun in suns:  # a sun's view kept per direction, the least recent dropped
+            assert _frame(app, "teapot", resolution=32, structure=kind, width=64, height=48, light=sun,
+                          shadows="true").status_code == 200
+            assert s.nbytes + s.grid.nbytes <= size, (kind, sun)
         assert s.nbytes + s.grid.nbytes == size, kind
 
 
