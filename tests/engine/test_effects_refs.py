@@ -183,9 +183,9 @@ def test_the_ao_pass_casts_about_the_right_normal_from_the_right_point(origin, m
     seen, casts = [], []
     real_rays, real_cast = effects._ao_rays, effects.Shading.cast
 
-    def rays(origins, normals, keys, k_, seed, o, d):
-        seen.append((origins.copy(), normals.copy(), keys.copy()))
-        return real_rays(origins, normals, keys, k_, seed, o, d)
+    def rays(origins, normals, rows_, keys, k_, seed, o, d):  # ray i k.. of row rows_[i]
+        seen.append((origins[rows_].copy(), normals[rows_].copy(), keys[rows_].copy()))
+        return real_rays(origins, normals, rows_, keys, k_, seed, o, d)
 
     def cast(self, kind, origins, directions, tmax, exclusive=True):
         if kind == "ao":
@@ -288,8 +288,8 @@ def engine_ao_directions(normals, k, seed=0):
     m = len(normals)
     o = np.empty((m * k, 3))
     d = np.empty((m * k, 3))
-    effects._ao_rays(np.zeros((m, 3)), np.ascontiguousarray(normals), np.arange(m, dtype=np.int64), k,
-                     np.uint64(seed), o, d)
+    rows = np.arange(m, dtype=np.int64)
+    effects._ao_rays(np.zeros((m, 3)), np.ascontiguousarray(normals), rows, rows, k, np.uint64(seed), o, d)
     return d.reshape(m, k, 3)
 
 
@@ -383,7 +383,8 @@ def test_ao_directions_depend_on_the_ray_and_the_seed_only():
     assert not np.array_equal(engine_ao_directions(normals, 8, seed=4), a)
     o = np.empty((8, 3))
     d = np.empty((8, 3))
-    effects._ao_rays(np.zeros((1, 3)), normals[10:11].copy(), np.array([10], np.int64), 8, np.uint64(3), o, d)
+    effects._ao_rays(np.zeros((1, 3)), normals[10:11].copy(), np.array([0], np.int64), np.array([10], np.int64), 8,
+                     np.uint64(3), o, d)
     np.testing.assert_array_equal(d, a[10])
 
 
