@@ -20,11 +20,12 @@ $(STAMP): pyproject.toml
 	$(VENV)/bin/python -m pip install --quiet -e '.[test]'
 	touch $(STAMP)
 
-# Whatever engine.warm_up compiles (every structure variant, mode and effect pass), compiled
-# here rather than by the server at startup: on a fresh clone the server's background warm-up
-# then only loads the cached kernels, and its first frame does not wait for the compiler.
+# The kernels of a default first frame (voxelize, the k3-tree's coarse pass, cast and shading)
+# compiled here, in two processes, rather than by the server at startup: on a fresh clone the
+# server's background warm-up loads them from Numba's cache first, so its first frame does not
+# wait for the compiler, then compiles the rest (other structures, modes, effects) behind it.
 $(WARM_STAMP): $(STAMP) $(shell find engine -name '*.py')
-	$(VENV)/bin/python -c "import engine; print('engine kernels compiled in %.1f s' % engine.warm_up())"
+	$(VENV)/bin/python -c "import engine; print('first frame kernels compiled in %.1f s' % engine.warm_up(first_frame_only=True, processes=2))"
 	touch $(WARM_STAMP)
 
 venv: $(WARM_STAMP)

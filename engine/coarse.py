@@ -404,7 +404,9 @@ def _tile_bounds(blocks, size, eye, f, r, u, tan_h, tan_v, w, h, tiles_x, tiles_
     halves = 0.5 * axes  # a refined block's children (exact: a power of two)
     quarters = 0.25 * axes  # and their children
     for part in prange(parts):
-        _project_blocks(blocks, part, m, parts, size, eye, f, r, u, axes, halves, quarters,
+        # the part as int64: the prange index is uint64 in the parallel body and int64 where the
+        # kernel is first typed, two signatures of the inlined projection (1.5 s of cold compile)
+        _project_blocks(blocks, np.int64(part), m, parts, size, eye, f, r, u, axes, halves, quarters,
                         tan_h, tan_v, k, w, h, tiles_x, tiles_y, near[part], far[part], refine, refine2)
 
 
@@ -650,9 +652,9 @@ def _tile_bounds_parallel(blocks, size, origin, f, r, u, half_w, half_h, w, h, t
     quarters = 0.25 * axes
     # pixel position (column, row) of plane point (x, y): pixel centres at integers, as the rays
     lens = np.array([0.5 * w / half_w, 0.5 * w - 0.5, 0.5 * h / half_h, 0.5 * h - 0.5])
-    for part in prange(parts):
-        _project_blocks_parallel(blocks, part, m, parts, size, origin, f, r, u, axes, halves, quarters, lens, w, h,
-                                 tiles_x, tiles_y, near[part], far[part], refine, refine2)
+    for part in prange(parts):  # the part as int64: see _tile_bounds
+        _project_blocks_parallel(blocks, np.int64(part), m, parts, size, origin, f, r, u, axes, halves, quarters,
+                                 lens, w, h, tiles_x, tiles_y, near[part], far[part], refine, refine2)
 
 
 @kernel

@@ -1,16 +1,22 @@
 """Compile every kernel a request can need, on tiny inputs, so the first real one is fast."""
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
 import time
 
 import numpy as np
 
 from .camera import Camera
+from .cast import cast_grid_rays
+from .coarse import camera_tiles
 from .grid import VoxelGrid
 from .mesh import load_mesh
-from .render import MODES, render
+from .render import MODES, camera_grid_rays, render
 from .scene import Light, Scene
 from .structures import variant, variants
+from .structures.base import NO_TILES
 from .voxelize import voxelize
 
 _TRIANGLE = (b"solid t\nfacet normal 0 0 1\nouter loop\nvertex 0 0 0\nvertex 1 0 0\nvertex 0 1 0\n"
@@ -19,14 +25,69 @@ _TRIANGLE = (b"solid t\nfacet normal 0 0 1\nouter loop\nvertex 0 0 0\nvertex 1 0
 #: the variant of a request that names no structure (the service's default)
 FIRST_VARIANT = "k3tree"
 
+# a solid block in the middle, so that rays hit and every pass after the primary rays
+# (normals, shading, shadow and AO rays) runs: a frame of misses compiles none of them
+_BOUNDS = [[0, 0, 0], [16, 16, 16]]
 
-def warm_up(log=None) -> float:
+
+def _grid() -> VoxelGrid:
+    return VoxelGrid.from_coords(np.argwhere(np.ones((8, 8, 8), bool)) + 4, 16)
+
+
+def _cameras() -> tuple[Camera, Camera]:
+    """Two frame sizes, because a frame's primary rays take one of two paths: a frame with
+    fewer than PIXELS_PER_BLOCK pixels per occupied coarse block casts without the coarse
+    pass (4x4 here), a larger one runs engine.coarse first and casts from its tiles (48x48:
+    the block's 512 coarse blocks need 2048 pixels). A service's default frame takes the
+    second path: warming only the first left a fresh container's first frame compiling
+    engine.coarse (20-30 s on 2 cores)."""
+    return (Camera.framing(_BOUNDS, width=4, height=4), Camera.framing(_BOUNDS, width=48, height=48))
+
+
+def _first_voxelize() -> None:
+    """The service voxelizes keeping each cell's triangles (another signature of the normals'
+    kernel than the engine's default)."""
+    voxelize(load_mesh(_TRIANGLE), 16, keep_pairs=True)
+
+
+def _first_cast() -> None:
+    """The first frame's cast kernel alone, with the arguments a frame gives it (a frame too
+    small for the coarse pass casts with NO_TILES: the same types as a coarse pass's tiles)."""
+    s = variant(FIRST_VARIANT).build(_grid())
+    org, dirs = camera_grid_rays(s, _cameras()[0])
+    cast_grid_rays(s, org, dirs, tiles=NO_TILES)
+
+
+def _first_coarse() -> None:
+    """The first frame's coarse pass alone (its tiles, not a cast)."""
+    s = variant(FIRST_VARIANT).build(_grid())
+    cam = _cameras()[1]
+    camera_tiles(s, cam, (cam.eye - s.grid.origin) / s.grid.voxel_size, s.grid.voxel_size)
+
+
+def _first_frame() -> None:
+    """Shaded frames through the default variant with and without the coarse pass: the
+    service's default frame (640x480) runs it."""
+    s = variant(FIRST_VARIANT).build(_grid())
+    for cam in _cameras()[::-1]:
+        render(s, cam)
+
+
+def warm_up(log=None, first_frame_only: bool = False, processes: int = 1) -> float:
     """Voxelize a triangle and run every registered structure variant through every mode and
     every effect pass, on a frame too small for the coarse pass and on one that runs it. The
-    kernels of a first request with the defaults (voxelize, then a shaded frame through the
-    k3-tree) compile first, so that request waits only for them; the rest follows. Kernels
-    are cached on disk (Numba's cache), so this costs seconds only the first time on a
-    machine. ``log(step, seconds)`` hears of each step. Returns the seconds it took.
+    kernels of a first request with the defaults (voxelize keeping the cells' triangles, then
+    a shaded frame through the k3-tree) compile first, so that request waits only for them;
+    the rest follows, unless ``first_frame_only`` (the install step's share: a server's own
+    warm-up compiles the rest behind its first frames). ``processes=2`` compiles the first
+    frame's cast kernel (its costliest, about 30 s) in a second Python process meanwhile,
+    while this one voxelizes and runs the coarse pass (Numba's cache is per kernel, and the
+    two processes' kernels are distinct): on two idle cores the first frame's share then
+    takes about the time of the longer half. Kernels are cached on
+    disk (Numba's cache), so this costs seconds only the first time on a machine (a cold
+    compile: about 65 s of CPU for the first frame and 60 s more for the rest on one core
+    of a 2-core machine). ``log(step, seconds)`` hears of each step. Returns the seconds it
+    took.
     """
     t0 = time.perf_counter()
 
@@ -36,22 +97,30 @@ def warm_up(log=None) -> float:
         if log:
             log(name, time.perf_counter() - t)
 
-    # a solid block in the middle, so that rays hit and every pass after the primary rays
-    # (normals, shading, shadow and AO rays) runs: a frame of misses compiles none of them
-    grid = VoxelGrid.from_coords(np.argwhere(np.ones((8, 8, 8), bool)) + 4, 16)
-    # Two frame sizes, because a frame's primary rays take one of two paths: a frame with
-    # fewer than PIXELS_PER_BLOCK pixels per occupied coarse block casts without the coarse
-    # pass (4x4 here), a larger one runs engine.coarse first and casts from its tiles (48x48:
-    # the block's 512 coarse blocks need 2048 pixels). A service's default frame takes the
-    # second path: warming only the first left a fresh container's first frame compiling
-    # engine.coarse (20-30 s on 2 cores).
-    bounds = [[0, 0, 0], [16, 16, 16]]
-    cams = (Camera.framing(bounds, width=4, height=4), Camera.framing(bounds, width=48, height=48))
+    if processes > 1:
+        root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))  # where this engine is imported from
+        env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, (root, os.environ.get("PYTHONPATH"))))}
+        child = subprocess.Popen([sys.executable, "-c", "from engine.warmup import _first_cast; _first_cast()"],
+                                 env=env)
+        try:
+            step("voxelize", _first_voxelize)
+            step(f"{FIRST_VARIANT} coarse pass", _first_coarse)
+        finally:
+            t = time.perf_counter()
+            if child.wait() != 0:  # its kernels then compile here, in the frame below
+                if log:
+                    log("second process failed", time.perf_counter() - t)
+            elif log:
+                log(f"{FIRST_VARIANT} cast (second process, waited for)", time.perf_counter() - t)
+    else:
+        step("voxelize", _first_voxelize)
+    step(f"{FIRST_VARIANT} shaded", _first_frame)
+    if first_frame_only:
+        return time.perf_counter() - t0
+
+    grid = _grid()
+    cams = _cameras()
     every = Scene.with_every_effect()
-    # the service voxelizes keeping each cell's triangles (another signature of the normals'
-    # kernel) and serves coarser resolutions as levels of that grid (VoxelGrid.coarsen)
-    step("voxelize", lambda: voxelize(load_mesh(_TRIANGLE), 16, keep_pairs=True).coarsen(8, keep_pairs=True))
-    step(f"{FIRST_VARIANT} shaded", lambda: [render(variant(FIRST_VARIANT).build(grid), cam) for cam in cams[::-1]])
 
     def every_path(v):
         s = v.build(grid)
@@ -64,16 +133,21 @@ def warm_up(log=None) -> float:
         step(v.name, lambda: every_path(v))
     # an orthographic camera's own kernels (its pixel origins, the coarse pass's parallel
     # projection); the casts and passes after them are the perspective frames' kernels
-    ortho = Camera.framing(bounds, width=48, height=48, projection="orthographic")
+    ortho = Camera.framing(_BOUNDS, width=48, height=48, projection="orthographic")
     step("orthographic", lambda: render(variant(FIRST_VARIANT).build(grid), ortho, scene=every))
     # a sun's shadows alone: the every-effect scene's point light computes the launch points
     # in its Lambert pass, so only a frame without one takes the fused launch kernel
     # (engine.effects._launch_rows) and the light's view (engine.coarse.LightView)
     sun = Scene(lights=(Light(direction=(-1, -2, -1), shadows=True),))
     step("sun shadows", lambda: render(variant(FIRST_VARIANT).build(grid), cams[1], scene=sun))
-    def levels():  # the engine's own default: a grid without its triangles; a level keeping none
+
+    def levels():
+        # the service serves coarser resolutions as levels of its grids (VoxelGrid.coarsen),
+        # keeping their triangles or not; the engine's own default keeps none
+        fine = voxelize(load_mesh(_TRIANGLE), 16, keep_pairs=True)
+        fine.coarsen(8, keep_pairs=True)
+        fine.coarsen(4)
         voxelize(load_mesh(_TRIANGLE), 16)
-        voxelize(load_mesh(_TRIANGLE), 16, keep_pairs=True).coarsen(4)
 
     step("levels", levels)
     return time.perf_counter() - t0

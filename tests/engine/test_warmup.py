@@ -78,6 +78,32 @@ def _signatures() -> dict[str, int]:
     return out
 
 
+def _twins() -> dict[str, list[str]]:
+    """Kernels compiled for two signatures that differ only in an array's read-only flag or an
+    integer's signedness (a prange index is uint64 in a parallel body): compiled twice for
+    what one signature does, at a second or more of cold compile each."""
+    import sys
+    from numba import types
+    from numba.core.registry import CPUDispatcher
+
+    def plain(t):
+        if isinstance(t, types.Array):
+            return t.copy(readonly=False)
+        if t == types.uint64:
+            return types.int64
+        return t
+
+    out = {}
+    for name, module in list(sys.modules.items()):
+        if name == "engine" or name.startswith("engine."):
+            for attr, obj in vars(module).items():
+                if isinstance(obj, CPUDispatcher) and len(obj.signatures) > 1:
+                    seen = [tuple(plain(t) for t in sig) for sig in obj.signatures]
+                    if len(set(seen)) < len(seen):
+                        out[f"{name}.{attr}"] = [str(sig) for sig in obj.signatures]
+    return out
+
+
 def test_after_the_warm_up_the_services_levels_compile_nothing():
     """The service voxelizes keeping each cell's triangles and serves coarser resolutions as
     levels (service/pipeline.py): after warm_up, those calls, and the engine's own defaults,
@@ -92,3 +118,51 @@ def test_after_the_warm_up_the_services_levels_compile_nothing():
     engine.voxelize(mesh, 32)
     after = _signatures()
     assert {k: v for k, v in after.items() if v != before.get(k)} == {}
+
+
+_FIRST_FRAME = r"""
+import json, sys
+import engine
+from engine import warmup
+sys.path.insert(0, sys.argv[1])
+from test_warmup import _signatures, _twins
+
+warmup._first_cast()  # what the install step's second process compiles
+cast = _signatures()
+engine.warm_up(first_frame_only=True)
+warm = _signatures()
+# the service's first default frame of an uploaded mesh (service/pipeline.py, service/rendering.py)
+mesh = engine.load_mesh(open(sys.argv[2], "rb").read())
+grid = engine.voxelize(mesh, 64, keep_pairs=True)
+s = engine.build(grid, "k3tree").prepare_frames()
+cam = engine.Camera.framing_with(mesh.bounds, width=640, height=480)
+png = engine.render(s, cam, mode="shaded").encode("png")
+frame = _signatures()
+grid.coarsen(32, keep_pairs=True)  # a level's normals from the grid's read-only triangles
+print(json.dumps({"cast_in_frame": {k: v for k, v in warm.items() if v != cast.get(k) and k.endswith("._cast_k2")},
+                  "frame": {k: v for k, v in frame.items() if v != warm.get(k)}, "png": len(png),
+                  "twins": _twins()}))
+"""
+
+
+def test_the_first_frame_share_of_the_warm_up_compiles_what_a_default_frame_needs():
+    """The install step compiles only a first default frame's kernels (warm_up(first_frame_only=
+    True), the cast kernel in a second process: warmup._first_cast); in a fresh process, after
+    them, the service's default frame (voxelized keeping triangles, a k3-tree shaded at
+    640x480 with the coarse pass, PNG) adds no signature to any kernel, and the second
+    process's cast is the frame's own signature (or the first frame would compile it again).
+    No kernel it ran (nor a level's) was compiled twice for one signature in all but an
+    array's read-only flag or an integer's signedness."""
+    import json
+    import pathlib
+    import subprocess
+    import sys
+
+    here = pathlib.Path(__file__).resolve().parent
+    out = subprocess.run([sys.executable, "-c", _FIRST_FRAME, str(here), str(here.parent / "data" / "octagonal_pocket.stl")],
+                         capture_output=True, text=True, timeout=600, check=True).stdout
+    seen = json.loads(out.strip().splitlines()[-1])
+    assert seen["png"] > 0
+    assert seen["cast_in_frame"] == {}
+    assert seen["frame"] == {}
+    assert seen["twins"] == {}
