@@ -97,21 +97,25 @@ def warm_up(log=None, first_frame_only: bool = False, processes: int = 1) -> flo
         if log:
             log(name, time.perf_counter() - t)
 
+    child = None
     if processes > 1:
         root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))  # where this engine is imported from
         env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, (root, os.environ.get("PYTHONPATH"))))}
-        child = subprocess.Popen([sys.executable, "-c", "from engine.warmup import _first_cast; _first_cast()"],
-                                 env=env)
+        try:
+            child = subprocess.Popen([sys.executable, "-c", "from engine.warmup import _first_cast; _first_cast()"],
+                                     env=env)
+        except OSError:  # no second process: its kernel compiles here, in the frame below
+            child = None
+    if child is not None:
         try:
             step("voxelize", _first_voxelize)
             step(f"{FIRST_VARIANT} coarse pass", _first_coarse)
         finally:
             t = time.perf_counter()
-            if child.wait() != 0:  # its kernels then compile here, in the frame below
-                if log:
-                    log("second process failed", time.perf_counter() - t)
-            elif log:
-                log(f"{FIRST_VARIANT} cast (second process, waited for)", time.perf_counter() - t)
+            failed = child.wait() != 0  # then its kernel compiles here, in the frame below
+            if log:
+                log(f"{FIRST_VARIANT} cast ({'failed in' if failed else 'waited for'} a second process)",
+                    time.perf_counter() - t)
     else:
         step("voxelize", _first_voxelize)
     step(f"{FIRST_VARIANT} shaded", _first_frame)
