@@ -85,9 +85,10 @@ def warm_up(log=None, first_frame_only: bool = False, processes: int = 1) -> flo
     two processes' kernels are distinct): on two idle cores the first frame's share then
     takes about the time of the longer half. Kernels are cached on
     disk (Numba's cache), so this costs seconds only the first time on a machine (a cold
-    compile: about 65 s of CPU for the first frame and 60 s more for the rest on one core
-    of a 2-core machine). ``log(step, seconds)`` hears of each step. Returns the seconds it
-    took.
+    compile, measured in CPU time on a 2-core machine: 56 s for the first frame and 63 s
+    more for the rest in one process; with ``processes=2`` the first frame's share takes
+    37 s here and 41 s in the second process, the longer path about 50 s). ``log(step,
+    seconds)`` hears of each step. Returns the seconds it took.
     """
     t0 = time.perf_counter()
 
