@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import functools
 import math
+import threading
 
 import numpy as np
 
@@ -847,6 +848,55 @@ def camera_tiles(structure, cam, eye_grid: np.ndarray, voxel_size: float, sample
 LIGHT_PIXELS_PER_BLOCK = 4
 
 
+#: light views a structure keeps (``light_view``): the most recent, per direction and block size
+LIGHT_VIEWS_KEPT = 2
+_views_lock = threading.Lock()
+
+
+def light_view(structure, toward, side: int = MAX_BLOCKS) -> "LightView":
+    """The structure's ``LightView`` for a light ``toward`` (unit, grid space), built on first
+    use and kept on the structure (the LIGHT_VIEWS_KEPT most recent directions): the same
+    view a fresh build gives (it depends on the structure's blocks and the direction only),
+    without its O(blocks) projection on every frame of the same sun (4-5 ms a frame of the
+    bunny, one thread). 8 bytes a tile a view kept (0.4 MB at the default side)."""
+    key = (np.asarray(toward, np.float64).reshape(3).tobytes(), int(side))
+    kept = structure.__dict__.setdefault("_light_views", {})
+    with _views_lock:  # frames of one structure render on several threads
+        view = kept.get(key)
+    if view is None:  # built outside the lock: two threads may both build it, the same view
+        view = LightView(structure, toward, side)
+    with _views_lock:
+        kept.pop(key, None)
+        kept[key] = view  # last in the dict: the most recent
+        while len(kept) > LIGHT_VIEWS_KEPT:
+            kept.pop(next(iter(kept)))
+    return view
+
+
+def light_views_bytes(structure, side: int = MAX_BLOCKS) -> int:
+    """The most bytes the light views ``light_view`` keeps on ``structure`` can hold: LIGHT_VIEWS_KEPT
+    views, each 8 bytes a tile of a raster whose size depends on the grid and the block size
+    only, not on the direction (``LightView``); 0 for a structure that skips no empty space (it
+    keeps none). What a cache that sizes an entry once (the service's) must count for them
+    up front. O(1) once the structure's blocks of that side are built."""
+    if not structure.skips_empty_space:
+        return 0
+    return LIGHT_VIEWS_KEPT * (8 * _view_tiles(structure.resolution, structure.coarse_blocks(side)[1])
+                               + _VIEW_VECTORS_BYTES)
+
+
+_VIEW_VECTORS_BYTES = 4 * 3 * 8 + 4 * 8  # a view's origin, f, r, u and lens (``LightView.nbytes``)
+
+
+def _view_tiles(n: int, shift: int) -> int:
+    """Tiles of a light view's raster over a grid of side n with blocks of side 2^shift."""
+    radius = 0.5 * math.sqrt(3.0) * n + 2.0  # the grid's bounding sphere, and a margin
+    pixel = (1 << shift) / LIGHT_PIXELS_PER_BLOCK
+    w = max(TILE, int(math.ceil(2.0 * radius / pixel)))
+    tiles_x = (w + TILE - 1) // TILE
+    return tiles_x * tiles_x
+
+
 class LightView:
     """The blocks of a structure seen from a directional light (unit ``toward``, grid space):
     the plane's origin and axes, the raster, and per tile the nearest block depth (inf: none).
@@ -879,6 +929,12 @@ class LightView:
         self.near = near.min(axis=0)
         self.margin = MARGIN + 1e-9 * (n + 2.0 * radius)
 
+    @property
+    def nbytes(self) -> int:
+        """Bytes of the view's arrays: 8 a tile (``near``) and its few vectors."""
+        return int(self.near.nbytes + self.origin.nbytes + self.f.nbytes + self.r.nbytes + self.u.nbytes
+                   + self.lens.nbytes)
+
     def ends(self, origins, out=None):
         """Per ray from ``origins`` (grid space) along ``-f``: a t past any hit it can have,
         below 0 where none can be (see above). O(rays), one parallel pass; 8 bytes a ray."""
@@ -892,18 +948,23 @@ class LightView:
 
 @parallel_kernel
 def _light_ends(o, origin, f, r, u, lens, w, h, tiles_x, near, margin, out):
-    """out[i] = depth(o[i]) - near[tile of o[i]'s pixel] + margin, -1 where no block covers the
-    tile, inf where o[i]'s pixel lies off the raster (no bound)."""
-    sx = lens[0]; bx = lens[1]; sy = lens[2]; by = lens[3]
+    """out[i] = ``light_end`` of o[i]: depth(o[i]) - near[tile of o[i]'s pixel] + margin, -1
+    where no block covers the tile, inf where o[i]'s pixel lies off the raster (no bound)."""
     for i in prange(o.shape[0]):
-        p0 = o[i, 0] - origin[0]; p1 = o[i, 1] - origin[1]; p2 = o[i, 2] - origin[2]
-        x = p0 * r[0] + p1 * r[1] + p2 * r[2]
-        y = p0 * u[0] + p1 * u[1] + p2 * u[2]
-        z = p0 * f[0] + p1 * f[1] + p2 * f[2]
-        col = math.floor(x * sx + bx + 0.5)  # the nearest pixel centre
-        row = math.floor(by - y * sy + 0.5)
-        if not (0.0 <= col < w and 0.0 <= row < h):
-            out[i] = np.inf
-            continue
-        nr = near[(np.int64(row) // TILE) * tiles_x + np.int64(col) // TILE]
-        out[i] = z - nr + margin if nr < np.inf else -1.0
+        out[i] = light_end(o[i, 0], o[i, 1], o[i, 2], origin, f, r, u, lens, w, h, tiles_x, near, margin)
+
+
+@inline
+def light_end(o0, o1, o2, origin, f, r, u, lens, w, h, tiles_x, near, margin):
+    """The end of one shadow ray from (o0, o1, o2) in a light's view (``LightView.ends``'s
+    value for it), for kernels that make the rays and their ends in one pass. O(1)."""
+    p0 = o0 - origin[0]; p1 = o1 - origin[1]; p2 = o2 - origin[2]
+    x = p0 * r[0] + p1 * r[1] + p2 * r[2]
+    y = p0 * u[0] + p1 * u[1] + p2 * u[2]
+    z = p0 * f[0] + p1 * f[1] + p2 * f[2]
+    col = math.floor(x * lens[0] + lens[1] + 0.5)  # the nearest pixel centre
+    row = math.floor(lens[3] - y * lens[2] + 0.5)
+    if not (0.0 <= col < w and 0.0 <= row < h):
+        return np.inf
+    nr = near[(np.int64(row) // TILE) * tiles_x + np.int64(col) // TILE]
+    return z - nr + margin if nr < np.inf else -1.0

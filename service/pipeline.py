@@ -55,7 +55,9 @@ def _structure_bytes(structure: Any) -> int:
     # then counts twice, so the cache evicts a little early, but the grid's entry may be
     # evicted first while the structure stays, and counting the grid with every structure
     # is what keeps the memory the cached entries hold under the budget whatever the order.
-    return int(structure.nbytes + structure.grid.nbytes)
+    # It also counts, up front, the light views a sun's shadows will keep on it (a few hundred
+    # KB at most, engine.coarse.light_views_bytes): the entry is sized once, when it is stored.
+    return int(structure.nbytes + structure.grid.nbytes + engine.light_views_bytes(structure))
 
 
 @dataclass(frozen=True)
@@ -286,6 +288,33 @@ class Pipeline:
                 ms = self._grid_meta.get((content, resolution))
             g = GridInfo(None, ms, "memory")
         return StructureInfo(s, hit, g)
+
+    def holdings(self, record: MeshRecord, kind: str, resolutions: list[int]) -> dict[int, str]:
+        """How the ``kind`` structure at each of ``resolutions`` would come now, without building or
+        touching anything: ``built`` (cached), ``grid`` (its grid in memory: the structure to build),
+        ``stored`` (its grid in the store), ``level`` (a finer grid in memory or stored: coarsened;
+        whether that one kept its triangle pairs is not checked here) or ``voxelize`` (what
+        ``costmodel.HOWS`` names). Cost: a few cache probes a resolution, and one listing of the
+        store's grids only where memory holds nothing as fine as the finest of ``resolutions``."""
+        key = record.content_key
+        all_res = [1 << e for e in range(4, engine.MAX_RESOLUTION.bit_length())]
+        held = {r for r in all_res if self.cache.peek(("grid", key, r))
+                or any(self.cache.peek(("structure", key, r, k)) for k in engine.KINDS)}
+        top = max(resolutions)
+        stored = set() if any(r >= top for r in held) else set(self.grid_files.resolutions(key))
+        out = {}
+        for r in resolutions:
+            if self.cache.peek(("structure", key, r, kind)):
+                out[r] = "built"
+            elif r in held:
+                out[r] = "grid"
+            elif r in stored:
+                out[r] = "stored"
+            elif any(h > r for h in held | stored):
+                out[r] = "level"
+            else:
+                out[r] = "voxelize"
+        return out
 
     def forget(self, record: MeshRecord, remove_files: bool = True) -> None:
         """Drop a deleted mesh's cached values (and its grid files), and any a build in flight would keep."""

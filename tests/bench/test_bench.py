@@ -231,6 +231,7 @@ def test_the_secondary_experiment_runs_on_a_tiny_grid_and_writes_its_section(tmp
     cfg = dict(E.CONFIG["quick"], models=["bunny"], grids=[16], resolution=(32, 24), poses=1, repeats=1)
     saved = E.run(cfg, common.load_models(["bunny"]), lambda msg: None, common.Folders(tmp_path))
     whats = {f"frame:{fr}" for fr in E.FRAMES} | {f"kind:{k}" for k in E.KINDS}
+    assert 16 not in cfg["ablation_grids"]  # no ablation rows at this grid
     for t in ("octree", "k3tree"):
         for cam in ("framing", "path"):
             assert {r["what"] for r in saved["rows"] if (r["structure"], r["camera"]) == (t, cam)} == whats
@@ -247,6 +248,40 @@ def test_the_secondary_experiment_runs_on_a_tiny_grid_and_writes_its_section(tmp
     assert page.body[0].startswith("## Secondary rays against Embree")
     assert len([b for b in page.body if b.startswith("| model | grid | camera | structure |")]) == 2
     assert bool(page.targets) == (common.open3d_module() is not None)
+
+
+def test_the_secondary_ablation_turns_each_speed_up_off_alone_and_tables_it(tmp_path):
+    """At an ablation grid every speed-up of engine.effects.SECONDARY_SPEEDUPS gets a shadow and
+    an AO frame row with it off alone (and only it: the switches are all on around each), and
+    the section's third table gives each its frame time over the all-on frame's."""
+    from bench import exp_secondary as E
+    from engine import effects
+    seen = []
+    real = engine.render
+
+    def recording(*a, **k):
+        seen.append(dict(effects.SECONDARY_SPEEDUPS))
+        return real(*a, **k)
+
+    cfg = dict(E.CONFIG["quick"], models=["bunny"], grids=[16], resolution=(32, 24), poses=0, repeats=1,
+               ablation_grids=[16], structures=["k3tree"])
+    E.engine.render = recording
+    try:
+        saved = E.run(cfg, common.load_models(["bunny"]), lambda msg: None, common.Folders(tmp_path))
+    finally:
+        E.engine.render = real
+    offs = {r["what"] for r in saved["rows"] if r["what"].startswith("off:")}
+    assert offs == {f"off:{sw}:{fr}" for sw in effects.SECONDARY_SPEEDUPS for fr in E.ABLATION_FRAMES}
+    assert all(effects.SECONDARY_SPEEDUPS.values())
+    assert {tuple(k for k, on in sw.items() if not on) for sw in seen} == {()} | {(k,) for k in effects.SECONDARY_SPEEDUPS}
+    rows = [dict(r, frame_ms=10.0) if r["what"] == "frame:shadows" else r for r in saved["rows"]]
+    rows = [dict(r, frame_ms=15.0) if r["what"] == "off:view_cache:shadows" else r for r in rows]
+    page = report.Page({}, {}, None)
+    E._ablation(page, rows, ["bunny"], [16], ["k3tree"])
+    assert page.body[0].startswith("What each secondary speed-up buys")
+    head, _, line = page.body[2].splitlines()[:3]
+    cells = dict(zip([c.strip() for c in head.split("|")], [c.strip() for c in line.split("|")]))
+    assert cells["view_cache (sun shadows)"] == "1.50x (15.0 ms)"
 
 
 def test_a_partial_rerun_keeps_the_models_the_kept_sections_measured(tmp_path, monkeypatch):
@@ -291,3 +326,129 @@ def test_the_brute_force_mesh_caster_hits_a_square_where_it_is():
     away = common._brute_force_hits(tris, o[:2], -d[:2])
     along = common._brute_force_hits(tris, np.array([[-1.0, 0.5, 2.0]]), np.array([[1.0, 0.0, 0.0]]))
     assert away[0].tolist() == [np.inf, np.inf] and along[0].tolist() == [np.inf]
+
+
+def test_the_fidelity_experiment_measures_both_surfaces_on_a_tiny_grid_and_writes_its_section(tmp_path):
+    """Both cameras, both surfaces: the contour rows are the contour surface's (nearer the mesh
+    than the voxels', a silhouette at least as tight, 2 bytes a voxel more), the edge rows
+    both surfaces', and the section prints them with the contour targets and the sentence."""
+    from bench import exp_fidelity as E
+    cfg = dict(E.CONFIG["quick"], grids=[16], resolution=(32, 24), poses=1, repeats=1, edge_grids=[16],
+               coverage_grid=2)
+    folders = common.Folders(tmp_path)
+    saved = E.run(cfg, common.load_models(["bunny"]), lambda msg: None, folders)
+    rows = {(r["camera"], r["surface"]): r for r in saved["rows"]}
+    assert set(rows) == {(c, s) for c in ("framing", "path") for s in engine.SURFACES}
+    for cam in ("framing", "path"):
+        v, c = rows[cam, "voxel"], rows[cam, "contour"]
+        assert v["structures_agree"] and c["structures_agree"]
+        assert c["depth_err_mean_vox"] < v["depth_err_mean_vox"] / 2, cam
+        assert c["depth_err_p95_vox"] < v["depth_err_p95_vox"], cam
+        assert c["depth_err_median_vox"] < v["depth_err_median_vox"] < v["depth_err_mean_vox"] * 2, cam
+        assert v["depth_err_over_3vox_pct"] > c["depth_err_over_3vox_pct"], cam
+        assert c["silhouette_iou"] >= v["silhouette_iou"], cam
+        assert c["voxels"] == v["voxels"] and c["k3_memory_bytes"] == v["k3_memory_bytes"]
+        for key in E.STRUCTURES:
+            assert c[f"{key}_bytes_per_voxel_more"] == 2.0
+            assert c[f"{key}_total_bytes"] - v[f"{key}_total_bytes"] == 2 * c["voxels"]
+            assert c[f"{key}_frame_ratio"] > 0 and c[f"{key}_cast_ratio"] > 0
+            assert f"{key}_frame_ratio" not in v
+    edges = {e["surface"]: e for e in saved["edge_rows"]}
+    assert set(edges) == set(engine.SURFACES)
+    assert edges["contour"]["edge_error"] < edges["voxel"]["edge_error"]
+    save_results(folders.results, E.NAME, dict(saved, config=cfg))
+    saved = report.load(folders.results, E.NAME)
+    page = report.Page({E.NAME: saved}, {}, folders)
+    folders.img.mkdir()
+    E.report(page, saved)
+    assert page.body[0] == "## 4. Grid resolution vs fidelity"
+    assert any(b.startswith("| model | grid | camera | surface |") for b in page.body)
+    assert any(b.startswith("| model | grid | samples | surface |") for b in page.body)
+    assert (folders.img / "fidelity.png").exists()
+    names = [t for t, _, _ in page.targets]
+    assert len(names) == 6 and names[0].startswith("contour depth error mean")
+    assert any(s.startswith("bunny (path camera): contours at 16^3 reach") for s in page.shows)
+
+
+def _fidelity_row(model, grid, surface, err_vox, iou=0.99, camera="path", p95_vox=None, frame_ratio=1.1,
+                  total=None, ms=10.0):
+    vs = 1.0 / grid
+    row = {"model": model, "grid": grid, "camera": camera, "surface": surface, "voxels": 100, "voxel_size": vs,
+           "extent": 1.0, "depth_err_mean": err_vox * vs, "depth_err_mean_vox": err_vox,
+           "depth_err_median_vox": err_vox / 2,
+           "depth_err_p95": (p95_vox or 2 * err_vox) * vs, "depth_err_p95_vox": p95_vox or 2 * err_vox,
+           "silhouette_iou": iou, "k3_total_bytes": total or grid ** 2, "k3_render_ms": ms}
+    if surface == "contour":
+        row.update(k3_frame_ratio=frame_ratio, octree_frame_ratio=frame_ratio, k3_cast_ratio=frame_ratio,
+                   octree_cast_ratio=frame_ratio, k3_bytes_per_voxel_more=2.0, octree_bytes_per_voxel_more=2.0)
+    return row
+
+
+def test_the_fidelity_targets_and_sentence_read_the_rows():
+    """The contour targets: met at their bounds exactly, not met past them, n/a where the grids
+    were not run; the sentence names the contour grid that reaches the finest voxel grid's
+    depth error, with the memory and speed ratios of those two rows."""
+    from bench import exp_fidelity as E
+    voxels = [_fidelity_row("bunny", g, "voxel", 2.0, iou=0.9 + g / 1e4, ms=g / 8) for g in (64, 256, 1024)]
+    # contours: 0.25 voxel at every grid (the bound), IoU at 256 equal to the voxels' at 1024
+    contours = [_fidelity_row("bunny", g, "contour", 0.25, iou=0.9 + 1024 / 1e4 if g == 256 else 0.5, p95_vox=1.0,
+                              frame_ratio=1.25, total=3 * g ** 2) for g in (64, 256, 1024)]
+    edges = [{"model": "bunny", "grid": 512, "samples": 4, "surface": s, "edge_error": x, "edge_pixels": 9}
+             for s, x in (("voxel", 0.4), ("contour", 0.12))]
+    page = report.Page({}, {}, None)
+    E.targets(page, voxels + contours, edges)
+    assert [ok for _, ok, _ in page.targets] == [True] * 6
+    assert "bunny 0.120 (voxels 0.400)" in page.targets[3][2]
+    # a hair past each bound: that target alone is not met
+    for i, key, x in ((0, "depth_err_mean_vox", 0.2501), (1, "depth_err_p95_vox", 1.001),
+                      (2, "silhouette_iou", 0.9 + 1024 / 1e4 - 1e-6), (4, "k3_frame_ratio", 1.2501),
+                      (5, "octree_bytes_per_voxel_more", 2.001)):
+        rows = voxels + [dict(contours[0]), dict(contours[1]), contours[2]]
+        rows[4][key] = x
+        page = report.Page({}, {}, None)
+        E.targets(page, rows, edges)
+        assert [ok for _, ok, _ in page.targets] == [j != i for j in range(6)], key
+    page = report.Page({}, {}, None)
+    E.targets(page, voxels + contours, [dict(edges[1], edge_error=0.1201)])
+    assert [ok for _, ok, _ in page.targets] == [True, True, True, False, True, True]
+    # no 1024^3 voxel row, no edge rows: those two are n/a
+    page = report.Page({}, {}, None)
+    E.targets(page, voxels[:2] + contours, [])
+    assert [ok for _, ok, _ in page.targets] == [True, True, None, None, True, True]
+    # contours at 64^3 (0.25/64) beat voxels at 256^3 (2/256), not at 1024^3 (2/1024); at 256^3 they
+    # reach 1024^3: the sentence takes 256 and 1024; voxels falling as 1/N meet 0.25/256 at 2048^3
+    (s,) = E.actionable(voxels + contours)
+    assert s.startswith("bunny (path camera): contours at 256^3 reach the mean depth error of voxels at 1024^3"
+                        ", the finest grid measured, (0.00098 against 0.002 mesh units")
+    assert "0.25 of their voxels against 2.00 of theirs; medians 0.125 and 1.00)" in s
+    assert "in 1/5 of the k3tree's memory" in s  # 1024^2 / (3 x 256^2) = 5.3
+    assert "at 12.8 times the speed" in s  # 1024 / 8 ms against 10 ms
+    assert "voxels would need about 2,048^3 to match contours at 256^3" in s
+    # contours at 256^3 0.6 voxel off (1/N from 1024^3 would meet them at 853^3): no extrapolation
+    (s,) = E.actionable(voxels + [contours[0], dict(contours[1], depth_err_mean=0.6 / 256), contours[2]])
+    assert s.startswith("bunny (path camera): contours at 1024^3 reach the mean depth error of voxels at 1024^3")
+    assert "would need" not in s
+    worse = [dict(r, depth_err_mean=1.0) for r in contours]
+    assert E.actionable(voxels + worse) == ["bunny (path camera): contours at no grid measured reach the mean depth "
+                                            "error of voxels at the same or a finer grid."]
+
+
+def test_the_voxelization_contour_target_is_the_worst_ratio_of_the_engine_rows():
+    from bench import exp_voxelize as E
+
+    def row(model, grid, ratio, method="engine (exact SAT)"):
+        return {"model": model, "grid": grid, "method": method, "seconds": 1.0, "seconds_contours": ratio,
+                "contours_ratio": ratio}
+    rows = [row("bunny", 256, 1.2), row("bunny", 1024, 1.5), row("bunny", 256, 9.0, "point sampling 1/vox2")]
+    page = report.Page({}, {}, None)
+    E._contour_target(page, rows)
+    ((name, ok, figures),) = page.targets
+    assert ok and name.startswith("voxelization with contours <= 1.5x")
+    assert figures == "bunny 256^3 1.20x (1.200 vs 1.000 s), bunny 1024^3 1.50x (1.500 vs 1.000 s)"
+    rows[0]["contours_ratio"] = 1.51  # one case past the bound
+    page = report.Page({}, {}, None)
+    E._contour_target(page, rows)
+    assert [ok for _, ok, _ in page.targets] == [False]
+    page = report.Page({}, {}, None)  # results saved before the contours were timed: no target
+    E._contour_target(page, [{k: v for k, v in r.items() if "contours" not in k} for r in rows])
+    assert page.targets == []

@@ -48,12 +48,15 @@ def test_warm_up_renders_an_orthographic_frame_through_the_coarse_pass(monkeypat
 
 
 def test_warm_up_compiles_the_secondary_rays_speed_ups(monkeypatch):
-    """A sun's shadow frame's own kernels (the fused launch points, the light's view and its
-    ends) run in the warm-up, or a service's first shadowed frame would compile them."""
+    """A sun's shadow frame's own kernels (the fused launch points, the glue's kernels: the
+    hits' rows, the probes, the lift, the shadow rays with their ends in the light's view, the
+    AO rays and their share, the composed frame) run in the warm-up, or a service's first
+    shadowed frame would compile them."""
     effects = importlib.import_module("engine.effects")
-    coarse = importlib.import_module("engine.coarse")
     ran = set()
-    for module, name in ((effects, "_launch_rows"), (coarse, "_light_ends")):
+    glue = ("_launch_rows", "_gather_hits", "_probe_rays", "_lift_rows", "_shadow_rays", "_ao_rays", "_ao_share",
+            "_compose_frame")
+    for module, name in [(effects, g) for g in glue]:
         real = getattr(module, name)
 
         def recording(*args, _real=real, _name=name):
@@ -62,7 +65,7 @@ def test_warm_up_compiles_the_secondary_rays_speed_ups(monkeypatch):
 
         monkeypatch.setattr(module, name, recording)
     engine.warm_up()
-    assert ran == {"_launch_rows", "_light_ends"}
+    assert ran == set(glue)
 
 
 def _signatures() -> dict[str, int]:
@@ -116,6 +119,30 @@ def test_after_the_warm_up_the_services_levels_compile_nothing():
     fine.coarsen(16, keep_pairs=True).coarsen(4)
     fine.coarsen(8)
     engine.voxelize(mesh, 32)
+    after = _signatures()
+    assert {k: v for k, v in after.items() if v != before.get(k)} == {}
+
+
+def test_after_the_warm_up_a_contour_frame_compiles_nothing():
+    """A first contour frame (voxelized with contours, through every variant, both paths of
+    the primary rays, shaded with every effect and as depth) adds no signature to any kernel:
+    the contour surface runs the voxel surface's cast kernels (a flag in their data)."""
+    engine.warm_up()
+    before = _signatures()
+    mesh = engine.load_mesh(b"solid t\nfacet normal 0 0 1\nouter loop\nvertex 0 0 0\nvertex 3 1 0\n"
+                            b"vertex 0 2 1\nendloop\nendfacet\nendsolid t\n")
+    grid = engine.voxelize(mesh, 32, keep_pairs=True, contours=True)
+    cams = [engine.Camera.framing(mesh.bounds, width=w, height=w) for w in (4, 64)]
+    for v in variants():
+        if v.kind == "toy":  # the tests' toy structure keeps no contours
+            continue
+        s = v.build(grid)
+        for cam in cams:
+            engine.render(s, cam, surface="contour")
+            engine.render(s, cam, mode="depth", surface="contour")
+            engine.render(s, cam, scene=engine.Scene.with_every_effect(), surface="contour")
+            engine.cast_camera(s, cam, surface="contour")
+    engine.voxelize(mesh, 32, contours=True)
     after = _signatures()
     assert {k: v for k, v in after.items() if v != before.get(k)} == {}
 
