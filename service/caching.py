@@ -37,7 +37,9 @@ _ENTITY_TAG = re.compile(r'\s*(W/)?"([\x21\x23-\x7e\x80-\xff]*)"\s*(?:,|$)')
 
 #: a frame request's fields that tag its answer only when set (a request without them has the
 #: tag it had before they existed): the deadline's, which pick the frame rather than make it
-_UNSET_UNTAGGED = {"deadline_ms": None, "deadline_effects": False}
+#: ``surface`` at "voxel" too: a voxel frame is the bytes it was before contours existed (the
+#: surface is tagged whatever the default is: only "voxel" is left out)
+_UNSET_UNTAGGED = {"deadline_ms": None, "deadline_effects": False, "surface": "voxel"}
 
 
 def _normalised(fields: dict) -> dict:

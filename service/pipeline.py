@@ -155,8 +155,9 @@ class Pipeline:
         need = int(engine.estimate_voxelize_bytes(pairs))
         self._fits_memory(need, f"resolution: voxelizing at resolution={resolution}")
         with self.builds.hold(need):
-            # the pairs kept: every coarser grid of the mesh is then a level of this one
-            return engine.voxelize(mesh, resolution, max_pairs=self.max_pairs, keep_pairs=True)
+            # the pairs kept: every coarser grid of the mesh is then a level of this one; the
+            # contours too (2 bytes a voxel), so that its contour frames need no second voxelization
+            return engine.voxelize(mesh, resolution, max_pairs=self.max_pairs, keep_pairs=True, contours=True)
 
     # -- grid ----------------------------------------------------------------
     def _cached(self, key: tuple) -> Any:
@@ -201,18 +202,36 @@ class Pipeline:
             return grid
         return None
 
-    def _grid(self, record: MeshRecord, resolution: int, generation: int) -> GridInfo:
-        """The grid at ``resolution``: cached, stored, a level of a finer one, or voxelized."""
+    def _grid(self, record: MeshRecord, resolution: int, generation: int, contours: bool = False) -> GridInfo:
+        """The grid at ``resolution``: cached, stored, a level of a finer one, or voxelized.
+        ``contours``: a grid with its contours (a contour frame's): a cached or stored grid without
+        them (a level, or stored by an earlier release) is voxelized again, its entry and file replaced."""
+        key = record.content_key
+        for _ in range(3):  # a concurrent voxel frame may put a grid without contours back: bounded
+            g = self._grid_once(record, resolution, generation, contours)
+            if not contours or g.grid.contours is not None:
+                return g
+            self._drop_resolution(key, resolution)
+        return self._grid_once(record, resolution, generation, contours, cache=False)
+
+    def _drop_resolution(self, key: str, resolution: int) -> None:
+        """Forget the cached grid and structures of a content key at one resolution (they lack contours)."""
+        self.cache.discard(lambda k: k[0] in ("grid", "structure") and k[1] == key and k[2] == resolution)
+
+    def _grid_once(self, record: MeshRecord, resolution: int, generation: int, contours: bool,
+                   cache: bool = True) -> GridInfo:
         key = record.content_key
         built: dict[str, Any] = {}
 
         def build() -> Any:
             loaded = self.grid_files.load(key, resolution)
-            if loaded is not None:
+            if loaded is not None and (not contours or loaded[0].contours is not None):
                 grid, built["voxelize_ms"] = loaded
                 built["source"] = self.grid_files.source
                 return grid
-            finer = self._finer(record, resolution, generation)
+            # a level has no contours (VoxelGrid.coarsen keeps no triangles to clip): a contour
+            # frame's grid is voxelized at its own resolution
+            finer = None if contours else self._finer(record, resolution, generation)
             if finer is not None:
                 t0 = time.perf_counter()
                 grid = finer.coarsen(resolution, keep_pairs=True)
@@ -231,7 +250,10 @@ class Pipeline:
             built["voxelize_ms"], built["source"] = ms, "voxelized"
             return grid
 
-        grid, hit = self.cache.get_or_build(("grid", key, resolution), build, keep=self._still(key, generation))
+        if cache:
+            grid, hit = self.cache.get_or_build(("grid", key, resolution), build, keep=self._still(key, generation))
+        else:
+            grid, hit = build(), False
         if hit:
             with self._meta_lock:
                 voxelize_ms = self._grid_meta.get((key, resolution))
@@ -260,7 +282,25 @@ class Pipeline:
                 f"(VOXCAST_MAX_STRUCTURE_BYTES); use a lower resolution or structure=octree|k3tree"
             )
 
-    def structure(self, record: MeshRecord, resolution: int, kind: str) -> StructureInfo:
+    def structure(self, record: MeshRecord, resolution: int, kind: str, contours: bool = False) -> StructureInfo:
+        """The ``kind`` structure at ``resolution``, cached; ``contours``: one with contours (a
+        contour frame's): a cached one without them (built from a level, or from a grid stored by
+        an earlier release) is dropped with its grid, and the grid voxelized again with them."""
+        content = record.content_key
+        key = ("structure", content, resolution, kind)
+        for _ in range(3):  # bounded, as _grid's: a concurrent voxel frame may cache one without them
+            if contours and self.cache.peek(key):
+                try:
+                    if self._cached(key).contours is None:
+                        self._drop_resolution(content, resolution)
+                except _Absent:
+                    pass
+            info = self._structure(record, resolution, kind, contours)
+            if not contours or info.structure.contours is not None:
+                break
+        return info  # (still none after three tries: the engine's SurfaceError, a 422)
+
+    def _structure(self, record: MeshRecord, resolution: int, kind: str, contours: bool) -> StructureInfo:
         content = record.content_key
         generation = self._generation(content)  # a delete from now on: nothing of this request is kept
         key = ("structure", content, resolution, kind)
@@ -269,7 +309,7 @@ class Pipeline:
         grid_info: list[GridInfo] = []
 
         def build() -> Any:
-            g = self._grid(record, resolution, generation)
+            g = self._grid(record, resolution, generation, contours)
             grid_info.append(g)
             need = int(engine.estimate_bytes(g.grid, kind))
             self._fits_memory(need, f"structure={kind} at resolution={resolution}")

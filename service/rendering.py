@@ -142,7 +142,13 @@ def frame_key(record: MeshRecord, p: FrameRequest, mode: str, escene: Any) -> tu
     if mode == "shaded" and escene is not None:
         passes = (tuple(sorted(pa.name for pa in engine.effects.enabled(escene))),
                   escene.rays_per_hit()["shadow"], escene.ao_blur)
-    return (record.content_key, p.structure, mode, p.format, p.transparent, passes)
+    return (record.content_key, p.structure, mode, p.format, p.transparent, passes, surface_of(p))
+
+
+def surface_of(p: FrameParams) -> str:
+    """The surface a frame's rays hit (``engine.SURFACES``): its ``surface``, "voxel" for a
+    request model without one (a thumbnail's, the stats')."""
+    return getattr(p, "surface", "voxel")
 
 
 def build_key(record: MeshRecord, p: FrameParams) -> tuple:
@@ -207,13 +213,16 @@ def render(pipeline: Pipeline, record: MeshRecord, p: FrameParams, mode: str | N
     escene = scene_for(scene)
     units = check_rays(p, escene, mode, max_rays)
     t_build = time.perf_counter()
-    info = pipeline.structure(record, p.resolution, p.structure)
+    surface = surface_of(p)
+    info = pipeline.structure(record, p.resolution, p.structure, contours=surface == "contour")
     build_ms = (time.perf_counter() - t_build) * 1000.0
     if budget is None:
-        frame = engine.render(info.structure, cam, mode=mode, scene=escene, coarse=coarse, alpha=alpha)
+        frame = engine.render(info.structure, cam, mode=mode, scene=escene, coarse=coarse, alpha=alpha,
+                              surface=surface)
     else:
         with budget.hold(units):
-            frame = engine.render(info.structure, cam, mode=mode, scene=escene, coarse=coarse, alpha=alpha)
+            frame = engine.render(info.structure, cam, mode=mode, scene=escene, coarse=coarse, alpha=alpha,
+                                  surface=surface)
     return Rendered(frame, cam, info, (time.perf_counter() - t0) * 1000.0, build_ms)
 
 

@@ -29,6 +29,7 @@ Mode = Literal[engine.MODES]
 Format = Literal["png", "npy", "jpeg", "webp"]
 View = Literal[tuple(engine.camera.VIEWS)]
 Projection = Literal[engine.camera.PROJECTIONS]
+Surface = Literal[engine.SURFACES]
 
 MIN_RESOLUTION = 16
 DEFAULT_RESOLUTION = 256
@@ -311,6 +312,21 @@ class FrameDeadline(BaseModel):
                     "false (the default): only the resolution is lowered; without `deadline_ms`, ignored")
 
 
+class FrameSurface(BaseModel):
+    """What a frame's rays hit: a frame's field, not the stats' (whose answer does not depend on it)."""
+
+    model_config = ConfigDict(extra="forbid", strict=True)
+
+    surface: Surface = Field(
+        default="voxel",
+        description="what a ray hits: `voxel` (the first occupied voxel's box, the exact voxel answer) or "
+                    "`contour` (the voxel's conservative contour: the part of its box between two parallel "
+                    "planes around the mesh inside it; never a miss nor later than the mesh). The depth of "
+                    "`format=npy` and `mode=depth` follow it. A contour frame needs the grid voxelized with its "
+                    "contours: a grid stored without them (by an earlier release) or coarsened from a finer one "
+                    "is voxelized again at `resolution` (`X-Grid-Source: voxelized`)")
+
+
 #: the example of a frame's JSON body
 _FRAME_EXAMPLE = {
     "structure": "k3tree", "resolution": 128, "width": 320, "height": 240,
@@ -321,21 +337,21 @@ _FRAME_EXAMPLE = {
 }
 
 
-class BatchFrame(FrameFormat, SceneParams, FrameParams):
+class BatchFrame(FrameFormat, SceneParams, FrameSurface, FrameParams):
     """One frame of ``POST /meshes/{id}/frames``: a ``POST /frame`` body but its deadline (a batch
     renders every frame as asked)."""
 
     model_config = ConfigDict(extra="forbid", json_schema_extra={"examples": [_FRAME_EXAMPLE]})
 
 
-class FrameRequest(FrameDeadline, FrameFormat, SceneParams, FrameParams):
+class FrameRequest(FrameDeadline, FrameFormat, SceneParams, FrameSurface, FrameParams):
     """The body of ``POST /meshes/{id}/frame``: the camera fields of the GET query (vectors as
     lists of three numbers), the scene and the format, as one flat JSON object. Every field is optional."""
 
     model_config = ConfigDict(extra="forbid", json_schema_extra={"examples": [_FRAME_EXAMPLE]})
 
 
-class FrameQuery(FrameDeadline, FrameFormat, SceneQuery, FrameParams):
+class FrameQuery(FrameDeadline, FrameFormat, SceneQuery, FrameSurface, FrameParams):
     """The query string of ``GET /meshes/{id}/frame``: the POST body's fields, lights written apart."""
 
     def request(self) -> FrameRequest:

@@ -71,6 +71,7 @@ _HEADERS = {
                      "or stored: exact, not voxelized again) or `voxelized`",
     "X-Resolution": "the grid resolution the frame was rendered at: `resolution`, or under `deadline_ms` the "
                     "level the server chose",
+    "X-Surface": "the surface the rays hit (`surface`): `voxel` or `contour`",
     **DEADLINE_HEADERS,
     "ETag": "strong entity tag of the answer: a hash of the mesh's SHA-256, the engine's (and for jpeg and "
             "webp Pillow's) version and the request with its defaults filled in (a GET and a POST of the "
@@ -130,6 +131,7 @@ def _headers(r: Rendered, encode_ms: float, resolution: int) -> dict[str, str]:
         "X-Cache": "hit" if r.info.cached else "miss",
         "X-Grid-Source": r.info.grid.source,
         "X-Resolution": str(resolution),
+        "X-Surface": str(r.frame.stats["surface"]),
     }
 
 
