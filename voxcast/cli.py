@@ -146,6 +146,9 @@ def build_parser() -> Parser:
                              "the jumps as int32); any other extension is written as PNG")
     render.add_argument("--structure", choices=kinds, default="k3tree", help="structure to cast through (default k3tree)")
     render.add_argument("--mode", choices=engine.MODES, default="shaded", help="what the pixels show (default shaded)")
+    render.add_argument("--surface", choices=engine.SURFACES, default="voxel",
+                        help="what a ray hits: the voxels' boxes, or their conservative contours (voxelized with "
+                             "them; the depth of a .npy and --mode depth follow it) (default voxel)")
     render.add_argument("--jumps-out", metavar="FILE.npy", help="also write the traversal steps per ray, int32 .npy")
     render.add_argument("--deadline-ms", type=deadline_ms, metavar="N",
                         help="the finest level (16, 32, ... up to -r) rendered within N ms of the mesh being "

@@ -77,9 +77,10 @@ def check_writable(output: str | None) -> None:
             raise InputError(f"{output}: cannot write there, folder {str(folder)!r} does not exist")
 
 
-def voxelized(mesh: Any, resolution: int) -> Any:
-    with step(f"voxelizing {mesh.name} at {resolution}^3"):
-        return engine.voxelize(mesh, resolution)
+def voxelized(mesh: Any, resolution: int, contours: bool = False) -> Any:
+    """The grid; ``contours``: with each voxel's contour (a contour frame's; 1.25-1.5x the time)."""
+    with step(f"voxelizing {mesh.name} at {resolution}^3" + (" with contours" if contours else "")):
+        return engine.voxelize(mesh, resolution, contours=contours)
 
 
 def built(grid: Any, kind: str) -> Any:
@@ -132,9 +133,9 @@ def render(args: argparse.Namespace) -> None:
     if getattr(args, "deadline_ms", None) is not None:
         frame = deadline_frame(mesh, cam, frame_scene, args)
     else:
-        structure = built(voxelized(mesh, args.resolution), args.structure)
-        with step(f"rendering {cam.width}x{cam.height} ({args.mode})"):
-            frame = engine.render(structure, cam, args.mode, frame_scene)
+        structure = built(voxelized(mesh, args.resolution, args.surface == "contour"), args.structure)
+        with step(f"rendering {cam.width}x{cam.height} ({args.mode}, {args.surface})"):
+            frame = engine.render(structure, cam, args.mode, frame_scene, surface=args.surface)
     if Path(args.output).suffix.lower() == ".npy":
         save_npy(args.output, frame.jumps if args.mode == "jumps" else frame.depth)
     else:
@@ -168,9 +169,9 @@ def deadline_frame(mesh: Any, cam: Any, frame_scene: Any, args: argparse.Namespa
     frame = None
     while True:
         t_build = time.perf_counter()
-        structure = engine.build(engine.voxelize(mesh, r), args.structure)
+        structure = engine.build(engine.voxelize(mesh, r, contours=args.surface == "contour"), args.structure)
         t_render = time.perf_counter()
-        frame = engine.render(structure, cam, args.mode, frame_scene)
+        frame = engine.render(structure, cam, args.mode, frame_scene, surface=args.surface)
         done = time.perf_counter()
         st, rays = frame.stats, frame.stats["rays"]
         engine_ms, primary_ms = st["seconds"] * 1000.0, st["primary_seconds"] * 1000.0

@@ -90,3 +90,22 @@ def test_shadows_without_a_light_shadow_the_headlight(tmp_path, teapot, teapot_g
 ])
 def test_negative_vectors_reach_argparse_as_values(argv, joined):
     assert join_vector_values(argv) == joined
+
+
+def test_surface_contour_is_the_engines_contour_frame(tmp_path, teapot, teapot_grid):
+    eye, target = (60.0, 20.0, 40.0), (0.0, 5.0, 15.0)
+    cam = engine.Camera(eye, target, width=48, height=36)
+    s = engine.build(engine.voxelize(teapot, teapot_grid.resolution, contours=True), "octree")
+    want = {surface: engine.render(s, cam, surface=surface).depth for surface in engine.SURFACES}
+    assert not np.array_equal(want["voxel"], want["contour"])  # the camera tells the surfaces apart
+    for surface in engine.SURFACES:
+        out = tmp_path / f"{surface}.npy"
+        args = ["render", "teapot", *SMALL, "--structure", "octree", "--eye", "60,20,40", "--target", "0,5,15",
+                "--surface", surface, "-o", str(out)]
+        assert main(args) == 0
+        assert np.array_equal(np.load(out), want[surface]), surface
+    out = tmp_path / "default.npy"
+    assert main(["render", "teapot", *SMALL, "--structure", "octree", "--eye", "60,20,40", "--target", "0,5,15",
+                 "-o", str(out)]) == 0
+    assert np.array_equal(np.load(out), want["voxel"])  # the default: the voxels
+    assert main(["render", "teapot", *SMALL, "--surface", "mesh", "-o", str(out)]) == 2  # argparse's usage error

@@ -162,7 +162,9 @@ def test_cache_counts_each_level_once_and_exactly(tmp_path):
         # comes from 64^3, not from the level at 32^3 that cannot be coarsened)
         assert {r for r, g in grids.items() if g.pairs is not None} == keeps, mesh
         for r, grid in grids.items():
-            own = [grid.coords, grid.normals, *(vars(grid.pairs).values() if grid.pairs is not None else ())]
+            # the voxelized grid's contours too (the service voxelizes with them; a level has none)
+            own = [grid.coords, grid.normals, *(vars(grid.pairs).values() if grid.pairs is not None else ()),
+                   *(() if grid.contours is None else (grid.contours,))]
             assert counted[r] == sum(a.nbytes for a in own), (mesh, r)
             for other, g in grids.items():  # no level shares an array with another grid
                 theirs = [g.coords, g.normals, *(vars(g.pairs).values() if g.pairs is not None else ())]
