@@ -27,6 +27,7 @@ const MAX_ELEVATION = 1.5;        // radians; the camera's up (0,1,0) must never
 const FALLBACK = {
   structure: { enum: ["array", "octree", "k3tree"], default: "k3tree" },
   mode: { enum: ["shaded", "depth", "normals", "jumps"], default: "shaded" },
+  surface: { enum: ["voxel", "contour"], default: "voxel" },
   resolution: { minimum: 16, maximum: 2048, default: 256 },
   view: { enum: ["iso", "front", "back", "right", "left", "top", "bottom"] },
 };
@@ -214,6 +215,7 @@ function frameQuery(width, height, resolution = $("#resolution").value, deadline
     structure: $("#structure").value,
     resolution,
     mode: $("#mode").value,
+    surface: $("#surface").value,  // every mode: the depth, the normals and the jumps follow it too
     width, height,
     fov: $("#fov").value,
   });
@@ -526,7 +528,7 @@ async function upload(file) {
 function remember() {
   const q = new URLSearchParams(location.search);
   if (state.mesh) q.set("mesh", state.mesh.id);
-  for (const name of ["structure", "resolution", "mode"]) q.set(name, $(`#${name}`).value);
+  for (const name of ["structure", "resolution", "mode", "surface"]) q.set(name, $(`#${name}`).value);
   history.replaceState(null, "", `?${q}`);
 }
 
@@ -638,7 +640,7 @@ function wireControls() {
   for (const [id, text] of Object.entries(outputs)) {
     $(`#${id}`).addEventListener("input", (e) => { $(`#${id}-value`).textContent = text(e.target.value); });
   }
-  for (const id of ["structure", "mode", "fov", "sun", "sun-azimuth", "sun-elevation", "point", "point-position",
+  for (const id of ["structure", "mode", "surface", "fov", "sun", "sun-azimuth", "sun-elevation", "point", "point-position",
                     "shadows", "ao", "fog", "smooth", "transparent"]) {
     $(`#${id}`).addEventListener("change", () => { remember(); requestFrame(); });
   }
@@ -677,12 +679,14 @@ async function start() {
   const pick = (name) => (schema[name] && schema[name].enum ? schema[name] : FALLBACK[name]);
   const structure = pick("structure");
   const mode = pick("mode");
+  const surface = pick("surface");
   const res = schema.resolution && schema.resolution.maximum ? schema.resolution : FALLBACK.resolution;
   const resolutions = [];
   for (let r = res.minimum; r <= res.maximum; r *= 2) resolutions.push(r);
   state.kinds = structure.enum;
   setOptions($("#structure"), structure.enum, asked.get("structure") || structure.default);
   setOptions($("#mode"), mode.enum, asked.get("mode") || mode.default);
+  setOptions($("#surface"), surface.enum, asked.get("surface") || surface.default);
   setOptions($("#resolution"), resolutions, asked.get("resolution") || res.default, (r) => `${r}³`);
   const views = (schema.view?.anyOf || []).find((s) => s.enum)?.enum || FALLBACK.view.enum;
   $("#views").replaceChildren(...views.filter((v) => v in VIEWS).map((v) => {

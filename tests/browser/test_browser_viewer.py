@@ -619,3 +619,15 @@ def test_a_transparent_background_shows_the_pages_checkerboard(new_page):
     query, drawn, _ = frames.next(lambda: page.uncheck("#transparent"))
     assert query == first and np.array_equal(drawn, opaque)
     assert all((screen()[y, x] == 255).all() for x, y in corners)
+
+
+def test_the_surface_menu_gives_the_routes_contour_frame(new_page, server):
+    page, frames, (first, voxel, _) = open_frames(new_page)
+    params = httpx.get(server.url + "/openapi.json").json()["paths"]["/meshes/{mesh_id}/frame"]["get"]["parameters"]
+    names = next(p["schema"]["enum"] for p in params if p["name"] == "surface")
+    assert page.eval_on_selector_all("#surface option", "os => os.map(o => o.value)") == names
+    assert first["surface"] == "voxel"
+    query, drawn, headers = frames.next(lambda: page.select_option("#surface", "contour"))
+    assert changed(first, query) == {"surface": "contour"}, changed(first, query)
+    assert headers["x-surface"] == "contour"
+    assert np.array_equal(drawn, served(server, **query)) and not np.array_equal(drawn, voxel)
