@@ -327,13 +327,16 @@ class Pipeline:
             g = GridInfo(None, ms, "memory")
         return StructureInfo(s, hit, g)
 
-    def holdings(self, record: MeshRecord, kind: str, resolutions: list[int]) -> dict[int, str]:
+    def holdings(self, record: MeshRecord, kind: str, resolutions: list[int],
+                 contours: bool = False) -> dict[int, str]:
         """How the ``kind`` structure at each of ``resolutions`` would come now, without building or
         touching anything: ``built`` (cached), ``grid`` (its grid in memory: the structure to build),
         ``stored`` (its grid in the store), ``level`` (a finer grid in memory or stored: coarsened;
         whether that one kept its triangle pairs is not checked here) or ``voxelize`` (what
         ``costmodel.HOWS`` names). Cost: a few cache probes a resolution, and one listing of the
-        store's grids only where memory holds nothing as fine as the finest of ``resolutions``."""
+        store's grids only where memory holds nothing as fine as the finest of ``resolutions``.
+        ``contours`` (a contour frame's): a level is voxelized (``voxelize``), and so is a grid held
+        without contours (a stored one is not read to know: ``stored``)."""
         key = record.content_key
         all_res = [1 << e for e in range(4, engine.MAX_RESOLUTION.bit_length())]
         held = {r for r in all_res if self.cache.peek(("grid", key, r))
@@ -342,17 +345,30 @@ class Pipeline:
         stored = set() if any(r >= top for r in held) else set(self.grid_files.resolutions(key))
         out = {}
         for r in resolutions:
-            if self.cache.peek(("structure", key, r, kind)):
+            if self.cache.peek(("structure", key, r, kind)) and (not contours or self._has_contours(key, r, kind)):
                 out[r] = "built"
-            elif r in held:
+            elif r in held and (not contours or self._has_contours(key, r)):
                 out[r] = "grid"
             elif r in stored:
                 out[r] = "stored"
-            elif any(h > r for h in held | stored):
+            elif not contours and any(h > r for h in held | stored):
                 out[r] = "level"
             else:
                 out[r] = "voxelize"
         return out
+
+    def _has_contours(self, key: str, resolution: int, kind: str | None = None) -> bool:
+        """Whether the cached structure (``kind``), else the grid or any structure, at ``resolution``
+        holds contours (False where none is cached any more)."""
+        keys = ([("structure", key, resolution, kind)] if kind else
+                [("grid", key, resolution)] + [("structure", key, resolution, k) for k in engine.KINDS])
+        for k in keys:
+            try:
+                if self._cached(k).contours is not None:
+                    return True
+            except _Absent:
+                continue
+        return False
 
     def forget(self, record: MeshRecord, remove_files: bool = True) -> None:
         """Drop a deleted mesh's cached values (and its grid files), and any a build in flight would keep."""

@@ -190,7 +190,7 @@ def plan_deadline(model: costmodel.CostModel, pipeline: Pipeline, record: MeshRe
     while r >= MIN_RESOLUTION:
         levels.append(r)
         r //= 2
-    how = pipeline.holdings(record, p.structure, levels)
+    how = pipeline.holdings(record, p.structure, levels, contours=surface_of(p) == "contour")
     variants = deadline_variants(p)
     requests = [p.model_copy(update={**v, "deadline_ms": None, "deadline_effects": False}) for v in variants]
     scenes = [scene_for(q) for q in requests]

@@ -173,3 +173,24 @@ def test_the_openapi_document_lists_the_surface(client):
     assert "surface" not in stats
     headers = doc["paths"]["/meshes/{mesh_id}/frame"]["get"]["responses"]["200"]["headers"]
     assert "X-Surface" in headers
+
+
+def test_a_deadlines_plan_counts_no_level_for_a_contour_frame(tmp_path):
+    """What the cost model is told a contour frame's structure costs: a level, or a grid held
+    without contours, is a voxelization (``Pipeline.holdings``)."""
+    app = create_app(Settings(data=tmp_path / "data", models=MODELS, warmup=False))
+
+    async def go():
+        async with httpx.AsyncClient(transport=httpx.ASGITransport(app=app), base_url="http://test",
+                                     timeout=120) as c:
+            for r in (64, 16):
+                got = await c.get("/meshes/teapot/frame", params={**CAMERA, "resolution": r, "structure": "octree"})
+                assert got.status_code == 200, got.text
+    anyio.run(go)
+    pipeline, record = app.state.pipeline, app.state.store.get("teapot")
+    levels = [64, 32, 16]
+    assert pipeline.holdings(record, "octree", levels) == {64: "built", 32: "level", 16: "built"}
+    assert pipeline.holdings(record, "octree", levels, contours=True) == {64: "built", 32: "voxelize",
+                                                                          16: "voxelize"}
+    assert pipeline.holdings(record, "k3tree", levels, contours=True) == {64: "grid", 32: "voxelize",
+                                                                          16: "voxelize"}
