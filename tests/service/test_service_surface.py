@@ -194,3 +194,22 @@ def test_a_deadlines_plan_counts_no_level_for_a_contour_frame(tmp_path):
                                                                           16: "voxelize"}
     assert pipeline.holdings(record, "k3tree", levels, contours=True) == {64: "grid", 32: "voxelize",
                                                                           16: "voxelize"}
+
+    # and what a deadline's plan hands the cost model, for each surface
+    from service import costmodel, rendering
+    from service.schemas import FrameRequest
+
+    class Recorder(costmodel.CostModel):
+        def choose(self, key, build_key, levels, variants, remaining_ms):
+            self.asked = (key, list(levels))
+            return super().choose(key, build_key, levels, variants, remaining_ms)
+
+    asked = {}
+    for surface in engine.SURFACES:
+        model = Recorder()
+        frame = FrameRequest(resolution=64, structure="octree", surface=surface, deadline_ms=1000, **BODY)
+        rendering.plan_deadline(model, pipeline, record, frame, "shaded", 1000.0)
+        asked[surface] = model.asked
+    assert asked["voxel"][1] == [(64, "built"), (32, "level"), (16, "built")]
+    assert asked["contour"][1] == [(64, "built"), (32, "voxelize"), (16, "voxelize")]
+    assert asked["voxel"][0] != asked["contour"][0]  # each surface's frames measured apart
