@@ -21,6 +21,14 @@ level is not stored: the finer grid is. Memory: a level shares no array with the
 ``Structure.level`` make their own), so each entry counts exactly the arrays it keeps alive;
 a grid's entry counts its triangle pairs (``VoxelGrid.nbytes``).
 
+Contours. A grid the service voxelizes carries its contours too (``contours=True``: 2 bytes a
+voxel; measured on the bunny, upload to first 640x480 frame 317 -> 398 ms at 256^3 and 791 ->
+1033 ms at 512^3, min of 3 on 2 shared cores), and is stored with them. A level has none
+(``coarsen`` keeps no triangles to clip), nor has a grid an earlier release stored: a contour
+frame (``structure(..., contours=True)``) never uses either, but voxelizes its grid at its own
+resolution (``GridInfo.source`` "voxelized"), replacing the cached grid and structures at that
+resolution and the stored file; their voxel frames stay the same bytes (the same cells and normals).
+
 Every build is bounded before it starts: a mesh's triangles while it is parsed
 (``VOXCAST_MAX_TRIANGLES``), a voxelization's (cell, triangle) pairs from
 ``engine.estimate_pairs`` (``VOXCAST_MAX_VOXELIZE_PAIRS``), and the memory of the builds in

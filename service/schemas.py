@@ -1,7 +1,7 @@
 """Pydantic models of the requests (the answers' are :mod:`service.responses`).
 
 What the engine owns is read from it: the structures (``engine.KINDS``), the modes
-(``engine.MODES``), the scene's defaults (``engine.Scene``) and the scene's request
+(``engine.MODES``), the surfaces (``engine.SURFACES``), the scene's defaults (``engine.Scene``) and the scene's request
 parameters (``engine.SCENE_PARAMS``, one field each in :class:`SceneFields` or
 :class:`SceneParams`). The service's own limits are constants here, except the
 resolution cap, a setting (``VOXCAST_MAX_RESOLUTION``) that :class:`FrameSchemas` applies
