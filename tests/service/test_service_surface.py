@@ -11,6 +11,7 @@ directory of its own.
 from __future__ import annotations
 
 import io
+import zipfile
 
 import anyio
 import httpx
@@ -92,7 +93,6 @@ def test_get_and_post_give_the_engines_contour_frame(client, tmp_path):
     batch = client.post(f"/meshes/{mid}/frames", json={"frames": [
         {**BODY, "resolution": 32, "surface": "contour", "format": "npy"}, {**BODY, "resolution": 32, "fog": FOG}]})
     assert batch.status_code == 200, batch.text
-    import zipfile
     with zipfile.ZipFile(io.BytesIO(batch.content)) as z:
         np.testing.assert_array_equal(np.load(io.BytesIO(z.read("000.npy"))), want.depth)
         assert z.read("001.png") == want_voxel.to_png()
