@@ -21,6 +21,14 @@ level is not stored: the finer grid is. Memory: a level shares no array with the
 ``Structure.level`` make their own), so each entry counts exactly the arrays it keeps alive;
 a grid's entry counts its triangle pairs (``VoxelGrid.nbytes``).
 
+Contours. A grid the service voxelizes carries its contours too (``contours=True``: 2 bytes a
+voxel; measured on the bunny, upload to first 640x480 frame 317 -> 398 ms at 256^3 and 791 ->
+1033 ms at 512^3, min of 3 on 2 shared cores), and is stored with them. A level has none
+(``coarsen`` keeps no triangles to clip), nor has a grid an earlier release stored: a contour
+frame (``structure(..., contours=True)``) never uses either, but voxelizes its grid at its own
+resolution (``GridInfo.source`` "voxelized"), replacing the cached grid and structures at that
+resolution and the stored file; their voxel frames stay the same bytes (the same cells and normals).
+
 Every build is bounded before it starts: a mesh's triangles while it is parsed
 (``VOXCAST_MAX_TRIANGLES``), a voxelization's (cell, triangle) pairs from
 ``engine.estimate_pairs`` (``VOXCAST_MAX_VOXELIZE_PAIRS``), and the memory of the builds in
@@ -157,8 +165,9 @@ class Pipeline:
         need = int(engine.estimate_voxelize_bytes(pairs))
         self._fits_memory(need, f"resolution: voxelizing at resolution={resolution}")
         with self.builds.hold(need):
-            # the pairs kept: every coarser grid of the mesh is then a level of this one
-            return engine.voxelize(mesh, resolution, max_pairs=self.max_pairs, keep_pairs=True)
+            # the pairs kept: every coarser grid of the mesh is then a level of this one; the
+            # contours too (2 bytes a voxel), so that its contour frames need no second voxelization
+            return engine.voxelize(mesh, resolution, max_pairs=self.max_pairs, keep_pairs=True, contours=True)
 
     # -- grid ----------------------------------------------------------------
     def _cached(self, key: tuple) -> Any:
@@ -203,18 +212,36 @@ class Pipeline:
             return grid
         return None
 
-    def _grid(self, record: MeshRecord, resolution: int, generation: int) -> GridInfo:
-        """The grid at ``resolution``: cached, stored, a level of a finer one, or voxelized."""
+    def _grid(self, record: MeshRecord, resolution: int, generation: int, contours: bool = False) -> GridInfo:
+        """The grid at ``resolution``: cached, stored, a level of a finer one, or voxelized.
+        ``contours``: a grid with its contours (a contour frame's): a cached or stored grid without
+        them (a level, or stored by an earlier release) is voxelized again, its entry and file replaced."""
+        key = record.content_key
+        for _ in range(3):  # a concurrent voxel frame may put a grid without contours back: bounded
+            g = self._grid_once(record, resolution, generation, contours)
+            if not contours or g.grid.contours is not None:
+                return g
+            self._drop_resolution(key, resolution)
+        return self._grid_once(record, resolution, generation, contours, cache=False)
+
+    def _drop_resolution(self, key: str, resolution: int) -> None:
+        """Forget the cached grid and structures of a content key at one resolution (they lack contours)."""
+        self.cache.discard(lambda k: k[0] in ("grid", "structure") and k[1] == key and k[2] == resolution)
+
+    def _grid_once(self, record: MeshRecord, resolution: int, generation: int, contours: bool,
+                   cache: bool = True) -> GridInfo:
         key = record.content_key
         built: dict[str, Any] = {}
 
         def build() -> Any:
             loaded = self.grid_files.load(key, resolution)
-            if loaded is not None:
+            if loaded is not None and (not contours or loaded[0].contours is not None):
                 grid, built["voxelize_ms"] = loaded
                 built["source"] = self.grid_files.source
                 return grid
-            finer = self._finer(record, resolution, generation)
+            # a level has no contours (VoxelGrid.coarsen keeps no triangles to clip): a contour
+            # frame's grid is voxelized at its own resolution
+            finer = None if contours else self._finer(record, resolution, generation)
             if finer is not None:
                 t0 = time.perf_counter()
                 grid = finer.coarsen(resolution, keep_pairs=True)
@@ -233,7 +260,10 @@ class Pipeline:
             built["voxelize_ms"], built["source"] = ms, "voxelized"
             return grid
 
-        grid, hit = self.cache.get_or_build(("grid", key, resolution), build, keep=self._still(key, generation))
+        if cache:
+            grid, hit = self.cache.get_or_build(("grid", key, resolution), build, keep=self._still(key, generation))
+        else:
+            grid, hit = build(), False
         if hit:
             with self._meta_lock:
                 voxelize_ms = self._grid_meta.get((key, resolution))
@@ -262,7 +292,25 @@ class Pipeline:
                 f"(VOXCAST_MAX_STRUCTURE_BYTES); use a lower resolution or structure=octree|k3tree"
             )
 
-    def structure(self, record: MeshRecord, resolution: int, kind: str) -> StructureInfo:
+    def structure(self, record: MeshRecord, resolution: int, kind: str, contours: bool = False) -> StructureInfo:
+        """The ``kind`` structure at ``resolution``, cached; ``contours``: one with contours (a
+        contour frame's): a cached one without them (built from a level, or from a grid stored by
+        an earlier release) is dropped with its grid, and the grid voxelized again with them."""
+        content = record.content_key
+        key = ("structure", content, resolution, kind)
+        for _ in range(3):  # bounded, as _grid's: a concurrent voxel frame may cache one without them
+            if contours and self.cache.peek(key):
+                try:
+                    if self._cached(key).contours is None:
+                        self._drop_resolution(content, resolution)
+                except _Absent:
+                    pass
+            info = self._structure(record, resolution, kind, contours)
+            if not contours or info.structure.contours is not None:
+                break
+        return info  # (still none after three tries: the engine's SurfaceError, a 422)
+
+    def _structure(self, record: MeshRecord, resolution: int, kind: str, contours: bool) -> StructureInfo:
         content = record.content_key
         generation = self._generation(content)  # a delete from now on: nothing of this request is kept
         key = ("structure", content, resolution, kind)
@@ -271,7 +319,7 @@ class Pipeline:
         grid_info: list[GridInfo] = []
 
         def build() -> Any:
-            g = self._grid(record, resolution, generation)
+            g = self._grid(record, resolution, generation, contours)
             grid_info.append(g)
             need = int(engine.estimate_bytes(g.grid, kind))
             self._fits_memory(need, f"structure={kind} at resolution={resolution}")
@@ -289,13 +337,16 @@ class Pipeline:
             g = GridInfo(None, ms, "memory")
         return StructureInfo(s, hit, g)
 
-    def holdings(self, record: MeshRecord, kind: str, resolutions: list[int]) -> dict[int, str]:
+    def holdings(self, record: MeshRecord, kind: str, resolutions: list[int],
+                 contours: bool = False) -> dict[int, str]:
         """How the ``kind`` structure at each of ``resolutions`` would come now, without building or
         touching anything: ``built`` (cached), ``grid`` (its grid in memory: the structure to build),
         ``stored`` (its grid in the store), ``level`` (a finer grid in memory or stored: coarsened;
         whether that one kept its triangle pairs is not checked here) or ``voxelize`` (what
         ``costmodel.HOWS`` names). Cost: a few cache probes a resolution, and one listing of the
-        store's grids only where memory holds nothing as fine as the finest of ``resolutions``."""
+        store's grids only where memory holds nothing as fine as the finest of ``resolutions``.
+        ``contours`` (a contour frame's): a level is voxelized (``voxelize``), and so is a grid held
+        without contours (a stored one is not read to know: ``stored``)."""
         key = record.content_key
         all_res = [1 << e for e in range(4, engine.MAX_RESOLUTION.bit_length())]
         held = {r for r in all_res if self.cache.peek(("grid", key, r))
@@ -304,17 +355,30 @@ class Pipeline:
         stored = set() if any(r >= top for r in held) else set(self.grid_files.resolutions(key))
         out = {}
         for r in resolutions:
-            if self.cache.peek(("structure", key, r, kind)):
+            if self.cache.peek(("structure", key, r, kind)) and (not contours or self._has_contours(key, r, kind)):
                 out[r] = "built"
-            elif r in held:
+            elif r in held and (not contours or self._has_contours(key, r)):
                 out[r] = "grid"
             elif r in stored:
                 out[r] = "stored"
-            elif any(h > r for h in held | stored):
+            elif not contours and any(h > r for h in held | stored):
                 out[r] = "level"
             else:
                 out[r] = "voxelize"
         return out
+
+    def _has_contours(self, key: str, resolution: int, kind: str | None = None) -> bool:
+        """Whether the cached structure (``kind``), else the grid or any structure, at ``resolution``
+        holds contours (False where none is cached any more)."""
+        keys = ([("structure", key, resolution, kind)] if kind else
+                [("grid", key, resolution)] + [("structure", key, resolution, k) for k in engine.KINDS])
+        for k in keys:
+            try:
+                if self._cached(k).contours is not None:
+                    return True
+            except _Absent:
+                continue
+        return False
 
     def forget(self, record: MeshRecord, remove_files: bool = True) -> None:
         """Drop a deleted mesh's cached values (and its grid files), and any a build in flight would keep."""

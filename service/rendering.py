@@ -142,7 +142,13 @@ def frame_key(record: MeshRecord, p: FrameRequest, mode: str, escene: Any) -> tu
     if mode == "shaded" and escene is not None:
         passes = (tuple(sorted(pa.name for pa in engine.effects.enabled(escene))),
                   escene.rays_per_hit()["shadow"], escene.ao_blur)
-    return (record.content_key, p.structure, mode, p.format, p.transparent, passes)
+    return (record.content_key, p.structure, mode, p.format, p.transparent, passes, surface_of(p))
+
+
+def surface_of(p: FrameParams) -> str:
+    """The surface a frame's rays hit (``engine.SURFACES``): its ``surface``, "voxel" for a
+    request model without one (a thumbnail's, the stats')."""
+    return getattr(p, "surface", "voxel")
 
 
 def build_key(record: MeshRecord, p: FrameParams) -> tuple:
@@ -184,7 +190,7 @@ def plan_deadline(model: costmodel.CostModel, pipeline: Pipeline, record: MeshRe
     while r >= MIN_RESOLUTION:
         levels.append(r)
         r //= 2
-    how = pipeline.holdings(record, p.structure, levels)
+    how = pipeline.holdings(record, p.structure, levels, contours=surface_of(p) == "contour")
     variants = deadline_variants(p)
     requests = [p.model_copy(update={**v, "deadline_ms": None, "deadline_effects": False}) for v in variants]
     scenes = [scene_for(q) for q in requests]
@@ -207,13 +213,16 @@ def render(pipeline: Pipeline, record: MeshRecord, p: FrameParams, mode: str | N
     escene = scene_for(scene)
     units = check_rays(p, escene, mode, max_rays)
     t_build = time.perf_counter()
-    info = pipeline.structure(record, p.resolution, p.structure)
+    surface = surface_of(p)
+    info = pipeline.structure(record, p.resolution, p.structure, contours=surface == "contour")
     build_ms = (time.perf_counter() - t_build) * 1000.0
     if budget is None:
-        frame = engine.render(info.structure, cam, mode=mode, scene=escene, coarse=coarse, alpha=alpha)
+        frame = engine.render(info.structure, cam, mode=mode, scene=escene, coarse=coarse, alpha=alpha,
+                              surface=surface)
     else:
         with budget.hold(units):
-            frame = engine.render(info.structure, cam, mode=mode, scene=escene, coarse=coarse, alpha=alpha)
+            frame = engine.render(info.structure, cam, mode=mode, scene=escene, coarse=coarse, alpha=alpha,
+                                  surface=surface)
     return Rendered(frame, cam, info, (time.perf_counter() - t0) * 1000.0, build_ms)
 
 
