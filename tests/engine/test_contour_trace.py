@@ -21,7 +21,7 @@ import engine
 from engine.contour import CONTOUR_FACE, LEVELS
 from engine.normals import encode
 from hitcheck import awkward_rays, plane_times
-from voxref import decode_normals, scaled_directions
+from voxref import box_intervals, decode_normals, scaled_directions
 
 VARIANTS = [v for v in engine.variants() if v.kind != "toy"]
 #: how far (voxels) a float64 point may stray from the box or slab it is in: its rounding
@@ -66,32 +66,7 @@ def contour_reference(grid, origins, directions, tmax=np.inf, block=1 << 19):
     for s0 in range(0, r_all, step):
         sl = slice(s0, min(r_all, s0 + step))
         o, ds, inv, ts = o_all[sl], ds_all[sl], inv_all[sl], ts_all[sl]
-        r = len(ds)
-        lo = np.zeros((r, m)); lo_open = np.zeros((r, m), bool)
-        hi = np.full((r, m), np.inf); hi_open = np.ones((r, m), bool)
-        empty = np.zeros((r, m), bool)
-        lows = []
-        for a in (0, 2, 1):
-            c = coords[None, :, a]
-            oa = o[:, a:a + 1]
-            zero = (ds[:, a] == 0.0)[:, None]
-            empty |= zero & ~((c <= oa) & (oa < c + 1))
-            t0 = (c - oa) * inv[:, a:a + 1]
-            t1 = (c + 1 - oa) * inv[:, a:a + 1]
-            pos = (ds[:, a] > 0.0)[:, None]
-            l = np.where(zero, -np.inf, np.where(pos, t0, t1))
-            h = np.where(zero, np.inf, np.where(pos, t1, t0))
-            lows.append((a, l, ~pos))
-            lo_open = np.where(l > lo, ~pos, np.where(l == lo, lo_open | ~pos, lo_open))
-            lo = np.maximum(lo, l)
-            hi_open = np.where(h < hi, pos, np.where(h == hi, hi_open | pos, hi_open))
-            hi = np.minimum(hi, h)
-        face = np.full((r, m), -1)
-        for a, l, l_open in reversed(lows):
-            face = np.where((l == lo) & (l_open == lo_open), a, face)
-        in_grid = np.all((o >= 0) & (o < grid.resolution), axis=1)[:, None]
-        face = np.where(in_grid & (lo == 0.0) & ~lo_open, -1, face)
-        inside = ~empty & ((lo < hi) | ((lo == hi) & ~lo_open & ~hi_open))
+        lo, _, hi, face, inside = box_intervals(coords, o, ds, inv, False, grid.resolution)
         # the slab, in the float operations of engine.contour.contour_entry
         w = (nrm[None, :, 0] * (o[:, 0:1] - coords[None, :, 0]) + nrm[None, :, 1] * (o[:, 1:2] - coords[None, :, 1])
              + nrm[None, :, 2] * (o[:, 2:3] - coords[None, :, 2]))

@@ -30,6 +30,49 @@ def scaled_directions(d):
     return ds, inv, tscale
 
 
+def box_intervals(coords, o, ds, inv, exclusive=False, n=None):
+    """Per ray (rows of ``o``, ``ds``, ``inv`` from :func:`scaled_directions`) and cell (rows of
+    ``coords``): the ray's parameter interval in the cell's half-open box, (lo, lo_open, hi, face,
+    nonempty) as (rays, cells) arrays: its lower end and whether that end is open, its upper end,
+    the axis of the face it enters through (-1: it starts inside, within a grid of side ``n``;
+    None: no upper side), and whether the interval holds a point. ``exclusive``: an interval
+    starting at 0 is open there (a ray leaving its origin's face)."""
+    r, m = len(ds), len(coords)
+    lo = np.zeros((r, m))
+    lo_open = np.full((r, m), bool(exclusive))
+    lows = []
+    hi = np.full((r, m), np.inf)
+    hi_open = np.ones((r, m), dtype=bool)
+    empty = np.zeros((r, m), dtype=bool)
+    for a in (0, 2, 1):  # the order in which an axis wins a tie of lower ends
+        c = coords[None, :, a]
+        oa = o[:, a:a + 1]
+        zero = (ds[:, a] == 0.0)[:, None]
+        empty |= zero & ~((c <= oa) & (oa < c + 1))
+        t0 = (c - oa) * inv[:, a:a + 1]
+        t1 = (c + 1 - oa) * inv[:, a:a + 1]
+        pos = (ds[:, a] > 0.0)[:, None]
+        l = np.where(pos, t0, t1)
+        l_open = ~pos
+        h = np.where(pos, t1, t0)
+        h_open = pos
+        # lower = max, open wins ties; upper = min, open wins ties (zero axes: no bound)
+        l = np.where(zero, -np.inf, l)
+        h = np.where(zero, np.inf, h)
+        lows.append((a, l, l_open))
+        lo_open = np.where(l > lo, l_open, np.where(l == lo, lo_open | l_open, lo_open))
+        lo = np.maximum(lo, l)
+        hi_open = np.where(h < hi, h_open, np.where(h == hi, hi_open | h_open, hi_open))
+        hi = np.minimum(hi, h)
+    face = np.full((r, m), -1)
+    for a, l, l_open in reversed(lows):  # x, z, y: the first that ties wins
+        face = np.where((l == lo) & (l_open == lo_open), a, face)
+    in_grid = np.all((o >= 0) & (o < (np.inf if n is None else n)), axis=1)[:, None]
+    face = np.where(in_grid & (lo == 0.0) & (bool(exclusive) | ~lo_open), -1, face)
+    nonempty = ~empty & ((lo < hi) | ((lo == hi) & ~lo_open & ~hi_open))
+    return lo, lo_open, hi, face, nonempty
+
+
 def first_hits(coords, origins, directions, exclusive=False, tmax=np.inf, n=None, block=1 << 20):
     """(t, voxel, face) of the first occupied cell along each ray, by brute force over all cells.
 
@@ -68,38 +111,7 @@ def first_hits(coords, origins, directions, exclusive=False, tmax=np.inf, n=None
         sl = slice(s, min(r_all, s + step))
         o, ds, inv, ts = o_all[sl], ds_all[sl], inv_all[sl], ts_all[sl]
         r = len(ds)
-        lo = np.zeros((r, m))
-        lo_open = np.full((r, m), bool(exclusive))
-        lows = []
-        hi = np.full((r, m), np.inf)
-        hi_open = np.ones((r, m), dtype=bool)
-        empty = np.zeros((r, m), dtype=bool)
-        for a in (0, 2, 1):  # the order in which an axis wins a tie of lower ends
-            c = coords[None, :, a]
-            oa = o[:, a:a + 1]
-            zero = (ds[:, a] == 0.0)[:, None]
-            empty |= zero & ~((c <= oa) & (oa < c + 1))
-            t0 = (c - oa) * inv[:, a:a + 1]
-            t1 = (c + 1 - oa) * inv[:, a:a + 1]
-            pos = (ds[:, a] > 0.0)[:, None]
-            l = np.where(pos, t0, t1)
-            l_open = ~pos
-            h = np.where(pos, t1, t0)
-            h_open = pos
-            # lower = max, open wins ties; upper = min, open wins ties (zero axes: no bound)
-            l = np.where(zero, -np.inf, l)
-            h = np.where(zero, np.inf, h)
-            lows.append((a, l, l_open))
-            lo_open = np.where(l > lo, l_open, np.where(l == lo, lo_open | l_open, lo_open))
-            lo = np.maximum(lo, l)
-            hi_open = np.where(h < hi, h_open, np.where(h == hi, hi_open | h_open, hi_open))
-            hi = np.minimum(hi, h)
-        face = np.full((r, m), -1)
-        for a, l, l_open in reversed(lows):  # x, z, y: the first that ties wins
-            face = np.where((l == lo) & (l_open == lo_open), a, face)
-        in_grid = np.all((o >= 0) & (o < (np.inf if n is None else n)), axis=1)[:, None]
-        face = np.where(in_grid & (lo == 0.0) & (bool(exclusive) | ~lo_open), -1, face)
-        nonempty = ~empty & ((lo < hi) | ((lo == hi) & ~lo_open & ~hi_open))
+        lo, lo_open, hi, face, nonempty = box_intervals(coords, o, ds, inv, exclusive, n)
         nonempty &= lo < (tmax_all[sl] / ts)[:, None]
         best_lo = np.where(nonempty, lo, np.inf).min(axis=1)
         cand = nonempty & (lo == best_lo[:, None])
