@@ -11,6 +11,17 @@ from bench.experiments import EXPERIMENTS
 import engine
 
 
+def _section_through_json(experiment, saved, cfg, folders):
+    """(page, results): the experiment's section written from what its runner saved, read back
+    through JSON as ``python -m bench --report-only`` reads it; its figures under ``folders.img``."""
+    save_results(folders.results, experiment.NAME, dict(saved, config=cfg))
+    loaded = report.load(folders.results, experiment.NAME)
+    page = report.Page({experiment.NAME: loaded}, {}, folders)
+    folders.img.mkdir()
+    experiment.report(page, loaded)
+    return page, loaded
+
+
 def test_every_experiment_has_a_name_a_config_for_both_runs_a_run_and_a_report():
     names = [e.NAME for e in EXPERIMENTS]
     assert len(set(names)) == len(names)
@@ -37,11 +48,7 @@ def test_the_thesis_experiment_runs_on_a_tiny_grid_and_writes_its_section(tmp_pa
     assert {r["structure"] for r in saved["rows"]} == {v.name for v in engine.variants()}
     assert saved["disagreements"] == []
     # the section reads what the runner saved, through JSON
-    save_results(folders.results, exp_thesis.NAME, dict(saved, config=cfg))
-    saved = report.load(folders.results, exp_thesis.NAME)
-    page = report.Page({exp_thesis.NAME: saved}, {}, folders)
-    folders.img.mkdir()
-    exp_thesis.report(page, saved)
+    page, saved = _section_through_json(exp_thesis, saved, cfg, folders)
     assert page.body[0] == "## 1. The thesis's benchmark, redone"
     assert (folders.img / "thesis_mrays_vs_grid.png").exists()
     assert page.targets and page.shows and page.peers
@@ -356,11 +363,7 @@ def test_the_fidelity_experiment_measures_both_surfaces_on_a_tiny_grid_and_write
     edges = {e["surface"]: e for e in saved["edge_rows"]}
     assert set(edges) == set(engine.SURFACES)
     assert edges["contour"]["edge_error"] < edges["voxel"]["edge_error"]
-    save_results(folders.results, E.NAME, dict(saved, config=cfg))
-    saved = report.load(folders.results, E.NAME)
-    page = report.Page({E.NAME: saved}, {}, folders)
-    folders.img.mkdir()
-    E.report(page, saved)
+    page, saved = _section_through_json(E, saved, cfg, folders)
     assert page.body[0] == "## 4. Grid resolution vs fidelity"
     assert any(b.startswith("| model | grid | camera | surface |") for b in page.body)
     assert any(b.startswith("| model | grid | samples | surface |") for b in page.body)
