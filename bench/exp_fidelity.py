@@ -168,12 +168,13 @@ def run(cfg, models, log, folders) -> dict:
                         row[f"{key}_mrays_s"] = w * h / ms[f"cast:{key}:{surf}"] / 1e3
                         row[f"{key}_render_ms"] = ms[f"frame:{key}:{surf}"]
                         row[f"{key}_memory_bytes"] = st["memory_bytes"]
-                        row[f"{key}_total_bytes"] = st["memory_bytes"] + st["attribute_bytes"]
+                        row[f"{key}_total_bytes"] = st["memory_bytes"] + st["attribute_bytes"] + st["contour_bytes"]
                         if surf != "voxel":
                             row[f"{key}_cast_ratio"] = _ratio(rounds, f"cast:{key}:{surf}", f"cast:{key}:voxel")
                             row[f"{key}_frame_ratio"] = _ratio(rounds, f"frame:{key}:{surf}", f"frame:{key}:voxel")
                             row[f"{key}_bytes_per_voxel_more"] = (
-                                (row[f"{key}_total_bytes"] - plain["memory_bytes"] - plain["attribute_bytes"]) / len(g))
+                                (row[f"{key}_total_bytes"] - plain["memory_bytes"] - plain["attribute_bytes"]
+                                 - plain["contour_bytes"]) / len(g))
                     rows.append(row)
             if n in cfg["edge_grids"] and "framing" in cfg["cameras"]:
                 cam = _cameras(dict(cfg, cameras=["framing"]), model, grid)["framing"][0]

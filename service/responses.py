@@ -64,7 +64,10 @@ class StructureStats(BaseModel):
     resolution: int
     voxels: int
     memory_bytes: int
-    attribute_bytes: int
+    attribute_bytes: int = Field(description="the normals and what maps a hit to them (the thesis's attribute "
+                                             "memory; not the contours)")
+    contour_bytes: int = Field(description="the voxels' contours, 2 bytes a voxel: what a contour frame reads "
+                                           "beside the normals; 0 for a structure without them (a level's)")
     internal_nodes: int
     levels: int
     dimensionality: list[float]

@@ -285,7 +285,7 @@ class DenseArray(Structure):
         return self.words.base.nbytes  # the allocation, with its alignment padding
 
     def _attribute_bytes(self):
-        return self._codes.nbytes + self.keys.nbytes + self._contour_bytes()
+        return self._codes.nbytes + self.keys.nbytes
 
     def _internal_nodes(self):
         return 0

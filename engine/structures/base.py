@@ -220,8 +220,9 @@ class Structure(ABC):
       contours, when it has them, in the same order (``_keep_contours``, ``contours``), which
       a trace with ``contour=True`` tests at each occupied cell (``surface_hit``);
     - ``_memory_bytes`` (occupancy and navigation), ``_attribute_bytes`` (normals and what
-      maps a hit to them), ``_internal_nodes``, ``_levels`` and ``_contains`` (int64 (m, 3)
-      cells inside the grid -> bool) for ``stats()`` and ``contains()``.
+      maps a hit to them; not the contours, which this class counts apart), ``_internal_nodes``,
+      ``_levels`` and ``_contains`` (int64 (m, 3) cells inside the grid -> bool) for
+      ``stats()`` and ``contains()``.
     """
 
     kind: ClassVar[str] = "structure"
@@ -261,7 +262,8 @@ class Structure(ABC):
     @property
     def contours(self) -> np.ndarray | None:
         """(voxels, 2) uint8 contours (``engine.contour``) in the order of ``Hits.attribute``, the
-        order of ``normal_codes`` (2 bytes a voxel, counted in ``attribute_bytes``), or None for a
+        order of ``normal_codes`` (2 bytes a voxel, counted in ``nbytes`` and ``stats()``'s
+        ``contour_bytes``, apart from ``attribute_bytes``: the thesis's normals), or None for a
         structure built from a grid without them (``surface="contour"`` then refuses)."""
         return self.__dict__.get("_contours")
 
@@ -344,13 +346,13 @@ class Structure(ABC):
 
     @property
     def nbytes(self) -> int:
-        """Bytes of the structure's own arrays (memory + attributes + the coarse pass's
-        blocks and skip map once built, and the light views a sun's shadows keep on it:
+        """Bytes of the structure's own arrays (memory + attributes + contours + the coarse
+        pass's blocks and skip map once built, and the light views a sun's shadows keep on it:
         ``engine.coarse.light_views_bytes`` bounds those), not the grid it keeps."""
         coarse = sum(blocks.nbytes for blocks, _ in self.__dict__.get("_coarse", {}).values())
         coarse += sum(a.nbytes for a in self.__dict__.get("_skip", ())[:3])
         coarse += sum(view.nbytes for view in list(self.__dict__.get("_light_views", {}).values()))
-        return int(self._memory_bytes() + self._attribute_bytes() + coarse)
+        return int(self._memory_bytes() + self._attribute_bytes() + self._contour_bytes() + coarse)
 
     def contains(self, coords) -> np.ndarray:
         """Membership of integer cells (cells outside [0, N) are simply not contained)."""
@@ -363,6 +365,11 @@ class Structure(ABC):
         return out
 
     def stats(self) -> dict:
+        """Memory and shape of the structure: ``memory_bytes`` (occupancy and navigation),
+        ``attribute_bytes`` (the normals and what maps a hit to them, as the thesis's table has
+        them), ``contour_bytes`` (the contours, 2 bytes a voxel, 0 for a structure built without
+        them: a level's), the node counts and the dimensionality (whose cost is
+        ``VoxelGrid.node_counts``'s)."""
         mem = int(self._memory_bytes())
         dims = self.grid.dimensionality()
         m = self.voxels
@@ -372,6 +379,7 @@ class Structure(ABC):
             "voxels": m,
             "memory_bytes": mem,
             "attribute_bytes": int(self._attribute_bytes()),
+            "contour_bytes": int(self._contour_bytes()),
             "internal_nodes": int(self._internal_nodes()),
             "levels": int(self._levels()),
             "dimensionality": dims,

@@ -409,7 +409,7 @@ class K3Tree(Structure):
         return self._tree_bytes() + self.top_table.nbytes
 
     def _attribute_bytes(self):
-        return self._codes.nbytes + self.L.directory_bytes + self._contour_bytes()
+        return self._codes.nbytes + self.L.directory_bytes
 
     def _internal_nodes(self):
         return self.groups

@@ -211,7 +211,7 @@ class Octree(Structure):
         return self.children.nbytes + self.bricks.nbytes + self.brick_rank.nbytes
 
     def _attribute_bytes(self):
-        return self._codes.nbytes + self._contour_bytes()
+        return self._codes.nbytes
 
     def _internal_nodes(self):
         return self.children.shape[0]

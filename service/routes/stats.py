@@ -33,9 +33,10 @@ def router(schemas: FrameSchemas) -> APIRouter:
         summary="Memory and traversal statistics",
         description=(
             "For each structure (all of them unless `?structure=` names one): the engine's `stats()` "
-            "(memory_bytes, attribute_bytes, internal_nodes, levels, dimensionality, bits_per_voxel, build_ms ...; "
-            "attribute_bytes without the contours a grid voxelized here carries for contour frames, 2 bytes a "
-            "voxel) "
+            "(memory_bytes, attribute_bytes, contour_bytes, internal_nodes, levels, dimensionality, "
+            "bits_per_voxel, build_ms ...; attribute_bytes the normals as the thesis counts them, contour_bytes "
+            "apart: the contours a grid voxelized here carries for contour frames, 2 bytes a voxel, 0 for a "
+            "level, which has none) "
             "and `jumps` measured by casting the frame camera (the same query parameters and defaults as `/frame`; "
             "`mode` is ignored) through it. `jumps.p` is the share of rays that enter the grid's bounding box. "
             "With `levels=true`, the same for every level of that build (resolution / 2 down to the least "
@@ -67,10 +68,6 @@ def _structure_stats(pipeline: Pipeline, record: MeshRecord, params: FrameParams
         r = render(pipeline, record, params.model_copy(update={"structure": kind}), mode="jumps", budget=budget,
                    coarse=False)  # every structure's own jumps, as the thesis counts them
         stats = dict(r.info.structure.stats())
-        # the thesis's table: the normals and the lookups they need, not the contours the service's
-        # grids carry for contour frames (a level has none: the same numbers whichever the grid's source)
-        contours = r.info.structure.contours
-        stats["attribute_bytes"] -= 0 if contours is None else int(contours.nbytes)
         build_s = stats.get("build_seconds")
         stats["build_ms"] = None if build_s is None else float(build_s) * 1000.0
         stats["cached"] = r.info.cached

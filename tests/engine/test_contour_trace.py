@@ -366,7 +366,12 @@ def test_contours_are_two_bytes_a_voxel_in_every_structure_and_in_its_order():
     for v in VARIANTS:
         s, b = v.build(grid), v.build(bare)
         assert s.nbytes - b.nbytes == 2 * len(grid)
-        assert s.stats()["attribute_bytes"] - b.stats()["attribute_bytes"] == 2 * len(grid)
+        # counted apart from the normals (the thesis's attribute_bytes), and 0 without contours
+        st, bt = s.stats(), b.stats()
+        assert (st["contour_bytes"], bt["contour_bytes"]) == (2 * len(grid), 0)
+        assert {k: v for k, v in st.items() if k not in ("contour_bytes", "build_seconds")} \
+            == {k: v for k, v in bt.items() if k not in ("contour_bytes", "build_seconds")}
+        assert s.nbytes == st["memory_bytes"] + st["attribute_bytes"] + st["contour_bytes"]
         assert engine.estimate_bytes(grid, v.kind, **v.options) - engine.estimate_bytes(bare, v.kind, **v.options) \
             == 2 * len(grid)
         # the contour of attribute a is the voxel's whose normal code is a's

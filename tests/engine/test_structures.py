@@ -159,8 +159,8 @@ def held_arrays(s):
     return list(found.values())
 
 
-STAT_KEYS = {"structure", "resolution", "voxels", "memory_bytes", "attribute_bytes", "internal_nodes",
-             "levels", "dimensionality", "dimensionality_mean", "bits_per_voxel", "build_seconds"}
+STAT_KEYS = {"structure", "resolution", "voxels", "memory_bytes", "attribute_bytes", "contour_bytes",
+             "internal_nodes", "levels", "dimensionality", "dimensionality_mean", "bits_per_voxel", "build_seconds"}
 
 
 @functools.cache
@@ -178,6 +178,7 @@ def test_stats_and_nbytes_are_the_arrays_held(variant):
     assert 1.5 < st["dimensionality_mean"] < 3.0
     assert st["build_seconds"] > 0
     assert s.normals.shape == (len(grid), 3) and s.normals.dtype == np.float32
+    assert st["contour_bytes"] == 0  # a grid voxelized without contours
     assert s.nbytes == st["memory_bytes"] + st["attribute_bytes"]
     assert s.nbytes == sum(a.nbytes for a in held_arrays(s))
     assert st["attribute_bytes"] >= s.normal_codes.nbytes == 4 * len(grid)

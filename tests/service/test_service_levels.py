@@ -64,10 +64,23 @@ def test_a_coarser_frame_is_a_level_of_the_finer_grid(client):
     want = client.get(f"/meshes/{twin}/stats", params={**FRAME, "resolution": 64}).json()
     assert (got["grid_source"], want["grid_source"]) == ("level", "voxelized")
     assert got["voxels"] == want["voxels"] == len(engine.voxelize(TEAPOT, 64))
-    timeless = lambda st: {k: v for k, v in st.items() if k not in ("build_ms", "build_seconds")}  # noqa: E731
+    # the same numbers but the times, and the contours the twin's voxelized grid has and a level has not
+    timeless = lambda st: {k: v for k, v in st.items()  # noqa: E731
+                           if k not in ("build_ms", "build_seconds", "contour_bytes")}
     assert set(got["structures"]) == set(want["structures"]) == {"octree"}
     for kind in got["structures"]:
         assert timeless(got["structures"][kind]) == timeless(want["structures"][kind]), kind
+        assert (got["structures"][kind]["contour_bytes"], want["structures"][kind]["contour_bytes"]) \
+            == (0, 2 * want["voxels"])
+
+
+def _same_stats(got: dict, engine_stats: dict, where) -> None:
+    """Every field of the engine's ``Structure.stats()`` equal in the route's answer (the build's
+    time apart: ``build_ms`` there, timed)."""
+    fields = set(engine_stats) - {"build_seconds"}
+    assert fields <= set(got), (where, fields - set(got))
+    for key in sorted(fields):
+        assert got[key] == engine_stats[key], (where, key, got[key], engine_stats[key])
 
 
 def test_stats_levels_are_the_table_of_one_build(client):
@@ -77,17 +90,25 @@ def test_stats_levels_are_the_table_of_one_build(client):
     assert r.status_code == 200, r.text
     body = r.json()
     assert body["grid_source"] == "voxelized"
+    # the grid voxelized here carries its contours (the service's grids do), reported apart from the
+    # normals: every field the engine's stats of a fresh voxelization with contours
+    top = engine.voxelize(TEAPOT, 64, contours=True)
+    for kind, st in body["structures"].items():
+        _same_stats(st, engine.build(top, kind).stats(), (64, kind))
+        assert st["contour_bytes"] == 2 * body["voxels"] > 0
     levels = body["levels"]
     assert [lv["resolution"] for lv in levels] == [32, 16]  # down to the least resolution the service takes
     for lv in levels:
         assert lv["grid_source"] == "level"
-        grid = engine.voxelize(TEAPOT, lv["resolution"])
+        grid = engine.voxelize(TEAPOT, lv["resolution"], contours=True)
         assert lv["voxels"] == len(grid)
         assert set(lv["structures"]) == set(engine.KINDS)
         for kind, st in lv["structures"].items():
             fresh = engine.build(grid, kind).stats()
-            for key in ("memory_bytes", "attribute_bytes", "internal_nodes", "levels"):
-                assert st[key] == fresh[key], (lv["resolution"], kind, key)
+            # a level has no contours (nothing to clip them from): field by field the fresh
+            # voxelization's but those, its normals' attribute_bytes the same
+            assert (st["contour_bytes"], fresh["contour_bytes"]) == (0, 2 * len(grid))
+            _same_stats(st, {**fresh, "contour_bytes": 0}, (lv["resolution"], kind))
             assert st["jumps"]["rays"] == 24 * 16
     # the same table again: every level now in memory, the same numbers but for the times
     again = client.get(f"/meshes/{mid}/stats", params={**p, "levels": "true"}).json()["levels"]
