@@ -26,6 +26,7 @@ from ..schemas import FrameQuery, FrameRequest, FrameSchemas
 from ..settings import Settings
 from ..store import MeshRecord
 from .errors import errors
+from .tail import render_unless_matched
 
 _RAY_DOCS = {"primary": "camera rays cast (one per pixel)",
              **{p.rays: f"rays cast by the `{p.name}` pass ({p.doc}); 0 unless mode=shaded and the scene "
@@ -223,13 +224,6 @@ def _deadline_frame(pipeline: Pipeline, record: MeshRecord, request: FrameReques
         **chosen, "X-Queue-Ms": f"{queue_ms:.3f}", "X-Deadline-Met": "true" if met else "false"})
 
 
-def _not_modified(record: MeshRecord, request: FrameRequest, settings: Settings, if_none_match: str | None,
-                  method: str) -> tuple[Response | None, dict[str, str]]:
-    """(the answer to a request whose If-None-Match matched, else None; the caching headers):
-    :func:`service.caching.not_modified` of the frame's ETag."""
-    return not_modified(frame_etag(record.sha256, request), bool(settings.token), if_none_match, method)
-
-
 def _ms_since(t0: float) -> float:
     return (time.perf_counter() - t0) * 1000.0
 
@@ -237,20 +231,18 @@ def _ms_since(t0: float) -> float:
 async def _answer(request: Request, record: MeshRecord, frame: FrameRequest, pipeline: Pipeline,
                   budget: PixelBudget, settings: Settings, gate: RenderGate, if_none_match: str | None,
                   method: str) -> Response:
-    counter = request.app.state.frames_rendered
+    model = request.app.state.cost_model
     if frame.deadline_ms is not None:
         # the deadline's clock: from the request reaching the app (admission.ArrivalClock), so the
-        # wait for the event loop, the parsing and the wait for a render slot all count
+        # wait for the event loop, the parsing and the wait for a render slot all count; its ETag
+        # is the chosen frame's, known only on the render thread (_deadline_frame checks it there)
         start = arrived(request)
-        model = request.app.state.cost_model
+        counter = request.app.state.frames_rendered
         return await gate.run(request, lambda: _deadline_frame(pipeline, record, frame, budget, settings, counter,
                                                                model, start, if_none_match, method))
-    done, cached = _not_modified(record, frame, settings, if_none_match, method)
-    if done is not None:
-        return done
-    model = request.app.state.cost_model
-    return await gate.run(request, lambda: _frame(pipeline, record, frame, budget, settings, cached, counter,
-                                                  model))
+    return await render_unless_matched(
+        request, gate, settings, frame_etag(record.sha256, frame), if_none_match, method,
+        lambda cached, counter: _frame(pipeline, record, frame, budget, settings, cached, counter, model))
 
 
 def router(schemas: FrameSchemas) -> APIRouter:

@@ -30,7 +30,7 @@ import engine
 from engine.animation import ANIMATION_FORMATS, MAX_PICTURE_RESOLUTION, MEDIA_TYPES, encode_animation, picture_resolution
 
 from ..admission import RenderGate
-from ..caching import Counter, frame_etag, not_modified
+from ..caching import Counter, frame_etag
 from ..deps import get_budget, get_gate, get_pipeline, get_settings, mesh_record, require_json, require_token
 from ..params import query_dependency
 from ..pipeline import Pipeline
@@ -40,6 +40,7 @@ from ..settings import Settings
 from ..store import MeshRecord
 from ..fieldtypes import Int
 from .errors import errors
+from .tail import render_unless_matched
 
 MAX_THUMBNAIL_SIZE = 1024
 MAX_TURNTABLE_SIZE = 512
@@ -193,11 +194,9 @@ def router() -> APIRouter:
         if_none_match: Annotated[str | None, _if_none_match("thumbnails")] = None,
     ) -> Response:
         etag = frame_etag(record.sha256, query, "thumbnail", extra=_resolution_extra(query.size, settings))
-        done, cached = not_modified(etag, bool(settings.token), if_none_match, "GET")
-        if done is not None:
-            return done
-        counter = request.app.state.frames_rendered
-        return await gate.run(request, lambda: _thumbnail(pipeline, record, query, budget, settings, cached, counter))
+        return await render_unless_matched(
+            request, gate, settings, etag, if_none_match, "GET",
+            lambda cached, counter: _thumbnail(pipeline, record, query, budget, settings, cached, counter))
 
     @router.get(
         "/meshes/{mesh_id}/turntable",
@@ -228,11 +227,9 @@ def router() -> APIRouter:
         # Pillow encodes every animation format (its version decides the bytes of each)
         etag = frame_etag(record.sha256, query, "turntable", extra=_resolution_extra(query.size, settings),
                           pillow=True)
-        done, cached = not_modified(etag, bool(settings.token), if_none_match, "GET")
-        if done is not None:
-            return done
-        counter = request.app.state.frames_rendered
-        return await gate.run(request, lambda: _turntable(pipeline, record, query, budget, settings, cached, counter))
+        return await render_unless_matched(
+            request, gate, settings, etag, if_none_match, "GET",
+            lambda cached, counter: _turntable(pipeline, record, query, budget, settings, cached, counter))
 
     return router
 
@@ -372,10 +369,8 @@ def batch_router(schemas: FrameSchemas) -> APIRouter:
         # the sheet is a PNG Pillow writes (its version decides the bytes); a ZIP's entries are the engine's
         # PNGs and .npy files, or Pillow's where one is jpeg or webp (frame_etag sees those)
         etag = frame_etag(record.sha256, body, "frames", pillow=body.layout == "sheet")
-        done, cached = not_modified(etag, bool(settings.token), if_none_match, "POST", what="batch")
-        if done is not None:
-            return done
-        counter = request.app.state.frames_rendered
-        return await gate.run(request, lambda: _batch(pipeline, record, body, budget, settings, cached, counter))
+        return await render_unless_matched(
+            request, gate, settings, etag, if_none_match, "POST",
+            lambda cached, counter: _batch(pipeline, record, body, budget, settings, cached, counter), what="batch")
 
     return router
