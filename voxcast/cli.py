@@ -33,6 +33,9 @@ examples:
   voxcast serve --port 8000
 """
 
+#: the surface a frame's rays hit unless --surface says otherwise (the service's default)
+SURFACE = "voxel"
+
 #: Options whose value may start with "-" (a vector such as -1,-2,-1).
 VECTOR_OPTIONS = ("--eye", "--target", "--up", "--light", "--point-light")
 
@@ -146,9 +149,9 @@ def build_parser() -> Parser:
                              "the jumps as int32); any other extension is written as PNG")
     render.add_argument("--structure", choices=kinds, default="k3tree", help="structure to cast through (default k3tree)")
     render.add_argument("--mode", choices=engine.MODES, default="shaded", help="what the pixels show (default shaded)")
-    render.add_argument("--surface", choices=engine.SURFACES, default="voxel",
+    render.add_argument("--surface", choices=engine.SURFACES, default=SURFACE,
                         help="what a ray hits: the voxels' boxes, or their conservative contours (voxelized with "
-                             "them; the depth of a .npy and --mode depth follow it) (default voxel)")
+                             f"them; the depth of a .npy and --mode depth follow it) (default {SURFACE})")
     render.add_argument("--jumps-out", metavar="FILE.npy", help="also write the traversal steps per ray, int32 .npy")
     render.add_argument("--deadline-ms", type=deadline_ms, metavar="N",
                         help="the finest level (16, 32, ... up to -r) rendered within N ms of the mesh being "
@@ -178,6 +181,9 @@ def build_parser() -> Parser:
     spin.add_argument("--view", choices=list(engine.camera.VIEWS), default="iso",
                       help="the view the turn starts from (default iso); the camera turns about +y")
     spin.add_argument("--structure", choices=kinds, default="k3tree", help="structure to cast through (default k3tree)")
+    spin.add_argument("--surface", choices=engine.SURFACES, default=SURFACE,
+                      help="what a ray hits: the voxels' boxes, or their conservative contours (voxelized with "
+                           f"them), as GET /meshes/{{id}}/turntable's surface (default {SURFACE})")
     spin.set_defaults(run=commands.turntable)
 
     thumbs = sub.add_parser("thumbnails", help="a square PNG thumbnail of every mesh in folders or files",
@@ -193,6 +199,9 @@ def build_parser() -> Parser:
     thumbs.add_argument("--projection", choices=engine.camera.PROJECTIONS, default="perspective",
                         help="perspective (default) or orthographic")
     thumbs.add_argument("--structure", choices=kinds, default="k3tree", help="structure to cast through (default k3tree)")
+    thumbs.add_argument("--surface", choices=engine.SURFACES, default=SURFACE,
+                        help="what a ray hits: the voxels' boxes, or their conservative contours (voxelized with "
+                             f"them), as GET /meshes/{{id}}/thumbnail's surface (default {SURFACE})")
     thumbs.add_argument("--transparent", action=argparse.BooleanOptionalAction, default=True,
                         help="an RGBA PNG whose alpha is each pixel's coverage (the default, as GET "
                              "/meshes/{id}/thumbnail's); --no-transparent: an opaque RGB PNG on the white background")

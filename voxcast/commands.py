@@ -238,11 +238,11 @@ def turntable(args: argparse.Namespace) -> None:
     check_writable(args.output)
     mesh = load(args.mesh)
     cams = engine.Camera.orbit(mesh.bounds, args.frames, args.size, args.size, view=args.view)
-    structure = built(voxelized(mesh, _picture_resolution(args)), args.structure)
+    structure = built(voxelized(mesh, _picture_resolution(args), args.surface == "contour"), args.structure)
     rgbs = []
-    with step(f"rendering {args.frames} frames of {args.size}x{args.size}"):
+    with step(f"rendering {args.frames} frames of {args.size}x{args.size} ({args.surface})"):
         for cam in cams:
-            rgbs.append(engine.render(structure, cam, "shaded").rgb)
+            rgbs.append(engine.render(structure, cam, "shaded", surface=args.surface).rgb)
     Path(args.output).write_bytes(encode_animation(rgbs, fmt, fps=args.fps))
 
 
@@ -279,8 +279,9 @@ def thumbnails(args: argparse.Namespace) -> None:
         try:
             mesh = load(name)
             cam = engine.Camera.view(mesh.bounds, args.view, args.size, args.size, projection=args.projection)
-            structure = engine.build(engine.voxelize(mesh, _picture_resolution(args)), args.structure)
-            frame = engine.render(structure, cam, "shaded", alpha=args.transparent)
+            grid = engine.voxelize(mesh, _picture_resolution(args), contours=args.surface == "contour")
+            frame = engine.render(engine.build(grid, args.structure), cam, "shaded", alpha=args.transparent,
+                                  surface=args.surface)
             (out / f"{Path(name).stem}.png").write_bytes(frame.to_png())
         except (ValueError, OSError, MemoryError) as e:
             failed.append(name)

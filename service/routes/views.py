@@ -35,7 +35,7 @@ from ..deps import get_budget, get_gate, get_pipeline, get_settings, mesh_record
 from ..params import query_dependency
 from ..pipeline import Pipeline
 from ..rendering import FrameCostError, PixelBudget, ray_units, render
-from ..schemas import BatchFrame, FrameRequest, FrameSchemas, Projection, Structure, View
+from ..schemas import BatchFrame, FrameRequest, FrameSchemas, FrameSurface, Projection, Structure, Surface, View
 from ..settings import Settings
 from ..store import MeshRecord
 from ..fieldtypes import Int
@@ -53,6 +53,14 @@ def resolution_for(size: int, max_resolution: int) -> int:
     return picture_resolution(size, max_resolution)
 
 
+def _surface_field(what: str) -> object:
+    """``surface`` of a picture of a whole mesh: a frame's (``schemas.FrameSurface``), its default and names."""
+    return Field(default=FrameSurface.model_fields["surface"].default,
+                 description=f"what the {what} rays hit, as `/frame`'s `surface`: `voxel` (the voxels' boxes) or "
+                             "`contour` (their conservative contours; the grid voxelized with them: never a level "
+                             "nor a grid stored without them)")
+
+
 class ThumbnailQuery(BaseModel):
     model_config = ConfigDict(extra="forbid", strict=True)
 
@@ -65,6 +73,7 @@ class ThumbnailQuery(BaseModel):
     structure: Structure = Field(default="k3tree", description="structure to cast through (the same pixels)")
     transparent: bool = Field(default=True, description="`true`: an RGBA PNG, the alpha the pixel's coverage (as "
                                                         "`/frame`'s `background=transparent`); `false`: opaque, white")
+    surface: Surface = _surface_field("thumbnail")
 
 
 class TurntableQuery(BaseModel):
@@ -81,22 +90,26 @@ class TurntableQuery(BaseModel):
     fps: Int = Field(default=12, ge=1, le=50, description="frames a second, 1..50")
     view: View = Field(default="iso", description="the view the turn starts from; the camera turns about +y")
     structure: Structure = Field(default="k3tree", description="structure to cast through (the same pixels)")
+    surface: Surface = _surface_field("turntable's frames")
 
 
-def _picture(record: MeshRecord, settings: Settings, size: int, structure: str, **camera) -> FrameRequest:
+def _picture(record: MeshRecord, settings: Settings, size: int, structure: str, surface: str,
+             **camera) -> FrameRequest:
     return FrameRequest(structure=structure, resolution=resolution_for(size, settings.max_resolution),
-                        width=size, height=size, **camera)
+                        width=size, height=size, surface=surface, **camera)
 
 
 def _thumbnail(pipeline: Pipeline, record: MeshRecord, q: ThumbnailQuery, budget: PixelBudget,
                settings: Settings, cached: dict[str, str], counter: Counter) -> Response:
-    request = _picture(record, settings, q.size, q.structure, view=q.view, projection=q.projection)
+    request = _picture(record, settings, q.size, q.structure, q.surface, view=q.view, projection=q.projection)
+    # rendering.render: a contour thumbnail's structure is one with contours (pipeline.structure)
     r = render(pipeline, record, request, budget=budget, scene=request, max_rays=settings.max_rays,
                alpha=q.transparent)
     counter.add()
     return Response(content=r.frame.to_png(), media_type="image/png", headers={
         "X-Resolution": str(request.resolution), "X-Render-Ms": f"{float(r.frame.stats['seconds']) * 1000.0:.3f}",
-        "X-Cache": "hit" if r.info.cached else "miss", **cached})
+        "X-Cache": "hit" if r.info.cached else "miss", "X-Grid-Source": r.info.grid.source,
+        "X-Surface": str(r.frame.stats["surface"]), **cached})
 
 
 def turntable_rays(frames: int, size: int) -> int:
@@ -111,13 +124,13 @@ def _turntable(pipeline: Pipeline, record: MeshRecord, q: TurntableQuery, budget
     if rays > settings.max_rays:  # the whole animation's rays, before anything is built
         raise FrameCostError(f"rays: {q.frames} frames of {q.size}x{q.size} pixels are {rays} rays, over the limit "
                              f"of {settings.max_rays} (VOXCAST_MAX_RAYS): fewer frames or a smaller size")
-    request = _picture(record, settings, q.size, q.structure)
+    request = _picture(record, settings, q.size, q.structure, q.surface)
     cams = engine.Camera.orbit(record.bounds, q.frames, q.size, q.size, view=q.view)
-    info = pipeline.structure(record, request.resolution, request.structure)
+    info = pipeline.structure(record, request.resolution, request.structure, contours=q.surface == "contour")
     rgbs, render_s = [], 0.0
     for cam in cams:  # one structure, one frame at a time in the pixel budget
         with budget.hold(q.size * q.size):
-            frame = engine.render(info.structure, cam, "shaded")
+            frame = engine.render(info.structure, cam, "shaded", surface=q.surface)
         counter.add()
         rgbs.append(frame.rgb)
         render_s += float(frame.stats["seconds"])
@@ -127,7 +140,7 @@ def _turntable(pipeline: Pipeline, record: MeshRecord, q: TurntableQuery, budget
         "X-Resolution": str(request.resolution), "X-Frames": str(len(rgbs)),
         "X-Render-Ms": f"{render_s * 1000.0:.3f}", "X-Encode-Ms": f"{(time.perf_counter() - t1) * 1000.0:.3f}",
         "X-Total-Ms": f"{(time.perf_counter() - t0) * 1000.0:.3f}", "X-Cache": "hit" if info.cached else "miss",
-        **cached})
+        "X-Grid-Source": info.grid.source, "X-Surface": q.surface, **cached})
 
 
 _PNG = {"image/png": {"schema": {"type": "string", "format": "binary"}}}
@@ -150,6 +163,8 @@ _COMMON_HEADERS = {
     "X-Resolution": "the voxel grid resolution the picture was rendered at (chosen from the size)",
     "X-Render-Ms": "time the engine spent casting and shading (ms; a turntable's: all its frames)",
     "X-Cache": "`hit` when the structure was already built, `miss` when this request built it",
+    "X-Grid-Source": "where the grid came from, as `/frame`'s: `memory`, `disk`, `store`, `level` or `voxelized`",
+    "X-Surface": "the surface the rays hit (`surface`): `voxel` or `contour`",
     **_CACHING_HEADERS,
 }
 

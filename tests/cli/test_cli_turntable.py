@@ -98,3 +98,33 @@ def test_thumbnails_help_says_the_default_is_transparent(capsys):
     assert main(["thumbnails", "--help"]) == 0
     out = " ".join(capsys.readouterr().out.split())
     assert "--transparent, --no-transparent" in out and "(the default, as GET /meshes/{id}/thumbnail's)" in out
+
+
+def test_surface_contour_thumbnails_and_turntables_are_the_engines_contour_frames(tmp_path, teapot):
+    grid = engine.voxelize(teapot, RESOLUTION, contours=True)
+    s = engine.build(grid, "octree")
+    view = engine.render(s, engine.Camera.view(teapot.bounds, "iso", 20, 20), alpha=True, surface="contour")
+    voxel = engine.render(s, engine.Camera.view(teapot.bounds, "iso", 20, 20), alpha=True)
+    assert not np.array_equal(view.rgba(), voxel.rgba())  # the slabs change the teapot's picture at 32^3
+    for surface, want in (("contour", view), ("voxel", voxel)):
+        out = tmp_path / surface
+        assert main(["thumbnails", "teapot", "-o", str(out), "--size", "20", "-r", str(RESOLUTION),
+                     "--structure", "octree", "--surface", surface]) == 0
+        assert np.array_equal(np.asarray(Image.open(out / "teapot.png")), want.rgba()), surface
+    out = tmp_path / "spin.png"
+    assert main(["turntable", "teapot", "-o", str(out), "--frames", "3", "--size", "20", "-r", str(RESOLUTION),
+                 "--surface", "contour"]) == 0
+    cams = engine.Camera.orbit(teapot.bounds, 3, 20, 20)
+    got = frames_of(out)
+    assert len(got) == 3
+    for frame, cam in zip(got, cams):  # through the k3tree: the octree's pixels, as every structure's
+        assert np.array_equal(frame, engine.render(s, cam, surface="contour").rgb)
+
+
+@pytest.mark.parametrize("command", [["thumbnails", "teapot", "-o", "thumbs"], ["turntable", "teapot", "-o", "s.gif"]])
+def test_a_bad_surface_is_a_usage_error(tmp_path, capsys, monkeypatch, command):
+    monkeypatch.chdir(tmp_path)
+    assert main([*command, "--size", "8", "-r", "16", "--surface", "mesh"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("voxcast: error:") and "--surface" in err and "contour" in err, err
+    assert not list(tmp_path.iterdir())

@@ -1,4 +1,5 @@
-"""``surface=voxel|contour`` over HTTP: both frame routes give the engine's contour frame.
+"""``surface=voxel|contour`` over HTTP: the frame routes, thumbnails and turntables give the
+engine's contour frame.
 
 The references are the engine's own frames of a grid voxelized here with ``contours=True``
 from the same bytes, through the same explicit camera (not the service's code run twice).
@@ -155,7 +156,10 @@ def test_a_bad_surface_is_a_422_naming_it(client):
     url = "/meshes/teapot/frame"
     for r in (client.get(url, params={"surface": "mesh", "width": 8, "height": 8}),
               client.post(url, json={"surface": "Contour", "width": 8, "height": 8}),
-              client.post(url, json={"surface": 1, "width": 8, "height": 8})):
+              client.post(url, json={"surface": 1, "width": 8, "height": 8}),
+              client.get("/meshes/teapot/thumbnail", params={"surface": "mesh", "size": 8}),
+              client.get("/meshes/teapot/thumbnail", params={"surface": "", "size": 8}),
+              client.get("/meshes/teapot/turntable", params={"surface": "Contour", "size": 8, "frames": 2})):
         assert r.status_code == 422, r.text
         assert "surface" in str(r.json()["detail"]), r.text
 
@@ -173,6 +177,12 @@ def test_the_openapi_document_lists_the_surface(client):
     assert "surface" not in stats
     headers = doc["paths"]["/meshes/{mesh_id}/frame"]["get"]["responses"]["200"]["headers"]
     assert "X-Surface" in headers
+    for picture in ("thumbnail", "turntable"):
+        route = doc["paths"][f"/meshes/{{mesh_id}}/{picture}"]["get"]
+        params = {q["name"]: q for q in route["parameters"]}
+        assert params["surface"]["schema"]["enum"] == names, picture
+        assert params["surface"]["schema"]["default"] == "voxel", picture
+        assert "X-Surface" in route["responses"]["200"]["headers"], picture
 
 
 def test_a_deadlines_plan_counts_no_level_for_a_contour_frame(tmp_path):
@@ -213,3 +223,86 @@ def test_a_deadlines_plan_counts_no_level_for_a_contour_frame(tmp_path):
     assert asked["voxel"][1] == [(64, "built"), (32, "level"), (16, "built")]
     assert asked["contour"][1] == [(64, "built"), (32, "voxelize"), (16, "voxelize")]
     assert asked["voxel"][0] != asked["contour"][0]  # each surface's frames measured apart
+
+
+# -- thumbnails and turntables ---------------------------------------------------------------
+
+def _picture_reference(body: bytes, tmp_path, resolution: int):
+    """(the mesh of these bytes; its k3tree, voxelized here with contours at the resolution the
+    service chooses for the picture's size)."""
+    path = tmp_path / "mesh.stl"
+    path.write_bytes(body)
+    mesh = engine.load_mesh(path)
+    return mesh, engine.build(engine.voxelize(mesh, resolution, contours=True), "k3tree")
+
+
+def _frames(r) -> list[np.ndarray]:
+    from PIL import Image
+
+    im = Image.open(io.BytesIO(r.content))
+    out = []
+    for i in range(im.n_frames):
+        im.seek(i)
+        out.append(np.asarray(im.convert("RGB")))
+    return out
+
+
+def test_a_contour_thumbnail_is_the_engines_through_every_structure_and_tagged_apart(client, tmp_path):
+    body = _stl("thumbnails")
+    mid = _upload(client, body)
+    mesh, s = _picture_reference(body, tmp_path, 32)  # 20 pixels: a 32^3 grid
+    cam = engine.Camera.view(mesh.bounds, "iso", 20, 20)
+    want = {surface: engine.render(s, cam, alpha=True, surface=surface).to_png() for surface in engine.SURFACES}
+    assert want["contour"] != want["voxel"]  # the teapot's slabs change its outline and shading at 32^3
+
+    url = f"/meshes/{mid}/thumbnail"
+    voxel = client.get(url, params={"size": 20})
+    assert voxel.status_code == 200, voxel.text
+    assert voxel.content == want["voxel"] and voxel.headers["X-Surface"] == "voxel"
+    tags = set()
+    for kind in engine.KINDS:  # the same bytes through every structure (their tags differ: another request)
+        got = client.get(url, params={"size": 20, "structure": kind, "surface": "contour"})
+        assert got.status_code == 200, got.text
+        assert got.content == want["contour"], kind
+        assert got.headers["X-Surface"] == "contour" and got.headers["X-Resolution"] == "32"
+        tags.add(got.headers["ETag"])
+    assert len(tags) == 3 and voxel.headers["ETag"] not in tags
+    # the voxel thumbnail's tag is the one it had before surfaces (surface=voxel is left out of it)
+    assert client.get(url, params={"size": 20, "surface": "voxel"}).headers["ETag"] == voxel.headers["ETag"]
+    # a client holding the voxel thumbnail asking for the contour one gets the contour one, not a 304
+    contour = client.get(url, params={"size": 20, "surface": "contour"}, headers={"If-None-Match": voxel.headers["ETag"]})
+    assert contour.status_code == 200 and contour.content == want["contour"]
+    held = client.get(url, params={"size": 20, "surface": "contour"}, headers={"If-None-Match": contour.headers["ETag"]})
+    assert held.status_code == 304
+
+
+def test_contour_thumbnails_and_turntables_are_never_served_from_a_level(client, tmp_path):
+    body = _stl("picture levels")
+    mid = _upload(client, body)
+    fine = client.get(f"/meshes/{mid}/frame", params={**CAMERA, "resolution": 64})
+    assert fine.headers["X-Grid-Source"] == "voxelized", fine.text
+    # voxel pictures at 32^3 (a 20-pixel thumbnail) and 16^3 (a 16-pixel turntable): levels, no contours
+    thumb = f"/meshes/{mid}/thumbnail"
+    spin, sp = f"/meshes/{mid}/turntable", {"frames": 3, "size": 16, "format": "apng"}
+    voxel_thumb, voxel_spin = client.get(thumb, params={"size": 20}), client.get(spin, params=sp)
+    assert [r.headers["X-Grid-Source"] for r in (voxel_thumb, voxel_spin)] == ["level", "level"]
+
+    got = client.get(thumb, params={"size": 20, "surface": "contour"})
+    assert got.status_code == 200, got.text
+    assert got.headers["X-Grid-Source"] == "voxelized"  # the level replaced by a grid with contours
+    mesh, s32 = _picture_reference(body, tmp_path, 32)
+    assert got.content == engine.render(s32, engine.Camera.view(mesh.bounds, "iso", 20, 20), alpha=True,
+                                        surface="contour").to_png()
+
+    turned = client.get(spin, params={**sp, "surface": "contour"})
+    assert turned.status_code == 200, turned.text
+    assert (turned.headers["X-Grid-Source"], turned.headers["X-Surface"]) == ("voxelized", "contour")
+    assert turned.headers["ETag"] != voxel_spin.headers["ETag"]
+    _, s16 = _picture_reference(body, tmp_path, 16)
+    cams = engine.Camera.orbit(mesh.bounds, 3, 16, 16)
+    want = [engine.render(s16, cam, surface="contour").rgb for cam in cams]
+    frames = _frames(turned)
+    assert len(frames) == 3 and all(np.array_equal(f, w) for f, w in zip(frames, want))
+    voxel_frames = _frames(voxel_spin)
+    assert any(not np.array_equal(f, v) for f, v in zip(frames, voxel_frames))
+    assert all(np.array_equal(f, engine.render(s16, cam).rgb) for f, cam in zip(voxel_frames, cams))
