@@ -270,9 +270,10 @@ def test_a_contour_thumbnail_is_the_engines_through_every_structure_and_tagged_a
     # the voxel thumbnail's tag is the one it had before surfaces (surface=voxel is left out of it)
     assert client.get(url, params={"size": 20, "surface": "voxel"}).headers["ETag"] == voxel.headers["ETag"]
     # a client holding the voxel thumbnail asking for the contour one gets the contour one, not a 304
-    contour = client.get(url, params={"size": 20, "surface": "contour"}, headers={"If-None-Match": voxel.headers["ETag"]})
+    asked = {"size": 20, "surface": "contour"}
+    contour = client.get(url, params=asked, headers={"If-None-Match": voxel.headers["ETag"]})
     assert contour.status_code == 200 and contour.content == want["contour"]
-    held = client.get(url, params={"size": 20, "surface": "contour"}, headers={"If-None-Match": contour.headers["ETag"]})
+    held = client.get(url, params=asked, headers={"If-None-Match": contour.headers["ETag"]})
     assert held.status_code == 304
 
 
