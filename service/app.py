@@ -27,6 +27,7 @@ from .admission import ArrivalClock, Busy, ClientGone, RenderGate, Slots
 from .bodylimit import BodyLimit
 from .caching import Counter, NoStoreErrors
 from .costmodel import CostModel
+from .first_frame import FirstFrames
 from .pipeline import MeshGone, Pipeline
 from .rendering import PixelBudget, warm_up
 from .routes import routers
@@ -214,6 +215,7 @@ async def _lifespan(app: FastAPI) -> AsyncIterator[None]:
         threading.Thread(target=_warm_up_in_background, args=(app.state,), name="voxcast-warmup",
                          daemon=True).start()
     yield
+    app.state.first_frames.close()
 
 
 def _open_store(settings: Settings) -> Store:
@@ -235,6 +237,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                    "VOXCAST_BUILD_QUEUE")
     app.state.pipeline = Pipeline(app.state.store, settings.cache_bytes, settings.max_structure_bytes,
                                   settings.max_triangles, settings.max_voxelize_pairs, builds)
+    app.state.first_frames = FirstFrames(app.state.pipeline, settings.max_resolution)
     app.state.render_budget = PixelBudget(settings.render_pixels)
     app.state.render_gate = RenderGate(settings.max_renders, settings.render_queue)
     app.add_middleware(BodyLimit, limit_for=_body_limits(settings))

@@ -212,24 +212,27 @@ class Pipeline:
             return grid
         return None
 
-    def _grid(self, record: MeshRecord, resolution: int, generation: int, contours: bool = False) -> GridInfo:
+    def _grid(self, record: MeshRecord, resolution: int, generation: int, contours: bool = False,
+              saves: list | None = None) -> GridInfo:
         """The grid at ``resolution``: cached, stored, a level of a finer one, or voxelized.
         ``contours``: a grid with its contours (a contour frame's): a cached or stored grid without
-        them (a level, or stored by an earlier release) is voxelized again, its entry and file replaced."""
+        them (a level, or stored by an earlier release) is voxelized again, its entry and file replaced.
+        ``saves``: a voxelized grid's save is appended there (a call) instead of done before it is
+        cached (see :meth:`structure`)."""
         key = record.content_key
         for _ in range(3):  # a concurrent voxel frame may put a grid without contours back: bounded
-            g = self._grid_once(record, resolution, generation, contours)
+            g = self._grid_once(record, resolution, generation, contours, saves=saves)
             if not contours or g.grid.contours is not None:
                 return g
             self._drop_resolution(key, resolution)
-        return self._grid_once(record, resolution, generation, contours, cache=False)
+        return self._grid_once(record, resolution, generation, contours, cache=False, saves=saves)
 
     def _drop_resolution(self, key: str, resolution: int) -> None:
         """Forget the cached grid and structures of a content key at one resolution (they lack contours)."""
         self.cache.discard(lambda k: k[0] in ("grid", "structure") and k[1] == key and k[2] == resolution)
 
     def _grid_once(self, record: MeshRecord, resolution: int, generation: int, contours: bool,
-                   cache: bool = True) -> GridInfo:
+                   cache: bool = True, saves: list | None = None) -> GridInfo:
         key = record.content_key
         built: dict[str, Any] = {}
 
@@ -254,9 +257,8 @@ class Pipeline:
             t0 = time.perf_counter()
             grid = self._voxelize(mesh, resolution)
             ms = (time.perf_counter() - t0) * 1000.0
-            with self._files_lock:
-                if self._generation(key) == generation:
-                    self.grid_files.save(key, resolution, grid, ms)
+            save = lambda: self._save(key, resolution, grid, ms, generation)  # noqa: E731
+            save() if saves is None else saves.append(save)
             built["voxelize_ms"], built["source"] = ms, "voxelized"
             return grid
 
@@ -272,6 +274,11 @@ class Pipeline:
             if self._generation(key) == generation:
                 self._grid_meta[(key, resolution)] = built["voxelize_ms"]
         return GridInfo(grid, built["voxelize_ms"], built["source"])
+
+    def _save(self, key: str, resolution: int, grid: Any, ms: float, generation: int) -> None:
+        with self._files_lock:
+            if self._generation(key) == generation:  # not after a delete (forget() holds the lock)
+                self.grid_files.save(key, resolution, grid, ms)
 
     # -- structure -------------------------------------------------------------
     def precheck(self, resolution: int, kind: str) -> None:
@@ -292,10 +299,16 @@ class Pipeline:
                 f"(VOXCAST_MAX_STRUCTURE_BYTES); use a lower resolution or structure=octree|k3tree"
             )
 
-    def structure(self, record: MeshRecord, resolution: int, kind: str, contours: bool = False) -> StructureInfo:
+    def structure(self, record: MeshRecord, resolution: int, kind: str, contours: bool = False,
+                  saves: list | None = None) -> StructureInfo:
         """The ``kind`` structure at ``resolution``, cached; ``contours``: one with contours (a
         contour frame's): a cached one without them (built from a level, or from a grid stored by
-        an earlier release) is dropped with its grid, and the grid voxelized again with them."""
+        an earlier release) is dropped with its grid, and the grid voxelized again with them.
+        ``saves``: the store's save of a grid voxelized here is appended to it, for the caller to
+        run once the structure is cached (``service.first_frame``: the requests waiting for the
+        structure need not wait for the save, about as long as the voxelization at 64^3 for a
+        large mesh, pairs and all), instead of run before the grid is cached (a save that fails
+        then fails the request: 507); a grid is in memory before it is in the store either way."""
         content = record.content_key
         key = ("structure", content, resolution, kind)
         for _ in range(3):  # bounded, as _grid's: a concurrent voxel frame may cache one without them
@@ -305,12 +318,13 @@ class Pipeline:
                         self._drop_resolution(content, resolution)
                 except _Absent:
                     pass
-            info = self._structure(record, resolution, kind, contours)
+            info = self._structure(record, resolution, kind, contours, saves)
             if not contours or info.structure.contours is not None:
                 break
         return info  # (still none after three tries: the engine's SurfaceError, a 422)
 
-    def _structure(self, record: MeshRecord, resolution: int, kind: str, contours: bool) -> StructureInfo:
+    def _structure(self, record: MeshRecord, resolution: int, kind: str, contours: bool,
+                   saves: list | None = None) -> StructureInfo:
         content = record.content_key
         generation = self._generation(content)  # a delete from now on: nothing of this request is kept
         key = ("structure", content, resolution, kind)
@@ -319,7 +333,7 @@ class Pipeline:
         grid_info: list[GridInfo] = []
 
         def build() -> Any:
-            g = self._grid(record, resolution, generation, contours)
+            g = self._grid(record, resolution, generation, contours, saves)
             grid_info.append(g)
             need = int(engine.estimate_bytes(g.grid, kind))
             self._fits_memory(need, f"structure={kind} at resolution={resolution}")

@@ -229,6 +229,8 @@ async def upload_mesh(
     finally:
         if writer is not None:
             writer.discard()
+    # the viewer's first frame of it, built as the answer goes out: its request joins this build
+    request.app.state.first_frames.start(record)
     response.status_code = 201 if created else 200
     response.headers["Location"] = f"/meshes/{record.id}"
     return MeshInfo(**record.info())

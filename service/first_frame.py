@@ -1,0 +1,78 @@
+"""A fresh upload's first frame, built before anyone asks for it.
+
+The viewer shows an upload at FIRST_RESOLUTION first (the k3-tree, the frame route's default
+structure), then at the resolution chosen. Left to the frame request, that coarse build starts
+only after the upload's answer has reached the page and the page has sent the frame: the
+voxelization is most of the first frame's time, and for a large mesh mostly a cost per
+triangle (a 270,000-triangle scan: about 0.3-0.9 s at 64^3 whatever the resolution between 16
+and 128, 2 shared cores; see bench/first_frame.py). So the upload starts it as it answers, on one
+background thread, and the frame request that arrives while it runs joins it through the cache's
+single flight (``LRUCache.get_or_build``: one build per key, the others wait for it): no work
+twice, and the frame answers ``X-Cache: hit``.
+
+Cost: bounded like any build (the pipeline's own checks: the upload's triangle limit, the
+voxelization's pairs, the build memory and ``VOXCAST_MAX_BUILDS``); at most one such build runs
+and one more waits: an upload beyond that starts none (its first frame builds when asked), so a
+burst of uploads queues no work nobody asked for. A build that fails is dropped here: the frame
+request meets the same refusal and answers it (a 422, a 503). The grid's save to the store runs
+after the structure is cached (``Pipeline.structure(saves=...)``): at 64^3 the 270,000-triangle
+scan's grid with its triangle pairs is 7.8 MB and took about as long to write as to voxelize
+(0.95 s against 1.8 s, 2 cores at load 15); a disk that is full then fails nobody's request (the
+grid is served from memory, unsaved, as on a read-only disk).
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+from concurrent.futures import ThreadPoolExecutor
+
+from .pipeline import Pipeline
+from .store import MeshRecord
+
+log = logging.getLogger("voxcast")
+
+#: The viewer's first resolution for a fresh upload (FIRST_RESOLUTION in static/viewer.js).
+FIRST_RESOLUTION = 64
+#: The frame route's default structure, the one the viewer asks for unless told otherwise.
+FIRST_STRUCTURE = "k3tree"
+
+
+class FirstFrames:
+    """Starts the coarse structure of a fresh upload (see the module docstring)."""
+
+    def __init__(self, pipeline: Pipeline, max_resolution: int, waiting: int = 1):
+        self.pipeline = pipeline
+        self.resolution = min(FIRST_RESOLUTION, max_resolution)
+        self._room = threading.BoundedSemaphore(1 + waiting)
+        self._executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="voxcast-first-frame")
+
+    def start(self, record: MeshRecord) -> bool:
+        """Queue the build of ``record``'s first structure and return at once; False where it is
+        cached already or no room is left (the first frame then builds it itself)."""
+        key = ("structure", record.content_key, self.resolution, FIRST_STRUCTURE)
+        if self.pipeline.cache.peek(key) or not self._room.acquire(blocking=False):
+            return False
+        try:
+            self._executor.submit(self._build, record)
+        except RuntimeError:  # shut down
+            self._room.release()
+            return False
+        return True
+
+    def _build(self, record: MeshRecord) -> None:
+        saves: list = []
+        try:
+            # contours=True: the service voxelizes with them anyway, and the viewer's first frames
+            # are contour frames (a level of a finer stored grid has none: voxelized here instead).
+            # The grid's save after the structure is cached: the first frame waits for neither.
+            self.pipeline.structure(record, self.resolution, FIRST_STRUCTURE, contours=True, saves=saves)
+            for save in saves:
+                save()
+        except Exception as e:  # noqa: BLE001 - the frame request meets it again and answers it
+            log.info("first frame of %s not built ahead: %s", record.id, e)
+        finally:
+            self._room.release()
+
+    def close(self) -> None:
+        self._executor.shutdown(wait=False, cancel_futures=True)
