@@ -237,7 +237,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                    "VOXCAST_BUILD_QUEUE")
     app.state.pipeline = Pipeline(app.state.store, settings.cache_bytes, settings.max_structure_bytes,
                                   settings.max_triangles, settings.max_voxelize_pairs, builds)
-    app.state.first_frames = FirstFrames(app.state.pipeline, settings.max_resolution)
+    app.state.first_frames = FirstFrames(app.state.pipeline)
     app.state.render_budget = PixelBudget(settings.render_pixels)
     app.state.render_gate = RenderGate(settings.max_renders, settings.render_queue)
     app.add_middleware(BodyLimit, limit_for=_body_limits(settings))

@@ -1,14 +1,16 @@
 """A fresh upload's first frame, built before anyone asks for it.
 
-The viewer shows an upload at FIRST_RESOLUTION first (the k3-tree, the frame route's default
-structure), then at the resolution chosen. Left to the frame request, that coarse build starts
-only after the upload's answer has reached the page and the page has sent the frame: the
+The viewer shows an upload at a coarse resolution first (64^3), then at the resolution chosen.
+Left to the frame request, that coarse build starts only after the upload's answer has reached
+the page and the page has sent the frame: the
 voxelization is most of the first frame's time, and for a large mesh mostly a cost per
 triangle (a 270,000-triangle scan: about 0.3-0.9 s at 64^3 whatever the resolution between 16
 and 128, 2 shared cores; see bench/first_frame.py). So the upload starts it as it answers, on one
 background thread, and the frame request that arrives while it runs joins it through the cache's
 single flight (``LRUCache.get_or_build``: one build per key, the others wait for it): no work
-twice, and the frame answers ``X-Cache: hit``.
+twice, and the frame answers ``X-Cache: hit``. It is asked for (``POST /meshes?prepare=64&
+prepare_structure=k3tree``, as the viewer does), never implied: a client that uploads and then asks
+for other frames gets the grids it asks for, and the service its usual behaviour.
 
 Cost: bounded like any build (the pipeline's own checks: the upload's triangle limit, the
 voxelization's pairs, the build memory and ``VOXCAST_MAX_BUILDS``); at most one such build runs
@@ -32,45 +34,41 @@ from .store import MeshRecord
 
 log = logging.getLogger("voxcast")
 
-#: The viewer's first resolution for a fresh upload (FIRST_RESOLUTION in static/viewer.js).
-FIRST_RESOLUTION = 64
-#: The frame route's default structure, the one the viewer asks for unless told otherwise.
-FIRST_STRUCTURE = "k3tree"
-
 
 class FirstFrames:
-    """Starts the coarse structure of a fresh upload (see the module docstring)."""
+    """Builds an upload's first structure ahead of its frame (see the module docstring)."""
 
-    def __init__(self, pipeline: Pipeline, max_resolution: int, waiting: int = 1):
+    def __init__(self, pipeline: Pipeline, waiting: int = 1):
         self.pipeline = pipeline
-        self.resolution = min(FIRST_RESOLUTION, max_resolution)
         self._room = threading.BoundedSemaphore(1 + waiting)
         self._executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="voxcast-first-frame")
 
-    def start(self, record: MeshRecord) -> bool:
-        """Queue the build of ``record``'s first structure and return at once; False where it is
-        cached already or no room is left (the first frame then builds it itself)."""
-        key = ("structure", record.content_key, self.resolution, FIRST_STRUCTURE)
-        if self.pipeline.cache.peek(key) or not self._room.acquire(blocking=False):
-            return False
+    def start(self, record: MeshRecord, resolution: int, kind: str) -> str:
+        """Queue the build of ``record``'s ``kind`` structure at ``resolution`` and return at once:
+        ``started``, else ``cached`` (built already) or ``busy`` (no room left: the first frame
+        then builds it itself)."""
+        if self.pipeline.cache.peek(("structure", record.content_key, resolution, kind)):
+            return "cached"
+        if not self._room.acquire(blocking=False):
+            return "busy"
         try:
-            self._executor.submit(self._build, record)
+            self._executor.submit(self._build, record, resolution, kind)
         except RuntimeError:  # shut down
             self._room.release()
-            return False
-        return True
+            return "busy"
+        return "started"
 
-    def _build(self, record: MeshRecord) -> None:
+    def _build(self, record: MeshRecord, resolution: int, kind: str) -> None:
         saves: list = []
         try:
             # contours=True: the service voxelizes with them anyway, and the viewer's first frames
             # are contour frames (a level of a finer stored grid has none: voxelized here instead).
             # The grid's save after the structure is cached: the first frame waits for neither.
-            self.pipeline.structure(record, self.resolution, FIRST_STRUCTURE, contours=True, saves=saves)
+            self.pipeline.structure(record, resolution, kind, contours=True, saves=saves)
             for save in saves:
                 save()
         except Exception as e:  # noqa: BLE001 - the frame request meets it again and answers it
-            log.info("first frame of %s not built ahead: %s", record.id, e)
+            log.info("the structure of %s asked with the upload was not built ahead: %s", record.id, e)
         finally:
             self._room.release()
 

@@ -14,6 +14,7 @@ import engine
 from ..pipeline import Pipeline
 from ..deps import get_pipeline, get_store, mesh_record, require_token
 from ..responses import MeshInfo
+from ..schemas import MIN_RESOLUTION, Structure, is_power_of_two
 from ..store import BuiltinMesh, MeshRecord, Store, UploadTooLarge, UploadWriter, clean_name, extension_of
 from .errors import errors
 
@@ -175,7 +176,20 @@ async def upload_mesh(
     store: Annotated[Store, Depends(get_store)],
     pipeline: Annotated[Pipeline, Depends(get_pipeline)],
     name: Annotated[str | None, Query(max_length=200, description="display name for a raw-body upload")] = None,
+    prepare: Annotated[int | None, Query(
+        ge=MIN_RESOLUTION, le=engine.MAX_RESOLUTION,
+        description="a grid resolution (a power of two) to build the mesh's `prepare_structure` at right after "
+                    "the answer, in the background: a frame at it asked meanwhile joins that build instead of "
+                    "starting its own (the viewer's first frame of an upload). The answer's `X-Prepare` says "
+                    "`started`, `cached` (built already) or `busy` (another such build runs and one waits: the "
+                    "frame will build it)")] = None,
+    prepare_structure: Annotated[Structure, Query(description="the structure `prepare` builds")] = "k3tree",
 ) -> MeshInfo:
+    if prepare is not None:
+        top = request.app.state.settings.max_resolution
+        if not is_power_of_two(prepare) or prepare > top:
+            raise HTTPException(422, f"prepare: {prepare} is not a power of two from {MIN_RESOLUTION} to {top} "
+                                     f"(VOXCAST_MAX_RESOLUTION)")
     ctype_raw = request.headers.get("content-type")
     ctype_b, opts = parse_options_header(ctype_raw)
     ctype = ctype_b.decode("latin-1").lower()
@@ -229,8 +243,8 @@ async def upload_mesh(
     finally:
         if writer is not None:
             writer.discard()
-    # the viewer's first frame of it, built as the answer goes out: its request joins this build
-    request.app.state.first_frames.start(record)
+    if prepare is not None:  # its first frame's structure, built as the answer goes out (service.first_frame)
+        response.headers["X-Prepare"] = request.app.state.first_frames.start(record, prepare, prepare_structure)
     response.status_code = 201 if created else 200
     response.headers["Location"] = f"/meshes/{record.id}"
     return MeshInfo(**record.info())

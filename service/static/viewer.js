@@ -15,8 +15,17 @@ const DRAG_DEADLINE_MS = 60;
 // (460x273) cost the server 0.8 s of CPU at 64³, 0.8 s at 128³, 1.2 s at 256³, 1.9 s at 512³. So
 // 64³ is about as soon as any first frame can come, and steps in between would each cost about as
 // much again: with 128³ and 256³ on the way, the 512³ frame came 9.8 s after the upload, not 7.7 s
-// (2 cores shared with other work, load 7-9).
+// (2 cores shared with other work, load 7-9). The upload asks the server to build it at once
+// (`prepare`), so the first frame's request finds that build under way instead of starting one.
 const FIRST_RESOLUTION = 64;
+// The Surface menu's first choice (the API's default stays `voxel`): a final frame through the
+// voxels' contours is 10-20x closer to the mesh in depth (study section 4) for about 1.1x the frame
+// time, and the service voxelizes every grid with its contours anyway. Drag frames stay on the
+// voxel surface whatever the menu says: a contour frame cannot come from a coarser level (the
+// service voxelizes its grid again at its own resolution), so under a deadline it would lose the
+// levels that keep a drag moving.
+const PREFERRED_SURFACE = "contour";
+const DRAG_SURFACE = "voxel";
 const FULL_AFTER_WHEEL_MS = 250;  // the wheel has no "release": the final frame follows a pause
 const SLOW_HINT_MS = 4000;
 const STATS_SIZE = [160, 120];    // the camera rays the jump statistics cast (the default view)
@@ -215,7 +224,9 @@ function frameQuery(width, height, resolution = $("#resolution").value, deadline
     structure: $("#structure").value,
     resolution,
     mode: $("#mode").value,
-    surface: $("#surface").value,  // every mode: the depth, the normals and the jumps follow it too
+    // every mode: the depth, the normals and the jumps follow it too; a drag's frame is the voxels'
+    // (DRAG_SURFACE: its levels)
+    surface: deadline ? DRAG_SURFACE : $("#surface").value,
     width, height,
     fov: $("#fov").value,
   });
@@ -271,7 +282,7 @@ function requestFrame(drag = false) {
 function requestProgressively() {
   if (!state.mesh || !state.orbit) return;
   const chosen = +$("#resolution").value;
-  const ladder = FIRST_RESOLUTION < chosen ? [FIRST_RESOLUTION, chosen] : [chosen];
+  const ladder = firstResolution() < chosen ? [firstResolution(), chosen] : [chosen];
   frames.again = false;
   frames.progression = { ladder, next: 0 };
   sendStep(frames.progression);
@@ -368,7 +379,9 @@ function showFrame(blob, url, kind, headers) {
       (deadline ? ` in ${deadline} ms${headers.get("X-Deadline-Met") === "false" ? " (missed)" : ""}` : "") +
       (ao && q.has("ao") && +ao < +q.get("ao") ? `, AO ${ao} of ${q.get("ao")} rays` : "")
     : kind === "step" ? `${got}³, finer to come` : `${got}³`;
-  $("#frame-info").textContent = `${q.get("width")}×${q.get("height")} · ${grid} · ` +
+  // the surface the answer says it hit (X-Surface): the voxels' while dragging, the menu's after
+  const surface = headers.get("X-Surface") || q.get("surface");
+  $("#frame-info").textContent = `${q.get("width")}×${q.get("height")} · ${grid} · ${surface} · ` +
     `render ${ms("X-Render-Ms")} · total ${ms("X-Total-Ms")} · ${q.get("structure")} ` +
     `${headers.get("X-Cache") === "hit" ? "from cache" : "built for this frame"}`;
   if (kind !== "final") return;
@@ -509,12 +522,17 @@ function resetView() {
   requestFrame();
 }
 
+// The first frame's resolution of a fresh upload (requestProgressively's first step).
+const firstResolution = () => Math.min(FIRST_RESOLUTION, +$("#resolution").value);
+
 async function upload(file) {
   const body = new FormData();
   body.append("file", file, file.name);
   $("#frame-info").textContent = `uploading ${file.name}…`;
+  // the server builds the first frame's structure as it answers; that frame's request joins it
+  const prepare = new URLSearchParams({ prepare: firstResolution(), prepare_structure: $("#structure").value });
   try {
-    const info = await (await api("/meshes", { method: "POST", body })).json();
+    const info = await (await api(`/meshes?${prepare}`, { method: "POST", body })).json();
     clearError("upload");
     // the answer is the mesh's MeshInfo: shown at once, the list refreshed beside its first frame
     selectMesh(info, true);
@@ -686,7 +704,8 @@ async function start() {
   state.kinds = structure.enum;
   setOptions($("#structure"), structure.enum, asked.get("structure") || structure.default);
   setOptions($("#mode"), mode.enum, asked.get("mode") || mode.default);
-  setOptions($("#surface"), surface.enum, asked.get("surface") || surface.default);
+  setOptions($("#surface"), surface.enum, asked.get("surface") ||
+    (surface.enum.includes(PREFERRED_SURFACE) ? PREFERRED_SURFACE : surface.default));
   setOptions($("#resolution"), resolutions, asked.get("resolution") || res.default, (r) => `${r}³`);
   const views = (schema.view?.anyOf || []).find((s) => s.enum)?.enum || FALLBACK.view.enum;
   $("#views").replaceChildren(...views.filter((v) => v in VIEWS).map((v) => {
