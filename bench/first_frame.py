@@ -118,7 +118,9 @@ def over_http(data: bytes, root: str, uploads: int, chosen: int, surface: str) -
                 for i in range(uploads):
                     body = f"scan_like {i} {time.time()}".encode().ljust(80, b"\0") + data[80:]
                     t0 = time.perf_counter()
-                    info = c.post("/meshes", content=body, headers={"Content-Type": "model/stl"}).json()
+                    # prepare=64, as the viewer asks (a server that predates it ignores it)
+                    info = c.post("/meshes", content=body, headers={"Content-Type": "model/stl"},
+                                  params={"prepare": 64, "prepare_structure": "k3tree"}).json()
                     t_up = _ms(t0)
                     rows = []
                     for r in (64, chosen):

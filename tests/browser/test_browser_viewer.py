@@ -18,6 +18,7 @@ from PIL import Image
 
 import engine
 
+from bench.first_frame import scan_like, stl_bytes
 from service_support import DATA
 
 START = "/?mesh=teapot&resolution=64"
@@ -31,7 +32,8 @@ NEW_FULL_FRAME = """(previous) => {
   return img.naturalWidth > 0 && img.dataset.url !== previous && img.dataset.kind === 'final';
 }"""
 
-#: Records, from now on, each frame the page shows ({url, kind, info: the status line}; read in the
+#: Records, from now on, each frame the page shows ({url, kind, info: the status line, t: when, on
+#: the page's performance clock}; read in the
 #: same task as the page sets them, so they belong together) and each state of the first frames'
 #: progress ({text, states}), in window.shownFrames and window.progressShown.
 RECORD = """() => {
@@ -39,7 +41,8 @@ RECORD = """() => {
   window.progressShown = [];
   const img = document.querySelector('#frame img');
   new MutationObserver(() => window.shownFrames.push(
-    {url: img.dataset.url, kind: img.dataset.kind, info: document.querySelector('#frame-info').textContent}
+    {url: img.dataset.url, kind: img.dataset.kind, info: document.querySelector('#frame-info').textContent,
+     t: performance.now()}
   )).observe(img, {attributes: true, attributeFilter: ['data-url']});
   const progress = document.querySelector('#frame-progress');
   new MutationObserver(() => window.progressShown.push({
@@ -245,15 +248,17 @@ def test_dragging_asks_full_size_frames_under_a_deadline_one_at_a_time_then_the_
         assert [int(q["width"]), int(q["height"])] == canvas and q["resolution"] == "64"
         assert 0 < int(q["deadline_ms"]) <= 100, q["deadline_ms"]
         assert (q["ao"], q["deadline_effects"]) == ("2", "true")
+        assert q["surface"] == "voxel"  # the levels' surface, whatever the menu's (contour)
     assert dragged[0]["eye"] != dragged[1]["eye"] and dragged[1]["eye"] == query["eye"]  # the newest camera
     shown = page.evaluate("window.shownFrames")
     drags = [f for f in shown if f["kind"] == "drag"]
     assert [f["url"] for f in drags] == [r.url.removeprefix(server.url) for r in during[:2]]
     for frame, request in zip(drags, during):
         assert request.response().headers["x-resolution"] == "16"
-        assert "16³ of 64³" in frame["info"], frame["info"]
+        assert "16³ of 64³" in frame["info"] and " · voxel · " in frame["info"], frame["info"]
 
     assert final == query and query["resolution"] == "64" and query["ao"] == "2"
+    assert query["surface"] == "contour" and headers["x-surface"] == "contour"  # the menu's, on release
     assert not {"deadline_ms", "deadline_effects"} & query.keys()
     assert [int(query["width"]), int(query["height"])] == canvas
     assert headers["x-resolution"] == "64" and " 64³ · " in page.inner_text("#frame-info")
@@ -621,13 +626,81 @@ def test_a_transparent_background_shows_the_pages_checkerboard(new_page):
     assert all((screen()[y, x] == 255).all() for x, y in corners)
 
 
-def test_the_surface_menu_gives_the_routes_contour_frame(new_page, server):
-    page, frames, (first, voxel, _) = open_frames(new_page)
+def test_the_surface_menu_starts_on_contour_and_gives_the_routes_frames(new_page, server):
+    """The menu's names are the API's, its first choice contour (the API's default stays voxel):
+    the first frame asks surface=contour and draws the route's contour frame; choosing voxel asks
+    only that and draws the route's voxel frame."""
+    page, frames, (first, contour, headers) = open_frames(new_page)
     params = httpx.get(server.url + "/openapi.json").json()["paths"]["/meshes/{mesh_id}/frame"]["get"]["parameters"]
-    names = next(p["schema"]["enum"] for p in params if p["name"] == "surface")
-    assert page.eval_on_selector_all("#surface option", "os => os.map(o => o.value)") == names
-    assert first["surface"] == "voxel"
-    query, drawn, headers = frames.next(lambda: page.select_option("#surface", "contour"))
-    assert changed(first, query) == {"surface": "contour"}, changed(first, query)
-    assert headers["x-surface"] == "contour"
-    assert np.array_equal(drawn, served(server, **query)) and not np.array_equal(drawn, voxel)
+    schema = next(p["schema"] for p in params if p["name"] == "surface")
+    assert page.eval_on_selector_all("#surface option", "os => os.map(o => o.value)") == schema["enum"]
+    assert schema["default"] == "voxel" and first["surface"] == "contour" and headers["x-surface"] == "contour"
+    assert np.array_equal(contour, served(server, **first))
+    assert " · contour · " in page.inner_text("#frame-info")
+    query, drawn, headers = frames.next(lambda: page.select_option("#surface", "voxel"))
+    assert changed(first, query) == {"surface": "voxel"}, changed(first, query)
+    assert headers["x-surface"] == "voxel" and " · voxel · " in page.inner_text("#frame-info")
+    assert np.array_equal(drawn, served(server, **query)) and not np.array_equal(drawn, contour)
+
+
+@pytest.fixture(scope="module")
+def scan_stl(tmp_path_factory):
+    """A 270,000-triangle scan-like mesh (bench.first_frame.scan_like: a bumpy cube-sphere), as a
+    13.5 MB binary STL, made once for the module."""
+    path = tmp_path_factory.mktemp("scan") / "scan_like.stl"
+    path.write_bytes(stl_bytes(scan_like(150)))
+    return path
+
+
+#: From the page's resource timings: the upload's answer, and each frame request's start and end.
+TIMINGS = """() => performance.getEntriesByType('resource')
+  .filter((e) => e.name.includes('/meshes?') || e.name.includes('/frame?'))
+  .map((e) => ({url: e.name, start: e.startTime, end: e.responseEnd}))"""
+
+
+def test_a_large_uploads_first_frame_joins_the_build_the_upload_started_then_the_finer_one_follows(
+        new_page, server, scan_stl):
+    """A 270,000-triangle upload: the upload asks prepare=64 (the viewer's first resolution, its
+    structure) and the server starts it (X-Prepare: started); the page's first frame of it is
+    64³ (X-Resolution), the one that build made (X-Cache: hit: nothing built twice), with the
+    progress shown, then the chosen 128³ replaces it; both contour frames (the menu's first
+    choice). Prints the upload -> first frame time measured on the page (no timed assertion)."""
+    page = new_page(viewport=SMALL)
+    frames = Frames(page)
+    page.goto("/?mesh=teapot&resolution=128")
+    frames.next(timeout=FIRST_FRAME_MS, previous=None)
+    page.evaluate(RECORD)
+    page.evaluate("performance.clearResourceTimings()")
+    uploads = []
+    page.on("response", lambda r: urlsplit(r.url).path == "/meshes" and r.request.method == "POST"
+            and uploads.append(r))
+    sent_before = len(frames.sent)
+    query, drawn, headers = frames.next(lambda: page.set_input_files("#upload", str(scan_stl)), timeout=120_000)
+
+    (answer,) = uploads
+    assert answer.status == 201 and answer.headers["x-prepare"] == "started"
+    assert query_of(answer.url) == {"prepare": "64", "prepare_structure": "k3tree"}
+    mesh_id = answer.json()["id"]
+    assert answer.json()["triangles"] == 270_000
+    asked = frames.sent[sent_before:]
+    assert {urlsplit(r.url).path for r in asked} == {f"/meshes/{mesh_id}/frame"}
+    got = [(query_of(r.url)["resolution"], r.response().headers) for r in asked]
+    assert [(r, h["x-resolution"], h["x-surface"]) for r, h in got] == [("64", "64", "contour"),
+                                                                       ("128", "128", "contour")]
+    assert got[0][1]["x-cache"] == "hit"  # the upload's build, joined or done: not a second one
+    assert (got[1][1]["x-cache"], got[1][1]["x-grid-source"]) == ("miss", "voxelized")
+    assert (query["resolution"], headers["x-resolution"]) == ("128", "128")
+    shown = page.evaluate("window.shownFrames")
+    assert [(f["kind"], query_of(f["url"])["resolution"]) for f in shown] == [("step", "64"), ("final", "128")]
+    progress = [p for p in page.evaluate("window.progressShown") if p["text"] is not None]
+    assert {p["text"] for p in progress} == {"64³ → 128³"}, progress
+    states = [p["states"] for i, p in enumerate(progress) if not i or p["states"] != progress[i - 1]["states"]]
+    assert states == ["current,due", "done,current", "done,done"], states
+
+    timings = page.evaluate(TIMINGS)
+    (up,) = [t for t in timings if "/meshes?" in t["url"]]
+    first, final = [next(t for t in timings if t["url"].endswith(f["url"])) for f in shown]
+    print(f"\n270k-triangle upload: answer {up['end'] - up['start']:.0f} ms after its start; first frame (64³) "
+          f"asked {first['start'] - up['end']:.0f} ms after the answer, answered {first['end'] - first['start']:.0f} "
+          f"ms later, shown {shown[0]['t'] - up['end']:.0f} ms after the answer; the 128³ frame shown "
+          f"{shown[1]['t'] - up['end']:.0f} ms after it")
