@@ -18,13 +18,13 @@ const DRAG_DEADLINE_MS = 60;
 // (2 cores shared with other work, load 7-9). The upload asks the server to build it at once
 // (`prepare`), so the first frame's request finds that build under way instead of starting one.
 const FIRST_RESOLUTION = 64;
-// The Surface menu's first choice (the API's default stays `voxel`): a final frame through the
-// voxels' contours is 10-20x closer to the mesh in depth (study section 4) for about 1.1x the frame
-// time, and the service voxelizes every grid with its contours anyway. Drag frames stay on the
-// voxel surface whatever the menu says: a contour frame cannot come from a coarser level (the
-// service voxelizes its grid again at its own resolution), so under a deadline it would lose the
-// levels that keep a drag moving.
-const PREFERRED_SURFACE = "contour";
+// Drag frames stay on the voxel surface whatever the Surface menu says: a contour frame cannot come
+// from a coarser level (the service voxelizes its grid again at its own resolution), so under a
+// deadline it would lose the levels that keep a drag moving; the release asks for the menu's.
+// The menu starts on the API's default (voxel), not on contour, though a contour frame is 10-20x
+// closer to the mesh in depth (study section 4): the final frame would come later, 1.2-1.35x for a
+// new camera, and 2.3x (the bunny) to 5.6x (a 270k-triangle scan) after a lower resolution is
+// chosen, whose grid is a level that has no contours (see the README's viewer paragraph).
 const DRAG_SURFACE = "voxel";
 const FULL_AFTER_WHEEL_MS = 250;  // the wheel has no "release": the final frame follows a pause
 const SLOW_HINT_MS = 4000;
@@ -704,8 +704,7 @@ async function start() {
   state.kinds = structure.enum;
   setOptions($("#structure"), structure.enum, asked.get("structure") || structure.default);
   setOptions($("#mode"), mode.enum, asked.get("mode") || mode.default);
-  setOptions($("#surface"), surface.enum, asked.get("surface") ||
-    (surface.enum.includes(PREFERRED_SURFACE) ? PREFERRED_SURFACE : surface.default));
+  setOptions($("#surface"), surface.enum, asked.get("surface") || surface.default);
   setOptions($("#resolution"), resolutions, asked.get("resolution") || res.default, (r) => `${r}³`);
   const views = (schema.view?.anyOf || []).find((s) => s.enum)?.enum || FALLBACK.view.enum;
   $("#views").replaceChildren(...views.filter((v) => v in VIEWS).map((v) => {

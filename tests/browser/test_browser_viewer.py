@@ -201,8 +201,10 @@ def test_dragging_asks_full_size_frames_under_a_deadline_one_at_a_time_then_the_
     server may lower it), the next one only once the one in flight is shown (and then with the
     newest camera), each status line naming the grid the answer says it rendered (X-Resolution); on
     release one frame without a deadline at the chosen resolution, the route's own pixels for that
-    camera."""
+    camera. With the Surface menu on contour, the drag's frames ask for the voxels (their levels)
+    and the release for the contours."""
     page, frames, _ = open_frames(new_page)
+    frames.next(lambda: page.select_option("#surface", "contour"))
     first, _, _ = frames.next(lambda: page.fill("#ao", "2"))
     canvas = page.evaluate("(() => { const f = document.querySelector('#frame'); "
                            "return [f.clientWidth, f.clientHeight]; })()")
@@ -626,21 +628,19 @@ def test_a_transparent_background_shows_the_pages_checkerboard(new_page):
     assert all((screen()[y, x] == 255).all() for x, y in corners)
 
 
-def test_the_surface_menu_starts_on_contour_and_gives_the_routes_frames(new_page, server):
-    """The menu's names are the API's, its first choice contour (the API's default stays voxel):
-    the first frame asks surface=contour and draws the route's contour frame; choosing voxel asks
-    only that and draws the route's voxel frame."""
-    page, frames, (first, contour, headers) = open_frames(new_page)
+def test_the_surface_menu_gives_the_routes_contour_frame(new_page, server):
+    """The menu's names and first choice are the API's (voxel); choosing contour asks only that
+    and draws the route's contour frame, the status line naming the surface answered."""
+    page, frames, (first, voxel, headers) = open_frames(new_page)
     params = httpx.get(server.url + "/openapi.json").json()["paths"]["/meshes/{mesh_id}/frame"]["get"]["parameters"]
     schema = next(p["schema"] for p in params if p["name"] == "surface")
     assert page.eval_on_selector_all("#surface option", "os => os.map(o => o.value)") == schema["enum"]
-    assert schema["default"] == "voxel" and first["surface"] == "contour" and headers["x-surface"] == "contour"
-    assert np.array_equal(contour, served(server, **first))
-    assert " · contour · " in page.inner_text("#frame-info")
-    query, drawn, headers = frames.next(lambda: page.select_option("#surface", "voxel"))
-    assert changed(first, query) == {"surface": "voxel"}, changed(first, query)
-    assert headers["x-surface"] == "voxel" and " · voxel · " in page.inner_text("#frame-info")
-    assert np.array_equal(drawn, served(server, **query)) and not np.array_equal(drawn, contour)
+    assert first["surface"] == schema["default"] == headers["x-surface"] == "voxel"
+    assert " · voxel · " in page.inner_text("#frame-info")
+    query, drawn, headers = frames.next(lambda: page.select_option("#surface", "contour"))
+    assert changed(first, query) == {"surface": "contour"}, changed(first, query)
+    assert headers["x-surface"] == "contour" and " · contour · " in page.inner_text("#frame-info")
+    assert np.array_equal(drawn, served(server, **query)) and not np.array_equal(drawn, voxel)
 
 
 @pytest.fixture(scope="module")
@@ -663,8 +663,7 @@ def test_a_large_uploads_first_frame_joins_the_build_the_upload_started_then_the
     """A 270,000-triangle upload: the upload asks prepare=64 (the viewer's first resolution, its
     structure) and the server starts it (X-Prepare: started); the page's first frame of it is
     64³ (X-Resolution), the one that build made (X-Cache: hit: nothing built twice), with the
-    progress shown, then the chosen 128³ replaces it; both contour frames (the menu's first
-    choice). Prints the upload -> first frame time measured on the page (no timed assertion)."""
+    progress shown, then the chosen 128³ replaces it. Prints the upload -> first frame time measured on the page (no timed assertion)."""
     page = new_page(viewport=SMALL)
     frames = Frames(page)
     page.goto("/?mesh=teapot&resolution=128")
@@ -685,8 +684,7 @@ def test_a_large_uploads_first_frame_joins_the_build_the_upload_started_then_the
     asked = frames.sent[sent_before:]
     assert {urlsplit(r.url).path for r in asked} == {f"/meshes/{mesh_id}/frame"}
     got = [(query_of(r.url)["resolution"], r.response().headers) for r in asked]
-    assert [(r, h["x-resolution"], h["x-surface"]) for r, h in got] == [("64", "64", "contour"),
-                                                                       ("128", "128", "contour")]
+    assert [(r, h["x-resolution"]) for r, h in got] == [("64", "64"), ("128", "128")]
     assert got[0][1]["x-cache"] == "hit"  # the upload's build, joined or done: not a second one
     assert (got[1][1]["x-cache"], got[1][1]["x-grid-source"]) == ("miss", "voxelized")
     assert (query["resolution"], headers["x-resolution"]) == ("128", "128")
