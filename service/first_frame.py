@@ -2,10 +2,10 @@
 
 The viewer shows an upload at a coarse resolution first (64^3), then at the resolution chosen.
 Left to the frame request, that coarse build starts only after the upload's answer has reached
-the page and the page has sent the frame: the
-voxelization is most of the first frame's time, and for a large mesh mostly a cost per
-triangle (a 270,000-triangle scan: about 0.3-0.9 s at 64^3 whatever the resolution between 16
-and 128, 2 shared cores; see bench/first_frame.py). So the upload starts it as it answers, on one
+the page and the page has sent the frame. The voxelization is most of the first frame's time,
+and for a large mesh mostly a cost per triangle (a 270,000-triangle scan, 2 cores at load 8:
+0.9 s at 16^3, 1.2-1.4 s at 64^3, 1.7 s at 128^3; the structure's build 0.03 s, the frame's
+render 0.05-0.2 s: bench/first_frame.py). So the upload starts it as it answers, on one
 background thread, and the frame request that arrives while it runs joins it through the cache's
 single flight (``LRUCache.get_or_build``: one build per key, the others wait for it): no work
 twice, and the frame answers ``X-Cache: hit``. It is asked for (``POST /meshes?prepare=64&
@@ -20,7 +20,8 @@ request meets the same refusal and answers it (a 422, a 503). The grid's save to
 after the structure is cached (``Pipeline.structure(saves=...)``): at 64^3 the 270,000-triangle
 scan's grid with its triangle pairs is 7.8 MB and took about as long to write as to voxelize
 (0.95 s against 1.8 s, 2 cores at load 15); a disk that is full then fails nobody's request (the
-grid is served from memory, unsaved, as on a read-only disk).
+grid is served from memory, unsaved, as on a read-only disk), and a mesh deleted before the save
+leaves no file (``Pipeline._save`` checks its generation, as every save does).
 """
 
 from __future__ import annotations
