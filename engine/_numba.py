@@ -134,6 +134,58 @@ def fetch_add(typingctx, counter, value):
     return sig, codegen
 
 
+#: Python threads that run the extra lanes of ``run_lanes`` (made on first use, again
+#: after a fork: a forked child has none of its parent's threads)
+_lane_pool = None
+_lane_pool_lock = threading.Lock()
+
+
+def _forget_lane_pool() -> None:
+    global _lane_pool
+    _lane_pool = None
+
+
+os.register_at_fork(after_in_child=_forget_lane_pool)
+
+
+def _pool():
+    global _lane_pool
+    with _lane_pool_lock:
+        if _lane_pool is None:
+            from concurrent.futures import ThreadPoolExecutor
+            _lane_pool = ThreadPoolExecutor(max_workers=max(1, numba.config.NUMBA_NUM_THREADS - 1),
+                                            thread_name_prefix="voxcast-lane")
+        return _lane_pool
+
+
+def run_lanes(serial_kernel, *args) -> None:
+    """Run ``serial_kernel(*args, taken)`` on ``numba.get_num_threads()`` threads at once: the
+    calling one and pooled Python threads, all on one work counter ``taken`` (a fresh int64[1])
+    from which the kernel takes its work items (``take_run``) until none are left.
+
+    Why not a ``prange``: the casts' kernels inline a whole traversal, and Numba's parallel
+    lowering of that loop cost 40 s of compile for one of them against 24 s serial (the k3-tree's,
+    CPU time, cold cache); the kernels are ``nogil``, so Python threads run them side by side,
+    sharing the work exactly as the prange's lanes did. A lane still queued behind another
+    launch's when the caller has taken every item is cancelled, not waited for, so concurrent
+    launches (the service renders from several threads) never wait on each other's work.
+    Cost: one pool submission a thread beyond the caller (tens of microseconds).
+    """
+    taken = np.zeros(1, np.int64)
+    lanes = numba.get_num_threads()
+    if lanes <= 1:
+        serial_kernel(*args, taken)
+        return
+    pool = _pool()
+    extra = [pool.submit(serial_kernel, *args, taken) for _ in range(lanes - 1)]
+    try:
+        serial_kernel(*args, taken)
+    finally:
+        for f in extra:
+            if not f.cancel():  # running (or done): it holds items it took, wait for them
+                f.result()
+
+
 #: lanes of a parallel loop that shares its work out through ``take_run``: at least the
 #: threads (each lane more costs one atomic add); and the share of what is left a lane takes
 SHARE_LANES = 256

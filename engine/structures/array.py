@@ -38,9 +38,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import prange
 
-from .._numba import helper, inline, kernel, parallel_kernel
+from .._numba import helper, inline, kernel, run_lanes
 from ..normals import encode as encode_normals
 from ..dda import exit_cell, inside, start_ray
 from .base import NO_TILES, Structure, cast_chunks, contour_bytes, contour_face, register, surface_hit
@@ -227,9 +226,9 @@ def trace_array(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmin, tmax, stack):
         bz = _z_bits(iz, bshift)
 
 
-@parallel_kernel
-def _cast_array(data, n, org, dirs, exclusive, tmax, tiles, out_t, out_v, out_j, out_a, out_f):
-    cast_chunks(trace_array, data, n, org, dirs, exclusive, tmax, tiles, out_t, out_v, out_j, out_a, out_f)
+@kernel
+def _cast_array(data, n, org, dirs, exclusive, tmax, tiles, out_t, out_v, out_j, out_a, out_f, taken):
+    cast_chunks(trace_array, data, n, org, dirs, exclusive, tmax, tiles, out_t, out_v, out_j, out_a, out_f, taken)
 
 
 @kernel
@@ -299,6 +298,6 @@ class DenseArray(Structure):
         return out
 
     def trace(self, org, dirs, exclusive, tmax, hits, tiles=NO_TILES, contour=False):
-        _cast_array((self.words.view(np.int64), self.keys, np.int64(len(self.keys)), np.int64(self.bshift))
-                    + self._surface_args(contour), self.resolution, org, dirs, exclusive, tmax, tiles,
-                    hits.t, hits.voxel, hits.jumps, hits.attribute, hits.face)
+        run_lanes(_cast_array, (self.words.view(np.int64), self.keys, np.int64(len(self.keys)), np.int64(self.bshift))
+                  + self._surface_args(contour), self.resolution, org, dirs, exclusive, tmax, tiles,
+                  hits.t, hits.voxel, hits.jumps, hits.attribute, hits.face)

@@ -14,9 +14,8 @@ from types import MappingProxyType
 from typing import ClassVar
 
 import numpy as np
-from numba import prange
 
-from .._numba import SHARE_LANES, SHARE_PART, bit_length64, borrow, inline, inline_loop, local_buffer, take_run
+from .._numba import SHARE_PART, bit_length64, borrow, inline, inline_loop, local_buffer, take_run
 from ..coarse import BLOCK_GRIDS, block_shift, occupied_blocks, skip_map
 from ..contour import BYTES_PER_VOXEL, CONTOUR_FACE, contour_entry
 from ..normals import decode_all
@@ -60,16 +59,18 @@ NO_TILES = (np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0, np.float64
 
 @inline_loop
 def cast_chunks(trace, data, n, org, dirs, exclusive, tmax, tiles,
-                out_t, out_v, out_j, out_a, out_f):
-    """The parallel loop of every cast kernel: chunks of rays, one traversal stack per chunk.
+                out_t, out_v, out_j, out_a, out_f, taken):
+    """The loop of every cast kernel: chunks of rays, one traversal stack per chunk, taken from
+    the work counter ``taken`` that the threads of one launch share (``run_lanes``).
 
     ``trace(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmin, tmax, stack)`` is the
     structure's per-ray traversal and returns (t, x, y, z, attribute, jumps, face). It gets
     ``data`` through ``engine._numba.borrow`` (each array a raw pointer: no reference
     counting a ray, see there) and the chunk's stack as a pointer to STACK_SLOTS int64 on
     the native stack (``start_stack``). Inlined
-    into each structure's own ``parallel_kernel`` so that kernel's signature is arrays and
-    scalars only (cacheable), while the loop is written once. ``org`` may be one (1, 3)
+    into each structure's own serial ``kernel``, which ``engine._numba.run_lanes`` runs on
+    every thread at once, so that kernel's signature is arrays and scalars only (cacheable),
+    while the loop is written once. ``org`` may be one (1, 3)
     origin shared by all rays (a camera's), ``tmax`` one value or one per ray.
 
     ``tiles`` = (order, bounds, tmin, tfar, *skip map) from a frame's coarse pass
@@ -85,12 +86,12 @@ def cast_chunks(trace, data, n, org, dirs, exclusive, tmax, tiles,
     their own order, from t = 0. A hit whose time overflows to inf (a tiny direction from
     far away) is written as the miss it looks like.
 
-    Work sharing: the threads take the chunks from one atomic counter (``take_run``), the
-    next max(TAKE, left / SHARE_PART) chunks at a time, in image order, over SHARE_LANES
-    lanes (the prange gives each thread a run of lanes; a lane that finds nothing left ends
-    at once). So a thread works on runs of neighbouring chunks, whose data stays in its own
-    cache, and the runs shorten towards the end, so that no thread waits for another. The
-    prange's own split is static halves of its range on this machine's layers (omp,
+    Work sharing: each thread takes the chunks from one atomic counter (``take_run``), the
+    next max(TAKE, left / SHARE_PART) chunks at a time, in image order, until none are left.
+    So a thread works on runs of neighbouring chunks, whose data stays in its own cache, and
+    the runs shorten towards the end, so that no thread waits for another. (The threads were
+    a prange's lanes until its parallel lowering's compile time was measured: ``run_lanes``.)
+    A prange's own split is static halves of its range on this machine's layers (omp,
     workqueue), ``numba.set_parallel_chunksize`` notwithstanding: a frame whose costly rays
     lie in one half ran at 1.5-1.7x one thread's speed on two. Measured against it (bunny,
     640x480, the framing camera and 3 thesis poses, 2 threads, both in one process): casts
@@ -108,45 +109,43 @@ def cast_chunks(trace, data, n, org, dirs, exclusive, tmax, tiles,
     m = dirs.shape[0]
     ntiles = bounds.shape[0] - 1
     chunks = (ntiles + GROUP - 1) // GROUP if tiled else (m + CHUNK - 1) // CHUNK
-    taken = np.zeros(1, np.int64)  # chunks handed out so far
-    for lane in prange(SHARE_LANES):
-        end = 0  # where this lane's last run ended
-        while True:
-            first, end = take_run(taken, chunks, TAKE, SHARE_PART, end)
-            if first >= end:  # none left
-                break
-            for chunk in range(first, end):
-                view = borrow(data)
-                stack = local_buffer(STACK_SLOTS)  # a walk without a stack (the dense array) ignores it
-                start_stack(stack)
-                g0 = chunk * GROUP if tiled else chunk
-                g1 = min(ntiles, g0 + GROUP) if tiled else chunk + 1
-                for g in range(g0, g1):
-                    lo = bounds[g] if tiled else chunk * CHUNK
-                    hi = bounds[g + 1] if tiled else min(m, (chunk + 1) * CHUNK)
-                    t0 = chunk_tmin[g] if tiled else 0.0
-                    far = chunk_tfar[g] if tiled else np.inf
-                    for k in range(lo, hi):
-                        r = order[k] if tiled else k
-                        if t0 == np.inf:  # the coarse pass found nothing in this tile
-                            out_t[r] = np.inf
-                            out_v[r, 0] = -1; out_v[r, 1] = -1; out_v[r, 2] = -1
-                            out_j[r] = 0; out_a[r] = -1; out_f[r] = -1
-                            continue
-                        tm = min(tmax[r] if per_ray else tmax[0], far)
-                        q = 0 if shared_origin else r
-                        start = t0
-                        while True:  # one call site: the trace is inlined, a second would double its code
-                            t, x, y, z, a, j, f = trace(view, n, org[q, 0], org[q, 1], org[q, 2],
-                                                        dirs[r, 0], dirs[r, 1], dirs[r, 2], exclusive, start, tm, stack)
-                            if not (start > 0.0 and f == -1 and t < np.inf):
-                                break
-                            start = 0.0  # started late in the very voxel it hits: trace it again from 0
-                        if t == np.inf:  # a hit too far for a double (tiny direction, far origin) is a miss
-                            x = -1; y = -1; z = -1; a = -1; f = -1
-                        out_t[r] = t
-                        out_v[r, 0] = x; out_v[r, 1] = y; out_v[r, 2] = z
-                        out_j[r] = j; out_a[r] = a; out_f[r] = f
+    end = 0  # where this lane's last run ended
+    while True:
+        first, end = take_run(taken, chunks, TAKE, SHARE_PART, end)
+        if first >= end:  # none left
+            break
+        for chunk in range(first, end):
+            view = borrow(data)
+            stack = local_buffer(STACK_SLOTS)  # a walk without a stack (the dense array) ignores it
+            start_stack(stack)
+            g0 = chunk * GROUP if tiled else chunk
+            g1 = min(ntiles, g0 + GROUP) if tiled else chunk + 1
+            for g in range(g0, g1):
+                lo = bounds[g] if tiled else chunk * CHUNK
+                hi = bounds[g + 1] if tiled else min(m, (chunk + 1) * CHUNK)
+                t0 = chunk_tmin[g] if tiled else 0.0
+                far = chunk_tfar[g] if tiled else np.inf
+                for k in range(lo, hi):
+                    r = order[k] if tiled else k
+                    if t0 == np.inf:  # the coarse pass found nothing in this tile
+                        out_t[r] = np.inf
+                        out_v[r, 0] = -1; out_v[r, 1] = -1; out_v[r, 2] = -1
+                        out_j[r] = 0; out_a[r] = -1; out_f[r] = -1
+                        continue
+                    tm = min(tmax[r] if per_ray else tmax[0], far)
+                    q = 0 if shared_origin else r
+                    start = t0
+                    while True:  # one call site: the trace is inlined, a second would double its code
+                        t, x, y, z, a, j, f = trace(view, n, org[q, 0], org[q, 1], org[q, 2],
+                                                    dirs[r, 0], dirs[r, 1], dirs[r, 2], exclusive, start, tm, stack)
+                        if not (start > 0.0 and f == -1 and t < np.inf):
+                            break
+                        start = 0.0  # started late in the very voxel it hits: trace it again from 0
+                    if t == np.inf:  # a hit too far for a double (tiny direction, far origin) is a miss
+                        x = -1; y = -1; z = -1; a = -1; f = -1
+                    out_t[r] = t
+                    out_v[r, 0] = x; out_v[r, 1] = y; out_v[r, 2] = z
+                    out_j[r] = j; out_a[r] = a; out_f[r] = f
 
 
 @inline

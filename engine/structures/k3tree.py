@@ -64,9 +64,8 @@ its leaf bricks, measured in ``engine.structures.bricks``). Coarse frames (bunny
 from __future__ import annotations
 
 import numpy as np
-from numba import prange
 
-from .._numba import bit_length64, inline, kernel, parallel_kernel, popcount64
+from .._numba import bit_length64, inline, kernel, run_lanes, popcount64
 from ..bitvector import BitVector, bit_rank, get_bit, rank1
 from ..bitvector import sizes as bitvector_sizes
 from ..normals import encode as encode_normals
@@ -298,14 +297,14 @@ def trace_k4(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmin, tmax, stack):
     return trace_k3(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmin, tmax, stack, 2)
 
 
-@parallel_kernel
-def _cast_k2(data, n, org, dirs, exclusive, tmax, tiles, out_t, out_v, out_j, out_a, out_f):
-    cast_chunks(trace_k2, data, n, org, dirs, exclusive, tmax, tiles, out_t, out_v, out_j, out_a, out_f)
+@kernel
+def _cast_k2(data, n, org, dirs, exclusive, tmax, tiles, out_t, out_v, out_j, out_a, out_f, taken):
+    cast_chunks(trace_k2, data, n, org, dirs, exclusive, tmax, tiles, out_t, out_v, out_j, out_a, out_f, taken)
 
 
-@parallel_kernel
-def _cast_k4(data, n, org, dirs, exclusive, tmax, tiles, out_t, out_v, out_j, out_a, out_f):
-    cast_chunks(trace_k4, data, n, org, dirs, exclusive, tmax, tiles, out_t, out_v, out_j, out_a, out_f)
+@kernel
+def _cast_k4(data, n, org, dirs, exclusive, tmax, tiles, out_t, out_v, out_j, out_a, out_f, taken):
+    cast_chunks(trace_k4, data, n, org, dirs, exclusive, tmax, tiles, out_t, out_v, out_j, out_a, out_f, taken)
 
 
 @kernel
@@ -438,5 +437,5 @@ class K3Tree(Structure):
 
     def trace(self, org, dirs, exclusive, tmax, hits, tiles=NO_TILES, contour=False):
         cast = _cast_k2 if self.kbits == 1 else _cast_k4
-        cast(self._args() + self._surface_args(contour) + tiles[4:], self.resolution, org, dirs, exclusive, tmax, tiles,
-                 hits.t, hits.voxel, hits.jumps, hits.attribute, hits.face)
+        run_lanes(cast, self._args() + self._surface_args(contour) + tiles[4:], self.resolution, org, dirs, exclusive,
+                  tmax, tiles, hits.t, hits.voxel, hits.jumps, hits.attribute, hits.face)

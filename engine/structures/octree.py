@@ -24,9 +24,8 @@ node of side 4 the walk takes unit steps with one bit test a cell: no climb, no 
 from __future__ import annotations
 
 import numpy as np
-from numba import prange
 
-from .._numba import bit_length64, inline, kernel, parallel_kernel, popcount64
+from .._numba import bit_length64, inline, kernel, run_lanes, popcount64
 from ..bitvector import ones_before
 from ..normals import encode as encode_normals
 from ..coarse import skip_empty_blocks
@@ -126,9 +125,9 @@ def trace_octree(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmin, tmax, stack):
     return np.inf, -1, -1, -1, -1, jumps, -1
 
 
-@parallel_kernel
-def _cast_octree(data, n, org, dirs, exclusive, tmax, tiles, out_t, out_v, out_j, out_a, out_f):
-    cast_chunks(trace_octree, data, n, org, dirs, exclusive, tmax, tiles, out_t, out_v, out_j, out_a, out_f)
+@kernel
+def _cast_octree(data, n, org, dirs, exclusive, tmax, tiles, out_t, out_v, out_j, out_a, out_f, taken):
+    cast_chunks(trace_octree, data, n, org, dirs, exclusive, tmax, tiles, out_t, out_v, out_j, out_a, out_f, taken)
 
 
 @kernel
@@ -227,5 +226,5 @@ class Octree(Structure):
     def trace(self, org, dirs, exclusive, tmax, hits, tiles=NO_TILES, contour=False):
         data = ((self.children.reshape(-1), self.depth, self.bricks, self.brick_base, self.brick_rank)
                 + self._surface_args(contour) + tiles[4:])
-        _cast_octree(data, self.resolution, org, dirs, exclusive, tmax, tiles,
-                     hits.t, hits.voxel, hits.jumps, hits.attribute, hits.face)
+        run_lanes(_cast_octree, data, self.resolution, org, dirs, exclusive, tmax, tiles,
+                  hits.t, hits.voxel, hits.jumps, hits.attribute, hits.face)

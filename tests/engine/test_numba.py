@@ -1,5 +1,6 @@
 """The kernels' Numba intrinsics: ``borrow`` (arrays as raw pointers), ``local_buffer``, and
-``fetch_add`` with ``take_run`` (the atomic counter the cast kernels share their work through)."""
+``fetch_add`` with ``take_run`` (the atomic counter the cast kernels share their work through),
+and ``run_lanes``, which runs a serial kernel on every thread at once over that counter."""
 from __future__ import annotations
 
 import re
@@ -10,7 +11,7 @@ import pytest
 from numba import prange
 from numba.core.errors import TypingError
 
-from engine._numba import borrow, fetch_add, inline, kernel, local_buffer, parallel_kernel, take_run
+from engine._numba import borrow, fetch_add, inline, kernel, local_buffer, parallel_kernel, run_lanes, take_run
 
 
 @kernel
@@ -167,6 +168,92 @@ def test_take_run_hands_every_item_to_exactly_one_lane(items, lanes, take, part)
     _share_out(items, lanes, take, part, claims, owner)
     assert (claims == 1).all()
     assert ((owner >= 0) & (owner < lanes)).all()
+
+
+@kernel
+def _claim_lane(items, take, part, claims, taken):
+    """One lane of ``run_lanes``: runs of items from the shared counter until none are left."""
+    end = 0
+    while True:
+        first, end = take_run(taken, items, take, part, end)
+        if first >= end:
+            break
+        for item in range(first, end):
+            claims[item] += 1
+            s = 0.0
+            for k in range(2000):  # some work, so that the threads' turns interleave
+                s += np.sqrt(k + item)
+            if s < 0.0:
+                claims[item] += 1
+
+
+@pytest.mark.parametrize("threads", [1, 2, 5])
+@pytest.mark.parametrize("items, take, part", [(3000, 4, 16), (3, 4, 16), (0, 4, 16), (2000, 1, 1)])
+def test_run_lanes_hands_every_item_to_exactly_one_thread(items, take, part, threads):
+    """Each launch gets its own counter: launches from several Python threads at once, each
+    on its own items, still see every one of their items taken exactly once."""
+    import threading
+
+    launches = [np.zeros(items, np.int64) for _ in range(4)]
+    errors = []
+
+    def launch(claims):
+        try:
+            numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))
+            run_lanes(_claim_lane, items, take, part, claims)
+        except Exception as e:  # pragma: no cover - reported below
+            errors.append(e)
+
+    workers = [threading.Thread(target=launch, args=(c,)) for c in launches]
+    for w in workers:
+        w.start()
+    for w in workers:
+        w.join(timeout=120)
+    assert not errors and not any(w.is_alive() for w in workers)
+    for claims in launches:
+        assert (claims == 1).all()
+
+
+def test_casts_from_several_threads_at_once_equal_one_thread_casts():
+    """The cast kernels run on ``run_lanes``: four Python threads casting different rays
+    through one structure at once get, ray for ray, what a one-thread cast of the same rays gets."""
+    import threading
+
+    import engine
+    from engine.grid import VoxelGrid
+
+    rng = np.random.default_rng(7)
+    cells = np.unique(rng.integers(0, 32, (3000, 3)), axis=0)
+    g = VoxelGrid(cells, 32)
+    batches = []
+    for _ in range(4):
+        o = rng.uniform(-8, 40, (20000, 3))
+        d = rng.normal(size=(20000, 3))
+        batches.append((o, d))
+    for kind in ("array", "octree", "k3tree"):
+        s = engine.build(g, kind)
+        before = numba.get_num_threads()
+        numba.set_num_threads(1)
+        try:
+            want = [engine.cast_grid(s, o, d) for o, d in batches]
+        finally:
+            numba.set_num_threads(before)
+        got = [None] * len(batches)
+
+        def cast(i):
+            got[i] = engine.cast_grid(s, *batches[i])
+
+        workers = [threading.Thread(target=cast, args=(i,)) for i in range(len(batches))]
+        for w in workers:
+            w.start()
+        for w in workers:
+            w.join(timeout=120)
+        for w_, g_ in zip(want, got):
+            assert g_ is not None
+            np.testing.assert_array_equal(g_.t, w_.t)
+            np.testing.assert_array_equal(g_.voxel, w_.voxel)
+            np.testing.assert_array_equal(g_.face, w_.face)
+            np.testing.assert_array_equal(g_.jumps, w_.jumps)
 
 
 def test_fetch_add_returns_the_value_before_the_add():

@@ -15,10 +15,9 @@ removes it again.
 from __future__ import annotations
 
 import numpy as np
-from numba import prange  # noqa: F401  (cast_chunks, inlined below, runs a prange)
 
 import engine
-from engine._numba import helper, inline, kernel, parallel_kernel
+from engine._numba import helper, inline, kernel, run_lanes
 from engine.dda import exit_cell, inside, start_ray
 from engine.normals import encode as encode_normals
 from engine.structures.base import NO_TILES, cast_chunks
@@ -62,9 +61,9 @@ def trace_toy(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmin, tmax, stack):
             return np.inf, -1, -1, -1, -1, jumps, -1
 
 
-@parallel_kernel
-def _cast_toy(data, n, org, dirs, exclusive, tmax, tiles, out_t, out_v, out_j, out_a, out_f):
-    cast_chunks(trace_toy, data, n, org, dirs, exclusive, tmax, tiles, out_t, out_v, out_j, out_a, out_f)
+@kernel
+def _cast_toy(data, n, org, dirs, exclusive, tmax, tiles, out_t, out_v, out_j, out_a, out_f, taken):
+    cast_chunks(trace_toy, data, n, org, dirs, exclusive, tmax, tiles, out_t, out_v, out_j, out_a, out_f, taken)
 
 
 @kernel
@@ -91,7 +90,7 @@ class SortedKeys(engine.Structure):
         return len(grid) * (8 + 4)
 
     def trace(self, org, dirs, exclusive, tmax, hits, tiles=NO_TILES):
-        _cast_toy((self.keys, np.int64(len(self.keys))), self.resolution, org, dirs, exclusive, tmax, tiles,
+        run_lanes(_cast_toy, (self.keys, np.int64(len(self.keys))), self.resolution, org, dirs, exclusive, tmax, tiles,
                   hits.t, hits.voxel, hits.jumps, hits.attribute, hits.face)
 
     @property
