@@ -130,11 +130,11 @@ def _cell_hi(x, n):
 
 
 @kernel
-def _visit_triangle(tri, n, out_keys, out_tri, tri_index, start, write):
-    """Count (write=False) or emit (write=True) the cells the triangle meets."""
-    lo = np.empty(3, np.int64)
-    hi = np.empty(3, np.int64)
-    ext = np.empty(3)
+def _visit_triangle(tri, n, out_keys, out_tri, tri_index, start, write, lo, hi, ext, nrm, rng_u, rng_v, cell):
+    """Count (write=False) or emit (write=True) the cells the triangle meets. ``lo`` .. ``cell``
+    are the caller's scratch arrays (3, 3, 3, 3, 4, 4 and 3 slots), one set per chunk of
+    triangles: allocating them here, a triangle at a time, was a third of a 270k-triangle
+    scan's voxelization at 64^3 (1.36-1.49 s -> 1.02-1.10 s, outputs identical)."""
     for a in range(3):
         mn = min(tri[0, a], tri[1, a], tri[2, a])
         mx = max(tri[0, a], tri[1, a], tri[2, a])
@@ -143,12 +143,12 @@ def _visit_triangle(tri, n, out_keys, out_tri, tri_index, start, write):
         lo[a] = _cell_lo(mn, n)
         hi[a] = _cell_hi(mx, n)
         ext[a] = mx - mn
-    e0 = tri[1] - tri[0]
-    e1 = tri[2] - tri[0]
-    nrm = np.empty(3)
-    nrm[0] = e0[1] * e1[2] - e0[2] * e1[1]
-    nrm[1] = e0[2] * e1[0] - e0[0] * e1[2]
-    nrm[2] = e0[0] * e1[1] - e0[1] * e1[0]
+    # the edges as scalars (the same subtractions as tri[1] - tri[0], without a heap array)
+    e00 = tri[1, 0] - tri[0, 0]; e01 = tri[1, 1] - tri[0, 1]; e02 = tri[1, 2] - tri[0, 2]
+    e10 = tri[2, 0] - tri[0, 0]; e11 = tri[2, 1] - tri[0, 1]; e12 = tri[2, 2] - tri[0, 2]
+    nrm[0] = e01 * e12 - e02 * e11
+    nrm[1] = e02 * e10 - e00 * e12
+    nrm[2] = e00 * e11 - e01 * e10
     # w: the axis the scan does not iterate by slabs (dominant normal, else smallest extent)
     w = 0
     if nrm[0] == 0.0 and nrm[1] == 0.0 and nrm[2] == 0.0:
@@ -163,10 +163,7 @@ def _visit_triangle(tri, n, out_keys, out_tri, tri_index, start, write):
     v = (w + 2) % 3
     plane = nrm[w] != 0.0
     d = nrm[0] * tri[0, 0] + nrm[1] * tri[0, 1] + nrm[2] * tri[0, 2]
-    rng_u = np.empty(4)
-    rng_v = np.empty(4)
     count = 0
-    cell = np.empty(3, np.int64)
     for iu in range(lo[u], hi[u] + 1):
         if not _clip_range(tri, u, iu - _WIDEN, iu + 1 + _WIDEN, v, w, rng_u):
             continue
@@ -202,20 +199,35 @@ def _visit_triangle(tri, n, out_keys, out_tri, tri_index, start, write):
     return count
 
 
+#: triangles a scratch set serves (``_visit_triangle``'s buffers, one set per chunk)
+TRI_CHUNK = 1024
+
+
 @parallel_kernel
 def _count_pass(tris, n, counts):
     dummy_k = np.empty(0, np.int64)
     dummy_t = np.empty(0, np.int32)
-    for i in prange(tris.shape[0]):
-        # np.int64: the prange index is int64 when typed and uint64 in the parallel loop
-        # body; left as is, _visit_triangle compiles twice per pass
-        counts[i] = _visit_triangle(tris[i], n, dummy_k, dummy_t, np.int64(i), 0, False)
+    m = tris.shape[0]
+    for c in prange((m + TRI_CHUNK - 1) // TRI_CHUNK):
+        # np.int64: the prange index is int64 when typed and uint64 in the parallel loop body
+        first = np.int64(c) * TRI_CHUNK
+        lo = np.empty(3, np.int64); hi = np.empty(3, np.int64); ext = np.empty(3); nrm = np.empty(3)
+        rng_u = np.empty(4); rng_v = np.empty(4); cell = np.empty(3, np.int64)
+        for i in range(first, min(m, first + TRI_CHUNK)):
+            counts[i] = _visit_triangle(tris[i], n, dummy_k, dummy_t, i, 0, False,
+                                        lo, hi, ext, nrm, rng_u, rng_v, cell)
 
 
 @parallel_kernel
 def _fill_pass(tris, n, offsets, keys, tri_ids):
-    for i in prange(tris.shape[0]):
-        _visit_triangle(tris[i], n, keys, tri_ids, np.int64(i), offsets[i], True)
+    m = tris.shape[0]
+    for c in prange((m + TRI_CHUNK - 1) // TRI_CHUNK):
+        first = np.int64(c) * TRI_CHUNK
+        lo = np.empty(3, np.int64); hi = np.empty(3, np.int64); ext = np.empty(3); nrm = np.empty(3)
+        rng_u = np.empty(4); rng_v = np.empty(4); cell = np.empty(3, np.int64)
+        for i in range(first, min(m, first + TRI_CHUNK)):
+            _visit_triangle(tris[i], n, keys, tri_ids, i, offsets[i], True,
+                            lo, hi, ext, nrm, rng_u, rng_v, cell)
 
 
 @parallel_kernel
