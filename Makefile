@@ -5,7 +5,10 @@ PORT ?= 8000
 # The first Python >= 3.11 on PATH.
 PYTHON ?= $(shell for p in python3.13 python3.12 python3.11 python3; do \
 	command -v $$p >/dev/null 2>&1 && $$p -c 'import sys; sys.exit(sys.version_info < (3, 11))' 2>/dev/null && { echo $$p; break; }; done)
+# The service's own dependencies (`make serve`), then the tests' on top (`make test`): a server
+# need not wait for pytest, Playwright, schemathesis, moto, matplotlib... to install.
 STAMP := $(VENV)/.installed
+TEST_STAMP := $(VENV)/.installed-test
 # The engine's kernels compiled into Numba's on-disk cache (engine/__pycache__/numba-<digest of
 # the engine's sources>), redone when an engine source changes.
 WARM_STAMP := $(VENV)/.warmed
@@ -16,9 +19,12 @@ BENCH_STAMP := $(VENV)/.installed-bench
 $(STAMP): pyproject.toml
 	@test -n "$(PYTHON)" || { echo "voxcast needs Python >= 3.11 on PATH" >&2; exit 1; }
 	test -x $(VENV)/bin/python || $(PYTHON) -m venv $(VENV)
-	$(VENV)/bin/python -m pip install --quiet --upgrade pip
-	$(VENV)/bin/python -m pip install --quiet -e '.[test]'
+	PIP_DISABLE_PIP_VERSION_CHECK=1 $(VENV)/bin/python -m pip install --quiet -e .
 	touch $(STAMP)
+
+$(TEST_STAMP): $(STAMP)
+	PIP_DISABLE_PIP_VERSION_CHECK=1 $(VENV)/bin/python -m pip install --quiet -e '.[test]'
+	touch $(TEST_STAMP)
 
 # The kernels of a default first frame (voxelize, the k3-tree's coarse pass, cast and shading)
 # compiled here, in two processes, rather than by the server at startup: on a fresh clone the
@@ -33,15 +39,15 @@ venv: $(WARM_STAMP)
 serve: $(WARM_STAMP)
 	$(VENV)/bin/python -m uvicorn service.app:app --host 127.0.0.1 --port $(PORT)
 
-test: $(STAMP)
+test: $(TEST_STAMP)
 	$(VENV)/bin/python -m pytest -q
 
 # A bounded loopback load test (its own uvicorn on 127.0.0.1): writes docs/load.md, fails on a 5xx,
 # a lost upload or /health p99 over 100 ms.
-load: $(STAMP)
+load: $(TEST_STAMP)
 	$(VENV)/bin/python -m service.loadtest
 
-$(BENCH_STAMP): $(STAMP)
+$(BENCH_STAMP): $(TEST_STAMP)
 	$(VENV)/bin/python -m pip install --quiet -e '.[test,bench]'
 	-$(VENV)/bin/python -m pip install --quiet open3d || echo "open3d could not be installed: the study reports it as unavailable"
 	@# Open3D's wheel links Debian's libusb; as root, install it when it is missing
