@@ -11,6 +11,8 @@ seconds in all.
   block and grid planes, from the light raster's tile and pixel edges, from the faces of
   occupied voxels, and lights along an axis (two zero components), in a plane of two axes
   (one zero) and on the diagonal (ties at every step).
+- the path resume the AO rays of a pixel share (``cast_chunks``' stack, ``resume_depth``): runs
+  of 16 rays from one origin against each ray cast with a fresh stack and the reference.
 """
 import functools
 
@@ -20,7 +22,8 @@ import pytest
 import engine
 from engine import effects
 from engine.coarse import TILE, LightView
-from hitcheck import assert_hits_equal, assert_same, grid_with_normals, hit_fields, reference
+from engine.structures.base import CHUNK
+from hitcheck import assert_hits_equal, assert_same, grid_with_normals, hit_fields, plane_times, reference
 
 FIELDS = ("t", "voxel", "attribute", "face")
 
@@ -197,3 +200,81 @@ def test_fused_launch_gives_numpys_bits(projection):
         assert c0.tobytes() == c1.tobytes(), f"{scene}: the colours changed"
         lifted += int(a.lifted.sum())
     assert lifted > 0
+
+
+def pixel_runs(grid, rng, pixels, k):
+    """AO-like runs of ``k`` rays a pixel from one origin, as ``cast_chunks`` gets them (a chunk
+    holds several pixels' runs, each ray resuming the last one's path): origins on the planes,
+    edges and corners of nodes of side 4, 8 and 16 (or a hair off), at cell centres, and one
+    voxel off the faces of occupied voxels (where shading lifts them); directions along axes
+    (+-0 components), in axis planes, diagonal, aimed at lattice points and random; tmax the
+    AO radius or a crossing time (the walk ending exactly on a cell plane).
+    Returns (origins, directions, tmax), one row a ray."""
+    n = grid.resolution
+    side = rng.choice([4.0, 8.0, 16.0], (pixels, 1))
+    o = rng.integers(0, n // 4 + 1, (pixels, 3)) * side
+    o = o + rng.choice([0.0, 0.0, 0.5, 1.0, -1e-9, 1e-9], (pixels, 3))
+    o = np.where(rng.random((pixels, 3)) < 0.15, np.floor(o) + 0.5, o)
+    q = pixels // 3  # lifted off a face of an occupied voxel
+    c = grid.coords[rng.integers(0, len(grid), q)].astype(np.float64)
+    axis = rng.integers(0, 3, q)
+    up = rng.integers(0, 2, q)
+    o[:q] = c + rng.random((q, 3))
+    o[np.arange(q), axis] = c[np.arange(q), axis] + up + np.where(up == 1, 1.0, -1.0)
+    o = np.clip(o, 0.0, float(n))
+    O = np.repeat(o, k, axis=0)
+    m = pixels * k
+    d = rng.normal(size=(m, 3))
+    kd = rng.integers(0, 7, (m, 3))
+    d = np.where(kd == 0, 0.0, d)
+    d = np.where(kd == 1, -0.0, d)
+    d = np.where(kd == 2, np.sign(d), d)
+    aim = rng.integers(0, n + 1, (m, 3)).astype(float) - O
+    sel = rng.random(m) < 0.2
+    d[sel] = aim[sel]
+    d[np.all(d == 0, axis=1)] = (0.0, 0.0, 1.0)
+    d /= np.linalg.norm(d, axis=1)[:, None]
+    tmax = np.full(m, 8.0)
+    ends = plane_times(O, d, n, rng)
+    tie = np.isfinite(ends) & (rng.random(m) < 0.5)
+    tmax[tie] = ends[tie]
+    return O, d, tmax
+
+
+def alone(s, o, d, exclusive, tmax):
+    """Each ray cast with a fresh stack, in one cast: ray i first of chunk i (``CHUNK`` rays,
+    one stack each), the chunk's other rays misses from outside the grid (no path kept)."""
+    m = len(d)
+    O = np.full((m * CHUNK, 3), -5.0)
+    D = np.tile([-1.0, 0.0, 0.0], (m * CHUNK, 1))
+    T = np.full(m * CHUNK, np.inf)
+    O[::CHUNK], D[::CHUNK], T[::CHUNK] = o, d, tmax
+    h = engine.cast_grid(s, O, D, exclusive=exclusive, tmax=T)
+    assert not np.isfinite(np.delete(h.t, np.s_[::CHUNK])).any()
+    return engine.Hits(*(getattr(h, f)[::CHUNK] for f in ("t", "voxel", "jumps", "attribute", "face")))
+
+
+@pytest.mark.parametrize("exclusive", [False, True])
+@pytest.mark.parametrize("name", ["octree", "k3tree", "k3tree-k4"])  # the walks that keep a path
+def test_pixel_runs_resume_their_path_exactly(name, exclusive):
+    """Runs of 16 rays from one origin (a pixel's AO rays), 4 runs a chunk, each ray resuming
+    the path the last one left on the chunk's stack (``resume_depth``, ``keep_entry``): every
+    field, jumps included, equals each ray's cast alone (a fresh stack, a descent from the root)
+    and the brute-force reference's t, voxel and face, origins on node planes, edges and
+    corners included, tmax on cell planes, some on the very plane where the ray would enter
+    the voxel it hits (the end is exclusive: no hit)."""
+    grid = scene_grid()
+    s = engine.variant(name).build(grid)
+    o, d, tmax = pixel_runs(grid, np.random.default_rng(29), 40, 16)
+    # half the rays that would hit end exactly at the hit voxel's entry plane: no hit
+    t_hit = reference(grid, o, d, exclusive=exclusive, tmax=tmax)[0]
+    tie = np.isfinite(t_hit) & (t_hit > 0) & (np.arange(len(d)) % 2 == 0)
+    tmax[tie] = t_hit[tie]
+    runs = engine.cast_grid(s, o, d, exclusive=exclusive, tmax=tmax)
+    fields = hit_fields(runs, alone(s, o, d, exclusive, tmax), FIELDS + ("jumps",))
+    what = f"{s.kind} exclusive {exclusive}"
+    assert_same(fields, o, d, what)
+    assert_hits_equal(s, runs, reference(grid, o, d, exclusive=exclusive, tmax=tmax), o, d, what)
+    hit = np.isfinite(runs.t)
+    assert 0.05 < hit.mean() < 0.95  # the runs both hit and end at tmax
+    assert tie.sum() > 15 and not hit[tie].any()  # ended on the plane of a voxel they would hit
