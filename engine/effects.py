@@ -69,6 +69,19 @@ MAX_AO_BLUR = 8
 SECONDARY_SPEEDUPS = {"light_view": True, "fused_launch": True, "view_cache": True, "fused_rays": True,
                       "fused_compose": True}
 
+# Measured and not taken (issue 27; one thread, CPU time, median of 5, bunny 512^3, 640x480,
+# Camera.framing, octree and k3tree; a host at load 2-11): an any-hit trace pays only at hits,
+# and 0.7 % of the AO rays (637,456) and 1.3 % of the sun's shadow rays (39,339) hit: at most
+# about 1 % of those casts. Starting a pixel's AO rays from the deepest node holding all its
+# segments is what the path resume already gives (a ray that never leaves that box never
+# climbs above it); keeping the whole entry path across the pixel's rays (a copy on the
+# chunk's stack, restored at each start) took the AO casts 160 -> 182 ms (octree), 166 -> 168
+# (k3tree). Casting the AO pass's pixels in 8x8 tiles: AO frames 0.91-1.05x, worse in 3 of 4
+# (both cameras); one origin row a pixel read by its k rays instead of k copies: 0.99-1.00x.
+# The AO cast is 160-180 ms of a 207-230 ms frame, 4.8 steps and 250-370 ns a ray, and the
+# dense array's unit walk takes 203 ns on the same rays: the walk's steps, not the trees'
+# descents, are the cost.
+
 
 class Shading:
     """What the passes of one frame share: the hit pixels' G-buffer rows and the terms so far.
