@@ -57,6 +57,12 @@ PRIOR_DOWN = 0.5
 BUILD_PRIOR_UP = 2.0
 BUILD_PRIOR_DOWN = 1.0
 EXPONENT_RANGE = (0.0, 2.0)
+#: a frame's cost with k renders in flight predicted from frames measured with k0: times
+#: (k / k0) ** this, busier (linear: k renders share the cores, each with cores / k Numba
+#: threads; over-predicts as long as one frame's threads are not perfectly parallel) or calmer
+#: (no saving assumed until measured)
+SLOWDOWN_UP = 1.0
+SLOWDOWN_DOWN = 0.0
 #: how a level's structure comes, cheapest first: built (cached: free), from its grid held in
 #: memory, its grid read from the store, coarsened from a finer grid held or stored, voxelized
 HOWS = ("built", "grid", "stored", "level", "voxelize")
@@ -141,10 +147,27 @@ class _Rates:
         return base * (r / r0) ** e
 
 
+class _Under:
+    """The rates of one key measured under one concurrency (renders in flight)."""
+
+    def __init__(self) -> None:
+        self.primary, self.secondary, self.other = _Rates(), _Rates(), _Rates()
+        self.last = 0  # the key's tick of its last measurement
+
+
 class _Frames:
     def __init__(self) -> None:
-        self.primary, self.secondary, self.share, self.other = _Rates(), _Rates(), _Rates(), _Rates()
+        self.under: dict[int, _Under] = {}
+        self.share = _Rates()  # the hit share: the scene's, whatever the concurrency
         self.tick = 0
+
+    def nearest(self, k: int) -> int | None:
+        """The concurrency measured (fresh: within ``STALE`` ticks of the newest) nearest ``k`` on
+        a log scale, the busier of two as near; None before any measurement."""
+        fresh = [m for m, u in self.under.items() if u.primary.by_res and self.tick - u.last <= STALE]
+        if not fresh:
+            fresh = [m for m, u in self.under.items() if u.primary.by_res]
+        return min(fresh, key=lambda m: (abs(math.log2(m / k)), -m)) if fresh else None
 
 
 class CostModel:
@@ -167,21 +190,24 @@ class CostModel:
 
     # -- measurements --------------------------------------------------------------------
     def observe(self, key: Hashable, resolution: int, work: Work, primary_ms: float, secondary_ms: float,
-                other_ms: float, secondary_rays: int) -> None:
+                other_ms: float, secondary_rays: int, concurrency: int = 1) -> None:
         """One frame rendered at ``resolution``: its engine time for the primary rays and for the
-        secondary ones (``secondary_rays`` of them), and the rest of its time in the server."""
+        secondary ones (``secondary_rays`` of them), and the rest of its time in the server, with
+        ``concurrency`` renders in flight (itself included: the mean over its render, rounded)."""
         with self._lock:
             f = self._entry(self._frames, key, _Frames)
             f.tick += 1
             t = f.tick
+            u = f.under.setdefault(max(1, int(concurrency)), _Under())
+            u.last = t
             if work.primary > 0:
-                f.primary.add(resolution, max(primary_ms, 0.0) / work.primary, t)
+                u.primary.add(resolution, max(primary_ms, 0.0) / work.primary, t)
                 if work.per_hit > 0:
                     f.share.add(resolution, secondary_rays / (work.primary * work.per_hit), t)
             if secondary_rays > 0:
-                f.secondary.add(resolution, max(secondary_ms, 0.0) / secondary_rays, t)
+                u.secondary.add(resolution, max(secondary_ms, 0.0) / secondary_rays, t)
             if work.pixels > 0:
-                f.other.add(resolution, max(other_ms, 0.0) / work.pixels, t)
+                u.other.add(resolution, max(other_ms, 0.0) / work.pixels, t)
 
     def observe_build(self, key: Hashable, how: str, resolution: int, ms: float) -> None:
         """A structure built at ``resolution`` the way ``how`` (one of ``HOWS``) in ``ms``."""
@@ -192,26 +218,29 @@ class CostModel:
         """Whether a frame of ``key`` was measured (else the prior rules)."""
         with self._lock:
             f = self._frames.get(key)
-            return f is not None and bool(f.primary.by_res)
+            return f is not None and f.nearest(1) is not None
 
     # -- predictions ---------------------------------------------------------------------
-    def predict(self, key: Hashable, resolution: int, work: Work) -> float | None:
-        """Milliseconds a frame of ``work`` at ``resolution`` will take once built; None before any
-        frame of ``key`` was measured."""
+    def predict(self, key: Hashable, resolution: int, work: Work, concurrency: int = 1) -> float | None:
+        """Milliseconds a frame of ``work`` at ``resolution`` will take once built, with
+        ``concurrency`` renders in flight; None before any frame of ``key`` was measured."""
+        k = max(1, int(concurrency))
         with self._lock:
             f = self._frames.get(key)
-            if f is None or not f.primary.by_res:
+            k0 = None if f is None else f.nearest(k)
+            if k0 is None:
                 return None
-            primary = f.primary.at(resolution, PRIOR_UP, PRIOR_DOWN)
-            other = f.other.at(resolution, 0.0, 0.0, scale=False) or 0.0
+            u = f.under[k0]
+            primary = u.primary.at(resolution, PRIOR_UP, PRIOR_DOWN)
+            other = u.other.at(resolution, 0.0, 0.0, scale=False) or 0.0
             ms = work.primary * primary + work.pixels * other
             if work.per_hit > 0:
                 share = f.share.at(resolution, 0.0, 0.0, scale=False)
                 share = 1.0 if share is None else share  # never measured: every hit casts them all
-                secondary = f.secondary.at(resolution, PRIOR_UP, PRIOR_DOWN)
+                secondary = u.secondary.at(resolution, PRIOR_UP, PRIOR_DOWN)
                 secondary = primary if secondary is None else secondary
                 ms += work.primary * work.per_hit * share * secondary
-            return ms
+            return ms * (k / k0) ** (SLOWDOWN_UP if k > k0 else SLOWDOWN_DOWN)
 
     def predict_build(self, key: Hashable, how: str, resolution: int) -> float | None:
         """Milliseconds to build the structure of ``key`` at ``resolution`` the way ``how``: 0 for
@@ -226,11 +255,21 @@ class CostModel:
         return None
 
     # -- the choice ----------------------------------------------------------------------
+    def floor(self, key: Hashable, build_key: Hashable, levels: Sequence[tuple[int, str]],
+              variants: Sequence[Work], concurrency: int = 1) -> float | None:
+        """The predicted milliseconds of the cheapest frame on offer (the coarsest level, the last
+        variant) with ``concurrency`` renders in flight; None when not predicted."""
+        r, how = levels[-1]
+        build = self.predict_build(build_key, how, r)
+        render = self.predict(key, r, variants[-1], concurrency)
+        return None if build is None or render is None else build + render
+
     def choose(self, key: Hashable, build_key: Hashable, levels: Sequence[tuple[int, str]],
-               variants: Sequence[Work], remaining_ms: float) -> Choice:
+               variants: Sequence[Work], remaining_ms: float, concurrency: int = 1) -> Choice:
         """The finest of ``levels`` ((resolution, how), finest first) and the first of
         ``variants`` (the request's work first, then its lowered ones) predicted within
-        ``remaining_ms`` (times ``HEADROOM``); see the module docstring."""
+        ``remaining_ms`` (times ``HEADROOM``) with ``concurrency`` renders in flight; see the
+        module docstring."""
         coarsest, last = levels[-1][0], len(variants) - 1
         if not self.measured(key):
             return Choice(coarsest, last, None, "prior")
@@ -239,9 +278,28 @@ class CostModel:
             if build is None:
                 continue
             for i, work in enumerate(variants):
-                render = self.predict(key, r, work)
+                render = self.predict(key, r, work, concurrency)
                 if render is not None and (build + render) * HEADROOM <= remaining_ms:
                     return Choice(r, i, build + render, "model")
-        build = self.predict_build(build_key, levels[-1][1], coarsest)
-        render = self.predict(key, coarsest, variants[last])
-        return Choice(coarsest, last, None if build is None or render is None else build + render, "fallback")
+        return Choice(coarsest, last, self.floor(key, build_key, levels, variants, concurrency), "fallback")
+
+
+def queue_budget(remaining_ms: float, slots: int, waiting: Sequence[float | None],
+                 floor_ms: float | None = None) -> float:
+    """The milliseconds a frame that just took a render slot may spend so that the frames queued
+    behind it keep their deadlines too: ``remaining_ms`` (its own deadline less its wait), and for
+    the waiter at place p (0: next in line) with ``left`` ms of its deadline, ``left / (1 + (p + 1)
+    / slots)``: with every slot's frame taking the budget b, a slot frees every b / slots on
+    average, so that waiter starts after (p + 1) b / slots and ends b later. A waiter without a
+    deadline (None), or one whose bound is under ``floor_ms`` times ``HEADROOM`` (the cheapest frame
+    on offer: lost whatever this frame does), binds nothing. Cost: O(waiting)."""
+    budget = remaining_ms
+    least = None if floor_ms is None else floor_ms * HEADROOM
+    for place, left in enumerate(waiting):
+        if left is None:
+            continue
+        bound = left / (1.0 + (place + 1) / max(1, slots))
+        if least is not None and bound < least:
+            continue
+        budget = min(budget, bound)
+    return budget

@@ -13,9 +13,12 @@ from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import Any
 
+import numba
+
 import engine
 
 from . import costmodel
+from .admission import GateLoad
 from .pipeline import Pipeline, StructureInfo
 from .schemas import MIN_RESOLUTION, FrameParams, FrameRequest, SceneParams
 from .store import MeshRecord
@@ -179,12 +182,25 @@ class DeadlinePlan:
     request: FrameRequest    # the frame to render: the chosen resolution and effects, no deadline
     choice: costmodel.Choice
     how: str                 # how its structure comes, as the pipeline holds it now (costmodel.HOWS)
+    budget_ms: float = 0.0   # what the choice was held to (costmodel.queue_budget)
+    concurrency: int = 1     # the renders in flight it was predicted under, itself included
+
+
+def expected_concurrency(load: GateLoad | None) -> int:
+    """The renders a frame that just took its slot will share the cores with, itself included:
+    every slot once frames wait (a slot freed is taken at once), else those running now."""
+    if load is None:
+        return 1
+    return load.slots if load.waiting else max(1, min(load.running, load.slots))
 
 
 def plan_deadline(model: costmodel.CostModel, pipeline: Pipeline, record: MeshRecord, p: FrameRequest,
-                  mode: str, remaining_ms: float) -> DeadlinePlan:
+                  mode: str, remaining_ms: float, load: GateLoad | None = None) -> DeadlinePlan:
     """The frame a deadline request gets: ``model.choose`` over the levels ``p.resolution`` down
-    to the coarsest and the request's effect variants. Cost: O(levels) probes of the pipeline."""
+    to the coarsest and the request's effect variants, predicted under the concurrency the gate's
+    ``load`` gives and held to ``costmodel.queue_budget`` of it (what is left of the deadline, less
+    what the frames waiting behind it need: without ``load``, what is left). Cost: O(levels) probes
+    of the pipeline, O(waiting)."""
     levels = []
     r = p.resolution
     while r >= MIN_RESOLUTION:
@@ -196,9 +212,38 @@ def plan_deadline(model: costmodel.CostModel, pipeline: Pipeline, record: MeshRe
     scenes = [scene_for(q) for q in requests]
     key = frame_key(record, p, mode, scenes[0])
     works = [frame_work(q, sc, mode) for q, sc in zip(requests, scenes)]
-    choice = model.choose(key, build_key(record, p), [(r, how[r]) for r in levels], works, remaining_ms)
+    offered, bkey, k = [(r, how[r]) for r in levels], build_key(record, p), expected_concurrency(load)
+    budget = remaining_ms
+    if load is not None and load.waiting:
+        budget = costmodel.queue_budget(remaining_ms, load.slots, load.waiting,
+                                        model.floor(key, bkey, offered, works, k))
+    choice = model.choose(key, bkey, offered, works, budget, k)
     chosen = requests[choice.variant].model_copy(update={"resolution": choice.resolution})
-    return DeadlinePlan(chosen, choice, how[choice.resolution])
+    return DeadlinePlan(chosen, choice, how[choice.resolution], budget, k)
+
+
+#: the Numba threads a render may use: the process's (NUMBA_NUM_THREADS, the cores by default)
+MAX_THREADS = numba.config.NUMBA_NUM_THREADS
+
+
+def threads_for(concurrency: int) -> int:
+    """Numba threads for one of ``concurrency`` renders sharing the cores: ``MAX_THREADS`` split
+    between them, at least 1. With 2 slots of 2 threads each on 2 cores, 4 busy threads and the
+    event loop shared 2 cores; the frames' own threads then waited for one another at every
+    parallel loop's barrier."""
+    return max(1, MAX_THREADS // max(1, int(concurrency)))
+
+
+@contextmanager
+def render_threads(n: int):
+    """This thread's parallel kernels use ``n`` threads inside the block (Numba's setting is the
+    calling thread's own), the previous count after. The pixels do not depend on it."""
+    before = numba.get_num_threads()
+    numba.set_num_threads(max(1, min(int(n), MAX_THREADS)))
+    try:
+        yield
+    finally:
+        numba.set_num_threads(before)
 
 
 def render(pipeline: Pipeline, record: MeshRecord, p: FrameParams, mode: str | None = None,

@@ -21,7 +21,7 @@ from ..deps import get_budget, get_gate, get_pipeline, get_settings, mesh_record
 from ..params import query_dependency
 from ..pipeline import Pipeline
 from ..rendering import (PixelBudget, Rendered, build_key, check_rays, frame_key, frame_work, plan_deadline,
-                         ray_counts, render, scene_for)
+                         ray_counts, render, render_threads, scene_for, threads_for)
 from ..schemas import FrameQuery, FrameRequest, FrameSchemas
 from ..settings import Settings
 from ..store import MeshRecord
@@ -48,6 +48,9 @@ DEADLINE_HEADERS = {
                          "predicted within what was left of the deadline), `prior` (no frame of this mesh, "
                          "structure, mode and scene measured yet: the coarsest level) or `fallback` (none "
                          "predicted within it: the coarsest level)",
+    "X-Deadline-Budget-Ms": "with `deadline_ms`: the time the level was chosen to fit (ms): what was left of the "
+                            "deadline after `X-Queue-Ms`, less what the frames waiting behind it for a render slot "
+                            "need of it to keep their own deadlines",
     "X-AO-Rays": "with `deadline_ms`: the AO rays a hit pixel was given (`ao`, or fewer with `deadline_effects`)",
     "X-Samples": "with `deadline_ms`: the primary rays a pixel was given (`samples`, or 1 with "
                  "`deadline_effects`)",
@@ -161,9 +164,10 @@ _HOW = {"memory": "grid", "disk": "stored", "store": "stored", "level": "level",
 
 
 def _observe(model: CostModel, record: MeshRecord, frame: FrameRequest, mode: str, r: Rendered,
-             total_ms: float) -> None:
+             total_ms: float, concurrency: int = 1) -> None:
     """Every frame rendered teaches the cost model (a frame asked without a deadline too: the
-    viewer's full frame after a drag is the measurement of the resolution it asked for)."""
+    viewer's full frame after a drag is the measurement of the resolution it asked for), with the
+    renders in flight while it ran (``concurrency``, itself included)."""
     escene = scene_for(frame)
     st = r.frame.stats
     engine_ms, primary_ms = float(st["seconds"]) * 1000.0, float(st["primary_seconds"]) * 1000.0
@@ -173,50 +177,68 @@ def _observe(model: CostModel, record: MeshRecord, frame: FrameRequest, mode: st
                             frame.resolution, r.build_ms)
     model.observe(frame_key(record, frame, mode, escene), frame.resolution, frame_work(frame, escene, mode),
                   primary_ms, engine_ms - primary_ms, total_ms - r.build_ms - engine_ms,
-                  rays["shadow"] + rays["ao"])
+                  rays["shadow"] + rays["ao"], concurrency)
+
+
+def _concurrency(gate: RenderGate, busy0: float, t0: float) -> float:
+    """The mean renders in flight (this one included) since ``t0``, when the gate's ``busy()`` was
+    ``busy0``."""
+    elapsed = time.perf_counter() - t0
+    return (gate.busy() - busy0) / elapsed if elapsed > 0 else 1.0
 
 
 def _frame(pipeline: Pipeline, record: MeshRecord, request: FrameRequest, budget: PixelBudget,
-           settings: Settings, cached: dict[str, str], counter, model: CostModel) -> Response:
+           settings: Settings, cached: dict[str, str], counter, model: CostModel, gate: RenderGate) -> Response:
     mode = _mode(request)
+    t0, busy0 = time.perf_counter(), gate.busy()
     r = render(pipeline, record, request, mode=mode, budget=budget, scene=request,
                max_rays=settings.max_rays, alpha=request.format in _MEDIA and request.transparent)
     counter.add()
     body, media, download, encode_ms = _encode(r, request, mode)
-    _observe(model, record, request, mode, r, r.total_ms + encode_ms)
+    # measured only when it ran alone: with the process's Numba threads, as a deadline frame alone
+    # (one sharing the cores renders with fewer: threads_for)
+    if round(_concurrency(gate, busy0, t0)) <= 1:
+        _observe(model, record, request, mode, r, r.total_ms + encode_ms)
     return Response(content=body, media_type=media,
                     headers={**_headers(r, encode_ms, request.resolution), **cached, **download})
 
 
 def _deadline_frame(pipeline: Pipeline, record: MeshRecord, request: FrameRequest, budget: PixelBudget,
                     settings: Settings, counter, model: CostModel, t_arrived: float, if_none_match: str | None,
-                    method: str) -> Response:
+                    method: str, gate: RenderGate) -> Response:
     """A frame under ``deadline_ms``, on a render thread: the wait for the slot is spent, so the
-    choice (``rendering.plan_deadline``) gets what is left; the frame rendered is then measured
-    into the model. Its ETag is the chosen frame's (the same bytes), checked here since the
-    choice decides it; ``no-cache`` because the same request may be answered finer next time."""
+    choice (``rendering.plan_deadline``) gets what is left, less what the frames queued behind it
+    need, predicted under the renders in flight; it renders with its share of the Numba threads
+    (``threads_for``) and is then measured into the model under the mean concurrency it ran with.
+    Its ETag is the chosen frame's (the same bytes), checked here since the choice decides it;
+    ``no-cache`` because the same request may be answered finer next time."""
     started = time.perf_counter()
+    busy0 = gate.busy()
     queue_ms = (started - t_arrived) * 1000.0
     mode = _mode(request)
     # the frame as asked is held to the ray limit, as without a deadline (fewer effects would not excuse it)
     check_rays(request, scene_for(request), mode, settings.max_rays)
-    plan = plan_deadline(model, pipeline, record, request, mode, request.deadline_ms - queue_ms)
+    plan = plan_deadline(model, pipeline, record, request, mode, request.deadline_ms - queue_ms,
+                         gate.load(started))
     frame = plan.request
     done, cached = not_modified(frame_etag(record.sha256, frame), bool(settings.token), if_none_match, method)
     cached["Cache-Control"] = deadline_cache_control(bool(settings.token))
     chosen = {"X-Resolution": str(frame.resolution), "X-Deadline-Ms": str(request.deadline_ms),
-              "X-Deadline-Choice": plan.choice.basis, "X-AO-Rays": str(frame.ao), "X-Samples": str(frame.samples)}
+              "X-Deadline-Choice": plan.choice.basis, "X-AO-Rays": str(frame.ao), "X-Samples": str(frame.samples),
+              "X-Deadline-Budget-Ms": f"{plan.budget_ms:.3f}"}
     if done is not None:
         if done.status_code == 304:
             done.headers["Cache-Control"] = cached["Cache-Control"]
         done.headers.update(chosen)
         return done
-    r = render(pipeline, record, frame, mode=mode, budget=budget, scene=frame, max_rays=settings.max_rays,
-               alpha=request.format in _MEDIA and request.transparent)
+    with render_threads(threads_for(plan.concurrency)):
+        r = render(pipeline, record, frame, mode=mode, budget=budget, scene=frame, max_rays=settings.max_rays,
+                   alpha=request.format in _MEDIA and request.transparent)
     counter.add()
     body, media, download, encode_ms = _encode(r, frame, mode)
     total_ms = _ms_since(started)
-    _observe(model, record, frame, mode, r, total_ms)
+    k = min(max(1, round(_concurrency(gate, busy0, started))), gate.slots)
+    _observe(model, record, frame, mode, r, total_ms, k)
     met = queue_ms + total_ms <= request.deadline_ms
     return Response(content=body, media_type=media, headers={
         **_headers(r, encode_ms, frame.resolution), "X-Total-Ms": f"{total_ms:.3f}", **cached, **download,
@@ -244,13 +266,14 @@ async def _answer(request: Request, record: MeshRecord, frame: FrameRequest, pip
         start = arrived(request)
         model = request.app.state.cost_model
         return await gate.run(request, lambda: _deadline_frame(pipeline, record, frame, budget, settings, counter,
-                                                               model, start, if_none_match, method))
+                                                               model, start, if_none_match, method, gate),
+                              arrived=start, deadline_ms=frame.deadline_ms)
     done, cached = _not_modified(record, frame, settings, if_none_match, method)
     if done is not None:
         return done
     model = request.app.state.cost_model
     return await gate.run(request, lambda: _frame(pipeline, record, frame, budget, settings, cached, counter,
-                                                  model))
+                                                  model, gate))
 
 
 def router(schemas: FrameSchemas) -> APIRouter:

@@ -284,5 +284,5 @@ def test_the_model_is_bounded():
         model.observe_build(("mesh", k), "voxelize", 16, 1.0)
     assert len(model._frames) == 4 and len(model._builds) == 4
     assert not model.measured(("mesh", 0)) and model.measured(("mesh", 9))
-    rates = model._frames[("mesh", 9)].primary.by_res
+    rates = model._frames[("mesh", 9)].under[1].primary.by_res
     assert set(rates) == {16, 32} and all(len(w) == costmodel.WINDOW for w in rates.values())
