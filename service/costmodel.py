@@ -303,3 +303,32 @@ def queue_budget(remaining_ms: float, slots: int, waiting: Sequence[float | None
             continue
         budget = min(budget, bound)
     return budget
+
+
+def expected_concurrency(slots: int, running: int, waiting: Sequence[float | None]) -> int:
+    """The renders a frame that just took its slot will share the cores with, itself included:
+    every slot once frames wait (a slot freed is taken at once), else those ``running`` now."""
+    return max(1, slots) if waiting else max(1, min(running, slots))
+
+
+@dataclass(frozen=True)
+class Plan:
+    choice: Choice
+    budget_ms: float   # what the choice was held to (queue_budget)
+    concurrency: int   # the renders in flight it was predicted under, itself included
+
+
+def plan(model: CostModel, key: Hashable, build_key: Hashable, levels: Sequence[tuple[int, str]],
+         variants: Sequence[Work], remaining_ms: float, slots: int = 1, running: int = 1,
+         waiting: Sequence[float | None] = ()) -> Plan:
+    """A deadline frame's choice once it holds a render slot: ``remaining_ms`` of its deadline
+    left, ``running`` renders in flight on ``slots`` (itself included) and ``waiting`` (the ms
+    left of each request queued behind it, first in line first: ``admission.GateLoad``): the
+    finest level and variant predicted within ``queue_budget`` under ``expected_concurrency``.
+    Cost: O(levels x variants + waiting)."""
+    k = expected_concurrency(slots, running, waiting)
+    budget = remaining_ms
+    if waiting:
+        budget = queue_budget(remaining_ms, slots, waiting, model.floor(key, build_key, levels, variants, k))
+    return Plan(model.choose(key, build_key, levels, variants, budget, k), budget, k)
+

@@ -378,6 +378,8 @@ class Deadlines:
                 self.results.append(frame)
                 if r.status_code != 200 or server is None:
                     self.unexpected.append(f"deadline phase: {r.status_code} {r.text[:200]}")
+                elif frame.met != ("true" if server <= self.deadline_ms else "false"):  # never a false claim
+                    self.unexpected.append(f"deadline phase: X-Deadline-Met {frame.met} for {server:.1f} ms")
 
     def run(self) -> float:
         t0 = time.perf_counter()
@@ -588,13 +590,29 @@ def wait_healthy(url: str, proc: subprocess.Popen, timeout: float) -> bool:
     return False
 
 
+def _deadline_only(url: str, args: argparse.Namespace) -> int:
+    """``--only deadline``: the deadline phase alone, its section printed (and written to ``--out``
+    when given); the exit status as the whole run's would be for this phase."""
+    dl = Deadlines(url, args.deadline_frames, tuple(int(n) for n in args.deadline_clients.split(",")),
+                   args.deadline_ms, args.deadline_time_limit, args.seed)
+    elapsed = dl.run()
+    text = "\n".join(deadline_section(dl, elapsed) + [f"Load average before the run: {args.load_average:.1f}", ""])
+    if args.out is not None:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(text)
+    print(text)
+    failures = dl.unexpected + (dl.failures() if args.health_p99_ms is not None else [])
+    print("\n".join(dl.unexpected[:20]), file=sys.stderr)
+    return 1 if failures else 0
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--requests", type=int, default=600)
     ap.add_argument("--concurrency", type=int, default=6)
     ap.add_argument("--time-limit", type=float, default=240.0, help="seconds")
     ap.add_argument("--seed", type=int, default=10)
-    ap.add_argument("--out", type=Path, default=ROOT / "docs" / "load.md")
+    ap.add_argument("--out", type=Path, default=None, help="the report (default docs/load.md)")
     ap.add_argument("--thumbnails", type=int, default=60, help="fresh meshes of the thumbnail phase (0: none)")
     ap.add_argument("--thumbnail-size", type=int, default=256)
     ap.add_argument("--thumbnail-time-limit", type=float, default=180.0, help="seconds")
@@ -604,6 +622,9 @@ def main(argv: list[str] | None = None) -> int:
                     help="the counts of concurrent clients, comma-separated")
     ap.add_argument("--deadline-ms", type=int, default=DEADLINE_MS)
     ap.add_argument("--deadline-time-limit", type=float, default=60.0, help="seconds for each count of clients")
+    ap.add_argument("--only", choices=["deadline"], default=None,
+                    help="run only this phase (after the warm-up) and print its section; written to --out only "
+                         "when --out is given")
     # the suite's run checks answers only: a latency limit is a benchmark's target, and a timed
     # assertion fails on a loaded machine (it did at 107 ms with other work on both cores)
     ap.add_argument("--no-latency-limit", dest="health_p99_ms", action="store_const", const=None,
@@ -627,6 +648,8 @@ def main(argv: list[str] | None = None) -> int:
                 print((Path(tmp) / "server.log").read_text(errors="replace"), file=sys.stderr)
                 return 1
             warm(url)
+            if args.only == "deadline":
+                return _deadline_only(url, args)
             load = Load(url, args.requests, args.concurrency, args.time_limit, args.seed)
             elapsed = load.run()
             thumbnails = None
@@ -646,6 +669,7 @@ def main(argv: list[str] | None = None) -> int:
             server.wait(30)
             log.close()
         text, failures = report(load, elapsed, lost, vars(args), thumbnails, deadlines)
+    args.out = args.out or ROOT / "docs" / "load.md"
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(text + _other_sections(args.out, text))
     print(text)

@@ -186,14 +186,6 @@ class DeadlinePlan:
     concurrency: int = 1     # the renders in flight it was predicted under, itself included
 
 
-def expected_concurrency(load: GateLoad | None) -> int:
-    """The renders a frame that just took its slot will share the cores with, itself included:
-    every slot once frames wait (a slot freed is taken at once), else those running now."""
-    if load is None:
-        return 1
-    return load.slots if load.waiting else max(1, min(load.running, load.slots))
-
-
 def plan_deadline(model: costmodel.CostModel, pipeline: Pipeline, record: MeshRecord, p: FrameRequest,
                   mode: str, remaining_ms: float, load: GateLoad | None = None) -> DeadlinePlan:
     """The frame a deadline request gets: ``model.choose`` over the levels ``p.resolution`` down
@@ -212,14 +204,12 @@ def plan_deadline(model: costmodel.CostModel, pipeline: Pipeline, record: MeshRe
     scenes = [scene_for(q) for q in requests]
     key = frame_key(record, p, mode, scenes[0])
     works = [frame_work(q, sc, mode) for q, sc in zip(requests, scenes)]
-    offered, bkey, k = [(r, how[r]) for r in levels], build_key(record, p), expected_concurrency(load)
-    budget = remaining_ms
-    if load is not None and load.waiting:
-        budget = costmodel.queue_budget(remaining_ms, load.slots, load.waiting,
-                                        model.floor(key, bkey, offered, works, k))
-    choice = model.choose(key, bkey, offered, works, budget, k)
+    queue = (1, 1, ()) if load is None else (load.slots, load.running, load.waiting)
+    planned = costmodel.plan(model, key, build_key(record, p), [(r, how[r]) for r in levels], works,
+                             remaining_ms, *queue)
+    choice = planned.choice
     chosen = requests[choice.variant].model_copy(update={"resolution": choice.resolution})
-    return DeadlinePlan(chosen, choice, how[choice.resolution], budget, k)
+    return DeadlinePlan(chosen, choice, how[choice.resolution], planned.budget_ms, planned.concurrency)
 
 
 #: the Numba threads a render may use: the process's (NUMBA_NUM_THREADS, the cores by default)
