@@ -12,6 +12,8 @@ ignores the resolution (or the build, or the prior) would get wrong.
 
 from __future__ import annotations
 
+import threading
+
 import numpy as np
 import pytest
 
@@ -32,7 +34,8 @@ def warm(server, client):
     server.wait_warm()
     return client
 FRAME = {"width": 48, "height": 36, "structure": "octree", "resolution": 64}
-DEADLINE_HEADERS = ("X-Deadline-Ms", "X-Deadline-Met", "X-Deadline-Choice", "X-Queue-Ms", "X-AO-Rays", "X-Samples")
+DEADLINE_HEADERS = ("X-Deadline-Ms", "X-Deadline-Met", "X-Deadline-Choice", "X-Queue-Ms", "X-AO-Rays", "X-Samples",
+                    "X-Deadline-Budget-Ms")
 
 
 def _upload(client, tag: str) -> str:
@@ -127,6 +130,41 @@ def test_deadline_effects_lower_ao_and_samples_only_when_allowed(warm):
     assert (lowered.headers["X-AO-Rays"], lowered.headers["X-Samples"]) == ("1", "1")
     assert lowered.headers["X-Rays-AO"] != kept.headers["X-Rays-AO"]
     _truthful(client, mid, lowered, **scene, deadline_ms=MIN_DEADLINE_MS)
+
+
+def test_deadline_frames_in_a_queue_say_truthfully_whether_they_were_met(warm):
+    """Frames from 4 threads at once on the server's render slots (the CPU count), each thread
+    cycling through deadlines from 2 to 128 ms, so that on any machine some frames wait for a
+    slot and some render within the deadline but wait past it: every answer says met exactly
+    when its X-Queue-Ms + X-Total-Ms were within the deadline, and was chosen to fit no more
+    than what its wait left (X-Deadline-Budget-Ms)."""
+    client = warm
+    mid = _upload(client, "queue")
+    big = {"width": 160, "height": 120}
+    _get(client, mid, **big)  # the model measured: the choices are the model's, not the prior's
+    deadlines = [2, 4, 8, 16, 32, 64, 128]
+    answers, errors = [], []
+
+    def one(offset: int) -> None:
+        try:
+            for i in range(len(deadlines)):
+                d = deadlines[(i + offset) % len(deadlines)]
+                r = client.get(f"/meshes/{mid}/frame", params={**FRAME, **big, "deadline_ms": d})
+                answers.append((d, r.status_code, r.headers))
+        except Exception as e:  # reported below, not lost in the thread
+            errors.append(e)
+
+    threads = [threading.Thread(target=one, args=(k,)) for k in range(4)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(300)
+    assert not errors and len(answers) == 4 * len(deadlines), errors
+    for d, status, h in answers:
+        assert status == 200
+        queue, total, budget = float(h["X-Queue-Ms"]), float(h["X-Total-Ms"]), float(h["X-Deadline-Budget-Ms"])
+        assert h["X-Deadline-Met"] == ("true" if queue + total <= d else "false"), (d, queue, total)
+        assert budget <= d - queue + 1e-3, (d, queue, budget)
 
 
 @pytest.mark.parametrize("bad", [0, -5, MAX_DEADLINE_MS + 1, "abc", "1.5"])

@@ -117,8 +117,7 @@ def test_the_targets_hold_at_every_count_of_clients_where_a_level_fits(clients):
 
 
 def test_a_jump_from_one_client_to_eight_keeps_the_deadline():
-    # the model fitted alone (k=1) meets 8 clients: the first frames under k=2 are predicted
-    # from k=1's rates, twice (SLOWDOWN_UP), not as if they still had the cores to themselves
+    # the model fitted alone (k=1, the finest level) meets 8 clients at once
     alone, crowd = replay([(1, 100), (8, 200)])
     share, over = _within(crowd)
     assert share >= 0.99 and over <= 1.2, (share, over, crowd[:12])
@@ -205,6 +204,21 @@ def test_the_gate_serves_first_come_first_and_shows_the_queue_behind(tmp_path):
 
     anyio.run(go)
     gate.close()
+    two = RenderGate(2, 0, clock=lambda: now[0])  # two slots held 40 ms: 80 ms of renders
+    free = threading.Event()
+
+    async def both():
+        tasks = [asyncio.create_task(two.run(Req(), lambda: free.wait(10))) for _ in range(2)]
+        while two.running < 2:
+            await asyncio.sleep(0.001)
+        t0 = two.busy()
+        now[0] += 0.040
+        assert two.busy() - t0 == pytest.approx(0.080)
+        free.set()
+        await asyncio.gather(*tasks)
+
+    anyio.run(both)
+    two.close()
     load = seen[0]
     assert (load.slots, load.running) == (1, 1)
     assert load.waiting == (pytest.approx(60.0), pytest.approx(70.0), None, pytest.approx(40.0))
