@@ -8,7 +8,9 @@ unbounded work or memory.
 :class:`RenderGate` bounds the renders from the event loop: a request waits for a slot
 there, not in a thread, so while it waits it holds no thread and it notices its client
 leaving (it then gives up its place); it then runs on the gate's own threads, never on
-the threadpool the other routes (and ``/health``) share.
+the threadpool the other routes (and ``/health``) share. Its waiters are served first come
+first, and a slot's holder can see them (:class:`GateLoad`: what a deadline frame's plan
+needs of the queue behind it).
 
 :class:`ArrivalClock` stamps each request as it reaches the app: a frame's ``deadline_ms``
 counts from there, so every wait above is part of it.

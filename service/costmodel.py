@@ -21,6 +21,23 @@ takes the nearest measured one's rates, the per-ray ones scaled by (r / r0)^e: e
 [0, 2]; before that the prior ``PRIOR_UP`` (1: per-ray cost proportional to r, conservative going finer) or
 ``PRIOR_DOWN`` (0.5: less saving than proportional, conservative going coarser).
 
+**Concurrency.** The render rates are kept apart for each count of renders in flight that a
+frame ran under (k: the mean over its render, rounded, itself included): two renders sharing
+two cores with a Numba thread each cost each about twice one alone with both, and the event
+loop's share of the GIL grows with them. A frame is predicted under the k it will meet
+(``expected_concurrency``: every slot once frames wait behind it) from that k's rates, else
+from the nearest k measured times (k / k0) ** ``SLOWDOWN_UP`` (busier) or ** ``SLOWDOWN_DOWN``
+(calmer); a k not measured within ``STALE`` frames of the key counts as not measured.
+
+**Queue.** The deadline a frame is held to (``queue_budget``) is what its wait left of its
+own, and no more than the frames queued behind it can afford: with ``slots`` renders at once
+each taking b, the waiter at place p starts after about (p + 1) b / slots and ends b later,
+so b <= left_p / (1 + (p + 1) / slots) for each waiter whose deadline that can still keep
+(one past even the cheapest frame on offer binds nothing). A greedy choice (the finest level
+within its own time left) let 8 clients on 2 slots each take a level that alone fit 100 ms,
+so that the frames behind waited it 3 times over: at 8 clients 146 of 300 frames got the
+coarsest level too late to keep their deadline. ``plan`` puts the two together.
+
 **Build.** A level that is not built costs its build too, kept per (mesh, structure, how
 it would come: ``HOWS``, cheapest first) and scaled across resolutions the same way (prior
 exponents 2 up, 1 down: a grid's cells grow as the surface, r^2). A way never measured
@@ -30,12 +47,13 @@ not predicted within any deadline.
 
 **Choice.** The levels are tried finest first, each with the request's effects and then
 its lowered variants (``rendering.deadline_variants``); the first whose prediction times ``HEADROOM``
-fits the time left is chosen (``basis`` "model"). With no render measured for the key the
+fits the budget is chosen (``basis`` "model"). With no render measured for the key the
 coarsest level and the last variant are chosen (``basis`` "prior"), as when none fits
 (``basis`` "fallback"). Cost: O(levels x variants), variants at most 6.
 
 Memory: at most ``MAX_KEYS`` keys of each table (least recently used dropped), each at most
-one entry a resolution (16..2048: 8) of ``WINDOW`` floats a rate. Thread-safe.
+one entry a resolution (16..2048: 8) and a concurrency (1..render slots) of ``WINDOW`` floats
+a rate. Thread-safe.
 """
 
 from __future__ import annotations

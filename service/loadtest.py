@@ -326,6 +326,14 @@ DEADLINE_OVERSHOOT = 1.2
 DEADLINE_BUCKETS = (0.25, 0.5, 0.75, 1.0, 1.2, 1.5, 2.0)
 
 
+def orbit_eye(bounds, angle: float) -> str:
+    """The deadline phase's eye at ``angle`` around the mesh of ``bounds``, as a query value."""
+    lo, hi = np.asarray(bounds[0], float), np.asarray(bounds[1], float)
+    centre, size = (lo + hi) / 2, float(np.linalg.norm(hi - lo))
+    eye = centre + size * np.array([np.sin(angle), 0.35, np.cos(angle)])
+    return ",".join(f"{v:.6g}" for v in eye)
+
+
 @dataclass
 class DeadlineFrame:
     clients: int
@@ -334,6 +342,7 @@ class DeadlineFrame:
     server_ms: float | None   # X-Queue-Ms + X-Total-Ms: the server's own measure
     met: str | None           # X-Deadline-Met
     resolution: int | None    # X-Resolution
+    parts: tuple[float, ...] = ()  # X-Queue-Ms, X-Render-Ms, X-Encode-Ms, X-Total-Ms, X-Deadline-Budget-Ms
 
 
 class Deadlines:
@@ -351,12 +360,6 @@ class Deadlines:
         self.unexpected: list[str] = []
         self._lock = threading.Lock()
 
-    def _eye(self, bounds, angle: float) -> str:
-        lo, hi = np.asarray(bounds[0], float), np.asarray(bounds[1], float)
-        centre, size = (lo + hi) / 2, float(np.linalg.norm(hi - lo))
-        eye = centre + size * np.array([np.sin(angle), 0.35, np.cos(angle)])
-        return ",".join(f"{v:.6g}" for v in eye)
-
     def _client(self, c: httpx.Client, clients: int, index: int, bounds, left: list, stop: float) -> None:
         rng = random.Random(self.seed * 1000 + clients * 10 + index)
         angle = rng.uniform(0, 2 * np.pi)
@@ -366,14 +369,16 @@ class Deadlines:
                     return
                 left[0] -= 1
             angle += np.radians(rng.uniform(2, 6))
-            params = {**DEADLINE_FRAME, "deadline_ms": self.deadline_ms, "eye": self._eye(bounds, angle)}
+            params = {**DEADLINE_FRAME, "deadline_ms": self.deadline_ms, "eye": orbit_eye(bounds, angle)}
             t0 = time.perf_counter()
             r = c.get(f"/meshes/{DEADLINE_MESH}/frame", params=params)
             ms = (time.perf_counter() - t0) * 1000.0
             h = r.headers
             server = (float(h["X-Queue-Ms"]) + float(h["X-Total-Ms"])) if "X-Queue-Ms" in h else None
+            parts = ("X-Queue-Ms", "X-Render-Ms", "X-Encode-Ms", "X-Total-Ms", "X-Deadline-Budget-Ms")
             frame = DeadlineFrame(clients, r.status_code, ms, server, h.get("X-Deadline-Met"),
-                                  int(h["X-Resolution"]) if "X-Resolution" in h else None)
+                                  int(h["X-Resolution"]) if "X-Resolution" in h else None,
+                                  tuple(float(h[k]) for k in parts) if all(k in h for k in parts) else ())
             with self._lock:
                 self.results.append(frame)
                 if r.status_code != 200 or server is None:
@@ -451,8 +456,10 @@ def deadline_section(dl: Deadlines, elapsed: float) -> list[str]:
         "*end to end*: the client's, connection and transfer included. Overshoot p99: the p99 latency over "
         f"the deadline. Targets: {100 * DEADLINE_SHARE:.0f} % within, overshoot p99 <= {DEADLINE_OVERSHOOT}x. "
         "The admission's waits count against the deadline: the server chooses the level on the render thread "
-        "with what the event loop, the parsing and the render-slot queue left of it (a frame that waited past "
-        "it gets the coarsest level, `X-Deadline-Met: false`; a full queue is still a 503).", "",
+        "with what the event loop, the parsing and the render-slot queue left of it, less what the frames "
+        "waiting behind it for a slot need to keep theirs (`X-Deadline-Budget-Ms`), predicted under the renders "
+        "in flight (a frame that waited past it gets the coarsest level, `X-Deadline-Met: false`; a full queue "
+        "is still a 503).", "",
         "| clients | frames | within (server) | within (end to end) | p50 ms | p99 ms | overshoot p99 "
         "(server) | overshoot p99 (end to end) | resolutions given |",
         "|---:|---:|---:|---:|---:|---:|---:|---:|---|",
@@ -469,6 +476,16 @@ def deadline_section(dl: Deadlines, elapsed: float) -> list[str]:
         lat = [f.latency_ms for f in dl.results if f.clients == n and f.server_ms is not None]
         counts = np.histogram(lat, bins=[0.0, *edges, float("inf")])[0] if lat else [0] * len(names)
         lines.append(f"| {n} | " + " | ".join(str(int(c)) for c in counts) + " |")
+    lines += ["", "The server's parts of a frame, medians (ms): the wait before its render slot, the engine's "
+              "render, the encoding, the rest of its time on the render thread (the plan, the camera, the "
+              "headers), and the budget it was held to:", "",
+              "| clients | queue | render | encode | rest | budget |", "|---:|---:|---:|---:|---:|---:|"]
+    for n in dl.clients:
+        parts = np.array([f.parts for f in dl.results if f.clients == n and len(f.parts) == 5])
+        if len(parts):
+            q, rd, en, tot, bud = np.median(parts, axis=0)
+            rest = float(np.median(parts[:, 3] - parts[:, 1] - parts[:, 2]))
+            lines.append(f"| {n} | {q:.1f} | {rd:.1f} | {en:.1f} | {rest:.1f} | {bud:.1f} |")
     fails = dl.failures()
     lines += ["", "Targets: " + ("**met**" if not fails else "**missed**: " + "; ".join(fails)), ""]
     return lines
@@ -590,6 +607,61 @@ def wait_healthy(url: str, proc: subprocess.Popen, timeout: float) -> bool:
     return False
 
 
+def floor_section(frames: int = 30, seed: int = 0) -> list[str]:
+    """``--only floor``: the CPU time of the deadline phase's frame at each level, in this process
+    (no server): the bunny voxelized at the phase's resolution once, each level coarsened from it
+    and built as the service builds it, then ``frames`` orbiting 640x480 shaded frames a level
+    with one Numba thread, each part timed with ``time.thread_time`` (the CPU of this thread
+    alone, so other work on the machine does not count): the camera, the render (of which the
+    primary rays, the engine's own wall split applied) and the PNG encoding. Medians."""
+    import numba
+
+    engine.retain_freed_memory()
+    numba.set_num_threads(1)
+    mesh = engine.load_mesh(ROOT / "models" / f"{DEADLINE_MESH}.stl")
+    top = DEADLINE_FRAME["resolution"]
+    grid = engine.voxelize(mesh, top, keep_pairs=True, contours=True)
+    levels = [top >> s for s in range(top.bit_length()) if top >> s >= 16]
+    structures = {r: engine.build(grid if r == top else grid.coarsen(r), DEADLINE_FRAME["structure"]).prepare_frames()
+                  for r in levels}
+    bounds = mesh.bounds
+    rng = random.Random(seed)
+    angles = [rng.uniform(0, 2 * np.pi) for _ in range(frames)]
+    lines = ["## The deadline frame's floor", "",
+             f"`python -m service.loadtest --only floor`: CPU ms of the deadline phase's frame ({DEADLINE_MESH}, "
+             f"{DEADLINE_FRAME['structure']}, {DEADLINE_FRAME['width']}x{DEADLINE_FRAME['height']} shaded, headlight) "
+             f"at each level, one Numba thread, `time.thread_time` (other work on the machine not counted), the "
+             f"median of {frames} orbiting frames; load average {os.getloadavg()[0]:.1f}. Primary: the camera "
+             "rays' setup, coarse pass and cast (the render's CPU times the engine's wall share of them); shading: "
+             "the rest of the render. The service adds its Python (parsing, the plan, the headers) and the event "
+             "loop's share of the GIL.", "",
+             "| level | camera | primary rays | shading | PNG | total |", "|---:|---:|---:|---:|---:|---:|"]
+    def camera(angle: float):
+        eye = tuple(float(v) for v in orbit_eye(bounds, angle).split(","))
+        return engine.Camera.framing_with(bounds, eye, width=DEADLINE_FRAME["width"], height=DEADLINE_FRAME["height"])
+
+    for r in levels:
+        s = structures[r]
+        for a in angles[:3]:  # untimed: kernels loaded, the allocator warm
+            engine.render(s, camera(a), DEADLINE_FRAME["mode"]).to_png()
+        rows = []
+        for a in angles:
+            t0 = time.thread_time()
+            cam = camera(a)
+            t1 = time.thread_time()
+            f = engine.render(s, cam, DEADLINE_FRAME["mode"])
+            t2 = time.thread_time()
+            f.to_png()
+            t3 = time.thread_time()
+            share = f.stats["primary_seconds"] / f.stats["seconds"] if f.stats["seconds"] > 0 else 0.0
+            render = (t2 - t1) * 1000.0
+            rows.append(((t1 - t0) * 1000.0, render * share, render * (1 - share), (t3 - t2) * 1000.0,
+                         (t3 - t0) * 1000.0))
+        m = np.median(np.array(rows), axis=0)
+        lines.append(f"| {r} | " + " | ".join(f"{v:.1f}" for v in m) + " |")
+    return lines + [""]
+
+
 def _deadline_only(url: str, args: argparse.Namespace) -> int:
     """``--only deadline``: the deadline phase alone, its section printed (and written to ``--out``
     when given); the exit status as the whole run's would be for this phase."""
@@ -622,15 +694,22 @@ def main(argv: list[str] | None = None) -> int:
                     help="the counts of concurrent clients, comma-separated")
     ap.add_argument("--deadline-ms", type=int, default=DEADLINE_MS)
     ap.add_argument("--deadline-time-limit", type=float, default=60.0, help="seconds for each count of clients")
-    ap.add_argument("--only", choices=["deadline"], default=None,
+    ap.add_argument("--only", choices=["deadline", "floor"], default=None,
                     help="run only this phase (after the warm-up) and print its section; written to --out only "
-                         "when --out is given")
+                         "when --out is given; floor: the deadline frame's CPU time per level, in this process, "
+                         "no server")
     # the suite's run checks answers only: a latency limit is a benchmark's target, and a timed
     # assertion fails on a loaded machine (it did at 107 ms with other work on both cores)
     ap.add_argument("--no-latency-limit", dest="health_p99_ms", action="store_const", const=None,
                     default=HEALTH_P99_MS, help="do not fail on /health p99 (a correctness run)")
     args = ap.parse_args(argv)
     args.load_average = os.getloadavg()[0]  # the one-minute load before the server starts
+    if args.only == "floor":
+        text = "\n".join(floor_section())
+        if args.out is not None:
+            args.out.write_text(text)
+        print(text)
+        return 0
     port = _free_port()
     with tempfile.TemporaryDirectory(prefix="voxcast-load-") as tmp:
         env = {k: v for k, v in os.environ.items() if not k.startswith("VOXCAST_")}

@@ -200,9 +200,9 @@ def test_a_deadlines_plan_counts_no_level_for_a_contour_frame(tmp_path):
     from service.schemas import FrameRequest
 
     class Recorder(costmodel.CostModel):
-        def choose(self, key, build_key, levels, variants, remaining_ms):
+        def choose(self, key, build_key, levels, variants, remaining_ms, concurrency=1):
             self.asked = (key, list(levels))
-            return super().choose(key, build_key, levels, variants, remaining_ms)
+            return super().choose(key, build_key, levels, variants, remaining_ms, concurrency)
 
     asked = {}
     for surface in engine.SURFACES:
