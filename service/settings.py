@@ -56,7 +56,9 @@ class Settings(BaseSettings):
                                      is a 422, one that must wait for others past the queue a 503
     ``VOXCAST_MAX_BUILDS``           voxelizations and structure builds running at once, default 2
     ``VOXCAST_BUILD_QUEUE``          builds that may wait for a slot (or memory), default 8; beyond, 503
-    ``VOXCAST_MAX_RENDERS``          frames and stats rendering at once, default the CPU count
+    ``VOXCAST_MAX_RENDERS``          frames and stats rendering at once, default the CPU count; a frame under
+                                     ``deadline_ms`` renders with NUMBA_NUM_THREADS / (renders in flight)
+                                     Numba threads, at least 1, so that the slots do not oversubscribe the cores
     ``VOXCAST_RENDER_QUEUE``         renders that may wait for a slot, default 64; beyond, 503 with Retry-After
     ``VOXCAST_MAX_BODY_BYTES``       largest request body of every route but the upload (the frame's JSON),
                                      default 64 KiB, checked before the body is read (413 above)

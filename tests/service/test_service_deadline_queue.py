@@ -6,9 +6,11 @@ The planner is driven through a discrete-event replay of closed-loop clients on 
 them, a frame's true cost a function of its level and of the renders in flight (k renders
 share the cores: k times the cost alone) with seeded noise, and every frame measured into the
 model as the route does. A machine on which the targets are reachable (the level 32 fits 8
-clients) must see them kept: 99 % within the deadline, p99 at most 1.2x of it; a planner that
-budgets a frame by its own wait only (greedy per frame, blind to the frames queued behind it)
-or predicts it as if it ran alone misses them.
+clients) must see them kept: 99 % within the deadline, p99 at most 1.2x of it, with one frame
+in 50 stalling (twice its cost). The greedy planner before (the finest level within the frame's
+own time left, blind to the frames queued behind it, its rates pooled over every concurrency)
+settles where the queue's wait and its frame just fit the deadline, no margin left for a stall:
+98.6 % within at 4 and 8 clients on this machine (p99 1.06x, 1.09x; 100 % without stalls).
 """
 
 from __future__ import annotations
