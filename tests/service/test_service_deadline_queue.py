@@ -37,9 +37,14 @@ ALONE = {256: 40.0, 128: 24.0, 64: 14.0, 32: 9.0, 16: 6.0}
 SLOTS, DEADLINE = 2, 100.0
 
 
+#: the share of frames that stall (another process takes the core): twice their cost
+STALLS = 0.02
+
+
 def true_ms(r: int, k: int, rng: random.Random) -> float:
-    """k renders sharing the cores: each k times as long as alone, +-10 %."""
-    return ALONE[r] * k * rng.uniform(0.9, 1.1)
+    """k renders sharing the cores: each k times as long as alone, +-10 %, and one frame in 50
+    twice that (a shared machine's stall: the margin a planner leaves is what absorbs it)."""
+    return ALONE[r] * k * rng.uniform(0.9, 1.1) * (2.0 if rng.random() < STALLS else 1.0)
 
 
 def replay(phases, model: CostModel | None = None, seed: int = 0):
