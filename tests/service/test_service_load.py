@@ -27,7 +27,9 @@ def test_small_load_run(tmp_path):
     deadlines = text.split("## Deadlines")[1]
     rows = [line.split("|")[1:-1] for line in deadlines.splitlines() if line.startswith("| ") and "clients" not in line]
     assert [(r[0].strip(), r[1].strip()) for r in rows[:2]] == [("1", "3"), ("2", "3")], rows
-    assert [sum(int(c) for c in r[1:]) for r in rows[2:]] == [3, 3], rows
+    assert [sum(int(c) for c in r[1:]) for r in rows[2:4]] == [3, 3], rows
+    # and the server's parts of a frame (queue, render, encode, rest, budget), a row per count of clients
+    assert [(r[0].strip(), len(r)) for r in rows[4:]] == [("1", 6), ("2", 6)], rows
 
 
 def test_the_latency_limit_fails_a_slow_health():
