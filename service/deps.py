@@ -1,5 +1,11 @@
 """FastAPI dependencies: the app's state, auth, a JSON body (415) and mesh lookup (404).
 
+The ones that only read the app's state or the request's headers are ``async``: FastAPI runs
+a plain ``def`` dependency on its threadpool, a thread hop each, and a deadline frame's clock
+runs from its arrival: in-process at load 7 (2 cores), arrival to the route 7.1-7.2 ms with
+them all plain, 1.6-4.1 ms so (to its render thread 7.3 against 2.8-6.1). ``mesh_record``
+stays plain: the store may read a file or ask S3.
+
 Reading request models from a query string is :mod:`service.params`."""
 
 from __future__ import annotations
@@ -17,30 +23,30 @@ from .settings import Settings
 from .store import MeshRecord, Store
 
 
-def get_settings(request: Request) -> Settings:
+async def get_settings(request: Request) -> Settings:
     return request.app.state.settings
 
 
-def get_store(request: Request) -> Store:
+async def get_store(request: Request) -> Store:
     return request.app.state.store
 
 
-def get_pipeline(request: Request) -> Pipeline:
+async def get_pipeline(request: Request) -> Pipeline:
     return request.app.state.pipeline
 
 
-def get_budget(request: Request) -> PixelBudget:
+async def get_budget(request: Request) -> PixelBudget:
     return request.app.state.render_budget
 
 
-def get_gate(request: Request) -> RenderGate:
+async def get_gate(request: Request) -> RenderGate:
     return request.app.state.render_gate
 
 
 _bearer = HTTPBearer(auto_error=False, description="needed only when the server runs with VOXCAST_TOKEN set")
 
 
-def require_token(
+async def require_token(
     settings: Annotated[Settings, Depends(get_settings)],
     credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)],
 ) -> None:
@@ -56,7 +62,7 @@ def require_token(
         )
 
 
-def require_json(request: Request) -> None:
+async def require_json(request: Request) -> None:
     """A JSON body (``Content-Type: application/json`` or ``application/*+json``); 415 otherwise."""
     ctype = request.headers.get("content-type") or ""
     media = ctype.split(";", 1)[0].strip().lower()

@@ -104,7 +104,7 @@ def _parameter(name: str, field: FieldInfo) -> inspect.Parameter:
 def query_dependency(model: type[Model]) -> Callable[..., Model]:
     """A FastAPI dependency reading ``model`` from the query string (see the module docstring)."""
 
-    def from_query(**values: Any) -> Model:
+    async def from_query(**values: Any) -> Model:  # no I/O: on the loop, no thread hop (service.deps)
         try:
             return model.model_validate(values, context=TEXT_CONTEXT)
         except ValidationError as e:
