@@ -35,26 +35,14 @@ COPY pyproject.toml /src/
 RUN python -c "import tomllib; p = tomllib.load(open('/src/pyproject.toml', 'rb')); print('\n'.join(p['project']['dependencies'] + p['build-system']['requires']))" > /tmp/requirements.txt \
     && python -m pip install --no-cache-dir -r /tmp/requirements.txt \
     && rm -rf /tmp/requirements.txt /root/.cache
-COPY README.md /src/
-COPY engine /src/engine
-COPY service /src/service
-COPY voxcast /src/voxcast
-RUN python -m pip install --no-cache-dir --no-deps --no-build-isolation /src && rm -rf /src /root/.cache
 
-# Built-in samples: every mesh file in models/ is served with its stem as id.
-COPY models ./models
-
+# What no source change touches (the user and its folders, the image's settings, the samples)
+# comes before the sources, after the dependencies (whose layer a machine has cached stays valid):
+# a source change then rebuilds only the sources' layers and the warm-up.
 RUN useradd --system --uid 1000 --home-dir /app voxcast \
     && mkdir -p /data /app/numba-cache \
     && chown -R voxcast /data /app/numba-cache
-USER voxcast
-
-# Compile every kernel the service uses into NUMBA_CACHE_DIR, by the same warm-up the server
-# runs at startup (every structure variant, mode and effect pass), so a container's first frame
-# does not compile. Numba keys cached code by the CPU it was compiled for: on a host of another
-# CPU model the workers compile at startup instead (the log says "engine kernels ready in N s").
-RUN python -c "import engine; print('engine kernels compiled in %.1f s' % engine.warm_up())"
-
+# Declared after /data is made and given to voxcast: no later step writes there.
 VOLUME ["/data"]
 EXPOSE 8000
 
@@ -67,3 +55,20 @@ HEALTHCHECK --interval=30s --timeout=5s --start-period=60s --retries=3 \
 # worker, 3.7-4.3 s with four loading their kernels at once. Several workers may share the data
 # volume (the store's writes are atomic and content-addressed); scale by containers instead.
 CMD ["sh", "-c", "exec python -m uvicorn service.app:app --host 0.0.0.0 --port \"$PORT\" --workers \"$VOXCAST_WORKERS\""]
+
+# Built-in samples: every mesh file in models/ is served with its stem as id.
+COPY models ./models
+
+COPY README.md /src/
+COPY engine /src/engine
+COPY service /src/service
+COPY voxcast /src/voxcast
+RUN python -m pip install --no-cache-dir --no-deps --no-build-isolation /src && rm -rf /src /root/.cache
+
+USER voxcast
+
+# Compile every kernel the service uses into NUMBA_CACHE_DIR, by the same warm-up the server
+# runs at startup (every structure variant, mode and effect pass), so a container's first frame
+# does not compile. Numba keys cached code by the CPU it was compiled for: on a host of another
+# CPU model the workers compile at startup instead (the log says "engine kernels ready in N s").
+RUN python -c "import engine; print('engine kernels compiled in %.1f s' % engine.warm_up())"
