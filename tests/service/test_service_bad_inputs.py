@@ -147,10 +147,12 @@ def test_unknown_id(client, url):
 
 @pytest.fixture(scope="module")
 def locked_server(tmp_path_factory):
-    """A second server with a token and a tiny upload limit."""
+    """A second server with a token and a tiny upload limit. Without the background warm-up
+    (as the browser tests' token server): the session's ``server`` has filled Numba's cache,
+    and this module's one small frame loads its kernels from it when it needs them."""
     base = tmp_path_factory.mktemp("voxcast-locked")
     srv = Server(base / "data", base / "server.log",
-                 env={"VOXCAST_TOKEN": "s3cret", "VOXCAST_MAX_UPLOAD_BYTES": "100000"})
+                 env={"VOXCAST_TOKEN": "s3cret", "VOXCAST_MAX_UPLOAD_BYTES": "100000", "VOXCAST_WARMUP": "false"})
     srv.start()
     yield srv
     srv.stop()
