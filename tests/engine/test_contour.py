@@ -383,17 +383,20 @@ def test_quantization_rounds_outward_at_level_boundaries():
     v = rng.normal(size=(64, 3))
     codes = encode(v)
     boundary = 0
+    # the levels as uint8, a contour's type: slab's signature in every kernel that calls it
+    # (int levels would compile slab and levels again for this test alone)
+    open_lo, open_hi = np.uint8(0), np.uint8(255)
     for code in codes:
-        for q in range(1, contour.LEVELS):
+        for q in map(np.uint8, range(1, contour.LEVELS)):
             at = contour.slab(code, q, q)[3]
             for lo in (np.nextafter(at, -np.inf), at, np.nextafter(at, np.inf)):
-                qlo, qhi = contour._quantize(*contour.slab(code, 0, 255)[:3], lo, lo)
-                s = contour.slab(code, qlo, qhi)
+                qlo, qhi = contour._quantize(*contour.slab(code, open_lo, open_hi)[:3], lo, lo)
+                s = contour.slab(code, np.uint8(qlo), np.uint8(qhi))
                 assert s[3] <= lo <= s[4], (code, q, lo, qlo, qhi, s)
                 assert qlo >= q - 1 and qhi <= q + 1
                 boundary += int(qlo == q - 1 and lo < at)
     assert boundary > 0
     # nothing to bound (no point of a triangle kept, or no normal): the whole box
-    nx, ny, nz = contour.slab(codes[0], 0, 255)[:3]
+    nx, ny, nz = contour.slab(codes[0], open_lo, open_hi)[:3]
     assert contour._quantize(nx, ny, nz, np.inf, -np.inf) == (0, 255)
     assert contour._quantize(0.0, 0.0, 0.0, 0.25, 0.5) == (0, 255)

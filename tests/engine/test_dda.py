@@ -9,23 +9,25 @@
 """
 import math
 
-import numba
 import numpy as np
 import pytest
 
+from engine._numba import kernel  # the engine's options (error_model numpy), cached on disk as its kernels are
 from engine.dda import (PENDING_FACE, cell_exit_time, entry_face, exit_node, inside, leave_empty,
                         prepare_direction, start_ray)
 
 
-@numba.njit(error_model="numpy")
-def _walk_both(org, dirs, side, n, out):
+@kernel
+def _walk_both(org, dirs, side, n, exclusive, out):
     """Per ray, every node exit both ways; out[k] = 1 where they differ (k-th exit), 0 where
-    they agree; returns the number of exits compared."""
+    they agree; returns the number of exits compared. ``exclusive`` is an argument, a bool at
+    run time as the casts pass it: a constant False here would compile start_ray (and
+    enter_grid in it) again for the literal, their only signatures nothing else needs."""
     k = 0
     for r in range(dirs.shape[0]):
         ox = org[r, 0]; oy = org[r, 1]; oz = org[r, 2]
         (ok, t, ix, iy, iz, face, dx, dy, dz, vx, vy, vz, ts, tbx, tby, tbz) = start_ray(
-            ox, oy, oz, dirs[r, 0], dirs[r, 1], dirs[r, 2], n, False, 0.0)
+            ox, oy, oz, dirs[r, 0], dirs[r, 1], dirs[r, 2], n, exclusive, 0.0)
         steps = 0
         while ok and inside(ix, iy, iz, n) and steps < 4 * n and k < out.shape[0]:
             s = side
@@ -65,7 +67,7 @@ def test_leave_empty_is_exit_node_for_every_node_side(side):
     n = 128
     o, d = _rays(n, 3000, side)
     out = np.zeros(400_000, np.int64)
-    k = _walk_both(o, d, side, n, out)
+    k = _walk_both(o, d, side, n, False, out)
     assert k > 2_000
     assert out[:k].sum() == 0, f"{out[:k].sum()} of {k} exits differ"
 
@@ -80,7 +82,7 @@ def test_pending_face_is_resolved_only_for_larger_nodes():
     assert entry_face(*o, dx, dy, dz, vx, vy, vz, two[1], two[2], two[3], two[0], two[-1]) == 0
 
 
-@numba.njit(error_model="numpy")
+@kernel
 def _scales(d, out):
     for r in range(d.shape[0]):
         out[r] = prepare_direction(d[r, 0], d[r, 1], d[r, 2])[6]
