@@ -35,6 +35,8 @@ def _tools_present() -> bool:
 
 
 def pytest_collection_finish(session):
+    if session.config.option.collectonly:
+        return
     needs = [item for item in session.items if "voxcast_image" in getattr(item, "fixturenames", ())]
     if not needs or not _tools_present() or os.environ.get("VOXCAST_EARLY_IMAGE_BUILD") == "0":
         return
