@@ -49,6 +49,40 @@ if "NUMBA_CACHE_DIR" not in os.environ:
     numba.config.CACHE_DIR = os.path.join(os.path.dirname(os.path.abspath(__file__)),
                                           "__pycache__", f"numba-{_source_digest()}")
 
+def _lock_cache_saves() -> None:
+    """Make Numba's cache saves take turns across processes (a file lock per cache folder).
+
+    Numba saves a compiled signature by loading the function's index, picking the first free
+    data file name (``<function>.1.nbc``, ``.2``...) and writing both back, with no lock. Two
+    processes saving signatures of one function at once (the warm-up's two processes share
+    helpers, a test's server compiles beside pytest, replicas start together) can then both
+    pick ``.1``: the index keeps one signature pointing at the file the other wrote last, and a
+    later process loads that machine code for the wrong signature. Under the lock the second
+    save reads the index the first wrote. Cost: one open and flock a save (compiles only)."""
+    try:
+        import fcntl
+        from numba.core.caching import IndexDataCacheFile
+    except ImportError:  # not POSIX, or another Numba layout: its own behaviour
+        return
+    save = IndexDataCacheFile.save
+    if getattr(save, "voxcast_locked", False):
+        return
+
+    def locked_save(self, key, data):
+        try:
+            lock = open(os.path.join(self._cache_path, ".voxcast-save.lock"), "a")
+        except OSError:  # a folder it cannot write: the save below fails as it would have
+            return save(self, key, data)
+        with lock:  # closing the file releases the lock
+            fcntl.flock(lock, fcntl.LOCK_EX)
+            return save(self, key, data)
+
+    locked_save.voxcast_locked = True
+    IndexDataCacheFile.save = locked_save
+
+
+_lock_cache_saves()
+
 KERNEL_OPTIONS = dict(nogil=True, cache=True, error_model="numpy", fastmath=False)
 
 kernel = numba.njit(**KERNEL_OPTIONS)

@@ -275,3 +275,45 @@ def test_fetch_add_takes_only_a_flat_int64_array():
 
     with pytest.raises(TypingError, match="int64 array"):
         add(np.zeros(1, np.int32))
+
+
+def test_cache_saves_of_one_function_take_turns(tmp_path, monkeypatch):
+    """Two saves of different signatures of one function at once (two processes compiling it):
+    each reads the index the other wrote, so the two keep distinct data files. Forced here with
+    two threads whose index loads wait for each other (bounded): without engine._numba's lock
+    both load an empty index, both pick ``.1``, and one signature is lost or points at the other's
+    code."""
+    import threading
+
+    from numba.core.caching import IndexDataCacheFile
+
+    f = IndexDataCacheFile(str(tmp_path), "kernel-1.py311", ("stamp", 1))
+    loaded = [threading.Event(), threading.Event()]
+    real_load = IndexDataCacheFile._load_index
+    me = threading.local()
+
+    def racing_load(self):
+        overloads = real_load(self)
+        if getattr(me, "who", None) is not None and not getattr(me, "raced", False):
+            me.raced = True
+            loaded[me.who].set()
+            loaded[1 - me.who].wait(timeout=2.0)  # the other's load, unless a lock keeps it out
+        return overloads
+
+    monkeypatch.setattr(IndexDataCacheFile, "_load_index", racing_load)
+
+    def save(who):
+        me.who = who
+        f.save(("sig", who), b"code of %d" % who)
+
+    workers = [threading.Thread(target=save, args=(w,)) for w in (0, 1)]
+    for w in workers:
+        w.start()
+    for w in workers:
+        w.join(timeout=30)
+    assert not any(w.is_alive() for w in workers)
+    index = real_load(f)
+    assert set(index) == {("sig", 0), ("sig", 1)}
+    assert len(set(index.values())) == 2
+    for who in (0, 1):
+        assert f.load(("sig", who)) == b"code of %d" % who
