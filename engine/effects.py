@@ -40,8 +40,8 @@ from typing import Callable
 import numpy as np
 from numba import prange
 
-from ._numba import (SHARE_LANES, SHARE_PART, inline, kernel, local_buffer, local_floats, parallel_kernel,
-                     parallel_section, take_run)
+from ._numba import (SHARE_PART, inline, kernel, local_buffer, local_floats, parallel_kernel, parallel_section,
+                     run_lanes, take_run)
 from .cast import cast_grid_rays
 from .coarse import LightView, light_end, light_view
 from .normals import NONE, decode as decode_normal
@@ -846,11 +846,10 @@ def _shade(what, structure, hits, dirs, org, idx, smooth, lights, background=(0,
     structure without voxels lends it one NONE code."""
     codes = structure.normal_codes if structure.normal_codes.size else _NO_CODES
     kinds, vec, power, ambient, color = lights
-    with parallel_section():
-        _shade_blocks(what, codes, hits.attribute, hits.face, hits.t, hits.voxel, dirs,
-                      np.ascontiguousarray(org, dtype=np.float64).reshape(-1, 3),
-                      idx, bool(smooth), kinds, vec, power, ambient, color,
-                      np.asarray(background, dtype=np.float64), rgb, colours, normals, axes)
+    run_lanes(_shade_blocks, what, codes, hits.attribute, hits.face, hits.t, hits.voxel, dirs,
+              np.ascontiguousarray(org, dtype=np.float64).reshape(-1, 3),
+              idx, bool(smooth), kinds, vec, power, ambient, color,
+              np.asarray(background, dtype=np.float64), rgb, colours, normals, axes)
 
 
 # -- the shading kernel ----------------------------------------------------------------------
@@ -968,60 +967,59 @@ def _clipped_shade(ambient, light):
     return min(max(v, 0.0), 1.0)
 
 
-@parallel_kernel
+@kernel
 def _shade_blocks(what, codes, attr, face, t, voxel, dirs, org, idx, smooth, kinds, vec, power, ambient, color,
-                  background, rgb, colours, normals, axes):
+                  background, rgb, colours, normals, axes, taken):
     """What ``what`` says (``LAMBERT_FRAME``...), by blocks of rays: the frame's rays for the
     frame kinds, those of ``idx`` for the hit kinds. Frame bytes are rounded as ``render``
-    rounds. O(rays) or O(len(idx)); stack scratch only."""
+    rounds. One lane of ``run_lanes``: the blocks taken from ``taken`` (serial, like the casts:
+    a prange here cost its parallel lowering's compile). O(rays) or O(len(idx)); stack scratch only."""
     indexed = what == LAMBERT_HITS or what == NORMALS_HITS
     lit = what == LAMBERT_FRAME or what == LAMBERT_HITS
     m = idx.shape[0] if indexed else t.shape[0]
     blocks = (m + SHADE_BLOCK - 1) // SHADE_BLOCK
-    taken = np.zeros(1, np.int64)
-    for lane in prange(SHARE_LANES):
-        row = local_buffer(SHADE_BLOCK); code = local_buffer(SHADE_BLOCK); axis = local_buffer(SHADE_BLOCK)
-        nx = local_floats(SHADE_BLOCK); ny = local_floats(SHADE_BLOCK); nz = local_floats(SHADE_BLOCK)
-        light = local_floats(SHADE_BLOCK)
-        end = 0  # where this lane's last run ended
-        while True:
-            first, end = take_run(taken, blocks, 4, SHARE_PART, end)
-            if first >= end:  # none left
-                break
-            for b in range(first, end):
-                lo = b * SHADE_BLOCK
-                hi = min(m, lo + SHADE_BLOCK)
-                count = _block_rows(codes, attr, t, idx, indexed, lo, hi, row, code)
-                _block_normals(dirs, face, row, code, count, smooth, nx, ny, nz, axis)
-                if lit:
-                    _block_lights(t, voxel, dirs, org, kinds, vec, power, row, count, nx, ny, nz, axis, light)
-                if not indexed:
-                    for r in range(lo, hi):
-                        for c in range(3):
-                            rgb[r, c] = np.uint8(background[c])
-                if what == LAMBERT_FRAME:
-                    for i in range(count):
-                        v = _clipped_shade(ambient, light[i])
-                        for c in range(3):  # np.round (half to even), np.clip(0, 255), then uint8, as render does
-                            x = min(max(color[c] * v, 0.0), 255.0)
-                            # x + 2**52 rounds x to an integer, half to even (IEEE round to nearest):
-                            # np.round's result for 0 <= x < 2**52, without a library call
-                            rgb[row[i], c] = np.uint8(np.int64((x + 4503599627370496.0) - 4503599627370496.0))
-                elif what == NORMALS_FRAME:
-                    for i in range(count):
-                        r = row[i]
-                        rgb[r, 0] = np.uint8(np.rint((nx[i] * 0.5 + 0.5) * 255))
-                        rgb[r, 1] = np.uint8(np.rint((ny[i] * 0.5 + 0.5) * 255))
-                        rgb[r, 2] = np.uint8(np.rint((nz[i] * 0.5 + 0.5) * 255))
-                elif what == LAMBERT_HITS:
-                    for i in range(count):
-                        v = _clipped_shade(ambient, light[i])
-                        for c in range(3):
-                            colours[lo + i, c] = color[c] * v
-                else:
-                    for i in range(count):
-                        normals[lo + i, 0] = nx[i]; normals[lo + i, 1] = ny[i]; normals[lo + i, 2] = nz[i]
-                        axes[lo + i] = axis[i]
+    row = local_buffer(SHADE_BLOCK); code = local_buffer(SHADE_BLOCK); axis = local_buffer(SHADE_BLOCK)
+    nx = local_floats(SHADE_BLOCK); ny = local_floats(SHADE_BLOCK); nz = local_floats(SHADE_BLOCK)
+    light = local_floats(SHADE_BLOCK)
+    end = 0  # where this lane's last run ended
+    while True:
+        first, end = take_run(taken, blocks, 4, SHARE_PART, end)
+        if first >= end:  # none left
+            break
+        for b in range(first, end):
+            lo = b * SHADE_BLOCK
+            hi = min(m, lo + SHADE_BLOCK)
+            count = _block_rows(codes, attr, t, idx, indexed, lo, hi, row, code)
+            _block_normals(dirs, face, row, code, count, smooth, nx, ny, nz, axis)
+            if lit:
+                _block_lights(t, voxel, dirs, org, kinds, vec, power, row, count, nx, ny, nz, axis, light)
+            if not indexed:
+                for r in range(lo, hi):
+                    for c in range(3):
+                        rgb[r, c] = np.uint8(background[c])
+            if what == LAMBERT_FRAME:
+                for i in range(count):
+                    v = _clipped_shade(ambient, light[i])
+                    for c in range(3):  # np.round (half to even), np.clip(0, 255), then uint8, as render does
+                        x = min(max(color[c] * v, 0.0), 255.0)
+                        # x + 2**52 rounds x to an integer, half to even (IEEE round to nearest):
+                        # np.round's result for 0 <= x < 2**52, without a library call
+                        rgb[row[i], c] = np.uint8(np.int64((x + 4503599627370496.0) - 4503599627370496.0))
+            elif what == NORMALS_FRAME:
+                for i in range(count):
+                    r = row[i]
+                    rgb[r, 0] = np.uint8(np.rint((nx[i] * 0.5 + 0.5) * 255))
+                    rgb[r, 1] = np.uint8(np.rint((ny[i] * 0.5 + 0.5) * 255))
+                    rgb[r, 2] = np.uint8(np.rint((nz[i] * 0.5 + 0.5) * 255))
+            elif what == LAMBERT_HITS:
+                for i in range(count):
+                    v = _clipped_shade(ambient, light[i])
+                    for c in range(3):
+                        colours[lo + i, c] = color[c] * v
+            else:
+                for i in range(count):
+                    normals[lo + i, 0] = nx[i]; normals[lo + i, 1] = ny[i]; normals[lo + i, 2] = nz[i]
+                    axes[lo + i] = axis[i]
 
 
 @inline
