@@ -78,8 +78,14 @@ class Shading:
     computes them. Counters: ``rays[kind]`` and ``jumps[kind]`` per secondary ray kind.
     """
 
-    def __init__(self, structure, scene, cam, org, dirs_all, hits, idx, gather=True):
+    def __init__(self, structure, scene, cam, org, dirs_all, hits, idx, gather=True, surface="voxel",
+                 plane=None):
         self.structure = structure
+        self.surface = surface  # what the secondary rays hit: the frame's surface
+        # per frame ray: its contour hit lies on its voxel's slab plane, not on its box's face
+        # (``contour_plane``); None in a voxel frame
+        self._plane_all = plane
+        self._plane_rows = self._plane_normals = self._launch_points = None
         self.scene = scene
         self.cam = cam
         self.hits = hits
@@ -157,24 +163,105 @@ class Shading:
         return self._points
 
     def face_normals(self):
-        """Unit normal of each hit's entry face, towards the side the primary ray came from."""
+        """Unit normal of each hit's entry face, towards the side the primary ray came from
+        (a contour hit on its slab's plane: that plane's, ``plane_normals``)."""
         if self._face_normals is None:
             rows = np.arange(len(self.t))
             f = np.zeros((len(self.t), 3))
             f[rows, self.axis] = np.where(self.dirs[rows, self.axis] > 0, -1.0, 1.0)
+            if self.plane_rows is not None:
+                f[self.plane_rows] = self.plane_normals()
             self._face_normals = f
         return self._face_normals
+
+    # -- contour hits on a slab's plane (``surface="contour"``; see the module docstring) --------
+
+    @property
+    def plane_rows(self):
+        """Hit rows whose contour hit lies on its voxel's slab plane (inside the box, entered
+        after it), or None when there are none (every voxel frame). O(hits) once."""
+        if self._plane_all is not None:
+            rows = np.flatnonzero(self._plane_all[self.idx])
+            self._plane_all = None
+            self._plane_rows = rows if rows.size else None
+        return self._plane_rows
+
+    def plane_normals(self):
+        """(plane rows, 3): the slab's n of each plane row's voxel (the stored normal as
+        decoded, the very bits the smooth shading normal has), turned against the primary ray:
+        the outward normal of the slab plane the ray hit. O(plane rows)."""
+        if self._plane_normals is None:
+            rows = self.plane_rows
+            out = np.empty((rows.size, 3))
+            _plane_normals(self.structure.normal_codes, self.hits.attribute, self.idx, rows, self.dirs, out)
+            self._plane_normals = out
+        return self._plane_normals
+
+    def launch_points(self):
+        """Where this frame's secondary rays leave the surface: ``points`` (the entry face's
+        plane) but for a plane row, its contour hit o + t d itself (inside its voxel's box)."""
+        if self._launch_points is None:
+            p = self.points()
+            rows = self.plane_rows
+            if rows is not None:
+                p = p.copy()
+                o = self.origins if self.origins.shape[0] == 1 else self.origins[rows]
+                p[rows] = o + self.t[rows, None] * self.dirs[rows]
+            self._launch_points = p
+        return self._launch_points
+
+    def _leave_own_piece(self, origins, directions, tmax, rows):
+        """Rays from plane rows' contour hits (exclusive ones, from ``launch_points``) that
+        point out of their slab plane start instead where they leave their voxel's box, that
+        coordinate set to the box's plane (the others clamped into the box), and end as far
+        along as before (tmax less the part skipped): box ∩ slab is convex and the ray leaves
+        it at t = 0 through its supporting plane, so inside the box it meets nothing (another
+        voxel's piece lies in its own box, met at the exit at most, which the cast from there
+        tests at t = 0), while its own piece, met at t = 0 only, is a hit a rounding of o + t d
+        may or may not report. A ray into its own slab keeps its origin: its own piece blocks
+        it, as it should. (origins, tmax); O(rays)."""
+        where = np.flatnonzero(self._is_plane()[rows])
+        if not where.size:
+            return origins, tmax
+        pr = np.searchsorted(self.plane_rows, rows[where])
+        d = directions[where]
+        out = np.einsum("ij,ij->i", self.plane_normals()[pr], d) > 0
+        where, pr, d = where[out], pr[out], d[out]
+        if not where.size:
+            return origins, tmax
+        o = origins[where]
+        v = self.voxel[rows[where]].astype(np.float64)
+        plane = v + (d > 0)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ts = np.where(d != 0, (plane - o) / d, np.inf)
+        axis = np.argmin(ts, axis=1)
+        k = np.arange(where.size)
+        s = np.maximum(ts[k, axis], 0.0)
+        q = np.clip(o + s[:, None] * d, v, v + 1.0)
+        q[k, axis] = plane[k, axis]
+        origins = np.array(origins, dtype=np.float64, copy=True)
+        origins[where] = q
+        m = directions.shape[0]
+        tm = np.full(m, np.inf) if tmax is None else np.array(np.broadcast_to(tmax, (m,)), dtype=np.float64)
+        tm[where] = tm[where] - s
+        return origins, tm
+
+    def _is_plane(self):
+        mask = np.zeros(len(self.t), bool)
+        mask[self.plane_rows] = True
+        return mask
 
     def launches(self, rows):
         """The hit rows ``rows`` as groups (rows, origins, exclusive) that start their rays alike:
         the lifted ones at their lifted origins (from inside an empty cell: inclusive), the
-        others on their entry face (exclusive). Empty groups are left out."""
+        others on their entry face (exclusive; a plane row from its contour hit). Empty groups
+        are left out."""
         if self.lifted is None:
-            groups = [(rows, self.points()[rows], True)]
+            groups = [(rows, self.launch_points()[rows], True)]
         else:
             up = self.lifted[rows]
             groups = [(rows[up], self.lifted_origins[rows[up]], False),
-                      (rows[~up], self.points()[rows[~up]], True)]
+                      (rows[~up], self.launch_points()[rows[~up]], True)]
         return [g for g in groups if g[0].size]
 
     def launch_rows(self, mask):
@@ -182,16 +269,19 @@ class Shading:
         rows themselves (``fused_rays``): groups (rows, origins of every hit, exclusive), the
         same rows in the same order."""
         if self.lifted is None:
-            groups = [(np.flatnonzero(mask), self.points(), True)]
+            groups = [(np.flatnonzero(mask), self.launch_points(), True)]
         else:
             groups = [(np.flatnonzero(mask & self.lifted), self.lifted_origins, False),
-                      (np.flatnonzero(mask & ~self.lifted), self.points(), True)]
+                      (np.flatnonzero(mask & ~self.lifted), self.launch_points(), True)]
         return [g for g in groups if g[0].size]
 
-    def cast(self, kind, origins, directions, tmax, exclusive=True):
-        """Secondary rays of counter ``kind``; ``exclusive`` for rays leaving a face."""
+    def cast(self, kind, origins, directions, tmax, exclusive=True, rows=None):
+        """Secondary rays of counter ``kind``; ``exclusive`` for rays leaving a face (``rows``:
+        each ray's hit row, for the rays of plane rows: ``_leave_own_piece``)."""
+        if exclusive and rows is not None and self.plane_rows is not None:
+            origins, tmax = self._leave_own_piece(origins, directions, tmax, rows)
         h = cast_grid_rays(self.structure, np.ascontiguousarray(origins), np.ascontiguousarray(directions),
-                           exclusive=exclusive, tmax=tmax)
+                           exclusive=exclusive, tmax=tmax, surface=self.surface)
         self.rays[kind] += int(len(h))
         self.jumps[kind] += int(h.jumps.sum())
         return h
@@ -267,19 +357,19 @@ def _offset_origins(sh: Shading) -> None:
     rows = np.flatnonzero(need)
     sh.lifted = np.zeros(len(sh.t), bool)
     if SECONDARY_SPEEDUPS["fused_rays"]:
-        points = sh.points()
+        points = sh.launch_points()
         o = np.empty((rows.size, 3))
         d = np.empty((rows.size, 3))
         t = np.zeros(0)
         if rows.size:
             _probe_rays(rows, points, b, o, d)
-            t = sh.cast("origin", o, d, LIFT).t
+            t = sh.cast("origin", o, d, LIFT, rows=rows).t
         sh.lifted_origins = np.empty_like(points)
         _lift_rows(rows, t, points, b, LIFT, sh.lifted, sh.lifted_origins)
         return
-    sh.lifted_origins = sh.points().copy()
+    sh.lifted_origins = sh.launch_points().copy()
     if rows.size:
-        h = sh.cast("origin", sh.points()[rows], b[rows], LIFT)
+        h = sh.cast("origin", sh.launch_points()[rows], b[rows], LIFT, rows=rows)
         up = rows[~np.isfinite(h.t)]
         sh.lifted[up] = True
         sh.lifted_origins[up] += LIFT * b[up]
@@ -303,6 +393,10 @@ def _launch(sh: Shading, n) -> np.ndarray:
     with parallel_section():
         _launch_rows(np.ascontiguousarray(sh.origins), sh.t, sh.dirs, sh.voxel, sh.axis, n, points, faces, b)
     sh._points = points
+    rows = sh.plane_rows
+    if rows is not None:  # their plane's normal, and its bisector as ``_bisectors`` makes it
+        faces[rows] = sh.plane_normals()
+        b[rows] = _bisectors(n[rows], faces[rows])
     sh._face_normals = faces
     return b
 
@@ -356,7 +450,10 @@ def _shadows(sh: Shading) -> None:
         cast = sh.has_face & (sh.light_terms[i] > 0)
         if not sh.offset:
             axis = sh.axis
-            cast &= to_light[rows_all, axis] * sh.dirs[rows_all, axis] < 0  # towards the ray's side
+            towards = to_light[rows_all, axis] * sh.dirs[rows_all, axis] < 0  # towards the ray's side
+            if sh.plane_rows is not None:  # on a slab's plane, not a face: the cast itself says
+                towards[sh.plane_rows] = True
+            cast &= towards
         vis = np.where(sh.has_face, 0.0, 1.0)
         view = None
         if (lt.position is None and SECONDARY_SPEEDUPS["light_view"] and sh.structure.skips_empty_space
@@ -374,16 +471,16 @@ def _shadows(sh: Shading) -> None:
                 _shadow_rays(rows, src, point, vec, view is not None, v.origin, v.f, v.r, v.u, v.lens, v.w, v.h,
                              v.tiles_x, v.near, v.margin, o, d, ends)
                 tmax = 1.0 if point else (ends if view is not None else None)
-                vis[rows] = ~np.isfinite(sh.cast("shadow", o, d, tmax, exclusive).t)
+                vis[rows] = ~np.isfinite(sh.cast("shadow", o, d, tmax, exclusive, rows=rows).t)
             sh.light_terms[i] = sh.light_terms[i] * vis
             continue
         for rows, origins, exclusive in sh.launches(np.flatnonzero(cast)):
             if lt.position is not None:  # towards the light from where the ray starts, up to it
                 lpos = (np.asarray(lt.position) - grid.origin) / grid.voxel_size
-                h = sh.cast("shadow", origins, lpos[None, :] - origins, 1.0, exclusive)
+                h = sh.cast("shadow", origins, lpos[None, :] - origins, 1.0, exclusive, rows=rows)
             else:  # to the grid's edge, or past the nearest block of the ray's tile of the light's view
                 h = sh.cast("shadow", origins, to_light[rows], None if view is None else view.ends(origins),
-                            exclusive)
+                            exclusive, rows=rows)
             vis[rows] = ~np.isfinite(h.t)
         sh.light_terms[i] = sh.light_terms[i] * vis
 
@@ -407,7 +504,7 @@ def _ambient_occlusion(sh: Shading) -> None:
             d = np.empty((rows.size * k, 3))
             with parallel_section():
                 _ao_rays(src, normals, rows, sh.idx, k, np.uint64(scene.seed), o, d)
-            h = sh.cast("ao", o, d, float(scene.ao_radius), exclusive)
+            h = sh.cast("ao", o, d, float(scene.ao_radius), exclusive, rows=np.repeat(rows, k))
             _ao_share(h.t, rows, k, occ)
         sh.occlusion = occ
         return
@@ -418,7 +515,7 @@ def _ambient_occlusion(sh: Shading) -> None:
         with parallel_section():
             _ao_rays(origins, np.ascontiguousarray(normals[rows]), np.arange(rows.size), keys, k,
                      np.uint64(scene.seed), o, d)
-        h = sh.cast("ao", o, d, float(scene.ao_radius), exclusive)
+        h = sh.cast("ao", o, d, float(scene.ao_radius), exclusive, rows=np.repeat(rows, k))
         occ[rows] = np.isfinite(h.t).reshape(rows.size, k).mean(axis=1)
     sh.occlusion = occ
 
@@ -504,7 +601,7 @@ def composes_frame(scene) -> bool:
 
 
 def shade(structure, scene, cam, org, dirs, hits, idx, frame=None,
-          fused: bool = True) -> tuple[np.ndarray | None, Shading]:
+          fused: bool = True, surface: str = "voxel", plane=None) -> tuple[np.ndarray | None, Shading]:
     """Float colours (hits, 3), unrounded, of the hit rays under the scene's enabled passes.
 
     ``frame`` = (background, rgb), for a one-sample frame whose scene ``composes_frame``:
@@ -516,7 +613,7 @@ def shade(structure, scene, cam, org, dirs, hits, idx, frame=None,
     operations in the same order as the passes, so the colours are bit-identical (the
     tests compare both, ``fused=False``): no per-pass NumPy temporaries for the common frame.
     """
-    sh = Shading(structure, scene, cam, org, dirs, hits, idx, gather=not fused)
+    sh = Shading(structure, scene, cam, org, dirs, hits, idx, gather=not fused, surface=surface, plane=plane)
     passes = enabled(scene)
     if fused and {p.name for p in passes} <= FUSED_PASSES:
         return _fused_lambert(sh), sh
@@ -583,6 +680,20 @@ def _gather_hits(idx, dirs_all, org_all, t_all, voxel_all, face_all, dirs, origi
         face[i] = face_all[r]
         if per_ray:
             origins[i, 0] = org_all[r, 0]; origins[i, 1] = org_all[r, 1]; origins[i, 2] = org_all[r, 2]
+
+
+@kernel
+def _plane_normals(codes, attr, idx, rows, dirs, out):
+    """out[j] = the decoded normal of hit row rows[j]'s voxel (frame ray idx[rows[j]]), negated
+    where it points along the ray's direction dirs[rows[j]] (as ``_shading_normal_of`` turns
+    it). O(rows)."""
+    for j in range(rows.shape[0]):
+        i = rows[j]
+        nx, ny, nz = decode_normal(codes[attr[idx[i]]])
+        flip = nx * dirs[i, 0] + ny * dirs[i, 1] + nz * dirs[i, 2] > 0.0
+        out[j, 0] = -nx if flip else nx
+        out[j, 1] = -ny if flip else ny
+        out[j, 2] = -nz if flip else nz
 
 
 @kernel

@@ -279,7 +279,9 @@ def render(s: Structure, cam: Camera, mode: str = "shaded", scene: Scene | None 
     samples = scene.samples if mode == "shaded" else 1
     hits, org, dirs, used_coarse = _camera_hits(s, cam, coarse, samples, surface)
     t_primary = time.perf_counter() - t0
-    if surface != "voxel":  # the passes after the primary rays take the voxel answer's faces
+    plane = None
+    if surface != "voxel":  # the shading kernels read the box's faces; the hits on a slab plane
+        plane = hits.face >= CONTOUR_FACE  # launch their secondary rays from the contour hit
         hits = box_faces(hits)
     # one sample a pixel: the depth image is the rays' t as float32, written by the same pass
     depth = np.empty(len(hits) if samples == 1 else 0, np.float32)
@@ -321,7 +323,8 @@ def render(s: Structure, cam: Camera, mode: str = "shaded", scene: Scene | None 
                 rgb[:] = bg
             idx = _hit_indices(hits)
             if effects:
-                lit, sh = shade(s, scene, cam, org, dirs, hits, idx, (bg, rgb) if composed else None)
+                lit, sh = shade(s, scene, cam, org, dirs, hits, idx, (bg, rgb) if composed else None,
+                                surface=surface, plane=plane)
                 rays.update(sh.rays)
                 secondary_jumps.update(sh.jumps)
             else:  # primary only: flat albedo times the ambient term, nothing else to compute
