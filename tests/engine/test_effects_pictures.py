@@ -1,5 +1,7 @@
 """Pictures a user keeps (issue 13): no acne on lit curved surfaces, no light through closed
-walls, AO that converges without banding, anti-aliased edges; the same in every structure."""
+walls, AO that converges without banding, anti-aliased edges; the same in every structure.
+The walls and plates again on the contour surface (issue 28), whose shadow and AO rays leave
+from the contour hit, inside its voxel's box."""
 import dataclasses
 import math
 
@@ -7,6 +9,7 @@ import numpy as np
 import pytest
 
 import engine
+from engine.contour import CONTOUR_FACE
 
 SUN = (-0.6, -1.0, -0.5)
 TOWARD = -np.asarray(SUN) / np.linalg.norm(SUN)
@@ -26,6 +29,20 @@ def uv_sphere(rows=48, cols=96, radius=1.0):
 @pytest.fixture(scope="module")
 def sphere():
     return uv_sphere()
+
+
+@pytest.fixture(scope="module")
+def sphere128(sphere):
+    """The sphere at 128 with contours (its voxel frames are those of a grid without)."""
+    return engine.build(engine.voxelize(sphere, 128, contours=True), "k3tree")
+
+
+def box_mesh(lo, hi):
+    """The 12 triangles of the closed box [lo, hi], outward winding."""
+    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
+    c = np.array([[(hi if (i >> a) & 1 else lo)[a] for a in range(3)] for i in range(8)])
+    quads = [(0, 2, 6, 4), (1, 5, 7, 3), (0, 4, 5, 1), (2, 3, 7, 6), (0, 1, 3, 2), (4, 6, 7, 5)]
+    return np.array([t for q in quads for t in ((c[q[0]], c[q[1]], c[q[2]]), (c[q[0]], c[q[2]], c[q[3]]))])
 
 
 def sun_only(origin, shadows=True):
@@ -58,34 +75,61 @@ def test_no_acne_on_the_lit_side_of_a_sphere(sphere, n):
     assert share["face"] > 0.02, share  # the test sees acne where there is some
 
 
-def test_no_light_inside_a_closed_sphere_shell(sphere):
+@pytest.mark.parametrize("surface", engine.SURFACES)
+def test_no_light_inside_a_closed_sphere_shell(sphere128, surface):
     """From inside a closed shell (about one voxel thin) no sunlight reaches any wall, from
     either origin, though the sun faces half the walls seen."""
-    s = engine.build(engine.voxelize(sphere, 128), "k3tree")
+    s = sphere128
     cam = engine.Camera((0.1, 0.2, 0.3), (0.0, -1.0, 0.0), up=(0, 0, 1), fov=100, width=96, height=72)
     unshadowed = engine.Scene(lights=(engine.Light(direction=SUN),), ambient=0.0, color=(255, 255, 255))
-    lit = engine.render(s, cam, "shaded", unshadowed).rgb[..., 0] > 0
+    lit = engine.render(s, cam, "shaded", unshadowed, surface=surface).rgb[..., 0] > 0
     assert lit.mean() > 0.3
     for origin in ("offset", "face"):
-        f = engine.render(s, cam, "shaded", sun_only(origin))
+        f = engine.render(s, cam, "shaded", sun_only(origin), surface=surface)
         assert np.isfinite(f.depth).all()
         assert (f.rgb == 0).all(), origin
 
 
-def test_no_light_inside_the_menger_sponges_material(models_dir):
+@pytest.mark.parametrize("surface", engine.SURFACES)
+def test_no_light_from_a_point_light_outside_the_shell(sphere128, surface):
+    """A point light inside the grid but outside the closed shell (near the grid's corner), the
+    camera inside: the walls facing away from the light are lit without shadows and no wall is
+    lit with them, from either origin (shadow rays end at the light, not the grid's edge)."""
+    s = sphere128
+    g = s.grid
+    corner = g.origin + 0.97 * g.resolution * g.voxel_size  # inside the grid, 0.6 radius outside
+    assert np.linalg.norm(corner) > 1.6
+    light = engine.Light(position=tuple(corner), shadows=True)
+    cam = engine.Camera((0.1, 0.2, 0.3), (-0.6, -0.5, -0.4), fov=100, width=96, height=72)
+    bare = engine.Scene(lights=(dataclasses.replace(light, shadows=False),), ambient=0.0)
+    assert (engine.render(s, cam, "shaded", bare, surface=surface).rgb[..., 0] > 0).mean() > 0.3
+    for origin in ("offset", "face"):
+        f = engine.render(s, cam, "shaded", engine.Scene(lights=(light,), ambient=0.0, secondary_origin=origin),
+                          surface=surface)
+        assert np.isfinite(f.depth).all()
+        assert (f.rgb == 0).all(), origin
+
+
+@pytest.fixture(scope="module")
+def menger_octree128(models_dir):
+    mesh = engine.load_mesh(models_dir / "menger.stl")
+    return engine.build(engine.voxelize(mesh, 128, contours=True), "octree")
+
+
+@pytest.mark.parametrize("surface", engine.SURFACES)
+def test_no_light_inside_the_menger_sponges_material(menger_octree128, surface):
     """The Menger sponge's surface is closed, so its voxels are a closed hollow shell: a camera
     inside the material (the corner cube, looking along the tunnels of the corner block)
     sees walls lit by nothing, though the sun faces many of them."""
-    mesh = engine.load_mesh(models_dir / "menger.stl")
-    s = engine.build(engine.voxelize(mesh, 128), "octree")
+    s = menger_octree128
     cam = engine.Camera((0.5, 0.5, 0.5), (3.0, 2.0, 2.5), fov=100, width=96, height=72)
     light = engine.Light(direction=(1.0, -1.0, 0.8))
-    lit = engine.render(s, cam, "shaded", engine.Scene(lights=(light,), ambient=0.0)).rgb[..., 0] > 0
+    lit = engine.render(s, cam, "shaded", engine.Scene(lights=(light,), ambient=0.0), surface=surface).rgb[..., 0] > 0
     assert lit.mean() > 0.2
     for origin in ("offset", "face"):
         scene = engine.Scene(lights=(dataclasses.replace(light, shadows=True),), ambient=0.0,
                              secondary_origin=origin)
-        f = engine.render(s, cam, "shaded", scene)
+        f = engine.render(s, cam, "shaded", scene, surface=surface)
         assert np.isfinite(f.depth).all()
         assert (f.rgb == 0).all(), origin
 
@@ -118,6 +162,81 @@ def test_a_one_voxel_plate_keeps_its_shadow(gap):
         lum = f.rgb.reshape(-1, 3)[floor, 0]
         assert (lum[under] == 0).all(), origin
         assert (lum[clear] > 0).all(), origin
+
+
+@pytest.mark.parametrize("plate_y", [(1.2, 1.5), (2.2, 2.6)])
+def test_a_thin_plate_keeps_its_shadow_on_the_contours(plate_y):
+    """The plate test on meshes (n = 32, one world unit a voxel): a closed floor slab y in [0,
+    0.6] and a closed plate 0.3-0.4 voxel thin at ``plate_y`` above it, in the next cell (the
+    probe's 1 voxel from the floor's contour, y 0.6, would pass it) or the one after. Seen
+    through the contours under a slanted sun, every floor pixel whose sun ray crosses the
+    plate is dark, from either origin, and the floor beyond is lit."""
+    n = 32
+    lo_y, hi_y = plate_y
+    mesh = engine.Mesh(np.concatenate([box_mesh((0, 0, 0), (32, 0.6, 32)),
+                                       box_mesh((8.3, lo_y, 8.3), (23.7, hi_y, 23.7))]))
+    s = engine.build(engine.voxelize(mesh, n, contours=True), "k3tree")
+    assert s.grid.voxel_size == 1.0 and not s.grid.origin.any()
+    toward = np.array([0.25, 1.0, 0.15])
+    cam = engine.Camera((-6.0, 4.0, 16.3), (16.0, 0.3, 15.8), fov=70, width=120, height=90)
+    o, d = cam.rays()
+    h = engine.cast(s, o, d, surface="contour")
+    y = (o + np.where(np.isfinite(h.t), h.t, 0.0)[:, None] * d)[:, 1]
+    # the floor's top: hits on its slab's plane (y 0.6), not its voxels' top faces (y 1); the
+    # voxels at its edges, whose normals lean, are hit on their boxes' faces inside their slabs,
+    # where the exact face rays enter their own slabs: in their shadow (as an edge's are)
+    floor = (h.voxel[:, 1] == 0) & (h.face >= CONTOUR_FACE)
+    assert (abs(y[floor] - 0.6) < 0.02).all()
+    p = o[floor] + h.t[floor, None] * d[floor]
+    q = p[:, [0, 2]] + ((lo_y + hi_y) / 2 - p[:, 1:2]) / toward[1] * toward[[0, 2]]
+    under = ((q > 8.3 + 0.5) & (q < 23.7 - 0.5)).all(axis=1)
+    clear = ((q < 8.3 - 2) | (q > 23.7 + 2)).any(axis=1)
+    assert under.sum() > 80 and clear.sum() > 300
+    for origin in ("offset", "face"):
+        f = engine.render(s, cam, "shaded", engine.Scene(lights=(engine.Light(direction=tuple(-toward), shadows=True),),
+                                                        ambient=0.0, secondary_origin=origin), surface="contour")
+        lum = f.rgb.reshape(-1, 3)[floor, 0]
+        assert (lum[under] == 0).all(), origin
+        assert (lum[clear] > 0).all(), origin
+
+
+@pytest.mark.parametrize("smooth", [False, True])
+def test_a_thin_tilted_plate_lit_from_behind_stays_dark(smooth):
+    """A closed plate 0.35 voxel thin, tilted 35 degrees off the grid's planes, the sun behind
+    it: its front, seen through the contours, is black wherever shadows are on. Without
+    shadows the entry faces (smooth normals off) light a good share of it: those shadow rays
+    leave the contour hit into their own slab and must be stopped by it; with smooth normals
+    the rays that are cast point out of the slab, across the plate's other voxels."""
+    a = math.radians(35.0)
+    u, w = np.array([math.cos(a), math.sin(a), 0.0]), np.array([0.0, 0.0, 1.0])
+    nrm = np.cross(u, w)
+    base = np.array([4.0, 10.0, 4.0])
+    corners = [base + x * u + y * w for x, y in ((0, 0), (24, 0), (24, 24), (0, 24))]
+    front = [c + 0.35 * nrm for c in corners]
+    quads = [(corners[0], corners[3], corners[2], corners[1]), tuple(front)]
+    for i in range(4):
+        j = (i + 1) % 4
+        quads.append((corners[i], corners[j], front[j], front[i]))
+    tris = np.array([t for q in quads for t in ((q[0], q[1], q[2]), (q[0], q[2], q[3]))])
+    frame = box_mesh((0, 0, 0), (0.01, 0.01, 0.01)) + 0.0  # a speck at the origin: the grid spans 0..32
+    mesh = engine.Mesh(np.concatenate([tris, frame, frame + 31.99]))
+    s = engine.build(engine.voxelize(mesh, 32, contours=True), "octree")
+    assert s.grid.voxel_size == 1.0
+    centre = base + 12 * u + 12 * w
+    cam = engine.Camera(centre + 14 * nrm + (0.5, 0.3, 1.0), centre, fov=60, width=80, height=60)
+    sun = -(-nrm + 0.55 * u + 0.3 * w)  # from behind the plate, slanted
+    light = engine.Light(direction=tuple(sun))
+    bare = engine.render(s, cam, "shaded", engine.Scene(lights=(light,), ambient=0.0, smooth_normals=smooth),
+                         surface="contour")
+    hit = np.isfinite(bare.depth)
+    assert hit.mean() > 0.5
+    if not smooth:
+        assert (bare.rgb[..., 0][hit] > 0).mean() > 0.05
+    for origin in ("offset", "face"):
+        sc = engine.Scene(lights=(dataclasses.replace(light, shadows=True),), ambient=0.0, smooth_normals=smooth,
+                          secondary_origin=origin)
+        f = engine.render(s, cam, "shaded", sc, surface="contour")
+        assert (f.rgb[hit] == 0).all(), origin
 
 
 def ao_frame(s, cam, k, **kw):
@@ -226,14 +345,17 @@ def test_anti_aliasing_follows_the_silhouettes_area():
     assert err[4] < 0.5 * err[1] and err[16] < err[4], err
 
 
-def test_every_structure_gives_the_same_effect_pixels(models_dir):
+@pytest.mark.parametrize("surface", engine.SURFACES)
+def test_every_structure_gives_the_same_effect_pixels(models_dir, surface):
     mesh = engine.load_mesh(models_dir / "bunny.stl")
-    grid = engine.voxelize(mesh, 64)
+    grid = engine.voxelize(mesh, 64, contours=True)
     cam = engine.Camera.framing(mesh.bounds, 64, 48, fov=40)
     lights = (engine.Light(direction=SUN, shadows=True), engine.Light(position=(0.0, 0.2, 0.1), shadows=True))
     scenes = [engine.Scene(lights=lights, ambient=0.35, ao_samples=6, ao_blur=2, samples=4),
               engine.Scene(lights=lights, ambient=0.35, ao_samples=6, secondary_origin="face")]
-    frames = {v.name: [engine.render(v.build(grid), cam, "shaded", sc) for sc in scenes] for v in engine.variants()}
+    built = {v.name: v.build(grid) for v in engine.variants()}
+    frames = {name: [engine.render(s, cam, "shaded", sc, surface=surface) for sc in scenes]
+              for name, s in built.items() if surface == "voxel" or s.contours is not None}  # (the toy has none)
     base = frames.pop("array")
     for name, fs in frames.items():
         for f, b in zip(fs, base):
@@ -242,6 +364,7 @@ def test_every_structure_gives_the_same_effect_pixels(models_dir):
             assert f.stats["rays"] == b.stats["rays"], name
     # deterministic: the same frame again, and another seed gives other AO rays
     s = engine.build(grid, "k3tree")
-    again = engine.render(s, cam, "shaded", scenes[0])
+    again = engine.render(s, cam, "shaded", scenes[0], surface=surface)
     np.testing.assert_array_equal(again.rgb, base[0].rgb)
-    assert (engine.render(s, cam, "shaded", dataclasses.replace(scenes[0], seed=1)).rgb != again.rgb).any()
+    assert (engine.render(s, cam, "shaded", dataclasses.replace(scenes[0], seed=1), surface=surface).rgb
+            != again.rgb).any()
