@@ -75,6 +75,59 @@ def test_no_acne_on_the_lit_side_of_a_sphere(sphere, n):
     assert share["face"] > 0.02, share  # the test sees acne where there is some
 
 
+def test_contour_acne_on_the_lit_side_of_a_sphere(sphere, sphere128):
+    """The acne test on the contours at 128: rays from the contour hit itself, lifted 1 voxel
+    along the slab's normal, traced against the contours. Their bumps (a neighbour's slab
+    standing above the hit's plane, where a probe stops) leave a few specks: at most 0.3 %
+    of the truly lit pixels (measured 0.12 %), where rays that kept the contour hit's own piece
+    as an occluder would speck about half of those the probe leaves on the surface."""
+    s = sphere128
+    cam = engine.Camera.framing(sphere.bounds, 160, 120, fov=40, direction=(0.2, 0.35, 1.0))
+    o, d = cam.rays()
+    share = {}
+    for origin in ("offset", "face"):
+        f = engine.render(s, cam, "shaded", sun_only(origin), surface="contour")
+        unshadowed = engine.render(s, cam, "shaded", sun_only(origin, shadows=False), surface="contour")
+        t = f.depth.reshape(-1).astype(np.float64)
+        hit = np.isfinite(t)
+        p = o[hit] + t[hit, None] * d[hit]
+        lit = (p / np.linalg.norm(p, axis=1)[:, None]) @ TOWARD > 0.1
+        lit &= unshadowed.rgb.reshape(-1, 3)[hit, 0] > 0
+        assert lit.sum() > 3000
+        share[origin] = ((f.rgb.reshape(-1, 3)[hit, 0] == 0) & lit).sum() / lit.sum()
+    assert share["offset"] <= 0.003 and share["face"] <= 0.01, share
+
+
+def test_contour_secondary_rays_leave_from_the_contour_hit(sphere, sphere128):
+    """A contour frame's launch points: a hit on its slab's plane launches from o + t d itself
+    (inside its voxel's box, on the plane: not the box's entry face, 0.3-1 voxel nearer the
+    eye on a sphere), its face normal the plane's (the smooth normal, bit for bit), and a lift
+    of 1 voxel along it; a hit on a box face from that face, as the voxel answer's."""
+    from engine.effects import LIFT, shade
+    from engine.render import box_faces, camera_grid_rays
+    s = sphere128
+    cam = engine.Camera.framing(sphere.bounds, 80, 60, fov=40, direction=(0.2, 0.35, 1.0))
+    h = engine.cast_camera(s, cam, surface="contour")
+    org, dirs = camera_grid_rays(s, cam)
+    plane = h.face >= CONTOUR_FACE
+    idx = np.flatnonzero(np.isfinite(h.t))
+    _, sh = shade(s, sun_only("offset"), cam, org, dirs, box_faces(h), idx, surface="contour", plane=plane)
+    rows = plane[idx]
+    assert rows.mean() > 0.5 and (~rows).sum() > 0
+    p = org + h.t[idx, None] * dirs[idx]
+    launch = sh.launch_points()
+    np.testing.assert_array_equal(launch[rows], p[rows])
+    np.testing.assert_array_equal(launch[~rows], sh.points()[~rows])
+    v = h.voxel[idx][rows]
+    assert ((p[rows] >= v - 1e-12) & (p[rows] <= v + 1 + 1e-12)).all()
+    assert np.abs(sh.points()[rows] - p[rows]).max() > 0.3  # the box's face is not the contour
+    n, _ = sh.normals()
+    np.testing.assert_array_equal(sh.face_normals()[rows], n[rows])
+    up = sh.lifted & rows
+    assert up.mean() > 0.5
+    np.testing.assert_allclose(sh.lifted_origins[up] - launch[up], LIFT * n[up], atol=1e-12)
+
+
 @pytest.mark.parametrize("surface", engine.SURFACES)
 def test_no_light_inside_a_closed_sphere_shell(sphere128, surface):
     """From inside a closed shell (about one voxel thin) no sunlight reaches any wall, from
