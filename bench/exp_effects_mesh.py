@@ -1,5 +1,6 @@
 """Effects vs the mesh (issue 13): shadows, AO and anti-aliased edges of the voxel frames
-against the same pixels of the original triangles, for both secondary-ray origins.
+against the same pixels of the original triangles, for both secondary-ray origins, on both
+surfaces (issue 28: ``surface="contour"``, whose secondary rays leave from the contour hit).
 
 Ground truth: ``common.MeshRaycaster`` on the original triangles (Open3D's RaycastingScene,
 else trimesh's Embree intersector). Per model, one camera (``Camera.framing``) and a sun; per
@@ -16,7 +17,8 @@ default):
   cosine-weighted rays about the hit triangle's normal; mean absolute error and mean signed
   error (bias) over the pixels both hit, at ``ao_samples`` rays and at ``mesh_ao_samples``;
 - **time**: frame time (warm-up, then the median of ``repeats`` interleaved rounds) of the
-  lit frame without shadows, with shadows, and of the AO frame, per origin;
+  lit frame without shadows, with shadows, and of the AO frame, per origin and surface (one
+  grid voxelized with contours serves both: its voxel frames are those of a grid without);
 - **anti-aliasing**: coverage per pixel (unlit white on black) at ``aa_samples`` samples
   against the mesh silhouette's area (``coverage_grid``^2 sub-pixel rays on the mesh),
   mean absolute error over the mesh's edge pixels (area strictly between 0 and 1); the
@@ -51,6 +53,7 @@ CONFIG = {
              "aa_samples": [1, 4, 16], "coverage_grid": 8, "structure": "k3tree", "max_grid": {"menger": 512}},
 }
 ORIGINS = ("face", "offset")
+SURFACES = ("voxel", "contour")
 SUN = (-0.6, -1.0, -0.5)
 AO_RADIUS_AT_256 = 8.0  # voxels at grid 256; the same world radius at every grid
 VIEW = {"menger": (1.0, 0.8, 1.4)}  # the camera's direction per model, else the README's bunny view
@@ -156,7 +159,7 @@ def run(cfg, models, log, folders) -> dict:
         for n in [g for g in cfg["grids"] if g <= cfg["max_grid"].get(model.name, g)]:
             gc.collect()
             t0 = time.perf_counter()
-            grid = engine.voxelize(mesh, n)
+            grid = engine.voxelize(mesh, n, contours=True)
             s = engine.variant(cfg["structure"]).build(grid)
             prep = time.perf_counter() - t0
             radius = AO_RADIUS_AT_256 * n / 256
@@ -168,28 +171,33 @@ def run(cfg, models, log, folders) -> dict:
                 occ_m[rows_m] = truth.blocked(np.repeat(p_m[rows_m], k, axis=0), dirs,
                                               radius * grid.voxel_size).reshape(-1, k).mean(axis=1)
             lit_scene = engine.Scene(lights=(engine.Light(direction=SUN),), ambient=0.0, color=(255, 255, 255))
-            contenders = {"lit": lambda: engine.render(s, cam, "shaded", lit_scene)}
-            for origin in ORIGINS:
-                for what, sc in _scenes(origin, radius, cfg["ao_samples"]).items():
-                    contenders[f"{what}:{origin}"] = lambda sc=sc: engine.render(s, cam, "shaded", sc)
+            contenders = {}
+            for surface in SURFACES:
+                contenders[f"lit:{surface}"] = lambda surface=surface: engine.render(s, cam, "shaded", lit_scene,
+                                                                                     surface=surface)
+                for origin in ORIGINS:
+                    for what, sc in _scenes(origin, radius, cfg["ao_samples"]).items():
+                        contenders[f"{what}:{origin}:{surface}"] = (
+                            lambda sc=sc, surface=surface: engine.render(s, cam, "shaded", sc, surface=surface))
             for k in cfg["aa_samples"]:
                 sc = engine.Scene(lights=(), ambient=1.0, color=(255, 255, 255), background=(0, 0, 0), samples=k)
                 contenders[f"aa:{k}"] = lambda sc=sc: engine.render(s, cam, "shaded", sc)
             res = interleaved(contenders, cfg["repeats"])
-            lit = res["lit"][1]
-            lit0 = lit.rgb.reshape(-1, 3)[:, 0] > 0
-            hit_v = np.isfinite(lit.depth.reshape(-1))
-            both = hit_v & faces_sun & lit0
-            for origin in ORIGINS:
-                sh = res[f"shadows:{origin}"][1]
+            for surface, origin in ((surface, origin) for surface in SURFACES for origin in ORIGINS):
+                lit = res[f"lit:{surface}"][1]
+                lit0 = lit.rgb.reshape(-1, 3)[:, 0] > 0
+                hit_v = np.isfinite(lit.depth.reshape(-1))
+                both = hit_v & faces_sun & lit0
+                sh = res[f"shadows:{origin}:{surface}"][1]
                 shadow_v = lit0 & (sh.rgb.reshape(-1, 3)[:, 0] == 0)
-                ao = res[f"ao:{origin}"][1]
+                ao = res[f"ao:{origin}:{surface}"][1]
                 occ_v = 1.0 - ao.rgb.reshape(-1, 3)[:, 0] / 255.0
-                ref = engine.render(s, cam, "shaded", _scenes(origin, radius, cfg["mesh_ao_samples"])["ao"])
+                ref = engine.render(s, cam, "shaded", _scenes(origin, radius, cfg["mesh_ao_samples"])["ao"],
+                                    surface=surface)
                 occ_ref = 1.0 - ref.rgb.reshape(-1, 3)[:, 0] / 255.0
                 ao_px = hit_v & hit_m
                 rows.append({
-                    "model": model.name, "grid": n, "origin": origin, "voxels": len(grid),
+                    "model": model.name, "grid": n, "surface": surface, "origin": origin, "voxels": len(grid),
                     "pixels_compared": int(both.sum()),
                     "shadow_disagree": float((shadow_v[both] != shadow_m[both]).mean()),
                     "voxel_dark_mesh_lit": float((shadow_v & ~shadow_m)[both].mean()),
@@ -197,9 +205,9 @@ def run(cfg, models, log, folders) -> dict:
                     "ao_error": float(np.abs(occ_v - occ_m)[ao_px].mean()),
                     "ao_bias": float((occ_v - occ_m)[ao_px].mean()),
                     "ao_error_converged": float(np.abs(occ_ref - occ_m)[ao_px].mean()),
-                    "lit_ms": 1e3 * res["lit"][0],
-                    "shadow_ms": 1e3 * res[f"shadows:{origin}"][0],
-                    "ao_ms": 1e3 * res[f"ao:{origin}"][0],
+                    "lit_ms": 1e3 * res[f"lit:{surface}"][0],
+                    "shadow_ms": 1e3 * res[f"shadows:{origin}:{surface}"][0],
+                    "ao_ms": 1e3 * res[f"ao:{origin}:{surface}"][0],
                     "shadow_rays": sh.stats["rays"], "ao_rays": ao.stats["rays"],
                     "prepare_seconds": prep,
                 })
@@ -244,7 +252,10 @@ def _section(results) -> str:
         f"({results['backend']}), {w}x{h}, {cfg['structure']}, sun {SUN}. `face`: secondary rays "
         "leave the hit voxel's entry face (the exact voxel answer); `offset` (the default): they "
         "leave 1 voxel off it along the bisector of the smooth and face normals, probed "
-        "(engine/effects.py). Shadow columns: share of the pixels both hit and both light whose "
+        "(engine/effects.py). Surface `contour` (issue 28): the frame's hits and its secondary "
+        "rays' occluders are the voxels' contours (box ∩ slab), and a hit on a slab's plane "
+        "launches its rays from that point itself, its plane's normal the face's (so the lift is "
+        "1 voxel along the smooth normal). Shadow columns: share of the pixels both hit and both light whose "
         "shadow differs from the mesh's, and its two sides. AO: occlusion within "
         f"{AO_RADIUS_AT_256:g} voxels at 256 (the same world radius at every grid), mean absolute "
         f"error against the mesh's ({cfg['mesh_ao_samples']} rays a pixel) at {cfg['ao_samples']} "
@@ -252,14 +263,14 @@ def _section(results) -> str:
         f"frame of {cfg['repeats']} interleaved rounds after a warm-up; x: over the lit frame "
         "without shadows.",
         "",
-        "| model | grid | origin | shadow differs % | dark, mesh lit % | lit, mesh dark % | "
+        "| model | grid | surface | origin | shadow differs % | dark, mesh lit % | lit, mesh dark % | "
         f"AO error {cfg['ao_samples']} (bias) | AO error {cfg['mesh_ao_samples']} | shadow frame ms (x) | "
         f"AO {cfg['ao_samples']} frame ms (x) |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in results["rows"]:
         out.append(
-            f"| {r['model']} | {r['grid']} | {r['origin']} | {_pct(r['shadow_disagree'])} | "
+            f"| {r['model']} | {r['grid']} | {r.get('surface', 'voxel')} | {r['origin']} | {_pct(r['shadow_disagree'])} | "
             f"{_pct(r['voxel_dark_mesh_lit'])} | {_pct(r['voxel_lit_mesh_dark'])} | "
             f"{r['ao_error']:.3f} ({r['ao_bias']:+.3f}) | {r['ao_error_converged']:.3f} | "
             f"{r['shadow_ms']:.0f} ({r['shadow_ms'] / r['lit_ms']:.2f}) | "
@@ -285,8 +296,9 @@ def _section(results) -> str:
 
 
 def _findings(rows) -> str:
-    """One paragraph from the numbers: how far each origin is from the mesh, and what it costs."""
-    by = {(r["model"], r["grid"], r["origin"]): r for r in rows}
+    """One paragraph from the numbers: how far each origin is from the mesh, and what it costs;
+    then the contours' offset rows against the voxels' (rows saved before issue 28 are voxel rows)."""
+    by = {(r["model"], r["grid"], r["origin"]): r for r in rows if r.get("surface", "voxel") == "voxel"}
     parts = []
     for model in dict.fromkeys(r["model"] for r in rows):
         grids = sorted({r["grid"] for r in rows if r["model"] == model})
@@ -300,4 +312,18 @@ def _findings(rows) -> str:
         cost = max(o["shadow_ms"] / f["shadow_ms"] for f, o in pairs)
         parts.append(f"**{model}**: pixels dark where the mesh is lit, face -> offset: {acne}; converged AO "
                      f"error face -> offset: {ao}; the offset shadow frame costs at most {cost:.2f}x the face one")
-    return "What this shows: " + "; ".join(parts) + "."
+    text = "What this shows: " + "; ".join(parts) + "."
+    contour = {(r["model"], r["grid"]): r for r in rows if r.get("surface") == "contour" and r["origin"] == "offset"}
+    pairs = [(by[key + ("offset",)], c) for key, c in contour.items() if key + ("offset",) in by]
+    if pairs:
+        acne = ", ".join(f"{r['model']} {r['grid']} {_pct(v['voxel_dark_mesh_lit'])} -> {_pct(r['voxel_dark_mesh_lit'])}"
+                         for v, r in pairs)
+        ao = ", ".join(f"{v['ao_error_converged']:.3f} -> {r['ao_error_converged']:.3f}" for v, r in pairs)
+        worst = max(r["voxel_dark_mesh_lit"] for _, r in pairs)
+        better = sum(r["ao_error_converged"] <= v["ao_error_converged"] for v, r in pairs)
+        cost = max(r["shadow_ms"] / v["shadow_ms"] for v, r in pairs)
+        text += (f" With contours (offset, the default), pixels dark where the mesh is lit, voxels -> contours: "
+                 f"{acne} % (at most {_pct(worst)} %, issue 28's target 0.20 %); converged AO error: {ao} "
+                 f"(as good or better in {better} of {len(pairs)}); the contour shadow frame costs at most "
+                 f"{cost:.2f}x the voxel one.")
+    return text
