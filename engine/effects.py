@@ -30,6 +30,27 @@ Where secondary rays start (``Scene.secondary_origin``):
 
 Both are deterministic and the same in every structure (they read only the hits, the
 normals and exact casts).
+
+On the contour surface (``render(..., surface="contour")``) every secondary ray (probe, shadow,
+AO) is traced against the contours, and a hit on its voxel's slab plane (a *plane row*: the ray
+entered the slab after the box) launches from the contour hit P = o + t d itself, inside the
+box, its face normal the plane's outward normal (the slab's n turned to the eye: the smooth
+normal, bit for bit), so ``"offset"`` lifts it 1 voxel along that normal and ``"face"`` takes
+that hemisphere and casts every lit shadow ray (no face to test against the light). A hit at
+its box's face (the ray already in the slab) launches from the face as a voxel hit does.
+Why that is exact: box ∩ slab is convex and P lies on its supporting plane, so a ray from P
+that points out of the plane meets its own piece at t = 0 only, where a rounding of o + t d
+may or may not report a hit; so such a ray (``Shading._leave_own_piece``) starts where it
+leaves its box instead (the exit plane's coordinate set exactly, the others clamped into the
+box), exclusive, its tmax shortened by the part skipped. Inside the box it skips nothing: any
+other voxel's piece lies in that voxel's box, met at the exit at most, where the cast tests it
+from t = 0. A ray that points into its slab (only with smooth normals off) keeps P and its own
+piece, a level wide at least, stops it. So a light's path is still an exact walk against the
+contours end to end, and since every point of the mesh lies in some voxel's box ∩ slab, a
+closed wall lets no light through. What is left: the contours' own bumps (a neighbour's slab
+standing above the hit's plane, a probe stopped by it leaves the rays on the surface, where
+they may graze it): 0.12 % of the lit pixels on the test sphere at 128; the study measures
+the acne and AO against the mesh.
 """
 from __future__ import annotations
 

@@ -12,10 +12,15 @@ runs, so a frame without it costs what it would if the effect had never been wri
 ``surface`` picks what a primary ray hits (``engine.SURFACES``): "voxel", the first occupied
 cell's box, or "contour", the first entry into an occupied cell's box ∩ slab
 (``engine.contour``; the structure needs a grid voxelized with ``contours=True``). The depth
-(``Frame.depth``, ``mode="depth"``) is the surface's t. For now the passes after the primary
-rays take the voxel answer's rules from a contour hit: its shading normal is the voxel's
-(smooth) normal or its box's entry face, and shadow and AO rays leave from that face (the
-contour hit's point set onto the face's plane, as a voxel hit's is), not from the contour.
+(``Frame.depth``, ``mode="depth"``) is the surface's t. The passes after the primary rays
+follow the contour hit: its shading normal is the voxel's smooth normal, which is the slab's n
+itself (the same decoded bits, turned to the eye; with ``smooth_normals=False`` the box's entry
+face, as a voxel hit's), and its shadow, AO and probe rays are traced against the contours,
+leaving from the contour hit itself where it lies on the slab's plane (o + t d, inside the box,
+the plane's normal the face normal; ``engine.effects``, "On the contour surface"), and from the
+box's face where the ray was in the slab as it entered the box (the voxel answer's point).
+The Lambert term of a point light and the AO blur's tangent planes still read the hit set onto
+its box's entry face, as in a voxel frame (the fused Lambert kernel's point).
 """
 from __future__ import annotations
 

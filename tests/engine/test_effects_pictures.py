@@ -98,12 +98,12 @@ def test_contour_acne_on_the_lit_side_of_a_sphere(sphere, sphere128):
     assert share["offset"] <= 0.003 and share["face"] <= 0.01, share
 
 
-def test_contour_secondary_rays_leave_from_the_contour_hit(sphere, sphere128):
+def test_contour_secondary_rays_leave_from_the_contour_hit(sphere, sphere128, monkeypatch):
     """A contour frame's launch points: a hit on its slab's plane launches from o + t d itself
     (inside its voxel's box, on the plane: not the box's entry face, 0.3-1 voxel nearer the
     eye on a sphere), its face normal the plane's (the smooth normal, bit for bit), and a lift
     of 1 voxel along it; a hit on a box face from that face, as the voxel answer's."""
-    from engine.effects import LIFT, shade
+    from engine.effects import LIFT, SECONDARY_SPEEDUPS, shade
     from engine.render import box_faces, camera_grid_rays
     s = sphere128
     cam = engine.Camera.framing(sphere.bounds, 80, 60, fov=40, direction=(0.2, 0.35, 1.0))
@@ -126,6 +126,12 @@ def test_contour_secondary_rays_leave_from_the_contour_hit(sphere, sphere128):
     up = sh.lifted & rows
     assert up.mean() > 0.5
     np.testing.assert_allclose(sh.lifted_origins[up] - launch[up], LIFT * n[up], atol=1e-12)
+    # the launch without the fused kernel (``fused_launch`` off): the same bits
+    monkeypatch.setitem(SECONDARY_SPEEDUPS, "fused_launch", False)
+    _, plain = shade(s, sun_only("offset"), cam, org, dirs, box_faces(h), idx, surface="contour", plane=plane)
+    np.testing.assert_array_equal(plain.face_normals(), sh.face_normals())
+    np.testing.assert_array_equal(plain.lifted_origins, sh.lifted_origins)
+    np.testing.assert_array_equal(plain.lifted, sh.lifted)
 
 
 @pytest.mark.parametrize("surface", engine.SURFACES)
