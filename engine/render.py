@@ -12,10 +12,15 @@ runs, so a frame without it costs what it would if the effect had never been wri
 ``surface`` picks what a primary ray hits (``engine.SURFACES``): "voxel", the first occupied
 cell's box, or "contour", the first entry into an occupied cell's box ∩ slab
 (``engine.contour``; the structure needs a grid voxelized with ``contours=True``). The depth
-(``Frame.depth``, ``mode="depth"``) is the surface's t. For now the passes after the primary
-rays take the voxel answer's rules from a contour hit: its shading normal is the voxel's
-(smooth) normal or its box's entry face, and shadow and AO rays leave from that face (the
-contour hit's point set onto the face's plane, as a voxel hit's is), not from the contour.
+(``Frame.depth``, ``mode="depth"``) is the surface's t. The passes after the primary rays
+follow the contour hit: its shading normal is the voxel's smooth normal, which is the slab's n
+itself (the same decoded bits, turned to the eye; with ``smooth_normals=False`` the box's entry
+face, as a voxel hit's), and its shadow, AO and probe rays are traced against the contours,
+leaving from the contour hit itself where it lies on the slab's plane (o + t d, inside the box,
+the plane's normal the face normal; ``engine.effects``, "On the contour surface"), and from the
+box's face where the ray was in the slab as it entered the box (the voxel answer's point).
+The Lambert term of a point light and the AO blur's tangent planes still read the hit set onto
+its box's entry face, as in a voxel frame (the fused Lambert kernel's point).
 """
 from __future__ import annotations
 
@@ -279,7 +284,9 @@ def render(s: Structure, cam: Camera, mode: str = "shaded", scene: Scene | None 
     samples = scene.samples if mode == "shaded" else 1
     hits, org, dirs, used_coarse = _camera_hits(s, cam, coarse, samples, surface)
     t_primary = time.perf_counter() - t0
-    if surface != "voxel":  # the passes after the primary rays take the voxel answer's faces
+    plane = None
+    if surface != "voxel":  # the shading kernels read the box's faces; the hits on a slab plane
+        plane = hits.face >= CONTOUR_FACE  # launch their secondary rays from the contour hit
         hits = box_faces(hits)
     # one sample a pixel: the depth image is the rays' t as float32, written by the same pass
     depth = np.empty(len(hits) if samples == 1 else 0, np.float32)
@@ -321,7 +328,8 @@ def render(s: Structure, cam: Camera, mode: str = "shaded", scene: Scene | None 
                 rgb[:] = bg
             idx = _hit_indices(hits)
             if effects:
-                lit, sh = shade(s, scene, cam, org, dirs, hits, idx, (bg, rgb) if composed else None)
+                lit, sh = shade(s, scene, cam, org, dirs, hits, idx, (bg, rgb) if composed else None,
+                                surface=surface, plane=plane)
                 rays.update(sh.rays)
                 secondary_jumps.update(sh.jumps)
             else:  # primary only: flat albedo times the ambient term, nothing else to compute
