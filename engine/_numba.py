@@ -26,6 +26,14 @@ from numba.core import cgutils
 from numba.core.errors import TypingError
 from numba.extending import intrinsic
 
+# libgomp's threads (the threading layer here) spin between parallel loops unless told
+# otherwise, holding a core that another thread needs: the casts' lanes (``run_lanes``, Python
+# threads) right after a prange kernel, other renders, the service's event loop. Measured on 2
+# cores: a 640x480 frame under load took 260 ms with 2 spinning threads against 88 ms passive
+# (h3); with the lanes, quiet, a sun-shadow frame through the k3tree at 1024^3 took 1.85-2.10x a
+# prange cast's time with spinning threads and 0.77-1.14x passive (both passive: parity).
+# libgomp reads it when it loads, on the first parallel kernel: before that, here.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 if "NUMBA_THREADING_LAYER" not in os.environ:
     numba.config.THREADING_LAYER = "threadsafe"
 

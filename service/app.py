@@ -9,7 +9,6 @@ other settings.
 from __future__ import annotations
 
 import logging
-import os
 import sys
 import threading
 from contextlib import asynccontextmanager
@@ -21,14 +20,7 @@ from fastapi.responses import JSONResponse
 from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.routing import Match
 
-# libgomp's threads (Numba's threading layer here) spin between parallel loops unless told
-# otherwise; with renders, the event loop and other work sharing the cores, a spinning thread
-# holds a core another needs: a 640x480 frame on 2 loaded cores took 260 ms with 2 spinning
-# threads against 88 ms passive (and 88 ms with 1 thread). Read when libgomp loads, on the first
-# parallel kernel: before that, here.
-os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
-
-import engine  # noqa: E402
+import engine  # (engine._numba tells libgomp's threads not to spin between parallel loops)
 
 from . import __version__
 from .admission import ArrivalClock, Busy, ClientGone, RenderGate, Slots
