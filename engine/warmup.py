@@ -46,8 +46,9 @@ def _cameras() -> tuple[Camera, Camera]:
 
 def _first_voxelize() -> None:
     """The service voxelizes keeping each cell's triangles (another signature of the normals'
-    kernel than the engine's default)."""
-    voxelize(load_mesh(_TRIANGLE), 16, keep_pairs=True)
+    kernel than the engine's default) and their contours (``contours=True``: the slabs' kernels;
+    warmed without them, a fresh clone's first frame came 8.0 s after /health instead of ...)."""
+    voxelize(load_mesh(_TRIANGLE), 16, keep_pairs=True, contours=True)
 
 
 def _first_cast() -> None:
