@@ -47,7 +47,8 @@ def _cameras() -> tuple[Camera, Camera]:
 def _first_voxelize() -> None:
     """The service voxelizes keeping each cell's triangles (another signature of the normals'
     kernel than the engine's default) and their contours (``contours=True``: the slabs' kernels;
-    warmed without them, a fresh clone's first frame came 8.0 s after /health instead of ...)."""
+    warmed without them, a fresh clone's first frame came 8.0 s after /health, with them 1.5 s,
+    the install step's share 26.6 -> 36.9 s on two quiet cores)."""
     voxelize(load_mesh(_TRIANGLE), 16, keep_pairs=True, contours=True)
 
 
@@ -81,15 +82,16 @@ def warm_up(log=None, first_frame_only: bool = False, processes: int = 1) -> flo
     a shaded frame through the k3-tree) compile first, so that request waits only for them;
     the rest follows, unless ``first_frame_only`` (the install step's share: a server's own
     warm-up compiles the rest behind its first frames). ``processes=2`` compiles the first
-    frame's cast kernel (its costliest, about 30 s) in a second Python process meanwhile,
-    while this one voxelizes and runs the coarse pass (Numba's cache is per kernel, and the
-    two processes' kernels are distinct): on two idle cores the first frame's share then
-    takes about the time of the longer half. Kernels are cached on
-    disk (Numba's cache), so this costs seconds only the first time on a machine (a cold
-    compile, measured in CPU time on a 2-core machine: 56 s for the first frame and 63 s
-    more for the rest in one process; with ``processes=2`` the first frame's share takes
-    37 s here and 41 s in the second process, the longer path about 50 s). ``log(step,
-    seconds)`` hears of each step. Returns the seconds it took.
+    frame's cast kernel (its costliest, about 24 s of CPU since the casts are serial kernels on
+    ``run_lanes``, 40 s as a prange) in a second Python process meanwhile, while this one
+    voxelizes and runs the coarse pass (Numba's cache is per kernel; the two processes share
+    a few helpers, whose saves take turns under ``engine._numba``'s lock): on two idle cores
+    the first frame's share then takes about the time of the longer half. Kernels are cached
+    on disk (Numba's cache), so this costs seconds only the first time on a machine (a cold
+    compile on a quiet 2-core machine: the whole warm-up 87.5 s of CPU in one process, 128.9 s
+    with the prange casts; with ``processes=2`` the first frame's share took 36.9 s in a
+    fresh clone's install step). ``log(step, seconds)`` hears of each step. Returns the
+    seconds it took.
     """
     t0 = time.perf_counter()
 
