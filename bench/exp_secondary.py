@@ -11,7 +11,7 @@ then ``repeats`` rounds; medians):
   (``engine.cast_camera``, the frame's coarse pass included), ``probe`` (the
   ``offset_origins`` walk of the AO frame: one a hit), ``shadow`` (the sun's, of the
   shadow frame), ``point`` (the point light's) and ``ao`` (of the AO frame). The secondary
-  rays are recorded as the frame casts them (``Shading.cast``: origins, directions, tmax,
+  rays are recorded as the frame casts them (``Shading.trace``: origins, directions, tmax,
   exclusive, in grid coordinates) and recast through the public ``engine.cast_grid``; their
   counts are the frames' ``stats["rays"]``, checked.
 - **Embree doing the same work**: Open3D's ``RaycastingScene`` (Embree) on the original
@@ -90,18 +90,18 @@ def recorded_casts():
     """Every secondary cast a shaded frame makes while inside, as (kind, origins, directions,
     tmax, exclusive) in grid coordinates, appended to the list it yields (copies)."""
     calls = []
-    original = _effects.Shading.cast
+    original = _effects.Shading.trace
 
-    def cast(self, kind, origins, directions, tmax, exclusive=True):
+    def trace(self, kind, origins, directions, tmax, exclusive):
         calls.append((kind, np.array(origins, dtype=np.float64), np.array(directions, dtype=np.float64),
                       tmax, bool(exclusive)))
         return original(self, kind, origins, directions, tmax, exclusive)
 
-    _effects.Shading.cast = cast
+    _effects.Shading.trace = trace
     try:
         yield calls
     finally:
-        _effects.Shading.cast = original
+        _effects.Shading.trace = original
 
 
 def frame_casts(s, cam, scene) -> tuple[dict, dict]:

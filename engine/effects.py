@@ -314,6 +314,10 @@ class Shading:
         each ray's hit row, for the rays of plane rows: ``_leave_own_piece``)."""
         if exclusive and rows is not None and self.plane_rows is not None:
             origins, tmax = self._leave_own_piece(origins, directions, tmax, rows)
+        return self.trace(kind, origins, directions, tmax, exclusive)
+
+    def trace(self, kind, origins, directions, tmax, exclusive):
+        """``cast``'s rays as they are traced (origins and tmax final): what the bench records."""
         h = cast_grid_rays(self.structure, np.ascontiguousarray(origins), np.ascontiguousarray(directions),
                            exclusive=exclusive, tmax=tmax, surface=self.surface)
         self.rays[kind] += int(len(h))

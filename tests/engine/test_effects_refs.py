@@ -181,19 +181,19 @@ def test_the_ao_pass_casts_about_the_right_normal_from_the_right_point(origin, m
     k = 3
     scene = engine.Scene(lights=(), ambient=1.0, ao_samples=k, ao_radius=2.0, secondary_origin=origin)
     seen, casts = [], []
-    real_rays, real_cast = effects._ao_rays, effects.Shading.cast
+    real_rays, real_trace = effects._ao_rays, effects.Shading.trace
 
     def rays(origins, normals, rows_, keys, k_, seed, o, d):  # ray i k.. of row rows_[i]
         seen.append((origins[rows_].copy(), normals[rows_].copy(), keys[rows_].copy()))
         return real_rays(origins, normals, rows_, keys, k_, seed, o, d)
 
-    def cast(self, kind, origins, directions, tmax, exclusive=True):
+    def trace(self, kind, origins, directions, tmax, exclusive):
         if kind == "ao":
             casts.append((len(origins), tmax, exclusive))
-        return real_cast(self, kind, origins, directions, tmax, exclusive)
+        return real_trace(self, kind, origins, directions, tmax, exclusive)
 
     monkeypatch.setattr(effects, "_ao_rays", rays)
-    monkeypatch.setattr(effects.Shading, "cast", cast)
+    monkeypatch.setattr(effects.Shading, "trace", trace)
     engine.render(engine.build(grid, "octree"), cam, "shaded", scene)
     if origin == "offset":
         b, lifted = lifts(grid, p, f, nrm, np.ones(len(rows), bool))
