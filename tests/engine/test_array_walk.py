@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 import engine
-from engine._numba import helper, kernel
+from engine._numba import helper, kernel, run_lanes
 from engine.dda import exit_cell, inside, start_ray
 from engine.structures.array import _brick_bit, _find, _stop_index
 from engine.structures.base import NO_TILES, cast_chunks
@@ -40,9 +40,9 @@ def _unit_step_trace(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmin, tmax, sta
 
 
 @kernel
-def _unit_step_cast(data, n, org, dirs, exclusive, tmax, tiles, out_t, out_v, out_j, out_a, out_f):
+def _unit_step_cast(data, n, org, dirs, exclusive, tmax, tiles, out_t, out_v, out_j, out_a, out_f, taken):
     cast_chunks(_unit_step_trace, data, n, org, dirs, exclusive, tmax, tiles,
-                out_t, out_v, out_j, out_a, out_f)
+                out_t, out_v, out_j, out_a, out_f, taken)
 
 
 @kernel
@@ -57,9 +57,10 @@ def unit_step_hits(array, o, d, exclusive=False, tmax=np.inf):
     hits = engine.Hits(np.empty(m), np.empty((m, 3), np.int32), np.empty(m, np.int32),
                        np.empty(m, np.int64), np.empty(m, np.int8))
     tmax = np.atleast_1d(np.asarray(tmax, dtype=np.float64))
-    _unit_step_cast((array.words.view(np.int64), array.keys, np.int64(len(array.keys)), np.int64(array.bshift)), array.resolution,
-                    o, np.ascontiguousarray(d, dtype=np.float64), exclusive, tmax, NO_TILES,
-                    hits.t, hits.voxel, hits.jumps, hits.attribute, hits.face)
+    run_lanes(_unit_step_cast, (array.words.view(np.int64), array.keys, np.int64(len(array.keys)),
+                                np.int64(array.bshift)), array.resolution,
+              o, np.ascontiguousarray(d, dtype=np.float64), exclusive, tmax, NO_TILES,
+              hits.t, hits.voxel, hits.jumps, hits.attribute, hits.face)
     return hits
 
 

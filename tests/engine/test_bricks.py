@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 import engine
-from engine._numba import bit_length64, helper, kernel, popcount64
+from engine._numba import bit_length64, helper, kernel, popcount64, run_lanes
 from engine.bitvector import bit_rank
 from engine.dda import entry_face, inside, leave_empty, start_ray
 from engine.structures.base import NO_TILES, cast_chunks, keep_entry, resume_depth
@@ -74,8 +74,8 @@ def _tree_walk(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmin, tmax, stack):
 
 
 @kernel
-def _tree_walk_cast(data, n, org, dirs, exclusive, tmax, tiles, out_t, out_v, out_j, out_a, out_f):
-    cast_chunks(_tree_walk, data, n, org, dirs, exclusive, tmax, tiles, out_t, out_v, out_j, out_a, out_f)
+def _tree_walk_cast(data, n, org, dirs, exclusive, tmax, tiles, out_t, out_v, out_j, out_a, out_f, taken):
+    cast_chunks(_tree_walk, data, n, org, dirs, exclusive, tmax, tiles, out_t, out_v, out_j, out_a, out_f, taken)
 
 
 def tree_walk_hits(octree, o, d, exclusive=False, tmax=None):
@@ -84,9 +84,9 @@ def tree_walk_hits(octree, o, d, exclusive=False, tmax=None):
     hits = engine.Hits(np.empty(m), np.empty((m, 3), np.int32), np.empty(m, np.int32),
                        np.empty(m, np.int64), np.empty(m, np.int8))
     tmax = np.atleast_1d(np.asarray(np.inf if tmax is None else tmax, dtype=np.float64))
-    _tree_walk_cast((octree.children.reshape(-1), octree.depth), octree.resolution, o,
-                    np.ascontiguousarray(d, dtype=np.float64), exclusive, tmax, NO_TILES,
-                    hits.t, hits.voxel, hits.jumps, hits.attribute, hits.face)
+    run_lanes(_tree_walk_cast, (octree.children.reshape(-1), octree.depth), octree.resolution, o,
+              np.ascontiguousarray(d, dtype=np.float64), exclusive, tmax, NO_TILES,
+              hits.t, hits.voxel, hits.jumps, hits.attribute, hits.face)
     return hits
 
 

@@ -518,7 +518,7 @@ def test_point_light_and_shadows_use_each_rays_own_origin(shadows, monkeypatch, 
         render_module = sys.modules["engine.render"]
         monkeypatch.setattr(render_module, "shade_frame", lambda *a: False)
         np.testing.assert_array_equal(engine.render(s, cam, scene=scene).rgb, f.rgb)
-        monkeypatch.setattr(render_module, "shade", lambda *a: effects.shade(*a, fused=False))
+        monkeypatch.setattr(render_module, "shade", lambda *a, **kw: effects.shade(*a, **kw, fused=False))
         np.testing.assert_array_equal(engine.render(s, cam, scene=scene).rgb, f.rgb)
 
 

@@ -277,7 +277,7 @@ def _assert_fused_frames_are_the_passes(s, cam, scenes, monkeypatch):
     with monkeypatch.context() as patch:
         patch.setattr(render_module, "shade_frame", lambda *a: False)
         fused = [engine.render(s, cam, scene=sc) for sc in scenes]
-        patch.setattr(render_module, "shade", lambda *a: effects.shade(*a, fused=False))
+        patch.setattr(render_module, "shade", lambda *a, **kw: effects.shade(*a, **kw, fused=False))
         for sc, e, f in zip(scenes, framed, fused):
             g = engine.render(s, cam, scene=sc)
             np.testing.assert_array_equal(e.rgb, g.rgb)
