@@ -7,9 +7,11 @@ from __future__ import annotations
 
 import io
 import json
+import struct
 import zipfile
 
 import numpy as np
+
 import pytest
 import trimesh
 
@@ -111,7 +113,11 @@ def test_a_corrupt_zip_is_a_clear_error():
     with pytest.raises(MeshError, match="not a readable ZIP"):
         engine.load_mesh(data[:-40])  # its central directory cut off
     damaged = bytearray(data)
-    start = data.index(b"<")  # inside the first entry's compressed or stored bytes
+    # the first entry's compressed (or stored) bytes start after its local header: 30 bytes, then
+    # its name and extra field (a search for b"<" there found none when the zip's timestamp made
+    # the deflated bytes lack one)
+    name_len, extra_len = struct.unpack("<HH", data[26:30])
+    start = 30 + name_len + extra_len
     damaged[start:start + 64] = bytes(64)
     with pytest.raises(MeshError):
         engine.load_mesh(bytes(damaged))
