@@ -11,7 +11,6 @@ import struct
 import zipfile
 
 import numpy as np
-
 import pytest
 import trimesh
 
