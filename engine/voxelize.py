@@ -204,9 +204,9 @@ TRI_CHUNK = 1024
 
 
 @parallel_kernel
-def _count_pass(tris, n, counts):
-    dummy_k = np.empty(0, np.int64)
-    dummy_t = np.empty(0, np.int32)
+def _triangle_pass(tris, n, write, offsets, keys, tri_ids, counts):
+    """Every triangle's cells: their count into ``counts`` (``write`` false: the count pass), or
+    the cells themselves into ``keys`` and ``tri_ids`` from ``offsets[i]`` on (the fill pass)."""
     m = tris.shape[0]
     for c in prange((m + TRI_CHUNK - 1) // TRI_CHUNK):
         # np.int64: the prange index is int64 when typed and uint64 in the parallel loop body
@@ -214,20 +214,10 @@ def _count_pass(tris, n, counts):
         lo = np.empty(3, np.int64); hi = np.empty(3, np.int64); ext = np.empty(3); nrm = np.empty(3)
         rng_u = np.empty(4); rng_v = np.empty(4); cell = np.empty(3, np.int64)
         for i in range(first, min(m, first + TRI_CHUNK)):
-            counts[i] = _visit_triangle(tris[i], n, dummy_k, dummy_t, i, 0, False,
-                                        lo, hi, ext, nrm, rng_u, rng_v, cell)
-
-
-@parallel_kernel
-def _fill_pass(tris, n, offsets, keys, tri_ids):
-    m = tris.shape[0]
-    for c in prange((m + TRI_CHUNK - 1) // TRI_CHUNK):
-        first = np.int64(c) * TRI_CHUNK
-        lo = np.empty(3, np.int64); hi = np.empty(3, np.int64); ext = np.empty(3); nrm = np.empty(3)
-        rng_u = np.empty(4); rng_v = np.empty(4); cell = np.empty(3, np.int64)
-        for i in range(first, min(m, first + TRI_CHUNK)):
-            _visit_triangle(tris[i], n, keys, tri_ids, i, offsets[i], True,
-                            lo, hi, ext, nrm, rng_u, rng_v, cell)
+            found = _visit_triangle(tris[i], n, keys, tri_ids, i, offsets[i] if write else 0, write,
+                                    lo, hi, ext, nrm, rng_u, rng_v, cell)
+            if not write:
+                counts[i] = found
 
 
 @parallel_kernel
@@ -288,8 +278,9 @@ def voxel_pairs(tris: np.ndarray, n: int, max_pairs: int | None = None):
     ``tri_ids[order[starts[g]:starts[g + 1]]]`` (the pairs sorted by key). Cost: see the module."""
     tris = np.ascontiguousarray(tris, dtype=np.float64)
     counts = np.zeros(len(tris), dtype=np.int64)
+    no_keys, no_ids = np.empty(0, np.int64), np.empty(0, np.int32)
     with parallel_section():
-        _count_pass(tris, n, counts)
+        _triangle_pass(tris, n, False, counts, no_keys, no_ids, counts)
     offsets = np.zeros(len(tris) + 1, dtype=np.int64)
     np.cumsum(counts, out=offsets[1:])
     total = int(offsets[-1])
@@ -298,7 +289,7 @@ def voxel_pairs(tris: np.ndarray, n: int, max_pairs: int | None = None):
     keys = np.empty(total, dtype=np.int64)
     tri_ids = np.empty(total, dtype=np.int32)
     with parallel_section():
-        _fill_pass(tris, n, offsets, keys, tri_ids)
+        _triangle_pass(tris, n, True, offsets, keys, tri_ids, counts)
     order = np.argsort(keys, kind="stable")
     sorted_keys = keys[order]
     if total:
