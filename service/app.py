@@ -204,8 +204,10 @@ def _warm_up_in_background(state: Any) -> None:
         state.engine = "cold"
         log.exception("engine warm-up failed; the first requests will compile the kernels")
         return
-    state.engine = "ready"
+    # logged before /health says so: whoever sees "ready" can read the line (a test read the log
+    # as /health turned ready and, once in a CI run, found it not yet written)
     startup_log.info("engine kernels ready in %.1f s", seconds)
+    state.engine = "ready"
 
 
 @asynccontextmanager
