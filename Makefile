@@ -13,17 +13,24 @@ TEST_STAMP := $(VENV)/.installed-test
 # the engine's sources>), redone when an engine source changes.
 WARM_STAMP := $(VENV)/.warmed
 BENCH_STAMP := $(VENV)/.installed-bench
+# Installs into the venv with uv where it can be had (the same wheels in ~5 s where pip takes
+# ~25 s: most of a fresh clone's `make serve` before its kernels compile), else with pip.
+comma := ,
+UV_ENV := UV_HTTP_TIMEOUT=30 UV_NO_PROGRESS=1
+define install
+{ { $(VENV)/bin/python -m uv --version >/dev/null 2>&1 || $(VENV)/bin/python -m pip install --quiet uv; } && $(UV_ENV) $(VENV)/bin/python -m uv pip install --quiet --python $(VENV)/bin/python $(1); } || PIP_DISABLE_PIP_VERSION_CHECK=1 $(VENV)/bin/python -m pip install --quiet $(1)
+endef
 
 .PHONY: serve test load bench study venv clean
 
 $(STAMP): pyproject.toml
 	@test -n "$(PYTHON)" || { echo "voxcast needs Python >= 3.11 on PATH" >&2; exit 1; }
 	test -x $(VENV)/bin/python || $(PYTHON) -m venv $(VENV)
-	PIP_DISABLE_PIP_VERSION_CHECK=1 $(VENV)/bin/python -m pip install --quiet -e .
+	$(call install,-e .)
 	touch $(STAMP)
 
 $(TEST_STAMP): $(STAMP)
-	PIP_DISABLE_PIP_VERSION_CHECK=1 $(VENV)/bin/python -m pip install --quiet -e '.[test]'
+	$(call install,-e '.[test]')
 	touch $(TEST_STAMP)
 
 # The kernels of a default first frame (voxelize, the k3-tree's coarse pass, cast and shading)
@@ -48,7 +55,7 @@ load: $(TEST_STAMP)
 	$(VENV)/bin/python -m service.loadtest
 
 $(BENCH_STAMP): $(TEST_STAMP)
-	$(VENV)/bin/python -m pip install --quiet -e '.[test,bench]'
+	$(call install,-e '.[test$(comma)bench]')
 	-$(VENV)/bin/python -m pip install --quiet open3d || echo "open3d could not be installed: the study reports it as unavailable"
 	@# Open3D's wheel links Debian's libusb; as root, install it when it is missing
 	-@ldconfig -p | grep -q libusb-1.0 || { [ "$$(id -u)" = 0 ] && DEBIAN_FRONTEND=noninteractive apt-get install -y --no-install-recommends libusb-1.0-0 >/dev/null; } || echo "libusb-1.0-0 is missing: Open3D will not load and the study says so"
