@@ -66,6 +66,7 @@ from ._numba import (SHARE_PART, inline, kernel, local_buffer, local_floats, par
 from .cast import cast_grid_rays
 from .coarse import LightView, light_end, light_view
 from .normals import NONE, decode as decode_normal
+from .window import cast_window_rays
 
 #: values of Scene.secondary_origin (see the module docstring), the default first
 SECONDARY_ORIGINS = ("offset", "face")
@@ -86,9 +87,12 @@ MAX_AO_BLUR = 8
 #: NumPy's fancy indexing of (rows, 3) arrays and a copy a launch group; ``fused_compose``, a
 #: one-sample frame's ambient, occlusion and light terms composed and rounded straight into
 #: the frame's bytes, misses' background included (``_compose_frame``), instead of NumPy's
-#: temporaries, a fill of the frame and a scatter of the rounded hits
+#: temporaries, a fill of the frame and a scatter of the rounded hits; ``ao_window``, a voxel
+#: frame's AO rays walked through dense occupancy windows of their origins' blocks of cells
+#: (``engine.window``) instead of the structure, the structure tracing only the rays that hit
+#: (for their attribute) or leave their window
 SECONDARY_SPEEDUPS = {"light_view": True, "fused_launch": True, "view_cache": True, "fused_rays": True,
-                      "fused_compose": True}
+                      "fused_compose": True, "ao_window": True}
 
 # Measured and not taken (issue 27; one thread, CPU time, median of 5, bunny 512^3, 640x480,
 # Camera.framing, octree and k3tree; a host at load 2-11): an any-hit trace pays only at hits,
@@ -318,8 +322,14 @@ class Shading:
 
     def trace(self, kind, origins, directions, tmax, exclusive):
         """``cast``'s rays as they are traced (origins and tmax final): what the bench records."""
-        h = cast_grid_rays(self.structure, np.ascontiguousarray(origins), np.ascontiguousarray(directions),
-                           exclusive=exclusive, tmax=tmax, surface=self.surface)
+        origins = np.ascontiguousarray(origins)
+        directions = np.ascontiguousarray(directions)
+        h = None
+        if kind == "ao" and SECONDARY_SPEEDUPS["ao_window"] and self.surface == "voxel":
+            h = cast_window_rays(self.structure, origins, directions, exclusive, tmax)
+        if h is None:
+            h = cast_grid_rays(self.structure, origins, directions, exclusive=exclusive, tmax=tmax,
+                               surface=self.surface)
         self.rays[kind] += int(len(h))
         self.jumps[kind] += int(h.jumps.sum())
         return h

@@ -1,0 +1,337 @@
+"""Short secondary rays through a dense occupancy window (``SECONDARY_SPEEDUPS["ao_window"]``).
+
+An AO ray ends within ``ao_radius`` of its origin, so the AO rays whose origins lie in one
+block of B^3 cells (``WINDOW_BLOCK``) all stay inside that block grown by the radius and a
+cell (the *window*). Its occupancy is copied once from the grid the structure was built
+from (its cells are sorted by linear key: each row (x, y) of the window is a galloping
+search and a scan, O(rows log gap + voxels in the window)) into a bit array of the window's
+cells, and every ray of the block is walked through it with the dense array's unit step
+(``engine.structures.array.trace_array``: the same ``start_ray``, the same crossing times
+(p - o) * inv, the same stop indices, ties and zero-length cells through
+``engine.dda.exit_cell``), with one bit test a cell in the window's own linear layout. So
+every decision (where the ray enters, which cell it is in, tmax ties, an exclusive origin,
+zero direction components) is the array walk's, bit for bit, and only the occupancy lookup
+changes: t, voxel and face are every structure's. What a window walk cannot answer goes
+to the structure's own trace, from the ray's start, unchanged:
+
+- a ray whose walk leaves the window before tmax or before the grid's edge (only when the
+  window is cut to ``MAX_WINDOW`` cells a side, or an origin lies outside its block);
+- a ray that hits: traced again for its attribute (the voxel's index in the structure's
+  normals, which only the structure knows); t, voxel and face are the window's (the same);
+- every ray of a frame on the contour surface (a hit there needs each occupied cell's slab,
+  ``surface_hit``: the window carries occupancy only, so the technique is off for contour
+  frames) and every ray without a finite tmax.
+
+Jumps: a window walk counts the cells it visits (one jump a cell, as the dense array's walk
+counts them), a ray handed to the structure the structure's jumps (its window steps are
+not counted). So with the window on, ``Shading.jumps["ao"]`` is the AO rays' cells, not the
+tree's node steps.
+
+Memory: nothing kept on the structure (the grid's cells are what a structure keeps
+already); per thread one window of at most ``MAX_WINDOW``^3 bits (32 KiB).
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ._numba import SHARE_PART, inline, kernel, run_lanes, take_run
+from .dda import exit_cell, start_ray
+from .structures.array import _stop_index
+
+#: side of the blocks of cells the rays are grouped by (by their origin's cell)
+WINDOW_BLOCK = 16
+#: largest side of a window, cells (a block grown by a larger radius is cut to it)
+MAX_WINDOW = 64
+#: a ray's answer from its window walk
+MISS, HIT, HANDED = 0, 1, 2
+
+
+@inline
+def _key(coords, i, n):
+    return (np.int64(coords[i, 0]) * n + coords[i, 1]) * n + coords[i, 2]
+
+
+@inline
+def _seek(coords, m, n, p, target):
+    """The first index >= p whose cell's key is >= target (galloping from p). O(log gap)."""
+    if p >= m or _key(coords, p, n) >= target:
+        return p
+    step = 1
+    lo = p  # key(lo) < target
+    while lo + step < m and _key(coords, lo + step, n) < target:
+        lo += step
+        step <<= 1
+    hi = min(m, lo + step)  # key(hi) >= target or hi = m
+    while hi - lo > 1:
+        mid = (lo + hi) >> 1
+        if _key(coords, mid, n) < target:
+            lo = mid
+        else:
+            hi = mid
+    return hi
+
+
+@inline
+def _fill_window(coords, m, n, x0, y0, z0, x1, y1, z1, words):
+    """Clear the window [x0, x1) x [y0, y1) x [z0, z1) and set the bits of its occupied cells:
+    bit ((x - x0) * wy + (y - y0)) * wz + (z - z0). O(rows log gap + voxels in it)."""
+    wy = y1 - y0
+    wz = z1 - z0
+    cells = (x1 - x0) * wy * wz
+    for w in range((cells + 63) >> 6):
+        words[w] = 0
+    p = _seek(coords, m, n, 0, (np.int64(x0) * n + y0) * n + z0)
+    for x in range(x0, x1):
+        for y in range(y0, y1):
+            row = (np.int64(x) * n + y) * n
+            p = _seek(coords, m, n, p, row + z0)
+            base = ((x - x0) * wy + (y - y0)) * wz - z0
+            while p < m:
+                k = _key(coords, p, n)
+                if k >= row + z1:
+                    break
+                b = base + (k - row)
+                words[b >> 6] |= np.int64(1) << (b & 63)
+                p += 1
+
+
+@inline
+def _walk_window(words, n, x0, y0, z0, x1, y1, z1, ox, oy, oz, dx, dy, dz, exclusive, tmax):
+    """(state, t, x, y, z, jumps, face) of one ray through the window: ``trace_array``'s walk
+    (see there) with the window's bit in place of the array's, state ``MISS``, ``HIT`` or
+    ``HANDED`` (the walk left the window before its end: the structure must trace it)."""
+    (ok, t, ix, iy, iz, face, dx, dy, dz, vx, vy, vz, tscale,
+     tbx, tby, tbz) = start_ray(ox, oy, oz, dx, dy, dz, n, exclusive, 0.0)
+    tmax = tmax / tscale
+    jumps = 0
+    if not ok or t >= tmax:
+        return MISS, np.inf, -1, -1, -1, jumps, -1
+    if not (x0 <= ix < x1 and y0 <= iy < y1 and z0 <= iz < z1):
+        return HANDED, np.inf, -1, -1, -1, jumps, -1
+    lx = _stop_index(ox, dx, vx, ix, n, tmax)
+    ly = _stop_index(oy, dy, vy, iy, n, tmax)
+    lz = _stop_index(oz, dz, vz, iz, n, tmax)
+    sx = 1 if dx > 0.0 else -1
+    sy = 1 if dy > 0.0 else -1
+    sz = 1 if dz > 0.0 else -1
+    # the index at which a walk along each axis leaves the window (an axis that never moves:
+    # one no walk reaches)
+    ex = (x1 if dx > 0.0 else x0 - 1) if dx != 0.0 else -3
+    ey = (y1 if dy > 0.0 else y0 - 1) if dy != 0.0 else -3
+    ez = (z1 if dz > 0.0 else z0 - 1) if dz != 0.0 else -3
+    ux = 1 if dx > 0.0 else 0
+    uy = 1 if dy > 0.0 else 0
+    uz = 1 if dz > 0.0 else 0
+    px = float(ix + sx + ux)
+    py = float(iy + sy + uy)
+    pz = float(iz + sz + uz)
+    gx = float(sx)
+    gy = float(sy)
+    gz = float(sz)
+    wz = np.int64(z1 - z0)
+    wyz = np.int64(y1 - y0) * wz
+    bx = (ix - x0) * wyz
+    by = (iy - y0) * wz
+    bz = np.int64(iz - z0)
+    stx = sx * wyz
+    sty = sy * wz
+    while True:
+        jumps += 1
+        b = bx + by + bz
+        if (words[np.uint64(b >> 6)] >> (b & 63)) & 1:
+            return HIT, t * tscale, ix, iy, iz, jumps, face
+        if tbx < tby and tbx < tbz:
+            tn = (px - ox) * vx
+            if tn > tbx:
+                ix += sx
+                if ix == lx:
+                    return MISS, np.inf, -1, -1, -1, jumps, -1
+                if ix == ex:
+                    return HANDED, np.inf, -1, -1, -1, jumps, -1
+                t = tbx
+                tbx = tn
+                px += gx
+                face = 0
+                bx += stx
+                continue
+        elif tby < tbx and tby < tbz:
+            tn = (py - oy) * vy
+            if tn > tby:
+                iy += sy
+                if iy == ly:
+                    return MISS, np.inf, -1, -1, -1, jumps, -1
+                if iy == ey:
+                    return HANDED, np.inf, -1, -1, -1, jumps, -1
+                t = tby
+                tby = tn
+                py += gy
+                face = 1
+                by += sty
+                continue
+        elif tbz < tbx and tbz < tby:
+            tn = (pz - oz) * vz
+            if tn > tbz:
+                iz += sz
+                if iz == lz:
+                    return MISS, np.inf, -1, -1, -1, jumps, -1
+                if iz == ez:
+                    return HANDED, np.inf, -1, -1, -1, jumps, -1
+                t = tbz
+                tbz = tn
+                pz += gz
+                face = 2
+                bz += sz
+                continue
+        t, ix, iy, iz, tbx, tby, tbz, face = exit_cell(ox, oy, oz, dx, dy, dz, vx, vy, vz,
+                                                       ix, iy, iz, tbx, tby, tbz, n)
+        if t >= tmax or not (0 <= ix < n and 0 <= iy < n and 0 <= iz < n):
+            return MISS, np.inf, -1, -1, -1, jumps, -1
+        if not (x0 <= ix < x1 and y0 <= iy < y1 and z0 <= iz < z1):
+            return HANDED, np.inf, -1, -1, -1, jumps, -1
+        px = float(ix + sx + ux)
+        py = float(iy + sy + uy)
+        pz = float(iz + sz + uz)
+        bx = (ix - x0) * wyz
+        by = (iy - y0) * wz
+        bz = np.int64(iz - z0)
+
+
+@kernel
+def _group_keys(org, block, n, starts, keys):
+    """Runs of consecutive rays with one origin (``starts``: each run's first ray, then the
+    ray count; returns the number of runs) and each run's key: the block of side ``block``
+    holding its origin's cell (clamped into the grid), (bx * nb + by) * nb + bz."""
+    m = org.shape[0]
+    nb = (n + block - 1) // block
+    g = 0
+    for r in range(m):
+        if r == 0 or org[r, 0] != org[r - 1, 0] or org[r, 1] != org[r - 1, 1] or org[r, 2] != org[r - 1, 2]:
+            starts[g] = r
+            c0 = min(max(math.floor(org[r, 0]), 0.0), n - 1.0)
+            c1 = min(max(math.floor(org[r, 1]), 0.0), n - 1.0)
+            c2 = min(max(math.floor(org[r, 2]), 0.0), n - 1.0)
+            keys[g] = (np.int64(c0) // block * nb + np.int64(c1) // block) * nb + np.int64(c2) // block
+            g += 1
+    starts[g] = m
+    return g
+
+
+@kernel
+def _cast_windows(coords, n, block, margin, side, org, dirs, exclusive, tmax, starts, order, bounds, keys,
+                  out_t, out_v, out_j, out_f, state, taken):
+    """One lane of ``run_lanes``: the buckets (runs of groups order[bounds[b]:bounds[b+1]] with
+    key keys[b]) taken from ``taken``, each filled into this lane's window once and its rays
+    walked through it (``_walk_window``). O(voxels in the windows + cells the rays cross)."""
+    m = coords.shape[0]
+    nb = (n + block - 1) // block
+    words = np.empty((side * side * side + 63) // 64 + 1, np.int64)
+    per_ray = tmax.shape[0] > 1
+    buckets = bounds.shape[0] - 1
+    end = 0
+    while True:
+        first, end = take_run(taken, buckets, 1, SHARE_PART, end)
+        if first >= end:
+            break
+        for b in range(first, end):
+            key = keys[b]
+            bz = key % nb
+            by = (key // nb) % nb
+            bx = key // (nb * nb)
+            # the block grown by the margin, cut to the grid and to ``side`` cells a side about it
+            x0 = max(0, bx * block - margin); x1 = min(n, bx * block + block + margin)
+            y0 = max(0, by * block - margin); y1 = min(n, by * block + block + margin)
+            z0 = max(0, bz * block - margin); z1 = min(n, bz * block + block + margin)
+            x1 = min(x1, x0 + side); y1 = min(y1, y0 + side); z1 = min(z1, z0 + side)
+            _fill_window(coords, m, n, x0, y0, z0, x1, y1, z1, words)
+            for gi in range(bounds[b], bounds[b + 1]):
+                g = order[gi]
+                for r in range(starts[g], starts[g + 1]):
+                    s, t, x, y, z, j, f = _walk_window(words, n, x0, y0, z0, x1, y1, z1,
+                                                       org[r, 0], org[r, 1], org[r, 2],
+                                                       dirs[r, 0], dirs[r, 1], dirs[r, 2], exclusive,
+                                                       tmax[r] if per_ray else tmax[0])
+                    if s == HIT and t == np.inf:  # a hit too far for a double is a miss (``cast_chunks``)
+                        s = MISS
+                        x = -1; y = -1; z = -1; f = -1
+                    state[r] = s
+                    out_t[r] = t
+                    out_v[r, 0] = x; out_v[r, 1] = y; out_v[r, 2] = z
+                    out_j[r] = j; out_f[r] = f
+
+
+def window_margin(tmax: np.ndarray, dirs: np.ndarray) -> int | None:
+    """Cells a window needs beyond its block for rays of these ends (the largest tmax times
+    the largest direction component, and a cell), or None when some ray has no finite end."""
+    t = float(np.max(tmax)) if tmax.size else 0.0
+    if not math.isfinite(t) or dirs.shape[0] == 0:
+        return None
+    reach = t * float(np.max(np.abs(dirs)))
+    if not math.isfinite(reach) or reach > 4 * MAX_WINDOW:
+        return None
+    return int(math.ceil(reach)) + 1
+
+
+def cast_windowed(s, org: np.ndarray, dirs: np.ndarray, exclusive: bool, tmax: np.ndarray, hits) -> bool:
+    """Fill ``hits`` (an ``engine.Hits`` of len(dirs)) with the first hits of short rays (one
+    origin a ray, (m, 3); a finite tmax, one or one a ray) through windows (the module
+    docstring): the same t, voxel, attribute and face as ``s.trace``. Returns False (and
+    fills nothing) when the rays have no finite end or one too long for a window. Cost:
+    O(rays) to group them, O(voxels in the windows + cells crossed) for the walks, plus the
+    structure's trace of the rays it is handed (those that hit or leave their window)."""
+    margin = window_margin(tmax, dirs)
+    if margin is None or org.shape[0] != dirs.shape[0]:
+        return False
+    n = s.resolution
+    m = dirs.shape[0]
+    block = WINDOW_BLOCK
+    starts = np.empty(m + 1, np.int64)
+    keys = np.empty(m, np.int64)
+    groups = _group_keys(org, block, n, starts, keys)
+    starts = starts[:groups + 1]
+    keys = keys[:groups]
+    order = np.argsort(keys, kind="stable")
+    sk = keys[order]
+    heads = np.flatnonzero(np.concatenate(([True], sk[1:] != sk[:-1])))
+    bounds = np.append(heads, groups).astype(np.int64)
+    side = min(MAX_WINDOW, block + 2 * margin)
+    state = np.empty(m, np.int8)
+    run_lanes(_cast_windows, s.grid.coords, n, block, margin, side, org, dirs, bool(exclusive), tmax, starts,
+              order, bounds, sk[heads], hits.t, hits.voxel, hits.jumps, hits.face, state)
+    hits.attribute[:] = -1
+    again = np.flatnonzero(state != MISS)
+    if again.size:
+        from .cast import Hits
+        sub = Hits(np.empty(again.size), np.empty((again.size, 3), np.int32), np.empty(again.size, np.int32),
+                   np.empty(again.size, np.int64), np.empty(again.size, np.int8))
+        tm = tmax[again] if tmax.shape[0] > 1 else tmax
+        s.trace(np.ascontiguousarray(org[again]), np.ascontiguousarray(dirs[again]), bool(exclusive), tm, sub)
+        handed = state[again] == HANDED
+        # the hits keep the window's t, voxel and face (the structure's, bit for bit) and take
+        # its attribute; the rays handed over take everything the structure says
+        hits.attribute[again] = sub.attribute
+        h = again[handed]
+        hits.t[h] = sub.t[handed]
+        hits.voxel[h] = sub.voxel[handed]
+        hits.jumps[h] = sub.jumps[handed]
+        hits.face[h] = sub.face[handed]
+    return True
+
+
+def cast_window_rays(s, org: np.ndarray, dirs: np.ndarray, exclusive: bool, tmax):
+    """``engine.cast.cast_grid_rays``'s Hits for short voxel-surface rays through windows
+    (``cast_windowed``), or None when they do not suit one (no finite end, a shared origin)."""
+    from .cast import Hits
+    from ._numba import parallel_section
+    m = dirs.shape[0]
+    tm = np.atleast_1d(np.asarray(np.inf if tmax is None else tmax, dtype=np.float64))
+    if m == 0 or org.shape[0] != m:
+        return None
+    hits = Hits(np.empty(m), np.empty((m, 3), np.int32), np.empty(m, np.int32), np.empty(m, np.int64),
+                np.empty(m, np.int8))
+    with parallel_section():
+        if not cast_windowed(s, np.ascontiguousarray(org, dtype=np.float64),
+                             np.ascontiguousarray(dirs, dtype=np.float64), exclusive, tm, hits):
+            return None
+    return hits
