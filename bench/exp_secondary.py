@@ -108,8 +108,10 @@ def frame_casts(s, cam, scene) -> tuple[dict, dict]:
     """({ray kind: [(origins, directions, tmax, exclusive), ...]}, frame.stats["rays"]) of one
     shaded frame's secondary casts; raises if what was recorded is not what the frame counted
     (the engine's passes would then cast some other way and this experiment must follow)."""
+    # the AO window (``ao_window``) makes and walks the AO rays in one kernel, with no cast to
+    # record: the rays are recorded from the structures' path, the same rays
     with recorded_casts() as calls:
-        frame = engine.render(s, cam, "shaded", scene)
+        frame = switched_off("ao_window", lambda: engine.render(s, cam, "shaded", scene))()
     by = {}
     for kind, o, d, tmax, exclusive in calls:
         by.setdefault(kind, []).append((o, d, tmax, exclusive))

@@ -66,7 +66,8 @@ from ._numba import (SHARE_PART, inline, kernel, local_buffer, local_floats, par
 from .cast import cast_grid_rays
 from .coarse import LightView, light_end, light_view
 from .normals import NONE, decode as decode_normal
-from .window import cast_window_rays
+from .aosample import _GOLDEN, _mix64, _unit, ao_basis, ao_direction  # noqa: F401  (the AO pass's names)
+from .window import ao_occlusion, cast_window_rays
 
 #: values of Scene.secondary_origin (see the module docstring), the default first
 SECONDARY_ORIGINS = ("offset", "face")
@@ -548,6 +549,17 @@ def _ambient_occlusion(sh: Shading) -> None:
     normals = sh.normals()[0] if sh.offset else sh.face_normals()
     if SECONDARY_SPEEDUPS["fused_rays"]:
         for rows, src, exclusive in sh.launch_rows(sh.has_face):
+            if SECONDARY_SPEEDUPS["ao_window"] and sh.surface == "voxel":
+                with parallel_section():
+                    done = ao_occlusion(sh.structure, src, normals, rows, sh.idx, k, np.uint64(scene.seed),
+                                        exclusive, float(scene.ao_radius), occ)
+                if done is not None:  # the rows whose rays left their window: cast as below
+                    back, window_jumps = done
+                    sh.rays["ao"] += int((rows.size - back.size) * k)
+                    sh.jumps["ao"] += window_jumps
+                    rows = rows[back]
+                    if not rows.size:
+                        continue
             o = np.empty((rows.size * k, 3))
             d = np.empty((rows.size * k, 3))
             with parallel_section():
@@ -818,23 +830,6 @@ def _compose_frame(idx, terms, occ, ambient, color, background, rgb):
 
 # -- AO directions and blur ------------------------------------------------------------------
 
-_GOLDEN = 0.6180339887498949  # (sqrt(5) - 1) / 2: the rank-1 lattice's second coordinate step
-
-
-@inline
-def _mix64(x):
-    """SplitMix64's finaliser: a uint64 hash with every input bit reaching every output bit."""
-    x = (x ^ (x >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
-    x = (x ^ (x >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
-    return x ^ (x >> np.uint64(31))
-
-
-@inline
-def _unit(x):
-    """The top 53 bits of a uint64 as a float64 in [0, 1)."""
-    return np.float64(x >> np.uint64(11)) * (1.0 / 9007199254740992.0)
-
-
 @parallel_kernel
 def _ao_rays(origins, normals, rows, keys, k, seed, out_o, out_d):
     """k cosine-weighted directions about normals[r] for each r = rows[i], from origins[r],
@@ -848,29 +843,12 @@ def _ao_rays(origins, normals, rows, keys, k, seed, out_o, out_d):
     """
     for i in prange(rows.shape[0]):
         row = rows[i]
-        h = _mix64(np.uint64(keys[row]) * np.uint64(0x9E3779B97F4A7C15) + seed)
-        a = _unit(h)
-        b = _unit(_mix64(h + np.uint64(0x9E3779B97F4A7C15)))
         nx = normals[row, 0]; ny = normals[row, 1]; nz = normals[row, 2]
-        sg = 1.0 if nz >= 0.0 else -1.0
-        c = -1.0 / (sg + nz)
-        e = nx * ny * c
-        t1x = 1.0 + sg * nx * nx * c; t1y = sg * e; t1z = -sg * nx
-        t2x = e; t2y = sg + ny * ny * c; t2z = -ny
+        a, b, t1x, t1y, t1z, t2x, t2y, t2z = ao_basis(keys[row], seed, nx, ny, nz)
         for j in range(k):
-            u1 = (j + 0.5) / k + a
-            u1 -= math.floor(u1)
-            u2 = j * _GOLDEN + b
-            u2 -= math.floor(u2)
-            r = math.sqrt(u1)
-            phi = 2.0 * math.pi * u2
-            x = r * math.cos(phi)
-            y = r * math.sin(phi)
-            z = math.sqrt(max(0.0, 1.0 - u1))
             q = i * k + j
-            out_d[q, 0] = x * t1x + y * t2x + z * nx
-            out_d[q, 1] = x * t1y + y * t2y + z * ny
-            out_d[q, 2] = x * t1z + y * t2z + z * nz
+            dx, dy, dz = ao_direction(j, k, a, b, t1x, t1y, t1z, t2x, t2y, t2z, nx, ny, nz)
+            out_d[q, 0] = dx; out_d[q, 1] = dy; out_d[q, 2] = dz
             out_o[q, 0] = origins[row, 0]; out_o[q, 1] = origins[row, 1]; out_o[q, 2] = origins[row, 2]
 
 

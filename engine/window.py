@@ -37,7 +37,8 @@ import math
 import numpy as np
 
 from ._numba import SHARE_PART, inline, kernel, run_lanes, take_run
-from .dda import exit_cell, start_ray
+from .aosample import ao_basis, ao_direction
+from .dda import cell_exit_time, enter_grid, exit_cell, prepare_direction
 from .structures.array import _stop_index
 
 #: side of the blocks of cells the rays are grouped by (by their origin's cell)
@@ -74,50 +75,111 @@ def _seek(coords, m, n, p, target):
 
 
 @inline
-def _fill_window(coords, m, n, x0, y0, z0, x1, y1, z1, words):
-    """Clear the window [x0, x1) x [y0, y1) x [z0, z1) and set the bits of its occupied cells:
-    bit ((x - x0) * wy + (y - y0)) * wz + (z - z0). O(rows log gap + voxels in it)."""
+def _fill_window(coords, m, n, x0, y0, z0, x1, y1, z1, rows):
+    """Clear the window [x0, x1) x [y0, y1) x [z0, z1) (z1 - z0 <= 64) and set the bits of its
+    occupied cells: bit z - z0 of rows[(x - x0) * (y1 - y0) + (y - y0)], one word a row of
+    cells along z. O(rows log gap + voxels in it)."""
     wy = y1 - y0
-    wz = z1 - z0
-    cells = (x1 - x0) * wy * wz
-    for w in range((cells + 63) >> 6):
-        words[w] = 0
+    for w in range((x1 - x0) * wy):
+        rows[w] = 0
     p = _seek(coords, m, n, 0, (np.int64(x0) * n + y0) * n + z0)
     for x in range(x0, x1):
         for y in range(y0, y1):
             row = (np.int64(x) * n + y) * n
             p = _seek(coords, m, n, p, row + z0)
-            base = ((x - x0) * wy + (y - y0)) * wz - z0
+            w = (x - x0) * wy + (y - y0)
             while p < m:
                 k = _key(coords, p, n)
                 if k >= row + z1:
                     break
-                b = base + (k - row)
-                words[b >> 6] |= np.int64(1) << (b & 63)
+                rows[w] |= np.int64(1) << (k - row - z0)
                 p += 1
 
 
 @inline
-def _walk_window(words, n, x0, y0, z0, x1, y1, z1, ox, oy, oz, dx, dy, dz, exclusive, tmax):
-    """(state, t, x, y, z, jumps, face) of one ray through the window: ``trace_array``'s walk
-    (see there) with the window's bit in place of the array's, state ``MISS``, ``HIT`` or
-    ``HANDED`` (the walk left the window before its end: the structure must trace it)."""
-    (ok, t, ix, iy, iz, face, dx, dy, dz, vx, vy, vz, tscale,
-     tbx, tby, tbz) = start_ray(ox, oy, oz, dx, dy, dz, n, exclusive, 0.0)
+def _first_index(o, d, exclusive):
+    """``engine.dda.start_index`` at t = 0 for an origin inside the grid on this axis (d the
+    scaled direction): its search from floor(o) moves only for an exclusive start on a cell
+    plane moving down (cell o - 1); see ``_walk_window``."""
+    i = int(math.floor(o))
+    if exclusive and d < 0.0 and o == i:
+        i -= 1
+    return i
+
+
+@inline
+def _box_is_empty(rows, wy, x0, y0, z0, xa, xb, ya, yb, za, zb):
+    """Whether the window's cells [xa, xb] x [ya, yb] x [za, zb] (inside it) are all empty:
+    one AND a row of cells along z. O((xb - xa + 1) (yb - ya + 1))."""
+    lo = za - z0
+    width = zb - za + 1
+    mask = (np.int64(-1) if width >= 64 else ((np.int64(1) << width) - 1)) << lo
+    for x in range(xa, xb + 1):
+        base = (x - x0) * wy - y0
+        for y in range(ya, yb + 1):
+            if rows[base + y] & mask:
+                return False
+    return True
+
+
+@inline
+def _walk_window(rows, n, x0, y0, z0, x1, y1, z1, ox, oy, oz, dx, dy, dz, exclusive, tmax):
+    """(state, t, x, y, z, jumps, face) of one ray through the window, state ``MISS``, ``HIT``
+    or ``HANDED`` (the walk left the window before its end: the structure must trace it).
+
+    ``trace_array``'s walk (see there), cell for cell: the start of ``start_ray`` (for an
+    origin inside the grid its search's answer written out, ``_first_index``: floor(o), or
+    o - 1 for an exclusive start on a plane moving down; t = 0, no face), the stop indices
+    (``_stop_index``: every cell the walk can visit lies between the start's and them, per
+    axis), the unit step, ties and zero-length cells through ``exit_cell``. The cells
+    between the start and the stop indices are first tested as one box: when they are all
+    empty the ray misses without a step (68 % of the AO rays of the bunny at 256^3 and 512^3
+    from lifted origins). Jumps: 1 for a ray settled by the box, else the cells visited."""
+    dx, dy, dz, vx, vy, vz, tscale = prepare_direction(dx, dy, dz)
     tmax = tmax / tscale
     jumps = 0
+    if 0.0 <= ox < n and 0.0 <= oy < n and 0.0 <= oz < n:
+        ix = _first_index(ox, dx, exclusive)
+        iy = _first_index(oy, dy, exclusive)
+        iz = _first_index(oz, dz, exclusive)
+        ok = ix >= 0 and iy >= 0 and iz >= 0
+        t = 0.0
+        face = -1
+    else:
+        ok, t, ix, iy, iz, face = enter_grid(ox, oy, oz, dx, dy, dz, vx, vy, vz, n, exclusive, 0.0)
     if not ok or t >= tmax:
         return MISS, np.inf, -1, -1, -1, jumps, -1
     if not (x0 <= ix < x1 and y0 <= iy < y1 and z0 <= iz < z1):
         return HANDED, np.inf, -1, -1, -1, jumps, -1
+    tbx = cell_exit_time(ox, dx, vx, ix)
+    tby = cell_exit_time(oy, dy, vy, iy)
+    tbz = cell_exit_time(oz, dz, vz, iz)
     lx = _stop_index(ox, dx, vx, ix, n, tmax)
     ly = _stop_index(oy, dy, vy, iy, n, tmax)
     lz = _stop_index(oz, dz, vz, iz, n, tmax)
+    wy = np.int64(y1 - y0)
+    # the box of every cell the walk can reach (inside the grid: the stop indices are at
+    # most its edges)
+    xa = ix if dx >= 0.0 else lx + 1
+    xb = lx - 1 if dx > 0.0 else ix
+    ya = iy if dy >= 0.0 else ly + 1
+    yb = ly - 1 if dy > 0.0 else iy
+    za = iz if dz >= 0.0 else lz + 1
+    zb = lz - 1 if dz > 0.0 else iz
+    if dx == 0.0:
+        xa = ix; xb = ix
+    if dy == 0.0:
+        ya = iy; yb = iy
+    if dz == 0.0:
+        za = iz; zb = iz
+    if (x0 <= xa and xb < x1 and y0 <= ya and yb < y1 and z0 <= za and zb < z1
+            and _box_is_empty(rows, wy, x0, y0, z0, xa, xb, ya, yb, za, zb)):
+        return MISS, np.inf, -1, -1, -1, 1, -1
     sx = 1 if dx > 0.0 else -1
     sy = 1 if dy > 0.0 else -1
     sz = 1 if dz > 0.0 else -1
-    # the index at which a walk along each axis leaves the window (an axis that never moves:
-    # one no walk reaches)
+    # the index at which a unit step along each axis leaves the window (an axis that never
+    # moves: one no walk reaches); the stop indices are tested first
     ex = (x1 if dx > 0.0 else x0 - 1) if dx != 0.0 else -3
     ey = (y1 if dy > 0.0 else y0 - 1) if dy != 0.0 else -3
     ez = (z1 if dz > 0.0 else z0 - 1) if dz != 0.0 else -3
@@ -130,21 +192,16 @@ def _walk_window(words, n, x0, y0, z0, x1, y1, z1, ox, oy, oz, dx, dy, dz, exclu
     gx = float(sx)
     gy = float(sy)
     gz = float(sz)
-    wz = np.int64(z1 - z0)
-    wyz = np.int64(y1 - y0) * wz
-    bx = (ix - x0) * wyz
-    by = (iy - y0) * wz
+    r = (ix - x0) * wy + (iy - y0)
     bz = np.int64(iz - z0)
-    stx = sx * wyz
-    sty = sy * wz
+    stx = sx * wy
     while True:
         jumps += 1
-        b = bx + by + bz
-        if (words[np.uint64(b >> 6)] >> (b & 63)) & 1:
+        if (rows[np.uint64(r)] >> bz) & 1:
             return HIT, t * tscale, ix, iy, iz, jumps, face
         if tbx < tby and tbx < tbz:
             tn = (px - ox) * vx
-            if tn > tbx:
+            if tn > tbx:  # else the next cell has zero length: the general step skips it
                 ix += sx
                 if ix == lx:
                     return MISS, np.inf, -1, -1, -1, jumps, -1
@@ -154,7 +211,7 @@ def _walk_window(words, n, x0, y0, z0, x1, y1, z1, ox, oy, oz, dx, dy, dz, exclu
                 tbx = tn
                 px += gx
                 face = 0
-                bx += stx
+                r += stx
                 continue
         elif tby < tbx and tby < tbz:
             tn = (py - oy) * vy
@@ -168,7 +225,7 @@ def _walk_window(words, n, x0, y0, z0, x1, y1, z1, ox, oy, oz, dx, dy, dz, exclu
                 tby = tn
                 py += gy
                 face = 1
-                by += sty
+                r += sy
                 continue
         elif tbz < tbx and tbz < tby:
             tn = (pz - oz) * vz
@@ -193,8 +250,7 @@ def _walk_window(words, n, x0, y0, z0, x1, y1, z1, ox, oy, oz, dx, dy, dz, exclu
         px = float(ix + sx + ux)
         py = float(iy + sy + uy)
         pz = float(iz + sz + uz)
-        bx = (ix - x0) * wyz
-        by = (iy - y0) * wz
+        r = (ix - x0) * wy + (iy - y0)
         bz = np.int64(iz - z0)
 
 
@@ -226,7 +282,7 @@ def _cast_windows(coords, n, block, margin, side, org, dirs, exclusive, tmax, st
     walked through it (``_walk_window``). O(voxels in the windows + cells the rays cross)."""
     m = coords.shape[0]
     nb = (n + block - 1) // block
-    words = np.empty((side * side * side + 63) // 64 + 1, np.int64)
+    cells = np.empty(side * side, np.int64)
     per_ray = tmax.shape[0] > 1
     buckets = bounds.shape[0] - 1
     end = 0
@@ -239,16 +295,16 @@ def _cast_windows(coords, n, block, margin, side, org, dirs, exclusive, tmax, st
             bz = key % nb
             by = (key // nb) % nb
             bx = key // (nb * nb)
-            # the block grown by the margin, cut to the grid and to ``side`` cells a side about it
+            # the block grown by the margin, cut to the grid and to ``side`` cells a side
             x0 = max(0, bx * block - margin); x1 = min(n, bx * block + block + margin)
             y0 = max(0, by * block - margin); y1 = min(n, by * block + block + margin)
             z0 = max(0, bz * block - margin); z1 = min(n, bz * block + block + margin)
             x1 = min(x1, x0 + side); y1 = min(y1, y0 + side); z1 = min(z1, z0 + side)
-            _fill_window(coords, m, n, x0, y0, z0, x1, y1, z1, words)
+            _fill_window(coords, m, n, x0, y0, z0, x1, y1, z1, cells)
             for gi in range(bounds[b], bounds[b + 1]):
                 g = order[gi]
                 for r in range(starts[g], starts[g + 1]):
-                    s, t, x, y, z, j, f = _walk_window(words, n, x0, y0, z0, x1, y1, z1,
+                    s, t, x, y, z, j, f = _walk_window(cells, n, x0, y0, z0, x1, y1, z1,
                                                        org[r, 0], org[r, 1], org[r, 2],
                                                        dirs[r, 0], dirs[r, 1], dirs[r, 2], exclusive,
                                                        tmax[r] if per_ray else tmax[0])
@@ -335,3 +391,100 @@ def cast_window_rays(s, org: np.ndarray, dirs: np.ndarray, exclusive: bool, tmax
                              np.ascontiguousarray(dirs, dtype=np.float64), exclusive, tm, hits):
             return None
     return hits
+
+
+# -- the AO pass's rays made and walked in one kernel -----------------------------------------
+
+@kernel
+def _row_keys(src, rows, block, n, keys):
+    """keys[i] = the block of side ``block`` holding row rows[i]'s origin src[rows[i]] (its cell
+    clamped into the grid), (bx * nb + by) * nb + bz."""
+    nb = (n + block - 1) // block
+    for i in range(rows.shape[0]):
+        r = rows[i]
+        c0 = min(max(math.floor(src[r, 0]), 0.0), n - 1.0)
+        c1 = min(max(math.floor(src[r, 1]), 0.0), n - 1.0)
+        c2 = min(max(math.floor(src[r, 2]), 0.0), n - 1.0)
+        keys[i] = (np.int64(c0) // block * nb + np.int64(c1) // block) * nb + np.int64(c2) // block
+
+
+@kernel
+def _ao_windows(coords, n, block, margin, side, src, normals, rows, ray_keys, k, seed, exclusive, tmax,
+                order, bounds, bkeys, occ, handed, jumps, taken):
+    """One lane of ``run_lanes``: for each bucket of rows (rows[order[bounds[b]:bounds[b+1]]],
+    their origins in block bkeys[b]) taken from ``taken``, the window filled once, then each
+    row's k AO rays made (``ao_basis``, ``ao_direction``: ``effects._ao_rays``'s bits) and
+    walked through it (``_walk_window``): occ[rows[i]] = the share that hit (``_ao_share``'s
+    value), jumps[i] their window steps, handed[i] set (and occ left) when one of them left
+    the window, whose row the structure then casts whole. O(voxels in the windows + cells
+    the rays cross); no ray is written out."""
+    m = coords.shape[0]
+    nb = (n + block - 1) // block
+    cells = np.empty(side * side, np.int64)
+    buckets = bounds.shape[0] - 1
+    end = 0
+    while True:
+        first, end = take_run(taken, buckets, 1, SHARE_PART, end)
+        if first >= end:
+            break
+        for bb in range(first, end):
+            key = bkeys[bb]
+            bz = key % nb
+            by = (key // nb) % nb
+            bx = key // (nb * nb)
+            x0 = max(0, bx * block - margin); x1 = min(n, bx * block + block + margin)
+            y0 = max(0, by * block - margin); y1 = min(n, by * block + block + margin)
+            z0 = max(0, bz * block - margin); z1 = min(n, bz * block + block + margin)
+            x1 = min(x1, x0 + side); y1 = min(y1, y0 + side); z1 = min(z1, z0 + side)
+            _fill_window(coords, m, n, x0, y0, z0, x1, y1, z1, cells)
+            for gi in range(bounds[bb], bounds[bb + 1]):
+                i = order[gi]
+                row = rows[i]
+                ox = src[row, 0]; oy = src[row, 1]; oz = src[row, 2]
+                nx = normals[row, 0]; ny = normals[row, 1]; nz = normals[row, 2]
+                a, b, t1x, t1y, t1z, t2x, t2y, t2z = ao_basis(ray_keys[row], seed, nx, ny, nz)
+                hit = 0
+                steps = 0
+                left = False
+                for j in range(k):
+                    dx, dy, dz = ao_direction(j, k, a, b, t1x, t1y, t1z, t2x, t2y, t2z, nx, ny, nz)
+                    s, t, x, y, z, jj, f = _walk_window(cells, n, x0, y0, z0, x1, y1, z1,
+                                                        ox, oy, oz, dx, dy, dz, exclusive, tmax)
+                    steps += jj
+                    if s == HANDED:
+                        left = True
+                    elif s == HIT and t < np.inf:  # a hit too far for a double is a miss (``cast_chunks``)
+                        hit += 1
+                jumps[i] = steps
+                handed[i] = left
+                if not left:
+                    occ[row] = np.float64(hit) / k
+
+
+def ao_occlusion(s, src, normals, rows, ray_keys, k, seed, exclusive, tmax, occ):
+    """The AO pass's share of blocked rays for hit rows ``rows`` (k rays each from src[row] about
+    normals[row], ``effects._ao_rays``'s directions, ending at ``tmax``) into occ[row], through
+    windows (the module docstring), no ray written out. Returns (rows the structure must cast
+    instead, their indices i into ``rows``; window jumps of the others), or None (occ
+    untouched) when tmax is too long for a window. O(rows) to group them, then
+    O(voxels in the windows + cells crossed)."""
+    d_bound = np.ones((1, 3))  # AO directions are unit vectors (components at most 1, rounded)
+    margin = window_margin(np.atleast_1d(np.float64(tmax)), d_bound * (1.0 + 1e-12))
+    if margin is None:
+        return None
+    n = s.resolution
+    block = WINDOW_BLOCK
+    keys = np.empty(rows.size, np.int64)
+    _row_keys(src, rows, block, n, keys)
+    order = np.argsort(keys, kind="stable")
+    sk = keys[order]
+    heads = np.flatnonzero(np.concatenate(([True], sk[1:] != sk[:-1]))) if rows.size else np.zeros(0, np.int64)
+    bounds = np.append(heads, rows.size).astype(np.int64)
+    side = min(MAX_WINDOW, block + 2 * margin)
+    handed = np.zeros(rows.size, np.bool_)
+    jumps = np.zeros(rows.size, np.int64)
+    run_lanes(_ao_windows, s.grid.coords, n, block, margin, side, np.ascontiguousarray(src),
+              np.ascontiguousarray(normals), rows, ray_keys, np.int64(k), np.uint64(seed), bool(exclusive),
+              float(tmax), order, bounds, sk[heads], occ, handed, jumps)
+    back = np.flatnonzero(handed)
+    return back, int(jumps.sum() - jumps[back].sum())
