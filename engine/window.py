@@ -41,10 +41,19 @@ from .aosample import ao_basis, ao_direction
 from .dda import cell_exit_time, enter_grid, exit_cell, prepare_direction
 from .structures.array import _stop_index
 
-#: side of the blocks of cells the rays are grouped by (by their origin's cell)
-WINDOW_BLOCK = 16
-#: largest side of a window, cells (a block grown by a larger radius is cut to it)
+#: largest side of a window, cells (a block grown by a larger radius is cut to it); its rows
+#: of cells along z are one 64-bit word each
 MAX_WINDOW = 64
+#: the least side of the blocks of cells the rays are grouped by (their origin's cell)
+MIN_BLOCK = 8
+
+
+def window_block(margin: int) -> int:
+    """Side of the blocks the rays are grouped by: the largest whose window (the block and the
+    margin on each side) fits ``MAX_WINDOW``, at least ``MIN_BLOCK``. On a surface a window
+    fills (block + 2 margin)^2 rows for a block's block^2 of it, so the largest block fills
+    the fewest rows a ray."""
+    return max(MIN_BLOCK, MAX_WINDOW - 2 * margin)
 #: a ray's answer from its window walk
 MISS, HIT, HANDED = 0, 1, 2
 
@@ -329,19 +338,20 @@ def window_margin(tmax: np.ndarray, dirs: np.ndarray) -> int | None:
     return int(math.ceil(reach)) + 1
 
 
-def cast_windowed(s, org: np.ndarray, dirs: np.ndarray, exclusive: bool, tmax: np.ndarray, hits) -> bool:
+def cast_windowed(s, org: np.ndarray, dirs: np.ndarray, exclusive: bool, tmax: np.ndarray, hits):
     """Fill ``hits`` (an ``engine.Hits`` of len(dirs)) with the first hits of short rays (one
     origin a ray, (m, 3); a finite tmax, one or one a ray) through windows (the module
-    docstring): the same t, voxel, attribute and face as ``s.trace``. Returns False (and
-    fills nothing) when the rays have no finite end or one too long for a window. Cost:
+    docstring): the same t, voxel, attribute and face as ``s.trace``. Returns each ray's
+    window answer (``MISS``, ``HIT``, ``HANDED``: int8), or None (and fills nothing) when the
+    rays have no finite end or one too long for a window. Cost:
     O(rays) to group them, O(voxels in the windows + cells crossed) for the walks, plus the
     structure's trace of the rays it is handed (those that hit or leave their window)."""
     margin = window_margin(tmax, dirs)
     if margin is None or org.shape[0] != dirs.shape[0]:
-        return False
+        return None
     n = s.resolution
     m = dirs.shape[0]
-    block = WINDOW_BLOCK
+    block = window_block(margin)
     starts = np.empty(m + 1, np.int64)
     keys = np.empty(m, np.int64)
     groups = _group_keys(org, block, n, starts, keys)
@@ -372,7 +382,7 @@ def cast_windowed(s, org: np.ndarray, dirs: np.ndarray, exclusive: bool, tmax: n
         hits.voxel[h] = sub.voxel[handed]
         hits.jumps[h] = sub.jumps[handed]
         hits.face[h] = sub.face[handed]
-    return True
+    return state
 
 
 def cast_window_rays(s, org: np.ndarray, dirs: np.ndarray, exclusive: bool, tmax):
@@ -387,8 +397,8 @@ def cast_window_rays(s, org: np.ndarray, dirs: np.ndarray, exclusive: bool, tmax
     hits = Hits(np.empty(m), np.empty((m, 3), np.int32), np.empty(m, np.int32), np.empty(m, np.int64),
                 np.empty(m, np.int8))
     with parallel_section():
-        if not cast_windowed(s, np.ascontiguousarray(org, dtype=np.float64),
-                             np.ascontiguousarray(dirs, dtype=np.float64), exclusive, tm, hits):
+        if cast_windowed(s, np.ascontiguousarray(org, dtype=np.float64),
+                         np.ascontiguousarray(dirs, dtype=np.float64), exclusive, tm, hits) is None:
             return None
     return hits
 
@@ -473,7 +483,7 @@ def ao_occlusion(s, src, normals, rows, ray_keys, k, seed, exclusive, tmax, occ)
     if margin is None:
         return None
     n = s.resolution
-    block = WINDOW_BLOCK
+    block = window_block(margin)
     keys = np.empty(rows.size, np.int64)
     _row_keys(src, rows, block, n, keys)
     order = np.argsort(keys, kind="stable")

@@ -13,6 +13,12 @@ seconds in all.
   (one zero) and on the diagonal (ties at every step).
 - the path resume the AO rays of a pixel share (``cast_chunks``' stack, ``resume_depth``): runs
   of 16 rays from one origin against each ray cast with a fresh stack and the reference.
+- ``ao_window``: AO rays walked through dense windows of their origins' blocks
+  (``engine.window``): runs of rays from origins on the blocks' and windows' planes, edges
+  and corners, on the grid's faces and outside it, lifted (inclusive) and on faces
+  (exclusive), along cell planes (zero components), through edges and corners, ending
+  exactly on a cell plane, with windows cut short so that rays leave them; and whole frames
+  (voxel and contour surfaces) with the switch on and off.
 """
 import functools
 
@@ -20,10 +26,11 @@ import numpy as np
 import pytest
 
 import engine
-from engine import effects
+from engine import effects, window
 from engine.coarse import TILE, LightView
 from engine.structures.base import CHUNK
 from hitcheck import assert_hits_equal, assert_same, grid_with_normals, hit_fields, plane_times, reference
+from voxref import scaled_directions
 
 FIELDS = ("t", "voxel", "attribute", "face")
 
@@ -278,3 +285,138 @@ def test_pixel_runs_resume_their_path_exactly(name, exclusive):
     hit = np.isfinite(runs.t)
     assert 0.05 < hit.mean() < 0.95  # the runs both hit and end at tmax
     assert tie.sum() > 15 and not hit[tie].any()  # ended on the plane of a voxel they would hit
+
+
+def window_runs(grid, rng, pixels, k, radius):
+    """AO-like runs of ``k`` rays from one origin for ``engine.window``: origins on the planes,
+    edges and corners of the blocks the rays are grouped by and of their windows (the block
+    grown by the margin), on the grid's faces and a little outside it, at cell centres, one
+    voxel off occupied voxels' faces (lifted) and on those faces (where exclusive rays
+    start); directions along axes (+-0 components), in axis planes, diagonal, at lattice
+    points and random; tmax ``radius`` or, for half of them, the time the ray crosses a cell
+    plane within it (the walk ends exactly there). Returns (origins, directions, tmax)."""
+    n = grid.resolution
+    margin = window.window_margin(np.array([radius]), np.ones((1, 3)))
+    block = window.window_block(margin)
+    o = rng.uniform(-1.0, n + 1.0, (pixels, 3))
+    kind = rng.integers(0, 7, (pixels, 3))
+    edges = np.array([0.0, n, block, 2 * block, block - margin, block + margin, 2 * block + margin])
+    o = np.where(kind == 0, rng.choice(edges, (pixels, 3)), o)
+    o = np.where(kind == 1, rng.choice(edges, (pixels, 3)) + rng.choice([-1e-9, 1e-9, 0.5, -1.0], (pixels, 3)), o)
+    o = np.where(kind == 2, np.floor(o) + 0.5, o)
+    o = np.where(kind == 3, np.round(o), o)
+    q = pixels // 3  # on a face of an occupied voxel (exclusive: the cell across it), or lifted off it
+    c = grid.coords[rng.integers(0, len(grid), q)].astype(np.float64)
+    axis = rng.integers(0, 3, q)
+    up = rng.integers(0, 2, q)
+    lift = rng.choice([0.0, 1.0], q) * np.where(up == 1, 1.0, -1.0)
+    o[:q] = c + rng.random((q, 3))
+    o[np.arange(q), axis] = c[np.arange(q), axis] + up + lift
+    O = np.repeat(o, k, axis=0)
+    m = pixels * k
+    d = rng.normal(size=(m, 3))
+    kd = rng.integers(0, 7, (m, 3))
+    d = np.where(kd == 0, 0.0, d)
+    d = np.where(kd == 1, -0.0, d)
+    d = np.where(kd == 2, np.sign(d), d)
+    aim = np.floor(O) + rng.integers(-6, 7, (m, 3)) - O  # through a lattice point near the origin
+    sel = rng.random(m) < 0.2
+    d[sel] = aim[sel]
+    d[np.all(d == 0, axis=1)] = (0.0, 0.0, 1.0)
+    d /= np.linalg.norm(d, axis=1)[:, None]
+    tmax = np.full(m, float(radius))
+    ds, inv, ts = scaled_directions(d)
+    r = np.arange(m)
+    ax = rng.integers(0, 3, m)
+    plane = np.floor(O[r, ax]) + rng.integers(-int(radius), int(radius) + 1, m)
+    ends = (plane - O[r, ax]) * inv[r, ax] * ts
+    tie = (ds[r, ax] != 0) & (ends > 0) & (ends <= radius) & (rng.random(m) < 0.5)
+    tmax[tie] = ends[tie]
+    return O, d, tmax
+
+
+def _window_hits(s, o, d, exclusive, tmax):
+    """(hits, window answers) of rays through ``engine.window.cast_windowed``."""
+    m = len(d)
+    h = engine.Hits(np.empty(m), np.empty((m, 3), np.int32), np.empty(m, np.int32), np.empty(m, np.int64),
+                    np.empty(m, np.int8))
+    state = window.cast_windowed(s, o, d, exclusive, tmax, h)
+    assert state is not None
+    return h, state
+
+
+@pytest.mark.parametrize("side", [64, 12], ids=["windows", "cut"])
+def test_window_walk_gives_the_structures_hits(variant, side, monkeypatch):
+    """AO-like runs through the windows (``engine.window``), exclusive or not: every ray's t,
+    voxel, attribute and entry face equal the structure's own walk and the brute-force
+    reference's, bit for bit, for origins on block and window planes, edges and corners, on
+    the grid's faces and outside it, ends exactly on cell planes; windows cut to 12 cells
+    (``cut``) hand the rays that leave them to the structure, which answers them."""
+    monkeypatch.setattr(window, "MAX_WINDOW", side)
+    grid = scene_grid()
+    s = variant.build(grid)
+    rng = np.random.default_rng(41)
+    for exclusive in (False, True):
+        o, d, tmax = window_runs(grid, rng, 48, 16, 5.0)
+        hits, state = _window_hits(s, o, d, exclusive, tmax)
+        plain = engine.cast_grid(s, o, d, exclusive=exclusive, tmax=tmax)
+        what = f"{variant.name} exclusive {exclusive} windows of {side}"
+        assert_same(hit_fields(hits, plain, FIELDS), o, d, what)
+        assert_hits_equal(s, hits, reference(grid, o, d, exclusive=exclusive, tmax=tmax), o, d, what)
+        walked = state != window.HANDED
+        assert 0.05 < np.isfinite(hits.t[walked]).mean() < 0.95  # the windows' own walks hit and miss
+        assert (state == window.HANDED).any() == (side == 12)
+        assert (hits.jumps[walked] == 1).mean() > 0.2  # settled by the box test alone
+        assert (hits.jumps[walked] > 1).any()
+
+
+def _ao_frames(s, cam, scene, surface="voxel", fused=True):
+    """The frame with ``ao_window`` off and on (``fused``: the AO rays made in the windows'
+    kernel; else walked as Hits by ``Shading.trace``)."""
+    out = []
+    for on in (False, True):
+        effects.SECONDARY_SPEEDUPS["ao_window"] = on
+        effects.SECONDARY_SPEEDUPS["fused_rays"] = fused
+        try:
+            out.append(engine.render(s, cam, "shaded", scene, surface=surface))
+        finally:
+            effects.SECONDARY_SPEEDUPS["ao_window"] = True
+            effects.SECONDARY_SPEEDUPS["fused_rays"] = True
+    return out
+
+
+@pytest.mark.parametrize("origin", ["offset", "face"])
+def test_ao_window_frames_keep_their_bytes(variant, origin, monkeypatch):
+    """Whole AO frames (with a sun's shadows beside them): the same bytes and ray counts with
+    the windows on and off, for radii of 3 and 8 voxels and 30 (windows cut to the largest
+    side), windows cut to 12 cells (rays handed to the structure), the rays made in the
+    windows' kernel or walked as Hits; the AO jumps are the windows' then (they differ)."""
+    grid = scene_grid()
+    s = variant.build(grid)
+    cam = engine.Camera((40.0, 36.0, 44.0), (14.0, 6.0, 14.0), width=48, height=36, fov=55)
+    sun = engine.Light(direction=(-0.6, -1.0, -0.5), shadows=True)
+    cases = [(3.0, 64, True), (8.0, 64, True), (8.0, 64, False), (30.0, 64, True), (5.0, 12, True)]
+    for radius, side, fused in cases:
+        monkeypatch.setattr(window, "MAX_WINDOW", side)
+        scene = engine.Scene(lights=(sun,), ao_samples=16, ao_radius=radius, secondary_origin=origin)
+        off, on = _ao_frames(s, cam, scene, fused=fused)
+        what = f"radius {radius} windows of {side} fused {fused}"
+        assert off.rgb.tobytes() == on.rgb.tobytes(), f"{what}: the frame's bytes changed"
+        assert on.stats["rays"] == off.stats["rays"]
+        assert on.stats["jumps_ao"] != off.stats["jumps_ao"], what  # the windows walked them
+
+
+def test_ao_window_is_off_for_contour_frames():
+    """A contour frame's AO rays need each occupied cell's slab, which a window does not keep:
+    the technique is off there (the same bytes and the same AO jumps, the structure's), and a
+    voxel frame of the same structure does take it."""
+    tris = [[[2.0, 3.0, 5.0], [13.0, 4.0, 6.5], [5.0, 13.0, 9.0]], [[1.0, 1.0, 2.0], [14.0, 2.0, 3.0], [3.0, 14.0, 2.5]]]
+    s = engine.build(engine.voxelize(engine.Mesh(np.asarray(tris)), 16, contours=True), "octree")
+    cam = engine.Camera((8.0, 6.0, 30.0), (8.0, 8.0, 4.0), width=32, height=24, fov=60)
+    scene = engine.Scene(ao_samples=8, ao_radius=4.0)
+    off, on = _ao_frames(s, cam, scene, surface="contour")
+    assert off.rgb.tobytes() == on.rgb.tobytes()
+    assert off.stats["rays"]["ao"] > 0 and on.stats["jumps_ao"] == off.stats["jumps_ao"]
+    voxel_off, voxel_on = _ao_frames(s, cam, scene)
+    assert voxel_off.rgb.tobytes() == voxel_on.rgb.tobytes()
+    assert voxel_on.stats["jumps_ao"] != voxel_off.stats["jumps_ao"]
