@@ -18,6 +18,7 @@ from .scene import Light, Scene
 from .structures import variant, variants
 from .structures.base import NO_TILES
 from .voxelize import voxelize
+from .window import cast_window_rays
 
 _TRIANGLE = (b"solid t\nfacet normal 0 0 1\nouter loop\nvertex 0 0 0\nvertex 1 0 0\nvertex 0 1 0\n"
              b"endloop\nendfacet\nendsolid t\n")
@@ -148,6 +149,16 @@ def warm_up(log=None, first_frame_only: bool = False, processes: int = 1) -> flo
     # (engine.effects._launch_rows) and the light's view (engine.coarse.LightView)
     sun = Scene(lights=(Light(direction=(-1, -2, -1), shadows=True),))
     step("sun shadows", lambda: render(variant(FIRST_VARIANT).build(grid), cams[1], scene=sun))
+
+    def ao_window():  # the every-effect frames make and walk their AO rays in the windows'
+        # kernel (engine.window.ao_occlusion); their Hits path (without fused_rays) is its own
+        s = variant(FIRST_VARIANT).build(grid)
+        org = np.tile([8.5, 8.5, 14.5], (4, 1))
+        dirs = np.array([[0.0, 0.0, -1.0], [0.6, 0.0, -0.8], [0.0, 1.0, 0.0], [-0.48, 0.6, -0.64]])
+        for exclusive in (False, True):
+            cast_window_rays(s, org, dirs, exclusive, 4.0)
+
+    step("ao window", ao_window)
 
     def levels():
         # the service serves coarser resolutions as levels of its grids (VoxelGrid.coarsen),

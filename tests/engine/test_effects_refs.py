@@ -169,19 +169,21 @@ def test_offset_shadows_with_smooth_normals_and_a_point_light_match_brute_force(
     assert f.stats["rays"]["origin"] == facts["probes"] and f.stats["rays"]["shadow"] == facts["shadow_rays"]
 
 
+@pytest.mark.parametrize("windowed", [False, True], ids=["walks", "ao_window"])
 @pytest.mark.parametrize("origin", ["offset", "face"])
-def test_the_ao_pass_casts_about_the_right_normal_from_the_right_point(origin, monkeypatch):
+def test_the_ao_pass_casts_about_the_right_normal_from_the_right_point(origin, windowed, monkeypatch):
     """What the AO pass hands the direction kernel, per hit, against the reference geometry:
     from offset origins the smooth normal and the lifted point (the face point where the
     probe met a voxel), from the exact faces the face's normal and the face point; the
     keys are the hits' ray indices (what makes the directions the same in every structure),
-    and each row's k rays go out with the flag of its start (inclusive when lifted)."""
+    and each row's k rays go out with the flag of its start (inclusive when lifted). With
+    ``ao_window`` the windows' kernel gets the same rows (``engine.window.ao_occlusion``)."""
     grid, cam, _, _ = smooth_scene()
     t, rows, p, f, nrm, _ = hit_geometry(grid, cam)
     k = 3
     scene = engine.Scene(lights=(), ambient=1.0, ao_samples=k, ao_radius=2.0, secondary_origin=origin)
     seen, casts = [], []
-    real_rays, real_trace = effects._ao_rays, effects.Shading.trace
+    real_rays, real_trace, real_windows = effects._ao_rays, effects.Shading.trace, effects.ao_occlusion
 
     def rays(origins, normals, rows_, keys, k_, seed, o, d):  # ray i k.. of row rows_[i]
         seen.append((origins[rows_].copy(), normals[rows_].copy(), keys[rows_].copy()))
@@ -192,8 +194,15 @@ def test_the_ao_pass_casts_about_the_right_normal_from_the_right_point(origin, m
             casts.append((len(origins), tmax, exclusive))
         return real_trace(self, kind, origins, directions, tmax, exclusive)
 
+    def windows(s, src, normals, rows_, keys, k_, seed, exclusive, tmax, occ):
+        seen.append((src[rows_].copy(), normals[rows_].copy(), keys[rows_].copy()))
+        casts.append((k_ * len(rows_), tmax, exclusive))
+        return real_windows(s, src, normals, rows_, keys, k_, seed, exclusive, tmax, occ)
+
+    monkeypatch.setitem(effects.SECONDARY_SPEEDUPS, "ao_window", windowed)
     monkeypatch.setattr(effects, "_ao_rays", rays)
     monkeypatch.setattr(effects.Shading, "trace", trace)
+    monkeypatch.setattr(effects, "ao_occlusion", windows)
     engine.render(engine.build(grid, "octree"), cam, "shaded", scene)
     if origin == "offset":
         b, lifted = lifts(grid, p, f, nrm, np.ones(len(rows), bool))

@@ -54,9 +54,12 @@ def test_warm_up_compiles_the_secondary_rays_speed_ups(monkeypatch):
     shadowed frame would compile them."""
     effects = importlib.import_module("engine.effects")
     ran = set()
+    window = importlib.import_module("engine.window")
     glue = ("_launch_rows", "_gather_hits", "_probe_rays", "_lift_rows", "_shadow_rays", "_ao_rays", "_ao_share",
             "_compose_frame")
-    for module, name in [(effects, g) for g in glue]:
+    # the AO window's kernels: the AO rays made and walked in it, and its Hits path
+    windowed = ("_row_keys", "_ao_windows", "_group_keys", "_cast_windows")
+    for module, name in [(effects, g) for g in glue] + [(window, w) for w in windowed]:
         real = getattr(module, name)
 
         def recording(*args, _real=real, _name=name):
@@ -65,7 +68,7 @@ def test_warm_up_compiles_the_secondary_rays_speed_ups(monkeypatch):
 
         monkeypatch.setattr(module, name, recording)
     engine.warm_up()
-    assert ran == set(glue)
+    assert ran == set(glue) | set(windowed)
 
 
 def _signatures() -> dict[str, int]:
