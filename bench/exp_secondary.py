@@ -12,8 +12,10 @@ then ``repeats`` rounds; medians):
   ``offset_origins`` walk of the AO frame: one a hit), ``shadow`` (the sun's, of the
   shadow frame), ``point`` (the point light's) and ``ao`` (of the AO frame). The secondary
   rays are recorded as the frame casts them (``Shading.trace``: origins, directions, tmax,
-  exclusive, in grid coordinates) and recast through the public ``engine.cast_grid``; their
-  counts are the frames' ``stats["rays"]``, checked.
+  exclusive, in grid coordinates) and recast through the public ``engine.cast_grid`` (the AO
+  rays through the AO windows, ``engine.window.cast_window_rays``, while ``ao_window`` is on:
+  the frames record them with it off, as its kernel makes them itself); their counts are the
+  frames' ``stats["rays"]``, checked.
 - **Embree doing the same work**: Open3D's ``RaycastingScene`` (Embree) on the original
   triangles, its casts alone on rays prepared beforehand as float32 tensors: ``cast_rays``
   for the camera rays; the secondary rays leave **Embree's own primary hits** (what a mesh
@@ -41,6 +43,7 @@ import numpy as np
 
 import engine
 from engine import effects as _effects
+from engine.window import cast_window_rays
 
 from .common import interleaved_rounds, load_models, median, open3d_module, path_poses, pose_camera
 from .exp_effects_mesh import MeshTruth, cosine_directions
@@ -133,11 +136,16 @@ def switched_off(switch: str, fn):
     return run
 
 
-def recast(s, casts) -> int:
-    """Cast recorded rays again through the public engine.cast_grid; the hits in all."""
+def recast(s, casts, windowed: bool = False) -> int:
+    """Cast recorded rays again through the public engine.cast_grid (``windowed``: through the
+    AO windows, ``engine.window.cast_window_rays``, as the frames walk their AO rays while
+    ``ao_window`` is on); the hits in all."""
     hit = 0
     for o, d, tmax, exclusive in casts:
-        hit += int(np.isfinite(engine.cast_grid(s, o, d, exclusive=exclusive, tmax=tmax, validate=False).t).sum())
+        h = cast_window_rays(s, o, d, exclusive, tmax) if windowed else None
+        if h is None:
+            h = engine.cast_grid(s, o, d, exclusive=exclusive, tmax=tmax, validate=False)
+        hit += int(np.isfinite(h.t).sum())
     return hit
 
 
@@ -248,7 +256,8 @@ def run(cfg, models, log, folders) -> dict:
                     cont[f"{key}|kind:primary"] = lambda s=s: engine.cast_camera(s, cam)
                     rays[f"{key}|kind:primary"] = w * h
                     for kind, cl in kind_casts.items():
-                        cont[f"{key}|kind:{kind}"] = lambda s=s, cl=cl: recast(s, cl)
+                        windowed = kind == "ao" and _effects.SECONDARY_SPEEDUPS["ao_window"]
+                        cont[f"{key}|kind:{kind}"] = lambda s=s, cl=cl, w=windowed: recast(s, cl, w)
                         rays[f"{key}|kind:{kind}"] = sum(len(c[1]) for c in cl)
                 if embree is not None:
                     prepared = embree.prepare(cam, light, radius * grid.voxel_size, cfg["ao_samples"])

@@ -106,7 +106,11 @@ SECONDARY_SPEEDUPS = {"light_view": True, "fused_launch": True, "view_cache": Tr
 # (both cameras); one origin row a pixel read by its k rays instead of k copies: 0.99-1.00x.
 # The AO cast is 160-180 ms of a 207-230 ms frame, 4.8 steps and 250-370 ns a ray, and the
 # dense array's unit walk takes 203 ns on the same rays: the walk's steps, not the trees'
-# descents, are the cost.
+# descents, are the cost. What paid (``ao_window``, ``engine.window``): the same unit walk in
+# a window of the origins' block that fits the L1 cache, its rays' reachable boxes tested
+# before any step (68 % of them settled so) and the rays made in its kernel (none written
+# out): 13 cells at about 8 ns a step and 65 ns a ray to start (its directions' cos, sin and
+# sqrt included), against 4.8 node steps at about 50 ns.
 
 
 class Shading:

@@ -1,34 +1,44 @@
 """Short secondary rays through a dense occupancy window (``SECONDARY_SPEEDUPS["ao_window"]``).
 
 An AO ray ends within ``ao_radius`` of its origin, so the AO rays whose origins lie in one
-block of B^3 cells (``WINDOW_BLOCK``) all stay inside that block grown by the radius and a
-cell (the *window*). Its occupancy is copied once from the grid the structure was built
-from (its cells are sorted by linear key: each row (x, y) of the window is a galloping
-search and a scan, O(rows log gap + voxels in the window)) into a bit array of the window's
-cells, and every ray of the block is walked through it with the dense array's unit step
-(``engine.structures.array.trace_array``: the same ``start_ray``, the same crossing times
-(p - o) * inv, the same stop indices, ties and zero-length cells through
-``engine.dda.exit_cell``), with one bit test a cell in the window's own linear layout. So
-every decision (where the ray enters, which cell it is in, tmax ties, an exclusive origin,
-zero direction components) is the array walk's, bit for bit, and only the occupancy lookup
-changes: t, voxel and face are every structure's. What a window walk cannot answer goes
-to the structure's own trace, from the ray's start, unchanged:
+block of cells (``window_block``) all stay inside that block grown by the radius and a cell
+(the *window*, at most ``MAX_WINDOW`` = 64 cells a side). Its occupancy is copied once from
+the grid the structure was built from (``Structure.grid``: its cells sorted by linear key,
+so each row (x, y) of the window is a galloping search and a scan, O(rows log gap + voxels
+in the window)) into one 64-bit word a row of cells along z (32 KiB at most, per thread),
+and every ray of the block is walked through it with the dense array's unit step
+(``engine.structures.array.trace_array``: ``start_ray``'s first cell, the same crossing
+times (p - o) * inv, the same stop indices, ties and zero-length cells through
+``engine.dda.exit_cell``), one bit test a cell. So every decision (where the ray enters,
+which cell it is in, tmax ties, an exclusive origin, zero direction components) is the
+array walk's, bit for bit, and only the occupancy lookup changes: t, voxel and face are
+every structure's. Before any step, the box of every cell the walk can reach (per axis
+from the first cell to the stop index) is tested at once, one AND a row: when it is empty
+the ray misses without a walk (68 % of the AO rays from lifted origins, bunny 256^3 and
+512^3). What a window cannot answer goes to the structure's own trace, from the ray's start,
+unchanged: a ray whose walk leaves its window (a window cut to 64 cells by a large radius,
+an origin outside the grid); with ``cast_windowed`` (Hits out) a ray that hits, for its
+attribute (the voxel's index in the structure's normals, which only the structure knows:
+t, voxel and face stay the window's). The AO pass itself (``ao_occlusion``) makes each
+row's k rays inside the windows' kernel (``engine.aosample``: ``effects._ao_rays``'s bits)
+and keeps only the share that hit: no ray is written out, and a row one of whose rays left
+its window is cast whole by the structure's path instead.
 
-- a ray whose walk leaves the window before tmax or before the grid's edge (only when the
-  window is cut to ``MAX_WINDOW`` cells a side, or an origin lies outside its block);
-- a ray that hits: traced again for its attribute (the voxel's index in the structure's
-  normals, which only the structure knows); t, voxel and face are the window's (the same);
-- every ray of a frame on the contour surface (a hit there needs each occupied cell's slab,
-  ``surface_hit``: the window carries occupancy only, so the technique is off for contour
-  frames) and every ray without a finite tmax.
+Off for frames on the contour surface: a contour hit needs each occupied cell's slab
+(``surface_hit``) and the window keeps occupancy only. Jumps: a ray settled by the box
+counts 1, a walked ray the cells it visits (as the dense array counts them), a ray handed
+over the structure's jumps: with the window on, ``Shading.jumps["ao"]`` counts the windows'
+steps, not the trees' node steps.
 
-Jumps: a window walk counts the cells it visits (one jump a cell, as the dense array's walk
-counts them), a ray handed to the structure the structure's jumps (its window steps are
-not counted). So with the window on, ``Shading.jumps["ao"]`` is the AO rays' cells, not the
-tree's node steps.
-
-Memory: nothing kept on the structure (the grid's cells are what a structure keeps
-already); per thread one window of at most ``MAX_WINDOW``^3 bits (32 KiB).
+Memory: nothing kept on the structure (the grid's cells are what it keeps already); one
+window a thread while a pass runs. Measured (one process, CPU time, bunny 256^3 and 512^3,
+640x480, octree and k^3-tree, median of 5, a host at load 3-8): AO rays alone (recorded,
+cast as Hits) 1.5-2.2x the structures' walks; whole AO frames 1.3-2.0x; see docs/study.md.
+Tried and dropped: empty 4^3 bricks of the window left in one ``leave_empty`` step (6.8
+steps a ray instead of 13.1, but each brick exit costs the crossings it skips and the brick
+test every step: the rays' walks 1.4x slower, bunny 256^3); blocks of 16 cells (windows of
+34 cells) in place of the largest: AO frames 1.14-1.23x instead of 1.34-1.35x at 512^3
+(framing), where fewer rays share a block and the fill's rows weigh more.
 """
 from __future__ import annotations
 

@@ -171,6 +171,7 @@ def test_the_recorded_secondary_rays_recast_to_the_frames_own_answers():
     hit = np.isfinite(grey.depth)
     blocked = np.rint((1.0 - grey.rgb[..., 0][hit] / 255.0) * 16).astype(int).sum()
     assert rays["ao"] == 16 * rays["origin"] and E.recast(s, casts["ao"]) == blocked > 0
+    assert E.recast(s, casts["ao"], windowed=True) == blocked  # through the AO windows (ao_window)
 
 
 def test_embree_casts_the_mesh_renderers_rays_from_its_own_hits():
