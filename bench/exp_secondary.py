@@ -398,7 +398,9 @@ def _ablation(page, rows, models, grids, trees) -> None:
              "`light_view`: a sun's shadow rays end past their light-view tile's nearest block; `view_cache`: that "
              "view kept on the structure across frames; `fused_launch`: the offset origins' launch points in one "
              "pass; `fused_rays`: the hits' rows and the probe, shadow and AO rays gathered by kernels; "
-             "`fused_compose`: the frame composed and rounded straight into its bytes.")
+             "`fused_compose`: the frame composed and rounded straight into its bytes; `ao_window`: the AO rays "
+             "made and walked in dense occupancy windows of their origins' blocks of cells (`engine.window`: "
+             "the dense array's unit step, a ray's reachable box tested first), not through the structure.")
     head = ["model", "grid", "camera", "structure"] + [f"{sw} ({FRAME_TITLES[fr].lstrip('+ ')})"
                                                        for sw in switches for fr in ABLATION_FRAMES]
     tab = []

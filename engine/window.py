@@ -31,9 +31,15 @@ over the structure's jumps: with the window on, ``Shading.jumps["ao"]`` counts t
 steps, not the trees' node steps.
 
 Memory: nothing kept on the structure (the grid's cells are what it keeps already); one
-window a thread while a pass runs. Measured (one process, CPU time, bunny 256^3 and 512^3,
-640x480, octree and k^3-tree, median of 5, a host at load 3-8): AO rays alone (recorded,
-cast as Hits) 1.5-2.2x the structures' walks; whole AO frames 1.3-2.0x; see docs/study.md.
+window a thread while a pass runs. Measured (one process, two threads, CPU time, median of
+5 after a warm-up, 640x480, 16 AO rays a hit, radius 8, octree and k^3-tree, a host at load
+6-8): whole AO frames 1.5-2.0x on the thesis's path pose (bunny and menger, 256^3-1024^3) and
+the bunny's framing at 256^3, 1.25-1.38x the bunny's framing at 512^3, 1.04x the menger's at
+256^3; 0.77-1.04x where few rays share a block (the framing camera at 1024^3, the menger's at
+512^3), which ``MIN_RAYS_PER_BLOCK`` leaves to the structure. The AO rays alone as Hits
+(recorded rays read back, ``cast_window_rays``): 1.4-1.8x on the bunny at 256^3 and 512^3,
+0.5-1.2x on the menger, whose structures cross its empty space fast (14-16 Mrays a CPU
+second): the frames' gain there is the kernel that makes the rays itself.
 Tried and dropped: empty 4^3 bricks of the window left in one ``leave_empty`` step (6.8
 steps a ray instead of 13.1, but each brick exit costs the crossings it skips and the brick
 test every step: the rays' walks 1.4x slower, bunny 256^3); blocks of 16 cells (windows of
@@ -56,6 +62,14 @@ from .structures.array import _stop_index
 MAX_WINDOW = 64
 #: the least side of the blocks of cells the rays are grouped by (their origin's cell)
 MIN_BLOCK = 8
+#: the fewest rays a block (on average over the blocks) for which the windows are used: each
+#: window's fill costs its rows' searches in the grid's cells (out of cache at 1024^3) and its
+#: voxels, whatever its rays. Measured (CPU time, AO frames of 16 rays a pixel, 640x480, median
+#: of 5, octree and k^3-tree): the windows won at 5,276-110,000 rays a block (1.6-2.0x, both
+#: models' thesis poses at 256^3-1024^3, the bunny's framing at 256^3), about broke even or
+#: lost at 690-3,075 (the framing camera at 1024^3 0.90-1.04x, the menger's at 512^3
+#: 0.77-0.81x, the bunny's at 512^3 1.25-1.38x): below this the structure casts them
+MIN_RAYS_PER_BLOCK = 4000
 
 
 def window_block(margin: int) -> int:
@@ -353,7 +367,8 @@ def cast_windowed(s, org: np.ndarray, dirs: np.ndarray, exclusive: bool, tmax: n
     origin a ray, (m, 3); a finite tmax, one or one a ray) through windows (the module
     docstring): the same t, voxel, attribute and face as ``s.trace``. Returns each ray's
     window answer (``MISS``, ``HIT``, ``HANDED``: int8), or None (and fills nothing) when the
-    rays have no finite end or one too long for a window. Cost:
+    rays have no finite end, one too long for a window, or fewer than ``MIN_RAYS_PER_BLOCK``
+    a block on average. Cost:
     O(rays) to group them, O(voxels in the windows + cells crossed) for the walks, plus the
     structure's trace of the rays it is handed (those that hit or leave their window)."""
     margin = window_margin(tmax, dirs)
@@ -371,6 +386,8 @@ def cast_windowed(s, org: np.ndarray, dirs: np.ndarray, exclusive: bool, tmax: n
     sk = keys[order]
     heads = np.flatnonzero(np.concatenate(([True], sk[1:] != sk[:-1])))
     bounds = np.append(heads, groups).astype(np.int64)
+    if m < MIN_RAYS_PER_BLOCK * heads.size:
+        return None
     side = min(MAX_WINDOW, block + 2 * margin)
     state = np.empty(m, np.int8)
     run_lanes(_cast_windows, s.grid.coords, n, block, margin, side, org, dirs, bool(exclusive), tmax, starts,
@@ -486,7 +503,8 @@ def ao_occlusion(s, src, normals, rows, ray_keys, k, seed, exclusive, tmax, occ)
     normals[row], ``effects._ao_rays``'s directions, ending at ``tmax``) into occ[row], through
     windows (the module docstring), no ray written out. Returns (rows the structure must cast
     instead, their indices i into ``rows``; window jumps of the others), or None (occ
-    untouched) when tmax is too long for a window. O(rows) to group them, then
+    untouched) when tmax is too long for a window or the rows' blocks hold fewer than
+    ``MIN_RAYS_PER_BLOCK`` rays on average. O(rows) to group them, then
     O(voxels in the windows + cells crossed)."""
     d_bound = np.ones((1, 3))  # AO directions are unit vectors (components at most 1, rounded)
     margin = window_margin(np.atleast_1d(np.float64(tmax)), d_bound * (1.0 + 1e-12))
@@ -500,6 +518,8 @@ def ao_occlusion(s, src, normals, rows, ray_keys, k, seed, exclusive, tmax, occ)
     sk = keys[order]
     heads = np.flatnonzero(np.concatenate(([True], sk[1:] != sk[:-1]))) if rows.size else np.zeros(0, np.int64)
     bounds = np.append(heads, rows.size).astype(np.int64)
+    if k * rows.size < MIN_RAYS_PER_BLOCK * heads.size:
+        return None
     side = min(MAX_WINDOW, block + 2 * margin)
     handed = np.zeros(rows.size, np.bool_)
     jumps = np.zeros(rows.size, np.int64)

@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 import engine
-from engine import effects
+from engine import effects, window
 from engine.normals import encode
 from hitcheck import grid_with_normals
 from voxref import decode_normals, first_hits_bricked
@@ -200,6 +200,7 @@ def test_the_ao_pass_casts_about_the_right_normal_from_the_right_point(origin, w
         return real_windows(s, src, normals, rows_, keys, k_, seed, exclusive, tmax, occ)
 
     monkeypatch.setitem(effects.SECONDARY_SPEEDUPS, "ao_window", windowed)
+    monkeypatch.setattr(window, "MIN_RAYS_PER_BLOCK", 0)  # a small frame's few rays a block
     monkeypatch.setattr(effects, "_ao_rays", rays)
     monkeypatch.setattr(effects.Shading, "trace", trace)
     monkeypatch.setattr(effects, "ao_occlusion", windows)

@@ -353,6 +353,7 @@ def test_window_walk_gives_the_structures_hits(variant, side, monkeypatch):
     the grid's faces and outside it, ends exactly on cell planes; windows cut to 12 cells
     (``cut``) hand the rays that leave them to the structure, which answers them."""
     monkeypatch.setattr(window, "MAX_WINDOW", side)
+    monkeypatch.setattr(window, "MIN_RAYS_PER_BLOCK", 0)  # a small grid's few rays: windows all the same
     grid = scene_grid()
     s = variant.build(grid)
     rng = np.random.default_rng(41)
@@ -391,6 +392,7 @@ def test_ao_window_frames_keep_their_bytes(variant, origin, monkeypatch):
     the windows on and off, for radii of 3 and 8 voxels and 30 (windows cut to the largest
     side), windows cut to 12 cells (rays handed to the structure), the rays made in the
     windows' kernel or walked as Hits; the AO jumps are the windows' then (they differ)."""
+    monkeypatch.setattr(window, "MIN_RAYS_PER_BLOCK", 0)
     grid = scene_grid()
     s = variant.build(grid)
     cam = engine.Camera((40.0, 36.0, 44.0), (14.0, 6.0, 14.0), width=48, height=36, fov=55)
@@ -406,10 +408,11 @@ def test_ao_window_frames_keep_their_bytes(variant, origin, monkeypatch):
         assert on.stats["jumps_ao"] != off.stats["jumps_ao"], what  # the windows walked them
 
 
-def test_ao_window_is_off_for_contour_frames():
+def test_ao_window_is_off_for_contour_frames(monkeypatch):
     """A contour frame's AO rays need each occupied cell's slab, which a window does not keep:
     the technique is off there (the same bytes and the same AO jumps, the structure's), and a
     voxel frame of the same structure does take it."""
+    monkeypatch.setattr(window, "MIN_RAYS_PER_BLOCK", 0)
     tris = [[[2.0, 3.0, 5.0], [13.0, 4.0, 6.5], [5.0, 13.0, 9.0]], [[1.0, 1.0, 2.0], [14.0, 2.0, 3.0], [3.0, 14.0, 2.5]]]
     s = engine.build(engine.voxelize(engine.Mesh(np.asarray(tris)), 16, contours=True), "octree")
     cam = engine.Camera((8.0, 6.0, 30.0), (8.0, 8.0, 4.0), width=32, height=24, fov=60)
@@ -420,3 +423,27 @@ def test_ao_window_is_off_for_contour_frames():
     voxel_off, voxel_on = _ao_frames(s, cam, scene)
     assert voxel_off.rgb.tobytes() == voxel_on.rgb.tobytes()
     assert voxel_on.stats["jumps_ao"] != voxel_off.stats["jumps_ao"]
+
+
+def test_ao_window_leaves_blocks_with_few_rays_to_the_structure(monkeypatch):
+    """Below ``MIN_RAYS_PER_BLOCK`` rays a block on average (each window's fill would cost more
+    than its rays save) the windows step aside: the structure casts every AO ray (its jumps),
+    the same bytes; at or above it they take them."""
+    grid = scene_grid()
+    s = engine.build(grid, "k3tree")
+    cam = engine.Camera((40.0, 36.0, 44.0), (14.0, 6.0, 14.0), width=32, height=24, fov=55)
+    scene = engine.Scene(ao_samples=4, ao_radius=4.0, secondary_origin="face")  # one launch group
+    monkeypatch.setattr(window, "MIN_RAYS_PER_BLOCK", 0)
+    off, on = _ao_frames(s, cam, scene)
+    rays = on.stats["rays"]["ao"]  # one block holds them all: the grid is smaller than a block
+    assert on.stats["jumps_ao"] != off.stats["jumps_ao"]
+    monkeypatch.setattr(window, "MIN_RAYS_PER_BLOCK", rays)
+    assert _ao_frames(s, cam, scene)[1].stats["jumps_ao"] != off.stats["jumps_ao"]
+    monkeypatch.setattr(window, "MIN_RAYS_PER_BLOCK", rays + 1)
+    gated = _ao_frames(s, cam, scene)[1]
+    assert gated.stats["jumps_ao"] == off.stats["jumps_ao"] and gated.rgb.tobytes() == off.rgb.tobytes()
+    o = np.tile([8.5, 8.5, 14.5], (rays, 1))
+    d = np.tile([0.0, 0.0, -1.0], (rays, 1))
+    assert window.cast_window_rays(s, o, d, False, 4.0) is None  # one run of one origin: one block
+    monkeypatch.setattr(window, "MIN_RAYS_PER_BLOCK", rays)
+    assert window.cast_window_rays(s, o, d, False, 4.0) is not None
