@@ -18,7 +18,7 @@ from .scene import Light, Scene
 from .structures import variant, variants
 from .structures.base import NO_TILES
 from .voxelize import voxelize
-from .window import cast_window_rays
+from .window import ao_occlusion, cast_window_rays
 
 _TRIANGLE = (b"solid t\nfacet normal 0 0 1\nouter loop\nvertex 0 0 0\nvertex 1 0 0\nvertex 0 1 0\n"
              b"endloop\nendfacet\nendsolid t\n")
@@ -150,13 +150,16 @@ def warm_up(log=None, first_frame_only: bool = False, processes: int = 1) -> flo
     sun = Scene(lights=(Light(direction=(-1, -2, -1), shadows=True),))
     step("sun shadows", lambda: render(variant(FIRST_VARIANT).build(grid), cams[1], scene=sun))
 
-    def ao_window():  # the every-effect frames make and walk their AO rays in the windows'
-        # kernel (engine.window.ao_occlusion); their Hits path (without fused_rays) is its own
+    def ao_window():  # the AO windows' kernels (engine.window): the AO pass's, which makes and
+        # walks the rays itself, and the Hits path (without fused_rays), on a few rays (below
+        # MIN_RAYS_PER_BLOCK a frame's AO rays take the structure's walks, as the frames above)
         s = variant(FIRST_VARIANT).build(grid)
         org = np.tile([8.5, 8.5, 14.5], (4, 1))
         dirs = np.array([[0.0, 0.0, -1.0], [0.6, 0.0, -0.8], [0.0, 1.0, 0.0], [-0.48, 0.6, -0.64]])
+        rows = np.arange(4, dtype=np.int64)
         for exclusive in (False, True):
-            cast_window_rays(s, org, dirs, exclusive, 4.0)
+            cast_window_rays(s, org, dirs, exclusive, 4.0, min_rays=0)
+            ao_occlusion(s, org, dirs, rows, rows, 4, np.uint64(1), exclusive, 4.0, np.zeros(4), min_rays=0)
 
     step("ao window", ao_window)
 

@@ -362,7 +362,7 @@ def window_margin(tmax: np.ndarray, dirs: np.ndarray) -> int | None:
     return int(math.ceil(reach)) + 1
 
 
-def cast_windowed(s, org: np.ndarray, dirs: np.ndarray, exclusive: bool, tmax: np.ndarray, hits):
+def cast_windowed(s, org: np.ndarray, dirs: np.ndarray, exclusive: bool, tmax: np.ndarray, hits, min_rays=None):
     """Fill ``hits`` (an ``engine.Hits`` of len(dirs)) with the first hits of short rays (one
     origin a ray, (m, 3); a finite tmax, one or one a ray) through windows (the module
     docstring): the same t, voxel, attribute and face as ``s.trace``. Returns each ray's
@@ -386,7 +386,7 @@ def cast_windowed(s, org: np.ndarray, dirs: np.ndarray, exclusive: bool, tmax: n
     sk = keys[order]
     heads = np.flatnonzero(np.concatenate(([True], sk[1:] != sk[:-1])))
     bounds = np.append(heads, groups).astype(np.int64)
-    if m < MIN_RAYS_PER_BLOCK * heads.size:
+    if m < (MIN_RAYS_PER_BLOCK if min_rays is None else min_rays) * heads.size:
         return None
     side = min(MAX_WINDOW, block + 2 * margin)
     state = np.empty(m, np.int8)
@@ -412,9 +412,10 @@ def cast_windowed(s, org: np.ndarray, dirs: np.ndarray, exclusive: bool, tmax: n
     return state
 
 
-def cast_window_rays(s, org: np.ndarray, dirs: np.ndarray, exclusive: bool, tmax):
+def cast_window_rays(s, org: np.ndarray, dirs: np.ndarray, exclusive: bool, tmax, min_rays=None):
     """``engine.cast.cast_grid_rays``'s Hits for short voxel-surface rays through windows
-    (``cast_windowed``), or None when they do not suit one (no finite end, a shared origin)."""
+    (``cast_windowed``), or None when they do not suit one (no finite end, a shared origin, too
+    few rays a block: ``min_rays``, by default ``MIN_RAYS_PER_BLOCK``)."""
     from .cast import Hits
     from ._numba import parallel_section
     m = dirs.shape[0]
@@ -425,7 +426,7 @@ def cast_window_rays(s, org: np.ndarray, dirs: np.ndarray, exclusive: bool, tmax
                 np.empty(m, np.int8))
     with parallel_section():
         if cast_windowed(s, np.ascontiguousarray(org, dtype=np.float64),
-                         np.ascontiguousarray(dirs, dtype=np.float64), exclusive, tm, hits) is None:
+                         np.ascontiguousarray(dirs, dtype=np.float64), exclusive, tm, hits, min_rays) is None:
             return None
     return hits
 
@@ -498,7 +499,7 @@ def _ao_windows(coords, n, block, margin, side, src, normals, rows, ray_keys, k,
                     occ[row] = np.float64(hit) / k
 
 
-def ao_occlusion(s, src, normals, rows, ray_keys, k, seed, exclusive, tmax, occ):
+def ao_occlusion(s, src, normals, rows, ray_keys, k, seed, exclusive, tmax, occ, min_rays=None):
     """The AO pass's share of blocked rays for hit rows ``rows`` (k rays each from src[row] about
     normals[row], ``effects._ao_rays``'s directions, ending at ``tmax``) into occ[row], through
     windows (the module docstring), no ray written out. Returns (rows the structure must cast
@@ -518,7 +519,7 @@ def ao_occlusion(s, src, normals, rows, ray_keys, k, seed, exclusive, tmax, occ)
     sk = keys[order]
     heads = np.flatnonzero(np.concatenate(([True], sk[1:] != sk[:-1]))) if rows.size else np.zeros(0, np.int64)
     bounds = np.append(heads, rows.size).astype(np.int64)
-    if k * rows.size < MIN_RAYS_PER_BLOCK * heads.size:
+    if k * rows.size < (MIN_RAYS_PER_BLOCK if min_rays is None else min_rays) * heads.size:
         return None
     side = min(MAX_WINDOW, block + 2 * margin)
     handed = np.zeros(rows.size, np.bool_)
