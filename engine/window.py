@@ -515,12 +515,15 @@ def ao_occlusion(s, src, normals, rows, ray_keys, k, seed, exclusive, tmax, occ,
     block = window_block(margin)
     keys = np.empty(rows.size, np.int64)
     _row_keys(src, rows, block, n, keys)
+    # the blocks counted before the rows are sorted: a frame the gate turns away pays O(rows)
+    nb = (n + block - 1) // block
+    blocks = int(np.count_nonzero(np.bincount(keys))) if nb ** 3 <= 1 << 18 else int(np.unique(keys).size)
+    if k * rows.size < (MIN_RAYS_PER_BLOCK if min_rays is None else min_rays) * blocks:
+        return None
     order = np.argsort(keys, kind="stable")
     sk = keys[order]
     heads = np.flatnonzero(np.concatenate(([True], sk[1:] != sk[:-1]))) if rows.size else np.zeros(0, np.int64)
     bounds = np.append(heads, rows.size).astype(np.int64)
-    if k * rows.size < (MIN_RAYS_PER_BLOCK if min_rays is None else min_rays) * heads.size:
-        return None
     side = min(MAX_WINDOW, block + 2 * margin)
     handed = np.zeros(rows.size, np.bool_)
     jumps = np.zeros(rows.size, np.int64)
