@@ -1,4 +1,5 @@
-"""The error answers a route can give, as its OpenAPI ``responses`` document them."""
+"""The error answers a route can give, and the headers of its answers, as its OpenAPI ``responses``
+document them."""
 
 from __future__ import annotations
 
@@ -28,3 +29,8 @@ _DESCRIPTIONS = {
 
 def errors(*codes: int) -> dict[int | str, dict[str, Any]]:
     return {c: {"model": ErrorResponse, "description": _DESCRIPTIONS[c]} for c in codes}
+
+
+def header_docs(headers: dict[str, str]) -> dict[str, dict]:
+    """An OpenAPI response's ``headers``: each name with its description, a string."""
+    return {k: {"description": v, "schema": {"type": "string"}} for k, v in headers.items()}

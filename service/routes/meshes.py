@@ -16,7 +16,7 @@ from ..deps import get_pipeline, get_store, mesh_record, require_token
 from ..responses import MeshInfo
 from ..schemas import MIN_RESOLUTION, Structure, is_power_of_two
 from ..store import BuiltinMesh, MeshRecord, Store, UploadTooLarge, UploadWriter, clean_name, extension_of
-from .errors import errors
+from .errors import errors, header_docs
 
 router = APIRouter(tags=["meshes"], dependencies=[Depends(require_token)])
 
@@ -154,6 +154,14 @@ _UPLOAD_BODY = {
 }
 
 
+#: what an upload's answer says in its headers (both 201 and 200)
+_UPLOAD_HEADERS = {
+    "Location": "the mesh's URL, /meshes/{id}",
+    "X-Prepare": "only with `prepare`: `started` (its structure is being built in the background), `cached` "
+                 "(built already) or `busy` (another such build runs and one waits: the frame will build it)",
+}
+
+
 @router.post(
     "/meshes",
     response_model=MeshInfo,
@@ -166,7 +174,9 @@ _UPLOAD_BODY = {
         "Any format the engine reads is accepted: binary or ASCII STL, OBJ, PLY, OFF, GLB, 3MF, and a "
         "multi-part glTF (`.gltf` + `.bin`) as a ZIP."
     ),
-    responses={200: {"model": MeshInfo, "description": "these bytes were already stored"},
+    responses={201: {"description": "the new mesh", "headers": header_docs(_UPLOAD_HEADERS)},
+               200: {"model": MeshInfo, "description": "these bytes were already stored",
+                     "headers": header_docs(_UPLOAD_HEADERS)},
                **errors(400, 401, 413, 415, 422, 507)},
     openapi_extra={"requestBody": _UPLOAD_BODY},
 )

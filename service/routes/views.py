@@ -39,7 +39,7 @@ from ..schemas import BatchFrame, FrameRequest, FrameSchemas, FrameSurface, Proj
 from ..settings import Settings
 from ..store import MeshRecord
 from ..fieldtypes import Int
-from .errors import errors
+from .errors import errors, header_docs
 from .tail import render_unless_matched
 
 MAX_THUMBNAIL_SIZE = 1024
@@ -147,10 +147,6 @@ _PNG = {"image/png": {"schema": {"type": "string", "format": "binary"}}}
 _ANIMATED = {t: {"schema": {"type": "string", "format": "binary"}} for t in MEDIA_TYPES.values()}
 
 
-def _header_docs(names: dict[str, str]) -> dict[str, dict]:
-    return {k: {"description": v, "schema": {"type": "string"}} for k, v in names.items()}
-
-
 _CACHING_HEADERS = {
     "ETag": "strong entity tag of the answer: a hash of the mesh's SHA-256, the engine's, the service's (and, "
             "where Pillow encodes the answer, Pillow's) version, the kind of answer and the query with its "
@@ -169,7 +165,7 @@ _COMMON_HEADERS = {
 }
 
 _NOT_MODIFIED = {304: {"description": "`If-None-Match` matched the answer's ETag (or was `*`): not rendered, no body",
-                       "headers": _header_docs(_CACHING_HEADERS)}}
+                       "headers": header_docs(_CACHING_HEADERS)}}
 
 
 def _if_none_match(answer: str) -> object:
@@ -195,7 +191,7 @@ def router() -> APIRouter:
                     "cached). Transparent by default (RGBA, the alpha the pixel's coverage).",
         response_class=Response,
         responses={200: {"content": _PNG, "description": "the thumbnail as PNG",
-                         "headers": _header_docs(_COMMON_HEADERS)},
+                         "headers": header_docs(_COMMON_HEADERS)},
                    **_NOT_MODIFIED, **errors(401, 404, 413, 422, 503, 507)},
     )
     async def get_thumbnail(
@@ -223,7 +219,7 @@ def router() -> APIRouter:
                     "(frames x size^2) are checked against VOXCAST_MAX_RAYS before anything is built (a 422).",
         response_class=Response,
         responses={200: {"content": _ANIMATED, "description": "the animation",
-                         "headers": _header_docs({**_COMMON_HEADERS,
+                         "headers": header_docs({**_COMMON_HEADERS,
                                                   "X-Frames": "frames rendered",
                                                   "X-Encode-Ms": "time spent encoding the animation (ms)",
                                                   "X-Total-Ms": "time of the whole request in the server (ms)"})},
@@ -365,7 +361,7 @@ def batch_router(schemas: FrameSchemas) -> APIRouter:
         responses={200: {"content": {t: {"schema": {"type": "string", "format": "binary"}}
                                      for t in _BATCH_MEDIA.values()},
                          "description": "the frames as a ZIP, or the contact sheet as PNG",
-                         "headers": _header_docs({"X-Frames": "frames rendered", **_CACHING_HEADERS})},
+                         "headers": header_docs({"X-Frames": "frames rendered", **_CACHING_HEADERS})},
                    **errors(400, 401, 404, 412, 413, 415, 422, 503, 507)},
     )
     async def post_frames(

@@ -133,3 +133,16 @@ def test_a_bad_prepare_is_a_422_and_stores_nothing(tmp_path, params):
     r = upload(app, SAMPLES[0], **params)
     assert r.status_code == 422 and "prepare" in r.text, r.text
     assert [m["id"] for m in call(app, "GET", "/meshes").json() if not m["builtin"]] == []
+
+
+def test_the_headers_an_upload_answers_with_are_in_the_openapi_document(tmp_path):
+    app = make_app(tmp_path)
+    first = upload(app, SAMPLES[2], prepare=16)
+    again = upload(app, SAMPLES[2], prepare=16)
+    assert (first.status_code, again.status_code) == (201, 200)
+    post = call(app, "GET", "/openapi.json").json()["paths"]["/meshes"]["post"]["responses"]
+    for answer in (first, again):
+        custom = {k for k in answer.headers if k.startswith("x-") or k == "location"}
+        assert custom >= {"x-prepare", "location"}, answer.headers
+        documented = {k.lower() for k in post[str(answer.status_code)].get("headers", {})}
+        assert custom <= documented, (answer.status_code, custom - documented)
