@@ -400,6 +400,8 @@ function showFrame(blob, url, kind, headers) {
 const STAT_ROWS = [
   ["occupancy memory", (s) => bytes(s.memory_bytes)],
   ["attributes (normals)", (s) => bytes(s.attribute_bytes)],
+  // what a contour frame reads besides (2 bytes a voxel); none for a structure built without them
+  ["contours", (s) => (s.contour_bytes ? bytes(s.contour_bytes) : "—")],
   ["bits per voxel", (s) => s.bits_per_voxel.toFixed(2)],
   ["build", (s) => (s.build_ms == null ? "—" : `${s.build_ms.toFixed(0)} ms`)],
   ["jumps per ray *", (s) => s.jumps.mean.toFixed(2)],

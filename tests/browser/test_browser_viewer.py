@@ -188,11 +188,15 @@ def test_statistics_of_the_three_structures(page, server):
     heads = page.locator("#stats thead th").all_inner_texts()[1:]
     assert heads == list(engine.KINDS)
     stats = httpx.get(server.url + "/meshes/teapot/stats", params={"resolution": 64}).json()["structures"]
-    memory_row = page.locator("#stats tbody tr").first.locator("td").all_inner_texts()
-    assert memory_row[0] == "occupancy memory"
-    for kind, text in zip(engine.KINDS, memory_row[1:]):
-        n = stats[kind]["memory_bytes"]
-        assert text == (f"{n} B" if n < 1024 else f"{n / 1024:.1f} KiB" if n < 1 << 20 else f"{n / 2**20:.1f} MiB")
+    rows = {r[0]: r[1:] for r in (tr.locator("td").all_inner_texts() for tr in page.locator("#stats tbody tr").all())}
+
+    def shown(n):
+        return f"{n} B" if n < 1024 else f"{n / 1024:.1f} KiB" if n < 1 << 20 else f"{n / 2**20:.1f} MiB"
+    assert list(rows)[:3] == ["occupancy memory", "attributes (normals)", "contours"]
+    for i, kind in enumerate(engine.KINDS):
+        assert rows["occupancy memory"][i] == shown(stats[kind]["memory_bytes"])
+        assert rows["attributes (normals)"][i] == shown(stats[kind]["attribute_bytes"])
+        assert rows["contours"][i] == (shown(stats[kind]["contour_bytes"]) if stats[kind]["contour_bytes"] else "—")
     assert "hit ratio" in page.inner_text("#frame-stats")
 
 
