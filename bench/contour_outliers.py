@@ -1,7 +1,8 @@
 """Where the contour surface's large depth errors come from (issue 28 item 4, the path camera).
 
-``PYTHONPATH=. python -m bench.contour_outliers [model:grid ...]`` (default: bunny and teapot at
-256^3 and 1024^3, menger at 256^3) prints, per case, the thesis path camera's three poses at
+``PYTHONPATH=. python -m bench.contour_outliers [model:grid ...] [--edge[=model:grid]]`` (no
+argument: bunny and teapot at 256^3 and 1024^3, menger at 256^3, and the teapot's edges at 512^3;
+a case alone runs only what it names) prints, per case, the thesis path camera's three poses at
 640x480 (the fidelity study's own rays, ``bench.exp_fidelity``), the depth error of the contour
 surface against the mesh (Open3D, as the study) over the rays both hit, and a classification of
 every ray more than 3 voxels off by what its hit voxel holds:
@@ -26,7 +27,8 @@ with the slab over the box's interior only (no triangle that touches the box onl
 boundary): what rounding and boundary touches cost, at that voxel.
 
 Edge coverage (``--edge``, the teapot at 512^3, 4 samples, framing camera, as the study): the
-error per edge pixel split by what the contour frame's samples hit there.
+mesh's own error at the same 4 samples (the sampling's floor) and the contour frame's excess over
+it, split by the class of the stand-out samples (hit by the contours, missed by the mesh).
 
 Cost: per case one voxelization with contours, an octree build, three casts of 307,200 rays
 on each surface and the mesh, and an exact float64 test of the outliers against every triangle
@@ -50,7 +52,7 @@ from .common import MeshRaycaster, _brute_force_hits, load_models, path_poses, p
 CASES = [("bunny", 256), ("bunny", 1024), ("teapot", 256), ("teapot", 1024), ("menger", 256)]
 POSES, W, H = 3, 640, 480   # the study's full configuration (bench.exp_fidelity.CONFIG)
 OFF = 3.0                   # voxels: the study's "rays > 3 voxels off"
-CLASSES = ("crack", "hole", "sheets", "between", "silhouette")
+CLASSES = ("crack", "hole", "parts", "sheets", "between", "silhouette")
 
 
 def boundary_edges(tris: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -167,97 +169,134 @@ def _pct(x) -> str:
     return f"{100 * x:.2f} %"
 
 
-def run_case(model, n: int, log=print) -> dict:
-    mesh = model.mesh
-    gtris = _grid_triangles(mesh, n)
-    tris, keys, starts, order, tri_ids, normals, _, _ = voxel_pairs(gtris, n)
-    contours = engine.contour.contours_from_pairs(tris, n, keys, starts, order, tri_ids, normals)
-    origin, vs = engine.grid_transform(mesh.bounds, n)
-    grid = VoxelGrid(keys_to_coords(keys, n), n, origin, vs, normals, _sorted=True, contours=contours)
-    s = engine.build(grid, "octree")
-    gt = MeshRaycaster(mesh.triangles)
-    width, extent = slab_widths(grid.normals, grid.contours)
-    codes = encode(grid.normals)
-    _, open_tri = boundary_edges(mesh.triangles)
-    gedges = [(gtris[t, i], gtris[t, (i + 1) % 3]) for t, i in zip(*np.nonzero(open_tri))]
-    edge_tris = set(np.nonzero(open_tri.any(axis=1))[0].tolist())
+def components(tris: np.ndarray) -> np.ndarray:
+    """(T,) label of each triangle's connected part (triangles sharing a welded vertex)."""
+    import scipy.sparse as sp
+    from scipy.sparse.csgraph import connected_components
 
+    _, vid = np.unique(tris.reshape(-1, 3), axis=0, return_inverse=True)
+    vid = vid.reshape(-1, 3)
+    t = len(tris)
+    a = sp.coo_matrix((np.ones(3 * t), (np.repeat(np.arange(t), 3), vid.ravel())),
+                      shape=(t, int(vid.max()) + 1)).tocsr()
+    return connected_components(a @ a.T, directed=False)[1]
+
+
+class Case:
+    """One model's voxelization with contours, its octree, the mesh caster, and what the
+    classification needs of the mesh (open edges, parts), in grid coordinates."""
+
+    def __init__(self, model, n: int):
+        mesh = model.mesh
+        self.model, self.n = model, n
+        gtris = _grid_triangles(mesh, n)
+        (self.tris, self.keys, self.starts, self.order, self.tri_ids, normals, _, _) = voxel_pairs(gtris, n)
+        contours = engine.contour.contours_from_pairs(self.tris, n, self.keys, self.starts, self.order,
+                                                      self.tri_ids, normals)
+        origin, self.vs = engine.grid_transform(mesh.bounds, n)
+        self.grid = VoxelGrid(keys_to_coords(self.keys, n), n, origin, self.vs, normals, _sorted=True,
+                              contours=contours)
+        self.s = engine.build(self.grid, "octree")
+        self.gt = MeshRaycaster(mesh.triangles)
+        self.width, self.extent = slab_widths(self.grid.normals, self.grid.contours)
+        self.codes = encode(self.grid.normals)
+        _, open_tri = boundary_edges(mesh.triangles)
+        t, i = np.nonzero(open_tri)
+        self.open_edges = np.stack([self.tris[t, i], self.tris[t, (i + 1) % 3]], axis=1)  # (E, 2, 3)
+        self.part = components(mesh.triangles)
+
+    def _open_edge_near(self, cell, pad: float) -> bool:
+        """Whether an open edge of the mesh meets the cell's box grown by ``pad`` voxels."""
+        lo, hi = cell - pad, cell + 1.0 + pad
+        e = self.open_edges
+        cand = np.all(e.min(axis=1) <= hi, axis=1) & np.all(e.max(axis=1) >= lo, axis=1)
+        return any(_segment_meets_box(a, b, lo, hi) for a, b in e[cand])
+
+    def classify(self, o, d, cell, face, t64, tm) -> dict:
+        """Features and class of a ray (grid coordinates) whose contour hit is in ``cell``."""
+        key = (int(cell[0]) * self.n + int(cell[1])) * self.n + int(cell[2])
+        g = int(np.searchsorted(self.keys, key))
+        cell = np.asarray(cell, float)
+        lo_b, hi_b = cell, cell + 1.0
+        ts = self.tri_ids[self.order[self.starts[g]:self.starts[g + 1]]]
+        nx, ny, nz = decode(self.codes[g])
+        ext = abs(nx) + abs(ny) + abs(nz)
+        qlo, qhi = (int(q) for q in self.grid.contours[g])
+        # the voxel's triangles clipped to its box: their intervals along n (the build's own
+        # clip for the float slab), the sheet groups, the interior-only slab, the points
+        ivs, pts, ilo, ihi, flo, fhi = [], [], np.inf, -np.inf, np.inf, -np.inf
+        for t in ts:
+            tri = self.tris[t]
+            a, b = _clip_extent(*tri[0], *tri[1], *tri[2], *cell, nx, ny, nz, True)
+            flo, fhi = min(flo, a), max(fhi, b)
+            poly = clip_to_box(tri, lo_b, hi_b)
+            if len(poly) == 0:
+                continue
+            f = (poly - cell) @ np.array([nx, ny, nz])
+            ivs.append((f.min(), f.max()))
+            pts.append(poly)
+            if not _on_boundary(poly, lo_b, hi_b):
+                ilo, ihi = min(ilo, f.min()), max(ihi, f.max())
+        pts = np.concatenate(pts) if pts else np.zeros((0, 3))
+        hole = self._open_edge_near(cell, 0.0)
+        parts = len(set(self.part[ts].tolist()))
+        sheets = _sheet_groups(ivs, ext / 255.0) if ext > 0 else 1
+        crack = bool(np.isfinite(t64) and t64 < tm - self.vs)
+        cls = ("crack" if crack else "hole" if hole else "parts" if parts >= 2 else "sheets" if sheets >= 2
+               else "between" if len(pts) and _surrounds(pts, o, d) else "silhouette")
+        iq = _quantize(nx, ny, nz, ilo, ihi) if ilo <= ihi else (OPEN_LO, OPEN_HI)
+        ilq, ihq = levels(nx, ny, nz, *iq)
+        return {
+            "cls": cls, "width": float(self.width[g]), "extent": float(self.extent[g]),
+            "cos": abs(nx * d[0] + ny * d[1] + nz * d[2]) / max(np.linalg.norm(d) * math.sqrt(nx * nx + ny * ny + nz * nz), 1e-300),
+            "later": int(face) >= engine.contour.CONTOUR_FACE - 1, "open": qlo == OPEN_LO or qhi == OPEN_HI,
+            "hole_near": hole or self._open_edge_near(cell, 1.0),
+            "enter_float": bool(ext > 0 and flo <= fhi and _enters(nx, ny, nz, flo, fhi, o, d, cell)),
+            "enter_interior": bool(ext > 0 and ilo <= ihi and _enters(nx, ny, nz, ilq, ihq, o, d, cell)),
+            "interior_narrower": iq != (qlo, qhi),
+        }
+
+    def nearest(self, points_world: np.ndarray) -> np.ndarray:
+        """Distance in voxels from each point to the nearest mesh point (Open3D, float32)."""
+        import open3d as o3d
+        q = points_world.astype(np.float32)
+        near = self.gt.scene.compute_closest_points(o3d.core.Tensor(q))["points"].numpy()
+        return np.linalg.norm(near - q, axis=1) / self.vs
+
+
+def run_case(model, n: int, log=print) -> dict:
+    c = Case(model, n)
+    vs = c.vs
     errs, feats = [], []
     checks = {"mesh_hits_missed": 0, "later_than_mesh_vox": 0.0, "later_than_exact_vox": 0.0,
               "cast_world_vs_grid_equal": True}
     for p in path_poses(model.path_file, POSES):
-        cam = pose_camera(grid, p, W, H)
+        cam = pose_camera(c.grid, p, W, H)
         o, d = cam.rays()
-        h = engine.cast(s, o, d, surface="contour")
-        og, dg = engine.grid_rays(s, o, d)
-        hg = engine.cast_grid(s, og, dg, surface="contour")
+        h = engine.cast(c.s, o, d, surface="contour")
+        og, dg = engine.grid_rays(c.s, o, d)
+        # the study casts grid rays (cast_grid): the same t as the world cast
+        hg = engine.cast_grid(c.s, og, dg, surface="contour")
         checks["cast_world_vs_grid_equal"] &= bool(np.array_equal(h.t, hg.t))
-        tm, tri_m = gt.hits(o, d)
+        tm, _ = c.gt.hits(o, d)
         both = np.isfinite(h.t) & np.isfinite(tm)
         checks["mesh_hits_missed"] += int((np.isfinite(tm) & ~np.isfinite(h.t)).sum())
-        e = np.where(both, np.abs(h.t - tm), 0.0) / vs
-        checks["later_than_mesh_vox"] = max(checks["later_than_mesh_vox"],
-                                            float(((h.t - tm)[both]).max() / vs))
+        e = np.zeros(len(tm))
+        e[both] = np.abs(h.t[both] - tm[both]) / vs
+        checks["later_than_mesh_vox"] = max(checks["later_than_mesh_vox"], float(((h.t - tm)[both]).max() / vs))
         errs.append(e[both])
         bad = np.flatnonzero(both & (e > OFF))
-        # the exact float64 first hit of the outliers, every triangle (world coordinates)
-        t64 = _brute_force_hits(mesh.triangles, o[bad], d[bad])[0] if len(bad) else np.zeros(0)
+        # the outliers' exact float64 first hits, every triangle (world coordinates)
+        t64 = _brute_force_hits(model.mesh.triangles, o[bad], d[bad])[0] if len(bad) else np.zeros(0)
         if len(bad):
-            checks["later_than_exact_vox"] = max(checks["later_than_exact_vox"],
-                                                 float(((h.t[bad] - t64) / vs).max()))
-        import open3d as o3d
-        q = (o[bad] + h.t[bad, None] * d[bad]).astype(np.float32)
-        near = gt.scene.compute_closest_points(o3d.core.Tensor(q))["points"].numpy()
-        dist = np.linalg.norm(near - q, axis=1) / vs
-        cells = h.voxel[bad]
-        gi = np.searchsorted(keys, (cells[:, 0].astype(np.int64) * n + cells[:, 1]) * n + cells[:, 2])
+            checks["later_than_exact_vox"] = max(checks["later_than_exact_vox"], float(((h.t[bad] - t64) / vs).max()))
+        dist = c.nearest(o[bad] + h.t[bad, None] * d[bad])
         for k, r in enumerate(bad):
-            g = gi[k]
-            cell = cells[k].astype(float)
-            lo_b, hi_b = cell, cell + 1.0
-            ts = tri_ids[order[starts[g]:starts[g + 1]]]
-            nx, ny, nz = decode(codes[g])
-            ext = abs(nx) + abs(ny) + abs(nz)
-            qlo, qhi = grid.contours[g]
-            slo, shi = levels(nx, ny, nz, qlo, qhi)
-            orr, drr = og[0] if og.shape[0] == 1 else og[r], dg[r]
-            # the voxel's triangles clipped to its box: f-intervals (as the contour's build
-            # computes them), sheet groups, the interior-only slab and the points for the sides
-            ivs, pts, ilo, ihi, flo, fhi = [], [], np.inf, -np.inf, np.inf, -np.inf
-            for t in ts:
-                a, b = _clip_extent(*tris[t, 0], *tris[t, 1], *tris[t, 2], *cell, nx, ny, nz, True)
-                flo, fhi = min(flo, a), max(fhi, b)
-                poly = clip_to_box(tris[t], lo_b, hi_b)
-                if len(poly) == 0:
-                    continue
-                f = (poly - cell) @ np.array([nx, ny, nz])
-                ivs.append((f.min(), f.max()))
-                pts.append(poly)
-                if not _on_boundary(poly, lo_b, hi_b):
-                    ilo, ihi = min(ilo, f.min()), max(ihi, f.max())
-            pts = np.concatenate(pts) if pts else np.zeros((0, 3))
-            hole = any(t in edge_tris for t in ts) and any(
-                _segment_meets_box(a_, b_, lo_b, hi_b) for a_, b_ in gedges
-                if a_.min() <= hi_b.max() + 1 and a_.max() >= lo_b.min() - 1
-                and np.all(np.minimum(a_, b_) <= hi_b) and np.all(np.maximum(a_, b_) >= lo_b))
-            sheets = _sheet_groups(ivs, ext / 255.0) if ext > 0 else 1
-            crack = bool(np.isfinite(t64[k]) and t64[k] < tm[r] - vs)
-            cls = ("crack" if crack else "hole" if hole else "sheets" if sheets >= 2
-                   else "between" if len(pts) and _surrounds(pts, orr, drr) else "silhouette")
-            # counterfactual slabs at this voxel: float (no quantization), interior only
-            fq = _quantize(nx, ny, nz, ilo, ihi) if ilo <= ihi else (OPEN_LO, OPEN_HI)
-            ilq, ihq = levels(nx, ny, nz, *fq)
-            feats.append({
-                "err": e[r], "cls": cls, "dist": dist[k], "width": width[g], "extent": extent[g],
-                "cos": abs(nx * drr[0] + ny * drr[1] + nz * drr[2])
-                / max(np.linalg.norm(drr) * math.sqrt(nx * nx + ny * ny + nz * nz), 1e-300),
-                "later": h.face[r] >= engine.contour.CONTOUR_FACE - 1, "open": qlo == OPEN_LO or qhi == OPEN_HI,
-                "enter_float": ext > 0 and flo <= fhi and _enters(nx, ny, nz, flo, fhi, orr, drr, cell),
-                "enter_interior": ext > 0 and ilo <= ihi and _enters(nx, ny, nz, ilq, ihq, orr, drr, cell),
-                "interior_narrower": fq != (int(qlo), int(qhi)),
-            })
-    err = np.concatenate(errs)
-    return {"model": model.name, "grid": n, "voxel_size": vs, "err": err, "feats": feats, "checks": checks}
+            f = c.classify(og[0] if og.shape[0] == 1 else og[r], dg[r], h.voxel[r], h.face[r], t64[k], tm[r])
+            f.update(err=e[r], dist=dist[k])
+            feats.append(f)
+    return {"model": model.name, "grid": n, "voxel_size": vs, "err": np.concatenate(errs), "feats": feats,
+            "checks": checks}
 
 
 def report(res: dict, log=print) -> None:
@@ -274,7 +313,7 @@ def report(res: dict, log=print) -> None:
         f"{c['later_than_mesh_vox']:.2e} voxels (float32 rounding), than the exact float64 hit by "
         f"{c['later_than_exact_vox']:.2e}; world and grid casts equal: {c['cast_world_vs_grid_equal']}")
     log(f"  {'class':<11} {'rays %':>8} {'of mean %':>10} {'mean err':>9} {'dist':>6} {'width':>6} "
-        f"{'cos':>5} {'open %':>7} {'mean w/o':>9} {'p95 w/o':>8}")
+        f"{'cos':>5} {'open %':>7} {'hole<1 %':>8} {'mean w/o':>9} {'p95 w/o':>8}")
     for cls in CLASSES:
         sel = [f for f in feats if f["cls"] == cls]
         if not sel:
@@ -288,6 +327,7 @@ def report(res: dict, log=print) -> None:
         log(f"  {cls:<11} {100 * len(sel) / m:8.3f} {100 * e.sum() / total:10.1f} {e.mean():9.1f} "
             f"{np.median([f['dist'] for f in sel]):6.3f} {np.median([f['width'] for f in sel]):6.3f} "
             f"{np.median([f['cos'] for f in sel]):5.2f} {100 * np.mean([f['open'] for f in sel]):7.1f} "
+            f"{100 * np.mean([f['hole_near'] for f in sel]):8.1f} "
             f"{err[mask].mean():9.3f} {np.percentile(err[mask], 95):8.3f}")
     still_f = np.mean([f["enter_float"] for f in feats]) if feats else 0
     still_i = np.mean([f["enter_interior"] for f in feats]) if feats else 0
@@ -297,12 +337,105 @@ def report(res: dict, log=print) -> None:
         f"(the interior-only slab is narrower for {_pct(narrower)} of them)")
 
 
+EDGE_CASE, EDGE_SAMPLES, COVERAGE_GRID = ("teapot", 512), 4, 8   # bench.exp_fidelity's edge figure
+
+
+def edge_case(model, n: int, samples: int = EDGE_SAMPLES, m: int = COVERAGE_GRID) -> dict:
+    """The study's edge coverage error (framing camera, ``samples`` samples, the mesh's m x m
+    area per pixel), decomposed: what the mesh itself would score at the same samples (the
+    sampling's floor), and the excess of the contour frame's stand-out samples (a sample the
+    contour hits and the mesh misses), split by the class of its hit voxel."""
+    from .exp_effects_mesh import DEFAULT_VIEW, VIEW, coverage
+
+    c = Case(model, n)
+    cam = engine.Camera.framing(model.mesh.bounds, W, H, fov=40, direction=VIEW.get(model.name, DEFAULT_VIEW))
+    cov_m = coverage(c.gt.cast, cam, m)
+    edge = (cov_m > 0) & (cov_m < 1)
+    white, black = (255, 255, 255), (0, 0, 0)
+    sc = engine.Scene(lights=(), ambient=1.0, color=white, background=black, samples=samples)
+    k3 = engine.build(c.grid, "k3tree")
+    frame_cov = engine.render(k3, cam, "shaded", sc, surface="contour").rgb[..., 0] / 255.0
+    d = cam.directions(1.0, samples)
+    o = np.broadcast_to(cam.eye, d.shape).copy()
+    h = engine.cast(c.s, o, d, surface="contour")
+    tm, _ = c.gt.hits(o, d)
+    shape = (samples, H, W)
+    hit_c, hit_m = np.isfinite(h.t).reshape(shape), np.isfinite(tm).reshape(shape)
+    cov_c, cov_m4 = hit_c.mean(axis=0), hit_m.mean(axis=0)
+    err_frame = float(np.abs(frame_cov - cov_m)[edge].mean())
+    err_c = np.abs(cov_c - cov_m)
+    err_floor = np.abs(cov_m4 - cov_m)
+    out_ = hit_c & ~hit_m    # stand-out samples
+    excess = (err_c - err_floor)[edge]
+    og, dg = engine.grid_rays(c.s, o, d)
+    idx = np.flatnonzero(out_.reshape(-1))
+    pix = idx % (H * W)
+    on_edge = edge.reshape(-1)[pix]
+    dist = c.nearest(o[idx] + h.t[idx, None] * d[idx])
+    # a voxel's size in pixels where the ray meets it (perspective: 2 t tan(fov / 2) / H a pixel)
+    px = c.vs / (2 * h.t[idx] * math.tan(math.radians(cam.fov) / 2) / H)
+    feats = [c.classify(og[0], dg[r], h.voxel[r], h.face[r], np.inf, np.inf) for r in idx]
+    # each edge pixel's excess shared out over its stand-out samples' classes
+    per_pix = np.zeros(H * W)
+    np.add.at(per_pix, pix, 1.0)
+    share = {}
+    ex_full = np.zeros(H * W)
+    ex_full[edge.reshape(-1)] = excess
+    for k, r in enumerate(idx):
+        if on_edge[k]:
+            share[feats[k]["cls"]] = share.get(feats[k]["cls"], 0.0) + ex_full[pix[k]] / per_pix[pix[k]]
+    nedge = int(edge.sum())
+    return {"model": model.name, "grid": n, "samples": samples, "edge_pixels": nedge, "err_frame": err_frame,
+            "err_cast": float(err_c[edge].mean()), "err_floor": float(err_floor[edge].mean()),
+            "bias": float((cov_c - cov_m)[edge].mean()), "bias_floor": float((cov_m4 - cov_m)[edge].mean()),
+            "standout_samples": int(on_edge.sum()), "standout_off_edge": int((~on_edge).sum()),
+            "pixels_with_standout": int(len(np.unique(pix[on_edge]))),
+            "excess_by_class": {k: v / nedge for k, v in share.items()},
+            "excess_without_standout": float(excess[per_pix[edge.reshape(-1)] == 0].sum() / nedge),
+            "dist_vox": float(np.median(dist[on_edge])) if on_edge.any() else None,
+            "dist_px": float(np.median((dist * px)[on_edge])) if on_edge.any() else None,
+            "voxel_px": float(np.median(px[on_edge])) if on_edge.any() else None,
+            "width": float(np.median([f["width"] for f, e in zip(feats, on_edge) if e])) if on_edge.any() else None,
+            "enter_float": float(np.mean([f["enter_float"] for f, e in zip(feats, on_edge) if e])) if on_edge.any() else None,
+            "enter_interior": float(np.mean([f["enter_interior"] for f, e in zip(feats, on_edge) if e])) if on_edge.any() else None,
+            "cos": float(np.median([f["cos"] for f, e in zip(feats, on_edge) if e])) if on_edge.any() else None,
+            "classes": {k: int(sum(1 for f, e in zip(feats, on_edge) if e and f["cls"] == k)) for k in CLASSES}}
+
+
+def edge_report(r: dict, log=print) -> None:
+    log(f"\nedge coverage, {r['model']} {r['grid']}^3, framing camera, {r['samples']} samples: "
+        f"{r['edge_pixels']:,} edge pixels; error {r['err_frame']:.3f} (the frame, as the study; "
+        f"{r['err_cast']:.3f} from the casts' hit counts), signed {r['bias']:+.3f}")
+    log(f"  the mesh itself at the same {r['samples']} samples: error {r['err_floor']:.3f}, signed "
+        f"{r['bias_floor']:+.3f} (the sampling's floor); the contours' excess {r['err_cast'] - r['err_floor']:+.3f}")
+    log(f"  stand-out samples (contour hit, mesh miss): {r['standout_samples']:,} in "
+        f"{r['pixels_with_standout']:,} edge pixels ({r['standout_off_edge']:,} more in pixels the metric "
+        f"does not count); by class " + ", ".join(f"{k} {v}" for k, v in r["classes"].items() if v))
+    log("  excess by the class of the pixel's stand-out samples: " + ", ".join(
+        f"{k} {v:+.3f}" for k, v in sorted(r["excess_by_class"].items(), key=lambda kv: -kv[1]))
+        + f"; pixels without any {r['excess_without_standout']:+.3f}")
+    if r["dist_vox"] is not None:
+        log(f"  a stand-out sample's hit lies {r['dist_vox']:.3f} voxels from the mesh (median), "
+            f"{r['dist_px']:.3f} pixels, in a slab {r['width']:.3f} voxels wide; a voxel there is "
+            f"{r['voxel_px']:.2f} pixels, its normal at {r['cos']:.2f} cosine to the ray (median); the "
+            f"ray still enters its box ∩ slab with the float slab (no quantization) {_pct(r['enter_float'])}, "
+            f"with the interior-only slab {_pct(r['enter_interior'])}")
+
+
 def main(argv=None) -> None:
     argv = sys.argv[1:] if argv is None else argv
-    cases = [(a.split(":")[0], int(a.split(":")[1])) for a in argv] if argv else CASES
-    models = {m.name: m for m in load_models(sorted({c[0] for c in cases}))}
+    def case(a):
+        name, grid = a.split(":")
+        return name, int(grid)
+    edges = [case(a.split("=", 1)[1]) if "=" in a else EDGE_CASE for a in argv if a.startswith("--edge")]
+    cases = [case(a) for a in argv if not a.startswith("--")] if argv else CASES
+    if not argv:
+        edges = [EDGE_CASE]
+    models = {m.name: m for m in load_models(sorted({c[0] for c in cases + edges}))}
     for name, n in cases:
         report(run_case(models[name], n))
+    for name, n in edges:
+        edge_report(edge_case(models[name], n))
 
 
 if __name__ == "__main__":
