@@ -1,8 +1,10 @@
 """Where the contour surface's large depth errors come from (issue 28 item 4, the path camera).
 
-``PYTHONPATH=. python -m bench.contour_outliers [model:grid ...] [--edge[=model:grid]]`` (no
-argument: bunny and teapot at 256^3 and 1024^3, menger at 256^3, and the teapot's edges at 512^3;
-a case alone runs only what it names) prints, per case, the thesis path camera's three poses at
+``PYTHONPATH=. python -m bench.contour_outliers [model:grid[:over] ...] [--edge[=model:grid[:samples]]]
+[--save]`` (no argument: bunny and teapot at 256^3 and 1024^3, menger at 256^3, and the teapot's
+edges at 512^3; a case alone runs only what it names; ``over``: the outliers are the rays more
+than that many voxels off, 3 unless given; ``--save``: the figures into
+docs/results/contour_outliers.json, which section 4 of the study shows) prints, per case, the thesis path camera's three poses at
 640x480 (the fidelity study's own rays, ``bench.exp_fidelity``), the depth error of the contour
 surface against the mesh (Open3D, as the study) over the rays both hit, and a classification of
 every ray more than 3 voxels off by what its hit voxel holds:
@@ -38,6 +40,7 @@ from __future__ import annotations
 
 import math
 import sys
+from pathlib import Path
 
 import numpy as np
 
@@ -52,6 +55,8 @@ from .common import MeshRaycaster, _brute_force_hits, load_models, path_poses, p
 CASES = [("bunny", 256), ("bunny", 1024), ("teapot", 256), ("teapot", 1024), ("menger", 256)]
 POSES, W, H = 3, 640, 480   # the study's full configuration (bench.exp_fidelity.CONFIG)
 OFF = 3.0                   # voxels: the study's "rays > 3 voxels off"
+CREASE = math.cos(math.radians(25))  # a voxel with a triangle 25 degrees or more off its normal
+RESULTS = Path(__file__).resolve().parent.parent / "docs" / "results" / "contour_outliers.json"
 CLASSES = ("crack", "hole", "parts", "sheets", "between", "silhouette")
 
 
@@ -225,6 +230,7 @@ class Case:
         # the voxel's triangles clipped to its box: their intervals along n (the build's own
         # clip for the float slab), the sheet groups, the interior-only slab, the points
         ivs, pts, ilo, ihi, flo, fhi = [], [], np.inf, -np.inf, np.inf, -np.inf
+        crease = 1.0  # the least |cos| between a triangle's normal and the slab's direction
         for t in ts:
             tri = self.tris[t]
             a, b = _clip_extent(*tri[0], *tri[1], *tri[2], *cell, nx, ny, nz, True)
@@ -235,6 +241,9 @@ class Case:
             f = (poly - cell) @ np.array([nx, ny, nz])
             ivs.append((f.min(), f.max()))
             pts.append(poly)
+            tn = np.cross(tri[1] - tri[0], tri[2] - tri[0])
+            if np.linalg.norm(tn) > 0 and ext > 0:
+                crease = min(crease, abs(tn @ np.array([nx, ny, nz])) / (np.linalg.norm(tn) * math.sqrt(nx * nx + ny * ny + nz * nz)))
             if not _on_boundary(poly, lo_b, hi_b):
                 ilo, ihi = min(ilo, f.min()), max(ihi, f.max())
         pts = np.concatenate(pts) if pts else np.zeros((0, 3))
@@ -251,6 +260,7 @@ class Case:
             "cos": abs(nx * d[0] + ny * d[1] + nz * d[2]) / max(np.linalg.norm(d) * math.sqrt(nx * nx + ny * ny + nz * nz), 1e-300),
             "later": int(face) >= engine.contour.CONTOUR_FACE - 1, "open": qlo == OPEN_LO or qhi == OPEN_HI,
             "hole_near": hole or self._open_edge_near(cell, 1.0),
+            "crease": crease < CREASE,
             "enter_float": bool(ext > 0 and flo <= fhi and _enters(nx, ny, nz, flo, fhi, o, d, cell)),
             "enter_interior": bool(ext > 0 and ilo <= ihi and _enters(nx, ny, nz, ilq, ihq, o, d, cell)),
             "interior_narrower": iq != (qlo, qhi),
@@ -264,10 +274,13 @@ class Case:
         return np.linalg.norm(near - q, axis=1) / self.vs
 
 
-def run_case(model, n: int, log=print) -> dict:
+def run_case(model, n: int, over: float = None) -> dict:
+    """The path camera's rays on the contour surface and the mesh; the outliers (more than
+    ``over`` voxels off, OFF unless given) classified (:meth:`Case.classify`)."""
+    over = OFF if over is None else over
     c = Case(model, n)
     vs = c.vs
-    errs, feats = [], []
+    errs, feats, poses, near_all = [], [], [], []
     checks = {"mesh_hits_missed": 0, "later_than_mesh_vox": 0.0, "later_than_exact_vox": 0.0,
               "cast_world_vs_grid_equal": True}
     for p in path_poses(model.path_file, POSES):
@@ -285,7 +298,11 @@ def run_case(model, n: int, log=print) -> dict:
         e[both] = np.abs(h.t[both] - tm[both]) / vs
         checks["later_than_mesh_vox"] = max(checks["later_than_mesh_vox"], float(((h.t - tm)[both]).max() / vs))
         errs.append(e[both])
-        bad = np.flatnonzero(both & (e > OFF))
+        # every ray's contour hit point, its distance to the mesh (not along the ray)
+        near_all.append(c.nearest(o[both] + h.t[both, None] * d[both]))
+        bad = np.flatnonzero(both & (e > over))
+        poses.append((p, float(e[both].mean()), float(np.percentile(e[both], 95)), len(bad) / both.sum(),
+                      float(e[bad].sum() / e[both].sum())))
         # the outliers' exact float64 first hits, every triangle (world coordinates)
         t64 = _brute_force_hits(model.mesh.triangles, o[bad], d[bad])[0] if len(bad) else np.zeros(0)
         if len(bad):
@@ -296,45 +313,69 @@ def run_case(model, n: int, log=print) -> dict:
             f.update(err=e[r], dist=dist[k])
             feats.append(f)
     return {"model": model.name, "grid": n, "voxel_size": vs, "err": np.concatenate(errs), "feats": feats,
-            "checks": checks}
+            "checks": checks, "poses": poses, "over": over,
+            "near": np.concatenate(near_all)}
 
 
-def report(res: dict, log=print) -> None:
-    err, feats = res["err"], res["feats"]
-    total = err.sum()
-    m = len(err)
-    log(f"\n{res['model']} {res['grid']}^3 path ({POSES} poses, {W}x{H}): {m:,} rays both hit; mean "
-        f"{err.mean():.3f} voxels, p95 {np.percentile(err, 95):.3f}, median {np.median(err):.4f}; "
-        f"{len(feats):,} rays > {OFF:g} voxels off ({_pct(len(feats) / m)}) carry "
-        f"{_pct(sum(f['err'] for f in feats) / total)} of the mean; without them mean "
-        f"{err[err <= OFF].mean():.3f}, p95 {np.percentile(err[err <= OFF], 95):.3f}")
-    c = res["checks"]
-    log(f"  checks: mesh hits missed {c['mesh_hits_missed']}; contour later than Open3D by at most "
-        f"{c['later_than_mesh_vox']:.2e} voxels (float32 rounding), than the exact float64 hit by "
-        f"{c['later_than_exact_vox']:.2e}; world and grid casts equal: {c['cast_world_vs_grid_equal']}")
-    log(f"  {'class':<11} {'rays %':>8} {'of mean %':>10} {'mean err':>9} {'dist':>6} {'width':>6} "
-        f"{'cos':>5} {'open %':>7} {'hole<1 %':>8} {'mean w/o':>9} {'p95 w/o':>8}")
+def summarize(res: dict) -> dict:
+    """The figures of :func:`run_case` (JSON-able): the whole, per pose, per class."""
+    err, feats, over = res["err"], res["feats"], res["over"]
+    total, m = float(err.sum()), len(err)
+    idx = np.flatnonzero(err > over)  # the outliers in cast order, as feats
+    out = {"model": res["model"], "grid": res["grid"], "rays": m, "over": over, "mean": float(err.mean()),
+           "p95": float(np.percentile(err, 95)), "median": float(np.median(err)), "outliers": len(feats),
+           "outlier_share_of_mean": float(err[idx].sum() / total),
+           "mean_without": float(err[err <= over].mean()), "p95_without": float(np.percentile(err[err <= over], 95)),
+           "checks": res["checks"],
+           "near_mean": float(res["near"].mean()), "near_p95": float(np.percentile(res["near"], 95)),
+           "near_max": float(res["near"].max()),
+           "poses": [{"pose": [float(x) for x in p], "mean": mean, "p95": p95, "outlier_rays": share,
+                      "outlier_share_of_mean": carried} for p, mean, p95, share, carried in res["poses"]],
+           "classes": {}}
     for cls in CLASSES:
         sel = [f for f in feats if f["cls"] == cls]
         if not sel:
             continue
         e = np.array([f["err"] for f in sel])
-        # the error array without this class: drop its rays (by value, the class's own errors)
-        mask = np.ones(m, bool)
-        idx = np.flatnonzero(err > OFF)  # the outliers in cast order, as feats
-        cls_mask = np.array([f["cls"] == cls for f in feats])
-        mask[idx[cls_mask]] = False
-        log(f"  {cls:<11} {100 * len(sel) / m:8.3f} {100 * e.sum() / total:10.1f} {e.mean():9.1f} "
-            f"{np.median([f['dist'] for f in sel]):6.3f} {np.median([f['width'] for f in sel]):6.3f} "
-            f"{np.median([f['cos'] for f in sel]):5.2f} {100 * np.mean([f['open'] for f in sel]):7.1f} "
-            f"{100 * np.mean([f['hole_near'] for f in sel]):8.1f} "
-            f"{err[mask].mean():9.3f} {np.percentile(err[mask], 95):8.3f}")
-    still_f = np.mean([f["enter_float"] for f in feats]) if feats else 0
-    still_i = np.mean([f["enter_interior"] for f in feats]) if feats else 0
-    narrower = np.mean([f["interior_narrower"] for f in feats]) if feats else 0
+        keep = np.ones(m, bool)
+        keep[idx[np.array([f["cls"] == cls for f in feats])]] = False
+        out["classes"][cls] = {
+            "rays": len(sel) / m, "share_of_mean": float(e.sum() / total), "mean_err": float(e.mean()),
+            "dist": float(np.median([f["dist"] for f in sel])), "width": float(np.median([f["width"] for f in sel])),
+            "cos": float(np.median([f["cos"] for f in sel])), "open": float(np.mean([f["open"] for f in sel])),
+            "hole_near": float(np.mean([f["hole_near"] for f in sel])),
+            "crease": float(np.mean([f["crease"] for f in sel])),
+            "mean_without": float(err[keep].mean()), "p95_without": float(np.percentile(err[keep], 95))}
+    for k in ("enter_float", "enter_interior", "interior_narrower"):
+        out[k] = float(np.mean([f[k] for f in feats])) if feats else 0.0
+    return out
+
+
+def report(r: dict, log=print) -> None:
+    log(f"\n{r['model']} {r['grid']}^3 path ({POSES} poses, {W}x{H}): {r['rays']:,} rays both hit; mean "
+        f"{r['mean']:.3f} voxels, p95 {r['p95']:.3f}, median {r['median']:.4f}; {r['outliers']:,} rays > "
+        f"{r['over']:g} voxels off ({_pct(r['outliers'] / r['rays'])}) carry {_pct(r['outlier_share_of_mean'])} "
+        f"of the mean; without them mean {r['mean_without']:.3f}, p95 {r['p95_without']:.3f}")
+    log(f"  the contour hit point's distance to the nearest mesh point (every ray both hit): mean "
+        f"{r['near_mean']:.3f} voxels, p95 {r['near_p95']:.3f}, max {r['near_max']:.3f}")
+    for q in r["poses"]:
+        p = q["pose"]
+        log(f"  pose (x y z {p[0]:.2f} {p[1]:.2f} {p[2]:.2f}, pitch {p[3]:.1f}, yaw {p[4]:.1f}): mean {q['mean']:.3f}, "
+            f"p95 {q['p95']:.3f}; {_pct(q['outlier_rays'])} of its rays > {r['over']:g} voxels off carry "
+            f"{_pct(q['outlier_share_of_mean'])} of its mean")
+    c = r["checks"]
+    log(f"  checks: mesh hits missed {c['mesh_hits_missed']}; contour later than Open3D by at most "
+        f"{c['later_than_mesh_vox']:.2e} voxels (float32 rounding), than the exact float64 hit by "
+        f"{c['later_than_exact_vox']:.2e}; world and grid casts equal: {c['cast_world_vs_grid_equal']}")
+    log(f"  {'class':<11} {'rays %':>8} {'of mean %':>10} {'mean err':>9} {'dist':>6} {'width':>6} "
+        f"{'cos':>5} {'open %':>7} {'hole<1 %':>8} {'crease %':>8} {'mean w/o':>9} {'p95 w/o':>8}")
+    for cls, k in r["classes"].items():
+        log(f"  {cls:<11} {100 * k['rays']:8.3f} {100 * k['share_of_mean']:10.1f} {k['mean_err']:9.1f} "
+            f"{k['dist']:6.3f} {k['width']:6.3f} {k['cos']:5.2f} {100 * k['open']:7.1f} "
+            f"{100 * k['hole_near']:8.1f} {100 * k['crease']:8.1f} {k['mean_without']:9.3f} {k['p95_without']:8.3f}")
     log(f"  counterfactual at the hit voxel: the ray still enters box ∩ slab with the float slab "
-        f"(no quantization) {_pct(still_f)}, with the interior-only slab {_pct(still_i)} "
-        f"(the interior-only slab is narrower for {_pct(narrower)} of them)")
+        f"(no quantization) {_pct(r['enter_float'])}, with the interior-only slab {_pct(r['enter_interior'])} "
+        f"(the interior-only slab is narrower for {_pct(r['interior_narrower'])} of them)")
 
 
 EDGE_CASE, EDGE_SAMPLES, COVERAGE_GRID = ("teapot", 512), 4, 8   # bench.exp_fidelity's edge figure
@@ -399,6 +440,7 @@ def edge_case(model, n: int, samples: int = EDGE_SAMPLES, m: int = COVERAGE_GRID
             "enter_float": float(np.mean([f["enter_float"] for f, e in zip(feats, on_edge) if e])) if on_edge.any() else None,
             "enter_interior": float(np.mean([f["enter_interior"] for f, e in zip(feats, on_edge) if e])) if on_edge.any() else None,
             "cos": float(np.median([f["cos"] for f, e in zip(feats, on_edge) if e])) if on_edge.any() else None,
+            "crease": float(np.mean([f["crease"] for f, e in zip(feats, on_edge) if e])) if on_edge.any() else None,
             "classes": {k: int(sum(1 for f, e in zip(feats, on_edge) if e and f["cls"] == k)) for k in CLASSES}}
 
 
@@ -419,23 +461,35 @@ def edge_report(r: dict, log=print) -> None:
             f"{r['dist_px']:.3f} pixels, in a slab {r['width']:.3f} voxels wide; a voxel there is "
             f"{r['voxel_px']:.2f} pixels, its normal at {r['cos']:.2f} cosine to the ray (median); the "
             f"ray still enters its box ∩ slab with the float slab (no quantization) {_pct(r['enter_float'])}, "
-            f"with the interior-only slab {_pct(r['enter_interior'])}")
+            f"with the interior-only slab {_pct(r['enter_interior'])}; {_pct(r['crease'])} of them in a voxel "
+            f"with a crease (a triangle 25 degrees or more off the normal)")
 
 
 def main(argv=None) -> None:
     argv = sys.argv[1:] if argv is None else argv
-    def case(a):
-        name, grid = a.split(":")
-        return name, int(grid)
+    save = "--save" in argv
+    argv = [a for a in argv if a != "--save"]
+    def case(a):  # model:grid[:samples of an edge case, or the outliers' voxels of a depth case]
+        name, grid, *k = a.split(":")
+        return (name, int(grid), *map(float, k))
     edges = [case(a.split("=", 1)[1]) if "=" in a else EDGE_CASE for a in argv if a.startswith("--edge")]
     cases = [case(a) for a in argv if not a.startswith("--")] if argv else CASES
     if not argv:
         edges = [EDGE_CASE]
     models = {m.name: m for m in load_models(sorted({c[0] for c in cases + edges}))}
-    for name, n in cases:
-        report(run_case(models[name], n))
-    for name, n in edges:
-        edge_report(edge_case(models[name], n))
+    saved = {"cases": [], "edges": [], "poses": POSES, "resolution": [W, H]}
+    for name, n, *over in cases:
+        r = summarize(run_case(models[name], n, *map(float, over)))
+        report(r)
+        saved["cases"].append(r)
+    for name, n, *k in edges:
+        r = edge_case(models[name], n, *map(int, k))
+        edge_report(r)
+        saved["edges"].append(r)
+    if save:
+        import json
+        RESULTS.write_text(json.dumps(saved, indent=1) + "\n")
+        print(f"\nsaved {RESULTS}")
 
 
 if __name__ == "__main__":
