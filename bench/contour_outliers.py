@@ -196,8 +196,10 @@ class Case:
         self.model, self.n = model, n
         gtris = _grid_triangles(mesh, n)
         (self.tris, self.keys, self.starts, self.order, self.tri_ids, normals, _, _) = voxel_pairs(gtris, n)
-        contours = engine.contour.contours_from_pairs(self.tris, n, self.keys, self.starts, self.order,
-                                                      self.tri_ids, normals)
+        contours, slabs = engine.contour.contours_from_pairs(self.tris, n, self.keys, self.starts, self.order,
+                                                             self.tri_ids, normals, slabs=True)
+        #: voxels whose triangles keep no point in the box (their contour is the whole box)
+        self.empty_slabs = int((~(slabs[:, 0] <= slabs[:, 1])).sum())
         origin, self.vs = engine.grid_transform(mesh.bounds, n)
         self.grid = VoxelGrid(keys_to_coords(self.keys, n), n, origin, self.vs, normals, _sorted=True,
                               contours=contours)
@@ -282,7 +284,7 @@ def run_case(model, n: int, over: float = None) -> dict:
     vs = c.vs
     errs, feats, poses, near_all = [], [], [], []
     checks = {"mesh_hits_missed": 0, "later_than_mesh_vox": 0.0, "later_than_exact_vox": 0.0,
-              "cast_world_vs_grid_equal": True}
+              "cast_world_vs_grid_equal": True, "empty_slabs": c.empty_slabs}
     for p in path_poses(model.path_file, POSES):
         cam = pose_camera(c.grid, p, W, H)
         o, d = cam.rays()
@@ -366,7 +368,8 @@ def report(r: dict, log=print) -> None:
     c = r["checks"]
     log(f"  checks: mesh hits missed {c['mesh_hits_missed']}; contour later than Open3D by at most "
         f"{c['later_than_mesh_vox']:.2e} voxels (float32 rounding), than the exact float64 hit by "
-        f"{c['later_than_exact_vox']:.2e}; world and grid casts equal: {c['cast_world_vs_grid_equal']}")
+        f"{c['later_than_exact_vox']:.2e}; world and grid casts equal: {c['cast_world_vs_grid_equal']}; voxels "
+        f"without a point of the mesh in their box: {c['empty_slabs']}")
     log(f"  {'class':<11} {'rays %':>8} {'of mean %':>10} {'mean err':>9} {'dist':>6} {'width':>6} "
         f"{'cos':>5} {'open %':>7} {'hole<1 %':>8} {'crease %':>8} {'mean w/o':>9} {'p95 w/o':>8}")
     for cls, k in r["classes"].items():
@@ -494,3 +497,152 @@ def main(argv=None) -> None:
 
 if __name__ == "__main__":
     main()
+
+
+# ---------------------------------------------------------------- the study's section
+
+def section(page) -> None:
+    """Section 4's diagnosis of the contour's large depth errors, from the saved figures
+    (docs/results/contour_outliers.json, written by ``--save``); nothing when there are none."""
+    import json
+
+    from .report import table
+
+    p = page.folders.results / RESULTS.name
+    if not p.exists():
+        return
+    saved = json.loads(p.read_text())
+    cases = saved.get("cases") or []
+    if not cases:
+        return
+    main = [c for c in cases if c["over"] == OFF]
+    page.add("### Where the contour's large depth errors come from (the path camera)")
+    page.add(f"`PYTHONPATH=. python -m bench.contour_outliers` ([`{RESULTS.name}`](results/{RESULTS.name})): the "
+             f"path camera's {saved['poses']} poses at {saved['resolution'][0]}x{saved['resolution'][1]} as above, "
+             f"the contours cast through the octree against Open3D, over the rays both hit. Each ray more than "
+             f"{OFF:g} voxels off is classified by what its hit voxel holds: `crack` (an exact float64 "
+             f"ray-triangle test over every triangle finds a hit more than a voxel nearer than Open3D's: the mesh's "
+             f"answer would be wrong), `hole` (the voxel's closed box meets an open edge of the mesh, an edge of one "
+             f"triangle), `parts` (triangles of two connected parts), `sheets` (its triangles clipped to the box "
+             f"fall in two groups along the normal, a level apart), `between` (one group, but the clipped mesh "
+             f"surrounds the ray across it) and `silhouette` (the rest: the mesh on one side of the ray, which "
+             f"passes beside it through the slab). Per class: its share of the rays and of the mean, the median "
+             f"distance from the contour hit point to the nearest mesh point, the slab's width and |cos| between "
+             f"the ray and the normal, the share of its voxels with a crease (a triangle 25 degrees or more off "
+             f"the normal), and the mean and p95 without the class. Errors and distances in voxels.")
+    rows = []
+    for c in cases:
+        rows.append([c["model"], c["grid"], f"> {c['over']:g}", f"{c['mean']:.3f}", f"{c['p95']:.3f}",
+                     f"{100 * c['outliers'] / c['rays']:.2f}", f"{100 * c['outlier_share_of_mean']:.1f}",
+                     f"{c['mean_without']:.3f}", f"{c['p95_without']:.3f}", f"{c['near_mean']:.3f}",
+                     f"{c['near_p95']:.3f}", " / ".join(f"{q['mean']:.2f}" for q in c["poses"])])
+    page.add(table(["model", "grid", "outliers (voxels off)", "mean", "p95", "outlier rays %", "their share of the mean %",
+                    "mean without them", "p95 without them", "hit to mesh: mean", "hit to mesh: p95",
+                    "mean per pose"], rows))
+    rows = []
+    for c in cases:
+        for cls, k in c["classes"].items():
+            rows.append([c["model"], c["grid"], f"> {c['over']:g}", cls, f"{100 * k['rays']:.3f}",
+                         f"{100 * k['share_of_mean']:.1f}", f"{k['mean_err']:.1f}", f"{k['dist']:.2f}",
+                         f"{k['width']:.3f}", f"{k['cos']:.2f}", f"{100 * k['crease']:.0f}",
+                         f"{k['mean_without']:.3f}", f"{k['p95_without']:.3f}"])
+    page.add(table(["model", "grid", "outliers", "class", "rays %", "share of mean %", "mean error", "hit to mesh",
+                    "slab width", "cos", "crease %", "mean without", "p95 without"], rows))
+
+    def get(model, grid, over=OFF):
+        return next((c for c in cases if (c["model"], c["grid"], c["over"]) == (model, grid, over)), None)
+
+    def cls(c, name, key, fmt="{:.3f}"):
+        k = c["classes"].get(name) if c else None
+        return fmt.format(k[key]) if k else "-"
+
+    def span(key, scale=1.0, fmt="{:.3f}", source=None):
+        xs = [scale * c[key] for c in (source or main)]
+        return f"{fmt.format(min(xs))}-{fmt.format(max(xs))}"
+
+    notes = []
+    ck = [c["checks"] for c in cases]
+    notes.append(
+        f"The metric holds: both surfaces are compared over the same rays (neither misses a mesh hit: "
+        f"{sum(k['mesh_hits_missed'] for k in ck)} here, so the rays both hit are the mesh's hits for voxels and "
+        f"contours alike), t is the world distance along the same unit rays handed to both casters (the study's "
+        f"grid rays give the world cast's t bit for bit: {all(k['cast_world_vs_grid_equal'] for k in ck)}), and "
+        f"no outlier is a crack: for none does the exact float64 test find a nearer hit than Open3D's, and the "
+        f"contour hit is never later than the float64 hit ({max(k['later_than_exact_vox'] for k in ck):.1g} "
+        f"voxels) and at most {max(k['later_than_mesh_vox'] for k in ck):.1g} voxels later than Open3D's float32 one.")
+    shares = ", ".join(f"{100 * c['outliers'] / c['rays']:.2f} %" for c in main)
+    notes.append(
+        f"The mean is carried by {span('outliers', fmt='{:,.0f}')} rays a case "
+        f"(over {OFF:g} voxels: {shares} of the rays) that carry {span('outlier_share_of_mean', 100, '{:.0f}')} % of it; without them the mean is "
+        f"{span('mean_without')} voxels and the p95 {span('p95_without')}. Across the ray those hits are as close "
+        f"to the mesh as any (the hit point is a median {min(k['dist'] for c in main for k in c['classes'].values() if k['rays'] * c['rays'] >= 20):.2f}-"
+        f"{max(k['dist'] for c in main for k in c['classes'].values() if k['rays'] * c['rays'] >= 20):.2f} voxels from the "
+        f"nearest mesh point; over every ray the mean distance is {span('near_mean')} voxels); along the ray the "
+        f"mesh's own hit is far behind, through an opening beside the voxel, so the depth error measures what "
+        f"lies behind, not the surface.")
+    b256, b1k, t256, t1k, m256 = (get("bunny", 256), get("bunny", 1024), get("teapot", 256), get("teapot", 1024),
+                                  get("menger", 256))
+    if b256 and t256:
+        notes.append(
+            f"`hole` carries {cls(b256, 'hole', 'share_of_mean', '{:.0%}')} of the bunny's mean at 256^3 "
+            f"({cls(b1k, 'hole', 'share_of_mean', '{:.0%}')} at 1024^3) and {cls(t256, 'hole', 'share_of_mean', '{:.0%}')} "
+            f"of the teapot's ({cls(t1k, 'hole', 'share_of_mean', '{:.0%}')}): the bunny's base is open (123 open "
+            f"edges; the third pose looks up at it and has {b256['poses'][-1]['mean']:.2f} of the mean's "
+            f"{b256['mean']:.2f}), and the teapot's body rim around the lid, the lid's lower rim and the spout's "
+            f"ends are open edges (64). A rim voxel's slab is the plane of the surface in it (a median "
+            f"{cls(b256, 'hole', 'width')} voxels wide) and, like the box, it runs past the open edge: a ray "
+            f"through the opening within the rim voxel meets it (a median {cls(b256, 'hole', 'dist', '{:.2f}')} "
+            f"voxels from the rim) while the mesh's hit is the far inside ({cls(b256, 'hole', 'mean_err', '{:.0f}')} "
+            f"to {cls(b1k, 'hole', 'mean_err', '{:.0f}')} voxels on). Inherent to conservative slab contours: any slab "
+            f"that holds the rim's piece of surface holds the box's whole cross-section along it, so a hole is "
+            f"closed within a voxel of its rim (one under about two voxels across, entirely). Without the class "
+            f"the bunny's mean is {cls(b256, 'hole', 'mean_without')} (256^3) and {cls(b1k, 'hole', 'mean_without')} "
+            f"(1024^3).")
+    if t256 and m256:
+        notes.append(
+            f"`silhouette` is a crease seen beside its edge, not a grazing smooth surface, where it matters: "
+            f"{cls(m256, 'silhouette', 'share_of_mean', '{:.0%}')} of menger's mean at 256^3 (the cube edges: "
+            f"{cls(m256, 'silhouette', 'crease', '{:.0%}')} of the voxels hold a crease, the slab along the edge's "
+            f"diagonal normal {cls(m256, 'silhouette', 'width', '{:.2f}')} voxels wide) and "
+            f"{cls(t256, 'silhouette', 'share_of_mean', '{:.0%}')} of the teapot's "
+            f"({cls(t1k, 'silhouette', 'share_of_mean', '{:.0%}')} at 1024^3; the lid's outer crease over the gap "
+            f"between lid and body, {cls(t256, 'silhouette', 'crease', '{:.0%}')} creased, slabs "
+            f"{cls(t256, 'silhouette', 'width', '{:.2f}')} and {cls(t1k, 'silhouette', 'width', '{:.2f}')} wide); "
+            f"the bunny's are a few percent of its mean, grazing rays (|cos| {cls(b256, 'silhouette', 'cos', '{:.2f}')}). "
+            f"Inherent to one slab along the stored normal: the slab must hold both faces of the crease inside the "
+            f"box, so it holds the wedge between their planes outside the solid too, and a ray that passes the edge "
+            f"through that wedge meets it while the mesh's hit is behind the edge. Without the class menger's mean "
+            f"is {cls(m256, 'silhouette', 'mean_without')}; the teapot needs both classes gone (its lid gap): "
+            f"without one it is {cls(t256, 'hole', 'mean_without')} or {cls(t256, 'silhouette', 'mean_without')} "
+            f"at 256^3, without every outlier {t256['mean_without']:.3f}.")
+    low = [c for c in cases if c["over"] != OFF]
+    if low:
+        notes.append(
+            "The p95 that fails at 64^3 is the same classes at a coarse grid: "
+            + "; ".join(f"{c['model']} {c['grid']}^3, rays over {c['over']:g} voxel: {100 * c['outliers'] / c['rays']:.1f} % "
+                        f"of the rays, p95 {c['p95']:.2f}, without `silhouette` {cls(c, 'silhouette', 'p95_without', '{:.2f}')} "
+                        f"(its slabs {cls(c, 'silhouette', 'width', '{:.2f}')} wide, {cls(c, 'silhouette', 'crease', '{:.0%}')} "
+                        f"creased), without every outlier {c['p95_without']:.2f}" for c in low) + ".")
+    notes.append(
+        f"Nothing here is fixable exactly and conservatively within 2 bytes a voxel, and the contours are "
+        f"unchanged: at its hit voxel, an outlier's ray would still enter box ∩ slab with the float slab before "
+        f"quantization for {span('enter_float', 100, '{:.1f}')} % of the outliers (rounding out to a level costs "
+        f"the rest, 1-2 %, at that voxel only), and with a slab from the box's interior only (no triangle that "
+        f"touches the box only on its boundary) for {span('enter_interior', 100, '{:.1f}')} %; the slab test "
+        f"dequantizes with the quantizer's own operations, so it is no looser than the stored slab. Voxels whose "
+        f"box holds no point of the mesh (their contour the whole box): "
+        f"{sum(k.get('empty_slabs', 0) for k in ck)} in these grids.")
+    page.add("\n".join(f"- {x}" for x in notes))
+    for e in saved.get("edges") or []:
+        page.add(
+            f"Edge coverage, {e['model']} {e['grid']}^3, {e['samples']} samples: error {e['err_frame']:.3f} over "
+            f"{e['edge_pixels']:,} edge pixels = {e['err_floor']:.3f}, what the mesh itself scores with the same "
+            f"{e['samples']} samples against its {COVERAGE_GRID}x{COVERAGE_GRID} area (the sampling's floor), plus "
+            f"{e['err_cast'] - e['err_floor']:.3f} from {e['standout_samples']:,} stand-out samples in "
+            f"{e['pixels_with_standout']:,} edge pixels (the contour hits a sample the mesh misses; "
+            + ", ".join(f"{k} {v}" for k, v in e["classes"].items() if v)
+            + f"): a median {e['dist_vox']:.2f} voxels ({e['dist_px']:.2f} pixels) outside the silhouette, in "
+            f"slabs {e['width']:.2f} voxels wide, {100 * e['crease']:.0f} % at a crease, a voxel "
+            f"{e['voxel_px']:.2f} pixels there; the float slab would still hold {100 * e['enter_float']:.0f} % of "
+            f"them." if e.get("dist_vox") is not None else
+            f"Edge coverage, {e['model']} {e['grid']}^3: error {e['err_frame']:.3f}, the floor {e['err_floor']:.3f}.")

@@ -263,6 +263,9 @@ def report(page, saved) -> None:
         page.add(table(["model", "grid", "samples", "surface", "edge pixels", "error vs mesh edge", "signed"],
                        [[e["model"], e["grid"], e["samples"], e["surface"], f(e["edge_pixels"]),
                          f"{e['edge_error']:.3f}", f"{e['edge_bias']:+.3f}"] for e in edges]))
+    if contours:  # where the contour's large errors come from (bench.contour_outliers' saved figures)
+        from .contour_outliers import section
+        section(page)
     plot_fidelity(rows, page.folders.img)
     page.add("![fidelity](img/fidelity.png)")
     voxel_rows = [r for r in rows if _surface(r) == "voxel" and _camera(r) == "path"]
