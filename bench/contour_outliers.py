@@ -43,14 +43,16 @@ import sys
 from pathlib import Path
 
 import numpy as np
+from numba import prange
 
 import engine
+from engine._numba import parallel_kernel
 from engine.contour import OPEN_HI, OPEN_LO, _clip_extent, _quantize, levels, slab_widths
 from engine.grid import VoxelGrid
 from engine.normals import decode, encode
 from engine.voxelize import _grid_triangles, keys_to_coords, voxel_pairs
 
-from .common import MeshRaycaster, _brute_force_hits, load_models, path_poses, pose_camera
+from .common import MeshRaycaster, load_models, path_poses, pose_camera
 
 CASES = [("bunny", 256), ("bunny", 1024), ("teapot", 256), ("teapot", 1024), ("menger", 256)]
 POSES, W, H = 3, 640, 480   # the study's full configuration (bench.exp_fidelity.CONFIG)
@@ -58,6 +60,47 @@ OFF = 3.0                   # voxels: the study's "rays > 3 voxels off"
 CREASE = math.cos(math.radians(25))  # a voxel with a triangle 25 degrees or more off its normal
 RESULTS = Path(__file__).resolve().parent.parent / "docs" / "results" / "contour_outliers.json"
 CLASSES = ("crack", "hole", "parts", "sheets", "between", "silhouette")
+
+
+@parallel_kernel
+def _first_hits64(tris, o, d, out):
+    """out[r] = t of ray r's first hit over every triangle (Moller-Trumbore in float64, edges and
+    vertices count, t > 0), inf on a miss: the study's independent check of the mesh caster.
+    O(rays x triangles)."""
+    for r in prange(d.shape[0]):
+        best = np.inf
+        ox, oy, oz = o[r, 0], o[r, 1], o[r, 2]
+        dx, dy, dz = d[r, 0], d[r, 1], d[r, 2]
+        for k in range(tris.shape[0]):
+            ax, ay, az = tris[k, 0, 0], tris[k, 0, 1], tris[k, 0, 2]
+            e1x, e1y, e1z = tris[k, 1, 0] - ax, tris[k, 1, 1] - ay, tris[k, 1, 2] - az
+            e2x, e2y, e2z = tris[k, 2, 0] - ax, tris[k, 2, 1] - ay, tris[k, 2, 2] - az
+            px, py, pz = dy * e2z - dz * e2y, dz * e2x - dx * e2z, dx * e2y - dy * e2x
+            det = px * e1x + py * e1y + pz * e1z
+            if det == 0.0:
+                continue
+            inv = 1.0 / det
+            sx, sy, sz = ox - ax, oy - ay, oz - az
+            u = (sx * px + sy * py + sz * pz) * inv
+            if u < 0.0 or u > 1.0:
+                continue
+            qx, qy, qz = sy * e1z - sz * e1y, sz * e1x - sx * e1z, sx * e1y - sy * e1x
+            v = (dx * qx + dy * qy + dz * qz) * inv
+            if v < 0.0 or u + v > 1.0:
+                continue
+            t = (e2x * qx + e2y * qy + e2z * qz) * inv
+            if t > 0.0 and t < best:
+                best = t
+        out[r] = best
+
+
+def first_hits64(tris, o, d) -> np.ndarray:
+    """:func:`_first_hits64` of world rays (o may be one shared origin)."""
+    o = np.ascontiguousarray(np.broadcast_to(o, d.shape), dtype=np.float64)
+    out = np.empty(len(d))
+    if len(d):
+        _first_hits64(np.ascontiguousarray(tris, dtype=np.float64), o, np.ascontiguousarray(d, dtype=np.float64), out)
+    return out
 
 
 def boundary_edges(tris: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -306,7 +349,7 @@ def run_case(model, n: int, over: float = None) -> dict:
         poses.append((p, float(e[both].mean()), float(np.percentile(e[both], 95)), len(bad) / both.sum(),
                       float(e[bad].sum() / e[both].sum())))
         # the outliers' exact float64 first hits, every triangle (world coordinates)
-        t64 = _brute_force_hits(model.mesh.triangles, o[bad], d[bad])[0] if len(bad) else np.zeros(0)
+        t64 = first_hits64(model.mesh.triangles, o[bad], d[bad])
         if len(bad):
             checks["later_than_exact_vox"] = max(checks["later_than_exact_vox"], float(((h.t[bad] - t64) / vs).max()))
         dist = c.nearest(o[bad] + h.t[bad, None] * d[bad])
