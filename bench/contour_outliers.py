@@ -609,7 +609,7 @@ def section(page) -> None:
         f"The metric holds: both surfaces are compared over the same rays (neither misses a mesh hit: "
         f"{sum(k['mesh_hits_missed'] for k in ck)} here, so the rays both hit are the mesh's hits for voxels and "
         f"contours alike), t is the world distance along the same unit rays handed to both casters (the study's "
-        f"grid rays give the world cast's t bit for bit: {all(k['cast_world_vs_grid_equal'] for k in ck)}), and "
+        f"grid rays give the world cast's t bit for bit{'' if all(k['cast_world_vs_grid_equal'] for k in ck) else ': NOT here'}), and "
         f"no outlier is a crack: for none does the exact float64 test find a nearer hit than Open3D's, and the "
         f"contour hit is never later than the float64 hit ({max(k['later_than_exact_vox'] for k in ck):.1g} "
         f"voxels) and at most {max(k['later_than_mesh_vox'] for k in ck):.1g} voxels later than Open3D's float32 one.")
@@ -670,22 +670,34 @@ def section(page) -> None:
         f"Nothing here is fixable exactly and conservatively within 2 bytes a voxel, and the contours are "
         f"unchanged: at its hit voxel, an outlier's ray would still enter box ∩ slab with the float slab before "
         f"quantization for {span('enter_float', 100, '{:.1f}')} % of the outliers (rounding out to a level costs "
-        f"the rest, 1-2 %, at that voxel only), and with a slab from the box's interior only (no triangle that "
+        f"the rest, at that voxel only), and with a slab from the box's interior only (no triangle that "
         f"touches the box only on its boundary) for {span('enter_interior', 100, '{:.1f}')} %; the slab test "
         f"dequantizes with the quantizer's own operations, so it is no looser than the stored slab. Voxels whose "
         f"box holds no point of the mesh (their contour the whole box): "
         f"{sum(k.get('empty_slabs', 0) for k in ck)} in these grids.")
     page.add("\n".join(f"- {x}" for x in notes))
-    for e in saved.get("edges") or []:
-        page.add(
-            f"Edge coverage, {e['model']} {e['grid']}^3, {e['samples']} samples: error {e['err_frame']:.3f} over "
+    edges = [e for e in saved.get("edges") or [] if e.get("dist_vox") is not None]
+    if edges:
+        from .exp_fidelity import EDGE_ERROR
+        lines = [
+            f"{e['model']} {e['grid']}^3, {e['samples']} samples: error {e['err_frame']:.3f} over "
             f"{e['edge_pixels']:,} edge pixels = {e['err_floor']:.3f}, what the mesh itself scores with the same "
-            f"{e['samples']} samples against its {COVERAGE_GRID}x{COVERAGE_GRID} area (the sampling's floor), plus "
+            f"samples against its {COVERAGE_GRID}x{COVERAGE_GRID} area (the sampling's floor), plus "
             f"{e['err_cast'] - e['err_floor']:.3f} from {e['standout_samples']:,} stand-out samples in "
-            f"{e['pixels_with_standout']:,} edge pixels (the contour hits a sample the mesh misses; "
+            f"{e['pixels_with_standout']:,} of the edge pixels (the contour hits a sample the mesh misses; "
             + ", ".join(f"{k} {v}" for k, v in e["classes"].items() if v)
             + f"): a median {e['dist_vox']:.2f} voxels ({e['dist_px']:.2f} pixels) outside the silhouette, in "
             f"slabs {e['width']:.2f} voxels wide, {100 * e['crease']:.0f} % at a crease, a voxel "
-            f"{e['voxel_px']:.2f} pixels there; the float slab would still hold {100 * e['enter_float']:.0f} % of "
-            f"them." if e.get("dist_vox") is not None else
-            f"Edge coverage, {e['model']} {e['grid']}^3: error {e['err_frame']:.3f}, the floor {e['err_floor']:.3f}.")
+            f"{e['voxel_px']:.2f} pixels there; with the float slab {100 * e['enter_float']:.0f} % of them would "
+            f"still hit." for e in edges]
+        floor = max(e["err_floor"] for e in edges)
+        part = [e["excess_by_class"].get("silhouette", 0.0) / max(e["err_cast"] - e["err_floor"], 1e-12) for e in edges]
+        sil = f"{100 * min(part):.0f}-{100 * max(part):.0f} %" if len(part) > 1 else f"{100 * part[0]:.0f} %"
+        page.add(f"Edge coverage (the framing camera, as the edge table above; "
+                 f"`python -m bench.contour_outliers --edge=model:grid`), the error split into the sampling's "
+                 f"floor and the contours' excess over it:\n\n" + "\n".join(f"- {x}" for x in lines)
+                 + f"\n\nWith a floor of {floor:.2f} at 4 samples the target of {EDGE_ERROR} leaves the contours "
+                 f"about {EDGE_ERROR - floor:.2f}; `silhouette` stand-out carries {sil} of the excess (the slab's "
+                 f"part outside the silhouette, widest at the teapot's creases: its 894 triangles meet at visible "
+                 f"angles), inherent to one slab along the stored normal as above, and it shrinks with the voxel's "
+                 f"size in pixels.")
