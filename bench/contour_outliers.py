@@ -1,40 +1,46 @@
 """Where the contour surface's large depth errors come from (issue 28 item 4, the path camera).
 
-``PYTHONPATH=. python -m bench.contour_outliers [model:grid[:over] ...] [--edge[=model:grid[:samples]]]
-[--save]`` (no argument: bunny and teapot at 256^3 and 1024^3, menger at 256^3, and the teapot's
-edges at 512^3; a case alone runs only what it names; ``over``: the outliers are the rays more
-than that many voxels off, 3 unless given; ``--save``: the figures into
-docs/results/contour_outliers.json, which section 4 of the study shows) prints, per case, the thesis path camera's three poses at
-640x480 (the fidelity study's own rays, ``bench.exp_fidelity``), the depth error of the contour
-surface against the mesh (Open3D, as the study) over the rays both hit, and a classification of
-every ray more than 3 voxels off by what its hit voxel holds:
+``PYTHONPATH=. python -m bench.contour_outliers [model:grid[:over] ...]
+[--edge[=model:grid[:samples]]] [--save]``; no argument: bunny and teapot at 256^3 and 1024^3,
+menger at 256^3 and the teapot's edges at 512^3 (named cases run alone); ``over``: the outliers
+are the rays more than that many voxels off (3, the study's figure, unless given); ``--save``
+writes the figures to docs/results/contour_outliers.json, which section 4 of the study shows
+(``python -m bench --report-only`` redraws it).
+
+Per case: the thesis path camera's three poses at 640x480 (the fidelity study's own rays,
+``bench.exp_fidelity``), the contour surface's depth error against the mesh (Open3D, as the
+study) over the rays both hit, and every outlier classified by what its hit voxel holds, the
+first that applies:
 
 - ``crack``: the mesh caster missed a hit it should have had (an exact float64 ray-triangle test
   over every triangle finds one more than a voxel nearer than Open3D's float32 answer);
-- ``hole``: the hit voxel's closed box meets an open boundary edge of the mesh (an edge of one
-  triangle only, vertices welded where equal): the slab spans the hole's part of the box;
+- ``hole``: the hit voxel's closed box meets an open edge of the mesh (an edge of one triangle
+  only, vertices welded where equal): the slab spans the box's part beyond the edge;
+- ``parts``: the voxel holds triangles of two connected parts of the mesh (the teapot's lid
+  and body);
 - ``sheets``: the voxel's triangles, clipped to its box, fall in two or more disjoint groups
   along its normal (a gap of at least one quantization level): the slab spans the gap;
 - ``between``: one group, but the clipped mesh lies on both sides of the ray (its projection on
-  the plane across the ray surrounds the ray: no line through the ray separates it), a fold or
-  a crevice narrower than the voxel;
+  the plane across the ray surrounds the ray: no line through the ray separates it);
 - ``silhouette``: the rest, the clipped mesh on one side of the ray: the ray passes beside the
-  surface through the slab's part that stands out of it.
+  surface through the slab's part that stands out of it (beside a crease or grazing).
 
-Per class: its share of the compared rays, its share of the mean error, the median distance
-from the contour hit point to the nearest mesh point and the slab's width (voxels), and the
-mean and p95 without the class. Then the counterfactual slabs: the share of the outliers whose
-ray would still enter its hit voxel's box ∩ slab with the float slab before quantization, and
-with the slab over the box's interior only (no triangle that touches the box only on its
+Per class: its share of the rays and of the mean error, the median distance from the contour
+hit point to the nearest mesh point, the slab's width (voxels) and |cos| of the ray to the
+normal, the share of voxels with a crease (a triangle 25 degrees or more off the normal), and
+the mean and p95 without the class. Then the counterfactual slabs: the share of the outliers
+whose ray would still enter its hit voxel's box ∩ slab with the float slab before quantization,
+and with the slab over the box's interior only (no triangle that touches the box only on its
 boundary): what rounding and boundary touches cost, at that voxel.
 
-Edge coverage (``--edge``, the teapot at 512^3, 4 samples, framing camera, as the study): the
-mesh's own error at the same 4 samples (the sampling's floor) and the contour frame's excess over
-it, split by the class of the stand-out samples (hit by the contours, missed by the mesh).
+Edge coverage (``--edge``, framing camera and samples as the study's edge table): the mesh's
+own error at the same samples (the sampling's floor) and the contour frame's excess over it,
+split by the class of the stand-out samples (hit by the contours, missed by the mesh).
 
-Cost: per case one voxelization with contours, an octree build, three casts of 307,200 rays
-on each surface and the mesh, and an exact float64 test of the outliers against every triangle
-(O(outliers x triangles), the largest part at 1024^3: about a minute a case on 2 cores).
+Cost: per case a voxelization with contours, an octree build, three casts of 307,200 rays on
+the contours and the mesh, the outliers' float64 test against every triangle (O(outliers x
+triangles), parallel) and their classification in Python (about 1 ms an outlier): from 10 s
+(teapot 256^3) to 3 minutes (menger 256^3, 16,539 outliers) on 2 shared cores.
 """
 from __future__ import annotations
 
@@ -271,6 +277,7 @@ class Case:
         ts = self.tri_ids[self.order[self.starts[g]:self.starts[g + 1]]]
         nx, ny, nz = decode(self.codes[g])
         ext = abs(nx) + abs(ny) + abs(nz)
+        nrm, nlen = np.array([nx, ny, nz]), math.sqrt(nx * nx + ny * ny + nz * nz)
         qlo, qhi = (int(q) for q in self.grid.contours[g])
         # the voxel's triangles clipped to its box: their intervals along n (the build's own
         # clip for the float slab), the sheet groups, the interior-only slab, the points
@@ -288,7 +295,7 @@ class Case:
             pts.append(poly)
             tn = np.cross(tri[1] - tri[0], tri[2] - tri[0])
             if np.linalg.norm(tn) > 0 and ext > 0:
-                crease = min(crease, abs(tn @ np.array([nx, ny, nz])) / (np.linalg.norm(tn) * math.sqrt(nx * nx + ny * ny + nz * nz)))
+                crease = min(crease, abs(tn @ nrm) / (np.linalg.norm(tn) * nlen))
             if not _on_boundary(poly, lo_b, hi_b):
                 ilo, ihi = min(ilo, f.min()), max(ihi, f.max())
         pts = np.concatenate(pts) if pts else np.zeros((0, 3))
@@ -302,7 +309,7 @@ class Case:
         ilq, ihq = levels(nx, ny, nz, *iq)
         return {
             "cls": cls, "width": float(self.width[g]), "extent": float(self.extent[g]),
-            "cos": abs(nx * d[0] + ny * d[1] + nz * d[2]) / max(np.linalg.norm(d) * math.sqrt(nx * nx + ny * ny + nz * nz), 1e-300),
+            "cos": abs(nrm @ d) / max(np.linalg.norm(d) * nlen, 1e-300),
             "later": int(face) >= engine.contour.CONTOUR_FACE - 1, "open": qlo == OPEN_LO or qhi == OPEN_HI,
             "hole_near": hole or self._open_edge_near(cell, 1.0),
             "crease": crease < CREASE,
@@ -355,7 +362,7 @@ def run_case(model, n: int, over: float = None) -> dict:
         dist = c.nearest(o[bad] + h.t[bad, None] * d[bad])
         for k, r in enumerate(bad):
             f = c.classify(og[0] if og.shape[0] == 1 else og[r], dg[r], h.voxel[r], h.face[r], t64[k], tm[r])
-            f.update(err=e[r], dist=dist[k])
+            f.update(err=e[r], dist=dist[k], point=o[0 if o.shape[0] == 1 else r] + h.t[r] * d[r])
             feats.append(f)
     return {"model": model.name, "grid": n, "voxel_size": vs, "err": np.concatenate(errs), "feats": feats,
             "checks": checks, "poses": poses, "over": over,
@@ -472,6 +479,10 @@ def edge_case(model, n: int, samples: int = EDGE_SAMPLES, m: int = COVERAGE_GRID
         if on_edge[k]:
             share[feats[k]["cls"]] = share.get(feats[k]["cls"], 0.0) + ex_full[pix[k]] / per_pix[pix[k]]
     nedge = int(edge.sum())
+
+    def stat(fn, key):  # over the stand-out samples in edge pixels
+        xs = [f[key] for f, e in zip(feats, on_edge) if e]
+        return float(fn(xs)) if xs else None
     return {"model": model.name, "grid": n, "samples": samples, "edge_pixels": nedge, "err_frame": err_frame,
             "err_cast": float(err_c[edge].mean()), "err_floor": float(err_floor[edge].mean()),
             "bias": float((cov_c - cov_m)[edge].mean()), "bias_floor": float((cov_m4 - cov_m)[edge].mean()),
@@ -482,11 +493,9 @@ def edge_case(model, n: int, samples: int = EDGE_SAMPLES, m: int = COVERAGE_GRID
             "dist_vox": float(np.median(dist[on_edge])) if on_edge.any() else None,
             "dist_px": float(np.median((dist * px)[on_edge])) if on_edge.any() else None,
             "voxel_px": float(np.median(px[on_edge])) if on_edge.any() else None,
-            "width": float(np.median([f["width"] for f, e in zip(feats, on_edge) if e])) if on_edge.any() else None,
-            "enter_float": float(np.mean([f["enter_float"] for f, e in zip(feats, on_edge) if e])) if on_edge.any() else None,
-            "enter_interior": float(np.mean([f["enter_interior"] for f, e in zip(feats, on_edge) if e])) if on_edge.any() else None,
-            "cos": float(np.median([f["cos"] for f, e in zip(feats, on_edge) if e])) if on_edge.any() else None,
-            "crease": float(np.mean([f["crease"] for f, e in zip(feats, on_edge) if e])) if on_edge.any() else None,
+            "width": stat(np.median, "width"), "enter_float": stat(np.mean, "enter_float"),
+            "enter_interior": stat(np.mean, "enter_interior"), "cos": stat(np.median, "cos"),
+            "crease": stat(np.mean, "crease"),
             "classes": {k: int(sum(1 for f, e in zip(feats, on_edge) if e and f["cls"] == k)) for k in CLASSES}}
 
 
@@ -579,8 +588,8 @@ def section(page) -> None:
                      f"{100 * c['outliers'] / c['rays']:.2f}", f"{100 * c['outlier_share_of_mean']:.1f}",
                      f"{c['mean_without']:.3f}", f"{c['p95_without']:.3f}", f"{c['near_mean']:.3f}",
                      f"{c['near_p95']:.3f}", " / ".join(f"{q['mean']:.2f}" for q in c["poses"])])
-    page.add(table(["model", "grid", "outliers (voxels off)", "mean", "p95", "outlier rays %", "their share of the mean %",
-                    "mean without them", "p95 without them", "hit to mesh: mean", "hit to mesh: p95",
+    page.add(table(["model", "grid", "outliers (voxels off)", "mean", "p95", "outlier rays %",
+                    "their share of the mean %", "mean without them", "p95 without them", "hit to mesh: mean", "hit to mesh: p95",
                     "mean per pose"], rows))
     rows = []
     for c in cases:
@@ -605,21 +614,23 @@ def section(page) -> None:
 
     notes = []
     ck = [c["checks"] for c in cases]
+    same = "" if all(k["cast_world_vs_grid_equal"] for k in ck) else ": NOT here"
+    dists = [k["dist"] for c in main for k in c["classes"].values() if k["rays"] * c["rays"] >= 20]
     notes.append(
         f"The metric holds: both surfaces are compared over the same rays (neither misses a mesh hit: "
         f"{sum(k['mesh_hits_missed'] for k in ck)} here, so the rays both hit are the mesh's hits for voxels and "
         f"contours alike), t is the world distance along the same unit rays handed to both casters (the study's "
-        f"grid rays give the world cast's t bit for bit{'' if all(k['cast_world_vs_grid_equal'] for k in ck) else ': NOT here'}), and "
+        f"grid rays give the world cast's t bit for bit{same}), and "
         f"no outlier is a crack: for none does the exact float64 test find a nearer hit than Open3D's, and the "
         f"contour hit is never later than the float64 hit ({max(k['later_than_exact_vox'] for k in ck):.1g} "
         f"voxels) and at most {max(k['later_than_mesh_vox'] for k in ck):.1g} voxels later than Open3D's float32 one.")
     shares = ", ".join(f"{100 * c['outliers'] / c['rays']:.2f} %" for c in main)
     notes.append(
         f"The mean is carried by {span('outliers', fmt='{:,.0f}')} rays a case "
-        f"(over {OFF:g} voxels: {shares} of the rays) that carry {span('outlier_share_of_mean', 100, '{:.0f}')} % of it; without them the mean is "
+        f"(over {OFF:g} voxels: {shares} of the rays) that carry "
+        f"{span('outlier_share_of_mean', 100, '{:.0f}')} % of it; without them the mean is "
         f"{span('mean_without')} voxels and the p95 {span('p95_without')}. Across the ray those hits are as close "
-        f"to the mesh as any (the hit point is a median {min(k['dist'] for c in main for k in c['classes'].values() if k['rays'] * c['rays'] >= 20):.2f}-"
-        f"{max(k['dist'] for c in main for k in c['classes'].values() if k['rays'] * c['rays'] >= 20):.2f} voxels from the "
+        f"to the mesh as any (the hit point is a median {min(dists):.2f}-{max(dists):.2f} voxels from the "
         f"nearest mesh point; over every ray the mean distance is {span('near_mean')} voxels); along the ray the "
         f"mesh's own hit is far behind, through an opening beside the voxel, so the depth error measures what "
         f"lies behind, not the surface.")
@@ -630,15 +641,16 @@ def section(page) -> None:
             f"`hole` carries {cls(b256, 'hole', 'share_of_mean', '{:.0%}')} of the bunny's mean at 256^3 "
             f"({cls(b1k, 'hole', 'share_of_mean', '{:.0%}')} at 1024^3) and {cls(t256, 'hole', 'share_of_mean', '{:.0%}')} "
             f"of the teapot's ({cls(t1k, 'hole', 'share_of_mean', '{:.0%}')}): the bunny's base is open (123 open "
-            f"edges; the third pose looks up at it and has {b256['poses'][-1]['mean']:.2f} of the mean's "
-            f"{b256['mean']:.2f}), and the teapot's body rim around the lid, the lid's lower rim and the spout's "
-            f"ends are open edges (64). A rim voxel's slab is the plane of the surface in it (a median "
+            f"edges; the third pose looks up at it, its mean {b256['poses'][-1]['mean']:.2f} against "
+            f"{b256['poses'][0]['mean']:.2f} and {b256['poses'][1]['mean']:.2f} for the other two), and the teapot "
+            f"(64 open edges) is open where the lid sits in the body (the body's inner rim and the lid's lower rim, "
+            f"one height), where the spout and the handle meet the body and at the spout's tip. A rim voxel's slab is the plane of the surface in it (a median "
             f"{cls(b256, 'hole', 'width')} voxels wide) and, like the box, it runs past the open edge: a ray "
             f"through the opening within the rim voxel meets it (a median {cls(b256, 'hole', 'dist', '{:.2f}')} "
-            f"voxels from the rim) while the mesh's hit is the far inside ({cls(b256, 'hole', 'mean_err', '{:.0f}')} "
-            f"to {cls(b1k, 'hole', 'mean_err', '{:.0f}')} voxels on). Inherent to conservative slab contours: any slab "
-            f"that holds the rim's piece of surface holds the box's whole cross-section along it, so a hole is "
-            f"closed within a voxel of its rim (one under about two voxels across, entirely). Without the class "
+            f"voxels from the mesh) while the mesh's hit is the far inside ({cls(b256, 'hole', 'mean_err', '{:.0f}')} "
+            f"voxels on, on average, at 256^3, {cls(b1k, 'hole', 'mean_err', '{:.0f}')} at 1024^3). Inherent to conservative slab contours: any slab "
+            f"that holds the rim's piece of surface holds the box's whole cross-section along it, so the part of a "
+            f"hole inside its rim voxels (up to a voxel from the rim) is closed. Without the class "
             f"the bunny's mean is {cls(b256, 'hole', 'mean_without')} (256^3) and {cls(b1k, 'hole', 'mean_without')} "
             f"(1024^3).")
     if t256 and m256:
@@ -648,8 +660,8 @@ def section(page) -> None:
             f"{cls(m256, 'silhouette', 'crease', '{:.0%}')} of the voxels hold a crease, the slab along the edge's "
             f"diagonal normal {cls(m256, 'silhouette', 'width', '{:.2f}')} voxels wide) and "
             f"{cls(t256, 'silhouette', 'share_of_mean', '{:.0%}')} of the teapot's "
-            f"({cls(t1k, 'silhouette', 'share_of_mean', '{:.0%}')} at 1024^3; the lid's outer crease over the gap "
-            f"between lid and body, {cls(t256, 'silhouette', 'crease', '{:.0%}')} creased, slabs "
+            f"({cls(t1k, 'silhouette', 'share_of_mean', '{:.0%}')} at 1024^3; mostly the crease at the top of the "
+            f"body's rim, just outside the lid, beside the gap between lid and body, {cls(t256, 'silhouette', 'crease', '{:.0%}')} creased, slabs "
             f"{cls(t256, 'silhouette', 'width', '{:.2f}')} and {cls(t1k, 'silhouette', 'width', '{:.2f}')} wide); "
             f"the bunny's are a few percent of its mean, grazing rays (|cos| {cls(b256, 'silhouette', 'cos', '{:.2f}')}). "
             f"Inherent to one slab along the stored normal: the slab must hold both faces of the crease inside the "
