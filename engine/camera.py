@@ -19,7 +19,7 @@ import math
 import numpy as np
 from numba import prange
 
-from ._numba import parallel_kernel, parallel_section
+from ._numba import SHARE_PART, kernel, parallel_kernel, parallel_section, run_lanes, take_run
 from ._validate import MAX_COORDINATE, bounded_point, scaled_direction
 from .errors import CameraError
 
@@ -278,6 +278,41 @@ class Camera:
                                sx, sy, offset, float(size), out[i * m:(i + 1) * m])
         return out
 
+    def listed_rays(self, rays: np.ndarray, offset=(0.0, 0.0, 0.0), size: float = 1.0, samples: int = 1,
+                    scale: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """(origins, directions) of the rays listed in ``rays`` (int64 indices into the rows of
+        :meth:`directions`, each listed at most once), in grid coordinates of ``offset`` and
+        ``size``: a perspective camera's one shared (1, 3) origin, its eye as
+        (eye - offset) / size, and its directions times ``scale`` (1 / size by default); an
+        orthographic camera's rows of :meth:`origins` and ``forward / size``. Only the listed
+        rows of the (samples*h*w, 3) arrays are written, with the same float64 operations in the
+        same order as :meth:`directions` and :meth:`origins` (the same bits); the other rows
+        are left as ``np.empty`` gives them, for a caller that reads only the listed rays (a
+        frame's coarse pass lists the rays of the tiles it keeps). O(listed rays), one pass
+        shared by the threads; 24 bytes a ray of each array allocated."""
+        pattern = np.array(self._pattern(samples), dtype=np.float64)
+        m = self.height * self.width
+        rays = np.ascontiguousarray(rays, dtype=np.int64)
+        offset = np.asarray(offset, dtype=np.float64).reshape(3)
+        size = float(size)
+        scale = 1.0 / size if scale is None else float(scale)
+        dirs = np.empty((len(pattern) * m, 3))
+        vec = [np.ascontiguousarray(v, dtype=np.float64).reshape(3)
+               for v in (self.forward, self.right, self.true_up, self.eye)]
+        if self.orthographic:
+            half_w, half_h = self.half_extents()
+            org = np.empty((len(pattern) * m, 3))
+            step = np.ascontiguousarray(self.forward / size, dtype=np.float64)  # as ``dirs[:] = forward / size``
+            tan_half = 0.0
+        else:
+            half_w = half_h = 0.0
+            org = ((self.eye - offset) / size).reshape(1, 3)
+            step = np.zeros(3)
+            tan_half = math.tan(math.radians(self.fov) / 2)
+        run_lanes(_listed_rays, rays, self.width, self.height, pattern, self.orthographic, *vec, tan_half, scale,
+                  float(half_w), float(half_h), offset, size, step, org, dirs)
+        return org, dirs
+
     def rays(self) -> tuple[np.ndarray, np.ndarray]:
         d = self.directions()
         if self.orthographic:
@@ -331,3 +366,50 @@ def _pixel_origins(eye, r, u, half_w, half_h, w, h, sx, sy, offset, size, out):
             x = (2.0 * (col + sx) / w - 1.0) * half_w
             for a in range(3):
                 out[base + col, a] = ((eye[a] + x * r[a] + y * u[a]) - offset[a]) / size
+
+
+#: listed rays a work item of ``_listed_rays`` (a lane takes runs of at least 4)
+LISTED_RAYS_ITEM = 1024
+
+
+@kernel
+def _listed_rays(rays, w, h, pattern, ortho, f, r, u, eye, tan_half, scale, half_w, half_h, offset, size, step,
+                 org, dirs, taken):
+    """The rows ``rays`` of ``Camera.directions`` (times ``scale``) into ``dirs`` and, for an
+    orthographic camera (``ortho``), of ``Camera.origins`` (of ``offset``, ``size``) into
+    ``org`` with ``step`` in every listed row of ``dirs``: ray q is sample q // (w h) (its
+    position ``pattern[sample]``) of pixel q % (w h). The same float64 operations, in the
+    same order, as ``_pixel_directions`` and ``_pixel_origins`` (the same bits). One lane of
+    ``run_lanes``: work items of LISTED_RAYS_ITEM rays from ``taken``. O(listed rays)."""
+    m = w * h
+    n = rays.shape[0]
+    items = (n + LISTED_RAYS_ITEM - 1) // LISTED_RAYS_ITEM
+    aspect = w / h
+    end = 0  # where this lane's last run ended
+    while True:
+        first, end = take_run(taken, items, 4, SHARE_PART, end)
+        if first >= end:  # none left
+            break
+        for item in range(first, end):
+            for k in range(item * LISTED_RAYS_ITEM, min(n, (item + 1) * LISTED_RAYS_ITEM)):
+                q = rays[k]
+                sample = q // m
+                p = q - sample * m
+                row = p // w
+                col = p - row * w
+                sx = pattern[sample, 0]
+                sy = pattern[sample, 1]
+                if ortho:
+                    y = (1.0 - 2.0 * (row + sy) / h) * half_h
+                    x = (2.0 * (col + sx) / w - 1.0) * half_w
+                    for a in range(3):
+                        org[q, a] = ((eye[a] + x * r[a] + y * u[a]) - offset[a]) / size
+                        dirs[q, a] = step[a]
+                else:
+                    y = (1.0 - 2.0 * (row + sy) / h) * tan_half
+                    x = (2.0 * (col + sx) / w - 1.0) * tan_half * aspect
+                    dx = f[0] + x * r[0] + y * u[0]
+                    dy = f[1] + x * r[1] + y * u[1]
+                    dz = f[2] + x * r[2] + y * u[2]
+                    k_ = scale / math.sqrt(dx * dx + dy * dy + dz * dz)
+                    dirs[q, 0] = dx * k_; dirs[q, 1] = dy * k_; dirs[q, 2] = dz * k_

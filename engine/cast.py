@@ -96,8 +96,21 @@ def check_contours_for(s: Structure, surface) -> bool:
     return True
 
 
+def missed_hits(m: int) -> Hits:
+    """``Hits`` of m rays that all miss (t inf, voxel and attribute and face -1, no jumps): what
+    a cast writes for a ray of a tile its coarse pass culled, for a caller that casts only the
+    other rays into it (``cast_grid_rays``'s ``hits``). O(m): contiguous fills, 33 bytes a ray."""
+    hits = Hits(np.empty(m), np.empty((m, 3), np.int32), np.zeros(m, np.int32), np.empty(m, np.int64),
+                np.empty(m, np.int8))
+    hits.t.fill(np.inf)
+    hits.voxel.fill(-1)
+    hits.attribute.fill(-1)
+    hits.face.fill(-1)
+    return hits
+
+
 def cast_grid_rays(s: Structure, org: np.ndarray, dirs: np.ndarray, exclusive: bool = False,
-                   tmax=None, tiles=NO_TILES, surface: str = "voxel") -> Hits:
+                   tmax=None, tiles=NO_TILES, surface: str = "voxel", hits: Hits | None = None) -> Hits:
     """Cast rays already in grid coordinates (no validation of the rays: the engine's own
     callers made them).
 
@@ -106,14 +119,17 @@ def cast_grid_rays(s: Structure, org: np.ndarray, dirs: np.ndarray, exclusive: b
     (1, 3) origin shared by every ray; ``tiles`` is a frame's coarse pass (``engine.coarse``).
     ``surface`` "voxel" (the first occupied cell) or "contour" (the first entry into an
     occupied cell's box ∩ slab, ``engine.contour``: the structure needs contours, else a
-    SurfaceError). Cost: O(jumps) per ray (with contours, O(1) more an occupied cell met),
-    33 bytes of output a ray.
+    SurfaceError). ``hits``: the ``Hits`` of dirs.shape[0] rays to write into (else new ones);
+    the rays ``tiles`` does not list keep what it holds (``missed_hits``: a frame that casts
+    only its kept tiles' rays). Cost: O(jumps) per ray (with contours, O(1) more an
+    occupied cell met), 33 bytes of output a ray.
     """
     contour = check_contours_for(s, surface)
     m = dirs.shape[0]
     tmax = np.atleast_1d(np.asarray(np.inf if tmax is None else tmax, dtype=np.float64))
-    hits = Hits(np.empty(m), np.empty((m, 3), np.int32), np.empty(m, np.int32),
-                np.empty(m, np.int64), np.empty(m, np.int8))
+    if hits is None:
+        hits = Hits(np.empty(m), np.empty((m, 3), np.int32), np.empty(m, np.int32),
+                    np.empty(m, np.int64), np.empty(m, np.int8))
     with parallel_section():  # the kernel shares out its work itself (``cast_chunks``)
         if contour:
             s.trace(org, dirs, bool(exclusive), tmax, hits, tiles, contour=True)

@@ -31,16 +31,16 @@ import numpy as np
 
 from numba import prange
 
-from ._numba import parallel_kernel, parallel_section
+from ._numba import kernel, parallel_kernel, parallel_section
 from .camera import Camera
-from .cast import Hits, cast_grid_rays
+from .cast import Hits, cast_grid_rays, missed_hits
 from .coarse import camera_tiles
 from .contour import CONTOUR_FACE, check_surface
 from .effects import FUSED_PASSES, RAY_KINDS, composes_frame, enabled, normals_frame, shade, shade_frame
 from .errors import CameraError, SceneError
 from .png import DEFAULT_QUALITY, encode_lossy, encode_png
 from .scene import DEFAULT_SCENE, Scene
-from .structures.base import NO_TILES, Structure
+from .structures.base import GROUP, NO_TILES, Structure
 
 MODES = ("shaded", "depth", "normals", "jumps")
 
@@ -189,14 +189,19 @@ def _summary(t, jumps, depth):
     return hit, stepped, total, most, near, far
 
 
-def camera_grid_rays(s: Structure, cam: Camera, samples: int = 1):
+def camera_grid_rays(s: Structure, cam: Camera, samples: int = 1, rays: np.ndarray | None = None):
     """The camera's primary rays in the structure's grid coordinates: origins and
     (samples*h*w, 3) directions (unit in world space, so t is a world distance), one frame
     of rays per sub-pixel position (``Camera.directions``). A perspective camera's origins
     are one shared (1, 3) row, its eye; an orthographic camera's one row a ray (its point
     on the image plane) and its directions ``forward / voxel_size`` in every row, both
-    exactly what ``engine.cast`` makes of ``cam.rays()``."""
+    exactly what ``engine.cast`` makes of ``cam.rays()``.
+
+    ``rays`` (int64 ray indices): only those rows are written, bit for bit the same, the others
+    left unwritten (``Camera.listed_rays``), for a caller that reads no other row."""
     g = s.grid
+    if rays is not None:
+        return cam.listed_rays(rays, g.origin, g.voxel_size, samples)
     if cam.orthographic:
         dirs = np.empty((samples * cam.height * cam.width, 3))
         dirs[:] = cam.forward / g.voxel_size
@@ -205,12 +210,79 @@ def camera_grid_rays(s: Structure, cam: Camera, samples: int = 1):
     return org, cam.directions(1.0 / g.voxel_size, samples)
 
 
+#: the frame's speed-ups of the primary rays, each a switch (tests and the bench turn one off
+#: to compare: the same frames, bit for bit). ``kept_tiles``: with a coarse pass, only the rays
+#: of the tiles it keeps are made and listed to the cast (``kept_tiles``); the others are
+#: written as misses by contiguous fills, and their rays never made.
+FRAME_SPEEDUPS = {"kept_tiles": True}
+
+
+@kernel
+def _kept_tiles(order, bounds, tmin, tfar, group, out_order, out_bounds, out_tmin, out_tfar):
+    """The tiles of a coarse pass (``camera_tiles``: tile g is rays order[bounds[g]:bounds[g + 1]])
+    less those it culled (tmin inf), into the out arrays: each chunk of ``group`` consecutive
+    tiles with a tile kept becomes its kept tiles, in order, then empty tiles up to ``group``
+    (tmin inf, no rays), so that the cast's chunks (``cast_chunks``: ``group`` tiles a traversal
+    stack) hold the same rays in the same order as before, the same answers and jumps.
+    Returns (tiles, rays) written. O(tiles + kept rays), one pass."""
+    ntiles = bounds.shape[0] - 1
+    k = 0
+    s = 0
+    out_bounds[0] = 0
+    for c0 in range(0, ntiles, group):
+        c1 = min(ntiles, c0 + group)
+        kept = False
+        for g in range(c0, c1):
+            kept = kept or tmin[g] != np.inf  # the cast's test of a culled tile, negated
+        if not kept:
+            continue
+        for g in range(c0, c1):
+            if tmin[g] != np.inf:
+                for j in range(bounds[g], bounds[g + 1]):
+                    out_order[k] = order[j]
+                    k += 1
+                out_tmin[s] = tmin[g]
+                out_tfar[s] = tfar[g]
+                s += 1
+                out_bounds[s] = k
+        while s % group != 0:
+            out_tmin[s] = np.inf
+            out_tfar[s] = np.inf
+            s += 1
+            out_bounds[s] = k
+    return s, k
+
+
+def kept_tiles(tiles):
+    """``tiles`` (``camera_tiles``'s) without the tiles the coarse pass culled, as
+    ``_kept_tiles`` lists them: the same cast for every ray it lists, the others untouched.
+    O(tiles + kept rays); 8 bytes a kept ray, 24 a tile."""
+    order, bounds, tmin, tfar = tiles[:4]
+    slots = -(-(len(bounds) - 1) // GROUP) * GROUP
+    out_order = np.empty(len(order), np.int64)
+    out_bounds = np.empty(slots + 1, np.int64)
+    out_tmin = np.empty(slots)
+    out_tfar = np.empty(slots)
+    count, rays = _kept_tiles(order, bounds, tmin, tfar, GROUP, out_order, out_bounds, out_tmin, out_tfar)
+    return (out_order[:rays], out_bounds[:count + 1], out_tmin[:count], out_tfar[:count]) + tuple(tiles[4:])
+
+
 def _camera_hits(s: Structure, cam: Camera, coarse: bool, samples: int = 1, surface: str = "voxel"):
-    """(hits, grid origins, grid directions, whether the coarse pass ran) of the primary rays."""
-    org, dirs = camera_grid_rays(s, cam, samples)
-    eye = (cam.eye - s.grid.origin) / s.grid.voxel_size
-    tiles = camera_tiles(s, cam, eye, s.grid.voxel_size, samples) if coarse and s.skips_empty_space else None
-    return cast_grid_rays(s, org, dirs, tiles=tiles or NO_TILES, surface=surface), org, dirs, tiles is not None
+    """(hits, grid origins, grid directions, whether the coarse pass ran) of the primary rays.
+
+    With the coarse pass and ``FRAME_SPEEDUPS["kept_tiles"]``, the rows of the origins and
+    directions of rays in culled tiles are left unwritten: every pass after the cast reads
+    the rays of hits only (and a hit lies in a kept tile)."""
+    g = s.grid
+    eye = (cam.eye - g.origin) / g.voxel_size
+    tiles = camera_tiles(s, cam, eye, g.voxel_size, samples) if coarse and s.skips_empty_space else None
+    if tiles is None or not FRAME_SPEEDUPS["kept_tiles"]:
+        org, dirs = camera_grid_rays(s, cam, samples)
+        return cast_grid_rays(s, org, dirs, tiles=tiles or NO_TILES, surface=surface), org, dirs, tiles is not None
+    kept = kept_tiles(tiles)
+    org, dirs = camera_grid_rays(s, cam, samples, rays=kept[0])
+    hits = cast_grid_rays(s, org, dirs, tiles=kept, surface=surface, hits=missed_hits(dirs.shape[0]))
+    return hits, org, dirs, True
 
 
 def box_faces(hits: Hits) -> Hits:
