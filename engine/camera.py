@@ -19,7 +19,7 @@ import math
 import numpy as np
 from numba import prange
 
-from ._numba import SHARE_PART, kernel, parallel_kernel, parallel_section, run_lanes, take_run
+from ._numba import SHARE_PART, kernel, local_floats, parallel_kernel, parallel_section, run_lanes, take_run
 from ._validate import MAX_COORDINATE, bounded_point, scaled_direction
 from .errors import CameraError
 
@@ -369,7 +369,7 @@ def _pixel_origins(eye, r, u, half_w, half_h, w, h, sx, sy, offset, size, out):
 
 
 #: listed rays a work item of ``_listed_rays`` (a lane takes runs of at least 4)
-LISTED_RAYS_ITEM = 1024
+LISTED_RAYS_ITEM = 256
 
 
 @kernel
@@ -380,36 +380,75 @@ def _listed_rays(rays, w, h, pattern, ortho, f, r, u, eye, tan_half, scale, half
     ``org`` with ``step`` in every listed row of ``dirs``: ray q is sample q // (w h) (its
     position ``pattern[sample]``) of pixel q % (w h). The same float64 operations, in the
     same order, as ``_pixel_directions`` and ``_pixel_origins`` (the same bits). One lane of
-    ``run_lanes``: work items of LISTED_RAYS_ITEM rays from ``taken``. O(listed rays)."""
+    ``run_lanes``: work items of LISTED_RAYS_ITEM rays from ``taken``, each in three loops: the
+    pixels' image-plane positions, then the rays (no branches: the loop vectorises, as
+    ``_pixel_directions``'s does), then their rows written. O(listed rays)."""
     m = w * h
     n = rays.shape[0]
     items = (n + LISTED_RAYS_ITEM - 1) // LISTED_RAYS_ITEM
     aspect = w / h
+    # each column's and row's image-plane position per sample, made once (as the pixel
+    # kernels make them per row and column): no division a ray
+    col_x = np.empty((pattern.shape[0], w))
+    row_y = np.empty((pattern.shape[0], h))
+    for smp in range(pattern.shape[0]):
+        for c in range(w):
+            col_x[smp, c] = 2.0 * (c + pattern[smp, 0]) / w - 1.0
+        for c in range(h):
+            row_y[smp, c] = 1.0 - 2.0 * (c + pattern[smp, 1]) / h
+    xs = local_floats(LISTED_RAYS_ITEM); ys = local_floats(LISTED_RAYS_ITEM)
+    ox = local_floats(LISTED_RAYS_ITEM); oy = local_floats(LISTED_RAYS_ITEM); oz = local_floats(LISTED_RAYS_ITEM)
     end = 0  # where this lane's last run ended
     while True:
         first, end = take_run(taken, items, 4, SHARE_PART, end)
         if first >= end:  # none left
             break
         for item in range(first, end):
-            for k in range(item * LISTED_RAYS_ITEM, min(n, (item + 1) * LISTED_RAYS_ITEM)):
-                q = rays[k]
-                sample = q // m
-                p = q - sample * m
-                row = p // w
-                col = p - row * w
-                sx = pattern[sample, 0]
-                sy = pattern[sample, 1]
-                if ortho:
-                    y = (1.0 - 2.0 * (row + sy) / h) * half_h
-                    x = (2.0 * (col + sx) / w - 1.0) * half_w
-                    for a in range(3):
-                        org[q, a] = ((eye[a] + x * r[a] + y * u[a]) - offset[a]) / size
-                        dirs[q, a] = step[a]
+            lo = item * LISTED_RAYS_ITEM
+            count = min(n, lo + LISTED_RAYS_ITEM) - lo
+            last = np.int64(-1)  # the ray before: its sample, row and column
+            sample = np.int64(0); row = np.int64(0); col = np.int64(0)
+            for i in range(count):
+                q = rays[lo + i]
+                ahead = q - last
+                if last >= 0 and 0 < ahead < w:
+                    # a few pixels on from the last ray (along a tile's row, or to its next
+                    # row): no division (two 64-bit divisions a ray took 4x the formula's time)
+                    col += ahead
+                    if col >= w:
+                        col -= w
+                        row += 1
+                        if row >= h:
+                            row = 0
+                            sample += 1
                 else:
-                    y = (1.0 - 2.0 * (row + sy) / h) * tan_half
-                    x = (2.0 * (col + sx) / w - 1.0) * tan_half * aspect
+                    sample = q // m
+                    p = q - sample * m
+                    row = p // w
+                    col = p - row * w
+                last = q
+                xs[i] = col_x[sample, col]
+                ys[i] = row_y[sample, row]
+            if ortho:
+                for i in range(count):
+                    x = xs[i] * half_w
+                    y = ys[i] * half_h
+                    ox[i] = ((eye[0] + x * r[0] + y * u[0]) - offset[0]) / size
+                    oy[i] = ((eye[1] + x * r[1] + y * u[1]) - offset[1]) / size
+                    oz[i] = ((eye[2] + x * r[2] + y * u[2]) - offset[2]) / size
+                for i in range(count):
+                    q = rays[lo + i]
+                    org[q, 0] = ox[i]; org[q, 1] = oy[i]; org[q, 2] = oz[i]
+                    dirs[q, 0] = step[0]; dirs[q, 1] = step[1]; dirs[q, 2] = step[2]
+            else:
+                for i in range(count):
+                    x = xs[i] * tan_half * aspect
+                    y = ys[i] * tan_half
                     dx = f[0] + x * r[0] + y * u[0]
                     dy = f[1] + x * r[1] + y * u[1]
                     dz = f[2] + x * r[2] + y * u[2]
-                    k_ = scale / math.sqrt(dx * dx + dy * dy + dz * dz)
-                    dirs[q, 0] = dx * k_; dirs[q, 1] = dy * k_; dirs[q, 2] = dz * k_
+                    k = scale / math.sqrt(dx * dx + dy * dy + dz * dz)
+                    ox[i] = dx * k; oy[i] = dy * k; oz[i] = dz * k
+                for i in range(count):
+                    q = rays[lo + i]
+                    dirs[q, 0] = ox[i]; dirs[q, 1] = oy[i]; dirs[q, 2] = oz[i]
