@@ -213,7 +213,9 @@ class Structure(ABC):
       coordinates, written into ``hits`` (an ``engine.Hits``); ``org`` may be one shared
       (1, 3) origin, ``tmax`` (1,) or one per ray, ``exclusive`` starts each ray just
       after its origin, ``tiles`` orders the rays by tile and starts them late (see
-      ``cast_chunks``). Must give the t and voxel of the exact DDA (``engine.dda``);
+      ``cast_chunks``; a ray no tile lists is not traced and keeps what ``hits`` holds: a
+      frame lists only the rays of the tiles its coarse pass keeps, the others' directions
+      never made). Must give the t and voxel of the exact DDA (``engine.dda``);
     - ``normal_codes``: (voxels,) uint32 unit normals (``engine.normals``: octahedral, 4 bytes
       a voxel) indexed by ``hits.attribute``; ``normals`` decodes them all; the grid's
       contours, when it has them, in the same order (``_keep_contours``, ``contours``), which
