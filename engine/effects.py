@@ -927,26 +927,45 @@ def _fused_lambert(sh: Shading) -> np.ndarray:
     return out
 
 
-def shade_frame(structure, scene, cam, org, dirs, hits, background, rgb) -> bool:
+def shade_frame(structure, scene, cam, org, dirs, hits, background, rgb, rays=None) -> bool:
     """Shade a one-sample frame straight into ``rgb`` ((rays, 3) uint8): the background for a
     miss, the rounded colour for a hit, when the scene's passes are the fused kernel's
     (lights without shadows); else write nothing and return False.
 
     The same bytes as ``shade`` followed by ``render``'s rounding and clipping (tests), with
-    no per-hit gather and no temporaries: one pass over the frame's rays.
+    no per-hit gather and no temporaries: one pass over the frame's rays. ``rays`` (int64):
+    the only rays that can hit (a frame's kept tiles'), each listed once: the pass visits
+    those, after the background is written by contiguous copies (``fill_pixels``).
     """
     if not {p.name for p in enabled(scene)} <= FUSED_PASSES:
         return False
     sh = Shading(structure, scene, cam, org, dirs, hits, np.zeros(0, np.int64), gather=False)
     _shade(LAMBERT_FRAME, structure, hits, dirs, org, _NO_ROWS, scene.smooth_normals, _fused_lights(sh),
-           background=background, rgb=rgb)
+           background=background, rgb=rgb, rays=rays)
     return True
 
 
-def normals_frame(s, hits, dirs, background, out) -> None:
+def normals_frame(s, hits, dirs, background, out, rays=None) -> None:
     """The ``normals`` mode's pixels of a frame's rays into ``out`` (rays, 3) uint8: each hit's
-    smooth normal as a colour, the background elsewhere. O(rays), one parallel pass."""
-    _shade(NORMALS_FRAME, s, hits, dirs, _NO_ORIGIN, _NO_ROWS, True, _NO_LIGHTS, background=background, rgb=out)
+    smooth normal as a colour, the background elsewhere. O(rays), one parallel pass; ``rays``
+    as for ``shade_frame``."""
+    _shade(NORMALS_FRAME, s, hits, dirs, _NO_ORIGIN, _NO_ROWS, True, _NO_LIGHTS, background=background, rgb=out,
+           rays=rays)
+
+
+def fill_pixels(out, colour) -> None:
+    """out[:] = colour for (pixels, 3) uint8 ``out``, by contiguous copies that double the part
+    written (numpy's broadcast of a 3-byte pixel into every row took 2.1 ms a 640x480 frame,
+    this 0.05 ms). O(pixels)."""
+    flat = out.reshape(-1)
+    if flat.size == 0:
+        return
+    flat[:3] = np.asarray(colour, dtype=np.uint8).reshape(3)
+    done = 3
+    while done < flat.size:
+        k = min(done, flat.size - done)
+        flat[done:done + k] = flat[:k]
+        done += k
 
 
 def hit_normals(s, hits, dirs, idx, smooth=True):
@@ -975,16 +994,21 @@ _NO_AXES = np.zeros(0, np.int64)
 
 
 def _shade(what, structure, hits, dirs, org, idx, smooth, lights, background=(0, 0, 0), rgb=_NO_BYTES,
-           colours=_NO_FLOATS, normals=_NO_FLOATS, axes=_NO_AXES):
+           colours=_NO_FLOATS, normals=_NO_FLOATS, axes=_NO_AXES, rays=None):
     """Run ``_shade_blocks`` (its outputs as keywords, the others left empty). ``lights``:
     (kinds, vectors, powers, ambient, colour), from ``_fused_lights``. The
     kernel reads a normal code for every ray of a block, misses too (then drops it): a
-    structure without voxels lends it one NONE code."""
+    structure without voxels lends it one NONE code. ``rays`` (a frame kind): the rays the
+    kernel visits, the background written first here (``shade_frame``)."""
     codes = structure.normal_codes if structure.normal_codes.size else _NO_CODES
     kinds, vec, power, ambient, color = lights
+    listed = rays is not None
+    if listed:
+        fill_pixels(rgb, background)
+        idx = np.ascontiguousarray(rays, dtype=np.int64)
     run_lanes(_shade_blocks, what, codes, hits.attribute, hits.face, hits.t, hits.voxel, dirs,
               np.ascontiguousarray(org, dtype=np.float64).reshape(-1, 3),
-              idx, bool(smooth), kinds, vec, power, ambient, color,
+              idx, listed, bool(smooth), kinds, vec, power, ambient, color,
               np.asarray(background, dtype=np.float64), rgb, colours, normals, axes)
 
 
@@ -1025,17 +1049,17 @@ SHADE_BLOCK = 256
 
 
 @inline
-def _block_rows(codes, attr, t, idx, indexed, lo, hi, row, code):
+def _block_rows(codes, attr, t, idx, indexed, compact, lo, hi, row, code):
     """The block's rays into ``row`` and their voxels' normal codes into ``code``; returns
-    their count. ``indexed``: the rays idx[lo:hi] (hits, all kept); else the frame's rays
-    lo..hi, its hits only (compacted: a miss is written, then overwritten)."""
+    their count. ``indexed``: the rays idx[lo:hi], else the frame's rays lo..hi; ``compact``:
+    their hits only (compacted: a miss is written, then overwritten), else all (hits)."""
     count = 0
     for k in range(lo, hi):
         r = idx[k] if indexed else k
         ai = attr[r]
         row[count] = r
         code[count] = np.int64(codes[ai if ai >= 0 else 0])  # a miss's attribute is -1
-        count += 1 if indexed else (1 if np.isfinite(t[r]) else 0)
+        count += 1 if not compact else (1 if np.isfinite(t[r]) else 0)
     return count
 
 
@@ -1104,13 +1128,15 @@ def _clipped_shade(ambient, light):
 
 
 @kernel
-def _shade_blocks(what, codes, attr, face, t, voxel, dirs, org, idx, smooth, kinds, vec, power, ambient, color,
-                  background, rgb, colours, normals, axes, taken):
+def _shade_blocks(what, codes, attr, face, t, voxel, dirs, org, idx, listed, smooth, kinds, vec, power, ambient,
+                  color, background, rgb, colours, normals, axes, taken):
     """What ``what`` says (``LAMBERT_FRAME``...), by blocks of rays: the frame's rays for the
-    frame kinds, those of ``idx`` for the hit kinds. Frame bytes are rounded as ``render``
-    rounds. One lane of ``run_lanes``: the blocks taken from ``taken`` (serial, like the casts:
-    a prange here cost its parallel lowering's compile). O(rays) or O(len(idx)); stack scratch only."""
-    indexed = what == LAMBERT_HITS or what == NORMALS_HITS
+    frame kinds (``listed``: only those of ``idx``, the background already written), those of
+    ``idx`` for the hit kinds. Frame bytes are rounded as ``render`` rounds. One lane of
+    ``run_lanes``: the blocks taken from ``taken`` (serial, like the casts: a prange here cost
+    its parallel lowering's compile). O(rays) or O(len(idx)); stack scratch only."""
+    hit_kind = what == LAMBERT_HITS or what == NORMALS_HITS
+    indexed = hit_kind or listed
     lit = what == LAMBERT_FRAME or what == LAMBERT_HITS
     m = idx.shape[0] if indexed else t.shape[0]
     blocks = (m + SHADE_BLOCK - 1) // SHADE_BLOCK
@@ -1125,11 +1151,11 @@ def _shade_blocks(what, codes, attr, face, t, voxel, dirs, org, idx, smooth, kin
         for b in range(first, end):
             lo = b * SHADE_BLOCK
             hi = min(m, lo + SHADE_BLOCK)
-            count = _block_rows(codes, attr, t, idx, indexed, lo, hi, row, code)
+            count = _block_rows(codes, attr, t, idx, indexed, not hit_kind, lo, hi, row, code)
             _block_normals(dirs, face, row, code, count, smooth, nx, ny, nz, axis)
             if lit:
                 _block_lights(t, voxel, dirs, org, kinds, vec, power, row, count, nx, ny, nz, axis, light)
-            if not indexed:
+            if not indexed:  # (listed: the caller wrote the background)
                 for r in range(lo, hi):
                     for c in range(3):
                         rgb[r, c] = np.uint8(background[c])

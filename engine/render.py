@@ -36,7 +36,8 @@ from .camera import Camera
 from .cast import Hits, cast_grid_rays, missed_hits
 from .coarse import camera_tiles
 from .contour import CONTOUR_FACE, check_surface
-from .effects import FUSED_PASSES, RAY_KINDS, composes_frame, enabled, normals_frame, shade, shade_frame
+from .effects import (FUSED_PASSES, RAY_KINDS, composes_frame, enabled, fill_pixels, normals_frame, shade,
+                      shade_frame)
 from .errors import CameraError, SceneError
 from .png import DEFAULT_QUALITY, encode_lossy, encode_png
 from .scene import DEFAULT_SCENE, Scene
@@ -110,13 +111,15 @@ def _flat_frame(t, colour, background, out):
 
 
 @parallel_kernel
-def _depth_frame(t, lo, hi, background, out):
+def _depth_frame(t, lo, hi, background, rays, listed, out):
     """out[ray] = the depth mode's grey of the ray's t (40 at the nearest hit ``lo``, 220 at
     the farthest ``hi``, rounded half to even as ``np.round``), else the background: the
     depth image in one parallel pass, O(rays), no temporary arrays. The same formula as
-    the arrays' version it replaced, in the same order, so the same bytes."""
+    the arrays' version it replaced, in the same order, so the same bytes. ``listed``: only
+    the rays ``rays`` (every other one a miss whose background is written already)."""
     span = hi - lo
-    for r in prange(t.shape[0]):
+    for k in prange(rays.shape[0] if listed else t.shape[0]):
+        r = rays[k] if listed else k
         x = t[r]
         if np.isfinite(x):
             g = 40.0 + 180.0 * ((x - lo) / span) if span > 0.0 else 40.0
@@ -143,6 +146,7 @@ def _heat_frame(jumps, most, heat, out):
 
 
 _SUMMARY_CHUNK = 16384
+_NO_RAYS = np.zeros(0, np.int64)
 
 
 @parallel_kernel
@@ -273,16 +277,24 @@ def _camera_hits(s: Structure, cam: Camera, coarse: bool, samples: int = 1, surf
     With the coarse pass and ``FRAME_SPEEDUPS["kept_tiles"]``, the rows of the origins and
     directions of rays in culled tiles are left unwritten: every pass after the cast reads
     the rays of hits only (and a hit lies in a kept tile)."""
+    return _primary(s, cam, coarse, samples, surface)[:4]
+
+
+def _primary(s: Structure, cam: Camera, coarse: bool, samples: int = 1, surface: str = "voxel"):
+    """``_camera_hits`` and the rays that were cast, each once (None: every ray): the only
+    rays of the frame that can hit, which the passes that write every pixel visit alone
+    (the others' pixels get the background by contiguous copies)."""
     g = s.grid
     eye = (cam.eye - g.origin) / g.voxel_size
     tiles = camera_tiles(s, cam, eye, g.voxel_size, samples) if coarse and s.skips_empty_space else None
     if tiles is None or not FRAME_SPEEDUPS["kept_tiles"]:
         org, dirs = camera_grid_rays(s, cam, samples)
-        return cast_grid_rays(s, org, dirs, tiles=tiles or NO_TILES, surface=surface), org, dirs, tiles is not None
+        hits = cast_grid_rays(s, org, dirs, tiles=tiles or NO_TILES, surface=surface)
+        return hits, org, dirs, tiles is not None, None
     kept = kept_tiles(tiles)
     org, dirs = camera_grid_rays(s, cam, samples, rays=kept[0])
     hits = cast_grid_rays(s, org, dirs, tiles=kept, surface=surface, hits=missed_hits(dirs.shape[0]))
-    return hits, org, dirs, True
+    return hits, org, dirs, True, kept[0]
 
 
 def box_faces(hits: Hits) -> Hits:
@@ -354,7 +366,7 @@ def render(s: Structure, cam: Camera, mode: str = "shaded", scene: Scene | None 
     t0 = time.perf_counter()
     h, w = cam.height, cam.width
     samples = scene.samples if mode == "shaded" else 1
-    hits, org, dirs, used_coarse = _camera_hits(s, cam, coarse, samples, surface)
+    hits, org, dirs, used_coarse, cast_rays = _primary(s, cam, coarse, samples, surface)
     t_primary = time.perf_counter() - t0
     plane = None
     if surface != "voxel":  # the shading kernels read the box's faces; the hits on a slab plane
@@ -379,13 +391,16 @@ def render(s: Structure, cam: Camera, mode: str = "shaded", scene: Scene | None 
     one_pass = (mode == "shaded" and samples == 1 and bool(hit_rays) and set(passes) <= FUSED_PASSES
                 or mode in ("depth", "normals", "jumps") or composed)
     if not one_pass:
-        rgb[:] = bg
+        fill_pixels(rgb, bg)
     jumps = hits.jumps  # per pixel: one ray a pixel, or its samples' (below)
+    listed = cast_rays is not None
     if mode == "depth":
+        if listed:
+            fill_pixels(rgb, bg)
         with parallel_section():
-            _depth_frame(hits.t, t_near, t_far, bg, rgb)
+            _depth_frame(hits.t, t_near, t_far, bg, cast_rays if listed else _NO_RAYS, listed, rgb)
     elif mode == "normals":
-        normals_frame(s, hits, dirs, bg, rgb)
+        normals_frame(s, hits, dirs, bg, rgb, rays=cast_rays)
     elif mode == "jumps":
         with parallel_section():
             _heat_frame(hits.jumps, float(max(1, jump_max)), _HEAT, rgb)
@@ -395,9 +410,9 @@ def render(s: Structure, cam: Camera, mode: str = "shaded", scene: Scene | None 
             flat = np.clip(np.round(np.asarray(scene.color, dtype=np.float64) * float(scene.ambient)), 0, 255)
             with parallel_section():
                 _flat_frame(hits.t, flat.astype(np.uint8), bg, rgb)
-        elif not (one_pass and shade_frame(s, scene, cam, org, dirs, hits, bg, rgb)):
+        elif not (one_pass and shade_frame(s, scene, cam, org, dirs, hits, bg, rgb, cast_rays)):
             if one_pass and not composed:  # the fused kernel declined after all: start from the background
-                rgb[:] = bg
+                fill_pixels(rgb, bg)
             idx = _hit_indices(hits)
             if effects:
                 lit, sh = shade(s, scene, cam, org, dirs, hits, idx, (bg, rgb) if composed else None,

@@ -11,7 +11,8 @@
   orthographic cameras, cameras inside the grid and in an occupied voxel, rays along an
   axis from a cell corner; with the rows of the rays it does not make filled with NaN, so no
   pass after the cast reads them (shading, normals, shadows, AO and its blur, fog, coverage,
-  the contour surface).
+  the contour surface), and the passes that write every pixel (depth, normals, the fused
+  Lambert frame) visit the cast rays alone over a background written by ``fill_pixels``.
 """
 import importlib
 
@@ -241,3 +242,16 @@ def test_kept_tiles_frames_are_the_same_bytes(always_coarse, nan_unlisted):
             b = with_speedup(True, lambda: engine.render(s, cam, mode, scene, **kw))
             same_frames(a, b, what)
     assert sum(nan_unlisted) > 0
+
+
+@pytest.mark.parametrize("pixels", [0, 1, 2, 5, 1000, 640 * 480 + 7])
+def test_fill_pixels_is_the_broadcast_fill(pixels):
+    """``fill_pixels`` (the background of a frame whose passes visit the cast rays only):
+    every pixel the colour, as ``out[:] = colour`` writes it, whatever the count."""
+    from engine.effects import fill_pixels
+
+    out = np.random.default_rng(pixels).integers(0, 256, (pixels, 3)).astype(np.uint8)
+    fill_pixels(out, np.array([7, 200, 255], np.uint8))
+    want = np.empty((pixels, 3), np.uint8)
+    want[:] = (7, 200, 255)
+    np.testing.assert_array_equal(out, want)

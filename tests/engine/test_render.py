@@ -159,13 +159,20 @@ def depth_greys(t, background):
     list(np.random.default_rng(5).uniform(0.0, 1e6, 999)) + [np.inf] * 7,
 ])
 def test_depth_frame_kernel_gives_the_greys_of_the_arrays_formula(t):
-    from engine.render import _depth_frame, _summary
+    """Every ray, and the listed rays only (a frame's cast rays: every hit and some misses,
+    in any order) over a frame whose background is written already."""
+    from engine.render import _NO_RAYS, _depth_frame, _summary
 
     t = np.array(t, dtype=np.float64)
     _, _, _, _, lo, hi = _summary(t, np.zeros(len(t), np.int32), np.empty(len(t), np.float32))
     bg = np.array([12, 34, 56], np.uint8)
     out = np.empty((len(t), 3), np.uint8)
-    _depth_frame(t, lo, hi, bg, out)
+    _depth_frame(t, lo, hi, bg, _NO_RAYS, False, out)
+    np.testing.assert_array_equal(out, depth_greys(t, bg))
+    rng = np.random.default_rng(len(t))
+    listed = rng.permutation(np.flatnonzero(np.isfinite(t) | (rng.random(len(t)) < 0.5)))
+    out[:] = bg
+    _depth_frame(t, lo, hi, bg, listed, True, out)
     np.testing.assert_array_equal(out, depth_greys(t, bg))
 
 
