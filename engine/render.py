@@ -118,8 +118,9 @@ def _depth_frame(t, lo, hi, background, rays, listed, out):
     the arrays' version it replaced, in the same order, so the same bytes. ``listed``: only
     the rays ``rays`` (every other one a miss whose background is written already)."""
     span = hi - lo
-    for k in prange(rays.shape[0] if listed else t.shape[0]):
-        r = rays[k] if listed else k
+    m = rays.shape[0] if listed else t.shape[0]
+    for k in prange(m):  # (a conditional range itself kept the loop from running in parallel)
+        r = rays[k] if listed else np.int64(k)  # (the prange index is uint64 in the parallel body)
         x = t[r]
         if np.isfinite(x):
             g = 40.0 + 180.0 * ((x - lo) / span) if span > 0.0 else 40.0
@@ -150,15 +151,17 @@ _NO_RAYS = np.zeros(0, np.int64)
 
 
 @parallel_kernel
-def _summary(t, jumps, depth):
+def _summary(t, jumps, depth, rays, listed):
     """(hit rays, rays that took a step, total jumps, most jumps, nearest hit t, farthest hit
     t) of a frame's rays (inf and -inf without a hit), and ``depth`` = t as float32 when it
-    has a slot a ray (one sample a pixel): one parallel pass, O(rays)."""
-    m = t.shape[0]
+    has a slot a ray (one sample a pixel): one parallel pass, O(rays). ``listed``: of the
+    rays ``rays`` only, every other one a miss without a step whose depth is inf already (a
+    frame's culled rays: the same figures, integer sums and extremes in any order)."""
+    m = rays.shape[0] if listed else t.shape[0]
     chunks = (m + _SUMMARY_CHUNK - 1) // _SUMMARY_CHUNK
     part = np.zeros((chunks, 4), np.int64)
     span = np.empty((chunks, 2))
-    write_depth = depth.shape[0] == m
+    write_depth = depth.shape[0] == t.shape[0]
     for c in prange(chunks):
         hit = 0
         stepped = 0
@@ -166,7 +169,8 @@ def _summary(t, jumps, depth):
         most = 0
         near = np.inf
         far = -np.inf
-        for r in range(c * _SUMMARY_CHUNK, min(m, (c + 1) * _SUMMARY_CHUNK)):
+        for k in range(c * _SUMMARY_CHUNK, min(m, (c + 1) * _SUMMARY_CHUNK)):
+            r = rays[k] if listed else k
             x = t[r]
             if np.isfinite(x):
                 hit += 1
@@ -374,8 +378,12 @@ def render(s: Structure, cam: Camera, mode: str = "shaded", scene: Scene | None 
         hits = box_faces(hits)
     # one sample a pixel: the depth image is the rays' t as float32, written by the same pass
     depth = np.empty(len(hits) if samples == 1 else 0, np.float32)
+    listed = cast_rays is not None
+    if listed:
+        depth.fill(np.inf)  # (the culled rays' depth: the listed rays' is written below)
     with parallel_section():
-        hit_rays, stepped, jump_sum, jump_max, t_near, t_far = _summary(hits.t, hits.jumps, depth)
+        hit_rays, stepped, jump_sum, jump_max, t_near, t_far = _summary(
+            hits.t, hits.jumps, depth, cast_rays if listed else _NO_RAYS, listed)
     rays = dict.fromkeys(RAY_KINDS, 0)
     rays["primary"] = int(len(hits))
     secondary_jumps = dict.fromkeys(RAY_KINDS[1:], 0)
@@ -393,7 +401,6 @@ def render(s: Structure, cam: Camera, mode: str = "shaded", scene: Scene | None 
     if not one_pass:
         fill_pixels(rgb, bg)
     jumps = hits.jumps  # per pixel: one ray a pixel, or its samples' (below)
-    listed = cast_rays is not None
     if mode == "depth":
         if listed:
             fill_pixels(rgb, bg)

@@ -255,3 +255,24 @@ def test_fill_pixels_is_the_broadcast_fill(pixels):
     want = np.empty((pixels, 3), np.uint8)
     want[:] = (7, 200, 255)
     np.testing.assert_array_equal(out, want)
+
+
+def test_summary_of_the_cast_rays_is_the_summary_of_every_ray():
+    """A frame's summary (hits, rays that stepped, jumps, most jumps, nearest and farthest hit,
+    the depth image) over the cast rays alone, in tile order, is the one over every ray when
+    the others are the culled rays' misses (t inf, no jumps) and their depth is set to inf."""
+    summary = render_module._summary
+    rng = np.random.default_rng(11)
+    m = 70000  # more than one chunk of the kernel
+    t = np.where(rng.random(m) < 0.4, rng.uniform(0.5, 1e4, m), np.inf)
+    jumps = rng.integers(0, 40, m).astype(np.int32)
+    culled = rng.random(m) < 0.6
+    t[culled] = np.inf
+    jumps[culled] = 0
+    cast = rng.permutation(np.flatnonzero(~culled))
+    want_depth = np.empty(m, np.float32)
+    want = summary(t, jumps, want_depth, render_module._NO_RAYS, False)
+    depth = np.full(m, np.inf, np.float32)
+    got = summary(t, jumps, depth, cast, True)
+    assert got == want and want[0] > 0 and want[1] > want[0]
+    np.testing.assert_array_equal(depth, want_depth)

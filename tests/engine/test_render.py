@@ -164,7 +164,7 @@ def test_depth_frame_kernel_gives_the_greys_of_the_arrays_formula(t):
     from engine.render import _NO_RAYS, _depth_frame, _summary
 
     t = np.array(t, dtype=np.float64)
-    _, _, _, _, lo, hi = _summary(t, np.zeros(len(t), np.int32), np.empty(len(t), np.float32))
+    _, _, _, _, lo, hi = _summary(t, np.zeros(len(t), np.int32), np.empty(len(t), np.float32), _NO_RAYS, False)
     bg = np.array([12, 34, 56], np.uint8)
     out = np.empty((len(t), 3), np.uint8)
     _depth_frame(t, lo, hi, bg, _NO_RAYS, False, out)
