@@ -954,13 +954,14 @@ def normals_frame(s, hits, dirs, background, out, rays=None) -> None:
 
 
 def fill_pixels(out, colour) -> None:
-    """out[:] = colour for (pixels, 3) uint8 ``out``, by contiguous copies that double the part
-    written (numpy's broadcast of a 3-byte pixel into every row took 2.1 ms a 640x480 frame,
-    this 0.05 ms). O(pixels)."""
+    """out[:] = colour for a C-contiguous (pixels, 3) ``out`` (the frame's uint8 pixels, or an
+    anti-aliased frame's float colours), by contiguous copies that double the part written
+    (numpy's broadcast of a 3-byte pixel into every row took 2.1 ms a 640x480 frame, this
+    0.05 ms; into 4 samples' float colours 6.4 ms, this 2.8 ms). O(pixels)."""
     flat = out.reshape(-1)
     if flat.size == 0:
         return
-    flat[:3] = np.asarray(colour, dtype=np.uint8).reshape(3)
+    flat[:3] = np.asarray(colour).reshape(3)  # converted as ``out[:] = colour`` converts it
     done = 3
     while done < flat.size:
         k = min(done, flat.size - done)

@@ -431,7 +431,7 @@ def render(s: Structure, cam: Camera, mode: str = "shaded", scene: Scene | None 
                                       (idx.size, 3))
             if samples > 1:  # a pixel is the mean of its samples' colours, the background for a miss
                 colours = np.empty((len(hits), 3))
-                colours[:] = bg
+                fill_pixels(colours, bg)
                 colours[idx] = lit
                 rgb[:] = np.clip(np.round(colours.reshape(samples, h * w, 3).mean(axis=0)), 0, 255).astype(np.uint8)
                 if alpha:

@@ -244,16 +244,20 @@ def test_kept_tiles_frames_are_the_same_bytes(always_coarse, nan_unlisted):
     assert sum(nan_unlisted) > 0
 
 
+@pytest.mark.parametrize("dtype", [np.uint8, np.float64])
 @pytest.mark.parametrize("pixels", [0, 1, 2, 5, 1000, 640 * 480 + 7])
-def test_fill_pixels_is_the_broadcast_fill(pixels):
-    """``fill_pixels`` (the background of a frame whose passes visit the cast rays only):
-    every pixel the colour, as ``out[:] = colour`` writes it, whatever the count."""
+def test_fill_pixels_is_the_broadcast_fill(pixels, dtype):
+    """``fill_pixels`` (the background of a frame whose passes visit the cast rays only, and
+    of an anti-aliased frame's float colours): every pixel the colour, as ``out[:] = colour``
+    writes it, whatever the count."""
     from engine.effects import fill_pixels
 
-    out = np.random.default_rng(pixels).integers(0, 256, (pixels, 3)).astype(np.uint8)
-    fill_pixels(out, np.array([7, 200, 255], np.uint8))
-    want = np.empty((pixels, 3), np.uint8)
-    want[:] = (7, 200, 255)
+    out = np.random.default_rng(pixels).integers(0, 256, (pixels, 3)).astype(dtype)
+    colour = np.array([7, 200, 255], np.uint8)
+    fill_pixels(out, colour)
+    want = np.empty((pixels, 3), dtype)
+    want[:] = colour
+    assert out.dtype == dtype
     np.testing.assert_array_equal(out, want)
 
 
