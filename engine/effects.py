@@ -958,6 +958,9 @@ def fill_pixels(out, colour) -> None:
     anti-aliased frame's float colours), by contiguous copies that double the part written
     (numpy's broadcast of a 3-byte pixel into every row took 2.1 ms a 640x480 frame, this
     0.05 ms; into 4 samples' float colours 6.4 ms, this 2.8 ms). O(pixels)."""
+    if not out.flags.c_contiguous:  # (a reshape would copy: the fill would be lost)
+        out[:] = colour
+        return
     flat = out.reshape(-1)
     if flat.size == 0:
         return

@@ -259,6 +259,10 @@ def test_fill_pixels_is_the_broadcast_fill(pixels, dtype):
     want[:] = colour
     assert out.dtype == dtype
     np.testing.assert_array_equal(out, want)
+    strided = np.zeros((pixels, 4), dtype)  # a view whose rows are not contiguous: filled all the same
+    fill_pixels(strided[:, 1:], colour)
+    np.testing.assert_array_equal(strided[:, 1:], want)
+    assert not strided[:, 0].any()
 
 
 def test_summary_of_the_cast_rays_is_the_summary_of_every_ray():
