@@ -31,16 +31,17 @@ import numpy as np
 
 from numba import prange
 
-from ._numba import parallel_kernel, parallel_section
+from ._numba import kernel, parallel_kernel, parallel_section
 from .camera import Camera
-from .cast import Hits, cast_grid_rays
+from .cast import Hits, cast_grid_rays, missed_hits
 from .coarse import camera_tiles
 from .contour import CONTOUR_FACE, check_surface
-from .effects import FUSED_PASSES, RAY_KINDS, composes_frame, enabled, normals_frame, shade, shade_frame
+from .effects import (FUSED_PASSES, RAY_KINDS, composes_frame, enabled, fill_pixels, normals_frame, shade,
+                      shade_frame)
 from .errors import CameraError, SceneError
 from .png import DEFAULT_QUALITY, encode_lossy, encode_png
 from .scene import DEFAULT_SCENE, Scene
-from .structures.base import NO_TILES, Structure
+from .structures.base import GROUP, NO_TILES, Structure
 
 MODES = ("shaded", "depth", "normals", "jumps")
 
@@ -110,13 +111,16 @@ def _flat_frame(t, colour, background, out):
 
 
 @parallel_kernel
-def _depth_frame(t, lo, hi, background, out):
+def _depth_frame(t, lo, hi, background, rays, listed, out):
     """out[ray] = the depth mode's grey of the ray's t (40 at the nearest hit ``lo``, 220 at
     the farthest ``hi``, rounded half to even as ``np.round``), else the background: the
     depth image in one parallel pass, O(rays), no temporary arrays. The same formula as
-    the arrays' version it replaced, in the same order, so the same bytes."""
+    the arrays' version it replaced, in the same order, so the same bytes. ``listed``: only
+    the rays ``rays`` (every other one a miss whose background is written already)."""
     span = hi - lo
-    for r in prange(t.shape[0]):
+    m = rays.shape[0] if listed else t.shape[0]
+    for k in prange(m):  # (a conditional range itself kept the loop from running in parallel)
+        r = rays[k] if listed else np.int64(k)  # (the prange index is uint64 in the parallel body)
         x = t[r]
         if np.isfinite(x):
             g = 40.0 + 180.0 * ((x - lo) / span) if span > 0.0 else 40.0
@@ -143,18 +147,21 @@ def _heat_frame(jumps, most, heat, out):
 
 
 _SUMMARY_CHUNK = 16384
+_NO_RAYS = np.zeros(0, np.int64)
 
 
 @parallel_kernel
-def _summary(t, jumps, depth):
+def _summary(t, jumps, depth, rays, listed):
     """(hit rays, rays that took a step, total jumps, most jumps, nearest hit t, farthest hit
     t) of a frame's rays (inf and -inf without a hit), and ``depth`` = t as float32 when it
-    has a slot a ray (one sample a pixel): one parallel pass, O(rays)."""
-    m = t.shape[0]
+    has a slot a ray (one sample a pixel): one parallel pass, O(rays). ``listed``: of the
+    rays ``rays`` only, every other one a miss without a step whose depth is inf already (a
+    frame's culled rays: the same figures, integer sums and extremes in any order)."""
+    m = rays.shape[0] if listed else t.shape[0]
     chunks = (m + _SUMMARY_CHUNK - 1) // _SUMMARY_CHUNK
     part = np.zeros((chunks, 4), np.int64)
     span = np.empty((chunks, 2))
-    write_depth = depth.shape[0] == m
+    write_depth = depth.shape[0] == t.shape[0]
     for c in prange(chunks):
         hit = 0
         stepped = 0
@@ -162,7 +169,8 @@ def _summary(t, jumps, depth):
         most = 0
         near = np.inf
         far = -np.inf
-        for r in range(c * _SUMMARY_CHUNK, min(m, (c + 1) * _SUMMARY_CHUNK)):
+        for k in range(c * _SUMMARY_CHUNK, min(m, (c + 1) * _SUMMARY_CHUNK)):
+            r = rays[k] if listed else k
             x = t[r]
             if np.isfinite(x):
                 hit += 1
@@ -189,14 +197,19 @@ def _summary(t, jumps, depth):
     return hit, stepped, total, most, near, far
 
 
-def camera_grid_rays(s: Structure, cam: Camera, samples: int = 1):
+def camera_grid_rays(s: Structure, cam: Camera, samples: int = 1, rays: np.ndarray | None = None):
     """The camera's primary rays in the structure's grid coordinates: origins and
     (samples*h*w, 3) directions (unit in world space, so t is a world distance), one frame
     of rays per sub-pixel position (``Camera.directions``). A perspective camera's origins
     are one shared (1, 3) row, its eye; an orthographic camera's one row a ray (its point
     on the image plane) and its directions ``forward / voxel_size`` in every row, both
-    exactly what ``engine.cast`` makes of ``cam.rays()``."""
+    exactly what ``engine.cast`` makes of ``cam.rays()``.
+
+    ``rays`` (int64 ray indices): only those rows are written, bit for bit the same, the others
+    left unwritten (``Camera.listed_rays``), for a caller that reads no other row."""
     g = s.grid
+    if rays is not None:
+        return cam.listed_rays(rays, g.origin, g.voxel_size, samples)
     if cam.orthographic:
         dirs = np.empty((samples * cam.height * cam.width, 3))
         dirs[:] = cam.forward / g.voxel_size
@@ -205,12 +218,87 @@ def camera_grid_rays(s: Structure, cam: Camera, samples: int = 1):
     return org, cam.directions(1.0 / g.voxel_size, samples)
 
 
+#: the frame's speed-ups of the primary rays, each a switch (tests and the bench turn one off
+#: to compare: the same frames, bit for bit). ``kept_tiles``: with a coarse pass, only the rays
+#: of the tiles it keeps are made and listed to the cast (``kept_tiles``); the others are
+#: written as misses by contiguous fills, and their rays never made.
+FRAME_SPEEDUPS = {"kept_tiles": True}
+
+
+@kernel
+def _kept_tiles(order, bounds, tmin, tfar, group, out_order, out_bounds, out_tmin, out_tfar):
+    """The tiles of a coarse pass (``camera_tiles``: tile g is rays order[bounds[g]:bounds[g + 1]])
+    less those it culled (tmin inf), into the out arrays: each chunk of ``group`` consecutive
+    tiles with a tile kept becomes its kept tiles, in order, then empty tiles up to ``group``
+    (tmin inf, no rays), so that the cast's chunks (``cast_chunks``: ``group`` tiles a traversal
+    stack) hold the same rays in the same order as before, the same answers and jumps.
+    Returns (tiles, rays) written. O(tiles + kept rays), one pass."""
+    ntiles = bounds.shape[0] - 1
+    k = 0
+    s = 0
+    out_bounds[0] = 0
+    for c0 in range(0, ntiles, group):
+        c1 = min(ntiles, c0 + group)
+        kept = False
+        for g in range(c0, c1):
+            kept = kept or tmin[g] != np.inf  # the cast's test of a culled tile, negated
+        if not kept:
+            continue
+        for g in range(c0, c1):
+            if tmin[g] != np.inf:
+                for j in range(bounds[g], bounds[g + 1]):
+                    out_order[k] = order[j]
+                    k += 1
+                out_tmin[s] = tmin[g]
+                out_tfar[s] = tfar[g]
+                s += 1
+                out_bounds[s] = k
+        while s % group != 0:
+            out_tmin[s] = np.inf
+            out_tfar[s] = np.inf
+            s += 1
+            out_bounds[s] = k
+    return s, k
+
+
+def kept_tiles(tiles):
+    """``tiles`` (``camera_tiles``'s) without the tiles the coarse pass culled, as
+    ``_kept_tiles`` lists them: the same cast for every ray it lists, the others untouched.
+    O(tiles + kept rays); 8 bytes a kept ray, 24 a tile."""
+    order, bounds, tmin, tfar = tiles[:4]
+    slots = -(-(len(bounds) - 1) // GROUP) * GROUP
+    out_order = np.empty(len(order), np.int64)
+    out_bounds = np.empty(slots + 1, np.int64)
+    out_tmin = np.empty(slots)
+    out_tfar = np.empty(slots)
+    count, rays = _kept_tiles(order, bounds, tmin, tfar, GROUP, out_order, out_bounds, out_tmin, out_tfar)
+    return (out_order[:rays], out_bounds[:count + 1], out_tmin[:count], out_tfar[:count]) + tuple(tiles[4:])
+
+
 def _camera_hits(s: Structure, cam: Camera, coarse: bool, samples: int = 1, surface: str = "voxel"):
-    """(hits, grid origins, grid directions, whether the coarse pass ran) of the primary rays."""
-    org, dirs = camera_grid_rays(s, cam, samples)
-    eye = (cam.eye - s.grid.origin) / s.grid.voxel_size
-    tiles = camera_tiles(s, cam, eye, s.grid.voxel_size, samples) if coarse and s.skips_empty_space else None
-    return cast_grid_rays(s, org, dirs, tiles=tiles or NO_TILES, surface=surface), org, dirs, tiles is not None
+    """(hits, grid origins, grid directions, whether the coarse pass ran) of the primary rays.
+
+    With the coarse pass and ``FRAME_SPEEDUPS["kept_tiles"]``, the rows of the origins and
+    directions of rays in culled tiles are left unwritten: every pass after the cast reads
+    the rays of hits only (and a hit lies in a kept tile)."""
+    return _primary(s, cam, coarse, samples, surface)[:4]
+
+
+def _primary(s: Structure, cam: Camera, coarse: bool, samples: int = 1, surface: str = "voxel"):
+    """``_camera_hits`` and the rays that were cast, each once (None: every ray): the only
+    rays of the frame that can hit, which the passes that write every pixel visit alone
+    (the others' pixels get the background by contiguous copies)."""
+    g = s.grid
+    eye = (cam.eye - g.origin) / g.voxel_size
+    tiles = camera_tiles(s, cam, eye, g.voxel_size, samples) if coarse and s.skips_empty_space else None
+    if tiles is None or not FRAME_SPEEDUPS["kept_tiles"]:
+        org, dirs = camera_grid_rays(s, cam, samples)
+        hits = cast_grid_rays(s, org, dirs, tiles=tiles or NO_TILES, surface=surface)
+        return hits, org, dirs, tiles is not None, None
+    kept = kept_tiles(tiles)
+    org, dirs = camera_grid_rays(s, cam, samples, rays=kept[0])
+    hits = cast_grid_rays(s, org, dirs, tiles=kept, surface=surface, hits=missed_hits(dirs.shape[0]))
+    return hits, org, dirs, True, kept[0]
 
 
 def box_faces(hits: Hits) -> Hits:
@@ -282,7 +370,7 @@ def render(s: Structure, cam: Camera, mode: str = "shaded", scene: Scene | None 
     t0 = time.perf_counter()
     h, w = cam.height, cam.width
     samples = scene.samples if mode == "shaded" else 1
-    hits, org, dirs, used_coarse = _camera_hits(s, cam, coarse, samples, surface)
+    hits, org, dirs, used_coarse, cast_rays = _primary(s, cam, coarse, samples, surface)
     t_primary = time.perf_counter() - t0
     plane = None
     if surface != "voxel":  # the shading kernels read the box's faces; the hits on a slab plane
@@ -290,8 +378,12 @@ def render(s: Structure, cam: Camera, mode: str = "shaded", scene: Scene | None 
         hits = box_faces(hits)
     # one sample a pixel: the depth image is the rays' t as float32, written by the same pass
     depth = np.empty(len(hits) if samples == 1 else 0, np.float32)
+    listed = cast_rays is not None
+    if listed:
+        depth.fill(np.inf)  # (the culled rays' depth: the listed rays' is written below)
     with parallel_section():
-        hit_rays, stepped, jump_sum, jump_max, t_near, t_far = _summary(hits.t, hits.jumps, depth)
+        hit_rays, stepped, jump_sum, jump_max, t_near, t_far = _summary(
+            hits.t, hits.jumps, depth, cast_rays if listed else _NO_RAYS, listed)
     rays = dict.fromkeys(RAY_KINDS, 0)
     rays["primary"] = int(len(hits))
     secondary_jumps = dict.fromkeys(RAY_KINDS[1:], 0)
@@ -307,13 +399,15 @@ def render(s: Structure, cam: Camera, mode: str = "shaded", scene: Scene | None 
     one_pass = (mode == "shaded" and samples == 1 and bool(hit_rays) and set(passes) <= FUSED_PASSES
                 or mode in ("depth", "normals", "jumps") or composed)
     if not one_pass:
-        rgb[:] = bg
+        fill_pixels(rgb, bg)
     jumps = hits.jumps  # per pixel: one ray a pixel, or its samples' (below)
     if mode == "depth":
+        if listed:
+            fill_pixels(rgb, bg)
         with parallel_section():
-            _depth_frame(hits.t, t_near, t_far, bg, rgb)
+            _depth_frame(hits.t, t_near, t_far, bg, cast_rays if listed else _NO_RAYS, listed, rgb)
     elif mode == "normals":
-        normals_frame(s, hits, dirs, bg, rgb)
+        normals_frame(s, hits, dirs, bg, rgb, rays=cast_rays)
     elif mode == "jumps":
         with parallel_section():
             _heat_frame(hits.jumps, float(max(1, jump_max)), _HEAT, rgb)
@@ -323,9 +417,9 @@ def render(s: Structure, cam: Camera, mode: str = "shaded", scene: Scene | None 
             flat = np.clip(np.round(np.asarray(scene.color, dtype=np.float64) * float(scene.ambient)), 0, 255)
             with parallel_section():
                 _flat_frame(hits.t, flat.astype(np.uint8), bg, rgb)
-        elif not (one_pass and shade_frame(s, scene, cam, org, dirs, hits, bg, rgb)):
+        elif not (one_pass and shade_frame(s, scene, cam, org, dirs, hits, bg, rgb, cast_rays)):
             if one_pass and not composed:  # the fused kernel declined after all: start from the background
-                rgb[:] = bg
+                fill_pixels(rgb, bg)
             idx = _hit_indices(hits)
             if effects:
                 lit, sh = shade(s, scene, cam, org, dirs, hits, idx, (bg, rgb) if composed else None,
@@ -337,7 +431,7 @@ def render(s: Structure, cam: Camera, mode: str = "shaded", scene: Scene | None 
                                       (idx.size, 3))
             if samples > 1:  # a pixel is the mean of its samples' colours, the background for a miss
                 colours = np.empty((len(hits), 3))
-                colours[:] = bg
+                fill_pixels(colours, bg)
                 colours[idx] = lit
                 rgb[:] = np.clip(np.round(colours.reshape(samples, h * w, 3).mean(axis=0)), 0, 255).astype(np.uint8)
                 if alpha:
