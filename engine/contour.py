@@ -125,6 +125,14 @@ def contour_entry(code, qlo, qhi, ox, oy, oz, dx, dy, dz, ix, iy, iz, t_in, t_ou
     the box's. float64 throughout, one formula shared by every structure (so they all return
     the same t). O(1): a decode and two divisions."""
     nx, ny, nz, lo, hi = slab(code, qlo, qhi)
+    return slab_entry(nx, ny, nz, lo, hi, ox, oy, oz, dx, dy, dz, ix, iy, iz, t_in, t_out)
+
+
+@inline
+def slab_entry(nx, ny, nz, lo, hi, ox, oy, oz, dx, dy, dz, ix, iy, iz, t_in, t_out):
+    """:func:`contour_entry` for a slab already dequantized (:func:`slab`'s (nx, ny, nz, lo,
+    hi), e.g. from a trace's cache of them): the same float operations on the same values, so
+    the same (hit, t, later). O(1): two divisions."""
     w = nx * (ox - ix) + ny * (oy - iy) + nz * (oz - iz)
     s = nx * dx + ny * dy + nz * dz
     if s > 0.0:

@@ -15,9 +15,9 @@ from typing import ClassVar
 
 import numpy as np
 
-from .._numba import SHARE_PART, bit_length64, borrow, inline, inline_loop, local_buffer, take_run
+from .._numba import SHARE_PART, bit_length64, borrow, inline, inline_loop, local_buffer, local_floats, take_run
 from ..coarse import BLOCK_GRIDS, block_shift, occupied_blocks, skip_map
-from ..contour import BYTES_PER_VOXEL, CONTOUR_FACE, contour_entry
+from ..contour import BYTES_PER_VOXEL, CONTOUR_FACE, slab, slab_entry
 from ..normals import decode_all
 from ..errors import StructureError
 from ..grid import VoxelGrid, as_cells
@@ -48,6 +48,46 @@ def start_stack(stack):
     stack[MAX_DEPTH + 4] = -1
 
 
+#: entries of a lane's slab cache (``cached_slab``): a power of two
+SLAB_SLOTS = 64
+SLAB_FLOATS = 5 * SLAB_SLOTS  # nx, ny, nz, lo, hi an entry (a constant: ``local_floats`` needs one)
+
+
+@inline
+def start_slab_cache(keys):
+    """Make ``keys`` (SLAB_SLOTS int64, ``local_buffer``) an empty slab cache: no entry holds a
+    voxel (-1 is no attribute)."""
+    for i in range(SLAB_SLOTS):
+        keys[i] = -1
+
+
+@inline
+def cached_slab(cache, codes, qs, a):
+    """:func:`engine.contour.slab` (nx, ny, nz, lo, hi) of voxel ``a`` (its code ``codes[a]``,
+    contour ``qs[2 a], qs[2 a + 1]``), from ``cache`` = (keys, values) when it holds it, else
+    decoded and kept there. The cache is a lane's, direct mapped (entry a mod SLAB_SLOTS: voxels
+    are numbered in Morton order, so the voxels a ray or its neighbours meet spread over the
+    entries), for the whole cast call (the structure's arrays do not change during it): a value
+    is the one ``slab`` computed for that very voxel, so every test is the uncached one bit for
+    bit.
+
+    Why: a contour ray tests 2.3-2.8 occupied cells where a voxel ray stops at one (bunny and
+    teapot, 64^3-1024^3, 640x480, octree; menger 1.3-1.5), and each test decodes the normal (a
+    square root and three divisions on one chain, two more loads) before its own two divisions.
+    Neighbouring rays meet the same voxels: at 64^3 the hit voxel of 68-83 % of the rays was hit
+    by an earlier ray of its chunk of 64 (bunny, both cameras), 13-47 % at 256^3, 0-21 % at
+    1024^3. O(1): one compare, five loads on a hit; a decode and six stores on a miss."""
+    keys, vals = cache
+    i = a & (SLAB_SLOTS - 1)
+    j = 5 * i
+    if keys[i] == a:
+        return vals[j], vals[j + 1], vals[j + 2], vals[j + 3], vals[j + 4]
+    nx, ny, nz, lo, hi = slab(codes[a], qs[2 * a], qs[2 * a + 1])
+    keys[i] = a
+    vals[j] = nx; vals[j + 1] = ny; vals[j + 2] = nz; vals[j + 3] = lo; vals[j + 4] = hi
+    return nx, ny, nz, lo, hi
+
+
 #: the contours a trace gets for the voxel surface (never read)
 _NO_CONTOURS = np.zeros(0, np.uint8)
 
@@ -63,11 +103,13 @@ def cast_chunks(trace, data, n, org, dirs, exclusive, tmax, tiles,
     """The loop of every cast kernel: chunks of rays, one traversal stack per chunk, taken from
     the work counter ``taken`` that the threads of one launch share (``run_lanes``).
 
-    ``trace(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmin, tmax, stack)`` is the
+    ``trace(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmin, tmax, stack, cache)`` is the
     structure's per-ray traversal and returns (t, x, y, z, attribute, jumps, face). It gets
     ``data`` through ``engine._numba.borrow`` (each array a raw pointer: no reference
-    counting a ray, see there) and the chunk's stack as a pointer to STACK_SLOTS int64 on
-    the native stack (``start_stack``). Inlined
+    counting a ray, see there), the chunk's stack as a pointer to STACK_SLOTS int64 on
+    the native stack (``start_stack``) and the lane's slab cache (``cached_slab``: what
+    ``surface_hit`` reads a contour from; also on the native stack, emptied once a call, as
+    its entries hold for the whole call). Inlined
     into each structure's own serial ``kernel``, which ``engine._numba.run_lanes`` runs on
     every thread at once, so that kernel's signature is arrays and scalars only (cacheable),
     while the loop is written once. ``org`` may be one (1, 3)
@@ -110,6 +152,9 @@ def cast_chunks(trace, data, n, org, dirs, exclusive, tmax, tiles,
     ntiles = bounds.shape[0] - 1
     chunks = (ntiles + GROUP - 1) // GROUP if tiled else (m + CHUNK - 1) // CHUNK
     end = 0  # where this lane's last run ended
+    slab_keys = local_buffer(SLAB_SLOTS)
+    cache = (slab_keys, local_floats(SLAB_FLOATS))
+    start_slab_cache(slab_keys)
     while True:
         first, end = take_run(taken, chunks, TAKE, SHARE_PART, end)
         if first >= end:  # none left
@@ -137,7 +182,8 @@ def cast_chunks(trace, data, n, org, dirs, exclusive, tmax, tiles,
                     start = t0
                     while True:  # one call site: the trace is inlined, a second would double its code
                         t, x, y, z, a, j, f = trace(view, n, org[q, 0], org[q, 1], org[q, 2],
-                                                    dirs[r, 0], dirs[r, 1], dirs[r, 2], exclusive, start, tm, stack)
+                                                    dirs[r, 0], dirs[r, 1], dirs[r, 2], exclusive, start, tm, stack,
+                                                    cache)
                         if not (start > 0.0 and f == -1 and t < np.inf):
                             break
                         start = 0.0  # started late in the very voxel it hits: trace it again from 0
@@ -149,12 +195,14 @@ def cast_chunks(trace, data, n, org, dirs, exclusive, tmax, tiles,
 
 
 @inline
-def surface_hit(contour, codes, qs, a, ox, oy, oz, dx, dy, dz, ix, iy, iz, t, tbx, tby, tbz, face, tmin, tmax):
+def surface_hit(contour, codes, qs, cache, a, ox, oy, oz, dx, dy, dz, ix, iy, iz, t, tbx, tby, tbz, face, tmin,
+                tmax):
     """(hit, t, later) at occupied voxel (ix, iy, iz), attribute ``a``, entered at t (scaled
     units, the cell's exit times tbx, tby, tbz): what every structure's trace asks where it
     finds an occupied cell. ``contour`` False (the voxel surface): a hit at t, always.
     ``contour`` True: the ray hits where it enters box ∩ slab (``engine.contour.contour_entry``
-    on the voxel's code ``codes[a]`` and contour ``qs[2 a], qs[2 a + 1]``), at that time if it is
+    on the voxel's code ``codes[a]`` and contour ``qs[2 a], qs[2 a + 1]``, their slab read
+    through the lane's ``cache``: ``cached_slab``), at that time if it is
     before ``tmax``; ``later`` says it is after the box's entry (the face is then the contour
     plane's, ``CONTOUR_FACE`` + the box's). A miss (False): the walk goes on to the next cell.
 
@@ -163,8 +211,8 @@ def surface_hit(contour, codes, qs, a, ox, oy, oz, dx, dy, dz, ix, iy, iz, t, tb
     may have cut off the part of the voxel where its slab was. O(1)."""
     if not contour or (face == -1 and tmin > 0.0):
         return True, t, False
-    ok, tc, later = contour_entry(codes[a], qs[2 * a], qs[2 * a + 1], ox, oy, oz, dx, dy, dz,
-                                  ix, iy, iz, t, min(tbx, tby, tbz))
+    nx, ny, nz, lo, hi = cached_slab(cache, codes, qs, a)
+    ok, tc, later = slab_entry(nx, ny, nz, lo, hi, ox, oy, oz, dx, dy, dz, ix, iy, iz, t, min(tbx, tby, tbz))
     return ok and tc < tmax, tc, later
 
 

@@ -162,7 +162,7 @@ def _brick_lbytes(tw, ts, tb, len_t, t0, out):
 
 
 @inline
-def trace_k3(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmin, tmax, stack, kbits):
+def trace_k3(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmin, tmax, stack, cache, kbits):
     """(t, x, y, z, attribute, jumps, face) of the first hit;
     ``data`` = (T words, T super, T block, L words, L super, L block, len(T), kbits, depth,
     L as bytes, each node of side 4's first L byte, the T bit of their first group, the top
@@ -223,7 +223,7 @@ def trace_k3(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmin, tmax, stack, kbit
                 side = 1  # a contour missed: the cell is left as an empty node of side 1
                 if get_bit(lw, q) == 1:
                     attr = rank1(lw, ls, lb, q)
-                    hit, tc, later = surface_hit(contour, codes, qs, attr, ox, oy, oz, dx, dy, dz, ix, iy, iz,
+                    hit, tc, later = surface_hit(contour, codes, qs, cache, attr, ox, oy, oz, dx, dy, dz, ix, iy, iz,
                                                  t, tbx, tby, tbz, face, tmin, tmax)
                 else:
                     side = _empty_side(lw, q, sh, tree_kbits)
@@ -247,7 +247,7 @@ def trace_k3(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmin, tmax, stack, kbit
                 bit = cell_bit(ix, iy, iz, 1)
                 if (word >> bit) & 1:  # the cell itself: most rays that reach a leaf group hit there
                     attr = rank1(lw, ls, lb, lq + bit)
-                    hit, tc, later = surface_hit(contour, codes, qs, attr, ox, oy, oz, dx, dy, dz, ix, iy, iz,
+                    hit, tc, later = surface_hit(contour, codes, qs, cache, attr, ox, oy, oz, dx, dy, dz, ix, iy, iz,
                                                  t, tbx, tby, tbz, face, tmin, tmax)
                     if hit:
                         break
@@ -268,7 +268,7 @@ def trace_k3(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmin, tmax, stack, kbit
                 else:  # the hit child's group: after those of the node's children before it
                     q = 8 * (lbyte0 + popcount64(octants & ((np.int64(1) << (bit >> 3)) - 1))) + (bit & 7)
                 attr = rank1(lw, ls, lb, q)
-                hit, tc, later = surface_hit(contour, codes, qs, attr, ox, oy, oz, dx, dy, dz, ix, iy, iz,
+                hit, tc, later = surface_hit(contour, codes, qs, cache, attr, ox, oy, oz, dx, dy, dz, ix, iy, iz,
                                              t, tbx, tby, tbz, face, tmin, tmax)
                 if hit:
                     break
@@ -288,13 +288,13 @@ def trace_k3(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmin, tmax, stack, kbit
 
 
 @inline
-def trace_k2(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmin, tmax, stack):
-    return trace_k3(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmin, tmax, stack, 1)
+def trace_k2(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmin, tmax, stack, cache):
+    return trace_k3(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmin, tmax, stack, cache, 1)
 
 
 @inline
-def trace_k4(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmin, tmax, stack):
-    return trace_k3(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmin, tmax, stack, 2)
+def trace_k4(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmin, tmax, stack, cache):
+    return trace_k3(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmin, tmax, stack, cache, 2)
 
 
 @kernel

@@ -37,7 +37,7 @@ from .base import (NO_TILES, Structure, cast_chunks, contour_bytes, contour_face
 
 
 @inline
-def trace_octree(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmin, tmax, stack):
+def trace_octree(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmin, tmax, stack, cache):
     """(t, x, y, z, attribute, jumps, face) of the first hit; ``data`` = (children flattened
     to one dimension, depth, bricks, first node of side 4, the voxels before each node of
     side 4, the normal codes, the contours and whether to test them (``surface_hit``), the
@@ -84,7 +84,7 @@ def trace_octree(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmin, tmax, stack):
             if c < 0:
                 break
             if sh == 0:  # a grid of side 2: no node of side 4
-                hit, tc, later = surface_hit(contour, codes, qs, c, ox, oy, oz, dx, dy, dz, ix, iy, iz,
+                hit, tc, later = surface_hit(contour, codes, qs, cache, c, ox, oy, oz, dx, dy, dz, ix, iy, iz,
                                              t, tbx, tby, tbz, face, tmin, tmax)
                 break  # a contour missed: the cell is left as an empty node of side 1 (sh = 0)
             dep += 1
@@ -106,7 +106,7 @@ def trace_octree(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmin, tmax, stack):
                     break
                 # the voxels before this node's, then its own before the hit
                 c = np.int64(brick_rank[np.uint64(node - brick_base)]) + popcount64(word & ((np.int64(1) << bit) - 1))
-                hit, tc, later = surface_hit(contour, codes, qs, c, ox, oy, oz, dx, dy, dz, ix, iy, iz,
+                hit, tc, later = surface_hit(contour, codes, qs, cache, c, ox, oy, oz, dx, dy, dz, ix, iy, iz,
                                              t, tbx, tby, tbz, face, tmin, tmax)
                 if hit:
                     break
