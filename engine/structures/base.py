@@ -17,7 +17,7 @@ import numpy as np
 
 from .._numba import SHARE_PART, bit_length64, borrow, inline, inline_loop, local_buffer, local_floats, take_run
 from ..coarse import BLOCK_GRIDS, block_shift, occupied_blocks, skip_map
-from ..contour import BYTES_PER_VOXEL, CONTOUR_FACE, slab, slab_entry
+from ..contour import BYTES_PER_VOXEL, CONTOUR_FACE, slab, slab_entry, slab_misses
 from ..normals import decode_all
 from ..errors import StructureError
 from ..grid import VoxelGrid, as_cells
@@ -201,8 +201,10 @@ def surface_hit(contour, codes, qs, cache, a, ox, oy, oz, dx, dy, dz, ix, iy, iz
     units, the cell's exit times tbx, tby, tbz): what every structure's trace asks where it
     finds an occupied cell. ``contour`` False (the voxel surface): a hit at t, always.
     ``contour`` True: the ray hits where it enters box ∩ slab (``engine.contour.contour_entry``
-    on the voxel's code ``codes[a]`` and contour ``qs[2 a], qs[2 a + 1]``, their slab read
-    through the lane's ``cache``: ``cached_slab``), at that time if it is
+    on the voxel's code ``codes[a]`` and contour ``qs[2 a], qs[2 a + 1]``: a slab the lane's
+    ``cache`` holds is read there, ``cached_slab``; one it does not hold is first put to
+    ``engine.contour.slab_misses``, whose "miss" is the exact test's, and decoded only if it
+    may be a hit), at that time if it is
     before ``tmax``; ``later`` says it is after the box's entry (the face is then the contour
     plane's, ``CONTOUR_FACE`` + the box's). A miss (False): the walk goes on to the next cell.
 
@@ -211,8 +213,13 @@ def surface_hit(contour, codes, qs, cache, a, ox, oy, oz, dx, dy, dz, ix, iy, iz
     may have cut off the part of the voxel where its slab was. O(1)."""
     if not contour or (face == -1 and tmin > 0.0):
         return True, t, False
+    t_out = min(tbx, tby, tbz)
+    # a slab not decoded yet that the ray certainly misses: no decode (``slab_misses``)
+    if cache[0][a & (SLAB_SLOTS - 1)] != a and slab_misses(codes[a], qs[2 * a], qs[2 * a + 1], ox, oy, oz,
+                                                           dx, dy, dz, ix, iy, iz, t, t_out):
+        return False, t, False
     nx, ny, nz, lo, hi = cached_slab(cache, codes, qs, a)
-    ok, tc, later = slab_entry(nx, ny, nz, lo, hi, ox, oy, oz, dx, dy, dz, ix, iy, iz, t, min(tbx, tby, tbz))
+    ok, tc, later = slab_entry(nx, ny, nz, lo, hi, ox, oy, oz, dx, dy, dz, ix, iy, iz, t, t_out)
     return ok and tc < tmax, tc, later
 
 

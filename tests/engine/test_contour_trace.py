@@ -269,6 +269,115 @@ def test_every_structure_gives_the_brute_force_contour_hit_bit_for_bit(n, fill):
         assert np.array_equal(s.normal_codes[h.attribute[hit]], encode(grid.normals[np.searchsorted(key, vk)]))
 
 
+def _bundles(rng, grid, count, size):
+    """``count`` bundles of ``size`` rays (a cast's chunk of consecutive rays) that meet the same
+    voxels: one origin (on cell planes, lattice points or anywhere, inside the grid or out) and
+    directions a little apart, some with a zero component or aimed at lattice points; and
+    rays grazing a voxel's slab: from a point of one of its planes, along a direction
+    perpendicular to its normal (n . d zero or a rounding from it)."""
+    n = grid.resolution
+    o, d = [], []
+    for b in range(count):
+        base = rng.uniform(-3, n + 3, 3)
+        base = np.where(rng.random(3) < 0.3, np.round(base), base)
+        target = grid.coords[rng.integers(0, len(grid))] + rng.random(3)
+        dirs = target - base + rng.normal(scale=0.05 * n, size=(size, 3)) * rng.random((size, 1))
+        k = rng.integers(0, 4, size)
+        dirs[k == 0, rng.integers(0, 3)] = 0.0
+        aim = rng.integers(0, n + 1, (size, 3)) - base
+        dirs[k == 1] = aim[k == 1]
+        dirs[np.all(dirs == 0, axis=1), 0] = 1.0
+        o.append(np.tile(base, (size, 1)))
+        d.append(dirs)
+    nrm, lo, hi = slabs_of(grid)
+    rows = rng.choice(np.flatnonzero(np.isfinite(lo) & np.any(nrm != 0, axis=1)), size)
+    cell = grid.coords[rows].astype(np.float64)
+    along = np.cross(nrm[rows], rng.normal(size=(size, 3)))
+    along[np.all(along == 0, axis=1)] = (1.0, 0.0, 0.0)
+    # a point of the lower plane n . (x - corner) = lo inside the box: the box's centre moved along n
+    centre = cell + 0.5
+    onto = centre + nrm[rows] * (lo[rows] - 0.5 * nrm[rows].sum(axis=1))[:, None]
+    o.append(onto - 2.0 * along)
+    d.append(along)
+    return np.concatenate(o), np.concatenate(d)
+
+
+def test_rays_that_meet_the_same_voxels_get_each_voxels_own_slab_bit_for_bit():
+    """A cast keeps the slabs it has decoded (engine.structures.base.cached_slab: a lane's
+    entries, one per attribute modulo their number, for the whole call), so neighbouring rays
+    read a voxel's slab where an earlier ray left it. Bundles of rays through the same voxels,
+    over a grid whose hundreds of voxels share every cache entry many times over, and rays
+    grazing a slab's plane: every structure gives the brute force's t bit for bit (and its
+    voxel and face), the rays in their order and in reverse (another sequence of entries)."""
+    rng = np.random.default_rng(2028)
+    n = 16
+    grid = _random_contour_grid(rng, n, 0.2)
+    assert len(grid) > 10 * 64
+    o, d = _bundles(rng, grid, 24, 64)
+    ref_t, ref_v, ref_f, ties = contour_reference(grid, o, d)
+    assert np.isfinite(ref_t).mean() > 0.5 and (ref_f >= CONTOUR_FACE - 1).mean() > 0.1
+    one = ties <= 1
+    back = np.arange(len(o))[::-1]
+    for v in VARIANTS:
+        s = v.build(grid)
+        for order in (slice(None), back):
+            h = engine.cast_grid(s, np.ascontiguousarray(o[order]), np.ascontiguousarray(d[order]), surface="contour")
+            t, vox, face = ref_t[order], ref_v[order], ref_f[order]
+            bad = np.flatnonzero((h.t != t) | (one[order] & (np.any(h.voxel != vox, axis=1) | (h.face != face))))
+            assert bad.size == 0, (v.name, bad.size, h.t[bad[0]], t[bad[0]], h.voxel[bad[0]].tolist(),
+                                   vox[bad[0]].tolist(), h.face[bad[0]], face[bad[0]])
+
+
+def test_the_slab_miss_filter_says_miss_only_where_the_exact_test_does():
+    """engine.contour.slab_misses (a trace's test before it decodes a slab, with no division)
+    against contour_entry itself: wherever the filter says "miss" the exact test misses. The
+    rays are random, and rays whose box segment ends exactly on a slab plane: t_out the exact
+    test's slab entry a, or t_in its slab exit b (read from contour_entry on the ray and on the
+    ray reversed: -b is the reversed ray's entry), where the exact test is a hit by an equality
+    and the filter's own rounding lies on either side of the plane. Normals any, on an axis
+    plane (n . d exactly zero for some rays) and NONE; contours with open ends and of no width."""
+    from engine.contour import contour_entry, slab_misses
+    rng = np.random.default_rng(2029)
+    m = 3000
+    nrm = rng.normal(size=(m, 3))
+    nrm[rng.random(m) < 0.15, rng.integers(0, 3)] = 0.0
+    nrm[rng.random(m) < 0.03] = 0.0  # NONE
+    codes = encode(nrm)
+    q = np.sort(rng.integers(0, LEVELS + 1, (m, 2)), axis=1)
+    flat = rng.random(m) < 0.1
+    q[flat, 1] = q[flat, 0]  # no width
+    q[rng.random(m) < 0.1, 0] = 0
+    q[rng.random(m) < 0.1, 1] = LEVELS
+    cell = rng.integers(-3, 20, (m, 3))
+    o = cell + rng.uniform(-3, 4, (m, 3))
+    d = rng.normal(size=(m, 3))
+    d[rng.random(m) < 0.2, rng.integers(0, 3)] = 0.0
+    d[np.all(d == 0, axis=1), 0] = 1.0
+    misses = 0
+    edge = 0
+    for r in range(m):
+        code, lo_q, hi_q = int(codes[r]), int(q[r, 0]), int(q[r, 1])
+        ix, iy, iz = (int(c) for c in cell[r])
+        args = (code, lo_q, hi_q, *o[r], *d[r], ix, iy, iz)
+        back = (code, lo_q, hi_q, *o[r], *(-d[r]), ix, iy, iz)
+        t_in, t_out = np.sort(rng.uniform(0, 3, 2))
+        cases = [(t_in, t_out)]
+        _, a, _ = contour_entry(*args, -np.inf, np.inf)
+        _, mb, _ = contour_entry(*back, -np.inf, np.inf)
+        if 0.0 <= a < np.inf:
+            cases.append((min(t_in, a), a))  # the segment ends on the slab's entry plane
+        if 0.0 <= -mb < np.inf:
+            cases.append((-mb, -mb + t_out))  # ... or starts on its exit plane
+        for lo_t, hi_t in cases:
+            hit = contour_entry(*args, lo_t, hi_t)[0]
+            miss = slab_misses(*args, lo_t, hi_t)
+            assert not (miss and hit), (r, code, lo_q, hi_q, o[r].tolist(), d[r].tolist(), lo_t, hi_t)
+            misses += bool(miss)
+            edge += bool(hit and (lo_t, hi_t) != cases[0])
+    # the filter is of use (it names most misses) and the plane cases are hits by an equality
+    assert misses > 0.3 * m and edge > 0.5 * m
+
+
 @pytest.mark.parametrize("name", list(SCENES))
 def test_the_contour_hit_is_never_after_the_mesh_nor_outside_its_voxel(name):
     tris, n = SCENES[name]
