@@ -350,6 +350,20 @@ def local_floats(typingctx, count):
     return _stack_slots(count, "local_floats", ir.DoubleType(), types.float64)
 
 
+@intrinsic
+def float_view(typingctx, slots):
+    """The int64 slots ``slots`` (a ``local_buffer``) as float64 slots: the same memory, so one
+    buffer (one traversal stack a chunk, with the caches a walk keeps beside it) holds both
+    kinds; a slot is read as the kind it was last written as. O(1)."""
+    if not (isinstance(slots, types.CPointer) and slots.dtype == types.int64):
+        raise TypingError("float_view needs a local_buffer's int64 pointer")
+
+    def codegen(context, builder, signature, args):
+        return builder.bitcast(args[0], ir.DoubleType().as_pointer())
+
+    return types.CPointer(types.float64)(slots), codegen
+
+
 def _stack_slots(count, name, llvm_type, numba_type):
     if not isinstance(count, types.IntegerLiteral):
         raise TypingError(f"{name} needs a constant slot count")

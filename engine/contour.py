@@ -48,7 +48,8 @@ of the mesh lies in that plane (as the voxel answer does). What it does not buy:
 wide as the surface inside the box, rounded out to a level (1 / 255 of the box's extent along n),
 so a silhouette can still stand out by the slab and a hit can come up to a slab's width (along
 the ray: more at grazing angles) before the mesh's.
-Cost of the traversal: at each occupied cell a ray meets, a decode, two dot products and two
+Cost of the traversal: at each occupied cell a ray meets, a decode (a lane keeps the slabs it
+decoded for its next rays: ``engine.structures.base.cached_slab``), two dot products and two
 divisions; the voxel surface runs the same compiled kernels, its flag off (one branch a hit).
 
 Cost: O(pairs) (each pair one clip of at most 9 vertices against 6 planes), parallel over
@@ -148,63 +149,6 @@ def slab_entry(nx, ny, nz, lo, hi, ox, oy, oz, dx, dy, dz, ix, iy, iz, t_in, t_o
         return False, t_in, False
     t = max(t_in, a)
     return t <= min(t_out, b), t, a > t_in
-
-
-#: the miss filter's margin (``slab_misses``), relative to 1 + the segment's largest |x|_1
-_MISS_MARGIN = 2.0 ** -30
-_INV_SCALE = 1.0 / 32767.0  # engine.normals.SCALE: the filter's approximate decode multiplies
-_INV_LEVELS = 1.0 / LEVELS
-
-
-@inline
-def slab_misses(code, qlo, qhi, ox, oy, oz, dx, dy, dz, ix, iy, iz, t_in, t_out):
-    """True only where :func:`contour_entry` on the same arguments is a miss, found with no
-    square root and no division: most occupied cells a contour ray tests are misses (it tests
-    2.3-2.8 a ray that hits, bunny and teapot), and the exact test's decode, levels and entry are
-    one chain of a square root and five divisions (about 100 cycles) before the walk knows
-    whether to go on. False says nothing: the exact test decides.
-
-    Why it is exact: the test ``lo <= n . x <= hi`` for x in the box is unchanged by scaling n,
-    lo and hi by one positive factor, and the decoded n is the octahedral point m = (u, v, 1 -
-    |u| - |v|) (folded) scaled by k = 1 / |m| in [1, sqrt 3]: with |m|_1 = 1, lo / k and hi / k
-    are emin(m) + q / 255. So the filter computes f = m . (x(t) - corner) at the segment's ends
-    t_in and t_out from m decoded with multiplications (A * (1 / 32767)), and says "miss" when
-    both ends lie below lo / k, or both above hi / k, by more than e = 2^-30 (1 + |o - corner|_1
-    + t_out |d|_1). Every difference between it and the exact test's float values (n against k
-    m, the fold near z = 0, the levels, w and s, the divisions' rounding: each a few ulp of the
-    magnitudes e is relative to, about 2^-48 of them) is far below e, and the exact test on a
-    segment that far outside its slab is a miss in each of its branches (s > 0: a > t_out or b
-    < t_in; s < 0 alike; s == 0: w outside [lo, hi]). Within e of a plane, at an open end (no
-    bound), for NONE (no direction) or a non-finite value it returns False. O(1): about 40 flops,
-    no division (tests: ``tests/engine/test_contour_trace.py``, against the exact test on rays
-    that end on a slab plane within an ulp)."""
-    c = np.int64(code)
-    a = (c >> 16) & 0xFFFF
-    b = c & 0xFFFF
-    if a == 0x8000 and b == 0x8000:  # NONE: the exact test decides (a hit, the whole box)
-        return False
-    a = a - 0x10000 if a >= 0x8000 else a
-    b = b - 0x10000 if b >= 0x8000 else b
-    u = a * _INV_SCALE
-    v = b * _INV_SCALE
-    z = 1.0 - abs(u) - abs(v)
-    low = z < 0.0
-    fu = (1.0 - abs(v)) * (1.0 if u >= 0.0 else -1.0)
-    fv = (1.0 - abs(u)) * (1.0 if v >= 0.0 else -1.0)
-    u = fu if low else u
-    v = fv if low else v
-    emin = min(u, 0.0) + min(v, 0.0) + min(z, 0.0)
-    xo = ox - ix
-    yo = oy - iy
-    zo = oz - iz
-    w = u * xo + v * yo + z * zo
-    s = u * dx + v * dy + z * dz
-    f_in = w + t_in * s
-    f_out = w + t_out * s
-    e = _MISS_MARGIN * (1.0 + abs(xo) + abs(yo) + abs(zo) + t_out * (abs(dx) + abs(dy) + abs(dz)))
-    if qlo != OPEN_LO and max(f_in, f_out) < emin + qlo * _INV_LEVELS - e:
-        return True
-    return qhi != OPEN_HI and min(f_in, f_out) > emin + qhi * _INV_LEVELS + e
 
 
 def check_surface(surface) -> str:

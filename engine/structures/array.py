@@ -127,7 +127,7 @@ def _stop_index(o, d, inv, i, n, tmax):
 
 
 @helper
-def trace_array(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmin, tmax, stack, cache):
+def trace_array(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmin, tmax, stack):
     """(t, x, y, z, attribute index, jumps, face) of the first occupied cell; t = inf on a miss.
 
     ``data`` = (words, keys, number of keys, bshift, normal codes, contours, contour); the walk
@@ -174,7 +174,7 @@ def trace_array(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmin, tmax, stack, c
         # (b >= 0 always), which cost 6% of the walk
         if (words[np.uint64(b >> 6)] >> (b & 63)) & 1:
             a = _find(keys, count, (np.int64(ix) * n + iy) * n + iz)
-            hit, tc, later = surface_hit(contour, codes, qs, cache, a, ox, oy, oz, dx, dy, dz, ix, iy, iz,
+            hit, tc, later = surface_hit(contour, codes, qs, stack, a, ox, oy, oz, dx, dy, dz, ix, iy, iz,
                                          t, tbx, tby, tbz, face, tmin, tmax)
             if hit:
                 return tc * tscale, ix, iy, iz, a, jumps, contour_face(face, later)

@@ -15,12 +15,13 @@ from typing import ClassVar
 
 import numpy as np
 
-from .._numba import SHARE_PART, bit_length64, borrow, inline, inline_loop, local_buffer, local_floats, take_run
+from .._numba import SHARE_PART, bit_length64, borrow, float_view, inline, inline_loop, local_buffer, take_run
 from ..coarse import BLOCK_GRIDS, block_shift, occupied_blocks, skip_map
-from ..contour import BYTES_PER_VOXEL, CONTOUR_FACE, slab, slab_entry, slab_misses
+from ..contour import BYTES_PER_VOXEL, CONTOUR_FACE, slab, slab_entry
 from ..normals import decode_all
 from ..errors import StructureError
 from ..grid import VoxelGrid, as_cells
+from .bricks import walk_brick
 
 MAX_DEPTH = 16   # deepest tree (k = 2 at 4096 needs 12): the fixed traversal stack's size
 GROUP = 4        # tiles of a frame's coarse pass per parallel work item (2x2 tiles of 4x4 pixels)
@@ -32,6 +33,14 @@ TAKE = 4         # the fewest work items a thread takes at a time (``cast_chunks
 
 #: slots of a traversal stack: one node a depth, then the saved entry of the last ray
 STACK_SLOTS = MAX_DEPTH + 5
+#: entries of a lane's slab cache (``cached_slab``): a power of two
+SLAB_SLOTS = 64
+#: where the slab cache lies in a trace's ``stack`` buffer (after the traversal stack): its keys
+#: (int64 slots), then its values (nx, ny, nz, lo, hi an entry, in slots read as float64)
+SLAB_KEYS = STACK_SLOTS
+SLAB_VALUES = SLAB_KEYS + SLAB_SLOTS
+#: the int64 slots of the buffer ``cast_chunks`` gives a trace as its ``stack``
+CHUNK_SLOTS = SLAB_VALUES + 5 * SLAB_SLOTS
 
 
 @inline
@@ -48,24 +57,20 @@ def start_stack(stack):
     stack[MAX_DEPTH + 4] = -1
 
 
-#: entries of a lane's slab cache (``cached_slab``): a power of two
-SLAB_SLOTS = 64
-SLAB_FLOATS = 5 * SLAB_SLOTS  # nx, ny, nz, lo, hi an entry (a constant: ``local_floats`` needs one)
-
-
 @inline
-def start_slab_cache(keys):
-    """Make ``keys`` (SLAB_SLOTS int64, ``local_buffer``) an empty slab cache: no entry holds a
-    voxel (-1 is no attribute)."""
+def start_slab_cache(stack):
+    """Make the slab cache of ``stack`` (CHUNK_SLOTS int64, ``local_buffer``) empty: no entry
+    holds a voxel (-1 is no attribute)."""
     for i in range(SLAB_SLOTS):
-        keys[i] = -1
+        stack[SLAB_KEYS + i] = -1
 
 
 @inline
-def cached_slab(cache, codes, qs, a):
+def cached_slab(stack, codes, qs, a):
     """:func:`engine.contour.slab` (nx, ny, nz, lo, hi) of voxel ``a`` (its code ``codes[a]``,
-    contour ``qs[2 a], qs[2 a + 1]``), from ``cache`` = (keys, values) when it holds it, else
-    decoded and kept there. The cache is a lane's, direct mapped (entry a mod SLAB_SLOTS: voxels
+    contour ``qs[2 a], qs[2 a + 1]``), from the slab cache in ``stack`` (its slots from
+    SLAB_KEYS) when it holds it, else decoded and kept there. The cache is a lane's, direct
+    mapped (entry a mod SLAB_SLOTS: voxels
     are numbered in Morton order, so the voxels a ray or its neighbours meet spread over the
     entries), for the whole cast call (the structure's arrays do not change during it): a value
     is the one ``slab`` computed for that very voxel, so every test is the uncached one bit for
@@ -77,13 +82,13 @@ def cached_slab(cache, codes, qs, a):
     Neighbouring rays meet the same voxels: at 64^3 the hit voxel of 68-83 % of the rays was hit
     by an earlier ray of its chunk of 64 (bunny, both cameras), 13-47 % at 256^3, 0-21 % at
     1024^3. O(1): one compare, five loads on a hit; a decode and six stores on a miss."""
-    keys, vals = cache
+    vals = float_view(stack)
     i = a & (SLAB_SLOTS - 1)
-    j = 5 * i
-    if keys[i] == a:
+    j = SLAB_VALUES + 5 * i
+    if stack[SLAB_KEYS + i] == a:
         return vals[j], vals[j + 1], vals[j + 2], vals[j + 3], vals[j + 4]
     nx, ny, nz, lo, hi = slab(codes[a], qs[2 * a], qs[2 * a + 1])
-    keys[i] = a
+    stack[SLAB_KEYS + i] = a
     vals[j] = nx; vals[j + 1] = ny; vals[j + 2] = nz; vals[j + 3] = lo; vals[j + 4] = hi
     return nx, ny, nz, lo, hi
 
@@ -103,13 +108,13 @@ def cast_chunks(trace, data, n, org, dirs, exclusive, tmax, tiles,
     """The loop of every cast kernel: chunks of rays, one traversal stack per chunk, taken from
     the work counter ``taken`` that the threads of one launch share (``run_lanes``).
 
-    ``trace(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmin, tmax, stack, cache)`` is the
+    ``trace(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmin, tmax, stack)`` is the
     structure's per-ray traversal and returns (t, x, y, z, attribute, jumps, face). It gets
     ``data`` through ``engine._numba.borrow`` (each array a raw pointer: no reference
-    counting a ray, see there), the chunk's stack as a pointer to STACK_SLOTS int64 on
-    the native stack (``start_stack``) and the lane's slab cache (``cached_slab``: what
-    ``surface_hit`` reads a contour from; also on the native stack, emptied once a call, as
-    its entries hold for the whole call). Inlined
+    counting a ray, see there) and ``stack``, a pointer to CHUNK_SLOTS int64 on the native
+    stack: the chunk's traversal stack (its first STACK_SLOTS, ``start_stack``), then the
+    lane's slab cache (``cached_slab``, what ``surface_hit`` reads a contour from: emptied once
+    a call, as its entries hold for the whole call). Inlined
     into each structure's own serial ``kernel``, which ``engine._numba.run_lanes`` runs on
     every thread at once, so that kernel's signature is arrays and scalars only (cacheable),
     while the loop is written once. ``org`` may be one (1, 3)
@@ -152,16 +157,14 @@ def cast_chunks(trace, data, n, org, dirs, exclusive, tmax, tiles,
     ntiles = bounds.shape[0] - 1
     chunks = (ntiles + GROUP - 1) // GROUP if tiled else (m + CHUNK - 1) // CHUNK
     end = 0  # where this lane's last run ended
-    slab_keys = local_buffer(SLAB_SLOTS)
-    cache = (slab_keys, local_floats(SLAB_FLOATS))
-    start_slab_cache(slab_keys)
+    stack = local_buffer(CHUNK_SLOTS)  # a walk without a stack (the dense array) ignores it
+    start_slab_cache(stack)
     while True:
         first, end = take_run(taken, chunks, TAKE, SHARE_PART, end)
         if first >= end:  # none left
             break
         for chunk in range(first, end):
             view = borrow(data)
-            stack = local_buffer(STACK_SLOTS)  # a walk without a stack (the dense array) ignores it
             start_stack(stack)
             g0 = chunk * GROUP if tiled else chunk
             g1 = min(ntiles, g0 + GROUP) if tiled else chunk + 1
@@ -182,8 +185,7 @@ def cast_chunks(trace, data, n, org, dirs, exclusive, tmax, tiles,
                     start = t0
                     while True:  # one call site: the trace is inlined, a second would double its code
                         t, x, y, z, a, j, f = trace(view, n, org[q, 0], org[q, 1], org[q, 2],
-                                                    dirs[r, 0], dirs[r, 1], dirs[r, 2], exclusive, start, tm, stack,
-                                                    cache)
+                                                    dirs[r, 0], dirs[r, 1], dirs[r, 2], exclusive, start, tm, stack)
                         if not (start > 0.0 and f == -1 and t < np.inf):
                             break
                         start = 0.0  # started late in the very voxel it hits: trace it again from 0
@@ -195,16 +197,14 @@ def cast_chunks(trace, data, n, org, dirs, exclusive, tmax, tiles,
 
 
 @inline
-def surface_hit(contour, codes, qs, cache, a, ox, oy, oz, dx, dy, dz, ix, iy, iz, t, tbx, tby, tbz, face, tmin,
+def surface_hit(contour, codes, qs, stack, a, ox, oy, oz, dx, dy, dz, ix, iy, iz, t, tbx, tby, tbz, face, tmin,
                 tmax):
     """(hit, t, later) at occupied voxel (ix, iy, iz), attribute ``a``, entered at t (scaled
     units, the cell's exit times tbx, tby, tbz): what every structure's trace asks where it
     finds an occupied cell. ``contour`` False (the voxel surface): a hit at t, always.
     ``contour`` True: the ray hits where it enters box ∩ slab (``engine.contour.contour_entry``
-    on the voxel's code ``codes[a]`` and contour ``qs[2 a], qs[2 a + 1]``: a slab the lane's
-    ``cache`` holds is read there, ``cached_slab``; one it does not hold is first put to
-    ``engine.contour.slab_misses``, whose "miss" is the exact test's, and decoded only if it
-    may be a hit), at that time if it is
+    on the voxel's code ``codes[a]`` and contour ``qs[2 a], qs[2 a + 1]``, its slab read through
+    the lane's cache in ``stack``: ``cached_slab``), at that time if it is
     before ``tmax``; ``later`` says it is after the box's entry (the face is then the contour
     plane's, ``CONTOUR_FACE`` + the box's). A miss (False): the walk goes on to the next cell.
 
@@ -214,13 +214,38 @@ def surface_hit(contour, codes, qs, cache, a, ox, oy, oz, dx, dy, dz, ix, iy, iz
     if not contour or (face == -1 and tmin > 0.0):
         return True, t, False
     t_out = min(tbx, tby, tbz)
-    # a slab not decoded yet that the ray certainly misses: no decode (``slab_misses``)
-    if cache[0][a & (SLAB_SLOTS - 1)] != a and slab_misses(codes[a], qs[2 * a], qs[2 * a + 1], ox, oy, oz,
-                                                           dx, dy, dz, ix, iy, iz, t, t_out):
-        return False, t, False
-    nx, ny, nz, lo, hi = cached_slab(cache, codes, qs, a)
+    nx, ny, nz, lo, hi = cached_slab(stack, codes, qs, a)
     ok, tc, later = slab_entry(nx, ny, nz, lo, hi, ox, oy, oz, dx, dy, dz, ix, iy, iz, t, t_out)
     return ok and tc < tmax, tc, later
+
+
+@inline
+def brick_surface(word, octants, lbytes, lbyte0, fetched, ox, oy, oz, dx, dy, dz, vx, vy, vz, ix, iy, iz,
+                  tbx, tby, tbz, t, face, tmax, n, jumps, layout, skip, voxel_of, where, contour, codes, qs,
+                  stack, tmin):
+    """The walk through one brick (``engine.structures.bricks.walk_brick``, its arguments up to
+    ``skip``) to the first occupied cell that is a hit on the surface (``surface_hit``): an
+    occupied cell whose contour the ray misses is left as an empty cell is, and the walk goes
+    on from it. The octree's and the k^3-tree's traces share it; ``voxel_of(where, word,
+    octants, lbyte0, bit)`` is the structure's attribute of the occupied cell at brick bit
+    ``bit`` (its own arrays in ``where``), asked only of the cells the walk stops at.
+
+    Returns (state, t, ix, iy, iz, tbx, tby, tbz, face, px, py, pz, jumps, hit, tc, later, a):
+    ``walk_brick``'s state (1: at an occupied cell, then ``hit`` says whether it is the
+    surface's, at ``tc``, voxel ``a``; 0: the ray left the brick; -1: it is done), its cell and
+    times. O(cells crossed) and a surface test an occupied cell met."""
+    while True:
+        state, t, ix, iy, iz, tbx, tby, tbz, face, px, py, pz, bit, jumps = walk_brick(
+            word, octants, lbytes, lbyte0, fetched, ox, oy, oz, dx, dy, dz, vx, vy, vz,
+            ix, iy, iz, tbx, tby, tbz, t, face, tmax, n, jumps, layout, skip)
+        if state != 1:
+            return state, t, ix, iy, iz, tbx, tby, tbz, face, px, py, pz, jumps, False, t, False, np.int64(-1)
+        a = np.int64(voxel_of(where, word, octants, lbyte0, bit))
+        hit, tc, later = surface_hit(contour, codes, qs, stack, a, ox, oy, oz, dx, dy, dz, ix, iy, iz,
+                                     t, tbx, tby, tbz, face, tmin, tmax)
+        if hit:
+            return state, t, ix, iy, iz, tbx, tby, tbz, face, px, py, pz, jumps, True, tc, later, a
+        skip = True  # walk_brick gets the word it first got: bytes it reads lazily are read again
 
 
 @inline

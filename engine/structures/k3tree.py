@@ -73,9 +73,9 @@ from ..coarse import skip_empty_blocks
 from ..dda import entry_face, inside, leave_empty, start_ray
 from ..errors import StructureError
 from ..morton import sorted_levels, tree_depth
-from .bricks import BRICK_SHIFT, cell_bit, occupied_quarters, walk_brick
-from .base import (NO_TILES, MAX_DEPTH, Structure, cast_chunks, contour_bytes, contour_face, keep_entry,
-                   register, resume_depth, surface_hit)
+from .bricks import BRICK_SHIFT, cell_bit, occupied_quarters
+from .base import (NO_TILES, MAX_DEPTH, Structure, brick_surface, cast_chunks, contour_bytes, contour_face,
+                   keep_entry, register, resume_depth, surface_hit)
 
 
 @inline
@@ -107,6 +107,20 @@ def _brick(tw, brick_lbyte, brick_t0, g):
     enters it. O(1): two loads.
     """
     return (tw[np.uint64(g >> 6)] >> (g & 63)) & 0xFF, np.int64(brick_lbyte[np.uint64((g - brick_t0) >> 3)])
+
+
+@inline
+def _brick_voxel(where, word, octants, lbyte0, bit):
+    """The attribute of brick bit ``bit`` (``base.brick_surface``): the rank of its bit in L,
+    ``where`` = (L's words, super and block directories, the leaf group's first bit in L, kbits).
+    For k = 4 the brick is the leaf group; for k = 2 the hit child's group follows those of the
+    node's children before it (from ``lbyte0``, the node's first child group in L)."""
+    lw, ls, lb, group, kbits = where
+    if kbits == 2:
+        q = group + bit
+    else:
+        q = 8 * (lbyte0 + popcount64(octants & ((np.int64(1) << (bit >> 3)) - 1))) + (bit & 7)
+    return rank1(lw, ls, lb, q)
 
 
 #: the top table takes at most this share of the tree's own bytes (see ``_top_layout``)
@@ -162,7 +176,7 @@ def _brick_lbytes(tw, ts, tb, len_t, t0, out):
 
 
 @inline
-def trace_k3(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmin, tmax, stack, cache, kbits):
+def trace_k3(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmin, tmax, stack, kbits):
     """(t, x, y, z, attribute, jumps, face) of the first hit;
     ``data`` = (T words, T super, T block, L words, L super, L block, len(T), kbits, depth,
     L as bytes, each node of side 4's first L byte, the T bit of their first group, the top
@@ -223,7 +237,7 @@ def trace_k3(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmin, tmax, stack, cach
                 side = 1  # a contour missed: the cell is left as an empty node of side 1
                 if get_bit(lw, q) == 1:
                     attr = rank1(lw, ls, lb, q)
-                    hit, tc, later = surface_hit(contour, codes, qs, cache, attr, ox, oy, oz, dx, dy, dz, ix, iy, iz,
+                    hit, tc, later = surface_hit(contour, codes, qs, stack, attr, ox, oy, oz, dx, dy, dz, ix, iy, iz,
                                                  t, tbx, tby, tbz, face, tmin, tmax)
                 else:
                     side = _empty_side(lw, q, sh, tree_kbits)
@@ -247,7 +261,7 @@ def trace_k3(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmin, tmax, stack, cach
                 bit = cell_bit(ix, iy, iz, 1)
                 if (word >> bit) & 1:  # the cell itself: most rays that reach a leaf group hit there
                     attr = rank1(lw, ls, lb, lq + bit)
-                    hit, tc, later = surface_hit(contour, codes, qs, cache, attr, ox, oy, oz, dx, dy, dz, ix, iy, iz,
+                    hit, tc, later = surface_hit(contour, codes, qs, stack, attr, ox, oy, oz, dx, dy, dz, ix, iy, iz,
                                                  t, tbx, tby, tbz, face, tmin, tmax)
                     if hit:
                         break
@@ -257,22 +271,11 @@ def trace_k3(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmin, tmax, stack, cach
                 word = np.int64(0)
                 octants, lbyte0 = _brick(tw, brick_lbyte, brick_t0, stack[dep])
                 fetched = 0
-            while True:  # one call of the brick's walk; again from a voxel whose contour was missed
-                state, t, ix, iy, iz, tbx, tby, tbz, face, px, py, pz, bit, jumps = walk_brick(
-                    word, octants, lbytes, lbyte0, fetched, ox, oy, oz, dx, dy, dz, vx, vy, vz,
-                    ix, iy, iz, tbx, tby, tbz, t, face, tmax, n, jumps, kbits - 1, skip)
-                if state != 1:
-                    break
-                if kbits == 2:
-                    q = stack[dep] - len_t + bit
-                else:  # the hit child's group: after those of the node's children before it
-                    q = 8 * (lbyte0 + popcount64(octants & ((np.int64(1) << (bit >> 3)) - 1))) + (bit & 7)
-                attr = rank1(lw, ls, lb, q)
-                hit, tc, later = surface_hit(contour, codes, qs, cache, attr, ox, oy, oz, dx, dy, dz, ix, iy, iz,
-                                             t, tbx, tby, tbz, face, tmin, tmax)
-                if hit:
-                    break
-                skip = True
+            (state, t, ix, iy, iz, tbx, tby, tbz, face, px, py, pz, jumps, hit, tc, later,
+             attr) = brick_surface(word, octants, lbytes, lbyte0, fetched, ox, oy, oz, dx, dy, dz, vx, vy, vz,
+                                   ix, iy, iz, tbx, tby, tbz, t, face, tmax, n, jumps, kbits - 1, skip,
+                                   _brick_voxel, (lw, ls, lb, stack[dep] - len_t, kbits), contour, codes, qs,
+                                   stack, tmin)
             if hit or state < 0:
                 break
             continue
@@ -288,13 +291,13 @@ def trace_k3(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmin, tmax, stack, cach
 
 
 @inline
-def trace_k2(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmin, tmax, stack, cache):
-    return trace_k3(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmin, tmax, stack, cache, 1)
+def trace_k2(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmin, tmax, stack):
+    return trace_k3(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmin, tmax, stack, 1)
 
 
 @inline
-def trace_k4(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmin, tmax, stack, cache):
-    return trace_k3(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmin, tmax, stack, cache, 2)
+def trace_k4(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmin, tmax, stack):
+    return trace_k3(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmin, tmax, stack, 2)
 
 
 @kernel

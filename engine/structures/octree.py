@@ -31,13 +31,22 @@ from ..normals import encode as encode_normals
 from ..coarse import skip_empty_blocks
 from ..dda import entry_face, inside, leave_empty, start_ray
 from ..morton import octant, sorted_levels, tree_depth
-from .bricks import BRICK_SHIFT, occupied_octants, walk_brick
-from .base import (NO_TILES, Structure, cast_chunks, contour_bytes, contour_face, keep_entry, register,
-                   resume_depth, surface_hit)
+from .bricks import BRICK_SHIFT, occupied_octants
+from .base import (NO_TILES, Structure, brick_surface, cast_chunks, contour_bytes, contour_face, keep_entry,
+                   register, resume_depth, surface_hit)
 
 
 @inline
-def trace_octree(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmin, tmax, stack, cache):
+def _brick_voxel(where, word, octants, lbyte0, bit):
+    """The voxel index of brick bit ``bit`` (``base.brick_surface``): the voxels before this
+    node of side 4 (``where`` = (brick_rank, the node's index among them)), then its own
+    before the hit's."""
+    brick_rank, i = where
+    return np.int64(brick_rank[np.uint64(i)]) + popcount64(word & ((np.int64(1) << bit) - 1))
+
+
+@inline
+def trace_octree(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmin, tmax, stack):
     """(t, x, y, z, attribute, jumps, face) of the first hit; ``data`` = (children flattened
     to one dimension, depth, bricks, first node of side 4, the voxels before each node of
     side 4, the normal codes, the contours and whether to test them (``surface_hit``), the
@@ -84,7 +93,7 @@ def trace_octree(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmin, tmax, stack, 
             if c < 0:
                 break
             if sh == 0:  # a grid of side 2: no node of side 4
-                hit, tc, later = surface_hit(contour, codes, qs, cache, c, ox, oy, oz, dx, dy, dz, ix, iy, iz,
+                hit, tc, later = surface_hit(contour, codes, qs, stack, c, ox, oy, oz, dx, dy, dz, ix, iy, iz,
                                              t, tbx, tby, tbz, face, tmin, tmax)
                 break  # a contour missed: the cell is left as an empty node of side 1 (sh = 0)
             dep += 1
@@ -97,20 +106,10 @@ def trace_octree(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmin, tmax, stack, 
             break
         if dep == level4:
             word = bricks[np.uint64(node - brick_base)]
-            skip = False
-            while True:  # one call of the brick's walk; again from a voxel whose contour was missed
-                state, t, ix, iy, iz, tbx, tby, tbz, face, px, py, pz, bit, jumps = walk_brick(
-                    word, occupied_octants(word), bricks, 0, 0xFF, ox, oy, oz, dx, dy, dz,
-                    vx, vy, vz, ix, iy, iz, tbx, tby, tbz, t, face, tmax, n, jumps, 0, skip)
-                if state != 1:
-                    break
-                # the voxels before this node's, then its own before the hit
-                c = np.int64(brick_rank[np.uint64(node - brick_base)]) + popcount64(word & ((np.int64(1) << bit) - 1))
-                hit, tc, later = surface_hit(contour, codes, qs, cache, c, ox, oy, oz, dx, dy, dz, ix, iy, iz,
-                                             t, tbx, tby, tbz, face, tmin, tmax)
-                if hit:
-                    break
-                skip = True
+            (state, t, ix, iy, iz, tbx, tby, tbz, face, px, py, pz, jumps, hit, tc, later,
+             c) = brick_surface(word, occupied_octants(word), bricks, 0, 0xFF, ox, oy, oz, dx, dy, dz,
+                                vx, vy, vz, ix, iy, iz, tbx, tby, tbz, t, face, tmax, n, jumps, 0, False,
+                                _brick_voxel, (brick_rank, node - brick_base), contour, codes, qs, stack, tmin)
             if hit or state < 0:
                 break
             continue

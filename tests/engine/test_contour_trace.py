@@ -328,56 +328,6 @@ def test_rays_that_meet_the_same_voxels_get_each_voxels_own_slab_bit_for_bit():
                                    vox[bad[0]].tolist(), h.face[bad[0]], face[bad[0]])
 
 
-def test_the_slab_miss_filter_says_miss_only_where_the_exact_test_does():
-    """engine.contour.slab_misses (a trace's test before it decodes a slab, with no division)
-    against contour_entry itself: wherever the filter says "miss" the exact test misses. The
-    rays are random, and rays whose box segment ends exactly on a slab plane: t_out the exact
-    test's slab entry a, or t_in its slab exit b (read from contour_entry on the ray and on the
-    ray reversed: -b is the reversed ray's entry), where the exact test is a hit by an equality
-    and the filter's own rounding lies on either side of the plane. Normals any, on an axis
-    plane (n . d exactly zero for some rays) and NONE; contours with open ends and of no width."""
-    from engine.contour import contour_entry, slab_misses
-    rng = np.random.default_rng(2029)
-    m = 3000
-    nrm = rng.normal(size=(m, 3))
-    nrm[rng.random(m) < 0.15, rng.integers(0, 3)] = 0.0
-    nrm[rng.random(m) < 0.03] = 0.0  # NONE
-    codes = encode(nrm)
-    q = np.sort(rng.integers(0, LEVELS + 1, (m, 2)), axis=1)
-    flat = rng.random(m) < 0.1
-    q[flat, 1] = q[flat, 0]  # no width
-    q[rng.random(m) < 0.1, 0] = 0
-    q[rng.random(m) < 0.1, 1] = LEVELS
-    cell = rng.integers(-3, 20, (m, 3))
-    o = cell + rng.uniform(-3, 4, (m, 3))
-    d = rng.normal(size=(m, 3))
-    d[rng.random(m) < 0.2, rng.integers(0, 3)] = 0.0
-    d[np.all(d == 0, axis=1), 0] = 1.0
-    misses = 0
-    edge = 0
-    for r in range(m):
-        code, lo_q, hi_q = int(codes[r]), int(q[r, 0]), int(q[r, 1])
-        ix, iy, iz = (int(c) for c in cell[r])
-        args = (code, lo_q, hi_q, *o[r], *d[r], ix, iy, iz)
-        back = (code, lo_q, hi_q, *o[r], *(-d[r]), ix, iy, iz)
-        t_in, t_out = np.sort(rng.uniform(0, 3, 2))
-        cases = [(t_in, t_out)]
-        _, a, _ = contour_entry(*args, -np.inf, np.inf)
-        _, mb, _ = contour_entry(*back, -np.inf, np.inf)
-        if 0.0 <= a < np.inf:
-            cases.append((min(t_in, a), a))  # the segment ends on the slab's entry plane
-        if 0.0 <= -mb < np.inf:
-            cases.append((-mb, -mb + t_out))  # ... or starts on its exit plane
-        for lo_t, hi_t in cases:
-            hit = contour_entry(*args, lo_t, hi_t)[0]
-            miss = slab_misses(*args, lo_t, hi_t)
-            assert not (miss and hit), (r, code, lo_q, hi_q, o[r].tolist(), d[r].tolist(), lo_t, hi_t)
-            misses += bool(miss)
-            edge += bool(hit and (lo_t, hi_t) != cases[0])
-    # the filter is of use (it names most misses) and the plane cases are hits by an equality
-    assert misses > 0.3 * m and edge > 0.5 * m
-
-
 @pytest.mark.parametrize("name", list(SCENES))
 def test_the_contour_hit_is_never_after_the_mesh_nor_outside_its_voxel(name):
     tris, n = SCENES[name]
