@@ -70,18 +70,23 @@ def cached_slab(stack, codes, qs, a):
     """:func:`engine.contour.slab` (nx, ny, nz, lo, hi) of voxel ``a`` (its code ``codes[a]``,
     contour ``qs[2 a], qs[2 a + 1]``), from the slab cache in ``stack`` (its slots from
     SLAB_KEYS) when it holds it, else decoded and kept there. The cache is a lane's, direct
-    mapped (entry a mod SLAB_SLOTS: voxels
-    are numbered in Morton order, so the voxels a ray or its neighbours meet spread over the
-    entries), for the whole cast call (the structure's arrays do not change during it): a value
-    is the one ``slab`` computed for that very voxel, so every test is the uncached one bit for
-    bit.
+    mapped (entry a mod SLAB_SLOTS: voxels are numbered in Morton order, so the voxels a ray or
+    its neighbours meet spread over the entries), for the whole cast call (the structure's
+    arrays do not change during it): a value is the one ``slab`` computed for that very voxel,
+    so every test is the uncached one bit for bit.
 
     Why: a contour ray tests 2.3-2.8 occupied cells where a voxel ray stops at one (bunny and
     teapot, 64^3-1024^3, 640x480, octree; menger 1.3-1.5), and each test decodes the normal (a
     square root and three divisions on one chain, two more loads) before its own two divisions.
     Neighbouring rays meet the same voxels: at 64^3 the hit voxel of 68-83 % of the rays was hit
     by an earlier ray of its chunk of 64 (bunny, both cameras), 13-47 % at 256^3, 0-21 % at
-    1024^3. O(1): one compare, five loads on a hit; a decode and six stores on a miss."""
+    1024^3. Measured side by side with the uncached test (640x480, CPU time, medians of 7,
+    bunny, teapot and menger, octree and k3tree, both cameras; contour frame / voxel frame):
+    shaded frames 1.30-1.73x -> 1.11-1.40x at 64^3 and 256^3, the same at 1024^3 (1.23-1.52x
+    before and after), where a test's cost is the load of the voxel's code and contour, which
+    waits on the voxel's index, and not the decode (with every contour the whole box, one test
+    a ray: +17-58 % on a coarse voxel cast at 1024^3, +5-9 % at 64^3-256^3).
+    O(1): one compare, five loads on a hit; a decode and six stores on a miss."""
     vals = float_view(stack)
     i = a & (SLAB_SLOTS - 1)
     j = SLAB_VALUES + 5 * i
