@@ -48,7 +48,8 @@ of the mesh lies in that plane (as the voxel answer does). What it does not buy:
 wide as the surface inside the box, rounded out to a level (1 / 255 of the box's extent along n),
 so a silhouette can still stand out by the slab and a hit can come up to a slab's width (along
 the ray: more at grazing angles) before the mesh's.
-Cost of the traversal: at each occupied cell a ray meets, a decode, two dot products and two
+Cost of the traversal: at each occupied cell a ray meets, a decode (a lane keeps the slabs it
+decoded for its next rays: ``engine.structures.base.cached_slab``), two dot products and two
 divisions; the voxel surface runs the same compiled kernels, its flag off (one branch a hit).
 
 Cost: O(pairs) (each pair one clip of at most 9 vertices against 6 planes), parallel over
@@ -125,6 +126,14 @@ def contour_entry(code, qlo, qhi, ox, oy, oz, dx, dy, dz, ix, iy, iz, t_in, t_ou
     the box's. float64 throughout, one formula shared by every structure (so they all return
     the same t). O(1): a decode and two divisions."""
     nx, ny, nz, lo, hi = slab(code, qlo, qhi)
+    return slab_entry(nx, ny, nz, lo, hi, ox, oy, oz, dx, dy, dz, ix, iy, iz, t_in, t_out)
+
+
+@inline
+def slab_entry(nx, ny, nz, lo, hi, ox, oy, oz, dx, dy, dz, ix, iy, iz, t_in, t_out):
+    """:func:`contour_entry` for a slab already dequantized (:func:`slab`'s (nx, ny, nz, lo,
+    hi), e.g. from a trace's cache of them): the same float operations on the same values, so
+    the same (hit, t, later). O(1): two divisions."""
     w = nx * (ox - ix) + ny * (oy - iy) + nz * (oz - iz)
     s = nx * dx + ny * dy + nz * dz
     if s > 0.0:
