@@ -93,8 +93,41 @@ _lock_cache_saves()
 
 KERNEL_OPTIONS = dict(nogil=True, cache=True, error_model="numpy", fastmath=False)
 
-kernel = numba.njit(**KERNEL_OPTIONS)
-parallel_kernel = numba.njit(parallel=True, **KERNEL_OPTIONS)
+
+def _plain_calls(dispatcher):
+    """Make calls of ``dispatcher`` from other kernels compile it for the arguments' plain types:
+    a constant argument (``f(x, 0)``, ``g(.., True)``) is typed as a literal (``Literal[int](0)``)
+    in the caller, and Numba compiles a callee once for each literal value and once more for
+    the plain type: ``engine.dda.index_at`` three times, ``engine.contour._clip_stage`` six,
+    each a whole compile (typing, LLVM, machine code, cache save) for the same machine code
+    once LLVM has inlined the call and folded the constant (the callees here are inlined:
+    ``inline``). A callee whose typing needs the literal (its value picks a type) still gets
+    it: on a TypingError with the plain types the call compiles as before. Measured on a cold
+    cache: see ``engine.warmup.warm_up``."""
+    real = dispatcher.get_call_template
+
+    def get_call_template(args, kws):
+        plain = tuple(types.unliteral(a) for a in args)
+        plain_kws = {k: types.unliteral(v) for k, v in kws.items()}
+        if plain != tuple(args) or plain_kws != kws:
+            try:
+                return real(plain, plain_kws)
+            except TypingError:
+                pass
+        return real(args, kws)
+
+    dispatcher.get_call_template = get_call_template
+    return dispatcher
+
+
+def _jit(**options):
+    def decorate(fn):
+        return _plain_calls(numba.njit(**options)(fn))
+    return decorate
+
+
+kernel = _jit(**KERNEL_OPTIONS)
+parallel_kernel = _jit(parallel=True, **KERNEL_OPTIONS)
 # Small helpers on the traversal's hot path are inlined: calls between njit functions keep
 # Numba's calling convention (tuples returned through memory, error checks), which doubled
 # the cost of a traversal step. They are inlined by LLVM (forceinline: alwaysinline), not
@@ -103,11 +136,22 @@ parallel_kernel = numba.njit(parallel=True, **KERNEL_OPTIONS)
 # whole warm-up), for the same machine code. The trees' per-ray traces are inlined into
 # their cast kernels too (5-12 % faster casts with the leaf bricks, measured side by side,
 # for +7 s of cold compile); other per-ray functions stay calls.
-inline = numba.njit(forceinline=True, **KERNEL_OPTIONS)
+inline = _jit(forceinline=True, **KERNEL_OPTIONS)
 # The one helper that must be inlined in Numba's IR: the ray loop of the cast kernels, whose
 # prange only runs in parallel inside the parallel kernel itself.
 inline_loop = numba.njit(inline="always", **KERNEL_OPTIONS)
-helper = numba.njit(**KERNEL_OPTIONS)
+helper = _jit(**KERNEL_OPTIONS)
+
+def read_only(a: np.ndarray) -> np.ndarray:
+    """A read-only view of ``a`` (``a`` itself when it is read-only already): a wrapper hands a
+    kernel one canonical flag for an array it only reads, as a kernel is compiled once per
+    flag (and per dtype and layout) of each argument. O(1), no copy."""
+    if not a.flags.writeable:
+        return a
+    v = a.view()
+    v.flags.writeable = False
+    return v
+
 
 _launch_lock = threading.Lock()
 _layer_checked = False

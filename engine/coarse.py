@@ -39,7 +39,7 @@ import numpy as np
 
 from numba import get_num_threads, prange
 
-from ._numba import inline, kernel, parallel_kernel, parallel_section, popcount64
+from ._numba import fetch_add, inline, kernel, parallel_kernel, parallel_section, popcount64, run_lanes
 from .bitvector import ones_before
 from .dda import PENDING_FACE, boundary_time, cell_exit_time, inside, start_index
 from .morton import octant
@@ -368,8 +368,9 @@ def _grow(cmin, cmax, rmin, rmax, x, y, z, ax, bx, ay, by):
     return min(cmin, col), max(cmax, col), min(rmin, row), max(rmax, row)
 
 
-@parallel_kernel
-def _tile_bounds(blocks, size, eye, f, r, u, tan_h, tan_v, w, h, tiles_x, tiles_y, near, far, refine, refine2):
+@kernel
+def _tile_bounds(blocks, size, eye, f, r, u, tan_h, tan_v, w, h, tiles_x, tiles_y, near, far, refine, refine2,
+                 taken):
     """near[part, tile] / far[part, tile] = smallest / largest eye-to-block distance (nearest
     point / farthest corner) over the blocks of part ``part`` whose projection covers the
     tile (parts: one per thread, part p taking every parts-th block from block p, so that no
@@ -393,6 +394,11 @@ def _tile_bounds(blocks, size, eye, f, r, u, tan_h, tan_v, w, h, tiles_x, tiles_
     projection a child) against the tiles it can tighten.
     Cost: O(blocks + tiles covered), about 60 flops a block and as much again a child or
     grandchild projected.
+
+    A serial kernel that ``engine._numba.run_lanes`` runs on every thread, each lane taking the
+    next part from the counter ``taken`` (``fetch_add``) until none is left: the prange over
+    the parts it was cost 2.8 s of cold compile against 0.x s (the projection itself, inlined,
+    is the rest), for the same parts in the same time.
     """
     k = math.sqrt(1.0 + tan_h * tan_h + tan_v * tan_v)
     parts = near.shape[0]
@@ -404,10 +410,11 @@ def _tile_bounds(blocks, size, eye, f, r, u, tan_h, tan_v, w, h, tiles_x, tiles_
         axes[a, 0] = size * r[a]; axes[a, 1] = size * u[a]; axes[a, 2] = size * f[a]
     halves = 0.5 * axes  # a refined block's children (exact: a power of two)
     quarters = 0.25 * axes  # and their children
-    for part in prange(parts):
-        # the part as int64: the prange index is uint64 in the parallel body and int64 where the
-        # kernel is first typed, two signatures of the inlined projection (1.5 s of cold compile)
-        _project_blocks(blocks, np.int64(part), m, parts, size, eye, f, r, u, axes, halves, quarters,
+    while True:
+        part = fetch_add(taken, np.int64(1))
+        if part >= parts:
+            break
+        _project_blocks(blocks, part, m, parts, size, eye, f, r, u, axes, halves, quarters,
                         tan_h, tan_v, k, w, h, tiles_x, tiles_y, near[part], far[part], refine, refine2)
 
 
@@ -637,13 +644,13 @@ def _project_blocks_parallel(blocks, b0, b1, step, size, origin, f, r, u, axes, 
                     _cover_tiles(c0, c1, r0, r1, tiles_x, dist, reach, near, far)
 
 
-@parallel_kernel
+@kernel
 def _tile_bounds_parallel(blocks, size, origin, f, r, u, half_w, half_h, w, h, tiles_x, tiles_y, near, far,
-                          refine, refine2):
+                          refine, refine2, taken):
     """``_tile_bounds`` for parallel rays along f from the plane through ``origin`` spanned
     by r and u (half-extents half_w, half_h: the frame's edges): near / far = the smallest
     / largest depth along f of the blocks covering a tile. Cost: O(blocks + tiles covered),
-    about 40 flops a block projected."""
+    about 40 flops a block projected. Run by ``run_lanes`` as ``_tile_bounds`` is."""
     parts = near.shape[0]
     m = blocks.shape[0]
     axes = np.empty((3, 3))
@@ -653,8 +660,11 @@ def _tile_bounds_parallel(blocks, size, origin, f, r, u, half_w, half_h, w, h, t
     quarters = 0.25 * axes
     # pixel position (column, row) of plane point (x, y): pixel centres at integers, as the rays
     lens = np.array([0.5 * w / half_w, 0.5 * w - 0.5, 0.5 * h / half_h, 0.5 * h - 0.5])
-    for part in prange(parts):  # the part as int64: see _tile_bounds
-        _project_blocks_parallel(blocks, np.int64(part), m, parts, size, origin, f, r, u, axes, halves, quarters,
+    while True:
+        part = fetch_add(taken, np.int64(1))
+        if part >= parts:
+            break
+        _project_blocks_parallel(blocks, part, m, parts, size, origin, f, r, u, axes, halves, quarters,
                                  lens, w, h, tiles_x, tiles_y, near[part], far[part], refine, refine2)
 
 
@@ -745,9 +755,9 @@ def project_blocks(blocks, shift, cam, eye_grid, parts: int, voxel_size: float =
     near = np.full((parts, tiles_x * tiles_y), np.inf)
     far = np.zeros((parts, tiles_x * tiles_y))
     tan_v = math.tan(math.radians(cam.fov) / 2)
-    with parallel_section():
-        _tile_bounds(blocks, float(1 << shift), np.asarray(eye_grid, np.float64).reshape(3), cam.forward, cam.right,
-                     cam.true_up, tan_v * w / h, tan_v, w, h, tiles_x, tiles_y, near, far, REFINE_TILES, REFINE2_TILES)
+    run_lanes(_tile_bounds, blocks, float(1 << shift), np.asarray(eye_grid, np.float64).reshape(3), cam.forward,
+              cam.right, cam.true_up, tan_v * w / h, tan_v, w, h, tiles_x, tiles_y, near, far, REFINE_TILES,
+              REFINE2_TILES)
     return near, far
 
 
@@ -765,9 +775,8 @@ def project_blocks_parallel(blocks, shift, origin, forward, right, up, half_w, h
     near = np.full((parts, tiles_x * tiles_y), np.inf)
     far = np.zeros((parts, tiles_x * tiles_y))
     vec = [np.ascontiguousarray(v, dtype=np.float64).reshape(3) for v in (origin, forward, right, up)]
-    with parallel_section():
-        _tile_bounds_parallel(blocks, float(1 << shift), *vec, float(half_w), float(half_h), w, h, tiles_x, tiles_y,
-                              near, far, REFINE_TILES, REFINE2_TILES)
+    run_lanes(_tile_bounds_parallel, blocks, float(1 << shift), *vec, float(half_w), float(half_h), w, h, tiles_x,
+              tiles_y, near, far, REFINE_TILES, REFINE2_TILES)
     return near, far
 
 

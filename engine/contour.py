@@ -63,7 +63,7 @@ import math
 import numpy as np
 from numba import prange
 
-from ._numba import inline, kernel, local_floats, parallel_kernel, parallel_section
+from ._numba import inline, kernel, local_floats, parallel_kernel, parallel_section, read_only
 from .errors import GridError
 from .normals import decode, encode
 
@@ -344,6 +344,10 @@ def _contours(tris, n, keys, starts, order, tri_ids, normals, slabs=False):
     out = np.empty((m, 2), np.uint8)
     floats = np.empty((m if slabs else 0, 2), np.float64)
     if m:
+        # read-only views of the pairs the kernel reads: a grid that keeps its pairs has them
+        # read-only and one that does not writeable, two signatures of one kernel (1.7 s of
+        # cold compile) for the same machine code
+        keys, starts, order, tri_ids = (read_only(a) for a in (keys, starts, order, tri_ids))
         with parallel_section():
             _group_contours(tris, n, keys, starts, order, tri_ids, codes, out, floats, slabs)
     return (out, floats) if slabs else out

@@ -29,9 +29,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from numba import prange
-
-from ._numba import parallel_kernel, parallel_section
+from ._numba import fetch_add, kernel, parallel_section, run_lanes
 from .camera import Camera
 from .cast import Hits, cast_grid_rays
 from .coarse import camera_tiles
@@ -101,61 +99,111 @@ def _hit_indices(hits) -> np.ndarray:
     return np.flatnonzero(np.isfinite(hits.t))
 
 
-@parallel_kernel
+#: pixels a lane of the one-pass frame kernels takes at a time (``fetch_add``): 75 runs a 640x480 frame
+_PIXEL_RUN = 4096
+
+# The one-pass frame kernels are serial kernels that ``engine._numba.run_lanes`` runs on every
+# thread, each lane taking the next _PIXEL_RUN pixels until none are left: as prange loops each
+# cost 0.5-0.8 s of cold compile against 0.1-0.2 s, for the same pass (one launch measured
+# 9 us either way, 2 threads) and the same bytes. The Python functions keep their signatures.
+
+
 def _flat_frame(t, colour, background, out):
     """out[ray] = colour where the ray hit, else the background (a frame without effects)."""
-    for r in prange(t.shape[0]):
-        c = colour if np.isfinite(t[r]) else background
-        out[r, 0] = c[0]; out[r, 1] = c[1]; out[r, 2] = c[2]
+    run_lanes(_flat_lanes, t, colour, background, out)
 
 
-@parallel_kernel
+@kernel
+def _flat_lanes(t, colour, background, out, taken):
+    m = t.shape[0]
+    while True:
+        r0 = fetch_add(taken, np.int64(1)) * _PIXEL_RUN
+        if r0 >= m:
+            break
+        for r in range(r0, min(m, r0 + _PIXEL_RUN)):
+            c = colour if np.isfinite(t[r]) else background
+            out[r, 0] = c[0]; out[r, 1] = c[1]; out[r, 2] = c[2]
+
+
 def _depth_frame(t, lo, hi, background, out):
     """out[ray] = the depth mode's grey of the ray's t (40 at the nearest hit ``lo``, 220 at
     the farthest ``hi``, rounded half to even as ``np.round``), else the background: the
     depth image in one parallel pass, O(rays), no temporary arrays. The same formula as
     the arrays' version it replaced, in the same order, so the same bytes."""
+    run_lanes(_depth_lanes, t, lo, hi, background, out)
+
+
+@kernel
+def _depth_lanes(t, lo, hi, background, out, taken):
     span = hi - lo
-    for r in prange(t.shape[0]):
-        x = t[r]
-        if np.isfinite(x):
-            g = 40.0 + 180.0 * ((x - lo) / span) if span > 0.0 else 40.0
-            v = np.uint8(np.rint(g))
-            out[r, 0] = v; out[r, 1] = v; out[r, 2] = v
-        else:
-            out[r, 0] = background[0]; out[r, 1] = background[1]; out[r, 2] = background[2]
+    m = t.shape[0]
+    while True:
+        r0 = fetch_add(taken, np.int64(1)) * _PIXEL_RUN
+        if r0 >= m:
+            break
+        for r in range(r0, min(m, r0 + _PIXEL_RUN)):
+            x = t[r]
+            if np.isfinite(x):
+                g = 40.0 + 180.0 * ((x - lo) / span) if span > 0.0 else 40.0
+                v = np.uint8(np.rint(g))
+                out[r, 0] = v; out[r, 1] = v; out[r, 2] = v
+            else:
+                out[r, 0] = background[0]; out[r, 1] = background[1]; out[r, 2] = background[2]
 
 
-@parallel_kernel
 def _heat_frame(jumps, most, heat, out):
     """out[ray] = the jumps mode's colour of the ray's jumps / most on the ``heat`` ramp,
     linearly between its anchors, rounded half to even, in one parallel pass with no
     temporary arrays (the arrays' version it replaced did the same operations in the same
     order: the same bytes). O(rays)."""
+    run_lanes(_heat_lanes, jumps, most, heat, out)
+
+
+@kernel
+def _heat_lanes(jumps, most, heat, out, taken):
     top = heat.shape[0] - 1
-    for r in prange(jumps.shape[0]):
-        v = min(max(jumps[r] / most, 0.0), 1.0) * top
-        i = min(np.int64(v), top - 1)
-        f = v - i
-        g = 1.0 - f
-        for c in range(3):
-            out[r, c] = np.uint8(np.rint(heat[i, c] * g + heat[i + 1, c] * f))
+    m = jumps.shape[0]
+    while True:
+        r0 = fetch_add(taken, np.int64(1)) * _PIXEL_RUN
+        if r0 >= m:
+            break
+        for r in range(r0, min(m, r0 + _PIXEL_RUN)):
+            v = min(max(jumps[r] / most, 0.0), 1.0) * top
+            i = min(np.int64(v), top - 1)
+            f = v - i
+            g = 1.0 - f
+            for c in range(3):
+                out[r, c] = np.uint8(np.rint(heat[i, c] * g + heat[i + 1, c] * f))
 
 
 _SUMMARY_CHUNK = 16384
 
 
-@parallel_kernel
 def _summary(t, jumps, depth):
     """(hit rays, rays that took a step, total jumps, most jumps, nearest hit t, farthest hit
     t) of a frame's rays (inf and -inf without a hit), and ``depth`` = t as float32 when it
-    has a slot a ray (one sample a pixel): one parallel pass, O(rays)."""
-    m = t.shape[0]
-    chunks = (m + _SUMMARY_CHUNK - 1) // _SUMMARY_CHUNK
+    has a slot a ray (one sample a pixel): one pass on every thread (``_summary_lanes``),
+    O(rays), then the chunks' totals in chunk order (the same figures on any split)."""
+    chunks = (t.shape[0] + _SUMMARY_CHUNK - 1) // _SUMMARY_CHUNK
     part = np.zeros((chunks, 4), np.int64)
     span = np.empty((chunks, 2))
+    run_lanes(_summary_lanes, t, jumps, depth, part, span)
+    return _summary_total(part, span)
+
+
+@kernel
+def _summary_lanes(t, jumps, depth, part, span, taken):
+    """The chunks of ``_summary`` a lane takes from the counter ``taken`` (``run_lanes``): per
+    chunk of _SUMMARY_CHUNK rays its counts into ``part`` and its nearest and farthest hit
+    into ``span``. A serial kernel on Python threads where it was a prange: the same pass,
+    for 1.5 s less cold compile (``engine.warmup``)."""
+    m = t.shape[0]
+    chunks = part.shape[0]
     write_depth = depth.shape[0] == m
-    for c in prange(chunks):
+    while True:
+        c = fetch_add(taken, np.int64(1))
+        if c >= chunks:
+            break
         hit = 0
         stepped = 0
         total = 0
@@ -177,13 +225,18 @@ def _summary(t, jumps, depth):
                 depth[r] = x
         part[c, 0] = hit; part[c, 1] = stepped; part[c, 2] = total; part[c, 3] = most
         span[c, 0] = near; span[c, 1] = far
+
+
+@kernel
+def _summary_total(part, span):
+    """``_summary``'s figures from its chunks' (``_summary_lanes``), in chunk order. O(chunks)."""
     hit = 0
     stepped = 0
     total = 0
     most = 0
     near = np.inf
     far = -np.inf
-    for c in range(chunks):
+    for c in range(part.shape[0]):
         hit += part[c, 0]; stepped += part[c, 1]; total += part[c, 2]; most = max(most, part[c, 3])
         near = min(near, span[c, 0]); far = max(far, span[c, 1])
     return hit, stepped, total, most, near, far

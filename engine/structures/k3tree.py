@@ -65,7 +65,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .._numba import bit_length64, inline, kernel, run_lanes, popcount64
+from .._numba import bit_length64, inline, inline_loop, kernel, run_lanes, popcount64
 from ..bitvector import BitVector, bit_rank, get_bit, rank1
 from ..bitvector import sizes as bitvector_sizes
 from ..normals import encode as encode_normals
@@ -287,12 +287,12 @@ def trace_k3(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmin, tmax, stack, kbit
     return np.inf, -1, -1, -1, -1, jumps, -1
 
 
-@inline
+@inline_loop
 def trace_k2(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmin, tmax, stack):
     return trace_k3(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmin, tmax, stack, 1)
 
 
-@inline
+@inline_loop
 def trace_k4(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmin, tmax, stack):
     return trace_k3(data, n, ox, oy, oz, dx, dy, dz, exclusive, tmin, tmax, stack, 2)
 
