@@ -16,7 +16,7 @@ import math
 import numpy as np
 from numba import prange
 
-from ._numba import inline, parallel_kernel, parallel_section
+from ._numba import inline, kernel, parallel_kernel, parallel_section
 
 SCALE = 32767.0
 NONE = np.uint32(0x80008000)  # both halves -32768: never produced by an encoding
@@ -81,9 +81,9 @@ def decode(code):
     return (0.0 if none else u * k), (0.0 if none else v * k), (0.0 if none else z * k)
 
 
-@parallel_kernel
-def _decode_all(codes, out):
-    for i in prange(codes.shape[0]):
+@kernel  # serial: no request decodes them all (Structure.normals: tests, studies), and a prange
+def _decode_all(codes, out):  # compiled 0.3 s slower for a loop of a few ns a voxel
+    for i in range(codes.shape[0]):
         x, y, z = decode(codes[i])
         out[i, 0] = x; out[i, 1] = y; out[i, 2] = z
 
@@ -92,6 +92,5 @@ def decode_all(codes: np.ndarray) -> np.ndarray:
     """(m, 3) float32 normals of (m,) codes. O(m) time and 12 bytes a code."""
     out = np.empty((len(codes), 3), np.float32)
     if len(codes):
-        with parallel_section():
-            _decode_all(np.ascontiguousarray(codes, dtype=np.uint32), out)
+        _decode_all(np.ascontiguousarray(codes, dtype=np.uint32), out)
     return out

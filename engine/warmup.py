@@ -9,8 +9,9 @@ import time
 import numpy as np
 
 from .camera import Camera
-from .cast import cast_grid_rays
+from .cast import cast, cast_grid_rays
 from .coarse import camera_tiles
+from .contour import dequantize
 from .grid import VoxelGrid
 from .mesh import load_mesh
 from .render import MODES, camera_grid_rays, render
@@ -174,4 +175,21 @@ def warm_up(log=None, first_frame_only: bool = False, processes: int = 1) -> flo
             render(s, cam, scene=every, surface="contour")
 
     step("contours", contours)
+
+    def api():
+        # what the engine's own API adds to the frames' kernels: membership (each structure's
+        # own kernel), the decoded normals, the contours' slabs, casts of world rays (their
+        # transform into a grid of another voxel size; the cast kernels are the frames'); and a
+        # frame with no lights (a request's "lights": []: ambient only, one pass)
+        g = voxelize(load_mesh(_TRIANGLE), 16, contours=True)
+        for v in variants():
+            s = v.build(g)
+            s.contains(g.coords[:3] + np.array([0, 0, 1]))
+        s = variant(FIRST_VARIANT).build(g)
+        s.normals  # noqa: B018  (a property: decodes every normal)
+        dequantize(g.normals, g.contours)
+        cast(s, [[-1.0, 0.25, 0.25]], [[1.0, 0.0, 0.0], [1.0, 0.5, 0.25]])
+        render(variant(FIRST_VARIANT).build(grid), cams[1], scene=Scene(lights=()))
+
+    step("engine API", api)
     return time.perf_counter() - t0

@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import importlib
 
+import numpy as np
+
 import engine
 from engine.structures import variants
 
@@ -143,6 +145,33 @@ def test_after_the_warm_up_a_contour_frame_compiles_nothing():
             engine.render(s, cam, scene=engine.Scene.with_every_effect(), surface="contour")
             engine.cast_camera(s, cam, surface="contour")
     engine.voxelize(mesh, 32, contours=True)
+    after = _signatures()
+    assert {k: v for k, v in after.items() if v != before.get(k)} == {}
+
+
+def test_after_the_warm_up_the_engine_api_and_a_frame_without_lights_compile_nothing():
+    """The engine's own API beside the frames (each structure's membership test, the decoded
+    normals, the contours' slabs, casts of world rays through a grid whose voxels are not of
+    size 1) and a shaded frame with no lights (a request's ``"lights": []``: ambient only, one
+    pass), on both paths of the primary rays, add no signature to any kernel after warm_up."""
+    from engine.contour import dequantize
+
+    engine.warm_up()
+    before = _signatures()
+    mesh = engine.load_mesh(b"solid t\nfacet normal 0 0 1\nouter loop\nvertex 0 0 0\nvertex 3 1 0\n"
+                            b"vertex 0 2 1\nendloop\nendfacet\nendsolid t\n")
+    grid = engine.voxelize(mesh, 32, keep_pairs=True, contours=True)
+    for v in variants():
+        if v.kind != "toy":  # the tests' toy structure has no kernels of its own
+            v.build(grid).contains(np.concatenate([grid.coords[::3], grid.coords[:5] + 1]))
+    s = engine.build(grid, "k3tree")
+    assert s.normals.shape == (len(grid), 3)
+    dequantize(grid.normals, grid.contours)
+    hits = engine.cast(s, [[-1.0, 0.5, 0.25]], [[1.0, 0.1, 0.05], [1.0, 0.3, 0.2], [0.0, 0.0, 1.0]])
+    assert np.isfinite(hits.t).any()
+    for w in (4, 64):
+        f = engine.render(s, engine.Camera.framing(mesh.bounds, width=w, height=w), scene=engine.Scene(lights=()))
+        assert f.stats["effects"] == []
     after = _signatures()
     assert {k: v for k, v in after.items() if v != before.get(k)} == {}
 
