@@ -317,3 +317,32 @@ def test_cache_saves_of_one_function_take_turns(tmp_path, monkeypatch):
     assert len(set(index.values())) == 2
     for who in (0, 1):
         assert f.load(("sig", who)) == b"code of %d" % who
+
+
+def test_calls_between_kernels_compile_the_callee_for_plain_types_not_once_per_literal():
+    """A kernel's call with constant arguments (``f(x, 2, True)``) compiles the callee once, for
+    the arguments' plain types (``engine._numba._plain_calls``), not once per literal value
+    and again for the plain types; a callee whose typing needs the literal (a stack buffer's
+    slot count) still gets it. Kernels made here, not cached: each run compiles them afresh,
+    so the signatures are this run's own."""
+    from engine._numba import KERNEL_OPTIONS, _jit, local_floats
+
+    opts = {**KERNEL_OPTIONS, "cache": False}
+
+    @_jit(forceinline=True, **opts)
+    def scaled(x, k, flag):
+        return x * k if flag else x
+
+    @_jit(forceinline=True, **opts)
+    def first_slot(count):
+        slots = local_floats(count)
+        slots[0] = 2.0
+        return slots[0]
+
+    @_jit(**opts)
+    def caller(x, k):
+        return scaled(x, 2, True) + scaled(x, 3, False) + scaled(x, k, True) + first_slot(3)
+
+    assert caller(1.5, 4) == 1.5 * 2 + 1.5 + 1.5 * 4 + 2.0
+    assert [tuple(str(t) for t in sig) for sig in scaled.signatures] == [("float64", "int64", "bool")]
+    assert [tuple(str(t) for t in sig) for sig in first_slot.signatures] == [("Literal[int](3)",)]

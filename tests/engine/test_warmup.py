@@ -176,6 +176,15 @@ def test_after_the_warm_up_the_engine_api_and_a_frame_without_lights_compile_not
     assert {k: v for k, v in after.items() if v != before.get(k)} == {}
 
 
+def test_the_whole_warm_up_compiles_no_kernel_twice_for_one_signature():
+    """No kernel the whole warm_up runs is compiled for two signatures that differ only in an
+    array's read-only flag or an integer's signedness (``_twins``): the voxelizer's contour
+    kernel was, once for a grid that keeps its pairs (read-only) and once for one that does
+    not (1.7 s of cold compile)."""
+    engine.warm_up()
+    assert _twins() == {}
+
+
 _FIRST_FRAME = r"""
 import json, sys
 import engine
