@@ -24,9 +24,7 @@ import time
 
 import numpy as np
 
-from numba import prange
-
-from ._numba import kernel, parallel_kernel, parallel_section
+from ._numba import SHARE_PART, kernel, run_lanes, take_run
 from .errors import GridError
 from .morton import level_codes, morton_codes, tree_depth
 
@@ -101,37 +99,44 @@ class TrianglePairs:
             raise GridError("each cell's triangles must be ascending and distinct")
 
 
-@parallel_kernel
-def _merge_children(order, groups, starts, tri_ids, out_starts, out_ids, counts):
+@kernel
+def _merge_children(order, groups, starts, tri_ids, out_starts, out_ids, counts, taken):
     """Coarse cell c's triangles: the sorted union of its children's, the children being the
     fine cells ``order[groups[c]:groups[c+1]]``, written from ``out_starts[c]`` (the children's
     pair count before c: an upper bound), their distinct count in ``counts[c]``. Coarse cells
     in parallel; a cell's few triangles sorted in place (insertion), many by ``np.sort``.
-    O(pairs log(pairs of a cell))."""
-    for c in prange(groups.shape[0] - 1):
-        at = out_starts[c]
-        k = at
-        for j in range(groups[c], groups[c + 1]):
-            g = order[j]
-            for p in range(starts[g], starts[g + 1]):
-                out_ids[k] = tri_ids[p]
-                k += 1
-        if k - at > 32:
-            out_ids[at:k] = np.sort(out_ids[at:k])
-        else:
-            for i in range(at + 1, k):
-                v = out_ids[i]
-                q = i - 1
-                while q >= at and out_ids[q] > v:
-                    out_ids[q + 1] = out_ids[q]
-                    q -= 1
-                out_ids[q + 1] = v
-        w = at
-        for i in range(at, k):
-            if i == at or out_ids[i] != out_ids[i - 1]:
-                out_ids[w] = out_ids[i]
-                w += 1
-        counts[c] = w - at
+    O(pairs log(pairs of a cell)). Run by ``run_lanes``, each lane taking runs of coarse cells
+    (``take_run``), where it was a prange (1.6 s of cold compile, a fraction of it now)."""
+    cells = groups.shape[0] - 1
+    end = 0
+    while True:
+        first, end = take_run(taken, cells, 1024, SHARE_PART, end)
+        if first >= end:
+            break
+        for c in range(first, end):
+            at = out_starts[c]
+            k = at
+            for j in range(groups[c], groups[c + 1]):
+                g = order[j]
+                for p in range(starts[g], starts[g + 1]):
+                    out_ids[k] = tri_ids[p]
+                    k += 1
+            if k - at > 32:
+                out_ids[at:k] = np.sort(out_ids[at:k])
+            else:
+                for i in range(at + 1, k):
+                    v = out_ids[i]
+                    q = i - 1
+                    while q >= at and out_ids[q] > v:
+                        out_ids[q + 1] = out_ids[q]
+                        q -= 1
+                    out_ids[q + 1] = v
+            w = at
+            for i in range(at, k):
+                if i == at or out_ids[i] != out_ids[i - 1]:
+                    out_ids[w] = out_ids[i]
+                    w += 1
+            counts[c] = w - at
 
 
 @kernel
@@ -261,8 +266,7 @@ class VoxelGrid:
         np.cumsum(np.add.reduceat(child_pairs, heads) if m else child_pairs, out=bound[1:])
         merged = np.empty(int(bound[-1]), dtype=np.int32)
         counts = np.zeros(len(heads), dtype=np.int64)
-        with parallel_section():
-            _merge_children(order, groups, p.starts, p.tri_ids, bound, merged, counts)
+        run_lanes(_merge_children, order, groups, p.starts, p.tri_ids, bound, merged, counts)
         starts = np.zeros(len(heads) + 1, dtype=np.int64)
         np.cumsum(counts, out=starts[1:])
         keep = np.repeat(bound[:-1] - starts[:-1], counts) + np.arange(int(starts[-1]))

@@ -14,33 +14,44 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import prange
 
-from ._numba import inline, kernel, parallel_kernel, parallel_section
+from ._numba import SHARE_PART, inline, kernel, run_lanes, take_run
 
 SCALE = 32767.0
 NONE = np.uint32(0x80008000)  # both halves -32768: never produced by an encoding
 
 
-@parallel_kernel
-def _encode(normals, out):
-    for i in prange(normals.shape[0]):
-        x = np.float64(normals[i, 0]); y = np.float64(normals[i, 1]); z = np.float64(normals[i, 2])
-        s = abs(x) + abs(y) + abs(z)
-        # a zero, NaN or infinite length has no direction (inf / inf would round as a NaN to
-        # an arbitrary code: (inf, 0, 0) came out as -x)
-        if not (s > 0.0 and s < np.inf):
-            out[i] = 0x80008000
-            continue
-        u = x / s
-        v = y / s
-        if z < 0.0:
-            fu = (1.0 - abs(v)) * (1.0 if u >= 0.0 else -1.0)
-            v = (1.0 - abs(u)) * (1.0 if v >= 0.0 else -1.0)
-            u = fu
-        a = np.int64(round(min(1.0, max(-1.0, u)) * SCALE))
-        b = np.int64(round(min(1.0, max(-1.0, v)) * SCALE))
-        out[i] = np.uint32(((a & 0xFFFF) << 16) | (b & 0xFFFF))
+#: the fewest normals a lane of _encode takes at a time (``take_run``)
+_ENCODE_RUN = 8192
+
+
+@kernel
+def _encode(normals, out, taken):
+    """out[i] = the code of normals[i]: run by ``run_lanes``, each lane taking runs of rows
+    (``take_run``), where it was a prange (0.4 s more cold compile). O(rows)."""
+    rows = normals.shape[0]
+    end = 0
+    while True:
+        first, end = take_run(taken, rows, _ENCODE_RUN, SHARE_PART, end)
+        if first >= end:
+            break
+        for i in range(first, end):
+            x = np.float64(normals[i, 0]); y = np.float64(normals[i, 1]); z = np.float64(normals[i, 2])
+            s = abs(x) + abs(y) + abs(z)
+            # a zero, NaN or infinite length has no direction (inf / inf would round as a NaN to
+            # an arbitrary code: (inf, 0, 0) came out as -x)
+            if not (s > 0.0 and s < np.inf):
+                out[i] = 0x80008000
+                continue
+            u = x / s
+            v = y / s
+            if z < 0.0:
+                fu = (1.0 - abs(v)) * (1.0 if u >= 0.0 else -1.0)
+                v = (1.0 - abs(u)) * (1.0 if v >= 0.0 else -1.0)
+                u = fu
+            a = np.int64(round(min(1.0, max(-1.0, u)) * SCALE))
+            b = np.int64(round(min(1.0, max(-1.0, v)) * SCALE))
+            out[i] = np.uint32(((a & 0xFFFF) << 16) | (b & 0xFFFF))
 
 
 def encode(normals: np.ndarray) -> np.ndarray:
@@ -50,8 +61,7 @@ def encode(normals: np.ndarray) -> np.ndarray:
         n = np.ascontiguousarray(normals, dtype=np.float32).reshape(-1, 3)
     out = np.empty(len(n), np.uint32)
     if len(n):
-        with parallel_section():
-            _encode(n, out)
+        run_lanes(_encode, n, out)
     return out
 
 

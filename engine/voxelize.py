@@ -22,9 +22,8 @@ import math
 import time
 
 import numpy as np
-from numba import prange
 
-from ._numba import kernel, parallel_kernel, parallel_section
+from ._numba import SHARE_PART, fetch_add, kernel, run_lanes, take_run
 from .errors import GridError
 from .grid import TrianglePairs, VoxelGrid, check_resolution
 from .mesh import Mesh
@@ -203,14 +202,20 @@ def _visit_triangle(tri, n, out_keys, out_tri, tri_index, start, write, lo, hi, 
 TRI_CHUNK = 1024
 
 
-@parallel_kernel
-def _triangle_pass(tris, n, write, offsets, keys, tri_ids, counts):
+@kernel
+def _triangle_pass(tris, n, write, offsets, keys, tri_ids, counts, taken):
     """Every triangle's cells: their count into ``counts`` (``write`` false: the count pass), or
-    the cells themselves into ``keys`` and ``tri_ids`` from ``offsets[i]`` on (the fill pass)."""
+    the cells themselves into ``keys`` and ``tri_ids`` from ``offsets[i]`` on (the fill pass).
+    A serial kernel that ``engine._numba.run_lanes`` runs on every thread, each lane taking the
+    next chunk of TRI_CHUNK triangles from the counter ``taken``: the prange over the chunks it
+    was compiled 1.2 s where this compiles in a fraction (``engine.warmup``), for the same cells."""
     m = tris.shape[0]
-    for c in prange((m + TRI_CHUNK - 1) // TRI_CHUNK):
-        # np.int64: the prange index is int64 when typed and uint64 in the parallel loop body
-        first = np.int64(c) * TRI_CHUNK
+    chunks = (m + TRI_CHUNK - 1) // TRI_CHUNK
+    while True:
+        c = fetch_add(taken, np.int64(1))
+        if c >= chunks:
+            break
+        first = c * TRI_CHUNK
         lo = np.empty(3, np.int64); hi = np.empty(3, np.int64); ext = np.empty(3); nrm = np.empty(3)
         rng_u = np.empty(4); rng_v = np.empty(4); cell = np.empty(3, np.int64)
         for i in range(first, min(m, first + TRI_CHUNK)):
@@ -220,30 +225,41 @@ def _triangle_pass(tris, n, write, offsets, keys, tri_ids, counts):
                 counts[i] = found
 
 
-@parallel_kernel
-def _group_normals(starts, order, tri_ids, tri_normals, tri_areas, out):
-    """Area-weighted mean normal per voxel, each triangle's sign aligned to the largest one's."""
-    for g in prange(starts.shape[0] - 1):
-        a = starts[g]
-        b = starts[g + 1]
-        best = order[a]
-        for j in range(a, b):
-            t = tri_ids[order[j]]
-            if tri_areas[t] > tri_areas[tri_ids[best]]:
-                best = order[j]
-        r = tri_normals[tri_ids[best]]
-        sx = 0.0; sy = 0.0; sz = 0.0
-        for j in range(a, b):
-            t = tri_ids[order[j]]
-            nn = tri_normals[t]
-            sgn = 1.0 if nn[0] * r[0] + nn[1] * r[1] + nn[2] * r[2] >= 0.0 else -1.0
-            w = tri_areas[t] * sgn
-            sx += w * nn[0]; sy += w * nn[1]; sz += w * nn[2]
-        norm = math.sqrt(sx * sx + sy * sy + sz * sz)
-        if norm > 1e-300:
-            out[g, 0] = sx / norm; out[g, 1] = sy / norm; out[g, 2] = sz / norm
-        else:  # vanished: shading falls back to the face the ray entered through
-            out[g, 0] = 0.0; out[g, 1] = 0.0; out[g, 2] = 0.0
+#: the fewest voxels a lane of _group_normals takes at a time (``take_run``)
+_CELL_RUN = 4096
+
+
+@kernel
+def _group_normals(starts, order, tri_ids, tri_normals, tri_areas, out, taken):
+    """Area-weighted mean normal per voxel, each triangle's sign aligned to the largest one's.
+    Run by ``run_lanes``, each lane taking runs of voxels (``take_run``) where it was a prange."""
+    cells = starts.shape[0] - 1
+    end = 0
+    while True:
+        first, end = take_run(taken, cells, _CELL_RUN, SHARE_PART, end)
+        if first >= end:
+            break
+        for g in range(first, end):
+            a = starts[g]
+            b = starts[g + 1]
+            best = order[a]
+            for j in range(a, b):
+                t = tri_ids[order[j]]
+                if tri_areas[t] > tri_areas[tri_ids[best]]:
+                    best = order[j]
+            r = tri_normals[tri_ids[best]]
+            sx = 0.0; sy = 0.0; sz = 0.0
+            for j in range(a, b):
+                t = tri_ids[order[j]]
+                nn = tri_normals[t]
+                sgn = 1.0 if nn[0] * r[0] + nn[1] * r[1] + nn[2] * r[2] >= 0.0 else -1.0
+                w = tri_areas[t] * sgn
+                sx += w * nn[0]; sy += w * nn[1]; sz += w * nn[2]
+            norm = math.sqrt(sx * sx + sy * sy + sz * sz)
+            if norm > 1e-300:
+                out[g, 0] = sx / norm; out[g, 1] = sy / norm; out[g, 2] = sz / norm
+            else:  # vanished: shading falls back to the face the ray entered through
+                out[g, 0] = 0.0; out[g, 1] = 0.0; out[g, 2] = 0.0
 
 
 def voxelize_triangles(tris: np.ndarray, resolution: int, max_pairs: int | None = None,
@@ -279,8 +295,7 @@ def voxel_pairs(tris: np.ndarray, n: int, max_pairs: int | None = None):
     tris = np.ascontiguousarray(tris, dtype=np.float64)
     counts = np.zeros(len(tris), dtype=np.int64)
     no_keys, no_ids = np.empty(0, np.int64), np.empty(0, np.int32)
-    with parallel_section():
-        _triangle_pass(tris, n, False, counts, no_keys, no_ids, counts)
+    run_lanes(_triangle_pass, tris, n, False, counts, no_keys, no_ids, counts)
     offsets = np.zeros(len(tris) + 1, dtype=np.int64)
     np.cumsum(counts, out=offsets[1:])
     total = int(offsets[-1])
@@ -288,8 +303,7 @@ def voxel_pairs(tris: np.ndarray, n: int, max_pairs: int | None = None):
         raise GridError(f"voxelizing needs {total} (cell, triangle) pairs, over the limit of {max_pairs}")
     keys = np.empty(total, dtype=np.int64)
     tri_ids = np.empty(total, dtype=np.int32)
-    with parallel_section():
-        _triangle_pass(tris, n, True, offsets, keys, tri_ids, counts)
+    run_lanes(_triangle_pass, tris, n, True, offsets, keys, tri_ids, counts)
     order = np.argsort(keys, kind="stable")
     sorted_keys = keys[order]
     if total:
@@ -304,8 +318,8 @@ def voxel_pairs(tris: np.ndarray, n: int, max_pairs: int | None = None):
     nz = area > 0
     unit[nz] = cross[nz] / area[nz, None]
     normals = np.zeros((len(unique_keys), 3), dtype=np.float32)
-    with parallel_section():  # read-only views, as pair_normals passes them: one signature (see _readonly)
-        _group_normals(*map(_readonly, (starts, order, tri_ids, unit, area)), normals)
+    # read-only views, as pair_normals passes them: one signature (see _readonly)
+    run_lanes(_group_normals, *map(_readonly, (starts, order, tri_ids, unit, area)), normals)
     return tris, unique_keys, starts, order, tri_ids, normals, unit, area
 
 
@@ -326,11 +340,10 @@ def pair_normals(starts: np.ndarray, tri_ids: np.ndarray, tri_unit: np.ndarray,
     order, as a voxelization computes. O(pairs), parallel."""
     out = np.zeros((len(starts) - 1, 3), dtype=np.float32)
     order = np.arange(len(tri_ids), dtype=np.int64)
-    with parallel_section():
-        _group_normals(*map(_readonly, (np.ascontiguousarray(starts, dtype=np.int64), order,
-                                        np.ascontiguousarray(tri_ids, dtype=np.int32),
-                                        np.ascontiguousarray(tri_unit, dtype=np.float64),
-                                        np.ascontiguousarray(tri_area, dtype=np.float64))), out)
+    run_lanes(_group_normals, *map(_readonly, (np.ascontiguousarray(starts, dtype=np.int64), order,
+                                               np.ascontiguousarray(tri_ids, dtype=np.int32),
+                                               np.ascontiguousarray(tri_unit, dtype=np.float64),
+                                               np.ascontiguousarray(tri_area, dtype=np.float64))), out)
     return out
 
 
