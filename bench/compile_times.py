@@ -113,9 +113,23 @@ def frames(repeats: int = 7, resolution: int = 512) -> dict:
     from bench.common import load_models
 
     mesh = load_models(["bunny"])[0].mesh
+    out = {}
+    from bench.first_frame import scan_like
+    for name, m in (("bunny", mesh), ("scan 270k", engine.Mesh(scan_like(150)))):
+        for res in (512,):
+            engine.voxelize(m, 64, keep_pairs=True)
+            cpu, wall = [], []
+            for _ in range(3):
+                c0, w0 = time.process_time(), time.perf_counter()
+                engine.voxelize(m, res, keep_pairs=True, contours=True).coarsen(res // 4, keep_pairs=True)
+                cpu.append(1e3 * (time.process_time() - c0))
+                wall.append(1e3 * (time.perf_counter() - w0))
+            out[f"voxelize {name} {res}"] = {"cpu_ms": statistics.median(cpu), "wall_ms": statistics.median(wall),
+                                             "cpu_all": cpu}
+            print(f"  voxelize+coarsen {name} {res}: median {statistics.median(cpu):8.1f} ms CPU, "
+                  f"{statistics.median(wall):8.1f} ms wall")
     grid = engine.voxelize(mesh, resolution)
     cam = engine.Camera.framing(mesh.bounds, width=640, height=480)
-    out = {}
     for kind in ("octree", "k3tree"):
         s = engine.build(grid, kind).prepare_frames()
         for mode in ("shaded", "depth"):

@@ -122,7 +122,11 @@ def _merge_children(order, groups, starts, tri_ids, out_starts, out_ids, counts,
                     out_ids[k] = tri_ids[p]
                     k += 1
             if k - at > 32:
-                out_ids[at:k] = np.sort(out_ids[at:k])
+                # element by element: a slice assignment checks the shapes with a formatted
+                # error message, whose string kernels cost 1.5 s of cold compile
+                srt = np.sort(out_ids[at:k])
+                for i in range(k - at):
+                    out_ids[at + i] = srt[i]
             else:
                 for i in range(at + 1, k):
                     v = out_ids[i]
