@@ -83,16 +83,30 @@ def warm_up(log=None, first_frame_only: bool = False, processes: int = 1) -> flo
     a shaded frame through the k3-tree) compile first, so that request waits only for them;
     the rest follows, unless ``first_frame_only`` (the install step's share: a server's own
     warm-up compiles the rest behind its first frames). ``processes=2`` compiles the first
-    frame's cast kernel (its costliest, about 24 s of CPU since the casts are serial kernels on
-    ``run_lanes``, 40 s as a prange) in a second Python process meanwhile, while this one
-    voxelizes and runs the coarse pass (Numba's cache is per kernel; the two processes share
-    a few helpers, whose saves take turns under ``engine._numba``'s lock): on two idle cores
-    the first frame's share then takes about the time of the longer half. Kernels are cached
-    on disk (Numba's cache), so this costs seconds only the first time on a machine (a cold
-    compile on a quiet 2-core machine: the whole warm-up 87.5 s of CPU in one process, 128.9 s
-    with the prange casts; with ``processes=2`` the first frame's share took 36.9 s in a
-    fresh clone's install step). ``log(step, seconds)`` hears of each step. Returns the
-    seconds it took.
+    frame's cast kernel (its costliest: 16-18 s of CPU for that process, its grid, rays and
+    structure included, since the casts are serial kernels on ``run_lanes``; as a prange 40 s)
+    in a second Python process meanwhile, while this one voxelizes and runs the coarse pass
+    (Numba's cache is per kernel; the two processes share a few helpers, whose saves take turns
+    under ``engine._numba``'s lock): on two idle cores the first frame's share then takes about
+    the time of the longer half. Kernels are cached on disk (Numba's cache), so this costs
+    seconds only the first time on a machine.
+
+    Cold compile (``python -m bench.compile_times``: CPU s per kernel and signature), measured
+    on a 2-core machine loaded by other work (load 5-6), beside the tree before these cuts in
+    the same hour: the whole warm-up 69.1 s of CPU in one process (its "engine API" step, new,
+    2.4 s of it) against 76.2 s (78.2 s at load 1-3); the first frame's steps in one process
+    (voxelize, then the shaded k^3-tree frames) 38.0 s against 43.4 s; ``first_frame_only=True,
+    processes=2`` 62.4-63.9 s wall (this process 21-23 s of CPU) against 52.0-80.8 s (24-27 s):
+    on a loaded machine the wall time says little. What made them cheaper: a call with constant
+    arguments compiled its callee once per literal value (``engine._numba._plain_calls``: 28
+    signatures less, 11.8 s of CPU before, index_at 3 -> 1, _clip_stage 6 -> 1, the k^3-tree's
+    trace 2 -> 1); the frame's coarse pass, summary and one-pass frames, the voxelizer's
+    passes, a level's triangle merge and the normals' encoding are serial kernels on
+    ``run_lanes`` (0.5-2 s of compile each as pranges, 0.1-0.7 s now); the contour kernel was
+    compiled for read-only and writeable pairs alike (1.7 s). Frames and voxelizations the same
+    bytes and time (bunny 512^3, 640x480, octree and k3tree, shaded and depth: median CPU ms
+    within 0.94-1.02x of before, 27 renders each; voxelize + coarsen 0.98-1.03x).
+    ``log(step, seconds)`` hears of each step. Returns the seconds it took.
     """
     t0 = time.perf_counter()
 
