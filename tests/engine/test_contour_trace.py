@@ -269,6 +269,65 @@ def test_every_structure_gives_the_brute_force_contour_hit_bit_for_bit(n, fill):
         assert np.array_equal(s.normal_codes[h.attribute[hit]], encode(grid.normals[np.searchsorted(key, vk)]))
 
 
+def _bundles(rng, grid, count, size):
+    """``count`` bundles of ``size`` rays (a cast's chunk of consecutive rays) that meet the same
+    voxels: one origin (on cell planes, lattice points or anywhere, inside the grid or out) and
+    directions a little apart, some with a zero component or aimed at lattice points; and
+    rays grazing a voxel's slab: from a point of one of its planes, along a direction
+    perpendicular to its normal (n . d zero or a rounding from it)."""
+    n = grid.resolution
+    o, d = [], []
+    for b in range(count):
+        base = rng.uniform(-3, n + 3, 3)
+        base = np.where(rng.random(3) < 0.3, np.round(base), base)
+        target = grid.coords[rng.integers(0, len(grid))] + rng.random(3)
+        dirs = target - base + rng.normal(scale=0.05 * n, size=(size, 3)) * rng.random((size, 1))
+        k = rng.integers(0, 4, size)
+        dirs[k == 0, rng.integers(0, 3)] = 0.0
+        aim = rng.integers(0, n + 1, (size, 3)) - base
+        dirs[k == 1] = aim[k == 1]
+        dirs[np.all(dirs == 0, axis=1), 0] = 1.0
+        o.append(np.tile(base, (size, 1)))
+        d.append(dirs)
+    nrm, lo, hi = slabs_of(grid)
+    rows = rng.choice(np.flatnonzero(np.isfinite(lo) & np.any(nrm != 0, axis=1)), size)
+    cell = grid.coords[rows].astype(np.float64)
+    along = np.cross(nrm[rows], rng.normal(size=(size, 3)))
+    along[np.all(along == 0, axis=1)] = (1.0, 0.0, 0.0)
+    # a point of the lower plane n . (x - corner) = lo inside the box: the box's centre moved along n
+    centre = cell + 0.5
+    onto = centre + nrm[rows] * (lo[rows] - 0.5 * nrm[rows].sum(axis=1))[:, None]
+    o.append(onto - 2.0 * along)
+    d.append(along)
+    return np.concatenate(o), np.concatenate(d)
+
+
+def test_rays_that_meet_the_same_voxels_get_each_voxels_own_slab_bit_for_bit():
+    """A cast keeps the slabs it has decoded (engine.structures.base.cached_slab: a lane's
+    entries, one per attribute modulo their number, for the whole call), so neighbouring rays
+    read a voxel's slab where an earlier ray left it. Bundles of rays through the same voxels,
+    over a grid whose hundreds of voxels share every cache entry many times over, and rays
+    grazing a slab's plane: every structure gives the brute force's t bit for bit (and its
+    voxel and face), the rays in their order and in reverse (another sequence of entries)."""
+    rng = np.random.default_rng(2028)
+    n = 16
+    grid = _random_contour_grid(rng, n, 0.2)
+    assert len(grid) > 10 * 64
+    o, d = _bundles(rng, grid, 24, 64)
+    ref_t, ref_v, ref_f, ties = contour_reference(grid, o, d)
+    assert np.isfinite(ref_t).mean() > 0.5 and (ref_f >= CONTOUR_FACE - 1).mean() > 0.1
+    one = ties <= 1
+    back = np.arange(len(o))[::-1]
+    for v in VARIANTS:
+        s = v.build(grid)
+        for order in (slice(None), back):
+            h = engine.cast_grid(s, np.ascontiguousarray(o[order]), np.ascontiguousarray(d[order]), surface="contour")
+            t, vox, face = ref_t[order], ref_v[order], ref_f[order]
+            bad = np.flatnonzero((h.t != t) | (one[order] & (np.any(h.voxel != vox, axis=1) | (h.face != face))))
+            assert bad.size == 0, (v.name, bad.size, h.t[bad[0]], t[bad[0]], h.voxel[bad[0]].tolist(),
+                                   vox[bad[0]].tolist(), h.face[bad[0]], face[bad[0]])
+
+
 @pytest.mark.parametrize("name", list(SCENES))
 def test_the_contour_hit_is_never_after_the_mesh_nor_outside_its_voxel(name):
     tris, n = SCENES[name]
