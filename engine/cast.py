@@ -127,6 +127,10 @@ def cast_grid_rays(s: Structure, org: np.ndarray, dirs: np.ndarray, exclusive: b
     contour = check_contours_for(s, surface)
     m = dirs.shape[0]
     tmax = np.atleast_1d(np.asarray(np.inf if tmax is None else tmax, dtype=np.float64))
+    # the cast kernels are compiled for writeable rays (engine.warmup): a read-only array (a
+    # broadcast view, a buffer) would compile each kernel again for its flag, 10 s or more of
+    # a cold compile, where a copy costs 24 bytes a ray
+    org, dirs, tmax = (a if a.flags.writeable else a.copy() for a in (org, dirs, tmax))
     if hits is None:
         hits = Hits(np.empty(m), np.empty((m, 3), np.int32), np.empty(m, np.int32),
                     np.empty(m, np.int64), np.empty(m, np.int8))

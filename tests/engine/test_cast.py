@@ -321,3 +321,30 @@ def test_property_structures_equal_reference(variant, seed, n, fill, rays):
     o, d = r[:, :3], r[:, 3:]
     d[~d.any(axis=1)] = [0.0, 0.0, 1.0]
     check(variant, grid, o, d)
+
+
+def test_read_only_rays_are_cast_by_the_kernels_compiled_for_writeable_ones():
+    """Rays a caller cannot write (a broadcast view, a frozen buffer) get the same hits as
+    writeable copies and add no signature to any structure's cast kernel: a kernel compiled
+    once more for an array's read-only flag is 10 s or more of cold compile in a server."""
+    from engine.cast import cast_grid_rays
+    from engine.structures import k3tree, octree
+
+    rng = np.random.default_rng(41)
+    grid = random_grid(rng, 16, 0.05)
+    o = np.ascontiguousarray(np.broadcast_to(rng.uniform(-2, 18, (200, 3)), (200, 3)))  # a read-only view
+    d = rng.normal(size=(200, 3))
+    tmax = np.full(200, 30.0)
+    assert not o.flags.writeable
+    kernels = (octree._cast_octree, k3tree._cast_k2, k3tree._cast_k4)
+    for name in ("octree", "k3tree", "k3tree-k4"):
+        s = engine.variant(name).build(grid)
+        want = cast_grid_rays(s, o.copy(), d.copy(), tmax=tmax.copy())
+        before = [list(k.signatures) for k in kernels]
+        frozen_d, frozen_t = d.copy(), tmax.copy()
+        frozen_d.flags.writeable = False
+        frozen_t.flags.writeable = False
+        got = cast_grid_rays(s, o, frozen_d, tmax=frozen_t)
+        assert [list(k.signatures) for k in kernels] == before, name
+        for field in ("t", "voxel", "attribute", "face", "jumps"):
+            np.testing.assert_array_equal(getattr(got, field), getattr(want, field), err_msg=f"{name} {field}")
