@@ -18,7 +18,7 @@ from .render import MODES, camera_grid_rays, render
 from .scene import Light, Scene
 from .structures import variant, variants
 from .structures.base import NO_TILES
-from .voxelize import voxelize
+from .voxelize import estimate_pairs, voxelize
 from .window import ao_occlusion, cast_window_rays
 
 _TRIANGLE = (b"solid t\nfacet normal 0 0 1\nouter loop\nvertex 0 0 0\nvertex 1 0 0\nvertex 0 1 0\n"
@@ -50,8 +50,11 @@ def _first_voxelize() -> None:
     """The service voxelizes keeping each cell's triangles (another signature of the normals'
     kernel than the engine's default) and their contours (``contours=True``: the slabs' kernels;
     warmed without them, a fresh clone's first frame came 8.0 s after /health, with them 1.5 s,
-    the install step's share 26.6 -> 36.9 s on two quiet cores)."""
-    voxelize(load_mesh(_TRIANGLE), 16, keep_pairs=True, contours=True)
+    the install step's share 26.6 -> 36.9 s on two quiet cores). Its precheck first
+    (``estimate_pairs``, which the service runs before every voxelization)."""
+    mesh = load_mesh(_TRIANGLE)
+    estimate_pairs(mesh, 16)
+    voxelize(mesh, 16, keep_pairs=True, contours=True)
 
 
 def _first_cast() -> None:

@@ -213,3 +213,56 @@ def test_estimate_pairs_is_linear_in_the_triangles_and_counts_the_slanted_triang
     assert engine.estimate_pairs(mesh, 2048) == 1000 * engine.estimate_pairs(engine.Mesh(tri[None]), 2048)
     assert engine.estimate_pairs(mesh, 2048) > 8e9
     assert engine.estimate_voxelize_bytes(10) == 10 * 28
+
+
+def _vectorised_bounds(tris: np.ndarray, n: int) -> np.ndarray:
+    """Each triangle's bound as the estimate was written before its kernel
+    (``voxelize._pair_bounds``): NumPy on (T, 3, 3) arrays, the formula of
+    ``estimate_pairs_of``'s docstring. The reference."""
+    lo = np.clip(np.floor(tris.min(axis=1)) - 1, 0, n - 1)
+    hi = np.clip(np.floor(tris.max(axis=1)) + 1, 0, n - 1)
+    box = np.prod(hi - lo + 1, axis=1)
+    nrm = np.abs(np.cross(tris[:, 1] - tris[:, 0], tris[:, 2] - tris[:, 0]))
+    w = np.argmax(nrm, axis=1)
+    rows = np.arange(len(tris))
+    nw = nrm[rows, w]
+    edges = np.abs(np.roll(tris, -1, axis=1) - tris)
+    cross_w = edges.sum(axis=(1, 2)) - edges[rows, :, w].sum(axis=1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        columns = nw / 2.0 + cross_w + 1.0
+        depth = (nrm.sum(axis=1) - nw) / nw + 2.0
+        scan = np.where(nw > 0, columns * depth, np.inf)
+    return np.minimum(box, scan)
+
+
+def _vectorised_pairs(tris: np.ndarray, n: int) -> int:
+    return int(_vectorised_bounds(tris, n).sum())
+
+
+def test_the_pair_estimate_kernel_gives_the_vectorised_formulas_totals(models_dir):
+    """``estimate_pairs`` (the service's precheck before every voxelization) against the NumPy
+    formula it replaced, total for total: the bundled models at 1..2048, and triangles made to
+    tie (equal normal components: the first axis wins), degenerate ones (points, needles,
+    collinear), ones on cell planes, far outside the grid, and tiny or huge ones."""
+    from engine.voxelize import _grid_triangles, _pair_bounds, estimate_pairs_of
+
+    for name in ("bunny", "teapot", "menger"):
+        mesh = engine.load_mesh(models_dir / f"{name}.stl")
+        for n in (1, 2, 16, 64, 512, 2048):
+            assert engine.estimate_pairs(mesh, n) == _vectorised_pairs(_grid_triangles(mesh, n), n), (name, n)
+    rng = np.random.default_rng(29)
+    soups = [
+        rng.uniform(-5, 70, (3000, 3, 3)),
+        np.round(rng.uniform(0, 64, (3000, 3, 3))),  # on cell planes, ties
+        np.repeat(rng.uniform(0, 64, (500, 1, 3)), 3, axis=1),  # points
+        np.array([[[0, 0, 0], [1, 1, 0], [2, 2, 0]], [[0, 0, 0], [1, 1, 1], [0, 0, 0]],
+                  [[1, 1, 1], [2, 1, 2], [1, 2, 2]], [[0, 0, 0], [64, 0, 0], [0, 64, 0]],
+                  [[1e6, 0, 0], [0, 1e6, 0], [0, 0, 1e6]], [[-9, -9, -9], [-8, -9, -9], [-9, -8, -9]]], float),
+        rng.uniform(0, 64, (2000, 1, 3)) + rng.normal(size=(2000, 3, 3)) * 1e-9,  # slivers
+    ]
+    for tris in soups:
+        for n in (1, 4, 64, 4096):
+            assert estimate_pairs_of(tris, n) == _vectorised_pairs(tris, n), n
+            bound = np.empty(len(tris))  # and each triangle's bound, bit for bit
+            _pair_bounds(np.ascontiguousarray(tris), np.zeros(3), 1.0, np.int64(n), bound)
+            np.testing.assert_array_equal(bound, _vectorised_bounds(tris, n))

@@ -201,6 +201,7 @@ engine.warm_up(first_frame_only=True)
 warm = _signatures()
 # the service's first default frame of an uploaded mesh (service/pipeline.py, service/rendering.py)
 mesh = engine.load_mesh(open(sys.argv[2], "rb").read())
+engine.estimate_pairs(mesh, 64)  # the pipeline's precheck before it voxelizes
 grid = engine.voxelize(mesh, 64, keep_pairs=True)
 s = engine.build(grid, "k3tree").prepare_frames()
 cam = engine.Camera.framing_with(mesh.bounds, width=640, height=480)
