@@ -147,6 +147,21 @@ class Frames:
         return query_of(url), (drawn[..., :3] if opaque.all() else sent_rgba), response.headers
 
 
+def settle(page, frames, quiet_ms: int = 400, rounds: int = 25) -> None:
+    """Waits until every frame the page asked for has its answer (or failed) and the page asks
+    for none during ``quiet_ms``: a page's first frames can follow each other (another frame
+    asked just after the first one shown), and a test that counts the frames an action leads
+    to must start after them. At most ``rounds`` quiet periods, then fails."""
+    for _ in range(rounds):
+        n = len(frames.sent)
+        for r in frames.sent[:n]:
+            r.response()  # (None for an aborted one)
+        page.wait_for_timeout(quiet_ms)
+        if len(frames.sent) == n:
+            return
+    raise AssertionError(f"the page kept asking for frames: {[r.url for r in frames.sent[-5:]]}")
+
+
 def open_frames(new_page):
     """A new page (SMALL) on the viewer's START with its Frames, and the page's first full frame
     (``Frames.next``'s triple). The first frame may be drawn before the wait begins, so the wait
@@ -310,6 +325,7 @@ def test_an_uploaded_mesh_is_listed_and_shown_coarse_first_then_at_the_chosen_re
     frames = Frames(page)
     page.goto("/?mesh=teapot&resolution=128")
     frames.next(timeout=FIRST_FRAME_MS, previous=None)
+    settle(page, frames)  # the teapot's frames all answered: only the upload's follow
     page.evaluate(RECORD)
     sent_before = len(frames.sent)
     query, drawn, _ = frames.next(lambda: page.set_input_files("#upload", str(DATA / "octagonal_pocket.stl")))
@@ -672,6 +688,7 @@ def test_a_large_uploads_first_frame_joins_the_build_the_upload_started_then_the
     frames = Frames(page)
     page.goto("/?mesh=teapot&resolution=128")
     frames.next(timeout=FIRST_FRAME_MS, previous=None)
+    settle(page, frames)  # the teapot's frames all answered: only the upload's follow
     page.evaluate(RECORD)
     page.evaluate("performance.clearResourceTimings()")
     uploads = []
