@@ -264,7 +264,7 @@ function frameQuery(width, height, resolution = $("#resolution").value, deadline
 // chosen one, after an upload) and "final" (the chosen resolution, no deadline). At most one frame
 // in flight while dragging (the newest camera goes next); any other frame aborts whatever is in
 // flight; a response older than the newest request is dropped.
-const frames = { seq: 0, inflight: null, again: false, slowTimer: 0, progression: null };
+const frames = { seq: 0, inflight: null, again: false, slowTimer: 0, progression: null, size: null };
 
 function requestFrame(drag = false) {
   if (!state.mesh || !state.orbit) return;
@@ -342,6 +342,7 @@ function setBusy(busy) {
 // True once the frame is shown.
 async function loadFrame(seq, signal, { kind, resolution, deadline }) {
   const [width, height] = frameSize();
+  frames.size = `${width}x${height}`;
   const url = `/meshes/${encodeURIComponent(state.mesh.id)}/frame?${frameQuery(width, height, resolution, deadline)}`;
   setBusy(true);
   try {
@@ -686,9 +687,14 @@ function wireControls() {
     loadMeshes(state.mesh?.id || new URLSearchParams(location.search).get("mesh"));
   });
   let resizeTimer = 0;
+  // a frame again only for a size the last one asked was not: the observer also reports the
+  // frame's size when it starts observing, which asked the page's first frame a second time
+  // (aborting the first in flight)
   new ResizeObserver(() => {
     clearTimeout(resizeTimer);
-    resizeTimer = setTimeout(() => requestFrame(), 150);
+    resizeTimer = setTimeout(() => {
+      if (frames.size !== frameSize().join("x")) requestFrame();
+    }, 150);
   }).observe(frame);
   wireDropTarget();
 }

@@ -723,3 +723,19 @@ def test_a_large_uploads_first_frame_joins_the_build_the_upload_started_then_the
           f"asked {first['start'] - up['end']:.0f} ms after the answer, answered {first['end'] - first['start']:.0f} "
           f"ms later, shown {shown[0]['t'] - up['end']:.0f} ms after the answer; the 128³ frame shown "
           f"{shown[1]['t'] - up['end']:.0f} ms after it")
+
+
+def test_a_page_load_asks_for_its_first_frame_once(new_page, server):
+    """The frame's ResizeObserver reports the frame's size when it starts observing: the page
+    asked its first frame a second time for it, the same URL 60-100 ms later, aborting the
+    first in flight. It asks again only for a size the last frame was not asked at."""
+    page = new_page(viewport=SMALL)
+    frames = Frames(page)
+    page.goto("/?mesh=teapot&resolution=128")
+    frames.next(timeout=FIRST_FRAME_MS, previous=None)
+    settle(page, frames)
+    urls = [r.url for r in frames.sent]
+    assert len(urls) == 1, urls
+    page.set_viewport_size({"width": SMALL["width"] - 40, "height": SMALL["height"]})  # a real resize asks again
+    settle(page, frames)
+    assert len(frames.sent) == 2 and query_of(frames.sent[1].url)["width"] != query_of(urls[0])["width"]
