@@ -399,9 +399,16 @@ def voxelize(mesh: Mesh, resolution: int, max_pairs: int | None = None,
 PAIR_BYTES = 28
 
 
-def _grid_triangles(mesh: Mesh, n: int) -> np.ndarray:
+def _grid_scale(mesh: Mesh, n: int) -> tuple[np.ndarray, float]:
+    """(origin, scale) that lay ``mesh`` over the N^3 grid as ``voxelize`` does: a vertex v at
+    (v - origin) * scale in cell units."""
     origin, _ = grid_transform(mesh.bounds, n)
-    return (mesh.triangles - origin) * (n / float((mesh.bounds[1] - mesh.bounds[0]).max()))
+    return origin, n / float((mesh.bounds[1] - mesh.bounds[0]).max())
+
+
+def _grid_triangles(mesh: Mesh, n: int) -> np.ndarray:
+    origin, scale = _grid_scale(mesh, n)
+    return (mesh.triangles - origin) * scale
 
 
 def estimate_pairs_of(tris: np.ndarray, resolution: int) -> int:
@@ -477,10 +484,9 @@ def _pair_bounds(tris, origin, scale, n, out):
 
 def estimate_pairs(mesh: Mesh, resolution: int) -> int:
     """:func:`estimate_pairs_of` for ``mesh`` laid over the grid as :func:`voxelize` lays it
-    (``_grid_triangles``'s operations, per vertex, with no copy of the triangles)."""
+    (``_grid_scale``, applied per vertex in the kernel: no copy of the triangles)."""
     n = check_resolution(resolution)
-    origin, _ = grid_transform(mesh.bounds, n)
-    scale = n / float((mesh.bounds[1] - mesh.bounds[0]).max())
+    origin, scale = _grid_scale(mesh, n)
     return _pair_total(np.ascontiguousarray(mesh.triangles, dtype=np.float64), origin, scale, n)
 
 
