@@ -209,6 +209,23 @@ def test_fused_launch_gives_numpys_bits(projection):
     assert lifted > 0
 
 
+def _awkward_directions(rng, m, aim):
+    """m unit directions: random ones with components made +0, -0 or +-1 (along axes, in axis
+    planes, diagonal), and a fifth replaced by ``aim()`` ((m, 3), drawn after those), each
+    all-zero one made +z. The AO ray makers' shared part (the same draws in the same order)."""
+    d = rng.normal(size=(m, 3))
+    kd = rng.integers(0, 7, (m, 3))
+    d = np.where(kd == 0, 0.0, d)
+    d = np.where(kd == 1, -0.0, d)
+    d = np.where(kd == 2, np.sign(d), d)
+    towards = aim()
+    sel = rng.random(m) < 0.2
+    d[sel] = towards[sel]
+    d[np.all(d == 0, axis=1)] = (0.0, 0.0, 1.0)
+    d /= np.linalg.norm(d, axis=1)[:, None]
+    return d
+
+
 def pixel_runs(grid, rng, pixels, k):
     """AO-like runs of ``k`` rays a pixel from one origin, as ``cast_chunks`` gets them (a chunk
     holds several pixels' runs, each ray resuming the last one's path): origins on the planes,
@@ -231,16 +248,7 @@ def pixel_runs(grid, rng, pixels, k):
     o = np.clip(o, 0.0, float(n))
     O = np.repeat(o, k, axis=0)
     m = pixels * k
-    d = rng.normal(size=(m, 3))
-    kd = rng.integers(0, 7, (m, 3))
-    d = np.where(kd == 0, 0.0, d)
-    d = np.where(kd == 1, -0.0, d)
-    d = np.where(kd == 2, np.sign(d), d)
-    aim = rng.integers(0, n + 1, (m, 3)).astype(float) - O
-    sel = rng.random(m) < 0.2
-    d[sel] = aim[sel]
-    d[np.all(d == 0, axis=1)] = (0.0, 0.0, 1.0)
-    d /= np.linalg.norm(d, axis=1)[:, None]
+    d = _awkward_directions(rng, m, lambda: rng.integers(0, n + 1, (m, 3)).astype(float) - O)
     tmax = np.full(m, 8.0)
     ends = plane_times(O, d, n, rng)
     tie = np.isfinite(ends) & (rng.random(m) < 0.5)
@@ -314,16 +322,8 @@ def window_runs(grid, rng, pixels, k, radius):
     o[np.arange(q), axis] = c[np.arange(q), axis] + up + lift
     O = np.repeat(o, k, axis=0)
     m = pixels * k
-    d = rng.normal(size=(m, 3))
-    kd = rng.integers(0, 7, (m, 3))
-    d = np.where(kd == 0, 0.0, d)
-    d = np.where(kd == 1, -0.0, d)
-    d = np.where(kd == 2, np.sign(d), d)
-    aim = np.floor(O) + rng.integers(-6, 7, (m, 3)) - O  # through a lattice point near the origin
-    sel = rng.random(m) < 0.2
-    d[sel] = aim[sel]
-    d[np.all(d == 0, axis=1)] = (0.0, 0.0, 1.0)
-    d /= np.linalg.norm(d, axis=1)[:, None]
+    # a fifth through a lattice point near the origin
+    d = _awkward_directions(rng, m, lambda: np.floor(O) + rng.integers(-6, 7, (m, 3)) - O)
     tmax = np.full(m, float(radius))
     ds, inv, ts = scaled_directions(d)
     r = np.arange(m)
