@@ -102,13 +102,25 @@ def _time_phases(kernels: "_Profile"):
     return phases, per, lines
 
 
+def _timed(run, repeats: int) -> dict:
+    """Median CPU and wall ms of ``repeats`` calls of ``run`` (the caller warms it up), and every
+    call's CPU ms."""
+    import statistics
+
+    cpu, wall = [], []
+    for _ in range(repeats):
+        c0, w0 = time.process_time(), time.perf_counter()
+        run()
+        cpu.append(1e3 * (time.process_time() - c0))
+        wall.append(1e3 * (time.perf_counter() - w0))
+    return {"cpu_ms": statistics.median(cpu), "wall_ms": statistics.median(wall), "cpu_all": cpu}
+
+
 def frames(repeats: int = 7, resolution: int = 512) -> dict:
     """Median CPU and wall ms of ``repeats`` renders (after one unmeasured) of the bunny at
     ``resolution``, 640x480, the framing camera, shaded and depth, octree and k3tree: what a
     change to the kernels' compile must not slow. CPU time (every thread's) is the figure that
     holds under load; compare runs of two trees interleaved on one machine."""
-    import statistics
-
     import engine
     from bench.common import load_models
 
@@ -118,32 +130,17 @@ def frames(repeats: int = 7, resolution: int = 512) -> dict:
     for name, m in (("bunny", mesh), ("scan 270k", engine.Mesh(scan_like(150)))):
         for res in (512,):
             engine.voxelize(m, 64, keep_pairs=True)
-            cpu, wall = [], []
-            for _ in range(3):
-                c0, w0 = time.process_time(), time.perf_counter()
-                engine.voxelize(m, res, keep_pairs=True, contours=True).coarsen(res // 4, keep_pairs=True)
-                cpu.append(1e3 * (time.process_time() - c0))
-                wall.append(1e3 * (time.perf_counter() - w0))
-            out[f"voxelize {name} {res}"] = {"cpu_ms": statistics.median(cpu), "wall_ms": statistics.median(wall),
-                                             "cpu_all": cpu}
-            print(f"  voxelize+coarsen {name} {res}: median {statistics.median(cpu):8.1f} ms CPU, "
-                  f"{statistics.median(wall):8.1f} ms wall")
+            t = out[f"voxelize {name} {res}"] = _timed(
+                lambda: engine.voxelize(m, res, keep_pairs=True, contours=True).coarsen(res // 4, keep_pairs=True), 3)
+            print(f"  voxelize+coarsen {name} {res}: median {t['cpu_ms']:8.1f} ms CPU, {t['wall_ms']:8.1f} ms wall")
     grid = engine.voxelize(mesh, resolution)
     cam = engine.Camera.framing(mesh.bounds, width=640, height=480)
     for kind in ("octree", "k3tree"):
         s = engine.build(grid, kind).prepare_frames()
         for mode in ("shaded", "depth"):
             engine.render(s, cam, mode=mode)
-            cpu, wall = [], []
-            for _ in range(repeats):
-                c0, w0 = time.process_time(), time.perf_counter()
-                engine.render(s, cam, mode=mode)
-                cpu.append(1e3 * (time.process_time() - c0))
-                wall.append(1e3 * (time.perf_counter() - w0))
-            out[f"{kind} {mode}"] = {"cpu_ms": statistics.median(cpu), "wall_ms": statistics.median(wall),
-                                     "cpu_all": cpu}
-            print(f"  {kind:7s} {mode:7s} median {out[f'{kind} {mode}']['cpu_ms']:7.2f} ms CPU, "
-                  f"{out[f'{kind} {mode}']['wall_ms']:7.2f} ms wall")
+            t = out[f"{kind} {mode}"] = _timed(lambda: engine.render(s, cam, mode=mode), repeats)
+            print(f"  {kind:7s} {mode:7s} median {t['cpu_ms']:7.2f} ms CPU, {t['wall_ms']:7.2f} ms wall")
     return out
 
 
