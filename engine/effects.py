@@ -66,7 +66,7 @@ from ._numba import (SHARE_PART, inline, kernel, local_buffer, local_floats, par
 from .cast import cast_grid_rays
 from .coarse import LightView, light_end, light_view
 from .normals import NONE, decode as decode_normal
-from .aosample import _GOLDEN, _mix64, _unit, ao_basis, ao_direction  # noqa: F401  (the AO pass's names)
+from .aosample import ao_basis, ao_direction
 from .window import ao_occlusion, cast_window_rays
 
 #: values of Scene.secondary_origin (see the module docstring), the default first
