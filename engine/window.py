@@ -52,8 +52,9 @@ import math
 
 import numpy as np
 
-from ._numba import SHARE_PART, inline, kernel, run_lanes, take_run
+from ._numba import SHARE_PART, inline, kernel, parallel_section, run_lanes, take_run
 from .aosample import ao_basis, ao_direction
+from .cast import Hits
 from .dda import cell_exit_time, enter_grid, exit_cell, prepare_direction
 from .structures.array import _stop_index
 
@@ -395,7 +396,6 @@ def cast_windowed(s, org: np.ndarray, dirs: np.ndarray, exclusive: bool, tmax: n
     hits.attribute[:] = -1
     again = np.flatnonzero(state != MISS)
     if again.size:
-        from .cast import Hits
         sub = Hits(np.empty(again.size), np.empty((again.size, 3), np.int32), np.empty(again.size, np.int32),
                    np.empty(again.size, np.int64), np.empty(again.size, np.int8))
         tm = tmax[again] if tmax.shape[0] > 1 else tmax
@@ -416,8 +416,6 @@ def cast_window_rays(s, org: np.ndarray, dirs: np.ndarray, exclusive: bool, tmax
     """``engine.cast.cast_grid_rays``'s Hits for short voxel-surface rays through windows
     (``cast_windowed``), or None when they do not suit one (no finite end, a shared origin, too
     few rays a block: ``min_rays``, by default ``MIN_RAYS_PER_BLOCK``)."""
-    from .cast import Hits
-    from ._numba import parallel_section
     m = dirs.shape[0]
     tm = np.atleast_1d(np.asarray(np.inf if tmax is None else tmax, dtype=np.float64))
     if m == 0 or org.shape[0] != m:
