@@ -18,9 +18,9 @@ accepted (``positive_data_acceptance``, issue 31), with two exceptions:
   service ignores unknown query parameters (no OpenAPI query can forbid them), so such a case
   is not held to ``negative_data_rejection``.
 
-Before an operation's generated requests, the few schema-valid ``SEEDS`` go through the same
-checks: the routes whose 200 a draw reaches only by luck (a drawn turntable is mostly over
-MAX_RAYS), so the coverage asserted at the end stays true whatever the draw.
+Before an operation's generated requests, the few ``SEEDS`` go through the same checks: the
+answers a draw reaches only by luck (a turntable's 200: a drawn one is mostly over MAX_RAYS; a
+GET frame's 422), so the coverage asserted at the end stays true whatever the draw.
 
 Every answer that carries an ETag (frames, thumbnails, turntables, batches) is sent again with
 that ETag in ``If-None-Match``, which a generated header never matches: a GET must answer 304
@@ -64,7 +64,11 @@ SEEDS = {"GET /meshes/{mesh_id}/turntable": [dict(path_parameters={"mesh_id": "t
                                                   query={"frames": 2, "size": 32, "format": "gif"})],
          "GET /meshes/{mesh_id}/thumbnail": [dict(path_parameters={"mesh_id": "bunny"}, query={"size": 32})],
          "GET /meshes/{mesh_id}/frame": [dict(path_parameters={"mesh_id": "menger"},
-                                              query={"width": 32, "height": 24})],
+                                              query={"width": 32, "height": 24}),
+                                         # its 422: run alone the draw reaches one, after the other
+                                         # service tests (the server's state) it did not
+                                         dict(path_parameters={"mesh_id": "menger"},
+                                              query={"width": "wide", "height": 24})],
          "POST /meshes/{mesh_id}/frame": [dict(path_parameters={"mesh_id": "teapot"},
                                                body={"width": 32, "height": 24}, media_type="application/json")],
          "GET /meshes/{mesh_id}/stats": [dict(path_parameters={"mesh_id": "bunny"})]}
