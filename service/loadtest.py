@@ -17,7 +17,8 @@ which the server does not keep, rendered again) and with the ETag of the first
 
 A third phase times frames under a deadline (``Deadlines``): the viewer's default scene, a
 shaded 640x480 frame of the bunny through the k3-tree at 256, with ``deadline_ms=100``, the
-camera orbiting as while dragging, from 1, 2, 4 and 8 closed-loop clients in turn, a fixed
+camera orbiting as while dragging, from 1, 2, 4 and 8 closed-loop clients in turn (keep-alive
+``http.client`` connections: the lightest client, since they share the server's cores), a fixed
 number of frames or a time limit for each; it reports the share of frames within the
 deadline by the server's own measure (``X-Queue-Ms`` + ``X-Total-Ms``) and end to end, the
 overshoot p99 (p99 latency over the deadline), the resolutions given and a histogram of
@@ -32,6 +33,7 @@ from __future__ import annotations
 
 import argparse
 import hashlib
+import http.client
 import json
 import os
 import random
@@ -42,6 +44,7 @@ import sys
 import tempfile
 import threading
 import time
+import urllib.parse
 from collections import defaultdict
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -360,9 +363,11 @@ class Deadlines:
         self.unexpected: list[str] = []
         self._lock = threading.Lock()
 
-    def _client(self, c: httpx.Client, clients: int, index: int, bounds, left: list, stop: float) -> None:
+    def _client(self, c: http.client.HTTPConnection, clients: int, index: int, bounds, left: list,
+                stop: float) -> None:
         rng = random.Random(self.seed * 1000 + clients * 10 + index)
         angle = rng.uniform(0, 2 * np.pi)
+        auth = {"Authorization": f"Bearer {TOKEN}"}
         while True:
             with self._lock:
                 if left[0] <= 0 or time.monotonic() > stop:
@@ -370,19 +375,22 @@ class Deadlines:
                 left[0] -= 1
             angle += np.radians(rng.uniform(2, 6))
             params = {**DEADLINE_FRAME, "deadline_ms": self.deadline_ms, "eye": orbit_eye(bounds, angle)}
+            path = f"/meshes/{DEADLINE_MESH}/frame?{urllib.parse.urlencode(params)}"
             t0 = time.perf_counter()
-            r = c.get(f"/meshes/{DEADLINE_MESH}/frame", params=params)
+            c.request("GET", path, headers=auth)
+            r = c.getresponse()
+            body = r.read()
             ms = (time.perf_counter() - t0) * 1000.0
             h = r.headers
             server = (float(h["X-Queue-Ms"]) + float(h["X-Total-Ms"])) if "X-Queue-Ms" in h else None
             parts = ("X-Queue-Ms", "X-Render-Ms", "X-Encode-Ms", "X-Total-Ms", "X-Deadline-Budget-Ms")
-            frame = DeadlineFrame(clients, r.status_code, ms, server, h.get("X-Deadline-Met"),
+            frame = DeadlineFrame(clients, r.status, ms, server, h.get("X-Deadline-Met"),
                                   int(h["X-Resolution"]) if "X-Resolution" in h else None,
                                   tuple(float(h[k]) for k in parts) if all(k in h for k in parts) else ())
             with self._lock:
                 self.results.append(frame)
-                if r.status_code != 200 or server is None:
-                    self.unexpected.append(f"deadline phase: {r.status_code} {r.text[:200]}")
+                if r.status != 200 or server is None:
+                    self.unexpected.append(f"deadline phase: {r.status} {body[:200]!r}")
                 elif frame.met != ("true" if server <= self.deadline_ms else "false"):  # never a false claim
                     self.unexpected.append(f"deadline phase: X-Deadline-Met {frame.met} for {server:.1f} ms")
 
@@ -394,7 +402,11 @@ class Deadlines:
             c.get(f"/meshes/{DEADLINE_MESH}/frame", params=DEADLINE_FRAME)  # the viewer's first full frame
         for clients in self.clients:
             left, stop = [self.frames], time.monotonic() + self.time_limit
-            conns = [httpx.Client(base_url=self.url, timeout=120, headers=auth) for _ in range(clients)]
+            # keep-alive connections of the standard library's client: the clients share the server's
+            # two cores, and httpx's Python took 1.8-3.4 ms of CPU a frame there against 0.5-0.8 ms
+            # (a viewer's browser, on its own machine, takes none of the server's)
+            where = urllib.parse.urlsplit(self.url)
+            conns = [http.client.HTTPConnection(where.hostname, where.port, timeout=120) for _ in range(clients)]
             threads = [threading.Thread(target=self._client, args=(conns[i], clients, i, bounds, left, stop),
                                         daemon=True) for i in range(clients)]
             for t in threads:
@@ -448,7 +460,9 @@ def deadline_section(dl: Deadlines, elapsed: float) -> list[str]:
         f"The third phase ({elapsed:.1f} s): `GET /meshes/{DEADLINE_MESH}/frame` with `deadline_ms={d}`, the viewer's "
         f"default scene (the k3-tree at {DEADLINE_FRAME['resolution']}, shaded, headlight, "
         f"{DEADLINE_FRAME['width']}x{DEADLINE_FRAME['height']}), each client orbiting the mesh a few degrees a "
-        f"frame, closed loop; {dl.frames} frames (or {dl.time_limit:.0f} s) for each count of clients, after "
+        "frame, closed loop, on a keep-alive connection of the standard library's `http.client` (the clients "
+        "share the server's cores; httpx's Python cost 1.8-3.4 ms of CPU a frame there, `http.client` "
+        f"0.5-0.8 ms); {dl.frames} frames (or {dl.time_limit:.0f} s) for each count of clients, after "
         "one untimed full frame without a deadline (the viewer's first: the structure at 256 built, the cost "
         "model's first measurement). *Server*: `X-Queue-Ms` + `X-Total-Ms`, the server's own measure from the "
         "request reaching the server's app (its wait for the event loop and for a render slot included) to "
