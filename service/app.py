@@ -8,6 +8,7 @@ other settings.
 
 from __future__ import annotations
 
+import gc
 import logging
 import sys
 import threading
@@ -195,6 +196,27 @@ async def _on_unexpected(request: Request, exc: Exception) -> JSONResponse:
 startup_log = logging.getLogger("uvicorn.error")
 
 
+def freeze_long_lived(why: str) -> int:
+    """Move every object the cyclic garbage collector tracks now into its permanent generation
+    (``gc.freeze``), so no later collection walks them again; returns how many there were.
+
+    Why: a full collection walks every tracked object while it holds the GIL, and the service's
+    own are mostly the modules', the app's and the engine's loaded kernels (Numba's dispatchers,
+    their types and signatures), alive as long as the process: about 113,000 after the imports
+    and 163,000 after the warm-up, one full collection 150-190 ms (2 cores). Python runs one
+    whenever the survivors since the last have grown by a quarter: under load (uploads, builds)
+    a few a minute, each a stall of every request in flight longer than a deadline frame's
+    whole 100 ms. Frozen, a full collection walks what came after (the caches' entries, the
+    requests'). Cost: O(tracked objects) once a call, no copy. What it gives up: a cycle among
+    frozen objects that later becomes garbage is never collected; the objects frozen here are
+    the process's own for its lifetime (the reference counts still free any that are not in a
+    cycle)."""
+    gc.freeze()
+    count = gc.get_freeze_count()
+    log.debug("gc.freeze (%s): %d objects in the permanent generation", why, count)
+    return count
+
+
 def _warm_up_in_background(state: Any) -> None:
     startup_log.info("compiling the engine's kernels in the background (a default frame's first); "
                      "/health says \"engine\": \"warming\" until they are ready")
@@ -207,11 +229,13 @@ def _warm_up_in_background(state: Any) -> None:
     # logged before /health says so: whoever sees "ready" can read the line (a test read the log
     # as /health turned ready and, once in a CI run, found it not yet written)
     startup_log.info("engine kernels ready in %.1f s", seconds)
+    freeze_long_lived("after the warm-up: the loaded kernels")
     state.engine = "ready"
 
 
 @asynccontextmanager
 async def _lifespan(app: FastAPI) -> AsyncIterator[None]:
+    freeze_long_lived("at startup: the modules and the app")
     if app.state.settings.warmup:
         app.state.engine = "warming"
         threading.Thread(target=_warm_up_in_background, args=(app.state,), name="voxcast-warmup",

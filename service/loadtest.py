@@ -621,6 +621,21 @@ def wait_healthy(url: str, proc: subprocess.Popen, timeout: float) -> bool:
     return False
 
 
+def wait_warmed(url: str, proc: subprocess.Popen, timeout: float) -> bool:
+    """Poll ``url``/health until its ``engine`` is no longer "warming" (True: "ready", or "cold"
+    when the warm-up failed and each kernel loads at its first use), or ``proc`` exits or
+    ``timeout`` seconds pass (False). A warm Numba cache: about 4 s; a cold one compiles."""
+    deadline = time.monotonic() + timeout
+    while proc.poll() is None and time.monotonic() < deadline:
+        try:
+            if httpx.get(url + "/health", timeout=2.0).json().get("engine") != "warming":
+                return True
+        except (httpx.HTTPError, ValueError):
+            pass
+        time.sleep(0.2)
+    return False
+
+
 def floor_section(frames: int = 30, seed: int = 0) -> list[str]:
     """``--only floor``: the CPU time of the deadline phase's frame at each level, in this process
     (no server): the bunny voxelized at the phase's resolution once, each level coarsened from it
@@ -727,9 +742,11 @@ def main(argv: list[str] | None = None) -> int:
     port = _free_port()
     with tempfile.TemporaryDirectory(prefix="voxcast-load-") as tmp:
         env = {k: v for k, v in os.environ.items() if not k.startswith("VOXCAST_")}
-        # no background warm-up: its kernel loading would hold the GIL during the timed run;
-        # warm() loads the kernels first, untimed
-        env.update(VOXCAST_DATA=str(Path(tmp) / "data"), VOXCAST_TOKEN=TOKEN, VOXCAST_WARMUP="false",
+        # the server's own warm-up, waited for (its kernel loading would hold the GIL during a
+        # timed run): it loads the kernels as a deployed server does, and then freezes them out of
+        # the garbage collector's way (service.app.freeze_long_lived); warm() then asks for one
+        # frame of each kind, untimed
+        env.update(VOXCAST_DATA=str(Path(tmp) / "data"), VOXCAST_TOKEN=TOKEN, VOXCAST_WARMUP="true",
                    PYTHONUNBUFFERED="1")
         log = open(Path(tmp) / "server.log", "wb")
         server = subprocess.Popen([sys.executable, "-m", "uvicorn", "service.app:app", "--host", "127.0.0.1",
@@ -737,7 +754,7 @@ def main(argv: list[str] | None = None) -> int:
                                   cwd=ROOT, env=env, stdout=log, stderr=subprocess.STDOUT)
         url = f"http://127.0.0.1:{port}"
         try:
-            if not wait_healthy(url, server, 120):
+            if not (wait_healthy(url, server, 120) and wait_warmed(url, server, 900)):
                 print((Path(tmp) / "server.log").read_text(errors="replace"), file=sys.stderr)
                 return 1
             warm(url)
