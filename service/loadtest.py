@@ -573,7 +573,8 @@ def report(load: Load, elapsed: float, lost: list[str], settings: dict,
         "`make load` (`python -m service.loadtest`): a loopback uvicorn started by the script, "
         f"{settings['concurrency']} client threads plus one timing `/health` every 50 ms, seed {settings['seed']}, "
         f"{settings['requests']} requests or {settings['time_limit']:.0f} s, whichever comes first, after an "
-        f"untimed warm-up (one small frame per structure and mode). Machine: {os.cpu_count()} CPUs, "
+        "untimed warm-up (the server's own, waited for, then one small frame per structure and mode). "
+        f"Machine: {os.cpu_count()} CPUs, "
         f"load average {settings.get('load_average', float('nan')):.1f} before the run (other work on them "
         "slows every figure here).", "",
         f"- requests: {n} in {elapsed:.1f} s, **{n / elapsed:.1f} requests/s** (besides {len(health)} health checks)",
