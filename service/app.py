@@ -210,7 +210,7 @@ def freeze_long_lived(why: str) -> int:
     requests'). Cost: O(tracked objects) once a call, no copy. What it gives up: a cycle among
     frozen objects that later becomes garbage is never collected; the objects frozen here are
     the process's own for its lifetime (the reference counts still free any that are not in a
-    cycle)."""
+    cycle). ``VOXCAST_GC_FREEZE=false`` leaves it off (an app inside another program)."""
     gc.freeze()
     count = gc.get_freeze_count()
     log.debug("gc.freeze (%s): %d objects in the permanent generation", why, count)
@@ -229,13 +229,15 @@ def _warm_up_in_background(state: Any) -> None:
     # logged before /health says so: whoever sees "ready" can read the line (a test read the log
     # as /health turned ready and, once in a CI run, found it not yet written)
     startup_log.info("engine kernels ready in %.1f s", seconds)
-    freeze_long_lived("after the warm-up: the loaded kernels")
+    if state.settings.gc_freeze:
+        freeze_long_lived("after the warm-up: the loaded kernels")
     state.engine = "ready"
 
 
 @asynccontextmanager
 async def _lifespan(app: FastAPI) -> AsyncIterator[None]:
-    freeze_long_lived("at startup: the modules and the app")
+    if app.state.settings.gc_freeze:
+        freeze_long_lived("at startup: the modules and the app")
     if app.state.settings.warmup:
         app.state.engine = "warming"
         threading.Thread(target=_warm_up_in_background, args=(app.state,), name="voxcast-warmup",

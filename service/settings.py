@@ -63,6 +63,10 @@ class Settings(BaseSettings):
     ``VOXCAST_MAX_BODY_BYTES``       largest request body of every route but the upload (the frame's JSON),
                                      default 64 KiB, checked before the body is read (413 above)
     ``VOXCAST_WARMUP``               compile the engine's kernels in the background at startup, default true
+    ``VOXCAST_GC_FREEZE``            move the objects alive at startup and after the warm-up out of the
+                                     garbage collector's way (``gc.freeze``: a full collection then walks
+                                     what came after, 0.5-3 ms instead of 150-270 ms), default true; false
+                                     where the app runs inside another program whose heap is not its own
     """
 
     model_config = SettingsConfigDict(env_prefix="VOXCAST_", extra="ignore")
@@ -86,6 +90,7 @@ class Settings(BaseSettings):
     render_queue: int = Field(default=64, ge=0)
     max_body_bytes: int = Field(default=64 * 1024, ge=1)
     warmup: bool = True
+    gc_freeze: bool = True
 
     @field_validator("store")
     @classmethod
