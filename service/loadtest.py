@@ -348,6 +348,21 @@ class DeadlineFrame:
     parts: tuple[float, ...] = ()  # X-Queue-Ms, X-Render-Ms, X-Encode-Ms, X-Total-Ms, X-Deadline-Budget-Ms
 
 
+def _get(c: http.client.HTTPConnection, path: str, headers: dict) -> tuple[http.client.HTTPResponse, bytes]:
+    """GET ``path`` on the keep-alive connection ``c``: (the response, its body). A connection the
+    server closed meanwhile (its keep-alive timeout) is opened again once; a second failure raises."""
+    def once():
+        c.request("GET", path, headers=headers)
+        r = c.getresponse()
+        return r, r.read()
+
+    try:
+        return once()
+    except (http.client.RemoteDisconnected, ConnectionResetError, BrokenPipeError):
+        c.close()  # the next request connects again
+        return once()
+
+
 class Deadlines:
     """The deadline phase: for each count of ``clients`` closed-loop client threads, ``frames``
     frames of the viewer's default scene with ``deadline_ms``, each client orbiting the mesh
@@ -377,9 +392,12 @@ class Deadlines:
             params = {**DEADLINE_FRAME, "deadline_ms": self.deadline_ms, "eye": orbit_eye(bounds, angle)}
             path = f"/meshes/{DEADLINE_MESH}/frame?{urllib.parse.urlencode(params)}"
             t0 = time.perf_counter()
-            c.request("GET", path, headers=auth)
-            r = c.getresponse()
-            body = r.read()
+            try:
+                r, body = _get(c, path, auth)
+            except (http.client.HTTPException, OSError) as e:
+                with self._lock:
+                    self.unexpected.append(f"deadline phase: {type(e).__name__}: {e}")
+                return
             ms = (time.perf_counter() - t0) * 1000.0
             h = r.headers
             server = (float(h["X-Queue-Ms"]) + float(h["X-Total-Ms"])) if "X-Queue-Ms" in h else None

@@ -43,3 +43,36 @@ def test_the_latency_limit_fails_a_slow_health():
     assert any("/health p99" in f for f in failures)
     _, failures = loadtest.report(load, 1.0, [], {**settings, "health_p99_ms": None})
     assert failures == []
+
+
+def test_the_deadline_clients_connect_again_when_the_server_closed_the_connection():
+    """The deadline phase's keep-alive ``http.client`` connections (``loadtest._get``): a server
+    that closes a connection between two requests without saying so (as uvicorn does after its
+    keep-alive timeout) costs the client one new connection, not the request."""
+    import http.client
+    import http.server
+    import threading
+
+    class ClosesSilently(http.server.BaseHTTPRequestHandler):
+        protocol_version = "HTTP/1.1"
+
+        def do_GET(self):
+            self.send_response(200)
+            self.send_header("Content-Length", "2")
+            self.end_headers()
+            self.wfile.write(b"ok")
+            self.close_connection = True  # no "Connection: close": the client expects to reuse it
+
+        def log_message(self, *args):
+            pass
+
+    server = http.server.ThreadingHTTPServer(("127.0.0.1", 0), ClosesSilently)
+    threading.Thread(target=server.serve_forever, daemon=True).start()
+    try:
+        c = http.client.HTTPConnection("127.0.0.1", server.server_address[1], timeout=10)
+        bodies = [loadtest._get(c, "/", {})[1] for _ in range(3)]
+        c.close()
+    finally:
+        server.shutdown()
+        server.server_close()
+    assert bodies == [b"ok"] * 3
