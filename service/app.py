@@ -204,9 +204,9 @@ def freeze_long_lived(why: str) -> int:
     own are mostly the modules', the app's and the engine's loaded kernels (Numba's dispatchers,
     their types and signatures), alive as long as the process: about 113,000 after the imports
     and 163,000 after the warm-up, one full collection 150-190 ms (2 cores). Python runs one
-    whenever the survivors since the last have grown by a quarter: under load (uploads, builds)
-    a few a minute, each a stall of every request in flight longer than a deadline frame's
-    whole 100 ms. Frozen, a full collection walks what came after (the caches' entries, the
+    whenever the survivors since the last have grown by a quarter (a load test's server ran four
+    in its first 10 s, the longest 169 ms), each a stall of every request in flight longer than
+    a deadline frame's whole 100 ms. Frozen, a full collection walks what came after (the caches' entries, the
     requests'). Cost: O(tracked objects) once a call, no copy. What it gives up: a cycle among
     frozen objects that later becomes garbage is never collected; the objects frozen here are
     the process's own for its lifetime (the reference counts still free any that are not in a
