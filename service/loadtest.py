@@ -626,33 +626,32 @@ def _other_sections(path: Path, text: str) -> str:
     return "".join("\n## " + sec.removeprefix("## ").rstrip() + "\n" for sec in kept)
 
 
-def wait_healthy(url: str, proc: subprocess.Popen, timeout: float) -> bool:
-    """Poll ``url``/health until it answers 200 (True), or ``proc`` exits or ``timeout`` seconds
-    pass (False): how everything that starts a server on loopback waits for it."""
+def _poll_health(url: str, proc: subprocess.Popen, timeout: float, done, interval: float) -> bool:
+    """Ask ``url``/health every ``interval`` seconds until ``done(response)`` (True), or ``proc``
+    exits or ``timeout`` seconds pass (False); a failed request or an unreadable body is asked
+    again."""
     deadline = time.monotonic() + timeout
     while proc.poll() is None and time.monotonic() < deadline:
         try:
-            if httpx.get(url + "/health", timeout=2.0).status_code == 200:
+            if done(httpx.get(url + "/health", timeout=2.0)):
                 return True
-        except httpx.HTTPError:
+        except (httpx.HTTPError, ValueError):
             pass
-        time.sleep(0.1)
+        time.sleep(interval)
     return False
+
+
+def wait_healthy(url: str, proc: subprocess.Popen, timeout: float) -> bool:
+    """Poll ``url``/health until it answers 200 (True), or ``proc`` exits or ``timeout`` seconds
+    pass (False): how everything that starts a server on loopback waits for it."""
+    return _poll_health(url, proc, timeout, lambda r: r.status_code == 200, 0.1)
 
 
 def wait_warmed(url: str, proc: subprocess.Popen, timeout: float) -> bool:
     """Poll ``url``/health until its ``engine`` is no longer "warming" (True: "ready", or "cold"
     when the warm-up failed and each kernel loads at its first use), or ``proc`` exits or
     ``timeout`` seconds pass (False). A warm Numba cache: about 4 s; a cold one compiles."""
-    deadline = time.monotonic() + timeout
-    while proc.poll() is None and time.monotonic() < deadline:
-        try:
-            if httpx.get(url + "/health", timeout=2.0).json().get("engine") != "warming":
-                return True
-        except (httpx.HTTPError, ValueError):
-            pass
-        time.sleep(0.2)
-    return False
+    return _poll_health(url, proc, timeout, lambda r: r.json().get("engine") != "warming", 0.2)
 
 
 def floor_section(frames: int = 30, seed: int = 0) -> list[str]:
