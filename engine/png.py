@@ -12,12 +12,23 @@ is combined from the halves'. Measured on 640x480 shaded frames of the bunny at 
 halves 1.3-2.5 ms, 4.1-5.7x faster than Pillow; 1920x1080: 40.3 -> 8.8 ms. The files came
 out 13 % smaller to 5 % larger than Pillow's (the flat background deflates well unfiltered;
 the "sub" and "up" filters, tried on every row, made them larger and slower).
+
+Level 1, the default (every frame the service and the CLI send), deflates through ISA-L's
+igzip instead (``isal``, a dependency; zlib's level 1 where it is missing), at igzip's level
+2, as one stream: hand-written SIMD, no second thread needed. Measured against the two zlib
+halves above (bunny at 512^3, framing camera, process CPU, medians of 25): 640x480 3.25 ->
+0.38 ms (8.6x), 1920x1080 15.1 -> 2.65 ms (5.7x), 2048x2048 35.9 -> 6.5 ms (5.5x); the
+files 9-12 % larger (56.2 -> 62.9 KB at 640x480). igzip's level 1 was as fast and 1 %
+larger, its level 3 five times slower. The bytes differ from zlib's, the pixels never do:
+what :func:`png_encoder` names (the library, its version and the machine's architecture,
+since igzip picks its code by CPU) is part of a frame's ETag. Every other level is zlib's.
 Cost: O(pixels) time; the filtered rows (h * (3 w + 1) bytes) plus the output in memory.
 """
 from __future__ import annotations
 
 import io
 import os
+import platform
 import struct
 import zlib
 from concurrent.futures import ThreadPoolExecutor
@@ -26,8 +37,17 @@ import numpy as np
 
 from .errors import SceneError
 
+try:  # ISA-L's deflate (wheels for Linux, macOS and Windows on x86-64 and arm64)
+    import isal
+    from isal import isal_zlib as _isal
+except ImportError:  # zlib's level 1 then: the same pixels, slower, other bytes
+    isal = _isal = None
+
 SIGNATURE = b"\x89PNG\r\n\x1a\n"
-#: frames of more rows than this deflate in two halves at once (level >= 1)
+#: the level that deflates through ISA-L (the default of ``encode_png``), at ISA-L's own level 1
+FAST_LEVEL = 1
+_ISAL_LEVEL = 2
+#: frames of more rows than this deflate in two halves at once (zlib, level >= 1)
 SPLIT_ROWS = 128
 _POOL: list = []  # [(pid, the thread that deflates second halves)], made on first use in each process
 _ADLER_BASE = 65521
@@ -84,7 +104,8 @@ def _deflate(raw: memoryview, level: int, split_at: int) -> bytes:
 
 def encode_png(rgb, level: int = 1) -> bytes:
     """A PNG (8-bit RGB, or RGBA for an (h, w, 4) image, no interlace) of an (h, w, 3) uint8
-    image at zlib level 0..9.
+    image at zlib level 0..9: level ``FAST_LEVEL`` through ISA-L where it is installed
+    (:func:`png_encoder` says what wrote the bytes), every other level through zlib.
 
     Raises :class:`SceneError` for anything else. Decoders read it as any PNG (the tests
     decode it with Pillow and compare every pixel)."""
@@ -95,13 +116,26 @@ def encode_png(rgb, level: int = 1) -> bytes:
         raise SceneError(f"level must be an integer in 0..9, got {level!r}")
     h, w, c = a.shape
     raw = _rows(np.ascontiguousarray(a))
-    if level >= 1 and h > SPLIT_ROWS:
+    if level == FAST_LEVEL and _isal is not None:
+        data = _isal.compress(raw, _ISAL_LEVEL)  # one zlib stream, its Adler-32 included; the GIL released
+    elif level >= 1 and h > SPLIT_ROWS:
         data = _deflate(raw, int(level), (h // 2) * (c * w + 1))
     else:
         data = zlib.compress(raw, int(level))
     colour_type = 2 if c == 3 else 6  # truecolour, truecolour with alpha (straight, not premultiplied)
     return (SIGNATURE + _chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, 8, colour_type, 0, 0, 0))
             + _chunk(b"IDAT", data) + _chunk(b"IEND", b""))
+
+
+def png_encoder(level: int = FAST_LEVEL) -> str:
+    """What writes the deflate stream of a PNG at ``level``: "isal <version> <machine>" (igzip
+    chooses its code by CPU, and its bytes may differ between CPU families, never the pixels)
+    or "zlib <version>" (zlib's bytes differ between its versions too). Part of a frame's
+    ETag (``service.caching.frame_etag``): the same request answered with other bytes must
+    carry another tag. O(1)."""
+    if level == FAST_LEVEL and _isal is not None:
+        return f"isal {isal.__version__} {platform.machine()}"
+    return f"zlib {zlib.ZLIB_RUNTIME_VERSION}"
 
 
 #: lossy formats written through Pillow (imported on first use: PNG needs no Pillow)

@@ -25,7 +25,7 @@ from fastapi import Response
 from fastapi.responses import JSONResponse
 
 import engine
-from engine.png import pillow_version
+from engine.png import pillow_version, png_encoder
 
 from . import __version__
 
@@ -62,7 +62,9 @@ def frame_etag(sha256: str, request: Any, kind: str = "frame", extra: dict | Non
     ``extra``: what else decides the answer's bytes that the model does not hold (a thumbnail's
     resolution, chosen from its size and the server's cap). ``pillow``: Pillow encodes the answer
     whatever its ``format`` says (an animation, a contact sheet), so its version is part of the tag;
-    a batch's ``frames`` are normalised one by one, and Pillow's version counts when one is lossy."""
+    a batch's ``frames`` are normalised one by one, and Pillow's version counts when one is lossy.
+    The engine's PNG deflater (``engine.png.png_encoder``: ISA-L or zlib, its version, the CPU's
+    architecture) is part of every tag: the same pixels written by another one are other bytes."""
     fields = _normalised(request.model_dump(mode="json"))
     frames = fields.get("frames")
     if isinstance(frames, list):
@@ -70,7 +72,8 @@ def frame_etag(sha256: str, request: Any, kind: str = "frame", extra: dict | Non
         pillow = pillow or any(f.get("format") in engine.LOSSY_FORMATS for f in frames)
     pillow = pillow or fields.get("format") in engine.LOSSY_FORMATS
     key = {"kind": kind, "mesh": sha256, "engine": engine.__version__, "service": __version__,
-           "pillow": pillow_version() if pillow else "", "request": fields, **({"extra": extra} if extra else {})}
+           "pillow": pillow_version() if pillow else "", "png": png_encoder(), "request": fields,
+           **({"extra": extra} if extra else {})}
     digest = hashlib.sha256(json.dumps(key, sort_keys=True, separators=(",", ":")).encode()).hexdigest()
     return f'"{digest[:32]}"'
 

@@ -77,8 +77,9 @@ _HEADERS = {
                     "level the server chose",
     "X-Surface": "the surface the rays hit (`surface`): `voxel` or `contour`",
     **DEADLINE_HEADERS,
-    "ETag": "strong entity tag of the answer: a hash of the mesh's SHA-256, the engine's (and for jpeg and "
-            "webp Pillow's) version and the request with its defaults filled in (a GET and a POST of the "
+    "ETag": "strong entity tag of the answer: a hash of the mesh's SHA-256, the engine's version, its PNG "
+            "deflater's (and for jpeg and webp Pillow's) and the request with its defaults filled in (a GET and "
+            "a POST of the "
             "same frame share it); under `deadline_ms`, the tag of the frame it gave (the same request at "
             "`X-Resolution`, `X-AO-Rays` and `X-Samples`, without a deadline: the same bytes)",
     "Cache-Control": "`public, max-age=31536000, immutable` (`private, ...` when the server needs a token): a "

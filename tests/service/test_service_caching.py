@@ -127,3 +127,16 @@ def test_none_match_follows_rfc_9110_weak_comparison():
     assert none_match('"x", W/"abc"', tag) and none_match('"a,b","abc"', tag)
     assert not none_match(None, tag) and not none_match('"abcd"', tag) and not none_match("abc", tag)
     assert not none_match('"x", abc', tag) and not none_match('"a,b"', tag) and not none_match("", tag)
+
+
+def test_an_etag_follows_the_png_deflater(monkeypatch):
+    """The same request's PNG written by another deflater (ISA-L or zlib, another version, a CPU
+    of another family) is other bytes: it must carry another tag, and the same one otherwise."""
+    import service.caching
+    from service.schemas import FrameRequest
+
+    request = FrameRequest(**FRAME)
+    before = service.caching.frame_etag("ab" * 32, request)
+    assert service.caching.frame_etag("ab" * 32, request) == before
+    monkeypatch.setattr(service.caching, "png_encoder", lambda: "zlib 0.0")
+    assert service.caching.frame_etag("ab" * 32, request) != before
