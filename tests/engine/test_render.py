@@ -51,6 +51,20 @@ def test_camera_rays_row_major_unit():
     assert centre[2] < 0 and abs(centre[0]) < 1e-12
 
 
+def test_a_cameras_cross_products_are_numpys_bit_for_bit():
+    """``engine.camera.cross3`` (the camera's basis) against ``np.cross``: every bit of every
+    component, signed zeros too, over vectors of every scale, axis-aligned ones and zeros."""
+    from engine.camera import cross3
+    rng = np.random.default_rng(29)
+    a = rng.standard_normal((3000, 3)) * 10.0 ** rng.integers(-300, 300, (3000, 1))
+    b = rng.standard_normal((3000, 3)) * 10.0 ** rng.integers(-8, 8, (3000, 1))
+    axes = np.vstack([np.eye(3), -np.eye(3), np.zeros((1, 3)), [[-0.0, 0.0, -0.0]]])
+    a = np.vstack([a, np.repeat(axes, len(axes), axis=0)])
+    b = np.vstack([b, np.tile(axes, (len(axes), 1))])
+    got = np.array([cross3(x, y) for x, y in zip(a, b)])
+    np.testing.assert_array_equal(got.view(np.int64), np.cross(a, b).view(np.int64))
+
+
 @pytest.mark.parametrize("kwargs,msg", [
     (dict(eye=(0, 0, 0), target=(0, 0, 0)), "differ"),
     (dict(eye=(0, 0, 0), target=(0, 1, 0)), "parallel"),
