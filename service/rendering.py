@@ -184,6 +184,7 @@ class DeadlinePlan:
     how: str                 # how its structure comes, as the pipeline holds it now (costmodel.HOWS)
     budget_ms: float = 0.0   # what the choice was held to (costmodel.queue_budget)
     concurrency: int = 1     # the renders in flight it was predicted under, itself included
+    floor: tuple[int, str] = (MIN_RESOLUTION, "built")  # the coarsest level on offer, how it comes now
 
 
 def plan_deadline(model: costmodel.CostModel, pipeline: Pipeline, record: MeshRecord, p: FrameRequest,
@@ -209,7 +210,25 @@ def plan_deadline(model: costmodel.CostModel, pipeline: Pipeline, record: MeshRe
                              remaining_ms, *queue)
     choice = planned.choice
     chosen = requests[choice.variant].model_copy(update={"resolution": choice.resolution})
-    return DeadlinePlan(chosen, choice, how[choice.resolution], planned.budget_ms, planned.concurrency)
+    return DeadlinePlan(chosen, choice, how[choice.resolution], planned.budget_ms, planned.concurrency,
+                        (levels[-1], how[levels[-1]]))
+
+
+def prepare_floor(pipeline: Pipeline, record: MeshRecord, p: FrameRequest, resolution: int) -> None:
+    """Build the deadline frames' coarsest level of ``p``'s mesh and structure (at ``resolution``),
+    after a deadline frame that found it unbuilt has been answered: the frame that falls back to
+    it when a queue forms then renders at once, and the planner's floor (``CostModel.floor``, the
+    cheapest frame on offer, which decides which waiters can still be saved) is that render, not
+    a coarsening and a build as well. In a load test's jump from 4 to 8 clients the level was
+    first asked with five frames queued: its build (15 ms at 16^3 from the bunny's 256^3) made
+    the floor look 3x costlier than its render, the planner took the waiters behind for lost and
+    gave 256^3 to the frames ahead of them, and three of them missed. Cost: that one build, on
+    the caller's thread (the response's background task), bounded as every build is; a refused
+    or failed build is logged and left to the next frame's plan."""
+    try:
+        pipeline.structure(record, resolution, p.structure, contours=surface_of(p) == "contour")
+    except Exception as e:  # no request waits for it: busy, over the memory bound, or failed
+        log.info("deadline floor %s at %d not prepared: %s", p.structure, resolution, e)
 
 
 #: the Numba threads a render may use: the process's (NUMBA_NUM_THREADS, the cores by default)

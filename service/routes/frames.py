@@ -11,6 +11,7 @@ from typing import Annotated
 
 import numpy as np
 from fastapi import APIRouter, Body, Depends, Header, Request, Response
+from starlette.background import BackgroundTask
 
 import engine
 
@@ -21,7 +22,7 @@ from ..deps import get_budget, get_gate, get_pipeline, get_settings, mesh_record
 from ..params import query_dependency
 from ..pipeline import Pipeline
 from ..rendering import (PixelBudget, Rendered, build_key, check_rays, frame_key, frame_work, plan_deadline,
-                         ray_counts, render, render_threads, scene_for, threads_for)
+                         prepare_floor, ray_counts, render, render_threads, scene_for, threads_for)
 from ..schemas import FrameQuery, FrameRequest, FrameSchemas
 from ..settings import Settings
 from ..store import MeshRecord
@@ -242,7 +243,10 @@ def _deadline_frame(pipeline: Pipeline, record: MeshRecord, request: FrameReques
     k = min(max(1, round(_concurrency(gate, busy0, started))), gate.slots)
     _observe(model, record, frame, mode, r, total_ms, k)
     met = queue_ms + total_ms <= request.deadline_ms
-    return Response(content=body, media_type=media, headers={
+    floor, how = plan.floor
+    # the coarsest level unbuilt: built once this answer is sent (rendering.prepare_floor)
+    later = None if how == "built" else BackgroundTask(prepare_floor, pipeline, record, request, floor)
+    return Response(content=body, media_type=media, background=later, headers={
         **_headers(r, encode_ms, frame.resolution), "X-Total-Ms": f"{total_ms:.3f}", **cached, **download,
         **chosen, "X-Queue-Ms": f"{queue_ms:.3f}", "X-Deadline-Met": "true" if met else "false"})
 

@@ -231,3 +231,46 @@ def test_the_gate_serves_first_come_first_and_shows_the_queue_behind(tmp_path):
     assert load.waiting == (pytest.approx(60.0), pytest.approx(70.0), None, pytest.approx(40.0))
     assert order == ["first", "w0", "w1", "w2", "w3"]
     assert gate.running == 0 and gate.waiting == 0
+
+
+def _frames(app, *queries):
+    """GET /meshes/teapot/frame with each query in turn, in-process (the ASGI app itself: a
+    response's background task has run when its call returns)."""
+    import httpx
+
+    async def go():
+        async with httpx.AsyncClient(transport=httpx.ASGITransport(app=app), base_url="http://test",
+                                     timeout=300) as c:
+            return [await c.get("/meshes/teapot/frame", params=q) for q in queries]
+
+    return asyncio.run(go())
+
+
+@pytest.mark.parametrize("refused", [False, True])
+def test_a_deadline_frame_prepares_the_coarsest_level_it_found_unbuilt(tmp_path, monkeypatch, refused):
+    """The planner's floor (the cheapest frame on offer, from which it judges which waiters it
+    can still save) is the coarsest level's render once that level is built, and its build as
+    well until then: a deadline frame that found it unbuilt builds it once answered (the
+    response's background task), that level only; a build refused there fails nothing."""
+    from service.app import create_app
+    from service.schemas import MAX_DEADLINE_MS
+    from service.settings import Settings
+    from service_support import MODELS
+
+    app = create_app(Settings(data=tmp_path / "data", models=MODELS, warmup=False))
+    pipeline, record = app.state.pipeline, app.state.store.get("teapot")
+    frame = {"resolution": 64, "width": 48, "height": 36, "structure": "octree"}
+    if refused:
+        real = pipeline.structure
+
+        def structure(rec, resolution, *args, **kwargs):
+            if resolution == 16:
+                raise MemoryError("refused in the test")
+            return real(rec, resolution, *args, **kwargs)
+
+        monkeypatch.setattr(pipeline, "structure", structure)
+    plain, timed = _frames(app, frame, {**frame, "deadline_ms": MAX_DEADLINE_MS})
+    assert plain.status_code == timed.status_code == 200, timed.text
+    assert (timed.headers["X-Resolution"], timed.headers["X-Deadline-Choice"]) == ("64", "model")
+    how = pipeline.holdings(record, "octree", [64, 32, 16])
+    assert how == {64: "built", 32: "level", 16: "level" if refused else "built"}, how
