@@ -44,7 +44,8 @@ except ImportError:  # zlib's level 1 then: the same pixels, slower, other bytes
     isal = _isal = None
 
 SIGNATURE = b"\x89PNG\r\n\x1a\n"
-#: the level that deflates through ISA-L (the default of ``encode_png``), at ISA-L's own level 1
+#: the level that deflates through ISA-L (the default of ``encode_png``), at ISA-L's own
+#: ``_ISAL_LEVEL`` (its level 1 was as fast, the files 1 % larger)
 FAST_LEVEL = 1
 _ISAL_LEVEL = 2
 #: frames of more rows than this deflate in two halves at once (zlib, level >= 1)

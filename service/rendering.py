@@ -223,8 +223,8 @@ def prepare_floor(pipeline: Pipeline, record: MeshRecord, p: FrameRequest, resol
     first asked with five frames queued: its build (15 ms at 16^3 from the bunny's 256^3) made
     the floor look 3x costlier than its render, the planner took the waiters behind for lost and
     gave 256^3 to the frames ahead of them, and three of them missed. Cost: that one build, on
-    the caller's thread (the response's background task), bounded as every build is; a refused
-    or failed build is logged and left to the next frame's plan."""
+    the threadpool once the answer is sent (the response's background task), bounded as every
+    build is; a refused or failed build is logged and left to the next frame's plan."""
     try:
         pipeline.structure(record, resolution, p.structure, contours=surface_of(p) == "contour")
     except Exception as e:  # no request waits for it: busy, over the memory bound, or failed
