@@ -117,7 +117,7 @@ def encode_png(rgb, level: int = 1) -> bytes:
         raise SceneError(f"level must be an integer in 0..9, got {level!r}")
     h, w, c = a.shape
     raw = _rows(np.ascontiguousarray(a))
-    if level == FAST_LEVEL and _isal is not None:
+    if _through_isal(level):
         data = _isal.compress(raw, _ISAL_LEVEL)  # one zlib stream, its Adler-32 included; the GIL released
     elif level >= 1 and h > SPLIT_ROWS:
         data = _deflate(raw, int(level), (h // 2) * (c * w + 1))
@@ -128,13 +128,19 @@ def encode_png(rgb, level: int = 1) -> bytes:
             + _chunk(b"IDAT", data) + _chunk(b"IEND", b""))
 
 
+def _through_isal(level: int) -> bool:
+    """Whether ``encode_png`` deflates ``level`` through ISA-L: the one test that both the encoder
+    and :func:`png_encoder` (the name in the ETag) ask, so the two cannot disagree."""
+    return level == FAST_LEVEL and _isal is not None
+
+
 def png_encoder(level: int = FAST_LEVEL) -> str:
     """What writes the deflate stream of a PNG at ``level``: "isal <version> <machine>" (igzip
     chooses its code by CPU, and its bytes may differ between CPU families, never the pixels)
     or "zlib <version>" (zlib's bytes differ between its versions too). Part of a frame's
     ETag (``service.caching.frame_etag``): the same request answered with other bytes must
     carry another tag. O(1)."""
-    if level == FAST_LEVEL and _isal is not None:
+    if _through_isal(level):
         return f"isal {isal.__version__} {platform.machine()}"
     return f"zlib {zlib.ZLIB_RUNTIME_VERSION}"
 
