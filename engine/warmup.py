@@ -170,7 +170,7 @@ def warm_up(log=None, first_frame_only: bool = False, processes: int = 1) -> flo
 
     def ao_window():  # the AO windows' kernels (engine.window): the AO pass's, which makes and
         # walks the rays itself, and the Hits path (without fused_rays), on a few rays (below
-        # MIN_RAYS_PER_BLOCK a frame's AO rays take the structure's walks, as the frames above)
+        # the windows' gate, windows_pay, a frame's AO rays take the structure's walks, as the frames above)
         s = variant(FIRST_VARIANT).build(grid)
         org = np.tile([8.5, 8.5, 14.5], (4, 1))
         dirs = np.array([[0.0, 0.0, -1.0], [0.6, 0.0, -0.8], [0.0, 1.0, 0.0], [-0.48, 0.6, -0.64]])

@@ -36,7 +36,8 @@ window a thread while a pass runs. Measured (one process, two threads, CPU time,
 6-8): whole AO frames 1.5-2.0x on the thesis's path pose (bunny and menger, 256^3-1024^3) and
 the bunny's framing at 256^3, 1.25-1.38x the bunny's framing at 512^3, 1.04x the menger's at
 256^3; 0.77-1.04x where few rays share a block (the framing camera at 1024^3, the menger's at
-512^3), which ``MIN_RAYS_PER_BLOCK`` leaves to the structure. The AO rays alone as Hits
+512^3), which the gate (``windows_pay``: rays a block against a fill's cost) leaves to the
+structure. The AO rays alone as Hits
 (recorded rays read back, ``cast_window_rays``): 1.4-1.8x on the bunny at 256^3 and 512^3,
 0.5-1.2x on the menger, whose structures cross its empty space fast (14-16 Mrays a CPU
 second): the frames' gain there is the kernel that makes the rays itself.
@@ -63,14 +64,32 @@ from .structures.array import _stop_index
 MAX_WINDOW = 64
 #: the least side of the blocks of cells the rays are grouped by (their origin's cell)
 MIN_BLOCK = 8
-#: the fewest rays a block (on average over the blocks) for which the windows are used: each
-#: window's fill costs its rows' searches in the grid's cells (out of cache at 1024^3) and its
-#: voxels, whatever its rays. Measured (CPU time, AO frames of 16 rays a pixel, 640x480, median
-#: of 5, octree and k^3-tree): the windows won at 5,276-110,000 rays a block (1.6-2.0x, both
-#: models' thesis poses at 256^3-1024^3, the bunny's framing at 256^3), about broke even or
-#: lost at 690-3,075 (the framing camera at 1024^3 0.90-1.04x, the menger's at 512^3
-#: 0.77-0.81x, the bunny's at 512^3 1.25-1.38x): below this the structure casts them
-MIN_RAYS_PER_BLOCK = 4000
+#: the fewest rays a block (on average over the blocks), per unit of a window's fill cost
+#: (``fill_units``), for which the windows are used: a window's fill costs its rows' searches in
+#: the grid's cells and its voxels, whatever its rays, so a dense grid needs more rays a block to
+#: pay for it than a thin shell does. Measured (640x480 AO frames of 16 rays a pixel, radius 8,
+#: octree and k^3-tree, one process, windows forced on against off, medians of 7 interleaved,
+#: CPU time; rays a block / fill units in brackets): teapot 512^3 framing 1.52x (1,576), bunny
+#: 512^3 1.45-1.81x (650), teapot 1024^3 1.26x (454), bunny 1024^3 1.07x (190), menger 512^3
+#: 0.98-1.09x (120), menger 1024^3 0.60-0.63x (27); every thesis pose of both models at
+#: 256^3-1024^3 1.6-3.4x (wall time, 5,275 rays a block and more). A count of rays a block
+#: alone (4,000 before) could not tell the bunny's 512^3 framing (2,845 a block, 3.4 voxels a
+#: grid row: windows 1.5x faster) from the menger's (3,075 a block, 24.6 a row: even).
+MIN_RAYS_PER_BLOCK = 128
+
+
+def fill_units(s) -> float:
+    """A window's fill cost in units of its rows' searches: 1 + the mean voxels a row of cells
+    holds over the whole grid (voxels / n^2), a proxy for the voxels its rows hold. O(1)."""
+    n = float(s.resolution)
+    return 1.0 + s.voxels / (n * n)
+
+
+def windows_pay(s, rays: int, blocks: int, min_rays=None) -> bool:
+    """Whether ``rays`` rays in ``blocks`` blocks of structure ``s``'s grid are worth the windows'
+    fills: at least ``min_rays`` (by default ``MIN_RAYS_PER_BLOCK``) a block per fill unit."""
+    per = MIN_RAYS_PER_BLOCK if min_rays is None else min_rays
+    return rays >= per * fill_units(s) * blocks
 
 
 def window_block(margin: int) -> int:
@@ -368,8 +387,8 @@ def cast_windowed(s, org: np.ndarray, dirs: np.ndarray, exclusive: bool, tmax: n
     origin a ray, (m, 3); a finite tmax, one or one a ray) through windows (the module
     docstring): the same t, voxel, attribute and face as ``s.trace``. Returns each ray's
     window answer (``MISS``, ``HIT``, ``HANDED``: int8), or None (and fills nothing) when the
-    rays have no finite end, one too long for a window, or fewer than ``MIN_RAYS_PER_BLOCK``
-    a block on average. Cost:
+    rays have no finite end, one too long for a window, or too few a block on average for
+    the fills to pay (``windows_pay``). Cost:
     O(rays) to group them, O(voxels in the windows + cells crossed) for the walks, plus the
     structure's trace of the rays it is handed (those that hit or leave their window)."""
     margin = window_margin(tmax, dirs)
@@ -387,7 +406,7 @@ def cast_windowed(s, org: np.ndarray, dirs: np.ndarray, exclusive: bool, tmax: n
     sk = keys[order]
     heads = np.flatnonzero(np.concatenate(([True], sk[1:] != sk[:-1])))
     bounds = np.append(heads, groups).astype(np.int64)
-    if m < (MIN_RAYS_PER_BLOCK if min_rays is None else min_rays) * heads.size:
+    if not windows_pay(s, m, heads.size, min_rays):
         return None
     side = min(MAX_WINDOW, block + 2 * margin)
     state = np.empty(m, np.int8)
@@ -415,7 +434,7 @@ def cast_windowed(s, org: np.ndarray, dirs: np.ndarray, exclusive: bool, tmax: n
 def cast_window_rays(s, org: np.ndarray, dirs: np.ndarray, exclusive: bool, tmax, min_rays=None):
     """``engine.cast.cast_grid_rays``'s Hits for short voxel-surface rays through windows
     (``cast_windowed``), or None when they do not suit one (no finite end, a shared origin, too
-    few rays a block: ``min_rays``, by default ``MIN_RAYS_PER_BLOCK``)."""
+    few rays a block: ``windows_pay`` with ``min_rays``)."""
     m = dirs.shape[0]
     tm = np.atleast_1d(np.asarray(np.inf if tmax is None else tmax, dtype=np.float64))
     if m == 0 or org.shape[0] != m:
@@ -502,8 +521,8 @@ def ao_occlusion(s, src, normals, rows, ray_keys, k, seed, exclusive, tmax, occ,
     normals[row], ``effects._ao_rays``'s directions, ending at ``tmax``) into occ[row], through
     windows (the module docstring), no ray written out. Returns (rows the structure must cast
     instead, their indices i into ``rows``; window jumps of the others), or None (occ
-    untouched) when tmax is too long for a window or the rows' blocks hold fewer than
-    ``MIN_RAYS_PER_BLOCK`` rays on average. O(rows) to group them, then
+    untouched) when tmax is too long for a window or the rows' blocks hold too few rays on
+    average for the fills to pay (``windows_pay``). O(rows) to group them, then
     O(voxels in the windows + cells crossed)."""
     d_bound = np.ones((1, 3))  # AO directions are unit vectors (components at most 1, rounded)
     margin = window_margin(np.atleast_1d(np.float64(tmax)), d_bound * (1.0 + 1e-12))
@@ -516,7 +535,7 @@ def ao_occlusion(s, src, normals, rows, ray_keys, k, seed, exclusive, tmax, occ,
     # the blocks counted before the rows are sorted: a frame the gate turns away pays O(rows)
     nb = (n + block - 1) // block
     blocks = int(np.count_nonzero(np.bincount(keys))) if nb ** 3 <= 1 << 18 else int(np.unique(keys).size)
-    if k * rows.size < (MIN_RAYS_PER_BLOCK if min_rays is None else min_rays) * blocks:
+    if not windows_pay(s, k * rows.size, blocks, min_rays):
         return None
     order = np.argsort(keys, kind="stable")
     sk = keys[order]

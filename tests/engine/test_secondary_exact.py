@@ -426,9 +426,9 @@ def test_ao_window_is_off_for_contour_frames(monkeypatch):
 
 
 def test_ao_window_leaves_blocks_with_few_rays_to_the_structure(monkeypatch):
-    """Below ``MIN_RAYS_PER_BLOCK`` rays a block on average (each window's fill would cost more
-    than its rays save) the windows step aside: the structure casts every AO ray (its jumps),
-    the same bytes; at or above it they take them."""
+    """Below ``MIN_RAYS_PER_BLOCK`` rays a block on average per unit of a window's fill cost
+    (``fill_units``: each fill would cost more than its rays save) the windows step aside:
+    the structure casts every AO ray (its jumps), the same bytes; at or above it they take them."""
     grid = scene_grid()
     s = engine.build(grid, "k3tree")
     cam = engine.Camera((40.0, 36.0, 44.0), (14.0, 6.0, 14.0), width=32, height=24, fov=55)
@@ -437,13 +437,29 @@ def test_ao_window_leaves_blocks_with_few_rays_to_the_structure(monkeypatch):
     off, on = _ao_frames(s, cam, scene)
     rays = on.stats["rays"]["ao"]  # one block holds them all: the grid is smaller than a block
     assert on.stats["jumps_ao"] != off.stats["jumps_ao"]
-    monkeypatch.setattr(window, "MIN_RAYS_PER_BLOCK", rays)
+    units = window.fill_units(s)
+    assert units > 1.5  # this grid's rows hold voxels: a gate without the fill's cost is looser
+    at, above = rays / units * (1 - 1e-9), rays / units * (1 + 1e-9)
+    monkeypatch.setattr(window, "MIN_RAYS_PER_BLOCK", at)
     assert _ao_frames(s, cam, scene)[1].stats["jumps_ao"] != off.stats["jumps_ao"]
-    monkeypatch.setattr(window, "MIN_RAYS_PER_BLOCK", rays + 1)
+    monkeypatch.setattr(window, "MIN_RAYS_PER_BLOCK", above)
     gated = _ao_frames(s, cam, scene)[1]
     assert gated.stats["jumps_ao"] == off.stats["jumps_ao"] and gated.rgb.tobytes() == off.rgb.tobytes()
     o = np.tile([8.5, 8.5, 14.5], (rays, 1))
     d = np.tile([0.0, 0.0, -1.0], (rays, 1))
     assert window.cast_window_rays(s, o, d, False, 4.0) is None  # one run of one origin: one block
-    monkeypatch.setattr(window, "MIN_RAYS_PER_BLOCK", rays)
+    monkeypatch.setattr(window, "MIN_RAYS_PER_BLOCK", at)
     assert window.cast_window_rays(s, o, d, False, 4.0) is not None
+
+
+def test_a_windows_fill_cost_grows_with_the_voxels_a_row_of_cells_holds():
+    """``fill_units`` = 1 + voxels / n^2, so a denser grid needs more rays a block: a plate one
+    cell thick costs 2 units, a solid cube of side n (n voxels in every row) 1 + n."""
+    n = 16
+    plate = engine.VoxelGrid(np.array([[x, y, 3] for x in range(n) for y in range(n)], np.int32), n)
+    solid = engine.VoxelGrid(np.array([[x, y, z] for x in range(n) for y in range(n) for z in range(n)],
+                                      np.int32), n)
+    assert window.fill_units(engine.build(plate, "octree")) == 2.0
+    assert window.fill_units(engine.build(solid, "k3tree")) == 1.0 + n
+    assert window.windows_pay(engine.build(plate, "octree"), 2 * 10 * 3, 3, min_rays=10)
+    assert not window.windows_pay(engine.build(plate, "octree"), 2 * 10 * 3 - 1, 3, min_rays=10)
