@@ -88,10 +88,11 @@ MAX_AO_BLUR = 8
 #: NumPy's fancy indexing of (rows, 3) arrays and a copy a launch group; ``fused_compose``, a
 #: one-sample frame's ambient, occlusion and light terms composed and rounded straight into
 #: the frame's bytes, misses' background included (``_compose_frame``), instead of NumPy's
-#: temporaries, a fill of the frame and a scatter of the rounded hits; ``ao_window``, a voxel
-#: frame's AO rays walked through dense occupancy windows of their origins' blocks of cells
-#: (``engine.window``) instead of the structure, the structure tracing only the rays that hit
-#: (for their attribute) or leave their window
+#: temporaries, a fill of the frame and a scatter of the rounded hits; ``ao_window``, the AO
+#: rays walked through dense occupancy windows of their origins' blocks of cells
+#: (``engine.window``) instead of the structure, the structure casting only the rays that
+#: leave their window (a voxel frame's), or also those that reach an occupied cell, whose
+#: slab decides (a contour frame's lifted rows; its rays from a face stay with the structure)
 SECONDARY_SPEEDUPS = {"light_view": True, "fused_launch": True, "view_cache": True, "fused_rays": True,
                       "fused_compose": True, "ao_window": True}
 
@@ -553,17 +554,19 @@ def _ambient_occlusion(sh: Shading) -> None:
     normals = sh.normals()[0] if sh.offset else sh.face_normals()
     if SECONDARY_SPEEDUPS["fused_rays"]:
         for rows, src, exclusive in sh.launch_rows(sh.has_face):
-            if SECONDARY_SPEEDUPS["ao_window"] and sh.surface == "voxel":
+            # contour frames: the lifted rows only (a ray from a face leaves its own piece of
+            # slab first, ``Shading.cast``), and a ray that reaches an occupied cell hands its row over
+            if SECONDARY_SPEEDUPS["ao_window"] and (sh.surface == "voxel" or not exclusive):
                 with parallel_section():
                     done = ao_occlusion(sh.structure, src, normals, rows, sh.idx, k, np.uint64(scene.seed),
-                                        exclusive, float(scene.ao_radius), occ)
-                if done is not None:  # the rows whose rays left their window: cast as below
-                    back, window_jumps = done
-                    sh.rays["ao"] += int((rows.size - back.size) * k)
+                                        exclusive, float(scene.ao_radius), occ, contour=sh.surface != "voxel")
+                if done is not None:
+                    back, ask, confirmed, window_jumps = done
+                    sh.rays["ao"] += int(rows.size * k - np.count_nonzero(ask))
                     sh.jumps["ao"] += window_jumps
-                    rows = rows[back]
-                    if not rows.size:
-                        continue
+                    if back.size:
+                        _ao_asked(sh, src, normals, rows[back], ask, confirmed, exclusive, occ)
+                    continue
             o = np.empty((rows.size * k, 3))
             d = np.empty((rows.size * k, 3))
             with parallel_section():
@@ -799,6 +802,23 @@ def _shadow_rays(rows, src, point, vec, has_view, origin, f, r, u, lens, w, h, t
             d[j, 0] = vec[0]; d[j, 1] = vec[1]; d[j, 2] = vec[2]
             if has_view:
                 ends[j] = light_end(o0, o1, o2, origin, f, r, u, lens, w, h, tiles_x, near, margin)
+
+
+def _ao_asked(sh: Shading, src, normals, rows, ask, confirmed, exclusive, occ) -> None:
+    """The AO rays of ``rows`` that their windows could not answer (``ask``, (rows, k), from
+    ``engine.window.ao_occlusion``), cast by the structure; occ[row] = (the hits the window
+    confirmed + theirs) / k: the same count, so the same share, as the structure's casts of
+    every ray of the row (``_ao_share``). O(rows k) to make the rows' rays, then their casts."""
+    scene = sh.scene
+    k = scene.ao_samples
+    o = np.empty((rows.size * k, 3))
+    d = np.empty((rows.size * k, 3))
+    with parallel_section():
+        _ao_rays(src, normals, rows, sh.idx, k, np.uint64(scene.seed), o, d)
+    pick = np.flatnonzero(ask.reshape(-1))
+    h = sh.cast("ao", o[pick], d[pick], float(scene.ao_radius), exclusive, rows=np.repeat(rows, k)[pick])
+    hits = confirmed + np.bincount(pick[np.isfinite(h.t)] // k, minlength=rows.size)
+    occ[rows] = hits.astype(np.float64) / k
 
 
 @kernel

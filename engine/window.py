@@ -21,11 +21,19 @@ an origin outside the grid); with ``cast_windowed`` (Hits out) a ray that hits, 
 attribute (the voxel's index in the structure's normals, which only the structure knows:
 t, voxel and face stay the window's). The AO pass itself (``ao_occlusion``) makes each
 row's k rays inside the windows' kernel (``engine.aosample``: ``effects._ao_rays``'s bits)
-and keeps only the share that hit: no ray is written out, and a row one of whose rays left
-its window is cast whole by the structure's path instead.
+and keeps only the share that hit: no ray is written out but those of a row one of whose
+rays left its window, which the structure's path then casts (those rays alone).
 
-Off for frames on the contour surface: a contour hit needs each occupied cell's slab
-(``surface_hit``) and the window keeps occupancy only. Jumps: a ray settled by the box
+On the contour surface a hit needs each occupied cell's slab (``surface_hit``), which the
+window does not keep: there the windows settle only the rays that reach no occupied cell
+(every contour hit lies in one, so each such ray misses, as the structure's contour walk of
+the same cells says), of the lifted rows only (a ray from a face first leaves its own piece
+of slab, ``Shading.cast``); a ray that reaches one is cast by the structure. Measured (CPU
+time, 640x480 AO frames of 16 rays, medians of 7 interleaved, windows on against off, octree
+and k^3-tree): 1.04-1.22x on the bunny and the teapot at 256^3 and 512^3, 1.29-1.40x on the
+menger's thesis pose at 512^3, its framing (left to the structure by the gate) 1.00x; with
+row-granular hand-over (a row cast whole once one of its rays reached an occupied cell: 62 %
+of the bunny's lifted rows) 0.94-1.18x. Jumps: a ray settled by the box
 counts 1, a walked ray the cells it visits (as the dense array counts them), a ray handed
 over the structure's jumps: with the window on, ``Shading.jumps["ao"]`` counts the windows'
 steps, not the trees' node steps.
@@ -465,14 +473,18 @@ def _row_keys(src, rows, block, n, keys):
 
 @kernel
 def _ao_windows(coords, n, block, margin, side, src, normals, rows, ray_keys, k, seed, exclusive, tmax,
-                order, bounds, bkeys, occ, handed, jumps, taken):
+                contour, order, bounds, bkeys, occ, handed, confirmed, cast, jumps, taken):
     """One lane of ``run_lanes``: for each bucket of rows (rows[order[bounds[b]:bounds[b+1]]],
     their origins in block bkeys[b]) taken from ``taken``, the window filled once, then each
     row's k AO rays made (``ao_basis``, ``ao_direction``: ``effects._ao_rays``'s bits) and
     walked through it (``_walk_window``): occ[rows[i]] = the share that hit (``_ao_share``'s
-    value), jumps[i] their window steps, handed[i] set (and occ left) when one of them left
-    the window, whose row the structure then casts whole. O(voxels in the windows + cells
-    the rays cross); no ray is written out."""
+    value). A ray the window cannot answer, one that left it, sets cast[i k + j] (its row's
+    handed[i], and occ is left): the structure then casts those rays alone, and the row's
+    share is its window hits (confirmed[i]) and theirs. With ``contour`` a ray that reaches
+    an occupied cell is cast too (whether it hits there is the cell's slab, which the window
+    does not keep); every other ray misses, as the structure's contour walk of the same cells
+    says. jumps[i]: the window steps of the row's rays the window answered. O(voxels in the
+    windows + cells the rays cross); no ray is written out."""
     m = coords.shape[0]
     nb = (n + block - 1) // block
     cells = np.empty(side * side, np.int64)
@@ -505,22 +517,27 @@ def _ao_windows(coords, n, block, margin, side, src, normals, rows, ray_keys, k,
                     dx, dy, dz = ao_direction(j, k, a, b, t1x, t1y, t1z, t2x, t2y, t2z, nx, ny, nz)
                     s, t, x, y, z, jj, f = _walk_window(cells, n, x0, y0, z0, x1, y1, z1,
                                                         ox, oy, oz, dx, dy, dz, exclusive, tmax)
-                    steps += jj
-                    if s == HANDED:
+                    ask = s == HANDED or (contour and s == HIT)
+                    cast[i * k + j] = ask
+                    if ask:
                         left = True
-                    elif s == HIT and t < np.inf:  # a hit too far for a double is a miss (``cast_chunks``)
+                        continue
+                    steps += jj
+                    if s == HIT and t < np.inf:  # a hit too far for a double is a miss (``cast_chunks``)
                         hit += 1
                 jumps[i] = steps
                 handed[i] = left
+                confirmed[i] = hit
                 if not left:
                     occ[row] = np.float64(hit) / k
 
 
-def ao_occlusion(s, src, normals, rows, ray_keys, k, seed, exclusive, tmax, occ, min_rays=None):
+def ao_occlusion(s, src, normals, rows, ray_keys, k, seed, exclusive, tmax, occ, min_rays=None, contour=False):
     """The AO pass's share of blocked rays for hit rows ``rows`` (k rays each from src[row] about
     normals[row], ``effects._ao_rays``'s directions, ending at ``tmax``) into occ[row], through
-    windows (the module docstring), no ray written out. Returns (rows the structure must cast
-    instead, their indices i into ``rows``; window jumps of the others), or None (occ
+    windows (the module docstring), no ray written out. Returns (the indices i into ``rows``
+    of the rows whose rays the window could not all answer; for them, (len, k) which rays the
+    structure must cast and their hits the window confirmed; the window jumps), or None (occ
     untouched) when tmax is too long for a window or the rows' blocks hold too few rays on
     average for the fills to pay (``windows_pay``). O(rows) to group them, then
     O(voxels in the windows + cells crossed)."""
@@ -543,9 +560,11 @@ def ao_occlusion(s, src, normals, rows, ray_keys, k, seed, exclusive, tmax, occ,
     bounds = np.append(heads, rows.size).astype(np.int64)
     side = min(MAX_WINDOW, block + 2 * margin)
     handed = np.zeros(rows.size, np.bool_)
+    confirmed = np.zeros(rows.size, np.int64)
+    cast = np.empty(rows.size * k, np.bool_)
     jumps = np.zeros(rows.size, np.int64)
     run_lanes(_ao_windows, s.grid.coords, n, block, margin, side, np.ascontiguousarray(src),
               np.ascontiguousarray(normals), rows, ray_keys, np.int64(k), np.uint64(seed), bool(exclusive),
-              float(tmax), order, bounds, sk[heads], occ, handed, jumps)
+              float(tmax), bool(contour), order, bounds, sk[heads], occ, handed, confirmed, cast, jumps)
     back = np.flatnonzero(handed)
-    return back, int(jumps.sum() - jumps[back].sum())
+    return back, cast.reshape(rows.size, k)[back], confirmed[back], int(jumps.sum())

@@ -194,10 +194,10 @@ def test_the_ao_pass_casts_about_the_right_normal_from_the_right_point(origin, w
             casts.append((len(origins), tmax, exclusive))
         return real_trace(self, kind, origins, directions, tmax, exclusive)
 
-    def windows(s, src, normals, rows_, keys, k_, seed, exclusive, tmax, occ):
+    def windows(s, src, normals, rows_, keys, k_, seed, exclusive, tmax, occ, **kw):
         seen.append((src[rows_].copy(), normals[rows_].copy(), keys[rows_].copy()))
         casts.append((k_ * len(rows_), tmax, exclusive))
-        return real_windows(s, src, normals, rows_, keys, k_, seed, exclusive, tmax, occ)
+        return real_windows(s, src, normals, rows_, keys, k_, seed, exclusive, tmax, occ, **kw)
 
     monkeypatch.setitem(effects.SECONDARY_SPEEDUPS, "ao_window", windowed)
     monkeypatch.setattr(window, "MIN_RAYS_PER_BLOCK", 0)  # a small frame's few rays a block

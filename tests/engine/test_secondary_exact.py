@@ -408,18 +408,43 @@ def test_ao_window_frames_keep_their_bytes(variant, origin, monkeypatch):
         assert on.stats["jumps_ao"] != off.stats["jumps_ao"], what  # the windows walked them
 
 
-def test_ao_window_is_off_for_contour_frames(monkeypatch):
+def test_ao_window_on_contour_frames_settles_only_rows_that_reach_no_occupied_cell(monkeypatch):
     """A contour frame's AO rays need each occupied cell's slab, which a window does not keep:
-    the technique is off there (the same bytes and the same AO jumps, the structure's), and a
-    voxel frame of the same structure does take it."""
+    the windows take only its lifted rows and hand each ray that reaches an occupied cell to
+    the structure, so the bytes are the structure's (rows of both kinds occur here: all their
+    rays answered by the window, or some cast); without that hand-over the rays that reach a
+    voxel but miss its slab would count as occluded, and the frame would differ."""
     monkeypatch.setattr(window, "MIN_RAYS_PER_BLOCK", 0)
-    tris = [[[2.0, 3.0, 5.0], [13.0, 4.0, 6.5], [5.0, 13.0, 9.0]], [[1.0, 1.0, 2.0], [14.0, 2.0, 3.0], [3.0, 14.0, 2.5]]]
-    s = engine.build(engine.voxelize(engine.Mesh(np.asarray(tris)), 16, contours=True), "octree")
-    cam = engine.Camera((8.0, 6.0, 30.0), (8.0, 8.0, 4.0), width=32, height=24, fov=60)
+    # a floor and a wall on the cell plane x = 8 standing on it: the floor's hits beside the
+    # wall lift into its voxels (their probes hit: rays from the face), the others lift free
+    floor = [[[1.0, 1.0, 2.5], [15.0, 1.0, 2.5], [15.0, 15.0, 2.5]], [[1.0, 1.0, 2.5], [15.0, 15.0, 2.5], [1.0, 15.0, 2.5]]]
+    wall = [[[8.0, 1.0, 2.5], [8.0, 15.0, 2.5], [8.0, 15.0, 10.0]], [[8.0, 1.0, 2.5], [8.0, 15.0, 10.0], [8.0, 1.0, 10.0]]]
+    s = engine.build(engine.voxelize(engine.Mesh(np.asarray(floor + wall)), 16, contours=True), "octree")
+    cam = engine.Camera((3.0, 8.0, 30.0), (6.0, 8.0, 2.5), width=32, height=24, fov=60)
     scene = engine.Scene(ao_samples=8, ao_radius=4.0)
     off, on = _ao_frames(s, cam, scene, surface="contour")
     assert off.rgb.tobytes() == on.rgb.tobytes()
-    assert off.stats["rays"]["ao"] > 0 and on.stats["jumps_ao"] == off.stats["jumps_ao"]
+    assert off.stats["rays"]["ao"] > 0 and on.stats["jumps_ao"] != off.stats["jumps_ao"]
+    calls, traced = [], []
+    real, real_trace = window.ao_occlusion, effects.Shading.trace
+
+    def spy(*args, **kw):
+        done = real(*args, **kw)
+        calls.append((kw.get("contour"), args[7], args[3].size, None if done is None else done[0].size))
+        return done
+
+    def trace(self, kind, origins, directions, tmax, exclusive):
+        traced.append((kind, exclusive))
+        return real_trace(self, kind, origins, directions, tmax, exclusive)
+
+    monkeypatch.setattr(effects, "ao_occlusion", spy)
+    monkeypatch.setattr(effects.Shading, "trace", trace)
+    assert _ao_frames(s, cam, scene, surface="contour")[1].rgb.tobytes() == off.rgb.tobytes()
+    contour_calls = [c for c in calls if c[0]]
+    assert contour_calls and all(0 < back < rows for _, _, rows, back in contour_calls)  # both kinds of rows
+    # the rows launched from a face (exclusive) stay with the structure, which first moves
+    # their rays off their own piece of slab: the windows take the lifted rows only
+    assert not any(excl for _, excl, _, _ in contour_calls) and ("ao", True) in traced
     voxel_off, voxel_on = _ao_frames(s, cam, scene)
     assert voxel_off.rgb.tobytes() == voxel_on.rgb.tobytes()
     assert voxel_on.stats["jumps_ao"] != voxel_off.stats["jumps_ao"]
