@@ -74,15 +74,16 @@ MAX_WINDOW = 64
 MIN_BLOCK = 8
 #: the fewest rays a block (on average over the blocks), per unit of a window's fill cost
 #: (``fill_units``), for which the windows are used: a window's fill costs its rows' searches in
-#: the grid's cells and its voxels, whatever its rays, so a dense grid needs more rays a block to
-#: pay for it than a thin shell does. Measured (640x480 AO frames of 16 rays a pixel, radius 8,
-#: octree and k^3-tree, one process, windows forced on against off, medians of 7 interleaved,
-#: CPU time; rays a block / fill units in brackets): teapot 512^3 framing 1.52x (1,576), bunny
-#: 512^3 1.45-1.81x (650), teapot 1024^3 1.26x (454), bunny 1024^3 1.07x (190), menger 512^3
-#: 0.98-1.09x (120), menger 1024^3 0.60-0.63x (27); every thesis pose of both models at
-#: 256^3-1024^3 1.6-3.4x (wall time, 5,275 rays a block and more). A count of rays a block
-#: alone (4,000 before) could not tell the bunny's 512^3 framing (2,845 a block, 3.4 voxels a
-#: grid row: windows 1.5x faster) from the menger's (3,075 a block, 24.6 a row: even).
+#: the grid's cells and its voxels, whatever its rays, so a dense grid needs more rays a block
+#: to pay for it than a thin shell does. Measured (``python -m bench.ao_window_gate``: 640x480
+#: AO frames of 16 rays a pixel, radius 8, octree and k^3-tree, one process, windows forced on
+#: against off, medians of 7 interleaved, CPU time; rays a block / fill units in brackets):
+#: teapot 512^3 framing 1.52x (1,576), bunny 512^3 1.45-1.81x (650), teapot 1024^3 1.26x (454),
+#: bunny 1024^3 1.07x (190), menger 512^3 0.98-1.09x (120), menger 1024^3 0.60-0.63x (27); every
+#: thesis pose of both models at 256^3-1024^3 1.6-3.4x (wall time, 5,275 rays a block and more).
+#: A count of rays a block alone (4,000 before) could not tell the bunny's 512^3 framing (2,845
+#: a block, 3.4 voxels a grid row: windows 1.5x faster) from the menger's (3,075 a block, 24.6 a
+#: row: even).
 MIN_RAYS_PER_BLOCK = 128
 
 
