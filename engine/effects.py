@@ -555,7 +555,7 @@ def _ambient_occlusion(sh: Shading) -> None:
     if SECONDARY_SPEEDUPS["fused_rays"]:
         for rows, src, exclusive in sh.launch_rows(sh.has_face):
             # contour frames: the lifted rows only (a ray from a face leaves its own piece of
-            # slab first, ``Shading.cast``), and a ray that reaches an occupied cell hands its row over
+            # slab first, ``Shading.cast``); a ray that reaches an occupied cell is the structure's
             if SECONDARY_SPEEDUPS["ao_window"] and (sh.surface == "voxel" or not exclusive):
                 with parallel_section():
                     done = ao_occlusion(sh.structure, src, normals, rows, sh.idx, k, np.uint64(scene.seed),

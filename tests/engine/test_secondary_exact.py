@@ -408,7 +408,7 @@ def test_ao_window_frames_keep_their_bytes(variant, origin, monkeypatch):
         assert on.stats["jumps_ao"] != off.stats["jumps_ao"], what  # the windows walked them
 
 
-def test_ao_window_on_contour_frames_settles_only_rows_that_reach_no_occupied_cell(monkeypatch):
+def test_ao_window_on_contour_frames_settles_only_rays_that_reach_no_occupied_cell(monkeypatch):
     """A contour frame's AO rays need each occupied cell's slab, which a window does not keep:
     the windows take only its lifted rows and hand each ray that reaches an occupied cell to
     the structure, so the bytes are the structure's (rows of both kinds occur here: all their
@@ -434,17 +434,20 @@ def test_ao_window_on_contour_frames_settles_only_rows_that_reach_no_occupied_ce
         return done
 
     def trace(self, kind, origins, directions, tmax, exclusive):
-        traced.append((kind, exclusive))
+        traced.append((kind, exclusive, len(directions)))
         return real_trace(self, kind, origins, directions, tmax, exclusive)
 
     monkeypatch.setattr(effects, "ao_occlusion", spy)
     monkeypatch.setattr(effects.Shading, "trace", trace)
-    assert _ao_frames(s, cam, scene, surface="contour")[1].rgb.tobytes() == off.rgb.tobytes()
+    assert engine.render(s, cam, "shaded", scene, surface="contour").rgb.tobytes() == off.rgb.tobytes()
     contour_calls = [c for c in calls if c[0]]
     assert contour_calls and all(0 < back < rows for _, _, rows, back in contour_calls)  # both kinds of rows
     # the rows launched from a face (exclusive) stay with the structure, which first moves
     # their rays off their own piece of slab: the windows take the lifted rows only
-    assert not any(excl for _, excl, _, _ in contour_calls) and ("ao", True) in traced
+    assert not any(excl for _, excl, _, _ in contour_calls) and any(t[:2] == ("ao", True) for t in traced)
+    # of a row handed over, only the rays the window could not answer are cast, not all k
+    asked = sum(m for kind, excl, m in traced if kind == "ao" and not excl)
+    assert 0 < asked < scene.ao_samples * sum(back for *_, back in contour_calls)
     voxel_off, voxel_on = _ao_frames(s, cam, scene)
     assert voxel_off.rgb.tobytes() == voxel_on.rgb.tobytes()
     assert voxel_on.stats["jumps_ao"] != voxel_off.stats["jumps_ao"]
