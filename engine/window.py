@@ -44,8 +44,9 @@ window a thread while a pass runs. Measured (one process, two threads, CPU time,
 6-8): whole AO frames 1.5-2.0x on the thesis's path pose (bunny and menger, 256^3-1024^3) and
 the bunny's framing at 256^3, 1.25-1.38x the bunny's framing at 512^3, 1.04x the menger's at
 256^3; 0.77-1.04x where few rays share a block (the framing camera at 1024^3, the menger's at
-512^3), which the gate (``windows_pay``: rays a block against a fill's cost) leaves to the
-structure. The AO rays alone as Hits
+512^3). The gate (``windows_pay``: the rays a block against a window's fill cost, measured
+again at ``MIN_RAYS_PER_BLOCK``) leaves the menger's framing at 512^3 and 1024^3 to the
+structure and takes the bunny's. The AO rays alone as Hits
 (recorded rays read back, ``cast_window_rays``): 1.4-1.8x on the bunny at 256^3 and 512^3,
 0.5-1.2x on the menger, whose structures cross its empty space fast (14-16 Mrays a CPU
 second): the frames' gain there is the kernel that makes the rays itself.
