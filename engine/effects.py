@@ -565,14 +565,9 @@ def _ambient_occlusion(sh: Shading) -> None:
                     sh.rays["ao"] += int(rows.size * k - np.count_nonzero(ask))
                     sh.jumps["ao"] += window_jumps
                     if back.size:
-                        _ao_asked(sh, src, normals, rows[back], ask, confirmed, exclusive, occ)
+                        _ao_cast(sh, src, normals, rows[back], exclusive, occ, ask, confirmed)
                     continue
-            o = np.empty((rows.size * k, 3))
-            d = np.empty((rows.size * k, 3))
-            with parallel_section():
-                _ao_rays(src, normals, rows, sh.idx, k, np.uint64(scene.seed), o, d)
-            h = sh.cast("ao", o, d, float(scene.ao_radius), exclusive, rows=np.repeat(rows, k))
-            _ao_share(h.t, rows, k, occ)
+            _ao_cast(sh, src, normals, rows, exclusive, occ)
         sh.occlusion = occ
         return
     for rows, origins, exclusive in sh.launches(np.flatnonzero(sh.has_face)):
@@ -804,17 +799,23 @@ def _shadow_rays(rows, src, point, vec, has_view, origin, f, r, u, lens, w, h, t
                 ends[j] = light_end(o0, o1, o2, origin, f, r, u, lens, w, h, tiles_x, near, margin)
 
 
-def _ao_asked(sh: Shading, src, normals, rows, ask, confirmed, exclusive, occ) -> None:
-    """The AO rays of ``rows`` that their windows could not answer (``ask``, (rows, k), from
-    ``engine.window.ao_occlusion``), cast by the structure; occ[row] = (the hits the window
-    confirmed + theirs) / k: the same count, so the same share, as the structure's casts of
-    every ray of the row (``_ao_share``). O(rows k) to make the rows' rays, then their casts."""
+def _ao_cast(sh: Shading, src, normals, rows, exclusive, occ, ask=None, confirmed=None) -> None:
+    """occ[row] for hit rows ``rows``: their k AO rays each (``_ao_rays``) cast by the structure,
+    the share that hit (``_ao_share``). With ``ask`` ((rows, k), from
+    ``engine.window.ao_occlusion``) only the rays it marks, those their windows could not
+    answer, are cast, and the share is (the hits the window confirmed + theirs) / k: the same
+    count, so the same share, as the casts of every ray. O(rows k) to make the rows' rays, then
+    their casts."""
     scene = sh.scene
     k = scene.ao_samples
     o = np.empty((rows.size * k, 3))
     d = np.empty((rows.size * k, 3))
     with parallel_section():
         _ao_rays(src, normals, rows, sh.idx, k, np.uint64(scene.seed), o, d)
+    if ask is None:
+        h = sh.cast("ao", o, d, float(scene.ao_radius), exclusive, rows=np.repeat(rows, k))
+        _ao_share(h.t, rows, k, occ)
+        return
     pick = np.flatnonzero(ask.reshape(-1))
     h = sh.cast("ao", o[pick], d[pick], float(scene.ao_radius), exclusive, rows=np.repeat(rows, k)[pick])
     hits = confirmed + np.bincount(pick[np.isfinite(h.t)] // k, minlength=rows.size)

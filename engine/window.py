@@ -541,8 +541,9 @@ def ao_occlusion(s, src, normals, rows, ray_keys, k, seed, exclusive, tmax, occ,
     of the rows whose rays the window could not all answer; for them, (len, k) which rays the
     structure must cast and their hits the window confirmed; the window jumps), or None (occ
     untouched) when tmax is too long for a window or the rows' blocks hold too few rays on
-    average for the fills to pay (``windows_pay``). O(rows) to group them, then
-    O(voxels in the windows + cells crossed)."""
+    average for the fills to pay (``windows_pay``). ``contour``: the rays are a contour frame's,
+    so one that reaches an occupied cell is the structure's too (``_ao_windows``). O(rows) to
+    group them, then O(voxels in the windows + cells crossed)."""
     d_bound = np.ones((1, 3))  # AO directions are unit vectors (components at most 1, rounded)
     margin = window_margin(np.atleast_1d(np.float64(tmax)), d_bound * (1.0 + 1e-12))
     if margin is None:
