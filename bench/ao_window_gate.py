@@ -20,23 +20,20 @@ OFF = float("inf")    # no block does
 
 
 def _rays_a_block(s, cam, scene, surface):
-    """(AO rays, blocks) of the frame's largest ``ao_occlusion`` call."""
+    """(AO rays, blocks) the gate weighs in the frame's largest ``ao_occlusion`` call (what it
+    asks ``windows_pay``)."""
     seen = []
-    real = effects.ao_occlusion
+    real = window.windows_pay
 
-    def spy(st, src, normals, rows, keys, k, seed, exclusive, tmax, occ, **kw):
-        margin = window.window_margin(np.atleast_1d(np.float64(tmax)), np.ones((1, 3)) * (1.0 + 1e-12))
-        block = window.window_block(margin)
-        cells = np.empty(rows.size, np.int64)
-        window._row_keys(src, rows, block, st.resolution, cells)
-        seen.append((k * rows.size, int(np.unique(cells).size)))
-        return real(st, src, normals, rows, keys, k, seed, exclusive, tmax, occ, **kw)
+    def spy(st, rays, blocks, min_rays=None):
+        seen.append((rays, blocks))
+        return real(st, rays, blocks, min_rays)
 
-    effects.ao_occlusion = spy
+    window.windows_pay = spy
     try:
         engine.render(s, cam, "shaded", scene, surface=surface)
     finally:
-        effects.ao_occlusion = real
+        window.windows_pay = real
     return max(seen) if seen else (0, 0)
 
 
