@@ -80,9 +80,8 @@ _HEADERS = {
     **DEADLINE_HEADERS,
     "ETag": "strong entity tag of the answer: a hash of the mesh's SHA-256, the engine's version, its PNG "
             "deflater's (and for jpeg and webp Pillow's) and the request with its defaults filled in (a GET and "
-            "a POST of the "
-            "same frame share it); under `deadline_ms`, the tag of the frame it gave (the same request at "
-            "`X-Resolution`, `X-AO-Rays` and `X-Samples`, without a deadline: the same bytes)",
+            "a POST of the same frame share it); under `deadline_ms`, the tag of the frame it gave (the same "
+            "request at `X-Resolution`, `X-AO-Rays` and `X-Samples`, without a deadline: the same bytes)",
     "Cache-Control": "`public, max-age=31536000, immutable` (`private, ...` when the server needs a token): a "
                      "frame is a pure function of the mesh's bytes and the request; under `deadline_ms` "
                      "`public, no-cache` (or `private, no-cache`): the next answer may be finer",

@@ -150,8 +150,7 @@ _ANIMATED = {t: {"schema": {"type": "string", "format": "binary"}} for t in MEDI
 _CACHING_HEADERS = {
     "ETag": "strong entity tag of the answer: a hash of the mesh's SHA-256, the engine's, its PNG deflater's, "
             "the service's (and, where Pillow encodes the answer, Pillow's) version, the kind of answer and the "
-            "query with its "
-            "defaults filled in (and the grid resolution chosen for it)",
+            "query with its defaults filled in (and the grid resolution chosen for it)",
     "Cache-Control": "`public, max-age=31536000, immutable` (`private, ...` when the server needs a token): the "
                      "answer is a pure function of the mesh's bytes and the request",
 }
